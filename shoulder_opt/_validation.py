@@ -1,0 +1,53 @@
+"""Input checking shared by the whole package (shapes, finiteness), with clear messages."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from shoulder_opt.errors import InputError
+
+
+def as_vector_or_batch(value, width: int, name: str, unit: str, error=InputError) -> tuple[np.ndarray, bool]:
+    """Return ``(array (N, width) float, was_single)`` for a ``(width,)`` or ``(N, width)`` input.
+
+    Raises ``error`` (default :class:`InputError`) on a wrong shape or a non-finite entry.
+    """
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise error(f"{name} must be numeric of shape ({width},) or (N, {width}) [{unit}], got {value!r}") from exc
+    if arr.ndim == 1 and arr.shape[0] == width:
+        single = True
+        arr = arr[None, :]
+    elif arr.ndim == 2 and arr.shape[1] == width:
+        single = False
+    else:
+        raise error(f"{name} must have shape ({width},) or (N, {width}) [{unit}], got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        bad = np.argwhere(~np.isfinite(arr))[0]
+        raise error(f"{name} must be finite [{unit}], got {arr[tuple(bad)]} at index {tuple(int(i) for i in bad)}")
+    return arr, single
+
+
+def as_vector(value, width: int, name: str, unit: str, error=InputError) -> np.ndarray:
+    """Return a finite float vector of shape ``(width,)`` or raise ``error`` naming ``name``."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise error(f"{name} must be numeric of shape ({width},) [{unit}], got {value!r}") from exc
+    if arr.shape != (width,):
+        raise error(f"{name} must have shape ({width},) [{unit}], got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise error(f"{name} must be finite [{unit}], got {arr.tolist()}")
+    return arr
+
+
+def as_finite_scalar(value, name: str, unit: str, error=InputError) -> float:
+    """Return ``float(value)`` if it is a finite real scalar, else raise ``error``."""
+    try:
+        out = float(value)
+    except (TypeError, ValueError) as exc:
+        raise error(f"{name} must be a real number [{unit}], got {value!r}") from exc
+    if not np.isfinite(out):
+        raise error(f"{name} must be finite [{unit}], got {out}")
+    return out

@@ -1,0 +1,115 @@
+"""Geometry of the Hydraulic Shoulder (Sadjadian & Taghirad), as an immutable value type.
+
+Frames and conventions follow ``shared/reference/NOTES.md``: the base frame {A} has its origin
+at the rotation centre C, the actuator base points ``a_i`` lie in the plane z = 0 (eq. 13), the
+platform centre is ``p = R @ (0, 0, lp)`` (eq. 8) and the moving points in the platform frame {B}
+(origin P) are ``P1 = (0, -ld, -lk)`` for legs 1 and 2 and ``P2 = (0, +ld, -lk)`` for legs 3 and 4.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from shoulder_opt.errors import GeometryError
+
+#: Leg i (0-based) attaches to moving point ``LEG_TO_MOVING_POINT[i]`` (0 = P1, 1 = P2).
+LEG_TO_MOVING_POINT = (0, 0, 1, 1)
+
+
+@dataclass(frozen=True)
+class ShoulderGeometry:
+    """Dimensions, stroke and workspace of the shoulder. Lengths [m], angles [rad].
+
+    Attributes:
+        lb: distance from C to each base point A_i [m].
+        lp: distance from C to the platform centre P [m].
+        ld: half distance between the moving points P1, P2 along y of {B} [m].
+        lk: offset of the moving points below P along z of {B} [m]; ``lk < lp``.
+        alpha: angle between C A_4 and the y0 axis [rad], ``0 < alpha < pi/2``.
+        stroke_min, stroke_max: admissible actuator lengths [m].
+        workspace_limit: bound on each ZYX angle, ``|theta| <= workspace_limit`` [rad].
+
+    Defaults are the companion MATLAB code's values (NOTES.md) with the paper's convention.
+    """
+
+    lb: float = 0.20
+    lp: float = 0.25
+    ld: float = 0.05
+    lk: float = 0.01
+    alpha: float = math.pi / 6
+    stroke_min: float = 0.15
+    stroke_max: float = 0.40
+    workspace_limit: float = math.pi / 6
+    _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False, hash=False)
+
+    def __post_init__(self) -> None:
+        for name in ("lb", "lp", "ld", "lk", "alpha", "stroke_min", "stroke_max", "workspace_limit"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+                raise GeometryError(f"ShoulderGeometry.{name} must be a real number, got {value!r}")
+            if not math.isfinite(value):
+                raise GeometryError(f"ShoulderGeometry.{name} must be finite, got {value}")
+            object.__setattr__(self, name, float(value))
+        for name in ("lb", "lp", "ld"):
+            if getattr(self, name) <= 0.0:
+                raise GeometryError(f"ShoulderGeometry.{name} must be a positive length [m], got {getattr(self, name)}")
+        if self.lk < 0.0:
+            raise GeometryError(f"ShoulderGeometry.lk must be >= 0 [m], got {self.lk}")
+        if not self.lk < self.lp:
+            raise GeometryError(f"ShoulderGeometry.lk must be smaller than lp (moving points above C), got lk={self.lk}, lp={self.lp}")
+        if not 0.0 < self.alpha < math.pi / 2:
+            raise GeometryError(f"ShoulderGeometry.alpha must lie in (0, pi/2) [rad], got {self.alpha}")
+        if not 0.0 < self.stroke_min < self.stroke_max:
+            raise GeometryError(
+                f"stroke limits must satisfy 0 < stroke_min < stroke_max [m], got {self.stroke_min}, {self.stroke_max}"
+            )
+        if not 0.0 < self.workspace_limit < math.pi / 2:
+            raise GeometryError(
+                f"ShoulderGeometry.workspace_limit must lie in (0, pi/2) [rad], got {self.workspace_limit}"
+            )
+
+    # -- derived quantities (cached: the dataclass is frozen, so they never go stale) --
+    @property
+    def base_points(self) -> np.ndarray:
+        """Base points ``a_i`` in {A}, eq. (13). Shape (4, 3) [m]. Read-only."""
+        if "a" not in self._cache:
+            s, c = self.lb * math.sin(self.alpha), self.lb * math.cos(self.alpha)
+            a = np.array([[s, -c, 0.0], [-s, -c, 0.0], [-s, c, 0.0], [s, c, 0.0]])
+            a.setflags(write=False)
+            self._cache["a"] = a
+        return self._cache["a"]
+
+    @property
+    def platform_points(self) -> np.ndarray:
+        """Moving point of each leg in {B} relative to P (``bp_i``, eq. 14). Shape (4, 3) [m]."""
+        if "bp" not in self._cache:
+            p1, p2 = (0.0, -self.ld, -self.lk), (0.0, self.ld, -self.lk)
+            bp = np.array([(p1, p2)[j] for j in LEG_TO_MOVING_POINT])
+            bp.setflags(write=False)
+            self._cache["bp"] = bp
+        return self._cache["bp"]
+
+    @property
+    def moving_points(self) -> np.ndarray:
+        """Moving point of each leg in {B} relative to C: ``bp_i + (0, 0, lp)``. Shape (4, 3) [m]."""
+        if "m" not in self._cache:
+            m = self.platform_points + np.array([0.0, 0.0, self.lp])
+            m.setflags(write=False)
+            self._cache["m"] = m
+        return self._cache["m"]
+
+    @property
+    def k(self) -> tuple[float, float, float, float, float]:
+        """Coefficients ``(k1, ..., k5)`` of eq. (17) [m^2]."""
+        h = self.lp - self.lk
+        sa, ca = math.sin(self.alpha), math.cos(self.alpha)
+        return (
+            self.lb**2 + self.ld**2 + h**2,
+            2 * self.lb * h * ca,
+            -2 * self.lb * h * sa,
+            2 * self.lb * self.ld * sa,
+            -2 * self.lb * self.ld * ca,
+        )

@@ -1,0 +1,262 @@
+"""Closed-form forward kinematics of the Hydraulic Shoulder (paper section 3.2, erratum 3).
+
+The four squared lengths of eq. (16) are linear in ``u = (1, c2, c1 s2, X, s2 s3)`` with
+``X = s1 c3 - c1 c2 s3``; the four sign combinations (a Hadamard transform) isolate them:
+
+    l1^2 + l2^2 + l3^2 + l4^2 = 4 k1 + 4 k5 s2 s3
+    l1^2 + l2^2 - l3^2 - l4^2 = 4 k2 c2                  (eq. 20)
+    l1^2 - l2^2 - l3^2 + l4^2 = 4 k3 c1 s2               (eq. 25)
+    l1^2 - l2^2 + l3^2 - l4^2 = 4 k4 X                   (the paper's missing fourth)
+
+``s2 > 0`` is taken without loss of generality (``(t1, t2, t3) -> (t1 + pi, -t2, t3 + pi)`` is
+the same rotation). The signs of ``s1`` and ``c3`` give four candidates; each is checked against
+all four measured lengths through eq. (16). For exact data two candidates fit exactly: the pose
+and its mirror image in the base plane (``p_z < 0``, outside the workspace); the other two fit
+only where ``s1 c3 = 0``, which inside the workspace happens at ``c3 = 0`` (both signs of
+``c3`` coincide there).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from shoulder_opt._validation import as_vector_or_batch
+from shoulder_opt.errors import InputError, KinematicsError
+
+#: cosines/sines outside [-1, 1] by less than this are round-off and clipped.
+_CLIP_TOL = 1e-9
+#: below this |cos(theta_3)| the square root of eq. (23) loses precision (error ~ eps / c3);
+#: there c3 comes from the fourth combination instead, linear in c3: X + c1 c2 s3 = s1 c3.
+_FOLD = 1e-4
+#: eq. (16) row signs on (k2 c2, k3 c1s2, k4 X) per leg.
+_SIGNS = ((1.0, 1.0, 1.0), (1.0, -1.0, -1.0), (-1.0, -1.0, 1.0), (-1.0, 1.0, -1.0))
+
+
+@dataclass(frozen=True)
+class ForwardKinematicsResult:
+    """Result of the closed-form forward kinematics for one set of lengths.
+
+    Attributes:
+        angles: best branch, ZYX angles. Shape (3,) [rad].
+        candidates: every branch that fits the four lengths within ``tol``, best first
+            (inside the workspace first, then by residual). Shape (k, 3) [rad], k >= 1.
+        candidate_residuals: residual of each candidate. Shape (k,) [m].
+        residual: ``max_i |l_i(angles) - l_i|`` of the best branch [m].
+        in_workspace: whether the best branch lies inside the workspace.
+        dh: passive-leg D-H angles of the best branch. Shape (3,) [rad].
+    """
+
+    angles: np.ndarray
+    candidates: np.ndarray
+    candidate_residuals: np.ndarray
+    residual: float
+    in_workspace: bool
+    dh: np.ndarray
+
+
+@dataclass(frozen=True)
+class BatchForwardKinematicsResult:
+    """Result of :func:`forward_kinematics_batch` over N sets of lengths.
+
+    Attributes:
+        angles: best branch per sample (NaN where ``valid`` is False). Shape (N, 3) [rad].
+        residual: residual of that branch (NaN where invalid). Shape (N,) [m].
+        valid: a branch fits within ``tol``. Shape (N,) bool.
+        in_workspace: the chosen branch is inside the workspace. Shape (N,) bool.
+        candidates: all four sign branches (NaN where not real). Shape (N, 4, 3) [rad].
+        candidate_residuals: their residuals (inf where not real). Shape (N, 4) [m].
+    """
+
+    angles: np.ndarray
+    residual: np.ndarray
+    valid: np.ndarray
+    in_workspace: np.ndarray
+    candidates: np.ndarray
+    candidate_residuals: np.ndarray
+
+
+def _check_tol(tol: float) -> float:
+    tol = float(tol)
+    if not (math.isfinite(tol) and tol > 0):
+        raise InputError(f"tol must be a positive residual bound [m], got {tol}")
+    return tol
+
+
+def forward_kinematics(robot, lengths, tol: float = 1e-6) -> ForwardKinematicsResult:
+    """All real branches of the closed-form forward kinematics for one set of four lengths.
+
+    Args:
+        robot: :class:`~shoulder_opt.kinematics.robot.HydraulicShoulder`.
+        lengths: Shape (4,) [m], finite and positive.
+        tol: a candidate is valid when its residual ``max_i |l_i(candidate) - l_i|`` is at most
+            this [m]. Raise it for noisy data, or use the least-squares estimate.
+    Raises:
+        KinematicsError: non-finite or non-positive lengths, or no real branch within ``tol``.
+    """
+    tol = _check_tol(tol)
+    try:
+        l, single = as_vector_or_batch(lengths, 4, "lengths", "m", error=KinematicsError)
+    except KinematicsError:
+        raise
+    if not single:
+        raise KinematicsError(f"lengths must have shape (4,) [m] for forward_kinematics, got {np.shape(lengths)}; use forward_kinematics_batch")
+    l1, l2, l3, l4 = (float(x) for x in l[0])
+    if min(l1, l2, l3, l4) <= 0.0:
+        raise KinematicsError(f"lengths must be positive [m], got {[l1, l2, l3, l4]}")
+    k1, k2, k3, k4, k5 = robot._k
+    q1, q2, q3, q4 = l1 * l1, l2 * l2, l3 * l3, l4 * l4
+    c2 = (q1 + q2 - q3 - q4) / (4.0 * k2)
+    s2s3 = ((q1 + q2 + q3 + q4) * 0.25 - k1) / k5
+    c1s2 = (q1 - q2 - q3 + q4) / (4.0 * k3)
+    X = (q1 - q2 + q3 - q4) / (4.0 * k4)
+    if abs(c2) > 1.0 + _CLIP_TOL:
+        raise KinematicsError(
+            f"lengths {[l1, l2, l3, l4]} m have no real forward kinematics: cos(theta_2) = {c2:.6g} is outside [-1, 1] (eq. 20)"
+        )
+    c2 = max(-1.0, min(1.0, c2))
+    s2 = math.sqrt(1.0 - c2 * c2)
+    if s2 < 1e-12:
+        raise KinematicsError(f"lengths {[l1, l2, l3, l4]} m put the passive leg at its D-H singularity sin(theta_2) = 0")
+    s3 = s2s3 / s2
+    c1 = c1s2 / s2
+    if abs(s3) > 1.0 + _CLIP_TOL or abs(c1) > 1.0 + _CLIP_TOL:
+        raise KinematicsError(
+            f"lengths {[l1, l2, l3, l4]} m have no real forward kinematics: sin(theta_3) = {s3:.6g}, "
+            f"cos(theta_1) = {c1:.6g} must lie in [-1, 1] (eqs. 22, 25)"
+        )
+    s3 = max(-1.0, min(1.0, s3))
+    c1 = max(-1.0, min(1.0, c1))
+    c3m = math.sqrt(1.0 - s3 * s3)
+    s1m = math.sqrt(1.0 - c1 * c1)
+    limit = robot.geometry.workspace_limit + 1e-12
+    measured = (l1, l2, l3, l4)
+    found = []
+    for sg1, sg3 in ((1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)):
+        s1, c3, s3b = sg1 * s1m, sg3 * c3m, s3
+        if c3m < _FOLD and s1m > 1e-12:  # near the fold both signs merge: use the linear equation
+            c3 = (X + c1 * c2 * s3) / s1
+            norm = math.hypot(s3, c3)
+            s3b, c3 = s3 / norm, c3 / norm
+        u1, u2, u3, u4 = k2 * c2, k3 * c1 * s2, k4 * (s1 * c3 - c1 * c2 * s3b), k5 * s2 * s3b
+        res = 0.0
+        for (a, b, c), lm in zip(_SIGNS, measured):
+            sq = k1 + a * u1 + b * u2 + c * u3 + u4
+            res = max(res, abs(math.sqrt(sq) - lm) if sq > 0.0 else math.inf)
+        if res > tol:
+            continue
+        # ZYX angles from the entries of eq. (7)
+        r31 = s1 * c2 * c3 - c1 * s3b
+        ty = -math.asin(max(-1.0, min(1.0, r31)))
+        tx = math.atan2(-s1 * c2 * s3b - c1 * c3, s1 * s2)
+        tz = math.atan2(-s2 * c3, c1 * c2 * c3 + s1 * s3b)
+        angles = (tx, ty, tz)
+        if any(max(abs(x - y) for x, y in zip(angles, f[1])) < 1e-12 for f in found):
+            continue  # a degenerate sign (s1 = 0 or c3 = 0) repeats a branch
+        inside = abs(tx) <= limit and abs(ty) <= limit and abs(tz) <= limit
+        dh = (math.atan2(s1, c1), math.atan2(s2, c2), math.atan2(s3b, c3))
+        found.append((not inside, angles, res, dh))
+    if not found:
+        raise KinematicsError(
+            f"lengths {[l1, l2, l3, l4]} m have no branch consistent with all four legs within tol = {tol:g} m "
+            "(inconsistent or noisy lengths: raise tol or use forward_kinematics_lsq)"
+        )
+    found.sort(key=lambda f: (f[0], f[2]))
+    best = found[0]
+    return ForwardKinematicsResult(
+        angles=np.array(best[1]),
+        candidates=np.array([f[1] for f in found]),
+        candidate_residuals=np.array([f[2] for f in found]),
+        residual=best[2],
+        in_workspace=not best[0],
+        dh=np.array(best[3]),
+    )
+
+
+def forward_kinematics_batch(robot, lengths, tol: float = 1e-6, on_failure: str = "raise") -> BatchForwardKinematicsResult:
+    """Vectorised closed-form forward kinematics over N sets of lengths (same branches and
+    choice as :func:`forward_kinematics`).
+
+    Args:
+        robot: :class:`~shoulder_opt.kinematics.robot.HydraulicShoulder`.
+        lengths: Shape (N, 4) or (4,) [m].
+        tol: residual bound for a valid branch [m].
+        on_failure: ``"raise"`` raises :class:`KinematicsError` naming the first failing samples;
+            ``"mask"`` returns NaN angles with ``valid = False`` there.
+    """
+    tol = _check_tol(tol)
+    if on_failure not in ("raise", "mask"):
+        raise InputError(f"on_failure must be 'raise' or 'mask', got {on_failure!r}")
+    l, _ = as_vector_or_batch(lengths, 4, "lengths", "m", error=KinematicsError)
+    k1, k2, k3, k4, k5 = robot._k
+    q = l * l
+    q1, q2, q3, q4 = q.T
+    positive = np.all(l > 0.0, axis=1)
+    c2 = (q1 + q2 - q3 - q4) / (4.0 * k2)
+    s2s3 = ((q1 + q2 + q3 + q4) * 0.25 - k1) / k5
+    c1s2 = (q1 - q2 - q3 + q4) / (4.0 * k3)
+    real = positive & (np.abs(c2) <= 1.0 + _CLIP_TOL)
+    c2 = np.clip(c2, -1.0, 1.0)
+    s2 = np.sqrt(1.0 - c2 * c2)
+    real &= s2 >= 1e-12
+    s2_safe = np.where(real, s2, 1.0)
+    s3 = s2s3 / s2_safe
+    c1 = c1s2 / s2_safe
+    real &= (np.abs(s3) <= 1.0 + _CLIP_TOL) & (np.abs(c1) <= 1.0 + _CLIP_TOL)
+    s3 = np.clip(s3, -1.0, 1.0)
+    c1 = np.clip(c1, -1.0, 1.0)
+    c3m = np.sqrt(1.0 - s3 * s3)
+    s1m = np.sqrt(1.0 - c1 * c1)
+    sg1 = np.array([1.0, 1.0, -1.0, -1.0])
+    sg3 = np.array([1.0, -1.0, 1.0, -1.0])
+    X = (q1 - q2 + q3 - q4) / (4.0 * k4)
+    s1 = s1m[:, None] * sg1  # (N, 4 branches)
+    c3 = c3m[:, None] * sg3
+    c1b, c2b, s2b, s3b = c1[:, None], c2[:, None], s2[:, None], np.broadcast_to(s3[:, None], s1.shape)
+    fold = (c3m[:, None] < _FOLD) & (s1m[:, None] > 1e-12)
+    if np.any(fold):  # near the fold both signs merge: c3 from the linear fourth combination
+        c3_lin = (X[:, None] + c1b * c2b * s3b) / np.where(fold, s1, 1.0)
+        norm = np.hypot(s3b, c3_lin)
+        s3b = np.where(fold, s3b / norm, s3b)
+        c3 = np.where(fold, c3_lin / norm, c3)
+    u1 = k2 * c2b
+    u2 = k3 * c1b * s2b
+    u3 = k4 * (s1 * c3 - c1b * c2b * s3b)
+    u4 = k5 * s2b * s3b
+    res = np.zeros(s1.shape)
+    for i, (a, b, c) in enumerate(_SIGNS):
+        sq = k1 + a * u1 + b * u2 + c * u3 + u4
+        err = np.abs(np.sqrt(np.maximum(sq, 0.0)) - l[:, i : i + 1])
+        res = np.maximum(res, np.where(sq > 0.0, err, np.inf))
+    res = np.where(real[:, None], res, np.inf)
+    r31 = s1 * c2b * c3 - c1b * s3b
+    ty = -np.arcsin(np.clip(r31, -1.0, 1.0))
+    tx = np.arctan2(-s1 * c2b * s3b - c1b * c3, s1 * s2b)
+    tz = np.arctan2(-s2b * c3, c1b * c2b * c3 + s1 * s3b)
+    cand = np.stack((tx, ty, tz), axis=-1)  # (N, 4, 3)
+    limit = robot.geometry.workspace_limit + 1e-12
+    inside = np.all(np.abs(cand) <= limit, axis=-1)
+    ok = res <= tol
+    # rank: valid & inside first, then valid outside, by residual
+    key = np.where(ok, res, np.inf) + np.where(ok & ~inside, 1e6, 0.0)
+    best = np.argmin(key, axis=1)
+    rows = np.arange(len(l))
+    valid = ok[rows, best]
+    angles = np.where(valid[:, None], cand[rows, best], np.nan)
+    if on_failure == "raise" and not np.all(valid):
+        bad = np.flatnonzero(~valid)
+        raise KinematicsError(
+            f"{bad.size} of {len(l)} length sets have no real branch within tol = {tol:g} m "
+            f"(first at indices {bad[:5].tolist()}, e.g. lengths {l[bad[0]].tolist()} m)"
+        )
+    cand = np.where(np.isfinite(res)[..., None], cand, np.nan)
+    return BatchForwardKinematicsResult(
+        angles=angles,
+        residual=np.where(valid, res[rows, best], np.nan),
+        valid=valid,
+        in_workspace=valid & inside[rows, best],
+        candidates=cand,
+        candidate_residuals=res,
+    )
