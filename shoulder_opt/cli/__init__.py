@@ -1,0 +1,43 @@
+"""Command-line interface ``shoulder-opt``.
+
+Each sub-command lives in its own module of this package exposing ``register(subparsers)``,
+which adds a parser whose ``func`` attribute runs the command and returns an exit code.
+Angles on the command line are in degrees; everything inside the library is SI and radians.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from shoulder_opt.errors import ShoulderOptError
+
+#: sub-command modules, in the order they appear in ``--help``
+COMMAND_MODULES = ("kinematics",)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="shoulder-opt",
+        description="Kinematics, estimation, force allocation and MPC for the Hydraulic Shoulder.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name in COMMAND_MODULES:
+        importlib.import_module(f"shoulder_opt.cli.{name}").register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except ShoulderOptError as exc:
+        print(f"shoulder-opt {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
