@@ -1,0 +1,243 @@
+"""``ForceAllocator``: actuator forces for a platform torque, every control sample."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from shoulder_opt.actuators import N_LEGS, as_force_bounds
+from shoulder_opt.allocation.nullspace import solve_exact
+from shoulder_opt.allocation.result import AllocationResult, AllocationStatus, BatchAllocationResult
+from shoulder_opt.allocation.spec import make_spec
+from shoulder_opt.errors import AllocationError
+from shoulder_opt.kinematics.robot import HydraulicShoulder
+from shoulder_opt.rotations import _rotation_from_angles_unchecked
+
+SOLVER_EXACT = "nullspace"
+
+
+def _vector(value, width: int, name: str, unit: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise AllocationError(f"{name} must be numeric of shape ({width},) [{unit}], got {value!r}") from exc
+    if arr.shape != (width,):
+        raise AllocationError(f"{name} must have shape ({width},) [{unit}], got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise AllocationError(f"{name} must be finite [{unit}], got {arr.tolist()}")
+    return arr
+
+
+def _batch(value, width: int, name: str, unit: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise AllocationError(f"{name} must be numeric of shape (N, {width}) [{unit}], got {value!r}") from exc
+    if arr.ndim != 2 or arr.shape[1] != width:
+        raise AllocationError(f"{name} must have shape (N, {width}) [{unit}], got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise AllocationError(f"{name} must be finite [{unit}]")
+    return arr
+
+
+class ForceAllocator:
+    """Distribute a platform torque over the four actuators (``tau = J^T f``).
+
+    Args:
+        robot: kinematic model (default :class:`HydraulicShoulder`).
+        actuators: :class:`~shoulder_opt.actuators.HydraulicCylinder` (default, all legs), four of
+            them, :class:`~shoulder_opt.actuators.ForceBounds`, or ``(lower, upper)`` [N].
+        objective: ``"min_norm"`` (default), ``"preload"``, ``"max_margin"`` or ``"min_max"``.
+        preload: minimum push of every working leg [N]; default None (100 N for ``"preload"``);
+            applies with any objective.
+        solver: ``"nullspace"`` (exact, default) or a QP backend name of :mod:`shoulder_opt.qp`.
+        weights: diagonal of ``W`` in ``f^T W f`` (scalar or (4,), > 0; default ones).
+        continuity: weight ``rho`` of ``rho/2 |f - previous|^2`` (>= 0; default 0).
+        max_step: per-sample force-step bound ``|f_i - previous_i| <= max_step`` [N] or None.
+        failed: failed actuators (0-based legs): iterable of removed legs (zero force) or a mapping
+            ``{leg: None | locked_force_N}``.
+        singular_tol: three-leg inverse condition number flagged ``near_singular`` (default 1e-3).
+        constraints: QP path only: ``(C (m, 4), l (m,), u (m,))``, extra ``l <= C f <= u``.
+        torque_weight: QP path only: make the torque soft, ``+ 1/2 (J^T f - tau)^T S (J^T f - tau)``
+            with ``S = diag(torque_weight)`` (scalar or (3,), > 0), instead of ``J^T f = tau``.
+        solver_settings: QP path only: keyword settings for ``shoulder_opt.qp.make_solver``.
+
+    ``solve`` never raises on finite input of the right shape; malformed input raises
+    :class:`~shoulder_opt.errors.AllocationError`.
+    """
+
+    def __init__(self, robot=None, actuators=None, objective="min_norm", preload=None, solver=SOLVER_EXACT,
+                 weights=None, continuity=0.0, max_step=None, failed=None, singular_tol=1e-3,
+                 constraints=None, torque_weight=None, solver_settings=None) -> None:
+        if robot is None:
+            robot = HydraulicShoulder()
+        if not isinstance(robot, HydraulicShoulder):
+            raise AllocationError(f"robot must be a HydraulicShoulder, got {type(robot).__name__}")
+        self.robot = robot
+        bounds, cylinders = as_force_bounds(actuators)
+        self.bounds = bounds
+        self.cylinders = cylinders
+        self.spec = make_spec(bounds, objective, weights, preload, continuity, max_step, failed, singular_tol)
+        if not isinstance(solver, str):
+            raise AllocationError(f"solver must be a string, got {solver!r}")
+        self.solver = solver
+        self._qp = None
+        if solver == SOLVER_EXACT:
+            if constraints is not None or torque_weight is not None or solver_settings:
+                raise AllocationError(
+                    "constraints, torque_weight and solver_settings need a QP solver (solver='osqp', 'daqp', ...); "
+                    "the exact 'nullspace' path handles bounds, preload, continuity, max_step and failed actuators"
+                )
+        else:
+            from shoulder_opt.allocation.qp_path import QPAllocation
+
+            self._qp = QPAllocation(self.spec, solver, constraints, torque_weight, solver_settings or {})
+        self._m = np.array(robot.geometry.moving_points)
+        self._a = np.array(robot.geometry.base_points)
+
+    def __repr__(self) -> str:
+        s = self.spec
+        return (f"ForceAllocator(objective={s.objective.value!r}, solver={self.solver!r}, preload={s.preload}, "
+                f"failed={dict(s.failed)})")
+
+    @property
+    def objective(self):
+        return self.spec.objective
+
+    # ----------------------------------------------------------------- kinematics
+    def _jacobian(self, angles: np.ndarray) -> np.ndarray:
+        R = _rotation_from_angles_unchecked(angles[None, :])[0]
+        c = self._m @ R.T  # (4, 3) moving points
+        L = c - self._a
+        s = L / np.sqrt(np.einsum("ij,ij->i", L, L))[:, None]
+        return np.cross(c, s)
+
+    # ---------------------------------------------------------------------- solve
+    def solve(self, angles, torque, previous=None) -> AllocationResult:
+        """Allocate at one pose.
+
+        Args:
+            angles: ZYX angles. Shape (3,) [rad].
+            torque: required torque about C in the base frame (``J^T f``). Shape (3,) [N m].
+            previous: previous forces (4,) [N] or an :class:`AllocationResult` (continuity and
+                ``max_step``); None on the first sample.
+        Returns:
+            :class:`AllocationResult`.
+        """
+        t0 = time.perf_counter()
+        a = _vector(angles, 3, "angles", "rad")
+        J = self._jacobian(a)
+        return self._solve(J, torque, previous, t0)
+
+    def solve_jacobian(self, J, torque, previous=None) -> AllocationResult:
+        """As :meth:`solve` with the Jacobian already known. J: Shape (4, 3) [m/rad]."""
+        t0 = time.perf_counter()
+        try:
+            J = np.asarray(J, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise AllocationError(f"J must be numeric of shape (4, 3), got {J!r}") from exc
+        if J.shape != (N_LEGS, 3) or not np.all(np.isfinite(J)):
+            raise AllocationError(f"J must be a finite array of shape (4, 3) [m/rad], got shape {J.shape}")
+        return self._solve(J, torque, previous, t0)
+
+    def _solve(self, J, torque, previous, t0) -> AllocationResult:
+        tau = _vector(torque, 3, "torque", "N m")
+        prev = None
+        if previous is not None:
+            if isinstance(previous, AllocationResult):
+                previous = previous.forces
+            prev = _vector(previous, N_LEGS, "previous", "N")
+            if not np.all(np.isfinite(prev)):
+                prev = None
+        if self._qp is None:
+            f, status, n, DM, near = solve_exact(self.spec, J, tau, None if prev is None else prev.tolist())
+            f = np.array(f)
+            iterations, solver = 0, SOLVER_EXACT
+        else:
+            f, status, n, DM, near, iterations = self._qp.solve(J, tau, prev)
+            solver = self.solver
+        return self._result(J, tau, f, status, n, DM, near, t0, solver, iterations)
+
+    def _result(self, J, tau, f, status, n, DM, near, t0, solver, iterations) -> AllocationResult:
+        work = self.spec.working
+        if n is None:
+            n = [np.nan] * 4
+        n = np.array(n)
+        if status is AllocationStatus.SOLVER_FAILED:
+            err = np.full(3, np.nan)
+            margin = min_force = lam = np.nan
+        else:
+            fw = f[list(work)]
+            lo, hi = self.bounds.lower[list(work)], self.bounds.upper[list(work)]
+            margin = float(min((fw - lo).min(), (hi - fw).min()))
+            min_force = float(fw.min())
+            err = J.T @ f - tau
+            lam = float(n @ f)
+        return AllocationResult(
+            forces=f, status=status, internal_force=lam, torque_error=err, margin=margin, min_force=min_force,
+            null_vector=n, minor_determinants=np.array(DM), near_singular=near,
+            solve_time=time.perf_counter() - t0, solver=solver, iterations=iterations,
+        )
+
+    # ------------------------------------------------------------------- batches
+    def solve_batch(self, angles, torques) -> BatchAllocationResult:
+        """Vectorised exact allocation over N poses (no ``previous``: samples are independent).
+
+        Args:
+            angles: Shape (N, 3) [rad]. torques: Shape (N, 3) [N m].
+        """
+        t0 = time.perf_counter()
+        a = _batch(angles, 3, "angles", "rad")
+        J = self.robot._legs(_rotation_from_angles_unchecked(a)).J
+        return self._batch(J, torques, None, t0)
+
+    def solve_batch_jacobian(self, J, torques, null_vectors=None) -> BatchAllocationResult:
+        """As :meth:`solve_batch` with Jacobians (N, 4, 3) [m/rad] (and optionally unit null vectors
+        (N, 4) with ``sum(n) > 0``) precomputed."""
+        t0 = time.perf_counter()
+        try:
+            J = np.asarray(J, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise AllocationError("J must be numeric of shape (N, 4, 3)") from exc
+        if J.ndim != 3 or J.shape[1:] != (N_LEGS, 3) or not np.all(np.isfinite(J)):
+            raise AllocationError(f"J must be finite of shape (N, 4, 3) [m/rad], got shape {J.shape}")
+        if null_vectors is not None:
+            null_vectors = _batch(null_vectors, N_LEGS, "null_vectors", "1")
+            if null_vectors.shape[0] != J.shape[0]:
+                raise AllocationError("null_vectors must have one row per Jacobian")
+        return self._batch(J, torques, null_vectors, t0)
+
+    def _batch(self, J, torques, null_vectors, t0) -> BatchAllocationResult:
+        from shoulder_opt.allocation.batch import solve_exact_batch
+
+        tau = _batch(torques, 3, "torques", "N m")
+        if tau.shape[0] != J.shape[0]:
+            raise AllocationError(f"need one torque per pose, got {tau.shape[0]} torques for {J.shape[0]} poses")
+        if self._qp is not None:
+            raise AllocationError("batch allocation is the vectorised exact path: use solver='nullspace'")
+        f, status, n = solve_exact_batch(self.spec, J, tau, null_vectors)
+        work = list(self.spec.working)
+        lo, hi = self.bounds.lower[work], self.bounds.upper[work]
+        fw = f[:, work]
+        margin = np.minimum(fw - lo, hi - fw).min(axis=1)
+        return BatchAllocationResult(
+            forces=f, status=status, internal_force=np.einsum("ni,ni->n", n, f),
+            torque_error=np.einsum("nij,ni->nj", J, f) - tau, margin=margin, min_force=fw.min(axis=1),
+            null_vectors=n, solve_time=time.perf_counter() - t0,
+        )
+
+    # --------------------------------------------------------------- pressures
+    def chamber_pressures(self, forces):
+        """Chamber pressures ``(piston, rod)`` of each leg for forces (4,) or (N, 4) [N] -> [Pa].
+
+        Needs hydraulic actuators (not plain ForceBounds). See
+        :meth:`~shoulder_opt.actuators.HydraulicCylinder.chamber_pressures`.
+        """
+        if self.cylinders is None:
+            raise AllocationError("chamber pressures need HydraulicCylinder actuators, not plain force bounds")
+        f = np.asarray(forces, dtype=float)
+        if f.shape[-1:] != (N_LEGS,):
+            raise AllocationError(f"forces must have shape (4,) or (N, 4) [N], got {f.shape}")
+        out = [cyl.chamber_pressures(f[..., i]) for i, cyl in enumerate(self.cylinders)]
+        return np.stack([np.asarray(o.piston) for o in out], axis=-1), np.stack([np.asarray(o.rod) for o in out], axis=-1)

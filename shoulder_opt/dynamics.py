@@ -1,0 +1,221 @@
+"""Rigid-body dynamics of the moving platform about the rotation centre C.
+
+The moving part (platform plus the moving halves of the legs lumped into it, plus an optional
+payload) rotates about the fixed point C (the passive spherical leg). Euler's equation about a
+fixed point, all in the base frame {A}:
+
+    tau = I_C alpha + omega x (I_C omega) - m (R c) x g
+
+with ``I_C = R I_C,body R^T`` the inertia about C (parallel-axis theorem from the body inertia
+about the centre of mass), ``c`` the centre of mass relative to C in {B}, ``g`` the gravity
+vector in {A}. ``tau`` is the torque the actuators must supply, ``tau = J^T f``. The passive leg
+carries no moment about C; leg masses and friction are neglected.
+
+The default numbers are ILLUSTRATIVE (the paper gives none): a 2.5 kg platform whose centre
+of mass sits 0.24 m above C (the moving points), inertia of a 0.1 m-radius disc.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from shoulder_opt._validation import as_vector, as_vector_or_batch
+from shoulder_opt.errors import InputError
+from shoulder_opt.rotations import _rotation_from_angles_unchecked, euler_rate_matrix
+
+STANDARD_GRAVITY = 9.80665
+
+
+def _vec3(value, name: str, unit: str) -> np.ndarray:
+    arr = as_vector(value, 3, name, unit)
+    arr = arr.copy()
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True)
+class RigidBody:
+    """Mass properties of one body.
+
+    Attributes:
+        mass: m [kg], >= 0.
+        com: centre of mass relative to C in the platform frame {B}. Shape (3,) [m].
+        inertia: inertia about the centre of mass in {B}, symmetric positive semi-definite
+            satisfying the triangle inequalities. Shape (3, 3) [kg m^2].
+    """
+
+    mass: float = 2.5
+    com: np.ndarray = (0.0, 0.0, 0.24)
+    inertia: np.ndarray = ((6.25e-3, 0.0, 0.0), (0.0, 6.25e-3, 0.0), (0.0, 0.0, 1.25e-2))
+
+    def __post_init__(self) -> None:
+        try:
+            m = float(self.mass)
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"RigidBody.mass must be a real number [kg], got {self.mass!r}") from exc
+        if not np.isfinite(m) or m < 0:
+            raise InputError(f"RigidBody.mass must be finite and >= 0 [kg], got {self.mass}")
+        object.__setattr__(self, "mass", m)
+        object.__setattr__(self, "com", _vec3(self.com, "RigidBody.com", "m"))
+        try:
+            I = np.array(self.inertia, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"RigidBody.inertia must be a (3, 3) matrix [kg m^2], got {self.inertia!r}") from exc
+        if I.shape != (3, 3) or not np.all(np.isfinite(I)):
+            raise InputError(f"RigidBody.inertia must be a finite (3, 3) matrix [kg m^2], got shape {I.shape}")
+        scale = max(1.0, float(np.abs(I).max()))
+        if not np.allclose(I, I.T, atol=1e-12 * scale):
+            raise InputError("RigidBody.inertia must be symmetric")
+        ev = np.linalg.eigvalsh(I)
+        tol = 1e-12 * scale
+        if ev[0] < -tol or ev[2] > ev[0] + ev[1] + tol:
+            raise InputError(
+                f"RigidBody.inertia must be positive semi-definite with principal moments obeying the triangle "
+                f"inequality, got principal moments {ev.tolist()} kg m^2"
+            )
+        I = (I + I.T) / 2
+        I.setflags(write=False)
+        object.__setattr__(self, "inertia", I)
+
+    @property
+    def inertia_about_c(self) -> np.ndarray:
+        """Inertia about C in {B}: ``I_com + m (|c|^2 E - c c^T)``. Shape (3, 3) [kg m^2]."""
+        c = self.com
+        return self.inertia + self.mass * (c @ c * np.eye(3) - np.outer(c, c))
+
+
+@dataclass(frozen=True)
+class PlatformDynamics:
+    """Torque about C that a platform motion needs (Euler's equation about a fixed point).
+
+    Attributes:
+        platform: the moving part (default: illustrative :class:`RigidBody`).
+        payload: optional extra body carried by the platform (default None).
+        gravity: gravity vector in the base frame {A}. Shape (3,) [m/s^2] (default
+            ``(0, 0, -9.80665)``: base plane horizontal, platform above it; pass e.g.
+            ``(0, -9.80665, 0)`` for a wall-mounted shoulder, zeros to ignore gravity).
+    """
+
+    platform: RigidBody = RigidBody()
+    payload: RigidBody | None = None
+    gravity: np.ndarray = (0.0, 0.0, -STANDARD_GRAVITY)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.platform, RigidBody):
+            raise InputError(f"platform must be a RigidBody, got {type(self.platform).__name__}")
+        if self.payload is not None and not isinstance(self.payload, RigidBody):
+            raise InputError(f"payload must be a RigidBody or None, got {type(self.payload).__name__}")
+        object.__setattr__(self, "gravity", _vec3(self.gravity, "gravity", "m/s^2"))
+
+    # ------------------------------------------------------ mass properties
+    @property
+    def mass(self) -> float:
+        """Total moving mass [kg]."""
+        return self.platform.mass + (self.payload.mass if self.payload is not None else 0.0)
+
+    @property
+    def first_moment(self) -> np.ndarray:
+        """``m c`` of the whole moving part in {B} (c relative to C). Shape (3,) [kg m]."""
+        out = self.platform.mass * self.platform.com
+        if self.payload is not None:
+            out = out + self.payload.mass * self.payload.com
+        return out
+
+    @property
+    def inertia_body(self) -> np.ndarray:
+        """Inertia of the moving part about C in {B}. Shape (3, 3) [kg m^2]."""
+        out = self.platform.inertia_about_c
+        if self.payload is not None:
+            out = out + self.payload.inertia_about_c
+        return out
+
+    def inertia_world(self, angles) -> np.ndarray:
+        """``R I_body R^T`` about C in {A}. angles (3,) or (N, 3) [rad] -> (3, 3) or (N, 3, 3) [kg m^2]."""
+        a, single = as_vector_or_batch(angles, 3, "angles", "rad")
+        R = _rotation_from_angles_unchecked(a)
+        I = R @ self.inertia_body @ np.swapaxes(R, 1, 2)
+        return I[0] if single else I
+
+    # -------------------------------------------------------------- torque
+    def gravity_torque(self, angles) -> np.ndarray:
+        """Moment of gravity about C in {A}, ``(R m c) x g``. Shape (3,) or (N, 3) [N m]."""
+        a, single = as_vector_or_batch(angles, 3, "angles", "rad")
+        R = _rotation_from_angles_unchecked(a)
+        tg = np.cross(R @ self.first_moment, self.gravity)
+        return tg[0] if single else tg
+
+    def torque(self, angles, omega, alpha) -> np.ndarray:
+        """Actuator torque about C needed for the motion, ``I alpha + omega x I omega - tau_gravity``.
+
+        Args:
+            angles: ZYX angles. Shape (3,) or (N, 3) [rad].
+            omega: angular velocity in {A}. Shape like angles [rad/s].
+            alpha: angular acceleration ``d omega / dt`` in {A}. Shape like angles [rad/s^2].
+        Returns:
+            ``tau`` in {A} (``= J^T f``). Shape (3,) or (N, 3) [N m].
+        """
+        a, single = as_vector_or_batch(angles, 3, "angles", "rad")
+        w, _ = as_vector_or_batch(omega, 3, "omega", "rad/s")
+        al, _ = as_vector_or_batch(alpha, 3, "alpha", "rad/s^2")
+        if not (w.shape == a.shape and al.shape == a.shape):
+            raise InputError(f"angles, omega and alpha must have the same shape, got {a.shape}, {w.shape}, {al.shape}")
+        R = _rotation_from_angles_unchecked(a)
+        I = R @ self.inertia_body @ np.swapaxes(R, 1, 2)
+        Iw = np.einsum("nij,nj->ni", I, w)
+        tau = np.einsum("nij,nj->ni", I, al) + np.cross(w, Iw) - np.cross(R @ self.first_moment, self.gravity)
+        return tau[0] if single else tau
+
+    def torque_from_rates(self, angles, angle_rates, angle_accelerations) -> np.ndarray:
+        """:meth:`torque` for ZYX angle rates: ``omega = E qdot``, ``alpha = E qddot + Edot qdot``.
+
+        Args:
+            angles, angle_rates, angle_accelerations: Shape (3,) or (N, 3) [rad, rad/s, rad/s^2].
+        Returns:
+            Shape (3,) or (N, 3) [N m].
+        """
+        omega, alpha = angular_motion_from_rates(angles, angle_rates, angle_accelerations)
+        return self.torque(angles, omega, alpha)
+
+
+def euler_rate_matrix_derivative(angles, angle_rates) -> np.ndarray:
+    """``dE/dt`` of :func:`shoulder_opt.rotations.euler_rate_matrix` along ``angle_rates``.
+
+    Shapes (3,) or (N, 3) -> (3, 3) or (N, 3, 3) [1/s].
+    """
+    a, single = as_vector_or_batch(angles, 3, "angles", "rad")
+    r, _ = as_vector_or_batch(angle_rates, 3, "angle_rates", "rad/s")
+    if r.shape != a.shape:
+        raise InputError(f"angles and angle_rates must have the same shape, got {a.shape} and {r.shape}")
+    _, ty, tz = a.T
+    _, dty, dtz = r.T
+    cy, sy, cz, sz = np.cos(ty), np.sin(ty), np.cos(tz), np.sin(tz)
+    D = np.zeros((a.shape[0], 3, 3))
+    D[:, 0, 0] = -sz * cy * dtz - cz * sy * dty
+    D[:, 1, 0] = cz * cy * dtz - sz * sy * dty
+    D[:, 2, 0] = -cy * dty
+    D[:, 0, 1] = -cz * dtz
+    D[:, 1, 1] = -sz * dtz
+    return D[0] if single else D
+
+
+def angular_motion_from_rates(angles, angle_rates, angle_accelerations) -> tuple[np.ndarray, np.ndarray]:
+    """ZYX angle rates and accelerations -> ``(omega, alpha)`` in the base frame.
+
+    ``omega = E qdot``, ``alpha = E qddot + Edot qdot``. Shapes (3,) or (N, 3) [rad/s, rad/s^2].
+    """
+    a, single = as_vector_or_batch(angles, 3, "angles", "rad")
+    qd, _ = as_vector_or_batch(angle_rates, 3, "angle_rates", "rad/s")
+    qdd, _ = as_vector_or_batch(angle_accelerations, 3, "angle_accelerations", "rad/s^2")
+    if not (qd.shape == a.shape and qdd.shape == a.shape):
+        raise InputError(
+            f"angles, angle_rates and angle_accelerations must have the same shape, got {a.shape}, {qd.shape}, {qdd.shape}"
+        )
+    E = euler_rate_matrix(a)
+    Ed = euler_rate_matrix_derivative(a, qd)
+    omega = np.einsum("nij,nj->ni", E, qd)
+    alpha = np.einsum("nij,nj->ni", E, qdd) + np.einsum("nij,nj->ni", Ed, qd)
+    if single:
+        return omega[0], alpha[0]
+    return omega, alpha
