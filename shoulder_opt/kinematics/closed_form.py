@@ -26,8 +26,9 @@ import numpy as np
 from shoulder_opt._validation import as_vector_or_batch
 from shoulder_opt.errors import InputError, KinematicsError
 
-#: cosines/sines outside [-1, 1] by less than this are round-off and clipped.
-_CLIP_TOL = 1e-9
+#: cosines/sines outside [-1, 1] by less than this are clipped (measurement noise near a fold of
+#: eqs. 21-26); the residual check against all four lengths then judges the clipped candidate.
+_CLIP_TOL = 1e-3
 #: below this |cos(theta_3)| the square root of eq. (23) loses precision (error ~ eps / c3);
 #: there c3 comes from the fourth combination instead, linear in c3: X + c1 c2 s3 = s1 c3.
 _FOLD = 1e-4

@@ -1,0 +1,114 @@
+"""Sub-commands ``ik``, ``fk``, ``jacobian`` and ``workspace``. Angles in degrees on the command line."""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from shoulder_opt.kinematics import HydraulicShoulder
+from shoulder_opt.kinematics.workspace import plot_workspace_map, workspace_map
+
+
+def _fmt(values, digits: int = 6) -> str:
+    rounded = np.round(np.atleast_1d(np.asarray(values, dtype=float)), digits) + 0.0  # no "-0.000"
+    return "(" + ", ".join(f"{v:.{digits}f}" for v in rounded) + ")"
+
+
+def register(sub) -> None:
+    p = sub.add_parser("ik", help="leg lengths [m] at ZYX angles [deg]")
+    p.add_argument("angles", nargs=3, type=float, metavar=("THETA_X", "THETA_Y", "THETA_Z"), help="[deg]")
+    p.set_defaults(func=run_ik)
+
+    p = sub.add_parser("fk", help="closed-form forward kinematics: every branch for four leg lengths [m]")
+    p.add_argument("lengths", nargs=4, type=float, metavar=("L1", "L2", "L3", "L4"), help="[m]")
+    p.add_argument("--tol", type=float, default=1e-6, help="residual bound for a valid branch [m] (default 1e-6)")
+    p.set_defaults(func=run_fk)
+
+    p = sub.add_parser("jacobian", help="4x3 Jacobian, minor determinants and conditioning at ZYX angles [deg]")
+    p.add_argument("angles", nargs=3, type=float, metavar=("THETA_X", "THETA_Y", "THETA_Z"), help="[deg]")
+    p.set_defaults(func=run_jacobian)
+
+    p = sub.add_parser("workspace", help="singularity map over the workspace: prints min/max, writes a PNG")
+    p.add_argument("--resolution", type=int, default=41, help="grid points per angle (default 41)")
+    p.add_argument("--out", default="out/workspace.png", help="PNG path (default out/workspace.png)")
+    p.add_argument("--no-plot", action="store_true", help="skip the PNG")
+    p.set_defaults(func=run_workspace)
+
+
+def run_ik(args: argparse.Namespace) -> int:
+    robot = HydraulicShoulder()
+    angles = np.radians(args.angles)
+    l = robot.inverse_kinematics(angles)
+    print(f"angles [deg]  {_fmt(args.angles, 3)}")
+    print(f"lengths [m]   {_fmt(l)}")
+    if not robot.in_workspace(angles):
+        print(f"warning: outside the workspace |theta| <= {np.degrees(robot.geometry.workspace_limit):.1f} deg")
+    if not robot.within_stroke(l):
+        g = robot.geometry
+        print(f"warning: a leg is outside the stroke [{g.stroke_min}, {g.stroke_max}] m")
+    return 0
+
+
+def run_fk(args: argparse.Namespace) -> int:
+    robot = HydraulicShoulder()
+    res = robot.forward_kinematics(args.lengths, tol=args.tol)
+    print(f"lengths [m]        {_fmt(args.lengths)}")
+    print(f"best angles [deg]  {_fmt(np.degrees(res.angles), 6)}  residual {res.residual:.3e} m"
+          f"  {'inside' if res.in_workspace else 'OUTSIDE'} the workspace")
+    print(f"{len(res.candidates)} branch(es) fit all four lengths within {args.tol:g} m:")
+    for cand, r in zip(res.candidates, res.candidate_residuals):
+        inside = robot.in_workspace(cand)
+        print(f"  {_fmt(np.degrees(cand), 4)} deg  residual {r:.3e} m  {'workspace' if inside else 'outside'}")
+    return 0
+
+
+def run_jacobian(args: argparse.Namespace) -> int:
+    robot = HydraulicShoulder()
+    angles = np.radians(args.angles)
+    J = robot.jacobian(angles)
+    c = robot.conditioning(angles)
+    print(f"angles [deg] {_fmt(args.angles, 3)}")
+    print("J [m/rad] (ldot = J omega, omega in the base frame):")
+    for row in J:
+        print("  " + "  ".join(f"{v:+.6f}" for v in row))
+    print(f"minor determinants DM1..DM4 [m^3/rad^3] {_fmt(robot.minor_determinants(angles), 8)}")
+    print(f"null vector of J^T (internal forces)    {_fmt(robot.null_vector(angles), 6)}")
+    print(f"sigma_min {float(c.sigma_min):.6f} m/rad  sigma_max {float(c.sigma_max):.6f} m/rad  "
+          f"det(J^T J) {float(c.det_JtJ):.4e}  condition number {float(c.condition_number):.3f}")
+    return 0
+
+
+def run_workspace(args: argparse.Namespace) -> int:
+    robot = HydraulicShoulder()
+    g = robot.geometry
+    t0 = time.perf_counter()
+    wmap = workspace_map(robot, resolution=args.resolution)
+    elapsed = time.perf_counter() - t0
+    n = args.resolution**3
+    lim = np.degrees(g.workspace_limit)
+    print(f"Hydraulic Shoulder workspace map: |theta_x|, |theta_y|, |theta_z| <= {lim:.1f} deg, "
+          f"{args.resolution}^3 = {n} poses in {elapsed * 1e3:.0f} ms")
+    print(f"geometry: lb={g.lb} m, lp={g.lp} m, ld={g.ld} m, lk={g.lk} m, alpha={np.degrees(g.alpha):.1f} deg")
+    s = wmap.summary()
+    print(f"{'measure':<28}{'min':>14}{'max':>14}")
+    for name in ("lengths_min", "lengths_max", "sigma_min", "condition_number", "det_JtJ", "DM1", "DM2", "DM3", "DM4"):
+        lo, hi = s[name]
+        print(f"{name:<28}{lo:>14.5g}{hi:>14.5g}")
+    inv = 1.0 / wmap.values["condition_number"]
+    print(f"sigma_min/sigma_max ranges over [{inv.min():.3f}, {inv.max():.3f}]: the four-leg shoulder has "
+          f"{'no singularity' if inv.min() > 1e-6 else 'a SINGULARITY'} in the workspace")
+    for i in range(4):
+        dm = wmap.values[f"DM{i + 1}"]
+        scale = np.abs(dm).max()
+        near = np.abs(dm) <= 1e-9 * scale
+        if near.any():
+            tz = np.degrees(wmap.axis[np.unique(np.nonzero(near)[2])])
+            print(f"DM{i + 1} = 0 (three legs without leg {i + 1} singular) at theta_z = {np.round(tz, 1).tolist()} deg")
+    strokes = (wmap.values["lengths_min"].min() >= g.stroke_min) and (wmap.values["lengths_max"].max() <= g.stroke_max)
+    print(f"leg lengths within the stroke [{g.stroke_min}, {g.stroke_max}] m everywhere: {strokes}")
+    if not args.no_plot:
+        path = plot_workspace_map(wmap, args.out)
+        print(f"wrote {path}")
+    return 0
