@@ -111,7 +111,7 @@ def test_batch_forms_equal_per_pose_forms():
     n = ROBOT.null_vector(A)
     fk = ROBOT.forward_kinematics_batch(L)
     for i, a in enumerate(A):
-        np.testing.assert_array_equal(L[i], ROBOT.inverse_kinematics(a))
+        np.testing.assert_allclose(L[i], ROBOT.inverse_kinematics(a), atol=1e-15)
         np.testing.assert_allclose(J[i], ROBOT.jacobian(a), atol=1e-15)
         np.testing.assert_allclose(DM[i], ROBOT.minor_determinants(a), atol=1e-18)
         np.testing.assert_allclose(n[i], ROBOT.null_vector(a), atol=1e-14)

@@ -32,6 +32,8 @@ _CLIP_TOL = 1e-3
 #: below this |cos(theta_3)| the square root of eq. (23) loses precision (error ~ eps / c3);
 #: there c3 comes from the fourth combination instead, linear in c3: X + c1 c2 s3 = s1 c3.
 _FOLD = 1e-4
+#: samples per pass of the batch closed form (keeps the temporaries in cache)
+_CHUNK = 8192
 #: eq. (16) row signs on (k2 c2, k3 c1s2, k4 X) per leg.
 _SIGNS = ((1.0, 1.0, 1.0), (1.0, -1.0, -1.0), (-1.0, -1.0, 1.0), (-1.0, 1.0, -1.0))
 
@@ -67,7 +69,8 @@ class BatchForwardKinematicsResult:
         residual: residual of that branch (NaN where invalid). Shape (N,) [m].
         valid: a branch fits within ``tol``. Shape (N,) bool.
         in_workspace: the chosen branch is inside the workspace. Shape (N,) bool.
-        candidates: all four sign branches (NaN where not real). Shape (N, 4, 3) [rad].
+        candidates: the four sign branches of ``(s1, c3)``, NaN where a branch is not real or does
+            not fit within ``tol``. Shape (N, 4, 3) [rad].
         candidate_residuals: their residuals (inf where not real). Shape (N, 4) [m].
     """
 
@@ -97,14 +100,20 @@ def forward_kinematics(robot, lengths, tol: float = 1e-6) -> ForwardKinematicsRe
     Raises:
         KinematicsError: non-finite or non-positive lengths, or no real branch within ``tol``.
     """
-    tol = _check_tol(tol)
-    try:
+    if tol != 1e-6:
+        tol = _check_tol(tol)
+    if type(lengths) is np.ndarray and lengths.shape == (4,) and lengths.dtype == np.float64:
+        l1, l2, l3, l4 = lengths.tolist()  # fast path for controllers
+        if not math.isfinite(l1 + l2 + l3 + l4):
+            raise KinematicsError(f"lengths must be finite [m], got {[l1, l2, l3, l4]}")
+    else:
         l, single = as_vector_or_batch(lengths, 4, "lengths", "m", error=KinematicsError)
-    except KinematicsError:
-        raise
-    if not single:
-        raise KinematicsError(f"lengths must have shape (4,) [m] for forward_kinematics, got {np.shape(lengths)}; use forward_kinematics_batch")
-    l1, l2, l3, l4 = (float(x) for x in l[0])
+        if not single:
+            raise KinematicsError(
+                f"lengths must have shape (4,) [m] for forward_kinematics, got {np.shape(lengths)}; "
+                "use forward_kinematics_batch"
+            )
+        l1, l2, l3, l4 = l[0].tolist()
     if min(l1, l2, l3, l4) <= 0.0:
         raise KinematicsError(f"lengths must be positive [m], got {[l1, l2, l3, l4]}")
     k1, k2, k3, k4, k5 = robot._k
@@ -133,46 +142,48 @@ def forward_kinematics(robot, lengths, tol: float = 1e-6) -> ForwardKinematicsRe
     c3m = math.sqrt(1.0 - s3 * s3)
     s1m = math.sqrt(1.0 - c1 * c1)
     limit = robot.geometry.workspace_limit + 1e-12
-    measured = (l1, l2, l3, l4)
+    u1, u2 = k2 * c2, k3 * c1 * s2
+    base = k1 + k5 * s2 * s3  # k1 + u4, the same for every branch away from the fold
     found = []
     for sg1, sg3 in ((1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)):
-        s1, c3, s3b = sg1 * s1m, sg3 * c3m, s3
+        s1, c3, s3b, b = sg1 * s1m, sg3 * c3m, s3, base
         if c3m < _FOLD and s1m > 1e-12:  # near the fold both signs merge: use the linear equation
             c3 = (X + c1 * c2 * s3) / s1
             norm = math.hypot(s3, c3)
             s3b, c3 = s3 / norm, c3 / norm
-        u1, u2, u3, u4 = k2 * c2, k3 * c1 * s2, k4 * (s1 * c3 - c1 * c2 * s3b), k5 * s2 * s3b
-        res = 0.0
-        for (a, b, c), lm in zip(_SIGNS, measured):
-            sq = k1 + a * u1 + b * u2 + c * u3 + u4
-            res = max(res, abs(math.sqrt(sq) - lm) if sq > 0.0 else math.inf)
+            b = k1 + k5 * s2 * s3b
+        # eq. (16) with this branch's trigonometric values, checked against all four lengths
+        u3 = k4 * (s1 * c3 - c1 * c2 * s3b)
+        sq1, sq2, sq3, sq4 = b + u1 + u2 + u3, b + u1 - u2 - u3, b - u1 - u2 + u3, b - u1 + u2 - u3
+        if sq1 <= 0.0 or sq2 <= 0.0 or sq3 <= 0.0 or sq4 <= 0.0:
+            continue
+        res = max(abs(math.sqrt(sq1) - l1), abs(math.sqrt(sq2) - l2), abs(math.sqrt(sq3) - l3), abs(math.sqrt(sq4) - l4))
         if res > tol:
             continue
         # ZYX angles from the entries of eq. (7)
         r31 = s1 * c2 * c3 - c1 * s3b
-        ty = -math.asin(max(-1.0, min(1.0, r31)))
+        ty = -math.asin(1.0 if r31 > 1.0 else (-1.0 if r31 < -1.0 else r31))
         tx = math.atan2(-s1 * c2 * s3b - c1 * c3, s1 * s2)
         tz = math.atan2(-s2 * c3, c1 * c2 * c3 + s1 * s3b)
-        angles = (tx, ty, tz)
-        if any(max(abs(x - y) for x, y in zip(angles, f[1])) < 1e-12 for f in found):
+        if found and any(abs(tx - f[1]) < 1e-12 and abs(ty - f[2]) < 1e-12 and abs(tz - f[3]) < 1e-12 for f in found):
             continue  # a degenerate sign (s1 = 0 or c3 = 0) repeats a branch
-        inside = abs(tx) <= limit and abs(ty) <= limit and abs(tz) <= limit
-        dh = (math.atan2(s1, c1), math.atan2(s2, c2), math.atan2(s3b, c3))
-        found.append((not inside, angles, res, dh))
+        outside = abs(tx) > limit or abs(ty) > limit or abs(tz) > limit
+        found.append((outside, tx, ty, tz, res, s1, s3b, c3))
     if not found:
         raise KinematicsError(
             f"lengths {[l1, l2, l3, l4]} m have no branch consistent with all four legs within tol = {tol:g} m "
             "(inconsistent or noisy lengths: raise tol or use forward_kinematics_lsq)"
         )
-    found.sort(key=lambda f: (f[0], f[2]))
+    if len(found) > 1:
+        found.sort(key=lambda f: (f[0], f[4]))
     best = found[0]
     return ForwardKinematicsResult(
-        angles=np.array(best[1]),
-        candidates=np.array([f[1] for f in found]),
-        candidate_residuals=np.array([f[2] for f in found]),
-        residual=best[2],
+        angles=np.array(best[1:4]),
+        candidates=np.array([f[1:4] for f in found]),
+        candidate_residuals=np.array([f[4] for f in found]),
+        residual=best[4],
         in_workspace=not best[0],
-        dh=np.array(best[3]),
+        dh=np.array((math.atan2(best[5], c1), math.atan2(s2, c2), math.atan2(best[6], best[7]))),
     )
 
 
@@ -191,6 +202,32 @@ def forward_kinematics_batch(robot, lengths, tol: float = 1e-6, on_failure: str 
     if on_failure not in ("raise", "mask"):
         raise InputError(f"on_failure must be 'raise' or 'mask', got {on_failure!r}")
     l, _ = as_vector_or_batch(lengths, 4, "lengths", "m", error=KinematicsError)
+    n = len(l)
+    angles, residual = np.empty((n, 3)), np.empty(n)
+    valid, in_ws = np.empty(n, dtype=bool), np.empty(n, dtype=bool)
+    cand, res = np.empty((n, 4, 3)), np.empty((n, 4))
+    # chunks that stay in cache: ~2x faster than one pass over 1e5 samples
+    for i in range(0, n, _CHUNK):
+        sl = slice(i, i + _CHUNK)
+        angles[sl], residual[sl], valid[sl], in_ws[sl], cand[sl], res[sl] = _batch_core(robot, l[sl], tol)
+    if on_failure == "raise" and not np.all(valid):
+        bad = np.flatnonzero(~valid)
+        raise KinematicsError(
+            f"{bad.size} of {n} length sets have no real branch within tol = {tol:g} m "
+            f"(first at indices {bad[:5].tolist()}, e.g. lengths {l[bad[0]].tolist()} m)"
+        )
+    return BatchForwardKinematicsResult(
+        angles=angles,
+        residual=residual,
+        valid=valid,
+        in_workspace=in_ws,
+        candidates=cand,
+        candidate_residuals=res,
+    )
+
+
+def _batch_core(robot, l: np.ndarray, tol: float):
+    """Closed form for one chunk of validated lengths (n, 4)."""
     k1, k2, k3, k4, k5 = robot._k
     q = l * l
     q1, q2, q3, q4 = q.T
@@ -232,32 +269,22 @@ def forward_kinematics_batch(robot, lengths, tol: float = 1e-6, on_failure: str 
         err = np.abs(np.sqrt(np.maximum(sq, 0.0)) - l[:, i : i + 1])
         res = np.maximum(res, np.where(sq > 0.0, err, np.inf))
     res = np.where(real[:, None], res, np.inf)
-    r31 = s1 * c2b * c3 - c1b * s3b
-    ty = -np.arcsin(np.clip(r31, -1.0, 1.0))
-    tx = np.arctan2(-s1 * c2b * s3b - c1b * c3, s1 * s2b)
-    tz = np.arctan2(-s2b * c3, c1b * c2b * c3 + s1 * s3b)
-    cand = np.stack((tx, ty, tz), axis=-1)  # (N, 4, 3)
-    limit = robot.geometry.workspace_limit + 1e-12
-    inside = np.all(np.abs(cand) <= limit, axis=-1)
     ok = res <= tol
+    # ZYX angles (eq. 7 entries) only for the branches that fit: trig dominates the cost
+    rows_ok, br_ok = np.nonzero(ok)
+    S1, C3, S3 = s1[rows_ok, br_ok], c3[rows_ok, br_ok], s3b[rows_ok, br_ok]
+    C1, C2, S2 = c1[rows_ok], c2[rows_ok], s2[rows_ok]
+    cand = np.full(s1.shape + (3,), np.nan)
+    cand[rows_ok, br_ok, 0] = np.arctan2(-S1 * C2 * S3 - C1 * C3, S1 * S2)
+    cand[rows_ok, br_ok, 1] = -np.arcsin(np.clip(S1 * C2 * C3 - C1 * S3, -1.0, 1.0))
+    cand[rows_ok, br_ok, 2] = np.arctan2(-S2 * C3, C1 * C2 * C3 + S1 * S3)
+    limit = robot.geometry.workspace_limit + 1e-12
+    with np.errstate(invalid="ignore"):
+        inside = np.all(np.abs(cand) <= limit, axis=-1)
     # rank: valid & inside first, then valid outside, by residual
     key = np.where(ok, res, np.inf) + np.where(ok & ~inside, 1e6, 0.0)
     best = np.argmin(key, axis=1)
     rows = np.arange(len(l))
     valid = ok[rows, best]
-    angles = np.where(valid[:, None], cand[rows, best], np.nan)
-    if on_failure == "raise" and not np.all(valid):
-        bad = np.flatnonzero(~valid)
-        raise KinematicsError(
-            f"{bad.size} of {len(l)} length sets have no real branch within tol = {tol:g} m "
-            f"(first at indices {bad[:5].tolist()}, e.g. lengths {l[bad[0]].tolist()} m)"
-        )
-    cand = np.where(np.isfinite(res)[..., None], cand, np.nan)
-    return BatchForwardKinematicsResult(
-        angles=angles,
-        residual=np.where(valid, res[rows, best], np.nan),
-        valid=valid,
-        in_workspace=valid & inside[rows, best],
-        candidates=cand,
-        candidate_residuals=res,
-    )
+    angles = cand[rows, best]
+    return angles, np.where(valid, res[rows, best], np.nan), valid, valid & inside[rows, best], cand, res

@@ -9,6 +9,7 @@ The Jacobian ``ldot = J @ omega`` (omega the platform angular velocity in the ba
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,6 +17,7 @@ import numpy as np
 from shoulder_opt._validation import as_vector_or_batch
 from shoulder_opt.errors import InputError
 from shoulder_opt.geometry import ShoulderGeometry
+from shoulder_opt.kinematics import closed_form
 from shoulder_opt.rotations import _as_rotations, _rotation_from_angles_unchecked, skew
 
 
@@ -66,6 +68,25 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
+def _single_angles(angles) -> tuple[float, float, float] | None:
+    """Fast path: ``(tx, ty, tz)`` floats for a finite float ndarray of shape (3,), else None."""
+    if type(angles) is np.ndarray and angles.shape == (3,) and angles.dtype == np.float64:
+        tx, ty, tz = angles.tolist()
+        if math.isfinite(tx + ty + tz):
+            return tx, ty, tz
+    return None
+
+
+def _zyx_entries(tx: float, ty: float, tz: float) -> tuple[float, ...]:
+    """The nine entries of eq. (2), row major."""
+    cx, sx, cy, sy, cz, sz = math.cos(tx), math.sin(tx), math.cos(ty), math.sin(ty), math.cos(tz), math.sin(tz)
+    return (
+        cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx,
+        sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx,
+        -sy, cy * sx, cy * cx,
+    )
+
+
 class HydraulicShoulder:
     """Kinematic model of the Hydraulic Shoulder (Sadjadian & Taghirad).
 
@@ -86,6 +107,35 @@ class HydraulicShoulder:
         self._a = np.array(geometry.base_points)
         self._m = np.array(geometry.moving_points)
         self._k = geometry.k
+        self._legs_py = tuple(zip(self._m.tolist(), self._a.tolist()))
+
+    def _single_legs(self, r) -> tuple[list, list, list]:
+        """Scalar fast path for one pose from the nine entries ``r`` of R: returns Python lists
+        ``(lengths (4), unit vectors (4x3), moving points (4x3))``. Same formulas as :meth:`_legs`."""
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
+        lengths, units, points = [], [], []
+        for (m0, m1, m2), (a0, a1, a2) in self._legs_py:
+            c0 = r00 * m0 + r01 * m1 + r02 * m2
+            c1 = r10 * m0 + r11 * m1 + r12 * m2
+            c2 = r20 * m0 + r21 * m1 + r22 * m2
+            L0, L1, L2 = c0 - a0, c1 - a1, c2 - a2
+            l = math.sqrt(L0 * L0 + L1 * L1 + L2 * L2)
+            lengths.append(l)
+            units.append((L0 / l, L1 / l, L2 / l))
+            points.append((c0, c1, c2))
+        return lengths, units, points
+
+    @staticmethod
+    def _single_jacobian(units, points) -> list:
+        return [
+            (c1 * s2 - c2 * s1, c2 * s0 - c0 * s2, c0 * s1 - c1 * s0)
+            for (c0, c1, c2), (s0, s1, s2) in zip(points, units)
+        ]
+
+    def _single_state(self, r) -> LegState:
+        lengths, units, points = self._single_legs(r)
+        J = self._single_jacobian(units, points)
+        return LegState(np.array(lengths), np.array(units), np.array(points), np.array(J))
 
     def __repr__(self) -> str:
         return f"HydraulicShoulder({self.geometry!r})"
@@ -103,11 +153,13 @@ class HydraulicShoulder:
 
     def legs(self, angles) -> LegState:
         """Leg lengths, unit vectors, moving points and Jacobian at ZYX ``angles`` [rad]."""
+        fast = _single_angles(angles)
+        if fast is not None:
+            return self._single_state(_zyx_entries(*fast))
         a, single = as_vector_or_batch(angles, 3, "angles", "rad")
-        state = self._legs(_rotation_from_angles_unchecked(a))
         if single:
-            return LegState(*(x[0] for x in (state.lengths, state.unit_vectors, state.moving_points, state.J)))
-        return state
+            return self._single_state(_zyx_entries(*a[0].tolist()))
+        return self._legs(_rotation_from_angles_unchecked(a))
 
     def _legs(self, Rs: np.ndarray) -> LegState:
         c = Rs @ self._m.T  # (N, 3, 4)
@@ -126,9 +178,13 @@ class HydraulicShoulder:
         Returns:
             ``l``. Shape (4,) or (N, 4) [m].
         """
+        fast = _single_angles(angles)
+        if fast is not None:
+            return np.array(self._single_legs(_zyx_entries(*fast))[0])
         a, single = as_vector_or_batch(angles, 3, "angles", "rad")
-        l = self._lengths(_rotation_from_angles_unchecked(a))
-        return l[0] if single else l
+        if single:
+            return np.array(self._single_legs(_zyx_entries(*a[0].tolist()))[0])
+        return self._lengths(_rotation_from_angles_unchecked(a))
 
     def inverse_kinematics_from_rotation(self, R) -> np.ndarray:
         """Leg lengths for rotation(s) ``R`` (3, 3) or (N, 3, 3). Shape (4,) or (N, 4) [m]."""
@@ -151,6 +207,10 @@ class HydraulicShoulder:
         Returns:
             Shape (4, 3) or (N, 4, 3) [m/rad].
         """
+        fast = _single_angles(angles)
+        if fast is not None:
+            _, units, points = self._single_legs(_zyx_entries(*fast))
+            return np.array(self._single_jacobian(units, points))
         return self.legs(angles).J
 
     def jacobian_from_rotation(self, R) -> np.ndarray:
@@ -228,16 +288,12 @@ class HydraulicShoulder:
     def forward_kinematics(self, lengths, tol: float = 1e-6):
         """Closed-form forward kinematics (section 3.2 with erratum 3). See
         :func:`shoulder_opt.kinematics.closed_form.forward_kinematics`."""
-        from shoulder_opt.kinematics.closed_form import forward_kinematics
-
-        return forward_kinematics(self, lengths, tol=tol)
+        return closed_form.forward_kinematics(self, lengths, tol=tol)
 
     def forward_kinematics_batch(self, lengths, tol: float = 1e-6, on_failure: str = "raise"):
         """Vectorised closed-form forward kinematics over (N, 4) lengths. See
         :func:`shoulder_opt.kinematics.closed_form.forward_kinematics_batch`."""
-        from shoulder_opt.kinematics.closed_form import forward_kinematics_batch
-
-        return forward_kinematics_batch(self, lengths, tol=tol, on_failure=on_failure)
+        return closed_form.forward_kinematics_batch(self, lengths, tol=tol, on_failure=on_failure)
 
 
 def _minor_determinants(J: np.ndarray) -> np.ndarray:
