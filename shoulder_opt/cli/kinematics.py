@@ -18,16 +18,16 @@ def _fmt(values, digits: int = 6) -> str:
 
 def register(sub) -> None:
     p = sub.add_parser("ik", help="leg lengths [m] at ZYX angles [deg]")
-    p.add_argument("angles", nargs=3, type=float, metavar=("THETA_X", "THETA_Y", "THETA_Z"), help="[deg]")
+    p.add_argument("angles", nargs=3, type=float, metavar="ANGLE", help="theta_x theta_y theta_z [deg]")
     p.set_defaults(func=run_ik)
 
     p = sub.add_parser("fk", help="closed-form forward kinematics: every branch for four leg lengths [m]")
-    p.add_argument("lengths", nargs=4, type=float, metavar=("L1", "L2", "L3", "L4"), help="[m]")
+    p.add_argument("lengths", nargs=4, type=float, metavar="LENGTH", help="l1 l2 l3 l4 [m]")
     p.add_argument("--tol", type=float, default=1e-6, help="residual bound for a valid branch [m] (default 1e-6)")
     p.set_defaults(func=run_fk)
 
     p = sub.add_parser("jacobian", help="4x3 Jacobian, minor determinants and conditioning at ZYX angles [deg]")
-    p.add_argument("angles", nargs=3, type=float, metavar=("THETA_X", "THETA_Y", "THETA_Z"), help="[deg]")
+    p.add_argument("angles", nargs=3, type=float, metavar="ANGLE", help="theta_x theta_y theta_z [deg]")
     p.set_defaults(func=run_jacobian)
 
     p = sub.add_parser("workspace", help="singularity map over the workspace: prints min/max, writes a PNG")
