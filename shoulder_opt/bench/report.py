@@ -1,0 +1,203 @@
+"""Aggregate benchmark records into qpbenchmark-style tables, a CSV of every solve, and plots."""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections import defaultdict
+from dataclasses import asdict, fields
+from pathlib import Path
+
+import numpy as np
+
+from shoulder_opt.bench.metrics import SETTINGS, SHIFT, charged_runtime, shgeom
+from shoulder_opt.bench.runner import SolveRecord
+
+
+def _group(records, *keys):
+    out = defaultdict(list)
+    for r in records:
+        out[tuple(getattr(r, k) for k in keys)].append(r)
+    return out
+
+
+def summarise(records: list[SolveRecord], time_limit: float) -> dict:
+    """(settings, mode, solver) -> aggregate metrics (absolute, not yet relative to the best)."""
+    out = {}
+    for (settings, mode, solver), recs in _group(records, "settings", "mode", "solver").items():
+        ok = [r.success for r in recs]
+        times_us = [charged_runtime(r.runtime, r.success, time_limit) * 1e6 for r in recs]
+        with_x = [r for r in recs if math.isfinite(r.primal_residual)]
+        wall_ok = [r.runtime for r in recs if r.success]
+        overhead = [r.runtime / r.solver_time for r in recs if r.success and math.isfinite(r.solver_time) and r.solver_time > 0]
+        its = [r.iterations for r in recs if r.success and math.isfinite(r.iterations)]
+        out[(settings, mode, solver)] = dict(
+            n=len(recs),
+            success_rate=100.0 * float(np.mean(ok)),
+            runtime_shm_us=shgeom(times_us),
+            primal_shm=shgeom([r.primal_residual for r in with_x]) if with_x else math.nan,
+            dual_shm=shgeom([r.dual_residual for r in with_x]) if with_x else math.nan,
+            gap_shm=shgeom([abs(r.duality_gap) for r in with_x]) if with_x else math.nan,
+            median_us=float(np.median(wall_ok)) * 1e6 if wall_ok else math.nan,
+            p90_us=float(np.percentile(wall_ok, 90)) * 1e6 if wall_ok else math.nan,
+            median_overhead=float(np.median(overhead)) if overhead else math.nan,
+            median_iterations=float(np.median(its)) if its else math.nan,
+            errors=sorted({r.error.split(":")[0] for r in recs if r.error})[:3],
+        )
+    return out
+
+
+def _rel(values: dict) -> dict:
+    finite = [v for v in values.values() if math.isfinite(v)]
+    best = min(finite) if finite else math.nan
+    return {k: (v / best if best and math.isfinite(v) and best > 0 else (1.0 if v == best else math.nan)) for k, v in values.items()}
+
+
+def _f(v, fmt="{:.1f}"):
+    return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else fmt.format(v)
+
+
+def markdown_report(title: str, header: list[str], summary: dict, description: str) -> list[str]:
+    lines = [f"# {title}", "", *header, "", description, ""]
+    settings_present = [s for s in SETTINGS if any(k[0] == s for k in summary)]
+    lines += ["## Settings", "", "| settings | tolerance (primal, dual, gap) | solver asked for |", "|---|---|---|"]
+    for s in settings_present:
+        st = SETTINGS[s]
+        lines.append(f"| {s} | {st.tolerance:g} | {st.solver_settings or 'solver defaults'} |")
+    lines += ["", f"Shifted geometric means use shift {SHIFT:g} (runtimes in microseconds); 1.0 is the best solver; "
+              "failures are charged the time limit. Success: solver reports a solution and the layer's "
+              "own residuals and gap are within the tolerance.", ""]
+    for mode, mode_title in (("cold", "cold start (set-up every solve)"), ("warm", "sequence mode (persistent handle, warm started)")):
+        for s in settings_present:
+            keys = sorted(k[2] for k in summary if k[0] == s and k[1] == mode)
+            if not keys:
+                continue
+            rows = {solver: summary[(s, mode, solver)] for solver in keys}
+            rel = {m: _rel({k: v[m] for k, v in rows.items()}) for m in ("runtime_shm_us", "primal_shm", "dual_shm", "gap_shm")}
+            lines += [f"### {s}, {mode_title}", "",
+                      "| solver | success (%) | runtime (shm) | primal residual (shm) | dual residual (shm) | duality gap (shm) | median time of successes | p90 |",
+                      "|---|---:|---:|---:|---:|---:|---:|---:|"]
+            for solver in sorted(keys, key=lambda k: rel["runtime_shm_us"][k] if math.isfinite(rel["runtime_shm_us"][k]) else 1e300):
+                r = rows[solver]
+                lines.append(
+                    f"| {solver} | {_f(r['success_rate'])} | {_f(rel['runtime_shm_us'][solver])} | {_f(rel['primal_shm'][solver], '{:.3g}')} "
+                    f"| {_f(rel['dual_shm'][solver], '{:.3g}')} | {_f(rel['gap_shm'][solver], '{:.3g}')} | {_f(r['median_us'])} us | {_f(r['p90_us'])} us |"
+                )
+            lines.append("")
+    # warm vs cold and overhead
+    lines += ["## Warm start versus cold start", "",
+              "| settings | solver | cold median | warm median | speed-up | cold iterations | warm iterations | warm success (%) |",
+              "|---|---|---:|---:|---:|---:|---:|---:|"]
+    for s in settings_present:
+        for solver in sorted({k[2] for k in summary if k[0] == s}):
+            c, w = summary.get((s, "cold", solver)), summary.get((s, "warm", solver))
+            if not c or not w:
+                continue
+            sp_ = c["median_us"] / w["median_us"] if math.isfinite(c["median_us"]) and math.isfinite(w["median_us"]) and w["median_us"] > 0 else math.nan
+            lines.append(f"| {s} | {solver} | {_f(c['median_us'])} us | {_f(w['median_us'])} us | {_f(sp_, '{:.2f}x')} "
+                         f"| {_f(c['median_iterations'], '{:.0f}')} | {_f(w['median_iterations'], '{:.0f}')} | {_f(w['success_rate'])} |")
+    lines += ["", "## Layer overhead", "",
+              "Median of (wall time of the layer call) / (time the solver reports for set-up + solve), successes only.", "",
+              "| settings | solver | cold | warm |", "|---|---|---:|---:|"]
+    for s in settings_present:
+        for solver in sorted({k[2] for k in summary if k[0] == s}):
+            c, w = summary.get((s, "cold", solver), {}), summary.get((s, "warm", solver), {})
+            lines.append(f"| {s} | {solver} | {_f(c.get('median_overhead'), '{:.2f}x')} | {_f(w.get('median_overhead'), '{:.2f}x')} |")
+    errs = {k: v["errors"] for k, v in summary.items() if v["errors"]}
+    if errs:
+        lines += ["", "## Errors recorded", ""]
+        for (s, m, solver), e in sorted(errs.items()):
+            lines.append(f"- {solver} ({s}, {m}): {', '.join(e)}")
+    return lines
+
+
+def write_csv(records: list[SolveRecord], path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    names = [f.name for f in fields(SolveRecord)]
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=names)
+        w.writeheader()
+        for r in records:
+            w.writerow(asdict(r))
+    return path
+
+
+def read_csv(path) -> list[SolveRecord]:
+    types = {f.name: f.type for f in fields(SolveRecord)}
+    out = []
+    with open(path) as fh:
+        for row in csv.DictReader(fh):
+            kw = {}
+            for k, v in row.items():
+                t = types[k]
+                if t in ("int", int):
+                    kw[k] = int(v)
+                elif t in ("float", float):
+                    kw[k] = float(v)
+                elif t in ("bool", bool):
+                    kw[k] = v == "True"
+                else:
+                    kw[k] = v
+            out.append(SolveRecord(**kw))
+    return out
+
+
+def plot_report(records: list[SolveRecord], summary: dict, stem) -> list[Path]:
+    """Box plots of runtime per solver (cold and warm, per settings) and success rate vs tolerance."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    stem = Path(stem)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    paths = []
+    settings_present = [s for s in SETTINGS if any(k[0] == s for k in summary)]
+    solvers = sorted({k[2] for k in summary})
+    fig, axes = plt.subplots(len(settings_present), 1, figsize=(max(8, 0.9 * len(solvers) + 3), 3.4 * len(settings_present)),
+                             squeeze=False, layout="constrained")
+    for ax, s in zip(axes[:, 0], settings_present):
+        data, labels, colors = [], [], []
+        for solver in solvers:
+            for mode, color in (("cold", "tab:blue"), ("warm", "tab:orange")):
+                t = [r.runtime * 1e6 for r in records if r.settings == s and r.mode == mode and r.solver == solver and r.success]
+                if t:
+                    data.append(t)
+                    labels.append(f"{solver}\n{mode}")
+                    colors.append(color)
+        if data:
+            bp = ax.boxplot(data, showfliers=False, patch_artist=True)
+            for patch, c in zip(bp["boxes"], colors):
+                patch.set_facecolor(c)
+                patch.set_alpha(0.5)
+            ax.set_xticks(range(1, len(labels) + 1), labels, rotation=60, fontsize=7)
+            ax.set_yscale("log")
+        ax.set_ylabel("time per solve [us]")
+        ax.set_title(f"{s}: wall time of successful solves (blue cold, orange warm)")
+    p = stem.with_name(stem.name + "_runtime.png")
+    fig.savefig(p, dpi=90)
+    plt.close(fig)
+    paths.append(p)
+
+    fig, ax = plt.subplots(figsize=(7, 4.5), layout="constrained")
+    acc = [s for s in ("low_accuracy", "mid_accuracy", "high_accuracy") if s in settings_present]
+    if acc:
+        tol = [SETTINGS[s].tolerance for s in acc]
+        for solver in solvers:
+            for mode, ls in (("cold", "-"), ("warm", "--")):
+                rates = [summary.get((s, mode, solver), {}).get("success_rate", math.nan) for s in acc]
+                if any(math.isfinite(r) for r in rates):
+                    ax.plot(tol, rates, ls, marker="o", label=f"{solver} ({mode})")
+        ax.set_xscale("log")
+        ax.invert_xaxis()
+        ax.set_xlabel("tolerance on primal residual, dual residual and gap")
+        ax.set_ylabel("success rate [%]")
+        ax.set_ylim(-5, 105)
+        ax.legend(fontsize=6, ncol=2)
+        ax.set_title("Success rate versus requested accuracy")
+    p = stem.with_name(stem.name + "_success.png")
+    fig.savefig(p, dpi=90)
+    plt.close(fig)
+    paths.append(p)
+    return paths

@@ -1,0 +1,91 @@
+"""Run a saved problem set over solvers x settings x modes and write the report files."""
+
+from __future__ import annotations
+
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from shoulder_opt.bench.metrics import SETTINGS
+from shoulder_opt.bench.problemset import ProblemSet, save_problem_set
+from shoulder_opt.bench.report import markdown_report, plot_report, summarise, write_csv
+from shoulder_opt.bench.runner import MODES, Job, SolveRecord, run_job_inline, run_job_isolated
+from shoulder_opt.errors import InputError
+
+
+@dataclass(frozen=True)
+class BenchmarkResult:
+    records: list
+    summary: dict
+    files: list
+
+
+def run_benchmark(
+    pset: ProblemSet,
+    solvers,
+    settings=tuple(SETTINGS),
+    modes=MODES,
+    time_limit: float = 1.0,
+    out_dir=None,
+    header_lines=(),
+    isolate: bool = True,
+    progress: bool = True,
+    extra_solvers: dict | None = None,
+    set_dir=None,
+) -> BenchmarkResult:
+    """Solve every problem of ``pset`` with every solver, settings and mode, one solve at a time.
+
+    Args:
+        pset: the problems (saved to a temporary directory for the workers unless ``set_dir``).
+        solvers: solver names of :func:`shoulder_opt.qp.available_solvers` (or of ``extra_solvers``).
+        settings: names in :data:`~shoulder_opt.bench.metrics.SETTINGS`.
+        modes: ``"cold"`` and/or ``"warm"``.
+        time_limit: per solve [s]; a solve that does not answer within about twice this is killed.
+        out_dir: where ``<set>.md``, ``<set>.csv`` and the PNGs go (nothing written when None).
+        isolate: run each job in a worker process (default); False runs inline (no hang protection).
+    """
+    unknown = [s for s in settings if s not in SETTINGS]
+    if unknown:
+        raise InputError(f"unknown settings {unknown}; expected some of {list(SETTINGS)}")
+    bad_modes = [m for m in modes if m not in MODES]
+    if bad_modes:
+        raise InputError(f"unknown modes {bad_modes}; expected some of {list(MODES)}")
+    if not pset.problems:
+        raise InputError(f"problem set {pset.name!r} is empty")
+    records: list[SolveRecord] = []
+    jobs = [(s, st, m) for s in solvers for st in settings for m in modes]
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(jobs) * len(pset.problems), desc=f"bench {pset.name}", unit="solve", leave=False)
+
+    def emit(rec: SolveRecord) -> None:
+        records.append(rec)
+        if bar is not None:
+            bar.update(1)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        directory = str(set_dir) if set_dir else str(save_problem_set(pset, Path(tmp) / pset.name))
+        for solver, st, mode in jobs:
+            job = Job(directory, solver, st, mode, time_limit, 0, dict(extra_solvers or {}))
+            if bar is not None:
+                bar.set_postfix_str(f"{solver} {st} {mode}")
+            (run_job_isolated if isolate else run_job_inline)(pset, job, emit)
+    if bar is not None:
+        bar.close()
+    summary = summarise(records, time_limit)
+    files = []
+    if out_dir is not None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        sizes = sorted({p.problem.n for p in pset.problems})
+        desc = (f"{pset.description}\n\n{len(pset.problems)} problems in {len(pset.sequences())} sequences, "
+                f"{sizes[0]} to {sizes[-1]} variables; generator `{pset.generator}`, seed {pset.seed}; "
+                f"time limit {time_limit:g} s per solve.")
+        lines = markdown_report(f"Solver benchmark: {pset.name}", list(header_lines), summary, desc)
+        md = out / f"{pset.name}.md"
+        md.write_text("\n".join(lines) + "\n")
+        files += [md, write_csv(records, out / f"{pset.name}.csv")]
+        files += plot_report(records, summary, out / pset.name)
+    return BenchmarkResult(records, summary, files)
