@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -12,21 +13,29 @@ from shoulder_opt.allocation.result import AllocationResult, AllocationStatus, B
 from shoulder_opt.allocation.spec import make_spec
 from shoulder_opt.errors import AllocationError
 from shoulder_opt.kinematics.robot import HydraulicShoulder
+from shoulder_opt.kinematics.robot import _zyx_entries
 from shoulder_opt.rotations import _rotation_from_angles_unchecked
 
 SOLVER_EXACT = "nullspace"
 
 
-def _vector(value, width: int, name: str, unit: str) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise AllocationError(f"{name} must be numeric of shape ({width},) [{unit}], got {value!r}") from exc
-    if arr.shape != (width,):
-        raise AllocationError(f"{name} must have shape ({width},) [{unit}], got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise AllocationError(f"{name} must be finite [{unit}], got {arr.tolist()}")
-    return arr
+def _floats(value, width: int, name: str, unit: str, allow_nan: bool = False) -> list:
+    """Finite Python floats from a (width,) input; fast for float64 ndarrays; AllocationError otherwise."""
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (width,):
+        out = value.tolist()
+    else:
+        try:
+            arr = np.asarray(value, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise AllocationError(f"{name} must be numeric of shape ({width},) [{unit}], got {value!r}") from exc
+        if arr.shape != (width,):
+            raise AllocationError(f"{name} must have shape ({width},) [{unit}], got shape {arr.shape}")
+        out = arr.tolist()
+    if not math.isfinite(sum(out)) and not all(map(math.isfinite, out)):
+        if allow_nan and not any(math.isinf(x) for x in out):
+            return out
+        raise AllocationError(f"{name} must be finite [{unit}], got {out}")
+    return out
 
 
 def _batch(value, width: int, name: str, unit: str) -> np.ndarray:
@@ -93,8 +102,6 @@ class ForceAllocator:
             from shoulder_opt.allocation.qp_path import QPAllocation
 
             self._qp = QPAllocation(self.spec, solver, constraints, torque_weight, solver_settings or {})
-        self._m = np.array(robot.geometry.moving_points)
-        self._a = np.array(robot.geometry.base_points)
 
     def __repr__(self) -> str:
         s = self.spec
@@ -104,14 +111,6 @@ class ForceAllocator:
     @property
     def objective(self):
         return self.spec.objective
-
-    # ----------------------------------------------------------------- kinematics
-    def _jacobian(self, angles: np.ndarray) -> np.ndarray:
-        R = _rotation_from_angles_unchecked(angles[None, :])[0]
-        c = self._m @ R.T  # (4, 3) moving points
-        L = c - self._a
-        s = L / np.sqrt(np.einsum("ij,ij->i", L, L))[:, None]
-        return np.cross(c, s)
 
     # ---------------------------------------------------------------------- solve
     def solve(self, angles, torque, previous=None) -> AllocationResult:
@@ -126,58 +125,62 @@ class ForceAllocator:
             :class:`AllocationResult`.
         """
         t0 = time.perf_counter()
-        a = _vector(angles, 3, "angles", "rad")
-        J = self._jacobian(a)
-        return self._solve(J, torque, previous, t0)
+        tx, ty, tz = _floats(angles, 3, "angles", "rad")
+        robot = self.robot
+        _, units, points = robot._single_legs(_zyx_entries(tx, ty, tz))
+        return self._solve(robot._single_jacobian(units, points), torque, previous, t0)
 
     def solve_jacobian(self, J, torque, previous=None) -> AllocationResult:
         """As :meth:`solve` with the Jacobian already known. J: Shape (4, 3) [m/rad]."""
         t0 = time.perf_counter()
         try:
-            J = np.asarray(J, dtype=float)
+            Ja = np.asarray(J, dtype=float)
         except (TypeError, ValueError) as exc:
             raise AllocationError(f"J must be numeric of shape (4, 3), got {J!r}") from exc
-        if J.shape != (N_LEGS, 3) or not np.all(np.isfinite(J)):
-            raise AllocationError(f"J must be a finite array of shape (4, 3) [m/rad], got shape {J.shape}")
-        return self._solve(J, torque, previous, t0)
+        if Ja.shape != (N_LEGS, 3):
+            raise AllocationError(f"J must have shape (4, 3) [m/rad], got shape {Ja.shape}")
+        Jl = Ja.tolist()
+        if not math.isfinite(sum(map(sum, Jl))):
+            raise AllocationError("J must be finite [m/rad]")
+        return self._solve(Jl, torque, previous, t0)
 
-    def _solve(self, J, torque, previous, t0) -> AllocationResult:
-        tau = _vector(torque, 3, "torque", "N m")
+    def _solve(self, Jl, torque, previous, t0) -> AllocationResult:
+        tau = _floats(torque, 3, "torque", "N m")
         prev = None
         if previous is not None:
             if isinstance(previous, AllocationResult):
                 previous = previous.forces
-            prev = _vector(previous, N_LEGS, "previous", "N")
-            if not np.all(np.isfinite(prev)):
+            prev = _floats(previous, N_LEGS, "previous", "N", allow_nan=True)
+            if not math.isfinite(sum(prev)):  # e.g. a failed QP sample before: no continuity
                 prev = None
         if self._qp is None:
-            f, status, n, DM, near = solve_exact(self.spec, J, tau, None if prev is None else prev.tolist())
-            f = np.array(f)
+            f, status, n, DM, near = solve_exact(self.spec, Jl, tau, prev)
             iterations, solver = 0, SOLVER_EXACT
         else:
-            f, status, n, DM, near, iterations = self._qp.solve(J, tau, prev)
+            f, status, n, DM, near, iterations = self._qp.solve(np.array(Jl), np.array(tau), prev)
+            f = f.tolist()
             solver = self.solver
-        return self._result(J, tau, f, status, n, DM, near, t0, solver, iterations)
+        return self._result(Jl, tau, f, status, n, DM, near, t0, solver, iterations)
 
-    def _result(self, J, tau, f, status, n, DM, near, t0, solver, iterations) -> AllocationResult:
-        work = self.spec.working
+    def _result(self, Jl, tau, f, status, n, DM, near, t0, solver, iterations) -> AllocationResult:
         if n is None:
-            n = [np.nan] * 4
-        n = np.array(n)
+            n = [math.nan] * 4
         if status is AllocationStatus.SOLVER_FAILED:
-            err = np.full(3, np.nan)
-            margin = min_force = lam = np.nan
+            err = [math.nan] * 3
+            margin = min_force = lam = math.nan
         else:
-            fw = f[list(work)]
-            lo, hi = self.bounds.lower[list(work)], self.bounds.upper[list(work)]
-            margin = float(min((fw - lo).min(), (hi - fw).min()))
-            min_force = float(fw.min())
-            err = J.T @ f - tau
-            lam = float(n @ f)
+            lo, hi = self.spec._lo, self.spec._hi
+            work = self.spec.working
+            margin = min(min(f[i] - lo[i], hi[i] - f[i]) for i in work)
+            min_force = min(f[i] for i in work)
+            f0, f1, f2, f3 = f
+            (a0, a1, a2), (b0, b1, b2), (c0, c1, c2), (d0, d1, d2) = Jl
+            err = [a0 * f0 + b0 * f1 + c0 * f2 + d0 * f3 - tau[0], a1 * f0 + b1 * f1 + c1 * f2 + d1 * f3 - tau[1],
+                   a2 * f0 + b2 * f1 + c2 * f2 + d2 * f3 - tau[2]]
+            lam = n[0] * f0 + n[1] * f1 + n[2] * f2 + n[3] * f3
         return AllocationResult(
-            forces=f, status=status, internal_force=lam, torque_error=err, margin=margin, min_force=min_force,
-            null_vector=n, minor_determinants=np.array(DM), near_singular=near,
-            solve_time=time.perf_counter() - t0, solver=solver, iterations=iterations,
+            np.array(f), status, lam, np.array(err), margin, min_force, np.array(n), np.array(DM), near,
+            time.perf_counter() - t0, solver, iterations,
         )
 
     # ------------------------------------------------------------------- batches

@@ -57,39 +57,48 @@ def null_and_particular(J, tau):
     Returns:
         ``(n, DM, fp)`` lists of 4 floats, or ``(None, DM, None)`` if J is rank deficient.
     """
-    j1, j2, j3, j4 = J
-    c34, c24, c23 = _cross(j3, j4), _cross(j2, j4), _cross(j2, j3)
-    DM = [_dot(j2, c34), _dot(j1, c34), _dot(j1, c24), _dot(j1, c23)]
-    v = [DM[0], -DM[1], DM[2], -DM[3]]
-    norm = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2] + v[3] * v[3])
-    scale = max(abs(x) for r in J for x in r)
+    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2), (d0, d1, d2) = J
+    t0, t1, t2 = tau
+    # pairwise cross products of rows (j1..j4 = a, b, c, d)
+    cd0, cd1, cd2 = c1 * d2 - c2 * d1, c2 * d0 - c0 * d2, c0 * d1 - c1 * d0
+    bd0, bd1, bd2 = b1 * d2 - b2 * d1, b2 * d0 - b0 * d2, b0 * d1 - b1 * d0
+    bc0, bc1, bc2 = b1 * c2 - b2 * c1, b2 * c0 - b0 * c2, b0 * c1 - b1 * c0
+    D1 = b0 * cd0 + b1 * cd1 + b2 * cd2
+    D2 = a0 * cd0 + a1 * cd1 + a2 * cd2
+    D3 = a0 * bd0 + a1 * bd1 + a2 * bd2
+    D4 = a0 * bc0 + a1 * bc1 + a2 * bc2
+    DM = [D1, D2, D3, D4]
+    norm = math.sqrt(D1 * D1 + D2 * D2 + D3 * D3 + D4 * D4)
+    scale = max(abs(a0), abs(a1), abs(a2), abs(b0), abs(b1), abs(b2), abs(c0), abs(c1), abs(c2), abs(d0), abs(d1), abs(d2))
     if not norm > 1e-14 * scale**3:
         return None, DM, None
-    if v[0] + v[1] + v[2] + v[3] < 0:
+    if D1 - D2 + D3 - D4 < 0:
         norm = -norm
-    n = [x / norm for x in v]
-    # particular solution with the leg of largest |DM_k| dropped: rows (a, b, c) of the kept legs
-    k = max(range(4), key=lambda i: abs(DM[i]))
-    if k == 0:
-        cols, D = (c34, _neg(c24), c23), DM[0]
-    elif k == 1:
-        c14, c13 = _cross(j1, j4), _cross(j1, j3)
-        cols, D = (c34, _neg(c14), c13), DM[1]
-    elif k == 2:
-        c14, c12 = _cross(j1, j4), _cross(j1, j2)
-        cols, D = (c24, _neg(c14), c12), DM[2]
-    else:
-        c13, c12 = _cross(j1, j3), _cross(j1, j2)
-        cols, D = (c23, _neg(c13), c12), DM[3]
-    vals = [_dot(c, tau) / D for c in cols]
-    f0 = vals[:k] + [0.0] + vals[k:]
-    proj = f0[0] * n[0] + f0[1] * n[1] + f0[2] * n[2] + f0[3] * n[3]
-    fp = [f0[i] - proj * n[i] for i in range(4)]
+    n = [D1 / norm, -D2 / norm, D3 / norm, -D4 / norm]
+    # particular solution with the leg of largest |DM_k| dropped (Cramer's rule on the kept rows)
+    m1, m2, m3, m4 = abs(D1), abs(D2), abs(D3), abs(D4)
+    if m1 >= m2 and m1 >= m3 and m1 >= m4:  # rows b, c, d
+        f0 = [0.0, (cd0 * t0 + cd1 * t1 + cd2 * t2) / D1, -(bd0 * t0 + bd1 * t1 + bd2 * t2) / D1,
+              (bc0 * t0 + bc1 * t1 + bc2 * t2) / D1]
+    elif m2 >= m3 and m2 >= m4:  # rows a, c, d
+        ad0, ad1, ad2 = a1 * d2 - a2 * d1, a2 * d0 - a0 * d2, a0 * d1 - a1 * d0
+        ac0, ac1, ac2 = a1 * c2 - a2 * c1, a2 * c0 - a0 * c2, a0 * c1 - a1 * c0
+        f0 = [(cd0 * t0 + cd1 * t1 + cd2 * t2) / D2, 0.0, -(ad0 * t0 + ad1 * t1 + ad2 * t2) / D2,
+              (ac0 * t0 + ac1 * t1 + ac2 * t2) / D2]
+    elif m3 >= m4:  # rows a, b, d
+        ad0, ad1, ad2 = a1 * d2 - a2 * d1, a2 * d0 - a0 * d2, a0 * d1 - a1 * d0
+        ab0, ab1, ab2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+        f0 = [(bd0 * t0 + bd1 * t1 + bd2 * t2) / D3, -(ad0 * t0 + ad1 * t1 + ad2 * t2) / D3, 0.0,
+              (ab0 * t0 + ab1 * t1 + ab2 * t2) / D3]
+    else:  # rows a, b, c
+        ac0, ac1, ac2 = a1 * c2 - a2 * c1, a2 * c0 - a0 * c2, a0 * c1 - a1 * c0
+        ab0, ab1, ab2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+        f0 = [(bc0 * t0 + bc1 * t1 + bc2 * t2) / D4, -(ac0 * t0 + ac1 * t1 + ac2 * t2) / D4,
+              (ab0 * t0 + ab1 * t1 + ab2 * t2) / D4, 0.0]
+    n0, n1, n2, n3 = n
+    proj = f0[0] * n0 + f0[1] * n1 + f0[2] * n2 + f0[3] * n3
+    fp = [f0[0] - proj * n0, f0[1] - proj * n1, f0[2] - proj * n2, f0[3] - proj * n3]
     return n, DM, fp
-
-
-def _neg(a):
-    return (-a[0], -a[1], -a[2])
 
 
 def interval(fp, n, lo, hi, legs, tol):
@@ -187,10 +196,11 @@ def _abs_lines(fp, n, legs, centre):
 
 def optimise_lambda(spec: AllocationSpec, fp, n, a, b, prev, lo, hi):
     """Objective step on the final interval ``[a, b]`` (all four legs working)."""
-    w = spec.weights
+    w0, w1, w2, w3 = spec._w
+    n0, n1, n2, n3 = n
     legs = range(4)
-    swn = sum(w[i] * n[i] * fp[i] for i in legs)
-    swnn = sum(w[i] * n[i] * n[i] for i in legs)
+    swn = w0 * n0 * fp[0] + w1 * n1 * fp[1] + w2 * n2 * fp[2] + w3 * n3 * fp[3]
+    swnn = w0 * n0 * n0 + w1 * n1 * n1 + w2 * n2 * n2 + w3 * n3 * n3
     rho = spec.continuity if prev is not None else 0.0
     obj = spec.objective
     if obj is Objective.MIN_NORM or obj is Objective.PRELOAD:
@@ -218,31 +228,30 @@ def _lsq(Jw, rhs, lo, hi):
     return np.clip(res.x, lo, hi)
 
 
-def solve_exact(spec: AllocationSpec, J: np.ndarray, tau: np.ndarray, prev):
+def solve_exact(spec: AllocationSpec, J, tau, prev):
     """One allocation on the exact path.
 
     Args:
         spec: validated settings.
-        J: Jacobian. Shape (4, 3) [m/rad]. tau: torque. Shape (3,) [N m].
-        prev: previous forces (4,) [N] or None.
+        J: Jacobian, ndarray (4, 3) or 4 rows of 3 floats [m/rad].
+        tau: torque, ndarray (3,) or 3 floats [N m].
+        prev: previous forces, 4 floats [N], or None.
     Returns:
         ``(forces list (4,), status, n list (4,) | None, DM list (4,), near_singular)``.
     """
-    Jl = J.tolist()
-    tl = tau.tolist()
-    lo, hi = spec.bounds.lower.tolist(), spec.bounds.upper.tolist()
-    scale = max(1.0, max(abs(x) for x in lo), max(abs(x) for x in hi))
-    tol = REL_TOL * scale
+    Jl = J.tolist() if isinstance(J, np.ndarray) else J
+    tl = tau.tolist() if isinstance(tau, np.ndarray) else tau
+    lo, hi, tol = spec._lo, spec._hi, spec._tol
     n, DM, fp = null_and_particular(Jl, tl)
     if spec.failed or n is None:
-        return _solve_failed(spec, J, tau, prev, n, DM, lo, hi, tol)
+        return _solve_failed(spec, np.asarray(Jl, dtype=float), np.asarray(tl, dtype=float), prev, n, DM, lo, hi, tol)
     legs = range(4)
     status = AllocationStatus.OPTIMAL
     a, b, ok = interval(fp, n, lo, hi, legs, tol)
     if not ok or a > b:
         status = AllocationStatus.INFEASIBLE
         f_ls = _lsq(Jl, tl, np.array(lo), np.array(hi))
-        tau_star = (J.T @ f_ls).tolist()
+        tau_star = (np.asarray(Jl).T @ f_ls).tolist()
         _, _, fp = null_and_particular(Jl, tau_star)
         a, b, ok = interval(fp, n, lo, hi, legs, 1e3 * tol)
         if not ok or a > b:  # numerically the LS point is the only candidate

@@ -90,6 +90,14 @@ class AllocationSpec:
     failed: tuple[tuple[int, float], ...]
     singular_tol: float
 
+    def __post_init__(self) -> None:
+        # Python-float copies for the per-sample exact path
+        lo, hi = self.bounds.lower.tolist(), self.bounds.upper.tolist()
+        object.__setattr__(self, "_lo", lo)
+        object.__setattr__(self, "_hi", hi)
+        object.__setattr__(self, "_tol", 1e-9 * max(1.0, max(map(abs, lo)), max(map(abs, hi))))
+        object.__setattr__(self, "_w", self.weights.tolist())
+
     @property
     def working(self) -> tuple[int, ...]:
         """0-based indices of the working legs."""

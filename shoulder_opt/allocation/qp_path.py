@@ -1,0 +1,331 @@
+"""QP allocation path through :mod:`shoulder_opt.qp` (any backend, persistent handles).
+
+The same problem as the exact path, written as QPs over the forces ``f`` (4) [N], plus an
+epigraph variable ``t`` [N] for the piecewise-linear objectives:
+
+* ``min_norm`` / ``preload``: ``min 1/2 f'Wf + rho/2 |f - f_prev|^2``;
+* ``min_max``: ``min t`` s.t. ``-t <= f_i <= t``;
+* ``max_margin``: ``max t`` s.t. ``t <= f_i - lower_i``, ``t <= upper_i - f_i``;
+
+subject to ``J^T f = tau`` (or a soft torque ``+ 1/2 (J^T f - tau)' S (J^T f - tau)``), the bounds
+intersected with the preload ``f_i >= preload`` and the step bound ``|f_i - f_prev,i| <= max_step``
+(box constraints), failed actuators fixed (``lb = ub``), and any extra ``l <= C f <= u``.
+The two linear objectives are LPs: without a continuity term they get the tiny regularisation
+``regularization/2 f'Wf`` (default 1e-6 [1/N]) that selects, among equally good forces, the
+minimum-norm one, which is the exact path's tie-break; with a continuity term ``P = rho I`` on
+``f`` and 0 on ``t``. When a requirement cannot be met, the same priority as the exact path
+applies, with one small LP or QP per level (each with its own persistent handle): bounded least
+squares of the torque error, then the smallest achievable largest step, then the largest
+achievable minimum force.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+
+from shoulder_opt.actuators import N_LEGS, as_force_bounds
+from shoulder_opt.allocation.nullspace import null_and_particular
+from shoulder_opt.allocation.result import AllocationStatus, Objective
+from shoulder_opt.allocation.spec import AllocationSpec, make_spec
+from shoulder_opt.errors import AllocationError, QPError
+
+_LP = (Objective.MIN_MAX, Objective.MAX_MARGIN)
+#: default solver settings (common names of the QP layer); user settings override
+DEFAULT_SETTINGS = {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 4000}
+
+
+def _as_constraints(constraints):
+    if constraints is None:
+        return None
+    try:
+        C, l, u = constraints
+        C = np.array(C, dtype=float)
+        l = np.array(l, dtype=float)
+        u = np.array(u, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise AllocationError("constraints must be (C (m, 4), l (m,), u (m,)) [N]") from exc
+    if C.ndim != 2 or C.shape[1] != N_LEGS or l.shape != (C.shape[0],) or u.shape != (C.shape[0],):
+        raise AllocationError(f"constraints must be (C (m, 4), l (m,), u (m,)), got shapes {C.shape}, {l.shape}, {u.shape}")
+    if not np.all(np.isfinite(C)) or np.any(np.isnan(l)) or np.any(np.isnan(u)) or np.any(l > u):
+        raise AllocationError("constraints need a finite C and l <= u (no NaN; +-inf allowed in l, u)")
+    return C, l, u
+
+
+def _as_torque_weight(value):
+    if value is None:
+        return None
+    try:
+        S = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise AllocationError(f"torque_weight must be numeric, scalar or (3,), got {value!r}") from exc
+    if S.ndim == 0:
+        S = np.full(3, float(S))
+    if S.shape != (3,) or not np.all(np.isfinite(S)) or np.any(S <= 0):
+        raise AllocationError(f"torque_weight must be finite and > 0, scalar or shape (3,) [1/(N m)^2], got {value!r}")
+    return S
+
+
+class _Builder:
+    """Fixed-structure QP data for one stage kind: ``main``, ``lsq``, ``rate`` or ``preload``."""
+
+    def __init__(self, spec: AllocationSpec, constraints, torque_weight, regularization: float) -> None:
+        self.spec = spec
+        self.cons = constraints
+        self.S = torque_weight
+        self.eps = regularization
+        self.fixed = dict(spec.failed)
+        self.work = list(spec.working)
+        self.lo, self.hi = spec.bounds.lower.copy(), spec.bounds.upper.copy()
+        for leg, value in spec.failed:
+            self.lo[leg] = self.hi[leg] = value
+
+    def nx(self, kind: str) -> int:
+        if kind == "lsq":
+            return N_LEGS + 3
+        if kind == "main":
+            return N_LEGS + (self.spec.objective in _LP)
+        return N_LEGS + 1
+
+    def box(self, prev, step, preload):
+        """Force box ``(lb, ub)`` (4,) from bounds, preload and step bound; may be empty."""
+        lb, ub = self.lo.copy(), self.hi.copy()
+        w = self.work
+        if preload is not None:
+            lb[w] = np.maximum(lb[w], preload)
+        if prev is not None and step is not None:
+            lb[w] = np.maximum(lb[w], prev[w] - step)
+            ub[w] = np.minimum(ub[w], prev[w] + step)
+        return lb, ub
+
+    def data(self, kind, J, tau, prev, step=None, preload=None):
+        """Dict of QuadraticProgram fields for the stage (dense matrices: fixed patterns)."""
+        spec, nf = self.spec, N_LEGS
+        nx = self.nx(kind)
+        P = np.zeros((nx, nx))
+        q = np.zeros(nx)
+        C_rows, l_rows, u_rows = [], [], []
+        w = spec.weights
+        rho = spec.continuity if prev is not None else 0.0
+        hard_torque = self.S is None
+        lb, ub = self.box(prev, step, preload) if kind in ("main", "preload") else self.box(None, None, None)
+        if kind == "main":
+            if spec.objective in _LP:
+                if rho > 0:
+                    P[:nf, :nf] = rho * np.eye(nf)
+                else:
+                    P[:nf, :nf] = self.eps * np.diag(w)
+                P[nf, nf] = self.eps  # keeps P positive definite for active-set solvers
+                q[nf] = 1.0 if spec.objective is Objective.MIN_MAX else -1.0
+                E, z = np.eye(nf), np.zeros(nf)
+                if spec.objective is Objective.MIN_MAX:  # f - t <= 0, -f - t <= 0
+                    C_rows += [np.c_[E, -np.ones(nf)], np.c_[-E, -np.ones(nf)]]
+                    l_rows += [np.full(nf, -np.inf)] * 2
+                    u_rows += [z, z]
+                else:  # t - f <= -lower, t + f <= upper (physical bounds)
+                    lo, hi = spec.bounds.lower, spec.bounds.upper
+                    dead = np.array([i not in self.work for i in range(nf)])
+                    C_rows += [np.c_[-E, np.ones(nf)], np.c_[E, np.ones(nf)]]
+                    l_rows += [np.full(nf, -np.inf)] * 2
+                    u_rows += [np.where(dead, np.inf, -lo), np.where(dead, np.inf, hi)]
+            else:
+                P[:nf, :nf] = np.diag(w) + rho * np.eye(nf)
+            if rho > 0:
+                q[:nf] -= rho * prev
+        elif kind == "lsq":  # min 1/2 |r|^2 (+ 1e-9/2 f'Wf) s.t. J^T f - r = tau
+            P[:nf, :nf] = 1e-9 * np.diag(w)
+            P[nf:, nf:] = np.eye(3)
+        else:
+            P[:nf, :nf] = self.eps * np.diag(w)
+            P[nf, nf] = self.eps
+            E = np.eye(nf)
+            dead = np.array([i not in self.work for i in range(nf)])
+            if kind == "rate":  # min d: f - d <= prev, -f - d <= -prev
+                q[nf] = 1.0
+                C_rows += [np.c_[E, -np.ones(nf)], np.c_[-E, -np.ones(nf)]]
+                l_rows += [np.full(nf, -np.inf)] * 2
+                u_rows += [np.where(dead, np.inf, prev), np.where(dead, np.inf, -prev)]
+            else:  # preload stage: max s, s - f_i <= 0
+                q[nf] = -1.0
+                C_rows.append(np.c_[-E, np.ones(nf)])
+                l_rows.append(np.full(nf, -np.inf))
+                u_rows.append(np.where(dead, np.inf, 0.0))
+        if self.S is not None and kind != "lsq":
+            P[:nf, :nf] += J @ np.diag(self.S) @ J.T
+            q[:nf] -= J @ (self.S * tau)
+        if self.cons is not None:
+            C, l, u = self.cons
+            C_rows.append(np.c_[C, np.zeros((C.shape[0], nx - nf))])
+            l_rows.append(l)
+            u_rows.append(u)
+        out = {"P": P, "q": q, "lb": np.r_[lb, np.full(nx - nf, -np.inf)], "ub": np.r_[ub, np.full(nx - nf, np.inf)]}
+        if kind == "rate":
+            out["lb"][nf] = 0.0
+        if kind == "lsq":
+            out["A"] = np.c_[J.T, -np.eye(3)]
+            out["b"] = np.array(tau, dtype=float)
+        elif hard_torque:
+            out["A"] = np.c_[J.T, np.zeros((3, nx - nf))]
+            out["b"] = np.array(tau, dtype=float)
+        if C_rows:
+            out["C"], out["l"], out["u"] = np.vstack(C_rows), np.concatenate(l_rows), np.concatenate(u_rows)
+        return out
+
+
+def build_allocation_qp(J, torque, actuators=None, objective="min_norm", preload=None, weights=None,
+                        continuity=0.0, previous=None, max_step=None, failed=None, constraints=None,
+                        torque_weight=None, regularization=1e-6):
+    """The allocation QP (main stage) for one sample, to inspect or solve with :mod:`shoulder_opt.qp`.
+
+    Args: as :class:`~shoulder_opt.allocation.ForceAllocator` plus ``J`` (4, 3) [m/rad], ``torque`` (3,)
+        [N m], ``previous`` forces (4,) [N] or None, ``regularization`` (LP tie-break, [1/N]).
+    Returns:
+        :class:`shoulder_opt.qp.QuadraticProgram` over ``x = f`` (4,) [N], or ``x = (f, t)`` (5,) for
+        ``min_max`` / ``max_margin``.
+    Raises:
+        AllocationError: malformed input, or a preload / step bound that empties a leg's force box
+            (the allocator relaxes it instead, see :class:`~shoulder_opt.allocation.AllocationStatus`).
+    """
+    from shoulder_opt.qp import QuadraticProgram
+
+    bounds, _ = as_force_bounds(actuators)
+    spec = make_spec(bounds, objective, weights, preload, continuity, max_step, failed)
+    J, tau, prev = _inputs(J, torque, previous)
+    b = _Builder(spec, _as_constraints(constraints), _as_torque_weight(torque_weight), float(regularization))
+    step = spec.max_step if prev is not None else None
+    lb, ub = b.box(prev, step, spec.preload)
+    if np.any(lb > ub):
+        i = int(np.flatnonzero(lb > ub)[0])
+        raise AllocationError(f"leg {i + 1}: preload / step bound leave no admissible force ({lb[i]:.6g} > {ub[i]:.6g} N)")
+    return QuadraticProgram(**b.data("main", J, tau, prev, step, spec.preload))
+
+
+def _inputs(J, torque, previous):
+    try:
+        J = np.array(J, dtype=float)
+        tau = np.array(torque, dtype=float)
+        prev = None if previous is None else np.array(previous, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise AllocationError("J (4, 3), torque (3,) and previous (4,) must be numeric") from exc
+    if J.shape != (N_LEGS, 3) or tau.shape != (3,) or (prev is not None and prev.shape != (N_LEGS,)):
+        raise AllocationError(f"need J (4, 3), torque (3,), previous (4,) or None; got {J.shape}, {tau.shape}")
+    if not (np.all(np.isfinite(J)) and np.all(np.isfinite(tau)) and (prev is None or np.all(np.isfinite(prev)))):
+        raise AllocationError("J, torque and previous must be finite")
+    return J, tau, prev
+
+
+class QPAllocation:
+    """Per-sample QP allocation with one persistent solver handle per stage (created lazily)."""
+
+    def __init__(self, spec: AllocationSpec, solver: str, constraints, torque_weight, settings: dict,
+                 regularization: float = 1e-6) -> None:
+        from shoulder_opt.qp import available_solvers
+
+        self.spec = spec
+        self.solver = solver
+        self.builder = _Builder(spec, _as_constraints(constraints), _as_torque_weight(torque_weight), regularization)
+        self.settings = {**DEFAULT_SETTINGS, **settings}
+        self._handles: dict = {}
+        base = solver.split(":")[0] if ":" in solver else solver
+        if solver not in available_solvers() and base not in ("qpsolvers", "casadi"):
+            raise AllocationError(f"unknown or uninstalled QP solver {solver!r}; available: {', '.join(available_solvers())}")
+        scale = max(1.0, float(np.abs(spec.bounds.lower).max()), float(np.abs(spec.bounds.upper).max()))
+        self.tol = max(10 * self.settings.get("eps_abs", 1e-9), 1e-9) * scale
+        # set the main handle up now (home-pose data) so a bad solver / setting fails at construction
+        try:
+            self._stage("main", self._home_J(), np.zeros(3), None, None, None, solve=False)
+        except QPError as exc:
+            raise AllocationError(f"QP solver {solver!r} cannot be set up: {exc}") from exc
+
+    def _home_J(self):
+        from shoulder_opt.kinematics.robot import HydraulicShoulder
+
+        return HydraulicShoulder().jacobian(np.zeros(3))
+
+    def _stage(self, kind, J, tau, prev, step, preload, solve=True):
+        """Update (or create) the handle of ``kind`` and solve; returns QPSolution or None if the box is empty."""
+        from shoulder_opt.qp import QuadraticProgram, make_solver
+
+        data = self.builder.data(kind, J, tau, prev, step, preload)
+        if np.any(data["lb"] > data["ub"]):
+            return None
+        handle = self._handles.get(kind)
+        if handle is None:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # settings a backend does not know
+                handle = make_solver(QuadraticProgram(**data), self.solver, **self.settings)
+            self._handles[kind] = handle
+        else:
+            handle.update(**data)
+        return handle.solve() if solve else None
+
+    def solve(self, J: np.ndarray, tau: np.ndarray, prev):
+        """One sample -> ``(f (4,), status, n, DM, near_singular, iterations)``; never raises on finite input."""
+        spec, b = self.spec, self.builder
+        prev = None if prev is None else np.asarray(prev, dtype=float)
+        n, DM, _ = null_and_particular(J.tolist(), tau.tolist())
+        near = False
+        if spec.failed and len(b.work) == 3:
+            sv = np.linalg.svd(J[b.work], compute_uv=False)
+            near = bool((sv[-1] / sv[0] if sv[0] > 0 else 0.0) < spec.singular_tol)
+        step = spec.max_step if prev is not None else None
+        preload = spec.preload
+        iters = 0
+        status = AllocationStatus.OPTIMAL
+        try:
+            sol = self._stage("main", J, tau, prev, step, preload)
+            iters += _its(sol)
+            if sol is None or not sol.found:
+                f_ls = None
+                if b.S is None:  # hard torque: can the bounds make it at all?
+                    ls = self._stage("lsq", J, tau, None, None, None)
+                    iters += _its(ls)
+                    if ls is None or not ls.found:
+                        return _failed(n, DM, near, iters)
+                    f_ls = self._clip(ls.x[:N_LEGS])
+                    err = np.linalg.norm(J.T @ f_ls - tau)
+                    if err > 1e-5 * (1.0 + np.linalg.norm(tau)):
+                        status = AllocationStatus.INFEASIBLE
+                        tau = J.T @ f_ls
+                if step is not None:
+                    rs = self._stage("rate", J, tau, prev, None, None)
+                    iters += _its(rs)
+                    if rs is not None and rs.found and rs.x[N_LEGS] > step:
+                        step = rs.x[N_LEGS] + self.tol
+                        if status is AllocationStatus.OPTIMAL:
+                            status = AllocationStatus.RATE_LIMITED
+                if preload is not None:
+                    ps = self._stage("preload", J, tau, prev, step, None)
+                    iters += _its(ps)
+                    if ps is not None and ps.found and ps.x[N_LEGS] < preload:
+                        preload = ps.x[N_LEGS] - self.tol
+                        if status is AllocationStatus.OPTIMAL:
+                            status = AllocationStatus.PRELOAD_INFEASIBLE
+                sol = self._stage("main", J, tau, prev, step, preload)
+                iters += _its(sol)
+                if sol is None or not sol.found:
+                    if f_ls is not None and status is AllocationStatus.INFEASIBLE:
+                        return f_ls, status, n, DM, near, iters
+                    return _failed(n, DM, near, iters)
+        except QPError:
+            return _failed(n, DM, near, iters)
+        return self._clip(sol.x[:N_LEGS]), status, n, DM, near, iters
+
+    def _clip(self, x):
+        f = np.clip(np.asarray(x, dtype=float), self.builder.lo, self.builder.hi)
+        for leg, value in self.spec.failed:
+            f[leg] = value
+        return f
+
+
+def _its(sol) -> int:
+    if sol is None:
+        return 0
+    it = getattr(sol, "iterations", 0)
+    return int(it) if it is not None and it > 0 else 0
+
+
+def _failed(n, DM, near, iters):
+    return np.full(N_LEGS, math.nan), AllocationStatus.SOLVER_FAILED, n, DM, near, iters
