@@ -225,8 +225,8 @@ class ForceAllocator:
         fw = f[:, work]
         margin = np.minimum(fw - lo, hi - fw).min(axis=1)
         return BatchAllocationResult(
-            forces=f, status=status, internal_force=np.einsum("ni,ni->n", n, f),
-            torque_error=np.einsum("nij,ni->nj", J, f) - tau, margin=margin, min_force=fw.min(axis=1),
+            forces=f, status=status, internal_force=(n * f).sum(axis=1),
+            torque_error=(np.swapaxes(J, 1, 2) @ f[:, :, None])[:, :, 0] - tau, margin=margin, min_force=fw.min(axis=1),
             null_vectors=n, solve_time=time.perf_counter() - t0,
         )
 

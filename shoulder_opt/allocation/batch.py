@@ -36,6 +36,21 @@ def null_vectors_batch(J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return v / norm[:, None], DM
 
 
+def min_norm_particular(J: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """``f_p = J (J^T J)^-1 tau`` for J (N, 4, 3), tau (N, 3), with the symmetric 3x3 adjugate in closed form."""
+    M = np.swapaxes(J, 1, 2) @ J
+    a, b, c, d, e, f = M[:, 0, 0], M[:, 0, 1], M[:, 0, 2], M[:, 1, 1], M[:, 1, 2], M[:, 2, 2]
+    A00, A01, A02 = d * f - e * e, c * e - b * f, b * e - c * d
+    A11, A12, A22 = a * f - c * c, b * c - a * e, a * d - b * b
+    det = a * A00 + b * A01 + c * A02
+    t0, t1, t2 = tau[:, 0], tau[:, 1], tau[:, 2]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        inv = 1.0 / det
+        y = np.stack(((A00 * t0 + A01 * t1 + A02 * t2) * inv, (A01 * t0 + A11 * t1 + A12 * t2) * inv,
+                      (A02 * t0 + A12 * t1 + A22 * t2) * inv), axis=1)
+    return (J @ y[:, :, None])[:, :, 0]
+
+
 def _interval(fp, n, lo, hi, tol):
     """Per-sample ``[a, b]`` for ``lo - tol <= fp + lambda n <= hi + tol``; ok False for a violated n_i ~ 0 leg."""
     small = np.abs(n) < N_EPS
@@ -92,10 +107,7 @@ def solve_exact_batch(spec: AllocationSpec, J: np.ndarray, tau: np.ndarray, n=No
     if n is None:
         n, _ = null_vectors_batch(J)
     # minimum-norm particular solution: f_p = J (J^T J)^-1 tau
-    JtJ = np.einsum("nki,nkj->nij", J, J)
-    with np.errstate(invalid="ignore"):
-        y = np.linalg.solve(JtJ, tau[:, :, None])[:, :, 0] if N else np.zeros((0, 3))
-    fp = np.einsum("nki,ni->nk", J, y)
+    fp = min_norm_particular(J, tau)
     a, b, ok = _interval(fp, n, lo, hi, tol)
     fallback = ~ok | (a > b) | ~np.all(np.isfinite(n), axis=1) | ~np.all(np.isfinite(fp), axis=1)
     if spec.failed:
@@ -112,7 +124,8 @@ def solve_exact_batch(spec: AllocationSpec, J: np.ndarray, tau: np.ndarray, n=No
             status[relax] = AllocationStatus.PRELOAD_INFEASIBLE.value
         a, b = a2, b2
     w = spec.weights
-    ref = -np.einsum("i,ni,ni->n", w, n, fp) / np.einsum("i,ni,ni->n", w, n, n)
+    wn = n * w
+    ref = -(wn * fp).sum(axis=1) / (wn * n).sum(axis=1)
     obj = spec.objective
     with np.errstate(invalid="ignore"):
         if obj is Objective.MIN_NORM or obj is Objective.PRELOAD:
