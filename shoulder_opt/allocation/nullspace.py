@@ -245,6 +245,10 @@ def solve_exact(spec: AllocationSpec, J, tau, prev):
     n, DM, fp = null_and_particular(Jl, tl)
     if spec.failed or n is None:
         return _solve_failed(spec, np.asarray(Jl, dtype=float), np.asarray(tl, dtype=float), prev, n, DM, lo, hi, tol)
+    if spec._plain and prev is None:  # fast path: min_norm, no preload, no previous (unrolled)
+        f = _plain_min_norm(n, fp, lo, hi, tol, spec._w)
+        if f is not None:
+            return f, AllocationStatus.OPTIMAL, n, DM, False
     legs = range(4)
     status = AllocationStatus.OPTIMAL
     a, b, ok = interval(fp, n, lo, hi, legs, tol)
@@ -279,6 +283,34 @@ def solve_exact(spec: AllocationSpec, J, tau, prev):
     lam = optimise_lambda(spec, fp, n, a, b, prev, lo, hi)
     f = [min(max(fp[i] + lam * n[i], lo[i]), hi[i]) for i in legs]
     return f, status, n, DM, False
+
+
+def _plain_min_norm(n, fp, lo, hi, tol, w):
+    """``min_norm`` without preload or previous forces; None if a bound is violated for every lambda."""
+    a, b = -_INF, _INF
+    for i in (0, 1, 2, 3):
+        ni, fi = n[i], fp[i]
+        if ni > N_EPS:
+            t1, t2 = (lo[i] - fi) / ni, (hi[i] - fi) / ni
+        elif ni < -N_EPS:
+            t1, t2 = (hi[i] - fi) / ni, (lo[i] - fi) / ni
+        else:
+            if fi < lo[i] - tol or fi > hi[i] + tol:
+                return None
+            continue
+        if t1 > a:
+            a = t1
+        if t2 < b:
+            b = t2
+    if a > b:
+        return None
+    w0, w1, w2, w3 = w
+    n0, n1, n2, n3 = n
+    lam = -(w0 * n0 * fp[0] + w1 * n1 * fp[1] + w2 * n2 * fp[2] + w3 * n3 * fp[3]) / (
+        w0 * n0 * n0 + w1 * n1 * n1 + w2 * n2 * n2 + w3 * n3 * n3)
+    lam = a if lam < a else (b if lam > b else lam)
+    return [min(max(fp[0] + lam * n0, lo[0]), hi[0]), min(max(fp[1] + lam * n1, lo[1]), hi[1]),
+            min(max(fp[2] + lam * n2, lo[2]), hi[2]), min(max(fp[3] + lam * n3, lo[3]), hi[3])]
 
 
 def _solve_failed(spec, J, tau, prev, n, DM, lo, hi, tol):

@@ -97,6 +97,8 @@ class AllocationSpec:
         object.__setattr__(self, "_hi", hi)
         object.__setattr__(self, "_tol", 1e-9 * max(1.0, max(map(abs, lo)), max(map(abs, hi))))
         object.__setattr__(self, "_w", self.weights.tolist())
+        plain = self.objective is Objective.MIN_NORM and self.preload is None and not self.failed
+        object.__setattr__(self, "_plain", plain)
 
     @property
     def working(self) -> tuple[int, ...]:
