@@ -7,11 +7,8 @@ machines are shared and noisy, absolute times drift.
 from __future__ import annotations
 
 import json
-import os
-import platform
 import sys
 import time
-from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -21,26 +18,9 @@ RESULTS = ROOT / "benchmarks" / "results"
 if str(ROOT) not in sys.path:  # run from a checkout without installing
     sys.path.insert(0, str(ROOT))
 
+from shoulder_opt.bench.env import header, machine_info  # noqa: E402  (after the path set-up)
 
-def machine_info() -> dict:
-    """Machine, Python and library versions, for the top of every report."""
-    versions = {}
-    for pkg in ("numpy", "scipy", "casadi", "qpsolvers", "osqp", "proxsuite", "clarabel", "daqp", "piqp",
-                "quadprog", "highspy"):
-        try:
-            versions[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:
-            pass
-    try:
-        cpu = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name"))
-    except (OSError, StopIteration):
-        cpu = platform.processor() or "unknown"
-    return {
-        "date": time.strftime("%Y-%m-%d %H:%M:%S"),
-        "machine": f"{platform.machine()}, {cpu}, {os.cpu_count()} logical cores",
-        "python": platform.python_version(),
-        "versions": versions,
-    }
+__all__ = ["ROOT", "RESULTS", "machine_info", "header_lines", "per_call_times", "best_of", "write_results", "us"]
 
 
 def per_call_times(fn, args_list, repeat: int = 1) -> np.ndarray:
@@ -66,15 +46,7 @@ def best_of(fn, repeat: int = 5) -> float:
 
 
 def header_lines(title: str, info: dict) -> list[str]:
-    v = ", ".join(f"{k} {val}" for k, val in info["versions"].items())
-    return [
-        f"# {title}",
-        "",
-        f"- date: {info['date']}",
-        f"- machine: {info['machine']}",
-        f"- python {info['python']}; {v}",
-        "",
-    ]
+    return [f"# {title}", "", *header(info), ""]
 
 
 def write_results(name: str, lines: list[str], data: dict) -> tuple[Path, Path]:

@@ -64,8 +64,8 @@ def markdown_report(title: str, header: list[str], summary: dict, description: s
     for s in settings_present:
         st = SETTINGS[s]
         lines.append(f"| {s} | {st.tolerance:g} | {st.solver_settings or 'solver defaults'} |")
-    lines += ["", f"Shifted geometric means use shift {SHIFT:g} (runtimes in microseconds); 1.0 is the best solver; "
-              "failures are charged the time limit. Success: solver reports a solution and the layer's "
+    lines += ["", f"Shifted geometric means use shift {SHIFT:g} (runtimes in microseconds); the runtime column is "
+              "relative to the best solver (1.0 = best), residuals and gap are absolute; failures are charged the time limit. Success: solver reports a solution and the layer's "
               "own residuals and gap are within the tolerance.", ""]
     for mode, mode_title in (("cold", "cold start (set-up every solve)"), ("warm", "sequence mode (persistent handle, warm started)")):
         for s in settings_present:
@@ -73,15 +73,15 @@ def markdown_report(title: str, header: list[str], summary: dict, description: s
             if not keys:
                 continue
             rows = {solver: summary[(s, mode, solver)] for solver in keys}
-            rel = {m: _rel({k: v[m] for k, v in rows.items()}) for m in ("runtime_shm_us", "primal_shm", "dual_shm", "gap_shm")}
+            rel = {"runtime_shm_us": _rel({k: v["runtime_shm_us"] for k, v in rows.items()})}
             lines += [f"### {s}, {mode_title}", "",
-                      "| solver | success (%) | runtime (shm) | primal residual (shm) | dual residual (shm) | duality gap (shm) | median time of successes | p90 |",
+                      "| solver | success (%) | runtime (shm, 1 = best) | primal residual (shm) | dual residual (shm) | duality gap (shm) | median time of successes | p90 |",
                       "|---|---:|---:|---:|---:|---:|---:|---:|"]
             for solver in sorted(keys, key=lambda k: rel["runtime_shm_us"][k] if math.isfinite(rel["runtime_shm_us"][k]) else 1e300):
                 r = rows[solver]
                 lines.append(
-                    f"| {solver} | {_f(r['success_rate'])} | {_f(rel['runtime_shm_us'][solver])} | {_f(rel['primal_shm'][solver], '{:.3g}')} "
-                    f"| {_f(rel['dual_shm'][solver], '{:.3g}')} | {_f(rel['gap_shm'][solver], '{:.3g}')} | {_f(r['median_us'])} us | {_f(r['p90_us'])} us |"
+                    f"| {solver} | {_f(r['success_rate'])} | {_f(rel['runtime_shm_us'][solver])} | {_f(r['primal_shm'], '{:.1e}')} "
+                    f"| {_f(r['dual_shm'], '{:.1e}')} | {_f(r['gap_shm'], '{:.1e}')} | {_f(r['median_us'])} us | {_f(r['p90_us'])} us |"
                 )
             lines.append("")
     # warm vs cold and overhead
@@ -201,3 +201,20 @@ def plot_report(records: list[SolveRecord], summary: dict, stem) -> list[Path]:
     plt.close(fig)
     paths.append(p)
     return paths
+
+
+def headline(summary: dict, top: int = 3) -> list[str]:
+    """One line per (settings, mode): the fastest solvers among those with the best success rate."""
+    lines = []
+    for s in SETTINGS:
+        for mode in ("cold", "warm"):
+            rows = {k[2]: v for k, v in summary.items() if k[0] == s and k[1] == mode}
+            if not rows:
+                continue
+            best_rate = max(v["success_rate"] for v in rows.values())
+            good = {k: v for k, v in rows.items() if v["success_rate"] >= best_rate - 1e-9}
+            ranked = sorted(good, key=lambda k: good[k]["runtime_shm_us"])
+            base = good[ranked[0]]["runtime_shm_us"]
+            parts = [f"{k} ({good[k]['median_us']:.0f} us median, x{good[k]['runtime_shm_us'] / base:.2f})" for k in ranked[:top]]
+            lines.append(f"{s:>13} {mode}: success {best_rate:.0f}% -> " + ", ".join(parts))
+    return lines

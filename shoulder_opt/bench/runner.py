@@ -124,6 +124,9 @@ def run_job_inline(pset: ProblemSet, job: Job, emit) -> None:
 
 
 def _worker(conn, job_dict) -> None:
+    import warnings
+
+    warnings.simplefilter("ignore")  # e.g. "setting not supported by this solver": noted once in the report
     job = Job(**job_dict)
     pset = load_problem_set(job.set_dir)
     run_job_inline(pset, job, lambda rec: conn.send(asdict(rec)))
@@ -138,8 +141,12 @@ def _context():
         return mp.get_context("spawn")
 
 
-def run_job_isolated(pset: ProblemSet, job: Job, emit, deadline_margin: float = 5.0) -> None:
-    """Run ``job`` in worker processes, killing and restarting them on hangs and crashes."""
+def run_job_isolated(pset: ProblemSet, job: Job, emit, deadline_margin: float = 5.0, startup_allowance: float = 30.0) -> None:
+    """Run ``job`` in worker processes, killing and restarting them on hangs and crashes.
+
+    A solve is declared hung after ``2 * time_limit + deadline_margin`` seconds without an answer
+    (plus ``startup_allowance`` for the first solve of a worker, which also starts the process and
+    loads the set)."""
     ctx = _context()
     start = job.start
     n = len(pset.problems)
@@ -154,7 +161,7 @@ def run_job_isolated(pset: ProblemSet, job: Job, emit, deadline_margin: float = 
         finished = False
         while k < n:
             # the first record also pays for the worker's start-up and loading the set
-            wait = job.time_limit * 2 + deadline_margin + (30.0 if k == start else 0.0)
+            wait = job.time_limit * 2 + deadline_margin + (startup_allowance if k == start else 0.0)
             if not parent.poll(wait):
                 proc.kill()
                 proc.join()

@@ -32,6 +32,9 @@ def run_benchmark(
     progress: bool = True,
     extra_solvers: dict | None = None,
     set_dir=None,
+    deadline_margin: float = 5.0,
+    startup_allowance: float = 30.0,
+    report_name: str | None = None,
 ) -> BenchmarkResult:
     """Solve every problem of ``pset`` with every solver, settings and mode, one solve at a time.
 
@@ -42,7 +45,9 @@ def run_benchmark(
         modes: ``"cold"`` and/or ``"warm"``.
         time_limit: per solve [s]; a solve that does not answer within about twice this is killed.
         out_dir: where ``<set>.md``, ``<set>.csv`` and the PNGs go (nothing written when None).
+        report_name: file stem of the report (default the set's name).
         isolate: run each job in a worker process (default); False runs inline (no hang protection).
+        deadline_margin, startup_allowance: see :func:`~shoulder_opt.bench.runner.run_job_isolated`.
     """
     unknown = [s for s in settings if s not in SETTINGS]
     if unknown:
@@ -71,7 +76,10 @@ def run_benchmark(
             job = Job(directory, solver, st, mode, time_limit, 0, dict(extra_solvers or {}))
             if bar is not None:
                 bar.set_postfix_str(f"{solver} {st} {mode}")
-            (run_job_isolated if isolate else run_job_inline)(pset, job, emit)
+            if isolate:
+                run_job_isolated(pset, job, emit, deadline_margin, startup_allowance)
+            else:
+                run_job_inline(pset, job, emit)
     if bar is not None:
         bar.close()
     summary = summarise(records, time_limit)
@@ -84,8 +92,9 @@ def run_benchmark(
                 f"{sizes[0]} to {sizes[-1]} variables; generator `{pset.generator}`, seed {pset.seed}; "
                 f"time limit {time_limit:g} s per solve.")
         lines = markdown_report(f"Solver benchmark: {pset.name}", list(header_lines), summary, desc)
-        md = out / f"{pset.name}.md"
+        stem = report_name or pset.name
+        md = out / f"{stem}.md"
         md.write_text("\n".join(lines) + "\n")
-        files += [md, write_csv(records, out / f"{pset.name}.csv")]
-        files += plot_report(records, summary, out / pset.name)
+        files += [md, write_csv(records, out / f"{stem}.csv")]
+        files += plot_report(records, summary, out / stem)
     return BenchmarkResult(records, summary, files)
