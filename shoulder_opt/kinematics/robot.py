@@ -239,6 +239,14 @@ class HydraulicShoulder:
 
         return forward_kinematics_batch(self, lengths, tol=tol, on_failure=on_failure)
 
+    def forward_kinematics_lsq(self, lengths, guess=None, weights=None, sigma=None, xtol: float = 1e-12, max_iter: int = 50):
+        """Least-squares forward kinematics on all four lengths (Levenberg-Marquardt on the
+        rotation); (N, 4) lengths give the vectorised batch form. See
+        :func:`shoulder_opt.estimation.lsq.forward_kinematics_lsq`."""
+        from shoulder_opt.estimation.lsq import forward_kinematics_lsq
+
+        return forward_kinematics_lsq(self, lengths, guess=guess, weights=weights, sigma=sigma, xtol=xtol, max_iter=max_iter)
+
 
 def _minor_determinants(J: np.ndarray) -> np.ndarray:
     """Signed-free minors ``det(J without row i)`` for J (4, 3) or (N, 4, 3)."""

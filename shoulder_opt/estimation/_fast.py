@@ -1,0 +1,345 @@
+"""Scalar fast paths for the per-sample estimator (plain :mod:`math` on a 4x3 problem).
+
+A numpy call costs about a microsecond of overhead; one Gauss-Newton step on four residuals
+needs a dozen small array operations, so the per-sample path is written on Python floats.
+Rotations are 9-tuples in row-major order. Everything here is unchecked: callers validate.
+The batch path in :mod:`shoulder_opt.estimation.lsq` is the vectorised numpy twin, and the
+tests check both against each other, against finite differences and against the library's
+inverse kinematics.
+"""
+
+from __future__ import annotations
+
+import math
+
+_CLIP_TOL = 1e-9
+_FOLD = 1e-4
+
+
+class Model:
+    """Geometry constants of one robot as Python floats."""
+
+    __slots__ = ("a", "m", "k", "limit")
+
+    def __init__(self, robot) -> None:
+        g = robot.geometry
+        self.a = tuple(tuple(float(x) for x in row) for row in g.base_points)
+        self.m = tuple(tuple(float(x) for x in row) for row in g.moving_points)
+        self.k = tuple(float(x) for x in g.k)
+        self.limit = float(g.workspace_limit) + 1e-12
+
+
+def evaluate(model: Model, R, lm, w):
+    """Residuals ``r = l(R) - lm``, Jacobian rows and the weighted normal equations at ``R``.
+
+    Returns ``(cost, r (4), J (4x3 tuple), A (6: a00 a01 a02 a11 a12 a22), g (3))`` with
+    ``cost = sum w r^2``, ``A = J^T W J``, ``g = J^T W r``. Row i of J is ``(c_i x s_i)``.
+    """
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
+    cost = a00 = a01 = a02 = a11 = a12 = a22 = g0 = g1 = g2 = 0.0
+    rs = []
+    Js = []
+    for (ax, ay, az), (mx, my, mz), li, wi in zip(model.a, model.m, lm, w):
+        cx = r00 * mx + r01 * my + r02 * mz
+        cy = r10 * mx + r11 * my + r12 * mz
+        cz = r20 * mx + r21 * my + r22 * mz
+        Lx, Ly, Lz = cx - ax, cy - ay, cz - az
+        l = math.sqrt(Lx * Lx + Ly * Ly + Lz * Lz)
+        inv = 1.0 / l
+        j0 = (cy * Lz - cz * Ly) * inv
+        j1 = (cz * Lx - cx * Lz) * inv
+        j2 = (cx * Ly - cy * Lx) * inv
+        ri = l - li
+        rs.append(ri)
+        Js.append((j0, j1, j2))
+        wj0, wj1, wj2 = wi * j0, wi * j1, wi * j2
+        cost += wi * ri * ri
+        a00 += wj0 * j0
+        a01 += wj0 * j1
+        a02 += wj0 * j2
+        a11 += wj1 * j1
+        a12 += wj1 * j2
+        a22 += wj2 * j2
+        g0 += wj0 * ri
+        g1 += wj1 * ri
+        g2 += wj2 * ri
+    return cost, rs, Js, (a00, a01, a02, a11, a12, a22), (g0, g1, g2)
+
+
+def solve_sym3(A, b):
+    """Solve the symmetric 3x3 system ``A x = b`` (A as 6 unique entries) by the adjugate.
+
+    Returns ``(x, det)``; ``x`` is None when ``A`` is numerically singular.
+    """
+    a00, a01, a02, a11, a12, a22 = A
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    scale = (a00 + a11 + a22) ** 3
+    if not (abs(det) > 1e-14 * scale):
+        return None, det
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    b0, b1, b2 = b
+    inv = 1.0 / det
+    return (
+        (c00 * b0 + c01 * b1 + c02 * b2) * inv,
+        (c01 * b0 + c11 * b1 + c12 * b2) * inv,
+        (c02 * b0 + c12 * b1 + c22 * b2) * inv,
+    ), det
+
+
+def inverse_sym3(A):
+    """Inverse of a symmetric positive definite 3x3 (6 entries) as a nested 3x3 tuple, or None."""
+    a00, a01, a02, a11, a12, a22 = A
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    if not (det > 1e-14 * (a00 + a11 + a22) ** 3):
+        return None
+    inv = 1.0 / det
+    c11 = (a00 * a22 - a02 * a02) * inv
+    c12 = (a01 * a02 - a00 * a12) * inv
+    c22 = (a00 * a11 - a01 * a01) * inv
+    c00, c01, c02 = c00 * inv, c01 * inv, c02 * inv
+    return ((c00, c01, c02), (c01, c11, c12), (c02, c12, c22))
+
+
+def exp_left(d, R):
+    """``expm([d]x) @ R`` by Rodrigues' formula (d a rotation vector in the base frame)."""
+    dx, dy, dz = d
+    t2 = dx * dx + dy * dy + dz * dz
+    if t2 < 1e-16:  # series to machine precision for |d| < 1e-8
+        s, c = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
+    else:
+        t = math.sqrt(t2)
+        s, c = math.sin(t) / t, (1.0 - math.cos(t)) / t2
+    # E = I + s K + c K^2,  K = [d]x, K^2 = d d^T - t2 I
+    e00 = 1.0 + c * (dx * dx - t2)
+    e11 = 1.0 + c * (dy * dy - t2)
+    e22 = 1.0 + c * (dz * dz - t2)
+    e01, e10 = c * dx * dy - s * dz, c * dx * dy + s * dz
+    e02, e20 = c * dx * dz + s * dy, c * dx * dz - s * dy
+    e12, e21 = c * dy * dz - s * dx, c * dy * dz + s * dx
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
+    return (
+        e00 * r00 + e01 * r10 + e02 * r20,
+        e00 * r01 + e01 * r11 + e02 * r21,
+        e00 * r02 + e01 * r12 + e02 * r22,
+        e10 * r00 + e11 * r10 + e12 * r20,
+        e10 * r01 + e11 * r11 + e12 * r21,
+        e10 * r02 + e11 * r12 + e12 * r22,
+        e20 * r00 + e21 * r10 + e22 * r20,
+        e20 * r01 + e21 * r11 + e22 * r21,
+        e20 * r02 + e21 * r12 + e22 * r22,
+    )
+
+
+def log_relative(R, Q):
+    """Rotation vector ``w`` with ``expm([w]x) Q = R`` (``w = log(R Q^T)``) [rad]."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
+    q00, q01, q02, q10, q11, q12, q20, q21, q22 = Q
+    # M = R Q^T
+    m00 = r00 * q00 + r01 * q01 + r02 * q02
+    m11 = r10 * q10 + r11 * q11 + r12 * q12
+    m22 = r20 * q20 + r21 * q21 + r22 * q22
+    m01 = r00 * q10 + r01 * q11 + r02 * q12
+    m10 = r10 * q00 + r11 * q01 + r12 * q02
+    m02 = r00 * q20 + r01 * q21 + r02 * q22
+    m20 = r20 * q00 + r21 * q01 + r22 * q02
+    m12 = r10 * q20 + r11 * q21 + r12 * q22
+    m21 = r20 * q10 + r21 * q11 + r22 * q12
+    vx, vy, vz = 0.5 * (m21 - m12), 0.5 * (m02 - m20), 0.5 * (m10 - m01)
+    sin_t = math.sqrt(vx * vx + vy * vy + vz * vz)
+    cos_t = 0.5 * (m00 + m11 + m22 - 1.0)
+    t = math.atan2(sin_t, cos_t)
+    f = 1.0 + sin_t * sin_t / 6.0 if sin_t < 1e-8 else t / sin_t
+    return (vx * f, vy * f, vz * f)  # accurate away from t = pi (not needed here)
+
+
+def distance2(R, Q) -> float:
+    """``3 - trace(R^T Q)`` = ``2 (1 - cos(angle))``: a monotone rotation distance."""
+    return 3.0 - sum(x * y for x, y in zip(R, Q))
+
+
+def rotation_from_angles(tx, ty, tz):
+    """``Rz Ry Rx`` as a 9-tuple (eq. 2)."""
+    cx, sx, cy, sy, cz, sz = math.cos(tx), math.sin(tx), math.cos(ty), math.sin(ty), math.cos(tz), math.sin(tz)
+    return (
+        cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx,
+        sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx,
+        -sy, cy * sx, cy * cx,
+    )  # fmt: skip
+
+
+def angles_from_rotation(R):
+    """ZYX angles ``(tx, ty, tz)`` of a 9-tuple rotation (away from ``|ty| = pi/2``)."""
+    r20 = max(-1.0, min(1.0, R[6]))
+    return (math.atan2(R[7], R[8]), -math.asin(r20), math.atan2(R[3], R[0]))
+
+
+def closed_form_candidates(model: Model, lm, gate: float = math.inf):
+    """Real branches of the closed-form FK (same algebra as ``kinematics/closed_form.py``).
+
+    Args:
+        gate: keep only branches whose residual is at most ``best residual + gate`` [m].
+    Returns:
+        A list of ``(R 9-tuple, residual max_i |l_i - lm_i| [m])``, best residual first; empty
+        when the lengths have no real solution (a cosine outside [-1, 1]).
+    """
+    l1, l2, l3, l4 = lm
+    k1, k2, k3, k4, k5 = model.k
+    q1, q2, q3, q4 = l1 * l1, l2 * l2, l3 * l3, l4 * l4
+    c2 = (q1 + q2 - q3 - q4) / (4.0 * k2)
+    if abs(c2) > 1.0 + _CLIP_TOL:
+        return []
+    c2 = max(-1.0, min(1.0, c2))
+    s2 = math.sqrt(1.0 - c2 * c2)
+    if s2 < 1e-12:
+        return []
+    s3 = ((q1 + q2 + q3 + q4) * 0.25 - k1) / k5 / s2
+    c1 = (q1 - q2 - q3 + q4) / (4.0 * k3) / s2
+    if abs(s3) > 1.0 + _CLIP_TOL or abs(c1) > 1.0 + _CLIP_TOL:
+        return []
+    s3 = max(-1.0, min(1.0, s3))
+    c1 = max(-1.0, min(1.0, c1))
+    c3m = math.sqrt(1.0 - s3 * s3)
+    s1m = math.sqrt(1.0 - c1 * c1)
+    u1, u2, u4 = k2 * c2, k3 * c1 * s2, k5 * s2 * s3
+    base12, base34 = k1 + u1 + u4, k1 - u1 + u4
+    fold = c3m < _FOLD and s1m > 1e-12
+    found = []
+    for s1 in ((s1m, -s1m) if s1m > 0.0 else (0.0,)):
+        for c3 in ((c3m, -c3m) if c3m > 0.0 else (0.0,)):
+            s3b = s3
+            if fold:  # near the fold both signs merge: c3 from the linear fourth combination
+                c3 = ((q1 - q2 + q3 - q4) / (4.0 * k4) + c1 * c2 * s3) / s1
+                norm = math.hypot(s3, c3)
+                s3b, c3 = s3 / norm, c3 / norm
+                b12, b34 = k1 + u1 + k5 * s2 * s3b, k1 - u1 + k5 * s2 * s3b
+            else:
+                b12, b34 = base12, base34
+            u3 = k4 * (s1 * c3 - c1 * c2 * s3b)
+            sq1, sq2, sq3, sq4 = b12 + u2 + u3, b12 - u2 - u3, b34 - u2 + u3, b34 + u2 - u3
+            if min(sq1, sq2, sq3, sq4) <= 0.0:
+                continue
+            res = max(abs(math.sqrt(sq1) - l1), abs(math.sqrt(sq2) - l2), abs(math.sqrt(sq3) - l3), abs(math.sqrt(sq4) - l4))
+            found.append((res, s1, c3, s3b))
+            if fold:
+                break
+    if not found:
+        return []
+    found.sort()
+    best = found[0][0]
+    out = []
+    for res, s1, c3, s3b in found:
+        if res > best + gate:
+            break
+        # eq. (7) with erratum 2
+        out.append((
+            (
+                c1 * c2 * c3 + s1 * s3b, -c1 * c2 * s3b + s1 * c3, c1 * s2,
+                -s2 * c3, s2 * s3b, c2,
+                s1 * c2 * c3 - c1 * s3b, -s1 * c2 * s3b - c1 * c3, s1 * s2,
+            ),
+            res,
+        ))  # fmt: skip
+    return out
+
+
+def in_workspace(model: Model, R) -> bool:
+    """Whether the ZYX angles of ``R`` lie in the workspace cube."""
+    tx, ty, tz = angles_from_rotation(R)
+    lim = model.limit
+    return abs(tx) <= lim and abs(ty) <= lim and abs(tz) <= lim
+
+
+def minors_null(Js, sw):
+    """Unit null vector of ``(W^1/2 J)^T`` from the signed minors of J, sign ``sum > 0``.
+
+    ``Js`` are the four Jacobian rows, ``sw`` the square roots of the weights. Returns the 4-list
+    ``n_w`` (whitened null vector) and the unweighted unit null vector ``n`` of ``J^T``.
+    """
+    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2), (d0, d1, d2) = Js
+    # DM_i = det(J without row i); n ~ (DM1, -DM2, DM3, -DM4)
+    dm1 = b0 * (c1 * d2 - c2 * d1) - b1 * (c0 * d2 - c2 * d0) + b2 * (c0 * d1 - c1 * d0)
+    dm2 = a0 * (c1 * d2 - c2 * d1) - a1 * (c0 * d2 - c2 * d0) + a2 * (c0 * d1 - c1 * d0)
+    dm3 = a0 * (b1 * d2 - b2 * d1) - a1 * (b0 * d2 - b2 * d0) + a2 * (b0 * d1 - b1 * d0)
+    dm4 = a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0) + a2 * (b0 * c1 - b1 * c0)
+    n = [dm1, -dm2, dm3, -dm4]
+    norm = math.sqrt(sum(x * x for x in n))
+    if sum(n) < 0.0:
+        norm = -norm
+    n = [x / norm for x in n]
+    # whitened: n_w ~ W^{-1/2} n (zero weight: that leg carries no information, n_w -> e_i)
+    nw = [x / s if s > 0.0 else 0.0 for x, s in zip(n, sw)]
+    nn = math.sqrt(sum(x * x for x in nw))
+    nw = [x / nn for x in nw] if nn > 0.0 else nw
+    return nw, n
+
+
+def gauss_newton(model: Model, R, lm, w, xtol: float, max_iter: int, prior=None, skip_last_eval: bool = False):
+    """Levenberg-Marquardt on ``sum_i w_i (l_i(R) - lm_i)^2`` iterating ``R <- expm([d]x) R``.
+
+    Args:
+        prior: optional ``(Q, mu)``: adds ``mu |log(R Q^T)|^2`` (a pose prior of information mu).
+        skip_last_eval: accept a step shorter than ``xtol`` without re-evaluating (the per-sample
+            path: the state error after it is ``O(|d|^2)``); the returned residuals and normal
+            matrix are then those of the previous iterate (they differ by ``O(|J d|)``).
+    Returns:
+        ``(R, iterations, converged, cost, r, Js, A)`` at the final iterate.
+    """
+    cost, r, Js, A, g = evaluate(model, R, lm, w)
+    if prior is not None:
+        cost, A, g = _add_prior(R, prior, cost, A, g)
+    lam = 0.0
+    it = 0
+    converged = False
+    wsum = w[0] + w[1] + w[2] + w[3]
+    while it < max_iter:
+        it += 1
+        if lam > 0.0:
+            Ad = (A[0] * (1.0 + lam), A[1], A[2], A[3] * (1.0 + lam), A[4], A[5] * (1.0 + lam))
+        else:
+            Ad = A
+        d, _ = solve_sym3(Ad, g)
+        if d is None:  # singular normal matrix: fall back to damping
+            lam = max(lam * 10.0, 1e-6)
+            if lam > 1e12:
+                break
+            continue
+        d = (-d[0], -d[1], -d[2])
+        step = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        if step < xtol and skip_last_eval and lam == 0.0:
+            R = exp_left(d, R)
+            converged = True
+            break
+        R_try = exp_left(d, R)
+        cost_t, r_t, Js_t, A_t, g_t = evaluate(model, R_try, lm, w)
+        if prior is not None:
+            cost_t, A_t, g_t = _add_prior(R_try, prior, cost_t, A_t, g_t)
+        if cost_t <= cost * (1.0 + 1e-8) + 1e-15 * math.sqrt(cost * wsum) + 1e-30:  # round-off slack
+            R, cost, r, Js, A, g = R_try, cost_t, r_t, Js_t, A_t, g_t
+            lam = 0.0 if lam < 1e-7 else lam * 0.1
+            if step < xtol:
+                converged = True
+                break
+        else:
+            lam = max(lam * 10.0, 1e-6)
+            if lam > 1e12:  # no descent possible: at a (numerical) minimum
+                converged = step < 1e3 * xtol
+                break
+    return R, it, converged, cost, r, Js, A
+
+
+def _add_prior(R, prior, cost, A, g):
+    Q, mu = prior
+    e0, e1, e2 = log_relative(R, Q)
+    return (
+        cost + mu * (e0 * e0 + e1 * e1 + e2 * e2),
+        (A[0] + mu, A[1], A[2], A[3] + mu, A[4], A[5] + mu),
+        (g[0] + mu * e0, g[1] + mu * e1, g[2] + mu * e2),
+    )
