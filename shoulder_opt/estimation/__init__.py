@@ -1,6 +1,8 @@
 """Pose estimation from the four leg lengths: least-squares forward kinematics, the per-sample
 orientation estimator for controllers, and sensor fault detection and isolation."""
 
+from shoulder_opt.estimation.estimator import Estimate, OrientationEstimator
+from shoulder_opt.estimation.faults import FaultIsolator, detectable_bias, detection_threshold
 from shoulder_opt.estimation.lsq import (
     BatchLeastSquaresResult,
     LeastSquaresResult,
@@ -9,6 +11,11 @@ from shoulder_opt.estimation.lsq import (
 )
 
 __all__ = [
+    "OrientationEstimator",
+    "Estimate",
+    "FaultIsolator",
+    "detection_threshold",
+    "detectable_bias",
     "LeastSquaresResult",
     "BatchLeastSquaresResult",
     "forward_kinematics_lsq",

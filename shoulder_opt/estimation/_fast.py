@@ -343,3 +343,37 @@ def _add_prior(R, prior, cost, A, g):
         (A[0] + mu, A[1], A[2], A[3] + mu, A[4], A[5] + mu),
         (g[0] + mu * e0, g[1] + mu * e1, g[2] + mu * e2),
     )
+
+
+def _solve3(M, b):
+    """General 3x3 solve by Cramer's rule (M as 3 row tuples); None when singular."""
+    (a, b_, c), (d, e, f), (g, h, i) = M
+    A0, A1, A2 = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * A0 + b_ * A1 + c * A2
+    scale = (abs(a) + abs(b_) + abs(c)) * (abs(d) + abs(e) + abs(f)) * (abs(g) + abs(h) + abs(i))
+    if not abs(det) > 1e-10 * scale:
+        return None
+    y0, y1, y2 = b
+    inv = 1.0 / det
+    return (
+        (A0 * y0 + (c * h - b_ * i) * y1 + (b_ * f - c * e) * y2) * inv,
+        (A1 * y0 + (a * i - c * g) * y1 + (c * d - a * f) * y2) * inv,
+        (A2 * y0 + (b_ * g - a * h) * y1 + (a * e - b_ * d) * y2) * inv,
+    )
+
+
+def three_leg_bias(model: Model, R, lm, r, Js, j: int):
+    """Bias on leg j that makes the four lengths consistent: ``lm_j - l_j(R_3)`` with ``R_3``
+    the pose fitting the other three legs exactly (two Newton steps from ``R``, where the
+    residuals ``r`` and rows ``Js`` were evaluated). None at the three-leg singularity."""
+    rows = [k for k in range(4) if k != j]
+    d = _solve3([Js[k] for k in rows], [-r[k] for k in rows])
+    if d is None:
+        return None
+    R1 = exp_left(d, R)
+    _, r1, J1, _, _ = evaluate(model, R1, lm, (0.0, 0.0, 0.0, 0.0))
+    d2 = _solve3([J1[k] for k in rows], [-r1[k] for k in rows])
+    if d2 is None:
+        return None
+    Jj = J1[j]
+    return -(r1[j] + Jj[0] * d2[0] + Jj[1] * d2[1] + Jj[2] * d2[2])

@@ -1,0 +1,244 @@
+"""OrientationEstimator: tracking, branch continuity, statuses, fault detection and isolation."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from shoulder_opt.errors import InputError
+from shoulder_opt.estimation import FaultIsolator, OrientationEstimator, detectable_bias, detection_threshold
+from shoulder_opt.kinematics.robot import HydraulicShoulder
+from shoulder_opt.rotations import rotation_from_angles, so3_log
+
+ROBOT = HydraulicShoulder()
+LIM = ROBOT.geometry.workspace_limit
+SIGMA = 1e-4
+
+
+def lissajous(n=1500, rate=200.0, amp=np.deg2rad(20.0)):
+    """A moving trajectory through the workspace: (N, 3) angles [rad] and omega (N, 3) [rad/s]."""
+    t = np.arange(n) / rate
+    f = np.array([0.5, 0.7, 0.9])
+    ph = np.array([0.0, 1.0, 2.0])
+    A = amp * np.sin(2 * np.pi * f * t[:, None] + ph)
+    return t, A
+
+
+def noisy(L, seed):
+    return L + SIGMA * np.random.default_rng(seed).standard_normal(L.shape)
+
+
+def test_tracks_noisy_trajectory_without_branch_jumps():
+    t, A = lissajous(2000)
+    L = noisy(ROBOT.inverse_kinematics(A), 1)
+    est = OrientationEstimator(ROBOT, sigma=SIGMA)
+    out = est.run(L)
+    ang = np.array([e.angles for e in out])
+    # independent reference: the least-squares fit per sample from the TRUE pose (no branch logic)
+    ref = np.array([ROBOT.forward_kinematics_lsq(l, guess=a).angles for l, a in zip(L[::10], A[::10])])
+    assert np.max(np.abs(ang[::10] - ref)) < 1e-5
+    # no jumps: consecutive estimates differ by motion + noise only
+    step = np.max(np.abs(np.diff(ang, axis=0)), axis=1)
+    true_step = np.max(np.abs(np.diff(A, axis=0)), axis=1)
+    assert np.max(step - true_step) < 0.05
+    assert np.max(np.abs(ang - A)) < 0.05
+    # false alarms on healthy data at the nominal rate (binomial, one-sided 1e-4)
+    n_fa = sum(e.fault_detected for e in out)
+    assert n_fa <= stats.binom.ppf(1 - 1e-4, len(out), est.false_alarm_rate)
+    assert all(e.faulty_leg is None for e in out)
+    assert {e.status for e in out} <= {"ok", "fault_detected"}
+
+
+def test_first_call_uses_workspace_branch_and_motion_prior_is_used():
+    a = np.deg2rad([10.0, -15.0, 20.0])
+    est = OrientationEstimator(ROBOT)
+    e = est.update(ROBOT.inverse_kinematics(a))
+    assert e.method == "closed_form" and e.valid
+    assert np.max(np.abs(e.angles - a)) < 1e-9
+    # closed form failing (fold, noise): least squares from the prediction with omega
+    omega = np.array([0.3, -0.2, 0.1])
+    e2 = est.update(ROBOT.inverse_kinematics(a) + 1e-5, omega=omega, dt=0.01)
+    assert np.isfinite(e2.angles).all()
+
+
+def test_fold_noise_falls_back_to_least_squares():
+    # poses where noisy closed form has no real branch (cos(theta_3) ~ 0): search some
+    rng = np.random.default_rng(5)
+    found = 0
+    for _ in range(400):
+        a = rng.uniform(-LIM, LIM, 3)
+        l = ROBOT.inverse_kinematics(a) + SIGMA * rng.standard_normal(4)
+        try:
+            ROBOT.forward_kinematics(l, tol=1.0)
+            continue
+        except Exception:
+            pass
+        est = OrientationEstimator(ROBOT)
+        est.update(ROBOT.inverse_kinematics(a + 0.002))
+        e = est.update(l)
+        assert e.method == "least_squares"
+        assert np.max(np.abs(e.angles - ROBOT.forward_kinematics_lsq(l, guess=a).angles)) < 1e-5
+        found += 1
+    assert found >= 3
+
+
+@pytest.mark.parametrize("bad", [[np.nan, 0.3, 0.3, 0.3], [np.inf] * 4, [0.3, 0.3, -0.2, 0.3]])
+def test_non_finite_input_returns_invalid_status(bad):
+    est = OrientationEstimator(ROBOT)
+    e0 = est.update(bad)
+    assert e0.status == "invalid_input" and not e0.valid and np.isnan(e0.angles).all()
+    a = np.array([0.1, 0.2, -0.1])
+    est.update(ROBOT.inverse_kinematics(a))
+    e = est.update(bad)
+    assert e.status == "invalid_input" and e.method == "none" and not e.valid
+    assert np.allclose(e.angles, a, atol=1e-9)
+    assert np.isnan(e.covariance).all()
+
+
+def test_unreachable_lengths_never_raise():
+    est = OrientationEstimator(ROBOT)
+    est.update(ROBOT.inverse_kinematics(np.zeros(3)))
+    for l in ([0.39, 0.39, 0.39, 0.16], [1.0, 1.0, 1.0, 1.0], [1e-3, 1e-3, 1e-3, 1e-3], [0.3, 0.2, 0.3, 0.2]):
+        e = est.update(l)
+        assert np.isfinite(e.angles).all()
+        assert not e.valid
+        assert e.status in ("fault_detected", "not_converged")
+
+
+def test_bad_arguments_raise():
+    est = OrientationEstimator(ROBOT)
+    with pytest.raises(InputError):
+        est.update([0.3, 0.3, 0.3])
+    with pytest.raises(InputError):
+        est.update("abcd")
+    est.update(ROBOT.inverse_kinematics(np.zeros(3)))
+    with pytest.raises(InputError):
+        est.update(ROBOT.inverse_kinematics(np.zeros(3)), omega=[0.0, 0.0], dt=0.01)
+    with pytest.raises(InputError):
+        est.update(ROBOT.inverse_kinematics(np.zeros(3)), omega=[0.0, 0.0, 0.0])
+    with pytest.raises(InputError):
+        est.update(ROBOT.inverse_kinematics(np.zeros(3)), omega=[0.0, 0.0, 0.0], dt=-1.0)
+    for kw in ({"sigma": 0.0}, {"sigma": [1e-4] * 4}, {"weights": [1, 1, 1, 0]}, {"weights": [1, 1, 1]}, {"false_alarm_rate": 0.0},
+               {"window": 5}, {"prior_sigma": -1.0}, {"singular_threshold": 1.5}, {"xtol": 0.0}, {"max_iter": 0}):
+        with pytest.raises(InputError):
+            OrientationEstimator(ROBOT, **kw)
+    with pytest.raises(InputError):
+        est.run(np.zeros((3, 3)))
+
+
+def test_covariance_matches_lsq():
+    a = np.array([0.2, -0.1, 0.3])
+    l = noisy(ROBOT.inverse_kinematics(a), 3)
+    e = OrientationEstimator(ROBOT, sigma=SIGMA).update(l)
+    ref = ROBOT.forward_kinematics_lsq(l, sigma=SIGMA)
+    assert np.allclose(e.covariance, ref.covariance, rtol=1e-4)
+
+
+def test_per_sample_detection_rate_and_false_alarms_over_workspace():
+    rng = np.random.default_rng(7)
+    n = 3000
+    A = rng.uniform(-LIM, LIM, (n, 3))
+    L = noisy(ROBOT.inverse_kinematics(A), 8)
+    alpha = 1e-3
+    est = OrientationEstimator(ROBOT, sigma=SIGMA, false_alarm_rate=alpha, isolate=False)
+    fa = sum(est.update(l).fault_detected for l in L)
+    # binomial bound on the false alarms (two-sided 1e-4)
+    lo, hi = stats.binom.ppf([5e-5, 1 - 5e-5], n, alpha)
+    assert lo <= fa <= hi
+    c = math.sqrt(detection_threshold(alpha))
+    N = np.abs(ROBOT.null_vector(A))
+    for leg in range(4):
+        # +5 mm on one leg: detected per sample over the workspace, except near n_leg = 0
+        Lb = L.copy()
+        Lb[:, leg] += 5e-3
+        det = np.array([est.update(l).fault_detected for l in Lb])
+        clear = N[:, leg] > 0.15  # away from the minor-determinant zeros: detected nearly always
+        assert det[clear].mean() > 0.99
+        assert det.mean() > 0.85
+        # +0.5 mm (linear regime): rate = first-order prediction P(|z + b n_i / sigma| > c)
+        Lb = L.copy()
+        Lb[:, leg] += 5e-4
+        det = np.array([est.update(l).fault_detected for l in Lb])
+        zb = 5e-4 * N[:, leg] / SIGMA
+        p = (stats.norm.sf(c - zb) + stats.norm.cdf(-c - zb)).mean()
+        assert abs(det.mean() - p) < 4 * math.sqrt(p * (1 - p) / n)
+
+
+@pytest.mark.parametrize("leg", [0, 1, 2, 3])
+def test_bias_is_isolated_on_a_moving_trajectory_and_three_leg_estimate_stays_accurate(leg):
+    t, A = lissajous(1500)
+    L = noisy(ROBOT.inverse_kinematics(A), 10 + leg)
+    onset = 300
+    L[onset:, leg] += 5e-3
+    est = OrientationEstimator(ROBOT, sigma=SIGMA)
+    out = est.run(L)
+    iso = next(k for k, e in enumerate(out) if e.faulty_leg is not None)
+    assert onset < iso < onset + 400
+    assert out[-1].faulty_leg == leg
+    assert abs(out[-1].bias - 5e-3) < 5e-4
+    after = out[iso + 1 :]
+    assert all(e.method == "three_leg" for e in after)
+    err = np.array([np.max(np.abs(e.angles - a)) for e, a in zip(after, A[iso + 1 :])])
+    ok = np.array([e.status == "ok" for e in after])
+    # the three-leg estimate equals the exact three-leg fit (zero weight on the bad leg, no
+    # prior, started at the truth) up to the weak prior's pull ...
+    for k in range(0, len(after), 25):
+        if ok[k]:
+            w = np.ones(4)
+            w[leg] = 0.0
+            ref = ROBOT.forward_kinematics_lsq(L[iso + 1 + k], guess=A[iso + 1 + k], weights=w)
+            assert np.max(np.abs(after[k].angles - ref.angles)) < 1e-3 * max(1.0, np.max(np.abs(ref.angles - A[iso + 1 + k])) / 1e-3)
+    # ... and its error is consistent with its reported covariance: Mahalanobis ~ chi2(3)
+    Rt = rotation_from_angles(A[iso + 1 :][ok])
+    Rh = rotation_from_angles(np.array([e.angles for e in after])[ok])
+    d = so3_log(Rt @ np.swapaxes(Rh, 1, 2))
+    m2 = np.einsum("ni,nij,nj->n", d, np.linalg.inv(np.array([e.covariance for e in after])[ok]), d)
+    m = len(m2)
+    assert abs(m2.mean() - 3.0) < 4.0 * np.sqrt(6.0 / m)  # iid noise: mean of m chi2(3), 4-sigma band
+    assert np.mean(err[ok]) < 0.01
+    # three-leg status singular exactly where |n_leg| is small
+    n_leg = np.abs(ROBOT.null_vector(A[iso + 1 :])[:, leg])
+    assert np.all(n_leg[~ok] < 0.06)
+    est.clear_fault()
+    assert est.faulty_leg is None
+
+
+def test_three_leg_singular_pose_is_flagged_and_finite():
+    # a pose where DM_1 = 0 (n_0 = 0): the mechanism without leg 0 is singular
+    a = np.deg2rad([0.0, 30.0, -30.0])
+    assert abs(ROBOT.null_vector(a)[0]) < 1e-6
+    est = OrientationEstimator(ROBOT, sigma=SIGMA)
+    est.update(ROBOT.inverse_kinematics(a + 0.01))
+    est.faulty_leg = 0  # as if isolated earlier
+    l = noisy(ROBOT.inverse_kinematics(a), 2)
+    l[0] += 5e-3
+    e = est.update(l)
+    assert e.method == "three_leg"
+    assert e.status == "three_leg_singular" and not e.valid
+    assert np.isfinite(e.angles).all() and np.isfinite(e.covariance).all()
+    # the reported covariance is large in the unobservable direction
+    assert np.max(np.linalg.eigvalsh(e.covariance)) > 100 * np.max(np.linalg.eigvalsh(ROBOT.forward_kinematics_lsq(l, sigma=SIGMA).covariance))
+
+
+def test_no_isolation_without_motion():
+    a = np.array([0.1, 0.2, -0.15])
+    L = noisy(np.tile(ROBOT.inverse_kinematics(a), (600, 1)), 4)
+    L[:, 2] += 5e-3
+    est = OrientationEstimator(ROBOT, sigma=SIGMA)
+    out = est.run(L)
+    assert sum(e.fault_detected for e in out) > 590
+    assert all(e.faulty_leg is None for e in out)
+
+
+def test_detectable_bias_and_isolator_validation():
+    b = detectable_bias(ROBOT, np.zeros(3), SIGMA)
+    # at home |n_i| = 0.5: (z_{1-a/2} + z_{0.99}) sigma / 0.5
+    k = stats.norm.ppf(1 - 5e-4) + stats.norm.ppf(0.99)
+    assert np.allclose(b, k * SIGMA / 0.5)
+    with pytest.raises(InputError):
+        FaultIsolator(window=3)
+    with pytest.raises(InputError):
+        FaultIsolator(window=20, min_samples=50)
+    with pytest.raises(InputError):
+        detection_threshold(0.7)
