@@ -122,6 +122,22 @@ def _check_lengths(lengths) -> tuple[np.ndarray, bool]:
     return l, single
 
 
+_ONES = np.ones(4)
+
+
+def _fast_lengths(lengths):
+    """Four finite positive floats from a plain sequence of shape (4,), else None."""
+    try:
+        if len(lengths) != 4:
+            return None
+        lm = tuple(float(x) for x in lengths)
+    except (TypeError, ValueError):
+        return None
+    if all(math.isfinite(x) and x > 0.0 for x in lm):
+        return lm
+    return None
+
+
 def _default_start(model: _fast.Model, lm) -> tuple:
     """Best closed-form branch (inside the workspace first, then by residual), else home."""
     cands = _fast.closed_form_candidates(model, lm)
@@ -180,20 +196,23 @@ def forward_kinematics_lsq(robot, lengths, guess=None, weights=None, sigma=None,
         KinematicsError: non-finite or non-positive lengths, wrong lengths shape.
         InputError: bad guess, weights, sigma, xtol or max_iter.
     """
-    l, single = _check_lengths(lengths)
-    if not single:
-        return forward_kinematics_lsq_batch(robot, l, guess=guess, weights=weights, sigma=sigma, xtol=xtol, max_iter=max_iter)
-    w = check_weights(weights)
+    lm = _fast_lengths(lengths)
+    if lm is None:  # not a plain finite positive 4-vector: full validation (and batch dispatch)
+        l, single = _check_lengths(lengths)
+        if not single:
+            return forward_kinematics_lsq_batch(robot, l, guess=guess, weights=weights, sigma=sigma, xtol=xtol, max_iter=max_iter)
+        lm = tuple(float(x) for x in l[0])
+    w = _ONES if weights is None else check_weights(weights)
     s = check_sigma(sigma)
-    xtol, max_iter = check_solver(xtol, max_iter)
+    if xtol != 1e-12 or max_iter != 50:
+        xtol, max_iter = check_solver(xtol, max_iter)
     model = _model(robot)
-    lm = tuple(float(x) for x in l[0])
     if guess is None:
         R0 = _default_start(model, lm)
     else:
         g = as_vector(guess, 3, "guess", "rad")
         R0 = _fast.rotation_from_angles(*(float(x) for x in g))
-    wt = tuple(float(x) for x in w)
+    wt = (1.0, 1.0, 1.0, 1.0) if w is _ONES else tuple(float(x) for x in w)
     R, it, conv, cost, r, Js, A = _fast.gauss_newton(model, R0, lm, wt, xtol, max_iter)
     return _make_result(R, it, conv, cost, r, Js, A, wt, s)
 
@@ -204,7 +223,8 @@ def _make_result(R, it, conv, cost, r, Js, A, w, sigma) -> LeastSquaresResult:
     if all(x > 0.0 for x in w):
         nw, _ = _fast.minors_null(Js, sw)
         parity = -sum(a * b * c for a, b, c in zip(nw, sw, r))
-    angles = np.array(_fast.angles_from_rotation(R))
+    ang = _fast.angles_from_rotation(R)
+    angles = np.array(ang)
     cov = acov = None
     if sigma is not None:
         inv = _fast.inverse_sym3(A)
@@ -215,12 +235,11 @@ def _make_result(R, it, conv, cost, r, Js, A, w, sigma) -> LeastSquaresResult:
             acov = Einv @ cov @ Einv.T
         else:
             acov = np.full((3, 3), np.inf)
-    rr = np.array(r)
     return LeastSquaresResult(
         angles=angles,
         rotation=np.array(R).reshape(3, 3),
-        residual=float(np.max(np.abs(rr))),
-        residuals=rr,
+        residual=max(abs(r[0]), abs(r[1]), abs(r[2]), abs(r[3])),
+        residuals=np.array(r),
         cost=float(cost),
         parity=float(parity),
         iterations=int(it),
