@@ -62,25 +62,47 @@ def test_first_call_uses_workspace_branch_and_motion_prior_is_used():
     assert np.isfinite(e2.angles).all()
 
 
-def test_fold_noise_falls_back_to_least_squares():
-    # poses where noisy closed form has no real branch (cos(theta_3) ~ 0): search some
+def test_inconsistent_lengths_fall_back_to_least_squares_from_the_previous_estimate():
+    """Lengths far from any pose (a 2 cm error on one leg): the closed form's best branch misses
+    them by far more than the noise, so the estimator starts from its history instead."""
     rng = np.random.default_rng(5)
-    found = 0
-    for _ in range(400):
+    tested = 0
+    for _ in range(60):
         a = rng.uniform(-LIM, LIM, 3)
-        l = ROBOT.inverse_kinematics(a) + SIGMA * rng.standard_normal(4)
-        try:
-            ROBOT.forward_kinematics(l, tol=1.0)
-            continue
-        except Exception:
-            pass
+        l = ROBOT.inverse_kinematics(a) + np.array([0.02, 0.0, 0.0, 0.0]) + SIGMA * rng.standard_normal(4)
+        if ROBOT.forward_kinematics(l, tol=1.0).candidate_residuals.min() <= 50 * SIGMA:
+            continue  # where n_1 is small the error is absorbed by the pose: not this case
         est = OrientationEstimator(ROBOT)
-        est.update(ROBOT.inverse_kinematics(a + 0.002))
+        prev = est.update(ROBOT.inverse_kinematics(a + 0.002)).angles
         e = est.update(l)
-        assert e.method == "least_squares"
-        assert np.max(np.abs(e.angles - ROBOT.forward_kinematics_lsq(l, guess=a).angles)) < 1e-5
-        found += 1
-    assert found >= 3
+        assert e.method == "least_squares" and e.fault_detected
+        # a better four-leg fit than any closed-form branch (started from the history)
+        cost = np.sum((ROBOT.inverse_kinematics(e.angles) - l) ** 2)
+        fk = ROBOT.forward_kinematics(l, tol=1.0)
+        assert cost <= min(np.sum((ROBOT.inverse_kinematics(c) - l) ** 2) for c in fk.candidates) + 1e-12
+        tested += 1
+    assert tested >= 10
+
+
+def test_fold_noise_is_handled_by_the_closed_form():
+    """Near cos(theta_3) = 0 noise pushes sin(theta_3) past 1; the clipped branch still fits within
+    the noise and the refined estimate is as good as least squares from the truth."""
+    rng = np.random.default_rng(7)
+    dh = np.array([np.pi / 2, np.pi / 2 + 0.1, np.pi / 2])
+    from shoulder_opt.rotations import angles_from_rotation, rotation_from_dh
+
+    a = angles_from_rotation(rotation_from_dh(dh))
+    clipped = 0
+    for _ in range(200):
+        l = ROBOT.inverse_kinematics(a) + SIGMA * rng.standard_normal(4)
+        k = ROBOT.geometry.k
+        q = l**2
+        s2 = np.sqrt(1 - ((q[0] + q[1] - q[2] - q[3]) / (4 * k[1])) ** 2)
+        clipped += abs((q.sum() / 4 - k[0]) / k[4] / s2) > 1
+        e = OrientationEstimator(ROBOT).update(l)
+        assert e.method == "closed_form" and e.valid
+        assert np.max(np.abs(e.angles - ROBOT.forward_kinematics_lsq(l, guess=a).angles)) < 1e-6
+    assert clipped > 20  # the case really occurred
 
 
 @pytest.mark.parametrize("bad", [[np.nan, 0.3, 0.3, 0.3], [np.inf] * 4, [0.3, 0.3, -0.2, 0.3]])

@@ -304,3 +304,16 @@ def test_other_geometry_round_trip():
     l = reference_lengths(a, lb=0.3, lp=0.2, ld=0.07, lk=0.02, alpha=np.radians(40))
     np.testing.assert_allclose(robot.inverse_kinematics(a), l, atol=1e-14)
     assert angle_distance(robot.forward_kinematics(l).angles, a) < 1e-9
+
+
+@pytest.mark.parametrize("angles", [[0.55, 0.1, -0.2], [-0.1, 0.6, 0.3], [0.3, -0.2, 0.7]])
+def test_fk_outside_the_workspace_prefers_the_pose_above_the_base_plane(angles):
+    """Both the pose and its mirror lie outside the cube there and fit equally well: the branch with
+    the platform above the base (p_z > 0) must win, in the scalar and the batch form."""
+    a = np.array(angles)
+    l = reference_lengths(a)
+    fk = ROBOT.forward_kinematics(l)
+    assert not fk.in_workspace and angle_distance(fk.angles, a) < 1e-9
+    assert (zyx_matrix(fk.angles) @ [0, 0, 0.25])[2] > 0
+    batch = ROBOT.forward_kinematics_batch(l[None])
+    assert angle_distance(batch.angles[0], a) < 1e-9

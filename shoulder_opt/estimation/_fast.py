@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import math
 
-_CLIP_TOL = 1e-9
-_FOLD = 1e-4
+from shoulder_opt.kinematics.closed_form import scalar_branches
+
 
 
 class Model:
@@ -182,60 +182,26 @@ def angles_from_rotation(R):
 
 
 def closed_form_candidates(model: Model, lm, gate: float = math.inf):
-    """Real branches of the closed-form FK (same algebra as ``kinematics/closed_form.py``).
+    """Real branches of the closed-form FK (:func:`~shoulder_opt.kinematics.closed_form.scalar_branches`)
+    as rotation matrices.
 
     Args:
         gate: keep only branches whose residual is at most ``best residual + gate`` [m].
     Returns:
         A list of ``(R 9-tuple, residual max_i |l_i - lm_i| [m])``, best residual first; empty
-        when the lengths have no real solution (a cosine outside [-1, 1]).
+        at the D-H singularity. Cosines that noise pushed past 1 are clipped (the residual says
+        how well the clipped branch fits).
     """
-    l1, l2, l3, l4 = lm
-    k1, k2, k3, k4, k5 = model.k
-    q1, q2, q3, q4 = l1 * l1, l2 * l2, l3 * l3, l4 * l4
-    c2 = (q1 + q2 - q3 - q4) / (4.0 * k2)
-    if abs(c2) > 1.0 + _CLIP_TOL:
+    br = scalar_branches(model.k, *lm)
+    if br is None:
         return []
-    c2 = max(-1.0, min(1.0, c2))
-    s2 = math.sqrt(1.0 - c2 * c2)
-    if s2 < 1e-12:
-        return []
-    s3 = ((q1 + q2 + q3 + q4) * 0.25 - k1) / k5 / s2
-    c1 = (q1 - q2 - q3 + q4) / (4.0 * k3) / s2
-    if abs(s3) > 1.0 + _CLIP_TOL or abs(c1) > 1.0 + _CLIP_TOL:
-        return []
-    s3 = max(-1.0, min(1.0, s3))
-    c1 = max(-1.0, min(1.0, c1))
-    c3m = math.sqrt(1.0 - s3 * s3)
-    s1m = math.sqrt(1.0 - c1 * c1)
-    u1, u2, u4 = k2 * c2, k3 * c1 * s2, k5 * s2 * s3
-    base12, base34 = k1 + u1 + u4, k1 - u1 + u4
-    fold = c3m < _FOLD and s1m > 1e-12
-    found = []
-    for s1 in ((s1m, -s1m) if s1m > 0.0 else (0.0,)):
-        for c3 in ((c3m, -c3m) if c3m > 0.0 else (0.0,)):
-            s3b = s3
-            if fold:  # near the fold both signs merge: c3 from the linear fourth combination
-                c3 = ((q1 - q2 + q3 - q4) / (4.0 * k4) + c1 * c2 * s3) / s1
-                norm = math.hypot(s3, c3)
-                s3b, c3 = s3 / norm, c3 / norm
-                b12, b34 = k1 + u1 + k5 * s2 * s3b, k1 - u1 + k5 * s2 * s3b
-            else:
-                b12, b34 = base12, base34
-            u3 = k4 * (s1 * c3 - c1 * c2 * s3b)
-            sq1, sq2, sq3, sq4 = b12 + u2 + u3, b12 - u2 - u3, b34 - u2 + u3, b34 + u2 - u3
-            if min(sq1, sq2, sq3, sq4) <= 0.0:
-                continue
-            res = max(abs(math.sqrt(sq1) - l1), abs(math.sqrt(sq2) - l2), abs(math.sqrt(sq3) - l3), abs(math.sqrt(sq4) - l4))
-            found.append((res, s1, c3, s3b))
-            if fold:
-                break
+    c1, c2, s2, found, _ = br
     if not found:
         return []
     found.sort()
     best = found[0][0]
     out = []
-    for res, s1, c3, s3b in found:
+    for res, s1, s3b, c3 in found:
         if res > best + gate:
             break
         # eq. (7) with erratum 2

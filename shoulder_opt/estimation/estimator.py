@@ -136,6 +136,8 @@ class OrientationEstimator:
         self.xtol, self.max_iter = check_solver(0.01 * self.sigma if xtol is None else xtol, max_iter)
         self.isolate = bool(isolate)
         self._gate = 10.0 * self.sigma / math.sqrt(min(self._w))
+        # the closed form "fails" when even its best (clipped) branch misses the lengths by this
+        self._fail_residual = 50.0 * self.sigma / math.sqrt(min(self._w))
         self.reset()
 
     # ----------------------------------------------------------------- state
@@ -181,6 +183,8 @@ class OrientationEstimator:
             return self._three_leg(lm, Q)
         model, w = self._model, self._w
         cands = _fast.closed_form_candidates(model, lm, self._gate)
+        if cands and Q is not None and cands[0][1] > self._fail_residual:
+            cands = []  # inconsistent far beyond the noise: trust the history instead
         if cands:
             method = "closed_form"
             if Q is None:

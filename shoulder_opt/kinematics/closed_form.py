@@ -26,9 +26,6 @@ import numpy as np
 from shoulder_opt._validation import as_vector_or_batch
 from shoulder_opt.errors import InputError, KinematicsError
 
-#: cosines/sines outside [-1, 1] by less than this are clipped (measurement noise near a fold of
-#: eqs. 21-26); the residual check against all four lengths then judges the clipped candidate.
-_CLIP_TOL = 1e-3
 #: below this |cos(theta_3)| the square root of eq. (23) loses precision (error ~ eps / c3);
 #: there c3 comes from the fourth combination instead, linear in c3: X + c1 c2 s3 = s1 c3.
 _FOLD = 1e-4
@@ -45,7 +42,8 @@ class ForwardKinematicsResult:
     Attributes:
         angles: best branch, ZYX angles. Shape (3,) [rad].
         candidates: every branch that fits the four lengths within ``tol``, best first
-            (inside the workspace first, then by residual). Shape (k, 3) [rad], k >= 1.
+            (inside the workspace first, then above the base plane, then by residual).
+            Shape (k, 3) [rad], k >= 1.
         candidate_residuals: residual of each candidate. Shape (k,) [m].
         residual: ``max_i |l_i(angles) - l_i|`` of the best branch [m].
         in_workspace: whether the best branch lies inside the workspace.
@@ -89,6 +87,58 @@ def _check_tol(tol: float) -> float:
     return tol
 
 
+def scalar_branches(k, l1: float, l2: float, l3: float, l4: float):
+    """Every real sign branch of the closed form for one set of lengths [m] (the shared kernel of
+    :func:`forward_kinematics` and of the estimator).
+
+    Args:
+        k: ``(k1, ..., k5)`` of eq. (17).
+    Returns:
+        ``None`` at the D-H singularity ``sin(theta_2) = 0`` (or beyond: ``|cos(theta_2)| >= 1``),
+        else ``(c1, c2, s2, branches, out_of_range)``: ``branches`` lists ``(residual [m], s1, s3,
+        c3)`` for each distinct branch with positive squared lengths (``s2 > 0`` throughout);
+        ``out_of_range`` names the cosines that noise pushed past 1 and that were clipped.
+    """
+    k1, k2, k3, k4, k5 = k
+    q1, q2, q3, q4 = l1 * l1, l2 * l2, l3 * l3, l4 * l4
+    c2_raw = (q1 + q2 - q3 - q4) / (4.0 * k2)
+    c2 = 1.0 if c2_raw > 1.0 else (-1.0 if c2_raw < -1.0 else c2_raw)
+    s2 = math.sqrt(1.0 - c2 * c2)
+    if s2 < 1e-12:
+        return None
+    s3 = ((q1 + q2 + q3 + q4) * 0.25 - k1) / k5 / s2
+    c1 = (q1 - q2 - q3 + q4) / (4.0 * k3) / s2
+    X = (q1 - q2 + q3 - q4) / (4.0 * k4)
+    # noise near a fold (sin(theta_3) -> 1 happens inside the workspace) can push these past 1:
+    # clip, and let the residual check on all four lengths judge the clipped branch
+    out_of_range = [f"{name} = {v:.6g}" for name, v in (("cos(theta_2)", c2_raw), ("sin(theta_3)", s3), ("cos(theta_1)", c1))
+                    if abs(v) > 1.0]
+    s3 = 1.0 if s3 > 1.0 else (-1.0 if s3 < -1.0 else s3)
+    c1 = 1.0 if c1 > 1.0 else (-1.0 if c1 < -1.0 else c1)
+    c3m = math.sqrt(1.0 - s3 * s3)
+    s1m = math.sqrt(1.0 - c1 * c1)
+    fold = c3m < _FOLD and s1m > 1e-12  # both signs of c3 merge: c3 from the linear fourth combination
+    u1, u2 = k2 * c2, k3 * c1 * s2
+    base = k1 + k5 * s2 * s3  # k1 + u4, the same for every branch away from the fold
+    branches = []
+    for s1 in ((s1m, -s1m) if s1m > 0.0 else (0.0,)):
+        for c3 in ((c3m, -c3m) if c3m > 0.0 and not fold else (c3m,)):
+            s3b, b = s3, base
+            if fold:
+                c3 = (X + c1 * c2 * s3) / s1
+                norm = math.hypot(s3, c3)
+                s3b, c3 = s3 / norm, c3 / norm
+                b = k1 + k5 * s2 * s3b
+            # eq. (16) with this branch's trigonometric values, checked against all four lengths
+            u3 = k4 * (s1 * c3 - c1 * c2 * s3b)
+            sq1, sq2, sq3, sq4 = b + u1 + u2 + u3, b + u1 - u2 - u3, b - u1 - u2 + u3, b - u1 + u2 - u3
+            if sq1 <= 0.0 or sq2 <= 0.0 or sq3 <= 0.0 or sq4 <= 0.0:
+                continue
+            res = max(abs(math.sqrt(sq1) - l1), abs(math.sqrt(sq2) - l2), abs(math.sqrt(sq3) - l3), abs(math.sqrt(sq4) - l4))
+            branches.append((res, s1, s3b, c3))
+    return c1, c2, s2, branches, out_of_range
+
+
 def forward_kinematics(robot, lengths, tol: float = 1e-6) -> ForwardKinematicsResult:
     """All real branches of the closed-form forward kinematics for one set of four lengths.
 
@@ -116,48 +166,16 @@ def forward_kinematics(robot, lengths, tol: float = 1e-6) -> ForwardKinematicsRe
         l1, l2, l3, l4 = l[0].tolist()
     if min(l1, l2, l3, l4) <= 0.0:
         raise KinematicsError(f"lengths must be positive [m], got {[l1, l2, l3, l4]}")
-    k1, k2, k3, k4, k5 = robot._k
-    q1, q2, q3, q4 = l1 * l1, l2 * l2, l3 * l3, l4 * l4
-    c2 = (q1 + q2 - q3 - q4) / (4.0 * k2)
-    s2s3 = ((q1 + q2 + q3 + q4) * 0.25 - k1) / k5
-    c1s2 = (q1 - q2 - q3 + q4) / (4.0 * k3)
-    X = (q1 - q2 + q3 - q4) / (4.0 * k4)
-    if abs(c2) > 1.0 + _CLIP_TOL:
+    br = scalar_branches(robot._k, l1, l2, l3, l4)
+    if br is None:
         raise KinematicsError(
-            f"lengths {[l1, l2, l3, l4]} m have no real forward kinematics: cos(theta_2) = {c2:.6g} is outside [-1, 1] (eq. 20)"
+            f"lengths {[l1, l2, l3, l4]} m have no real forward kinematics: cos(theta_2) = "
+            f"{(l1 * l1 + l2 * l2 - l3 * l3 - l4 * l4) / (4.0 * robot._k[1]):.6g} must lie inside (-1, 1) (eq. 20)"
         )
-    c2 = max(-1.0, min(1.0, c2))
-    s2 = math.sqrt(1.0 - c2 * c2)
-    if s2 < 1e-12:
-        raise KinematicsError(f"lengths {[l1, l2, l3, l4]} m put the passive leg at its D-H singularity sin(theta_2) = 0")
-    s3 = s2s3 / s2
-    c1 = c1s2 / s2
-    if abs(s3) > 1.0 + _CLIP_TOL or abs(c1) > 1.0 + _CLIP_TOL:
-        raise KinematicsError(
-            f"lengths {[l1, l2, l3, l4]} m have no real forward kinematics: sin(theta_3) = {s3:.6g}, "
-            f"cos(theta_1) = {c1:.6g} must lie in [-1, 1] (eqs. 22, 25)"
-        )
-    s3 = max(-1.0, min(1.0, s3))
-    c1 = max(-1.0, min(1.0, c1))
-    c3m = math.sqrt(1.0 - s3 * s3)
-    s1m = math.sqrt(1.0 - c1 * c1)
+    c1, c2, s2, branches, out_of_range = br
     limit = robot.geometry.workspace_limit + 1e-12
-    u1, u2 = k2 * c2, k3 * c1 * s2
-    base = k1 + k5 * s2 * s3  # k1 + u4, the same for every branch away from the fold
     found = []
-    for sg1, sg3 in ((1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)):
-        s1, c3, s3b, b = sg1 * s1m, sg3 * c3m, s3, base
-        if c3m < _FOLD and s1m > 1e-12:  # near the fold both signs merge: use the linear equation
-            c3 = (X + c1 * c2 * s3) / s1
-            norm = math.hypot(s3, c3)
-            s3b, c3 = s3 / norm, c3 / norm
-            b = k1 + k5 * s2 * s3b
-        # eq. (16) with this branch's trigonometric values, checked against all four lengths
-        u3 = k4 * (s1 * c3 - c1 * c2 * s3b)
-        sq1, sq2, sq3, sq4 = b + u1 + u2 + u3, b + u1 - u2 - u3, b - u1 - u2 + u3, b - u1 + u2 - u3
-        if sq1 <= 0.0 or sq2 <= 0.0 or sq3 <= 0.0 or sq4 <= 0.0:
-            continue
-        res = max(abs(math.sqrt(sq1) - l1), abs(math.sqrt(sq2) - l2), abs(math.sqrt(sq3) - l3), abs(math.sqrt(sq4) - l4))
+    for res, s1, s3b, c3 in branches:
         if res > tol:
             continue
         # ZYX angles from the entries of eq. (7)
@@ -165,17 +183,20 @@ def forward_kinematics(robot, lengths, tol: float = 1e-6) -> ForwardKinematicsRe
         ty = -math.asin(1.0 if r31 > 1.0 else (-1.0 if r31 < -1.0 else r31))
         tx = math.atan2(-s1 * c2 * s3b - c1 * c3, s1 * s2)
         tz = math.atan2(-s2 * c3, c1 * c2 * c3 + s1 * s3b)
-        if found and any(abs(tx - f[1]) < 1e-12 and abs(ty - f[2]) < 1e-12 and abs(tz - f[3]) < 1e-12 for f in found):
-            continue  # a degenerate sign (s1 = 0 or c3 = 0) repeats a branch
         outside = abs(tx) > limit or abs(ty) > limit or abs(tz) > limit
         found.append((outside, tx, ty, tz, res, s1, s3b, c3))
     if not found:
+        if out_of_range:
+            raise KinematicsError(
+                f"lengths {[l1, l2, l3, l4]} m have no real forward kinematics: {', '.join(out_of_range)} "
+                f"must lie in [-1, 1] (eqs. 20-25), and clipped they miss the lengths by more than tol = {tol:g} m"
+            )
         raise KinematicsError(
             f"lengths {[l1, l2, l3, l4]} m have no branch consistent with all four legs within tol = {tol:g} m "
             "(inconsistent or noisy lengths: raise tol or use forward_kinematics_lsq)"
         )
-    if len(found) > 1:
-        found.sort(key=lambda f: (f[0], f[4]))
+    if len(found) > 1:  # inside the workspace first, then above the base plane (s1 > 0), then residual
+        found.sort(key=lambda f: (f[0], f[5] < 0.0, f[4]))
     best = found[0]
     return ForwardKinematicsResult(
         angles=np.array(best[1:4]),
@@ -235,15 +256,14 @@ def _batch_core(robot, l: np.ndarray, tol: float):
     c2 = (q1 + q2 - q3 - q4) / (4.0 * k2)
     s2s3 = ((q1 + q2 + q3 + q4) * 0.25 - k1) / k5
     c1s2 = (q1 - q2 - q3 + q4) / (4.0 * k3)
-    real = positive & (np.abs(c2) <= 1.0 + _CLIP_TOL)
+    real = positive.copy()
     c2 = np.clip(c2, -1.0, 1.0)
     s2 = np.sqrt(1.0 - c2 * c2)
     real &= s2 >= 1e-12
     s2_safe = np.where(real, s2, 1.0)
     s3 = s2s3 / s2_safe
     c1 = c1s2 / s2_safe
-    real &= (np.abs(s3) <= 1.0 + _CLIP_TOL) & (np.abs(c1) <= 1.0 + _CLIP_TOL)
-    s3 = np.clip(s3, -1.0, 1.0)
+    s3 = np.clip(s3, -1.0, 1.0)  # clipped branches are judged by their residual, as in the scalar path
     c1 = np.clip(c1, -1.0, 1.0)
     c3m = np.sqrt(1.0 - s3 * s3)
     s1m = np.sqrt(1.0 - c1 * c1)
@@ -281,8 +301,8 @@ def _batch_core(robot, l: np.ndarray, tol: float):
     limit = robot.geometry.workspace_limit + 1e-12
     with np.errstate(invalid="ignore"):
         inside = np.all(np.abs(cand) <= limit, axis=-1)
-    # rank: valid & inside first, then valid outside, by residual
-    key = np.where(ok, res, np.inf) + np.where(ok & ~inside, 1e6, 0.0)
+    # rank: valid & inside first, then above the base plane (s1 > 0), then by residual
+    key = np.where(ok, res, np.inf) + np.where(ok & ~inside, 2e6, 0.0) + np.where(ok & (s1 < 0.0), 1e6, 0.0)
     best = np.argmin(key, axis=1)
     rows = np.arange(len(l))
     valid = ok[rows, best]
