@@ -1,0 +1,60 @@
+"""Result of one MPC sample."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+
+
+class MPCStatus(str, Enum):
+    """Outcome of :meth:`TrackingMPC.step` (and :meth:`NonlinearMPC.step`).
+
+    ``SOLVED`` / ``SOLVED_INACCURATE``: the command is the QP (NLP) solution.
+    ``FALLBACK_PREVIOUS_PLAN``: the solver failed (see ``MPCStep.solver_status``); the command is
+    the previous plan shifted by one sample, scaled into the leg-rate bounds at the measured pose.
+    ``FALLBACK_ZERO``: the solver failed and no usable previous plan was left: zero rates (stop).
+    """
+
+    SOLVED = "solved"
+    SOLVED_INACCURATE = "solved_inaccurate"
+    FALLBACK_PREVIOUS_PLAN = "fallback_previous_plan"
+    FALLBACK_ZERO = "fallback_zero"
+
+    def __str__(self) -> str:
+        return self.value
+
+    @property
+    def ok(self) -> bool:
+        """True when the command comes from a solution (not a fallback)."""
+        return self in (MPCStatus.SOLVED, MPCStatus.SOLVED_INACCURATE)
+
+
+@dataclass(frozen=True)
+class MPCStep:
+    """One MPC sample.
+
+    Attributes:
+        omega: commanded platform angular velocity, base frame. Shape (3,) [rad/s].
+        leg_rates: commanded leg rates ``J(R) omega`` at the measured pose. Shape (4,) [m/s].
+        status: :class:`MPCStatus`.
+        solver_status: the QP/NLP solver's own status string (e.g. ``"solved"``, ``"max_iter"``).
+        predicted: predicted ZYX angles, k = 0..N (k = 0 is the measured pose). Shape (N+1, 3) [rad].
+        predicted_omega: planned angular velocities, k = 0..N-1. Shape (N, 3) [rad/s].
+        solve_time: wall time of the whole ``step`` call [s].
+        qp_time: time inside the solver [s].
+        iterations: solver iterations (0 for a fallback without solve).
+        reference_clipped: True if the reference left the workspace and was clipped into it.
+    """
+
+    omega: np.ndarray
+    leg_rates: np.ndarray
+    status: MPCStatus
+    solver_status: str
+    predicted: np.ndarray
+    predicted_omega: np.ndarray
+    solve_time: float
+    qp_time: float
+    iterations: int
+    reference_clipped: bool = False
