@@ -10,8 +10,9 @@ import numpy as np
 from shoulder_opt.errors import ControlError
 from shoulder_opt.kinematics import HydraulicShoulder
 
-#: leg-rate bound used when neither ``leg_rate_limit`` nor an actuator model is available [m/s]
-DEFAULT_LEG_RATE_LIMIT = 0.1
+#: leg-rate bound used when neither ``leg_rate_limit`` nor an actuator model is available [m/s]:
+#: about the no-load extension speed of the default cylinder (12 L/min through a 25 mm bore)
+DEFAULT_LEG_RATE_LIMIT = 0.4
 
 
 def _weight(value, name: str) -> np.ndarray:
@@ -88,10 +89,13 @@ class MPCSettings:
     stroke: tuple
     theta_max: float
     dw: float
+    rate_limit_lo: np.ndarray  # physical bounds before the margin [m/s]
+    rate_limit_hi: np.ndarray
 
 
 def make_settings(robot, horizon, dt, leg_rate_limit, actuators, tracking_weight, terminal_weight, input_weight,
-                  input_change_weight, max_angular_acceleration, workspace_margin, stroke_margin) -> MPCSettings:
+                  input_change_weight, max_angular_acceleration, workspace_margin, stroke_margin,
+                  leg_rate_margin=0.0) -> MPCSettings:
     if not isinstance(robot, HydraulicShoulder):
         raise ControlError(f"robot must be a HydraulicShoulder, got {type(robot).__name__}")
     if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
@@ -106,6 +110,14 @@ def make_settings(robot, horizon, dt, leg_rate_limit, actuators, tracking_weight
     if not np.all(R + S > 0):
         raise ControlError("input_weight + input_change_weight must be positive on each axis (P must be positive definite)")
     lo, hi, src = leg_rate_bounds(leg_rate_limit, actuators)
+    try:
+        rm = float(leg_rate_margin)
+    except (TypeError, ValueError) as exc:
+        raise ControlError(f"leg_rate_margin must be a fraction in [0, 1), got {leg_rate_margin!r}") from exc
+    if not 0 <= rm < 1:
+        raise ControlError(f"leg_rate_margin must be a fraction in [0, 1), got {leg_rate_margin!r}")
+    plo, phi = lo.copy(), hi.copy()
+    lo, hi = lo * (1 - rm), hi * (1 - rm)
     amax = _positive(max_angular_acceleration, "max_angular_acceleration", "rad/s^2", allow_inf=True)
     g = robot.geometry
     wm = float(workspace_margin)
@@ -115,7 +127,7 @@ def make_settings(robot, horizon, dt, leg_rate_limit, actuators, tracking_weight
     if not (0 <= sm < (g.stroke_max - g.stroke_min) / 2):
         raise ControlError(f"stroke_margin must lie in [0, half the stroke) [m], got {stroke_margin!r}")
     return MPCSettings(int(horizon), dt, Q, QN, R, S, lo, hi, src, (g.stroke_min + sm, g.stroke_max - sm),
-                       g.workspace_limit - wm, amax * dt)
+                       g.workspace_limit - wm, amax * dt, plo, phi)
 
 
 def check_step_input(angles, reference, N: int) -> tuple[np.ndarray, np.ndarray]:

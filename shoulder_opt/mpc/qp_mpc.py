@@ -36,7 +36,7 @@ class TrackingMPC:
         solver: QP backend name of :func:`shoulder_opt.qp.make_solver` (``"osqp"``, ``"proxqp"``, ...).
         leg_rate_limit: leg-rate bound [m/s], scalar (``|ldot_i| <= v``) or shape (4,); overrides
             the actuator model. Default: the no-load velocity bounds of ``actuators`` (default
-            ``HydraulicCylinder()`` when :mod:`shoulder_opt.actuators` exists), else 0.1 m/s.
+            ``HydraulicCylinder()`` when :mod:`shoulder_opt.actuators` exists), else DEFAULT_LEG_RATE_LIMIT = 0.4 m/s.
         actuators: ``HydraulicCylinder`` or a sequence of four (their ``velocity_bounds``).
         tracking_weight: ``Q`` on the SO(3) tracking error [1/rad^2], scalar or (3,).
         terminal_weight: ``Q_N`` (default ``Q``).
@@ -44,7 +44,10 @@ class TrackingMPC:
             omega between samples [s^2/rad^2] (the first change relative to the last command).
         max_angular_acceleration: bound on each component of ``(omega_k - omega_{k-1}) / dt``
             [rad/s^2] (``inf`` for none).
-        workspace_margin [rad], stroke_margin [m]: tighten the workspace / stroke bounds.
+        workspace_margin [rad], stroke_margin [m]: tighten the workspace / stroke bounds (they
+            absorb the second-order linearisation error, ~1e-4 rad after an abrupt plan change).
+        leg_rate_margin: fraction by which the leg-rate bounds are tightened (the bound holds at
+            the start of each sample; J changes by ~1 % over a sample at 2 rad/s).
         clip_reference: clip reference angles into the (tightened) workspace box.
         formulation: ``"sparse"`` (the only one implemented; see the benchmark for the choice).
         solver_settings: passed to ``make_solver`` (defaults: tight tolerances for OSQP).
@@ -55,12 +58,13 @@ class TrackingMPC:
 
     def __init__(self, robot, horizon: int = 20, dt: float = 0.01, solver: str = "osqp", leg_rate_limit=None,
                  actuators=None, tracking_weight=1e3, terminal_weight=None, input_weight=1e-3,
-                 input_change_weight=1e-1, max_angular_acceleration=50.0, workspace_margin=0.0,
-                 stroke_margin=0.0, clip_reference: bool = True, formulation: str = "sparse",
+                 input_change_weight=1e-1, max_angular_acceleration=50.0, workspace_margin=1e-3,
+                 stroke_margin=1e-4, leg_rate_margin=0.02, clip_reference: bool = True, formulation: str = "sparse",
                  solver_settings: dict | None = None) -> None:
         self.settings: MPCSettings = make_settings(
             robot, horizon, dt, leg_rate_limit, actuators, tracking_weight, terminal_weight, input_weight,
-            input_change_weight, max_angular_acceleration, workspace_margin, stroke_margin)
+            input_change_weight, max_angular_acceleration, workspace_margin, stroke_margin,
+            leg_rate_margin)
         if formulation != "sparse":
             raise ControlError(f"formulation must be 'sparse', got {formulation!r}")
         if not isinstance(solver, str):
@@ -177,8 +181,11 @@ class TrackingMPC:
     def _nominal(self, Rref: np.ndarray) -> np.ndarray:
         """Nominal omega (N, 3): previous plan shifted, else the reference's angular velocity."""
         if self._plan is not None:
-            w = np.empty_like(self._plan)
-            w[:-1], w[-1] = self._plan[1:], self._plan[-1]
+            p = self._plan
+            w = np.empty((self.horizon, 3))
+            m = min(len(p) - 1, self.horizon)
+            w[:m] = p[1 : m + 1]
+            w[m:] = p[-1]
             return w
         return log_batch(Rref[1:] @ np.swapaxes(Rref[:-1], 1, 2)) / self.dt
 

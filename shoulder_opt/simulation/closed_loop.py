@@ -1,0 +1,242 @@
+"""Closed-loop simulation: plant, noisy length sensors, estimator, MPC, force allocation.
+
+Each sample ``k`` (time ``t = k dt``):
+
+1. measure the four lengths of the true plant, plus Gaussian noise ``N(0, noise^2)`` [m];
+2. estimate the pose (``OrientationEstimator`` when :mod:`shoulder_opt.estimation` is present,
+   else the closed-form forward kinematics, branch nearest the previous estimate);
+3. run the MPC on the estimate and the reference ``trajectory.horizon(t, dt, N)``;
+4. allocate leg forces for the torque ``PlatformDynamics.torque(angles, omega, alpha)`` with
+   ``alpha = (omega_k - omega_{k-1}) / dt`` (when :mod:`shoulder_opt.allocation` is present);
+5. advance the plant by ``dt`` with the commanded leg rates.
+
+Components are optional: pass objects, ``"auto"`` (use the package's when installed) or None.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from shoulder_opt.errors import ControlError, KinematicsError
+from shoulder_opt.rotations import _angles_from_rotation_unchecked, _rotation_from_angles_unchecked
+from shoulder_opt.mpc.so3 import exp_and_left_jacobian, log_batch
+from shoulder_opt.simulation.plant import FAILURE_MODES, ShoulderPlant
+from shoulder_opt.simulation.result import SimulationResult
+
+
+class ClosedFormEstimator:
+    """Fallback pose estimator (used when :mod:`shoulder_opt.estimation` is absent).
+
+    Gauss-Newton on the four lengths from the previous estimate (``R <- expm([d]x) R`` with
+    ``d = lstsq(J, l_meas - l(R))``, up to ``iterations`` steps), started from the closed-form
+    FK (branch nearest ``initial``) at the first call or when Gauss-Newton does not converge.
+    (The closed form alone may pick the wrong sign branch of ``cos(theta_3)`` where the two merge.)
+    ``update(lengths)`` returns an object with ``.angles`` (3,) [rad], ``.method``, ``.residual`` [m].
+    """
+
+    def __init__(self, robot, initial=None, iterations: int = 3) -> None:
+        self.robot = robot
+        self._last = None if initial is None else np.asarray(initial, dtype=float)
+        self._R = None
+        self.iterations = iterations
+
+    class _Estimate:
+        __slots__ = ("angles", "method", "residual", "fault_detected", "faulty_leg")
+
+        def __init__(self, angles, method, residual):
+            self.angles, self.method, self.residual = angles, method, residual
+            self.fault_detected, self.faulty_leg = False, None
+
+    def _closed_form(self, lengths):
+        try:
+            fk = self.robot.forward_kinematics(lengths, tol=1e-2)
+        except KinematicsError:
+            return None
+        c = fk.candidates
+        ref = np.zeros(3) if self._last is None else self._last
+        return c[int(np.argmin(np.linalg.norm(c - ref, axis=1)))]
+
+    def update(self, lengths):
+        lm = np.asarray(lengths, dtype=float)
+        method = "gauss_newton"
+        if self._R is None:
+            a = self._closed_form(lm) if self._last is None else self._last
+            if a is None:
+                return self._Estimate(np.zeros(3), "hold", math.nan)
+            self._R = _rotation_from_angles_unchecked(np.asarray(a, float)[None])[0]
+        R = self._R
+        for _ in range(self.iterations):
+            st = self.robot._legs(R[None])
+            r = lm - st.lengths[0]
+            d = np.linalg.lstsq(st.J[0], r, rcond=None)[0]
+            R = exp_and_left_jacobian(d[None])[0][0] @ R
+            if np.linalg.norm(d) < 1e-10:
+                break
+        res = float(np.max(np.abs(lm - self.robot._lengths(R[None])[0])))
+        if not np.isfinite(res) or res > 1e-2:
+            a = self._closed_form(lm)
+            if a is None:
+                return self._Estimate(self._last.copy() if self._last is not None else np.zeros(3), "hold", math.nan)
+            R = _rotation_from_angles_unchecked(a[None])[0]
+            method = "closed_form"
+        self._R = R
+        self._last = _angles_from_rotation_unchecked(R[None])[0]
+        return self._Estimate(self._last.copy(), method, res)
+
+
+def _auto_estimator(robot, noise, initial):
+    try:
+        from shoulder_opt.estimation import OrientationEstimator
+    except ImportError:
+        return ClosedFormEstimator(robot, initial)
+    return OrientationEstimator(robot, sigma=max(noise, 1e-5))
+
+
+def _auto_allocation(robot):
+    try:
+        from shoulder_opt.allocation import ForceAllocator
+        from shoulder_opt.dynamics import PlatformDynamics
+    except ImportError:
+        return None, None
+    return ForceAllocator(robot), PlatformDynamics()
+
+
+@dataclass(frozen=True)
+class LegFailure:
+    """Leg ``leg`` (0..3) fails in ``mode`` ('limp' or 'stuck') at ``time`` [s]; the controller
+    is told ``detection_delay`` [s] later (None: never told)."""
+
+    leg: int
+    mode: str
+    time: float
+    detection_delay: float | None = 0.0
+
+    def __post_init__(self) -> None:
+        if isinstance(self.leg, bool) or not isinstance(self.leg, (int, np.integer)) or not 0 <= self.leg < 4:
+            raise ControlError(f"LegFailure.leg must be an integer in 0..3, got {self.leg!r}")
+        if self.mode not in FAILURE_MODES:
+            raise ControlError(f"LegFailure.mode must be one of {FAILURE_MODES}, got {self.mode!r}")
+        if not (math.isfinite(self.time) and self.time >= 0):
+            raise ControlError(f"LegFailure.time must be finite and >= 0 [s], got {self.time}")
+        if self.detection_delay is not None and not (self.detection_delay >= 0 and math.isfinite(self.detection_delay)):
+            raise ControlError(f"LegFailure.detection_delay must be >= 0 [s] or None, got {self.detection_delay}")
+
+
+class ClosedLoopSimulation:
+    """Run a controller against the kinematic plant along a reference trajectory.
+
+    Args:
+        robot: HydraulicShoulder. trajectory: a :class:`~shoulder_opt.trajectories.Trajectory`.
+        controller: ``TrackingMPC`` or ``NonlinearMPC`` (anything with ``horizon``, ``dt``,
+            ``step(angles, reference)`` and ``set_leg_failure``).
+        noise: standard deviation of the length sensors [m].
+        estimator: object with ``update(lengths) -> .angles``, ``"auto"``, ``"closed_form"`` or
+            ``"truth"`` (perfect pose, for controller-only studies).
+        allocator, dynamics: ``ForceAllocator`` / ``PlatformDynamics`` objects, ``"auto"`` or None.
+        actuator_lag: per-leg first-order time constant [s] of the plant, or None.
+        failure: a :class:`LegFailure` or None. initial_angles: plant start (default the
+            reference at t = 0) [rad]. seed: noise generator seed.
+    """
+
+    def __init__(self, robot, trajectory, controller, noise: float = 0.0, estimator="auto", allocator="auto",
+                 dynamics="auto", actuator_lag=None, failure: LegFailure | None = None, initial_angles=None,
+                 seed: int = 0) -> None:
+        self.robot, self.trajectory, self.controller = robot, trajectory, controller
+        noise = float(noise)
+        if not (noise >= 0 and math.isfinite(noise)):
+            raise ControlError(f"noise must be a finite standard deviation >= 0 [m], got {noise}")
+        self.noise = noise
+        q0 = trajectory.angles(0.0) if initial_angles is None else np.asarray(initial_angles, dtype=float)
+        self.plant = ShoulderPlant(robot, q0, actuator_lag=actuator_lag)
+        if isinstance(estimator, str):
+            if estimator == "auto":
+                estimator = _auto_estimator(robot, noise, q0)
+            elif estimator == "closed_form":
+                estimator = ClosedFormEstimator(robot, q0)
+            elif estimator != "truth":
+                raise ControlError(f"estimator must be an object, 'auto', 'closed_form' or 'truth', got {estimator!r}")
+        self.estimator = estimator
+        if allocator == "auto" or dynamics == "auto":
+            a, d = _auto_allocation(robot)
+            allocator = a if allocator == "auto" else allocator
+            dynamics = d if dynamics == "auto" else dynamics
+        if (allocator is None) != (dynamics is None):
+            raise ControlError("allocator and dynamics must be given together (or both None)")
+        self.allocator, self.dynamics = allocator, dynamics
+        if failure is not None and not isinstance(failure, LegFailure):
+            raise ControlError(f"failure must be a LegFailure or None, got {type(failure).__name__}")
+        self.failure = failure
+        self.rng = np.random.default_rng(seed)
+
+    def run(self, duration: float) -> SimulationResult:
+        """Simulate ``duration`` [s] (``round(duration / dt)`` samples)."""
+        duration = float(duration)
+        if not (duration > 0 and math.isfinite(duration)):
+            raise ControlError(f"duration must be positive and finite [s], got {duration}")
+        c, plant, dt, N = self.controller, self.plant, self.controller.dt, self.controller.horizon
+        K = max(1, int(round(duration / dt)))
+        rec = {k: np.full((K, w), np.nan) for k, w in (
+            ("angles", 3), ("estimate", 3), ("reference", 3), ("lengths", 4), ("measured", 4), ("rates_cmd", 4),
+            ("rates", 4), ("omega", 3), ("forces", 4))}
+        times = np.arange(K) * dt
+        t_est, t_mpc, t_alloc = np.zeros(K), np.zeros(K), np.zeros(K)
+        status, iters = [], np.zeros(K, dtype=int)
+        clipped = np.zeros(K, dtype=bool)
+        omega_prev, forces_prev = np.zeros(3), None
+        told = failed = False
+        f = self.failure
+        for k in range(K):
+            t = times[k]
+            if f is not None and not failed and t >= f.time - 1e-12:
+                plant.fail_leg(f.leg, f.mode)
+                failed = True
+            if f is not None and failed and not told and f.detection_delay is not None and t >= f.time + f.detection_delay - 1e-12:
+                c.set_leg_failure(f.leg, f.mode)
+                told = True
+            true_l = plant.lengths
+            meas = true_l + (self.rng.normal(0.0, self.noise, 4) if self.noise > 0 else 0.0)
+            t0 = time.perf_counter()
+            est = plant.angles if self.estimator == "truth" else np.asarray(self.estimator.update(meas).angles, float)
+            t1 = time.perf_counter()
+            ref = self.trajectory.horizon(t, dt, N)
+            t2 = time.perf_counter()
+            s = c.step(est, ref)
+            t3 = time.perf_counter()
+            if self.allocator is not None:
+                tau = self.dynamics.torque(est, s.omega, (s.omega - omega_prev) / dt)
+                res = self.allocator.solve(est, tau, previous=forces_prev)
+                forces_prev = np.asarray(res.forces, float)
+                rec["forces"][k] = forces_prev
+            t4 = time.perf_counter()
+            t_est[k], t_mpc[k], t_alloc[k] = t1 - t0, t3 - t2, t4 - t3
+            rec["angles"][k], rec["estimate"][k], rec["reference"][k] = plant.angles, est, ref[0]
+            rec["lengths"][k], rec["measured"][k] = true_l, meas
+            rec["rates_cmd"][k], rec["omega"][k] = s.leg_rates, s.omega
+            status.append(str(s.status))
+            iters[k] = s.iterations
+            clipped[k] = s.reference_clipped
+            omega_prev = s.omega
+            plant.advance(s.leg_rates, dt)
+            rec["rates"][k] = plant.leg_rates_realised
+        g = self.robot.geometry
+        ref_c = np.clip(rec["reference"], -g.workspace_limit, g.workspace_limit)
+        Rt = _rotation_from_angles_unchecked(rec["angles"])
+        err = np.linalg.norm(log_batch(Rt @ np.swapaxes(_rotation_from_angles_unchecked(ref_c), 1, 2)), axis=1)
+        lo, hi = c.settings.rate_limit_lo, c.settings.rate_limit_hi
+        return SimulationResult(
+            times=times, angles=rec["angles"], estimated_angles=rec["estimate"], reference=rec["reference"],
+            tracking_error=err, lengths=rec["lengths"], measured_lengths=rec["measured"],
+            commanded_leg_rates=rec["rates_cmd"], leg_rates=rec["rates"], omega=rec["omega"],
+            forces=rec["forces"] if self.allocator is not None else None, status=tuple(status), iterations=iters,
+            reference_clipped=clipped, estimator_time=t_est, mpc_time=t_mpc, allocation_time=t_alloc,
+            stroke=(g.stroke_min, g.stroke_max), leg_rate_bounds=(lo.copy(), hi.copy()),
+            workspace_limit=g.workspace_limit, failure=self.failure,
+            components={"controller": type(c).__name__,
+                        "solver": getattr(c, "solver_name", ""),
+                        "estimator": "truth" if self.estimator == "truth" else type(self.estimator).__name__,
+                        "allocator": type(self.allocator).__name__ if self.allocator is not None else "none"},
+        )

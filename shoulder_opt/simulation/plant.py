@@ -1,0 +1,114 @@
+"""Kinematic plant of the shoulder driven by commanded leg rates.
+
+The four commanded leg rates over-determine the three-dimensional angular velocity. The plant
+realises the omega whose leg rates are closest to the (actual) leg rates in the least-squares
+sense, ``omega = argmin |J(R) omega - ldot|`` (``J`` has full column rank in the workspace:
+sigma_min/sigma_max >= 0.10), and integrates ``R <- expm([omega]x h) R`` over ``substeps``
+sub-intervals of each sample (J re-evaluated at each sub-step). Consistent commands
+(``ldot = J omega``) are realised exactly.
+
+Optional first-order actuator lag per leg: ``tau dldot_act/dt = ldot_cmd - ldot_act`` (exact
+discretisation per sub-step).
+
+Leg failures (what is modelled):
+
+- ``"limp"``: the leg is passive (valve open, or the actuator removed). Its command is ignored;
+  the platform follows the three healthy legs (``omega`` from their three rows; least squares,
+  so near a singular three-leg pose the motion is the closest one) and the limp leg's length
+  follows the platform.
+- ``"stuck"``: the leg is locked at its length (``J_i omega = 0``); the platform moves with the
+  omega closest to the healthy legs' rates inside that 2-D set.
+
+Length sensors keep working in both cases.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from shoulder_opt._validation import as_vector
+from shoulder_opt.errors import ControlError
+from shoulder_opt.mpc.so3 import exp_and_left_jacobian
+from shoulder_opt.rotations import _angles_from_rotation_unchecked, rotation_from_angles
+
+FAILURE_MODES = ("limp", "stuck")
+
+
+class ShoulderPlant:
+    """True kinematic state of the shoulder.
+
+    Args:
+        robot: HydraulicShoulder.
+        angles: initial ZYX angles. Shape (3,) [rad].
+        actuator_lag: time constant ``tau`` [s] of every leg, or None (ideal tracking of the command).
+        substeps: integration sub-steps per :meth:`advance` call.
+    """
+
+    def __init__(self, robot, angles, actuator_lag: float | None = None, substeps: int = 4) -> None:
+        self.robot = robot
+        self.R = rotation_from_angles(as_vector(angles, 3, "angles", "rad", error=ControlError))
+        if actuator_lag is not None:
+            actuator_lag = float(actuator_lag)
+            if not (actuator_lag > 0 and math.isfinite(actuator_lag)):
+                raise ControlError(f"actuator_lag must be a positive time constant [s] or None, got {actuator_lag}")
+        self.actuator_lag = actuator_lag
+        if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+            raise ControlError(f"substeps must be a positive integer, got {substeps!r}")
+        self.substeps = substeps
+        self.leg_rates = np.zeros(4)  # actual (lagged) leg rates [m/s]
+        self.omega = np.zeros(3)
+        self.failure: tuple[int, str] | None = None
+
+    @property
+    def angles(self) -> np.ndarray:
+        """True ZYX angles. Shape (3,) [rad]."""
+        return _angles_from_rotation_unchecked(self.R[None])[0]
+
+    @property
+    def lengths(self) -> np.ndarray:
+        """True leg lengths. Shape (4,) [m]."""
+        return self.robot._lengths(self.R[None])[0]
+
+    def fail_leg(self, leg: int, mode: str) -> None:
+        """Make leg ``leg`` (0..3) fail in ``mode`` ('limp' or 'stuck') from now on."""
+        if mode not in FAILURE_MODES:
+            raise ControlError(f"failure mode must be one of {FAILURE_MODES}, got {mode!r}")
+        if isinstance(leg, bool) or not isinstance(leg, (int, np.integer)) or not 0 <= leg < 4:
+            raise ControlError(f"leg must be an integer in 0..3, got {leg!r}")
+        self.failure = (int(leg), mode)
+
+    def realised_omega(self, J: np.ndarray, ldot: np.ndarray) -> np.ndarray:
+        """The omega the mechanism realises for actual leg rates ``ldot`` (4,) at Jacobian J (4, 3)."""
+        if self.failure is None:
+            return np.linalg.lstsq(J, ldot, rcond=None)[0]
+        i, mode = self.failure
+        keep = [j for j in range(4) if j != i]
+        if mode == "limp":
+            return np.linalg.lstsq(J[keep], ldot[keep], rcond=None)[0]
+        # stuck: omega in the null space of row i
+        _, _, Vt = np.linalg.svd(J[i : i + 1])
+        Nb = Vt[1:].T  # (3, 2)
+        z = np.linalg.lstsq(J[keep] @ Nb, ldot[keep], rcond=None)[0]
+        return Nb @ z
+
+    def advance(self, leg_rates_cmd, dt: float) -> None:
+        """Integrate over ``dt`` [s] with the commanded leg rates (4,) [m/s] held constant."""
+        cmd = np.asarray(leg_rates_cmd, dtype=float)
+        h = dt / self.substeps
+        decay = 0.0 if self.actuator_lag is None else math.exp(-h / self.actuator_lag)
+        for _ in range(self.substeps):
+            if self.actuator_lag is None:
+                self.leg_rates = cmd.copy()
+            else:
+                self.leg_rates = cmd + (self.leg_rates - cmd) * decay
+            J = self.robot._legs(self.R[None]).J[0]
+            ldot = self.leg_rates.copy()
+            w = self.realised_omega(J, ldot)
+            self.omega = w
+            E, _ = exp_and_left_jacobian((w * h)[None])
+            self.R = E[0] @ self.R
+        # realised leg rates (what the legs actually do; a limp leg follows the platform)
+        J = self.robot._legs(self.R[None]).J[0]
+        self.leg_rates_realised = J @ self.omega

@@ -1,0 +1,116 @@
+"""Recorded closed-loop run and its summary (tracking error, constraint margins, step times)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """Time series of one closed-loop run, K samples at ``times`` (leading axis K).
+
+    Attributes:
+        times: (K,) [s]. angles: true ZYX angles (K, 3) [rad]. estimated_angles: (K, 3) [rad].
+        reference: reference angles as given by the trajectory (K, 3) [rad] (may leave the workspace).
+        tracking_error: SO(3) angle between the true pose and the reference clipped into the
+            workspace box (K,) [rad].
+        lengths: true leg lengths (K, 4) [m]. measured_lengths: noisy (K, 4) [m].
+        commanded_leg_rates: MPC command (K, 4) [m/s]. leg_rates: realised leg rates at the end of
+            each sample (K, 4) [m/s]. omega: commanded angular velocity (K, 3) [rad/s].
+        forces: allocated forces (K, 4) [N], or None without allocator.
+        status: MPC status per sample. iterations: solver iterations (K,).
+        reference_clipped: (K,) bool. estimator_time, mpc_time, allocation_time: (K,) [s].
+        stroke: (l_min, l_max) [m]. leg_rate_bounds: (lo (4,), hi (4,)) [m/s].
+        workspace_limit [rad]. failure: the LegFailure or None. components: names used.
+    """
+
+    times: np.ndarray
+    angles: np.ndarray
+    estimated_angles: np.ndarray
+    reference: np.ndarray
+    tracking_error: np.ndarray
+    lengths: np.ndarray
+    measured_lengths: np.ndarray
+    commanded_leg_rates: np.ndarray
+    leg_rates: np.ndarray
+    omega: np.ndarray
+    forces: np.ndarray | None
+    status: tuple
+    iterations: np.ndarray
+    reference_clipped: np.ndarray
+    estimator_time: np.ndarray
+    mpc_time: np.ndarray
+    allocation_time: np.ndarray
+    stroke: tuple
+    leg_rate_bounds: tuple
+    workspace_limit: float
+    failure: object = None
+    components: dict = field(default_factory=dict)
+
+    @property
+    def step_time(self) -> np.ndarray:
+        """Whole control step (estimate + MPC + allocation) per sample (K,) [s]."""
+        return self.estimator_time + self.mpc_time + self.allocation_time
+
+    def _healthy(self) -> np.ndarray:
+        """(K, 4) mask of legs whose rate bound applies (a failed leg is excluded after failing)."""
+        mask = np.ones(self.lengths.shape, dtype=bool)
+        if self.failure is not None:
+            mask[self.times >= self.failure.time - 1e-12, self.failure.leg] = False
+        return mask
+
+    def margins(self) -> dict:
+        """Worst constraint margins over the run (negative = violated): ``stroke`` [m],
+        ``leg_rate`` [m/s] (realised rates of the healthy legs), ``workspace`` [rad]."""
+        lo, hi = self.stroke
+        st = float(np.min(np.minimum(self.lengths - lo, hi - self.lengths)))
+        rlo, rhi = self.leg_rate_bounds
+        m = np.minimum(rhi - self.leg_rates, self.leg_rates - rlo)
+        rate = float(np.min(np.where(self._healthy(), m, np.inf)))
+        ws = float(np.min(self.workspace_limit - np.abs(self.angles)))
+        return {"stroke": st, "leg_rate": rate, "workspace": ws}
+
+    def summary(self, settle_time: float = 0.5) -> dict:
+        """Numbers of the run: RMS / max tracking error after ``settle_time`` [deg], margins,
+        step-time median / p99 / max [ms], fallback count."""
+        after = self.times >= settle_time
+        e = np.degrees(self.tracking_error[after]) if np.any(after) else np.degrees(self.tracking_error)
+        st = self.step_time * 1e3
+        out = {
+            "samples": int(len(self.times)),
+            "rms_error_deg": float(np.sqrt(np.mean(e**2))),
+            "max_error_deg": float(np.max(e)),
+            "settle_time_s": float(settle_time),
+            "margins": self.margins(),
+            "step_ms": {"median": float(np.median(st)), "p99": float(np.percentile(st, 99)), "max": float(np.max(st))},
+            "mpc_ms": {"median": float(np.median(self.mpc_time) * 1e3), "p99": float(np.percentile(self.mpc_time, 99) * 1e3)},
+            "fallbacks": int(sum(not s.startswith("solved") for s in self.status)),
+            "clipped_samples": int(np.sum(self.reference_clipped)),
+        }
+        if self.forces is not None and np.any(np.isfinite(self.forces)):
+            out["max_abs_force_N"] = float(np.nanmax(np.abs(self.forces)))
+        return out
+
+    def format_summary(self, settle_time: float = 0.5) -> str:
+        """Human-readable multi-line summary."""
+        s = self.summary(settle_time)
+        m = s["margins"]
+        c = self.components
+        lines = [
+            f"controller {c.get('controller', '?')} (solver {c.get('solver', '?')}), estimator {c.get('estimator', '?')}, "
+            f"allocation {c.get('allocator', '?')}",
+            f"samples {s['samples']} over {self.times[-1] + (self.times[1] - self.times[0] if len(self.times) > 1 else 0):.2f} s"
+            f", fallbacks {s['fallbacks']}, reference clipped on {s['clipped_samples']} samples",
+            f"tracking error after {settle_time:g} s: RMS {s['rms_error_deg']:.3f} deg, max {s['max_error_deg']:.3f} deg",
+            f"worst margins (negative = violated): stroke {m['stroke'] * 1e3:+.2f} mm, leg rate {m['leg_rate'] * 1e3:+.2f} mm/s, "
+            f"workspace {math.degrees(m['workspace']):+.3f} deg",
+            f"control step (estimate + MPC + allocation): median {s['step_ms']['median']:.3f} ms, "
+            f"p99 {s['step_ms']['p99']:.3f} ms, max {s['step_ms']['max']:.3f} ms "
+            f"(MPC alone: median {s['mpc_ms']['median']:.3f} ms)",
+        ]
+        if "max_abs_force_N" in s:
+            lines.append(f"largest leg force |f| {s['max_abs_force_N']:.1f} N")
+        return "\n".join(lines)

@@ -1,0 +1,45 @@
+"""Ready-made closed-loop scenarios (nominal, sensor noise, reference outside the workspace,
+actuator failure). Each returns a configured :class:`ClosedLoopSimulation`; call ``run(duration)``."""
+
+from __future__ import annotations
+
+import math
+
+from shoulder_opt.errors import ControlError
+from shoulder_opt.kinematics import HydraulicShoulder
+from shoulder_opt.simulation.closed_loop import ClosedLoopSimulation, LegFailure
+from shoulder_opt.trajectories import FigureEightTrajectory
+
+SCENARIOS = ("nominal", "noise", "outside_workspace", "leg_failure")
+
+
+def make_scenario(name: str, controller_factory=None, robot=None, trajectory=None, noise: float = 2e-5, failure_mode: str = "limp",
+                  **kwargs) -> ClosedLoopSimulation:
+    """Build scenario ``name`` (one of :data:`SCENARIOS`).
+
+    - ``nominal``: figure-eight 20 deg / 4 s, exact sensors.
+    - ``noise``: the same with length noise ``noise`` [m] (default 20 um).
+    - ``outside_workspace``: a figure-eight of 40 deg amplitude (beyond the 30 deg box); the MPC
+      clips the reference and its workspace constraints hold the platform on the boundary.
+    - ``leg_failure``: leg 0 fails at t = 1 s (``failure_mode`` 'limp': removed / valve open, the
+      platform follows the three healthy legs; 'stuck': locked), the controller is told at once.
+
+    ``controller_factory(robot)`` builds the controller (default :class:`TrackingMPC`);
+    ``kwargs`` go to :class:`ClosedLoopSimulation`.
+    """
+    from shoulder_opt.mpc import TrackingMPC
+
+    robot = robot or HydraulicShoulder()
+    factory = controller_factory or (lambda r: TrackingMPC(r))
+    if name not in SCENARIOS:
+        raise ControlError(f"scenario must be one of {SCENARIOS}, got {name!r}")
+    if trajectory is None:
+        if name == "outside_workspace":
+            trajectory = FigureEightTrajectory(math.radians(40), 4.0, workspace_limit=None)
+        else:
+            trajectory = FigureEightTrajectory(math.radians(20), 4.0)
+    if name == "noise":
+        kwargs.setdefault("noise", noise)
+    if name == "leg_failure":
+        kwargs.setdefault("failure", LegFailure(0, failure_mode, 1.0, 0.0))
+    return ClosedLoopSimulation(robot, trajectory, factory(robot), **kwargs)
