@@ -57,8 +57,10 @@ except ImportError:  # pragma: no cover - removed once the layer is on main
         def solve(self):
             t0 = time.perf_counter()
             r = self._o.solve(raise_error=False)
-            st = {1: "solved", 2: "solved_inaccurate", -2: "max_iter", -3: "primal_infeasible",
-                  -4: "dual_infeasible", 3: "primal_infeasible"}.get(int(r.info.status_val), "error")
+            text = str(r.info.status).lower()
+            st = ("solved_inaccurate" if "inaccurate" in text and "solved" in text else "solved" if text == "solved"
+                  else "max_iter" if "iter" in text else "primal_infeasible" if "primal infeas" in text
+                  else "dual_infeasible" if "dual infeas" in text else "error")
             return SimpleNamespace(x=r.x, status=st, found=st in ("solved", "solved_inaccurate"),
                                    iterations=r.info.iter, solve_time=time.perf_counter() - t0)
 

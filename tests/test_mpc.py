@@ -1,0 +1,143 @@
+"""TrackingMPC: bad input, fallbacks, model consistency against the exact kinematics."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from shoulder_opt.errors import ControlError
+from shoulder_opt.kinematics import HydraulicShoulder
+from shoulder_opt.mpc import MPCStatus, TrackingMPC, build_mpc_qp
+from shoulder_opt.rotations import angles_from_rotation, rotation_from_angles, so3_exp, so3_log
+from shoulder_opt.trajectories import FigureEightTrajectory
+
+ROBOT = HydraulicShoulder()
+TRAJ = FigureEightTrajectory(math.radians(20), 3.0)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"horizon": 0}, "horizon"),
+        ({"horizon": 2.5}, "horizon"),
+        ({"dt": -0.01}, "dt"),
+        ({"dt": float("nan")}, "dt"),
+        ({"tracking_weight": -1.0}, "tracking_weight"),
+        ({"tracking_weight": 0.0}, "tracking_weight"),
+        ({"input_weight": [1, 2]}, "input_weight"),
+        ({"input_weight": 0.0, "input_change_weight": 0.0}, "positive definite"),
+        ({"leg_rate_limit": -0.1}, "leg_rate_limit"),
+        ({"leg_rate_limit": [0.1, 0.2]}, "leg_rate_limit"),
+        ({"max_angular_acceleration": 0.0}, "max_angular_acceleration"),
+        ({"workspace_margin": 1.0}, "workspace_margin"),
+        ({"leg_rate_margin": 1.5}, "leg_rate_margin"),
+        ({"formulation": "dense"}, "formulation"),
+        ({"solver": "no-such-solver"}, "solver"),
+        ({"solver": 3}, "solver"),
+    ],
+)
+def test_bad_construction_arguments(kwargs, match):
+    with pytest.raises(ControlError, match=match):
+        TrackingMPC(ROBOT, **kwargs)
+
+
+def test_bad_robot():
+    with pytest.raises(ControlError, match="HydraulicShoulder"):
+        TrackingMPC("robot")
+
+
+def test_bad_step_input():
+    mpc = TrackingMPC(ROBOT, horizon=5)
+    ref = np.zeros((6, 3))
+    with pytest.raises(ControlError, match=r"angles must have shape \(3,\)"):
+        mpc.step(np.zeros(2), ref)
+    with pytest.raises(ControlError, match=r"\(6, 3\)"):
+        mpc.step(np.zeros(3), np.zeros((5, 3)))
+    with pytest.raises(ControlError, match="finite"):
+        mpc.step([0.0, np.nan, 0.0], ref)
+    with pytest.raises(ControlError, match="numeric"):
+        mpc.step("abc", ref)
+    with pytest.raises(ControlError, match="leg"):
+        mpc.set_leg_failure(4, "stuck")
+    with pytest.raises(ControlError, match="mode"):
+        mpc.set_leg_failure(0, "broken")
+
+
+def test_command_is_consistent_and_within_bounds():
+    mpc = TrackingMPC(ROBOT, horizon=10)
+    lo, hi = mpc.leg_rate_bounds
+    q = np.radians([10.0, -5.0, 8.0])
+    s = mpc.step(q, TRAJ.horizon(0.4, 0.01, 10))
+    assert s.status == MPCStatus.SOLVED
+    np.testing.assert_allclose(s.leg_rates, ROBOT.jacobian(q) @ s.omega, atol=1e-12)
+    assert np.all(s.leg_rates <= hi + 1e-6) and np.all(s.leg_rates >= lo - 1e-6)
+    np.testing.assert_allclose(s.predicted[0], q, atol=1e-12)
+    assert s.predicted.shape == (11, 3) and s.predicted_omega.shape == (10, 3)
+    assert s.solve_time > 0 and s.iterations > 0
+
+
+def test_prediction_matches_exact_rollout():
+    """The QP's linear prediction against rolling the planned omegas through expm (scipy)."""
+    mpc = TrackingMPC(ROBOT, horizon=15)
+    q = TRAJ.angles(0.2) + np.radians([1.0, -1.0, 0.5])  # start off the reference
+    worst = []
+    for k in range(4):
+        s = mpc.step(q, TRAJ.horizon(0.2 + 0.01 * k, 0.01, 15))
+        R = rotation_from_angles(q)
+        err = 0.0
+        for j in range(15):
+            R = so3_exp(s.predicted_omega[j] * 0.01) @ R
+            err = max(err, np.linalg.norm(so3_log(R @ rotation_from_angles(s.predicted[j + 1]).T)))
+        worst.append(err)
+        q = angles_from_rotation(so3_exp(s.omega * 0.01) @ rotation_from_angles(q))
+    # first call linearised along the reference, 1.7 deg away: second-order error (~(0.03 rad)^2 / 4)
+    assert worst[0] < 5e-4
+    # then along the previous plan (real-time iteration): the error vanishes as the plan settles
+    assert worst[1] < 1e-6 and worst[3] < 1e-7
+
+
+def test_max_iter_one_falls_back():
+    mpc = TrackingMPC(ROBOT, horizon=10, solver_settings={"max_iter": 1})
+    s = mpc.step(np.radians([5.0, 0, 0]), TRAJ.horizon(0.0, 0.01, 10))
+    assert s.status == MPCStatus.FALLBACK_ZERO and not s.status.ok
+    assert s.solver_status == "max_iter"
+    np.testing.assert_array_equal(s.omega, 0.0)
+
+
+def test_infeasible_qp_uses_previous_plan_then_stops():
+    mpc = TrackingMPC(ROBOT, horizon=10)
+    q = np.zeros(3)
+    for k in range(20):  # get moving
+        s = mpc.step(q, TRAJ.horizon(0.01 * k, 0.01, 10))
+        q = angles_from_rotation(so3_exp(s.omega * 0.01) @ rotation_from_angles(q))
+    assert np.linalg.norm(s.omega) > 0.3
+    for leg in range(4):  # every leg locked: J omega = 0 forces omega = 0, beyond the omega-change bound
+        mpc.set_leg_failure(leg, "stuck")
+    s = mpc.step(q, TRAJ.horizon(0.2, 0.01, 10))
+    assert s.status in (MPCStatus.FALLBACK_PREVIOUS_PLAN, MPCStatus.FALLBACK_ZERO)
+    assert "infeasible" in s.solver_status or s.solver_status in ("max_iter", "solved_inaccurate")
+    np.testing.assert_allclose(s.leg_rates, 0.0, atol=1e-12)  # scaled into the [0, 0] bounds
+    for leg in range(4):
+        mpc.set_leg_failure(leg, None)
+    np.testing.assert_allclose(mpc.leg_rate_bounds[1], mpc.settings.rate_hi)
+
+
+def test_state_outside_workspace_does_not_raise():
+    mpc = TrackingMPC(ROBOT, horizon=10)
+    q = np.radians([33.0, -31.0, 0.0])
+    s = mpc.step(q, np.tile(np.radians([40.0, 0, 0]), (11, 1)))
+    assert s.reference_clipped
+    assert s.status.ok
+    # it moves back towards the workspace on the x axis (theta_x decreases)
+    assert s.predicted[-1, 0] < q[0]
+
+
+def test_build_mpc_qp_structure():
+    prob = build_mpc_qp(ROBOT, np.zeros(3), np.zeros((11, 3)), horizon=10)
+    assert prob.P.shape == (60, 60)
+    assert prob.A.shape == (30, 60) and prob.C.shape == (140, 60)
+    # at rest on the reference the optimum is x = 0: q = 0 and b = 0
+    np.testing.assert_allclose(prob.q, 0.0, atol=1e-12)
+    np.testing.assert_allclose(prob.b, 0.0, atol=1e-12)
