@@ -1,0 +1,143 @@
+"""Closed-loop runs, checked with the library's kinematics independently of the controller."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from shoulder_opt.errors import ControlError
+from shoulder_opt.kinematics import HydraulicShoulder
+from shoulder_opt.mpc import NonlinearMPC, TrackingMPC
+from shoulder_opt.simulation import ClosedLoopSimulation, LegFailure, ShoulderPlant, make_scenario
+from shoulder_opt.trajectories import (
+    ConeTrajectory,
+    FigureEightTrajectory,
+    MinimumJerkTrajectory,
+    SampledTrajectory,
+    book_trajectory,
+)
+
+ROBOT = HydraulicShoulder()
+G = ROBOT.geometry
+#: stated bound on the tracking error after 0.5 s, exact sensors [deg]; references touching the
+#: 30 deg boundary (book trajectory) are held 1e-3 rad (0.057 deg) inside by the workspace margin
+TRACKING_BOUND_DEG = 0.1
+
+
+def _check_physics(res, mpc, rate_tol=1e-6):
+    """Lengths from IK of the recorded true angles, leg rates as their differences over each sample."""
+    l = ROBOT.inverse_kinematics(res.angles)
+    assert np.all(l >= G.stroke_min - 1e-9) and np.all(l <= G.stroke_max + 1e-9)
+    assert np.all(np.abs(res.angles) <= G.workspace_limit + 1e-9)
+    rates = np.diff(l, axis=0) / mpc.dt  # mean rate over each sample
+    lo, hi = mpc.settings.rate_limit_lo, mpc.settings.rate_limit_hi
+    healthy = np.ones(rates.shape, bool)
+    if res.failure is not None:
+        healthy[res.times[:-1] >= res.failure.time - 1e-9, res.failure.leg] = False
+    assert np.all((rates <= hi + rate_tol) | ~healthy) and np.all((rates >= lo - rate_tol) | ~healthy)
+
+
+def _csv_trajectory():
+    t = np.linspace(0, 2, 21)
+    q = np.stack((0.3 * np.sin(np.pi * t), 0.2 * np.sin(2 * np.pi * t), 0.1 * (1 - np.cos(np.pi * t))), -1)
+    return SampledTrajectory(t, q)
+
+
+@pytest.mark.parametrize(
+    "traj",
+    [FigureEightTrajectory(math.radians(20), 4.0), ConeTrajectory(math.radians(20), 3.0, ramp=0.3), book_trajectory(),
+     MinimumJerkTrajectory([0, 0, 0], np.radians([25, -25, 20]), 1.0), _csv_trajectory()],
+    ids=["figure8", "cone", "book", "min_jerk", "csv"],
+)
+def test_closed_loop_each_trajectory(traj):
+    mpc = TrackingMPC(ROBOT)
+    res = ClosedLoopSimulation(ROBOT, traj, mpc, estimator="closed_form", allocator=None, dynamics=None).run(2.0)
+    _check_physics(res, mpc)
+    assert all(s == "solved" for s in res.status)
+    s = res.summary(settle_time=0.5)
+    assert s["max_error_deg"] < TRACKING_BOUND_DEG
+    # the recorded lengths are the plant's: they agree with IK of the recorded angles
+    np.testing.assert_allclose(res.lengths, ROBOT.inverse_kinematics(res.angles), atol=1e-12)
+
+
+def test_qp_mpc_matches_nonlinear_mpc():
+    traj = FigureEightTrajectory(math.radians(40), 3.0, workspace_limit=None)  # constraints active
+    kw = dict(horizon=10)
+    out = {}
+    for name, ctl in (("qp", TrackingMPC(ROBOT, **kw)), ("nlp", NonlinearMPC(ROBOT, **kw))):
+        out[name] = ClosedLoopSimulation(ROBOT, traj, ctl, estimator="truth", allocator=None, dynamics=None).run(0.8)
+        _check_physics(out[name], ctl)
+    eq, en = out["qp"].tracking_error, out["nlp"].tracking_error
+    assert np.degrees(np.max(np.abs(eq - en))) < 0.05
+    assert out["qp"].summary()["rms_error_deg"] == pytest.approx(out["nlp"].summary()["rms_error_deg"], abs=0.02)
+
+
+def test_sensor_noise_scenario():
+    res = make_scenario("noise", noise=2e-5, allocator=None, dynamics=None, estimator="closed_form").run(2.0)
+    _check_physics(res, res_mpc := TrackingMPC(ROBOT), rate_tol=1e-6)
+    assert res.summary()["rms_error_deg"] < 0.1
+    assert np.std(res.measured_lengths - res.lengths) == pytest.approx(2e-5, rel=0.15)
+    del res_mpc
+
+
+def test_reference_outside_workspace_is_clipped():
+    res = make_scenario("outside_workspace", allocator=None, dynamics=None, estimator="truth").run(2.0)
+    _check_physics(res, TrackingMPC(ROBOT))
+    assert res.reference_clipped.sum() > 50
+    assert np.max(np.abs(res.reference)) > math.radians(35)
+    assert all(s.startswith("solved") for s in res.status)
+    # it rides the boundary: it gets within 0.1 deg of the 30 deg limit
+    assert np.max(np.abs(res.angles)) > G.workspace_limit - math.radians(0.1)
+
+
+def test_limp_leg_keeps_tracking_with_three_legs():
+    res = make_scenario("leg_failure", failure_mode="limp", allocator=None, dynamics=None, estimator="truth").run(2.0)
+    _check_physics(res, TrackingMPC(ROBOT))
+    assert res.summary()["max_error_deg"] < TRACKING_BOUND_DEG
+
+
+def test_stuck_leg_is_locked_and_others_respect_bounds():
+    f = LegFailure(2, "stuck", 0.5, detection_delay=0.0)
+    mpc = TrackingMPC(ROBOT)
+    res = ClosedLoopSimulation(ROBOT, FigureEightTrajectory(math.radians(20), 4.0), mpc, estimator="truth",
+                               allocator=None, dynamics=None, failure=f).run(1.5)
+    l = ROBOT.inverse_kinematics(res.angles)
+    after = res.times >= 0.5
+    # the stuck leg does not move (the plant enforces J_i omega = 0 at each sub-step start: the
+    # explicit integration drifts by O(h^2) per sub-step, a few micrometres over a second)
+    assert np.ptp(l[after, 2]) < 1e-5
+    _check_physics(res, mpc)
+    assert all(s.startswith("solved") for s in res.status)
+
+
+def test_plant_least_squares_and_lag():
+    q0 = np.radians([10.0, 5.0, -8.0])
+    p = ShoulderPlant(ROBOT, q0, substeps=1)
+    J = ROBOT.jacobian(q0)
+    w = np.array([0.2, -0.1, 0.3])
+    p.advance(J @ w + ROBOT.null_vector(q0) * 0.05, 0.01)  # a null-space (J^T) component is not realisable
+    np.testing.assert_allclose(p.omega, w, atol=1e-12)
+    lag = ShoulderPlant(ROBOT, q0, actuator_lag=0.02, substeps=10)
+    lag.advance(np.ones(4) * 0.1, 0.02)
+    np.testing.assert_allclose(lag.leg_rates, 0.1 * (1 - math.exp(-1)), rtol=1e-12)
+    with pytest.raises(ControlError, match="actuator_lag"):
+        ShoulderPlant(ROBOT, q0, actuator_lag=-1)
+    with pytest.raises(ControlError, match="failure mode"):
+        p.fail_leg(0, "gone")
+
+
+def test_bad_simulation_arguments():
+    mpc = TrackingMPC(ROBOT, horizon=5)
+    tr = book_trajectory()
+    with pytest.raises(ControlError, match="noise"):
+        ClosedLoopSimulation(ROBOT, tr, mpc, noise=-1)
+    with pytest.raises(ControlError, match="estimator"):
+        ClosedLoopSimulation(ROBOT, tr, mpc, estimator="magic")
+    with pytest.raises(ControlError, match="duration"):
+        ClosedLoopSimulation(ROBOT, tr, mpc, allocator=None, dynamics=None).run(0.0)
+    with pytest.raises(ControlError, match="LegFailure.mode"):
+        LegFailure(0, "gone", 1.0)
+    with pytest.raises(ControlError, match="scenario"):
+        make_scenario("nope")
