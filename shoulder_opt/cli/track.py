@@ -1,0 +1,73 @@
+"""``shoulder-opt track``: closed-loop trajectory tracking with the MPC, summary and plots."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from shoulder_opt.errors import ControlError
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("track", help="closed-loop trajectory tracking with the MPC (summary + PNG plots)")
+    p.add_argument("--trajectory", default="figure8", metavar="NAME",
+                   help="figure8 | cone | book | csv:PATH (CSV: t [s], theta_x, theta_y, theta_z [rad]) (default figure8)")
+    p.add_argument("--amplitude", type=float, default=20.0, help="figure8/cone amplitude [deg] (default 20)")
+    p.add_argument("--period", type=float, default=4.0, help="figure8/cone period [s] (default 4)")
+    p.add_argument("--controller", choices=("qp", "nmpc"), default="qp", help="QP-based MPC or CasADi NMPC")
+    p.add_argument("--solver", default=None, metavar="NAME", help="QP backend (default osqp) or ipopt/fatrop for nmpc")
+    p.add_argument("--horizon", type=int, default=20, help="MPC horizon N (default 20)")
+    p.add_argument("--dt", type=float, default=0.01, help="sample time [s] (default 0.01)")
+    p.add_argument("--duration", type=float, default=4.0, help="simulated time [s] (default 4)")
+    p.add_argument("--noise", type=float, default=0.0, metavar="SIGMA", help="length-sensor noise std [m] (default 0)")
+    p.add_argument("--leg-rate-limit", type=float, default=None, metavar="V", help="leg-rate bound [m/s]")
+    p.add_argument("--fail-leg", type=int, default=None, metavar="I", help="leg 0..3 that fails at --fail-time")
+    p.add_argument("--fail-mode", choices=("limp", "stuck"), default="limp")
+    p.add_argument("--fail-time", type=float, default=1.0, help="failure time [s]")
+    p.add_argument("--allow-outside", action="store_true", help="accept a reference leaving the workspace (clipped)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default=None, metavar="DIR", help="write PNG plots there")
+    p.set_defaults(func=run)
+
+
+def make_trajectory(name: str, amplitude_deg: float, period: float, allow_outside: bool = False):
+    from shoulder_opt.trajectories import ConeTrajectory, FigureEightTrajectory, SampledTrajectory, book_trajectory
+
+    lim = None if allow_outside else math.pi / 6
+    if name == "figure8":
+        return FigureEightTrajectory(math.radians(amplitude_deg), period, workspace_limit=lim)
+    if name == "cone":
+        return ConeTrajectory(math.radians(amplitude_deg), period, ramp=min(1.0, period / 2), workspace_limit=lim)
+    if name == "book":
+        return book_trajectory(workspace_limit=lim)
+    if name.startswith("csv:"):
+        return SampledTrajectory.from_csv(name[4:], workspace_limit=lim)
+    raise ControlError(f"--trajectory must be figure8, cone, book or csv:PATH, got {name!r}")
+
+
+def run(args) -> int:
+    from shoulder_opt.kinematics import HydraulicShoulder
+    from shoulder_opt.mpc import NonlinearMPC, TrackingMPC
+    from shoulder_opt.simulation import ClosedLoopSimulation, LegFailure
+
+    robot = HydraulicShoulder()
+    traj = make_trajectory(args.trajectory, args.amplitude, args.period, args.allow_outside)
+    kw = dict(horizon=args.horizon, dt=args.dt, leg_rate_limit=args.leg_rate_limit)
+    if args.controller == "qp":
+        ctl = TrackingMPC(robot, solver=args.solver or "osqp", **kw)
+    else:
+        ctl = NonlinearMPC(robot, solver=args.solver or "ipopt", **kw)
+    failure = None if args.fail_leg is None else LegFailure(args.fail_leg, args.fail_mode, args.fail_time)
+    sim = ClosedLoopSimulation(robot, traj, ctl, noise=args.noise, failure=failure, seed=args.seed)
+    res = sim.run(args.duration)
+    lo, hi = res.leg_rate_bounds
+    print(f"shoulder-opt track: {args.trajectory}, {args.controller} MPC, horizon {args.horizon}, dt {args.dt * 1e3:g} ms, "
+          f"noise {args.noise * 1e6:g} um, leg-rate bounds [{lo.min():.3f}, {hi.max():.3f}] m/s"
+          + (f", leg {args.fail_leg} {args.fail_mode} at {args.fail_time:g} s" if failure else ""))
+    print(res.format_summary())
+    if args.out:
+        from shoulder_opt.simulation.plots import plot_result
+
+        paths = plot_result(res, Path(args.out))
+        print("plots: " + ", ".join(str(p) for p in paths))
+    return 0
