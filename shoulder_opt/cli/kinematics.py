@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 
+from shoulder_opt.errors import InputError
 from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.kinematics.workspace import plot_workspace_map, workspace_map
 
@@ -21,9 +22,17 @@ def register(sub) -> None:
     p.add_argument("angles", nargs=3, type=float, metavar="ANGLE", help="theta_x theta_y theta_z [deg]")
     p.set_defaults(func=run_ik)
 
-    p = sub.add_parser("fk", help="closed-form forward kinematics: every branch for four leg lengths [m]")
-    p.add_argument("lengths", nargs=4, type=float, metavar="LENGTH", help="l1 l2 l3 l4 [m]")
-    p.add_argument("--tol", type=float, default=1e-6, help="residual bound for a valid branch [m] (default 1e-6)")
+    p = sub.add_parser("fk", help="forward kinematics for four leg lengths [m]: closed form (every branch), "
+                                  "--lsq least squares, --noise SIGMA --pose ... a noise study")
+    p.add_argument("lengths", nargs="*", type=float, metavar="LENGTH", help="l1 l2 l3 l4 [m]")
+    p.add_argument("--tol", type=float, default=1e-6, help="residual bound for a valid closed-form branch [m] (default 1e-6)")
+    p.add_argument("--lsq", action="store_true", help="least squares on all four lengths instead of the closed form")
+    p.add_argument("--sigma", type=float, default=None, help="length noise std for the least-squares covariance [m]")
+    p.add_argument("--noise", type=float, default=None, metavar="SIGMA",
+                   help="noise study: lengths of --pose plus noise of std SIGMA [m]; closed form vs least squares errors")
+    p.add_argument("--pose", nargs=3, type=float, metavar="DEG", help="true pose for --noise: theta_x theta_y theta_z [deg]")
+    p.add_argument("--samples", type=int, default=1000, help="noisy samples for --noise (default 1000)")
+    p.add_argument("--seed", type=int, default=0, help="random seed for --noise")
     p.set_defaults(func=run_fk)
 
     p = sub.add_parser("jacobian", help="4x3 Jacobian, minor determinants and conditioning at ZYX angles [deg]")
@@ -53,6 +62,13 @@ def run_ik(args: argparse.Namespace) -> int:
 
 def run_fk(args: argparse.Namespace) -> int:
     robot = HydraulicShoulder()
+    if args.noise is None and len(args.lengths) != 4:
+        raise InputError(f"fk needs four leg lengths l1 l2 l3 l4 [m], got {len(args.lengths)} value(s)")
+    if args.noise is not None or args.lsq:
+        from shoulder_opt.cli.estimation import run_fk_lsq
+
+        args.lengths = args.lengths or None
+        return run_fk_lsq(args, robot)
     res = robot.forward_kinematics(args.lengths, tol=args.tol)
     print(f"lengths [m]        {_fmt(args.lengths)}")
     print(f"best angles [deg]  {_fmt(np.degrees(res.angles), 6)}  residual {res.residual:.3e} m"
