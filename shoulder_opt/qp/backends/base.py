@@ -1,0 +1,110 @@
+"""Backend descriptor shared by the backend modules."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Dict, Optional
+
+from shoulder_opt.qp.parametric import ParametricSolver
+from shoulder_opt.qp.problem import QuadraticProgram
+from shoulder_opt.qp.solution import QPSolution, QPStatus, failed
+
+#: common setting names, translated per solver by :mod:`shoulder_opt.qp.registry`
+COMMON_SETTINGS = ("eps_abs", "eps_rel", "max_iter", "time_limit", "verbose")
+
+
+@dataclass(frozen=True)
+class Backend:
+    """How to run one solver.
+
+    ``make(problem, settings, name) -> ParametricSolver`` builds a handle with *translated*
+    settings; ``translate(common) -> dict`` maps the common settings that the solver supports
+    (unsupported ones are listed in ``unsupported``); ``warm_start_dual`` tells whether the
+    handle warm starts duals too.
+    """
+
+    make: Callable[[QuadraticProgram, Dict[str, Any], str], ParametricSolver]
+    translate: Callable[[Dict[str, Any]], Dict[str, Any]]
+    supported: tuple = COMMON_SETTINGS
+    extra: str = ""
+    native_handle: bool = True
+    description: str = ""
+    probe: Optional[Callable[[], bool]] = field(default=None, compare=False)
+
+
+def rename(mapping: Dict[str, tuple]) -> Callable[[Dict[str, Any]], Dict[str, Any]]:
+    """Translator that renames each common key to one or more solver keys."""
+
+    def translate(common: Dict[str, Any]) -> Dict[str, Any]:
+        out: Dict[str, Any] = {}
+        for key, value in common.items():
+            for target in mapping.get(key, ()):
+                out[target] = value
+        return out
+
+    return translate
+
+
+def guarded(solver: str, problem: Any, fn: Callable[[], QPSolution],
+            setup_time: float = 0.0) -> QPSolution:
+    """Run ``fn``; a foreign exception becomes a ``QPStatus.ERROR`` solution."""
+    t0 = time.perf_counter()
+    try:
+        return fn()
+    except Exception as exc:  # noqa: BLE001 - solver failures must not escape
+        return failed(QPStatus.ERROR, solver, problem, setup_time=setup_time,
+                      solve_time=time.perf_counter() - t0, info=exc)
+
+
+def stack_rows(blocks: list, n: int) -> tuple:
+    """Stack row blocks into one CSC matrix and map each block's data into the stacked data.
+
+    ``blocks`` is a list of ``(key, Pattern)``, with ``(key, None)`` meaning an ``n x n``
+    identity block. Returns ``(stacked, pos)`` where ``stacked`` is a canonical CSC matrix
+    (identity entries set to 1, others 0) and ``pos[key][k]`` is the index in ``stacked.data``
+    of the block's k-th pattern entry.
+    """
+    import numpy as np
+    import scipy.sparse as sp
+
+    labelled, sizes, start = [], [], 1
+    for key, pat in blocks:
+        if pat is None:
+            indices, indptr, shape = np.arange(n), np.arange(n + 1), (n, n)
+        else:
+            indices, indptr, shape = pat.indices, pat.indptr, pat.shape
+        nnz = int(indices.size)
+        labelled.append(sp.csc_matrix(
+            (np.arange(start, start + nnz, dtype=np.float64), indices, indptr), shape=shape))
+        sizes.append((key, nnz))
+        start += nnz
+    if not labelled:
+        return sp.csc_matrix((0, n)), {}
+    stacked = sp.csc_matrix(sp.vstack(labelled, format="csc"))
+    stacked.sort_indices()
+    order = np.empty(stacked.nnz, dtype=np.int64)
+    order[stacked.data.astype(np.int64) - 1] = np.arange(stacked.nnz)
+    pos, offset = {}, 0
+    for key, nnz in sizes:
+        pos[key] = order[offset:offset + nnz]
+        offset += nnz
+    stacked.data = np.zeros(stacked.nnz)
+    if any(p is None for _, p in blocks):
+        key = next(k for k, p in blocks if p is None)
+        stacked.data[pos[key]] = 1.0
+    return stacked, pos
+
+
+def guess_status(text: str) -> "QPStatus":
+    """Map a solver's free-text status of a failed solve to a :class:`QPStatus`."""
+    t = text.lower().replace("_", " ")
+    if "dual infeas" in t or "dualinfeas" in t or "unbounded" in t:
+        return QPStatus.DUAL_INFEASIBLE
+    if "infeas" in t or "inconsistent" in t:
+        return QPStatus.PRIMAL_INFEASIBLE
+    if "iter" in t and ("max" in t or "limit" in t):
+        return QPStatus.MAX_ITER
+    if "time" in t and "limit" in t:
+        return QPStatus.TIME_LIMIT
+    return QPStatus.ERROR

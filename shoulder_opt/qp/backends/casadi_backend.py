@@ -1,0 +1,195 @@
+"""Backends through CasADi's ``conic`` QP interface: ``casadi:<plugin>``.
+
+CasADi solves ``min 1/2 x'Hx + g'x  s.t.  lba <= a x <= uba,  lbx <= x <= ubx``; the layer stacks
+``a = [A; C]`` (equalities as ``lba = uba = b``). CasADi's multipliers ``lam_a``/``lam_x`` follow
+this layer's convention (positive on an active upper bound). The ``conic`` Function depends only
+on the sparsity patterns, so the handle builds it once and calls it with new values, warm
+starting ``x0``, ``lam_a0`` and ``lam_x0`` from the previous solution.
+
+Plugins checked to work on a smoke test: ``qpoases``, ``osqp``, ``qrqp``, ``proxqp``, ``daqp``,
+``highs``. Left out: ``hpipm`` (needs an OCP structure, rejects general ``a``), ``superscs``
+(returned a wrong optimum on the smoke test), ``ipqp`` (hit max_iter on a 2-variable QP),
+``cbc``/``clp`` (LP solvers), ``fatrop``/``nlpsol`` (need extra structure/options).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Dict
+
+import casadi as ca
+import numpy as np
+
+from shoulder_opt.qp.backends.base import Backend, guess_status, stack_rows
+from shoulder_opt.qp.parametric import ParametricSolver
+from shoulder_opt.qp.problem import QuadraticProgram
+from shoulder_opt.qp.solution import QPSolution, QPStatus, failed, make_solution
+
+PLUGINS = ("qpoases", "osqp", "qrqp", "proxqp", "daqp", "highs")
+
+_QUIET = {
+    "qpoases": {"printLevel": "none"},
+    "osqp": {"osqp": {"verbose": False}},
+    "qrqp": {"print_iter": False, "print_header": False, "print_info": False},
+    "highs": {"highs": {"output_flag": False}},
+    "proxqp": {"proxqp": {"verbose": False}},
+    "daqp": {},
+}
+
+
+def _translate(plugin: str):
+    def translate(common: Dict[str, Any]) -> Dict[str, Any]:
+        eps, rel = common.get("eps_abs"), common.get("eps_rel")
+        it, tl, verbose = common.get("max_iter"), common.get("time_limit"), common.get("verbose")
+        top: Dict[str, Any] = {}
+        inner: Dict[str, Any] = {}
+        if plugin == "qpoases":
+            if it is not None:
+                top["nWSR"] = int(it)
+            if tl is not None:
+                top["CPUtime"] = float(tl)
+            if verbose:
+                top["printLevel"] = "high"
+        elif plugin == "qrqp":
+            if eps is not None:
+                top["constr_viol_tol"] = top["dual_inf_tol"] = eps
+            if it is not None:
+                top["max_iter"] = int(it)
+            if verbose:
+                top.update(print_iter=True, print_header=True, print_info=True)
+        elif plugin in ("osqp", "proxqp"):
+            for key, value in (("eps_abs", eps), ("eps_rel", rel), ("max_iter", it),
+                               ("verbose", verbose)):
+                if value is not None:
+                    inner[key] = value
+            if plugin == "osqp" and tl is not None:
+                inner["time_limit"] = tl
+        elif plugin == "daqp":
+            if eps is not None:
+                inner["primal_tol"] = eps
+            if it is not None:
+                inner["iter_limit"] = int(it)
+        elif plugin == "highs":
+            if eps is not None:
+                inner["primal_feasibility_tolerance"] = inner["dual_feasibility_tolerance"] = eps
+            if it is not None:
+                inner["qp_iteration_limit"] = int(it)
+            if tl is not None:
+                inner["time_limit"] = float(tl)
+            if verbose:
+                inner["output_flag"] = True
+        if inner:
+            top[plugin] = inner
+        return top
+
+    return translate
+
+
+_SUPPORTED = {
+    "qpoases": ("max_iter", "time_limit", "verbose"),
+    "qrqp": ("eps_abs", "max_iter", "verbose"),
+    "osqp": ("eps_abs", "eps_rel", "max_iter", "time_limit", "verbose"),
+    "proxqp": ("eps_abs", "eps_rel", "max_iter", "verbose"),
+    "daqp": ("eps_abs", "max_iter"),
+    "highs": ("eps_abs", "max_iter", "time_limit", "verbose"),
+}
+
+
+def _sparsity(pat_shape: tuple, indptr: np.ndarray, indices: np.ndarray) -> ca.Sparsity:
+    return ca.Sparsity(int(pat_shape[0]), int(pat_shape[1]),
+                       [int(v) for v in indptr], [int(v) for v in indices])
+
+
+class CasadiSolver(ParametricSolver):
+    """Handle around one ``casadi.conic`` Function (built once, called per solve)."""
+
+    def _setup(self) -> None:
+        t0 = time.perf_counter()
+        plugin = self.solver.split(":", 1)[1]
+        n, n_eq, n_in = self._n, self._n_eq, self._n_in
+        pp = self._pat["P"]
+        self._hsp = _sparsity(pp.shape, pp.indptr, pp.indices)
+        blocks = [(k, self._pat[k]) for k in ("A", "C") if k in self._pat]
+        self._a, self._pos = stack_rows(blocks, n)
+        for key, pos in self._pos.items():
+            self._a.data[pos] = self._mat[key]
+        self._asp = _sparsity(self._a.shape, self._a.indptr, self._a.indices)
+        opts: Dict[str, Any] = {"error_on_fail": False}
+        for key, value in _QUIET.get(plugin, {}).items():
+            opts[key] = dict(value) if isinstance(value, dict) else value
+        for key, value in self.settings.items():
+            if isinstance(value, dict) and isinstance(opts.get(key), dict):
+                opts[key].update(value)
+            else:
+                opts[key] = value
+        self._f = ca.conic("qp", plugin, {"h": self._hsp, "a": self._asp}, opts)
+        self._x0 = self._lam_a0 = self._lam_x0 = None
+        self._pending_setup = time.perf_counter() - t0
+
+    def _apply(self, vec, mat) -> None:
+        for key in ("A", "C"):
+            if key in mat:
+                self._a.data[self._pos[key]] = mat[key]
+
+    def _solve(self) -> QPSolution:
+        setup_time, self._pending_setup = self._pending_setup, 0.0
+        snap = self._snapshot()
+        n, n_eq, n_in, v = self._n, self._n_eq, self._n_in, self._vec
+        t0 = time.perf_counter()
+        try:
+            args = {
+                "h": ca.DM(self._hsp, self._mat["P"]), "g": v["q"],
+                "a": ca.DM(self._asp, self._a.data.copy()),
+                "lba": np.concatenate([v["b"] if n_eq else [], v["l"] if n_in else []]),
+                "uba": np.concatenate([v["b"] if n_eq else [], v["u"] if n_in else []]),
+                "lbx": v["lb"] if self._has_box else -np.inf,
+                "ubx": v["ub"] if self._has_box else np.inf,
+            }
+            if self._x0 is not None:
+                args["x0"] = self._x0
+            if self._lam_a0 is not None:
+                args["lam_a0"] = self._lam_a0
+            if self._lam_x0 is not None:
+                args["lam_x0"] = self._lam_x0
+            out = self._f(**args)
+            stats = self._f.stats()
+        except Exception as exc:  # noqa: BLE001 - solver failures must not escape
+            return failed(QPStatus.ERROR, self.solver, snap, setup_time=setup_time,
+                          solve_time=time.perf_counter() - t0, info=exc)
+        solve_time = time.perf_counter() - t0
+        iters = int(stats.get("iter_count", -1) or -1)
+        if not stats.get("success", False):
+            status = guess_status(str(stats.get("return_status", "")))
+            return failed(status, self.solver, snap, iters, setup_time, solve_time, stats)
+        x = np.array(out["x"]).reshape(-1)
+        lam_a = np.array(out["lam_a"]).reshape(-1)
+        lam_x = np.array(out["lam_x"]).reshape(-1)
+        self._x0, self._lam_a0, self._lam_x0 = x, lam_a, lam_x
+        return make_solution(x, lam_a[:n_eq], lam_a[n_eq:n_eq + n_in],
+                             lam_x if self._has_box else None, QPStatus.SOLVED, self.solver,
+                             snap, iters, setup_time, solve_time, stats)
+
+    def _warm_start(self, x, y, z, z_box) -> None:
+        if x is not None:
+            self._x0 = x
+        if y is not None or z is not None:
+            lam = np.zeros(self._n_eq + self._n_in)
+            if y is not None:
+                lam[:self._n_eq] = y
+            if z is not None:
+                lam[self._n_eq:] = z
+            self._lam_a0 = lam
+        if z_box is not None:
+            self._lam_x0 = z_box
+
+
+def _backend(plugin: str) -> Backend:
+    def make(problem: QuadraticProgram, settings: Dict[str, Any],
+             name: str) -> ParametricSolver:
+        return CasadiSolver(problem, settings, name)
+
+    return Backend(make=make, translate=_translate(plugin), supported=_SUPPORTED[plugin],
+                   native_handle=False, description=f"CasADi conic plugin {plugin}")
+
+
+BACKENDS = {f"casadi:{p}": _backend(p) for p in PLUGINS if ca.has_conic(p)}

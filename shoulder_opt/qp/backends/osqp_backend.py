@@ -1,0 +1,153 @@
+"""Native OSQP 1.x backend with a persistent, warm-started handle.
+
+OSQP solves ``min 1/2 x'Px + q'x  s.t.  l <= A x <= u``. At setup the layer stacks
+``[A; C; I]`` (the identity block only when the problem has box bounds) into OSQP's constraint
+matrix once and keeps index maps from each user matrix's data to the stacked data, and from the
+full symmetric ``P`` pattern to its upper triangle. Updates write into those buffers and call
+``OSQP.update`` (no re-setup). OSQP's dual ``y`` already follows this layer's sign convention:
+it is split into ``y`` (equalities), ``z`` (rows of C) and ``z_box``.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Dict
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from shoulder_opt.qp.backends.base import Backend, rename, stack_rows
+from shoulder_opt.qp.parametric import ParametricSolver
+from shoulder_opt.qp.problem import QuadraticProgram
+from shoulder_opt.qp.solution import QPSolution, QPStatus, failed, make_solution
+
+_S = osqp.SolverStatus
+_STATUS = {
+    int(_S.OSQP_SOLVED): QPStatus.SOLVED,
+    int(_S.OSQP_SOLVED_INACCURATE): QPStatus.SOLVED_INACCURATE,
+    int(_S.OSQP_PRIMAL_INFEASIBLE): QPStatus.PRIMAL_INFEASIBLE,
+    int(_S.OSQP_PRIMAL_INFEASIBLE_INACCURATE): QPStatus.PRIMAL_INFEASIBLE,
+    int(_S.OSQP_DUAL_INFEASIBLE): QPStatus.DUAL_INFEASIBLE,
+    int(_S.OSQP_DUAL_INFEASIBLE_INACCURATE): QPStatus.DUAL_INFEASIBLE,
+    int(_S.OSQP_MAX_ITER_REACHED): QPStatus.MAX_ITER,
+    int(_S.OSQP_TIME_LIMIT_REACHED): QPStatus.TIME_LIMIT,
+}
+
+
+class OSQPSolver(ParametricSolver):
+    """Persistent OSQP handle (see module docstring)."""
+
+    solver = "osqp"
+
+    def _setup(self) -> None:
+        t0 = time.perf_counter()
+        n, n_eq, n_in = self._n, self._n_eq, self._n_in
+        # upper triangle of the (symmetric-pattern) P, in CSC order
+        pp = self._pat["P"]
+        self._triu = pp.rows <= pp.cols
+        counts = np.bincount(pp.cols[self._triu], minlength=n)
+        indptr = np.concatenate(([0], np.cumsum(counts)))
+        P = sp.csc_matrix((self._mat["P"][self._triu], pp.rows[self._triu], indptr), shape=(n, n))
+        # stacked [A; C; I] once, with index maps from each block's data into OSQP's A data
+        blocks = [(key, self._pat[key]) for key in ("A", "C") if key in self._pat]
+        if self._has_box:
+            blocks.append(("I", None))
+        stacked, self._pos = stack_rows(blocks, n)
+        self._Ax = stacked.data.copy()
+        for key in ("A", "C"):
+            if key in self._pos:
+                self._Ax[self._pos[key]] = self._mat[key]
+        stacked.data = self._Ax.copy()
+        # stacked bounds [b; l; lb] <= . <= [b; u; ub]
+        self._sl = {"b": slice(0, n_eq), "l": slice(n_eq, n_eq + n_in),
+                    "lb": slice(n_eq + n_in, n_eq + n_in + (n if self._has_box else 0))}
+        self._su = {"b": self._sl["b"], "u": self._sl["l"], "ub": self._sl["lb"]}
+        m = stacked.shape[0]
+        self._lo, self._up = np.empty(m), np.empty(m)
+        vec = self._vec
+        if n_eq:
+            self._lo[self._sl["b"]] = vec["b"]
+            self._up[self._sl["b"]] = vec["b"]
+        if n_in:
+            self._lo[self._sl["l"]], self._up[self._sl["l"]] = vec["l"], vec["u"]
+        if self._has_box:
+            self._lo[self._sl["lb"]], self._up[self._sl["lb"]] = vec["lb"], vec["ub"]
+        settings = {"verbose": False}
+        settings.update(self.settings)
+        self._osqp = osqp.OSQP()
+        self._osqp.setup(P, np.array(vec["q"]), stacked, self._lo, self._up, **settings)
+        self._k_in, self._k_box = n_eq + n_in, n_eq + n_in + n
+        self._pending_setup = time.perf_counter() - t0
+
+    def _apply(self, vec: Dict[str, np.ndarray], mat: Dict[str, np.ndarray]) -> None:
+        kw: Dict[str, Any] = {}
+        if "q" in vec:
+            kw["q"] = vec["q"]
+        bounds = False
+        for key, value in vec.items():
+            if key == "q":
+                continue
+            bounds = True
+            if key == "b":
+                self._lo[self._sl["b"]] = value
+                self._up[self._sl["b"]] = value
+            elif key in self._sl:
+                self._lo[self._sl[key]] = value
+            else:
+                self._up[self._su[key]] = value
+        if bounds:
+            kw["l"], kw["u"] = self._lo, self._up
+        if "P" in mat:
+            kw["Px"] = mat["P"][self._triu]
+        if "A" in mat or "C" in mat:
+            for key in ("A", "C"):
+                if key in mat:
+                    self._Ax[self._pos[key]] = mat[key]
+            kw["Ax"] = self._Ax
+        self._osqp.update(**kw)
+
+    def _solve(self) -> QPSolution:
+        setup_time, self._pending_setup = self._pending_setup, 0.0
+        snap = self._snapshot()
+        t0 = time.perf_counter()
+        try:
+            res = self._osqp.solve(raise_error=False)
+        except Exception as exc:  # noqa: BLE001
+            return failed(QPStatus.ERROR, self.solver, snap, setup_time=setup_time,
+                          solve_time=time.perf_counter() - t0, info=exc)
+        solve_time = time.perf_counter() - t0
+        info = res.info
+        status = _STATUS.get(info.status_val, QPStatus.ERROR)
+        y = res.y
+        k_in = self._k_in
+        return make_solution(
+            res.x, y[:self._n_eq], y[self._n_eq:k_in],
+            y[k_in:self._k_box] if self._has_box else None,
+            status, self.solver, snap, info.iter, setup_time, solve_time, info)
+
+    def _warm_start(self, x, y, z, z_box) -> None:
+        dual = None
+        if y is not None or z is not None or z_box is not None:
+            dual = np.zeros(self._lo.size)
+            if y is not None:
+                dual[:self._n_eq] = y
+            if z is not None:
+                dual[self._n_eq:self._k_in] = z
+            if z_box is not None and self._has_box:
+                dual[self._k_in:self._k_box] = z_box
+        self._osqp.warm_start(x=x, y=dual)
+
+
+def _make(problem: QuadraticProgram, settings: Dict[str, Any], name: str) -> ParametricSolver:
+    return OSQPSolver(problem, settings, name)
+
+
+TRANSLATE = rename({"eps_abs": ("eps_abs",), "eps_rel": ("eps_rel",),
+                    "max_iter": ("max_iter",), "time_limit": ("time_limit",),
+                    "verbose": ("verbose",)})
+
+BACKENDS = {
+    "osqp": Backend(make=_make, translate=TRANSLATE, description="OSQP (native, persistent)"),
+}
+

@@ -1,0 +1,200 @@
+"""Native ProxSuite (ProxQP) backends, dense and sparse, with persistent handles.
+
+ProxQP solves ``min 1/2 x'Hx + g'x  s.t.  Ax = b,  l <= Cx <= u`` (dense: also
+``l_box <= x <= u_box``). Its duals follow this layer's convention directly (``z > 0`` on an
+active upper side). The dense handle keeps dense buffers and writes the updated pattern values
+into them; the sparse handle (no native box constraints) stacks ``[C; I]`` once and keeps index
+maps. After the first solve the handle uses ``WARM_START_WITH_PREVIOUS_RESULT``.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Dict, Optional
+
+import numpy as np
+import scipy.sparse as sp
+from proxsuite import proxqp
+
+from shoulder_opt.errors import SolverError
+from shoulder_opt.qp.backends.base import Backend, rename, stack_rows
+from shoulder_opt.qp.parametric import ParametricSolver
+from shoulder_opt.qp.problem import QuadraticProgram
+from shoulder_opt.qp.solution import QPSolution, QPStatus, failed, make_solution
+
+_O = proxqp.QPSolverOutput
+_STATUS = {
+    _O.PROXQP_SOLVED: QPStatus.SOLVED,
+    _O.PROXQP_MAX_ITER_REACHED: QPStatus.MAX_ITER,
+    _O.PROXQP_PRIMAL_INFEASIBLE: QPStatus.PRIMAL_INFEASIBLE,
+    _O.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE: QPStatus.PRIMAL_INFEASIBLE,
+    _O.PROXQP_DUAL_INFEASIBLE: QPStatus.DUAL_INFEASIBLE,
+}
+
+
+class _ProxQPBase(ParametricSolver):
+    """Shared solve / warm start logic; subclasses build ``self._qp``."""
+
+    _box_in_z = False  # dense: box duals appended to z; sparse: box rows stacked into C
+
+    def _configure(self) -> None:
+        st = self._qp.settings
+        st.verbose = False
+        for key, value in self.settings.items():
+            if not hasattr(st, key):
+                raise SolverError(f"{self.solver}: unknown ProxQP setting {key!r}")
+            setattr(st, key, value)
+        self._first = True
+        self._ws: Optional[tuple] = None
+
+    def _solve(self) -> QPSolution:
+        setup_time, self._pending_setup = self._pending_setup, 0.0
+        snap = self._snapshot()
+        qp = self._qp
+        t0 = time.perf_counter()
+        try:
+            if self._ws is not None:
+                qp.solve(*self._ws)
+                self._ws = None
+            else:
+                qp.solve()
+        except Exception as exc:  # noqa: BLE001
+            return failed(QPStatus.ERROR, self.solver, snap, setup_time=setup_time,
+                          solve_time=time.perf_counter() - t0, info=exc)
+        solve_time = time.perf_counter() - t0
+        if self._first:
+            qp.settings.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+            self._first = False
+        res = qp.results
+        info = res.info
+        z_all = np.array(res.z)
+        n_in = self._n_in
+        z_box = z_all[n_in:n_in + self._n] if self._has_box else None
+        return make_solution(np.array(res.x), np.array(res.y), z_all[:n_in], z_box,
+                             _STATUS.get(info.status, QPStatus.ERROR), self.solver, snap,
+                             info.iter, setup_time, solve_time, info)
+
+    def _warm_start(self, x, y, z, z_box) -> None:
+        res = self._qp.results
+        x = np.array(res.x) if x is None else x
+        y = np.array(res.y) if y is None else y
+        z_all = np.array(res.z)
+        if z is not None:
+            z_all[:self._n_in] = z
+        if z_box is not None and self._has_box:
+            z_all[self._n_in:self._n_in + self._n] = z_box
+        self._ws = (x, y, z_all)
+
+
+class ProxQPDenseSolver(_ProxQPBase):
+    """Persistent ProxQP dense handle."""
+
+    solver = "proxqp"
+
+    def _setup(self) -> None:
+        t0 = time.perf_counter()
+        n, n_eq, n_in = self._n, self._n_eq, self._n_in
+        self._dense = {k: pat.matrix(self._mat[k]) if pat.dense
+                       else pat.matrix(self._mat[k]).toarray() for k, pat in self._pat.items()}
+        self._qp = proxqp.dense.QP(n, n_eq, n_in, self._has_box)
+        self._configure()
+        v, d = self._vec, self._dense
+        args = dict(H=d["P"], g=v["q"], A=d.get("A"), b=v["b"], C=d.get("C"),
+                    l=v["l"], u=v["u"])
+        if self._has_box:
+            args.update(l_box=v["lb"], u_box=v["ub"])
+        self._qp.init(**args)
+        self._pending_setup = time.perf_counter() - t0
+
+    def _apply(self, vec: Dict[str, np.ndarray], mat: Dict[str, np.ndarray]) -> None:
+        kw: Dict[str, Any] = {}
+        for key, value in mat.items():
+            pat, buf = self._pat[key], self._dense[key]
+            buf[pat.rows, pat.cols] = value
+            kw["H" if key == "P" else key] = buf
+        if "q" in vec:
+            kw["g"] = vec["q"]
+        if "b" in vec:
+            kw["b"] = vec["b"]
+        if "l" in vec or "u" in vec:
+            kw["l"] = vec.get("l", self._vec["l"])
+            kw["u"] = vec.get("u", self._vec["u"])
+        if "lb" in vec or "ub" in vec:
+            kw["l_box"] = vec.get("lb", self._vec["lb"])
+            kw["u_box"] = vec.get("ub", self._vec["ub"])
+        self._qp.update(**kw)
+
+
+class ProxQPSparseSolver(_ProxQPBase):
+    """Persistent ProxQP sparse handle (box bounds stacked as identity rows of C)."""
+
+    solver = "proxqp_sparse"
+
+    def _setup(self) -> None:
+        t0 = time.perf_counter()
+        n, n_eq, n_in = self._n, self._n_eq, self._n_in
+        self._m = n_in + (n if self._has_box else 0)
+        blocks = [("C", self._pat["C"])] if n_in else []
+        if self._has_box:
+            blocks.append(("I", None))
+        self._Cst, self._pos = stack_rows(blocks, n)
+        self._Cx = self._Cst.data
+        if n_in:
+            self._Cx[self._pos["C"]] = self._mat["C"]
+        v = self._vec
+        self._lo = np.concatenate([v["l"] if n_in else [], v["lb"] if self._has_box else []])
+        self._up = np.concatenate([v["u"] if n_in else [], v["ub"] if self._has_box else []])
+        self._qp = proxqp.sparse.QP(n, n_eq, self._m)
+        self._configure()
+        P = self._pat["P"].matrix(self._mat["P"])
+        A = self._pat["A"].matrix(self._mat["A"]) if n_eq else None
+        self._qp.init(sp.csc_matrix(P), v["q"], None if A is None else sp.csc_matrix(A),
+                      v["b"], self._Cst if self._m else None,
+                      self._lo if self._m else None, self._up if self._m else None)
+        self._pending_setup = time.perf_counter() - t0
+
+    def _apply(self, vec: Dict[str, np.ndarray], mat: Dict[str, np.ndarray]) -> None:
+        kw: Dict[str, Any] = {}
+        if "P" in mat:
+            kw["H"] = sp.csc_matrix(self._pat["P"].matrix(mat["P"]))
+        if "A" in mat:
+            kw["A"] = sp.csc_matrix(self._pat["A"].matrix(mat["A"]))
+        if "C" in mat:
+            self._Cx[self._pos["C"]] = mat["C"]
+            kw["C"] = self._Cst
+        if "q" in vec:
+            kw["g"] = vec["q"]
+        if "b" in vec:
+            kw["b"] = vec["b"]
+        n_in = self._n_in
+        if "l" in vec or "lb" in vec or "u" in vec or "ub" in vec:
+            if "l" in vec:
+                self._lo[:n_in] = vec["l"]
+            if "u" in vec:
+                self._up[:n_in] = vec["u"]
+            if "lb" in vec:
+                self._lo[n_in:] = vec["lb"]
+            if "ub" in vec:
+                self._up[n_in:] = vec["ub"]
+            kw["l"], kw["u"] = self._lo, self._up
+        self._qp.update(**kw)
+
+
+def _dense(problem: QuadraticProgram, settings: Dict[str, Any], name: str) -> ParametricSolver:
+    return ProxQPDenseSolver(problem, settings, name)
+
+
+def _sparse(problem: QuadraticProgram, settings: Dict[str, Any], name: str) -> ParametricSolver:
+    return ProxQPSparseSolver(problem, settings, name)
+
+
+TRANSLATE = rename({"eps_abs": ("eps_abs",), "eps_rel": ("eps_rel",),
+                    "max_iter": ("max_iter",), "verbose": ("verbose",)})
+_SUPPORTED = ("eps_abs", "eps_rel", "max_iter", "verbose")
+
+BACKENDS = {
+    "proxqp": Backend(make=_dense, translate=TRANSLATE, supported=_SUPPORTED,
+                      description="ProxSuite ProxQP dense (native, persistent)"),
+    "proxqp_sparse": Backend(make=_sparse, translate=TRANSLATE, supported=_SUPPORTED,
+                             description="ProxSuite ProxQP sparse (native, persistent)"),
+}

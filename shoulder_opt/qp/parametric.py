@@ -1,0 +1,298 @@
+"""Persistent solver handle: set up once, update values in place, solve warm started.
+
+:class:`ParametricSolver` owns the bookkeeping shared by every backend: the fixed CSC sparsity
+pattern of ``P``, ``A`` and ``C`` (chosen at setup), cheap shape/value checks in
+:meth:`~ParametricSolver.update`, and a lazily materialised :class:`QuadraticProgram` snapshot
+for the residuals of each :class:`~shoulder_opt.qp.solution.QPSolution`. Backends subclass it and
+implement ``_setup``, ``_apply`` (push changed values into the solver), ``_solve`` and
+``_warm_start``.
+
+Patterns: a sparse matrix keeps its stored entries (explicit zeros included; ``P``'s pattern is
+symmetrised); a dense matrix reserves *every* entry. An update whose nonzeros fall outside the
+pattern raises :class:`~shoulder_opt.errors.SolverError`. Arrays held by the handle are never
+written in place (updates replace them), so earlier solutions keep valid problem data.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Dict, Optional
+
+import numpy as np
+import scipy.sparse as sp
+
+from shoulder_opt.errors import ProblemError, SolverError
+from shoulder_opt.qp.problem import SYMMETRY_RTOL, QuadraticProgram
+from shoulder_opt.qp.solution import QPSolution
+
+
+class Pattern:
+    """Fixed canonical CSC pattern (sorted, no duplicates) of an ``(m, n)`` matrix."""
+
+    __slots__ = ("shape", "indices", "indptr", "rows", "cols", "keys", "nnz", "dense", "_T")
+
+    def __init__(self, mat: Any, symmetric: bool = False) -> None:
+        self.dense = not sp.issparse(mat)
+        m, n = mat.shape
+        if self.dense:
+            rows, cols = np.meshgrid(np.arange(m), np.arange(n), indexing="ij")
+            mask = sp.csc_matrix(np.ones((m, n)))
+        else:
+            src = sp.csc_matrix(mat)
+            mask = sp.csc_matrix((np.ones(src.nnz), src.indices, src.indptr), shape=(m, n))
+            if symmetric:
+                mask = sp.csc_matrix(mask + mask.T)
+            mask.sort_indices()
+        self.shape = (m, n)
+        self.indices = mask.indices.astype(np.int64)
+        self.indptr = mask.indptr.astype(np.int64)
+        self.nnz = int(self.indices.size)
+        self.cols = np.repeat(np.arange(n), np.diff(self.indptr))
+        self.rows = self.indices
+        self.keys = self.cols * m + self.rows
+        self._T: Optional[np.ndarray] = None
+
+    def gather(self, mat: Any) -> np.ndarray:
+        """Values of ``mat`` at the pattern positions (new float64 array of length ``nnz``)."""
+        if sp.issparse(mat):
+            return self._from_sparse(mat)
+        arr = np.asarray(mat, dtype=np.float64)
+        if arr.shape != self.shape:
+            raise ProblemError(f"matrix must have shape {self.shape}, got shape {arr.shape}")
+        vals = arr[self.rows, self.cols]
+        if not self.dense and np.count_nonzero(arr) != np.count_nonzero(vals):
+            raise SolverError(
+                f"matrix (shape {arr.shape}) has nonzeros outside the sparsity pattern set up "
+                f"({self.nnz} entries); build a new solver to change the pattern"
+            )
+        return vals
+
+    def _from_sparse(self, mat: Any) -> np.ndarray:
+        if mat.shape != self.shape:
+            raise ProblemError(f"matrix must have shape {self.shape}, got shape {mat.shape}")
+        csc = mat if mat.format == "csc" else mat.tocsc()
+        if (csc.indptr.size == self.indptr.size and csc.indices.size == self.nnz
+                and np.array_equal(csc.indptr, self.indptr)
+                and np.array_equal(csc.indices, self.indices)):
+            return np.array(csc.data, dtype=np.float64)
+        csc = sp.csc_matrix(csc, dtype=np.float64, copy=True)
+        csc.sum_duplicates()
+        cols = np.repeat(np.arange(self.shape[1]), np.diff(csc.indptr))
+        keys = cols * self.shape[0] + csc.indices
+        pos = np.searchsorted(self.keys, keys)
+        ok = pos < self.nnz
+        ok[ok] = self.keys[pos[ok]] == keys[ok]
+        if np.any(csc.data[~ok] != 0.0):
+            raise SolverError(
+                f"matrix (shape {mat.shape}) has nonzeros outside the sparsity pattern set up "
+                f"({self.nnz} entries); build a new solver to change the pattern"
+            )
+        out = np.zeros(self.nnz)
+        out[pos[ok]] = csc.data[ok]
+        return out
+
+    @property
+    def transpose_perm(self) -> np.ndarray:
+        """Permutation ``t`` with ``data[t]`` = data of the transpose (square symmetric pattern)."""
+        if self._T is None:
+            keys_t = self.rows * self.shape[0] + self.cols
+            self._T = np.searchsorted(self.keys, keys_t)
+        return self._T
+
+    def matrix(self, data: np.ndarray) -> Any:
+        """CSC matrix (or dense array for a dense pattern) with the given values."""
+        mat = sp.csc_matrix((data, self.indices, self.indptr), shape=self.shape)
+        return mat.toarray() if self.dense else mat
+
+
+class _Snapshot:
+    """Lazily built :class:`QuadraticProgram` of the handle's data at solve time."""
+
+    __slots__ = ("vec", "mat", "pat", "_prob")
+
+    def __init__(self, vec: Dict[str, Any], mat: Dict[str, Any], pat: Dict[str, Pattern]):
+        self.vec, self.mat, self.pat, self._prob = vec, mat, pat, None
+
+    def __call__(self) -> QuadraticProgram:
+        if self._prob is None:
+            fields = dict(self.vec)
+            for key, pat in self.pat.items():
+                fields[key] = pat.matrix(self.mat[key])
+            self._prob = QuadraticProgram._trusted(**fields)
+        return self._prob
+
+
+_VECTORS = ("q", "b", "l", "u", "lb", "ub")
+
+
+class ParametricSolver:
+    """Persistent QP solver handle (create it with :func:`shoulder_opt.qp.make_solver`).
+
+    ``update`` changes vectors and matrix values (same sparsity pattern) in place; ``solve``
+    warm starts from the previous primal/dual solution. ``problem`` is the current
+    :class:`QuadraticProgram`.
+    """
+
+    #: backend name, e.g. ``"osqp"``
+    solver: str = ""
+
+    def __init__(self, problem: QuadraticProgram, settings: Dict[str, Any],
+                 name: str = "") -> None:
+        if not isinstance(problem, QuadraticProgram):
+            raise ProblemError(f"problem must be a QuadraticProgram, got {type(problem).__name__}")
+        if name:
+            self.solver = name
+        self.settings = dict(settings)
+        self._n, self._n_eq, self._n_in = problem.n, problem.n_eq, problem.n_in
+        self._has_box = problem.lb is not None
+        self._vec: Dict[str, Any] = {k: getattr(problem, k) for k in _VECTORS}
+        self._pat: Dict[str, Pattern] = {"P": Pattern(problem.P, symmetric=True)}
+        if problem.A is not None:
+            self._pat["A"] = Pattern(problem.A)
+        if problem.C is not None:
+            self._pat["C"] = Pattern(problem.C)
+        self._mat = {k: pat.gather(getattr(problem, k)) for k, pat in self._pat.items()}
+        self._snap: Optional[_Snapshot] = None
+        self._setup()
+
+    # -- public API -------------------------------------------------------------------------
+    @property
+    def problem(self) -> QuadraticProgram:
+        """Current problem data (a new :class:`QuadraticProgram` after each update)."""
+        return self._snapshot()()
+
+    def update(self, q: Any = None, b: Any = None, l: Any = None, u: Any = None,
+               lb: Any = None, ub: Any = None, P: Any = None, A: Any = None,
+               C: Any = None) -> None:
+        """Change problem data in place; ``None`` leaves a field unchanged.
+
+        Vectors must keep their length; matrices (dense or sparse) must keep their shape and have
+        no nonzero outside the pattern set up (:class:`SolverError` otherwise). ``P`` must stay
+        symmetric. Raises :class:`ProblemError` on shape / value errors.
+        """
+        vec: Dict[str, np.ndarray] = {}
+        n, vecs = self._n, self._vec
+        if q is not None:
+            vec["q"] = self._vector("q", q, n)
+            if not np.isfinite(vec["q"]).all():
+                raise ProblemError(f"q (shape ({n},)) has non-finite entries")
+        if b is not None:
+            if self._n_eq == 0:
+                raise ProblemError("b given but the problem has no equality constraints")
+            vec["b"] = self._vector("b", b, self._n_eq)
+            if not np.isfinite(vec["b"]).all():
+                raise ProblemError(f"b (shape ({self._n_eq},)) has non-finite entries")
+        if l is not None or u is not None:
+            if self._n_in == 0:
+                raise ProblemError("l/u given but the problem has no inequality rows C")
+            lo = vec["l"] = self._vector("l", l, self._n_in) if l is not None else vecs["l"]
+            up = vec["u"] = self._vector("u", u, self._n_in) if u is not None else vecs["u"]
+            if not (lo <= up).all():
+                raise ProblemError(f"l <= u violated or NaN in l/u (shape ({self._n_in},))")
+        if lb is not None or ub is not None:
+            if not self._has_box:
+                raise SolverError("lb/ub given but the solver was set up without box bounds; "
+                                  "set up with lb/ub (+-inf) to update them")
+            lo = vec["lb"] = self._vector("lb", lb, n) if lb is not None else vecs["lb"]
+            up = vec["ub"] = self._vector("ub", ub, n) if ub is not None else vecs["ub"]
+            if not (lo <= up).all():
+                raise ProblemError(f"lb <= ub violated or NaN in lb/ub (shape ({n},))")
+        mat: Dict[str, np.ndarray] = {}
+        for key, value in (("P", P), ("A", A), ("C", C)):
+            if value is None:
+                continue
+            pat = self._pat.get(key)
+            if pat is None:
+                raise SolverError(f"{key} given but the solver was set up without {key}")
+            try:
+                data = pat.gather(value)
+            except ProblemError as exc:
+                raise ProblemError(f"{key}: {exc}") from None
+            except SolverError as exc:
+                raise SolverError(f"{key}: {exc}") from None
+            if not np.isfinite(data).all():
+                raise ProblemError(f"{key} (shape {pat.shape}) has non-finite entries")
+            if key == "P":
+                asym = np.abs(data - data[pat.transpose_perm])
+                if asym.size and asym.max() > SYMMETRY_RTOL * max(1.0, np.abs(data).max()):
+                    raise ProblemError(f"P (shape {pat.shape}) is not symmetric")
+            mat[key] = data
+        if not vec and not mat:
+            return
+        self._apply(vec, mat)
+        vecs.update(vec)
+        self._mat.update(mat)
+        self._snap = None
+
+    def solve(self) -> QPSolution:
+        """Solve, warm started from the previous solution (or an explicit :meth:`warm_start`)."""
+        return self._solve()
+
+    def warm_start(self, x: Any = None, y: Any = None, z: Any = None,
+                   z_box: Any = None) -> None:
+        """Set the starting point of the next :meth:`solve` (duals in this layer's convention)."""
+        x = None if x is None else self._vector("x", x, self._n)
+        y = None if y is None else self._vector("y", y, self._n_eq)
+        z = None if z is None else self._vector("z", z, self._n_in)
+        z_box = None if z_box is None else self._vector("z_box", z_box, self._n)
+        self._warm_start(x, y, z, z_box)
+
+    def __repr__(self) -> str:
+        return (f"{type(self).__name__}(solver={self.solver!r}, n={self._n}, "
+                f"n_eq={self._n_eq}, n_in={self._n_in})")
+
+    # -- helpers for backends -----------------------------------------------------------------
+    @staticmethod
+    def _vector(name: str, value: Any, size: int) -> np.ndarray:
+        arr = np.array(value, dtype=np.float64)
+        if arr.shape != (size,):
+            if arr.size == size and arr.ndim == 2:
+                arr = arr.reshape(size)
+            else:
+                raise ProblemError(f"{name} must have shape ({size},), got shape {arr.shape}")
+        return arr
+
+    def _snapshot(self) -> _Snapshot:
+        if self._snap is None:
+            self._snap = _Snapshot(dict(self._vec), dict(self._mat), self._pat)
+        return self._snap
+
+    # -- backend interface --------------------------------------------------------------------
+    def _setup(self) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _apply(self, vec: Dict[str, np.ndarray], mat: Dict[str, np.ndarray]) -> None:
+        """Push changed vectors / matrix data (pattern order) into the solver."""
+
+    def _solve(self) -> QPSolution:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _warm_start(self, x: Optional[np.ndarray], y: Optional[np.ndarray],
+                    z: Optional[np.ndarray], z_box: Optional[np.ndarray]) -> None:
+        """Default: ignore (backends override)."""
+
+
+class RebuildSolver(ParametricSolver):
+    """Fallback handle for one-shot backends: rebuild at each solve, warm start with ``x``.
+
+    ``one_shot(problem, settings, initvals)`` must return a :class:`QPSolution`.
+    """
+
+    def __init__(self, problem: QuadraticProgram, settings: Dict[str, Any], name: str,
+                 one_shot: Any) -> None:
+        self._one_shot = one_shot
+        self._x0: Optional[np.ndarray] = None
+        super().__init__(problem, settings, name)
+
+    def _setup(self) -> None:
+        pass
+
+    def _solve(self) -> QPSolution:
+        snap = self._snapshot()
+        sol = self._one_shot(snap(), self.settings, self._x0)
+        if sol.found:
+            self._x0 = sol.x
+        return sol
+
+    def _warm_start(self, x, y, z, z_box) -> None:
+        if x is not None:
+            self._x0 = x
