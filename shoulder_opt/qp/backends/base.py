@@ -108,3 +108,27 @@ def guess_status(text: str) -> "QPStatus":
     if "time" in t and "limit" in t:
         return QPStatus.TIME_LIMIT
     return QPStatus.ERROR
+
+
+#: HiGHS's QP solver stops an unbounded ray at |x| = 1e7 and reports "Optimal"
+HIGHS_RAY_BOUND = 1e7
+
+
+def check_highs(sol: "QPSolution") -> "QPSolution":
+    """Downgrade a HiGHS "optimal" that does not satisfy stationarity (unbounded QPs).
+
+    Only used by the rebuild backends (not on a hot path): the layer's dual residual is
+    computed, and a solution violating it by more than ``1e-4 (1 + |q|_inf)`` becomes
+    ``dual_infeasible`` (some ``|x_i| >= 1e7``) or ``error``.
+    """
+    import numpy as np
+
+    if not sol.found or sol.problem is None:
+        return sol
+    scale = 1.0 + float(np.max(np.abs(sol.problem.q), initial=0.0))
+    if sol.dual_residual <= 1e-4 * scale:
+        return sol
+    ray = np.max(np.abs(sol.x), initial=0.0) >= HIGHS_RAY_BOUND * (1 - 1e-9)
+    status = QPStatus.DUAL_INFEASIBLE if ray else QPStatus.ERROR
+    return failed(status, sol.solver, sol.problem, sol.iterations, sol.setup_time,
+                  sol.solve_time, sol.info)

@@ -20,7 +20,7 @@ from typing import Any, Dict
 import casadi as ca
 import numpy as np
 
-from shoulder_opt.qp.backends.base import Backend, guess_status, stack_rows
+from shoulder_opt.qp.backends.base import Backend, check_highs, guess_status, stack_rows
 from shoulder_opt.qp.parametric import ParametricSolver
 from shoulder_opt.qp.problem import QuadraticProgram
 from shoulder_opt.qp.solution import QPSolution, QPStatus, failed, make_solution
@@ -95,6 +95,17 @@ _SUPPORTED = {
 }
 
 
+#: DAQP exit flags (casadi passes them through as ``return_status``)
+_DAQP_FLAGS = {-1: QPStatus.PRIMAL_INFEASIBLE, -3: QPStatus.DUAL_INFEASIBLE,
+               -4: QPStatus.MAX_ITER}
+
+
+def _failure_status(plugin: str, status: Any) -> QPStatus:
+    if plugin == "daqp" and isinstance(status, (int, float)):
+        return _DAQP_FLAGS.get(int(status), QPStatus.ERROR)
+    return guess_status(str(status))
+
+
 def _sparsity(pat_shape: tuple, indptr: np.ndarray, indices: np.ndarray) -> ca.Sparsity:
     return ca.Sparsity(int(pat_shape[0]), int(pat_shape[1]),
                        [int(v) for v in indptr], [int(v) for v in indices])
@@ -134,6 +145,7 @@ class CasadiSolver(ParametricSolver):
     def _solve(self) -> QPSolution:
         setup_time, self._pending_setup = self._pending_setup, 0.0
         snap = self._snapshot()
+        plugin = self.solver.split(":", 1)[1]
         n, n_eq, n_in, v = self._n, self._n_eq, self._n_in, self._vec
         t0 = time.perf_counter()
         try:
@@ -159,15 +171,16 @@ class CasadiSolver(ParametricSolver):
         solve_time = time.perf_counter() - t0
         iters = int(stats.get("iter_count", -1) or -1)
         if not stats.get("success", False):
-            status = guess_status(str(stats.get("return_status", "")))
+            status = _failure_status(plugin, stats.get("return_status", ""))
             return failed(status, self.solver, snap, iters, setup_time, solve_time, stats)
         x = np.array(out["x"]).reshape(-1)
         lam_a = np.array(out["lam_a"]).reshape(-1)
         lam_x = np.array(out["lam_x"]).reshape(-1)
         self._x0, self._lam_a0, self._lam_x0 = x, lam_a, lam_x
-        return make_solution(x, lam_a[:n_eq], lam_a[n_eq:n_eq + n_in],
-                             lam_x if self._has_box else None, QPStatus.SOLVED, self.solver,
-                             snap, iters, setup_time, solve_time, stats)
+        sol = make_solution(x, lam_a[:n_eq], lam_a[n_eq:n_eq + n_in],
+                            lam_x if self._has_box else None, QPStatus.SOLVED, self.solver,
+                            snap, iters, setup_time, solve_time, stats)
+        return check_highs(sol) if plugin == "highs" else sol
 
     def _warm_start(self, x, y, z, z_box) -> None:
         if x is not None:

@@ -19,7 +19,7 @@ import numpy as np
 import qpsolvers
 import scipy.sparse as sp
 
-from shoulder_opt.qp.backends.base import Backend, guess_status, rename
+from shoulder_opt.qp.backends.base import Backend, check_highs, guess_status, rename
 from shoulder_opt.qp.parametric import ParametricSolver, RebuildSolver
 from shoulder_opt.qp.problem import QuadraticProgram
 from shoulder_opt.qp.solution import QPSolution, QPStatus, failed, make_solution
@@ -76,11 +76,16 @@ def solve_once(prob: QuadraticProgram, settings: Dict[str, Any], initvals: Optio
         G = _vstack([C[up] if up.size else None, -C[lo] if lo.size else None], sparse)
         h = np.concatenate([prob.u[up], -prob.l[lo]]) if G is not None else None
         A_all = _vstack([A, C[eq] if eq.size else None], sparse)
-        b_all = np.concatenate([prob.b if prob.n_eq else [], prob.l[eq]]) \
-            if A_all is not None else None
-        qp = qpsolvers.Problem(P, np.asarray(prob.q), G, h, A_all, b_all, prob.lb, prob.ub)
+        b_all = None
+        if A_all is not None:
+            b_all = np.concatenate([prob.b if prob.n_eq else [], prob.l[eq] if eq.size else []])
+        lb = None if prob.lb is None else np.array(prob.lb)  # writable copies: some solvers
+        ub = None if prob.ub is None else np.array(prob.ub)  # reject read-only buffers
+        qp = qpsolvers.Problem(P, np.array(prob.q), G, h, A_all, b_all, lb, ub)
         settings = dict(settings)
         verbose = bool(settings.pop("verbose", False))
+        if inner == "highs":
+            settings.setdefault("output_flag", verbose)
         setup_time = time.perf_counter() - t0
         t1 = time.perf_counter()
         with warnings.catch_warnings():
@@ -107,8 +112,9 @@ def solve_once(prob: QuadraticProgram, settings: Dict[str, Any], initvals: Optio
     z_box = None
     if prob.lb is not None and sol.z_box is not None:
         z_box = np.array(sol.z_box)
-    return make_solution(np.array(sol.x), y, z, z_box, QPStatus.SOLVED, name, prob,
-                         -1, setup_time, solve_time, sol.extras)
+    out = make_solution(np.array(sol.x), y, z, z_box, QPStatus.SOLVED, name, prob,
+                        -1, setup_time, solve_time, sol.extras)
+    return check_highs(out) if inner == "highs" else out
 
 
 def _backend(inner: str) -> Backend:

@@ -1,0 +1,93 @@
+"""Every installed backend on a shared set of small QPs: KKT, reference, statuses."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from shoulder_opt.qp import QPStatus, solve
+from qp_cases import cases, check_kkt, kkt_tol, reference, solver_settings, solvers
+
+CASES = {c.name: c for c in cases()}
+FEASIBLE = [c for c in CASES.values() if c.expect == "solved"]
+
+#: solvers that cannot report infeasibility / unboundedness as such (with the reason)
+_NO_DETECT = {
+    "qpsolvers:quadprog": "quadprog needs P > 0 and reports failures only as a ValueError text",
+    "qpsolvers:daqp": "qpsolvers' daqp wrapper reports only an exit flag (no status text)",
+    "qpsolvers:highs": "qpsolvers' highs wrapper keeps no model status in extras",
+    "qpsolvers:proxqp": "qpsolvers only reports found=False",
+    "qpsolvers:osqp": "qpsolvers only reports found=False",
+    "qpsolvers:piqp": "qpsolvers only reports found=False",
+    "qpsolvers:clarabel": "qpsolvers only reports found=False",
+    "casadi:qrqp": "qrqp stops with 'Failed to calculate search direction'",
+}
+#: (solver, case) pairs a solver genuinely cannot classify, with the reason
+_NO_DETECT_CASE = {
+    ("proxqp", "infeasible"): "ProxQP 0.8 runs to max_iter on this infeasible QP",
+    ("proxqp_sparse", "infeasible"): "ProxQP 0.8 runs to max_iter on this infeasible QP",
+    ("casadi:proxqp", "infeasible"): "ProxQP 0.8 runs to max_iter on this infeasible QP",
+    ("casadi:proxqp", "unbounded"): "CasADi's ProxQP interface runs to max_iter",
+    ("casadi:daqp", "unbounded"): "DAQP needs P > 0 (singular P -> generic failure)",
+}
+#: solvers requiring P positive definite
+_NEEDS_PD = {"qpsolvers:quadprog": "quadprog requires P positive definite",
+             "casadi:daqp": "DAQP through CasADi requires P positive definite",
+             "casadi:qrqp": "qrqp fails on singular P (LP / unbounded direction)"}
+#: (solver, case) pairs that genuinely fail on degenerate input, with the reason
+_DEGENERATE = {
+    ("casadi:qrqp", "redundant"): "qrqp cannot handle linearly dependent constraints",
+    ("casadi:daqp", "redundant"): "DAQP rejects linearly dependent equality rows",
+}
+
+
+def _skip_if_unsupported(solver: str, case) -> None:
+    if case.needs_pd and solver in _NEEDS_PD and case.expect == "solved":
+        pytest.skip(_NEEDS_PD[solver])
+    if (solver, case.name) in _DEGENERATE:
+        pytest.skip(_DEGENERATE[(solver, case.name)])
+
+
+@pytest.mark.parametrize("case", FEASIBLE, ids=lambda c: c.name)
+@pytest.mark.parametrize("solver", solvers())
+def test_feasible_kkt_and_reference(solver, case):
+    _skip_if_unsupported(solver, case)
+    prob = case.problem
+    sol = solve(prob, solver, **solver_settings(solver))
+    assert sol.found, f"{solver} on {case.name}: {sol.status} ({sol.info!r})"
+    assert sol.status in (QPStatus.SOLVED, QPStatus.SOLVED_INACCURATE)
+    assert sol.solver == solver or solver in ("daqp", "piqp", "clarabel", "quadprog", "highs")
+    tol = kkt_tol(solver)
+    check_kkt(prob, sol, tol)
+    x_ref, f_ref = reference(prob)
+    assert abs(sol.objective - f_ref) <= 10 * tol * (1 + abs(f_ref))
+    if case.unique_x:
+        np.testing.assert_allclose(sol.x, x_ref, atol=100 * tol)
+    # the layer's own residuals agree with the KKT check
+    assert sol.primal_residual <= 10 * tol * (1 + np.abs(prob.q).max())
+    assert sol.dual_residual <= 10 * tol * (1 + np.abs(prob.q).max())
+    assert sol.duality_gap <= 1e3 * tol * (1 + abs(f_ref))
+    assert sol.solve_time >= 0 and sol.setup_time >= 0
+
+
+@pytest.mark.parametrize("kind", ["infeasible", "unbounded"])
+@pytest.mark.parametrize("solver", solvers())
+def test_infeasible_and_unbounded_status(solver, kind):
+    case = CASES[kind]
+    _skip_if_unsupported(solver, case)
+    sol = solve(case.problem, solver)
+    # never a usable x, never an exception
+    assert not sol.found
+    assert sol.x is None and np.isnan(sol.objective) and sol.primal_residual == np.inf
+    if solver in _NO_DETECT:
+        pytest.xfail(_NO_DETECT[solver])
+    if (solver, kind) in _NO_DETECT_CASE:
+        pytest.xfail(_NO_DETECT_CASE[(solver, kind)])
+    assert sol.status == QPStatus(case.expect), f"{solver}: {sol.status} ({sol.info!r})"
+
+
+def test_plain_alias_maps_to_qpsolvers():
+    prob = CASES["box_only"].problem
+    assert solve(prob, "clarabel").solver == "qpsolvers:clarabel"
+    assert solve(prob, "osqp").solver == "osqp"
+    assert solve(prob, "proxqp").solver == "proxqp"
