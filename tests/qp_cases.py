@@ -18,6 +18,8 @@ TIGHT = dict(eps_abs=1e-9, eps_rel=1e-9, max_iter=200_000)
 #: per solver: (settings, KKT tolerance)
 _SOLVER_TOL = {
     "osqp": 1e-5, "qpsolvers:osqp": 1e-5, "casadi:osqp": 1e-5,
+    # CasADi's ProxQP interface has no check_duality_gap option: x is only ~1e-5 accurate
+    "casadi:proxqp": 1e-4,
 }
 
 
@@ -31,6 +33,8 @@ def solver_settings(name: str) -> dict:
         out["polishing"] = True
     elif name == "casadi:osqp":
         out["osqp"] = {"polishing": True}
+    elif name in ("proxqp", "proxqp_sparse", "qpsolvers:proxqp"):
+        out["check_duality_gap"] = True  # ProxQP's eps alone leaves x ~1e-4 off
     return out
 
 

@@ -10,6 +10,7 @@ maps. After the first solve the handle uses ``WARM_START_WITH_PREVIOUS_RESULT``.
 from __future__ import annotations
 
 import time
+import warnings
 from typing import Any, Dict, Optional
 
 import numpy as np
@@ -83,6 +84,15 @@ class _ProxQPBase(ParametricSolver):
             z_all[:self._n_in] = z
         if z_box is not None and self._has_box:
             z_all[self._n_in:self._n_in + self._n] = z_box
+        if isinstance(self, ProxQPDenseSolver) and self._has_box:
+            # ProxSuite 0.8 dense with box constraints: solve(x, y, z) rejects z with the box
+            # duals and, given only the n_in rows, corrupts memory (observed: 15M iterations,
+            # then free(): invalid pointer). Explicit warm starts are therefore ignored here;
+            # the implicit warm start from the previous result still applies.
+            warnings.warn("proxqp (dense) with box bounds ignores explicit warm starts "
+                          "(ProxSuite limitation); use proxqp_sparse", RuntimeWarning,
+                          stacklevel=3)
+            return
         self._ws = (x, y, z_all)
 
 

@@ -1,0 +1,141 @@
+"""Persistent handles: update-then-solve equals a fresh solve; warm starts help."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from shoulder_opt.qp import QuadraticProgram, make_solver, solve
+from qp_cases import check_kkt, kkt_tol, rand_pd, reference, solver_settings, solvers
+
+def _base_problem(seed: int = 7, sparse: bool = True) -> QuadraticProgram:
+    rng = np.random.default_rng(seed)
+    n = 8
+    P = rand_pd(rng, n)
+    P[np.abs(P) < 0.8] = 0.0  # genuinely sparse, still symmetric
+    P += n * np.eye(n)
+    A = np.zeros((1, n))
+    A[0, :4] = 1.0
+    C = rng.standard_normal((5, n))
+    C[np.abs(C) < 0.5] = 0.0
+    x0 = rng.uniform(-0.2, 0.2, n)
+    conv = sp.csc_matrix if sparse else np.asarray
+    return QuadraticProgram(conv(P), rng.standard_normal(n), A=conv(A), b=A @ x0, C=conv(C),
+                            l=C @ x0 - 0.3, u=C @ x0 + 0.3, lb=-0.5 * np.ones(n),
+                            ub=0.5 * np.ones(n))
+
+
+def _updates(prob: QuadraticProgram, rng):
+    """Sequence of update kwargs: vectors, then matrix values on the same pattern."""
+    n = prob.n
+    P = prob.P.toarray() if sp.issparse(prob.P) else np.array(prob.P)
+    C = prob.C.toarray() if sp.issparse(prob.C) else np.array(prob.C)
+    yield dict(q=rng.standard_normal(n))
+    yield dict(l=prob.l - 0.1, u=prob.u + 0.05)
+    yield dict(lb=-0.4 * np.ones(n), ub=0.45 * np.ones(n), b=prob.b * 0.5)
+    C2 = C * (1 + 0.2 * rng.standard_normal(C.shape))
+    yield dict(C=sp.csc_matrix(C2) if sp.issparse(prob.C) else C2)
+    P2 = P * 1.3
+    yield dict(P=P2, q=rng.standard_normal(n))  # dense P for a sparse problem too
+    yield dict(C=C, A=2.0 * (prob.A.toarray() if sp.issparse(prob.A) else prob.A))
+
+
+@pytest.mark.parametrize("sparse", [True, False], ids=["sparse", "dense"])
+@pytest.mark.parametrize("solver", solvers())
+def test_update_then_solve_equals_fresh_solve(solver, sparse):
+    prob = _base_problem(sparse=sparse)
+    settings = solver_settings(solver)
+    handle = make_solver(prob, solver, **settings)
+    first = handle.solve()
+    assert first.found, first.status
+    rng = np.random.default_rng(3)
+    tol = kkt_tol(solver)
+    for kw in _updates(prob, rng):
+        handle.update(**kw)
+        sol = handle.solve()
+        cur = handle.problem
+        fresh = solve(cur, solver, **settings)
+        assert sol.found and fresh.found, (kw.keys(), sol.status, fresh.status)
+        check_kkt(cur, sol, tol)
+        x_ref, f_ref = reference(cur)
+        np.testing.assert_allclose(sol.x, fresh.x, atol=100 * tol)
+        np.testing.assert_allclose(sol.x, x_ref, atol=100 * tol)
+        assert sol.objective == pytest.approx(f_ref, rel=10 * tol, abs=10 * tol)
+    # the first solution still refers to the data it was solved for
+    assert first.problem.q is prob.q or np.array_equal(first.problem.q, prob.q)
+    check_kkt(prob, first, tol)
+
+
+def _sequence(n_steps: int = 15):
+    prob = _base_problem(seed=11)
+    rng = np.random.default_rng(5)
+    qs = [prob.q + 0.02 * k * rng.standard_normal(prob.n) for k in range(n_steps)]
+    return prob, qs
+
+
+@pytest.mark.parametrize("solver", ["osqp", "proxqp", "proxqp_sparse"])
+def test_warm_start_reduces_iterations(solver):
+    prob, qs = _sequence()
+    settings = dict(eps_abs=1e-6, eps_rel=1e-6)
+    if solver.startswith("proxqp"):
+        settings["check_duality_gap"] = True
+    handle = make_solver(prob, solver, **settings)
+    handle.solve()
+    warm = cold = 0
+    for q in qs[1:]:
+        handle.update(q=q)
+        sol = handle.solve()
+        assert sol.found
+        warm += sol.iterations
+        cold_sol = solve(prob.replace(q=q), solver, **settings)
+        cold += cold_sol.iterations
+        np.testing.assert_allclose(sol.x, cold_sol.x, atol=1e-3)
+    assert warm < cold, (warm, cold)
+
+
+@pytest.mark.parametrize("solver", ["osqp", "proxqp", "proxqp_sparse"])
+def test_explicit_warm_start_at_solution(solver):
+    prob = _base_problem(seed=2)
+    if solver == "proxqp":
+        # dense ProxQP ignores explicit warm starts when there are box bounds (see backend)
+        prob = prob.replace(lb=None, ub=None)
+    ref = solve(prob, solver, eps_abs=1e-9, eps_rel=1e-9)
+    cold = solve(prob, solver, eps_abs=1e-6, eps_rel=1e-6)
+    handle = make_solver(prob, solver, eps_abs=1e-6, eps_rel=1e-6)
+    handle.warm_start(x=ref.x, y=ref.y, z=ref.z, z_box=ref.z_box)
+    sol = handle.solve()
+    assert sol.found and sol.iterations < cold.iterations
+    np.testing.assert_allclose(sol.x, ref.x, atol=1e-4)
+
+
+@pytest.mark.parametrize("solver", ["qpsolvers:clarabel", "casadi:qpoases"])
+def test_fallback_handles_accept_warm_start(solver):
+    prob = _base_problem(seed=4)
+    handle = make_solver(prob, solver)
+    ref = handle.solve()
+    handle.warm_start(x=ref.x)
+    handle.update(q=prob.q * 1.1)
+    sol = handle.solve()
+    fresh = solve(prob.replace(q=prob.q * 1.1), solver)
+    np.testing.assert_allclose(sol.x, fresh.x, atol=1e-6)
+
+
+def test_failure_in_handle_then_recovery():
+    prob = _base_problem(seed=9)
+    handle = make_solver(prob, "osqp")
+    assert handle.solve().found
+    # make the box infeasible against the equality row: 4 vars summing to 10 within [-.5,.5]
+    handle.update(b=[10.0])
+    bad = handle.solve()
+    assert not bad.found and bad.x is None and bad.status.value == "primal_infeasible"
+    handle.update(b=prob.b)
+    assert handle.solve().found
+
+
+def test_proxqp_dense_box_warm_start_is_ignored_with_warning():
+    prob = _base_problem(seed=2)
+    handle = make_solver(prob, "proxqp")
+    with pytest.warns(RuntimeWarning, match="proxqp_sparse"):
+        handle.warm_start(x=np.zeros(prob.n))
+    assert handle.solve().found
