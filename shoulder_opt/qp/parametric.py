@@ -122,6 +122,7 @@ class _Snapshot:
 
 
 _VECTORS = ("q", "b", "l", "u", "lb", "ub")
+_F64 = np.dtype(np.float64)
 
 
 class ParametricSolver:
@@ -173,20 +174,20 @@ class ParametricSolver:
         n, vecs = self._n, self._vec
         if q is not None:
             vec["q"] = self._vector("q", q, n)
-            if not np.isfinite(vec["q"]).all():
+            if not self._finite(vec["q"]):
                 raise ProblemError(f"q (shape ({n},)) has non-finite entries")
         if b is not None:
             if self._n_eq == 0:
                 raise ProblemError("b given but the problem has no equality constraints")
             vec["b"] = self._vector("b", b, self._n_eq)
-            if not np.isfinite(vec["b"]).all():
+            if not self._finite(vec["b"]):
                 raise ProblemError(f"b (shape ({self._n_eq},)) has non-finite entries")
         if l is not None or u is not None:
             if self._n_in == 0:
                 raise ProblemError("l/u given but the problem has no inequality rows C")
             lo = vec["l"] = self._vector("l", l, self._n_in) if l is not None else vecs["l"]
             up = vec["u"] = self._vector("u", u, self._n_in) if u is not None else vecs["u"]
-            if not (lo <= up).all():
+            if np.count_nonzero(lo <= up) != lo.size:  # also catches NaN
                 raise ProblemError(f"l <= u violated or NaN in l/u (shape ({self._n_in},))")
         if lb is not None or ub is not None:
             if not self._has_box:
@@ -194,7 +195,7 @@ class ParametricSolver:
                                   "set up with lb/ub (+-inf) to update them")
             lo = vec["lb"] = self._vector("lb", lb, n) if lb is not None else vecs["lb"]
             up = vec["ub"] = self._vector("ub", ub, n) if ub is not None else vecs["ub"]
-            if not (lo <= up).all():
+            if np.count_nonzero(lo <= up) != n:  # also catches NaN
                 raise ProblemError(f"lb <= ub violated or NaN in lb/ub (shape ({n},))")
         mat: Dict[str, np.ndarray] = {}
         for key, value in (("P", P), ("A", A), ("C", C)):
@@ -243,6 +244,9 @@ class ParametricSolver:
     # -- helpers for backends -----------------------------------------------------------------
     @staticmethod
     def _vector(name: str, value: Any, size: int) -> np.ndarray:
+        """Float64 copy of a length-``size`` vector (fast path for float64 ndarrays)."""
+        if type(value) is np.ndarray and value.dtype == _F64 and value.shape == (size,):
+            return value.copy()
         arr = np.array(value, dtype=np.float64)
         if arr.shape != (size,):
             if arr.size == size and arr.ndim == 2:
@@ -250,6 +254,12 @@ class ParametricSolver:
             else:
                 raise ProblemError(f"{name} must have shape ({size},), got shape {arr.shape}")
         return arr
+
+    @staticmethod
+    def _finite(vec: np.ndarray) -> bool:
+        """True iff every entry is finite (a dot product as a fast screen)."""
+        s = float(vec @ vec)
+        return s < np.inf or bool(np.isfinite(vec).all())
 
     def _snapshot(self) -> _Snapshot:
         if self._snap is None:

@@ -192,10 +192,18 @@ def make_solution(x: Optional[np.ndarray], y: Optional[np.ndarray], z: Optional[
                   problem: Optional[ProblemSource], iterations: int = -1,
                   setup_time: float = 0.0, solve_time: float = 0.0,
                   info: Any = None) -> QPSolution:
-    """Solution object; downgrades to a failure when ``x`` is missing or not finite."""
-    if status not in _USABLE or x is None or not np.isfinite(x).all():
-        if status in _USABLE:
+    """Solution object; downgrades to a failure when ``x`` is missing or not finite.
+
+    This is on the persistent handles' hot path: the finiteness screen is one dot product and
+    the frozen dataclass is filled through ``__dict__`` (same result as the constructor).
+    """
+    usable = status is QPStatus.SOLVED or status is QPStatus.SOLVED_INACCURATE
+    if not usable or x is None or not (float(x @ x) < np.inf or np.isfinite(x).all()):
+        if usable:
             status = QPStatus.ERROR
         return failed(status, solver, problem, iterations, setup_time, solve_time, info)
-    return QPSolution(x, y, z, z_box, status, iterations, setup_time, solve_time, solver,
-                      info, problem)
+    sol = object.__new__(QPSolution)
+    sol.__dict__.update(x=x, y=y, z=z, z_box=z_box, status=status, iterations=iterations,
+                        setup_time=setup_time, solve_time=solve_time, solver=solver,
+                        info=info, _problem=problem)
+    return sol
