@@ -1,0 +1,310 @@
+"""Benchmark of the QP layer's persistent handle against the raw solver APIs and qpsolvers.
+
+Problem: a linear MPC of a 3-input, 3-state discrete-time system (a stand-in for the shoulder's
+joint-space model), horizon N = 20, condensed-free (states and inputs both decision variables):
+
+* variables  z = (x_1..x_N, u_0..u_{N-1}):  n = 120
+* equalities x_{k+1} = A x_k + B u_k (x_0 given):  60 rows, b changes with x_0 every sample
+* two-sided rows: 2 outputs per step (40 rows) and input rates u_k - u_{k-1} (60 rows)
+* box bounds on every variable (120), tightened / relaxed per sample
+* cost: tracking of a moving reference (q changes every sample)
+
+-> n = 120, n_eq + n_in + n_box = 280 constraints, banded sparse.
+
+Each sample changes q, b, l, u, lb and ub. Raw loops get their stacked vectors precomputed
+outside the timed region (the strictest comparison for the handle); every loop is warm started
+and uses the same tolerances. Timings interleave the variants sample by sample, alternating
+whether raw or handle goes first (the dense ProxQP workspaces evict each other from cache).
+
+Run:  python benchmarks/qp_layer.py [--samples 2000] [--profile]
+Writes benchmarks/results/qp_layer.md and qp_layer.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import osqp  # noqa: E402
+import qpsolvers  # noqa: E402
+from proxsuite import proxqp  # noqa: E402
+
+from shoulder_opt.qp import QuadraticProgram, make_solver  # noqa: E402
+
+EPS = 1e-5
+
+
+def build_mpc(N: int = 20, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    nx = nu = 3
+    dt = 0.01
+    Ad = np.eye(nx) + dt * np.array([[0.0, 1.0, 0.0], [-1.0, -0.5, 0.3], [0.2, 0.0, -0.8]])
+    Bd = dt * np.array([[1.0, 0.0, 0.2], [0.0, 1.0, 0.0], [0.1, 0.3, 1.0]])
+    Cy = np.array([[1.0, 0.0, 0.5], [0.0, 1.0, -0.3]])
+    nX, nU = nx * N, nu * N
+    n = nX + nU
+    # dynamics: x_{k+1} - A x_k - B u_k = 0   (x_0 term moved to b)
+    Sx = sp.eye(nX) - sp.kron(sp.eye(N, k=-1), Ad)
+    Su = -sp.kron(sp.eye(N), Bd)
+    Aeq = sp.hstack([Sx, Su]).tocsc()
+    # outputs y_k = Cy x_k, rates u_k - u_{k-1}
+    Cout = sp.hstack([sp.kron(sp.eye(N), Cy), sp.csc_matrix((2 * N, nU))])
+    D = sp.eye(N) - sp.eye(N, k=-1)
+    Crate = sp.hstack([sp.csc_matrix((nU, nX)), sp.kron(D, sp.eye(nu))])
+    C = sp.vstack([Cout, Crate]).tocsc()
+    Qx = sp.kron(sp.eye(N), sp.diags([10.0, 1.0, 5.0]))
+    Ru = sp.kron(sp.eye(N), sp.diags([0.1, 0.1, 0.1]))
+    P = sp.block_diag([Qx, Ru + 0.5 * (D.T @ D).__class__(sp.kron(D.T @ D, sp.eye(nu)))]).tocsc()
+    P = ((P + P.T) * 0.5).tocsc()
+    x0 = rng.standard_normal(nx) * 0.5
+    yref = np.zeros(2 * N)
+    ymax = 1.5
+    du = 0.2 * np.ones(nU)
+
+    def sample(k: int):
+        """Data of sample k: q, b, l, u, lb, ub."""
+        phase = 0.05 * k
+        x0k = np.array([np.sin(phase), np.cos(phase), 0.3 * np.sin(2 * phase)])
+        ref = np.tile([np.sin(phase + 0.3), 0.5 * np.cos(phase)], N)
+        xref = np.zeros(nX)
+        xref[0::3], xref[1::3] = ref[0::2], ref[1::2]
+        q = np.concatenate([-(Qx @ xref), np.zeros(nU)])
+        b = np.zeros(nX)
+        b[:nx] = Ad @ x0k
+        l = np.concatenate([-ymax * np.ones(2 * N), -du])
+        u = np.concatenate([ymax * np.ones(2 * N), du])
+        l[2 * N:2 * N + nu] += 0.0  # u_{-1} = 0
+        umax = 2.0 + 0.5 * np.sin(0.1 * k)
+        lb = np.concatenate([-5.0 * np.ones(nX), -umax * np.ones(nU)])
+        ub = np.concatenate([5.0 * np.ones(nX), umax * np.ones(nU)])
+        return q, b, l, u, lb, ub
+
+    q, b, l, u, lb, ub = sample(0)
+    prob = QuadraticProgram(P, q, A=Aeq, b=b, C=C, l=l, u=u, lb=lb, ub=ub)
+    return prob, sample
+
+
+def pct(a):
+    a = np.asarray(a)
+    return {"median_us": float(np.median(a) * 1e6), "p90_us": float(np.percentile(a, 90) * 1e6),
+            "mean_us": float(np.mean(a) * 1e6)}
+
+
+def run(samples: int, profile: bool) -> dict:
+    prob, sample = build_mpc()
+    n, n_eq, n_in = prob.n, prob.n_eq, prob.n_in
+    data = [sample(k) for k in range(samples)]
+    stacked = [(q, np.concatenate([b, l, lb]), np.concatenate([b, u, ub]))
+               for q, b, l, u, lb, ub in data]
+    settings = dict(eps_abs=EPS, eps_rel=EPS)
+
+    # --- raw OSQP --------------------------------------------------------------------------
+    Ast = sp.vstack([prob.A, prob.C, sp.eye(n)]).tocsc()
+    raw_osqp = osqp.OSQP()
+    raw_osqp.setup(sp.triu(prob.P, format="csc"), np.array(prob.q), Ast, stacked[0][1],
+                   stacked[0][2], verbose=False, **settings)
+    h_osqp = make_solver(prob, "osqp", **settings)
+    # --- raw ProxQP sparse (box as rows) and dense (native box) ------------------------------
+    Cst = sp.vstack([prob.C, sp.eye(n)]).tocsc()
+    lo_sp = [np.concatenate([l, lb]) for _, _, l, _, lb, _ in data]
+    up_sp = [np.concatenate([u, ub]) for _, _, _, u, _, ub in data]
+    raw_pxs = proxqp.sparse.QP(n, n_eq, n_in + n)
+    raw_pxs.settings.eps_abs, raw_pxs.settings.eps_rel = EPS, EPS
+    raw_pxs.settings.verbose = False
+    raw_pxs.init(prob.P, np.array(prob.q), prob.A, np.array(prob.b), Cst, lo_sp[0], up_sp[0])
+    raw_pxs.solve()
+    raw_pxs.settings.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+    h_pxs = make_solver(prob, "proxqp_sparse", **settings)
+    h_pxs.solve()
+    raw_pxd = proxqp.dense.QP(n, n_eq, n_in, True)
+    raw_pxd.settings.eps_abs, raw_pxd.settings.eps_rel = EPS, EPS
+    raw_pxd.settings.verbose = False
+    raw_pxd.init(prob.P.toarray(), np.array(prob.q), prob.A.toarray(), np.array(prob.b),
+                 prob.C.toarray(), np.array(prob.l), np.array(prob.u), np.array(prob.lb),
+                 np.array(prob.ub))
+    raw_pxd.solve()
+    raw_pxd.settings.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+    h_pxd = make_solver(prob, "proxqp", **settings)
+    h_pxd.solve()
+    # qpsolvers per call (G/h form precomputed)
+    G = sp.vstack([prob.C, -prob.C]).tocsc()
+    hs = [np.concatenate([u, -l]) for _, _, l, u, _, _ in data]
+
+    t = {k: [] for k in ("osqp_raw", "osqp_handle", "pxs_raw", "pxs_handle", "pxd_raw",
+                         "pxd_handle", "qpsolvers_osqp", "qpsolvers_proxqp")}
+    iters = {k: [] for k in ("osqp_raw", "osqp_handle")}
+    maxdiff = {"osqp": 0.0, "proxqp_sparse": 0.0, "proxqp": 0.0}
+    pc = time.perf_counter
+    n_qps = min(samples, 300)
+    def pair(k, raw_fn, handle_fn, key):
+        """Time raw and handle on sample k; alternate which goes first (cache-order bias)."""
+        order = (raw_fn, handle_fn) if k % 2 == 0 else (handle_fn, raw_fn)
+        out = {}
+        for fn in order:
+            t0 = pc()
+            res = fn()
+            out[fn] = (pc() - t0, res)
+        t[f"{key}_raw"].append(out[raw_fn][0])
+        t[f"{key}_handle"].append(out[handle_fn][0])
+        return out[raw_fn][1], out[handle_fn][1]
+
+    for k in range(samples):
+        q, b, l, u, lb, ub = data[k]
+        _, lo, up = stacked[k]
+
+        def osqp_raw():
+            raw_osqp.update(q=q, l=lo, u=up)
+            return raw_osqp.solve(raise_error=False)
+
+        def osqp_handle():
+            h_osqp.update(q=q, b=b, l=l, u=u, lb=lb, ub=ub)
+            return h_osqp.solve()
+
+        def pxs_raw():
+            raw_pxs.update(g=q, b=b, l=lo_sp[k], u=up_sp[k])
+            raw_pxs.solve()
+
+        def pxs_handle():
+            h_pxs.update(q=q, b=b, l=l, u=u, lb=lb, ub=ub)
+            return h_pxs.solve()
+
+        def pxd_raw():
+            raw_pxd.update(g=q, b=b, l=l, u=u, l_box=lb, u_box=ub)
+            raw_pxd.solve()
+
+        def pxd_handle():
+            h_pxd.update(q=q, b=b, l=l, u=u, lb=lb, ub=ub)
+            return h_pxd.solve()
+
+        r, s = pair(k, osqp_raw, osqp_handle, "osqp")
+        iters["osqp_raw"].append(r.info.iter); iters["osqp_handle"].append(s.iterations)
+        maxdiff["osqp"] = max(maxdiff["osqp"], float(np.abs(r.x - s.x).max()))
+        _, s = pair(k, pxs_raw, pxs_handle, "pxs")
+        maxdiff["proxqp_sparse"] = max(maxdiff["proxqp_sparse"],
+                                       float(np.abs(raw_pxs.results.x - s.x).max()))
+        _, s = pair(k, pxd_raw, pxd_handle, "pxd")
+        maxdiff["proxqp"] = max(maxdiff["proxqp"], float(np.abs(raw_pxd.results.x - s.x).max()))
+
+        if k < n_qps:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                t0 = pc()
+                qpsolvers.solve_qp(prob.P, q, G, hs[k], prob.A, b, lb, ub, solver="osqp",
+                                   **settings)
+                t1 = pc()
+                qpsolvers.solve_qp(prob.P, q, G, hs[k], prob.A, b, lb, ub, solver="proxqp",
+                                   **settings)
+                t2 = pc()
+            t["qpsolvers_osqp"].append(t1 - t0); t["qpsolvers_proxqp"].append(t2 - t1)
+
+    if profile:
+        import cProfile
+        import pstats
+        pr = cProfile.Profile()
+        pr.enable()
+        for k in range(min(samples, 500)):
+            q, b, l, u, lb, ub = data[k]
+            h_osqp.update(q=q, b=b, l=l, u=u, lb=lb, ub=ub)
+            h_osqp.solve()
+        pr.disable()
+        pstats.Stats(pr).sort_stats("tottime").print_stats(15)
+
+    stats = {k: pct(v) for k, v in t.items()}
+
+    def paired(key):
+        """Median over samples of handle_k / raw_k (adjacent in time: cancels load drift)."""
+        return float(np.median(np.asarray(t[f"{key}_handle"]) / np.asarray(t[f"{key}_raw"])))
+
+    med = {k: v["median_us"] for k, v in stats.items()}
+    p90 = {k: v["p90_us"] for k, v in stats.items()}
+    ratios = {
+        "osqp handle/raw (median)": med["osqp_handle"] / med["osqp_raw"],
+        "osqp handle/raw (p90)": p90["osqp_handle"] / p90["osqp_raw"],
+        "proxqp_sparse handle/raw (median)": med["pxs_handle"] / med["pxs_raw"],
+        "proxqp_sparse handle/raw (p90)": p90["pxs_handle"] / p90["pxs_raw"],
+        "proxqp dense handle/raw (median)": med["pxd_handle"] / med["pxd_raw"],
+        "proxqp dense handle/raw (p90)": p90["pxd_handle"] / p90["pxd_raw"],
+        "osqp handle/raw (median of paired per-sample ratios)": paired("osqp"),
+        "proxqp_sparse handle/raw (median of paired per-sample ratios)": paired("pxs"),
+        "proxqp dense handle/raw (median of paired per-sample ratios)": paired("pxd"),
+        "qpsolvers(osqp)/osqp handle (median)": med["qpsolvers_osqp"] / med["osqp_handle"],
+        "qpsolvers(proxqp)/proxqp_sparse handle (median)":
+            med["qpsolvers_proxqp"] / med["pxs_handle"],
+        "qpsolvers(proxqp)/proxqp dense handle (median)":
+            med["qpsolvers_proxqp"] / med["pxd_handle"],
+    }
+    return {
+        "problem": {"n": n, "n_eq": n_eq, "n_in": n_in, "n_box": n,
+                    "nnz_P": int(prob.P.nnz), "nnz_A": int(prob.A.nnz),
+                    "nnz_C": int(prob.C.nnz)},
+        "samples": samples, "qpsolvers_samples": n_qps, "eps": EPS,
+        "timings": stats, "ratios": ratios,
+        "osqp_iterations_median": {k: float(np.median(v)) for k, v in iters.items()},
+        "max_abs_x_difference_handle_vs_raw": maxdiff,
+        "platform": {"python": platform.python_version(), "machine": platform.machine(),
+                     "osqp": osqp.__version__, "qpsolvers": qpsolvers.__version__},
+    }
+
+
+def write(res: dict) -> None:
+    out = ROOT / "benchmarks" / "results"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "qp_layer.json").write_text(json.dumps(res, indent=1))
+    pr = res["problem"]
+    lines = [
+        "# QP layer benchmark (`benchmarks/qp_layer.py`)", "",
+        f"MPC QP: n = {pr['n']} variables, {pr['n_eq']} equalities, {pr['n_in']} two-sided rows, "
+        f"{pr['n_box']} bounds (nnz P/A/C = {pr['nnz_P']}/{pr['nnz_A']}/{pr['nnz_C']}); "
+        f"q, b, l, u, lb, ub change every sample; eps_abs = eps_rel = {res['eps']}; "
+        f"{res['samples']} samples ({res['qpsolvers_samples']} for qpsolvers), warm started, "
+        "interleaved (raw/handle order alternates per sample). Raw loops get pre-stacked vectors "
+        "(strict for the handle).", "",
+        "| variant | median [us] | p90 [us] |", "| --- | ---: | ---: |",
+    ]
+    names = {"osqp_raw": "OSQP raw update+solve", "osqp_handle": "handle osqp",
+             "pxs_raw": "ProxQP sparse raw", "pxs_handle": "handle proxqp_sparse",
+             "pxd_raw": "ProxQP dense raw", "pxd_handle": "handle proxqp (dense)",
+             "qpsolvers_osqp": "qpsolvers.solve_qp(osqp)",
+             "qpsolvers_proxqp": "qpsolvers.solve_qp(proxqp)"}
+    for key, label in names.items():
+        v = res["timings"][key]
+        lines.append(f"| {label} | {v['median_us']:.1f} | {v['p90_us']:.1f} |")
+    lines += ["", "| ratio | value | target |", "| --- | ---: | --- |"]
+    for key, val in res["ratios"].items():
+        target = "<= 1.2" if "handle/raw" in key else ">= 5"
+        lines.append(f"| {key} | {val:.3f} | {target} |")
+    lines += ["", f"Median OSQP iterations raw/handle: {res['osqp_iterations_median']}; "
+              f"max |x_handle - x_raw|: {res['max_abs_x_difference_handle_vs_raw']}.", "",
+              f"Platform: {res['platform']}", ""]
+    (out / "qp_layer.md").write_text("\n".join(lines))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--samples", type=int, default=2000)
+    ap.add_argument("--profile", action="store_true")
+    ap.add_argument("--no-write", action="store_true")
+    args = ap.parse_args()
+    res = run(args.samples, args.profile)
+    for key, val in res["ratios"].items():
+        print(f"{key:50s} {val:7.3f}")
+    for key, val in res["timings"].items():
+        print(f"{key:20s} median {val['median_us']:8.1f} us   p90 {val['p90_us']:8.1f} us")
+    print("max |dx| handle vs raw:", res["max_abs_x_difference_handle_vs_raw"])
+    if not args.no_write:
+        write(res)
+
+
+if __name__ == "__main__":
+    main()
