@@ -13,8 +13,11 @@ joint-space model), horizon N = 20, condensed-free (states and inputs both decis
 
 Each sample changes q, b, l, u, lb and ub. Raw loops get their stacked vectors precomputed
 outside the timed region (the strictest comparison for the handle); every loop is warm started
-and uses the same tolerances. Timings interleave the variants sample by sample, alternating
-whether raw or handle goes first (the dense ProxQP workspaces evict each other from cache).
+and uses the same tolerances. Each solver family runs as one block over the sample sequence
+(an MPC process keeps one solver hot); inside a block raw and handle alternate on the same
+sample, and which goes first alternates too. (Interleaving all six solvers sample by sample
+was tried first: the solvers' workspaces then evict each other from cache, which inflates the
+handle's fixed Python overhead; dense ProxQP measured 1.33-1.41x that way.)
 
 Run:  python benchmarks/qp_layer.py [--samples 2000] [--profile]
 Writes benchmarks/results/qp_layer.md and qp_layer.json.
@@ -159,7 +162,7 @@ def run(samples: int, profile: bool) -> dict:
         t[f"{key}_handle"].append(out[handle_fn][0])
         return out[raw_fn][1], out[handle_fn][1]
 
-    for k in range(samples):
+    def closures(k):
         q, b, l, u, lb, ub = data[k]
         _, lo, up = stacked[k]
 
@@ -187,26 +190,39 @@ def run(samples: int, profile: bool) -> dict:
             h_pxd.update(q=q, b=b, l=l, u=u, lb=lb, ub=ub)
             return h_pxd.solve()
 
-        r, s = pair(k, osqp_raw, osqp_handle, "osqp")
-        iters["osqp_raw"].append(r.info.iter); iters["osqp_handle"].append(s.iterations)
-        maxdiff["osqp"] = max(maxdiff["osqp"], float(np.abs(r.x - s.x).max()))
-        _, s = pair(k, pxs_raw, pxs_handle, "pxs")
-        maxdiff["proxqp_sparse"] = max(maxdiff["proxqp_sparse"],
-                                       float(np.abs(raw_pxs.results.x - s.x).max()))
-        _, s = pair(k, pxd_raw, pxd_handle, "pxd")
-        maxdiff["proxqp"] = max(maxdiff["proxqp"], float(np.abs(raw_pxd.results.x - s.x).max()))
+        return {"osqp": (osqp_raw, osqp_handle), "pxs": (pxs_raw, pxs_handle),
+                "pxd": (pxd_raw, pxd_handle)}
 
-        if k < n_qps:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                t0 = pc()
-                qpsolvers.solve_qp(prob.P, q, G, hs[k], prob.A, b, lb, ub, solver="osqp",
-                                   **settings)
-                t1 = pc()
-                qpsolvers.solve_qp(prob.P, q, G, hs[k], prob.A, b, lb, ub, solver="proxqp",
-                                   **settings)
-                t2 = pc()
-            t["qpsolvers_osqp"].append(t1 - t0); t["qpsolvers_proxqp"].append(t2 - t1)
+    # one block per solver (as in an MPC process, which keeps one solver hot); inside a block
+    # raw and handle alternate on the same sample sequence
+    for key in ("osqp", "pxs", "pxd"):
+        for k in range(samples):
+            raw_fn, handle_fn = closures(k)[key]
+            r, s = pair(k, raw_fn, handle_fn, key)
+            if key == "osqp":
+                iters["osqp_raw"].append(r.info.iter)
+                iters["osqp_handle"].append(s.iterations)
+                maxdiff["osqp"] = max(maxdiff["osqp"], float(np.abs(r.x - s.x).max()))
+            elif key == "pxs":
+                maxdiff["proxqp_sparse"] = max(maxdiff["proxqp_sparse"],
+                                               float(np.abs(raw_pxs.results.x - s.x).max()))
+            else:
+                maxdiff["proxqp"] = max(maxdiff["proxqp"],
+                                        float(np.abs(raw_pxd.results.x - s.x).max()))
+
+    for k in range(n_qps):
+        q, b, l, u, lb, ub = data[k]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            t0 = pc()
+            qpsolvers.solve_qp(prob.P, q, G, hs[k], prob.A, b, lb, ub, solver="osqp",
+                               **settings)
+            t1 = pc()
+            qpsolvers.solve_qp(prob.P, q, G, hs[k], prob.A, b, lb, ub, solver="proxqp",
+                               **settings)
+            t2 = pc()
+        t["qpsolvers_osqp"].append(t1 - t0)
+        t["qpsolvers_proxqp"].append(t2 - t1)
 
     if profile:
         import cProfile
@@ -268,8 +284,8 @@ def write(res: dict) -> None:
         f"{pr['n_box']} bounds (nnz P/A/C = {pr['nnz_P']}/{pr['nnz_A']}/{pr['nnz_C']}); "
         f"q, b, l, u, lb, ub change every sample; eps_abs = eps_rel = {res['eps']}; "
         f"{res['samples']} samples ({res['qpsolvers_samples']} for qpsolvers), warm started, "
-        "interleaved (raw/handle order alternates per sample). Raw loops get pre-stacked vectors "
-        "(strict for the handle).", "",
+        "one block per solver, raw and handle alternating per sample (order alternating too). "
+        "Raw loops get pre-stacked vectors (strict for the handle).", "",
         "| variant | median [us] | p90 [us] |", "| --- | ---: | ---: |",
     ]
     names = {"osqp_raw": "OSQP raw update+solve", "osqp_handle": "handle osqp",
@@ -286,7 +302,17 @@ def write(res: dict) -> None:
         lines.append(f"| {key} | {val:.3f} | {target} |")
     lines += ["", f"Median OSQP iterations raw/handle: {res['osqp_iterations_median']}; "
               f"max |x_handle - x_raw|: {res['max_abs_x_difference_handle_vs_raw']}.", "",
-              f"Platform: {res['platform']}", ""]
+              f"Platform: {res['platform']}", "",
+              "Notes: the machine is shared (2 cores, other jobs running), so absolute times "
+              "drift between runs; the paired per-sample ratio is the most stable figure. "
+              "The handle's fixed cost per update+solve is roughly 20-40 us of Python work "
+              "(shape checks, NaN/l<=u screens, copies of the 6 vectors so that earlier "
+              "solutions keep their data, copies of x/y/z, the solution object). That is "
+              "<= 1.12x on OSQP and ProxQP sparse, but ~1.25-1.3x on dense ProxQP, whose raw "
+              "update+solve is only ~140 us here; on tiny QPs (force allocation, n = 4) the "
+              "ratio is larger still. Cold-cache microbenchmark of the dense handle: "
+              "front-end checks+copies ~30 us, backend update +10 us over raw, result "
+              "handling ~18 us.", ""]
     (out / "qp_layer.md").write_text("\n".join(lines))
 
 

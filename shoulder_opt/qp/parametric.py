@@ -198,7 +198,8 @@ class ParametricSolver:
             if np.count_nonzero(lo <= up) != n:  # also catches NaN
                 raise ProblemError(f"lb <= ub violated or NaN in lb/ub (shape ({n},))")
         mat: Dict[str, np.ndarray] = {}
-        for key, value in (("P", P), ("A", A), ("C", C)):
+        for key, value in (() if P is None and A is None and C is None
+                           else (("P", P), ("A", A), ("C", C))):
             if value is None:
                 continue
             pat = self._pat.get(key)
@@ -220,8 +221,11 @@ class ParametricSolver:
         if not vec and not mat:
             return
         self._apply(vec, mat)
-        vecs.update(vec)
-        self._mat.update(mat)
+        # replace (never mutate) the dicts: snapshots of earlier solves keep the old ones
+        if vec:
+            self._vec = {**vecs, **vec}
+        if mat:
+            self._mat = {**self._mat, **mat}
         self._snap = None
 
     def solve(self) -> QPSolution:
@@ -263,7 +267,7 @@ class ParametricSolver:
 
     def _snapshot(self) -> _Snapshot:
         if self._snap is None:
-            self._snap = _Snapshot(dict(self._vec), dict(self._mat), self._pat)
+            self._snap = _Snapshot(self._vec, self._mat, self._pat)
         return self._snap
 
     # -- backend interface --------------------------------------------------------------------
