@@ -72,6 +72,7 @@ def cases() -> list:
     u = c0 + np.array([0.1, np.inf, 0.3, 0.05])
     lb, ub = -0.3 * np.ones(n), 0.4 * np.ones(n)
     out = [
+        Case("unconstrained", QuadraticProgram(P, q)),
         Case("eq_only", QuadraticProgram(P, q, A=A, b=b)),
         Case("box_only", QuadraticProgram(P, 3 * q, lb=lb, ub=ub)),
         Case("two_sided", QuadraticProgram(P, 5 * q, C=C, l=l, u=u)),

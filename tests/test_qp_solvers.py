@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from shoulder_opt.qp import QPStatus, solve
-from qp_cases import cases, check_kkt, kkt_tol, reference, solver_settings, solvers
+from shoulder_opt.qp import QuadraticProgram
+from qp_cases import cases, check_kkt, kkt_tol, rand_pd, reference, solver_settings, solvers
 
 CASES = {c.name: c for c in cases()}
 FEASIBLE = [c for c in CASES.values() if c.expect == "solved"]
@@ -38,6 +40,9 @@ _NEEDS_PD = {"qpsolvers:quadprog": "quadprog requires P positive definite",
 _DEGENERATE = {
     ("casadi:qrqp", "redundant"): "qrqp cannot handle linearly dependent constraints",
     ("casadi:daqp", "redundant"): "DAQP rejects linearly dependent equality rows",
+    ("qpsolvers:clarabel", "unconstrained"):
+        "qpsolvers' unconstrained shortcut (scipy lsqr, default tolerance) fails its own "
+        "1e-8 cost check and raises 'unbounded below' on this positive definite P",
 }
 
 
@@ -91,3 +96,26 @@ def test_plain_alias_maps_to_qpsolvers():
     assert solve(prob, "clarabel").solver == "qpsolvers:clarabel"
     assert solve(prob, "osqp").solver == "osqp"
     assert solve(prob, "proxqp").solver == "proxqp"
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 7), m=st.integers(0, 5))
+def test_random_feasible_qps_native_backends_agree(seed, n, m):
+    """Random feasible QPs (feasible by construction): osqp, proxqp, proxqp_sparse and
+    clarabel satisfy KKT and agree with the independent reference."""
+    rng = np.random.default_rng(seed)
+    P = rand_pd(rng, n)
+    x0 = rng.uniform(-1, 1, n)
+    C = rng.standard_normal((m, n))
+    width = rng.uniform(0.0, 1.0, m)
+    l = np.where(rng.random(m) < 0.2, -np.inf, C @ x0 - width)
+    u = np.where(rng.random(m) < 0.2, np.inf, C @ x0 + width)
+    prob = QuadraticProgram(P, 5 * rng.standard_normal(n), C=C if m else None,
+                            l=l if m else None, u=u if m else None,
+                            lb=x0 - 1.0, ub=x0 + rng.uniform(0.1, 1.0, n))
+    x_ref, f_ref = reference(prob)
+    for solver in ("osqp", "proxqp", "proxqp_sparse", "clarabel"):
+        sol = solve(prob, solver, **solver_settings(solver))
+        assert sol.found, (solver, sol.status)
+        check_kkt(prob, sol, kkt_tol(solver))
+        np.testing.assert_allclose(sol.x, x_ref, atol=100 * kkt_tol(solver))
