@@ -34,7 +34,6 @@ class Pattern:
         self.dense = not sp.issparse(mat)
         m, n = mat.shape
         if self.dense:
-            rows, cols = np.meshgrid(np.arange(m), np.arange(n), indexing="ij")
             mask = sp.csc_matrix(np.ones((m, n)))
         else:
             src = sp.csc_matrix(mat)

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
-import time
-from dataclasses import dataclass, field
-from typing import Any, Callable, Dict, Optional
+from dataclasses import dataclass
+from typing import Any, Callable, Dict
+
+import numpy as np
+import scipy.sparse as sp
 
 from shoulder_opt.qp.parametric import ParametricSolver
 from shoulder_opt.qp.problem import QuadraticProgram
@@ -19,9 +21,9 @@ class Backend:
     """How to run one solver.
 
     ``make(problem, settings, name) -> ParametricSolver`` builds a handle with *translated*
-    settings; ``translate(common) -> dict`` maps the common settings that the solver supports
-    (unsupported ones are listed in ``unsupported``); ``warm_start_dual`` tells whether the
-    handle warm starts duals too.
+    settings; ``translate(common) -> dict`` maps the common settings listed in ``supported``
+    to the solver's own names; ``native_handle`` is False for backends that rebuild (or call a
+    fixed-structure function) at each solve; ``extra`` is the install hint.
     """
 
     make: Callable[[QuadraticProgram, Dict[str, Any], str], ParametricSolver]
@@ -30,7 +32,6 @@ class Backend:
     extra: str = ""
     native_handle: bool = True
     description: str = ""
-    probe: Optional[Callable[[], bool]] = field(default=None, compare=False)
 
 
 def rename(mapping: Dict[str, tuple]) -> Callable[[Dict[str, Any]], Dict[str, Any]]:
@@ -46,17 +47,6 @@ def rename(mapping: Dict[str, tuple]) -> Callable[[Dict[str, Any]], Dict[str, An
     return translate
 
 
-def guarded(solver: str, problem: Any, fn: Callable[[], QPSolution],
-            setup_time: float = 0.0) -> QPSolution:
-    """Run ``fn``; a foreign exception becomes a ``QPStatus.ERROR`` solution."""
-    t0 = time.perf_counter()
-    try:
-        return fn()
-    except Exception as exc:  # noqa: BLE001 - solver failures must not escape
-        return failed(QPStatus.ERROR, solver, problem, setup_time=setup_time,
-                      solve_time=time.perf_counter() - t0, info=exc)
-
-
 def stack_rows(blocks: list, n: int) -> tuple:
     """Stack row blocks into one CSC matrix and map each block's data into the stacked data.
 
@@ -65,9 +55,6 @@ def stack_rows(blocks: list, n: int) -> tuple:
     (identity entries set to 1, others 0) and ``pos[key][k]`` is the index in ``stacked.data``
     of the block's k-th pattern entry.
     """
-    import numpy as np
-    import scipy.sparse as sp
-
     labelled, sizes, start = [], [], 1
     for key, pat in blocks:
         if pat is None:
@@ -121,8 +108,6 @@ def check_highs(sol: "QPSolution") -> "QPSolution":
     computed, and a solution violating it by more than ``1e-4 (1 + |q|_inf)`` becomes
     ``dual_infeasible`` (some ``|x_i| >= 1e7``) or ``error``.
     """
-    import numpy as np
-
     if not sol.found or sol.problem is None:
         return sol
     scale = 1.0 + float(np.max(np.abs(sol.problem.q), initial=0.0))
