@@ -1,0 +1,139 @@
+"""Benchmark machinery: metrics on hand-made cases, problem-set round trip, a complete quick run,
+and misbehaving backends recorded without stopping the run."""
+
+import math
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from shoulder_opt.bench import ProblemSet, BenchProblem, charged_runtime, is_success, load_problem_set, run_benchmark, save_problem_set, shgeom
+from shoulder_opt.bench.report import read_csv, summarise
+from shoulder_opt.bench.runner import SolveRecord
+from shoulder_opt.errors import InputError
+from shoulder_opt.qp import QuadraticProgram, available_solvers
+
+
+def test_shifted_geometric_mean_known_values():
+    assert shgeom([0.0, 0.0]) == pytest.approx(0.0, abs=1e-12)
+    assert shgeom([10.0, 40.0]) == pytest.approx(math.sqrt(20 * 50) - 10)
+    assert shgeom([5.0, 5.0, 5.0], shift=1.0) == pytest.approx(5.0)
+    # shift damps small outliers: shm lies between the geometric and the arithmetic mean
+    v = [1e-3, 100.0]
+    assert math.sqrt(1e-3 * 100) < shgeom(v) < np.mean(v)
+    with pytest.raises(InputError):
+        shgeom([-1.0])
+    assert math.isnan(shgeom([]))
+
+
+@pytest.mark.parametrize(
+    "found, res, tol, expected",
+    [
+        (True, (1e-7, 1e-7, 1e-7), 1e-6, True),
+        (True, (1e-5, 1e-7, 1e-7), 1e-6, False),  # primal too large
+        (True, (1e-7, 1e-5, 1e-7), 1e-6, False),  # dual too large
+        (True, (1e-7, 1e-7, -1e-5), 1e-6, False),  # gap too large (its sign does not matter)
+        (False, (0.0, 0.0, 0.0), 1.0, False),  # solver did not report a solution
+        (True, (math.nan, 0.0, 0.0), 1.0, False),
+    ],
+)
+def test_success_rule(found, res, tol, expected):
+    assert is_success(found, *res, tol) is expected
+
+
+def _rec(solver, runtime, success, mode="cold", settings="default"):
+    return SolveRecord("s", "p", "seq", 0, solver, settings, mode, "solved" if success else "max_iter", success, success,
+                       runtime, runtime / 2, 5, 1.0, 1e-9, 1e-9, 1e-9, 3)
+
+
+def test_failures_are_charged_the_time_limit():
+    assert charged_runtime(0.002, True, 1.0) == 0.002
+    assert charged_runtime(0.002, False, 1.0) == 1.0
+    recs = [_rec("a", 1e-4, True), _rec("a", 2e-4, False), _rec("b", 5e-4, True), _rec("b", 5e-4, True)]
+    s = summarise(recs, time_limit=0.01)
+    assert s[("default", "cold", "a")]["runtime_shm_us"] == pytest.approx(shgeom([100.0, 10_000.0]))
+    assert s[("default", "cold", "a")]["success_rate"] == 50.0
+    assert s[("default", "cold", "b")]["runtime_shm_us"] == pytest.approx(500.0)
+    assert s[("default", "cold", "a")]["median_us"] == pytest.approx(100.0)  # successes only
+    assert s[("default", "cold", "b")]["median_overhead"] == pytest.approx(2.0)
+
+
+def _small_set():
+    rng = np.random.default_rng(0)
+    problems = []
+    for seq in range(2):
+        M = rng.standard_normal((4, 4))
+        P = M @ M.T + np.eye(4)
+        C = sp.csc_matrix(np.array([[1.0, 1, 0, 0], [0, 0, 1, -1]]))
+        for k in range(4):
+            q = rng.standard_normal(4)
+            problems.append(BenchProblem(f"s{seq}_{k}", f"seq{seq}", k,
+                                         QuadraticProgram(P, q, A=np.ones((1, 4)), b=[0.5], C=C, l=[-1, -np.inf], u=[1, 0.3],
+                                                          lb=-2 * np.ones(4), ub=2 * np.ones(4)),
+                                         {"k": k}))
+    # a three-variable problem for the fake backends to trip on
+    problems.append(BenchProblem("tiny", "seq2", 0, QuadraticProgram(np.eye(3), np.ones(3)), {}))
+    problems.append(BenchProblem("tiny2", "seq2", 1, QuadraticProgram(2 * np.eye(2), np.ones(2)), {}))
+    return ProblemSet("unit", tuple(problems), "hand-made", "tests", 0)
+
+
+def test_problem_set_round_trip(tmp_path):
+    pset = _small_set()
+    loaded = load_problem_set(save_problem_set(pset, tmp_path / "unit"))
+    assert loaded.name == pset.name and len(loaded.problems) == len(pset.problems) and loaded.seed == 0
+    for a, b in zip(pset.problems, loaded.problems):
+        assert (a.name, a.sequence, a.index, a.meta) == (b.name, b.sequence, b.index, b.meta)
+        for f in ("P", "q", "A", "b", "C", "l", "u", "lb", "ub"):
+            x, y = getattr(a.problem, f), getattr(b.problem, f)
+            if x is None:
+                assert y is None
+            elif sp.issparse(x):
+                assert sp.issparse(y)
+                np.testing.assert_array_equal(x.indptr, y.indptr)
+                np.testing.assert_array_equal(x.indices, y.indices)
+                np.testing.assert_array_equal(x.data, y.data)
+            else:
+                np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    with pytest.raises(InputError, match="not a problem set"):
+        load_problem_set(tmp_path)
+
+
+def test_quick_run_over_two_backends_writes_a_complete_report(tmp_path):
+    solvers = [s for s in ("osqp", "proxqp") if s in available_solvers()]
+    assert len(solvers) == 2
+    pset = _small_set().subset(per_sequence=3, sequences=2)
+    res = run_benchmark(pset, solvers, settings=("default", "mid_accuracy"), out_dir=tmp_path, progress=False)
+    assert len(res.records) == 2 * 2 * 2 * len(pset.problems)
+    names = {p.name for p in res.files}
+    assert names == {"unit.md", "unit.csv", "unit_runtime.png", "unit_success.png"}
+    md = (tmp_path / "unit.md").read_text()
+    for s in ("### default, cold start", "### mid_accuracy, sequence mode", "## Warm start versus cold start", "## Layer overhead"):
+        assert s in md
+    rows = read_csv(tmp_path / "unit.csv")
+    assert len(rows) == len(res.records)
+    # at mid accuracy both solvers solve these easy problems, and agree on the optimum
+    mid = [r for r in rows if r.settings == "mid_accuracy"]
+    assert all(r.success for r in mid)
+    by_problem = {}
+    for r in mid:
+        by_problem.setdefault(r.problem, []).append(r.objective)
+    for objs in by_problem.values():
+        assert max(objs) - min(objs) < 1e-4 * (1 + abs(objs[0]))
+
+
+def test_misbehaving_backends_are_recorded_and_the_run_goes_on(tmp_path):
+    pset = _small_set()
+    extra = {"raiser": "bench_fakes:raiser", "hanger": "bench_fakes:hanger", "crasher": "bench_fakes:crasher"}
+    res = run_benchmark(pset, ["raiser", "hanger", "crasher"], settings=("default",), modes=("cold",), time_limit=0.2,
+                        progress=False, extra_solvers=extra, deadline_margin=0.5, startup_allowance=10.0)
+    by = {}
+    for r in res.records:
+        by.setdefault(r.solver, {})[r.problem] = r
+    n = len(pset.problems)
+    assert all(len(v) == n for v in by.values())  # every problem recorded for every backend
+    assert all(r.status == "error" and "backend bug" in r.error for r in by["raiser"].values())
+    assert by["hanger"]["tiny"].status == "time_limit" and "killed" in by["hanger"]["tiny"].error
+    assert by["crasher"]["tiny"].status == "error" and "worker died" in by["crasher"]["tiny"].error
+    # the problems after the hang and the crash were still solved
+    assert by["hanger"]["tiny2"].success and by["crasher"]["tiny2"].success
+    assert by["hanger"]["s0_0"].success
