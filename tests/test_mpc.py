@@ -34,6 +34,8 @@ TRAJ = FigureEightTrajectory(math.radians(20), 3.0)
         ({"workspace_margin": 1.0}, "workspace_margin"),
         ({"leg_rate_margin": 1.5}, "leg_rate_margin"),
         ({"formulation": "dense"}, "formulation"),
+        ({"constraint_penalty": (1.0, -1.0)}, "constraint_penalty"),
+        ({"constraint_penalty_quadratic": 3.0}, "constraint_penalty_quadratic"),
         ({"solver": "no-such-solver"}, "solver"),
         ({"solver": 3}, "solver"),
     ],
@@ -102,8 +104,11 @@ def test_max_iter_one_falls_back():
     mpc = TrackingMPC(ROBOT, horizon=10, solver_settings={"max_iter": 1})
     s = mpc.step(np.radians([5.0, 0, 0]), TRAJ.horizon(0.0, 0.01, 10))
     assert s.status == MPCStatus.FALLBACK_ZERO and not s.status.ok
-    assert s.solver_status == "max_iter"
+    assert s.solver_status == "max_iter; soft: max_iter"  # hard QP, then the soft one
     np.testing.assert_array_equal(s.omega, 0.0)
+    hard_only = TrackingMPC(ROBOT, horizon=10, solver_settings={"max_iter": 1}, soft_constraints=False)
+    s = hard_only.step(np.radians([5.0, 0, 0]), TRAJ.horizon(0.0, 0.01, 10))
+    assert s.status == MPCStatus.FALLBACK_ZERO and s.solver_status == "max_iter"
 
 
 def test_infeasible_qp_uses_previous_plan_then_stops():
@@ -141,3 +146,106 @@ def test_build_mpc_qp_structure():
     # at rest on the reference the optimum is x = 0: q = 0 and b = 0
     np.testing.assert_allclose(prob.q, 0.0, atol=1e-12)
     np.testing.assert_allclose(prob.b, 0.0, atol=1e-12)
+
+
+BACKENDS = ["osqp", "proxqp", "proxqp_sparse", "qpsolvers:piqp", "clarabel", "daqp", "casadi:qpoases"]
+
+
+def _rollout(mpc, q, t0, steps):
+    """Closed loop on the exact model (scipy expm); every command checked against the library's
+    Jacobian and the bounds, every pose against the workspace / stroke (IK)."""
+    lo, hi = mpc.leg_rate_bounds
+    g = ROBOT.geometry
+    out = []
+    for k in range(steps):
+        s = mpc.step(q, TRAJ.horizon(t0 + 0.01 * k, 0.01, mpc.horizon))
+        assert s.status.ok, s.solver_status
+        J = ROBOT.jacobian(q)
+        np.testing.assert_allclose(s.leg_rates, J @ s.omega, atol=1e-12)
+        assert np.all(J @ s.omega <= hi + 1e-5) and np.all(J @ s.omega >= lo - 1e-5)
+        q = angles_from_rotation(so3_exp(s.omega * 0.01) @ rotation_from_angles(q))
+        l = ROBOT.inverse_kinematics(q)
+        assert np.all(l >= g.stroke_min - 1e-7) and np.all(l <= g.stroke_max + 1e-7)
+        assert np.all(np.abs(q) <= g.workspace_limit + 1e-7)
+        out.append(s.omega)
+    return np.array(out), q
+
+
+@pytest.mark.parametrize("formulation", ["sparse", "condensed"])
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_every_backend_closed_loop(solver, formulation):
+    if solver == "proxqp_sparse" and formulation == "condensed":
+        with pytest.raises(ControlError, match="proxqp_sparse"):
+            TrackingMPC(ROBOT, solver=solver, formulation=formulation)
+        return
+    """Short closed loop near the workspace boundary with each backend and form; all agree with OSQP
+    on the sparse form (a second, independent solver and form)."""
+    q0 = np.radians([28.0, -5.0, 3.0])
+    mpc = TrackingMPC(ROBOT, horizon=8, solver=solver, formulation=formulation)
+    w, q = _rollout(mpc, q0, 0.3, 6)
+    ref, _ = _rollout(TrackingMPC(ROBOT, horizon=8), q0, 0.3, 6)
+    np.testing.assert_allclose(w, ref, atol=2e-3)
+
+
+@pytest.mark.parametrize("solver", ["osqp", "proxqp_sparse", "daqp"])
+def test_solver_failure_returns_safe_command(solver):
+    mpc = TrackingMPC(ROBOT, horizon=6, solver=solver, solver_settings={"max_iter": 1})
+    s = mpc.step(np.radians([5.0, 0, 0]), TRAJ.horizon(0.0, 0.01, 6))
+    assert not s.status.ok and s.status == MPCStatus.FALLBACK_ZERO
+    assert "max_iter" in s.solver_status or "infeasible" in s.solver_status or "error" in s.solver_status
+    np.testing.assert_array_equal(s.omega, 0.0)
+
+
+def test_condensed_qp_equals_sparse_qp():
+    """The two forms are the same QP: the sparse optimum's omegas minimise the condensed QP
+    (KKT of the condensed problem at the sparse solution, independent solver: clarabel)."""
+    from shoulder_opt.qp import solve
+
+    q = np.radians([10.0, -5.0, 8.0])
+    ref = TRAJ.horizon(0.4, 0.01, 12)
+    ps = build_mpc_qp(ROBOT, q, ref, horizon=12)
+    pc = build_mpc_qp(ROBOT, q, ref, horizon=12, formulation="condensed")
+    assert pc.A is None and pc.P.shape == (36, 36) and isinstance(pc.P, np.ndarray)
+    xs = solve(ps, "daqp").x  # two exact active-set solvers, one per form
+    xc = solve(pc, "quadprog").x
+    np.testing.assert_allclose(xc, xs[36:72], atol=1e-6)
+    # the states of the sparse optimum follow the linear dynamics that the condensed form eliminated
+    np.testing.assert_allclose(ps.A @ xs, ps.b, atol=1e-8)
+
+
+def test_soft_limits_only_when_the_hard_qp_is_infeasible():
+    """Start 0.3 deg outside the workspace: the hard QP is infeasible (the omega-change bound
+    cannot bring it back in one sample), the soft QP moves back in, slack reported."""
+    q = np.radians([30.3, 0.0, 0.0])
+    ref = np.tile(np.radians([40.0, 0, 0]), (11, 1))
+    mpc = TrackingMPC(ROBOT, horizon=10)
+    s = mpc.step(q, ref)
+    assert s.status == MPCStatus.SOLVED_SOFT and "infeasible" in s.solver_status.split(";")[0]
+    assert s.max_slack[1] > 0  # the plan violates the workspace limit
+    assert s.predicted[-1, 0] < q[0]  # and heads back in
+    hard = TrackingMPC(ROBOT, horizon=10, soft_constraints=False).step(q, ref)
+    assert not hard.status.ok
+    inside = mpc.step(np.radians([20.0, 0, 0]), ref)  # feasible: the hard solution, no slack
+    assert inside.status == MPCStatus.SOLVED and inside.max_slack == (0.0, 0.0)
+
+
+@pytest.mark.parametrize("formulation", ["sparse", "condensed"])
+def test_recorded_qps_are_the_solved_ones(formulation):
+    from shoulder_opt.qp import solve
+
+    for N in (1, 5):
+        mpc = TrackingMPC(ROBOT, horizon=N, record_qps=True, formulation=formulation)
+        q = np.radians([5.0, 2.0, -3.0])
+        steps = []
+        for k in range(4):
+            s = mpc.step(q, TRAJ.horizon(0.01 * k, 0.01, N))
+            steps.append(s)
+            q = angles_from_rotation(so3_exp(s.omega * 0.01) @ rotation_from_angles(q))
+        qps = mpc.recorded_qps
+        assert len(qps) == 4 and not mpc.recorded_soft_qps
+        pats = {(p.n, p.n_eq, p.n_in) for p in qps}
+        assert len(pats) == 1
+        for p, s in zip(qps, steps):  # re-solving each recorded QP (other solver) gives the command
+            x = solve(p, "clarabel").x
+            w0 = x[3 * N : 3 * N + 3] if formulation == "sparse" else x[:3]
+            np.testing.assert_allclose(w0, s.omega, atol=1e-4)

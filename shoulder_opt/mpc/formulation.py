@@ -1,4 +1,4 @@
-"""The tracking-MPC quadratic program, in sparse (multiple-shooting) form.
+"""The tracking-MPC quadratic program: model, linearisation, sparse (multiple-shooting) form.
 
 Model. The platform rotation ``R`` evolves with the angular velocity ``omega`` (base frame) held
 over each sample: ``R_{k+1} = expm([omega_k]x dt) R_k``. The QP is the linearisation of this
@@ -11,26 +11,41 @@ With the perturbation ``R_k = expm([d_k]x) Rbar_k`` (base frame) and
     d_0 = 0,   d_{k+1} = A_k d_k + B_k (omega_k - wbar_k),
     A_k = expm([wbar_k]x dt),  B_k = J_l(wbar_k dt) dt.
 
-Decision variables ``x = (d_1, ..., d_N, omega_0, ..., omega_{N-1})``, ``n = 6 N``.
-
 Tracking error on SO(3): ``e_k = log(R_k Rref_k^T) ~ d_k + phi_k`` with
 ``phi_k = log(Rbar_k Rref_k^T)`` (base frame, first order in ``d_k``).
 
 Cost: ``sum_{k=1..N} e_k' Q_k e_k + sum_k omega_k' R omega_k + sum_k (omega_k - omega_{k-1})'
-S (omega_k - omega_{k-1})`` with ``omega_{-1}`` the previously applied command and ``Q_N`` the
-terminal weight; ``P`` is constant, only ``q`` changes.
+S (omega_k - omega_{k-1}) + sum_k (rho_1 s_k + rho_2 s_k^2)`` with ``omega_{-1}`` the previously
+applied command, ``Q_N`` the terminal weight and ``s_k >= 0`` the constraint slacks below.
 
-Constraints, rows of ``C`` (``l <= C x <= u``), all linearised at the nominal plan:
+Constraints, all linearised at the nominal plan:
 
-- leg rates ``J(Rbar_k) omega_k`` within ``[v_lo, v_hi]``, ``k = 0..N-1`` (exact at k = 0,
-  since ``Rbar_0`` is the measured pose);
-- strokes ``l(Rbar_k) + J(Rbar_k) d_k`` within ``[l_min, l_max]``, ``k = 1..N``;
-- workspace ``theta(Rbar_k) + E(theta_k)^{-1} d_k`` within ``+-theta_max``, ``k = 1..N``;
-- rate of change ``|omega_k - omega_{k-1}| <= dw`` (per component), ``k = 0..N-1``.
+- hard: leg rates ``J(Rbar_k) omega_k`` within ``[v_lo, v_hi]``, ``k = 0..N-1`` (exact at k = 0,
+  since ``Rbar_0`` is the measured pose) and the rate of change ``|omega_k - omega_{k-1}| <= dw``
+  (per component): they are what the valves and the actuators can do, and a command violating
+  them would not be realised;
+- soft: strokes ``l(Rbar_k) + J(Rbar_k) d_k`` within ``[l_min - s^l_k, l_max + s^l_k]`` and the
+  workspace ``theta(Rbar_k) + E(theta_k)^{-1} d_k`` within ``+-(theta_max + s^w_k)``,
+  ``k = 1..N``, with one slack per sample and kind (``s^l_k`` [m], ``s^w_k`` [rad]: the largest
+  violation of that sample), L1 weight ``rho_1`` plus quadratic ``rho_2`` (keeps ``P`` positive
+  definite).
 
-:class:`SparseMPCStructure` sets the sparsity pattern up once and then writes new values into
-the preallocated CSC ``.data`` arrays at fixed index positions (no scipy.sparse construction
-per step).
+How the soft limits are used (measured, see the MPC tests): an L1 weight large enough to be an
+exact penalty in every case (it must exceed the multipliers, ~1e4 per rad when an unreachable
+reference pulls the platform against the boundary) makes the first-order solvers slow (OSQP
+~10x more iterations) and sometimes fail; a small one lets the tracking cost trade workspace
+violation for tracking (0.01 rad with a stuck leg). So the controller solves the *hard* QP first
+(no slack variables: pinning slacks to ``[0, 0]`` in one shared QP costs OSQP 4x the
+iterations), and only when that is infeasible or fails (a pose already outside, a stuck leg at
+the boundary, a plan change the rate bounds cannot absorb) fills and solves the *soft* QP on a
+second persistent handle (slacks ``>= 0``, ``rho_1`` = 1e4 per m / 1e3 per rad), which keeps the
+problem feasible and the violation as small as the hard rate bounds allow.
+
+:class:`Linearisation` computes the nominal plan quantities shared by both forms.
+:class:`SparseMPCStructure` (variables ``x = (d_1..d_N, omega_0..omega_{N-1}, s^l, s^w)``,
+``n = 8 N``) sets the sparsity pattern up once and then writes new values into the
+preallocated CSC ``.data`` arrays at fixed index positions (no scipy.sparse construction per
+step). The condensed form is in :mod:`shoulder_opt.mpc.condensed`.
 """
 
 from __future__ import annotations
@@ -39,6 +54,35 @@ import numpy as np
 import scipy.sparse as sp
 
 from shoulder_opt.mpc.so3 import euler_rate_inverse, exp_and_left_jacobian, log_batch
+from shoulder_opt.rotations import _angles_from_rotation_unchecked
+
+INF = np.inf
+
+
+class Linearisation:
+    """Nominal plan of one sample (all arrays over k = 0..N unless noted).
+
+    Attributes: ``A`` (N,3,3), ``B`` (N,3,3) [s] (dynamics), ``wbar`` (N,3) [rad/s],
+    ``R`` (N+1,3,3), ``theta`` (N+1,3) [rad], ``lengths`` (N+1,4) [m], ``J`` (N+1,4,3) [m],
+    ``Minv`` (N,3,3) (``E^{-1}`` at k = 1..N), ``phi`` (N,3) [rad] (k = 1..N).
+    """
+
+    __slots__ = ("A", "B", "wbar", "R", "theta", "lengths", "J", "Minv", "phi")
+
+    def __init__(self, R0: np.ndarray, wbar: np.ndarray, Rref: np.ndarray, dt: float, robot) -> None:
+        N = len(wbar)
+        A, B = exp_and_left_jacobian(wbar * dt)
+        B *= dt
+        R = np.empty((N + 1, 3, 3))
+        R[0] = R0
+        for k in range(N):
+            np.matmul(A[k], R[k], out=R[k + 1])
+        legs = robot._legs(R)
+        th = _angles_from_rotation_unchecked(R)
+        self.A, self.B, self.wbar, self.R, self.theta = A, B, wbar, R, th
+        self.lengths, self.J = legs.lengths, legs.J
+        self.Minv = euler_rate_inverse(th[1:])
+        self.phi = log_batch(R[1:] @ np.swapaxes(Rref[1:], 1, 2))
 
 
 def _labelled(shape, rows: np.ndarray, cols: np.ndarray) -> tuple[sp.csc_matrix, np.ndarray]:
@@ -61,136 +105,191 @@ def _block_entries(row0: np.ndarray, col0: np.ndarray, h: int, w: int) -> tuple[
     return r.ravel(), c.ravel()
 
 
+class _Rows:
+    """Row layout of ``C`` shared by both forms (N samples); ``soft`` adds the slack rows."""
+
+    def __init__(self, N: int, soft: bool) -> None:
+        self.soft = soft
+        if soft:
+            sizes = (("rate", 4 * N), ("stroke_lo", 4 * N), ("stroke_hi", 4 * N), ("workspace_lo", 3 * N),
+                     ("workspace_hi", 3 * N), ("omega_change", 3 * N), ("slack", 2 * N))
+        else:
+            sizes = (("rate", 4 * N), ("stroke", 4 * N), ("workspace", 3 * N), ("omega_change", 3 * N))
+        self.slices, o = {}, 0
+        for name, m in sizes:
+            self.slices[name] = slice(o, o + m)
+            o += m
+        self.n_in = o
+
+    def constant_bounds(self, l: np.ndarray, u: np.ndarray) -> None:
+        if not self.soft:
+            return
+        sl = self.slices
+        u[sl["stroke_lo"]] = INF
+        l[sl["stroke_hi"]] = -INF
+        u[sl["workspace_lo"]] = INF
+        l[sl["workspace_hi"]] = -INF
+        l[sl["slack"]], u[sl["slack"]] = 0.0, INF
+
+    def fill_bounds(self, l, u, lin: Linearisation, rate_lo, rate_hi, stroke, theta_max, dw, omega_prev,
+                    offset_stroke=None, offset_ws=None) -> None:
+        """State-independent parts of ``l``/``u``; ``offset_*`` (N,4)/(N,3) are added to the state rows'
+        right-hand sides (condensed form: ``J G wbar``, ``E^-1 G wbar``)."""
+        sl = self.slices
+        N = len(lin.wbar)
+        l[sl["rate"]] = np.tile(rate_lo, N)
+        u[sl["rate"]] = np.tile(rate_hi, N)
+        lb = stroke[0] - lin.lengths[1:]
+        ub = stroke[1] - lin.lengths[1:]
+        tl = -theta_max - lin.theta[1:]
+        tu = theta_max - lin.theta[1:]
+        if offset_stroke is not None:
+            lb, ub, tl, tu = lb + offset_stroke, ub + offset_stroke, tl + offset_ws, tu + offset_ws
+        if self.soft:
+            l[sl["stroke_lo"]], u[sl["stroke_hi"]] = lb.ravel(), ub.ravel()
+            l[sl["workspace_lo"]], u[sl["workspace_hi"]] = tl.ravel(), tu.ravel()
+        else:
+            l[sl["stroke"]], u[sl["stroke"]] = lb.ravel(), ub.ravel()
+            l[sl["workspace"]], u[sl["workspace"]] = tl.ravel(), tu.ravel()
+        dws = sl["omega_change"]
+        l[dws], u[dws] = -dw, dw
+        l[dws.start : dws.start + 3] += omega_prev
+        u[dws.start : dws.start + 3] += omega_prev
+
+
 class SparseMPCStructure:
     """Fixed sparsity pattern and per-step value filling of the sparse tracking QP.
 
     Args:
         N: horizon (number of control intervals).
         Q, Q_terminal, R, S: diagonal weights, shape (3,) each ([1/rad^2], [s^2/rad^2]).
+        penalty: ``(rho_1 stroke [1/m], rho_1 workspace [1/rad], rho_2 stroke [1/m^2],
+            rho_2 workspace [1/rad^2])`` of the slacks, or None for the hard QP (no slacks).
     """
 
-    def __init__(self, N: int, Q: np.ndarray, Q_terminal: np.ndarray, R: np.ndarray, S: np.ndarray) -> None:
+    formulation = "sparse"
+
+    def __init__(self, N: int, Q, Q_terminal, R, S, penalty=None) -> None:
         self.N = N
         n_d = 3 * N
-        self.n = 6 * N
+        soft = self.soft = penalty is not None
+        self.n = (8 if soft else 6) * N
         self.n_eq = 3 * N
-        self.n_rate, self.n_stroke, self.n_ws, self.n_dw = 4 * N, 4 * N, 3 * N, 3 * N
-        self.n_in = self.n_rate + self.n_stroke + self.n_ws + self.n_dw
         k = np.arange(N)
         iw = n_d + 3 * k  # column of omega_k
         idl = 3 * k  # column of d_{k+1}
+        isl, isw = 6 * N + k, 7 * N + k  # slack columns
         # ---- equality: d_{k+1} - A_k d_k - B_k omega_k = -B_k wbar_k
-        er, ec = [np.arange(n_d)], [np.arange(n_d)]  # +I on d_{k+1}
         rA, cA = _block_entries(3 * k[1:], 3 * (k[1:] - 1), 3, 3)  # -A_k on d_k, k >= 1
         rB, cB = _block_entries(3 * k, iw, 3, 3)  # -B_k on omega_k
-        rows = np.concatenate(er + [rA, rB])
-        cols = np.concatenate(ec + [cA, cB])
-        self.A, pos = _labelled((self.n_eq, self.n), rows, cols)
+        self.A, pos = _labelled((self.n_eq, self.n), np.concatenate((np.arange(n_d), rA, rB)),
+                                np.concatenate((np.arange(n_d), cA, cB)))
         self.A.data[pos[:n_d]] = 1.0
         self._posA = pos[n_d : n_d + rA.size]
         self._posB = pos[n_d + rA.size :]
         # ---- inequality rows
-        o_st = self.n_rate
-        o_ws = o_st + self.n_stroke
-        o_dw = o_ws + self.n_ws
-        r1, c1 = _block_entries(4 * k, iw, 4, 3)  # J_k omega_k
-        r2, c2 = _block_entries(o_st + 4 * k, idl, 4, 3)  # J_{k+1} d_{k+1}
-        r3, c3 = _block_entries(o_ws + 3 * k, idl, 3, 3)  # E^-1_{k+1} d_{k+1}
-        r4, c4 = o_dw + np.arange(n_d), n_d + np.arange(n_d)  # +omega_k
-        r5, c5 = o_dw + np.arange(3, n_d), n_d + np.arange(n_d - 3)  # -omega_{k-1}
-        rows = np.concatenate((r1, r2, r3, r4, r5))
-        cols = np.concatenate((c1, c2, c3, c4, c5))
-        self.C, pos = _labelled((self.n_in, self.n), rows, cols)
-        s = np.cumsum([0, r1.size, r2.size, r3.size, r4.size, r5.size])
-        self._posJr, self._posJs, self._posE = pos[s[0] : s[1]], pos[s[1] : s[2]], pos[s[2] : s[3]]
-        self.C.data[pos[s[3] : s[4]]] = 1.0
-        self.C.data[pos[s[4] : s[5]]] = -1.0
-        self.slices = {
-            "rate": slice(0, o_st),
-            "stroke": slice(o_st, o_ws),
-            "workspace": slice(o_ws, o_dw),
-            "omega_change": slice(o_dw, self.n_in),
-        }
+        self.rows = rows = _Rows(N, soft)
+        sl = rows.slices
+        o = {key: s.start for key, s in sl.items()}
+        st_rows = ("stroke_lo", "stroke_hi") if soft else ("stroke",)
+        ws_rows = ("workspace_lo", "workspace_hi") if soft else ("workspace",)
+        blocks = ([_block_entries(o["rate"] + 4 * k, iw, 4, 3)]  # J_k omega_k
+                  + [_block_entries(o[r] + 4 * k, idl, 4, 3) for r in st_rows]  # J_{k+1} d_{k+1}
+                  + [_block_entries(o[r] + 3 * k, idl, 3, 3) for r in ws_rows])  # E^-1_{k+1} d_{k+1}
+        e4, e3 = np.repeat(k, 4), np.repeat(k, 3)
+        ones = [  # (rows, cols, value)
+            (o["omega_change"] + np.arange(n_d), n_d + np.arange(n_d), 1.0),
+            (o["omega_change"] + np.arange(3, n_d), n_d + np.arange(n_d - 3), -1.0),
+        ]
+        if soft:
+            ones += [
+                (o["stroke_lo"] + np.arange(4 * N), isl[e4], 1.0), (o["stroke_hi"] + np.arange(4 * N), isl[e4], -1.0),
+                (o["workspace_lo"] + np.arange(3 * N), isw[e3], 1.0),
+                (o["workspace_hi"] + np.arange(3 * N), isw[e3], -1.0),
+                (o["slack"] + np.arange(2 * N), 6 * N + np.arange(2 * N), 1.0),
+            ]
+        r_all = np.concatenate([b[0] for b in blocks] + [c[0] for c in ones])
+        c_all = np.concatenate([b[1] for b in blocks] + [c[1] for c in ones])
+        self.C, pos = _labelled((rows.n_in, self.n), r_all, c_all)
+        cut = np.cumsum([0] + [b[0].size for b in blocks])
+        p = [pos[cut[i] : cut[i + 1]] for i in range(len(blocks))]
+        ns = len(st_rows)
+        self._posJr, self._posJs, self._posE = p[0], np.concatenate(p[1 : 1 + ns]), np.concatenate(p[1 + ns :])
+        self._dup = ns
+        start = cut[-1]
+        for r, _, v in ones:
+            self.C.data[pos[start : start + r.size]] = v
+            start += r.size
+        self.slices = sl
         # ---- cost: constant P
         Qd = np.tile(Q, N)
         Qd[-3:] = Q_terminal
         D = sp.eye(N, format="csc") - sp.eye(N, k=-1, format="csc")
         Pw = sp.kron(sp.eye(N), sp.diags(R)) + sp.kron(D.T @ D, sp.diags(S))
-        self.P = sp.csc_matrix(2.0 * sp.block_diag((sp.diags(Qd), Pw)))
+        diag = [sp.diags(Qd), Pw]
+        if soft:
+            diag.append(sp.diags(np.concatenate((np.full(N, penalty[2]), np.full(N, penalty[3])))))
+        self.P = sp.csc_matrix(2.0 * sp.block_diag(diag))
         self.P.sort_indices()
         self._Qd2 = 2.0 * Qd
         self._S2 = 2.0 * np.asarray(S, dtype=float)
         self.q = np.zeros(self.n)
+        if soft:
+            self.q[6 * N : 7 * N], self.q[7 * N :] = penalty[0], penalty[1]
         self.b = np.zeros(self.n_eq)
-        self.l = np.zeros(self.n_in)
-        self.u = np.zeros(self.n_in)
+        self.l = np.zeros(rows.n_in)
+        self.u = np.zeros(rows.n_in)
+        rows.constant_bounds(self.l, self.u)
+        self.matrices = ("A", "C")  # the matrices whose values change per sample
 
-    def fill(self, Rbar0, wbar, Rref, dt, rate_lo, rate_hi, stroke, theta_max, dw, omega_prev, robot):
+    def fill(self, lin: Linearisation, rate_lo, rate_hi, stroke, theta_max, dw, omega_prev) -> None:
         """Write the values of one sample into ``A.data``, ``C.data``, ``q``, ``b``, ``l``, ``u``.
 
-        Args:
-            Rbar0: measured rotation (3, 3). wbar: nominal omega (N, 3) [rad/s].
-            Rref: reference rotations (N + 1, 3, 3). dt [s].
-            rate_lo, rate_hi: leg-rate bounds (4,) [m/s] (per leg). stroke: (l_min, l_max) [m].
-            theta_max [rad]. dw: bound on each component of omega's change per sample [rad/s].
-            omega_prev: previously applied omega (3,) [rad/s]. robot: HydraulicShoulder.
-        Returns:
-            ``(Rbar (N+1, 3, 3), theta_bar (N+1, 3), lengths_bar (N+1, 4), J_bar (N+1, 4, 3))``.
+        ``rate_lo, rate_hi`` (4,) [m/s] (per leg), ``stroke = (l_min, l_max)`` [m], ``theta_max``
+        [rad], ``dw``: bound on each component of omega's change per sample [rad/s],
+        ``omega_prev`` (3,) [rad/s]: the previously applied command.
         """
         N = self.N
-        Ak, Bk = exp_and_left_jacobian(wbar * dt)
-        Bk *= dt
-        Rbar = np.empty((N + 1, 3, 3))
-        Rbar[0] = Rbar0
-        for k in range(N):
-            np.matmul(Ak[k], Rbar[k], out=Rbar[k + 1])
-        legs = robot._legs(Rbar)
-        lbar, Jbar = legs.lengths, legs.J
-        from shoulder_opt.rotations import _angles_from_rotation_unchecked
-
-        th = _angles_from_rotation_unchecked(Rbar)
-        Minv = euler_rate_inverse(th[1:])
-        phi = log_batch(Rbar[1:] @ np.swapaxes(Rref[1:], 1, 2))
-        # matrices
-        self.A.data[self._posA] = -Ak[1:].ravel()
-        self.A.data[self._posB] = -Bk.ravel()
-        self.C.data[self._posJr] = Jbar[:-1].ravel()
-        self.C.data[self._posJs] = Jbar[1:].ravel()
-        self.C.data[self._posE] = Minv.ravel()
-        # vectors
-        self.b[:] = -np.einsum("nij,nj->ni", Bk, wbar).ravel()
+        self.A.data[self._posA] = -lin.A[1:].ravel()
+        self.A.data[self._posB] = -lin.B.ravel()
+        Js = lin.J[1:].ravel()
+        Ms = lin.Minv.ravel()
+        self.C.data[self._posJr] = lin.J[:-1].ravel()
+        if self._dup == 2:
+            Js, Ms = np.concatenate((Js, Js)), np.concatenate((Ms, Ms))
+        self.C.data[self._posJs] = Js
+        self.C.data[self._posE] = Ms
+        self.b[:] = -np.einsum("nij,nj->ni", lin.B, lin.wbar).ravel()
         n_d = 3 * N
-        self.q[:n_d] = self._Qd2 * phi.ravel()
-        self.q[n_d:] = 0.0
+        self.q[:n_d] = self._Qd2 * lin.phi.ravel()
+        self.q[n_d : 2 * n_d] = 0.0
         self.q[n_d : n_d + 3] = -self._S2 * omega_prev
-        sl = self.slices
-        self.l[sl["rate"]] = np.tile(rate_lo, N)
-        self.u[sl["rate"]] = np.tile(rate_hi, N)
-        # stroke / workspace: never tighter than the current violation (keeps the QP feasible when
-        # the measured pose is slightly outside; the tracking cost then pulls it back)
-        l0, th0 = lbar[0], th[0]
-        lo_l = np.minimum(stroke[0], l0 - 1e-4)
-        hi_l = np.maximum(stroke[1], l0 + 1e-4)
-        self.l[sl["stroke"]] = (lo_l - lbar[1:]).ravel()
-        self.u[sl["stroke"]] = (hi_l - lbar[1:]).ravel()
-        lo_t = np.minimum(-theta_max, th0 - 1e-4)
-        hi_t = np.maximum(theta_max, th0 + 1e-4)
-        self.l[sl["workspace"]] = (lo_t - th[1:]).ravel()
-        self.u[sl["workspace"]] = (hi_t - th[1:]).ravel()
-        dws = sl["omega_change"]
-        self.l[dws] = -dw
-        self.u[dws] = dw
-        self.l[dws.start : dws.start + 3] += omega_prev
-        self.u[dws.start : dws.start + 3] += omega_prev
-        return Rbar, th, lbar, Jbar
+        self.rows.fill_bounds(self.l, self.u, lin, rate_lo, rate_hi, stroke, theta_max, dw, omega_prev)
 
-    def predicted_rotations(self, x: np.ndarray, Rbar: np.ndarray) -> np.ndarray:
-        """``expm([d_k]x) Rbar_k`` for the solution ``x``; k = 0..N. Shape (N+1, 3, 3)."""
-        d = np.zeros((self.N + 1, 3))
-        d[1:] = x[: 3 * self.N].reshape(self.N, 3)
-        E, _ = exp_and_left_jacobian(d)
-        return E @ Rbar
+    def start(self, lin: Linearisation) -> np.ndarray:
+        """Warm start at the nominal plan (d = 0, omega = wbar, no slack). Shape (n,)."""
+        x = np.zeros(self.n)
+        x[3 * self.N : 6 * self.N] = lin.wbar.ravel()
+        return x
+
+    def deviations(self, x: np.ndarray, lin: Linearisation) -> np.ndarray:
+        """``d_1..d_N`` of the solution ``x``. Shape (N, 3) [rad]."""
+        return x[: 3 * self.N].reshape(self.N, 3)
 
     def omega(self, x: np.ndarray) -> np.ndarray:
         """The planned angular velocities, shape (N, 3) [rad/s]."""
-        return x[3 * self.N :].reshape(self.N, 3)
+        return x[3 * self.N : 6 * self.N].reshape(self.N, 3)
+
+    def slacks(self, x: np.ndarray) -> np.ndarray:
+        """Largest stroke [m] and workspace [rad] violation per sample of the plan, shape (N, 2)."""
+        if not self.soft:
+            return np.zeros((self.N, 2))
+        return x[6 * self.N :].reshape(2, self.N).T
+
+
+def predicted_rotations(d: np.ndarray, Rbar: np.ndarray) -> np.ndarray:
+    """``expm([d_k]x) Rbar_k`` for ``d`` (N, 3) (``d_0 = 0``); k = 0..N. Shape (N+1, 3, 3)."""
+    dd = np.zeros((len(d) + 1, 3))
+    dd[1:] = d
+    E, _ = exp_and_left_jacobian(dd)
+    return E @ Rbar

@@ -1,9 +1,20 @@
 """QP-based trajectory-tracking MPC over the kinematic model (real-time iteration).
 
-One QP per sample (:mod:`shoulder_opt.mpc.formulation`), linearised along the previous plan
-shifted by one sample (the reference's angular velocity at the first call or after a reset),
-solved through a persistent :mod:`shoulder_opt.qp` handle: set up once, then only ``update``
-with new values on the same sparsity pattern, warm started at the nominal plan.
+One QP per sample, linearised along the previous plan shifted by one sample (the reference's
+angular velocity at the first call or after a reset), solved through a persistent
+:func:`shoulder_opt.qp.make_solver` handle: set up once, then only ``update`` with new values
+on the same sparsity pattern, warm started at the nominal plan.
+
+Stroke and workspace limits are soft (exact L1 penalty plus a small quadratic term, one slack
+per sample and kind); leg-rate bounds and the omega-change bound are hard: see
+:mod:`shoulder_opt.mpc.formulation` for the reasoning.
+
+Two forms of the same QP (``formulation``): ``"sparse"`` (multiple shooting, states and inputs
+as variables, constant ``P``; :mod:`shoulder_opt.mpc.formulation`) and ``"condensed"``
+(inputs only, dense ``P`` and ``C``; :mod:`shoulder_opt.mpc.condensed`). Which wins depends
+on the backend: sparse for OSQP / ProxQP sparse / the qpsolvers sparse solvers, condensed for
+the dense active-set and dense interior solvers (numbers in
+``benchmarks/results/control_loop.md``).
 """
 
 from __future__ import annotations
@@ -14,17 +25,20 @@ import numpy as np
 
 from shoulder_opt.errors import ControlError, QPError
 from shoulder_opt.mpc._common import MPCSettings, check_step_input, make_settings
-from shoulder_opt.mpc._qp import QuadraticProgram, make_solver
-from shoulder_opt.mpc.formulation import SparseMPCStructure
+from shoulder_opt.mpc.condensed import CondensedMPCStructure
+from shoulder_opt.mpc.formulation import Linearisation, SparseMPCStructure, predicted_rotations
 from shoulder_opt.mpc.result import MPCStatus, MPCStep
 from shoulder_opt.mpc.so3 import log_batch
+from shoulder_opt.qp import QuadraticProgram, make_solver
 from shoulder_opt.rotations import _angles_from_rotation_unchecked, _rotation_from_angles_unchecked
 
-__all__ = ["TrackingMPC", "build_mpc_qp"]
+__all__ = ["TrackingMPC", "build_mpc_qp", "FORMULATIONS"]
+
+FORMULATIONS = ("sparse", "condensed")
 
 #: default solver settings per backend name (tight enough that constraint violations stay ~1e-6)
-_DEFAULT_SETTINGS = {"osqp": {"eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 4000}}
-
+_DEFAULT_SETTINGS = {"osqp": {"eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 4000},
+                     "proxqp": {"eps_abs": 1e-7}, "proxqp_sparse": {"eps_abs": 1e-7}}
 
 class TrackingMPC:
     """Trajectory-tracking MPC: platform angular velocity as input, constraints in actuator space.
@@ -49,8 +63,14 @@ class TrackingMPC:
         leg_rate_margin: fraction by which the leg-rate bounds are tightened (the bound holds at
             the start of each sample; J changes by ~1 % over a sample at 2 rad/s).
         clip_reference: clip reference angles into the (tightened) workspace box.
-        formulation: ``"sparse"`` (the only one implemented; see the benchmark for the choice).
-        solver_settings: passed to ``make_solver`` (defaults: tight tolerances for OSQP).
+        formulation: ``"sparse"`` or ``"condensed"`` (same QP, see the module docstring).
+        constraint_penalty: L1 weights of the soft limits ``(stroke [1/m], workspace [1/rad])``;
+            the quadratic weights are ``constraint_penalty_quadratic`` ([1/m^2], [1/rad^2]).
+        solver_settings: passed to ``make_solver`` (defaults: tight tolerances for OSQP/ProxQP).
+        soft_constraints: re-solve with soft stroke / workspace limits when the hard QP is
+            infeasible or fails (status ``SOLVED_SOFT``); False: fall back at once.
+        record_qps: keep every QP solved by :meth:`step`, in order, in :attr:`recorded_qps`
+            (:class:`~shoulder_opt.qp.QuadraticProgram`, one sparsity pattern per controller).
 
     Raises:
         ControlError: a bad argument or an unavailable solver.
@@ -60,13 +80,27 @@ class TrackingMPC:
                  actuators=None, tracking_weight=1e3, terminal_weight=None, input_weight=1e-3,
                  input_change_weight=1e-1, max_angular_acceleration=50.0, workspace_margin=1e-3,
                  stroke_margin=1e-4, leg_rate_margin=0.02, clip_reference: bool = True, formulation: str = "sparse",
-                 solver_settings: dict | None = None) -> None:
+                 solver_settings: dict | None = None, constraint_penalty=(1e4, 1e3),
+                 constraint_penalty_quadratic=(1e4, 1e2), soft_constraints: bool = True,
+                 record_qps: bool = False) -> None:
         self.settings: MPCSettings = make_settings(
             robot, horizon, dt, leg_rate_limit, actuators, tracking_weight, terminal_weight, input_weight,
             input_change_weight, max_angular_acceleration, workspace_margin, stroke_margin,
             leg_rate_margin)
-        if formulation != "sparse":
-            raise ControlError(f"formulation must be 'sparse', got {formulation!r}")
+        if formulation not in FORMULATIONS:
+            raise ControlError(f"formulation must be one of {FORMULATIONS}, got {formulation!r}")
+        if formulation == "condensed" and solver.strip().lower() == "proxqp_sparse" if isinstance(solver, str) else False:
+            # measured: after update() with the dense condensed matrices the proxqp_sparse handle
+            # reports "solved" with a primal residual of ~3e-2 (a wrong answer); refuse the pair
+            raise ControlError("solver 'proxqp_sparse' gives wrong solutions on the dense condensed form after "
+                               "update (QP-layer issue); use formulation='sparse' or solver='proxqp'")
+        penalty = []
+        for name, val in (("constraint_penalty", constraint_penalty),
+                          ("constraint_penalty_quadratic", constraint_penalty_quadratic)):
+            v = np.asarray(val, dtype=float) if not isinstance(val, str) else np.array([np.nan])
+            if v.shape != (2,) or not np.all(np.isfinite(v)) or np.any(v <= 0):
+                raise ControlError(f"{name} must be two positive finite weights (stroke, workspace), got {val!r}")
+            penalty += list(v)
         if not isinstance(solver, str):
             raise ControlError(f"solver must be a QP backend name (str), got {solver!r}")
         if solver_settings is not None and not isinstance(solver_settings, dict):
@@ -77,16 +111,28 @@ class TrackingMPC:
         self.clip_reference = bool(clip_reference)
         self.formulation = formulation
         s = self.settings
-        self._S = SparseMPCStructure(s.horizon, s.Q, s.Q_terminal, s.R, s.S)
+        structure = SparseMPCStructure if formulation == "sparse" else CondensedMPCStructure
+        self._S = structure(s.horizon, s.Q, s.Q_terminal, s.R, s.S)
+        self._Ssoft = structure(s.horizon, s.Q, s.Q_terminal, s.R, s.S, tuple(penalty)) if soft_constraints else None
         self._rate_lo, self._rate_hi = s.rate_lo.copy(), s.rate_hi.copy()
         self.failed_legs: dict[int, str] = {}
+        self.record_qps = bool(record_qps)
+        self.soft_constraints = bool(soft_constraints)
+        #: the QPs solved by :meth:`step` when ``record_qps`` is set (in order)
+        self.recorded_qps: list[QuadraticProgram] = []
+        #: the soft-limit QPs solved after a failed hard QP (their own, larger, pattern)
+        self.recorded_soft_qps: list[QuadraticProgram] = []
         self.reset()
         # set the pattern up once at the home pose (values change at every step, pattern never)
-        self._fill(np.eye(3), np.zeros((s.horizon, 3)), np.broadcast_to(np.eye(3), (s.horizon + 1, 3, 3)))
+        lin = self._linearise(np.eye(3), np.zeros((s.horizon, 3)), np.broadcast_to(np.eye(3), (s.horizon + 1, 3, 3)))
         opts = dict(_DEFAULT_SETTINGS.get(solver, {}))
         opts.update(solver_settings or {})
         try:
             self._handle = make_solver(self._problem(), solver=solver, **opts)
+            self._handle_soft = None
+            if self._Ssoft is not None:
+                self._fill(self._Ssoft, lin)
+                self._handle_soft = make_solver(self._problem(self._Ssoft), solver=solver, **opts)
         except (QPError, TypeError, ValueError) as exc:
             raise ControlError(f"cannot set up QP solver {solver!r}: {exc}") from exc
 
@@ -129,7 +175,7 @@ class TrackingMPC:
         r = self._clip(r)[0]
         R0 = _rotation_from_angles_unchecked(a[None])[0]
         Rref = _rotation_from_angles_unchecked(r)
-        self._fill(R0, self._nominal(Rref), Rref)
+        self._linearise(R0, self._nominal(Rref), Rref)
         return self._problem()
 
     def step(self, angles, reference) -> MPCStep:
@@ -147,29 +193,39 @@ class TrackingMPC:
         r, clipped = self._clip(r)
         R0 = _rotation_from_angles_unchecked(a[None])[0]
         Rref = _rotation_from_angles_unchecked(r)
-        wbar = self._nominal(Rref)
-        Rbar, Jbar = self._fill(R0, wbar, Rref)
+        lin = self._linearise(R0, self._nominal(Rref), Rref)
         St = self._S
-        h = self._handle
+        soft = False
         try:
-            h.update(q=St.q, b=St.b, l=St.l, u=St.u, A=St.A, C=St.C)
-            x0 = np.concatenate((np.zeros(3 * self.horizon), wbar.ravel()))
-            h.warm_start(x=x0)
-            sol = h.solve()
+            sol = self._solve(St, self._handle, lin, self.recorded_qps)
+            if not sol.found and self._Ssoft is not None:
+                hard_status, hard_iter, hard_time = str(sol.status), int(sol.iterations or 0), float(sol.solve_time or 0)
+                St, soft = self._Ssoft, True
+                self._fill(St, lin)
+                sol = self._solve(St, self._handle_soft, lin, self.recorded_soft_qps)
         except Exception as exc:  # noqa: BLE001 - a per-sample call must not raise
-            return self._fallback(Rbar[0], Jbar[0], f"error: {exc}", 0, time.perf_counter() - t0, 0.0, clipped)
-        if not sol.found or sol.x is None or not np.all(np.isfinite(sol.x)):
-            return self._fallback(Rbar[0], Jbar[0], str(sol.status), int(sol.iterations or 0),
-                                  time.perf_counter() - t0, float(sol.solve_time or 0.0), clipped)
+            return self._fallback(lin.R[0], lin.J[0], f"error: {type(exc).__name__}: {exc}", 0,
+                                  time.perf_counter() - t0, 0.0, clipped)
         x = sol.x
+        if soft:  # report both solves
+            sol_status = f"{hard_status}; soft: {sol.status}"
+            iterations, qp_time = max(0, hard_iter) + max(0, int(sol.iterations or 0)), hard_time + float(sol.solve_time or 0.0)
+        else:
+            sol_status, iterations, qp_time = str(sol.status), int(sol.iterations or 0), float(sol.solve_time or 0.0)
+        if not sol.found or x is None or not np.all(np.isfinite(x)):
+            return self._fallback(lin.R[0], lin.J[0], sol_status, iterations, time.perf_counter() - t0, qp_time,
+                                  clipped)
         plan = St.omega(x).copy()
-        Rp = St.predicted_rotations(x, Rbar)
-        predicted = _angles_from_rotation_unchecked(Rp)
+        predicted = _angles_from_rotation_unchecked(predicted_rotations(St.deviations(x, lin), lin.R))
         omega = plan[0].copy()
         self._plan, self._omega_prev = plan, omega
-        status = MPCStatus.SOLVED if str(sol.status) == "solved" else MPCStatus.SOLVED_INACCURATE
-        return MPCStep(omega, Jbar[0] @ omega, status, str(sol.status), predicted, plan,
-                       time.perf_counter() - t0, float(sol.solve_time), int(sol.iterations), clipped)
+        if soft:
+            status = MPCStatus.SOLVED_SOFT
+        else:
+            status = MPCStatus.SOLVED if str(sol.status) == "solved" else MPCStatus.SOLVED_INACCURATE
+        slack = np.maximum(St.slacks(x).max(axis=0), 0.0)
+        return MPCStep(omega, lin.J[0] @ omega, status, sol_status, predicted, plan, time.perf_counter() - t0,
+                       qp_time, iterations, clipped, (float(slack[0]), float(slack[1])))
 
     # --------------------------------------------------------------- internal
     def _clip(self, r: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -189,15 +245,31 @@ class TrackingMPC:
             return w
         return log_batch(Rref[1:] @ np.swapaxes(Rref[:-1], 1, 2)) / self.dt
 
-    def _fill(self, R0, wbar, Rref):
-        s = self.settings
-        Rbar, _, _, Jbar = self._S.fill(R0, wbar, Rref, s.dt, self._rate_lo, self._rate_hi, s.stroke, s.theta_max,
-                                        s.dw, self._omega_prev, self.robot)
-        return Rbar, Jbar
+    def _linearise(self, R0, wbar, Rref) -> Linearisation:
+        lin = Linearisation(R0, wbar, Rref, self.settings.dt, self.robot)
+        self._fill(self._S, lin)
+        return lin
 
-    def _problem(self):
-        St = self._S
-        return QuadraticProgram(St.P, St.q.copy(), A=St.A.copy(), b=St.b.copy(), C=St.C.copy(), l=St.l.copy(),
+    def _fill(self, St, lin: Linearisation) -> None:
+        s = self.settings
+        St.fill(lin, self._rate_lo, self._rate_hi, s.stroke, s.theta_max, s.dw, self._omega_prev)
+
+    def _solve(self, St, h, lin: Linearisation, record: list):
+        upd = {"q": St.q, "l": St.l, "u": St.u}
+        for key in St.matrices:
+            upd[key] = getattr(St, key)
+        if St.n_eq:
+            upd["b"] = St.b
+        h.update(**upd)
+        if self.record_qps:
+            record.append(h.problem)
+        h.warm_start(x=St.start(lin))
+        return h.solve()
+
+    def _problem(self, St=None) -> QuadraticProgram:
+        St = St or self._S
+        cp = (lambda M: None if M is None else M.copy())
+        return QuadraticProgram(cp(St.P), St.q.copy(), A=cp(St.A), b=cp(St.b), C=cp(St.C), l=St.l.copy(),
                                 u=St.u.copy())
 
     def _fallback(self, R0, J0, solver_status, iterations, elapsed, qp_time, clipped) -> MPCStep:
@@ -231,6 +303,7 @@ def build_mpc_qp(robot, angles, reference, **kwargs):
 
     Same arguments as :class:`TrackingMPC` (``kwargs``) plus the measured ``angles`` (3,) [rad]
     and the ``reference`` (N+1, 3) [rad]; linearised along the reference (first-call nominal).
-    Variables ``x = (d_1..d_N, omega_0..omega_{N-1})``; see :mod:`shoulder_opt.mpc.formulation`.
+    Variables (sparse) ``x = (d_1..d_N, omega_0..omega_{N-1}, s^l_1..s^l_N, s^w_1..s^w_N)``,
+    (condensed) ``x = (omega_0..omega_{N-1}, s^l, s^w)``; see :mod:`shoulder_opt.mpc.formulation`.
     """
     return TrackingMPC(robot, **kwargs).build_qp(angles, reference)

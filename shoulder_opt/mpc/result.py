@@ -12,6 +12,8 @@ class MPCStatus(str, Enum):
     """Outcome of :meth:`TrackingMPC.step` (and :meth:`NonlinearMPC.step`).
 
     ``SOLVED`` / ``SOLVED_INACCURATE``: the command is the QP (NLP) solution.
+    ``SOLVED_SOFT``: the hard QP was infeasible (or failed); the command solves the QP with soft
+    stroke / workspace limits (``MPCStep.max_slack`` says by how much the plan violates them).
     ``FALLBACK_PREVIOUS_PLAN``: the solver failed (see ``MPCStep.solver_status``); the command is
     the previous plan shifted by one sample, scaled into the leg-rate bounds at the measured pose.
     ``FALLBACK_ZERO``: the solver failed and no usable previous plan was left: zero rates (stop).
@@ -19,6 +21,7 @@ class MPCStatus(str, Enum):
 
     SOLVED = "solved"
     SOLVED_INACCURATE = "solved_inaccurate"
+    SOLVED_SOFT = "solved_soft"
     FALLBACK_PREVIOUS_PLAN = "fallback_previous_plan"
     FALLBACK_ZERO = "fallback_zero"
 
@@ -28,7 +31,7 @@ class MPCStatus(str, Enum):
     @property
     def ok(self) -> bool:
         """True when the command comes from a solution (not a fallback)."""
-        return self in (MPCStatus.SOLVED, MPCStatus.SOLVED_INACCURATE)
+        return self in (MPCStatus.SOLVED, MPCStatus.SOLVED_INACCURATE, MPCStatus.SOLVED_SOFT)
 
 
 @dataclass(frozen=True)
@@ -46,6 +49,9 @@ class MPCStep:
         qp_time: time inside the solver [s].
         iterations: solver iterations (0 for a fallback without solve).
         reference_clipped: True if the reference left the workspace and was clipped into it.
+        max_slack: largest planned violation of the soft limits over the horizon,
+            ``(stroke [m], workspace [rad])`` (zero up to solver tolerance when the hard-constrained
+            QP is feasible; zeros for a fallback).
     """
 
     omega: np.ndarray
@@ -58,3 +64,4 @@ class MPCStep:
     qp_time: float
     iterations: int
     reference_clipped: bool = False
+    max_slack: tuple = (0.0, 0.0)

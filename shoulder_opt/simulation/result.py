@@ -88,6 +88,7 @@ class SimulationResult:
             "step_ms": {"median": float(np.median(st)), "p99": float(np.percentile(st, 99)), "max": float(np.max(st))},
             "mpc_ms": {"median": float(np.median(self.mpc_time) * 1e3), "p99": float(np.percentile(self.mpc_time, 99) * 1e3)},
             "fallbacks": int(sum(not s.startswith("solved") for s in self.status)),
+            "soft_solves": int(sum(s == "solved_soft" for s in self.status)),
             "clipped_samples": int(np.sum(self.reference_clipped)),
         }
         if self.forces is not None and np.any(np.isfinite(self.forces)):
@@ -103,7 +104,7 @@ class SimulationResult:
             f"controller {c.get('controller', '?')} (solver {c.get('solver', '?')}), estimator {c.get('estimator', '?')}, "
             f"allocation {c.get('allocator', '?')}",
             f"samples {s['samples']} over {self.times[-1] + (self.times[1] - self.times[0] if len(self.times) > 1 else 0):.2f} s"
-            f", fallbacks {s['fallbacks']}, reference clipped on {s['clipped_samples']} samples",
+            f", fallbacks {s['fallbacks']}, soft-limit solves {s['soft_solves']}, reference clipped on {s['clipped_samples']} samples",
             f"tracking error after {settle_time:g} s: RMS {s['rms_error_deg']:.3f} deg, max {s['max_error_deg']:.3f} deg",
             f"worst margins (negative = violated): stroke {m['stroke'] * 1e3:+.2f} mm, leg rate {m['leg_rate'] * 1e3:+.2f} mm/s, "
             f"workspace {math.degrees(m['workspace']):+.3f} deg",
