@@ -154,3 +154,27 @@ def test_bad_simulation_arguments():
         LegFailure(0, "gone", 1.0)
     with pytest.raises(ControlError, match="scenario"):
         make_scenario("nope")
+
+
+def test_auto_components_and_a_broken_allocator_hook():
+    """'auto' uses the real OrientationEstimator; an allocator whose call fails is recorded as
+    unavailable and the run goes on (the MPC result is unaffected)."""
+    from shoulder_opt.estimation import OrientationEstimator
+
+    class BadDynamics:
+        def torque(self, angles, omega):  # wrong signature on purpose
+            return np.zeros(3)
+
+    class Alloc:
+        def solve(self, angles, torque, previous=None):
+            raise AssertionError("not reached")
+
+    traj = FigureEightTrajectory(math.radians(20), 4.0)
+    sim = ClosedLoopSimulation(ROBOT, traj, TrackingMPC(ROBOT, horizon=10), noise=1e-5, allocator=Alloc(),
+                               dynamics=BadDynamics())
+    assert isinstance(sim.estimator, OrientationEstimator)
+    res = sim.run(0.6)
+    assert res.forces is None and res.components["allocator"].startswith("allocation unavailable")
+    assert res.components["estimator"] == "OrientationEstimator"
+    _check_physics(res, sim.controller)
+    assert res.summary(settle_time=0.3)["rms_error_deg"] < 0.1

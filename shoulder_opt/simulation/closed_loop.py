@@ -97,12 +97,25 @@ def _auto_estimator(robot, noise, initial):
 
 
 def _auto_allocation(robot):
+    """``(ForceAllocator, PlatformDynamics, note)``; ``(None, None, reason)`` when the modules are
+    missing or their constructors do not take the expected arguments."""
     try:
         from shoulder_opt.allocation import ForceAllocator
         from shoulder_opt.dynamics import PlatformDynamics
-    except ImportError:
-        return None, None
-    return ForceAllocator(robot), PlatformDynamics()
+    except ImportError as exc:
+        return None, None, f"allocation unavailable: {exc}"
+    try:
+        try:
+            alloc = ForceAllocator(robot, objective="preload", solver="nullspace")
+        except TypeError:
+            alloc = ForceAllocator(robot)
+        try:
+            dyn = PlatformDynamics(robot)
+        except TypeError:
+            dyn = PlatformDynamics()
+    except Exception as exc:  # noqa: BLE001 - an optional component must not stop the simulation
+        return None, None, f"allocation unavailable: {type(exc).__name__}: {exc}"
+    return alloc, dyn, ""
 
 
 @dataclass(frozen=True)
@@ -160,8 +173,9 @@ class ClosedLoopSimulation:
             elif estimator != "truth":
                 raise ControlError(f"estimator must be an object, 'auto', 'closed_form' or 'truth', got {estimator!r}")
         self.estimator = estimator
+        self.allocation_note = ""
         if allocator == "auto" or dynamics == "auto":
-            a, d = _auto_allocation(robot)
+            a, d, self.allocation_note = _auto_allocation(robot)
             allocator = a if allocator == "auto" else allocator
             dynamics = d if dynamics == "auto" else dynamics
         if (allocator is None) != (dynamics is None):
@@ -184,7 +198,7 @@ class ClosedLoopSimulation:
             ("rates", 4), ("omega", 3), ("forces", 4))}
         times = np.arange(K) * dt
         t_est, t_mpc, t_alloc = np.zeros(K), np.zeros(K), np.zeros(K)
-        status, iters = [], np.zeros(K, dtype=int)
+        status, iters, alloc_status = [], np.zeros(K, dtype=int), []
         clipped = np.zeros(K, dtype=bool)
         omega_prev, forces_prev = np.zeros(3), None
         told = failed = False
@@ -207,10 +221,18 @@ class ClosedLoopSimulation:
             s = c.step(est, ref)
             t3 = time.perf_counter()
             if self.allocator is not None:
-                tau = self.dynamics.torque(est, s.omega, (s.omega - omega_prev) / dt)
-                res = self.allocator.solve(est, tau, previous=forces_prev)
-                forces_prev = np.asarray(res.forces, float)
-                rec["forces"][k] = forces_prev
+                try:
+                    tau = self.dynamics.torque(est, s.omega, (s.omega - omega_prev) / dt)
+                    res = self.allocator.solve(est, tau, previous=forces_prev)
+                    f_k = np.asarray(res.forces, float).reshape(4)
+                    alloc_status.append(str(getattr(res, "status", "ok")))
+                    if np.all(np.isfinite(f_k)):
+                        forces_prev = f_k
+                    rec["forces"][k] = f_k
+                except Exception as exc:  # noqa: BLE001 - record and go on without allocation
+                    self.allocation_note = f"allocation unavailable: {type(exc).__name__}: {exc}"
+                    self.allocator = self.dynamics = None
+                    alloc_status.append("unavailable")
             t4 = time.perf_counter()
             t_est[k], t_mpc[k], t_alloc[k] = t1 - t0, t3 - t2, t4 - t3
             rec["angles"][k], rec["estimate"][k], rec["reference"][k] = plant.angles, est, ref[0]
@@ -231,12 +253,14 @@ class ClosedLoopSimulation:
             times=times, angles=rec["angles"], estimated_angles=rec["estimate"], reference=rec["reference"],
             tracking_error=err, lengths=rec["lengths"], measured_lengths=rec["measured"],
             commanded_leg_rates=rec["rates_cmd"], leg_rates=rec["rates"], omega=rec["omega"],
-            forces=rec["forces"] if self.allocator is not None else None, status=tuple(status), iterations=iters,
+            forces=rec["forces"] if np.any(np.isfinite(rec["forces"])) else None, status=tuple(status), iterations=iters,
             reference_clipped=clipped, estimator_time=t_est, mpc_time=t_mpc, allocation_time=t_alloc,
             stroke=(g.stroke_min, g.stroke_max), leg_rate_bounds=(lo.copy(), hi.copy()),
             workspace_limit=g.workspace_limit, failure=self.failure,
             components={"controller": type(c).__name__,
                         "solver": getattr(c, "solver_name", ""),
                         "estimator": "truth" if self.estimator == "truth" else type(self.estimator).__name__,
-                        "allocator": type(self.allocator).__name__ if self.allocator is not None else "none"},
+                        "allocator": (type(self.allocator).__name__ if self.allocator is not None
+                                      else (self.allocation_note or "none")),
+                        "allocation_status": tuple(alloc_status)},
         )
