@@ -37,6 +37,17 @@ def main(quick: bool = False) -> None:
         rows[f"qp osqp N={N}"] = {"estimator": stats(res.estimator_time), "mpc": stats(res.mpc_time),
                                   "allocation": stats(res.allocation_time), "step": stats(res.step_time),
                                   "rms_error_deg": res.summary()["rms_error_deg"], "components": res.components}
+    for solver in ("osqp", "proxqp", "proxqp_sparse", "piqp", "clarabel", "daqp", "quadprog", "casadi:qpoases"):
+        for form in ("sparse", "condensed"):
+            key = f"qp {solver} {form} N=20"
+            try:
+                mpc = TrackingMPC(robot, horizon=20, solver=solver, formulation=form)
+            except Exception as exc:  # noqa: BLE001
+                rows[key] = {"error": str(exc)[:80]}
+                continue
+            res = ClosedLoopSimulation(robot, traj, mpc, estimator="truth", allocator=None, dynamics=None).run(
+                0.5 if quick else 1.0)
+            rows[key] = {"mpc": stats(res.mpc_time), "rms_error_deg": res.summary(settle_time=0.2)["rms_error_deg"]}
     res = ClosedLoopSimulation(robot, traj, NonlinearMPC(robot, horizon=20)).run(min(dur, 1.0))
     rows["nmpc ipopt N=20"] = {"mpc": stats(res.mpc_time), "step": stats(res.step_time),
                                "rms_error_deg": res.summary()["rms_error_deg"]}
