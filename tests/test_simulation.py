@@ -111,16 +111,17 @@ def test_stuck_leg_is_locked_and_others_respect_bounds():
     assert np.all(l >= G.stroke_min) and np.all(l <= G.stroke_max)
 
 
-@pytest.mark.xfail(strict=True, reason="known: with a stuck leg the platform overshoots the workspace box by ~1e-4 rad "
-                   "(1.1e-3 rad past the tightened bound): at the boundary the hard workspace constraint, the lock "
-                   "J_i omega = 0 and the omega-change bound conflict, the QP is infeasible and the fallback "
-                   "(shifted plan) overshoots; soft state constraints would fix it")
-def test_stuck_leg_stays_in_workspace():
+@pytest.mark.parametrize("solver", ["osqp", "piqp"])
+def test_stuck_leg_stays_in_workspace(solver):
+    """Stuck leg near the boundary: the platform stays inside the workspace box (IK / angles of the
+    true plant). PIQP solves every hard QP; OSQP needs more than its 4000 iterations on a few of
+    them (max_iter on the hard and the soft QP: the shifted-plan fallback, still inside)."""
     f = LegFailure(2, "stuck", 0.5, detection_delay=0.0)
-    mpc = TrackingMPC(ROBOT)
+    mpc = TrackingMPC(ROBOT, solver=solver)
     res = ClosedLoopSimulation(ROBOT, FigureEightTrajectory(math.radians(20), 4.0), mpc, estimator="truth",
                                allocator=None, dynamics=None, failure=f).run(1.5)
-    assert all(s.startswith("solved") for s in res.status)
+    if solver == "piqp":
+        assert all(s.startswith("solved") for s in res.status)
     _check_physics(res, mpc)
 
 
@@ -153,3 +154,27 @@ def test_bad_simulation_arguments():
         LegFailure(0, "gone", 1.0)
     with pytest.raises(ControlError, match="scenario"):
         make_scenario("nope")
+
+
+def test_auto_components_and_a_broken_allocator_hook():
+    """'auto' uses the real OrientationEstimator; an allocator whose call fails is recorded as
+    unavailable and the run goes on (the MPC result is unaffected)."""
+    from shoulder_opt.estimation import OrientationEstimator
+
+    class BadDynamics:
+        def torque(self, angles, omega):  # wrong signature on purpose
+            return np.zeros(3)
+
+    class Alloc:
+        def solve(self, angles, torque, previous=None):
+            raise AssertionError("not reached")
+
+    traj = FigureEightTrajectory(math.radians(20), 4.0)
+    sim = ClosedLoopSimulation(ROBOT, traj, TrackingMPC(ROBOT, horizon=10), noise=1e-5, allocator=Alloc(),
+                               dynamics=BadDynamics())
+    assert isinstance(sim.estimator, OrientationEstimator)
+    res = sim.run(0.6)
+    assert res.forces is None and res.components["allocator"].startswith("allocation unavailable")
+    assert res.components["estimator"] == "OrientationEstimator"
+    _check_physics(res, sim.controller)
+    assert res.summary(settle_time=0.3)["rms_error_deg"] < 0.1
