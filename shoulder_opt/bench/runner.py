@@ -126,7 +126,12 @@ def run_job_inline(pset: ProblemSet, job: Job, emit) -> None:
 def _worker(conn, job_dict) -> None:
     import warnings
 
+    import os
+
     warnings.simplefilter("ignore")  # e.g. "setting not supported by this solver": noted once in the report
+    # solvers' C libraries print banners (qpOASES, HiGHS) straight to fd 1: keep the parent's output readable
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 1)
     job = Job(**job_dict)
     pset = load_problem_set(job.set_dir)
     run_job_inline(pset, job, lambda rec: conn.send(asdict(rec)))

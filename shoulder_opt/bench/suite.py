@@ -63,7 +63,7 @@ def run_benchmark(
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(jobs) * len(pset.problems), desc=f"bench {pset.name}", unit="solve", leave=False)
+        bar = tqdm(total=len(jobs) * len(pset.problems), desc=f"bench {pset.name}", unit="solve", leave=False, mininterval=1.0)
 
     def emit(rec: SolveRecord) -> None:
         records.append(rec)

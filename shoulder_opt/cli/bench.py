@@ -95,7 +95,7 @@ def _run_qp_set(name: str, args, out: Path, problem_dir: Path) -> None:
     modes = ("cold",) if name == "maros" else ("cold", "warm")
     from shoulder_opt.bench.env import header
 
-    stem = f"{pset.name}_quick" if args.quick else pset.name
+    stem = pset.name  # "<set>_quick" for quick runs
     res = run_benchmark(pset, solvers, settings=settings, modes=modes, time_limit=args.time_limit, out_dir=out,
                         header_lines=header(), progress=not args.no_progress, set_dir=set_dir, report_name=stem)
     from shoulder_opt.bench.report import headline
