@@ -99,7 +99,11 @@ def get_problem_set(name: str, quick: bool = False, directory=None, regenerate: 
     if name == "maros":
         from shoulder_opt.bench.maros import load_maros_meszaros
 
-        return load_maros_meszaros(), None
+        pset = load_maros_meszaros()
+        if quick:  # the problems with at most 50 variables
+            pset = ProblemSet(f"{pset.name}_quick", tuple(p for p in pset.problems if p.problem.n <= 50),
+                              pset.description, pset.generator, pset.seed)
+        return pset, None
     if name not in BUILDERS:
         raise InputError(f"unknown problem set {name!r}; expected one of {['maros', *BUILDERS]}")
     stem = f"{name}_quick" if quick else name
