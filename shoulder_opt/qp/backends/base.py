@@ -1,0 +1,119 @@
+"""Backend descriptor shared by the backend modules."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable, Dict
+
+import numpy as np
+import scipy.sparse as sp
+
+from shoulder_opt.qp.parametric import ParametricSolver
+from shoulder_opt.qp.problem import QuadraticProgram
+from shoulder_opt.qp.solution import QPSolution, QPStatus, failed
+
+#: common setting names, translated per solver by :mod:`shoulder_opt.qp.registry`
+COMMON_SETTINGS = ("eps_abs", "eps_rel", "max_iter", "time_limit", "verbose")
+
+
+@dataclass(frozen=True)
+class Backend:
+    """How to run one solver.
+
+    ``make(problem, settings, name) -> ParametricSolver`` builds a handle with *translated*
+    settings; ``translate(common) -> dict`` maps the common settings listed in ``supported``
+    to the solver's own names; ``native_handle`` is False for backends that rebuild (or call a
+    fixed-structure function) at each solve; ``extra`` is the install hint.
+    """
+
+    make: Callable[[QuadraticProgram, Dict[str, Any], str], ParametricSolver]
+    translate: Callable[[Dict[str, Any]], Dict[str, Any]]
+    supported: tuple = COMMON_SETTINGS
+    extra: str = ""
+    native_handle: bool = True
+    description: str = ""
+
+
+def rename(mapping: Dict[str, tuple]) -> Callable[[Dict[str, Any]], Dict[str, Any]]:
+    """Translator that renames each common key to one or more solver keys."""
+
+    def translate(common: Dict[str, Any]) -> Dict[str, Any]:
+        out: Dict[str, Any] = {}
+        for key, value in common.items():
+            for target in mapping.get(key, ()):
+                out[target] = value
+        return out
+
+    return translate
+
+
+def stack_rows(blocks: list, n: int) -> tuple:
+    """Stack row blocks into one CSC matrix and map each block's data into the stacked data.
+
+    ``blocks`` is a list of ``(key, Pattern)``, with ``(key, None)`` meaning an ``n x n``
+    identity block. Returns ``(stacked, pos)`` where ``stacked`` is a canonical CSC matrix
+    (identity entries set to 1, others 0) and ``pos[key][k]`` is the index in ``stacked.data``
+    of the block's k-th pattern entry.
+    """
+    labelled, sizes, start = [], [], 1
+    for key, pat in blocks:
+        if pat is None:
+            indices, indptr, shape = np.arange(n), np.arange(n + 1), (n, n)
+        else:
+            indices, indptr, shape = pat.indices, pat.indptr, pat.shape
+        nnz = int(indices.size)
+        labelled.append(sp.csc_matrix(
+            (np.arange(start, start + nnz, dtype=np.float64), indices, indptr), shape=shape))
+        sizes.append((key, nnz))
+        start += nnz
+    if not labelled:
+        return sp.csc_matrix((0, n)), {}
+    stacked = sp.csc_matrix(sp.vstack(labelled, format="csc"))
+    stacked.sort_indices()
+    order = np.empty(stacked.nnz, dtype=np.int64)
+    order[stacked.data.astype(np.int64) - 1] = np.arange(stacked.nnz)
+    pos, offset = {}, 0
+    for key, nnz in sizes:
+        pos[key] = order[offset:offset + nnz]
+        offset += nnz
+    stacked.data = np.zeros(stacked.nnz)
+    if any(p is None for _, p in blocks):
+        key = next(k for k, p in blocks if p is None)
+        stacked.data[pos[key]] = 1.0
+    return stacked, pos
+
+
+def guess_status(text: str) -> "QPStatus":
+    """Map a solver's free-text status of a failed solve to a :class:`QPStatus`."""
+    t = text.lower().replace("_", " ")
+    if "dual infeas" in t or "dualinfeas" in t or "unbounded" in t:
+        return QPStatus.DUAL_INFEASIBLE
+    if "infeas" in t or "inconsistent" in t:
+        return QPStatus.PRIMAL_INFEASIBLE
+    if "iter" in t and ("max" in t or "limit" in t):
+        return QPStatus.MAX_ITER
+    if "time" in t and "limit" in t:
+        return QPStatus.TIME_LIMIT
+    return QPStatus.ERROR
+
+
+#: HiGHS's QP solver stops an unbounded ray at |x| = 1e7 and reports "Optimal"
+HIGHS_RAY_BOUND = 1e7
+
+
+def check_highs(sol: "QPSolution") -> "QPSolution":
+    """Downgrade a HiGHS "optimal" that does not satisfy stationarity (unbounded QPs).
+
+    Only used by the rebuild backends (not on a hot path): the layer's dual residual is
+    computed, and a solution violating it by more than ``1e-4 (1 + |q|_inf)`` becomes
+    ``dual_infeasible`` (some ``|x_i| >= 1e7``) or ``error``.
+    """
+    if not sol.found or sol.problem is None:
+        return sol
+    scale = 1.0 + float(np.max(np.abs(sol.problem.q), initial=0.0))
+    if sol.dual_residual <= 1e-4 * scale:
+        return sol
+    ray = np.max(np.abs(sol.x), initial=0.0) >= HIGHS_RAY_BOUND * (1 - 1e-9)
+    status = QPStatus.DUAL_INFEASIBLE if ray else QPStatus.ERROR
+    return failed(status, sol.solver, sol.problem, sol.iterations, sol.setup_time,
+                  sol.solve_time, sol.info)
