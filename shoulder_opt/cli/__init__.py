@@ -14,7 +14,7 @@ import sys
 from shoulder_opt.errors import ShoulderOptError
 
 #: sub-command modules, in the order they appear in ``--help``
-COMMAND_MODULES = ("kinematics", "estimation", "track", "bench")
+COMMAND_MODULES = ("kinematics", "estimation", "allocation", "track", "bench")
 
 
 def build_parser() -> argparse.ArgumentParser:
