@@ -51,8 +51,8 @@ def build_allocation_set(quick: bool = False, seed: int = 2026, generator: str =
     times = np.arange(0.0, 2.0, 0.01)[: 12 if quick else 200]
     sample = traj.evaluate(times)
     dyn = PlatformDynamics()
-    sweep_tau = np.array([dyn.torque(a, w, al) for a, w, al in zip(sample.angles, sample.angular_velocity,
-                                                                   sample.angular_acceleration)])
+    sweep_tau = np.array([dyn.torque(a, w, al) for a, w, al in zip(sample.angles, sample.omega,
+                                                                   sample.omega_dot)])
     exact_preload = ForceAllocator(robot, objective="preload", preload=PRELOAD)
     problems = []
     for objective in OBJECTIVES:
