@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import math
 
+from shoulder_opt.estimation._kernels import evaluate, evaluate_newton
 from shoulder_opt.kinematics.closed_form import scalar_branches
 
+__all__ = ["Model", "evaluate", "evaluate_newton", "gauss_newton"]
 
 
 class Model:
@@ -27,43 +29,6 @@ class Model:
         self.m = tuple(tuple(float(x) for x in row) for row in g.moving_points)
         self.k = tuple(float(x) for x in g.k)
         self.limit = float(g.workspace_limit) + 1e-12
-
-
-def evaluate(model: Model, R, lm, w):
-    """Residuals ``r = l(R) - lm``, Jacobian rows and the weighted normal equations at ``R``.
-
-    Returns ``(cost, r (4), J (4x3 tuple), A (6: a00 a01 a02 a11 a12 a22), g (3))`` with
-    ``cost = sum w r^2``, ``A = J^T W J``, ``g = J^T W r``. Row i of J is ``(c_i x s_i)``.
-    """
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
-    cost = a00 = a01 = a02 = a11 = a12 = a22 = g0 = g1 = g2 = 0.0
-    rs = []
-    Js = []
-    for (ax, ay, az), (mx, my, mz), li, wi in zip(model.a, model.m, lm, w):
-        cx = r00 * mx + r01 * my + r02 * mz
-        cy = r10 * mx + r11 * my + r12 * mz
-        cz = r20 * mx + r21 * my + r22 * mz
-        Lx, Ly, Lz = cx - ax, cy - ay, cz - az
-        l = math.sqrt(Lx * Lx + Ly * Ly + Lz * Lz)
-        inv = 1.0 / l
-        j0 = (cy * Lz - cz * Ly) * inv
-        j1 = (cz * Lx - cx * Lz) * inv
-        j2 = (cx * Ly - cy * Lx) * inv
-        ri = l - li
-        rs.append(ri)
-        Js.append((j0, j1, j2))
-        wj0, wj1, wj2 = wi * j0, wi * j1, wi * j2
-        cost += wi * ri * ri
-        a00 += wj0 * j0
-        a01 += wj0 * j1
-        a02 += wj0 * j2
-        a11 += wj1 * j1
-        a12 += wj1 * j2
-        a22 += wj2 * j2
-        g0 += wj0 * ri
-        g1 += wj1 * ri
-        g2 += wj2 * ri
-    return cost, rs, Js, (a00, a01, a02, a11, a12, a22), (g0, g1, g2)
 
 
 def solve_sym3(A, b):
@@ -247,18 +212,27 @@ def minors_null(Js, sw):
     return nw, n
 
 
-def gauss_newton(model: Model, R, lm, w, xtol: float, max_iter: int, prior=None, skip_last_eval: bool = False):
+def gauss_newton(model: Model, R, lm, w, xtol: float, max_iter: int, prior=None, skip_last_eval: bool = False,
+                 second_order: bool = False):
     """Levenberg-Marquardt on ``sum_i w_i (l_i(R) - lm_i)^2`` iterating ``R <- expm([d]x) R``.
 
     Args:
         prior: optional ``(Q, mu)``: adds ``mu |log(R Q^T)|^2`` (a pose prior of information mu).
-        skip_last_eval: accept a step shorter than ``xtol`` without re-evaluating (the per-sample
-            path: the state error after it is ``O(|d|^2)``); the returned residuals and normal
-            matrix are then those of the previous iterate (they differ by ``O(|J d|)``).
+        skip_last_eval: accept a step shorter than ``xtol`` without re-evaluating (the state
+            error after it is ``O(|d|^2)``); the returned residuals and normal matrix are then
+            those of the previous iterate (they differ by ``O(|J d|)``): callers that report
+            them re-evaluate at the returned ``R``.
+        second_order: Newton steps on the exact Hessian ``A + S`` (:func:`evaluate_newton`)
+            where it is positive definite, else Gauss-Newton steps on ``A``; the damping is
+            always ``lam diag(A)``. Quadratic convergence on noisy (non-zero residual) data.
     Returns:
-        ``(R, iterations, converged, cost, r, Js, A)`` at the final iterate.
+        ``(R, iterations, converged, cost, r, Js, A)`` at the final (evaluated) iterate.
     """
-    cost, r, Js, A, g = evaluate(model, R, lm, w)
+    S = None
+    if second_order:
+        cost, r, Js, A, g, S = evaluate_newton(model, R, lm, w)
+    else:
+        cost, r, Js, A, g = evaluate(model, R, lm, w)
     if prior is not None:
         cost, A, g = _add_prior(R, prior, cost, A, g)
     lam = 0.0
@@ -267,10 +241,17 @@ def gauss_newton(model: Model, R, lm, w, xtol: float, max_iter: int, prior=None,
     wsum = w[0] + w[1] + w[2] + w[3]
     while it < max_iter:
         it += 1
+        H = A
+        if S is not None:
+            h00, h01, h02, h11, h12, h22 = A[0] + S[0], A[1] + S[1], A[2] + S[2], A[3] + S[3], A[4] + S[4], A[5] + S[5]
+            m2 = h00 * h11 - h01 * h01
+            det = h00 * (h11 * h22 - h12 * h12) - h01 * (h01 * h22 - h12 * h02) + h02 * (h01 * h12 - h11 * h02)
+            if h00 > 0.0 and m2 > 0.0 and det > 0.0:  # Sylvester: positive definite
+                H = (h00, h01, h02, h11, h12, h22)
         if lam > 0.0:
-            Ad = (A[0] * (1.0 + lam), A[1], A[2], A[3] * (1.0 + lam), A[4], A[5] * (1.0 + lam))
+            Ad = (H[0] + lam * A[0], H[1], H[2], H[3] + lam * A[3], H[4], H[5] + lam * A[5])
         else:
-            Ad = A
+            Ad = H
         d, _ = solve_sym3(Ad, g)
         if d is None:  # singular normal matrix: fall back to damping
             lam = max(lam * 10.0, 1e-6)
@@ -284,11 +265,15 @@ def gauss_newton(model: Model, R, lm, w, xtol: float, max_iter: int, prior=None,
             converged = True
             break
         R_try = exp_left(d, R)
-        cost_t, r_t, Js_t, A_t, g_t = evaluate(model, R_try, lm, w)
+        if S is not None:
+            cost_t, r_t, Js_t, A_t, g_t, S_t = evaluate_newton(model, R_try, lm, w)
+        else:
+            cost_t, r_t, Js_t, A_t, g_t = evaluate(model, R_try, lm, w)
+            S_t = None
         if prior is not None:
             cost_t, A_t, g_t = _add_prior(R_try, prior, cost_t, A_t, g_t)
         if cost_t <= cost * (1.0 + 1e-8) + 1e-15 * math.sqrt(cost * wsum) + 1e-30:  # round-off slack
-            R, cost, r, Js, A, g = R_try, cost_t, r_t, Js_t, A_t, g_t
+            R, cost, r, Js, A, g, S = R_try, cost_t, r_t, Js_t, A_t, g_t, S_t
             lam = 0.0 if lam < 1e-7 else lam * 0.1
             if step < xtol:
                 converged = True

@@ -18,7 +18,8 @@ along the unit null vector ``n_w`` of ``(W^1/2 J)^T``: its signed size, the *par
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -31,9 +32,13 @@ from shoulder_opt.rotations import _angles_from_rotation_unchecked, _rotation_fr
 __all__ = ["LeastSquaresResult", "BatchLeastSquaresResult", "forward_kinematics_lsq", "forward_kinematics_lsq_batch"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class LeastSquaresResult:
     """Least-squares forward kinematics for one set of four lengths.
+
+    ``angles``, ``iterations`` and ``converged`` are set by the solver; the other attributes are
+    computed from the final rotation on first access (and cached): a controller that only
+    reads the angles pays for nothing else.
 
     Attributes:
         angles: ZYX estimate ``(theta_x, theta_y, theta_z)``. Shape (3,) [rad].
@@ -53,15 +58,66 @@ class LeastSquaresResult:
     """
 
     angles: np.ndarray
-    rotation: np.ndarray
-    residual: float
-    residuals: np.ndarray
-    cost: float
-    parity: float
     iterations: int
     converged: bool
-    covariance: np.ndarray | None = None
-    angle_covariance: np.ndarray | None = None
+    _R: tuple = field(repr=False)  # final rotation, row-major 9-tuple
+    _lengths: tuple = field(repr=False)  # measured lengths [m]
+    _weights: tuple = field(repr=False)
+    _sigma: float | None = field(default=None, repr=False)
+    _model: _fast.Model | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        if len(self._R) != 9 or len(self._lengths) != 4 or len(self._weights) != 4 or self._model is None:
+            raise InputError("LeastSquaresResult needs a 9-tuple rotation, 4 lengths, 4 weights and the model")
+
+    @cached_property
+    def _eval(self):
+        """``(cost, r, J rows, A)`` at the final rotation (:func:`_fast.evaluate`)."""
+        return _fast.evaluate(self._model, self._R, self._lengths, self._weights)[:4]
+
+    @cached_property
+    def rotation(self) -> np.ndarray:
+        return np.array(self._R).reshape(3, 3)
+
+    @cached_property
+    def residuals(self) -> np.ndarray:
+        return np.array(self._eval[1])
+
+    @cached_property
+    def residual(self) -> float:
+        r = self._eval[1]
+        return max(abs(r[0]), abs(r[1]), abs(r[2]), abs(r[3]))
+
+    @cached_property
+    def cost(self) -> float:
+        return float(self._eval[0])
+
+    @cached_property
+    def parity(self) -> float:
+        w = self._weights
+        if not all(x > 0.0 for x in w):
+            return 0.0
+        _, r, Js, _ = self._eval
+        sw = [math.sqrt(x) for x in w]
+        nw, _ = _fast.minors_null(Js, sw)
+        return float(-sum(a * b * c for a, b, c in zip(nw, sw, r)))
+
+    @cached_property
+    def covariance(self) -> np.ndarray | None:
+        if self._sigma is None:
+            return None
+        inv = _fast.inverse_sym3(self._eval[3])
+        return np.full((3, 3), np.inf) if inv is None else np.array(inv) * self._sigma**2
+
+    @cached_property
+    def angle_covariance(self) -> np.ndarray | None:
+        cov = self.covariance
+        if cov is None:
+            return None
+        if not np.isfinite(cov).all():
+            return np.full((3, 3), np.inf)
+        Einv = np.linalg.inv(euler_rate_matrix(self.angles))
+        return Einv @ cov @ Einv.T
 
 
 @dataclass(frozen=True)
@@ -122,19 +178,29 @@ def _check_lengths(lengths) -> tuple[np.ndarray, bool]:
     return l, single
 
 
-_ONES = np.ones(4)
+_UNIT = (1.0, 1.0, 1.0, 1.0)
+_F64 = np.dtype(np.float64)
 
 
 def _fast_lengths(lengths):
-    """Four finite positive floats from a plain sequence of shape (4,), else None."""
-    try:
+    """Four finite positive floats from a float64 ndarray of shape (4,) or a tuple / list of
+    four Python floats, else None (the caller then validates fully)."""
+    t = type(lengths)
+    if t is np.ndarray:
+        if lengths.shape != (4,) or lengths.dtype != _F64:
+            return None
+        l1, l2, l3, l4 = lengths.tolist()
+    elif t is tuple or t is list:
         if len(lengths) != 4:
             return None
-        lm = tuple(float(x) for x in lengths)
-    except (TypeError, ValueError):
+        l1, l2, l3, l4 = lengths
+        if not (type(l1) is float and type(l2) is float and type(l3) is float and type(l4) is float):
+            return None
+    else:
         return None
-    if all(math.isfinite(x) and x > 0.0 for x in lm):
-        return lm
+    # positive (so no -inf) and a finite sum (so no inf; NaN fails the comparisons)
+    if l1 > 0.0 and l2 > 0.0 and l3 > 0.0 and l4 > 0.0 and l1 + l2 + l3 + l4 < math.inf:
+        return (l1, l2, l3, l4)
     return None
 
 
@@ -143,6 +209,9 @@ def _default_start(model: _fast.Model, lm) -> tuple:
     cands = _fast.closed_form_candidates(model, lm)
     if not cands:
         return (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+    best = cands[0][0]  # lowest residual: ranked first when inside the cube and above the base
+    if len(cands) == 1 or (best[8] > 0.0 and _fast.in_workspace(model, best)):
+        return best
     return rank_candidates(model, cands)[0][0]
 
 
@@ -201,9 +270,12 @@ def forward_kinematics_lsq(robot, lengths, guess=None, weights=None, sigma=None,
         l, single = _check_lengths(lengths)
         if not single:
             return forward_kinematics_lsq_batch(robot, l, guess=guess, weights=weights, sigma=sigma, xtol=xtol, max_iter=max_iter)
-        lm = tuple(float(x) for x in l[0])
-    w = _ONES if weights is None else check_weights(weights)
-    s = check_sigma(sigma)
+        lm = tuple(l[0].tolist())
+    if weights is None:
+        wt = _UNIT
+    else:
+        wt = tuple(check_weights(weights).tolist())
+    s = None if sigma is None else check_sigma(sigma)
     if xtol != 1e-12 or max_iter != 50:
         xtol, max_iter = check_solver(xtol, max_iter)
     model = _model(robot)
@@ -211,42 +283,14 @@ def forward_kinematics_lsq(robot, lengths, guess=None, weights=None, sigma=None,
         R0 = _default_start(model, lm)
     else:
         g = as_vector(guess, 3, "guess", "rad")
-        R0 = _fast.rotation_from_angles(*(float(x) for x in g))
-    wt = (1.0, 1.0, 1.0, 1.0) if w is _ONES else tuple(float(x) for x in w)
-    R, it, conv, cost, r, Js, A = _fast.gauss_newton(model, R0, lm, wt, xtol, max_iter)
-    return _make_result(R, it, conv, cost, r, Js, A, wt, s)
-
-
-def _make_result(R, it, conv, cost, r, Js, A, w, sigma) -> LeastSquaresResult:
-    sw = [math.sqrt(x) for x in w]
-    parity = 0.0
-    if all(x > 0.0 for x in w):
-        nw, _ = _fast.minors_null(Js, sw)
-        parity = -sum(a * b * c for a, b, c in zip(nw, sw, r))
-    ang = _fast.angles_from_rotation(R)
-    angles = np.array(ang)
-    cov = acov = None
-    if sigma is not None:
-        inv = _fast.inverse_sym3(A)
-        cov = np.full((3, 3), np.inf) if inv is None else np.array(inv) * sigma**2
-        if inv is not None:
-            E = euler_rate_matrix(angles)
-            Einv = np.linalg.inv(E)
-            acov = Einv @ cov @ Einv.T
-        else:
-            acov = np.full((3, 3), np.inf)
-    return LeastSquaresResult(
-        angles=angles,
-        rotation=np.array(R).reshape(3, 3),
-        residual=max(abs(r[0]), abs(r[1]), abs(r[2]), abs(r[3])),
-        residuals=np.array(r),
-        cost=float(cost),
-        parity=float(parity),
-        iterations=int(it),
-        converged=bool(conv),
-        covariance=cov,
-        angle_covariance=acov,
-    )
+        R0 = _fast.rotation_from_angles(*g.tolist())
+    # Newton on the exact Hessian (quadratic convergence on noisy data); the last step, shorter
+    # than xtol, is taken without re-evaluating: the result evaluates the final R on access
+    R, it, conv, _, _, _, _ = _fast.gauss_newton(model, R0, lm, wt, xtol, max_iter, skip_last_eval=True, second_order=True)
+    res = object.__new__(LeastSquaresResult)  # fields as the constructor sets them, minus its checks
+    res.__dict__.update(angles=np.array(_fast.angles_from_rotation(R)), iterations=it, converged=conv,
+                        _R=R, _lengths=lm, _weights=wt, _sigma=s, _model=model)
+    return res
 
 
 # ------------------------------------------------------------------- batch
