@@ -127,7 +127,8 @@ def log_relative(R, Q):
 
 def distance2(R, Q) -> float:
     """``3 - trace(R^T Q)`` = ``2 (1 - cos(angle))``: a monotone rotation distance."""
-    return 3.0 - sum(x * y for x, y in zip(R, Q))
+    return 3.0 - (R[0] * Q[0] + R[1] * Q[1] + R[2] * Q[2] + R[3] * Q[3] + R[4] * Q[4] + R[5] * Q[5]
+                  + R[6] * Q[6] + R[7] * Q[7] + R[8] * Q[8])
 
 
 def rotation_from_angles(tx, ty, tz):
@@ -200,14 +201,17 @@ def minors_null(Js, sw):
     dm2 = a0 * (c1 * d2 - c2 * d1) - a1 * (c0 * d2 - c2 * d0) + a2 * (c0 * d1 - c1 * d0)
     dm3 = a0 * (b1 * d2 - b2 * d1) - a1 * (b0 * d2 - b2 * d0) + a2 * (b0 * d1 - b1 * d0)
     dm4 = a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0) + a2 * (b0 * c1 - b1 * c0)
-    n = [dm1, -dm2, dm3, -dm4]
-    norm = math.sqrt(sum(x * x for x in n))
-    if sum(n) < 0.0:
+    dm2, dm4 = -dm2, -dm4
+    norm = math.sqrt(dm1 * dm1 + dm2 * dm2 + dm3 * dm3 + dm4 * dm4)
+    if dm1 + dm2 + dm3 + dm4 < 0.0:
         norm = -norm
-    n = [x / norm for x in n]
+    n = [dm1 / norm, dm2 / norm, dm3 / norm, dm4 / norm]
     # whitened: n_w ~ W^{-1/2} n (zero weight: that leg carries no information, n_w -> e_i)
+    s0, s1, s2, s3 = sw
+    if s0 == 1.0 and s1 == 1.0 and s2 == 1.0 and s3 == 1.0:
+        return list(n), n
     nw = [x / s if s > 0.0 else 0.0 for x, s in zip(n, sw)]
-    nn = math.sqrt(sum(x * x for x in nw))
+    nn = math.sqrt(nw[0] * nw[0] + nw[1] * nw[1] + nw[2] * nw[2] + nw[3] * nw[3])
     nw = [x / nn for x in nw] if nn > 0.0 else nw
     return nw, n
 
@@ -223,8 +227,8 @@ def gauss_newton(model: Model, R, lm, w, xtol: float, max_iter: int, prior=None,
             those of the previous iterate (they differ by ``O(|J d|)``): callers that report
             them re-evaluate at the returned ``R``.
         second_order: Newton steps on the exact Hessian ``A + S`` (:func:`evaluate_newton`)
-            where it is positive definite, else Gauss-Newton steps on ``A``; the damping is
-            always ``lam diag(A)``. Quadratic convergence on noisy (non-zero residual) data.
+            plus the damping ``lam diag(A)`` where that is positive definite, else damped
+            Gauss-Newton steps on ``A``. Quadratic convergence on noisy (non-zero residual) data.
     Returns:
         ``(R, iterations, converged, cost, r, Js, A)`` at the final (evaluated) iterate.
     """
@@ -239,27 +243,37 @@ def gauss_newton(model: Model, R, lm, w, xtol: float, max_iter: int, prior=None,
     it = 0
     converged = False
     wsum = w[0] + w[1] + w[2] + w[3]
+    sqrt = math.sqrt
     while it < max_iter:
         it += 1
-        H = A
-        if S is not None:
-            h00, h01, h02, h11, h12, h22 = A[0] + S[0], A[1] + S[1], A[2] + S[2], A[3] + S[3], A[4] + S[4], A[5] + S[5]
-            m2 = h00 * h11 - h01 * h01
-            det = h00 * (h11 * h22 - h12 * h12) - h01 * (h01 * h22 - h12 * h02) + h02 * (h01 * h12 - h11 * h02)
-            if h00 > 0.0 and m2 > 0.0 and det > 0.0:  # Sylvester: positive definite
-                H = (h00, h01, h02, h11, h12, h22)
+        a00, a01, a02, a11, a12, a22 = A
         if lam > 0.0:
-            Ad = (H[0] + lam * A[0], H[1], H[2], H[3] + lam * A[3], H[4], H[5] + lam * A[5])
-        else:
-            Ad = H
-        d, _ = solve_sym3(Ad, g)
-        if d is None:  # singular normal matrix: fall back to damping
-            lam = max(lam * 10.0, 1e-6)
-            if lam > 1e12:
-                break
-            continue
-        d = (-d[0], -d[1], -d[2])
-        step = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+            a00, a11, a22 = a00 * (1.0 + lam), a11 * (1.0 + lam), a22 * (1.0 + lam)
+        d = None
+        if S is not None:  # Newton on A + S (+ damping) when positive definite (Sylvester)
+            h00, h01, h02, h11, h12, h22 = a00 + S[0], a01 + S[1], a02 + S[2], a11 + S[3], a12 + S[4], a22 + S[5]
+            c00 = h11 * h22 - h12 * h12
+            c01 = h02 * h12 - h01 * h22
+            c02 = h01 * h12 - h02 * h11
+            det = h00 * c00 + h01 * c01 + h02 * c02
+            if h00 > 0.0 and h00 * h11 - h01 * h01 > 0.0 and det > 1e-14 * (h00 + h11 + h22) ** 3:
+                g0, g1, g2 = g
+                inv = -1.0 / det
+                c11 = h00 * h22 - h02 * h02
+                c12 = h01 * h02 - h00 * h12
+                c22 = h00 * h11 - h01 * h01
+                d = ((c00 * g0 + c01 * g1 + c02 * g2) * inv,
+                     (c01 * g0 + c11 * g1 + c12 * g2) * inv,
+                     (c02 * g0 + c12 * g1 + c22 * g2) * inv)
+        if d is None:  # Gauss-Newton on A (+ damping)
+            d, _ = solve_sym3((a00, a01, a02, a11, a12, a22), g)
+            if d is None:  # singular normal matrix: fall back to damping
+                lam = max(lam * 10.0, 1e-6)
+                if lam > 1e12:
+                    break
+                continue
+            d = (-d[0], -d[1], -d[2])
+        step = sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
         if step < xtol and skip_last_eval and lam == 0.0:
             R = exp_left(d, R)
             converged = True
@@ -272,7 +286,7 @@ def gauss_newton(model: Model, R, lm, w, xtol: float, max_iter: int, prior=None,
             S_t = None
         if prior is not None:
             cost_t, A_t, g_t = _add_prior(R_try, prior, cost_t, A_t, g_t)
-        if cost_t <= cost * (1.0 + 1e-8) + 1e-15 * math.sqrt(cost * wsum) + 1e-30:  # round-off slack
+        if cost_t <= cost * (1.0 + 1e-8) + 1e-15 * sqrt(cost * wsum) + 1e-30:  # round-off slack
             R, cost, r, Js, A, g, S = R_try, cost_t, r_t, Js_t, A_t, g_t, S_t
             lam = 0.0 if lam < 1e-7 else lam * 0.1
             if step < xtol:

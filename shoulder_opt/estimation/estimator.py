@@ -43,6 +43,7 @@ __all__ = ["Estimate", "OrientationEstimator", "METHODS", "STATUSES"]
 METHODS = ("closed_form", "least_squares", "three_leg", "none")
 STATUSES = ("ok", "fault_detected", "three_leg_singular", "not_converged", "invalid_input")
 _HOME = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+_F64 = np.dtype(np.float64)
 
 
 @dataclass(frozen=True)
@@ -130,6 +131,7 @@ class OrientationEstimator:
         if ps <= 0.0 or not 0.0 <= st < 1.0:
             raise InputError(f"prior_sigma must be > 0 [rad] and singular_threshold in [0, 1), got {ps}, {st}")
         self.prior_sigma, self.singular_threshold = ps, st
+        self._sigma2 = self.sigma**2
         self._mu = self.sigma**2 / ps**2  # prior information in the cost's units [m^2/rad^2]
         from shoulder_opt.estimation.lsq import check_solver
 
@@ -171,13 +173,24 @@ class OrientationEstimator:
         Returns:
             :class:`Estimate`.
         """
-        try:
-            l1, l2, l3, l4 = (float(x) for x in lengths)
-        except (TypeError, ValueError) as exc:
-            raise InputError(f"lengths must have shape (4,) [m], got {lengths!r}") from exc
-        lm = (l1, l2, l3, l4)
-        if not all(math.isfinite(x) and x > 0.0 for x in lm):
-            return self._invalid()
+        t = type(lengths)
+        if t is tuple and len(lengths) == 4 and all(type(x) is float for x in lengths):
+            lm = lengths  # fast path: a tuple of four Python floats
+        elif t is np.ndarray and lengths.shape == (4,) and lengths.dtype == _F64:
+            lm = tuple(lengths.tolist())  # fast path: a float64 array of shape (4,)
+        else:
+            try:
+                l1, l2, l3, l4 = (float(x) for x in lengths)
+            except (TypeError, ValueError) as exc:
+                raise InputError(f"lengths must have shape (4,) [m], got {lengths!r}") from exc
+            lm = (l1, l2, l3, l4)
+        l1, l2, l3, l4 = lm
+        # positive (so no -inf, no NaN) with a finite sum (so no +inf)
+        if not (l1 > 0.0 and l2 > 0.0 and l3 > 0.0 and l4 > 0.0 and l1 + l2 + l3 + l4 < math.inf):
+            if all(math.isfinite(x) and x > 0.0 for x in lm):  # the sum overflowed: finite after all
+                pass
+            else:
+                return self._invalid()
         Q = self._predict(omega, dt)
         if self.faulty_leg is not None:
             return self._three_leg(lm, Q)
@@ -189,12 +202,14 @@ class OrientationEstimator:
             method = "closed_form"
             if Q is None:
                 R0 = rank_candidates(model, cands)[0][0]
+            elif len(cands) == 1:
+                R0 = cands[0][0]
             else:
                 R0 = min(cands, key=lambda c: _fast.distance2(c[0], Q))[0]
         else:
             method = "least_squares"
             R0 = _HOME if Q is None else Q
-        R, it, conv, cost, r, Js, A = _fast.gauss_newton(model, R0, lm, w, self.xtol, self.max_iter, skip_last_eval=True)
+        R, it, conv, cost, r, Js, A = _fast.gauss_newton(model, R0, lm, w, self.xtol, self.max_iter, skip_last_eval=True, second_order=True)
         nw, _ = _fast.minors_null(Js, self._sw)
         sw, sigma = self._sw, self.sigma
         z = -(nw[0] * sw[0] * r[0] + nw[1] * sw[1] * r[1] + nw[2] * sw[2] * r[2] + nw[3] * sw[3] * r[3]) / sigma
@@ -208,7 +223,7 @@ class OrientationEstimator:
                     if bj is not None:
                         b[j] = bj
             self.isolator.push(b, a)
-            leg, bias, _ = self.isolator.decide()
+            leg, bias = self.isolator.decide_leg()
             if leg is not None:
                 self.faulty_leg, self.bias = leg, bias
         status = "not_converged" if not conv else ("fault_detected" if detected else "ok")
@@ -234,7 +249,7 @@ class OrientationEstimator:
         i = self.faulty_leg
         w = tuple(0.0 if k == i else x for k, x in enumerate(self._w))
         R0 = Q if Q is not None else _HOME
-        R, it, conv, cost, r, Js, A = _fast.gauss_newton(self._model, R0, lm, w, self.xtol, self.max_iter, prior=(R0, self._mu), skip_last_eval=True)
+        R, it, conv, cost, r, Js, A = _fast.gauss_newton(self._model, R0, lm, w, self.xtol, self.max_iter, prior=(R0, self._mu), skip_last_eval=True, second_order=True)
         _, n = _fast.minors_null(Js, (1.0, 1.0, 1.0, 1.0))  # A already holds the prior
         status = "three_leg_singular" if abs(n[i]) < self.singular_threshold else ("ok" if conv else "not_converged")
         res = max(abs(x) for k, x in enumerate(r) if k != i)
@@ -244,7 +259,8 @@ class OrientationEstimator:
         self._R = R
         angles = np.array(_fast.angles_from_rotation(R))
         self._angles = angles
-        return Estimate(
+        est = object.__new__(Estimate)  # the dataclass fields, set as its constructor would
+        est.__dict__.update(
             angles=angles,
             method=method,
             status=status,
@@ -256,8 +272,9 @@ class OrientationEstimator:
             bias=self.bias,
             iterations=it,
             _information=A,
-            _sigma2=self.sigma**2,
+            _sigma2=self._sigma2,
         )
+        return est
 
     def _invalid(self) -> Estimate:
         return Estimate(

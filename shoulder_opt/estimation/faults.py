@@ -131,7 +131,9 @@ class FaultIsolator:
     def push(self, biases, a) -> None:
         """Add one sample: the bias ``b_j`` [m] implied on each leg j and sensitivities ``a_j``
         [1/m] (``b_j`` has std ``1 / |a_j|``; to first order ``b_j = z / a_j``)."""
-        item = tuple(biases) + tuple(a)
+        b0, b1, b2, b3 = biases
+        a0, a1, a2, a3 = a
+        item = (b0, b1, b2, b3, a0, a1, a2, a3)
         self._buf.append(item)
         self._add(item, 1.0)
         if len(self._buf) > self.window:
@@ -144,12 +146,21 @@ class FaultIsolator:
 
     def _add(self, item, sign: float) -> None:
         s0, s1, s2 = self._s
-        for j in range(4):
-            b, aj = item[j], item[j + 4]
-            w = sign * aj * aj
-            s0[j] += w
-            s1[j] += w * b
-            s2[j] += w * b * b
+        b0, b1, b2, b3, a0, a1, a2, a3 = item
+        w0, w1, w2, w3 = sign * a0 * a0, sign * a1 * a1, sign * a2 * a2, sign * a3 * a3
+        s0[0] += w0
+        s0[1] += w1
+        s0[2] += w2
+        s0[3] += w3
+        w0, w1, w2, w3 = w0 * b0, w1 * b1, w2 * b2, w3 * b3
+        s1[0] += w0
+        s1[1] += w1
+        s1[2] += w2
+        s1[3] += w3
+        s2[0] += w0 * b0
+        s2[1] += w1 * b1
+        s2[2] += w2 * b2
+        s2[3] += w3 * b3
 
     def statistics(self):
         """``(SSR_j (4), bias_j (4) [m])`` of the current window under each hypothesis."""
@@ -162,6 +173,24 @@ class FaultIsolator:
                 ssr.append(s2)
                 bias.append(math.nan)
         return ssr, bias
+
+    def decide_leg(self):
+        """``(leg, bias [m])`` of :meth:`decide` without the margin (the per-sample path).
+
+        Returns ``(None, nan)`` at once while no hypothesis has a significant bias (condition
+        (1)), which is the usual case on healthy sensors; otherwise the same decision as
+        :meth:`decide`.
+        """
+        if len(self._buf) < self.min_samples:
+            return None, math.nan
+        (s00, s01, s02, s03), (s10, s11, s12, s13), _ = self._s
+        t = self._t_bias
+        # the significance test of decide(), (sum a z)^2 / sum a^2 > t, for each hypothesis
+        if not ((s00 > 0.0 and s10 * s10 / s00 > t) or (s01 > 0.0 and s11 * s11 / s01 > t)
+                or (s02 > 0.0 and s12 * s12 / s02 > t) or (s03 > 0.0 and s13 * s13 / s03 > t)):
+            return None, math.nan
+        leg, bias, _ = self.decide()
+        return leg, bias
 
     def decide(self):
         """``(leg, bias [m], margin)``: the isolated leg (0-based) or None, its bias, the margin."""
