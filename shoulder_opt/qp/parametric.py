@@ -122,6 +122,9 @@ class _Snapshot:
 
 _VECTORS = ("q", "b", "l", "u", "lb", "ub")
 _F64 = np.dtype(np.float64)
+_INF = float("inf")
+_count_nonzero = np.count_nonzero
+_NO_MATRICES: Dict[str, np.ndarray] = {}
 
 
 class ParametricSolver:
@@ -171,31 +174,59 @@ class ParametricSolver:
         """
         vec: Dict[str, np.ndarray] = {}
         n, vecs = self._n, self._vec
+        # each given vector: a float64 copy (one .copy() for a float64 ndarray of the right
+        # shape, else the converting check of _vector), then one cheap value screen
         if q is not None:
-            vec["q"] = self._vector("q", q, n)
-            if not self._finite(vec["q"]):
+            q = q.copy() if type(q) is np.ndarray and q.dtype == _F64 and q.shape == (n,) else self._vector("q", q, n)
+            if not q.dot(q) < _INF and not np.isfinite(q).all():
                 raise ProblemError(f"q (shape ({n},)) has non-finite entries")
+            vec["q"] = q
         if b is not None:
-            if self._n_eq == 0:
+            m = self._n_eq
+            if m == 0:
                 raise ProblemError("b given but the problem has no equality constraints")
-            vec["b"] = self._vector("b", b, self._n_eq)
-            if not self._finite(vec["b"]):
-                raise ProblemError(f"b (shape ({self._n_eq},)) has non-finite entries")
+            b = b.copy() if type(b) is np.ndarray and b.dtype == _F64 and b.shape == (m,) else self._vector("b", b, m)
+            if not b.dot(b) < _INF and not np.isfinite(b).all():
+                raise ProblemError(f"b (shape ({m},)) has non-finite entries")
+            vec["b"] = b
         if l is not None or u is not None:
-            if self._n_in == 0:
+            m = self._n_in
+            if m == 0:
                 raise ProblemError("l/u given but the problem has no inequality rows C")
-            lo = vec["l"] = self._vector("l", l, self._n_in) if l is not None else vecs["l"]
-            up = vec["u"] = self._vector("u", u, self._n_in) if u is not None else vecs["u"]
-            if np.count_nonzero(lo <= up) != lo.size:  # also catches NaN
-                raise ProblemError(f"l <= u violated or NaN in l/u (shape ({self._n_in},))")
+            if l is None:
+                l = vecs["l"]
+            else:
+                l = vec["l"] = (l.copy() if type(l) is np.ndarray and l.dtype == _F64 and l.shape == (m,)
+                                else self._vector("l", l, m))
+            if u is None:
+                u = vecs["u"]
+            else:
+                u = vec["u"] = (u.copy() if type(u) is np.ndarray and u.dtype == _F64 and u.shape == (m,)
+                                else self._vector("u", u, m))
+            if _count_nonzero(l <= u) != m:  # also catches NaN
+                raise ProblemError(f"l <= u violated or NaN in l/u (shape ({m},))")
         if lb is not None or ub is not None:
             if not self._has_box:
                 raise SolverError("lb/ub given but the solver was set up without box bounds; "
                                   "set up with lb/ub (+-inf) to update them")
-            lo = vec["lb"] = self._vector("lb", lb, n) if lb is not None else vecs["lb"]
-            up = vec["ub"] = self._vector("ub", ub, n) if ub is not None else vecs["ub"]
-            if np.count_nonzero(lo <= up) != n:  # also catches NaN
+            if lb is None:
+                lb = vecs["lb"]
+            else:
+                lb = vec["lb"] = (lb.copy() if type(lb) is np.ndarray and lb.dtype == _F64 and lb.shape == (n,)
+                                  else self._vector("lb", lb, n))
+            if ub is None:
+                ub = vecs["ub"]
+            else:
+                ub = vec["ub"] = (ub.copy() if type(ub) is np.ndarray and ub.dtype == _F64 and ub.shape == (n,)
+                                  else self._vector("ub", ub, n))
+            if _count_nonzero(lb <= ub) != n:  # also catches NaN
                 raise ProblemError(f"lb <= ub violated or NaN in lb/ub (shape ({n},))")
+        if P is None and A is None and C is None:  # vectors only (the MPC case)
+            if vec:
+                self._apply(vec, _NO_MATRICES)
+                self._vec = {**vecs, **vec}  # replace, never mutate (see below)
+                self._snap = None
+            return
         mat: Dict[str, np.ndarray] = {}
         for key, value in (() if P is None and A is None and C is None
                            else (("P", P), ("A", A), ("C", C))):
@@ -261,8 +292,7 @@ class ParametricSolver:
     @staticmethod
     def _finite(vec: np.ndarray) -> bool:
         """True iff every entry is finite (a dot product as a fast screen)."""
-        s = float(vec @ vec)
-        return s < np.inf or bool(np.isfinite(vec).all())
+        return bool(vec.dot(vec) < _INF) or bool(np.isfinite(vec).all())
 
     def _snapshot(self) -> _Snapshot:
         if self._snap is None:

@@ -40,6 +40,7 @@ class QPStatus(str, enum.Enum):
 
 
 _USABLE = (QPStatus.SOLVED, QPStatus.SOLVED_INACCURATE)
+_INF = float("inf")
 
 ProblemSource = Union[QuadraticProgram, Callable[[], QuadraticProgram]]
 
@@ -198,7 +199,7 @@ def make_solution(x: Optional[np.ndarray], y: Optional[np.ndarray], z: Optional[
     the frozen dataclass is filled through ``__dict__`` (same result as the constructor).
     """
     usable = status is QPStatus.SOLVED or status is QPStatus.SOLVED_INACCURATE
-    if not usable or x is None or not (float(x @ x) < np.inf or np.isfinite(x).all()):
+    if not usable or x is None or not (x.dot(x) < _INF or np.isfinite(x).all()):
         if usable:
             status = QPStatus.ERROR
         return failed(status, solver, problem, iterations, setup_time, solve_time, info)

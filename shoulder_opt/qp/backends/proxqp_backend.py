@@ -33,6 +33,10 @@ _STATUS = {
 }
 
 
+#: layer vector name -> ProxSuite dense ``update`` keyword
+_DENSE_NAME = {"q": "g", "b": "b", "l": "l", "u": "u", "lb": "l_box", "ub": "u_box"}
+
+
 class _ProxQPBase(ParametricSolver):
     """Shared solve / warm start logic; subclasses build ``self._qp``."""
 
@@ -48,9 +52,16 @@ class _ProxQPBase(ParametricSolver):
         self._first = True
         self._ws: Optional[tuple] = None
 
+    def _bind_results(self) -> None:
+        """Keep ProxSuite's result vectors: numpy views of its fixed-size buffers, live across
+        solves (the dimensions never change after ``init``), so ``_solve`` copies from them
+        without going through the bindings each time."""
+        res = self._qp.results
+        self._rx, self._ry, self._rz, self._rinfo = res.x, res.y, res.z, res.info
+
     def _solve(self) -> QPSolution:
         setup_time, self._pending_setup = self._pending_setup, 0.0
-        snap = self._snapshot()
+        snap = self._snap or self._snapshot()
         qp = self._qp
         t0 = time.perf_counter()
         try:
@@ -66,12 +77,12 @@ class _ProxQPBase(ParametricSolver):
         if self._first:
             qp.settings.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
             self._first = False
-        res = qp.results
-        info = res.info
-        z_all = np.array(res.z)
+        info = self._rinfo
+        # copies: the next solve overwrites ProxSuite's result buffers
+        z_all = self._rz.copy()
         n_in = self._n_in
         z_box = z_all[n_in:n_in + self._n] if self._has_box else None
-        return make_solution(np.array(res.x), np.array(res.y), z_all[:n_in], z_box,
+        return make_solution(self._rx.copy(), self._ry.copy(), z_all[:n_in], z_box,
                              _STATUS.get(info.status, QPStatus.ERROR), self.solver, snap,
                              info.iter, setup_time, solve_time, info)
 
@@ -114,6 +125,7 @@ class ProxQPDenseSolver(_ProxQPBase):
         if self._has_box:
             args.update(l_box=v["lb"], u_box=v["ub"])
         self._qp.init(**args)
+        self._bind_results()
         self._pending_setup = time.perf_counter() - t0
 
     def _apply(self, vec: Dict[str, np.ndarray], mat: Dict[str, np.ndarray]) -> None:
@@ -122,16 +134,14 @@ class ProxQPDenseSolver(_ProxQPBase):
             pat, buf = self._pat[key], self._dense[key]
             buf[pat.rows, pat.cols] = value
             kw["H" if key == "P" else key] = buf
-        if "q" in vec:
-            kw["g"] = vec["q"]
-        if "b" in vec:
-            kw["b"] = vec["b"]
-        if "l" in vec or "u" in vec:
-            kw["l"] = vec.get("l", self._vec["l"])
-            kw["u"] = vec.get("u", self._vec["u"])
-        if "lb" in vec or "ub" in vec:
-            kw["l_box"] = vec.get("lb", self._vec["lb"])
-            kw["u_box"] = vec.get("ub", self._vec["ub"])
+        for key, value in vec.items():  # l/u (lb/ub) go in pairs: the unchanged side as is
+            kw[_DENSE_NAME[key]] = value
+        if ("l" in kw) is not ("u" in kw):
+            kw.setdefault("l", self._vec["l"])
+            kw.setdefault("u", self._vec["u"])
+        if ("l_box" in kw) is not ("u_box" in kw):
+            kw.setdefault("l_box", self._vec["lb"])
+            kw.setdefault("u_box", self._vec["ub"])
         self._qp.update(**kw)
 
 
@@ -161,6 +171,7 @@ class ProxQPSparseSolver(_ProxQPBase):
         self._qp.init(sp.csc_matrix(P), v["q"], None if A is None else sp.csc_matrix(A),
                       v["b"], self._Cst if self._m else None,
                       self._lo if self._m else None, self._up if self._m else None)
+        self._bind_results()
         self._pending_setup = time.perf_counter() - t0
 
     def _apply(self, vec: Dict[str, np.ndarray], mat: Dict[str, np.ndarray]) -> None:
