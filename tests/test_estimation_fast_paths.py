@@ -200,3 +200,23 @@ def test_isolator_fast_decision_equals_full_decision():
         assert leg == leg2 and (bias == bias2 or (math.isnan(bias) and math.isnan(bias2)))
         found += leg is not None
     assert found > 50  # the test covers both exits
+
+
+@pytest.mark.parametrize("noise", [1e-5, 1e-4, 1e-3, 3e-3])
+def test_lsq_reaches_an_independent_minimiser_to_round_off(noise):
+    # reference: Gauss-Newton in ZYX angles with the library's IK, velocity Jacobian and
+    # Euler-rate matrix (numpy least squares per step), 40 steps from the true pose
+    from shoulder_opt.rotations import euler_rate_matrix
+
+    rng = np.random.default_rng(int(noise * 1e6))
+    A = rng.uniform(-LIM, LIM, (60, 3))
+    L = ROBOT.inverse_kinematics(A) + noise * rng.standard_normal((60, 4))
+    ref = A.copy()
+    for _ in range(40):
+        r = ROBOT.inverse_kinematics(ref) - L
+        Jx = ROBOT.jacobian(ref) @ euler_rate_matrix(ref)
+        ref -= np.array([np.linalg.lstsq(j, ri, rcond=None)[0] for j, ri in zip(Jx, r)])
+    got = np.array([ROBOT.forward_kinematics_lsq(l).angles for l in L])
+    inside = np.all(np.abs(ref) <= LIM, axis=1)  # same (workspace) branch as the default start
+    assert inside.mean() > 0.9
+    assert np.abs(got - ref)[inside].max() < 1e-13

@@ -217,15 +217,22 @@ def minors_null(Js, sw):
 
 
 def gauss_newton(model: Model, R, lm, w, xtol: float, max_iter: int, prior=None, skip_last_eval: bool = False,
-                 second_order: bool = False):
+                 second_order: bool = False, predict_stop: bool = False):
     """Levenberg-Marquardt on ``sum_i w_i (l_i(R) - lm_i)^2`` iterating ``R <- expm([d]x) R``.
 
     Args:
         prior: optional ``(Q, mu)``: adds ``mu |log(R Q^T)|^2`` (a pose prior of information mu).
         skip_last_eval: accept a step shorter than ``xtol`` without re-evaluating (the state
-            error after it is ``O(|d|^2)``); the returned residuals and normal matrix are then
-            those of the previous iterate (they differ by ``O(|J d|)``): callers that report
-            them re-evaluate at the returned ``R``.
+            error after it is ``O(|d|^2)``); the returned residuals are then those of the
+            previous iterate moved along the last step to first order (``r + J d``, error
+            ``O(|d|^2)``), the rows ``J`` and normal matrix those of the previous iterate.
+        predict_stop: with ``second_order`` and ``skip_last_eval``: in the quadratic phase
+            (two consecutive undamped Newton steps, the second below a tenth of the first),
+            the next step is predicted as ``K |d|^2`` with ``K = |d| / |d_prev|^2``; when that
+            is below ``1e-4 xtol`` (a wide margin: the rate estimate is rough) the step is taken
+            without re-evaluating and the iteration stops (converged). Saves the last
+            evaluation in many solves at no loss of accuracy (the tests and the benchmark
+            compare against independent minimisers).
         second_order: Newton steps on the exact Hessian ``A + S`` (:func:`evaluate_newton`)
             plus the damping ``lam diag(A)`` where that is positive definite, else damped
             Gauss-Newton steps on ``A``. Quadratic convergence on noisy (non-zero residual) data.
@@ -244,12 +251,15 @@ def gauss_newton(model: Model, R, lm, w, xtol: float, max_iter: int, prior=None,
     converged = False
     wsum = w[0] + w[1] + w[2] + w[3]
     sqrt = math.sqrt
+    prev = 0.0  # length of the last accepted step when it was an undamped Newton step, else 0
+    predict_stop = predict_stop and skip_last_eval and S is not None
     while it < max_iter:
         it += 1
         a00, a01, a02, a11, a12, a22 = A
         if lam > 0.0:
             a00, a11, a22 = a00 * (1.0 + lam), a11 * (1.0 + lam), a22 * (1.0 + lam)
         d = None
+        newton = False
         if S is not None:  # Newton on A + S (+ damping) when positive definite (Sylvester)
             h00, h01, h02, h11, h12, h22 = a00 + S[0], a01 + S[1], a02 + S[2], a11 + S[3], a12 + S[4], a22 + S[5]
             c00 = h11 * h22 - h12 * h12
@@ -265,6 +275,7 @@ def gauss_newton(model: Model, R, lm, w, xtol: float, max_iter: int, prior=None,
                 d = ((c00 * g0 + c01 * g1 + c02 * g2) * inv,
                      (c01 * g0 + c11 * g1 + c12 * g2) * inv,
                      (c02 * g0 + c12 * g1 + c22 * g2) * inv)
+                newton = lam == 0.0
         if d is None:  # Gauss-Newton on A (+ damping)
             d, _ = solve_sym3((a00, a01, a02, a11, a12, a22), g)
             if d is None:  # singular normal matrix: fall back to damping
@@ -274,8 +285,13 @@ def gauss_newton(model: Model, R, lm, w, xtol: float, max_iter: int, prior=None,
                 continue
             d = (-d[0], -d[1], -d[2])
         step = sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-        if step < xtol and skip_last_eval and lam == 0.0:
+        if skip_last_eval and lam == 0.0 and (
+            step < xtol
+            or (predict_stop and newton and 0.0 < step < 0.1 * prev and step * step * step < 1e-4 * xtol * prev * prev)
+        ):
             R = exp_left(d, R)
+            d0, d1, d2 = d
+            r = [ri + j0 * d0 + j1 * d1 + j2 * d2 for ri, (j0, j1, j2) in zip(r, Js)] if r is not None else r
             converged = True
             break
         R_try = exp_left(d, R)
@@ -288,6 +304,7 @@ def gauss_newton(model: Model, R, lm, w, xtol: float, max_iter: int, prior=None,
             cost_t, A_t, g_t = _add_prior(R_try, prior, cost_t, A_t, g_t)
         if cost_t <= cost * (1.0 + 1e-8) + 1e-15 * sqrt(cost * wsum) + 1e-30:  # round-off slack
             R, cost, r, Js, A, g, S = R_try, cost_t, r_t, Js_t, A_t, g_t, S_t
+            prev = step if newton else 0.0
             lam = 0.0 if lam < 1e-7 else lam * 0.1
             if step < xtol:
                 converged = True

@@ -284,9 +284,11 @@ def forward_kinematics_lsq(robot, lengths, guess=None, weights=None, sigma=None,
     else:
         g = as_vector(guess, 3, "guess", "rad")
         R0 = _fast.rotation_from_angles(*g.tolist())
-    # Newton on the exact Hessian (quadratic convergence on noisy data); the last step, shorter
-    # than xtol, is taken without re-evaluating: the result evaluates the final R on access
-    R, it, conv, _, _, _, _ = _fast.gauss_newton(model, R0, lm, wt, xtol, max_iter, skip_last_eval=True, second_order=True)
+    # Newton on the exact Hessian (quadratic convergence on noisy data); the last step (shorter
+    # than xtol, or predicted by the quadratic rate to leave an error below xtol / 10) is taken
+    # without re-evaluating: the result evaluates the final R on access
+    R, it, conv, _, _, _, _ = _fast.gauss_newton(model, R0, lm, wt, xtol, max_iter, skip_last_eval=True, second_order=True,
+                                         predict_stop=True)
     res = object.__new__(LeastSquaresResult)  # fields as the constructor sets them, minus its checks
     res.__dict__.update(angles=np.array(_fast.angles_from_rotation(R)), iterations=it, converged=conv,
                         _R=R, _lengths=lm, _weights=wt, _sigma=s, _model=model)
