@@ -39,6 +39,7 @@ def test_kernels_match_inverse_kinematics_jacobian_and_finite_differences(a, noi
     cost, r, Js, A, g = _fast.evaluate(MODEL, Rt, lm, w)
     cost2, r2, Js2, A2, g2, S = _fast.evaluate_newton(MODEL, Rt, lm, w)
     assert (cost, r, Js, A, g) == (cost2, r2, Js2, A2, g2)
+    assert _fast.normal_equations_newton(MODEL, Rt, lm, w) == (cost, None, None, A, g, S)
     W = np.diag(w)
     r_ref = ROBOT.inverse_kinematics(a) - np.array(lm)
     J_ref = ROBOT.jacobian(a)  # velocity Jacobian: dl = J omega dt, base frame
@@ -220,3 +221,17 @@ def test_lsq_reaches_an_independent_minimiser_to_round_off(noise):
     inside = np.all(np.abs(ref) <= LIM, axis=1)  # same (workspace) branch as the default start
     assert inside.mean() > 0.9
     assert np.abs(got - ref)[inside].max() < 1e-13
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.tuples(*(st.floats(-1.2 * LIM, 1.2 * LIM),) * 3), st.sampled_from([0.0, 1e-12, 1e-9, 1e-6]))
+def test_clearly_inside_implies_in_workspace(a, nudge):
+    # near the faces too: snap one angle to the limit (+- a nudge)
+    a = np.array(a)
+    k = int(abs(a[0]) * 1e6) % 3
+    a[k] = np.sign(a[k] or 1.0) * (LIM - nudge)
+    R = _fast.rotation_from_angles(*a)
+    if _fast.clearly_inside(MODEL, R):
+        assert _fast.in_workspace(MODEL, R)
+    if np.all(np.abs(a) < LIM - 1e-8):
+        assert _fast.clearly_inside(MODEL, R)

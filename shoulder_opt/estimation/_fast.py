@@ -12,16 +12,16 @@ from __future__ import annotations
 
 import math
 
-from shoulder_opt.estimation._kernels import evaluate, evaluate_newton
+from shoulder_opt.estimation._kernels import evaluate, evaluate_newton, normal_equations_newton
 from shoulder_opt.kinematics.closed_form import scalar_branches
 
-__all__ = ["Model", "evaluate", "evaluate_newton", "gauss_newton"]
+__all__ = ["Model", "evaluate", "evaluate_newton", "normal_equations_newton", "gauss_newton"]
 
 
 class Model:
     """Geometry constants of one robot as Python floats."""
 
-    __slots__ = ("a", "m", "k", "limit")
+    __slots__ = ("a", "m", "k", "limit", "inner_sin", "inner_tan")
 
     def __init__(self, robot) -> None:
         g = robot.geometry
@@ -29,6 +29,8 @@ class Model:
         self.m = tuple(tuple(float(x) for x in row) for row in g.moving_points)
         self.k = tuple(float(x) for x in g.k)
         self.limit = float(g.workspace_limit) + 1e-12
+        inner = float(g.workspace_limit) - 1e-9  # for clearly_inside (below pi/2 by the geometry's check)
+        self.inner_sin, self.inner_tan = math.sin(inner), math.tan(inner)
 
 
 def solve_sym3(A, b):
@@ -189,6 +191,15 @@ def in_workspace(model: Model, R) -> bool:
     return abs(tx) <= lim and abs(ty) <= lim and abs(tz) <= lim
 
 
+def clearly_inside(model: Model, R) -> bool:
+    """Sufficient test for :func:`in_workspace` without trigonometry: all three ZYX angles at
+    least 1e-9 rad inside the limit (``|sin ty| = |R20|``, ``tan tx = R21 / R22``, ``tan tz =
+    R10 / R00``). False near the boundary, where callers fall back to :func:`in_workspace`."""
+    t = model.inner_tan
+    return (abs(R[6]) <= model.inner_sin and R[8] > 0.0 and abs(R[7]) <= t * R[8]
+            and R[0] > 0.0 and abs(R[3]) <= t * R[0])
+
+
 def minors_null(Js, sw):
     """Unit null vector of ``(W^1/2 J)^T`` from the signed minors of J, sign ``sum > 0``.
 
@@ -217,7 +228,7 @@ def minors_null(Js, sw):
 
 
 def gauss_newton(model: Model, R, lm, w, xtol: float, max_iter: int, prior=None, skip_last_eval: bool = False,
-                 second_order: bool = False, predict_stop: bool = False):
+                 second_order: bool = False, predict_stop: bool = False, lean: bool = False):
     """Levenberg-Marquardt on ``sum_i w_i (l_i(R) - lm_i)^2`` iterating ``R <- expm([d]x) R``.
 
     Args:
@@ -236,12 +247,15 @@ def gauss_newton(model: Model, R, lm, w, xtol: float, max_iter: int, prior=None,
         second_order: Newton steps on the exact Hessian ``A + S`` (:func:`evaluate_newton`)
             plus the damping ``lam diag(A)`` where that is positive definite, else damped
             Gauss-Newton steps on ``A``. Quadratic convergence on noisy (non-zero residual) data.
+        lean: with ``second_order``: skip the residual list and Jacobian rows
+            (:func:`normal_equations_newton`); ``r`` and ``Js`` come back as None.
     Returns:
         ``(R, iterations, converged, cost, r, Js, A)`` at the final (evaluated) iterate.
     """
     S = None
+    kernel = normal_equations_newton if lean else evaluate_newton
     if second_order:
-        cost, r, Js, A, g, S = evaluate_newton(model, R, lm, w)
+        cost, r, Js, A, g, S = kernel(model, R, lm, w)
     else:
         cost, r, Js, A, g = evaluate(model, R, lm, w)
     if prior is not None:
@@ -296,7 +310,7 @@ def gauss_newton(model: Model, R, lm, w, xtol: float, max_iter: int, prior=None,
             break
         R_try = exp_left(d, R)
         if S is not None:
-            cost_t, r_t, Js_t, A_t, g_t, S_t = evaluate_newton(model, R_try, lm, w)
+            cost_t, r_t, Js_t, A_t, g_t, S_t = kernel(model, R_try, lm, w)
         else:
             cost_t, r_t, Js_t, A_t, g_t = evaluate(model, R_try, lm, w)
             S_t = None

@@ -210,7 +210,7 @@ def _default_start(model: _fast.Model, lm) -> tuple:
     if not cands:
         return (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
     best = cands[0][0]  # lowest residual: ranked first when inside the cube and above the base
-    if len(cands) == 1 or (best[8] > 0.0 and _fast.in_workspace(model, best)):
+    if len(cands) == 1 or (best[8] > 0.0 and _fast.clearly_inside(model, best)):
         return best
     return rank_candidates(model, cands)[0][0]
 
@@ -288,7 +288,7 @@ def forward_kinematics_lsq(robot, lengths, guess=None, weights=None, sigma=None,
     # than xtol, or predicted by the quadratic rate to leave an error below xtol / 10) is taken
     # without re-evaluating: the result evaluates the final R on access
     R, it, conv, _, _, _, _ = _fast.gauss_newton(model, R0, lm, wt, xtol, max_iter, skip_last_eval=True, second_order=True,
-                                         predict_stop=True)
+                                         predict_stop=True, lean=True)
     res = object.__new__(LeastSquaresResult)  # fields as the constructor sets them, minus its checks
     res.__dict__.update(angles=np.array(_fast.angles_from_rotation(R)), iterations=it, converged=conv,
                         _R=R, _lengths=lm, _weights=wt, _sigma=s, _model=model)
