@@ -1,12 +1,13 @@
 """Per-sample orientation estimator for controllers: :class:`OrientationEstimator`.
 
-Each :meth:`OrientationEstimator.update` runs, on plain Python floats (about 30 us):
+Each :meth:`OrientationEstimator.update` runs, on plain Python floats (about 25-45 us here):
 
 1. the closed-form forward kinematics (all real branches);
 2. the branch nearest the prediction (previous estimate, rotated by ``omega dt`` when a
    commanded angular velocity is given) among the low-residual branches; on the first call the
    workspace-preferred branch (inside the cube, upper half-space, lowest residual);
-3. Gauss-Newton refinement on all four lengths (weighted least squares, ``R <- expm([d]x) R``);
+3. Newton refinement on all four lengths (weighted least squares, ``R <- expm([d]x) R``, exact
+   Hessian where positive definite, Levenberg-Marquardt safeguard);
 4. when the closed form has no real branch (noise near the fold ``cos(theta_3) = 0``, or a
    bad sensor): least squares from the prediction instead (``method = "least_squares"``);
 5. the parity test (one sample, chi-square, :mod:`shoulder_opt.estimation.faults`) and the
@@ -186,11 +187,10 @@ class OrientationEstimator:
             lm = (l1, l2, l3, l4)
         l1, l2, l3, l4 = lm
         # positive (so no -inf, no NaN) with a finite sum (so no +inf)
-        if not (l1 > 0.0 and l2 > 0.0 and l3 > 0.0 and l4 > 0.0 and l1 + l2 + l3 + l4 < math.inf):
-            if all(math.isfinite(x) and x > 0.0 for x in lm):  # the sum overflowed: finite after all
-                pass
-            else:
-                return self._invalid()
+        if not (l1 > 0.0 and l2 > 0.0 and l3 > 0.0 and l4 > 0.0 and l1 + l2 + l3 + l4 < math.inf) and not all(
+            math.isfinite(x) and x > 0.0 for x in lm  # (the sum of huge finite lengths may overflow)
+        ):
+            return self._invalid()
         Q = self._predict(omega, dt)
         if self.faulty_leg is not None:
             return self._three_leg(lm, Q)

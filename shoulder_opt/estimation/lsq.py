@@ -5,8 +5,10 @@ Model: measured lengths ``l = l(R) + e`` with independent noise ``Var(e_i) = sig
 ``sum_i w_i (l_i(R) - l_i)^2`` by Levenberg-Marquardt iterating on the rotation itself,
 ``R <- expm([d]x) R`` with ``d`` a small rotation in the base frame, so the iteration has the
 same conditioning everywhere (no Euler-angle singularity). The Jacobian of ``l(expm([d]x) R)``
-at ``d = 0`` is the velocity Jacobian ``J`` (rows ``c_i x s_i``), so no extra derivative is
-needed. To first order the estimation error ``d`` has covariance ``(J^T W J)^-1 sigma^2``
+at ``d = 0`` is the velocity Jacobian ``J`` (rows ``c_i x s_i``); the single-sample solver
+adds the residual-weighted second derivatives of the lengths (exact Newton steps, quadratic
+convergence also on noisy data, see :func:`shoulder_opt.estimation._kernels.evaluate_newton`),
+the batch solver takes Gauss-Newton steps. To first order the estimation error ``d`` has covariance ``(J^T W J)^-1 sigma^2``
 [rad^2], in those rotation-vector coordinates (``R_true = expm([d]x) R_hat``).
 
 With four legs and three angles the weighted residual ``W^1/2 (l - l(R_hat))`` always points
