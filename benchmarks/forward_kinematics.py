@@ -44,11 +44,23 @@ from shoulder_opt.rotations import euler_rate_matrix  # noqa: E402
 
 
 def timed(fn, items):
+    """Mean time per call over the loop [s] and the outputs."""
     out = []
     t0 = time.perf_counter()
     for x in items:
         out.append(fn(x))
     return (time.perf_counter() - t0) / len(items), out
+
+
+def per_call(fn, items):
+    """Per-call times [s] (robust medians on a shared machine) and the outputs."""
+    pc = time.perf_counter
+    out, ts = [], np.empty(len(items))
+    for k, x in enumerate(items):
+        t0 = pc()
+        out.append(fn(x))
+        ts[k] = pc() - t0
+    return ts, out
 
 
 def reference_minimiser(robot, L, A0, steps: int = 40):
@@ -150,7 +162,8 @@ def main() -> None:
         Lt = Lt0 + sigma * rng.standard_normal(Lt0.shape)
         est = OrientationEstimator(robot, sigma=max(sigma, 1e-6))
         Ltl = [tuple(x) for x in Lt.tolist()]
-        t_up, est_out = timed(est.update, Ltl)
+        ts_up, est_out = per_call(est.update, Ltl)
+        t_up = float(ts_up.mean())
         a_up = np.array([e.angles for e in est_out])
         Lb = robot.inverse_kinematics(rng.uniform(-lim, lim, (args.batch, 3)))
         Lb += sigma * rng.standard_normal(Lb.shape)
@@ -162,6 +175,8 @@ def main() -> None:
             "closed_form_us": t_cf * 1e6,
             "lsq_us": t_lsq * 1e6,
             "update_us": t_up * 1e6,
+            "update_median_us": float(np.median(ts_up) * 1e6),
+            "update_p90_us": float(np.percentile(ts_up, 90) * 1e6),
             "tight": pair["tight"],
             "loose": pair["loose"],
             "batch_samples_per_s": args.batch / t_b,
@@ -175,7 +190,8 @@ def main() -> None:
         rows.append(row)
         ti, lo = row["tight"], row["loose"]
         print(
-            f"sigma={sigma:g} m: closed form {row['closed_form_us']:.1f} us, lsq {row['lsq_us']:.1f} us, update {row['update_us']:.1f} us, "
+            f"sigma={sigma:g} m: closed form {row['closed_form_us']:.1f} us, lsq {row['lsq_us']:.1f} us, "
+            f"update mean {row['update_us']:.1f} us median {row['update_median_us']:.1f} us p90 {row['update_p90_us']:.1f} us, "
             f"batch {row['batch_samples_per_s']:.0f} /s\n"
             f"   tight: lsq {ti['lsq_us']:.1f} us, scipy {ti['scipy_us']:.0f} us, scipy/lsq = {ti['scipy_over_lsq']:.1f}x "
             f"(interleaved {ti['interleaved_scipy_over_lsq']:.1f}x), "
@@ -218,12 +234,13 @@ def main() -> None:
         "",
         "Other paths (same run; mean per call):",
         "",
-        "| sigma [m] | closed form [us] | lsq [us] | update [us] (target < 50) | batch [samples/s] | err cf [rad] | err lsq [rad] | err update [rad] | update faults flagged |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| sigma [m] | closed form [us] | lsq [us] | update mean [us] (target < 50) | update median / p90 [us] | batch [samples/s] | err cf [rad] | err lsq [rad] | err update [rad] | update faults flagged |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
-            f"| {r['sigma_m']:g} | {r['closed_form_us']:.1f} | {r['lsq_us']:.1f} | {r['update_us']:.1f} | {r['batch_samples_per_s']:.0f} | "
+            f"| {r['sigma_m']:g} | {r['closed_form_us']:.1f} | {r['lsq_us']:.1f} | {r['update_us']:.1f} | "
+            f"{r['update_median_us']:.1f} / {r['update_p90_us']:.1f} | {r['batch_samples_per_s']:.0f} | "
             f"{r['closed_form_mean_err_rad']:.2e} | {r['lsq_mean_err_rad']:.2e} | {r['update_mean_err_rad']:.2e} | {r['update_faults_flagged']} |"
         )
     lines += ["", "err cf / lsq / update: mean |angles - true pose| (noise included)."]

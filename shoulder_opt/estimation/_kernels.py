@@ -1,10 +1,10 @@
 """Residual kernels of the per-sample least squares, unrolled over the four legs.
 
 Plain :mod:`math` on Python floats (a numpy call costs about a microsecond; these whole kernels
-cost a few). The four legs are written out (generated from one leg's template) rather than
+cost a few). The four legs are written out (the same per-leg block four times) rather than
 looped: the loop, its ``zip`` and its list appends cost about 10 % of the kernel. Rotations are
 row-major 9-tuples; nothing is validated (callers do). Tested against the library's inverse
-kinematics, velocity Jacobian and finite differences in ``tests/test_estimation_kernels.py``.
+kinematics, velocity Jacobian and finite differences in ``tests/test_estimation_fast_paths.py``.
 """
 
 from __future__ import annotations
