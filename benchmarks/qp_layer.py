@@ -305,14 +305,16 @@ def write(res: dict) -> None:
               f"Platform: {res['platform']}", "",
               "Notes: the machine is shared (2 cores, other jobs running), so absolute times "
               "drift between runs; the paired per-sample ratio is the most stable figure. "
-              "The handle's fixed cost per update+solve is roughly 20-40 us of Python work "
-              "(shape checks, NaN/l<=u screens, copies of the 6 vectors so that earlier "
-              "solutions keep their data, copies of x/y/z, the solution object). That is "
-              "<= 1.12x on OSQP and ProxQP sparse, but ~1.25-1.3x on dense ProxQP, whose raw "
-              "update+solve is only ~140 us here; on tiny QPs (force allocation, n = 4) the "
-              "ratio is larger still. Cold-cache microbenchmark of the dense handle: "
-              "front-end checks+copies ~30 us, backend update +10 us over raw, result "
-              "handling ~18 us.", ""]
+              "The handle's fixed cost per update+solve is Python work: a float64 copy of each "
+              "given vector (callers may reuse their buffers; earlier solutions keep their "
+              "data), one screen per vector (ndarray.dot for finiteness of q/b, one "
+              "count_nonzero(l <= u) per bound pair, which also catches NaN), the solution "
+              "object and copies of x/y/z. Measured with ProxSuite stubbed out it is ~12 us "
+              "with warm caches, but every operation costs 2-3x more right after a solve has "
+              "flushed the caches. ProxSuite's result vectors are read through numpy views of "
+              "its buffers cached at setup (attribute access through the bindings was the "
+              "largest cold-cache cost). Dense ProxQP is the tightest case (raw update+solve "
+              "~130-140 us here); on tiny QPs (force allocation, n = 4) the ratio is larger.", ""]
     (out / "qp_layer.md").write_text("\n".join(lines))
 
 

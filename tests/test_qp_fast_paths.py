@@ -125,6 +125,10 @@ def test_wrong_shapes_and_dtypes(solver):
     q32 = prob.q.astype(np.float32)
     h.update(q=q32)
     np.testing.assert_array_equal(h.problem.q, q32.astype(np.float64))
+    qbe = (prob.q + 0.5).astype(">f8")  # float64, but not the native dtype object
+    h.update(q=qbe)
+    np.testing.assert_array_equal(h.problem.q, prob.q + 0.5)
+    assert h.problem.q.dtype.isnative
     h.update(lb=-np.ones(prob.n, dtype=int))
     assert h.problem.lb.dtype == np.float64
     assert h.solve().found

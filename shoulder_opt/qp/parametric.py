@@ -177,7 +177,7 @@ class ParametricSolver:
         # each given vector: a float64 copy (one .copy() for a float64 ndarray of the right
         # shape, else the converting check of _vector), then one cheap value screen
         if q is not None:
-            q = q.copy() if type(q) is np.ndarray and q.dtype == _F64 and q.shape == (n,) else self._vector("q", q, n)
+            q = q.copy() if type(q) is np.ndarray and q.dtype is _F64 and q.shape == (n,) else self._vector("q", q, n)
             if not q.dot(q) < _INF and not np.isfinite(q).all():
                 raise ProblemError(f"q (shape ({n},)) has non-finite entries")
             vec["q"] = q
@@ -185,7 +185,7 @@ class ParametricSolver:
             m = self._n_eq
             if m == 0:
                 raise ProblemError("b given but the problem has no equality constraints")
-            b = b.copy() if type(b) is np.ndarray and b.dtype == _F64 and b.shape == (m,) else self._vector("b", b, m)
+            b = b.copy() if type(b) is np.ndarray and b.dtype is _F64 and b.shape == (m,) else self._vector("b", b, m)
             if not b.dot(b) < _INF and not np.isfinite(b).all():
                 raise ProblemError(f"b (shape ({m},)) has non-finite entries")
             vec["b"] = b
@@ -196,12 +196,12 @@ class ParametricSolver:
             if l is None:
                 l = vecs["l"]
             else:
-                l = vec["l"] = (l.copy() if type(l) is np.ndarray and l.dtype == _F64 and l.shape == (m,)
+                l = vec["l"] = (l.copy() if type(l) is np.ndarray and l.dtype is _F64 and l.shape == (m,)
                                 else self._vector("l", l, m))
             if u is None:
                 u = vecs["u"]
             else:
-                u = vec["u"] = (u.copy() if type(u) is np.ndarray and u.dtype == _F64 and u.shape == (m,)
+                u = vec["u"] = (u.copy() if type(u) is np.ndarray and u.dtype is _F64 and u.shape == (m,)
                                 else self._vector("u", u, m))
             if _count_nonzero(l <= u) != m:  # also catches NaN
                 raise ProblemError(f"l <= u violated or NaN in l/u (shape ({m},))")
@@ -212,12 +212,12 @@ class ParametricSolver:
             if lb is None:
                 lb = vecs["lb"]
             else:
-                lb = vec["lb"] = (lb.copy() if type(lb) is np.ndarray and lb.dtype == _F64 and lb.shape == (n,)
+                lb = vec["lb"] = (lb.copy() if type(lb) is np.ndarray and lb.dtype is _F64 and lb.shape == (n,)
                                   else self._vector("lb", lb, n))
             if ub is None:
                 ub = vecs["ub"]
             else:
-                ub = vec["ub"] = (ub.copy() if type(ub) is np.ndarray and ub.dtype == _F64 and ub.shape == (n,)
+                ub = vec["ub"] = (ub.copy() if type(ub) is np.ndarray and ub.dtype is _F64 and ub.shape == (n,)
                                   else self._vector("ub", ub, n))
             if _count_nonzero(lb <= ub) != n:  # also catches NaN
                 raise ProblemError(f"lb <= ub violated or NaN in lb/ub (shape ({n},))")
@@ -279,7 +279,7 @@ class ParametricSolver:
     @staticmethod
     def _vector(name: str, value: Any, size: int) -> np.ndarray:
         """Float64 copy of a length-``size`` vector (fast path for float64 ndarrays)."""
-        if type(value) is np.ndarray and value.dtype == _F64 and value.shape == (size,):
+        if type(value) is np.ndarray and value.dtype is _F64 and value.shape == (size,):
             return value.copy()
         arr = np.array(value, dtype=np.float64)
         if arr.shape != (size,):

@@ -33,6 +33,8 @@ _STATUS = {
 }
 
 
+_clock = time.perf_counter
+
 #: layer vector name -> ProxSuite dense ``update`` keyword
 _DENSE_NAME = {"q": "g", "b": "b", "l": "l", "u": "u", "lb": "l_box", "ub": "u_box"}
 
@@ -63,7 +65,7 @@ class _ProxQPBase(ParametricSolver):
         setup_time, self._pending_setup = self._pending_setup, 0.0
         snap = self._snap or self._snapshot()
         qp = self._qp
-        t0 = time.perf_counter()
+        t0 = _clock()
         try:
             if self._ws is not None:
                 qp.solve(*self._ws)
@@ -72,8 +74,8 @@ class _ProxQPBase(ParametricSolver):
                 qp.solve()
         except Exception as exc:  # noqa: BLE001
             return failed(QPStatus.ERROR, self.solver, snap, setup_time=setup_time,
-                          solve_time=time.perf_counter() - t0, info=exc)
-        solve_time = time.perf_counter() - t0
+                          solve_time=_clock() - t0, info=exc)
+        solve_time = _clock() - t0
         if self._first:
             qp.settings.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
             self._first = False
