@@ -12,14 +12,16 @@ from __future__ import annotations
 
 import math
 
+from shoulder_opt.estimation._kernels import evaluate, evaluate_newton, normal_equations_newton
 from shoulder_opt.kinematics.closed_form import scalar_branches
 
+__all__ = ["Model", "evaluate", "evaluate_newton", "normal_equations_newton", "gauss_newton"]
 
 
 class Model:
     """Geometry constants of one robot as Python floats."""
 
-    __slots__ = ("a", "m", "k", "limit")
+    __slots__ = ("a", "m", "k", "limit", "inner_sin", "inner_tan")
 
     def __init__(self, robot) -> None:
         g = robot.geometry
@@ -27,43 +29,8 @@ class Model:
         self.m = tuple(tuple(float(x) for x in row) for row in g.moving_points)
         self.k = tuple(float(x) for x in g.k)
         self.limit = float(g.workspace_limit) + 1e-12
-
-
-def evaluate(model: Model, R, lm, w):
-    """Residuals ``r = l(R) - lm``, Jacobian rows and the weighted normal equations at ``R``.
-
-    Returns ``(cost, r (4), J (4x3 tuple), A (6: a00 a01 a02 a11 a12 a22), g (3))`` with
-    ``cost = sum w r^2``, ``A = J^T W J``, ``g = J^T W r``. Row i of J is ``(c_i x s_i)``.
-    """
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
-    cost = a00 = a01 = a02 = a11 = a12 = a22 = g0 = g1 = g2 = 0.0
-    rs = []
-    Js = []
-    for (ax, ay, az), (mx, my, mz), li, wi in zip(model.a, model.m, lm, w):
-        cx = r00 * mx + r01 * my + r02 * mz
-        cy = r10 * mx + r11 * my + r12 * mz
-        cz = r20 * mx + r21 * my + r22 * mz
-        Lx, Ly, Lz = cx - ax, cy - ay, cz - az
-        l = math.sqrt(Lx * Lx + Ly * Ly + Lz * Lz)
-        inv = 1.0 / l
-        j0 = (cy * Lz - cz * Ly) * inv
-        j1 = (cz * Lx - cx * Lz) * inv
-        j2 = (cx * Ly - cy * Lx) * inv
-        ri = l - li
-        rs.append(ri)
-        Js.append((j0, j1, j2))
-        wj0, wj1, wj2 = wi * j0, wi * j1, wi * j2
-        cost += wi * ri * ri
-        a00 += wj0 * j0
-        a01 += wj0 * j1
-        a02 += wj0 * j2
-        a11 += wj1 * j1
-        a12 += wj1 * j2
-        a22 += wj2 * j2
-        g0 += wj0 * ri
-        g1 += wj1 * ri
-        g2 += wj2 * ri
-    return cost, rs, Js, (a00, a01, a02, a11, a12, a22), (g0, g1, g2)
+        inner = float(g.workspace_limit) - 1e-9  # for clearly_inside (below pi/2 by the geometry's check)
+        self.inner_sin, self.inner_tan = math.sin(inner), math.tan(inner)
 
 
 def solve_sym3(A, b):
@@ -162,7 +129,8 @@ def log_relative(R, Q):
 
 def distance2(R, Q) -> float:
     """``3 - trace(R^T Q)`` = ``2 (1 - cos(angle))``: a monotone rotation distance."""
-    return 3.0 - sum(x * y for x, y in zip(R, Q))
+    return 3.0 - (R[0] * Q[0] + R[1] * Q[1] + R[2] * Q[2] + R[3] * Q[3] + R[4] * Q[4] + R[5] * Q[5]
+                  + R[6] * Q[6] + R[7] * Q[7] + R[8] * Q[8])
 
 
 def rotation_from_angles(tx, ty, tz):
@@ -223,6 +191,15 @@ def in_workspace(model: Model, R) -> bool:
     return abs(tx) <= lim and abs(ty) <= lim and abs(tz) <= lim
 
 
+def clearly_inside(model: Model, R) -> bool:
+    """Sufficient test for :func:`in_workspace` without trigonometry: all three ZYX angles at
+    least 1e-9 rad inside the limit (``|sin ty| = |R20|``, ``tan tx = R21 / R22``, ``tan tz =
+    R10 / R00``). False near the boundary, where callers fall back to :func:`in_workspace`."""
+    t = model.inner_tan
+    return (abs(R[6]) <= model.inner_sin and R[8] > 0.0 and abs(R[7]) <= t * R[8]
+            and R[0] > 0.0 and abs(R[3]) <= t * R[0])
+
+
 def minors_null(Js, sw):
     """Unit null vector of ``(W^1/2 J)^T`` from the signed minors of J, sign ``sum > 0``.
 
@@ -235,60 +212,113 @@ def minors_null(Js, sw):
     dm2 = a0 * (c1 * d2 - c2 * d1) - a1 * (c0 * d2 - c2 * d0) + a2 * (c0 * d1 - c1 * d0)
     dm3 = a0 * (b1 * d2 - b2 * d1) - a1 * (b0 * d2 - b2 * d0) + a2 * (b0 * d1 - b1 * d0)
     dm4 = a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0) + a2 * (b0 * c1 - b1 * c0)
-    n = [dm1, -dm2, dm3, -dm4]
-    norm = math.sqrt(sum(x * x for x in n))
-    if sum(n) < 0.0:
+    dm2, dm4 = -dm2, -dm4
+    norm = math.sqrt(dm1 * dm1 + dm2 * dm2 + dm3 * dm3 + dm4 * dm4)
+    if dm1 + dm2 + dm3 + dm4 < 0.0:
         norm = -norm
-    n = [x / norm for x in n]
+    n = [dm1 / norm, dm2 / norm, dm3 / norm, dm4 / norm]
     # whitened: n_w ~ W^{-1/2} n (zero weight: that leg carries no information, n_w -> e_i)
+    s0, s1, s2, s3 = sw
+    if s0 == 1.0 and s1 == 1.0 and s2 == 1.0 and s3 == 1.0:
+        return list(n), n
     nw = [x / s if s > 0.0 else 0.0 for x, s in zip(n, sw)]
-    nn = math.sqrt(sum(x * x for x in nw))
+    nn = math.sqrt(nw[0] * nw[0] + nw[1] * nw[1] + nw[2] * nw[2] + nw[3] * nw[3])
     nw = [x / nn for x in nw] if nn > 0.0 else nw
     return nw, n
 
 
-def gauss_newton(model: Model, R, lm, w, xtol: float, max_iter: int, prior=None, skip_last_eval: bool = False):
+def gauss_newton(model: Model, R, lm, w, xtol: float, max_iter: int, prior=None, skip_last_eval: bool = False,
+                 second_order: bool = False, predict_stop: bool = False, lean: bool = False):
     """Levenberg-Marquardt on ``sum_i w_i (l_i(R) - lm_i)^2`` iterating ``R <- expm([d]x) R``.
 
     Args:
         prior: optional ``(Q, mu)``: adds ``mu |log(R Q^T)|^2`` (a pose prior of information mu).
-        skip_last_eval: accept a step shorter than ``xtol`` without re-evaluating (the per-sample
-            path: the state error after it is ``O(|d|^2)``); the returned residuals and normal
-            matrix are then those of the previous iterate (they differ by ``O(|J d|)``).
+        skip_last_eval: accept a step shorter than ``xtol`` without re-evaluating (the state
+            error after it is ``O(|d|^2)``); the returned residuals are then those of the
+            previous iterate moved along the last step to first order (``r + J d``, error
+            ``O(|d|^2)``), the rows ``J`` and normal matrix those of the previous iterate.
+        predict_stop: with ``second_order`` and ``skip_last_eval``: in the quadratic phase
+            (two consecutive undamped Newton steps, the second below a tenth of the first),
+            the next step is predicted as ``K |d|^2`` with ``K = |d| / |d_prev|^2``; when that
+            is below ``1e-4 xtol`` (a wide margin: the rate estimate is rough) the step is taken
+            without re-evaluating and the iteration stops (converged). Saves the last
+            evaluation in many solves at no loss of accuracy (the tests and the benchmark
+            compare against independent minimisers).
+        second_order: Newton steps on the exact Hessian ``A + S`` (:func:`evaluate_newton`)
+            plus the damping ``lam diag(A)`` where that is positive definite, else damped
+            Gauss-Newton steps on ``A``. Quadratic convergence on noisy (non-zero residual) data.
+        lean: with ``second_order``: skip the residual list and Jacobian rows
+            (:func:`normal_equations_newton`); ``r`` and ``Js`` come back as None.
     Returns:
-        ``(R, iterations, converged, cost, r, Js, A)`` at the final iterate.
+        ``(R, iterations, converged, cost, r, Js, A)`` at the final (evaluated) iterate.
     """
-    cost, r, Js, A, g = evaluate(model, R, lm, w)
+    S = None
+    kernel = normal_equations_newton if lean else evaluate_newton
+    if second_order:
+        cost, r, Js, A, g, S = kernel(model, R, lm, w)
+    else:
+        cost, r, Js, A, g = evaluate(model, R, lm, w)
     if prior is not None:
         cost, A, g = _add_prior(R, prior, cost, A, g)
     lam = 0.0
     it = 0
     converged = False
     wsum = w[0] + w[1] + w[2] + w[3]
+    sqrt = math.sqrt
+    prev = 0.0  # length of the last accepted step when it was an undamped Newton step, else 0
+    predict_stop = predict_stop and skip_last_eval and S is not None
     while it < max_iter:
         it += 1
+        a00, a01, a02, a11, a12, a22 = A
         if lam > 0.0:
-            Ad = (A[0] * (1.0 + lam), A[1], A[2], A[3] * (1.0 + lam), A[4], A[5] * (1.0 + lam))
-        else:
-            Ad = A
-        d, _ = solve_sym3(Ad, g)
-        if d is None:  # singular normal matrix: fall back to damping
-            lam = max(lam * 10.0, 1e-6)
-            if lam > 1e12:
-                break
-            continue
-        d = (-d[0], -d[1], -d[2])
-        step = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-        if step < xtol and skip_last_eval and lam == 0.0:
+            a00, a11, a22 = a00 * (1.0 + lam), a11 * (1.0 + lam), a22 * (1.0 + lam)
+        d = None
+        newton = False
+        if S is not None:  # Newton on A + S (+ damping) when positive definite (Sylvester)
+            h00, h01, h02, h11, h12, h22 = a00 + S[0], a01 + S[1], a02 + S[2], a11 + S[3], a12 + S[4], a22 + S[5]
+            c00 = h11 * h22 - h12 * h12
+            c01 = h02 * h12 - h01 * h22
+            c02 = h01 * h12 - h02 * h11
+            det = h00 * c00 + h01 * c01 + h02 * c02
+            if h00 > 0.0 and h00 * h11 - h01 * h01 > 0.0 and det > 1e-14 * (h00 + h11 + h22) ** 3:
+                g0, g1, g2 = g
+                inv = -1.0 / det
+                c11 = h00 * h22 - h02 * h02
+                c12 = h01 * h02 - h00 * h12
+                c22 = h00 * h11 - h01 * h01
+                d = ((c00 * g0 + c01 * g1 + c02 * g2) * inv,
+                     (c01 * g0 + c11 * g1 + c12 * g2) * inv,
+                     (c02 * g0 + c12 * g1 + c22 * g2) * inv)
+                newton = lam == 0.0
+        if d is None:  # Gauss-Newton on A (+ damping)
+            d, _ = solve_sym3((a00, a01, a02, a11, a12, a22), g)
+            if d is None:  # singular normal matrix: fall back to damping
+                lam = max(lam * 10.0, 1e-6)
+                if lam > 1e12:
+                    break
+                continue
+            d = (-d[0], -d[1], -d[2])
+        step = sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        if skip_last_eval and lam == 0.0 and (
+            step < xtol
+            or (predict_stop and newton and 0.0 < step < 0.1 * prev and step * step * step < 1e-4 * xtol * prev * prev)
+        ):
             R = exp_left(d, R)
+            d0, d1, d2 = d
+            r = [ri + j0 * d0 + j1 * d1 + j2 * d2 for ri, (j0, j1, j2) in zip(r, Js)] if r is not None else r
             converged = True
             break
         R_try = exp_left(d, R)
-        cost_t, r_t, Js_t, A_t, g_t = evaluate(model, R_try, lm, w)
+        if S is not None:
+            cost_t, r_t, Js_t, A_t, g_t, S_t = kernel(model, R_try, lm, w)
+        else:
+            cost_t, r_t, Js_t, A_t, g_t = evaluate(model, R_try, lm, w)
+            S_t = None
         if prior is not None:
             cost_t, A_t, g_t = _add_prior(R_try, prior, cost_t, A_t, g_t)
-        if cost_t <= cost * (1.0 + 1e-8) + 1e-15 * math.sqrt(cost * wsum) + 1e-30:  # round-off slack
-            R, cost, r, Js, A, g = R_try, cost_t, r_t, Js_t, A_t, g_t
+        if cost_t <= cost * (1.0 + 1e-8) + 1e-15 * sqrt(cost * wsum) + 1e-30:  # round-off slack
+            R, cost, r, Js, A, g, S = R_try, cost_t, r_t, Js_t, A_t, g_t, S_t
+            prev = step if newton else 0.0
             lam = 0.0 if lam < 1e-7 else lam * 0.1
             if step < xtol:
                 converged = True
