@@ -90,7 +90,7 @@ def _record(pset: ProblemSet, k: int, job: Job, sol, wall: float, error: str = "
     return SolveRecord(
         pset.name, bp.name, bp.sequence, bp.index, job.solver, job.settings, job.mode, str(getattr(sol.status, "value", sol.status)),
         found, is_success(found, pr, dr, gap, tol), wall, st if st > 0 else math.nan,
-        float(sol.iterations) if sol.iterations is not None else math.nan,
+        float(sol.iterations) if sol.iterations is not None and sol.iterations >= 0 else math.nan,  # <0: unknown
         float(sol.objective) if sol.objective is not None and has_x else math.nan, pr, dr, gap, int(bp.problem.n), error,
     )
 
