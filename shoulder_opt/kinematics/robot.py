@@ -299,9 +299,13 @@ class HydraulicShoulder:
         """Least-squares forward kinematics on all four lengths (Levenberg-Marquardt on the
         rotation); (N, 4) lengths give the vectorised batch form. See
         :func:`shoulder_opt.estimation.lsq.forward_kinematics_lsq`."""
-        from shoulder_opt.estimation.lsq import forward_kinematics_lsq
+        global _lsq
+        if _lsq is None:  # estimation builds on kinematics: bound on first use, not at import
+            from shoulder_opt.estimation.lsq import forward_kinematics_lsq as _lsq
+        return _lsq(self, lengths, guess=guess, weights=weights, sigma=sigma, xtol=xtol, max_iter=max_iter)
 
-        return forward_kinematics_lsq(self, lengths, guess=guess, weights=weights, sigma=sigma, xtol=xtol, max_iter=max_iter)
+
+_lsq = None  # shoulder_opt.estimation.lsq.forward_kinematics_lsq, bound on first use
 
 
 def _minor_determinants(J: np.ndarray) -> np.ndarray:
