@@ -108,6 +108,10 @@ class CondensedMPCStructure:
         x[: 3 * self.N] = lin.wbar.ravel()
         return x
 
+    def shift_duals(self, y, z):
+        """Duals of the rows of ``C`` advanced by one sample (no equalities in this form)."""
+        return None, z[self.rows.shift]
+
     def deviations(self, x: np.ndarray, lin: Linearisation) -> np.ndarray:
         G = self._G.reshape(3 * self.N, 3 * self.N)
         return (G @ (x[: 3 * self.N] - lin.wbar.ravel())).reshape(self.N, 3)

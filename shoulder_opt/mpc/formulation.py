@@ -53,7 +53,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from shoulder_opt.mpc.so3 import euler_rate_inverse, exp_and_left_jacobian, log_batch
+from shoulder_opt.mpc.so3 import chain, euler_rate_inverse, exp_and_left_jacobian, exp_batch, log_batch
 from shoulder_opt.rotations import _angles_from_rotation_unchecked
 
 INF = np.inf
@@ -65,24 +65,24 @@ class Linearisation:
     Attributes: ``A`` (N,3,3), ``B`` (N,3,3) [s] (dynamics), ``wbar`` (N,3) [rad/s],
     ``R`` (N+1,3,3), ``theta`` (N+1,3) [rad], ``lengths`` (N+1,4) [m], ``J`` (N+1,4,3) [m],
     ``Minv`` (N,3,3) (``E^{-1}`` at k = 1..N), ``phi`` (N,3) [rad] (k = 1..N).
+
+    Every quantity is one batched numpy expression over the horizon: ``A_k``, ``B_k`` from one
+    Rodrigues evaluation, the nominal rotations as a prefix scan of the ``A_k``, the legs from
+    one call of the robot's batch kinematics.
     """
 
     __slots__ = ("A", "B", "wbar", "R", "theta", "lengths", "J", "Minv", "phi")
 
     def __init__(self, R0: np.ndarray, wbar: np.ndarray, Rref: np.ndarray, dt: float, robot) -> None:
-        N = len(wbar)
         A, B = exp_and_left_jacobian(wbar * dt)
         B *= dt
-        R = np.empty((N + 1, 3, 3))
-        R[0] = R0
-        for k in range(N):
-            np.matmul(A[k], R[k], out=R[k + 1])
+        R = chain(A, R0)
         legs = robot._legs(R)
         th = _angles_from_rotation_unchecked(R)
         self.A, self.B, self.wbar, self.R, self.theta = A, B, wbar, R, th
         self.lengths, self.J = legs.lengths, legs.J
         self.Minv = euler_rate_inverse(th[1:])
-        self.phi = log_batch(R[1:] @ np.swapaxes(Rref[1:], 1, 2))
+        self.phi = log_batch(np.matmul(R[1:], np.swapaxes(Rref[1:], 1, 2)))
 
 
 def _labelled(shape, rows: np.ndarray, cols: np.ndarray) -> tuple[sp.csc_matrix, np.ndarray]:
@@ -105,21 +105,40 @@ def _block_entries(row0: np.ndarray, col0: np.ndarray, h: int, w: int) -> tuple[
     return r.ravel(), c.ravel()
 
 
+def shift_index(widths, N: int) -> np.ndarray:
+    """Index ``i`` with ``v[i]`` = ``v`` advanced by one sample, for a vector made of blocks of
+    ``N`` samples of ``widths[b]`` entries each (sample-major inside each block); the last
+    sample is repeated. Used to warm start the duals of the next sample's QP."""
+    out, o = [], 0
+    k = np.minimum(np.arange(N) + 1, N - 1)
+    for w in widths:
+        out.append((o + w * k[:, None] + np.arange(w)[None, :]).ravel())
+        o += w * N
+    return np.concatenate(out) if out else np.zeros(0, dtype=np.int64)
+
+
 class _Rows:
     """Row layout of ``C`` shared by both forms (N samples); ``soft`` adds the slack rows."""
 
     def __init__(self, N: int, soft: bool) -> None:
         self.soft = soft
+        self.N = N
         if soft:
-            sizes = (("rate", 4 * N), ("stroke_lo", 4 * N), ("stroke_hi", 4 * N), ("workspace_lo", 3 * N),
-                     ("workspace_hi", 3 * N), ("omega_change", 3 * N), ("slack", 2 * N))
+            sizes = (("rate", 4), ("stroke_lo", 4), ("stroke_hi", 4), ("workspace_lo", 3),
+                     ("workspace_hi", 3), ("omega_change", 3), ("slack", 2))
         else:
-            sizes = (("rate", 4 * N), ("stroke", 4 * N), ("workspace", 3 * N), ("omega_change", 3 * N))
+            sizes = (("rate", 4), ("stroke", 4), ("workspace", 3), ("omega_change", 3))
         self.slices, o = {}, 0
-        for name, m in sizes:
-            self.slices[name] = slice(o, o + m)
-            o += m
+        for name, w in sizes:
+            self.slices[name] = slice(o, o + w * N)
+            o += w * N
         self.n_in = o
+        # the slack rows are (s^l_1..N, s^w_1..N): two blocks of width 1
+        self.shift = shift_index([w for name, w in sizes if name != "slack"] + ([1, 1] if soft else []), N)
+        sl = self.slices
+        lo, hi = ("stroke_lo", "stroke_hi") if soft else ("stroke", "stroke")
+        wlo, whi = ("workspace_lo", "workspace_hi") if soft else ("workspace", "workspace")
+        self._st, self._ws = (sl[lo], sl[hi]), (sl[wlo], sl[whi])
 
     def constant_bounds(self, l: np.ndarray, u: np.ndarray) -> None:
         if not self.soft:
@@ -133,24 +152,23 @@ class _Rows:
 
     def fill_bounds(self, l, u, lin: Linearisation, rate_lo, rate_hi, stroke, theta_max, dw, omega_prev,
                     offset_stroke=None, offset_ws=None) -> None:
-        """State-independent parts of ``l``/``u``; ``offset_*`` (N,4)/(N,3) are added to the state rows'
-        right-hand sides (condensed form: ``J G wbar``, ``E^-1 G wbar``)."""
-        sl = self.slices
-        N = len(lin.wbar)
-        l[sl["rate"]] = np.tile(rate_lo, N)
-        u[sl["rate"]] = np.tile(rate_hi, N)
-        lb = stroke[0] - lin.lengths[1:]
-        ub = stroke[1] - lin.lengths[1:]
-        tl = -theta_max - lin.theta[1:]
-        tu = theta_max - lin.theta[1:]
+        """State-independent parts of ``l``/``u``, written in place; ``offset_*`` (N,4)/(N,3) are added
+        to the state rows' right-hand sides (condensed form: ``J G wbar``, ``E^-1 G wbar``)."""
+        sl, N = self.slices, self.N
+        l[sl["rate"]].reshape(N, 4)[:] = rate_lo
+        u[sl["rate"]].reshape(N, 4)[:] = rate_hi
+        (s_lo, s_hi), (w_lo, w_hi) = self._st, self._ws
+        lb, ub = l[s_lo].reshape(N, 4), u[s_hi].reshape(N, 4)
+        np.subtract(stroke[0], lin.lengths[1:], out=lb)
+        np.subtract(stroke[1], lin.lengths[1:], out=ub)
+        tl, tu = l[w_lo].reshape(N, 3), u[w_hi].reshape(N, 3)
+        np.subtract(-theta_max, lin.theta[1:], out=tl)
+        np.subtract(theta_max, lin.theta[1:], out=tu)
         if offset_stroke is not None:
-            lb, ub, tl, tu = lb + offset_stroke, ub + offset_stroke, tl + offset_ws, tu + offset_ws
-        if self.soft:
-            l[sl["stroke_lo"]], u[sl["stroke_hi"]] = lb.ravel(), ub.ravel()
-            l[sl["workspace_lo"]], u[sl["workspace_hi"]] = tl.ravel(), tu.ravel()
-        else:
-            l[sl["stroke"]], u[sl["stroke"]] = lb.ravel(), ub.ravel()
-            l[sl["workspace"]], u[sl["workspace"]] = tl.ravel(), tu.ravel()
+            lb += offset_stroke
+            ub += offset_stroke
+            tl += offset_ws
+            tu += offset_ws
         dws = sl["omega_change"]
         l[dws], u[dws] = -dw, dw
         l[dws.start : dws.start + 3] += omega_prev
@@ -221,6 +239,16 @@ class SparseMPCStructure:
             self.C.data[pos[start : start + r.size]] = v
             start += r.size
         self.slices = sl
+        # one scatter per matrix and sample: C.data[_dstC] = concat(J_0..J_N, Minv_1..Minv_N)[_srcC]
+        # (rate rows take J_0..J_{N-1}, stroke rows J_1..J_N, workspace rows Minv_1..Minv_N;
+        # the soft form has each state row twice) and A.data[_dstA] = -concat(A_1..A_{N-1}, B)
+        nJ = 12 * N
+        src_st, src_ws = np.arange(12, nJ + 12), nJ + 12 + np.arange(9 * N)
+        self._dstC = np.concatenate((self._posJr, self._posJs, self._posE))
+        self._srcC = np.concatenate((np.arange(nJ),) + (src_st,) * ns + (src_ws,) * ns)
+        self._dstA = np.concatenate((self._posA, self._posB))
+        self._shift_y = shift_index([3], N)
+        self._shift_z = rows.shift
         # ---- cost: constant P
         Qd = np.tile(Q, N)
         Qd[-3:] = Q_terminal
@@ -233,10 +261,12 @@ class SparseMPCStructure:
         self.P.sort_indices()
         self._Qd2 = 2.0 * Qd
         self._S2 = 2.0 * np.asarray(S, dtype=float)
+        self._S2m = -self._S2
         self.q = np.zeros(self.n)
         if soft:
             self.q[6 * N : 7 * N], self.q[7 * N :] = penalty[0], penalty[1]
         self.b = np.zeros(self.n_eq)
+        self._b3 = self.b.reshape(N, 3, 1)
         self.l = np.zeros(rows.n_in)
         self.u = np.zeros(rows.n_in)
         rows.constant_bounds(self.l, self.u)
@@ -247,23 +277,17 @@ class SparseMPCStructure:
 
         ``rate_lo, rate_hi`` (4,) [m/s] (per leg), ``stroke = (l_min, l_max)`` [m], ``theta_max``
         [rad], ``dw``: bound on each component of omega's change per sample [rad/s],
-        ``omega_prev`` (3,) [rad/s]: the previously applied command.
+        ``omega_prev`` (3,) [rad/s]: the previously applied command. All writes go to fixed
+        positions of the preallocated arrays (index maps built in ``__init__``).
         """
         N = self.N
-        self.A.data[self._posA] = -lin.A[1:].ravel()
-        self.A.data[self._posB] = -lin.B.ravel()
-        Js = lin.J[1:].ravel()
-        Ms = lin.Minv.ravel()
-        self.C.data[self._posJr] = lin.J[:-1].ravel()
-        if self._dup == 2:
-            Js, Ms = np.concatenate((Js, Js)), np.concatenate((Ms, Ms))
-        self.C.data[self._posJs] = Js
-        self.C.data[self._posE] = Ms
-        self.b[:] = -np.einsum("nij,nj->ni", lin.B, lin.wbar).ravel()
+        self.A.data[self._dstA] = -np.concatenate((lin.A[1:].reshape(-1), lin.B.reshape(-1)))
+        self.C.data[self._dstC] = np.concatenate((lin.J.reshape(-1), lin.Minv.reshape(-1)))[self._srcC]
+        np.matmul(lin.B, lin.wbar[:, :, None], out=self._b3)
+        np.negative(self.b, out=self.b)
         n_d = 3 * N
-        self.q[:n_d] = self._Qd2 * lin.phi.ravel()
-        self.q[n_d : 2 * n_d] = 0.0
-        self.q[n_d : n_d + 3] = -self._S2 * omega_prev
+        np.multiply(self._Qd2, lin.phi.reshape(-1), out=self.q[:n_d])
+        np.multiply(self._S2m, omega_prev, out=self.q[n_d : n_d + 3])
         self.rows.fill_bounds(self.l, self.u, lin, rate_lo, rate_hi, stroke, theta_max, dw, omega_prev)
 
     def start(self, lin: Linearisation) -> np.ndarray:
@@ -271,6 +295,11 @@ class SparseMPCStructure:
         x = np.zeros(self.n)
         x[3 * self.N : 6 * self.N] = lin.wbar.ravel()
         return x
+
+    def shift_duals(self, y, z):
+        """Duals ``(y, z)`` of this sample's solution advanced by one sample (warm start of the
+        next QP, whose sample k is this one's k + 1); ``y`` None when there are no equalities."""
+        return (y[self._shift_y] if y is not None else None), z[self._shift_z]
 
     def deviations(self, x: np.ndarray, lin: Linearisation) -> np.ndarray:
         """``d_1..d_N`` of the solution ``x``. Shape (N, 3) [rad]."""
@@ -289,7 +318,7 @@ class SparseMPCStructure:
 
 def predicted_rotations(d: np.ndarray, Rbar: np.ndarray) -> np.ndarray:
     """``expm([d_k]x) Rbar_k`` for ``d`` (N, 3) (``d_0 = 0``); k = 0..N. Shape (N+1, 3, 3)."""
-    dd = np.zeros((len(d) + 1, 3))
-    dd[1:] = d
-    E, _ = exp_and_left_jacobian(dd)
-    return E @ Rbar
+    out = np.empty_like(Rbar)
+    out[0] = Rbar[0]
+    np.matmul(exp_batch(d), Rbar[1:], out=out[1:])
+    return out

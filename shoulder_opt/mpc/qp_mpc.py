@@ -36,8 +36,13 @@ __all__ = ["TrackingMPC", "build_mpc_qp", "FORMULATIONS"]
 
 FORMULATIONS = ("sparse", "condensed")
 
-#: default solver settings per backend name (tight enough that constraint violations stay ~1e-6)
-_DEFAULT_SETTINGS = {"osqp": {"eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 4000},
+#: default solver settings per backend name (tight enough that constraint violations stay ~1e-6).
+#: OSQP ``scaling=3`` (Ruiz equilibration passes, OSQP's default 10): OSQP redoes the scaling at
+#: every matrix update, ~5 us per pass of its ~70 us update at N = 20. Measured on the closed
+#: loops (figure-eight, cone, book, minimum-jerk, with and without a stuck leg): 3 passes keep
+#: the warm-started solves at OSQP's default iteration counts except on the book trajectory
+#: (p99 150 instead of 75 iterations); 2 passes push that tail to 425, 0 doubles the median.
+_DEFAULT_SETTINGS = {"osqp": {"eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 4000, "scaling": 3},
                      "proxqp": {"eps_abs": 1e-7}, "proxqp_sparse": {"eps_abs": 1e-7}}
 
 class TrackingMPC:
@@ -146,6 +151,7 @@ class TrackingMPC:
         """Forget the previous plan and command (the next step linearises along the reference)."""
         self._plan: np.ndarray | None = None
         self._omega_prev = np.zeros(3)
+        self._duals: list = [None, None]  # last (y, z) of the hard and the soft QP
 
     def set_leg_failure(self, leg: int, mode: str | None) -> None:
         """Tell the controller that leg ``leg`` (0..3) failed.
@@ -191,18 +197,18 @@ class TrackingMPC:
         t0 = time.perf_counter()
         a, r = check_step_input(angles, reference, self.horizon)
         r, clipped = self._clip(r)
-        R0 = _rotation_from_angles_unchecked(a[None])[0]
-        Rref = _rotation_from_angles_unchecked(r)
-        lin = self._linearise(R0, self._nominal(Rref), Rref)
+        Rall = _rotation_from_angles_unchecked(np.concatenate((a[None], r)))  # pose and reference at once
+        Rref = Rall[1:]
+        lin = self._linearise(Rall[0], self._nominal(Rref), Rref)
         St = self._S
         soft = False
         try:
-            sol = self._solve(St, self._handle, lin, self.recorded_qps)
+            sol = self._solve(St, self._handle, lin, self.recorded_qps, 0)
             if not sol.found and self._Ssoft is not None:
                 hard_status, hard_iter, hard_time = str(sol.status), int(sol.iterations or 0), float(sol.solve_time or 0)
                 St, soft = self._Ssoft, True
                 self._fill(St, lin)
-                sol = self._solve(St, self._handle_soft, lin, self.recorded_soft_qps)
+                sol = self._solve(St, self._handle_soft, lin, self.recorded_soft_qps, 1)
         except Exception as exc:  # noqa: BLE001 - a per-sample call must not raise
             return self._fallback(lin.R[0], lin.J[0], f"error: {type(exc).__name__}: {exc}", 0,
                                   time.perf_counter() - t0, 0.0, clipped)
@@ -216,7 +222,9 @@ class TrackingMPC:
             return self._fallback(lin.R[0], lin.J[0], sol_status, iterations, time.perf_counter() - t0, qp_time,
                                   clipped)
         plan = St.omega(x).copy()
-        predicted = _angles_from_rotation_unchecked(predicted_rotations(St.deviations(x, lin), lin.R))
+        predicted = np.empty((self.horizon + 1, 3))
+        predicted[0] = lin.theta[0]
+        predicted[1:] = _angles_from_rotation_unchecked(predicted_rotations(St.deviations(x, lin), lin.R)[1:])
         omega = plan[0].copy()
         self._plan, self._omega_prev = plan, omega
         if soft:
@@ -254,7 +262,8 @@ class TrackingMPC:
         s = self.settings
         St.fill(lin, self._rate_lo, self._rate_hi, s.stroke, s.theta_max, s.dw, self._omega_prev)
 
-    def _solve(self, St, h, lin: Linearisation, record: list):
+    def _solve(self, St, h, lin: Linearisation, record: list, which: int):
+        """Update handle ``h`` with the values in ``St``, warm start, solve. ``which``: 0 hard, 1 soft."""
         upd = {"q": St.q, "l": St.l, "u": St.u}
         for key in St.matrices:
             upd[key] = getattr(St, key)
@@ -263,8 +272,19 @@ class TrackingMPC:
         h.update(**upd)
         if self.record_qps:
             record.append(h.problem)
-        h.warm_start(x=St.start(lin))
-        return h.solve()
+        # primal: the nominal plan; duals: the last solution's, advanced by one sample (as the
+        # nominal is the last plan shifted); zeros after a failure (the solver's own duals are
+        # then an infeasibility certificate, not a multiplier estimate) or a reset
+        prev = self._duals[which]
+        if prev is None:
+            y, z = (np.zeros(St.n_eq) if St.n_eq else None), np.zeros(St.rows.n_in)
+        else:
+            y, z = St.shift_duals(*prev)
+        h.warm_start(x=St.start(lin), y=y, z=z)
+        sol = h.solve()
+        ok = sol.found and sol.z is not None and (sol.y is not None or not St.n_eq)
+        self._duals[which] = (sol.y, sol.z) if ok else None
+        return sol
 
     def _problem(self, St=None) -> QuadraticProgram:
         St = St or self._S
