@@ -37,13 +37,23 @@ __all__ = ["TrackingMPC", "build_mpc_qp", "FORMULATIONS"]
 FORMULATIONS = ("sparse", "condensed")
 
 #: default solver settings per backend name (tight enough that constraint violations stay ~1e-6).
-#: OSQP ``scaling=3`` (Ruiz equilibration passes, OSQP's default 10): OSQP redoes the scaling at
-#: every matrix update, ~5 us per pass of its ~70 us update at N = 20. Measured on the closed
-#: loops (figure-eight, cone, book, minimum-jerk, with and without a stuck leg): 3 passes keep
-#: the warm-started solves at OSQP's default iteration counts except on the book trajectory
-#: (p99 150 instead of 75 iterations); 2 passes push that tail to 425, 0 doubles the median.
-_DEFAULT_SETTINGS = {"osqp": {"eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 4000, "scaling": 3},
+#: OSQP, tuned for the warm-started real-time iteration (primal: the nominal plan, duals: the
+#: last solution shifted by one sample, see ``TrackingMPC._solve``), measured on closed loops
+#: (figure-eight, cone, book, minimum-jerk; with and without a stuck leg; numbers in
+#: ``benchmarks/results/control_loop.md``):
+#:
+#: - ``alpha=1.2`` (over-relaxation, OSQP default 1.6): from a start this close to the optimum
+#:   the default over-relaxation overshoots; figure-eight at N = 20: ~7 iterations to 1e-6
+#:   instead of ~24 (alpha 1.0: also 7, but longer tails on the book trajectory);
+#: - ``check_termination=4`` (default 25): with ~8 iterations per solve, checking every 25 would
+#:   run 25; a check costs about 1.5 iterations;
+#: - ``scaling=3`` (Ruiz passes, default 10): OSQP redoes the equilibration at every matrix
+#:   update, ~5 us per pass of its ~70 us update; 3 passes converge as fast as 10 on the
+#:   figure-eight and cone; 0 passes need 2.5x the iterations.
+_DEFAULT_SETTINGS = {"osqp": {"eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 4000, "scaling": 3, "alpha": 1.2,
+                              "check_termination": 4},
                      "proxqp": {"eps_abs": 1e-7}, "proxqp_sparse": {"eps_abs": 1e-7}}
+
 
 class TrackingMPC:
     """Trajectory-tracking MPC: platform angular velocity as input, constraints in actuator space.
