@@ -228,20 +228,18 @@ class TrackingMPC:
             iterations, qp_time = max(0, hard_iter) + max(0, int(sol.iterations or 0)), hard_time + float(sol.solve_time or 0.0)
         else:
             sol_status, iterations, qp_time = str(sol.status), int(sol.iterations or 0), float(sol.solve_time or 0.0)
-        if not sol.found or x is None or not np.all(np.isfinite(x)):
+        if not sol.found or x is None:  # found: x is finite (checked by the QP layer)
             return self._fallback(lin.R[0], lin.J[0], sol_status, iterations, time.perf_counter() - t0, qp_time,
                                   clipped)
         plan = St.omega(x).copy()
-        predicted = np.empty((self.horizon + 1, 3))
-        predicted[0] = lin.theta[0]
-        predicted[1:] = _angles_from_rotation_unchecked(predicted_rotations(St.deviations(x, lin), lin.R)[1:])
+        predicted = _Prediction(St.deviations(x, lin).copy(), lin.R, lin.theta[0])
         omega = plan[0].copy()
         self._plan, self._omega_prev = plan, omega
         if soft:
             status = MPCStatus.SOLVED_SOFT
         else:
             status = MPCStatus.SOLVED if str(sol.status) == "solved" else MPCStatus.SOLVED_INACCURATE
-        slack = np.maximum(St.slacks(x).max(axis=0), 0.0)
+        slack = np.maximum(St.slacks(x).max(axis=0), 0.0) if soft else (0.0, 0.0)
         return MPCStep(omega, lin.J[0] @ omega, status, sol_status, predicted, plan, time.perf_counter() - t0,
                        qp_time, iterations, clipped, (float(slack[0]), float(slack[1])))
 
@@ -326,6 +324,23 @@ class TrackingMPC:
             self._plan[:N] if self._plan is not None else 0.0)
         pred = np.tile(_angles_from_rotation_unchecked(R0[None])[0], (N + 1, 1))
         return MPCStep(omega, J0 @ omega, status, solver_status, pred, pw, elapsed, qp_time, iterations, clipped)
+
+
+class _Prediction:
+    """Predicted ZYX angles ``angles(expm([d_k]x) Rbar_k)``, k = 0..N, evaluated when called
+    (:attr:`MPCStep.predicted` calls it on first access). ``d`` (N, 3) [rad], ``Rbar`` (N+1, 3, 3),
+    ``theta0`` (3,) [rad] the measured pose's angles."""
+
+    __slots__ = ("d", "Rbar", "theta0")
+
+    def __init__(self, d: np.ndarray, Rbar: np.ndarray, theta0: np.ndarray) -> None:
+        self.d, self.Rbar, self.theta0 = d, Rbar, theta0
+
+    def __call__(self) -> np.ndarray:
+        out = np.empty((len(self.Rbar), 3))
+        out[0] = self.theta0
+        out[1:] = _angles_from_rotation_unchecked(predicted_rotations(self.d, self.Rbar)[1:])
+        return out
 
 
 def build_mpc_qp(robot, angles, reference, **kwargs):

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Any
 from enum import Enum
 
 import numpy as np
@@ -44,6 +46,9 @@ class MPCStep:
         status: :class:`MPCStatus`.
         solver_status: the QP/NLP solver's own status string (e.g. ``"solved"``, ``"max_iter"``).
         predicted: predicted ZYX angles, k = 0..N (k = 0 is the measured pose). Shape (N+1, 3) [rad].
+            The constructor takes the array or a zero-argument callable returning it: the QP MPC
+            passes a callable so that the prediction (an SO(3) exponential and an angle
+            extraction per sample, ~25 us at N = 20) is only computed when read, once.
         predicted_omega: planned angular velocities, k = 0..N-1. Shape (N, 3) [rad/s].
         solve_time: wall time of the whole ``step`` call [s].
         qp_time: time inside the solver [s].
@@ -58,10 +63,16 @@ class MPCStep:
     leg_rates: np.ndarray
     status: MPCStatus
     solver_status: str
-    predicted: np.ndarray
+    _predicted: Any = field(repr=False)
     predicted_omega: np.ndarray
     solve_time: float
     qp_time: float
     iterations: int
     reference_clipped: bool = False
     max_slack: tuple = (0.0, 0.0)
+
+    @cached_property
+    def predicted(self) -> np.ndarray:
+        """Predicted ZYX angles, k = 0..N. Shape (N+1, 3) [rad] (computed on first access)."""
+        p = self._predicted
+        return p() if callable(p) else p
