@@ -48,8 +48,12 @@ FORMULATIONS = ("sparse", "condensed")
 #: - ``check_termination=4`` (default 25): with ~8 iterations per solve, checking every 25 would
 #:   run 25; a check costs about 1.5 iterations;
 #: - ``scaling=3`` (Ruiz passes, default 10): OSQP redoes the equilibration at every matrix
-#:   update, ~5 us per pass of its ~70 us update; 3 passes converge as fast as 10 on the
-#:   figure-eight and cone; 0 passes need 2.5x the iterations.
+#:   update, ~5 us per pass of its ~70 us update. Median iterations with 3 / 10 passes:
+#:   figure-eight 8 / 12, cone 8 / 12, minimum-jerk 4 / 4, book trajectory (on the workspace
+#:   boundary) 24 / 12 (p99 180 / 164); 0 passes: 2.5x the iterations.
+#:
+#: Without the shifted duals these settings need ~32 iterations on the figure-eight (the
+#: default settings: 50, as OSQP checks termination every 25).
 _DEFAULT_SETTINGS = {"osqp": {"eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 4000, "scaling": 3, "alpha": 1.2,
                               "check_termination": 4},
                      "proxqp": {"eps_abs": 1e-7}, "proxqp_sparse": {"eps_abs": 1e-7}}
