@@ -9,7 +9,7 @@ from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
 
 from shoulder_opt.mpc.formulation import shift_index
-from shoulder_opt.mpc.so3 import chain, exp_and_left_jacobian, exp_batch, log_batch, skew_batch
+from shoulder_opt.mpc.so3 import angles_batch, chain, exp_and_left_jacobian, exp_batch, log_batch, skew_batch
 
 # rotation vectors up to 3 rad (below pi: log is unique there), with exact zeros and tiny angles
 _finite = st.floats(-1.7, 1.7, allow_nan=False, width=64)
@@ -80,3 +80,11 @@ def test_shift_index_advances_each_block_by_one_sample():
                              [100 + min(k + 1, N - 1) for k in range(N)]))
     np.testing.assert_array_equal(out, expect)
     np.testing.assert_array_equal(shift_index([3], 1), [0, 1, 2])
+
+
+@settings(max_examples=40, deadline=None)
+@given(arrays(np.float64, st.tuples(st.integers(1, 12), st.just(3)), elements=st.floats(-1.4, 1.4, width=64)))
+def test_angles_batch_inverts_the_zyx_rotation(a):
+    """ZYX angles with |theta_y| < pi/2 back from scipy's rotation matrices."""
+    R = Rotation.from_euler("ZYX", a[:, ::-1]).as_matrix()
+    np.testing.assert_allclose(angles_batch(R), a, atol=1e-9)

@@ -53,8 +53,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from shoulder_opt.mpc.so3 import chain, euler_rate_inverse, exp_and_left_jacobian, exp_batch, log_batch
-from shoulder_opt.rotations import _angles_from_rotation_unchecked
+from shoulder_opt.mpc.so3 import angles_batch, chain, euler_rate_inverse, exp_and_left_jacobian, exp_batch, log_batch
 
 INF = np.inf
 
@@ -78,7 +77,7 @@ class Linearisation:
         B *= dt
         R = chain(A, R0)
         legs = robot._legs(R)
-        th = _angles_from_rotation_unchecked(R)
+        th = angles_batch(R)
         self.A, self.B, self.wbar, self.R, self.theta = A, B, wbar, R, th
         self.lengths, self.J = legs.lengths, legs.J
         self.Minv = euler_rate_inverse(th[1:])

@@ -28,7 +28,7 @@ from shoulder_opt.mpc._common import MPCSettings, check_step_input, make_setting
 from shoulder_opt.mpc.condensed import CondensedMPCStructure
 from shoulder_opt.mpc.formulation import Linearisation, SparseMPCStructure, predicted_rotations
 from shoulder_opt.mpc.result import MPCStatus, MPCStep
-from shoulder_opt.mpc.so3 import log_batch
+from shoulder_opt.mpc.so3 import angles_batch, log_batch
 from shoulder_opt.qp import QuadraticProgram, make_solver
 from shoulder_opt.rotations import _angles_from_rotation_unchecked, _rotation_from_angles_unchecked
 
@@ -343,7 +343,7 @@ class _Prediction:
     def __call__(self) -> np.ndarray:
         out = np.empty((len(self.Rbar), 3))
         out[0] = self.theta0
-        out[1:] = _angles_from_rotation_unchecked(predicted_rotations(self.d, self.Rbar)[1:])
+        out[1:] = angles_batch(predicted_rotations(self.d, self.Rbar)[1:])
         return out
 
 

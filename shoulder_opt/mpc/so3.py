@@ -80,9 +80,14 @@ def exp_and_left_jacobian(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def log_batch(R: np.ndarray) -> np.ndarray:
     """Rotation vectors of rotations (N, 3, 3) -> (N, 3) [rad], angle in [0, pi]."""
     F = R.reshape(len(R), 9)
-    cos = np.clip((F[:, _DIAG].sum(axis=1) - 1.0) * 0.5, -1.0, 1.0)
+    cos = (F[:, 0] + F[:, 4] + F[:, 8] - 1.0) * 0.5
+    np.minimum(np.maximum(cos, -1.0, out=cos), 1.0, out=cos)
     th = np.arccos(cos)
     v = F[:, _VEE_P] - F[:, _VEE_M]
+    if th.size == 0:
+        return v
+    if th.min() >= _SMALL and th.max() <= np.pi - 1e-4:  # common case: no series, no pi branch
+        return (th / (2.0 * np.sin(th)))[:, None] * v
     near_pi = th > np.pi - 1e-4
     small = th < _SMALL
     k = np.where(small, 0.5 + th * th / 12.0, th / (2.0 * np.where(small | near_pi, 1.0, np.sin(th))))
@@ -122,3 +127,17 @@ def euler_rate_inverse(angles: np.ndarray) -> np.ndarray:
     M[:, 1, 0], M[:, 1, 1] = -sz, cz
     M[:, 2, 0], M[:, 2, 1], M[:, 2, 2] = cz * sy / cy, sz * sy / cy, 1.0
     return M
+
+
+def angles_batch(R: np.ndarray) -> np.ndarray:
+    """ZYX angles ``(theta_x, theta_y, theta_z)`` of rotations (N, 3, 3) -> (N, 3) [rad], away
+    from ``|theta_y| = pi/2`` (closed form, as ``rotations._angles_from_rotation_unchecked``)."""
+    F = R.reshape(len(R), 9)
+    out = np.empty((len(R), 3))
+    s = np.minimum(np.maximum(F[:, 6], -1.0), 1.0)
+    np.arcsin(s, out=out[:, 1])
+    np.negative(out[:, 1], out=out[:, 1])
+    np.arctan2(F[:, 7], F[:, 8], out=out[:, 0])
+    np.arctan2(F[:, 3], F[:, 0], out=out[:, 2])
+    return out
+
