@@ -88,7 +88,10 @@ def main(quick: bool = False) -> None:
                        "qp_rms_error_deg": qp.summary()["rms_error_deg"],
                        "nmpc_rms_error_deg": nl.summary()["rms_error_deg"]})
     for N in (10, 20, 40):
-        res = ClosedLoopSimulation(robot, traj, TrackingMPC(robot, horizon=N)).run(dur)
+        # the run with the median MPC median of `rounds` runs (a real run: coherent columns)
+        runs = sorted((ClosedLoopSimulation(robot, traj, TrackingMPC(robot, horizon=N)).run(dur) for _ in range(rounds)),
+                      key=lambda r: float(np.median(r.mpc_time)))
+        res = runs[len(runs) // 2]
         rows[f"qp osqp N={N}"] = {"estimator": stats(res.estimator_time), "mpc": stats(res.mpc_time),
                                   "allocation": stats(res.allocation_time), "step": stats(res.step_time),
                                   "rms_error_deg": res.summary()["rms_error_deg"], "components": res.components,
@@ -104,7 +107,7 @@ def main(quick: bool = False) -> None:
             res = ClosedLoopSimulation(robot, traj, mpc, estimator="truth", allocator=None, dynamics=None).run(
                 0.5 if quick else 1.0)
             rows[key] = {"mpc": stats(res.mpc_time), "rms_error_deg": res.summary(settle_time=0.2)["rms_error_deg"]}
-    res = ClosedLoopSimulation(robot, traj, NonlinearMPC(robot, horizon=20)).run(min(dur, 1.0))
+    res = ClosedLoopSimulation(robot, traj, NonlinearMPC(robot, horizon=20)).run(dur)  # same window as the QP rows
     rows["nmpc ipopt N=20"] = {"mpc": stats(res.mpc_time), "step": stats(res.step_time),
                                "rms_error_deg": res.summary()["rms_error_deg"]}
     # the same QP one-shot through qpsolvers (rebuilt each call, no warm start)
@@ -139,7 +142,8 @@ def main(quick: bool = False) -> None:
     out.mkdir(exist_ok=True)
     (out / "control_loop.json").write_text(json.dumps({"rows": rows, "ratios": ratios, "paired_rounds": paired,
                                                       "breakdown_us": parts}, indent=2))
-    lines = ["# Control loop timing", "", f"figure-eight 20 deg / 4 s, {dur:g} s closed loop, 2-core shared machine", "",
+    lines = ["# Control loop timing", "", f"figure-eight 20 deg / 4 s, {dur:g} s closed loop, 2-core shared machine; "
+             f"rows 'qp osqp N=..': the median of {rounds} runs", "",
              "| case | MPC median / p99 / max [ms] | whole step median / p99 [ms] | RMS error [deg] |", "|---|---|---|---|"]
     for k, r in rows.items():
         m = r.get("mpc", {})

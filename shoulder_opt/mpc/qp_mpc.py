@@ -250,7 +250,7 @@ class TrackingMPC:
     # --------------------------------------------------------------- internal
     def _clip(self, r: np.ndarray) -> tuple[np.ndarray, bool]:
         lim = self.settings.theta_max
-        if self.clip_reference and np.any(np.abs(r) > lim):
+        if self.clip_reference and (r.max() > lim or r.min() < -lim):
             return np.clip(r, -lim, lim), True
         return r, False
 
