@@ -28,7 +28,7 @@ from shoulder_opt.mpc._common import MPCSettings, check_step_input, make_setting
 from shoulder_opt.mpc.condensed import CondensedMPCStructure
 from shoulder_opt.mpc.formulation import Linearisation, SparseMPCStructure, predicted_rotations
 from shoulder_opt.mpc.result import MPCStatus, MPCStep
-from shoulder_opt.mpc.so3 import log_batch
+from shoulder_opt.mpc.so3 import angles_batch, log_batch
 from shoulder_opt.qp import QuadraticProgram, make_solver
 from shoulder_opt.rotations import _angles_from_rotation_unchecked, _rotation_from_angles_unchecked
 
@@ -36,9 +36,28 @@ __all__ = ["TrackingMPC", "build_mpc_qp", "FORMULATIONS"]
 
 FORMULATIONS = ("sparse", "condensed")
 
-#: default solver settings per backend name (tight enough that constraint violations stay ~1e-6)
-_DEFAULT_SETTINGS = {"osqp": {"eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 4000},
+#: default solver settings per backend name (tight enough that constraint violations stay ~1e-6).
+#: OSQP, tuned for the warm-started real-time iteration (primal: the nominal plan, duals: the
+#: last solution shifted by one sample, see ``TrackingMPC._solve``), measured on closed loops
+#: (figure-eight, cone, book, minimum-jerk; with and without a stuck leg; numbers in
+#: ``benchmarks/results/control_loop.md``):
+#:
+#: - ``alpha=1.2`` (over-relaxation, OSQP default 1.6): from a start this close to the optimum
+#:   the default over-relaxation overshoots; figure-eight at N = 20: ~7 iterations to 1e-6
+#:   instead of ~24 (alpha 1.0: also 7, but longer tails on the book trajectory);
+#: - ``check_termination=4`` (default 25): with ~8 iterations per solve, checking every 25 would
+#:   run 25; a check costs about 1.5 iterations;
+#: - ``scaling=3`` (Ruiz passes, default 10): OSQP redoes the equilibration at every matrix
+#:   update, ~5 us per pass of its ~70 us update. Median iterations with 3 / 10 passes:
+#:   figure-eight 8 / 12, cone 8 / 12, minimum-jerk 4 / 4, book trajectory (on the workspace
+#:   boundary) 24 / 12 (p99 180 / 164); 0 passes: 2.5x the iterations.
+#:
+#: Without the shifted duals these settings need ~32 iterations on the figure-eight (the
+#: default settings: 50, as OSQP checks termination every 25).
+_DEFAULT_SETTINGS = {"osqp": {"eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 4000, "scaling": 3, "alpha": 1.2,
+                              "check_termination": 4},
                      "proxqp": {"eps_abs": 1e-7}, "proxqp_sparse": {"eps_abs": 1e-7}}
+
 
 class TrackingMPC:
     """Trajectory-tracking MPC: platform angular velocity as input, constraints in actuator space.
@@ -146,6 +165,7 @@ class TrackingMPC:
         """Forget the previous plan and command (the next step linearises along the reference)."""
         self._plan: np.ndarray | None = None
         self._omega_prev = np.zeros(3)
+        self._duals: list = [None, None]  # last (y, z) of the hard and the soft QP
 
     def set_leg_failure(self, leg: int, mode: str | None) -> None:
         """Tell the controller that leg ``leg`` (0..3) failed.
@@ -191,18 +211,18 @@ class TrackingMPC:
         t0 = time.perf_counter()
         a, r = check_step_input(angles, reference, self.horizon)
         r, clipped = self._clip(r)
-        R0 = _rotation_from_angles_unchecked(a[None])[0]
-        Rref = _rotation_from_angles_unchecked(r)
-        lin = self._linearise(R0, self._nominal(Rref), Rref)
+        Rall = _rotation_from_angles_unchecked(np.concatenate((a[None], r)))  # pose and reference at once
+        Rref = Rall[1:]
+        lin = self._linearise(Rall[0], self._nominal(Rref), Rref)
         St = self._S
         soft = False
         try:
-            sol = self._solve(St, self._handle, lin, self.recorded_qps)
+            sol = self._solve(St, self._handle, lin, self.recorded_qps, 0)
             if not sol.found and self._Ssoft is not None:
                 hard_status, hard_iter, hard_time = str(sol.status), int(sol.iterations or 0), float(sol.solve_time or 0)
                 St, soft = self._Ssoft, True
                 self._fill(St, lin)
-                sol = self._solve(St, self._handle_soft, lin, self.recorded_soft_qps)
+                sol = self._solve(St, self._handle_soft, lin, self.recorded_soft_qps, 1)
         except Exception as exc:  # noqa: BLE001 - a per-sample call must not raise
             return self._fallback(lin.R[0], lin.J[0], f"error: {type(exc).__name__}: {exc}", 0,
                                   time.perf_counter() - t0, 0.0, clipped)
@@ -212,25 +232,25 @@ class TrackingMPC:
             iterations, qp_time = max(0, hard_iter) + max(0, int(sol.iterations or 0)), hard_time + float(sol.solve_time or 0.0)
         else:
             sol_status, iterations, qp_time = str(sol.status), int(sol.iterations or 0), float(sol.solve_time or 0.0)
-        if not sol.found or x is None or not np.all(np.isfinite(x)):
+        if not sol.found or x is None:  # found: x is finite (checked by the QP layer)
             return self._fallback(lin.R[0], lin.J[0], sol_status, iterations, time.perf_counter() - t0, qp_time,
                                   clipped)
         plan = St.omega(x).copy()
-        predicted = _angles_from_rotation_unchecked(predicted_rotations(St.deviations(x, lin), lin.R))
+        predicted = _Prediction(St.deviations(x, lin).copy(), lin.R, lin.theta[0])
         omega = plan[0].copy()
         self._plan, self._omega_prev = plan, omega
         if soft:
             status = MPCStatus.SOLVED_SOFT
         else:
             status = MPCStatus.SOLVED if str(sol.status) == "solved" else MPCStatus.SOLVED_INACCURATE
-        slack = np.maximum(St.slacks(x).max(axis=0), 0.0)
+        slack = np.maximum(St.slacks(x).max(axis=0), 0.0) if soft else (0.0, 0.0)
         return MPCStep(omega, lin.J[0] @ omega, status, sol_status, predicted, plan, time.perf_counter() - t0,
                        qp_time, iterations, clipped, (float(slack[0]), float(slack[1])))
 
     # --------------------------------------------------------------- internal
     def _clip(self, r: np.ndarray) -> tuple[np.ndarray, bool]:
         lim = self.settings.theta_max
-        if self.clip_reference and np.any(np.abs(r) > lim):
+        if self.clip_reference and (r.max() > lim or r.min() < -lim):
             return np.clip(r, -lim, lim), True
         return r, False
 
@@ -254,7 +274,8 @@ class TrackingMPC:
         s = self.settings
         St.fill(lin, self._rate_lo, self._rate_hi, s.stroke, s.theta_max, s.dw, self._omega_prev)
 
-    def _solve(self, St, h, lin: Linearisation, record: list):
+    def _solve(self, St, h, lin: Linearisation, record: list, which: int):
+        """Update handle ``h`` with the values in ``St``, warm start, solve. ``which``: 0 hard, 1 soft."""
         upd = {"q": St.q, "l": St.l, "u": St.u}
         for key in St.matrices:
             upd[key] = getattr(St, key)
@@ -263,8 +284,19 @@ class TrackingMPC:
         h.update(**upd)
         if self.record_qps:
             record.append(h.problem)
-        h.warm_start(x=St.start(lin))
-        return h.solve()
+        # primal: the nominal plan; duals: the last solution's, advanced by one sample (as the
+        # nominal is the last plan shifted); zeros after a failure (the solver's own duals are
+        # then an infeasibility certificate, not a multiplier estimate) or a reset
+        prev = self._duals[which]
+        if prev is None:
+            y, z = (np.zeros(St.n_eq) if St.n_eq else None), np.zeros(St.rows.n_in)
+        else:
+            y, z = St.shift_duals(*prev)
+        h.warm_start(x=St.start(lin), y=y, z=z)
+        sol = h.solve()
+        ok = sol.found and sol.z is not None and (sol.y is not None or not St.n_eq)
+        self._duals[which] = (sol.y, sol.z) if ok else None
+        return sol
 
     def _problem(self, St=None) -> QuadraticProgram:
         St = St or self._S
@@ -296,6 +328,23 @@ class TrackingMPC:
             self._plan[:N] if self._plan is not None else 0.0)
         pred = np.tile(_angles_from_rotation_unchecked(R0[None])[0], (N + 1, 1))
         return MPCStep(omega, J0 @ omega, status, solver_status, pred, pw, elapsed, qp_time, iterations, clipped)
+
+
+class _Prediction:
+    """Predicted ZYX angles ``angles(expm([d_k]x) Rbar_k)``, k = 0..N, evaluated when called
+    (:attr:`MPCStep.predicted` calls it on first access). ``d`` (N, 3) [rad], ``Rbar`` (N+1, 3, 3),
+    ``theta0`` (3,) [rad] the measured pose's angles."""
+
+    __slots__ = ("d", "Rbar", "theta0")
+
+    def __init__(self, d: np.ndarray, Rbar: np.ndarray, theta0: np.ndarray) -> None:
+        self.d, self.Rbar, self.theta0 = d, Rbar, theta0
+
+    def __call__(self) -> np.ndarray:
+        out = np.empty((len(self.Rbar), 3))
+        out[0] = self.theta0
+        out[1:] = angles_batch(predicted_rotations(self.d, self.Rbar)[1:])
+        return out
 
 
 def build_mpc_qp(robot, angles, reference, **kwargs):
