@@ -19,7 +19,7 @@ from proxsuite import proxqp
 
 from shoulder_opt.errors import SolverError
 from shoulder_opt.qp.backends.base import Backend, rename, stack_rows
-from shoulder_opt.qp.parametric import ParametricSolver
+from shoulder_opt.qp.parametric import ParametricSolver, Pattern
 from shoulder_opt.qp.problem import QuadraticProgram
 from shoulder_opt.qp.solution import QPSolution, QPStatus, failed, make_solution
 
@@ -147,6 +147,17 @@ class ProxQPDenseSolver(_ProxQPBase):
         self._qp.update(**kw)
 
 
+def _csc(pat: Pattern, data: np.ndarray) -> sp.csc_matrix:
+    """CSC matrix on the handle's fixed pattern, explicit zeros kept.
+
+    ProxSuite's sparse ``update`` copies the new values position by position into the pattern
+    it got at ``init`` without checking it, so every matrix it sees must carry the *same*
+    pattern. ``sp.csc_matrix(dense_array)`` would drop the entries that happen to be zero (a
+    dense-pattern matrix whose zeros move between updates then gets its values scrambled).
+    """
+    return sp.csc_matrix((data, pat.indices, pat.indptr), shape=pat.shape)
+
+
 class ProxQPSparseSolver(_ProxQPBase):
     """Persistent ProxQP sparse handle (box bounds stacked as identity rows of C)."""
 
@@ -168,10 +179,9 @@ class ProxQPSparseSolver(_ProxQPBase):
         self._up = np.concatenate([v["u"] if n_in else [], v["ub"] if self._has_box else []])
         self._qp = proxqp.sparse.QP(n, n_eq, self._m)
         self._configure()
-        P = self._pat["P"].matrix(self._mat["P"])
-        A = self._pat["A"].matrix(self._mat["A"]) if n_eq else None
-        self._qp.init(sp.csc_matrix(P), v["q"], None if A is None else sp.csc_matrix(A),
-                      v["b"], self._Cst if self._m else None,
+        P = _csc(self._pat["P"], self._mat["P"])
+        A = _csc(self._pat["A"], self._mat["A"]) if n_eq else None
+        self._qp.init(P, v["q"], A, v["b"], self._Cst if self._m else None,
                       self._lo if self._m else None, self._up if self._m else None)
         self._bind_results()
         self._pending_setup = time.perf_counter() - t0
@@ -179,9 +189,9 @@ class ProxQPSparseSolver(_ProxQPBase):
     def _apply(self, vec: Dict[str, np.ndarray], mat: Dict[str, np.ndarray]) -> None:
         kw: Dict[str, Any] = {}
         if "P" in mat:
-            kw["H"] = sp.csc_matrix(self._pat["P"].matrix(mat["P"]))
+            kw["H"] = _csc(self._pat["P"], mat["P"])
         if "A" in mat:
-            kw["A"] = sp.csc_matrix(self._pat["A"].matrix(mat["A"]))
+            kw["A"] = _csc(self._pat["A"], mat["A"])
         if "C" in mat:
             self._Cx[self._pos["C"]] = mat["C"]
             kw["C"] = self._Cst
