@@ -139,3 +139,64 @@ def test_proxqp_dense_box_warm_start_is_ignored_with_warning():
     with pytest.warns(RuntimeWarning, match="proxqp_sparse"):
         handle.warm_start(x=np.zeros(prob.n))
     assert handle.solve().found
+
+
+def _moving_zeros_problems(seed: int = 21, n: int = 8, m: int = 6):
+    """Same-shape QPs (feasible around a common ``x0``) whose matrices' exact zeros move.
+
+    ``P`` (positive definite), ``A`` and ``C`` have random zero entries, at different
+    positions in each QP (the first has many, the second none). A handle set up on the first
+    with dense arrays reserves every entry, so any update is on its pattern; backends that
+    rebuild a sparse matrix from the values would see a different pattern at each update
+    (the proxqp_sparse bug: 'solved' with a primal residual ~1e-1).
+    """
+    rng = np.random.default_rng(seed)
+    x0 = rng.uniform(-0.2, 0.2, n)
+    out = []
+    for frac in (0.6, 0.0, 0.5, 0.7):
+        M = rng.standard_normal((n, n))
+        P = M @ M.T
+        mask = np.triu(rng.random((n, n)) < frac, 1)
+        P[mask | mask.T] = 0.0
+        P += (np.abs(P).sum(axis=1).max() + 1.0) * np.eye(n)  # diagonally dominant: P > 0
+        A = rng.standard_normal((2, n))
+        A[rng.random(A.shape) < frac] = 0.0
+        A[:, 0] = 1.0  # full row rank
+        A[1, 1] = 3.0
+        C = rng.standard_normal((m, n))
+        C[rng.random(C.shape) < frac] = 0.0
+        out.append(QuadraticProgram(P, rng.standard_normal(n), A=A, b=A @ x0, C=C,
+                                    l=C @ x0 - 0.2, u=C @ x0 + 0.1,
+                                    lb=x0 - 0.3, ub=x0 + rng.uniform(0.05, 0.3, n)))
+    return out
+
+
+@pytest.mark.parametrize("storage", ["dense", "sparse_explicit"])
+@pytest.mark.parametrize("solver", solvers())
+def test_update_with_moving_zeros_equals_fresh_solve(solver, storage):
+    """Regression: update-then-solve on a pattern with entries that are zero in one QP and
+    nonzero in the next equals a fresh solve and the independent reference (all backends)."""
+    probs = _moving_zeros_problems()
+    if storage == "sparse_explicit":
+        # sparse matrices storing every entry (explicit zeros): the same full pattern
+        def full(M):
+            M = np.asarray(M)
+            rows, cols = np.indices(M.shape)
+            return sp.csc_matrix((M.ravel(), (rows.ravel(), cols.ravel())), shape=M.shape)
+        probs = [p.replace(P=full(p.P), A=full(p.A), C=full(p.C)) for p in probs]
+    settings = solver_settings(solver)
+    tol = kkt_tol(solver)
+    handle = make_solver(probs[0], solver, **settings)
+    assert handle.solve().found
+    for prob in probs[1:]:
+        handle.update(P=prob.P, A=prob.A, C=prob.C, q=prob.q, b=prob.b, l=prob.l, u=prob.u,
+                      lb=prob.lb, ub=prob.ub)
+        sol = handle.solve()
+        fresh = solve(prob, solver, **settings)
+        assert sol.found and fresh.found, (sol.status, fresh.status)
+        check_kkt(prob, sol, tol)  # the data given, not the handle's own copy
+        x_ref, f_ref = reference(prob)
+        np.testing.assert_allclose(sol.x, fresh.x, atol=100 * tol)
+        np.testing.assert_allclose(sol.x, x_ref, atol=100 * tol)
+        assert sol.objective == pytest.approx(f_ref, rel=10 * tol, abs=10 * tol)
+        assert sol.primal_residual <= 10 * tol * (1 + np.abs(prob.q).max())
