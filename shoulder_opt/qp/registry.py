@@ -8,19 +8,45 @@ working CasADi conic plugins. A plain qpsolvers name (``daqp``, ``piqp``, ``clar
 Common settings (``eps_abs``, ``eps_rel``, ``max_iter``, ``time_limit`` [s], ``verbose``) are
 translated to each solver's own names; a common setting the solver does not support is dropped
 with a :class:`RuntimeWarning`. Every other keyword passes through to the solver unchanged.
+
+Setup failures are split into user errors and solver failures:
+
+* user errors raise from both :func:`make_solver` and :func:`solve`: an unknown solver
+  (:class:`SolverNotFound`), a malformed problem (:class:`ProblemError`), and a pass-through
+  setting the solver rejects (unknown name or bad value: :class:`SolverError`). A setting
+  counts as rejected when the solver also fails to set up a trivial 1-variable QP with the same
+  settings. (qpsolvers' HiGHS and PIQP wrappers ignore unknown names silently.)
+* a solver that fails to set up a valid problem with accepted settings (e.g. OSQP refusing a
+  non-convex ``P``) is a solver failure: :func:`solve` returns ``status=error``, ``found=False``
+  with the exception in ``info``; :func:`make_solver` (which has no handle to return) raises
+  :class:`SolverSetupError`, a :class:`SolverError`.
 """
 
 from __future__ import annotations
 
 import importlib
+import time
 import warnings
-from typing import Any, Dict, List, Tuple
+from typing import Any, Dict, List, Optional, Tuple
+
+import numpy as np
 
 from shoulder_opt.errors import QPError, SolverError, SolverNotFound
 from shoulder_opt.qp.backends.base import COMMON_SETTINGS, Backend
 from shoulder_opt.qp.parametric import ParametricSolver
 from shoulder_opt.qp.problem import QuadraticProgram
-from shoulder_opt.qp.solution import QPSolution
+from shoulder_opt.qp.solution import QPSolution, QPStatus, failed
+
+
+class SolverSetupError(SolverError):
+    """The solver failed to set up a valid problem with settings it accepts (a solver failure).
+
+    :func:`solve` turns it into a ``status=error`` solution; ``solver`` is the backend name.
+    """
+
+    def __init__(self, message: str, solver: str = "") -> None:
+        super().__init__(message)
+        self.solver = solver
 
 _MODULES = ("osqp_backend", "proxqp_backend", "qpsolvers_backend", "casadi_backend")
 
@@ -113,13 +139,43 @@ def make_solver(problem: QuadraticProgram, solver: str = "osqp",
     except QPError:
         raise
     except Exception as exc:  # noqa: BLE001 - foreign setup errors become SolverError
-        raise SolverError(f"{name}: setup failed: {type(exc).__name__}: {exc}") from exc
+        reason = f"{type(exc).__name__}: {exc}"
+        rejected = _settings_rejected(name, backend, translated)
+        if rejected is not None:
+            raise SolverError(
+                f"{name}: setting(s) {sorted(translated)} rejected (the solver also fails to set "
+                f"up a trivial QP with them): {type(rejected).__name__}: {rejected}") from exc
+        raise SolverSetupError(f"{name}: setup failed on this problem: {reason}", name) from exc
+
+
+#: 1-variable QP with every constraint kind, to tell rejected settings from solver failures
+_PROBE = QuadraticProgram(np.eye(1), np.zeros(1), C=np.eye(1), l=-np.ones(1), u=np.ones(1),
+                          lb=-np.ones(1), ub=np.ones(1))
+
+
+def _settings_rejected(name: str, backend: Backend,
+                       translated: Dict[str, Any]) -> Optional[BaseException]:
+    """The exception the solver raises setting up :data:`_PROBE` with ``translated``, or None."""
+    if not translated:
+        return None
+    try:
+        backend.make(_PROBE, translated, name)
+    except Exception as exc:  # noqa: BLE001
+        return exc
+    return None
 
 
 def solve(problem: QuadraticProgram, solver: str = "osqp", **settings: Any) -> QPSolution:
-    """Solve ``problem`` once with ``solver``; failures come back as a status, not exceptions.
+    """Solve ``problem`` once with ``solver``; solver failures come back as a status.
 
-    ``setup_time`` of the returned solution includes the solver setup.
+    Raises only on user errors (unknown solver, malformed problem, rejected setting; see the
+    module docstring); a setup failure of the solver itself gives ``status=error`` with the
+    exception in ``info``. ``setup_time`` of the returned solution includes the solver setup.
     """
-    handle = make_solver(problem, solver, **settings)
+    t0 = time.perf_counter()
+    try:
+        handle = make_solver(problem, solver, **settings)
+    except SolverSetupError as exc:
+        return failed(QPStatus.ERROR, exc.solver, problem,
+                      setup_time=time.perf_counter() - t0, info=exc)
     return handle.solve()

@@ -90,7 +90,8 @@ def guess_status(text: str) -> "QPStatus":
         return QPStatus.DUAL_INFEASIBLE
     if "infeas" in t or "inconsistent" in t:
         return QPStatus.PRIMAL_INFEASIBLE
-    if "iter" in t and ("max" in t or "limit" in t):
+    if ("iter" in t and ("max" in t or "limit" in t)) or "working set recalc" in t:
+        # qpOASES: "Maximum number of working set recalculations performed." (nWSR)
         return QPStatus.MAX_ITER
     if "time" in t and "limit" in t:
         return QPStatus.TIME_LIMIT

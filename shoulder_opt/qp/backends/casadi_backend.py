@@ -62,8 +62,6 @@ def _translate(plugin: str):
                                ("verbose", verbose)):
                 if value is not None:
                     inner[key] = value
-            if plugin == "osqp" and tl is not None:
-                inner["time_limit"] = tl
         elif plugin == "daqp":
             if eps is not None:
                 inner["primal_tol"] = eps
@@ -88,7 +86,9 @@ def _translate(plugin: str):
 _SUPPORTED = {
     "qpoases": ("max_iter", "time_limit", "verbose"),
     "qrqp": ("eps_abs", "max_iter", "verbose"),
-    "osqp": ("eps_abs", "eps_rel", "max_iter", "time_limit", "verbose"),
+    # CasADi 3.8's OSQP interface only forwards a fixed list of OSQP settings, without
+    # time_limit (osqp_interface.cpp: "Not recognised")
+    "osqp": ("eps_abs", "eps_rel", "max_iter", "verbose"),
     "proxqp": ("eps_abs", "eps_rel", "max_iter", "verbose"),
     "daqp": ("eps_abs", "max_iter"),
     "highs": ("eps_abs", "max_iter", "time_limit", "verbose"),

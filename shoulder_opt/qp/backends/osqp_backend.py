@@ -35,6 +35,18 @@ _STATUS = {
 }
 
 
+_HINTS = {"OSQP_NONCVX_ERROR": " (P is not positive semidefinite: non-convex QP)"}
+
+
+def _error_name(exc: Exception) -> str:
+    """``OSQP_NONCVX_ERROR (...)`` for an ``OSQPException`` carrying the bare code ``4``."""
+    try:
+        name = osqp.SolverError(int(exc.args[0])).name
+    except (IndexError, TypeError, ValueError):
+        return str(exc)
+    return name + _HINTS.get(name, "")
+
+
 class OSQPSolver(ParametricSolver):
     """Persistent OSQP handle (see module docstring)."""
 
@@ -76,7 +88,10 @@ class OSQPSolver(ParametricSolver):
         settings = {"verbose": False}
         settings.update(self.settings)
         self._osqp = osqp.OSQP()
-        self._osqp.setup(P, np.array(vec["q"]), stacked, self._lo, self._up, **settings)
+        try:
+            self._osqp.setup(P, np.array(vec["q"]), stacked, self._lo, self._up, **settings)
+        except osqp.OSQPException as exc:  # the bare error code: name it
+            raise RuntimeError(f"OSQP setup error {_error_name(exc)}") from exc
         self._k_in, self._k_box = n_eq + n_in, n_eq + n_in + n
         self._pending_setup = time.perf_counter() - t0
 

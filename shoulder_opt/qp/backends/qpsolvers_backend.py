@@ -19,6 +19,7 @@ import numpy as np
 import qpsolvers
 import scipy.sparse as sp
 
+from shoulder_opt.errors import SolverError
 from shoulder_opt.qp.backends.base import Backend, check_highs, guess_status, rename
 from shoulder_opt.qp.parametric import ParametricSolver, RebuildSolver
 from shoulder_opt.qp.problem import QuadraticProgram
@@ -46,7 +47,8 @@ def _mat(M: Any, sparse: bool) -> Any:
         return None
     if sparse:
         return sp.csc_matrix(M)
-    return M.toarray() if sp.issparse(M) else np.asarray(M)
+    # a writable copy: some wrappers (daqp) reject the layer's read-only arrays
+    return M.toarray() if sp.issparse(M) else np.array(M, dtype=np.float64)
 
 
 def _vstack(blocks: list, sparse: bool) -> Any:
@@ -117,9 +119,38 @@ def solve_once(prob: QuadraticProgram, settings: Dict[str, Any], initvals: Optio
     return check_highs(out) if inner == "highs" else out
 
 
+#: 1-variable QP every solver sets up (to tell rejected settings from solver failures)
+_PROBE = QuadraticProgram(np.eye(1), np.zeros(1), C=np.eye(1), l=-np.ones(1), u=np.ones(1),
+                          lb=-np.ones(1), ub=np.ones(1))
+#: (solver, repr(settings)) -> rejection message or None, so each settings set is tried once
+_CHECKED: Dict[tuple, Optional[str]] = {}
+
+
+def check_settings(inner: str, name: str, settings: Dict[str, Any]) -> None:
+    """Raise :class:`SolverError` when ``inner`` rejects ``settings`` on a trivial QP.
+
+    The handle rebuilds at each solve, so without this a misspelt setting would only show as
+    ``status=error`` at every solve. qpsolvers' HiGHS and PIQP wrappers ignore unknown names.
+    """
+    if not settings:
+        return
+    key = (inner, repr(sorted(settings.items(), key=lambda kv: kv[0])))
+    if key not in _CHECKED:
+        if len(_CHECKED) > 256:
+            _CHECKED.clear()
+        sol = solve_once(_PROBE, settings, None, name, inner)
+        exc = sol.info if isinstance(sol.info, BaseException) else None
+        _CHECKED[key] = None if exc is None else f"{type(exc).__name__}: {exc}"
+    if _CHECKED[key] is not None:
+        raise SolverError(f"{name}: setting(s) {sorted(settings)} rejected (the solver also "
+                          f"fails on a trivial QP with them): {_CHECKED[key]}")
+
+
 def _backend(inner: str) -> Backend:
     def make(problem: QuadraticProgram, settings: Dict[str, Any],
              name: str) -> ParametricSolver:
+        check_settings(inner, name, settings)
+
         def one_shot(prob, sets, x0):
             return solve_once(prob, sets, x0, name, inner)
         return RebuildSolver(problem, settings, name, one_shot)
