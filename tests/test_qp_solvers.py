@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from shoulder_opt.qp import QPStatus, solve
+from shoulder_opt.qp import QPStatus, available_solvers, solve
 from shoulder_opt.qp import QuadraticProgram
 from qp_cases import cases, check_kkt, kkt_tol, rand_pd, reference, solver_settings, solvers
 
@@ -119,3 +119,26 @@ def test_random_feasible_qps_native_backends_agree(seed, n, m):
         assert sol.found, (solver, sol.status)
         check_kkt(prob, sol, kkt_tol(solver))
         np.testing.assert_allclose(sol.x, x_ref, atol=100 * kkt_tol(solver))
+
+
+@pytest.mark.parametrize("solver", [s for s in ("proxqp", "proxqp_sparse") if s in available_solvers()])
+def test_proxqp_does_not_report_a_small_feasible_qp_infeasible(solver):
+    """Regression (hypothesis example seed=248952, n=1, m=3 of the test above): ProxSuite's default
+    infeasibility tolerance (1e-4) called this feasible one-variable QP primal infeasible; the
+    layer's default is 1e-9. The optimum is checked by hand: with q > 0 and tiny P it is the lower
+    end of the feasible interval."""
+    rng = np.random.default_rng(248952)
+    P = rand_pd(rng, 1)
+    x0 = rng.uniform(-1, 1, 1)
+    C = rng.standard_normal((3, 1))
+    width = rng.uniform(0.0, 1.0, 3)
+    l = np.where(rng.random(3) < 0.2, -np.inf, C @ x0 - width)
+    u = np.where(rng.random(3) < 0.2, np.inf, C @ x0 + width)
+    prob = QuadraticProgram(P, 5 * rng.standard_normal(1), C=C, l=l, u=u, lb=x0 - 1.0, ub=x0 + rng.uniform(0.1, 1.0, 1))
+    lo, hi = float(prob.lb[0]), float(prob.ub[0])
+    for c, a, b in zip(C[:, 0], l, u):
+        r = sorted((a / c, b / c))
+        lo, hi = max(lo, r[0]), min(hi, r[1])
+    assert lo < hi and prob.q[0] > 0 and -prob.q[0] / P[0, 0] < lo  # feasible, optimum at the lower end
+    sol = solve(prob, solver, eps_abs=1e-9)
+    assert sol.found and abs(sol.x[0] - lo) < 1e-6

@@ -5,6 +5,10 @@ ProxQP solves ``min 1/2 x'Hx + g'x  s.t.  Ax = b,  l <= Cx <= u`` (dense: also
 active upper side). The dense handle keeps dense buffers and writes the updated pattern values
 into them; the sparse handle (no native box constraints) stacks ``[C; I]`` once and keeps index
 maps. After the first solve the handle uses ``WARM_START_WITH_PREVIOUS_RESULT``.
+
+Layer default: ``eps_primal_inf = eps_dual_inf = 1e-9`` (ProxSuite's own default, 1e-4, reports
+small feasible QPs as primal infeasible: e.g. a one-variable QP with three two-sided rows, found
+by the property-based tests). Pass either setting to override it.
 """
 
 from __future__ import annotations
@@ -34,6 +38,8 @@ _STATUS = {
 
 
 _clock = time.perf_counter
+#: layer default for ProxQP's infeasibility-detection tolerances (see the module docstring)
+_INFEASIBILITY_TOL = 1e-9
 
 #: layer vector name -> ProxSuite dense ``update`` keyword
 _DENSE_NAME = {"q": "g", "b": "b", "l": "l", "u": "u", "lb": "l_box", "ub": "u_box"}
@@ -47,6 +53,7 @@ class _ProxQPBase(ParametricSolver):
     def _configure(self) -> None:
         st = self._qp.settings
         st.verbose = False
+        st.eps_primal_inf = st.eps_dual_inf = _INFEASIBILITY_TOL
         for key, value in self.settings.items():
             if not hasattr(st, key):
                 raise SolverError(f"{self.solver}: unknown ProxQP setting {key!r}")
