@@ -174,10 +174,6 @@ def _rollout(mpc, q, t0, steps):
 @pytest.mark.parametrize("formulation", ["sparse", "condensed"])
 @pytest.mark.parametrize("solver", BACKENDS)
 def test_every_backend_closed_loop(solver, formulation):
-    if solver == "proxqp_sparse" and formulation == "condensed":
-        with pytest.raises(ControlError, match="proxqp_sparse"):
-            TrackingMPC(ROBOT, solver=solver, formulation=formulation)
-        return
     """Short closed loop near the workspace boundary with each backend and form; all agree with OSQP
     on the sparse form (a second, independent solver and form)."""
     q0 = np.radians([28.0, -5.0, 3.0])

@@ -62,16 +62,38 @@ def test_closed_loop_each_trajectory(traj):
     np.testing.assert_allclose(res.lengths, ROBOT.inverse_kinematics(res.angles), atol=1e-12)
 
 
-def test_qp_mpc_matches_nonlinear_mpc():
+@pytest.fixture(scope="module")
+def nmpc_run():
     traj = FigureEightTrajectory(math.radians(40), 3.0, workspace_limit=None)  # constraints active
-    kw = dict(horizon=10)
-    out = {}
-    for name, ctl in (("qp", TrackingMPC(ROBOT, **kw)), ("nlp", NonlinearMPC(ROBOT, **kw))):
-        out[name] = ClosedLoopSimulation(ROBOT, traj, ctl, estimator="truth", allocator=None, dynamics=None).run(0.8)
-        _check_physics(out[name], ctl)
-    eq, en = out["qp"].tracking_error, out["nlp"].tracking_error
-    assert np.degrees(np.max(np.abs(eq - en))) < 0.05
-    assert out["qp"].summary()["rms_error_deg"] == pytest.approx(out["nlp"].summary()["rms_error_deg"], abs=0.02)
+    ctl = NonlinearMPC(ROBOT, horizon=10)
+    res = ClosedLoopSimulation(ROBOT, traj, ctl, estimator="truth", allocator=None, dynamics=None).run(0.8)
+    _check_physics(res, ctl)
+    return traj, res
+
+
+@pytest.mark.parametrize("solver", ["daqp", "clarabel"])
+def test_qp_mpc_matches_nonlinear_mpc(nmpc_run, solver):
+    """Same run, same model and constraints (real actuator rate bounds, saturated): the QP MPC
+    (one linearisation per sample) tracks like the ipopt NMPC."""
+    traj, nlp = nmpc_run
+    ctl = TrackingMPC(ROBOT, horizon=10, solver=solver)
+    qp = ClosedLoopSimulation(ROBOT, traj, ctl, estimator="truth", allocator=None, dynamics=None).run(0.8)
+    _check_physics(qp, ctl)
+    assert all(s == "solved" for s in qp.status)
+    assert np.degrees(np.max(np.abs(qp.tracking_error - nlp.tracking_error))) < 0.05
+    assert qp.summary()["rms_error_deg"] == pytest.approx(nlp.summary()["rms_error_deg"], abs=0.02)
+
+
+def test_osqp_on_saturated_rates_stays_safe(nmpc_run):
+    """Known OSQP limit: with the saturated, asymmetric rate bounds of this run a few hard QPs need
+    over 16 000 ADMM iterations even at 1e-4 (active-set and interior-point solvers: a few dozen).
+    The controller must then fall back or go soft, say so, and keep every constraint."""
+    traj, nlp = nmpc_run
+    ctl = TrackingMPC(ROBOT, horizon=10, solver="osqp")
+    qp = ClosedLoopSimulation(ROBOT, traj, ctl, estimator="truth", allocator=None, dynamics=None).run(0.8)
+    _check_physics(qp, ctl)
+    assert set(qp.status) <= {"solved", "solved_soft", "fallback_previous_plan", "fallback_zero"}
+    assert qp.summary()["rms_error_deg"] == pytest.approx(nlp.summary()["rms_error_deg"], abs=0.05)
 
 
 def test_sensor_noise_scenario():

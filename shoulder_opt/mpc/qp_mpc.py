@@ -108,11 +108,6 @@ class TrackingMPC:
             leg_rate_margin)
         if formulation not in FORMULATIONS:
             raise ControlError(f"formulation must be one of {FORMULATIONS}, got {formulation!r}")
-        if formulation == "condensed" and solver.strip().lower() == "proxqp_sparse" if isinstance(solver, str) else False:
-            # measured: after update() with the dense condensed matrices the proxqp_sparse handle
-            # reports "solved" with a primal residual of ~3e-2 (a wrong answer); refuse the pair
-            raise ControlError("solver 'proxqp_sparse' gives wrong solutions on the dense condensed form after "
-                               "update (QP-layer issue); use formulation='sparse' or solver='proxqp'")
         penalty = []
         for name, val in (("constraint_penalty", constraint_penalty),
                           ("constraint_penalty_quadratic", constraint_penalty_quadratic)):
