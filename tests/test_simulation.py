@@ -200,3 +200,30 @@ def test_auto_components_and_a_broken_allocator_hook():
     assert res.components["estimator"] == "OrientationEstimator"
     _check_physics(res, sim.controller)
     assert res.summary(settle_time=0.3)["rms_error_deg"] < 0.1
+
+
+def test_closed_loop_with_the_real_allocator():
+    """'auto' allocation: forces within the hydraulic bounds, pushing with the preload wherever it is
+    feasible, and producing the torque the dynamics ask for (checked with a finite-difference
+    Jacobian, independent of the allocator)."""
+    from helpers import fd_jacobian
+    from shoulder_opt.actuators import HydraulicCylinder
+    from shoulder_opt.dynamics import PlatformDynamics
+    from shoulder_opt.rotations import rotation_from_angles
+
+    traj = FigureEightTrajectory(math.radians(20), 4.0)
+    sim = ClosedLoopSimulation(ROBOT, traj, TrackingMPC(ROBOT, horizon=10), noise=1e-5)
+    res = sim.run(0.5)
+    assert res.components["allocator"] == "ForceAllocator" and res.forces.shape == (len(res.times), 4)
+    cyl = HydraulicCylinder()
+    assert np.all(res.forces <= cyl.max_push_force + 1e-6) and np.all(res.forces >= -cyl.max_pull_force - 1e-6)
+    statuses = res.components["allocation_status"]
+    ok = [i for i, s in enumerate(statuses) if s == "optimal"]
+    assert len(ok) > 0.9 * len(statuses)
+    dyn, dt = PlatformDynamics(), res.times[1] - res.times[0]
+    for k in ok[1::7]:
+        est = res.estimated_angles[k]
+        tau = dyn.torque(est, res.omega[k], (res.omega[k] - res.omega[k - 1]) / dt)
+        J = fd_jacobian(rotation_from_angles(est))
+        np.testing.assert_allclose(J.T @ res.forces[k], tau, atol=1e-5 * (1 + np.abs(res.forces[k]).sum()))
+        assert res.forces[k].min() >= 100.0 - 1e-6  # the default preload

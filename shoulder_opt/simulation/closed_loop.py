@@ -97,25 +97,13 @@ def _auto_estimator(robot, noise, initial):
 
 
 def _auto_allocation(robot):
-    """``(ForceAllocator, PlatformDynamics, note)``; ``(None, None, reason)`` when the modules are
-    missing or their constructors do not take the expected arguments."""
-    try:
-        from shoulder_opt.allocation import ForceAllocator
-        from shoulder_opt.dynamics import PlatformDynamics
-    except ImportError as exc:
-        return None, None, f"allocation unavailable: {exc}"
-    try:
-        try:
-            alloc = ForceAllocator(robot, objective="preload", solver="nullspace")
-        except TypeError:
-            alloc = ForceAllocator(robot)
-        try:
-            dyn = PlatformDynamics(robot)
-        except TypeError:
-            dyn = PlatformDynamics()
-    except Exception as exc:  # noqa: BLE001 - an optional component must not stop the simulation
-        return None, None, f"allocation unavailable: {type(exc).__name__}: {exc}"
-    return alloc, dyn, ""
+    """``(ForceAllocator, PlatformDynamics, note)`` for the default run: preload objective (every
+    actuator keeps pushing with the allocator's default preload), the exact null-space path, the
+    default hydraulic cylinders, and the illustrative platform of :mod:`shoulder_opt.dynamics`."""
+    from shoulder_opt.allocation import ForceAllocator
+    from shoulder_opt.dynamics import PlatformDynamics
+
+    return ForceAllocator(robot, objective="preload", solver="nullspace"), PlatformDynamics(), ""
 
 
 @dataclass(frozen=True)
@@ -225,7 +213,8 @@ class ClosedLoopSimulation:
                     tau = self.dynamics.torque(est, s.omega, (s.omega - omega_prev) / dt)
                     res = self.allocator.solve(est, tau, previous=forces_prev)
                     f_k = np.asarray(res.forces, float).reshape(4)
-                    alloc_status.append(str(getattr(res, "status", "ok")))
+                    st = getattr(res, "status", "ok")
+                    alloc_status.append(str(getattr(st, "value", st)))
                     if np.all(np.isfinite(f_k)):
                         forces_prev = f_k
                     rec["forces"][k] = f_k
