@@ -2,7 +2,7 @@
 
 Sequences (each in solve order, one sparsity pattern per sequence):
 
-- ``sweep_<objective>``: the book trajectory of NOTES.md at 100 Hz, torques from
+- ``sweep_<objective>``: the book trajectory of NOTES.md at 50 Hz, torques from
   :class:`~shoulder_opt.dynamics.PlatformDynamics` (gravity along -z of the base), with a
   continuity term against the previous sample's forces: what a controller solves every sample;
 - ``scatter_<objective>``: random poses across the workspace (a third of them on the faces
@@ -43,12 +43,12 @@ def build_allocation_set(quick: bool = False, seed: int = 2026, generator: str =
     robot = HydraulicShoulder()
     rng = np.random.default_rng([seed, 5])
     lim = robot.geometry.workspace_limit
-    n_scatter = 12 if quick else 150
+    n_scatter = 12 if quick else 60
     angles = rng.uniform(-lim, lim, (n_scatter, 3))
     angles[: n_scatter // 3, 2] = rng.choice([-lim, lim], n_scatter // 3)  # DM_i = 0 faces
     torques = rng.normal(scale=TORQUE_SCALE, size=(n_scatter, 3))
     traj = book_trajectory()
-    times = np.arange(0.0, 2.0, 0.01)[: 12 if quick else 200]
+    times = np.arange(0.0, 2.0, 0.02)[: 12 if quick else None]  # 50 Hz over the whole trajectory
     sample = traj.evaluate(times)
     dyn = PlatformDynamics()
     sweep_tau = np.array([dyn.torque(a, w, al) for a, w, al in zip(sample.angles, sample.omega,

@@ -26,7 +26,7 @@ from shoulder_opt.bench.problemset import BenchProblem, ProblemSet, load_problem
 from shoulder_opt.errors import InputError
 
 #: bump when a generator changes, so saved sets are regenerated
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2
 SEED = 2026
 MPC_HORIZONS = (10, 20, 40)
 DT = 0.01

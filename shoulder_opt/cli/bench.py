@@ -35,7 +35,8 @@ def register(sub) -> None:
     p.add_argument("--quick", action="store_true", help="small subset, two settings (a smoke run, under a minute per set)")
     p.add_argument("--solvers", nargs="+", help="QP backends (default: every installed one)")
     p.add_argument("--settings", nargs="+", help="accuracy settings (default: all four; --quick: default, mid_accuracy)")
-    p.add_argument("--time-limit", type=float, default=1.0, help="per solve [s] (default 1)")
+    p.add_argument("--time-limit", type=float, default=0.2,
+                   help="per solve [s] (default 0.2: 1000x a good solve of these QPs; slower is a failure for a controller)")
     p.add_argument("--out", default=None, help="results directory (default benchmarks/results of the checkout, else out/bench)")
     p.add_argument("--problem-dir", default=None, help="where generated problem sets are saved (default benchmarks/problemsets)")
     p.add_argument("--regenerate", action="store_true", help="generate the problem sets again even when saved ones exist")
