@@ -108,15 +108,21 @@ def paired(robot, Ll, x0s, lsq_kw, sp_kw):
 PAIRINGS = {
     "tight": (dict(), dict(ftol=1e-12, xtol=1e-12, gtol=1e-12)),
     "loose": (dict(xtol=1e-8), dict()),
+    # what a user writes instead: scipy from the home pose (no closed-form start), tight tolerances
+    "user": (dict(), dict(ftol=1e-12, xtol=1e-12, gtol=1e-12)),
 }
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--poses", type=int, default=300)
+    ap.add_argument("--quick", action="store_true", help="60 poses, batch 10 000 (smoke run)")
     ap.add_argument("--batch", type=int, default=100_000)
     ap.add_argument("--out", default=str(pathlib.Path(__file__).parent / "results" / "forward_kinematics"))
     args = ap.parse_args()
+    if args.quick:
+        args.poses, args.batch = 60, 10_000
+        args.out = args.out + "_quick"
     robot = HydraulicShoulder()
     rng = np.random.default_rng(0)
     lim = robot.geometry.workspace_limit
@@ -146,7 +152,8 @@ def main() -> None:
         ref = reference_minimiser(robot, L, np.array(x0s))
         pair = {}
         for name, (lsq_kw, sp_kw) in PAIRINGS.items():
-            t_l, t_s, i_l, i_s, a_l, a_s = paired(robot, Ll, x0s, lsq_kw, sp_kw)
+            starts = [np.zeros(3)] * len(Ll) if name == "user" else x0s
+            t_l, t_s, i_l, i_s, a_l, a_s = paired(robot, Ll, starts, lsq_kw, sp_kw)
             pair[name] = {
                 "lsq_us": float(np.median(t_l) * 1e6),
                 "scipy_us": float(np.median(t_s) * 1e6),
@@ -179,6 +186,7 @@ def main() -> None:
             "update_p90_us": float(np.percentile(ts_up, 90) * 1e6),
             "tight": pair["tight"],
             "loose": pair["loose"],
+            "user": pair["user"],
             "batch_samples_per_s": args.batch / t_b,
             "closed_form_mean_err_rad": float(np.abs(a_cf[ok] - A[ok]).mean()),
             "closed_form_failures": int((~ok).sum()),
@@ -213,7 +221,8 @@ def main() -> None:
         "closed-form start (computed outside the timing; the library's time includes its own closed form).",
         "Pairings at the same stopping accuracy: **tight** = `forward_kinematics_lsq(l)` (xtol 1e-12 rad) vs scipy",
         "`ftol = xtol = gtol = 1e-12` (tighter gains scipy nothing: its finite-difference Jacobian limits it);",
-        "**loose** = `forward_kinematics_lsq(l, xtol=1e-8)` vs scipy defaults (1e-8). Errors: max over the poses of",
+        "**loose** = `forward_kinematics_lsq(l, xtol=1e-8)` vs scipy defaults (1e-8); **user** = the tight pairing with",
+        "scipy started from the home pose, as a user writing it would (no closed form to start from). Errors: max over the poses of",
         "the distance to an independent reference minimiser (40 Gauss-Newton steps in ZYX angles with the library's",
         "IK, Jacobian and Euler-rate matrix). Times: medians of per-call times; ratio: median of the per-pose",
         "ratios scipy / lsq. *Block*: all poses with lsq, then all with scipy (each with its own data in cache);",
@@ -224,7 +233,7 @@ def main() -> None:
         "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        for name in ("tight", "loose"):
+        for name in ("tight", "loose", "user"):
             p = r[name]
             lines.append(
                 f"| {r['sigma_m']:g} | {name} | {p['lsq_us']:.1f} | {p['scipy_us']:.0f} | {p['scipy_over_lsq']:.1f} | "

@@ -323,7 +323,10 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=2000)
     ap.add_argument("--profile", action="store_true")
     ap.add_argument("--no-write", action="store_true")
+    ap.add_argument("--quick", action="store_true", help="300 samples, results not written (smoke run)")
     args = ap.parse_args()
+    if args.quick:
+        args.samples, args.no_write = 300, True
     res = run(args.samples, args.profile)
     for key, val in res["ratios"].items():
         print(f"{key:50s} {val:7.3f}")

@@ -105,11 +105,11 @@ def test_quick_run_over_two_backends_writes_a_complete_report(tmp_path):
     res = run_benchmark(pset, solvers, settings=("default", "mid_accuracy"), out_dir=tmp_path, progress=False)
     assert len(res.records) == 2 * 2 * 2 * len(pset.problems)
     names = {p.name for p in res.files}
-    assert names == {"unit.md", "unit.csv", "unit_runtime.png", "unit_success.png"}
+    assert names == {"unit.md", "unit.csv.gz", "unit_runtime.png", "unit_success.png"}
     md = (tmp_path / "unit.md").read_text()
     for s in ("### default, cold start", "### mid_accuracy, sequence mode", "## Warm start versus cold start", "## Layer overhead"):
         assert s in md
-    rows = read_csv(tmp_path / "unit.csv")
+    rows = read_csv(tmp_path / "unit.csv.gz")
     assert len(rows) == len(res.records)
     # at mid accuracy both solvers solve these easy problems, and agree on the optimum
     mid = [r for r in rows if r.settings == "mid_accuracy"]

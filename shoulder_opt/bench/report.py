@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import gzip
 import math
 from collections import defaultdict
 from dataclasses import asdict, fields
@@ -111,11 +112,19 @@ def markdown_report(title: str, header: list[str], summary: dict, description: s
     return lines
 
 
+def _open(path, mode: str):
+    """Text file handle; ``.gz`` paths are gzip-compressed (a full run is ~10^5 solves)."""
+    if str(path).endswith(".gz"):
+        return gzip.open(path, mode + "t", newline="")
+    return open(path, mode, newline="")
+
+
 def write_csv(records: list[SolveRecord], path) -> Path:
+    """One row per solve (every field of :class:`SolveRecord`); ``.csv.gz`` for gzip."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     names = [f.name for f in fields(SolveRecord)]
-    with open(path, "w", newline="") as fh:
+    with _open(path, "w") as fh:
         w = csv.DictWriter(fh, fieldnames=names)
         w.writeheader()
         for r in records:
@@ -126,7 +135,7 @@ def write_csv(records: list[SolveRecord], path) -> Path:
 def read_csv(path) -> list[SolveRecord]:
     types = {f.name: f.type for f in fields(SolveRecord)}
     out = []
-    with open(path) as fh:
+    with _open(path, "r") as fh:
         for row in csv.DictReader(fh):
             kw = {}
             for k, v in row.items():

@@ -44,7 +44,7 @@ def run_benchmark(
         settings: names in :data:`~shoulder_opt.bench.metrics.SETTINGS`.
         modes: ``"cold"`` and/or ``"warm"``.
         time_limit: per solve [s]; a solve that does not answer within about twice this is killed.
-        out_dir: where ``<set>.md``, ``<set>.csv`` and the PNGs go (nothing written when None).
+        out_dir: where ``<set>.md``, ``<set>.csv.gz`` (every solve) and the PNGs go (nothing written when None).
         report_name: file stem of the report (default the set's name).
         isolate: run each job in a worker process (default); False runs inline (no hang protection).
         deadline_margin, startup_allowance: see :func:`~shoulder_opt.bench.runner.run_job_isolated`.
@@ -95,6 +95,6 @@ def run_benchmark(
         stem = report_name or pset.name
         md = out / f"{stem}.md"
         md.write_text("\n".join(lines) + "\n")
-        files += [md, write_csv(records, out / f"{stem}.csv")]
+        files += [md, write_csv(records, out / f"{stem}.csv.gz")]
         files += plot_report(records, summary, out / stem)
     return BenchmarkResult(records, summary, files)

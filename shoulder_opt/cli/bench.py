@@ -71,12 +71,13 @@ def run(args: argparse.Namespace) -> int:
             if not script.is_file():
                 raise InputError(f"benchmark script {script} is missing")
             argv = [str(script)] + (["--quick"] if args.quick else [])
-            old = sys.argv
+            old_argv, old_path = sys.argv, list(sys.path)
             sys.argv = argv
+            sys.path.insert(0, str(bench_dir))  # the scripts import their shared helpers (_common)
             try:
                 runpy.run_path(str(script), run_name="__main__")
             finally:
-                sys.argv = old
+                sys.argv, sys.path[:] = old_argv, old_path
         print(f"== bench {name}: {time.perf_counter() - t0:.1f} s", flush=True)
     print(f"all done in {time.perf_counter() - t_all:.1f} s; results in {out}")
     return 0
