@@ -3,7 +3,7 @@ through its persistent handle, and ``qpsolvers.solve_qp`` one-shot with the fast
 all on the same poses and torques (objective ``min_norm`` with the default hydraulic bounds).
 
 Targets (issue 5): exact path >= 5x faster per call than the qpsolvers call; batched >= 1e6/s.
-Usage: ``python benchmarks/allocation.py [--quick]``; writes ``benchmarks/results/allocation.md``.
+Usage: ``python benchmarks/allocation.py [--quick]``; writes ``benchmarks/results/allocation_speed.md`` (``allocation.md`` is the solver report of the allocation QP set).
 """
 
 from __future__ import annotations
@@ -139,7 +139,7 @@ def main(argv=None) -> dict:
     for obj, row in batch.items():
         lines.append(f"| {obj} | {row['precomputed_J_n']:,.0f}/s | {row['precomputed_J']:,.0f}/s | {row['from_angles']:,.0f}/s |")
     lines += ["", f"Target: >= 1,000,000 allocations per second batched. Batch vs per-call max difference {err_batch:.1e} N."]
-    md, _ = write_results("allocation_quick" if args.quick else "allocation", lines, data)
+    md, _ = write_results("allocation_speed_quick" if args.quick else "allocation_speed", lines, data)
     print("\n".join(lines[len(header_lines("", data["info"])):]))
     print(f"\nwrote {md}")
     return data
