@@ -174,9 +174,11 @@ def main() -> None:
         a_up = np.array([e.angles for e in est_out])
         Lb = robot.inverse_kinematics(rng.uniform(-lim, lim, (args.batch, 3)))
         Lb += sigma * rng.standard_normal(Lb.shape)
-        t0 = time.perf_counter()
-        robot.forward_kinematics_lsq(Lb)
-        t_b = time.perf_counter() - t0
+        t_b = np.inf
+        for _ in range(3):  # best of three, like the other batch throughputs
+            t0 = time.perf_counter()
+            robot.forward_kinematics_lsq(Lb)
+            t_b = min(t_b, time.perf_counter() - t0)
         row = {
             "sigma_m": sigma,
             "closed_form_us": t_cf * 1e6,
@@ -214,7 +216,7 @@ def main() -> None:
     lines = [
         "# Forward kinematics benchmark",
         "",
-        f"{args.poses} random workspace poses per noise level (estimator: {len(Lt0)}-sample 1 kHz trajectory); batch of {args.batch}.",
+        f"{args.poses} random workspace poses per noise level (estimator: {len(Lt0)}-sample 1 kHz trajectory); batch of {args.batch} (best of 3).",
         "Times per call on a shared 2-core machine: compare the ratios measured in the same run.",
         "",
         "scipy = `scipy.optimize.least_squares` on `robot.inverse_kinematics(x) - l` (trf, 2-point Jacobian) from the",
