@@ -3,8 +3,9 @@
 Each sample ``k`` (time ``t = k dt``):
 
 1. measure the four lengths of the true plant, plus Gaussian noise ``N(0, noise^2)`` [m];
-2. estimate the pose (``OrientationEstimator`` when :mod:`shoulder_opt.estimation` is present,
-   else the closed-form forward kinematics, branch nearest the previous estimate);
+2. estimate the pose (``OrientationEstimator``, given the angular velocity commanded over the
+   last sample as its motion prior; or the closed-form forward kinematics, branch nearest the
+   previous estimate; or the true pose with ``estimator="truth"``);
 3. run the MPC on the estimate and the reference ``trajectory.horizon(t, dt, N)``;
 4. allocate leg forces for the torque ``PlatformDynamics.torque(angles, omega, alpha)`` with
    ``alpha = (omega_k - omega_{k-1}) / dt`` (when :mod:`shoulder_opt.allocation` is present);
@@ -161,6 +162,10 @@ class ClosedLoopSimulation:
             elif estimator != "truth":
                 raise ControlError(f"estimator must be an object, 'auto', 'closed_form' or 'truth', got {estimator!r}")
         self.estimator = estimator
+        from shoulder_opt.estimation import OrientationEstimator
+
+        # the estimator's motion prior: the angular velocity commanded over the last sample
+        self._motion_prior = isinstance(estimator, OrientationEstimator)
         self.allocation_note = ""
         if allocator == "auto" or dynamics == "auto":
             a, d, self.allocation_note = _auto_allocation(robot)
@@ -202,7 +207,12 @@ class ClosedLoopSimulation:
             true_l = plant.lengths
             meas = true_l + (self.rng.normal(0.0, self.noise, 4) if self.noise > 0 else 0.0)
             t0 = time.perf_counter()
-            est = plant.angles if self.estimator == "truth" else np.asarray(self.estimator.update(meas).angles, float)
+            if self.estimator == "truth":
+                est = plant.angles
+            elif self._motion_prior and k > 0:
+                est = np.asarray(self.estimator.update(meas, omega=omega_prev, dt=dt).angles, float)
+            else:
+                est = np.asarray(self.estimator.update(meas).angles, float)
             t1 = time.perf_counter()
             ref = self.trajectory.horizon(t, dt, N)
             t2 = time.perf_counter()
