@@ -38,3 +38,18 @@ def test_jacobian_and_workspace(capsys, tmp_path):
 def test_bad_arguments_exit_with_usage():
     with pytest.raises(SystemExit):
         main(["ik", "1", "2"])
+
+
+def test_plots_without_matplotlib_fail_with_the_install_hint(monkeypatch, tmp_path, capsys):
+    import sys
+
+    from shoulder_opt._plotting import PlottingUnavailable
+    from shoulder_opt.kinematics import HydraulicShoulder
+    from shoulder_opt.kinematics.workspace import plot_workspace_map, workspace_map
+
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # as if it were not installed
+    wmap = workspace_map(HydraulicShoulder(), resolution=3)
+    with pytest.raises(PlottingUnavailable, match=r"shoulder_opt\[plot\]"):
+        plot_workspace_map(wmap, tmp_path / "x.png")
+    assert main(["workspace", "--resolution", "3", "--out", str(tmp_path / "x.png")]) == 2
+    assert "pip install" in capsys.readouterr().err

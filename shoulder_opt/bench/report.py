@@ -154,10 +154,9 @@ def read_csv(path) -> list[SolveRecord]:
 
 def plot_report(records: list[SolveRecord], summary: dict, stem) -> list[Path]:
     """Box plots of runtime per solver (cold and warm, per settings) and success rate vs tolerance."""
-    import matplotlib
+    from shoulder_opt._plotting import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     stem = Path(stem)
     stem.parent.mkdir(parents=True, exist_ok=True)

@@ -93,10 +93,9 @@ def plot_workspace_map(
     One row per measure, one column per slice, a colour bar per row; zero level of each minor
     determinant drawn as a black contour (where that three-leg mechanism is singular). Writes a PNG.
     """
-    import matplotlib
+    from shoulder_opt._plotting import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     unknown = [m for m in measures if m not in wmap.values]
     if unknown:

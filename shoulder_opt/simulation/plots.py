@@ -10,10 +10,9 @@ import numpy as np
 def plot_result(res, out: Path) -> list[Path]:
     """Write angles vs reference, leg lengths with stroke, leg rates with bounds, forces and the
     step-time histogram into ``out``; return the file paths."""
-    import matplotlib
+    from shoulder_opt._plotting import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,21 @@
+"""matplotlib on the non-interactive Agg backend, with a clear error when it is not installed."""
+
+from __future__ import annotations
+
+from shoulder_opt.errors import ShoulderOptError
+
+
+class PlottingUnavailable(ShoulderOptError, ImportError):
+    """matplotlib is needed for plots: ``pip install "shoulder_opt[plot]"``."""
+
+
+def pyplot():
+    """``matplotlib.pyplot`` with the Agg backend (PNG files, no screen needed)."""
+    try:
+        import matplotlib
+    except ImportError as exc:
+        raise PlottingUnavailable('plots need matplotlib: pip install "shoulder_opt[plot]" (or [all])') from exc
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
