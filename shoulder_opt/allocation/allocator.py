@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 
+from shoulder_opt._validation import as_vector_or_batch
 from shoulder_opt.actuators import N_LEGS, as_force_bounds
 from shoulder_opt.allocation.nullspace import solve_exact
 from shoulder_opt.allocation.result import AllocationResult, AllocationStatus, BatchAllocationResult
@@ -39,14 +40,10 @@ def _floats(value, width: int, name: str, unit: str, allow_nan: bool = False) ->
 
 
 def _batch(value, width: int, name: str, unit: str) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise AllocationError(f"{name} must be numeric of shape (N, {width}) [{unit}], got {value!r}") from exc
-    if arr.ndim != 2 or arr.shape[1] != width:
-        raise AllocationError(f"{name} must have shape (N, {width}) [{unit}], got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise AllocationError(f"{name} must be finite [{unit}]")
+    """Finite float array of shape (N, width) (the shared check, with AllocationError)."""
+    arr, single = as_vector_or_batch(value, width, name, unit, error=AllocationError)
+    if single:
+        raise AllocationError(f"{name} must have shape (N, {width}) [{unit}] for a batch, got shape ({width},)")
     return arr
 
 
