@@ -3,6 +3,8 @@
 References: a Jacobian from finite differences of inverse kinematics under small rotations
 ``R <- expm([w]x h) R``, its null space from an SVD, brute-force scans of the internal force
 lambda, and scipy's trust-region bounded least squares for infeasible torques.
+
+Every test runs twice: on the compiled (numba) kernels and on the pure-Python path.
 """
 
 import numpy as np
@@ -12,6 +14,7 @@ from scipy.optimize import lsq_linear
 from scipy.spatial.transform import Rotation
 
 from shoulder_opt.actuators import ForceBounds, HydraulicCylinder
+from shoulder_opt.allocation import _compiled
 from shoulder_opt.allocation import AllocationStatus, ForceAllocator
 from shoulder_opt.errors import AllocationError
 from shoulder_opt.kinematics.robot import HydraulicShoulder
@@ -23,6 +26,23 @@ LO, HI = CYL.force_bounds.lower, CYL.force_bounds.upper
 OBJECTIVES = ["min_norm", "preload", "max_margin", "min_max"]
 angles_ws = st.tuples(*[st.floats(-LIM, LIM)] * 3).map(np.array)
 torques = st.tuples(*[st.floats(-60, 60)] * 3).map(np.array)
+
+
+@pytest.fixture(scope="module", autouse=True, params=["compiled", "python"])
+def exact_path(request):
+    """Default allocators of this module use the compiled kernels, then the pure-Python path."""
+    if request.param == "compiled":
+        if not _compiled.available():
+            pytest.skip(f"compiled kernels unavailable: {_compiled.UNAVAILABLE_REASON}")
+        yield request.param
+        return
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(_compiled, "load", lambda: None)
+        yield request.param
+
+
+def test_the_fixture_selects_the_path(exact_path):
+    assert ForceAllocator().compiled is (exact_path == "compiled")
 
 
 def R_of(angles):

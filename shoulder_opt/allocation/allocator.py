@@ -8,9 +8,11 @@ import time
 import numpy as np
 
 from shoulder_opt._validation import as_vector_or_batch
+from shoulder_opt.allocation import _compiled
 from shoulder_opt.actuators import N_LEGS, as_force_bounds
 from shoulder_opt.allocation.nullspace import solve_exact
 from shoulder_opt.allocation.result import AllocationResult, AllocationStatus, BatchAllocationResult
+from shoulder_opt.allocation.result import _LEN
 from shoulder_opt.allocation.spec import make_spec
 from shoulder_opt.errors import AllocationError
 from shoulder_opt.kinematics.robot import HydraulicShoulder
@@ -18,6 +20,10 @@ from shoulder_opt.kinematics.robot import _zyx_entries
 from shoulder_opt.rotations import _rotation_from_angles_unchecked
 
 SOLVER_EXACT = "nullspace"
+_clock = time.perf_counter
+_from_buffer = AllocationResult._from_buffer
+_STATUS_OF_CODE = _compiled.STATUS_OF_CODE
+_NO_PREVIOUS = np.full(N_LEGS, math.nan)
 
 
 def _floats(value, width: int, name: str, unit: str, allow_nan: bool = False) -> list:
@@ -64,6 +70,10 @@ class ForceAllocator:
         failed: failed actuators (0-based legs): iterable of removed legs (zero force) or a mapping
             ``{leg: None | locked_force_N}``.
         singular_tol: three-leg inverse condition number flagged ``near_singular`` (default 1e-3).
+        compiled: exact path only: use the numba kernels (``True``: required, error if numba is
+            missing; ``False``: pure Python; ``None``, the default: if numba is installed). Both
+            give the same forces; the kernels are about 6x faster per call and 10x batched. The
+            first construction ever compiles them (about 10 s, then cached on disk).
         constraints: QP path only: ``(C (m, 4), l (m,), u (m,))``, extra ``l <= C f <= u``.
         torque_weight: QP path only: make the torque soft, ``+ 1/2 (J^T f - tau)^T S (J^T f - tau)``
             with ``S = diag(torque_weight)`` (scalar or (3,), > 0), instead of ``J^T f = tau``.
@@ -75,7 +85,7 @@ class ForceAllocator:
 
     def __init__(self, robot=None, actuators=None, objective="min_norm", preload=None, solver=SOLVER_EXACT,
                  weights=None, continuity=0.0, max_step=None, failed=None, singular_tol=1e-3,
-                 constraints=None, torque_weight=None, solver_settings=None) -> None:
+                 constraints=None, torque_weight=None, solver_settings=None, compiled=None) -> None:
         if robot is None:
             robot = HydraulicShoulder()
         if not isinstance(robot, HydraulicShoulder):
@@ -99,11 +109,36 @@ class ForceAllocator:
             from shoulder_opt.allocation.qp_path import QPAllocation
 
             self._qp = QPAllocation(self.spec, solver, constraints, torque_weight, solver_settings or {})
+        self._kernels = self._load_kernels(compiled)
+        if self._kernels is not None:
+            self._params = _compiled.params(self.spec)
+            self._geom = np.vstack([robot._m, robot._a])
+
+    def _load_kernels(self, compiled):
+        if compiled is not None and not isinstance(compiled, bool):
+            raise AllocationError(f"compiled must be True, False or None, got {compiled!r}")
+        if compiled is False:
+            return None
+        if self._qp is not None:
+            if compiled:
+                raise AllocationError("compiled=True is for the exact 'nullspace' path, not a QP solver")
+            return None
+        kernels = _compiled.load()
+        if kernels is None and compiled:
+            raise AllocationError(f"compiled=True but the kernels are unavailable: {_compiled.UNAVAILABLE_REASON}")
+        if self.spec.failed:  # the three-leg path is pure Python
+            return None
+        return kernels
+
+    @property
+    def compiled(self) -> bool:
+        """True if this allocator runs the compiled (numba) kernels."""
+        return self._kernels is not None
 
     def __repr__(self) -> str:
         s = self.spec
         return (f"ForceAllocator(objective={s.objective.value!r}, solver={self.solver!r}, preload={s.preload}, "
-                f"failed={dict(s.failed)})")
+                f"failed={dict(s.failed)}, compiled={self.compiled})")
 
     @property
     def objective(self):
@@ -121,7 +156,17 @@ class ForceAllocator:
         Returns:
             :class:`AllocationResult`.
         """
-        t0 = time.perf_counter()
+        t0 = _clock()
+        kernels = self._kernels
+        if kernels is not None:
+            prev = self._prev_array(previous)
+            if prev is not None and type(angles) is np.ndarray and type(torque) is np.ndarray:
+                try:
+                    buf = kernels.single_angles(angles, torque, prev, self._params, self._geom)
+                except TypeError:  # not float64 vectors: the checked path converts or explains
+                    buf = None
+                if buf is not None and buf[18] >= 0:
+                    return _from_buffer(buf, _STATUS_OF_CODE[int(buf[18])], False, _clock() - t0, SOLVER_EXACT)
         tx, ty, tz = _floats(angles, 3, "angles", "rad")
         robot = self.robot
         _, units, points = robot._single_legs(_zyx_entries(tx, ty, tz))
@@ -129,7 +174,17 @@ class ForceAllocator:
 
     def solve_jacobian(self, J, torque, previous=None) -> AllocationResult:
         """As :meth:`solve` with the Jacobian already known. J: Shape (4, 3) [m/rad]."""
-        t0 = time.perf_counter()
+        t0 = _clock()
+        kernels = self._kernels
+        if kernels is not None:
+            prev = self._prev_array(previous)
+            if prev is not None and type(J) is np.ndarray and type(torque) is np.ndarray:
+                try:
+                    buf = kernels.single(J, torque, prev, self._params)
+                except TypeError:  # not float64 arrays of the right rank: the checked path
+                    buf = None
+                if buf is not None and buf[18] >= 0:
+                    return _from_buffer(buf, _STATUS_OF_CODE[int(buf[18])], False, _clock() - t0, SOLVER_EXACT)
         try:
             Ja = np.asarray(J, dtype=float)
         except (TypeError, ValueError) as exc:
@@ -140,6 +195,16 @@ class ForceAllocator:
         if not math.isfinite(sum(map(sum, Jl))):
             raise AllocationError("J must be finite [m/rad]")
         return self._solve(Jl, torque, previous, t0)
+
+    def _prev_array(self, previous):
+        """previous forces as a float64 array the kernels take, or None for the checked path."""
+        if previous is None:
+            return _NO_PREVIOUS
+        if type(previous) is AllocationResult:
+            return previous._buf  # forces are its first four entries
+        if type(previous) is np.ndarray and previous.shape == (N_LEGS,):
+            return previous
+        return None
 
     def _solve(self, Jl, torque, previous, t0) -> AllocationResult:
         tau = _floats(torque, 3, "torque", "N m")
@@ -160,25 +225,22 @@ class ForceAllocator:
         return self._result(Jl, tau, f, status, n, DM, near, t0, solver, iterations)
 
     def _result(self, Jl, tau, f, status, n, DM, near, t0, solver, iterations) -> AllocationResult:
-        if n is None:
-            n = [math.nan] * 4
-        if status is AllocationStatus.SOLVER_FAILED:
-            err = [math.nan] * 3
-            margin = min_force = lam = math.nan
-        else:
+        buf = [math.nan] * _LEN
+        buf[0:4] = f
+        buf[7:11] = [math.nan] * 4 if n is None else n
+        buf[11:15] = DM
+        if status is not AllocationStatus.SOLVER_FAILED:
             lo, hi = self.spec._lo, self.spec._hi
             work = self.spec.working
-            margin = min(min(f[i] - lo[i], hi[i] - f[i]) for i in work)
-            min_force = min(f[i] for i in work)
             f0, f1, f2, f3 = f
             (a0, a1, a2), (b0, b1, b2), (c0, c1, c2), (d0, d1, d2) = Jl
-            err = [a0 * f0 + b0 * f1 + c0 * f2 + d0 * f3 - tau[0], a1 * f0 + b1 * f1 + c1 * f2 + d1 * f3 - tau[1],
-                   a2 * f0 + b2 * f1 + c2 * f2 + d2 * f3 - tau[2]]
-            lam = n[0] * f0 + n[1] * f1 + n[2] * f2 + n[3] * f3
-        return AllocationResult(
-            np.array(f), status, lam, np.array(err), margin, min_force, np.array(n), np.array(DM), near,
-            time.perf_counter() - t0, solver, iterations,
-        )
+            buf[4:7] = [a0 * f0 + b0 * f1 + c0 * f2 + d0 * f3 - tau[0], a1 * f0 + b1 * f1 + c1 * f2 + d1 * f3 - tau[1],
+                        a2 * f0 + b2 * f1 + c2 * f2 + d2 * f3 - tau[2]]
+            if n is not None:
+                buf[15] = n[0] * f0 + n[1] * f1 + n[2] * f2 + n[3] * f3
+            buf[16] = min(min(f[i] - lo[i], hi[i] - f[i]) for i in work)
+            buf[17] = min(f[i] for i in work)
+        return _from_buffer(np.array(buf), status, near, _clock() - t0, solver, iterations)
 
     # ------------------------------------------------------------------- batches
     def solve_batch(self, angles, torques) -> BatchAllocationResult:
@@ -187,15 +249,20 @@ class ForceAllocator:
         Args:
             angles: Shape (N, 3) [rad]. torques: Shape (N, 3) [N m].
         """
-        t0 = time.perf_counter()
+        t0 = _clock()
         a = _batch(angles, 3, "angles", "rad")
+        if self._kernels is not None:
+            tau = self._batch_torques(torques, a.shape[0])
+            out = self._kernels.batch_angles(a, tau, self._params, self._geom)
+            return self._batch_from_kernel(out, None, a, tau, t0)
         J = self.robot._legs(_rotation_from_angles_unchecked(a)).J
         return self._batch(J, torques, None, t0)
 
     def solve_batch_jacobian(self, J, torques, null_vectors=None) -> BatchAllocationResult:
         """As :meth:`solve_batch` with Jacobians (N, 4, 3) [m/rad] (and optionally unit null vectors
-        (N, 4) with ``sum(n) > 0``) precomputed."""
-        t0 = time.perf_counter()
+        (N, 4) with ``sum(n) > 0``) precomputed. The compiled kernels recompute n (it costs them
+        less than reading it); the numpy path uses the given one."""
+        t0 = _clock()
         try:
             J = np.asarray(J, dtype=float)
         except (TypeError, ValueError) as exc:
@@ -206,16 +273,39 @@ class ForceAllocator:
             null_vectors = _batch(null_vectors, N_LEGS, "null_vectors", "1")
             if null_vectors.shape[0] != J.shape[0]:
                 raise AllocationError("null_vectors must have one row per Jacobian")
+        if self._kernels is not None:
+            tau = self._batch_torques(torques, J.shape[0])
+            return self._batch_from_kernel(self._kernels.batch(J, tau, self._params), J, None, tau, t0)
         return self._batch(J, torques, null_vectors, t0)
+
+    def _batch_torques(self, torques, N: int) -> np.ndarray:
+        tau = _batch(torques, 3, "torques", "N m")
+        if tau.shape[0] != N:
+            raise AllocationError(f"need one torque per pose, got {tau.shape[0]} torques for {N} poses")
+        if self._qp is not None:
+            raise AllocationError("batch allocation is the vectorised exact path: use solver='nullspace'")
+        return tau
+
+    def _batch_from_kernel(self, out, J, angles, tau, t0) -> BatchAllocationResult:
+        """BatchAllocationResult from the kernel buffers; samples handed back run the per-sample path."""
+        codes = out[:, 18]
+        status = np.full(out.shape[0], AllocationStatus.OPTIMAL.value, dtype="<U18")
+        for code in (1, 2):
+            status[codes == code] = _STATUS_OF_CODE[code].value
+        for i in np.flatnonzero(codes < 0):  # infeasible torque or rank-deficient J
+            Ji = self.robot.jacobian(angles[i]) if J is None else J[i]
+            res = self._solve(Ji.tolist(), tau[i], None, t0)
+            out[i, :18] = res._buf[:18]
+            status[i] = res.status.value
+        return BatchAllocationResult(
+            forces=out[:, 0:4], status=status, internal_force=out[:, 15], torque_error=out[:, 4:7], margin=out[:, 16],
+            min_force=out[:, 17], null_vectors=out[:, 7:11], solve_time=_clock() - t0,
+        )
 
     def _batch(self, J, torques, null_vectors, t0) -> BatchAllocationResult:
         from shoulder_opt.allocation.batch import solve_exact_batch
 
-        tau = _batch(torques, 3, "torques", "N m")
-        if tau.shape[0] != J.shape[0]:
-            raise AllocationError(f"need one torque per pose, got {tau.shape[0]} torques for {J.shape[0]} poses")
-        if self._qp is not None:
-            raise AllocationError("batch allocation is the vectorised exact path: use solver='nullspace'")
+        tau = self._batch_torques(torques, J.shape[0])
         f, status, n = solve_exact_batch(self.spec, J, tau, null_vectors)
         work = list(self.spec.working)
         lo, hi = self.bounds.lower[work], self.bounds.upper[work]
@@ -224,7 +314,7 @@ class ForceAllocator:
         return BatchAllocationResult(
             forces=f, status=status, internal_force=(n * f).sum(axis=1),
             torque_error=(np.swapaxes(J, 1, 2) @ f[:, :, None])[:, :, 0] - tau, margin=margin, min_force=fw.min(axis=1),
-            null_vectors=n, solve_time=time.perf_counter() - t0,
+            null_vectors=n, solve_time=_clock() - t0,
         )
 
     # --------------------------------------------------------------- pressures

@@ -43,7 +43,11 @@ class AllocationStatus(str, Enum):
     SOLVER_FAILED = "solver_failed"
 
 
-@dataclass(frozen=True)
+#: layout of the result buffer (shared with the compiled kernels)
+_F, _ERR, _N, _DM = slice(0, 4), slice(4, 7), slice(7, 11), slice(11, 15)
+_LAM, _MARGIN, _MINF, _LEN = 15, 16, 17, 19
+
+
 class AllocationResult:
     """One allocation.
 
@@ -62,20 +66,74 @@ class AllocationResult:
         solve_time: wall time of the call [s].
         solver: ``"nullspace"`` or the QP backend's name.
         iterations: QP iterations (0 on the exact path).
+
+    Immutable (attributes cannot be rebound). The arrays are views of one float64 buffer that
+    the exact path fills in a single call (that is what keeps a control-rate call cheap);
+    copy them before modifying in place.
     """
 
-    forces: np.ndarray
-    status: AllocationStatus
-    internal_force: float
-    torque_error: np.ndarray
-    margin: float
-    min_force: float
-    null_vector: np.ndarray
-    minor_determinants: np.ndarray
-    near_singular: bool
-    solve_time: float
-    solver: str
-    iterations: int = 0
+    __slots__ = ("_buf", "status", "near_singular", "solve_time", "solver", "iterations")
+
+    def __init__(self, forces, status, internal_force, torque_error, margin, min_force, null_vector,
+                 minor_determinants, near_singular, solve_time, solver, iterations=0) -> None:
+        buf = np.empty(_LEN)
+        buf[_F], buf[_ERR], buf[_N], buf[_DM] = forces, torque_error, null_vector, minor_determinants
+        buf[_LAM], buf[_MARGIN], buf[_MINF], buf[18] = internal_force, margin, min_force, np.nan
+        _init(self, buf, AllocationStatus(status), bool(near_singular), float(solve_time), str(solver), int(iterations))
+
+    @classmethod
+    def _from_buffer(cls, buf, status, near_singular, solve_time, solver, iterations=0):
+        """Internal: wrap a filled buffer (OUT_LEN float64) without copying or checks."""
+        self = _new(cls)
+        _set_buf(self, buf)
+        _set_status(self, status)
+        _set_near(self, near_singular)
+        _set_time(self, solve_time)
+        _set_solver(self, solver)
+        _set_iterations(self, iterations)
+        return self
+
+    def __setattr__(self, name, value):
+        raise AttributeError(f"AllocationResult is immutable: cannot set {name!r}")
+
+    def __delattr__(self, name):
+        raise AttributeError(f"AllocationResult is immutable: cannot delete {name!r}")
+
+    def __reduce__(self):
+        return (AllocationResult._from_buffer,
+                (self._buf.copy(), self.status, self.near_singular, self.solve_time, self.solver, self.iterations))
+
+    def __repr__(self) -> str:
+        return (f"AllocationResult(status={self.status.value!r}, forces={np.array2string(self.forces, precision=3)}, "
+                f"internal_force={self.internal_force:.6g}, margin={self.margin:.6g}, solver={self.solver!r})")
+
+    @property
+    def forces(self) -> np.ndarray:
+        return self._buf[_F]
+
+    @property
+    def torque_error(self) -> np.ndarray:
+        return self._buf[_ERR]
+
+    @property
+    def null_vector(self) -> np.ndarray:
+        return self._buf[_N]
+
+    @property
+    def minor_determinants(self) -> np.ndarray:
+        return self._buf[_DM]
+
+    @property
+    def internal_force(self) -> float:
+        return float(self._buf[_LAM])
+
+    @property
+    def margin(self) -> float:
+        return float(self._buf[_MARGIN])
+
+    @property
+    def min_force(self) -> float:
+        return float(self._buf[_MINF])
 
     @property
     def ok(self) -> bool:
@@ -86,6 +144,25 @@ class AllocationResult:
     def torque_produced(self) -> bool:
         """True unless the torque could not be produced (``infeasible`` / ``solver_failed``)."""
         return self.status not in (AllocationStatus.INFEASIBLE, AllocationStatus.SOLVER_FAILED)
+
+
+# slot setters that bypass the immutability guard (construction only)
+_new = object.__new__
+_set_buf = AllocationResult._buf.__set__
+_set_status = AllocationResult.status.__set__
+_set_near = AllocationResult.near_singular.__set__
+_set_time = AllocationResult.solve_time.__set__
+_set_solver = AllocationResult.solver.__set__
+_set_iterations = AllocationResult.iterations.__set__
+
+
+def _init(self, buf, status, near_singular, solve_time, solver, iterations) -> None:
+    _set_buf(self, buf)
+    _set_status(self, status)
+    _set_near(self, near_singular)
+    _set_time(self, solve_time)
+    _set_solver(self, solver)
+    _set_iterations(self, iterations)
 
 
 @dataclass(frozen=True)
