@@ -42,21 +42,14 @@ def main(argv=None) -> dict:
     Jl = [j.tolist() for j in J[:n_call]]
     Tl = [t.tolist() for t in T[:n_call]]
 
-    # --- exact path per call
-    calls_core = [(spec, j, t, None) for j, t in zip(Jl, Tl)]
-    calls_jac = [(j, t) for j, t in zip(J[:n_call], T[:n_call])]
-    calls_ang = [(a, t) for a, t in zip(A[:n_call], T[:n_call])]
-    per_call_times(solve_exact, calls_core[:100])
-    t_core = per_call_times(solve_exact, calls_core)
-    t_jac = per_call_times(alloc.solve_jacobian, calls_jac)
-    t_ang = per_call_times(alloc.solve, calls_ang)
-
-    # --- qpsolvers one-shot (same problem: min 1/2 f'f s.t. J^T f = tau, lo <= f <= hi)
+    # --- exact path per call, interleaved with the qpsolvers peer in rounds (shared, noisy machine)
     P, q = np.eye(4), np.zeros(4)
 
     def one_shot(solver, Ji, ti):
         return qpsolvers.solve_qp(P, q, A=Ji.T, b=ti, lb=lo, ub=hi, solver=solver)
 
+    calls_jac = [(j, t) for j, t in zip(J[:n_call], T[:n_call])]
+    calls_ang = [(a, t) for a, t in zip(A[:n_call], T[:n_call])]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         trial = {}
@@ -66,9 +59,46 @@ def main(argv=None) -> dict:
             except Exception as exc:  # noqa: BLE001 - a backend that cannot take the problem is skipped
                 print(f"qpsolvers {s}: skipped ({type(exc).__name__})")
         fastest = min(trial, key=trial.get)
-        t_qps = per_call_times(lambda Ji, ti: one_shot(fastest, Ji, ti), calls_jac)
-        t_qps_kin = per_call_times(lambda a, ti: one_shot(fastest, robot.jacobian(a), ti), calls_ang)
         err_qps = max(np.abs(one_shot(fastest, Ji, ti) - alloc.solve_jacobian(Ji, ti).forces).max() for Ji, ti in calls_jac[:200])
+    py = ForceAllocator(compiled=False)
+    compiled = alloc.compiled
+    methods = {
+        "qpsolvers": (lambda Ji, ti: one_shot(fastest, Ji, ti), calls_jac),
+        "qpsolvers_with_jacobian": (lambda a, ti: one_shot(fastest, robot.jacobian(a), ti), calls_ang),
+        "solve_jacobian": (alloc.solve_jacobian, calls_jac),
+        "solve": (alloc.solve, calls_ang),
+        "python_solve_jacobian": (py.solve_jacobian, calls_jac),
+        "python_solve": (py.solve, calls_ang),
+        "python_core": (solve_exact, [(spec, j, t, None) for j, t in zip(Jl, Tl)]),
+    }
+    times = {k: [] for k in methods}
+    rounds = 2 if args.quick else 5
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for fn, calls in methods.values():
+            per_call_times(fn, calls[:50])  # warm up
+        for _ in range(rounds):
+            for k, (fn, calls) in methods.items():
+                times[k].append(per_call_times(fn, calls))
+    med = {k: float(np.median(np.concatenate(v))) for k, v in times.items()}
+
+    def ratio(peer, mine):
+        per_round = [float(np.median(p) / np.median(m)) for p, m in zip(times[peer], times[mine])]
+        return dict(pooled=med[peer] / med[mine], round_min=min(per_round), round_max=max(per_round))
+
+    ratios = dict(solve_jacobian_vs_qpsolvers=ratio("qpsolvers", "solve_jacobian"),
+                  solve_vs_qpsolvers_with_jacobian=ratio("qpsolvers_with_jacobian", "solve"),
+                  python_solve_jacobian_vs_qpsolvers=ratio("qpsolvers", "python_solve_jacobian"),
+                  python_core_vs_qpsolvers=ratio("qpsolvers", "python_core"),
+                  compiled_vs_python_solve_jacobian=ratio("python_solve_jacobian", "solve_jacobian"))
+    by_objective = {}
+    for obj in ("min_norm", "preload", "max_margin", "min_max"):
+        pair = (ForceAllocator(objective=obj), ForceAllocator(objective=obj, compiled=False))
+        row = []
+        for al in pair:
+            per_call_times(al.solve_jacobian, calls_jac[:50])
+            row.append(float(np.median(per_call_times(al.solve_jacobian, calls_jac))))
+        by_objective[obj] = dict(compiled=row[0], python=row[1])
 
     # --- QP path per backend (persistent handle)
     qp_rows = {}
@@ -93,38 +123,55 @@ def main(argv=None) -> dict:
         ok = sum(r.status.value == "optimal" for r in res)
         qp_rows[s] = dict(per_call_s=dt, max_force_diff_N=float(err), optimal=ok, samples=len(sub))
 
-    # --- batched exact path
+    # --- batched exact path: compiled kernels and the numpy path
     batch = {}
     for obj in ("min_norm", "preload", "max_margin", "min_max"):
-        al = ForceAllocator(objective=obj)
-        b_pre = best_of(lambda: al.solve_batch_jacobian(J, T, nv), 3)
-        b_jac = best_of(lambda: al.solve_batch_jacobian(J, T), 3)
-        b_ang = best_of(lambda: al.solve_batch(A, T), 3)
-        batch[obj] = dict(precomputed_J_n=n_batch / b_pre, precomputed_J=n_batch / b_jac, from_angles=n_batch / b_ang)
+        row = {}
+        for label, al in (("compiled", ForceAllocator(objective=obj)), ("numpy", ForceAllocator(objective=obj, compiled=False))):
+            if label == "compiled" and not al.compiled:
+                continue
+            al.solve_batch(A[:100], T[:100])
+            row[f"{label}_from_angles"] = n_batch / best_of(lambda: al.solve_batch(A, T), 3)
+            row[f"{label}_precomputed_J"] = n_batch / best_of(lambda: al.solve_batch_jacobian(J, T), 3)
+        row["numpy_precomputed_J_n"] = n_batch / best_of(lambda: al.solve_batch_jacobian(J, T, nv), 3)
+        batch[obj] = row
     Bt = alloc.solve_batch(A[:n_call], T[:n_call])
     err_batch = float(np.abs(Bt.forces - np.array([alloc.solve(a, t).forces for a, t in calls_ang])).max())
 
-    med = dict(core=float(np.median(t_core)), solve_jacobian=float(np.median(t_jac)), solve=float(np.median(t_ang)),
-               qpsolvers=float(np.median(t_qps)), qpsolvers_with_jacobian=float(np.median(t_qps_kin)))
-    ratios = dict(core_vs_qpsolvers=med["qpsolvers"] / med["core"],
-                  solve_jacobian_vs_qpsolvers=med["qpsolvers"] / med["solve_jacobian"],
-                  solve_vs_qpsolvers_with_jacobian=med["qpsolvers_with_jacobian"] / med["solve"])
-    data = dict(info=machine_info(), per_call_median_s=med, ratios=ratios, qpsolvers_fastest=fastest,
-                qpsolvers_trial_median_s=trial, qpsolvers_max_force_diff_N=float(err_qps), qp_path=qp_rows,
-                batch_n=n_batch, batch_per_second=batch, batch_vs_per_call_max_diff_N=err_batch)
+    data = dict(info=machine_info(), compiled=compiled, rounds=rounds, per_call_median_s=med, ratios=ratios,
+                per_call_by_objective_s=by_objective, qpsolvers_fastest=fastest, qpsolvers_trial_median_s=trial,
+                qpsolvers_max_force_diff_N=float(err_qps), qp_path=qp_rows, batch_n=n_batch, batch_per_second=batch,
+                batch_vs_per_call_max_diff_N=err_batch)
+
+    def rr(key):
+        r = ratios[key]
+        return f"**{r['pooled']:.1f}x** faster ({r['round_min']:.1f}-{r['round_max']:.1f}x over {rounds} rounds)"
+
+    kind = "compiled (numba)" if compiled else "pure Python (numba not installed)"
     lines = header_lines("Force-allocation benchmark", data["info"]) + [
         f"Objective min_norm, default hydraulic bounds, {n_call} random poses in the workspace, torques N(0, 20 N m).",
+        f"Per-call timings: {rounds} interleaved rounds over the same calls; medians of all calls, ratios of medians.",
+        f"Default exact path here: {kind}.",
         "",
-        "| per call (median) | time | vs qpsolvers |",
+        "| per call (median) | time | vs its qpsolvers peer |",
         "|---|---|---|",
-        f"| exact core `nullspace.solve_exact` (J given, forces + status) | {us(med['core'])} | {ratios['core_vs_qpsolvers']:.1f}x faster |",
-        f"| `ForceAllocator.solve_jacobian` (J given, full AllocationResult) | {us(med['solve_jacobian'])} | {ratios['solve_jacobian_vs_qpsolvers']:.1f}x faster |",
+        f"| `ForceAllocator.solve_jacobian` (J given, full AllocationResult) | {us(med['solve_jacobian'])} | {rr('solve_jacobian_vs_qpsolvers')} |",
         f"| `qpsolvers.solve_qp(..., solver='{fastest}')` one-shot (J given, x only) | {us(med['qpsolvers'])} | 1 |",
-        f"| `ForceAllocator.solve` (angles: kinematics included) | {us(med['solve'])} | {ratios['solve_vs_qpsolvers_with_jacobian']:.1f}x faster |",
+        f"| `ForceAllocator.solve` (angles: kinematics included) | {us(med['solve'])} | {rr('solve_vs_qpsolvers_with_jacobian')} |",
         f"| `robot.jacobian` + qpsolvers '{fastest}' | {us(med['qpsolvers_with_jacobian'])} | 1 |",
+        f"| pure Python `solve_jacobian` (`compiled=False`) | {us(med['python_solve_jacobian'])} | {rr('python_solve_jacobian_vs_qpsolvers')} |",
+        f"| pure Python `solve` (`compiled=False`) | {us(med['python_solve'])} | - |",
+        f"| pure Python core `nullspace.solve_exact` (forces + status only) | {us(med['python_core'])} | {rr('python_core_vs_qpsolvers')} |",
         "",
         f"Target: exact path >= 5x faster per call than qpsolvers. qpsolvers vs exact: max force difference {err_qps:.1e} N.",
         "qpsolvers trial (40 calls each, median): " + ", ".join(f"{k} {us(v)}" for k, v in sorted(trial.items(), key=lambda kv: kv[1])),
+        "",
+        "| `solve_jacobian` per call by objective | compiled | pure Python |",
+        "|---|---|---|",
+    ]
+    for obj, row in by_objective.items():
+        lines.append(f"| {obj} | {us(row['compiled'])} | {us(row['python'])} |")
+    lines += [
         "",
         "| QP path backend (persistent handle) | per call | vs exact solve_jacobian | max force diff [N] | optimal |",
         "|---|---|---|---|---|",
@@ -135,9 +182,11 @@ def main(argv=None) -> dict:
         else:
             lines.append(f"| {s} | {us(row['per_call_s'])} | {row['per_call_s'] / med['solve_jacobian']:.0f}x slower | "
                          f"{row['max_force_diff_N']:.1e} | {row['optimal']}/{row['samples']} |")
-    lines += ["", f"| batched exact path, N = {n_batch} | J and n precomputed | J precomputed | from angles |", "|---|---|---|---|"]
+    lines += ["", f"| batched exact path, N = {n_batch} [1/s] | compiled, from angles | compiled, J given | numpy, from angles | numpy, J given | numpy, J and n given |",
+              "|---|---|---|---|---|---|"]
     for obj, row in batch.items():
-        lines.append(f"| {obj} | {row['precomputed_J_n']:,.0f}/s | {row['precomputed_J']:,.0f}/s | {row['from_angles']:,.0f}/s |")
+        cells = [row.get(k) for k in ("compiled_from_angles", "compiled_precomputed_J", "numpy_from_angles", "numpy_precomputed_J", "numpy_precomputed_J_n")]
+        lines.append(f"| {obj} | " + " | ".join("-" if c is None else f"{c:,.0f}" for c in cells) + " |")
     lines += ["", f"Target: >= 1,000,000 allocations per second batched. Batch vs per-call max difference {err_batch:.1e} N."]
     md, _ = write_results("allocation_speed_quick" if args.quick else "allocation_speed", lines, data)
     print("\n".join(lines[len(header_lines("", data["info"])):]))
