@@ -225,22 +225,31 @@ class ForceAllocator:
         return self._result(Jl, tau, f, status, n, DM, near, t0, solver, iterations)
 
     def _result(self, Jl, tau, f, status, n, DM, near, t0, solver, iterations) -> AllocationResult:
-        buf = [math.nan] * _LEN
-        buf[0:4] = f
-        buf[7:11] = [math.nan] * 4 if n is None else n
-        buf[11:15] = DM
-        if status is not AllocationStatus.SOLVER_FAILED:
+        f0, f1, f2, f3 = f
+        if n is None:
+            n0 = n1 = n2 = n3 = math.nan
+        else:
+            n0, n1, n2, n3 = n
+        if status is AllocationStatus.SOLVER_FAILED:
+            err0 = err1 = err2 = lam = margin = min_force = math.nan
+        else:
             lo, hi = self.spec._lo, self.spec._hi
-            work = self.spec.working
-            f0, f1, f2, f3 = f
             (a0, a1, a2), (b0, b1, b2), (c0, c1, c2), (d0, d1, d2) = Jl
-            buf[4:7] = [a0 * f0 + b0 * f1 + c0 * f2 + d0 * f3 - tau[0], a1 * f0 + b1 * f1 + c1 * f2 + d1 * f3 - tau[1],
-                        a2 * f0 + b2 * f1 + c2 * f2 + d2 * f3 - tau[2]]
-            if n is not None:
-                buf[15] = n[0] * f0 + n[1] * f1 + n[2] * f2 + n[3] * f3
-            buf[16] = min(min(f[i] - lo[i], hi[i] - f[i]) for i in work)
-            buf[17] = min(f[i] for i in work)
-        return _from_buffer(np.array(buf), status, near, _clock() - t0, solver, iterations)
+            err0 = a0 * f0 + b0 * f1 + c0 * f2 + d0 * f3 - tau[0]
+            err1 = a1 * f0 + b1 * f1 + c1 * f2 + d1 * f3 - tau[1]
+            err2 = a2 * f0 + b2 * f1 + c2 * f2 + d2 * f3 - tau[2]
+            lam = n0 * f0 + n1 * f1 + n2 * f2 + n3 * f3
+            margin = min_force = math.inf
+            for i in self.spec._working:
+                fi = f[i]
+                gap = fi - lo[i] if fi - lo[i] < hi[i] - fi else hi[i] - fi
+                if gap < margin:
+                    margin = gap
+                if fi < min_force:
+                    min_force = fi
+        D0, D1, D2, D3 = DM
+        buf = np.array((f0, f1, f2, f3, err0, err1, err2, n0, n1, n2, n3, D0, D1, D2, D3, lam, margin, min_force, math.nan))
+        return _from_buffer(buf, status, near, _clock() - t0, solver, iterations)
 
     # ------------------------------------------------------------------- batches
     def solve_batch(self, angles, torques) -> BatchAllocationResult:

@@ -99,12 +99,13 @@ class AllocationSpec:
         object.__setattr__(self, "_w", self.weights.tolist())
         plain = self.objective is Objective.MIN_NORM and self.preload is None and not self.failed
         object.__setattr__(self, "_plain", plain)
+        dead = {leg for leg, _ in self.failed}
+        object.__setattr__(self, "_working", tuple(i for i in range(N_LEGS) if i not in dead))
 
     @property
     def working(self) -> tuple[int, ...]:
         """0-based indices of the working legs."""
-        dead = {leg for leg, _ in self.failed}
-        return tuple(i for i in range(N_LEGS) if i not in dead)
+        return self._working
 
 
 def make_spec(bounds: ForceBounds, objective="min_norm", weights=None, preload=None, continuity=0.0,
