@@ -23,6 +23,7 @@ import numpy as np
 
 from shoulder_opt._validation import as_vector, as_vector_or_batch
 from shoulder_opt.errors import InputError
+from shoulder_opt.kinematics.robot import _single_angles, _zyx_entries
 from shoulder_opt.rotations import _rotation_from_angles_unchecked, euler_rate_matrix
 
 STANDARD_GRAVITY = 9.80665
@@ -108,6 +109,10 @@ class PlatformDynamics:
         if self.payload is not None and not isinstance(self.payload, RigidBody):
             raise InputError(f"payload must be a RigidBody or None, got {type(self.payload).__name__}")
         object.__setattr__(self, "gravity", _vec3(self.gravity, "gravity", "m/s^2"))
+        # Python-float copies for the per-sample fast path of torque()
+        object.__setattr__(self, "_Ib", tuple(self.inertia_body.ravel().tolist()))
+        object.__setattr__(self, "_mc", tuple(self.first_moment.tolist()))
+        object.__setattr__(self, "_g", tuple(self.gravity.tolist()))
 
     # ------------------------------------------------------ mass properties
     @property
@@ -156,16 +161,44 @@ class PlatformDynamics:
         Returns:
             ``tau`` in {A} (``= J^T f``). Shape (3,) or (N, 3) [N m].
         """
+        q, w, al = _single_angles(angles), _single_angles(omega), _single_angles(alpha)
+        if q is not None and w is not None and al is not None:
+            return np.array(self._single_torque(_zyx_entries(*q), w, al))
         a, single = as_vector_or_batch(angles, 3, "angles", "rad")
         w, _ = as_vector_or_batch(omega, 3, "omega", "rad/s")
         al, _ = as_vector_or_batch(alpha, 3, "alpha", "rad/s^2")
         if not (w.shape == a.shape and al.shape == a.shape):
             raise InputError(f"angles, omega and alpha must have the same shape, got {a.shape}, {w.shape}, {al.shape}")
         R = _rotation_from_angles_unchecked(a)
-        I = R @ self.inertia_body @ np.swapaxes(R, 1, 2)
+        I = R @ np.reshape(self._Ib, (3, 3)) @ np.swapaxes(R, 1, 2)
         Iw = np.einsum("nij,nj->ni", I, w)
         tau = np.einsum("nij,nj->ni", I, al) + np.cross(w, Iw) - np.cross(R @ self.first_moment, self.gravity)
         return tau[0] if single else tau
+
+    def _single_torque(self, r, w, al) -> tuple[float, float, float]:
+        """:meth:`torque` for one sample on Python floats: R entries ``r`` (row major), omega, alpha."""
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
+        I00, I01, I02, I10, I11, I12, I20, I21, I22 = self._Ib
+        w0, w1, w2 = w
+        # I_world v = R (I_body (R^T v)), for v = omega and v = alpha
+        out = []
+        for v0, v1, v2 in (w, al):
+            b0 = r00 * v0 + r10 * v1 + r20 * v2
+            b1 = r01 * v0 + r11 * v1 + r21 * v2
+            b2 = r02 * v0 + r12 * v1 + r22 * v2
+            c0 = I00 * b0 + I01 * b1 + I02 * b2
+            c1 = I10 * b0 + I11 * b1 + I12 * b2
+            c2 = I20 * b0 + I21 * b1 + I22 * b2
+            out.append((r00 * c0 + r01 * c1 + r02 * c2, r10 * c0 + r11 * c1 + r12 * c2, r20 * c0 + r21 * c1 + r22 * c2))
+        (h0, h1, h2), (i0, i1, i2) = out
+        m0, m1, m2 = self._mc
+        p0 = r00 * m0 + r01 * m1 + r02 * m2
+        p1 = r10 * m0 + r11 * m1 + r12 * m2
+        p2 = r20 * m0 + r21 * m1 + r22 * m2
+        g0, g1, g2 = self._g
+        return (i0 + (w1 * h2 - w2 * h1) - (p1 * g2 - p2 * g1),
+                i1 + (w2 * h0 - w0 * h2) - (p2 * g0 - p0 * g2),
+                i2 + (w0 * h1 - w1 * h0) - (p0 * g1 - p1 * g0))
 
     def torque_from_rates(self, angles, angle_rates, angle_accelerations) -> np.ndarray:
         """:meth:`torque` for ZYX angle rates: ``omega = E qdot``, ``alpha = E qddot + Edot qdot``.

@@ -99,14 +99,18 @@ def test_static_torque_balances_gravity_potential(g):
 
 
 def test_batch_matches_single_and_home_gravity_is_zero():
-    dyn = PlatformDynamics()
-    np.testing.assert_allclose(dyn.torque(np.zeros(3), np.zeros(3), np.zeros(3)), 0.0, atol=1e-12)
+    """The per-sample path (Python floats) against the batch path (numpy), also with a payload,
+    a wall mounting and list input (which takes the checked path)."""
+    np.testing.assert_allclose(PlatformDynamics().torque(np.zeros(3), np.zeros(3), np.zeros(3)), 0.0, atol=1e-12)
+    payload = RigidBody(mass=1.5, com=(0.03, -0.02, 0.3), inertia=((2e-3, 1e-4, 0.0), (1e-4, 3e-3, 2e-4), (0.0, 2e-4, 4e-3)))
     rng = np.random.default_rng(3)
     q, w, a = rng.uniform(-0.5, 0.5, (3, 5, 3))
-    T = dyn.torque(q, w, a)
-    assert T.shape == (5, 3)
-    for i in range(5):
-        np.testing.assert_allclose(T[i], dyn.torque(q[i], w[i], a[i]), rtol=1e-12)
+    for dyn in (PlatformDynamics(), PlatformDynamics(payload=payload, gravity=(0.0, -9.81, 1.0))):
+        T = dyn.torque(q, w, a)
+        assert T.shape == (5, 3)
+        for i in range(5):
+            np.testing.assert_allclose(dyn.torque(q[i], w[i], a[i]), T[i], rtol=1e-12, atol=1e-14)
+            np.testing.assert_allclose(dyn.torque(q[i].tolist(), w[i].tolist(), a[i].tolist()), T[i], rtol=1e-12, atol=1e-14)
 
 
 def test_bad_inputs():
