@@ -85,12 +85,7 @@ class AllocationResult:
     def _from_buffer(cls, buf, status, near_singular, solve_time, solver, iterations=0):
         """Internal: wrap a filled buffer (OUT_LEN float64) without copying or checks."""
         self = _new(cls)
-        _set_buf(self, buf)
-        _set_status(self, status)
-        _set_near(self, near_singular)
-        _set_time(self, solve_time)
-        _set_solver(self, solver)
-        _set_iterations(self, iterations)
+        _init(self, buf, status, near_singular, solve_time, solver, iterations)
         return self
 
     def __setattr__(self, name, value):
