@@ -21,7 +21,7 @@ ROBOT = HydraulicShoulder()
 LIM = ROBOT.geometry.workspace_limit
 OBJECTIVES = ["min_norm", "preload", "max_margin", "min_max"]
 
-needs_kernels = pytest.mark.skipif(not _compiled.available(), reason=f"compiled kernels unavailable: {_compiled.UNAVAILABLE_REASON}")
+needs_kernels = pytest.mark.skipif(not _compiled.available(), reason=f"compiled kernels unavailable: {_compiled.unavailable_reason()}")
 pytestmark = needs_kernels
 
 vec3 = st.tuples(*[st.floats(-1.0, 1.0)] * 3).map(np.array)
@@ -200,7 +200,7 @@ def test_compiled_option_is_validated(monkeypatch):
     with pytest.raises(AllocationError, match="exact 'nullspace' path"):
         ForceAllocator(solver="osqp", compiled=True)
     monkeypatch.setattr(_compiled, "load", lambda: None)
-    monkeypatch.setattr(_compiled, "UNAVAILABLE_REASON", "numba is not installed (test)")
+    monkeypatch.setattr(_compiled, "unavailable_reason", lambda: "numba is not installed (test)")
     with pytest.raises(AllocationError, match="numba is not installed"):
         ForceAllocator(compiled=True)
     assert not ForceAllocator().compiled  # the default falls back quietly

@@ -33,7 +33,7 @@ def exact_path(request):
     """Default allocators of this module use the compiled kernels, then the pure-Python path."""
     if request.param == "compiled":
         if not _compiled.available():
-            pytest.skip(f"compiled kernels unavailable: {_compiled.UNAVAILABLE_REASON}")
+            pytest.skip(f"compiled kernels unavailable: {_compiled.unavailable_reason()}")
         yield request.param
         return
     with pytest.MonkeyPatch.context() as mp:

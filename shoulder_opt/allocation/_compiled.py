@@ -9,10 +9,10 @@ code and the caller runs the pure-Python path: an infeasible torque (which needs
 least squares of scipy), a rank-deficient Jacobian, non-finite input (so that the error message
 is the pure-Python one), and failed actuators (the allocator does not use the kernels then).
 
-numba is optional (``pip install "shoulder_opt[fast]"``). :func:`load` returns None when it is
-not installed or when ``SHOULDER_OPT_NO_JIT=1``; the allocator then uses the pure-Python path.
-Kernels are compiled on first use and cached on disk (``cache=True``), with explicit signatures
-(any memory layout), so a controller never hits a compilation in its loop.
+numba is optional (see :mod:`shoulder_opt._numba`): :func:`load` returns None when it is not
+installed or when ``SHOULDER_OPT_NO_JIT=1``; the allocator then uses the pure-Python path. The
+allocator loads the kernels when it is constructed (compiled with explicit signatures, any
+memory layout, and cached on disk), so a controller never hits a compilation in its loop.
 
 Output buffer of one sample (``OUT_LEN`` float64): forces ``[0:4]`` [N], torque error
 ``[4:7]`` [N m], unit null vector ``[7:11]``, minors ``[11:15]``, internal force ``[15]`` [N],
@@ -26,10 +26,10 @@ max step ``[15]`` (NaN: none), objective code ``[16]``.
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
 
+from shoulder_opt import _numba
 from shoulder_opt.allocation.nullspace import N_EPS
 from shoulder_opt.allocation.result import _LEN as OUT_LEN
 from shoulder_opt.allocation.result import AllocationStatus, Objective
@@ -39,12 +39,8 @@ PARAM_LEN = 17
 STATUS_OF_CODE = (AllocationStatus.OPTIMAL, AllocationStatus.PRELOAD_INFEASIBLE, AllocationStatus.RATE_LIMITED)
 CODE_FALLBACK = -1  # infeasible torque or rank-deficient J
 CODE_BAD_INPUT = -2  # non-finite or wrongly shaped input
+_MODULE = "shoulder_opt.allocation._jit"
 OBJECTIVE_CODE = {Objective.MIN_NORM: 0, Objective.PRELOAD: 1, Objective.MAX_MARGIN: 2, Objective.MIN_MAX: 3}
-
-_KERNELS = None
-_TRIED = False
-#: why the kernels are unavailable (None while available or not yet tried)
-UNAVAILABLE_REASON = None
 
 
 def params(spec) -> np.ndarray:
@@ -69,17 +65,10 @@ def available() -> bool:
 def load():
     """The compiled kernels module (``single``, ``single_angles``, ``batch``, ``batch_angles``),
     or None if numba is not installed or ``SHOULDER_OPT_NO_JIT`` is set (reason in
-    ``UNAVAILABLE_REASON``). The first call compiles or loads the on-disk cache."""
-    global _KERNELS, _TRIED, UNAVAILABLE_REASON
-    if not _TRIED:
-        _TRIED = True
-        if os.environ.get("SHOULDER_OPT_NO_JIT", "") not in ("", "0"):
-            UNAVAILABLE_REASON = "disabled by SHOULDER_OPT_NO_JIT"
-            return None
-        try:
-            from shoulder_opt.allocation import _jit
-        except ImportError as exc:
-            UNAVAILABLE_REASON = f"numba is not installed ({exc}); pip install 'shoulder_opt[fast]'"
-            return None
-        _KERNELS = _jit
-    return _KERNELS
+    :func:`unavailable_reason`). The first call compiles or loads the on-disk cache."""
+    return _numba.load(_MODULE)
+
+
+def unavailable_reason() -> str | None:
+    """Why the kernels are unavailable (None if they are available or not tried yet)."""
+    return _numba.unavailable_reason.get(_MODULE)

@@ -125,7 +125,7 @@ class ForceAllocator:
             return None
         kernels = _compiled.load()
         if kernels is None and compiled:
-            raise AllocationError(f"compiled=True but the kernels are unavailable: {_compiled.UNAVAILABLE_REASON}")
+            raise AllocationError(f"compiled=True but the kernels are unavailable: {_compiled.unavailable_reason()}")
         if self.spec.failed:  # the three-leg path is pure Python
             return None
         return kernels
