@@ -16,6 +16,7 @@ from scipy.optimize import least_squares
 from _common import best_of, header_lines, machine_info, per_call_times, us, write_results
 
 from shoulder_opt import HydraulicShoulder
+from shoulder_opt.kinematics import closed_form
 
 
 def main(argv=None) -> dict:
@@ -36,13 +37,32 @@ def main(argv=None) -> dict:
     def lsq(l):
         return least_squares(lambda a: robot.inverse_kinematics(a) - l, np.zeros(3), xtol=1e-12, ftol=1e-12, gtol=1e-12)
 
+    compiled = robot.warm_up()
+    compiled_kernels = closed_form.compiled_kernels
+
+    def python_path(fn, calls):
+        closed_form.compiled_kernels = lambda: None
+        try:
+            return per_call_times(fn, calls)
+        finally:
+            closed_form.compiled_kernels = compiled_kernels
+
     # warm-up
     for f, c in ((robot.inverse_kinematics, calls_a), (robot.forward_kinematics, calls_l), (robot.jacobian, calls_a)):
         per_call_times(f, c[:50])
+    python_path(robot.forward_kinematics, calls_l[:50])
     t_ik = per_call_times(robot.inverse_kinematics, calls_a)
-    t_fk = per_call_times(robot.forward_kinematics, calls_l)
     t_j = per_call_times(robot.jacobian, calls_a)
-    t_lsq = per_call_times(lsq, calls_l[:n_lsq])
+    # FK (default path, pure Python) and the scipy peer in interleaved rounds (shared machine)
+    rounds = 1 if args.quick else 3
+    fk_r, fkpy_r, lsq_r = [], [], []
+    for _ in range(rounds):
+        fk_r.append(per_call_times(robot.forward_kinematics, calls_l))
+        fkpy_r.append(python_path(robot.forward_kinematics, calls_l))
+        lsq_r.append(per_call_times(lsq, calls_l[:n_lsq]))
+    t_fk, t_fk_py, t_lsq = np.concatenate(fk_r), np.concatenate(fkpy_r), np.concatenate(lsq_r)
+    per_round = [float(np.median(b) / np.median(a)) for a, b in zip(fk_r, lsq_r)]
+    per_round_py = [float(np.median(b) / np.median(a)) for a, b in zip(fkpy_r, lsq_r)]
     err_fk = max(np.max(np.abs(robot.forward_kinematics(l).angles - a)) for l, a in zip(L[:n_lsq], A[:n_lsq]))
     err_lsq = max(np.max(np.abs(lsq(l).x - a)) for l, a in zip(L[:100], A[:100]))
 
@@ -51,27 +71,38 @@ def main(argv=None) -> dict:
     b_j = best_of(lambda: robot.jacobian(A))
     err_batch = float(np.max(np.abs(robot.forward_kinematics_batch(L).angles - A)))
 
-    med = {k: float(np.median(v)) for k, v in dict(ik=t_ik, fk=t_fk, jac=t_j, lsq=t_lsq).items()}
-    ratio = med["lsq"] / med["fk"]
+    times = dict(ik=t_ik, fk=t_fk, fk_python=t_fk_py, jac=t_j, lsq=t_lsq)
+    med = {k: float(np.median(v)) for k, v in times.items()}
+    ratio, ratio_py = med["lsq"] / med["fk"], med["lsq"] / med["fk_python"]
+    kind = "compiled (numba)" if compiled else "pure Python (numba not installed)"
     data = dict(
         info=machine_info(),
+        fk_default_path=kind,
+        rounds=rounds,
         per_call_median_s=med,
-        per_call_p90_s={k: float(np.percentile(v, 90)) for k, v in dict(ik=t_ik, fk=t_fk, jac=t_j, lsq=t_lsq).items()},
+        per_call_p90_s={k: float(np.percentile(v, 90)) for k, v in times.items()},
         fk_vs_least_squares_speedup=ratio,
+        fk_vs_least_squares_speedup_per_round=per_round,
+        fk_python_vs_least_squares_speedup=ratio_py,
+        fk_python_vs_least_squares_speedup_per_round=per_round_py,
         batch_n=n_batch,
         batch_per_second=dict(ik=n_batch / b_ik, fk=n_batch / b_fk, jac=n_batch / b_j),
         max_angle_error_rad=dict(fk=float(err_fk), least_squares=float(err_lsq), fk_batch=err_batch),
     )
     lines = header_lines("Kinematics benchmark", data["info"]) + [
+        f"Closed-form FK default path here: {kind}. FK and the scipy peer: {rounds} interleaved rounds, medians of all calls.",
+        "",
         "| per call (median over %d poses) | time | p90 |" % n_call,
         "|---|---|---|",
         f"| inverse kinematics | {us(med['ik'])} | {us(data['per_call_p90_s']['ik'])} |",
         f"| closed-form forward kinematics | {us(med['fk'])} | {us(data['per_call_p90_s']['fk'])} |",
+        f"| closed-form forward kinematics, pure Python | {us(med['fk_python'])} | {us(data['per_call_p90_s']['fk_python'])} |",
         f"| Jacobian | {us(med['jac'])} | {us(data['per_call_p90_s']['jac'])} |",
         f"| scipy least_squares FK (peer, {n_lsq} poses) | {us(med['lsq'])} | {us(data['per_call_p90_s']['lsq'])} |",
         "",
-        f"**Closed-form FK is {ratio:.0f}x faster per call than scipy least_squares** (target >= 100x); "
-        f"max angle error {err_fk:.1e} rad (closed form) vs {err_lsq:.1e} rad (least_squares, tol 1e-12).",
+        f"**Closed-form FK is {ratio:.0f}x faster per call than scipy least_squares** ({min(per_round):.0f}-{max(per_round):.0f}x "
+        f"over the rounds; target >= 100x); pure Python {ratio_py:.0f}x ({min(per_round_py):.0f}-{max(per_round_py):.0f}x). "
+        f"Max angle error {err_fk:.1e} rad (closed form) vs {err_lsq:.1e} rad (least_squares, tol 1e-12).",
         "",
         f"| batch, N = {n_batch} | per second |",
         "|---|---|",

@@ -1,4 +1,7 @@
-"""Kinematic core against NOTES.md test vectors, the paper's equations, scipy and finite differences."""
+"""Kinematic core against NOTES.md test vectors, the paper's equations, scipy and finite differences.
+
+Every test runs twice: with the compiled (numba) closed-form kernel and with the pure-Python path.
+"""
 
 import math
 
@@ -9,6 +12,7 @@ from hypothesis import strategies as st
 
 from helpers import LIMIT, angle_distance, dh_product, fd_jacobian, reference_lengths, workspace_angles, zyx_matrix
 from shoulder_opt import GeometryError, HydraulicShoulder, InputError, KinematicsError, ShoulderGeometry, ShoulderOptError
+from shoulder_opt.kinematics import closed_form
 from shoulder_opt.rotations import (
     angles_from_rotation,
     angular_velocity_from_rates,
@@ -21,6 +25,23 @@ from shoulder_opt.rotations import (
 
 ROBOT = HydraulicShoulder()
 DEG = np.pi / 180
+
+
+@pytest.fixture(scope="module", autouse=True, params=["compiled", "python"])
+def fk_path(request):
+    """The closed form runs on the compiled kernel, then on the pure-Python path."""
+    if request.param == "compiled":
+        if closed_form.compiled_kernels() is None:
+            pytest.skip("compiled closed-form kernel unavailable (numba missing or SHOULDER_OPT_NO_JIT)")
+        yield request.param
+        return
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(closed_form, "compiled_kernels", lambda: None)
+        yield request.param
+
+
+def test_the_fixture_selects_the_path(fk_path):
+    assert ROBOT.warm_up() is (fk_path == "compiled")
 
 
 # ------------------------------------------------------------------ NOTES.md test vectors

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from shoulder_opt import _numba
 from shoulder_opt._validation import as_vector_or_batch
 from shoulder_opt.errors import InputError, KinematicsError
 
@@ -31,6 +32,9 @@ from shoulder_opt.errors import InputError, KinematicsError
 _FOLD = 1e-4
 #: samples per pass of the batch closed form (keeps the temporaries in cache)
 _CHUNK = 8192
+#: buffer length and failure codes of the compiled kernel (:mod:`shoulder_opt.kinematics._jit`)
+FK_LEN, FK_SINGULAR, FK_NO_BRANCH, FK_BAD_INPUT = 26, -1.0, -2.0, -3.0
+_KERNEL_MODULE = "shoulder_opt.kinematics._jit"
 #: eq. (16) row signs on (k2 c2, k3 c1s2, k4 X) per leg.
 _SIGNS = ((1.0, 1.0, 1.0), (1.0, -1.0, -1.0), (-1.0, -1.0, 1.0), (-1.0, 1.0, -1.0))
 
@@ -139,6 +143,14 @@ def scalar_branches(k, l1: float, l2: float, l3: float, l4: float):
     return c1, c2, s2, branches, out_of_range
 
 
+def compiled_kernels():
+    """The compiled closed-form kernel module, or None (numba missing or disabled; see
+    :mod:`shoulder_opt._numba`). The first call compiles it (a few seconds, once) or loads the
+    on-disk cache; :class:`~shoulder_opt.kinematics.robot.HydraulicShoulder` ``warm_up()`` does
+    it ahead of a control loop."""
+    return _numba.load(_KERNEL_MODULE)
+
+
 def forward_kinematics(robot, lengths, tol: float = 1e-6) -> ForwardKinematicsResult:
     """All real branches of the closed-form forward kinematics for one set of four lengths.
 
@@ -153,6 +165,16 @@ def forward_kinematics(robot, lengths, tol: float = 1e-6) -> ForwardKinematicsRe
     if tol != 1e-6:
         tol = _check_tol(tol)
     if type(lengths) is np.ndarray and lengths.shape == (4,) and lengths.dtype == np.float64:
+        kernels = compiled_kernels()
+        if kernels is not None:  # compiled fast path; failures re-run below for the error message
+            try:
+                buf = kernels.forward_kinematics(lengths, robot._k_array, tol, robot.geometry.workspace_limit + 1e-12)
+            except TypeError:  # e.g. a read-only array: the Python path takes it
+                buf = None
+            if buf is not None and buf[1] == 0.0:
+                m = int(buf[0])
+                return ForwardKinematicsResult(buf[2:5], buf[2:2 + 3 * m].reshape(m, 3), buf[14:14 + m],
+                                               float(buf[14]), bool(buf[25] == 1.0), buf[22:25])
         l1, l2, l3, l4 = lengths.tolist()  # fast path for controllers
         if not math.isfinite(l1 + l2 + l3 + l4):
             raise KinematicsError(f"lengths must be finite [m], got {[l1, l2, l3, l4]}")

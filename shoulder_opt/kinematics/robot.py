@@ -107,6 +107,7 @@ class HydraulicShoulder:
         self._a = np.array(geometry.base_points)
         self._m = np.array(geometry.moving_points)
         self._k = geometry.k
+        self._k_array = np.array(self._k, dtype=float)
         self._legs_py = tuple(zip(self._m.tolist(), self._a.tolist()))
 
     def _single_legs(self, r) -> tuple[list, list, list]:
@@ -283,6 +284,13 @@ class HydraulicShoulder:
         g = self.geometry
         ok = np.all((l >= g.stroke_min - tol) & (l <= g.stroke_max + tol), axis=-1)
         return bool(ok[0]) if single else ok
+
+    def warm_up(self) -> bool:
+        """Load the optional compiled (numba) kernel of :meth:`forward_kinematics` now, so that no
+        control-loop call pays for it: the first time ever it compiles (a few seconds), later it
+        loads the on-disk cache. Returns True if the compiled kernel is in use (False: numba is
+        missing or ``SHOULDER_OPT_NO_JIT`` is set; the pure-Python path gives the same answers)."""
+        return closed_form.compiled_kernels() is not None
 
     # forward kinematics lives in closed_form.py; bound here for a single entry point
     def forward_kinematics(self, lengths, tol: float = 1e-6):
