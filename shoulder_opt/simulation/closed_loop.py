@@ -41,6 +41,7 @@ class ClosedFormEstimator:
 
     def __init__(self, robot, initial=None, iterations: int = 3) -> None:
         self.robot = robot
+        robot.warm_up()  # the compiled closed form (if any) is loaded now, not in the first sample
         self._last = None if initial is None else np.asarray(initial, dtype=float)
         self._R = None
         self.iterations = iterations
