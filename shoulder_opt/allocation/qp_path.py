@@ -33,6 +33,13 @@ from shoulder_opt.allocation.spec import AllocationSpec, make_spec
 from shoulder_opt.errors import AllocationError, QPError
 
 _LP = (Objective.MIN_MAX, Objective.MAX_MARGIN)
+_ONES4 = np.ones((N_LEGS, 1))
+_EYE3 = np.eye(3)
+
+
+def _hcat(left: np.ndarray, right: np.ndarray) -> np.ndarray:
+    """Columns of ``left`` then ``right`` (both 2-D; ``np.c_`` costs ~15 us per call)."""
+    return np.concatenate((left, right), axis=1)
 #: default solver settings (common names of the QP layer); user settings override
 DEFAULT_SETTINGS = {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 4000}
 
@@ -121,13 +128,13 @@ class _Builder:
                 q[nf] = 1.0 if spec.objective is Objective.MIN_MAX else -1.0
                 E, z = np.eye(nf), np.zeros(nf)
                 if spec.objective is Objective.MIN_MAX:  # f - t <= 0, -f - t <= 0
-                    C_rows += [np.c_[E, -np.ones(nf)], np.c_[-E, -np.ones(nf)]]
+                    C_rows += [_hcat(E, -_ONES4), _hcat(-E, -_ONES4)]
                     l_rows += [np.full(nf, -np.inf)] * 2
                     u_rows += [z, z]
                 else:  # t - f <= -lower, t + f <= upper (physical bounds)
                     lo, hi = spec.bounds.lower, spec.bounds.upper
                     dead = np.array([i not in self.work for i in range(nf)])
-                    C_rows += [np.c_[-E, np.ones(nf)], np.c_[E, np.ones(nf)]]
+                    C_rows += [_hcat(-E, _ONES4), _hcat(E, _ONES4)]
                     l_rows += [np.full(nf, -np.inf)] * 2
                     u_rows += [np.where(dead, np.inf, -lo), np.where(dead, np.inf, hi)]
             else:
@@ -144,12 +151,12 @@ class _Builder:
             dead = np.array([i not in self.work for i in range(nf)])
             if kind == "rate":  # min d: f - d <= prev, -f - d <= -prev
                 q[nf] = 1.0
-                C_rows += [np.c_[E, -np.ones(nf)], np.c_[-E, -np.ones(nf)]]
+                C_rows += [_hcat(E, -_ONES4), _hcat(-E, -_ONES4)]
                 l_rows += [np.full(nf, -np.inf)] * 2
                 u_rows += [np.where(dead, np.inf, prev), np.where(dead, np.inf, -prev)]
             else:  # preload stage: max s, s - f_i <= 0
                 q[nf] = -1.0
-                C_rows.append(np.c_[-E, np.ones(nf)])
+                C_rows.append(_hcat(-E, _ONES4))
                 l_rows.append(np.full(nf, -np.inf))
                 u_rows.append(np.where(dead, np.inf, 0.0))
         if self.S is not None and kind != "lsq":
@@ -157,17 +164,17 @@ class _Builder:
             q[:nf] -= J @ (self.S * tau)
         if self.cons is not None:
             C, l, u = self.cons
-            C_rows.append(np.c_[C, np.zeros((C.shape[0], nx - nf))])
+            C_rows.append(_hcat(C, np.zeros((C.shape[0], nx - nf))))
             l_rows.append(l)
             u_rows.append(u)
         out = {"P": P, "q": q, "lb": np.r_[lb, np.full(nx - nf, -np.inf)], "ub": np.r_[ub, np.full(nx - nf, np.inf)]}
         if kind == "rate":
             out["lb"][nf] = 0.0
         if kind == "lsq":
-            out["A"] = np.c_[J.T, -np.eye(3)]
+            out["A"] = _hcat(J.T, -_EYE3)
             out["b"] = np.array(tau, dtype=float)
         elif hard_torque:
-            out["A"] = np.c_[J.T, np.zeros((3, nx - nf))]
+            out["A"] = _hcat(J.T, np.zeros((3, nx - nf)))
             out["b"] = np.array(tau, dtype=float)
         if C_rows:
             out["C"], out["l"], out["u"] = np.vstack(C_rows), np.concatenate(l_rows), np.concatenate(u_rows)
@@ -246,13 +253,13 @@ class QPAllocation:
 
     def _stage(self, kind, J, tau, prev, step, preload, solve=True):
         """Update (or create) the handle of ``kind`` and solve; returns QPSolution or None if the box is empty."""
-        from shoulder_opt.qp import QuadraticProgram, make_solver
-
         data = self.builder.data(kind, J, tau, prev, step, preload)
-        if np.any(data["lb"] > data["ub"]):
+        if (data["lb"] > data["ub"]).any():
             return None
         handle = self._handles.get(kind)
         if handle is None:
+            from shoulder_opt.qp import QuadraticProgram, make_solver
+
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)  # settings a backend does not know
                 handle = make_solver(QuadraticProgram(**data), self.solver, **self.settings)

@@ -57,8 +57,10 @@ class Pattern:
         arr = np.asarray(mat, dtype=np.float64)
         if arr.shape != self.shape:
             raise ProblemError(f"matrix must have shape {self.shape}, got shape {arr.shape}")
+        if self.dense:  # every entry, column-major (the CSC order of a full pattern)
+            return arr.T.flatten()
         vals = arr[self.rows, self.cols]
-        if not self.dense and np.count_nonzero(arr) != np.count_nonzero(vals):
+        if np.count_nonzero(arr) != np.count_nonzero(vals):
             raise SolverError(
                 f"matrix (shape {arr.shape}) has nonzeros outside the sparsity pattern set up "
                 f"({self.nnz} entries); build a new solver to change the pattern"
@@ -99,8 +101,10 @@ class Pattern:
 
     def matrix(self, data: np.ndarray) -> Any:
         """CSC matrix (or dense array for a dense pattern) with the given values."""
-        mat = sp.csc_matrix((data, self.indices, self.indptr), shape=self.shape)
-        return mat.toarray() if self.dense else mat
+        if self.dense:  # data is column-major
+            m, n = self.shape
+            return np.ascontiguousarray(np.reshape(data, (n, m)).T)
+        return sp.csc_matrix((data, self.indices, self.indptr), shape=self.shape)
 
 
 class _Snapshot:
