@@ -223,3 +223,12 @@ def test_result_is_immutable_picklable_and_consistent():
     J = ROBOT.jacobian(GOOD_Q)
     np.testing.assert_allclose(J.T @ res.forces - GOOD_TAU, res.torque_error, atol=1e-12)
     assert res.internal_force == pytest.approx(res.null_vector @ res.forces, abs=1e-12)
+
+
+def test_allocator_pickles_with_its_path():
+    for compiled in (True, False):
+        alloc = ForceAllocator(objective="max_margin", preload=50.0, compiled=compiled)
+        back = pickle.loads(pickle.dumps(alloc))
+        assert back.compiled is compiled
+        assert_same(back.solve(GOOD_Q, GOOD_TAU), alloc.solve(GOOD_Q, GOOD_TAU), scale=1000.0)
+

@@ -130,6 +130,16 @@ class ForceAllocator:
             return None
         return kernels
 
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()  # the kernels are a module: reloaded on unpickling
+        state["_kernels"] = self._kernels is not None
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        wanted = state.pop("_kernels")
+        self.__dict__.update(state)
+        self._kernels = _compiled.load() if wanted else None  # None where numba is missing
+
     @property
     def compiled(self) -> bool:
         """True if this allocator runs the compiled (numba) kernels."""
