@@ -38,6 +38,9 @@ TRAJ = FigureEightTrajectory(math.radians(20), 3.0)
         ({"constraint_penalty_quadratic": 3.0}, "constraint_penalty_quadratic"),
         ({"solver": "no-such-solver"}, "solver"),
         ({"solver": 3}, "solver"),
+        ({"fallback_solver": "no-such-solver"}, "fallback QP solver"),
+        ({"fallback_solver": 3}, "fallback_solver"),
+        ({"fallback_solver": "osqp", "fallback_solver_settings": 5}, "fallback_solver_settings"),
     ],
 )
 def test_bad_construction_arguments(kwargs, match):
@@ -109,6 +112,32 @@ def test_max_iter_one_falls_back():
     hard_only = TrackingMPC(ROBOT, horizon=10, solver_settings={"max_iter": 1}, soft_constraints=False)
     s = hard_only.step(np.radians([5.0, 0, 0]), TRAJ.horizon(0.0, 0.01, 10))
     assert s.status == MPCStatus.FALLBACK_ZERO and s.solver_status == "max_iter"
+
+
+def test_fallback_solver_solves_what_the_solver_does_not():
+    """OSQP limited to one iteration cannot solve; the fallback re-solves the same QP, and its
+    command equals that of a controller running the fallback solver alone."""
+    pytest.importorskip("daqp")
+    q, ref = np.radians([5.0, 0, 0]), TRAJ.horizon(0.0, 0.01, 10)
+    mpc = TrackingMPC(ROBOT, horizon=10, solver_settings={"max_iter": 1}, fallback_solver="qpsolvers:daqp")
+    s = mpc.step(q, ref)
+    assert s.status == MPCStatus.SOLVED and s.solver == "qpsolvers:daqp"
+    assert s.solver_status == "max_iter; fallback solver: solved"
+    alone = TrackingMPC(ROBOT, horizon=10, solver="qpsolvers:daqp").step(q, ref)
+    assert alone.solver == "qpsolvers:daqp"
+    np.testing.assert_allclose(s.omega, alone.omega, atol=1e-7)
+    # a normal sample is the solver's own
+    s = TrackingMPC(ROBOT, horizon=10, fallback_solver="qpsolvers:daqp").step(q, ref)
+    assert s.status == MPCStatus.SOLVED and s.solver == "osqp" and s.solver_status == "solved"
+
+
+def test_fallback_solver_failing_too_goes_soft_then_falls_back():
+    mpc = TrackingMPC(ROBOT, horizon=10, solver_settings={"max_iter": 1}, fallback_solver="osqp",
+                      fallback_solver_settings={"max_iter": 1})
+    s = mpc.step(np.radians([5.0, 0, 0]), TRAJ.horizon(0.0, 0.01, 10))
+    assert s.status == MPCStatus.FALLBACK_ZERO and s.solver == ""
+    assert s.solver_status == "max_iter; fallback solver: max_iter; soft: max_iter; soft fallback solver: max_iter"
+    assert s.iterations == 4
 
 
 def test_infeasible_qp_uses_previous_plan_then_stops():

@@ -96,6 +96,22 @@ def test_osqp_on_saturated_rates_stays_safe(nmpc_run):
     assert qp.summary()["rms_error_deg"] == pytest.approx(nlp.summary()["rms_error_deg"], abs=0.05)
 
 
+def test_fallback_solver_removes_the_osqp_limit(nmpc_run):
+    """The same run with OSQP capped at 400 iterations and daqp as the fallback solver: every
+    sample solved (no soft solve, no fallback), tracking as the NMPC."""
+    pytest.importorskip("daqp")
+    traj, nlp = nmpc_run
+    ctl = TrackingMPC(ROBOT, horizon=10, solver="osqp", solver_settings={"max_iter": 400},
+                      fallback_solver="qpsolvers:daqp")
+    qp = ClosedLoopSimulation(ROBOT, traj, ctl, estimator="truth", allocator=None, dynamics=None).run(0.8)
+    _check_physics(qp, ctl)
+    assert all(s == "solved" for s in qp.status)
+    used = qp.components["step_solvers"]
+    assert 0 < used.count("qpsolvers:daqp") < len(used) // 2  # rare, but needed here
+    assert np.degrees(np.max(np.abs(qp.tracking_error - nlp.tracking_error))) < 0.05
+    assert "fallback solver qpsolvers:daqp on" in qp.format_summary()
+
+
 def test_sensor_noise_scenario():
     res = make_scenario("noise", noise=2e-5, allocator=None, dynamics=None, estimator="closed_form").run(2.0)
     _check_physics(res, res_mpc := TrackingMPC(ROBOT), rate_tol=1e-6)

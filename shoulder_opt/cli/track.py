@@ -16,6 +16,10 @@ def register(subparsers) -> None:
     p.add_argument("--period", type=float, default=4.0, help="figure8/cone period [s] (default 4)")
     p.add_argument("--controller", choices=("qp", "nmpc"), default="qp", help="QP-based MPC or CasADi NMPC")
     p.add_argument("--solver", default=None, metavar="NAME", help="QP backend (default osqp) or ipopt/fatrop for nmpc")
+    p.add_argument("--fallback-solver", default=None, metavar="NAME",
+                   help="QP backend that re-solves a QP the --solver does not solve (e.g. qpsolvers:daqp)")
+    p.add_argument("--max-iter", type=int, default=None, metavar="K",
+                   help="iteration limit of --solver (e.g. 400 with a fallback solver, for a bounded step time)")
     p.add_argument("--horizon", type=int, default=20, help="MPC horizon N (default 20)")
     p.add_argument("--dt", type=float, default=0.01, help="sample time [s] (default 0.01)")
     p.add_argument("--duration", type=float, default=4.0, help="simulated time [s] (default 4)")
@@ -54,8 +58,12 @@ def run(args) -> int:
     traj = make_trajectory(args.trajectory, args.amplitude, args.period, args.allow_outside)
     kw = dict(horizon=args.horizon, dt=args.dt, leg_rate_limit=args.leg_rate_limit)
     if args.controller == "qp":
-        ctl = TrackingMPC(robot, solver=args.solver or "osqp", **kw)
+        settings = None if args.max_iter is None else {"max_iter": args.max_iter}
+        ctl = TrackingMPC(robot, solver=args.solver or "osqp", fallback_solver=args.fallback_solver,
+                          solver_settings=settings, **kw)
     else:
+        if args.fallback_solver is not None or args.max_iter is not None:
+            raise ControlError("--fallback-solver and --max-iter are for the QP MPC (--controller qp)")
         ctl = NonlinearMPC(robot, solver=args.solver or "ipopt", **kw)
     failure = None if args.fail_leg is None else LegFailure(args.fail_leg, args.fail_mode, args.fail_time)
     sim = ClosedLoopSimulation(robot, traj, ctl, noise=args.noise, failure=failure, seed=args.seed)

@@ -179,4 +179,4 @@ class NonlinearMPC:
         status = MPCStatus.SOLVED if status_text == "Solve_Succeeded" else MPCStatus.SOLVED_INACCURATE
         omega = Wv[0].copy()
         return MPCStep(omega, J0 @ omega, status, status_text, _angles_from_rotation_unchecked(Xs), Wv,
-                       time.perf_counter() - t0, qp_time, iters, clipped)
+                       time.perf_counter() - t0, qp_time, iters, clipped, solver=self.solver_name)

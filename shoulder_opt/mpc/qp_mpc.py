@@ -54,6 +54,8 @@ FORMULATIONS = ("sparse", "condensed")
 #:
 #: Without the shifted duals these settings need ~32 iterations on the figure-eight (the
 #: default settings: 50, as OSQP checks termination every 25).
+#: label of a fallback-solver solve in ``MPCStep.solver_status``
+FALLBACK_LABEL = "fallback solver"
 _DEFAULT_SETTINGS = {"osqp": {"eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 4000, "scaling": 3, "alpha": 1.2,
                               "check_termination": 4},
                      "proxqp": {"eps_abs": 1e-7}, "proxqp_sparse": {"eps_abs": 1e-7}}
@@ -90,6 +92,14 @@ class TrackingMPC:
             infeasible or fails (status ``SOLVED_SOFT``); False: fall back at once.
         record_qps: keep every QP solved by :meth:`step`, in order, in :attr:`recorded_qps`
             (:class:`~shoulder_opt.qp.QuadraticProgram`, one sparsity pattern per controller).
+        fallback_solver: a second QP backend (its own persistent handle) that re-solves the same
+            QP whenever ``solver`` does not find a solution (iteration limit, inaccurate, or an
+            infeasibility it reports), before the soft re-solve and the fallbacks. E.g.
+            ``"qpsolvers:daqp"`` behind ``"osqp"``: OSQP is fastest on the usual samples, an
+            active-set solver finishes the rare ill-conditioned ones (saturated, asymmetric rate
+            bounds) in a few dozen iterations. ``MPCStep.solver`` says which one produced the
+            command. Default None.
+        fallback_solver_settings: settings of the fallback solver (default: as for ``solver``).
 
     Raises:
         ControlError: a bad argument or an unavailable solver.
@@ -101,7 +111,8 @@ class TrackingMPC:
                  stroke_margin=1e-4, leg_rate_margin=0.02, clip_reference: bool = True, formulation: str = "sparse",
                  solver_settings: dict | None = None, constraint_penalty=(1e4, 1e3),
                  constraint_penalty_quadratic=(1e4, 1e2), soft_constraints: bool = True,
-                 record_qps: bool = False) -> None:
+                 record_qps: bool = False, fallback_solver: str | None = None,
+                 fallback_solver_settings: dict | None = None) -> None:
         self.settings: MPCSettings = make_settings(
             robot, horizon, dt, leg_rate_limit, actuators, tracking_weight, terminal_weight, input_weight,
             input_change_weight, max_angular_acceleration, workspace_margin, stroke_margin,
@@ -149,6 +160,23 @@ class TrackingMPC:
                 self._handle_soft = make_solver(self._problem(self._Ssoft), solver=solver, **opts)
         except (QPError, TypeError, ValueError) as exc:
             raise ControlError(f"cannot set up QP solver {solver!r}: {exc}") from exc
+        self.fallback_solver = fallback_solver
+        self._handle_fb = self._handle_soft_fb = None
+        if fallback_solver is not None:
+            if not isinstance(fallback_solver, str):
+                raise ControlError(f"fallback_solver must be a QP backend name (str) or None, got {fallback_solver!r}")
+            if fallback_solver_settings is not None and not isinstance(fallback_solver_settings, dict):
+                raise ControlError(f"fallback_solver_settings must be a dict, got {type(fallback_solver_settings).__name__}")
+            fb_opts = dict(_DEFAULT_SETTINGS.get(fallback_solver, {}))
+            fb_opts.update(fallback_solver_settings or {})
+            try:
+                self._fill(self._S, lin)
+                self._handle_fb = make_solver(self._problem(), solver=fallback_solver, **fb_opts)
+                if self._Ssoft is not None:
+                    self._fill(self._Ssoft, lin)
+                    self._handle_soft_fb = make_solver(self._problem(self._Ssoft), solver=fallback_solver, **fb_opts)
+            except (QPError, TypeError, ValueError) as exc:
+                raise ControlError(f"cannot set up fallback QP solver {fallback_solver!r}: {exc}") from exc
 
     # ------------------------------------------------------------------ public
     @property
@@ -211,25 +239,28 @@ class TrackingMPC:
         lin = self._linearise(Rall[0], self._nominal(Rref), Rref)
         St = self._S
         soft = False
+        tried = []  # (label, solution) of every solve, in order
         try:
-            sol = self._solve(St, self._handle, lin, self.recorded_qps, 0)
+            sol = self._solve_with_fallback(St, self._handle, self._handle_fb, lin, self.recorded_qps, 0, "", tried)
             if not sol.found and self._Ssoft is not None:
-                hard_status, hard_iter, hard_time = str(sol.status), int(sol.iterations or 0), float(sol.solve_time or 0)
                 St, soft = self._Ssoft, True
                 self._fill(St, lin)
-                sol = self._solve(St, self._handle_soft, lin, self.recorded_soft_qps, 1)
+                sol = self._solve_with_fallback(St, self._handle_soft, self._handle_soft_fb, lin,
+                                                self.recorded_soft_qps, 1, "soft", tried)
         except Exception as exc:  # noqa: BLE001 - a per-sample call must not raise
             return self._fallback(lin.R[0], lin.J[0], f"error: {type(exc).__name__}: {exc}", 0,
                                   time.perf_counter() - t0, 0.0, clipped)
         x = sol.x
-        if soft:  # report both solves
-            sol_status = f"{hard_status}; soft: {sol.status}"
-            iterations, qp_time = max(0, hard_iter) + max(0, int(sol.iterations or 0)), hard_time + float(sol.solve_time or 0.0)
-        else:
+        if len(tried) == 1:
             sol_status, iterations, qp_time = str(sol.status), int(sol.iterations or 0), float(sol.solve_time or 0.0)
+        else:  # report every solve
+            sol_status = "; ".join(f"{label}: {t.status}" if label else str(t.status) for label, t in tried)
+            iterations = sum(max(0, int(t.iterations or 0)) for _, t in tried)
+            qp_time = sum(float(t.solve_time or 0.0) for _, t in tried)
         if not sol.found or x is None:  # found: x is finite (checked by the QP layer)
             return self._fallback(lin.R[0], lin.J[0], sol_status, iterations, time.perf_counter() - t0, qp_time,
                                   clipped)
+        used = self.fallback_solver if tried[-1][0].endswith(FALLBACK_LABEL) else self.solver_name
         plan = St.omega(x).copy()
         predicted = _Prediction(St.deviations(x, lin).copy(), lin.R, lin.theta[0])
         omega = plan[0].copy()
@@ -240,7 +271,7 @@ class TrackingMPC:
             status = MPCStatus.SOLVED if str(sol.status) == "solved" else MPCStatus.SOLVED_INACCURATE
         slack = np.maximum(St.slacks(x).max(axis=0), 0.0) if soft else (0.0, 0.0)
         return MPCStep(omega, lin.J[0] @ omega, status, sol_status, predicted, plan, time.perf_counter() - t0,
-                       qp_time, iterations, clipped, (float(slack[0]), float(slack[1])))
+                       qp_time, iterations, clipped, (float(slack[0]), float(slack[1])), used)
 
     # --------------------------------------------------------------- internal
     def _clip(self, r: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -268,6 +299,16 @@ class TrackingMPC:
     def _fill(self, St, lin: Linearisation) -> None:
         s = self.settings
         St.fill(lin, self._rate_lo, self._rate_hi, s.stroke, s.theta_max, s.dw, self._omega_prev)
+
+    def _solve_with_fallback(self, St, h, h_fb, lin: Linearisation, record: list, which: int, label: str,
+                             tried: list):
+        """Solve with ``h``; if that finds nothing and there is a fallback handle, the same QP with it."""
+        sol = self._solve(St, h, lin, record, which)
+        tried.append((label, sol))
+        if not sol.found and h_fb is not None:
+            sol = self._solve(St, h_fb, lin, [], which)
+            tried.append((f"{label} {FALLBACK_LABEL}".strip(), sol))
+        return sol
 
     def _solve(self, St, h, lin: Linearisation, record: list, which: int):
         """Update handle ``h`` with the values in ``St``, warm start, solve. ``which``: 0 hard, 1 soft."""

@@ -57,6 +57,8 @@ class MPCStep:
         max_slack: largest planned violation of the soft limits over the horizon,
             ``(stroke [m], workspace [rad])`` (zero up to solver tolerance when the hard-constrained
             QP is feasible; zeros for a fallback).
+        solver: the solver whose solution is the command (the controller's ``solver`` or its
+            ``fallback_solver``; ``""`` for a fallback without solution).
     """
 
     omega: np.ndarray
@@ -70,6 +72,7 @@ class MPCStep:
     iterations: int
     reference_clipped: bool = False
     max_slack: tuple = (0.0, 0.0)
+    solver: str = ""
 
     @cached_property
     def predicted(self) -> np.ndarray:

@@ -192,7 +192,7 @@ class ClosedLoopSimulation:
             ("rates", 4), ("omega", 3), ("forces", 4))}
         times = np.arange(K) * dt
         t_est, t_mpc, t_alloc = np.zeros(K), np.zeros(K), np.zeros(K)
-        status, iters, alloc_status = [], np.zeros(K, dtype=int), []
+        status, iters, alloc_status, step_solvers = [], np.zeros(K, dtype=int), [], []
         clipped = np.zeros(K, dtype=bool)
         omega_prev, forces_prev = np.zeros(3), None
         told = failed = False
@@ -239,6 +239,7 @@ class ClosedLoopSimulation:
             rec["lengths"][k], rec["measured"][k] = true_l, meas
             rec["rates_cmd"][k], rec["omega"][k] = s.leg_rates, s.omega
             status.append(str(s.status))
+            step_solvers.append(s.solver)
             iters[k] = s.iterations
             clipped[k] = s.reference_clipped
             omega_prev = s.omega
@@ -259,6 +260,8 @@ class ClosedLoopSimulation:
             workspace_limit=g.workspace_limit, failure=self.failure,
             components={"controller": type(c).__name__,
                         "solver": getattr(c, "solver_name", ""),
+                        "fallback_solver": getattr(c, "fallback_solver", None),
+                        "step_solvers": tuple(step_solvers),
                         "estimator": "truth" if self.estimator == "truth" else type(self.estimator).__name__,
                         "allocator": (type(self.allocator).__name__ if self.allocator is not None
                                       else (self.allocation_note or "none")),

@@ -100,8 +100,12 @@ class SimulationResult:
         s = self.summary(settle_time)
         m = s["margins"]
         c = self.components
+        fb = c.get("fallback_solver")
+        fb_text = ""
+        if fb:
+            fb_text = f", fallback solver {fb} on {sum(x == fb for x in c.get('step_solvers', ()))} samples"
         lines = [
-            f"controller {c.get('controller', '?')} (solver {c.get('solver', '?')}), estimator {c.get('estimator', '?')}, "
+            f"controller {c.get('controller', '?')} (solver {c.get('solver', '?')}{fb_text}), estimator {c.get('estimator', '?')}, "
             f"allocation {c.get('allocator', '?')}",
             f"samples {s['samples']} over {self.times[-1] + (self.times[1] - self.times[0] if len(self.times) > 1 else 0):.2f} s"
             f", fallbacks {s['fallbacks']}, soft-limit solves {s['soft_solves']}, reference clipped on {s['clipped_samples']} samples",
