@@ -1,4 +1,7 @@
-"""TrackingMPC: bad input, fallbacks, model consistency against the exact kinematics."""
+"""TrackingMPC: bad input, fallbacks, model consistency against the exact kinematics.
+
+Every test runs twice: with the compiled linearisation and with the numpy one.
+"""
 
 from __future__ import annotations
 
@@ -9,12 +12,29 @@ import pytest
 
 from shoulder_opt.errors import ControlError
 from shoulder_opt.kinematics import HydraulicShoulder
-from shoulder_opt.mpc import MPCStatus, TrackingMPC, build_mpc_qp
+from shoulder_opt.mpc import MPCStatus, TrackingMPC, build_mpc_qp, qp_mpc
 from shoulder_opt.rotations import angles_from_rotation, rotation_from_angles, so3_exp, so3_log
 from shoulder_opt.trajectories import FigureEightTrajectory
 
 ROBOT = HydraulicShoulder()
 TRAJ = FigureEightTrajectory(math.radians(20), 3.0)
+
+
+@pytest.fixture(scope="module", autouse=True, params=["compiled", "numpy"])
+def linearisation_path(request):
+    """Controllers of this module linearise with the compiled kernel, then with numpy."""
+    if request.param == "compiled":
+        if qp_mpc._mpc_kernels() is None:
+            pytest.skip("compiled MPC kernel unavailable (numba missing or SHOULDER_OPT_NO_JIT)")
+        yield request.param
+        return
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(qp_mpc, "_mpc_kernels", lambda: None)
+        yield request.param
+
+
+def test_the_fixture_selects_the_path(linearisation_path):
+    assert (TrackingMPC(ROBOT)._kernels is not None) is (linearisation_path == "compiled")
 
 
 @pytest.mark.parametrize(

@@ -72,7 +72,20 @@ class Linearisation:
 
     __slots__ = ("A", "B", "wbar", "R", "theta", "lengths", "J", "Minv", "phi")
 
-    def __init__(self, R0: np.ndarray, wbar: np.ndarray, Rref: np.ndarray, dt: float, robot) -> None:
+    def __init__(self, R0: np.ndarray, wbar: np.ndarray, Rref: np.ndarray, dt: float, robot, kernels=None) -> None:
+        out = None
+        if kernels is not None:  # compiled (shoulder_opt.mpc._jit): the same arrays in one pass
+            try:
+                out = kernels.linearise(R0, wbar, Rref, dt, robot._m, robot._a)
+            except TypeError:  # e.g. read-only (broadcast) input: the numpy path below
+                out = None
+        if out is not None:
+            A, B, R, th, lengths, J, Minv, phi, near_pi = out
+            if near_pi:
+                phi = log_batch(np.matmul(R[1:], np.swapaxes(Rref[1:], 1, 2)))
+            self.A, self.B, self.wbar, self.R, self.theta = A, B, wbar, R, th
+            self.lengths, self.J, self.Minv, self.phi = lengths, J, Minv, phi
+            return
         A, B = exp_and_left_jacobian(wbar * dt)
         B *= dt
         R = chain(A, R0)

@@ -23,6 +23,7 @@ import time
 
 import numpy as np
 
+from shoulder_opt import _numba
 from shoulder_opt.errors import ControlError, QPError
 from shoulder_opt.mpc._common import MPCSettings, check_step_input, make_settings
 from shoulder_opt.mpc.condensed import CondensedMPCStructure
@@ -54,6 +55,14 @@ FORMULATIONS = ("sparse", "condensed")
 #:
 #: Without the shifted duals these settings need ~32 iterations on the figure-eight (the
 #: default settings: 50, as OSQP checks termination every 25).
+_KERNELS = "shoulder_opt.mpc._jit"
+
+
+def _mpc_kernels():
+    """The compiled linearisation kernel module, or None (see :mod:`shoulder_opt._numba`)."""
+    return _numba.load(_KERNELS)
+
+
 #: label of a fallback-solver solve in ``MPCStep.solver_status``
 FALLBACK_LABEL = "fallback solver"
 _DEFAULT_SETTINGS = {"osqp": {"eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 4000, "scaling": 3, "alpha": 1.2,
@@ -100,6 +109,9 @@ class TrackingMPC:
             bounds) in a few dozen iterations. ``MPCStep.solver`` says which one produced the
             command. Default None.
         fallback_solver_settings: settings of the fallback solver (default: as for ``solver``).
+        compiled: linearise with the numba kernel (``True``: required; ``False``: numpy;
+            ``None``, the default: if numba is installed). Same QP to rounding, ~10x faster
+            linearisation; compiled when the first controller is built (then cached on disk).
 
     Raises:
         ControlError: a bad argument or an unavailable solver.
@@ -112,7 +124,7 @@ class TrackingMPC:
                  solver_settings: dict | None = None, constraint_penalty=(1e4, 1e3),
                  constraint_penalty_quadratic=(1e4, 1e2), soft_constraints: bool = True,
                  record_qps: bool = False, fallback_solver: str | None = None,
-                 fallback_solver_settings: dict | None = None) -> None:
+                 fallback_solver_settings: dict | None = None, compiled: bool | None = None) -> None:
         self.settings: MPCSettings = make_settings(
             robot, horizon, dt, leg_rate_limit, actuators, tracking_weight, terminal_weight, input_weight,
             input_change_weight, max_angular_acceleration, workspace_margin, stroke_margin,
@@ -131,6 +143,11 @@ class TrackingMPC:
         if solver_settings is not None and not isinstance(solver_settings, dict):
             raise ControlError(f"solver_settings must be a dict, got {type(solver_settings).__name__}")
         self.robot = robot
+        if compiled is not None and not isinstance(compiled, bool):
+            raise ControlError(f"compiled must be True, False or None, got {compiled!r}")
+        self._kernels = None if compiled is False else _mpc_kernels()
+        if compiled and self._kernels is None:
+            raise ControlError(f"compiled=True but the MPC kernel is unavailable: {_numba.unavailable_reason.get(_KERNELS)}")
         self.horizon, self.dt = self.settings.horizon, self.settings.dt
         self.solver_name = solver
         self.clip_reference = bool(clip_reference)
@@ -292,7 +309,7 @@ class TrackingMPC:
         return log_batch(Rref[1:] @ np.swapaxes(Rref[:-1], 1, 2)) / self.dt
 
     def _linearise(self, R0, wbar, Rref) -> Linearisation:
-        lin = Linearisation(R0, wbar, Rref, self.settings.dt, self.robot)
+        lin = Linearisation(R0, wbar, Rref, self.settings.dt, self.robot, self._kernels)
         self._fill(self._S, lin)
         return lin
 
