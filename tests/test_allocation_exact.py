@@ -13,6 +13,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 from scipy.optimize import lsq_linear
 from scipy.spatial.transform import Rotation
 
+from helpers import compiled_and_python
 from shoulder_opt.actuators import ForceBounds, HydraulicCylinder
 from shoulder_opt.allocation import _compiled
 from shoulder_opt.allocation import AllocationStatus, ForceAllocator
@@ -28,17 +29,7 @@ angles_ws = st.tuples(*[st.floats(-LIM, LIM)] * 3).map(np.array)
 torques = st.tuples(*[st.floats(-60, 60)] * 3).map(np.array)
 
 
-@pytest.fixture(scope="module", autouse=True, params=["compiled", "python"])
-def exact_path(request):
-    """Default allocators of this module use the compiled kernels, then the pure-Python path."""
-    if request.param == "compiled":
-        if not _compiled.available():
-            pytest.skip(f"compiled kernels unavailable: {_compiled.unavailable_reason()}")
-        yield request.param
-        return
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(_compiled, "load", lambda: None)
-        yield request.param
+exact_path = compiled_and_python("exact_path", _compiled, "load")
 
 
 def test_the_fixture_selects_the_path(exact_path):

@@ -10,7 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from helpers import LIMIT, angle_distance, dh_product, fd_jacobian, reference_lengths, workspace_angles, zyx_matrix
+from helpers import (LIMIT, angle_distance, compiled_and_python, dh_product, fd_jacobian, reference_lengths,
+                     workspace_angles, zyx_matrix)
 from shoulder_opt import GeometryError, HydraulicShoulder, InputError, KinematicsError, ShoulderGeometry, ShoulderOptError
 from shoulder_opt.kinematics import closed_form
 from shoulder_opt.rotations import (
@@ -27,17 +28,7 @@ ROBOT = HydraulicShoulder()
 DEG = np.pi / 180
 
 
-@pytest.fixture(scope="module", autouse=True, params=["compiled", "python"])
-def fk_path(request):
-    """The closed form runs on the compiled kernel, then on the pure-Python path."""
-    if request.param == "compiled":
-        if closed_form.compiled_kernels() is None:
-            pytest.skip("compiled closed-form kernel unavailable (numba missing or SHOULDER_OPT_NO_JIT)")
-        yield request.param
-        return
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(closed_form, "compiled_kernels", lambda: None)
-        yield request.param
+fk_path = compiled_and_python("fk_path", closed_form, "compiled_kernels")
 
 
 def test_the_fixture_selects_the_path(fk_path):

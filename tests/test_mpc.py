@@ -10,6 +10,7 @@ import math
 import numpy as np
 import pytest
 
+from helpers import compiled_and_python
 from shoulder_opt.errors import ControlError
 from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.mpc import MPCStatus, TrackingMPC, build_mpc_qp, qp_mpc
@@ -20,17 +21,7 @@ ROBOT = HydraulicShoulder()
 TRAJ = FigureEightTrajectory(math.radians(20), 3.0)
 
 
-@pytest.fixture(scope="module", autouse=True, params=["compiled", "numpy"])
-def linearisation_path(request):
-    """Controllers of this module linearise with the compiled kernel, then with numpy."""
-    if request.param == "compiled":
-        if qp_mpc._mpc_kernels() is None:
-            pytest.skip("compiled MPC kernel unavailable (numba missing or SHOULDER_OPT_NO_JIT)")
-        yield request.param
-        return
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(qp_mpc, "_mpc_kernels", lambda: None)
-        yield request.param
+linearisation_path = compiled_and_python("linearisation_path", qp_mpc, "_mpc_kernels")
 
 
 def test_the_fixture_selects_the_path(linearisation_path):
