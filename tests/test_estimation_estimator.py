@@ -6,12 +6,17 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from helpers import compiled_and_python
 from shoulder_opt.errors import InputError
+from shoulder_opt.estimation import _fast
 from shoulder_opt.estimation import FaultIsolator, OrientationEstimator, detectable_bias, detection_threshold
 from shoulder_opt.kinematics.robot import HydraulicShoulder
 from shoulder_opt.rotations import rotation_from_angles, so3_log
 
 ROBOT = HydraulicShoulder()
+
+#: every test of this module runs on the compiled Gauss-Newton kernel, then on the Python one
+gn_path = compiled_and_python("gn_path", _fast, "compiled_kernels")
 LIM = ROBOT.geometry.workspace_limit
 SIGMA = 1e-4
 

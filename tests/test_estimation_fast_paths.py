@@ -10,6 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from helpers import compiled_and_python
 from shoulder_opt.errors import InputError, KinematicsError
 from shoulder_opt.estimation import FaultIsolator, OrientationEstimator, forward_kinematics_lsq_batch
 from shoulder_opt.estimation import _fast
@@ -17,6 +18,9 @@ from shoulder_opt.kinematics.robot import HydraulicShoulder
 from shoulder_opt.rotations import rotation_from_angles, so3_exp
 
 ROBOT = HydraulicShoulder()
+
+#: every test of this module runs on the compiled Gauss-Newton kernel, then on the Python one
+gn_path = compiled_and_python("gn_path", _fast, "compiled_kernels")
 MODEL = _fast.Model(ROBOT)
 LIM = ROBOT.geometry.workspace_limit
 angle = st.floats(-LIM, LIM)

@@ -7,12 +7,17 @@ from hypothesis import strategies as st
 from scipy import stats
 from scipy.optimize import least_squares
 
+from helpers import compiled_and_python
 from shoulder_opt.errors import InputError, KinematicsError
+from shoulder_opt.estimation import _fast
 from shoulder_opt.estimation import forward_kinematics_lsq_batch
 from shoulder_opt.kinematics.robot import HydraulicShoulder
 from shoulder_opt.rotations import angles_from_rotation, euler_rate_matrix, rotation_from_angles, so3_exp, so3_log
 
 ROBOT = HydraulicShoulder()
+
+#: every test of this module runs on the compiled Gauss-Newton kernel, then on the Python one
+gn_path = compiled_and_python("gn_path", _fast, "compiled_kernels")
 LIM = ROBOT.geometry.workspace_limit
 angle = st.floats(-LIM, LIM)
 pose = st.tuples(angle, angle, angle).map(np.array)

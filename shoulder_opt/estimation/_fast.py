@@ -12,8 +12,19 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
+from shoulder_opt import _numba
 from shoulder_opt.estimation._kernels import evaluate, evaluate_newton, normal_equations_newton
 from shoulder_opt.kinematics.closed_form import scalar_branches
+
+_GN_KERNELS = "shoulder_opt.estimation._jit"
+_I9 = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+
+
+def compiled_kernels():
+    """The compiled Gauss-Newton kernel module, or None (see :mod:`shoulder_opt._numba`)."""
+    return _numba.load(_GN_KERNELS)
 
 __all__ = ["Model", "evaluate", "evaluate_newton", "normal_equations_newton", "gauss_newton"]
 
@@ -21,12 +32,13 @@ __all__ = ["Model", "evaluate", "evaluate_newton", "normal_equations_newton", "g
 class Model:
     """Geometry constants of one robot as Python floats."""
 
-    __slots__ = ("a", "m", "k", "limit", "inner_sin", "inner_tan")
+    __slots__ = ("a", "m", "k", "limit", "inner_sin", "inner_tan", "a_array", "m_array")
 
     def __init__(self, robot) -> None:
         g = robot.geometry
         self.a = tuple(tuple(float(x) for x in row) for row in g.base_points)
         self.m = tuple(tuple(float(x) for x in row) for row in g.moving_points)
+        self.a_array, self.m_array = np.array(self.a), np.array(self.m)  # for the compiled kernel
         self.k = tuple(float(x) for x in g.k)
         self.limit = float(g.workspace_limit) + 1e-12
         inner = float(g.workspace_limit) - 1e-9  # for clearly_inside (below pi/2 by the geometry's check)
@@ -251,7 +263,30 @@ def gauss_newton(model: Model, R, lm, w, xtol: float, max_iter: int, prior=None,
             (:func:`normal_equations_newton`); ``r`` and ``Js`` come back as None.
     Returns:
         ``(R, iterations, converged, cost, r, Js, A)`` at the final (evaluated) iterate.
+
+    With ``second_order`` and ``skip_last_eval`` (how the library calls it) this runs the
+    compiled kernel of :mod:`shoulder_opt.estimation._jit` when numba is installed (same
+    iteration, equal to rounding); otherwise, or for other flags, the Python code below.
     """
+    if skip_last_eval and second_order:
+        kernels = compiled_kernels()
+        if kernels is not None:
+            if prior is None:
+                Q, mu, has_prior = _I9, 0.0, False
+            else:
+                (Q, mu), has_prior = prior, True
+            try:
+                buf = kernels.gauss_newton(R, lm, w, model.a_array, model.m_array, xtol, max_iter, has_prior, Q,
+                                           float(mu), predict_stop)
+            except TypeError:  # not tuples of floats (e.g. integer weights): the Python path
+                buf = None
+            if buf is not None:
+                v = buf.tolist()
+                R, it, conv, cost, A = tuple(v[0:9]), int(v[9]), v[10] > 0.0, v[11], tuple(v[28:34])
+                if lean:
+                    return R, it, conv, cost, None, None, A
+                Js = [tuple(v[16:19]), tuple(v[19:22]), tuple(v[22:25]), tuple(v[25:28])]
+                return R, it, conv, cost, v[12:16], Js, A
     S = None
     kernel = normal_equations_newton if lean else evaluate_newton
     if second_order:

@@ -117,6 +117,7 @@ class OrientationEstimator:
     ) -> None:
         self.robot = robot
         self._model = _model(robot)
+        _fast.compiled_kernels()  # load (or compile, once ever) the compiled iteration now, not in update()
         self.sigma = check_sigma(sigma)
         w = check_weights(weights)
         if np.any(w <= 0.0):

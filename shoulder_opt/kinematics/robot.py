@@ -286,10 +286,14 @@ class HydraulicShoulder:
         return bool(ok[0]) if single else ok
 
     def warm_up(self) -> bool:
-        """Load the optional compiled (numba) kernel of :meth:`forward_kinematics` now, so that no
-        control-loop call pays for it: the first time ever it compiles (a few seconds), later it
-        loads the on-disk cache. Returns True if the compiled kernel is in use (False: numba is
-        missing or ``SHOULDER_OPT_NO_JIT`` is set; the pure-Python path gives the same answers)."""
+        """Load the optional compiled (numba) kernels of :meth:`forward_kinematics` and
+        :meth:`forward_kinematics_lsq` now, so that no control-loop call pays for them: the first
+        time ever they compile (seconds), later they load from the on-disk cache. Returns True if
+        the compiled closed form is in use (False: numba is missing or ``SHOULDER_OPT_NO_JIT`` is
+        set; the pure-Python paths give the same answers)."""
+        from shoulder_opt.estimation import _fast  # estimation builds on kinematics: bound on use
+
+        _fast.compiled_kernels()
         return closed_form.compiled_kernels() is not None
 
     # forward kinematics lives in closed_form.py; bound here for a single entry point
