@@ -92,3 +92,23 @@ def test_estimator_runs_identically_on_both_paths():
         np.testing.assert_allclose(a.angles, b.angles, rtol=0, atol=1e-12)
     assert not any(e.fault_detected for e in runs[0][:300])
     assert sum(e.fault_detected for e in runs[0][300:]) > 250  # the drift is seen (the same on both paths)
+
+
+@pytest.mark.parametrize("kw", [dict(), dict(sigma=1e-3), dict(max_iter=2), dict(xtol=1e-6),
+                                dict(weights=(1.0, 0.0, 2.0, 1.0)), dict(guess=(0.0, 0.0, 0.0))])
+def test_batch_compiled_equals_numpy(kw):
+    rng = np.random.default_rng(7)
+    A = rng.uniform(-0.5, 0.5, (500, 3))
+    L = ROBOT.inverse_kinematics(A) + rng.normal(0.0, 1e-3, (500, 4))
+    L[::50, 1] += 0.05  # inconsistent samples: large residuals, damping
+    c = ROBOT.forward_kinematics_lsq(L, **kw)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(_fast, "compiled_kernels", lambda: None)
+        p = ROBOT.forward_kinematics_lsq(L, **kw)
+    np.testing.assert_array_equal(c.iterations, p.iterations)
+    np.testing.assert_array_equal(c.converged, p.converged)
+    for name in ("angles", "residual", "residuals", "parity"):
+        np.testing.assert_allclose(getattr(c, name), getattr(p, name), rtol=0, atol=1e-12, err_msg=name)
+    np.testing.assert_allclose(c.cost, p.cost, rtol=1e-8, atol=1e-20)
+    if c.covariance is not None:
+        np.testing.assert_allclose(c.covariance, p.covariance, rtol=1e-8, atol=0)

@@ -16,7 +16,7 @@ from numba import float64
 from shoulder_opt.allocation._compiled import CODE_BAD_INPUT, CODE_FALLBACK, OUT_LEN
 from shoulder_opt.allocation.nullspace import N_EPS
 
-jit = numba.njit(cache=True, nogil=True)
+jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 A1, A2, A3 = float64[:], float64[:, :], float64[:, :, :]
 
 
@@ -292,14 +292,14 @@ def jacobian_from_angles(angles, geom, J):
         s0, s1, s2 = L0 / length, L1 / length, L2 / length
         J[i, 0], J[i, 1], J[i, 2] = c1 * s2 - c2 * s1, c2 * s0 - c0 * s2, c0 * s1 - c1 * s0
 
-@numba.njit([float64[::1](A2, A1, A1, A1)], cache=True, nogil=True)
+@numba.njit([float64[::1](A2, A1, A1, A1)], cache=True, nogil=True, error_model="numpy")
 def single(J, tau, prev, P):
     out = np.empty(OUT_LEN)
     code = core(J, tau, prev, P, out)
     out[18] = code
     return out
 
-@numba.njit([float64[::1](A1, A1, A1, A1, A2)], cache=True, nogil=True)
+@numba.njit([float64[::1](A1, A1, A1, A1, A2)], cache=True, nogil=True, error_model="numpy")
 def single_angles(angles, tau, prev, P, geom):
     out = np.empty(OUT_LEN)
     if angles.shape[0] != 3 or not (math.isfinite(angles[0]) and math.isfinite(angles[1])
@@ -312,7 +312,7 @@ def single_angles(angles, tau, prev, P, geom):
     return out
 
 
-@numba.njit([float64[:, ::1](A3, A2, A1)], cache=True, nogil=True)
+@numba.njit([float64[:, ::1](A3, A2, A1)], cache=True, nogil=True, error_model="numpy")
 def batch(J, tau, P):
     N = J.shape[0]
     out = np.empty((N, OUT_LEN))
@@ -322,7 +322,7 @@ def batch(J, tau, P):
     return out
 
 
-@numba.njit([float64[:, ::1](A2, A2, A1, A2)], cache=True, nogil=True)
+@numba.njit([float64[:, ::1](A2, A2, A1, A2)], cache=True, nogil=True, error_model="numpy")
 def batch_angles(angles, tau, P, geom):
     N = angles.shape[0]
     out = np.empty((N, OUT_LEN))

@@ -24,7 +24,7 @@ GN_LEN = 34
 _T9, _T4 = types.UniTuple(float64, 9), types.UniTuple(float64, 4)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _evaluate_newton(R, lm, w, a, m, r, J, A, g, S):
     """Fills r (4), J (4, 3), A (6), g (3), S (6) at R (9,); returns the cost."""
     cost = 0.0
@@ -71,7 +71,7 @@ def _evaluate_newton(R, lm, w, a, m, r, J, A, g, S):
     return cost
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _exp_left(d0, d1, d2, R, out):
     """out = expm([d]x) @ R (Rodrigues, as ``_fast.exp_left``)."""
     t2 = d0 * d0 + d1 * d1 + d2 * d2
@@ -93,7 +93,7 @@ def _exp_left(d0, d1, d2, R, out):
         out[6 + j] = e20 * r0j + e21 * r1j + e22 * r2j
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _add_prior(R, Q, mu, cost, A, g):
     """cost + mu |log(R Q^T)|^2, with A and g updated in place (as ``_fast._add_prior``)."""
     m00 = R[0] * Q[0] + R[1] * Q[1] + R[2] * Q[2]
@@ -121,7 +121,7 @@ def _add_prior(R, Q, mu, cost, A, g):
 
 
 @numba.njit([float64[::1](_T9, _T4, _T4, float64[:, :], float64[:, :], float64, int64, boolean, _T9, float64, boolean)],
-            cache=True, nogil=True)
+            cache=True, nogil=True, error_model="numpy")
 def gauss_newton(R0, lm, w, a, m, xtol, max_iter, has_prior, Q, mu, predict_stop):
     """See the module doc; ``a``, ``m``: base and moving points (4, 3) [m]."""
     out = np.empty(GN_LEN)
@@ -227,3 +227,84 @@ def gauss_newton(R0, lm, w, a, m, xtol, max_iter, has_prior, Q, mu, predict_stop
         out[16 + 3 * i], out[17 + 3 * i], out[18 + 3 * i] = J[i, 0], J[i, 1], J[i, 2]
     out[28:34] = A
     return out
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _solve_sym3_unguarded(A, b):
+    """As ``_vectorised.solve_sym3`` for one sample (no singularity guard: inf / NaN propagate)."""
+    a00, a01, a02, a11, a12, a22 = A[0], A[1], A[2], A[3], A[4], A[5]
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    inv = 1.0 / det
+    b0, b1, b2 = b[0], b[1], b[2]
+    return ((c00 * b0 + c01 * b1 + c02 * b2) * inv, (c01 * b0 + c11 * b1 + c12 * b2) * inv,
+            (c02 * b0 + c12 * b1 + c22 * b2) * inv)
+
+
+@numba.njit([types.Tuple((float64[:, ::1], float64[:, ::1], float64[:, :, ::1], float64[::1], float64[:, ::1],
+                          int64[::1], boolean[::1]))(float64[:, :], float64[:, :], float64[:], float64[:, :],
+                                                     float64[:, :], float64, int64)],
+            cache=True, nogil=True, error_model="numpy")
+def batch_gauss_newton(R0, lm, w, a, m, xtol, max_iter):
+    """The batch least squares of :func:`shoulder_opt.estimation.lsq.forward_kinematics_lsq_batch`
+    (damped Gauss-Newton on ``A``, evaluated at the final iterate), one sample at a time.
+
+    Args: starts R0 (N, 9) row-major, lengths lm (N, 4) [m], weights w (4,), points a, m (4, 3).
+    Returns ``(R (N, 9), r (N, 4), J (N, 4, 3), cost (N,), A (N, 6), iterations (N,), converged (N,))``.
+    """
+    N = R0.shape[0]
+    Ro, ro, Jo = np.empty((N, 9)), np.empty((N, 4)), np.empty((N, 4, 3))
+    co, Ao = np.empty(N), np.empty((N, 6))
+    its, conv = np.zeros(N, dtype=np.int64), np.zeros(N, dtype=np.bool_)
+    slack = 1e-15 * math.sqrt(w[0] + w[1] + w[2] + w[3])
+    R, Rt = np.empty(9), np.empty(9)
+    r, J, A, g, S = np.empty(4), np.empty((4, 3)), np.empty(6), np.empty(3), np.empty(6)
+    rt, Jt, At, gt = np.empty(4), np.empty((4, 3)), np.empty(6), np.empty(3)
+    Ad = np.empty(6)
+    for k in range(N):
+        R[:] = R0[k]
+        lk = lm[k]
+        cost = _evaluate_newton(R, lk, w, a, m, r, J, A, g, S)
+        lam = 0.0
+        it = 0
+        ok = False
+        for _ in range(max_iter):
+            Ad[:] = A
+            damp = 1.0 + lam
+            Ad[0] *= damp
+            Ad[3] *= damp
+            Ad[5] *= damp
+            tr = 1e-15 * (A[0] + A[3] + A[5])
+            Ad[0] += tr
+            Ad[3] += tr
+            Ad[5] += tr
+            s0, s1, s2 = _solve_sym3_unguarded(Ad, g)
+            d0, d1, d2 = -s0, -s1, -s2
+            step = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            _exp_left(d0, d1, d2, R, Rt)
+            ct = _evaluate_newton(Rt, lk, w, a, m, rt, Jt, At, gt, S)
+            it += 1
+            acc = ct <= cost * (1.0 + 1e-8) + slack * math.sqrt(cost) + 1e-30
+            if acc:
+                R[:] = Rt
+                r[:] = rt
+                J[:, :] = Jt
+                A[:] = At
+                g[:] = gt
+                cost = ct
+                lam = 0.0 if lam < 1e-7 else lam * 0.1
+            else:
+                lam = max(lam * 10.0, 1e-6)
+            small = step < xtol
+            stuck = (not acc) and lam > 1e12
+            if (acc and small) or stuck:
+                ok = (acc and small) or (stuck and step < 1e3 * xtol)
+                break
+        Ro[k], ro[k], Jo[k], co[k], Ao[k] = R, r, J, cost, A
+        its[k], conv[k] = it, ok
+    return Ro, ro, Jo, co, Ao, its, conv

@@ -322,6 +322,13 @@ def forward_kinematics_lsq_batch(robot, lengths, guess=None, weights=None, sigma
             raise InputError(f"guess must have shape (3,) or ({N}, 3) [rad] to match lengths, got {g.shape}")
         a0 = np.broadcast_to(g, (N, 3))
     model = _model(robot)
+    kernels = _fast.compiled_kernels()
+    if kernels is not None:  # the same iteration compiled, one sample at a time (shoulder_opt.estimation._jit)
+        R0 = _rotation_from_angles_unchecked(np.asarray(a0, dtype=float)).reshape(N, 9)
+        Rk, rk, Jk, cost, Ak, iters, conv = kernels.batch_gauss_newton(R0, l, w, model.a_array, model.m_array,
+                                                                       xtol, max_iter)
+        R, r, J, A = Rk.T, rk.T, Jk.transpose(1, 2, 0), Ak.T  # the (..., N) layout of the numpy path
+        return _batch_result(R, r, J, A, cost, iters, conv, w, s, N)
     R = np.ascontiguousarray(_rotation_from_angles_unchecked(np.asarray(a0, dtype=float)).reshape(N, 9).T)
     lT = np.ascontiguousarray(l.T)
     cost, r, J, A, g = _vec.evaluate(model, R, lT, w)
@@ -361,6 +368,11 @@ def forward_kinematics_lsq_batch(robot, lengths, guess=None, weights=None, sigma
             Ra, ra, Ja, ca, Aa, ga, la = Ra[:, keep], ra[:, keep], Ja[..., keep], ca[keep], Aa[:, keep], ga[:, keep], la[:, keep]
     if idx.size:
         R[:, idx], r[:, idx], J[..., idx], cost[idx], A[:, idx] = Ra, ra, Ja, ca, Aa
+    return _batch_result(R, r, J, A, cost, iters, conv, w, s, N)
+
+
+def _batch_result(R, r, J, A, cost, iters, conv, w, s, N) -> "BatchLeastSquaresResult":
+    """Parity, covariance and angles from the final iterates (R (9, N), r (4, N), J (4, 3, N), A (6, N))."""
     r = np.ascontiguousarray(r.T)
     Jn = np.moveaxis(J, -1, 0)  # (N, 4, 3)
     parity = np.zeros(N)

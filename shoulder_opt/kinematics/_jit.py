@@ -24,12 +24,12 @@ from numba import float64
 from shoulder_opt.kinematics.closed_form import _FOLD, FK_BAD_INPUT, FK_LEN, FK_NO_BRANCH, FK_SINGULAR
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _clip1(v):
     return 1.0 if v > 1.0 else (-1.0 if v < -1.0 else v)
 
 
-@numba.njit([float64[::1](float64[:], float64[:], float64, float64)], cache=True, nogil=True)
+@numba.njit([float64[::1](float64[:], float64[:], float64, float64)], cache=True, nogil=True, error_model="numpy")
 def forward_kinematics(lengths, k, tol, limit):
     """Closed-form FK of one set of lengths (4,) [m] with ``k = (k1..k5)``, residual bound ``tol``
     [m] and workspace ``limit`` [rad] (see the module doc for the buffer)."""

@@ -23,7 +23,7 @@ _A1, _A2, _A3 = float64[:], float64[:, :], float64[:, :, :]
 _C2, _C3 = float64[:, ::1], float64[:, :, ::1]
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _trig(th2):
     th = math.sqrt(th2)
     if th >= _SMALL:
@@ -33,7 +33,7 @@ def _trig(th2):
 
 
 @numba.njit([types.Tuple((_C3, _C3, _C3, _C2, _C2, _C3, _C3, _C2, boolean))(_A2, _A2, _A3, float64, _A2, _A2)],
-            cache=True, nogil=True)
+            cache=True, nogil=True, error_model="numpy")
 def linearise(R0, wbar, Rref, dt, m, a):
     """``(A, B, R, theta, lengths, J, Minv, phi, near_pi)`` for R0 (3, 3), wbar (N, 3) [rad/s],
     Rref (N+1, 3, 3), dt [s], moving points m (4, 3) and base points a (4, 3) [m]."""
