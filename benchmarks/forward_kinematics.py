@@ -124,6 +124,7 @@ def main() -> None:
         args.poses, args.batch = 60, 10_000
         args.out = args.out + "_quick"
     robot = HydraulicShoulder()
+    robot.warm_up()  # compiled kernels (if numba is installed) loaded before any timing
     rng = np.random.default_rng(0)
     lim = robot.geometry.workspace_limit
     A = rng.uniform(-lim, lim, (args.poses, 3))
