@@ -164,6 +164,8 @@ def forward_kinematics(robot, lengths, tol: float = 1e-6) -> ForwardKinematicsRe
     """
     if tol != 1e-6:
         tol = _check_tol(tol)
+    if (type(lengths) is tuple or type(lengths) is list) and len(lengths) == 4 and all(type(x) is float for x in lengths):
+        lengths = np.array(lengths)  # four Python floats (the estimator's form): the fast paths below
     if type(lengths) is np.ndarray and lengths.shape == (4,) and lengths.dtype == np.float64:
         kernels = compiled_kernels()
         if kernels is not None:  # compiled fast path; failures re-run below for the error message
