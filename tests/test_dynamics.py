@@ -47,7 +47,6 @@ def test_torque_equals_newton_sum_over_point_masses(q, w, al):
 def test_payload_adds_like_one_combined_cloud():
     m, r, body = point_cloud(1)
     m2, r2, payload = point_cloud(2)
-    _, _, both = None, None, None
     M = np.concatenate((m, m2))
     Rr = np.concatenate((r, r2))
     c = (M[:, None] * Rr).sum(0) / M.sum()

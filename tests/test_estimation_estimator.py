@@ -78,7 +78,7 @@ def test_inconsistent_lengths_fall_back_to_least_squares_from_the_previous_estim
         if ROBOT.forward_kinematics(l, tol=1.0).candidate_residuals.min() <= 50 * SIGMA:
             continue  # where n_1 is small the error is absorbed by the pose: not this case
         est = OrientationEstimator(ROBOT)
-        prev = est.update(ROBOT.inverse_kinematics(a + 0.002)).angles
+        est.update(ROBOT.inverse_kinematics(a + 0.002))  # history near the pose
         e = est.update(l)
         assert e.method == "least_squares" and e.fault_detected
         # a better four-leg fit than any closed-form branch (started from the history)

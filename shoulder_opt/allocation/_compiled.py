@@ -30,8 +30,7 @@ import math
 import numpy as np
 
 from shoulder_opt import _numba
-from shoulder_opt.allocation.nullspace import N_EPS
-from shoulder_opt.allocation.result import _LEN as OUT_LEN
+from shoulder_opt.allocation.result import _LEN as OUT_LEN  # noqa: F401 - the kernels' buffer length
 from shoulder_opt.allocation.result import AllocationStatus, Objective
 
 PARAM_LEN = 17

@@ -12,7 +12,6 @@ from shoulder_opt.allocation import _compiled
 from shoulder_opt.actuators import N_LEGS, as_force_bounds
 from shoulder_opt.allocation.nullspace import solve_exact
 from shoulder_opt.allocation.result import AllocationResult, AllocationStatus, BatchAllocationResult
-from shoulder_opt.allocation.result import _LEN
 from shoulder_opt.allocation.spec import make_spec
 from shoulder_opt.errors import AllocationError
 from shoulder_opt.kinematics.robot import HydraulicShoulder
