@@ -40,7 +40,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 from shoulder_opt.errors import KinematicsError  # noqa: E402
 from shoulder_opt.estimation import OrientationEstimator  # noqa: E402
 from shoulder_opt.kinematics.robot import HydraulicShoulder  # noqa: E402
-from shoulder_opt.rotations import euler_rate_matrix  # noqa: E402
+from shoulder_opt import so3
 
 
 def timed(fn, items):
@@ -68,7 +68,7 @@ def reference_minimiser(robot, L, A0, steps: int = 40):
     A = A0.copy()
     for _ in range(steps):
         r = robot.inverse_kinematics(A) - L
-        Jx = robot.jacobian(A) @ euler_rate_matrix(A)  # dl/dangles
+        Jx = robot.jacobian(A) @ so3.euler_rate_matrix(A)  # dl/dangles
         A -= np.array([np.linalg.lstsq(j, ri, rcond=None)[0] for j, ri in zip(Jx, r)])
     return A
 

@@ -24,7 +24,7 @@ import numpy as np
 from shoulder_opt._validation import as_vector, as_vector_or_batch
 from shoulder_opt.errors import InputError
 from shoulder_opt.kinematics.robot import _single_angles, _zyx_entries
-from shoulder_opt.rotations import _rotation_from_angles_unchecked, euler_rate_matrix
+from shoulder_opt import so3
 
 STANDARD_GRAVITY = 9.80665
 
@@ -139,7 +139,7 @@ class PlatformDynamics:
     def inertia_world(self, angles) -> np.ndarray:
         """``R I_body R^T`` about C in {A}. angles (3,) or (N, 3) [rad] -> (3, 3) or (N, 3, 3) [kg m^2]."""
         a, single = as_vector_or_batch(angles, 3, "angles", "rad")
-        R = _rotation_from_angles_unchecked(a)
+        R = so3.rotations_batch(a)
         I = R @ self.inertia_body @ np.swapaxes(R, 1, 2)
         return I[0] if single else I
 
@@ -147,7 +147,7 @@ class PlatformDynamics:
     def gravity_torque(self, angles) -> np.ndarray:
         """Moment of gravity about C in {A}, ``(R m c) x g``. Shape (3,) or (N, 3) [N m]."""
         a, single = as_vector_or_batch(angles, 3, "angles", "rad")
-        R = _rotation_from_angles_unchecked(a)
+        R = so3.rotations_batch(a)
         tg = np.cross(R @ self.first_moment, self.gravity)
         return tg[0] if single else tg
 
@@ -169,7 +169,7 @@ class PlatformDynamics:
         al, _ = as_vector_or_batch(alpha, 3, "alpha", "rad/s^2")
         if not (w.shape == a.shape and al.shape == a.shape):
             raise InputError(f"angles, omega and alpha must have the same shape, got {a.shape}, {w.shape}, {al.shape}")
-        R = _rotation_from_angles_unchecked(a)
+        R = so3.rotations_batch(a)
         I = R @ np.reshape(self._Ib, (3, 3)) @ np.swapaxes(R, 1, 2)
         Iw = np.einsum("nij,nj->ni", I, w)
         tau = np.einsum("nij,nj->ni", I, al) + np.cross(w, Iw) - np.cross(R @ self.first_moment, self.gravity)
@@ -245,7 +245,7 @@ def angular_motion_from_rates(angles, angle_rates, angle_accelerations) -> tuple
         raise InputError(
             f"angles, angle_rates and angle_accelerations must have the same shape, got {a.shape}, {qd.shape}, {qdd.shape}"
         )
-    E = euler_rate_matrix(a)
+    E = so3.euler_rate_matrix(a)
     Ed = euler_rate_matrix_derivative(a, qd)
     omega = np.einsum("nij,nj->ni", E, qd)
     alpha = np.einsum("nij,nj->ni", E, qdd) + np.einsum("nij,nj->ni", Ed, qd)

@@ -11,7 +11,7 @@ from shoulder_opt.errors import InputError
 from shoulder_opt.estimation import _fast
 from shoulder_opt.estimation import FaultIsolator, OrientationEstimator, detectable_bias, detection_threshold
 from shoulder_opt.kinematics.robot import HydraulicShoulder
-from shoulder_opt.rotations import rotation_from_angles, so3_log
+from shoulder_opt import so3
 
 ROBOT = HydraulicShoulder()
 
@@ -94,9 +94,8 @@ def test_fold_noise_is_handled_by_the_closed_form():
     the noise and the refined estimate is as good as least squares from the truth."""
     rng = np.random.default_rng(7)
     dh = np.array([np.pi / 2, np.pi / 2 + 0.1, np.pi / 2])
-    from shoulder_opt.rotations import angles_from_rotation, rotation_from_dh
 
-    a = angles_from_rotation(rotation_from_dh(dh))
+    a = so3.angles_from_rotation(so3.rotation_from_dh(dh))
     clipped = 0
     for _ in range(200):
         l = ROBOT.inverse_kinematics(a) + SIGMA * rng.standard_normal(4)
@@ -217,9 +216,9 @@ def test_bias_is_isolated_on_a_moving_trajectory_and_three_leg_estimate_stays_ac
             ref = ROBOT.forward_kinematics_lsq(L[iso + 1 + k], guess=A[iso + 1 + k], weights=w)
             assert np.max(np.abs(after[k].angles - ref.angles)) < 1e-3 * max(1.0, np.max(np.abs(ref.angles - A[iso + 1 + k])) / 1e-3)
     # ... and its error is consistent with its reported covariance: Mahalanobis ~ chi2(3)
-    Rt = rotation_from_angles(A[iso + 1 :][ok])
-    Rh = rotation_from_angles(np.array([e.angles for e in after])[ok])
-    d = so3_log(Rt @ np.swapaxes(Rh, 1, 2))
+    Rt = so3.rotation_from_angles(A[iso + 1 :][ok])
+    Rh = so3.rotation_from_angles(np.array([e.angles for e in after])[ok])
+    d = so3.log(Rt @ np.swapaxes(Rh, 1, 2))
     m2 = np.einsum("ni,nij,nj->n", d, np.linalg.inv(np.array([e.covariance for e in after])[ok]), d)
     m = len(m2)
     assert abs(m2.mean() - 3.0) < 4.0 * np.sqrt(6.0 / m)  # iid noise: mean of m chi2(3), 4-sigma band

@@ -15,7 +15,7 @@ from shoulder_opt.errors import InputError, KinematicsError
 from shoulder_opt.estimation import FaultIsolator, OrientationEstimator, forward_kinematics_lsq_batch
 from shoulder_opt.estimation import _fast
 from shoulder_opt.kinematics.robot import HydraulicShoulder
-from shoulder_opt.rotations import rotation_from_angles, so3_exp
+from shoulder_opt import so3
 
 ROBOT = HydraulicShoulder()
 
@@ -29,7 +29,7 @@ pose = st.tuples(angle, angle, angle).map(np.array)
 
 def _lengths_at(R, d=np.zeros(3)):
     """Leg lengths of ``expm([d]x) R`` from the library's inverse kinematics [m]."""
-    return ROBOT.inverse_kinematics_from_rotation(so3_exp(d) @ R)
+    return ROBOT.inverse_kinematics_from_rotation(so3.exp(d) @ R)
 
 
 @settings(max_examples=40, deadline=None)
@@ -59,8 +59,8 @@ def test_kernels_match_inverse_kinematics_jacobian_and_finite_differences(a, noi
     for k in range(3):
         e = np.zeros(3)
         e[k] = h
-        gp = _fast.evaluate(MODEL, tuple((so3_exp(e) @ R).ravel().tolist()), lm, w)[4]
-        gm = _fast.evaluate(MODEL, tuple((so3_exp(-e) @ R).ravel().tolist()), lm, w)[4]
+        gp = _fast.evaluate(MODEL, tuple((so3.exp(e) @ R).ravel().tolist()), lm, w)[4]
+        gm = _fast.evaluate(MODEL, tuple((so3.exp(-e) @ R).ravel().tolist()), lm, w)[4]
         Hfd[:, k] = (np.array(gp) - np.array(gm)) / (2 * h)
     Hfd = 0.5 * (Hfd + Hfd.T)  # the symmetric part (the exponential's connection term is antisymmetric)
     H = np.array(A) + np.array(S)
@@ -146,7 +146,7 @@ def test_lsq_lazy_fields_equal_direct_evaluation_and_are_frozen():
     np.testing.assert_allclose(res.residuals, r, atol=1e-15)
     assert res.residual == pytest.approx(np.abs(r).max(), abs=1e-15)
     assert res.cost == pytest.approx(float(w @ r**2), rel=1e-10)
-    np.testing.assert_allclose(res.rotation, rotation_from_angles(res.angles), atol=1e-14)
+    np.testing.assert_allclose(res.rotation, so3.rotation_from_angles(res.angles), atol=1e-14)
     J = ROBOT.jacobian(res.angles)
     np.testing.assert_allclose(res.covariance, np.linalg.inv(J.T @ (w[:, None] * J)) * 4e-8, rtol=1e-9)
     # parity: the residual along the whitened null vector of (W^1/2 J)^T, from the library
@@ -211,7 +211,6 @@ def test_isolator_fast_decision_equals_full_decision():
 def test_lsq_reaches_an_independent_minimiser_to_round_off(noise):
     # reference: Gauss-Newton in ZYX angles with the library's IK, velocity Jacobian and
     # Euler-rate matrix (numpy least squares per step), 40 steps from the true pose
-    from shoulder_opt.rotations import euler_rate_matrix
 
     rng = np.random.default_rng(int(noise * 1e6))
     A = rng.uniform(-LIM, LIM, (60, 3))
@@ -219,7 +218,7 @@ def test_lsq_reaches_an_independent_minimiser_to_round_off(noise):
     ref = A.copy()
     for _ in range(40):
         r = ROBOT.inverse_kinematics(ref) - L
-        Jx = ROBOT.jacobian(ref) @ euler_rate_matrix(ref)
+        Jx = ROBOT.jacobian(ref) @ so3.euler_rate_matrix(ref)
         ref -= np.array([np.linalg.lstsq(j, ri, rcond=None)[0] for j, ri in zip(Jx, r)])
     got = np.array([ROBOT.forward_kinematics_lsq(l).angles for l in L])
     inside = np.all(np.abs(ref) <= LIM, axis=1)  # same (workspace) branch as the default start

@@ -12,7 +12,7 @@ from shoulder_opt.errors import InputError, KinematicsError
 from shoulder_opt.estimation import _fast
 from shoulder_opt.estimation import forward_kinematics_lsq_batch
 from shoulder_opt.kinematics.robot import HydraulicShoulder
-from shoulder_opt.rotations import angles_from_rotation, euler_rate_matrix, rotation_from_angles, so3_exp, so3_log
+from shoulder_opt import so3
 
 ROBOT = HydraulicShoulder()
 
@@ -37,8 +37,8 @@ def test_exact_data_default_start(a):
 @given(pose, unit, st.floats(0.0, np.deg2rad(20.0)))
 def test_exact_data_from_any_start_within_20_deg(a, axis, angle_off):
     # start rotated by angle_off about a random axis (geodesic distance <= 20 deg)
-    R0 = so3_exp(axis / np.linalg.norm(axis) * angle_off) @ rotation_from_angles(a)
-    res = ROBOT.forward_kinematics_lsq(ROBOT.inverse_kinematics(a), guess=angles_from_rotation(R0))
+    R0 = so3.exp(axis / np.linalg.norm(axis) * angle_off) @ so3.rotation_from_angles(a)
+    res = ROBOT.forward_kinematics_lsq(ROBOT.inverse_kinematics(a), guess=so3.angles_from_rotation(R0))
     assert res.converged
     assert np.max(np.abs(res.angles - a)) < 1e-10
 
@@ -62,9 +62,9 @@ def test_noisy_error_not_larger_than_closed_form_and_covariance_matches():
     err_cf = np.abs(cf.angles - A)[ok].mean()
     assert err_lsq <= err_cf
     # Mahalanobis distances of the rotation error d (R_true = expm([d]x) R_hat) ~ chi2(3)
-    Rt = rotation_from_angles(A)
-    Rh = rotation_from_angles(lsq.angles)
-    d = so3_log(Rt @ np.swapaxes(Rh, 1, 2))
+    Rt = so3.rotation_from_angles(A)
+    Rh = so3.rotation_from_angles(lsq.angles)
+    d = so3.log(Rt @ np.swapaxes(Rh, 1, 2))
     m2 = np.einsum("ni,nij,nj->n", d, np.linalg.inv(lsq.covariance), d)
     # mean of n chi2(3) has sd sqrt(6/n): a 4-sigma band; and a KS test at 1e-3
     assert abs(m2.mean() - 3.0) < 4.0 * np.sqrt(6.0 / n)
@@ -99,7 +99,7 @@ def test_weights_match_scipy_and_covariance_scales():
         assert np.linalg.norm(ROBOT.jacobian(res.angles).T @ (w * r)) < 1e-15
         J = ROBOT.jacobian(res.angles)
         assert np.allclose(res.covariance, np.linalg.inv(J.T @ (w[:, None] * J)) * 4e-8, rtol=1e-9)
-        E = np.linalg.inv(euler_rate_matrix(res.angles))
+        E = np.linalg.inv(so3.euler_rate_matrix(res.angles))
         assert np.allclose(res.angle_covariance, E @ res.covariance @ E.T, rtol=1e-9)
 
 

@@ -14,15 +14,7 @@ from helpers import (LIMIT, angle_distance, compiled_and_python, dh_product, fd_
                      workspace_angles, zyx_matrix)
 from shoulder_opt import GeometryError, HydraulicShoulder, InputError, KinematicsError, ShoulderGeometry, ShoulderOptError
 from shoulder_opt.kinematics import closed_form
-from shoulder_opt.rotations import (
-    angles_from_rotation,
-    angular_velocity_from_rates,
-    dh_from_rotation,
-    euler_rate_matrix,
-    rates_from_angular_velocity,
-    rotation_from_angles,
-    rotation_from_dh,
-)
+from shoulder_opt import so3
 
 ROBOT = HydraulicShoulder()
 DEG = np.pi / 180
@@ -61,24 +53,24 @@ def test_notes_workspace_statements():
 # ------------------------------------------------------------------ rotations
 @given(workspace_angles(limit=1.4))
 def test_zyx_matrix_matches_scipy_and_inverts(angles):
-    R = rotation_from_angles(angles)
+    R = so3.rotation_from_angles(angles)
     np.testing.assert_allclose(R, zyx_matrix(angles), atol=1e-14)
-    np.testing.assert_allclose(angles_from_rotation(R), angles, atol=1e-10)
+    np.testing.assert_allclose(so3.angles_from_rotation(R), angles, atol=1e-10)
 
 
 @given(workspace_angles())
 def test_dh_product_equals_eq7_and_zyx(angles):
     R = zyx_matrix(angles)
-    t1, t2, t3 = dh_from_rotation(R)
+    t1, t2, t3 = so3.dh_from_rotation(R)
     np.testing.assert_allclose(dh_product(t1, t2, t3), R, atol=1e-12)
-    np.testing.assert_allclose(rotation_from_dh([t1, t2, t3]), R, atol=1e-12)
+    np.testing.assert_allclose(so3.rotation_from_dh([t1, t2, t3]), R, atol=1e-12)
     # eq. (8): p = lp (c1 s2, c2, s1 s2) equals R (0, 0, lp)
     p = 0.25 * np.array([math.cos(t1) * math.sin(t2), math.cos(t2), math.sin(t1) * math.sin(t2)])
     np.testing.assert_allclose(p, R @ [0, 0, 0.25], atol=1e-14)
 
 
 def test_dh_home_is_all_right_angles():
-    np.testing.assert_allclose(dh_from_rotation(np.eye(3)), [np.pi / 2] * 3, atol=1e-15)
+    np.testing.assert_allclose(so3.dh_from_rotation(np.eye(3)), [np.pi / 2] * 3, atol=1e-15)
 
 
 @given(workspace_angles(limit=1.3), st.tuples(*[st.floats(-2, 2)] * 3).map(np.array))
@@ -88,10 +80,10 @@ def test_euler_rates_to_angular_velocity_by_differentiation(angles, rates):
     Rdot = (zyx_matrix(angles + h * rates) - zyx_matrix(angles - h * rates)) / (2 * h)
     W = Rdot @ zyx_matrix(angles).T
     omega_fd = np.array([W[2, 1], W[0, 2], W[1, 0]])
-    omega = angular_velocity_from_rates(angles, rates)
+    omega = so3.angular_velocity_from_rates(angles, rates)
     np.testing.assert_allclose(omega, omega_fd, atol=1e-7)
-    np.testing.assert_allclose(rates_from_angular_velocity(angles, omega), rates, atol=1e-9)
-    np.testing.assert_allclose(euler_rate_matrix(angles) @ rates, omega, atol=1e-12)
+    np.testing.assert_allclose(so3.rates_from_angular_velocity(angles, omega), rates, atol=1e-9)
+    np.testing.assert_allclose(so3.euler_rate_matrix(angles) @ rates, omega, atol=1e-12)
 
 
 # ------------------------------------------------------------------ inverse kinematics
@@ -100,7 +92,7 @@ def test_ik_equals_vector_loop_and_eq16(angles):
     l = ROBOT.inverse_kinematics(angles)
     np.testing.assert_allclose(l, reference_lengths(angles), atol=1e-14)
     # eq. (16)-(17) from the D-H angles
-    t1, t2, t3 = dh_from_rotation(zyx_matrix(angles))
+    t1, t2, t3 = so3.dh_from_rotation(zyx_matrix(angles))
     lb, lp, ld, lk, al = 0.20, 0.25, 0.05, 0.01, np.pi / 6
     k1 = lb**2 + ld**2 + (lp - lk) ** 2
     k2, k3 = 2 * lb * (lp - lk) * np.cos(al), -2 * lb * (lp - lk) * np.sin(al)
@@ -156,7 +148,7 @@ def test_fk_finds_the_base_plane_mirror(angles):
     R_mirror = M @ R @ np.diag([-1.0, 1.0, 1.0])  # mirror the points, re-orthogonalise handedness
     l = reference_lengths(angles)
     fk = ROBOT.forward_kinematics(l)
-    mirror_angles = angles_from_rotation(R_mirror)
+    mirror_angles = so3.angles_from_rotation(R_mirror)
     np.testing.assert_allclose(reference_lengths(mirror_angles), l, atol=1e-12)
     assert min(angle_distance(c, mirror_angles) for c in fk.candidates) < 1e-8
     assert not ROBOT.in_workspace(mirror_angles)
@@ -166,7 +158,7 @@ def test_fk_near_the_c3_fold_is_exact():
     """theta_3 = pi/2 (c3 = 0) lies inside the workspace (e.g. the home pose): no sqrt(eps) loss."""
     dh_angles = np.array([[np.pi / 2, np.pi / 2, np.pi / 2 + d] for d in (0.0, 1e-9, 1e-6, 1e-4, 1e-3, -1e-5)])
     for dh in dh_angles:
-        a = angles_from_rotation(rotation_from_dh(dh))
+        a = so3.angles_from_rotation(so3.rotation_from_dh(dh))
         fk = ROBOT.forward_kinematics(reference_lengths(a))
         assert angle_distance(fk.angles, a) < 1e-10
         assert angle_distance(fk.dh, dh) < 1e-10
@@ -228,7 +220,7 @@ def test_jacobian_equals_Jl_times_Jp(angles):
     assert Jl.shape == (4, 6) and Jp.shape == (6, 3)
     np.testing.assert_allclose(Jl @ Jp, ROBOT.jacobian(angles), atol=1e-14)
     # eq. (40) written from the D-H angles
-    t1, t2, _ = dh_from_rotation(zyx_matrix(angles))
+    t1, t2, _ = so3.dh_from_rotation(zyx_matrix(angles))
     lp, s1, c1, s2, c2 = 0.25, np.sin(t1), np.cos(t1), np.sin(t2), np.cos(t2)
     top = np.array([[0, lp * s1 * s2, -lp * c2], [-lp * s1 * s2, 0, lp * c1 * s2], [lp * c2, -lp * c1 * s2, 0]])
     np.testing.assert_allclose(Jp[:3], top, atol=1e-14)

@@ -14,7 +14,7 @@ from helpers import compiled_and_python
 from shoulder_opt.errors import ControlError
 from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.mpc import MPCStatus, TrackingMPC, build_mpc_qp, qp_mpc
-from shoulder_opt.rotations import angles_from_rotation, rotation_from_angles, so3_exp, so3_log
+from shoulder_opt import so3
 from shoulder_opt.trajectories import FigureEightTrajectory
 
 ROBOT = HydraulicShoulder()
@@ -101,13 +101,13 @@ def test_prediction_matches_exact_rollout():
     worst = []
     for k in range(4):
         s = mpc.step(q, TRAJ.horizon(0.2 + 0.01 * k, 0.01, 15))
-        R = rotation_from_angles(q)
+        R = so3.rotation_from_angles(q)
         err = 0.0
         for j in range(15):
-            R = so3_exp(s.predicted_omega[j] * 0.01) @ R
-            err = max(err, np.linalg.norm(so3_log(R @ rotation_from_angles(s.predicted[j + 1]).T)))
+            R = so3.exp(s.predicted_omega[j] * 0.01) @ R
+            err = max(err, np.linalg.norm(so3.log(R @ so3.rotation_from_angles(s.predicted[j + 1]).T)))
         worst.append(err)
-        q = angles_from_rotation(so3_exp(s.omega * 0.01) @ rotation_from_angles(q))
+        q = so3.angles_from_rotation(so3.exp(s.omega * 0.01) @ so3.rotation_from_angles(q))
     # first call linearised along the reference, 1.7 deg away: second-order error (~(0.03 rad)^2 / 4)
     assert worst[0] < 5e-4
     # then along the previous plan (real-time iteration): the error vanishes as the plan settles
@@ -156,7 +156,7 @@ def test_infeasible_qp_uses_previous_plan_then_stops():
     q = np.zeros(3)
     for k in range(20):  # get moving
         s = mpc.step(q, TRAJ.horizon(0.01 * k, 0.01, 10))
-        q = angles_from_rotation(so3_exp(s.omega * 0.01) @ rotation_from_angles(q))
+        q = so3.angles_from_rotation(so3.exp(s.omega * 0.01) @ so3.rotation_from_angles(q))
     assert np.linalg.norm(s.omega) > 0.3
     for leg in range(4):  # every leg locked: J omega = 0 forces omega = 0, beyond the omega-change bound
         mpc.set_leg_failure(leg, "stuck")
@@ -203,7 +203,7 @@ def _rollout(mpc, q, t0, steps):
         J = ROBOT.jacobian(q)
         np.testing.assert_allclose(s.leg_rates, J @ s.omega, atol=1e-12)
         assert np.all(J @ s.omega <= hi + 1e-5) and np.all(J @ s.omega >= lo - 1e-5)
-        q = angles_from_rotation(so3_exp(s.omega * 0.01) @ rotation_from_angles(q))
+        q = so3.angles_from_rotation(so3.exp(s.omega * 0.01) @ so3.rotation_from_angles(q))
         l = ROBOT.inverse_kinematics(q)
         assert np.all(l >= g.stroke_min - 1e-7) and np.all(l <= g.stroke_max + 1e-7)
         assert np.all(np.abs(q) <= g.workspace_limit + 1e-7)
@@ -276,7 +276,7 @@ def test_recorded_qps_are_the_solved_ones(formulation):
         for k in range(4):
             s = mpc.step(q, TRAJ.horizon(0.01 * k, 0.01, N))
             steps.append(s)
-            q = angles_from_rotation(so3_exp(s.omega * 0.01) @ rotation_from_angles(q))
+            q = so3.angles_from_rotation(so3.exp(s.omega * 0.01) @ so3.rotation_from_angles(q))
         qps = mpc.recorded_qps
         assert len(qps) == 4 and not mpc.recorded_soft_qps
         pats = {(p.n, p.n_eq, p.n_in) for p in qps}

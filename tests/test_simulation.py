@@ -225,7 +225,7 @@ def test_closed_loop_with_the_real_allocator():
     from helpers import fd_jacobian
     from shoulder_opt.actuators import HydraulicCylinder
     from shoulder_opt.dynamics import PlatformDynamics
-    from shoulder_opt.rotations import rotation_from_angles
+    from shoulder_opt import so3
 
     traj = FigureEightTrajectory(math.radians(20), 4.0)
     sim = ClosedLoopSimulation(ROBOT, traj, TrackingMPC(ROBOT, horizon=10), noise=1e-5)
@@ -240,6 +240,6 @@ def test_closed_loop_with_the_real_allocator():
     for k in ok[1::7]:
         est = res.estimated_angles[k]
         tau = dyn.torque(est, res.omega[k], (res.omega[k] - res.omega[k - 1]) / dt)
-        J = fd_jacobian(rotation_from_angles(est))
+        J = fd_jacobian(so3.rotation_from_angles(est))
         np.testing.assert_allclose(J.T @ res.forces[k], tau, atol=1e-5 * (1 + np.abs(res.forces[k]).sum()))
         assert res.forces[k].min() >= 100.0 - 1e-6  # the default preload

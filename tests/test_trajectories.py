@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from shoulder_opt.errors import ControlError
-from shoulder_opt.rotations import rotation_from_angles, so3_log
+from shoulder_opt import so3
 from shoulder_opt.trajectories import (
     ConeTrajectory,
     CubicWaypointTrajectory,
@@ -45,8 +45,8 @@ def test_derivatives_match_finite_differences(traj):
     fd_acc = (traj.evaluate(t + h).angle_rates - traj.evaluate(t - h).angle_rates) / (2 * h)
     np.testing.assert_allclose(s.angle_accelerations, fd_acc, atol=2e-5)
     # omega from rotation-matrix differences: R(t+h) R(t-h)^T = expm([omega]x 2h) (base frame)
-    Rp, Rm = rotation_from_angles(traj.sample(t + h)), rotation_from_angles(traj.sample(t - h))
-    omega_fd = so3_log(Rp @ np.swapaxes(Rm, 1, 2)) / (2 * h)
+    Rp, Rm = so3.rotation_from_angles(traj.sample(t + h)), so3.rotation_from_angles(traj.sample(t - h))
+    omega_fd = so3.log(Rp @ np.swapaxes(Rm, 1, 2)) / (2 * h)
     np.testing.assert_allclose(s.omega, omega_fd, atol=1e-6)
     fd_wdot = (traj.angular_velocity(t + h) - traj.angular_velocity(t - h)) / (2 * h)
     np.testing.assert_allclose(s.omega_dot, fd_wdot, atol=2e-5)

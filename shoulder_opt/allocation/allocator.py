@@ -16,7 +16,7 @@ from shoulder_opt.allocation.spec import make_spec
 from shoulder_opt.errors import AllocationError
 from shoulder_opt.kinematics.robot import HydraulicShoulder
 from shoulder_opt.kinematics.robot import _zyx_entries
-from shoulder_opt.rotations import _rotation_from_angles_unchecked
+from shoulder_opt import so3
 
 SOLVER_EXACT = "nullspace"
 _clock = time.perf_counter
@@ -273,7 +273,7 @@ class ForceAllocator:
             tau = self._batch_torques(torques, a.shape[0])
             out = self._kernels.batch_angles(a, tau, self._params, self._geom)
             return self._batch_from_kernel(out, None, a, tau, t0)
-        J = self.robot._legs(_rotation_from_angles_unchecked(a)).J
+        J = self.robot._legs(so3.rotations_batch(a)).J
         return self._batch(J, torques, None, t0)
 
     def solve_batch_jacobian(self, J, torques, null_vectors=None) -> BatchAllocationResult:

@@ -47,15 +47,15 @@ def _trajectories(quick: bool):
 def _closed_loop_qps(robot, trajectory, horizon: int, steps: int, rng, solver: str = "osqp") -> list:
     """QPs solved by a TrackingMPC along ``steps`` samples of a closed loop on ``trajectory``."""
     from shoulder_opt.mpc import TrackingMPC
-    from shoulder_opt.rotations import angles_from_rotation, rotation_from_angles, so3_exp
+    from shoulder_opt import so3
 
     mpc = TrackingMPC(robot, horizon=horizon, dt=DT, solver=solver, record_qps=True)
     angles = trajectory.angles(0.0) + rng.normal(scale=2e-3, size=3)  # start slightly off the reference
     for k in range(steps):
         ref = trajectory.horizon(k * DT, DT, horizon)
         step = mpc.step(angles, ref)
-        R = so3_exp(np.asarray(step.omega) * DT) @ rotation_from_angles(angles)
-        angles = angles_from_rotation(R) + rng.normal(scale=1e-5, size=3)  # estimation noise
+        R = so3.exp(np.asarray(step.omega) * DT) @ so3.rotation_from_angles(angles)
+        angles = so3.angles_from_rotation(R) + rng.normal(scale=1e-5, size=3)  # estimation noise
     return list(mpc.recorded_qps)
 
 

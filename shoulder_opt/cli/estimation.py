@@ -13,7 +13,7 @@ import numpy as np
 
 from shoulder_opt.errors import InputError
 from shoulder_opt.kinematics.robot import HydraulicShoulder
-from shoulder_opt.rotations import euler_rate_matrix
+from shoulder_opt import so3
 
 
 def register(subparsers) -> None:
@@ -78,7 +78,7 @@ def _noise_study(robot, args) -> int:
     print(f"closed form:   mean |error| [deg] {_fmt(e_cf.mean(0))}   max {e_cf.max() if e_cf.size else float('nan'):.4g}   failures {int((~cf.valid).sum())}")
     print(f"least squares: mean |error| [deg] {_fmt(e_lsq.mean(0))}   max {e_lsq.max():.4g}   not converged {int((~lsq.converged).sum())}")
     if sigma > 0:
-        E = np.linalg.inv(euler_rate_matrix(a))
+        E = np.linalg.inv(so3.euler_rate_matrix(a))
         pred = np.rad2deg(np.sqrt(np.diag(E @ lsq.covariance.mean(0) @ E.T)))
         print(f"least squares: std [deg] measured {_fmt(np.rad2deg(lsq.angles.std(0)))}   predicted {_fmt(pred)}")
     return 0

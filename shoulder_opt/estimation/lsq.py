@@ -29,7 +29,7 @@ from shoulder_opt._validation import as_finite_scalar, as_vector, as_vector_or_b
 from shoulder_opt.errors import InputError, KinematicsError
 from shoulder_opt.estimation import _fast
 from shoulder_opt.estimation import _vectorised as _vec
-from shoulder_opt.rotations import _angles_from_rotation_unchecked, _rotation_from_angles_unchecked, euler_rate_matrix
+from shoulder_opt import so3
 
 __all__ = ["LeastSquaresResult", "BatchLeastSquaresResult", "forward_kinematics_lsq", "forward_kinematics_lsq_batch"]
 
@@ -118,7 +118,7 @@ class LeastSquaresResult:
             return None
         if not np.isfinite(cov).all():
             return np.full((3, 3), np.inf)
-        Einv = np.linalg.inv(euler_rate_matrix(self.angles))
+        Einv = np.linalg.inv(so3.euler_rate_matrix(self.angles))
         return Einv @ cov @ Einv.T
 
 
@@ -324,12 +324,12 @@ def forward_kinematics_lsq_batch(robot, lengths, guess=None, weights=None, sigma
     model = _model(robot)
     kernels = _fast.compiled_kernels()
     if kernels is not None:  # the same iteration compiled, one sample at a time (shoulder_opt.estimation._jit)
-        R0 = _rotation_from_angles_unchecked(np.asarray(a0, dtype=float)).reshape(N, 9)
+        R0 = so3.rotations_batch(np.asarray(a0, dtype=float)).reshape(N, 9)
         Rk, rk, Jk, cost, Ak, iters, conv = kernels.batch_gauss_newton(R0, l, w, model.a_array, model.m_array,
                                                                        xtol, max_iter)
         R, r, J, A = Rk.T, rk.T, Jk.transpose(1, 2, 0), Ak.T  # the (..., N) layout of the numpy path
         return _batch_result(R, r, J, A, cost, iters, conv, w, s, N)
-    R = np.ascontiguousarray(_rotation_from_angles_unchecked(np.asarray(a0, dtype=float)).reshape(N, 9).T)
+    R = np.ascontiguousarray(so3.rotations_batch(np.asarray(a0, dtype=float)).reshape(N, 9).T)
     lT = np.ascontiguousarray(l.T)
     cost, r, J, A, g = _vec.evaluate(model, R, lT, w)
     iters = np.zeros(N, dtype=int)
@@ -391,7 +391,7 @@ def _batch_result(R, r, J, A, cost, iters, conv, w, s, N) -> "BatchLeastSquaresR
         ok = np.linalg.det(A) > 1e-14 * np.einsum("nii->n", A) ** 3
         cov[ok] = np.linalg.inv(A[ok]) * s**2
     return BatchLeastSquaresResult(
-        angles=_angles_from_rotation_unchecked(R),
+        angles=so3.angles_batch(R),
         residual=np.max(np.abs(r), axis=1),
         residuals=r,
         cost=cost,

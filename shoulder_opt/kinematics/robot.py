@@ -18,7 +18,7 @@ from shoulder_opt._validation import as_vector_or_batch
 from shoulder_opt.errors import InputError
 from shoulder_opt.geometry import ShoulderGeometry
 from shoulder_opt.kinematics import closed_form
-from shoulder_opt.rotations import _as_rotations, _rotation_from_angles_unchecked, skew
+from shoulder_opt import so3
 
 
 @dataclass(frozen=True)
@@ -87,6 +87,12 @@ def _zyx_entries(tx: float, ty: float, tz: float) -> tuple[float, ...]:
     )
 
 
+def _read_only(values) -> np.ndarray:
+    arr = np.array(values, dtype=np.float64)
+    arr.flags.writeable = False
+    return arr
+
+
 class HydraulicShoulder:
     """Kinematic model of the Hydraulic Shoulder (Sadjadian & Taghirad).
 
@@ -104,6 +110,11 @@ class HydraulicShoulder:
         if not isinstance(geometry, ShoulderGeometry):
             raise InputError(f"geometry must be a ShoulderGeometry, got {type(geometry).__name__}")
         self.geometry = geometry
+        #: base points ``a_i`` in {A}, read-only. Shape (4, 3) [m].
+        self.base_points = _read_only(geometry.base_points)
+        #: moving points ``m_i`` relative to the rotation centre in the platform frame (``c_i = R m_i``),
+        #: read-only. Shape (4, 3) [m].
+        self.moving_points = _read_only(geometry.moving_points)
         self._a = np.array(geometry.base_points)
         self._m = np.array(geometry.moving_points)
         self._k = geometry.k
@@ -144,7 +155,7 @@ class HydraulicShoulder:
     # ----------------------------------------------------------------- legs
     def legs_from_rotation(self, R) -> LegState:
         """Leg lengths, unit vectors, moving points and Jacobian for rotation(s) ``R``."""
-        Rs, single = _as_rotations(R)
+        Rs, single = so3.as_rotations(R)
         if not np.all(np.isfinite(Rs)):
             raise InputError("rotation matrix must be finite")
         state = self._legs(Rs)
@@ -160,7 +171,7 @@ class HydraulicShoulder:
         a, single = as_vector_or_batch(angles, 3, "angles", "rad")
         if single:
             return self._single_state(_zyx_entries(*a[0].tolist()))
-        return self._legs(_rotation_from_angles_unchecked(a))
+        return self._legs(so3.rotations_batch(a))
 
     def _legs(self, Rs: np.ndarray) -> LegState:
         c = Rs @ self._m.T  # (N, 3, 4)
@@ -185,11 +196,11 @@ class HydraulicShoulder:
         a, single = as_vector_or_batch(angles, 3, "angles", "rad")
         if single:
             return np.array(self._single_legs(_zyx_entries(*a[0].tolist()))[0])
-        return self._lengths(_rotation_from_angles_unchecked(a))
+        return self._lengths(so3.rotations_batch(a))
 
     def inverse_kinematics_from_rotation(self, R) -> np.ndarray:
         """Leg lengths for rotation(s) ``R`` (3, 3) or (N, 3, 3). Shape (4,) or (N, 4) [m]."""
-        Rs, single = _as_rotations(R)
+        Rs, single = so3.as_rotations(R)
         if not np.all(np.isfinite(Rs)):
             raise InputError("rotation matrix must be finite")
         l = self._lengths(Rs)
@@ -224,7 +235,7 @@ class HydraulicShoulder:
         Row i is ``(s_i^T, (R bp_i x s_i)^T)``. Shape (4, 6) or (N, 4, 6).
         """
         a, single = as_vector_or_batch(angles, 3, "angles", "rad")
-        Rs = _rotation_from_angles_unchecked(a)
+        Rs = so3.rotations_batch(a)
         st = self._legs(Rs)
         r_bp = np.swapaxes(Rs @ np.asarray(self.geometry.platform_points).T, 1, 2)
         Jl = np.concatenate((st.unit_vectors, _cross(r_bp, st.unit_vectors)), axis=-1)
@@ -236,9 +247,9 @@ class HydraulicShoulder:
         Shape (6, 3) or (N, 6, 3); the top block is ``-[p]x`` with ``p = R (0, 0, lp)`` (eq. 8).
         """
         a, single = as_vector_or_batch(angles, 3, "angles", "rad")
-        Rs = _rotation_from_angles_unchecked(a)
+        Rs = so3.rotations_batch(a)
         p = Rs[:, :, 2] * self.geometry.lp
-        Jp = np.concatenate((-skew(p), np.broadcast_to(np.eye(3), (len(a), 3, 3))), axis=1)
+        Jp = np.concatenate((-so3.hat(p), np.broadcast_to(np.eye(3), (len(a), 3, 3))), axis=1)
         return Jp[0] if single else Jp
 
     # ------------------------------------------------- singularity measures

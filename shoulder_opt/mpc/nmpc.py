@@ -19,7 +19,7 @@ import numpy as np
 from shoulder_opt.errors import ControlError
 from shoulder_opt.mpc._common import MPCSettings, check_step_input, make_settings
 from shoulder_opt.mpc.result import MPCStatus, MPCStep
-from shoulder_opt.rotations import _angles_from_rotation_unchecked, _rotation_from_angles_unchecked
+from shoulder_opt import so3
 
 __all__ = ["NonlinearMPC"]
 
@@ -126,8 +126,8 @@ class NonlinearMPC:
         clipped = bool(self.clip_reference and np.any(np.abs(r) > lim))
         if clipped:
             r = np.clip(r, -lim, lim)
-        R0 = _rotation_from_angles_unchecked(a[None])[0]
-        Rref = _rotation_from_angles_unchecked(r)
+        R0 = so3.rotations_batch(a[None])[0]
+        Rref = so3.rotations_batch(r)
         opti = self._opti
         p_R0, p_ref, p_wprev, p_lo, p_hi = self._p
         opti.set_value(p_R0, R0)
@@ -178,5 +178,5 @@ class NonlinearMPC:
         self._plan, self._Xs, self._omega_prev = Wv, Xs, Wv[0].copy()
         status = MPCStatus.SOLVED if status_text == "Solve_Succeeded" else MPCStatus.SOLVED_INACCURATE
         omega = Wv[0].copy()
-        return MPCStep(omega, J0 @ omega, status, status_text, _angles_from_rotation_unchecked(Xs), Wv,
+        return MPCStep(omega, J0 @ omega, status, status_text, so3.angles_batch(Xs), Wv,
                        time.perf_counter() - t0, qp_time, iters, clipped, solver=self.solver_name)

@@ -31,7 +31,7 @@ from shoulder_opt.mpc.formulation import Linearisation, SparseMPCStructure, pred
 from shoulder_opt.mpc.result import MPCStatus, MPCStep
 from shoulder_opt.mpc.so3 import angles_batch, log_batch
 from shoulder_opt.qp import QuadraticProgram, make_solver
-from shoulder_opt.rotations import _angles_from_rotation_unchecked, _rotation_from_angles_unchecked
+from shoulder_opt import so3
 
 __all__ = ["TrackingMPC", "build_mpc_qp", "FORMULATIONS"]
 
@@ -233,8 +233,8 @@ class TrackingMPC:
         """The QP this controller would solve at ``angles`` for ``reference`` (no state change)."""
         a, r = check_step_input(angles, reference, self.horizon)
         r = self._clip(r)[0]
-        R0 = _rotation_from_angles_unchecked(a[None])[0]
-        Rref = _rotation_from_angles_unchecked(r)
+        R0 = so3.rotations_batch(a[None])[0]
+        Rref = so3.rotations_batch(r)
         self._linearise(R0, self._nominal(Rref), Rref)
         return self._problem()
 
@@ -251,7 +251,7 @@ class TrackingMPC:
         t0 = time.perf_counter()
         a, r = check_step_input(angles, reference, self.horizon)
         r, clipped = self._clip(r)
-        Rall = _rotation_from_angles_unchecked(np.concatenate((a[None], r)))  # pose and reference at once
+        Rall = so3.rotations_batch(np.concatenate((a[None], r)))  # pose and reference at once
         Rref = Rall[1:]
         lin = self._linearise(Rall[0], self._nominal(Rref), Rref)
         St = self._S
@@ -379,7 +379,7 @@ class TrackingMPC:
         pw = np.zeros((N, 3))
         pw[: 0 if self._plan is None else min(N, len(self._plan))] = (
             self._plan[:N] if self._plan is not None else 0.0)
-        pred = np.tile(_angles_from_rotation_unchecked(R0[None])[0], (N + 1, 1))
+        pred = np.tile(so3.angles_batch(R0[None])[0], (N + 1, 1))
         return MPCStep(omega, J0 @ omega, status, solver_status, pred, pw, elapsed, qp_time, iterations, clipped)
 
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from shoulder_opt.errors import ControlError, KinematicsError
-from shoulder_opt.rotations import _angles_from_rotation_unchecked, _rotation_from_angles_unchecked
+from shoulder_opt import so3
 from shoulder_opt.mpc.so3 import exp_and_left_jacobian, log_batch
 from shoulder_opt.simulation.plant import FAILURE_MODES, ShoulderPlant
 from shoulder_opt.simulation.result import SimulationResult
@@ -69,7 +69,7 @@ class ClosedFormEstimator:
             a = self._closed_form(lm) if self._last is None else self._last
             if a is None:
                 return self._Estimate(np.zeros(3), "hold", math.nan)
-            self._R = _rotation_from_angles_unchecked(np.asarray(a, float)[None])[0]
+            self._R = so3.rotations_batch(np.asarray(a, float)[None])[0]
         R = self._R
         for _ in range(self.iterations):
             st = self.robot._legs(R[None])
@@ -83,10 +83,10 @@ class ClosedFormEstimator:
             a = self._closed_form(lm)
             if a is None:
                 return self._Estimate(self._last.copy() if self._last is not None else np.zeros(3), "hold", math.nan)
-            R = _rotation_from_angles_unchecked(a[None])[0]
+            R = so3.rotations_batch(a[None])[0]
             method = "closed_form"
         self._R = R
-        self._last = _angles_from_rotation_unchecked(R[None])[0]
+        self._last = so3.angles_batch(R[None])[0]
         return self._Estimate(self._last.copy(), method, res)
 
 
@@ -247,8 +247,8 @@ class ClosedLoopSimulation:
             rec["rates"][k] = plant.leg_rates_realised
         g = self.robot.geometry
         ref_c = np.clip(rec["reference"], -g.workspace_limit, g.workspace_limit)
-        Rt = _rotation_from_angles_unchecked(rec["angles"])
-        err = np.linalg.norm(log_batch(Rt @ np.swapaxes(_rotation_from_angles_unchecked(ref_c), 1, 2)), axis=1)
+        Rt = so3.rotations_batch(rec["angles"])
+        err = np.linalg.norm(log_batch(Rt @ np.swapaxes(so3.rotations_batch(ref_c), 1, 2)), axis=1)
         lo, hi = c.settings.rate_limit_lo, c.settings.rate_limit_hi
         return SimulationResult(
             times=times, angles=rec["angles"], estimated_angles=rec["estimate"], reference=rec["reference"],

@@ -31,7 +31,7 @@ import numpy as np
 from shoulder_opt._validation import as_vector
 from shoulder_opt.errors import ControlError
 from shoulder_opt.mpc.so3 import exp_and_left_jacobian
-from shoulder_opt.rotations import _angles_from_rotation_unchecked, rotation_from_angles
+from shoulder_opt import so3
 
 FAILURE_MODES = ("limp", "stuck")
 
@@ -48,7 +48,7 @@ class ShoulderPlant:
 
     def __init__(self, robot, angles, actuator_lag: float | None = None, substeps: int = 4) -> None:
         self.robot = robot
-        self.R = rotation_from_angles(as_vector(angles, 3, "angles", "rad", error=ControlError))
+        self.R = so3.rotation_from_angles(as_vector(angles, 3, "angles", "rad", error=ControlError))
         if actuator_lag is not None:
             actuator_lag = float(actuator_lag)
             if not (actuator_lag > 0 and math.isfinite(actuator_lag)):
@@ -64,7 +64,7 @@ class ShoulderPlant:
     @property
     def angles(self) -> np.ndarray:
         """True ZYX angles. Shape (3,) [rad]."""
-        return _angles_from_rotation_unchecked(self.R[None])[0]
+        return so3.angles_batch(self.R[None])[0]
 
     @property
     def lengths(self) -> np.ndarray:
