@@ -2,14 +2,28 @@
 and misbehaving backends recorded without stopping the run."""
 
 import math
+import os
 
 import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from shoulder_opt.bench import ProblemSet, BenchProblem, charged_runtime, is_success, load_problem_set, run_benchmark, save_problem_set, shgeom
+from shoulder_opt.bench import (
+    BenchProblem,
+    ProblemSet,
+    charged_runtime,
+    is_success,
+    load_problem_set,
+    run_benchmark,
+    save_problem_set,
+    shgeom,
+)
+from shoulder_opt.bench.env import checkout_root, default_out_dir
 from shoulder_opt.bench.report import read_csv, summarise
 from shoulder_opt.bench.runner import SolveRecord
+from shoulder_opt.bench.speed import SPEED_SETS, qp_layer
+from shoulder_opt.bench.speed.timing import native_output_silenced, write_report
+from shoulder_opt.cli import main
 from shoulder_opt.errors import InputError
 from shoulder_opt.qp import QuadraticProgram, available_solvers
 
@@ -137,3 +151,45 @@ def test_misbehaving_backends_are_recorded_and_the_run_goes_on(tmp_path):
     # the problems after the hang and the crash were still solved
     assert by["hanger"]["tiny2"].success and by["crasher"]["tiny2"].success
     assert by["hanger"]["s0_0"].success
+
+
+# ----------------------------------------------------------------------------- speed benchmarks
+def test_speed_sets_are_the_cli_names_and_write_where_out_says(tmp_path, monkeypatch, capsys):
+    assert set(SPEED_SETS) == {"kinematics", "fk", "allocation-speed", "loop", "qp-layer"}
+    calls = []
+
+    def fake(out_dir, quick):
+        calls.append((out_dir, quick))
+        return write_report(out_dir, "kinematics_quick" if quick else "kinematics", ["# fake"], {"x": 1.0}, {"peer / lib": 3.0})
+
+    monkeypatch.setitem(SPEED_SETS, "kinematics", fake)
+    out = tmp_path / "somewhere"
+    assert main(["bench", "--set", "kinematics", "--quick", "--out", str(out)]) == 0
+    assert calls == [(out, True)]
+    assert (out / "kinematics_quick.md").read_text() == "# fake\n" and (out / "kinematics_quick.json").is_file()
+    assert "peer / lib: 3" in capsys.readouterr().out
+
+
+def test_default_results_directory(tmp_path, monkeypatch):
+    (tmp_path / "benchmarks").mkdir()
+    (tmp_path / "shoulder_opt").mkdir()
+    (tmp_path / "shoulder_opt" / "__init__.py").write_text("")
+    monkeypatch.chdir(tmp_path)
+    assert checkout_root() == tmp_path and default_out_dir() == tmp_path / "benchmarks" / "results"
+
+
+def test_native_output_is_silenced_inside_the_block_only(capfd):
+    with native_output_silenced():
+        os.write(1, b"Running HiGHS banner\n")  # as a C library writes, past sys.stdout
+        os.write(2, b"more banner\n")
+    os.write(1, b"after\n")
+    out, err = capfd.readouterr()
+    assert out == "after\n" and err == ""
+
+
+def test_qp_layer_measurement_on_a_few_samples():
+    res = qp_layer.measure(12)
+    assert res["samples"] == 12 and res["problem"]["n"] == 120
+    assert all(np.isfinite(v) and v > 0 for v in res["ratios"].values())
+    # handle and raw solver run the same algorithm from the same warm start: the same iterates
+    assert max(res["max_abs_x_difference_handle_vs_raw"].values()) < 1e-6

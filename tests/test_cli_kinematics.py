@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-
 from helpers import reference_lengths
+
 from shoulder_opt.cli import main
 
 

@@ -17,7 +17,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from shoulder_opt.allocation import ForceAllocator, build_allocation_qp
 from shoulder_opt.bench.problemset import BenchProblem, ProblemSet
+from shoulder_opt.dynamics import PlatformDynamics
+from shoulder_opt.kinematics import HydraulicShoulder
+from shoulder_opt.trajectories import book_trajectory
 
 OBJECTIVES = ("min_norm", "preload", "max_margin", "min_max")
 PRELOAD = 200.0  # [N]
@@ -35,11 +39,6 @@ def _preload_for(allocator, angles, torque) -> float:
 
 
 def build_allocation_set(quick: bool = False, seed: int = 2026, generator: str = "") -> ProblemSet:
-    from shoulder_opt.allocation import ForceAllocator, build_allocation_qp
-    from shoulder_opt.dynamics import PlatformDynamics
-    from shoulder_opt.kinematics import HydraulicShoulder
-    from shoulder_opt.trajectories import book_trajectory
-
     robot = HydraulicShoulder()
     rng = np.random.default_rng([seed, 5])
     lim = robot.geometry.workspace_limit

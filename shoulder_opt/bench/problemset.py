@@ -75,7 +75,7 @@ class ProblemSet:
             seq.sort(key=lambda p: p.index)
         return out
 
-    def subset(self, per_sequence: int | None = None, sequences: int | None = None) -> "ProblemSet":
+    def subset(self, per_sequence: int | None = None, sequences: int | None = None) -> ProblemSet:
         """The first ``per_sequence`` problems of the first ``sequences`` sequences (quick runs)."""
         seqs = list(self.sequences().values())[: sequences or None]
         kept = tuple(p for seq in seqs for p in seq[: per_sequence or None])

@@ -22,8 +22,25 @@ from pathlib import Path
 
 import numpy as np
 
-from shoulder_opt.bench.problemset import BenchProblem, ProblemSet, load_problem_set, save_problem_set
+from shoulder_opt.bench.allocation_set import (
+    build_allocation_set as build_allocation_qps,
+)
+from shoulder_opt.bench.maros import load_maros_meszaros
+from shoulder_opt.bench.problemset import (
+    BenchProblem,
+    ProblemSet,
+    load_problem_set,
+    save_problem_set,
+)
 from shoulder_opt.errors import InputError
+from shoulder_opt.kinematics import HydraulicShoulder
+from shoulder_opt.mpc import TrackingMPC
+from shoulder_opt.rotations import angles_from_rotation, rotation_from_angles, so3_exp
+from shoulder_opt.trajectories import (
+    ConeTrajectory,
+    FigureEightTrajectory,
+    book_trajectory,
+)
 
 #: bump when a generator changes, so saved sets are regenerated
 GENERATOR_VERSION = 2
@@ -33,8 +50,6 @@ DT = 0.01
 
 
 def _trajectories(quick: bool):
-    from shoulder_opt.trajectories import ConeTrajectory, FigureEightTrajectory, book_trajectory
-
     deg = np.pi / 180
     trajs = {
         "figure8": FigureEightTrajectory(amplitude=20 * deg, period=4.0),
@@ -46,9 +61,6 @@ def _trajectories(quick: bool):
 
 def _closed_loop_qps(robot, trajectory, horizon: int, steps: int, rng, solver: str = "osqp") -> list:
     """QPs solved by a TrackingMPC along ``steps`` samples of a closed loop on ``trajectory``."""
-    from shoulder_opt.mpc import TrackingMPC
-    from shoulder_opt.rotations import angles_from_rotation, rotation_from_angles, so3_exp
-
     mpc = TrackingMPC(robot, horizon=horizon, dt=DT, solver=solver, record_qps=True)
     angles = trajectory.angles(0.0) + rng.normal(scale=2e-3, size=3)  # start slightly off the reference
     for k in range(steps):
@@ -60,8 +72,6 @@ def _closed_loop_qps(robot, trajectory, horizon: int, steps: int, rng, solver: s
 
 
 def build_mpc_set(quick: bool = False, horizons=None, name: str = "mpc", seed: int = SEED) -> ProblemSet:
-    from shoulder_opt.kinematics import HydraulicShoulder
-
     robot = HydraulicShoulder()
     horizons = horizons or ((10, 20) if quick else MPC_HORIZONS)
     steps = 15 if quick else 100
@@ -85,9 +95,7 @@ def build_diffik_set(quick: bool = False, seed: int = SEED) -> ProblemSet:
 
 
 def build_allocation_set(quick: bool = False, seed: int = SEED) -> ProblemSet:
-    from shoulder_opt.bench.allocation_set import build_allocation_set as build
-
-    return build(quick=quick, seed=seed, generator=f"shoulder_opt.bench.sets.build_allocation_set v{GENERATOR_VERSION}")
+    return build_allocation_qps(quick=quick, seed=seed, generator=f"shoulder_opt.bench.sets.build_allocation_set v{GENERATOR_VERSION}")
 
 
 BUILDERS = {"mpc": build_mpc_set, "diffik": build_diffik_set, "allocation": build_allocation_set}
@@ -97,8 +105,6 @@ def get_problem_set(name: str, quick: bool = False, directory=None, regenerate: 
     """The problem set ``name``: loaded from ``directory`` when saved there by the same generator
     version, else generated (and saved when ``directory`` is given). Returns ``(set, saved_dir)``."""
     if name == "maros":
-        from shoulder_opt.bench.maros import load_maros_meszaros
-
         pset = load_maros_meszaros()
         if quick:  # the problems with at most 50 variables
             pset = ProblemSet(f"{pset.name}_quick", tuple(p for p in pset.problems if p.problem.n <= 50),

@@ -6,10 +6,18 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from tqdm import tqdm
+
 from shoulder_opt.bench.metrics import SETTINGS
 from shoulder_opt.bench.problemset import ProblemSet, save_problem_set
 from shoulder_opt.bench.report import markdown_report, plot_report, summarise, write_csv
-from shoulder_opt.bench.runner import MODES, Job, SolveRecord, run_job_inline, run_job_isolated
+from shoulder_opt.bench.runner import (
+    MODES,
+    Job,
+    SolveRecord,
+    run_job_inline,
+    run_job_isolated,
+)
 from shoulder_opt.errors import InputError
 
 
@@ -61,8 +69,6 @@ def run_benchmark(
     jobs = [(s, st, m) for s in solvers for st in settings for m in modes]
     bar = None
     if progress:
-        from tqdm import tqdm
-
         bar = tqdm(total=len(jobs) * len(pset.problems), desc=f"bench {pset.name}", unit="solve", leave=False, mininterval=1.0)
 
     def emit(rec: SolveRecord) -> None:
@@ -91,8 +97,10 @@ def run_benchmark(
         desc = (f"{pset.description}\n\n{len(pset.problems)} problems in {len(pset.sequences())} sequences, "
                 f"{sizes[0]} to {sizes[-1]} variables; generator `{pset.generator}`, seed {pset.seed}; "
                 f"time limit {time_limit:g} s per solve.")
-        lines = markdown_report(f"Solver benchmark: {pset.name}", list(header_lines), summary, desc)
         stem = report_name or pset.name
+        desc += (f"\n\nEvery solve is in `{stem}.csv.gz` beside this report, written by each run and not kept in "
+                 "git (regenerate it with the run that made this report).")
+        lines = markdown_report(f"Solver benchmark: {pset.name}", list(header_lines), summary, desc)
         md = out / f"{stem}.md"
         md.write_text("\n".join(lines) + "\n")
         files += [md, write_csv(records, out / f"{stem}.csv.gz")]

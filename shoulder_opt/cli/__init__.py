@@ -2,7 +2,8 @@
 
 Each sub-command lives in its own module of this package exposing ``register(subparsers)``,
 which adds a parser whose ``func`` attribute runs the command and returns an exit code.
-Angles on the command line are in degrees; everything inside the library is SI and radians.
+Angles on the command line are in degrees and legs are numbered 1..4 as in the paper; everything
+inside the library is SI and radians, with legs 0..3 (see :mod:`shoulder_opt.cli.legs`).
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import argparse
 import importlib
 import sys
 
+from shoulder_opt import __version__
 from shoulder_opt.errors import ShoulderOptError
 
 #: sub-command modules, in the order they appear in ``--help``
@@ -18,10 +20,14 @@ COMMAND_MODULES = ("kinematics", "estimation", "allocation", "track", "bench")
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``shoulder-opt`` parser with every sub-command."""
     parser = argparse.ArgumentParser(
         prog="shoulder-opt",
-        description="Kinematics, estimation, force allocation and MPC for the Hydraulic Shoulder.",
+        description="Kinematics, estimation, force allocation and MPC for the Hydraulic Shoulder. "
+                    "Angles in degrees, lengths in metres, legs numbered 1..4 as in the paper.",
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}",
+                        help="print the package version and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name in COMMAND_MODULES:
@@ -30,6 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the command line ``argv`` (default ``sys.argv[1:]``); the exit code (2: bad input)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

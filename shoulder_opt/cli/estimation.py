@@ -9,6 +9,9 @@ call for its ``--lsq`` / ``--noise`` options (same ``args`` attribute names).
 
 from __future__ import annotations
 
+import argparse
+from typing import Any
+
 import numpy as np
 
 from shoulder_opt.errors import InputError
@@ -16,28 +19,29 @@ from shoulder_opt.kinematics.robot import HydraulicShoulder
 from shoulder_opt.rotations import euler_rate_matrix
 
 
-def register(subparsers) -> None:
+def register(subparsers: Any) -> None:
+    """Add the ``estimate`` parser to ``subparsers`` (the parent parser's sub-parsers action)."""
     p = subparsers.add_parser("estimate", help="least-squares forward kinematics and its accuracy under length noise")
     add_arguments(p)
     p.set_defaults(func=run)
 
 
-def add_arguments(p) -> None:
+def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options ``run_fk_lsq`` reads (the ``fk`` command may add the ones it lacks)."""
     p.add_argument("--lengths", nargs=4, type=float, metavar="L", help="measured leg lengths l1..l4 [m]")
     p.add_argument("--lsq", action="store_true", help="least squares on all four lengths (default for estimate)")
     p.add_argument("--sigma", type=float, default=None, help="length noise std for the covariance [m]")
     p.add_argument("--noise", type=float, default=None, metavar="SIGMA", help="simulate noisy lengths of std SIGMA [m] at --pose")
     p.add_argument("--pose", nargs=3, type=float, metavar=("TX", "TY", "TZ"), help="true pose for --noise [deg]")
-    p.add_argument("--samples", type=int, default=1000, help="noisy samples for --noise")
-    p.add_argument("--seed", type=int, default=0, help="random seed for --noise")
+    p.add_argument("--samples", type=int, default=1000, help="noisy samples for --noise (default 1000)")
+    p.add_argument("--seed", type=int, default=0, help="random seed for --noise (default 0)")
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     return run_fk_lsq(args)
 
 
-def run_fk_lsq(args, robot: HydraulicShoulder | None = None) -> int:
+def run_fk_lsq(args: argparse.Namespace, robot: HydraulicShoulder | None = None) -> int:
     """Print the least-squares estimate for ``args.lengths`` or, with ``args.noise``, the error
     statistics of closed form and least squares against the true ``args.pose`` [deg]."""
     robot = robot or HydraulicShoulder()
@@ -57,7 +61,7 @@ def run_fk_lsq(args, robot: HydraulicShoulder | None = None) -> int:
     return 0 if res.converged else 1
 
 
-def _noise_study(robot, args) -> int:
+def _noise_study(robot: HydraulicShoulder, args: argparse.Namespace) -> int:
     sigma = float(args.noise)
     if not np.isfinite(sigma) or sigma < 0:
         raise InputError(f"--noise must be a length std >= 0 [m], got {sigma}")
@@ -84,5 +88,5 @@ def _noise_study(robot, args) -> int:
     return 0
 
 
-def _fmt(v) -> str:
+def _fmt(v: Any) -> str:
     return " ".join(f"{x:.4g}" for x in np.atleast_1d(v))

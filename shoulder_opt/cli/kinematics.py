@@ -4,20 +4,23 @@ from __future__ import annotations
 
 import argparse
 import time
+from typing import Any
 
 import numpy as np
 
+from shoulder_opt.cli.estimation import run_fk_lsq
 from shoulder_opt.errors import InputError
 from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.kinematics.workspace import plot_workspace_map, workspace_map
 
 
-def _fmt(values, digits: int = 6) -> str:
+def _fmt(values: Any, digits: int = 6) -> str:
     rounded = np.round(np.atleast_1d(np.asarray(values, dtype=float)), digits) + 0.0  # no "-0.000"
     return "(" + ", ".join(f"{v:.{digits}f}" for v in rounded) + ")"
 
 
-def register(sub) -> None:
+def register(sub: Any) -> None:
+    """Add the ``ik``, ``fk``, ``jacobian`` and ``workspace`` parsers to ``sub``."""
     p = sub.add_parser("ik", help="leg lengths [m] at ZYX angles [deg]")
     p.add_argument("angles", nargs=3, type=float, metavar="ANGLE", help="theta_x theta_y theta_z [deg]")
     p.set_defaults(func=run_ik)
@@ -32,7 +35,7 @@ def register(sub) -> None:
                    help="noise study: lengths of --pose plus noise of std SIGMA [m]; closed form vs least squares errors")
     p.add_argument("--pose", nargs=3, type=float, metavar="DEG", help="true pose for --noise: theta_x theta_y theta_z [deg]")
     p.add_argument("--samples", type=int, default=1000, help="noisy samples for --noise (default 1000)")
-    p.add_argument("--seed", type=int, default=0, help="random seed for --noise")
+    p.add_argument("--seed", type=int, default=0, help="random seed for --noise (default 0)")
     p.set_defaults(func=run_fk)
 
     p = sub.add_parser("jacobian", help="4x3 Jacobian, minor determinants and conditioning at ZYX angles [deg]")
@@ -65,8 +68,6 @@ def run_fk(args: argparse.Namespace) -> int:
     if args.noise is None and len(args.lengths) != 4:
         raise InputError(f"fk needs four leg lengths l1 l2 l3 l4 [m], got {len(args.lengths)} value(s)")
     if args.noise is not None or args.lsq:
-        from shoulder_opt.cli.estimation import run_fk_lsq
-
         args.lengths = args.lengths or None
         return run_fk_lsq(args, robot)
     res = robot.forward_kinematics(args.lengths, tol=args.tol)

@@ -2,19 +2,34 @@
 
 from __future__ import annotations
 
+import argparse
 import math
 from pathlib import Path
+from typing import Any
 
+from shoulder_opt.cli.legs import LEG_HELP, leg_number, library_leg
 from shoulder_opt.errors import ControlError
+from shoulder_opt.kinematics import HydraulicShoulder
+from shoulder_opt.mpc import NonlinearMPC, TrackingMPC
+from shoulder_opt.simulation import ClosedLoopSimulation, LegFailure
+from shoulder_opt.simulation.plots import plot_result
+from shoulder_opt.trajectories import (
+    ConeTrajectory,
+    FigureEightTrajectory,
+    SampledTrajectory,
+    book_trajectory,
+)
 
 
-def register(subparsers) -> None:
+def register(subparsers: Any) -> None:
+    """Add the ``track`` parser to ``subparsers`` (the parent parser's sub-parsers action)."""
     p = subparsers.add_parser("track", help="closed-loop trajectory tracking with the MPC (summary + PNG plots)")
     p.add_argument("--trajectory", default="figure8", metavar="NAME",
                    help="figure8 | cone | book | csv:PATH (CSV: t [s], theta_x, theta_y, theta_z [rad]) (default figure8)")
     p.add_argument("--amplitude", type=float, default=20.0, help="figure8/cone amplitude [deg] (default 20)")
     p.add_argument("--period", type=float, default=4.0, help="figure8/cone period [s] (default 4)")
-    p.add_argument("--controller", choices=("qp", "nmpc"), default="qp", help="QP-based MPC or CasADi NMPC")
+    p.add_argument("--controller", choices=("qp", "nmpc"), default="qp",
+                   help="qp: QP-based linear MPC (default); nmpc: CasADi nonlinear MPC")
     p.add_argument("--solver", default=None, metavar="NAME", help="QP backend (default osqp) or ipopt/fatrop for nmpc")
     p.add_argument("--fallback-solver", default=None, metavar="NAME",
                    help="QP backend that re-solves a QP the --solver does not solve (e.g. qpsolvers:daqp)")
@@ -25,18 +40,19 @@ def register(subparsers) -> None:
     p.add_argument("--duration", type=float, default=4.0, help="simulated time [s] (default 4)")
     p.add_argument("--noise", type=float, default=0.0, metavar="SIGMA", help="length-sensor noise std [m] (default 0)")
     p.add_argument("--leg-rate-limit", type=float, default=None, metavar="V", help="leg-rate bound [m/s]")
-    p.add_argument("--fail-leg", type=int, default=None, metavar="I", help="leg 0..3 that fails at --fail-time")
-    p.add_argument("--fail-mode", choices=("limp", "stuck"), default="limp")
-    p.add_argument("--fail-time", type=float, default=1.0, help="failure time [s]")
+    p.add_argument("--fail-leg", type=leg_number, default=None, metavar="LEG",
+                   help=f"leg that fails at --fail-time ({LEG_HELP}; default none)")
+    p.add_argument("--fail-mode", choices=("limp", "stuck"), default="limp",
+                   help="limp: the failed leg is passive and follows the platform; stuck: it is locked at its length (default limp)")
+    p.add_argument("--fail-time", type=float, default=1.0, help="failure time [s] (default 1)")
     p.add_argument("--allow-outside", action="store_true", help="accept a reference leaving the workspace (clipped)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default=None, metavar="DIR", help="write PNG plots there")
+    p.add_argument("--seed", type=int, default=0, help="random seed of the sensor noise (default 0)")
+    p.add_argument("--out", default=None, metavar="DIR", help="write PNG plots there (default: no plots)")
     p.set_defaults(func=run)
 
 
-def make_trajectory(name: str, amplitude_deg: float, period: float, allow_outside: bool = False):
-    from shoulder_opt.trajectories import ConeTrajectory, FigureEightTrajectory, SampledTrajectory, book_trajectory
-
+def make_trajectory(name: str, amplitude_deg: float, period: float, allow_outside: bool = False) -> Any:
+    """The reference trajectory ``name`` (figure8, cone, book or csv:PATH); amplitude [deg], period [s]."""
     lim = None if allow_outside else math.pi / 6
     if name == "figure8":
         return FigureEightTrajectory(math.radians(amplitude_deg), period, workspace_limit=lim)
@@ -49,14 +65,10 @@ def make_trajectory(name: str, amplitude_deg: float, period: float, allow_outsid
     raise ControlError(f"--trajectory must be figure8, cone, book or csv:PATH, got {name!r}")
 
 
-def run(args) -> int:
-    from shoulder_opt.kinematics import HydraulicShoulder
-    from shoulder_opt.mpc import NonlinearMPC, TrackingMPC
-    from shoulder_opt.simulation import ClosedLoopSimulation, LegFailure
-
+def run(args: argparse.Namespace) -> int:
     robot = HydraulicShoulder()
     traj = make_trajectory(args.trajectory, args.amplitude, args.period, args.allow_outside)
-    kw = dict(horizon=args.horizon, dt=args.dt, leg_rate_limit=args.leg_rate_limit)
+    kw = {"horizon": args.horizon, "dt": args.dt, "leg_rate_limit": args.leg_rate_limit}
     if args.controller == "qp":
         settings = None if args.max_iter is None else {"max_iter": args.max_iter}
         ctl = TrackingMPC(robot, solver=args.solver or "osqp", fallback_solver=args.fallback_solver,
@@ -65,17 +77,15 @@ def run(args) -> int:
         if args.fallback_solver is not None or args.max_iter is not None:
             raise ControlError("--fallback-solver and --max-iter are for the QP MPC (--controller qp)")
         ctl = NonlinearMPC(robot, solver=args.solver or "ipopt", **kw)
-    failure = None if args.fail_leg is None else LegFailure(args.fail_leg, args.fail_mode, args.fail_time)
+    failure = None if args.fail_leg is None else LegFailure(library_leg(args.fail_leg), args.fail_mode, args.fail_time)
     sim = ClosedLoopSimulation(robot, traj, ctl, noise=args.noise, failure=failure, seed=args.seed)
     res = sim.run(args.duration)
     lo, hi = res.leg_rate_bounds
     print(f"shoulder-opt track: {args.trajectory}, {args.controller} MPC, horizon {args.horizon}, dt {args.dt * 1e3:g} ms, "
           f"noise {args.noise * 1e6:g} um, leg-rate bounds [{lo.min():.3f}, {hi.max():.3f}] m/s"
-          + (f", leg {args.fail_leg} {args.fail_mode} at {args.fail_time:g} s" if failure else ""))
+          + (f", leg {args.fail_leg} (of 1..4) {args.fail_mode} at {args.fail_time:g} s" if failure else ""))
     print(res.format_summary())
     if args.out:
-        from shoulder_opt.simulation.plots import plot_result
-
         paths = plot_result(res, Path(args.out))
         print("plots: " + ", ".join(str(p) for p in paths))
     return 0

@@ -1,7 +1,8 @@
-"""Benchmark of the QP layer's persistent handle against the raw solver APIs and qpsolvers.
+"""QP-layer speed: the persistent handle of :func:`shoulder_opt.qp.make_solver` against the raw
+solver APIs (OSQP, ProxQP sparse and dense) and one-shot ``qpsolvers.solve_qp``.
 
 Problem: a linear MPC of a 3-input, 3-state discrete-time system (a stand-in for the shoulder's
-joint-space model), horizon N = 20, condensed-free (states and inputs both decision variables):
+joint-space model), horizon N = 20, states and inputs both decision variables:
 
 * variables  z = (x_1..x_N, u_0..u_{N-1}):  n = 120
 * equalities x_{k+1} = A x_k + B u_k (x_0 given):  60 rows, b changes with x_0 every sample
@@ -9,54 +10,49 @@ joint-space model), horizon N = 20, condensed-free (states and inputs both decis
 * box bounds on every variable (120), tightened / relaxed per sample
 * cost: tracking of a moving reference (q changes every sample)
 
--> n = 120, n_eq + n_in + n_box = 280 constraints, banded sparse.
-
 Each sample changes q, b, l, u, lb and ub. Raw loops get their stacked vectors precomputed
 outside the timed region (the strictest comparison for the handle); every loop is warm started
 and uses the same tolerances. Each solver family runs as one block over the sample sequence
 (an MPC process keeps one solver hot); inside a block raw and handle alternate on the same
-sample, and which goes first alternates too. (Interleaving all six solvers sample by sample
-was tried first: the solvers' workspaces then evict each other from cache, which inflates the
-handle's fixed Python overhead; dense ProxQP measured 1.33-1.41x that way.)
-
-Run:  python benchmarks/qp_layer.py [--samples 2000] [--profile]
-Writes benchmarks/results/qp_layer.md and qp_layer.json.
+sample, and which goes first alternates too. (Interleaving all solvers sample by sample lets
+their workspaces evict each other from cache, which inflates the handle's fixed Python overhead.)
+Writes ``<out_dir>/qp_layer.{md,json}`` (``qp_layer_quick`` with ``quick``: 300 samples, not 2000).
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import platform
-import sys
 import time
 import warnings
 from pathlib import Path
 
 import numpy as np
+import osqp
+import qpsolvers
 import scipy.sparse as sp
+from proxsuite import proxqp
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from shoulder_opt.bench.env import machine_info
+from shoulder_opt.bench.speed.timing import (
+    SpeedReport,
+    header_lines,
+    native_output_silenced,
+    write_report,
+)
+from shoulder_opt.qp import QuadraticProgram, make_solver
 
-import osqp  # noqa: E402
-import qpsolvers  # noqa: E402
-from proxsuite import proxqp  # noqa: E402
-
-from shoulder_opt.qp import QuadraticProgram, make_solver  # noqa: E402
-
+NAME = "qp_layer"
 EPS = 1e-5
 
 
-def build_mpc(N: int = 20, seed: int = 0):
-    rng = np.random.default_rng(seed)
+def build_mpc(N: int = 20):
+    """The MPC QP at sample 0 and ``sample(k) -> (q, b, l, u, lb, ub)`` for every sample."""
     nx = nu = 3
     dt = 0.01
     Ad = np.eye(nx) + dt * np.array([[0.0, 1.0, 0.0], [-1.0, -0.5, 0.3], [0.2, 0.0, -0.8]])
     Bd = dt * np.array([[1.0, 0.0, 0.2], [0.0, 1.0, 0.0], [0.1, 0.3, 1.0]])
     Cy = np.array([[1.0, 0.0, 0.5], [0.0, 1.0, -0.3]])
     nX, nU = nx * N, nu * N
-    n = nX + nU
     # dynamics: x_{k+1} - A x_k - B u_k = 0   (x_0 term moved to b)
     Sx = sp.eye(nX) - sp.kron(sp.eye(N, k=-1), Ad)
     Su = -sp.kron(sp.eye(N), Bd)
@@ -70,8 +66,6 @@ def build_mpc(N: int = 20, seed: int = 0):
     Ru = sp.kron(sp.eye(N), sp.diags([0.1, 0.1, 0.1]))
     P = sp.block_diag([Qx, Ru + 0.5 * (D.T @ D).__class__(sp.kron(D.T @ D, sp.eye(nu)))]).tocsc()
     P = ((P + P.T) * 0.5).tocsc()
-    x0 = rng.standard_normal(nx) * 0.5
-    yref = np.zeros(2 * N)
     ymax = 1.5
     du = 0.2 * np.ones(nU)
 
@@ -98,19 +92,20 @@ def build_mpc(N: int = 20, seed: int = 0):
     return prob, sample
 
 
-def pct(a):
+def pct(a) -> dict:
     a = np.asarray(a)
     return {"median_us": float(np.median(a) * 1e6), "p90_us": float(np.percentile(a, 90) * 1e6),
             "mean_us": float(np.mean(a) * 1e6)}
 
 
-def run(samples: int, profile: bool) -> dict:
+def measure(samples: int) -> dict:
+    """Time every variant over ``samples`` MPC samples; the JSON content."""
     prob, sample = build_mpc()
     n, n_eq, n_in = prob.n, prob.n_eq, prob.n_in
     data = [sample(k) for k in range(samples)]
     stacked = [(q, np.concatenate([b, l, lb]), np.concatenate([b, u, ub]))
                for q, b, l, u, lb, ub in data]
-    settings = dict(eps_abs=EPS, eps_rel=EPS)
+    settings = {"eps_abs": EPS, "eps_rel": EPS}
 
     # --- raw OSQP --------------------------------------------------------------------------
     Ast = sp.vstack([prob.A, prob.C, sp.eye(n)]).tocsc()
@@ -210,31 +205,17 @@ def run(samples: int, profile: bool) -> dict:
                 maxdiff["proxqp"] = max(maxdiff["proxqp"],
                                         float(np.abs(raw_pxd.results.x - s.x).max()))
 
-    for k in range(n_qps):
-        q, b, l, u, lb, ub = data[k]
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
+    with warnings.catch_warnings(), native_output_silenced():
+        warnings.simplefilter("ignore")
+        for k in range(n_qps):
+            q, b, _l, _u, lb, ub = data[k]
             t0 = pc()
-            qpsolvers.solve_qp(prob.P, q, G, hs[k], prob.A, b, lb, ub, solver="osqp",
-                               **settings)
+            qpsolvers.solve_qp(prob.P, q, G, hs[k], prob.A, b, lb, ub, solver="osqp", **settings)
             t1 = pc()
-            qpsolvers.solve_qp(prob.P, q, G, hs[k], prob.A, b, lb, ub, solver="proxqp",
-                               **settings)
+            qpsolvers.solve_qp(prob.P, q, G, hs[k], prob.A, b, lb, ub, solver="proxqp", **settings)
             t2 = pc()
-        t["qpsolvers_osqp"].append(t1 - t0)
-        t["qpsolvers_proxqp"].append(t2 - t1)
-
-    if profile:
-        import cProfile
-        import pstats
-        pr = cProfile.Profile()
-        pr.enable()
-        for k in range(min(samples, 500)):
-            q, b, l, u, lb, ub = data[k]
-            h_osqp.update(q=q, b=b, l=l, u=u, lb=lb, ub=ub)
-            h_osqp.solve()
-        pr.disable()
-        pstats.Stats(pr).sort_stats("tottime").print_stats(15)
+            t["qpsolvers_osqp"].append(t1 - t0)
+            t["qpsolvers_proxqp"].append(t2 - t1)
 
     stats = {k: pct(v) for k, v in t.items()}
 
@@ -273,19 +254,15 @@ def run(samples: int, profile: bool) -> dict:
     }
 
 
-def write(res: dict) -> None:
-    out = ROOT / "benchmarks" / "results"
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "qp_layer.json").write_text(json.dumps(res, indent=1))
+def _lines(res: dict, quick: bool) -> list[str]:
     pr = res["problem"]
     lines = [
-        "# QP layer benchmark (`benchmarks/qp_layer.py`)", "",
-        f"MPC QP: n = {pr['n']} variables, {pr['n_eq']} equalities, {pr['n_in']} two-sided rows, "
+        (f"MPC QP: n = {pr['n']} variables, {pr['n_eq']} equalities, {pr['n_in']} two-sided rows, "
         f"{pr['n_box']} bounds (nnz P/A/C = {pr['nnz_P']}/{pr['nnz_A']}/{pr['nnz_C']}); "
         f"q, b, l, u, lb, ub change every sample; eps_abs = eps_rel = {res['eps']}; "
         f"{res['samples']} samples ({res['qpsolvers_samples']} for qpsolvers), warm started, "
         "one block per solver, raw and handle alternating per sample (order alternating too). "
-        "Raw loops get pre-stacked vectors (strict for the handle).", "",
+        "Raw loops get pre-stacked vectors (strict for the handle)."), "",
         "| variant | median [us] | p90 [us] |", "| --- | ---: | ---: |",
     ]
     names = {"osqp_raw": "OSQP raw update+solve", "osqp_handle": "handle osqp",
@@ -300,10 +277,10 @@ def write(res: dict) -> None:
     for key, val in res["ratios"].items():
         target = "<= 1.2" if "handle/raw" in key else ">= 5"
         lines.append(f"| {key} | {val:.3f} | {target} |")
-    lines += ["", f"Median OSQP iterations raw/handle: {res['osqp_iterations_median']}; "
-              f"max |x_handle - x_raw|: {res['max_abs_x_difference_handle_vs_raw']}.", "",
+    lines += ["", (f"Median OSQP iterations raw/handle: {res['osqp_iterations_median']}; "
+              f"max |x_handle - x_raw|: {res['max_abs_x_difference_handle_vs_raw']}."), "",
               f"Platform: {res['platform']}", "",
-              "Notes: the machine is shared (2 cores, other jobs running), so absolute times "
+              ("Notes: the machine is shared (2 cores, other jobs running), so absolute times "
               "drift between runs; the paired per-sample ratio is the most stable figure. "
               "The handle's fixed cost per update+solve is Python work: a float64 copy of each "
               "given vector (callers may reuse their buffers; earlier solutions keep their "
@@ -314,28 +291,20 @@ def write(res: dict) -> None:
               "flushed the caches. ProxSuite's result vectors are read through numpy views of "
               "its buffers cached at setup (attribute access through the bindings was the "
               "largest cold-cache cost). Dense ProxQP is the tightest case (raw update+solve "
-              "~130-140 us here); on tiny QPs (force allocation, n = 4) the ratio is larger.", ""]
-    (out / "qp_layer.md").write_text("\n".join(lines))
+              "~130-140 us here); on tiny QPs (force allocation, n = 4) the ratio is larger."), ""]
+    lines += [f"Regenerate: `shoulder-opt bench --set qp-layer{' --quick' if quick else ''}`."]
+    return lines
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--samples", type=int, default=2000)
-    ap.add_argument("--profile", action="store_true")
-    ap.add_argument("--no-write", action="store_true")
-    ap.add_argument("--quick", action="store_true", help="300 samples, results not written (smoke run)")
-    args = ap.parse_args()
-    if args.quick:
-        args.samples, args.no_write = 300, True
-    res = run(args.samples, args.profile)
+def run(out_dir: Path, quick: bool = False) -> SpeedReport:
+    """Measure, write ``<out_dir>/qp_layer[_quick].{md,json}`` and print the ratios."""
+    res = measure(300 if quick else 2000)
+    info = machine_info()
+    res["info"] = info
     for key, val in res["ratios"].items():
-        print(f"{key:50s} {val:7.3f}")
+        print(f"{key:62s} {val:7.3f}")
     for key, val in res["timings"].items():
         print(f"{key:20s} median {val['median_us']:8.1f} us   p90 {val['p90_us']:8.1f} us")
     print("max |dx| handle vs raw:", res["max_abs_x_difference_handle_vs_raw"])
-    if not args.no_write:
-        write(res)
-
-
-if __name__ == "__main__":
-    main()
+    return write_report(out_dir, f"{NAME}_quick" if quick else NAME,
+                        header_lines("QP layer benchmark", info) + _lines(res, quick), res, res["ratios"])

@@ -1,0 +1,74 @@
+"""The ``shoulder-opt`` command line as a whole: version, help on every option, leg numbers 1..4."""
+
+import argparse
+
+import numpy as np
+import pytest
+
+import shoulder_opt
+from shoulder_opt.cli import build_parser, main, track
+from shoulder_opt.simulation import ClosedLoopSimulation
+
+
+def _walk(parser: argparse.ArgumentParser, path: str = "shoulder-opt"):
+    """(command path, action) of every argument of ``parser`` and its sub-commands."""
+    for action in parser._actions:  # argparse has no public accessor for its arguments
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from _walk(sub, f"{path} {name}")
+        else:
+            yield path, action
+
+
+def test_every_option_of_every_subcommand_has_help():
+    actions = list(_walk(build_parser()))
+    commands = {p for p, _ in actions}
+    assert {"shoulder-opt track", "shoulder-opt bench", "shoulder-opt allocate", "shoulder-opt fk"} <= commands
+    missing = [f"{p}: {a.option_strings or a.dest}" for p, a in actions if not (a.help and a.help.strip())]
+    assert not missing, f"options without help text: {missing}"
+
+
+def test_version_prints_the_package_version(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0
+    assert capsys.readouterr().out.strip() == f"shoulder-opt {shoulder_opt.__version__}"
+
+
+def test_help_says_legs_count_from_one(capsys):
+    for cmd in ("track", "allocate"):
+        with pytest.raises(SystemExit):
+            main([cmd, "--help"])
+        assert "legs numbered 1..4" in " ".join(capsys.readouterr().out.split())  # help is wrapped
+
+
+@pytest.mark.parametrize("argv", [["track", "--fail-leg", "0"], ["track", "--fail-leg", "5"], ["track", "--fail-leg", "x"],
+                                  ["allocate", "--angles", "0", "0", "0", "--torque", "1", "0", "0", "--failed", "0"],
+                                  ["allocate", "--angles", "0", "0", "0", "--torque", "1", "0", "0", "--failed", "2", "5"]])
+def test_out_of_range_legs_are_usage_errors(argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "1..4" in err and ("--fail-leg" in err or "--failed" in err)
+
+
+def test_track_fail_leg_four_locks_the_last_leg(monkeypatch, capsys):
+    results = []
+
+    class Recording(ClosedLoopSimulation):
+        def run(self, duration):
+            results.append(super().run(duration))
+            return results[-1]
+
+    monkeypatch.setattr(track, "ClosedLoopSimulation", Recording)
+    assert main(["track", "--duration", "0.1", "--horizon", "5", "--fail-leg", "4", "--fail-mode", "stuck",
+                 "--fail-time", "0.03"]) == 0
+    assert "leg 4 (of 1..4) stuck" in capsys.readouterr().out
+    res = results[0]
+    after = res.times > 0.03 + 1e-9
+    # a stuck leg keeps its length (up to the plant's first-order integration): of the four legs, the
+    # last one (library index 3) is the one that hardly moves after the failure
+    moved = np.abs(res.lengths[after] - res.lengths[after][0]).max(axis=0)
+    assert int(np.argmin(moved)) == 3
+    assert moved[3] < 0.05 * moved[:3].max()
