@@ -213,7 +213,7 @@ class PlatformDynamics:
 
 
 def euler_rate_matrix_derivative(angles, angle_rates) -> np.ndarray:
-    """``dE/dt`` of :func:`shoulder_opt.rotations.euler_rate_matrix` along ``angle_rates``.
+    """``dE/dt`` of :func:`shoulder_opt.so3.euler_rate_matrix` along ``angle_rates``.
 
     Shapes (3,) or (N, 3) -> (3, 3) or (N, 3, 3) [1/s].
     """
