@@ -63,7 +63,9 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
                 trial[s] = float(np.median(per_call_times(lambda Ji, ti, s=s: one_shot(s, Ji, ti), calls_jac[:40])))
             except Exception as exc:  # noqa: BLE001 - a peer that cannot take the problem is skipped
                 skipped[s] = type(exc).__name__
-        fastest = min(trial, key=trial.get)
+        # the peer is daqp when installed (the fastest in every full run so far): a peer picked by a
+        # 40-call trial changes between runs on a shared machine and makes ratios incomparable
+        fastest = "daqp" if "daqp" in trial else min(trial, key=trial.get)
         err_qps = max(np.abs(one_shot(fastest, Ji, ti) - alloc.solve_jacobian(Ji, ti).forces).max() for Ji, ti in calls_jac[:200])
     methods = {
         "qpsolvers": (lambda Ji, ti: one_shot(fastest, Ji, ti), calls_jac),
