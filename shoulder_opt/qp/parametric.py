@@ -5,7 +5,10 @@ pattern of ``P``, ``A`` and ``C`` (chosen at setup), cheap shape/value checks in
 :meth:`~ParametricSolver.update`, and a lazily materialised :class:`QuadraticProgram` snapshot
 for the residuals of each :class:`~shoulder_opt.qp.solution.QPSolution`. Backends subclass it and
 implement ``_setup``, ``_apply`` (push changed values into the solver), ``_solve`` and
-``_warm_start``.
+``_warm_start``; ``_solve`` hands the solver's answer to :meth:`~ParametricSolver._finish`, which
+checks it against the accuracy contract (:mod:`shoulder_opt.qp.contract`) with one compiled pass
+over the handle's data. Convexity of ``P`` is tested at set-up and when ``update`` changes ``P``
+(never per solve); a non-convex ``P`` makes ``solve`` return ``status=non_convex``.
 
 Patterns: a sparse matrix keeps its stored entries (explicit zeros included; ``P``'s pattern is
 symmetrised); a dense matrix reserves *every* entry. An update whose nonzeros fall outside the
@@ -21,8 +24,9 @@ import numpy as np
 import scipy.sparse as sp
 
 from shoulder_opt.errors import ProblemError, SolverError
+from shoulder_opt.qp.contract import Accuracy, is_convex, kkt_residuals
 from shoulder_opt.qp.problem import SYMMETRY_RTOL, QuadraticProgram
-from shoulder_opt.qp.solution import QPSolution
+from shoulder_opt.qp.solution import QPSolution, QPStatus, failed
 
 
 class Pattern:
@@ -129,6 +133,10 @@ _F64 = np.dtype(np.float64)
 _INF = float("inf")
 _count_nonzero = np.count_nonzero
 _NO_MATRICES: Dict[str, np.ndarray] = {}
+_EMPTY_F = np.zeros(0)
+_EMPTY_I = np.zeros(0, dtype=np.int64)
+_SOLVED = QPStatus.SOLVED
+_INACCURATE = QPStatus.SOLVED_INACCURATE
 
 
 class ParametricSolver:
@@ -143,12 +151,15 @@ class ParametricSolver:
     solver: str = ""
 
     def __init__(self, problem: QuadraticProgram, settings: Dict[str, Any],
-                 name: str = "") -> None:
+                 name: str = "", accuracy: Optional[Accuracy] = None) -> None:
         if not isinstance(problem, QuadraticProgram):
             raise ProblemError(f"problem must be a QuadraticProgram, got {type(problem).__name__}")
         if name:
             self.solver = name
         self.settings = dict(settings)
+        #: the accuracy contract every solve is checked against
+        self.accuracy = accuracy if accuracy is not None else Accuracy()
+        self._convex = is_convex(problem.P)
         self._n, self._n_eq, self._n_in = problem.n, problem.n_eq, problem.n_in
         self._has_box = problem.lb is not None
         self._vec: Dict[str, Any] = {k: getattr(problem, k) for k in _VECTORS}
@@ -159,6 +170,11 @@ class ParametricSolver:
             self._pat["C"] = Pattern(problem.C)
         self._mat = {k: pat.gather(getattr(problem, k)) for k, pat in self._pat.items()}
         self._snap: Optional[_Snapshot] = None
+        n = self._n
+        none = (np.zeros(n + 1, dtype=np.int64), _EMPTY_I)
+        self._kp = tuple((self._pat[k].indptr, self._pat[k].indices) if k in self._pat else none
+                         for k in ("P", "A", "C"))
+        self._zeros = (np.zeros(self._n_eq), np.zeros(self._n_in), np.zeros(n))
         self._setup()
 
     # -- public API -------------------------------------------------------------------------
@@ -254,6 +270,8 @@ class ParametricSolver:
             mat[key] = data
         if not vec and not mat:
             return
+        if "P" in mat:  # convexity: only when P changes (not on the vector-only hot path)
+            self._convex = is_convex(self._pat["P"].matrix(mat["P"]))
         self._apply(vec, mat)
         # replace (never mutate) the dicts: snapshots of earlier solves keep the old ones
         if vec:
@@ -263,7 +281,14 @@ class ParametricSolver:
         self._snap = None
 
     def solve(self) -> QPSolution:
-        """Solve, warm started from the previous solution (or an explicit :meth:`warm_start`)."""
+        """Solve, warm started from the previous solution (or an explicit :meth:`warm_start`).
+
+        ``status=solved`` (``found``) only when the layer's residuals meet :attr:`accuracy`;
+        ``solved_inaccurate`` keeps the solver's ``x`` and duals (best effort, not found).
+        """
+        if not self._convex:
+            return failed(QPStatus.NON_CONVEX, self.solver, self._snapshot(),
+                          info="P is not positive semidefinite")
         return self._solve()
 
     def warm_start(self, x: Any = None, y: Any = None, z: Any = None,
@@ -298,6 +323,37 @@ class ParametricSolver:
         """True iff every entry is finite (a dot product as a fast screen)."""
         return bool(vec.dot(vec) < _INF) or bool(np.isfinite(vec).all())
 
+    def _finish(self, x: Optional[np.ndarray], y: Optional[np.ndarray], z: Optional[np.ndarray],
+                z_box: Optional[np.ndarray], status: QPStatus, iterations: int = -1,
+                setup_time: float = 0.0, solve_time: float = 0.0, info: Any = None) -> QPSolution:
+        """Solution of the solver's answer, checked against the contract (see :meth:`solve`).
+
+        A claimed success (``solved`` / ``solved_inaccurate``) with a finite ``x`` is verified:
+        ``solved`` iff the residuals meet :attr:`accuracy`. Missing duals count as zeros (the dual
+        residual then shows it). Any other status gives a solution without ``x``.
+        """
+        snap = self._snap or self._snapshot()
+        if (status is not _SOLVED and status is not _INACCURATE) or x is None \
+                or not self._finite(x):
+            return failed(status, self.solver, snap, iterations, setup_time, solve_time, info)
+        vec, mat, (pk, ak, ck), zeros = self._vec, self._mat, self._kp, self._zeros
+        has_box = self._has_box
+        out = np.empty(8)
+        kkt_residuals(self._n, pk[0], pk[1], mat["P"], vec["q"],
+                      ak[0], ak[1], mat.get("A", _EMPTY_F), vec["b"] if self._n_eq else _EMPTY_F,
+                      ck[0], ck[1], mat.get("C", _EMPTY_F),
+                      vec["l"] if self._n_in else _EMPTY_F, vec["u"] if self._n_in else _EMPTY_F,
+                      vec["lb"] if has_box else _EMPTY_F, vec["ub"] if has_box else _EMPTY_F,
+                      has_box, x, zeros[0] if y is None else y, zeros[1] if z is None else z,
+                      zeros[2] if z_box is None else z_box, out)
+        r_p, s_p, r_d, s_d, r_g, s_g, xpx, qx = out.tolist()
+        acc = self.accuracy
+        met = (r_p <= acc.eps_abs + acc.eps_rel * s_p and r_d <= acc.eps_abs + acc.eps_rel * s_d
+               and r_g <= acc.eps_gap_abs + acc.eps_gap_rel * s_g)
+        return QPSolution(x, y, z, z_box, _SOLVED if met else _INACCURATE, iterations,
+                          setup_time, solve_time, self.solver, info, r_p, r_d, r_g,
+                          0.5 * xpx + qx, snap)
+
     def _snapshot(self) -> _Snapshot:
         if self._snap is None:
             self._snap = _Snapshot(self._vec, self._mat, self._pat)
@@ -321,22 +377,27 @@ class ParametricSolver:
 class RebuildSolver(ParametricSolver):
     """Fallback handle for one-shot backends: rebuild at each solve, warm start with ``x``.
 
-    ``one_shot(problem, settings, initvals)`` must return a :class:`QPSolution`.
+    ``one_shot(problem, settings, initvals)`` returns the solver's raw answer
+    ``(x, y, z, z_box, status, iterations, setup_time, solve_time, info)``, then checked by
+    :meth:`_finish`.
     """
 
     def __init__(self, problem: QuadraticProgram, settings: Dict[str, Any], name: str,
-                 one_shot: Any) -> None:
+                 one_shot: Any, accuracy: Optional[Accuracy] = None, post: Any = None) -> None:
         self._one_shot = one_shot
+        self._post = post
         self._x0: Optional[np.ndarray] = None
-        super().__init__(problem, settings, name)
+        super().__init__(problem, settings, name, accuracy)
 
     def _setup(self) -> None:
         pass
 
     def _solve(self) -> QPSolution:
         snap = self._snapshot()
-        sol = self._one_shot(snap(), self.settings, self._x0)
-        if sol.found:
+        sol = self._finish(*self._one_shot(snap(), self.settings, self._x0))
+        if self._post is not None:
+            sol = self._post(sol)
+        if sol.x is not None:
             self._x0 = sol.x
         return sol
 

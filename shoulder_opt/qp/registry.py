@@ -5,9 +5,13 @@ Names: ``osqp``, ``proxqp`` (ProxSuite dense), ``proxqp_sparse`` (native backend
 working CasADi conic plugins. A plain qpsolvers name (``daqp``, ``piqp``, ``clarabel``,
 ``quadprog``, ``highs``) is an alias of ``qpsolvers:<name>`` when no native backend has it.
 
-Common settings (``eps_abs``, ``eps_rel``, ``max_iter``, ``time_limit`` [s], ``verbose``) are
-translated to each solver's own names; a common setting the solver does not support is dropped
-with a :class:`RuntimeWarning`. Every other keyword passes through to the solver unchanged.
+Common settings: the accuracy contract ``eps_abs``, ``eps_rel``, ``eps_gap_abs``, ``eps_gap_rel``
+(:mod:`shoulder_opt.qp.contract`; defaults ``1e-6, 1e-6, eps_abs, eps_rel``), and ``max_iter``,
+``time_limit`` [s], ``verbose``. The contract is translated fully to every solver's own
+tolerances (docs/qp.md has the table) and checked by the layer after every solve, whatever the
+solver can be told; a limit setting the solver does not support is dropped with a
+:class:`RuntimeWarning`. Every other keyword passes through to the solver unchanged (and wins
+over the translated value of the same name).
 
 Setup failures are split into user errors and solver failures:
 
@@ -31,8 +35,9 @@ from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 
-from shoulder_opt.errors import QPError, SolverError, SolverNotFound
-from shoulder_opt.qp.backends.base import COMMON_SETTINGS, Backend
+from shoulder_opt.errors import ProblemError, QPError, SolverError, SolverNotFound
+from shoulder_opt.qp.backends.base import COMMON_SETTINGS, LIMIT_SETTINGS, Backend
+from shoulder_opt.qp.contract import Accuracy, is_convex
 from shoulder_opt.qp.parametric import ParametricSolver
 from shoulder_opt.qp.problem import QuadraticProgram
 from shoulder_opt.qp.solution import QPSolution, QPStatus, failed
@@ -105,42 +110,48 @@ def resolve(name: str) -> Tuple[str, Backend]:
     return key, backend
 
 
-def translate_settings(name: str, backend: Backend, settings: Dict[str, Any]) -> Dict[str, Any]:
-    """Solver-specific settings from common + pass-through keywords."""
-    common = {k: v for k, v in settings.items() if k in COMMON_SETTINGS and v is not None}
-    dropped = [k for k in common if k not in backend.supported]
+def translate_settings(name: str, backend: Backend, settings: Dict[str, Any]
+                       ) -> Tuple[Dict[str, Any], Accuracy]:
+    """Solver-specific settings and the :class:`Accuracy` contract of common + pass-through keywords."""
+    accuracy = Accuracy.from_settings(settings)
+    limits = {k: v for k, v in settings.items() if k in LIMIT_SETTINGS and v is not None}
+    dropped = [k for k in limits if k not in backend.supported]
     if dropped:
         warnings.warn(f"QP solver {name!r} does not support setting(s) {dropped}; ignored",
                       RuntimeWarning, stacklevel=3)
-    out = backend.translate({k: v for k, v in common.items() if k in backend.supported})
+    common: Dict[str, Any] = {"eps_abs": accuracy.eps_abs, "eps_rel": accuracy.eps_rel,
+                              "eps_gap_abs": accuracy.eps_gap_abs,
+                              "eps_gap_rel": accuracy.eps_gap_rel}
+    common.update({k: v for k, v in limits.items() if k in backend.supported})
+    out = backend.translate(common)
     for key, value in settings.items():
         if key not in COMMON_SETTINGS:
             if isinstance(value, dict) and isinstance(out.get(key), dict):
                 out[key] = {**out[key], **value}
             else:
                 out[key] = value
-    return out
+    return out, accuracy
 
 
 def make_solver(problem: QuadraticProgram, solver: str = "osqp",
                 **settings: Any) -> ParametricSolver:
     """Persistent handle on ``problem`` (see :class:`ParametricSolver`).
 
+    Every solve of the handle is checked against the accuracy contract of ``settings``.
     Raises :class:`SolverNotFound` for an unknown solver, :class:`ProblemError` for a malformed
     problem and :class:`SolverError` when the solver rejects the problem or the settings.
     """
     name, backend = resolve(solver)
     if not isinstance(problem, QuadraticProgram):
-        from shoulder_opt.errors import ProblemError
         raise ProblemError(f"problem must be a QuadraticProgram, got {type(problem).__name__}")
-    translated = translate_settings(name, backend, settings)
+    translated, accuracy = translate_settings(name, backend, settings)
     try:
-        return backend.make(problem, translated, name)
+        return backend.make(problem, translated, name, accuracy)
     except QPError:
         raise
     except Exception as exc:  # noqa: BLE001 - foreign setup errors become SolverError
         reason = f"{type(exc).__name__}: {exc}"
-        rejected = _settings_rejected(name, backend, translated)
+        rejected = _settings_rejected(name, backend, translated, accuracy)
         if rejected is not None:
             raise SolverError(
                 f"{name}: setting(s) {sorted(translated)} rejected (the solver also fails to set "
@@ -153,13 +164,13 @@ _PROBE = QuadraticProgram(np.eye(1), np.zeros(1), C=np.eye(1), l=-np.ones(1), u=
                           lb=-np.ones(1), ub=np.ones(1))
 
 
-def _settings_rejected(name: str, backend: Backend,
-                       translated: Dict[str, Any]) -> Optional[BaseException]:
+def _settings_rejected(name: str, backend: Backend, translated: Dict[str, Any],
+                       accuracy: Accuracy) -> Optional[BaseException]:
     """The exception the solver raises setting up :data:`_PROBE` with ``translated``, or None."""
     if not translated:
         return None
     try:
-        backend.make(_PROBE, translated, name)
+        backend.make(_PROBE, translated, name, accuracy)
     except Exception as exc:  # noqa: BLE001
         return exc
     return None
@@ -170,12 +181,13 @@ def solve(problem: QuadraticProgram, solver: str = "osqp", **settings: Any) -> Q
 
     Raises only on user errors (unknown solver, malformed problem, rejected setting; see the
     module docstring); a setup failure of the solver itself gives ``status=error`` with the
-    exception in ``info``. ``setup_time`` of the returned solution includes the solver setup.
+    exception in ``info``, a ``P`` that is not positive semidefinite ``status=non_convex``.
+    ``setup_time`` of the returned solution includes the solver setup.
     """
     t0 = time.perf_counter()
     try:
         handle = make_solver(problem, solver, **settings)
     except SolverSetupError as exc:
-        return failed(QPStatus.ERROR, exc.solver, problem,
-                      setup_time=time.perf_counter() - t0, info=exc)
+        status = QPStatus.ERROR if is_convex(problem.P) else QPStatus.NON_CONVEX
+        return failed(status, exc.solver, problem, setup_time=time.perf_counter() - t0, info=exc)
     return handle.solve()

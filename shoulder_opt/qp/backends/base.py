@@ -2,33 +2,44 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
 from dataclasses import dataclass
-from typing import Any, Callable, Dict
+from typing import Any, Callable, Dict, Iterator
 
 import numpy as np
 import scipy.sparse as sp
 
+from shoulder_opt.qp.contract import CONTRACT_SETTINGS
 from shoulder_opt.qp.parametric import ParametricSolver
 from shoulder_opt.qp.problem import QuadraticProgram
 from shoulder_opt.qp.solution import QPSolution, QPStatus, failed
 
+#: settings that are not part of the accuracy contract, translated where the solver has them
+LIMIT_SETTINGS = ("max_iter", "time_limit", "verbose")
 #: common setting names, translated per solver by :mod:`shoulder_opt.qp.registry`
-COMMON_SETTINGS = ("eps_abs", "eps_rel", "max_iter", "time_limit", "verbose")
+COMMON_SETTINGS = CONTRACT_SETTINGS + LIMIT_SETTINGS
+#: OSQP (every route) polishes when the requested eps_abs is below this
+POLISH_BELOW = 1e-6
 
 
 @dataclass(frozen=True)
 class Backend:
     """How to run one solver.
 
-    ``make(problem, settings, name) -> ParametricSolver`` builds a handle with *translated*
-    settings; ``translate(common) -> dict`` maps the common settings listed in ``supported``
-    to the solver's own names; ``native_handle`` is False for backends that rebuild (or call a
-    fixed-structure function) at each solve; ``extra`` is the install hint.
+    ``make(problem, settings, name, accuracy) -> ParametricSolver`` builds a handle with
+    *translated* settings and the :class:`~shoulder_opt.qp.contract.Accuracy` it is checked
+    against; ``translate(common) -> dict`` maps the common settings to the solver's own names:
+    ``common`` always holds the four contract tolerances (defaults filled in) and those of
+    ``max_iter``, ``time_limit``, ``verbose`` listed in ``supported`` that the caller gave;
+    ``native_handle`` is False for backends that rebuild (or call a fixed-structure function) at
+    each solve; ``extra`` is the install hint.
     """
 
-    make: Callable[[QuadraticProgram, Dict[str, Any], str], ParametricSolver]
+    make: Callable[..., ParametricSolver]
     translate: Callable[[Dict[str, Any]], Dict[str, Any]]
-    supported: tuple = COMMON_SETTINGS
+    supported: tuple = LIMIT_SETTINGS
     extra: str = ""
     native_handle: bool = True
     description: str = ""
@@ -93,7 +104,7 @@ def guess_status(text: str) -> "QPStatus":
     if ("iter" in t and ("max" in t or "limit" in t)) or "working set recalc" in t:
         # qpOASES: "Maximum number of working set recalculations performed." (nWSR)
         return QPStatus.MAX_ITER
-    if "time" in t and "limit" in t:
+    if "time" in t and ("limit" in t or "max" in t):
         return QPStatus.TIME_LIMIT
     return QPStatus.ERROR
 
@@ -102,19 +113,32 @@ def guess_status(text: str) -> "QPStatus":
 HIGHS_RAY_BOUND = 1e7
 
 
-def check_highs(sol: "QPSolution") -> "QPSolution":
-    """Downgrade a HiGHS "optimal" that does not satisfy stationarity (unbounded QPs).
+def check_highs(sol: QPSolution) -> QPSolution:
+    """HiGHS "optimal" on an unbounded QP: an ``x`` that missed the contract with some
+    ``|x_i| >= 1e7`` (HiGHS's ray bound) becomes ``dual_infeasible``."""
+    if sol.status is not QPStatus.SOLVED_INACCURATE or sol.x is None:
+        return sol
+    if np.max(np.abs(sol.x), initial=0.0) < HIGHS_RAY_BOUND * (1 - 1e-9):
+        return sol
+    return failed(QPStatus.DUAL_INFEASIBLE, sol.solver, sol.source, sol.iterations,
+                  sol.setup_time, sol.solve_time, sol.info)
 
-    Only used by the rebuild backends (not on a hot path): the layer's dual residual is
-    computed, and a solution violating it by more than ``1e-4 (1 + |q|_inf)`` becomes
-    ``dual_infeasible`` (some ``|x_i| >= 1e7``) or ``error``.
+
+@contextlib.contextmanager
+def silenced_stdout() -> Iterator[None]:
+    """Send file descriptor 1 to ``/dev/null`` for the block (C libraries' banners).
+
+    Only for solvers that print without an option to stop it (qpOASES prints its copyright
+    banner whenever CasADi builds a qpOASES solver, whatever ``printLevel`` says); used around
+    set-up, never around a solve.
     """
-    if not sol.found or sol.problem is None:
-        return sol
-    scale = 1.0 + float(np.max(np.abs(sol.problem.q), initial=0.0))
-    if sol.dual_residual <= 1e-4 * scale:
-        return sol
-    ray = np.max(np.abs(sol.x), initial=0.0) >= HIGHS_RAY_BOUND * (1 - 1e-9)
-    status = QPStatus.DUAL_INFEASIBLE if ray else QPStatus.ERROR
-    return failed(status, sol.solver, sol.problem, sol.iterations, sol.setup_time,
-                  sol.solve_time, sol.info)
+    sys.stdout.flush()
+    saved = os.dup(1)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)

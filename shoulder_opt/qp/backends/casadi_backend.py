@@ -20,10 +20,12 @@ from typing import Any, Dict
 import casadi as ca
 import numpy as np
 
-from shoulder_opt.qp.backends.base import Backend, check_highs, guess_status, stack_rows
+from shoulder_opt.qp.backends.base import (POLISH_BELOW, Backend, check_highs, guess_status,
+                                           silenced_stdout, stack_rows)
+from shoulder_opt.qp.contract import Accuracy
 from shoulder_opt.qp.parametric import ParametricSolver
 from shoulder_opt.qp.problem import QuadraticProgram
-from shoulder_opt.qp.solution import QPSolution, QPStatus, failed, make_solution
+from shoulder_opt.qp.solution import QPSolution, QPStatus, failed
 
 PLUGINS = ("qpoases", "osqp", "qrqp", "proxqp", "daqp", "highs")
 
@@ -39,11 +41,12 @@ _QUIET = {
 
 def _translate(plugin: str):
     def translate(common: Dict[str, Any]) -> Dict[str, Any]:
-        eps, rel = common.get("eps_abs"), common.get("eps_rel")
+        eps, rel = common["eps_abs"], common["eps_rel"]
+        gap_abs, gap_rel = common["eps_gap_abs"], common["eps_gap_rel"]
         it, tl, verbose = common.get("max_iter"), common.get("time_limit"), common.get("verbose")
         top: Dict[str, Any] = {}
         inner: Dict[str, Any] = {}
-        if plugin == "qpoases":
+        if plugin == "qpoases":  # active set to machine precision: no tolerance mapped
             if it is not None:
                 top["nWSR"] = int(it)
             if tl is not None:
@@ -51,25 +54,29 @@ def _translate(plugin: str):
             if verbose:
                 top["printLevel"] = "high"
         elif plugin == "qrqp":
-            if eps is not None:
-                top["constr_viol_tol"] = top["dual_inf_tol"] = eps
+            top["constr_viol_tol"] = top["dual_inf_tol"] = eps
             if it is not None:
                 top["max_iter"] = int(it)
             if verbose:
                 top.update(print_iter=True, print_header=True, print_info=True)
-        elif plugin in ("osqp", "proxqp"):
-            for key, value in (("eps_abs", eps), ("eps_rel", rel), ("max_iter", it),
-                               ("verbose", verbose)):
+        elif plugin == "osqp":
+            inner.update(eps_abs=min(eps, gap_abs), eps_rel=min(rel, gap_rel))
+            if inner["eps_abs"] < POLISH_BELOW:
+                inner["polishing"] = True
+            for key, value in (("max_iter", it), ("verbose", verbose)):
+                if value is not None:
+                    inner[key] = value
+        elif plugin == "proxqp":  # CasADi's interface has no duality-gap option
+            inner.update(eps_abs=eps, eps_rel=rel)
+            for key, value in (("max_iter", it), ("verbose", verbose)):
                 if value is not None:
                     inner[key] = value
         elif plugin == "daqp":
-            if eps is not None:
-                inner["primal_tol"] = eps
+            inner.update(primal_tol=eps, dual_tol=eps)
             if it is not None:
                 inner["iter_limit"] = int(it)
         elif plugin == "highs":
-            if eps is not None:
-                inner["primal_feasibility_tolerance"] = inner["dual_feasibility_tolerance"] = eps
+            inner["primal_feasibility_tolerance"] = inner["dual_feasibility_tolerance"] = eps
             if it is not None:
                 inner["qp_iteration_limit"] = int(it)
             if tl is not None:
@@ -85,13 +92,13 @@ def _translate(plugin: str):
 
 _SUPPORTED = {
     "qpoases": ("max_iter", "time_limit", "verbose"),
-    "qrqp": ("eps_abs", "max_iter", "verbose"),
+    "qrqp": ("max_iter", "verbose"),
     # CasADi 3.8's OSQP interface only forwards a fixed list of OSQP settings, without
     # time_limit (osqp_interface.cpp: "Not recognised")
-    "osqp": ("eps_abs", "eps_rel", "max_iter", "verbose"),
-    "proxqp": ("eps_abs", "eps_rel", "max_iter", "verbose"),
-    "daqp": ("eps_abs", "max_iter"),
-    "highs": ("eps_abs", "max_iter", "time_limit", "verbose"),
+    "osqp": ("max_iter", "verbose"),
+    "proxqp": ("max_iter", "verbose"),
+    "daqp": ("max_iter",),
+    "highs": ("max_iter", "time_limit", "verbose"),
 }
 
 
@@ -133,7 +140,11 @@ class CasadiSolver(ParametricSolver):
                 opts[key].update(value)
             else:
                 opts[key] = value
-        self._f = ca.conic("qp", plugin, {"h": self._hsp, "a": self._asp}, opts)
+        if plugin == "qpoases" and not opts.get("printLevel", "none") != "none":
+            with silenced_stdout():  # its banner ignores printLevel
+                self._f = ca.conic("qp", plugin, {"h": self._hsp, "a": self._asp}, opts)
+        else:
+            self._f = ca.conic("qp", plugin, {"h": self._hsp, "a": self._asp}, opts)
         self._x0 = self._lam_a0 = self._lam_x0 = None
         self._pending_setup = time.perf_counter() - t0
 
@@ -177,9 +188,9 @@ class CasadiSolver(ParametricSolver):
         lam_a = np.array(out["lam_a"]).reshape(-1)
         lam_x = np.array(out["lam_x"]).reshape(-1)
         self._x0, self._lam_a0, self._lam_x0 = x, lam_a, lam_x
-        sol = make_solution(x, lam_a[:n_eq], lam_a[n_eq:n_eq + n_in],
-                            lam_x if self._has_box else None, QPStatus.SOLVED, self.solver,
-                            snap, iters, setup_time, solve_time, stats)
+        sol = self._finish(x, lam_a[:n_eq], lam_a[n_eq:n_eq + n_in],
+                           lam_x if self._has_box else None, QPStatus.SOLVED, iters,
+                           setup_time, solve_time, stats)
         return check_highs(sol) if plugin == "highs" else sol
 
     def _warm_start(self, x, y, z, z_box) -> None:
@@ -197,9 +208,9 @@ class CasadiSolver(ParametricSolver):
 
 
 def _backend(plugin: str) -> Backend:
-    def make(problem: QuadraticProgram, settings: Dict[str, Any],
-             name: str) -> ParametricSolver:
-        return CasadiSolver(problem, settings, name)
+    def make(problem: QuadraticProgram, settings: Dict[str, Any], name: str,
+             accuracy: Accuracy) -> ParametricSolver:
+        return CasadiSolver(problem, settings, name, accuracy)
 
     return Backend(make=make, translate=_translate(plugin), supported=_SUPPORTED[plugin],
                    native_handle=False, description=f"CasADi conic plugin {plugin}")

@@ -17,10 +17,11 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from shoulder_opt.qp.backends.base import Backend, rename, stack_rows
+from shoulder_opt.qp.backends.base import POLISH_BELOW, Backend, stack_rows
+from shoulder_opt.qp.contract import Accuracy
 from shoulder_opt.qp.parametric import ParametricSolver
 from shoulder_opt.qp.problem import QuadraticProgram
-from shoulder_opt.qp.solution import QPSolution, QPStatus, failed, make_solution
+from shoulder_opt.qp.solution import QPSolution, QPStatus, failed
 
 _S = osqp.SolverStatus
 _STATUS = {
@@ -136,10 +137,10 @@ class OSQPSolver(ParametricSolver):
         status = _STATUS.get(info.status_val, QPStatus.ERROR)
         y = res.y
         k_in = self._k_in
-        return make_solution(
+        return self._finish(
             res.x, y[:self._n_eq], y[self._n_eq:k_in],
             y[k_in:self._k_box] if self._has_box else None,
-            status, self.solver, snap, info.iter, setup_time, solve_time, info)
+            status, info.iter, setup_time, solve_time, info)
 
     def _warm_start(self, x, y, z, z_box) -> None:
         dual = None
@@ -154,15 +155,29 @@ class OSQPSolver(ParametricSolver):
         self._osqp.warm_start(x=x, y=dual)
 
 
-def _make(problem: QuadraticProgram, settings: Dict[str, Any], name: str) -> ParametricSolver:
-    return OSQPSolver(problem, settings, name)
+def _make(problem: QuadraticProgram, settings: Dict[str, Any], name: str,
+          accuracy: Accuracy) -> ParametricSolver:
+    return OSQPSolver(problem, settings, name, accuracy)
 
 
-TRANSLATE = rename({"eps_abs": ("eps_abs",), "eps_rel": ("eps_rel",),
-                    "max_iter": ("max_iter",), "time_limit": ("time_limit",),
-                    "verbose": ("verbose",)})
+def translate(common: Dict[str, Any]) -> Dict[str, Any]:
+    """OSQP's ``eps_abs``/``eps_rel`` (its primal, dual and, with ``check_dualgap``, gap test
+    use both); OSQP has no separate gap tolerance: the tighter of the contract's pairs is sent.
+    Polishing is switched on when ``eps_abs < 1e-6`` (ADMM alone rarely gets there)."""
+    out: Dict[str, Any] = {
+        "eps_abs": min(common["eps_abs"], common["eps_gap_abs"]),
+        "eps_rel": min(common["eps_rel"], common["eps_gap_rel"]),
+        "check_dualgap": True,
+    }
+    if out["eps_abs"] < POLISH_BELOW:
+        out["polishing"] = True
+    for key in ("max_iter", "time_limit", "verbose"):
+        if key in common:
+            out[key] = common[key]
+    return out
+
 
 BACKENDS = {
-    "osqp": Backend(make=_make, translate=TRANSLATE, description="OSQP (native, persistent)"),
+    "osqp": Backend(make=_make, translate=translate, description="OSQP (native, persistent)"),
 }
 

@@ -22,10 +22,11 @@ import scipy.sparse as sp
 from proxsuite import proxqp
 
 from shoulder_opt.errors import SolverError
-from shoulder_opt.qp.backends.base import Backend, rename, stack_rows
+from shoulder_opt.qp.backends.base import Backend, stack_rows
+from shoulder_opt.qp.contract import Accuracy
 from shoulder_opt.qp.parametric import ParametricSolver, Pattern
 from shoulder_opt.qp.problem import QuadraticProgram
-from shoulder_opt.qp.solution import QPSolution, QPStatus, failed, make_solution
+from shoulder_opt.qp.solution import QPSolution, QPStatus, failed
 
 _O = proxqp.QPSolverOutput
 _STATUS = {
@@ -91,9 +92,9 @@ class _ProxQPBase(ParametricSolver):
         z_all = self._rz.copy()
         n_in = self._n_in
         z_box = z_all[n_in:n_in + self._n] if self._has_box else None
-        return make_solution(self._rx.copy(), self._ry.copy(), z_all[:n_in], z_box,
-                             _STATUS.get(info.status, QPStatus.ERROR), self.solver, snap,
-                             info.iter, setup_time, solve_time, info)
+        return self._finish(self._rx.copy(), self._ry.copy(), z_all[:n_in], z_box,
+                            _STATUS.get(info.status, QPStatus.ERROR), info.iter, setup_time,
+                            solve_time, info)
 
     def _warm_start(self, x, y, z, z_box) -> None:
         res = self._qp.results
@@ -220,21 +221,34 @@ class ProxQPSparseSolver(_ProxQPBase):
         self._qp.update(**kw)
 
 
-def _dense(problem: QuadraticProgram, settings: Dict[str, Any], name: str) -> ParametricSolver:
-    return ProxQPDenseSolver(problem, settings, name)
+def _dense(problem: QuadraticProgram, settings: Dict[str, Any], name: str,
+           accuracy: Accuracy) -> ParametricSolver:
+    return ProxQPDenseSolver(problem, settings, name, accuracy)
 
 
-def _sparse(problem: QuadraticProgram, settings: Dict[str, Any], name: str) -> ParametricSolver:
-    return ProxQPSparseSolver(problem, settings, name)
+def _sparse(problem: QuadraticProgram, settings: Dict[str, Any], name: str,
+            accuracy: Accuracy) -> ParametricSolver:
+    return ProxQPSparseSolver(problem, settings, name, accuracy)
 
 
-TRANSLATE = rename({"eps_abs": ("eps_abs",), "eps_rel": ("eps_rel",),
-                    "max_iter": ("max_iter",), "verbose": ("verbose",)})
-_SUPPORTED = ("eps_abs", "eps_rel", "max_iter", "verbose")
+def translate(common: Dict[str, Any]) -> Dict[str, Any]:
+    """ProxQP's ``eps_abs``/``eps_rel`` and its duality-gap test (``check_duality_gap`` with
+    ``eps_duality_gap_abs/rel``): the whole contract."""
+    out: Dict[str, Any] = {
+        "eps_abs": common["eps_abs"], "eps_rel": common["eps_rel"], "check_duality_gap": True,
+        "eps_duality_gap_abs": common["eps_gap_abs"],
+        "eps_duality_gap_rel": common["eps_gap_rel"],
+    }
+    for key in ("max_iter", "verbose"):
+        if key in common:
+            out[key] = common[key]
+    return out
+
+_SUPPORTED = ("max_iter", "verbose")
 
 BACKENDS = {
-    "proxqp": Backend(make=_dense, translate=TRANSLATE, supported=_SUPPORTED,
+    "proxqp": Backend(make=_dense, translate=translate, supported=_SUPPORTED,
                       description="ProxSuite ProxQP dense (native, persistent)"),
-    "proxqp_sparse": Backend(make=_sparse, translate=TRANSLATE, supported=_SUPPORTED,
+    "proxqp_sparse": Backend(make=_sparse, translate=translate, supported=_SUPPORTED,
                              description="ProxSuite ProxQP sparse (native, persistent)"),
 }

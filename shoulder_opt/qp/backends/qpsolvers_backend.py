@@ -11,34 +11,69 @@ when the solver gives them, else ``error``.
 
 from __future__ import annotations
 
+import contextlib
 import time
 import warnings
-from typing import Any, Dict, Optional
+from typing import Any, Callable, Dict, Optional, Tuple
 
 import numpy as np
 import qpsolvers
 import scipy.sparse as sp
 
 from shoulder_opt.errors import SolverError
-from shoulder_opt.qp.backends.base import Backend, check_highs, guess_status, rename
+from shoulder_opt.qp.backends.base import (POLISH_BELOW, Backend, check_highs, guess_status,
+                                           silenced_stdout)
+from shoulder_opt.qp.contract import Accuracy
 from shoulder_opt.qp.parametric import ParametricSolver, RebuildSolver
 from shoulder_opt.qp.problem import QuadraticProgram
-from shoulder_opt.qp.solution import QPSolution, QPStatus, failed, make_solution
+from shoulder_opt.qp.solution import QPStatus
 
 #: solvers whose qpsolvers interface uses ``initvals``
 _WARM = {"osqp", "proxqp", "daqp"}
 
-_TRANSLATIONS = {
-    "osqp": {"eps_abs": ("eps_abs",), "eps_rel": ("eps_rel",), "max_iter": ("max_iter",),
-             "time_limit": ("time_limit",)},
-    "proxqp": {"eps_abs": ("eps_abs",), "eps_rel": ("eps_rel",), "max_iter": ("max_iter",)},
-    "clarabel": {"eps_abs": ("tol_feas", "tol_gap_abs"), "eps_rel": ("tol_gap_rel",),
-                 "max_iter": ("max_iter",), "time_limit": ("time_limit",)},
-    "piqp": {"eps_abs": ("eps_abs",), "eps_rel": ("eps_rel",), "max_iter": ("max_iter",)},
-    "daqp": {"eps_abs": ("primal_tol",), "max_iter": ("iter_limit",)},
-    "highs": {"eps_abs": ("primal_feasibility_tolerance", "dual_feasibility_tolerance"),
-              "max_iter": ("qp_iteration_limit",), "time_limit": ("time_limit",)},
-    "quadprog": {},
+
+def _translate(inner: str) -> Callable[[Dict[str, Any]], Dict[str, Any]]:
+    """The contract (and limits) in ``inner``'s own names (see docs/qp.md, backend table)."""
+
+    def translate(common: Dict[str, Any]) -> Dict[str, Any]:
+        a, r = common["eps_abs"], common["eps_rel"]
+        ga, gr = common["eps_gap_abs"], common["eps_gap_rel"]
+        it, tl = common.get("max_iter"), common.get("time_limit")
+        out: Dict[str, Any] = {}
+        if inner == "osqp":
+            out.update(eps_abs=min(a, ga), eps_rel=min(r, gr), check_dualgap=True)
+            if out["eps_abs"] < POLISH_BELOW:
+                out["polishing"] = True
+        elif inner in ("proxqp", "piqp"):
+            out.update(eps_abs=a, eps_rel=r, check_duality_gap=True, eps_duality_gap_abs=ga,
+                       eps_duality_gap_rel=gr)
+        elif inner == "clarabel":
+            out.update(tol_feas=a, tol_gap_abs=ga, tol_gap_rel=gr)
+        elif inner == "daqp":
+            out.update(primal_tol=a, dual_tol=a)
+        elif inner == "highs":
+            out.update(primal_feasibility_tolerance=a, dual_feasibility_tolerance=a)
+        if it is not None:
+            key = {"daqp": "iter_limit", "highs": "qp_iteration_limit"}.get(inner, "max_iter")
+            out[key] = int(it)
+        if tl is not None:
+            out["time_limit"] = float(tl)
+        if "verbose" in common:
+            out["verbose"] = bool(common["verbose"])
+        return out
+
+    return translate
+
+
+#: common limit settings each qpsolvers route translates (the contract goes to every one)
+_LIMITS = {
+    "osqp": ("max_iter", "time_limit", "verbose"),
+    "proxqp": ("max_iter", "verbose"),
+    "clarabel": ("max_iter", "time_limit", "verbose"),
+    "piqp": ("max_iter", "verbose"),
+    "daqp": ("max_iter", "verbose"),
+    "highs": ("max_iter", "time_limit", "verbose"),
+    "quadprog": ("verbose",),
 }
 
 
@@ -60,9 +95,32 @@ def _vstack(blocks: list, sparse: bool) -> Any:
     return np.vstack(blocks)
 
 
+def _failure_status(inner: str, extras: Dict[str, Any], caught: list) -> QPStatus:
+    """Status of a failed qpsolvers solve from what the wrapper kept.
+
+    ``extras["info"].status`` (ProxQP, PIQP, OSQP) or ``extras["status"]`` (Clarabel) name the
+    outcome. qpsolvers' quadprog wrapper swallows exactly one ValueError silently, quadprog's
+    "constraints are inconsistent, no solution!": no warning means primal infeasible. DAQP's exit
+    flag and HiGHS's model status are not kept by qpsolvers: ``error``.
+    """
+    info = extras.get("info") if extras else None
+    text = getattr(info, "status", None) if info is not None else None
+    if text is None and extras:
+        text = extras.get("status")
+    if text is not None:
+        return guess_status(str(text))
+    if inner == "quadprog" and not caught:
+        return QPStatus.PRIMAL_INFEASIBLE
+    return QPStatus.ERROR
+
+
 def solve_once(prob: QuadraticProgram, settings: Dict[str, Any], initvals: Optional[np.ndarray],
-               name: str, inner: str) -> QPSolution:
-    """One qpsolvers solve of ``prob`` with ``inner`` (a qpsolvers solver name)."""
+               inner: str) -> Tuple:
+    """One qpsolvers solve of ``prob`` with ``inner`` (a qpsolvers solver name).
+
+    Returns the raw answer ``(x, y, z, z_box, status, iterations, setup_time, solve_time,
+    info)`` in the layer's convention, for :meth:`ParametricSolver._finish`.
+    """
     t0 = time.perf_counter()
     try:
         sparse = inner in qpsolvers.sparse_solvers
@@ -90,17 +148,20 @@ def solve_once(prob: QuadraticProgram, settings: Dict[str, Any], initvals: Optio
             settings.setdefault("output_flag", verbose)
         setup_time = time.perf_counter() - t0
         t1 = time.perf_counter()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
+        # HiGHS prints its banner when the first Highs object of the process is built, before
+        # qpsolvers can pass output_flag: silence fd 1 around a quiet HiGHS call
+        quiet = silenced_stdout() if inner == "highs" and not verbose else contextlib.nullcontext()
+        with warnings.catch_warnings(record=True) as caught, quiet:
+            warnings.simplefilter("always")
             sol = qpsolvers.solve_problem(qp, inner, initvals=initvals if inner in _WARM
                                           else None, verbose=verbose, **settings)
         solve_time = time.perf_counter() - t1
     except Exception as exc:  # noqa: BLE001 - solver failures must not escape
-        return failed(QPStatus.ERROR, name, prob, solve_time=time.perf_counter() - t0, info=exc)
+        return (None, None, None, None, QPStatus.ERROR, -1, 0.0, time.perf_counter() - t0, exc)
     if not sol.found or sol.x is None:
-        status = guess_status(repr(sol.extras)) if sol.extras else QPStatus.ERROR
-        return failed(status, name, prob, setup_time=setup_time, solve_time=solve_time,
-                      info=sol.extras)
+        caught = [w for w in caught if "warm-start" not in str(w.message)]
+        status = _failure_status(inner, sol.extras, caught)
+        return (None, None, None, None, status, -1, setup_time, solve_time, sol.extras)
     n_up, n_eq = up.size, prob.n_eq
     y = z = None
     if (n_eq + eq.size == 0 or sol.y is not None) and (G is None or sol.z is not None):
@@ -114,9 +175,8 @@ def solve_once(prob: QuadraticProgram, settings: Dict[str, Any], initvals: Optio
     z_box = None
     if prob.lb is not None and sol.z_box is not None:
         z_box = np.array(sol.z_box)
-    out = make_solution(np.array(sol.x), y, z, z_box, QPStatus.SOLVED, name, prob,
-                        -1, setup_time, solve_time, sol.extras)
-    return check_highs(out) if inner == "highs" else out
+    return (np.array(sol.x), y, z, z_box, QPStatus.SOLVED, -1, setup_time, solve_time,
+            sol.extras)
 
 
 #: 1-variable QP every solver sets up (to tell rejected settings from solver failures)
@@ -138,8 +198,8 @@ def check_settings(inner: str, name: str, settings: Dict[str, Any]) -> None:
     if key not in _CHECKED:
         if len(_CHECKED) > 256:
             _CHECKED.clear()
-        sol = solve_once(_PROBE, settings, None, name, inner)
-        exc = sol.info if isinstance(sol.info, BaseException) else None
+        info = solve_once(_PROBE, settings, None, inner)[-1]
+        exc = info if isinstance(info, BaseException) else None
         _CHECKED[key] = None if exc is None else f"{type(exc).__name__}: {exc}"
     if _CHECKED[key] is not None:
         raise SolverError(f"{name}: setting(s) {sorted(settings)} rejected (the solver also "
@@ -147,17 +207,16 @@ def check_settings(inner: str, name: str, settings: Dict[str, Any]) -> None:
 
 
 def _backend(inner: str) -> Backend:
-    def make(problem: QuadraticProgram, settings: Dict[str, Any],
-             name: str) -> ParametricSolver:
+    def make(problem: QuadraticProgram, settings: Dict[str, Any], name: str,
+             accuracy: Accuracy) -> ParametricSolver:
         check_settings(inner, name, settings)
 
         def one_shot(prob, sets, x0):
-            return solve_once(prob, sets, x0, name, inner)
-        return RebuildSolver(problem, settings, name, one_shot)
+            return solve_once(prob, sets, x0, inner)
+        return RebuildSolver(problem, settings, name, one_shot, accuracy,
+                             post=check_highs if inner == "highs" else None)
 
-    table = dict(_TRANSLATIONS.get(inner, {}))
-    table["verbose"] = ("verbose",)
-    return Backend(make=make, translate=rename(table), supported=tuple(table),
+    return Backend(make=make, translate=_translate(inner), supported=_LIMITS.get(inner, ()),
                    extra="pip install shoulder_opt[solvers]", native_handle=False,
                    description=f"{inner} through qpsolvers (rebuilt each solve)")
 
