@@ -23,18 +23,21 @@ _SOLVER_TOL = {
 }
 
 
+#: backends that cannot be told the whole contract and miss it on the shared small QPs: every
+#: claimed success comes back ``solved_inaccurate`` (x kept). Tests assert exactly that.
+CANNOT_MEET = {
+    "casadi:proxqp": "CasADi's ProxQP interface takes no duality-gap tolerance "
+                     "(check_duality_gap unknown): the gap stays ~1e-4",
+}
+
+
 def solver_settings(name: str) -> dict:
     """Tight settings restricted to what the solver supports (avoids 'ignored' warnings)."""
     from shoulder_opt.qp.registry import resolve
 
     _, backend = resolve(name)
-    out = {k: v for k, v in TIGHT.items() if k in backend.supported}
-    if name in ("osqp", "qpsolvers:osqp"):
-        out["polishing"] = True
-    elif name == "casadi:osqp":
-        out["osqp"] = {"polishing": True}
-    elif name in ("proxqp", "proxqp_sparse", "qpsolvers:proxqp"):
-        out["check_duality_gap"] = True  # ProxQP's eps alone leaves x ~1e-4 off
+    out = {k: v for k, v in TIGHT.items()
+           if k in ("eps_abs", "eps_rel") or k in backend.supported}
     return out
 
 

@@ -10,7 +10,8 @@ import pytest
 from shoulder_opt.errors import SolverError
 from shoulder_opt.qp import QPStatus, QuadraticProgram, SolverSetupError, make_solver, solve
 from shoulder_opt.qp.registry import resolve
-from qp_cases import rand_pd, reference, solvers
+from shoulder_opt.qp.backends.base import LIMIT_SETTINGS
+from qp_cases import CANNOT_MEET, rand_pd, reference, solvers
 
 #: a valid value of each common setting (loose enough that every solver still converges)
 COMMON = {"eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 10_000, "time_limit": 10.0,
@@ -52,9 +53,13 @@ def test_every_common_setting_on_every_backend(solver, setting):
         sol = solve(prob, solver, **{key: val})
     dropped = [w for w in caught if issubclass(w.category, RuntimeWarning)
                and "does not support" in str(w.message)]
-    assert bool(dropped) is (key not in backend.supported), [str(w.message) for w in caught]
-    assert sol.found, (sol.status, sol.info)
-    assert sol.status in (QPStatus.SOLVED, QPStatus.SOLVED_INACCURATE)
+    # the contract tolerances go to every backend; only unsupported limits are dropped
+    assert bool(dropped) is (key in LIMIT_SETTINGS and key not in backend.supported), \
+        [str(w.message) for w in caught]
+    if solver in CANNOT_MEET:
+        assert sol.status is QPStatus.SOLVED_INACCURATE and sol.x is not None, sol.status
+        return
+    assert sol.found and sol.status is QPStatus.SOLVED, (sol.status, sol.info)
     x_ref, _ = reference(prob)
     np.testing.assert_allclose(sol.x, x_ref, atol=1e-2)  # default accuracy of the loosest
     assert sol.primal_residual <= 1e-2

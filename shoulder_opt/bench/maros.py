@@ -18,14 +18,16 @@ ENV_VAR = "SHOULDER_OPT_MAROS_MESZAROS"
 
 
 def default_directory() -> Path | None:
-    """``$SHOULDER_OPT_MAROS_MESZAROS``, else ``../shared/qp_testsets/maros_meszaros`` beside the
-    checkout or the working directory; None when none exists."""
+    """``$SHOULDER_OPT_MAROS_MESZAROS``, else ``shared/qp_testsets/maros_meszaros`` beside the
+    checkout (or beside one of its parents, for a git worktree) or beside the working directory;
+    None when none exists."""
     candidates = []
     if os.environ.get(ENV_VAR):
         candidates.append(Path(os.environ[ENV_VAR]))
+    sub = Path("shared") / "qp_testsets" / "maros_meszaros"
     here = Path(__file__).resolve()
-    candidates += [here.parents[3] / "shared" / "qp_testsets" / "maros_meszaros",
-                   Path.cwd().parent / "shared" / "qp_testsets" / "maros_meszaros"]
+    candidates += [parent / sub for parent in here.parents[2:]]
+    candidates.append(Path.cwd().parent / sub)
     return next((c for c in candidates if (c / "reference_objectives.json").is_file()), None)
 
 

@@ -1,10 +1,12 @@
 """Loader for the Maros-Meszaros ``.mat`` test problems (qpbenchmark / OSQP benchmark format).
 
 Each file holds ``P, q, r, A, l, u, n, m`` for ``min 0.5 x'Px + q'x + r  s.t.  l <= A x <= u``
-with infinite bounds stored as ``+-1e20`` (or ``inf``). :func:`load_maros_meszaros` maps
-``|v| >= 1e20`` to ``inf`` and splits the rows into this layer's form: rows with ``l == u``
-become equalities ``A x = b``; single-entry rows ``x_j`` (coefficient 1, first such row of
-variable ``j``) become bounds ``lb/ub``; the rest stay two-sided rows of ``C``.
+with infinite bounds stored as ``+-1e20`` (or ``inf``). The files come from ``sif2mat.m`` of
+proxqp_benchmark, which writes ``A = [C; I]``: :func:`load_maros_meszaros` splits them as
+qpbenchmark does. ``|v| >= 9e19`` means infinite; the last ``n`` rows (the identity) are the
+bounds ``lb/ub``; of the other rows, those with ``u - l < 1e-10`` become equalities ``A x = u``
+and the rest stay two-sided rows of ``C``. A file whose last ``n`` rows are not the identity
+keeps every row in ``C``.
 """
 
 from __future__ import annotations
@@ -20,8 +22,10 @@ import scipy.sparse as sp
 from shoulder_opt.errors import ProblemError
 from shoulder_opt.qp.problem import QuadraticProgram
 
-#: magnitude from which a stored bound means "infinite"
-MM_INFINITY = 1e20
+#: magnitude from which a stored bound means "infinite" (qpbenchmark's threshold)
+MM_INFINITY = 9e19
+#: rows with ``u - l`` below this are equalities (qpbenchmark's threshold)
+EQUALITY_GAP = 1e-10
 
 
 def load_maros_meszaros(path: Union[str, Path], split: bool = True
@@ -44,27 +48,18 @@ def load_maros_meszaros(path: Union[str, Path], split: bool = True
     l[l <= -MM_INFINITY] = -np.inf
     u[u >= MM_INFINITY] = np.inf
     n = P.shape[0]
-    if not split:
+    m = A.shape[0]
+    box_rows = A[m - n:] if m >= n else None
+    if not split or box_rows is None or (box_rows != sp.eye(n, format="csr")).nnz:
         return QuadraticProgram(P, q, C=A.tocsc(), l=l, u=u), r
-    is_eq = l == u
-    counts = np.diff(A.indptr)
-    lb, ub = np.full(n, -np.inf), np.full(n, np.inf)
-    box = np.zeros(A.shape[0], dtype=bool)
-    seen = np.zeros(n, dtype=bool)
-    for i in np.flatnonzero((counts == 1) & ~is_eq):
-        j = A.indices[A.indptr[i]]
-        if A.data[A.indptr[i]] == 1.0 and not seen[j]:
-            seen[j] = True
-            box[i] = True
-            lb[j], ub[j] = l[i], u[i]
-    ineq = ~is_eq & ~box
-    kwargs: Dict[str, object] = {}
+    lb, ub = l[m - n:], u[m - n:]
+    Cm, lc, uc = A[:m - n], l[:m - n], u[:m - n]
+    is_eq = (uc - lc) < EQUALITY_GAP
+    kwargs: Dict[str, object] = {"lb": lb, "ub": ub}
     if is_eq.any():
-        kwargs.update(A=A[is_eq].tocsc(), b=l[is_eq])
-    if ineq.any():
-        kwargs.update(C=A[ineq].tocsc(), l=l[ineq], u=u[ineq])
-    if box.any():
-        kwargs.update(lb=lb, ub=ub)
+        kwargs.update(A=Cm[is_eq].tocsc(), b=uc[is_eq])
+    if (~is_eq).any():
+        kwargs.update(C=Cm[~is_eq].tocsc(), l=lc[~is_eq], u=uc[~is_eq])
     return QuadraticProgram(P, q, **kwargs), r
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import os
 import sys
 from dataclasses import dataclass
@@ -124,6 +125,9 @@ def check_highs(sol: QPSolution) -> QPSolution:
                   sol.setup_time, sol.solve_time, sol.info)
 
 
+_LIBC = ctypes.CDLL(None)
+
+
 @contextlib.contextmanager
 def silenced_stdout() -> Iterator[None]:
     """Send file descriptor 1 to ``/dev/null`` for the block (C libraries' banners).
@@ -133,12 +137,14 @@ def silenced_stdout() -> Iterator[None]:
     set-up, never around a solve.
     """
     sys.stdout.flush()
+    _LIBC.fflush(None)
     saved = os.dup(1)
     devnull = os.open(os.devnull, os.O_WRONLY)
     try:
         os.dup2(devnull, 1)
         yield
     finally:
+        _LIBC.fflush(None)  # C's buffered stdout: out before fd 1 comes back
         os.dup2(saved, 1)
         os.close(saved)
         os.close(devnull)

@@ -145,6 +145,8 @@ class CasadiSolver(ParametricSolver):
                 self._f = ca.conic("qp", plugin, {"h": self._hsp, "a": self._asp}, opts)
         else:
             self._f = ca.conic("qp", plugin, {"h": self._hsp, "a": self._asp}, opts)
+        inner = opts.get(plugin) if isinstance(opts.get(plugin), dict) else {}
+        self._quiet = bool(inner.get("polishing")) and not inner.get("verbose")
         self._x0 = self._lam_a0 = self._lam_x0 = None
         self._pending_setup = time.perf_counter() - t0
 
@@ -174,7 +176,11 @@ class CasadiSolver(ParametricSolver):
                 args["lam_a0"] = self._lam_a0
             if self._lam_x0 is not None:
                 args["lam_x0"] = self._lam_x0
-            out = self._f(**args)
+            if self._quiet:  # OSQP 1.1 prints a polishing note whatever verbose says
+                with silenced_stdout():
+                    out = self._f(**args)
+            else:
+                out = self._f(**args)
             stats = self._f.stats()
         except Exception as exc:  # noqa: BLE001 - solver failures must not escape
             return failed(QPStatus.ERROR, self.solver, snap, setup_time=setup_time,

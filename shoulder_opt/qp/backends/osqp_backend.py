@@ -17,7 +17,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from shoulder_opt.qp.backends.base import POLISH_BELOW, Backend, stack_rows
+from shoulder_opt.qp.backends.base import POLISH_BELOW, Backend, silenced_stdout, stack_rows
 from shoulder_opt.qp.contract import Accuracy
 from shoulder_opt.qp.parametric import ParametricSolver
 from shoulder_opt.qp.problem import QuadraticProgram
@@ -94,6 +94,7 @@ class OSQPSolver(ParametricSolver):
         except osqp.OSQPException as exc:  # the bare error code: name it
             raise RuntimeError(f"OSQP setup error {_error_name(exc)}") from exc
         self._k_in, self._k_box = n_eq + n_in, n_eq + n_in + n
+        self._quiet_polish = bool(settings.get("polishing")) and not settings.get("verbose")
         self._pending_setup = time.perf_counter() - t0
 
     def _apply(self, vec: Dict[str, np.ndarray], mat: Dict[str, np.ndarray]) -> None:
@@ -128,7 +129,11 @@ class OSQPSolver(ParametricSolver):
         snap = self._snapshot()
         t0 = time.perf_counter()
         try:
-            res = self._osqp.solve(raise_error=False)
+            if self._quiet_polish:  # OSQP 1.1 prints a polishing note whatever verbose says
+                with silenced_stdout():
+                    res = self._osqp.solve(raise_error=False)
+            else:
+                res = self._osqp.solve(raise_error=False)
         except Exception as exc:  # noqa: BLE001
             return failed(QPStatus.ERROR, self.solver, snap, setup_time=setup_time,
                           solve_time=time.perf_counter() - t0, info=exc)

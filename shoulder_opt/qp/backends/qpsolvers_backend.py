@@ -150,7 +150,9 @@ def solve_once(prob: QuadraticProgram, settings: Dict[str, Any], initvals: Optio
         t1 = time.perf_counter()
         # HiGHS prints its banner when the first Highs object of the process is built, before
         # qpsolvers can pass output_flag: silence fd 1 around a quiet HiGHS call
-        quiet = silenced_stdout() if inner == "highs" and not verbose else contextlib.nullcontext()
+        # (and OSQP 1.1 prints a polishing note whatever verbose says)
+        noisy = inner == "highs" or (inner == "osqp" and settings.get("polishing"))
+        quiet = silenced_stdout() if noisy and not verbose else contextlib.nullcontext()
         with warnings.catch_warnings(record=True) as caught, quiet:
             warnings.simplefilter("always")
             sol = qpsolvers.solve_problem(qp, inner, initvals=initvals if inner in _WARM
