@@ -171,3 +171,55 @@ def check_kkt(prob: QuadraticProgram, sol, tol: float) -> None:
 
 def solvers() -> list:
     return available_solvers()
+
+
+def _dense(M):
+    return None if M is None else (M.toarray() if sp.issparse(M) else np.asarray(M))
+
+
+def contract_met(prob: QuadraticProgram, sol, eps_abs: float, eps_rel: float,
+                 eps_gap_abs: Optional[float] = None, eps_gap_rel: Optional[float] = None) -> bool:
+    """The accuracy contract written out from its definition (docs/qp.md), with dense numpy:
+    an oracle for the layer's compiled check (not a copy of it)."""
+    ga = eps_abs if eps_gap_abs is None else eps_gap_abs
+    gr = eps_rel if eps_gap_rel is None else eps_gap_rel
+    x = sol.x
+    P, A, C = _dense(prob.P), _dense(prob.A), _dense(prob.C)
+    n = prob.n
+    y = sol.y if sol.y is not None else np.zeros(prob.n_eq)
+    z = sol.z if sol.z is not None else np.zeros(prob.n_in)
+    zb = sol.z_box if (sol.z_box is not None and prob.lb is not None) else np.zeros(n)
+    inf = lambda v: float(np.max(np.abs(v))) if np.size(v) else 0.0  # noqa: E731
+    viol, sp_terms, rd_terms = [0.0], [0.0], [0.0]
+    Aty, Ctz = np.zeros(n), np.zeros(n)
+    gap = x @ P @ x + prob.q @ x
+    gap_terms = [abs(x @ P @ x), abs(prob.q @ x)]
+    if prob.n_eq:
+        viol.append(inf(A @ x - prob.b))
+        sp_terms += [inf(A @ x), inf(prob.b)]
+        Aty = A.T @ y
+        gap += prob.b @ y
+        gap_terms.append(abs(prob.b @ y))
+    pairs = []
+    if prob.n_in:
+        cx = C @ x
+        viol += [float(np.max(cx - prob.u)), float(np.max(prob.l - cx))]
+        sp_terms.append(inf(cx))
+        Ctz = C.T @ z
+        pairs.append((prob.l, prob.u, z))
+    if prob.lb is not None:
+        viol += [float(np.max(x - prob.ub)), float(np.max(prob.lb - x))]
+        sp_terms.append(inf(x))
+        pairs.append((prob.lb, prob.ub, zb))
+    for lo, up, mult in pairs:
+        fu, fl = np.isfinite(up), np.isfinite(lo)
+        rd_terms += [float(np.max(np.maximum(mult[~fu], 0.0), initial=0.0)),
+                     float(np.max(np.maximum(-mult[~fl], 0.0), initial=0.0))]
+        term = up[fu] @ np.maximum(mult[fu], 0.0) + lo[fl] @ np.minimum(mult[fl], 0.0)
+        gap += term
+        gap_terms.append(abs(term))
+    rd_terms.append(inf(P @ x + prob.q + Aty + Ctz + zb))
+    sd = max(inf(P @ x), inf(prob.q), inf(Aty), inf(Ctz), inf(zb), inf(Aty + Ctz + zb))
+    r_p, r_d, r_g = max(viol), max(rd_terms), abs(gap)
+    return bool(r_p <= eps_abs + eps_rel * max(sp_terms) and r_d <= eps_abs + eps_rel * sd
+                and r_g <= ga + gr * max(gap_terms))

@@ -1,83 +1,78 @@
-"""Maros-Meszaros subset against the reference objectives (problems nobody here wrote)."""
+"""Maros-Meszaros subset (problems nobody here wrote) against the reference objectives and
+qpbenchmark's high-accuracy success rates.
+
+The success rates are qpbenchmark's own results on these 25 problems (high accuracy: primal
+residual, dual residual and duality gap below 1e-9): proxqp 92 %, piqp 96 %, daqp 92 %,
+clarabel 92 %, osqp 80 %. At ``eps_abs=1e-9, eps_rel=0`` the layer's ``found`` is exactly that
+test, so the rate of ``found`` must be within two problems of it. The sweep of the ProxQP routes
+takes ~5 s each: it runs with ``SHOULDER_OPT_SLOW=1`` (the ``maros`` benchmark set runs it too).
+"""
 
 from __future__ import annotations
 
 import os
-from pathlib import Path
+import warnings
 
 import pytest
 
-from shoulder_opt.qp import solve
+from shoulder_opt.bench.maros import default_directory
+from shoulder_opt.qp import QPStatus, solve
 from shoulder_opt.qp.testsets import load_maros_meszaros, reference_objectives
+from qp_cases import contract_met
 
-
-_SUB = Path("shared") / "qp_testsets" / "maros_meszaros"
-
-
-def _directory():
-    """``<repo>/../shared/...``, else ``$SHOULDER_OPT_MAROS_MESZAROS``, else the first
-    ``shared/...`` found further up (a git worktree may sit one level deeper)."""
-    repo = Path(__file__).resolve().parents[1]
-    if (repo.parent / _SUB).is_dir():
-        return repo.parent / _SUB
-    env = os.environ.get("SHOULDER_OPT_MAROS_MESZAROS")
-    if env and Path(env).is_dir():
-        return Path(env)
-    for parent in repo.parents[1:]:
-        if (parent / _SUB).is_dir():
-            return parent / _SUB
-    return None
-
-
-MM_DIR = _directory()
+MM_DIR = default_directory()
 REFS = reference_objectives(MM_DIR) if MM_DIR is not None else {}
-NAMES = sorted(REFS) if REFS else ["<missing>"]
+SLOW = os.environ.get("SHOULDER_OPT_SLOW") == "1"
 
-#: high-accuracy settings per solver (common names plus solver-specific pass-through)
-SETTINGS = {
-    "osqp": dict(eps_abs=1e-9, eps_rel=1e-9, max_iter=200_000, polishing=True),
-    # tight infeasibility tolerances: at the default 1e-4 ProxQP sparse wrongly declares
-    # QSHARE2B primal infeasible
-    "proxqp": dict(eps_abs=1e-9, eps_rel=0.0, max_iter=100_000, check_duality_gap=True,
-                   eps_primal_inf=1e-12, eps_dual_inf=1e-12),
-    "proxqp_sparse": dict(eps_abs=1e-9, eps_rel=0.0, max_iter=100_000,
-                          check_duality_gap=True, eps_primal_inf=1e-12, eps_dual_inf=1e-12),
-    "clarabel": dict(eps_abs=1e-10, eps_rel=1e-10),
-}
-
-#: (solver, problem) pairs a solver genuinely cannot do to 1e-5 here, with the reason
-HARD = {
-    ("osqp", "QSCAGR7"): "OSQP hits max_iter (400k, eps 1e-7..1e-9, polished): badly scaled "
-                         "(objective 2.7e7)",
-    ("osqp", "QSHARE2B"): "OSQP hits max_iter (400k, eps 1e-7..1e-9, polished); known hard "
-                          "for first-order methods",
-}
+#: qpbenchmark's high-accuracy success rate [%] on these 25 problems
+QPBENCHMARK_RATE = {"proxqp": 92, "proxqp_sparse": 92, "qpsolvers:piqp": 96,
+                    "qpsolvers:daqp": 92, "qpsolvers:clarabel": 92, "osqp": 80}
+SLOW_SOLVERS = {"proxqp", "proxqp_sparse"}
+#: high accuracy as qpbenchmark asks it (the layer translates it to each solver)
+HIGH = dict(eps_abs=1e-9, eps_rel=0.0)
 
 
-@pytest.mark.parametrize("name", NAMES)
-@pytest.mark.parametrize("solver", sorted(SETTINGS))
-def test_reference_objective(solver, name):
+def _need_set() -> None:
     if MM_DIR is None:
         pytest.skip("Maros-Meszaros set not found (../shared/qp_testsets/maros_meszaros or "
                     "SHOULDER_OPT_MAROS_MESZAROS)")
-    if (solver, name) in HARD:
-        pytest.xfail(HARD[(solver, name)])
-    prob, r = load_maros_meszaros(MM_DIR / f"{name}.mat")
-    assert prob.n == REFS[name]["n"]
-    assert prob.n_eq + prob.n_in + (prob.n if prob.lb is not None else 0) >= 0
-    sol = solve(prob, solver, **SETTINGS[solver])
-    assert sol.found, f"{solver} on {name}: {sol.status}"
-    ref = REFS[name]["objective"]
-    assert abs(sol.objective + r - ref) <= 1e-5 * max(1.0, abs(ref)), (sol.objective + r, ref)
-    assert sol.primal_residual <= 1e-5 * max(1.0, abs(ref))
 
 
-@pytest.mark.parametrize("name", ["HS21", "QAFIRO"])
-def test_unsplit_loader_gives_same_objective(name):
-    if MM_DIR is None:
-        pytest.skip("Maros-Meszaros set not found")
+@pytest.mark.parametrize("solver", sorted(QPBENCHMARK_RATE))
+def test_high_accuracy_success_rate_matches_qpbenchmark(solver):
+    _need_set()
+    if solver in SLOW_SOLVERS and not SLOW:
+        pytest.skip("slow sweep (~5 s): SHOULDER_OPT_SLOW=1")
+    found = 0
+    for name in sorted(REFS):
+        prob, r = load_maros_meszaros(MM_DIR / f"{name}.mat")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            sol = solve(prob, solver, **HIGH)
+        # found is the contract, checked independently; a miss keeps x only as solved_inaccurate
+        if sol.found:
+            assert contract_met(prob, sol, 1e-9, 0.0), name
+        assert (sol.x is not None) is (sol.status in (QPStatus.SOLVED,
+                                                      QPStatus.SOLVED_INACCURATE))
+        if sol.found:
+            ref = REFS[name]["objective"]
+            assert abs(sol.objective + r - ref) <= 1e-5 * max(1.0, abs(ref)), (name, ref)
+            found += 1
+    tolerance = 2 * 100 / len(REFS)  # two problems
+    assert abs(100 * found / len(REFS) - QPBENCHMARK_RATE[solver]) <= tolerance + 1e-9, found
+
+
+@pytest.mark.parametrize("name", ["HS21", "QAFIRO", "DUALC1"])
+def test_split_loader_matches_unsplit_and_reference(name):
+    """qpbenchmark's split (last n rows = bounds, u - l < 1e-10 = equalities) describes the same
+    problem as the file's rows kept whole: the same optimum, the reference objective."""
+    _need_set()
     split, r = load_maros_meszaros(MM_DIR / f"{name}.mat")
     whole, _ = load_maros_meszaros(MM_DIR / f"{name}.mat", split=False)
-    a = solve(split, "clarabel", **SETTINGS["clarabel"])
-    b = solve(whole, "clarabel", **SETTINGS["clarabel"])
+    assert split.lb is not None and split.n_in + split.n_eq + split.n == whole.n_in
+    a = solve(split, "clarabel", eps_abs=1e-9, eps_rel=1e-9)
+    b = solve(whole, "clarabel", eps_abs=1e-9, eps_rel=1e-9)
+    assert a.found and b.found
+    ref = REFS[name]["objective"]
+    assert a.objective + r == pytest.approx(ref, rel=1e-6, abs=1e-6)
     assert a.objective == pytest.approx(b.objective, rel=1e-7, abs=1e-7)

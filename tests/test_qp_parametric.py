@@ -48,7 +48,7 @@ def test_update_then_solve_equals_fresh_solve(solver, sparse):
     settings = solver_settings(solver)
     handle = make_solver(prob, solver, **settings)
     first = handle.solve()
-    assert first.found, first.status
+    assert first.x is not None, first.status
     rng = np.random.default_rng(3)
     tol = kkt_tol(solver)
     for kw in _updates(prob, rng):
@@ -56,7 +56,8 @@ def test_update_then_solve_equals_fresh_solve(solver, sparse):
         sol = handle.solve()
         cur = handle.problem
         fresh = solve(cur, solver, **settings)
-        assert sol.found and fresh.found, (kw.keys(), sol.status, fresh.status)
+        # same solver, same data: the same verdict; x kept for best effort (solved_inaccurate)
+        assert sol.status is fresh.status and sol.x is not None, (kw.keys(), sol.status)
         check_kkt(cur, sol, tol)
         x_ref, f_ref = reference(cur)
         np.testing.assert_allclose(sol.x, fresh.x, atol=100 * tol)
@@ -187,13 +188,13 @@ def test_update_with_moving_zeros_equals_fresh_solve(solver, storage):
     settings = solver_settings(solver)
     tol = kkt_tol(solver)
     handle = make_solver(probs[0], solver, **settings)
-    assert handle.solve().found
+    assert handle.solve().x is not None
     for prob in probs[1:]:
         handle.update(P=prob.P, A=prob.A, C=prob.C, q=prob.q, b=prob.b, l=prob.l, u=prob.u,
                       lb=prob.lb, ub=prob.ub)
         sol = handle.solve()
         fresh = solve(prob, solver, **settings)
-        assert sol.found and fresh.found, (sol.status, fresh.status)
+        assert sol.status is fresh.status and sol.x is not None, (sol.status, fresh.status)
         check_kkt(prob, sol, tol)  # the data given, not the handle's own copy
         x_ref, f_ref = reference(prob)
         np.testing.assert_allclose(sol.x, fresh.x, atol=100 * tol)

@@ -56,7 +56,7 @@ def test_every_common_setting_on_every_backend(solver, setting):
     # the contract tolerances go to every backend; only unsupported limits are dropped
     assert bool(dropped) is (key in LIMIT_SETTINGS and key not in backend.supported), \
         [str(w.message) for w in caught]
-    if solver in CANNOT_MEET:
+    if solver in CANNOT_MEET and not sol.found:
         assert sol.status is QPStatus.SOLVED_INACCURATE and sol.x is not None, sol.status
         return
     assert sol.found and sol.status is QPStatus.SOLVED, (sol.status, sol.info)
@@ -107,7 +107,7 @@ def test_setup_failure_on_valid_data_is_a_status():
     the reason in info; make_solver raises SolverSetupError (a SolverError)."""
     for settings in ({}, {"eps_abs": 1e-6, "polishing": True}):  # accepted settings either way
         sol = solve(_nonconvex(), "osqp", **settings)
-        assert sol.status == QPStatus.ERROR and not sol.found and sol.x is None
+        assert sol.status == QPStatus.NON_CONVEX and not sol.found and sol.x is None
         assert isinstance(sol.info, SolverSetupError) and "NONCVX" in str(sol.info)
         assert sol.solver == "osqp" and sol.primal_residual == np.inf
         with pytest.raises(SolverSetupError, match="NONCVX"):

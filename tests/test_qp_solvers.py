@@ -8,29 +8,35 @@ from hypothesis import given, settings, strategies as st
 
 from shoulder_opt.qp import QPStatus, available_solvers, solve
 from shoulder_opt.qp import QuadraticProgram
-from qp_cases import cases, check_kkt, kkt_tol, rand_pd, reference, solver_settings, solvers
+from qp_cases import (CANNOT_MEET, cases, check_kkt, contract_met, kkt_tol, rand_pd, reference,
+                      solver_settings, solvers)
 
 CASES = {c.name: c for c in cases()}
 FEASIBLE = [c for c in CASES.values() if c.expect == "solved"]
 
-#: solvers that cannot report infeasibility / unboundedness as such (with the reason)
-_NO_DETECT = {
-    "qpsolvers:quadprog": "quadprog needs P > 0 and reports failures only as a ValueError text",
-    "qpsolvers:daqp": "qpsolvers' daqp wrapper reports only an exit flag (no status text)",
-    "qpsolvers:highs": "qpsolvers' highs wrapper keeps no model status in extras",
-    "qpsolvers:proxqp": "qpsolvers only reports found=False",
-    "qpsolvers:osqp": "qpsolvers only reports found=False",
-    "qpsolvers:piqp": "qpsolvers only reports found=False",
-    "qpsolvers:clarabel": "qpsolvers only reports found=False",
-    "casadi:qrqp": "qrqp stops with 'Failed to calculate search direction'",
-}
-#: (solver, case) pairs a solver genuinely cannot classify, with the reason
-_NO_DETECT_CASE = {
-    ("proxqp", "infeasible"): "ProxQP 0.8 runs to max_iter on this infeasible QP",
-    ("proxqp_sparse", "infeasible"): "ProxQP 0.8 runs to max_iter on this infeasible QP",
-    ("casadi:proxqp", "infeasible"): "ProxQP 0.8 runs to max_iter on this infeasible QP",
-    ("casadi:proxqp", "unbounded"): "CasADi's ProxQP interface runs to max_iter",
-    ("casadi:daqp", "unbounded"): "DAQP needs P > 0 (singular P -> generic failure)",
+#: what each backend reports on the infeasible and the unbounded case, asserted exactly (a
+#: change of a backend's behaviour must show here). ``error`` where the route loses the status:
+#: qpsolvers keeps neither DAQP's exit flag nor HiGHS's model status; quadprog needs P > 0
+#: (the unbounded case has a singular P); qrqp stops with "Failed to calculate search direction";
+#: native ProxQP 0.8 (infeasibility tolerance 1e-9, see proxqp_backend) and CasADi's ProxQP run
+#: to max_iter; DAQP through CasADi needs P > 0.
+EXPECTED_STATUS = {
+    "osqp": ("primal_infeasible", "dual_infeasible"),
+    "proxqp": ("max_iter", "dual_infeasible"),
+    "proxqp_sparse": ("max_iter", "dual_infeasible"),
+    "qpsolvers:clarabel": ("primal_infeasible", "dual_infeasible"),
+    "qpsolvers:daqp": ("error", "error"),
+    "qpsolvers:highs": ("error", "dual_infeasible"),
+    "qpsolvers:osqp": ("primal_infeasible", "dual_infeasible"),
+    "qpsolvers:piqp": ("primal_infeasible", "dual_infeasible"),
+    "qpsolvers:proxqp": ("primal_infeasible", "dual_infeasible"),
+    "qpsolvers:quadprog": ("primal_infeasible", "error"),
+    "casadi:qpoases": ("primal_infeasible", "dual_infeasible"),
+    "casadi:osqp": ("primal_infeasible", "dual_infeasible"),
+    "casadi:qrqp": ("error", "error"),
+    "casadi:proxqp": ("max_iter", "max_iter"),
+    "casadi:daqp": ("primal_infeasible", "error"),
+    "casadi:highs": ("primal_infeasible", "dual_infeasible"),
 }
 #: solvers requiring P positive definite
 _NEEDS_PD = {"qpsolvers:quadprog": "quadprog requires P positive definite",
@@ -59,8 +65,14 @@ def test_feasible_kkt_and_reference(solver, case):
     _skip_if_unsupported(solver, case)
     prob = case.problem
     sol = solve(prob, solver, **solver_settings(solver))
-    assert sol.found, f"{solver} on {case.name}: {sol.status} ({sol.info!r})"
-    assert sol.status in (QPStatus.SOLVED, QPStatus.SOLVED_INACCURATE)
+    kw = solver_settings(solver)
+    if not sol.found:  # honest miss at 1e-9 (HiGHS's QP dual floor ~1e-7, CasADi's ProxQP gap)
+        assert sol.status is QPStatus.SOLVED_INACCURATE and sol.x is not None, sol.status
+        assert not contract_met(prob, sol, kw["eps_abs"], kw["eps_rel"])
+        assert solver in CANNOT_MEET or solver.endswith("highs") or solver == "proxqp", solver
+        return
+    assert sol.status is QPStatus.SOLVED and sol.status.ok
+    assert contract_met(prob, sol, kw["eps_abs"], kw["eps_rel"])
     assert sol.solver == solver or solver in ("daqp", "piqp", "clarabel", "quadprog", "highs")
     tol = kkt_tol(solver)
     check_kkt(prob, sol, tol)
@@ -78,17 +90,13 @@ def test_feasible_kkt_and_reference(solver, case):
 @pytest.mark.parametrize("kind", ["infeasible", "unbounded"])
 @pytest.mark.parametrize("solver", solvers())
 def test_infeasible_and_unbounded_status(solver, kind):
-    case = CASES[kind]
-    _skip_if_unsupported(solver, case)
-    sol = solve(case.problem, solver)
+    sol = solve(CASES[kind].problem, solver)
     # never a usable x, never an exception
     assert not sol.found
     assert sol.x is None and np.isnan(sol.objective) and sol.primal_residual == np.inf
-    if solver in _NO_DETECT:
-        pytest.xfail(_NO_DETECT[solver])
-    if (solver, kind) in _NO_DETECT_CASE:
-        pytest.xfail(_NO_DETECT_CASE[(solver, kind)])
-    assert sol.status == QPStatus(case.expect), f"{solver}: {sol.status} ({sol.info!r})"
+    assert solver in EXPECTED_STATUS, f"{solver}: add it to EXPECTED_STATUS"
+    expected = EXPECTED_STATUS[solver][0 if kind == "infeasible" else 1]
+    assert sol.status == QPStatus(expected), f"{solver}: {sol.status} ({sol.info!r})"
 
 
 def test_plain_alias_maps_to_qpsolvers():
@@ -100,9 +108,14 @@ def test_plain_alias_maps_to_qpsolvers():
 
 @settings(max_examples=20, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 7), m=st.integers(0, 5))
-def test_random_feasible_qps_native_backends_agree(seed, n, m):
-    """Random feasible QPs (feasible by construction): osqp, proxqp, proxqp_sparse and
-    clarabel satisfy KKT and agree with the independent reference."""
+def test_random_feasible_qps_found_means_accurate(seed, n, m):
+    """Random feasible QPs (feasible by construction) at the strict contract 1e-9: for osqp,
+    proxqp, proxqp_sparse and clarabel, ``found`` implies the contract holds by an independent
+    residual computation, KKT and agreement with the independent reference; a miss is reported
+    as solved_inaccurate (x kept) or max_iter, never as found.
+
+    (Before the contract, ProxQP returned ``solved`` on some of these with the true duality gap
+    at 1e-3..0.8 and x off by up to 0.1: the intermittent failure of this test.)"""
     rng = np.random.default_rng(seed)
     P = rand_pd(rng, n)
     x0 = rng.uniform(-1, 1, n)
@@ -115,8 +128,14 @@ def test_random_feasible_qps_native_backends_agree(seed, n, m):
                             lb=x0 - 1.0, ub=x0 + rng.uniform(0.1, 1.0, n))
     x_ref, f_ref = reference(prob)
     for solver in ("osqp", "proxqp", "proxqp_sparse", "clarabel"):
-        sol = solve(prob, solver, **solver_settings(solver))
-        assert sol.found, (solver, sol.status)
+        kw = solver_settings(solver)
+        sol = solve(prob, solver, **kw)
+        if not sol.found:
+            assert sol.status in (QPStatus.SOLVED_INACCURATE, QPStatus.MAX_ITER), sol.status
+            assert (sol.x is not None) is (sol.status is QPStatus.SOLVED_INACCURATE)
+            assert not contract_met(prob, sol, kw["eps_abs"], kw["eps_rel"])
+            continue
+        assert contract_met(prob, sol, kw["eps_abs"], kw["eps_rel"]), (solver, sol)
         check_kkt(prob, sol, kkt_tol(solver))
         np.testing.assert_allclose(sol.x, x_ref, atol=100 * kkt_tol(solver))
 

@@ -1,8 +1,9 @@
 """Benchmark metrics in qpbenchmark's methodology.
 
-- A solve is a **success** only when the solver reports success (``QPSolution.found``: status
-  ``solved`` or ``solved_inaccurate`` with an ``x``) *and* the layer's own primal residual, dual residual and duality gap, computed
-  from the problem data, are all within the tolerance of the settings.
+- A solve is **found** when the solver returned a solution (an ``x``: status ``solved`` or
+  ``solved_inaccurate``), as qpbenchmark's ``found``; a **success** when the layer's contract is
+  met (``QPSolution.found``) *and* its primal residual, dual residual and duality gap are all within
+  the tolerance of the settings (qpbenchmark's success test; at ``eps_rel = 0`` the two coincide).
 - Settings and their tolerances (primal = dual = gap): ``default`` 1 (solver defaults, checked
   loosely, as qpbenchmark does), ``low_accuracy`` 1e-3, ``mid_accuracy`` 1e-6, ``high_accuracy``
   1e-9; the solver is asked for the same accuracy (``eps_abs``, ``eps_rel = 0``).
@@ -10,7 +11,8 @@
   sh))) - sh`` with shift ``sh = 10``; runtimes enter in microseconds (qpbenchmark uses seconds on
   problems that take seconds; the shoulder's QPs take microseconds, and a 10 s shift would flatten
   every difference). Reports give them relative to the best solver (1.0 = best).
-- **Failures are charged the time limit** as runtime. Residual and gap means are taken over the
+- **Solves not found are charged the time limit** as runtime (qpbenchmark's rule); a found solve
+  that misses the tolerance keeps its measured runtime. Residual and gap means are taken over the
   solves that returned an ``x``.
 """
 
@@ -63,6 +65,6 @@ def is_success(found: bool, primal_residual: float, dual_residual: float, dualit
     return all(v is not None and math.isfinite(v) and abs(v) <= tolerance for v in vals)
 
 
-def charged_runtime(runtime: float, success: bool, time_limit: float) -> float:
-    """Runtime counted in the aggregates [s]: the measured one on success, the time limit otherwise."""
-    return float(runtime) if success else float(time_limit)
+def charged_runtime(runtime: float, found: bool, time_limit: float) -> float:
+    """Runtime counted in the aggregates [s]: the measured one when found, else the time limit."""
+    return float(runtime) if found else float(time_limit)

@@ -27,7 +27,7 @@ def summarise(records: list[SolveRecord], time_limit: float) -> dict:
     out = {}
     for (settings, mode, solver), recs in _group(records, "settings", "mode", "solver").items():
         ok = [r.success for r in recs]
-        times_us = [charged_runtime(r.runtime, r.success, time_limit) * 1e6 for r in recs]
+        times_us = [charged_runtime(r.runtime, r.found, time_limit) * 1e6 for r in recs]
         with_x = [r for r in recs if math.isfinite(r.primal_residual)]
         wall_ok = [r.runtime for r in recs if r.success]
         overhead = [r.runtime / r.solver_time for r in recs if r.success and math.isfinite(r.solver_time) and r.solver_time > 0]

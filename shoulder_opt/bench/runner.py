@@ -85,11 +85,13 @@ def _record(pset: ProblemSet, k: int, job: Job, sol, wall: float, error: str = "
     pr = float(sol.primal_residual) if has_x else math.nan
     dr = float(sol.dual_residual) if has_x else math.nan
     gap = float(sol.duality_gap) if has_x else math.nan
-    found = bool(sol.found)
+    # qpbenchmark's "found": the solver returned a solution (the runtime is charged the time limit
+    # otherwise); success: the layer's contract is met (found) and the residuals are within tol
+    found = has_x
     st = (sol.setup_time or 0.0) + (sol.solve_time or 0.0)
     return SolveRecord(
         pset.name, bp.name, bp.sequence, bp.index, job.solver, job.settings, job.mode, str(getattr(sol.status, "value", sol.status)),
-        found, is_success(found, pr, dr, gap, tol), wall, st if st > 0 else math.nan,
+        found, is_success(bool(sol.found), pr, dr, gap, tol), wall, st if st > 0 else math.nan,
         float(sol.iterations) if sol.iterations is not None and sol.iterations >= 0 else math.nan,  # <0: unknown
         float(sol.objective) if sol.objective is not None and has_x else math.nan, pr, dr, gap, int(bp.problem.n), error,
     )
