@@ -29,15 +29,16 @@ test at tolerance ``eps_abs``. The scales are the largest term of each sum, so t
 stops on OSQP's or ProxQP's relative criterion with the same ``eps`` meets the contract.
 
 The residuals are computed by one compiled kernel over the CSC arrays of ``P``, ``A`` and ``C``
-(:func:`kkt_residuals`): a single pass over the nonzeros, cheap enough for every solve of a
-persistent handle.
+(:func:`kkt_residuals`): a single pass over the nonzeros, on data packed into a few arrays
+(the call overhead of a compiled function grows with its argument count), cheap enough for every
+solve of a persistent handle.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Dict, Optional, Tuple
+from typing import Any, Dict, Optional, Sequence, Tuple
 
 import numba
 import numpy as np
@@ -105,16 +106,30 @@ R_P, S_P, R_D, S_D, R_G, S_G, XPX, QX = range(8)
 
 
 @numba.njit(cache=True, nogil=True)
-def kkt_residuals(n, p_ptr, p_ind, p_val, q, a_ptr, a_ind, a_val, b, c_ptr, c_ind, c_val,
-                  lo, up, lb, ub, has_box, x, y, z, zb, out):  # pragma: no cover - compiled
+def kkt_residuals(dims, idx, vals, vecs, x, y, zall, out):  # pragma: no cover - compiled
     """Residuals and scales of the contract into ``out`` (8,).
 
-    ``out = (r_p, s_p, r_d, s_d, r_g, s_g, x'Px, q'x)``. Matrices are CSC ``(ptr, ind, val)``
-    with ``n`` columns (``P`` with its full symmetric pattern); an absent ``A``/``C`` has zero
-    rows. ``y``/``z``/``zb`` of the right length (zeros when the solver gave none).
+    ``out = (r_p, s_p, r_d, s_d, r_g, s_g, x'Px, q'x)``; NaN results are reported as ``inf``.
+    Packed data (see :func:`pack_structure`, :func:`pack_vectors`): ``dims = (n, m_eq, m_in,
+    has_box)``; ``idx`` = CSC ``indptr`` and ``indices`` of ``P`` (full symmetric pattern), ``A``,
+    ``C`` one after the other; ``vals`` their values; ``vecs = [q; b; l; u; lb; ub]``;
+    ``y`` (m_eq,); ``zall = [z; z_box]`` (m_in + n if has_box).
     """
-    m_eq = b.shape[0]
-    m_in = lo.shape[0]
+    n, m_eq, m_in, has_box = dims[0], dims[1], dims[2], dims[3] != 0
+    # offsets into idx / vals
+    p_ptr = 0
+    p_nnz = idx[p_ptr + n]
+    p_ind = p_ptr + n + 1
+    a_ptr = p_ind + p_nnz
+    a_nnz = idx[a_ptr + n]
+    a_ind = a_ptr + n + 1
+    c_ptr = a_ind + a_nnz
+    c_nnz = idx[c_ptr + n]
+    c_ind = c_ptr + n + 1
+    pv, av, cv = 0, p_nnz, p_nnz + a_nnz
+    oq, ob = 0, n
+    ol, ou = n + m_eq, n + m_eq + m_in
+    olb, oub = n + m_eq + 2 * m_in, 2 * n + m_eq + 2 * m_in
     g = np.empty(n)          # P x
     ga = np.zeros(n)         # A'y
     gc = np.zeros(n)         # C'z
@@ -123,20 +138,22 @@ def kkt_residuals(n, p_ptr, p_ind, p_val, q, a_ptr, a_ind, a_val, b, c_ptr, c_in
     xpx = 0.0
     for j in range(n):
         s = 0.0
-        for k in range(p_ptr[j], p_ptr[j + 1]):
-            s += p_val[k] * x[p_ind[k]]
+        for k in range(idx[p_ptr + j], idx[p_ptr + j + 1]):
+            s += vals[pv + k] * x[idx[p_ind + k]]
         g[j] = s              # (P x)_j by symmetry of P
         xpx += s * x[j]
         xj = x[j]
         t = 0.0
-        for k in range(a_ptr[j], a_ptr[j + 1]):
-            ax[a_ind[k]] += a_val[k] * xj
-            t += a_val[k] * y[a_ind[k]]
+        for k in range(idx[a_ptr + j], idx[a_ptr + j + 1]):
+            i = idx[a_ind + k]
+            ax[i] += vals[av + k] * xj
+            t += vals[av + k] * y[i]
         ga[j] = t
         t = 0.0
-        for k in range(c_ptr[j], c_ptr[j + 1]):
-            cx[c_ind[k]] += c_val[k] * xj
-            t += c_val[k] * z[c_ind[k]]
+        for k in range(idx[c_ptr + j], idx[c_ptr + j + 1]):
+            i = idx[c_ind + k]
+            cx[i] += vals[cv + k] * xj
+            t += vals[cv + k] * zall[i]
         gc[j] = t
     qx = 0.0
     r_p = 0.0
@@ -144,48 +161,51 @@ def kkt_residuals(n, p_ptr, p_ind, p_val, q, a_ptr, a_ind, a_val, b, c_ptr, c_in
     r_d = 0.0
     s_d = 0.0
     for j in range(n):
-        qx += q[j] * x[j]
-        zj = zb[j] if has_box else 0.0
-        r = abs(g[j] + q[j] + ga[j] + gc[j] + zj)
-        r_d = max(r_d, r)
-        s_d = max(s_d, abs(g[j]), abs(q[j]), abs(ga[j]), abs(gc[j]), abs(zj),
+        qj = vecs[oq + j]
+        qx += qj * x[j]
+        zj = zall[m_in + j] if has_box else 0.0
+        r_d = max(r_d, abs(g[j] + qj + ga[j] + gc[j] + zj))
+        s_d = max(s_d, abs(g[j]), abs(qj), abs(ga[j]), abs(gc[j]), abs(zj),
                   abs(ga[j] + gc[j] + zj))
     by = 0.0
     for i in range(m_eq):
-        r_p = max(r_p, abs(ax[i] - b[i]))
-        s_p = max(s_p, abs(ax[i]), abs(b[i]))
-        by += b[i] * y[i]
+        bi = vecs[ob + i]
+        r_p = max(r_p, abs(ax[i] - bi))
+        s_p = max(s_p, abs(ax[i]), abs(bi))
+        by += bi * y[i]
     zin = 0.0
     for i in range(m_in):
         v = cx[i]
+        lo, up = vecs[ol + i], vecs[ou + i]
         s_p = max(s_p, abs(v))
-        r_p = max(r_p, v - up[i], lo[i] - v)
-        zi = z[i]
+        r_p = max(r_p, v - up, lo - v)
+        zi = zall[i]
         if zi > 0.0:
-            if up[i] < np.inf:
-                zin += up[i] * zi
+            if up < np.inf:
+                zin += up * zi
             else:
                 r_d = max(r_d, zi)
         elif zi < 0.0:
-            if lo[i] > -np.inf:
-                zin += lo[i] * zi
+            if lo > -np.inf:
+                zin += lo * zi
             else:
                 r_d = max(r_d, -zi)
     zbox = 0.0
     if has_box:
         for j in range(n):
             v = x[j]
+            lo, up = vecs[olb + j], vecs[oub + j]
             s_p = max(s_p, abs(v))
-            r_p = max(r_p, v - ub[j], lb[j] - v)
-            zj = zb[j]
+            r_p = max(r_p, v - up, lo - v)
+            zj = zall[m_in + j]
             if zj > 0.0:
-                if ub[j] < np.inf:
-                    zbox += ub[j] * zj
+                if up < np.inf:
+                    zbox += up * zj
                 else:
                     r_d = max(r_d, zj)
             elif zj < 0.0:
-                if lb[j] > -np.inf:
-                    zbox += lb[j] * zj
+                if lo > -np.inf:
+                    zbox += lo * zj
                 else:
                     r_d = max(r_d, -zj)
     out[0] = r_p
@@ -196,24 +216,34 @@ def kkt_residuals(n, p_ptr, p_ind, p_val, q, a_ptr, a_ind, a_val, b, c_ptr, c_in
     out[5] = max(abs(xpx), abs(qx), abs(by), abs(zin), abs(zbox))
     out[6] = xpx
     out[7] = qx
-    # NaN anywhere (x, duals) makes every comparison false: report it as inf
-    for k in range(6):
+    for k in range(6):  # NaN (in x or the duals) fails every comparison: report it as inf
         if not out[k] == out[k]:
             out[k] = np.inf
 
 
 _EMPTY_F = np.zeros(0)
-_EMPTY_I = np.zeros(0, dtype=np.int64)
 
 
-def csc_arrays(M: Any, n: int) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(indptr, indices, data)`` (int64, int64, float64) of a matrix with ``n`` columns; an
-    absent matrix (``None``) gives a zero-row matrix."""
-    if M is None:
-        return np.zeros(n + 1, dtype=np.int64), _EMPTY_I, _EMPTY_F
-    csc = sp.csc_matrix(M)
-    return (csc.indptr.astype(np.int64), csc.indices.astype(np.int64),
-            np.asarray(csc.data, dtype=np.float64))
+def pack_structure(n: int, m_eq: int, m_in: int, has_box: bool,
+                   patterns: Sequence[Optional[Tuple[np.ndarray, np.ndarray]]]
+                   ) -> Tuple[np.ndarray, np.ndarray]:
+    """``(dims, idx)`` of :func:`kkt_residuals` from the CSC ``(indptr, indices)`` of ``P``,
+    ``A``, ``C`` (``None``: absent, zero rows)."""
+    parts = []
+    for pat in patterns:
+        if pat is None:
+            parts += [np.zeros(n + 1, dtype=np.int64)]
+        else:
+            parts += [np.asarray(pat[0], dtype=np.int64), np.asarray(pat[1], dtype=np.int64)]
+    dims = np.array([n, m_eq, m_in, int(has_box)], dtype=np.int64)
+    return dims, np.concatenate(parts)
+
+
+def pack_vectors(n: int, q: np.ndarray, b: Optional[np.ndarray], l: Optional[np.ndarray],
+                 u: Optional[np.ndarray], lb: Optional[np.ndarray], ub: Optional[np.ndarray]
+                 ) -> np.ndarray:
+    """``vecs = [q; b; l; u; lb; ub]`` of :func:`kkt_residuals` (absent ones left out)."""
+    return np.concatenate([v for v in (q, b, l, u, lb, ub) if v is not None])
 
 
 def problem_residuals(prob: Any, x: np.ndarray, y: Optional[np.ndarray],
@@ -222,20 +252,19 @@ def problem_residuals(prob: Any, x: np.ndarray, y: Optional[np.ndarray],
 
     Missing duals count as zeros (their residuals then show it).
     """
-    n = prob.n
+    n, has_box = prob.n, prob.lb is not None
+    mats = [sp.csc_matrix(M) if M is not None else None for M in (prob.P, prob.A, prob.C)]
+    dims, idx = pack_structure(n, prob.n_eq, prob.n_in, has_box,
+                               [None if M is None else (M.indptr, M.indices) for M in mats])
+    vals = np.concatenate([np.asarray(M.data, dtype=np.float64) for M in mats if M is not None])
+    vecs = pack_vectors(n, prob.q, prob.b, prob.l, prob.u, prob.lb, prob.ub)
+    zall = np.concatenate([np.zeros(prob.n_in) if z is None else np.asarray(z, dtype=np.float64),
+                           (np.zeros(n) if z_box is None else np.asarray(z_box, dtype=np.float64))
+                           if has_box else _EMPTY_F])
     out = np.empty(8)
-    pp, pi, pv = csc_arrays(prob.P, n)
-    ap, ai, av = csc_arrays(prob.A, n)
-    cp, ci, cv = csc_arrays(prob.C, n)
-    has_box = prob.lb is not None
-    kkt_residuals(n, pp, pi, pv, np.asarray(prob.q, dtype=np.float64), ap, ai, av,
-                  _EMPTY_F if prob.b is None else prob.b, cp, ci, cv,
-                  _EMPTY_F if prob.l is None else prob.l, _EMPTY_F if prob.u is None else prob.u,
-                  prob.lb if has_box else _EMPTY_F, prob.ub if has_box else _EMPTY_F, has_box,
-                  np.asarray(x, dtype=np.float64),
+    kkt_residuals(dims, idx, vals, vecs, np.asarray(x, dtype=np.float64),
                   np.zeros(prob.n_eq) if y is None else np.asarray(y, dtype=np.float64),
-                  np.zeros(prob.n_in) if z is None else np.asarray(z, dtype=np.float64),
-                  np.zeros(n) if z_box is None else np.asarray(z_box, dtype=np.float64), out)
+                  zall, out)
     return out
 
 

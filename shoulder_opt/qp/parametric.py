@@ -24,7 +24,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from shoulder_opt.errors import ProblemError, SolverError
-from shoulder_opt.qp.contract import Accuracy, is_convex, kkt_residuals
+from shoulder_opt.qp.contract import (Accuracy, is_convex, kkt_residuals, pack_structure,
+                                       pack_vectors)
 from shoulder_opt.qp.problem import SYMMETRY_RTOL, QuadraticProgram
 from shoulder_opt.qp.solution import QPSolution, QPStatus, failed
 
@@ -170,11 +171,13 @@ class ParametricSolver:
             self._pat["C"] = Pattern(problem.C)
         self._mat = {k: pat.gather(getattr(problem, k)) for k, pat in self._pat.items()}
         self._snap: Optional[_Snapshot] = None
-        n = self._n
-        none = (np.zeros(n + 1, dtype=np.int64), _EMPTY_I)
-        self._kp = tuple((self._pat[k].indptr, self._pat[k].indices) if k in self._pat else none
-                         for k in ("P", "A", "C"))
-        self._zeros = (np.zeros(self._n_eq), np.zeros(self._n_in), np.zeros(n))
+        self._dims, self._idx = pack_structure(
+            self._n, self._n_eq, self._n_in, self._has_box,
+            [(self._pat[k].indptr, self._pat[k].indices) if k in self._pat else None
+             for k in ("P", "A", "C")])
+        self._vals: Optional[np.ndarray] = None  # packed matrix values / vectors of the check,
+        self._vecs: Optional[np.ndarray] = None  # rebuilt lazily after an update
+        self._zeros = (np.zeros(self._n_eq), np.zeros(self._n_in + (self._n if self._has_box else 0)))
         self._setup()
 
     # -- public API -------------------------------------------------------------------------
@@ -245,7 +248,7 @@ class ParametricSolver:
             if vec:
                 self._apply(vec, _NO_MATRICES)
                 self._vec = {**vecs, **vec}  # replace, never mutate (see below)
-                self._snap = None
+                self._snap = self._vecs = None
             return
         mat: Dict[str, np.ndarray] = {}
         for key, value in (() if P is None and A is None and C is None
@@ -276,8 +279,10 @@ class ParametricSolver:
         # replace (never mutate) the dicts: snapshots of earlier solves keep the old ones
         if vec:
             self._vec = {**vecs, **vec}
+            self._vecs = None
         if mat:
             self._mat = {**self._mat, **mat}
+            self._vals = None
         self._snap = None
 
     def solve(self) -> QPSolution:
@@ -325,28 +330,36 @@ class ParametricSolver:
 
     def _finish(self, x: Optional[np.ndarray], y: Optional[np.ndarray], z: Optional[np.ndarray],
                 z_box: Optional[np.ndarray], status: QPStatus, iterations: int = -1,
-                setup_time: float = 0.0, solve_time: float = 0.0, info: Any = None) -> QPSolution:
+                setup_time: float = 0.0, solve_time: float = 0.0, info: Any = None,
+                zall: Optional[np.ndarray] = None) -> QPSolution:
         """Solution of the solver's answer, checked against the contract (see :meth:`solve`).
 
-        A claimed success (``solved`` / ``solved_inaccurate``) with a finite ``x`` is verified:
-        ``solved`` iff the residuals meet :attr:`accuracy`. Missing duals count as zeros (the dual
-        residual then shows it). Any other status gives a solution without ``x``.
+        A claimed success (``solved`` / ``solved_inaccurate``) is verified: ``solved`` iff the
+        residuals meet :attr:`accuracy`; a non-finite ``x`` (or duals) gives ``error``. Missing
+        duals count as zeros (the dual residual then shows it). ``zall`` (optional): ``[z; z_box]``
+        when the solver has them in one buffer already. Any other status gives no ``x``.
         """
         snap = self._snap or self._snapshot()
-        if (status is not _SOLVED and status is not _INACCURATE) or x is None \
-                or not self._finite(x):
+        if (status is not _SOLVED and status is not _INACCURATE) or x is None:
             return failed(status, self.solver, snap, iterations, setup_time, solve_time, info)
-        vec, mat, (pk, ak, ck), zeros = self._vec, self._mat, self._kp, self._zeros
-        has_box = self._has_box
+        if self._vecs is None:
+            v = self._vec
+            self._vecs = pack_vectors(self._n, v["q"], v["b"], v["l"], v["u"], v["lb"], v["ub"])
+        if self._vals is None:
+            self._vals = np.concatenate([self._mat[k] for k in ("P", "A", "C") if k in self._mat])
+        if zall is None:
+            if self._has_box:
+                zall = np.concatenate((self._zeros[1][:self._n_in] if z is None else z,
+                                       self._zeros[1][self._n_in:] if z_box is None else z_box))
+            else:
+                zall = self._zeros[1] if z is None else z
         out = np.empty(8)
-        kkt_residuals(self._n, pk[0], pk[1], mat["P"], vec["q"],
-                      ak[0], ak[1], mat.get("A", _EMPTY_F), vec["b"] if self._n_eq else _EMPTY_F,
-                      ck[0], ck[1], mat.get("C", _EMPTY_F),
-                      vec["l"] if self._n_in else _EMPTY_F, vec["u"] if self._n_in else _EMPTY_F,
-                      vec["lb"] if has_box else _EMPTY_F, vec["ub"] if has_box else _EMPTY_F,
-                      has_box, x, zeros[0] if y is None else y, zeros[1] if z is None else z,
-                      zeros[2] if z_box is None else z_box, out)
+        kkt_residuals(self._dims, self._idx, self._vals, self._vecs, x,
+                      self._zeros[0] if y is None else y, zall, out)
         r_p, s_p, r_d, s_d, r_g, s_g, xpx, qx = out.tolist()
+        if not (r_p < _INF and r_d < _INF and r_g < _INF):
+            return failed(QPStatus.ERROR, self.solver, snap, iterations, setup_time, solve_time,
+                          info)
         acc = self.accuracy
         met = (r_p <= acc.eps_abs + acc.eps_rel * s_p and r_d <= acc.eps_abs + acc.eps_rel * s_d
                and r_g <= acc.eps_gap_abs + acc.eps_gap_rel * s_g)

@@ -145,7 +145,7 @@ class OSQPSolver(ParametricSolver):
         return self._finish(
             res.x, y[:self._n_eq], y[self._n_eq:k_in],
             y[k_in:self._k_box] if self._has_box else None,
-            status, info.iter, setup_time, solve_time, info)
+            status, info.iter, setup_time, solve_time, info, zall=y[self._n_eq:])
 
     def _warm_start(self, x, y, z, z_box) -> None:
         dual = None

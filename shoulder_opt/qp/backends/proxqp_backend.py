@@ -94,7 +94,7 @@ class _ProxQPBase(ParametricSolver):
         z_box = z_all[n_in:n_in + self._n] if self._has_box else None
         return self._finish(self._rx.copy(), self._ry.copy(), z_all[:n_in], z_box,
                             _STATUS.get(info.status, QPStatus.ERROR), info.iter, setup_time,
-                            solve_time, info)
+                            solve_time, info, zall=z_all)
 
     def _warm_start(self, x, y, z, z_box) -> None:
         res = self._qp.results
