@@ -66,8 +66,9 @@ def markdown_report(title: str, header: list[str], summary: dict, description: s
         st = SETTINGS[s]
         lines.append(f"| {s} | {st.tolerance:g} | {st.solver_settings or 'solver defaults'} |")
     lines += ["", f"Shifted geometric means use shift {SHIFT:g} (runtimes in microseconds); the runtime column is "
-              "relative to the best solver (1.0 = best), residuals and gap are absolute; failures are charged the time limit. Success: solver reports a solution and the layer's "
-              "own residuals and gap are within the tolerance.", ""]
+              "relative to the best solver (1.0 = best), residuals and gap are absolute; solves that return no solution are charged the time limit "
+              "(qpbenchmark's rule). Success: the layer's accuracy contract is met (found; the solver gets the tolerance "
+              "translated to its own settings, docs/qp.md) and its residuals and gap are within the tolerance.", ""]
     for mode, mode_title in (("cold", "cold start (set-up every solve)"), ("warm", "sequence mode (persistent handle, warm started)")):
         for s in settings_present:
             keys = sorted(k[2] for k in summary if k[0] == s and k[1] == mode)
