@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
-from typing import Optional
 
 import numpy as np
 import qpsolvers
@@ -178,7 +177,7 @@ def _dense(M):
 
 
 def contract_met(prob: QuadraticProgram, sol, eps_abs: float, eps_rel: float,
-                 eps_gap_abs: Optional[float] = None, eps_gap_rel: Optional[float] = None) -> bool:
+                 eps_gap_abs: float | None = None, eps_gap_rel: float | None = None) -> bool:
     """The accuracy contract written out from its definition (docs/qp.md), with dense numpy:
     an oracle for the layer's compiled check (not a copy of it)."""
     ga = eps_abs if eps_gap_abs is None else eps_gap_abs
@@ -189,7 +188,7 @@ def contract_met(prob: QuadraticProgram, sol, eps_abs: float, eps_rel: float,
     y = sol.y if sol.y is not None else np.zeros(prob.n_eq)
     z = sol.z if sol.z is not None else np.zeros(prob.n_in)
     zb = sol.z_box if (sol.z_box is not None and prob.lb is not None) else np.zeros(n)
-    inf = lambda v: float(np.max(np.abs(v))) if np.size(v) else 0.0  # noqa: E731
+    inf = lambda v: float(np.max(np.abs(v))) if np.size(v) else 0.0
     viol, sp_terms, rd_terms = [0.0], [0.0], [0.0]
     Aty, Ctz = np.zeros(n), np.zeros(n)
     gap = x @ P @ x + prob.q @ x

@@ -9,7 +9,6 @@ as failure cases are written out: an infeasible one and an unbounded one.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional
 
 import numpy as np
 import qpsolvers.problems as qpp
@@ -24,7 +23,7 @@ NAMES = ("qpsut01", "qpsut02", "qpsut03", "qpsut04", "qpsut05", "qptest", "qpgur
 class PortedProblem:
     name: str
     problem: QuadraticProgram
-    x: Optional[np.ndarray]     # reference primal solution (None: qpsolvers gives none)
+    x: np.ndarray | None     # reference primal solution (None: qpsolvers gives none)
     expect: str = "solved"      # solved / primal_infeasible / dual_infeasible
 
 

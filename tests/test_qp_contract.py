@@ -11,12 +11,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from shoulder_opt.qp import QPStatus, QuadraticProgram, make_solver, solve
-from shoulder_opt.qp.contract import EPS_ABS, EPS_REL, Accuracy
-from shoulder_opt.errors import ProblemError
 from qp_cases import CANNOT_MEET, contract_met, solvers
 from qpsolvers_problems import problems
+
+from shoulder_opt.errors import ProblemError
+from shoulder_opt.qp import QPStatus, QuadraticProgram, make_solver, solve
+from shoulder_opt.qp.contract import EPS_ABS, EPS_REL, Accuracy
 
 PROBLEMS = {p.name: p for p in problems()}
 #: name -> (settings, eps_abs, eps_rel of the contract they mean)

@@ -14,11 +14,11 @@ import os
 import warnings
 
 import pytest
+from qp_cases import contract_met
 
 from shoulder_opt.bench.maros import default_directory
 from shoulder_opt.qp import QPStatus, solve
 from shoulder_opt.qp.testsets import load_maros_meszaros, reference_objectives
-from qp_cases import contract_met
 
 MM_DIR = default_directory()
 REFS = reference_objectives(MM_DIR) if MM_DIR is not None else {}

@@ -6,12 +6,18 @@ import warnings
 
 import numpy as np
 import pytest
+from qp_cases import CANNOT_MEET, rand_pd, reference, solvers
 
 from shoulder_opt.errors import SolverError
-from shoulder_opt.qp import QPStatus, QuadraticProgram, SolverSetupError, make_solver, solve
-from shoulder_opt.qp.registry import resolve
+from shoulder_opt.qp import (
+    QPStatus,
+    QuadraticProgram,
+    SolverSetupError,
+    make_solver,
+    solve,
+)
 from shoulder_opt.qp.backends.base import LIMIT_SETTINGS
-from qp_cases import CANNOT_MEET, rand_pd, reference, solvers
+from shoulder_opt.qp.registry import resolve
 
 #: a valid value of each common setting (loose enough that every solver still converges)
 COMMON = {"eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 10_000, "time_limit": 10.0,

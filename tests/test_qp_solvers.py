@@ -4,12 +4,21 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from qp_cases import (
+    CANNOT_MEET,
+    cases,
+    check_kkt,
+    contract_met,
+    kkt_tol,
+    rand_pd,
+    reference,
+    solver_settings,
+    solvers,
+)
 
-from shoulder_opt.qp import QPStatus, available_solvers, solve
-from shoulder_opt.qp import QuadraticProgram
-from qp_cases import (CANNOT_MEET, cases, check_kkt, contract_met, kkt_tol, rand_pd, reference,
-                      solver_settings, solvers)
+from shoulder_opt.qp import QPStatus, QuadraticProgram, available_solvers, solve
 
 CASES = {c.name: c for c in cases()}
 FEASIBLE = [c for c in CASES.values() if c.expect == "solved"]
@@ -126,7 +135,7 @@ def test_random_feasible_qps_found_means_accurate(seed, n, m):
     prob = QuadraticProgram(P, 5 * rng.standard_normal(n), C=C if m else None,
                             l=l if m else None, u=u if m else None,
                             lb=x0 - 1.0, ub=x0 + rng.uniform(0.1, 1.0, n))
-    x_ref, f_ref = reference(prob)
+    x_ref, _ = reference(prob)
     for solver in ("osqp", "proxqp", "proxqp_sparse", "clarabel"):
         kw = solver_settings(solver)
         sol = solve(prob, solver, **kw)

@@ -12,7 +12,12 @@ the solution's ``x`` (and duals) are ``None``.
 
 from shoulder_opt.qp.parametric import ParametricSolver
 from shoulder_opt.qp.problem import QuadraticProgram
-from shoulder_opt.qp.registry import SolverSetupError, available_solvers, make_solver, solve
+from shoulder_opt.qp.registry import (
+    SolverSetupError,
+    available_solvers,
+    make_solver,
+    solve,
+)
 from shoulder_opt.qp.solution import QPSolution, QPStatus
 
 __all__ = [

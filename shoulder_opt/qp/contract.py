@@ -37,8 +37,9 @@ solve of a persistent handle.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Dict, Optional, Sequence, Tuple
+from typing import Any
 
 import numba
 import numpy as np
@@ -65,7 +66,7 @@ class Accuracy:
     eps_gap_rel: float = EPS_REL
 
     @classmethod
-    def from_settings(cls, settings: Dict[str, Any]) -> "Accuracy":
+    def from_settings(cls, settings: dict[str, Any]) -> Accuracy:
         """Contract of the common settings ``eps_abs``, ``eps_rel``, ``eps_gap_abs``, ``eps_gap_rel``.
 
         Missing ``eps_abs`` / ``eps_rel`` take the layer defaults (never the solver's); missing gap
@@ -124,7 +125,6 @@ def kkt_residuals(dims, idx, vals, vecs, x, y, zall, out):  # pragma: no cover -
     a_nnz = idx[a_ptr + n]
     a_ind = a_ptr + n + 1
     c_ptr = a_ind + a_nnz
-    c_nnz = idx[c_ptr + n]
     c_ind = c_ptr + n + 1
     pv, av, cv = 0, p_nnz, p_nnz + a_nnz
     oq, ob = 0, n
@@ -217,7 +217,7 @@ def kkt_residuals(dims, idx, vals, vecs, x, y, zall, out):  # pragma: no cover -
     out[6] = xpx
     out[7] = qx
     for k in range(6):  # NaN (in x or the duals) fails every comparison: report it as inf
-        if not out[k] == out[k]:
+        if out[k] != out[k]:
             out[k] = np.inf
 
 
@@ -225,8 +225,8 @@ _EMPTY_F = np.zeros(0)
 
 
 def pack_structure(n: int, m_eq: int, m_in: int, has_box: bool,
-                   patterns: Sequence[Optional[Tuple[np.ndarray, np.ndarray]]]
-                   ) -> Tuple[np.ndarray, np.ndarray]:
+                   patterns: Sequence[tuple[np.ndarray, np.ndarray] | None]
+                   ) -> tuple[np.ndarray, np.ndarray]:
     """``(dims, idx)`` of :func:`kkt_residuals` from the CSC ``(indptr, indices)`` of ``P``,
     ``A``, ``C`` (``None``: absent, zero rows)."""
     parts = []
@@ -239,15 +239,15 @@ def pack_structure(n: int, m_eq: int, m_in: int, has_box: bool,
     return dims, np.concatenate(parts)
 
 
-def pack_vectors(n: int, q: np.ndarray, b: Optional[np.ndarray], l: Optional[np.ndarray],
-                 u: Optional[np.ndarray], lb: Optional[np.ndarray], ub: Optional[np.ndarray]
+def pack_vectors(n: int, q: np.ndarray, b: np.ndarray | None, l: np.ndarray | None,
+                 u: np.ndarray | None, lb: np.ndarray | None, ub: np.ndarray | None
                  ) -> np.ndarray:
     """``vecs = [q; b; l; u; lb; ub]`` of :func:`kkt_residuals` (absent ones left out)."""
     return np.concatenate([v for v in (q, b, l, u, lb, ub) if v is not None])
 
 
-def problem_residuals(prob: Any, x: np.ndarray, y: Optional[np.ndarray],
-                      z: Optional[np.ndarray], z_box: Optional[np.ndarray]) -> np.ndarray:
+def problem_residuals(prob: Any, x: np.ndarray, y: np.ndarray | None,
+                      z: np.ndarray | None, z_box: np.ndarray | None) -> np.ndarray:
     """Residual vector of :func:`kkt_residuals` for a :class:`QuadraticProgram` (not a hot path).
 
     Missing duals count as zeros (their residuals then show it).

@@ -18,14 +18,19 @@ written in place (updates replace them), so earlier solutions keep valid problem
 
 from __future__ import annotations
 
-from typing import Any, Dict, Optional
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 
 from shoulder_opt.errors import ProblemError, SolverError
-from shoulder_opt.qp.contract import (Accuracy, is_convex, kkt_residuals, pack_structure,
-                                       pack_vectors)
+from shoulder_opt.qp.contract import (
+    Accuracy,
+    is_convex,
+    kkt_residuals,
+    pack_structure,
+    pack_vectors,
+)
 from shoulder_opt.qp.problem import SYMMETRY_RTOL, QuadraticProgram
 from shoulder_opt.qp.solution import QPSolution, QPStatus, failed
 
@@ -33,7 +38,7 @@ from shoulder_opt.qp.solution import QPSolution, QPStatus, failed
 class Pattern:
     """Fixed canonical CSC pattern (sorted, no duplicates) of an ``(m, n)`` matrix."""
 
-    __slots__ = ("shape", "indices", "indptr", "rows", "cols", "keys", "nnz", "dense", "_T")
+    __slots__ = ("_T", "cols", "dense", "indices", "indptr", "keys", "nnz", "rows", "shape")
 
     def __init__(self, mat: Any, symmetric: bool = False) -> None:
         self.dense = not sp.issparse(mat)
@@ -53,7 +58,7 @@ class Pattern:
         self.cols = np.repeat(np.arange(n), np.diff(self.indptr))
         self.rows = self.indices
         self.keys = self.cols * m + self.rows
-        self._T: Optional[np.ndarray] = None
+        self._T: np.ndarray | None = None
 
     def gather(self, mat: Any) -> np.ndarray:
         """Values of ``mat`` at the pattern positions (new float64 array of length ``nnz``)."""
@@ -115,9 +120,9 @@ class Pattern:
 class _Snapshot:
     """Lazily built :class:`QuadraticProgram` of the handle's data at solve time."""
 
-    __slots__ = ("vec", "mat", "pat", "_prob")
+    __slots__ = ("_prob", "mat", "pat", "vec")
 
-    def __init__(self, vec: Dict[str, Any], mat: Dict[str, Any], pat: Dict[str, Pattern]):
+    def __init__(self, vec: dict[str, Any], mat: dict[str, Any], pat: dict[str, Pattern]):
         self.vec, self.mat, self.pat, self._prob = vec, mat, pat, None
 
     def __call__(self) -> QuadraticProgram:
@@ -133,7 +138,7 @@ _VECTORS = ("q", "b", "l", "u", "lb", "ub")
 _F64 = np.dtype(np.float64)
 _INF = float("inf")
 _count_nonzero = np.count_nonzero
-_NO_MATRICES: Dict[str, np.ndarray] = {}
+_NO_MATRICES: dict[str, np.ndarray] = {}
 _EMPTY_F = np.zeros(0)
 _EMPTY_I = np.zeros(0, dtype=np.int64)
 _SOLVED = QPStatus.SOLVED
@@ -151,8 +156,8 @@ class ParametricSolver:
     #: backend name, e.g. ``"osqp"``
     solver: str = ""
 
-    def __init__(self, problem: QuadraticProgram, settings: Dict[str, Any],
-                 name: str = "", accuracy: Optional[Accuracy] = None) -> None:
+    def __init__(self, problem: QuadraticProgram, settings: dict[str, Any],
+                 name: str = "", accuracy: Accuracy | None = None) -> None:
         if not isinstance(problem, QuadraticProgram):
             raise ProblemError(f"problem must be a QuadraticProgram, got {type(problem).__name__}")
         if name:
@@ -163,20 +168,20 @@ class ParametricSolver:
         self._convex = is_convex(problem.P)
         self._n, self._n_eq, self._n_in = problem.n, problem.n_eq, problem.n_in
         self._has_box = problem.lb is not None
-        self._vec: Dict[str, Any] = {k: getattr(problem, k) for k in _VECTORS}
-        self._pat: Dict[str, Pattern] = {"P": Pattern(problem.P, symmetric=True)}
+        self._vec: dict[str, Any] = {k: getattr(problem, k) for k in _VECTORS}
+        self._pat: dict[str, Pattern] = {"P": Pattern(problem.P, symmetric=True)}
         if problem.A is not None:
             self._pat["A"] = Pattern(problem.A)
         if problem.C is not None:
             self._pat["C"] = Pattern(problem.C)
         self._mat = {k: pat.gather(getattr(problem, k)) for k, pat in self._pat.items()}
-        self._snap: Optional[_Snapshot] = None
+        self._snap: _Snapshot | None = None
         self._dims, self._idx = pack_structure(
             self._n, self._n_eq, self._n_in, self._has_box,
             [(self._pat[k].indptr, self._pat[k].indices) if k in self._pat else None
              for k in ("P", "A", "C")])
-        self._vals: Optional[np.ndarray] = None  # packed matrix values / vectors of the check,
-        self._vecs: Optional[np.ndarray] = None  # rebuilt lazily after an update
+        self._vals: np.ndarray | None = None  # packed matrix values / vectors of the check,
+        self._vecs: np.ndarray | None = None  # rebuilt lazily after an update
         self._zeros = (np.zeros(self._n_eq), np.zeros(self._n_in + (self._n if self._has_box else 0)))
         self._setup()
 
@@ -195,7 +200,7 @@ class ParametricSolver:
         no nonzero outside the pattern set up (:class:`SolverError` otherwise). ``P`` must stay
         symmetric. Raises :class:`ProblemError` on shape / value errors.
         """
-        vec: Dict[str, np.ndarray] = {}
+        vec: dict[str, np.ndarray] = {}
         n, vecs = self._n, self._vec
         # each given vector: a float64 copy (one .copy() for a float64 ndarray of the right
         # shape, else the converting check of _vector), then one cheap value screen
@@ -250,7 +255,7 @@ class ParametricSolver:
                 self._vec = {**vecs, **vec}  # replace, never mutate (see below)
                 self._snap = self._vecs = None
             return
-        mat: Dict[str, np.ndarray] = {}
+        mat: dict[str, np.ndarray] = {}
         for key, value in (() if P is None and A is None and C is None
                            else (("P", P), ("A", A), ("C", C))):
             if value is None:
@@ -328,10 +333,10 @@ class ParametricSolver:
         """True iff every entry is finite (a dot product as a fast screen)."""
         return bool(vec.dot(vec) < _INF) or bool(np.isfinite(vec).all())
 
-    def _finish(self, x: Optional[np.ndarray], y: Optional[np.ndarray], z: Optional[np.ndarray],
-                z_box: Optional[np.ndarray], status: QPStatus, iterations: int = -1,
+    def _finish(self, x: np.ndarray | None, y: np.ndarray | None, z: np.ndarray | None,
+                z_box: np.ndarray | None, status: QPStatus, iterations: int = -1,
                 setup_time: float = 0.0, solve_time: float = 0.0, info: Any = None,
-                zall: Optional[np.ndarray] = None) -> QPSolution:
+                zall: np.ndarray | None = None) -> QPSolution:
         """Solution of the solver's answer, checked against the contract (see :meth:`solve`).
 
         A claimed success (``solved`` / ``solved_inaccurate``) is verified: ``solved`` iff the
@@ -376,14 +381,14 @@ class ParametricSolver:
     def _setup(self) -> None:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def _apply(self, vec: Dict[str, np.ndarray], mat: Dict[str, np.ndarray]) -> None:
+    def _apply(self, vec: dict[str, np.ndarray], mat: dict[str, np.ndarray]) -> None:
         """Push changed vectors / matrix data (pattern order) into the solver."""
 
     def _solve(self) -> QPSolution:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def _warm_start(self, x: Optional[np.ndarray], y: Optional[np.ndarray],
-                    z: Optional[np.ndarray], z_box: Optional[np.ndarray]) -> None:
+    def _warm_start(self, x: np.ndarray | None, y: np.ndarray | None,
+                    z: np.ndarray | None, z_box: np.ndarray | None) -> None:
         """Default: ignore (backends override)."""
 
 
@@ -395,11 +400,11 @@ class RebuildSolver(ParametricSolver):
     :meth:`_finish`.
     """
 
-    def __init__(self, problem: QuadraticProgram, settings: Dict[str, Any], name: str,
-                 one_shot: Any, accuracy: Optional[Accuracy] = None, post: Any = None) -> None:
+    def __init__(self, problem: QuadraticProgram, settings: dict[str, Any], name: str,
+                 one_shot: Any, accuracy: Accuracy | None = None, post: Any = None) -> None:
         self._one_shot = one_shot
         self._post = post
-        self._x0: Optional[np.ndarray] = None
+        self._x0: np.ndarray | None = None
         super().__init__(problem, settings, name, accuracy)
 
     def _setup(self) -> None:

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any, Optional, Union
+from typing import Any, Union
 
 import numpy as np
 import scipy.sparse as sp
@@ -106,13 +106,13 @@ class QuadraticProgram:
 
     P: Matrix
     q: np.ndarray
-    A: Optional[Matrix] = None
-    b: Optional[np.ndarray] = None
-    C: Optional[Matrix] = None
-    l: Optional[np.ndarray] = None
-    u: Optional[np.ndarray] = None
-    lb: Optional[np.ndarray] = None
-    ub: Optional[np.ndarray] = None
+    A: Matrix | None = None
+    b: np.ndarray | None = None
+    C: Matrix | None = None
+    l: np.ndarray | None = None
+    u: np.ndarray | None = None
+    lb: np.ndarray | None = None
+    ub: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.P is None:
@@ -170,7 +170,7 @@ class QuadraticProgram:
             object.__setattr__(self, key, value)
 
     @classmethod
-    def _trusted(cls, **fields: Any) -> "QuadraticProgram":
+    def _trusted(cls, **fields: Any) -> QuadraticProgram:
         """Build without validation from fields already in canonical form (internal use)."""
         obj = object.__new__(cls)
         for f in dataclasses.fields(cls):
@@ -204,11 +204,11 @@ class QuadraticProgram:
             raise ProblemError(f"x must have shape ({self.n},), got shape {x.shape}")
         return float(0.5 * x @ (self.P @ x) + self.q @ x)
 
-    def replace(self, **changes: Any) -> "QuadraticProgram":
+    def replace(self, **changes: Any) -> QuadraticProgram:
         """Copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
 
-    def to_sparse(self) -> "QuadraticProgram":
+    def to_sparse(self) -> QuadraticProgram:
         """Same problem with all matrices as CSC (no re-validation of values)."""
         fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         for key in ("P", "A", "C"):
@@ -216,7 +216,7 @@ class QuadraticProgram:
                 fields[key] = sp.csc_matrix(fields[key])
         return QuadraticProgram._trusted(**fields)
 
-    def to_dense(self) -> "QuadraticProgram":
+    def to_dense(self) -> QuadraticProgram:
         """Same problem with all matrices as dense arrays (no re-validation of values)."""
         fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         for key in ("P", "A", "C"):

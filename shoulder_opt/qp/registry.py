@@ -31,7 +31,7 @@ from __future__ import annotations
 import importlib
 import time
 import warnings
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Any
 
 import numpy as np
 
@@ -61,10 +61,10 @@ _EXTRAS = {name: "pip install shoulder_opt[solvers]"
 _EXTRAS.update({"osqp": "pip install osqp", "proxqp": "pip install proxsuite",
                 "proxqp_sparse": "pip install proxsuite", "casadi": "pip install casadi"})
 
-_TABLE: Dict[str, Backend] = {}
-_ALIASES: Dict[str, str] = {}
+_TABLE: dict[str, Backend] = {}
+_ALIASES: dict[str, str] = {}
 #: backend modules that failed to import, with the reason
-IMPORT_ERRORS: Dict[str, str] = {}
+IMPORT_ERRORS: dict[str, str] = {}
 
 
 def _load() -> None:
@@ -85,12 +85,12 @@ def _load() -> None:
 _load()
 
 
-def available_solvers() -> List[str]:
+def available_solvers() -> list[str]:
     """Names of the installed backends (qualified names; aliases are not repeated)."""
     return list(_TABLE)
 
 
-def resolve(name: str) -> Tuple[str, Backend]:
+def resolve(name: str) -> tuple[str, Backend]:
     """Canonical name and :class:`Backend` of ``name``; :class:`SolverNotFound` if unknown."""
     if not isinstance(name, str):
         raise SolverNotFound(f"solver name must be a string, got {type(name).__name__}")
@@ -110,8 +110,8 @@ def resolve(name: str) -> Tuple[str, Backend]:
     return key, backend
 
 
-def translate_settings(name: str, backend: Backend, settings: Dict[str, Any]
-                       ) -> Tuple[Dict[str, Any], Accuracy]:
+def translate_settings(name: str, backend: Backend, settings: dict[str, Any]
+                       ) -> tuple[dict[str, Any], Accuracy]:
     """Solver-specific settings and the :class:`Accuracy` contract of common + pass-through keywords."""
     accuracy = Accuracy.from_settings(settings)
     limits = {k: v for k, v in settings.items() if k in LIMIT_SETTINGS and v is not None}
@@ -119,7 +119,7 @@ def translate_settings(name: str, backend: Backend, settings: Dict[str, Any]
     if dropped:
         warnings.warn(f"QP solver {name!r} does not support setting(s) {dropped}; ignored",
                       RuntimeWarning, stacklevel=3)
-    common: Dict[str, Any] = {"eps_abs": accuracy.eps_abs, "eps_rel": accuracy.eps_rel,
+    common: dict[str, Any] = {"eps_abs": accuracy.eps_abs, "eps_rel": accuracy.eps_rel,
                               "eps_gap_abs": accuracy.eps_gap_abs,
                               "eps_gap_rel": accuracy.eps_gap_rel}
     common.update({k: v for k, v in limits.items() if k in backend.supported})
@@ -149,7 +149,7 @@ def make_solver(problem: QuadraticProgram, solver: str = "osqp",
         return backend.make(problem, translated, name, accuracy)
     except QPError:
         raise
-    except Exception as exc:  # noqa: BLE001 - foreign setup errors become SolverError
+    except Exception as exc:
         reason = f"{type(exc).__name__}: {exc}"
         rejected = _settings_rejected(name, backend, translated, accuracy)
         if rejected is not None:
@@ -164,8 +164,8 @@ _PROBE = QuadraticProgram(np.eye(1), np.zeros(1), C=np.eye(1), l=-np.ones(1), u=
                           lb=-np.ones(1), ub=np.ones(1))
 
 
-def _settings_rejected(name: str, backend: Backend, translated: Dict[str, Any],
-                       accuracy: Accuracy) -> Optional[BaseException]:
+def _settings_rejected(name: str, backend: Backend, translated: dict[str, Any],
+                       accuracy: Accuracy) -> BaseException | None:
     """The exception the solver raises setting up :data:`_PROBE` with ``translated``, or None."""
     if not translated:
         return None

@@ -19,9 +19,10 @@ residuals ``inf``.
 from __future__ import annotations
 
 import enum
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Any, Callable, Optional, Union
+from typing import Any, Union
 
 import numpy as np
 
@@ -61,14 +62,14 @@ def primal_residual(prob: QuadraticProgram, x: np.ndarray) -> float:
     return float(problem_residuals(prob, x, None, None, None)[0])
 
 
-def dual_residual(prob: QuadraticProgram, x: np.ndarray, y: Optional[np.ndarray],
-                  z: Optional[np.ndarray], z_box: Optional[np.ndarray]) -> float:
+def dual_residual(prob: QuadraticProgram, x: np.ndarray, y: np.ndarray | None,
+                  z: np.ndarray | None, z_box: np.ndarray | None) -> float:
     """Inf-norm of ``P x + q + A'y + C'z + z_box`` and of the duals' sign violations."""
     return float(problem_residuals(prob, x, y, z, z_box)[2])
 
 
-def duality_gap(prob: QuadraticProgram, x: np.ndarray, y: Optional[np.ndarray],
-                z: Optional[np.ndarray], z_box: Optional[np.ndarray]) -> float:
+def duality_gap(prob: QuadraticProgram, x: np.ndarray, y: np.ndarray | None,
+                z: np.ndarray | None, z_box: np.ndarray | None) -> float:
     """qpbenchmark's duality gap ``|x'Px + q'x + b'y + u'z+ + l'z- + ub'z_box+ + lb'z_box-|``.
 
     This is qpsolvers' ``Solution.duality_gap`` with ``G = [C; -C]``, ``h = [u; -l]``
@@ -97,10 +98,10 @@ class QPSolution:
         (:mod:`shoulder_opt.qp.contract`) computed at solve time; ``inf`` without ``x``.
     """
 
-    x: Optional[np.ndarray]
-    y: Optional[np.ndarray]
-    z: Optional[np.ndarray]
-    z_box: Optional[np.ndarray]
+    x: np.ndarray | None
+    y: np.ndarray | None
+    z: np.ndarray | None
+    z_box: np.ndarray | None
     status: QPStatus
     iterations: int = -1
     setup_time: float = 0.0
@@ -111,7 +112,7 @@ class QPSolution:
     dual_residual: float = _INF
     duality_gap: float = _INF
     objective: float = _NAN
-    source: Optional[ProblemSource] = field(default=None, repr=False)
+    source: ProblemSource | None = field(default=None, repr=False)
 
     @property
     def found(self) -> bool:
@@ -119,7 +120,7 @@ class QPSolution:
         return self.status is QPStatus.SOLVED
 
     @cached_property
-    def problem(self) -> Optional[QuadraticProgram]:
+    def problem(self) -> QuadraticProgram | None:
         """Problem data this solution was computed for."""
         src = self.source
         if src is None or isinstance(src, QuadraticProgram):
@@ -127,7 +128,7 @@ class QPSolution:
         return src()
 
 
-def failed(status: QPStatus, solver: str, problem: Optional[ProblemSource] = None,
+def failed(status: QPStatus, solver: str, problem: ProblemSource | None = None,
            iterations: int = -1, setup_time: float = 0.0, solve_time: float = 0.0,
            info: Any = None) -> QPSolution:
     """Solution object for a solve that gave no ``x`` (a claimed success becomes ``error``)."""

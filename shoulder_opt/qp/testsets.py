@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Dict, Tuple, Union
 
 import numpy as np
 import scipy.io
@@ -28,8 +27,8 @@ MM_INFINITY = 9e19
 EQUALITY_GAP = 1e-10
 
 
-def load_maros_meszaros(path: Union[str, Path], split: bool = True
-                        ) -> Tuple[QuadraticProgram, float]:
+def load_maros_meszaros(path: str | Path, split: bool = True
+                        ) -> tuple[QuadraticProgram, float]:
     """Problem and constant objective term ``r`` of one ``.mat`` file.
 
     With ``split=False`` every row stays in ``C`` (``l <= C x <= u``).
@@ -55,7 +54,7 @@ def load_maros_meszaros(path: Union[str, Path], split: bool = True
     lb, ub = l[m - n:], u[m - n:]
     Cm, lc, uc = A[:m - n], l[:m - n], u[:m - n]
     is_eq = (uc - lc) < EQUALITY_GAP
-    kwargs: Dict[str, object] = {"lb": lb, "ub": ub}
+    kwargs: dict[str, object] = {"lb": lb, "ub": ub}
     if is_eq.any():
         kwargs.update(A=Cm[is_eq].tocsc(), b=uc[is_eq])
     if (~is_eq).any():
@@ -63,7 +62,7 @@ def load_maros_meszaros(path: Union[str, Path], split: bool = True
     return QuadraticProgram(P, q, **kwargs), r
 
 
-def reference_objectives(directory: Union[str, Path]) -> Dict[str, dict]:
+def reference_objectives(directory: str | Path) -> dict[str, dict]:
     """``reference_objectives.json`` of a test-set directory (name -> {n, m, objective})."""
     with open(Path(directory) / "reference_objectives.json", encoding="utf-8") as fh:
         return json.load(fh)

@@ -6,15 +6,15 @@ import contextlib
 import ctypes
 import os
 import sys
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Any, Callable, Dict, Iterator
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 
 from shoulder_opt.qp.contract import CONTRACT_SETTINGS
 from shoulder_opt.qp.parametric import ParametricSolver
-from shoulder_opt.qp.problem import QuadraticProgram
 from shoulder_opt.qp.solution import QPSolution, QPStatus, failed
 
 #: settings that are not part of the accuracy contract, translated where the solver has them
@@ -39,18 +39,18 @@ class Backend:
     """
 
     make: Callable[..., ParametricSolver]
-    translate: Callable[[Dict[str, Any]], Dict[str, Any]]
+    translate: Callable[[dict[str, Any]], dict[str, Any]]
     supported: tuple = LIMIT_SETTINGS
     extra: str = ""
     native_handle: bool = True
     description: str = ""
 
 
-def rename(mapping: Dict[str, tuple]) -> Callable[[Dict[str, Any]], Dict[str, Any]]:
+def rename(mapping: dict[str, tuple]) -> Callable[[dict[str, Any]], dict[str, Any]]:
     """Translator that renames each common key to one or more solver keys."""
 
-    def translate(common: Dict[str, Any]) -> Dict[str, Any]:
-        out: Dict[str, Any] = {}
+    def translate(common: dict[str, Any]) -> dict[str, Any]:
+        out: dict[str, Any] = {}
         for key, value in common.items():
             for target in mapping.get(key, ()):
                 out[target] = value
@@ -95,7 +95,7 @@ def stack_rows(blocks: list, n: int) -> tuple:
     return stacked, pos
 
 
-def guess_status(text: str) -> "QPStatus":
+def guess_status(text: str) -> QPStatus:
     """Map a solver's free-text status of a failed solve to a :class:`QPStatus`."""
     t = text.lower().replace("_", " ")
     if "dual infeas" in t or "dualinfeas" in t or "unbounded" in t:

@@ -15,13 +15,19 @@ Plugins checked to work on a smoke test: ``qpoases``, ``osqp``, ``qrqp``, ``prox
 from __future__ import annotations
 
 import time
-from typing import Any, Dict
+from typing import Any
 
 import casadi as ca
 import numpy as np
 
-from shoulder_opt.qp.backends.base import (POLISH_BELOW, Backend, check_highs, guess_status,
-                                           silenced_stdout, stack_rows)
+from shoulder_opt.qp.backends.base import (
+    POLISH_BELOW,
+    Backend,
+    check_highs,
+    guess_status,
+    silenced_stdout,
+    stack_rows,
+)
 from shoulder_opt.qp.contract import Accuracy
 from shoulder_opt.qp.parametric import ParametricSolver
 from shoulder_opt.qp.problem import QuadraticProgram
@@ -40,12 +46,12 @@ _QUIET = {
 
 
 def _translate(plugin: str):
-    def translate(common: Dict[str, Any]) -> Dict[str, Any]:
+    def translate(common: dict[str, Any]) -> dict[str, Any]:
         eps, rel = common["eps_abs"], common["eps_rel"]
         gap_abs, gap_rel = common["eps_gap_abs"], common["eps_gap_rel"]
         it, tl, verbose = common.get("max_iter"), common.get("time_limit"), common.get("verbose")
-        top: Dict[str, Any] = {}
-        inner: Dict[str, Any] = {}
+        top: dict[str, Any] = {}
+        inner: dict[str, Any] = {}
         if plugin == "qpoases":  # active set to machine precision: no tolerance mapped
             if it is not None:
                 top["nWSR"] = int(it)
@@ -124,7 +130,7 @@ class CasadiSolver(ParametricSolver):
     def _setup(self) -> None:
         t0 = time.perf_counter()
         plugin = self.solver.split(":", 1)[1]
-        n, n_eq, n_in = self._n, self._n_eq, self._n_in
+        n = self._n
         pp = self._pat["P"]
         self._hsp = _sparsity(pp.shape, pp.indptr, pp.indices)
         blocks = [(k, self._pat[k]) for k in ("A", "C") if k in self._pat]
@@ -132,7 +138,7 @@ class CasadiSolver(ParametricSolver):
         for key, pos in self._pos.items():
             self._a.data[pos] = self._mat[key]
         self._asp = _sparsity(self._a.shape, self._a.indptr, self._a.indices)
-        opts: Dict[str, Any] = {"error_on_fail": False}
+        opts: dict[str, Any] = {"error_on_fail": False}
         for key, value in _QUIET.get(plugin, {}).items():
             opts[key] = dict(value) if isinstance(value, dict) else value
         for key, value in self.settings.items():
@@ -140,7 +146,7 @@ class CasadiSolver(ParametricSolver):
                 opts[key].update(value)
             else:
                 opts[key] = value
-        if plugin == "qpoases" and not opts.get("printLevel", "none") != "none":
+        if plugin == "qpoases" and opts.get("printLevel", "none") == "none":
             with silenced_stdout():  # its banner ignores printLevel
                 self._f = ca.conic("qp", plugin, {"h": self._hsp, "a": self._asp}, opts)
         else:
@@ -159,7 +165,7 @@ class CasadiSolver(ParametricSolver):
         setup_time, self._pending_setup = self._pending_setup, 0.0
         snap = self._snapshot()
         plugin = self.solver.split(":", 1)[1]
-        n, n_eq, n_in, v = self._n, self._n_eq, self._n_in, self._vec
+        n_eq, n_in, v = self._n_eq, self._n_in, self._vec
         t0 = time.perf_counter()
         try:
             args = {
@@ -214,7 +220,7 @@ class CasadiSolver(ParametricSolver):
 
 
 def _backend(plugin: str) -> Backend:
-    def make(problem: QuadraticProgram, settings: Dict[str, Any], name: str,
+    def make(problem: QuadraticProgram, settings: dict[str, Any], name: str,
              accuracy: Accuracy) -> ParametricSolver:
         return CasadiSolver(problem, settings, name, accuracy)
 

@@ -11,13 +11,18 @@ it is split into ``y`` (equalities), ``z`` (rows of C) and ``z_box``.
 from __future__ import annotations
 
 import time
-from typing import Any, Dict
+from typing import Any
 
 import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from shoulder_opt.qp.backends.base import POLISH_BELOW, Backend, silenced_stdout, stack_rows
+from shoulder_opt.qp.backends.base import (
+    POLISH_BELOW,
+    Backend,
+    silenced_stdout,
+    stack_rows,
+)
 from shoulder_opt.qp.contract import Accuracy
 from shoulder_opt.qp.parametric import ParametricSolver
 from shoulder_opt.qp.problem import QuadraticProgram
@@ -97,8 +102,8 @@ class OSQPSolver(ParametricSolver):
         self._quiet_polish = bool(settings.get("polishing")) and not settings.get("verbose")
         self._pending_setup = time.perf_counter() - t0
 
-    def _apply(self, vec: Dict[str, np.ndarray], mat: Dict[str, np.ndarray]) -> None:
-        kw: Dict[str, Any] = {}
+    def _apply(self, vec: dict[str, np.ndarray], mat: dict[str, np.ndarray]) -> None:
+        kw: dict[str, Any] = {}
         if "q" in vec:
             kw["q"] = vec["q"]
         bounds = False
@@ -160,16 +165,16 @@ class OSQPSolver(ParametricSolver):
         self._osqp.warm_start(x=x, y=dual)
 
 
-def _make(problem: QuadraticProgram, settings: Dict[str, Any], name: str,
+def _make(problem: QuadraticProgram, settings: dict[str, Any], name: str,
           accuracy: Accuracy) -> ParametricSolver:
     return OSQPSolver(problem, settings, name, accuracy)
 
 
-def translate(common: Dict[str, Any]) -> Dict[str, Any]:
+def translate(common: dict[str, Any]) -> dict[str, Any]:
     """OSQP's ``eps_abs``/``eps_rel`` (its primal, dual and, with ``check_dualgap``, gap test
     use both); OSQP has no separate gap tolerance: the tighter of the contract's pairs is sent.
     Polishing is switched on when ``eps_abs < 1e-6`` (ADMM alone rarely gets there)."""
-    out: Dict[str, Any] = {
+    out: dict[str, Any] = {
         "eps_abs": min(common["eps_abs"], common["eps_gap_abs"]),
         "eps_rel": min(common["eps_rel"], common["eps_gap_rel"]),
         "check_dualgap": True,

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import time
 import warnings
-from typing import Any, Dict, Optional
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -60,7 +60,7 @@ class _ProxQPBase(ParametricSolver):
                 raise SolverError(f"{self.solver}: unknown ProxQP setting {key!r}")
             setattr(st, key, value)
         self._first = True
-        self._ws: Optional[tuple] = None
+        self._ws: tuple | None = None
 
     def _bind_results(self) -> None:
         """Keep ProxSuite's result vectors: numpy views of its fixed-size buffers, live across
@@ -138,8 +138,8 @@ class ProxQPDenseSolver(_ProxQPBase):
         self._bind_results()
         self._pending_setup = time.perf_counter() - t0
 
-    def _apply(self, vec: Dict[str, np.ndarray], mat: Dict[str, np.ndarray]) -> None:
-        kw: Dict[str, Any] = {}
+    def _apply(self, vec: dict[str, np.ndarray], mat: dict[str, np.ndarray]) -> None:
+        kw: dict[str, Any] = {}
         for key, value in mat.items():
             pat, buf = self._pat[key], self._dense[key]
             buf[pat.rows, pat.cols] = value
@@ -194,8 +194,8 @@ class ProxQPSparseSolver(_ProxQPBase):
         self._bind_results()
         self._pending_setup = time.perf_counter() - t0
 
-    def _apply(self, vec: Dict[str, np.ndarray], mat: Dict[str, np.ndarray]) -> None:
-        kw: Dict[str, Any] = {}
+    def _apply(self, vec: dict[str, np.ndarray], mat: dict[str, np.ndarray]) -> None:
+        kw: dict[str, Any] = {}
         if "P" in mat:
             kw["H"] = _csc(self._pat["P"], mat["P"])
         if "A" in mat:
@@ -221,20 +221,20 @@ class ProxQPSparseSolver(_ProxQPBase):
         self._qp.update(**kw)
 
 
-def _dense(problem: QuadraticProgram, settings: Dict[str, Any], name: str,
+def _dense(problem: QuadraticProgram, settings: dict[str, Any], name: str,
            accuracy: Accuracy) -> ParametricSolver:
     return ProxQPDenseSolver(problem, settings, name, accuracy)
 
 
-def _sparse(problem: QuadraticProgram, settings: Dict[str, Any], name: str,
+def _sparse(problem: QuadraticProgram, settings: dict[str, Any], name: str,
             accuracy: Accuracy) -> ParametricSolver:
     return ProxQPSparseSolver(problem, settings, name, accuracy)
 
 
-def translate(common: Dict[str, Any]) -> Dict[str, Any]:
+def translate(common: dict[str, Any]) -> dict[str, Any]:
     """ProxQP's ``eps_abs``/``eps_rel`` and its duality-gap test (``check_duality_gap`` with
     ``eps_duality_gap_abs/rel``): the whole contract."""
-    out: Dict[str, Any] = {
+    out: dict[str, Any] = {
         "eps_abs": common["eps_abs"], "eps_rel": common["eps_rel"], "check_duality_gap": True,
         "eps_duality_gap_abs": common["eps_gap_abs"],
         "eps_duality_gap_rel": common["eps_gap_rel"],

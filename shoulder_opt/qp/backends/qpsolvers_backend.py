@@ -14,15 +14,21 @@ from __future__ import annotations
 import contextlib
 import time
 import warnings
-from typing import Any, Callable, Dict, Optional, Tuple
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import qpsolvers
 import scipy.sparse as sp
 
 from shoulder_opt.errors import SolverError
-from shoulder_opt.qp.backends.base import (POLISH_BELOW, Backend, check_highs, guess_status,
-                                           silenced_stdout)
+from shoulder_opt.qp.backends.base import (
+    POLISH_BELOW,
+    Backend,
+    check_highs,
+    guess_status,
+    silenced_stdout,
+)
 from shoulder_opt.qp.contract import Accuracy
 from shoulder_opt.qp.parametric import ParametricSolver, RebuildSolver
 from shoulder_opt.qp.problem import QuadraticProgram
@@ -32,14 +38,14 @@ from shoulder_opt.qp.solution import QPStatus
 _WARM = {"osqp", "proxqp", "daqp"}
 
 
-def _translate(inner: str) -> Callable[[Dict[str, Any]], Dict[str, Any]]:
+def _translate(inner: str) -> Callable[[dict[str, Any]], dict[str, Any]]:
     """The contract (and limits) in ``inner``'s own names (see docs/qp.md, backend table)."""
 
-    def translate(common: Dict[str, Any]) -> Dict[str, Any]:
+    def translate(common: dict[str, Any]) -> dict[str, Any]:
         a, r = common["eps_abs"], common["eps_rel"]
         ga, gr = common["eps_gap_abs"], common["eps_gap_rel"]
         it, tl = common.get("max_iter"), common.get("time_limit")
-        out: Dict[str, Any] = {}
+        out: dict[str, Any] = {}
         if inner == "osqp":
             out.update(eps_abs=min(a, ga), eps_rel=min(r, gr), check_dualgap=True)
             if out["eps_abs"] < POLISH_BELOW:
@@ -95,7 +101,7 @@ def _vstack(blocks: list, sparse: bool) -> Any:
     return np.vstack(blocks)
 
 
-def _failure_status(inner: str, extras: Dict[str, Any], caught: list) -> QPStatus:
+def _failure_status(inner: str, extras: dict[str, Any], caught: list) -> QPStatus:
     """Status of a failed qpsolvers solve from what the wrapper kept.
 
     ``extras["info"].status`` (ProxQP, PIQP, OSQP) or ``extras["status"]`` (Clarabel) name the
@@ -114,8 +120,8 @@ def _failure_status(inner: str, extras: Dict[str, Any], caught: list) -> QPStatu
     return QPStatus.ERROR
 
 
-def solve_once(prob: QuadraticProgram, settings: Dict[str, Any], initvals: Optional[np.ndarray],
-               inner: str) -> Tuple:
+def solve_once(prob: QuadraticProgram, settings: dict[str, Any], initvals: np.ndarray | None,
+               inner: str) -> tuple:
     """One qpsolvers solve of ``prob`` with ``inner`` (a qpsolvers solver name).
 
     Returns the raw answer ``(x, y, z, z_box, status, iterations, setup_time, solve_time,
@@ -185,10 +191,10 @@ def solve_once(prob: QuadraticProgram, settings: Dict[str, Any], initvals: Optio
 _PROBE = QuadraticProgram(np.eye(1), np.zeros(1), C=np.eye(1), l=-np.ones(1), u=np.ones(1),
                           lb=-np.ones(1), ub=np.ones(1))
 #: (solver, repr(settings)) -> rejection message or None, so each settings set is tried once
-_CHECKED: Dict[tuple, Optional[str]] = {}
+_CHECKED: dict[tuple, str | None] = {}
 
 
-def check_settings(inner: str, name: str, settings: Dict[str, Any]) -> None:
+def check_settings(inner: str, name: str, settings: dict[str, Any]) -> None:
     """Raise :class:`SolverError` when ``inner`` rejects ``settings`` on a trivial QP.
 
     The handle rebuilds at each solve, so without this a misspelt setting would only show as
@@ -209,7 +215,7 @@ def check_settings(inner: str, name: str, settings: Dict[str, Any]) -> None:
 
 
 def _backend(inner: str) -> Backend:
-    def make(problem: QuadraticProgram, settings: Dict[str, Any], name: str,
+    def make(problem: QuadraticProgram, settings: dict[str, Any], name: str,
              accuracy: Accuracy) -> ParametricSolver:
         check_settings(inner, name, settings)
 
