@@ -6,11 +6,18 @@ import warnings
 
 import numpy as np
 import pytest
+from qp_cases import CANNOT_MEET, rand_pd, reference, solvers
 
 from shoulder_opt.errors import SolverError
-from shoulder_opt.qp import QPStatus, QuadraticProgram, SolverSetupError, make_solver, solve
+from shoulder_opt.qp import (
+    QPStatus,
+    QuadraticProgram,
+    SolverSetupError,
+    make_solver,
+    solve,
+)
+from shoulder_opt.qp.backends.base import LIMIT_SETTINGS
 from shoulder_opt.qp.registry import resolve
-from qp_cases import rand_pd, reference, solvers
 
 #: a valid value of each common setting (loose enough that every solver still converges)
 COMMON = {"eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 10_000, "time_limit": 10.0,
@@ -52,9 +59,13 @@ def test_every_common_setting_on_every_backend(solver, setting):
         sol = solve(prob, solver, **{key: val})
     dropped = [w for w in caught if issubclass(w.category, RuntimeWarning)
                and "does not support" in str(w.message)]
-    assert bool(dropped) is (key not in backend.supported), [str(w.message) for w in caught]
-    assert sol.found, (sol.status, sol.info)
-    assert sol.status in (QPStatus.SOLVED, QPStatus.SOLVED_INACCURATE)
+    # the contract tolerances go to every backend; only unsupported limits are dropped
+    assert bool(dropped) is (key in LIMIT_SETTINGS and key not in backend.supported), \
+        [str(w.message) for w in caught]
+    if solver in CANNOT_MEET and not sol.found:
+        assert sol.status is QPStatus.SOLVED_INACCURATE and sol.x is not None, sol.status
+        return
+    assert sol.found and sol.status is QPStatus.SOLVED, (sol.status, sol.info)
     x_ref, _ = reference(prob)
     np.testing.assert_allclose(sol.x, x_ref, atol=1e-2)  # default accuracy of the loosest
     assert sol.primal_residual <= 1e-2
@@ -102,7 +113,7 @@ def test_setup_failure_on_valid_data_is_a_status():
     the reason in info; make_solver raises SolverSetupError (a SolverError)."""
     for settings in ({}, {"eps_abs": 1e-6, "polishing": True}):  # accepted settings either way
         sol = solve(_nonconvex(), "osqp", **settings)
-        assert sol.status == QPStatus.ERROR and not sol.found and sol.x is None
+        assert sol.status == QPStatus.NON_CONVEX and not sol.found and sol.x is None
         assert isinstance(sol.info, SolverSetupError) and "NONCVX" in str(sol.info)
         assert sol.solver == "osqp" and sol.primal_residual == np.inf
         with pytest.raises(SolverSetupError, match="NONCVX"):

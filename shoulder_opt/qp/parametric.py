@@ -5,7 +5,10 @@ pattern of ``P``, ``A`` and ``C`` (chosen at setup), cheap shape/value checks in
 :meth:`~ParametricSolver.update`, and a lazily materialised :class:`QuadraticProgram` snapshot
 for the residuals of each :class:`~shoulder_opt.qp.solution.QPSolution`. Backends subclass it and
 implement ``_setup``, ``_apply`` (push changed values into the solver), ``_solve`` and
-``_warm_start``.
+``_warm_start``; ``_solve`` hands the solver's answer to :meth:`~ParametricSolver._finish`, which
+checks it against the accuracy contract (:mod:`shoulder_opt.qp.contract`) with one compiled pass
+over the handle's data. Convexity of ``P`` is tested at set-up and when ``update`` changes ``P``
+(never per solve); a non-convex ``P`` makes ``solve`` return ``status=non_convex``.
 
 Patterns: a sparse matrix keeps its stored entries (explicit zeros included; ``P``'s pattern is
 symmetrised); a dense matrix reserves *every* entry. An update whose nonzeros fall outside the
@@ -15,20 +18,27 @@ written in place (updates replace them), so earlier solutions keep valid problem
 
 from __future__ import annotations
 
-from typing import Any, Dict, Optional
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 
 from shoulder_opt.errors import ProblemError, SolverError
+from shoulder_opt.qp.contract import (
+    Accuracy,
+    is_convex,
+    kkt_residuals,
+    pack_structure,
+    pack_vectors,
+)
 from shoulder_opt.qp.problem import SYMMETRY_RTOL, QuadraticProgram
-from shoulder_opt.qp.solution import QPSolution
+from shoulder_opt.qp.solution import QPSolution, QPStatus, failed
 
 
 class Pattern:
     """Fixed canonical CSC pattern (sorted, no duplicates) of an ``(m, n)`` matrix."""
 
-    __slots__ = ("shape", "indices", "indptr", "rows", "cols", "keys", "nnz", "dense", "_T")
+    __slots__ = ("_T", "cols", "dense", "indices", "indptr", "keys", "nnz", "rows", "shape")
 
     def __init__(self, mat: Any, symmetric: bool = False) -> None:
         self.dense = not sp.issparse(mat)
@@ -48,7 +58,7 @@ class Pattern:
         self.cols = np.repeat(np.arange(n), np.diff(self.indptr))
         self.rows = self.indices
         self.keys = self.cols * m + self.rows
-        self._T: Optional[np.ndarray] = None
+        self._T: np.ndarray | None = None
 
     def gather(self, mat: Any) -> np.ndarray:
         """Values of ``mat`` at the pattern positions (new float64 array of length ``nnz``)."""
@@ -110,9 +120,9 @@ class Pattern:
 class _Snapshot:
     """Lazily built :class:`QuadraticProgram` of the handle's data at solve time."""
 
-    __slots__ = ("vec", "mat", "pat", "_prob")
+    __slots__ = ("_prob", "mat", "pat", "vec")
 
-    def __init__(self, vec: Dict[str, Any], mat: Dict[str, Any], pat: Dict[str, Pattern]):
+    def __init__(self, vec: dict[str, Any], mat: dict[str, Any], pat: dict[str, Pattern]):
         self.vec, self.mat, self.pat, self._prob = vec, mat, pat, None
 
     def __call__(self) -> QuadraticProgram:
@@ -128,7 +138,11 @@ _VECTORS = ("q", "b", "l", "u", "lb", "ub")
 _F64 = np.dtype(np.float64)
 _INF = float("inf")
 _count_nonzero = np.count_nonzero
-_NO_MATRICES: Dict[str, np.ndarray] = {}
+_NO_MATRICES: dict[str, np.ndarray] = {}
+_EMPTY_F = np.zeros(0)
+_EMPTY_I = np.zeros(0, dtype=np.int64)
+_SOLVED = QPStatus.SOLVED
+_INACCURATE = QPStatus.SOLVED_INACCURATE
 
 
 class ParametricSolver:
@@ -142,23 +156,33 @@ class ParametricSolver:
     #: backend name, e.g. ``"osqp"``
     solver: str = ""
 
-    def __init__(self, problem: QuadraticProgram, settings: Dict[str, Any],
-                 name: str = "") -> None:
+    def __init__(self, problem: QuadraticProgram, settings: dict[str, Any],
+                 name: str = "", accuracy: Accuracy | None = None) -> None:
         if not isinstance(problem, QuadraticProgram):
             raise ProblemError(f"problem must be a QuadraticProgram, got {type(problem).__name__}")
         if name:
             self.solver = name
         self.settings = dict(settings)
+        #: the accuracy contract every solve is checked against
+        self.accuracy = accuracy if accuracy is not None else Accuracy()
+        self._convex = is_convex(problem.P)
         self._n, self._n_eq, self._n_in = problem.n, problem.n_eq, problem.n_in
         self._has_box = problem.lb is not None
-        self._vec: Dict[str, Any] = {k: getattr(problem, k) for k in _VECTORS}
-        self._pat: Dict[str, Pattern] = {"P": Pattern(problem.P, symmetric=True)}
+        self._vec: dict[str, Any] = {k: getattr(problem, k) for k in _VECTORS}
+        self._pat: dict[str, Pattern] = {"P": Pattern(problem.P, symmetric=True)}
         if problem.A is not None:
             self._pat["A"] = Pattern(problem.A)
         if problem.C is not None:
             self._pat["C"] = Pattern(problem.C)
         self._mat = {k: pat.gather(getattr(problem, k)) for k, pat in self._pat.items()}
-        self._snap: Optional[_Snapshot] = None
+        self._snap: _Snapshot | None = None
+        self._dims, self._idx = pack_structure(
+            self._n, self._n_eq, self._n_in, self._has_box,
+            [(self._pat[k].indptr, self._pat[k].indices) if k in self._pat else None
+             for k in ("P", "A", "C")])
+        self._vals: np.ndarray | None = None  # packed matrix values / vectors of the check,
+        self._vecs: np.ndarray | None = None  # rebuilt lazily after an update
+        self._zeros = (np.zeros(self._n_eq), np.zeros(self._n_in + (self._n if self._has_box else 0)))
         self._setup()
 
     # -- public API -------------------------------------------------------------------------
@@ -176,7 +200,7 @@ class ParametricSolver:
         no nonzero outside the pattern set up (:class:`SolverError` otherwise). ``P`` must stay
         symmetric. Raises :class:`ProblemError` on shape / value errors.
         """
-        vec: Dict[str, np.ndarray] = {}
+        vec: dict[str, np.ndarray] = {}
         n, vecs = self._n, self._vec
         # each given vector: a float64 copy (one .copy() for a float64 ndarray of the right
         # shape, else the converting check of _vector), then one cheap value screen
@@ -229,9 +253,9 @@ class ParametricSolver:
             if vec:
                 self._apply(vec, _NO_MATRICES)
                 self._vec = {**vecs, **vec}  # replace, never mutate (see below)
-                self._snap = None
+                self._snap = self._vecs = None
             return
-        mat: Dict[str, np.ndarray] = {}
+        mat: dict[str, np.ndarray] = {}
         for key, value in (() if P is None and A is None and C is None
                            else (("P", P), ("A", A), ("C", C))):
             if value is None:
@@ -254,16 +278,27 @@ class ParametricSolver:
             mat[key] = data
         if not vec and not mat:
             return
+        if "P" in mat:  # convexity: only when P changes (not on the vector-only hot path)
+            self._convex = is_convex(self._pat["P"].matrix(mat["P"]))
         self._apply(vec, mat)
         # replace (never mutate) the dicts: snapshots of earlier solves keep the old ones
         if vec:
             self._vec = {**vecs, **vec}
+            self._vecs = None
         if mat:
             self._mat = {**self._mat, **mat}
+            self._vals = None
         self._snap = None
 
     def solve(self) -> QPSolution:
-        """Solve, warm started from the previous solution (or an explicit :meth:`warm_start`)."""
+        """Solve, warm started from the previous solution (or an explicit :meth:`warm_start`).
+
+        ``status=solved`` (``found``) only when the layer's residuals meet :attr:`accuracy`;
+        ``solved_inaccurate`` keeps the solver's ``x`` and duals (best effort, not found).
+        """
+        if not self._convex:
+            return failed(QPStatus.NON_CONVEX, self.solver, self._snapshot(),
+                          info="P is not positive semidefinite")
         return self._solve()
 
     def warm_start(self, x: Any = None, y: Any = None, z: Any = None,
@@ -298,6 +333,45 @@ class ParametricSolver:
         """True iff every entry is finite (a dot product as a fast screen)."""
         return bool(vec.dot(vec) < _INF) or bool(np.isfinite(vec).all())
 
+    def _finish(self, x: np.ndarray | None, y: np.ndarray | None, z: np.ndarray | None,
+                z_box: np.ndarray | None, status: QPStatus, iterations: int = -1,
+                setup_time: float = 0.0, solve_time: float = 0.0, info: Any = None,
+                zall: np.ndarray | None = None) -> QPSolution:
+        """Solution of the solver's answer, checked against the contract (see :meth:`solve`).
+
+        A claimed success (``solved`` / ``solved_inaccurate``) is verified: ``solved`` iff the
+        residuals meet :attr:`accuracy`; a non-finite ``x`` (or duals) gives ``error``. Missing
+        duals count as zeros (the dual residual then shows it). ``zall`` (optional): ``[z; z_box]``
+        when the solver has them in one buffer already. Any other status gives no ``x``.
+        """
+        snap = self._snap or self._snapshot()
+        if (status is not _SOLVED and status is not _INACCURATE) or x is None:
+            return failed(status, self.solver, snap, iterations, setup_time, solve_time, info)
+        if self._vecs is None:
+            v = self._vec
+            self._vecs = pack_vectors(self._n, v["q"], v["b"], v["l"], v["u"], v["lb"], v["ub"])
+        if self._vals is None:
+            self._vals = np.concatenate([self._mat[k] for k in ("P", "A", "C") if k in self._mat])
+        if zall is None:
+            if self._has_box:
+                zall = np.concatenate((self._zeros[1][:self._n_in] if z is None else z,
+                                       self._zeros[1][self._n_in:] if z_box is None else z_box))
+            else:
+                zall = self._zeros[1] if z is None else z
+        out = np.empty(8)
+        kkt_residuals(self._dims, self._idx, self._vals, self._vecs, x,
+                      self._zeros[0] if y is None else y, zall, out)
+        r_p, s_p, r_d, s_d, r_g, s_g, xpx, qx = out.tolist()
+        if not (r_p < _INF and r_d < _INF and r_g < _INF):
+            return failed(QPStatus.ERROR, self.solver, snap, iterations, setup_time, solve_time,
+                          info)
+        acc = self.accuracy
+        met = (r_p <= acc.eps_abs + acc.eps_rel * s_p and r_d <= acc.eps_abs + acc.eps_rel * s_d
+               and r_g <= acc.eps_gap_abs + acc.eps_gap_rel * s_g)
+        return QPSolution(x, y, z, z_box, _SOLVED if met else _INACCURATE, iterations,
+                          setup_time, solve_time, self.solver, info, r_p, r_d, r_g,
+                          0.5 * xpx + qx, snap)
+
     def _snapshot(self) -> _Snapshot:
         if self._snap is None:
             self._snap = _Snapshot(self._vec, self._mat, self._pat)
@@ -307,36 +381,41 @@ class ParametricSolver:
     def _setup(self) -> None:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def _apply(self, vec: Dict[str, np.ndarray], mat: Dict[str, np.ndarray]) -> None:
+    def _apply(self, vec: dict[str, np.ndarray], mat: dict[str, np.ndarray]) -> None:
         """Push changed vectors / matrix data (pattern order) into the solver."""
 
     def _solve(self) -> QPSolution:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def _warm_start(self, x: Optional[np.ndarray], y: Optional[np.ndarray],
-                    z: Optional[np.ndarray], z_box: Optional[np.ndarray]) -> None:
+    def _warm_start(self, x: np.ndarray | None, y: np.ndarray | None,
+                    z: np.ndarray | None, z_box: np.ndarray | None) -> None:
         """Default: ignore (backends override)."""
 
 
 class RebuildSolver(ParametricSolver):
     """Fallback handle for one-shot backends: rebuild at each solve, warm start with ``x``.
 
-    ``one_shot(problem, settings, initvals)`` must return a :class:`QPSolution`.
+    ``one_shot(problem, settings, initvals)`` returns the solver's raw answer
+    ``(x, y, z, z_box, status, iterations, setup_time, solve_time, info)``, then checked by
+    :meth:`_finish`.
     """
 
-    def __init__(self, problem: QuadraticProgram, settings: Dict[str, Any], name: str,
-                 one_shot: Any) -> None:
+    def __init__(self, problem: QuadraticProgram, settings: dict[str, Any], name: str,
+                 one_shot: Any, accuracy: Accuracy | None = None, post: Any = None) -> None:
         self._one_shot = one_shot
-        self._x0: Optional[np.ndarray] = None
-        super().__init__(problem, settings, name)
+        self._post = post
+        self._x0: np.ndarray | None = None
+        super().__init__(problem, settings, name, accuracy)
 
     def _setup(self) -> None:
         pass
 
     def _solve(self) -> QPSolution:
         snap = self._snapshot()
-        sol = self._one_shot(snap(), self.settings, self._x0)
-        if sol.found:
+        sol = self._finish(*self._one_shot(snap(), self.settings, self._x0))
+        if self._post is not None:
+            sol = self._post(sol)
+        if sol.x is not None:
             self._x0 = sol.x
         return sol
 

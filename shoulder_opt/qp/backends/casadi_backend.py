@@ -15,15 +15,23 @@ Plugins checked to work on a smoke test: ``qpoases``, ``osqp``, ``qrqp``, ``prox
 from __future__ import annotations
 
 import time
-from typing import Any, Dict
+from typing import Any
 
 import casadi as ca
 import numpy as np
 
-from shoulder_opt.qp.backends.base import Backend, check_highs, guess_status, stack_rows
+from shoulder_opt.qp.backends.base import (
+    POLISH_BELOW,
+    Backend,
+    check_highs,
+    guess_status,
+    silenced_stdout,
+    stack_rows,
+)
+from shoulder_opt.qp.contract import Accuracy
 from shoulder_opt.qp.parametric import ParametricSolver
 from shoulder_opt.qp.problem import QuadraticProgram
-from shoulder_opt.qp.solution import QPSolution, QPStatus, failed, make_solution
+from shoulder_opt.qp.solution import QPSolution, QPStatus, failed
 
 PLUGINS = ("qpoases", "osqp", "qrqp", "proxqp", "daqp", "highs")
 
@@ -38,12 +46,13 @@ _QUIET = {
 
 
 def _translate(plugin: str):
-    def translate(common: Dict[str, Any]) -> Dict[str, Any]:
-        eps, rel = common.get("eps_abs"), common.get("eps_rel")
+    def translate(common: dict[str, Any]) -> dict[str, Any]:
+        eps, rel = common["eps_abs"], common["eps_rel"]
+        gap_abs, gap_rel = common["eps_gap_abs"], common["eps_gap_rel"]
         it, tl, verbose = common.get("max_iter"), common.get("time_limit"), common.get("verbose")
-        top: Dict[str, Any] = {}
-        inner: Dict[str, Any] = {}
-        if plugin == "qpoases":
+        top: dict[str, Any] = {}
+        inner: dict[str, Any] = {}
+        if plugin == "qpoases":  # active set to machine precision: no tolerance mapped
             if it is not None:
                 top["nWSR"] = int(it)
             if tl is not None:
@@ -51,25 +60,29 @@ def _translate(plugin: str):
             if verbose:
                 top["printLevel"] = "high"
         elif plugin == "qrqp":
-            if eps is not None:
-                top["constr_viol_tol"] = top["dual_inf_tol"] = eps
+            top["constr_viol_tol"] = top["dual_inf_tol"] = eps
             if it is not None:
                 top["max_iter"] = int(it)
             if verbose:
                 top.update(print_iter=True, print_header=True, print_info=True)
-        elif plugin in ("osqp", "proxqp"):
-            for key, value in (("eps_abs", eps), ("eps_rel", rel), ("max_iter", it),
-                               ("verbose", verbose)):
+        elif plugin == "osqp":
+            inner.update(eps_abs=min(eps, gap_abs), eps_rel=min(rel, gap_rel))
+            if inner["eps_abs"] < POLISH_BELOW:
+                inner["polishing"] = True
+            for key, value in (("max_iter", it), ("verbose", verbose)):
+                if value is not None:
+                    inner[key] = value
+        elif plugin == "proxqp":  # CasADi's interface has no duality-gap option
+            inner.update(eps_abs=eps, eps_rel=rel)
+            for key, value in (("max_iter", it), ("verbose", verbose)):
                 if value is not None:
                     inner[key] = value
         elif plugin == "daqp":
-            if eps is not None:
-                inner["primal_tol"] = eps
+            inner.update(primal_tol=eps, dual_tol=eps)
             if it is not None:
                 inner["iter_limit"] = int(it)
         elif plugin == "highs":
-            if eps is not None:
-                inner["primal_feasibility_tolerance"] = inner["dual_feasibility_tolerance"] = eps
+            inner["primal_feasibility_tolerance"] = inner["dual_feasibility_tolerance"] = eps
             if it is not None:
                 inner["qp_iteration_limit"] = int(it)
             if tl is not None:
@@ -85,13 +98,13 @@ def _translate(plugin: str):
 
 _SUPPORTED = {
     "qpoases": ("max_iter", "time_limit", "verbose"),
-    "qrqp": ("eps_abs", "max_iter", "verbose"),
+    "qrqp": ("max_iter", "verbose"),
     # CasADi 3.8's OSQP interface only forwards a fixed list of OSQP settings, without
     # time_limit (osqp_interface.cpp: "Not recognised")
-    "osqp": ("eps_abs", "eps_rel", "max_iter", "verbose"),
-    "proxqp": ("eps_abs", "eps_rel", "max_iter", "verbose"),
-    "daqp": ("eps_abs", "max_iter"),
-    "highs": ("eps_abs", "max_iter", "time_limit", "verbose"),
+    "osqp": ("max_iter", "verbose"),
+    "proxqp": ("max_iter", "verbose"),
+    "daqp": ("max_iter",),
+    "highs": ("max_iter", "time_limit", "verbose"),
 }
 
 
@@ -117,7 +130,7 @@ class CasadiSolver(ParametricSolver):
     def _setup(self) -> None:
         t0 = time.perf_counter()
         plugin = self.solver.split(":", 1)[1]
-        n, n_eq, n_in = self._n, self._n_eq, self._n_in
+        n = self._n
         pp = self._pat["P"]
         self._hsp = _sparsity(pp.shape, pp.indptr, pp.indices)
         blocks = [(k, self._pat[k]) for k in ("A", "C") if k in self._pat]
@@ -125,7 +138,7 @@ class CasadiSolver(ParametricSolver):
         for key, pos in self._pos.items():
             self._a.data[pos] = self._mat[key]
         self._asp = _sparsity(self._a.shape, self._a.indptr, self._a.indices)
-        opts: Dict[str, Any] = {"error_on_fail": False}
+        opts: dict[str, Any] = {"error_on_fail": False}
         for key, value in _QUIET.get(plugin, {}).items():
             opts[key] = dict(value) if isinstance(value, dict) else value
         for key, value in self.settings.items():
@@ -133,7 +146,13 @@ class CasadiSolver(ParametricSolver):
                 opts[key].update(value)
             else:
                 opts[key] = value
-        self._f = ca.conic("qp", plugin, {"h": self._hsp, "a": self._asp}, opts)
+        if plugin == "qpoases" and opts.get("printLevel", "none") == "none":
+            with silenced_stdout():  # its banner ignores printLevel
+                self._f = ca.conic("qp", plugin, {"h": self._hsp, "a": self._asp}, opts)
+        else:
+            self._f = ca.conic("qp", plugin, {"h": self._hsp, "a": self._asp}, opts)
+        inner = opts.get(plugin) if isinstance(opts.get(plugin), dict) else {}
+        self._quiet = bool(inner.get("polishing")) and not inner.get("verbose")
         self._x0 = self._lam_a0 = self._lam_x0 = None
         self._pending_setup = time.perf_counter() - t0
 
@@ -146,7 +165,7 @@ class CasadiSolver(ParametricSolver):
         setup_time, self._pending_setup = self._pending_setup, 0.0
         snap = self._snapshot()
         plugin = self.solver.split(":", 1)[1]
-        n, n_eq, n_in, v = self._n, self._n_eq, self._n_in, self._vec
+        n_eq, n_in, v = self._n_eq, self._n_in, self._vec
         t0 = time.perf_counter()
         try:
             args = {
@@ -163,7 +182,11 @@ class CasadiSolver(ParametricSolver):
                 args["lam_a0"] = self._lam_a0
             if self._lam_x0 is not None:
                 args["lam_x0"] = self._lam_x0
-            out = self._f(**args)
+            if self._quiet:  # OSQP 1.1 prints a polishing note whatever verbose says
+                with silenced_stdout():
+                    out = self._f(**args)
+            else:
+                out = self._f(**args)
             stats = self._f.stats()
         except Exception as exc:  # noqa: BLE001 - solver failures must not escape
             return failed(QPStatus.ERROR, self.solver, snap, setup_time=setup_time,
@@ -177,9 +200,9 @@ class CasadiSolver(ParametricSolver):
         lam_a = np.array(out["lam_a"]).reshape(-1)
         lam_x = np.array(out["lam_x"]).reshape(-1)
         self._x0, self._lam_a0, self._lam_x0 = x, lam_a, lam_x
-        sol = make_solution(x, lam_a[:n_eq], lam_a[n_eq:n_eq + n_in],
-                            lam_x if self._has_box else None, QPStatus.SOLVED, self.solver,
-                            snap, iters, setup_time, solve_time, stats)
+        sol = self._finish(x, lam_a[:n_eq], lam_a[n_eq:n_eq + n_in],
+                           lam_x if self._has_box else None, QPStatus.SOLVED, iters,
+                           setup_time, solve_time, stats)
         return check_highs(sol) if plugin == "highs" else sol
 
     def _warm_start(self, x, y, z, z_box) -> None:
@@ -197,9 +220,9 @@ class CasadiSolver(ParametricSolver):
 
 
 def _backend(plugin: str) -> Backend:
-    def make(problem: QuadraticProgram, settings: Dict[str, Any],
-             name: str) -> ParametricSolver:
-        return CasadiSolver(problem, settings, name)
+    def make(problem: QuadraticProgram, settings: dict[str, Any], name: str,
+             accuracy: Accuracy) -> ParametricSolver:
+        return CasadiSolver(problem, settings, name, accuracy)
 
     return Backend(make=make, translate=_translate(plugin), supported=_SUPPORTED[plugin],
                    native_handle=False, description=f"CasADi conic plugin {plugin}")

@@ -1,0 +1,306 @@
+"""The QP layer's accuracy contract: one definition of "solved" for every backend.
+
+For a solution ``(x, y, z, z_box)`` of ``min 1/2 x'Px + q'x  s.t.  Ax = b, l <= Cx <= u,
+lb <= x <= ub`` (duals in the layer's sign convention, see :mod:`shoulder_opt.qp.solution`), the
+layer computes from the problem data, with ``v+ = max(v, 0)``, ``v- = min(v, 0)`` and every norm
+the infinity norm::
+
+    r_p = max(|Ax - b|, |(Cx - u)+|, |(l - Cx)+|, |(x - ub)+|, |(lb - x)+|)
+    r_d = max(|Px + q + A'y + C'z + z_box|, |z+ on rows with u = +inf|, |z- on rows with l = -inf|)
+          (the same sign condition for z_box and ub/lb)
+    r_g = |x'Px + q'x + b'y + u'z+ + l'z- + ub'z_box+ + lb'z_box-|   (finite bounds only)
+
+(``r_p``, the first term of ``r_d`` and ``r_g`` are qpbenchmark's primal residual, dual residual
+and duality gap), and their scales::
+
+    s_p = max(|Ax|, |b|, |Cx|, |x| if the problem has bounds)
+    s_d = max(|Px|, |q|, |A'y|, |C'z|, |z_box|, |A'y + C'z + z_box|)
+    s_g = max(|x'Px|, |q'x|, |b'y|, |u'z+ + l'z-|, |ub'z_box+ + lb'z_box-|)
+
+A solution meets the contract ``(eps_abs, eps_rel, eps_gap_abs, eps_gap_rel)`` when::
+
+    r_p <= eps_abs + eps_rel * s_p
+    r_d <= eps_abs + eps_rel * s_d
+    r_g <= eps_gap_abs + eps_gap_rel * s_g
+
+Defaults: ``eps_abs = 1e-6``, ``eps_rel = 1e-6``; ``eps_gap_abs = eps_abs`` and
+``eps_gap_rel = eps_rel`` unless given. With ``eps_rel = 0`` the contract is qpbenchmark's success
+test at tolerance ``eps_abs``. The scales are the largest term of each sum, so that a solver that
+stops on OSQP's or ProxQP's relative criterion with the same ``eps`` meets the contract.
+
+The residuals are computed by one compiled kernel over the CSC arrays of ``P``, ``A`` and ``C``
+(:func:`kkt_residuals`): a single pass over the nonzeros, on data packed into a few arrays
+(the call overhead of a compiled function grows with its argument count), cheap enough for every
+solve of a persistent handle.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numba
+import numpy as np
+import scipy.sparse as sp
+
+from shoulder_opt.errors import ProblemError
+
+#: the layer's default absolute tolerance
+EPS_ABS = 1e-6
+#: the layer's default relative tolerance
+EPS_REL = 1e-6
+
+#: names of the contract settings (common to every backend)
+CONTRACT_SETTINGS = ("eps_abs", "eps_rel", "eps_gap_abs", "eps_gap_rel")
+
+
+@dataclass(frozen=True)
+class Accuracy:
+    """Tolerances of the accuracy contract (see the module docstring for the formula)."""
+
+    eps_abs: float = EPS_ABS
+    eps_rel: float = EPS_REL
+    eps_gap_abs: float = EPS_ABS
+    eps_gap_rel: float = EPS_REL
+
+    @classmethod
+    def from_settings(cls, settings: dict[str, Any]) -> Accuracy:
+        """Contract of the common settings ``eps_abs``, ``eps_rel``, ``eps_gap_abs``, ``eps_gap_rel``.
+
+        Missing ``eps_abs`` / ``eps_rel`` take the layer defaults (never the solver's); missing gap
+        tolerances follow ``eps_abs`` / ``eps_rel``. Raises :class:`ProblemError` on a negative or
+        non-finite value, or when all of ``eps_abs``, ``eps_rel`` are zero.
+        """
+        vals = {}
+        for key in CONTRACT_SETTINGS:
+            value = settings.get(key)
+            if value is None:
+                continue
+            try:
+                value = float(value)
+            except (TypeError, ValueError):
+                raise ProblemError(f"{key} must be a number, got {value!r}") from None
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ProblemError(f"{key} must be finite and >= 0, got {value!r}")
+            vals[key] = value
+        eps_abs = vals.get("eps_abs", EPS_ABS)
+        eps_rel = vals.get("eps_rel", EPS_REL)
+        gap_abs = vals.get("eps_gap_abs", eps_abs)
+        gap_rel = vals.get("eps_gap_rel", eps_rel)
+        if eps_abs == 0.0 and eps_rel == 0.0:
+            raise ProblemError("eps_abs and eps_rel cannot both be 0 (no solver can meet that)")
+        if gap_abs == 0.0 and gap_rel == 0.0:
+            raise ProblemError("eps_gap_abs and eps_gap_rel cannot both be 0")
+        return cls(eps_abs, eps_rel, gap_abs, gap_rel)
+
+    def met(self, res: np.ndarray) -> bool:
+        """True when the residuals ``res`` of :func:`kkt_residuals` meet the contract."""
+        return bool(res[0] <= self.eps_abs + self.eps_rel * res[1]
+                    and res[2] <= self.eps_abs + self.eps_rel * res[3]
+                    and res[4] <= self.eps_gap_abs + self.eps_gap_rel * res[5])
+
+
+#: positions in the residual vector of :func:`kkt_residuals`
+R_P, S_P, R_D, S_D, R_G, S_G, XPX, QX = range(8)
+
+
+@numba.njit(cache=True, nogil=True)
+def kkt_residuals(dims, idx, vals, vecs, x, y, zall, out):  # pragma: no cover - compiled
+    """Residuals and scales of the contract into ``out`` (8,).
+
+    ``out = (r_p, s_p, r_d, s_d, r_g, s_g, x'Px, q'x)``; NaN results are reported as ``inf``.
+    Packed data (see :func:`pack_structure`, :func:`pack_vectors`): ``dims = (n, m_eq, m_in,
+    has_box)``; ``idx`` = CSC ``indptr`` and ``indices`` of ``P`` (full symmetric pattern), ``A``,
+    ``C`` one after the other; ``vals`` their values; ``vecs = [q; b; l; u; lb; ub]``;
+    ``y`` (m_eq,); ``zall = [z; z_box]`` (m_in + n if has_box).
+    """
+    n, m_eq, m_in, has_box = dims[0], dims[1], dims[2], dims[3] != 0
+    # offsets into idx / vals
+    p_ptr = 0
+    p_nnz = idx[p_ptr + n]
+    p_ind = p_ptr + n + 1
+    a_ptr = p_ind + p_nnz
+    a_nnz = idx[a_ptr + n]
+    a_ind = a_ptr + n + 1
+    c_ptr = a_ind + a_nnz
+    c_ind = c_ptr + n + 1
+    pv, av, cv = 0, p_nnz, p_nnz + a_nnz
+    oq, ob = 0, n
+    ol, ou = n + m_eq, n + m_eq + m_in
+    olb, oub = n + m_eq + 2 * m_in, 2 * n + m_eq + 2 * m_in
+    g = np.empty(n)          # P x
+    ga = np.zeros(n)         # A'y
+    gc = np.zeros(n)         # C'z
+    ax = np.zeros(m_eq)
+    cx = np.zeros(m_in)
+    xpx = 0.0
+    for j in range(n):
+        s = 0.0
+        for k in range(idx[p_ptr + j], idx[p_ptr + j + 1]):
+            s += vals[pv + k] * x[idx[p_ind + k]]
+        g[j] = s              # (P x)_j by symmetry of P
+        xpx += s * x[j]
+        xj = x[j]
+        t = 0.0
+        for k in range(idx[a_ptr + j], idx[a_ptr + j + 1]):
+            i = idx[a_ind + k]
+            ax[i] += vals[av + k] * xj
+            t += vals[av + k] * y[i]
+        ga[j] = t
+        t = 0.0
+        for k in range(idx[c_ptr + j], idx[c_ptr + j + 1]):
+            i = idx[c_ind + k]
+            cx[i] += vals[cv + k] * xj
+            t += vals[cv + k] * zall[i]
+        gc[j] = t
+    qx = 0.0
+    r_p = 0.0
+    s_p = 0.0
+    r_d = 0.0
+    s_d = 0.0
+    for j in range(n):
+        qj = vecs[oq + j]
+        qx += qj * x[j]
+        zj = zall[m_in + j] if has_box else 0.0
+        r_d = max(r_d, abs(g[j] + qj + ga[j] + gc[j] + zj))
+        s_d = max(s_d, abs(g[j]), abs(qj), abs(ga[j]), abs(gc[j]), abs(zj),
+                  abs(ga[j] + gc[j] + zj))
+    by = 0.0
+    for i in range(m_eq):
+        bi = vecs[ob + i]
+        r_p = max(r_p, abs(ax[i] - bi))
+        s_p = max(s_p, abs(ax[i]), abs(bi))
+        by += bi * y[i]
+    zin = 0.0
+    for i in range(m_in):
+        v = cx[i]
+        lo, up = vecs[ol + i], vecs[ou + i]
+        s_p = max(s_p, abs(v))
+        r_p = max(r_p, v - up, lo - v)
+        zi = zall[i]
+        if zi > 0.0:
+            if up < np.inf:
+                zin += up * zi
+            else:
+                r_d = max(r_d, zi)
+        elif zi < 0.0:
+            if lo > -np.inf:
+                zin += lo * zi
+            else:
+                r_d = max(r_d, -zi)
+    zbox = 0.0
+    if has_box:
+        for j in range(n):
+            v = x[j]
+            lo, up = vecs[olb + j], vecs[oub + j]
+            s_p = max(s_p, abs(v))
+            r_p = max(r_p, v - up, lo - v)
+            zj = zall[m_in + j]
+            if zj > 0.0:
+                if up < np.inf:
+                    zbox += up * zj
+                else:
+                    r_d = max(r_d, zj)
+            elif zj < 0.0:
+                if lo > -np.inf:
+                    zbox += lo * zj
+                else:
+                    r_d = max(r_d, -zj)
+    out[0] = r_p
+    out[1] = s_p
+    out[2] = r_d
+    out[3] = s_d
+    out[4] = abs(xpx + qx + by + zin + zbox)
+    out[5] = max(abs(xpx), abs(qx), abs(by), abs(zin), abs(zbox))
+    out[6] = xpx
+    out[7] = qx
+    for k in range(6):  # NaN (in x or the duals) fails every comparison: report it as inf
+        if out[k] != out[k]:
+            out[k] = np.inf
+
+
+_EMPTY_F = np.zeros(0)
+
+
+def pack_structure(n: int, m_eq: int, m_in: int, has_box: bool,
+                   patterns: Sequence[tuple[np.ndarray, np.ndarray] | None]
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """``(dims, idx)`` of :func:`kkt_residuals` from the CSC ``(indptr, indices)`` of ``P``,
+    ``A``, ``C`` (``None``: absent, zero rows)."""
+    parts = []
+    for pat in patterns:
+        if pat is None:
+            parts += [np.zeros(n + 1, dtype=np.int64)]
+        else:
+            parts += [np.asarray(pat[0], dtype=np.int64), np.asarray(pat[1], dtype=np.int64)]
+    dims = np.array([n, m_eq, m_in, int(has_box)], dtype=np.int64)
+    return dims, np.concatenate(parts)
+
+
+def pack_vectors(n: int, q: np.ndarray, b: np.ndarray | None, l: np.ndarray | None,
+                 u: np.ndarray | None, lb: np.ndarray | None, ub: np.ndarray | None
+                 ) -> np.ndarray:
+    """``vecs = [q; b; l; u; lb; ub]`` of :func:`kkt_residuals` (absent ones left out)."""
+    return np.concatenate([v for v in (q, b, l, u, lb, ub) if v is not None])
+
+
+def problem_residuals(prob: Any, x: np.ndarray, y: np.ndarray | None,
+                      z: np.ndarray | None, z_box: np.ndarray | None) -> np.ndarray:
+    """Residual vector of :func:`kkt_residuals` for a :class:`QuadraticProgram` (not a hot path).
+
+    Missing duals count as zeros (their residuals then show it).
+    """
+    n, has_box = prob.n, prob.lb is not None
+    mats = [sp.csc_matrix(M) if M is not None else None for M in (prob.P, prob.A, prob.C)]
+    dims, idx = pack_structure(n, prob.n_eq, prob.n_in, has_box,
+                               [None if M is None else (M.indptr, M.indices) for M in mats])
+    vals = np.concatenate([np.asarray(M.data, dtype=np.float64) for M in mats if M is not None])
+    vecs = pack_vectors(n, prob.q, prob.b, prob.l, prob.u, prob.lb, prob.ub)
+    zall = np.concatenate([np.zeros(prob.n_in) if z is None else np.asarray(z, dtype=np.float64),
+                           (np.zeros(n) if z_box is None else np.asarray(z_box, dtype=np.float64))
+                           if has_box else _EMPTY_F])
+    out = np.empty(8)
+    kkt_residuals(dims, idx, vals, vecs, np.asarray(x, dtype=np.float64),
+                  np.zeros(prob.n_eq) if y is None else np.asarray(y, dtype=np.float64),
+                  zall, out)
+    return out
+
+
+#: relative tolerance of the convexity test (eigenvalue / Cholesky shift)
+CONVEXITY_RTOL = 1e-9
+#: largest n for which the convexity test factorises P densely
+CONVEXITY_DENSE_MAX = 600
+
+
+def is_convex(P: Any) -> bool:
+    """Whether the symmetric ``P`` is positive semidefinite (to ``1e-9 * max|P|``).
+
+    For ``n <= 600`` a Cholesky factorisation of ``P + 1e-9 max|P| I`` (``O(n^3)``, 10-50 us at the
+    MPC's sizes; done at set-up and when ``P`` changes, never per solve). Larger (sparse) ``P``:
+    the necessary conditions ``P_ii >= 0`` and ``P_ij^2 <= P_ii P_jj`` only, the solver's own
+    report covers the rest.
+    """
+    n = P.shape[0]
+    if n == 0:
+        return True
+    if n <= CONVEXITY_DENSE_MAX:
+        dense = P.toarray() if sp.issparse(P) else np.asarray(P)
+        scale = float(np.abs(dense).max())
+        if scale == 0.0:
+            return True
+        try:
+            np.linalg.cholesky(dense + (CONVEXITY_RTOL * scale) * np.eye(n))
+        except np.linalg.LinAlgError:
+            return False
+        return True
+    csc = sp.csc_matrix(P)
+    d = csc.diagonal()
+    scale = float(np.abs(csc.data).max()) if csc.nnz else 0.0
+    tol = CONVEXITY_RTOL * max(scale, 1e-300)
+    if (d < -tol).any():
+        return False
+    coo = csc.tocoo()
+    dd = np.maximum(d, 0.0) + tol
+    return bool(np.all(coo.data ** 2 <= dd[coo.row] * dd[coo.col] * (1 + 1e-12)))
