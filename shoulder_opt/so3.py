@@ -175,6 +175,14 @@ def euler_rate_inverse_into(ty: float, tz: float, out: np.ndarray) -> None:
     out[2, 0], out[2, 1], out[2, 2] = cz * sy / cy, sz * sy / cy, 1.0
 
 
+@_jit
+def dh_rotation_into(c1: float, s1: float, c2: float, s2: float, c3: float, s3: float, out: np.ndarray) -> None:
+    """``out`` = eq. (7) with erratum 2 from the cosines and sines of the D-H angles. ``out`` (3, 3)."""
+    out[0, 0], out[0, 1], out[0, 2] = c1 * c2 * c3 + s1 * s3, -c1 * c2 * s3 + s1 * c3, c1 * s2
+    out[1, 0], out[1, 1], out[1, 2] = -s2 * c3, s2 * s3, c2
+    out[2, 0], out[2, 1], out[2, 2] = s1 * c2 * c3 - c1 * s3, -s1 * c2 * s3 - c1 * c3, s1 * s2
+
+
 # -------------------------------------------------------------------------------- batch kernels
 @_jit
 def exp_batch(w: np.ndarray) -> np.ndarray:
@@ -251,12 +259,8 @@ def dh_rotations_batch(dh: np.ndarray) -> np.ndarray:
     """Eq. (7) with erratum 2 for D-H angles (N, 3) [rad] -> (N, 3, 3). Unchecked."""
     out = np.empty((dh.shape[0], 3, 3))
     for k in range(dh.shape[0]):
-        c1, s1 = math.cos(dh[k, 0]), math.sin(dh[k, 0])
-        c2, s2 = math.cos(dh[k, 1]), math.sin(dh[k, 1])
-        c3, s3 = math.cos(dh[k, 2]), math.sin(dh[k, 2])
-        out[k, 0, 0], out[k, 0, 1], out[k, 0, 2] = c1 * c2 * c3 + s1 * s3, -c1 * c2 * s3 + s1 * c3, c1 * s2
-        out[k, 1, 0], out[k, 1, 1], out[k, 1, 2] = -s2 * c3, s2 * s3, c2
-        out[k, 2, 0], out[k, 2, 1], out[k, 2, 2] = s1 * c2 * c3 - c1 * s3, -s1 * c2 * s3 - c1 * c3, s1 * s2
+        dh_rotation_into(math.cos(dh[k, 0]), math.sin(dh[k, 0]), math.cos(dh[k, 1]), math.sin(dh[k, 1]),
+                         math.cos(dh[k, 2]), math.sin(dh[k, 2]), out[k])
     return out
 
 

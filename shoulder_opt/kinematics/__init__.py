@@ -1,4 +1,4 @@
-"""Kinematics of the Hydraulic Shoulder: inverse, closed-form forward, Jacobians, singularities."""
+"""Kinematics of the Hydraulic Shoulder: inverse, closed-form and least-squares forward, Jacobians, singularities."""
 
 from shoulder_opt.kinematics.closed_form import (
     BatchForwardKinematicsResult,
@@ -6,7 +6,20 @@ from shoulder_opt.kinematics.closed_form import (
     forward_kinematics,
     forward_kinematics_batch,
 )
-from shoulder_opt.kinematics.robot import Conditioning, HydraulicShoulder, LegState, null_vector_from_jacobian
+from shoulder_opt.kinematics.least_squares import (
+    BatchLeastSquaresResult,
+    LeastSquaresResult,
+    forward_kinematics_lsq,
+    forward_kinematics_lsq_batch,
+)
+from shoulder_opt.kinematics.robot import (
+    Conditioning,
+    HydraulicShoulder,
+    LegState,
+    conditioning_from_jacobian,
+    minor_determinants_from_jacobian,
+    null_vector_from_jacobian,
+)
 
 __all__ = [
     "HydraulicShoulder",
@@ -14,7 +27,13 @@ __all__ = [
     "Conditioning",
     "ForwardKinematicsResult",
     "BatchForwardKinematicsResult",
+    "LeastSquaresResult",
+    "BatchLeastSquaresResult",
     "forward_kinematics",
     "forward_kinematics_batch",
+    "forward_kinematics_lsq",
+    "forward_kinematics_lsq_batch",
     "null_vector_from_jacobian",
+    "minor_determinants_from_jacobian",
+    "conditioning_from_jacobian",
 ]

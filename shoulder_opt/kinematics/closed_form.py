@@ -14,6 +14,10 @@ all four measured lengths through eq. (16). For exact data two candidates fit ex
 and its mirror image in the base plane (``p_z < 0``, outside the workspace); the other two fit
 only where ``s1 c3 = 0``, which inside the workspace happens at ``c3 = 0`` (both signs of
 ``c3`` coincide there).
+
+One numba kernel, :func:`branches_into`, computes the branches of one set of lengths; the single
+call, the batch and the least-squares start point (:mod:`shoulder_opt.kinematics.least_squares`)
+all use it.
 """
 
 from __future__ import annotations
@@ -21,22 +25,25 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
-from shoulder_opt import _numba
 from shoulder_opt._validation import as_vector_or_batch
 from shoulder_opt.errors import InputError, KinematicsError
+from shoulder_opt.so3 import dh_rotation_into
+
+__all__ = ["ForwardKinematicsResult", "BatchForwardKinematicsResult", "forward_kinematics", "forward_kinematics_batch",
+           "branches_into", "branch_rotation_into"]
 
 #: below this |cos(theta_3)| the square root of eq. (23) loses precision (error ~ eps / c3);
 #: there c3 comes from the fourth combination instead, linear in c3: X + c1 c2 s3 = s1 c3.
-_FOLD = 1e-4
-#: samples per pass of the batch closed form (keeps the temporaries in cache)
-_CHUNK = 8192
-#: buffer length and failure codes of the compiled kernel (:mod:`shoulder_opt.kinematics._jit`)
-FK_LEN, FK_SINGULAR, FK_NO_BRANCH, FK_BAD_INPUT = 26, -1.0, -2.0, -3.0
-_KERNEL_MODULE = "shoulder_opt.kinematics._jit"
-#: eq. (16) row signs on (k2 c2, k3 c1s2, k4 X) per leg.
-_SIGNS = ((1.0, 1.0, 1.0), (1.0, -1.0, -1.0), (-1.0, -1.0, 1.0), (-1.0, 1.0, -1.0))
+FOLD = 1e-4
+#: columns of the branch table filled by :func:`branches_into`
+B_RES, B_S1, B_S3, B_C3, B_TX, B_TY, B_TZ, B_OUTSIDE = range(8)
+#: failure codes of :func:`forward_kinematics_into`
+FK_OK, FK_SINGULAR, FK_NO_BRANCH, FK_BAD_INPUT = 0, -1, -2, -3
+
+_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
 
 @dataclass(frozen=True)
@@ -71,8 +78,9 @@ class BatchForwardKinematicsResult:
         residual: residual of that branch (NaN where invalid). Shape (N,) [m].
         valid: a branch fits within ``tol``. Shape (N,) bool.
         in_workspace: the chosen branch is inside the workspace. Shape (N,) bool.
-        candidates: the four sign branches of ``(s1, c3)``, NaN where a branch is not real or does
-            not fit within ``tol``. Shape (N, 4, 3) [rad].
+        candidates: the four sign branches of ``(s1, c3)`` in the order ``(+, +), (+, -), (-, +),
+            (-, -)``; NaN where a branch is not real (or coincides with an earlier one: at
+            ``s1 = 0`` and at the fold ``c3 ~ 0``) or does not fit within ``tol``. Shape (N, 4, 3) [rad].
         candidate_residuals: their residuals (inf where not real). Shape (N, 4) [m].
     """
 
@@ -84,49 +92,63 @@ class BatchForwardKinematicsResult:
     candidate_residuals: np.ndarray
 
 
-def _check_tol(tol: float) -> float:
-    tol = float(tol)
-    if not (math.isfinite(tol) and tol > 0):
-        raise InputError(f"tol must be a positive residual bound [m], got {tol}")
-    return tol
+# ------------------------------------------------------------------------------------ kernels
+@_jit
+def _clip1(v: float) -> float:
+    return 1.0 if v > 1.0 else (-1.0 if v < -1.0 else v)
 
 
-def scalar_branches(k, l1: float, l2: float, l3: float, l4: float):
-    """Every real sign branch of the closed form for one set of lengths [m] (the shared kernel of
-    :func:`forward_kinematics` and of the estimator).
+@_jit
+def combinations(l0: float, l1: float, l2: float, l3: float, k: np.ndarray) -> tuple[float, float, float, float]:
+    """``(c2, s2 s3, c1 s2, X)`` from the four sign combinations of eq. (16) (unclipped)."""
+    q1, q2, q3, q4 = l0 * l0, l1 * l1, l2 * l2, l3 * l3
+    return ((q1 + q2 - q3 - q4) / (4.0 * k[1]), ((q1 + q2 + q3 + q4) * 0.25 - k[0]) / k[4],
+            (q1 - q2 - q3 + q4) / (4.0 * k[2]), (q1 - q2 + q3 - q4) / (4.0 * k[3]))
+
+
+@_jit
+def branches_into(l0: float, l1: float, l2: float, l3: float, k: np.ndarray, tol: float, limit: float,
+                  B: np.ndarray, order: np.ndarray) -> tuple[int, float, float, float]:
+    """Every sign branch of the closed form for lengths ``l0..l3`` [m] (positive, finite).
 
     Args:
-        k: ``(k1, ..., k5)`` of eq. (17).
+        k: ``(k1, ..., k5)`` of eq. (17). Shape (5,).
+        tol: branches with residual ``max_i |l_i(branch) - l_i|`` above this [m] get no angles.
+        limit: workspace limit [rad] for the ``outside`` flag.
+        B: (4, 8) table, row ``2 i1 + i3`` for ``s1 = (+, -)[i1] s1m``, ``c3 = (+, -)[i3] c3m``;
+            columns ``B_RES`` (inf where not real or coinciding with an earlier row), ``B_S1``,
+            ``B_S3``, ``B_C3``, and for rows within ``tol`` the ZYX angles ``B_TX..B_TZ`` [rad]
+            and ``B_OUTSIDE`` (1.0 outside the workspace cube).
+        order: (4,) int: the rows within ``tol``, best first (inside the workspace, then above the
+            base plane ``s1 >= 0``, then by residual; stable).
     Returns:
-        ``None`` at the D-H singularity ``sin(theta_2) = 0`` (or beyond: ``|cos(theta_2)| >= 1``),
-        else ``(c1, c2, s2, branches, out_of_range)``: ``branches`` lists ``(residual [m], s1, s3,
-        c3)`` for each distinct branch with positive squared lengths (``s2 > 0`` throughout);
-        ``out_of_range`` names the cosines that noise pushed past 1 and that were clipped.
+        ``(count within tol, c1, c2, s2)``; count -1 at the D-H singularity ``sin(theta_2) = 0``.
+        Cosines that noise pushed past 1 are clipped: the residual judges the clipped branch.
     """
-    k1, k2, k3, k4, k5 = k
-    q1, q2, q3, q4 = l1 * l1, l2 * l2, l3 * l3, l4 * l4
-    c2_raw = (q1 + q2 - q3 - q4) / (4.0 * k2)
-    c2 = 1.0 if c2_raw > 1.0 else (-1.0 if c2_raw < -1.0 else c2_raw)
+    for i in range(4):
+        for j in range(8):
+            B[i, j] = math.nan
+        B[i, B_RES] = math.inf
+    c2_raw, s2s3, c1s2, X = combinations(l0, l1, l2, l3, k)
+    c2 = _clip1(c2_raw)
     s2 = math.sqrt(1.0 - c2 * c2)
     if s2 < 1e-12:
-        return None
-    s3 = ((q1 + q2 + q3 + q4) * 0.25 - k1) / k5 / s2
-    c1 = (q1 - q2 - q3 + q4) / (4.0 * k3) / s2
-    X = (q1 - q2 + q3 - q4) / (4.0 * k4)
-    # noise near a fold (sin(theta_3) -> 1 happens inside the workspace) can push these past 1:
-    # clip, and let the residual check on all four lengths judge the clipped branch
-    out_of_range = [f"{name} = {v:.6g}" for name, v in (("cos(theta_2)", c2_raw), ("sin(theta_3)", s3), ("cos(theta_1)", c1))
-                    if abs(v) > 1.0]
-    s3 = 1.0 if s3 > 1.0 else (-1.0 if s3 < -1.0 else s3)
-    c1 = 1.0 if c1 > 1.0 else (-1.0 if c1 < -1.0 else c1)
+        return -1, math.nan, c2, s2
+    s3 = _clip1(s2s3 / s2)
+    c1 = _clip1(c1s2 / s2)
     c3m = math.sqrt(1.0 - s3 * s3)
     s1m = math.sqrt(1.0 - c1 * c1)
-    fold = c3m < _FOLD and s1m > 1e-12  # both signs of c3 merge: c3 from the linear fourth combination
+    fold = c3m < FOLD and s1m > 1e-12  # both signs of c3 merge: c3 from the linear fourth combination
+    k1, k2, k3, k4, k5 = k[0], k[1], k[2], k[3], k[4]
     u1, u2 = k2 * c2, k3 * c1 * s2
     base = k1 + k5 * s2 * s3  # k1 + u4, the same for every branch away from the fold
-    branches = []
-    for s1 in ((s1m, -s1m) if s1m > 0.0 else (0.0,)):
-        for c3 in ((c3m, -c3m) if c3m > 0.0 and not fold else (c3m,)):
+    n1 = 2 if s1m > 0.0 else 1
+    n3 = 2 if (c3m > 0.0 and not fold) else 1
+    m = 0
+    for i1 in range(n1):
+        s1 = s1m if i1 == 0 else -s1m
+        for i3 in range(n3):
+            c3 = c3m if i3 == 0 else -c3m
             s3b, b = s3, base
             if fold:
                 c3 = (X + c1 * c2 * s3) / s1
@@ -138,103 +160,170 @@ def scalar_branches(k, l1: float, l2: float, l3: float, l4: float):
             sq1, sq2, sq3, sq4 = b + u1 + u2 + u3, b + u1 - u2 - u3, b - u1 - u2 + u3, b - u1 + u2 - u3
             if sq1 <= 0.0 or sq2 <= 0.0 or sq3 <= 0.0 or sq4 <= 0.0:
                 continue
-            res = max(abs(math.sqrt(sq1) - l1), abs(math.sqrt(sq2) - l2), abs(math.sqrt(sq3) - l3), abs(math.sqrt(sq4) - l4))
-            branches.append((res, s1, s3b, c3))
-    return c1, c2, s2, branches, out_of_range
+            row = 2 * i1 + i3
+            res = max(abs(math.sqrt(sq1) - l0), abs(math.sqrt(sq2) - l1), abs(math.sqrt(sq3) - l2),
+                      abs(math.sqrt(sq4) - l3))
+            B[row, B_RES], B[row, B_S1], B[row, B_S3], B[row, B_C3] = res, s1, s3b, c3
+            if res > tol:
+                continue
+            # ZYX angles from the entries of eq. (7)
+            tx = math.atan2(-s1 * c2 * s3b - c1 * c3, s1 * s2)
+            ty = -math.asin(_clip1(s1 * c2 * c3 - c1 * s3b))
+            tz = math.atan2(-s2 * c3, c1 * c2 * c3 + s1 * s3b)
+            outside = 1.0 if (abs(tx) > limit or abs(ty) > limit or abs(tz) > limit) else 0.0
+            B[row, B_TX], B[row, B_TY], B[row, B_TZ], B[row, B_OUTSIDE] = tx, ty, tz, outside
+            neg = s1 < 0.0
+            pos = m  # stable insertion by (outside, s1 < 0, residual)
+            while pos > 0:
+                p = order[pos - 1]
+                o, pn, pr = B[p, B_OUTSIDE], B[p, B_S1] < 0.0, B[p, B_RES]
+                if outside < o or (outside == o and (neg < pn or (neg == pn and res < pr))):
+                    order[pos] = p
+                    pos -= 1
+                else:
+                    break
+            order[pos] = row
+            m += 1
+    return m, c1, c2, s2
 
 
-def compiled_kernels():
-    """The compiled closed-form kernel module, or None (numba missing or disabled; see
-    :mod:`shoulder_opt._numba`). The first call compiles it (a few seconds, once) or loads the
-    on-disk cache; :class:`~shoulder_opt.kinematics.robot.HydraulicShoulder` ``warm_up()`` does
-    it ahead of a control loop."""
-    return _numba.load(_KERNEL_MODULE)
+@_jit
+def branch_rotation_into(B: np.ndarray, row: int, c1: float, c2: float, s2: float, out: np.ndarray) -> None:
+    """Rotation (3, 3) of branch ``row`` of a table filled by :func:`branches_into` (eq. 7)."""
+    s1, s3, c3 = B[row, B_S1], B[row, B_S3], B[row, B_C3]
+    dh_rotation_into(c1, s1, c2, s2, c3, s3, out)
 
 
-def forward_kinematics(robot, lengths, tol: float = 1e-6) -> ForwardKinematicsResult:
+@_jit
+def forward_kinematics_into(lengths: np.ndarray, k: np.ndarray, tol: float, limit: float, out: np.ndarray) -> int:
+    """Closed form for one set of lengths (4,) [m]: fills ``out`` (21,) with the number of
+    candidates ``[0]``, their ZYX angles best first ``[1:13]`` [rad], residuals ``[13:17]`` [m],
+    the D-H angles of the best ``[17:20]`` [rad] and ``[20]`` = 1.0 when it is inside the
+    workspace. Returns ``FK_OK`` or a failure code (``FK_BAD_INPUT``: not finite and positive)."""
+    l0, l1, l2, l3 = lengths[0], lengths[1], lengths[2], lengths[3]
+    if not (l0 > 0.0 and l1 > 0.0 and l2 > 0.0 and l3 > 0.0 and l0 + l1 + l2 + l3 < math.inf):
+        return FK_BAD_INPUT
+    B = np.empty((4, 8))
+    order = np.empty(4, dtype=np.int64)
+    m, c1, c2, s2 = branches_into(l0, l1, l2, l3, k, tol, limit, B, order)
+    if m < 0:
+        return FK_SINGULAR
+    if m == 0:
+        return FK_NO_BRANCH
+    out[0] = m
+    for i in range(m):
+        row = order[i]
+        out[1 + 3 * i], out[2 + 3 * i], out[3 + 3 * i] = B[row, B_TX], B[row, B_TY], B[row, B_TZ]
+        out[13 + i] = B[row, B_RES]
+    best = order[0]
+    out[17] = math.atan2(B[best, B_S1], c1)
+    out[18] = math.atan2(s2, c2)
+    out[19] = math.atan2(B[best, B_S3], B[best, B_C3])
+    out[20] = 1.0 - B[best, B_OUTSIDE]
+    return FK_OK
+
+
+@_jit
+def forward_kinematics_batch_into(L: np.ndarray, k: np.ndarray, tol: float, limit: float, angles: np.ndarray,
+                                  residual: np.ndarray, valid: np.ndarray, inside: np.ndarray, cand: np.ndarray,
+                                  res: np.ndarray) -> None:
+    """:func:`branches_into` over finite lengths L (N, 4) [m]; fills the fields of
+    :class:`BatchForwardKinematicsResult` (non-positive lengths: invalid samples)."""
+    B = np.empty((4, 8))
+    order = np.empty(4, dtype=np.int64)
+    for n in range(L.shape[0]):
+        l0, l1, l2, l3 = L[n, 0], L[n, 1], L[n, 2], L[n, 3]
+        m = 0
+        if l0 > 0.0 and l1 > 0.0 and l2 > 0.0 and l3 > 0.0:
+            m = branches_into(l0, l1, l2, l3, k, tol, limit, B, order)[0]
+        else:
+            for i in range(4):
+                B[i, B_RES] = math.inf
+                B[i, B_TX] = B[i, B_TY] = B[i, B_TZ] = math.nan
+        for i in range(4):
+            res[n, i] = B[i, B_RES]
+            cand[n, i, 0], cand[n, i, 1], cand[n, i, 2] = B[i, B_TX], B[i, B_TY], B[i, B_TZ]
+        if m > 0:
+            best = order[0]
+            angles[n, 0], angles[n, 1], angles[n, 2] = B[best, B_TX], B[best, B_TY], B[best, B_TZ]
+            residual[n] = B[best, B_RES]
+            valid[n] = True
+            inside[n] = B[best, B_OUTSIDE] == 0.0
+        else:
+            angles[n, 0] = angles[n, 1] = angles[n, 2] = residual[n] = math.nan
+            valid[n] = inside[n] = False
+
+
+# ------------------------------------------------------------------------------- public API
+def check_tol(tol: float) -> float:
+    """``tol`` as a positive finite float [m], else :class:`InputError`."""
+    try:
+        t = float(tol)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"tol must be a positive residual bound [m], got {tol!r}") from exc
+    if not (math.isfinite(t) and t > 0):
+        raise InputError(f"tol must be a positive residual bound [m], got {t}")
+    return t
+
+
+def _lengths(lengths: object) -> np.ndarray:
+    try:
+        return np.asarray(lengths, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise KinematicsError(f"lengths must be numeric of shape (4,) or (N, 4) [m], got {lengths!r}") from exc
+
+
+def forward_kinematics(robot, lengths: object, tol: float = 1e-6) -> ForwardKinematicsResult | BatchForwardKinematicsResult:
     """All real branches of the closed-form forward kinematics for one set of four lengths.
 
     Args:
         robot: :class:`~shoulder_opt.kinematics.robot.HydraulicShoulder`.
-        lengths: Shape (4,) [m], finite and positive.
+        lengths: Shape (4,) [m], finite and positive; shape (N, 4) gives
+            :func:`forward_kinematics_batch` (``on_failure="raise"``).
         tol: a candidate is valid when its residual ``max_i |l_i(candidate) - l_i|`` is at most
             this [m]. Raise it for noisy data, or use the least-squares estimate.
     Raises:
         KinematicsError: non-finite or non-positive lengths, or no real branch within ``tol``.
     """
-    if tol != 1e-6:
-        tol = _check_tol(tol)
-    if (type(lengths) is tuple or type(lengths) is list) and len(lengths) == 4 and all(type(x) is float for x in lengths):
-        lengths = np.array(lengths)  # four Python floats (the estimator's form): the fast paths below
-    if type(lengths) is np.ndarray and lengths.shape == (4,) and lengths.dtype == np.float64:
-        kernels = compiled_kernels()
-        if kernels is not None:  # compiled fast path; failures re-run below for the error message
-            try:
-                buf = kernels.forward_kinematics(lengths, robot._k_array, tol, robot.geometry.workspace_limit + 1e-12)
-            except TypeError:  # e.g. a read-only array: the Python path takes it
-                buf = None
-            if buf is not None and buf[1] == 0.0:
-                m = int(buf[0])
-                return ForwardKinematicsResult(buf[2:5], buf[2:2 + 3 * m].reshape(m, 3), buf[14:14 + m],
-                                               float(buf[14]), bool(buf[25] == 1.0), buf[22:25])
-        l1, l2, l3, l4 = lengths.tolist()  # fast path for controllers
-        if not math.isfinite(l1 + l2 + l3 + l4):
-            raise KinematicsError(f"lengths must be finite [m], got {[l1, l2, l3, l4]}")
-    else:
-        l, single = as_vector_or_batch(lengths, 4, "lengths", "m", error=KinematicsError)
-        if not single:
-            raise KinematicsError(
-                f"lengths must have shape (4,) [m] for forward_kinematics, got {np.shape(lengths)}; "
-                "use forward_kinematics_batch"
-            )
-        l1, l2, l3, l4 = l[0].tolist()
-    if min(l1, l2, l3, l4) <= 0.0:
-        raise KinematicsError(f"lengths must be positive [m], got {[l1, l2, l3, l4]}")
-    br = scalar_branches(robot._k, l1, l2, l3, l4)
-    if br is None:
-        raise KinematicsError(
-            f"lengths {[l1, l2, l3, l4]} m have no real forward kinematics: cos(theta_2) = "
-            f"{(l1 * l1 + l2 * l2 - l3 * l3 - l4 * l4) / (4.0 * robot._k[1]):.6g} must lie inside (-1, 1) (eq. 20)"
-        )
-    c1, c2, s2, branches, out_of_range = br
-    limit = robot.geometry.workspace_limit + 1e-12
-    found = []
-    for res, s1, s3b, c3 in branches:
-        if res > tol:
-            continue
-        # ZYX angles from the entries of eq. (7)
-        r31 = s1 * c2 * c3 - c1 * s3b
-        ty = -math.asin(1.0 if r31 > 1.0 else (-1.0 if r31 < -1.0 else r31))
-        tx = math.atan2(-s1 * c2 * s3b - c1 * c3, s1 * s2)
-        tz = math.atan2(-s2 * c3, c1 * c2 * c3 + s1 * s3b)
-        outside = abs(tx) > limit or abs(ty) > limit or abs(tz) > limit
-        found.append((outside, tx, ty, tz, res, s1, s3b, c3))
-    if not found:
-        if out_of_range:
-            raise KinematicsError(
-                f"lengths {[l1, l2, l3, l4]} m have no real forward kinematics: {', '.join(out_of_range)} "
-                f"must lie in [-1, 1] (eqs. 20-25), and clipped they miss the lengths by more than tol = {tol:g} m"
-            )
-        raise KinematicsError(
-            f"lengths {[l1, l2, l3, l4]} m have no branch consistent with all four legs within tol = {tol:g} m "
-            "(inconsistent or noisy lengths: raise tol or use forward_kinematics_lsq)"
-        )
-    if len(found) > 1:  # inside the workspace first, then above the base plane (s1 > 0), then residual
-        found.sort(key=lambda f: (f[0], f[5] < 0.0, f[4]))
-    best = found[0]
-    return ForwardKinematicsResult(
-        angles=np.array(best[1:4]),
-        candidates=np.array([f[1:4] for f in found]),
-        candidate_residuals=np.array([f[4] for f in found]),
-        residual=best[4],
-        in_workspace=not best[0],
-        dh=np.array((math.atan2(best[5], c1), math.atan2(s2, c2), math.atan2(best[6], best[7]))),
-    )
+    tol = check_tol(tol)
+    l = _lengths(lengths)
+    if l.shape != (4,):
+        if l.ndim == 2 and l.shape[1] == 4:
+            return forward_kinematics_batch(robot, l, tol=tol)
+        raise KinematicsError(f"lengths must have shape (4,) or (N, 4) [m], got shape {l.shape}")
+    out = np.empty(21)
+    code = forward_kinematics_into(l, robot.closed_form_constants, tol, robot.geometry.workspace_limit + 1e-12, out)
+    if code != FK_OK:
+        raise _failure(robot, l, tol, code)
+    m = int(out[0])
+    return ForwardKinematicsResult(out[1:4], out[1:1 + 3 * m].reshape(m, 3), out[13:13 + m], float(out[13]),
+                                   bool(out[20] == 1.0), out[17:20])
 
 
-def forward_kinematics_batch(robot, lengths, tol: float = 1e-6, on_failure: str = "raise") -> BatchForwardKinematicsResult:
-    """Vectorised closed-form forward kinematics over N sets of lengths (same branches and
-    choice as :func:`forward_kinematics`).
+def _failure(robot, l: np.ndarray, tol: float, code: int) -> KinematicsError:
+    """The error for a failure code of :func:`forward_kinematics_into`."""
+    ls = l.tolist()
+    if code == FK_BAD_INPUT:
+        if not np.all(np.isfinite(l)):
+            return KinematicsError(f"lengths must be finite [m], got {ls}")
+        return KinematicsError(f"lengths must be positive [m], got {ls}")
+    c2, s2s3, c1s2, _ = combinations(ls[0], ls[1], ls[2], ls[3], robot.closed_form_constants)
+    if code == FK_SINGULAR:
+        return KinematicsError(f"lengths {ls} m have no real forward kinematics: cos(theta_2) = {c2:.6g} must lie "
+                               "inside (-1, 1) (eq. 20)")
+    s2 = math.sqrt(1.0 - min(c2 * c2, 1.0))
+    bad = [f"{name} = {v:.6g}" for name, v in (("cos(theta_2)", c2), ("sin(theta_3)", s2s3 / s2),
+                                               ("cos(theta_1)", c1s2 / s2)) if abs(v) > 1.0]
+    if bad:
+        return KinematicsError(f"lengths {ls} m have no real forward kinematics: {', '.join(bad)} must lie in [-1, 1] "
+                               f"(eqs. 20-25), and clipped they miss the lengths by more than tol = {tol:g} m")
+    return KinematicsError(f"lengths {ls} m have no branch consistent with all four legs within tol = {tol:g} m "
+                           "(inconsistent or noisy lengths: raise tol or use forward_kinematics_lsq)")
+
+
+def forward_kinematics_batch(robot, lengths: object, tol: float = 1e-6, on_failure: str = "raise") -> BatchForwardKinematicsResult:
+    """Closed-form forward kinematics over N sets of lengths (same branches and choice as
+    :func:`forward_kinematics`).
 
     Args:
         robot: :class:`~shoulder_opt.kinematics.robot.HydraulicShoulder`.
@@ -243,92 +332,22 @@ def forward_kinematics_batch(robot, lengths, tol: float = 1e-6, on_failure: str 
         on_failure: ``"raise"`` raises :class:`KinematicsError` naming the first failing samples;
             ``"mask"`` returns NaN angles with ``valid = False`` there.
     """
-    tol = _check_tol(tol)
+    tol = check_tol(tol)
     if on_failure not in ("raise", "mask"):
         raise InputError(f"on_failure must be 'raise' or 'mask', got {on_failure!r}")
     l, _ = as_vector_or_batch(lengths, 4, "lengths", "m", error=KinematicsError)
+    l = np.ascontiguousarray(l)
     n = len(l)
     angles, residual = np.empty((n, 3)), np.empty(n)
-    valid, in_ws = np.empty(n, dtype=bool), np.empty(n, dtype=bool)
+    valid, inside = np.empty(n, dtype=np.bool_), np.empty(n, dtype=np.bool_)
     cand, res = np.empty((n, 4, 3)), np.empty((n, 4))
-    # chunks that stay in cache: ~2x faster than one pass over 1e5 samples
-    for i in range(0, n, _CHUNK):
-        sl = slice(i, i + _CHUNK)
-        angles[sl], residual[sl], valid[sl], in_ws[sl], cand[sl], res[sl] = _batch_core(robot, l[sl], tol)
+    forward_kinematics_batch_into(l, robot.closed_form_constants, tol, robot.geometry.workspace_limit + 1e-12,
+                                  angles, residual, valid, inside, cand, res)
     if on_failure == "raise" and not np.all(valid):
         bad = np.flatnonzero(~valid)
         raise KinematicsError(
             f"{bad.size} of {n} length sets have no real branch within tol = {tol:g} m "
             f"(first at indices {bad[:5].tolist()}, e.g. lengths {l[bad[0]].tolist()} m)"
         )
-    return BatchForwardKinematicsResult(
-        angles=angles,
-        residual=residual,
-        valid=valid,
-        in_workspace=in_ws,
-        candidates=cand,
-        candidate_residuals=res,
-    )
-
-
-def _batch_core(robot, l: np.ndarray, tol: float):
-    """Closed form for one chunk of validated lengths (n, 4)."""
-    k1, k2, k3, k4, k5 = robot._k
-    q = l * l
-    q1, q2, q3, q4 = q.T
-    positive = np.all(l > 0.0, axis=1)
-    c2 = (q1 + q2 - q3 - q4) / (4.0 * k2)
-    s2s3 = ((q1 + q2 + q3 + q4) * 0.25 - k1) / k5
-    c1s2 = (q1 - q2 - q3 + q4) / (4.0 * k3)
-    real = positive.copy()
-    c2 = np.clip(c2, -1.0, 1.0)
-    s2 = np.sqrt(1.0 - c2 * c2)
-    real &= s2 >= 1e-12
-    s2_safe = np.where(real, s2, 1.0)
-    s3 = s2s3 / s2_safe
-    c1 = c1s2 / s2_safe
-    s3 = np.clip(s3, -1.0, 1.0)  # clipped branches are judged by their residual, as in the scalar path
-    c1 = np.clip(c1, -1.0, 1.0)
-    c3m = np.sqrt(1.0 - s3 * s3)
-    s1m = np.sqrt(1.0 - c1 * c1)
-    sg1 = np.array([1.0, 1.0, -1.0, -1.0])
-    sg3 = np.array([1.0, -1.0, 1.0, -1.0])
-    X = (q1 - q2 + q3 - q4) / (4.0 * k4)
-    s1 = s1m[:, None] * sg1  # (N, 4 branches)
-    c3 = c3m[:, None] * sg3
-    c1b, c2b, s2b, s3b = c1[:, None], c2[:, None], s2[:, None], np.broadcast_to(s3[:, None], s1.shape)
-    fold = (c3m[:, None] < _FOLD) & (s1m[:, None] > 1e-12)
-    if np.any(fold):  # near the fold both signs merge: c3 from the linear fourth combination
-        c3_lin = (X[:, None] + c1b * c2b * s3b) / np.where(fold, s1, 1.0)
-        norm = np.hypot(s3b, c3_lin)
-        s3b = np.where(fold, s3b / norm, s3b)
-        c3 = np.where(fold, c3_lin / norm, c3)
-    u1 = k2 * c2b
-    u2 = k3 * c1b * s2b
-    u3 = k4 * (s1 * c3 - c1b * c2b * s3b)
-    u4 = k5 * s2b * s3b
-    res = np.zeros(s1.shape)
-    for i, (a, b, c) in enumerate(_SIGNS):
-        sq = k1 + a * u1 + b * u2 + c * u3 + u4
-        err = np.abs(np.sqrt(np.maximum(sq, 0.0)) - l[:, i : i + 1])
-        res = np.maximum(res, np.where(sq > 0.0, err, np.inf))
-    res = np.where(real[:, None], res, np.inf)
-    ok = res <= tol
-    # ZYX angles (eq. 7 entries) only for the branches that fit: trig dominates the cost
-    rows_ok, br_ok = np.nonzero(ok)
-    S1, C3, S3 = s1[rows_ok, br_ok], c3[rows_ok, br_ok], s3b[rows_ok, br_ok]
-    C1, C2, S2 = c1[rows_ok], c2[rows_ok], s2[rows_ok]
-    cand = np.full(s1.shape + (3,), np.nan)
-    cand[rows_ok, br_ok, 0] = np.arctan2(-S1 * C2 * S3 - C1 * C3, S1 * S2)
-    cand[rows_ok, br_ok, 1] = -np.arcsin(np.clip(S1 * C2 * C3 - C1 * S3, -1.0, 1.0))
-    cand[rows_ok, br_ok, 2] = np.arctan2(-S2 * C3, C1 * C2 * C3 + S1 * S3)
-    limit = robot.geometry.workspace_limit + 1e-12
-    with np.errstate(invalid="ignore"):
-        inside = np.all(np.abs(cand) <= limit, axis=-1)
-    # rank: valid & inside first, then above the base plane (s1 > 0), then by residual
-    key = np.where(ok, res, np.inf) + np.where(ok & ~inside, 2e6, 0.0) + np.where(ok & (s1 < 0.0), 1e6, 0.0)
-    best = np.argmin(key, axis=1)
-    rows = np.arange(len(l))
-    valid = ok[rows, best]
-    angles = cand[rows, best]
-    return angles, np.where(valid, res[rows, best], np.nan), valid, valid & inside[rows, best], cand, res
+    return BatchForwardKinematicsResult(angles=angles, residual=residual, valid=valid, in_workspace=inside,
+                                        candidates=cand, candidate_residuals=res)

@@ -78,17 +78,64 @@ def legs_batch(R: np.ndarray, m: np.ndarray, a: np.ndarray) -> tuple[np.ndarray,
 
 
 @_jit
+def lengths_into(R: np.ndarray, m: np.ndarray, a: np.ndarray, out: np.ndarray) -> None:
+    """Fill the leg lengths (4,) [m] at R (3, 3)."""
+    for i in range(4):
+        L0 = R[0, 0] * m[i, 0] + R[0, 1] * m[i, 1] + R[0, 2] * m[i, 2] - a[i, 0]
+        L1 = R[1, 0] * m[i, 0] + R[1, 1] * m[i, 1] + R[1, 2] * m[i, 2] - a[i, 1]
+        L2 = R[2, 0] * m[i, 0] + R[2, 1] * m[i, 1] + R[2, 2] * m[i, 2] - a[i, 2]
+        out[i] = math.sqrt(L0 * L0 + L1 * L1 + L2 * L2)
+
+
+@_jit
 def lengths_batch(R: np.ndarray, m: np.ndarray, a: np.ndarray) -> np.ndarray:
     """Leg lengths (N, 4) [m] at rotations R (N, 3, 3)."""
     n = R.shape[0]
     out = np.empty((n, 4))
     for k in range(n):
-        for i in range(4):
-            L0 = R[k, 0, 0] * m[i, 0] + R[k, 0, 1] * m[i, 1] + R[k, 0, 2] * m[i, 2] - a[i, 0]
-            L1 = R[k, 1, 0] * m[i, 0] + R[k, 1, 1] * m[i, 1] + R[k, 1, 2] * m[i, 2] - a[i, 1]
-            L2 = R[k, 2, 0] * m[i, 0] + R[k, 2, 1] * m[i, 1] + R[k, 2, 2] * m[i, 2] - a[i, 2]
-            out[k, i] = math.sqrt(L0 * L0 + L1 * L1 + L2 * L2)
+        lengths_into(R[k], m, a, out[k])
     return out
+
+
+@_jit
+def lengths_at_angles_into(angles: np.ndarray, m: np.ndarray, a: np.ndarray, out: np.ndarray) -> bool:
+    """Leg lengths ``out`` (N, 4) [m] at ZYX angles (N, 3) [rad]; False (and ``out`` partly
+    filled) when an angle is not finite."""
+    R = np.empty((3, 3))
+    for k in range(angles.shape[0]):
+        tx, ty, tz = angles[k, 0], angles[k, 1], angles[k, 2]
+        if not (math.isfinite(tx) and math.isfinite(ty) and math.isfinite(tz)):
+            return False
+        so3.rotation_into(tx, ty, tz, R)
+        lengths_into(R, m, a, out[k])
+    return True
+
+
+@_jit
+def legs_at_angles_into(angles: np.ndarray, m: np.ndarray, a: np.ndarray, lengths: np.ndarray, units: np.ndarray,
+                        points: np.ndarray, J: np.ndarray) -> bool:
+    """:func:`leg_state_into` at ZYX angles (N, 3) [rad] into (N, ...) outputs; False when an
+    angle is not finite."""
+    R = np.empty((3, 3))
+    for k in range(angles.shape[0]):
+        tx, ty, tz = angles[k, 0], angles[k, 1], angles[k, 2]
+        if not (math.isfinite(tx) and math.isfinite(ty) and math.isfinite(tz)):
+            return False
+        so3.rotation_into(tx, ty, tz, R)
+        leg_state_into(R, m, a, lengths[k], units[k], points[k], J[k])
+    return True
+
+
+@_jit
+def jacobian_at_angles_batch_into(angles: np.ndarray, m: np.ndarray, a: np.ndarray, J: np.ndarray) -> bool:
+    """J (N, 4, 3) [m/rad] at ZYX angles (N, 3) [rad]; False when an angle is not finite."""
+    lengths = np.empty(4)
+    for k in range(angles.shape[0]):
+        tx, ty, tz = angles[k, 0], angles[k, 1], angles[k, 2]
+        if not (math.isfinite(tx) and math.isfinite(ty) and math.isfinite(tz)):
+            return False
+        jacobian_at_angles_into(tx, ty, tz, m, a, lengths, J[k])
+    return True
 
 
 @_jit

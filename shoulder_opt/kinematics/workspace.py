@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from shoulder_opt.errors import InputError
-from shoulder_opt.kinematics.robot import HydraulicShoulder, _minor_determinants, conditioning_from_jacobian
+from shoulder_opt.kinematics.robot import HydraulicShoulder, conditioning_from_jacobian, minor_determinants_from_jacobian
 
 #: measure name -> (label for plots, unit)
 MEASURES = {
@@ -70,7 +70,7 @@ def workspace_map(robot: HydraulicShoulder, resolution: int = 41, limit: float |
     axis = np.linspace(-limit, limit, int(resolution))
     grid = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1).reshape(-1, 3)
     state = robot.legs(grid)
-    DM = _minor_determinants(state.J)
+    DM = minor_determinants_from_jacobian(state.J)
     cond = conditioning_from_jacobian(state.J)
     shape = (len(axis),) * 3
     values = {f"DM{i + 1}": DM[:, i].reshape(shape) for i in range(4)}
