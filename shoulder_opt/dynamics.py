@@ -17,16 +17,66 @@ of mass sits 0.24 m above C (the moving points), inertia of a 0.1 m-radius disc.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from shoulder_opt._validation import as_vector, as_vector_or_batch
 from shoulder_opt.errors import InputError
-from shoulder_opt.kinematics.robot import _single_angles, _zyx_entries
 from shoulder_opt import so3
 
 STANDARD_GRAVITY = 9.80665
+
+_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+
+
+@_jit
+def torque_into(angles: np.ndarray, omega: np.ndarray, alpha: np.ndarray, inertia_body: np.ndarray,
+                first_moment: np.ndarray, gravity: np.ndarray, out: np.ndarray) -> bool:
+    """``tau = I alpha + omega x (I omega) - (R m c) x g`` with ``I = R I_body R^T`` for rows of
+    angles, omega, alpha (N, 3) into ``out`` (N, 3) [N m]; False when an input is not finite."""
+    R, h, i_al = np.empty((3, 3)), np.empty(3), np.empty(3)
+    for n in range(angles.shape[0]):
+        fin = True
+        for j in range(3):
+            fin = fin and math.isfinite(angles[n, j]) and math.isfinite(omega[n, j]) and math.isfinite(alpha[n, j])
+        if not fin:
+            return False
+        so3.rotation_into(angles[n, 0], angles[n, 1], angles[n, 2], R)
+        for v, dst in ((omega[n], h), (alpha[n], i_al)):  # I_world v = R (I_body (R^T v))
+            b0 = R[0, 0] * v[0] + R[1, 0] * v[1] + R[2, 0] * v[2]
+            b1 = R[0, 1] * v[0] + R[1, 1] * v[1] + R[2, 1] * v[2]
+            b2 = R[0, 2] * v[0] + R[1, 2] * v[1] + R[2, 2] * v[2]
+            c0 = inertia_body[0, 0] * b0 + inertia_body[0, 1] * b1 + inertia_body[0, 2] * b2
+            c1 = inertia_body[1, 0] * b0 + inertia_body[1, 1] * b1 + inertia_body[1, 2] * b2
+            c2 = inertia_body[2, 0] * b0 + inertia_body[2, 1] * b1 + inertia_body[2, 2] * b2
+            for i in range(3):
+                dst[i] = R[i, 0] * c0 + R[i, 1] * c1 + R[i, 2] * c2
+        w0, w1, w2 = omega[n, 0], omega[n, 1], omega[n, 2]
+        m0, m1, m2 = first_moment[0], first_moment[1], first_moment[2]
+        p0 = R[0, 0] * m0 + R[0, 1] * m1 + R[0, 2] * m2
+        p1 = R[1, 0] * m0 + R[1, 1] * m1 + R[1, 2] * m2
+        p2 = R[2, 0] * m0 + R[2, 1] * m1 + R[2, 2] * m2
+        g0, g1, g2 = gravity[0], gravity[1], gravity[2]
+        out[n, 0] = i_al[0] + (w1 * h[2] - w2 * h[1]) - (p1 * g2 - p2 * g1)
+        out[n, 1] = i_al[1] + (w2 * h[0] - w0 * h[2]) - (p2 * g0 - p0 * g2)
+        out[n, 2] = i_al[2] + (w0 * h[1] - w1 * h[0]) - (p0 * g1 - p1 * g0)
+    return True
+
+
+def _rows3(value: object, name: str, unit: str) -> tuple[np.ndarray, bool]:
+    """``(value as (N, 3) float64 C-contiguous, was_single)``; finiteness is checked by the kernel."""
+    try:
+        arr = np.ascontiguousarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        arr = None
+    if arr is not None and arr.shape == (3,):
+        return arr.reshape(1, 3), True
+    if arr is not None and arr.ndim == 2 and arr.shape[1] == 3:
+        return arr, False
+    return as_vector_or_batch(value, 3, name, unit)  # raises
 
 
 def _vec3(value, name: str, unit: str) -> np.ndarray:
@@ -109,10 +159,9 @@ class PlatformDynamics:
         if self.payload is not None and not isinstance(self.payload, RigidBody):
             raise InputError(f"payload must be a RigidBody or None, got {type(self.payload).__name__}")
         object.__setattr__(self, "gravity", _vec3(self.gravity, "gravity", "m/s^2"))
-        # Python-float copies for the per-sample fast path of torque()
-        object.__setattr__(self, "_Ib", tuple(self.inertia_body.ravel().tolist()))
-        object.__setattr__(self, "_mc", tuple(self.first_moment.tolist()))
-        object.__setattr__(self, "_g", tuple(self.gravity.tolist()))
+        # the constant arrays torque() passes to its kernel (derived from the fields above)
+        object.__setattr__(self, "_inertia_body", np.ascontiguousarray(self.inertia_body))
+        object.__setattr__(self, "_first_moment", np.ascontiguousarray(self.first_moment))
 
     # ------------------------------------------------------ mass properties
     @property
@@ -161,44 +210,17 @@ class PlatformDynamics:
         Returns:
             ``tau`` in {A} (``= J^T f``). Shape (3,) or (N, 3) [N m].
         """
-        q, w, al = _single_angles(angles), _single_angles(omega), _single_angles(alpha)
-        if q is not None and w is not None and al is not None:
-            return np.array(self._single_torque(_zyx_entries(*q), w, al))
-        a, single = as_vector_or_batch(angles, 3, "angles", "rad")
-        w, _ = as_vector_or_batch(omega, 3, "omega", "rad/s")
-        al, _ = as_vector_or_batch(alpha, 3, "alpha", "rad/s^2")
+        a, single = _rows3(angles, "angles", "rad")
+        w, _ = _rows3(omega, "omega", "rad/s")
+        al, _ = _rows3(alpha, "alpha", "rad/s^2")
         if not (w.shape == a.shape and al.shape == a.shape):
             raise InputError(f"angles, omega and alpha must have the same shape, got {a.shape}, {w.shape}, {al.shape}")
-        R = so3.rotations_batch(a)
-        I = R @ np.reshape(self._Ib, (3, 3)) @ np.swapaxes(R, 1, 2)
-        Iw = np.einsum("nij,nj->ni", I, w)
-        tau = np.einsum("nij,nj->ni", I, al) + np.cross(w, Iw) - np.cross(R @ self.first_moment, self.gravity)
-        return tau[0] if single else tau
-
-    def _single_torque(self, r, w, al) -> tuple[float, float, float]:
-        """:meth:`torque` for one sample on Python floats: R entries ``r`` (row major), omega, alpha."""
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
-        I00, I01, I02, I10, I11, I12, I20, I21, I22 = self._Ib
-        w0, w1, w2 = w
-        # I_world v = R (I_body (R^T v)), for v = omega and v = alpha
-        out = []
-        for v0, v1, v2 in (w, al):
-            b0 = r00 * v0 + r10 * v1 + r20 * v2
-            b1 = r01 * v0 + r11 * v1 + r21 * v2
-            b2 = r02 * v0 + r12 * v1 + r22 * v2
-            c0 = I00 * b0 + I01 * b1 + I02 * b2
-            c1 = I10 * b0 + I11 * b1 + I12 * b2
-            c2 = I20 * b0 + I21 * b1 + I22 * b2
-            out.append((r00 * c0 + r01 * c1 + r02 * c2, r10 * c0 + r11 * c1 + r12 * c2, r20 * c0 + r21 * c1 + r22 * c2))
-        (h0, h1, h2), (i0, i1, i2) = out
-        m0, m1, m2 = self._mc
-        p0 = r00 * m0 + r01 * m1 + r02 * m2
-        p1 = r10 * m0 + r11 * m1 + r12 * m2
-        p2 = r20 * m0 + r21 * m1 + r22 * m2
-        g0, g1, g2 = self._g
-        return (i0 + (w1 * h2 - w2 * h1) - (p1 * g2 - p2 * g1),
-                i1 + (w2 * h0 - w0 * h2) - (p2 * g0 - p0 * g2),
-                i2 + (w0 * h1 - w1 * h0) - (p0 * g1 - p1 * g0))
+        out = np.empty(a.shape)
+        if not torque_into(a, w, al, self._inertia_body, self._first_moment, self.gravity, out):
+            as_vector_or_batch(angles, 3, "angles", "rad")
+            as_vector_or_batch(omega, 3, "omega", "rad/s")
+            as_vector_or_batch(alpha, 3, "alpha", "rad/s^2")
+        return out[0] if single else out
 
     def torque_from_rates(self, angles, angle_rates, angle_accelerations) -> np.ndarray:
         """:meth:`torque` for ZYX angle rates: ``omega = E qdot``, ``alpha = E qddot + Edot qdot``.
@@ -213,7 +235,7 @@ class PlatformDynamics:
 
 
 def euler_rate_matrix_derivative(angles, angle_rates) -> np.ndarray:
-    """``dE/dt`` of :func:`shoulder_opt.rotations.euler_rate_matrix` along ``angle_rates``.
+    """``dE/dt`` of :func:`shoulder_opt.so3.euler_rate_matrix` along ``angle_rates``.
 
     Shapes (3,) or (N, 3) -> (3, 3) or (N, 3, 3) [1/s].
     """

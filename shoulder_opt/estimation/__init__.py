@@ -1,9 +1,9 @@
 """Pose estimation from the four leg lengths: least-squares forward kinematics, the per-sample
 orientation estimator for controllers, and sensor fault detection and isolation."""
 
-from shoulder_opt.estimation.estimator import Estimate, OrientationEstimator
+from shoulder_opt.estimation.estimator import Estimate, EstimateStatus, OrientationEstimator
 from shoulder_opt.estimation.faults import FaultIsolator, detectable_bias, detection_threshold
-from shoulder_opt.estimation.lsq import (
+from shoulder_opt.kinematics.least_squares import (
     BatchLeastSquaresResult,
     LeastSquaresResult,
     forward_kinematics_lsq,
@@ -13,6 +13,7 @@ from shoulder_opt.estimation.lsq import (
 __all__ = [
     "OrientationEstimator",
     "Estimate",
+    "EstimateStatus",
     "FaultIsolator",
     "detection_threshold",
     "detectable_bias",

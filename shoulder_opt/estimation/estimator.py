@@ -1,6 +1,7 @@
 """Per-sample orientation estimator for controllers: :class:`OrientationEstimator`.
 
-Each :meth:`OrientationEstimator.update` runs, on plain Python floats (about 25-45 us here):
+Each :meth:`OrientationEstimator.update` runs one numba kernel (:func:`update_into`) and the
+isolation test:
 
 1. the closed-form forward kinematics (all real branches);
 2. the branch nearest the prediction (previous estimate, rotated by ``omega dt`` when a
@@ -16,8 +17,8 @@ Each :meth:`OrientationEstimator.update` runs, on plain Python floats (about 25-
    prediction with a weak prior of std ``prior_sigma`` about the prediction, which only matters
    where the three-leg mechanism is singular). Call :meth:`clear_fault` after a repair.
 
-Statuses, never exceptions, on finite lengths of shape (4,): ``status`` is one of
-``"ok"``, ``"fault_detected"`` (the lengths are inconsistent this sample; the angles are the
+Statuses, never exceptions, on lengths of shape (4,): ``status`` is an :class:`EstimateStatus`
+(a ``str`` enum: ``status == "ok"`` works), one of ``"ok"``, ``"fault_detected"`` (the lengths are inconsistent this sample; the angles are the
 four-leg best fit, biased by the fault), ``"three_leg_singular"`` (the healthy legs are near
 their singularity, ``|n_faulty| < singular_threshold``: the angles lean on the prior in one
 direction), ``"not_converged"`` and ``"invalid_input"`` (non-finite lengths: nothing computed,
@@ -30,44 +31,71 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import Enum
 
+import numba
 import numpy as np
 
+from shoulder_opt import so3
 from shoulder_opt._validation import as_finite_scalar
 from shoulder_opt.errors import InputError
-from shoulder_opt.estimation import _fast
-from shoulder_opt.estimation.faults import FaultIsolator, _check_rate, detection_threshold
-from shoulder_opt.estimation.lsq import _model, check_sigma, check_weights, rank_candidates
+from shoulder_opt.estimation.faults import FaultIsolator, check_rate, detection_threshold
+from shoulder_opt.kinematics import closed_form, legs
+from shoulder_opt.kinematics.least_squares import (check_sigma, check_solver, check_weights, inverse_sym3_into,
+                                                   newton_into, parity_of)
 
-__all__ = ["Estimate", "OrientationEstimator", "METHODS", "STATUSES"]
+__all__ = ["Estimate", "EstimateStatus", "OrientationEstimator", "METHODS", "STATUSES"]
 
 METHODS = ("closed_form", "least_squares", "three_leg", "none")
 STATUSES = ("ok", "fault_detected", "three_leg_singular", "not_converged", "invalid_input")
-_HOME = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
-_F64 = np.dtype(np.float64)
+
+_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+#: layout of the output buffer of :func:`update_into`
+_ANG, _METHOD, _CONV, _IT, _RMAX, _Z, _DET, _B, _A, _COV, _NF = 0, 3, 4, 5, 6, 7, 8, 9, 13, 17, 26
+EST_LEN = 27
+
+
+class EstimateStatus(str, Enum):
+    """Status of one :meth:`OrientationEstimator.update` (see the module docstring)."""
+
+    OK = "ok"
+    FAULT_DETECTED = "fault_detected"
+    THREE_LEG_SINGULAR = "three_leg_singular"
+    NOT_CONVERGED = "not_converged"
+    INVALID_INPUT = "invalid_input"
+
+    __hash__ = str.__hash__  # equal to its value, so hashed like it (sets and dicts of strings)
+
+    def __str__(self) -> str:
+        return self.value
+
+    @property
+    def ok(self) -> bool:
+        """True for ``OK`` only: the angles are a checked four- or three-leg estimate."""
+        return self is EstimateStatus.OK
 
 
 @dataclass(frozen=True)
 class Estimate:
-    """One sample's orientation estimate.
+    """One sample's orientation estimate (arrays read-only, never shared with the estimator).
 
     Attributes:
         angles: ZYX ``(theta_x, theta_y, theta_z)``. Shape (3,) [rad].
-        method: ``"closed_form"`` (closed form + GN on four legs), ``"least_squares"`` (GN from
-            the prediction: closed form failed), ``"three_leg"`` (fault isolated) or ``"none"``.
-        status: see the module docstring.  valid: ``status == "ok"``.
+        method: ``"closed_form"`` (closed form + Newton on four legs), ``"least_squares"`` (Newton
+            from the prediction: closed form failed), ``"three_leg"`` (fault isolated) or ``"none"``.
+        status: :class:`EstimateStatus`.  valid: ``status.ok``.
         residual: ``max_i |l_i(angles) - l_i|`` over the legs used [m] (NaN if none).
         parity: normalised parity ``z`` [1] (~N(0, 1) on healthy sensors; 0 on three legs).
         fault_detected: ``z^2`` above the chi-square threshold this sample.
         faulty_leg: isolated leg (0-based) or None.  bias: its estimated bias [m] or None.
-        iterations: Gauss-Newton iterations.
+        iterations: Newton iterations.
         covariance: ``(J^T W J)^-1 sigma^2`` (three-leg: with the prior) in rotation-vector
-            coordinates, shape (3, 3) [rad^2] (NaN for invalid input).
+            coordinates, shape (3, 3) [rad^2] (NaN for invalid input or a singular ``J^T W J``).
     """
 
     angles: np.ndarray
     method: str
-    status: str
+    status: EstimateStatus
     valid: bool
     residual: float
     parity: float
@@ -75,13 +103,150 @@ class Estimate:
     faulty_leg: int | None
     bias: float | None
     iterations: int
-    _information: tuple = ()
-    _sigma2: float = 1.0
+    covariance: np.ndarray
 
-    @property
-    def covariance(self) -> np.ndarray:
-        inv = _fast.inverse_sym3(self._information) if self._information else None
-        return np.full((3, 3), np.nan) if inv is None else np.array(inv) * self._sigma2
+
+# ------------------------------------------------------------------------------------ kernels
+@_jit
+def _solve3_rows(J: np.ndarray, j: int, b: np.ndarray) -> tuple[bool, float, float, float]:
+    """Cramer's rule for the 3x3 system of the rows of J (4, 3) other than ``j``: ``J_k d = b_k``."""
+    r0, r1, r2 = (1, 2, 3) if j == 0 else ((0, 2, 3) if j == 1 else ((0, 1, 3) if j == 2 else (0, 1, 2)))
+    a, b_, c = J[r0, 0], J[r0, 1], J[r0, 2]
+    d, e, f = J[r1, 0], J[r1, 1], J[r1, 2]
+    g, h, i = J[r2, 0], J[r2, 1], J[r2, 2]
+    A0, A1, A2 = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * A0 + b_ * A1 + c * A2
+    scale = (abs(a) + abs(b_) + abs(c)) * (abs(d) + abs(e) + abs(f)) * (abs(g) + abs(h) + abs(i))
+    if not abs(det) > 1e-10 * scale:
+        return False, 0.0, 0.0, 0.0
+    y0, y1, y2 = b[r0], b[r1], b[r2]
+    inv = 1.0 / det
+    return (True, (A0 * y0 + (c * h - b_ * i) * y1 + (b_ * f - c * e) * y2) * inv,
+            (A1 * y0 + (a * i - c * g) * y1 + (c * d - a * f) * y2) * inv,
+            (A2 * y0 + (b_ * g - a * h) * y1 + (a * e - b_ * d) * y2) * inv)
+
+
+@_jit
+def three_leg_bias(R: np.ndarray, lm: np.ndarray, r: np.ndarray, J: np.ndarray, j: int, m: np.ndarray,
+                   a: np.ndarray) -> float:
+    """Bias on leg j that makes the four lengths consistent: ``lm_j - l_j(R_3)`` [m] with ``R_3``
+    the pose fitting the other three legs exactly (two Newton steps from R, where the residuals r
+    and the Jacobian J were evaluated). NaN at the three-leg singularity."""
+    nb = np.empty(4)
+    for i in range(4):
+        nb[i] = -r[i]
+    ok, d0, d1, d2 = _solve3_rows(J, j, nb)
+    if not ok:
+        return math.nan
+    R1, l1, J1 = np.empty((3, 3)), np.empty(4), np.empty((4, 3))
+    so3.exp_left_into(d0, d1, d2, R, R1)
+    legs.jacobian_into(R1, m, a, l1, J1)
+    for i in range(4):
+        nb[i] = lm[i] - l1[i]
+    ok, d0, d1, d2 = _solve3_rows(J1, j, nb)
+    if not ok:
+        return math.nan
+    return -(l1[j] - lm[j] + J1[j, 0] * d0 + J1[j, 1] * d1 + J1[j, 2] * d2)
+
+
+@_jit
+def update_into(lm: np.ndarray, R: np.ndarray, has_prev: bool, omega: np.ndarray, h: float, w: np.ndarray,
+                sw: np.ndarray, sigma: float, gate: float, fail_residual: float, t_detect: float, isolate: bool,
+                faulty: int, mu: float, xtol: float, max_iter: int, k: np.ndarray, limit: float, m: np.ndarray,
+                a: np.ndarray, out: np.ndarray) -> bool:
+    """One estimator sample (steps 1-5 of the module docstring but the isolation decision).
+
+    ``R`` (3, 3) is the previous estimate (``has_prev``), replaced in place by the new one; the
+    prediction is ``expm([omega h]x) R`` when ``omega h`` is finite (``h = 0``: no motion).
+    ``faulty`` >= 0: three-leg mode without that leg, prior ``mu`` [m^2/rad^2] about the
+    prediction. Fills ``out`` (``EST_LEN``); False (R untouched) when the lengths are not finite
+    and positive.
+    """
+    if not (lm[0] > 0.0 and lm[1] > 0.0 and lm[2] > 0.0 and lm[3] > 0.0 and lm[0] + lm[1] + lm[2] + lm[3] < math.inf):
+        return False
+    Q = np.empty((3, 3))
+    w0, w1, w2 = omega[0] * h, omega[1] * h, omega[2] * h
+    if has_prev and math.isfinite(w0) and math.isfinite(w1) and math.isfinite(w2):
+        so3.exp_left_into(w0, w1, w2, R, Q)
+    elif has_prev:
+        Q[:, :] = R
+    else:
+        for i in range(3):
+            for j in range(3):
+                Q[i, j] = 1.0 if i == j else 0.0  # no history: the home pose
+    r, J, A = np.empty(4), np.empty((4, 3)), np.empty(6)
+    nw, DM = np.empty(4), np.empty(4)
+    z, detected = 0.0, False
+    for i in range(4):
+        out[_B + i] = out[_A + i] = 0.0
+    if faulty >= 0:
+        wt = w.copy()
+        wt[faulty] = 0.0
+        R[:, :] = Q
+        it, conv, _ = newton_into(R, lm, wt, m, a, xtol, max_iter, Q, mu, False, r, J, A)
+        out[_NF] = abs(nw[faulty]) if legs.minors_null_into(J, DM, nw) > 0.0 else 0.0
+        rmax = 0.0
+        for i in range(4):
+            if i != faulty:
+                rmax = max(rmax, abs(r[i]))
+        method = 2.0
+    else:
+        B = np.empty((4, 8))
+        order = np.empty(4, dtype=np.int64)
+        nb, c1, c2, s2 = closed_form.branches_into(lm[0], lm[1], lm[2], lm[3], k, math.inf, limit, B, order)
+        best = math.inf
+        for i in range(max(nb, 0)):
+            best = min(best, B[order[i], closed_form.B_RES])
+        if nb > 0 and not (has_prev and best > fail_residual):
+            method = 0.0  # the branch nearest the prediction, else the workspace-preferred one
+            pick, score = -1, -math.inf
+            for i in range(nb):
+                row = order[i]
+                if B[row, closed_form.B_RES] > best + gate:
+                    continue
+                if not has_prev:
+                    pick = row
+                    break
+                closed_form.branch_rotation_into(B, row, c1, c2, s2, R)
+                tr = 0.0  # trace(R^T Q) = 3 - |R - Q|_F^2 / 2: larger is nearer
+                for p in range(3):
+                    for q in range(3):
+                        tr += R[p, q] * Q[p, q]
+                if tr > score:
+                    pick, score = row, tr
+            closed_form.branch_rotation_into(B, pick, c1, c2, s2, R)
+        else:
+            method = 1.0  # least squares from the prediction (or home)
+            R[:, :] = Q
+        it, conv, _ = newton_into(R, lm, w, m, a, xtol, max_iter, Q, 0.0, False, r, J, A)
+        z = parity_of(J, r, sw, nw) / sigma
+        detected = z * z > t_detect
+        if conv and isolate and math.isfinite(nw[0]):
+            for i in range(4):
+                ai = nw[i] * sw[i] / sigma
+                out[_A + i] = ai
+                out[_B + i] = z / ai if ai != 0.0 else 0.0  # first order: exact enough for small z
+            if detected:  # large parity: the linearisation is off by O(b^2); solve exactly
+                for j in range(4):
+                    bj = three_leg_bias(R, lm, r, J, j, m, a)
+                    if math.isfinite(bj):
+                        out[_B + j] = bj
+        rmax = max(abs(r[0]), abs(r[1]), abs(r[2]), abs(r[3]))
+        out[_NF] = math.nan
+    tx, ty, tz = so3.angles_of(R)
+    out[_ANG], out[_ANG + 1], out[_ANG + 2] = tx, ty, tz
+    out[_METHOD], out[_CONV], out[_IT], out[_RMAX] = method, 1.0 if conv else 0.0, it, rmax
+    out[_Z], out[_DET] = z, 1.0 if detected else 0.0
+    C = np.empty((3, 3))
+    if not inverse_sym3_into(A, sigma * sigma, C):
+        C[:, :] = math.nan
+    for i in range(3):
+        for j in range(3):
+            out[_COV + 3 * i + j] = C[i, j]
+    return True
+
+
+_METHOD_NAMES = ("closed_form", "least_squares", "three_leg")
 
 
 class OrientationEstimator:
@@ -95,17 +260,19 @@ class OrientationEstimator:
         window: isolation window [samples].  isolation_threshold: GLR margin (faults.py).
         prior_sigma: std of the three-leg prior about the prediction [rad].
         singular_threshold: ``|n_faulty|`` below which the three-leg estimate is flagged.
-        xtol: Gauss-Newton step tolerance [rad]; default ``0.01 sigma / (1 m)``: about a
+        xtol: Newton step tolerance [rad]; default ``0.01 sigma / (1 m)``: about a
             thousandth of the estimate's standard deviation (``~ sigma / sigma_min(J)``, with
             ``sigma_min(J) ~ 0.01 - 0.03 m/rad`` here).  max_iter: iteration limit.
         isolate: run the isolation (False: detection only, four legs always).
+
+    The constructor compiles (or loads from the on-disk cache) the kernel :meth:`update` runs.
     """
 
     def __init__(
         self,
         robot,
         sigma: float = 1e-4,
-        weights=None,
+        weights: object = None,
         false_alarm_rate: float = 1e-3,
         window: int = 100,
         isolation_threshold: float = 25.0,
@@ -116,16 +283,16 @@ class OrientationEstimator:
         isolate: bool = True,
     ) -> None:
         self.robot = robot
-        self._model = _model(robot)
-        _fast.compiled_kernels()  # load (or compile, once ever) the compiled iteration now, not in update()
         self.sigma = check_sigma(sigma)
+        if self.sigma is None:
+            raise InputError("sigma must be a positive length noise level [m], got None")
         w = check_weights(weights)
         if np.any(w <= 0.0):
             raise InputError(f"OrientationEstimator needs four positive weights (the redundant leg is the fault check), got {w.tolist()}")
+        w.flags.writeable = False
         self.weights = w
-        self._w = tuple(float(x) for x in w)
-        self._sw = tuple(math.sqrt(x) for x in self._w)
-        self.false_alarm_rate = _check_rate(false_alarm_rate, "false_alarm_rate")
+        self._sw = np.sqrt(w)
+        self.false_alarm_rate = check_rate(false_alarm_rate, "false_alarm_rate")
         self._t_detect = detection_threshold(self.false_alarm_rate)
         self.isolator = FaultIsolator(window, self.false_alarm_rate, isolation_threshold)
         ps = as_finite_scalar(prior_sigma, "prior_sigma", "rad")
@@ -133,21 +300,36 @@ class OrientationEstimator:
         if ps <= 0.0 or not 0.0 <= st < 1.0:
             raise InputError(f"prior_sigma must be > 0 [rad] and singular_threshold in [0, 1), got {ps}, {st}")
         self.prior_sigma, self.singular_threshold = ps, st
-        self._sigma2 = self.sigma**2
         self._mu = self.sigma**2 / ps**2  # prior information in the cost's units [m^2/rad^2]
-        from shoulder_opt.estimation.lsq import check_solver
-
         self.xtol, self.max_iter = check_solver(0.01 * self.sigma if xtol is None else xtol, max_iter)
         self.isolate = bool(isolate)
-        self._gate = 10.0 * self.sigma / math.sqrt(min(self._w))
+        self._gate = 10.0 * self.sigma / math.sqrt(float(w.min()))
         # the closed form "fails" when even its best (clipped) branch misses the lengths by this
-        self._fail_residual = 50.0 * self.sigma / math.sqrt(min(self._w))
+        self._fail_residual = 50.0 * self.sigma / math.sqrt(float(w.min()))
+        self._limit = robot.geometry.workspace_limit + 1e-12
+        self._no_omega = np.zeros(3)
+        self._R = np.eye(3)
+        self._warm_up()
         self.reset()
+
+    def _warm_up(self) -> None:
+        """Run :func:`update_into` once in each mode (compiles or loads the kernel now)."""
+        l = self.robot.inverse_kinematics(np.zeros(3))
+        for faulty in (-1, 0):
+            self._step(l, self._no_omega, 0.0, faulty, np.empty(EST_LEN), False)
+
+    def _step(self, l: np.ndarray, omega: np.ndarray, h: float, faulty: int, out: np.ndarray, has_prev: bool) -> bool:
+        robot = self.robot
+        return update_into(l, self._R, has_prev, omega, h, self.weights, self._sw, self.sigma, self._gate,
+                           self._fail_residual, self._t_detect, self.isolate, faulty, self._mu, self.xtol,
+                           self.max_iter, robot.closed_form_constants, self._limit, robot.moving_points,
+                           robot.base_points, out)
 
     # ----------------------------------------------------------------- state
     def reset(self) -> None:
         """Forget the history and any isolated fault."""
-        self._R = None
+        self._R = np.eye(3)
+        self._has_R = False
         self._angles = np.full(3, np.nan)
         self.faulty_leg: int | None = None
         self.bias: float | None = None
@@ -164,124 +346,80 @@ class OrientationEstimator:
         return self._angles.copy()
 
     # ---------------------------------------------------------------- update
-    def update(self, lengths, omega=None, dt=None) -> Estimate:
+    def update(self, lengths: object, omega: object = None, dt: float | None = None) -> Estimate:
         """Estimate the pose from one sample of the four lengths.
 
         Args:
-            lengths: Shape (4,) [m].
+            lengths: Shape (4,) [m]. Non-finite or non-positive values give the status
+                ``invalid_input`` (nothing computed).
             omega: optional commanded angular velocity (base frame) over the last sample,
                 shape (3,) [rad/s]; with ``dt`` [s] it gives the prediction
                 ``expm([omega dt]x) R_prev``. Non-finite values are ignored.
         Returns:
             :class:`Estimate`.
+        Raises:
+            InputError: ``lengths`` or ``omega`` of the wrong shape or type, ``omega`` without
+                ``dt``, a finite ``dt <= 0``.
         """
-        t = type(lengths)
-        if t is tuple and len(lengths) == 4 and all(type(x) is float for x in lengths):
-            lm = lengths  # fast path: a tuple of four Python floats
-        elif t is np.ndarray and lengths.shape == (4,) and lengths.dtype == _F64:
-            lm = tuple(lengths.tolist())  # fast path: a float64 array of shape (4,)
-        else:
-            try:
-                l1, l2, l3, l4 = (float(x) for x in lengths)
-            except (TypeError, ValueError) as exc:
-                raise InputError(f"lengths must have shape (4,) [m], got {lengths!r}") from exc
-            lm = (l1, l2, l3, l4)
-        l1, l2, l3, l4 = lm
-        # positive (so no -inf, no NaN) with a finite sum (so no +inf)
-        if not (l1 > 0.0 and l2 > 0.0 and l3 > 0.0 and l4 > 0.0 and l1 + l2 + l3 + l4 < math.inf) and not all(
-            math.isfinite(x) and x > 0.0 for x in lm  # (the sum of huge finite lengths may overflow)
-        ):
-            return self._invalid()
-        Q = self._predict(omega, dt)
-        if self.faulty_leg is not None:
-            return self._three_leg(lm, Q)
-        model, w = self._model, self._w
-        cands = _fast.closed_form_candidates(model, lm, self._gate)
-        if cands and Q is not None and cands[0][1] > self._fail_residual:
-            cands = []  # inconsistent far beyond the noise: trust the history instead
-        if cands:
-            method = "closed_form"
-            if Q is None:
-                R0 = rank_candidates(model, cands)[0][0]
-            elif len(cands) == 1:
-                R0 = cands[0][0]
-            else:
-                R0 = min(cands, key=lambda c: _fast.distance2(c[0], Q))[0]
-        else:
-            method = "least_squares"
-            R0 = _HOME if Q is None else Q
-        R, it, conv, cost, r, Js, A = _fast.gauss_newton(model, R0, lm, w, self.xtol, self.max_iter, skip_last_eval=True, second_order=True)
-        nw, _ = _fast.minors_null(Js, self._sw)
-        sw, sigma = self._sw, self.sigma
-        z = -(nw[0] * sw[0] * r[0] + nw[1] * sw[1] * r[1] + nw[2] * sw[2] * r[2] + nw[3] * sw[3] * r[3]) / sigma
-        detected = z * z > self._t_detect
-        if conv and self.isolate:
-            a = (nw[0] * sw[0] / sigma, nw[1] * sw[1] / sigma, nw[2] * sw[2] / sigma, nw[3] * sw[3] / sigma)
-            b = [z / x if x != 0.0 else 0.0 for x in a]  # first order: exact enough for small z
-            if detected:  # large parity: the linearisation is off by O(b^2); solve exactly
-                for j in range(4):
-                    bj = _fast.three_leg_bias(model, R, lm, r, Js, j)
-                    if bj is not None:
-                        b[j] = bj
-            self.isolator.push(b, a)
-            leg, bias = self.isolator.decide_leg()
-            if leg is not None:
-                self.faulty_leg, self.bias = leg, bias
-        status = "not_converged" if not conv else ("fault_detected" if detected else "ok")
-        return self._finish(R, method, status, max(abs(r[0]), abs(r[1]), abs(r[2]), abs(r[3])), z, detected, it, A)
-
-    def _predict(self, omega, dt):
-        if self._R is None or omega is None:
-            return self._R
         try:
-            wx, wy, wz = (float(x) for x in omega)
+            l = np.asarray(lengths, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"lengths must have shape (4,) [m], got {lengths!r}") from exc
+        if l.shape != (4,):
+            raise InputError(f"lengths must have shape (4,) [m], got shape {l.shape}")
+        if omega is None:
+            w, h = self._no_omega, 0.0
+        else:
+            w, h = self._motion(omega, dt)
+        out = np.empty(EST_LEN)
+        faulty = -1 if self.faulty_leg is None else self.faulty_leg
+        if not self._step(l, w, h, faulty, out, self._has_R):
+            return self._invalid()
+        self._has_R = True
+        out.flags.writeable = False
+        v = out.tolist()
+        conv, detected = v[_CONV] == 1.0, v[_DET] == 1.0
+        if faulty >= 0:
+            status = (EstimateStatus.THREE_LEG_SINGULAR if v[_NF] < self.singular_threshold
+                      else (EstimateStatus.OK if conv else EstimateStatus.NOT_CONVERGED))
+        else:
+            if conv and self.isolate:
+                self.isolator.push(v[_B:_B + 4], v[_A:_A + 4])
+                leg, bias = self.isolator.decide_leg()
+                if leg is not None:
+                    self.faulty_leg, self.bias = leg, bias
+            status = (EstimateStatus.NOT_CONVERGED if not conv
+                      else (EstimateStatus.FAULT_DETECTED if detected else EstimateStatus.OK))
+        angles = out[_ANG:_ANG + 3]
+        self._angles = angles
+        return Estimate(angles=angles, method=_METHOD_NAMES[int(v[_METHOD])], status=status, valid=status.ok,
+                        residual=v[_RMAX], parity=v[_Z], fault_detected=detected, faulty_leg=self.faulty_leg,
+                        bias=self.bias, iterations=int(v[_IT]), covariance=out[_COV:_COV + 9].reshape(3, 3))
+
+    def _motion(self, omega: object, dt: object) -> tuple[np.ndarray, float]:
+        try:
+            w = np.asarray(omega, dtype=np.float64)
         except (TypeError, ValueError) as exc:
             raise InputError(f"omega must have shape (3,) [rad/s], got {omega!r}") from exc
+        if w.shape != (3,):
+            raise InputError(f"omega must have shape (3,) [rad/s], got shape {w.shape}")
         if dt is None:
             raise InputError("omega needs dt [s] (the time since the previous sample)")
-        h = float(dt)
+        try:
+            h = float(dt)
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"dt must be a positive time step [s], got {dt!r}") from exc
         if math.isfinite(h) and not h > 0.0:
             raise InputError(f"dt must be a positive time step [s], got {dt!r}")
-        if not (math.isfinite(wx) and math.isfinite(wy) and math.isfinite(wz) and math.isfinite(h)):
-            return self._R
-        return _fast.exp_left((wx * h, wy * h, wz * h), self._R)
-
-    def _three_leg(self, lm, Q) -> Estimate:
-        i = self.faulty_leg
-        w = tuple(0.0 if k == i else x for k, x in enumerate(self._w))
-        R0 = Q if Q is not None else _HOME
-        R, it, conv, cost, r, Js, A = _fast.gauss_newton(self._model, R0, lm, w, self.xtol, self.max_iter, prior=(R0, self._mu), skip_last_eval=True, second_order=True)
-        _, n = _fast.minors_null(Js, (1.0, 1.0, 1.0, 1.0))  # A already holds the prior
-        status = "three_leg_singular" if abs(n[i]) < self.singular_threshold else ("ok" if conv else "not_converged")
-        res = max(abs(x) for k, x in enumerate(r) if k != i)
-        return self._finish(R, "three_leg", status, res, 0.0, False, it, A)
-
-    def _finish(self, R, method, status, residual, z, detected, it, A) -> Estimate:
-        self._R = R
-        angles = np.array(_fast.angles_from_rotation(R))
-        self._angles = angles
-        est = object.__new__(Estimate)  # the dataclass fields, set as its constructor would
-        est.__dict__.update(
-            angles=angles,
-            method=method,
-            status=status,
-            valid=status == "ok",
-            residual=residual,
-            parity=z,
-            fault_detected=detected,
-            faulty_leg=self.faulty_leg,
-            bias=self.bias,
-            iterations=it,
-            _information=A,
-            _sigma2=self._sigma2,
-        )
-        return est
+        return w, h
 
     def _invalid(self) -> Estimate:
+        nan33 = np.full((3, 3), np.nan)
+        nan33.flags.writeable = False
         return Estimate(
-            angles=self._angles.copy(),
+            angles=self.angles,
             method="none",
-            status="invalid_input",
+            status=EstimateStatus.INVALID_INPUT,
             valid=False,
             residual=math.nan,
             parity=math.nan,
@@ -289,10 +427,11 @@ class OrientationEstimator:
             faulty_leg=self.faulty_leg,
             bias=self.bias,
             iterations=0,
+            covariance=nan33,
         )
 
-    def run(self, lengths, omega=None, dt=None) -> list[Estimate]:
-        """:meth:`update` over a sequence of samples (N, 4); ``omega`` (N, 3) optional."""
+    def run(self, lengths: object, omega: object = None, dt: float | None = None) -> list[Estimate]:
+        """:meth:`update` over a sequence of samples (N, 4) [m]; ``omega`` (N, 3) [rad/s] optional."""
         L = np.asarray(lengths, dtype=float)
         if L.ndim != 2 or L.shape[1] != 4:
             raise InputError(f"lengths must have shape (N, 4) [m], got {L.shape}")

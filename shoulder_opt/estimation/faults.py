@@ -44,11 +44,13 @@ from scipy import stats
 
 from shoulder_opt._validation import as_finite_scalar
 from shoulder_opt.errors import InputError
+from shoulder_opt.kinematics.least_squares import check_sigma, check_weights
 
 __all__ = ["detection_threshold", "detectable_bias", "FaultIsolator"]
 
 
-def _check_rate(rate, name: str) -> float:
+def check_rate(rate: object, name: str) -> float:
+    """A probability in (0, 0.5), else :class:`InputError`."""
     r = as_finite_scalar(rate, name, "1")
     if not 0.0 < r < 0.5:
         raise InputError(f"{name} must be a probability in (0, 0.5), got {r}")
@@ -57,7 +59,7 @@ def _check_rate(rate, name: str) -> float:
 
 def detection_threshold(false_alarm_rate: float = 1e-3) -> float:
     """Threshold on ``z^2`` (normalised parity squared) for a per-sample test at this rate."""
-    return float(stats.chi2.ppf(1.0 - _check_rate(false_alarm_rate, "false_alarm_rate"), 1))
+    return float(stats.chi2.ppf(1.0 - check_rate(false_alarm_rate, "false_alarm_rate"), 1))
 
 
 def detectable_bias(robot, angles, sigma: float, false_alarm_rate: float = 1e-3, detection_probability: float = 0.99, weights=None) -> np.ndarray:
@@ -70,8 +72,6 @@ def detectable_bias(robot, angles, sigma: float, false_alarm_rate: float = 1e-3,
     Returns:
         ``|b|_min`` per leg, shape (4,) or (N, 4) [m]; inf where ``n_i = 0`` (fault invisible).
     """
-    from shoulder_opt.estimation.lsq import check_sigma, check_weights
-
     s = check_sigma(sigma)
     w = check_weights(weights)
     if np.any(w <= 0):
@@ -79,7 +79,7 @@ def detectable_bias(robot, angles, sigma: float, false_alarm_rate: float = 1e-3,
     pd = as_finite_scalar(detection_probability, "detection_probability", "1")
     if not 0.5 <= pd < 1.0:
         raise InputError(f"detection_probability must lie in [0.5, 1), got {pd}")
-    alpha = _check_rate(false_alarm_rate, "false_alarm_rate")
+    alpha = check_rate(false_alarm_rate, "false_alarm_rate")
     n = robot.null_vector(angles)
     nw = n / np.sqrt(w)
     nw = nw / np.linalg.norm(nw, axis=-1, keepdims=True)
@@ -110,7 +110,7 @@ class FaultIsolator:
         if isinstance(min_samples, bool) or not isinstance(min_samples, (int, np.integer)) or not 3 <= min_samples <= self.window:
             raise InputError(f"min_samples must be an integer in [3, window], got {min_samples!r}")
         self.min_samples = int(min_samples)
-        self.false_alarm_rate = _check_rate(false_alarm_rate, "false_alarm_rate")
+        self.false_alarm_rate = check_rate(false_alarm_rate, "false_alarm_rate")
         self.threshold = as_finite_scalar(threshold, "threshold", "1")
         if self.threshold <= 0:
             raise InputError(f"threshold must be positive, got {self.threshold}")
