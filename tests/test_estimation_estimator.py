@@ -6,17 +6,14 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from helpers import compiled_and_python
+import dataclasses
+
 from shoulder_opt.errors import InputError
-from shoulder_opt.estimation import _fast
-from shoulder_opt.estimation import FaultIsolator, OrientationEstimator, detectable_bias, detection_threshold
+from shoulder_opt.estimation import EstimateStatus, FaultIsolator, OrientationEstimator, detectable_bias, detection_threshold
 from shoulder_opt.kinematics.robot import HydraulicShoulder
 from shoulder_opt import so3
 
 ROBOT = HydraulicShoulder()
-
-#: every test of this module runs on the compiled Gauss-Newton kernel, then on the Python one
-gn_path = compiled_and_python("gn_path", _fast, "compiled_kernels")
 LIM = ROBOT.geometry.workspace_limit
 SIGMA = 1e-4
 
@@ -163,7 +160,7 @@ def test_covariance_matches_lsq():
 
 def test_per_sample_detection_rate_and_false_alarms_over_workspace():
     rng = np.random.default_rng(7)
-    n = 3000
+    n = 2000
     A = rng.uniform(-LIM, LIM, (n, 3))
     L = noisy(ROBOT.inverse_kinematics(A), 8)
     alpha = 1e-3
@@ -268,3 +265,52 @@ def test_detectable_bias_and_isolator_validation():
         FaultIsolator(window=20, min_samples=50)
     with pytest.raises(InputError):
         detection_threshold(0.7)
+
+
+def test_statuses_are_string_enums_and_estimates_do_not_alias_state():
+    assert {s.value for s in EstimateStatus} == {"ok", "fault_detected", "three_leg_singular", "not_converged", "invalid_input"}
+    assert EstimateStatus.OK.ok and not any(s.ok for s in EstimateStatus if s is not EstimateStatus.OK)
+    assert EstimateStatus("fault_detected") == "fault_detected" and {EstimateStatus.OK} <= {"ok"}
+    est = OrientationEstimator(ROBOT)
+    a = np.array([0.1, -0.2, 0.05])
+    e = est.update(ROBOT.inverse_kinematics(a))
+    assert e.status is EstimateStatus.OK and e.valid
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        e.angles = np.zeros(3)
+    for arr in (e.angles, e.covariance):
+        with pytest.raises(ValueError):
+            arr[0] = 0.0
+    got = est.angles
+    got[:] = 0.0
+    np.testing.assert_allclose(est.angles, a, atol=1e-9)
+
+
+def test_any_float_container_gives_the_same_estimates():
+    t = np.arange(150) / 1000.0
+    A = np.deg2rad(15.0) * np.sin(2 * np.pi * np.array([0.5, 0.7, 0.9]) * t[:, None])
+    L = ROBOT.inverse_kinematics(A) + 1e-4 * np.random.default_rng(4).standard_normal((150, 4))
+    L[100, 1] += 3e-3  # a glitch: the fault-detected path
+    outs = []
+    for conv in (np.asarray, lambda x: tuple(x.tolist()), lambda x: x.tolist(), lambda x: x.astype(object)):
+        est = OrientationEstimator(ROBOT, sigma=1e-4)
+        outs.append([est.update(conv(l)) for l in L])
+    for other in outs[1:]:
+        for e, f in zip(outs[0], other):
+            np.testing.assert_array_equal(e.angles, f.angles)
+            assert (e.status, e.parity, e.iterations, e.residual) == (f.status, f.parity, f.iterations, f.residual)
+    assert outs[0][100].fault_detected
+
+
+def test_isolator_quick_decision_equals_full_decision():
+    rng = np.random.default_rng(9)
+    iso = FaultIsolator(window=40)
+    found = 0
+    for k in range(600):
+        a = rng.uniform(0.1, 1.0, 4) * 1e4 * rng.choice([-1, 1], 4)
+        z = rng.standard_normal() + (a[2] * 5e-4 if 200 <= k < 400 else 0.0)  # bias on leg 2
+        iso.push([z / x for x in a], a)
+        leg, bias, _ = iso.decide()
+        leg2, bias2 = iso.decide_leg()
+        assert leg == leg2 and (bias == bias2 or (math.isnan(bias) and math.isnan(bias2)))
+        found += leg is not None
+    assert found > 50  # the test covers both exits

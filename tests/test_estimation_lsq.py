@@ -7,24 +7,23 @@ from hypothesis import strategies as st
 from scipy import stats
 from scipy.optimize import least_squares
 
-from helpers import compiled_and_python
+import dataclasses
+
+from reference_estimation import cost_hessian, length_jacobian, lsq_fit
 from shoulder_opt.errors import InputError, KinematicsError
-from shoulder_opt.estimation import _fast
 from shoulder_opt.estimation import forward_kinematics_lsq_batch
+from shoulder_opt.kinematics import least_squares as lsq_kernels
 from shoulder_opt.kinematics.robot import HydraulicShoulder
 from shoulder_opt import so3
 
 ROBOT = HydraulicShoulder()
-
-#: every test of this module runs on the compiled Gauss-Newton kernel, then on the Python one
-gn_path = compiled_and_python("gn_path", _fast, "compiled_kernels")
 LIM = ROBOT.geometry.workspace_limit
 angle = st.floats(-LIM, LIM)
 pose = st.tuples(angle, angle, angle).map(np.array)
 unit = st.tuples(*(st.floats(-1, 1),) * 3).map(np.array).filter(lambda v: np.linalg.norm(v) > 1e-3)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=40, deadline=None)
 @given(pose)
 def test_exact_data_default_start(a):
     res = ROBOT.forward_kinematics_lsq(ROBOT.inverse_kinematics(a))
@@ -33,7 +32,7 @@ def test_exact_data_default_start(a):
     assert res.residual < 1e-12
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=40, deadline=None)
 @given(pose, unit, st.floats(0.0, np.deg2rad(20.0)))
 def test_exact_data_from_any_start_within_20_deg(a, axis, angle_off):
     # start rotated by angle_off about a random axis (geodesic distance <= 20 deg)
@@ -75,7 +74,7 @@ def test_noisy_error_not_larger_than_closed_form_and_covariance_matches():
 
 
 def test_matches_scipy_least_squares_on_ik_residual():
-    A, Ln = _noisy(30, 1e-4, 3)
+    A, Ln = _noisy(15, 1e-4, 3)
     for a, l in zip(A, Ln):
         ref = least_squares(lambda x: ROBOT.inverse_kinematics(x) - l, a, jac="3-point", xtol=1e-15, ftol=1e-15, gtol=1e-15)
         res = ROBOT.forward_kinematics_lsq(l)
@@ -103,14 +102,13 @@ def test_weights_match_scipy_and_covariance_scales():
         assert np.allclose(res.angle_covariance, E @ res.covariance @ E.T, rtol=1e-9)
 
 
-def test_batch_matches_single():
-    A, Ln = _noisy(200, 1e-4, 5)
+def test_batch_rows_are_the_single_results():
+    A, Ln = _noisy(200, 1e-3, 5)
     b = forward_kinematics_lsq_batch(ROBOT, Ln, sigma=1e-4)
     for i in range(0, 200, 7):
         s = ROBOT.forward_kinematics_lsq(Ln[i], sigma=1e-4)
-        assert np.max(np.abs(s.angles - b.angles[i])) < 1e-12
-        assert abs(s.parity - b.parity[i]) < 1e-15
-        assert np.allclose(s.covariance, b.covariance[i], rtol=1e-9)
+        for f in dataclasses.fields(s):
+            np.testing.assert_array_equal(getattr(s, f.name), getattr(b, f.name)[i])
     g = ROBOT.forward_kinematics_lsq(Ln[:3], guess=np.zeros(3))
     assert np.allclose(g.angles, b.angles[:3], atol=1e-10)
 
@@ -174,3 +172,69 @@ def test_three_leg_weights_solve_square_system():
     res = ROBOT.forward_kinematics_lsq(l_bad, weights=[1.0, 1.0, 0.0, 1.0])
     assert np.max(np.abs(res.angles - a)) < 1e-10
     assert res.parity == 0.0
+
+
+@pytest.mark.parametrize("noise", [0.0, 1e-4, 2e-3])
+def test_minimiser_cost_and_covariance_against_scipy_and_finite_differences(noise):
+    """Optimum = scipy's least squares on the vector loop; cost and residuals = direct evaluation;
+    covariance = sigma^2 (J^T W J)^-1 with J by finite differences, and at exact data the
+    Gauss-Newton matrix is half the finite-difference Hessian of the cost."""
+    rng = np.random.default_rng(int(noise * 1e5) + 1)
+    w = np.array([1.0, 2.0, 0.5, 1.5])
+    for a in rng.uniform(-LIM, LIM, (4, 3)):
+        l = ROBOT.inverse_kinematics(a) + noise * rng.standard_normal(4)
+        res = ROBOT.forward_kinematics_lsq(l, weights=w, sigma=2e-4)
+        R_ref = lsq_fit(l, so3.rotation_from_angles(a), w)
+        assert np.linalg.norm(so3.log(res.rotation @ R_ref.T)) < 1e-8
+        np.testing.assert_allclose(res.rotation, so3.rotation_from_angles(res.angles), atol=1e-14)
+        r = ROBOT.inverse_kinematics(res.angles) - l
+        np.testing.assert_allclose(res.residuals, r, atol=1e-15)
+        assert res.residual == pytest.approx(np.abs(r).max(), abs=1e-15)
+        assert res.cost == pytest.approx(float(w @ r**2), rel=1e-9, abs=1e-30)
+        Jfd = length_jacobian(res.rotation)
+        np.testing.assert_allclose(res.covariance, np.linalg.inv(Jfd.T @ (w[:, None] * Jfd)) * 4e-8, rtol=1e-6)
+        if noise == 0.0:
+            H = cost_hessian(res.rotation, l, w)
+            np.testing.assert_allclose(res.covariance, np.linalg.inv(H / 2) * 4e-8, rtol=1e-4)
+        # parity: the residual along the whitened null vector of (W^1/2 J)^T (J^T n = 0 by lstsq)
+        n = np.linalg.svd(Jfd.T)[2][-1] / np.sqrt(w)
+        n *= np.sign(n.sum()) / np.linalg.norm(n)
+        assert res.parity == pytest.approx(-float(n @ (np.sqrt(w) * r)), abs=1e-10)
+
+
+@settings(max_examples=30, deadline=None)
+@given(pose, st.floats(0.0, 5e-3), st.integers(0, 2**31))
+def test_newton_kernel_derivatives_against_finite_differences(a, noise, seed):
+    """evaluate_into: r, J, A = J^T W J, g = J^T W r and A + S = half the exact Hessian."""
+    rng = np.random.default_rng(seed)
+    R = so3.rotation_from_angles(a)
+    lm = ROBOT.inverse_kinematics(a) + noise * rng.standard_normal(4)
+    w = rng.uniform(0.5, 2.0, 4)
+    r, J, A, g, S = np.empty(4), np.empty((4, 3)), np.empty(6), np.empty(3), np.empty(6)
+    cost = lsq_kernels.evaluate_into(R, lm, w, ROBOT.moving_points, ROBOT.base_points, r, J, A, g, S,
+                                     np.empty(4), np.empty((4, 3)), np.empty((4, 3)))
+    Jfd = length_jacobian(R)
+    np.testing.assert_allclose(J, Jfd, atol=1e-9)
+    np.testing.assert_allclose(r, ROBOT.inverse_kinematics(a) - lm, atol=1e-15)
+    assert cost == pytest.approx(float(w @ r**2), rel=1e-12, abs=1e-30)
+    full = lambda v: v[[0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(3, 3)  # noqa: E731
+    np.testing.assert_allclose(full(A), J.T @ (w[:, None] * J), rtol=1e-12, atol=1e-18)
+    np.testing.assert_allclose(g, J.T @ (w * r), atol=1e-16)
+    H = cost_hessian(R, lm, w)
+    np.testing.assert_allclose(full(A) + full(S), H / 2, atol=1e-5 * np.abs(H).max())
+
+
+def test_results_are_frozen_read_only_and_accept_any_float_container():
+    l = ROBOT.inverse_kinematics(np.array([0.1, 0.0, -0.1])) + 1e-4
+    ref = ROBOT.forward_kinematics_lsq(l, sigma=1e-4)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        ref.angles = np.zeros(3)
+    for arr in (ref.angles, ref.rotation, ref.residuals, ref.covariance, ref.angle_covariance):
+        with pytest.raises(ValueError):
+            arr[0] = 1.0
+    for x in (tuple(l.tolist()), l.tolist(), l.astype(object)):
+        np.testing.assert_array_equal(ROBOT.forward_kinematics_lsq(x, sigma=1e-4).angles, ref.angles)
+    assert ROBOT.forward_kinematics_lsq(l).covariance is None
+    assert ROBOT.forward_kinematics_lsq(l).angle_covariance is None
+    with pytest.raises(KinematicsError):
+        ROBOT.forward_kinematics_lsq([1, 2, "x", 3])

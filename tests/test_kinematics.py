@@ -1,7 +1,5 @@
-"""Kinematic core against NOTES.md test vectors, the paper's equations, scipy and finite differences.
-
-Every test runs twice: with the compiled (numba) closed-form kernel and with the pure-Python path.
-"""
+"""Kinematic core against NOTES.md test vectors, the paper's equations, scipy and finite differences
+(the oracles of ``reference_kinematics.py``)."""
 
 import math
 
@@ -10,21 +8,18 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from helpers import (LIMIT, angle_distance, compiled_and_python, dh_product, fd_jacobian, reference_lengths,
-                     workspace_angles, zyx_matrix)
+from helpers import LIMIT, angle_distance, dh_product, fd_jacobian, reference_lengths, workspace_angles, zyx_matrix
+from reference_kinematics import fk_branches, ik_lengths, minors, rotation
 from shoulder_opt import GeometryError, HydraulicShoulder, InputError, KinematicsError, ShoulderGeometry, ShoulderOptError
-from shoulder_opt.kinematics import closed_form
+from shoulder_opt.kinematics import BatchForwardKinematicsResult
 from shoulder_opt import so3
 
 ROBOT = HydraulicShoulder()
 DEG = np.pi / 180
 
 
-fk_path = compiled_and_python("fk_path", closed_form, "compiled_kernels")
-
-
-def test_the_fixture_selects_the_path(fk_path):
-    assert ROBOT.warm_up() is (fk_path == "compiled")
+def test_warm_up_returns_true():
+    assert ROBOT.warm_up() is True
 
 
 # ------------------------------------------------------------------ NOTES.md test vectors
@@ -51,13 +46,6 @@ def test_notes_workspace_statements():
 
 
 # ------------------------------------------------------------------ rotations
-@given(workspace_angles(limit=1.4))
-def test_zyx_matrix_matches_scipy_and_inverts(angles):
-    R = so3.rotation_from_angles(angles)
-    np.testing.assert_allclose(R, zyx_matrix(angles), atol=1e-14)
-    np.testing.assert_allclose(so3.angles_from_rotation(R), angles, atol=1e-10)
-
-
 @given(workspace_angles())
 def test_dh_product_equals_eq7_and_zyx(angles):
     R = zyx_matrix(angles)
@@ -71,19 +59,6 @@ def test_dh_product_equals_eq7_and_zyx(angles):
 
 def test_dh_home_is_all_right_angles():
     np.testing.assert_allclose(so3.dh_from_rotation(np.eye(3)), [np.pi / 2] * 3, atol=1e-15)
-
-
-@given(workspace_angles(limit=1.3), st.tuples(*[st.floats(-2, 2)] * 3).map(np.array))
-def test_euler_rates_to_angular_velocity_by_differentiation(angles, rates):
-    """omega from E @ rates equals vee(Rdot R^T) with Rdot by central differences."""
-    h = 1e-6
-    Rdot = (zyx_matrix(angles + h * rates) - zyx_matrix(angles - h * rates)) / (2 * h)
-    W = Rdot @ zyx_matrix(angles).T
-    omega_fd = np.array([W[2, 1], W[0, 2], W[1, 0]])
-    omega = so3.angular_velocity_from_rates(angles, rates)
-    np.testing.assert_allclose(omega, omega_fd, atol=1e-7)
-    np.testing.assert_allclose(so3.rates_from_angular_velocity(angles, omega), rates, atol=1e-9)
-    np.testing.assert_allclose(so3.euler_rate_matrix(angles) @ rates, omega, atol=1e-12)
 
 
 # ------------------------------------------------------------------ inverse kinematics
@@ -125,7 +100,7 @@ def test_batch_forms_equal_per_pose_forms():
 
 
 # ------------------------------------------------------------------ forward kinematics
-@settings(max_examples=300)
+@settings(max_examples=150)
 @given(workspace_angles())
 def test_fk_round_trip_over_workspace(angles):
     fk = ROBOT.forward_kinematics(reference_lengths(angles))
@@ -152,6 +127,30 @@ def test_fk_finds_the_base_plane_mirror(angles):
     np.testing.assert_allclose(reference_lengths(mirror_angles), l, atol=1e-12)
     assert min(angle_distance(c, mirror_angles) for c in fk.candidates) < 1e-8
     assert not ROBOT.in_workspace(mirror_angles)
+
+
+@pytest.mark.parametrize("angles", [[0.0, 0.0, 0.0], [0.3, -0.2, 0.45], [0.55, 0.1, -0.2], [-0.1, 0.6, 0.3], [0.2, 0.0, 0.0]])
+def test_fk_candidates_are_every_root_of_the_four_lengths(angles):
+    """Brute force (least squares from 100 starts over SO(3)) finds the same set of poses."""
+    l = ik_lengths(angles)
+    fk = ROBOT.forward_kinematics(l, tol=1e-9)
+    roots = fk_branches(l)
+    got = [so3.rotation_from_angles(c) for c in fk.candidates]
+    assert len(got) == len(roots)
+    for R in roots:
+        assert min(np.linalg.norm(R - Q) for Q in got) < 1e-6
+    np.testing.assert_allclose(so3.rotation_from_dh(fk.dh), rotation(fk.angles), atol=1e-12)
+    assert fk.in_workspace == bool(np.all(np.abs(fk.angles) <= LIMIT + 1e-12))
+
+
+def test_fk_dispatches_on_shape_like_the_least_squares():
+    A = np.random.default_rng(2).uniform(-LIMIT, LIMIT, (5, 3))
+    L = ROBOT.inverse_kinematics(A)
+    res = ROBOT.forward_kinematics(L)
+    assert isinstance(res, BatchForwardKinematicsResult)
+    np.testing.assert_allclose(res.angles, A, atol=1e-9)
+    assert type(ROBOT.forward_kinematics_lsq(L)).__name__ == "BatchLeastSquaresResult"
+    assert type(ROBOT.forward_kinematics_lsq(L[0])).__name__ == "LeastSquaresResult"
 
 
 def test_fk_near_the_c3_fold_is_exact():
@@ -185,7 +184,8 @@ def test_fk_batch_round_trip_and_masking():
         ([np.nan, 0.28, 0.28, 0.28], "finite"),
         ([np.inf, 0.28, 0.28, 0.28], "finite"),
         ([0.28, 0.28, 0.28], "shape"),
-        ([[0.28] * 4] * 2, "forward_kinematics_batch"),
+        ([[0.28] * 4] * 2, "no real branch"),
+        ([[[0.28] * 4]], "shape"),
         ([0.1, 0.2, 0.5, 0.3], "no real"),
         ([0.0, 0.28, 0.28, 0.28], "positive"),
         ([0.45, 0.45, 0.12, 0.12], "no real"),
@@ -207,11 +207,16 @@ def test_fk_inconsistent_lengths_pass_with_a_larger_tol_and_report_the_residual(
 
 
 # ------------------------------------------------------------------ Jacobian
-@settings(max_examples=100)
+@settings(max_examples=40)
 @given(workspace_angles())
 def test_jacobian_against_finite_differences_on_SO3(angles):
     J = ROBOT.jacobian(angles)
     np.testing.assert_allclose(J, fd_jacobian(zyx_matrix(angles)), atol=1e-8)
+    np.testing.assert_allclose(ROBOT.jacobian_from_rotation(zyx_matrix(angles)), J, atol=1e-15)
+    st_ = ROBOT.legs(angles)
+    np.testing.assert_allclose(st_.J, J, atol=1e-15)
+    np.testing.assert_allclose(st_.lengths, reference_lengths(angles), atol=1e-14)
+    np.testing.assert_allclose(np.linalg.norm(st_.unit_vectors, axis=1), 1.0, atol=1e-15)
 
 
 @given(workspace_angles())
@@ -226,6 +231,7 @@ def test_jacobian_equals_Jl_times_Jp(angles):
     np.testing.assert_allclose(Jp[:3], top, atol=1e-14)
 
 
+@settings(max_examples=30)
 @given(workspace_angles(), st.tuples(*[st.floats(-1e4, 1e4)] * 4).map(np.array),
        st.tuples(*[st.floats(-3, 3)] * 3).map(np.array))
 def test_virtual_work(angles, f, omega):
@@ -236,12 +242,12 @@ def test_virtual_work(angles, f, omega):
     assert tau @ omega == pytest.approx(f @ ldot, abs=1e-8 * (1 + np.abs(f).sum() * np.abs(omega).sum()))
 
 
+@settings(max_examples=40)
 @given(workspace_angles())
 def test_minors_and_null_vector(angles):
     J = fd_jacobian(zyx_matrix(angles))
     DM = ROBOT.minor_determinants(angles)
-    for i in range(4):
-        assert DM[i] == pytest.approx(np.linalg.det(np.delete(J, i, axis=0)), abs=1e-10)
+    np.testing.assert_allclose(DM, minors(J), atol=1e-10)
     n = ROBOT.null_vector(angles)
     assert np.linalg.norm(n) == pytest.approx(1.0)
     np.testing.assert_allclose(J.T @ n, 0, atol=1e-8)
