@@ -1,0 +1,100 @@
+"""shoulder_opt.so3 against scipy.spatial.transform and finite differences."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.linalg import expm
+from scipy.spatial.transform import Rotation
+
+from shoulder_opt import so3
+from shoulder_opt.errors import InputError
+
+vec = st.tuples(*[st.floats(-3.0, 3.0)] * 3).map(np.array)
+angles = st.tuples(st.floats(-3.1, 3.1), st.floats(-1.5, 1.5), st.floats(-3.1, 3.1)).map(np.array)
+
+
+def hat(w):
+    return np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+
+
+@settings(max_examples=60)
+@given(vec)
+def test_exp_log_hat_against_scipy(w):
+    np.testing.assert_allclose(so3.hat(w), hat(w), atol=0)
+    np.testing.assert_allclose(so3.exp(w), expm(hat(w)), atol=1e-13)
+    R = Rotation.from_rotvec(w).as_matrix()
+    np.testing.assert_allclose(so3.log(R), Rotation.from_matrix(R).as_rotvec(), atol=1e-9)
+
+
+@pytest.mark.parametrize("theta", [0.0, 1e-12, 1e-8, 1e-6, 1e-3, np.pi - 1e-3, np.pi - 1e-5, np.pi - 1e-9, np.pi])
+def test_log_near_zero_and_near_pi(theta):
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    R = Rotation.from_rotvec(theta * axis).as_matrix()
+    w = so3.log(R)
+    np.testing.assert_allclose(so3.exp(w), R, atol=1e-12)
+    assert abs(np.linalg.norm(w) - theta) < 1e-8
+    if theta < 1e-5:
+        np.testing.assert_allclose(w, theta * axis, atol=1e-15)
+
+
+@settings(max_examples=40)
+@given(vec, vec)
+def test_left_jacobian_by_finite_differences(w, d):
+    """exp(w + h d) ~ exp(h J_l(w) d) exp(w)."""
+    h = 1e-6
+    R, Jl = so3.exp_and_left_jacobian(w)
+    np.testing.assert_allclose(R, so3.exp(w), atol=1e-15)
+    D = (so3.exp(w + h * d) - so3.exp(w - h * d)) / (2 * h) @ R.T  # = [J_l d]x
+    np.testing.assert_allclose(np.array([D[2, 1], D[0, 2], D[1, 0]]), Jl @ d, atol=1e-6 * (1 + np.abs(d).sum()))
+    np.testing.assert_allclose(so3.left_jacobian(w[None])[0], Jl, atol=0)
+
+
+@settings(max_examples=60)
+@given(angles)
+def test_zyx_angles_against_scipy_and_round_trip(a):
+    R = so3.rotation_from_angles(a)
+    np.testing.assert_allclose(R, Rotation.from_euler("ZYX", a[::-1]).as_matrix(), atol=1e-14)
+    np.testing.assert_allclose(so3.rotation_from_angles(so3.angles_from_rotation(R)), R, atol=1e-9)
+
+
+def test_gimbal_lock_angles_keep_the_rotation_and_rates_raise():
+    for ty in (np.pi / 2, -np.pi / 2):
+        R = so3.rotation_from_angles([0.3, ty, -0.4])
+        a = so3.angles_from_rotation(R)
+        assert a[0] == 0.0 and abs(abs(a[1]) - np.pi / 2) < 1e-7
+        np.testing.assert_allclose(so3.rotation_from_angles(a), R, atol=1e-7)
+        with pytest.raises(InputError, match="gimbal"):
+            so3.euler_rate_inverse([0.3, ty, -0.4])
+        with pytest.raises(InputError, match="gimbal"):
+            so3.rates_from_angular_velocity([0.3, ty, -0.4], [0.0, 0.0, 1.0])
+
+
+@settings(max_examples=40)
+@given(st.tuples(st.floats(-3, 3), st.floats(-1.4, 1.4), st.floats(-3, 3)).map(np.array), vec)
+def test_euler_rates_by_differentiation(a, rates):
+    """omega = vee(Rdot R^T) with Rdot by central differences."""
+    h = 1e-6
+    Rdot = (so3.rotation_from_angles(a + h * rates) - so3.rotation_from_angles(a - h * rates)) / (2 * h)
+    W = Rdot @ so3.rotation_from_angles(a).T
+    omega = so3.angular_velocity_from_rates(a, rates)
+    np.testing.assert_allclose(omega, [W[2, 1], W[0, 2], W[1, 0]], atol=1e-7 * (1 + np.abs(rates).sum()))
+    np.testing.assert_allclose(so3.rates_from_angular_velocity(a, omega), rates, atol=1e-8 * (1 + np.abs(rates).sum()))
+    np.testing.assert_allclose(so3.euler_rate_inverse(a) @ so3.euler_rate_matrix(a), np.eye(3), atol=1e-12)
+
+
+def test_dh_round_trip_and_singularity():
+    dh = np.array([1.2, 1.4, 1.9])
+    R = so3.rotation_from_dh(dh)
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-15)
+    np.testing.assert_allclose(so3.dh_from_rotation(R), dh, atol=1e-12)
+    with pytest.raises(InputError, match="D-H"):
+        so3.dh_from_rotation(so3.rotation_from_dh([0.3, 0.0, 0.2]))
+
+
+@pytest.mark.parametrize("fn, bad", [(so3.exp, [0.0, 0.0]), (so3.exp, [np.nan, 0, 0]), (so3.log, np.eye(2)),
+                                     (so3.log, np.full((3, 3), np.inf)), (so3.hat, "abc"),
+                                     (so3.rotation_from_angles, [[0.0, 0.0, 0.0, 0.0]]), (so3.angles_from_rotation, None)])
+def test_bad_input_raises(fn, bad):
+    with pytest.raises(InputError):
+        fn(bad)
