@@ -23,9 +23,9 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from shoulder_opt import so3
 from shoulder_opt._validation import as_vector, as_vector_or_batch
 from shoulder_opt.errors import InputError
-from shoulder_opt import so3
 
 STANDARD_GRAVITY = 9.80665
 

@@ -4,26 +4,25 @@ vector-loop lengths of ``reference_kinematics.py`` and finite-difference derivat
 from __future__ import annotations
 
 import numpy as np
+from reference_kinematics import ik_lengths_R
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from reference_kinematics import ik_lengths_R
 
-
-def lsq_fit(lengths, start_R, weights=np.ones(4)) -> np.ndarray:
+def lsq_fit(lengths, start_R, weights=None) -> np.ndarray:
     """Rotation (3, 3) minimising ``sum w (l(R) - lengths)^2``, R = exp(v) start_R, from v = 0."""
-    sw = np.sqrt(weights)
+    sw = np.sqrt(np.ones(4) if weights is None else weights)
     sol = least_squares(lambda v: sw * (ik_lengths_R(Rotation.from_rotvec(v).as_matrix() @ start_R) - lengths),
                         np.zeros(3), xtol=1e-15, ftol=1e-15, gtol=1e-15)
     return Rotation.from_rotvec(sol.x).as_matrix() @ start_R
 
 
-def cost(R, lengths, weights=np.ones(4)) -> float:
+def cost(R, lengths, weights=None) -> float:
     r = ik_lengths_R(R) - lengths
-    return float(np.sum(weights * r * r))
+    return float(np.sum((np.ones(4) if weights is None else weights) * r * r))
 
 
-def cost_hessian(R, lengths, weights=np.ones(4), h: float = 1e-5) -> np.ndarray:
+def cost_hessian(R, lengths, weights=None, h: float = 1e-5) -> np.ndarray:
     """Hessian (3, 3) of ``d -> cost(expm([d]x) R)`` at d = 0 by central differences [m^2/rad^2]."""
     def f(d):
         return cost(Rotation.from_rotvec(d).as_matrix() @ R, lengths, weights)

@@ -12,7 +12,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-DEFAULT = dict(lb=0.20, lp=0.25, ld=0.05, lk=0.01, alpha=np.pi / 6)
+DEFAULT = {"lb": 0.20, "lp": 0.25, "ld": 0.05, "lk": 0.01, "alpha": np.pi / 6}
 
 
 def rotation(angles) -> np.ndarray:

@@ -1,17 +1,22 @@
 """OrientationEstimator: tracking, branch continuity, statuses, fault detection and isolation."""
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 from scipy import stats
 
-import dataclasses
-
-from shoulder_opt.errors import InputError
-from shoulder_opt.estimation import EstimateStatus, FaultIsolator, OrientationEstimator, detectable_bias, detection_threshold
-from shoulder_opt.kinematics.robot import HydraulicShoulder
 from shoulder_opt import so3
+from shoulder_opt.errors import InputError
+from shoulder_opt.estimation import (
+    EstimateStatus,
+    FaultIsolator,
+    OrientationEstimator,
+    detectable_bias,
+    detection_threshold,
+)
+from shoulder_opt.kinematics.robot import HydraulicShoulder
 
 ROBOT = HydraulicShoulder()
 LIM = ROBOT.geometry.workspace_limit

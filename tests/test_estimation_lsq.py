@@ -1,20 +1,20 @@
 """Least-squares forward kinematics: exact recovery, noise statistics, batch, failure paths."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from reference_estimation import cost_hessian, length_jacobian, lsq_fit
 from scipy import stats
 from scipy.optimize import least_squares
 
-import dataclasses
-
-from reference_estimation import cost_hessian, length_jacobian, lsq_fit
+from shoulder_opt import so3
 from shoulder_opt.errors import InputError, KinematicsError
 from shoulder_opt.estimation import forward_kinematics_lsq_batch
 from shoulder_opt.kinematics import least_squares as lsq_kernels
 from shoulder_opt.kinematics.robot import HydraulicShoulder
-from shoulder_opt import so3
 
 ROBOT = HydraulicShoulder()
 LIM = ROBOT.geometry.workspace_limit
@@ -217,7 +217,7 @@ def test_newton_kernel_derivatives_against_finite_differences(a, noise, seed):
     np.testing.assert_allclose(J, Jfd, atol=1e-9)
     np.testing.assert_allclose(r, ROBOT.inverse_kinematics(a) - lm, atol=1e-15)
     assert cost == pytest.approx(float(w @ r**2), rel=1e-12, abs=1e-30)
-    full = lambda v: v[[0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(3, 3)  # noqa: E731
+    full = lambda v: v[[0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(3, 3)
     np.testing.assert_allclose(full(A), J.T @ (w[:, None] * J), rtol=1e-12, atol=1e-18)
     np.testing.assert_allclose(g, J.T @ (w * r), atol=1e-16)
     H = cost_hessian(R, lm, w)

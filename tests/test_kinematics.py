@@ -5,14 +5,29 @@ import math
 
 import numpy as np
 import pytest
+from helpers import (
+    LIMIT,
+    angle_distance,
+    dh_product,
+    fd_jacobian,
+    reference_lengths,
+    workspace_angles,
+    zyx_matrix,
+)
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from helpers import LIMIT, angle_distance, dh_product, fd_jacobian, reference_lengths, workspace_angles, zyx_matrix
 from reference_kinematics import fk_branches, ik_lengths, minors, rotation
-from shoulder_opt import GeometryError, HydraulicShoulder, InputError, KinematicsError, ShoulderGeometry, ShoulderOptError
+
+from shoulder_opt import (
+    GeometryError,
+    HydraulicShoulder,
+    InputError,
+    KinematicsError,
+    ShoulderGeometry,
+    ShoulderOptError,
+    so3,
+)
 from shoulder_opt.kinematics import BatchForwardKinematicsResult
-from shoulder_opt import so3
 
 ROBOT = HydraulicShoulder()
 DEG = np.pi / 180
@@ -284,15 +299,15 @@ def test_angle_inputs_rejected(bad):
 @pytest.mark.parametrize(
     "kwargs, match",
     [
-        (dict(lb=-0.2), "lb"),
-        (dict(lp=0.0), "lp"),
-        (dict(ld=float("nan")), "finite"),
-        (dict(lk=0.3), "lk must be smaller than lp"),
-        (dict(alpha=np.pi / 2), "alpha"),
-        (dict(alpha=0.0), "alpha"),
-        (dict(stroke_min=0.5), "stroke"),
-        (dict(workspace_limit=2.0), "workspace_limit"),
-        (dict(lb="0.2"), "real number"),
+        ({"lb": -0.2}, "lb"),
+        ({"lp": 0.0}, "lp"),
+        ({"ld": float("nan")}, "finite"),
+        ({"lk": 0.3}, "lk must be smaller than lp"),
+        ({"alpha": np.pi / 2}, "alpha"),
+        ({"alpha": 0.0}, "alpha"),
+        ({"stroke_min": 0.5}, "stroke"),
+        ({"workspace_limit": 2.0}, "workspace_limit"),
+        ({"lb": "0.2"}, "real number"),
     ],
 )
 def test_invalid_geometry(kwargs, match):

@@ -1,8 +1,16 @@
 """Pose estimation from the four leg lengths: least-squares forward kinematics, the per-sample
 orientation estimator for controllers, and sensor fault detection and isolation."""
 
-from shoulder_opt.estimation.estimator import Estimate, EstimateStatus, OrientationEstimator
-from shoulder_opt.estimation.faults import FaultIsolator, detectable_bias, detection_threshold
+from shoulder_opt.estimation.estimator import (
+    Estimate,
+    EstimateStatus,
+    OrientationEstimator,
+)
+from shoulder_opt.estimation.faults import (
+    FaultIsolator,
+    detectable_bias,
+    detection_threshold,
+)
 from shoulder_opt.kinematics.least_squares import (
     BatchLeastSquaresResult,
     LeastSquaresResult,
@@ -11,14 +19,14 @@ from shoulder_opt.kinematics.least_squares import (
 )
 
 __all__ = [
-    "OrientationEstimator",
+    "BatchLeastSquaresResult",
     "Estimate",
     "EstimateStatus",
     "FaultIsolator",
-    "detection_threshold",
-    "detectable_bias",
     "LeastSquaresResult",
-    "BatchLeastSquaresResult",
+    "OrientationEstimator",
+    "detectable_bias",
+    "detection_threshold",
     "forward_kinematics_lsq",
     "forward_kinematics_lsq_batch",
 ]

@@ -39,12 +39,22 @@ import numpy as np
 from shoulder_opt import so3
 from shoulder_opt._validation import as_finite_scalar
 from shoulder_opt.errors import InputError
-from shoulder_opt.estimation.faults import FaultIsolator, check_rate, detection_threshold
+from shoulder_opt.estimation.faults import (
+    FaultIsolator,
+    check_rate,
+    detection_threshold,
+)
 from shoulder_opt.kinematics import closed_form, legs
-from shoulder_opt.kinematics.least_squares import (check_sigma, check_solver, check_weights, inverse_sym3_into,
-                                                   newton_into, parity_of)
+from shoulder_opt.kinematics.least_squares import (
+    check_sigma,
+    check_solver,
+    check_weights,
+    inverse_sym3_into,
+    newton_into,
+    parity_of,
+)
 
-__all__ = ["Estimate", "EstimateStatus", "OrientationEstimator", "METHODS", "STATUSES"]
+__all__ = ["METHODS", "STATUSES", "Estimate", "EstimateStatus", "OrientationEstimator"]
 
 METHODS = ("closed_form", "least_squares", "three_leg", "none")
 STATUSES = ("ok", "fault_detected", "three_leg_singular", "not_converged", "invalid_input")
@@ -249,6 +259,17 @@ def update_into(lm: np.ndarray, R: np.ndarray, has_prev: bool, omega: np.ndarray
 _METHOD_NAMES = ("closed_form", "least_squares", "three_leg")
 
 
+def _fixed_shape(value: object, width: int, name: str, unit: str) -> np.ndarray:
+    """``value`` as a float64 array of shape (width,) (values unchecked), else :class:`InputError`."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{name} must have shape ({width},) [{unit}], got {value!r}") from exc
+    if arr.shape != (width,):
+        raise InputError(f"{name} must have shape ({width},) [{unit}], got shape {arr.shape}")
+    return arr
+
+
 class OrientationEstimator:
     """Orientation from the four LVDT lengths, every sample (see the module docstring).
 
@@ -361,12 +382,7 @@ class OrientationEstimator:
             InputError: ``lengths`` or ``omega`` of the wrong shape or type, ``omega`` without
                 ``dt``, a finite ``dt <= 0``.
         """
-        try:
-            l = np.asarray(lengths, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise InputError(f"lengths must have shape (4,) [m], got {lengths!r}") from exc
-        if l.shape != (4,):
-            raise InputError(f"lengths must have shape (4,) [m], got shape {l.shape}")
+        l = _fixed_shape(lengths, 4, "lengths", "m")
         if omega is None:
             w, h = self._no_omega, 0.0
         else:
@@ -397,12 +413,7 @@ class OrientationEstimator:
                         bias=self.bias, iterations=int(v[_IT]), covariance=out[_COV:_COV + 9].reshape(3, 3))
 
     def _motion(self, omega: object, dt: object) -> tuple[np.ndarray, float]:
-        try:
-            w = np.asarray(omega, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise InputError(f"omega must have shape (3,) [rad/s], got {omega!r}") from exc
-        if w.shape != (3,):
-            raise InputError(f"omega must have shape (3,) [rad/s], got shape {w.shape}")
+        w = _fixed_shape(omega, 3, "omega", "rad/s")
         if dt is None:
             raise InputError("omega needs dt [s] (the time since the previous sample)")
         try:

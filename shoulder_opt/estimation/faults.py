@@ -46,7 +46,7 @@ from shoulder_opt._validation import as_finite_scalar
 from shoulder_opt.errors import InputError
 from shoulder_opt.kinematics.least_squares import check_sigma, check_weights
 
-__all__ = ["detection_threshold", "detectable_bias", "FaultIsolator"]
+__all__ = ["FaultIsolator", "detectable_bias", "detection_threshold"]
 
 
 def check_rate(rate: object, name: str) -> float:

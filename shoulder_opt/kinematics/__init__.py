@@ -22,18 +22,18 @@ from shoulder_opt.kinematics.robot import (
 )
 
 __all__ = [
-    "HydraulicShoulder",
-    "LegState",
+    "BatchForwardKinematicsResult",
+    "BatchLeastSquaresResult",
     "Conditioning",
     "ForwardKinematicsResult",
-    "BatchForwardKinematicsResult",
+    "HydraulicShoulder",
     "LeastSquaresResult",
-    "BatchLeastSquaresResult",
+    "LegState",
+    "conditioning_from_jacobian",
     "forward_kinematics",
     "forward_kinematics_batch",
     "forward_kinematics_lsq",
     "forward_kinematics_lsq_batch",
-    "null_vector_from_jacobian",
     "minor_determinants_from_jacobian",
-    "conditioning_from_jacobian",
+    "null_vector_from_jacobian",
 ]

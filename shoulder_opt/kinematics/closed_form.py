@@ -32,8 +32,14 @@ from shoulder_opt._validation import as_vector_or_batch
 from shoulder_opt.errors import InputError, KinematicsError
 from shoulder_opt.so3 import dh_rotation_into
 
-__all__ = ["ForwardKinematicsResult", "BatchForwardKinematicsResult", "forward_kinematics", "forward_kinematics_batch",
-           "branches_into", "branch_rotation_into"]
+__all__ = [
+    "BatchForwardKinematicsResult",
+    "ForwardKinematicsResult",
+    "branch_rotation_into",
+    "branches_into",
+    "forward_kinematics",
+    "forward_kinematics_batch",
+]
 
 #: below this |cos(theta_3)| the square root of eq. (23) loses precision (error ~ eps / c3);
 #: there c3 comes from the fourth combination instead, linear in c3: X + c1 c2 s3 = s1 c3.
@@ -95,7 +101,7 @@ class BatchForwardKinematicsResult:
 # ------------------------------------------------------------------------------------ kernels
 @_jit
 def _clip1(v: float) -> float:
-    return 1.0 if v > 1.0 else (-1.0 if v < -1.0 else v)
+    return 1.0 if v > 1.0 else (max(v, -1.0))
 
 
 @_jit

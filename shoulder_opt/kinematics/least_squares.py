@@ -32,8 +32,15 @@ from shoulder_opt._validation import as_finite_scalar, as_vector, as_vector_or_b
 from shoulder_opt.errors import InputError, KinematicsError
 from shoulder_opt.kinematics import closed_form, legs
 
-__all__ = ["LeastSquaresResult", "BatchLeastSquaresResult", "forward_kinematics_lsq", "forward_kinematics_lsq_batch",
-           "check_weights", "check_sigma", "check_solver"]
+__all__ = [
+    "BatchLeastSquaresResult",
+    "LeastSquaresResult",
+    "check_sigma",
+    "check_solver",
+    "check_weights",
+    "forward_kinematics_lsq",
+    "forward_kinematics_lsq_batch",
+]
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
@@ -154,12 +161,8 @@ def add_prior(R: np.ndarray, Q: np.ndarray, mu: float, cost: float, A: np.ndarra
         for j in range(3):
             M[i, j] = R[i, 0] * Q[j, 0] + R[i, 1] * Q[j, 1] + R[i, 2] * Q[j, 2]
     e0, e1, e2 = so3.log_of(M)
-    A[0] += mu
-    A[3] += mu
-    A[5] += mu
-    g[0] += mu * e0
-    g[1] += mu * e1
-    g[2] += mu * e2
+    A[0], A[3], A[5] = A[0] + mu, A[3] + mu, A[5] + mu
+    g[0], g[1], g[2] = g[0] + mu * e0, g[1] + mu * e1, g[2] + mu * e2
     return cost + mu * (e0 * e0 + e1 * e1 + e2 * e2)
 
 
@@ -236,7 +239,7 @@ def newton_into(R: np.ndarray, lm: np.ndarray, w: np.ndarray, m: np.ndarray, a: 
             Ad[k] = A[k]
         if lam > 0.0:
             Ad[0], Ad[3], Ad[5] = A[0] * (1.0 + lam), A[3] * (1.0 + lam), A[5] * (1.0 + lam)
-        h00, h01, h02, h11, h12, h22 = Ad[0] + S[0], Ad[1] + S[1], Ad[2] + S[2], Ad[3] + S[3], Ad[4] + S[4], Ad[5] + S[5]
+        h00, h01, h11 = Ad[0] + S[0], Ad[1] + S[1], Ad[3] + S[3]
         newton = False
         have = False
         d0 = d1 = d2 = 0.0

@@ -24,16 +24,22 @@ _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
 
 @_jit
+def leg_vector(R: np.ndarray, m: np.ndarray, a: np.ndarray, i: int) -> tuple[float, float, float, float, float, float, float]:
+    """``(c_i, L_i = c_i - a_i, l_i)`` of leg i at R (3, 3): moving point, leg vector [m] and length [m]."""
+    m0, m1, m2 = m[i, 0], m[i, 1], m[i, 2]
+    c0 = R[0, 0] * m0 + R[0, 1] * m1 + R[0, 2] * m2
+    c1 = R[1, 0] * m0 + R[1, 1] * m1 + R[1, 2] * m2
+    c2 = R[2, 0] * m0 + R[2, 1] * m1 + R[2, 2] * m2
+    L0, L1, L2 = c0 - a[i, 0], c1 - a[i, 1], c2 - a[i, 2]
+    return c0, c1, c2, L0, L1, L2, math.sqrt(L0 * L0 + L1 * L1 + L2 * L2)
+
+
+@_jit
 def leg_state_into(R: np.ndarray, m: np.ndarray, a: np.ndarray, lengths: np.ndarray, units: np.ndarray,
                    points: np.ndarray, J: np.ndarray) -> None:
     """Fill lengths (4,) [m], unit vectors (4, 3), moving points (4, 3) [m] and J (4, 3) [m/rad] at R (3, 3)."""
     for i in range(4):
-        m0, m1, m2 = m[i, 0], m[i, 1], m[i, 2]
-        c0 = R[0, 0] * m0 + R[0, 1] * m1 + R[0, 2] * m2
-        c1 = R[1, 0] * m0 + R[1, 1] * m1 + R[1, 2] * m2
-        c2 = R[2, 0] * m0 + R[2, 1] * m1 + R[2, 2] * m2
-        L0, L1, L2 = c0 - a[i, 0], c1 - a[i, 1], c2 - a[i, 2]
-        ln = math.sqrt(L0 * L0 + L1 * L1 + L2 * L2)
+        c0, c1, c2, L0, L1, L2, ln = leg_vector(R, m, a, i)
         s0, s1, s2 = L0 / ln, L1 / ln, L2 / ln
         lengths[i] = ln
         units[i, 0], units[i, 1], units[i, 2] = s0, s1, s2
@@ -45,12 +51,7 @@ def leg_state_into(R: np.ndarray, m: np.ndarray, a: np.ndarray, lengths: np.ndar
 def jacobian_into(R: np.ndarray, m: np.ndarray, a: np.ndarray, lengths: np.ndarray, J: np.ndarray) -> None:
     """Fill lengths (4,) [m] and J (4, 3) [m/rad] at R (3, 3)."""
     for i in range(4):
-        m0, m1, m2 = m[i, 0], m[i, 1], m[i, 2]
-        c0 = R[0, 0] * m0 + R[0, 1] * m1 + R[0, 2] * m2
-        c1 = R[1, 0] * m0 + R[1, 1] * m1 + R[1, 2] * m2
-        c2 = R[2, 0] * m0 + R[2, 1] * m1 + R[2, 2] * m2
-        L0, L1, L2 = c0 - a[i, 0], c1 - a[i, 1], c2 - a[i, 2]
-        ln = math.sqrt(L0 * L0 + L1 * L1 + L2 * L2)
+        c0, c1, c2, L0, L1, L2, ln = leg_vector(R, m, a, i)
         lengths[i] = ln
         J[i, 0] = (c1 * L2 - c2 * L1) / ln
         J[i, 1] = (c2 * L0 - c0 * L2) / ln
@@ -81,10 +82,7 @@ def legs_batch(R: np.ndarray, m: np.ndarray, a: np.ndarray) -> tuple[np.ndarray,
 def lengths_into(R: np.ndarray, m: np.ndarray, a: np.ndarray, out: np.ndarray) -> None:
     """Fill the leg lengths (4,) [m] at R (3, 3)."""
     for i in range(4):
-        L0 = R[0, 0] * m[i, 0] + R[0, 1] * m[i, 1] + R[0, 2] * m[i, 2] - a[i, 0]
-        L1 = R[1, 0] * m[i, 0] + R[1, 1] * m[i, 1] + R[1, 2] * m[i, 2] - a[i, 1]
-        L2 = R[2, 0] * m[i, 0] + R[2, 1] * m[i, 1] + R[2, 2] * m[i, 2] - a[i, 2]
-        out[i] = math.sqrt(L0 * L0 + L1 * L1 + L2 * L2)
+        out[i] = leg_vector(R, m, a, i)[6]
 
 
 @_jit

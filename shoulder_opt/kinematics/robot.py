@@ -13,13 +13,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from shoulder_opt import so3
 from shoulder_opt._validation import as_vector_or_batch
 from shoulder_opt.errors import InputError
 from shoulder_opt.geometry import ShoulderGeometry
-from shoulder_opt import so3
-from shoulder_opt.kinematics import closed_form, legs, least_squares
-from shoulder_opt.kinematics.closed_form import BatchForwardKinematicsResult, ForwardKinematicsResult
-from shoulder_opt.kinematics.least_squares import BatchLeastSquaresResult, LeastSquaresResult
+from shoulder_opt.kinematics import closed_form, least_squares, legs
+from shoulder_opt.kinematics.closed_form import (
+    BatchForwardKinematicsResult,
+    ForwardKinematicsResult,
+)
+from shoulder_opt.kinematics.least_squares import (
+    BatchLeastSquaresResult,
+    LeastSquaresResult,
+)
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,11 @@ from pathlib import Path
 import numpy as np
 
 from shoulder_opt.errors import InputError
-from shoulder_opt.kinematics.robot import HydraulicShoulder, conditioning_from_jacobian, minor_determinants_from_jacobian
+from shoulder_opt.kinematics.robot import (
+    HydraulicShoulder,
+    conditioning_from_jacobian,
+    minor_determinants_from_jacobian,
+)
 
 #: measure name -> (label for plots, unit)
 MEASURES = {
