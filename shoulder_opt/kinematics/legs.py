@@ -96,15 +96,23 @@ def lengths_batch(R: np.ndarray, m: np.ndarray, a: np.ndarray) -> np.ndarray:
 
 
 @_jit
+def rotation_at_into(angles: np.ndarray, k: int, R: np.ndarray) -> bool:
+    """``R`` (3, 3) = eq. (2) at row k of ZYX angles (N, 3) [rad]; False when one is not finite."""
+    tx, ty, tz = angles[k, 0], angles[k, 1], angles[k, 2]
+    if not (math.isfinite(tx) and math.isfinite(ty) and math.isfinite(tz)):
+        return False
+    so3.rotation_into(tx, ty, tz, R)
+    return True
+
+
+@_jit
 def lengths_at_angles_into(angles: np.ndarray, m: np.ndarray, a: np.ndarray, out: np.ndarray) -> bool:
     """Leg lengths ``out`` (N, 4) [m] at ZYX angles (N, 3) [rad]; False (and ``out`` partly
     filled) when an angle is not finite."""
     R = np.empty((3, 3))
     for k in range(angles.shape[0]):
-        tx, ty, tz = angles[k, 0], angles[k, 1], angles[k, 2]
-        if not (math.isfinite(tx) and math.isfinite(ty) and math.isfinite(tz)):
+        if not rotation_at_into(angles, k, R):
             return False
-        so3.rotation_into(tx, ty, tz, R)
         lengths_into(R, m, a, out[k])
     return True
 
@@ -116,10 +124,8 @@ def legs_at_angles_into(angles: np.ndarray, m: np.ndarray, a: np.ndarray, length
     angle is not finite."""
     R = np.empty((3, 3))
     for k in range(angles.shape[0]):
-        tx, ty, tz = angles[k, 0], angles[k, 1], angles[k, 2]
-        if not (math.isfinite(tx) and math.isfinite(ty) and math.isfinite(tz)):
+        if not rotation_at_into(angles, k, R):
             return False
-        so3.rotation_into(tx, ty, tz, R)
         leg_state_into(R, m, a, lengths[k], units[k], points[k], J[k])
     return True
 
