@@ -1,4 +1,4 @@
-"""Kinematics of the Hydraulic Shoulder: inverse, closed-form forward, Jacobians, singularities."""
+"""Kinematics of the Hydraulic Shoulder: inverse, closed-form and least-squares forward, Jacobians, singularities."""
 
 from shoulder_opt.kinematics.closed_form import (
     BatchForwardKinematicsResult,
@@ -6,15 +6,34 @@ from shoulder_opt.kinematics.closed_form import (
     forward_kinematics,
     forward_kinematics_batch,
 )
-from shoulder_opt.kinematics.robot import Conditioning, HydraulicShoulder, LegState, null_vector_from_jacobian
+from shoulder_opt.kinematics.least_squares import (
+    BatchLeastSquaresResult,
+    LeastSquaresResult,
+    forward_kinematics_lsq,
+    forward_kinematics_lsq_batch,
+)
+from shoulder_opt.kinematics.robot import (
+    Conditioning,
+    HydraulicShoulder,
+    LegState,
+    conditioning_from_jacobian,
+    minor_determinants_from_jacobian,
+    null_vector_from_jacobian,
+)
 
 __all__ = [
-    "HydraulicShoulder",
-    "LegState",
+    "BatchForwardKinematicsResult",
+    "BatchLeastSquaresResult",
     "Conditioning",
     "ForwardKinematicsResult",
-    "BatchForwardKinematicsResult",
+    "HydraulicShoulder",
+    "LeastSquaresResult",
+    "LegState",
+    "conditioning_from_jacobian",
     "forward_kinematics",
     "forward_kinematics_batch",
+    "forward_kinematics_lsq",
+    "forward_kinematics_lsq_batch",
+    "minor_determinants_from_jacobian",
     "null_vector_from_jacobian",
 ]
