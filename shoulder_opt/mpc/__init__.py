@@ -1,8 +1,13 @@
-"""Trajectory-tracking MPC for the shoulder: QP-based real-time iteration and CasADi NMPC."""
+"""Trajectory-tracking MPC for the shoulder: QP-based real-time iteration and CasADi NMPC.
 
-from shoulder_opt.mpc._common import DEFAULT_LEG_RATE_LIMIT, leg_rate_bounds
+:class:`TrackingProblem` describes what is optimised; :class:`TrackingMPC` (QP) and
+:class:`NonlinearMPC` (NLP) solve it per sample; :func:`build_mpc_qp` returns the QP of one sample.
+"""
+
 from shoulder_opt.mpc.nmpc import NonlinearMPC
+from shoulder_opt.mpc.problem import MPCSettings, TrackingProblem, leg_rate_bounds
 from shoulder_opt.mpc.qp_mpc import FORMULATIONS, TrackingMPC, build_mpc_qp
-from shoulder_opt.mpc.result import MPCStatus, MPCStep
+from shoulder_opt.mpc.result import MPCStatus, MPCStep, QPAttempt
 
-__all__ = ["TrackingMPC", "FORMULATIONS", "NonlinearMPC", "build_mpc_qp", "MPCStep", "MPCStatus", "leg_rate_bounds", "DEFAULT_LEG_RATE_LIMIT"]
+__all__ = ["TrackingProblem", "TrackingMPC", "FORMULATIONS", "NonlinearMPC", "build_mpc_qp", "MPCStep", "MPCStatus",
+           "QPAttempt", "MPCSettings", "leg_rate_bounds"]

@@ -19,7 +19,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from shoulder_opt.mpc.formulation import Linearisation, _Rows
+from shoulder_opt.mpc.formulation import ConstraintRows
+from shoulder_opt.mpc.linearisation import Linearisation
 
 
 class CondensedMPCStructure:
@@ -34,7 +35,7 @@ class CondensedMPCStructure:
         self.n = (5 if soft else 3) * N
         self.n_eq = 0
         self.A = self.b = None
-        self.rows = rows = _Rows(N, soft)
+        self.rows = rows = ConstraintRows(N, soft)
         sl = self.slices = rows.slices
         Qd = np.tile(Q, N)
         Qd[-3:] = Q_terminal

@@ -41,7 +41,8 @@ the boundary, a plan change the rate bounds cannot absorb) fills and solves the 
 second persistent handle (slacks ``>= 0``, ``rho_1`` = 1e4 per m / 1e3 per rad), which keeps the
 problem feasible and the violation as small as the hard rate bounds allow.
 
-:class:`Linearisation` computes the nominal plan quantities shared by both forms.
+:func:`shoulder_opt.mpc.linearisation.linearise` computes the nominal plan quantities shared by
+both forms.
 :class:`SparseMPCStructure` (variables ``x = (d_1..d_N, omega_0..omega_{N-1}, s^l, s^w)``,
 ``n = 8 N``) sets the sparsity pattern up once and then writes new values into the
 preallocated CSC ``.data`` arrays at fixed index positions (no scipy.sparse construction per
@@ -53,48 +54,9 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from shoulder_opt.mpc.so3 import angles_batch, chain, euler_rate_inverse, exp_and_left_jacobian, exp_batch, log_batch
+from shoulder_opt.mpc.linearisation import Linearisation
 
 INF = np.inf
-
-
-class Linearisation:
-    """Nominal plan of one sample (all arrays over k = 0..N unless noted).
-
-    Attributes: ``A`` (N,3,3), ``B`` (N,3,3) [s] (dynamics), ``wbar`` (N,3) [rad/s],
-    ``R`` (N+1,3,3), ``theta`` (N+1,3) [rad], ``lengths`` (N+1,4) [m], ``J`` (N+1,4,3) [m],
-    ``Minv`` (N,3,3) (``E^{-1}`` at k = 1..N), ``phi`` (N,3) [rad] (k = 1..N).
-
-    Every quantity is one batched numpy expression over the horizon: ``A_k``, ``B_k`` from one
-    Rodrigues evaluation, the nominal rotations as a prefix scan of the ``A_k``, the legs from
-    one call of the robot's batch kinematics.
-    """
-
-    __slots__ = ("A", "B", "wbar", "R", "theta", "lengths", "J", "Minv", "phi")
-
-    def __init__(self, R0: np.ndarray, wbar: np.ndarray, Rref: np.ndarray, dt: float, robot, kernels=None) -> None:
-        out = None
-        if kernels is not None:  # compiled (shoulder_opt.mpc._jit): the same arrays in one pass
-            try:
-                out = kernels.linearise(R0, wbar, Rref, dt, robot._m, robot._a)
-            except TypeError:  # e.g. read-only (broadcast) input: the numpy path below
-                out = None
-        if out is not None:
-            A, B, R, th, lengths, J, Minv, phi, near_pi = out
-            if near_pi:
-                phi = log_batch(np.matmul(R[1:], np.swapaxes(Rref[1:], 1, 2)))
-            self.A, self.B, self.wbar, self.R, self.theta = A, B, wbar, R, th
-            self.lengths, self.J, self.Minv, self.phi = lengths, J, Minv, phi
-            return
-        A, B = exp_and_left_jacobian(wbar * dt)
-        B *= dt
-        R = chain(A, R0)
-        legs = robot._legs(R)
-        th = angles_batch(R)
-        self.A, self.B, self.wbar, self.R, self.theta = A, B, wbar, R, th
-        self.lengths, self.J = legs.lengths, legs.J
-        self.Minv = euler_rate_inverse(th[1:])
-        self.phi = log_batch(np.matmul(R[1:], np.swapaxes(Rref[1:], 1, 2)))
 
 
 def _labelled(shape, rows: np.ndarray, cols: np.ndarray) -> tuple[sp.csc_matrix, np.ndarray]:
@@ -129,7 +91,7 @@ def shift_index(widths, N: int) -> np.ndarray:
     return np.concatenate(out) if out else np.zeros(0, dtype=np.int64)
 
 
-class _Rows:
+class ConstraintRows:
     """Row layout of ``C`` shared by both forms (N samples); ``soft`` adds the slack rows."""
 
     def __init__(self, N: int, soft: bool) -> None:
@@ -218,7 +180,7 @@ class SparseMPCStructure:
         self._posA = pos[n_d : n_d + rA.size]
         self._posB = pos[n_d + rA.size :]
         # ---- inequality rows
-        self.rows = rows = _Rows(N, soft)
+        self.rows = rows = ConstraintRows(N, soft)
         sl = rows.slices
         o = {key: s.start for key, s in sl.items()}
         st_rows = ("stroke_lo", "stroke_hi") if soft else ("stroke",)
@@ -326,11 +288,3 @@ class SparseMPCStructure:
         if not self.soft:
             return np.zeros((self.N, 2))
         return x[6 * self.N :].reshape(2, self.N).T
-
-
-def predicted_rotations(d: np.ndarray, Rbar: np.ndarray) -> np.ndarray:
-    """``expm([d_k]x) Rbar_k`` for ``d`` (N, 3) (``d_0 = 0``); k = 0..N. Shape (N+1, 3, 3)."""
-    out = np.empty_like(Rbar)
-    out[0] = Rbar[0]
-    np.matmul(exp_batch(d), Rbar[1:], out=out[1:])
-    return out

@@ -16,10 +16,11 @@ import time
 import casadi as ca
 import numpy as np
 
-from shoulder_opt.errors import ControlError
-from shoulder_opt.mpc._common import MPCSettings, check_step_input, make_settings
-from shoulder_opt.mpc.result import MPCStatus, MPCStep
 from shoulder_opt import so3
+from shoulder_opt.errors import ControlError
+from shoulder_opt.kinematics import HydraulicShoulder, legs
+from shoulder_opt.mpc.problem import MPCSettings, TrackingProblem, apply_leg_failure, check_step_input, resolve
+from shoulder_opt.mpc.result import MPCStatus, MPCStep
 
 __all__ = ["NonlinearMPC"]
 
@@ -33,29 +34,37 @@ def _expm(w):
     return ca.DM.eye(3) + a * S + b * (S @ S)
 
 
+#: ipopt options used unless ``solver_settings`` overrides them
+IPOPT_DEFAULTS = {"max_iter": 100, "tol": 1e-8, "acceptable_tol": 1e-6}
+
+
 class NonlinearMPC:
     """CasADi/ipopt NMPC with the interface of :class:`TrackingMPC` (``step``, ``reset``,
-    ``set_leg_failure``). Arguments as :class:`TrackingMPC`, plus ``solver`` (``"ipopt"`` or
-    ``"fatrop"``), ``max_iter`` and ``tol`` of the NLP solver."""
+    ``set_leg_failure``).
 
-    def __init__(self, robot, horizon: int = 20, dt: float = 0.01, solver: str = "ipopt", leg_rate_limit=None,
-                 actuators=None, tracking_weight=1e3, terminal_weight=None, input_weight=1e-3,
-                 input_change_weight=1e-1, max_angular_acceleration=50.0, workspace_margin=1e-3,
-                 stroke_margin=1e-4, leg_rate_margin=0.02, clip_reference: bool = True, max_iter: int = 100,
-                 tol: float = 1e-8) -> None:
-        self.settings: MPCSettings = make_settings(
-            robot, horizon, dt, leg_rate_limit, actuators, tracking_weight, terminal_weight, input_weight,
-            input_change_weight, max_angular_acceleration, workspace_margin, stroke_margin, leg_rate_margin)
+    Args:
+        robot: :class:`~shoulder_opt.kinematics.HydraulicShoulder`.
+        problem: the :class:`~shoulder_opt.mpc.TrackingProblem` (None: ``TrackingProblem()``); its
+            soft-constraint settings do not apply (the NLP keeps every limit hard).
+        solver: ``"ipopt"`` or ``"fatrop"``.
+        solver_settings: options of the NLP solver (ipopt: default :data:`IPOPT_DEFAULTS`, e.g.
+            ``{"max_iter": 100, "tol": 1e-8}``; fatrop: its plugin options).
+    """
+
+    def __init__(self, robot: HydraulicShoulder, problem: TrackingProblem | None = None, solver: str = "ipopt",
+                 solver_settings: dict | None = None) -> None:
+        self.problem = TrackingProblem() if problem is None else problem
+        self.settings: MPCSettings = resolve(robot, self.problem)
         if solver not in ("ipopt", "fatrop"):
             raise ControlError(f"solver must be 'ipopt' or 'fatrop', got {solver!r}")
-        if isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 1:
-            raise ControlError(f"max_iter must be a positive integer, got {max_iter!r}")
+        if solver_settings is not None and not isinstance(solver_settings, dict):
+            raise ControlError(f"solver_settings must be a dict, got {type(solver_settings).__name__}")
         self.robot, self.solver_name = robot, solver
         self.horizon, self.dt = self.settings.horizon, self.settings.dt
-        self.clip_reference = bool(clip_reference)
         s, N = self.settings, self.horizon
-        g = robot.geometry
-        a_pts, m_pts = np.array(g.base_points), np.array(g.moving_points)
+        a_pts = np.array(robot.base_points, dtype=np.float64)
+        m_pts = np.array(robot.moving_points, dtype=np.float64)
+        self._moving, self._base = m_pts, a_pts
         opti = ca.Opti()
         X = [opti.variable(3, 3) for _ in range(N + 1)]
         W = opti.variable(3, N)
@@ -91,12 +100,15 @@ class NonlinearMPC:
             opti.subject_to(opti.bounded(-tm, ca.atan2(Rk[2, 1], Rk[2, 2]), tm))
             opti.subject_to(opti.bounded(-tm, ca.atan2(Rk[1, 0], Rk[0, 0]), tm))
         opti.minimize(cost)
-        if solver == "ipopt":
-            opti.solver("ipopt", {"print_time": False, "expand": True, "ipopt.print_level": 0, "ipopt.sb": "yes"},
-                        {"max_iter": max_iter, "tol": tol, "acceptable_tol": 1e-6})
-        else:
-            opti.solver("fatrop", {"print_time": False, "structure_detection": "auto", "expand": True,
-                                   "fatrop.print_level": 0}, )
+        try:
+            if solver == "ipopt":
+                opti.solver("ipopt", {"print_time": False, "expand": True, "ipopt.print_level": 0, "ipopt.sb": "yes"},
+                            {**IPOPT_DEFAULTS, **(solver_settings or {})})
+            else:
+                opti.solver("fatrop", {"print_time": False, "structure_detection": "auto", "expand": True,
+                                       "fatrop.print_level": 0}, dict(solver_settings or {}))
+        except RuntimeError as exc:
+            raise ControlError(f"cannot set up NLP solver {solver!r} with {solver_settings!r}: {exc}") from exc
         self._opti, self._X, self._W = opti, X, W
         self._p = (p_R0, p_ref, p_wprev, p_lo, p_hi)
         self._rate_lo, self._rate_hi = s.rate_lo.copy(), s.rate_hi.copy()
@@ -111,9 +123,7 @@ class NonlinearMPC:
 
     def set_leg_failure(self, leg: int, mode: str | None) -> None:
         """As :meth:`TrackingMPC.set_leg_failure` ('stuck': rate bound [0, 0], 'limp': none)."""
-        from shoulder_opt.mpc.qp_mpc import TrackingMPC
-
-        TrackingMPC.set_leg_failure(self, leg, mode)
+        apply_leg_failure(self.settings, self._rate_lo, self._rate_hi, self.failed_legs, leg, mode)
         self._rate_lo = np.where(np.isinf(self._rate_lo), -1e3, self._rate_lo)
         self._rate_hi = np.where(np.isinf(self._rate_hi), 1e3, self._rate_hi)
 
@@ -123,7 +133,7 @@ class NonlinearMPC:
         N = self.horizon
         a, r = check_step_input(angles, reference, N)
         lim = self.settings.theta_max
-        clipped = bool(self.clip_reference and np.any(np.abs(r) > lim))
+        clipped = bool(self.problem.clip_reference and np.any(np.abs(r) > lim))
         if clipped:
             r = np.clip(r, -lim, lim)
         R0 = so3.rotations_batch(a[None])[0]
@@ -155,7 +165,7 @@ class NonlinearMPC:
         qp_time = time.perf_counter() - tq
         status_text = str(stats.get("return_status", "unknown"))
         iters = int(stats.get("iter_count", 0))
-        J0 = self.robot._legs(R0[None]).J[0]
+        J0 = legs.jacobian_batch(R0[None], self._moving, self._base)[1][0]
         if not ok:
             omega = np.zeros(3)
             status = MPCStatus.FALLBACK_ZERO
@@ -171,12 +181,12 @@ class NonlinearMPC:
                 self._plan = None
             self._omega_prev = omega
             pred = np.tile(a, (N + 1, 1))
-            return MPCStep(omega, J0 @ omega, status, status_text, pred, np.zeros((N, 3)),
-                           time.perf_counter() - t0, qp_time, iters, clipped)
+            return MPCStep(omega, J0 @ omega, status, pred, np.zeros((N, 3)), time.perf_counter() - t0, qp_time,
+                           iters, reference_clipped=clipped, message=status_text)
         Wv = np.asarray(sol.value(self._W)).reshape(3, N).T
         Xs = np.array([np.asarray(sol.value(x)) for x in self._X])
         self._plan, self._Xs, self._omega_prev = Wv, Xs, Wv[0].copy()
         status = MPCStatus.SOLVED if status_text == "Solve_Succeeded" else MPCStatus.SOLVED_INACCURATE
         omega = Wv[0].copy()
-        return MPCStep(omega, J0 @ omega, status, status_text, so3.angles_batch(Xs), Wv,
-                       time.perf_counter() - t0, qp_time, iters, clipped, solver=self.solver_name)
+        return MPCStep(omega, J0 @ omega, status, so3.angles_batch(Xs), Wv, time.perf_counter() - t0, qp_time, iters,
+                       reference_clipped=clipped, solver=self.solver_name, message=status_text)

@@ -23,15 +23,15 @@ import time
 
 import numpy as np
 
-from shoulder_opt import _numba
-from shoulder_opt.errors import ControlError, QPError
-from shoulder_opt.mpc._common import MPCSettings, check_step_input, make_settings
-from shoulder_opt.mpc.condensed import CondensedMPCStructure
-from shoulder_opt.mpc.formulation import Linearisation, SparseMPCStructure, predicted_rotations
-from shoulder_opt.mpc.result import MPCStatus, MPCStep
-from shoulder_opt.mpc.so3 import angles_batch, log_batch
-from shoulder_opt.qp import QuadraticProgram, make_solver
 from shoulder_opt import so3
+from shoulder_opt.errors import ControlError, QPError
+from shoulder_opt.kinematics import HydraulicShoulder
+from shoulder_opt.mpc.condensed import CondensedMPCStructure
+from shoulder_opt.mpc.formulation import SparseMPCStructure
+from shoulder_opt.mpc.linearisation import Linearisation, linearise, predicted_angles
+from shoulder_opt.mpc.problem import MPCSettings, TrackingProblem, apply_leg_failure, check_step_input, resolve
+from shoulder_opt.mpc.result import MPCStatus, MPCStep, QPAttempt
+from shoulder_opt.qp import QPStatus, QuadraticProgram, make_solver
 
 __all__ = ["TrackingMPC", "build_mpc_qp", "FORMULATIONS"]
 
@@ -55,19 +55,36 @@ FORMULATIONS = ("sparse", "condensed")
 #:
 #: Without the shifted duals these settings need ~32 iterations on the figure-eight (the
 #: default settings: 50, as OSQP checks termination every 25).
-_KERNELS = "shoulder_opt.mpc._jit"
-
-
-def _mpc_kernels():
-    """The compiled linearisation kernel module, or None (see :mod:`shoulder_opt._numba`)."""
-    return _numba.load(_KERNELS)
-
-
-#: label of a fallback-solver solve in ``MPCStep.solver_status``
-FALLBACK_LABEL = "fallback solver"
 _DEFAULT_SETTINGS = {"osqp": {"eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 4000, "scaling": 3, "alpha": 1.2,
                               "check_termination": 4},
                      "proxqp": {"eps_abs": 1e-7}, "proxqp_sparse": {"eps_abs": 1e-7}}
+
+Structure = SparseMPCStructure | CondensedMPCStructure
+
+
+def _structure(s: MPCSettings, formulation: str, soft: bool) -> Structure:
+    if formulation not in FORMULATIONS:
+        raise ControlError(f"formulation must be one of {FORMULATIONS}, got {formulation!r}")
+    cls = SparseMPCStructure if formulation == "sparse" else CondensedMPCStructure
+    p = s.problem
+    penalty = p.constraint_penalty + p.constraint_penalty_quadratic if soft else None
+    return cls(s.horizon, s.Q, s.Q_terminal, s.R, s.S, penalty)
+
+
+def _problem(St: Structure) -> QuadraticProgram:
+    """A copy of the QP whose values ``St`` holds."""
+    cp = (lambda M: None if M is None else M.copy())  # noqa: E731
+    return QuadraticProgram(cp(St.P), St.q.copy(), A=cp(St.A), b=cp(St.b), C=cp(St.C), l=St.l.copy(), u=St.u.copy())
+
+
+def _solver_options(solver: object, settings: object, what: str) -> dict:
+    if not isinstance(solver, str):
+        raise ControlError(f"{what} must be a QP backend name (str), got {solver!r}")
+    if settings is not None and not isinstance(settings, dict):
+        raise ControlError(f"{what}_settings must be a dict, got {type(settings).__name__}")
+    opts = dict(_DEFAULT_SETTINGS.get(solver, {}))
+    opts.update(settings or {})
+    return opts
 
 
 class TrackingMPC:
@@ -75,32 +92,11 @@ class TrackingMPC:
 
     Args:
         robot: :class:`~shoulder_opt.kinematics.HydraulicShoulder` (geometry, stroke, workspace).
-        horizon: number of samples N.
-        dt: sample time [s].
+        problem: the :class:`~shoulder_opt.mpc.TrackingProblem` (horizon, dt, weights, limits,
+            margins, soft constraints); None: ``TrackingProblem()``.
         solver: QP backend name of :func:`shoulder_opt.qp.make_solver` (``"osqp"``, ``"proxqp"``, ...).
-        leg_rate_limit: leg-rate bound [m/s], scalar (``|ldot_i| <= v``) or shape (4,); overrides
-            the actuator model. Default: the no-load velocity bounds of ``actuators`` (default
-            ``HydraulicCylinder()`` when :mod:`shoulder_opt.actuators` exists), else DEFAULT_LEG_RATE_LIMIT = 0.4 m/s.
-        actuators: ``HydraulicCylinder`` or a sequence of four (their ``velocity_bounds``).
-        tracking_weight: ``Q`` on the SO(3) tracking error [1/rad^2], scalar or (3,).
-        terminal_weight: ``Q_N`` (default ``Q``).
-        input_weight: ``R`` on omega [s^2/rad^2]. input_change_weight: ``S`` on the change of
-            omega between samples [s^2/rad^2] (the first change relative to the last command).
-        max_angular_acceleration: bound on each component of ``(omega_k - omega_{k-1}) / dt``
-            [rad/s^2] (``inf`` for none).
-        workspace_margin [rad], stroke_margin [m]: tighten the workspace / stroke bounds (they
-            absorb the second-order linearisation error, ~1e-4 rad after an abrupt plan change).
-        leg_rate_margin: fraction by which the leg-rate bounds are tightened (the bound holds at
-            the start of each sample; J changes by ~1 % over a sample at 2 rad/s).
-        clip_reference: clip reference angles into the (tightened) workspace box.
-        formulation: ``"sparse"`` or ``"condensed"`` (same QP, see the module docstring).
-        constraint_penalty: L1 weights of the soft limits ``(stroke [1/m], workspace [1/rad])``;
-            the quadratic weights are ``constraint_penalty_quadratic`` ([1/m^2], [1/rad^2]).
         solver_settings: passed to ``make_solver`` (defaults: tight tolerances for OSQP/ProxQP).
-        soft_constraints: re-solve with soft stroke / workspace limits when the hard QP is
-            infeasible or fails (status ``SOLVED_SOFT``); False: fall back at once.
-        record_qps: keep every QP solved by :meth:`step`, in order, in :attr:`recorded_qps`
-            (:class:`~shoulder_opt.qp.QuadraticProgram`, one sparsity pattern per controller).
+        formulation: ``"sparse"`` or ``"condensed"`` (same QP, see the module docstring).
         fallback_solver: a second QP backend (its own persistent handle) that re-solves the same
             QP whenever ``solver`` does not find a solution (iteration limit, inaccurate, or an
             infeasibility it reports), before the soft re-solve and the fallbacks. E.g.
@@ -109,96 +105,68 @@ class TrackingMPC:
             bounds) in a few dozen iterations. ``MPCStep.solver`` says which one produced the
             command. Default None.
         fallback_solver_settings: settings of the fallback solver (default: as for ``solver``).
-        compiled: linearise with the numba kernel (``True``: required; ``False``: numpy;
-            ``None``, the default: if numba is installed). Same QP to rounding, ~10x faster
-            linearisation; compiled when the first controller is built (then cached on disk).
+        record_qps: keep every QP solved by :meth:`step`, in order, in :attr:`recorded_qps`
+            (:class:`~shoulder_opt.qp.QuadraticProgram`, one sparsity pattern per controller).
+
+    The linearisation kernel is compiled (or loaded from numba's disk cache) here, not in a step.
 
     Raises:
         ControlError: a bad argument or an unavailable solver.
     """
 
-    def __init__(self, robot, horizon: int = 20, dt: float = 0.01, solver: str = "osqp", leg_rate_limit=None,
-                 actuators=None, tracking_weight=1e3, terminal_weight=None, input_weight=1e-3,
-                 input_change_weight=1e-1, max_angular_acceleration=50.0, workspace_margin=1e-3,
-                 stroke_margin=1e-4, leg_rate_margin=0.02, clip_reference: bool = True, formulation: str = "sparse",
-                 solver_settings: dict | None = None, constraint_penalty=(1e4, 1e3),
-                 constraint_penalty_quadratic=(1e4, 1e2), soft_constraints: bool = True,
-                 record_qps: bool = False, fallback_solver: str | None = None,
-                 fallback_solver_settings: dict | None = None, compiled: bool | None = None) -> None:
-        self.settings: MPCSettings = make_settings(
-            robot, horizon, dt, leg_rate_limit, actuators, tracking_weight, terminal_weight, input_weight,
-            input_change_weight, max_angular_acceleration, workspace_margin, stroke_margin,
-            leg_rate_margin)
-        if formulation not in FORMULATIONS:
-            raise ControlError(f"formulation must be one of {FORMULATIONS}, got {formulation!r}")
-        penalty = []
-        for name, val in (("constraint_penalty", constraint_penalty),
-                          ("constraint_penalty_quadratic", constraint_penalty_quadratic)):
-            v = np.asarray(val, dtype=float) if not isinstance(val, str) else np.array([np.nan])
-            if v.shape != (2,) or not np.all(np.isfinite(v)) or np.any(v <= 0):
-                raise ControlError(f"{name} must be two positive finite weights (stroke, workspace), got {val!r}")
-            penalty += list(v)
-        if not isinstance(solver, str):
-            raise ControlError(f"solver must be a QP backend name (str), got {solver!r}")
-        if solver_settings is not None and not isinstance(solver_settings, dict):
-            raise ControlError(f"solver_settings must be a dict, got {type(solver_settings).__name__}")
-        self.robot = robot
-        if compiled is not None and not isinstance(compiled, bool):
-            raise ControlError(f"compiled must be True, False or None, got {compiled!r}")
-        self._kernels = None if compiled is False else _mpc_kernels()
-        if compiled and self._kernels is None:
-            raise ControlError(f"compiled=True but the MPC kernel is unavailable: {_numba.unavailable_reason.get(_KERNELS)}")
-        self.horizon, self.dt = self.settings.horizon, self.settings.dt
-        self.solver_name = solver
-        self.clip_reference = bool(clip_reference)
-        self.formulation = formulation
+    def __init__(self, robot: HydraulicShoulder, problem: TrackingProblem | None = None, solver: str = "osqp",
+                 solver_settings: dict | None = None, formulation: str = "sparse", fallback_solver: str | None = None,
+                 fallback_solver_settings: dict | None = None, record_qps: bool = False) -> None:
+        self.problem = TrackingProblem() if problem is None else problem
+        self.settings: MPCSettings = resolve(robot, self.problem)
         s = self.settings
-        structure = SparseMPCStructure if formulation == "sparse" else CondensedMPCStructure
-        self._S = structure(s.horizon, s.Q, s.Q_terminal, s.R, s.S)
-        self._Ssoft = structure(s.horizon, s.Q, s.Q_terminal, s.R, s.S, tuple(penalty)) if soft_constraints else None
+        self._S = _structure(s, formulation, soft=False)
+        self._Ssoft = _structure(s, formulation, soft=True) if self.problem.soft_constraints else None
+        opts = _solver_options(solver, solver_settings, "solver")
+        fb_opts = None if fallback_solver is None else _solver_options(fallback_solver, fallback_solver_settings,
+                                                                       "fallback_solver")
+        self.robot = robot
+        self._moving = np.ascontiguousarray(robot.moving_points, dtype=np.float64)
+        self._base = np.ascontiguousarray(robot.base_points, dtype=np.float64)
+        self.horizon, self.dt = s.horizon, s.dt
+        self.solver_name = solver
+        self.fallback_solver = fallback_solver
+        self.formulation = formulation
         self._rate_lo, self._rate_hi = s.rate_lo.copy(), s.rate_hi.copy()
         self.failed_legs: dict[int, str] = {}
         self.record_qps = bool(record_qps)
-        self.soft_constraints = bool(soft_constraints)
         #: the QPs solved by :meth:`step` when ``record_qps`` is set (in order)
         self.recorded_qps: list[QuadraticProgram] = []
         #: the soft-limit QPs solved after a failed hard QP (their own, larger, pattern)
         self.recorded_soft_qps: list[QuadraticProgram] = []
         self.reset()
-        # set the pattern up once at the home pose (values change at every step, pattern never)
-        lin = self._linearise(np.eye(3), np.zeros((s.horizon, 3)), np.broadcast_to(np.eye(3), (s.horizon + 1, 3, 3)))
-        opts = dict(_DEFAULT_SETTINGS.get(solver, {}))
-        opts.update(solver_settings or {})
-        try:
-            self._handle = make_solver(self._problem(), solver=solver, **opts)
-            self._handle_soft = None
-            if self._Ssoft is not None:
-                self._fill(self._Ssoft, lin)
-                self._handle_soft = make_solver(self._problem(self._Ssoft), solver=solver, **opts)
-        except (QPError, TypeError, ValueError) as exc:
-            raise ControlError(f"cannot set up QP solver {solver!r}: {exc}") from exc
-        self.fallback_solver = fallback_solver
+        # set the pattern up once at the home pose (values change at every step, pattern never);
+        # this also compiles / loads the kernels with the argument types of `step`
+        N = s.horizon
+        lin = self._linearise(np.eye(3), np.zeros((N, 3)), np.repeat(np.eye(3)[None], N + 1, axis=0))
+        predicted_angles(np.zeros((N, 3)), lin.R)
+        self._handle, self._handle_soft = self._handles(solver, opts, lin, "QP solver")
         self._handle_fb = self._handle_soft_fb = None
         if fallback_solver is not None:
-            if not isinstance(fallback_solver, str):
-                raise ControlError(f"fallback_solver must be a QP backend name (str) or None, got {fallback_solver!r}")
-            if fallback_solver_settings is not None and not isinstance(fallback_solver_settings, dict):
-                raise ControlError(f"fallback_solver_settings must be a dict, got {type(fallback_solver_settings).__name__}")
-            fb_opts = dict(_DEFAULT_SETTINGS.get(fallback_solver, {}))
-            fb_opts.update(fallback_solver_settings or {})
-            try:
-                self._fill(self._S, lin)
-                self._handle_fb = make_solver(self._problem(), solver=fallback_solver, **fb_opts)
-                if self._Ssoft is not None:
-                    self._fill(self._Ssoft, lin)
-                    self._handle_soft_fb = make_solver(self._problem(self._Ssoft), solver=fallback_solver, **fb_opts)
-            except (QPError, TypeError, ValueError) as exc:
-                raise ControlError(f"cannot set up fallback QP solver {fallback_solver!r}: {exc}") from exc
+            self._handle_fb, self._handle_soft_fb = self._handles(fallback_solver, fb_opts, lin, "fallback QP solver")
+
+    def _handles(self, name: str, opts: dict, lin: Linearisation, what: str) -> tuple:
+        """Persistent solver handles of the hard and (if used) the soft QP."""
+        try:
+            self._fill(self._S, lin)
+            hard = make_solver(_problem(self._S), solver=name, **opts)
+            soft = None
+            if self._Ssoft is not None:
+                self._fill(self._Ssoft, lin)
+                soft = make_solver(_problem(self._Ssoft), solver=name, **opts)
+        except (QPError, TypeError, ValueError) as exc:
+            raise ControlError(f"cannot set up {what} {name!r}: {exc}") from exc
+        return hard, soft
 
     # ------------------------------------------------------------------ public
     @property
     def leg_rate_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """Current per-leg bounds ``(lo, hi)`` [m/s] (after :meth:`set_leg_failure`)."""
+        """Current per-leg bounds ``(lo, hi)`` [m/s] (after :meth:`set_leg_failure`). Copies, shape (4,) each."""
         return self._rate_lo.copy(), self._rate_hi.copy()
 
     def reset(self) -> None:
@@ -214,31 +182,18 @@ class TrackingMPC:
         only move in the 2-D set of omega with ``J_i omega = 0``). ``mode="limp"``: the leg is
         passive (valve open / removed), its rate bound is dropped. ``mode=None`` restores it.
         """
-        if isinstance(leg, bool) or not isinstance(leg, (int, np.integer)) or not 0 <= leg < 4:
-            raise ControlError(f"leg must be an integer in 0..3, got {leg!r}")
-        s = self.settings
-        if mode is None:
-            self.failed_legs.pop(int(leg), None)
-            self._rate_lo[leg], self._rate_hi[leg] = s.rate_lo[leg], s.rate_hi[leg]
-        elif mode == "stuck":
-            self.failed_legs[int(leg)] = mode
-            self._rate_lo[leg] = self._rate_hi[leg] = 0.0
-        elif mode == "limp":
-            self.failed_legs[int(leg)] = mode
-            self._rate_lo[leg], self._rate_hi[leg] = -np.inf, np.inf
-        else:
-            raise ControlError(f"mode must be 'stuck', 'limp' or None, got {mode!r}")
+        apply_leg_failure(self.settings, self._rate_lo, self._rate_hi, self.failed_legs, leg, mode)
 
-    def build_qp(self, angles, reference):
-        """The QP this controller would solve at ``angles`` for ``reference`` (no state change)."""
+    def build_qp(self, angles: object, reference: object) -> QuadraticProgram:
+        """The hard-limit QP this controller would solve now at ``angles`` (3,) [rad] for
+        ``reference`` (N+1, 3) [rad] (along its current nominal plan; no state change)."""
         a, r = check_step_input(angles, reference, self.horizon)
         r = self._clip(r)[0]
-        R0 = so3.rotations_batch(a[None])[0]
-        Rref = so3.rotations_batch(r)
-        self._linearise(R0, self._nominal(Rref), Rref)
-        return self._problem()
+        Rall = so3.rotations_batch(np.concatenate((a[None], r)))
+        self._linearise(Rall[0], self._nominal(Rall[1:]), Rall[1:])
+        return _problem(self._S)
 
-    def step(self, angles, reference) -> MPCStep:
+    def step(self, angles: object, reference: object) -> MPCStep:
         """One control sample.
 
         Args:
@@ -256,44 +211,45 @@ class TrackingMPC:
         lin = self._linearise(Rall[0], self._nominal(Rref), Rref)
         St = self._S
         soft = False
-        tried = []  # (label, solution) of every solve, in order
+        attempts: list[QPAttempt] = []
         try:
-            sol = self._solve_with_fallback(St, self._handle, self._handle_fb, lin, self.recorded_qps, 0, "", tried)
+            sol = self._solve_with_fallback(St, self._handle, self._handle_fb, lin, self.recorded_qps, 0, attempts)
             if not sol.found and self._Ssoft is not None:
                 St, soft = self._Ssoft, True
                 self._fill(St, lin)
                 sol = self._solve_with_fallback(St, self._handle_soft, self._handle_soft_fb, lin,
-                                                self.recorded_soft_qps, 1, "soft", tried)
+                                                self.recorded_soft_qps, 1, attempts)
         except Exception as exc:  # noqa: BLE001 - a per-sample call must not raise
-            return self._fallback(lin.R[0], lin.J[0], f"error: {type(exc).__name__}: {exc}", 0,
-                                  time.perf_counter() - t0, 0.0, clipped)
+            return self._fallback(lin, attempts, time.perf_counter() - t0, clipped, f"{type(exc).__name__}: {exc}")
         x = sol.x
-        if len(tried) == 1:
-            sol_status, iterations, qp_time = str(sol.status), int(sol.iterations or 0), float(sol.solve_time or 0.0)
-        else:  # report every solve
-            sol_status = "; ".join(f"{label}: {t.status}" if label else str(t.status) for label, t in tried)
-            iterations = sum(max(0, int(t.iterations or 0)) for _, t in tried)
-            qp_time = sum(float(t.solve_time or 0.0) for _, t in tried)
         if not sol.found or x is None:  # found: x is finite (checked by the QP layer)
-            return self._fallback(lin.R[0], lin.J[0], sol_status, iterations, time.perf_counter() - t0, qp_time,
-                                  clipped)
-        used = self.fallback_solver if tried[-1][0].endswith(FALLBACK_LABEL) else self.solver_name
+            return self._fallback(lin, attempts, time.perf_counter() - t0, clipped)
         plan = St.omega(x).copy()
-        predicted = _Prediction(St.deviations(x, lin).copy(), lin.R, lin.theta[0])
+        d = np.array(St.deviations(x, lin), dtype=np.float64)
         omega = plan[0].copy()
         self._plan, self._omega_prev = plan, omega
         if soft:
             status = MPCStatus.SOLVED_SOFT
         else:
-            status = MPCStatus.SOLVED if str(sol.status) == "solved" else MPCStatus.SOLVED_INACCURATE
+            status = MPCStatus.SOLVED if sol.status == QPStatus.SOLVED else MPCStatus.SOLVED_INACCURATE
         slack = np.maximum(St.slacks(x).max(axis=0), 0.0) if soft else (0.0, 0.0)
-        return MPCStep(omega, lin.J[0] @ omega, status, sol_status, predicted, plan, time.perf_counter() - t0,
-                       qp_time, iterations, clipped, (float(slack[0]), float(slack[1])), used)
+        Rbar = lin.R
+        qp_status, soft_status = self._statuses(attempts)
+        return MPCStep(omega, lin.J[0] @ omega, status, lambda: predicted_angles(d, Rbar), plan,
+                       time.perf_counter() - t0, sum(t.solve_time for t in attempts),
+                       sum(t.iterations for t in attempts), qp_status, soft_status, tuple(attempts), clipped,
+                       (float(slack[0]), float(slack[1])), attempts[-1].solver)
 
     # --------------------------------------------------------------- internal
+    @staticmethod
+    def _statuses(attempts: list[QPAttempt]) -> tuple[QPStatus | None, QPStatus | None]:
+        hard = [t.status for t in attempts if not t.soft]
+        soft = [t.status for t in attempts if t.soft]
+        return (hard[-1] if hard else None), (soft[-1] if soft else None)
+
     def _clip(self, r: np.ndarray) -> tuple[np.ndarray, bool]:
         lim = self.settings.theta_max
-        if self.clip_reference and (r.max() > lim or r.min() < -lim):
+        if self.problem.clip_reference and (r.max() > lim or r.min() < -lim):
             return np.clip(r, -lim, lim), True
         return r, False
 
@@ -306,26 +262,31 @@ class TrackingMPC:
             w[:m] = p[1 : m + 1]
             w[m:] = p[-1]
             return w
-        return log_batch(Rref[1:] @ np.swapaxes(Rref[:-1], 1, 2)) / self.dt
+        return so3.log_batch(Rref[1:] @ np.swapaxes(Rref[:-1], 1, 2)) / self.dt
 
-    def _linearise(self, R0, wbar, Rref) -> Linearisation:
-        lin = Linearisation(R0, wbar, Rref, self.settings.dt, self.robot, self._kernels)
+    def _linearise(self, R0: np.ndarray, wbar: np.ndarray, Rref: np.ndarray) -> Linearisation:
+        lin = linearise(R0, wbar, Rref, self.settings.dt, self._moving, self._base)
         self._fill(self._S, lin)
         return lin
 
-    def _fill(self, St, lin: Linearisation) -> None:
+    def _fill(self, St: Structure, lin: Linearisation) -> None:
         s = self.settings
         St.fill(lin, self._rate_lo, self._rate_hi, s.stroke, s.theta_max, s.dw, self._omega_prev)
 
-    def _solve_with_fallback(self, St, h, h_fb, lin: Linearisation, record: list, which: int, label: str,
-                             tried: list):
+    def _solve_with_fallback(self, St, h, h_fb, lin: Linearisation, record: list, which: int,
+                             attempts: list[QPAttempt]):
         """Solve with ``h``; if that finds nothing and there is a fallback handle, the same QP with it."""
         sol = self._solve(St, h, lin, record, which)
-        tried.append((label, sol))
+        attempts.append(self._attempt(which, self.solver_name, sol))
         if not sol.found and h_fb is not None:
             sol = self._solve(St, h_fb, lin, [], which)
-            tried.append((f"{label} {FALLBACK_LABEL}".strip(), sol))
+            attempts.append(self._attempt(which, self.fallback_solver, sol))
         return sol
+
+    @staticmethod
+    def _attempt(which: int, solver: str, sol) -> QPAttempt:
+        return QPAttempt(bool(which), solver, QPStatus(sol.status), max(0, int(sol.iterations or 0)),
+                         float(sol.solve_time or 0.0))
 
     def _solve(self, St, h, lin: Linearisation, record: list, which: int):
         """Update handle ``h`` with the values in ``St``, warm start, solve. ``which``: 0 hard, 1 soft."""
@@ -351,15 +312,11 @@ class TrackingMPC:
         self._duals[which] = (sol.y, sol.z) if ok else None
         return sol
 
-    def _problem(self, St=None) -> QuadraticProgram:
-        St = St or self._S
-        cp = (lambda M: None if M is None else M.copy())
-        return QuadraticProgram(cp(St.P), St.q.copy(), A=cp(St.A), b=cp(St.b), C=cp(St.C), l=St.l.copy(),
-                                u=St.u.copy())
-
-    def _fallback(self, R0, J0, solver_status, iterations, elapsed, qp_time, clipped) -> MPCStep:
+    def _fallback(self, lin: Linearisation, attempts: list[QPAttempt], elapsed: float, clipped: bool,
+                  message: str = "") -> MPCStep:
         """Shifted previous plan scaled into the leg-rate bounds, else zero (the plan is used up)."""
         N = self.horizon
+        J0 = lin.J[0]
         status = MPCStatus.FALLBACK_ZERO
         omega = np.zeros(3)
         if self._plan is not None and len(self._plan) > 1:
@@ -377,35 +334,36 @@ class TrackingMPC:
             self._plan = None
         self._omega_prev = omega
         pw = np.zeros((N, 3))
-        pw[: 0 if self._plan is None else min(N, len(self._plan))] = (
-            self._plan[:N] if self._plan is not None else 0.0)
-        pred = np.tile(so3.angles_batch(R0[None])[0], (N + 1, 1))
-        return MPCStep(omega, J0 @ omega, status, solver_status, pred, pw, elapsed, qp_time, iterations, clipped)
+        if self._plan is not None:
+            pw[: min(N, len(self._plan))] = self._plan[:N]
+        pred = np.tile(lin.theta[0], (N + 1, 1))
+        qp_status, soft_status = self._statuses(attempts)
+        return MPCStep(omega, J0 @ omega, status, pred, pw, elapsed, sum(t.solve_time for t in attempts),
+                       sum(t.iterations for t in attempts), qp_status, soft_status, tuple(attempts), clipped,
+                       message=message)
 
 
-class _Prediction:
-    """Predicted ZYX angles ``angles(expm([d_k]x) Rbar_k)``, k = 0..N, evaluated when called
-    (:attr:`MPCStep.predicted` calls it on first access). ``d`` (N, 3) [rad], ``Rbar`` (N+1, 3, 3),
-    ``theta0`` (3,) [rad] the measured pose's angles."""
+def build_mpc_qp(robot: HydraulicShoulder, angles: object, reference: object, problem: TrackingProblem | None = None,
+                 formulation: str = "sparse", soft: bool = False) -> QuadraticProgram:
+    """The tracking QP of one sample, as a :class:`shoulder_opt.qp.QuadraticProgram`.
 
-    __slots__ = ("d", "Rbar", "theta0")
-
-    def __init__(self, d: np.ndarray, Rbar: np.ndarray, theta0: np.ndarray) -> None:
-        self.d, self.Rbar, self.theta0 = d, Rbar, theta0
-
-    def __call__(self) -> np.ndarray:
-        out = np.empty((len(self.Rbar), 3))
-        out[0] = self.theta0
-        out[1:] = angles_batch(predicted_rotations(self.d, self.Rbar)[1:])
-        return out
-
-
-def build_mpc_qp(robot, angles, reference, **kwargs):
-    """The tracking QP for one sample, as a :class:`shoulder_opt.qp.QuadraticProgram`.
-
-    Same arguments as :class:`TrackingMPC` (``kwargs``) plus the measured ``angles`` (3,) [rad]
-    and the ``reference`` (N+1, 3) [rad]; linearised along the reference (first-call nominal).
-    Variables (sparse) ``x = (d_1..d_N, omega_0..omega_{N-1}, s^l_1..s^l_N, s^w_1..s^w_N)``,
-    (condensed) ``x = (omega_0..omega_{N-1}, s^l, s^w)``; see :mod:`shoulder_opt.mpc.formulation`.
+    ``angles`` (3,) [rad] the measured pose, ``reference`` (N+1, 3) [rad]; linearised along the
+    reference (the nominal plan of a first call or after a reset), no previous command. ``soft``:
+    the soft-limit QP (with slacks) instead of the hard one. Variables (sparse)
+    ``x = (d_1..d_N, omega_0..omega_{N-1}[, s^l_1..s^l_N, s^w_1..s^w_N])``, (condensed)
+    ``x = (omega_0..omega_{N-1}[, s^l, s^w])``; see :mod:`shoulder_opt.mpc.formulation`.
+    No solver is set up.
     """
-    return TrackingMPC(robot, **kwargs).build_qp(angles, reference)
+    problem = TrackingProblem() if problem is None else problem
+    s = resolve(robot, problem)
+    St = _structure(s, formulation, soft=bool(soft))
+    a, r = check_step_input(angles, reference, s.horizon)
+    if problem.clip_reference:
+        r = np.clip(r, -s.theta_max, s.theta_max)
+    Rall = so3.rotations_batch(np.concatenate((a[None], r)))
+    Rref = Rall[1:]
+    wbar = so3.log_batch(Rref[1:] @ np.swapaxes(Rref[:-1], 1, 2)) / s.dt
+    lin = linearise(Rall[0], wbar, Rref, s.dt, np.ascontiguousarray(robot.moving_points, dtype=np.float64),
+                    np.ascontiguousarray(robot.base_points, dtype=np.float64))
+    St.fill(lin, s.rate_lo, s.rate_hi, s.stroke, s.theta_max, s.dw, np.zeros(3))
+    return _problem(St)

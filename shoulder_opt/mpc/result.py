@@ -1,13 +1,17 @@
-"""Result of one MPC sample."""
+"""Result of one MPC sample: :class:`MPCStep`, its :class:`MPCStatus` and the :class:`QPAttempt` s."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cached_property
-from typing import Any
 from enum import Enum
+from functools import cached_property
+from typing import Callable
 
 import numpy as np
+
+from shoulder_opt.qp import QPStatus
+
+__all__ = ["MPCStatus", "MPCStep", "QPAttempt"]
 
 
 class MPCStatus(str, Enum):
@@ -16,8 +20,9 @@ class MPCStatus(str, Enum):
     ``SOLVED`` / ``SOLVED_INACCURATE``: the command is the QP (NLP) solution.
     ``SOLVED_SOFT``: the hard QP was infeasible (or failed); the command solves the QP with soft
     stroke / workspace limits (``MPCStep.max_slack`` says by how much the plan violates them).
-    ``FALLBACK_PREVIOUS_PLAN``: the solver failed (see ``MPCStep.solver_status``); the command is
-    the previous plan shifted by one sample, scaled into the leg-rate bounds at the measured pose.
+    ``FALLBACK_PREVIOUS_PLAN``: the solver failed (see ``MPCStep.qp_status``,
+    ``soft_qp_status``); the command is the previous plan shifted by one sample, scaled into the
+    leg-rate bounds at the measured pose.
     ``FALLBACK_ZERO``: the solver failed and no usable previous plan was left: zero rates (stop).
     """
 
@@ -37,45 +42,74 @@ class MPCStatus(str, Enum):
 
 
 @dataclass(frozen=True)
+class QPAttempt:
+    """One QP solve of a sample: ``soft`` (False: the hard-limit QP), the ``solver`` name, its
+    :class:`~shoulder_opt.qp.QPStatus`, ``iterations`` and ``solve_time`` [s]."""
+
+    soft: bool
+    solver: str
+    status: QPStatus
+    iterations: int
+    solve_time: float
+
+
+def _read_only(x: np.ndarray) -> np.ndarray:
+    out = np.array(x, dtype=float)
+    out.flags.writeable = False
+    return out
+
+
+@dataclass(frozen=True)
 class MPCStep:
-    """One MPC sample.
+    """One MPC sample. Arrays are read-only copies (never the controller's state).
 
     Attributes:
         omega: commanded platform angular velocity, base frame. Shape (3,) [rad/s].
         leg_rates: commanded leg rates ``J(R) omega`` at the measured pose. Shape (4,) [m/s].
         status: :class:`MPCStatus`.
-        solver_status: the QP/NLP solver's own status string (e.g. ``"solved"``, ``"max_iter"``).
-        predicted: predicted ZYX angles, k = 0..N (k = 0 is the measured pose). Shape (N+1, 3) [rad].
-            The constructor takes the array or a zero-argument callable returning it: the QP MPC
-            passes a callable so that the prediction (an SO(3) exponential and an angle
-            extraction per sample, ~25 us at N = 20) is only computed when read, once.
+        qp_status: status of the hard-limit QP (after the controller's ``fallback_solver``, if it
+            re-solved it); None for the NMPC or when no QP was solved (an exception, see ``message``).
+        soft_qp_status: status of the soft-limit re-solve, None when there was none.
+        attempts: every QP solve of the sample, in order (:class:`QPAttempt`).
+        predicted: predicted ZYX angles, k = 0..N (k = 0 is the measured pose). Shape (N+1, 3) [rad]
+            (computed on first access: ``prediction`` is the array or a zero-argument callable).
         predicted_omega: planned angular velocities, k = 0..N-1. Shape (N, 3) [rad/s].
         solve_time: wall time of the whole ``step`` call [s].
-        qp_time: time inside the solver [s].
-        iterations: solver iterations (0 for a fallback without solve).
+        qp_time: time inside the solver(s) [s].
+        iterations: solver iterations, summed over the attempts (0 for a fallback without solve).
         reference_clipped: True if the reference left the workspace and was clipped into it.
         max_slack: largest planned violation of the soft limits over the horizon,
-            ``(stroke [m], workspace [rad])`` (zero up to solver tolerance when the hard-constrained
-            QP is feasible; zeros for a fallback).
+            ``(stroke [m], workspace [rad])`` (zeros unless ``status`` is ``SOLVED_SOFT``).
         solver: the solver whose solution is the command (the controller's ``solver`` or its
             ``fallback_solver``; ``""`` for a fallback without solution).
+        message: the NLP solver's return status (NMPC), or the exception a solve raised; else ``""``.
     """
 
     omega: np.ndarray
     leg_rates: np.ndarray
     status: MPCStatus
-    solver_status: str
-    _predicted: Any = field(repr=False)
+    prediction: np.ndarray | Callable[[], np.ndarray] = field(repr=False)
     predicted_omega: np.ndarray
     solve_time: float
     qp_time: float
     iterations: int
+    qp_status: QPStatus | None = None
+    soft_qp_status: QPStatus | None = None
+    attempts: tuple[QPAttempt, ...] = ()
     reference_clipped: bool = False
-    max_slack: tuple = (0.0, 0.0)
+    max_slack: tuple[float, float] = (0.0, 0.0)
     solver: str = ""
+    message: str = ""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "omega", _read_only(self.omega))
+        object.__setattr__(self, "leg_rates", _read_only(self.leg_rates))
+        object.__setattr__(self, "predicted_omega", _read_only(self.predicted_omega))
+        if not callable(self.prediction):
+            object.__setattr__(self, "prediction", _read_only(self.prediction))
 
     @cached_property
     def predicted(self) -> np.ndarray:
-        """Predicted ZYX angles, k = 0..N. Shape (N+1, 3) [rad] (computed on first access)."""
-        p = self._predicted
-        return p() if callable(p) else p
+        """Predicted ZYX angles, k = 0..N. Shape (N+1, 3) [rad] (read-only, computed on first access)."""
+        p = self.prediction
+        return _read_only(p()) if callable(p) else p
