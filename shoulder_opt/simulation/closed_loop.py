@@ -8,10 +8,10 @@ Each sample ``k`` (time ``t = k dt``):
    previous estimate; or the true pose with ``estimator="truth"``);
 3. run the MPC on the estimate and the reference ``trajectory.horizon(t, dt, N)``;
 4. allocate leg forces for the torque ``PlatformDynamics.torque(angles, omega, alpha)`` with
-   ``alpha = (omega_k - omega_{k-1}) / dt`` (when :mod:`shoulder_opt.allocation` is present);
+   ``alpha = (omega_k - omega_{k-1}) / dt``;
 5. advance the plant by ``dt`` with the commanded leg rates.
 
-Components are optional: pass objects, ``"auto"`` (use the package's when installed) or None.
+Components are optional: pass objects, ``"auto"`` (the package's defaults) or None.
 """
 
 from __future__ import annotations
@@ -22,90 +22,116 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shoulder_opt.errors import ControlError, KinematicsError
 from shoulder_opt import so3
-from shoulder_opt.mpc.so3 import exp_and_left_jacobian, log_batch
+from shoulder_opt.allocation import AllocationSpec, ForceAllocator
+from shoulder_opt.dynamics import PlatformDynamics
+from shoulder_opt.errors import ControlError, KinematicsError
+from shoulder_opt.estimation import OrientationEstimator
+from shoulder_opt.kinematics import HydraulicShoulder, legs
+from shoulder_opt.mpc import NonlinearMPC, TrackingMPC
 from shoulder_opt.simulation.plant import FAILURE_MODES, ShoulderPlant
 from shoulder_opt.simulation.result import SimulationResult
+from shoulder_opt.trajectories import Trajectory
+
+__all__ = ["ClosedFormEstimate", "ClosedFormEstimator", "ClosedLoopSimulation", "LegFailure"]
+
+
+@dataclass(frozen=True)
+class ClosedFormEstimate:
+    """Output of :meth:`ClosedFormEstimator.update`: ``angles`` (3,) [rad] (read-only),
+    ``method`` (``"gauss_newton"``, ``"closed_form"`` or ``"hold"``), ``residual`` [m] (largest
+    length residual; NaN for ``"hold"``)."""
+
+    angles: np.ndarray
+    method: str
+    residual: float
+
+    def __post_init__(self) -> None:
+        a = np.array(self.angles, dtype=float)
+        a.flags.writeable = False
+        object.__setattr__(self, "angles", a)
 
 
 class ClosedFormEstimator:
-    """Fallback pose estimator (used when :mod:`shoulder_opt.estimation` is absent).
+    """Light pose estimator for controller studies (no noise model, no fault detection).
 
-    Gauss-Newton on the four lengths from the previous estimate (``R <- expm([d]x) R`` with
+    Gauss-Newton on the four lengths from the previous estimate (``R <- exp(d) R`` with
     ``d = lstsq(J, l_meas - l(R))``, up to ``iterations`` steps), started from the closed-form
     FK (branch nearest ``initial``) at the first call or when Gauss-Newton does not converge.
     (The closed form alone may pick the wrong sign branch of ``cos(theta_3)`` where the two merge.)
-    ``update(lengths)`` returns an object with ``.angles`` (3,) [rad], ``.method``, ``.residual`` [m].
+
+    Args:
+        robot: HydraulicShoulder. initial: ZYX angles (3,) [rad] to start from (None: closed form).
+        iterations: Gauss-Newton steps per update.
     """
 
-    def __init__(self, robot, initial=None, iterations: int = 3) -> None:
+    def __init__(self, robot: HydraulicShoulder, initial: object = None, iterations: int = 3) -> None:
+        if not isinstance(robot, HydraulicShoulder):
+            raise ControlError(f"robot must be a HydraulicShoulder, got {type(robot).__name__}")
+        if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
+            raise ControlError(f"iterations must be a positive integer, got {iterations!r}")
         self.robot = robot
-        robot.warm_up()  # the compiled closed form (if any) is loaded now, not in the first sample
-        self._last = None if initial is None else np.asarray(initial, dtype=float)
-        self._R = None
+        robot.warm_up()  # the closed-form kernels are loaded now, not in the first sample
+        self._moving = np.array(robot.moving_points, dtype=np.float64)
+        self._base = np.array(robot.base_points, dtype=np.float64)
+        self._last = None if initial is None else np.array(initial, dtype=np.float64).reshape(3)
+        self._R: np.ndarray | None = None
         self.iterations = iterations
+        eye = np.eye(3)[None]  # compile / load the kernels with the types of `update`
+        legs.jacobian_batch(eye, self._moving, self._base)
+        legs.lengths_batch(eye, self._moving, self._base)
+        so3.exp_batch(np.zeros((1, 3)))
 
-    class _Estimate:
-        __slots__ = ("angles", "method", "residual", "fault_detected", "faulty_leg")
-
-        def __init__(self, angles, method, residual):
-            self.angles, self.method, self.residual = angles, method, residual
-            self.fault_detected, self.faulty_leg = False, None
-
-    def _closed_form(self, lengths):
+    def _closed_form(self, lengths: np.ndarray) -> np.ndarray | None:
         try:
             fk = self.robot.forward_kinematics(lengths, tol=1e-2)
         except KinematicsError:
             return None
-        c = fk.candidates
+        c = np.asarray(fk.candidates, dtype=np.float64)
         ref = np.zeros(3) if self._last is None else self._last
-        return c[int(np.argmin(np.linalg.norm(c - ref, axis=1)))]
+        return np.ascontiguousarray(c[int(np.argmin(np.linalg.norm(c - ref, axis=1)))])
 
-    def update(self, lengths):
-        lm = np.asarray(lengths, dtype=float)
+    def update(self, lengths: object) -> ClosedFormEstimate:
+        """Estimate from the four measured lengths (4,) [m]."""
+        lm = np.asarray(lengths, dtype=np.float64)
+        if lm.shape != (4,):
+            raise ControlError(f"lengths must have shape (4,) [m], got shape {lm.shape}")
         method = "gauss_newton"
         if self._R is None:
             a = self._closed_form(lm) if self._last is None else self._last
             if a is None:
-                return self._Estimate(np.zeros(3), "hold", math.nan)
-            self._R = so3.rotations_batch(np.asarray(a, float)[None])[0]
+                return ClosedFormEstimate(np.zeros(3), "hold", math.nan)
+            self._R = so3.rotations_batch(a[None])[0]
         R = self._R
+        m, b = self._moving, self._base
         for _ in range(self.iterations):
-            st = self.robot._legs(R[None])
-            r = lm - st.lengths[0]
-            d = np.linalg.lstsq(st.J[0], r, rcond=None)[0]
-            R = exp_and_left_jacobian(d[None])[0][0] @ R
+            lengths_R, J = legs.jacobian_batch(R[None], m, b)
+            d = np.linalg.lstsq(J[0], lm - lengths_R[0], rcond=None)[0]
+            R = so3.exp_batch(np.ascontiguousarray(d[None]))[0] @ R
             if np.linalg.norm(d) < 1e-10:
                 break
-        res = float(np.max(np.abs(lm - self.robot._lengths(R[None])[0])))
+        res = float(np.max(np.abs(lm - legs.lengths_batch(R[None], m, b)[0])))
         if not np.isfinite(res) or res > 1e-2:
             a = self._closed_form(lm)
             if a is None:
-                return self._Estimate(self._last.copy() if self._last is not None else np.zeros(3), "hold", math.nan)
+                return ClosedFormEstimate(self._last if self._last is not None else np.zeros(3), "hold", math.nan)
             R = so3.rotations_batch(a[None])[0]
             method = "closed_form"
         self._R = R
         self._last = so3.angles_batch(R[None])[0]
-        return self._Estimate(self._last.copy(), method, res)
+        return ClosedFormEstimate(self._last, method, res)
 
 
-def _auto_estimator(robot, noise, initial):
-    try:
-        from shoulder_opt.estimation import OrientationEstimator
-    except ImportError:
-        return ClosedFormEstimator(robot, initial)
+def _auto_estimator(robot: HydraulicShoulder, noise: float) -> OrientationEstimator:
     return OrientationEstimator(robot, sigma=max(noise, 1e-5))
 
 
-def _auto_allocation(robot):
+def _auto_allocation(robot: HydraulicShoulder) -> tuple[ForceAllocator, PlatformDynamics, str]:
     """``(ForceAllocator, PlatformDynamics, note)`` for the default run: preload objective (every
-    actuator keeps pushing with the allocator's default preload), the exact null-space path, the
-    default hydraulic cylinders, and the illustrative platform of :mod:`shoulder_opt.dynamics`."""
-    from shoulder_opt.allocation import ForceAllocator
-    from shoulder_opt.dynamics import PlatformDynamics
-
-    return ForceAllocator(robot, objective="preload", solver="nullspace"), PlatformDynamics(), ""
+    actuator keeps pushing with the default preload), the exact null-space path, the default
+    hydraulic cylinders, and the illustrative platform of :mod:`shoulder_opt.dynamics`.
+    (The one place where the simulation builds an allocator.)"""
+    return ForceAllocator(robot, spec=AllocationSpec(objective="preload"), solver="nullspace"), PlatformDynamics(), ""
 
 
 @dataclass(frozen=True)
@@ -145,8 +171,9 @@ class ClosedLoopSimulation:
             reference at t = 0) [rad]. seed: noise generator seed.
     """
 
-    def __init__(self, robot, trajectory, controller, noise: float = 0.0, estimator="auto", allocator="auto",
-                 dynamics="auto", actuator_lag=None, failure: LegFailure | None = None, initial_angles=None,
+    def __init__(self, robot: HydraulicShoulder, trajectory: Trajectory, controller: TrackingMPC | NonlinearMPC,
+                 noise: float = 0.0, estimator: object = "auto", allocator: object = "auto", dynamics: object = "auto",
+                 actuator_lag: float | None = None, failure: LegFailure | None = None, initial_angles: object = None,
                  seed: int = 0) -> None:
         self.robot, self.trajectory, self.controller = robot, trajectory, controller
         noise = float(noise)
@@ -157,14 +184,12 @@ class ClosedLoopSimulation:
         self.plant = ShoulderPlant(robot, q0, actuator_lag=actuator_lag)
         if isinstance(estimator, str):
             if estimator == "auto":
-                estimator = _auto_estimator(robot, noise, q0)
+                estimator = _auto_estimator(robot, noise)
             elif estimator == "closed_form":
                 estimator = ClosedFormEstimator(robot, q0)
             elif estimator != "truth":
                 raise ControlError(f"estimator must be an object, 'auto', 'closed_form' or 'truth', got {estimator!r}")
         self.estimator = estimator
-        from shoulder_opt.estimation import OrientationEstimator
-
         # the estimator's motion prior: the angular velocity commanded over the last sample
         self._motion_prior = isinstance(estimator, OrientationEstimator)
         self.allocation_note = ""
@@ -224,8 +249,7 @@ class ClosedLoopSimulation:
                     tau = self.dynamics.torque(est, s.omega, (s.omega - omega_prev) / dt)
                     res = self.allocator.solve(est, tau, previous=forces_prev)
                     f_k = np.asarray(res.forces, float).reshape(4)
-                    st = getattr(res, "status", "ok")
-                    alloc_status.append(str(getattr(st, "value", st)))
+                    alloc_status.append(res.status)
                     if np.all(np.isfinite(f_k)):
                         forces_prev = f_k
                     rec["forces"][k] = f_k
@@ -238,7 +262,7 @@ class ClosedLoopSimulation:
             rec["angles"][k], rec["estimate"][k], rec["reference"][k] = plant.angles, est, ref[0]
             rec["lengths"][k], rec["measured"][k] = true_l, meas
             rec["rates_cmd"][k], rec["omega"][k] = s.leg_rates, s.omega
-            status.append(str(s.status))
+            status.append(s.status)
             step_solvers.append(s.solver)
             iters[k] = s.iterations
             clipped[k] = s.reference_clipped
@@ -248,7 +272,7 @@ class ClosedLoopSimulation:
         g = self.robot.geometry
         ref_c = np.clip(rec["reference"], -g.workspace_limit, g.workspace_limit)
         Rt = so3.rotations_batch(rec["angles"])
-        err = np.linalg.norm(log_batch(Rt @ np.swapaxes(so3.rotations_batch(ref_c), 1, 2)), axis=1)
+        err = np.linalg.norm(so3.log_batch(Rt @ np.swapaxes(so3.rotations_batch(ref_c), 1, 2)), axis=1)
         lo, hi = c.settings.rate_limit_lo, c.settings.rate_limit_hi
         return SimulationResult(
             times=times, angles=rec["angles"], estimated_angles=rec["estimate"], reference=rec["reference"],

@@ -28,10 +28,10 @@ import math
 
 import numpy as np
 
+from shoulder_opt import so3
 from shoulder_opt._validation import as_vector
 from shoulder_opt.errors import ControlError
-from shoulder_opt.mpc.so3 import exp_and_left_jacobian
-from shoulder_opt import so3
+from shoulder_opt.kinematics import HydraulicShoulder, legs
 
 FAILURE_MODES = ("limp", "stuck")
 
@@ -46,8 +46,13 @@ class ShoulderPlant:
         substeps: integration sub-steps per :meth:`advance` call.
     """
 
-    def __init__(self, robot, angles, actuator_lag: float | None = None, substeps: int = 4) -> None:
+    def __init__(self, robot: HydraulicShoulder, angles: object, actuator_lag: float | None = None,
+                 substeps: int = 4) -> None:
+        if not isinstance(robot, HydraulicShoulder):
+            raise ControlError(f"robot must be a HydraulicShoulder, got {type(robot).__name__}")
         self.robot = robot
+        self._moving = np.array(robot.moving_points, dtype=np.float64)
+        self._base = np.array(robot.base_points, dtype=np.float64)
         self.R = so3.rotation_from_angles(as_vector(angles, 3, "angles", "rad", error=ControlError))
         if actuator_lag is not None:
             actuator_lag = float(actuator_lag)
@@ -59,6 +64,10 @@ class ShoulderPlant:
         self.substeps = substeps
         self.leg_rates = np.zeros(4)  # actual (lagged) leg rates [m/s]
         self.omega = np.zeros(3)
+        self.leg_rates_realised = np.zeros(4)  # realised leg rates at the end of the last advance [m/s]
+        self._jacobian()  # compile / load the kernels now, not in the first sample
+        legs.lengths_batch(self.R[None], self._moving, self._base)
+        so3.exp_batch(np.zeros((1, 3)))
         self.failure: tuple[int, str] | None = None
 
     @property
@@ -69,7 +78,7 @@ class ShoulderPlant:
     @property
     def lengths(self) -> np.ndarray:
         """True leg lengths. Shape (4,) [m]."""
-        return self.robot._lengths(self.R[None])[0]
+        return legs.lengths_batch(self.R[None], self._moving, self._base)[0]
 
     def fail_leg(self, leg: int, mode: str) -> None:
         """Make leg ``leg`` (0..3) fail in ``mode`` ('limp' or 'stuck') from now on."""
@@ -93,7 +102,10 @@ class ShoulderPlant:
         z = np.linalg.lstsq(J[keep] @ Nb, ldot[keep], rcond=None)[0]
         return Nb @ z
 
-    def advance(self, leg_rates_cmd, dt: float) -> None:
+    def _jacobian(self) -> np.ndarray:
+        return legs.jacobian_batch(self.R[None], self._moving, self._base)[1][0]
+
+    def advance(self, leg_rates_cmd: object, dt: float) -> None:
         """Integrate over ``dt`` [s] with the commanded leg rates (4,) [m/s] held constant."""
         cmd = np.asarray(leg_rates_cmd, dtype=float)
         h = dt / self.substeps
@@ -103,12 +115,11 @@ class ShoulderPlant:
                 self.leg_rates = cmd.copy()
             else:
                 self.leg_rates = cmd + (self.leg_rates - cmd) * decay
-            J = self.robot._legs(self.R[None]).J[0]
+            J = self._jacobian()
             ldot = self.leg_rates.copy()
             w = self.realised_omega(J, ldot)
             self.omega = w
-            E, _ = exp_and_left_jacobian((w * h)[None])
-            self.R = E[0] @ self.R
+            self.R = so3.exp_batch(np.ascontiguousarray(w[None] * h))[0] @ self.R
         # realised leg rates (what the legs actually do; a limp leg follows the platform)
-        J = self.robot._legs(self.R[None]).J[0]
+        J = self._jacobian()
         self.leg_rates_realised = J @ self.omega

@@ -7,6 +7,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from shoulder_opt.mpc import MPCStatus
+
 
 @dataclass(frozen=True)
 class SimulationResult:
@@ -21,10 +23,12 @@ class SimulationResult:
         commanded_leg_rates: MPC command (K, 4) [m/s]. leg_rates: realised leg rates at the end of
             each sample (K, 4) [m/s]. omega: commanded angular velocity (K, 3) [rad/s].
         forces: allocated forces (K, 4) [N], or None without allocator.
-        status: MPC status per sample. iterations: solver iterations (K,).
+        status: :class:`~shoulder_opt.mpc.MPCStatus` per sample. iterations: solver iterations (K,).
         reference_clipped: (K,) bool. estimator_time, mpc_time, allocation_time: (K,) [s].
         stroke: (l_min, l_max) [m]. leg_rate_bounds: (lo (4,), hi (4,)) [m/s].
         workspace_limit [rad]. failure: the LegFailure or None. components: names used.
+
+    The arrays are read-only (the simulation keeps no reference to them).
     """
 
     times: np.ndarray
@@ -49,6 +53,12 @@ class SimulationResult:
     workspace_limit: float
     failure: object = None
     components: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for value in vars(self).values():
+            if isinstance(value, np.ndarray):
+                value.flags.writeable = False
+        object.__setattr__(self, "status", tuple(MPCStatus(s) for s in self.status))
 
     @property
     def step_time(self) -> np.ndarray:
@@ -87,8 +97,8 @@ class SimulationResult:
             "margins": self.margins(),
             "step_ms": {"median": float(np.median(st)), "p99": float(np.percentile(st, 99)), "max": float(np.max(st))},
             "mpc_ms": {"median": float(np.median(self.mpc_time) * 1e3), "p99": float(np.percentile(self.mpc_time, 99) * 1e3)},
-            "fallbacks": int(sum(not s.startswith("solved") for s in self.status)),
-            "soft_solves": int(sum(s == "solved_soft" for s in self.status)),
+            "fallbacks": int(sum(not s.ok for s in self.status)),
+            "soft_solves": int(sum(s is MPCStatus.SOLVED_SOFT for s in self.status)),
             "clipped_samples": int(np.sum(self.reference_clipped)),
         }
         if self.forces is not None and np.any(np.isfinite(self.forces)):

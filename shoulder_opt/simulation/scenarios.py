@@ -7,6 +7,7 @@ import math
 
 from shoulder_opt.errors import ControlError
 from shoulder_opt.kinematics import HydraulicShoulder
+from shoulder_opt.mpc import TrackingMPC
 from shoulder_opt.simulation.closed_loop import ClosedLoopSimulation, LegFailure
 from shoulder_opt.trajectories import FigureEightTrajectory
 
@@ -27,10 +28,8 @@ def make_scenario(name: str, controller_factory=None, robot=None, trajectory=Non
     ``controller_factory(robot)`` builds the controller (default :class:`TrackingMPC`);
     ``kwargs`` go to :class:`ClosedLoopSimulation`.
     """
-    from shoulder_opt.mpc import TrackingMPC
-
     robot = robot or HydraulicShoulder()
-    factory = controller_factory or (lambda r: TrackingMPC(r))
+    factory = controller_factory or TrackingMPC
     if name not in SCENARIOS:
         raise ControlError(f"scenario must be one of {SCENARIOS}, got {name!r}")
     if trajectory is None:
