@@ -32,13 +32,13 @@ from shoulder_opt._validation import as_finite_scalar, as_vector
 from shoulder_opt.errors import ControlError
 
 __all__ = [
-    "TrajectorySample",
-    "Trajectory",
-    "MinimumJerkTrajectory",
-    "CubicWaypointTrajectory",
     "ConeTrajectory",
+    "CubicWaypointTrajectory",
     "FigureEightTrajectory",
+    "MinimumJerkTrajectory",
     "SampledTrajectory",
+    "Trajectory",
+    "TrajectorySample",
     "book_trajectory",
 ]
 
@@ -127,7 +127,7 @@ class Trajectory(ABC):
             return
         limit = _positive(limit, "workspace_limit", "rad")
         span = self._check_horizon()
-        n = max(4001, int(math.ceil(span / 1e-3)) + 1)
+        n = max(4001, math.ceil(span / 1e-3) + 1)
         t = np.union1d(np.linspace(0.0, span, n), self._knots[(self._knots >= 0) & (self._knots <= span)])
         q = self._evaluate(t)[0]
         excess = np.abs(q) - limit
@@ -369,7 +369,7 @@ class SampledTrajectory(Trajectory):
         return self._spline(tc), self._spline(tc, 1) * inside, self._spline(tc, 2) * inside
 
     @classmethod
-    def from_csv(cls, path, workspace_limit=DEFAULT_WORKSPACE_LIMIT) -> "SampledTrajectory":
+    def from_csv(cls, path, workspace_limit=DEFAULT_WORKSPACE_LIMIT) -> SampledTrajectory:
         """Read ``t [s], theta_x, theta_y, theta_z [rad]`` rows (optional header, ``#`` comments)."""
         p = Path(path)
         try:

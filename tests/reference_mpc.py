@@ -10,9 +10,8 @@ central differences of those nonlinear maps under left (base-frame) perturbation
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
-
 from helpers import fd_jacobian, reference_lengths_R
+from scipy.spatial.transform import Rotation
 
 H = 1e-6  # central-difference step [rad]
 

@@ -11,7 +11,7 @@ from shoulder_opt import so3
 from shoulder_opt.errors import ControlError
 from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.mpc import MPCStatus, TrackingMPC, TrackingProblem, build_mpc_qp
-from shoulder_opt.qp import QPStatus
+from shoulder_opt.qp import QPStatus, solve
 from shoulder_opt.trajectories import FigureEightTrajectory
 
 ROBOT = HydraulicShoulder()
@@ -254,7 +254,7 @@ def test_every_backend_closed_loop(solver, formulation, osqp_sparse_rollout):
     """Short closed loop near the workspace boundary with each backend and form; all agree with OSQP
     on the sparse form (a second, independent solver and form)."""
     mpc = TrackingMPC(ROBOT, P(horizon=8), solver=solver, formulation=formulation)
-    w, q = _rollout(mpc, Q0_BOUNDARY, 0.3, 6)
+    w, _ = _rollout(mpc, Q0_BOUNDARY, 0.3, 6)
     np.testing.assert_allclose(w, osqp_sparse_rollout, atol=2e-3)
 
 
@@ -271,8 +271,6 @@ def test_solver_failure_returns_safe_command(solver):
 def test_condensed_qp_equals_sparse_qp():
     """The two forms are the same QP: the sparse optimum's omegas minimise the condensed QP
     (KKT of the condensed problem at the sparse solution, independent solver: clarabel)."""
-    from shoulder_opt.qp import solve
-
     q = np.radians([10.0, -5.0, 8.0])
     ref = TRAJ.horizon(0.4, 0.01, 12)
     ps = build_mpc_qp(ROBOT, q, ref, P(horizon=12))
@@ -303,8 +301,6 @@ def test_soft_limits_only_when_the_hard_qp_is_infeasible():
 
 @pytest.mark.parametrize("formulation", ["sparse", "condensed"])
 def test_recorded_qps_are_the_solved_ones(formulation):
-    from shoulder_opt.qp import solve
-
     for N in (1, 5):
         mpc = TrackingMPC(ROBOT, P(horizon=N), record_qps=True, formulation=formulation)
         q = np.radians([5.0, 2.0, -3.0])

@@ -6,11 +6,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import reference_mpc as ref
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-import reference_mpc as ref
 from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.mpc.formulation import shift_index
 from shoulder_opt.mpc.linearisation import linearise, predicted_angles
@@ -76,7 +76,7 @@ def test_tracking_error_near_pi():
 
 
 def test_predicted_angles_are_the_perturbed_rotations():
-    R0, wbar, Rref = _case(3, 5, 1.0)
+    R0, wbar, _ = _case(3, 5, 1.0)
     Rbar = ref.rollout(R0, wbar, DT)
     d = np.random.default_rng(1).normal(0.0, 0.05, (5, 3))
     out = predicted_angles(d, Rbar)

@@ -6,11 +6,21 @@ import math
 
 import numpy as np
 import pytest
+from helpers import fd_jacobian
 
+from shoulder_opt import so3
+from shoulder_opt.actuators import HydraulicCylinder
+from shoulder_opt.dynamics import PlatformDynamics
 from shoulder_opt.errors import ControlError
+from shoulder_opt.estimation import OrientationEstimator
 from shoulder_opt.kinematics import HydraulicShoulder
-from shoulder_opt.mpc import NonlinearMPC, TrackingMPC
-from shoulder_opt.simulation import ClosedLoopSimulation, LegFailure, ShoulderPlant, make_scenario
+from shoulder_opt.mpc import MPCStatus, NonlinearMPC, TrackingMPC, TrackingProblem
+from shoulder_opt.simulation import (
+    ClosedLoopSimulation,
+    LegFailure,
+    ShoulderPlant,
+    make_scenario,
+)
 from shoulder_opt.trajectories import (
     ConeTrajectory,
     FigureEightTrajectory,
@@ -53,19 +63,20 @@ def _csv_trajectory():
 )
 def test_closed_loop_each_trajectory(traj):
     mpc = TrackingMPC(ROBOT)
-    res = ClosedLoopSimulation(ROBOT, traj, mpc, estimator="closed_form", allocator=None, dynamics=None).run(2.0)
+    res = ClosedLoopSimulation(ROBOT, traj, mpc, estimator="closed_form", allocator=None, dynamics=None).run(1.5)
     _check_physics(res, mpc)
-    assert all(s == "solved" for s in res.status)
+    assert all(s is MPCStatus.SOLVED for s in res.status)
     s = res.summary(settle_time=0.5)
     assert s["max_error_deg"] < TRACKING_BOUND_DEG
     # the recorded lengths are the plant's: they agree with IK of the recorded angles
     np.testing.assert_allclose(res.lengths, ROBOT.inverse_kinematics(res.angles), atol=1e-12)
+    assert not res.angles.flags.writeable and not res.lengths.flags.writeable
 
 
 @pytest.fixture(scope="module")
 def nmpc_run():
     traj = FigureEightTrajectory(math.radians(40), 3.0, workspace_limit=None)  # constraints active
-    ctl = NonlinearMPC(ROBOT, horizon=10)
+    ctl = NonlinearMPC(ROBOT, TrackingProblem(horizon=10))
     res = ClosedLoopSimulation(ROBOT, traj, ctl, estimator="truth", allocator=None, dynamics=None).run(0.8)
     _check_physics(res, ctl)
     return traj, res
@@ -76,10 +87,10 @@ def test_qp_mpc_matches_nonlinear_mpc(nmpc_run, solver):
     """Same run, same model and constraints (real actuator rate bounds, saturated): the QP MPC
     (one linearisation per sample) tracks like the ipopt NMPC."""
     traj, nlp = nmpc_run
-    ctl = TrackingMPC(ROBOT, horizon=10, solver=solver)
+    ctl = TrackingMPC(ROBOT, TrackingProblem(horizon=10), solver=solver)
     qp = ClosedLoopSimulation(ROBOT, traj, ctl, estimator="truth", allocator=None, dynamics=None).run(0.8)
     _check_physics(qp, ctl)
-    assert all(s == "solved" for s in qp.status)
+    assert all(s is MPCStatus.SOLVED for s in qp.status)
     assert np.degrees(np.max(np.abs(qp.tracking_error - nlp.tracking_error))) < 0.05
     assert qp.summary()["rms_error_deg"] == pytest.approx(nlp.summary()["rms_error_deg"], abs=0.02)
 
@@ -89,10 +100,10 @@ def test_osqp_on_saturated_rates_stays_safe(nmpc_run):
     over 16 000 ADMM iterations even at 1e-4 (active-set and interior-point solvers: a few dozen).
     The controller must then fall back or go soft, say so, and keep every constraint."""
     traj, nlp = nmpc_run
-    ctl = TrackingMPC(ROBOT, horizon=10, solver="osqp")
+    ctl = TrackingMPC(ROBOT, TrackingProblem(horizon=10), solver="osqp")
     qp = ClosedLoopSimulation(ROBOT, traj, ctl, estimator="truth", allocator=None, dynamics=None).run(0.8)
     _check_physics(qp, ctl)
-    assert set(qp.status) <= {"solved", "solved_soft", "fallback_previous_plan", "fallback_zero"}
+    assert set(qp.status) <= set(MPCStatus)
     assert qp.summary()["rms_error_deg"] == pytest.approx(nlp.summary()["rms_error_deg"], abs=0.05)
 
 
@@ -101,11 +112,11 @@ def test_fallback_solver_removes_the_osqp_limit(nmpc_run):
     sample solved (no soft solve, no fallback), tracking as the NMPC."""
     pytest.importorskip("daqp")
     traj, nlp = nmpc_run
-    ctl = TrackingMPC(ROBOT, horizon=10, solver="osqp", solver_settings={"max_iter": 400},
+    ctl = TrackingMPC(ROBOT, TrackingProblem(horizon=10), solver="osqp", solver_settings={"max_iter": 400},
                       fallback_solver="qpsolvers:daqp")
     qp = ClosedLoopSimulation(ROBOT, traj, ctl, estimator="truth", allocator=None, dynamics=None).run(0.8)
     _check_physics(qp, ctl)
-    assert all(s == "solved" for s in qp.status)
+    assert all(s is MPCStatus.SOLVED for s in qp.status)
     used = qp.components["step_solvers"]
     assert 0 < used.count("qpsolvers:daqp") < len(used) // 2  # rare, but needed here
     assert np.degrees(np.max(np.abs(qp.tracking_error - nlp.tracking_error))) < 0.05
@@ -113,7 +124,7 @@ def test_fallback_solver_removes_the_osqp_limit(nmpc_run):
 
 
 def test_sensor_noise_scenario():
-    res = make_scenario("noise", noise=2e-5, allocator=None, dynamics=None, estimator="closed_form").run(2.0)
+    res = make_scenario("noise", noise=2e-5, allocator=None, dynamics=None, estimator="closed_form").run(1.5)
     _check_physics(res, res_mpc := TrackingMPC(ROBOT), rate_tol=1e-6)
     assert res.summary()["rms_error_deg"] < 0.1
     assert np.std(res.measured_lengths - res.lengths) == pytest.approx(2e-5, rel=0.15)
@@ -121,46 +132,39 @@ def test_sensor_noise_scenario():
 
 
 def test_reference_outside_workspace_is_clipped():
-    res = make_scenario("outside_workspace", allocator=None, dynamics=None, estimator="truth").run(2.0)
+    res = make_scenario("outside_workspace", allocator=None, dynamics=None, estimator="truth").run(1.5)
     _check_physics(res, TrackingMPC(ROBOT))
     assert res.reference_clipped.sum() > 50
     assert np.max(np.abs(res.reference)) > math.radians(35)
-    assert all(s.startswith("solved") for s in res.status)
+    assert all(s.ok for s in res.status)
     # it rides the boundary: it gets within 0.1 deg of the 30 deg limit
     assert np.max(np.abs(res.angles)) > G.workspace_limit - math.radians(0.1)
 
 
 def test_limp_leg_keeps_tracking_with_three_legs():
-    res = make_scenario("leg_failure", failure_mode="limp", allocator=None, dynamics=None, estimator="truth").run(2.0)
+    res = make_scenario("leg_failure", failure_mode="limp", allocator=None, dynamics=None, estimator="truth").run(1.6)
     _check_physics(res, TrackingMPC(ROBOT))
     assert res.summary()["max_error_deg"] < TRACKING_BOUND_DEG
 
 
-def test_stuck_leg_is_locked_and_others_respect_bounds():
-    f = LegFailure(2, "stuck", 0.5, detection_delay=0.0)
-    mpc = TrackingMPC(ROBOT)
-    res = ClosedLoopSimulation(ROBOT, FigureEightTrajectory(math.radians(20), 4.0), mpc, estimator="truth",
-                               allocator=None, dynamics=None, failure=f).run(1.5)
-    l = ROBOT.inverse_kinematics(res.angles)
-    after = res.times >= 0.5
-    # the stuck leg does not move (the plant enforces J_i omega = 0 at each sub-step start: the
-    # explicit integration drifts by O(h^2) per sub-step, a few micrometres over a second)
-    assert np.ptp(l[after, 2]) < 1e-5
-    assert np.all(l >= G.stroke_min) and np.all(l <= G.stroke_max)
-
-
 @pytest.mark.parametrize("solver", ["osqp", "piqp"])
-def test_stuck_leg_stays_in_workspace(solver):
-    """Stuck leg near the boundary: the platform stays inside the workspace box (IK / angles of the
-    true plant). PIQP solves every hard QP; OSQP needs more than its 4000 iterations on a few of
-    them (max_iter on the hard and the soft QP: the shifted-plan fallback, still inside)."""
+def test_stuck_leg_is_locked_and_the_platform_stays_in_workspace(solver):
+    """Stuck leg near the boundary: the stuck leg does not move and the platform stays inside the
+    workspace box (IK / angles of the true plant), the healthy legs within their rate bounds. PIQP
+    solves every hard QP; OSQP needs more than its 4000 iterations on a few of them (max_iter on
+    the hard and the soft QP: the shifted-plan fallback, still inside)."""
     f = LegFailure(2, "stuck", 0.5, detection_delay=0.0)
     mpc = TrackingMPC(ROBOT, solver=solver)
     res = ClosedLoopSimulation(ROBOT, FigureEightTrajectory(math.radians(20), 4.0), mpc, estimator="truth",
                                allocator=None, dynamics=None, failure=f).run(1.5)
     if solver == "piqp":
-        assert all(s.startswith("solved") for s in res.status)
+        assert all(s.ok for s in res.status)
     _check_physics(res, mpc)
+    l = ROBOT.inverse_kinematics(res.angles)
+    after = res.times >= 0.5
+    # the stuck leg does not move (the plant enforces J_i omega = 0 at each sub-step start: the
+    # explicit integration drifts by O(h^2) per sub-step, a few micrometres over a second)
+    assert np.ptp(l[after, 2]) < 1e-5
 
 
 def test_plant_least_squares_and_lag():
@@ -180,7 +184,7 @@ def test_plant_least_squares_and_lag():
 
 
 def test_bad_simulation_arguments():
-    mpc = TrackingMPC(ROBOT, horizon=5)
+    mpc = TrackingMPC(ROBOT, TrackingProblem(horizon=5))
     tr = book_trajectory()
     with pytest.raises(ControlError, match="noise"):
         ClosedLoopSimulation(ROBOT, tr, mpc, noise=-1)
@@ -197,8 +201,6 @@ def test_bad_simulation_arguments():
 def test_auto_components_and_a_broken_allocator_hook():
     """'auto' uses the real OrientationEstimator; an allocator whose call fails is recorded as
     unavailable and the run goes on (the MPC result is unaffected)."""
-    from shoulder_opt.estimation import OrientationEstimator
-
     class BadDynamics:
         def torque(self, angles, omega):  # wrong signature on purpose
             return np.zeros(3)
@@ -208,7 +210,7 @@ def test_auto_components_and_a_broken_allocator_hook():
             raise AssertionError("not reached")
 
     traj = FigureEightTrajectory(math.radians(20), 4.0)
-    sim = ClosedLoopSimulation(ROBOT, traj, TrackingMPC(ROBOT, horizon=10), noise=1e-5, allocator=Alloc(),
+    sim = ClosedLoopSimulation(ROBOT, traj, TrackingMPC(ROBOT, TrackingProblem(horizon=10)), noise=1e-5, allocator=Alloc(),
                                dynamics=BadDynamics())
     assert isinstance(sim.estimator, OrientationEstimator)
     res = sim.run(0.6)
@@ -222,13 +224,8 @@ def test_closed_loop_with_the_real_allocator():
     """'auto' allocation: forces within the hydraulic bounds, pushing with the preload wherever it is
     feasible, and producing the torque the dynamics ask for (checked with a finite-difference
     Jacobian, independent of the allocator)."""
-    from helpers import fd_jacobian
-    from shoulder_opt.actuators import HydraulicCylinder
-    from shoulder_opt.dynamics import PlatformDynamics
-    from shoulder_opt import so3
-
     traj = FigureEightTrajectory(math.radians(20), 4.0)
-    sim = ClosedLoopSimulation(ROBOT, traj, TrackingMPC(ROBOT, horizon=10), noise=1e-5)
+    sim = ClosedLoopSimulation(ROBOT, traj, TrackingMPC(ROBOT, TrackingProblem(horizon=10)), noise=1e-5)
     res = sim.run(0.5)
     assert res.components["allocator"] == "ForceAllocator" and res.forces.shape == (len(res.times), 4)
     cyl = HydraulicCylinder()

@@ -10,8 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from shoulder_opt.errors import ControlError
 from shoulder_opt import so3
+from shoulder_opt.errors import ControlError
 from shoulder_opt.trajectories import (
     ConeTrajectory,
     CubicWaypointTrajectory,

@@ -9,5 +9,15 @@ from shoulder_opt.mpc.problem import MPCSettings, TrackingProblem, leg_rate_boun
 from shoulder_opt.mpc.qp_mpc import FORMULATIONS, TrackingMPC, build_mpc_qp
 from shoulder_opt.mpc.result import MPCStatus, MPCStep, QPAttempt
 
-__all__ = ["TrackingProblem", "TrackingMPC", "FORMULATIONS", "NonlinearMPC", "build_mpc_qp", "MPCStep", "MPCStatus",
-           "QPAttempt", "MPCSettings", "leg_rate_bounds"]
+__all__ = [
+           "FORMULATIONS",
+           "MPCSettings",
+           "MPCStatus",
+           "MPCStep",
+           "NonlinearMPC",
+           "QPAttempt",
+           "TrackingMPC",
+           "TrackingProblem",
+           "build_mpc_qp",
+           "leg_rate_bounds",
+]

@@ -19,7 +19,13 @@ import numpy as np
 from shoulder_opt import so3
 from shoulder_opt.errors import ControlError
 from shoulder_opt.kinematics import HydraulicShoulder, legs
-from shoulder_opt.mpc.problem import MPCSettings, TrackingProblem, apply_leg_failure, check_step_input, resolve
+from shoulder_opt.mpc.problem import (
+    MPCSettings,
+    TrackingProblem,
+    apply_leg_failure,
+    check_step_input,
+    resolve,
+)
 from shoulder_opt.mpc.result import MPCStatus, MPCStep
 
 __all__ = ["NonlinearMPC"]

@@ -18,7 +18,7 @@ from shoulder_opt.actuators import HydraulicCylinder
 from shoulder_opt.errors import ControlError
 from shoulder_opt.kinematics import HydraulicShoulder
 
-__all__ = ["TrackingProblem", "MPCSettings", "resolve", "leg_rate_bounds", "check_step_input", "apply_leg_failure"]
+__all__ = ["MPCSettings", "TrackingProblem", "apply_leg_failure", "check_step_input", "leg_rate_bounds", "resolve"]
 
 
 def _weight(value: object, name: str) -> tuple[float, float, float]:

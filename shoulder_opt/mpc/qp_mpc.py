@@ -29,11 +29,17 @@ from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.mpc.condensed import CondensedMPCStructure
 from shoulder_opt.mpc.formulation import SparseMPCStructure
 from shoulder_opt.mpc.linearisation import Linearisation, linearise, predicted_angles
-from shoulder_opt.mpc.problem import MPCSettings, TrackingProblem, apply_leg_failure, check_step_input, resolve
+from shoulder_opt.mpc.problem import (
+    MPCSettings,
+    TrackingProblem,
+    apply_leg_failure,
+    check_step_input,
+    resolve,
+)
 from shoulder_opt.mpc.result import MPCStatus, MPCStep, QPAttempt
 from shoulder_opt.qp import QPStatus, QuadraticProgram, make_solver
 
-__all__ = ["TrackingMPC", "build_mpc_qp", "FORMULATIONS"]
+__all__ = ["FORMULATIONS", "TrackingMPC", "build_mpc_qp"]
 
 FORMULATIONS = ("sparse", "condensed")
 
@@ -73,7 +79,7 @@ def _structure(s: MPCSettings, formulation: str, soft: bool) -> Structure:
 
 def _problem(St: Structure) -> QuadraticProgram:
     """A copy of the QP whose values ``St`` holds."""
-    cp = (lambda M: None if M is None else M.copy())  # noqa: E731
+    cp = (lambda M: None if M is None else M.copy())
     return QuadraticProgram(cp(St.P), St.q.copy(), A=cp(St.A), b=cp(St.b), C=cp(St.C), l=St.l.copy(), u=St.u.copy())
 
 

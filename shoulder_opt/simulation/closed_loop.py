@@ -211,7 +211,7 @@ class ClosedLoopSimulation:
         if not (duration > 0 and math.isfinite(duration)):
             raise ControlError(f"duration must be positive and finite [s], got {duration}")
         c, plant, dt, N = self.controller, self.plant, self.controller.dt, self.controller.horizon
-        K = max(1, int(round(duration / dt)))
+        K = max(1, round(duration / dt))
         rec = {k: np.full((K, w), np.nan) for k, w in (
             ("angles", 3), ("estimate", 3), ("reference", 3), ("lengths", 4), ("measured", 4), ("rates_cmd", 4),
             ("rates", 4), ("omega", 3), ("forces", 4))}

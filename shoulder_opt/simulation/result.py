@@ -90,7 +90,7 @@ class SimulationResult:
         e = np.degrees(self.tracking_error[after]) if np.any(after) else np.degrees(self.tracking_error)
         st = self.step_time * 1e3
         out = {
-            "samples": int(len(self.times)),
+            "samples": len(self.times),
             "rms_error_deg": float(np.sqrt(np.mean(e**2))),
             "max_error_deg": float(np.max(e)),
             "settle_time_s": float(settle_time),
@@ -115,16 +115,17 @@ class SimulationResult:
         if fb:
             fb_text = f", fallback solver {fb} on {sum(x == fb for x in c.get('step_solvers', ()))} samples"
         lines = [
-            f"controller {c.get('controller', '?')} (solver {c.get('solver', '?')}{fb_text}), estimator {c.get('estimator', '?')}, "
-            f"allocation {c.get('allocator', '?')}",
-            f"samples {s['samples']} over {self.times[-1] + (self.times[1] - self.times[0] if len(self.times) > 1 else 0):.2f} s"
-            f", fallbacks {s['fallbacks']}, soft-limit solves {s['soft_solves']}, reference clipped on {s['clipped_samples']} samples",
+            (f"controller {c.get('controller', '?')} (solver {c.get('solver', '?')}{fb_text}), "
+             f"estimator {c.get('estimator', '?')}, allocation {c.get('allocator', '?')}"),
+            (f"samples {s['samples']} over {self.times[-1] + (self.times[1] - self.times[0] if len(self.times) > 1 else 0):.2f} s"
+             f", fallbacks {s['fallbacks']}, soft-limit solves {s['soft_solves']}, reference clipped on "
+             f"{s['clipped_samples']} samples"),
             f"tracking error after {settle_time:g} s: RMS {s['rms_error_deg']:.3f} deg, max {s['max_error_deg']:.3f} deg",
-            f"worst margins (negative = violated): stroke {m['stroke'] * 1e3:+.2f} mm, leg rate {m['leg_rate'] * 1e3:+.2f} mm/s, "
-            f"workspace {math.degrees(m['workspace']):+.3f} deg",
-            f"control step (estimate + MPC + allocation): median {s['step_ms']['median']:.3f} ms, "
-            f"p99 {s['step_ms']['p99']:.3f} ms, max {s['step_ms']['max']:.3f} ms "
-            f"(MPC alone: median {s['mpc_ms']['median']:.3f} ms)",
+            (f"worst margins (negative = violated): stroke {m['stroke'] * 1e3:+.2f} mm, "
+             f"leg rate {m['leg_rate'] * 1e3:+.2f} mm/s, workspace {math.degrees(m['workspace']):+.3f} deg"),
+            (f"control step (estimate + MPC + allocation): median {s['step_ms']['median']:.3f} ms, "
+             f"p99 {s['step_ms']['p99']:.3f} ms, max {s['step_ms']['max']:.3f} ms "
+             f"(MPC alone: median {s['mpc_ms']['median']:.3f} ms)"),
         ]
         if "max_abs_force_N" in s:
             lines.append(f"largest leg force |f| {s['max_abs_force_N']:.1f} N")
