@@ -10,7 +10,13 @@ import pytest
 from shoulder_opt import so3
 from shoulder_opt.errors import ControlError
 from shoulder_opt.kinematics import HydraulicShoulder
-from shoulder_opt.mpc import MPCStatus, TrackingMPC, TrackingProblem, build_mpc_qp
+from shoulder_opt.mpc import (
+    MPCStatus,
+    NonlinearMPC,
+    TrackingMPC,
+    TrackingProblem,
+    build_mpc_qp,
+)
 from shoulder_opt.qp import QPStatus, solve
 from shoulder_opt.trajectories import FigureEightTrajectory
 
@@ -359,3 +365,24 @@ def test_build_mpc_qp_is_the_first_qp_of_a_controller(formulation):
         np.testing.assert_array_equal(x, y, err_msg=name)
     soft = build_mpc_qp(ROBOT, q, ref, P(horizon=N), formulation=formulation, soft=True)
     assert soft.n == a.n + 2 * N
+
+
+def test_nonlinear_mpc_takes_the_same_problem():
+    with pytest.raises(ControlError, match="solver must be 'ipopt' or 'fatrop'"):
+        NonlinearMPC(ROBOT, P(horizon=2), solver="osqp")
+    with pytest.raises(ControlError, match="solver_settings must be a dict"):
+        NonlinearMPC(ROBOT, P(horizon=2), solver_settings=3)
+    with pytest.raises(ControlError, match="TrackingProblem"):
+        NonlinearMPC(ROBOT, {"horizon": 2})
+    problem = P(horizon=3, leg_rate_limit=0.2)
+    nmpc = NonlinearMPC(ROBOT, problem, solver_settings={"max_iter": 50})
+    assert nmpc.problem is problem and nmpc.horizon == 3
+    q = np.radians([5.0, 2.0, -3.0])
+    s = nmpc.step(q, TRAJ.horizon(0.0, 0.01, 3))
+    assert s.status.ok and s.qp_status is None and s.message == "Solve_Succeeded"
+    assert np.all(np.abs(s.leg_rates) <= 0.2 * (1 - problem.leg_rate_margin) + 1e-7)
+    np.testing.assert_allclose(s.leg_rates, ROBOT.jacobian(q) @ s.omega, atol=1e-12)
+    # from rest, the omega-change bound max_angular_acceleration * dt holds (the QP MPC's too)
+    qp = TrackingMPC(ROBOT, problem).step(q, TRAJ.horizon(0.0, 0.01, 3))
+    for step in (s, qp):
+        assert np.all(np.abs(step.omega) <= problem.max_angular_acceleration * problem.dt + 1e-6)
