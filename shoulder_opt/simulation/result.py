@@ -7,6 +7,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from shoulder_opt.mpc import MPCStatus
+
 
 @dataclass(frozen=True)
 class SimulationResult:
@@ -21,10 +23,12 @@ class SimulationResult:
         commanded_leg_rates: MPC command (K, 4) [m/s]. leg_rates: realised leg rates at the end of
             each sample (K, 4) [m/s]. omega: commanded angular velocity (K, 3) [rad/s].
         forces: allocated forces (K, 4) [N], or None without allocator.
-        status: MPC status per sample. iterations: solver iterations (K,).
+        status: :class:`~shoulder_opt.mpc.MPCStatus` per sample. iterations: solver iterations (K,).
         reference_clipped: (K,) bool. estimator_time, mpc_time, allocation_time: (K,) [s].
         stroke: (l_min, l_max) [m]. leg_rate_bounds: (lo (4,), hi (4,)) [m/s].
         workspace_limit [rad]. failure: the LegFailure or None. components: names used.
+
+    The arrays are read-only (the simulation keeps no reference to them).
     """
 
     times: np.ndarray
@@ -49,6 +53,12 @@ class SimulationResult:
     workspace_limit: float
     failure: object = None
     components: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for value in vars(self).values():
+            if isinstance(value, np.ndarray):
+                value.flags.writeable = False
+        object.__setattr__(self, "status", tuple(MPCStatus(s) for s in self.status))
 
     @property
     def step_time(self) -> np.ndarray:
@@ -80,15 +90,15 @@ class SimulationResult:
         e = np.degrees(self.tracking_error[after]) if np.any(after) else np.degrees(self.tracking_error)
         st = self.step_time * 1e3
         out = {
-            "samples": int(len(self.times)),
+            "samples": len(self.times),
             "rms_error_deg": float(np.sqrt(np.mean(e**2))),
             "max_error_deg": float(np.max(e)),
             "settle_time_s": float(settle_time),
             "margins": self.margins(),
             "step_ms": {"median": float(np.median(st)), "p99": float(np.percentile(st, 99)), "max": float(np.max(st))},
             "mpc_ms": {"median": float(np.median(self.mpc_time) * 1e3), "p99": float(np.percentile(self.mpc_time, 99) * 1e3)},
-            "fallbacks": int(sum(not s.startswith("solved") for s in self.status)),
-            "soft_solves": int(sum(s == "solved_soft" for s in self.status)),
+            "fallbacks": int(sum(not s.ok for s in self.status)),
+            "soft_solves": int(sum(s is MPCStatus.SOLVED_SOFT for s in self.status)),
             "clipped_samples": int(np.sum(self.reference_clipped)),
         }
         if self.forces is not None and np.any(np.isfinite(self.forces)):
@@ -105,16 +115,17 @@ class SimulationResult:
         if fb:
             fb_text = f", fallback solver {fb} on {sum(x == fb for x in c.get('step_solvers', ()))} samples"
         lines = [
-            f"controller {c.get('controller', '?')} (solver {c.get('solver', '?')}{fb_text}), estimator {c.get('estimator', '?')}, "
-            f"allocation {c.get('allocator', '?')}",
-            f"samples {s['samples']} over {self.times[-1] + (self.times[1] - self.times[0] if len(self.times) > 1 else 0):.2f} s"
-            f", fallbacks {s['fallbacks']}, soft-limit solves {s['soft_solves']}, reference clipped on {s['clipped_samples']} samples",
+            (f"controller {c.get('controller', '?')} (solver {c.get('solver', '?')}{fb_text}), "
+             f"estimator {c.get('estimator', '?')}, allocation {c.get('allocator', '?')}"),
+            (f"samples {s['samples']} over {self.times[-1] + (self.times[1] - self.times[0] if len(self.times) > 1 else 0):.2f} s"
+             f", fallbacks {s['fallbacks']}, soft-limit solves {s['soft_solves']}, reference clipped on "
+             f"{s['clipped_samples']} samples"),
             f"tracking error after {settle_time:g} s: RMS {s['rms_error_deg']:.3f} deg, max {s['max_error_deg']:.3f} deg",
-            f"worst margins (negative = violated): stroke {m['stroke'] * 1e3:+.2f} mm, leg rate {m['leg_rate'] * 1e3:+.2f} mm/s, "
-            f"workspace {math.degrees(m['workspace']):+.3f} deg",
-            f"control step (estimate + MPC + allocation): median {s['step_ms']['median']:.3f} ms, "
-            f"p99 {s['step_ms']['p99']:.3f} ms, max {s['step_ms']['max']:.3f} ms "
-            f"(MPC alone: median {s['mpc_ms']['median']:.3f} ms)",
+            (f"worst margins (negative = violated): stroke {m['stroke'] * 1e3:+.2f} mm, "
+             f"leg rate {m['leg_rate'] * 1e3:+.2f} mm/s, workspace {math.degrees(m['workspace']):+.3f} deg"),
+            (f"control step (estimate + MPC + allocation): median {s['step_ms']['median']:.3f} ms, "
+             f"p99 {s['step_ms']['p99']:.3f} ms, max {s['step_ms']['max']:.3f} ms "
+             f"(MPC alone: median {s['mpc_ms']['median']:.3f} ms)"),
         ]
         if "max_abs_force_N" in s:
             lines.append(f"largest leg force |f| {s['max_abs_force_N']:.1f} N")
