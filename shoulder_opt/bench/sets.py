@@ -35,7 +35,7 @@ from shoulder_opt.bench.problemset import (
 from shoulder_opt import so3
 from shoulder_opt.errors import InputError
 from shoulder_opt.kinematics import HydraulicShoulder
-from shoulder_opt.mpc import TrackingMPC
+from shoulder_opt.mpc import TrackingMPC, TrackingProblem
 from shoulder_opt.trajectories import (
     ConeTrajectory,
     FigureEightTrajectory,
@@ -61,7 +61,7 @@ def _trajectories(quick: bool):
 
 def _closed_loop_qps(robot, trajectory, horizon: int, steps: int, rng, solver: str = "osqp") -> list:
     """QPs solved by a TrackingMPC along ``steps`` samples of a closed loop on ``trajectory``."""
-    mpc = TrackingMPC(robot, horizon=horizon, dt=DT, solver=solver, record_qps=True)
+    mpc = TrackingMPC(robot, TrackingProblem(horizon=horizon, dt=DT), solver=solver, record_qps=True)
     angles = trajectory.angles(0.0) + rng.normal(scale=2e-3, size=3)  # start slightly off the reference
     for k in range(steps):
         ref = trajectory.horizon(k * DT, DT, horizon)

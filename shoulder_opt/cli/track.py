@@ -10,7 +10,7 @@ from typing import Any
 from shoulder_opt.cli.legs import LEG_HELP, leg_number, library_leg
 from shoulder_opt.errors import ControlError
 from shoulder_opt.kinematics import HydraulicShoulder
-from shoulder_opt.mpc import NonlinearMPC, TrackingMPC
+from shoulder_opt.mpc import NonlinearMPC, TrackingMPC, TrackingProblem
 from shoulder_opt.simulation import ClosedLoopSimulation, LegFailure
 from shoulder_opt.simulation.plots import plot_result
 from shoulder_opt.trajectories import (
@@ -68,15 +68,16 @@ def make_trajectory(name: str, amplitude_deg: float, period: float, allow_outsid
 def run(args: argparse.Namespace) -> int:
     robot = HydraulicShoulder()
     traj = make_trajectory(args.trajectory, args.amplitude, args.period, args.allow_outside)
-    kw = {"horizon": args.horizon, "dt": args.dt, "leg_rate_limit": args.leg_rate_limit}
+    problem = TrackingProblem(horizon=args.horizon, dt=args.dt, leg_rate_limit=args.leg_rate_limit)
+    ctl: TrackingMPC | NonlinearMPC
     if args.controller == "qp":
         settings = None if args.max_iter is None else {"max_iter": args.max_iter}
-        ctl = TrackingMPC(robot, solver=args.solver or "osqp", fallback_solver=args.fallback_solver,
-                          solver_settings=settings, **kw)
+        ctl = TrackingMPC(robot, problem, solver=args.solver or "osqp", fallback_solver=args.fallback_solver,
+                          solver_settings=settings)
     else:
         if args.fallback_solver is not None or args.max_iter is not None:
             raise ControlError("--fallback-solver and --max-iter are for the QP MPC (--controller qp)")
-        ctl = NonlinearMPC(robot, solver=args.solver or "ipopt", **kw)
+        ctl = NonlinearMPC(robot, problem, solver=args.solver or "ipopt")
     failure = None if args.fail_leg is None else LegFailure(library_leg(args.fail_leg), args.fail_mode, args.fail_time)
     sim = ClosedLoopSimulation(robot, traj, ctl, noise=args.noise, failure=failure, seed=args.seed)
     res = sim.run(args.duration)

@@ -26,7 +26,7 @@ from shoulder_opt.bench.speed.timing import (
 )
 from shoulder_opt.errors import ShoulderOptError
 from shoulder_opt.kinematics import HydraulicShoulder
-from shoulder_opt.mpc import NonlinearMPC, TrackingMPC
+from shoulder_opt.mpc import NonlinearMPC, TrackingMPC, TrackingProblem
 from shoulder_opt.simulation import ClosedLoopSimulation
 from shoulder_opt.trajectories import FigureEightTrajectory
 
@@ -49,8 +49,8 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
     rows: dict[str, dict] = {}
     paired = []
     for _ in range(rounds):
-        qp = ClosedLoopSimulation(robot, traj, TrackingMPC(robot, horizon=20)).run(dur)
-        nl = ClosedLoopSimulation(robot, traj, NonlinearMPC(robot, horizon=20)).run(dur)  # same window
+        qp = ClosedLoopSimulation(robot, traj, TrackingMPC(robot, TrackingProblem(horizon=20))).run(dur)
+        nl = ClosedLoopSimulation(robot, traj, NonlinearMPC(robot, TrackingProblem(horizon=20))).run(dur)  # same window
         paired.append({"qp_mpc_median_ms": float(np.median(qp.mpc_time) * 1e3),
                        "qp_step_median_ms": float(np.median(qp.step_time) * 1e3),
                        "qp_step_p99_ms": float(np.percentile(qp.step_time, 99) * 1e3),
@@ -60,7 +60,7 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
                        "nmpc_rms_error_deg": nl.summary()["rms_error_deg"]})
     for N in (10, 20, 40):
         # the run with the median MPC median of `rounds` runs (a real run: coherent columns)
-        runs = sorted((ClosedLoopSimulation(robot, traj, TrackingMPC(robot, horizon=N)).run(dur) for _ in range(rounds)),
+        runs = sorted((ClosedLoopSimulation(robot, traj, TrackingMPC(robot, TrackingProblem(horizon=N))).run(dur) for _ in range(rounds)),
                       key=lambda r: float(np.median(r.mpc_time)))
         res = runs[len(runs) // 2]
         it = res.iterations
@@ -73,18 +73,18 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
         for form in ("sparse", "condensed"):
             key = f"qp {solver} {form} N=20"
             try:
-                mpc = TrackingMPC(robot, horizon=20, solver=solver, formulation=form)
+                mpc = TrackingMPC(robot, TrackingProblem(horizon=20), solver=solver, formulation=form)
             except ShoulderOptError as exc:
                 rows[key] = {"error": str(exc)[:80]}
                 continue
             res = ClosedLoopSimulation(robot, traj, mpc, estimator="truth", allocator=None, dynamics=None).run(
                 0.5 if quick else 1.0)
             rows[key] = {"mpc": _stats(res.mpc_time), "rms_error_deg": res.summary(settle_time=0.2)["rms_error_deg"]}
-    res = ClosedLoopSimulation(robot, traj, NonlinearMPC(robot, horizon=20)).run(dur)  # same window as the QP rows
+    res = ClosedLoopSimulation(robot, traj, NonlinearMPC(robot, TrackingProblem(horizon=20))).run(dur)  # same window as the QP rows
     rows["nmpc ipopt N=20"] = {"mpc": _stats(res.mpc_time), "step": _stats(res.step_time),
                                "rms_error_deg": res.summary()["rms_error_deg"]}
     # the same QP one-shot through qpsolvers (rebuilt each call, no warm start)
-    prob = TrackingMPC(robot, horizon=20).build_qp(traj.angles(0.5), traj.horizon(0.5, 0.01, 20))
+    prob = TrackingMPC(robot, TrackingProblem(horizon=20)).build_qp(traj.angles(0.5), traj.horizon(0.5, 0.01, 20))
     G = sp.vstack((prob.C, -prob.C), format="csc")
     h = np.concatenate((prob.u, -prob.l))
     ts = []
