@@ -4,7 +4,6 @@ References: a Jacobian from finite differences of inverse kinematics under small
 ``R <- expm([w]x h) R``, its null space from an SVD, brute-force scans of the internal force
 lambda, and scipy's trust-region bounded least squares for infeasible torques.
 
-Every test runs twice: on the compiled (numba) kernels and on the pure-Python path.
 """
 
 import numpy as np
@@ -13,10 +12,8 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 from scipy.optimize import lsq_linear
 from scipy.spatial.transform import Rotation
 
-from helpers import compiled_and_python
 from shoulder_opt.actuators import ForceBounds, HydraulicCylinder
-from shoulder_opt.allocation import _compiled
-from shoulder_opt.allocation import AllocationStatus, ForceAllocator
+from shoulder_opt.allocation import AllocationSpec, AllocationStatus, ForceAllocator
 from shoulder_opt.errors import AllocationError
 from shoulder_opt.kinematics.robot import HydraulicShoulder
 
@@ -29,11 +26,9 @@ angles_ws = st.tuples(*[st.floats(-LIM, LIM)] * 3).map(np.array)
 torques = st.tuples(*[st.floats(-60, 60)] * 3).map(np.array)
 
 
-exact_path = compiled_and_python("exact_path", _compiled, "load")
-
-
-def test_the_fixture_selects_the_path(exact_path):
-    assert ForceAllocator().compiled is (exact_path == "compiled")
+def make(robot=None, solver="nullspace", **spec):
+    """An allocator for the problem ``AllocationSpec(**spec)``."""
+    return ForceAllocator(robot, AllocationSpec(**spec), solver)
 
 
 def R_of(angles):
@@ -87,7 +82,7 @@ def scan(obj, J, tau, preload=None, lo=LO, hi=HI, width=8000.0, num=400001):
 @given(angles_ws, torques, st.sampled_from(OBJECTIVES))
 def test_torque_bounds_and_optimality_against_brute_force(q, tau, obj):
     preload = 150.0 if obj == "preload" else None
-    res = ForceAllocator(objective=obj, preload=preload).solve(q, tau)
+    res = make(objective=obj, preload=preload).solve(q, tau)
     J = fd_jacobian(q)
     f = res.forces
     assert np.all(f >= LO) and np.all(f <= HI)
@@ -115,7 +110,7 @@ def test_torque_bounds_and_optimality_against_brute_force(q, tau, obj):
 @given(angles_ws, torques)
 def test_preload_feasibility_decided_like_the_scan(q, tau):
     preload = 900.0
-    res = ForceAllocator(objective="preload", preload=preload).solve(q, tau)
+    res = make(objective="preload", preload=preload).solve(q, tau)
     J = fd_jacobian(q)
     fp, n = family(J, tau)
     lam = np.linspace(-8000, 8000, 400001)
@@ -135,7 +130,7 @@ Q_DEG = np.radians([0.0, 30.0, 30.0])  # corner where n_2 = n_4 = 0: three-leg s
 
 
 def test_boundary_pose_has_vanishing_null_components():
-    n = ForceAllocator().solve(Q_DEG, np.zeros(3)).null_vector
+    n = make().solve(Q_DEG, np.zeros(3)).null_vector
     assert abs(n[1]) < 1e-9 and abs(n[3]) < 1e-9
     _, n_ref = family(fd_jacobian(Q_DEG), np.zeros(3))
     np.testing.assert_allclose(n, n_ref, atol=1e-6)
@@ -145,14 +140,14 @@ def test_preload_impossible_at_boundary_gives_best_available():
     J = ROBOT.jacobian(Q_DEG)
     f_target = np.array([500.0, -200.0, 500.0, 300.0])  # leg 2 cannot change: its n component is zero
     tau = J.T @ f_target
-    res = ForceAllocator(objective="preload", preload=100.0).solve(Q_DEG, tau)
+    res = make(objective="preload", preload=100.0).solve(Q_DEG, tau)
     assert res.status is AllocationStatus.PRELOAD_INFEASIBLE
     assert res.forces[1] == pytest.approx(-200.0, abs=1e-6)
     assert res.min_force == pytest.approx(-200.0, abs=1e-6)
     np.testing.assert_allclose(fd_jacobian(Q_DEG).T @ res.forces, tau, atol=1e-5)
     assert np.all(res.forces >= LO) and np.all(res.forces <= HI)
     # the same torque without a preload requirement is fine
-    assert ForceAllocator().solve(Q_DEG, tau).status is AllocationStatus.OPTIMAL
+    assert make().solve(Q_DEG, tau).status is AllocationStatus.OPTIMAL
 
 
 def test_preload_impossible_near_boundary_is_limited_by_the_bounds():
@@ -160,7 +155,7 @@ def test_preload_impossible_near_boundary_is_limited_by_the_bounds():
     J = ROBOT.jacobian(q)
     fp, n = family(fd_jacobian(q), J.T @ np.array([800.0, -600.0, 800.0, 200.0]))
     tau = J.T @ np.array([800.0, -600.0, 800.0, 200.0])
-    res = ForceAllocator(objective="preload", preload=200.0).solve(q, tau)
+    res = make(objective="preload", preload=200.0).solve(q, tau)
     assert res.status is AllocationStatus.PRELOAD_INFEASIBLE
     lam = np.linspace(-20000, 20000, 800001)
     F = fp + lam[:, None] * n
@@ -174,7 +169,7 @@ def test_preload_impossible_near_boundary_is_limited_by_the_bounds():
 def test_infeasible_torque_minimises_error_within_bounds(obj):
     J = ROBOT.jacobian(Q_DEG)
     tau = J.T @ np.array([500.0, -3000.0, 500.0, 300.0])  # leg 2 beyond its pull bound, cannot be helped
-    res = ForceAllocator(objective=obj).solve(Q_DEG, tau)
+    res = make(objective=obj).solve(Q_DEG, tau)
     assert res.status is AllocationStatus.INFEASIBLE
     f = res.forces
     assert np.all(f >= LO) and np.all(f <= HI)
@@ -189,7 +184,7 @@ def test_infeasible_torque_minimises_error_within_bounds(obj):
 @given(st.tuples(*[st.floats(-1.5, 1.5)] * 3).map(np.array),
        st.tuples(*[st.floats(-1e6, 1e6)] * 3).map(np.array), st.sampled_from(OBJECTIVES))
 def test_never_raises_and_never_violates_bounds_on_finite_input(q, tau, obj):
-    res = ForceAllocator(objective=obj, preload=50.0).solve(q, tau)
+    res = make(objective=obj, preload=50.0).solve(q, tau)
     assert res.status in set(AllocationStatus)
     assert np.all(res.forces >= LO) and np.all(res.forces <= HI)
     if res.status is not AllocationStatus.INFEASIBLE:
@@ -200,7 +195,7 @@ def test_never_raises_and_never_violates_bounds_on_finite_input(q, tau, obj):
 def test_weighted_min_norm_against_scan():
     q, tau = np.radians([10.0, -15.0, 20.0]), np.array([20.0, -10.0, 5.0])
     w = np.array([1.0, 4.0, 0.5, 2.0])
-    res = ForceAllocator(weights=w).solve(q, tau)
+    res = make(weights=w).solve(q, tau)
     fp, n = family(fd_jacobian(q), tau)
     lam = np.linspace(-5000, 5000, 200001)
     F = fp + lam[:, None] * n
@@ -212,7 +207,7 @@ def test_plain_force_bounds_and_asymmetric_legs():
     fb = ForceBounds([-100.0, -200.0, -300.0, -400.0], [400.0, 300.0, 200.0, 100.0])
     q, tau = np.radians([5.0, 10.0, -5.0]), np.array([3.0, -4.0, 2.0])
     for obj in OBJECTIVES:
-        res = ForceAllocator(actuators=fb, objective=obj, preload=10.0).solve(q, tau)
+        res = make(actuators=fb, objective=obj, preload=10.0).solve(q, tau)
         assert np.all(res.forces >= fb.lower) and np.all(res.forces <= fb.upper)
         best, _ = scan(obj, fd_jacobian(q), tau, 10.0 if obj == "preload" else None, fb.lower, fb.upper, 2000, 400001)
         if res.status is AllocationStatus.OPTIMAL and obj != "preload":
@@ -221,7 +216,7 @@ def test_plain_force_bounds_and_asymmetric_legs():
 
 def test_home_pose_preload_spreads_evenly():
     # at home n = (1/2, 1/2, 1/2, 1/2): zero torque with a preload is a pure internal force, all legs equal
-    res = ForceAllocator(objective="preload", preload=300.0).solve(np.zeros(3), np.zeros(3))
+    res = make(objective="preload", preload=300.0).solve(np.zeros(3), np.zeros(3))
     np.testing.assert_allclose(res.forces, 300.0, atol=1e-9)
     assert res.internal_force == pytest.approx(600.0)
 
@@ -233,9 +228,9 @@ def test_continuity_and_force_step_bound_along_a_trajectory():
     taus = 15 * np.stack([np.sin(6 * np.pi * t), np.cos(4 * np.pi * t), np.sin(2 * np.pi * t)], 1)
     step = 20.0
     for obj in OBJECTIVES:
-        free = ForceAllocator(objective=obj, preload=100.0).solve_batch(qs, taus).forces
+        free = make(objective=obj, preload=100.0).solve_batch(qs, taus).forces
         assert np.abs(np.diff(free, axis=0)).max() > 1.5 * step  # without the bound the forces jump
-        alloc = ForceAllocator(objective=obj, preload=100.0, continuity=1e-3 if obj in ("min_max", "max_margin") else 1.0, max_step=step)
+        alloc = make(objective=obj, preload=100.0, continuity=1e-3 if obj in ("min_max", "max_margin") else 1.0, max_step=step)
         prev, F = None, []
         for q, tau in zip(qs, taus):
             res = alloc.solve(q, tau, previous=prev)
@@ -248,7 +243,7 @@ def test_continuity_and_force_step_bound_along_a_trajectory():
 
 
 def test_rate_limited_when_step_bound_impossible():
-    alloc = ForceAllocator(objective="preload", preload=100.0, max_step=1.0)
+    alloc = make(objective="preload", preload=100.0, max_step=1.0)
     q = np.radians([10.0, 5.0, 0.0])
     first = alloc.solve(q, np.zeros(3))
     res = alloc.solve(q, np.array([30.0, 0.0, 0.0]), previous=first)  # needs big force changes
@@ -265,7 +260,7 @@ def test_continuity_weight_pulls_towards_previous():
     q, tau = np.radians([5.0, -5.0, 10.0]), np.array([5.0, 5.0, -5.0])
     prev = np.array([800.0, 900.0, 700.0, 850.0])
     rho = 2.0
-    res = ForceAllocator(continuity=rho).solve(q, tau, previous=prev)
+    res = make(continuity=rho).solve(q, tau, previous=prev)
     fp, n = family(fd_jacobian(q), tau)
     lam = np.linspace(-5000, 5000, 400001)
     F = fp + lam[:, None] * n
@@ -280,15 +275,18 @@ def test_batch_equals_per_sample(obj):
     q = rng.uniform(-LIM, LIM, (300, 3))
     tau = rng.normal(0, 30, (300, 3))
     tau[:5] *= 1e3  # some infeasible samples
-    alloc = ForceAllocator(objective=obj, preload=400.0)
+    alloc = make(objective=obj, preload=400.0)
     B = alloc.solve_batch(q, tau)
-    B2 = alloc.solve_batch_jacobian(ROBOT.jacobian(q), tau, ROBOT.null_vector(q))
+    B2 = alloc.solve_batch_jacobian(ROBOT.jacobian(q), tau)
     for i in range(300):
         r = alloc.solve(q[i], tau[i])
         np.testing.assert_allclose(B.forces[i], r.forces, atol=1e-7)
         np.testing.assert_allclose(B2.forces[i], r.forces, atol=1e-7)
-        assert B.status[i] == r.status.value
-    assert (B.status == "infeasible").sum() >= 5
+        assert B.statuses[i] is r.status and B2.statuses[i] is r.status
+        assert B.status_names[i] == r.status.value and B.near_singular[i] == r.near_singular
+        np.testing.assert_allclose(B.torque_error[i], r.torque_error, atol=1e-7)
+        np.testing.assert_allclose(B.minor_determinants[i], r.minor_determinants, rtol=1e-12)
+    assert (B.status == AllocationStatus.INFEASIBLE.code).sum() >= 5
     assert np.all(B.forces >= LO) and np.all(B.forces <= HI)
     assert B.margin.shape == (300,) and B.torque_error.shape == (300, 3)
 
@@ -310,24 +308,25 @@ def test_batch_equals_per_sample(obj):
 )
 def test_malformed_per_sample_input_raises(call):
     with pytest.raises(AllocationError):
-        call(ForceAllocator())
+        call(make())
 
 
 @pytest.mark.parametrize(
     "kwargs",
-    [dict(objective="fastest"), dict(actuators=ForceBounds(0.0, 1.0).__class__.__new__(ForceBounds)) if False else dict(actuators=(5.0, 1.0)),
+    [dict(objective="fastest"), dict(actuators=(5.0, 1.0)), dict(actuators="strong"), dict(singular_tol=-1.0),
      dict(weights=[1, 1, 0, 1]), dict(weights=[1, 1]), dict(continuity=-1.0), dict(max_step=0.0), dict(preload=np.nan),
      dict(failed=[4]), dict(failed=[0, 1, 2, 3]), dict(failed={1: np.nan}), dict(robot="shoulder"),
-     dict(constraints=(np.eye(4), np.zeros(4), np.ones(4))), dict(solver=3)],
+     dict(constraints=(np.eye(4), np.zeros(4), np.ones(4))), dict(torque_weight=1.0), dict(solver=3),
+     dict(torque_weight=[1.0, -1.0, 1.0]), dict(constraints=(np.ones((1, 3)), [0.0], [1.0])), dict(failed="leg")],
 )
 def test_bad_settings_raise(kwargs):
     with pytest.raises(AllocationError):
-        ForceAllocator(**kwargs)
+        make(**kwargs)
 
 
 def test_unknown_objective_message_lists_choices():
     with pytest.raises(AllocationError, match="min_norm, preload, max_margin, min_max"):
-        ForceAllocator(objective="cheapest")
+        make(objective="cheapest")
 
 
 # ------------------------------------------------------------ failed actuators
@@ -335,7 +334,7 @@ def test_unknown_objective_message_lists_choices():
 @given(angles_ws, torques, st.integers(0, 3), st.sampled_from([None, 250.0, -400.0]))
 def test_failed_actuator_uses_remaining_three(q, tau, leg, locked):
     failed = {leg: locked}
-    res = ForceAllocator(failed=failed).solve(q, tau)
+    res = make(failed=failed).solve(q, tau)
     J = fd_jacobian(q)
     fixed = 0.0 if locked is None else locked
     assert res.forces[leg] == fixed
@@ -356,28 +355,28 @@ def test_failed_actuator_uses_remaining_three(q, tau, leg, locked):
 
 def test_failed_actuator_near_singular_three_leg_structure_is_reported():
     J = ROBOT.jacobian(Q_DEG)
-    res0 = ForceAllocator().solve(Q_DEG, np.zeros(3))
+    res0 = make().solve(Q_DEG, np.zeros(3))
     assert abs(res0.minor_determinants[1]) < 1e-12  # DM_2 = 0: without leg 2 the mechanism is singular
     tau = J.T @ np.array([400.0, 0.0, 300.0, 200.0])  # producible without leg 2
-    res = ForceAllocator(failed=[1]).solve(Q_DEG, tau)
+    res = make(failed=[1]).solve(Q_DEG, tau)
     assert res.near_singular
     assert res.forces[1] == 0.0
     np.testing.assert_allclose(J.T @ res.forces, tau, atol=1e-6)
     # a torque the singular three-leg structure cannot make
     tau2 = J.T @ np.array([400.0, 300.0, 300.0, 200.0])
-    res2 = ForceAllocator(failed=[1]).solve(Q_DEG, tau2)
+    res2 = make(failed=[1]).solve(Q_DEG, tau2)
     assert res2.status is AllocationStatus.INFEASIBLE and res2.near_singular
     ref = lsq_linear(J[[0, 2, 3]].T, tau2, bounds=(LO[:3], HI[:3]), method="trf", tol=1e-12)
     assert np.linalg.norm(res2.torque_error) == pytest.approx(np.linalg.norm(J[[0, 2, 3]].T @ ref.x - tau2), rel=1e-5)
     # well away from the boundary the same failure is harmless
-    assert not ForceAllocator(failed=[1]).solve(np.zeros(3), np.zeros(3)).near_singular
+    assert not make(failed=[1]).solve(np.zeros(3), np.zeros(3)).near_singular
 
 
 def test_failed_actuator_out_of_bounds_is_infeasible_with_least_error():
     q = np.radians([10.0, -10.0, 5.0])
     J = ROBOT.jacobian(q)
     tau = np.array([300.0, -200.0, 100.0])
-    res = ForceAllocator(failed={3: 100.0}).solve(q, tau)
+    res = make(failed={3: 100.0}).solve(q, tau)
     assert res.status is AllocationStatus.INFEASIBLE and res.forces[3] == 100.0
     ref = lsq_linear(J[:3].T, tau - J[3] * 100.0, bounds=(LO[:3], HI[:3]), method="trf", tol=1e-12)
     assert np.linalg.norm(res.torque_error) == pytest.approx(np.linalg.norm(J[:3].T @ ref.x - (tau - J[3] * 100.0)), rel=1e-5)

@@ -5,7 +5,7 @@ import pytest
 
 qp = pytest.importorskip("shoulder_opt.qp")
 
-from shoulder_opt.allocation import AllocationStatus, ForceAllocator, build_allocation_qp  # noqa: E402
+from shoulder_opt.allocation import AllocationSpec, AllocationStatus, ForceAllocator, build_allocation_qp  # noqa: E402
 from shoulder_opt.errors import AllocationError  # noqa: E402
 from shoulder_opt.kinematics.robot import HydraulicShoulder  # noqa: E402
 
@@ -14,26 +14,45 @@ SOLVERS = [s for s in qp.available_solvers() if s not in ("proxqp",)]  # dense P
 #: backends whose LP / infeasibility answers are unreliable at eps 1e-9 within max_iter (ADMM) or wrong (HiGHS)
 WEAK = {"osqp", "qpsolvers:osqp", "casadi:osqp", "proxqp_sparse", "qpsolvers:proxqp", "casadi:proxqp",
         "qpsolvers:highs", "casadi:highs", "highs"}
+#: (backend, objective) pairs whose QP answer on CASES differs from the exact path today (the LPs of
+#: min_max / max_margin, P ~ 0, not converged to 1e-9 within max_iter); every other pair agrees.
+#: A backend that starts or stops agreeing fails the test below: update this table then.
+DIFFERS = {
+    ("proxqp_sparse", "max_margin"), ("qpsolvers:proxqp", "max_margin"), ("casadi:proxqp", "max_margin"),
+    ("qpsolvers:highs", "max_margin"), ("casadi:highs", "max_margin"),
+    ("osqp", "min_max"), ("proxqp_sparse", "min_max"), ("qpsolvers:osqp", "min_max"), ("qpsolvers:proxqp", "min_max"),
+    ("casadi:osqp", "min_max"), ("casadi:proxqp", "min_max"),
+}
 OBJECTIVES = ["min_norm", "preload", "max_margin", "min_max"]
 rng = np.random.default_rng(11)
 CASES = [(rng.uniform(-0.45, 0.45, 3), rng.normal(0, 15, 3)) for _ in range(6)]
 
 
+def make(solver="nullspace", **spec):
+    """An allocator for the problem ``AllocationSpec(**spec)``."""
+    return ForceAllocator(spec=AllocationSpec(**spec), solver=solver)
+
+
 @pytest.mark.parametrize("solver", SOLVERS)
 @pytest.mark.parametrize("obj", OBJECTIVES)
-def test_qp_equals_exact_on_feasible_samples(solver, obj, request):
-    if solver in WEAK and obj in ("max_margin", "min_max"):
-        request.applymarker(pytest.mark.xfail(reason=f"{solver}: LP (P ~ 0) not converged to 1e-9 within max_iter", strict=False))
-    ex = ForceAllocator(objective=obj, preload=100.0)
-    qa = ForceAllocator(objective=obj, preload=100.0, solver=solver)
+def test_qp_equals_exact_on_feasible_samples(solver, obj):
+    ex = make(objective=obj, preload=100.0)
+    qa = make(solver, objective=obj, preload=100.0)
+    agrees = True
     for q, tau in CASES:
         a = ex.solve(q, tau)
         if a.status is not AllocationStatus.OPTIMAL:
             continue
         b = qa.solve(q, tau)
-        assert b.status is AllocationStatus.OPTIMAL, solver
-        np.testing.assert_allclose(b.forces, a.forces, atol=5e-3)
-        assert np.all(b.forces >= qa.bounds.lower) and np.all(b.forces <= qa.bounds.upper)
+        if b.status is AllocationStatus.OPTIMAL:
+            assert np.all(b.forces >= qa.bounds.lower) and np.all(b.forces <= qa.bounds.upper)
+            np.testing.assert_allclose(J_T(q) @ b.forces, tau, atol=1e-4)
+        agrees &= b.status is AllocationStatus.OPTIMAL and bool(np.allclose(b.forces, a.forces, rtol=0, atol=5e-3))
+    assert agrees is ((solver, obj) not in DIFFERS), f"{solver} / {obj}: the table DIFFERS is out of date"
+
+
+def J_T(q):
+    return ROBOT.jacobian(q).T
 
 
 @pytest.mark.parametrize("solver", [s for s in SOLVERS if s not in WEAK])
@@ -43,13 +62,13 @@ def test_qp_relaxations_match_exact(solver):
     for f_target, expect in (([500.0, -200.0, 500.0, 300.0], AllocationStatus.PRELOAD_INFEASIBLE),
                              ([500.0, -3000.0, 500.0, 300.0], AllocationStatus.INFEASIBLE)):
         tau = J.T @ np.array(f_target)
-        a = ForceAllocator(objective="preload", preload=100.0).solve(q, tau)
-        b = ForceAllocator(objective="preload", preload=100.0, solver=solver).solve(q, tau)
+        a = make(objective="preload", preload=100.0).solve(q, tau)
+        b = make(objective="preload", preload=100.0, solver=solver).solve(q, tau)
         assert a.status is expect and b.status is expect
         np.testing.assert_allclose(b.forces, a.forces, atol=1e-2)
     # continuity + step bound along a short trajectory
-    ex = ForceAllocator(objective="min_norm", continuity=1.0, max_step=20.0)
-    qa = ForceAllocator(objective="min_norm", continuity=1.0, max_step=20.0, solver=solver)
+    ex = make(objective="min_norm", continuity=1.0, max_step=20.0)
+    qa = make(objective="min_norm", continuity=1.0, max_step=20.0, solver=solver)
     pa = pb = None
     for k in range(15):
         qk = np.radians([10.0 * np.sin(k / 3), 5.0, 0.0])
@@ -64,8 +83,8 @@ def test_failed_actuator_on_qp_path(solver):
     if solver not in qp.available_solvers():
         pytest.skip(f"{solver} not installed")
     q, tau = np.radians([10.0, -5.0, 15.0]), np.array([5.0, -4.0, 3.0])
-    a = ForceAllocator(failed={2: 150.0}).solve(q, tau)
-    b = ForceAllocator(failed={2: 150.0}, solver=solver).solve(q, tau)
+    a = make(failed={2: 150.0}).solve(q, tau)
+    b = make(failed={2: 150.0}, solver=solver).solve(q, tau)
     assert b.forces[2] == 150.0 and a.status is b.status is AllocationStatus.OPTIMAL
     np.testing.assert_allclose(b.forces, a.forces, atol=1e-3)
 
@@ -73,18 +92,18 @@ def test_failed_actuator_on_qp_path(solver):
 def test_extra_constraints_and_soft_torque():
     q, tau = np.radians([5.0, 10.0, -5.0]), np.array([10.0, -5.0, 2.0])
     J = ROBOT.jacobian(q)
-    base = ForceAllocator(solver="qpsolvers:daqp").solve(q, tau)
+    base = make(solver="qpsolvers:daqp").solve(q, tau)
     # extra constraint: leg 1 and leg 3 forces sum to at least 1500 N
     C, l, u = np.array([[1.0, 0.0, 1.0, 0.0]]), np.array([1500.0]), np.array([np.inf])
-    res = ForceAllocator(solver="qpsolvers:daqp", constraints=(C, l, u)).solve(q, tau)
+    res = make(solver="qpsolvers:daqp", constraints=(C, l, u)).solve(q, tau)
     assert res.status is AllocationStatus.OPTIMAL
     assert res.forces[0] + res.forces[2] >= 1500.0 - 1e-6 and base.forces[0] + base.forces[2] < 1500.0
     np.testing.assert_allclose(J.T @ res.forces, tau, atol=1e-6)
     # soft torque: an unreachable torque is approached, no infeasible status
     big = np.array([900.0, 0.0, 0.0])
-    soft = ForceAllocator(solver="qpsolvers:daqp", torque_weight=1e3).solve(q, big)
-    stiff = ForceAllocator(solver="qpsolvers:daqp", torque_weight=1e7).solve(q, big)
-    hard = ForceAllocator().solve(q, big)  # exact path: least torque error within the bounds
+    soft = make(solver="qpsolvers:daqp", torque_weight=1e3).solve(q, big)
+    stiff = make(solver="qpsolvers:daqp", torque_weight=1e7).solve(q, big)
+    hard = make().solve(q, big)  # exact path: least torque error within the bounds
     assert hard.status is AllocationStatus.INFEASIBLE and soft.status is AllocationStatus.OPTIMAL
     e_soft, e_stiff, e_hard = (np.linalg.norm(r.torque_error) for r in (soft, stiff, hard))
     assert e_hard - 1e-6 <= e_stiff < e_soft
@@ -94,15 +113,15 @@ def test_extra_constraints_and_soft_torque():
 def test_build_allocation_qp_is_the_problem_solved():
     q, tau = np.radians([5.0, -5.0, 10.0]), np.array([4.0, 2.0, -1.0])
     J = ROBOT.jacobian(q)
-    prob = build_allocation_qp(J, tau, objective="min_max")
+    prob = build_allocation_qp(J, tau, AllocationSpec(objective="min_max"))
     assert prob.n == 5 and prob.n_eq == 3 and prob.n_in == 8
     sol = qp.solve(prob, "qpsolvers:daqp", eps_abs=1e-10)
-    ex = ForceAllocator(objective="min_max").solve(q, tau)
+    ex = make(objective="min_max").solve(q, tau)
     np.testing.assert_allclose(sol.x[:4], ex.forces, atol=5e-3)
     assert sol.x[4] == pytest.approx(np.abs(ex.forces).max(), abs=5e-3)
     with pytest.raises(AllocationError):
-        build_allocation_qp(J, tau, preload=1e5)
+        build_allocation_qp(J, tau, AllocationSpec(preload=1e5))
     with pytest.raises(AllocationError):
-        ForceAllocator(solver="no_such_solver")
+        make(solver="no_such_solver")
     with pytest.raises(AllocationError):
-        ForceAllocator(solver="qpsolvers:daqp", constraints=(np.ones((1, 3)), [0], [1]))
+        make(solver="qpsolvers:daqp", constraints=(np.ones((1, 3)), [0], [1]))

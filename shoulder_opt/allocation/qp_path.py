@@ -26,11 +26,11 @@ import warnings
 
 import numpy as np
 
-from shoulder_opt.actuators import N_LEGS, as_force_bounds
-from shoulder_opt.allocation.nullspace import null_and_particular
-from shoulder_opt.allocation.result import AllocationStatus, Objective
-from shoulder_opt.allocation.spec import AllocationSpec, make_spec
+from shoulder_opt.actuators import N_LEGS
+from shoulder_opt.allocation.result import AllocationStatus
+from shoulder_opt.allocation.spec import AllocationSpec, Objective
 from shoulder_opt.errors import AllocationError, QPError
+from shoulder_opt.qp import QuadraticProgram, available_solvers, make_solver
 
 _LP = (Objective.MIN_MAX, Objective.MAX_MARGIN)
 _ONES4 = np.ones((N_LEGS, 1))
@@ -44,48 +44,17 @@ def _hcat(left: np.ndarray, right: np.ndarray) -> np.ndarray:
 DEFAULT_SETTINGS = {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 4000}
 
 
-def _as_constraints(constraints):
-    if constraints is None:
-        return None
-    try:
-        C, l, u = constraints
-        C = np.array(C, dtype=float)
-        l = np.array(l, dtype=float)
-        u = np.array(u, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise AllocationError("constraints must be (C (m, 4), l (m,), u (m,)) [N]") from exc
-    if C.ndim != 2 or C.shape[1] != N_LEGS or l.shape != (C.shape[0],) or u.shape != (C.shape[0],):
-        raise AllocationError(f"constraints must be (C (m, 4), l (m,), u (m,)), got shapes {C.shape}, {l.shape}, {u.shape}")
-    if not np.all(np.isfinite(C)) or np.any(np.isnan(l)) or np.any(np.isnan(u)) or np.any(l > u):
-        raise AllocationError("constraints need a finite C and l <= u (no NaN; +-inf allowed in l, u)")
-    return C, l, u
-
-
-def _as_torque_weight(value):
-    if value is None:
-        return None
-    try:
-        S = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise AllocationError(f"torque_weight must be numeric, scalar or (3,), got {value!r}") from exc
-    if S.ndim == 0:
-        S = np.full(3, float(S))
-    if S.shape != (3,) or not np.all(np.isfinite(S)) or np.any(S <= 0):
-        raise AllocationError(f"torque_weight must be finite and > 0, scalar or shape (3,) [1/(N m)^2], got {value!r}")
-    return S
-
-
 class _Builder:
     """Fixed-structure QP data for one stage kind: ``main``, ``lsq``, ``rate`` or ``preload``."""
 
-    def __init__(self, spec: AllocationSpec, constraints, torque_weight, regularization: float) -> None:
+    def __init__(self, spec: AllocationSpec, regularization: float) -> None:
         self.spec = spec
-        self.cons = constraints
-        self.S = torque_weight
+        self.cons = spec.constraints
+        self.S = spec.torque_weight
         self.eps = regularization
         self.fixed = dict(spec.failed)
         self.work = list(spec.working)
-        self.lo, self.hi = spec.bounds.lower.copy(), spec.bounds.upper.copy()
+        self.lo, self.hi = spec.lower.copy(), spec.upper.copy()
         for leg, value in spec.failed:
             self.lo[leg] = self.hi[leg] = value
 
@@ -132,7 +101,7 @@ class _Builder:
                     l_rows += [np.full(nf, -np.inf)] * 2
                     u_rows += [z, z]
                 else:  # t - f <= -lower, t + f <= upper (physical bounds)
-                    lo, hi = spec.bounds.lower, spec.bounds.upper
+                    lo, hi = spec.lower, spec.upper
                     dead = np.array([i not in self.work for i in range(nf)])
                     C_rows += [_hcat(-E, _ONES4), _hcat(E, _ONES4)]
                     l_rows += [np.full(nf, -np.inf)] * 2
@@ -181,13 +150,16 @@ class _Builder:
         return out
 
 
-def build_allocation_qp(J, torque, actuators=None, objective="min_norm", preload=None, weights=None,
-                        continuity=0.0, previous=None, max_step=None, failed=None, constraints=None,
-                        torque_weight=None, regularization=1e-6):
+def build_allocation_qp(J: np.ndarray, torque: np.ndarray, spec: AllocationSpec | None = None,
+                        previous: np.ndarray | None = None, regularization: float = 1e-6) -> QuadraticProgram:
     """The allocation QP (main stage) for one sample, to inspect or solve with :mod:`shoulder_opt.qp`.
 
-    Args: as :class:`~shoulder_opt.allocation.ForceAllocator` plus ``J`` (4, 3) [m/rad], ``torque`` (3,)
-        [N m], ``previous`` forces (4,) [N] or None, ``regularization`` (LP tie-break, [1/N]).
+    Args:
+        J: Jacobian at the pose. Shape (4, 3) [m/rad].
+        torque: required torque ``J^T f``. Shape (3,) [N m].
+        spec: the problem (default ``AllocationSpec()``).
+        previous: previous forces (continuity, ``max_step``). Shape (4,) [N], or None.
+        regularization: LP tie-break weight of ``regularization/2 f'Wf`` [1/N] (>= 0).
     Returns:
         :class:`shoulder_opt.qp.QuadraticProgram` over ``x = f`` (4,) [N], or ``x = (f, t)`` (5,) for
         ``min_max`` / ``max_margin``.
@@ -195,17 +167,20 @@ def build_allocation_qp(J, torque, actuators=None, objective="min_norm", preload
         AllocationError: malformed input, or a preload / step bound that empties a leg's force box
             (the allocator relaxes it instead, see :class:`~shoulder_opt.allocation.AllocationStatus`).
     """
-    from shoulder_opt.qp import QuadraticProgram
-
-    bounds, _ = as_force_bounds(actuators)
-    spec = make_spec(bounds, objective, weights, preload, continuity, max_step, failed)
+    if spec is None:
+        spec = AllocationSpec()
+    if not isinstance(spec, AllocationSpec):
+        raise AllocationError(f"spec must be an AllocationSpec, got {type(spec).__name__}")
     J, tau, prev = _inputs(J, torque, previous)
-    b = _Builder(spec, _as_constraints(constraints), _as_torque_weight(torque_weight), float(regularization))
+    reg = float(regularization)
+    if not np.isfinite(reg) or reg < 0:
+        raise AllocationError(f"regularization must be finite and >= 0 [1/N], got {regularization!r}")
+    b = _Builder(spec, reg)
     step = spec.max_step if prev is not None else None
     lb, ub = b.box(prev, step, spec.preload)
     if np.any(lb > ub):
         i = int(np.flatnonzero(lb > ub)[0])
-        raise AllocationError(f"leg {i + 1}: preload / step bound leave no admissible force ({lb[i]:.6g} > {ub[i]:.6g} N)")
+        raise AllocationError(f"leg {i}: preload / step bound leave no admissible force ({lb[i]:.6g} > {ub[i]:.6g} N)")
     return QuadraticProgram(**b.data("main", J, tau, prev, step, spec.preload))
 
 
@@ -224,32 +199,28 @@ def _inputs(J, torque, previous):
 
 
 class QPAllocation:
-    """Per-sample QP allocation with one persistent solver handle per stage (created lazily)."""
+    """Per-sample QP allocation with one persistent solver handle per stage (created lazily).
 
-    def __init__(self, spec: AllocationSpec, solver: str, constraints, torque_weight, settings: dict,
+    ``home_J`` (4, 3) [m/rad]: a Jacobian to set the main handle up with at construction, so that a
+    bad solver name or setting fails there and not in the control loop.
+    """
+
+    def __init__(self, spec: AllocationSpec, solver: str, settings: dict, home_J: np.ndarray,
                  regularization: float = 1e-6) -> None:
-        from shoulder_opt.qp import available_solvers
-
         self.spec = spec
         self.solver = solver
-        self.builder = _Builder(spec, _as_constraints(constraints), _as_torque_weight(torque_weight), regularization)
+        self.builder = _Builder(spec, regularization)
         self.settings = {**DEFAULT_SETTINGS, **settings}
         self._handles: dict = {}
         base = solver.split(":")[0] if ":" in solver else solver
         if solver not in available_solvers() and base not in ("qpsolvers", "casadi"):
             raise AllocationError(f"unknown or uninstalled QP solver {solver!r}; available: {', '.join(available_solvers())}")
-        scale = max(1.0, float(np.abs(spec.bounds.lower).max()), float(np.abs(spec.bounds.upper).max()))
+        scale = max(1.0, float(np.abs(spec.lower).max()), float(np.abs(spec.upper).max()))
         self.tol = max(10 * self.settings.get("eps_abs", 1e-9), 1e-9) * scale
-        # set the main handle up now (home-pose data) so a bad solver / setting fails at construction
         try:
-            self._stage("main", self._home_J(), np.zeros(3), None, None, None, solve=False)
+            self._stage("main", home_J, np.zeros(3), None, None, None, solve=False)
         except QPError as exc:
             raise AllocationError(f"QP solver {solver!r} cannot be set up: {exc}") from exc
-
-    def _home_J(self):
-        from shoulder_opt.kinematics.robot import HydraulicShoulder
-
-        return HydraulicShoulder().jacobian(np.zeros(3))
 
     def _stage(self, kind, J, tau, prev, step, preload, solve=True):
         """Update (or create) the handle of ``kind`` and solve; returns QPSolution or None if the box is empty."""
@@ -258,8 +229,6 @@ class QPAllocation:
             return None
         handle = self._handles.get(kind)
         if handle is None:
-            from shoulder_opt.qp import QuadraticProgram, make_solver
-
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)  # settings a backend does not know
                 handle = make_solver(QuadraticProgram(**data), self.solver, **self.settings)
@@ -269,14 +238,11 @@ class QPAllocation:
         return handle.solve() if solve else None
 
     def solve(self, J: np.ndarray, tau: np.ndarray, prev):
-        """One sample -> ``(f (4,), status, n, DM, near_singular, iterations)``; never raises on finite input."""
+        """One sample -> ``(f (4,), status, iterations)``; never raises on finite input.
+
+        J (4, 3) [m/rad], tau (3,) [N m], prev (4,) [N] or None (finite).
+        """
         spec, b = self.spec, self.builder
-        prev = None if prev is None else np.asarray(prev, dtype=float)
-        n, DM, _ = null_and_particular(J.tolist(), tau.tolist())
-        near = False
-        if spec.failed and len(b.work) == 3:
-            sv = np.linalg.svd(J[b.work], compute_uv=False)
-            near = bool((sv[-1] / sv[0] if sv[0] > 0 else 0.0) < spec.singular_tol)
         step = spec.max_step if prev is not None else None
         preload = spec.preload
         iters = 0
@@ -290,7 +256,7 @@ class QPAllocation:
                     ls = self._stage("lsq", J, tau, None, None, None)
                     iters += _its(ls)
                     if ls is None or not ls.found:
-                        return _failed(n, DM, near, iters)
+                        return _failed(iters)
                     f_ls = self._clip(ls.x[:N_LEGS])
                     err = np.linalg.norm(J.T @ f_ls - tau)
                     if err > 1e-5 * (1.0 + np.linalg.norm(tau)):
@@ -314,11 +280,11 @@ class QPAllocation:
                 iters += _its(sol)
                 if sol is None or not sol.found:
                     if f_ls is not None and status is AllocationStatus.INFEASIBLE:
-                        return f_ls, status, n, DM, near, iters
-                    return _failed(n, DM, near, iters)
+                        return f_ls, status, iters
+                    return _failed(iters)
         except QPError:
-            return _failed(n, DM, near, iters)
-        return self._clip(sol.x[:N_LEGS]), status, n, DM, near, iters
+            return _failed(iters)
+        return self._clip(sol.x[:N_LEGS]), status, iters
 
     def _clip(self, x):
         f = np.clip(np.asarray(x, dtype=float), self.builder.lo, self.builder.hi)
@@ -334,5 +300,5 @@ def _its(sol) -> int:
     return int(it) if it is not None and it > 0 else 0
 
 
-def _failed(n, DM, near, iters):
-    return np.full(N_LEGS, math.nan), AllocationStatus.SOLVER_FAILED, n, DM, near, iters
+def _failed(iters):
+    return np.full(N_LEGS, math.nan), AllocationStatus.SOLVER_FAILED, iters
