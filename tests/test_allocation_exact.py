@@ -8,7 +8,8 @@ lambda, and scipy's trust-region bounded least squares for infeasible torques.
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from scipy.optimize import lsq_linear
 from scipy.spatial.transform import Rotation
 
@@ -313,11 +314,11 @@ def test_malformed_per_sample_input_raises(call):
 
 @pytest.mark.parametrize(
     "kwargs",
-    [dict(objective="fastest"), dict(actuators=(5.0, 1.0)), dict(actuators="strong"), dict(singular_tol=-1.0),
-     dict(weights=[1, 1, 0, 1]), dict(weights=[1, 1]), dict(continuity=-1.0), dict(max_step=0.0), dict(preload=np.nan),
-     dict(failed=[4]), dict(failed=[0, 1, 2, 3]), dict(failed={1: np.nan}), dict(robot="shoulder"),
-     dict(constraints=(np.eye(4), np.zeros(4), np.ones(4))), dict(torque_weight=1.0), dict(solver=3),
-     dict(torque_weight=[1.0, -1.0, 1.0]), dict(constraints=(np.ones((1, 3)), [0.0], [1.0])), dict(failed="leg")],
+    [{"objective": "fastest"}, {"actuators": (5.0, 1.0)}, {"actuators": "strong"}, {"singular_tol": -1.0},
+     {"weights": [1, 1, 0, 1]}, {"weights": [1, 1]}, {"continuity": -1.0}, {"max_step": 0.0}, {"preload": np.nan},
+     {"failed": [4]}, {"failed": [0, 1, 2, 3]}, {"failed": {1: np.nan}}, {"robot": "shoulder"},
+     {"constraints": (np.eye(4), np.zeros(4), np.ones(4))}, {"torque_weight": 1.0}, {"solver": 3},
+     {"torque_weight": [1.0, -1.0, 1.0]}, {"constraints": (np.ones((1, 3)), [0.0], [1.0])}, {"failed": "leg"}],
 )
 def test_bad_settings_raise(kwargs):
     with pytest.raises(AllocationError):

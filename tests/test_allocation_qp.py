@@ -5,9 +5,14 @@ import pytest
 
 qp = pytest.importorskip("shoulder_opt.qp")
 
-from shoulder_opt.allocation import AllocationSpec, AllocationStatus, ForceAllocator, build_allocation_qp  # noqa: E402
-from shoulder_opt.errors import AllocationError  # noqa: E402
-from shoulder_opt.kinematics.robot import HydraulicShoulder  # noqa: E402
+from shoulder_opt.allocation import (
+    AllocationSpec,
+    AllocationStatus,
+    ForceAllocator,
+    build_allocation_qp,
+)
+from shoulder_opt.errors import AllocationError
+from shoulder_opt.kinematics.robot import HydraulicShoulder
 
 ROBOT = HydraulicShoulder()
 SOLVERS = [s for s in qp.available_solvers() if s not in ("proxqp",)]  # dense ProxQP: seconds per LP here

@@ -8,17 +8,22 @@ path (``solver="nullspace"``, :mod:`shoulder_opt.allocation.exact`) or through t
 
 from shoulder_opt.allocation.allocator import ForceAllocator
 from shoulder_opt.allocation.qp_path import build_allocation_qp
-from shoulder_opt.allocation.result import STATUSES, AllocationResult, AllocationStatus, BatchAllocationResult
+from shoulder_opt.allocation.result import (
+    STATUSES,
+    AllocationResult,
+    AllocationStatus,
+    BatchAllocationResult,
+)
 from shoulder_opt.allocation.spec import DEFAULT_PRELOAD, AllocationSpec, Objective
 
 __all__ = [
-    "ForceAllocator",
-    "AllocationSpec",
+    "DEFAULT_PRELOAD",
+    "STATUSES",
     "AllocationResult",
+    "AllocationSpec",
     "AllocationStatus",
     "BatchAllocationResult",
+    "ForceAllocator",
     "Objective",
-    "STATUSES",
-    "DEFAULT_PRELOAD",
     "build_allocation_qp",
 ]

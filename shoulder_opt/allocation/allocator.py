@@ -13,7 +13,12 @@ from shoulder_opt._validation import as_vector_or_batch
 from shoulder_opt.actuators import N_LEGS
 from shoulder_opt.allocation import exact
 from shoulder_opt.allocation.qp_path import QPAllocation
-from shoulder_opt.allocation.result import STATUSES, AllocationResult, AllocationStatus, BatchAllocationResult
+from shoulder_opt.allocation.result import (
+    STATUSES,
+    AllocationResult,
+    AllocationStatus,
+    BatchAllocationResult,
+)
 from shoulder_opt.allocation.spec import AllocationSpec, Objective
 from shoulder_opt.errors import AllocationError
 from shoulder_opt.kinematics.robot import HydraulicShoulder
@@ -23,6 +28,7 @@ _clock = time.perf_counter
 _NAN4 = np.full(N_LEGS, math.nan)
 _NAN4.setflags(write=False)
 _OUT, _OUT_ANGLES = exact.OUT_LEN, exact.OUT_LEN_ANGLES
+_allocate_one, _allocate_one_at_angles = exact.allocate_one, exact.allocate_one_at_angles
 
 
 def _array(value: Any, shape: tuple[int, ...], name: str, unit: str) -> np.ndarray:
@@ -109,6 +115,8 @@ class ForceAllocator:
         q = np.zeros((1, 3))
         for tau in (np.zeros((1, 3)), np.full((1, 3), 1e9)):
             self._exact_one_at_angles(q[0], tau[0], _NAN4, _clock())
+            if self._qp is None:
+                self.solve_jacobian(self._robot.jacobian(q[0]), tau[0])
             self._exact_batch_at_angles(q, tau)
 
     def __reduce__(self):
@@ -168,9 +176,13 @@ class ForceAllocator:
             :class:`AllocationResult`.
         """
         t0 = _clock()
-        q = _array(angles, (3,), "angles", "rad")
-        tau = _array(torque, (3,), "torque", "N m")
-        prev = self._previous(previous)
+        try:
+            q, tau = np.asarray(angles, dtype=np.float64), np.asarray(torque, dtype=np.float64)
+        except (TypeError, ValueError):
+            q, tau = _array(angles, (3,), "angles", "rad"), _array(torque, (3,), "torque", "N m")  # raises
+        if q.shape != (3,) or tau.shape != (3,):
+            q, tau = _array(angles, (3,), "angles", "rad"), _array(torque, (3,), "torque", "N m")  # raises
+        prev = _NAN4 if previous is None else self._previous(previous)
         if self._qp is not None:
             if not np.all(np.isfinite(q)):
                 raise _bad_input(angles=q)
@@ -180,30 +192,36 @@ class ForceAllocator:
     def solve_jacobian(self, J, torque, previous=None) -> AllocationResult:
         """As :meth:`solve` with the Jacobian already known. J: Shape (4, 3) [m/rad]."""
         t0 = _clock()
-        Ja = _array(J, (N_LEGS, 3), "J", "m/rad")
-        tau = _array(torque, (3,), "torque", "N m")
-        prev = self._previous(previous)
+        try:
+            Ja, tau = np.asarray(J, dtype=np.float64), np.asarray(torque, dtype=np.float64)
+        except (TypeError, ValueError):
+            Ja, tau = _array(J, (N_LEGS, 3), "J", "m/rad"), _array(torque, (3,), "torque", "N m")  # raises
+        if Ja.shape != (N_LEGS, 3) or tau.shape != (3,):
+            Ja, tau = _array(J, (N_LEGS, 3), "J", "m/rad"), _array(torque, (3,), "torque", "N m")  # raises
+        prev = _NAN4 if previous is None else self._previous(previous)
         if self._qp is not None:
             return self._solve_qp(Ja, tau, prev, t0)
         out = np.empty(_OUT)
-        code = exact.allocate_one(Ja, tau, prev, _NAN4, self._params, out)
+        code = _allocate_one(Ja, tau, prev, self._params, out)
         if code < 0:
             code = self._recover(code, Ja, tau, prev, out, angles=None)
-        return self._result(out, code, t0, SOLVER_EXACT, 0)
+        lam, margin, fmin, near = out[15:19].tolist()
+        return AllocationResult(out[0:4], STATUSES[code], lam, out[4:7], margin, fmin, out[7:11], out[11:15], near != 0.0,
+                           _clock() - t0, SOLVER_EXACT)
 
     def _previous(self, previous) -> np.ndarray:
-        if previous is None:
-            return _NAN4
         if isinstance(previous, AllocationResult):
             return previous.forces
         return _array(previous, (N_LEGS,), "previous", "N")
 
     def _exact_one_at_angles(self, q, tau, prev, t0) -> AllocationResult:
         out = np.empty(_OUT_ANGLES)
-        code = exact.allocate_one_at_angles(q, self._m, self._a, tau, prev, _NAN4, self._params, out)
+        code = _allocate_one_at_angles(q, self._m, self._a, tau, prev, self._params, out)
         if code < 0:
             code = self._recover(code, out[_OUT:].reshape(N_LEGS, 3), tau, prev, out, angles=q)
-        return self._result(out, code, t0, SOLVER_EXACT, 0)
+        lam, margin, fmin, near = out[15:19].tolist()
+        return AllocationResult(out[0:4], STATUSES[code], lam, out[4:7], margin, fmin, out[7:11], out[11:15], near != 0.0,
+                           _clock() - t0, SOLVER_EXACT)
 
     def _recover(self, code, J, tau, prev, out, angles) -> int:
         """A kernel's negative code: raise for bad input, or run the bounded least squares and finish."""
@@ -211,22 +229,18 @@ class ForceAllocator:
             inputs = {"J": J} if angles is None else {"angles": angles}
             raise _bad_input(**inputs, torque=tau, previous=prev)
         ls = exact.least_squares_forces(self._spec, J, tau)
-        return exact.allocate_one(J, tau, prev, ls, self._params, out)
-
-    @staticmethod
-    def _result(out, code, t0, solver, iterations) -> AllocationResult:
-        lam, margin, fmin, near = out[15:19].tolist()
-        return AllocationResult(out[0:4], STATUSES[code], lam, out[4:7], margin, fmin, out[7:11], out[11:15],
-                                near != 0.0, _clock() - t0, solver, iterations)
+        return exact.allocate_one_from_least_squares(J, tau, prev, ls, self._params, out)
 
     def _solve_qp(self, J, tau, prev, t0) -> AllocationResult:
         out = np.empty(_OUT)
-        if exact.allocate_one(J, tau, prev, _NAN4, self._params, out) == exact.CODE_BAD_INPUT:
+        if _allocate_one(J, tau, prev, self._params, out) == exact.CODE_BAD_INPUT:
             raise _bad_input(J=J, torque=tau, previous=prev)
         has_prev = not np.any(np.isnan(prev))  # NaN: no previous forces (e.g. a failed sample before)
         f, status, iterations = self._qp.solve(J, tau, prev if has_prev else None)
         exact.describe(J, tau, f, self._params, out)
-        return self._result(out, status.code, t0, self._solver, iterations)
+        lam, margin, fmin, near = out[15:19].tolist()
+        return AllocationResult(out[0:4], status, lam, out[4:7], margin, fmin, out[7:11], out[11:15], near != 0.0,
+                                _clock() - t0, self._solver, iterations)
 
     # ------------------------------------------------------------------- batches
     def solve_batch(self, angles, torques) -> BatchAllocationResult:
@@ -274,7 +288,7 @@ class ForceAllocator:
     def _recover_batch(self, J, tau, out, codes) -> None:
         for i in np.flatnonzero(codes == exact.CODE_NEEDS_LSQ).tolist():
             ls = exact.least_squares_forces(self._spec, J[i], tau[i])
-            codes[i] = exact.allocate_one(J[i], tau[i], _NAN4, ls, self._params, out[i])
+            codes[i] = exact.allocate_one_from_least_squares(J[i], tau[i], _NAN4, ls, self._params, out[i])
 
     @staticmethod
     def _batch_result(out, codes, t0) -> BatchAllocationResult:
@@ -301,4 +315,4 @@ class ForceAllocator:
         return np.stack([np.asarray(o.piston) for o in out], axis=-1), np.stack([np.asarray(o.rod) for o in out], axis=-1)
 
 
-__all__ = ["ForceAllocator", "AllocationStatus", "SOLVER_EXACT"]
+__all__ = ["SOLVER_EXACT", "AllocationStatus", "ForceAllocator"]

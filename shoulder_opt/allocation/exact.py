@@ -27,7 +27,7 @@ bounded least squares gives the forces.
 The kernels are numba functions with explicit signatures (inputs: float64 arrays of any layout;
 compiled on import, cached on disk), unchecked except for finiteness, which they report as a code.
 One inner function, :func:`allocate_into`; the entries :func:`allocate_one`,
-:func:`allocate_one_at_angles`, :func:`allocate_batch` and :func:`allocate_batch_at_angles` are thin
+:func:`allocate_one_from_least_squares`, :func:`allocate_one_at_angles`, :func:`allocate_batch` and :func:`allocate_batch_at_angles` are thin
 loops over it.
 
 Parameter vector (``PARAM_LEN`` float64, :func:`parameters`): lower ``[0:4]`` [N], upper ``[4:8]`` [N],
@@ -69,6 +69,7 @@ CODE_INFEASIBLE = AllocationStatus.INFEASIBLE.code
 CODE_NEEDS_LSQ = -1
 #: a non-finite J, torque, angle or an infinite previous force
 CODE_BAD_INPUT = -2
+NAN4 = np.full(4, math.nan)  # "no previous forces" / "no least-squares forces yet" (a kernel constant)
 OBJECTIVE_CODE = {Objective.MIN_NORM: 0, Objective.PRELOAD: 1, Objective.MAX_MARGIN: 2, Objective.MIN_MAX: 3}
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -131,10 +132,8 @@ def interval(fp, n, lo, hi, tol):
         t1, t2 = (lo[i] - fp[i]) / ni, (hi[i] - fp[i]) / ni
         if ni < 0:
             t1, t2 = t2, t1
-        if t1 > a:
-            a = t1
-        if t2 < b:
-            b = t2
+        a = max(a, t1)
+        b = min(b, t2)
     return a, b, ok
 
 
@@ -162,8 +161,7 @@ def concave_max(s, r, K, a, b, ref):
             sd = s[d]
             if sd < -N_EPS:
                 h = su * (r[d] - r[u]) / (su - sd) + r[u]
-                if h < v:
-                    v = h
+                v = min(v, h)
     if v == math.inf:
         if has_up:
             lam_l, lam_r = math.inf, math.inf
@@ -258,22 +256,27 @@ def _finish(J, tau, f, n, P, out):
 
 
 @_jit
-def _structure(J, P, out, work, Jw):
-    """Minors, null vector (NaN if J is rank deficient), working legs and the three-leg check, into ``out``.
-
-    Fills ``work`` (4,) with the working legs and, with three of them, ``Jw`` (3, 3) with their rows.
-    Returns ``(number of working legs, inverse condition number of Jw (1 with four legs),
-    rank_deficient)``.
-    """
-    n, DM = out[7:11], out[11:15]
-    norm = minors_null_into(J, DM, n)
+def _minors_and_null(J, out):
+    """Minors and unit null vector into ``out`` (NaN if J is rank deficient); True if J is rank deficient."""
+    n = out[7:11]
+    norm = minors_null_into(J, out[11:15], n)
     scale = 0.0
     for i in range(4):
         for j in range(3):
             scale = max(scale, abs(J[i, j]))
-    rank_deficient = not norm > 1e-14 * scale**3
-    if rank_deficient:
-        n[0] = n[1] = n[2] = n[3] = math.nan
+    if norm > 1e-14 * scale**3:
+        return False
+    n[0] = n[1] = n[2] = n[3] = math.nan
+    return True
+
+
+@_jit
+def _working_legs(J, P, out, work, Jw):
+    """Working legs into ``work`` (4,); with three of them their rows into ``Jw`` (3, 3), their
+    inverse condition number checked against ``singular_tol`` (``out[18]``).
+
+    Returns ``(number of working legs, inverse condition number (1 unless three legs))``.
+    """
     nw = 0
     for i in range(4):
         if P[18 + i] == 0.0:
@@ -287,12 +290,14 @@ def _structure(J, P, out, work, Jw):
         sv = np.linalg.svd(Jw)[1]
         inv_cond = sv[2] / sv[0] if sv[0] > 0.0 else 0.0
     out[18] = 1.0 if nw == 3 and inv_cond < P[17] else 0.0
-    return nw, inv_cond, rank_deficient
+    return nw, inv_cond
 
 
 @_jit
-def _determined(J, tau, prev, has_prev, ls, has_ls, P, out, work, nw, Jw, inv_cond):
+def _determined(J, tau, prev, has_prev, ls, has_ls, P, out):
     """Failed actuators or rank-deficient J: the working legs take the rest of the torque directly."""
+    work, Jw = np.empty(4, np.int64), np.empty((3, 3))
+    nw, inv_cond = _working_legs(J, P, out, work, Jw)
     lo, hi, tol = P[0:4], P[4:8], P[12]
     f = np.empty(4)
     rhs = np.empty(3)
@@ -367,14 +372,14 @@ def allocate_into(J, tau, prev, ls, P, out):
         if math.isnan(prev[i]):
             has_prev = False
     has_ls = not math.isnan(ls[0])
-    work, Jw = np.empty(4, np.int64), np.empty((3, 3))
-    nw, inv_cond, rank_deficient = _structure(J, P, out, work, Jw)
-    if nw < 4 or rank_deficient:
-        return _determined(J, tau, prev, has_prev, ls, has_ls, P, out, work, nw, Jw, inv_cond)
+    rank_deficient = _minors_and_null(J, out)
+    if rank_deficient or P[18] + P[19] + P[20] + P[21] > 0.0:
+        return _determined(J, tau, prev, has_prev, ls, has_ls, P, out)
+    out[18] = 0.0
     n, DM = out[7:11], out[11:15]
     lo, hi, tol = P[0:4], P[4:8], P[12]
     fp = np.empty(4)
-    f = np.empty(4)
+    f = out[0:4]
     code = CODE_OPTIMAL
     if has_ls:  # infeasible torque: the remaining requirements at the achieved torque J^T ls
         code = CODE_INFEASIBLE
@@ -450,35 +455,39 @@ def allocate_into(J, tau, prev, ls, P, out):
     return code
 
 
-@numba.njit(int64(_M, _V, _V, _V, _V, _OUT1), cache=True, nogil=True, error_model="numpy")
-def allocate_one(J, tau, prev, ls, P, out):
+@numba.njit(int64(_M, _V, _V, _V, _OUT1), cache=True, nogil=True, error_model="numpy")
+def allocate_one(J, tau, prev, P, out):
     """One sample at a Jacobian J (4, 3) [m/rad] -> code; see :func:`allocate_into`."""
+    return allocate_into(J, tau, prev, NAN4, P, out)
+
+
+@numba.njit(int64(_M, _V, _V, _V, _V, _OUT1), cache=True, nogil=True, error_model="numpy")
+def allocate_one_from_least_squares(J, tau, prev, ls, P, out):
+    """The second call after ``CODE_NEEDS_LSQ``, with ``ls`` from :func:`least_squares_forces` -> code."""
     return allocate_into(J, tau, prev, ls, P, out)
 
 
-@numba.njit(int64(_V, _M, _M, _V, _V, _V, _V, _OUT1), cache=True, nogil=True, error_model="numpy")
-def allocate_one_at_angles(angles, m, a, tau, prev, ls, P, out):
+@numba.njit(int64(_V, _M, _M, _V, _V, _V, _OUT1), cache=True, nogil=True, error_model="numpy")
+def allocate_one_at_angles(angles, m, a, tau, prev, P, out):
     """One sample at ZYX angles (3,) [rad] (J from the leg kernel with the geometry m, a (4, 3) [m],
     kept in ``out[OUT_LEN:OUT_LEN_ANGLES]``) -> code; out (OUT_LEN_ANGLES,)."""
     if not (math.isfinite(angles[0]) and math.isfinite(angles[1]) and math.isfinite(angles[2])):
         return CODE_BAD_INPUT
     J = out[OUT_LEN:OUT_LEN_ANGLES].reshape((4, 3))
     jacobian_at_angles_into(angles[0], angles[1], angles[2], m, a, np.empty(4), J)
-    return allocate_into(J, tau, prev, ls, P, out)
+    return allocate_into(J, tau, prev, NAN4, P, out)
 
 
 @numba.njit(types.void(_T, _M, _V, _OUT2, _CODES), cache=True, nogil=True, error_model="numpy")
 def allocate_batch(J, tau, P, out, codes):
     """N independent samples (no previous forces) at Jacobians J (N, 4, 3); out (N, OUT_LEN), codes (N,)."""
-    nan4 = np.full(4, math.nan)
     for k in range(J.shape[0]):
-        codes[k] = allocate_into(J[k], tau[k], nan4, nan4, P, out[k])
+        codes[k] = allocate_into(J[k], tau[k], NAN4, NAN4, P, out[k])
 
 
 @numba.njit(types.void(_M, _M, _M, _M, _V, _OUT2, _CODES), cache=True, nogil=True, error_model="numpy")
 def allocate_batch_at_angles(angles, m, a, tau, P, out, codes):
     """N independent samples at ZYX angles (N, 3) [rad]; out (N, OUT_LEN_ANGLES) (J in the tail), codes (N,)."""
-    nan4 = np.full(4, math.nan)
     lengths = np.empty(4)
     for k in range(angles.shape[0]):
         if not (math.isfinite(angles[k, 0]) and math.isfinite(angles[k, 1]) and math.isfinite(angles[k, 2])):
@@ -486,13 +495,13 @@ def allocate_batch_at_angles(angles, m, a, tau, P, out, codes):
             continue
         J = out[k, OUT_LEN:OUT_LEN_ANGLES].reshape((4, 3))
         jacobian_at_angles_into(angles[k, 0], angles[k, 1], angles[k, 2], m, a, lengths, J)
-        codes[k] = allocate_into(J, tau[k], nan4, nan4, P, out[k])
+        codes[k] = allocate_into(J, tau[k], NAN4, NAN4, P, out[k])
 
 
 @numba.njit(types.void(_M, _V, _V, _V, _OUT1), cache=True, nogil=True, error_model="numpy")
 def describe(J, tau, forces, P, out):
     """Fill ``out`` (OUT_LEN) for forces found elsewhere (the QP path): minors, null vector, three-leg
     check, torque error, internal force, margin, smallest force (NaN where the forces are NaN)."""
-    work, Jw = np.empty(4, np.int64), np.empty((3, 3))
-    _structure(J, P, out, work, Jw)
+    _minors_and_null(J, out)
+    _working_legs(J, P, out, np.empty(4, np.int64), np.empty((3, 3)))
     _finish(J, tau, forces, out[7:11], P, out)

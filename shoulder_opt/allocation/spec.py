@@ -8,7 +8,12 @@ from typing import Any
 
 import numpy as np
 
-from shoulder_opt.actuators import N_LEGS, ForceBounds, HydraulicCylinder, as_force_bounds
+from shoulder_opt.actuators import (
+    N_LEGS,
+    ForceBounds,
+    HydraulicCylinder,
+    as_force_bounds,
+)
 from shoulder_opt.errors import AllocationError
 
 #: preload used by ``objective="preload"`` when none is given [N]
@@ -171,22 +176,22 @@ class AllocationSpec:
             preload = DEFAULT_PRELOAD
         failed = _failed(self.failed)
         dead = {leg for leg, _ in failed}
-        values = dict(
-            objective=objective,
-            actuators=bounds if cylinders is None else cylinders,
-            preload=preload,
-            weights=_positive_vector(1.0 if self.weights is None else self.weights, N_LEGS, "weights", "1"),
-            continuity=_nonneg(self.continuity, "continuity", "1 or 1/N"),
-            max_step=None if self.max_step is None else _nonneg(self.max_step, "max_step", "N", positive=True),
-            failed=failed,
-            singular_tol=_nonneg(self.singular_tol, "singular_tol", "1"),
-            constraints=_constraints(self.constraints),
-            torque_weight=(None if self.torque_weight is None
+        values = {
+            "objective": objective,
+            "actuators": bounds if cylinders is None else cylinders,
+            "preload": preload,
+            "weights": _positive_vector(1.0 if self.weights is None else self.weights, N_LEGS, "weights", "1"),
+            "continuity": _nonneg(self.continuity, "continuity", "1 or 1/N"),
+            "max_step": None if self.max_step is None else _nonneg(self.max_step, "max_step", "N", positive=True),
+            "failed": failed,
+            "singular_tol": _nonneg(self.singular_tol, "singular_tol", "1"),
+            "constraints": _constraints(self.constraints),
+            "torque_weight": (None if self.torque_weight is None
                            else _positive_vector(self.torque_weight, 3, "torque_weight", "1/(N m)^2")),
-            bounds=bounds,
-            cylinders=cylinders,
-            working=tuple(i for i in range(N_LEGS) if i not in dead),
-        )
+            "bounds": bounds,
+            "cylinders": cylinders,
+            "working": tuple(i for i in range(N_LEGS) if i not in dead),
+        }
         for name, value in values.items():
             object.__setattr__(self, name, value)
 
