@@ -8,6 +8,7 @@ lambda, and scipy's trust-region bounded least squares for infeasible torques.
 
 import numpy as np
 import pytest
+import reference_allocation
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import lsq_linear
@@ -382,3 +383,25 @@ def test_failed_actuator_out_of_bounds_is_infeasible_with_least_error():
     ref = lsq_linear(J[:3].T, tau - J[3] * 100.0, bounds=(LO[:3], HI[:3]), method="trf", tol=1e-12)
     assert np.linalg.norm(res.torque_error) == pytest.approx(np.linalg.norm(J[:3].T @ ref.x - (tau - J[3] * 100.0)), rel=1e-5)
     assert res.margin >= 0
+
+
+# ------------------------------------------------------- against scipy's optimisers
+@settings(max_examples=30, deadline=None)
+@given(angles_ws, torques, st.sampled_from(["min_norm", "preload", "min_max", "max_margin"]))
+def test_kernel_against_scipy_optimisers(q, tau, obj):
+    J = ROBOT.jacobian(q)
+    res = make(objective=obj, preload=150.0 if obj == "preload" else None).solve_jacobian(J, tau)
+    f = res.forces
+    if obj in ("min_norm", "preload"):
+        ref = reference_allocation.min_norm(J, tau, LO, HI, preload=150.0 if obj == "preload" else None)
+        if ref is None:  # infeasible (by the LP): the preload is relaxed, or the torque cannot be made
+            assert res.status in (AllocationStatus.PRELOAD_INFEASIBLE, AllocationStatus.INFEASIBLE)
+            return
+        assert res.status is AllocationStatus.OPTIMAL
+        np.testing.assert_allclose(f, ref, atol=1e-3 * (1 + np.abs(ref).max()))
+        return
+    ref = (reference_allocation.min_max_value if obj == "min_max" else reference_allocation.max_margin_value)(J, tau, LO, HI)
+    assert ref is not None and res.status is AllocationStatus.OPTIMAL
+    mine = np.abs(f).max() if obj == "min_max" else np.minimum(f - LO, HI - f).min()
+    assert mine == pytest.approx(ref, abs=1e-6 * (1 + abs(ref)))
+    np.testing.assert_allclose(J.T @ f, tau, atol=1e-8 * (1 + np.abs(f).max()))
