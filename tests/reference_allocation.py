@@ -10,9 +10,10 @@ import numpy as np
 from scipy.optimize import linprog, minimize
 
 
-def min_norm(J, tau, lo, hi, w=np.ones(4), preload=None):
+def min_norm(J, tau, lo, hi, w=None, preload=None):
     """argmin f'Wf s.t. J^T f = tau, max(lo, preload) <= f <= hi (SLSQP from a feasible point found by an
     LP), or None if infeasible (or SLSQP did not converge)."""
+    w = np.ones(4) if w is None else np.asarray(w, dtype=float)
     lb = lo if preload is None else np.maximum(lo, preload)
     start = linprog(np.zeros(4), A_eq=J.T, b_eq=tau, bounds=list(zip(lb, hi)), method="highs")
     if start.status != 0:
