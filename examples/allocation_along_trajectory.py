@@ -18,7 +18,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from shoulder_opt.actuators import HydraulicCylinder  # noqa: E402
-from shoulder_opt.allocation import ForceAllocator  # noqa: E402
+from shoulder_opt.allocation import AllocationSpec, ForceAllocator  # noqa: E402
 from shoulder_opt.dynamics import PlatformDynamics  # noqa: E402
 
 
@@ -47,8 +47,9 @@ def main(out_dir="out"):
 
     fig, ax = plt.subplots(4, 4, figsize=(16, 11), sharex=True)
     for col, obj in enumerate(["min_norm", "preload", "max_margin", "min_max"]):
-        alloc = ForceAllocator(actuators=cyl, objective=obj, preload=200.0 if obj == "preload" else None,
-                               continuity=1e-3 if obj in ("max_margin", "min_max") else 0.0, max_step=200.0)
+        alloc = ForceAllocator(spec=AllocationSpec(actuators=cyl, objective=obj, preload=200.0 if obj == "preload" else None,
+                                                    continuity=1e-3 if obj in ("max_margin", "min_max") else 0.0,
+                                                    max_step=200.0))
         prev, rows = None, []
         for qi, ti in zip(q, tau):  # sequential: continuity and the force-step bound use the previous sample
             prev = alloc.solve(qi, ti, previous=prev)

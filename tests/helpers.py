@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 from hypothesis import strategies as st
 from scipy.linalg import expm
 from scipy.spatial.transform import Rotation
@@ -67,23 +66,3 @@ def angle_distance(a, b) -> float:
     """Largest absolute difference of angles, wrapped to (-pi, pi]."""
     d = (np.asarray(a) - np.asarray(b) + np.pi) % (2 * np.pi) - np.pi
     return float(np.max(np.abs(d)))
-
-
-def compiled_and_python(name: str, module, loader: str):
-    """A module-scoped autouse fixture ``name`` running a test module twice: with the compiled
-    kernels of ``module.loader()`` (skipped where numba is missing), then with ``loader``
-    patched to return None (the pure-Python / numpy path). The fixture's value is the path."""
-
-    @pytest.fixture(scope="module", autouse=True, params=["compiled", "python"], name=name)
-    def _path(request):
-        if request.param == "compiled":
-            if getattr(module, loader)() is None:
-                pytest.skip("compiled kernels unavailable (numba missing or SHOULDER_OPT_NO_JIT)")
-            yield request.param
-            return
-        with pytest.MonkeyPatch.context() as mp:
-            mp.setattr(module, loader, lambda: None)
-            yield request.param
-
-    return _path
-

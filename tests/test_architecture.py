@@ -217,3 +217,31 @@ def test_no_assert_and_no_star_import(module):
         assert not isinstance(node, ast.Assert), f"{module}:{node.lineno}: assert used for a runtime check"
         if isinstance(node, ast.ImportFrom):
             assert all(a.name != "*" for a in node.names), f"{module}:{node.lineno}: from ... import *"
+
+
+def _public_functions():
+    for module, path in MODULES.items():
+        tree = ast.parse(path.read_text())
+        for node in tree.body:
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and not node.name.startswith("_"):
+                yield module, node
+            elif isinstance(node, ast.ClassDef) and not node.name.startswith("_"):
+                for sub in node.body:
+                    if isinstance(sub, (ast.FunctionDef, ast.AsyncFunctionDef)) and (
+                            not sub.name.startswith("_") or sub.name == "__init__"):
+                        yield f"{module}.{node.name}", sub
+
+
+def test_public_functions_are_annotated():
+    bad = []
+    for where, fn in _public_functions():
+        args = fn.args.posonlyargs + fn.args.args + fn.args.kwonlyargs
+        missing = [a.arg for a in args if a.annotation is None and a.arg not in ("self", "cls")]
+        for extra in (fn.args.vararg, fn.args.kwarg):
+            if extra is not None and extra.annotation is None:
+                missing.append(extra.arg)
+        if fn.returns is None:
+            missing.append("return")
+        if missing:
+            bad.append(f"{where}.{fn.name}:{fn.lineno} lacks annotations for {missing}")
+    assert not bad, f"{len(bad)} public functions not fully annotated:\n" + "\n".join(bad)

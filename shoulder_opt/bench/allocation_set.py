@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from shoulder_opt.allocation import ForceAllocator, build_allocation_qp
+from shoulder_opt.allocation import AllocationSpec, ForceAllocator, build_allocation_qp
 from shoulder_opt.bench.problemset import BenchProblem, ProblemSet
 from shoulder_opt.dynamics import PlatformDynamics
 from shoulder_opt.kinematics import HydraulicShoulder
@@ -52,26 +52,26 @@ def build_allocation_set(quick: bool = False, seed: int = 2026, generator: str =
     dyn = PlatformDynamics()
     sweep_tau = np.array([dyn.torque(a, w, al) for a, w, al in zip(sample.angles, sample.omega,
                                                                    sample.omega_dot)])
-    exact_preload = ForceAllocator(robot, objective="preload", preload=PRELOAD)
+    exact_preload = ForceAllocator(robot, AllocationSpec(objective="preload", preload=PRELOAD))
     problems = []
     for objective in OBJECTIVES:
         needs_preload = objective == "preload"
         # scatter: independent poses and torques
         for k, (a, tau) in enumerate(zip(angles, torques)):
             pre = _preload_for(exact_preload, a, tau) if needs_preload else None
-            qp = build_allocation_qp(robot.jacobian(a), tau, objective=objective, preload=pre)
+            qp = build_allocation_qp(robot.jacobian(a), tau, AllocationSpec(objective=objective, preload=pre))
             problems.append(BenchProblem(f"scatter_{objective}_{k:04d}", f"scatter_{objective}", k, qp,
                                          {"angles": a.tolist(), "torque": tau.tolist(), "objective": objective,
                                           "preload": pre}))
         # sweep: a trajectory with continuity against the previous forces
-        allocator = ForceAllocator(robot, objective=objective, preload=PRELOAD if needs_preload else None,
-                                   continuity=CONTINUITY)
+        allocator = ForceAllocator(robot, AllocationSpec(objective=objective, preload=PRELOAD if needs_preload else None,
+                                                         continuity=CONTINUITY))
         previous = None
         for k, (a, tau) in enumerate(zip(sample.angles, sweep_tau)):
             pre = _preload_for(exact_preload, a, tau) if needs_preload else None
             prev = previous if previous is not None else np.zeros(4)
-            qp = build_allocation_qp(robot.jacobian(a), tau, objective=objective, preload=pre,
-                                     continuity=CONTINUITY, previous=prev)
+            qp = build_allocation_qp(robot.jacobian(a), tau,
+                                     AllocationSpec(objective=objective, preload=pre, continuity=CONTINUITY), previous=prev)
             problems.append(BenchProblem(f"sweep_{objective}_{k:04d}", f"sweep_{objective}", k, qp,
                                          {"angles": a.tolist(), "torque": tau.tolist(), "objective": objective,
                                           "preload": pre, "t": float(times[k])}))

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from shoulder_opt.actuators import HydraulicCylinder
-from shoulder_opt.allocation import ForceAllocator, Objective
+from shoulder_opt.allocation import AllocationSpec, ForceAllocator, Objective
 from shoulder_opt.cli.legs import LEG_HELP, leg_number, library_leg
 
 
@@ -40,7 +40,8 @@ def run(args: argparse.Namespace) -> int:
     cyl = HydraulicCylinder(bore_diameter=args.bore * 1e-3, rod_diameter=args.rod * 1e-3,
                             supply_pressure=args.supply * 1e6, tank_pressure=args.tank * 1e6)
     failed = None if args.failed is None else [library_leg(n) for n in args.failed]
-    alloc = ForceAllocator(actuators=cyl, objective=args.objective, preload=args.preload, solver=args.solver, failed=failed)
+    spec = AllocationSpec(actuators=cyl, objective=args.objective, preload=args.preload, failed=failed)
+    alloc = ForceAllocator(spec=spec, solver=args.solver)
     res = alloc.solve(np.radians(args.angles), np.array(args.torque))
     print(f"angles [deg]        {_fmt(args.angles, 3)}")
     print(f"torque [N m]        {_fmt(args.torque, 3)}")

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import qpsolvers
 
-from shoulder_opt.allocation import ForceAllocator
+from shoulder_opt.allocation import AllocationSpec, ForceAllocator
 from shoulder_opt.bench.env import machine_info
 from shoulder_opt.bench.speed.timing import (
     SpeedReport,
@@ -92,7 +92,7 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
                   "solve_vs_qpsolvers_with_jacobian": ratio("qpsolvers_with_jacobian", "solve")}
     by_objective = {}
     for obj in OBJECTIVES:
-        al = ForceAllocator(robot, objective=obj)
+        al = ForceAllocator(robot, AllocationSpec(objective=obj))
         per_call_times(al.solve_jacobian, calls_jac[:50])
         by_objective[obj] = float(np.median(per_call_times(al.solve_jacobian, calls_jac)))
 
@@ -116,7 +116,7 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
     # --- batched exact path
     batch = {}
     for obj in OBJECTIVES:
-        al = ForceAllocator(robot, objective=obj)
+        al = ForceAllocator(robot, AllocationSpec(objective=obj))
         al.solve_batch(A[:100], T[:100])
         batch[obj] = {"from_angles": n_batch / best_of(lambda al=al: al.solve_batch(A, T), 3),
                           "precomputed_J": n_batch / best_of(lambda al=al: al.solve_batch_jacobian(J, T), 3)}
