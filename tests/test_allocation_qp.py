@@ -27,6 +27,10 @@ DIFFERS = {
     ("qpsolvers:highs", "max_margin"), ("casadi:highs", "max_margin"),
     ("osqp", "min_max"), ("proxqp_sparse", "min_max"), ("qpsolvers:osqp", "min_max"), ("qpsolvers:proxqp", "min_max"),
     ("casadi:osqp", "min_max"), ("casadi:proxqp", "min_max"),
+    # HiGHS's QP dual residual stalls near 1e-7: it cannot meet the allocation's 1e-9 contract
+    # (docs/qp.md), so the layer reports solved_inaccurate on every objective
+    ("qpsolvers:highs", "min_norm"), ("casadi:highs", "min_norm"), ("qpsolvers:highs", "preload"),
+    ("casadi:highs", "preload"), ("qpsolvers:highs", "min_max"), ("casadi:highs", "min_max"),
 }
 OBJECTIVES = ["min_norm", "preload", "max_margin", "min_max"]
 rng = np.random.default_rng(11)
