@@ -33,6 +33,19 @@ _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
 
 @_jit
+def _world_inertia_times(R: np.ndarray, inertia_body: np.ndarray, v: np.ndarray, dst: np.ndarray) -> None:
+    """``dst = R I_body R^T v`` (3,)."""
+    b0 = R[0, 0] * v[0] + R[1, 0] * v[1] + R[2, 0] * v[2]
+    b1 = R[0, 1] * v[0] + R[1, 1] * v[1] + R[2, 1] * v[2]
+    b2 = R[0, 2] * v[0] + R[1, 2] * v[1] + R[2, 2] * v[2]
+    c0 = inertia_body[0, 0] * b0 + inertia_body[0, 1] * b1 + inertia_body[0, 2] * b2
+    c1 = inertia_body[1, 0] * b0 + inertia_body[1, 1] * b1 + inertia_body[1, 2] * b2
+    c2 = inertia_body[2, 0] * b0 + inertia_body[2, 1] * b1 + inertia_body[2, 2] * b2
+    for i in range(3):
+        dst[i] = R[i, 0] * c0 + R[i, 1] * c1 + R[i, 2] * c2
+
+
+@_jit
 def torque_into(angles: np.ndarray, omega: np.ndarray, alpha: np.ndarray, inertia_body: np.ndarray,
                 first_moment: np.ndarray, gravity: np.ndarray, out: np.ndarray) -> bool:
     """``tau = I alpha + omega x (I omega) - (R m c) x g`` with ``I = R I_body R^T`` for rows of
@@ -45,15 +58,8 @@ def torque_into(angles: np.ndarray, omega: np.ndarray, alpha: np.ndarray, inerti
         if not fin:
             return False
         so3.rotation_into(angles[n, 0], angles[n, 1], angles[n, 2], R)
-        for v, dst in ((omega[n], h), (alpha[n], i_al)):  # I_world v = R (I_body (R^T v))
-            b0 = R[0, 0] * v[0] + R[1, 0] * v[1] + R[2, 0] * v[2]
-            b1 = R[0, 1] * v[0] + R[1, 1] * v[1] + R[2, 1] * v[2]
-            b2 = R[0, 2] * v[0] + R[1, 2] * v[1] + R[2, 2] * v[2]
-            c0 = inertia_body[0, 0] * b0 + inertia_body[0, 1] * b1 + inertia_body[0, 2] * b2
-            c1 = inertia_body[1, 0] * b0 + inertia_body[1, 1] * b1 + inertia_body[1, 2] * b2
-            c2 = inertia_body[2, 0] * b0 + inertia_body[2, 1] * b1 + inertia_body[2, 2] * b2
-            for i in range(3):
-                dst[i] = R[i, 0] * c0 + R[i, 1] * c1 + R[i, 2] * c2
+        _world_inertia_times(R, inertia_body, omega[n], h)  # I_world v = R (I_body (R^T v))
+        _world_inertia_times(R, inertia_body, alpha[n], i_al)
         w0, w1, w2 = omega[n, 0], omega[n, 1], omega[n, 2]
         m0, m1, m2 = first_moment[0], first_moment[1], first_moment[2]
         p0 = R[0, 0] * m0 + R[0, 1] * m1 + R[0, 2] * m2

@@ -199,8 +199,13 @@ def test_bad_simulation_arguments():
 
 
 def test_auto_components_and_a_broken_allocator_hook():
-    """'auto' uses the real OrientationEstimator; an allocator whose call fails is recorded as
-    unavailable and the run goes on (the MPC result is unaffected)."""
+    """'auto' uses the real OrientationEstimator; an allocator that refuses (a ShoulderOptError) is
+    recorded as unavailable and the run goes on (the MPC result is unaffected); a programming error
+    in a user hook (here a wrong signature) is not swallowed."""
+    class RefusingDynamics:
+        def torque(self, angles, omega, alpha):
+            raise ControlError("no mass properties for this payload")
+
     class BadDynamics:
         def torque(self, angles, omega):  # wrong signature on purpose
             return np.zeros(3)
@@ -211,13 +216,17 @@ def test_auto_components_and_a_broken_allocator_hook():
 
     traj = FigureEightTrajectory(math.radians(20), 4.0)
     sim = ClosedLoopSimulation(ROBOT, traj, TrackingMPC(ROBOT, TrackingProblem(horizon=10)), noise=1e-5, allocator=Alloc(),
-                               dynamics=BadDynamics())
+                               dynamics=RefusingDynamics())
     assert isinstance(sim.estimator, OrientationEstimator)
     res = sim.run(0.6)
-    assert res.forces is None and res.components["allocator"].startswith("allocation unavailable")
+    assert res.forces is None and res.components["allocator"].startswith("allocation unavailable: ControlError")
     assert res.components["estimator"] == "OrientationEstimator"
     _check_physics(res, sim.controller)
     assert res.summary(settle_time=0.3)["rms_error_deg"] < 0.1
+    bad = ClosedLoopSimulation(ROBOT, traj, TrackingMPC(ROBOT, TrackingProblem(horizon=10)), allocator=Alloc(),
+                               dynamics=BadDynamics())
+    with pytest.raises(TypeError):
+        bad.run(0.05)
 
 
 def test_closed_loop_with_the_real_allocator():

@@ -25,7 +25,7 @@ import numpy as np
 from shoulder_opt import so3
 from shoulder_opt.allocation import AllocationSpec, ForceAllocator
 from shoulder_opt.dynamics import PlatformDynamics
-from shoulder_opt.errors import ControlError, KinematicsError
+from shoulder_opt.errors import ControlError, KinematicsError, ShoulderOptError
 from shoulder_opt.estimation import OrientationEstimator
 from shoulder_opt.kinematics import HydraulicShoulder, legs
 from shoulder_opt.mpc import NonlinearMPC, TrackingMPC
@@ -253,7 +253,7 @@ class ClosedLoopSimulation:
                     if np.all(np.isfinite(f_k)):
                         forces_prev = f_k
                     rec["forces"][k] = f_k
-                except Exception as exc:  # noqa: BLE001 - record and go on without allocation
+                except ShoulderOptError as exc:  # a user-supplied allocator or dynamics refused: record, go on
                     self.allocation_note = f"allocation unavailable: {type(exc).__name__}: {exc}"
                     self.allocator = self.dynamics = None
                     alloc_status.append("unavailable")
