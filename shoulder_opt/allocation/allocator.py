@@ -205,9 +205,8 @@ class ForceAllocator:
         code = _allocate_one(Ja, tau, prev, self._params, out)
         if code < 0:
             code = self._recover(code, Ja, tau, prev, out, angles=None)
-        lam, margin, fmin, near = out[15:19].tolist()
-        return AllocationResult(out[0:4], STATUSES[code], lam, out[4:7], margin, fmin, out[7:11], out[11:15], near != 0.0,
-                           _clock() - t0, SOLVER_EXACT)
+        out.flags.writeable = False
+        return AllocationResult(out, STATUSES[code], _clock() - t0, SOLVER_EXACT)
 
     def _previous(self, previous) -> np.ndarray:
         if isinstance(previous, AllocationResult):
@@ -219,9 +218,8 @@ class ForceAllocator:
         code = _allocate_one_at_angles(q, self._m, self._a, tau, prev, self._params, out)
         if code < 0:
             code = self._recover(code, out[_OUT:].reshape(N_LEGS, 3), tau, prev, out, angles=q)
-        lam, margin, fmin, near = out[15:19].tolist()
-        return AllocationResult(out[0:4], STATUSES[code], lam, out[4:7], margin, fmin, out[7:11], out[11:15], near != 0.0,
-                           _clock() - t0, SOLVER_EXACT)
+        out.flags.writeable = False
+        return AllocationResult(out, STATUSES[code], _clock() - t0, SOLVER_EXACT)
 
     def _recover(self, code, J, tau, prev, out, angles) -> int:
         """A kernel's negative code: raise for bad input, or run the bounded least squares and finish."""
@@ -238,9 +236,8 @@ class ForceAllocator:
         has_prev = not np.any(np.isnan(prev))  # NaN: no previous forces (e.g. a failed sample before)
         f, status, iterations = self._qp.solve(J, tau, prev if has_prev else None)
         exact.describe(J, tau, f, self._params, out)
-        lam, margin, fmin, near = out[15:19].tolist()
-        return AllocationResult(out[0:4], status, lam, out[4:7], margin, fmin, out[7:11], out[11:15], near != 0.0,
-                                _clock() - t0, self._solver, iterations)
+        out.flags.writeable = False
+        return AllocationResult(out, status, _clock() - t0, self._solver, iterations)
 
     # ------------------------------------------------------------------- batches
     def solve_batch(self, angles, torques) -> BatchAllocationResult:
@@ -292,6 +289,7 @@ class ForceAllocator:
 
     @staticmethod
     def _batch_result(out, codes, t0) -> BatchAllocationResult:
+        out.flags.writeable = codes.flags.writeable = False  # the result's arrays are read-only views
         return BatchAllocationResult(
             forces=out[:, 0:4], status=codes, internal_force=out[:, 15], torque_error=out[:, 4:7], margin=out[:, 16],
             min_force=out[:, 17], null_vectors=out[:, 7:11], minor_determinants=out[:, 11:15],

@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import Enum
-from typing import NamedTuple
-
 import numpy as np
 
 
@@ -48,41 +46,74 @@ class AllocationStatus(str, Enum):
 STATUSES: tuple[AllocationStatus, ...] = tuple(AllocationStatus)
 
 
-class AllocationResult(NamedTuple):
-    """One allocation (immutable; a named tuple, see the note below).
+@dataclass(frozen=True, slots=True, eq=False)
+class AllocationResult:
+    """One allocation (frozen; its arrays are read-only views of one buffer owned by the result).
 
-    Attributes:
-        forces: actuator forces ``f`` (push positive). Shape (4,) [N].
+    Stored fields:
+        data: the allocation's numbers in one read-only float64 buffer (the layout of
+            :mod:`shoulder_opt.allocation.exact`); read them through the properties below.
         status: :class:`AllocationStatus`.
-        internal_force: ``lambda = n . f``, the component along the unit null vector ``n`` [N].
-        torque_error: ``J^T f - tau``. Shape (3,) [N m].
-        margin: smallest distance of a working actuator's force to its bounds [N] (>= 0).
-        min_force: smallest force of a working actuator [N] (the preload achieved).
-        null_vector: unit ``n`` with ``J^T n = 0``, ``sum(n) > 0`` (NaN if J is rank deficient). Shape (4,) [1].
-        minor_determinants: ``DM_i = det(J without row i)``. Shape (4,) [m^3/rad^3].
-        near_singular: with three working legs, True if their 3x3 Jacobian's inverse condition
-            number is below the spec's ``singular_tol``; always False with four working legs.
         solve_time: wall time of the call [s].
         solver: ``"nullspace"`` or the QP backend's name.
         iterations: QP iterations (0 on the exact path).
 
-    A named tuple rather than a frozen dataclass because it is built once per control sample:
-    a frozen dataclass of these twelve fields costs about as much as the whole exact allocation.
-    The arrays are views of one buffer owned by this result (not shared with anything else).
+    Properties:
+        forces: actuator forces ``f`` (push positive). Shape (4,) [N].
+        torque_error: ``J^T f - tau``. Shape (3,) [N m].
+        null_vector: unit ``n`` with ``J^T n = 0``, ``sum(n) > 0`` (NaN if J is rank deficient). Shape (4,) [1].
+        minor_determinants: ``DM_i = det(J without row i)``. Shape (4,) [m^3/rad^3].
+        internal_force: ``lambda = n . f``, the component along the unit null vector ``n`` [N].
+        margin: smallest distance of a working actuator's force to its bounds [N] (>= 0).
+        min_force: smallest force of a working actuator [N] (the preload achieved).
+        near_singular: with three working legs, True if their 3x3 Jacobian's inverse condition
+            number is below the spec's ``singular_tol``; always False with four working legs.
+
+    Five stored fields rather than twelve: the result is built once per control sample, and a
+    frozen dataclass pays per stored field.
     """
 
-    forces: np.ndarray
+    data: np.ndarray = field(repr=False)
     status: AllocationStatus
-    internal_force: float
-    torque_error: np.ndarray
-    margin: float
-    min_force: float
-    null_vector: np.ndarray
-    minor_determinants: np.ndarray
-    near_singular: bool
     solve_time: float
     solver: str
     iterations: int = 0
+
+    def __repr__(self) -> str:
+        return (f"AllocationResult(forces={self.forces.tolist()}, status={self.status.value!r}, "
+                f"internal_force={self.internal_force:.6g}, margin={self.margin:.6g}, solver={self.solver!r})")
+
+    @property
+    def forces(self) -> np.ndarray:
+        return self.data[0:4]
+
+    @property
+    def torque_error(self) -> np.ndarray:
+        return self.data[4:7]
+
+    @property
+    def null_vector(self) -> np.ndarray:
+        return self.data[7:11]
+
+    @property
+    def minor_determinants(self) -> np.ndarray:
+        return self.data[11:15]
+
+    @property
+    def internal_force(self) -> float:
+        return float(self.data[15])
+
+    @property
+    def margin(self) -> float:
+        return float(self.data[16])
+
+    @property
+    def min_force(self) -> float:
+        return float(self.data[17])
+
+    @property
+    def near_singular(self) -> bool:
+        return bool(self.data[18] != 0.0)
 
     @property
     def ok(self) -> bool:
