@@ -9,7 +9,11 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
-EXAMPLES = re.findall(r"```python\n(.*?)```\n\n(?:Output:\n\n)?```\n(.*?)```", README, re.S)
+PATTERN = r"```python\n(.*?)```\n\n(?:Output:\n\n)?```\n(.*?)```"
+EXAMPLES = re.findall(PATTERN, README, re.S)
+#: the examples of docs/*.md with their printed output, checked the same way
+DOC_EXAMPLES = [(f"{path.stem}{i}", code, out) for path in sorted((ROOT / "docs").glob("*.md"))
+                for i, (code, out) in enumerate(re.findall(PATTERN, path.read_text(), re.S))]
 
 
 def test_ci_runs_the_readme_test_command():
@@ -20,10 +24,22 @@ def test_ci_runs_the_readme_test_command():
 
 
 def test_readme_has_its_examples():
-    assert len(EXAMPLES) >= 3
+    assert len(EXAMPLES) >= 2 and len(DOC_EXAMPLES) >= 2
 
 
 @pytest.mark.parametrize("code, expected", EXAMPLES, ids=[f"example{i}" for i in range(len(EXAMPLES))])
 def test_readme_example_output_is_real(code, expected):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True).stdout
     assert out.strip() == expected.strip()
+
+
+@pytest.mark.parametrize("code, expected", [e[1:] for e in DOC_EXAMPLES], ids=[e[0] for e in DOC_EXAMPLES])
+def test_docs_example_output_is_real(code, expected):
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True).stdout
+    assert out.strip() == expected.strip()
+
+
+def test_docs_do_not_point_outside_the_repository():
+    for path in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
+        text = path.read_text()
+        assert "../shared/reference" not in text and "NOTES.md" not in text, f"{path.name} points outside the repository"
