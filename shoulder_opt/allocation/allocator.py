@@ -8,9 +8,10 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from shoulder_opt._validation import as_vector_or_batch
-from shoulder_opt.actuators import N_LEGS
+from shoulder_opt.actuators import N_LEGS, ForceBounds, HydraulicCylinder
 from shoulder_opt.allocation import exact
 from shoulder_opt.allocation.qp_path import QPAllocation
 from shoulder_opt.allocation.result import (
@@ -79,8 +80,13 @@ class ForceAllocator:
     input of the right shape; malformed input raises :class:`~shoulder_opt.errors.AllocationError`.
     """
 
-    def __init__(self, robot: HydraulicShoulder | None = None, spec: AllocationSpec | None = None,
-                 solver: str = SOLVER_EXACT, solver_settings: Mapping[str, Any] | None = None) -> None:
+    def __init__(
+        self,
+        robot: HydraulicShoulder | None = None,
+        spec: AllocationSpec | None = None,
+        solver: str = SOLVER_EXACT,
+        solver_settings: Mapping[str, Any] | None = None,
+    ) -> None:
         if robot is None:
             robot = HydraulicShoulder()
         if not isinstance(robot, HydraulicShoulder):
@@ -124,8 +130,10 @@ class ForceAllocator:
 
     def __repr__(self) -> str:
         s = self._spec
-        return (f"ForceAllocator(objective={s.objective.value!r}, solver={self._solver!r}, preload={s.preload}, "
-                f"failed={dict(s.failed)})")
+        return (
+            f"ForceAllocator(objective={Objective(s.objective).value!r}, solver={self._solver!r}, preload={s.preload}, "
+            f"failed={dict(s.failed)})"
+        )
 
     # ----------------------------------------------------------------- read-only
     @property
@@ -151,20 +159,22 @@ class ForceAllocator:
     @property
     def objective(self) -> Objective:
         """The spec's objective."""
-        return self._spec.objective
+        return Objective(self._spec.objective)
 
     @property
-    def bounds(self):
+    def bounds(self) -> ForceBounds:
         """The spec's force bounds (:class:`~shoulder_opt.actuators.ForceBounds`) [N]."""
         return self._spec.bounds
 
     @property
-    def cylinders(self):
+    def cylinders(self) -> tuple[HydraulicCylinder, ...] | None:
         """The spec's four hydraulic cylinders, or None for plain force bounds."""
         return self._spec.cylinders
 
     # ---------------------------------------------------------------------- solve
-    def solve(self, angles, torque, previous=None) -> AllocationResult:
+    def solve(
+        self, angles: ArrayLike, torque: ArrayLike, previous: ArrayLike | AllocationResult | None = None
+    ) -> AllocationResult:
         """Allocate at one pose.
 
         Args:
@@ -189,7 +199,9 @@ class ForceAllocator:
             return self._solve_qp(self._robot.jacobian(q), tau, prev, t0)
         return self._exact_one_at_angles(q, tau, prev, t0)
 
-    def solve_jacobian(self, J, torque, previous=None) -> AllocationResult:
+    def solve_jacobian(
+        self, J: ArrayLike, torque: ArrayLike, previous: ArrayLike | AllocationResult | None = None
+    ) -> AllocationResult:
         """As :meth:`solve` with the Jacobian already known. J: Shape (4, 3) [m/rad]."""
         t0 = _clock()
         try:
@@ -229,18 +241,21 @@ class ForceAllocator:
         ls = exact.least_squares_forces(self._spec, J, tau)
         return exact.allocate_one_from_least_squares(J, tau, prev, ls, self._params, out)
 
-    def _solve_qp(self, J, tau, prev, t0) -> AllocationResult:
+    def _solve_qp(self, J: np.ndarray, tau: np.ndarray, prev: np.ndarray, t0: float) -> AllocationResult:
+        qp = self._qp
+        if qp is None:
+            raise AllocationError("internal: the QP path needs a QP solver")  # unreachable: solve() dispatches
         out = np.empty(_OUT)
         if _allocate_one(J, tau, prev, self._params, out) == exact.CODE_BAD_INPUT:
             raise _bad_input(J=J, torque=tau, previous=prev)
         has_prev = not np.any(np.isnan(prev))  # NaN: no previous forces (e.g. a failed sample before)
-        f, status, iterations = self._qp.solve(J, tau, prev if has_prev else None)
+        f, status, iterations = qp.solve(J, tau, prev if has_prev else None)
         exact.describe(J, tau, f, self._params, out)
         out.flags.writeable = False
         return AllocationResult(out, status, _clock() - t0, self._solver, iterations)
 
     # ------------------------------------------------------------------- batches
-    def solve_batch(self, angles, torques) -> BatchAllocationResult:
+    def solve_batch(self, angles: ArrayLike, torques: ArrayLike) -> BatchAllocationResult:
         """Exact allocation over N independent poses (no ``previous``).
 
         Args:
@@ -253,7 +268,7 @@ class ForceAllocator:
         out, codes = self._exact_batch_at_angles(q, tau)
         return self._batch_result(out, codes, t0)
 
-    def solve_batch_jacobian(self, J, torques) -> BatchAllocationResult:
+    def solve_batch_jacobian(self, J: ArrayLike, torques: ArrayLike) -> BatchAllocationResult:
         """As :meth:`solve_batch` with the Jacobians known. J: Shape (N, 4, 3) [m/rad]."""
         t0 = _clock()
         try:
@@ -291,13 +306,20 @@ class ForceAllocator:
     def _batch_result(out, codes, t0) -> BatchAllocationResult:
         out.flags.writeable = codes.flags.writeable = False  # the result's arrays are read-only views
         return BatchAllocationResult(
-            forces=out[:, 0:4], status=codes, internal_force=out[:, 15], torque_error=out[:, 4:7], margin=out[:, 16],
-            min_force=out[:, 17], null_vectors=out[:, 7:11], minor_determinants=out[:, 11:15],
-            near_singular=out[:, 18] != 0.0, solve_time=_clock() - t0,
+            forces=out[:, 0:4],
+            status=codes,
+            internal_force=out[:, 15],
+            torque_error=out[:, 4:7],
+            margin=out[:, 16],
+            min_force=out[:, 17],
+            null_vectors=out[:, 7:11],
+            minor_determinants=out[:, 11:15],
+            near_singular=out[:, 18] != 0.0,
+            solve_time=_clock() - t0,
         )
 
     # --------------------------------------------------------------- pressures
-    def chamber_pressures(self, forces) -> tuple[np.ndarray, np.ndarray]:
+    def chamber_pressures(self, forces: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Chamber pressures ``(piston, rod)`` of each leg for forces (4,) or (N, 4) [N] -> [Pa].
 
         Needs hydraulic actuators (not plain ForceBounds). See
@@ -310,7 +332,8 @@ class ForceAllocator:
         if f.shape[-1:] != (N_LEGS,):
             raise AllocationError(f"forces must have shape (4,) or (N, 4) [N], got {f.shape}")
         out = [cyl.chamber_pressures(f[..., i]) for i, cyl in enumerate(cylinders)]
-        return np.stack([np.asarray(o.piston) for o in out], axis=-1), np.stack([np.asarray(o.rod) for o in out], axis=-1)
+        piston = np.stack([np.asarray(o.piston) for o in out], axis=-1)
+        return piston, np.stack([np.asarray(o.rod) for o in out], axis=-1)
 
 
 __all__ = ["SOLVER_EXACT", "AllocationStatus", "ForceAllocator"]

@@ -27,8 +27,8 @@ bounded least squares gives the forces.
 The kernels are numba functions with explicit signatures (inputs: float64 arrays of any layout;
 compiled on import, cached on disk), unchecked except for finiteness, which they report as a code.
 One inner function, :func:`allocate_into`; the entries :func:`allocate_one`,
-:func:`allocate_one_from_least_squares`, :func:`allocate_one_at_angles`, :func:`allocate_batch` and :func:`allocate_batch_at_angles` are thin
-loops over it.
+:func:`allocate_one_from_least_squares`, :func:`allocate_one_at_angles`, :func:`allocate_batch` and
+:func:`allocate_batch_at_angles` are thin loops over it.
 
 Parameter vector (``PARAM_LEN`` float64, :func:`parameters`): lower ``[0:4]`` [N], upper ``[4:8]`` [N],
 weights ``[8:12]``, bound tolerance ``[12]`` [N], preload ``[13]`` (NaN: none) [N], continuity ``[14]``,
@@ -89,7 +89,7 @@ def parameters(spec: AllocationSpec) -> np.ndarray:
     P[13] = math.nan if spec.preload is None else spec.preload
     P[14] = spec.continuity
     P[15] = math.nan if spec.max_step is None else spec.max_step
-    P[16] = OBJECTIVE_CODE[spec.objective]
+    P[16] = OBJECTIVE_CODE[Objective(spec.objective)]
     P[17] = spec.singular_tol
     for leg, force in spec.failed:
         P[18 + leg], P[22 + leg] = 1.0, force
@@ -119,7 +119,7 @@ def least_squares_forces(spec: AllocationSpec, J: np.ndarray, torque: np.ndarray
 
 
 @_jit
-def interval(fp, n, lo, hi, tol):
+def interval(fp: np.ndarray, n: np.ndarray, lo: np.ndarray, hi: np.ndarray, tol: float) -> tuple[float, float, bool]:
     """``(a, b, ok)``: lambda with ``lo_i - tol <= fp_i + lambda n_i <= hi_i + tol`` for the 4 legs;
     ``ok`` False if a leg with ``n_i ~ 0`` violates its bounds."""
     a, b, ok = -math.inf, math.inf, True
@@ -138,7 +138,7 @@ def interval(fp, n, lo, hi, tol):
 
 
 @_jit
-def concave_max(s, r, K, a, b, ref):
+def concave_max(s: np.ndarray, r: np.ndarray, K: int, a: float, b: float, ref: float) -> tuple[float, float, float]:
     """argmax over ``[a, b]`` of ``g(lambda) = min_k (s_k lambda + r_k)`` closest to ``ref``.
 
     Returns ``(lambda, lo, hi)`` with ``[lo, hi]`` the whole argmax set within ``[a, b]``. Exact: the
@@ -195,7 +195,7 @@ def _pl_value(s, r, K, c, a, b, h, lam0):
 
 
 @_jit
-def convex_pl_quadratic_min(s, r, K, a, b, h, lam0):
+def convex_pl_quadratic_min(s: np.ndarray, r: np.ndarray, K: int, a: float, b: float, h: float, lam0: float) -> float:
     """argmin over ``[a, b]`` of ``-min_k (s_k lambda + r_k) + h/2 (lambda - lam0)^2``, ``h > 0``: the
     ends, the stationary point of each piece and the breakpoints are enumerated (finite, exact)."""
     best, best_val = _pl_value(s, r, K, a, a, b, h, lam0)
@@ -216,7 +216,7 @@ def convex_pl_quadratic_min(s, r, K, a, b, h, lam0):
 
 
 @_jit
-def particular_solution(J, n, DM, tau, fp):
+def particular_solution(J: np.ndarray, n: np.ndarray, DM: np.ndarray, tau: np.ndarray, fp: np.ndarray) -> None:
     """Minimum-norm ``fp`` (4,) with ``J^T fp = tau``: Cramer's rule on the three rows of the largest
     ``|DM_k|`` (leg k dropped), then the component along ``n`` removed."""
     k = 0
@@ -352,7 +352,9 @@ def _determined(J, tau, prev, has_prev, ls, has_ls, P, out):
 
 
 @_jit
-def allocate_into(J, tau, prev, ls, P, out):
+def allocate_into(
+    J: np.ndarray, tau: np.ndarray, prev: np.ndarray, ls: np.ndarray, P: np.ndarray, out: np.ndarray
+) -> int:
     """One allocation into ``out`` (OUT_LEN); returns the status code (see the module docstring).
 
     ``prev``: previous forces (4,), NaN entries = none; ``ls``: NaN, or the forces of
@@ -456,19 +458,23 @@ def allocate_into(J, tau, prev, ls, P, out):
 
 
 @numba.njit(int64(_M, _V, _V, _V, _OUT1), cache=True, nogil=True, error_model="numpy")
-def allocate_one(J, tau, prev, P, out):
+def allocate_one(J: np.ndarray, tau: np.ndarray, prev: np.ndarray, P: np.ndarray, out: np.ndarray) -> int:
     """One sample at a Jacobian J (4, 3) [m/rad] -> code; see :func:`allocate_into`."""
     return allocate_into(J, tau, prev, NAN4, P, out)
 
 
 @numba.njit(int64(_M, _V, _V, _V, _V, _OUT1), cache=True, nogil=True, error_model="numpy")
-def allocate_one_from_least_squares(J, tau, prev, ls, P, out):
+def allocate_one_from_least_squares(
+    J: np.ndarray, tau: np.ndarray, prev: np.ndarray, ls: np.ndarray, P: np.ndarray, out: np.ndarray
+) -> int:
     """The second call after ``CODE_NEEDS_LSQ``, with ``ls`` from :func:`least_squares_forces` -> code."""
     return allocate_into(J, tau, prev, ls, P, out)
 
 
 @numba.njit(int64(_V, _M, _M, _V, _V, _V, _OUT1), cache=True, nogil=True, error_model="numpy")
-def allocate_one_at_angles(angles, m, a, tau, prev, P, out):
+def allocate_one_at_angles(
+    angles: np.ndarray, m: np.ndarray, a: np.ndarray, tau: np.ndarray, prev: np.ndarray, P: np.ndarray, out: np.ndarray
+) -> int:
     """One sample at ZYX angles (3,) [rad] (J from the leg kernel with the geometry m, a (4, 3) [m],
     kept in ``out[OUT_LEN:OUT_LEN_ANGLES]``) -> code; out (OUT_LEN_ANGLES,)."""
     if not (math.isfinite(angles[0]) and math.isfinite(angles[1]) and math.isfinite(angles[2])):
@@ -479,14 +485,16 @@ def allocate_one_at_angles(angles, m, a, tau, prev, P, out):
 
 
 @numba.njit(types.void(_T, _M, _V, _OUT2, _CODES), cache=True, nogil=True, error_model="numpy")
-def allocate_batch(J, tau, P, out, codes):
+def allocate_batch(J: np.ndarray, tau: np.ndarray, P: np.ndarray, out: np.ndarray, codes: np.ndarray) -> None:
     """N independent samples (no previous forces) at Jacobians J (N, 4, 3); out (N, OUT_LEN), codes (N,)."""
     for k in range(J.shape[0]):
         codes[k] = allocate_into(J[k], tau[k], NAN4, NAN4, P, out[k])
 
 
 @numba.njit(types.void(_M, _M, _M, _M, _V, _OUT2, _CODES), cache=True, nogil=True, error_model="numpy")
-def allocate_batch_at_angles(angles, m, a, tau, P, out, codes):
+def allocate_batch_at_angles(
+    angles: np.ndarray, m: np.ndarray, a: np.ndarray, tau: np.ndarray, P: np.ndarray, out: np.ndarray, codes: np.ndarray
+) -> None:
     """N independent samples at ZYX angles (N, 3) [rad]; out (N, OUT_LEN_ANGLES) (J in the tail), codes (N,)."""
     lengths = np.empty(4)
     for k in range(angles.shape[0]):
@@ -499,7 +507,7 @@ def allocate_batch_at_angles(angles, m, a, tau, P, out, codes):
 
 
 @numba.njit(types.void(_M, _V, _V, _V, _OUT1), cache=True, nogil=True, error_model="numpy")
-def describe(J, tau, forces, P, out):
+def describe(J: np.ndarray, tau: np.ndarray, forces: np.ndarray, P: np.ndarray, out: np.ndarray) -> None:
     """Fill ``out`` (OUT_LEN) for forces found elsewhere (the QP path): minors, null vector, three-leg
     check, torque error, internal force, margin, smallest force (NaN where the forces are NaN)."""
     _minors_and_null(J, out)

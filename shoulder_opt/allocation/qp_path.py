@@ -40,6 +40,8 @@ _EYE3 = np.eye(3)
 def _hcat(left: np.ndarray, right: np.ndarray) -> np.ndarray:
     """Columns of ``left`` then ``right`` (both 2-D; ``np.c_`` costs ~15 us per call)."""
     return np.concatenate((left, right), axis=1)
+
+
 #: default solver settings (common names of the QP layer); user settings override
 DEFAULT_SETTINGS = {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 4000}
 
@@ -150,8 +152,13 @@ class _Builder:
         return out
 
 
-def build_allocation_qp(J: np.ndarray, torque: np.ndarray, spec: AllocationSpec | None = None,
-                        previous: np.ndarray | None = None, regularization: float = 1e-6) -> QuadraticProgram:
+def build_allocation_qp(
+    J: np.ndarray,
+    torque: np.ndarray,
+    spec: AllocationSpec | None = None,
+    previous: np.ndarray | None = None,
+    regularization: float = 1e-6,
+) -> QuadraticProgram:
     """The allocation QP (main stage) for one sample, to inspect or solve with :mod:`shoulder_opt.qp`.
 
     Args:
@@ -205,8 +212,9 @@ class QPAllocation:
     bad solver name or setting fails there and not in the control loop.
     """
 
-    def __init__(self, spec: AllocationSpec, solver: str, settings: dict, home_J: np.ndarray,
-                 regularization: float = 1e-6) -> None:
+    def __init__(
+        self, spec: AllocationSpec, solver: str, settings: dict, home_J: np.ndarray, regularization: float = 1e-6
+    ) -> None:
         self.spec = spec
         self.solver = solver
         self.builder = _Builder(spec, regularization)
@@ -214,7 +222,8 @@ class QPAllocation:
         self._handles: dict = {}
         base = solver.split(":")[0] if ":" in solver else solver
         if solver not in available_solvers() and base not in ("qpsolvers", "casadi"):
-            raise AllocationError(f"unknown or uninstalled QP solver {solver!r}; available: {', '.join(available_solvers())}")
+            installed = ", ".join(available_solvers())
+            raise AllocationError(f"unknown or uninstalled QP solver {solver!r}; available: {installed}")
         scale = max(1.0, float(np.abs(spec.lower).max()), float(np.abs(spec.upper).max()))
         self.tol = max(10 * self.settings.get("eps_abs", 1e-9), 1e-9) * scale
         try:
@@ -237,7 +246,9 @@ class QPAllocation:
             handle.update(**data)
         return handle.solve() if solve else None
 
-    def solve(self, J: np.ndarray, tau: np.ndarray, prev):
+    def solve(
+        self, J: np.ndarray, tau: np.ndarray, prev: np.ndarray | None
+    ) -> tuple[np.ndarray, AllocationStatus, int]:
         """One sample -> ``(f (4,), status, iterations)``; never raises on finite input.
 
         J (4, 3) [m/rad], tau (3,) [N m], prev (4,) [N] or None (finite).

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import Enum
+
 import numpy as np
 
 
@@ -80,8 +81,10 @@ class AllocationResult:
     iterations: int = 0
 
     def __repr__(self) -> str:
-        return (f"AllocationResult(forces={self.forces.tolist()}, status={self.status.value!r}, "
-                f"internal_force={self.internal_force:.6g}, margin={self.margin:.6g}, solver={self.solver!r})")
+        return (
+            f"AllocationResult(forces={self.forces.tolist()}, status={self.status.value!r}, "
+            f"internal_force={self.internal_force:.6g}, margin={self.margin:.6g}, solver={self.solver!r})"
+        )
 
     @property
     def forces(self) -> np.ndarray:

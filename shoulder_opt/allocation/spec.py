@@ -91,8 +91,9 @@ def _failed(value: Any) -> tuple[tuple[int, float], ...]:
         try:
             items = [(leg, None) for leg in value]
         except TypeError:
-            raise AllocationError(f"failed must be None, an iterable of legs 0..3 or a mapping {{leg: None | force_N}}, "
-                                  f"got {value!r}") from None
+            raise AllocationError(
+                f"failed must be None, an iterable of legs 0..3 or a mapping {{leg: None | force_N}}, got {value!r}"
+            ) from None
     out: dict[int, float] = {}
     for leg, locked in items:
         if isinstance(leg, bool) or not isinstance(leg, (int, np.integer)) or not 0 <= int(leg) < N_LEGS:
@@ -114,7 +115,9 @@ def _constraints(value: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None
     except (TypeError, ValueError) as exc:
         raise AllocationError("constraints must be (C (m, 4), l (m,), u (m,)) [N]") from exc
     if C.ndim != 2 or C.shape[1] != N_LEGS or l.shape != (C.shape[0],) or u.shape != (C.shape[0],):
-        raise AllocationError(f"constraints must be (C (m, 4), l (m,), u (m,)), got shapes {C.shape}, {l.shape}, {u.shape}")
+        raise AllocationError(
+            f"constraints must be (C (m, 4), l (m,), u (m,)), got shapes {C.shape}, {l.shape}, {u.shape}"
+        )
     if not np.all(np.isfinite(C)) or np.any(np.isnan(l)) or np.any(np.isnan(u)) or np.any(l > u):
         raise AllocationError("constraints need a finite C and l <= u (no NaN; +-inf allowed in l, u)")
     return _read_only(C), _read_only(l), _read_only(u)
@@ -186,8 +189,11 @@ class AllocationSpec:
             "failed": failed,
             "singular_tol": _nonneg(self.singular_tol, "singular_tol", "1"),
             "constraints": _constraints(self.constraints),
-            "torque_weight": (None if self.torque_weight is None
-                           else _positive_vector(self.torque_weight, 3, "torque_weight", "1/(N m)^2")),
+            "torque_weight": (
+                None
+                if self.torque_weight is None
+                else _positive_vector(self.torque_weight, 3, "torque_weight", "1/(N m)^2")
+            ),
             "bounds": bounds,
             "cylinders": cylinders,
             "working": tuple(i for i in range(N_LEGS) if i not in dead),
