@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from shoulder_opt._validation import as_finite_scalar
 from shoulder_opt.actuators import (
     N_LEGS,
     ForceBounds,
@@ -48,13 +49,7 @@ def _objective(value: Any) -> Objective:
 def _real(value: Any, name: str, unit: str) -> float:
     if isinstance(value, bool):
         raise AllocationError(f"{name} must be a real number [{unit}], got {value!r}")
-    try:
-        out = float(value)
-    except (TypeError, ValueError) as exc:
-        raise AllocationError(f"{name} must be a real number [{unit}], got {value!r}") from exc
-    if not np.isfinite(out):
-        raise AllocationError(f"{name} must be finite [{unit}], got {value!r}")
-    return out
+    return as_finite_scalar(value, name, unit, error=AllocationError)
 
 
 def _nonneg(value: Any, name: str, unit: str, positive: bool = False) -> float:
