@@ -47,6 +47,16 @@ class AllocationStatus(str, Enum):
 STATUSES: tuple[AllocationStatus, ...] = tuple(AllocationStatus)
 
 
+def _view(lo: int, hi: int, doc: str) -> property:
+    """A read-only property: ``data[lo:hi]``."""
+    return property(lambda self: self.data[lo:hi], doc=doc)
+
+
+def _number(index: int, kind: type, doc: str) -> property:
+    """A read-only property: ``kind(data[index])`` (bool: nonzero)."""
+    return property(lambda self: kind(self.data[index]), doc=doc)
+
+
 @dataclass(frozen=True, slots=True, eq=False)
 class AllocationResult:
     """One allocation (frozen; its arrays are read-only views of one buffer owned by the result).
@@ -86,37 +96,14 @@ class AllocationResult:
             f"internal_force={self.internal_force:.6g}, margin={self.margin:.6g}, solver={self.solver!r})"
         )
 
-    @property
-    def forces(self) -> np.ndarray:
-        return self.data[0:4]
-
-    @property
-    def torque_error(self) -> np.ndarray:
-        return self.data[4:7]
-
-    @property
-    def null_vector(self) -> np.ndarray:
-        return self.data[7:11]
-
-    @property
-    def minor_determinants(self) -> np.ndarray:
-        return self.data[11:15]
-
-    @property
-    def internal_force(self) -> float:
-        return float(self.data[15])
-
-    @property
-    def margin(self) -> float:
-        return float(self.data[16])
-
-    @property
-    def min_force(self) -> float:
-        return float(self.data[17])
-
-    @property
-    def near_singular(self) -> bool:
-        return bool(self.data[18] != 0.0)
+    forces = _view(0, 4, "actuator forces f. Shape (4,) [N]")
+    torque_error = _view(4, 7, "J^T f - tau. Shape (3,) [N m]")
+    null_vector = _view(7, 11, "unit n with J^T n = 0. Shape (4,) [1]")
+    minor_determinants = _view(11, 15, "DM_i = det(J without row i). Shape (4,) [m^3/rad^3]")
+    internal_force = _number(15, float, "lambda = n . f [N]")
+    margin = _number(16, float, "smallest distance of a working force to its bounds [N]")
+    min_force = _number(17, float, "smallest working force [N]")
+    near_singular = _number(18, bool, "the three working legs are near singular")
 
     @property
     def ok(self) -> bool:
