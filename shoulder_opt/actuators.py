@@ -90,7 +90,7 @@ class ForceBounds:
         object.__setattr__(self, "upper", hi)
 
     @property
-    def force_bounds(self) -> "ForceBounds":
+    def force_bounds(self) -> ForceBounds:
         """Itself (so ForceBounds and HydraulicCylinder share this attribute)."""
         return self
 

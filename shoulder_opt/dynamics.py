@@ -46,8 +46,15 @@ def _world_inertia_times(R: np.ndarray, inertia_body: np.ndarray, v: np.ndarray,
 
 
 @_jit
-def torque_into(angles: np.ndarray, omega: np.ndarray, alpha: np.ndarray, inertia_body: np.ndarray,
-                first_moment: np.ndarray, gravity: np.ndarray, out: np.ndarray) -> bool:
+def torque_into(
+    angles: np.ndarray,
+    omega: np.ndarray,
+    alpha: np.ndarray,
+    inertia_body: np.ndarray,
+    first_moment: np.ndarray,
+    gravity: np.ndarray,
+    out: np.ndarray,
+) -> bool:
     """``tau = I alpha + omega x (I omega) - (R m c) x g`` with ``I = R I_body R^T`` for rows of
     angles, omega, alpha (N, 3) into ``out`` (N, 3) [N m]; False when an input is not finite."""
     R, h, i_al = np.empty((3, 3)), np.empty(3), np.empty(3)

@@ -59,7 +59,9 @@ class ShoulderGeometry:
         if self.lk < 0.0:
             raise GeometryError(f"ShoulderGeometry.lk must be >= 0 [m], got {self.lk}")
         if not self.lk < self.lp:
-            raise GeometryError(f"ShoulderGeometry.lk must be smaller than lp (moving points above C), got lk={self.lk}, lp={self.lp}")
+            raise GeometryError(
+                f"ShoulderGeometry.lk must be smaller than lp (moving points above C), got lk={self.lk}, lp={self.lp}"
+            )
         if not 0.0 < self.alpha < math.pi / 2:
             raise GeometryError(f"ShoulderGeometry.alpha must lie in (0, pi/2) [rad], got {self.alpha}")
         if not 0.0 < self.stroke_min < self.stroke_max:

@@ -259,8 +259,15 @@ def dh_rotations_batch(dh: np.ndarray) -> np.ndarray:
     """Eq. (7) with erratum 2 for D-H angles (N, 3) [rad] -> (N, 3, 3). Unchecked."""
     out = np.empty((dh.shape[0], 3, 3))
     for k in range(dh.shape[0]):
-        dh_rotation_into(math.cos(dh[k, 0]), math.sin(dh[k, 0]), math.cos(dh[k, 1]), math.sin(dh[k, 1]),
-                         math.cos(dh[k, 2]), math.sin(dh[k, 2]), out[k])
+        dh_rotation_into(
+            math.cos(dh[k, 0]),
+            math.sin(dh[k, 0]),
+            math.cos(dh[k, 1]),
+            math.sin(dh[k, 1]),
+            math.cos(dh[k, 2]),
+            math.sin(dh[k, 2]),
+            out[k],
+        )
     return out
 
 
@@ -357,7 +364,9 @@ def dh_from_rotation(R: object) -> np.ndarray:
     Rs, single = as_rotations(R)
     r23 = np.clip(Rs[:, 1, 2], -1.0, 1.0)
     if np.any(1.0 - np.abs(r23) < 1e-12):
-        raise InputError("D-H angles undefined: sin(theta_2) = 0 (|R[1, 2]| = 1), theta_1 and theta_3 are coupled there")
+        raise InputError(
+            "D-H angles undefined: sin(theta_2) = 0 (|R[1, 2]| = 1), theta_1 and theta_3 are coupled there"
+        )
     t2 = np.arccos(r23)
     t1 = np.arctan2(Rs[:, 2, 2], Rs[:, 0, 2])  # s2 > 0 divides out of eq. (10)
     t3 = np.arctan2(Rs[:, 1, 1], -Rs[:, 1, 0])  # eq. (11)

@@ -385,13 +385,21 @@ class SampledTrajectory(Trajectory):
             try:
                 values = [float(f) for f in fields]
             except ValueError:
-                if not rows and number == next(i for i, l in enumerate(lines, 1) if l.strip() and not l.strip().startswith("#")):
+                if not rows and number == next(
+                    i for i, l in enumerate(lines, 1) if l.strip() and not l.strip().startswith("#")
+                ):
                     continue  # header line
-                raise ControlError(f"{p}: line {number}: expected 4 numbers 't, theta_x, theta_y, theta_z', got {text!r}")
+                raise ControlError(
+                    f"{p}: line {number}: expected 4 numbers 't, theta_x, theta_y, theta_z', got {text!r}"
+                )
             if len(values) != 4:
-                raise ControlError(f"{p}: line {number}: expected 4 columns (t [s], theta_x, theta_y, theta_z [rad]), got {len(values)}")
+                raise ControlError(
+                    f"{p}: line {number}: expected 4 columns (t [s], theta_x, theta_y, theta_z [rad]), got {len(values)}"
+                )
             rows.append(values)
         if len(rows) < 2:
-            raise ControlError(f"{p}: need at least 2 data rows (t [s], theta_x, theta_y, theta_z [rad]), got {len(rows)}")
+            raise ControlError(
+                f"{p}: need at least 2 data rows (t [s], theta_x, theta_y, theta_z [rad]), got {len(rows)}"
+            )
         data = np.array(rows)
         return cls(data[:, 0], data[:, 1:], workspace_limit=workspace_limit)

@@ -43,8 +43,12 @@ def reference_lengths(angles, lb=0.20, lp=0.25, ld=0.05, lk=0.01, alpha=np.pi / 
 
 def reference_lengths_R(R, lb=0.20, lp=0.25, ld=0.05, lk=0.01, alpha=np.pi / 6) -> np.ndarray:
     sa, ca = np.sin(alpha), np.cos(alpha)
-    a = [np.array([lb * sa, -lb * ca, 0]), np.array([-lb * sa, -lb * ca, 0]),
-         np.array([-lb * sa, lb * ca, 0]), np.array([lb * sa, lb * ca, 0])]
+    a = [
+        np.array([lb * sa, -lb * ca, 0]),
+        np.array([-lb * sa, -lb * ca, 0]),
+        np.array([-lb * sa, lb * ca, 0]),
+        np.array([lb * sa, lb * ca, 0]),
+    ]
     p = R @ np.array([0, 0, lp])
     P1, P2 = np.array([0, -ld, -lk]), np.array([0, ld, -lk])
     bp = [P1, P1, P2, P2]

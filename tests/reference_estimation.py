@@ -12,8 +12,13 @@ from scipy.spatial.transform import Rotation
 def lsq_fit(lengths, start_R, weights=None) -> np.ndarray:
     """Rotation (3, 3) minimising ``sum w (l(R) - lengths)^2``, R = exp(v) start_R, from v = 0."""
     sw = np.sqrt(np.ones(4) if weights is None else weights)
-    sol = least_squares(lambda v: sw * (ik_lengths_R(Rotation.from_rotvec(v).as_matrix() @ start_R) - lengths),
-                        np.zeros(3), xtol=1e-15, ftol=1e-15, gtol=1e-15)
+    sol = least_squares(
+        lambda v: sw * (ik_lengths_R(Rotation.from_rotvec(v).as_matrix() @ start_R) - lengths),
+        np.zeros(3),
+        xtol=1e-15,
+        ftol=1e-15,
+        gtol=1e-15,
+    )
     return Rotation.from_rotvec(sol.x).as_matrix() @ start_R
 
 
@@ -24,6 +29,7 @@ def cost(R, lengths, weights=None) -> float:
 
 def cost_hessian(R, lengths, weights=None, h: float = 1e-5) -> np.ndarray:
     """Hessian (3, 3) of ``d -> cost(expm([d]x) R)`` at d = 0 by central differences [m^2/rad^2]."""
+
     def f(d):
         return cost(Rotation.from_rotvec(d).as_matrix() @ R, lengths, weights)
 
@@ -37,5 +43,13 @@ def cost_hessian(R, lengths, weights=None, h: float = 1e-5) -> np.ndarray:
 
 def length_jacobian(R, h: float = 1e-6) -> np.ndarray:
     """d l(expm([d]x) R) / d d at 0 by central differences (4, 3) [m/rad]."""
-    return np.column_stack([(ik_lengths_R(Rotation.from_rotvec(e).as_matrix() @ R)
-                             - ik_lengths_R(Rotation.from_rotvec(-e).as_matrix() @ R)) / (2 * h) for e in np.eye(3) * h])
+    return np.column_stack(
+        [
+            (
+                ik_lengths_R(Rotation.from_rotvec(e).as_matrix() @ R)
+                - ik_lengths_R(Rotation.from_rotvec(-e).as_matrix() @ R)
+            )
+            / (2 * h)
+            for e in np.eye(3) * h
+        ]
+    )

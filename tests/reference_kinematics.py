@@ -39,14 +39,24 @@ def ik_lengths(angles, **geometry) -> np.ndarray:
 def fk_branches(lengths, tol: float = 1e-9, **geometry) -> list[np.ndarray]:
     """Every distinct rotation (3, 3) whose lengths match ``lengths`` within ``tol`` [m]."""
     found: list[np.ndarray] = []
-    grid = [(x, y, z) for x in np.linspace(-np.pi, np.pi, 5, endpoint=False)
-            for y in (-1.2, -0.4, 0.4, 1.2) for z in np.linspace(-np.pi, np.pi, 5, endpoint=False)]
+    grid = [
+        (x, y, z)
+        for x in np.linspace(-np.pi, np.pi, 5, endpoint=False)
+        for y in (-1.2, -0.4, 0.4, 1.2)
+        for z in np.linspace(-np.pi, np.pi, 5, endpoint=False)
+    ]
     for start in grid:
-        sol = least_squares(lambda v: ik_lengths_R(Rotation.from_rotvec(v).as_matrix(), **geometry) - lengths,
-                            Rotation.from_euler("ZYX", start[::-1]).as_rotvec(), xtol=1e-15, ftol=1e-15, gtol=1e-15)
+        sol = least_squares(
+            lambda v: ik_lengths_R(Rotation.from_rotvec(v).as_matrix(), **geometry) - lengths,
+            Rotation.from_euler("ZYX", start[::-1]).as_rotvec(),
+            xtol=1e-15,
+            ftol=1e-15,
+            gtol=1e-15,
+        )
         R = Rotation.from_rotvec(sol.x).as_matrix()
         if np.max(np.abs(ik_lengths_R(R, **geometry) - lengths)) < tol and all(
-                np.linalg.norm(R - Q) > 1e-6 for Q in found):
+            np.linalg.norm(R - Q) > 1e-6 for Q in found
+        ):
             found.append(R)
     return found
 

@@ -4,7 +4,8 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from shoulder_opt.actuators import ForceBounds, HydraulicCylinder, as_force_bounds
 from shoulder_opt.errors import AllocationError, GeometryError, ShoulderOptError
@@ -47,7 +48,9 @@ def test_chamber_pressures_at_the_bounds_reach_supply_and_vectorise():
     np.testing.assert_allclose(pA[:2], [c.supply_pressure, c.tank_pressure])
     np.testing.assert_allclose(pB[:2], [c.tank_pressure, c.supply_pressure])
     # zero force: both chambers above tank cannot be; the piston side is at tank, rod side balances
-    assert pA[2] == pytest.approx(c.tank_pressure) and pB[2] == pytest.approx(c.tank_pressure * c.piston_area / c.annulus_area)
+    assert pA[2] == pytest.approx(c.tank_pressure) and pB[2] == pytest.approx(
+        c.tank_pressure * c.piston_area / c.annulus_area
+    )
     with pytest.raises(AllocationError, match="outside the cylinder bounds"):
         c.chamber_pressures(c.max_push_force * 1.01)
     with pytest.raises(AllocationError, match="finite"):
@@ -56,8 +59,16 @@ def test_chamber_pressures_at_the_bounds_reach_supply_and_vectorise():
 
 @pytest.mark.parametrize(
     "kwargs",
-    [dict(bore_diameter=0.0), dict(rod_diameter=0.03), dict(rod_diameter=-0.001), dict(tank_pressure=8e6),
-     dict(rated_flow=0.0), dict(supply_pressure=float("nan")), dict(bore_diameter="a"), dict(rod_diameter=0.0249)],
+    [
+        dict(bore_diameter=0.0),
+        dict(rod_diameter=0.03),
+        dict(rod_diameter=-0.001),
+        dict(tank_pressure=8e6),
+        dict(rated_flow=0.0),
+        dict(supply_pressure=float("nan")),
+        dict(bore_diameter="a"),
+        dict(rod_diameter=0.0249),
+    ],
 )
 def test_bad_cylinder_parameters(kwargs):
     with pytest.raises(GeometryError):

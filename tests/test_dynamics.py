@@ -2,7 +2,8 @@
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from shoulder_opt.dynamics import PlatformDynamics, RigidBody, angular_motion_from_rates
@@ -60,7 +61,10 @@ def test_payload_adds_like_one_combined_cloud():
 
 
 def test_inertial_torque_is_rate_of_angular_momentum_by_finite_differences():
-    dyn = PlatformDynamics(gravity=(0, 0, 0), platform=RigidBody(2.0, (0.01, -0.02, 0.23), [[0.01, 0.001, 0], [0.001, 0.02, 0], [0, 0, 0.025]]))
+    dyn = PlatformDynamics(
+        gravity=(0, 0, 0),
+        platform=RigidBody(2.0, (0.01, -0.02, 0.23), [[0.01, 0.001, 0], [0.001, 0.02, 0], [0, 0, 0.025]]),
+    )
     q0, q1, q2 = np.array([0.1, -0.2, 0.3]), np.array([0.5, 0.3, -0.7]), np.array([-1.0, 2.0, 0.4])
     q = lambda t: q0 + q1 * t + q2 * t**2  # noqa: E731
     h = 1e-5
@@ -92,7 +96,12 @@ def test_static_torque_balances_gravity_potential(g):
     V = lambda Rm: -np.asarray(g) @ (Rm @ mc)  # noqa: E731  potential energy
     h = 1e-6
     # actuator torque about axis k = dV/d(eps_k) for R <- expm([e_k] eps) R
-    dV = np.array([(V(Rotation.from_rotvec(h * e).as_matrix() @ R) - V(Rotation.from_rotvec(-h * e).as_matrix() @ R)) / (2 * h) for e in np.eye(3)])
+    dV = np.array(
+        [
+            (V(Rotation.from_rotvec(h * e).as_matrix() @ R) - V(Rotation.from_rotvec(-h * e).as_matrix() @ R)) / (2 * h)
+            for e in np.eye(3)
+        ]
+    )
     np.testing.assert_allclose(dyn.torque(q, np.zeros(3), np.zeros(3)), dV, rtol=1e-6, atol=1e-9)
     np.testing.assert_allclose(dyn.gravity_torque(q), -dV, rtol=1e-6, atol=1e-9)
 
@@ -101,7 +110,9 @@ def test_batch_matches_single_and_home_gravity_is_zero():
     """The per-sample path (Python floats) against the batch path (numpy), also with a payload,
     a wall mounting and list input (which takes the checked path)."""
     np.testing.assert_allclose(PlatformDynamics().torque(np.zeros(3), np.zeros(3), np.zeros(3)), 0.0, atol=1e-12)
-    payload = RigidBody(mass=1.5, com=(0.03, -0.02, 0.3), inertia=((2e-3, 1e-4, 0.0), (1e-4, 3e-3, 2e-4), (0.0, 2e-4, 4e-3)))
+    payload = RigidBody(
+        mass=1.5, com=(0.03, -0.02, 0.3), inertia=((2e-3, 1e-4, 0.0), (1e-4, 3e-3, 2e-4), (0.0, 2e-4, 4e-3))
+    )
     rng = np.random.default_rng(3)
     q, w, a = rng.uniform(-0.5, 0.5, (3, 5, 3))
     for dyn in (PlatformDynamics(), PlatformDynamics(payload=payload, gravity=(0.0, -9.81, 1.0))):
@@ -109,7 +120,9 @@ def test_batch_matches_single_and_home_gravity_is_zero():
         assert T.shape == (5, 3)
         for i in range(5):
             np.testing.assert_allclose(dyn.torque(q[i], w[i], a[i]), T[i], rtol=1e-12, atol=1e-14)
-            np.testing.assert_allclose(dyn.torque(q[i].tolist(), w[i].tolist(), a[i].tolist()), T[i], rtol=1e-12, atol=1e-14)
+            np.testing.assert_allclose(
+                dyn.torque(q[i].tolist(), w[i].tolist(), a[i].tolist()), T[i], rtol=1e-12, atol=1e-14
+            )
 
 
 def test_bad_inputs():

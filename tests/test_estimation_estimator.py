@@ -147,8 +147,18 @@ def test_bad_arguments_raise():
         est.update(ROBOT.inverse_kinematics(np.zeros(3)), omega=[0.0, 0.0, 0.0])
     with pytest.raises(InputError):
         est.update(ROBOT.inverse_kinematics(np.zeros(3)), omega=[0.0, 0.0, 0.0], dt=-1.0)
-    for kw in ({"sigma": 0.0}, {"sigma": [1e-4] * 4}, {"weights": [1, 1, 1, 0]}, {"weights": [1, 1, 1]}, {"false_alarm_rate": 0.0},
-               {"window": 5}, {"prior_sigma": -1.0}, {"singular_threshold": 1.5}, {"xtol": 0.0}, {"max_iter": 0}):
+    for kw in (
+        {"sigma": 0.0},
+        {"sigma": [1e-4] * 4},
+        {"weights": [1, 1, 1, 0]},
+        {"weights": [1, 1, 1]},
+        {"false_alarm_rate": 0.0},
+        {"window": 5},
+        {"prior_sigma": -1.0},
+        {"singular_threshold": 1.5},
+        {"xtol": 0.0},
+        {"max_iter": 0},
+    ):
         with pytest.raises(InputError):
             OrientationEstimator(ROBOT, **kw)
     with pytest.raises(InputError):
@@ -216,7 +226,9 @@ def test_bias_is_isolated_on_a_moving_trajectory_and_three_leg_estimate_stays_ac
             w = np.ones(4)
             w[leg] = 0.0
             ref = ROBOT.forward_kinematics_lsq(L[iso + 1 + k], guess=A[iso + 1 + k], weights=w)
-            assert np.max(np.abs(after[k].angles - ref.angles)) < 1e-3 * max(1.0, np.max(np.abs(ref.angles - A[iso + 1 + k])) / 1e-3)
+            assert np.max(np.abs(after[k].angles - ref.angles)) < 1e-3 * max(
+                1.0, np.max(np.abs(ref.angles - A[iso + 1 + k])) / 1e-3
+            )
     # ... and its error is consistent with its reported covariance: Mahalanobis ~ chi2(3)
     Rt = so3.rotation_from_angles(A[iso + 1 :][ok])
     Rh = so3.rotation_from_angles(np.array([e.angles for e in after])[ok])
@@ -246,7 +258,9 @@ def test_three_leg_singular_pose_is_flagged_and_finite():
     assert e.status == "three_leg_singular" and not e.valid
     assert np.isfinite(e.angles).all() and np.isfinite(e.covariance).all()
     # the reported covariance is large in the unobservable direction
-    assert np.max(np.linalg.eigvalsh(e.covariance)) > 100 * np.max(np.linalg.eigvalsh(ROBOT.forward_kinematics_lsq(l, sigma=SIGMA).covariance))
+    assert np.max(np.linalg.eigvalsh(e.covariance)) > 100 * np.max(
+        np.linalg.eigvalsh(ROBOT.forward_kinematics_lsq(l, sigma=SIGMA).covariance)
+    )
 
 
 def test_no_isolation_without_motion():
@@ -273,7 +287,13 @@ def test_detectable_bias_and_isolator_validation():
 
 
 def test_statuses_are_string_enums_and_estimates_do_not_alias_state():
-    assert {s.value for s in EstimateStatus} == {"ok", "fault_detected", "three_leg_singular", "not_converged", "invalid_input"}
+    assert {s.value for s in EstimateStatus} == {
+        "ok",
+        "fault_detected",
+        "three_leg_singular",
+        "not_converged",
+        "invalid_input",
+    }
     assert EstimateStatus.OK.ok and not any(s.ok for s in EstimateStatus if s is not EstimateStatus.OK)
     assert EstimateStatus("fault_detected") == "fault_detected" and {EstimateStatus.OK} <= {"ok"}
     est = OrientationEstimator(ROBOT)

@@ -76,7 +76,9 @@ def test_noisy_error_not_larger_than_closed_form_and_covariance_matches():
 def test_matches_scipy_least_squares_on_ik_residual():
     A, Ln = _noisy(15, 1e-4, 3)
     for a, l in zip(A, Ln):
-        ref = least_squares(lambda x: ROBOT.inverse_kinematics(x) - l, a, jac="3-point", xtol=1e-15, ftol=1e-15, gtol=1e-15)
+        ref = least_squares(
+            lambda x: ROBOT.inverse_kinematics(x) - l, a, jac="3-point", xtol=1e-15, ftol=1e-15, gtol=1e-15
+        )
         res = ROBOT.forward_kinematics_lsq(l)
         # same minimiser (scipy's finite-difference Jacobian limits it to ~1e-9 rad) ...
         assert np.max(np.abs(res.angles - ref.x)) < 1e-8
@@ -91,7 +93,14 @@ def test_weights_match_scipy_and_covariance_scales():
     A, Ln = _noisy(10, 1e-4, 4)
     w = np.array([1.0, 4.0, 0.25, 2.0])
     for a, l in zip(A, Ln):
-        ref = least_squares(lambda x: np.sqrt(w) * (ROBOT.inverse_kinematics(x) - l), a, jac="3-point", xtol=1e-15, ftol=1e-15, gtol=1e-15)
+        ref = least_squares(
+            lambda x: np.sqrt(w) * (ROBOT.inverse_kinematics(x) - l),
+            a,
+            jac="3-point",
+            xtol=1e-15,
+            ftol=1e-15,
+            gtol=1e-15,
+        )
         res = ROBOT.forward_kinematics_lsq(l, weights=w, sigma=2e-4)
         assert np.max(np.abs(res.angles - ref.x)) < 1e-8
         r = ROBOT.inverse_kinematics(res.angles) - l
@@ -128,7 +137,9 @@ def test_far_lengths_return_best_fit_flagged():
     assert not short.converged
 
 
-@pytest.mark.parametrize("bad", [[np.nan, 0.3, 0.3, 0.3], [np.inf, 0.3, 0.3, 0.3], [0.3, 0.3, 0.3], [0.3, -0.1, 0.3, 0.3], "x"])
+@pytest.mark.parametrize(
+    "bad", [[np.nan, 0.3, 0.3, 0.3], [np.inf, 0.3, 0.3, 0.3], [0.3, 0.3, 0.3], [0.3, -0.1, 0.3, 0.3], "x"]
+)
 def test_bad_lengths_raise(bad):
     with pytest.raises(KinematicsError):
         ROBOT.forward_kinematics_lsq(bad)
@@ -211,8 +222,9 @@ def test_newton_kernel_derivatives_against_finite_differences(a, noise, seed):
     lm = ROBOT.inverse_kinematics(a) + noise * rng.standard_normal(4)
     w = rng.uniform(0.5, 2.0, 4)
     r, J, A, g, S = np.empty(4), np.empty((4, 3)), np.empty(6), np.empty(3), np.empty(6)
-    cost = lsq_kernels.evaluate_into(R, lm, w, ROBOT.moving_points, ROBOT.base_points, r, J, A, g, S,
-                                     np.empty(4), np.empty((4, 3)), np.empty((4, 3)))
+    cost = lsq_kernels.evaluate_into(
+        R, lm, w, ROBOT.moving_points, ROBOT.base_points, r, J, A, g, S, np.empty(4), np.empty((4, 3)), np.empty((4, 3))
+    )
     Jfd = length_jacobian(R)
     np.testing.assert_allclose(J, Jfd, atol=1e-9)
     np.testing.assert_allclose(r, ROBOT.inverse_kinematics(a) - lm, atol=1e-15)

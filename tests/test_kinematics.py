@@ -89,10 +89,12 @@ def test_ik_equals_vector_loop_and_eq16(angles):
     k4, k5 = 2 * lb * ld * np.sin(al), -2 * lb * ld * np.cos(al)
     c1, s1, c2, s2, c3, s3 = np.cos(t1), np.sin(t1), np.cos(t2), np.sin(t2), np.cos(t3), np.sin(t3)
     X = s1 * c3 - c1 * c2 * s3
-    eq16 = [k1 + k2 * c2 + k3 * c1 * s2 + k4 * X + k5 * s2 * s3,
-            k1 + k2 * c2 - k3 * c1 * s2 - k4 * X + k5 * s2 * s3,
-            k1 - k2 * c2 - k3 * c1 * s2 + k4 * X + k5 * s2 * s3,
-            k1 - k2 * c2 + k3 * c1 * s2 - k4 * X + k5 * s2 * s3]
+    eq16 = [
+        k1 + k2 * c2 + k3 * c1 * s2 + k4 * X + k5 * s2 * s3,
+        k1 + k2 * c2 - k3 * c1 * s2 - k4 * X + k5 * s2 * s3,
+        k1 - k2 * c2 - k3 * c1 * s2 + k4 * X + k5 * s2 * s3,
+        k1 - k2 * c2 + k3 * c1 * s2 - k4 * X + k5 * s2 * s3,
+    ]
     np.testing.assert_allclose(l**2, eq16, atol=1e-14)
 
 
@@ -144,7 +146,9 @@ def test_fk_finds_the_base_plane_mirror(angles):
     assert not ROBOT.in_workspace(mirror_angles)
 
 
-@pytest.mark.parametrize("angles", [[0.0, 0.0, 0.0], [0.3, -0.2, 0.45], [0.55, 0.1, -0.2], [-0.1, 0.6, 0.3], [0.2, 0.0, 0.0]])
+@pytest.mark.parametrize(
+    "angles", [[0.0, 0.0, 0.0], [0.3, -0.2, 0.45], [0.55, 0.1, -0.2], [-0.1, 0.6, 0.3], [0.2, 0.0, 0.0]]
+)
 def test_fk_candidates_are_every_root_of_the_four_lengths(angles):
     """Brute force (least squares from 100 starts over SO(3)) finds the same set of poses."""
     l = ik_lengths(angles)
@@ -247,8 +251,11 @@ def test_jacobian_equals_Jl_times_Jp(angles):
 
 
 @settings(max_examples=30)
-@given(workspace_angles(), st.tuples(*[st.floats(-1e4, 1e4)] * 4).map(np.array),
-       st.tuples(*[st.floats(-3, 3)] * 3).map(np.array))
+@given(
+    workspace_angles(),
+    st.tuples(*[st.floats(-1e4, 1e4)] * 4).map(np.array),
+    st.tuples(*[st.floats(-3, 3)] * 3).map(np.array),
+)
 def test_virtual_work(angles, f, omega):
     J = ROBOT.jacobian(angles)
     tau = J.T @ f

@@ -58,8 +58,9 @@ def test_bad_problem(kwargs, match):
 def test_problem_is_frozen_and_normalised():
     p = TrackingProblem(tracking_weight=2.0, leg_rate_limit=0.3, input_weight=[1, 2, 3])
     assert p.tracking_weight == (2.0, 2.0, 2.0) and p.input_weight == (1.0, 2.0, 3.0)
-    assert p.leg_rate_limit == (0.3,) * 4 and p == TrackingProblem(tracking_weight=[2, 2, 2], leg_rate_limit=[0.3] * 4,
-                                                                   input_weight=(1, 2, 3))
+    assert p.leg_rate_limit == (0.3,) * 4 and p == TrackingProblem(
+        tracking_weight=[2, 2, 2], leg_rate_limit=[0.3] * 4, input_weight=(1, 2, 3)
+    )
     with pytest.raises(AttributeError):
         p.horizon = 3  # type: ignore[misc]
     lo, hi = TrackingMPC(ROBOT, P(horizon=3, leg_rate_limit=0.3, leg_rate_margin=0.1)).leg_rate_bounds
@@ -147,8 +148,10 @@ def test_max_iter_one_falls_back():
     s = mpc.step(np.radians([5.0, 0, 0]), TRAJ.horizon(0.0, 0.01, 10))
     assert s.status == MPCStatus.FALLBACK_ZERO and not s.status.ok
     assert (s.qp_status, s.soft_qp_status) == (MAX_ITER, MAX_ITER)  # hard QP, then the soft one
-    assert [(t.soft, t.solver, t.status, t.iterations) for t in s.attempts] == [(False, "osqp", MAX_ITER, 1),
-                                                                                (True, "osqp", MAX_ITER, 1)]
+    assert [(t.soft, t.solver, t.status, t.iterations) for t in s.attempts] == [
+        (False, "osqp", MAX_ITER, 1),
+        (True, "osqp", MAX_ITER, 1),
+    ]
     assert s.iterations == 2 and s.solver == "" and s.message == ""
     np.testing.assert_array_equal(s.omega, 0.0)
     hard_only = TrackingMPC(ROBOT, P(horizon=10, soft_constraints=False), solver_settings={"max_iter": 1})
@@ -176,8 +179,13 @@ def test_fallback_solver_solves_what_the_solver_does_not():
 
 
 def test_fallback_solver_failing_too_goes_soft_then_falls_back():
-    mpc = TrackingMPC(ROBOT, P(horizon=10), solver_settings={"max_iter": 1}, fallback_solver="osqp",
-                      fallback_solver_settings={"max_iter": 1})
+    mpc = TrackingMPC(
+        ROBOT,
+        P(horizon=10),
+        solver_settings={"max_iter": 1},
+        fallback_solver="osqp",
+        fallback_solver_settings={"max_iter": 1},
+    )
     s = mpc.step(np.radians([5.0, 0, 0]), TRAJ.horizon(0.0, 0.01, 10))
     assert s.status == MPCStatus.FALLBACK_ZERO and s.solver == ""
     assert [(t.soft, t.status) for t in s.attempts] == [(False, MAX_ITER)] * 2 + [(True, MAX_ITER)] * 2
@@ -269,8 +277,11 @@ def test_solver_failure_returns_safe_command(solver):
     mpc = TrackingMPC(ROBOT, P(horizon=6), solver=solver, solver_settings={"max_iter": 1})
     s = mpc.step(np.radians([5.0, 0, 0]), TRAJ.horizon(0.0, 0.01, 6))
     assert not s.status.ok and s.status == MPCStatus.FALLBACK_ZERO
-    assert s.qp_status in (MAX_ITER, INFEASIBLE, QPStatus.ERROR) and s.soft_qp_status in (MAX_ITER, INFEASIBLE,
-                                                                                         QPStatus.ERROR)
+    assert s.qp_status in (MAX_ITER, INFEASIBLE, QPStatus.ERROR) and s.soft_qp_status in (
+        MAX_ITER,
+        INFEASIBLE,
+        QPStatus.ERROR,
+    )
     np.testing.assert_array_equal(s.omega, 0.0)
 
 

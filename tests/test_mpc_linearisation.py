@@ -20,8 +20,7 @@ M = np.array(ROBOT.moving_points)
 A_PTS = np.array(ROBOT.base_points)
 DT = 0.01
 #: tolerances per array: exact maps to rounding, finite-difference derivatives to ~h^2 + eps/h
-TOL = {"A": 1e-13, "R": 1e-12, "theta": 1e-10, "lengths": 1e-12, "phi": 1e-9, "B": 1e-10 * DT, "J": 1e-8,
-       "Minv": 1e-8}
+TOL = {"A": 1e-13, "R": 1e-12, "theta": 1e-10, "lengths": 1e-12, "phi": 1e-9, "B": 1e-10 * DT, "J": 1e-8, "Minv": 1e-8}
 
 
 def _case(seed: int, N: int, scale: float):
@@ -71,8 +70,9 @@ def test_tracking_error_near_pi():
     # R Rref^T = exp(-w): the same rotation as exp(w') with |w'| = pi - 1e-7 (scipy's branch may differ in sign)
     for phi in lin.phi:
         assert abs(np.linalg.norm(phi) - (math.pi - 1e-7)) < 1e-9
-        np.testing.assert_allclose(Rotation.from_rotvec(phi).as_matrix(), Rotation.from_rotvec(-w).as_matrix(),
-                                   atol=1e-9)
+        np.testing.assert_allclose(
+            Rotation.from_rotvec(phi).as_matrix(), Rotation.from_rotvec(-w).as_matrix(), atol=1e-9
+        )
 
 
 def test_predicted_angles_are_the_perturbed_rotations():
@@ -89,7 +89,8 @@ def test_shift_index_advances_each_block_by_one_sample():
     # two blocks: width 2 then width 1; entries labelled (block, sample, component)
     v = np.concatenate(([10 * k + j for k in range(N) for j in range(2)], [100 + k for k in range(N)]))
     out = v[shift_index([2, 1], N)]
-    expect = np.concatenate(([10 * min(k + 1, N - 1) + j for k in range(N) for j in range(2)],
-                             [100 + min(k + 1, N - 1) for k in range(N)]))
+    expect = np.concatenate(
+        ([10 * min(k + 1, N - 1) + j for k in range(N) for j in range(2)], [100 + min(k + 1, N - 1) for k in range(N)])
+    )
     np.testing.assert_array_equal(out, expect)
     np.testing.assert_array_equal(shift_index([3], 1), [0, 1, 2])

@@ -57,8 +57,13 @@ def _csv_trajectory():
 
 @pytest.mark.parametrize(
     "traj",
-    [FigureEightTrajectory(math.radians(20), 4.0), ConeTrajectory(math.radians(20), 3.0, ramp=0.3), book_trajectory(),
-     MinimumJerkTrajectory([0, 0, 0], np.radians([25, -25, 20]), 1.0), _csv_trajectory()],
+    [
+        FigureEightTrajectory(math.radians(20), 4.0),
+        ConeTrajectory(math.radians(20), 3.0, ramp=0.3),
+        book_trajectory(),
+        MinimumJerkTrajectory([0, 0, 0], np.radians([25, -25, 20]), 1.0),
+        _csv_trajectory(),
+    ],
     ids=["figure8", "cone", "book", "min_jerk", "csv"],
 )
 def test_closed_loop_each_trajectory(traj):
@@ -112,8 +117,13 @@ def test_fallback_solver_removes_the_osqp_limit(nmpc_run):
     sample solved (no soft solve, no fallback), tracking as the NMPC."""
     pytest.importorskip("daqp")
     traj, nlp = nmpc_run
-    ctl = TrackingMPC(ROBOT, TrackingProblem(horizon=10), solver="osqp", solver_settings={"max_iter": 400},
-                      fallback_solver="qpsolvers:daqp")
+    ctl = TrackingMPC(
+        ROBOT,
+        TrackingProblem(horizon=10),
+        solver="osqp",
+        solver_settings={"max_iter": 400},
+        fallback_solver="qpsolvers:daqp",
+    )
     qp = ClosedLoopSimulation(ROBOT, traj, ctl, estimator="truth", allocator=None, dynamics=None).run(0.8)
     _check_physics(qp, ctl)
     assert all(s is MPCStatus.SOLVED for s in qp.status)
@@ -155,8 +165,15 @@ def test_stuck_leg_is_locked_and_the_platform_stays_in_workspace(solver):
     the hard and the soft QP: the shifted-plan fallback, still inside)."""
     f = LegFailure(2, "stuck", 0.5, detection_delay=0.0)
     mpc = TrackingMPC(ROBOT, solver=solver)
-    res = ClosedLoopSimulation(ROBOT, FigureEightTrajectory(math.radians(20), 4.0), mpc, estimator="truth",
-                               allocator=None, dynamics=None, failure=f).run(1.5)
+    res = ClosedLoopSimulation(
+        ROBOT,
+        FigureEightTrajectory(math.radians(20), 4.0),
+        mpc,
+        estimator="truth",
+        allocator=None,
+        dynamics=None,
+        failure=f,
+    ).run(1.5)
     if solver == "piqp":
         assert all(s.ok for s in res.status)
     _check_physics(res, mpc)
@@ -202,6 +219,7 @@ def test_auto_components_and_a_broken_allocator_hook():
     """'auto' uses the real OrientationEstimator; an allocator that refuses (a ShoulderOptError) is
     recorded as unavailable and the run goes on (the MPC result is unaffected); a programming error
     in a user hook (here a wrong signature) is not swallowed."""
+
     class RefusingDynamics:
         def torque(self, angles, omega, alpha):
             raise ControlError("no mass properties for this payload")
@@ -215,16 +233,23 @@ def test_auto_components_and_a_broken_allocator_hook():
             raise AssertionError("not reached")
 
     traj = FigureEightTrajectory(math.radians(20), 4.0)
-    sim = ClosedLoopSimulation(ROBOT, traj, TrackingMPC(ROBOT, TrackingProblem(horizon=10)), noise=1e-5, allocator=Alloc(),
-                               dynamics=RefusingDynamics())
+    sim = ClosedLoopSimulation(
+        ROBOT,
+        traj,
+        TrackingMPC(ROBOT, TrackingProblem(horizon=10)),
+        noise=1e-5,
+        allocator=Alloc(),
+        dynamics=RefusingDynamics(),
+    )
     assert isinstance(sim.estimator, OrientationEstimator)
     res = sim.run(0.6)
     assert res.forces is None and res.components["allocator"].startswith("allocation unavailable: ControlError")
     assert res.components["estimator"] == "OrientationEstimator"
     _check_physics(res, sim.controller)
     assert res.summary(settle_time=0.3)["rms_error_deg"] < 0.1
-    bad = ClosedLoopSimulation(ROBOT, traj, TrackingMPC(ROBOT, TrackingProblem(horizon=10)), allocator=Alloc(),
-                               dynamics=BadDynamics())
+    bad = ClosedLoopSimulation(
+        ROBOT, traj, TrackingMPC(ROBOT, TrackingProblem(horizon=10)), allocator=Alloc(), dynamics=BadDynamics()
+    )
     with pytest.raises(TypeError):
         bad.run(0.05)
 

@@ -92,9 +92,18 @@ def test_dh_round_trip_and_singularity():
         so3.dh_from_rotation(so3.rotation_from_dh([0.3, 0.0, 0.2]))
 
 
-@pytest.mark.parametrize("fn, bad", [(so3.exp, [0.0, 0.0]), (so3.exp, [np.nan, 0, 0]), (so3.log, np.eye(2)),
-                                     (so3.log, np.full((3, 3), np.inf)), (so3.hat, "abc"),
-                                     (so3.rotation_from_angles, [[0.0, 0.0, 0.0, 0.0]]), (so3.angles_from_rotation, None)])
+@pytest.mark.parametrize(
+    "fn, bad",
+    [
+        (so3.exp, [0.0, 0.0]),
+        (so3.exp, [np.nan, 0, 0]),
+        (so3.log, np.eye(2)),
+        (so3.log, np.full((3, 3), np.inf)),
+        (so3.hat, "abc"),
+        (so3.rotation_from_angles, [[0.0, 0.0, 0.0, 0.0]]),
+        (so3.angles_from_rotation, None),
+    ],
+)
 def test_bad_input_raises(fn, bad):
     with pytest.raises(InputError):
         fn(bad)

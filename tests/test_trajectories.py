@@ -54,7 +54,9 @@ def test_derivatives_match_finite_differences(traj):
 
 def test_book_trajectory_waypoints_and_rest():
     b = book_trajectory()
-    np.testing.assert_allclose(b.sample([0.0, 1.0, 2.0]), np.radians([[30, 0, 0], [0, 30, -30], [30, 0, 0]]), atol=1e-12)
+    np.testing.assert_allclose(
+        b.sample([0.0, 1.0, 2.0]), np.radians([[30, 0, 0], [0, 30, -30], [30, 0, 0]]), atol=1e-12
+    )
     np.testing.assert_allclose(b.evaluate([0.0, 1.0, 2.0]).angle_rates, 0.0, atol=1e-12)
     # each segment is a cubic: the third difference of evenly spaced samples is constant
     t = np.linspace(0.1, 0.9, 9)

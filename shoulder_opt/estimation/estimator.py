@@ -131,14 +131,18 @@ def _solve3_rows(J: np.ndarray, j: int, b: np.ndarray) -> tuple[bool, float, flo
         return False, 0.0, 0.0, 0.0
     y0, y1, y2 = b[r0], b[r1], b[r2]
     inv = 1.0 / det
-    return (True, (A0 * y0 + (c * h - b_ * i) * y1 + (b_ * f - c * e) * y2) * inv,
-            (A1 * y0 + (a * i - c * g) * y1 + (c * d - a * f) * y2) * inv,
-            (A2 * y0 + (b_ * g - a * h) * y1 + (a * e - b_ * d) * y2) * inv)
+    return (
+        True,
+        (A0 * y0 + (c * h - b_ * i) * y1 + (b_ * f - c * e) * y2) * inv,
+        (A1 * y0 + (a * i - c * g) * y1 + (c * d - a * f) * y2) * inv,
+        (A2 * y0 + (b_ * g - a * h) * y1 + (a * e - b_ * d) * y2) * inv,
+    )
 
 
 @_jit
-def three_leg_bias(R: np.ndarray, lm: np.ndarray, r: np.ndarray, J: np.ndarray, j: int, m: np.ndarray,
-                   a: np.ndarray) -> float:
+def three_leg_bias(
+    R: np.ndarray, lm: np.ndarray, r: np.ndarray, J: np.ndarray, j: int, m: np.ndarray, a: np.ndarray
+) -> float:
     """Bias on leg j that makes the four lengths consistent: ``lm_j - l_j(R_3)`` [m] with ``R_3``
     the pose fitting the other three legs exactly (two Newton steps from R, where the residuals r
     and the Jacobian J were evaluated). NaN at the three-leg singularity."""
@@ -160,10 +164,29 @@ def three_leg_bias(R: np.ndarray, lm: np.ndarray, r: np.ndarray, J: np.ndarray, 
 
 
 @_jit
-def update_into(lm: np.ndarray, R: np.ndarray, has_prev: bool, omega: np.ndarray, h: float, w: np.ndarray,
-                sw: np.ndarray, sigma: float, gate: float, fail_residual: float, t_detect: float, isolate: bool,
-                faulty: int, mu: float, xtol: float, max_iter: int, k: np.ndarray, limit: float, m: np.ndarray,
-                a: np.ndarray, out: np.ndarray) -> bool:
+def update_into(
+    lm: np.ndarray,
+    R: np.ndarray,
+    has_prev: bool,
+    omega: np.ndarray,
+    h: float,
+    w: np.ndarray,
+    sw: np.ndarray,
+    sigma: float,
+    gate: float,
+    fail_residual: float,
+    t_detect: float,
+    isolate: bool,
+    faulty: int,
+    mu: float,
+    xtol: float,
+    max_iter: int,
+    k: np.ndarray,
+    limit: float,
+    m: np.ndarray,
+    a: np.ndarray,
+    out: np.ndarray,
+) -> bool:
     """One estimator sample (steps 1-5 of the module docstring but the isolation decision).
 
     ``R`` (3, 3) is the previous estimate (``has_prev``), replaced in place by the new one; the
@@ -309,7 +332,9 @@ class OrientationEstimator:
             raise InputError("sigma must be a positive length noise level [m], got None")
         w = check_weights(weights)
         if np.any(w <= 0.0):
-            raise InputError(f"OrientationEstimator needs four positive weights (the redundant leg is the fault check), got {w.tolist()}")
+            raise InputError(
+                f"OrientationEstimator needs four positive weights (the redundant leg is the fault check), got {w.tolist()}"
+            )
         w.flags.writeable = False
         self.weights = w
         self._sw = np.sqrt(w)
@@ -341,10 +366,29 @@ class OrientationEstimator:
 
     def _step(self, l: np.ndarray, omega: np.ndarray, h: float, faulty: int, out: np.ndarray, has_prev: bool) -> bool:
         robot = self.robot
-        return update_into(l, self._R, has_prev, omega, h, self.weights, self._sw, self.sigma, self._gate,
-                           self._fail_residual, self._t_detect, self.isolate, faulty, self._mu, self.xtol,
-                           self.max_iter, robot.closed_form_constants, self._limit, robot.moving_points,
-                           robot.base_points, out)
+        return update_into(
+            l,
+            self._R,
+            has_prev,
+            omega,
+            h,
+            self.weights,
+            self._sw,
+            self.sigma,
+            self._gate,
+            self._fail_residual,
+            self._t_detect,
+            self.isolate,
+            faulty,
+            self._mu,
+            self.xtol,
+            self.max_iter,
+            robot.closed_form_constants,
+            self._limit,
+            robot.moving_points,
+            robot.base_points,
+            out,
+        )
 
     # ----------------------------------------------------------------- state
     def reset(self) -> None:
@@ -396,21 +440,37 @@ class OrientationEstimator:
         v = out.tolist()
         conv, detected = v[_CONV] == 1.0, v[_DET] == 1.0
         if faulty >= 0:
-            status = (EstimateStatus.THREE_LEG_SINGULAR if v[_NF] < self.singular_threshold
-                      else (EstimateStatus.OK if conv else EstimateStatus.NOT_CONVERGED))
+            status = (
+                EstimateStatus.THREE_LEG_SINGULAR
+                if v[_NF] < self.singular_threshold
+                else (EstimateStatus.OK if conv else EstimateStatus.NOT_CONVERGED)
+            )
         else:
             if conv and self.isolate:
-                self.isolator.push(v[_B:_B + 4], v[_A:_A + 4])
+                self.isolator.push(v[_B : _B + 4], v[_A : _A + 4])
                 leg, bias = self.isolator.decide_leg()
                 if leg is not None:
                     self.faulty_leg, self.bias = leg, bias
-            status = (EstimateStatus.NOT_CONVERGED if not conv
-                      else (EstimateStatus.FAULT_DETECTED if detected else EstimateStatus.OK))
-        angles = out[_ANG:_ANG + 3]
+            status = (
+                EstimateStatus.NOT_CONVERGED
+                if not conv
+                else (EstimateStatus.FAULT_DETECTED if detected else EstimateStatus.OK)
+            )
+        angles = out[_ANG : _ANG + 3]
         self._angles = angles
-        return Estimate(angles=angles, method=_METHOD_NAMES[int(v[_METHOD])], status=status, valid=status.ok,
-                        residual=v[_RMAX], parity=v[_Z], fault_detected=detected, faulty_leg=self.faulty_leg,
-                        bias=self.bias, iterations=int(v[_IT]), covariance=out[_COV:_COV + 9].reshape(3, 3))
+        return Estimate(
+            angles=angles,
+            method=_METHOD_NAMES[int(v[_METHOD])],
+            status=status,
+            valid=status.ok,
+            residual=v[_RMAX],
+            parity=v[_Z],
+            fault_detected=detected,
+            faulty_leg=self.faulty_leg,
+            bias=self.bias,
+            iterations=int(v[_IT]),
+            covariance=out[_COV : _COV + 9].reshape(3, 3),
+        )
 
     def _motion(self, omega: object, dt: object) -> tuple[np.ndarray, float]:
         w = _fixed_shape(omega, 3, "omega", "rad/s")

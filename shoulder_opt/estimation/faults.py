@@ -62,7 +62,9 @@ def detection_threshold(false_alarm_rate: float = 1e-3) -> float:
     return float(stats.chi2.ppf(1.0 - check_rate(false_alarm_rate, "false_alarm_rate"), 1))
 
 
-def detectable_bias(robot, angles, sigma: float, false_alarm_rate: float = 1e-3, detection_probability: float = 0.99, weights=None) -> np.ndarray:
+def detectable_bias(
+    robot, angles, sigma: float, false_alarm_rate: float = 1e-3, detection_probability: float = 0.99, weights=None
+) -> np.ndarray:
     """Smallest bias on each leg detected with ``detection_probability`` in one sample.
 
     Args:
@@ -101,13 +103,19 @@ class FaultIsolator:
     [1/m]); :meth:`decide` returns ``(leg, bias [m], margin)`` or ``(None, nan, margin)``.
     """
 
-    def __init__(self, window: int = 100, false_alarm_rate: float = 1e-3, threshold: float = 25.0, min_samples: int | None = None) -> None:
+    def __init__(
+        self, window: int = 100, false_alarm_rate: float = 1e-3, threshold: float = 25.0, min_samples: int | None = None
+    ) -> None:
         if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 10:
             raise InputError(f"window must be an integer >= 10 samples, got {window!r}")
         self.window = int(window)
         if min_samples is None:
             min_samples = self.window // 2
-        if isinstance(min_samples, bool) or not isinstance(min_samples, (int, np.integer)) or not 3 <= min_samples <= self.window:
+        if (
+            isinstance(min_samples, bool)
+            or not isinstance(min_samples, (int, np.integer))
+            or not 3 <= min_samples <= self.window
+        ):
             raise InputError(f"min_samples must be an integer in [3, window], got {min_samples!r}")
         self.min_samples = int(min_samples)
         self.false_alarm_rate = check_rate(false_alarm_rate, "false_alarm_rate")
@@ -186,8 +194,12 @@ class FaultIsolator:
         (s00, s01, s02, s03), (s10, s11, s12, s13), _ = self._s
         t = self._t_bias
         # the significance test of decide(), (sum a z)^2 / sum a^2 > t, for each hypothesis
-        if not ((s00 > 0.0 and s10 * s10 / s00 > t) or (s01 > 0.0 and s11 * s11 / s01 > t)
-                or (s02 > 0.0 and s12 * s12 / s02 > t) or (s03 > 0.0 and s13 * s13 / s03 > t)):
+        if not (
+            (s00 > 0.0 and s10 * s10 / s00 > t)
+            or (s01 > 0.0 and s11 * s11 / s01 > t)
+            or (s02 > 0.0 and s12 * s12 / s02 > t)
+            or (s03 > 0.0 and s13 * s13 / s03 > t)
+        ):
             return None, math.nan
         leg, bias, _ = self.decide()
         return leg, bias

@@ -108,13 +108,26 @@ def _clip1(v: float) -> float:
 def combinations(l0: float, l1: float, l2: float, l3: float, k: np.ndarray) -> tuple[float, float, float, float]:
     """``(c2, s2 s3, c1 s2, X)`` from the four sign combinations of eq. (16) (unclipped)."""
     q1, q2, q3, q4 = l0 * l0, l1 * l1, l2 * l2, l3 * l3
-    return ((q1 + q2 - q3 - q4) / (4.0 * k[1]), ((q1 + q2 + q3 + q4) * 0.25 - k[0]) / k[4],
-            (q1 - q2 - q3 + q4) / (4.0 * k[2]), (q1 - q2 + q3 - q4) / (4.0 * k[3]))
+    return (
+        (q1 + q2 - q3 - q4) / (4.0 * k[1]),
+        ((q1 + q2 + q3 + q4) * 0.25 - k[0]) / k[4],
+        (q1 - q2 - q3 + q4) / (4.0 * k[2]),
+        (q1 - q2 + q3 - q4) / (4.0 * k[3]),
+    )
 
 
 @_jit
-def branches_into(l0: float, l1: float, l2: float, l3: float, k: np.ndarray, tol: float, limit: float,
-                  B: np.ndarray, order: np.ndarray) -> tuple[int, float, float, float]:
+def branches_into(
+    l0: float,
+    l1: float,
+    l2: float,
+    l3: float,
+    k: np.ndarray,
+    tol: float,
+    limit: float,
+    B: np.ndarray,
+    order: np.ndarray,
+) -> tuple[int, float, float, float]:
     """Every sign branch of the closed form for lengths ``l0..l3`` [m] (positive, finite).
 
     Args:
@@ -167,8 +180,9 @@ def branches_into(l0: float, l1: float, l2: float, l3: float, k: np.ndarray, tol
             if sq1 <= 0.0 or sq2 <= 0.0 or sq3 <= 0.0 or sq4 <= 0.0:
                 continue
             row = 2 * i1 + i3
-            res = max(abs(math.sqrt(sq1) - l0), abs(math.sqrt(sq2) - l1), abs(math.sqrt(sq3) - l2),
-                      abs(math.sqrt(sq4) - l3))
+            res = max(
+                abs(math.sqrt(sq1) - l0), abs(math.sqrt(sq2) - l1), abs(math.sqrt(sq3) - l2), abs(math.sqrt(sq4) - l3)
+            )
             B[row, B_RES], B[row, B_S1], B[row, B_S3], B[row, B_C3] = res, s1, s3b, c3
             if res > tol:
                 continue
@@ -230,9 +244,18 @@ def forward_kinematics_into(lengths: np.ndarray, k: np.ndarray, tol: float, limi
 
 
 @_jit
-def forward_kinematics_batch_into(L: np.ndarray, k: np.ndarray, tol: float, limit: float, angles: np.ndarray,
-                                  residual: np.ndarray, valid: np.ndarray, inside: np.ndarray, cand: np.ndarray,
-                                  res: np.ndarray) -> None:
+def forward_kinematics_batch_into(
+    L: np.ndarray,
+    k: np.ndarray,
+    tol: float,
+    limit: float,
+    angles: np.ndarray,
+    residual: np.ndarray,
+    valid: np.ndarray,
+    inside: np.ndarray,
+    cand: np.ndarray,
+    res: np.ndarray,
+) -> None:
     """:func:`branches_into` over finite lengths L (N, 4) [m]; fills the fields of
     :class:`BatchForwardKinematicsResult` (non-positive lengths: invalid samples)."""
     B = np.empty((4, 8))
@@ -279,7 +302,9 @@ def _lengths(lengths: object) -> np.ndarray:
         raise KinematicsError(f"lengths must be numeric of shape (4,) or (N, 4) [m], got {lengths!r}") from exc
 
 
-def forward_kinematics(robot, lengths: object, tol: float = 1e-6) -> ForwardKinematicsResult | BatchForwardKinematicsResult:
+def forward_kinematics(
+    robot, lengths: object, tol: float = 1e-6
+) -> ForwardKinematicsResult | BatchForwardKinematicsResult:
     """All real branches of the closed-form forward kinematics for one set of four lengths.
 
     Args:
@@ -302,8 +327,9 @@ def forward_kinematics(robot, lengths: object, tol: float = 1e-6) -> ForwardKine
     if code != FK_OK:
         raise _failure(robot, l, tol, code)
     m = int(out[0])
-    return ForwardKinematicsResult(out[1:4], out[1:1 + 3 * m].reshape(m, 3), out[13:13 + m], float(out[13]),
-                                   bool(out[20] == 1.0), out[17:20])
+    return ForwardKinematicsResult(
+        out[1:4], out[1 : 1 + 3 * m].reshape(m, 3), out[13 : 13 + m], float(out[13]), bool(out[20] == 1.0), out[17:20]
+    )
 
 
 def _failure(robot, l: np.ndarray, tol: float, code: int) -> KinematicsError:
@@ -315,19 +341,29 @@ def _failure(robot, l: np.ndarray, tol: float, code: int) -> KinematicsError:
         return KinematicsError(f"lengths must be positive [m], got {ls}")
     c2, s2s3, c1s2, _ = combinations(ls[0], ls[1], ls[2], ls[3], robot.closed_form_constants)
     if code == FK_SINGULAR:
-        return KinematicsError(f"lengths {ls} m have no real forward kinematics: cos(theta_2) = {c2:.6g} must lie "
-                               "inside (-1, 1) (eq. 20)")
+        return KinematicsError(
+            f"lengths {ls} m have no real forward kinematics: cos(theta_2) = {c2:.6g} must lie inside (-1, 1) (eq. 20)"
+        )
     s2 = math.sqrt(1.0 - min(c2 * c2, 1.0))
-    bad = [f"{name} = {v:.6g}" for name, v in (("cos(theta_2)", c2), ("sin(theta_3)", s2s3 / s2),
-                                               ("cos(theta_1)", c1s2 / s2)) if abs(v) > 1.0]
+    bad = [
+        f"{name} = {v:.6g}"
+        for name, v in (("cos(theta_2)", c2), ("sin(theta_3)", s2s3 / s2), ("cos(theta_1)", c1s2 / s2))
+        if abs(v) > 1.0
+    ]
     if bad:
-        return KinematicsError(f"lengths {ls} m have no real forward kinematics: {', '.join(bad)} must lie in [-1, 1] "
-                               f"(eqs. 20-25), and clipped they miss the lengths by more than tol = {tol:g} m")
-    return KinematicsError(f"lengths {ls} m have no branch consistent with all four legs within tol = {tol:g} m "
-                           "(inconsistent or noisy lengths: raise tol or use forward_kinematics_lsq)")
+        return KinematicsError(
+            f"lengths {ls} m have no real forward kinematics: {', '.join(bad)} must lie in [-1, 1] "
+            f"(eqs. 20-25), and clipped they miss the lengths by more than tol = {tol:g} m"
+        )
+    return KinematicsError(
+        f"lengths {ls} m have no branch consistent with all four legs within tol = {tol:g} m "
+        "(inconsistent or noisy lengths: raise tol or use forward_kinematics_lsq)"
+    )
 
 
-def forward_kinematics_batch(robot, lengths: object, tol: float = 1e-6, on_failure: str = "raise") -> BatchForwardKinematicsResult:
+def forward_kinematics_batch(
+    robot, lengths: object, tol: float = 1e-6, on_failure: str = "raise"
+) -> BatchForwardKinematicsResult:
     """Closed-form forward kinematics over N sets of lengths (same branches and choice as
     :func:`forward_kinematics`).
 
@@ -347,13 +383,24 @@ def forward_kinematics_batch(robot, lengths: object, tol: float = 1e-6, on_failu
     angles, residual = np.empty((n, 3)), np.empty(n)
     valid, inside = np.empty(n, dtype=np.bool_), np.empty(n, dtype=np.bool_)
     cand, res = np.empty((n, 4, 3)), np.empty((n, 4))
-    forward_kinematics_batch_into(l, robot.closed_form_constants, tol, robot.geometry.workspace_limit + 1e-12,
-                                  angles, residual, valid, inside, cand, res)
+    forward_kinematics_batch_into(
+        l,
+        robot.closed_form_constants,
+        tol,
+        robot.geometry.workspace_limit + 1e-12,
+        angles,
+        residual,
+        valid,
+        inside,
+        cand,
+        res,
+    )
     if on_failure == "raise" and not np.all(valid):
         bad = np.flatnonzero(~valid)
         raise KinematicsError(
             f"{bad.size} of {n} length sets have no real branch within tol = {tol:g} m "
             f"(first at indices {bad[:5].tolist()}, e.g. lengths {l[bad[0]].tolist()} m)"
         )
-    return BatchForwardKinematicsResult(angles=angles, residual=residual, valid=valid, in_workspace=inside,
-                                        candidates=cand, candidate_residuals=res)
+    return BatchForwardKinematicsResult(
+        angles=angles, residual=residual, valid=valid, in_workspace=inside, candidates=cand, candidate_residuals=res
+    )

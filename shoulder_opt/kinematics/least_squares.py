@@ -103,9 +103,21 @@ class BatchLeastSquaresResult:
 
 # ------------------------------------------------------------------------------------ kernels
 @_jit
-def evaluate_into(R: np.ndarray, lm: np.ndarray, w: np.ndarray, m: np.ndarray, a: np.ndarray, r: np.ndarray,
-                  J: np.ndarray, A: np.ndarray, g: np.ndarray, S: np.ndarray, lengths: np.ndarray, units: np.ndarray,
-                  points: np.ndarray) -> float:
+def evaluate_into(
+    R: np.ndarray,
+    lm: np.ndarray,
+    w: np.ndarray,
+    m: np.ndarray,
+    a: np.ndarray,
+    r: np.ndarray,
+    J: np.ndarray,
+    A: np.ndarray,
+    g: np.ndarray,
+    S: np.ndarray,
+    lengths: np.ndarray,
+    units: np.ndarray,
+    points: np.ndarray,
+) -> float:
     """Residuals, Jacobian and the normal equations of the cost at R (3, 3).
 
     Fills ``r = l(R) - lm`` (4,) [m], ``J`` (4, 3) [m/rad], ``A = J^T W J`` and ``S = sum_i w_i r_i
@@ -182,8 +194,12 @@ def solve_sym3(A: np.ndarray, b0: float, b1: float, b2: float, positive: bool) -
     c12 = a01 * a02 - a00 * a12
     c22 = a00 * a11 - a01 * a01
     inv = 1.0 / det
-    return (True, (c00 * b0 + c01 * b1 + c02 * b2) * inv, (c01 * b0 + c11 * b1 + c12 * b2) * inv,
-            (c02 * b0 + c12 * b1 + c22 * b2) * inv)
+    return (
+        True,
+        (c00 * b0 + c01 * b1 + c02 * b2) * inv,
+        (c01 * b0 + c11 * b1 + c12 * b2) * inv,
+        (c02 * b0 + c12 * b1 + c22 * b2) * inv,
+    )
 
 
 @_jit
@@ -200,9 +216,21 @@ def inverse_sym3_into(A: np.ndarray, scale: float, out: np.ndarray) -> bool:
 
 
 @_jit
-def newton_into(R: np.ndarray, lm: np.ndarray, w: np.ndarray, m: np.ndarray, a: np.ndarray, xtol: float,
-                max_iter: int, Q: np.ndarray, mu: float, predict_stop: bool, r: np.ndarray, J: np.ndarray,
-                A: np.ndarray) -> tuple[int, bool, float]:
+def newton_into(
+    R: np.ndarray,
+    lm: np.ndarray,
+    w: np.ndarray,
+    m: np.ndarray,
+    a: np.ndarray,
+    xtol: float,
+    max_iter: int,
+    Q: np.ndarray,
+    mu: float,
+    predict_stop: bool,
+    r: np.ndarray,
+    J: np.ndarray,
+    A: np.ndarray,
+) -> tuple[int, bool, float]:
     """Damped Newton on ``sum_i w_i (l_i(R) - lm_i)^2 (+ mu |log(R Q^T)|^2 when mu > 0)``,
     iterating ``R <- expm([d]x) R`` in place from the start R (3, 3).
 
@@ -257,8 +285,10 @@ def newton_into(R: np.ndarray, lm: np.ndarray, w: np.ndarray, m: np.ndarray, a: 
                 continue
         step = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
         so3.exp_left_into(d0, d1, d2, R, Rt)
-        if lam == 0.0 and (step < xtol or (predict_stop and newton and 0.0 < step < 0.1 * prev
-                                           and step * step * step < 1e-4 * xtol * prev * prev)):
+        if lam == 0.0 and (
+            step < xtol
+            or (predict_stop and newton and 0.0 < step < 0.1 * prev and step * step * step < 1e-4 * xtol * prev * prev)
+        ):
             R[:, :] = Rt
             converged = skipped = True
             break
@@ -327,8 +357,20 @@ def parity_of(J: np.ndarray, r: np.ndarray, sw: np.ndarray, nw: np.ndarray) -> f
 
 
 @_jit
-def solve_into(lm: np.ndarray, w: np.ndarray, m: np.ndarray, a: np.ndarray, k: np.ndarray, limit: float,
-               guess: np.ndarray, has_guess: bool, xtol: float, max_iter: int, sigma2: float, out: np.ndarray) -> bool:
+def solve_into(
+    lm: np.ndarray,
+    w: np.ndarray,
+    m: np.ndarray,
+    a: np.ndarray,
+    k: np.ndarray,
+    limit: float,
+    guess: np.ndarray,
+    has_guess: bool,
+    xtol: float,
+    max_iter: int,
+    sigma2: float,
+    out: np.ndarray,
+) -> bool:
     """One least-squares forward kinematics (the module docstring): start at ``guess`` (ZYX, (3,)
     [rad]) or :func:`start_into`, :func:`newton_into` with ``predict_stop``, then fill ``out``
     (``LSQ_LEN``): angles, rotation, residuals, max residual, cost, parity, iterations,
@@ -371,9 +413,20 @@ def solve_into(lm: np.ndarray, w: np.ndarray, m: np.ndarray, a: np.ndarray, k: n
 
 
 @_jit
-def solve_batch_into(L: np.ndarray, w: np.ndarray, m: np.ndarray, a: np.ndarray, k: np.ndarray, limit: float,
-                     guesses: np.ndarray, has_guess: bool, xtol: float, max_iter: int, sigma2: float,
-                     out: np.ndarray) -> None:
+def solve_batch_into(
+    L: np.ndarray,
+    w: np.ndarray,
+    m: np.ndarray,
+    a: np.ndarray,
+    k: np.ndarray,
+    limit: float,
+    guesses: np.ndarray,
+    has_guess: bool,
+    xtol: float,
+    max_iter: int,
+    sigma2: float,
+    out: np.ndarray,
+) -> None:
     """:func:`solve_into` per row of validated lengths L (N, 4) into ``out`` (N, ``LSQ_LEN``);
     ``guesses`` (N, 3) or (1, 3) (shared)."""
     shared = guesses.shape[0] == 1
@@ -388,7 +441,9 @@ def check_weights(weights: object) -> np.ndarray:
         return np.ones(4)
     w = as_vector(weights, 4, "weights", "1 (relative inverse variances)")
     if np.any(w < 0.0) or np.count_nonzero(w > 0.0) < 3:
-        raise InputError(f"weights must be >= 0 with at least three positive legs (three angles need three lengths), got {w.tolist()}")
+        raise InputError(
+            f"weights must be >= 0 with at least three positive legs (three angles need three lengths), got {w.tolist()}"
+        )
     return w
 
 
@@ -416,7 +471,9 @@ def _check_lengths(lengths: object) -> tuple[np.ndarray, bool]:
     l, single = as_vector_or_batch(lengths, 4, "lengths", "m", error=KinematicsError)
     if np.any(l <= 0.0):
         bad = np.argwhere(l <= 0.0)[0]
-        raise KinematicsError(f"lengths must be positive [m], got {l[tuple(bad)]} at index {tuple(int(i) for i in bad)}")
+        raise KinematicsError(
+            f"lengths must be positive [m], got {l[tuple(bad)]} at index {tuple(int(i) for i in bad)}"
+        )
     return l, single
 
 
@@ -426,8 +483,15 @@ _NO_GUESS = np.zeros((1, 3))
 
 
 # ------------------------------------------------------------------------------- public API
-def forward_kinematics_lsq(robot, lengths: object, guess: object = None, weights: object = None, sigma: object = None,
-                           xtol: float = 1e-12, max_iter: int = 50) -> LeastSquaresResult | BatchLeastSquaresResult:
+def forward_kinematics_lsq(
+    robot,
+    lengths: object,
+    guess: object = None,
+    weights: object = None,
+    sigma: object = None,
+    xtol: float = 1e-12,
+    max_iter: int = 50,
+) -> LeastSquaresResult | BatchLeastSquaresResult:
     """Least-squares pose from four leg lengths (see the module docstring for the model).
 
     Args:
@@ -454,28 +518,54 @@ def forward_kinematics_lsq(robot, lengths: object, guess: object = None, weights
         l = None
     if l is None or l.shape != (4,):
         l, _ = _check_lengths(lengths)  # raises for a bad shape
-        return forward_kinematics_lsq_batch(robot, l, guess=guess, weights=weights, sigma=sigma, xtol=xtol, max_iter=max_iter)
+        return forward_kinematics_lsq_batch(
+            robot, l, guess=guess, weights=weights, sigma=sigma, xtol=xtol, max_iter=max_iter
+        )
     w = _UNIT if weights is None else check_weights(weights)
     s = check_sigma(sigma)
     xtol, max_iter = check_solver(xtol, max_iter)
     g = _NO_GUESS[0] if guess is None else as_vector(guess, 3, "guess", "rad")
     out = np.empty(LSQ_LEN)
-    if not solve_into(l, w, robot.moving_points, robot.base_points, robot.closed_form_constants,
-                      robot.geometry.workspace_limit + 1e-12, g, guess is not None, xtol, max_iter,
-                      1.0 if s is None else s * s, out):
+    if not solve_into(
+        l,
+        w,
+        robot.moving_points,
+        robot.base_points,
+        robot.closed_form_constants,
+        robot.geometry.workspace_limit + 1e-12,
+        g,
+        guess is not None,
+        xtol,
+        max_iter,
+        1.0 if s is None else s * s,
+        out,
+    ):
         _check_lengths(l)  # raises with the message
     out.flags.writeable = False
     v = out.tolist()
     return LeastSquaresResult(
-        angles=out[_ANG:_ANG + 3], rotation=out[_ROT:_ROT + 9].reshape(3, 3), residual=v[_RMAX],
-        residuals=out[_RES:_RES + 4], cost=v[_COST], parity=v[_PAR], iterations=int(v[_IT]), converged=v[_CONV] == 1.0,
-        covariance=None if s is None else out[_COV:_COV + 9].reshape(3, 3),
-        angle_covariance=None if s is None else out[_ACOV:_ACOV + 9].reshape(3, 3),
+        angles=out[_ANG : _ANG + 3],
+        rotation=out[_ROT : _ROT + 9].reshape(3, 3),
+        residual=v[_RMAX],
+        residuals=out[_RES : _RES + 4],
+        cost=v[_COST],
+        parity=v[_PAR],
+        iterations=int(v[_IT]),
+        converged=v[_CONV] == 1.0,
+        covariance=None if s is None else out[_COV : _COV + 9].reshape(3, 3),
+        angle_covariance=None if s is None else out[_ACOV : _ACOV + 9].reshape(3, 3),
     )
 
 
-def forward_kinematics_lsq_batch(robot, lengths: object, guess: object = None, weights: object = None,
-                                 sigma: object = None, xtol: float = 1e-12, max_iter: int = 50) -> BatchLeastSquaresResult:
+def forward_kinematics_lsq_batch(
+    robot,
+    lengths: object,
+    guess: object = None,
+    weights: object = None,
+    sigma: object = None,
+    xtol: float = 1e-12,
+    max_iter: int = 50,
+) -> BatchLeastSquaresResult:
     """:func:`forward_kinematics_lsq` over N samples (the same iteration per sample).
 
     Args:
@@ -499,13 +589,29 @@ def forward_kinematics_lsq_batch(robot, lengths: object, guess: object = None, w
             raise InputError(f"guess must have shape (3,) or ({N}, 3) [rad] to match lengths, got {g.shape}")
         g = np.ascontiguousarray(g)
     out = np.empty((N, LSQ_LEN))
-    solve_batch_into(l, w, robot.moving_points, robot.base_points, robot.closed_form_constants,
-                     robot.geometry.workspace_limit + 1e-12, g, guess is not None, xtol, max_iter,
-                     1.0 if s is None else s * s, out)
+    solve_batch_into(
+        l,
+        w,
+        robot.moving_points,
+        robot.base_points,
+        robot.closed_form_constants,
+        robot.geometry.workspace_limit + 1e-12,
+        g,
+        guess is not None,
+        xtol,
+        max_iter,
+        1.0 if s is None else s * s,
+        out,
+    )
     return BatchLeastSquaresResult(
-        angles=out[:, _ANG:_ANG + 3].copy(), rotation=out[:, _ROT:_ROT + 9].reshape(N, 3, 3),
-        residual=out[:, _RMAX].copy(), residuals=out[:, _RES:_RES + 4].copy(), cost=out[:, _COST].copy(),
-        parity=out[:, _PAR].copy(), iterations=out[:, _IT].astype(np.int64), converged=out[:, _CONV] == 1.0,
-        covariance=None if s is None else out[:, _COV:_COV + 9].reshape(N, 3, 3),
-        angle_covariance=None if s is None else out[:, _ACOV:_ACOV + 9].reshape(N, 3, 3),
+        angles=out[:, _ANG : _ANG + 3].copy(),
+        rotation=out[:, _ROT : _ROT + 9].reshape(N, 3, 3),
+        residual=out[:, _RMAX].copy(),
+        residuals=out[:, _RES : _RES + 4].copy(),
+        cost=out[:, _COST].copy(),
+        parity=out[:, _PAR].copy(),
+        iterations=out[:, _IT].astype(np.int64),
+        converged=out[:, _CONV] == 1.0,
+        covariance=None if s is None else out[:, _COV : _COV + 9].reshape(N, 3, 3),
+        angle_covariance=None if s is None else out[:, _ACOV : _ACOV + 9].reshape(N, 3, 3),
     )

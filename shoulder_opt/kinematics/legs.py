@@ -24,7 +24,9 @@ _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
 
 @_jit
-def leg_vector(R: np.ndarray, m: np.ndarray, a: np.ndarray, i: int) -> tuple[float, float, float, float, float, float, float]:
+def leg_vector(
+    R: np.ndarray, m: np.ndarray, a: np.ndarray, i: int
+) -> tuple[float, float, float, float, float, float, float]:
     """``(c_i, L_i = c_i - a_i, l_i)`` of leg i at R (3, 3): moving point, leg vector [m] and length [m]."""
     m0, m1, m2 = m[i, 0], m[i, 1], m[i, 2]
     c0 = R[0, 0] * m0 + R[0, 1] * m1 + R[0, 2] * m2
@@ -35,8 +37,15 @@ def leg_vector(R: np.ndarray, m: np.ndarray, a: np.ndarray, i: int) -> tuple[flo
 
 
 @_jit
-def leg_state_into(R: np.ndarray, m: np.ndarray, a: np.ndarray, lengths: np.ndarray, units: np.ndarray,
-                   points: np.ndarray, J: np.ndarray) -> None:
+def leg_state_into(
+    R: np.ndarray,
+    m: np.ndarray,
+    a: np.ndarray,
+    lengths: np.ndarray,
+    units: np.ndarray,
+    points: np.ndarray,
+    J: np.ndarray,
+) -> None:
     """Fill lengths (4,) [m], unit vectors (4, 3), moving points (4, 3) [m] and J (4, 3) [m/rad] at R (3, 3)."""
     for i in range(4):
         c0, c1, c2, L0, L1, L2, ln = leg_vector(R, m, a, i)
@@ -59,8 +68,9 @@ def jacobian_into(R: np.ndarray, m: np.ndarray, a: np.ndarray, lengths: np.ndarr
 
 
 @_jit
-def jacobian_at_angles_into(tx: float, ty: float, tz: float, m: np.ndarray, a: np.ndarray, lengths: np.ndarray,
-                            J: np.ndarray) -> None:
+def jacobian_at_angles_into(
+    tx: float, ty: float, tz: float, m: np.ndarray, a: np.ndarray, lengths: np.ndarray, J: np.ndarray
+) -> None:
     """Fill lengths (4,) [m] and J (4, 3) [m/rad] at ZYX angles [rad]."""
     R = np.empty((3, 3))
     so3.rotation_into(tx, ty, tz, R)
@@ -118,8 +128,15 @@ def lengths_at_angles_into(angles: np.ndarray, m: np.ndarray, a: np.ndarray, out
 
 
 @_jit
-def legs_at_angles_into(angles: np.ndarray, m: np.ndarray, a: np.ndarray, lengths: np.ndarray, units: np.ndarray,
-                        points: np.ndarray, J: np.ndarray) -> bool:
+def legs_at_angles_into(
+    angles: np.ndarray,
+    m: np.ndarray,
+    a: np.ndarray,
+    lengths: np.ndarray,
+    units: np.ndarray,
+    points: np.ndarray,
+    J: np.ndarray,
+) -> bool:
     """:func:`leg_state_into` at ZYX angles (N, 3) [rad] into (N, ...) outputs; False when an
     angle is not finite."""
     R = np.empty((3, 3))
@@ -161,9 +178,11 @@ def minors_null_into(J: np.ndarray, DM: np.ndarray, n: np.ndarray) -> float:
     """
     for i in range(4):
         r0, r1, r2 = (1, 2, 3) if i == 0 else ((0, 2, 3) if i == 1 else ((0, 1, 3) if i == 2 else (0, 1, 2)))
-        DM[i] = (J[r0, 0] * (J[r1, 1] * J[r2, 2] - J[r1, 2] * J[r2, 1])
-                 - J[r0, 1] * (J[r1, 0] * J[r2, 2] - J[r1, 2] * J[r2, 0])
-                 + J[r0, 2] * (J[r1, 0] * J[r2, 1] - J[r1, 1] * J[r2, 0]))
+        DM[i] = (
+            J[r0, 0] * (J[r1, 1] * J[r2, 2] - J[r1, 2] * J[r2, 1])
+            - J[r0, 1] * (J[r1, 0] * J[r2, 2] - J[r1, 2] * J[r2, 0])
+            + J[r0, 2] * (J[r1, 0] * J[r2, 1] - J[r1, 1] * J[r2, 0])
+        )
     v0, v1, v2, v3 = DM[0], -DM[1], DM[2], -DM[3]
     norm = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2 + v3 * v3)
     if norm == 0.0 or not math.isfinite(norm):

@@ -134,8 +134,9 @@ class HydraulicShoulder:
         a, single = _angles(angles)
         n = len(a)
         state = LegState(np.empty((n, 4)), np.empty((n, 4, 3)), np.empty((n, 4, 3)), np.empty((n, 4, 3)))
-        if not legs.legs_at_angles_into(a, self.moving_points, self.base_points, state.lengths, state.unit_vectors,
-                                        state.moving_points, state.J):
+        if not legs.legs_at_angles_into(
+            a, self.moving_points, self.base_points, state.lengths, state.unit_vectors, state.moving_points, state.J
+        ):
             _raise_angles(angles)
         return _first(state) if single else state
 
@@ -264,24 +265,36 @@ class HydraulicShoulder:
         self.forward_kinematics_lsq(l[None], sigma=1e-4)
         return True
 
-    def forward_kinematics(self, lengths: object, tol: float = 1e-6) -> ForwardKinematicsResult | BatchForwardKinematicsResult:
+    def forward_kinematics(
+        self, lengths: object, tol: float = 1e-6
+    ) -> ForwardKinematicsResult | BatchForwardKinematicsResult:
         """Closed-form forward kinematics (section 3.2 with erratum 3); lengths (4,) [m] give a
         :class:`ForwardKinematicsResult`, (N, 4) the batch result. See
         :func:`shoulder_opt.kinematics.closed_form.forward_kinematics`."""
         return closed_form.forward_kinematics(self, lengths, tol=tol)
 
-    def forward_kinematics_batch(self, lengths: object, tol: float = 1e-6, on_failure: str = "raise") -> BatchForwardKinematicsResult:
+    def forward_kinematics_batch(
+        self, lengths: object, tol: float = 1e-6, on_failure: str = "raise"
+    ) -> BatchForwardKinematicsResult:
         """Closed-form forward kinematics over (N, 4) lengths. See
         :func:`shoulder_opt.kinematics.closed_form.forward_kinematics_batch`."""
         return closed_form.forward_kinematics_batch(self, lengths, tol=tol, on_failure=on_failure)
 
-    def forward_kinematics_lsq(self, lengths: object, guess: object = None, weights: object = None, sigma: float | None = None,
-                               xtol: float = 1e-12, max_iter: int = 50) -> LeastSquaresResult | BatchLeastSquaresResult:
+    def forward_kinematics_lsq(
+        self,
+        lengths: object,
+        guess: object = None,
+        weights: object = None,
+        sigma: float | None = None,
+        xtol: float = 1e-12,
+        max_iter: int = 50,
+    ) -> LeastSquaresResult | BatchLeastSquaresResult:
         """Least-squares forward kinematics on all four lengths (Newton on the rotation); lengths
         (4,) [m] give a :class:`LeastSquaresResult`, (N, 4) the batch result. See
         :func:`shoulder_opt.kinematics.least_squares.forward_kinematics_lsq`."""
-        return least_squares.forward_kinematics_lsq(self, lengths, guess=guess, weights=weights, sigma=sigma, xtol=xtol,
-                                                    max_iter=max_iter)
+        return least_squares.forward_kinematics_lsq(
+            self, lengths, guess=guess, weights=weights, sigma=sigma, xtol=xtol, max_iter=max_iter
+        )
 
 
 def _first(state: LegState) -> LegState:

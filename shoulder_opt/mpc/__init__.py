@@ -10,14 +10,14 @@ from shoulder_opt.mpc.qp_mpc import FORMULATIONS, TrackingMPC, build_mpc_qp
 from shoulder_opt.mpc.result import MPCStatus, MPCStep, QPAttempt
 
 __all__ = [
-           "FORMULATIONS",
-           "MPCSettings",
-           "MPCStatus",
-           "MPCStep",
-           "NonlinearMPC",
-           "QPAttempt",
-           "TrackingMPC",
-           "TrackingProblem",
-           "build_mpc_qp",
-           "leg_rate_bounds",
+    "FORMULATIONS",
+    "MPCSettings",
+    "MPCStatus",
+    "MPCStep",
+    "NonlinearMPC",
+    "QPAttempt",
+    "TrackingMPC",
+    "TrackingProblem",
+    "build_mpc_qp",
+    "leg_rate_bounds",
 ]

@@ -100,9 +100,19 @@ class CondensedMPCStructure:
         for r in self._ws:
             C[sl[r], :n_w] = MG
         c3 = c.reshape(N, 3)
-        self.rows.fill_bounds(self.l, self.u, lin, rate_lo, rate_hi, stroke, theta_max, dw, omega_prev,
-                              offset_stroke=np.einsum("kab,kb->ka", lin.J[1:], c3),
-                              offset_ws=np.einsum("kab,kb->ka", lin.Minv, c3))
+        self.rows.fill_bounds(
+            self.l,
+            self.u,
+            lin,
+            rate_lo,
+            rate_hi,
+            stroke,
+            theta_max,
+            dw,
+            omega_prev,
+            offset_stroke=np.einsum("kab,kb->ka", lin.J[1:], c3),
+            offset_ws=np.einsum("kab,kb->ka", lin.Minv, c3),
+        )
 
     def start(self, lin: Linearisation) -> np.ndarray:
         x = np.zeros(self.n)

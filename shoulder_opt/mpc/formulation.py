@@ -98,8 +98,15 @@ class ConstraintRows:
         self.soft = soft
         self.N = N
         if soft:
-            sizes = (("rate", 4), ("stroke_lo", 4), ("stroke_hi", 4), ("workspace_lo", 3),
-                     ("workspace_hi", 3), ("omega_change", 3), ("slack", 2))
+            sizes = (
+                ("rate", 4),
+                ("stroke_lo", 4),
+                ("stroke_hi", 4),
+                ("workspace_lo", 3),
+                ("workspace_hi", 3),
+                ("omega_change", 3),
+                ("slack", 2),
+            )
         else:
             sizes = (("rate", 4), ("stroke", 4), ("workspace", 3), ("omega_change", 3))
         self.slices, o = {}, 0
@@ -124,8 +131,20 @@ class ConstraintRows:
         l[sl["workspace_hi"]] = -INF
         l[sl["slack"]], u[sl["slack"]] = 0.0, INF
 
-    def fill_bounds(self, l, u, lin: Linearisation, rate_lo, rate_hi, stroke, theta_max, dw, omega_prev,
-                    offset_stroke=None, offset_ws=None) -> None:
+    def fill_bounds(
+        self,
+        l,
+        u,
+        lin: Linearisation,
+        rate_lo,
+        rate_hi,
+        stroke,
+        theta_max,
+        dw,
+        omega_prev,
+        offset_stroke=None,
+        offset_ws=None,
+    ) -> None:
         """State-independent parts of ``l``/``u``, written in place; ``offset_*`` (N,4)/(N,3) are added
         to the state rows' right-hand sides (condensed form: ``J G wbar``, ``E^-1 G wbar``)."""
         sl, N = self.slices, self.N
@@ -174,8 +193,9 @@ class SparseMPCStructure:
         # ---- equality: d_{k+1} - A_k d_k - B_k omega_k = -B_k wbar_k
         rA, cA = _block_entries(3 * k[1:], 3 * (k[1:] - 1), 3, 3)  # -A_k on d_k, k >= 1
         rB, cB = _block_entries(3 * k, iw, 3, 3)  # -B_k on omega_k
-        self.A, pos = _labelled((self.n_eq, self.n), np.concatenate((np.arange(n_d), rA, rB)),
-                                np.concatenate((np.arange(n_d), cA, cB)))
+        self.A, pos = _labelled(
+            (self.n_eq, self.n), np.concatenate((np.arange(n_d), rA, rB)), np.concatenate((np.arange(n_d), cA, cB))
+        )
         self.A.data[pos[:n_d]] = 1.0
         self._posA = pos[n_d : n_d + rA.size]
         self._posB = pos[n_d + rA.size :]
@@ -185,9 +205,11 @@ class SparseMPCStructure:
         o = {key: s.start for key, s in sl.items()}
         st_rows = ("stroke_lo", "stroke_hi") if soft else ("stroke",)
         ws_rows = ("workspace_lo", "workspace_hi") if soft else ("workspace",)
-        blocks = ([_block_entries(o["rate"] + 4 * k, iw, 4, 3)]  # J_k omega_k
-                  + [_block_entries(o[r] + 4 * k, idl, 4, 3) for r in st_rows]  # J_{k+1} d_{k+1}
-                  + [_block_entries(o[r] + 3 * k, idl, 3, 3) for r in ws_rows])  # E^-1_{k+1} d_{k+1}
+        blocks = (
+            [_block_entries(o["rate"] + 4 * k, iw, 4, 3)]  # J_k omega_k
+            + [_block_entries(o[r] + 4 * k, idl, 4, 3) for r in st_rows]  # J_{k+1} d_{k+1}
+            + [_block_entries(o[r] + 3 * k, idl, 3, 3) for r in ws_rows]
+        )  # E^-1_{k+1} d_{k+1}
         e4, e3 = np.repeat(k, 4), np.repeat(k, 3)
         ones = [  # (rows, cols, value)
             (o["omega_change"] + np.arange(n_d), n_d + np.arange(n_d), 1.0),
@@ -195,7 +217,8 @@ class SparseMPCStructure:
         ]
         if soft:
             ones += [
-                (o["stroke_lo"] + np.arange(4 * N), isl[e4], 1.0), (o["stroke_hi"] + np.arange(4 * N), isl[e4], -1.0),
+                (o["stroke_lo"] + np.arange(4 * N), isl[e4], 1.0),
+                (o["stroke_hi"] + np.arange(4 * N), isl[e4], -1.0),
                 (o["workspace_lo"] + np.arange(3 * N), isw[e3], 1.0),
                 (o["workspace_hi"] + np.arange(3 * N), isw[e3], -1.0),
                 (o["slack"] + np.arange(2 * N), 6 * N + np.arange(2 * N), 1.0),

@@ -80,8 +80,9 @@ def linearise_kernel(R0, wbar, Rref, dt, m, a):
     return A, B, R, theta, lengths, J, Minv, phi
 
 
-def linearise(R0: np.ndarray, wbar: np.ndarray, Rref: np.ndarray, dt: float, m: np.ndarray,
-              a: np.ndarray) -> Linearisation:
+def linearise(
+    R0: np.ndarray, wbar: np.ndarray, Rref: np.ndarray, dt: float, m: np.ndarray, a: np.ndarray
+) -> Linearisation:
     """The :class:`Linearisation` along ``wbar`` (N, 3) [rad/s] from ``R0`` (3, 3) with the
     reference rotations ``Rref`` (N+1, 3, 3), sample time ``dt`` [s], the robot's moving / base
     points ``m``, ``a`` (4, 3) [m]. Unchecked (C-contiguous float64 input)."""

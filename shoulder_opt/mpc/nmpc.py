@@ -57,8 +57,13 @@ class NonlinearMPC:
             ``{"max_iter": 100, "tol": 1e-8}``; fatrop: its plugin options).
     """
 
-    def __init__(self, robot: HydraulicShoulder, problem: TrackingProblem | None = None, solver: str = "ipopt",
-                 solver_settings: dict | None = None) -> None:
+    def __init__(
+        self,
+        robot: HydraulicShoulder,
+        problem: TrackingProblem | None = None,
+        solver: str = "ipopt",
+        solver_settings: dict | None = None,
+    ) -> None:
         self.problem = TrackingProblem() if problem is None else problem
         self.settings: MPCSettings = resolve(robot, self.problem)
         if solver not in ("ipopt", "fatrop"):
@@ -108,11 +113,17 @@ class NonlinearMPC:
         opti.minimize(cost)
         try:
             if solver == "ipopt":
-                opti.solver("ipopt", {"print_time": False, "expand": True, "ipopt.print_level": 0, "ipopt.sb": "yes"},
-                            {**IPOPT_DEFAULTS, **(solver_settings or {})})
+                opti.solver(
+                    "ipopt",
+                    {"print_time": False, "expand": True, "ipopt.print_level": 0, "ipopt.sb": "yes"},
+                    {**IPOPT_DEFAULTS, **(solver_settings or {})},
+                )
             else:
-                opti.solver("fatrop", {"print_time": False, "structure_detection": "auto", "expand": True,
-                                       "fatrop.print_level": 0}, dict(solver_settings or {}))
+                opti.solver(
+                    "fatrop",
+                    {"print_time": False, "structure_detection": "auto", "expand": True, "fatrop.print_level": 0},
+                    dict(solver_settings or {}),
+                )
         except RuntimeError as exc:
             raise ControlError(f"cannot set up NLP solver {solver!r} with {solver_settings!r}: {exc}") from exc
         self._opti, self._X, self._W = opti, X, W
@@ -187,12 +198,33 @@ class NonlinearMPC:
                 self._plan = None
             self._omega_prev = omega
             pred = np.tile(a, (N + 1, 1))
-            return MPCStep(omega, J0 @ omega, status, pred, np.zeros((N, 3)), time.perf_counter() - t0, qp_time,
-                           iters, reference_clipped=clipped, message=status_text)
+            return MPCStep(
+                omega,
+                J0 @ omega,
+                status,
+                pred,
+                np.zeros((N, 3)),
+                time.perf_counter() - t0,
+                qp_time,
+                iters,
+                reference_clipped=clipped,
+                message=status_text,
+            )
         Wv = np.asarray(sol.value(self._W)).reshape(3, N).T
         Xs = np.array([np.asarray(sol.value(x)) for x in self._X])
         self._plan, self._Xs, self._omega_prev = Wv, Xs, Wv[0].copy()
         status = MPCStatus.SOLVED if status_text == "Solve_Succeeded" else MPCStatus.SOLVED_INACCURATE
         omega = Wv[0].copy()
-        return MPCStep(omega, J0 @ omega, status, so3.angles_batch(Xs), Wv, time.perf_counter() - t0, qp_time, iters,
-                       reference_clipped=clipped, solver=self.solver_name, message=status_text)
+        return MPCStep(
+            omega,
+            J0 @ omega,
+            status,
+            so3.angles_batch(Xs),
+            Wv,
+            time.perf_counter() - t0,
+            qp_time,
+            iters,
+            reference_clipped=clipped,
+            solver=self.solver_name,
+            message=status_text,
+        )

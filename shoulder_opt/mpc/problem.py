@@ -72,7 +72,9 @@ def leg_rate_bounds(leg_rate_limit: object, actuators: object) -> tuple[np.ndarr
         if v.ndim == 0:
             v = np.full(4, float(v))
         if v.shape != (4,) or not np.all(np.isfinite(v)) or np.any(v <= 0):
-            raise ControlError(f"leg_rate_limit must be a positive finite scalar or shape (4,) [m/s], got {leg_rate_limit!r}")
+            raise ControlError(
+                f"leg_rate_limit must be a positive finite scalar or shape (4,) [m/s], got {leg_rate_limit!r}"
+            )
         return -v, v.copy(), "leg_rate_limit"
     if actuators is None:
         actuators = HydraulicCylinder()
@@ -83,7 +85,9 @@ def leg_rate_bounds(leg_rate_limit: object, actuators: object) -> tuple[np.ndarr
     for i, act in enumerate(acts):
         vb = getattr(act, "velocity_bounds", None)
         if vb is None:
-            raise ControlError(f"actuator {i} has no velocity_bounds (expected a HydraulicCylinder), got {type(act).__name__}")
+            raise ControlError(
+                f"actuator {i} has no velocity_bounds (expected a HydraulicCylinder), got {type(act).__name__}"
+            )
         lo[i], hi[i] = float(vb[0]), float(vb[1])
         if not (lo[i] < 0 < hi[i]):
             raise ControlError(f"actuator {i} velocity bounds must satisfy lower < 0 < upper [m/s], got {tuple(vb)}")
@@ -148,7 +152,9 @@ class TrackingProblem:
         R = _weight(self.input_weight, "input_weight")
         S = _weight(self.input_change_weight, "input_change_weight")
         if not all(r + s > 0 for r, s in zip(R, S)):
-            raise ControlError("input_weight + input_change_weight must be positive on each axis (P must be positive definite)")
+            raise ControlError(
+                "input_weight + input_change_weight must be positive on each axis (P must be positive definite)"
+            )
         hi = leg_rate_bounds(self.leg_rate_limit, self.actuators)[1]
         rm = _fraction(self.leg_rate_margin, "leg_rate_margin", "1")
         if not rm < 1:
@@ -158,11 +164,16 @@ class TrackingProblem:
             ("horizon", int(h)),
             ("dt", _positive(self.dt, "dt", "s")),
             ("tracking_weight", Q),
-            ("terminal_weight", None if self.terminal_weight is None else _weight(self.terminal_weight, "terminal_weight")),
+            (
+                "terminal_weight",
+                None if self.terminal_weight is None else _weight(self.terminal_weight, "terminal_weight"),
+            ),
             ("input_weight", R),
             ("input_change_weight", S),
-            ("max_angular_acceleration", _positive(self.max_angular_acceleration, "max_angular_acceleration",
-                                                   "rad/s^2", allow_inf=True)),
+            (
+                "max_angular_acceleration",
+                _positive(self.max_angular_acceleration, "max_angular_acceleration", "rad/s^2", allow_inf=True),
+            ),
             ("leg_rate_limit", None if self.leg_rate_limit is None else tuple(float(v) for v in hi)),
             ("actuators", tuple(acts) if isinstance(acts, list) else acts),
             ("workspace_margin", _fraction(self.workspace_margin, "workspace_margin", "rad")),
@@ -171,8 +182,10 @@ class TrackingProblem:
             ("clip_reference", bool(self.clip_reference)),
             ("soft_constraints", bool(self.soft_constraints)),
             ("constraint_penalty", _penalty(self.constraint_penalty, "constraint_penalty", "1/m, 1/rad")),
-            ("constraint_penalty_quadratic", _penalty(self.constraint_penalty_quadratic,
-                                                      "constraint_penalty_quadratic", "1/m^2, 1/rad^2")),
+            (
+                "constraint_penalty_quadratic",
+                _penalty(self.constraint_penalty_quadratic, "constraint_penalty_quadratic", "1/m^2, 1/rad^2"),
+            ),
         ):
             object.__setattr__(self, name, value)  # normalise the frozen fields (validated above)
 
@@ -220,20 +233,30 @@ def resolve(robot: HydraulicShoulder, problem: TrackingProblem) -> MPCSettings:
     p = problem
     g = robot.geometry
     if not p.workspace_margin < g.workspace_limit:
-        raise ControlError(f"workspace_margin must lie in [0, workspace_limit = {g.workspace_limit}) [rad], "
-                           f"got {p.workspace_margin!r}")
+        raise ControlError(
+            f"workspace_margin must lie in [0, workspace_limit = {g.workspace_limit}) [rad], got {p.workspace_margin!r}"
+        )
     if not p.stroke_margin < (g.stroke_max - g.stroke_min) / 2:
         raise ControlError(f"stroke_margin must lie in [0, half the stroke) [m], got {p.stroke_margin!r}")
     lo, hi, src = leg_rate_bounds(p.leg_rate_limit, p.actuators)
     rm = p.leg_rate_margin
     return MPCSettings(
-        problem=p, horizon=p.horizon, dt=p.dt, Q=_frozen(p.tracking_weight),
+        problem=p,
+        horizon=p.horizon,
+        dt=p.dt,
+        Q=_frozen(p.tracking_weight),
         Q_terminal=_frozen(p.tracking_weight if p.terminal_weight is None else p.terminal_weight),
-        R=_frozen(p.input_weight), S=_frozen(p.input_change_weight), rate_lo=_frozen(lo * (1 - rm)),
-        rate_hi=_frozen(hi * (1 - rm)), rate_source=src,
+        R=_frozen(p.input_weight),
+        S=_frozen(p.input_change_weight),
+        rate_lo=_frozen(lo * (1 - rm)),
+        rate_hi=_frozen(hi * (1 - rm)),
+        rate_source=src,
         stroke=(g.stroke_min + p.stroke_margin, g.stroke_max - p.stroke_margin),
-        theta_max=g.workspace_limit - p.workspace_margin, dw=p.max_angular_acceleration * p.dt,
-        rate_limit_lo=_frozen(lo), rate_limit_hi=_frozen(hi))
+        theta_max=g.workspace_limit - p.workspace_margin,
+        dw=p.max_angular_acceleration * p.dt,
+        rate_limit_lo=_frozen(lo),
+        rate_limit_hi=_frozen(hi),
+    )
 
 
 def check_step_input(angles: object, reference: object, N: int) -> tuple[np.ndarray, np.ndarray]:
@@ -253,8 +276,14 @@ def check_step_input(angles: object, reference: object, N: int) -> tuple[np.ndar
     return a, r
 
 
-def apply_leg_failure(settings: MPCSettings, rate_lo: np.ndarray, rate_hi: np.ndarray, failed: dict[int, str],
-                      leg: object, mode: str | None) -> None:
+def apply_leg_failure(
+    settings: MPCSettings,
+    rate_lo: np.ndarray,
+    rate_hi: np.ndarray,
+    failed: dict[int, str],
+    leg: object,
+    mode: str | None,
+) -> None:
     """Write the rate bounds of leg ``leg`` (0..3) for a failure ``mode`` into ``rate_lo``, ``rate_hi``
     (4,) [m/s] and ``failed`` (leg -> mode): ``"stuck"`` -> ``[0, 0]``, ``"limp"`` -> unbounded,
     None -> the bounds of ``settings`` again. Raises ControlError on a bad leg or mode."""

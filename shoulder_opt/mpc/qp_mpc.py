@@ -61,9 +61,11 @@ FORMULATIONS = ("sparse", "condensed")
 #:
 #: Without the shifted duals these settings need ~32 iterations on the figure-eight (the
 #: default settings: 50, as OSQP checks termination every 25).
-_DEFAULT_SETTINGS = {"osqp": {"eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 4000, "scaling": 3, "alpha": 1.2,
-                              "check_termination": 4},
-                     "proxqp": {"eps_abs": 1e-7}, "proxqp_sparse": {"eps_abs": 1e-7}}
+_DEFAULT_SETTINGS = {
+    "osqp": {"eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 4000, "scaling": 3, "alpha": 1.2, "check_termination": 4},
+    "proxqp": {"eps_abs": 1e-7},
+    "proxqp_sparse": {"eps_abs": 1e-7},
+}
 
 Structure = SparseMPCStructure | CondensedMPCStructure
 
@@ -79,7 +81,7 @@ def _structure(s: MPCSettings, formulation: str, soft: bool) -> Structure:
 
 def _problem(St: Structure) -> QuadraticProgram:
     """A copy of the QP whose values ``St`` holds."""
-    cp = (lambda M: None if M is None else M.copy())
+    cp = lambda M: None if M is None else M.copy()
     return QuadraticProgram(cp(St.P), St.q.copy(), A=cp(St.A), b=cp(St.b), C=cp(St.C), l=St.l.copy(), u=St.u.copy())
 
 
@@ -120,17 +122,28 @@ class TrackingMPC:
         ControlError: a bad argument or an unavailable solver.
     """
 
-    def __init__(self, robot: HydraulicShoulder, problem: TrackingProblem | None = None, solver: str = "osqp",
-                 solver_settings: dict | None = None, formulation: str = "sparse", fallback_solver: str | None = None,
-                 fallback_solver_settings: dict | None = None, record_qps: bool = False) -> None:
+    def __init__(
+        self,
+        robot: HydraulicShoulder,
+        problem: TrackingProblem | None = None,
+        solver: str = "osqp",
+        solver_settings: dict | None = None,
+        formulation: str = "sparse",
+        fallback_solver: str | None = None,
+        fallback_solver_settings: dict | None = None,
+        record_qps: bool = False,
+    ) -> None:
         self.problem = TrackingProblem() if problem is None else problem
         self.settings: MPCSettings = resolve(robot, self.problem)
         s = self.settings
         self._S = _structure(s, formulation, soft=False)
         self._Ssoft = _structure(s, formulation, soft=True) if self.problem.soft_constraints else None
         opts = _solver_options(solver, solver_settings, "solver")
-        fb_opts = None if fallback_solver is None else _solver_options(fallback_solver, fallback_solver_settings,
-                                                                       "fallback_solver")
+        fb_opts = (
+            None
+            if fallback_solver is None
+            else _solver_options(fallback_solver, fallback_solver_settings, "fallback_solver")
+        )
         self.robot = robot
         self._moving = np.ascontiguousarray(robot.moving_points, dtype=np.float64)
         self._base = np.ascontiguousarray(robot.base_points, dtype=np.float64)
@@ -223,8 +236,9 @@ class TrackingMPC:
             if not sol.found and self._Ssoft is not None:
                 St, soft = self._Ssoft, True
                 self._fill(St, lin)
-                sol = self._solve_with_fallback(St, self._handle_soft, self._handle_soft_fb, lin,
-                                                self.recorded_soft_qps, 1, attempts)
+                sol = self._solve_with_fallback(
+                    St, self._handle_soft, self._handle_soft_fb, lin, self.recorded_soft_qps, 1, attempts
+                )
         except Exception as exc:  # noqa: BLE001 - a per-sample call must not raise
             return self._fallback(lin, attempts, time.perf_counter() - t0, clipped, f"{type(exc).__name__}: {exc}")
         x = sol.x
@@ -241,10 +255,22 @@ class TrackingMPC:
         slack = np.maximum(St.slacks(x).max(axis=0), 0.0) if soft else (0.0, 0.0)
         Rbar = lin.R
         qp_status, soft_status = self._statuses(attempts)
-        return MPCStep(omega, lin.J[0] @ omega, status, lambda: predicted_angles(d, Rbar), plan,
-                       time.perf_counter() - t0, sum(t.solve_time for t in attempts),
-                       sum(t.iterations for t in attempts), qp_status, soft_status, tuple(attempts), clipped,
-                       (float(slack[0]), float(slack[1])), attempts[-1].solver)
+        return MPCStep(
+            omega,
+            lin.J[0] @ omega,
+            status,
+            lambda: predicted_angles(d, Rbar),
+            plan,
+            time.perf_counter() - t0,
+            sum(t.solve_time for t in attempts),
+            sum(t.iterations for t in attempts),
+            qp_status,
+            soft_status,
+            tuple(attempts),
+            clipped,
+            (float(slack[0]), float(slack[1])),
+            attempts[-1].solver,
+        )
 
     # --------------------------------------------------------------- internal
     @staticmethod
@@ -279,8 +305,9 @@ class TrackingMPC:
         s = self.settings
         St.fill(lin, self._rate_lo, self._rate_hi, s.stroke, s.theta_max, s.dw, self._omega_prev)
 
-    def _solve_with_fallback(self, St, h, h_fb, lin: Linearisation, record: list, which: int,
-                             attempts: list[QPAttempt]):
+    def _solve_with_fallback(
+        self, St, h, h_fb, lin: Linearisation, record: list, which: int, attempts: list[QPAttempt]
+    ):
         """Solve with ``h``; if that finds nothing and there is a fallback handle, the same QP with it."""
         sol = self._solve(St, h, lin, record, which)
         attempts.append(self._attempt(which, self.solver_name, sol))
@@ -291,8 +318,9 @@ class TrackingMPC:
 
     @staticmethod
     def _attempt(which: int, solver: str, sol) -> QPAttempt:
-        return QPAttempt(bool(which), solver, QPStatus(sol.status), max(0, int(sol.iterations or 0)),
-                         float(sol.solve_time or 0.0))
+        return QPAttempt(
+            bool(which), solver, QPStatus(sol.status), max(0, int(sol.iterations or 0)), float(sol.solve_time or 0.0)
+        )
 
     def _solve(self, St, h, lin: Linearisation, record: list, which: int):
         """Update handle ``h`` with the values in ``St``, warm start, solve. ``which``: 0 hard, 1 soft."""
@@ -318,8 +346,9 @@ class TrackingMPC:
         self._duals[which] = (sol.y, sol.z) if ok else None
         return sol
 
-    def _fallback(self, lin: Linearisation, attempts: list[QPAttempt], elapsed: float, clipped: bool,
-                  message: str = "") -> MPCStep:
+    def _fallback(
+        self, lin: Linearisation, attempts: list[QPAttempt], elapsed: float, clipped: bool, message: str = ""
+    ) -> MPCStep:
         """Shifted previous plan scaled into the leg-rate bounds, else zero (the plan is used up)."""
         N = self.horizon
         J0 = lin.J[0]
@@ -344,13 +373,31 @@ class TrackingMPC:
             pw[: min(N, len(self._plan))] = self._plan[:N]
         pred = np.tile(lin.theta[0], (N + 1, 1))
         qp_status, soft_status = self._statuses(attempts)
-        return MPCStep(omega, J0 @ omega, status, pred, pw, elapsed, sum(t.solve_time for t in attempts),
-                       sum(t.iterations for t in attempts), qp_status, soft_status, tuple(attempts), clipped,
-                       message=message)
+        return MPCStep(
+            omega,
+            J0 @ omega,
+            status,
+            pred,
+            pw,
+            elapsed,
+            sum(t.solve_time for t in attempts),
+            sum(t.iterations for t in attempts),
+            qp_status,
+            soft_status,
+            tuple(attempts),
+            clipped,
+            message=message,
+        )
 
 
-def build_mpc_qp(robot: HydraulicShoulder, angles: object, reference: object, problem: TrackingProblem | None = None,
-                 formulation: str = "sparse", soft: bool = False) -> QuadraticProgram:
+def build_mpc_qp(
+    robot: HydraulicShoulder,
+    angles: object,
+    reference: object,
+    problem: TrackingProblem | None = None,
+    formulation: str = "sparse",
+    soft: bool = False,
+) -> QuadraticProgram:
     """The tracking QP of one sample, as a :class:`shoulder_opt.qp.QuadraticProgram`.
 
     ``angles`` (3,) [rad] the measured pose, ``reference`` (N+1, 3) [rad]; linearised along the
@@ -369,7 +416,13 @@ def build_mpc_qp(robot: HydraulicShoulder, angles: object, reference: object, pr
     Rall = so3.rotations_batch(np.concatenate((a[None], r)))
     Rref = Rall[1:]
     wbar = so3.log_batch(Rref[1:] @ np.swapaxes(Rref[:-1], 1, 2)) / s.dt
-    lin = linearise(Rall[0], wbar, Rref, s.dt, np.ascontiguousarray(robot.moving_points, dtype=np.float64),
-                    np.ascontiguousarray(robot.base_points, dtype=np.float64))
+    lin = linearise(
+        Rall[0],
+        wbar,
+        Rref,
+        s.dt,
+        np.ascontiguousarray(robot.moving_points, dtype=np.float64),
+        np.ascontiguousarray(robot.base_points, dtype=np.float64),
+    )
     St.fill(lin, s.rate_lo, s.rate_hi, s.stroke, s.theta_max, s.dw, np.zeros(3))
     return _problem(St)

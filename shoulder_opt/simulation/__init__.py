@@ -1,20 +1,20 @@
 """Closed-loop simulation of the shoulder: plant, sensors, estimator, MPC, allocation."""
 
 from shoulder_opt.simulation.closed_loop import (
-           ClosedFormEstimator,
-           ClosedLoopSimulation,
-           LegFailure,
+    ClosedFormEstimator,
+    ClosedLoopSimulation,
+    LegFailure,
 )
 from shoulder_opt.simulation.plant import ShoulderPlant
 from shoulder_opt.simulation.result import SimulationResult
 from shoulder_opt.simulation.scenarios import SCENARIOS, make_scenario
 
 __all__ = [
-           "SCENARIOS",
-           "ClosedFormEstimator",
-           "ClosedLoopSimulation",
-           "LegFailure",
-           "ShoulderPlant",
-           "SimulationResult",
-           "make_scenario",
+    "SCENARIOS",
+    "ClosedFormEstimator",
+    "ClosedLoopSimulation",
+    "LegFailure",
+    "ShoulderPlant",
+    "SimulationResult",
+    "make_scenario",
 ]

@@ -171,10 +171,20 @@ class ClosedLoopSimulation:
             reference at t = 0) [rad]. seed: noise generator seed.
     """
 
-    def __init__(self, robot: HydraulicShoulder, trajectory: Trajectory, controller: TrackingMPC | NonlinearMPC,
-                 noise: float = 0.0, estimator: object = "auto", allocator: object = "auto", dynamics: object = "auto",
-                 actuator_lag: float | None = None, failure: LegFailure | None = None, initial_angles: object = None,
-                 seed: int = 0) -> None:
+    def __init__(
+        self,
+        robot: HydraulicShoulder,
+        trajectory: Trajectory,
+        controller: TrackingMPC | NonlinearMPC,
+        noise: float = 0.0,
+        estimator: object = "auto",
+        allocator: object = "auto",
+        dynamics: object = "auto",
+        actuator_lag: float | None = None,
+        failure: LegFailure | None = None,
+        initial_angles: object = None,
+        seed: int = 0,
+    ) -> None:
         self.robot, self.trajectory, self.controller = robot, trajectory, controller
         noise = float(noise)
         if not (noise >= 0 and math.isfinite(noise)):
@@ -212,9 +222,20 @@ class ClosedLoopSimulation:
             raise ControlError(f"duration must be positive and finite [s], got {duration}")
         c, plant, dt, N = self.controller, self.plant, self.controller.dt, self.controller.horizon
         K = max(1, round(duration / dt))
-        rec = {k: np.full((K, w), np.nan) for k, w in (
-            ("angles", 3), ("estimate", 3), ("reference", 3), ("lengths", 4), ("measured", 4), ("rates_cmd", 4),
-            ("rates", 4), ("omega", 3), ("forces", 4))}
+        rec = {
+            k: np.full((K, w), np.nan)
+            for k, w in (
+                ("angles", 3),
+                ("estimate", 3),
+                ("reference", 3),
+                ("lengths", 4),
+                ("measured", 4),
+                ("rates_cmd", 4),
+                ("rates", 4),
+                ("omega", 3),
+                ("forces", 4),
+            )
+        }
         times = np.arange(K) * dt
         t_est, t_mpc, t_alloc = np.zeros(K), np.zeros(K), np.zeros(K)
         status, iters, alloc_status, step_solvers = [], np.zeros(K, dtype=int), [], []
@@ -227,7 +248,13 @@ class ClosedLoopSimulation:
             if f is not None and not failed and t >= f.time - 1e-12:
                 plant.fail_leg(f.leg, f.mode)
                 failed = True
-            if f is not None and failed and not told and f.detection_delay is not None and t >= f.time + f.detection_delay - 1e-12:
+            if (
+                f is not None
+                and failed
+                and not told
+                and f.detection_delay is not None
+                and t >= f.time + f.detection_delay - 1e-12
+            ):
                 c.set_leg_failure(f.leg, f.mode)
                 told = True
             true_l = plant.lengths
@@ -275,19 +302,36 @@ class ClosedLoopSimulation:
         err = np.linalg.norm(so3.log_batch(Rt @ np.swapaxes(so3.rotations_batch(ref_c), 1, 2)), axis=1)
         lo, hi = c.settings.rate_limit_lo, c.settings.rate_limit_hi
         return SimulationResult(
-            times=times, angles=rec["angles"], estimated_angles=rec["estimate"], reference=rec["reference"],
-            tracking_error=err, lengths=rec["lengths"], measured_lengths=rec["measured"],
-            commanded_leg_rates=rec["rates_cmd"], leg_rates=rec["rates"], omega=rec["omega"],
-            forces=rec["forces"] if np.any(np.isfinite(rec["forces"])) else None, status=tuple(status), iterations=iters,
-            reference_clipped=clipped, estimator_time=t_est, mpc_time=t_mpc, allocation_time=t_alloc,
-            stroke=(g.stroke_min, g.stroke_max), leg_rate_bounds=(lo.copy(), hi.copy()),
-            workspace_limit=g.workspace_limit, failure=self.failure,
-            components={"controller": type(c).__name__,
-                        "solver": getattr(c, "solver_name", ""),
-                        "fallback_solver": getattr(c, "fallback_solver", None),
-                        "step_solvers": tuple(step_solvers),
-                        "estimator": "truth" if self.estimator == "truth" else type(self.estimator).__name__,
-                        "allocator": (type(self.allocator).__name__ if self.allocator is not None
-                                      else (self.allocation_note or "none")),
-                        "allocation_status": tuple(alloc_status)},
+            times=times,
+            angles=rec["angles"],
+            estimated_angles=rec["estimate"],
+            reference=rec["reference"],
+            tracking_error=err,
+            lengths=rec["lengths"],
+            measured_lengths=rec["measured"],
+            commanded_leg_rates=rec["rates_cmd"],
+            leg_rates=rec["rates"],
+            omega=rec["omega"],
+            forces=rec["forces"] if np.any(np.isfinite(rec["forces"])) else None,
+            status=tuple(status),
+            iterations=iters,
+            reference_clipped=clipped,
+            estimator_time=t_est,
+            mpc_time=t_mpc,
+            allocation_time=t_alloc,
+            stroke=(g.stroke_min, g.stroke_max),
+            leg_rate_bounds=(lo.copy(), hi.copy()),
+            workspace_limit=g.workspace_limit,
+            failure=self.failure,
+            components={
+                "controller": type(c).__name__,
+                "solver": getattr(c, "solver_name", ""),
+                "fallback_solver": getattr(c, "fallback_solver", None),
+                "step_solvers": tuple(step_solvers),
+                "estimator": "truth" if self.estimator == "truth" else type(self.estimator).__name__,
+                "allocator": (
+                    type(self.allocator).__name__ if self.allocator is not None else (self.allocation_note or "none")
+                ),
+                "allocation_status": tuple(alloc_status),
+            },
         )

@@ -46,8 +46,9 @@ class ShoulderPlant:
         substeps: integration sub-steps per :meth:`advance` call.
     """
 
-    def __init__(self, robot: HydraulicShoulder, angles: object, actuator_lag: float | None = None,
-                 substeps: int = 4) -> None:
+    def __init__(
+        self, robot: HydraulicShoulder, angles: object, actuator_lag: float | None = None, substeps: int = 4
+    ) -> None:
         if not isinstance(robot, HydraulicShoulder):
             raise ControlError(f"robot must be a HydraulicShoulder, got {type(robot).__name__}")
         self.robot = robot

@@ -96,7 +96,10 @@ class SimulationResult:
             "settle_time_s": float(settle_time),
             "margins": self.margins(),
             "step_ms": {"median": float(np.median(st)), "p99": float(np.percentile(st, 99)), "max": float(np.max(st))},
-            "mpc_ms": {"median": float(np.median(self.mpc_time) * 1e3), "p99": float(np.percentile(self.mpc_time, 99) * 1e3)},
+            "mpc_ms": {
+                "median": float(np.median(self.mpc_time) * 1e3),
+                "p99": float(np.percentile(self.mpc_time, 99) * 1e3),
+            },
             "fallbacks": int(sum(not s.ok for s in self.status)),
             "soft_solves": int(sum(s is MPCStatus.SOLVED_SOFT for s in self.status)),
             "clipped_samples": int(np.sum(self.reference_clipped)),
@@ -115,17 +118,25 @@ class SimulationResult:
         if fb:
             fb_text = f", fallback solver {fb} on {sum(x == fb for x in c.get('step_solvers', ()))} samples"
         lines = [
-            (f"controller {c.get('controller', '?')} (solver {c.get('solver', '?')}{fb_text}), "
-             f"estimator {c.get('estimator', '?')}, allocation {c.get('allocator', '?')}"),
-            (f"samples {s['samples']} over {self.times[-1] + (self.times[1] - self.times[0] if len(self.times) > 1 else 0):.2f} s"
-             f", fallbacks {s['fallbacks']}, soft-limit solves {s['soft_solves']}, reference clipped on "
-             f"{s['clipped_samples']} samples"),
+            (
+                f"controller {c.get('controller', '?')} (solver {c.get('solver', '?')}{fb_text}), "
+                f"estimator {c.get('estimator', '?')}, allocation {c.get('allocator', '?')}"
+            ),
+            (
+                f"samples {s['samples']} over {self.times[-1] + (self.times[1] - self.times[0] if len(self.times) > 1 else 0):.2f} s"
+                f", fallbacks {s['fallbacks']}, soft-limit solves {s['soft_solves']}, reference clipped on "
+                f"{s['clipped_samples']} samples"
+            ),
             f"tracking error after {settle_time:g} s: RMS {s['rms_error_deg']:.3f} deg, max {s['max_error_deg']:.3f} deg",
-            (f"worst margins (negative = violated): stroke {m['stroke'] * 1e3:+.2f} mm, "
-             f"leg rate {m['leg_rate'] * 1e3:+.2f} mm/s, workspace {math.degrees(m['workspace']):+.3f} deg"),
-            (f"control step (estimate + MPC + allocation): median {s['step_ms']['median']:.3f} ms, "
-             f"p99 {s['step_ms']['p99']:.3f} ms, max {s['step_ms']['max']:.3f} ms "
-             f"(MPC alone: median {s['mpc_ms']['median']:.3f} ms)"),
+            (
+                f"worst margins (negative = violated): stroke {m['stroke'] * 1e3:+.2f} mm, "
+                f"leg rate {m['leg_rate'] * 1e3:+.2f} mm/s, workspace {math.degrees(m['workspace']):+.3f} deg"
+            ),
+            (
+                f"control step (estimate + MPC + allocation): median {s['step_ms']['median']:.3f} ms, "
+                f"p99 {s['step_ms']['p99']:.3f} ms, max {s['step_ms']['max']:.3f} ms "
+                f"(MPC alone: median {s['mpc_ms']['median']:.3f} ms)"
+            ),
         ]
         if "max_abs_force_N" in s:
             lines.append(f"largest leg force |f| {s['max_abs_force_N']:.1f} N")

@@ -14,8 +14,15 @@ from shoulder_opt.trajectories import FigureEightTrajectory
 SCENARIOS = ("nominal", "noise", "outside_workspace", "leg_failure")
 
 
-def make_scenario(name: str, controller_factory=None, robot=None, trajectory=None, noise: float = 2e-5, failure_mode: str = "limp",
-                  **kwargs) -> ClosedLoopSimulation:
+def make_scenario(
+    name: str,
+    controller_factory=None,
+    robot=None,
+    trajectory=None,
+    noise: float = 2e-5,
+    failure_mode: str = "limp",
+    **kwargs,
+) -> ClosedLoopSimulation:
     """Build scenario ``name`` (one of :data:`SCENARIOS`).
 
     - ``nominal``: figure-eight 20 deg / 4 s, exact sensors.
