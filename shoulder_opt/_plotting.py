@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from shoulder_opt.errors import ShoulderOptError
 
 
@@ -9,7 +11,7 @@ class PlottingUnavailable(ShoulderOptError, ImportError):
     """matplotlib is needed for plots: ``pip install "shoulder_opt[plot]"``."""
 
 
-def pyplot():
+def pyplot() -> Any:
     """``matplotlib.pyplot`` with the Agg backend (PNG files, no screen needed)."""
     try:
         import matplotlib

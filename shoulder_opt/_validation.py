@@ -7,7 +7,9 @@ import numpy as np
 from shoulder_opt.errors import InputError
 
 
-def as_vector_or_batch(value, width: int, name: str, unit: str, error=InputError) -> tuple[np.ndarray, bool]:
+def as_vector_or_batch(
+    value: object, width: int, name: str, unit: str, error: type[Exception] = InputError
+) -> tuple[np.ndarray, bool]:
     """Return ``(array (N, width) float, was_single)`` for a ``(width,)`` or ``(N, width)`` input.
 
     Raises ``error`` (default :class:`InputError`) on a wrong shape or a non-finite entry.
@@ -29,7 +31,7 @@ def as_vector_or_batch(value, width: int, name: str, unit: str, error=InputError
     return arr, single
 
 
-def as_vector(value, width: int, name: str, unit: str, error=InputError) -> np.ndarray:
+def as_vector(value: object, width: int, name: str, unit: str, error: type[Exception] = InputError) -> np.ndarray:
     """Return a finite float vector of shape ``(width,)`` or raise ``error`` naming ``name``."""
     try:
         arr = np.asarray(value, dtype=float)
@@ -42,7 +44,7 @@ def as_vector(value, width: int, name: str, unit: str, error=InputError) -> np.n
     return arr
 
 
-def as_finite_scalar(value, name: str, unit: str, error=InputError) -> float:
+def as_finite_scalar(value: object, name: str, unit: str, error: type[Exception] = InputError) -> float:
     """Return ``float(value)`` if it is a finite real scalar, else raise ``error``."""
     try:
         out = float(value)

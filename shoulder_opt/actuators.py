@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from shoulder_opt.errors import AllocationError, GeometryError
 
@@ -47,7 +48,7 @@ class ChamberPressures(NamedTuple):
     rod: np.ndarray | float
 
 
-def _per_leg(value, name: str) -> np.ndarray:
+def _per_leg(value: ArrayLike, name: str) -> np.ndarray:
     """Scalar or shape (4,) -> read-only float array (4,); raises AllocationError otherwise."""
     try:
         arr = np.asarray(value, dtype=float)
@@ -94,13 +95,13 @@ class ForceBounds:
         """Itself (so ForceBounds and HydraulicCylinder share this attribute)."""
         return self
 
-    def contains(self, forces, tol: float = 0.0) -> np.ndarray | bool:
+    def contains(self, forces: ArrayLike, tol: float = 0.0) -> np.ndarray | bool:
         """True where every ``lower - tol <= f <= upper + tol``. forces: (4,) or (N, 4) [N]."""
         f = np.asarray(forces, dtype=float)
         ok = np.all((f >= self.lower - tol) & (f <= self.upper + tol), axis=-1)
         return bool(ok) if ok.ndim == 0 else ok
 
-    def margin(self, forces) -> np.ndarray | float:
+    def margin(self, forces: ArrayLike) -> np.ndarray | float:
         """Smallest distance to a bound, ``min_i min(f_i - lower_i, upper_i - f_i)`` [N] (< 0 if violated)."""
         f = np.asarray(forces, dtype=float)
         m = np.minimum(f - self.lower, self.upper - f).min(axis=-1)
@@ -185,7 +186,7 @@ class HydraulicCylinder:
         return VelocityBounds(-self.rated_flow / self.annulus_area, self.rated_flow / self.piston_area)
 
     # --------------------------------------------------------- pressures
-    def chamber_pressures(self, force) -> ChamberPressures:
+    def chamber_pressures(self, force: ArrayLike) -> ChamberPressures:
         """Chamber pressures that produce ``force`` [N] (scalar or array).
 
         The split is made unique by the **minimum-pressure convention**: one chamber stays at tank
@@ -217,13 +218,13 @@ class HydraulicCylinder:
             return ChamberPressures(float(pA), float(pB))
         return ChamberPressures(pA, pB)
 
-    def force_from_pressures(self, p_piston, p_rod) -> np.ndarray | float:
+    def force_from_pressures(self, p_piston: ArrayLike, p_rod: ArrayLike) -> np.ndarray | float:
         """``f = p_A A_p - p_B A_a`` [N] from chamber pressures [Pa]."""
         f = np.asarray(p_piston, dtype=float) * self.piston_area - np.asarray(p_rod, dtype=float) * self.annulus_area
         return float(f) if f.ndim == 0 else f
 
 
-def as_force_bounds(actuators) -> tuple[ForceBounds, tuple[HydraulicCylinder, ...] | None]:
+def as_force_bounds(actuators: object) -> tuple[ForceBounds, tuple[HydraulicCylinder, ...] | None]:
     """Normalise ``actuators`` to ``(ForceBounds, cylinders or None)``.
 
     Accepts a :class:`HydraulicCylinder` (the same for all legs), a sequence of four cylinders,

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
+from numpy.typing import ArrayLike
 
 from shoulder_opt import so3
 from shoulder_opt._validation import as_vector, as_vector_or_batch
@@ -92,7 +93,7 @@ def _rows3(value: object, name: str, unit: str) -> tuple[np.ndarray, bool]:
     return as_vector_or_batch(value, 3, name, unit)  # raises
 
 
-def _vec3(value, name: str, unit: str) -> np.ndarray:
+def _vec3(value: object, name: str, unit: str) -> np.ndarray:
     arr = as_vector(value, 3, name, unit)
     arr = arr.copy()
     arr.setflags(write=False)
@@ -198,7 +199,7 @@ class PlatformDynamics:
             out = out + self.payload.inertia_about_c
         return out
 
-    def inertia_world(self, angles) -> np.ndarray:
+    def inertia_world(self, angles: ArrayLike) -> np.ndarray:
         """``R I_body R^T`` about C in {A}. angles (3,) or (N, 3) [rad] -> (3, 3) or (N, 3, 3) [kg m^2]."""
         a, single = as_vector_or_batch(angles, 3, "angles", "rad")
         R = so3.rotations_batch(a)
@@ -206,14 +207,14 @@ class PlatformDynamics:
         return I[0] if single else I
 
     # -------------------------------------------------------------- torque
-    def gravity_torque(self, angles) -> np.ndarray:
+    def gravity_torque(self, angles: ArrayLike) -> np.ndarray:
         """Moment of gravity about C in {A}, ``(R m c) x g``. Shape (3,) or (N, 3) [N m]."""
         a, single = as_vector_or_batch(angles, 3, "angles", "rad")
         R = so3.rotations_batch(a)
         tg = np.cross(R @ self.first_moment, self.gravity)
         return tg[0] if single else tg
 
-    def torque(self, angles, omega, alpha) -> np.ndarray:
+    def torque(self, angles: ArrayLike, omega: ArrayLike, alpha: ArrayLike) -> np.ndarray:
         """Actuator torque about C needed for the motion, ``I alpha + omega x I omega - tau_gravity``.
 
         Args:
@@ -235,7 +236,9 @@ class PlatformDynamics:
             as_vector_or_batch(alpha, 3, "alpha", "rad/s^2")
         return out[0] if single else out
 
-    def torque_from_rates(self, angles, angle_rates, angle_accelerations) -> np.ndarray:
+    def torque_from_rates(
+        self, angles: ArrayLike, angle_rates: ArrayLike, angle_accelerations: ArrayLike
+    ) -> np.ndarray:
         """:meth:`torque` for ZYX angle rates: ``omega = E qdot``, ``alpha = E qddot + Edot qdot``.
 
         Args:
@@ -247,7 +250,7 @@ class PlatformDynamics:
         return self.torque(angles, omega, alpha)
 
 
-def euler_rate_matrix_derivative(angles, angle_rates) -> np.ndarray:
+def euler_rate_matrix_derivative(angles: ArrayLike, angle_rates: ArrayLike) -> np.ndarray:
     """``dE/dt`` of :func:`shoulder_opt.so3.euler_rate_matrix` along ``angle_rates``.
 
     Shapes (3,) or (N, 3) -> (3, 3) or (N, 3, 3) [1/s].
@@ -268,7 +271,9 @@ def euler_rate_matrix_derivative(angles, angle_rates) -> np.ndarray:
     return D[0] if single else D
 
 
-def angular_motion_from_rates(angles, angle_rates, angle_accelerations) -> tuple[np.ndarray, np.ndarray]:
+def angular_motion_from_rates(
+    angles: ArrayLike, angle_rates: ArrayLike, angle_accelerations: ArrayLike
+) -> tuple[np.ndarray, np.ndarray]:
     """ZYX angle rates and accelerations -> ``(omega, alpha)`` in the base frame.
 
     ``omega = E qdot``, ``alpha = E qddot + Edot qdot``. Shapes (3,) or (N, 3) [rad/s, rad/s^2].

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.interpolate import CubicHermiteSpline, CubicSpline
 
 from shoulder_opt._validation import as_finite_scalar, as_vector
@@ -139,7 +140,7 @@ class Trajectory(ABC):
                 "(pass workspace_limit=None to allow it and let the controller clip)"
             )
 
-    def evaluate(self, t) -> TrajectorySample:
+    def evaluate(self, t: ArrayLike) -> TrajectorySample:
         """Everything at time(s) ``t`` [s] (scalar or shape (N,)). See :class:`TrajectorySample`."""
         times, single = _as_times(t)
         q, qd, qdd = self._evaluate(times)
@@ -148,26 +149,26 @@ class Trajectory(ABC):
             return TrajectorySample(times[0], q[0], qd[0], qdd[0], omega[0], omega_dot[0])
         return TrajectorySample(times, q, qd, qdd, omega, omega_dot)
 
-    def angles(self, t) -> np.ndarray:
+    def angles(self, t: ArrayLike) -> np.ndarray:
         """ZYX angles at ``t``. Shape (3,) or (N, 3) [rad]."""
         times, single = _as_times(t)
         q = self._evaluate(times)[0]
         return q[0] if single else q
 
-    def angular_velocity(self, t) -> np.ndarray:
+    def angular_velocity(self, t: ArrayLike) -> np.ndarray:
         """Angular velocity in the base frame at ``t``. Shape (3,) or (N, 3) [rad/s]."""
         return self.evaluate(t).omega
 
-    def angular_acceleration(self, t) -> np.ndarray:
+    def angular_acceleration(self, t: ArrayLike) -> np.ndarray:
         """Angular acceleration in the base frame at ``t``. Shape (3,) or (N, 3) [rad/s^2]."""
         return self.evaluate(t).omega_dot
 
-    def sample(self, times) -> np.ndarray:
+    def sample(self, times: ArrayLike) -> np.ndarray:
         """ZYX angles at the given times (N,). Shape (N, 3) [rad]."""
         times, _ = _as_times(times)
         return self._evaluate(times)[0]
 
-    def horizon(self, t0, dt, n) -> np.ndarray:
+    def horizon(self, t0: float, dt: float, n: int) -> np.ndarray:
         """MPC reference: angles at ``t0 + k dt`` for ``k = 0..n``. Shape (n + 1, 3) [rad]."""
         t0 = as_finite_scalar(t0, "t0", "s", error=ControlError)
         dt = _positive(dt, "dt", "s")
@@ -188,7 +189,9 @@ class MinimumJerkTrajectory(Trajectory):
         workspace_limit: bound on every angle [rad], or None for no check.
     """
 
-    def __init__(self, start, end, duration: float, workspace_limit=DEFAULT_WORKSPACE_LIMIT) -> None:
+    def __init__(
+        self, start: ArrayLike, end: ArrayLike, duration: float, workspace_limit: float | None = DEFAULT_WORKSPACE_LIMIT
+    ) -> None:
         self.start = as_vector(start, 3, "start", "rad", error=ControlError)
         self.end = as_vector(end, 3, "end", "rad", error=ControlError)
         self.duration = _positive(duration, "duration", "s")
@@ -217,7 +220,13 @@ class CubicWaypointTrajectory(Trajectory):
         workspace_limit: bound on every angle [rad], or None for no check.
     """
 
-    def __init__(self, times, waypoints, velocities=None, workspace_limit=DEFAULT_WORKSPACE_LIMIT) -> None:
+    def __init__(
+        self,
+        times: ArrayLike,
+        waypoints: ArrayLike,
+        velocities: ArrayLike | None = None,
+        workspace_limit: float | None = DEFAULT_WORKSPACE_LIMIT,
+    ) -> None:
         t = np.asarray(times, dtype=float)
         w = np.asarray(waypoints, dtype=float)
         if t.ndim != 1 or t.size < 2:
@@ -243,7 +252,7 @@ class CubicWaypointTrajectory(Trajectory):
         return self._spline(tc), self._spline(tc, 1) * inside, self._spline(tc, 2) * inside
 
 
-def book_trajectory(workspace_limit=DEFAULT_WORKSPACE_LIMIT) -> CubicWaypointTrajectory:
+def book_trajectory(workspace_limit: float | None = DEFAULT_WORKSPACE_LIMIT) -> CubicWaypointTrajectory:
     """The book's verification trajectory (NOTES.md): cubic rest-to-rest segments through
     (30, 0, 0) deg at 0 s, (0, 30, -30) deg at 1 s and (30, 0, 0) deg at 2 s."""
     w = np.radians([[30.0, 0.0, 0.0], [0.0, 30.0, -30.0], [30.0, 0.0, 0.0]])
@@ -307,7 +316,14 @@ class ConeTrajectory(_Periodic):
         workspace_limit: bound on every angle [rad], or None for no check.
     """
 
-    def __init__(self, amplitude, period, center=(0.0, 0.0, 0.0), ramp=0.0, workspace_limit=DEFAULT_WORKSPACE_LIMIT):
+    def __init__(
+        self,
+        amplitude: ArrayLike,
+        period: float,
+        center: ArrayLike = (0.0, 0.0, 0.0),
+        ramp: float = 0.0,
+        workspace_limit: float | None = DEFAULT_WORKSPACE_LIMIT,
+    ) -> None:
         super().__init__(amplitude, period, center, ramp, workspace_limit)
 
     def _shape(self, ph, w):
@@ -322,7 +338,14 @@ class FigureEightTrajectory(_Periodic):
     Args: as :class:`ConeTrajectory`.
     """
 
-    def __init__(self, amplitude, period, center=(0.0, 0.0, 0.0), ramp=0.0, workspace_limit=DEFAULT_WORKSPACE_LIMIT):
+    def __init__(
+        self,
+        amplitude: ArrayLike,
+        period: float,
+        center: ArrayLike = (0.0, 0.0, 0.0),
+        ramp: float = 0.0,
+        workspace_limit: float | None = DEFAULT_WORKSPACE_LIMIT,
+    ) -> None:
         super().__init__(amplitude, period, center, ramp, workspace_limit)
 
     def _shape(self, ph, w):
@@ -346,7 +369,9 @@ class SampledTrajectory(Trajectory):
             or None for no check.
     """
 
-    def __init__(self, times, angles, workspace_limit=DEFAULT_WORKSPACE_LIMIT) -> None:
+    def __init__(
+        self, times: ArrayLike, angles: ArrayLike, workspace_limit: float | None = DEFAULT_WORKSPACE_LIMIT
+    ) -> None:
         t = np.asarray(times, dtype=float)
         q = np.asarray(angles, dtype=float)
         if t.ndim != 1 or t.size < 2:
@@ -369,7 +394,7 @@ class SampledTrajectory(Trajectory):
         return self._spline(tc), self._spline(tc, 1) * inside, self._spline(tc, 2) * inside
 
     @classmethod
-    def from_csv(cls, path, workspace_limit=DEFAULT_WORKSPACE_LIMIT) -> SampledTrajectory:
+    def from_csv(cls, path: str | Path, workspace_limit: float | None = DEFAULT_WORKSPACE_LIMIT) -> SampledTrajectory:
         """Read ``t [s], theta_x, theta_y, theta_z [rad]`` rows (optional header, ``#`` comments)."""
         p = Path(path)
         try:

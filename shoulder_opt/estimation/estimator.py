@@ -44,7 +44,7 @@ from shoulder_opt.estimation.faults import (
     check_rate,
     detection_threshold,
 )
-from shoulder_opt.kinematics import closed_form, legs
+from shoulder_opt.kinematics import HydraulicShoulder, closed_form, legs
 from shoulder_opt.kinematics.least_squares import (
     check_sigma,
     check_solver,
@@ -314,7 +314,7 @@ class OrientationEstimator:
 
     def __init__(
         self,
-        robot,
+        robot: HydraulicShoulder,
         sigma: float = 1e-4,
         weights: object = None,
         false_alarm_rate: float = 1e-3,

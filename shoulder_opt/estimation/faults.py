@@ -38,12 +38,15 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy import stats
 
 from shoulder_opt._validation import as_finite_scalar
 from shoulder_opt.errors import InputError
+from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.kinematics.least_squares import check_sigma, check_weights
 
 __all__ = ["FaultIsolator", "detectable_bias", "detection_threshold"]
@@ -63,7 +66,12 @@ def detection_threshold(false_alarm_rate: float = 1e-3) -> float:
 
 
 def detectable_bias(
-    robot, angles, sigma: float, false_alarm_rate: float = 1e-3, detection_probability: float = 0.99, weights=None
+    robot: HydraulicShoulder,
+    angles: ArrayLike,
+    sigma: float,
+    false_alarm_rate: float = 1e-3,
+    detection_probability: float = 0.99,
+    weights: ArrayLike | None = None,
 ) -> np.ndarray:
     """Smallest bias on each leg detected with ``detection_probability`` in one sample.
 
@@ -136,7 +144,7 @@ class FaultIsolator:
     def __len__(self) -> int:
         return len(self._buf)
 
-    def push(self, biases, a) -> None:
+    def push(self, biases: Sequence[float], a: Sequence[float]) -> None:
         """Add one sample: the bias ``b_j`` [m] implied on each leg j and sensitivities ``a_j``
         [1/m] (``b_j`` has std ``1 / |a_j|``; to first order ``b_j = z / a_j``)."""
         b0, b1, b2, b3 = biases
@@ -170,10 +178,10 @@ class FaultIsolator:
         s2[2] += w2 * b2
         s2[3] += w3 * b3
 
-    def statistics(self):
+    def statistics(self) -> tuple[list[float], list[float]]:
         """``(SSR_j (4), bias_j (4) [m])`` of the current window under each hypothesis."""
         ssr, bias = [], []
-        for s0, s1, s2 in zip(*self._s):
+        for s0, s1, s2 in zip(*self._s, strict=True):
             if s0 > 0.0:
                 ssr.append(max(s2 - s1 * s1 / s0, 0.0))
                 bias.append(s1 / s0)
@@ -182,7 +190,7 @@ class FaultIsolator:
                 bias.append(math.nan)
         return ssr, bias
 
-    def decide_leg(self):
+    def decide_leg(self) -> tuple[int | None, float]:
         """``(leg, bias [m])`` of :meth:`decide` without the margin (the per-sample path).
 
         Returns ``(None, nan)`` at once while no hypothesis has a significant bias (condition
@@ -204,7 +212,7 @@ class FaultIsolator:
         leg, bias, _ = self.decide()
         return leg, bias
 
-    def decide(self):
+    def decide(self) -> tuple[int | None, float, float]:
         """``(leg, bias [m], margin)``: the isolated leg (0-based) or None, its bias, the margin."""
         K = len(self._buf)
         if K < self.min_samples:

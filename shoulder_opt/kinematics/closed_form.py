@@ -24,13 +24,29 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 import numba
 import numpy as np
 
 from shoulder_opt._validation import as_vector_or_batch
 from shoulder_opt.errors import InputError, KinematicsError
+from shoulder_opt.geometry import ShoulderGeometry
 from shoulder_opt.so3 import dh_rotation_into
+
+
+class ShoulderModel(Protocol):
+    """What the forward kinematics reads from a :class:`~shoulder_opt.kinematics.robot.HydraulicShoulder`."""
+
+    @property
+    def geometry(self) -> ShoulderGeometry: ...
+    @property
+    def closed_form_constants(self) -> np.ndarray: ...
+    @property
+    def moving_points(self) -> np.ndarray: ...
+    @property
+    def base_points(self) -> np.ndarray: ...
+
 
 __all__ = [
     "BatchForwardKinematicsResult",
@@ -303,7 +319,7 @@ def _lengths(lengths: object) -> np.ndarray:
 
 
 def forward_kinematics(
-    robot, lengths: object, tol: float = 1e-6
+    robot: ShoulderModel, lengths: object, tol: float = 1e-6
 ) -> ForwardKinematicsResult | BatchForwardKinematicsResult:
     """All real branches of the closed-form forward kinematics for one set of four lengths.
 
@@ -332,7 +348,7 @@ def forward_kinematics(
     )
 
 
-def _failure(robot, l: np.ndarray, tol: float, code: int) -> KinematicsError:
+def _failure(robot: ShoulderModel, l: np.ndarray, tol: float, code: int) -> KinematicsError:
     """The error for a failure code of :func:`forward_kinematics_into`."""
     ls = l.tolist()
     if code == FK_BAD_INPUT:
@@ -362,7 +378,7 @@ def _failure(robot, l: np.ndarray, tol: float, code: int) -> KinematicsError:
 
 
 def forward_kinematics_batch(
-    robot, lengths: object, tol: float = 1e-6, on_failure: str = "raise"
+    robot: ShoulderModel, lengths: object, tol: float = 1e-6, on_failure: str = "raise"
 ) -> BatchForwardKinematicsResult:
     """Closed-form forward kinematics over N sets of lengths (same branches and choice as
     :func:`forward_kinematics`).

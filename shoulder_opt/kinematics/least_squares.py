@@ -484,7 +484,7 @@ _NO_GUESS = np.zeros((1, 3))
 
 # ------------------------------------------------------------------------------- public API
 def forward_kinematics_lsq(
-    robot,
+    robot: closed_form.ShoulderModel,
     lengths: object,
     guess: object = None,
     weights: object = None,
@@ -558,7 +558,7 @@ def forward_kinematics_lsq(
 
 
 def forward_kinematics_lsq_batch(
-    robot,
+    robot: closed_form.ShoulderModel,
     lengths: object,
     guess: object = None,
     weights: object = None,

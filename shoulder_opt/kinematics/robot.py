@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from shoulder_opt import so3
 from shoulder_opt._validation import as_vector_or_batch
@@ -235,13 +236,13 @@ class HydraulicShoulder:
         return conditioning_from_jacobian(self.jacobian(angles))
 
     # ------------------------------------------------------------ workspace
-    def in_workspace(self, angles, tol: float = 1e-12) -> np.ndarray | bool:
+    def in_workspace(self, angles: ArrayLike, tol: float = 1e-12) -> np.ndarray | bool:
         """True where every ``|theta| <= workspace_limit + tol``. Shape () or (N,)."""
         a, single = as_vector_or_batch(angles, 3, "angles", "rad")
         ok = np.all(np.abs(a) <= self.geometry.workspace_limit + tol, axis=-1)
         return bool(ok[0]) if single else ok
 
-    def within_stroke(self, lengths, tol: float = 1e-12) -> np.ndarray | bool:
+    def within_stroke(self, lengths: ArrayLike, tol: float = 1e-12) -> np.ndarray | bool:
         """True where every leg length lies in ``[stroke_min, stroke_max]`` (+- tol). Shape () or (N,)."""
         l, single = as_vector_or_batch(lengths, 4, "lengths", "m")
         g = self.geometry

@@ -7,11 +7,13 @@ theta_z slices, the way the paper's Fig. 4 shows the minor determinants.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from shoulder_opt._plotting import pyplot
 from shoulder_opt.errors import InputError
 from shoulder_opt.kinematics.robot import (
     HydraulicShoulder,
@@ -88,17 +90,15 @@ def workspace_map(robot: HydraulicShoulder, resolution: int = 41, limit: float |
 
 def plot_workspace_map(
     wmap: WorkspaceMap,
-    path,
-    measures=("DM1", "DM2", "DM3", "DM4", "det_JtJ", "condition_number"),
-    z_slices_deg=(-30.0, 0.0, 30.0),
+    path: str | Path,
+    measures: Sequence[str] = ("DM1", "DM2", "DM3", "DM4", "det_JtJ", "condition_number"),
+    z_slices_deg: Sequence[float] = (-30.0, 0.0, 30.0),
 ) -> Path:
     """Plot each measure over (theta_x, theta_y) [deg] at the theta_z slices nearest ``z_slices_deg``.
 
     One row per measure, one column per slice, a colour bar per row; zero level of each minor
     determinant drawn as a black contour (where that three-leg mechanism is singular). Writes a PNG.
     """
-    from shoulder_opt._plotting import pyplot
-
     plt = pyplot()
 
     unknown = [m for m in measures if m not in wmap.values]

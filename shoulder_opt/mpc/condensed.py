@@ -28,7 +28,15 @@ class CondensedMPCStructure:
 
     formulation = "condensed"
 
-    def __init__(self, N: int, Q, Q_terminal, R, S, penalty=None) -> None:
+    def __init__(
+        self,
+        N: int,
+        Q: np.ndarray,
+        Q_terminal: np.ndarray,
+        R: np.ndarray,
+        S: np.ndarray,
+        penalty: tuple[float, float] | None = None,
+    ) -> None:
         self.N = N
         n_w = 3 * N
         soft = self.soft = penalty is not None
@@ -81,7 +89,16 @@ class CondensedMPCStructure:
             G[k, :, k] = lin.B[k]
         return G.reshape(3 * N, 3 * N)
 
-    def fill(self, lin: Linearisation, rate_lo, rate_hi, stroke, theta_max, dw, omega_prev) -> None:
+    def fill(
+        self,
+        lin: Linearisation,
+        rate_lo: np.ndarray,
+        rate_hi: np.ndarray,
+        stroke: tuple[float, float],
+        theta_max: float,
+        dw: float,
+        omega_prev: np.ndarray,
+    ) -> None:
         """Write the values of one sample into ``P``, ``q``, ``C``, ``l``, ``u`` (see the sparse form)."""
         N, n_w = self.N, 3 * self.N
         G = self._gamma(lin)
@@ -119,7 +136,7 @@ class CondensedMPCStructure:
         x[: 3 * self.N] = lin.wbar.ravel()
         return x
 
-    def shift_duals(self, y, z):
+    def shift_duals(self, y: np.ndarray | None, z: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
         """Duals of the rows of ``C`` advanced by one sample (no equalities in this form)."""
         return None, z[self.rows.shift]
 

@@ -51,6 +51,8 @@ step). The condensed form is in :mod:`shoulder_opt.mpc.condensed`.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -79,7 +81,7 @@ def _block_entries(row0: np.ndarray, col0: np.ndarray, h: int, w: int) -> tuple[
     return r.ravel(), c.ravel()
 
 
-def shift_index(widths, N: int) -> np.ndarray:
+def shift_index(widths: Sequence[int], N: int) -> np.ndarray:
     """Index ``i`` with ``v[i]`` = ``v`` advanced by one sample, for a vector made of blocks of
     ``N`` samples of ``widths[b]`` entries each (sample-major inside each block); the last
     sample is repeated. Used to warm start the duals of the next sample's QP."""
@@ -133,17 +135,17 @@ class ConstraintRows:
 
     def fill_bounds(
         self,
-        l,
-        u,
+        l: np.ndarray,
+        u: np.ndarray,
         lin: Linearisation,
-        rate_lo,
-        rate_hi,
-        stroke,
-        theta_max,
-        dw,
-        omega_prev,
-        offset_stroke=None,
-        offset_ws=None,
+        rate_lo: np.ndarray,
+        rate_hi: np.ndarray,
+        stroke: tuple[float, float],
+        theta_max: float,
+        dw: float,
+        omega_prev: np.ndarray,
+        offset_stroke: np.ndarray | None = None,
+        offset_ws: np.ndarray | None = None,
     ) -> None:
         """State-independent parts of ``l``/``u``, written in place; ``offset_*`` (N,4)/(N,3) are added
         to the state rows' right-hand sides (condensed form: ``J G wbar``, ``E^-1 G wbar``)."""
@@ -180,7 +182,15 @@ class SparseMPCStructure:
 
     formulation = "sparse"
 
-    def __init__(self, N: int, Q, Q_terminal, R, S, penalty=None) -> None:
+    def __init__(
+        self,
+        N: int,
+        Q: np.ndarray,
+        Q_terminal: np.ndarray,
+        R: np.ndarray,
+        S: np.ndarray,
+        penalty: tuple[float, float] | None = None,
+    ) -> None:
         self.N = N
         n_d = 3 * N
         soft = self.soft = penalty is not None
@@ -269,7 +279,16 @@ class SparseMPCStructure:
         rows.constant_bounds(self.l, self.u)
         self.matrices = ("A", "C")  # the matrices whose values change per sample
 
-    def fill(self, lin: Linearisation, rate_lo, rate_hi, stroke, theta_max, dw, omega_prev) -> None:
+    def fill(
+        self,
+        lin: Linearisation,
+        rate_lo: np.ndarray,
+        rate_hi: np.ndarray,
+        stroke: tuple[float, float],
+        theta_max: float,
+        dw: float,
+        omega_prev: np.ndarray,
+    ) -> None:
         """Write the values of one sample into ``A.data``, ``C.data``, ``q``, ``b``, ``l``, ``u``.
 
         ``rate_lo, rate_hi`` (4,) [m/s] (per leg), ``stroke = (l_min, l_max)`` [m], ``theta_max``
@@ -293,7 +312,7 @@ class SparseMPCStructure:
         x[3 * self.N : 6 * self.N] = lin.wbar.ravel()
         return x
 
-    def shift_duals(self, y, z):
+    def shift_duals(self, y: np.ndarray | None, z: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
         """Duals ``(y, z)`` of this sample's solution advanced by one sample (warm start of the
         next QP, whose sample k is this one's k + 1); ``y`` None when there are no equalities."""
         return (y[self._shift_y] if y is not None else None), z[self._shift_z]

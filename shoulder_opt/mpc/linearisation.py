@@ -48,7 +48,9 @@ class Linearisation(NamedTuple):
 
 
 @_jit
-def linearise_kernel(R0, wbar, Rref, dt, m, a):
+def linearise_kernel(
+    R0: np.ndarray, wbar: np.ndarray, Rref: np.ndarray, dt: float, m: np.ndarray, a: np.ndarray
+) -> tuple[np.ndarray, ...]:
     """``(A, B, R, theta, lengths, J, Minv, phi)`` for R0 (3, 3), wbar (N, 3) [rad/s],
     Rref (N+1, 3, 3), dt [s], moving points m (4, 3) and base points a (4, 3) [m]."""
     N = wbar.shape[0]
@@ -91,7 +93,7 @@ def linearise(
 
 
 @_jit
-def predicted_angles(d, Rbar):
+def predicted_angles(d: np.ndarray, Rbar: np.ndarray) -> np.ndarray:
     """ZYX angles of ``exp(d_k) Rbar_k`` (``d_0 = 0``), k = 0..N, for deviations d (N, 3) [rad]
     and nominal rotations Rbar (N+1, 3, 3). Shape (N+1, 3) [rad]."""
     N = d.shape[0]

@@ -15,6 +15,7 @@ import time
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
 from shoulder_opt import so3
 from shoulder_opt.errors import ControlError
@@ -144,7 +145,7 @@ class NonlinearMPC:
         self._rate_lo = np.where(np.isinf(self._rate_lo), -1e3, self._rate_lo)
         self._rate_hi = np.where(np.isinf(self._rate_hi), 1e3, self._rate_hi)
 
-    def step(self, angles, reference) -> MPCStep:
+    def step(self, angles: ArrayLike, reference: ArrayLike) -> MPCStep:
         """One sample, see :meth:`TrackingMPC.step`."""
         t0 = time.perf_counter()
         N = self.horizon

@@ -3,23 +3,24 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from shoulder_opt._plotting import pyplot
+from shoulder_opt.simulation.result import SimulationResult
 
-def plot_result(res, out: Path) -> list[Path]:
+
+def plot_result(res: SimulationResult, out: str | Path) -> list[Path]:
     """Write angles vs reference, leg lengths with stroke, leg rates with bounds, forces and the
     step-time histogram into ``out``; return the file paths."""
-    from shoulder_opt._plotting import pyplot
-
     plt = pyplot()
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t = res.times
     paths = []
 
-    def save(fig, name):
+    def save(fig: Any, name: str) -> None:
         p = out / name
         fig.tight_layout()
         fig.savefig(p, dpi=110)

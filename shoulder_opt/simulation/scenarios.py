@@ -4,24 +4,26 @@ actuator failure). Each returns a configured :class:`ClosedLoopSimulation`; call
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Any
 
 from shoulder_opt.errors import ControlError
 from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.mpc import TrackingMPC
 from shoulder_opt.simulation.closed_loop import ClosedLoopSimulation, LegFailure
-from shoulder_opt.trajectories import FigureEightTrajectory
+from shoulder_opt.trajectories import FigureEightTrajectory, Trajectory
 
 SCENARIOS = ("nominal", "noise", "outside_workspace", "leg_failure")
 
 
 def make_scenario(
     name: str,
-    controller_factory=None,
-    robot=None,
-    trajectory=None,
+    controller_factory: Callable[[HydraulicShoulder], Any] | None = None,
+    robot: HydraulicShoulder | None = None,
+    trajectory: Trajectory | None = None,
     noise: float = 2e-5,
     failure_mode: str = "limp",
-    **kwargs,
+    **kwargs: Any,
 ) -> ClosedLoopSimulation:
     """Build scenario ``name`` (one of :data:`SCENARIOS`).
 
