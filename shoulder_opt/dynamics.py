@@ -283,7 +283,8 @@ def angular_motion_from_rates(
     qdd, _ = as_vector_or_batch(angle_accelerations, 3, "angle_accelerations", "rad/s^2")
     if not (qd.shape == a.shape and qdd.shape == a.shape):
         raise InputError(
-            f"angles, angle_rates and angle_accelerations must have the same shape, got {a.shape}, {qd.shape}, {qdd.shape}"
+            "angles, angle_rates and angle_accelerations must have the same shape, "
+            f"got {a.shape}, {qd.shape}, {qdd.shape}"
         )
     E = so3.euler_rate_matrix(a)
     Ed = euler_rate_matrix_derivative(a, qd)

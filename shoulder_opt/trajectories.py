@@ -401,7 +401,7 @@ class SampledTrajectory(Trajectory):
             lines = p.read_text().splitlines()
         except OSError as exc:
             raise ControlError(f"cannot read trajectory CSV {str(p)!r}: {exc}") from exc
-        rows = []
+        rows: list[list[float]] = []
         for number, line in enumerate(lines, start=1):
             text = line.strip()
             if not text or text.startswith("#"):
@@ -409,17 +409,18 @@ class SampledTrajectory(Trajectory):
             fields = [f.strip() for f in text.split(",")]
             try:
                 values = [float(f) for f in fields]
-            except ValueError:
+            except ValueError as exc:
                 if not rows and number == next(
                     i for i, l in enumerate(lines, 1) if l.strip() and not l.strip().startswith("#")
                 ):
                     continue  # header line
                 raise ControlError(
                     f"{p}: line {number}: expected 4 numbers 't, theta_x, theta_y, theta_z', got {text!r}"
-                )
+                ) from exc
             if len(values) != 4:
                 raise ControlError(
-                    f"{p}: line {number}: expected 4 columns (t [s], theta_x, theta_y, theta_z [rad]), got {len(values)}"
+                    f"{p}: line {number}: expected 4 columns (t [s], theta_x, theta_y, theta_z [rad]), "
+                    f"got {len(values)}"
                 )
             rows.append(values)
         if len(rows) < 2:

@@ -27,7 +27,7 @@ def point_cloud(seed=0):
     M = m.sum()
     c = (m[:, None] * r).sum(0) / M
     d = r - c
-    I = sum(mi * (di @ di * np.eye(3) - np.outer(di, di)) for mi, di in zip(m, d))
+    I = sum(mi * (di @ di * np.eye(3) - np.outer(di, di)) for mi, di in zip(m, d, strict=True))
     return m, r, RigidBody(M, c, I)
 
 
@@ -52,7 +52,7 @@ def test_payload_adds_like_one_combined_cloud():
     Rr = np.concatenate((r, r2))
     c = (M[:, None] * Rr).sum(0) / M.sum()
     d = Rr - c
-    I = sum(mi * (di @ di * np.eye(3) - np.outer(di, di)) for mi, di in zip(M, d))
+    I = sum(mi * (di @ di * np.eye(3) - np.outer(di, di)) for mi, di in zip(M, d, strict=True))
     a = PlatformDynamics(platform=body, payload=payload)
     b = PlatformDynamics(platform=RigidBody(M.sum(), c, I))
     q, w, al = np.array([0.2, -0.1, 0.4]), np.array([1.0, -2.0, 0.5]), np.array([3.0, 1.0, -2.0])

@@ -21,9 +21,10 @@ from shoulder_opt.kinematics.robot import HydraulicShoulder
 ROBOT = HydraulicShoulder()
 LIM = ROBOT.geometry.workspace_limit
 SIGMA = 1e-4
+AMPLITUDE = math.radians(20.0)
 
 
-def lissajous(n=1500, rate=200.0, amp=np.deg2rad(20.0)):
+def lissajous(n=1500, rate=200.0, amp=AMPLITUDE):
     """A moving trajectory through the workspace: (N, 3) angles [rad] and omega (N, 3) [rad/s]."""
     t = np.arange(n) / rate
     f = np.array([0.5, 0.7, 0.9])
@@ -43,7 +44,7 @@ def test_tracks_noisy_trajectory_without_branch_jumps():
     out = est.run(L)
     ang = np.array([e.angles for e in out])
     # independent reference: the least-squares fit per sample from the TRUE pose (no branch logic)
-    ref = np.array([ROBOT.forward_kinematics_lsq(l, guess=a).angles for l, a in zip(L[::10], A[::10])])
+    ref = np.array([ROBOT.forward_kinematics_lsq(l, guess=a).angles for l, a in zip(L[::10], A[::10], strict=True)])
     assert np.max(np.abs(ang[::10] - ref)) < 1e-5
     # no jumps: consecutive estimates differ by motion + noise only
     step = np.max(np.abs(np.diff(ang, axis=0)), axis=1)
@@ -217,7 +218,7 @@ def test_bias_is_isolated_on_a_moving_trajectory_and_three_leg_estimate_stays_ac
     assert abs(out[-1].bias - 5e-3) < 5e-4
     after = out[iso + 1 :]
     assert all(e.method == "three_leg" for e in after)
-    err = np.array([np.max(np.abs(e.angles - a)) for e, a in zip(after, A[iso + 1 :])])
+    err = np.array([np.max(np.abs(e.angles - a)) for e, a in zip(after, A[iso + 1 :], strict=True)])
     ok = np.array([e.status == "ok" for e in after])
     # the three-leg estimate equals the exact three-leg fit (zero weight on the bad leg, no
     # prior, started at the truth) up to the weak prior's pull ...
@@ -320,7 +321,7 @@ def test_any_float_container_gives_the_same_estimates():
         est = OrientationEstimator(ROBOT, sigma=1e-4)
         outs.append([est.update(conv(l)) for l in L])
     for other in outs[1:]:
-        for e, f in zip(outs[0], other):
+        for e, f in zip(outs[0], other, strict=True):
             np.testing.assert_array_equal(e.angles, f.angles)
             assert (e.status, e.parity, e.iterations, e.residual) == (f.status, f.parity, f.iterations, f.residual)
     assert outs[0][100].fault_detected

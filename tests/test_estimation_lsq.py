@@ -75,9 +75,9 @@ def test_noisy_error_not_larger_than_closed_form_and_covariance_matches():
 
 def test_matches_scipy_least_squares_on_ik_residual():
     A, Ln = _noisy(15, 1e-4, 3)
-    for a, l in zip(A, Ln):
+    for a, l in zip(A, Ln, strict=True):
         ref = least_squares(
-            lambda x: ROBOT.inverse_kinematics(x) - l, a, jac="3-point", xtol=1e-15, ftol=1e-15, gtol=1e-15
+            lambda x, l=l: ROBOT.inverse_kinematics(x) - l, a, jac="3-point", xtol=1e-15, ftol=1e-15, gtol=1e-15
         )
         res = ROBOT.forward_kinematics_lsq(l)
         # same minimiser (scipy's finite-difference Jacobian limits it to ~1e-9 rad) ...
@@ -92,9 +92,9 @@ def test_matches_scipy_least_squares_on_ik_residual():
 def test_weights_match_scipy_and_covariance_scales():
     A, Ln = _noisy(10, 1e-4, 4)
     w = np.array([1.0, 4.0, 0.25, 2.0])
-    for a, l in zip(A, Ln):
+    for a, l in zip(A, Ln, strict=True):
         ref = least_squares(
-            lambda x: np.sqrt(w) * (ROBOT.inverse_kinematics(x) - l),
+            lambda x, l=l: np.sqrt(w) * (ROBOT.inverse_kinematics(x) - l),
             a,
             jac="3-point",
             xtol=1e-15,
@@ -229,8 +229,8 @@ def test_newton_kernel_derivatives_against_finite_differences(a, noise, seed):
     np.testing.assert_allclose(J, Jfd, atol=1e-9)
     np.testing.assert_allclose(r, ROBOT.inverse_kinematics(a) - lm, atol=1e-15)
     assert cost == pytest.approx(float(w @ r**2), rel=1e-12, abs=1e-30)
-    full = lambda v: v[[0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(3, 3)
-    np.testing.assert_allclose(full(A), J.T @ (w[:, None] * J), rtol=1e-12, atol=1e-18)
+    full = A[[0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(3, 3)
+    np.testing.assert_allclose(full, J.T @ (w[:, None] * J), rtol=1e-12, atol=1e-18)
     np.testing.assert_allclose(g, J.T @ (w * r), atol=1e-16)
     H = cost_hessian(R, lm, w)
     np.testing.assert_allclose(full(A) + full(S), H / 2, atol=1e-5 * np.abs(H).max())

@@ -330,7 +330,7 @@ def test_recorded_qps_are_the_solved_ones(formulation):
         assert len(qps) == 4 and not mpc.recorded_soft_qps
         pats = {(p.n, p.n_eq, p.n_in) for p in qps}
         assert len(pats) == 1
-        for p, s in zip(qps, steps):  # re-solving each recorded QP (other solver) gives the command
+        for p, s in zip(qps, steps, strict=True):  # re-solving each recorded QP (other solver) gives the command
             x = solve(p, "clarabel").x
             w0 = x[3 * N : 3 * N + 3] if formulation == "sparse" else x[:3]
             np.testing.assert_allclose(w0, s.omega, atol=1e-4)

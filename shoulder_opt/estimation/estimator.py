@@ -17,13 +17,14 @@ isolation test:
    prediction with a weak prior of std ``prior_sigma`` about the prediction, which only matters
    where the three-leg mechanism is singular). Call :meth:`clear_fault` after a repair.
 
-Statuses, never exceptions, on lengths of shape (4,): ``status`` is an :class:`EstimateStatus`
-(a ``str`` enum: ``status == "ok"`` works), one of ``"ok"``, ``"fault_detected"`` (the lengths are inconsistent this sample; the angles are the
-four-leg best fit, biased by the fault), ``"three_leg_singular"`` (the healthy legs are near
-their singularity, ``|n_faulty| < singular_threshold``: the angles lean on the prior in one
-direction), ``"not_converged"`` and ``"invalid_input"`` (non-finite lengths: nothing computed,
-the previous angles are returned, NaN before the first valid sample). ``valid`` is True for
-``"ok"`` only. A wrong shape or type of ``lengths`` is a programming error and raises
+Statuses, never exceptions, on lengths of shape (4,): ``status`` is an :class:`EstimateStatus` (a
+``str`` enum: ``status == "ok"`` works), one of ``"ok"``, ``"fault_detected"`` (the lengths are
+inconsistent this sample; the angles are the four-leg best fit, biased by the fault),
+``"three_leg_singular"`` (the healthy legs are near their singularity, ``|n_faulty| <
+singular_threshold``: the angles lean on the prior in one direction), ``"not_converged"`` and
+``"invalid_input"`` (non-finite lengths: nothing computed, the previous angles are returned, NaN
+before the first valid sample). ``valid`` is True for ``"ok"`` only. A wrong shape or type of
+``lengths`` is a programming error and raises
 :class:`~shoulder_opt.errors.InputError`.
 """
 
@@ -333,7 +334,8 @@ class OrientationEstimator:
         w = check_weights(weights)
         if np.any(w <= 0.0):
             raise InputError(
-                f"OrientationEstimator needs four positive weights (the redundant leg is the fault check), got {w.tolist()}"
+                "OrientationEstimator needs four positive weights (the redundant leg is the fault check), "
+                f"got {w.tolist()}"
             )
         w.flags.writeable = False
         self.weights = w

@@ -442,7 +442,8 @@ def check_weights(weights: object) -> np.ndarray:
     w = as_vector(weights, 4, "weights", "1 (relative inverse variances)")
     if np.any(w < 0.0) or np.count_nonzero(w > 0.0) < 3:
         raise InputError(
-            f"weights must be >= 0 with at least three positive legs (three angles need three lengths), got {w.tolist()}"
+            "weights must be >= 0 with at least three positive legs (three angles need three lengths), "
+            f"got {w.tolist()}"
         )
     return w
 

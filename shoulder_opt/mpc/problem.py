@@ -151,7 +151,7 @@ class TrackingProblem:
             raise ControlError("tracking_weight must have a positive entry (nothing to track otherwise)")
         R = _weight(self.input_weight, "input_weight")
         S = _weight(self.input_change_weight, "input_change_weight")
-        if not all(r + s > 0 for r, s in zip(R, S)):
+        if not all(r + s > 0 for r, s in zip(R, S, strict=True)):
             raise ControlError(
                 "input_weight + input_change_weight must be positive on each axis (P must be positive definite)"
             )

@@ -81,8 +81,15 @@ def _structure(s: MPCSettings, formulation: str, soft: bool) -> Structure:
 
 def _problem(St: Structure) -> QuadraticProgram:
     """A copy of the QP whose values ``St`` holds."""
-    cp = lambda M: None if M is None else M.copy()
-    return QuadraticProgram(cp(St.P), St.q.copy(), A=cp(St.A), b=cp(St.b), C=cp(St.C), l=St.l.copy(), u=St.u.copy())
+    return QuadraticProgram(
+        St.P.copy(),
+        St.q.copy(),
+        A=None if St.A is None else St.A.copy(),
+        b=None if St.b is None else St.b.copy(),
+        C=St.C.copy(),
+        l=St.l.copy(),
+        u=St.u.copy(),
+    )
 
 
 def _solver_options(solver: object, settings: object, what: str) -> dict:

@@ -115,6 +115,7 @@ class SimulationResult:
         c = self.components
         fb = c.get("fallback_solver")
         fb_text = ""
+        duration = self.times[-1] + (self.times[1] - self.times[0] if len(self.times) > 1 else 0)
         if fb:
             fb_text = f", fallback solver {fb} on {sum(x == fb for x in c.get('step_solvers', ()))} samples"
         lines = [
@@ -123,11 +124,12 @@ class SimulationResult:
                 f"estimator {c.get('estimator', '?')}, allocation {c.get('allocator', '?')}"
             ),
             (
-                f"samples {s['samples']} over {self.times[-1] + (self.times[1] - self.times[0] if len(self.times) > 1 else 0):.2f} s"
+                f"samples {s['samples']} over {duration:.2f} s"
                 f", fallbacks {s['fallbacks']}, soft-limit solves {s['soft_solves']}, reference clipped on "
                 f"{s['clipped_samples']} samples"
             ),
-            f"tracking error after {settle_time:g} s: RMS {s['rms_error_deg']:.3f} deg, max {s['max_error_deg']:.3f} deg",
+            f"tracking error after {settle_time:g} s: RMS {s['rms_error_deg']:.3f} deg, "
+            f"max {s['max_error_deg']:.3f} deg",
             (
                 f"worst margins (negative = violated): stroke {m['stroke'] * 1e3:+.2f} mm, "
                 f"leg rate {m['leg_rate'] * 1e3:+.2f} mm/s, workspace {math.degrees(m['workspace']):+.3f} deg"
