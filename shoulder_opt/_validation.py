@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from shoulder_opt.errors import InputError
@@ -44,7 +46,7 @@ def as_vector(value: object, width: int, name: str, unit: str, error: type[Excep
     return arr
 
 
-def as_finite_scalar(value: object, name: str, unit: str, error: type[Exception] = InputError) -> float:
+def as_finite_scalar(value: Any, name: str, unit: str, error: type[Exception] = InputError) -> float:
     """Return ``float(value)`` if it is a finite real scalar, else raise ``error``."""
     try:
         out = float(value)

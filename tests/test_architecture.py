@@ -18,6 +18,7 @@ LAYERS = {
     "errors": 0,
     "_validation": 0,
     "_plotting": 0,
+    "status": 0,
     "geometry": 1,
     "actuators": 1,
     "so3": 2,

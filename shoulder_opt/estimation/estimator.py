@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import Enum
 
 import numba
 import numpy as np
@@ -54,6 +53,7 @@ from shoulder_opt.kinematics.least_squares import (
     newton_into,
     parity_of,
 )
+from shoulder_opt.status import StatusEnum
 
 __all__ = ["METHODS", "STATUSES", "Estimate", "EstimateStatus", "OrientationEstimator"]
 
@@ -66,24 +66,15 @@ _ANG, _METHOD, _CONV, _IT, _RMAX, _Z, _DET, _B, _A, _COV, _NF = 0, 3, 4, 5, 6, 7
 EST_LEN = 27
 
 
-class EstimateStatus(str, Enum):
-    """Status of one :meth:`OrientationEstimator.update` (see the module docstring)."""
+class EstimateStatus(StatusEnum, ok=("ok",)):
+    """Status of one :meth:`OrientationEstimator.update` (see the module docstring); ``.ok`` is True
+    for ``OK`` only: the angles are a checked four- or three-leg estimate."""
 
     OK = "ok"
     FAULT_DETECTED = "fault_detected"
     THREE_LEG_SINGULAR = "three_leg_singular"
     NOT_CONVERGED = "not_converged"
     INVALID_INPUT = "invalid_input"
-
-    __hash__ = str.__hash__  # equal to its value, so hashed like it (sets and dicts of strings)
-
-    def __str__(self) -> str:
-        return self.value
-
-    @property
-    def ok(self) -> bool:
-        """True for ``OK`` only: the angles are a checked four- or three-leg estimate."""
-        return self is EstimateStatus.OK
 
 
 @dataclass(frozen=True)

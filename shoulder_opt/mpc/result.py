@@ -4,17 +4,17 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from enum import Enum
 from functools import cached_property
 
 import numpy as np
 
 from shoulder_opt.qp import QPStatus
+from shoulder_opt.status import StatusEnum
 
 __all__ = ["MPCStatus", "MPCStep", "QPAttempt"]
 
 
-class MPCStatus(str, Enum):
+class MPCStatus(StatusEnum, ok=("solved", "solved_inaccurate", "solved_soft")):
     """Outcome of :meth:`TrackingMPC.step` (and :meth:`NonlinearMPC.step`).
 
     ``SOLVED`` / ``SOLVED_INACCURATE``: the command is the QP (NLP) solution.
@@ -24,6 +24,7 @@ class MPCStatus(str, Enum):
     ``soft_qp_status``); the command is the previous plan shifted by one sample, scaled into the
     leg-rate bounds at the measured pose.
     ``FALLBACK_ZERO``: the solver failed and no usable previous plan was left: zero rates (stop).
+    ``.ok``: the command comes from a solution (not a fallback).
     """
 
     SOLVED = "solved"
@@ -31,14 +32,6 @@ class MPCStatus(str, Enum):
     SOLVED_SOFT = "solved_soft"
     FALLBACK_PREVIOUS_PLAN = "fallback_previous_plan"
     FALLBACK_ZERO = "fallback_zero"
-
-    def __str__(self) -> str:
-        return self.value
-
-    @property
-    def ok(self) -> bool:
-        """True when the command comes from a solution (not a fallback)."""
-        return self in (MPCStatus.SOLVED, MPCStatus.SOLVED_INACCURATE, MPCStatus.SOLVED_SOFT)
 
 
 @dataclass(frozen=True)
