@@ -209,7 +209,31 @@ class MinimumJerkTrajectory(Trajectory):
         return self.start + d * s, d * sd, d * sdd
 
 
-class CubicWaypointTrajectory(Trajectory):
+class _Spline(Trajectory):
+    """Shared parts of the spline trajectories: knot checks, held at the first / last knot."""
+
+    def _set_knots(self, times: ArrayLike, values: ArrayLike, name: str) -> tuple[np.ndarray, np.ndarray]:
+        t = np.asarray(times, dtype=float)
+        q = np.asarray(values, dtype=float)
+        if t.ndim != 1 or t.size < 2:
+            raise ControlError(f"times must have shape (K,) with K >= 2 [s], got shape {t.shape}")
+        if q.shape != (t.size, 3):
+            raise ControlError(f"{name} must have shape ({t.size}, 3) [rad], got shape {q.shape}")
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(q))):
+            raise ControlError(f"times and {name} must be finite")
+        if np.any(np.diff(t) <= 0):
+            raise ControlError(f"times must increase strictly [s], got {t.tolist()}")
+        self.times = self._knots = t
+        self.duration = float(t[-1])
+        return t, q
+
+    def _evaluate(self, t):
+        tc = np.clip(t, self.times[0], self.times[-1])
+        inside = ((t >= self.times[0]) & (t <= self.times[-1]))[:, None]
+        return self._spline(tc), self._spline(tc, 1) * inside, self._spline(tc, 2) * inside
+
+
+class CubicWaypointTrajectory(_Spline):
     """Cubic segments through waypoints (Hermite): each segment a cubic matching the waypoint
     angles and velocities at its ends; velocities default to zero (rest at every waypoint).
 
@@ -227,29 +251,15 @@ class CubicWaypointTrajectory(Trajectory):
         velocities: ArrayLike | None = None,
         workspace_limit: float | None = DEFAULT_WORKSPACE_LIMIT,
     ) -> None:
-        t = np.asarray(times, dtype=float)
-        w = np.asarray(waypoints, dtype=float)
-        if t.ndim != 1 or t.size < 2:
-            raise ControlError(f"times must have shape (K,) with K >= 2 [s], got shape {t.shape}")
-        if w.shape != (t.size, 3):
-            raise ControlError(f"waypoints must have shape ({t.size}, 3) [rad], got shape {w.shape}")
-        v = np.zeros_like(w) if velocities is None else np.asarray(velocities, dtype=float)
-        if v.shape != w.shape:
-            raise ControlError(f"velocities must have shape {w.shape} [rad/s], got shape {v.shape}")
-        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(w)) and np.all(np.isfinite(v))):
-            raise ControlError("times, waypoints and velocities must be finite")
-        if t[0] != 0.0 or np.any(np.diff(t) <= 0):
+        t, w = self._set_knots(times, waypoints, "waypoints")
+        if t[0] != 0.0:
             raise ControlError(f"times must start at 0 and increase strictly [s], got {t.tolist()}")
-        self.times, self.waypoints = t, w
-        self.duration = float(t[-1])
-        self._knots = t
+        v = np.zeros_like(w) if velocities is None else np.asarray(velocities, dtype=float)
+        if v.shape != w.shape or not np.all(np.isfinite(v)):
+            raise ControlError(f"velocities must be finite of shape {w.shape} [rad/s], got shape {v.shape}")
+        self.waypoints = w
         self._spline = CubicHermiteSpline(t, w, v, axis=0)
         self._check_workspace(workspace_limit)
-
-    def _evaluate(self, t):
-        tc = np.clip(t, 0.0, self.duration)
-        inside = ((t >= 0) & (t <= self.duration))[:, None]
-        return self._spline(tc), self._spline(tc, 1) * inside, self._spline(tc, 2) * inside
 
 
 def book_trajectory(workspace_limit: float | None = DEFAULT_WORKSPACE_LIMIT) -> CubicWaypointTrajectory:
@@ -263,7 +273,14 @@ class _Periodic(Trajectory):
     """Shared parts of the periodic sweeps: amplitude envelope ramped in by a minimum-jerk
     ``s(t / ramp)`` (no ramp: starts on the curve), centre offset, period."""
 
-    def __init__(self, amplitude, period, center, ramp, workspace_limit) -> None:
+    def __init__(
+        self,
+        amplitude: ArrayLike,
+        period: float,
+        center: ArrayLike = (0.0, 0.0, 0.0),
+        ramp: float = 0.0,
+        workspace_limit: float | None = DEFAULT_WORKSPACE_LIMIT,
+    ) -> None:
         a = np.atleast_1d(np.asarray(amplitude, dtype=float))
         if a.shape == (1,):
             a = np.repeat(a, 2)
@@ -316,16 +333,6 @@ class ConeTrajectory(_Periodic):
         workspace_limit: bound on every angle [rad], or None for no check.
     """
 
-    def __init__(
-        self,
-        amplitude: ArrayLike,
-        period: float,
-        center: ArrayLike = (0.0, 0.0, 0.0),
-        ramp: float = 0.0,
-        workspace_limit: float | None = DEFAULT_WORKSPACE_LIMIT,
-    ) -> None:
-        super().__init__(amplitude, period, center, ramp, workspace_limit)
-
     def _shape(self, ph, w):
         s, c = np.sin(ph), np.cos(ph)
         return (np.stack((s, c), -1), np.stack((w * c, -w * s), -1), np.stack((-w * w * s, -w * w * c), -1))
@@ -338,16 +345,6 @@ class FigureEightTrajectory(_Periodic):
     Args: as :class:`ConeTrajectory`.
     """
 
-    def __init__(
-        self,
-        amplitude: ArrayLike,
-        period: float,
-        center: ArrayLike = (0.0, 0.0, 0.0),
-        ramp: float = 0.0,
-        workspace_limit: float | None = DEFAULT_WORKSPACE_LIMIT,
-    ) -> None:
-        super().__init__(amplitude, period, center, ramp, workspace_limit)
-
     def _shape(self, ph, w):
         s1, c1, s2, c2 = np.sin(ph), np.cos(ph), np.sin(2 * ph), np.cos(2 * ph)
         return (
@@ -357,7 +354,7 @@ class FigureEightTrajectory(_Periodic):
         )
 
 
-class SampledTrajectory(Trajectory):
+class SampledTrajectory(_Spline):
     """Trajectory through sampled angles, interpolated by a C2 cubic spline (not-a-knot).
 
     Held at the first/last sample outside ``[times[0], times[-1]]``; ``times[0]`` may be > 0.
@@ -372,26 +369,9 @@ class SampledTrajectory(Trajectory):
     def __init__(
         self, times: ArrayLike, angles: ArrayLike, workspace_limit: float | None = DEFAULT_WORKSPACE_LIMIT
     ) -> None:
-        t = np.asarray(times, dtype=float)
-        q = np.asarray(angles, dtype=float)
-        if t.ndim != 1 or t.size < 2:
-            raise ControlError(f"times must have shape (K,) with K >= 2 [s], got shape {t.shape}")
-        if q.shape != (t.size, 3):
-            raise ControlError(f"angles must have shape ({t.size}, 3) [rad], got shape {q.shape}")
-        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(q))):
-            raise ControlError("times and angles must be finite")
-        if np.any(np.diff(t) <= 0):
-            raise ControlError("times must increase strictly [s]")
-        self.times, self.samples = t, q
-        self.duration = float(t[-1])
-        self._knots = t
-        self._spline = CubicSpline(t, q, axis=0)
+        t, self.samples = self._set_knots(times, angles, "angles")
+        self._spline = CubicSpline(t, self.samples, axis=0)
         self._check_workspace(workspace_limit)
-
-    def _evaluate(self, t):
-        tc = np.clip(t, self.times[0], self.times[-1])
-        inside = ((t >= self.times[0]) & (t <= self.times[-1]))[:, None]
-        return self._spline(tc), self._spline(tc, 1) * inside, self._spline(tc, 2) * inside
 
     @classmethod
     def from_csv(cls, path: str | Path, workspace_limit: float | None = DEFAULT_WORKSPACE_LIMIT) -> SampledTrajectory:
