@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -55,3 +56,23 @@ def as_finite_scalar(value: Any, name: str, unit: str, error: type[Exception] = 
     if not np.isfinite(out):
         raise error(f"{name} must be finite [{unit}], got {out}")
     return out
+
+
+def read_only(value: object) -> np.ndarray:
+    """A read-only float64 copy of ``value``."""
+    out = np.array(value, dtype=np.float64)
+    out.flags.writeable = False
+    return out
+
+
+def coerce_real_fields(obj: object, names: tuple[str, ...], error: type[Exception]) -> None:
+    """In ``__post_init__`` of a frozen dataclass: store each field ``names`` as ``float``; raise
+    ``error`` naming ``Class.field`` when one is not a finite real number (bools and strings too)."""
+    owner = type(obj).__name__
+    for name in names:
+        value = getattr(obj, name)
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+            raise error(f"{owner}.{name} must be a real number, got {value!r}")
+        if not math.isfinite(value):
+            raise error(f"{owner}.{name} must be finite, got {value}")
+        object.__setattr__(obj, name, float(value))

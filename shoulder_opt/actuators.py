@@ -26,6 +26,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike
 
+from shoulder_opt._validation import coerce_real_fields, read_only
 from shoulder_opt.errors import AllocationError, GeometryError
 
 N_LEGS = 4
@@ -60,9 +61,7 @@ def _per_leg(value: ArrayLike, name: str) -> np.ndarray:
         raise AllocationError(f"{name} must be a scalar or have shape (4,) [N], got shape {arr.shape}")
     if np.any(np.isnan(arr)):
         raise AllocationError(f"{name} must not contain NaN [N], got {arr.tolist()}")
-    arr = arr.copy()
-    arr.setflags(write=False)
-    return arr
+    return read_only(arr)
 
 
 @dataclass(frozen=True)
@@ -129,13 +128,8 @@ class HydraulicCylinder:
     rated_flow: float = 12.0e-3 / 60.0
 
     def __post_init__(self) -> None:
-        for name in ("bore_diameter", "rod_diameter", "supply_pressure", "tank_pressure", "rated_flow"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-                raise GeometryError(f"HydraulicCylinder.{name} must be a real number, got {value!r}")
-            if not math.isfinite(value):
-                raise GeometryError(f"HydraulicCylinder.{name} must be finite, got {value}")
-            object.__setattr__(self, name, float(value))
+        names = ("bore_diameter", "rod_diameter", "supply_pressure", "tank_pressure", "rated_flow")
+        coerce_real_fields(self, names, GeometryError)
         if self.bore_diameter <= 0:
             raise GeometryError(f"HydraulicCylinder.bore_diameter must be > 0 [m], got {self.bore_diameter}")
         if not 0 <= self.rod_diameter < self.bore_diameter:

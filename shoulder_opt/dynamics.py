@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from shoulder_opt import so3
-from shoulder_opt._validation import as_vector, as_vector_or_batch
+from shoulder_opt._validation import as_vector, as_vector_or_batch, read_only
 from shoulder_opt.errors import InputError
 
 STANDARD_GRAVITY = 9.80665
@@ -93,13 +93,6 @@ def _rows3(value: object, name: str, unit: str) -> tuple[np.ndarray, bool]:
     return as_vector_or_batch(value, 3, name, unit)  # raises
 
 
-def _vec3(value: object, name: str, unit: str) -> np.ndarray:
-    arr = as_vector(value, 3, name, unit)
-    arr = arr.copy()
-    arr.setflags(write=False)
-    return arr
-
-
 @dataclass(frozen=True)
 class RigidBody:
     """Mass properties of one body.
@@ -123,7 +116,7 @@ class RigidBody:
         if not np.isfinite(m) or m < 0:
             raise InputError(f"RigidBody.mass must be finite and >= 0 [kg], got {self.mass}")
         object.__setattr__(self, "mass", m)
-        object.__setattr__(self, "com", _vec3(self.com, "RigidBody.com", "m"))
+        object.__setattr__(self, "com", read_only(as_vector(self.com, 3, "RigidBody.com", "m")))
         try:
             I = np.array(self.inertia, dtype=float)
         except (TypeError, ValueError) as exc:
@@ -172,7 +165,7 @@ class PlatformDynamics:
             raise InputError(f"platform must be a RigidBody, got {type(self.platform).__name__}")
         if self.payload is not None and not isinstance(self.payload, RigidBody):
             raise InputError(f"payload must be a RigidBody or None, got {type(self.payload).__name__}")
-        object.__setattr__(self, "gravity", _vec3(self.gravity, "gravity", "m/s^2"))
+        object.__setattr__(self, "gravity", read_only(as_vector(self.gravity, 3, "gravity", "m/s^2")))
         # the constant arrays torque() passes to its kernel (derived from the fields above)
         object.__setattr__(self, "_inertia_body", np.ascontiguousarray(self.inertia_body))
         object.__setattr__(self, "_first_moment", np.ascontiguousarray(self.first_moment))

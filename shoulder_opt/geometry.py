@@ -9,10 +9,12 @@ platform centre is ``p = R @ (0, 0, lp)`` (eq. 8) and the moving points in the p
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
+from shoulder_opt._validation import coerce_real_fields, read_only
 from shoulder_opt.errors import GeometryError
 
 #: Leg i (0-based) attaches to moving point ``LEG_TO_MOVING_POINT[i]`` (0 = P1, 1 = P2).
@@ -43,16 +45,10 @@ class ShoulderGeometry:
     stroke_min: float = 0.15
     stroke_max: float = 0.40
     workspace_limit: float = math.pi / 6
-    _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False, hash=False)
 
     def __post_init__(self) -> None:
-        for name in ("lb", "lp", "ld", "lk", "alpha", "stroke_min", "stroke_max", "workspace_limit"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-                raise GeometryError(f"ShoulderGeometry.{name} must be a real number, got {value!r}")
-            if not math.isfinite(value):
-                raise GeometryError(f"ShoulderGeometry.{name} must be finite, got {value}")
-            object.__setattr__(self, name, float(value))
+        names = ("lb", "lp", "ld", "lk", "alpha", "stroke_min", "stroke_max", "workspace_limit")
+        coerce_real_fields(self, names, GeometryError)
         for name in ("lb", "lp", "ld"):
             if getattr(self, name) <= 0.0:
                 raise GeometryError(f"ShoulderGeometry.{name} must be a positive length [m], got {getattr(self, name)}")
@@ -74,34 +70,22 @@ class ShoulderGeometry:
             )
 
     # -- derived quantities (cached: the dataclass is frozen, so they never go stale) --
-    @property
+    @cached_property
     def base_points(self) -> np.ndarray:
         """Base points ``a_i`` in {A}, eq. (13). Shape (4, 3) [m]. Read-only."""
-        if "a" not in self._cache:
-            s, c = self.lb * math.sin(self.alpha), self.lb * math.cos(self.alpha)
-            a = np.array([[s, -c, 0.0], [-s, -c, 0.0], [-s, c, 0.0], [s, c, 0.0]])
-            a.setflags(write=False)
-            self._cache["a"] = a
-        return self._cache["a"]
+        s, c = self.lb * math.sin(self.alpha), self.lb * math.cos(self.alpha)
+        return read_only([[s, -c, 0.0], [-s, -c, 0.0], [-s, c, 0.0], [s, c, 0.0]])
 
-    @property
+    @cached_property
     def platform_points(self) -> np.ndarray:
         """Moving point of each leg in {B} relative to P (``bp_i``, eq. 14). Shape (4, 3) [m]."""
-        if "bp" not in self._cache:
-            p1, p2 = (0.0, -self.ld, -self.lk), (0.0, self.ld, -self.lk)
-            bp = np.array([(p1, p2)[j] for j in LEG_TO_MOVING_POINT])
-            bp.setflags(write=False)
-            self._cache["bp"] = bp
-        return self._cache["bp"]
+        p1, p2 = (0.0, -self.ld, -self.lk), (0.0, self.ld, -self.lk)
+        return read_only([(p1, p2)[j] for j in LEG_TO_MOVING_POINT])
 
-    @property
+    @cached_property
     def moving_points(self) -> np.ndarray:
         """Moving point of each leg in {B} relative to C: ``bp_i + (0, 0, lp)``. Shape (4, 3) [m]."""
-        if "m" not in self._cache:
-            m = self.platform_points + np.array([0.0, 0.0, self.lp])
-            m.setflags(write=False)
-            self._cache["m"] = m
-        return self._cache["m"]
+        return read_only(self.platform_points + np.array([0.0, 0.0, self.lp]))
 
     @property
     def k(self) -> tuple[float, float, float, float, float]:

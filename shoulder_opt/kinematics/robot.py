@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from shoulder_opt import so3
-from shoulder_opt._validation import as_vector_or_batch
+from shoulder_opt._validation import as_vector_or_batch, read_only
 from shoulder_opt.errors import InputError
 from shoulder_opt.geometry import ShoulderGeometry
 from shoulder_opt.kinematics import closed_form, least_squares, legs
@@ -67,12 +67,6 @@ class Conditioning:
         return self.sigma_min / self.sigma_max
 
 
-def _read_only(values: object) -> np.ndarray:
-    arr = np.array(values, dtype=np.float64)
-    arr.flags.writeable = False
-    return arr
-
-
 def _angles(angles: object) -> tuple[np.ndarray, bool]:
     """``(angles (N, 3) float64 C-contiguous, was_single)``; finiteness is checked by the kernels
     (:func:`_raise_angles` gives the message)."""
@@ -112,13 +106,13 @@ class HydraulicShoulder:
             raise InputError(f"geometry must be a ShoulderGeometry, got {type(geometry).__name__}")
         self.geometry = geometry
         #: base points ``a_i`` in {A}, read-only. Shape (4, 3) [m].
-        self.base_points = _read_only(geometry.base_points)
+        self.base_points = read_only(geometry.base_points)
         #: moving points ``m_i`` relative to the rotation centre in the platform frame (``c_i = R m_i``),
         #: read-only. Shape (4, 3) [m].
-        self.moving_points = _read_only(geometry.moving_points)
+        self.moving_points = read_only(geometry.moving_points)
         #: ``(k1, ..., k5)`` of eq. (17), the constants of the closed-form forward kinematics,
         #: read-only. Shape (5,) [m^2].
-        self.closed_form_constants = _read_only(geometry.k)
+        self.closed_form_constants = read_only(geometry.k)
 
     def __repr__(self) -> str:
         return f"HydraulicShoulder({self.geometry!r})"

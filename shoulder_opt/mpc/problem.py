@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from shoulder_opt._validation import read_only
 from shoulder_opt.actuators import HydraulicCylinder
 from shoulder_opt.errors import ControlError
 from shoulder_opt.kinematics import HydraulicShoulder
@@ -217,12 +218,6 @@ class MPCSettings:
     rate_limit_hi: np.ndarray
 
 
-def _frozen(values: object) -> np.ndarray:
-    out = np.array(values, dtype=float)
-    out.flags.writeable = False
-    return out
-
-
 def resolve(robot: HydraulicShoulder, problem: TrackingProblem) -> MPCSettings:
     """Bind ``problem`` to ``robot`` (stroke and workspace limits); raises ControlError when a margin
     does not fit the robot's limits."""
@@ -244,18 +239,18 @@ def resolve(robot: HydraulicShoulder, problem: TrackingProblem) -> MPCSettings:
         problem=p,
         horizon=p.horizon,
         dt=p.dt,
-        Q=_frozen(p.tracking_weight),
-        Q_terminal=_frozen(p.tracking_weight if p.terminal_weight is None else p.terminal_weight),
-        R=_frozen(p.input_weight),
-        S=_frozen(p.input_change_weight),
-        rate_lo=_frozen(lo * (1 - rm)),
-        rate_hi=_frozen(hi * (1 - rm)),
+        Q=read_only(p.tracking_weight),
+        Q_terminal=read_only(p.tracking_weight if p.terminal_weight is None else p.terminal_weight),
+        R=read_only(p.input_weight),
+        S=read_only(p.input_change_weight),
+        rate_lo=read_only(lo * (1 - rm)),
+        rate_hi=read_only(hi * (1 - rm)),
         rate_source=src,
         stroke=(g.stroke_min + p.stroke_margin, g.stroke_max - p.stroke_margin),
         theta_max=g.workspace_limit - p.workspace_margin,
         dw=p.max_angular_acceleration * p.dt,
-        rate_limit_lo=_frozen(lo),
-        rate_limit_hi=_frozen(hi),
+        rate_limit_lo=read_only(lo),
+        rate_limit_hi=read_only(hi),
     )
 
 

@@ -8,6 +8,7 @@ from functools import cached_property
 
 import numpy as np
 
+from shoulder_opt._validation import read_only
 from shoulder_opt.qp import QPStatus
 from shoulder_opt.status import StatusEnum
 
@@ -44,12 +45,6 @@ class QPAttempt:
     status: QPStatus
     iterations: int
     solve_time: float
-
-
-def _read_only(x: np.ndarray) -> np.ndarray:
-    out = np.array(x, dtype=float)
-    out.flags.writeable = False
-    return out
 
 
 @dataclass(frozen=True)
@@ -95,14 +90,14 @@ class MPCStep:
     message: str = ""
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "omega", _read_only(self.omega))
-        object.__setattr__(self, "leg_rates", _read_only(self.leg_rates))
-        object.__setattr__(self, "predicted_omega", _read_only(self.predicted_omega))
+        object.__setattr__(self, "omega", read_only(self.omega))
+        object.__setattr__(self, "leg_rates", read_only(self.leg_rates))
+        object.__setattr__(self, "predicted_omega", read_only(self.predicted_omega))
         if not callable(self.prediction):
-            object.__setattr__(self, "prediction", _read_only(self.prediction))
+            object.__setattr__(self, "prediction", read_only(self.prediction))
 
     @cached_property
     def predicted(self) -> np.ndarray:
         """Predicted ZYX angles, k = 0..N. Shape (N+1, 3) [rad] (read-only, computed on first access)."""
         p = self.prediction
-        return _read_only(p()) if callable(p) else p
+        return read_only(p()) if callable(p) else p

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from shoulder_opt import so3
+from shoulder_opt._validation import read_only
 from shoulder_opt.allocation import AllocationSpec, ForceAllocator
 from shoulder_opt.dynamics import PlatformDynamics
 from shoulder_opt.errors import ControlError, KinematicsError, ShoulderOptError
@@ -47,9 +48,7 @@ class ClosedFormEstimate:
     residual: float
 
     def __post_init__(self) -> None:
-        a = np.array(self.angles, dtype=float)
-        a.flags.writeable = False
-        object.__setattr__(self, "angles", a)
+        object.__setattr__(self, "angles", read_only(self.angles))
 
 
 class ClosedFormEstimator:
