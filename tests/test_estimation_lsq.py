@@ -213,6 +213,11 @@ def test_minimiser_cost_and_covariance_against_scipy_and_finite_differences(nois
         assert res.parity == pytest.approx(-float(n @ (np.sqrt(w) * r)), abs=1e-10)
 
 
+def _full(v):
+    """The symmetric 3x3 matrix of its packed upper triangle (6,)."""
+    return v[[0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(3, 3)
+
+
 @settings(max_examples=30, deadline=None)
 @given(pose, st.floats(0.0, 5e-3), st.integers(0, 2**31))
 def test_newton_kernel_derivatives_against_finite_differences(a, noise, seed):
@@ -229,11 +234,10 @@ def test_newton_kernel_derivatives_against_finite_differences(a, noise, seed):
     np.testing.assert_allclose(J, Jfd, atol=1e-9)
     np.testing.assert_allclose(r, ROBOT.inverse_kinematics(a) - lm, atol=1e-15)
     assert cost == pytest.approx(float(w @ r**2), rel=1e-12, abs=1e-30)
-    full = A[[0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(3, 3)
-    np.testing.assert_allclose(full, J.T @ (w[:, None] * J), rtol=1e-12, atol=1e-18)
+    np.testing.assert_allclose(_full(A), J.T @ (w[:, None] * J), rtol=1e-12, atol=1e-18)
     np.testing.assert_allclose(g, J.T @ (w * r), atol=1e-16)
     H = cost_hessian(R, lm, w)
-    np.testing.assert_allclose(full(A) + full(S), H / 2, atol=1e-5 * np.abs(H).max())
+    np.testing.assert_allclose(_full(A) + _full(S), H / 2, atol=1e-5 * np.abs(H).max())
 
 
 def test_results_are_frozen_read_only_and_accept_any_float_container():

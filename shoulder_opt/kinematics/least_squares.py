@@ -484,6 +484,21 @@ _NO_GUESS = np.zeros((1, 3))
 
 
 # ------------------------------------------------------------------------------- public API
+def _kernel_args(
+    robot: closed_form.ShoulderModel,
+    w: np.ndarray,
+    g: np.ndarray,
+    guessed: bool,
+    xtol: float,
+    max_iter: int,
+    s: float | None,
+) -> tuple:
+    """The arguments of :func:`solve_into` / :func:`solve_batch_into` between ``l`` and ``out``."""
+    lim = robot.geometry.workspace_limit + 1e-12
+    var = 1.0 if s is None else s * s
+    return w, robot.moving_points, robot.base_points, robot.closed_form_constants, lim, g, guessed, xtol, max_iter, var
+
+
 def forward_kinematics_lsq(
     robot: closed_form.ShoulderModel,
     lengths: object,
@@ -527,20 +542,7 @@ def forward_kinematics_lsq(
     xtol, max_iter = check_solver(xtol, max_iter)
     g = _NO_GUESS[0] if guess is None else as_vector(guess, 3, "guess", "rad")
     out = np.empty(LSQ_LEN)
-    if not solve_into(
-        l,
-        w,
-        robot.moving_points,
-        robot.base_points,
-        robot.closed_form_constants,
-        robot.geometry.workspace_limit + 1e-12,
-        g,
-        guess is not None,
-        xtol,
-        max_iter,
-        1.0 if s is None else s * s,
-        out,
-    ):
+    if not solve_into(l, *_kernel_args(robot, w, g, guess is not None, xtol, max_iter, s), out):
         _check_lengths(l)  # raises with the message
     out.flags.writeable = False
     v = out.tolist()
@@ -590,20 +592,7 @@ def forward_kinematics_lsq_batch(
             raise InputError(f"guess must have shape (3,) or ({N}, 3) [rad] to match lengths, got {g.shape}")
         g = np.ascontiguousarray(g)
     out = np.empty((N, LSQ_LEN))
-    solve_batch_into(
-        l,
-        w,
-        robot.moving_points,
-        robot.base_points,
-        robot.closed_form_constants,
-        robot.geometry.workspace_limit + 1e-12,
-        g,
-        guess is not None,
-        xtol,
-        max_iter,
-        1.0 if s is None else s * s,
-        out,
-    )
+    solve_batch_into(l, *_kernel_args(robot, w, g, guess is not None, xtol, max_iter, s), out)
     return BatchLeastSquaresResult(
         angles=out[:, _ANG : _ANG + 3].copy(),
         rotation=out[:, _ROT : _ROT + 9].reshape(N, 3, 3),
