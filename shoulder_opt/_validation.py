@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import math
+from typing import Any
+
 import numpy as np
 
 from shoulder_opt.errors import InputError
 
 
-def as_vector_or_batch(value, width: int, name: str, unit: str, error=InputError) -> tuple[np.ndarray, bool]:
+def as_vector_or_batch(
+    value: object, width: int, name: str, unit: str, error: type[Exception] = InputError
+) -> tuple[np.ndarray, bool]:
     """Return ``(array (N, width) float, was_single)`` for a ``(width,)`` or ``(N, width)`` input.
 
     Raises ``error`` (default :class:`InputError`) on a wrong shape or a non-finite entry.
@@ -29,7 +34,7 @@ def as_vector_or_batch(value, width: int, name: str, unit: str, error=InputError
     return arr, single
 
 
-def as_vector(value, width: int, name: str, unit: str, error=InputError) -> np.ndarray:
+def as_vector(value: object, width: int, name: str, unit: str, error: type[Exception] = InputError) -> np.ndarray:
     """Return a finite float vector of shape ``(width,)`` or raise ``error`` naming ``name``."""
     try:
         arr = np.asarray(value, dtype=float)
@@ -42,7 +47,7 @@ def as_vector(value, width: int, name: str, unit: str, error=InputError) -> np.n
     return arr
 
 
-def as_finite_scalar(value, name: str, unit: str, error=InputError) -> float:
+def as_finite_scalar(value: Any, name: str, unit: str, error: type[Exception] = InputError) -> float:
     """Return ``float(value)`` if it is a finite real scalar, else raise ``error``."""
     try:
         out = float(value)
@@ -51,3 +56,23 @@ def as_finite_scalar(value, name: str, unit: str, error=InputError) -> float:
     if not np.isfinite(out):
         raise error(f"{name} must be finite [{unit}], got {out}")
     return out
+
+
+def read_only(value: object) -> np.ndarray:
+    """A read-only float64 copy of ``value``."""
+    out = np.array(value, dtype=np.float64)
+    out.flags.writeable = False
+    return out
+
+
+def coerce_real_fields(obj: object, names: tuple[str, ...], error: type[Exception]) -> None:
+    """In ``__post_init__`` of a frozen dataclass: store each field ``names`` as ``float``; raise
+    ``error`` naming ``Class.field`` when one is not a finite real number (bools and strings too)."""
+    owner = type(obj).__name__
+    for name in names:
+        value = getattr(obj, name)
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+            raise error(f"{owner}.{name} must be a real number, got {value!r}")
+        if not math.isfinite(value):
+            raise error(f"{owner}.{name} must be finite, got {value}")
+        object.__setattr__(obj, name, float(value))

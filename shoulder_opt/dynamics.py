@@ -22,9 +22,10 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
+from numpy.typing import ArrayLike
 
 from shoulder_opt import so3
-from shoulder_opt._validation import as_vector, as_vector_or_batch
+from shoulder_opt._validation import as_vector, as_vector_or_batch, read_only
 from shoulder_opt.errors import InputError
 
 STANDARD_GRAVITY = 9.80665
@@ -46,8 +47,15 @@ def _world_inertia_times(R: np.ndarray, inertia_body: np.ndarray, v: np.ndarray,
 
 
 @_jit
-def torque_into(angles: np.ndarray, omega: np.ndarray, alpha: np.ndarray, inertia_body: np.ndarray,
-                first_moment: np.ndarray, gravity: np.ndarray, out: np.ndarray) -> bool:
+def torque_into(
+    angles: np.ndarray,
+    omega: np.ndarray,
+    alpha: np.ndarray,
+    inertia_body: np.ndarray,
+    first_moment: np.ndarray,
+    gravity: np.ndarray,
+    out: np.ndarray,
+) -> bool:
     """``tau = I alpha + omega x (I omega) - (R m c) x g`` with ``I = R I_body R^T`` for rows of
     angles, omega, alpha (N, 3) into ``out`` (N, 3) [N m]; False when an input is not finite."""
     R, h, i_al = np.empty((3, 3)), np.empty(3), np.empty(3)
@@ -85,13 +93,6 @@ def _rows3(value: object, name: str, unit: str) -> tuple[np.ndarray, bool]:
     return as_vector_or_batch(value, 3, name, unit)  # raises
 
 
-def _vec3(value, name: str, unit: str) -> np.ndarray:
-    arr = as_vector(value, 3, name, unit)
-    arr = arr.copy()
-    arr.setflags(write=False)
-    return arr
-
-
 @dataclass(frozen=True)
 class RigidBody:
     """Mass properties of one body.
@@ -115,7 +116,7 @@ class RigidBody:
         if not np.isfinite(m) or m < 0:
             raise InputError(f"RigidBody.mass must be finite and >= 0 [kg], got {self.mass}")
         object.__setattr__(self, "mass", m)
-        object.__setattr__(self, "com", _vec3(self.com, "RigidBody.com", "m"))
+        object.__setattr__(self, "com", read_only(as_vector(self.com, 3, "RigidBody.com", "m")))
         try:
             I = np.array(self.inertia, dtype=float)
         except (TypeError, ValueError) as exc:
@@ -164,7 +165,7 @@ class PlatformDynamics:
             raise InputError(f"platform must be a RigidBody, got {type(self.platform).__name__}")
         if self.payload is not None and not isinstance(self.payload, RigidBody):
             raise InputError(f"payload must be a RigidBody or None, got {type(self.payload).__name__}")
-        object.__setattr__(self, "gravity", _vec3(self.gravity, "gravity", "m/s^2"))
+        object.__setattr__(self, "gravity", read_only(as_vector(self.gravity, 3, "gravity", "m/s^2")))
         # the constant arrays torque() passes to its kernel (derived from the fields above)
         object.__setattr__(self, "_inertia_body", np.ascontiguousarray(self.inertia_body))
         object.__setattr__(self, "_first_moment", np.ascontiguousarray(self.first_moment))
@@ -191,7 +192,7 @@ class PlatformDynamics:
             out = out + self.payload.inertia_about_c
         return out
 
-    def inertia_world(self, angles) -> np.ndarray:
+    def inertia_world(self, angles: ArrayLike) -> np.ndarray:
         """``R I_body R^T`` about C in {A}. angles (3,) or (N, 3) [rad] -> (3, 3) or (N, 3, 3) [kg m^2]."""
         a, single = as_vector_or_batch(angles, 3, "angles", "rad")
         R = so3.rotations_batch(a)
@@ -199,14 +200,14 @@ class PlatformDynamics:
         return I[0] if single else I
 
     # -------------------------------------------------------------- torque
-    def gravity_torque(self, angles) -> np.ndarray:
+    def gravity_torque(self, angles: ArrayLike) -> np.ndarray:
         """Moment of gravity about C in {A}, ``(R m c) x g``. Shape (3,) or (N, 3) [N m]."""
         a, single = as_vector_or_batch(angles, 3, "angles", "rad")
         R = so3.rotations_batch(a)
         tg = np.cross(R @ self.first_moment, self.gravity)
         return tg[0] if single else tg
 
-    def torque(self, angles, omega, alpha) -> np.ndarray:
+    def torque(self, angles: ArrayLike, omega: ArrayLike, alpha: ArrayLike) -> np.ndarray:
         """Actuator torque about C needed for the motion, ``I alpha + omega x I omega - tau_gravity``.
 
         Args:
@@ -228,7 +229,9 @@ class PlatformDynamics:
             as_vector_or_batch(alpha, 3, "alpha", "rad/s^2")
         return out[0] if single else out
 
-    def torque_from_rates(self, angles, angle_rates, angle_accelerations) -> np.ndarray:
+    def torque_from_rates(
+        self, angles: ArrayLike, angle_rates: ArrayLike, angle_accelerations: ArrayLike
+    ) -> np.ndarray:
         """:meth:`torque` for ZYX angle rates: ``omega = E qdot``, ``alpha = E qddot + Edot qdot``.
 
         Args:
@@ -240,7 +243,7 @@ class PlatformDynamics:
         return self.torque(angles, omega, alpha)
 
 
-def euler_rate_matrix_derivative(angles, angle_rates) -> np.ndarray:
+def euler_rate_matrix_derivative(angles: ArrayLike, angle_rates: ArrayLike) -> np.ndarray:
     """``dE/dt`` of :func:`shoulder_opt.so3.euler_rate_matrix` along ``angle_rates``.
 
     Shapes (3,) or (N, 3) -> (3, 3) or (N, 3, 3) [1/s].
@@ -261,7 +264,9 @@ def euler_rate_matrix_derivative(angles, angle_rates) -> np.ndarray:
     return D[0] if single else D
 
 
-def angular_motion_from_rates(angles, angle_rates, angle_accelerations) -> tuple[np.ndarray, np.ndarray]:
+def angular_motion_from_rates(
+    angles: ArrayLike, angle_rates: ArrayLike, angle_accelerations: ArrayLike
+) -> tuple[np.ndarray, np.ndarray]:
     """ZYX angle rates and accelerations -> ``(omega, alpha)`` in the base frame.
 
     ``omega = E qdot``, ``alpha = E qddot + Edot qdot``. Shapes (3,) or (N, 3) [rad/s, rad/s^2].
@@ -271,7 +276,8 @@ def angular_motion_from_rates(angles, angle_rates, angle_accelerations) -> tuple
     qdd, _ = as_vector_or_batch(angle_accelerations, 3, "angle_accelerations", "rad/s^2")
     if not (qd.shape == a.shape and qdd.shape == a.shape):
         raise InputError(
-            f"angles, angle_rates and angle_accelerations must have the same shape, got {a.shape}, {qd.shape}, {qdd.shape}"
+            "angles, angle_rates and angle_accelerations must have the same shape, "
+            f"got {a.shape}, {qd.shape}, {qdd.shape}"
         )
     E = so3.euler_rate_matrix(a)
     Ed = euler_rate_matrix_derivative(a, qd)

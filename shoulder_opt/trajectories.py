@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.interpolate import CubicHermiteSpline, CubicSpline
 
 from shoulder_opt._validation import as_finite_scalar, as_vector
@@ -139,7 +140,7 @@ class Trajectory(ABC):
                 "(pass workspace_limit=None to allow it and let the controller clip)"
             )
 
-    def evaluate(self, t) -> TrajectorySample:
+    def evaluate(self, t: ArrayLike) -> TrajectorySample:
         """Everything at time(s) ``t`` [s] (scalar or shape (N,)). See :class:`TrajectorySample`."""
         times, single = _as_times(t)
         q, qd, qdd = self._evaluate(times)
@@ -148,26 +149,26 @@ class Trajectory(ABC):
             return TrajectorySample(times[0], q[0], qd[0], qdd[0], omega[0], omega_dot[0])
         return TrajectorySample(times, q, qd, qdd, omega, omega_dot)
 
-    def angles(self, t) -> np.ndarray:
+    def angles(self, t: ArrayLike) -> np.ndarray:
         """ZYX angles at ``t``. Shape (3,) or (N, 3) [rad]."""
         times, single = _as_times(t)
         q = self._evaluate(times)[0]
         return q[0] if single else q
 
-    def angular_velocity(self, t) -> np.ndarray:
+    def angular_velocity(self, t: ArrayLike) -> np.ndarray:
         """Angular velocity in the base frame at ``t``. Shape (3,) or (N, 3) [rad/s]."""
         return self.evaluate(t).omega
 
-    def angular_acceleration(self, t) -> np.ndarray:
+    def angular_acceleration(self, t: ArrayLike) -> np.ndarray:
         """Angular acceleration in the base frame at ``t``. Shape (3,) or (N, 3) [rad/s^2]."""
         return self.evaluate(t).omega_dot
 
-    def sample(self, times) -> np.ndarray:
+    def sample(self, times: ArrayLike) -> np.ndarray:
         """ZYX angles at the given times (N,). Shape (N, 3) [rad]."""
         times, _ = _as_times(times)
         return self._evaluate(times)[0]
 
-    def horizon(self, t0, dt, n) -> np.ndarray:
+    def horizon(self, t0: float, dt: float, n: int) -> np.ndarray:
         """MPC reference: angles at ``t0 + k dt`` for ``k = 0..n``. Shape (n + 1, 3) [rad]."""
         t0 = as_finite_scalar(t0, "t0", "s", error=ControlError)
         dt = _positive(dt, "dt", "s")
@@ -188,7 +189,9 @@ class MinimumJerkTrajectory(Trajectory):
         workspace_limit: bound on every angle [rad], or None for no check.
     """
 
-    def __init__(self, start, end, duration: float, workspace_limit=DEFAULT_WORKSPACE_LIMIT) -> None:
+    def __init__(
+        self, start: ArrayLike, end: ArrayLike, duration: float, workspace_limit: float | None = DEFAULT_WORKSPACE_LIMIT
+    ) -> None:
         self.start = as_vector(start, 3, "start", "rad", error=ControlError)
         self.end = as_vector(end, 3, "end", "rad", error=ControlError)
         self.duration = _positive(duration, "duration", "s")
@@ -206,7 +209,31 @@ class MinimumJerkTrajectory(Trajectory):
         return self.start + d * s, d * sd, d * sdd
 
 
-class CubicWaypointTrajectory(Trajectory):
+class _Spline(Trajectory):
+    """Shared parts of the spline trajectories: knot checks, held at the first / last knot."""
+
+    def _set_knots(self, times: ArrayLike, values: ArrayLike, name: str) -> tuple[np.ndarray, np.ndarray]:
+        t = np.asarray(times, dtype=float)
+        q = np.asarray(values, dtype=float)
+        if t.ndim != 1 or t.size < 2:
+            raise ControlError(f"times must have shape (K,) with K >= 2 [s], got shape {t.shape}")
+        if q.shape != (t.size, 3):
+            raise ControlError(f"{name} must have shape ({t.size}, 3) [rad], got shape {q.shape}")
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(q))):
+            raise ControlError(f"times and {name} must be finite")
+        if np.any(np.diff(t) <= 0):
+            raise ControlError(f"times must increase strictly [s], got {t.tolist()}")
+        self.times = self._knots = t
+        self.duration = float(t[-1])
+        return t, q
+
+    def _evaluate(self, t):
+        tc = np.clip(t, self.times[0], self.times[-1])
+        inside = ((t >= self.times[0]) & (t <= self.times[-1]))[:, None]
+        return self._spline(tc), self._spline(tc, 1) * inside, self._spline(tc, 2) * inside
+
+
+class CubicWaypointTrajectory(_Spline):
     """Cubic segments through waypoints (Hermite): each segment a cubic matching the waypoint
     angles and velocities at its ends; velocities default to zero (rest at every waypoint).
 
@@ -217,33 +244,25 @@ class CubicWaypointTrajectory(Trajectory):
         workspace_limit: bound on every angle [rad], or None for no check.
     """
 
-    def __init__(self, times, waypoints, velocities=None, workspace_limit=DEFAULT_WORKSPACE_LIMIT) -> None:
-        t = np.asarray(times, dtype=float)
-        w = np.asarray(waypoints, dtype=float)
-        if t.ndim != 1 or t.size < 2:
-            raise ControlError(f"times must have shape (K,) with K >= 2 [s], got shape {t.shape}")
-        if w.shape != (t.size, 3):
-            raise ControlError(f"waypoints must have shape ({t.size}, 3) [rad], got shape {w.shape}")
-        v = np.zeros_like(w) if velocities is None else np.asarray(velocities, dtype=float)
-        if v.shape != w.shape:
-            raise ControlError(f"velocities must have shape {w.shape} [rad/s], got shape {v.shape}")
-        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(w)) and np.all(np.isfinite(v))):
-            raise ControlError("times, waypoints and velocities must be finite")
-        if t[0] != 0.0 or np.any(np.diff(t) <= 0):
+    def __init__(
+        self,
+        times: ArrayLike,
+        waypoints: ArrayLike,
+        velocities: ArrayLike | None = None,
+        workspace_limit: float | None = DEFAULT_WORKSPACE_LIMIT,
+    ) -> None:
+        t, w = self._set_knots(times, waypoints, "waypoints")
+        if t[0] != 0.0:
             raise ControlError(f"times must start at 0 and increase strictly [s], got {t.tolist()}")
-        self.times, self.waypoints = t, w
-        self.duration = float(t[-1])
-        self._knots = t
+        v = np.zeros_like(w) if velocities is None else np.asarray(velocities, dtype=float)
+        if v.shape != w.shape or not np.all(np.isfinite(v)):
+            raise ControlError(f"velocities must be finite of shape {w.shape} [rad/s], got shape {v.shape}")
+        self.waypoints = w
         self._spline = CubicHermiteSpline(t, w, v, axis=0)
         self._check_workspace(workspace_limit)
 
-    def _evaluate(self, t):
-        tc = np.clip(t, 0.0, self.duration)
-        inside = ((t >= 0) & (t <= self.duration))[:, None]
-        return self._spline(tc), self._spline(tc, 1) * inside, self._spline(tc, 2) * inside
 
-
-def book_trajectory(workspace_limit=DEFAULT_WORKSPACE_LIMIT) -> CubicWaypointTrajectory:
+def book_trajectory(workspace_limit: float | None = DEFAULT_WORKSPACE_LIMIT) -> CubicWaypointTrajectory:
     """The book's verification trajectory (NOTES.md): cubic rest-to-rest segments through
     (30, 0, 0) deg at 0 s, (0, 30, -30) deg at 1 s and (30, 0, 0) deg at 2 s."""
     w = np.radians([[30.0, 0.0, 0.0], [0.0, 30.0, -30.0], [30.0, 0.0, 0.0]])
@@ -254,7 +273,14 @@ class _Periodic(Trajectory):
     """Shared parts of the periodic sweeps: amplitude envelope ramped in by a minimum-jerk
     ``s(t / ramp)`` (no ramp: starts on the curve), centre offset, period."""
 
-    def __init__(self, amplitude, period, center, ramp, workspace_limit) -> None:
+    def __init__(
+        self,
+        amplitude: ArrayLike,
+        period: float,
+        center: ArrayLike = (0.0, 0.0, 0.0),
+        ramp: float = 0.0,
+        workspace_limit: float | None = DEFAULT_WORKSPACE_LIMIT,
+    ) -> None:
         a = np.atleast_1d(np.asarray(amplitude, dtype=float))
         if a.shape == (1,):
             a = np.repeat(a, 2)
@@ -307,9 +333,6 @@ class ConeTrajectory(_Periodic):
         workspace_limit: bound on every angle [rad], or None for no check.
     """
 
-    def __init__(self, amplitude, period, center=(0.0, 0.0, 0.0), ramp=0.0, workspace_limit=DEFAULT_WORKSPACE_LIMIT):
-        super().__init__(amplitude, period, center, ramp, workspace_limit)
-
     def _shape(self, ph, w):
         s, c = np.sin(ph), np.cos(ph)
         return (np.stack((s, c), -1), np.stack((w * c, -w * s), -1), np.stack((-w * w * s, -w * w * c), -1))
@@ -322,9 +345,6 @@ class FigureEightTrajectory(_Periodic):
     Args: as :class:`ConeTrajectory`.
     """
 
-    def __init__(self, amplitude, period, center=(0.0, 0.0, 0.0), ramp=0.0, workspace_limit=DEFAULT_WORKSPACE_LIMIT):
-        super().__init__(amplitude, period, center, ramp, workspace_limit)
-
     def _shape(self, ph, w):
         s1, c1, s2, c2 = np.sin(ph), np.cos(ph), np.sin(2 * ph), np.cos(2 * ph)
         return (
@@ -334,7 +354,7 @@ class FigureEightTrajectory(_Periodic):
         )
 
 
-class SampledTrajectory(Trajectory):
+class SampledTrajectory(_Spline):
     """Trajectory through sampled angles, interpolated by a C2 cubic spline (not-a-knot).
 
     Held at the first/last sample outside ``[times[0], times[-1]]``; ``times[0]`` may be > 0.
@@ -346,37 +366,22 @@ class SampledTrajectory(Trajectory):
             or None for no check.
     """
 
-    def __init__(self, times, angles, workspace_limit=DEFAULT_WORKSPACE_LIMIT) -> None:
-        t = np.asarray(times, dtype=float)
-        q = np.asarray(angles, dtype=float)
-        if t.ndim != 1 or t.size < 2:
-            raise ControlError(f"times must have shape (K,) with K >= 2 [s], got shape {t.shape}")
-        if q.shape != (t.size, 3):
-            raise ControlError(f"angles must have shape ({t.size}, 3) [rad], got shape {q.shape}")
-        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(q))):
-            raise ControlError("times and angles must be finite")
-        if np.any(np.diff(t) <= 0):
-            raise ControlError("times must increase strictly [s]")
-        self.times, self.samples = t, q
-        self.duration = float(t[-1])
-        self._knots = t
-        self._spline = CubicSpline(t, q, axis=0)
+    def __init__(
+        self, times: ArrayLike, angles: ArrayLike, workspace_limit: float | None = DEFAULT_WORKSPACE_LIMIT
+    ) -> None:
+        t, self.samples = self._set_knots(times, angles, "angles")
+        self._spline = CubicSpline(t, self.samples, axis=0)
         self._check_workspace(workspace_limit)
 
-    def _evaluate(self, t):
-        tc = np.clip(t, self.times[0], self.times[-1])
-        inside = ((t >= self.times[0]) & (t <= self.times[-1]))[:, None]
-        return self._spline(tc), self._spline(tc, 1) * inside, self._spline(tc, 2) * inside
-
     @classmethod
-    def from_csv(cls, path, workspace_limit=DEFAULT_WORKSPACE_LIMIT) -> SampledTrajectory:
+    def from_csv(cls, path: str | Path, workspace_limit: float | None = DEFAULT_WORKSPACE_LIMIT) -> SampledTrajectory:
         """Read ``t [s], theta_x, theta_y, theta_z [rad]`` rows (optional header, ``#`` comments)."""
         p = Path(path)
         try:
             lines = p.read_text().splitlines()
         except OSError as exc:
             raise ControlError(f"cannot read trajectory CSV {str(p)!r}: {exc}") from exc
-        rows = []
+        rows: list[list[float]] = []
         for number, line in enumerate(lines, start=1):
             text = line.strip()
             if not text or text.startswith("#"):
@@ -384,14 +389,23 @@ class SampledTrajectory(Trajectory):
             fields = [f.strip() for f in text.split(",")]
             try:
                 values = [float(f) for f in fields]
-            except ValueError:
-                if not rows and number == next(i for i, l in enumerate(lines, 1) if l.strip() and not l.strip().startswith("#")):
+            except ValueError as exc:
+                if not rows and number == next(
+                    i for i, l in enumerate(lines, 1) if l.strip() and not l.strip().startswith("#")
+                ):
                     continue  # header line
-                raise ControlError(f"{p}: line {number}: expected 4 numbers 't, theta_x, theta_y, theta_z', got {text!r}")
+                raise ControlError(
+                    f"{p}: line {number}: expected 4 numbers 't, theta_x, theta_y, theta_z', got {text!r}"
+                ) from exc
             if len(values) != 4:
-                raise ControlError(f"{p}: line {number}: expected 4 columns (t [s], theta_x, theta_y, theta_z [rad]), got {len(values)}")
+                raise ControlError(
+                    f"{p}: line {number}: expected 4 columns (t [s], theta_x, theta_y, theta_z [rad]), "
+                    f"got {len(values)}"
+                )
             rows.append(values)
         if len(rows) < 2:
-            raise ControlError(f"{p}: need at least 2 data rows (t [s], theta_x, theta_y, theta_z [rad]), got {len(rows)}")
+            raise ControlError(
+                f"{p}: need at least 2 data rows (t [s], theta_x, theta_y, theta_z [rad]), got {len(rows)}"
+            )
         data = np.array(rows)
         return cls(data[:, 0], data[:, 1:], workspace_limit=workspace_limit)

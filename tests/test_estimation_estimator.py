@@ -21,9 +21,10 @@ from shoulder_opt.kinematics.robot import HydraulicShoulder
 ROBOT = HydraulicShoulder()
 LIM = ROBOT.geometry.workspace_limit
 SIGMA = 1e-4
+AMPLITUDE = math.radians(20.0)
 
 
-def lissajous(n=1500, rate=200.0, amp=np.deg2rad(20.0)):
+def lissajous(n=1500, rate=200.0, amp=AMPLITUDE):
     """A moving trajectory through the workspace: (N, 3) angles [rad] and omega (N, 3) [rad/s]."""
     t = np.arange(n) / rate
     f = np.array([0.5, 0.7, 0.9])
@@ -43,7 +44,7 @@ def test_tracks_noisy_trajectory_without_branch_jumps():
     out = est.run(L)
     ang = np.array([e.angles for e in out])
     # independent reference: the least-squares fit per sample from the TRUE pose (no branch logic)
-    ref = np.array([ROBOT.forward_kinematics_lsq(l, guess=a).angles for l, a in zip(L[::10], A[::10])])
+    ref = np.array([ROBOT.forward_kinematics_lsq(l, guess=a).angles for l, a in zip(L[::10], A[::10], strict=True)])
     assert np.max(np.abs(ang[::10] - ref)) < 1e-5
     # no jumps: consecutive estimates differ by motion + noise only
     step = np.max(np.abs(np.diff(ang, axis=0)), axis=1)
@@ -147,8 +148,18 @@ def test_bad_arguments_raise():
         est.update(ROBOT.inverse_kinematics(np.zeros(3)), omega=[0.0, 0.0, 0.0])
     with pytest.raises(InputError):
         est.update(ROBOT.inverse_kinematics(np.zeros(3)), omega=[0.0, 0.0, 0.0], dt=-1.0)
-    for kw in ({"sigma": 0.0}, {"sigma": [1e-4] * 4}, {"weights": [1, 1, 1, 0]}, {"weights": [1, 1, 1]}, {"false_alarm_rate": 0.0},
-               {"window": 5}, {"prior_sigma": -1.0}, {"singular_threshold": 1.5}, {"xtol": 0.0}, {"max_iter": 0}):
+    for kw in (
+        {"sigma": 0.0},
+        {"sigma": [1e-4] * 4},
+        {"weights": [1, 1, 1, 0]},
+        {"weights": [1, 1, 1]},
+        {"false_alarm_rate": 0.0},
+        {"window": 5},
+        {"prior_sigma": -1.0},
+        {"singular_threshold": 1.5},
+        {"xtol": 0.0},
+        {"max_iter": 0},
+    ):
         with pytest.raises(InputError):
             OrientationEstimator(ROBOT, **kw)
     with pytest.raises(InputError):
@@ -207,7 +218,7 @@ def test_bias_is_isolated_on_a_moving_trajectory_and_three_leg_estimate_stays_ac
     assert abs(out[-1].bias - 5e-3) < 5e-4
     after = out[iso + 1 :]
     assert all(e.method == "three_leg" for e in after)
-    err = np.array([np.max(np.abs(e.angles - a)) for e, a in zip(after, A[iso + 1 :])])
+    err = np.array([np.max(np.abs(e.angles - a)) for e, a in zip(after, A[iso + 1 :], strict=True)])
     ok = np.array([e.status == "ok" for e in after])
     # the three-leg estimate equals the exact three-leg fit (zero weight on the bad leg, no
     # prior, started at the truth) up to the weak prior's pull ...
@@ -216,7 +227,9 @@ def test_bias_is_isolated_on_a_moving_trajectory_and_three_leg_estimate_stays_ac
             w = np.ones(4)
             w[leg] = 0.0
             ref = ROBOT.forward_kinematics_lsq(L[iso + 1 + k], guess=A[iso + 1 + k], weights=w)
-            assert np.max(np.abs(after[k].angles - ref.angles)) < 1e-3 * max(1.0, np.max(np.abs(ref.angles - A[iso + 1 + k])) / 1e-3)
+            assert np.max(np.abs(after[k].angles - ref.angles)) < 1e-3 * max(
+                1.0, np.max(np.abs(ref.angles - A[iso + 1 + k])) / 1e-3
+            )
     # ... and its error is consistent with its reported covariance: Mahalanobis ~ chi2(3)
     Rt = so3.rotation_from_angles(A[iso + 1 :][ok])
     Rh = so3.rotation_from_angles(np.array([e.angles for e in after])[ok])
@@ -246,7 +259,9 @@ def test_three_leg_singular_pose_is_flagged_and_finite():
     assert e.status == "three_leg_singular" and not e.valid
     assert np.isfinite(e.angles).all() and np.isfinite(e.covariance).all()
     # the reported covariance is large in the unobservable direction
-    assert np.max(np.linalg.eigvalsh(e.covariance)) > 100 * np.max(np.linalg.eigvalsh(ROBOT.forward_kinematics_lsq(l, sigma=SIGMA).covariance))
+    assert np.max(np.linalg.eigvalsh(e.covariance)) > 100 * np.max(
+        np.linalg.eigvalsh(ROBOT.forward_kinematics_lsq(l, sigma=SIGMA).covariance)
+    )
 
 
 def test_no_isolation_without_motion():
@@ -273,7 +288,13 @@ def test_detectable_bias_and_isolator_validation():
 
 
 def test_statuses_are_string_enums_and_estimates_do_not_alias_state():
-    assert {s.value for s in EstimateStatus} == {"ok", "fault_detected", "three_leg_singular", "not_converged", "invalid_input"}
+    assert {s.value for s in EstimateStatus} == {
+        "ok",
+        "fault_detected",
+        "three_leg_singular",
+        "not_converged",
+        "invalid_input",
+    }
     assert EstimateStatus.OK.ok and not any(s.ok for s in EstimateStatus if s is not EstimateStatus.OK)
     assert EstimateStatus("fault_detected") == "fault_detected" and {EstimateStatus.OK} <= {"ok"}
     est = OrientationEstimator(ROBOT)
@@ -300,7 +321,7 @@ def test_any_float_container_gives_the_same_estimates():
         est = OrientationEstimator(ROBOT, sigma=1e-4)
         outs.append([est.update(conv(l)) for l in L])
     for other in outs[1:]:
-        for e, f in zip(outs[0], other):
+        for e, f in zip(outs[0], other, strict=True):
             np.testing.assert_array_equal(e.angles, f.angles)
             assert (e.status, e.parity, e.iterations, e.residual) == (f.status, f.parity, f.iterations, f.residual)
     assert outs[0][100].fault_detected

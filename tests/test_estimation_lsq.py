@@ -75,8 +75,10 @@ def test_noisy_error_not_larger_than_closed_form_and_covariance_matches():
 
 def test_matches_scipy_least_squares_on_ik_residual():
     A, Ln = _noisy(15, 1e-4, 3)
-    for a, l in zip(A, Ln):
-        ref = least_squares(lambda x: ROBOT.inverse_kinematics(x) - l, a, jac="3-point", xtol=1e-15, ftol=1e-15, gtol=1e-15)
+    for a, l in zip(A, Ln, strict=True):
+        ref = least_squares(
+            lambda x, l=l: ROBOT.inverse_kinematics(x) - l, a, jac="3-point", xtol=1e-15, ftol=1e-15, gtol=1e-15
+        )
         res = ROBOT.forward_kinematics_lsq(l)
         # same minimiser (scipy's finite-difference Jacobian limits it to ~1e-9 rad) ...
         assert np.max(np.abs(res.angles - ref.x)) < 1e-8
@@ -90,8 +92,15 @@ def test_matches_scipy_least_squares_on_ik_residual():
 def test_weights_match_scipy_and_covariance_scales():
     A, Ln = _noisy(10, 1e-4, 4)
     w = np.array([1.0, 4.0, 0.25, 2.0])
-    for a, l in zip(A, Ln):
-        ref = least_squares(lambda x: np.sqrt(w) * (ROBOT.inverse_kinematics(x) - l), a, jac="3-point", xtol=1e-15, ftol=1e-15, gtol=1e-15)
+    for a, l in zip(A, Ln, strict=True):
+        ref = least_squares(
+            lambda x, l=l: np.sqrt(w) * (ROBOT.inverse_kinematics(x) - l),
+            a,
+            jac="3-point",
+            xtol=1e-15,
+            ftol=1e-15,
+            gtol=1e-15,
+        )
         res = ROBOT.forward_kinematics_lsq(l, weights=w, sigma=2e-4)
         assert np.max(np.abs(res.angles - ref.x)) < 1e-8
         r = ROBOT.inverse_kinematics(res.angles) - l
@@ -128,7 +137,9 @@ def test_far_lengths_return_best_fit_flagged():
     assert not short.converged
 
 
-@pytest.mark.parametrize("bad", [[np.nan, 0.3, 0.3, 0.3], [np.inf, 0.3, 0.3, 0.3], [0.3, 0.3, 0.3], [0.3, -0.1, 0.3, 0.3], "x"])
+@pytest.mark.parametrize(
+    "bad", [[np.nan, 0.3, 0.3, 0.3], [np.inf, 0.3, 0.3, 0.3], [0.3, 0.3, 0.3], [0.3, -0.1, 0.3, 0.3], "x"]
+)
 def test_bad_lengths_raise(bad):
     with pytest.raises(KinematicsError):
         ROBOT.forward_kinematics_lsq(bad)
@@ -202,6 +213,11 @@ def test_minimiser_cost_and_covariance_against_scipy_and_finite_differences(nois
         assert res.parity == pytest.approx(-float(n @ (np.sqrt(w) * r)), abs=1e-10)
 
 
+def _full(v):
+    """The symmetric 3x3 matrix of its packed upper triangle (6,)."""
+    return v[[0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(3, 3)
+
+
 @settings(max_examples=30, deadline=None)
 @given(pose, st.floats(0.0, 5e-3), st.integers(0, 2**31))
 def test_newton_kernel_derivatives_against_finite_differences(a, noise, seed):
@@ -211,17 +227,17 @@ def test_newton_kernel_derivatives_against_finite_differences(a, noise, seed):
     lm = ROBOT.inverse_kinematics(a) + noise * rng.standard_normal(4)
     w = rng.uniform(0.5, 2.0, 4)
     r, J, A, g, S = np.empty(4), np.empty((4, 3)), np.empty(6), np.empty(3), np.empty(6)
-    cost = lsq_kernels.evaluate_into(R, lm, w, ROBOT.moving_points, ROBOT.base_points, r, J, A, g, S,
-                                     np.empty(4), np.empty((4, 3)), np.empty((4, 3)))
+    cost = lsq_kernels.evaluate_into(
+        R, lm, w, ROBOT.moving_points, ROBOT.base_points, r, J, A, g, S, np.empty(4), np.empty((4, 3)), np.empty((4, 3))
+    )
     Jfd = length_jacobian(R)
     np.testing.assert_allclose(J, Jfd, atol=1e-9)
     np.testing.assert_allclose(r, ROBOT.inverse_kinematics(a) - lm, atol=1e-15)
     assert cost == pytest.approx(float(w @ r**2), rel=1e-12, abs=1e-30)
-    full = lambda v: v[[0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(3, 3)
-    np.testing.assert_allclose(full(A), J.T @ (w[:, None] * J), rtol=1e-12, atol=1e-18)
+    np.testing.assert_allclose(_full(A), J.T @ (w[:, None] * J), rtol=1e-12, atol=1e-18)
     np.testing.assert_allclose(g, J.T @ (w * r), atol=1e-16)
     H = cost_hessian(R, lm, w)
-    np.testing.assert_allclose(full(A) + full(S), H / 2, atol=1e-5 * np.abs(H).max())
+    np.testing.assert_allclose(_full(A) + _full(S), H / 2, atol=1e-5 * np.abs(H).max())
 
 
 def test_results_are_frozen_read_only_and_accept_any_float_container():

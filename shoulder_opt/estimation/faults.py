@@ -38,12 +38,15 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy import stats
 
 from shoulder_opt._validation import as_finite_scalar
 from shoulder_opt.errors import InputError
+from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.kinematics.least_squares import check_sigma, check_weights
 
 __all__ = ["FaultIsolator", "detectable_bias", "detection_threshold"]
@@ -62,7 +65,14 @@ def detection_threshold(false_alarm_rate: float = 1e-3) -> float:
     return float(stats.chi2.ppf(1.0 - check_rate(false_alarm_rate, "false_alarm_rate"), 1))
 
 
-def detectable_bias(robot, angles, sigma: float, false_alarm_rate: float = 1e-3, detection_probability: float = 0.99, weights=None) -> np.ndarray:
+def detectable_bias(
+    robot: HydraulicShoulder,
+    angles: ArrayLike,
+    sigma: float,
+    false_alarm_rate: float = 1e-3,
+    detection_probability: float = 0.99,
+    weights: ArrayLike | None = None,
+) -> np.ndarray:
     """Smallest bias on each leg detected with ``detection_probability`` in one sample.
 
     Args:
@@ -101,13 +111,19 @@ class FaultIsolator:
     [1/m]); :meth:`decide` returns ``(leg, bias [m], margin)`` or ``(None, nan, margin)``.
     """
 
-    def __init__(self, window: int = 100, false_alarm_rate: float = 1e-3, threshold: float = 25.0, min_samples: int | None = None) -> None:
+    def __init__(
+        self, window: int = 100, false_alarm_rate: float = 1e-3, threshold: float = 25.0, min_samples: int | None = None
+    ) -> None:
         if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 10:
             raise InputError(f"window must be an integer >= 10 samples, got {window!r}")
         self.window = int(window)
         if min_samples is None:
             min_samples = self.window // 2
-        if isinstance(min_samples, bool) or not isinstance(min_samples, (int, np.integer)) or not 3 <= min_samples <= self.window:
+        if (
+            isinstance(min_samples, bool)
+            or not isinstance(min_samples, (int, np.integer))
+            or not 3 <= min_samples <= self.window
+        ):
             raise InputError(f"min_samples must be an integer in [3, window], got {min_samples!r}")
         self.min_samples = int(min_samples)
         self.false_alarm_rate = check_rate(false_alarm_rate, "false_alarm_rate")
@@ -128,7 +144,7 @@ class FaultIsolator:
     def __len__(self) -> int:
         return len(self._buf)
 
-    def push(self, biases, a) -> None:
+    def push(self, biases: Sequence[float], a: Sequence[float]) -> None:
         """Add one sample: the bias ``b_j`` [m] implied on each leg j and sensitivities ``a_j``
         [1/m] (``b_j`` has std ``1 / |a_j|``; to first order ``b_j = z / a_j``)."""
         b0, b1, b2, b3 = biases
@@ -162,10 +178,10 @@ class FaultIsolator:
         s2[2] += w2 * b2
         s2[3] += w3 * b3
 
-    def statistics(self):
+    def statistics(self) -> tuple[list[float], list[float]]:
         """``(SSR_j (4), bias_j (4) [m])`` of the current window under each hypothesis."""
         ssr, bias = [], []
-        for s0, s1, s2 in zip(*self._s):
+        for s0, s1, s2 in zip(*self._s, strict=True):
             if s0 > 0.0:
                 ssr.append(max(s2 - s1 * s1 / s0, 0.0))
                 bias.append(s1 / s0)
@@ -174,7 +190,7 @@ class FaultIsolator:
                 bias.append(math.nan)
         return ssr, bias
 
-    def decide_leg(self):
+    def decide_leg(self) -> tuple[int | None, float]:
         """``(leg, bias [m])`` of :meth:`decide` without the margin (the per-sample path).
 
         Returns ``(None, nan)`` at once while no hypothesis has a significant bias (condition
@@ -186,13 +202,17 @@ class FaultIsolator:
         (s00, s01, s02, s03), (s10, s11, s12, s13), _ = self._s
         t = self._t_bias
         # the significance test of decide(), (sum a z)^2 / sum a^2 > t, for each hypothesis
-        if not ((s00 > 0.0 and s10 * s10 / s00 > t) or (s01 > 0.0 and s11 * s11 / s01 > t)
-                or (s02 > 0.0 and s12 * s12 / s02 > t) or (s03 > 0.0 and s13 * s13 / s03 > t)):
+        if not (
+            (s00 > 0.0 and s10 * s10 / s00 > t)
+            or (s01 > 0.0 and s11 * s11 / s01 > t)
+            or (s02 > 0.0 and s12 * s12 / s02 > t)
+            or (s03 > 0.0 and s13 * s13 / s03 > t)
+        ):
             return None, math.nan
         leg, bias, _ = self.decide()
         return leg, bias
 
-    def decide(self):
+    def decide(self) -> tuple[int | None, float, float]:
         """``(leg, bias [m], margin)``: the isolated leg (0-based) or None, its bias, the margin."""
         K = len(self._buf)
         if K < self.min_samples:

@@ -12,9 +12,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from shoulder_opt import so3
-from shoulder_opt._validation import as_vector_or_batch
+from shoulder_opt._validation import as_vector_or_batch, read_only
 from shoulder_opt.errors import InputError
 from shoulder_opt.geometry import ShoulderGeometry
 from shoulder_opt.kinematics import closed_form, least_squares, legs
@@ -66,12 +67,6 @@ class Conditioning:
         return self.sigma_min / self.sigma_max
 
 
-def _read_only(values: object) -> np.ndarray:
-    arr = np.array(values, dtype=np.float64)
-    arr.flags.writeable = False
-    return arr
-
-
 def _angles(angles: object) -> tuple[np.ndarray, bool]:
     """``(angles (N, 3) float64 C-contiguous, was_single)``; finiteness is checked by the kernels
     (:func:`_raise_angles` gives the message)."""
@@ -111,13 +106,13 @@ class HydraulicShoulder:
             raise InputError(f"geometry must be a ShoulderGeometry, got {type(geometry).__name__}")
         self.geometry = geometry
         #: base points ``a_i`` in {A}, read-only. Shape (4, 3) [m].
-        self.base_points = _read_only(geometry.base_points)
+        self.base_points = read_only(geometry.base_points)
         #: moving points ``m_i`` relative to the rotation centre in the platform frame (``c_i = R m_i``),
         #: read-only. Shape (4, 3) [m].
-        self.moving_points = _read_only(geometry.moving_points)
+        self.moving_points = read_only(geometry.moving_points)
         #: ``(k1, ..., k5)`` of eq. (17), the constants of the closed-form forward kinematics,
         #: read-only. Shape (5,) [m^2].
-        self.closed_form_constants = _read_only(geometry.k)
+        self.closed_form_constants = read_only(geometry.k)
 
     def __repr__(self) -> str:
         return f"HydraulicShoulder({self.geometry!r})"
@@ -134,8 +129,9 @@ class HydraulicShoulder:
         a, single = _angles(angles)
         n = len(a)
         state = LegState(np.empty((n, 4)), np.empty((n, 4, 3)), np.empty((n, 4, 3)), np.empty((n, 4, 3)))
-        if not legs.legs_at_angles_into(a, self.moving_points, self.base_points, state.lengths, state.unit_vectors,
-                                        state.moving_points, state.J):
+        if not legs.legs_at_angles_into(
+            a, self.moving_points, self.base_points, state.lengths, state.unit_vectors, state.moving_points, state.J
+        ):
             _raise_angles(angles)
         return _first(state) if single else state
 
@@ -234,13 +230,13 @@ class HydraulicShoulder:
         return conditioning_from_jacobian(self.jacobian(angles))
 
     # ------------------------------------------------------------ workspace
-    def in_workspace(self, angles, tol: float = 1e-12) -> np.ndarray | bool:
+    def in_workspace(self, angles: ArrayLike, tol: float = 1e-12) -> np.ndarray | bool:
         """True where every ``|theta| <= workspace_limit + tol``. Shape () or (N,)."""
         a, single = as_vector_or_batch(angles, 3, "angles", "rad")
         ok = np.all(np.abs(a) <= self.geometry.workspace_limit + tol, axis=-1)
         return bool(ok[0]) if single else ok
 
-    def within_stroke(self, lengths, tol: float = 1e-12) -> np.ndarray | bool:
+    def within_stroke(self, lengths: ArrayLike, tol: float = 1e-12) -> np.ndarray | bool:
         """True where every leg length lies in ``[stroke_min, stroke_max]`` (+- tol). Shape () or (N,)."""
         l, single = as_vector_or_batch(lengths, 4, "lengths", "m")
         g = self.geometry
@@ -264,24 +260,36 @@ class HydraulicShoulder:
         self.forward_kinematics_lsq(l[None], sigma=1e-4)
         return True
 
-    def forward_kinematics(self, lengths: object, tol: float = 1e-6) -> ForwardKinematicsResult | BatchForwardKinematicsResult:
+    def forward_kinematics(
+        self, lengths: object, tol: float = 1e-6
+    ) -> ForwardKinematicsResult | BatchForwardKinematicsResult:
         """Closed-form forward kinematics (section 3.2 with erratum 3); lengths (4,) [m] give a
         :class:`ForwardKinematicsResult`, (N, 4) the batch result. See
         :func:`shoulder_opt.kinematics.closed_form.forward_kinematics`."""
         return closed_form.forward_kinematics(self, lengths, tol=tol)
 
-    def forward_kinematics_batch(self, lengths: object, tol: float = 1e-6, on_failure: str = "raise") -> BatchForwardKinematicsResult:
+    def forward_kinematics_batch(
+        self, lengths: object, tol: float = 1e-6, on_failure: str = "raise"
+    ) -> BatchForwardKinematicsResult:
         """Closed-form forward kinematics over (N, 4) lengths. See
         :func:`shoulder_opt.kinematics.closed_form.forward_kinematics_batch`."""
         return closed_form.forward_kinematics_batch(self, lengths, tol=tol, on_failure=on_failure)
 
-    def forward_kinematics_lsq(self, lengths: object, guess: object = None, weights: object = None, sigma: float | None = None,
-                               xtol: float = 1e-12, max_iter: int = 50) -> LeastSquaresResult | BatchLeastSquaresResult:
+    def forward_kinematics_lsq(
+        self,
+        lengths: object,
+        guess: object = None,
+        weights: object = None,
+        sigma: float | None = None,
+        xtol: float = 1e-12,
+        max_iter: int = 50,
+    ) -> LeastSquaresResult | BatchLeastSquaresResult:
         """Least-squares forward kinematics on all four lengths (Newton on the rotation); lengths
         (4,) [m] give a :class:`LeastSquaresResult`, (N, 4) the batch result. See
         :func:`shoulder_opt.kinematics.least_squares.forward_kinematics_lsq`."""
-        return least_squares.forward_kinematics_lsq(self, lengths, guess=guess, weights=weights, sigma=sigma, xtol=xtol,
-                                                    max_iter=max_iter)
+        return least_squares.forward_kinematics_lsq(
+            self, lengths, guess=guess, weights=weights, sigma=sigma, xtol=xtol, max_iter=max_iter
+        )
 
 
 def _first(state: LegState) -> LegState:

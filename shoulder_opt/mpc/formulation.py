@@ -51,6 +51,8 @@ step). The condensed form is in :mod:`shoulder_opt.mpc.condensed`.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -79,7 +81,7 @@ def _block_entries(row0: np.ndarray, col0: np.ndarray, h: int, w: int) -> tuple[
     return r.ravel(), c.ravel()
 
 
-def shift_index(widths, N: int) -> np.ndarray:
+def shift_index(widths: Sequence[int], N: int) -> np.ndarray:
     """Index ``i`` with ``v[i]`` = ``v`` advanced by one sample, for a vector made of blocks of
     ``N`` samples of ``widths[b]`` entries each (sample-major inside each block); the last
     sample is repeated. Used to warm start the duals of the next sample's QP."""
@@ -98,8 +100,15 @@ class ConstraintRows:
         self.soft = soft
         self.N = N
         if soft:
-            sizes = (("rate", 4), ("stroke_lo", 4), ("stroke_hi", 4), ("workspace_lo", 3),
-                     ("workspace_hi", 3), ("omega_change", 3), ("slack", 2))
+            sizes = (
+                ("rate", 4),
+                ("stroke_lo", 4),
+                ("stroke_hi", 4),
+                ("workspace_lo", 3),
+                ("workspace_hi", 3),
+                ("omega_change", 3),
+                ("slack", 2),
+            )
         else:
             sizes = (("rate", 4), ("stroke", 4), ("workspace", 3), ("omega_change", 3))
         self.slices, o = {}, 0
@@ -124,8 +133,20 @@ class ConstraintRows:
         l[sl["workspace_hi"]] = -INF
         l[sl["slack"]], u[sl["slack"]] = 0.0, INF
 
-    def fill_bounds(self, l, u, lin: Linearisation, rate_lo, rate_hi, stroke, theta_max, dw, omega_prev,
-                    offset_stroke=None, offset_ws=None) -> None:
+    def fill_bounds(
+        self,
+        l: np.ndarray,
+        u: np.ndarray,
+        lin: Linearisation,
+        rate_lo: np.ndarray,
+        rate_hi: np.ndarray,
+        stroke: tuple[float, float],
+        theta_max: float,
+        dw: float,
+        omega_prev: np.ndarray,
+        offset_stroke: np.ndarray | None = None,
+        offset_ws: np.ndarray | None = None,
+    ) -> None:
         """State-independent parts of ``l``/``u``, written in place; ``offset_*`` (N,4)/(N,3) are added
         to the state rows' right-hand sides (condensed form: ``J G wbar``, ``E^-1 G wbar``)."""
         sl, N = self.slices, self.N
@@ -161,7 +182,15 @@ class SparseMPCStructure:
 
     formulation = "sparse"
 
-    def __init__(self, N: int, Q, Q_terminal, R, S, penalty=None) -> None:
+    def __init__(
+        self,
+        N: int,
+        Q: np.ndarray,
+        Q_terminal: np.ndarray,
+        R: np.ndarray,
+        S: np.ndarray,
+        penalty: tuple[float, float] | None = None,
+    ) -> None:
         self.N = N
         n_d = 3 * N
         soft = self.soft = penalty is not None
@@ -174,8 +203,9 @@ class SparseMPCStructure:
         # ---- equality: d_{k+1} - A_k d_k - B_k omega_k = -B_k wbar_k
         rA, cA = _block_entries(3 * k[1:], 3 * (k[1:] - 1), 3, 3)  # -A_k on d_k, k >= 1
         rB, cB = _block_entries(3 * k, iw, 3, 3)  # -B_k on omega_k
-        self.A, pos = _labelled((self.n_eq, self.n), np.concatenate((np.arange(n_d), rA, rB)),
-                                np.concatenate((np.arange(n_d), cA, cB)))
+        self.A, pos = _labelled(
+            (self.n_eq, self.n), np.concatenate((np.arange(n_d), rA, rB)), np.concatenate((np.arange(n_d), cA, cB))
+        )
         self.A.data[pos[:n_d]] = 1.0
         self._posA = pos[n_d : n_d + rA.size]
         self._posB = pos[n_d + rA.size :]
@@ -185,9 +215,11 @@ class SparseMPCStructure:
         o = {key: s.start for key, s in sl.items()}
         st_rows = ("stroke_lo", "stroke_hi") if soft else ("stroke",)
         ws_rows = ("workspace_lo", "workspace_hi") if soft else ("workspace",)
-        blocks = ([_block_entries(o["rate"] + 4 * k, iw, 4, 3)]  # J_k omega_k
-                  + [_block_entries(o[r] + 4 * k, idl, 4, 3) for r in st_rows]  # J_{k+1} d_{k+1}
-                  + [_block_entries(o[r] + 3 * k, idl, 3, 3) for r in ws_rows])  # E^-1_{k+1} d_{k+1}
+        blocks = (
+            [_block_entries(o["rate"] + 4 * k, iw, 4, 3)]  # J_k omega_k
+            + [_block_entries(o[r] + 4 * k, idl, 4, 3) for r in st_rows]  # J_{k+1} d_{k+1}
+            + [_block_entries(o[r] + 3 * k, idl, 3, 3) for r in ws_rows]
+        )  # E^-1_{k+1} d_{k+1}
         e4, e3 = np.repeat(k, 4), np.repeat(k, 3)
         ones = [  # (rows, cols, value)
             (o["omega_change"] + np.arange(n_d), n_d + np.arange(n_d), 1.0),
@@ -195,7 +227,8 @@ class SparseMPCStructure:
         ]
         if soft:
             ones += [
-                (o["stroke_lo"] + np.arange(4 * N), isl[e4], 1.0), (o["stroke_hi"] + np.arange(4 * N), isl[e4], -1.0),
+                (o["stroke_lo"] + np.arange(4 * N), isl[e4], 1.0),
+                (o["stroke_hi"] + np.arange(4 * N), isl[e4], -1.0),
                 (o["workspace_lo"] + np.arange(3 * N), isw[e3], 1.0),
                 (o["workspace_hi"] + np.arange(3 * N), isw[e3], -1.0),
                 (o["slack"] + np.arange(2 * N), 6 * N + np.arange(2 * N), 1.0),
@@ -246,7 +279,16 @@ class SparseMPCStructure:
         rows.constant_bounds(self.l, self.u)
         self.matrices = ("A", "C")  # the matrices whose values change per sample
 
-    def fill(self, lin: Linearisation, rate_lo, rate_hi, stroke, theta_max, dw, omega_prev) -> None:
+    def fill(
+        self,
+        lin: Linearisation,
+        rate_lo: np.ndarray,
+        rate_hi: np.ndarray,
+        stroke: tuple[float, float],
+        theta_max: float,
+        dw: float,
+        omega_prev: np.ndarray,
+    ) -> None:
         """Write the values of one sample into ``A.data``, ``C.data``, ``q``, ``b``, ``l``, ``u``.
 
         ``rate_lo, rate_hi`` (4,) [m/s] (per leg), ``stroke = (l_min, l_max)`` [m], ``theta_max``
@@ -270,7 +312,7 @@ class SparseMPCStructure:
         x[3 * self.N : 6 * self.N] = lin.wbar.ravel()
         return x
 
-    def shift_duals(self, y, z):
+    def shift_duals(self, y: np.ndarray | None, z: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
         """Duals ``(y, z)`` of this sample's solution advanced by one sample (warm start of the
         next QP, whose sample k is this one's k + 1); ``y`` None when there are no equalities."""
         return (y[self._shift_y] if y is not None else None), z[self._shift_z]

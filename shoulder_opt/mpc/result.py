@@ -4,17 +4,18 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from enum import Enum
 from functools import cached_property
 
 import numpy as np
 
+from shoulder_opt._validation import read_only
 from shoulder_opt.qp import QPStatus
+from shoulder_opt.status import StatusEnum
 
 __all__ = ["MPCStatus", "MPCStep", "QPAttempt"]
 
 
-class MPCStatus(str, Enum):
+class MPCStatus(StatusEnum, ok=("solved", "solved_inaccurate", "solved_soft")):
     """Outcome of :meth:`TrackingMPC.step` (and :meth:`NonlinearMPC.step`).
 
     ``SOLVED`` / ``SOLVED_INACCURATE``: the command is the QP (NLP) solution.
@@ -24,6 +25,7 @@ class MPCStatus(str, Enum):
     ``soft_qp_status``); the command is the previous plan shifted by one sample, scaled into the
     leg-rate bounds at the measured pose.
     ``FALLBACK_ZERO``: the solver failed and no usable previous plan was left: zero rates (stop).
+    ``.ok``: the command comes from a solution (not a fallback).
     """
 
     SOLVED = "solved"
@@ -31,14 +33,6 @@ class MPCStatus(str, Enum):
     SOLVED_SOFT = "solved_soft"
     FALLBACK_PREVIOUS_PLAN = "fallback_previous_plan"
     FALLBACK_ZERO = "fallback_zero"
-
-    def __str__(self) -> str:
-        return self.value
-
-    @property
-    def ok(self) -> bool:
-        """True when the command comes from a solution (not a fallback)."""
-        return self in (MPCStatus.SOLVED, MPCStatus.SOLVED_INACCURATE, MPCStatus.SOLVED_SOFT)
 
 
 @dataclass(frozen=True)
@@ -51,12 +45,6 @@ class QPAttempt:
     status: QPStatus
     iterations: int
     solve_time: float
-
-
-def _read_only(x: np.ndarray) -> np.ndarray:
-    out = np.array(x, dtype=float)
-    out.flags.writeable = False
-    return out
 
 
 @dataclass(frozen=True)
@@ -102,14 +90,14 @@ class MPCStep:
     message: str = ""
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "omega", _read_only(self.omega))
-        object.__setattr__(self, "leg_rates", _read_only(self.leg_rates))
-        object.__setattr__(self, "predicted_omega", _read_only(self.predicted_omega))
+        object.__setattr__(self, "omega", read_only(self.omega))
+        object.__setattr__(self, "leg_rates", read_only(self.leg_rates))
+        object.__setattr__(self, "predicted_omega", read_only(self.predicted_omega))
         if not callable(self.prediction):
-            object.__setattr__(self, "prediction", _read_only(self.prediction))
+            object.__setattr__(self, "prediction", read_only(self.prediction))
 
     @cached_property
     def predicted(self) -> np.ndarray:
         """Predicted ZYX angles, k = 0..N. Shape (N+1, 3) [rad] (read-only, computed on first access)."""
         p = self.prediction
-        return _read_only(p()) if callable(p) else p
+        return read_only(p()) if callable(p) else p
