@@ -171,7 +171,7 @@ class HydraulicCylinder:
     @property
     def force_bounds(self) -> ForceBounds:
         """``ForceBounds(-max_pull_force, max_push_force)`` for each of the four legs [N]."""
-        return ForceBounds(-self.max_pull_force, self.max_push_force)
+        return ForceBounds(np.full(4, -self.max_pull_force), np.full(4, self.max_push_force))
 
     # --------------------------------------------------------- velocity
     @property

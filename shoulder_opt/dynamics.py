@@ -18,7 +18,8 @@ of mass sits 0.24 m above C (the moving points), inertia of a 0.1 m-radius disc.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
 
 import numba
 import numpy as np
@@ -105,8 +106,8 @@ class RigidBody:
     """
 
     mass: float = 2.5
-    com: np.ndarray = (0.0, 0.0, 0.24)
-    inertia: np.ndarray = ((6.25e-3, 0.0, 0.0), (0.0, 6.25e-3, 0.0), (0.0, 0.0, 1.25e-2))
+    com: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 0.24]))
+    inertia: np.ndarray = field(default_factory=lambda: np.diag([6.25e-3, 6.25e-3, 1.25e-2]))
 
     def __post_init__(self) -> None:
         try:
@@ -158,7 +159,7 @@ class PlatformDynamics:
 
     platform: RigidBody = RigidBody()
     payload: RigidBody | None = None
-    gravity: np.ndarray = (0.0, 0.0, -STANDARD_GRAVITY)
+    gravity: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, -STANDARD_GRAVITY]))
 
     def __post_init__(self) -> None:
         if not isinstance(self.platform, RigidBody):
@@ -166,9 +167,11 @@ class PlatformDynamics:
         if self.payload is not None and not isinstance(self.payload, RigidBody):
             raise InputError(f"payload must be a RigidBody or None, got {type(self.payload).__name__}")
         object.__setattr__(self, "gravity", read_only(as_vector(self.gravity, 3, "gravity", "m/s^2")))
-        # the constant arrays torque() passes to its kernel (derived from the fields above)
-        object.__setattr__(self, "_inertia_body", np.ascontiguousarray(self.inertia_body))
-        object.__setattr__(self, "_first_moment", np.ascontiguousarray(self.first_moment))
+
+    @cached_property
+    def _kernel_constants(self) -> tuple[np.ndarray, np.ndarray]:
+        """The constant arrays :meth:`torque` passes to its kernel (derived from the fields)."""
+        return np.ascontiguousarray(self.inertia_body), np.ascontiguousarray(self.first_moment)
 
     # ------------------------------------------------------ mass properties
     @property
@@ -223,7 +226,8 @@ class PlatformDynamics:
         if not (w.shape == a.shape and al.shape == a.shape):
             raise InputError(f"angles, omega and alpha must have the same shape, got {a.shape}, {w.shape}, {al.shape}")
         out = np.empty(a.shape)
-        if not torque_into(a, w, al, self._inertia_body, self._first_moment, self.gravity, out):
+        inertia_body, first_moment = self._kernel_constants
+        if not torque_into(a, w, al, inertia_body, first_moment, self.gravity, out):
             as_vector_or_batch(angles, 3, "angles", "rad")
             as_vector_or_batch(omega, 3, "omega", "rad/s")
             as_vector_or_batch(alpha, 3, "alpha", "rad/s^2")

@@ -25,7 +25,7 @@ class StatusEnum(str, Enum):
     __hash__ = str.__hash__
 
     def __str__(self) -> str:
-        return self.value
+        return str.__str__(self)
 
     @property
     def ok(self) -> bool:

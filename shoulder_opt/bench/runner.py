@@ -126,9 +126,8 @@ def run_job_inline(pset: ProblemSet, job: Job, emit) -> None:
 
 
 def _worker(conn, job_dict) -> None:
-    import warnings
-
     import os
+    import warnings
 
     warnings.simplefilter("ignore")  # e.g. "setting not supported by this solver": noted once in the report
     # solvers' C libraries print banners (qpOASES, HiGHS) straight to fd 1: keep the parent's output readable

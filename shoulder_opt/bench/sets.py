@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from shoulder_opt import so3
 from shoulder_opt.bench.allocation_set import (
     build_allocation_set as build_allocation_qps,
 )
@@ -32,7 +33,6 @@ from shoulder_opt.bench.problemset import (
     load_problem_set,
     save_problem_set,
 )
-from shoulder_opt import so3
 from shoulder_opt.errors import InputError
 from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.mpc import TrackingMPC, TrackingProblem

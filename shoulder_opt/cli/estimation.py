@@ -14,9 +14,9 @@ from typing import Any
 
 import numpy as np
 
+from shoulder_opt import so3
 from shoulder_opt.errors import InputError
 from shoulder_opt.kinematics.robot import HydraulicShoulder
-from shoulder_opt import so3
 
 
 def register(subparsers: Any) -> None:

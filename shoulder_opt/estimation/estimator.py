@@ -470,7 +470,7 @@ class OrientationEstimator:
         if dt is None:
             raise InputError("omega needs dt [s] (the time since the previous sample)")
         try:
-            h = float(dt)
+            h = float(dt)  # type: ignore[arg-type]  # any real number; TypeError handled below
         except (TypeError, ValueError) as exc:
             raise InputError(f"dt must be a positive time step [s], got {dt!r}") from exc
         if math.isfinite(h) and not h > 0.0:

@@ -50,7 +50,7 @@ class WorkspaceMap:
 
     def summary(self) -> dict:
         """Measure name -> ``(min, max)`` over the grid; for DM_i also the smallest ``|DM_i|``."""
-        out = {}
+        out: dict[str, float | tuple[float, float]] = {}
         for name, arr in self.values.items():
             out[name] = (float(np.min(arr)), float(np.max(arr)))
             if name.startswith("DM"):

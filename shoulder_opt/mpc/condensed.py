@@ -35,7 +35,7 @@ class CondensedMPCStructure:
         Q_terminal: np.ndarray,
         R: np.ndarray,
         S: np.ndarray,
-        penalty: tuple[float, float] | None = None,
+        penalty: tuple[float, float, float, float] | None = None,
     ) -> None:
         self.N = N
         n_w = 3 * N
@@ -58,7 +58,9 @@ class CondensedMPCStructure:
         C = self.C
         dw = sl["omega_change"]
         C[dw, :n_w] = (sp.eye(n_w) - sp.eye(n_w, k=-3)).toarray()
-        if soft:
+        self._st: tuple[str, ...]
+        self._ws: tuple[str, ...]
+        if penalty is not None:
             rho1l, rho1w, rho2l, rho2w = penalty
             self.P[n_w:, n_w:] = 2.0 * np.diag(np.concatenate((np.full(N, rho2l), np.full(N, rho2w))))
             self.q[n_w : n_w + N], self.q[n_w + N :] = rho1l, rho1w

@@ -99,6 +99,7 @@ class ConstraintRows:
     def __init__(self, N: int, soft: bool) -> None:
         self.soft = soft
         self.N = N
+        sizes: tuple[tuple[str, int], ...]
         if soft:
             sizes = (
                 ("rate", 4),
@@ -189,7 +190,7 @@ class SparseMPCStructure:
         Q_terminal: np.ndarray,
         R: np.ndarray,
         S: np.ndarray,
-        penalty: tuple[float, float] | None = None,
+        penalty: tuple[float, float, float, float] | None = None,
     ) -> None:
         self.N = N
         n_d = 3 * N
@@ -262,7 +263,7 @@ class SparseMPCStructure:
         D = sp.eye(N, format="csc") - sp.eye(N, k=-1, format="csc")
         Pw = sp.kron(sp.eye(N), sp.diags(R)) + sp.kron(D.T @ D, sp.diags(S))
         diag = [sp.diags(Qd), Pw]
-        if soft:
+        if penalty is not None:
             diag.append(sp.diags(np.concatenate((np.full(N, penalty[2]), np.full(N, penalty[3])))))
         self.P = sp.csc_matrix(2.0 * sp.block_diag(diag))
         self.P.sort_indices()
@@ -270,7 +271,7 @@ class SparseMPCStructure:
         self._S2 = 2.0 * np.asarray(S, dtype=float)
         self._S2m = -self._S2
         self.q = np.zeros(self.n)
-        if soft:
+        if penalty is not None:
             self.q[6 * N : 7 * N], self.q[7 * N :] = penalty[0], penalty[1]
         self.b = np.zeros(self.n_eq)
         self._b3 = self.b.reshape(N, 3, 1)

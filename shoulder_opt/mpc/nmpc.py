@@ -87,7 +87,7 @@ class NonlinearMPC:
         opti.subject_to(ca.vec(X[0]) == ca.vec(p_R0))
         qbar = float(np.mean(s.Q)) / 2
         qN = float(np.mean(s.Q_terminal)) / 2
-        cost = 0
+        cost: ca.MX = ca.MX(0)
         lmin, lmax = s.stroke
         for k in range(N):
             w = W[:, k]
@@ -135,8 +135,8 @@ class NonlinearMPC:
 
     def reset(self) -> None:
         """Forget the previous solution (warm start) and command."""
-        self._plan = None
-        self._Xs = None
+        self._plan: np.ndarray | None = None
+        self._Xs: np.ndarray | None = None
         self._omega_prev = np.zeros(3)
 
     def set_leg_failure(self, leg: int, mode: str | None) -> None:
@@ -164,7 +164,7 @@ class NonlinearMPC:
         opti.set_value(p_wprev, self._omega_prev)
         opti.set_value(p_lo, self._rate_lo)
         opti.set_value(p_hi, self._rate_hi)
-        if self._plan is not None:
+        if self._plan is not None and self._Xs is not None:
             Wg = np.vstack((self._plan[1:], self._plan[-1:]))
             Xg = list(self._Xs[1:]) + [self._Xs[-1]]
             Xg[0] = R0
@@ -184,7 +184,7 @@ class NonlinearMPC:
         status_text = str(stats.get("return_status", "unknown"))
         iters = int(stats.get("iter_count", 0))
         J0 = legs.jacobian_batch(R0[None], self._moving, self._base)[1][0]
-        if not ok:
+        if not ok or sol is None:
             omega = np.zeros(3)
             status = MPCStatus.FALLBACK_ZERO
             if self._plan is not None and len(self._plan) > 1:

@@ -140,8 +140,8 @@ class TrackingProblem:
     leg_rate_margin: float = 0.02
     clip_reference: bool = True
     soft_constraints: bool = True
-    constraint_penalty: object = (1e4, 1e3)
-    constraint_penalty_quadratic: object = (1e4, 1e2)
+    constraint_penalty: tuple[float, float] = (1e4, 1e3)
+    constraint_penalty_quadratic: tuple[float, float] = (1e4, 1e2)
 
     def __post_init__(self) -> None:
         h = self.horizon

@@ -174,7 +174,9 @@ class TrackingMPC:
         self._handle, self._handle_soft = self._handles(solver, opts, lin, "QP solver")
         self._handle_fb = self._handle_soft_fb = None
         if fallback_solver is not None:
-            self._handle_fb, self._handle_soft_fb = self._handles(fallback_solver, fb_opts, lin, "fallback QP solver")
+            self._handle_fb, self._handle_soft_fb = self._handles(
+                fallback_solver, fb_opts or {}, lin, "fallback QP solver"
+            )
 
     def _handles(self, name: str, opts: dict, lin: Linearisation, what: str) -> tuple:
         """Persistent solver handles of the hard and (if used) the soft QP."""
@@ -320,7 +322,7 @@ class TrackingMPC:
         attempts.append(self._attempt(which, self.solver_name, sol))
         if not sol.found and h_fb is not None:
             sol = self._solve(St, h_fb, lin, [], which)
-            attempts.append(self._attempt(which, self.fallback_solver, sol))
+            attempts.append(self._attempt(which, self.fallback_solver or "", sol))
         return sol
 
     @staticmethod

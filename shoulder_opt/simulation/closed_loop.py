@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -176,9 +177,9 @@ class ClosedLoopSimulation:
         trajectory: Trajectory,
         controller: TrackingMPC | NonlinearMPC,
         noise: float = 0.0,
-        estimator: object = "auto",
-        allocator: object = "auto",
-        dynamics: object = "auto",
+        estimator: Any = "auto",
+        allocator: Any = "auto",
+        dynamics: Any = "auto",
         actuator_lag: float | None = None,
         failure: LegFailure | None = None,
         initial_angles: object = None,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -51,7 +52,7 @@ class SimulationResult:
     stroke: tuple
     leg_rate_bounds: tuple
     workspace_limit: float
-    failure: object = None
+    failure: Any = None  # the LegFailure (simulation.closed_loop) or None
     components: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
