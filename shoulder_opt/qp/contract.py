@@ -106,77 +106,80 @@ class Accuracy:
 R_P, S_P, R_D, S_D, R_G, S_G, XPX, QX = range(8)
 
 
-@numba.njit(cache=True, nogil=True)
-def kkt_residuals(dims, idx, vals, vecs, x, y, zall, out):  # pragma: no cover - compiled
-    """Residuals and scales of the contract into ``out`` (8,).
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def kkt_residuals(dims, idx, vals, vecs, x, y, zall, work):  # pragma: no cover - compiled
+    """Residuals and scales of the contract into ``work[:8]``.
 
-    ``out = (r_p, s_p, r_d, s_d, r_g, s_g, x'Px, q'x)``; NaN results are reported as ``inf``.
-    Packed data (see :func:`pack_structure`, :func:`pack_vectors`): ``dims = (n, m_eq, m_in,
-    has_box)``; ``idx`` = CSC ``indptr`` and ``indices`` of ``P`` (full symmetric pattern), ``A``,
-    ``C`` one after the other; ``vals`` their values; ``vecs = [q; b; l; u; lb; ub]``;
+    ``work[:8] = (r_p, s_p, r_d, s_d, r_g, s_g, x'Px, q'x)``; NaN results are reported as ``inf``;
+    ``work[8:]`` (``m_eq + m_in`` entries) is scratch for ``A x`` and ``C x``.
+    Packed data (see :func:`pack_structure`): ``dims = (n, m_eq, m_in, has_box)``; ``idx`` = CSC
+    ``indptr`` and ``indices`` of ``P`` (full symmetric pattern), ``A``, ``C`` one after the
+    other; ``vals`` their values; ``vecs = [q; b; l; u; lb; ub]`` (absent blocks empty);
     ``y`` (m_eq,); ``zall = [z; z_box]`` (m_in + n if has_box).
     """
     n, m_eq, m_in, has_box = dims[0], dims[1], dims[2], dims[3] != 0
-    # offsets into idx / vals
-    p_ptr = 0
-    p_nnz = idx[p_ptr + n]
-    p_ind = p_ptr + n + 1
-    a_ptr = p_ind + p_nnz
-    a_nnz = idx[a_ptr + n]
-    a_ind = a_ptr + n + 1
-    c_ptr = a_ind + a_nnz
-    c_ind = c_ptr + n + 1
-    pv, av, cv = 0, p_nnz, p_nnz + a_nnz
-    oq, ob = 0, n
-    ol, ou = n + m_eq, n + m_eq + m_in
-    olb, oub = n + m_eq + 2 * m_in, 2 * n + m_eq + 2 * m_in
-    g = np.empty(n)          # P x
-    ga = np.zeros(n)         # A'y
-    gc = np.zeros(n)         # C'z
-    ax = np.zeros(m_eq)
-    cx = np.zeros(m_in)
+    p_nnz = idx[n]
+    a0 = n + 1 + p_nnz
+    a_nnz = idx[a0 + n]
+    c0 = a0 + n + 1 + a_nnz
+    p_ptr = idx[:n + 1]
+    p_ind = idx[n + 1:a0]
+    a_ptr = idx[a0:a0 + n + 1]
+    a_ind = idx[a0 + n + 1:c0]
+    c_ptr = idx[c0:c0 + n + 1]
+    c_ind = idx[c0 + n + 1:]
+    pv = vals[:p_nnz]
+    av = vals[p_nnz:p_nnz + a_nnz]
+    cv = vals[p_nnz + a_nnz:]
+    q = vecs[:n]
+    b = vecs[n:n + m_eq]
+    lo_in = vecs[n + m_eq:n + m_eq + m_in]
+    up_in = vecs[n + m_eq + m_in:n + m_eq + 2 * m_in]
+    lb = vecs[n + m_eq + 2 * m_in:2 * n + m_eq + 2 * m_in]
+    ub = vecs[2 * n + m_eq + 2 * m_in:]
+    out = work[:8]
+    ax = work[8:8 + m_eq]
+    cx = work[8 + m_eq:8 + m_eq + m_in]
+    ax[:] = 0.0
+    cx[:] = 0.0
     xpx = 0.0
-    for j in range(n):
-        s = 0.0
-        for k in range(idx[p_ptr + j], idx[p_ptr + j + 1]):
-            s += vals[pv + k] * x[idx[p_ind + k]]
-        g[j] = s              # (P x)_j by symmetry of P
-        xpx += s * x[j]
-        xj = x[j]
-        t = 0.0
-        for k in range(idx[a_ptr + j], idx[a_ptr + j + 1]):
-            i = idx[a_ind + k]
-            ax[i] += vals[av + k] * xj
-            t += vals[av + k] * y[i]
-        ga[j] = t
-        t = 0.0
-        for k in range(idx[c_ptr + j], idx[c_ptr + j + 1]):
-            i = idx[c_ind + k]
-            cx[i] += vals[cv + k] * xj
-            t += vals[cv + k] * zall[i]
-        gc[j] = t
     qx = 0.0
-    r_p = 0.0
-    s_p = 0.0
     r_d = 0.0
     s_d = 0.0
     for j in range(n):
-        qj = vecs[oq + j]
-        qx += qj * x[j]
+        xj = x[j]
+        s = 0.0
+        for k in range(p_ptr[j], p_ptr[j + 1]):
+            s += pv[k] * x[p_ind[k]]
+        xpx += s * xj
+        ta = 0.0
+        for k in range(a_ptr[j], a_ptr[j + 1]):
+            i = a_ind[k]
+            ax[i] += av[k] * xj
+            ta += av[k] * y[i]
+        tc = 0.0
+        for k in range(c_ptr[j], c_ptr[j + 1]):
+            i = c_ind[k]
+            cx[i] += cv[k] * xj
+            tc += cv[k] * zall[i]
+        qj = q[j]
+        qx += qj * xj
         zj = zall[m_in + j] if has_box else 0.0
-        r_d = max(r_d, abs(g[j] + qj + ga[j] + gc[j] + zj))
-        s_d = max(s_d, abs(g[j]), abs(qj), abs(ga[j]), abs(gc[j]), abs(zj),
-                  abs(ga[j] + gc[j] + zj))
+        dual = ta + tc + zj
+        r_d = max(r_d, abs(s + qj + dual))
+        s_d = max(s_d, abs(s), abs(qj), abs(ta), abs(tc), abs(zj), abs(dual))
+    r_p = 0.0
+    s_p = 0.0
     by = 0.0
     for i in range(m_eq):
-        bi = vecs[ob + i]
+        bi = b[i]
         r_p = max(r_p, abs(ax[i] - bi))
         s_p = max(s_p, abs(ax[i]), abs(bi))
         by += bi * y[i]
     zin = 0.0
     for i in range(m_in):
         v = cx[i]
-        lo, up = vecs[ol + i], vecs[ou + i]
+        lo, up = lo_in[i], up_in[i]
         s_p = max(s_p, abs(v))
         r_p = max(r_p, v - up, lo - v)
         zi = zall[i]
@@ -194,7 +197,7 @@ def kkt_residuals(dims, idx, vals, vecs, x, y, zall, out):  # pragma: no cover -
     if has_box:
         for j in range(n):
             v = x[j]
-            lo, up = vecs[olb + j], vecs[oub + j]
+            lo, up = lb[j], ub[j]
             s_p = max(s_p, abs(v))
             r_p = max(r_p, v - up, lo - v)
             zj = zall[m_in + j]
@@ -221,9 +224,6 @@ def kkt_residuals(dims, idx, vals, vecs, x, y, zall, out):  # pragma: no cover -
             out[k] = np.inf
 
 
-_EMPTY_F = np.zeros(0)
-
-
 def pack_structure(n: int, m_eq: int, m_in: int, has_box: bool,
                    patterns: Sequence[tuple[np.ndarray, np.ndarray] | None]
                    ) -> tuple[np.ndarray, np.ndarray]:
@@ -239,13 +239,6 @@ def pack_structure(n: int, m_eq: int, m_in: int, has_box: bool,
     return dims, np.concatenate(parts)
 
 
-def pack_vectors(n: int, q: np.ndarray, b: np.ndarray | None, l: np.ndarray | None,
-                 u: np.ndarray | None, lb: np.ndarray | None, ub: np.ndarray | None
-                 ) -> np.ndarray:
-    """``vecs = [q; b; l; u; lb; ub]`` of :func:`kkt_residuals` (absent ones left out)."""
-    return np.concatenate([v for v in (q, b, l, u, lb, ub) if v is not None])
-
-
 def problem_residuals(prob: Any, x: np.ndarray, y: np.ndarray | None,
                       z: np.ndarray | None, z_box: np.ndarray | None) -> np.ndarray:
     """Residual vector of :func:`kkt_residuals` for a :class:`QuadraticProgram` (not a hot path).
@@ -257,15 +250,14 @@ def problem_residuals(prob: Any, x: np.ndarray, y: np.ndarray | None,
     dims, idx = pack_structure(n, prob.n_eq, prob.n_in, has_box,
                                [None if M is None else (M.indptr, M.indices) for M in mats])
     vals = np.concatenate([np.asarray(M.data, dtype=np.float64) for M in mats if M is not None])
-    vecs = pack_vectors(n, prob.q, prob.b, prob.l, prob.u, prob.lb, prob.ub)
+    vecs = np.concatenate([v for v in (prob.q, prob.b, prob.l, prob.u, prob.lb, prob.ub) if v is not None])
     zall = np.concatenate([np.zeros(prob.n_in) if z is None else np.asarray(z, dtype=np.float64),
                            (np.zeros(n) if z_box is None else np.asarray(z_box, dtype=np.float64))
-                           if has_box else _EMPTY_F])
-    out = np.empty(8)
-    kkt_residuals(dims, idx, vals, vecs, np.asarray(x, dtype=np.float64),
-                  np.zeros(prob.n_eq) if y is None else np.asarray(y, dtype=np.float64),
-                  zall, out)
-    return out
+                           if has_box else np.zeros(0)])
+    work = np.empty(8 + prob.n_eq + prob.n_in)
+    kkt_residuals(dims, idx, vals, vecs, np.ascontiguousarray(x, dtype=np.float64),
+                  np.zeros(prob.n_eq) if y is None else np.ascontiguousarray(y, dtype=np.float64), zall, work)
+    return work[:8]
 
 
 #: relative tolerance of the convexity test (eigenvalue / Cholesky shift)

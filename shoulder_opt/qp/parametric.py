@@ -12,8 +12,9 @@ over the handle's data. Convexity of ``P`` is tested at set-up and when ``update
 
 Patterns: a sparse matrix keeps its stored entries (explicit zeros included; ``P``'s pattern is
 symmetrised); a dense matrix reserves *every* entry. An update whose nonzeros fall outside the
-pattern raises :class:`~shoulder_opt.errors.SolverError`. Arrays held by the handle are never
-written in place (updates replace them), so earlier solutions keep valid problem data.
+pattern raises :class:`~shoulder_opt.errors.SolverError`. Updated vectors are written into one
+packed buffer (read by the check's kernel); each solution keeps a copy, so earlier solutions keep
+their problem data.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
+from numpy.typing import ArrayLike
 
 from shoulder_opt.errors import ProblemError, SolverError
 from shoulder_opt.qp.contract import (
@@ -29,7 +31,6 @@ from shoulder_opt.qp.contract import (
     is_convex,
     kkt_residuals,
     pack_structure,
-    pack_vectors,
 )
 from shoulder_opt.qp.problem import SYMMETRY_RTOL, QuadraticProgram
 from shoulder_opt.qp.solution import QPSolution, QPStatus, failed
@@ -118,31 +119,35 @@ class Pattern:
 
 
 class _Snapshot:
-    """Lazily built :class:`QuadraticProgram` of the handle's data at solve time."""
+    """Lazily built :class:`QuadraticProgram` of the handle's data at solve time (a copy of the
+    packed vectors; matrix values are replaced, never written, by updates)."""
 
-    __slots__ = ("_prob", "mat", "pat", "vec")
+    __slots__ = ("_prob", "mat", "pat", "slices", "vecs")
 
-    def __init__(self, vec: dict[str, Any], mat: dict[str, Any], pat: dict[str, Pattern]):
-        self.vec, self.mat, self.pat, self._prob = vec, mat, pat, None
+    def __init__(self, vecs: np.ndarray, slices: dict[str, slice], mat: dict[str, np.ndarray],
+                 pat: dict[str, Pattern]) -> None:
+        self.vecs, self.slices, self.mat, self.pat = vecs, slices, mat, pat
+        self._prob: QuadraticProgram | None = None
 
     def __call__(self) -> QuadraticProgram:
         if self._prob is None:
-            fields = dict(self.vec)
+            fields: dict[str, Any] = {k: self.vecs[sl] for k, sl in self.slices.items()}
             for key, pat in self.pat.items():
                 fields[key] = pat.matrix(self.mat[key])
-            self._prob = QuadraticProgram._trusted(**fields)
+            self._prob = QuadraticProgram(**fields)
         return self._prob
 
 
 _VECTORS = ("q", "b", "l", "u", "lb", "ub")
-_F64 = np.dtype(np.float64)
 _INF = float("inf")
 _count_nonzero = np.count_nonzero
-_NO_MATRICES: dict[str, np.ndarray] = {}
-_EMPTY_F = np.zeros(0)
-_EMPTY_I = np.zeros(0, dtype=np.int64)
 _SOLVED = QPStatus.SOLVED
 _INACCURATE = QPStatus.SOLVED_INACCURATE
+
+
+def _all_finite(vec: np.ndarray) -> bool:
+    """True iff every entry is finite (a dot product as the fast screen)."""
+    return bool(vec.dot(vec) < _INF) or bool(np.isfinite(vec).all())
 
 
 class ParametricSolver:
@@ -156,8 +161,8 @@ class ParametricSolver:
     #: backend name, e.g. ``"osqp"``
     solver: str = ""
 
-    def __init__(self, problem: QuadraticProgram, settings: dict[str, Any],
-                 name: str = "", accuracy: Accuracy | None = None) -> None:
+    def __init__(self, problem: QuadraticProgram, settings: dict[str, Any], name: str = "",
+                 accuracy: Accuracy | None = None) -> None:
         if not isinstance(problem, QuadraticProgram):
             raise ProblemError(f"problem must be a QuadraticProgram, got {type(problem).__name__}")
         if name:
@@ -166,23 +171,39 @@ class ParametricSolver:
         #: the accuracy contract every solve is checked against
         self.accuracy = accuracy if accuracy is not None else Accuracy()
         self._convex = is_convex(problem.P)
-        self._n, self._n_eq, self._n_in = problem.n, problem.n_eq, problem.n_in
+        n, m_eq, m_in = self._n, self._n_eq, self._n_in = problem.n, problem.n_eq, problem.n_in
         self._has_box = problem.lb is not None
-        self._vec: dict[str, Any] = {k: getattr(problem, k) for k in _VECTORS}
+        # the vectors packed as the check's kernel reads them, [q; b; l; u; lb; ub], updated in
+        # place; self._vec holds views of the present ones (None for absent ones)
+        given = {k: getattr(problem, k) for k in _VECTORS if getattr(problem, k) is not None}
+        self._packed = np.concatenate(list(given.values()))
+        self._slices: dict[str, slice] = {}
+        start = 0
+        for key, value in given.items():
+            self._slices[key] = slice(start, start + value.size)
+            start += value.size
+        self._vec: dict[str, Any] = {k: None for k in _VECTORS}
+        self._vec.update({k: self._packed[sl] for k, sl in self._slices.items()})
         self._pat: dict[str, Pattern] = {"P": Pattern(problem.P, symmetric=True)}
-        if problem.A is not None:
-            self._pat["A"] = Pattern(problem.A)
-        if problem.C is not None:
-            self._pat["C"] = Pattern(problem.C)
+        for key in ("A", "C"):
+            if getattr(problem, key) is not None:
+                self._pat[key] = Pattern(getattr(problem, key))
         self._mat = {k: pat.gather(getattr(problem, k)) for k, pat in self._pat.items()}
+        self._vals = np.concatenate(list(self._mat.values()))  # packed like self._packed
+        self._val_slices: dict[str, slice] = {}
+        start = 0
+        for key, pat in self._pat.items():
+            self._val_slices[key] = slice(start, start + pat.nnz)
+            start += pat.nnz
         self._snap: _Snapshot | None = None
         self._dims, self._idx = pack_structure(
-            self._n, self._n_eq, self._n_in, self._has_box,
-            [(self._pat[k].indptr, self._pat[k].indices) if k in self._pat else None
-             for k in ("P", "A", "C")])
-        self._vals: np.ndarray | None = None  # packed matrix values / vectors of the check,
-        self._vecs: np.ndarray | None = None  # rebuilt lazily after an update
-        self._zeros = (np.zeros(self._n_eq), np.zeros(self._n_in + (self._n if self._has_box else 0)))
+            n, m_eq, m_in, self._has_box,
+            [(self._pat[k].indptr, self._pat[k].indices) if k in self._pat else None for k in ("P", "A", "C")])
+        # work arrays of the check: residuals (8,) then A x, C x; zero duals; [z; z_box]
+        self._work = np.empty(8 + m_eq + m_in)
+        self._out = self._work[:8]
+        self._y0 = np.zeros(m_eq)
+        self._zall = np.zeros(m_in + (n if self._has_box else 0))
         self._setup()
 
     # -- public API -------------------------------------------------------------------------
@@ -191,103 +212,46 @@ class ParametricSolver:
         """Current problem data (a new :class:`QuadraticProgram` after each update)."""
         return self._snapshot()()
 
-    def update(self, q: Any = None, b: Any = None, l: Any = None, u: Any = None,
-               lb: Any = None, ub: Any = None, P: Any = None, A: Any = None,
-               C: Any = None) -> None:
+    def update(self, q: ArrayLike | None = None, b: ArrayLike | None = None, l: ArrayLike | None = None,
+               u: ArrayLike | None = None, lb: ArrayLike | None = None, ub: ArrayLike | None = None,
+               P: Any = None, A: Any = None, C: Any = None) -> None:
         """Change problem data in place; ``None`` leaves a field unchanged.
 
         Vectors must keep their length; matrices (dense or sparse) must keep their shape and have
         no nonzero outside the pattern set up (:class:`SolverError` otherwise). ``P`` must stay
-        symmetric. Raises :class:`ProblemError` on shape / value errors.
+        symmetric. Raises :class:`ProblemError` on shape / value errors (the data is unchanged then).
         """
+        mat = {} if P is None and A is None and C is None else self._matrices(P, A, C)
         vec: dict[str, np.ndarray] = {}
-        n, vecs = self._n, self._vec
-        # each given vector: a float64 copy (one .copy() for a float64 ndarray of the right
-        # shape, else the converting check of _vector), then one cheap value screen
         if q is not None:
-            q = q.copy() if type(q) is np.ndarray and q.dtype is _F64 and q.shape == (n,) else self._vector("q", q, n)
-            if not q.dot(q) < _INF and not np.isfinite(q).all():
-                raise ProblemError(f"q (shape ({n},)) has non-finite entries")
-            vec["q"] = q
+            vec["q"] = self._finite_vector("q", q, self._n)
         if b is not None:
-            m = self._n_eq
-            if m == 0:
+            if self._n_eq == 0:
                 raise ProblemError("b given but the problem has no equality constraints")
-            b = b.copy() if type(b) is np.ndarray and b.dtype is _F64 and b.shape == (m,) else self._vector("b", b, m)
-            if not b.dot(b) < _INF and not np.isfinite(b).all():
-                raise ProblemError(f"b (shape ({m},)) has non-finite entries")
-            vec["b"] = b
+            vec["b"] = self._finite_vector("b", b, self._n_eq)
         if l is not None or u is not None:
-            m = self._n_in
-            if m == 0:
+            if self._n_in == 0:
                 raise ProblemError("l/u given but the problem has no inequality rows C")
-            if l is None:
-                l = vecs["l"]
-            else:
-                l = vec["l"] = (l.copy() if type(l) is np.ndarray and l.dtype is _F64 and l.shape == (m,)
-                                else self._vector("l", l, m))
-            if u is None:
-                u = vecs["u"]
-            else:
-                u = vec["u"] = (u.copy() if type(u) is np.ndarray and u.dtype is _F64 and u.shape == (m,)
-                                else self._vector("u", u, m))
-            if _count_nonzero(l <= u) != m:  # also catches NaN
-                raise ProblemError(f"l <= u violated or NaN in l/u (shape ({m},))")
+            self._bound_pair(vec, "l", "u", l, u, self._n_in)
         if lb is not None or ub is not None:
             if not self._has_box:
-                raise SolverError("lb/ub given but the solver was set up without box bounds; "
-                                  "set up with lb/ub (+-inf) to update them")
-            if lb is None:
-                lb = vecs["lb"]
-            else:
-                lb = vec["lb"] = (lb.copy() if type(lb) is np.ndarray and lb.dtype is _F64 and lb.shape == (n,)
-                                  else self._vector("lb", lb, n))
-            if ub is None:
-                ub = vecs["ub"]
-            else:
-                ub = vec["ub"] = (ub.copy() if type(ub) is np.ndarray and ub.dtype is _F64 and ub.shape == (n,)
-                                  else self._vector("ub", ub, n))
-            if _count_nonzero(lb <= ub) != n:  # also catches NaN
-                raise ProblemError(f"lb <= ub violated or NaN in lb/ub (shape ({n},))")
-        if P is None and A is None and C is None:  # vectors only (the MPC case)
-            if vec:
-                self._apply(vec, _NO_MATRICES)
-                self._vec = {**vecs, **vec}  # replace, never mutate (see below)
-                self._snap = self._vecs = None
-            return
-        mat: dict[str, np.ndarray] = {}
-        for key, value in (() if P is None and A is None and C is None
-                           else (("P", P), ("A", A), ("C", C))):
-            if value is None:
-                continue
-            pat = self._pat.get(key)
-            if pat is None:
-                raise SolverError(f"{key} given but the solver was set up without {key}")
-            try:
-                data = pat.gather(value)
-            except ProblemError as exc:
-                raise ProblemError(f"{key}: {exc}") from None
-            except SolverError as exc:
-                raise SolverError(f"{key}: {exc}") from None
-            if not np.isfinite(data).all():
-                raise ProblemError(f"{key} (shape {pat.shape}) has non-finite entries")
-            if key == "P":
-                asym = np.abs(data - data[pat.transpose_perm])
-                if asym.size and asym.max() > SYMMETRY_RTOL * max(1.0, np.abs(data).max()):
-                    raise ProblemError(f"P (shape {pat.shape}) is not symmetric")
-            mat[key] = data
+                raise SolverError(
+                    "lb/ub given but the solver was set up without box bounds; set up with lb/ub (+-inf) to update them"
+                )
+            self._bound_pair(vec, "lb", "ub", lb, ub, self._n)
         if not vec and not mat:
             return
-        if "P" in mat:  # convexity: only when P changes (not on the vector-only hot path)
-            self._convex = is_convex(self._pat["P"].matrix(mat["P"]))
-        self._apply(vec, mat)
-        # replace (never mutate) the dicts: snapshots of earlier solves keep the old ones
-        if vec:
-            self._vec = {**vecs, **vec}
-            self._vecs = None
+        for key, value in vec.items():  # into the packed buffer; the backend sees the stored views
+            stored = self._vec[key]
+            stored[:] = value
+            vec[key] = stored
         if mat:
-            self._mat = {**self._mat, **mat}
-            self._vals = None
+            if "P" in mat:  # convexity: only when P changes (not on the vector-only hot path)
+                self._convex = is_convex(self._pat["P"].matrix(mat["P"]))
+            for key, data in mat.items():
+                self._vals[self._val_slices[key]] = data
+            self._mat = {**self._mat, **mat}  # replaced, never mutated: earlier snapshots keep theirs
+        self._apply(vec, mat)
         self._snap = None
 
     def solve(self) -> QPSolution:
@@ -297,46 +261,78 @@ class ParametricSolver:
         ``solved_inaccurate`` keeps the solver's ``x`` and duals (best effort, not found).
         """
         if not self._convex:
-            return failed(QPStatus.NON_CONVEX, self.solver, self._snapshot(),
-                          info="P is not positive semidefinite")
+            return failed(QPStatus.NON_CONVEX, self.solver, self._snapshot(), info="P is not positive semidefinite")
         return self._solve()
 
-    def warm_start(self, x: Any = None, y: Any = None, z: Any = None,
-                   z_box: Any = None) -> None:
+    def warm_start(self, x: ArrayLike | None = None, y: ArrayLike | None = None, z: ArrayLike | None = None,
+                   z_box: ArrayLike | None = None) -> None:
         """Set the starting point of the next :meth:`solve` (duals in this layer's convention)."""
-        x = None if x is None else self._vector("x", x, self._n)
-        y = None if y is None else self._vector("y", y, self._n_eq)
-        z = None if z is None else self._vector("z", z, self._n_in)
-        z_box = None if z_box is None else self._vector("z_box", z_box, self._n)
-        self._warm_start(x, y, z, z_box)
+        sizes = {"x": self._n, "y": self._n_eq, "z": self._n_in, "z_box": self._n}
+        given = {"x": x, "y": y, "z": z, "z_box": z_box}
+        start = {k: None if v is None else self._vector(k, v, sizes[k]).copy() for k, v in given.items()}
+        self._warm_start(start["x"], start["y"], start["z"], start["z_box"])
 
     def __repr__(self) -> str:
-        return (f"{type(self).__name__}(solver={self.solver!r}, n={self._n}, "
-                f"n_eq={self._n_eq}, n_in={self._n_in})")
+        return f"{type(self).__name__}(solver={self.solver!r}, n={self._n}, n_eq={self._n_eq}, n_in={self._n_in})"
 
-    # -- helpers for backends -----------------------------------------------------------------
+    # -- validation of update ----------------------------------------------------------------
     @staticmethod
-    def _vector(name: str, value: Any, size: int) -> np.ndarray:
-        """Float64 copy of a length-``size`` vector (fast path for float64 ndarrays)."""
-        if type(value) is np.ndarray and value.dtype is _F64 and value.shape == (size,):
-            return value.copy()
-        arr = np.array(value, dtype=np.float64)
+    def _vector(name: str, value: ArrayLike, size: int) -> np.ndarray:
+        """``value`` as a float64 vector of shape ``(size,)`` (not copied when it is one)."""
+        try:
+            arr = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ProblemError(f"{name} is not a numeric vector: {exc}") from None
         if arr.shape != (size,):
-            if arr.size == size and arr.ndim == 2:
-                arr = arr.reshape(size)
-            else:
+            if arr.ndim != 2 or arr.size != size:
                 raise ProblemError(f"{name} must have shape ({size},), got shape {arr.shape}")
+            arr = arr.reshape(size)
         return arr
 
-    @staticmethod
-    def _finite(vec: np.ndarray) -> bool:
-        """True iff every entry is finite (a dot product as a fast screen)."""
-        return bool(vec.dot(vec) < _INF) or bool(np.isfinite(vec).all())
+    def _finite_vector(self, name: str, value: ArrayLike, size: int) -> np.ndarray:
+        arr = self._vector(name, value, size)
+        if not _all_finite(arr):
+            raise ProblemError(f"{name} (shape ({size},)) has non-finite entries")
+        return arr
 
-    def _finish(self, x: np.ndarray | None, y: np.ndarray | None, z: np.ndarray | None,
-                z_box: np.ndarray | None, status: QPStatus, iterations: int = -1,
-                setup_time: float = 0.0, solve_time: float = 0.0, info: Any = None,
-                zall: np.ndarray | None = None) -> QPSolution:
+    def _bound_pair(self, vec: dict[str, np.ndarray], lo_name: str, up_name: str, lo: ArrayLike | None,
+                    up: ArrayLike | None, size: int) -> None:
+        """Check a lower/upper pair (the side not given is the stored one) into ``vec``."""
+        lo_arr = self._vec[lo_name] if lo is None else self._vector(lo_name, lo, size)
+        up_arr = self._vec[up_name] if up is None else self._vector(up_name, up, size)
+        if _count_nonzero(lo_arr <= up_arr) != size:  # also catches NaN
+            raise ProblemError(f"{lo_name} <= {up_name} violated or NaN in {lo_name}/{up_name} (shape ({size},))")
+        if lo is not None:
+            vec[lo_name] = lo_arr
+        if up is not None:
+            vec[up_name] = up_arr
+
+    def _matrices(self, P: Any, A: Any, C: Any) -> dict[str, np.ndarray]:
+        """Checked pattern values of the given matrices."""
+        mat: dict[str, np.ndarray] = {}
+        for key, value in (("P", P), ("A", A), ("C", C)):
+            if value is None:
+                continue
+            pat = self._pat.get(key)
+            if pat is None:
+                raise SolverError(f"{key} given but the solver was set up without {key}")
+            try:
+                data = pat.gather(value)
+            except (ProblemError, SolverError) as exc:
+                raise type(exc)(f"{key}: {exc}") from None
+            if not np.isfinite(data).all():
+                raise ProblemError(f"{key} (shape {pat.shape}) has non-finite entries")
+            if key == "P":
+                asym = np.abs(data - data[pat.transpose_perm])
+                if asym.size and asym.max() > SYMMETRY_RTOL * max(1.0, np.abs(data).max()):
+                    raise ProblemError(f"P (shape {pat.shape}) is not symmetric")
+            mat[key] = data
+        return mat
+
+    # -- helpers for backends -----------------------------------------------------------------
+    def _finish(self, x: np.ndarray | None, y: np.ndarray | None, z: np.ndarray | None, z_box: np.ndarray | None,
+                status: QPStatus, iterations: int = -1, setup_time: float = 0.0, solve_time: float = 0.0,
+                info: Any = None, zall: np.ndarray | None = None) -> QPSolution:
         """Solution of the solver's answer, checked against the contract (see :meth:`solve`).
 
         A claimed success (``solved`` / ``solved_inaccurate``) is verified: ``solved`` iff the
@@ -347,34 +343,31 @@ class ParametricSolver:
         snap = self._snap or self._snapshot()
         if (status is not _SOLVED and status is not _INACCURATE) or x is None:
             return failed(status, self.solver, snap, iterations, setup_time, solve_time, info)
-        if self._vecs is None:
-            v = self._vec
-            self._vecs = pack_vectors(self._n, v["q"], v["b"], v["l"], v["u"], v["lb"], v["ub"])
-        if self._vals is None:
-            self._vals = np.concatenate([self._mat[k] for k in ("P", "A", "C") if k in self._mat])
         if zall is None:
+            zall = self._zall
+            zall[: self._n_in] = 0.0 if z is None else z
             if self._has_box:
-                zall = np.concatenate((self._zeros[1][:self._n_in] if z is None else z,
-                                       self._zeros[1][self._n_in:] if z_box is None else z_box))
-            else:
-                zall = self._zeros[1] if z is None else z
-        out = np.empty(8)
-        kkt_residuals(self._dims, self._idx, self._vals, self._vecs, x,
-                      self._zeros[0] if y is None else y, zall, out)
-        r_p, s_p, r_d, s_d, r_g, s_g, xpx, qx = out.tolist()
+                zall[self._n_in :] = 0.0 if z_box is None else z_box
+        kkt_residuals(self._dims, self._idx, self._vals, self._packed, x, self._y0 if y is None else y, zall,
+                      self._work)
+        r_p, s_p, r_d, s_d, r_g, s_g, xpx, qx = self._out.tolist()
         if not (r_p < _INF and r_d < _INF and r_g < _INF):
-            return failed(QPStatus.ERROR, self.solver, snap, iterations, setup_time, solve_time,
-                          info)
+            return failed(QPStatus.ERROR, self.solver, snap, iterations, setup_time, solve_time, info)
         acc = self.accuracy
         met = (r_p <= acc.eps_abs + acc.eps_rel * s_p and r_d <= acc.eps_abs + acc.eps_rel * s_d
                and r_g <= acc.eps_gap_abs + acc.eps_gap_rel * s_g)
-        return QPSolution(x, y, z, z_box, _SOLVED if met else _INACCURATE, iterations,
-                          setup_time, solve_time, self.solver, info, r_p, r_d, r_g,
-                          0.5 * xpx + qx, snap)
+        return QPSolution(x, y, z, z_box, _SOLVED if met else _INACCURATE, iterations, setup_time, solve_time,
+                          self.solver, info, r_p, r_d, r_g, 0.5 * xpx + qx, snap)
+
+    def _gather_index(self, *names: str) -> np.ndarray:
+        """Positions in the packed vectors of the present vectors ``names``, one after the other
+        (``np.take(self._packed, index)`` stacks them)."""
+        return np.concatenate([np.arange(self._slices[k].start, self._slices[k].stop) for k in names
+                               if k in self._slices] + [np.zeros(0, dtype=np.intp)])
 
     def _snapshot(self) -> _Snapshot:
         if self._snap is None:
-            self._snap = _Snapshot(self._vec, self._mat, self._pat)
+            self._snap = _Snapshot(self._packed.copy(), self._slices, self._mat, self._pat)
         return self._snap
 
     # -- backend interface --------------------------------------------------------------------
@@ -382,7 +375,7 @@ class ParametricSolver:
         raise NotImplementedError
 
     def _apply(self, vec: dict[str, np.ndarray], mat: dict[str, np.ndarray]) -> None:
-        """Push changed vectors / matrix data (pattern order) into the solver."""
+        """Push changed vectors (views of the stored data) / matrix data (pattern order) into the solver."""
 
     def _solve(self) -> QPSolution:  # pragma: no cover - abstract
         raise NotImplementedError

@@ -169,14 +169,6 @@ class QuadraticProgram:
         for key, value in fields.items():
             object.__setattr__(self, key, value)
 
-    @classmethod
-    def _trusted(cls, **fields: Any) -> QuadraticProgram:
-        """Build without validation from fields already in canonical form (internal use)."""
-        obj = object.__new__(cls)
-        for f in dataclasses.fields(cls):
-            object.__setattr__(obj, f.name, fields.get(f.name))
-        return obj
-
     @property
     def n(self) -> int:
         """Number of variables."""
@@ -209,20 +201,15 @@ class QuadraticProgram:
         return dataclasses.replace(self, **changes)
 
     def to_sparse(self) -> QuadraticProgram:
-        """Same problem with all matrices as CSC (no re-validation of values)."""
-        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-        for key in ("P", "A", "C"):
-            if fields[key] is not None and not sp.issparse(fields[key]):
-                fields[key] = sp.csc_matrix(fields[key])
-        return QuadraticProgram._trusted(**fields)
+        """Same problem with all matrices as CSC."""
+        return self.replace(**{k: sp.csc_matrix(M) for k, M in self._matrices().items() if not sp.issparse(M)})
 
     def to_dense(self) -> QuadraticProgram:
-        """Same problem with all matrices as dense arrays (no re-validation of values)."""
-        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-        for key in ("P", "A", "C"):
-            if fields[key] is not None and sp.issparse(fields[key]):
-                fields[key] = fields[key].toarray()
-        return QuadraticProgram._trusted(**fields)
+        """Same problem with all matrices as dense arrays."""
+        return self.replace(**{k: M.toarray() for k, M in self._matrices().items() if sp.issparse(M)})
+
+    def _matrices(self) -> dict[str, Matrix]:
+        return {k: M for k, M in (("P", self.P), ("A", self.A), ("C", self.C)) if M is not None}
 
     def __repr__(self) -> str:
         kind = "sparse" if self.is_sparse else "dense"

@@ -40,6 +40,7 @@ from shoulder_opt.bench.speed.timing import (
     write_report,
 )
 from shoulder_opt.qp import QuadraticProgram, make_solver
+from shoulder_opt.qp.registry import resolve, translate_settings
 
 NAME = "qp_layer"
 EPS = 1e-5
@@ -98,6 +99,13 @@ def pct(a) -> dict:
             "mean_us": float(np.mean(a) * 1e6)}
 
 
+def proxqp_settings(qp, settings: dict) -> None:
+    """Quiet ProxQP with ``settings`` (the translated ones of the handle)."""
+    qp.settings.verbose = False
+    for key, value in settings.items():
+        setattr(qp.settings, key, value)
+
+
 def measure(samples: int) -> dict:
     """Time every variant over ``samples`` MPC samples; the JSON content."""
     prob, sample = build_mpc()
@@ -106,28 +114,28 @@ def measure(samples: int) -> dict:
     stacked = [(q, np.concatenate([b, l, lb]), np.concatenate([b, u, ub]))
                for q, b, l, u, lb, ub in data]
     settings = {"eps_abs": EPS, "eps_rel": EPS}
+    # the raw loops get the settings the handle's backend gets (the translated contract)
+    native = {name: translate_settings(name, resolve(name)[1], settings)[0] for name in ("osqp", "proxqp")}
 
     # --- raw OSQP --------------------------------------------------------------------------
     Ast = sp.vstack([prob.A, prob.C, sp.eye(n)]).tocsc()
     raw_osqp = osqp.OSQP()
     raw_osqp.setup(sp.triu(prob.P, format="csc"), np.array(prob.q), Ast, stacked[0][1],
-                   stacked[0][2], verbose=False, **settings)
+                   stacked[0][2], verbose=False, **native["osqp"])
     h_osqp = make_solver(prob, "osqp", **settings)
     # --- raw ProxQP sparse (box as rows) and dense (native box) ------------------------------
     Cst = sp.vstack([prob.C, sp.eye(n)]).tocsc()
     lo_sp = [np.concatenate([l, lb]) for _, _, l, _, lb, _ in data]
     up_sp = [np.concatenate([u, ub]) for _, _, _, u, _, ub in data]
     raw_pxs = proxqp.sparse.QP(n, n_eq, n_in + n)
-    raw_pxs.settings.eps_abs, raw_pxs.settings.eps_rel = EPS, EPS
-    raw_pxs.settings.verbose = False
+    proxqp_settings(raw_pxs, native["proxqp"])
     raw_pxs.init(prob.P, np.array(prob.q), prob.A, np.array(prob.b), Cst, lo_sp[0], up_sp[0])
     raw_pxs.solve()
     raw_pxs.settings.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
     h_pxs = make_solver(prob, "proxqp_sparse", **settings)
     h_pxs.solve()
     raw_pxd = proxqp.dense.QP(n, n_eq, n_in, True)
-    raw_pxd.settings.eps_abs, raw_pxd.settings.eps_rel = EPS, EPS
-    raw_pxd.settings.verbose = False
+    proxqp_settings(raw_pxd, native["proxqp"])
     raw_pxd.init(prob.P.toarray(), np.array(prob.q), prob.A.toarray(), np.array(prob.b),
                  prob.C.toarray(), np.array(prob.l), np.array(prob.u), np.array(prob.lb),
                  np.array(prob.ub))

@@ -171,8 +171,8 @@ class CasadiSolver(ParametricSolver):
             args = {
                 "h": ca.DM(self._hsp, self._mat["P"]), "g": v["q"],
                 "a": ca.DM(self._asp, self._a.data.copy()),
-                "lba": np.concatenate([v["b"] if n_eq else [], v["l"] if n_in else []]),
-                "uba": np.concatenate([v["b"] if n_eq else [], v["u"] if n_in else []]),
+                "lba": self._packed[self._gather_index("b", "l")],
+                "uba": self._packed[self._gather_index("b", "u")],
                 "lbx": v["lb"] if self._has_box else -np.inf,
                 "ubx": v["ub"] if self._has_box else np.inf,
             }

@@ -77,20 +77,11 @@ class OSQPSolver(ParametricSolver):
             if key in self._pos:
                 self._Ax[self._pos[key]] = self._mat[key]
         stacked.data = self._Ax.copy()
-        # stacked bounds [b; l; lb] <= . <= [b; u; ub]
-        self._sl = {"b": slice(0, n_eq), "l": slice(n_eq, n_eq + n_in),
-                    "lb": slice(n_eq + n_in, n_eq + n_in + (n if self._has_box else 0))}
-        self._su = {"b": self._sl["b"], "u": self._sl["l"], "ub": self._sl["lb"]}
-        m = stacked.shape[0]
-        self._lo, self._up = np.empty(m), np.empty(m)
+        # stacked bounds [b; l; lb] <= . <= [b; u; ub], gathered from the packed vectors
+        self._lo_index = self._gather_index("b", "l", "lb")
+        self._up_index = self._gather_index("b", "u", "ub")
+        self._lo, self._up = self._packed[self._lo_index], self._packed[self._up_index]
         vec = self._vec
-        if n_eq:
-            self._lo[self._sl["b"]] = vec["b"]
-            self._up[self._sl["b"]] = vec["b"]
-        if n_in:
-            self._lo[self._sl["l"]], self._up[self._sl["l"]] = vec["l"], vec["u"]
-        if self._has_box:
-            self._lo[self._sl["lb"]], self._up[self._sl["lb"]] = vec["lb"], vec["ub"]
         settings = {"verbose": False}
         settings.update(self.settings)
         self._osqp = osqp.OSQP()
@@ -106,19 +97,9 @@ class OSQPSolver(ParametricSolver):
         kw: dict[str, Any] = {}
         if "q" in vec:
             kw["q"] = vec["q"]
-        bounds = False
-        for key, value in vec.items():
-            if key == "q":
-                continue
-            bounds = True
-            if key == "b":
-                self._lo[self._sl["b"]] = value
-                self._up[self._sl["b"]] = value
-            elif key in self._sl:
-                self._lo[self._sl[key]] = value
-            else:
-                self._up[self._su[key]] = value
-        if bounds:
+        if len(vec) > ("q" in vec):  # a bound changed
+            np.take(self._packed, self._lo_index, out=self._lo)
+            np.take(self._packed, self._up_index, out=self._up)
             kw["l"], kw["u"] = self._lo, self._up
         if "P" in mat:
             kw["Px"] = mat["P"][self._triu]

@@ -183,8 +183,8 @@ class ProxQPSparseSolver(_ProxQPBase):
         if n_in:
             self._Cx[self._pos["C"]] = self._mat["C"]
         v = self._vec
-        self._lo = np.concatenate([v["l"] if n_in else [], v["lb"] if self._has_box else []])
-        self._up = np.concatenate([v["u"] if n_in else [], v["ub"] if self._has_box else []])
+        self._lo_index, self._up_index = self._gather_index("l", "lb"), self._gather_index("u", "ub")
+        self._lo, self._up = self._packed[self._lo_index], self._packed[self._up_index]
         self._qp = proxqp.sparse.QP(n, n_eq, self._m)
         self._configure()
         P = _csc(self._pat["P"], self._mat["P"])
@@ -207,16 +207,9 @@ class ProxQPSparseSolver(_ProxQPBase):
             kw["g"] = vec["q"]
         if "b" in vec:
             kw["b"] = vec["b"]
-        n_in = self._n_in
         if "l" in vec or "lb" in vec or "u" in vec or "ub" in vec:
-            if "l" in vec:
-                self._lo[:n_in] = vec["l"]
-            if "u" in vec:
-                self._up[:n_in] = vec["u"]
-            if "lb" in vec:
-                self._lo[n_in:] = vec["lb"]
-            if "ub" in vec:
-                self._up[n_in:] = vec["ub"]
+            np.take(self._packed, self._lo_index, out=self._lo)
+            np.take(self._packed, self._up_index, out=self._up)
             kw["l"], kw["u"] = self._lo, self._up
         self._qp.update(**kw)
 
