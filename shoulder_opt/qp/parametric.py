@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numba
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike
@@ -140,14 +141,64 @@ class _Snapshot:
 
 _VECTORS = ("q", "b", "l", "u", "lb", "ub")
 _INF = float("inf")
-_count_nonzero = np.count_nonzero
 _SOLVED = QPStatus.SOLVED
 _INACCURATE = QPStatus.SOLVED_INACCURATE
 
 
-def _all_finite(vec: np.ndarray) -> bool:
-    """True iff every entry is finite (a dot product as the fast screen)."""
-    return bool(vec.dot(vec) < _INF) or bool(np.isfinite(vec).all())
+#: "not given" for :func:`store_vectors`
+_NOT_GIVEN = np.zeros(0)
+_STORE_ERRORS = {
+    1: "q (shape ({n},)) has non-finite entries",
+    2: "b (shape ({m_eq},)) has non-finite entries",
+    3: "l <= u violated or NaN in l/u (shape ({m_in},))",
+    4: "lb <= ub violated or NaN in lb/ub (shape ({n},))",
+}
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _pair_ok(packed, lo, up, off, m):  # pragma: no cover - compiled
+    """``lo <= up`` (no NaN) for a bound pair at ``packed[off:off + 2m]``, the given sides new."""
+    for i in range(m):
+        lo_i = lo[i] if lo.size else packed[off + i]
+        up_i = up[i] if up.size else packed[off + m + i]
+        if not lo_i <= up_i:
+            return False
+    return True
+
+
+_VEC_IN = numba.types.Array(numba.float64, 1, "C", readonly=True)  # writable arrays convert to it
+
+
+@numba.njit(numba.int64(numba.float64[::1], numba.int64[::1], *[_VEC_IN] * 6),
+            cache=True, nogil=True, error_model="numpy")
+def store_vectors(packed, dims, q, b, l, u, lb, ub):  # pragma: no cover - compiled
+    """Check the given vectors (an empty array: not given), then write them into ``packed``.
+
+    ``packed = [q; b; l; u; lb; ub]`` with ``dims = (n, m_eq, m_in, has_box)`` as in
+    :func:`~shoulder_opt.qp.contract.kkt_residuals`; a side of a bound pair not given is the
+    stored one. Returns 0, or the failed check: 1 non-finite ``q``, 2 non-finite ``b``,
+    3 ``l <= u`` violated (or NaN), 4 ``lb <= ub`` violated (or NaN); nothing is written then.
+    """
+    n, m_eq, m_in = dims[0], dims[1], dims[2]
+    ol = n + m_eq
+    olb = ol + 2 * m_in
+    for i in range(q.size):
+        if not np.isfinite(q[i]):
+            return 1
+    for i in range(b.size):
+        if not np.isfinite(b[i]):
+            return 2
+    if (l.size or u.size) and not _pair_ok(packed, l, u, ol, m_in):
+        return 3
+    if (lb.size or ub.size) and not _pair_ok(packed, lb, ub, olb, n):
+        return 4
+    packed[: q.size] = q
+    packed[n : n + b.size] = b
+    packed[ol : ol + l.size] = l
+    packed[ol + m_in : ol + m_in + u.size] = u
+    packed[olb : olb + lb.size] = lb
+    packed[olb + n : olb + n + ub.size] = ub
+    return 0
 
 
 class ParametricSolver:
@@ -182,6 +233,7 @@ class ParametricSolver:
         for key, value in given.items():
             self._slices[key] = slice(start, start + value.size)
             start += value.size
+        self._sizes = {"q": n, "b": m_eq, "l": m_in, "u": m_in, "lb": n, "ub": n}
         self._vec: dict[str, Any] = {k: None for k in _VECTORS}
         self._vec.update({k: self._packed[sl] for k, sl in self._slices.items()})
         self._pat: dict[str, Pattern] = {"P": Pattern(problem.P, symmetric=True)}
@@ -222,29 +274,23 @@ class ParametricSolver:
         symmetric. Raises :class:`ProblemError` on shape / value errors (the data is unchanged then).
         """
         mat = {} if P is None and A is None and C is None else self._matrices(P, A, C)
-        vec: dict[str, np.ndarray] = {}
-        if q is not None:
-            vec["q"] = self._finite_vector("q", q, self._n)
-        if b is not None:
-            if self._n_eq == 0:
+        given = {k: v for k, v in (("q", q), ("b", b), ("l", l), ("u", u), ("lb", lb), ("ub", ub)) if v is not None}
+        if given:
+            if self._n_eq == 0 and "b" in given:
                 raise ProblemError("b given but the problem has no equality constraints")
-            vec["b"] = self._finite_vector("b", b, self._n_eq)
-        if l is not None or u is not None:
-            if self._n_in == 0:
+            if self._n_in == 0 and ("l" in given or "u" in given):
                 raise ProblemError("l/u given but the problem has no inequality rows C")
-            self._bound_pair(vec, "l", "u", l, u, self._n_in)
-        if lb is not None or ub is not None:
-            if not self._has_box:
+            if not self._has_box and ("lb" in given or "ub" in given):
                 raise SolverError(
                     "lb/ub given but the solver was set up without box bounds; set up with lb/ub (+-inf) to update them"
                 )
-            self._bound_pair(vec, "lb", "ub", lb, ub, self._n)
-        if not vec and not mat:
+            arrays = [_NOT_GIVEN if k not in given else self._vector(k, given[k], self._sizes[k]) for k in _VECTORS]
+            code = store_vectors(self._packed, self._dims, *arrays)  # checks all, then writes
+            if code:
+                raise ProblemError(_STORE_ERRORS[code].format(n=self._n, m_eq=self._n_eq, m_in=self._n_in))
+        elif not mat:
             return
-        for key, value in vec.items():  # into the packed buffer; the backend sees the stored views
-            stored = self._vec[key]
-            stored[:] = value
-            vec[key] = stored
+        vec = {k: self._vec[k] for k in given}  # the backend sees the stored views
         if mat:
             if "P" in mat:  # convexity: only when P changes (not on the vector-only hot path)
                 self._convex = is_convex(self._pat["P"].matrix(mat["P"]))
@@ -278,9 +324,9 @@ class ParametricSolver:
     # -- validation of update ----------------------------------------------------------------
     @staticmethod
     def _vector(name: str, value: ArrayLike, size: int) -> np.ndarray:
-        """``value`` as a float64 vector of shape ``(size,)`` (not copied when it is one)."""
+        """``value`` as a contiguous float64 vector of shape ``(size,)`` (not copied when it is one)."""
         try:
-            arr = np.asarray(value, dtype=np.float64)
+            arr = np.ascontiguousarray(value, dtype=np.float64)
         except (TypeError, ValueError) as exc:
             raise ProblemError(f"{name} is not a numeric vector: {exc}") from None
         if arr.shape != (size,):
@@ -288,24 +334,6 @@ class ParametricSolver:
                 raise ProblemError(f"{name} must have shape ({size},), got shape {arr.shape}")
             arr = arr.reshape(size)
         return arr
-
-    def _finite_vector(self, name: str, value: ArrayLike, size: int) -> np.ndarray:
-        arr = self._vector(name, value, size)
-        if not _all_finite(arr):
-            raise ProblemError(f"{name} (shape ({size},)) has non-finite entries")
-        return arr
-
-    def _bound_pair(self, vec: dict[str, np.ndarray], lo_name: str, up_name: str, lo: ArrayLike | None,
-                    up: ArrayLike | None, size: int) -> None:
-        """Check a lower/upper pair (the side not given is the stored one) into ``vec``."""
-        lo_arr = self._vec[lo_name] if lo is None else self._vector(lo_name, lo, size)
-        up_arr = self._vec[up_name] if up is None else self._vector(up_name, up, size)
-        if _count_nonzero(lo_arr <= up_arr) != size:  # also catches NaN
-            raise ProblemError(f"{lo_name} <= {up_name} violated or NaN in {lo_name}/{up_name} (shape ({size},))")
-        if lo is not None:
-            vec[lo_name] = lo_arr
-        if up is not None:
-            vec[up_name] = up_arr
 
     def _matrices(self, P: Any, A: Any, C: Any) -> dict[str, np.ndarray]:
         """Checked pattern values of the given matrices."""
