@@ -16,7 +16,9 @@ TIGHT = dict(eps_abs=1e-9, eps_rel=1e-9, max_iter=200_000)
 
 #: per solver: (settings, KKT tolerance)
 _SOLVER_TOL = {
-    "osqp": 1e-5, "qpsolvers:osqp": 1e-5, "casadi:osqp": 1e-5,
+    "osqp": 1e-5,
+    "qpsolvers:osqp": 1e-5,
+    "casadi:osqp": 1e-5,
     # CasADi's ProxQP interface has no check_duality_gap option: x is only ~1e-5 accurate
     "casadi:proxqp": 1e-4,
 }
@@ -26,7 +28,7 @@ _SOLVER_TOL = {
 #: claimed success comes back ``solved_inaccurate`` (x kept). Tests assert exactly that.
 CANNOT_MEET = {
     "casadi:proxqp": "CasADi's ProxQP interface takes no duality-gap tolerance "
-                     "(check_duality_gap unknown): the gap stays ~1e-4",
+    "(check_duality_gap unknown): the gap stays ~1e-4",
 }
 
 
@@ -35,8 +37,7 @@ def solver_settings(name: str) -> dict:
     from shoulder_opt.qp.registry import resolve
 
     _, backend = resolve(name)
-    out = {k: v for k, v in TIGHT.items()
-           if k in ("eps_abs", "eps_rel") or k in backend.supported}
+    out = {k: v for k, v in TIGHT.items() if k in ("eps_abs", "eps_rel") or k in backend.supported}
     return out
 
 
@@ -53,10 +54,10 @@ def rand_pd(rng: np.random.Generator, n: int) -> np.ndarray:
 class Case:
     name: str
     problem: QuadraticProgram
-    expect: str = "solved"          # solved / primal_infeasible / dual_infeasible
-    unique_x: bool = True           # x is unique (P positive definite on the feasible set)
-    needs_pd: bool = False          # has P = 0 (solvers requiring P > 0 cannot do it)
-    redundant: bool = False         # linearly dependent equality rows
+    expect: str = "solved"  # solved / primal_infeasible / dual_infeasible
+    unique_x: bool = True  # x is unique (P positive definite on the feasible set)
+    needs_pd: bool = False  # has P = 0 (solvers requiring P > 0 cannot do it)
+    redundant: bool = False  # linearly dependent equality rows
 
 
 def cases() -> list:
@@ -78,28 +79,49 @@ def cases() -> list:
         Case("eq_only", QuadraticProgram(P, q, A=A, b=b)),
         Case("box_only", QuadraticProgram(P, 3 * q, lb=lb, ub=ub)),
         Case("two_sided", QuadraticProgram(P, 5 * q, C=C, l=l, u=u)),
-        Case("mixed_dense", QuadraticProgram(P, 5 * q, A=A[:1], b=b[:1], C=C, l=l, u=u,
-                                             lb=lb, ub=ub)),
-        Case("mixed_sparse", QuadraticProgram(sp.csc_matrix(P), 5 * q, A=sp.csc_matrix(A[:1]),
-                                              b=b[:1], C=sp.csr_matrix(C), l=l, u=u,
-                                              lb=lb, ub=ub)),
-        Case("one_sided_box", QuadraticProgram(P, 5 * q, lb=np.where(q > 0, -0.1, -np.inf),
-                                               ub=np.where(q > 0, np.inf, 0.2))),
-        Case("redundant", QuadraticProgram(P, q, A=np.vstack([A, A[:1]]),
-                                           b=np.concatenate([b, b[:1]]),
-                                           C=np.vstack([C[:1], C[:1]]),
-                                           l=np.repeat(l[:1], 2), u=np.repeat(u[:1], 2)),
-             redundant=True),
-        Case("lp_zero_P", QuadraticProgram(np.zeros((n, n)), q, A=np.ones((1, n)), b=[0.5],
-                                           lb=lb, ub=ub),
-             unique_x=False, needs_pd=True),
-        Case("infeasible", QuadraticProgram(P, q, C=np.vstack([np.eye(n)[:1], -np.eye(n)[:1]]),
-                                            l=[1.0, 0.0], u=[2.0, 1.0]),
-             expect="primal_infeasible"),
-        Case("unbounded", QuadraticProgram(np.diag([1.0] * (n - 1) + [0.0]),
-                                           np.r_[np.zeros(n - 1), -1.0],
-                                           C=np.eye(n)[:1], l=[-1.0], u=[1.0]),
-             expect="dual_infeasible", needs_pd=True),
+        Case("mixed_dense", QuadraticProgram(P, 5 * q, A=A[:1], b=b[:1], C=C, l=l, u=u, lb=lb, ub=ub)),
+        Case(
+            "mixed_sparse",
+            QuadraticProgram(
+                sp.csc_matrix(P), 5 * q, A=sp.csc_matrix(A[:1]), b=b[:1], C=sp.csr_matrix(C), l=l, u=u, lb=lb, ub=ub
+            ),
+        ),
+        Case(
+            "one_sided_box",
+            QuadraticProgram(P, 5 * q, lb=np.where(q > 0, -0.1, -np.inf), ub=np.where(q > 0, np.inf, 0.2)),
+        ),
+        Case(
+            "redundant",
+            QuadraticProgram(
+                P,
+                q,
+                A=np.vstack([A, A[:1]]),
+                b=np.concatenate([b, b[:1]]),
+                C=np.vstack([C[:1], C[:1]]),
+                l=np.repeat(l[:1], 2),
+                u=np.repeat(u[:1], 2),
+            ),
+            redundant=True,
+        ),
+        Case(
+            "lp_zero_P",
+            QuadraticProgram(np.zeros((n, n)), q, A=np.ones((1, n)), b=[0.5], lb=lb, ub=ub),
+            unique_x=False,
+            needs_pd=True,
+        ),
+        Case(
+            "infeasible",
+            QuadraticProgram(P, q, C=np.vstack([np.eye(n)[:1], -np.eye(n)[:1]]), l=[1.0, 0.0], u=[2.0, 1.0]),
+            expect="primal_infeasible",
+        ),
+        Case(
+            "unbounded",
+            QuadraticProgram(
+                np.diag([1.0] * (n - 1) + [0.0]), np.r_[np.zeros(n - 1), -1.0], C=np.eye(n)[:1], l=[-1.0], u=[1.0]
+            ),
+            expect="dual_infeasible",
+            needs_pd=True,
+        ),
     ]
     return out
 
@@ -109,12 +131,11 @@ def reference(prob: QuadraticProgram):
     problems, else clarabel called directly through qpsolvers in G/h form at 1e-10."""
     P = prob.P.toarray() if sp.issparse(prob.P) else np.asarray(prob.P)
     if prob.n_in == 0 and prob.lb is None:
-        A = np.zeros((0, prob.n)) if prob.A is None else np.asarray(
-            prob.A.toarray() if sp.issparse(prob.A) else prob.A)
+        A = np.zeros((0, prob.n)) if prob.A is None else np.asarray(prob.A.toarray() if sp.issparse(prob.A) else prob.A)
         b = np.zeros(0) if prob.b is None else prob.b
         K = np.block([[P, A.T], [A, np.zeros((A.shape[0], A.shape[0]))]])
         sol = np.linalg.solve(K, np.concatenate([-prob.q, b]))
-        x = sol[:prob.n]
+        x = sol[: prob.n]
         return x, 0.5 * x @ P @ x + prob.q @ x
     G, h = [], []
     if prob.n_in:
@@ -126,12 +147,19 @@ def reference(prob: QuadraticProgram):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         x = qpsolvers.solve_qp(
-            sp.csc_matrix(P), np.array(prob.q), sp.csc_matrix(np.vstack(G)) if G else None,
-            np.concatenate(h) if h else None, None if A is None else sp.csc_matrix(A),
+            sp.csc_matrix(P),
+            np.array(prob.q),
+            sp.csc_matrix(np.vstack(G)) if G else None,
+            np.concatenate(h) if h else None,
+            None if A is None else sp.csc_matrix(A),
             None if prob.b is None else np.array(prob.b),
             None if prob.lb is None else np.array(prob.lb),
             None if prob.ub is None else np.array(prob.ub),
-            solver="clarabel", tol_gap_abs=1e-11, tol_gap_rel=1e-11, tol_feas=1e-11)
+            solver="clarabel",
+            tol_gap_abs=1e-11,
+            tol_gap_rel=1e-11,
+            tol_feas=1e-11,
+        )
     return x, 0.5 * x @ P @ x + prob.q @ x
 
 
@@ -176,8 +204,14 @@ def _dense(M):
     return None if M is None else (M.toarray() if sp.issparse(M) else np.asarray(M))
 
 
-def contract_met(prob: QuadraticProgram, sol, eps_abs: float, eps_rel: float,
-                 eps_gap_abs: float | None = None, eps_gap_rel: float | None = None) -> bool:
+def contract_met(
+    prob: QuadraticProgram,
+    sol,
+    eps_abs: float,
+    eps_rel: float,
+    eps_gap_abs: float | None = None,
+    eps_gap_rel: float | None = None,
+) -> bool:
     """The accuracy contract written out from its definition (docs/qp.md), with dense numpy:
     an oracle for the layer's compiled check (not a copy of it)."""
     ga = eps_abs if eps_gap_abs is None else eps_gap_abs
@@ -188,7 +222,10 @@ def contract_met(prob: QuadraticProgram, sol, eps_abs: float, eps_rel: float,
     y = sol.y if sol.y is not None else np.zeros(prob.n_eq)
     z = sol.z if sol.z is not None else np.zeros(prob.n_in)
     zb = sol.z_box if (sol.z_box is not None and prob.lb is not None) else np.zeros(n)
-    inf = lambda v: float(np.max(np.abs(v))) if np.size(v) else 0.0
+
+    def inf(v):
+        return float(np.max(np.abs(v))) if np.size(v) else 0.0
+
     viol, sp_terms, rd_terms = [0.0], [0.0], [0.0]
     Aty, Ctz = np.zeros(n), np.zeros(n)
     gap = x @ P @ x + prob.q @ x
@@ -212,13 +249,16 @@ def contract_met(prob: QuadraticProgram, sol, eps_abs: float, eps_rel: float,
         pairs.append((prob.lb, prob.ub, zb))
     for lo, up, mult in pairs:
         fu, fl = np.isfinite(up), np.isfinite(lo)
-        rd_terms += [float(np.max(np.maximum(mult[~fu], 0.0), initial=0.0)),
-                     float(np.max(np.maximum(-mult[~fl], 0.0), initial=0.0))]
+        rd_terms += [
+            float(np.max(np.maximum(mult[~fu], 0.0), initial=0.0)),
+            float(np.max(np.maximum(-mult[~fl], 0.0), initial=0.0)),
+        ]
         term = up[fu] @ np.maximum(mult[fu], 0.0) + lo[fl] @ np.minimum(mult[fl], 0.0)
         gap += term
         gap_terms.append(abs(term))
     rd_terms.append(inf(P @ x + prob.q + Aty + Ctz + zb))
     sd = max(inf(P @ x), inf(prob.q), inf(Aty), inf(Ctz), inf(zb), inf(Aty + Ctz + zb))
     r_p, r_d, r_g = max(viol), max(rd_terms), abs(gap)
-    return bool(r_p <= eps_abs + eps_rel * max(sp_terms) and r_d <= eps_abs + eps_rel * sd
-                and r_g <= ga + gr * max(gap_terms))
+    return bool(
+        r_p <= eps_abs + eps_rel * max(sp_terms) and r_d <= eps_abs + eps_rel * sd and r_g <= ga + gr * max(gap_terms)
+    )

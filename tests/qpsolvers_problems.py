@@ -15,16 +15,15 @@ import qpsolvers.problems as qpp
 
 from shoulder_opt.qp import QuadraticProgram
 
-NAMES = ("qpsut01", "qpsut02", "qpsut03", "qpsut04", "qpsut05", "qptest", "qpgurdu",
-         "qpgurabs", "qpgureq")
+NAMES = ("qpsut01", "qpsut02", "qpsut03", "qpsut04", "qpsut05", "qptest", "qpgurdu", "qpgurabs", "qpgureq")
 
 
 @dataclass(frozen=True)
 class PortedProblem:
     name: str
     problem: QuadraticProgram
-    x: np.ndarray | None     # reference primal solution (None: qpsolvers gives none)
-    expect: str = "solved"      # solved / primal_infeasible / dual_infeasible
+    x: np.ndarray | None  # reference primal solution (None: qpsolvers gives none)
+    expect: str = "solved"  # solved / primal_infeasible / dual_infeasible
 
 
 def _convert(qp) -> QuadraticProgram:
@@ -44,10 +43,22 @@ def problems() -> list:
         qp, sol = getattr(qpp, f"get_{name}")()
         out.append(PortedProblem(name, _convert(qp), None if sol.x is None else np.asarray(sol.x)))
     # x_1 >= 1 and x_1 <= 0: infeasible; a zero curvature direction with a descent: unbounded
-    out.append(PortedProblem("infeasible", QuadraticProgram(
-        np.eye(2), np.ones(2), C=np.array([[1.0, 0.0], [1.0, 0.0]]), l=[1.0, -np.inf],
-        u=[np.inf, 0.0]), None, "primal_infeasible"))
-    out.append(PortedProblem("unbounded", QuadraticProgram(
-        np.diag([1.0, 0.0]), np.array([0.0, -1.0]), C=np.array([[1.0, 0.0]]), l=[-1.0],
-        u=[1.0]), None, "dual_infeasible"))
+    out.append(
+        PortedProblem(
+            "infeasible",
+            QuadraticProgram(
+                np.eye(2), np.ones(2), C=np.array([[1.0, 0.0], [1.0, 0.0]]), l=[1.0, -np.inf], u=[np.inf, 0.0]
+            ),
+            None,
+            "primal_infeasible",
+        )
+    )
+    out.append(
+        PortedProblem(
+            "unbounded",
+            QuadraticProgram(np.diag([1.0, 0.0]), np.array([0.0, -1.0]), C=np.array([[1.0, 0.0]]), l=[-1.0], u=[1.0]),
+            None,
+            "dual_infeasible",
+        )
+    )
     return out

@@ -17,9 +17,28 @@ def _run(argv, capsys):
 
 
 def test_allocate_prints_forces_matching_the_library(capsys):
-    code, out = _run(["allocate", "--angles", "10", "-5", "20", "--torque", "5", "-3", "2", "--objective", "preload", "--preload", "200"], capsys)
+    code, out = _run(
+        [
+            "allocate",
+            "--angles",
+            "10",
+            "-5",
+            "20",
+            "--torque",
+            "5",
+            "-3",
+            "2",
+            "--objective",
+            "preload",
+            "--preload",
+            "200",
+        ],
+        capsys,
+    )
     assert code == 0 and "status: optimal" in out
-    res = ForceAllocator(spec=AllocationSpec(objective="preload", preload=200)).solve(np.radians([10, -5, 20]), np.array([5.0, -3.0, 2.0]))
+    res = ForceAllocator(spec=AllocationSpec(objective="preload", preload=200)).solve(
+        np.radians([10, -5, 20]), np.array([5.0, -3.0, 2.0])
+    )
     line = next(s for s in out.splitlines() if s.startswith("forces [N]"))
     printed = np.array(line.split("(")[1].split(")")[0].split(","), dtype=float)
     np.testing.assert_allclose(printed, res.forces, atol=0.006)

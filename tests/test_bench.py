@@ -56,8 +56,26 @@ def test_success_rule(found, res, tol, expected):
 
 
 def _rec(solver, runtime, success, mode="cold", settings="default"):
-    return SolveRecord("s", "p", "seq", 0, solver, settings, mode, "solved" if success else "max_iter", success, success,
-                       runtime, runtime / 2, 5, 1.0, 1e-9, 1e-9, 1e-9, 3)
+    return SolveRecord(
+        "s",
+        "p",
+        "seq",
+        0,
+        solver,
+        settings,
+        mode,
+        "solved" if success else "max_iter",
+        success,
+        success,
+        runtime,
+        runtime / 2,
+        5,
+        1.0,
+        1e-9,
+        1e-9,
+        1e-9,
+        3,
+    )
 
 
 def test_failures_are_charged_the_time_limit():
@@ -81,10 +99,25 @@ def _small_set():
         C = sp.csc_matrix(np.array([[1.0, 1, 0, 0], [0, 0, 1, -1]]))
         for k in range(4):
             q = rng.standard_normal(4)
-            problems.append(BenchProblem(f"s{seq}_{k}", f"seq{seq}", k,
-                                         QuadraticProgram(P, q, A=np.ones((1, 4)), b=[0.5], C=C, l=[-1, -np.inf], u=[1, 0.3],
-                                                          lb=-2 * np.ones(4), ub=2 * np.ones(4)),
-                                         {"k": k}))
+            problems.append(
+                BenchProblem(
+                    f"s{seq}_{k}",
+                    f"seq{seq}",
+                    k,
+                    QuadraticProgram(
+                        P,
+                        q,
+                        A=np.ones((1, 4)),
+                        b=[0.5],
+                        C=C,
+                        l=[-1, -np.inf],
+                        u=[1, 0.3],
+                        lb=-2 * np.ones(4),
+                        ub=2 * np.ones(4),
+                    ),
+                    {"k": k},
+                )
+            )
     # a three-variable problem for the fake backends to trip on
     problems.append(BenchProblem("tiny", "seq2", 0, QuadraticProgram(np.eye(3), np.ones(3)), {}))
     problems.append(BenchProblem("tiny2", "seq2", 1, QuadraticProgram(2 * np.eye(2), np.ones(2)), {}))
@@ -95,7 +128,7 @@ def test_problem_set_round_trip(tmp_path):
     pset = _small_set()
     loaded = load_problem_set(save_problem_set(pset, tmp_path / "unit"))
     assert loaded.name == pset.name and len(loaded.problems) == len(pset.problems) and loaded.seed == 0
-    for a, b in zip(pset.problems, loaded.problems):
+    for a, b in zip(pset.problems, loaded.problems, strict=False):
         assert (a.name, a.sequence, a.index, a.meta) == (b.name, b.sequence, b.index, b.meta)
         for f in ("P", "q", "A", "b", "C", "l", "u", "lb", "ub"):
             x, y = getattr(a.problem, f), getattr(b.problem, f)
@@ -121,7 +154,12 @@ def test_quick_run_over_two_backends_writes_a_complete_report(tmp_path):
     names = {p.name for p in res.files}
     assert names == {"unit.md", "unit.csv.gz", "unit_runtime.png", "unit_success.png"}
     md = (tmp_path / "unit.md").read_text()
-    for s in ("### default, cold start", "### mid_accuracy, sequence mode", "## Warm start versus cold start", "## Layer overhead"):
+    for s in (
+        "### default, cold start",
+        "### mid_accuracy, sequence mode",
+        "## Warm start versus cold start",
+        "## Layer overhead",
+    ):
         assert s in md
     rows = read_csv(tmp_path / "unit.csv.gz")
     assert len(rows) == len(res.records)
@@ -138,8 +176,17 @@ def test_quick_run_over_two_backends_writes_a_complete_report(tmp_path):
 def test_misbehaving_backends_are_recorded_and_the_run_goes_on(tmp_path):
     pset = _small_set()
     extra = {"raiser": "bench_fakes:raiser", "hanger": "bench_fakes:hanger", "crasher": "bench_fakes:crasher"}
-    res = run_benchmark(pset, ["raiser", "hanger", "crasher"], settings=("default",), modes=("cold",), time_limit=0.2,
-                        progress=False, extra_solvers=extra, deadline_margin=0.5, startup_allowance=10.0)
+    res = run_benchmark(
+        pset,
+        ["raiser", "hanger", "crasher"],
+        settings=("default",),
+        modes=("cold",),
+        time_limit=0.2,
+        progress=False,
+        extra_solvers=extra,
+        deadline_margin=0.5,
+        startup_allowance=10.0,
+    )
     by = {}
     for r in res.records:
         by.setdefault(r.solver, {})[r.problem] = r
@@ -160,7 +207,9 @@ def test_speed_sets_are_the_cli_names_and_write_where_out_says(tmp_path, monkeyp
 
     def fake(out_dir, quick):
         calls.append((out_dir, quick))
-        return write_report(out_dir, "kinematics_quick" if quick else "kinematics", ["# fake"], {"x": 1.0}, {"peer / lib": 3.0})
+        return write_report(
+            out_dir, "kinematics_quick" if quick else "kinematics", ["# fake"], {"x": 1.0}, {"peer / lib": 3.0}
+        )
 
     monkeypatch.setitem(SPEED_SETS, "kinematics", fake)
     out = tmp_path / "somewhere"

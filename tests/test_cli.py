@@ -42,9 +42,16 @@ def test_help_says_legs_count_from_one(capsys):
         assert "legs numbered 1..4" in " ".join(capsys.readouterr().out.split())  # help is wrapped
 
 
-@pytest.mark.parametrize("argv", [["track", "--fail-leg", "0"], ["track", "--fail-leg", "5"], ["track", "--fail-leg", "x"],
-                                  ["allocate", "--angles", "0", "0", "0", "--torque", "1", "0", "0", "--failed", "0"],
-                                  ["allocate", "--angles", "0", "0", "0", "--torque", "1", "0", "0", "--failed", "2", "5"]])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["track", "--fail-leg", "0"],
+        ["track", "--fail-leg", "5"],
+        ["track", "--fail-leg", "x"],
+        ["allocate", "--angles", "0", "0", "0", "--torque", "1", "0", "0", "--failed", "0"],
+        ["allocate", "--angles", "0", "0", "0", "--torque", "1", "0", "0", "--failed", "2", "5"],
+    ],
+)
 def test_out_of_range_legs_are_usage_errors(argv, capsys):
     with pytest.raises(SystemExit) as exc:
         main(argv)
@@ -62,8 +69,24 @@ def test_track_fail_leg_four_locks_the_last_leg(monkeypatch, capsys):
             return results[-1]
 
     monkeypatch.setattr(track, "ClosedLoopSimulation", Recording)
-    assert main(["track", "--duration", "0.1", "--horizon", "5", "--fail-leg", "4", "--fail-mode", "stuck",
-                 "--fail-time", "0.03"]) == 0
+    assert (
+        main(
+            [
+                "track",
+                "--duration",
+                "0.1",
+                "--horizon",
+                "5",
+                "--fail-leg",
+                "4",
+                "--fail-mode",
+                "stuck",
+                "--fail-time",
+                "0.03",
+            ]
+        )
+        == 0
+    )
     assert "leg 4 (of 1..4) stuck" in capsys.readouterr().out
     res = results[0]
     after = res.times > 0.03 + 1e-9

@@ -70,15 +70,15 @@ def test_eps_abs_alone_keeps_the_layer_eps_rel():
 def test_contract_defaults_and_errors():
     assert Accuracy.from_settings({}) == Accuracy(EPS_ABS, EPS_REL, EPS_ABS, EPS_REL)
     assert Accuracy.from_settings({"eps_abs": 1e-9, "eps_rel": 0}) == Accuracy(1e-9, 0, 1e-9, 0)
-    for bad in ({"eps_abs": -1.0}, {"eps_rel": float("nan")}, {"eps_abs": 0, "eps_rel": 0},
-                {"eps_gap_abs": "x"}):
+    for bad in ({"eps_abs": -1.0}, {"eps_rel": float("nan")}, {"eps_abs": 0, "eps_rel": 0}, {"eps_gap_abs": "x"}):
         with pytest.raises(ProblemError):
             Accuracy.from_settings(bad)
 
 
 def _nonconvex() -> QuadraticProgram:
-    return QuadraticProgram(np.diag([1.0, -1.0]), np.zeros(2), C=np.ones((1, 2)), l=[-1.0],
-                            u=[1.0], lb=-np.ones(2), ub=np.ones(2))
+    return QuadraticProgram(
+        np.diag([1.0, -1.0]), np.zeros(2), C=np.ones((1, 2)), l=[-1.0], u=[1.0], lb=-np.ones(2), ub=np.ones(2)
+    )
 
 
 @pytest.mark.parametrize("solver", solvers())

@@ -7,10 +7,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from qp_cases import check_kkt, kkt_tol, rand_pd, solver_settings
 
 from shoulder_opt.errors import ProblemError
 from shoulder_opt.qp import QuadraticProgram, make_solver, solve
-from qp_cases import check_kkt, kkt_tol, rand_pd, solver_settings
 
 NATIVE = ["osqp", "proxqp", "proxqp_sparse"]
 
@@ -22,16 +22,30 @@ def _problem(seed: int = 3) -> QuadraticProgram:
     A = rng.standard_normal((2, n))
     C = rng.standard_normal((4, n))
     x0 = rng.uniform(-0.2, 0.2, n)
-    return QuadraticProgram(sp.csc_matrix(P), rng.standard_normal(n), A=sp.csc_matrix(A), b=A @ x0,
-                            C=sp.csc_matrix(C), l=C @ x0 - 0.2, u=C @ x0 + 0.2, lb=-np.ones(n), ub=np.ones(n))
+    return QuadraticProgram(
+        sp.csc_matrix(P),
+        rng.standard_normal(n),
+        A=sp.csc_matrix(A),
+        b=A @ x0,
+        C=sp.csc_matrix(C),
+        l=C @ x0 - 0.2,
+        u=C @ x0 + 0.2,
+        lb=-np.ones(n),
+        ub=np.ones(n),
+    )
 
 
 def _sequence(prob: QuadraticProgram, seed: int = 4):
     rng = np.random.default_rng(seed)
     for k in range(6):
-        yield dict(q=prob.q + 0.3 * rng.standard_normal(prob.n), b=prob.b * (1 + 0.1 * k),
-                   l=prob.l - 0.05 * k, u=prob.u + 0.02 * k,
-                   lb=-np.ones(prob.n) * (1 - 0.05 * k), ub=np.ones(prob.n) * (1 + 0.1 * k))
+        yield dict(
+            q=prob.q + 0.3 * rng.standard_normal(prob.n),
+            b=prob.b * (1 + 0.1 * k),
+            l=prob.l - 0.05 * k,
+            u=prob.u + 0.02 * k,
+            lb=-np.ones(prob.n) * (1 - 0.05 * k),
+            ub=np.ones(prob.n) * (1 + 0.1 * k),
+        )
     yield dict(l=prob.l - 0.3)  # one side only: the stored u pairs with it
     yield dict(ub=np.full(prob.n, 0.5))
 
@@ -39,7 +53,10 @@ def _sequence(prob: QuadraticProgram, seed: int = 4):
 @pytest.mark.parametrize("solver", NATIVE)
 def test_float64_arrays_and_lists_give_identical_solutions(solver):
     prob = _problem()
-    fast, checked = make_solver(prob, solver, **solver_settings(solver)), make_solver(prob, solver, **solver_settings(solver))
+    fast, checked = (
+        make_solver(prob, solver, **solver_settings(solver)),
+        make_solver(prob, solver, **solver_settings(solver)),
+    )
     fast.solve()
     checked.solve()
     for kw in _sequence(prob):
@@ -72,7 +89,7 @@ def test_solutions_keep_their_values_after_later_solves(solver):
         sols.append(s)
         xs.append((s.x.copy(), s.z.copy(), s.z_box.copy()))
     assert not np.array_equal(xs[0][0], xs[-1][0])
-    for s, (x, z, zb) in zip(sols, xs):
+    for s, (x, z, zb) in zip(sols, xs, strict=False):
         np.testing.assert_array_equal(s.x, x)
         np.testing.assert_array_equal(s.z, z)
         np.testing.assert_array_equal(s.z_box, zb)
@@ -93,12 +110,21 @@ def test_caller_mutation_after_update_does_not_change_the_handle(solver):
 
 @pytest.mark.parametrize("solver", NATIVE)
 @pytest.mark.parametrize("as_list", [False, True], ids=["ndarray", "list"])
-@pytest.mark.parametrize("field, bad", [
-    ("q", np.nan), ("q", np.inf), ("b", -np.inf), ("b", np.nan),
-    ("l", np.nan), ("u", np.nan), ("lb", np.nan), ("ub", np.nan),
-    ("l", 5.0),     # above the stored u
-    ("ub", -5.0),   # below the stored lb
-])
+@pytest.mark.parametrize(
+    "field, bad",
+    [
+        ("q", np.nan),
+        ("q", np.inf),
+        ("b", -np.inf),
+        ("b", np.nan),
+        ("l", np.nan),
+        ("u", np.nan),
+        ("lb", np.nan),
+        ("ub", np.nan),
+        ("l", 5.0),  # above the stored u
+        ("ub", -5.0),  # below the stored lb
+    ],
+)
 def test_bad_values_rejected_on_both_paths(solver, as_list, field, bad):
     prob = _problem()
     h = make_solver(prob, solver, **solver_settings(solver))
@@ -117,8 +143,12 @@ def test_bad_values_rejected_on_both_paths(solver, as_list, field, bad):
 def test_wrong_shapes_and_dtypes(solver):
     prob = _problem()
     h = make_solver(prob, solver, **solver_settings(solver))
-    for kw in (dict(q=np.zeros(prob.n + 1)), dict(b=np.zeros(3)), dict(l=np.zeros((2, 3))),
-               dict(lb=np.zeros(prob.n - 1))):
+    for kw in (
+        dict(q=np.zeros(prob.n + 1)),
+        dict(b=np.zeros(3)),
+        dict(l=np.zeros((2, 3))),
+        dict(lb=np.zeros(prob.n - 1)),
+    ):
         with pytest.raises(ProblemError):
             h.update(**kw)
     # float32 / int arrays go through the converting path and mean the same numbers

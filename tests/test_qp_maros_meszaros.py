@@ -25,8 +25,14 @@ REFS = reference_objectives(MM_DIR) if MM_DIR is not None else {}
 SLOW = os.environ.get("SHOULDER_OPT_SLOW") == "1"
 
 #: qpbenchmark's high-accuracy success rate [%] on these 25 problems
-QPBENCHMARK_RATE = {"proxqp": 92, "proxqp_sparse": 92, "qpsolvers:piqp": 96,
-                    "qpsolvers:daqp": 92, "qpsolvers:clarabel": 92, "osqp": 80}
+QPBENCHMARK_RATE = {
+    "proxqp": 92,
+    "proxqp_sparse": 92,
+    "qpsolvers:piqp": 96,
+    "qpsolvers:daqp": 92,
+    "qpsolvers:clarabel": 92,
+    "osqp": 80,
+}
 SLOW_SOLVERS = {"proxqp", "proxqp_sparse"}
 #: high accuracy as qpbenchmark asks it (the layer translates it to each solver)
 HIGH = dict(eps_abs=1e-9, eps_rel=0.0)
@@ -34,8 +40,9 @@ HIGH = dict(eps_abs=1e-9, eps_rel=0.0)
 
 def _need_set() -> None:
     if MM_DIR is None:
-        pytest.skip("Maros-Meszaros set not found (../shared/qp_testsets/maros_meszaros or "
-                    "SHOULDER_OPT_MAROS_MESZAROS)")
+        pytest.skip(
+            "Maros-Meszaros set not found (../shared/qp_testsets/maros_meszaros or SHOULDER_OPT_MAROS_MESZAROS)"
+        )
 
 
 @pytest.mark.parametrize("solver", sorted(QPBENCHMARK_RATE))
@@ -52,8 +59,7 @@ def test_high_accuracy_success_rate_matches_qpbenchmark(solver):
         # found is the contract, checked independently; a miss keeps x only as solved_inaccurate
         if sol.found:
             assert contract_met(prob, sol, 1e-9, 0.0), name
-        assert (sol.x is not None) is (sol.status in (QPStatus.SOLVED,
-                                                      QPStatus.SOLVED_INACCURATE))
+        assert (sol.x is not None) is (sol.status in (QPStatus.SOLVED, QPStatus.SOLVED_INACCURATE))
         if sol.found:
             ref = REFS[name]["objective"]
             assert abs(sol.objective + r - ref) <= 1e-5 * max(1.0, abs(ref)), (name, ref)

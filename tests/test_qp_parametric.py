@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from qp_cases import check_kkt, kkt_tol, rand_pd, reference, solver_settings, solvers
 
 from shoulder_opt.qp import QuadraticProgram, make_solver, solve
-from qp_cases import check_kkt, kkt_tol, rand_pd, reference, solver_settings, solvers
+
 
 def _base_problem(seed: int = 7, sparse: bool = True) -> QuadraticProgram:
     rng = np.random.default_rng(seed)
@@ -21,9 +22,17 @@ def _base_problem(seed: int = 7, sparse: bool = True) -> QuadraticProgram:
     C[np.abs(C) < 0.5] = 0.0
     x0 = rng.uniform(-0.2, 0.2, n)
     conv = sp.csc_matrix if sparse else np.asarray
-    return QuadraticProgram(conv(P), rng.standard_normal(n), A=conv(A), b=A @ x0, C=conv(C),
-                            l=C @ x0 - 0.3, u=C @ x0 + 0.3, lb=-0.5 * np.ones(n),
-                            ub=0.5 * np.ones(n))
+    return QuadraticProgram(
+        conv(P),
+        rng.standard_normal(n),
+        A=conv(A),
+        b=A @ x0,
+        C=conv(C),
+        l=C @ x0 - 0.3,
+        u=C @ x0 + 0.3,
+        lb=-0.5 * np.ones(n),
+        ub=0.5 * np.ones(n),
+    )
 
 
 def _updates(prob: QuadraticProgram, rng):
@@ -166,9 +175,19 @@ def _moving_zeros_problems(seed: int = 21, n: int = 8, m: int = 6):
         A[1, 1] = 3.0
         C = rng.standard_normal((m, n))
         C[rng.random(C.shape) < frac] = 0.0
-        out.append(QuadraticProgram(P, rng.standard_normal(n), A=A, b=A @ x0, C=C,
-                                    l=C @ x0 - 0.2, u=C @ x0 + 0.1,
-                                    lb=x0 - 0.3, ub=x0 + rng.uniform(0.05, 0.3, n)))
+        out.append(
+            QuadraticProgram(
+                P,
+                rng.standard_normal(n),
+                A=A,
+                b=A @ x0,
+                C=C,
+                l=C @ x0 - 0.2,
+                u=C @ x0 + 0.1,
+                lb=x0 - 0.3,
+                ub=x0 + rng.uniform(0.05, 0.3, n),
+            )
+        )
     return out
 
 
@@ -184,14 +203,14 @@ def test_update_with_moving_zeros_equals_fresh_solve(solver, storage):
             M = np.asarray(M)
             rows, cols = np.indices(M.shape)
             return sp.csc_matrix((M.ravel(), (rows.ravel(), cols.ravel())), shape=M.shape)
+
         probs = [p.replace(P=full(p.P), A=full(p.A), C=full(p.C)) for p in probs]
     settings = solver_settings(solver)
     tol = kkt_tol(solver)
     handle = make_solver(probs[0], solver, **settings)
     assert handle.solve().x is not None
     for prob in probs[1:]:
-        handle.update(P=prob.P, A=prob.A, C=prob.C, q=prob.q, b=prob.b, l=prob.l, u=prob.u,
-                      lb=prob.lb, ub=prob.ub)
+        handle.update(P=prob.P, A=prob.A, C=prob.C, q=prob.q, b=prob.b, l=prob.l, u=prob.u, lb=prob.lb, ub=prob.ub)
         sol = handle.solve()
         fresh = solve(prob, solver, **settings)
         assert sol.status is fresh.status and sol.x is not None, (sol.status, fresh.status)

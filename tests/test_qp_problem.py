@@ -13,35 +13,37 @@ P2 = np.array([[2.0, 0.5], [0.5, 1.0]])
 
 
 def test_properties_and_objective():
-    qp = QuadraticProgram(P2, [1.0, -1.0], A=[[1.0, 1.0]], b=[1.0], C=np.eye(2),
-                          l=[-1, -1], u=[1, 1], lb=[-2, -2])
+    qp = QuadraticProgram(P2, [1.0, -1.0], A=[[1.0, 1.0]], b=[1.0], C=np.eye(2), l=[-1, -1], u=[1, 1], lb=[-2, -2])
     assert (qp.n, qp.n_eq, qp.n_in) == (2, 1, 2)
     assert np.all(qp.ub == np.inf)
     x = np.array([0.3, 0.7])
     assert qp.objective(x) == pytest.approx(0.5 * x @ P2 @ x + x @ [1.0, -1.0])
-    with pytest.raises(Exception):
+    with pytest.raises(ValueError):
         qp.q[0] = 5.0  # vectors are read-only
-    with pytest.raises(Exception):
+    with pytest.raises(AttributeError):
         qp.q = np.zeros(2)  # frozen
 
 
-@pytest.mark.parametrize("kwargs, field", [
-    (dict(P=np.ones((2, 3)), q=np.ones(2)), "P"),
-    (dict(P=P2, q=np.ones(3)), "q"),
-    (dict(P=np.array([[1.0, 1.0], [0.0, 1.0]]), q=np.ones(2)), "symmetric"),
-    (dict(P=sp.csc_matrix(np.array([[1.0, 1.0], [0.0, 1.0]])), q=np.ones(2)), "symmetric"),
-    (dict(P=P2, q=[np.nan, 0.0]), "q"),
-    (dict(P=P2, q=[np.inf, 0.0]), "q"),
-    (dict(P=P2, q=np.ones(2), A=np.ones((1, 3)), b=[1.0]), "A"),
-    (dict(P=P2, q=np.ones(2), A=np.ones((1, 2))), "b"),
-    (dict(P=P2, q=np.ones(2), A=np.ones((1, 2)), b=[1.0, 2.0]), "b"),
-    (dict(P=P2, q=np.ones(2), C=np.ones((2, 2)), l=[0, 2], u=[1, 1]), "l > u"),
-    (dict(P=P2, q=np.ones(2), C=np.ones((2, 2)), l=[0, np.nan]), "l"),
-    (dict(P=P2, q=np.ones(2), C=np.ones((2, 2)), u=[1.0]), "u"),
-    (dict(P=P2, q=np.ones(2), l=[0.0, 0.0]), "without C"),
-    (dict(P=P2, q=np.ones(2), lb=[1, 1], ub=[0, 2]), "lb > ub"),
-    (dict(P=P2, q=np.ones(2), C=[[np.inf, 0.0]]), "C"),
-])
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        (dict(P=np.ones((2, 3)), q=np.ones(2)), "P"),
+        (dict(P=P2, q=np.ones(3)), "q"),
+        (dict(P=np.array([[1.0, 1.0], [0.0, 1.0]]), q=np.ones(2)), "symmetric"),
+        (dict(P=sp.csc_matrix(np.array([[1.0, 1.0], [0.0, 1.0]])), q=np.ones(2)), "symmetric"),
+        (dict(P=P2, q=[np.nan, 0.0]), "q"),
+        (dict(P=P2, q=[np.inf, 0.0]), "q"),
+        (dict(P=P2, q=np.ones(2), A=np.ones((1, 3)), b=[1.0]), "A"),
+        (dict(P=P2, q=np.ones(2), A=np.ones((1, 2))), "b"),
+        (dict(P=P2, q=np.ones(2), A=np.ones((1, 2)), b=[1.0, 2.0]), "b"),
+        (dict(P=P2, q=np.ones(2), C=np.ones((2, 2)), l=[0, 2], u=[1, 1]), "l > u"),
+        (dict(P=P2, q=np.ones(2), C=np.ones((2, 2)), l=[0, np.nan]), "l"),
+        (dict(P=P2, q=np.ones(2), C=np.ones((2, 2)), u=[1.0]), "u"),
+        (dict(P=P2, q=np.ones(2), l=[0.0, 0.0]), "without C"),
+        (dict(P=P2, q=np.ones(2), lb=[1, 1], ub=[0, 2]), "lb > ub"),
+        (dict(P=P2, q=np.ones(2), C=[[np.inf, 0.0]]), "C"),
+    ],
+)
 def test_problem_errors_name_the_field(kwargs, field):
     with pytest.raises(ProblemError, match=field) as err:
         QuadraticProgram(**kwargs)
@@ -49,8 +51,15 @@ def test_problem_errors_name_the_field(kwargs, field):
 
 
 def test_infinite_bounds_allowed_and_mm_sparse_input():
-    qp = QuadraticProgram(sp.coo_matrix(P2), [1, 1], C=sp.csr_matrix(np.eye(2)),
-                          l=[-np.inf, 0], u=[np.inf, np.inf], lb=[-np.inf, -1], ub=[np.inf, 1])
+    qp = QuadraticProgram(
+        sp.coo_matrix(P2),
+        [1, 1],
+        C=sp.csr_matrix(np.eye(2)),
+        l=[-np.inf, 0],
+        u=[np.inf, np.inf],
+        lb=[-np.inf, -1],
+        ub=[np.inf, 1],
+    )
     assert sp.issparse(qp.P) and qp.P.format == "csc"
     assert solve(qp, "osqp").found
 
@@ -93,24 +102,26 @@ def test_passthrough_setting_reaches_solver():
 @pytest.fixture
 def handle():
     C = sp.csc_matrix(np.array([[1.0, 0.0], [1.0, 1.0]]))
-    qp = QuadraticProgram(sp.csc_matrix(P2), np.ones(2), C=C, l=[-1, -1], u=[1, 1],
-                          lb=[-5, -5], ub=[5, 5])
+    qp = QuadraticProgram(sp.csc_matrix(P2), np.ones(2), C=C, l=[-1, -1], u=[1, 1], lb=[-5, -5], ub=[5, 5])
     return make_solver(qp, "osqp", eps_abs=1e-9, eps_rel=1e-9)
 
 
-@pytest.mark.parametrize("kwargs, exc", [
-    (dict(q=np.ones(3)), ProblemError),
-    (dict(q=[np.nan, 1.0]), ProblemError),
-    (dict(l=[2.0, 2.0]), ProblemError),            # l > u with the stored u
-    (dict(u=[np.nan, 1.0]), ProblemError),
-    (dict(lb=np.zeros(3)), ProblemError),
-    (dict(b=[1.0]), ProblemError),                 # no equality rows
-    (dict(C=np.ones((3, 2))), ProblemError),
-    (dict(C=np.array([[1.0, 2.0], [1.0, 1.0]])), SolverError),   # (0, 1) outside pattern
-    (dict(C=sp.csc_matrix(np.array([[1.0, 2.0], [1.0, 1.0]]))), SolverError),
-    (dict(P=np.array([[2.0, 0.1], [0.2, 1.0]])), ProblemError),  # asymmetric
-    (dict(A=np.ones((1, 2))), SolverError),        # set up without A
-])
+@pytest.mark.parametrize(
+    "kwargs, exc",
+    [
+        (dict(q=np.ones(3)), ProblemError),
+        (dict(q=[np.nan, 1.0]), ProblemError),
+        (dict(l=[2.0, 2.0]), ProblemError),  # l > u with the stored u
+        (dict(u=[np.nan, 1.0]), ProblemError),
+        (dict(lb=np.zeros(3)), ProblemError),
+        (dict(b=[1.0]), ProblemError),  # no equality rows
+        (dict(C=np.ones((3, 2))), ProblemError),
+        (dict(C=np.array([[1.0, 2.0], [1.0, 1.0]])), SolverError),  # (0, 1) outside pattern
+        (dict(C=sp.csc_matrix(np.array([[1.0, 2.0], [1.0, 1.0]]))), SolverError),
+        (dict(P=np.array([[2.0, 0.1], [0.2, 1.0]])), ProblemError),  # asymmetric
+        (dict(A=np.ones((1, 2))), SolverError),  # set up without A
+    ],
+)
 def test_update_errors(handle, kwargs, exc):
     with pytest.raises(exc):
         handle.update(**kwargs)

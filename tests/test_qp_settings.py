@@ -20,8 +20,7 @@ from shoulder_opt.qp.backends.base import LIMIT_SETTINGS
 from shoulder_opt.qp.registry import resolve
 
 #: a valid value of each common setting (loose enough that every solver still converges)
-COMMON = {"eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 10_000, "time_limit": 10.0,
-          "verbose": False}
+COMMON = {"eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 10_000, "time_limit": 10.0, "verbose": False}
 
 
 def _small() -> QuadraticProgram:
@@ -31,8 +30,17 @@ def _small() -> QuadraticProgram:
     x0 = rng.uniform(-0.3, 0.3, n)
     A = np.ones((1, n))
     C = rng.standard_normal((3, n))
-    return QuadraticProgram(rand_pd(rng, n), rng.standard_normal(n), A=A, b=A @ x0, C=C,
-                            l=C @ x0 - 0.2, u=C @ x0 + 0.2, lb=x0 - 0.5, ub=x0 + 0.5)
+    return QuadraticProgram(
+        rand_pd(rng, n),
+        rng.standard_normal(n),
+        A=A,
+        b=A @ x0,
+        C=C,
+        l=C @ x0 - 0.2,
+        u=C @ x0 + 0.2,
+        lb=x0 - 0.5,
+        ub=x0 + 0.5,
+    )
 
 
 def _hard() -> QuadraticProgram:
@@ -40,9 +48,15 @@ def _hard() -> QuadraticProgram:
     rng = np.random.default_rng(0)
     n, m = 8, 6
     M = rng.standard_normal((n, n))
-    return QuadraticProgram(M @ M.T + np.eye(n), 10 * rng.standard_normal(n),
-                            C=rng.standard_normal((m, n)), l=-np.ones(m), u=np.ones(m),
-                            lb=-0.3 * np.ones(n), ub=0.3 * np.ones(n))
+    return QuadraticProgram(
+        M @ M.T + np.eye(n),
+        10 * rng.standard_normal(n),
+        C=rng.standard_normal((m, n)),
+        l=-np.ones(m),
+        u=np.ones(m),
+        lb=-0.3 * np.ones(n),
+        ub=0.3 * np.ones(n),
+    )
 
 
 @pytest.mark.parametrize("setting", list(COMMON) + ["verbose_true"])
@@ -57,11 +71,9 @@ def test_every_common_setting_on_every_backend(solver, setting):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         sol = solve(prob, solver, **{key: val})
-    dropped = [w for w in caught if issubclass(w.category, RuntimeWarning)
-               and "does not support" in str(w.message)]
+    dropped = [w for w in caught if issubclass(w.category, RuntimeWarning) and "does not support" in str(w.message)]
     # the contract tolerances go to every backend; only unsupported limits are dropped
-    assert bool(dropped) is (key in LIMIT_SETTINGS and key not in backend.supported), \
-        [str(w.message) for w in caught]
+    assert bool(dropped) is (key in LIMIT_SETTINGS and key not in backend.supported), [str(w.message) for w in caught]
     if solver in CANNOT_MEET and not sol.found:
         assert sol.status is QPStatus.SOLVED_INACCURATE and sol.x is not None, sol.status
         return
@@ -82,8 +94,7 @@ def test_max_iter_is_honoured(solver):
     sol = solve(_hard(), solver, max_iter=1)
     assert not sol.found and sol.x is None
     # qpsolvers only reports found=False (no status): error; the others say max_iter
-    expected = {QPStatus.MAX_ITER, QPStatus.ERROR} if solver.startswith("qpsolvers:") \
-        else {QPStatus.MAX_ITER}
+    expected = {QPStatus.MAX_ITER, QPStatus.ERROR} if solver.startswith("qpsolvers:") else {QPStatus.MAX_ITER}
     assert sol.status in expected, (sol.status, sol.info)
 
 
@@ -104,8 +115,9 @@ def test_unknown_passthrough_setting_is_a_user_error(solver):
 
 def _nonconvex() -> QuadraticProgram:
     """Valid data (box-bounded, so bounded below) with an indefinite P: OSQP refuses to set up."""
-    return QuadraticProgram(np.diag([1.0, -1.0]), np.zeros(2), C=np.ones((1, 2)), l=[-1.0],
-                            u=[1.0], lb=-np.ones(2), ub=np.ones(2))
+    return QuadraticProgram(
+        np.diag([1.0, -1.0]), np.zeros(2), C=np.ones((1, 2)), l=[-1.0], u=[1.0], lb=-np.ones(2), ub=np.ones(2)
+    )
 
 
 def test_setup_failure_on_valid_data_is_a_status():

@@ -48,16 +48,20 @@ EXPECTED_STATUS = {
     "casadi:highs": ("primal_infeasible", "dual_infeasible"),
 }
 #: solvers requiring P positive definite
-_NEEDS_PD = {"qpsolvers:quadprog": "quadprog requires P positive definite",
-             "casadi:daqp": "DAQP through CasADi requires P positive definite",
-             "casadi:qrqp": "qrqp fails on singular P (LP / unbounded direction)"}
+_NEEDS_PD = {
+    "qpsolvers:quadprog": "quadprog requires P positive definite",
+    "casadi:daqp": "DAQP through CasADi requires P positive definite",
+    "casadi:qrqp": "qrqp fails on singular P (LP / unbounded direction)",
+}
 #: (solver, case) pairs that genuinely fail on degenerate input, with the reason
 _DEGENERATE = {
     ("casadi:qrqp", "redundant"): "qrqp cannot handle linearly dependent constraints",
     ("casadi:daqp", "redundant"): "DAQP rejects linearly dependent equality rows",
-    ("qpsolvers:clarabel", "unconstrained"):
-        "qpsolvers' unconstrained shortcut (scipy lsqr, default tolerance) fails its own "
-        "1e-8 cost check and raises 'unbounded below' on this positive definite P",
+    (
+        "qpsolvers:clarabel",
+        "unconstrained",
+    ): "qpsolvers' unconstrained shortcut (scipy lsqr, default tolerance) fails its own "
+    "1e-8 cost check and raises 'unbounded below' on this positive definite P",
 }
 
 
@@ -132,9 +136,15 @@ def test_random_feasible_qps_found_means_accurate(seed, n, m):
     width = rng.uniform(0.0, 1.0, m)
     l = np.where(rng.random(m) < 0.2, -np.inf, C @ x0 - width)
     u = np.where(rng.random(m) < 0.2, np.inf, C @ x0 + width)
-    prob = QuadraticProgram(P, 5 * rng.standard_normal(n), C=C if m else None,
-                            l=l if m else None, u=u if m else None,
-                            lb=x0 - 1.0, ub=x0 + rng.uniform(0.1, 1.0, n))
+    prob = QuadraticProgram(
+        P,
+        5 * rng.standard_normal(n),
+        C=C if m else None,
+        l=l if m else None,
+        u=u if m else None,
+        lb=x0 - 1.0,
+        ub=x0 + rng.uniform(0.1, 1.0, n),
+    )
     x_ref, _ = reference(prob)
     for solver in ("osqp", "proxqp", "proxqp_sparse", "clarabel"):
         kw = solver_settings(solver)
@@ -164,7 +174,7 @@ def test_proxqp_does_not_report_a_small_feasible_qp_infeasible(solver):
     u = np.where(rng.random(3) < 0.2, np.inf, C @ x0 + width)
     prob = QuadraticProgram(P, 5 * rng.standard_normal(1), C=C, l=l, u=u, lb=x0 - 1.0, ub=x0 + rng.uniform(0.1, 1.0, 1))
     lo, hi = float(prob.lb[0]), float(prob.ub[0])
-    for c, a, b in zip(C[:, 0], l, u):
+    for c, a, b in zip(C[:, 0], l, u, strict=False):
         r = sorted((a / c, b / c))
         lo, hi = max(lo, r[0]), min(hi, r[1])
     assert lo < hi and prob.q[0] > 0 and -prob.q[0] / P[0, 0] < lo  # feasible, optimum at the lower end

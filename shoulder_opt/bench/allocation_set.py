@@ -50,33 +50,63 @@ def build_allocation_set(quick: bool = False, seed: int = 2026, generator: str =
     times = np.arange(0.0, 2.0, 0.02)[: 12 if quick else None]  # 50 Hz over the whole trajectory
     sample = traj.evaluate(times)
     dyn = PlatformDynamics()
-    sweep_tau = np.array([dyn.torque(a, w, al) for a, w, al in zip(sample.angles, sample.omega,
-                                                                   sample.omega_dot)])
+    sweep_tau = np.array(
+        [dyn.torque(a, w, al) for a, w, al in zip(sample.angles, sample.omega, sample.omega_dot, strict=False)]
+    )
     exact_preload = ForceAllocator(robot, AllocationSpec(objective="preload", preload=PRELOAD))
     problems = []
     for objective in OBJECTIVES:
         needs_preload = objective == "preload"
         # scatter: independent poses and torques
-        for k, (a, tau) in enumerate(zip(angles, torques)):
+        for k, (a, tau) in enumerate(zip(angles, torques, strict=False)):
             pre = _preload_for(exact_preload, a, tau) if needs_preload else None
             qp = build_allocation_qp(robot.jacobian(a), tau, AllocationSpec(objective=objective, preload=pre))
-            problems.append(BenchProblem(f"scatter_{objective}_{k:04d}", f"scatter_{objective}", k, qp,
-                                         {"angles": a.tolist(), "torque": tau.tolist(), "objective": objective,
-                                          "preload": pre}))
+            problems.append(
+                BenchProblem(
+                    f"scatter_{objective}_{k:04d}",
+                    f"scatter_{objective}",
+                    k,
+                    qp,
+                    {"angles": a.tolist(), "torque": tau.tolist(), "objective": objective, "preload": pre},
+                )
+            )
         # sweep: a trajectory with continuity against the previous forces
-        allocator = ForceAllocator(robot, AllocationSpec(objective=objective, preload=PRELOAD if needs_preload else None,
-                                                         continuity=CONTINUITY))
+        allocator = ForceAllocator(
+            robot,
+            AllocationSpec(objective=objective, preload=PRELOAD if needs_preload else None, continuity=CONTINUITY),
+        )
         previous = None
-        for k, (a, tau) in enumerate(zip(sample.angles, sweep_tau)):
+        for k, (a, tau) in enumerate(zip(sample.angles, sweep_tau, strict=False)):
             pre = _preload_for(exact_preload, a, tau) if needs_preload else None
             prev = previous if previous is not None else np.zeros(4)
-            qp = build_allocation_qp(robot.jacobian(a), tau,
-                                     AllocationSpec(objective=objective, preload=pre, continuity=CONTINUITY), previous=prev)
-            problems.append(BenchProblem(f"sweep_{objective}_{k:04d}", f"sweep_{objective}", k, qp,
-                                         {"angles": a.tolist(), "torque": tau.tolist(), "objective": objective,
-                                          "preload": pre, "t": float(times[k])}))
+            qp = build_allocation_qp(
+                robot.jacobian(a),
+                tau,
+                AllocationSpec(objective=objective, preload=pre, continuity=CONTINUITY),
+                previous=prev,
+            )
+            problems.append(
+                BenchProblem(
+                    f"sweep_{objective}_{k:04d}",
+                    f"sweep_{objective}",
+                    k,
+                    qp,
+                    {
+                        "angles": a.tolist(),
+                        "torque": tau.tolist(),
+                        "objective": objective,
+                        "preload": pre,
+                        "t": float(times[k]),
+                    },
+                )
+            )
             previous = allocator.solve(a, tau, previous=previous).forces
-    return ProblemSet("allocation", tuple(problems),
-                      "Force-allocation QPs: book-trajectory sweeps with continuity (warm-start sequences) and random "
-                      "poses x torques including the theta_z = +-30 deg faces, for the objectives "
-                      f"{', '.join(OBJECTIVES)}.", generator, seed)
+    return ProblemSet(
+        "allocation",
+        tuple(problems),
+        "Force-allocation QPs: book-trajectory sweeps with continuity (warm-start sequences) and random "
+        "poses x torques including the theta_z = +-30 deg faces, for the objectives "
+        f"{', '.join(OBJECTIVES)}.",
+        generator,
+        seed,
+    )

@@ -8,8 +8,20 @@ import time
 from importlib import metadata
 from pathlib import Path
 
-PACKAGES = ("shoulder_opt", "numpy", "scipy", "casadi", "qpsolvers", "osqp", "proxsuite", "clarabel", "daqp", "piqp",
-            "quadprog", "highspy")
+PACKAGES = (
+    "shoulder_opt",
+    "numpy",
+    "scipy",
+    "casadi",
+    "qpsolvers",
+    "osqp",
+    "proxsuite",
+    "clarabel",
+    "daqp",
+    "piqp",
+    "quadprog",
+    "highspy",
+)
 
 
 def machine_info() -> dict:

@@ -44,6 +44,10 @@ def load_maros_meszaros(directory=None) -> ProblemSet:
             continue
         qp, r = load_problem(path)  # equality rows -> A x = b, single-variable rows -> bounds
         problems.append(BenchProblem(name, name, 0, qp, {"objective_reference": refs[name]["objective"], "r": r}))
-    return ProblemSet("maros_meszaros", tuple(problems),
-                      "Small Maros-Meszaros subset (qpbenchmark's distribution), cold start: the external yardstick.",
-                      "shoulder_opt.bench.maros", None)
+    return ProblemSet(
+        "maros_meszaros",
+        tuple(problems),
+        "Small Maros-Meszaros subset (qpbenchmark's distribution), cold start: the external yardstick.",
+        "shoulder_opt.bench.maros",
+        None,
+    )

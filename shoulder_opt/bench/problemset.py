@@ -111,12 +111,28 @@ def save_problem_set(pset: ProblemSet, directory) -> Path:
             else:
                 arrays[f"{key}/{fname}"] = np.asarray(value, dtype=float)
         qp = bp.problem
-        entries.append(dict(name=bp.name, sequence=bp.sequence, index=int(bp.index), n=int(qp.n),
-                            n_eq=int(qp.n_eq), n_in=int(qp.n_in), meta=bp.meta))
+        entries.append(
+            dict(
+                name=bp.name,
+                sequence=bp.sequence,
+                index=int(bp.index),
+                n=int(qp.n),
+                n_eq=int(qp.n_eq),
+                n_in=int(qp.n_in),
+                meta=bp.meta,
+            )
+        )
     np.savez_compressed(directory / "problems.npz", **arrays)
-    manifest = dict(format=FORMAT_NAME, version=FORMAT_VERSION, name=pset.name, description=pset.description,
-                    generator=pset.generator, seed=pset.seed, created=time.strftime("%Y-%m-%dT%H:%M:%S"),
-                    problems=entries)
+    manifest = dict(
+        format=FORMAT_NAME,
+        version=FORMAT_VERSION,
+        name=pset.name,
+        description=pset.description,
+        generator=pset.generator,
+        seed=pset.seed,
+        created=time.strftime("%Y-%m-%dT%H:%M:%S"),
+        problems=entries,
+    )
     (directory / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
     return directory
 
@@ -147,7 +163,19 @@ def load_problem_set(directory) -> ProblemSet:
             for fname in _VECTORS:
                 if f"{key}/{fname}" in data:
                     kwargs[fname] = data[f"{key}/{fname}"]
-            problems.append(BenchProblem(entry["name"], entry["sequence"], int(entry["index"]),
-                                         QuadraticProgram(**kwargs), entry.get("meta", {})))
-    return ProblemSet(manifest["name"], tuple(problems), manifest.get("description", ""),
-                      manifest.get("generator", ""), manifest.get("seed"))
+            problems.append(
+                BenchProblem(
+                    entry["name"],
+                    entry["sequence"],
+                    int(entry["index"]),
+                    QuadraticProgram(**kwargs),
+                    entry.get("meta", {}),
+                )
+            )
+    return ProblemSet(
+        manifest["name"],
+        tuple(problems),
+        manifest.get("description", ""),
+        manifest.get("generator", ""),
+        manifest.get("seed"),
+    )

@@ -30,7 +30,9 @@ def summarise(records: list[SolveRecord], time_limit: float) -> dict:
         times_us = [charged_runtime(r.runtime, r.found, time_limit) * 1e6 for r in recs]
         with_x = [r for r in recs if math.isfinite(r.primal_residual)]
         wall_ok = [r.runtime for r in recs if r.success]
-        overhead = [r.runtime / r.solver_time for r in recs if r.success and math.isfinite(r.solver_time) and r.solver_time > 0]
+        overhead = [
+            r.runtime / r.solver_time for r in recs if r.success and math.isfinite(r.solver_time) and r.solver_time > 0
+        ]
         its = [r.iterations for r in recs if r.success and math.isfinite(r.iterations)]
         out[(settings, mode, solver)] = dict(
             n=len(recs),
@@ -51,7 +53,10 @@ def summarise(records: list[SolveRecord], time_limit: float) -> dict:
 def _rel(values: dict) -> dict:
     finite = [v for v in values.values() if math.isfinite(v)]
     best = min(finite) if finite else math.nan
-    return {k: (v / best if best and math.isfinite(v) and best > 0 else (1.0 if v == best else math.nan)) for k, v in values.items()}
+    return {
+        k: (v / best if best and math.isfinite(v) and best > 0 else (1.0 if v == best else math.nan))
+        for k, v in values.items()
+    }
 
 
 def _f(v, fmt="{:.1f}"):
@@ -65,21 +70,33 @@ def markdown_report(title: str, header: list[str], summary: dict, description: s
     for s in settings_present:
         st = SETTINGS[s]
         lines.append(f"| {s} | {st.tolerance:g} | {st.solver_settings or 'solver defaults'} |")
-    lines += ["", f"Shifted geometric means use shift {SHIFT:g} (runtimes in microseconds); the runtime column is "
-              "relative to the best solver (1.0 = best), residuals and gap are absolute; solves that return no solution are charged the time limit "
-              "(qpbenchmark's rule). Success: the layer's accuracy contract is met (found; the solver gets the tolerance "
-              "translated to its own settings, docs/qp.md) and its residuals and gap are within the tolerance.", ""]
-    for mode, mode_title in (("cold", "cold start (set-up every solve)"), ("warm", "sequence mode (persistent handle, warm started)")):
+    lines += [
+        "",
+        f"Shifted geometric means use shift {SHIFT:g} (runtimes in microseconds); the runtime column is "
+        "relative to the best solver (1.0 = best), residuals and gap are absolute; solves that return no solution are charged the time limit "
+        "(qpbenchmark's rule). Success: the layer's accuracy contract is met (found; the solver gets the tolerance "
+        "translated to its own settings, docs/qp.md) and its residuals and gap are within the tolerance.",
+        "",
+    ]
+    for mode, mode_title in (
+        ("cold", "cold start (set-up every solve)"),
+        ("warm", "sequence mode (persistent handle, warm started)"),
+    ):
         for s in settings_present:
             keys = sorted(k[2] for k in summary if k[0] == s and k[1] == mode)
             if not keys:
                 continue
             rows = {solver: summary[(s, mode, solver)] for solver in keys}
             rel = {"runtime_shm_us": _rel({k: v["runtime_shm_us"] for k, v in rows.items()})}
-            lines += [f"### {s}, {mode_title}", "",
-                      "| solver | success (%) | runtime (shm, 1 = best) | primal residual (shm) | dual residual (shm) | duality gap (shm) | median time of successes | p90 |",
-                      "|---|---:|---:|---:|---:|---:|---:|---:|"]
-            for solver in sorted(keys, key=lambda k: rel["runtime_shm_us"][k] if math.isfinite(rel["runtime_shm_us"][k]) else 1e300):
+            lines += [
+                f"### {s}, {mode_title}",
+                "",
+                "| solver | success (%) | runtime (shm, 1 = best) | primal residual (shm) | dual residual (shm) | duality gap (shm) | median time of successes | p90 |",
+                "|---|---:|---:|---:|---:|---:|---:|---:|",
+            ]
+            for solver in sorted(
+                keys, key=lambda k: rel["runtime_shm_us"][k] if math.isfinite(rel["runtime_shm_us"][k]) else 1e300
+            ):
                 r = rows[solver]
                 lines.append(
                     f"| {solver} | {_f(r['success_rate'])} | {_f(rel['runtime_shm_us'][solver])} | {_f(r['primal_shm'], '{:.1e}')} "
@@ -87,24 +104,41 @@ def markdown_report(title: str, header: list[str], summary: dict, description: s
                 )
             lines.append("")
     # warm vs cold and overhead
-    lines += ["## Warm start versus cold start", "",
-              "| settings | solver | cold median | warm median | speed-up | cold iterations | warm iterations | warm success (%) |",
-              "|---|---|---:|---:|---:|---:|---:|---:|"]
+    lines += [
+        "## Warm start versus cold start",
+        "",
+        "| settings | solver | cold median | warm median | speed-up | cold iterations | warm iterations | warm success (%) |",
+        "|---|---|---:|---:|---:|---:|---:|---:|",
+    ]
     for s in settings_present:
         for solver in sorted({k[2] for k in summary if k[0] == s}):
             c, w = summary.get((s, "cold", solver)), summary.get((s, "warm", solver))
             if not c or not w:
                 continue
-            sp_ = c["median_us"] / w["median_us"] if math.isfinite(c["median_us"]) and math.isfinite(w["median_us"]) and w["median_us"] > 0 else math.nan
-            lines.append(f"| {s} | {solver} | {_f(c['median_us'])} us | {_f(w['median_us'])} us | {_f(sp_, '{:.2f}x')} "
-                         f"| {_f(c['median_iterations'], '{:.0f}')} | {_f(w['median_iterations'], '{:.0f}')} | {_f(w['success_rate'])} |")
-    lines += ["", "## Layer overhead", "",
-              "Median of (wall time of the layer call) / (time the solver reports for set-up + solve), successes only.", "",
-              "| settings | solver | cold | warm |", "|---|---|---:|---:|"]
+            sp_ = (
+                c["median_us"] / w["median_us"]
+                if math.isfinite(c["median_us"]) and math.isfinite(w["median_us"]) and w["median_us"] > 0
+                else math.nan
+            )
+            lines.append(
+                f"| {s} | {solver} | {_f(c['median_us'])} us | {_f(w['median_us'])} us | {_f(sp_, '{:.2f}x')} "
+                f"| {_f(c['median_iterations'], '{:.0f}')} | {_f(w['median_iterations'], '{:.0f}')} | {_f(w['success_rate'])} |"
+            )
+    lines += [
+        "",
+        "## Layer overhead",
+        "",
+        "Median of (wall time of the layer call) / (time the solver reports for set-up + solve), successes only.",
+        "",
+        "| settings | solver | cold | warm |",
+        "|---|---|---:|---:|",
+    ]
     for s in settings_present:
         for solver in sorted({k[2] for k in summary if k[0] == s}):
             c, w = summary.get((s, "cold", solver), {}), summary.get((s, "warm", solver), {})
-            lines.append(f"| {s} | {solver} | {_f(c.get('median_overhead'), '{:.2f}x')} | {_f(w.get('median_overhead'), '{:.2f}x')} |")
+            lines.append(
+                f"| {s} | {solver} | {_f(c.get('median_overhead'), '{:.2f}x')} | {_f(w.get('median_overhead'), '{:.2f}x')} |"
+            )
     errs = {k: v["errors"] for k, v in summary.items() if v["errors"]}
     if errs:
         lines += ["", "## Errors recorded", ""]
@@ -164,20 +198,29 @@ def plot_report(records: list[SolveRecord], summary: dict, stem) -> list[Path]:
     paths = []
     settings_present = [s for s in SETTINGS if any(k[0] == s for k in summary)]
     solvers = sorted({k[2] for k in summary})
-    fig, axes = plt.subplots(len(settings_present), 1, figsize=(max(8, 0.9 * len(solvers) + 3), 3.4 * len(settings_present)),
-                             squeeze=False, layout="constrained")
-    for ax, s in zip(axes[:, 0], settings_present):
+    fig, axes = plt.subplots(
+        len(settings_present),
+        1,
+        figsize=(max(8, 0.9 * len(solvers) + 3), 3.4 * len(settings_present)),
+        squeeze=False,
+        layout="constrained",
+    )
+    for ax, s in zip(axes[:, 0], settings_present, strict=False):
         data, labels, colors = [], [], []
         for solver in solvers:
             for mode, color in (("cold", "tab:blue"), ("warm", "tab:orange")):
-                t = [r.runtime * 1e6 for r in records if r.settings == s and r.mode == mode and r.solver == solver and r.success]
+                t = [
+                    r.runtime * 1e6
+                    for r in records
+                    if r.settings == s and r.mode == mode and r.solver == solver and r.success
+                ]
                 if t:
                     data.append(t)
                     labels.append(f"{solver}\n{mode}")
                     colors.append(color)
         if data:
             bp = ax.boxplot(data, showfliers=False, patch_artist=True)
-            for patch, c in zip(bp["boxes"], colors):
+            for patch, c in zip(bp["boxes"], colors, strict=False):
                 patch.set_facecolor(c)
                 patch.set_alpha(0.5)
             ax.set_xticks(range(1, len(labels) + 1), labels, rotation=60, fontsize=7)
@@ -224,6 +267,9 @@ def headline(summary: dict, top: int = 3) -> list[str]:
             good = {k: v for k, v in rows.items() if v["success_rate"] >= best_rate - 1e-9}
             ranked = sorted(good, key=lambda k: good[k]["runtime_shm_us"])
             base = good[ranked[0]]["runtime_shm_us"]
-            parts = [f"{k} ({good[k]['median_us']:.0f} us median, x{good[k]['runtime_shm_us'] / base:.2f})" for k in ranked[:top]]
+            parts = [
+                f"{k} ({good[k]['median_us']:.0f} us median, x{good[k]['runtime_shm_us'] / base:.2f})"
+                for k in ranked[:top]
+            ]
             lines.append(f"{s:>13} {mode}: success {best_rate:.0f}% -> " + ", ".join(parts))
     return lines

@@ -77,24 +77,23 @@ def _resolve(job: Job):
 def _record(pset: ProblemSet, k: int, job: Job, sol, wall: float, error: str = "") -> SolveRecord:
     bp = pset.problems[k]
     tol = SETTINGS[job.settings].tolerance
-    if sol is None:
-        return SolveRecord(pset.name, bp.name, bp.sequence, bp.index, job.solver, job.settings, job.mode,
-                           "error", False, False, wall, math.nan, math.nan, math.nan, math.nan, math.nan,
-                           math.nan, int(bp.problem.n), error)
-    has_x = sol.x is not None
-    pr = float(sol.primal_residual) if has_x else math.nan
-    dr = float(sol.dual_residual) if has_x else math.nan
-    gap = float(sol.duality_gap) if has_x else math.nan
-    # qpbenchmark's "found": the solver returned a solution (the runtime is charged the time limit
-    # otherwise); success: the layer's contract is met (found) and the residuals are within tol
-    found = has_x
-    st = (sol.setup_time or 0.0) + (sol.solve_time or 0.0)
-    return SolveRecord(
-        pset.name, bp.name, bp.sequence, bp.index, job.solver, job.settings, job.mode, str(getattr(sol.status, "value", sol.status)),
-        found, is_success(bool(sol.found), pr, dr, gap, tol), wall, st if st > 0 else math.nan,
-        float(sol.iterations) if sol.iterations is not None and sol.iterations >= 0 else math.nan,  # <0: unknown
-        float(sol.objective) if sol.objective is not None and has_x else math.nan, pr, dr, gap, int(bp.problem.n), error,
-    )
+    nan = math.nan
+    status, found, success, solver_time, iters, obj, pr, dr, gap = "error", False, False, nan, nan, nan, nan, nan, nan
+    if sol is not None:
+        status = str(getattr(sol.status, "value", sol.status))
+        # qpbenchmark's "found": the solver returned a solution (the runtime is charged the time limit
+        # otherwise); success: the layer's contract is met (found) and the residuals are within tol
+        found = sol.x is not None
+        if found:
+            pr, dr, gap = float(sol.primal_residual), float(sol.dual_residual), float(sol.duality_gap)
+            obj = float(sol.objective) if sol.objective is not None else nan
+        success = is_success(bool(sol.found), pr, dr, gap, tol)
+        st = (sol.setup_time or 0.0) + (sol.solve_time or 0.0)
+        solver_time = st if st > 0 else nan
+        if sol.iterations is not None and sol.iterations >= 0:  # < 0: unknown
+            iters = float(sol.iterations)
+    return SolveRecord(pset.name, bp.name, bp.sequence, bp.index, job.solver, job.settings, job.mode, status, found,
+                       success, wall, solver_time, iters, obj, pr, dr, gap, int(bp.problem.n), error)
 
 
 def run_job_inline(pset: ProblemSet, job: Job, emit) -> None:
@@ -126,9 +125,8 @@ def run_job_inline(pset: ProblemSet, job: Job, emit) -> None:
 
 
 def _worker(conn, job_dict) -> None:
-    import warnings
-
     import os
+    import warnings
 
     warnings.simplefilter("ignore")  # e.g. "setting not supported by this solver": noted once in the report
     # solvers' C libraries print banners (qpOASES, HiGHS) straight to fd 1: keep the parent's output readable
@@ -148,7 +146,9 @@ def _context():
         return mp.get_context("spawn")
 
 
-def run_job_isolated(pset: ProblemSet, job: Job, emit, deadline_margin: float = 5.0, startup_allowance: float = 30.0) -> None:
+def run_job_isolated(
+    pset: ProblemSet, job: Job, emit, deadline_margin: float = 5.0, startup_allowance: float = 30.0
+) -> None:
     """Run ``job`` in worker processes, killing and restarting them on hangs and crashes.
 
     A solve is declared hung after ``2 * time_limit + deadline_margin`` seconds without an answer
@@ -199,6 +199,24 @@ def run_job_isolated(pset: ProblemSet, job: Job, emit, deadline_margin: float = 
 
 def _failure(pset: ProblemSet, k: int, job: Job, status: str, error: str) -> SolveRecord:
     bp = pset.problems[k]
-    return SolveRecord(pset.name, bp.name, bp.sequence, bp.index, job.solver, job.settings, job.mode, status,
-                       False, False, job.time_limit, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan,
-                       int(bp.problem.n), error)
+    return SolveRecord(
+        pset.name,
+        bp.name,
+        bp.sequence,
+        bp.index,
+        job.solver,
+        job.settings,
+        job.mode,
+        status,
+        False,
+        False,
+        job.time_limit,
+        math.nan,
+        math.nan,
+        math.nan,
+        math.nan,
+        math.nan,
+        math.nan,
+        int(bp.problem.n),
+        error,
+    )

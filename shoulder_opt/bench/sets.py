@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from shoulder_opt import so3
 from shoulder_opt.bench.allocation_set import (
     build_allocation_set as build_allocation_qps,
 )
@@ -32,7 +33,6 @@ from shoulder_opt.bench.problemset import (
     load_problem_set,
     save_problem_set,
 )
-from shoulder_opt import so3
 from shoulder_opt.errors import InputError
 from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.mpc import TrackingMPC, TrackingProblem
@@ -81,13 +81,20 @@ def build_mpc_set(quick: bool = False, horizons=None, name: str = "mpc", seed: i
             rng = np.random.default_rng([seed, ti, horizon])
             for k, qp in enumerate(_closed_loop_qps(robot, traj, horizon, steps, rng)):
                 seq = f"{tname}_H{horizon}"
-                problems.append(BenchProblem(f"{seq}_{k:04d}", seq, k, qp,
-                                             {"trajectory": tname, "horizon": horizon, "step": k, "t": k * DT}))
+                problems.append(
+                    BenchProblem(
+                        f"{seq}_{k:04d}", seq, k, qp, {"trajectory": tname, "horizon": horizon, "step": k, "t": k * DT}
+                    )
+                )
     kind = "one-step velocity QPs (horizon 1)" if name == "diffik" else f"tracking-MPC QPs at horizons {list(horizons)}"
-    return ProblemSet(name, tuple(problems),
-                      f"The {kind} solved along closed-loop runs ({steps} samples at {DT * 1e3:.0f} ms) of the "
-                      f"{', '.join(_trajectories(quick))} references, in solve order.",
-                      f"shoulder_opt.bench.sets.build_mpc_set v{GENERATOR_VERSION}", seed)
+    return ProblemSet(
+        name,
+        tuple(problems),
+        f"The {kind} solved along closed-loop runs ({steps} samples at {DT * 1e3:.0f} ms) of the "
+        f"{', '.join(_trajectories(quick))} references, in solve order.",
+        f"shoulder_opt.bench.sets.build_mpc_set v{GENERATOR_VERSION}",
+        seed,
+    )
 
 
 def build_diffik_set(quick: bool = False, seed: int = SEED) -> ProblemSet:
@@ -95,7 +102,9 @@ def build_diffik_set(quick: bool = False, seed: int = SEED) -> ProblemSet:
 
 
 def build_allocation_set(quick: bool = False, seed: int = SEED) -> ProblemSet:
-    return build_allocation_qps(quick=quick, seed=seed, generator=f"shoulder_opt.bench.sets.build_allocation_set v{GENERATOR_VERSION}")
+    return build_allocation_qps(
+        quick=quick, seed=seed, generator=f"shoulder_opt.bench.sets.build_allocation_set v{GENERATOR_VERSION}"
+    )
 
 
 BUILDERS = {"mpc": build_mpc_set, "diffik": build_diffik_set, "allocation": build_allocation_set}
@@ -107,8 +116,13 @@ def get_problem_set(name: str, quick: bool = False, directory=None, regenerate: 
     if name == "maros":
         pset = load_maros_meszaros()
         if quick:  # the problems with at most 50 variables
-            pset = ProblemSet(f"{pset.name}_quick", tuple(p for p in pset.problems if p.problem.n <= 50),
-                              pset.description, pset.generator, pset.seed)
+            pset = ProblemSet(
+                f"{pset.name}_quick",
+                tuple(p for p in pset.problems if p.problem.n <= 50),
+                pset.description,
+                pset.generator,
+                pset.seed,
+            )
         return pset, None
     if name not in BUILDERS:
         raise InputError(f"unknown problem set {name!r}; expected one of {['maros', *BUILDERS]}")

@@ -69,7 +69,9 @@ def run_benchmark(
     jobs = [(s, st, m) for s in solvers for st in settings for m in modes]
     bar = None
     if progress:
-        bar = tqdm(total=len(jobs) * len(pset.problems), desc=f"bench {pset.name}", unit="solve", leave=False, mininterval=1.0)
+        bar = tqdm(
+            total=len(jobs) * len(pset.problems), desc=f"bench {pset.name}", unit="solve", leave=False, mininterval=1.0
+        )
 
     def emit(rec: SolveRecord) -> None:
         records.append(rec)
@@ -94,12 +96,16 @@ def run_benchmark(
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         sizes = sorted({p.problem.n for p in pset.problems})
-        desc = (f"{pset.description}\n\n{len(pset.problems)} problems in {len(pset.sequences())} sequences, "
-                f"{sizes[0]} to {sizes[-1]} variables; generator `{pset.generator}`, seed {pset.seed}; "
-                f"time limit {time_limit:g} s per solve.")
+        desc = (
+            f"{pset.description}\n\n{len(pset.problems)} problems in {len(pset.sequences())} sequences, "
+            f"{sizes[0]} to {sizes[-1]} variables; generator `{pset.generator}`, seed {pset.seed}; "
+            f"time limit {time_limit:g} s per solve."
+        )
         stem = report_name or pset.name
-        desc += (f"\n\nEvery solve is in `{stem}.csv.gz` beside this report, written by each run and not kept in "
-                 "git (regenerate it with the run that made this report).")
+        desc += (
+            f"\n\nEvery solve is in `{stem}.csv.gz` beside this report, written by each run and not kept in "
+            "git (regenerate it with the run that made this report)."
+        )
         lines = markdown_report(f"Solver benchmark: {pset.name}", list(header_lines), summary, desc)
         md = out / f"{stem}.md"
         md.write_text("\n".join(lines) + "\n")

@@ -24,10 +24,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="shoulder-opt",
         description="Kinematics, estimation, force allocation and MPC for the Hydraulic Shoulder. "
-                    "Angles in degrees, lengths in metres, legs numbered 1..4 as in the paper.",
+        "Angles in degrees, lengths in metres, legs numbered 1..4 as in the paper.",
     )
-    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}",
-                        help="print the package version and exit")
+    parser.add_argument(
+        "--version", action="version", version=f"%(prog)s {__version__}", help="print the package version and exit"
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name in COMMAND_MODULES:

@@ -21,14 +21,31 @@ def register(sub: Any) -> None:
     """Add the ``allocate`` parser to ``sub`` (the parent parser's sub-parsers action)."""
     p = sub.add_parser("allocate", help="actuator forces [N] for a platform torque [N m] at ZYX angles [deg]")
     p.add_argument("--angles", nargs=3, type=float, required=True, metavar="DEG", help="theta_x theta_y theta_z [deg]")
-    p.add_argument("--torque", nargs=3, type=float, required=True, metavar="NM", help="Tx Ty Tz about C, base frame [N m]")
+    p.add_argument(
+        "--torque", nargs=3, type=float, required=True, metavar="NM", help="Tx Ty Tz about C, base frame [N m]"
+    )
     objectives = [o.value for o in Objective]
-    p.add_argument("--objective", default="min_norm", choices=objectives, metavar="NAME",
-                   help=f"allocation objective: {', '.join(objectives)} (default min_norm)")
-    p.add_argument("--preload", type=float, default=None, help="minimum push of every leg [N] (default 100 for 'preload')")
-    p.add_argument("--solver", default="nullspace", help="'nullspace' (exact, default) or a QP backend, e.g. qpsolvers:daqp")
-    p.add_argument("--failed", type=leg_number, nargs="+", default=None, metavar="LEG",
-                   help=f"failed actuators, removed (zero force): {LEG_HELP}")
+    p.add_argument(
+        "--objective",
+        default="min_norm",
+        choices=objectives,
+        metavar="NAME",
+        help=f"allocation objective: {', '.join(objectives)} (default min_norm)",
+    )
+    p.add_argument(
+        "--preload", type=float, default=None, help="minimum push of every leg [N] (default 100 for 'preload')"
+    )
+    p.add_argument(
+        "--solver", default="nullspace", help="'nullspace' (exact, default) or a QP backend, e.g. qpsolvers:daqp"
+    )
+    p.add_argument(
+        "--failed",
+        type=leg_number,
+        nargs="+",
+        default=None,
+        metavar="LEG",
+        help=f"failed actuators, removed (zero force): {LEG_HELP}",
+    )
     p.add_argument("--supply", type=float, default=7.0, help="supply pressure [MPa] (default 7)")
     p.add_argument("--tank", type=float, default=0.2, help="tank pressure [MPa] (default 0.2)")
     p.add_argument("--bore", type=float, default=25.0, help="bore diameter [mm] (default 25)")
@@ -37,8 +54,12 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    cyl = HydraulicCylinder(bore_diameter=args.bore * 1e-3, rod_diameter=args.rod * 1e-3,
-                            supply_pressure=args.supply * 1e6, tank_pressure=args.tank * 1e6)
+    cyl = HydraulicCylinder(
+        bore_diameter=args.bore * 1e-3,
+        rod_diameter=args.rod * 1e-3,
+        supply_pressure=args.supply * 1e6,
+        tank_pressure=args.tank * 1e6,
+    )
     failed = None if args.failed is None else [library_leg(n) for n in args.failed]
     spec = AllocationSpec(actuators=cyl, objective=args.objective, preload=args.preload, failed=failed)
     alloc = ForceAllocator(spec=spec, solver=args.solver)
@@ -48,7 +69,9 @@ def run(args: argparse.Namespace) -> int:
     if args.failed:
         print(f"failed legs         {', '.join(map(str, args.failed))} (numbered 1..4)")
     print(f"objective / solver  {alloc.objective.value} / {res.solver}   status: {res.status.value}")
-    print(f"forces [N]          {_fmt(res.forces)}   (push > 0; bounds [{-cyl.max_pull_force:.1f}, {cyl.max_push_force:.1f}])")
+    print(
+        f"forces [N]          {_fmt(res.forces)}   (push > 0; bounds [{-cyl.max_pull_force:.1f}, {cyl.max_push_force:.1f}])"
+    )
     print(f"internal force [N]  {res.internal_force:.2f}   along n = {_fmt(res.null_vector, 4)}")
     print(f"margin [N]          {res.margin:.2f}   min force [N] {res.min_force:.2f}")
     print(f"torque error [N m]  {_fmt(res.torque_error, 6)}")

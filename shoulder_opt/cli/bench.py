@@ -32,26 +32,58 @@ QUICK_SETTINGS = ("default", "mid_accuracy")
 
 def register(sub: Any) -> None:
     """Add the ``bench`` parser to ``sub`` (the parent parser's sub-parsers action)."""
-    p = sub.add_parser("bench", help="run the benchmarks (QP solver sets and speed benchmarks)",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--set", dest="sets", action="append", choices=(*ALL_SETS, "all"), metavar="NAME",
-                   help=f"benchmark to run, repeatable: {', '.join(ALL_SETS)} or all (default mpc)")
-    p.add_argument("--quick", action="store_true",
-                   help="smoke run: a small subset, two settings, fewer samples (under a minute per set)")
-    p.add_argument("--out", default=None, metavar="DIR",
-                   help="results directory for every set (default benchmarks/results of the checkout, else out/bench)")
+    p = sub.add_parser(
+        "bench",
+        help="run the benchmarks (QP solver sets and speed benchmarks)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        choices=(*ALL_SETS, "all"),
+        metavar="NAME",
+        help=f"benchmark to run, repeatable: {', '.join(ALL_SETS)} or all (default mpc)",
+    )
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="smoke run: a small subset, two settings, fewer samples (under a minute per set)",
+    )
+    p.add_argument(
+        "--out",
+        default=None,
+        metavar="DIR",
+        help="results directory for every set (default benchmarks/results of the checkout, else out/bench)",
+    )
     p.add_argument("--solvers", nargs="+", metavar="NAME", help="QP sets: backends (default: every installed one)")
-    p.add_argument("--settings", nargs="+", choices=QP_SETTINGS, metavar="NAME",
-                   help=f"QP sets: accuracy settings {', '.join(QP_SETTINGS)} (default all four; --quick: "
-                        f"{', '.join(QUICK_SETTINGS)})")
-    p.add_argument("--time-limit", type=float, default=0.2, metavar="S",
-                   help="QP sets: limit per solve [s] (default 0.2: 1000x a good solve of these QPs; slower is a "
-                        "failure for a controller)")
-    p.add_argument("--problem-dir", default=None, metavar="DIR",
-                   help="QP sets: where generated problem sets are saved (default benchmarks/problemsets of the "
-                        "checkout, else out/problemsets)")
-    p.add_argument("--regenerate", action="store_true",
-                   help="QP sets: generate the problem sets again even when saved ones exist")
+    p.add_argument(
+        "--settings",
+        nargs="+",
+        choices=QP_SETTINGS,
+        metavar="NAME",
+        help=f"QP sets: accuracy settings {', '.join(QP_SETTINGS)} (default all four; --quick: "
+        f"{', '.join(QUICK_SETTINGS)})",
+    )
+    p.add_argument(
+        "--time-limit",
+        type=float,
+        default=0.2,
+        metavar="S",
+        help="QP sets: limit per solve [s] (default 0.2: 1000x a good solve of these QPs; slower is a "
+        "failure for a controller)",
+    )
+    p.add_argument(
+        "--problem-dir",
+        default=None,
+        metavar="DIR",
+        help="QP sets: where generated problem sets are saved (default benchmarks/problemsets of the "
+        "checkout, else out/problemsets)",
+    )
+    p.add_argument(
+        "--regenerate", action="store_true", help="QP sets: generate the problem sets again even when saved ones exist"
+    )
     p.add_argument("--no-progress", action="store_true", help="QP sets: no progress bar")
     p.set_defaults(func=run)
 
@@ -90,9 +122,18 @@ def _run_qp_set(name: str, args: argparse.Namespace, out: Path, problem_dir: Pat
     pset, set_dir = get_problem_set(name, quick=args.quick, directory=problem_dir, regenerate=args.regenerate)
     settings = args.settings or list(QUICK_SETTINGS if args.quick else QP_SETTINGS)
     modes = ("cold",) if name == "maros" else ("cold", "warm")
-    res = run_benchmark(pset, solvers, settings=settings, modes=modes, time_limit=args.time_limit, out_dir=out,
-                        header_lines=header(), progress=not args.no_progress, set_dir=set_dir,
-                        report_name=pset.name)  # "<set>_quick" for quick runs
+    res = run_benchmark(
+        pset,
+        solvers,
+        settings=settings,
+        modes=modes,
+        time_limit=args.time_limit,
+        out_dir=out,
+        header_lines=header(),
+        progress=not args.no_progress,
+        set_dir=set_dir,
+        report_name=pset.name,
+    )  # "<set>_quick" for quick runs
     for line in headline(res.summary):
         print(line)
     print("wrote " + ", ".join(str(p) for p in res.files))

@@ -14,9 +14,9 @@ from typing import Any
 
 import numpy as np
 
+from shoulder_opt import so3
 from shoulder_opt.errors import InputError
 from shoulder_opt.kinematics.robot import HydraulicShoulder
-from shoulder_opt import so3
 
 
 def register(subparsers: Any) -> None:
@@ -31,7 +31,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lengths", nargs=4, type=float, metavar="L", help="measured leg lengths l1..l4 [m]")
     p.add_argument("--lsq", action="store_true", help="least squares on all four lengths (default for estimate)")
     p.add_argument("--sigma", type=float, default=None, help="length noise std for the covariance [m]")
-    p.add_argument("--noise", type=float, default=None, metavar="SIGMA", help="simulate noisy lengths of std SIGMA [m] at --pose")
+    p.add_argument(
+        "--noise", type=float, default=None, metavar="SIGMA", help="simulate noisy lengths of std SIGMA [m] at --pose"
+    )
     p.add_argument("--pose", nargs=3, type=float, metavar=("TX", "TY", "TZ"), help="true pose for --noise [deg]")
     p.add_argument("--samples", type=int, default=1000, help="noisy samples for --noise (default 1000)")
     p.add_argument("--seed", type=int, default=0, help="random seed for --noise (default 0)")
@@ -71,16 +73,24 @@ def _noise_study(robot: HydraulicShoulder, args: argparse.Namespace) -> int:
         raise InputError(f"--samples must be >= 1, got {args.samples}")
     a = np.deg2rad(np.array(args.pose))
     if not robot.in_workspace(a):
-        raise InputError(f"--pose {args.pose} deg is outside the workspace |theta| <= {np.rad2deg(robot.geometry.workspace_limit):g} deg")
+        raise InputError(
+            f"--pose {args.pose} deg is outside the workspace |theta| <= {np.rad2deg(robot.geometry.workspace_limit):g} deg"
+        )
     rng = np.random.default_rng(args.seed)
     L = robot.inverse_kinematics(a) + sigma * rng.standard_normal((args.samples, 4))
     lsq = robot.forward_kinematics_lsq(L, sigma=sigma if sigma > 0 else None)
     cf = robot.forward_kinematics_batch(L, tol=1.0, on_failure="mask")
     e_lsq = np.rad2deg(np.abs(lsq.angles - a))
     e_cf = np.rad2deg(np.abs(cf.angles[cf.valid] - a))
-    print(f"true pose [deg]: {args.pose[0]:g} {args.pose[1]:g} {args.pose[2]:g}   noise std: {sigma:g} m   samples: {args.samples}")
-    print(f"closed form:   mean |error| [deg] {_fmt(e_cf.mean(0))}   max {e_cf.max() if e_cf.size else float('nan'):.4g}   failures {int((~cf.valid).sum())}")
-    print(f"least squares: mean |error| [deg] {_fmt(e_lsq.mean(0))}   max {e_lsq.max():.4g}   not converged {int((~lsq.converged).sum())}")
+    print(
+        f"true pose [deg]: {args.pose[0]:g} {args.pose[1]:g} {args.pose[2]:g}   noise std: {sigma:g} m   samples: {args.samples}"
+    )
+    print(
+        f"closed form:   mean |error| [deg] {_fmt(e_cf.mean(0))}   max {e_cf.max() if e_cf.size else float('nan'):.4g}   failures {int((~cf.valid).sum())}"
+    )
+    print(
+        f"least squares: mean |error| [deg] {_fmt(e_lsq.mean(0))}   max {e_lsq.max():.4g}   not converged {int((~lsq.converged).sum())}"
+    )
     if sigma > 0:
         E = np.linalg.inv(so3.euler_rate_matrix(a))
         pred = np.rad2deg(np.sqrt(np.diag(E @ lsq.covariance.mean(0) @ E.T)))

@@ -25,15 +25,27 @@ def register(sub: Any) -> None:
     p.add_argument("angles", nargs=3, type=float, metavar="ANGLE", help="theta_x theta_y theta_z [deg]")
     p.set_defaults(func=run_ik)
 
-    p = sub.add_parser("fk", help="forward kinematics for four leg lengths [m]: closed form (every branch), "
-                                  "--lsq least squares, --noise SIGMA --pose ... a noise study")
+    p = sub.add_parser(
+        "fk",
+        help="forward kinematics for four leg lengths [m]: closed form (every branch), "
+        "--lsq least squares, --noise SIGMA --pose ... a noise study",
+    )
     p.add_argument("lengths", nargs="*", type=float, metavar="LENGTH", help="l1 l2 l3 l4 [m]")
-    p.add_argument("--tol", type=float, default=1e-6, help="residual bound for a valid closed-form branch [m] (default 1e-6)")
+    p.add_argument(
+        "--tol", type=float, default=1e-6, help="residual bound for a valid closed-form branch [m] (default 1e-6)"
+    )
     p.add_argument("--lsq", action="store_true", help="least squares on all four lengths instead of the closed form")
     p.add_argument("--sigma", type=float, default=None, help="length noise std for the least-squares covariance [m]")
-    p.add_argument("--noise", type=float, default=None, metavar="SIGMA",
-                   help="noise study: lengths of --pose plus noise of std SIGMA [m]; closed form vs least squares errors")
-    p.add_argument("--pose", nargs=3, type=float, metavar="DEG", help="true pose for --noise: theta_x theta_y theta_z [deg]")
+    p.add_argument(
+        "--noise",
+        type=float,
+        default=None,
+        metavar="SIGMA",
+        help="noise study: lengths of --pose plus noise of std SIGMA [m]; closed form vs least squares errors",
+    )
+    p.add_argument(
+        "--pose", nargs=3, type=float, metavar="DEG", help="true pose for --noise: theta_x theta_y theta_z [deg]"
+    )
     p.add_argument("--samples", type=int, default=1000, help="noisy samples for --noise (default 1000)")
     p.add_argument("--seed", type=int, default=0, help="random seed for --noise (default 0)")
     p.set_defaults(func=run_fk)
@@ -72,10 +84,12 @@ def run_fk(args: argparse.Namespace) -> int:
         return run_fk_lsq(args, robot)
     res = robot.forward_kinematics(args.lengths, tol=args.tol)
     print(f"lengths [m]        {_fmt(args.lengths)}")
-    print(f"best angles [deg]  {_fmt(np.degrees(res.angles), 6)}  residual {res.residual:.3e} m"
-          f"  {'inside' if res.in_workspace else 'OUTSIDE'} the workspace")
+    print(
+        f"best angles [deg]  {_fmt(np.degrees(res.angles), 6)}  residual {res.residual:.3e} m"
+        f"  {'inside' if res.in_workspace else 'OUTSIDE'} the workspace"
+    )
     print(f"{len(res.candidates)} branch(es) fit all four lengths within {args.tol:g} m:")
-    for cand, r in zip(res.candidates, res.candidate_residuals):
+    for cand, r in zip(res.candidates, res.candidate_residuals, strict=False):
         inside = robot.in_workspace(cand)
         print(f"  {_fmt(np.degrees(cand), 4)} deg  residual {r:.3e} m  {'workspace' if inside else 'outside'}")
     return 0
@@ -92,8 +106,10 @@ def run_jacobian(args: argparse.Namespace) -> int:
         print("  " + "  ".join(f"{v:+.6f}" for v in row))
     print(f"minor determinants DM1..DM4 [m^3/rad^3] {_fmt(robot.minor_determinants(angles), 8)}")
     print(f"null vector of J^T (internal forces)    {_fmt(robot.null_vector(angles), 6)}")
-    print(f"sigma_min {float(c.sigma_min):.6f} m/rad  sigma_max {float(c.sigma_max):.6f} m/rad  "
-          f"det(J^T J) {float(c.det_JtJ):.4e}  condition number {float(c.condition_number):.3f}")
+    print(
+        f"sigma_min {float(c.sigma_min):.6f} m/rad  sigma_max {float(c.sigma_max):.6f} m/rad  "
+        f"det(J^T J) {float(c.det_JtJ):.4e}  condition number {float(c.condition_number):.3f}"
+    )
     return 0
 
 
@@ -105,8 +121,10 @@ def run_workspace(args: argparse.Namespace) -> int:
     elapsed = time.perf_counter() - t0
     n = args.resolution**3
     lim = np.degrees(g.workspace_limit)
-    print(f"Hydraulic Shoulder workspace map: |theta_x|, |theta_y|, |theta_z| <= {lim:.1f} deg, "
-          f"{args.resolution}^3 = {n} poses in {elapsed * 1e3:.0f} ms")
+    print(
+        f"Hydraulic Shoulder workspace map: |theta_x|, |theta_y|, |theta_z| <= {lim:.1f} deg, "
+        f"{args.resolution}^3 = {n} poses in {elapsed * 1e3:.0f} ms"
+    )
     print(f"geometry: lb={g.lb} m, lp={g.lp} m, ld={g.ld} m, lk={g.lk} m, alpha={np.degrees(g.alpha):.1f} deg")
     s = wmap.summary()
     print(f"{'measure':<28}{'min':>14}{'max':>14}")
@@ -114,15 +132,19 @@ def run_workspace(args: argparse.Namespace) -> int:
         lo, hi = s[name]
         print(f"{name:<28}{lo:>14.5g}{hi:>14.5g}")
     inv = 1.0 / wmap.values["condition_number"]
-    print(f"sigma_min/sigma_max ranges over [{inv.min():.3f}, {inv.max():.3f}]: the four-leg shoulder has "
-          f"{'no singularity' if inv.min() > 1e-6 else 'a SINGULARITY'} in the workspace")
+    print(
+        f"sigma_min/sigma_max ranges over [{inv.min():.3f}, {inv.max():.3f}]: the four-leg shoulder has "
+        f"{'no singularity' if inv.min() > 1e-6 else 'a SINGULARITY'} in the workspace"
+    )
     for i in range(4):
         dm = wmap.values[f"DM{i + 1}"]
         scale = np.abs(dm).max()
         near = np.abs(dm) <= 1e-9 * scale
         if near.any():
             tz = np.degrees(wmap.axis[np.unique(np.nonzero(near)[2])])
-            print(f"DM{i + 1} = 0 (three legs without leg {i + 1} singular) at theta_z = {np.round(tz, 1).tolist()} deg")
+            print(
+                f"DM{i + 1} = 0 (three legs without leg {i + 1} singular) at theta_z = {np.round(tz, 1).tolist()} deg"
+            )
     strokes = (wmap.values["lengths_min"].min() >= g.stroke_min) and (wmap.values["lengths_max"].max() <= g.stroke_max)
     print(f"leg lengths within the stroke [{g.stroke_min}, {g.stroke_max}] m everywhere: {strokes}")
     if not args.no_plot:

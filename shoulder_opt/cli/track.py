@@ -24,26 +24,52 @@ from shoulder_opt.trajectories import (
 def register(subparsers: Any) -> None:
     """Add the ``track`` parser to ``subparsers`` (the parent parser's sub-parsers action)."""
     p = subparsers.add_parser("track", help="closed-loop trajectory tracking with the MPC (summary + PNG plots)")
-    p.add_argument("--trajectory", default="figure8", metavar="NAME",
-                   help="figure8 | cone | book | csv:PATH (CSV: t [s], theta_x, theta_y, theta_z [rad]) (default figure8)")
+    p.add_argument(
+        "--trajectory",
+        default="figure8",
+        metavar="NAME",
+        help="figure8 | cone | book | csv:PATH (CSV: t [s], theta_x, theta_y, theta_z [rad]) (default figure8)",
+    )
     p.add_argument("--amplitude", type=float, default=20.0, help="figure8/cone amplitude [deg] (default 20)")
     p.add_argument("--period", type=float, default=4.0, help="figure8/cone period [s] (default 4)")
-    p.add_argument("--controller", choices=("qp", "nmpc"), default="qp",
-                   help="qp: QP-based linear MPC (default); nmpc: CasADi nonlinear MPC")
+    p.add_argument(
+        "--controller",
+        choices=("qp", "nmpc"),
+        default="qp",
+        help="qp: QP-based linear MPC (default); nmpc: CasADi nonlinear MPC",
+    )
     p.add_argument("--solver", default=None, metavar="NAME", help="QP backend (default osqp) or ipopt/fatrop for nmpc")
-    p.add_argument("--fallback-solver", default=None, metavar="NAME",
-                   help="QP backend that re-solves a QP the --solver does not solve (e.g. qpsolvers:daqp)")
-    p.add_argument("--max-iter", type=int, default=None, metavar="K",
-                   help="iteration limit of --solver (e.g. 400 with a fallback solver, for a bounded step time)")
+    p.add_argument(
+        "--fallback-solver",
+        default=None,
+        metavar="NAME",
+        help="QP backend that re-solves a QP the --solver does not solve (e.g. qpsolvers:daqp)",
+    )
+    p.add_argument(
+        "--max-iter",
+        type=int,
+        default=None,
+        metavar="K",
+        help="iteration limit of --solver (e.g. 400 with a fallback solver, for a bounded step time)",
+    )
     p.add_argument("--horizon", type=int, default=20, help="MPC horizon N (default 20)")
     p.add_argument("--dt", type=float, default=0.01, help="sample time [s] (default 0.01)")
     p.add_argument("--duration", type=float, default=4.0, help="simulated time [s] (default 4)")
     p.add_argument("--noise", type=float, default=0.0, metavar="SIGMA", help="length-sensor noise std [m] (default 0)")
     p.add_argument("--leg-rate-limit", type=float, default=None, metavar="V", help="leg-rate bound [m/s]")
-    p.add_argument("--fail-leg", type=leg_number, default=None, metavar="LEG",
-                   help=f"leg that fails at --fail-time ({LEG_HELP}; default none)")
-    p.add_argument("--fail-mode", choices=("limp", "stuck"), default="limp",
-                   help="limp: the failed leg is passive and follows the platform; stuck: it is locked at its length (default limp)")
+    p.add_argument(
+        "--fail-leg",
+        type=leg_number,
+        default=None,
+        metavar="LEG",
+        help=f"leg that fails at --fail-time ({LEG_HELP}; default none)",
+    )
+    p.add_argument(
+        "--fail-mode",
+        choices=("limp", "stuck"),
+        default="limp",
+        help="limp: the failed leg is passive and follows the platform; stuck: it is locked at its length (default limp)",
+    )
     p.add_argument("--fail-time", type=float, default=1.0, help="failure time [s] (default 1)")
     p.add_argument("--allow-outside", action="store_true", help="accept a reference leaving the workspace (clipped)")
     p.add_argument("--seed", type=int, default=0, help="random seed of the sensor noise (default 0)")
@@ -72,8 +98,9 @@ def run(args: argparse.Namespace) -> int:
     ctl: TrackingMPC | NonlinearMPC
     if args.controller == "qp":
         settings = None if args.max_iter is None else {"max_iter": args.max_iter}
-        ctl = TrackingMPC(robot, problem, solver=args.solver or "osqp", fallback_solver=args.fallback_solver,
-                          solver_settings=settings)
+        ctl = TrackingMPC(
+            robot, problem, solver=args.solver or "osqp", fallback_solver=args.fallback_solver, solver_settings=settings
+        )
     else:
         if args.fallback_solver is not None or args.max_iter is not None:
             raise ControlError("--fallback-solver and --max-iter are for the QP MPC (--controller qp)")
@@ -82,9 +109,11 @@ def run(args: argparse.Namespace) -> int:
     sim = ClosedLoopSimulation(robot, traj, ctl, noise=args.noise, failure=failure, seed=args.seed)
     res = sim.run(args.duration)
     lo, hi = res.leg_rate_bounds
-    print(f"shoulder-opt track: {args.trajectory}, {args.controller} MPC, horizon {args.horizon}, dt {args.dt * 1e3:g} ms, "
-          f"noise {args.noise * 1e6:g} um, leg-rate bounds [{lo.min():.3f}, {hi.max():.3f}] m/s"
-          + (f", leg {args.fail_leg} (of 1..4) {args.fail_mode} at {args.fail_time:g} s" if failure else ""))
+    print(
+        f"shoulder-opt track: {args.trajectory}, {args.controller} MPC, horizon {args.horizon}, dt {args.dt * 1e3:g} ms, "
+        f"noise {args.noise * 1e6:g} um, leg-rate bounds [{lo.min():.3f}, {hi.max():.3f}] m/s"
+        + (f", leg {args.fail_leg} (of 1..4) {args.fail_mode} at {args.fail_time:g} s" if failure else "")
+    )
     print(res.format_summary())
     if args.out:
         paths = plot_result(res, Path(args.out))

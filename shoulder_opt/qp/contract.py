@@ -97,13 +97,33 @@ class Accuracy:
 
     def met(self, res: np.ndarray) -> bool:
         """True when the residuals ``res`` of :func:`kkt_residuals` meet the contract."""
-        return bool(res[0] <= self.eps_abs + self.eps_rel * res[1]
-                    and res[2] <= self.eps_abs + self.eps_rel * res[3]
-                    and res[4] <= self.eps_gap_abs + self.eps_gap_rel * res[5])
+        return bool(
+            res[0] <= self.eps_abs + self.eps_rel * res[1]
+            and res[2] <= self.eps_abs + self.eps_rel * res[3]
+            and res[4] <= self.eps_gap_abs + self.eps_gap_rel * res[5]
+        )
 
 
 #: positions in the residual vector of :func:`kkt_residuals`
 R_P, S_P, R_D, S_D, R_G, S_G, XPX, QX = range(8)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _row_terms(v, lo, up, z):  # pragma: no cover - compiled
+    """Of a row ``lo <= v <= up`` with dual ``z``: its violation, its term of the duality gap
+    (finite sides only) and the dual's sign violation (``z`` pushing against an infinite side)."""
+    gap = sign = 0.0
+    if z > 0.0:
+        if up < np.inf:
+            gap = up * z
+        else:
+            sign = z
+    elif z < 0.0:
+        if lo > -np.inf:
+            gap = lo * z
+        else:
+            sign = -z
+    return max(v - up, lo - v), gap, sign
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -122,24 +142,24 @@ def kkt_residuals(dims, idx, vals, vecs, x, y, zall, work):  # pragma: no cover 
     a0 = n + 1 + p_nnz
     a_nnz = idx[a0 + n]
     c0 = a0 + n + 1 + a_nnz
-    p_ptr = idx[:n + 1]
-    p_ind = idx[n + 1:a0]
-    a_ptr = idx[a0:a0 + n + 1]
-    a_ind = idx[a0 + n + 1:c0]
-    c_ptr = idx[c0:c0 + n + 1]
-    c_ind = idx[c0 + n + 1:]
+    p_ptr = idx[: n + 1]
+    p_ind = idx[n + 1 : a0]
+    a_ptr = idx[a0 : a0 + n + 1]
+    a_ind = idx[a0 + n + 1 : c0]
+    c_ptr = idx[c0 : c0 + n + 1]
+    c_ind = idx[c0 + n + 1 :]
     pv = vals[:p_nnz]
-    av = vals[p_nnz:p_nnz + a_nnz]
-    cv = vals[p_nnz + a_nnz:]
+    av = vals[p_nnz : p_nnz + a_nnz]
+    cv = vals[p_nnz + a_nnz :]
     q = vecs[:n]
-    b = vecs[n:n + m_eq]
-    lo_in = vecs[n + m_eq:n + m_eq + m_in]
-    up_in = vecs[n + m_eq + m_in:n + m_eq + 2 * m_in]
-    lb = vecs[n + m_eq + 2 * m_in:2 * n + m_eq + 2 * m_in]
-    ub = vecs[2 * n + m_eq + 2 * m_in:]
+    b = vecs[n : n + m_eq]
+    lo_in = vecs[n + m_eq : n + m_eq + m_in]
+    up_in = vecs[n + m_eq + m_in : n + m_eq + 2 * m_in]
+    lb = vecs[n + m_eq + 2 * m_in : 2 * n + m_eq + 2 * m_in]
+    ub = vecs[2 * n + m_eq + 2 * m_in :]
     out = work[:8]
-    ax = work[8:8 + m_eq]
-    cx = work[8 + m_eq:8 + m_eq + m_in]
+    ax = work[8 : 8 + m_eq]
+    cx = work[8 + m_eq : 8 + m_eq + m_in]
     ax[:] = 0.0
     cx[:] = 0.0
     xpx = 0.0
@@ -178,39 +198,19 @@ def kkt_residuals(dims, idx, vals, vecs, x, y, zall, work):  # pragma: no cover 
         by += bi * y[i]
     zin = 0.0
     for i in range(m_in):
-        v = cx[i]
-        lo, up = lo_in[i], up_in[i]
-        s_p = max(s_p, abs(v))
-        r_p = max(r_p, v - up, lo - v)
-        zi = zall[i]
-        if zi > 0.0:
-            if up < np.inf:
-                zin += up * zi
-            else:
-                r_d = max(r_d, zi)
-        elif zi < 0.0:
-            if lo > -np.inf:
-                zin += lo * zi
-            else:
-                r_d = max(r_d, -zi)
+        viol, gap, sign = _row_terms(cx[i], lo_in[i], up_in[i], zall[i])
+        s_p = max(s_p, abs(cx[i]))
+        r_p = max(r_p, viol)
+        zin += gap
+        r_d = max(r_d, sign)
     zbox = 0.0
     if has_box:
         for j in range(n):
-            v = x[j]
-            lo, up = lb[j], ub[j]
-            s_p = max(s_p, abs(v))
-            r_p = max(r_p, v - up, lo - v)
-            zj = zall[m_in + j]
-            if zj > 0.0:
-                if up < np.inf:
-                    zbox += up * zj
-                else:
-                    r_d = max(r_d, zj)
-            elif zj < 0.0:
-                if lo > -np.inf:
-                    zbox += lo * zj
-                else:
-                    r_d = max(r_d, -zj)
+            viol, gap, sign = _row_terms(x[j], lb[j], ub[j], zall[m_in + j])
+            s_p = max(s_p, abs(x[j]))
+            r_p = max(r_p, viol)
+            zbox += gap
+            r_d = max(r_d, sign)
     out[0] = r_p
     out[1] = s_p
     out[2] = r_d
@@ -224,9 +224,9 @@ def kkt_residuals(dims, idx, vals, vecs, x, y, zall, work):  # pragma: no cover 
             out[k] = np.inf
 
 
-def pack_structure(n: int, m_eq: int, m_in: int, has_box: bool,
-                   patterns: Sequence[tuple[np.ndarray, np.ndarray] | None]
-                   ) -> tuple[np.ndarray, np.ndarray]:
+def pack_structure(
+    n: int, m_eq: int, m_in: int, has_box: bool, patterns: Sequence[tuple[np.ndarray, np.ndarray] | None]
+) -> tuple[np.ndarray, np.ndarray]:
     """``(dims, idx)`` of :func:`kkt_residuals` from the CSC ``(indptr, indices)`` of ``P``,
     ``A``, ``C`` (``None``: absent, zero rows)."""
     parts = []
@@ -239,24 +239,37 @@ def pack_structure(n: int, m_eq: int, m_in: int, has_box: bool,
     return dims, np.concatenate(parts)
 
 
-def problem_residuals(prob: Any, x: np.ndarray, y: np.ndarray | None,
-                      z: np.ndarray | None, z_box: np.ndarray | None) -> np.ndarray:
+def problem_residuals(
+    prob: Any, x: np.ndarray, y: np.ndarray | None, z: np.ndarray | None, z_box: np.ndarray | None
+) -> np.ndarray:
     """Residual vector of :func:`kkt_residuals` for a :class:`QuadraticProgram` (not a hot path).
 
     Missing duals count as zeros (their residuals then show it).
     """
     n, has_box = prob.n, prob.lb is not None
     mats = [sp.csc_matrix(M) if M is not None else None for M in (prob.P, prob.A, prob.C)]
-    dims, idx = pack_structure(n, prob.n_eq, prob.n_in, has_box,
-                               [None if M is None else (M.indptr, M.indices) for M in mats])
+    dims, idx = pack_structure(
+        n, prob.n_eq, prob.n_in, has_box, [None if M is None else (M.indptr, M.indices) for M in mats]
+    )
     vals = np.concatenate([np.asarray(M.data, dtype=np.float64) for M in mats if M is not None])
     vecs = np.concatenate([v for v in (prob.q, prob.b, prob.l, prob.u, prob.lb, prob.ub) if v is not None])
-    zall = np.concatenate([np.zeros(prob.n_in) if z is None else np.asarray(z, dtype=np.float64),
-                           (np.zeros(n) if z_box is None else np.asarray(z_box, dtype=np.float64))
-                           if has_box else np.zeros(0)])
+    zall = np.concatenate(
+        [
+            np.zeros(prob.n_in) if z is None else np.asarray(z, dtype=np.float64),
+            (np.zeros(n) if z_box is None else np.asarray(z_box, dtype=np.float64)) if has_box else np.zeros(0),
+        ]
+    )
     work = np.empty(8 + prob.n_eq + prob.n_in)
-    kkt_residuals(dims, idx, vals, vecs, np.ascontiguousarray(x, dtype=np.float64),
-                  np.zeros(prob.n_eq) if y is None else np.ascontiguousarray(y, dtype=np.float64), zall, work)
+    kkt_residuals(
+        dims,
+        idx,
+        vals,
+        vecs,
+        np.ascontiguousarray(x, dtype=np.float64),
+        np.zeros(prob.n_eq) if y is None else np.ascontiguousarray(y, dtype=np.float64),
+        zall,
+        work,
+    )
     return work[:8]
 
 
@@ -295,4 +308,4 @@ def is_convex(P: Any) -> bool:
         return False
     coo = csc.tocoo()
     dd = np.maximum(d, 0.0) + tol
-    return bool(np.all(coo.data ** 2 <= dd[coo.row] * dd[coo.col] * (1 + 1e-12)))
+    return bool(np.all(coo.data**2 <= dd[coo.row] * dd[coo.col] * (1 + 1e-12)))

@@ -83,9 +83,12 @@ class Pattern:
         if mat.shape != self.shape:
             raise ProblemError(f"matrix must have shape {self.shape}, got shape {mat.shape}")
         csc = mat if mat.format == "csc" else mat.tocsc()
-        if (csc.indptr.size == self.indptr.size and csc.indices.size == self.nnz
-                and np.array_equal(csc.indptr, self.indptr)
-                and np.array_equal(csc.indices, self.indices)):
+        if (
+            csc.indptr.size == self.indptr.size
+            and csc.indices.size == self.nnz
+            and np.array_equal(csc.indptr, self.indptr)
+            and np.array_equal(csc.indices, self.indices)
+        ):
             return np.array(csc.data, dtype=np.float64)
         csc = sp.csc_matrix(csc, dtype=np.float64, copy=True)
         csc.sum_duplicates()
@@ -125,8 +128,9 @@ class _Snapshot:
 
     __slots__ = ("_prob", "mat", "pat", "slices", "vecs")
 
-    def __init__(self, vecs: np.ndarray, slices: dict[str, slice], mat: dict[str, np.ndarray],
-                 pat: dict[str, Pattern]) -> None:
+    def __init__(
+        self, vecs: np.ndarray, slices: dict[str, slice], mat: dict[str, np.ndarray], pat: dict[str, Pattern]
+    ) -> None:
         self.vecs, self.slices, self.mat, self.pat = vecs, slices, mat, pat
         self._prob: QuadraticProgram | None = None
 
@@ -169,8 +173,9 @@ def _pair_ok(packed, lo, up, off, m):  # pragma: no cover - compiled
 _VEC_IN = numba.types.Array(numba.float64, 1, "C", readonly=True)  # writable arrays convert to it
 
 
-@numba.njit(numba.int64(numba.float64[::1], numba.int64[::1], *[_VEC_IN] * 6),
-            cache=True, nogil=True, error_model="numpy")
+@numba.njit(
+    numba.int64(numba.float64[::1], numba.int64[::1], *[_VEC_IN] * 6), cache=True, nogil=True, error_model="numpy"
+)
 def store_vectors(packed, dims, q, b, l, u, lb, ub):  # pragma: no cover - compiled
     """Check the given vectors (an empty array: not given), then write them into ``packed``.
 
@@ -212,8 +217,9 @@ class ParametricSolver:
     #: backend name, e.g. ``"osqp"``
     solver: str = ""
 
-    def __init__(self, problem: QuadraticProgram, settings: dict[str, Any], name: str = "",
-                 accuracy: Accuracy | None = None) -> None:
+    def __init__(
+        self, problem: QuadraticProgram, settings: dict[str, Any], name: str = "", accuracy: Accuracy | None = None
+    ) -> None:
         if not isinstance(problem, QuadraticProgram):
             raise ProblemError(f"problem must be a QuadraticProgram, got {type(problem).__name__}")
         if name:
@@ -249,8 +255,12 @@ class ParametricSolver:
             start += pat.nnz
         self._snap: _Snapshot | None = None
         self._dims, self._idx = pack_structure(
-            n, m_eq, m_in, self._has_box,
-            [(self._pat[k].indptr, self._pat[k].indices) if k in self._pat else None for k in ("P", "A", "C")])
+            n,
+            m_eq,
+            m_in,
+            self._has_box,
+            [(self._pat[k].indptr, self._pat[k].indices) if k in self._pat else None for k in ("P", "A", "C")],
+        )
         # work arrays of the check: residuals (8,) then A x, C x; zero duals; [z; z_box]
         self._work = np.empty(8 + m_eq + m_in)
         self._out = self._work[:8]
@@ -264,9 +274,18 @@ class ParametricSolver:
         """Current problem data (a new :class:`QuadraticProgram` after each update)."""
         return self._snapshot()()
 
-    def update(self, q: ArrayLike | None = None, b: ArrayLike | None = None, l: ArrayLike | None = None,
-               u: ArrayLike | None = None, lb: ArrayLike | None = None, ub: ArrayLike | None = None,
-               P: Any = None, A: Any = None, C: Any = None) -> None:
+    def update(
+        self,
+        q: ArrayLike | None = None,
+        b: ArrayLike | None = None,
+        l: ArrayLike | None = None,
+        u: ArrayLike | None = None,
+        lb: ArrayLike | None = None,
+        ub: ArrayLike | None = None,
+        P: Any = None,
+        A: Any = None,
+        C: Any = None,
+    ) -> None:
         """Change problem data in place; ``None`` leaves a field unchanged.
 
         Vectors must keep their length; matrices (dense or sparse) must keep their shape and have
@@ -310,8 +329,13 @@ class ParametricSolver:
             return failed(QPStatus.NON_CONVEX, self.solver, self._snapshot(), info="P is not positive semidefinite")
         return self._solve()
 
-    def warm_start(self, x: ArrayLike | None = None, y: ArrayLike | None = None, z: ArrayLike | None = None,
-                   z_box: ArrayLike | None = None) -> None:
+    def warm_start(
+        self,
+        x: ArrayLike | None = None,
+        y: ArrayLike | None = None,
+        z: ArrayLike | None = None,
+        z_box: ArrayLike | None = None,
+    ) -> None:
         """Set the starting point of the next :meth:`solve` (duals in this layer's convention)."""
         sizes = {"x": self._n, "y": self._n_eq, "z": self._n_in, "z_box": self._n}
         given = {"x": x, "y": y, "z": z, "z_box": z_box}
@@ -358,9 +382,19 @@ class ParametricSolver:
         return mat
 
     # -- helpers for backends -----------------------------------------------------------------
-    def _finish(self, x: np.ndarray | None, y: np.ndarray | None, z: np.ndarray | None, z_box: np.ndarray | None,
-                status: QPStatus, iterations: int = -1, setup_time: float = 0.0, solve_time: float = 0.0,
-                info: Any = None, zall: np.ndarray | None = None) -> QPSolution:
+    def _finish(
+        self,
+        x: np.ndarray | None,
+        y: np.ndarray | None,
+        z: np.ndarray | None,
+        z_box: np.ndarray | None,
+        status: QPStatus,
+        iterations: int = -1,
+        setup_time: float = 0.0,
+        solve_time: float = 0.0,
+        info: Any = None,
+        zall: np.ndarray | None = None,
+    ) -> QPSolution:
         """Solution of the solver's answer, checked against the contract (see :meth:`solve`).
 
         A claimed success (``solved`` / ``solved_inaccurate``) is verified: ``solved`` iff the
@@ -376,22 +410,43 @@ class ParametricSolver:
             zall[: self._n_in] = 0.0 if z is None else z
             if self._has_box:
                 zall[self._n_in :] = 0.0 if z_box is None else z_box
-        kkt_residuals(self._dims, self._idx, self._vals, self._packed, x, self._y0 if y is None else y, zall,
-                      self._work)
+        kkt_residuals(
+            self._dims, self._idx, self._vals, self._packed, x, self._y0 if y is None else y, zall, self._work
+        )
         r_p, s_p, r_d, s_d, r_g, s_g, xpx, qx = self._out.tolist()
         if not (r_p < _INF and r_d < _INF and r_g < _INF):
             return failed(QPStatus.ERROR, self.solver, snap, iterations, setup_time, solve_time, info)
         acc = self.accuracy
-        met = (r_p <= acc.eps_abs + acc.eps_rel * s_p and r_d <= acc.eps_abs + acc.eps_rel * s_d
-               and r_g <= acc.eps_gap_abs + acc.eps_gap_rel * s_g)
-        return QPSolution(x, y, z, z_box, _SOLVED if met else _INACCURATE, iterations, setup_time, solve_time,
-                          self.solver, info, r_p, r_d, r_g, 0.5 * xpx + qx, snap)
+        met = (
+            r_p <= acc.eps_abs + acc.eps_rel * s_p
+            and r_d <= acc.eps_abs + acc.eps_rel * s_d
+            and r_g <= acc.eps_gap_abs + acc.eps_gap_rel * s_g
+        )
+        return QPSolution(
+            x,
+            y,
+            z,
+            z_box,
+            _SOLVED if met else _INACCURATE,
+            iterations,
+            setup_time,
+            solve_time,
+            self.solver,
+            info,
+            r_p,
+            r_d,
+            r_g,
+            0.5 * xpx + qx,
+            snap,
+        )
 
     def _gather_index(self, *names: str) -> np.ndarray:
         """Positions in the packed vectors of the present vectors ``names``, one after the other
         (``np.take(self._packed, index)`` stacks them)."""
-        return np.concatenate([np.arange(self._slices[k].start, self._slices[k].stop) for k in names
-                               if k in self._slices] + [np.zeros(0, dtype=np.intp)])
+        return np.concatenate(
+            [np.arange(self._slices[k].start, self._slices[k].stop) for k in names if k in self._slices]
+            + [np.zeros(0, dtype=np.intp)]
+        )
 
     def _snapshot(self) -> _Snapshot:
         if self._snap is None:
@@ -408,8 +463,9 @@ class ParametricSolver:
     def _solve(self) -> QPSolution:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def _warm_start(self, x: np.ndarray | None, y: np.ndarray | None,
-                    z: np.ndarray | None, z_box: np.ndarray | None) -> None:
+    def _warm_start(
+        self, x: np.ndarray | None, y: np.ndarray | None, z: np.ndarray | None, z_box: np.ndarray | None
+    ) -> None:
         """Default: ignore (backends override)."""
 
 
@@ -421,8 +477,15 @@ class RebuildSolver(ParametricSolver):
     :meth:`_finish`.
     """
 
-    def __init__(self, problem: QuadraticProgram, settings: dict[str, Any], name: str,
-                 one_shot: Any, accuracy: Accuracy | None = None, post: Any = None) -> None:
+    def __init__(
+        self,
+        problem: QuadraticProgram,
+        settings: dict[str, Any],
+        name: str,
+        one_shot: Any,
+        accuracy: Accuracy | None = None,
+        post: Any = None,
+    ) -> None:
         self._one_shot = one_shot
         self._post = post
         self._x0: np.ndarray | None = None

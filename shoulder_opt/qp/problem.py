@@ -16,14 +16,14 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any, Union
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 
 from shoulder_opt.errors import ProblemError
 
-Matrix = Union[np.ndarray, sp.spmatrix, sp.sparray]
+Matrix = np.ndarray | sp.spmatrix | sp.sparray
 
 #: Relative tolerance of the symmetry check on ``P``.
 SYMMETRY_RTOL = 1e-9
@@ -82,9 +82,7 @@ def _check_symmetric(P: Matrix) -> None:
     else:
         asym = float(np.abs(P - P.T).max()) if P.size else 0.0
     if asym > SYMMETRY_RTOL * scale:
-        raise ProblemError(
-            f"P (shape {P.shape}) is not symmetric: max |P - P^T| = {asym:.3g}"
-        )
+        raise ProblemError(f"P (shape {P.shape}) is not symmetric: max |P - P^T| = {asym:.3g}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -138,9 +136,7 @@ class QuadraticProgram:
         if self.C is None:
             for name in ("l", "u"):
                 if getattr(self, name) is not None:
-                    raise ProblemError(
-                        f"{name} (shape {_shape_str(getattr(self, name))}) given without C"
-                    )
+                    raise ProblemError(f"{name} (shape {_shape_str(getattr(self, name))}) given without C")
         else:
             C = _as_matrix("C", self.C)
             if C.shape[1] != n:
@@ -151,10 +147,7 @@ class QuadraticProgram:
             fields.update(C=C, l=_as_vector("l", l, m, True), u=_as_vector("u", u, m, True))
             bad = np.flatnonzero(fields["l"] > fields["u"])
             if bad.size:
-                raise ProblemError(
-                    f"l > u (shape ({m},)) at rows {bad[:5].tolist()}"
-                    + ("..." if bad.size > 5 else "")
-                )
+                raise ProblemError(f"l > u (shape ({m},)) at rows {bad[:5].tolist()}" + ("..." if bad.size > 5 else ""))
 
         if self.lb is not None or self.ub is not None:
             lb = self.lb if self.lb is not None else np.full(n, -np.inf)
@@ -163,8 +156,7 @@ class QuadraticProgram:
             bad = np.flatnonzero(fields["lb"] > fields["ub"])
             if bad.size:
                 raise ProblemError(
-                    f"lb > ub (shape ({n},)) at indices {bad[:5].tolist()}"
-                    + ("..." if bad.size > 5 else "")
+                    f"lb > ub (shape ({n},)) at indices {bad[:5].tolist()}" + ("..." if bad.size > 5 else "")
                 )
         for key, value in fields.items():
             object.__setattr__(self, key, value)
@@ -214,7 +206,4 @@ class QuadraticProgram:
     def __repr__(self) -> str:
         kind = "sparse" if self.is_sparse else "dense"
         box = self.lb is not None
-        return (
-            f"QuadraticProgram(n={self.n}, n_eq={self.n_eq}, n_in={self.n_in}, "
-            f"box={box}, {kind})"
-        )
+        return f"QuadraticProgram(n={self.n}, n_eq={self.n_eq}, n_in={self.n_in}, box={box}, {kind})"

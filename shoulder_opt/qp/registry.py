@@ -53,13 +53,19 @@ class SolverSetupError(SolverError):
         super().__init__(message)
         self.solver = solver
 
+
 _MODULES = ("osqp_backend", "proxqp_backend", "qpsolvers_backend", "casadi_backend")
 
 #: name -> extra that installs it (for the SolverNotFound message)
-_EXTRAS = {name: "pip install shoulder_opt[solvers]"
-           for name in ("daqp", "piqp", "clarabel", "quadprog", "highs")}
-_EXTRAS.update({"osqp": "pip install osqp", "proxqp": "pip install proxsuite",
-                "proxqp_sparse": "pip install proxsuite", "casadi": "pip install casadi"})
+_EXTRAS = {name: "pip install shoulder_opt[solvers]" for name in ("daqp", "piqp", "clarabel", "quadprog", "highs")}
+_EXTRAS.update(
+    {
+        "osqp": "pip install osqp",
+        "proxqp": "pip install proxsuite",
+        "proxqp_sparse": "pip install proxsuite",
+        "casadi": "pip install casadi",
+    }
+)
 
 _TABLE: dict[str, Backend] = {}
 _ALIASES: dict[str, str] = {}
@@ -110,18 +116,21 @@ def resolve(name: str) -> tuple[str, Backend]:
     return key, backend
 
 
-def translate_settings(name: str, backend: Backend, settings: dict[str, Any]
-                       ) -> tuple[dict[str, Any], Accuracy]:
+def translate_settings(name: str, backend: Backend, settings: dict[str, Any]) -> tuple[dict[str, Any], Accuracy]:
     """Solver-specific settings and the :class:`Accuracy` contract of common + pass-through keywords."""
     accuracy = Accuracy.from_settings(settings)
     limits = {k: v for k, v in settings.items() if k in LIMIT_SETTINGS and v is not None}
     dropped = [k for k in limits if k not in backend.supported]
     if dropped:
-        warnings.warn(f"QP solver {name!r} does not support setting(s) {dropped}; ignored",
-                      RuntimeWarning, stacklevel=3)
-    common: dict[str, Any] = {"eps_abs": accuracy.eps_abs, "eps_rel": accuracy.eps_rel,
-                              "eps_gap_abs": accuracy.eps_gap_abs,
-                              "eps_gap_rel": accuracy.eps_gap_rel}
+        warnings.warn(
+            f"QP solver {name!r} does not support setting(s) {dropped}; ignored", RuntimeWarning, stacklevel=3
+        )
+    common: dict[str, Any] = {
+        "eps_abs": accuracy.eps_abs,
+        "eps_rel": accuracy.eps_rel,
+        "eps_gap_abs": accuracy.eps_gap_abs,
+        "eps_gap_rel": accuracy.eps_gap_rel,
+    }
     common.update({k: v for k, v in limits.items() if k in backend.supported})
     out = backend.translate(common)
     for key, value in settings.items():
@@ -133,8 +142,7 @@ def translate_settings(name: str, backend: Backend, settings: dict[str, Any]
     return out, accuracy
 
 
-def make_solver(problem: QuadraticProgram, solver: str = "osqp",
-                **settings: Any) -> ParametricSolver:
+def make_solver(problem: QuadraticProgram, solver: str = "osqp", **settings: Any) -> ParametricSolver:
     """Persistent handle on ``problem`` (see :class:`ParametricSolver`).
 
     Every solve of the handle is checked against the accuracy contract of ``settings``.
@@ -155,17 +163,20 @@ def make_solver(problem: QuadraticProgram, solver: str = "osqp",
         if rejected is not None:
             raise SolverError(
                 f"{name}: setting(s) {sorted(translated)} rejected (the solver also fails to set "
-                f"up a trivial QP with them): {type(rejected).__name__}: {rejected}") from exc
+                f"up a trivial QP with them): {type(rejected).__name__}: {rejected}"
+            ) from exc
         raise SolverSetupError(f"{name}: setup failed on this problem: {reason}", name) from exc
 
 
 #: 1-variable QP with every constraint kind, to tell rejected settings from solver failures
-_PROBE = QuadraticProgram(np.eye(1), np.zeros(1), C=np.eye(1), l=-np.ones(1), u=np.ones(1),
-                          lb=-np.ones(1), ub=np.ones(1))
+_PROBE = QuadraticProgram(
+    np.eye(1), np.zeros(1), C=np.eye(1), l=-np.ones(1), u=np.ones(1), lb=-np.ones(1), ub=np.ones(1)
+)
 
 
-def _settings_rejected(name: str, backend: Backend, translated: dict[str, Any],
-                       accuracy: Accuracy) -> BaseException | None:
+def _settings_rejected(
+    name: str, backend: Backend, translated: dict[str, Any], accuracy: Accuracy
+) -> BaseException | None:
     """The exception the solver raises setting up :data:`_PROBE` with ``translated``, or None."""
     if not translated:
         return None

@@ -22,7 +22,7 @@ import enum
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Any, Union
+from typing import Any
 
 import numpy as np
 
@@ -54,7 +54,7 @@ class QPStatus(str, enum.Enum):
 _INF = float("inf")
 _NAN = float("nan")
 
-ProblemSource = Union[QuadraticProgram, Callable[[], QuadraticProgram]]
+ProblemSource = QuadraticProgram | Callable[[], QuadraticProgram]
 
 
 def primal_residual(prob: QuadraticProgram, x: np.ndarray) -> float:
@@ -62,14 +62,16 @@ def primal_residual(prob: QuadraticProgram, x: np.ndarray) -> float:
     return float(problem_residuals(prob, x, None, None, None)[0])
 
 
-def dual_residual(prob: QuadraticProgram, x: np.ndarray, y: np.ndarray | None,
-                  z: np.ndarray | None, z_box: np.ndarray | None) -> float:
+def dual_residual(
+    prob: QuadraticProgram, x: np.ndarray, y: np.ndarray | None, z: np.ndarray | None, z_box: np.ndarray | None
+) -> float:
     """Inf-norm of ``P x + q + A'y + C'z + z_box`` and of the duals' sign violations."""
     return float(problem_residuals(prob, x, y, z, z_box)[2])
 
 
-def duality_gap(prob: QuadraticProgram, x: np.ndarray, y: np.ndarray | None,
-                z: np.ndarray | None, z_box: np.ndarray | None) -> float:
+def duality_gap(
+    prob: QuadraticProgram, x: np.ndarray, y: np.ndarray | None, z: np.ndarray | None, z_box: np.ndarray | None
+) -> float:
     """qpbenchmark's duality gap ``|x'Px + q'x + b'y + u'z+ + l'z- + ub'z_box+ + lb'z_box-|``.
 
     This is qpsolvers' ``Solution.duality_gap`` with ``G = [C; -C]``, ``h = [u; -l]``
@@ -128,11 +130,16 @@ class QPSolution:
         return src()
 
 
-def failed(status: QPStatus, solver: str, problem: ProblemSource | None = None,
-           iterations: int = -1, setup_time: float = 0.0, solve_time: float = 0.0,
-           info: Any = None) -> QPSolution:
+def failed(
+    status: QPStatus,
+    solver: str,
+    problem: ProblemSource | None = None,
+    iterations: int = -1,
+    setup_time: float = 0.0,
+    solve_time: float = 0.0,
+    info: Any = None,
+) -> QPSolution:
     """Solution object for a solve that gave no ``x`` (a claimed success becomes ``error``)."""
     if status is QPStatus.SOLVED or status is QPStatus.SOLVED_INACCURATE:
         status = QPStatus.ERROR
-    return QPSolution(None, None, None, None, status, iterations, setup_time, solve_time,
-                      solver, info, source=problem)
+    return QPSolution(None, None, None, None, status, iterations, setup_time, solve_time, solver, info, source=problem)

@@ -27,8 +27,7 @@ MM_INFINITY = 9e19
 EQUALITY_GAP = 1e-10
 
 
-def load_maros_meszaros(path: str | Path, split: bool = True
-                        ) -> tuple[QuadraticProgram, float]:
+def load_maros_meszaros(path: str | Path, split: bool = True) -> tuple[QuadraticProgram, float]:
     """Problem and constant objective term ``r`` of one ``.mat`` file.
 
     With ``split=False`` every row stays in ``C`` (``l <= C x <= u``).
@@ -48,11 +47,11 @@ def load_maros_meszaros(path: str | Path, split: bool = True
     u[u >= MM_INFINITY] = np.inf
     n = P.shape[0]
     m = A.shape[0]
-    box_rows = A[m - n:] if m >= n else None
+    box_rows = A[m - n :] if m >= n else None
     if not split or box_rows is None or (box_rows != sp.eye(n, format="csr")).nnz:
         return QuadraticProgram(P, q, C=A.tocsc(), l=l, u=u), r
-    lb, ub = l[m - n:], u[m - n:]
-    Cm, lc, uc = A[:m - n], l[:m - n], u[:m - n]
+    lb, ub = l[m - n :], u[m - n :]
+    Cm, lc, uc = A[: m - n], l[: m - n], u[: m - n]
     is_eq = (uc - lc) < EQUALITY_GAP
     kwargs: dict[str, object] = {"lb": lb, "ub": ub}
     if is_eq.any():

@@ -53,8 +53,8 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
     def one_shot(solver, Ji, ti):
         return qpsolvers.solve_qp(P, q, A=Ji.T, b=ti, lb=lo, ub=hi, solver=solver)
 
-    calls_jac = [(j, t) for j, t in zip(J[:n_call], T[:n_call])]
-    calls_ang = [(a, t) for a, t in zip(A[:n_call], T[:n_call])]
+    calls_jac = [(j, t) for j, t in zip(J[:n_call], T[:n_call], strict=False)]
+    calls_ang = [(a, t) for a, t in zip(A[:n_call], T[:n_call], strict=False)]
     trial, skipped = {}, {}
     with warnings.catch_warnings(), native_output_silenced():
         warnings.simplefilter("ignore")
@@ -66,7 +66,9 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
         # the peer is daqp when installed (the fastest in every full run so far): a peer picked by a
         # 40-call trial changes between runs on a shared machine and makes ratios incomparable
         fastest = "daqp" if "daqp" in trial else min(trial, key=trial.get)
-        err_qps = max(np.abs(one_shot(fastest, Ji, ti) - alloc.solve_jacobian(Ji, ti).forces).max() for Ji, ti in calls_jac[:200])
+        err_qps = max(
+            np.abs(one_shot(fastest, Ji, ti) - alloc.solve_jacobian(Ji, ti).forces).max() for Ji, ti in calls_jac[:200]
+        )
     methods = {
         "qpsolvers": (lambda Ji, ti: one_shot(fastest, Ji, ti), calls_jac),
         "qpsolvers_with_jacobian": (lambda a, ti: one_shot(fastest, robot.jacobian(a), ti), calls_ang),
@@ -85,11 +87,13 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
     med = {k: float(np.median(np.concatenate(v))) for k, v in times.items()}
 
     def ratio(peer, mine):
-        per_round = [float(np.median(p) / np.median(m)) for p, m in zip(times[peer], times[mine])]
+        per_round = [float(np.median(p) / np.median(m)) for p, m in zip(times[peer], times[mine], strict=False)]
         return {"pooled": med[peer] / med[mine], "round_min": min(per_round), "round_max": max(per_round)}
 
-    ratios = {"solve_jacobian_vs_qpsolvers": ratio("qpsolvers", "solve_jacobian"),
-                  "solve_vs_qpsolvers_with_jacobian": ratio("qpsolvers_with_jacobian", "solve")}
+    ratios = {
+        "solve_jacobian_vs_qpsolvers": ratio("qpsolvers", "solve_jacobian"),
+        "solve_vs_qpsolvers_with_jacobian": ratio("qpsolvers_with_jacobian", "solve"),
+    }
     by_objective = {}
     for obj in OBJECTIVES:
         al = ForceAllocator(robot, AllocationSpec(objective=obj))
@@ -109,7 +113,9 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
         t0 = time.perf_counter()
         res = [qa.solve_jacobian(Ji, ti) for Ji, ti in sub]
         dt = (time.perf_counter() - t0) / len(sub)
-        err = max(np.abs(r.forces - alloc.solve_jacobian(Ji, ti).forces).max() for r, (Ji, ti) in zip(res, sub))
+        err = max(
+            np.abs(r.forces - alloc.solve_jacobian(Ji, ti).forces).max() for r, (Ji, ti) in zip(res, sub, strict=False)
+        )
         ok = sum(r.status == "optimal" for r in res)
         qp_rows[s] = {"per_call_s": dt, "max_force_diff_N": float(err), "optimal": int(ok), "samples": len(sub)}
 
@@ -118,16 +124,29 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
     for obj in OBJECTIVES:
         al = ForceAllocator(robot, AllocationSpec(objective=obj))
         al.solve_batch(A[:100], T[:100])
-        batch[obj] = {"from_angles": n_batch / best_of(lambda al=al: al.solve_batch(A, T), 3),
-                          "precomputed_J": n_batch / best_of(lambda al=al: al.solve_batch_jacobian(J, T), 3)}
+        batch[obj] = {
+            "from_angles": n_batch / best_of(lambda al=al: al.solve_batch(A, T), 3),
+            "precomputed_J": n_batch / best_of(lambda al=al: al.solve_batch_jacobian(J, T), 3),
+        }
     Bt = alloc.solve_batch(A[:n_call], T[:n_call])
     err_batch = float(np.abs(Bt.forces - np.array([alloc.solve(a, t).forces for a, t in calls_ang])).max())
 
     info = machine_info()
-    data = {"info": info, "rounds": rounds, "per_call_median_s": med, "ratios": ratios, "per_call_by_objective_s": by_objective,
-                "qpsolvers_fastest": fastest, "qpsolvers_trial_median_s": trial, "qpsolvers_skipped": skipped,
-                "qpsolvers_max_force_diff_N": float(err_qps), "qp_path": qp_rows, "batch_n": n_batch, "batch_per_second": batch,
-                "batch_vs_per_call_max_diff_N": err_batch}
+    data = {
+        "info": info,
+        "rounds": rounds,
+        "per_call_median_s": med,
+        "ratios": ratios,
+        "per_call_by_objective_s": by_objective,
+        "qpsolvers_fastest": fastest,
+        "qpsolvers_trial_median_s": trial,
+        "qpsolvers_skipped": skipped,
+        "qpsolvers_max_force_diff_N": float(err_qps),
+        "qp_path": qp_rows,
+        "batch_n": n_batch,
+        "batch_per_second": batch,
+        "batch_vs_per_call_max_diff_N": err_batch,
+    }
 
     def rr(key):
         r = ratios[key]
@@ -145,7 +164,8 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
         f"| `robot.jacobian` + qpsolvers '{fastest}' | {us(med['qpsolvers_with_jacobian'])} | 1 |",
         "",
         f"Target: exact path >= 5x faster per call than qpsolvers. qpsolvers vs exact: max force difference {err_qps:.1e} N.",
-        "qpsolvers trial (40 calls each, median): " + ", ".join(f"{k} {us(v)}" for k, v in sorted(trial.items(), key=lambda kv: kv[1]))
+        "qpsolvers trial (40 calls each, median): "
+        + ", ".join(f"{k} {us(v)}" for k, v in sorted(trial.items(), key=lambda kv: kv[1]))
         + ("; skipped: " + ", ".join(f"{k} ({v})" for k, v in skipped.items()) if skipped else ""),
         "",
         "| `solve_jacobian` per call by objective | time |",
@@ -159,14 +179,27 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
         if "error" in row:
             body.append(f"| {s} | - | - | {row['error']} | - |")
         else:
-            body.append(f"| {s} | {us(row['per_call_s'])} | {row['per_call_s'] / med['solve_jacobian']:.0f}x slower | "
-                        f"{row['max_force_diff_N']:.1e} | {row['optimal']}/{row['samples']} |")
+            body.append(
+                f"| {s} | {us(row['per_call_s'])} | {row['per_call_s'] / med['solve_jacobian']:.0f}x slower | "
+                f"{row['max_force_diff_N']:.1e} | {row['optimal']}/{row['samples']} |"
+            )
     body += ["", f"| batched exact path, N = {n_batch} [1/s] | from angles | J given |", "|---|---|---|"]
     body += [f"| {obj} | {row['from_angles']:,.0f} | {row['precomputed_J']:,.0f} |" for obj, row in batch.items()]
-    body += ["", f"Target: >= 1,000,000 allocations per second batched. Batch vs per-call max difference {err_batch:.1e} N.",
-             "", f"Regenerate: `shoulder-opt bench --set allocation-speed{' --quick' if quick else ''}`."]
+    body += [
+        "",
+        f"Target: >= 1,000,000 allocations per second batched. Batch vs per-call max difference {err_batch:.1e} N.",
+        "",
+        f"Regenerate: `shoulder-opt bench --set allocation-speed{' --quick' if quick else ''}`.",
+    ]
     print("\n".join(body))
-    headline = {"qpsolvers / solve_jacobian per call": ratios["solve_jacobian_vs_qpsolvers"]["pooled"],
-                "(jacobian + qpsolvers) / solve per call": ratios["solve_vs_qpsolvers_with_jacobian"]["pooled"]}
-    return write_report(out_dir, f"{NAME}_quick" if quick else NAME, header_lines("Force-allocation benchmark", info) + body,
-                        data, headline)
+    headline = {
+        "qpsolvers / solve_jacobian per call": ratios["solve_jacobian_vs_qpsolvers"]["pooled"],
+        "(jacobian + qpsolvers) / solve per call": ratios["solve_vs_qpsolvers_with_jacobian"]["pooled"],
+    }
+    return write_report(
+        out_dir,
+        f"{NAME}_quick" if quick else NAME,
+        header_lines("Force-allocation benchmark", info) + body,
+        data,
+        headline,
+    )

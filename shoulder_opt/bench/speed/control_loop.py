@@ -51,24 +51,39 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
     for _ in range(rounds):
         qp = ClosedLoopSimulation(robot, traj, TrackingMPC(robot, TrackingProblem(horizon=20))).run(dur)
         nl = ClosedLoopSimulation(robot, traj, NonlinearMPC(robot, TrackingProblem(horizon=20))).run(dur)  # same window
-        paired.append({"qp_mpc_median_ms": float(np.median(qp.mpc_time) * 1e3),
-                       "qp_step_median_ms": float(np.median(qp.step_time) * 1e3),
-                       "qp_step_p99_ms": float(np.percentile(qp.step_time, 99) * 1e3),
-                       "nmpc_median_ms": float(np.median(nl.mpc_time) * 1e3),
-                       "ratio": float(np.median(nl.mpc_time) / np.median(qp.mpc_time)),
-                       "qp_rms_error_deg": qp.summary()["rms_error_deg"],
-                       "nmpc_rms_error_deg": nl.summary()["rms_error_deg"]})
+        paired.append(
+            {
+                "qp_mpc_median_ms": float(np.median(qp.mpc_time) * 1e3),
+                "qp_step_median_ms": float(np.median(qp.step_time) * 1e3),
+                "qp_step_p99_ms": float(np.percentile(qp.step_time, 99) * 1e3),
+                "nmpc_median_ms": float(np.median(nl.mpc_time) * 1e3),
+                "ratio": float(np.median(nl.mpc_time) / np.median(qp.mpc_time)),
+                "qp_rms_error_deg": qp.summary()["rms_error_deg"],
+                "nmpc_rms_error_deg": nl.summary()["rms_error_deg"],
+            }
+        )
     for N in (10, 20, 40):
         # the run with the median MPC median of `rounds` runs (a real run: coherent columns)
-        runs = sorted((ClosedLoopSimulation(robot, traj, TrackingMPC(robot, TrackingProblem(horizon=N))).run(dur) for _ in range(rounds)),
-                      key=lambda r: float(np.median(r.mpc_time)))
+        runs = sorted(
+            (
+                ClosedLoopSimulation(robot, traj, TrackingMPC(robot, TrackingProblem(horizon=N))).run(dur)
+                for _ in range(rounds)
+            ),
+            key=lambda r: float(np.median(r.mpc_time)),
+        )
         res = runs[len(runs) // 2]
         it = res.iterations
-        rows[f"qp osqp N={N}"] = {"estimator": _stats(res.estimator_time), "mpc": _stats(res.mpc_time),
-                                  "allocation": _stats(res.allocation_time), "step": _stats(res.step_time),
-                                  "rms_error_deg": res.summary()["rms_error_deg"], "components": res.components,
-                                  "iterations_median": float(np.median(it)),
-                                  "iterations_p99": float(np.percentile(it, 99)), "iterations_max": int(np.max(it))}
+        rows[f"qp osqp N={N}"] = {
+            "estimator": _stats(res.estimator_time),
+            "mpc": _stats(res.mpc_time),
+            "allocation": _stats(res.allocation_time),
+            "step": _stats(res.step_time),
+            "rms_error_deg": res.summary()["rms_error_deg"],
+            "components": res.components,
+            "iterations_median": float(np.median(it)),
+            "iterations_p99": float(np.percentile(it, 99)),
+            "iterations_max": int(np.max(it)),
+        }
     for solver in SOLVERS:
         for form in ("sparse", "condensed"):
             key = f"qp {solver} {form} N=20"
@@ -78,11 +93,17 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
                 rows[key] = {"error": str(exc)[:80]}
                 continue
             res = ClosedLoopSimulation(robot, traj, mpc, estimator="truth", allocator=None, dynamics=None).run(
-                0.5 if quick else 1.0)
+                0.5 if quick else 1.0
+            )
             rows[key] = {"mpc": _stats(res.mpc_time), "rms_error_deg": res.summary(settle_time=0.2)["rms_error_deg"]}
-    res = ClosedLoopSimulation(robot, traj, NonlinearMPC(robot, TrackingProblem(horizon=20))).run(dur)  # same window as the QP rows
-    rows["nmpc ipopt N=20"] = {"mpc": _stats(res.mpc_time), "step": _stats(res.step_time),
-                               "rms_error_deg": res.summary()["rms_error_deg"]}
+    res = ClosedLoopSimulation(robot, traj, NonlinearMPC(robot, TrackingProblem(horizon=20))).run(
+        dur
+    )  # same window as the QP rows
+    rows["nmpc ipopt N=20"] = {
+        "mpc": _stats(res.mpc_time),
+        "step": _stats(res.step_time),
+        "rms_error_deg": res.summary()["rms_error_deg"],
+    }
     # the same QP one-shot through qpsolvers (rebuilt each call, no warm start)
     prob = TrackingMPC(robot, TrackingProblem(horizon=20)).build_qp(traj.angles(0.5), traj.horizon(0.5, 0.01, 20))
     G = sp.vstack((prob.C, -prob.C), format="csc")
@@ -97,36 +118,62 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
     rows[ONE_SHOT] = {"mpc": _stats(ts)}
     qp20 = rows["qp osqp N=20"]["mpc"]["median_ms"]
     ratios = {
-        f"nmpc_ipopt / qp_mpc (median MPC time, N=20; median of {rounds} paired rounds)":
-            float(np.median([p["ratio"] for p in paired])),
-        "nmpc_ipopt / qp_mpc (median MPC time, N=20; table rows below)": rows["nmpc ipopt N=20"]["mpc"]["median_ms"] / qp20,
+        f"nmpc_ipopt / qp_mpc (median MPC time, N=20; median of {rounds} paired rounds)": float(
+            np.median([p["ratio"] for p in paired])
+        ),
+        "nmpc_ipopt / qp_mpc (median MPC time, N=20; table rows below)": rows["nmpc ipopt N=20"]["mpc"]["median_ms"]
+        / qp20,
         "qpsolvers one-shot / qp_mpc handle (median, N=20)": rows[ONE_SHOT]["mpc"]["median_ms"] / qp20,
     }
     info = machine_info()
     data = {"info": info, "rows": rows, "ratios": ratios, "paired_rounds": paired}
     nan = float("nan")
-    body = [(f"figure-eight 20 deg / 4 s, {dur:g} s closed loop, shared machine; rows 'qp osqp N=..': the median of "
-            f"{rounds} runs"), "",
-            "| case | MPC median / p99 / max [ms] | whole step median / p99 [ms] | RMS error [deg] |", "|---|---|---|---|"]
+    body = [
+        (
+            f"figure-eight 20 deg / 4 s, {dur:g} s closed loop, shared machine; rows 'qp osqp N=..': the median of "
+            f"{rounds} runs"
+        ),
+        "",
+        "| case | MPC median / p99 / max [ms] | whole step median / p99 [ms] | RMS error [deg] |",
+        "|---|---|---|---|",
+    ]
     for k, r in rows.items():
         m, s = r.get("mpc", {}), r.get("step", {})
         if "error" in r:
             body.append(f"| {k} | {r['error']} | - | - |")
             continue
-        body.append(f"| {k} | {m['median_ms']:.3f} / {m['p99_ms']:.3f} / {m['max_ms']:.3f} | "
-                    f"{s.get('median_ms', nan):.3f} / {s.get('p99_ms', nan):.3f} | {r.get('rms_error_deg', nan):.4f} |")
+        body.append(
+            f"| {k} | {m['median_ms']:.3f} / {m['p99_ms']:.3f} / {m['max_ms']:.3f} | "
+            f"{s.get('median_ms', nan):.3f} / {s.get('p99_ms', nan):.3f} | {r.get('rms_error_deg', nan):.4f} |"
+        )
     body += ["", "Ratios (same run):", ""] + [f"- {k}: {v:.1f}x" for k, v in ratios.items()]
-    body += ["", "Paired rounds (QP MPC N=20 then NMPC N=20, full loop: estimator + MPC + allocation hook):", "",
-             ("| round | QP MPC median [ms] | QP whole step median / p99 [ms] | NMPC median [ms] | NMPC / QP | "
-             "RMS error QP / NMPC [deg] |"), "|---|---|---|---|---|---|"]
+    body += [
+        "",
+        "Paired rounds (QP MPC N=20 then NMPC N=20, full loop: estimator + MPC + allocation hook):",
+        "",
+        (
+            "| round | QP MPC median [ms] | QP whole step median / p99 [ms] | NMPC median [ms] | NMPC / QP | "
+            "RMS error QP / NMPC [deg] |"
+        ),
+        "|---|---|---|---|---|---|",
+    ]
     for i, p in enumerate(paired):
-        body.append(f"| {i + 1} | {p['qp_mpc_median_ms']:.3f} | {p['qp_step_median_ms']:.3f} / {p['qp_step_p99_ms']:.3f} | "
-                    f"{p['nmpc_median_ms']:.3f} | {p['ratio']:.1f}x | {p['qp_rms_error_deg']:.4f} / "
-                    f"{p['nmpc_rms_error_deg']:.4f} |")
+        body.append(
+            f"| {i + 1} | {p['qp_mpc_median_ms']:.3f} | {p['qp_step_median_ms']:.3f} / {p['qp_step_p99_ms']:.3f} | "
+            f"{p['nmpc_median_ms']:.3f} | {p['ratio']:.1f}x | {p['qp_rms_error_deg']:.4f} / "
+            f"{p['nmpc_rms_error_deg']:.4f} |"
+        )
     r20 = rows["qp osqp N=20"]
-    body += ["", (f"OSQP iterations per step (N = 20): median {r20['iterations_median']:g}, p99 {r20['iterations_p99']:g}, "
-             f"max {r20['iterations_max']}."), "",
-             f"Regenerate: `shoulder-opt bench --set loop{' --quick' if quick else ''}`."]
+    body += [
+        "",
+        (
+            f"OSQP iterations per step (N = 20): median {r20['iterations_median']:g}, p99 {r20['iterations_p99']:g}, "
+            f"max {r20['iterations_max']}."
+        ),
+        "",
+        f"Regenerate: `shoulder-opt bench --set loop{' --quick' if quick else ''}`.",
+    ]
     print("\n".join(body))
-    return write_report(out_dir, f"{NAME}_quick" if quick else NAME, header_lines("Control loop timing", info) + body,
-                        data, ratios)
+    return write_report(
+        out_dir, f"{NAME}_quick" if quick else NAME, header_lines("Control loop timing", info) + body, data, ratios
+    )

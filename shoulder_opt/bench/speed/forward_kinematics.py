@@ -65,7 +65,7 @@ def reference_minimiser(robot: HydraulicShoulder, L: np.ndarray, A0: np.ndarray,
     for _ in range(steps):
         r = robot.inverse_kinematics(A) - L
         Jx = robot.jacobian(A) @ euler_rate_matrix(A)  # dl/dangles
-        A -= np.array([np.linalg.lstsq(j, ri, rcond=None)[0] for j, ri in zip(Jx, r)])
+        A -= np.array([np.linalg.lstsq(j, ri, rcond=None)[0] for j, ri in zip(Jx, r, strict=False)])
     return A
 
 
@@ -93,7 +93,7 @@ def _paired(robot: HydraulicShoulder, Ll: list, x0s: list, lsq_kw: dict, sp_kw: 
             blk[fn][k] = pc() - t0
     itl = {run_lsq: np.empty(n), run_sp: np.empty(n)}
     for k in range(n):
-        for fn in ((run_lsq, run_sp) if k % 2 == 0 else (run_sp, run_lsq)):
+        for fn in (run_lsq, run_sp) if k % 2 == 0 else (run_sp, run_lsq):
             t0 = pc()
             fn(k)
             itl[fn][k] = pc() - t0
@@ -172,16 +172,21 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
         }
         rows.append(row)
         ti, lo = row["tight"], row["loose"]
-        print(f"sigma={sigma:g} m: closed form {row['closed_form_us']:.1f} us, lsq {row['lsq_us']:.1f} us, "
-              f"update median {row['update_median_us']:.1f} us, batch {row['batch_samples_per_s']:.0f} /s; "
-              f"scipy/lsq tight {ti['scipy_over_lsq']:.1f}x (interleaved {ti['interleaved_scipy_over_lsq']:.1f}x), "
-              f"loose {lo['scipy_over_lsq']:.1f}x (interleaved {lo['interleaved_scipy_over_lsq']:.1f}x), "
-              f"user {row['user']['scipy_over_lsq']:.1f}x", flush=True)
+        print(
+            f"sigma={sigma:g} m: closed form {row['closed_form_us']:.1f} us, lsq {row['lsq_us']:.1f} us, "
+            f"update median {row['update_median_us']:.1f} us, batch {row['batch_samples_per_s']:.0f} /s; "
+            f"scipy/lsq tight {ti['scipy_over_lsq']:.1f}x (interleaved {ti['interleaved_scipy_over_lsq']:.1f}x), "
+            f"loose {lo['scipy_over_lsq']:.1f}x (interleaved {lo['interleaved_scipy_over_lsq']:.1f}x), "
+            f"user {row['user']['scipy_over_lsq']:.1f}x",
+            flush=True,
+        )
     info = machine_info()
     data = {"info": info, "poses": poses, "batch": batch, "rows": rows}
     body = [
-        (f"{poses} random workspace poses per noise level (estimator: {len(Lt0)}-sample 1 kHz trajectory); "
-        f"batch of {batch} (best of 3). Times per call on a shared machine: compare the ratios measured in the same run."),
+        (
+            f"{poses} random workspace poses per noise level (estimator: {len(Lt0)}-sample 1 kHz trajectory); "
+            f"batch of {batch} (best of 3). Times per call on a shared machine: compare the ratios measured in the same run."
+        ),
         "",
         "scipy = `scipy.optimize.least_squares` on `robot.inverse_kinematics(x) - l` (trf, 2-point Jacobian) from the",
         "closed-form start (computed outside the timing; the library's time includes its own closed form).",
@@ -200,28 +205,43 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
     for r in rows:
         for name in PAIRINGS:
             p = r[name]
-            body.append(f"| {r['sigma_m']:g} | {name} | {p['lsq_us']:.1f} | {p['scipy_us']:.0f} | {p['scipy_over_lsq']:.1f} | "
-                        f"{p['interleaved_scipy_over_lsq']:.1f} | {p['lsq_max_err_vs_ref_rad']:.1e} | "
-                        f"{p['scipy_max_err_vs_ref_rad']:.1e} |")
+            body.append(
+                f"| {r['sigma_m']:g} | {name} | {p['lsq_us']:.1f} | {p['scipy_us']:.0f} | {p['scipy_over_lsq']:.1f} | "
+                f"{p['interleaved_scipy_over_lsq']:.1f} | {p['lsq_max_err_vs_ref_rad']:.1e} | "
+                f"{p['scipy_max_err_vs_ref_rad']:.1e} |"
+            )
     body += [
         "",
         "Other paths (same run; mean per call):",
         "",
-        ("| sigma [m] | closed form [us] | lsq [us] | update mean [us] (target < 50) | update median / p90 [us] | "
-        "batch [samples/s] | err cf [rad] | err lsq [rad] | err update [rad] | update faults flagged |"),
+        (
+            "| sigma [m] | closed form [us] | lsq [us] | update mean [us] (target < 50) | update median / p90 [us] | "
+            "batch [samples/s] | err cf [rad] | err lsq [rad] | err update [rad] | update faults flagged |"
+        ),
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        body.append(f"| {r['sigma_m']:g} | {r['closed_form_us']:.1f} | {r['lsq_us']:.1f} | {r['update_us']:.1f} | "
-                    f"{r['update_median_us']:.1f} / {r['update_p90_us']:.1f} | {r['batch_samples_per_s']:.0f} | "
-                    f"{r['closed_form_mean_err_rad']:.2e} | {r['lsq_mean_err_rad']:.2e} | {r['update_mean_err_rad']:.2e} | "
-                    f"{r['update_faults_flagged']} |")
-    body += ["", "err cf / lsq / update: mean |angles - true pose| (noise included).", "",
-             f"Regenerate: `shoulder-opt bench --set fk{' --quick' if quick else ''}`."]
+        body.append(
+            f"| {r['sigma_m']:g} | {r['closed_form_us']:.1f} | {r['lsq_us']:.1f} | {r['update_us']:.1f} | "
+            f"{r['update_median_us']:.1f} / {r['update_p90_us']:.1f} | {r['batch_samples_per_s']:.0f} | "
+            f"{r['closed_form_mean_err_rad']:.2e} | {r['lsq_mean_err_rad']:.2e} | {r['update_mean_err_rad']:.2e} | "
+            f"{r['update_faults_flagged']} |"
+        )
+    body += [
+        "",
+        "err cf / lsq / update: mean |angles - true pose| (noise included).",
+        "",
+        f"Regenerate: `shoulder-opt bench --set fk{' --quick' if quick else ''}`.",
+    ]
     ratios = {}
     for r in rows:
         for name in PAIRINGS:
             ratios[f"sigma={r['sigma_m']:g} {name}: scipy / lsq (block)"] = r[name]["scipy_over_lsq"]
             ratios[f"sigma={r['sigma_m']:g} {name}: scipy / lsq (interleaved)"] = r[name]["interleaved_scipy_over_lsq"]
-    return write_report(out_dir, f"{NAME}_quick" if quick else NAME, header_lines("Forward kinematics benchmark", info) + body,
-                        data, ratios)
+    return write_report(
+        out_dir,
+        f"{NAME}_quick" if quick else NAME,
+        header_lines("Forward kinematics benchmark", info) + body,
+        data,
+        ratios,
+    )

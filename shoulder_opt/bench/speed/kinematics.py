@@ -55,9 +55,11 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
         fk_r.append(per_call_times(robot.forward_kinematics, calls_l))
         lsq_r.append(per_call_times(lsq, calls_l[:n_lsq]))
     t_fk, t_lsq = np.concatenate(fk_r), np.concatenate(lsq_r)
-    per_round = [float(np.median(b) / np.median(a)) for a, b in zip(fk_r, lsq_r)]
-    err_fk = max(np.max(np.abs(robot.forward_kinematics(l).angles - a)) for l, a in zip(L[:n_lsq], A[:n_lsq]))
-    err_lsq = max(np.max(np.abs(lsq(l).x - a)) for l, a in zip(L[:100], A[:100]))
+    per_round = [float(np.median(b) / np.median(a)) for a, b in zip(fk_r, lsq_r, strict=False)]
+    err_fk = max(
+        np.max(np.abs(robot.forward_kinematics(l).angles - a)) for l, a in zip(L[:n_lsq], A[:n_lsq], strict=False)
+    )
+    err_lsq = max(np.max(np.abs(lsq(l).x - a)) for l, a in zip(L[:100], A[:100], strict=False))
 
     b_ik = best_of(lambda: robot.inverse_kinematics(A))
     b_fk = best_of(lambda: robot.forward_kinematics_batch(L))
@@ -90,9 +92,11 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
         f"| Jacobian | {us(med['jac'])} | {us(p90['jac'])} |",
         f"| scipy least_squares FK (peer, {n_lsq} poses) | {us(med['lsq'])} | {us(p90['lsq'])} |",
         "",
-        (f"**Closed-form FK is {ratio:.0f}x faster per call than scipy least_squares** ({min(per_round):.0f}-"
-        f"{max(per_round):.0f}x over the rounds; target >= 100x). Max angle error {err_fk:.1e} rad (closed form) vs "
-        f"{err_lsq:.1e} rad (least_squares, tol 1e-12)."),
+        (
+            f"**Closed-form FK is {ratio:.0f}x faster per call than scipy least_squares** ({min(per_round):.0f}-"
+            f"{max(per_round):.0f}x over the rounds; target >= 100x). Max angle error {err_fk:.1e} rad (closed form) vs "
+            f"{err_lsq:.1e} rad (least_squares, tol 1e-12)."
+        ),
         "",
         f"| batch, N = {n_batch} | per second |",
         "|---|---|",
@@ -105,5 +109,10 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
         f"Regenerate: `shoulder-opt bench --set kinematics{' --quick' if quick else ''}`.",
     ]
     print("\n".join(body))
-    return write_report(out_dir, f"{NAME}_quick" if quick else NAME, header_lines("Kinematics benchmark", info) + body,
-                        data, {"least_squares / fk per call": ratio})
+    return write_report(
+        out_dir,
+        f"{NAME}_quick" if quick else NAME,
+        header_lines("Kinematics benchmark", info) + body,
+        data,
+        {"least_squares / fk per call": ratio},
+    )

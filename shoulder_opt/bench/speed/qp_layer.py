@@ -82,7 +82,7 @@ def build_mpc(N: int = 20):
         b[:nx] = Ad @ x0k
         l = np.concatenate([-ymax * np.ones(2 * N), -du])
         u = np.concatenate([ymax * np.ones(2 * N), du])
-        l[2 * N:2 * N + nu] += 0.0  # u_{-1} = 0
+        l[2 * N : 2 * N + nu] += 0.0  # u_{-1} = 0
         umax = 2.0 + 0.5 * np.sin(0.1 * k)
         lb = np.concatenate([-5.0 * np.ones(nX), -umax * np.ones(nU)])
         ub = np.concatenate([5.0 * np.ones(nX), umax * np.ones(nU)])
@@ -95,8 +95,11 @@ def build_mpc(N: int = 20):
 
 def pct(a) -> dict:
     a = np.asarray(a)
-    return {"median_us": float(np.median(a) * 1e6), "p90_us": float(np.percentile(a, 90) * 1e6),
-            "mean_us": float(np.mean(a) * 1e6)}
+    return {
+        "median_us": float(np.median(a) * 1e6),
+        "p90_us": float(np.percentile(a, 90) * 1e6),
+        "mean_us": float(np.mean(a) * 1e6),
+    }
 
 
 def proxqp_settings(qp, settings: dict) -> None:
@@ -111,8 +114,7 @@ def measure(samples: int) -> dict:
     prob, sample = build_mpc()
     n, n_eq, n_in = prob.n, prob.n_eq, prob.n_in
     data = [sample(k) for k in range(samples)]
-    stacked = [(q, np.concatenate([b, l, lb]), np.concatenate([b, u, ub]))
-               for q, b, l, u, lb, ub in data]
+    stacked = [(q, np.concatenate([b, l, lb]), np.concatenate([b, u, ub])) for q, b, l, u, lb, ub in data]
     settings = {"eps_abs": EPS, "eps_rel": EPS}
     # the raw loops get the settings the handle's backend gets (the translated contract)
     native = {name: translate_settings(name, resolve(name)[1], settings)[0] for name in ("osqp", "proxqp")}
@@ -120,8 +122,15 @@ def measure(samples: int) -> dict:
     # --- raw OSQP --------------------------------------------------------------------------
     Ast = sp.vstack([prob.A, prob.C, sp.eye(n)]).tocsc()
     raw_osqp = osqp.OSQP()
-    raw_osqp.setup(sp.triu(prob.P, format="csc"), np.array(prob.q), Ast, stacked[0][1],
-                   stacked[0][2], verbose=False, **native["osqp"])
+    raw_osqp.setup(
+        sp.triu(prob.P, format="csc"),
+        np.array(prob.q),
+        Ast,
+        stacked[0][1],
+        stacked[0][2],
+        verbose=False,
+        **native["osqp"],
+    )
     h_osqp = make_solver(prob, "osqp", **settings)
     # --- raw ProxQP sparse (box as rows) and dense (native box) ------------------------------
     Cst = sp.vstack([prob.C, sp.eye(n)]).tocsc()
@@ -136,9 +145,17 @@ def measure(samples: int) -> dict:
     h_pxs.solve()
     raw_pxd = proxqp.dense.QP(n, n_eq, n_in, True)
     proxqp_settings(raw_pxd, native["proxqp"])
-    raw_pxd.init(prob.P.toarray(), np.array(prob.q), prob.A.toarray(), np.array(prob.b),
-                 prob.C.toarray(), np.array(prob.l), np.array(prob.u), np.array(prob.lb),
-                 np.array(prob.ub))
+    raw_pxd.init(
+        prob.P.toarray(),
+        np.array(prob.q),
+        prob.A.toarray(),
+        np.array(prob.b),
+        prob.C.toarray(),
+        np.array(prob.l),
+        np.array(prob.u),
+        np.array(prob.lb),
+        np.array(prob.ub),
+    )
     raw_pxd.solve()
     raw_pxd.settings.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
     h_pxd = make_solver(prob, "proxqp", **settings)
@@ -147,12 +164,24 @@ def measure(samples: int) -> dict:
     G = sp.vstack([prob.C, -prob.C]).tocsc()
     hs = [np.concatenate([u, -l]) for _, _, l, u, _, _ in data]
 
-    t = {k: [] for k in ("osqp_raw", "osqp_handle", "pxs_raw", "pxs_handle", "pxd_raw",
-                         "pxd_handle", "qpsolvers_osqp", "qpsolvers_proxqp")}
+    t = {
+        k: []
+        for k in (
+            "osqp_raw",
+            "osqp_handle",
+            "pxs_raw",
+            "pxs_handle",
+            "pxd_raw",
+            "pxd_handle",
+            "qpsolvers_osqp",
+            "qpsolvers_proxqp",
+        )
+    }
     iters = {k: [] for k in ("osqp_raw", "osqp_handle")}
     maxdiff = {"osqp": 0.0, "proxqp_sparse": 0.0, "proxqp": 0.0}
     pc = time.perf_counter
     n_qps = min(samples, 300)
+
     def pair(k, raw_fn, handle_fn, key):
         """Time raw and handle on sample k; alternate which goes first (cache-order bias)."""
         order = (raw_fn, handle_fn) if k % 2 == 0 else (handle_fn, raw_fn)
@@ -193,8 +222,7 @@ def measure(samples: int) -> dict:
             h_pxd.update(q=q, b=b, l=l, u=u, lb=lb, ub=ub)
             return h_pxd.solve()
 
-        return {"osqp": (osqp_raw, osqp_handle), "pxs": (pxs_raw, pxs_handle),
-                "pxd": (pxd_raw, pxd_handle)}
+        return {"osqp": (osqp_raw, osqp_handle), "pxs": (pxs_raw, pxs_handle), "pxd": (pxd_raw, pxd_handle)}
 
     # one block per solver (as in an MPC process, which keeps one solver hot); inside a block
     # raw and handle alternate on the same sample sequence
@@ -207,11 +235,9 @@ def measure(samples: int) -> dict:
                 iters["osqp_handle"].append(s.iterations)
                 maxdiff["osqp"] = max(maxdiff["osqp"], float(np.abs(r.x - s.x).max()))
             elif key == "pxs":
-                maxdiff["proxqp_sparse"] = max(maxdiff["proxqp_sparse"],
-                                               float(np.abs(raw_pxs.results.x - s.x).max()))
+                maxdiff["proxqp_sparse"] = max(maxdiff["proxqp_sparse"], float(np.abs(raw_pxs.results.x - s.x).max()))
             else:
-                maxdiff["proxqp"] = max(maxdiff["proxqp"],
-                                        float(np.abs(raw_pxd.results.x - s.x).max()))
+                maxdiff["proxqp"] = max(maxdiff["proxqp"], float(np.abs(raw_pxd.results.x - s.x).max()))
 
     with warnings.catch_warnings(), native_output_silenced():
         warnings.simplefilter("ignore")
@@ -244,40 +270,60 @@ def measure(samples: int) -> dict:
         "proxqp_sparse handle/raw (median of paired per-sample ratios)": paired("pxs"),
         "proxqp dense handle/raw (median of paired per-sample ratios)": paired("pxd"),
         "qpsolvers(osqp)/osqp handle (median)": med["qpsolvers_osqp"] / med["osqp_handle"],
-        "qpsolvers(proxqp)/proxqp_sparse handle (median)":
-            med["qpsolvers_proxqp"] / med["pxs_handle"],
-        "qpsolvers(proxqp)/proxqp dense handle (median)":
-            med["qpsolvers_proxqp"] / med["pxd_handle"],
+        "qpsolvers(proxqp)/proxqp_sparse handle (median)": med["qpsolvers_proxqp"] / med["pxs_handle"],
+        "qpsolvers(proxqp)/proxqp dense handle (median)": med["qpsolvers_proxqp"] / med["pxd_handle"],
     }
     return {
-        "problem": {"n": n, "n_eq": n_eq, "n_in": n_in, "n_box": n,
-                    "nnz_P": int(prob.P.nnz), "nnz_A": int(prob.A.nnz),
-                    "nnz_C": int(prob.C.nnz)},
-        "samples": samples, "qpsolvers_samples": n_qps, "eps": EPS,
-        "timings": stats, "ratios": ratios,
+        "problem": {
+            "n": n,
+            "n_eq": n_eq,
+            "n_in": n_in,
+            "n_box": n,
+            "nnz_P": int(prob.P.nnz),
+            "nnz_A": int(prob.A.nnz),
+            "nnz_C": int(prob.C.nnz),
+        },
+        "samples": samples,
+        "qpsolvers_samples": n_qps,
+        "eps": EPS,
+        "timings": stats,
+        "ratios": ratios,
         "osqp_iterations_median": {k: float(np.median(v)) for k, v in iters.items()},
         "max_abs_x_difference_handle_vs_raw": maxdiff,
-        "platform": {"python": platform.python_version(), "machine": platform.machine(),
-                     "osqp": osqp.__version__, "qpsolvers": qpsolvers.__version__},
+        "platform": {
+            "python": platform.python_version(),
+            "machine": platform.machine(),
+            "osqp": osqp.__version__,
+            "qpsolvers": qpsolvers.__version__,
+        },
     }
 
 
 def _lines(res: dict, quick: bool) -> list[str]:
     pr = res["problem"]
     lines = [
-        (f"MPC QP: n = {pr['n']} variables, {pr['n_eq']} equalities, {pr['n_in']} two-sided rows, "
-        f"{pr['n_box']} bounds (nnz P/A/C = {pr['nnz_P']}/{pr['nnz_A']}/{pr['nnz_C']}); "
-        f"q, b, l, u, lb, ub change every sample; eps_abs = eps_rel = {res['eps']}; "
-        f"{res['samples']} samples ({res['qpsolvers_samples']} for qpsolvers), warm started, "
-        "one block per solver, raw and handle alternating per sample (order alternating too). "
-        "Raw loops get pre-stacked vectors (strict for the handle)."), "",
-        "| variant | median [us] | p90 [us] |", "| --- | ---: | ---: |",
+        (
+            f"MPC QP: n = {pr['n']} variables, {pr['n_eq']} equalities, {pr['n_in']} two-sided rows, "
+            f"{pr['n_box']} bounds (nnz P/A/C = {pr['nnz_P']}/{pr['nnz_A']}/{pr['nnz_C']}); "
+            f"q, b, l, u, lb, ub change every sample; eps_abs = eps_rel = {res['eps']}; "
+            f"{res['samples']} samples ({res['qpsolvers_samples']} for qpsolvers), warm started, "
+            "one block per solver, raw and handle alternating per sample (order alternating too). "
+            "Raw loops get pre-stacked vectors (strict for the handle)."
+        ),
+        "",
+        "| variant | median [us] | p90 [us] |",
+        "| --- | ---: | ---: |",
     ]
-    names = {"osqp_raw": "OSQP raw update+solve", "osqp_handle": "handle osqp",
-             "pxs_raw": "ProxQP sparse raw", "pxs_handle": "handle proxqp_sparse",
-             "pxd_raw": "ProxQP dense raw", "pxd_handle": "handle proxqp (dense)",
-             "qpsolvers_osqp": "qpsolvers.solve_qp(osqp)",
-             "qpsolvers_proxqp": "qpsolvers.solve_qp(proxqp)"}
+    names = {
+        "osqp_raw": "OSQP raw update+solve",
+        "osqp_handle": "handle osqp",
+        "pxs_raw": "ProxQP sparse raw",
+        "pxs_handle": "handle proxqp_sparse",
+        "pxd_raw": "ProxQP dense raw",
+        "pxd_handle": "handle proxqp (dense)",
+        "qpsolvers_osqp": "qpsolvers.solve_qp(osqp)",
+        "qpsolvers_proxqp": "qpsolvers.solve_qp(proxqp)",
+    }
     for key, label in names.items():
         v = res["timings"][key]
         lines.append(f"| {label} | {v['median_us']:.1f} | {v['p90_us']:.1f} |")
@@ -285,21 +331,31 @@ def _lines(res: dict, quick: bool) -> list[str]:
     for key, val in res["ratios"].items():
         target = "<= 1.2" if "handle/raw" in key else ">= 5"
         lines.append(f"| {key} | {val:.3f} | {target} |")
-    lines += ["", (f"Median OSQP iterations raw/handle: {res['osqp_iterations_median']}; "
-              f"max |x_handle - x_raw|: {res['max_abs_x_difference_handle_vs_raw']}."), "",
-              f"Platform: {res['platform']}", "",
-              ("Notes: the machine is shared (2 cores, other jobs running), so absolute times "
-              "drift between runs; the paired per-sample ratio is the most stable figure. "
-              "The handle's fixed cost per update+solve is Python work: a float64 copy of each "
-              "given vector (callers may reuse their buffers; earlier solutions keep their "
-              "data), one screen per vector (ndarray.dot for finiteness of q/b, one "
-              "count_nonzero(l <= u) per bound pair, which also catches NaN), the solution "
-              "object and copies of x/y/z. Measured with ProxSuite stubbed out it is ~12 us "
-              "with warm caches, but every operation costs 2-3x more right after a solve has "
-              "flushed the caches. ProxSuite's result vectors are read through numpy views of "
-              "its buffers cached at setup (attribute access through the bindings was the "
-              "largest cold-cache cost). Dense ProxQP is the tightest case (raw update+solve "
-              "~130-140 us here); on tiny QPs (force allocation, n = 4) the ratio is larger."), ""]
+    lines += [
+        "",
+        (
+            f"Median OSQP iterations raw/handle: {res['osqp_iterations_median']}; "
+            f"max |x_handle - x_raw|: {res['max_abs_x_difference_handle_vs_raw']}."
+        ),
+        "",
+        f"Platform: {res['platform']}",
+        "",
+        (
+            "Notes: the machine is shared (2 cores, other jobs running), so absolute times "
+            "drift between runs; the paired per-sample ratio is the most stable figure. "
+            "The handle's fixed cost per update+solve is Python work: a float64 copy of each "
+            "given vector (callers may reuse their buffers; earlier solutions keep their "
+            "data), one screen per vector (ndarray.dot for finiteness of q/b, one "
+            "count_nonzero(l <= u) per bound pair, which also catches NaN), the solution "
+            "object and copies of x/y/z. Measured with ProxSuite stubbed out it is ~12 us "
+            "with warm caches, but every operation costs 2-3x more right after a solve has "
+            "flushed the caches. ProxSuite's result vectors are read through numpy views of "
+            "its buffers cached at setup (attribute access through the bindings was the "
+            "largest cold-cache cost). Dense ProxQP is the tightest case (raw update+solve "
+            "~130-140 us here); on tiny QPs (force allocation, n = 4) the ratio is larger."
+        ),
+        "",
+    ]
     lines += [f"Regenerate: `shoulder-opt bench --set qp-layer{' --quick' if quick else ''}`."]
     return lines
 
@@ -314,5 +370,10 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
     for key, val in res["timings"].items():
         print(f"{key:20s} median {val['median_us']:8.1f} us   p90 {val['p90_us']:8.1f} us")
     print("max |dx| handle vs raw:", res["max_abs_x_difference_handle_vs_raw"])
-    return write_report(out_dir, f"{NAME}_quick" if quick else NAME,
-                        header_lines("QP layer benchmark", info) + _lines(res, quick), res, res["ratios"])
+    return write_report(
+        out_dir,
+        f"{NAME}_quick" if quick else NAME,
+        header_lines("QP layer benchmark", info) + _lines(res, quick),
+        res,
+        res["ratios"],
+    )

@@ -74,8 +74,7 @@ def stack_rows(blocks: list, n: int) -> tuple:
         else:
             indices, indptr, shape = pat.indices, pat.indptr, pat.shape
         nnz = int(indices.size)
-        labelled.append(sp.csc_matrix(
-            (np.arange(start, start + nnz, dtype=np.float64), indices, indptr), shape=shape))
+        labelled.append(sp.csc_matrix((np.arange(start, start + nnz, dtype=np.float64), indices, indptr), shape=shape))
         sizes.append((key, nnz))
         start += nnz
     if not labelled:
@@ -86,7 +85,7 @@ def stack_rows(blocks: list, n: int) -> tuple:
     order[stacked.data.astype(np.int64) - 1] = np.arange(stacked.nnz)
     pos, offset = {}, 0
     for key, nnz in sizes:
-        pos[key] = order[offset:offset + nnz]
+        pos[key] = order[offset : offset + nnz]
         offset += nnz
     stacked.data = np.zeros(stacked.nnz)
     if any(p is None for _, p in blocks):
@@ -121,8 +120,9 @@ def check_highs(sol: QPSolution) -> QPSolution:
         return sol
     if np.max(np.abs(sol.x), initial=0.0) < HIGHS_RAY_BOUND * (1 - 1e-9):
         return sol
-    return failed(QPStatus.DUAL_INFEASIBLE, sol.solver, sol.source, sol.iterations,
-                  sol.setup_time, sol.solve_time, sol.info)
+    return failed(
+        QPStatus.DUAL_INFEASIBLE, sol.solver, sol.source, sol.iterations, sol.setup_time, sol.solve_time, sol.info
+    )
 
 
 _LIBC = ctypes.CDLL(None)

@@ -109,8 +109,7 @@ _SUPPORTED = {
 
 
 #: DAQP exit flags (casadi passes them through as ``return_status``)
-_DAQP_FLAGS = {-1: QPStatus.PRIMAL_INFEASIBLE, -3: QPStatus.DUAL_INFEASIBLE,
-               -4: QPStatus.MAX_ITER}
+_DAQP_FLAGS = {-1: QPStatus.PRIMAL_INFEASIBLE, -3: QPStatus.DUAL_INFEASIBLE, -4: QPStatus.MAX_ITER}
 
 
 def _failure_status(plugin: str, status: Any) -> QPStatus:
@@ -120,8 +119,7 @@ def _failure_status(plugin: str, status: Any) -> QPStatus:
 
 
 def _sparsity(pat_shape: tuple, indptr: np.ndarray, indices: np.ndarray) -> ca.Sparsity:
-    return ca.Sparsity(int(pat_shape[0]), int(pat_shape[1]),
-                       [int(v) for v in indptr], [int(v) for v in indices])
+    return ca.Sparsity(int(pat_shape[0]), int(pat_shape[1]), [int(v) for v in indptr], [int(v) for v in indices])
 
 
 class CasadiSolver(ParametricSolver):
@@ -169,7 +167,8 @@ class CasadiSolver(ParametricSolver):
         t0 = time.perf_counter()
         try:
             args = {
-                "h": ca.DM(self._hsp, self._mat["P"]), "g": v["q"],
+                "h": ca.DM(self._hsp, self._mat["P"]),
+                "g": v["q"],
                 "a": ca.DM(self._asp, self._a.data.copy()),
                 "lba": self._packed[self._gather_index("b", "l")],
                 "uba": self._packed[self._gather_index("b", "u")],
@@ -189,8 +188,9 @@ class CasadiSolver(ParametricSolver):
                 out = self._f(**args)
             stats = self._f.stats()
         except Exception as exc:  # noqa: BLE001 - solver failures must not escape
-            return failed(QPStatus.ERROR, self.solver, snap, setup_time=setup_time,
-                          solve_time=time.perf_counter() - t0, info=exc)
+            return failed(
+                QPStatus.ERROR, self.solver, snap, setup_time=setup_time, solve_time=time.perf_counter() - t0, info=exc
+            )
         solve_time = time.perf_counter() - t0
         iters = int(stats.get("iter_count", -1) or -1)
         if not stats.get("success", False):
@@ -200,9 +200,17 @@ class CasadiSolver(ParametricSolver):
         lam_a = np.array(out["lam_a"]).reshape(-1)
         lam_x = np.array(out["lam_x"]).reshape(-1)
         self._x0, self._lam_a0, self._lam_x0 = x, lam_a, lam_x
-        sol = self._finish(x, lam_a[:n_eq], lam_a[n_eq:n_eq + n_in],
-                           lam_x if self._has_box else None, QPStatus.SOLVED, iters,
-                           setup_time, solve_time, stats)
+        sol = self._finish(
+            x,
+            lam_a[:n_eq],
+            lam_a[n_eq : n_eq + n_in],
+            lam_x if self._has_box else None,
+            QPStatus.SOLVED,
+            iters,
+            setup_time,
+            solve_time,
+            stats,
+        )
         return check_highs(sol) if plugin == "highs" else sol
 
     def _warm_start(self, x, y, z, z_box) -> None:
@@ -211,21 +219,25 @@ class CasadiSolver(ParametricSolver):
         if y is not None or z is not None:
             lam = np.zeros(self._n_eq + self._n_in)
             if y is not None:
-                lam[:self._n_eq] = y
+                lam[: self._n_eq] = y
             if z is not None:
-                lam[self._n_eq:] = z
+                lam[self._n_eq :] = z
             self._lam_a0 = lam
         if z_box is not None:
             self._lam_x0 = z_box
 
 
 def _backend(plugin: str) -> Backend:
-    def make(problem: QuadraticProgram, settings: dict[str, Any], name: str,
-             accuracy: Accuracy) -> ParametricSolver:
+    def make(problem: QuadraticProgram, settings: dict[str, Any], name: str, accuracy: Accuracy) -> ParametricSolver:
         return CasadiSolver(problem, settings, name, accuracy)
 
-    return Backend(make=make, translate=_translate(plugin), supported=_SUPPORTED[plugin],
-                   native_handle=False, description=f"CasADi conic plugin {plugin}")
+    return Backend(
+        make=make,
+        translate=_translate(plugin),
+        supported=_SUPPORTED[plugin],
+        native_handle=False,
+        description=f"CasADi conic plugin {plugin}",
+    )
 
 
 BACKENDS = {f"casadi:{p}": _backend(p) for p in PLUGINS if ca.has_conic(p)}

@@ -121,33 +121,41 @@ class OSQPSolver(ParametricSolver):
             else:
                 res = self._osqp.solve(raise_error=False)
         except Exception as exc:  # noqa: BLE001
-            return failed(QPStatus.ERROR, self.solver, snap, setup_time=setup_time,
-                          solve_time=time.perf_counter() - t0, info=exc)
+            return failed(
+                QPStatus.ERROR, self.solver, snap, setup_time=setup_time, solve_time=time.perf_counter() - t0, info=exc
+            )
         solve_time = time.perf_counter() - t0
         info = res.info
         status = _STATUS.get(info.status_val, QPStatus.ERROR)
         y = res.y
         k_in = self._k_in
         return self._finish(
-            res.x, y[:self._n_eq], y[self._n_eq:k_in],
-            y[k_in:self._k_box] if self._has_box else None,
-            status, info.iter, setup_time, solve_time, info, zall=y[self._n_eq:])
+            res.x,
+            y[: self._n_eq],
+            y[self._n_eq : k_in],
+            y[k_in : self._k_box] if self._has_box else None,
+            status,
+            info.iter,
+            setup_time,
+            solve_time,
+            info,
+            zall=y[self._n_eq :],
+        )
 
     def _warm_start(self, x, y, z, z_box) -> None:
         dual = None
         if y is not None or z is not None or z_box is not None:
             dual = np.zeros(self._lo.size)
             if y is not None:
-                dual[:self._n_eq] = y
+                dual[: self._n_eq] = y
             if z is not None:
-                dual[self._n_eq:self._k_in] = z
+                dual[self._n_eq : self._k_in] = z
             if z_box is not None and self._has_box:
-                dual[self._k_in:self._k_box] = z_box
+                dual[self._k_in : self._k_box] = z_box
         self._osqp.warm_start(x=x, y=dual)
 
 
-def _make(problem: QuadraticProgram, settings: dict[str, Any], name: str,
-          accuracy: Accuracy) -> ParametricSolver:
+def _make(problem: QuadraticProgram, settings: dict[str, Any], name: str, accuracy: Accuracy) -> ParametricSolver:
     return OSQPSolver(problem, settings, name, accuracy)
 
 
@@ -171,4 +179,3 @@ def translate(common: dict[str, Any]) -> dict[str, Any]:
 BACKENDS = {
     "osqp": Backend(make=_make, translate=translate, description="OSQP (native, persistent)"),
 }
-

@@ -81,8 +81,7 @@ class _ProxQPBase(ParametricSolver):
             else:
                 qp.solve()
         except Exception as exc:  # noqa: BLE001
-            return failed(QPStatus.ERROR, self.solver, snap, setup_time=setup_time,
-                          solve_time=_clock() - t0, info=exc)
+            return failed(QPStatus.ERROR, self.solver, snap, setup_time=setup_time, solve_time=_clock() - t0, info=exc)
         solve_time = _clock() - t0
         if self._first:
             qp.settings.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
@@ -91,10 +90,19 @@ class _ProxQPBase(ParametricSolver):
         # copies: the next solve overwrites ProxSuite's result buffers
         z_all = self._rz.copy()
         n_in = self._n_in
-        z_box = z_all[n_in:n_in + self._n] if self._has_box else None
-        return self._finish(self._rx.copy(), self._ry.copy(), z_all[:n_in], z_box,
-                            _STATUS.get(info.status, QPStatus.ERROR), info.iter, setup_time,
-                            solve_time, info, zall=z_all)
+        z_box = z_all[n_in : n_in + self._n] if self._has_box else None
+        return self._finish(
+            self._rx.copy(),
+            self._ry.copy(),
+            z_all[:n_in],
+            z_box,
+            _STATUS.get(info.status, QPStatus.ERROR),
+            info.iter,
+            setup_time,
+            solve_time,
+            info,
+            zall=z_all,
+        )
 
     def _warm_start(self, x, y, z, z_box) -> None:
         res = self._qp.results
@@ -102,17 +110,19 @@ class _ProxQPBase(ParametricSolver):
         y = np.array(res.y) if y is None else y
         z_all = np.array(res.z)
         if z is not None:
-            z_all[:self._n_in] = z
+            z_all[: self._n_in] = z
         if z_box is not None and self._has_box:
-            z_all[self._n_in:self._n_in + self._n] = z_box
+            z_all[self._n_in : self._n_in + self._n] = z_box
         if isinstance(self, ProxQPDenseSolver) and self._has_box:
             # ProxSuite 0.8 dense with box constraints: solve(x, y, z) rejects z with the box
             # duals and, given only the n_in rows, corrupts memory (observed: 15M iterations,
             # then free(): invalid pointer). Explicit warm starts are therefore ignored here;
             # the implicit warm start from the previous result still applies.
-            warnings.warn("proxqp (dense) with box bounds ignores explicit warm starts "
-                          "(ProxSuite limitation); use proxqp_sparse", RuntimeWarning,
-                          stacklevel=3)
+            warnings.warn(
+                "proxqp (dense) with box bounds ignores explicit warm starts (ProxSuite limitation); use proxqp_sparse",
+                RuntimeWarning,
+                stacklevel=3,
+            )
             return
         self._ws = (x, y, z_all)
 
@@ -125,13 +135,14 @@ class ProxQPDenseSolver(_ProxQPBase):
     def _setup(self) -> None:
         t0 = time.perf_counter()
         n, n_eq, n_in = self._n, self._n_eq, self._n_in
-        self._dense = {k: pat.matrix(self._mat[k]) if pat.dense
-                       else pat.matrix(self._mat[k]).toarray() for k, pat in self._pat.items()}
+        self._dense = {
+            k: pat.matrix(self._mat[k]) if pat.dense else pat.matrix(self._mat[k]).toarray()
+            for k, pat in self._pat.items()
+        }
         self._qp = proxqp.dense.QP(n, n_eq, n_in, self._has_box)
         self._configure()
         v, d = self._vec, self._dense
-        args = dict(H=d["P"], g=v["q"], A=d.get("A"), b=v["b"], C=d.get("C"),
-                    l=v["l"], u=v["u"])
+        args = dict(H=d["P"], g=v["q"], A=d.get("A"), b=v["b"], C=d.get("C"), l=v["l"], u=v["u"])
         if self._has_box:
             args.update(l_box=v["lb"], u_box=v["ub"])
         self._qp.init(**args)
@@ -189,8 +200,15 @@ class ProxQPSparseSolver(_ProxQPBase):
         self._configure()
         P = _csc(self._pat["P"], self._mat["P"])
         A = _csc(self._pat["A"], self._mat["A"]) if n_eq else None
-        self._qp.init(P, v["q"], A, v["b"], self._Cst if self._m else None,
-                      self._lo if self._m else None, self._up if self._m else None)
+        self._qp.init(
+            P,
+            v["q"],
+            A,
+            v["b"],
+            self._Cst if self._m else None,
+            self._lo if self._m else None,
+            self._up if self._m else None,
+        )
         self._bind_results()
         self._pending_setup = time.perf_counter() - t0
 
@@ -214,13 +232,11 @@ class ProxQPSparseSolver(_ProxQPBase):
         self._qp.update(**kw)
 
 
-def _dense(problem: QuadraticProgram, settings: dict[str, Any], name: str,
-           accuracy: Accuracy) -> ParametricSolver:
+def _dense(problem: QuadraticProgram, settings: dict[str, Any], name: str, accuracy: Accuracy) -> ParametricSolver:
     return ProxQPDenseSolver(problem, settings, name, accuracy)
 
 
-def _sparse(problem: QuadraticProgram, settings: dict[str, Any], name: str,
-            accuracy: Accuracy) -> ParametricSolver:
+def _sparse(problem: QuadraticProgram, settings: dict[str, Any], name: str, accuracy: Accuracy) -> ParametricSolver:
     return ProxQPSparseSolver(problem, settings, name, accuracy)
 
 
@@ -228,7 +244,9 @@ def translate(common: dict[str, Any]) -> dict[str, Any]:
     """ProxQP's ``eps_abs``/``eps_rel`` and its duality-gap test (``check_duality_gap`` with
     ``eps_duality_gap_abs/rel``): the whole contract."""
     out: dict[str, Any] = {
-        "eps_abs": common["eps_abs"], "eps_rel": common["eps_rel"], "check_duality_gap": True,
+        "eps_abs": common["eps_abs"],
+        "eps_rel": common["eps_rel"],
+        "check_duality_gap": True,
         "eps_duality_gap_abs": common["eps_gap_abs"],
         "eps_duality_gap_rel": common["eps_gap_rel"],
     }
@@ -237,11 +255,20 @@ def translate(common: dict[str, Any]) -> dict[str, Any]:
             out[key] = common[key]
     return out
 
+
 _SUPPORTED = ("max_iter", "verbose")
 
 BACKENDS = {
-    "proxqp": Backend(make=_dense, translate=translate, supported=_SUPPORTED,
-                      description="ProxSuite ProxQP dense (native, persistent)"),
-    "proxqp_sparse": Backend(make=_sparse, translate=translate, supported=_SUPPORTED,
-                             description="ProxSuite ProxQP sparse (native, persistent)"),
+    "proxqp": Backend(
+        make=_dense,
+        translate=translate,
+        supported=_SUPPORTED,
+        description="ProxSuite ProxQP dense (native, persistent)",
+    ),
+    "proxqp_sparse": Backend(
+        make=_sparse,
+        translate=translate,
+        supported=_SUPPORTED,
+        description="ProxSuite ProxQP sparse (native, persistent)",
+    ),
 }

@@ -51,8 +51,7 @@ def _translate(inner: str) -> Callable[[dict[str, Any]], dict[str, Any]]:
             if out["eps_abs"] < POLISH_BELOW:
                 out["polishing"] = True
         elif inner in ("proxqp", "piqp"):
-            out.update(eps_abs=a, eps_rel=r, check_duality_gap=True, eps_duality_gap_abs=ga,
-                       eps_duality_gap_rel=gr)
+            out.update(eps_abs=a, eps_rel=r, check_duality_gap=True, eps_duality_gap_abs=ga, eps_duality_gap_rel=gr)
         elif inner == "clarabel":
             out.update(tol_feas=a, tol_gap_abs=ga, tol_gap_rel=gr)
         elif inner == "daqp":
@@ -120,8 +119,7 @@ def _failure_status(inner: str, extras: dict[str, Any], caught: list) -> QPStatu
     return QPStatus.ERROR
 
 
-def solve_once(prob: QuadraticProgram, settings: dict[str, Any], initvals: np.ndarray | None,
-               inner: str) -> tuple:
+def solve_once(prob: QuadraticProgram, settings: dict[str, Any], initvals: np.ndarray | None, inner: str) -> tuple:
     """One qpsolvers solve of ``prob`` with ``inner`` (a qpsolvers solver name).
 
     Returns the raw answer ``(x, y, z, z_box, status, iterations, setup_time, solve_time,
@@ -161,8 +159,9 @@ def solve_once(prob: QuadraticProgram, settings: dict[str, Any], initvals: np.nd
         quiet = silenced_stdout() if noisy and not verbose else contextlib.nullcontext()
         with warnings.catch_warnings(record=True) as caught, quiet:
             warnings.simplefilter("always")
-            sol = qpsolvers.solve_problem(qp, inner, initvals=initvals if inner in _WARM
-                                          else None, verbose=verbose, **settings)
+            sol = qpsolvers.solve_problem(
+                qp, inner, initvals=initvals if inner in _WARM else None, verbose=verbose, **settings
+            )
         solve_time = time.perf_counter() - t1
     except Exception as exc:  # noqa: BLE001 - solver failures must not escape
         return (None, None, None, None, QPStatus.ERROR, -1, 0.0, time.perf_counter() - t0, exc)
@@ -183,13 +182,13 @@ def solve_once(prob: QuadraticProgram, settings: dict[str, Any], initvals: np.nd
     z_box = None
     if prob.lb is not None and sol.z_box is not None:
         z_box = np.array(sol.z_box)
-    return (np.array(sol.x), y, z, z_box, QPStatus.SOLVED, -1, setup_time, solve_time,
-            sol.extras)
+    return (np.array(sol.x), y, z, z_box, QPStatus.SOLVED, -1, setup_time, solve_time, sol.extras)
 
 
 #: 1-variable QP every solver sets up (to tell rejected settings from solver failures)
-_PROBE = QuadraticProgram(np.eye(1), np.zeros(1), C=np.eye(1), l=-np.ones(1), u=np.ones(1),
-                          lb=-np.ones(1), ub=np.ones(1))
+_PROBE = QuadraticProgram(
+    np.eye(1), np.zeros(1), C=np.eye(1), l=-np.ones(1), u=np.ones(1), lb=-np.ones(1), ub=np.ones(1)
+)
 #: (solver, repr(settings)) -> rejection message or None, so each settings set is tried once
 _CHECKED: dict[tuple, str | None] = {}
 
@@ -210,23 +209,31 @@ def check_settings(inner: str, name: str, settings: dict[str, Any]) -> None:
         exc = info if isinstance(info, BaseException) else None
         _CHECKED[key] = None if exc is None else f"{type(exc).__name__}: {exc}"
     if _CHECKED[key] is not None:
-        raise SolverError(f"{name}: setting(s) {sorted(settings)} rejected (the solver also "
-                          f"fails on a trivial QP with them): {_CHECKED[key]}")
+        raise SolverError(
+            f"{name}: setting(s) {sorted(settings)} rejected (the solver also "
+            f"fails on a trivial QP with them): {_CHECKED[key]}"
+        )
 
 
 def _backend(inner: str) -> Backend:
-    def make(problem: QuadraticProgram, settings: dict[str, Any], name: str,
-             accuracy: Accuracy) -> ParametricSolver:
+    def make(problem: QuadraticProgram, settings: dict[str, Any], name: str, accuracy: Accuracy) -> ParametricSolver:
         check_settings(inner, name, settings)
 
         def one_shot(prob, sets, x0):
             return solve_once(prob, sets, x0, inner)
-        return RebuildSolver(problem, settings, name, one_shot, accuracy,
-                             post=check_highs if inner == "highs" else None)
 
-    return Backend(make=make, translate=_translate(inner), supported=_LIMITS.get(inner, ()),
-                   extra="pip install shoulder_opt[solvers]", native_handle=False,
-                   description=f"{inner} through qpsolvers (rebuilt each solve)")
+        return RebuildSolver(
+            problem, settings, name, one_shot, accuracy, post=check_highs if inner == "highs" else None
+        )
+
+    return Backend(
+        make=make,
+        translate=_translate(inner),
+        supported=_LIMITS.get(inner, ()),
+        extra="pip install shoulder_opt[solvers]",
+        native_handle=False,
+        description=f"{inner} through qpsolvers (rebuilt each solve)",
+    )
 
 
 BACKENDS = {f"qpsolvers:{name}": _backend(name) for name in qpsolvers.available_solvers}
