@@ -13,14 +13,20 @@ import importlib
 import sys
 
 from shoulder_opt import __version__
+from shoulder_opt.cli.commands import HELP, MODULE
 from shoulder_opt.errors import ShoulderOptError
 
 #: sub-command modules, in the order they appear in ``--help``
-COMMAND_MODULES = ("kinematics", "estimation", "allocation", "track", "bench")
+COMMAND_MODULES = tuple(dict.fromkeys(MODULE.values()))
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The ``shoulder-opt`` parser with every sub-command."""
+def build_parser(command: str | None = None, full: bool = True) -> argparse.ArgumentParser:
+    """The ``shoulder-opt`` parser.
+
+    ``full``: every sub-command with its options. Otherwise only ``command``'s module is imported
+    and registers its sub-commands; the others are listed with their help only (so ``--help``,
+    ``--version`` and each command do not import the whole library).
+    """
     parser = argparse.ArgumentParser(
         prog="shoulder-opt",
         description="Kinematics, estimation, force allocation and MPC for the Hydraulic Shoulder. "
@@ -31,15 +37,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for name in COMMAND_MODULES:
+    modules = COMMAND_MODULES if full else (MODULE[command],) if command in MODULE else ()
+    for name in modules:
         importlib.import_module(f"shoulder_opt.cli.{name}").register(sub)
+    for name, text in HELP.items():
+        if name not in sub.choices:
+            sub.add_parser(name, help=text)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the command line ``argv`` (default ``sys.argv[1:]``); the exit code (2: bad input)."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = next((a for a in argv if not a.startswith("-")), None)
+    args = build_parser(command, full=False).parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except ShoulderOptError as exc:

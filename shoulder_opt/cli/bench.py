@@ -21,6 +21,7 @@ from shoulder_opt.bench.env import default_out_dir, default_problem_dir, header
 from shoulder_opt.bench.report import headline
 from shoulder_opt.bench.sets import get_problem_set
 from shoulder_opt.bench.speed import SPEED_SETS
+from shoulder_opt.cli.commands import HELP
 from shoulder_opt.errors import InputError
 from shoulder_opt.qp import available_solvers
 
@@ -34,7 +35,7 @@ def register(sub: Any) -> None:
     """Add the ``bench`` parser to ``sub`` (the parent parser's sub-parsers action)."""
     p = sub.add_parser(
         "bench",
-        help="run the benchmarks (QP solver sets and speed benchmarks)",
+        help=HELP["bench"],
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )

@@ -15,13 +15,14 @@ from typing import Any
 import numpy as np
 
 from shoulder_opt import so3
+from shoulder_opt.cli.commands import HELP
 from shoulder_opt.errors import InputError
 from shoulder_opt.kinematics.robot import HydraulicShoulder
 
 
 def register(subparsers: Any) -> None:
     """Add the ``estimate`` parser to ``subparsers`` (the parent parser's sub-parsers action)."""
-    p = subparsers.add_parser("estimate", help="least-squares forward kinematics and its accuracy under length noise")
+    p = subparsers.add_parser("estimate", help=HELP["estimate"])
     add_arguments(p)
     p.set_defaults(func=run)
 

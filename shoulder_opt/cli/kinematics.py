@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from shoulder_opt.cli.commands import HELP
 from shoulder_opt.cli.estimation import run_fk_lsq
 from shoulder_opt.errors import InputError
 from shoulder_opt.kinematics import HydraulicShoulder
@@ -21,7 +22,7 @@ def _fmt(values: Any, digits: int = 6) -> str:
 
 def register(sub: Any) -> None:
     """Add the ``ik``, ``fk``, ``jacobian`` and ``workspace`` parsers to ``sub``."""
-    p = sub.add_parser("ik", help="leg lengths [m] at ZYX angles [deg]")
+    p = sub.add_parser("ik", help=HELP["ik"])
     p.add_argument("angles", nargs=3, type=float, metavar="ANGLE", help="theta_x theta_y theta_z [deg]")
     p.set_defaults(func=run_ik)
 
@@ -50,11 +51,11 @@ def register(sub: Any) -> None:
     p.add_argument("--seed", type=int, default=0, help="random seed for --noise (default 0)")
     p.set_defaults(func=run_fk)
 
-    p = sub.add_parser("jacobian", help="4x3 Jacobian, minor determinants and conditioning at ZYX angles [deg]")
+    p = sub.add_parser("jacobian", help=HELP["jacobian"])
     p.add_argument("angles", nargs=3, type=float, metavar="ANGLE", help="theta_x theta_y theta_z [deg]")
     p.set_defaults(func=run_jacobian)
 
-    p = sub.add_parser("workspace", help="singularity map over the workspace: prints min/max, writes a PNG")
+    p = sub.add_parser("workspace", help=HELP["workspace"])
     p.add_argument("--resolution", type=int, default=41, help="grid points per angle (default 41)")
     p.add_argument("--out", default="out/workspace.png", help="PNG path (default out/workspace.png)")
     p.add_argument("--no-plot", action="store_true", help="skip the PNG")

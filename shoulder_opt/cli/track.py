@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from shoulder_opt.cli.commands import HELP
 from shoulder_opt.cli.legs import LEG_HELP, leg_number, library_leg
 from shoulder_opt.errors import ControlError
 from shoulder_opt.kinematics import HydraulicShoulder
@@ -23,7 +24,7 @@ from shoulder_opt.trajectories import (
 
 def register(subparsers: Any) -> None:
     """Add the ``track`` parser to ``subparsers`` (the parent parser's sub-parsers action)."""
-    p = subparsers.add_parser("track", help="closed-loop trajectory tracking with the MPC (summary + PNG plots)")
+    p = subparsers.add_parser("track", help=HELP["track"])
     p.add_argument(
         "--trajectory",
         default="figure8",

@@ -1,0 +1,25 @@
+"""The sub-commands of ``shoulder-opt``: the module of :mod:`shoulder_opt.cli` that registers each and
+its one-line help (light: ``--help`` and ``--version`` import nothing else)."""
+
+from __future__ import annotations
+
+#: sub-command -> module of :mod:`shoulder_opt.cli` that registers it, in ``--help`` order
+MODULE = {
+    "ik": "kinematics",
+    "jacobian": "kinematics",
+    "workspace": "kinematics",
+    "estimate": "estimation",
+    "allocate": "allocation",
+    "track": "track",
+    "bench": "bench",
+}
+#: sub-command -> one-line help
+HELP = {
+    "ik": "leg lengths [m] at ZYX angles [deg]",
+    "jacobian": "4x3 Jacobian, minor determinants and conditioning at ZYX angles [deg]",
+    "workspace": "singularity map over the workspace: prints min/max, writes a PNG",
+    "estimate": "least-squares forward kinematics and its accuracy under length noise",
+    "allocate": "actuator forces [N] for a platform torque [N m] at ZYX angles [deg]",
+    "track": "closed-loop trajectory tracking with the MPC (summary + PNG plots)",
+    "bench": "run the benchmarks (QP solver sets and speed benchmarks)",
+}
