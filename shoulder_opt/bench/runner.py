@@ -17,9 +17,12 @@ from __future__ import annotations
 import importlib
 import math
 import multiprocessing as mp
+import os
 import time
+import warnings
 from dataclasses import asdict, dataclass, field
 
+from shoulder_opt import qp
 from shoulder_opt.bench.metrics import SETTINGS, is_success
 from shoulder_opt.bench.problemset import ProblemSet, load_problem_set
 
@@ -67,8 +70,6 @@ def _resolve(job: Job):
     if job.solver in job.extra_solvers:
         mod, attr = job.extra_solvers[job.solver].split(":")
         return getattr(importlib.import_module(mod), attr), None
-    from shoulder_opt import qp
-
     return (lambda problem, **kw: qp.solve(problem, solver=job.solver, **kw)), (
         lambda problem, **kw: qp.make_solver(problem, solver=job.solver, **kw)
     )
@@ -92,8 +93,27 @@ def _record(pset: ProblemSet, k: int, job: Job, sol, wall: float, error: str = "
         solver_time = st if st > 0 else nan
         if sol.iterations is not None and sol.iterations >= 0:  # < 0: unknown
             iters = float(sol.iterations)
-    return SolveRecord(pset.name, bp.name, bp.sequence, bp.index, job.solver, job.settings, job.mode, status, found,
-                       success, wall, solver_time, iters, obj, pr, dr, gap, int(bp.problem.n), error)
+    return SolveRecord(
+        pset.name,
+        bp.name,
+        bp.sequence,
+        bp.index,
+        job.solver,
+        job.settings,
+        job.mode,
+        status,
+        found,
+        success,
+        wall,
+        solver_time,
+        iters,
+        obj,
+        pr,
+        dr,
+        gap,
+        int(bp.problem.n),
+        error,
+    )
 
 
 def run_job_inline(pset: ProblemSet, job: Job, emit) -> None:
@@ -125,9 +145,6 @@ def run_job_inline(pset: ProblemSet, job: Job, emit) -> None:
 
 
 def _worker(conn, job_dict) -> None:
-    import os
-    import warnings
-
     warnings.simplefilter("ignore")  # e.g. "setting not supported by this solver": noted once in the report
     # solvers' C libraries print banners (qpOASES, HiGHS) straight to fd 1: keep the parent's output readable
     devnull = os.open(os.devnull, os.O_WRONLY)

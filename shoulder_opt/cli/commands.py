@@ -6,6 +6,7 @@ from __future__ import annotations
 #: sub-command -> module of :mod:`shoulder_opt.cli` that registers it, in ``--help`` order
 MODULE = {
     "ik": "kinematics",
+    "fk": "kinematics",
     "jacobian": "kinematics",
     "workspace": "kinematics",
     "estimate": "estimation",
@@ -16,6 +17,8 @@ MODULE = {
 #: sub-command -> one-line help
 HELP = {
     "ik": "leg lengths [m] at ZYX angles [deg]",
+    "fk": "forward kinematics for four leg lengths [m]: closed form (every branch), "
+    "--lsq least squares, --noise SIGMA --pose ... a noise study",
     "jacobian": "4x3 Jacobian, minor determinants and conditioning at ZYX angles [deg]",
     "workspace": "singularity map over the workspace: prints min/max, writes a PNG",
     "estimate": "least-squares forward kinematics and its accuracy under length noise",

@@ -26,11 +26,7 @@ def register(sub: Any) -> None:
     p.add_argument("angles", nargs=3, type=float, metavar="ANGLE", help="theta_x theta_y theta_z [deg]")
     p.set_defaults(func=run_ik)
 
-    p = sub.add_parser(
-        "fk",
-        help="forward kinematics for four leg lengths [m]: closed form (every branch), "
-        "--lsq least squares, --noise SIGMA --pose ... a noise study",
-    )
+    p = sub.add_parser("fk", help=HELP["fk"])
     p.add_argument("lengths", nargs="*", type=float, metavar="LENGTH", help="l1 l2 l3 l4 [m]")
     p.add_argument(
         "--tol", type=float, default=1e-6, help="residual bound for a valid closed-form branch [m] (default 1e-6)"
