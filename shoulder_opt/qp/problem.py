@@ -16,14 +16,14 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any, Union
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 
 from shoulder_opt.errors import ProblemError
 
-Matrix = Union[np.ndarray, sp.spmatrix, sp.sparray]
+Matrix = np.ndarray | sp.spmatrix | sp.sparray
 
 #: Relative tolerance of the symmetry check on ``P``.
 SYMMETRY_RTOL = 1e-9
@@ -82,9 +82,7 @@ def _check_symmetric(P: Matrix) -> None:
     else:
         asym = float(np.abs(P - P.T).max()) if P.size else 0.0
     if asym > SYMMETRY_RTOL * scale:
-        raise ProblemError(
-            f"P (shape {P.shape}) is not symmetric: max |P - P^T| = {asym:.3g}"
-        )
+        raise ProblemError(f"P (shape {P.shape}) is not symmetric: max |P - P^T| = {asym:.3g}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -138,9 +136,7 @@ class QuadraticProgram:
         if self.C is None:
             for name in ("l", "u"):
                 if getattr(self, name) is not None:
-                    raise ProblemError(
-                        f"{name} (shape {_shape_str(getattr(self, name))}) given without C"
-                    )
+                    raise ProblemError(f"{name} (shape {_shape_str(getattr(self, name))}) given without C")
         else:
             C = _as_matrix("C", self.C)
             if C.shape[1] != n:
@@ -151,10 +147,7 @@ class QuadraticProgram:
             fields.update(C=C, l=_as_vector("l", l, m, True), u=_as_vector("u", u, m, True))
             bad = np.flatnonzero(fields["l"] > fields["u"])
             if bad.size:
-                raise ProblemError(
-                    f"l > u (shape ({m},)) at rows {bad[:5].tolist()}"
-                    + ("..." if bad.size > 5 else "")
-                )
+                raise ProblemError(f"l > u (shape ({m},)) at rows {bad[:5].tolist()}" + ("..." if bad.size > 5 else ""))
 
         if self.lb is not None or self.ub is not None:
             lb = self.lb if self.lb is not None else np.full(n, -np.inf)
@@ -163,19 +156,10 @@ class QuadraticProgram:
             bad = np.flatnonzero(fields["lb"] > fields["ub"])
             if bad.size:
                 raise ProblemError(
-                    f"lb > ub (shape ({n},)) at indices {bad[:5].tolist()}"
-                    + ("..." if bad.size > 5 else "")
+                    f"lb > ub (shape ({n},)) at indices {bad[:5].tolist()}" + ("..." if bad.size > 5 else "")
                 )
         for key, value in fields.items():
             object.__setattr__(self, key, value)
-
-    @classmethod
-    def _trusted(cls, **fields: Any) -> QuadraticProgram:
-        """Build without validation from fields already in canonical form (internal use)."""
-        obj = object.__new__(cls)
-        for f in dataclasses.fields(cls):
-            object.__setattr__(obj, f.name, fields.get(f.name))
-        return obj
 
     @property
     def n(self) -> int:
@@ -209,25 +193,17 @@ class QuadraticProgram:
         return dataclasses.replace(self, **changes)
 
     def to_sparse(self) -> QuadraticProgram:
-        """Same problem with all matrices as CSC (no re-validation of values)."""
-        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-        for key in ("P", "A", "C"):
-            if fields[key] is not None and not sp.issparse(fields[key]):
-                fields[key] = sp.csc_matrix(fields[key])
-        return QuadraticProgram._trusted(**fields)
+        """Same problem with all matrices as CSC."""
+        return self.replace(**{k: sp.csc_matrix(M) for k, M in self._matrices().items() if not sp.issparse(M)})
 
     def to_dense(self) -> QuadraticProgram:
-        """Same problem with all matrices as dense arrays (no re-validation of values)."""
-        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-        for key in ("P", "A", "C"):
-            if fields[key] is not None and sp.issparse(fields[key]):
-                fields[key] = fields[key].toarray()
-        return QuadraticProgram._trusted(**fields)
+        """Same problem with all matrices as dense arrays."""
+        return self.replace(**{k: M.toarray() for k, M in self._matrices().items() if sp.issparse(M)})
+
+    def _matrices(self) -> dict[str, Matrix]:
+        return {k: M for k, M in (("P", self.P), ("A", self.A), ("C", self.C)) if M is not None}
 
     def __repr__(self) -> str:
         kind = "sparse" if self.is_sparse else "dense"
         box = self.lb is not None
-        return (
-            f"QuadraticProgram(n={self.n}, n_eq={self.n_eq}, n_in={self.n_in}, "
-            f"box={box}, {kind})"
-        )
+        return f"QuadraticProgram(n={self.n}, n_eq={self.n_eq}, n_in={self.n_in}, box={box}, {kind})"

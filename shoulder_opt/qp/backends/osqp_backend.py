@@ -77,20 +77,11 @@ class OSQPSolver(ParametricSolver):
             if key in self._pos:
                 self._Ax[self._pos[key]] = self._mat[key]
         stacked.data = self._Ax.copy()
-        # stacked bounds [b; l; lb] <= . <= [b; u; ub]
-        self._sl = {"b": slice(0, n_eq), "l": slice(n_eq, n_eq + n_in),
-                    "lb": slice(n_eq + n_in, n_eq + n_in + (n if self._has_box else 0))}
-        self._su = {"b": self._sl["b"], "u": self._sl["l"], "ub": self._sl["lb"]}
-        m = stacked.shape[0]
-        self._lo, self._up = np.empty(m), np.empty(m)
+        # stacked bounds [b; l; lb] <= . <= [b; u; ub], gathered from the packed vectors
+        self._lo_index = self._gather_index("b", "l", "lb")
+        self._up_index = self._gather_index("b", "u", "ub")
+        self._lo, self._up = self._packed[self._lo_index], self._packed[self._up_index]
         vec = self._vec
-        if n_eq:
-            self._lo[self._sl["b"]] = vec["b"]
-            self._up[self._sl["b"]] = vec["b"]
-        if n_in:
-            self._lo[self._sl["l"]], self._up[self._sl["l"]] = vec["l"], vec["u"]
-        if self._has_box:
-            self._lo[self._sl["lb"]], self._up[self._sl["lb"]] = vec["lb"], vec["ub"]
         settings = {"verbose": False}
         settings.update(self.settings)
         self._osqp = osqp.OSQP()
@@ -106,19 +97,9 @@ class OSQPSolver(ParametricSolver):
         kw: dict[str, Any] = {}
         if "q" in vec:
             kw["q"] = vec["q"]
-        bounds = False
-        for key, value in vec.items():
-            if key == "q":
-                continue
-            bounds = True
-            if key == "b":
-                self._lo[self._sl["b"]] = value
-                self._up[self._sl["b"]] = value
-            elif key in self._sl:
-                self._lo[self._sl[key]] = value
-            else:
-                self._up[self._su[key]] = value
-        if bounds:
+        if len(vec) > ("q" in vec):  # a bound changed
+            np.take(self._packed, self._lo_index, out=self._lo)
+            np.take(self._packed, self._up_index, out=self._up)
             kw["l"], kw["u"] = self._lo, self._up
         if "P" in mat:
             kw["Px"] = mat["P"][self._triu]
@@ -140,33 +121,41 @@ class OSQPSolver(ParametricSolver):
             else:
                 res = self._osqp.solve(raise_error=False)
         except Exception as exc:  # noqa: BLE001
-            return failed(QPStatus.ERROR, self.solver, snap, setup_time=setup_time,
-                          solve_time=time.perf_counter() - t0, info=exc)
+            return failed(
+                QPStatus.ERROR, self.solver, snap, setup_time=setup_time, solve_time=time.perf_counter() - t0, info=exc
+            )
         solve_time = time.perf_counter() - t0
         info = res.info
         status = _STATUS.get(info.status_val, QPStatus.ERROR)
         y = res.y
         k_in = self._k_in
         return self._finish(
-            res.x, y[:self._n_eq], y[self._n_eq:k_in],
-            y[k_in:self._k_box] if self._has_box else None,
-            status, info.iter, setup_time, solve_time, info, zall=y[self._n_eq:])
+            res.x,
+            y[: self._n_eq],
+            y[self._n_eq : k_in],
+            y[k_in : self._k_box] if self._has_box else None,
+            status,
+            info.iter,
+            setup_time,
+            solve_time,
+            info,
+            zall=y[self._n_eq :],
+        )
 
     def _warm_start(self, x, y, z, z_box) -> None:
         dual = None
         if y is not None or z is not None or z_box is not None:
             dual = np.zeros(self._lo.size)
             if y is not None:
-                dual[:self._n_eq] = y
+                dual[: self._n_eq] = y
             if z is not None:
-                dual[self._n_eq:self._k_in] = z
+                dual[self._n_eq : self._k_in] = z
             if z_box is not None and self._has_box:
-                dual[self._k_in:self._k_box] = z_box
+                dual[self._k_in : self._k_box] = z_box
         self._osqp.warm_start(x=x, y=dual)
 
 
-def _make(problem: QuadraticProgram, settings: dict[str, Any], name: str,
-          accuracy: Accuracy) -> ParametricSolver:
+def _make(problem: QuadraticProgram, settings: dict[str, Any], name: str, accuracy: Accuracy) -> ParametricSolver:
     return OSQPSolver(problem, settings, name, accuracy)
 
 
@@ -190,4 +179,3 @@ def translate(common: dict[str, Any]) -> dict[str, Any]:
 BACKENDS = {
     "osqp": Backend(make=_make, translate=translate, description="OSQP (native, persistent)"),
 }
-
