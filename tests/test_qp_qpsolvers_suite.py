@@ -56,10 +56,6 @@ OTHER_STATUS = {
     # P = v v' is singular: solvers that need P > 0 refuse it before looking for a ray
     ("qpsolvers:quadprog", "rank1_unbounded"): (QPStatus.ERROR, "quadprog: P not positive definite"),
     ("casadi:daqp", "rank1_unbounded"): (QPStatus.ERROR, "DAQP via CasADi needs P > 0"),
-    # qpsolvers' unconstrained shortcut raises ProblemError("problem is unbounded below") for
-    # Clarabel; the layer reports that exception as error
-    ("qpsolvers:clarabel", "rank1_unbounded"): (QPStatus.ERROR,
-                                                "qpsolvers raises 'unbounded below' (ProblemError)"),
     # active-set / proximal iterations that never detect the ray or the inconsistency
     ("casadi:qpoases", "rank1_unbounded"): (QPStatus.MAX_ITER, "qpOASES: nWSR exhausted"),
     ("casadi:proxqp", "rank1_unbounded"): (QPStatus.MAX_ITER, "ProxQP via CasADi: no dual "

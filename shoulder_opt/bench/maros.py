@@ -31,7 +31,7 @@ def default_directory() -> Path | None:
     return next((c for c in candidates if (c / "reference_objectives.json").is_file()), None)
 
 
-def load_maros_meszaros(directory=None) -> ProblemSet:
+def load_maros_meszaros(directory: str | Path | None = None) -> ProblemSet:
     """All problems with a reference objective, one sequence each (cold-start only)."""
     directory = Path(directory) if directory is not None else default_directory()
     if directory is None or not (directory / "reference_objectives.json").is_file():

@@ -19,6 +19,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,7 +46,7 @@ SETTINGS = {
 }
 
 
-def shgeom(values, shift: float = SHIFT) -> float:
+def shgeom(values: Sequence[float] | np.ndarray, shift: float = SHIFT) -> float:
     """Shifted geometric mean ``exp(mean(log(v + shift))) - shift`` of non-negative values."""
     v = np.asarray(values, dtype=float).ravel()
     if v.size == 0:

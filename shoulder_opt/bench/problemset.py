@@ -86,7 +86,7 @@ def _qp_fields(problem: QuadraticProgram) -> dict:
     return {f: getattr(problem, f) for f in _MATRICES + _VECTORS}
 
 
-def save_problem_set(pset: ProblemSet, directory) -> Path:
+def save_problem_set(pset: ProblemSet, directory: str | Path) -> Path:
     """Write ``pset`` to ``directory`` (created) in format version 1. Returns the directory."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
@@ -137,7 +137,7 @@ def save_problem_set(pset: ProblemSet, directory) -> Path:
     return directory
 
 
-def load_problem_set(directory) -> ProblemSet:
+def load_problem_set(directory: str | Path) -> ProblemSet:
     """Read a problem set written by :func:`save_problem_set`."""
     directory = Path(directory)
     mpath = directory / "manifest.json"

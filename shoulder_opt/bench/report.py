@@ -6,25 +6,31 @@ import csv
 import gzip
 import math
 from collections import defaultdict
+from collections.abc import Iterable
 from dataclasses import asdict, fields
 from pathlib import Path
+from typing import IO, Any, Literal
 
 import numpy as np
 
+from shoulder_opt._plotting import pyplot
 from shoulder_opt.bench.metrics import SETTINGS, SHIFT, charged_runtime, shgeom
 from shoulder_opt.bench.runner import SolveRecord
 
+#: (settings, mode, solver) -> JSON-like record of aggregate metrics (see :func:`summarise`).
+Summary = dict[tuple[str, str, str], dict[str, Any]]
 
-def _group(records, *keys):
-    out = defaultdict(list)
+
+def _group(records: Iterable[SolveRecord], *keys: str) -> dict[tuple[Any, ...], list[SolveRecord]]:
+    out: defaultdict[tuple[Any, ...], list[SolveRecord]] = defaultdict(list)
     for r in records:
         out[tuple(getattr(r, k) for k in keys)].append(r)
     return out
 
 
-def summarise(records: list[SolveRecord], time_limit: float) -> dict:
+def summarise(records: list[SolveRecord], time_limit: float) -> Summary:
     """(settings, mode, solver) -> aggregate metrics (absolute, not yet relative to the best)."""
-    out = {}
+    out: Summary = {}
     for (settings, mode, solver), recs in _group(records, "settings", "mode", "solver").items():
         ok = [r.success for r in recs]
         times_us = [charged_runtime(r.runtime, r.found, time_limit) * 1e6 for r in recs]
@@ -50,7 +56,7 @@ def summarise(records: list[SolveRecord], time_limit: float) -> dict:
     return out
 
 
-def _rel(values: dict) -> dict:
+def _rel(values: dict[str, float]) -> dict[str, float]:
     finite = [v for v in values.values() if math.isfinite(v)]
     best = min(finite) if finite else math.nan
     return {
@@ -59,11 +65,17 @@ def _rel(values: dict) -> dict:
     }
 
 
-def _f(v, fmt="{:.1f}"):
+def _f(v: float | None, fmt: str = "{:.1f}") -> str:
     return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else fmt.format(v)
 
 
-def markdown_report(title: str, header: list[str], summary: dict, description: str) -> list[str]:
+def _solvers(summary: Summary, settings: str) -> list[str]:
+    """The solvers with a row under ``settings`` (either mode), sorted."""
+    return sorted({k[2] for k in summary if k[0] == settings})
+
+
+def markdown_report(title: str, header: list[str], summary: Summary, description: str) -> list[str]:
+    """The Markdown lines of the report: settings, per-mode tables, warm vs cold, overhead, errors."""
     lines = [f"# {title}", "", *header, "", description, ""]
     settings_present = [s for s in SETTINGS if any(k[0] == s for k in summary)]
     lines += ["## Settings", "", "| settings | tolerance (primal, dual, gap) | solver asked for |", "|---|---|---|"]
@@ -73,7 +85,8 @@ def markdown_report(title: str, header: list[str], summary: dict, description: s
     lines += [
         "",
         f"Shifted geometric means use shift {SHIFT:g} (runtimes in microseconds); the runtime column is "
-        "relative to the best solver (1.0 = best), residuals and gap are absolute; solves that return no solution are charged the time limit "
+        "relative to the best solver (1.0 = best), residuals and gap are absolute; solves that return no solution "
+        "are charged the time limit "
         "(qpbenchmark's rule). Success: the layer's accuracy contract is met (found; the solver gets the tolerance "
         "translated to its own settings, docs/qp.md) and its residuals and gap are within the tolerance.",
         "",
@@ -91,7 +104,10 @@ def markdown_report(title: str, header: list[str], summary: dict, description: s
             lines += [
                 f"### {s}, {mode_title}",
                 "",
-                "| solver | success (%) | runtime (shm, 1 = best) | primal residual (shm) | dual residual (shm) | duality gap (shm) | median time of successes | p90 |",
+                (
+                    "| solver | success (%) | runtime (shm, 1 = best) | primal residual (shm) | dual residual (shm) "
+                    "| duality gap (shm) | median time of successes | p90 |"
+                ),
                 "|---|---:|---:|---:|---:|---:|---:|---:|",
             ]
             for solver in sorted(
@@ -99,19 +115,23 @@ def markdown_report(title: str, header: list[str], summary: dict, description: s
             ):
                 r = rows[solver]
                 lines.append(
-                    f"| {solver} | {_f(r['success_rate'])} | {_f(rel['runtime_shm_us'][solver])} | {_f(r['primal_shm'], '{:.1e}')} "
-                    f"| {_f(r['dual_shm'], '{:.1e}')} | {_f(r['gap_shm'], '{:.1e}')} | {_f(r['median_us'])} us | {_f(r['p90_us'])} us |"
+                    f"| {solver} | {_f(r['success_rate'])} | {_f(rel['runtime_shm_us'][solver])} "
+                    f"| {_f(r['primal_shm'], '{:.1e}')} | {_f(r['dual_shm'], '{:.1e}')} | {_f(r['gap_shm'], '{:.1e}')} "
+                    f"| {_f(r['median_us'])} us | {_f(r['p90_us'])} us |"
                 )
             lines.append("")
     # warm vs cold and overhead
     lines += [
         "## Warm start versus cold start",
         "",
-        "| settings | solver | cold median | warm median | speed-up | cold iterations | warm iterations | warm success (%) |",
+        (
+            "| settings | solver | cold median | warm median | speed-up | cold iterations | warm iterations "
+            "| warm success (%) |"
+        ),
         "|---|---|---:|---:|---:|---:|---:|---:|",
     ]
     for s in settings_present:
-        for solver in sorted({k[2] for k in summary if k[0] == s}):
+        for solver in _solvers(summary, s):
             c, w = summary.get((s, "cold", solver)), summary.get((s, "warm", solver))
             if not c or not w:
                 continue
@@ -122,7 +142,8 @@ def markdown_report(title: str, header: list[str], summary: dict, description: s
             )
             lines.append(
                 f"| {s} | {solver} | {_f(c['median_us'])} us | {_f(w['median_us'])} us | {_f(sp_, '{:.2f}x')} "
-                f"| {_f(c['median_iterations'], '{:.0f}')} | {_f(w['median_iterations'], '{:.0f}')} | {_f(w['success_rate'])} |"
+                f"| {_f(c['median_iterations'], '{:.0f}')} | {_f(w['median_iterations'], '{:.0f}')} "
+                f"| {_f(w['success_rate'])} |"
             )
     lines += [
         "",
@@ -134,10 +155,11 @@ def markdown_report(title: str, header: list[str], summary: dict, description: s
         "|---|---|---:|---:|",
     ]
     for s in settings_present:
-        for solver in sorted({k[2] for k in summary if k[0] == s}):
+        for solver in _solvers(summary, s):
             c, w = summary.get((s, "cold", solver), {}), summary.get((s, "warm", solver), {})
             lines.append(
-                f"| {s} | {solver} | {_f(c.get('median_overhead'), '{:.2f}x')} | {_f(w.get('median_overhead'), '{:.2f}x')} |"
+                f"| {s} | {solver} | {_f(c.get('median_overhead'), '{:.2f}x')} "
+                f"| {_f(w.get('median_overhead'), '{:.2f}x')} |"
             )
     errs = {k: v["errors"] for k, v in summary.items() if v["errors"]}
     if errs:
@@ -147,14 +169,14 @@ def markdown_report(title: str, header: list[str], summary: dict, description: s
     return lines
 
 
-def _open(path, mode: str):
+def _open(path: str | Path, mode: Literal["r", "w"]) -> IO[str]:
     """Text file handle; ``.gz`` paths are gzip-compressed (a full run is ~10^5 solves)."""
     if str(path).endswith(".gz"):
-        return gzip.open(path, mode + "t", newline="")
+        return gzip.open(path, "rt" if mode == "r" else "wt", newline="")
     return open(path, mode, newline="")
 
 
-def write_csv(records: list[SolveRecord], path) -> Path:
+def write_csv(records: list[SolveRecord], path: str | Path) -> Path:
     """One row per solve (every field of :class:`SolveRecord`); ``.csv.gz`` for gzip."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -167,12 +189,13 @@ def write_csv(records: list[SolveRecord], path) -> Path:
     return path
 
 
-def read_csv(path) -> list[SolveRecord]:
+def read_csv(path: str | Path) -> list[SolveRecord]:
+    """The records written by :func:`write_csv` (``.csv`` or ``.csv.gz``)."""
     types = {f.name: f.type for f in fields(SolveRecord)}
     out = []
     with _open(path, "r") as fh:
         for row in csv.DictReader(fh):
-            kw = {}
+            kw: dict[str, Any] = {}
             for k, v in row.items():
                 t = types[k]
                 if t in ("int", int):
@@ -187,15 +210,13 @@ def read_csv(path) -> list[SolveRecord]:
     return out
 
 
-def plot_report(records: list[SolveRecord], summary: dict, stem) -> list[Path]:
+def plot_report(records: list[SolveRecord], summary: Summary, stem: str | Path) -> list[Path]:
     """Box plots of runtime per solver (cold and warm, per settings) and success rate vs tolerance."""
-    from shoulder_opt._plotting import pyplot
-
     plt = pyplot()
 
     stem = Path(stem)
     stem.parent.mkdir(parents=True, exist_ok=True)
-    paths = []
+    paths: list[Path] = []
     settings_present = [s for s in SETTINGS if any(k[0] == s for k in summary)]
     solvers = sorted({k[2] for k in summary})
     fig, axes = plt.subplots(
@@ -255,7 +276,7 @@ def plot_report(records: list[SolveRecord], summary: dict, stem) -> list[Path]:
     return paths
 
 
-def headline(summary: dict, top: int = 3) -> list[str]:
+def headline(summary: Summary, top: int = 3) -> list[str]:
     """One line per (settings, mode): the fastest solvers among those with the best success rate."""
     lines = []
     for s in SETTINGS:

@@ -20,6 +20,7 @@ import multiprocessing as mp
 import os
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
 from shoulder_opt import qp
@@ -116,7 +117,7 @@ def _record(pset: ProblemSet, k: int, job: Job, sol, wall: float, error: str = "
     )
 
 
-def run_job_inline(pset: ProblemSet, job: Job, emit) -> None:
+def run_job_inline(pset: ProblemSet, job: Job, emit: Callable[[SolveRecord], None]) -> None:
     """Solve ``pset.problems[job.start:]`` for ``job`` in this process, calling ``emit(record)``."""
     cold, persistent = _resolve(job)
     settings = dict(SETTINGS[job.settings].solver_settings)
@@ -164,7 +165,11 @@ def _context():
 
 
 def run_job_isolated(
-    pset: ProblemSet, job: Job, emit, deadline_margin: float = 5.0, startup_allowance: float = 30.0
+    pset: ProblemSet,
+    job: Job,
+    emit: Callable[[SolveRecord], None],
+    deadline_margin: float = 5.0,
+    startup_allowance: float = 30.0,
 ) -> None:
     """Run ``job`` in worker processes, killing and restarting them on hangs and crashes.
 

@@ -18,6 +18,7 @@ loaded back when their generator version matches.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -71,7 +72,11 @@ def _closed_loop_qps(robot, trajectory, horizon: int, steps: int, rng, solver: s
     return list(mpc.recorded_qps)
 
 
-def build_mpc_set(quick: bool = False, horizons=None, name: str = "mpc", seed: int = SEED) -> ProblemSet:
+def build_mpc_set(
+    quick: bool = False, horizons: Sequence[int] | None = None, name: str = "mpc", seed: int = SEED
+) -> ProblemSet:
+    """The ``mpc`` set (``diffik`` with ``horizons=(1,)``): the TrackingMPC QPs along closed loops,
+    one sequence per (trajectory, horizon); ``quick``: figure-eight only, horizons 10 and 20."""
     robot = HydraulicShoulder()
     horizons = horizons or ((10, 20) if quick else MPC_HORIZONS)
     steps = 15 if quick else 100
@@ -107,10 +112,16 @@ def build_allocation_set(quick: bool = False, seed: int = SEED) -> ProblemSet:
     )
 
 
-BUILDERS = {"mpc": build_mpc_set, "diffik": build_diffik_set, "allocation": build_allocation_set}
+BUILDERS: dict[str, Callable[..., ProblemSet]] = {
+    "mpc": build_mpc_set,
+    "diffik": build_diffik_set,
+    "allocation": build_allocation_set,
+}
 
 
-def get_problem_set(name: str, quick: bool = False, directory=None, regenerate: bool = False):
+def get_problem_set(
+    name: str, quick: bool = False, directory: str | Path | None = None, regenerate: bool = False
+) -> tuple[ProblemSet, Path | None]:
     """The problem set ``name``: loaded from ``directory`` when saved there by the same generator
     version, else generated (and saved when ``directory`` is given). Returns ``(set, saved_dir)``."""
     if name == "maros":

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -10,7 +11,7 @@ from tqdm import tqdm
 
 from shoulder_opt.bench.metrics import SETTINGS
 from shoulder_opt.bench.problemset import ProblemSet, save_problem_set
-from shoulder_opt.bench.report import markdown_report, plot_report, summarise, write_csv
+from shoulder_opt.bench.report import Summary, markdown_report, plot_report, summarise, write_csv
 from shoulder_opt.bench.runner import (
     MODES,
     Job,
@@ -23,23 +24,25 @@ from shoulder_opt.errors import InputError
 
 @dataclass(frozen=True)
 class BenchmarkResult:
-    records: list
-    summary: dict
-    files: list
+    """Every solve of a benchmark run, their aggregate and the report files written."""
+
+    records: list[SolveRecord]
+    summary: Summary
+    files: list[Path]
 
 
 def run_benchmark(
     pset: ProblemSet,
-    solvers,
-    settings=tuple(SETTINGS),
-    modes=MODES,
+    solvers: Sequence[str],
+    settings: Sequence[str] = tuple(SETTINGS),
+    modes: Sequence[str] = MODES,
     time_limit: float = 1.0,
-    out_dir=None,
-    header_lines=(),
+    out_dir: str | Path | None = None,
+    header_lines: Sequence[str] = (),
     isolate: bool = True,
     progress: bool = True,
-    extra_solvers: dict | None = None,
-    set_dir=None,
+    extra_solvers: dict[str, str] | None = None,
+    set_dir: str | Path | None = None,
     deadline_margin: float = 5.0,
     startup_allowance: float = 30.0,
     report_name: str | None = None,
@@ -91,7 +94,7 @@ def run_benchmark(
     if bar is not None:
         bar.close()
     summary = summarise(records, time_limit)
-    files = []
+    files: list[Path] = []
     if out_dir is not None:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)

@@ -71,7 +71,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"failed legs         {', '.join(map(str, args.failed))} (numbered 1..4)")
     print(f"objective / solver  {alloc.objective.value} / {res.solver}   status: {res.status.value}")
     print(
-        f"forces [N]          {_fmt(res.forces)}   (push > 0; bounds [{-cyl.max_pull_force:.1f}, {cyl.max_push_force:.1f}])"
+        f"forces [N]          {_fmt(res.forces)}   (push > 0; bounds [{-cyl.max_pull_force:.1f}, "
+        f"{cyl.max_push_force:.1f}])"
     )
     print(f"internal force [N]  {res.internal_force:.2f}   along n = {_fmt(res.null_vector, 4)}")
     print(f"margin [N]          {res.margin:.2f}   min force [N] {res.min_force:.2f}")

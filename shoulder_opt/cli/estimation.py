@@ -16,7 +16,8 @@ import numpy as np
 
 from shoulder_opt import so3
 from shoulder_opt.cli.commands import HELP
-from shoulder_opt.errors import InputError
+from shoulder_opt.errors import InputError, ShoulderOptError
+from shoulder_opt.kinematics import BatchLeastSquaresResult
 from shoulder_opt.kinematics.robot import HydraulicShoulder
 
 
@@ -75,24 +76,32 @@ def _noise_study(robot: HydraulicShoulder, args: argparse.Namespace) -> int:
     a = np.deg2rad(np.array(args.pose))
     if not robot.in_workspace(a):
         raise InputError(
-            f"--pose {args.pose} deg is outside the workspace |theta| <= {np.rad2deg(robot.geometry.workspace_limit):g} deg"
+            f"--pose {args.pose} deg is outside the workspace "
+            f"|theta| <= {np.rad2deg(robot.geometry.workspace_limit):g} deg"
         )
     rng = np.random.default_rng(args.seed)
     L = robot.inverse_kinematics(a) + sigma * rng.standard_normal((args.samples, 4))
     lsq = robot.forward_kinematics_lsq(L, sigma=sigma if sigma > 0 else None)
+    if not isinstance(lsq, BatchLeastSquaresResult):
+        raise ShoulderOptError(f"forward_kinematics_lsq of {args.samples} length samples did not return a batch")
     cf = robot.forward_kinematics_batch(L, tol=1.0, on_failure="mask")
     e_lsq = np.rad2deg(np.abs(lsq.angles - a))
     e_cf = np.rad2deg(np.abs(cf.angles[cf.valid] - a))
     print(
-        f"true pose [deg]: {args.pose[0]:g} {args.pose[1]:g} {args.pose[2]:g}   noise std: {sigma:g} m   samples: {args.samples}"
+        f"true pose [deg]: {args.pose[0]:g} {args.pose[1]:g} {args.pose[2]:g}   "
+        f"noise std: {sigma:g} m   samples: {args.samples}"
     )
     print(
-        f"closed form:   mean |error| [deg] {_fmt(e_cf.mean(0))}   max {e_cf.max() if e_cf.size else float('nan'):.4g}   failures {int((~cf.valid).sum())}"
+        f"closed form:   mean |error| [deg] {_fmt(e_cf.mean(0))}   "
+        f"max {e_cf.max() if e_cf.size else float('nan'):.4g}   failures {int((~cf.valid).sum())}"
     )
     print(
-        f"least squares: mean |error| [deg] {_fmt(e_lsq.mean(0))}   max {e_lsq.max():.4g}   not converged {int((~lsq.converged).sum())}"
+        f"least squares: mean |error| [deg] {_fmt(e_lsq.mean(0))}   max {e_lsq.max():.4g}   "
+        f"not converged {int((~lsq.converged).sum())}"
     )
     if sigma > 0:
+        if lsq.covariance is None:
+            raise ShoulderOptError("forward_kinematics_lsq with sigma > 0 returned no covariance")
         E = np.linalg.inv(so3.euler_rate_matrix(a))
         pred = np.rad2deg(np.sqrt(np.diag(E @ lsq.covariance.mean(0) @ E.T)))
         print(f"least squares: std [deg] measured {_fmt(np.rad2deg(lsq.angles.std(0)))}   predicted {_fmt(pred)}")

@@ -69,7 +69,9 @@ def register(subparsers: Any) -> None:
         "--fail-mode",
         choices=("limp", "stuck"),
         default="limp",
-        help="limp: the failed leg is passive and follows the platform; stuck: it is locked at its length (default limp)",
+        help=(
+            "limp: the failed leg is passive and follows the platform; stuck: it is locked at its length (default limp)"
+        ),
     )
     p.add_argument("--fail-time", type=float, default=1.0, help="failure time [s] (default 1)")
     p.add_argument("--allow-outside", action="store_true", help="accept a reference leaving the workspace (clipped)")
@@ -111,7 +113,8 @@ def run(args: argparse.Namespace) -> int:
     res = sim.run(args.duration)
     lo, hi = res.leg_rate_bounds
     print(
-        f"shoulder-opt track: {args.trajectory}, {args.controller} MPC, horizon {args.horizon}, dt {args.dt * 1e3:g} ms, "
+        f"shoulder-opt track: {args.trajectory}, {args.controller} MPC, horizon {args.horizon}, dt "
+        f"{args.dt * 1e3:g} ms, "
         f"noise {args.noise * 1e6:g} um, leg-rate bounds [{lo.min():.3f}, {hi.max():.3f}] m/s"
         + (f", leg {args.fail_leg} (of 1..4) {args.fail_mode} at {args.fail_time:g} s" if failure else "")
     )

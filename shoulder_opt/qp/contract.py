@@ -127,7 +127,16 @@ def _row_terms(v, lo, up, z):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def kkt_residuals(dims, idx, vals, vecs, x, y, zall, work):  # pragma: no cover - compiled
+def kkt_residuals(  # pragma: no cover - compiled
+    dims: np.ndarray,
+    idx: np.ndarray,
+    vals: np.ndarray,
+    vecs: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    zall: np.ndarray,
+    work: np.ndarray,
+) -> None:
     """Residuals and scales of the contract into ``work[:8]``.
 
     ``work[:8] = (r_p, s_p, r_d, s_d, r_g, s_g, x'Px, q'x)``; NaN results are reported as ``inf``;

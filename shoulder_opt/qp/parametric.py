@@ -176,7 +176,16 @@ _VEC_IN = numba.types.Array(numba.float64, 1, "C", readonly=True)  # writable ar
 @numba.njit(
     numba.int64(numba.float64[::1], numba.int64[::1], *[_VEC_IN] * 6), cache=True, nogil=True, error_model="numpy"
 )
-def store_vectors(packed, dims, q, b, l, u, lb, ub):  # pragma: no cover - compiled
+def store_vectors(  # pragma: no cover - compiled
+    packed: np.ndarray,
+    dims: np.ndarray,
+    q: np.ndarray,
+    b: np.ndarray,
+    l: np.ndarray,
+    u: np.ndarray,
+    lb: np.ndarray,
+    ub: np.ndarray,
+) -> int:
     """Check the given vectors (an empty array: not given), then write them into ``packed``.
 
     ``packed = [q; b; l; u; lb; ub]`` with ``dims = (n, m_eq, m_in, has_box)`` as in

@@ -16,14 +16,15 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeAlias
 
 import numpy as np
 import scipy.sparse as sp
 
 from shoulder_opt.errors import ProblemError
 
-Matrix = np.ndarray | sp.spmatrix | sp.sparray
+#: A dense 2-D array or a scipy.sparse matrix/array.
+Matrix: TypeAlias = np.ndarray | sp.spmatrix | sp.sparray
 
 #: Relative tolerance of the symmetry check on ``P``.
 SYMMETRY_RTOL = 1e-9
@@ -198,7 +199,7 @@ class QuadraticProgram:
 
     def to_dense(self) -> QuadraticProgram:
         """Same problem with all matrices as dense arrays."""
-        return self.replace(**{k: M.toarray() for k, M in self._matrices().items() if sp.issparse(M)})
+        return self.replace(**{k: M.toarray() for k, M in self._matrices().items() if not isinstance(M, np.ndarray)})
 
     def _matrices(self) -> dict[str, Matrix]:
         return {k: M for k, M in (("P", self.P), ("A", self.A), ("C", self.C)) if M is not None}

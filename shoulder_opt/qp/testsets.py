@@ -19,7 +19,7 @@ import scipy.io
 import scipy.sparse as sp
 
 from shoulder_opt.errors import ProblemError
-from shoulder_opt.qp.problem import QuadraticProgram
+from shoulder_opt.qp.problem import Matrix, QuadraticProgram
 
 #: magnitude from which a stored bound means "infinite" (qpbenchmark's threshold)
 MM_INFINITY = 9e19
@@ -53,12 +53,16 @@ def load_maros_meszaros(path: str | Path, split: bool = True) -> tuple[Quadratic
     lb, ub = l[m - n :], u[m - n :]
     Cm, lc, uc = A[: m - n], l[: m - n], u[: m - n]
     is_eq = (uc - lc) < EQUALITY_GAP
-    kwargs: dict[str, object] = {"lb": lb, "ub": ub}
+    A_eq: Matrix | None = None
+    b_eq: np.ndarray | None = None
+    C_in: Matrix | None = None
+    l_in: np.ndarray | None = None
+    u_in: np.ndarray | None = None
     if is_eq.any():
-        kwargs.update(A=Cm[is_eq].tocsc(), b=uc[is_eq])
+        A_eq, b_eq = Cm[is_eq].tocsc(), uc[is_eq]
     if (~is_eq).any():
-        kwargs.update(C=Cm[~is_eq].tocsc(), l=lc[~is_eq], u=uc[~is_eq])
-    return QuadraticProgram(P, q, **kwargs), r
+        C_in, l_in, u_in = Cm[~is_eq].tocsc(), lc[~is_eq], uc[~is_eq]
+    return QuadraticProgram(P, q, A=A_eq, b=b_eq, C=C_in, l=l_in, u=u_in, lb=lb, ub=ub), r
 
 
 def reference_objectives(directory: str | Path) -> dict[str, dict]:

@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import time
 import warnings
+from functools import partial
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import qpsolvers
@@ -21,11 +23,10 @@ from shoulder_opt.bench.env import machine_info
 from shoulder_opt.bench.speed.timing import (
     SpeedReport,
     best_of,
-    header_lines,
     native_output_silenced,
     per_call_times,
     us,
-    write_report,
+    write_benchmark_report,
 )
 from shoulder_opt.errors import ShoulderOptError
 from shoulder_opt.kinematics import HydraulicShoulder
@@ -55,7 +56,8 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
 
     calls_jac = [(j, t) for j, t in zip(J[:n_call], T[:n_call], strict=False)]
     calls_ang = [(a, t) for a, t in zip(A[:n_call], T[:n_call], strict=False)]
-    trial, skipped = {}, {}
+    trial: dict[str, float] = {}
+    skipped: dict[str, str] = {}
     with warnings.catch_warnings(), native_output_silenced():
         warnings.simplefilter("ignore")
         for s in qpsolvers.available_solvers:
@@ -65,7 +67,7 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
                 skipped[s] = type(exc).__name__
         # the peer is daqp when installed (the fastest in every full run so far): a peer picked by a
         # 40-call trial changes between runs on a shared machine and makes ratios incomparable
-        fastest = "daqp" if "daqp" in trial else min(trial, key=trial.get)
+        fastest = "daqp" if "daqp" in trial else min(trial, key=lambda name: trial[name])
         err_qps = max(
             np.abs(one_shot(fastest, Ji, ti) - alloc.solve_jacobian(Ji, ti).forces).max() for Ji, ti in calls_jac[:200]
         )
@@ -101,7 +103,7 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
         by_objective[obj] = float(np.median(per_call_times(al.solve_jacobian, calls_jac)))
 
     # --- QP path per backend (persistent handle)
-    qp_rows = {}
+    qp_rows: dict[str, dict[str, Any]] = {}  # JSON record per backend
     for s in available_solvers():
         try:
             qa = ForceAllocator(robot, solver=s)
@@ -120,13 +122,13 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
         qp_rows[s] = {"per_call_s": dt, "max_force_diff_N": float(err), "optimal": int(ok), "samples": len(sub)}
 
     # --- batched exact path
-    batch = {}
+    batch: dict[str, dict[str, float]] = {}
     for obj in OBJECTIVES:
         al = ForceAllocator(robot, AllocationSpec(objective=obj))
         al.solve_batch(A[:100], T[:100])
         batch[obj] = {
-            "from_angles": n_batch / best_of(lambda al=al: al.solve_batch(A, T), 3),
-            "precomputed_J": n_batch / best_of(lambda al=al: al.solve_batch_jacobian(J, T), 3),
+            "from_angles": n_batch / best_of(partial(al.solve_batch, A, T), 3),
+            "precomputed_J": n_batch / best_of(partial(al.solve_batch_jacobian, J, T), 3),
         }
     Bt = alloc.solve_batch(A[:n_call], T[:n_call])
     err_batch = float(np.abs(Bt.forces - np.array([alloc.solve(a, t).forces for a, t in calls_ang])).max())
@@ -158,12 +160,21 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
         "",
         "| per call (median) | time | vs its qpsolvers peer |",
         "|---|---|---|",
-        f"| `ForceAllocator.solve_jacobian` (J given, full AllocationResult) | {us(med['solve_jacobian'])} | {rr('solve_jacobian_vs_qpsolvers')} |",
+        (
+            "| `ForceAllocator.solve_jacobian` (J given, full AllocationResult) | "
+            f"{us(med['solve_jacobian'])} | {rr('solve_jacobian_vs_qpsolvers')} |"
+        ),
         f"| `qpsolvers.solve_qp(..., solver='{fastest}')` one-shot (J given, x only) | {us(med['qpsolvers'])} | 1 |",
-        f"| `ForceAllocator.solve` (angles: kinematics included) | {us(med['solve'])} | {rr('solve_vs_qpsolvers_with_jacobian')} |",
+        (
+            f"| `ForceAllocator.solve` (angles: kinematics included) | {us(med['solve'])} | "
+            f"{rr('solve_vs_qpsolvers_with_jacobian')} |"
+        ),
         f"| `robot.jacobian` + qpsolvers '{fastest}' | {us(med['qpsolvers_with_jacobian'])} | 1 |",
         "",
-        f"Target: exact path >= 5x faster per call than qpsolvers. qpsolvers vs exact: max force difference {err_qps:.1e} N.",
+        (
+            "Target: exact path >= 5x faster per call than qpsolvers. qpsolvers vs exact: max force "
+            f"difference {err_qps:.1e} N."
+        ),
         "qpsolvers trial (40 calls each, median): "
         + ", ".join(f"{k} {us(v)}" for k, v in sorted(trial.items(), key=lambda kv: kv[1]))
         + ("; skipped: " + ", ".join(f"{k} ({v})" for k, v in skipped.items()) if skipped else ""),
@@ -196,10 +207,4 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
         "qpsolvers / solve_jacobian per call": ratios["solve_jacobian_vs_qpsolvers"]["pooled"],
         "(jacobian + qpsolvers) / solve per call": ratios["solve_vs_qpsolvers_with_jacobian"]["pooled"],
     }
-    return write_report(
-        out_dir,
-        f"{NAME}_quick" if quick else NAME,
-        header_lines("Force-allocation benchmark", info) + body,
-        data,
-        headline,
-    )
+    return write_benchmark_report(out_dir, NAME, quick, "Force-allocation benchmark", info, body, data, headline)

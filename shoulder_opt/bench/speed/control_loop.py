@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import time
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -20,9 +21,8 @@ import scipy.sparse as sp
 from shoulder_opt.bench.env import machine_info
 from shoulder_opt.bench.speed.timing import (
     SpeedReport,
-    header_lines,
     native_output_silenced,
-    write_report,
+    write_benchmark_report,
 )
 from shoulder_opt.errors import ShoulderOptError
 from shoulder_opt.kinematics import HydraulicShoulder
@@ -35,8 +35,9 @@ SOLVERS = ("osqp", "proxqp", "proxqp_sparse", "piqp", "clarabel", "daqp", "quadp
 ONE_SHOT = "qpsolvers.solve_qp osqp one-shot N=20"
 
 
-def _stats(x) -> dict:
-    x = np.asarray(x) * 1e3
+def _stats(times: Sequence[float] | np.ndarray) -> dict[str, float]:
+    """Median, p99 and max of ``times`` [s], in milliseconds."""
+    x = np.asarray(times) * 1e3
     return {"median_ms": float(np.median(x)), "p99_ms": float(np.percentile(x, 99)), "max_ms": float(np.max(x))}
 
 
@@ -106,8 +107,10 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
     }
     # the same QP one-shot through qpsolvers (rebuilt each call, no warm start)
     prob = TrackingMPC(robot, TrackingProblem(horizon=20)).build_qp(traj.angles(0.5), traj.horizon(0.5, 0.01, 20))
+    if prob.C is None or prob.l is None or prob.u is None:
+        raise ShoulderOptError("TrackingMPC.build_qp returned a QP without its inequality rows C, l, u")
     G = sp.vstack((prob.C, -prob.C), format="csc")
-    h = np.concatenate((prob.u, -prob.l))
+    h: np.ndarray = np.concatenate((prob.u, -prob.l))
     ts = []
     with warnings.catch_warnings(), native_output_silenced():
         warnings.simplefilter("ignore")
@@ -174,6 +177,4 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
         f"Regenerate: `shoulder-opt bench --set loop{' --quick' if quick else ''}`.",
     ]
     print("\n".join(body))
-    return write_report(
-        out_dir, f"{NAME}_quick" if quick else NAME, header_lines("Control loop timing", info) + body, data, ratios
-    )
+    return write_benchmark_report(out_dir, NAME, quick, "Control loop timing", info, body, data, ratios)

@@ -22,7 +22,9 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
+from functools import partial
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -31,8 +33,7 @@ from shoulder_opt.bench.env import machine_info
 from shoulder_opt.bench.speed.timing import (
     SpeedReport,
     best_of,
-    header_lines,
-    write_report,
+    write_benchmark_report,
 )
 from shoulder_opt.errors import KinematicsError
 from shoulder_opt.estimation import OrientationEstimator
@@ -41,14 +42,15 @@ from shoulder_opt.so3 import euler_rate_matrix
 
 NAME = "forward_kinematics"
 SIGMAS = (0.0, 1e-5, 1e-4, 1e-3)
-PAIRINGS = {
+#: pairing -> (forward_kinematics_lsq keywords, least_squares keywords)
+PAIRINGS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "tight": ({}, {"ftol": 1e-12, "xtol": 1e-12, "gtol": 1e-12}),
     "loose": ({"xtol": 1e-8}, {}),
     "user": ({}, {"ftol": 1e-12, "xtol": 1e-12, "gtol": 1e-12}),  # scipy from the home pose
 }
 
 
-def _per_call(fn: Callable, items: Sequence) -> tuple[np.ndarray, list]:
+def _per_call(fn: Callable[[Any], Any], items: Sequence[Any]) -> tuple[np.ndarray, list[Any]]:
     """Per-call times [s], shape (len(items),), and the outputs."""
     pc = time.perf_counter
     out, ts = [], np.empty(len(items))
@@ -69,29 +71,35 @@ def reference_minimiser(robot: HydraulicShoulder, L: np.ndarray, A0: np.ndarray,
     return A
 
 
-def _paired(robot: HydraulicShoulder, Ll: list, x0s: list, lsq_kw: dict, sp_kw: dict):
+def _paired(
+    robot: HydraulicShoulder,
+    Ll: Sequence[tuple[float, ...]],
+    x0s: Sequence[np.ndarray],
+    lsq_kw: dict[str, Any],
+    sp_kw: dict[str, Any],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per-pose times [s] of lsq and scipy and their angles, in blocks (all poses with lsq, then
     all with scipy: each with its own data in cache) and interleaved (adjacent on each pose,
     order alternating)."""
     pc = time.perf_counter
     las = [np.array(l) for l in Ll]
 
-    def run_lsq(k):
+    def run_lsq(k: int) -> np.ndarray:
         return robot.forward_kinematics_lsq(Ll[k], **lsq_kw).angles
 
-    def run_sp(k):
+    def run_sp(k: int) -> np.ndarray:
         la = las[k]
         return least_squares(lambda x: robot.inverse_kinematics(x) - la, x0s[k], **sp_kw).x
 
     n = len(Ll)
-    blk = {run_lsq: np.empty(n), run_sp: np.empty(n)}
-    out = {run_lsq: [None] * n, run_sp: [None] * n}
+    blk: dict[Callable[[int], np.ndarray], np.ndarray] = {run_lsq: np.empty(n), run_sp: np.empty(n)}
+    out: dict[Callable[[int], np.ndarray], list[np.ndarray]] = {run_lsq: [], run_sp: []}
     for fn in (run_lsq, run_sp):
         for k in range(n):
             t0 = pc()
-            out[fn][k] = fn(k)
+            out[fn].append(fn(k))
             blk[fn][k] = pc() - t0
-    itl = {run_lsq: np.empty(n), run_sp: np.empty(n)}
+    itl: dict[Callable[[int], np.ndarray], np.ndarray] = {run_lsq: np.empty(n), run_sp: np.empty(n)}
     for k in range(n):
         for fn in (run_lsq, run_sp) if k % 2 == 0 else (run_sp, run_lsq):
             t0 = pc()
@@ -114,24 +122,24 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
     At = np.deg2rad(20.0) * np.sin(2 * np.pi * np.array([0.5, 0.7, 0.9]) * t[:, None] + np.array([0.0, 1.0, 2.0]))
     Lt0 = robot.inverse_kinematics(At)
 
-    def cf(l):
+    def cf(l: tuple[float, ...]) -> np.ndarray:
         try:
             return robot.forward_kinematics(l, tol=1.0).angles
         except KinematicsError:
             return np.full(3, np.nan)
 
-    rows = []
+    rows: list[dict[str, Any]] = []  # JSON records, one per noise level
     for sigma in SIGMAS:
         L = L0 + sigma * rng.standard_normal(L0.shape)
         Ll = [tuple(x) for x in L.tolist()]
-        t_cf, a_cf = _per_call(cf, Ll)
+        t_cf, cf_out = _per_call(cf, Ll)
         t_lsq, r_lsq = _per_call(robot.forward_kinematics_lsq, Ll)
         a_lsq = np.array([r.angles for r in r_lsq])
-        a_cf = np.array(a_cf)
+        a_cf = np.array(cf_out)
         ok = np.all(np.isfinite(a_cf), axis=1)
         x0s = [c if np.all(np.isfinite(c)) else np.zeros(3) for c in a_cf]
         ref = reference_minimiser(robot, L, np.array(x0s))
-        pair = {}
+        pair: dict[str, dict[str, Any]] = {}
         for name, (lsq_kw, sp_kw) in PAIRINGS.items():
             starts = [np.zeros(3)] * len(Ll) if name == "user" else x0s
             t_l, t_s, i_l, i_s, a_l, a_s = _paired(robot, Ll, starts, lsq_kw, sp_kw)
@@ -153,8 +161,8 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
         a_up = np.array([e.angles for e in est_out])
         Lb = robot.inverse_kinematics(rng.uniform(-lim, lim, (batch, 3)))
         Lb += sigma * rng.standard_normal(Lb.shape)
-        t_b = best_of(lambda Lb=Lb: robot.forward_kinematics_lsq(Lb), 3)
-        row = {
+        t_b = best_of(partial(robot.forward_kinematics_lsq, Lb), 3)
+        row: dict[str, Any] = {
             "sigma_m": sigma,
             "closed_form_us": float(t_cf.mean() * 1e6),
             "lsq_us": float(t_lsq.mean() * 1e6),
@@ -185,21 +193,34 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
     body = [
         (
             f"{poses} random workspace poses per noise level (estimator: {len(Lt0)}-sample 1 kHz trajectory); "
-            f"batch of {batch} (best of 3). Times per call on a shared machine: compare the ratios measured in the same run."
+            f"batch of {batch} (best of 3). Times per call on a shared machine: compare the ratios "
+            "measured in the same run."
         ),
         "",
         "scipy = `scipy.optimize.least_squares` on `robot.inverse_kinematics(x) - l` (trf, 2-point Jacobian) from the",
         "closed-form start (computed outside the timing; the library's time includes its own closed form).",
         "Pairings at the same stopping accuracy: **tight** = `forward_kinematics_lsq(l)` (xtol 1e-12 rad) vs scipy",
         "`ftol = xtol = gtol = 1e-12` (tighter gains scipy nothing: its finite-difference Jacobian limits it);",
-        "**loose** = `forward_kinematics_lsq(l, xtol=1e-8)` vs scipy defaults (1e-8); **user** = the tight pairing with",
+        (
+            "**loose** = `forward_kinematics_lsq(l, xtol=1e-8)` vs scipy defaults (1e-8); **user** = the "
+            "tight pairing with"
+        ),
         "scipy started from the home pose, as a user writing it would (no closed form to start from). Errors: max over",
         "the poses of the distance to an independent reference minimiser (40 Gauss-Newton steps in ZYX angles with the",
-        "library's IK, Jacobian and Euler-rate matrix). Times: medians of per-call times; ratio: median of the per-pose",
+        (
+            "library's IK, Jacobian and Euler-rate matrix). Times: medians of per-call times; ratio: "
+            "median of the per-pose"
+        ),
         "ratios scipy / lsq. *Block*: all poses with lsq, then all with scipy (each with its own data in cache);",
-        "*interleaved*: lsq and scipy adjacent on each pose (each finds the other's data in cache). Target: scipy / lsq >= 20.",
+        (
+            "*interleaved*: lsq and scipy adjacent on each pose (each finds the other's data in cache). "
+            "Target: scipy / lsq >= 20."
+        ),
         "",
-        "| sigma [m] | pairing | lsq [us] | scipy [us] | scipy / lsq (block) | scipy / lsq (interleaved) | err lsq [rad] | err scipy [rad] |",
+        (
+            "| sigma [m] | pairing | lsq [us] | scipy [us] | scipy / lsq (block) | scipy / lsq "
+            "(interleaved) | err lsq [rad] | err scipy [rad] |"
+        ),
         "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
@@ -233,15 +254,9 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
         "",
         f"Regenerate: `shoulder-opt bench --set fk{' --quick' if quick else ''}`.",
     ]
-    ratios = {}
+    ratios: dict[str, float] = {}
     for r in rows:
         for name in PAIRINGS:
             ratios[f"sigma={r['sigma_m']:g} {name}: scipy / lsq (block)"] = r[name]["scipy_over_lsq"]
             ratios[f"sigma={r['sigma_m']:g} {name}: scipy / lsq (interleaved)"] = r[name]["interleaved_scipy_over_lsq"]
-    return write_report(
-        out_dir,
-        f"{NAME}_quick" if quick else NAME,
-        header_lines("Forward kinematics benchmark", info) + body,
-        data,
-        ratios,
-    )
+    return write_benchmark_report(out_dir, NAME, quick, "Forward kinematics benchmark", info, body, data, ratios)

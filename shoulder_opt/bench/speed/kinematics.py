@@ -17,10 +17,9 @@ from shoulder_opt.bench.env import machine_info
 from shoulder_opt.bench.speed.timing import (
     SpeedReport,
     best_of,
-    header_lines,
     per_call_times,
     us,
-    write_report,
+    write_benchmark_report,
 )
 from shoulder_opt.kinematics import HydraulicShoulder
 
@@ -94,7 +93,8 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
         "",
         (
             f"**Closed-form FK is {ratio:.0f}x faster per call than scipy least_squares** ({min(per_round):.0f}-"
-            f"{max(per_round):.0f}x over the rounds; target >= 100x). Max angle error {err_fk:.1e} rad (closed form) vs "
+            f"{max(per_round):.0f}x over the rounds; target >= 100x). Max angle error {err_fk:.1e} rad "
+            "(closed form) vs "
             f"{err_lsq:.1e} rad (least_squares, tol 1e-12)."
         ),
         "",
@@ -109,10 +109,5 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
         f"Regenerate: `shoulder-opt bench --set kinematics{' --quick' if quick else ''}`.",
     ]
     print("\n".join(body))
-    return write_report(
-        out_dir,
-        f"{NAME}_quick" if quick else NAME,
-        header_lines("Kinematics benchmark", info) + body,
-        data,
-        {"least_squares / fk per call": ratio},
-    )
+    ratios = {"least_squares / fk per call": ratio}
+    return write_benchmark_report(out_dir, NAME, quick, "Kinematics benchmark", info, body, data, ratios)

@@ -24,7 +24,9 @@ from __future__ import annotations
 import platform
 import time
 import warnings
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import osqp
@@ -35,10 +37,10 @@ from proxsuite import proxqp
 from shoulder_opt.bench.env import machine_info
 from shoulder_opt.bench.speed.timing import (
     SpeedReport,
-    header_lines,
     native_output_silenced,
-    write_report,
+    write_benchmark_report,
 )
+from shoulder_opt.errors import ShoulderOptError
 from shoulder_opt.qp import QuadraticProgram, make_solver
 from shoulder_opt.qp.registry import resolve, translate_settings
 
@@ -46,7 +48,11 @@ NAME = "qp_layer"
 EPS = 1e-5
 
 
-def build_mpc(N: int = 20):
+#: One MPC sample's data: q, b, l, u, lb, ub.
+SampleData = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+def build_mpc(N: int = 20) -> tuple[QuadraticProgram, Callable[[int], SampleData]]:
     """The MPC QP at sample 0 and ``sample(k) -> (q, b, l, u, lb, ub)`` for every sample."""
     nx = nu = 3
     dt = 0.01
@@ -70,7 +76,7 @@ def build_mpc(N: int = 20):
     ymax = 1.5
     du = 0.2 * np.ones(nU)
 
-    def sample(k: int):
+    def sample(k: int) -> SampleData:
         """Data of sample k: q, b, l, u, lb, ub."""
         phase = 0.05 * k
         x0k = np.array([np.sin(phase), np.cos(phase), 0.3 * np.sin(2 * phase)])
@@ -93,8 +99,9 @@ def build_mpc(N: int = 20):
     return prob, sample
 
 
-def pct(a) -> dict:
-    a = np.asarray(a)
+def pct(times: Sequence[float] | np.ndarray) -> dict[str, float]:
+    """Median, p90 and mean of ``times`` [s], in microseconds."""
+    a = np.asarray(times)
     return {
         "median_us": float(np.median(a) * 1e6),
         "p90_us": float(np.percentile(a, 90) * 1e6),
@@ -102,7 +109,7 @@ def pct(a) -> dict:
     }
 
 
-def proxqp_settings(qp, settings: dict) -> None:
+def proxqp_settings(qp: proxqp.sparse.QP | proxqp.dense.QP, settings: dict[str, Any]) -> None:
     """Quiet ProxQP with ``settings`` (the translated ones of the handle)."""
     qp.settings.verbose = False
     for key, value in settings.items():
@@ -113,6 +120,9 @@ def measure(samples: int) -> dict:
     """Time every variant over ``samples`` MPC samples; the JSON content."""
     prob, sample = build_mpc()
     n, n_eq, n_in = prob.n, prob.n_eq, prob.n_in
+    P, A, C = prob.P, prob.A, prob.C
+    if not (isinstance(P, sp.csc_matrix) and isinstance(A, sp.csc_matrix) and isinstance(C, sp.csc_matrix)):
+        raise ShoulderOptError("the benchmark MPC QP must hold sparse (CSC) P, A and C")
     data = [sample(k) for k in range(samples)]
     stacked = [(q, np.concatenate([b, l, lb]), np.concatenate([b, u, ub])) for q, b, l, u, lb, ub in data]
     settings = {"eps_abs": EPS, "eps_rel": EPS}
@@ -146,11 +156,11 @@ def measure(samples: int) -> dict:
     raw_pxd = proxqp.dense.QP(n, n_eq, n_in, True)
     proxqp_settings(raw_pxd, native["proxqp"])
     raw_pxd.init(
-        prob.P.toarray(),
+        P.toarray(),
         np.array(prob.q),
-        prob.A.toarray(),
+        A.toarray(),
         np.array(prob.b),
-        prob.C.toarray(),
+        C.toarray(),
         np.array(prob.l),
         np.array(prob.u),
         np.array(prob.lb),
@@ -161,10 +171,10 @@ def measure(samples: int) -> dict:
     h_pxd = make_solver(prob, "proxqp", **settings)
     h_pxd.solve()
     # qpsolvers per call (G/h form precomputed)
-    G = sp.vstack([prob.C, -prob.C]).tocsc()
+    G = sp.vstack([C, -C]).tocsc()
     hs = [np.concatenate([u, -l]) for _, _, l, u, _, _ in data]
 
-    t = {
+    t: dict[str, list[float]] = {
         k: []
         for k in (
             "osqp_raw",
@@ -177,7 +187,7 @@ def measure(samples: int) -> dict:
             "qpsolvers_proxqp",
         )
     }
-    iters = {k: [] for k in ("osqp_raw", "osqp_handle")}
+    iters: dict[str, list[int]] = {k: [] for k in ("osqp_raw", "osqp_handle")}
     maxdiff = {"osqp": 0.0, "proxqp_sparse": 0.0, "proxqp": 0.0}
     pc = time.perf_counter
     n_qps = min(samples, 300)
@@ -244,9 +254,9 @@ def measure(samples: int) -> dict:
         for k in range(n_qps):
             q, b, _l, _u, lb, ub = data[k]
             t0 = pc()
-            qpsolvers.solve_qp(prob.P, q, G, hs[k], prob.A, b, lb, ub, solver="osqp", **settings)
+            qpsolvers.solve_qp(prob.P, q, G, hs[k], prob.A, b, lb, ub, solver="osqp", eps_abs=EPS, eps_rel=EPS)
             t1 = pc()
-            qpsolvers.solve_qp(prob.P, q, G, hs[k], prob.A, b, lb, ub, solver="proxqp", **settings)
+            qpsolvers.solve_qp(prob.P, q, G, hs[k], prob.A, b, lb, ub, solver="proxqp", eps_abs=EPS, eps_rel=EPS)
             t2 = pc()
             t["qpsolvers_osqp"].append(t1 - t0)
             t["qpsolvers_proxqp"].append(t2 - t1)
@@ -279,9 +289,9 @@ def measure(samples: int) -> dict:
             "n_eq": n_eq,
             "n_in": n_in,
             "n_box": n,
-            "nnz_P": int(prob.P.nnz),
-            "nnz_A": int(prob.A.nnz),
-            "nnz_C": int(prob.C.nnz),
+            "nnz_P": int(P.nnz),
+            "nnz_A": int(A.nnz),
+            "nnz_C": int(C.nnz),
         },
         "samples": samples,
         "qpsolvers_samples": n_qps,
@@ -370,10 +380,6 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
     for key, val in res["timings"].items():
         print(f"{key:20s} median {val['median_us']:8.1f} us   p90 {val['p90_us']:8.1f} us")
     print("max |dx| handle vs raw:", res["max_abs_x_difference_handle_vs_raw"])
-    return write_report(
-        out_dir,
-        f"{NAME}_quick" if quick else NAME,
-        header_lines("QP layer benchmark", info) + _lines(res, quick),
-        res,
-        res["ratios"],
+    return write_benchmark_report(
+        out_dir, NAME, quick, "QP layer benchmark", info, _lines(res, quick), res, res["ratios"]
     )

@@ -20,7 +20,16 @@ import numpy as np
 
 from shoulder_opt.bench.env import header, machine_info
 
-__all__ = ["SpeedReport", "best_of", "header_lines", "native_output_silenced", "per_call_times", "us", "write_report"]
+__all__ = [
+    "SpeedReport",
+    "best_of",
+    "header_lines",
+    "native_output_silenced",
+    "per_call_times",
+    "us",
+    "write_benchmark_report",
+    "write_report",
+]
 
 
 @dataclass(frozen=True)
@@ -36,7 +45,7 @@ class SpeedReport:
     """
 
     name: str
-    data: dict
+    data: dict[str, Any]
     ratios: dict[str, float]
     files: tuple[Path, ...]
 
@@ -101,6 +110,22 @@ def write_report(out_dir: Path, name: str, lines: Sequence[str], data: dict, rat
     md.write_text("\n".join(lines) + "\n")
     js.write_text(json.dumps(data, indent=2, default=float) + "\n")
     return SpeedReport(name, data, dict(ratios), (md, js))
+
+
+def write_benchmark_report(
+    out_dir: Path,
+    name: str,
+    quick: bool,
+    title: str,
+    info: dict[str, Any],
+    body: Sequence[str],
+    data: dict[str, Any],
+    ratios: dict[str, float],
+) -> SpeedReport:
+    """:func:`write_report` of one speed benchmark: file stem ``name`` (``<name>_quick`` with
+    ``quick``), the Markdown ``title`` and machine header (``info``) followed by ``body``."""
+    stem = f"{name}_quick" if quick else name
+    return write_report(out_dir, stem, [*header_lines(title, info), *body], data, ratios)
 
 
 def us(seconds: float) -> str:

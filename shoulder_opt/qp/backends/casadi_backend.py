@@ -35,7 +35,7 @@ from shoulder_opt.qp.solution import QPSolution, QPStatus, failed
 
 PLUGINS = ("qpoases", "osqp", "qrqp", "proxqp", "daqp", "highs")
 
-_QUIET = {
+_QUIET: dict[str, dict[str, Any]] = {
     "qpoases": {"printLevel": "none"},
     "osqp": {"osqp": {"verbose": False}},
     "qrqp": {"print_iter": False, "print_header": False, "print_info": False},
@@ -149,9 +149,12 @@ class CasadiSolver(ParametricSolver):
                 self._f = ca.conic("qp", plugin, {"h": self._hsp, "a": self._asp}, opts)
         else:
             self._f = ca.conic("qp", plugin, {"h": self._hsp, "a": self._asp}, opts)
-        inner = opts.get(plugin) if isinstance(opts.get(plugin), dict) else {}
+        plugin_opts = opts.get(plugin)
+        inner: dict[str, Any] = plugin_opts if isinstance(plugin_opts, dict) else {}
         self._quiet = bool(inner.get("polishing")) and not inner.get("verbose")
-        self._x0 = self._lam_a0 = self._lam_x0 = None
+        self._x0: np.ndarray | None = None
+        self._lam_a0: np.ndarray | None = None
+        self._lam_x0: np.ndarray | None = None
         self._pending_setup = time.perf_counter() - t0
 
     def _apply(self, vec, mat) -> None:

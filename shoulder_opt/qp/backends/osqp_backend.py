@@ -24,7 +24,7 @@ from shoulder_opt.qp.backends.base import (
     stack_rows,
 )
 from shoulder_opt.qp.contract import Accuracy
-from shoulder_opt.qp.parametric import ParametricSolver
+from shoulder_opt.qp.parametric import ParametricSolver, Pattern
 from shoulder_opt.qp.problem import QuadraticProgram
 from shoulder_opt.qp.solution import QPSolution, QPStatus, failed
 
@@ -68,7 +68,7 @@ class OSQPSolver(ParametricSolver):
         indptr = np.concatenate(([0], np.cumsum(counts)))
         P = sp.csc_matrix((self._mat["P"][self._triu], pp.rows[self._triu], indptr), shape=(n, n))
         # stacked [A; C; I] once, with index maps from each block's data into OSQP's A data
-        blocks = [(key, self._pat[key]) for key in ("A", "C") if key in self._pat]
+        blocks: list[tuple[str, Pattern | None]] = [(key, self._pat[key]) for key in ("A", "C") if key in self._pat]
         if self._has_box:
             blocks.append(("I", None))
         stacked, self._pos = stack_rows(blocks, n)

@@ -50,6 +50,10 @@ class _ProxQPBase(ParametricSolver):
     """Shared solve / warm start logic; subclasses build ``self._qp``."""
 
     _box_in_z = False  # dense: box duals appended to z; sparse: box rows stacked into C
+    #: ProxSuite handle, built by the subclass's ``_setup``
+    _qp: proxqp.dense.QP | proxqp.sparse.QP
+    #: setup time [s] not yet reported, handed to the next solution
+    _pending_setup: float
 
     def _configure(self) -> None:
         st = self._qp.settings
@@ -186,7 +190,7 @@ class ProxQPSparseSolver(_ProxQPBase):
         t0 = time.perf_counter()
         n, n_eq, n_in = self._n, self._n_eq, self._n_in
         self._m = n_in + (n if self._has_box else 0)
-        blocks = [("C", self._pat["C"])] if n_in else []
+        blocks: list[tuple[str, Pattern | None]] = [("C", self._pat["C"])] if n_in else []
         if self._has_box:
             blocks.append(("I", None))
         self._Cst, self._pos = stack_rows(blocks, n)

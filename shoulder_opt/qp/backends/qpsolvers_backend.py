@@ -29,7 +29,7 @@ from shoulder_opt.qp.backends.base import (
     guess_status,
     silenced_stdout,
 )
-from shoulder_opt.qp.contract import Accuracy
+from shoulder_opt.qp.contract import EPS_ABS, EPS_REL, Accuracy
 from shoulder_opt.qp.parametric import ParametricSolver, RebuildSolver
 from shoulder_opt.qp.problem import QuadraticProgram
 from shoulder_opt.qp.solution import QPStatus
@@ -119,6 +119,33 @@ def _failure_status(inner: str, extras: dict[str, Any], caught: list) -> QPStatu
     return QPStatus.ERROR
 
 
+def _unbounded_below(exc: Exception, prob: QuadraticProgram) -> bool:
+    """True when ``exc`` is qpsolvers' ``ProblemError("problem is unbounded below ...")`` and
+    the problem has a checked unbounded ray.
+
+    qpsolvers' unconstrained shortcut (Clarabel's wrapper) solves ``P x = -q`` with scipy's
+    ``lsqr`` at its default tolerance and raises that error when ``|P x + q| > 1e-8``, which also
+    happens on some positive definite ``P``. The claim is therefore checked here: for an
+    unconstrained QP, ``d = -(P x + q)`` with ``x`` the least-squares solution lies in the
+    null space of ``P`` and has ``q'd = -|d|^2``; scaled to ``|d|_inf = 1`` it is accepted when
+    ``|P d|_inf <= EPS_REL * max(1, |P|_max)`` and ``q'd < -EPS_ABS * max(1, |q|_inf)``.
+    """
+    if not isinstance(exc, qpsolvers.ProblemError) or "unbounded below" not in str(exc):
+        return False
+    if prob.n_eq or prob.n_in or prob.lb is not None:
+        return False
+    P = prob.P.toarray() if not isinstance(prob.P, np.ndarray) else prob.P
+    x = np.linalg.lstsq(P, -prob.q, rcond=None)[0]
+    d = -(P @ x + prob.q)
+    size = float(np.abs(d).max(initial=0.0))
+    if size == 0.0:
+        return False
+    d = d / size
+    p_scale = max(1.0, float(np.abs(P).max(initial=0.0)))
+    q_scale = max(1.0, float(np.abs(prob.q).max(initial=0.0)))
+    return bool(np.abs(P @ d).max() <= EPS_REL * p_scale and prob.q @ d < -EPS_ABS * q_scale)
+
+
 def solve_once(prob: QuadraticProgram, settings: dict[str, Any], initvals: np.ndarray | None, inner: str) -> tuple:
     """One qpsolvers solve of ``prob`` with ``inner`` (a qpsolvers solver name).
 
@@ -132,17 +159,19 @@ def solve_once(prob: QuadraticProgram, settings: dict[str, Any], initvals: np.nd
         C = _mat(prob.C, sparse)
         A = _mat(prob.A, sparse)
         up = lo = eq = np.zeros(0, dtype=np.int64)
-        if prob.n_in:
-            is_eq = (prob.l == prob.u) & np.isfinite(prob.u)
-            up = np.flatnonzero(np.isfinite(prob.u) & ~is_eq)
-            lo = np.flatnonzero(np.isfinite(prob.l) & ~is_eq)
+        l_in = u_in = np.zeros(0)
+        if prob.l is not None and prob.u is not None:  # given exactly when C is
+            l_in, u_in = prob.l, prob.u
+            is_eq = (l_in == u_in) & np.isfinite(u_in)
+            up = np.flatnonzero(np.isfinite(u_in) & ~is_eq)
+            lo = np.flatnonzero(np.isfinite(l_in) & ~is_eq)
             eq = np.flatnonzero(is_eq)
         G = _vstack([C[up] if up.size else None, -C[lo] if lo.size else None], sparse)
-        h = np.concatenate([prob.u[up], -prob.l[lo]]) if G is not None else None
+        h = np.concatenate([u_in[up], -l_in[lo]]) if G is not None else None
         A_all = _vstack([A, C[eq] if eq.size else None], sparse)
         b_all = None
         if A_all is not None:
-            b_all = np.concatenate([prob.b if prob.n_eq else [], prob.l[eq] if eq.size else []])
+            b_all = np.concatenate([prob.b if prob.n_eq else [], l_in[eq] if eq.size else []])
         lb = None if prob.lb is None else np.array(prob.lb)  # writable copies: some solvers
         ub = None if prob.ub is None else np.array(prob.ub)  # reject read-only buffers
         qp = qpsolvers.Problem(P, np.array(prob.q), G, h, A_all, b_all, lb, ub)
@@ -164,7 +193,8 @@ def solve_once(prob: QuadraticProgram, settings: dict[str, Any], initvals: np.nd
             )
         solve_time = time.perf_counter() - t1
     except Exception as exc:  # noqa: BLE001 - solver failures must not escape
-        return (None, None, None, None, QPStatus.ERROR, -1, 0.0, time.perf_counter() - t0, exc)
+        status = QPStatus.DUAL_INFEASIBLE if _unbounded_below(exc, prob) else QPStatus.ERROR
+        return (None, None, None, None, status, -1, 0.0, time.perf_counter() - t0, exc)
     if not sol.found or sol.x is None:
         caught = [w for w in caught if "warm-start" not in str(w.message)]
         status = _failure_status(inner, sol.extras, caught)
