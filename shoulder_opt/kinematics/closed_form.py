@@ -68,27 +68,61 @@ FK_OK, FK_SINGULAR, FK_NO_BRANCH, FK_BAD_INPUT = 0, -1, -2, -3
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True, eq=False)
 class ForwardKinematicsResult:
-    """Result of the closed-form forward kinematics for one set of lengths.
+    """Result of the closed-form forward kinematics for one set of lengths (frozen; its arrays are
+    read-only views of one buffer owned by the result).
 
-    Attributes:
+    Stored fields:
+        data: the kernel's output (read-only; layout of :func:`forward_kinematics_into`).
+        count: number of fitting branches k >= 1.
+
+    Properties:
         angles: best branch, ZYX angles. Shape (3,) [rad].
         candidates: every branch that fits the four lengths within ``tol``, best first
             (inside the workspace first, then above the base plane, then by residual).
-            Shape (k, 3) [rad], k >= 1.
+            Shape (k, 3) [rad].
         candidate_residuals: residual of each candidate. Shape (k,) [m].
         residual: ``max_i |l_i(angles) - l_i|`` of the best branch [m].
         in_workspace: whether the best branch lies inside the workspace.
         dh: passive-leg D-H angles of the best branch. Shape (3,) [rad].
+
+    Two stored fields rather than six: a controller calls this every sample, and a frozen
+    dataclass pays per stored field.
     """
 
-    angles: np.ndarray
-    candidates: np.ndarray
-    candidate_residuals: np.ndarray
-    residual: float
-    in_workspace: bool
-    dh: np.ndarray
+    data: np.ndarray
+    count: int
+
+    def __repr__(self) -> str:
+        return (
+            f"ForwardKinematicsResult(angles={self.angles.tolist()}, residual={self.residual:.3g}, "
+            f"in_workspace={self.in_workspace}, candidates={self.count})"
+        )
+
+    @property
+    def angles(self) -> np.ndarray:
+        return self.data[1:4]
+
+    @property
+    def candidates(self) -> np.ndarray:
+        return self.data[1 : 1 + 3 * self.count].reshape(self.count, 3)
+
+    @property
+    def candidate_residuals(self) -> np.ndarray:
+        return self.data[13 : 13 + self.count]
+
+    @property
+    def residual(self) -> float:
+        return float(self.data[13])
+
+    @property
+    def in_workspace(self) -> bool:
+        return bool(self.data[20] == 1.0)
+
+    @property
+    def dh(self) -> np.ndarray:
+        return self.data[17:20]
 
 
 @dataclass(frozen=True)
@@ -342,10 +376,8 @@ def forward_kinematics(
     code = forward_kinematics_into(l, robot.closed_form_constants, tol, robot.geometry.workspace_limit + 1e-12, out)
     if code != FK_OK:
         raise _failure(robot, l, tol, code)
-    m = int(out[0])
-    return ForwardKinematicsResult(
-        out[1:4], out[1 : 1 + 3 * m].reshape(m, 3), out[13 : 13 + m], float(out[13]), bool(out[20] == 1.0), out[17:20]
-    )
+    out.flags.writeable = False
+    return ForwardKinematicsResult(out, int(out[0]))
 
 
 def _failure(robot: ShoulderModel, l: np.ndarray, tol: float, code: int) -> KinematicsError:
