@@ -183,8 +183,11 @@ def test_infeasible_torque_minimises_error_within_bounds(obj):
 
 
 @settings(max_examples=30, deadline=None)
-@given(st.tuples(*[st.floats(-1.5, 1.5)] * 3).map(np.array),
-       st.tuples(*[st.floats(-1e6, 1e6)] * 3).map(np.array), st.sampled_from(OBJECTIVES))
+@given(
+    st.tuples(*[st.floats(-1.5, 1.5)] * 3).map(np.array),
+    st.tuples(*[st.floats(-1e6, 1e6)] * 3).map(np.array),
+    st.sampled_from(OBJECTIVES),
+)
 def test_never_raises_and_never_violates_bounds_on_finite_input(q, tau, obj):
     res = make(objective=obj, preload=50.0).solve(q, tau)
     assert res.status in set(AllocationStatus)
@@ -232,7 +235,9 @@ def test_continuity_and_force_step_bound_along_a_trajectory():
     for obj in OBJECTIVES:
         free = make(objective=obj, preload=100.0).solve_batch(qs, taus).forces
         assert np.abs(np.diff(free, axis=0)).max() > 1.5 * step  # without the bound the forces jump
-        alloc = make(objective=obj, preload=100.0, continuity=1e-3 if obj in ("min_max", "max_margin") else 1.0, max_step=step)
+        alloc = make(
+            objective=obj, preload=100.0, continuity=1e-3 if obj in ("min_max", "max_margin") else 1.0, max_step=step
+        )
         prev, F = None, []
         for q, tau in zip(qs, taus):
             res = alloc.solve(q, tau, previous=prev)
@@ -315,11 +320,27 @@ def test_malformed_per_sample_input_raises(call):
 
 @pytest.mark.parametrize(
     "kwargs",
-    [{"objective": "fastest"}, {"actuators": (5.0, 1.0)}, {"actuators": "strong"}, {"singular_tol": -1.0},
-     {"weights": [1, 1, 0, 1]}, {"weights": [1, 1]}, {"continuity": -1.0}, {"max_step": 0.0}, {"preload": np.nan},
-     {"failed": [4]}, {"failed": [0, 1, 2, 3]}, {"failed": {1: np.nan}}, {"robot": "shoulder"},
-     {"constraints": (np.eye(4), np.zeros(4), np.ones(4))}, {"torque_weight": 1.0}, {"solver": 3},
-     {"torque_weight": [1.0, -1.0, 1.0]}, {"constraints": (np.ones((1, 3)), [0.0], [1.0])}, {"failed": "leg"}],
+    [
+        {"objective": "fastest"},
+        {"actuators": (5.0, 1.0)},
+        {"actuators": "strong"},
+        {"singular_tol": -1.0},
+        {"weights": [1, 1, 0, 1]},
+        {"weights": [1, 1]},
+        {"continuity": -1.0},
+        {"max_step": 0.0},
+        {"preload": np.nan},
+        {"failed": [4]},
+        {"failed": [0, 1, 2, 3]},
+        {"failed": {1: np.nan}},
+        {"robot": "shoulder"},
+        {"constraints": (np.eye(4), np.zeros(4), np.ones(4))},
+        {"torque_weight": 1.0},
+        {"solver": 3},
+        {"torque_weight": [1.0, -1.0, 1.0]},
+        {"constraints": (np.ones((1, 3)), [0.0], [1.0])},
+        {"failed": "leg"},
+    ],
 )
 def test_bad_settings_raise(kwargs):
     with pytest.raises(AllocationError):
@@ -381,7 +402,9 @@ def test_failed_actuator_out_of_bounds_is_infeasible_with_least_error():
     res = make(failed={3: 100.0}).solve(q, tau)
     assert res.status is AllocationStatus.INFEASIBLE and res.forces[3] == 100.0
     ref = lsq_linear(J[:3].T, tau - J[3] * 100.0, bounds=(LO[:3], HI[:3]), method="trf", tol=1e-12)
-    assert np.linalg.norm(res.torque_error) == pytest.approx(np.linalg.norm(J[:3].T @ ref.x - (tau - J[3] * 100.0)), rel=1e-5)
+    assert np.linalg.norm(res.torque_error) == pytest.approx(
+        np.linalg.norm(J[:3].T @ ref.x - (tau - J[3] * 100.0)), rel=1e-5
+    )
     assert res.margin >= 0
 
 
@@ -400,8 +423,25 @@ def test_kernel_against_scipy_optimisers(q, tau, obj):
         assert res.status is AllocationStatus.OPTIMAL
         np.testing.assert_allclose(f, ref, atol=1e-3 * (1 + np.abs(ref).max()))
         return
-    ref = (reference_allocation.min_max_value if obj == "min_max" else reference_allocation.max_margin_value)(J, tau, LO, HI)
+    ref = (reference_allocation.min_max_value if obj == "min_max" else reference_allocation.max_margin_value)(
+        J, tau, LO, HI
+    )
     assert ref is not None and res.status is AllocationStatus.OPTIMAL
     mine = np.abs(f).max() if obj == "min_max" else np.minimum(f - LO, HI - f).min()
     assert mine == pytest.approx(ref, abs=1e-6 * (1 + abs(ref)))
     np.testing.assert_allclose(J.T @ f, tau, atol=1e-8 * (1 + np.abs(f).max()))
+
+
+@pytest.mark.parametrize("failed", [None, [1]])
+def test_torque_beyond_any_force_is_infeasible_not_optimal(failed):
+    """A finite torque so large that the unconstrained forces overflow (1e308 N m) cannot be produced:
+    the status says infeasible and the forces are finite and within the bounds (reported optimal
+    with NaN forces before), with four legs and with a failed one."""
+    alloc = ForceAllocator(spec=AllocationSpec(failed=failed))
+    for tau in ([1e308, 0.0, 0.0], [1e200, -1e200, 3.0]):
+        res = alloc.solve(np.zeros(3), tau)
+        assert res.status is AllocationStatus.INFEASIBLE and not res.torque_produced
+        assert np.all(np.isfinite(res.forces))
+        assert np.all(res.forces >= alloc.bounds.lower - 1e-9) and np.all(res.forces <= alloc.bounds.upper + 1e-9)
+    batch = ForceAllocator().solve_batch(np.zeros((2, 3)), np.array([[1e308, 0.0, 0.0], [1.0, 2.0, 3.0]]))
+    assert batch.status_names.tolist() == ["infeasible", "optimal"] and np.all(np.isfinite(batch.forces))

@@ -349,3 +349,15 @@ def test_fk_outside_the_workspace_prefers_the_pose_above_the_base_plane(angles):
     assert (zyx_matrix(fk.angles) @ [0, 0, 0.25])[2] > 0
     batch = ROBOT.forward_kinematics_batch(l[None])
     assert angle_distance(batch.angles[0], a) < 1e-9
+
+
+def test_lengths_whose_squares_overflow_have_no_branch():
+    """1e300 m legs: the squared lengths overflow; no branch may come back (NaN angles marked valid
+    before), single or batched."""
+    robot = HydraulicShoulder()
+    with pytest.raises(KinematicsError, match="no branch"):
+        robot.forward_kinematics([1e300] * 4)
+    res = robot.forward_kinematics_batch(
+        np.array([[1e300] * 4, robot.inverse_kinematics(np.zeros(3))]), on_failure="mask"
+    )
+    assert res.valid.tolist() == [False, True] and not res.in_workspace[0]

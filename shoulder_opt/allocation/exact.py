@@ -327,13 +327,14 @@ def _determined(J, tau, prev, has_prev, ls, has_ls, P, out):
         err, tn = 0.0, 0.0
         for r in range(nw):
             f[work[r]] = ls[work[r]]
+        sc = 1.0 + max(abs(tau[0]), abs(tau[1]), abs(tau[2]))  # scaled sums: no overflow for huge torques
         for j in range(3):
             e = -rhs[j]
             for r in range(nw):
                 e += J[work[r], j] * f[work[r]]
-            err += e * e
-            tn += tau[j] * tau[j]
-        if math.sqrt(err) > 1e-8 * (1.0 + math.sqrt(tn)):
+            err += (e / sc) ** 2
+            tn += (tau[j] / sc) ** 2
+        if not math.sqrt(err) <= 1e-8 * (1.0 / sc + math.sqrt(tn)):
             code = CODE_INFEASIBLE
     if code == CODE_OPTIMAL:
         step, preload = P[15], P[13]
@@ -397,6 +398,8 @@ def allocate_into(
             return code
     else:
         particular_solution(J, n, DM, tau, fp)
+        if not (math.isfinite(fp[0] + fp[1] + fp[2] + fp[3])):  # a torque whose forces overflow
+            return CODE_NEEDS_LSQ
         a, b, ok = interval(fp, n, lo, hi, tol)
         if not ok or a > b:
             return CODE_NEEDS_LSQ

@@ -227,14 +227,15 @@ def branches_into(
             # eq. (16) with this branch's trigonometric values, checked against all four lengths
             u3 = k4 * (s1 * c3 - c1 * c2 * s3b)
             sq1, sq2, sq3, sq4 = b + u1 + u2 + u3, b + u1 - u2 - u3, b - u1 - u2 + u3, b - u1 + u2 - u3
-            if sq1 <= 0.0 or sq2 <= 0.0 or sq3 <= 0.0 or sq4 <= 0.0:
+            # not all positive (or NaN, from lengths whose squares overflow): no real branch
+            if not (sq1 > 0.0 and sq2 > 0.0 and sq3 > 0.0 and sq4 > 0.0):
                 continue
             row = 2 * i1 + i3
             res = max(
                 abs(math.sqrt(sq1) - l0), abs(math.sqrt(sq2) - l1), abs(math.sqrt(sq3) - l2), abs(math.sqrt(sq4) - l3)
             )
             B[row, B_RES], B[row, B_S1], B[row, B_S3], B[row, B_C3] = res, s1, s3b, c3
-            if res > tol:
+            if not res <= tol:  # NaN fails too
                 continue
             # ZYX angles from the entries of eq. (7)
             tx = math.atan2(-s1 * c2 * s3b - c1 * c3, s1 * s2)
