@@ -51,6 +51,15 @@ def _batch(value: Any, width: int, name: str, unit: str) -> np.ndarray:
     return np.ascontiguousarray(arr)
 
 
+def _result(out: np.ndarray, status: AllocationStatus, solver: str, t0: float, iterations: int) -> AllocationResult:
+    """Freeze ``out`` (OUT_LEN or OUT_LEN_ANGLES entries, then two for the wall time since ``t0``
+    and ``iterations``) into a result."""
+    out[-1] = iterations
+    out[-2] = _clock() - t0
+    out.setflags(write=False)
+    return AllocationResult(out, status, solver)
+
+
 def _bad_input(**arrays: np.ndarray) -> AllocationError:
     """The error for a kernel's CODE_BAD_INPUT: names the first non-finite input."""
     units = {"angles": "rad", "J": "m/rad", "torque": "N m", "previous": "N"}
@@ -213,12 +222,11 @@ class ForceAllocator:
         prev = _NAN4 if previous is None else self._previous(previous)
         if self._qp is not None:
             return self._solve_qp(Ja, tau, prev, t0)
-        out = np.empty(_OUT)
+        out = np.empty(_OUT + 2)
         code = _allocate_one(Ja, tau, prev, self._params, out)
         if code < 0:
             code = self._recover(code, Ja, tau, prev, out, angles=None)
-        out.flags.writeable = False
-        return AllocationResult(out, STATUSES[code], _clock() - t0, SOLVER_EXACT)
+        return _result(out, STATUSES[code], SOLVER_EXACT, t0, 0)
 
     def _previous(self, previous) -> np.ndarray:
         if isinstance(previous, AllocationResult):
@@ -226,12 +234,11 @@ class ForceAllocator:
         return _array(previous, (N_LEGS,), "previous", "N")
 
     def _exact_one_at_angles(self, q, tau, prev, t0) -> AllocationResult:
-        out = np.empty(_OUT_ANGLES)
+        out = np.empty(_OUT_ANGLES + 2)
         code = _allocate_one_at_angles(q, self._m, self._a, tau, prev, self._params, out)
         if code < 0:
-            code = self._recover(code, out[_OUT:].reshape(N_LEGS, 3), tau, prev, out, angles=q)
-        out.flags.writeable = False
-        return AllocationResult(out, STATUSES[code], _clock() - t0, SOLVER_EXACT)
+            code = self._recover(code, out[_OUT:_OUT_ANGLES].reshape(N_LEGS, 3), tau, prev, out, angles=q)
+        return _result(out, STATUSES[code], SOLVER_EXACT, t0, 0)
 
     def _recover(self, code, J, tau, prev, out, angles) -> int:
         """A kernel's negative code: raise for bad input, or run the bounded least squares and finish."""
@@ -245,14 +252,13 @@ class ForceAllocator:
         qp = self._qp
         if qp is None:
             raise AllocationError("internal: the QP path needs a QP solver")  # unreachable: solve() dispatches
-        out = np.empty(_OUT)
+        out = np.empty(_OUT + 2)
         if _allocate_one(J, tau, prev, self._params, out) == exact.CODE_BAD_INPUT:
             raise _bad_input(J=J, torque=tau, previous=prev)
         has_prev = not np.any(np.isnan(prev))  # NaN: no previous forces (e.g. a failed sample before)
         f, status, iterations = qp.solve(J, tau, prev if has_prev else None)
         exact.describe(J, tau, f, self._params, out)
-        out.flags.writeable = False
-        return AllocationResult(out, status, _clock() - t0, self._solver, iterations)
+        return _result(out, status, self._solver, t0, iterations)
 
     # ------------------------------------------------------------------- batches
     def solve_batch(self, angles: ArrayLike, torques: ArrayLike) -> BatchAllocationResult:

@@ -63,13 +63,14 @@ class AllocationResult:
 
     Stored fields:
         data: the allocation's numbers in one read-only float64 buffer (the layout of
-            :mod:`shoulder_opt.allocation.exact`); read them through the properties below.
+            :mod:`shoulder_opt.allocation.exact`, then the wall time and the iterations as its
+            last two entries); read them through the properties below.
         status: :class:`AllocationStatus`.
-        solve_time: wall time of the call [s].
         solver: ``"nullspace"`` or the QP backend's name.
-        iterations: QP iterations (0 on the exact path).
 
     Properties:
+        solve_time: wall time of the call [s].
+        iterations: QP iterations (0 on the exact path).
         forces: actuator forces ``f`` (push positive). Shape (4,) [N].
         torque_error: ``J^T f - tau``. Shape (3,) [N m].
         null_vector: unit ``n`` with ``J^T n = 0``, ``sum(n) > 0`` (NaN if J is rank deficient). Shape (4,) [1].
@@ -80,15 +81,13 @@ class AllocationResult:
         near_singular: with three working legs, True if their 3x3 Jacobian's inverse condition
             number is below the spec's ``singular_tol``; always False with four working legs.
 
-    Five stored fields rather than twelve: the result is built once per control sample, and a
-    frozen dataclass pays per stored field.
+    Three stored fields rather than fourteen: the result is built once per control sample, and a
+    frozen dataclass pays per stored field (about 0.2 us each).
     """
 
     data: np.ndarray = field(repr=False)
     status: AllocationStatus
-    solve_time: float
     solver: str
-    iterations: int = 0
 
     def __repr__(self) -> str:
         return (
@@ -104,6 +103,8 @@ class AllocationResult:
     margin = _number(16, float, "smallest distance of a working force to its bounds [N]")
     min_force = _number(17, float, "smallest working force [N]")
     near_singular = _number(18, bool, "the three working legs are near singular")
+    solve_time = _number(-2, float, "wall time of the call [s]")
+    iterations = _number(-1, int, "QP iterations (0 on the exact path)")
 
     @property
     def ok(self) -> bool:

@@ -21,7 +21,7 @@ import os
 import time
 import warnings
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 from shoulder_opt import qp
 from shoulder_opt.bench.metrics import SETTINGS, is_success
@@ -220,25 +220,5 @@ def run_job_isolated(
 
 
 def _failure(pset: ProblemSet, k: int, job: Job, status: str, error: str) -> SolveRecord:
-    bp = pset.problems[k]
-    return SolveRecord(
-        pset.name,
-        bp.name,
-        bp.sequence,
-        bp.index,
-        job.solver,
-        job.settings,
-        job.mode,
-        status,
-        False,
-        False,
-        job.time_limit,
-        math.nan,
-        math.nan,
-        math.nan,
-        math.nan,
-        math.nan,
-        math.nan,
-        int(bp.problem.n),
-        error,
-    )
+    """A solve that did not return (timeout, crash): charged the time limit, no numbers."""
+    return replace(_record(pset, k, job, None, job.time_limit, error), status=status)

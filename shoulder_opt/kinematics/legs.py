@@ -21,6 +21,8 @@ import numpy as np
 from shoulder_opt import so3
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+#: the kernels' array arguments (C-contiguous float64; unchecked)
+Array = np.ndarray
 
 
 @_jit
@@ -37,15 +39,7 @@ def leg_vector(
 
 
 @_jit
-def leg_state_into(
-    R: np.ndarray,
-    m: np.ndarray,
-    a: np.ndarray,
-    lengths: np.ndarray,
-    units: np.ndarray,
-    points: np.ndarray,
-    J: np.ndarray,
-) -> None:
+def leg_state_into(R: Array, m: Array, a: Array, lengths: Array, units: Array, points: Array, J: Array) -> None:
     """Fill lengths (4,) [m], unit vectors (4, 3), moving points (4, 3) [m] and J (4, 3) [m/rad] at R (3, 3)."""
     for i in range(4):
         c0, c1, c2, L0, L1, L2, ln = leg_vector(R, m, a, i)
@@ -128,20 +122,12 @@ def lengths_at_angles_into(angles: np.ndarray, m: np.ndarray, a: np.ndarray, out
 
 
 @_jit
-def legs_at_angles_into(
-    angles: np.ndarray,
-    m: np.ndarray,
-    a: np.ndarray,
-    lengths: np.ndarray,
-    units: np.ndarray,
-    points: np.ndarray,
-    J: np.ndarray,
-) -> bool:
-    """:func:`leg_state_into` at ZYX angles (N, 3) [rad] into (N, ...) outputs; False when an
-    angle is not finite."""
+def legs_at_angles_into(q: Array, m: Array, a: Array, lengths: Array, units: Array, points: Array, J: Array) -> bool:
+    """:func:`leg_state_into` at ZYX angles ``q`` (N, 3) [rad] into (N, ...) outputs; False when
+    an angle is not finite."""
     R = np.empty((3, 3))
-    for k in range(angles.shape[0]):
-        if not rotation_at_into(angles, k, R):
+    for k in range(q.shape[0]):
+        if not rotation_at_into(q, k, R):
             return False
         leg_state_into(R, m, a, lengths[k], units[k], points[k], J[k])
     return True

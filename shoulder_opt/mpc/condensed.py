@@ -19,40 +19,26 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from shoulder_opt.mpc.formulation import ConstraintRows
+from shoulder_opt.mpc.formulation import MPCStructure
 from shoulder_opt.mpc.linearisation import Linearisation
+from shoulder_opt.mpc.problem import MPCSettings
 
 
-class CondensedMPCStructure:
+class CondensedMPCStructure(MPCStructure):
     """Dense condensed tracking QP; same interface as :class:`~shoulder_opt.mpc.formulation.SparseMPCStructure`."""
 
     formulation = "condensed"
 
-    def __init__(
-        self,
-        N: int,
-        Q: np.ndarray,
-        Q_terminal: np.ndarray,
-        R: np.ndarray,
-        S: np.ndarray,
-        penalty: tuple[float, float, float, float] | None = None,
-    ) -> None:
-        self.N = N
+    def __init__(self, settings: MPCSettings, soft: bool = False) -> None:
+        N = settings.horizon
+        super().__init__(settings, soft, (5 if soft else 3) * N, 0)
+        R, S, penalty = settings.R, settings.S, self.penalty
         n_w = 3 * N
-        soft = self.soft = penalty is not None
-        self.n = (5 if soft else 3) * N
-        self.n_eq = 0
         self.A = self.b = None
-        self.rows = rows = ConstraintRows(N, soft)
-        sl = self.slices = rows.slices
-        Qd = np.tile(Q, N)
-        Qd[-3:] = Q_terminal
-        self._Qd, self._Qd2 = Qd, 2.0 * Qd
+        rows, sl = self.rows, self.slices
         D = np.eye(N) - np.eye(N, k=-1)
         self._Pw = 2.0 * (np.kron(np.eye(N), np.diag(R)) + np.kron(D.T @ D, np.diag(S)))
         self.P = np.zeros((self.n, self.n))
-        self._S2 = 2.0 * np.asarray(S, dtype=float)
-        self.q = np.zeros(self.n)
         self.C = np.zeros((rows.n_in, self.n))
         k = np.arange(N)
         C = self.C
@@ -77,9 +63,6 @@ class CondensedMPCStructure:
         r = sl["rate"].start + 4 * k[:, None, None] + np.arange(4)[None, :, None] + np.zeros((1, 1, 3), int)
         c = 3 * k[:, None, None] + np.zeros((1, 4, 1), int) + np.arange(3)[None, None, :]
         self._rate_idx = (r.ravel(), c.ravel())
-        self.l = np.zeros(rows.n_in)
-        self.u = np.zeros(rows.n_in)
-        rows.constant_bounds(self.l, self.u)
         self._G = np.zeros((N, 3, N, 3))
         self.matrices = ("P", "C")
 
@@ -91,16 +74,7 @@ class CondensedMPCStructure:
             G[k, :, k] = lin.B[k]
         return G.reshape(3 * N, 3 * N)
 
-    def fill(
-        self,
-        lin: Linearisation,
-        rate_lo: np.ndarray,
-        rate_hi: np.ndarray,
-        stroke: tuple[float, float],
-        theta_max: float,
-        dw: float,
-        omega_prev: np.ndarray,
-    ) -> None:
+    def fill(self, lin: Linearisation, limits: tuple) -> None:
         """Write the values of one sample into ``P``, ``q``, ``C``, ``l``, ``u`` (see the sparse form)."""
         N, n_w = self.N, 3 * self.N
         G = self._gamma(lin)
@@ -108,7 +82,7 @@ class CondensedMPCStructure:
         QG = self._Qd2[:, None] * G
         self.P[:n_w, :n_w] = G.T @ QG + self._Pw
         self.q[:n_w] = QG.T @ (lin.phi.ravel() - c)
-        self.q[:3] -= self._S2 * omega_prev
+        self.q[:3] -= self._S2 * limits[2]
         G3 = G.reshape(N, 3, n_w)
         JG = np.matmul(lin.J[1:], G3).reshape(4 * N, n_w)
         MG = np.matmul(lin.Minv, G3).reshape(3 * N, n_w)
@@ -119,19 +93,8 @@ class CondensedMPCStructure:
         for r in self._ws:
             C[sl[r], :n_w] = MG
         c3 = c.reshape(N, 3)
-        self.rows.fill_bounds(
-            self.l,
-            self.u,
-            lin,
-            rate_lo,
-            rate_hi,
-            stroke,
-            theta_max,
-            dw,
-            omega_prev,
-            offset_stroke=np.einsum("kab,kb->ka", lin.J[1:], c3),
-            offset_ws=np.einsum("kab,kb->ka", lin.Minv, c3),
-        )
+        offsets = (np.einsum("kab,kb->ka", lin.J[1:], c3), np.einsum("kab,kb->ka", lin.Minv, c3))
+        self.rows.fill_bounds(self.l, self.u, lin, limits, offsets)
 
     def start(self, lin: Linearisation) -> np.ndarray:
         x = np.zeros(self.n)

@@ -57,6 +57,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from shoulder_opt.mpc.linearisation import Linearisation
+from shoulder_opt.mpc.problem import MPCSettings
 
 INF = np.inf
 
@@ -93,12 +94,25 @@ def shift_index(widths: Sequence[int], N: int) -> np.ndarray:
     return np.concatenate(out) if out else np.zeros(0, dtype=np.int64)
 
 
-class ConstraintRows:
-    """Row layout of ``C`` shared by both forms (N samples); ``soft`` adds the slack rows."""
+def penalty_of(settings: MPCSettings, soft: bool) -> tuple[float, float, float, float] | None:
+    """``(rho_1 stroke [1/m], rho_1 workspace [1/rad], rho_2 stroke [1/m^2], rho_2 workspace
+    [1/rad^2])`` of the slacks of the soft QP, None for the hard QP (no slacks)."""
+    p = settings.problem
+    return p.constraint_penalty + p.constraint_penalty_quadratic if soft else None
 
-    def __init__(self, N: int, soft: bool) -> None:
+
+class ConstraintRows:
+    """Row layout of ``C`` shared by both forms (N samples); ``soft`` adds the slack rows.
+
+    Keeps the sample-independent limits of ``settings``: strokes ``(l_min, l_max)`` [m], the
+    workspace half-width ``theta_max`` [rad] and the bound ``dw`` on each component of omega's
+    change per sample [rad/s].
+    """
+
+    def __init__(self, settings: MPCSettings, soft: bool) -> None:
         self.soft = soft
-        self.N = N
+        self.N = N = settings.horizon
+        self.stroke, self.theta_max, self.dw = settings.stroke, settings.theta_max, settings.dw
         sizes: tuple[tuple[str, int], ...]
         if soft:
             sizes = (
@@ -135,22 +149,15 @@ class ConstraintRows:
         l[sl["slack"]], u[sl["slack"]] = 0.0, INF
 
     def fill_bounds(
-        self,
-        l: np.ndarray,
-        u: np.ndarray,
-        lin: Linearisation,
-        rate_lo: np.ndarray,
-        rate_hi: np.ndarray,
-        stroke: tuple[float, float],
-        theta_max: float,
-        dw: float,
-        omega_prev: np.ndarray,
-        offset_stroke: np.ndarray | None = None,
-        offset_ws: np.ndarray | None = None,
+        self, l: np.ndarray, u: np.ndarray, lin: Linearisation, limits: tuple, offsets: tuple | None = None
     ) -> None:
-        """State-independent parts of ``l``/``u``, written in place; ``offset_*`` (N,4)/(N,3) are added
-        to the state rows' right-hand sides (condensed form: ``J G wbar``, ``E^-1 G wbar``)."""
+        """State-independent parts of ``l``/``u``, written in place. ``limits = (rate_lo, rate_hi,
+        omega_prev)``: per-leg rate bounds (4,) [m/s] and the previously applied command (3,)
+        [rad/s]; ``offsets = (stroke (N, 4), workspace (N, 3))`` are added to the state rows'
+        right-hand sides (condensed form: ``J G wbar``, ``E^-1 G wbar``)."""
         sl, N = self.slices, self.N
+        rate_lo, rate_hi, omega_prev = limits
+        stroke, theta_max, dw = self.stroke, self.theta_max, self.dw
         l[sl["rate"]].reshape(N, 4)[:] = rate_lo
         u[sl["rate"]].reshape(N, 4)[:] = rate_hi
         (s_lo, s_hi), (w_lo, w_hi) = self._st, self._ws
@@ -160,43 +167,57 @@ class ConstraintRows:
         tl, tu = l[w_lo].reshape(N, 3), u[w_hi].reshape(N, 3)
         np.subtract(-theta_max, lin.theta[1:], out=tl)
         np.subtract(theta_max, lin.theta[1:], out=tu)
-        if offset_stroke is not None:
-            lb += offset_stroke
-            ub += offset_stroke
-            tl += offset_ws
-            tu += offset_ws
+        if offsets is not None:
+            lb += offsets[0]
+            ub += offsets[0]
+            tl += offsets[1]
+            tu += offsets[1]
         dws = sl["omega_change"]
         l[dws], u[dws] = -dw, dw
         l[dws.start : dws.start + 3] += omega_prev
         u[dws.start : dws.start + 3] += omega_prev
 
 
-class SparseMPCStructure:
-    """Fixed sparsity pattern and per-step value filling of the sparse tracking QP.
+class MPCStructure:
+    """What both forms of the tracking QP share: the constraint rows, the bound vectors ``l``,
+    ``u`` (with the sample-independent entries set), ``q`` and the stacked tracking weights.
 
     Args:
-        N: horizon (number of control intervals).
-        Q, Q_terminal, R, S: diagonal weights, shape (3,) each ([1/rad^2], [s^2/rad^2]).
-        penalty: ``(rho_1 stroke [1/m], rho_1 workspace [1/rad], rho_2 stroke [1/m^2],
-            rho_2 workspace [1/rad^2])`` of the slacks, or None for the hard QP (no slacks).
+        settings: the horizon ``N``, the diagonal weights ``Q, Q_terminal, R, S`` (3,) each
+            ([1/rad^2], [s^2/rad^2]) and the limits.
+        soft: the soft QP (slacks weighted by :func:`penalty_of`) instead of the hard one.
+        n, n_eq: the number of variables and of equality rows.
     """
+
+    formulation = ""
+
+    def __init__(self, settings: MPCSettings, soft: bool, n: int, n_eq: int) -> None:
+        self.N = N = settings.horizon
+        self.soft, self.n, self.n_eq = soft, n, n_eq
+        self.penalty = penalty_of(settings, soft)
+        self.rows = rows = ConstraintRows(settings, soft)
+        self.slices = rows.slices
+        self.Qd = np.tile(settings.Q, N)  # (3 N,) [1/rad^2], the terminal weight last
+        self.Qd[-3:] = settings.Q_terminal
+        self._Qd2 = 2.0 * self.Qd
+        self._S2 = 2.0 * np.asarray(settings.S, dtype=float)
+        self.q = np.zeros(n)
+        self.l = np.zeros(rows.n_in)
+        self.u = np.zeros(rows.n_in)
+        rows.constant_bounds(self.l, self.u)
+
+
+class SparseMPCStructure(MPCStructure):
+    """Fixed sparsity pattern and per-step value filling of the sparse tracking QP (arguments of
+    :class:`MPCStructure`)."""
 
     formulation = "sparse"
 
-    def __init__(
-        self,
-        N: int,
-        Q: np.ndarray,
-        Q_terminal: np.ndarray,
-        R: np.ndarray,
-        S: np.ndarray,
-        penalty: tuple[float, float, float, float] | None = None,
-    ) -> None:
-        self.N = N
+    def __init__(self, settings: MPCSettings, soft: bool = False) -> None:
+        N = settings.horizon
+        super().__init__(settings, soft, (8 if soft else 6) * N, 3 * N)
+        R, S, penalty = settings.R, settings.S, self.penalty
         n_d = 3 * N
-        soft = self.soft = penalty is not None
-        self.n = (8 if soft else 6) * N
-        self.n_eq = 3 * N
         k = np.arange(N)
         iw = n_d + 3 * k  # column of omega_k
         idl = 3 * k  # column of d_{k+1}
@@ -211,8 +232,7 @@ class SparseMPCStructure:
         self._posA = pos[n_d : n_d + rA.size]
         self._posB = pos[n_d + rA.size :]
         # ---- inequality rows
-        self.rows = rows = ConstraintRows(N, soft)
-        sl = rows.slices
+        rows, sl = self.rows, self.slices
         o = {key: s.start for key, s in sl.items()}
         st_rows = ("stroke_lo", "stroke_hi") if soft else ("stroke",)
         ws_rows = ("workspace_lo", "workspace_hi") if soft else ("workspace",)
@@ -246,7 +266,6 @@ class SparseMPCStructure:
         for r, _, v in ones:
             self.C.data[pos[start : start + r.size]] = v
             start += r.size
-        self.slices = sl
         # one scatter per matrix and sample: C.data[_dstC] = concat(J_0..J_N, Minv_1..Minv_N)[_srcC]
         # (rate rows take J_0..J_{N-1}, stroke rows J_1..J_N, workspace rows Minv_1..Minv_N;
         # the soft form has each state row twice) and A.data[_dstA] = -concat(A_1..A_{N-1}, B)
@@ -258,44 +277,26 @@ class SparseMPCStructure:
         self._shift_y = shift_index([3], N)
         self._shift_z = rows.shift
         # ---- cost: constant P
-        Qd = np.tile(Q, N)
-        Qd[-3:] = Q_terminal
         D = sp.eye(N, format="csc") - sp.eye(N, k=-1, format="csc")
         Pw = sp.kron(sp.eye(N), sp.diags(R)) + sp.kron(D.T @ D, sp.diags(S))
-        diag = [sp.diags(Qd), Pw]
+        diag = [sp.diags(self.Qd), Pw]
         if penalty is not None:
             diag.append(sp.diags(np.concatenate((np.full(N, penalty[2]), np.full(N, penalty[3])))))
         self.P = sp.csc_matrix(2.0 * sp.block_diag(diag))
         self.P.sort_indices()
-        self._Qd2 = 2.0 * Qd
-        self._S2 = 2.0 * np.asarray(S, dtype=float)
         self._S2m = -self._S2
-        self.q = np.zeros(self.n)
         if penalty is not None:
             self.q[6 * N : 7 * N], self.q[7 * N :] = penalty[0], penalty[1]
         self.b = np.zeros(self.n_eq)
         self._b3 = self.b.reshape(N, 3, 1)
-        self.l = np.zeros(rows.n_in)
-        self.u = np.zeros(rows.n_in)
-        rows.constant_bounds(self.l, self.u)
         self.matrices = ("A", "C")  # the matrices whose values change per sample
 
-    def fill(
-        self,
-        lin: Linearisation,
-        rate_lo: np.ndarray,
-        rate_hi: np.ndarray,
-        stroke: tuple[float, float],
-        theta_max: float,
-        dw: float,
-        omega_prev: np.ndarray,
-    ) -> None:
+    def fill(self, lin: Linearisation, limits: tuple) -> None:
         """Write the values of one sample into ``A.data``, ``C.data``, ``q``, ``b``, ``l``, ``u``.
 
-        ``rate_lo, rate_hi`` (4,) [m/s] (per leg), ``stroke = (l_min, l_max)`` [m], ``theta_max``
-        [rad], ``dw``: bound on each component of omega's change per sample [rad/s],
-        ``omega_prev`` (3,) [rad/s]: the previously applied command. All writes go to fixed
-        positions of the preallocated arrays (index maps built in ``__init__``).
+        ``limits = (rate_lo, rate_hi, omega_prev)``: per-leg rate bounds (4,) [m/s] and the
+        previously applied command (3,) [rad/s] (the other limits are the settings'). All writes
+        go to fixed positions of the preallocated arrays (index maps built in ``__init__``).
         """
         N = self.N
         self.A.data[self._dstA] = -np.concatenate((lin.A[1:].reshape(-1), lin.B.reshape(-1)))
@@ -304,8 +305,8 @@ class SparseMPCStructure:
         np.negative(self.b, out=self.b)
         n_d = 3 * N
         np.multiply(self._Qd2, lin.phi.reshape(-1), out=self.q[:n_d])
-        np.multiply(self._S2m, omega_prev, out=self.q[n_d : n_d + 3])
-        self.rows.fill_bounds(self.l, self.u, lin, rate_lo, rate_hi, stroke, theta_max, dw, omega_prev)
+        np.multiply(self._S2m, limits[2], out=self.q[n_d : n_d + 3])
+        self.rows.fill_bounds(self.l, self.u, lin, limits)
 
     def start(self, lin: Linearisation) -> np.ndarray:
         """Warm start at the nominal plan (d = 0, omega = wbar, no slack). Shape (n,)."""

@@ -74,9 +74,23 @@ def _structure(s: MPCSettings, formulation: str, soft: bool) -> Structure:
     if formulation not in FORMULATIONS:
         raise ControlError(f"formulation must be one of {FORMULATIONS}, got {formulation!r}")
     cls = SparseMPCStructure if formulation == "sparse" else CondensedMPCStructure
-    p = s.problem
-    penalty = p.constraint_penalty + p.constraint_penalty_quadratic if soft else None
-    return cls(s.horizon, s.Q, s.Q_terminal, s.R, s.S, penalty)
+    return cls(s, soft)
+
+
+def _attempt_fields(
+    attempts: list[QPAttempt],
+) -> tuple[float, int, QPStatus | None, QPStatus | None, tuple[QPAttempt, ...]]:
+    """The :class:`MPCStep` fields of the QP attempts: total solve time [s], total iterations,
+    the last hard-QP and soft-QP statuses (None when not tried) and the attempts."""
+    hard = [t.status for t in attempts if not t.soft]
+    soft = [t.status for t in attempts if t.soft]
+    return (
+        sum(t.solve_time for t in attempts),
+        sum(t.iterations for t in attempts),
+        hard[-1] if hard else None,
+        soft[-1] if soft else None,
+        tuple(attempts),
+    )
 
 
 def _problem(St: Structure) -> QuadraticProgram:
@@ -263,7 +277,6 @@ class TrackingMPC:
             status = MPCStatus.SOLVED if sol.status == QPStatus.SOLVED else MPCStatus.SOLVED_INACCURATE
         slack = np.maximum(St.slacks(x).max(axis=0), 0.0) if soft else (0.0, 0.0)
         Rbar = lin.R
-        qp_status, soft_status = self._statuses(attempts)
         return MPCStep(
             omega,
             lin.J[0] @ omega,
@@ -271,23 +284,13 @@ class TrackingMPC:
             lambda: predicted_angles(d, Rbar),
             plan,
             time.perf_counter() - t0,
-            sum(t.solve_time for t in attempts),
-            sum(t.iterations for t in attempts),
-            qp_status,
-            soft_status,
-            tuple(attempts),
+            *_attempt_fields(attempts),
             clipped,
             (float(slack[0]), float(slack[1])),
             attempts[-1].solver,
         )
 
     # --------------------------------------------------------------- internal
-    @staticmethod
-    def _statuses(attempts: list[QPAttempt]) -> tuple[QPStatus | None, QPStatus | None]:
-        hard = [t.status for t in attempts if not t.soft]
-        soft = [t.status for t in attempts if t.soft]
-        return (hard[-1] if hard else None), (soft[-1] if soft else None)
-
     def _clip(self, r: np.ndarray) -> tuple[np.ndarray, bool]:
         lim = self.settings.theta_max
         if self.problem.clip_reference and (r.max() > lim or r.min() < -lim):
@@ -311,8 +314,7 @@ class TrackingMPC:
         return lin
 
     def _fill(self, St: Structure, lin: Linearisation) -> None:
-        s = self.settings
-        St.fill(lin, self._rate_lo, self._rate_hi, s.stroke, s.theta_max, s.dw, self._omega_prev)
+        St.fill(lin, (self._rate_lo, self._rate_hi, self._omega_prev))
 
     def _solve_with_fallback(
         self, St, h, h_fb, lin: Linearisation, record: list, which: int, attempts: list[QPAttempt]
@@ -381,7 +383,6 @@ class TrackingMPC:
         if self._plan is not None:
             pw[: min(N, len(self._plan))] = self._plan[:N]
         pred = np.tile(lin.theta[0], (N + 1, 1))
-        qp_status, soft_status = self._statuses(attempts)
         return MPCStep(
             omega,
             J0 @ omega,
@@ -389,11 +390,7 @@ class TrackingMPC:
             pred,
             pw,
             elapsed,
-            sum(t.solve_time for t in attempts),
-            sum(t.iterations for t in attempts),
-            qp_status,
-            soft_status,
-            tuple(attempts),
+            *_attempt_fields(attempts),
             clipped,
             message=message,
         )
@@ -433,5 +430,5 @@ def build_mpc_qp(
         np.ascontiguousarray(robot.moving_points, dtype=np.float64),
         np.ascontiguousarray(robot.base_points, dtype=np.float64),
     )
-    St.fill(lin, s.rate_lo, s.rate_hi, s.stroke, s.theta_max, s.dw, np.zeros(3))
+    St.fill(lin, (s.rate_lo, s.rate_hi, np.zeros(3)))
     return _problem(St)

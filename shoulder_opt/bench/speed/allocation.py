@@ -133,9 +133,8 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
     Bt = alloc.solve_batch(A[:n_call], T[:n_call])
     err_batch = float(np.abs(Bt.forces - np.array([alloc.solve(a, t).forces for a, t in calls_ang])).max())
 
-    info = machine_info()
     data = {
-        "info": info,
+        "info": (info := machine_info()),
         "rounds": rounds,
         "per_call_median_s": med,
         "ratios": ratios,

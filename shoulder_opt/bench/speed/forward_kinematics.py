@@ -33,6 +33,7 @@ from shoulder_opt.bench.env import machine_info
 from shoulder_opt.bench.speed.timing import (
     SpeedReport,
     best_of,
+    random_poses,
     write_benchmark_report,
 )
 from shoulder_opt.errors import KinematicsError
@@ -111,11 +112,8 @@ def _paired(
 def run(out_dir: Path, quick: bool = False) -> SpeedReport:
     """Measure, write ``<out_dir>/forward_kinematics[_quick].{md,json}`` and print the rows."""
     poses, batch = (60, 10_000) if quick else (300, 100_000)
-    robot = HydraulicShoulder()
-    robot.warm_up()
-    rng = np.random.default_rng(0)
+    robot, A, rng = random_poses(poses, 0)
     lim = robot.geometry.workspace_limit
-    A = rng.uniform(-lim, lim, (poses, 3))
     L0 = robot.inverse_kinematics(A)
     # a smooth trajectory for the estimator (1 kHz Lissajous, 20 deg)
     t = np.arange(poses * 4) / 1000.0

@@ -18,10 +18,10 @@ from shoulder_opt.bench.speed.timing import (
     SpeedReport,
     best_of,
     per_call_times,
+    random_poses,
     us,
     write_benchmark_report,
 )
-from shoulder_opt.kinematics import HydraulicShoulder
 
 NAME = "kinematics"
 
@@ -30,11 +30,7 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
     """Measure, write ``<out_dir>/kinematics[_quick].{md,json}`` and print the table."""
     n_call = 300 if quick else 3000
     n_batch = 10_000 if quick else 100_000
-    robot = HydraulicShoulder()
-    robot.warm_up()
-    rng = np.random.default_rng(2026)
-    lim = robot.geometry.workspace_limit
-    A = rng.uniform(-lim, lim, (n_batch, 3))
+    robot, A, _ = random_poses(n_batch, 2026)
     L = robot.inverse_kinematics(A)
     calls_a = [(a,) for a in A[:n_call]]
     calls_l = [(l,) for l in L[:n_call]]
@@ -69,9 +65,8 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
     med = {k: float(np.median(v)) for k, v in times.items()}
     p90 = {k: float(np.percentile(v, 90)) for k, v in times.items()}
     ratio = med["lsq"] / med["fk"]
-    info = machine_info()
     data = {
-        "info": info,
+        "info": (info := machine_info()),
         "rounds": rounds,
         "per_call_median_s": med,
         "per_call_p90_s": p90,

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from shoulder_opt.bench.env import header, machine_info
+from shoulder_opt.kinematics import HydraulicShoulder
 
 __all__ = [
     "SpeedReport",
@@ -73,6 +74,16 @@ def native_output_silenced() -> Iterator[None]:
         os.dup2(saved[1], 2)
         for fd in (*saved, null):
             os.close(fd)
+
+
+def random_poses(n: int, seed: int) -> tuple[HydraulicShoulder, np.ndarray, np.random.Generator]:
+    """A warmed-up default robot, ``n`` uniform ZYX poses in its workspace (n, 3) [rad] and the
+    generator that drew them (for further draws)."""
+    robot = HydraulicShoulder()
+    robot.warm_up()
+    rng = np.random.default_rng(seed)
+    lim = robot.geometry.workspace_limit
+    return robot, rng.uniform(-lim, lim, (n, 3)), rng
 
 
 def per_call_times(fn: Callable[..., Any], args_list: Sequence[tuple], repeat: int = 1) -> np.ndarray:
