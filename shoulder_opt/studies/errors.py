@@ -31,5 +31,5 @@ def require(module: str) -> ModuleType:
         return importlib.import_module(module)
     except ImportError as exc:
         raise StudiesUnavailable(
-            f"{module} is needed for design studies and campaigns: pip install \"shoulder_opt[studies]\" (or [all])"
+            f'{module} is needed for design studies and campaigns: pip install "shoulder_opt[studies]" (or [all])'
         ) from exc

@@ -62,9 +62,7 @@ __all__ = [
 ]
 
 #: pairs of legs (0-based) that share no joint: legs 1, 2 share the moving point P1, legs 3, 4 share P2
-LEG_PAIRS = tuple(
-    (i, j) for i in range(4) for j in range(i + 1, 4) if LEG_TO_MOVING_POINT[i] != LEG_TO_MOVING_POINT[j]
-)
+LEG_PAIRS = tuple((i, j) for i in range(4) for j in range(i + 1, 4) if LEG_TO_MOVING_POINT[i] != LEG_TO_MOVING_POINT[j])
 #: constraint name -> meaning (each value is ``<= 0`` when satisfied)
 CONSTRAINTS = {
     "stroke_low": "stroke_min - shortest leg over the workspace [m]",
@@ -144,9 +142,7 @@ class MetricSettings:
         object.__setattr__(self, "angular_acceleration", read_only(acc))
         if not isinstance(self.trajectory, Trajectory):
             raise StudyError(f"MetricSettings.trajectory must be a Trajectory, got {type(self.trajectory).__name__}")
-        object.__setattr__(
-            self, "trajectory_duration", _positive(self.trajectory_duration, "trajectory_duration", "s")
-        )
+        object.__setattr__(self, "trajectory_duration", _positive(self.trajectory_duration, "trajectory_duration", "s"))
         object.__setattr__(self, "trajectory_dt", _positive(self.trajectory_dt, "trajectory_dt", "s"))
         object.__setattr__(self, "clearance", _nonneg(self.clearance, "MetricSettings.clearance", "m"))
         object.__setattr__(self, "min_conditioning", _nonneg(self.min_conditioning, "min_conditioning", "1"))

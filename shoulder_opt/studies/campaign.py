@@ -1,0 +1,392 @@
+"""Monte-Carlo campaigns: seeded closed-loop runs over a spec's scenarios, streamed to a Parquet dataset.
+
+A campaign (:class:`~shoulder_opt.studies.spec.CampaignSpec`) is a list of tasks; :func:`run_task`
+turns one task into one row of metrics by a closed-loop run on the kinematic plant
+(:class:`~shoulder_opt.simulation.ClosedLoopSimulation`: estimator, MPC, force allocation).
+:func:`run_campaign` runs the tasks through a :class:`~shoulder_opt.studies.execution.TaskRunner`
+(serial, local Dask cluster or a scheduler address) and streams the rows to ``OUT/results/`` as
+Parquet part files (each written to a temporary name, then renamed: a killed client leaves only
+whole files). It is resumable: tasks whose ``task_id`` is already in the dataset are not rerun, and
+each task is written once. It is reproducible: a task's noise seed is derived from its parameters
+(:func:`~shoulder_opt.studies.spec.task_seed`), so the same task gives the same row on any worker
+(apart from the timing columns ``step_ms_*``, ``wall_s`` and ``worker``).
+
+Fault classes: ``limp`` / ``stuck`` (a leg fails in the plant at ``fault_time``; the controller is
+told ``detection_delay`` later), ``sensor_bias`` (the faulty leg's length sensor reads
+``fault_bias`` too long from ``fault_time`` on; the estimator's parity test must detect and isolate
+it: the row gives the measured ``detection_delay_s``, the ``isolated_leg`` and the false alarms
+before the fault).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import socket
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from shoulder_opt.dynamics import PlatformDynamics, RigidBody
+from shoulder_opt.errors import ShoulderOptError
+from shoulder_opt.estimation import Estimate, OrientationEstimator
+from shoulder_opt.geometry import ShoulderGeometry
+from shoulder_opt.kinematics import HydraulicShoulder
+from shoulder_opt.mpc import TrackingMPC, TrackingProblem
+from shoulder_opt.simulation import ClosedLoopSimulation, LegFailure
+from shoulder_opt.studies.errors import CampaignError, StudyError, require
+from shoulder_opt.studies.execution import TaskRunner
+from shoulder_opt.studies.spec import PARAMETERS, CampaignSpec, load_spec, task_id, task_seed
+from shoulder_opt.trajectories import ConeTrajectory, FigureEightTrajectory, Trajectory, book_trajectory
+
+__all__ = [
+    "METRIC_COLUMNS",
+    "TIMING_COLUMNS",
+    "BiasedSensorEstimator",
+    "CampaignResult",
+    "read_results",
+    "run_campaign",
+    "run_task",
+    "run_tasks",
+    "warm_up",
+]
+
+#: metric columns of a row -> meaning (the parameters, ``replicate``, ``task_id`` and ``seed`` come first)
+METRIC_COLUMNS = {
+    "status": "ok, or error (the run raised a ShoulderOptError: see `error`)",
+    "error": "error message ('' if ok)",
+    "rms_error_deg": "RMS tracking error after settle_time [deg]",
+    "max_error_deg": "largest tracking error after settle_time [deg]",
+    "stroke_margin_m": "worst stroke margin (negative: violated) [m]",
+    "leg_rate_margin_mps": "worst leg-rate margin of the healthy legs [m/s]",
+    "workspace_margin_rad": "worst workspace margin [rad]",
+    "max_abs_force_N": "largest allocated |f| [N]",
+    "mpc_not_ok": "samples whose MPC status is not ok (fallbacks)",
+    "mpc_soft": "samples solved with soft limits",
+    "allocation_not_optimal": "samples whose allocation is not optimal",
+    "detection_delay_s": "sensor_bias: fault onset to isolation of the faulty leg [s] (NaN: never / no sensor fault)",
+    "isolated_leg": "sensor_bias: first leg the estimator isolated, 1..4 (0: none)",
+    "false_alarms": "samples with a parity alarm before a sensor fault, or in the whole run without one "
+    "(estimator auto; 0 otherwise)",
+    "step_ms_median": "control step time, median [ms]",
+    "step_ms_p99": "control step time, 99th percentile [ms]",
+    "step_ms_max": "control step time, max [ms]",
+    "wall_s": "wall time of the task [s]",
+    "worker": "host:pid that ran the task",
+}
+#: columns that differ between runs of the same task (timings, the worker)
+TIMING_COLUMNS = ("step_ms_median", "step_ms_p99", "step_ms_max", "wall_s", "worker")
+_INT_METRICS = ("mpc_not_ok", "mpc_soft", "allocation_not_optimal", "isolated_leg", "false_alarms")
+_STR_METRICS = ("status", "error", "worker")
+
+
+class BiasedSensorEstimator(OrientationEstimator):
+    """:class:`OrientationEstimator` whose input has a sensor fault: from sample ``onset`` on, the
+    length of ``leg`` (0..3) reads ``bias`` [m] too long. Records what the estimator reported
+    (``faulty_leg`` and ``fault_detected`` per sample) for the detection metrics."""
+
+    def __init__(self, robot: HydraulicShoulder, sigma: float, leg: int, bias: float, onset: int) -> None:
+        super().__init__(robot, sigma=sigma)
+        self.fault_leg, self.bias, self.onset = int(leg), float(bias), int(onset)
+        self.samples = 0
+        self.isolated: list[int] = []
+        self.alarms: list[bool] = []
+
+    def update(self, lengths: object, omega: object = None, dt: float | None = None) -> Estimate:
+        """:meth:`OrientationEstimator.update` on the faulty lengths (4,) [m]."""
+        meas = np.array(lengths, dtype=np.float64)
+        if meas.shape == (4,) and self.samples >= self.onset:
+            meas[self.fault_leg] += self.bias
+        self.samples += 1
+        est = super().update(meas, omega=omega, dt=dt)
+        self.isolated.append(-1 if est.faulty_leg is None else int(est.faulty_leg))
+        self.alarms.append(bool(est.fault_detected))
+        return est
+
+
+def _trajectory(task: dict[str, Any]) -> Trajectory:
+    amp, period = math.radians(task["amplitude_deg"]), task["period"]
+    if task["trajectory"] == "figure8":
+        return FigureEightTrajectory(amp, period)
+    if task["trajectory"] == "cone":
+        return ConeTrajectory(amp, period)
+    return book_trajectory()
+
+
+def _empty_metrics() -> dict[str, Any]:
+    out: dict[str, Any] = {k: math.nan for k in METRIC_COLUMNS}
+    out.update({k: 0 for k in _INT_METRICS})
+    out.update({k: "" for k in _STR_METRICS})
+    return out
+
+
+def run_task(task: dict[str, Any], duration: float, settle_time: float = 0.5, campaign_seed: int = 0) -> dict[str, Any]:
+    """One seeded closed-loop run reduced to a row (the task's values, ``task_id``, ``seed`` and
+    :data:`METRIC_COLUMNS`). A run that raises a :class:`ShoulderOptError` gives ``status="error"``."""
+    t_start = time.perf_counter()
+    seed = task_seed(task, campaign_seed)
+    row: dict[str, Any] = {**task, "task_id": task_id(task, campaign_seed), "seed": seed, **_empty_metrics()}
+    row["worker"] = f"{socket.gethostname()}:{os.getpid()}"
+    try:
+        geometry = ShoulderGeometry(
+            lb=task["lb"], lp=task["lp"], ld=task["ld"], lk=task["lk"], alpha=math.radians(task["alpha_deg"])
+        )
+        robot = HydraulicShoulder(geometry)
+        problem = TrackingProblem(horizon=task["horizon"], dt=task["dt"], tracking_weight=task["tracking_weight"])
+        mpc = TrackingMPC(robot, problem, solver=task["solver"])
+        leg, fault = task["fault_leg"] - 1, task["fault"]
+        failure = None
+        estimator: Any = task["estimator"]
+        if fault in ("limp", "stuck"):
+            failure = LegFailure(leg, fault, task["fault_time"], task["detection_delay"])
+        elif fault == "sensor_bias":
+            onset = math.ceil(task["fault_time"] / task["dt"] - 1e-9)
+            estimator = BiasedSensorEstimator(robot, max(task["noise"], 1e-5), leg, task["fault_bias"], onset)
+        if estimator == "auto":  # the simulation's default estimator, recording its alarms (no fault)
+            estimator = BiasedSensorEstimator(robot, max(task["noise"], 1e-5), 0, 0.0, 2**62)
+        if task["payload_mass"] > 0:
+            dynamics = _payload_dynamics(task["payload_mass"])
+            extra = {"dynamics": dynamics}
+        else:
+            extra = {}
+        sim = ClosedLoopSimulation(
+            robot, _trajectory(task), mpc, noise=task["noise"], estimator=estimator,
+            failure=failure, seed=seed, **extra,
+        )  # fmt: skip
+        result = sim.run(duration)
+    except ShoulderOptError as exc:
+        row["status"], row["error"] = "error", f"{type(exc).__name__}: {exc}"
+        row["wall_s"] = time.perf_counter() - t_start
+        return row
+    s = result.summary(settle_time)
+    m = s["margins"]
+    alloc = result.components.get("allocation_status", ())
+    row.update(
+        status="ok",
+        rms_error_deg=s["rms_error_deg"],
+        max_error_deg=s["max_error_deg"],
+        stroke_margin_m=m["stroke"],
+        leg_rate_margin_mps=m["leg_rate"],
+        workspace_margin_rad=m["workspace"],
+        max_abs_force_N=s.get("max_abs_force_N", math.nan),
+        mpc_not_ok=s["fallbacks"],
+        mpc_soft=s["soft_solves"],
+        allocation_not_optimal=int(sum(getattr(a, "value", a) != "optimal" for a in alloc)),
+        step_ms_median=s["step_ms"]["median"],
+        step_ms_p99=s["step_ms"]["p99"],
+        step_ms_max=s["step_ms"]["max"],
+    )
+    if fault == "sensor_bias":
+        iso = np.array(estimator.isolated)
+        after = np.flatnonzero(iso[estimator.onset :] == estimator.fault_leg)
+        row["detection_delay_s"] = float(after[0] * task["dt"]) if after.size else math.nan
+        first = np.flatnonzero(iso >= 0)
+        row["isolated_leg"] = int(iso[first[0]]) + 1 if first.size else 0
+    if isinstance(estimator, BiasedSensorEstimator):
+        row["false_alarms"] = int(np.sum(estimator.alarms[: estimator.onset]))
+    row["wall_s"] = time.perf_counter() - t_start
+    return row
+
+
+def _payload_dynamics(mass: float) -> PlatformDynamics:
+    """Default platform plus a point payload of ``mass`` [kg] 0.30 m above C."""
+    return PlatformDynamics(payload=RigidBody(mass=mass, com=np.array([0.0, 0.0, 0.30]), inertia=np.zeros((3, 3))))
+
+
+def run_tasks(tasks: list[dict[str, Any]], duration: float, settle_time: float, campaign_seed: int) -> list[dict]:
+    """:func:`run_task` over a chunk of tasks (one Dask task per chunk keeps the overhead small)."""
+    return [run_task(t, duration, settle_time, campaign_seed) for t in tasks]
+
+
+def warm_up() -> int:
+    """Run a tiny task once so that every kernel a task uses is loaded (in a new process the first
+    run costs seconds); returns the process id."""
+    task = {k: p.default for k, p in PARAMETERS.items()} | {"replicate": 0, "fault": "sensor_bias"}
+    run_task(task, duration=0.03, settle_time=0.0)
+    run_task(task | {"fault": "limp", "fault_time": 0.0, "payload_mass": 1.0}, duration=0.03, settle_time=0.0)
+    return os.getpid()
+
+
+# --------------------------------------------------------------------------------- the dataset
+def _columns() -> list[str]:
+    return [*PARAMETERS, "replicate", "task_id", "seed", *METRIC_COLUMNS]
+
+
+def _schema(pa: Any) -> Any:
+    types = {"replicate": pa.int64(), "task_id": pa.string(), "seed": pa.int64()}
+    for name, p in PARAMETERS.items():
+        types[name] = pa.string() if p.kind is str else pa.int64() if p.kind is int else pa.float64()
+    for name in METRIC_COLUMNS:
+        types[name] = pa.string() if name in _STR_METRICS else pa.int64() if name in _INT_METRICS else pa.float64()
+    return pa.schema([(c, types[c]) for c in _columns()])
+
+
+def _results_dir(out: Path) -> Path:
+    return out / "results"
+
+
+def finished_task_ids(out: str | Path) -> set[str]:
+    """``task_id`` of every row already in ``OUT/results`` (empty if there is none)."""
+    rdir = _results_dir(Path(out))
+    if not rdir.is_dir() or not any(rdir.glob("*.parquet")):
+        return set()
+    pq = require("pyarrow.parquet")
+    ids: set[str] = set()
+    for part in sorted(rdir.glob("*.parquet")):
+        ids.update(pq.read_table(part, columns=["task_id"]).column("task_id").to_pylist())
+    return ids
+
+
+def read_results(out: str | Path) -> Any:
+    """The campaign's rows as a ``pandas.DataFrame`` (reads ``OUT/results``, a Parquet dataset)."""
+    rdir = _results_dir(Path(out))
+    if not rdir.is_dir() or not any(rdir.glob("*.parquet")):
+        raise CampaignError(f"no results in {str(rdir)!r} (run the campaign first)")
+    pd = require("pandas")
+    return pd.read_parquet(rdir)
+
+
+class _PartWriter:
+    """Buffers rows and writes them as whole Parquet part files (temporary name, then rename)."""
+
+    def __init__(self, out: Path, flush_rows: int, flush_seconds: float) -> None:
+        self.pa, self.pq = require("pyarrow"), require("pyarrow.parquet")
+        self.dir = _results_dir(out)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.schema = _schema(self.pa)
+        self.rows: list[dict] = []
+        self.flush_rows, self.flush_seconds = flush_rows, flush_seconds
+        self.last = time.monotonic()
+        self.session = uuid.uuid4().hex[:8]
+        self.parts = 0
+
+    def add(self, rows: list[dict]) -> None:
+        self.rows.extend(rows)
+        if len(self.rows) >= self.flush_rows or time.monotonic() - self.last >= self.flush_seconds:
+            self.flush()
+
+    def flush(self) -> None:
+        self.last = time.monotonic()
+        if not self.rows:
+            return
+        cols = _columns()
+        table = self.pa.Table.from_pylist([{c: r[c] for c in cols} for r in self.rows], schema=self.schema)
+        name = f"part-{time.strftime('%Y%m%dT%H%M%S')}-{self.session}-{self.parts:05d}.parquet"
+        tmp = self.dir / f".{name}.tmp"
+        self.pq.write_table(table, tmp)
+        os.replace(tmp, self.dir / name)
+        self.parts += 1
+        self.rows = []
+
+
+@dataclass(frozen=True)
+class CampaignResult:
+    """Outcome of :func:`run_campaign`.
+
+    Attributes:
+        out: the campaign directory. tasks: tasks in the spec. skipped: already in the dataset.
+        ran: rows written by this call. failed: ``task_id`` -> error of tasks that failed on every
+            retry (not written; a rerun tries them again). wall_s: wall time [s]. workers: workers used.
+    """
+
+    out: Path
+    tasks: int
+    skipped: int
+    ran: int
+    failed: dict[str, str]
+    wall_s: float
+    workers: int
+
+
+def _save_spec(spec: CampaignSpec, out: Path) -> None:
+    meta = out / "campaign.json"
+    info = {"name": spec.name, "seed": spec.seed, "mode": spec.mode, "tasks": len(spec.tasks), "spec": spec.source,
+            "varied": list(spec.varied), "duration": spec.duration, "settle_time": spec.settle_time}  # fmt: skip
+    if meta.exists():
+        old = json.loads(meta.read_text())
+        if old.get("name") != spec.name or old.get("seed") != spec.seed:
+            raise CampaignError(
+                f"{out} holds campaign {old.get('name')!r} (seed {old.get('seed')}); use another --out for "
+                f"{spec.name!r} (seed {spec.seed})"
+            )
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = out / ".campaign.json.tmp"
+    tmp.write_text(json.dumps(info, indent=2, default=str))
+    os.replace(tmp, meta)
+
+
+def run_campaign(
+    spec: CampaignSpec | str | Path,
+    out: str | Path,
+    scheduler: str | None = None,
+    n_workers: int | None = None,
+    serial: bool = False,
+    chunk_size: int | None = None,
+    retries: int = 2,
+    progress: bool = False,
+    flush_rows: int = 200,
+    flush_seconds: float = 10.0,
+    max_tasks: int | None = None,
+    on_rows: Callable[[list[dict]], None] | None = None,
+) -> CampaignResult:
+    """Run the campaign's unfinished tasks and stream their rows to ``out/results`` (Parquet).
+
+    Args:
+        spec: a :class:`CampaignSpec` or the path of its TOML file (validated first).
+        out: campaign directory (created; ``campaign.json`` records the spec).
+        scheduler, n_workers, serial, retries, progress: see :class:`TaskRunner`.
+        chunk_size: tasks per Dask task (default: about 8 chunks per worker, at most 50 tasks).
+        flush_rows, flush_seconds: write a part file after this many rows or seconds.
+        max_tasks: run at most this many of the unfinished tasks (the rest on a later call).
+        on_rows: called with each chunk's rows after they are buffered (e.g. to interrupt in a test).
+    Raises:
+        SpecError: an invalid spec. CampaignError: ``out`` holds another campaign.
+    """
+    t0 = time.perf_counter()
+    spec = spec if isinstance(spec, CampaignSpec) else load_spec(spec)
+    out = Path(out)
+    _save_spec(spec, out)
+    done = finished_task_ids(out)
+    todo = [t for t, i in zip(spec.tasks, spec.task_ids(), strict=True) if i not in done]
+    skipped = len(spec.tasks) - len(todo)
+    if max_tasks is not None:
+        if isinstance(max_tasks, bool) or not isinstance(max_tasks, int) or max_tasks < 0:
+            raise StudyError(f"max_tasks must be an integer >= 0, got {max_tasks!r}")
+        todo = todo[:max_tasks]
+    writer = _PartWriter(out, flush_rows, flush_seconds)
+    failed: dict[str, str] = {}
+    written: set[str] = set()
+    with TaskRunner(scheduler, n_workers, serial, retries, progress=False, warm_up=warm_up) as runner:
+        workers = runner.workers
+        if chunk_size is None:
+            chunk_size = max(1, min(50, len(todo) // (8 * workers) if todo else 1))
+        if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
+            raise StudyError(f"chunk_size must be a positive integer, got {chunk_size!r}")
+        chunks = [todo[i : i + chunk_size] for i in range(0, len(todo), chunk_size)]
+        bar = require("tqdm").tqdm(total=len(todo), desc=spec.name, unit="task") if progress else None
+        try:
+            for i, rows, error in runner.map_unordered(
+                run_tasks, chunks, duration=spec.duration, settle_time=spec.settle_time, campaign_seed=spec.seed
+            ):
+                if error is not None:
+                    for t in chunks[i]:
+                        failed[task_id(t, spec.seed)] = f"{type(error).__name__}: {error}"
+                    continue
+                fresh = [r for r in rows if r["task_id"] not in written and r["task_id"] not in done]
+                written.update(r["task_id"] for r in fresh)
+                writer.add(fresh)
+                if on_rows is not None:
+                    on_rows(fresh)
+                if bar is not None:
+                    bar.update(len(rows))
+        finally:
+            writer.flush()
+            if bar is not None:
+                bar.close()
+    return CampaignResult(out, len(spec.tasks), skipped, len(written), failed, time.perf_counter() - t0, workers)

@@ -1,0 +1,149 @@
+"""Where study tasks run: in this process (serial), on a local Dask cluster, or on any Dask scheduler.
+
+:class:`TaskRunner` is the one execution path of campaigns and of the design search::
+
+    with TaskRunner(scheduler=None) as runner:          # LocalCluster, one worker process per core
+        for index, result, error in runner.map_unordered(fn, items):
+            ...
+
+- ``serial=True``: no Dask at all, tasks run one after the other in this process;
+- ``scheduler=None``: a ``dask.distributed.LocalCluster`` on 127.0.0.1, ``n_workers`` worker
+  processes (default one per core), one thread each, no dashboard; closed on exit;
+- ``scheduler="tcp://host:8786"``: a running scheduler (``dask scheduler`` / ``dask worker`` by
+  hand, dask-jobqueue...); only the client is closed on exit.
+
+Tasks that raise are retried ``retries`` times (Dask's ``retries=``); a task whose worker dies is
+rescheduled on another worker by the scheduler (up to its ``allowed-failures``). Results arrive as
+they complete, so the caller streams them to disk.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
+
+from shoulder_opt.studies.errors import CampaignError, StudyError, require
+
+__all__ = ["TaskRunner"]
+
+
+class TaskRunner:
+    """Context manager running functions over items serially or on Dask (see the module docstring).
+
+    Args:
+        scheduler: address of a running Dask scheduler (``tcp://host:port``), or None for a local cluster.
+        n_workers: local cluster size (default ``os.cpu_count()``); ignored with ``scheduler``.
+        serial: run in this process, no Dask.
+        retries: extra attempts of a task that raised.
+        progress: show a tqdm progress bar on stderr.
+        warm_up: a function without arguments run once on every worker (or here, when serial)
+            before the first task, e.g. to load the numba kernels (seconds in a new process) so that
+            no task pays for it; None: nothing.
+    """
+
+    def __init__(
+        self,
+        scheduler: str | None = None,
+        n_workers: int | None = None,
+        serial: bool = False,
+        retries: int = 2,
+        progress: bool = False,
+        warm_up: Callable[[], object] | None = None,
+    ) -> None:
+        if scheduler is not None and (not isinstance(scheduler, str) or "://" not in scheduler):
+            raise StudyError(f"scheduler must be an address like tcp://host:8786, got {scheduler!r}")
+        if serial and scheduler is not None:
+            raise StudyError("serial=True and a scheduler address exclude each other")
+        if n_workers is not None and (isinstance(n_workers, bool) or not isinstance(n_workers, int) or n_workers < 1):
+            raise StudyError(f"n_workers must be a positive integer, got {n_workers!r}")
+        if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
+            raise StudyError(f"retries must be an integer >= 0, got {retries!r}")
+        self.scheduler, self.serial, self.retries, self.progress = scheduler, bool(serial), retries, bool(progress)
+        self.n_workers = n_workers or os.cpu_count() or 1
+        self.warm_up = warm_up
+        self.client: Any = None
+        self.cluster: Any = None
+
+    def __enter__(self) -> TaskRunner:
+        if self.serial:
+            if self.warm_up is not None:
+                self.warm_up()
+            return self
+        distributed = require("distributed")
+        try:
+            if self.scheduler is None:
+                self.cluster = distributed.LocalCluster(
+                    n_workers=self.n_workers,
+                    threads_per_worker=1,
+                    processes=True,
+                    host="127.0.0.1",
+                    dashboard_address=None,
+                    silence_logs=40,
+                )
+                self.client = distributed.Client(self.cluster)
+            else:
+                self.client = distributed.Client(self.scheduler, timeout=30)
+        except OSError as exc:
+            self.close()
+            raise CampaignError(f"cannot reach the Dask scheduler {self.scheduler or '(local)'}: {exc}") from None
+        if self.warm_up is not None:
+            self.client.run(self.warm_up)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Close the client and the local cluster (not a remote scheduler)."""
+        if self.client is not None:
+            self.client.close()
+            self.client = None
+        if self.cluster is not None:
+            self.cluster.close()
+            self.cluster = None
+
+    @property
+    def workers(self) -> int:
+        """Number of workers now (1 when serial)."""
+        if self.client is None:
+            return 1
+        return len(self.client.scheduler_info(n_workers=-1)["workers"])
+
+    def map_unordered(
+        self, fn: Callable[..., Any], items: Sequence[Any], description: str = "tasks", **kwargs: Any
+    ) -> Iterator[tuple[int, Any, BaseException | None]]:
+        """Yield ``(index, result, None)`` or ``(index, None, error)`` for ``fn(item, **kwargs)`` of every
+        item, in completion order (an error only after every retry)."""
+        bar = None
+        if self.progress:
+            tqdm = require("tqdm")
+            bar = tqdm.tqdm(total=len(items), desc=description, unit="task", dynamic_ncols=True)
+        try:
+            if self.client is None:
+                for i, item in enumerate(items):
+                    try:
+                        result, error = fn(item, **kwargs), None
+                    except Exception as exc:  # reported to the caller, as Dask does
+                        result, error = None, exc
+                    if bar is not None:
+                        bar.update(1)
+                    yield i, result, error
+                return
+            distributed = require("distributed")
+            futures = [self.client.submit(fn, item, pure=False, retries=self.retries, **kwargs) for item in items]
+            index = {f.key: i for i, f in enumerate(futures)}
+            for future in distributed.as_completed(futures):
+                i = index[future.key]
+                try:
+                    result, error = future.result(), None
+                except Exception as exc:  # the task raised on every attempt, or its workers died
+                    result, error = None, exc
+                future.release()
+                futures[i] = None
+                if bar is not None:
+                    bar.update(1)
+                yield i, result, error
+        finally:
+            if bar is not None:
+                bar.close()
