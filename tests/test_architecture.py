@@ -31,6 +31,7 @@ LAYERS = {
     "mpc": 8,
     "simulation": 9,
     "bench": 10,
+    "studies": 10,
     "cli": 11,
 }
 #: the package root re-exports the public API; ``python -m shoulder_opt`` runs the CLI

@@ -13,6 +13,8 @@ MODULE = {
     "allocate": "allocation",
     "track": "track",
     "bench": "bench",
+    "campaign": "campaign",
+    "design": "design",
 }
 #: sub-command -> one-line help
 HELP = {
@@ -25,4 +27,6 @@ HELP = {
     "allocate": "actuator forces [N] for a platform torque [N m] at ZYX angles [deg]",
     "track": "closed-loop trajectory tracking with the MPC (summary + PNG plots)",
     "bench": "run the benchmarks (QP solver sets and speed benchmarks)",
+    "campaign": "Monte-Carlo campaign of closed-loop runs from a TOML spec (run / report), on Dask",
+    "design": "multi-objective geometry and cylinder search (NSGA-II, on Dask): Pareto front CSV + plots",
 }

@@ -84,7 +84,7 @@ class TaskRunner:
                 self.client = distributed.Client(self.cluster)
             else:
                 self.client = distributed.Client(self.scheduler, timeout=30)
-        except OSError as exc:
+        except (OSError, RuntimeError, TimeoutError) as exc:  # no scheduler there / workers did not start
             self.close()
             raise CampaignError(f"cannot reach the Dask scheduler {self.scheduler or '(local)'}: {exc}") from None
         if self.warm_up is not None:
