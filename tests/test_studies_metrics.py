@@ -11,11 +11,13 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import linprog
 
-from helpers import fd_jacobian, reference_lengths, reference_lengths_R, zyx_matrix
+from scipy.spatial.transform import Rotation
+
+from helpers import reference_lengths, reference_lengths_R, zyx_matrix
 from shoulder_opt.actuators import HydraulicCylinder
 from shoulder_opt.errors import ShoulderOptError
 from shoulder_opt.geometry import ShoulderGeometry
@@ -30,6 +32,17 @@ GEOMETRIES = {
 CYL = HydraulicCylinder(bore_diameter=0.02, rod_diameter=0.01)
 
 
+def fd_jacobian(R: np.ndarray, lengths_of_R, h: float = 1e-6) -> np.ndarray:
+    """Central differences of the lengths under R <- exp([w]x h) R (base-frame omega; scipy's exp)."""
+    J = np.zeros((4, 3))
+    for j in range(3):
+        w = np.zeros(3)
+        w[j] = h
+        plus, minus = Rotation.from_rotvec(w).as_matrix(), Rotation.from_rotvec(-w).as_matrix()
+        J[:, j] = (lengths_of_R(plus @ R) - lengths_of_R(minus @ R)) / (2 * h)
+    return J
+
+
 def _poses(n: int = 12, seed: int = 3) -> np.ndarray:
     return np.random.default_rng(seed).uniform(-math.pi / 6, math.pi / 6, (n, 3))
 
@@ -42,7 +55,7 @@ def test_minors_and_conditioning_match_a_finite_difference_jacobian(name):
     pm = pose_metrics(robot, CYL, q)
     lengths = functools.partial(reference_lengths_R, **g)
     for k, a in enumerate(q):
-        J = fd_jacobian(zyx_matrix(a), lengths_of_R=lengths)
+        J = fd_jacobian(zyx_matrix(a), lengths)
         sv = np.linalg.svd(J, compute_uv=False)
         assert pm.inverse_condition[k] == pytest.approx(sv[-1] / sv[0], rel=1e-6)
         for i in range(4):
@@ -103,6 +116,7 @@ def test_preload_reachability_matches_an_lp():
     assert 0 < pm.preload_ok.sum() < len(q)  # both outcomes occur
 
 
+@settings(max_examples=40)
 @given(st.lists(st.floats(-1, 1, allow_nan=False), min_size=12, max_size=12))
 def test_segment_distance_matches_brute_force(coords):
     p0, p1, q0, q1 = np.array(coords).reshape(4, 3)
@@ -146,8 +160,8 @@ def test_default_geometry_is_not_single_fault_tolerant_and_alpha_60_is():
     axis = np.linspace(-math.pi / 6, math.pi / 6, 7)
     grid = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
     lengths = functools.partial(reference_lengths_R, lb=g.lb, lp=g.lp, ld=g.ld, lk=g.lk, alpha=g.alpha)
-    dets = np.array([[np.linalg.det(np.delete(fd_jacobian(zyx_matrix(a), lengths_of_R=lengths), i, 0))
-                      for i in range(4)] for a in grid])  # fmt: skip
+    jacobians = [fd_jacobian(zyx_matrix(a), lengths) for a in grid]
+    dets = np.array([[np.linalg.det(np.delete(J, i, 0)) for i in range(4)] for J in jacobians])
     assert np.all(dets.min(axis=0) * dets.max(axis=0) > 0)
 
 

@@ -1,0 +1,160 @@
+"""Campaign specs and runs (serial, no Dask): bad specs rejected before anything runs, seeds derived
+from the task, the same task giving the same row, an interrupted campaign resumed without rerunning
+or duplicating rows, the report, the CLI's one-line errors."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from shoulder_opt.cli import main
+from shoulder_opt.errors import ShoulderOptError
+from shoulder_opt.studies.campaign import TIMING_COLUMNS, read_results, run_campaign, run_task
+from shoulder_opt.studies.errors import SpecError
+from shoulder_opt.studies.spec import PARAMETERS, load_spec, parse_spec, task_id, task_seed
+
+pytest.importorskip("pyarrow")
+pytest.importorskip("pandas")
+
+
+def _spec(**params):
+    return {"campaign": {"name": "t", "duration": 0.12, "settle_time": 0.0, "seed": 7}, "parameters": params}
+
+
+@pytest.mark.parametrize(
+    ("data", "match"),
+    [
+        (_spec(nosie=[0.0]), "unknown parameter"),
+        ({"campaign": {"name": "t", "durations": 1.0}}, "unknown key"),
+        ({"campaign": {}, "params": {}}, "unknown table"),
+        (_spec(noise=[]), "empty grid"),
+        (_spec(noise={"min": 1e-4, "max": 0.0, "num": 3}), "bad range"),
+        (_spec(noise={"min": 0.0, "max": 1e-4}), "min, max, num"),
+        (_spec(noise=[-1e-4]), "outside"),
+        (_spec(fault_leg=[5]), "outside"),
+        (_spec(fault=["broken"]), "expected one of"),
+        (_spec(horizon=[2.5]), "integer"),
+        (_spec(noise={"uniform": [0.0, 1e-4]}), "needs mode"),
+        (_spec(lk=[0.3]), "invalid geometry"),
+        (_spec(solver=["no-such-solver"]), "solver"),
+        (_spec(fault=["sensor_bias"], estimator=["truth"]), "sensor_bias needs estimator"),
+        ({"campaign": {"mode": "random"}, "parameters": {}}, "samples"),
+        ({"campaign": {"mode": "random", "samples": 3}, "parameters": {"noise": {"uniform": [1e-4, 0.0]}}}, "bad range"),
+        ({"campaign": {"mode": "random", "samples": 3}, "parameters": {"noise": {"loguniform": [0.0, 1e-4]}}}, "low > 0"),
+        ({"campaign": {"mode": "sweep"}}, "mode"),
+        ({"campaign": {"duration": -1.0}}, "duration"),
+    ],
+)
+def test_bad_specs_are_rejected_before_anything_runs(data, match, tmp_path):
+    with pytest.raises(SpecError, match=match) as info:
+        parse_spec(data)
+    assert isinstance(info.value, ShoulderOptError)
+
+
+def test_bad_spec_file_creates_nothing_and_the_cli_says_so_in_one_line(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[campaign]\nname = "x"\n[parameters]\nnoise = []\n')
+    out = tmp_path / "out"
+    with pytest.raises(SpecError):
+        run_campaign(bad, out, serial=True)
+    assert not out.exists()
+    assert main(["campaign", "run", str(bad), "--out", str(out), "--serial"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "empty grid" in err
+    (tmp_path / "broken.toml").write_text("[campaign\n")
+    assert main(["campaign", "run", str(tmp_path / "broken.toml")]) == 2
+    assert main(["campaign", "report", str(tmp_path / "nothing")]) == 2
+    assert main(["design", "--objectives", "conditioning", "--serial", "--budget", "4"]) == 2
+
+
+def test_example_spec_is_valid():
+    spec = load_spec("examples/campaign.toml")
+    assert len(spec.tasks) == 3 * 3 * 3 * 2 * 2
+    assert len(set(spec.task_ids())) == len(spec.tasks)
+
+
+def test_grid_and_random_expansion_and_seeds():
+    spec = parse_spec(_spec(noise=[0.0, 1e-4], payload_mass={"min": 0.0, "max": 2.0, "num": 3}))
+    assert len(spec.tasks) == 6
+    assert {t["payload_mass"] for t in spec.tasks} == {0.0, 1.0, 2.0}
+    assert all(t["horizon"] == PARAMETERS["horizon"].default for t in spec.tasks)
+    seeds = [task_seed(t, spec.seed) for t in spec.tasks]
+    assert len(set(seeds)) == 6
+    # the seed depends on the parameters only: the same task in another spec (another order) has the same seed
+    other = parse_spec(_spec(payload_mass=[2.0, 1.0, 0.0], noise=[1e-4, 0.0]))
+    assert sorted(task_seed(t, 7) for t in other.tasks) == sorted(seeds)
+    assert sorted(other.task_ids()) == sorted(spec.task_ids())
+    # ... and on the campaign seed
+    assert task_seed(spec.tasks[0], 8) != seeds[0] and task_id(spec.tasks[0], 8) != spec.task_ids()[0]
+    rnd = {"campaign": {"mode": "random", "samples": 5, "seed": 3},
+           "parameters": {"noise": {"loguniform": [1e-6, 1e-4]}, "fault_leg": {"integers": [1, 4]}}}  # fmt: skip
+    a, b = parse_spec(rnd), parse_spec(rnd)
+    assert a.tasks == b.tasks and len({t["noise"] for t in a.tasks}) == 5
+    assert all(1e-6 <= t["noise"] <= 1e-4 and 1 <= t["fault_leg"] <= 4 for t in a.tasks)
+
+
+def _deterministic(row):
+    return {k: v for k, v in row.items() if k not in TIMING_COLUMNS}
+
+
+def _same(a, b):
+    assert a.keys() == b.keys()
+    for k in a:
+        if isinstance(a[k], float) and math.isnan(a[k]):
+            assert math.isnan(b[k]), k
+        else:
+            assert a[k] == b[k], k
+
+
+def test_the_same_task_gives_the_same_row_and_the_seed_matters():
+    spec = parse_spec(_spec(noise=[1e-4], fault=["sensor_bias"], fault_time=[0.05]))
+    task = spec.tasks[0]
+    r1, r2 = run_task(task, 0.12, 0.0, 7), run_task(dict(task), 0.12, 0.0, 7)
+    assert r1["status"] == "ok", r1["error"]
+    _same(_deterministic(r1), _deterministic(r2))
+    r3 = run_task({**task, "replicate": 1}, 0.12, 0.0, 7)
+    assert r3["seed"] != r1["seed"] and r3["rms_error_deg"] != r1["rms_error_deg"]
+
+
+class _Stop(Exception):
+    pass
+
+
+def test_interrupted_campaign_resumes_without_duplicates(tmp_path):
+    spec = parse_spec(_spec(noise=[0.0, 1e-4], fault=["none", "limp"], fault_time=[0.04]))
+    out = tmp_path / "c"
+    seen = []
+
+    def interrupt(rows):
+        seen.extend(rows)
+        if len(seen) >= 2:
+            raise _Stop
+
+    with pytest.raises(_Stop):
+        run_campaign(spec, out, serial=True, chunk_size=1, flush_rows=1, on_rows=interrupt)
+    first = read_results(out)
+    assert len(first) == 2 and first["task_id"].is_unique
+    res = run_campaign(spec, out, serial=True, chunk_size=1)
+    assert (res.skipped, res.ran, res.failed) == (2, 2, {})
+    df = read_results(out)
+    assert sorted(df["task_id"]) == sorted(spec.task_ids())
+    again = run_campaign(spec, out, serial=True)
+    assert (again.skipped, again.ran) == (4, 0)
+    assert len(read_results(out)) == 4
+    # the resumed dataset has the rows a fresh run gives
+    fresh = {r["task_id"]: r for r in (run_task(t, spec.duration, spec.settle_time, spec.seed) for t in spec.tasks)}
+    for row in df.to_dict("records"):
+        got, want = _deterministic(row), _deterministic(fresh[row["task_id"]])
+        _same({k: got[k] for k in want}, want)
+
+
+def test_report_from_the_dataset(tmp_path):
+    spec = parse_spec(_spec(noise=[0.0, 1e-4], fault=["none", "sensor_bias"], fault_time=[0.02]))
+    out = tmp_path / "c"
+    run_campaign(spec, out, serial=True)
+    assert main(["campaign", "report", str(out)]) == 0
+    text = (out / "report.md").read_text()
+    assert "4 rows" in text and "## By noise" in text
+    assert (out / "plots" / "error_vs_noise.png").stat().st_size > 0
+    assert (out / "plots" / "detection_delay.png").exists()
