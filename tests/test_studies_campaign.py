@@ -18,6 +18,9 @@ pytest.importorskip("pyarrow")
 pytest.importorskip("pandas")
 
 
+RANDOM = {"mode": "random", "samples": 3}
+
+
 def _spec(**params):
     return {"campaign": {"name": "t", "duration": 0.12, "settle_time": 0.0, "seed": 7}, "parameters": params}
 
@@ -40,8 +43,14 @@ def _spec(**params):
         (_spec(solver=["no-such-solver"]), "solver"),
         (_spec(fault=["sensor_bias"], estimator=["truth"]), "sensor_bias needs estimator"),
         ({"campaign": {"mode": "random"}, "parameters": {}}, "samples"),
-        ({"campaign": {"mode": "random", "samples": 3}, "parameters": {"noise": {"uniform": [1e-4, 0.0]}}}, "bad range"),
-        ({"campaign": {"mode": "random", "samples": 3}, "parameters": {"noise": {"loguniform": [0.0, 1e-4]}}}, "low > 0"),
+        (
+            {"campaign": {"mode": "random", "samples": 3}, "parameters": {"noise": {"uniform": [1e-4, 0.0]}}},
+            "bad range",
+        ),
+        (
+            {"campaign": {"mode": "random", "samples": 3}, "parameters": {"noise": {"loguniform": [0.0, 1e-4]}}},
+            "low > 0",
+        ),
         ({"campaign": {"mode": "sweep"}}, "mode"),
         ({"campaign": {"duration": -1.0}}, "duration"),
     ],

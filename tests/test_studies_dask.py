@@ -51,16 +51,34 @@ def scheduler(tmp_path_factory):
     procs = [
         subprocess.Popen(
             [*dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
-            env=env, stdout=subprocess.DEVNULL, stderr=(log / "scheduler.log").open("w"), cwd=ROOT,
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=(log / "scheduler.log").open("w"),
+            cwd=ROOT,
         )  # fmt: skip
     ]
     try:
         for i in range(2):
             procs.append(
                 subprocess.Popen(
-                    [*dask, "worker", address, "--host", "127.0.0.1", "--nworkers", "1", "--nthreads", "1",
-                     "--no-dashboard", "--name", f"w{i}"],
-                    env=env, stdout=subprocess.DEVNULL, stderr=(log / f"worker{i}.log").open("w"), cwd=ROOT,
+                    [
+                        *dask,
+                        "worker",
+                        address,
+                        "--host",
+                        "127.0.0.1",
+                        "--nworkers",
+                        "1",
+                        "--nthreads",
+                        "1",
+                        "--no-dashboard",
+                        "--name",
+                        f"w{i}",
+                    ],
+                    env=env,
+                    stdout=subprocess.DEVNULL,
+                    stderr=(log / f"worker{i}.log").open("w"),
+                    cwd=ROOT,
                 )  # fmt: skip
             )
         with distributed.Client(address, timeout=60) as client:

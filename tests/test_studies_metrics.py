@@ -11,13 +11,12 @@ import math
 
 import numpy as np
 import pytest
+from helpers import reference_lengths, reference_lengths_R, zyx_matrix
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import linprog
-
 from scipy.spatial.transform import Rotation
 
-from helpers import reference_lengths, reference_lengths_R, zyx_matrix
 from shoulder_opt.actuators import HydraulicCylinder
 from shoulder_opt.errors import ShoulderOptError
 from shoulder_opt.geometry import ShoulderGeometry

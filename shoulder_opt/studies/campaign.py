@@ -150,14 +150,10 @@ def run_task(task: dict[str, Any], duration: float, settle_time: float = 0.5, ca
             estimator = BiasedSensorEstimator(robot, max(task["noise"], 1e-5), leg, task["fault_bias"], onset)
         if estimator == "auto":  # the simulation's default estimator, recording its alarms (no fault)
             estimator = BiasedSensorEstimator(robot, max(task["noise"], 1e-5), 0, 0.0, 2**62)
-        if task["payload_mass"] > 0:
-            dynamics = _payload_dynamics(task["payload_mass"])
-            extra = {"dynamics": dynamics}
-        else:
-            extra = {}
+        dynamics: Any = _payload_dynamics(task["payload_mass"]) if task["payload_mass"] > 0 else "auto"
         sim = ClosedLoopSimulation(
-            robot, _trajectory(task), mpc, noise=task["noise"], estimator=estimator,
-            failure=failure, seed=seed, **extra,
+            robot, _trajectory(task), mpc, noise=task["noise"], estimator=estimator, dynamics=dynamics,
+            failure=failure, seed=seed,
         )  # fmt: skip
         result = sim.run(duration)
     except ShoulderOptError as exc:
@@ -301,6 +297,7 @@ class CampaignResult:
     ran: int
     failed: dict[str, str]
     wall_s: float
+    run_s: float
     workers: int
 
 
@@ -364,6 +361,7 @@ def run_campaign(
     written: set[str] = set()
     with TaskRunner(scheduler, n_workers, serial, retries, progress=False, warm_up=warm_up) as runner:
         workers = runner.workers
+        t_run = time.perf_counter()
         if chunk_size is None:
             chunk_size = max(1, min(50, len(todo) // (8 * workers) if todo else 1))
         if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
@@ -387,6 +385,7 @@ def run_campaign(
                     bar.update(len(rows))
         finally:
             writer.flush()
+            run_s = time.perf_counter() - t_run
             if bar is not None:
                 bar.close()
-    return CampaignResult(out, len(spec.tasks), skipped, len(written), failed, time.perf_counter() - t0, workers)
+    return CampaignResult(out, len(spec.tasks), skipped, len(written), failed, time.perf_counter() - t0, run_s, workers)

@@ -262,7 +262,7 @@ def optimise_design(
     pymoo_optimize = require("pymoo.optimize")
     evaluations: list[dict[str, Any]] = []
     own = runner is None
-    active = TaskRunner(scheduler, n_workers, serial, warm_up=_warm_up) if own else runner
+    active: TaskRunner = TaskRunner(scheduler, n_workers, serial, warm_up=_warm_up) if runner is None else runner
     if own:
         active.__enter__()
     try:
@@ -284,7 +284,7 @@ def optimise_design(
             evaluations.extend(flat)
             return flat
 
-        class _Problem(pymoo_problem.Problem):  # type: ignore[misc, name-defined]
+        class _Problem(pymoo_problem.Problem):  # type: ignore[name-defined]
             def _evaluate(self, X: np.ndarray, out: dict, *args: Any, **kwargs: Any) -> None:
                 rows = evaluate(X)
                 FG = [_penalised(r, objectives) for r in rows]

@@ -114,7 +114,9 @@ PARAMETERS: dict[str, Parameter] = {
     "lp": Parameter(float, _G.lp, "geometry: C to platform centre [m]", 0.0, 1.0, open_low=True),
     "ld": Parameter(float, _G.ld, "geometry: half distance of the moving points [m]", 0.0, 1.0, open_low=True),
     "lk": Parameter(float, _G.lk, "geometry: moving points below the platform centre [m]", 0.0, 1.0),
-    "alpha_deg": Parameter(float, math.degrees(_G.alpha), "geometry: angle of C A_4 to y0 [deg]", 0.0, 90.0, True),
+    "alpha_deg": Parameter(
+        float, math.degrees(_G.alpha), "geometry: angle of C A_4 to y0 [deg]", 0.0, 90.0, open_low=True
+    ),
     "horizon": Parameter(int, 20, "MPC horizon [samples]", 1, 200),
     "dt": Parameter(float, 0.01, "sample time [s]", 0.0, 1.0, open_low=True),
     "tracking_weight": Parameter(float, 1e3, "MPC tracking weight [1/rad^2]", 0.0, None, open_low=True),
