@@ -17,7 +17,7 @@ from __future__ import annotations
 import csv
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -25,13 +25,15 @@ import numpy as np
 
 from shoulder_opt._plotting import pyplot
 from shoulder_opt.actuators import HydraulicCylinder
+from shoulder_opt.allocation import AllocationSpec, AllocationStatus, ForceAllocator
+from shoulder_opt.dynamics import PlatformDynamics, RigidBody
 from shoulder_opt.geometry import ShoulderGeometry
 from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.mpc import TrackingMPC, TrackingProblem
 from shoulder_opt.simulation import ClosedLoopSimulation, LegFailure
 from shoulder_opt.studies.errors import StudyError, require
 from shoulder_opt.studies.execution import TaskRunner
-from shoulder_opt.studies.metrics import MetricSettings, design_metrics, pose_metrics, workspace_grid
+from shoulder_opt.studies.metrics import MetricSettings, design_metrics, workspace_grid
 from shoulder_opt.trajectories import FigureEightTrajectory
 
 __all__ = [
@@ -41,6 +43,8 @@ __all__ = [
     "DesignBounds",
     "DesignResult",
     "Verification",
+    "cylinder_of",
+    "geometry_of",
     "evaluate_design",
     "optimise_design",
     "verify_design",
@@ -325,8 +329,8 @@ class Verification:
         resolution: grid points per angle of the fine grid. minors_min: smallest ``|DM_i|`` per leg
             on it [m^3/rad^3], shape (4,); normalised_min: the same normalised [1], shape (4,);
             sign_changes: per leg, whether ``DM_i`` takes both signs on the grid (a zero inside).
-        runs: one dict per closed-loop run: design, leg (1..4), face_deg, rms / max error [deg],
-            mpc_not_ok.
+        runs: one dict per closed-loop run: leg (1..4), face_deg, rms_error_deg / max_error_deg,
+            mpc_not_ok, torque_not_produced (of samples), max_abs_force_N.
     """
 
     resolution: int
@@ -336,39 +340,61 @@ class Verification:
     runs: list[dict[str, Any]]
 
 
-def _limp_run(geometry: ShoulderGeometry, leg: int, face: float, duration: float) -> dict[str, Any]:
+def _limp_run(
+    geometry: ShoulderGeometry, cylinder: HydraulicCylinder, leg: int, face: float, duration: float, payload: float
+) -> dict[str, Any]:
     robot = HydraulicShoulder(geometry)
     limit = geometry.workspace_limit
-    center = (0.0, 0.0, math.copysign(limit - math.radians(1.0), face))
-    ref = FigureEightTrajectory(math.radians(15.0), 4.0, center=center, ramp=0.5)
-    mpc = TrackingMPC(robot, TrackingProblem(horizon=20, dt=0.01))
-    sim = ClosedLoopSimulation(robot, ref, mpc, failure=LegFailure(leg, "limp", 0.25, 0.0), seed=0)
-    s = sim.run(duration).summary(0.5)
+    center = (0.0, 0.0, math.copysign(limit - math.radians(0.5), face))
+    ref = FigureEightTrajectory(math.radians(15.0), 4.0, center=center)
+    mpc = TrackingMPC(robot, TrackingProblem(horizon=20, dt=0.01, actuators=cylinder))
+    # the leg is limp from the start and the allocator knows it: the three others must hold the platform
+    spec = AllocationSpec(objective="min_norm", failed=[leg], actuators=cylinder)
+    allocator = ForceAllocator(robot, spec=spec, solver="nullspace")
+    body = RigidBody(mass=payload, com=np.array([0.0, 0.0, 0.30]), inertia=np.zeros((3, 3)))
+    dynamics = PlatformDynamics(payload=body if payload > 0 else None)
+    sim = ClosedLoopSimulation(
+        robot, ref, mpc, allocator=allocator, dynamics=dynamics, failure=LegFailure(leg, "limp", 0.0, 0.0), seed=0
+    )
+    res = sim.run(duration)
+    s = res.summary(0.5)
+    statuses = res.components["allocation_status"]
+    lost = sum(not AllocationStatus(st).torque_produced for st in statuses)
     return {"leg": leg + 1, "face_deg": math.degrees(center[2]), "rms_error_deg": s["rms_error_deg"],
-            "max_error_deg": s["max_error_deg"], "mpc_not_ok": s["fallbacks"]}  # fmt: skip
+            "max_error_deg": s["max_error_deg"], "mpc_not_ok": s["fallbacks"], "torque_not_produced": lost,
+            "samples": len(statuses), "max_abs_force_N": s.get("max_abs_force_N", math.nan)}  # fmt: skip
 
 
 def verify_design(
     geometry: ShoulderGeometry,
+    cylinder: HydraulicCylinder | None = None,
     resolution: int = 41,
     legs: Sequence[int] = (0, 2),
     face: float = -1.0,
     duration: float = 4.0,
+    payload: float = 2.0,
 ) -> Verification:
     """Minors of ``geometry`` on a fine ``resolution^3`` grid over its workspace, and closed-loop runs
-    (figure-eight of 15 deg about ``theta_z = +-(limit - 1 deg)``, ``face`` giving the sign) with each
-    of ``legs`` (0..3) going limp at 0.25 s, the controller told at once."""
+    (figure-eight of 15 deg about ``theta_z = +-(limit - 0.5 deg)``, ``face`` giving the sign; ``payload``
+    [kg] 0.30 m above C) with each of ``legs`` (0..3) limp from the start: the MPC and the allocator
+    (``min_norm`` on the three healthy ``cylinder`` legs) know it; a run reports the tracking error,
+    the samples whose torque the three legs cannot produce within their bounds, and the largest force."""
+    cylinder = HydraulicCylinder() if cylinder is None else cylinder
     if not isinstance(geometry, ShoulderGeometry):
         raise StudyError(f"geometry must be a ShoulderGeometry, got {type(geometry).__name__}")
     robot = HydraulicShoulder(geometry)
     q = workspace_grid(geometry.workspace_limit, resolution)
-    pm = pose_metrics(robot, HydraulicCylinder(), q, replace(MetricSettings(), resolution=2))
-    DM = pm.minors
-    runs = [_limp_run(geometry, leg, face, duration) for leg in legs]
+    # the minors by LU determinants of the three-row sub-Jacobians (not the closed-form kernel of the search)
+    J = robot.jacobian(q)
+    DM = np.stack([np.linalg.det(np.delete(J, i, axis=1)) for i in range(4)], axis=1)
+    rows = np.linalg.norm(J, axis=2)
+    hadamard = np.stack([np.prod(np.delete(rows, i, axis=1), axis=1) for i in range(4)], axis=1)
+    normalised = np.abs(DM) / hadamard
+    runs = [_limp_run(geometry, cylinder, leg, face, duration, payload) for leg in legs]
     return Verification(
         resolution=int(resolution),
         minors_min=tuple(float(v) for v in np.abs(DM).min(axis=0)),
-        normalised_min=tuple(float(v) for v in pm.normalised_minors.min(axis=0)),
+        normalised_min=tuple(float(v) for v in normalised.min(axis=0)),
         sign_changes=tuple(bool(DM[:, i].min() < 0 < DM[:, i].max()) for i in range(4)),
         runs=runs,
     )
@@ -379,6 +405,11 @@ def geometry_of(row: dict[str, Any], base: ShoulderGeometry | None = None) -> Sh
     """The :class:`ShoulderGeometry` of a design row (stroke and workspace from ``base``)."""
     base = ShoulderGeometry() if base is None else base
     return ShoulderGeometry(**_design([row[v] for v in VARIABLES], base)[0])
+
+
+def cylinder_of(row: dict[str, Any]) -> HydraulicCylinder:
+    """The :class:`HydraulicCylinder` of a design row (bore and rod; the other fields default)."""
+    return HydraulicCylinder(bore_diameter=float(row["bore"]), rod_diameter=float(row["rod"]))
 
 
 def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
