@@ -25,7 +25,10 @@ from typing import Any
 
 from shoulder_opt.studies.errors import CampaignError, StudyError, require
 
-__all__ = ["TaskRunner"]
+__all__ = ["WORKER_CONFIG", "TaskRunner"]
+
+#: Dask settings of the local cluster's workers
+WORKER_CONFIG = {"distributed.worker.profile.enabled": False, "distributed.admin.system-monitor.gil.enabled": False}
 
 
 class TaskRunner:
@@ -71,16 +74,20 @@ class TaskRunner:
                 self.warm_up()
             return self
         distributed = require("distributed")
+        dask = require("dask")
         try:
             if self.scheduler is None:
-                self.cluster = distributed.LocalCluster(
-                    n_workers=self.n_workers,
-                    threads_per_worker=1,
-                    processes=True,
-                    host="127.0.0.1",
-                    dashboard_address=None,
-                    silence_logs=40,
-                )
+                # the workers' statistical profiler (every 10 ms) and GIL monitor (every 1 ms) slow these
+                # Python-heavy tasks down measurably: off for the local cluster (a remote one keeps its config)
+                with dask.config.set(WORKER_CONFIG):
+                    self.cluster = distributed.LocalCluster(
+                        n_workers=self.n_workers,
+                        threads_per_worker=1,
+                        processes=True,
+                        host="127.0.0.1",
+                        dashboard_address=None,
+                        silence_logs=40,
+                    )
                 self.client = distributed.Client(self.cluster)
             else:
                 self.client = distributed.Client(self.scheduler, timeout=30)
