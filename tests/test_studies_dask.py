@@ -47,6 +47,8 @@ def scheduler(tmp_path_factory):
     port = _free_port()
     address = f"tcp://127.0.0.1:{port}"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    env.update(DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED="False")  # as the local cluster (WORKER_CONFIG)
+    env.update(DASK_DISTRIBUTED__ADMIN__SYSTEM_MONITOR__GIL__ENABLED="False")
     dask = [sys.executable, "-m", "dask"]
     procs = [
         subprocess.Popen(
