@@ -359,7 +359,10 @@ def run_campaign(
     writer = _PartWriter(out, flush_rows, flush_seconds)
     failed: dict[str, str] = {}
     written: set[str] = set()
-    with TaskRunner(scheduler, n_workers, serial, retries, progress=False, warm_up=warm_up) as runner:
+    # the workers load the kernels before the first task (a serial run loads them in its first task)
+    with TaskRunner(
+        scheduler, n_workers, serial, retries, progress=False, warm_up=None if serial else warm_up
+    ) as runner:
         workers = runner.workers
         t_run = time.perf_counter()
         if chunk_size is None:
