@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 from typing import cast
 
-from shoulder_opt.studies.campaign import read_results, run_campaign
+from shoulder_opt.studies.campaign import read_results, run_campaign, warm_up
 from shoulder_opt.studies.spec import CampaignSpec, parse_spec
 
 
@@ -61,6 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     spec = scaling_spec(args.tasks, args.duration)
     results: dict[str, object] = {"tasks": args.tasks, "workers": args.workers, "duration_s": args.duration,
                                   "cpu_count": os.cpu_count(), "load_average_start": os.getloadavg()}  # fmt: skip
+    warm_up()  # the serial run starts with the kernels loaded, as the cluster's workers do
     for mode in ("serial", "parallel"):
         d = out / mode
         shutil.rmtree(d, ignore_errors=True)
