@@ -21,6 +21,7 @@ from shoulder_opt.actuators import HydraulicCylinder
 from shoulder_opt.errors import ShoulderOptError
 from shoulder_opt.geometry import ShoulderGeometry
 from shoulder_opt.kinematics import HydraulicShoulder
+from shoulder_opt.studies.design import OBJECTIVES, optimise_design, write_design_outputs
 from shoulder_opt.studies.errors import StudyError
 from shoulder_opt.studies.metrics import MetricSettings, design_metrics, pose_metrics, segment_distance
 
@@ -176,8 +177,6 @@ def test_invalid_designs_and_bad_settings():
 
 
 def test_design_search_front_is_feasible_and_non_dominated(tmp_path):
-    from shoulder_opt.studies.design import OBJECTIVES, optimise_design, write_design_outputs
-
     pytest.importorskip("pymoo")
     res = optimise_design(budget=40, population=20, settings=MetricSettings(resolution=3), serial=True, seed=1)
     assert len(res.evaluations) >= 40 and res.pareto

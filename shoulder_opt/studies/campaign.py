@@ -40,6 +40,7 @@ from shoulder_opt.geometry import ShoulderGeometry
 from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.mpc import TrackingMPC, TrackingProblem
 from shoulder_opt.simulation import ClosedLoopSimulation, LegFailure
+from shoulder_opt.status import StatusEnum
 from shoulder_opt.studies.errors import CampaignError, StudyError, require
 from shoulder_opt.studies.execution import TaskRunner
 from shoulder_opt.studies.spec import PARAMETERS, CampaignSpec, load_spec, task_id, task_seed
@@ -49,6 +50,7 @@ __all__ = [
     "METRIC_COLUMNS",
     "TIMING_COLUMNS",
     "BiasedSensorEstimator",
+    "TaskStatus",
     "CampaignResult",
     "read_results",
     "run_campaign",
@@ -84,6 +86,14 @@ METRIC_COLUMNS = {
 TIMING_COLUMNS = ("step_ms_median", "step_ms_p99", "step_ms_max", "wall_s", "worker")
 _INT_METRICS = ("mpc_not_ok", "mpc_soft", "allocation_not_optimal", "isolated_leg", "false_alarms")
 _STR_METRICS = ("status", "error", "worker")
+
+
+class TaskStatus(StatusEnum, ok=("ok",)):
+    """Outcome of one task (the ``status`` column): ``ok``, or ``error`` (the run raised a
+    :class:`ShoulderOptError`; the row's metrics are NaN and ``error`` holds the message)."""
+
+    OK = "ok"
+    ERROR = "error"
 
 
 class BiasedSensorEstimator(OrientationEstimator):
@@ -157,14 +167,14 @@ def run_task(task: dict[str, Any], duration: float, settle_time: float = 0.5, ca
         )  # fmt: skip
         result = sim.run(duration)
     except ShoulderOptError as exc:
-        row["status"], row["error"] = "error", f"{type(exc).__name__}: {exc}"
+        row["status"], row["error"] = TaskStatus.ERROR.value, f"{type(exc).__name__}: {exc}"
         row["wall_s"] = time.perf_counter() - t_start
         return row
     s = result.summary(settle_time)
     m = s["margins"]
     alloc = result.components.get("allocation_status", ())
     row.update(
-        status="ok",
+        status=TaskStatus.OK.value,
         rms_error_deg=s["rms_error_deg"],
         max_error_deg=s["max_error_deg"],
         stroke_margin_m=m["stroke"],
@@ -347,15 +357,20 @@ def run_campaign(
     """
     t0 = time.perf_counter()
     spec = spec if isinstance(spec, CampaignSpec) else load_spec(spec)
+    for name, value in (("max_tasks", max_tasks), ("chunk_size", chunk_size)):
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+            raise StudyError(f"{name} must be a positive integer or None, got {value!r}")
+    if not (flush_rows >= 1 and flush_seconds > 0):
+        raise StudyError(f"flush_rows must be >= 1 and flush_seconds > 0, got {flush_rows!r}, {flush_seconds!r}")
     out = Path(out)
     _save_spec(spec, out)
     done = finished_task_ids(out)
     todo = [t for t, i in zip(spec.tasks, spec.task_ids(), strict=True) if i not in done]
     skipped = len(spec.tasks) - len(todo)
     if max_tasks is not None:
-        if isinstance(max_tasks, bool) or not isinstance(max_tasks, int) or max_tasks < 0:
-            raise StudyError(f"max_tasks must be an integer >= 0, got {max_tasks!r}")
         todo = todo[:max_tasks]
+    if not todo:  # nothing to run: no cluster to start
+        return CampaignResult(out, len(spec.tasks), skipped, 0, {}, time.perf_counter() - t0, 0.0, 0)
     writer = _PartWriter(out, flush_rows, flush_seconds)
     failed: dict[str, str] = {}
     written: set[str] = set()
@@ -367,10 +382,9 @@ def run_campaign(
         t_run = time.perf_counter()
         if chunk_size is None:
             chunk_size = max(1, min(50, len(todo) // (8 * workers) if todo else 1))
-        if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
-            raise StudyError(f"chunk_size must be a positive integer, got {chunk_size!r}")
         chunks = [todo[i : i + chunk_size] for i in range(0, len(todo), chunk_size)]
         bar = require("tqdm").tqdm(total=len(todo), desc=spec.name, unit="task") if progress else None
+        # one client writes; a row is written once even if a retried chunk delivered it twice
         try:
             for i, rows, error in runner.map_unordered(
                 run_tasks, chunks, duration=spec.duration, settle_time=spec.settle_time, campaign_seed=spec.seed
