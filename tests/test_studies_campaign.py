@@ -10,8 +10,8 @@ import pytest
 
 from shoulder_opt.cli import main
 from shoulder_opt.errors import ShoulderOptError
-from shoulder_opt.studies.campaign import TIMING_COLUMNS, read_results, run_campaign, run_task
-from shoulder_opt.studies.errors import SpecError
+from shoulder_opt.studies.campaign import TIMING_COLUMNS, TaskStatus, read_results, run_campaign, run_task
+from shoulder_opt.studies.errors import CampaignError, SpecError, StudyError
 from shoulder_opt.studies.spec import PARAMETERS, load_spec, parse_spec, task_id, task_seed
 
 pytest.importorskip("pyarrow")
@@ -167,3 +167,18 @@ def test_report_from_the_dataset(tmp_path):
     assert "4 rows" in text and "## By noise" in text
     assert (out / "plots" / "error_vs_noise.png").stat().st_size > 0
     assert (out / "plots" / "detection_delay.png").exists()
+
+
+def test_a_task_that_raises_gives_an_error_row_and_another_campaign_is_refused(tmp_path):
+    task = {**parse_spec(_spec()).tasks[0], "lk": 0.3}  # past the spec's validation: the run raises
+    row = run_task(task, 0.05, 0.0, 7)
+    assert row["status"] == TaskStatus.ERROR and not TaskStatus(row["status"]).ok
+    assert "GeometryError" in row["error"] and "lk" in row["error"] and math.isnan(row["rms_error_deg"])
+    out = tmp_path / "c"
+    run_campaign(parse_spec(_spec()), out, serial=True)
+    other = _spec()
+    other["campaign"]["name"] = "another"
+    with pytest.raises(CampaignError, match="holds campaign"):
+        run_campaign(parse_spec(other), out, serial=True)
+    with pytest.raises(StudyError, match="chunk_size"):
+        run_campaign(parse_spec(_spec()), out, serial=True, chunk_size=0)
