@@ -121,6 +121,7 @@ def test_the_same_task_gives_the_same_row_and_the_seed_matters():
     task = spec.tasks[0]
     r1, r2 = run_task(task, 0.12, 0.0, 7), run_task(dict(task), 0.12, 0.0, 7)
     assert r1["status"] == "ok", r1["error"]
+    assert 0.0 <= r1["alarm_delay_s"] <= 0.07 and r1["false_alarms"] == 0  # a 2 mm bias is alarmed at once
     _same(_deterministic(r1), _deterministic(r2))
     r3 = run_task({**task, "replicate": 1}, 0.12, 0.0, 7)
     assert r3["seed"] != r1["seed"] and r3["rms_error_deg"] != r1["rms_error_deg"]

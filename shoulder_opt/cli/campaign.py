@@ -37,7 +37,11 @@ def register(subparsers: Any) -> None:
     r.add_argument("--serial", action="store_true", help="run in this process, without Dask")
     r.add_argument("--retries", type=int, default=2, help="extra attempts of a task that raised (default 2)")
     r.add_argument(
-        "--chunk-size", type=int, default=None, metavar="K", help="tasks per Dask task (default: about 8 per worker)"
+        "--chunk-size",
+        type=int,
+        default=None,
+        metavar="K",
+        help="tasks per Dask task (default: about 8 chunks per worker, at most 50 tasks each)",
     )
     r.add_argument("--max-tasks", type=int, default=None, metavar="K", help="run at most K unfinished tasks now")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")

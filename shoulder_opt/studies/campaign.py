@@ -72,6 +72,7 @@ METRIC_COLUMNS = {
     "mpc_not_ok": "samples whose MPC status is not ok (fallbacks)",
     "mpc_soft": "samples solved with soft limits",
     "allocation_not_optimal": "samples whose allocation is not optimal",
+    "alarm_delay_s": "sensor_bias: fault onset to the first parity alarm [s] (NaN: none / no sensor fault)",
     "detection_delay_s": "sensor_bias: fault onset to isolation of the faulty leg [s] (NaN: never / no sensor fault)",
     "isolated_leg": "sensor_bias: first leg the estimator isolated, 1..4 (0: none)",
     "false_alarms": "samples with a parity alarm before a sensor fault, or in the whole run without one "
@@ -192,6 +193,8 @@ def run_task(task: dict[str, Any], duration: float, settle_time: float = 0.5, ca
         iso = np.array(estimator.isolated)
         after = np.flatnonzero(iso[estimator.onset :] == estimator.fault_leg)
         row["detection_delay_s"] = float(after[0] * task["dt"]) if after.size else math.nan
+        alarms = np.flatnonzero(np.array(estimator.alarms[estimator.onset :], dtype=bool))
+        row["alarm_delay_s"] = float(alarms[0] * task["dt"]) if alarms.size else math.nan
         first = np.flatnonzero(iso >= 0)
         row["isolated_leg"] = int(iso[first[0]]) + 1 if first.size else 0
     if isinstance(estimator, BiasedSensorEstimator):
