@@ -1,5 +1,6 @@
 """Pose estimation from the four leg lengths: least-squares forward kinematics, the per-sample
-orientation estimator for controllers, and sensor fault detection and isolation."""
+orientation estimator for controllers, the recursive filter on SO(3), and sensor fault detection
+and isolation."""
 
 from shoulder_opt.estimation.estimator import (
     Estimate,
@@ -11,6 +12,13 @@ from shoulder_opt.estimation.faults import (
     detectable_bias,
     detection_threshold,
 )
+from shoulder_opt.estimation.filter import (
+    FILTER_PRESETS,
+    FilterEstimate,
+    FilterStatus,
+    OrientationFilter,
+    SensorFaultClass,
+)
 from shoulder_opt.kinematics.least_squares import (
     BatchLeastSquaresResult,
     LeastSquaresResult,
@@ -19,12 +27,17 @@ from shoulder_opt.kinematics.least_squares import (
 )
 
 __all__ = [
+    "FILTER_PRESETS",
     "BatchLeastSquaresResult",
     "Estimate",
     "EstimateStatus",
     "FaultIsolator",
+    "FilterEstimate",
+    "FilterStatus",
     "LeastSquaresResult",
     "OrientationEstimator",
+    "OrientationFilter",
+    "SensorFaultClass",
     "detectable_bias",
     "detection_threshold",
     "forward_kinematics_lsq",

@@ -2,8 +2,10 @@
 
 from shoulder_opt.simulation.closed_loop import (
     ClosedFormEstimator,
+    SENSOR_FAULTS,
     ClosedLoopSimulation,
     LegFailure,
+    SensorFault,
 )
 from shoulder_opt.simulation.plant import ShoulderPlant
 from shoulder_opt.simulation.result import SimulationResult
@@ -11,9 +13,11 @@ from shoulder_opt.simulation.scenarios import SCENARIOS, make_scenario
 
 __all__ = [
     "SCENARIOS",
+    "SENSOR_FAULTS",
     "ClosedFormEstimator",
     "ClosedLoopSimulation",
     "LegFailure",
+    "SensorFault",
     "ShoulderPlant",
     "SimulationResult",
     "make_scenario",

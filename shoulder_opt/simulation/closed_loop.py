@@ -2,10 +2,12 @@
 
 Each sample ``k`` (time ``t = k dt``):
 
-1. measure the four lengths of the true plant, plus Gaussian noise ``N(0, noise^2)`` [m];
-2. estimate the pose (``OrientationEstimator``, given the angular velocity commanded over the
-   last sample as its motion prior; or the closed-form forward kinematics, branch nearest the
-   previous estimate; or the true pose with ``estimator="truth"``);
+1. measure the four lengths of the true plant, plus Gaussian noise ``N(0, noise^2)`` [m], and the
+   sensor fault (:class:`SensorFault`) if one is injected;
+2. estimate the pose (``OrientationEstimator`` (``"lsq"``) or ``OrientationFilter``
+   (``"filter"``), given the angular velocity commanded over the last sample as their motion
+   prior; or the closed-form forward kinematics, branch nearest the previous estimate; or the true
+   pose with ``estimator="truth"``);
 3. run the MPC on the estimate and the reference ``trajectory.horizon(t, dt, N)``;
 4. allocate leg forces for the torque ``PlatformDynamics.torque(angles, omega, alpha)`` with
    ``alpha = (omega_k - omega_{k-1}) / dt``;
@@ -28,14 +30,21 @@ from shoulder_opt._validation import read_only
 from shoulder_opt.allocation import AllocationSpec, ForceAllocator
 from shoulder_opt.dynamics import PlatformDynamics
 from shoulder_opt.errors import ControlError, KinematicsError, ShoulderOptError
-from shoulder_opt.estimation import OrientationEstimator
+from shoulder_opt.estimation import OrientationEstimator, OrientationFilter
 from shoulder_opt.kinematics import HydraulicShoulder, legs
 from shoulder_opt.mpc import NonlinearMPC, TrackingMPC
 from shoulder_opt.simulation.plant import FAILURE_MODES, ShoulderPlant
 from shoulder_opt.simulation.result import SimulationResult
 from shoulder_opt.trajectories import Trajectory
 
-__all__ = ["ClosedFormEstimate", "ClosedFormEstimator", "ClosedLoopSimulation", "LegFailure"]
+__all__ = [
+    "SENSOR_FAULTS",
+    "ClosedFormEstimate",
+    "ClosedFormEstimator",
+    "ClosedLoopSimulation",
+    "LegFailure",
+    "SensorFault",
+]
 
 
 @dataclass(frozen=True)
@@ -126,6 +135,92 @@ def _auto_estimator(robot: HydraulicShoulder, noise: float) -> OrientationEstima
     return OrientationEstimator(robot, sigma=max(noise, 1e-5))
 
 
+#: the sensor fault classes :class:`SensorFault` injects
+SENSOR_FAULTS = ("bias", "drift", "stuck", "spikes", "dropout")
+
+
+@dataclass(frozen=True)
+class SensorFault:
+    """A fault of the length sensor of leg ``leg`` (0..3) from ``time`` [s] for ``duration`` [s]
+    (None: to the end). ``kind`` and ``size``:
+
+    - ``"bias"``: the reading is offset by ``size`` [m];
+    - ``"drift"``: offset by ``size * (t - time)``, ``size`` a rate [m/s];
+    - ``"stuck"``: the reading freezes at its value at ``time`` (``size`` unused);
+    - ``"spikes"``: with probability ``spike_probability`` per sample the reading jumps by
+      ``+-size`` [m] for that sample (signs random, from ``seed``);
+    - ``"dropout"``: the reading is NaN (``size`` unused).
+    """
+
+    kind: str
+    leg: int
+    size: float = 0.005
+    time: float = 1.0
+    duration: float | None = None
+    spike_probability: float = 0.05
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.kind not in SENSOR_FAULTS:
+            raise ControlError(f"SensorFault.kind must be one of {SENSOR_FAULTS}, got {self.kind!r}")
+        if isinstance(self.leg, bool) or not isinstance(self.leg, (int, np.integer)) or not 0 <= self.leg < 4:
+            raise ControlError(f"SensorFault.leg must be an integer in 0..3, got {self.leg!r}")
+        for name in ("size", "time"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(v):
+                raise ControlError(f"SensorFault.{name} must be a finite number, got {v!r}")
+        if self.time < 0:
+            raise ControlError(f"SensorFault.time must be >= 0 [s], got {self.time}")
+        if self.duration is not None and not (math.isfinite(self.duration) and self.duration > 0):
+            raise ControlError(f"SensorFault.duration must be positive [s] or None, got {self.duration}")
+        if not 0.0 < self.spike_probability <= 1.0:
+            raise ControlError(f"SensorFault.spike_probability must lie in (0, 1], got {self.spike_probability}")
+
+    def active(self, t: float) -> bool:
+        """Whether the fault acts at time ``t`` [s]."""
+        return t >= self.time - 1e-12 and (self.duration is None or t < self.time + self.duration - 1e-12)
+
+    def corrupt(self, times: object, readings: object) -> np.ndarray:
+        """The faulty readings (K, 4) [m] for clean ``readings`` (K, 4) [m] at ``times`` (K,) [s]."""
+        t = np.asarray(times, dtype=float).reshape(-1)
+        out = np.array(readings, dtype=float).reshape(len(t), 4)
+        sensor = FaultySensor(self)
+        for k in range(len(t)):
+            out[k] = sensor.read(float(t[k]), out[k])
+        return out
+
+
+class FaultySensor:
+    """The per-sample state of a :class:`SensorFault` (the frozen value, the spike generator)."""
+
+    def __init__(self, fault: SensorFault) -> None:
+        self.fault = fault
+        self._rng = np.random.default_rng(fault.seed)
+        self._frozen: float | None = None
+
+    def read(self, t: float, reading: np.ndarray) -> np.ndarray:
+        """The reading (4,) [m] of the sensors at time ``t`` [s] for the clean ``reading`` (4,)."""
+        f = self.fault
+        if not f.active(t):
+            return reading
+        out = np.array(reading, dtype=float)
+        i = f.leg
+        if f.kind == "bias":
+            out[i] += f.size
+        elif f.kind == "drift":
+            out[i] += f.size * (t - f.time)
+        elif f.kind == "stuck":
+            if self._frozen is None:
+                self._frozen = float(out[i])
+            out[i] = self._frozen
+        elif f.kind == "spikes":
+            if self._rng.random() < f.spike_probability:
+                out[i] += f.size * (1.0 if self._rng.random() < 0.5 else -1.0)
+        else:
+            out[i] = math.nan
+        return out
+
+
 def _auto_allocation(robot: HydraulicShoulder) -> tuple[ForceAllocator, PlatformDynamics, str]:
     """``(ForceAllocator, PlatformDynamics, note)`` for the default run: preload objective (every
     actuator keeps pushing with the default preload), the exact null-space path, the default
@@ -153,6 +248,42 @@ class LegFailure:
             raise ControlError(f"LegFailure.time must be finite and >= 0 [s], got {self.time}")
         if self.detection_delay is not None and not (self.detection_delay >= 0 and math.isfinite(self.detection_delay)):
             raise ControlError(f"LegFailure.detection_delay must be >= 0 [s] or None, got {self.detection_delay}")
+
+
+class EstimatorRecord:
+    """What the simulation records of the estimator's output per sample (when it has it):
+    ``status``, ``faulty_leg``, ``fault`` and ``innovations`` (4,) [m]."""
+
+    def __init__(self, K: int) -> None:
+        self.status: list[str] = [""] * K
+        self.fault: list[str] = [""] * K
+        self.leg = np.full(K, -1, dtype=np.int64)
+        self.innovations = np.full((K, 4), np.nan)
+        self.any_innovations = False
+
+    def record(self, k: int, out: Any) -> None:
+        """Store sample k of an estimator output (None: nothing)."""
+        if out is None:
+            return
+        st = getattr(out, "status", None)
+        self.status[k] = "" if st is None else str(st)
+        fault = getattr(out, "fault", None)
+        self.fault[k] = "" if fault is None else str(fault)
+        leg = getattr(out, "faulty_leg", None)
+        self.leg[k] = -1 if leg is None else int(leg)
+        y = getattr(out, "innovations", None)
+        if y is not None:
+            self.innovations[k] = y
+            self.any_innovations = True
+
+    def fields(self) -> dict[str, Any]:
+        """The :class:`SimulationResult` fields."""
+        return {
+            "estimator_status": tuple(self.status),
+            "estimator_fault": tuple(self.fault),
+            "estimator_faulty_leg": self.leg,
+            "innovations": self.innovations if self.any_innovations else None,
+        }
 
 
 class ClosedLoopSimulation:
@@ -184,6 +315,7 @@ class ClosedLoopSimulation:
         failure: LegFailure | None = None,
         initial_angles: object = None,
         seed: int = 0,
+        sensor_fault: SensorFault | None = None,
     ) -> None:
         self.robot, self.trajectory, self.controller = robot, trajectory, controller
         noise = float(noise)
@@ -193,15 +325,23 @@ class ClosedLoopSimulation:
         q0 = trajectory.angles(0.0) if initial_angles is None else np.asarray(initial_angles, dtype=float)
         self.plant = ShoulderPlant(robot, q0, actuator_lag=actuator_lag)
         if isinstance(estimator, str):
-            if estimator == "auto":
+            if estimator in ("auto", "lsq"):
                 estimator = _auto_estimator(robot, noise)
+            elif estimator == "filter":
+                estimator = OrientationFilter(robot, sigma=max(noise, 1e-5), dt=controller.dt)
             elif estimator == "closed_form":
                 estimator = ClosedFormEstimator(robot, q0)
             elif estimator != "truth":
-                raise ControlError(f"estimator must be an object, 'auto', 'closed_form' or 'truth', got {estimator!r}")
+                raise ControlError(
+                    f"estimator must be an object, 'auto', 'lsq', 'filter', 'closed_form' or 'truth', got {estimator!r}"
+                )
         self.estimator = estimator
         # the estimator's motion prior: the angular velocity commanded over the last sample
         self._motion_prior = isinstance(estimator, OrientationEstimator)
+        self._filter = isinstance(estimator, OrientationFilter)
+        if sensor_fault is not None and not isinstance(sensor_fault, SensorFault):
+            raise ControlError(f"sensor_fault must be a SensorFault or None, got {type(sensor_fault).__name__}")
+        self.sensor_fault = sensor_fault
         self.allocation_note = ""
         if allocator == "auto" or dynamics == "auto":
             a, d, self.allocation_note = _auto_allocation(robot)
@@ -242,6 +382,8 @@ class ClosedLoopSimulation:
         clipped = np.zeros(K, dtype=bool)
         omega_prev, forces_prev = np.zeros(3), None
         told = failed = False
+        sensor = None if self.sensor_fault is None else FaultySensor(self.sensor_fault)
+        diag = EstimatorRecord(K)
         f = self.failure
         for k in range(K):
             t = times[k]
@@ -259,14 +401,22 @@ class ClosedLoopSimulation:
                 told = True
             true_l = plant.lengths
             meas = true_l + (self.rng.normal(0.0, self.noise, 4) if self.noise > 0 else 0.0)
+            if sensor is not None:
+                meas = sensor.read(t, meas)
             t0 = time.perf_counter()
             if self.estimator == "truth":
+                out: Any = None
                 est = plant.angles
-            elif self._motion_prior and k > 0:
-                est = np.asarray(self.estimator.update(meas, omega=omega_prev, dt=dt).angles, float)
             else:
-                est = np.asarray(self.estimator.update(meas).angles, float)
+                if self._filter and k > 0:
+                    out = self.estimator.update(meas, omega=omega_prev)
+                elif self._motion_prior and k > 0:
+                    out = self.estimator.update(meas, omega=omega_prev, dt=dt)
+                else:
+                    out = self.estimator.update(meas)
+                est = np.asarray(out.angles, float)
             t1 = time.perf_counter()
+            diag.record(k, out)
             ref = self.trajectory.horizon(t, dt, N)
             t2 = time.perf_counter()
             s = c.step(est, ref)
@@ -323,6 +473,8 @@ class ClosedLoopSimulation:
             leg_rate_bounds=(lo.copy(), hi.copy()),
             workspace_limit=g.workspace_limit,
             failure=self.failure,
+            sensor_fault=self.sensor_fault,
+            **diag.fields(),
             components={
                 "controller": type(c).__name__,
                 "solver": getattr(c, "solver_name", ""),

@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from shoulder_opt import so3
 from shoulder_opt.mpc import MPCStatus
 
 
@@ -28,6 +29,11 @@ class SimulationResult:
         reference_clipped: (K,) bool. estimator_time, mpc_time, allocation_time: (K,) [s].
         stroke: (l_min, l_max) [m]. leg_rate_bounds: (lo (4,), hi (4,)) [m/s].
         workspace_limit [rad]. failure: the LegFailure or None. components: names used.
+        sensor_fault: the injected SensorFault or None.
+        estimator_status, estimator_fault: the estimator's status and fault class per sample (K,)
+            (strings; "" where the estimator gives none). estimator_faulty_leg: the leg it
+            attributes a fault to (K,) int, -1 for none. innovations: the filter's innovations
+            (K, 4) [m], or None for estimators without.
 
     The arrays are read-only (the simulation keeps no reference to them).
     """
@@ -54,6 +60,11 @@ class SimulationResult:
     workspace_limit: float
     failure: Any = None  # the LegFailure (simulation.closed_loop) or None
     components: dict = field(default_factory=dict)
+    sensor_fault: Any = None  # the SensorFault (simulation.closed_loop) or None
+    estimator_status: tuple = ()
+    estimator_fault: tuple = ()
+    estimator_faulty_leg: np.ndarray | None = None
+    innovations: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         for value in vars(self).values():
@@ -65,6 +76,28 @@ class SimulationResult:
     def step_time(self) -> np.ndarray:
         """Whole control step (estimate + MPC + allocation) per sample (K,) [s]."""
         return self.estimator_time + self.mpc_time + self.allocation_time
+
+    @property
+    def estimate_error(self) -> np.ndarray:
+        """SO(3) angle between the estimated and the true pose per sample (K,) [rad] (NaN where
+        the estimate is NaN)."""
+        Re = so3.rotations_batch(np.ascontiguousarray(np.nan_to_num(self.estimated_angles)))
+        Rt = so3.rotations_batch(np.ascontiguousarray(self.angles))
+        err = np.linalg.norm(so3.log_batch(Re @ np.swapaxes(Rt, 1, 2)), axis=1)
+        return np.where(np.all(np.isfinite(self.estimated_angles), axis=1), err, np.nan)
+
+    def sensor_fault_isolation(self) -> tuple[int | None, float | None]:
+        """``(leg, delay [s])``: the first leg the estimator attributes a fault to at or after the
+        injected sensor fault's onset, and the time from the onset to that sample (None, None
+        without a sensor fault or when no leg is named)."""
+        f = self.sensor_fault
+        if f is None or self.estimator_faulty_leg is None:
+            return None, None
+        after = np.flatnonzero((self.times >= f.time - 1e-12) & (self.estimator_faulty_leg >= 0))
+        if len(after) == 0:
+            return None, None
+        k = int(after[0])
+        return int(self.estimator_faulty_leg[k]), float(self.times[k] - f.time)
 
     def _healthy(self) -> np.ndarray:
         """(K, 4) mask of legs whose rate bound applies (a failed leg is excluded after failing)."""
@@ -107,7 +140,48 @@ class SimulationResult:
         }
         if self.forces is not None and np.any(np.isfinite(self.forces)):
             out["max_abs_force_N"] = float(np.nanmax(np.abs(self.forces)))
+        ee = np.degrees(self.estimate_error[after] if np.any(after) else self.estimate_error)
+        ee = ee[np.isfinite(ee)]
+        out["estimate_rms_deg"] = float(np.sqrt(np.mean(ee**2))) if len(ee) else math.nan
+        out["estimate_max_deg"] = float(np.max(ee)) if len(ee) else math.nan
+        leg, delay = self.sensor_fault_isolation()
+        out["sensor_fault_leg"], out["sensor_fault_delay_s"] = leg, delay
         return out
+
+    def json_summary(self, settle_time: float = 0.5) -> dict:
+        """The flat summary that ``shoulder-opt track --json`` writes: ``tracking_rms_deg``,
+        ``tracking_max_deg`` (after ``settle_time`` [s]), ``step_median_ms``, ``step_p99_ms``,
+        ``fallbacks``, ``estimate_rms_deg``, ``estimate_max_deg`` (estimate vs truth, after
+        ``settle_time``), ``sensor_fault_leg`` (0-based as isolated, or None),
+        ``sensor_fault_delay_s`` (None when not isolated or no fault), and the rest of
+        :meth:`summary` (NaN written as None)."""
+        s = self.summary(settle_time)
+        flat = {
+            "tracking_rms_deg": s["rms_error_deg"],
+            "tracking_max_deg": s["max_error_deg"],
+            "step_median_ms": s["step_ms"]["median"],
+            "step_p99_ms": s["step_ms"]["p99"],
+            "fallbacks": s["fallbacks"],
+            "estimate_rms_deg": s["estimate_rms_deg"],
+            "estimate_max_deg": s["estimate_max_deg"],
+            "sensor_fault_leg": s["sensor_fault_leg"],
+            "sensor_fault_delay_s": s["sensor_fault_delay_s"],
+            "estimator": self.components.get("estimator"),
+            "sensor_fault": None
+            if self.sensor_fault is None
+            else {
+                "kind": self.sensor_fault.kind,
+                "leg": int(self.sensor_fault.leg),
+                "size": float(self.sensor_fault.size),
+                "time_s": float(self.sensor_fault.time),
+            },
+            "samples": s["samples"],
+            "settle_time_s": s["settle_time_s"],
+            "margins": s["margins"],
+            "soft_solves": s["soft_solves"],
+            "clipped_samples": s["clipped_samples"],
+        }
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in flat.items()}
 
     def format_summary(self, settle_time: float = 0.5) -> str:
         """Human-readable multi-line summary."""
@@ -130,7 +204,8 @@ class SimulationResult:
                 f"{s['clipped_samples']} samples"
             ),
             f"tracking error after {settle_time:g} s: RMS {s['rms_error_deg']:.3f} deg, "
-            f"max {s['max_error_deg']:.3f} deg",
+            f"max {s['max_error_deg']:.3f} deg; estimate error RMS {s['estimate_rms_deg']:.3f} deg, "
+            f"max {s['estimate_max_deg']:.3f} deg",
             (
                 f"worst margins (negative = violated): stroke {m['stroke'] * 1e3:+.2f} mm, "
                 f"leg rate {m['leg_rate'] * 1e3:+.2f} mm/s, workspace {math.degrees(m['workspace']):+.3f} deg"
@@ -143,4 +218,9 @@ class SimulationResult:
         ]
         if "max_abs_force_N" in s:
             lines.append(f"largest leg force |f| {s['max_abs_force_N']:.1f} N")
+        if self.sensor_fault is not None:
+            f = self.sensor_fault
+            leg, delay = s["sensor_fault_leg"], s["sensor_fault_delay_s"]
+            found = "not isolated" if leg is None else f"attributed to leg {leg + 1} after {delay:.3f} s"
+            lines.append(f"sensor fault {f.kind} on leg {f.leg + 1} (of 1..4) at {f.time:g} s: {found}")
         return "\n".join(lines)

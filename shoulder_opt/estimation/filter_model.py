@@ -1,0 +1,402 @@
+"""Process and measurement model of the SO(3) filter: one predict-and-update step (:func:`step_into`).
+
+Error state (10): ``delta`` (3) [rad] with ``R_true = exp(delta) R_hat`` (left, base frame, as in
+:mod:`shoulder_opt.so3`), ``d_omega`` (3) [rad/s] and ``d_b`` (4) [m], the per-leg sensor biases.
+
+Process model (sample time ``h``): ``R <- exp(omega h) R``. With a commanded angular velocity ``u``
+(the one applied over the sample) omega is ``u`` with variance ``var_u`` (the command's error, white);
+without, omega is a random walk driven by white angular acceleration of density ``q``
+[(rad/s^2)^2 s] (constant-velocity model). Each active bias is a random walk of density ``qb_i``
+[m^2/s] (0: bias state off). Linearised, ``delta' = E delta + J_l(omega h) h
+d_omega`` with ``E = exp(omega h)`` (the adjoint of SO(3) is the rotation itself).
+
+Measurement: ``l_i = l_i(R) + b_i + N(0, var_i)`` through the leg kernels of
+:mod:`shoulder_opt.kinematics.legs`; its Jacobian in ``delta`` is the velocity Jacobian ``J``, in
+``b_i`` the unit vector. The update is an iterated EKF (Gauss-Newton on the posterior), re-linearised while the step
+``|d|`` [rad] has ``|d|^2 >= xtol`` (the linearisation error is of order ``|d|^2``).
+
+Innovation test: ``NIS = y^T S^-1 y`` at the prediction. Above ``t_alarm`` with four legs in use,
+the four leave-one-out statistics ``NIS_-k`` (the three other legs against the prediction: the
+linearised comparison of the three-leg solution with the predicted pose) decide: one consistent
+subset (``NIS_-k <= t_iso``) while every other is inconsistent (``> t_sep``) isolates leg k for this
+sample (three-leg update); otherwise a parity (the component no rotation can explain) below
+``t_parity`` means a pose jump (no update: the caller re-initialises) and a large parity an
+unexplained inconsistency (four-leg update anyway).
+
+All kernels are numba ``njit`` (``cache=True``), unchecked: the caller validates.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from scipy import stats
+
+from shoulder_opt import so3
+from shoulder_opt.kinematics import legs
+from shoulder_opt.kinematics.least_squares import parity_of, solve_sym3
+
+_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+
+NX = 10
+#: parameter vector layout
+P_DT, P_Q, P_VAR_U, P_T_ALARM4, P_T_ALARM3, P_T_ISO, P_T_SEP, P_T_PARITY, P_XTOL, P_MAXIT, P_SIGMA = range(11)
+P_VAR, P_SW = 11, 15
+PAR_LEN = 19
+#: step codes
+UPDATED, ISOLATED, JUMP, UNEXPLAINED, PREDICTED = 0, 1, 2, 3, 4
+#: output layout
+O_ANG, O_OMEGA, O_COV, O_INNOV, O_BIAS, O_NIS, O_PARITY, O_LEG = 0, 3, 6, 15, 19, 23, 24, 25
+O_A, O_LOO, O_IT, O_USED, O_NIS_LEG, O_POST = 26, 30, 34, 35, 39, 43
+OUT_LEN = 47
+
+
+@_jit
+def chol_into(S: np.ndarray, n: int, L: np.ndarray) -> bool:
+    """Lower Cholesky factor L of the leading n x n block of S; False unless positive definite."""
+    for i in range(n):
+        for j in range(i + 1):
+            s = S[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            if i == j:
+                if not s > 0.0:
+                    return False
+                L[i, i] = math.sqrt(s)
+            else:
+                L[i, j] = s / L[j, j]
+    return True
+
+
+@_jit
+def chol_solve(L: np.ndarray, n: int, b: np.ndarray) -> None:
+    """``b <- S^-1 b`` (length n) with ``S = L L^T``."""
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s -= L[i, k] * b[k]
+        b[i] = s / L[i, i]
+    for i in range(n - 1, -1, -1):
+        s = b[i]
+        for k in range(i + 1, n):
+            s -= L[k, i] * b[k]
+        b[i] = s / L[i, i]
+
+
+@_jit
+def predict_into(
+    R: np.ndarray, x: np.ndarray, P: np.ndarray, u: np.ndarray, has_u: bool, qb: np.ndarray, par: np.ndarray
+) -> None:
+    """Fuse the command ``u`` (when ``has_u``) and propagate R (3, 3), x = (omega, b) (7,) and P
+    (10, 10) over one sample, in place (module docstring)."""
+    if has_u:  # the command is the angular velocity over the sample, +- var_u: omega decoupled
+        for i in range(3):
+            x[i] = u[i]
+        for i in range(NX):
+            for j in range(3):
+                P[i, 3 + j] = 0.0
+                P[3 + j, i] = 0.0
+        for j in range(3):
+            P[3 + j, 3 + j] = par[P_VAR_U]
+    h = par[P_DT]
+    E, Jl = np.empty((3, 3)), np.empty((3, 3))
+    so3.exp_and_left_jacobian_into(x[0] * h, x[1] * h, x[2] * h, E, Jl)
+    Rt = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            Rt[i, j] = E[i, 0] * R[0, j] + E[i, 1] * R[1, j] + E[i, 2] * R[2, j]
+    R[:, :] = Rt
+    # P <- F P F^T + Q, F = I but rows 0..2 = [E, Jl h, 0]
+    G = np.empty((3, 6))
+    for i in range(3):
+        for j in range(3):
+            G[i, j] = E[i, j]
+            G[i, 3 + j] = Jl[i, j] * h
+    FP = P.copy()
+    for i in range(3):
+        for j in range(NX):
+            s = 0.0
+            for k in range(6):
+                s += G[i, k] * P[k, j]
+            FP[i, j] = s
+    for i in range(NX):
+        for j in range(NX):
+            P[i, j] = FP[i, j]
+    for i in range(NX):
+        for j in range(3):
+            s = 0.0
+            for k in range(6):
+                s += FP[i, k] * G[j, k]
+            P[i, j] = s
+    q = 0.0 if has_u else par[P_Q]
+    for i in range(3):
+        P[i, i] += q * h * h * h / 3.0
+        P[i, 3 + i] += q * h * h / 2.0
+        P[3 + i, i] += q * h * h / 2.0
+        P[3 + i, 3 + i] += q * h
+    for i in range(4):
+        P[6 + i, 6 + i] += qb[i] * h
+    for i in range(NX):
+        for j in range(i):
+            s = 0.5 * (P[i, j] + P[j, i])
+            P[i, j] = P[j, i] = s
+
+
+@_jit
+def _innovation_model(
+    R: np.ndarray,
+    b: np.ndarray,
+    lm: np.ndarray,
+    m: np.ndarray,
+    a: np.ndarray,
+    P: np.ndarray,
+    par: np.ndarray,
+    y: np.ndarray,
+    J: np.ndarray,
+    PH: np.ndarray,
+    S: np.ndarray,
+) -> None:
+    """For all four legs at R: innovations ``y = lm - l(R) - b`` (4,), J (4, 3), ``P H^T`` (10, 4)
+    and ``S = H P H^T + diag(var)`` (4, 4) (rows of unusable legs are garbage, never read)."""
+    ln = np.empty(4)
+    legs.jacobian_into(R, m, a, ln, J)
+    for i in range(4):
+        y[i] = lm[i] - ln[i] - b[i]
+    for r in range(NX):
+        for i in range(4):
+            PH[r, i] = P[r, 0] * J[i, 0] + P[r, 1] * J[i, 1] + P[r, 2] * J[i, 2] + P[r, 6 + i]
+    for i in range(4):
+        for j in range(4):
+            S[i, j] = J[i, 0] * PH[0, j] + J[i, 1] * PH[1, j] + J[i, 2] * PH[2, j] + PH[6 + i, j]
+        S[i, i] += par[P_VAR + i]
+
+
+@_jit
+def _nis(S: np.ndarray, y: np.ndarray, idx: np.ndarray, n: int) -> float:
+    """``y_I^T S_II^-1 y_I`` over the n legs ``idx[:n]`` (inf when S_II is not positive definite)."""
+    Ss, L, v = np.empty((4, 4)), np.empty((4, 4)), np.empty(4)
+    for p in range(n):
+        v[p] = y[idx[p]]
+        for q in range(n):
+            Ss[p, q] = S[idx[p], idx[q]]
+    if not chol_into(Ss, n, L):
+        return math.inf
+    w = v.copy()
+    chol_solve(L, n, w)
+    s = 0.0
+    for p in range(n):
+        s += v[p] * w[p]
+    return s
+
+
+@_jit
+def _loo_nis(S: np.ndarray, y: np.ndarray, k: int) -> float:
+    """NIS of the three legs other than k (``solve_sym3`` on the 3 x 3 block)."""
+    r0, r1, r2 = (1, 2, 3) if k == 0 else ((0, 2, 3) if k == 1 else ((0, 1, 3) if k == 2 else (0, 1, 2)))
+    A = np.empty(6)
+    A[0], A[1], A[2] = S[r0, r0], S[r0, r1], S[r0, r2]
+    A[3], A[4], A[5] = S[r1, r1], S[r1, r2], S[r2, r2]
+    ok, x0, x1, x2 = solve_sym3(A, y[r0], y[r1], y[r2], True)
+    if not ok:
+        return math.inf
+    return y[r0] * x0 + y[r1] * x1 + y[r2] * x2
+
+
+@_jit
+def step_into(
+    lm: np.ndarray,
+    u: np.ndarray,
+    has_u: bool,
+    R: np.ndarray,
+    x: np.ndarray,
+    P: np.ndarray,
+    exclude: np.ndarray,
+    qb: np.ndarray,
+    par: np.ndarray,
+    m: np.ndarray,
+    a: np.ndarray,
+    out: np.ndarray,
+) -> int:
+    """One filter sample in place on R (3, 3), x = (omega (3), b (4)) (7,) and P (10, 10).
+
+    ``lm`` (4,) [m]: a channel that is not finite and positive is unusable this sample;
+    ``exclude`` (4,) int: 1 = leg excluded by the caller. Fills ``out`` (``OUT_LEN``) and returns the
+    step code (``UPDATED``, ``ISOLATED``, ``JUMP``, ``UNEXPLAINED``, ``PREDICTED``; module docstring).
+    """
+    predict_into(R, x, P, u, has_u, qb, par)
+    b = x[3:7]
+    idx = np.empty(4, dtype=np.int64)
+    finite = np.empty(4, dtype=np.bool_)
+    n = 0
+    for i in range(4):
+        finite[i] = lm[i] > 0.0 and lm[i] < math.inf
+        if finite[i] and exclude[i] == 0:
+            idx[n] = i
+            n += 1
+    y, J, PH, S = np.empty(4), np.empty((4, 3)), np.empty((NX, 4)), np.empty((4, 4))
+    _innovation_model(R, b, lm, m, a, P, par, y, J, PH, S)
+    for i in range(4):
+        out[O_INNOV + i] = y[i] if finite[i] else math.nan
+        out[O_NIS_LEG + i] = y[i] * y[i] / S[i, i] if finite[i] else math.nan
+        out[O_LOO + i] = math.nan
+        out[O_A + i] = math.nan
+    out[O_PARITY] = math.nan
+    out[O_LEG] = -1.0
+    code = UPDATED
+    sigma = par[P_SIGMA]
+    if finite[0] and finite[1] and finite[2] and finite[3]:
+        r, nw = np.empty(4), np.empty(4)
+        for i in range(4):
+            r[i] = -y[i]
+        z = parity_of(J, r, par[P_SW : P_SW + 4], nw) / sigma
+        out[O_PARITY] = z
+        for i in range(4):
+            out[O_A + i] = nw[i] * par[P_SW + i] / sigma
+    nis = _nis(S, y, idx, n) if n >= 3 else math.nan
+    out[O_NIS] = nis
+    if n < 3:
+        code = PREDICTED
+    elif n == 4 and nis > par[P_T_ALARM4]:
+        best, second, kbest = math.inf, math.inf, -1
+        for k in range(4):
+            v = _loo_nis(S, y, k)
+            out[O_LOO + k] = v
+            if v < best:
+                second, best, kbest = best, v, k
+            elif v < second:
+                second = v
+        if best <= par[P_T_ISO] and second > par[P_T_SEP]:
+            code = ISOLATED
+            out[O_LEG] = kbest
+            n = 0
+            for i in range(4):
+                if i != kbest:
+                    idx[n] = i
+                    n += 1
+        else:
+            z = out[O_PARITY]
+            code = JUMP if z * z <= par[P_T_PARITY] else UNEXPLAINED
+    elif n == 3 and nis > par[P_T_ALARM3]:
+        code = UNEXPLAINED
+    it = 0
+    if code != PREDICTED and code != JUMP:
+        it = _iterated_update(lm, R, x, P, idx, n, par, m, a)
+    out[O_IT] = it
+    for i in range(4):
+        out[O_USED + i] = 0.0
+    if code != PREDICTED and code != JUMP:
+        for p in range(n):
+            out[O_USED + idx[p]] = 1.0
+    fill_state_into(R, x, P, lm, m, a, out)
+    return code
+
+
+@_jit
+def _iterated_update(
+    lm: np.ndarray,
+    R: np.ndarray,
+    x: np.ndarray,
+    P: np.ndarray,
+    idx: np.ndarray,
+    n: int,
+    par: np.ndarray,
+    m: np.ndarray,
+    a: np.ndarray,
+) -> int:
+    """Iterated EKF update on the legs ``idx[:n]`` (3 or 4), in place; returns the iterations."""
+    R0 = R.copy()
+    e = np.zeros(NX)
+    e_new = np.empty(NX)
+    K = np.empty((NX, 4))
+    y, J, PH, S = np.empty(4), np.empty((4, 3)), np.empty((NX, 4)), np.empty((4, 4))
+    Ss, L, v = np.empty((4, 4)), np.empty((4, 4)), np.empty(4)
+    H = np.zeros((4, NX))
+    Ri = R0.copy()
+    bi = np.empty(4)
+    max_it = int(par[P_MAXIT])
+    it = 0
+    while it < max_it:
+        it += 1
+        for i in range(4):
+            bi[i] = x[3 + i] + e[6 + i]
+        _innovation_model(Ri, bi, lm, m, a, P, par, y, J, PH, S)
+        for p in range(n):
+            i = idx[p]
+            for q in range(n):
+                Ss[p, q] = S[i, idx[q]]
+            for c in range(NX):
+                H[p, c] = 0.0
+            H[p, 0], H[p, 1], H[p, 2] = J[i, 0], J[i, 1], J[i, 2]
+            H[p, 6 + i] = 1.0
+        if not chol_into(Ss, n, L):
+            return -it
+        # residual of the linearisation at the current iterate: y_i + H (e)
+        for p in range(n):
+            s = y[idx[p]]
+            for c in range(NX):
+                s += H[p, c] * e[c]
+            v[p] = s
+        chol_solve(L, n, v)
+        for r in range(NX):
+            s = 0.0
+            for p in range(n):
+                s += PH[r, idx[p]] * v[p]
+            e_new[r] = s
+        step = math.sqrt((e_new[0] - e[0]) ** 2 + (e_new[1] - e[1]) ** 2 + (e_new[2] - e[2]) ** 2)
+        e[:] = e_new
+        so3.exp_left_into(e[0], e[1], e[2], R0, Ri)
+        if step * step < par[P_XTOL]:  # the next correction, O(step^2) [rad], is below xtol
+            break
+    # gain K = P H^T S^-1 at the last linearisation; P <- P - K (P H^T)^T, symmetrised
+    for r in range(NX):
+        for p in range(n):
+            v[p] = PH[r, idx[p]]
+        chol_solve(L, n, v)
+        for p in range(n):
+            K[r, p] = v[p]
+    for r in range(NX):
+        for c in range(r + 1):
+            s = 0.0
+            for p in range(n):
+                s += K[r, p] * PH[c, idx[p]]
+            P[r, c] -= s
+            if c != r:
+                P[c, r] = P[r, c]
+    R[:, :] = Ri
+    for i in range(7):
+        x[i] += e[3 + i]
+    return it
+
+
+@_jit
+def fill_state_into(
+    R: np.ndarray, x: np.ndarray, P: np.ndarray, lm: np.ndarray, m: np.ndarray, a: np.ndarray, out: np.ndarray
+) -> None:
+    """Angles, omega, rotation covariance, biases and posterior residuals into ``out``."""
+    tx, ty, tz = so3.angles_of(R)
+    out[O_ANG], out[O_ANG + 1], out[O_ANG + 2] = tx, ty, tz
+    for i in range(3):
+        out[O_OMEGA + i] = x[i]
+        for j in range(3):
+            out[O_COV + 3 * i + j] = P[i, j]
+    ln = np.empty(4)
+    legs.lengths_into(R, m, a, ln)
+    for i in range(4):
+        out[O_BIAS + i] = x[3 + i]
+        out[O_POST + i] = lm[i] - ln[i] - x[3 + i] if lm[i] > 0.0 and lm[i] < math.inf else math.nan
+
+
+def thresholds(false_alarm_rate: float, isolation_rate: float) -> dict[str, float]:
+    """Chi-square thresholds of the tests: ``alarm4`` / ``alarm3`` (NIS over four / three legs at
+    ``false_alarm_rate``), ``parity`` (one dof, same rate), ``iso3`` (a three-leg subset consistent
+    at ``isolation_rate``) and ``leg`` (one leg consistent at ``isolation_rate``)."""
+    a, b = 1.0 - false_alarm_rate, 1.0 - isolation_rate
+    return {
+        "alarm4": float(stats.chi2.ppf(a, 4)),
+        "alarm3": float(stats.chi2.ppf(a, 3)),
+        "parity": float(stats.chi2.ppf(a, 1)),
+        "iso3": float(stats.chi2.ppf(b, 3)),
+        "leg": float(stats.chi2.ppf(b, 1)),
+    }
