@@ -159,7 +159,9 @@ def main() -> None:
     # 4. false isolations over 10 000 fault-free samples (100 Hz, 100 s of figure-eight)
     n = 2000 if args.quick else 10000
     r = open_loop(100, n / 100.0, seed=7)
-    confirmed = sum(s in ("fault_isolated", "bias_compensated", "drift_compensated", "stuck_excluded") for s in r["status"])
+    confirmed = sum(
+        s in ("fault_isolated", "bias_compensated", "drift_compensated", "stuck_excluded") for s in r["status"]
+    )
     spikes = sum(s == "spike_rejected" for s in r["status"])
     data["false"] = {"samples": n, "confirmed": confirmed, "spike_rejections": spikes}
     rows.append((f"false isolations, {n} fault-free samples", "none", f"{confirmed} (spike rejections: {spikes})",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import math
 from pathlib import Path
 from typing import Any
@@ -12,7 +13,7 @@ from shoulder_opt.cli.legs import LEG_HELP, leg_number, library_leg
 from shoulder_opt.errors import ControlError
 from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.mpc import NonlinearMPC, TrackingMPC, TrackingProblem
-from shoulder_opt.simulation import ClosedLoopSimulation, LegFailure
+from shoulder_opt.simulation import SENSOR_FAULTS, ClosedLoopSimulation, LegFailure, SensorFault
 from shoulder_opt.simulation.plots import plot_result
 from shoulder_opt.trajectories import (
     ConeTrajectory,
@@ -77,7 +78,64 @@ def register(subparsers: Any) -> None:
     p.add_argument("--allow-outside", action="store_true", help="accept a reference leaving the workspace (clipped)")
     p.add_argument("--seed", type=int, default=0, help="random seed of the sensor noise (default 0)")
     p.add_argument("--out", default=None, metavar="DIR", help="write PNG plots there (default: no plots)")
+    p.add_argument(
+        "--json", default=None, metavar="PATH", help="write the summary as JSON there (tracking_rms_deg, ...)"
+    )
+    add_estimator_options(p)
     p.set_defaults(func=run)
+
+
+def add_estimator_options(p: argparse.ArgumentParser) -> None:
+    """The ``--estimator`` and ``--sensor-fault*`` options of ``track``."""
+    p.add_argument(
+        "--estimator",
+        choices=("lsq", "filter"),
+        default="lsq",
+        help="lsq: per-sample least squares (OrientationEstimator, default); filter: the SO(3) filter "
+        "(OrientationFilter)",
+    )
+    p.add_argument(
+        "--sensor-fault",
+        choices=SENSOR_FAULTS,
+        default=None,
+        help="inject a length-sensor fault at --sensor-fault-time (default none)",
+    )
+    p.add_argument(
+        "--sensor-fault-leg",
+        type=leg_number,
+        default=1,
+        metavar="I",
+        help=f"leg of the sensor fault ({LEG_HELP}; default 1)",
+    )
+    p.add_argument(
+        "--sensor-fault-size",
+        type=float,
+        default=0.005,
+        metavar="M",
+        help="bias / spike size [m], drift rate [m/s] (default 0.005; unused by stuck and dropout)",
+    )
+    p.add_argument("--sensor-fault-time", type=float, default=1.0, metavar="S", help="fault onset [s] (default 1)")
+
+
+def sensor_fault_from_args(args: argparse.Namespace) -> SensorFault | None:
+    """The :class:`SensorFault` of the ``--sensor-fault*`` options, or None."""
+    if args.sensor_fault is None:
+        return None
+    if not (math.isfinite(args.sensor_fault_time) and args.sensor_fault_time >= 0):
+        raise ControlError(f"--sensor-fault-time must be a finite time >= 0 [s], got {args.sensor_fault_time}")
+    if not math.isfinite(args.sensor_fault_size):
+        raise ControlError(f"--sensor-fault-size must be finite [m], got {args.sensor_fault_size}")
+    return SensorFault(
+        args.sensor_fault, library_leg(args.sensor_fault_leg), args.sensor_fault_size, args.sensor_fault_time
+    )
+
+
+def write_json(res: Any, path: str) -> None:
+    """Write :meth:`SimulationResult.json_summary` to ``path``."""
+    try:
+        Path(path).write_text(json.dumps(res.json_summary(), indent=2) + "\n")
+    except OSError as exc:
+        raise ControlError(f"--json: cannot write {path}: {exc.strerror}") from exc
 
 
 def make_trajectory(name: str, amplitude_deg: float, period: float, allow_outside: bool = False) -> Any:
@@ -109,7 +167,17 @@ def run(args: argparse.Namespace) -> int:
             raise ControlError("--fallback-solver and --max-iter are for the QP MPC (--controller qp)")
         ctl = NonlinearMPC(robot, problem, solver=args.solver or "ipopt")
     failure = None if args.fail_leg is None else LegFailure(library_leg(args.fail_leg), args.fail_mode, args.fail_time)
-    sim = ClosedLoopSimulation(robot, traj, ctl, noise=args.noise, failure=failure, seed=args.seed)
+    sensor_fault = sensor_fault_from_args(args)
+    sim = ClosedLoopSimulation(
+        robot,
+        traj,
+        ctl,
+        noise=args.noise,
+        failure=failure,
+        seed=args.seed,
+        estimator=args.estimator,
+        sensor_fault=sensor_fault,
+    )
     res = sim.run(args.duration)
     lo, hi = res.leg_rate_bounds
     print(
@@ -117,8 +185,17 @@ def run(args: argparse.Namespace) -> int:
         f"{args.dt * 1e3:g} ms, "
         f"noise {args.noise * 1e6:g} um, leg-rate bounds [{lo.min():.3f}, {hi.max():.3f}] m/s"
         + (f", leg {args.fail_leg} (of 1..4) {args.fail_mode} at {args.fail_time:g} s" if failure else "")
+        + f", estimator {args.estimator}"
+        + (
+            f", sensor fault {args.sensor_fault} on leg {args.sensor_fault_leg} (of 1..4) at {args.sensor_fault_time:g} s"
+            if sensor_fault
+            else ""
+        )
     )
     print(res.format_summary())
+    if args.json:
+        write_json(res, args.json)
+        print(f"summary: {args.json}")
     if args.out:
         paths = plot_result(res, Path(args.out))
         print("plots: " + ", ".join(str(p) for p in paths))

@@ -370,6 +370,14 @@ class OrientationFilter:
         """Leave ``leg`` out of the updates (or use it again)."""
         self._exclude[leg] = 1 if excluded else 0
 
+    def release_rotation(self, leg: int) -> None:
+        """Add the covariance of the three-leg solution without ``leg`` to the rotation covariance,
+        so that the next updates move the pose (dragged by an undetected fault) onto the healthy
+        legs at once."""
+        J = self.robot.jacobian_from_rotation(self._R)
+        Jh = np.delete(J, leg, axis=0) * np.sqrt(np.delete(self.weights, leg))[:, None]
+        self._P[:3, :3] += np.linalg.inv(Jh.T @ Jh) * self.sigma**2
+
     def bias_variance(self, leg: int) -> float:
         """Current variance of the bias estimate of ``leg`` [m^2]."""
         return float(self._P[6 + leg, 6 + leg])
@@ -381,4 +389,3 @@ class OrientationFilter:
     def previous_lengths(self) -> list[float]:
         """The lengths of the previous sample [m]."""
         return self._last_lengths
-

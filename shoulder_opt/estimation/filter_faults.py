@@ -37,6 +37,7 @@ from shoulder_opt.status import StatusEnum
 
 __all__ = ["FaultTracker", "FilterStatus", "SensorFaultClass"]
 
+
 class FilterStatus(StatusEnum, ok=(
     "ok", "initialised", "reinitialised", "readmitted", "spike_rejected", "fault_isolated",
     "bias_compensated", "drift_compensated", "stuck_excluded", "dropout",
@@ -97,6 +98,7 @@ class FilterHost(Protocol):
     def set_bias(self, leg: int, value: float, variance: float, density: float) -> None: ...
     def clear_bias(self, leg: int) -> None: ...
     def set_excluded(self, leg: int, excluded: bool) -> None: ...
+    def release_rotation(self, leg: int) -> None: ...
     def bias_variance(self, leg: int) -> float: ...
     def leg_variance(self, leg: int) -> float: ...
     def previous_lengths(self) -> list[float]: ...
@@ -125,14 +127,13 @@ class FaultTracker:
         self._ok_run = 0
         self._b0 = self._v0 = 0.0
         self._sample = 0
+        self._unexplained = -(10**9)  # last sample with an unexplained inconsistency
         self._t_leg = host.thresholds["leg"]
 
     def _log(self, event: str, leg: int) -> None:
         self.history.append((self._sample, event, leg, None if self.fault is None else self.fault.value))
 
-    def after_step(
-        self, code: int, l: object, out: object
-    ) -> tuple[FilterStatus, SensorFaultClass | None, int | None]:
+    def after_step(self, code: int, l: object, out: object) -> tuple[FilterStatus, SensorFaultClass | None, int | None]:
         """``(status, fault, faulty_leg)`` of a sample after the kernel's step ``code``; adjusts the
         filter (exclusions, bias states). ``l``: the lengths (4,) [m]; ``out``: the kernel output."""
         self._sample += 1
@@ -155,7 +156,10 @@ class FaultTracker:
                 found = self._window(out)
                 if found is not None:
                     return _S.BIAS_COMPENSATED, _F.BIAS, found
-            return (_S.OK if code == fm.UPDATED else _S.FAULT_DETECTED), None, None
+            if code == fm.UPDATED:
+                return _S.OK, None, None
+            self._unexplained = self._sample
+            return _S.FAULT_DETECTED, None, None
         if self._phase == _SUSPECT:
             return self._on_suspect(k, out, lv)
         if self._phase == _STUCK:
@@ -178,6 +182,7 @@ class FaultTracker:
             if abs(b - self._b0) > 5.0 * math.sqrt(self._v0 + self.host.bias_variance(k)):
                 self._to_drift(k, b)
         if code == fm.UNEXPLAINED:
+            self._unexplained = self._sample
             return _S.FAULT_DETECTED, self.fault, k
         return (_S.BIAS_COMPENSATED if self.fault is _F.BIAS else _S.DRIFT_COMPENSATED), self.fault, k
 
@@ -229,10 +234,13 @@ class FaultTracker:
             return self._readmit(k)
         if self._rebias:  # a compensated bias that changed: a drift (or a new bias; the drift covers both)
             host.set_bias(k, self._offsets[-1], host.leg_variance(k), host.drift_sigma**2)
+            host.release_rotation(k)
             self._phase, self.fault = _COMPENSATED, _F.DRIFT
             self._log("classified", k)
             return _S.DRIFT_COMPENSATED, _F.DRIFT, k
         host.set_bias(k, mean, var, host.bias_sigma**2)
+        if self._sample - self._unexplained <= 2 * host.confirm_samples + 10:
+            host.release_rotation(k)  # the fault grew before it was isolated: the pose was dragged
         self._b0, self._v0 = mean, var
         self._phase, self.fault = _COMPENSATED, _F.BIAS
         self._log("classified", k)
@@ -240,6 +248,7 @@ class FaultTracker:
 
     def _to_drift(self, k: int, b: float) -> None:
         self.host.set_bias(k, b, max(self.host.bias_variance(k), self.host.leg_variance(k)), self.host.drift_sigma**2)
+        self.host.release_rotation(k)
         self.fault = _F.DRIFT
         self._log("classified", k)
 
@@ -256,7 +265,13 @@ class FaultTracker:
         iso = self.host.isolator
         z = out[fm.O_PARITY]  # type: ignore[index]
         a = out[fm.O_A : fm.O_A + 4].tolist()  # type: ignore[index]
-        if not (math.isfinite(z) and math.isfinite(a[0]) and math.isfinite(a[1]) and math.isfinite(a[2]) and math.isfinite(a[3])):
+        if not (
+            math.isfinite(z)
+            and math.isfinite(a[0])
+            and math.isfinite(a[1])
+            and math.isfinite(a[2])
+            and math.isfinite(a[3])
+        ):
             return None
         iso.push([z / ai if ai != 0.0 else 0.0 for ai in a], a)  # type: ignore[union-attr]
         leg, bias = iso.decide_leg()  # type: ignore[union-attr]
@@ -265,6 +280,7 @@ class FaultTracker:
         iso.reset()  # type: ignore[union-attr]
         v = self.host.leg_variance(leg)
         self.host.set_bias(leg, bias, v, self.host.bias_sigma**2)
+        self.host.release_rotation(leg)
         self.leg, self._phase, self.fault = leg, _COMPENSATED, _F.BIAS
         self._b0, self._v0 = bias, v
         self._log("window_isolated", leg)

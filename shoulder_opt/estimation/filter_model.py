@@ -19,9 +19,9 @@ Innovation test: ``NIS = y^T S^-1 y`` at the prediction. Above ``t_alarm`` with 
 the four leave-one-out statistics ``NIS_-k`` (the three other legs against the prediction: the
 linearised comparison of the three-leg solution with the predicted pose) decide: one consistent
 subset (``NIS_-k <= t_iso``) while every other is inconsistent (``> t_sep``) isolates leg k for this
-sample (three-leg update); otherwise a parity (the component no rotation can explain) below
-``t_parity`` means a pose jump (no update: the caller re-initialises) and a large parity an
-unexplained inconsistency (four-leg update anyway).
+sample (three-leg update); every subset inconsistent (``> t_sep``) with a parity (the component
+no rotation can explain) below ``t_parity`` means a pose jump (no update: the caller
+re-initialises); anything else is an unexplained inconsistency (four-leg update anyway).
 
 All kernels are numba ``njit`` (``cache=True``), unchecked: the caller validates.
 """
@@ -267,6 +267,7 @@ def step_into(
                 second, best, kbest = best, v, k
             elif v < second:
                 second = v
+        z = out[O_PARITY]
         if best <= par[P_T_ISO] and second > par[P_T_SEP]:
             code = ISOLATED
             out[O_LEG] = kbest
@@ -275,9 +276,10 @@ def step_into(
                 if i != kbest:
                     idx[n] = i
                     n += 1
+        elif best > par[P_T_SEP] and z * z <= par[P_T_PARITY]:
+            code = JUMP  # every three legs disagree with the prediction, the four agree among themselves
         else:
-            z = out[O_PARITY]
-            code = JUMP if z * z <= par[P_T_PARITY] else UNEXPLAINED
+            code = UNEXPLAINED
     elif n == 3 and nis > par[P_T_ALARM3]:
         code = UNEXPLAINED
     it = 0
