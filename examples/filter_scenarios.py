@@ -154,7 +154,8 @@ def main() -> None:
         st = sorted(set(r["status"][r["k0"] :]))
         data[f"class_{kind}"] = {"statuses": st, "leg": r["isolated_leg"], "max_after_deg": r["max_after_deg"]}
         rows.append((f"{kind} on leg 3: statuses after onset", "its status", ", ".join(st), True))
-        rows.append((f"{kind}: max error after onset", "<= 0.5 deg", f"{r['max_after_deg']:.3f} deg, leg {r['isolated_leg']}",
+        got = f"{r['max_after_deg']:.3f} deg, leg {r['isolated_leg']}"
+        rows.append((f"{kind}: max error after onset", "<= 0.5 deg", got,
                      r["max_after_deg"] <= 0.5 and r["isolated_leg"] == 2))  # fmt: skip
     # 4. false isolations over 10 000 fault-free samples (100 Hz, 100 s of figure-eight)
     n = 2000 if args.quick else 10000

@@ -187,7 +187,8 @@ def run(args: argparse.Namespace) -> int:
         + (f", leg {args.fail_leg} (of 1..4) {args.fail_mode} at {args.fail_time:g} s" if failure else "")
         + f", estimator {args.estimator}"
         + (
-            f", sensor fault {args.sensor_fault} on leg {args.sensor_fault_leg} (of 1..4) at {args.sensor_fault_time:g} s"
+            f", sensor fault {args.sensor_fault} on leg {args.sensor_fault_leg} (of 1..4) at "
+            f"{args.sensor_fault_time:g} s"
             if sensor_fault
             else ""
         )

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+
 import numpy as np
 
 from shoulder_opt import so3
@@ -265,7 +266,8 @@ class OrientationFilter:
 
     @property
     def state_covariance(self) -> np.ndarray:
-        """Covariance of the error state (rotation (3) [rad], omega (3) [rad/s], biases (4) [m]), a copy. Shape (10, 10)."""
+        """Covariance of the error state (rotation (3) [rad], omega (3) [rad/s], biases (4) [m]), a
+        copy. Shape (10, 10)."""
         return self._P.copy()
 
     # ---------------------------------------------------------------- update

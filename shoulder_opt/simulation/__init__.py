@@ -1,8 +1,8 @@
 """Closed-loop simulation of the shoulder: plant, sensors, estimator, MPC, allocation."""
 
 from shoulder_opt.simulation.closed_loop import (
-    ClosedFormEstimator,
     SENSOR_FAULTS,
+    ClosedFormEstimator,
     ClosedLoopSimulation,
     LegFailure,
     SensorFault,
