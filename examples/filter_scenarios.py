@@ -51,10 +51,11 @@ def open_loop(
     """Run one estimator along the figure-eight (or at standstill) with 0.1 mm noise and ``fault``."""
     dt = 1.0 / rate
     t = np.arange(round(duration / dt)) * dt
-    if moving:
-        A, W = TRAJ.angles(t), TRAJ.angular_velocity(t)
-    else:
-        A, W = np.tile(STANDSTILL, (len(t), 1)), np.zeros((len(t), 3))
+    A = TRAJ.angles(t) if moving else np.tile(STANDSTILL, (len(t), 1))
+    # the command over the sample before k: the rotation increment R_k R_(k-1)^T / dt (an ideal actuator)
+    R = so3.rotation_from_angles(A)
+    W = np.zeros((len(t), 3))
+    W[:-1] = so3.log(R[1:] @ np.swapaxes(R[:-1], 1, 2)) / dt
     rng = np.random.default_rng(seed)
     L = ROBOT.inverse_kinematics(A) + NOISE * rng.standard_normal((len(t), 4))
     if fault is not None:
