@@ -1,0 +1,272 @@
+"""OrientationFilter: consistency (NEES in its chi-square band on runs drawn from the filter's own
+model), fault classes on seeded runs (truth from the trajectory), onset isolation at standstill,
+dropout against an independent three-leg solve (scipy), readmission, bad parameters, CLI --json."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from scipy import optimize, stats
+
+from shoulder_opt import so3
+from shoulder_opt.cli import main
+from shoulder_opt.errors import InputError, ShoulderOptError
+from shoulder_opt.estimation import (
+    FILTER_PRESETS,
+    FilterStatus,
+    OrientationFilter,
+    SensorFaultClass,
+)
+from shoulder_opt.kinematics import HydraulicShoulder
+from shoulder_opt.simulation import SensorFault
+from shoulder_opt.trajectories import FigureEightTrajectory
+
+ROBOT = HydraulicShoulder()
+SIGMA = 1e-4
+TRAJ = FigureEightTrajectory(math.radians(20), 4.0)
+STANDSTILL = np.radians([8.0, -6.0, -10.0])
+CONFIRMED = {"fault_isolated", "bias_compensated", "drift_compensated", "stuck_excluded"}
+
+
+@pytest.fixture(scope="module")
+def filt():
+    return OrientationFilter(ROBOT, sigma=SIGMA, **FILTER_PRESETS[100])
+
+
+def _angle_error(est, truth):
+    Re, Rt = so3.rotation_from_angles(est), so3.rotation_from_angles(truth)
+    return np.linalg.norm(so3.log(Re @ np.swapaxes(Rt, 1, 2)), axis=-1)
+
+
+def _run(f, fault=None, moving=True, duration=2.0, seed=0, noise=SIGMA):
+    """Feed the filter along the figure-eight (or at a standstill), the command being the exact
+    rotation increment; return truth, estimates, statuses, legs, faults."""
+    f.reset()
+    dt = f.dt
+    t = np.arange(round(duration / dt)) * dt
+    A = TRAJ.angles(t) if moving else np.tile(STANDSTILL, (len(t), 1))
+    R = so3.rotation_from_angles(A)
+    W = np.zeros((len(t), 3))
+    W[:-1] = so3.log(R[1:] @ np.swapaxes(R[:-1], 1, 2)) / dt
+    L = ROBOT.inverse_kinematics(A) + noise * np.random.default_rng(seed).standard_normal((len(t), 4))
+    if fault is not None:
+        L = fault.corrupt(t, L)
+    out = [f.update(L[k], W[k - 1] if k else None) for k in range(len(t))]
+    est = np.array([e.angles for e in out])
+    return {
+        "t": t,
+        "err": _angle_error(est, A),
+        "status": [str(e.status) for e in out],
+        "leg": [e.faulty_leg for e in out],
+        "fault": [e.fault for e in out],
+        "out": out,
+        "L": L,
+        "A": A,
+    }
+
+
+# ------------------------------------------------------------------------------- consistency
+@pytest.mark.parametrize("command", [True, False])
+def test_nees_is_in_its_chi_square_band(command):
+    """Truth drawn from the filter's own stochastic model (commanded omega + white error, or the
+    constant-velocity random walk); NEES at the last sample of 40 independent runs, mean within the
+    99 % band of chi2(3 n) / n."""
+    dt, q, su = 0.01, 0.5**2, 0.005
+    f = OrientationFilter(ROBOT, sigma=SIGMA, dt=dt, accel_sigma=math.sqrt(q), command_sigma=su, window=None)
+    rng = np.random.default_rng(3)
+    Lq = np.linalg.cholesky(q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]]))
+    values = []
+    for _ in range(40):
+        f.reset()
+        R = so3.rotation_from_angles(rng.uniform(-0.2, 0.2, 3))
+        w = rng.normal(0.0, 0.1, 3)
+        phase = rng.uniform(0, 2 * np.pi, 3)
+        u_prev = None
+        for k in range(121):
+            l = ROBOT.inverse_kinematics_from_rotation(R) + SIGMA * rng.standard_normal(4)
+            e = f.update(l, u_prev)
+            if k == 120:
+                d = so3.log(R @ so3.rotation_from_angles(e.angles).T)
+                values.append(d @ np.linalg.solve(e.covariance, d))
+            if command:
+                u_prev = 0.4 * np.sin(2 * np.pi * 0.5 * k * dt + phase)  # commanded over the next sample
+                R = so3.exp((u_prev + su * rng.standard_normal(3)) * dt) @ R
+            else:
+                dth, dw = Lq @ rng.standard_normal((2, 3))
+                R = so3.exp(w * dt + dth) @ R
+                w = w + dw
+    n = len(values)
+    lo, hi = stats.chi2.ppf([0.005, 0.995], 3 * n) / n
+    assert lo <= np.mean(values) <= hi, (np.mean(values), lo, hi)
+
+
+def test_fault_free_run_has_no_isolation_and_beats_the_per_sample_spread(filt):
+    r = _run(filt, duration=10.0, seed=11)
+    assert not CONFIRMED & set(r["status"])
+    assert all(s in ("ok", "initialised") for s in r["status"])
+    # per-sample least squares at the same lengths: the independent reference spread
+    lsq = ROBOT.forward_kinematics_lsq(r["L"][100::10], guess=r["A"][100::10])
+    e_lsq = _angle_error(lsq.angles, r["A"][100::10])
+    assert np.sqrt(np.mean(r["err"][100:] ** 2)) < 0.5 * np.sqrt(np.mean(e_lsq**2))
+
+
+# ------------------------------------------------------------------------------ fault classes
+@pytest.mark.parametrize("moving", [True, False])
+@pytest.mark.parametrize("size", [5e-3, 1e-3])
+def test_bias_is_isolated_at_onset_and_compensated(filt, moving, size):
+    r = _run(filt, SensorFault("bias", 1, size, 1.0), moving=moving)
+    k0 = int(np.searchsorted(r["t"], 1.0 - 1e-9))
+    assert r["status"][k0 - 1] == "ok" and r["leg"][k0 - 1] is None
+    assert r["leg"][k0] == 1  # named at the onset sample (three-leg update)
+    k = k0 + filt.confirm_samples - 1
+    assert r["status"][k] == "bias_compensated" and r["fault"][k] is SensorFaultClass.BIAS
+    assert set(r["status"][k:]) == {"bias_compensated"} and set(r["leg"][k:]) == {1}
+    last = r["out"][-1]
+    assert last.legs_used.all()  # the four legs stay in use
+    assert abs(last.bias - size) < 4.0 * math.sqrt(filt.state_covariance[7, 7]) + 1e-5
+    assert np.max(r["err"][k0:]) < math.radians(0.5)
+
+
+def test_stuck_sensor_is_excluded_then_readmitted(filt):
+    r = _run(filt, SensorFault("stuck", 2, 0.0, 1.0, duration=0.5))
+    k0 = int(np.searchsorted(r["t"], 1.0 - 1e-9))
+    stuck = [k for k, s in enumerate(r["status"]) if s == "stuck_excluded"]
+    assert stuck and all(r["leg"][k] == 2 and r["fault"][k] is SensorFaultClass.STUCK for k in stuck)
+    assert all(not r["out"][k].legs_used[2] for k in stuck)
+    assert "readmitted" in r["status"][k0 + 50 :]
+    assert r["status"][-1] == "ok" and r["out"][-1].legs_used.all()
+    assert np.max(r["err"][k0:]) < math.radians(0.5)
+
+
+def test_spikes_are_rejected_not_isolated(filt):
+    fault = SensorFault("spikes", 0, 5e-3, 1.0, spike_probability=0.1, seed=4)
+    r = _run(filt, fault)
+    spiked = np.flatnonzero(np.abs(r["L"][:, 0] - ROBOT.inverse_kinematics(r["A"])[:, 0]) > 1e-3)
+    assert len(spiked) >= 3
+    for k in spiked:
+        assert r["status"][k] in ("spike_rejected", "fault_isolated") and r["leg"][k] == 0
+        assert not r["out"][k].legs_used[0]
+    assert not {"bias_compensated", "drift_compensated", "stuck_excluded"} & set(r["status"])
+    assert np.max(r["err"]) < math.radians(0.5)
+
+
+def test_drift_is_tracked_as_a_drift(filt):
+    r = _run(filt, SensorFault("drift", 0, 2e-3, 1.0), duration=2.5)
+    k0 = int(np.searchsorted(r["t"], 1.0 - 1e-9))
+    named = [leg for leg in r["leg"][k0:] if leg is not None]
+    assert named and set(named) == {0}
+    assert r["status"][-1] == "drift_compensated" and r["fault"][-1] is SensorFaultClass.DRIFT
+    drift_now = 2e-3 * (r["t"][-1] - 1.0)
+    assert abs(r["out"][-1].bias - drift_now) < 0.3e-3
+    assert np.max(r["err"][k0:]) < math.radians(0.5)
+
+
+def test_readmission_after_the_bias_disappears(filt):
+    r = _run(filt, SensorFault("bias", 3, 5e-3, 1.0, duration=0.5))
+    k1 = int(np.searchsorted(r["t"], 1.5 - 1e-9))
+    assert r["status"][k1 - 1] == "bias_compensated"
+    after = r["status"][k1:]
+    assert "readmitted" in after[: filt.confirm_samples + 2]
+    assert after[-1] == "ok" and r["leg"][-1] is None and np.all(r["out"][-1].biases == 0.0)
+    assert np.max(r["err"]) < math.radians(0.5)
+
+
+# ----------------------------------------------------------------------------------- dropout
+def three_leg_pose(l, drop, start):
+    """Independent three-leg forward kinematics: scipy least squares on the three lengths."""
+
+    def res(a):
+        return np.delete(ROBOT.inverse_kinematics(a) - l, drop)
+
+    return optimize.least_squares(res, start, xtol=1e-15, ftol=1e-15, gtol=1e-15).x
+
+
+def test_dropout_gives_the_three_leg_pose():
+    # nearly exact sensors (sigma 1e-7 m), no command: the pose comes from the three lengths
+    f = OrientationFilter(ROBOT, sigma=1e-7, dt=0.01)
+    t = np.arange(120) * 0.01
+    A = TRAJ.angles(t)
+    L = ROBOT.inverse_kinematics(A) + 1e-7 * np.random.default_rng(2).standard_normal((120, 4))
+    L[60:80, 2] = np.nan
+    for k in range(120):
+        e = f.update(L[k])
+        if 60 <= k < 80:
+            assert e.status == "dropout" and e.faulty_leg == 2 and e.fault is SensorFaultClass.DROPOUT
+            assert list(e.legs_used) == [True, True, False, True] and np.isnan(e.innovations[2])
+            ref = three_leg_pose(L[k], 2, A[k] + 0.02)
+            assert np.linalg.norm(so3.log(so3.rotation_from_angles(e.angles) @ so3.rotation_from_angles(ref).T)) < 2e-5
+    assert e.status == "ok"
+
+
+def test_two_missing_channels_predict_and_flag(filt):
+    filt.reset()
+    l = ROBOT.inverse_kinematics(STANDSTILL)
+    filt.update(l)
+    e = filt.update(np.array([math.nan, l[1], -1.0, l[3]]))
+    assert e.status == "predicted" and not e.valid and not e.legs_used.any()
+    assert np.all(np.isfinite(e.angles))
+    assert filt.update(l).status.ok
+
+
+# ------------------------------------------------------------------------------- validation
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"sigma": -1e-4},
+        {"sigma": math.nan},
+        {"dt": 0.0},
+        {"weights": [1, 1, 0, 1]},
+        {"accel_sigma": -1.0},
+        {"command_sigma": 0.0},
+        {"drift_sigma": math.inf},
+        {"false_alarm_rate": 0.7},
+        {"confirm_samples": 1},
+        {"readmit_samples": 2.5},
+        {"window": 5},
+        {"max_iter": 0},
+        {"xtol": -1.0},
+    ],
+)
+def test_bad_parameters_are_rejected(kwargs):
+    with pytest.raises(ShoulderOptError):
+        OrientationFilter(ROBOT, **kwargs)
+
+
+def test_bad_shapes_raise_and_odd_values_give_statuses(filt):
+    with pytest.raises(InputError, match="lengths"):
+        filt.update(np.ones(3))
+    with pytest.raises(InputError, match="omega"):
+        filt.update(ROBOT.inverse_kinematics(STANDSTILL), np.zeros(2))
+    with pytest.raises(InputError, match="robot"):
+        OrientationFilter("robot")  # type: ignore[arg-type]
+    filt.reset()
+    l = ROBOT.inverse_kinematics(STANDSTILL)
+    assert filt.update(np.full(4, np.nan)).status == "predicted"  # before the first sample: nothing
+    assert filt.update(l).status == "initialised"
+    e = filt.update(l, np.array([math.nan, 0.0, 0.0]))  # non-finite command: ignored
+    assert e.status == "ok"
+    assert FilterStatus("ok").ok and not FilterStatus("fault_detected").ok
+
+
+# ------------------------------------------------------------------------------------- CLI
+def test_track_json_with_the_filter_and_a_sensor_fault(tmp_path, capsys):
+    path = tmp_path / "summary.json"
+    argv = ["track", "--duration", "0.4", "--horizon", "5", "--noise", "1e-4", "--estimator", "filter"]
+    argv += ["--sensor-fault", "bias", "--sensor-fault-leg", "2", "--sensor-fault-size", "0.005"]
+    argv += ["--sensor-fault-time", "0.2", "--json", str(path)]
+    assert main(argv) == 0
+    assert "sensor fault bias on leg 2 (of 1..4)" in capsys.readouterr().out
+    js = json.loads(path.read_text())
+    keys = {"tracking_rms_deg", "tracking_max_deg", "step_median_ms", "step_p99_ms", "fallbacks"}
+    keys |= {"estimate_rms_deg", "estimate_max_deg", "sensor_fault_leg", "sensor_fault_delay_s"}
+    assert keys <= set(js)
+    assert js["sensor_fault_leg"] == 1 and 0.0 <= js["sensor_fault_delay_s"] <= 0.05
+    assert js["estimate_max_deg"] < 0.5
+
+
+@pytest.mark.parametrize("argv", [["--sensor-fault-leg", "5"], ["--sensor-fault", "melt"], ["--estimator", "x"]])
+def test_track_sensor_fault_usage_errors(argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["track", *argv])
+    assert exc.value.code == 2
