@@ -164,6 +164,9 @@ class OrientationFilter:
         readmit_samples: consecutive consistent samples that readmit a stuck leg. Default 10.
         window: samples of the sliding-window isolation of slow drifts (``FaultIsolator``), or None
             to switch it off. Default 100.
+        window_stride: the window test sees every ``window_stride``-th sample (a slow drift does
+            not need every sample; the per-sample cost is that of the filter alone on the others).
+            Default ``max(1, round(0.03 s / dt))``: 3 at 100 Hz, 30 at 1 kHz.
         xtol: step tolerance of the iterated update [rad] (default ``1e-3 sigma / (1 m)``).
         max_iter: iterations of the update (>= 1). Default 3.
 
@@ -187,6 +190,7 @@ class OrientationFilter:
         confirm_samples: int = 3,
         readmit_samples: int = 10,
         window: int | None = 100,
+        window_stride: int | None = None,
         xtol: float | None = None,
         max_iter: int = 3,
     ) -> None:
@@ -213,6 +217,8 @@ class OrientationFilter:
         self.confirm_samples = _count(confirm_samples, "confirm_samples", 2, 1000)
         self.readmit_samples = _count(readmit_samples, "readmit_samples", 1, 100000)
         self.isolator = None if window is None else FaultIsolator(window, false_alarm_rate=self.isolation_rate)
+        stride = max(1, round(0.03 / self.dt)) if window_stride is None else window_stride
+        self.window_stride = _count(stride, "window_stride", 1, 100000)
         self.xtol = 1e-3 * self.sigma if xtol is None else _positive(xtol, "xtol", "rad")
         self.max_iter = _count(max_iter, "max_iter", 1, 100)
         self.thresholds = fm.thresholds(self.false_alarm_rate, self.isolation_rate)
@@ -289,7 +295,8 @@ class OrientationFilter:
             u, has_u = self._no_u, False
         else:
             u = _shape(omega, 3, "omega", "rad/s")
-            has_u = bool(np.all(np.isfinite(u)))
+            u0, u1, u2 = u.tolist()
+            has_u = math.isfinite(u0) and math.isfinite(u1) and math.isfinite(u2)
         out = np.empty(fm.OUT_LEN)
         if not self._started:
             return self._initialise(l, out, FilterStatus.INITIALISED)

@@ -17,7 +17,8 @@ Single-fault model: at most one leg is tracked at a time.
 3. **Drift.** A compensated bias that moves by more than five standard deviations from its start,
    or that is re-isolated with a different value, is a **drift** (random-walk density
    ``drift_sigma^2``). Slow drifts below the per-sample test are found by the sliding-window test
-   (:class:`~shoulder_opt.estimation.faults.FaultIsolator`) on the innovation parity, as in
+   (:class:`~shoulder_opt.estimation.faults.FaultIsolator`) on the innovation parity of every
+   ``window_stride``-th sample, as in
    :class:`~shoulder_opt.estimation.estimator.OrientationEstimator`; the isolated leg's bias starts
    at the window's estimate.
 4. **Readmission.** A compensated leg re-isolated with an offset consistent with zero (bias gone) is
@@ -92,6 +93,7 @@ class FilterHost(Protocol):
     thresholds: dict[str, float]
     confirm_samples: int
     readmit_samples: int
+    window_stride: int
     bias_sigma: float
     drift_sigma: float
 
@@ -152,7 +154,7 @@ class FaultTracker:
                 return _S.SPIKE_REJECTED, _F.SPIKES, j
             if missing >= 0:
                 return _S.DROPOUT, _F.DROPOUT, missing
-            if self.host.isolator is not None:
+            if self.host.isolator is not None and self._sample % self.host.window_stride == 0:
                 found = self._window(out)
                 if found is not None:
                     return _S.BIAS_COMPENSATED, _F.BIAS, found
