@@ -46,7 +46,6 @@ def open_loop(
     moving: bool = True,
     estimator: str = "filter",
     seed: int = 0,
-    timing: bool = False,
 ) -> dict:
     """Run one estimator along the figure-eight (or at standstill) with 0.1 mm noise and ``fault``."""
     dt = 1.0 / rate
@@ -92,6 +91,38 @@ def open_loop(
     return out
 
 
+def timing_rows(data: dict, rounds: int = 5, n: int = 2000) -> list[tuple]:
+    """``update`` median [us] of the filter (100 Hz and 1 kHz presets) and of OrientationEstimator,
+    interleaved sample by sample over ``rounds`` rounds (the machine is shared); the median round."""
+    l0 = ROBOT.inverse_kinematics(np.radians([6.0, 3.0, -6.0]))
+    L = l0 + NOISE * np.random.default_rng(1).standard_normal((n, 4))
+    u = np.zeros(3)
+    f100 = OrientationFilter(ROBOT, sigma=NOISE, **FILTER_PRESETS[100])
+    f1k = OrientationFilter(ROBOT, sigma=NOISE, **FILTER_PRESETS[1000])
+    est = OrientationEstimator(ROBOT, sigma=NOISE)
+    med: dict[str, list[float]] = {"filter_100": [], "filter_1000": [], "lsq": []}
+    for _ in range(rounds):
+        t = np.empty((3, n))
+        for k in range(n):
+            t0 = time.perf_counter()
+            f100.update(L[k], u)
+            t1 = time.perf_counter()
+            f1k.update(L[k], u)
+            t2 = time.perf_counter()
+            est.update(L[k], u, 0.01)
+            t[:, k] = t1 - t0, t2 - t1, time.perf_counter() - t2
+        for name, row in zip(med, t, strict=True):
+            med[name].append(float(np.median(row) * 1e6))
+    mid = {name: float(np.median(v)) for name, v in med.items()}
+    data["update_median_us"] = {"rounds": med, "median": mid}
+    return [
+        (f"update median, {rate} Hz preset", "< 30 us",
+         f"{mid[f'filter_{rate}']:.1f} us (OrientationEstimator.update interleaved: {mid['lsq']:.1f} us)",
+         mid[f"filter_{rate}"] < 30)
+        for rate in (100, 1000)
+    ]  # fmt: skip
+
+
 def rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(x))))
 
@@ -106,7 +137,7 @@ def main() -> None:
 
     # 1. fault-free accuracy, filter vs per-sample least squares, 100 Hz and 1 kHz
     for rate in (100, 1000):
-        f = open_loop(rate, dur, timing=True)
+        f = open_loop(rate, dur)
         q = open_loop(rate, dur, estimator="lsq")
         s = f["t"] >= 0.5
         ratio = rms(f["err"][s]) / rms(q["err"][s])
@@ -116,11 +147,8 @@ def main() -> None:
             (f"no fault, {rate} Hz: filter / lsq RMS", f"<= {target}",
              f"{ratio:.3f} ({rms(f['err'][s]):.4f} / {rms(q['err'][s]):.4f} deg)", ratio <= target)
         )  # fmt: skip
-        data[f"update_median_us_{rate}"] = {"filter": f["median_us"], "lsq": q["median_us"]}
-        rows.append(
-            (f"update median, {rate} Hz run", "< 30 us",
-             f"{f['median_us']:.1f} us (OrientationEstimator same run: {q['median_us']:.1f} us)", f["median_us"] < 30)
-        )  # fmt: skip
+
+    rows.extend(timing_rows(data))
 
     # 2. bias 5 mm / 1 mm at t = 1 s, moving and at standstill (100 Hz)
     base = {m: open_loop(100, dur, moving=m) for m in (True, False)}

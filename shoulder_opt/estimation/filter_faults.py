@@ -32,6 +32,8 @@ import math
 from enum import Enum
 from typing import Protocol
 
+import numpy as np
+
 from shoulder_opt.estimation import filter_model as fm
 from shoulder_opt.estimation.faults import FaultIsolator
 from shoulder_opt.status import StatusEnum
@@ -109,6 +111,8 @@ class FilterHost(Protocol):
 _SUSPECT, _STUCK, _COMPENSATED = 1, 2, 3
 _S = FilterStatus
 _F = SensorFaultClass
+#: what the tracker returns per sample: (status, fault class, faulty leg)
+Outcome = tuple[FilterStatus, SensorFaultClass | None, int | None]
 
 
 class FaultTracker:
@@ -135,11 +139,11 @@ class FaultTracker:
     def _log(self, event: str, leg: int) -> None:
         self.history.append((self._sample, event, leg, None if self.fault is None else self.fault.value))
 
-    def after_step(self, code: int, l: object, out: object) -> tuple[FilterStatus, SensorFaultClass | None, int | None]:
+    def after_step(self, code: int, l: np.ndarray, out: np.ndarray) -> Outcome:
         """``(status, fault, faulty_leg)`` of a sample after the kernel's step ``code``; adjusts the
         filter (exclusions, bias states). ``l``: the lengths (4,) [m]; ``out``: the kernel output."""
         self._sample += 1
-        lv = l.tolist()  # type: ignore[attr-defined]
+        lv = l.tolist()
         if code == fm.PREDICTED:
             return _S.PREDICTED, self.fault, self.leg
         missing = -1
@@ -149,7 +153,7 @@ class FaultTracker:
         k = self.leg
         if k is None:
             if code == fm.ISOLATED:
-                j = int(out[fm.O_LEG])  # type: ignore[index]
+                j = int(out[fm.O_LEG])
                 self._suspect(j, out, lv, False)
                 return _S.SPIKE_REJECTED, _F.SPIKES, j
             if missing >= 0:
@@ -165,7 +169,7 @@ class FaultTracker:
         if self._phase == _SUSPECT:
             return self._on_suspect(k, out, lv)
         if self._phase == _STUCK:
-            consistent = out[fm.O_NIS_LEG + k] <= self._t_leg  # type: ignore[index]
+            consistent = out[fm.O_NIS_LEG + k] <= self._t_leg
             moved = lv[k] != self.host.previous_lengths()[k]
             self._ok_run = self._ok_run + 1 if (consistent and moved) else 0
             if self._ok_run >= self.host.readmit_samples:
@@ -173,14 +177,14 @@ class FaultTracker:
             return _S.STUCK_EXCLUDED, _F.STUCK, k
         # compensated bias / drift
         if code == fm.ISOLATED:
-            j = int(out[fm.O_LEG])  # type: ignore[index]
+            j = int(out[fm.O_LEG])
             if j == k:
                 self._suspect(k, out, lv, True)
             return _S.SPIKE_REJECTED, _F.SPIKES, j
         if missing >= 0:
             return _S.DROPOUT, _F.DROPOUT, missing
         if self.fault is _F.BIAS:
-            b = out[fm.O_BIAS + k]  # type: ignore[index]
+            b = out[fm.O_BIAS + k]
             if abs(b - self._b0) > 5.0 * math.sqrt(self._v0 + self.host.bias_variance(k)):
                 self._to_drift(k, b)
         if code == fm.UNEXPLAINED:
@@ -189,21 +193,19 @@ class FaultTracker:
         return (_S.BIAS_COMPENSATED if self.fault is _F.BIAS else _S.DRIFT_COMPENSATED), self.fault, k
 
     # ------------------------------------------------------------------ steps
-    def _suspect(self, k: int, out: object, lv: list[float], rebias: bool) -> None:
+    def _suspect(self, k: int, out: np.ndarray, lv: list[float], rebias: bool) -> None:
         self.leg, self._phase, self._count, self._rebias = k, _SUSPECT, 1, rebias
-        self._offsets = [out[fm.O_POST + k] + out[fm.O_BIAS + k]]  # type: ignore[index]
+        self._offsets = [out[fm.O_POST + k] + out[fm.O_BIAS + k]]
         self._frozen = True
         self._last = lv[k]
         self.host.set_excluded(k, True)
         self._log("suspect", k)
 
-    def _on_suspect(
-        self, k: int, out: object, lv: list[float]
-    ) -> tuple[FilterStatus, SensorFaultClass | None, int | None]:
+    def _on_suspect(self, k: int, out: np.ndarray, lv: list[float]) -> Outcome:
         x = lv[k]
         if not (x > 0.0 and x < math.inf):
             return _S.DROPOUT, _F.DROPOUT, k
-        if out[fm.O_NIS_LEG + k] <= self._t_leg:  # type: ignore[index]
+        if out[fm.O_NIS_LEG + k] <= self._t_leg:
             # consistent again: the outlier was a spike (or a short burst): use the leg again
             self.host.set_excluded(k, False)
             self._log("spike_cleared", k)
@@ -213,14 +215,14 @@ class FaultTracker:
             self.leg, self._phase, self.fault = None, 0, None
             return _S.OK, None, None
         self._count += 1
-        self._offsets.append(out[fm.O_POST + k] + out[fm.O_BIAS + k])  # type: ignore[index]
+        self._offsets.append(out[fm.O_POST + k] + out[fm.O_BIAS + k])
         self._frozen = self._frozen and x == self._last
         self._last = x
         if self._count < self.host.confirm_samples:
             return _S.FAULT_ISOLATED, self.fault, k
         return self._classify(k)
 
-    def _classify(self, k: int) -> tuple[FilterStatus, SensorFaultClass | None, int | None]:
+    def _classify(self, k: int) -> Outcome:
         host = self.host
         n = len(self._offsets)
         mean = sum(self._offsets) / n
@@ -254,7 +256,7 @@ class FaultTracker:
         self.fault = _F.DRIFT
         self._log("classified", k)
 
-    def _readmit(self, k: int) -> tuple[FilterStatus, SensorFaultClass | None, int | None]:
+    def _readmit(self, k: int) -> Outcome:
         self.host.clear_bias(k)
         self._log("readmitted", k)
         self.leg, self.fault, self._phase = None, None, 0
@@ -262,11 +264,13 @@ class FaultTracker:
             self.host.isolator.reset()
         return _S.READMITTED, None, None
 
-    def _window(self, out: object) -> int | None:
+    def _window(self, out: np.ndarray) -> int | None:
         """Feed the sliding-window isolation with this sample's parity; the leg it isolates, if any."""
         iso = self.host.isolator
-        z = out[fm.O_PARITY]  # type: ignore[index]
-        a = out[fm.O_A : fm.O_A + 4].tolist()  # type: ignore[index]
+        if iso is None:
+            return None
+        z = out[fm.O_PARITY]
+        a = out[fm.O_A : fm.O_A + 4].tolist()
         if not (
             math.isfinite(z)
             and math.isfinite(a[0])
@@ -275,11 +279,11 @@ class FaultTracker:
             and math.isfinite(a[3])
         ):
             return None
-        iso.push([z / ai if ai != 0.0 else 0.0 for ai in a], a)  # type: ignore[union-attr]
-        leg, bias = iso.decide_leg()  # type: ignore[union-attr]
+        iso.push([z / ai if ai != 0.0 else 0.0 for ai in a], a)
+        leg, bias = iso.decide_leg()
         if leg is None:
             return None
-        iso.reset()  # type: ignore[union-attr]
+        iso.reset()
         v = self.host.leg_variance(leg)
         self.host.set_bias(leg, bias, v, self.host.bias_sigma**2)
         self.host.release_rotation(leg)
