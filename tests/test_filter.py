@@ -19,7 +19,7 @@ from shoulder_opt.estimation import (
     SensorFaultClass,
 )
 from shoulder_opt.kinematics import HydraulicShoulder
-from shoulder_opt.simulation import SensorFault
+from shoulder_opt.simulation import SensorFault, make_scenario
 from shoulder_opt.trajectories import FigureEightTrajectory
 
 ROBOT = HydraulicShoulder()
@@ -170,6 +170,29 @@ def test_readmission_after_the_bias_disappears(filt):
     assert "readmitted" in after[: filt.confirm_samples + 2]
     assert after[-1] == "ok" and r["leg"][-1] is None and np.all(r["out"][-1].biases == 0.0)
     assert np.max(r["err"]) < math.radians(0.5)
+
+
+def test_pose_jump_reinitialises_from_the_per_sample_least_squares(filt):
+    filt.reset()
+    a0, a1 = STANDSTILL, STANDSTILL + np.radians([3.0, -2.0, 4.0])
+    rng = np.random.default_rng(5)
+    for _ in range(30):
+        filt.update(ROBOT.inverse_kinematics(a0) + SIGMA * rng.standard_normal(4), np.zeros(3))
+    l = ROBOT.inverse_kinematics(a1) + SIGMA * rng.standard_normal(4)
+    e = filt.update(l, np.zeros(3))  # the platform moved although the command said it did not
+    assert e.status == "reinitialised" and e.valid
+    lsq = ROBOT.forward_kinematics_lsq(l)
+    assert np.allclose(e.angles, lsq.angles, atol=1e-9)
+    assert _angle_error(e.angles[None], a1[None])[0] < math.radians(0.5)
+    e = filt.update(ROBOT.inverse_kinematics(a1) + SIGMA * rng.standard_normal(4), np.zeros(3))
+    assert e.status == "ok"
+
+
+def test_sensor_fault_scenario_uses_the_filter():
+    res = make_scenario("sensor_fault", allocator=None, dynamics=None, trajectory=TRAJ).run(1.3)
+    assert res.components["estimator"] == "OrientationFilter"
+    assert res.sensor_fault_isolation() == (1, 0.0)
+    assert "bias_compensated" in res.estimator_status
 
 
 # ----------------------------------------------------------------------------------- dropout

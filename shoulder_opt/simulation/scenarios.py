@@ -1,5 +1,6 @@
 """Ready-made closed-loop scenarios (nominal, sensor noise, reference outside the workspace,
-actuator failure). Each returns a configured :class:`ClosedLoopSimulation`; call ``run(duration)``."""
+actuator failure, length-sensor fault). Each returns a configured :class:`ClosedLoopSimulation`;
+call ``run(duration)``."""
 
 from __future__ import annotations
 
@@ -10,10 +11,10 @@ from typing import Any
 from shoulder_opt.errors import ControlError
 from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.mpc import TrackingMPC
-from shoulder_opt.simulation.closed_loop import ClosedLoopSimulation, LegFailure
+from shoulder_opt.simulation.closed_loop import ClosedLoopSimulation, LegFailure, SensorFault
 from shoulder_opt.trajectories import FigureEightTrajectory, Trajectory
 
-SCENARIOS = ("nominal", "noise", "outside_workspace", "leg_failure")
+SCENARIOS = ("nominal", "noise", "outside_workspace", "leg_failure", "sensor_fault")
 
 
 def make_scenario(
@@ -23,6 +24,7 @@ def make_scenario(
     trajectory: Trajectory | None = None,
     noise: float = 2e-5,
     failure_mode: str = "limp",
+    sensor_fault: str = "bias",
     **kwargs: Any,
 ) -> ClosedLoopSimulation:
     """Build scenario ``name`` (one of :data:`SCENARIOS`).
@@ -33,6 +35,9 @@ def make_scenario(
       clips the reference and its workspace constraints hold the platform on the boundary.
     - ``leg_failure``: leg 0 fails at t = 1 s (``failure_mode`` 'limp': removed / valve open, the
       platform follows the three healthy legs; 'stuck': locked), the controller is told at once.
+    - ``sensor_fault``: 0.1 mm length noise and a fault of class ``sensor_fault`` (``"bias"``: 5 mm,
+      ``"drift"``: 2 mm/s, ``"spikes"``: 5 mm, ``"stuck"``, ``"dropout"``) on the sensor of leg 1
+      (0-based) at t = 1 s, estimated by the SO(3) filter (``estimator="filter"``).
 
     ``controller_factory(robot)`` builds the controller (default :class:`TrackingMPC`);
     ``kwargs`` go to :class:`ClosedLoopSimulation`.
@@ -50,4 +55,9 @@ def make_scenario(
         kwargs.setdefault("noise", noise)
     if name == "leg_failure":
         kwargs.setdefault("failure", LegFailure(0, failure_mode, 1.0, 0.0))
+    if name == "sensor_fault":
+        size = 2e-3 if sensor_fault == "drift" else 5e-3
+        kwargs.setdefault("sensor_fault", SensorFault(sensor_fault, 1, size, 1.0))
+        kwargs.setdefault("noise", 1e-4)
+        kwargs.setdefault("estimator", "filter")
     return ClosedLoopSimulation(robot, trajectory, factory(robot), **kwargs)
