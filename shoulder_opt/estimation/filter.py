@@ -312,7 +312,8 @@ class OrientationFilter:
 
     def _initialise(self, l: np.ndarray, out: np.ndarray, status: FilterStatus) -> FilterEstimate:
         """Start (or restart) from the per-sample least squares: the closed-form branch nearest the
-        current estimate (first sample: the workspace-preferred branch), refined on four legs."""
+        current estimate (first sample: the workspace-preferred branch), refined on four legs (the
+        compensated biases subtracted)."""
         robot = self.robot
         if not (np.all(np.isfinite(l)) and np.all(l > 0.0)):
             out[:] = math.nan
@@ -321,15 +322,16 @@ class OrientationFilter:
                 fm.fill_state_into(self._R, self._x, self._P, l, self._m, self._a, out)
             out.flags.writeable = False
             return FilterEstimate(out, FilterStatus.PREDICTED, None, None)
+        lc = l - self._x[3:7]  # the compensated biases subtracted (zero on the other legs)
         guess = None
         if self._started:
             try:
-                cand = np.asarray(robot.forward_kinematics(l, tol=1e-2).candidates)
+                cand = np.asarray(robot.forward_kinematics(lc, tol=1e-2).candidates)
                 near = np.einsum("kij,ij->k", so3.rotation_from_angles(cand), self._R)
                 guess = cand[int(np.argmax(near))]
             except KinematicsError:
                 guess = np.array(so3.angles_of(self._R))
-        fit = robot.forward_kinematics_lsq(l, guess=guess, weights=self.weights, sigma=self.sigma)
+        fit = robot.forward_kinematics_lsq(lc, guess=guess, weights=self.weights, sigma=self.sigma)
         C = np.asarray(fit.covariance)
         self._R = np.array(fit.rotation, dtype=np.float64)
         self._x[:3] = 0.0
@@ -385,7 +387,11 @@ class OrientationFilter:
         legs at once."""
         J = self.robot.jacobian_from_rotation(self._R)
         Jh = np.delete(J, leg, axis=0) * np.sqrt(np.delete(self.weights, leg))[:, None]
-        self._P[:3, :3] += np.linalg.inv(Jh.T @ Jh) * self.sigma**2
+        try:
+            C = np.linalg.inv(Jh.T @ Jh) * self.sigma**2
+        except np.linalg.LinAlgError:  # the three-leg mechanism is singular here: a generous isotropic term
+            C = np.eye(3) * (self.sigma / 0.01) ** 2
+        self._P[:3, :3] += C
 
     def bias_variance(self, leg: int) -> float:
         """Current variance of the bias estimate of ``leg`` [m^2]."""
