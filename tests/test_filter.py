@@ -128,6 +128,20 @@ def test_bias_is_isolated_at_onset_and_compensated(filt, moving, size):
     assert np.max(r["err"][k0:]) < math.radians(0.5)
 
 
+def test_bias_at_1khz_with_its_preset():
+    f = OrientationFilter(ROBOT, sigma=SIGMA, **FILTER_PRESETS[1000])
+    r = _run(f, SensorFault("bias", 2, 1e-3, 1.0), duration=1.5)
+    k0 = int(np.searchsorted(r["t"], 1.0 - 1e-9))
+    assert all(s in ("ok", "initialised") for s in r["status"][:k0])
+    assert r["leg"][k0] == 2
+    k = k0 + f.confirm_samples - 1
+    assert set(r["status"][k:]) == {"bias_compensated"} and set(r["leg"][k:]) == {2}
+    assert np.max(r["err"][k0:]) < math.radians(0.5)
+    s = slice(500, k0)
+    lsq = ROBOT.forward_kinematics_lsq(r["L"][s], guess=r["A"][s])
+    assert np.sqrt(np.mean(r["err"][s] ** 2)) < 0.25 * np.sqrt(np.mean(_angle_error(lsq.angles, r["A"][s]) ** 2))
+
+
 def test_stuck_sensor_is_excluded_then_readmitted(filt):
     r = _run(filt, SensorFault("stuck", 2, 0.0, 1.0, duration=0.5))
     k0 = int(np.searchsorted(r["t"], 1.0 - 1e-9))
