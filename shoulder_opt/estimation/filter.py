@@ -166,7 +166,7 @@ class OrientationFilter:
             to switch it off. Default 100.
         window_stride: the window test sees every ``window_stride``-th sample (a slow drift does
             not need every sample; the per-sample cost is that of the filter alone on the others).
-            Default ``max(1, round(0.03 s / dt))``: 3 at 100 Hz, 30 at 1 kHz.
+            Default ``max(1, round(0.05 s / dt))``: 5 at 100 Hz, 50 at 1 kHz.
         xtol: step tolerance of the iterated update [rad] (default ``1e-3 sigma / (1 m)``).
         max_iter: iterations of the update (>= 1). Default 3.
 
@@ -217,7 +217,7 @@ class OrientationFilter:
         self.confirm_samples = _count(confirm_samples, "confirm_samples", 2, 1000)
         self.readmit_samples = _count(readmit_samples, "readmit_samples", 1, 100000)
         self.isolator = None if window is None else FaultIsolator(window, false_alarm_rate=self.isolation_rate)
-        stride = max(1, round(0.03 / self.dt)) if window_stride is None else window_stride
+        stride = max(1, round(0.05 / self.dt)) if window_stride is None else window_stride
         self.window_stride = _count(stride, "window_stride", 1, 100000)
         self.xtol = 1e-3 * self.sigma if xtol is None else _positive(xtol, "xtol", "rad")
         self.max_iter = _count(max_iter, "max_iter", 1, 100)
