@@ -20,6 +20,7 @@ from shoulder_opt.estimation import (
 )
 from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.simulation import SensorFault, make_scenario
+from shoulder_opt.simulation.plots import plot_result
 from shoulder_opt.trajectories import FigureEightTrajectory
 
 ROBOT = HydraulicShoulder()
@@ -202,11 +203,15 @@ def test_pose_jump_reinitialises_from_the_per_sample_least_squares(filt):
     assert e.status == "ok"
 
 
-def test_sensor_fault_scenario_uses_the_filter():
+def test_sensor_fault_scenario_uses_the_filter(tmp_path):
+    pytest.importorskip("matplotlib")
     res = make_scenario("sensor_fault", allocator=None, dynamics=None, trajectory=TRAJ).run(1.3)
     assert res.components["estimator"] == "OrientationFilter"
     assert res.sensor_fault_isolation() == (1, 0.0)
     assert "bias_compensated" in res.estimator_status
+    assert res.innovations is not None and np.nanmax(np.abs(res.innovations[:, 1])) > 4e-3  # the 5 mm onset
+    paths = plot_result(res, tmp_path)
+    assert tmp_path / "estimator.png" in paths and (tmp_path / "estimator.png").stat().st_size > 0
 
 
 # ----------------------------------------------------------------------------------- dropout
