@@ -12,8 +12,9 @@ d_omega`` with ``E = exp(omega h)`` (the adjoint of SO(3) is the rotation itself
 
 Measurement: ``l_i = l_i(R) + b_i + N(0, var_i)`` through the leg kernels of
 :mod:`shoulder_opt.kinematics.legs`; its Jacobian in ``delta`` is the velocity Jacobian ``J``, in
-``b_i`` the unit vector. The update is an iterated EKF (Gauss-Newton on the posterior), re-linearised while the step
-``|d|`` [rad] has ``|d|^2 >= xtol`` (the linearisation error is of order ``|d|^2``).
+``b_i`` the unit vector. The update is an iterated EKF (Gauss-Newton on the posterior),
+re-linearised while its last step ``|d|`` [rad] has ``|d|^2 >= xtol`` (the next correction, the
+linearisation error, is of order ``|d|^2``).
 
 Innovation test: ``NIS = y^T S^-1 y`` at the prediction. Above ``t_alarm`` with four legs in use,
 the four leave-one-out statistics ``NIS_-k`` (the three other legs against the prediction: the
@@ -89,8 +90,9 @@ def chol_solve(L: np.ndarray, n: int, b: np.ndarray) -> None:
 def predict_into(
     R: np.ndarray, x: np.ndarray, P: np.ndarray, u: np.ndarray, has_u: bool, qb: np.ndarray, par: np.ndarray
 ) -> None:
-    """Fuse the command ``u`` (when ``has_u``) and propagate R (3, 3), x = (omega, b) (7,) and P
-    (10, 10) over one sample, in place (module docstring)."""
+    """Propagate R (3, 3), x = (omega, b) (7,) and P (10, 10) over one sample, in place: with
+    ``has_u`` omega is the command ``u`` (variance ``var_u``, uncorrelated), else the random walk
+    (module docstring)."""
     if has_u:  # the command is the angular velocity over the sample, +- var_u: omega decoupled
         for i in range(3):
             x[i] = u[i]
