@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -112,7 +113,7 @@ class FilterEstimate:
 
 
 #: parameter presets by sample rate [Hz] (keyword arguments of :class:`OrientationFilter`)
-FILTER_PRESETS: dict[int, dict[str, float | int]] = {
+FILTER_PRESETS: dict[int, dict[str, Any]] = {
     100: {"dt": 0.01, "accel_sigma": 3.0, "command_sigma": 0.005, "confirm_samples": 3, "readmit_samples": 10},
     1000: {"dt": 0.001, "accel_sigma": 3.0, "command_sigma": 0.005, "confirm_samples": 5, "readmit_samples": 50},
 }

@@ -30,7 +30,7 @@ from shoulder_opt._validation import read_only
 from shoulder_opt.allocation import AllocationSpec, ForceAllocator
 from shoulder_opt.dynamics import PlatformDynamics
 from shoulder_opt.errors import ControlError, KinematicsError, ShoulderOptError
-from shoulder_opt.estimation import OrientationEstimator, OrientationFilter
+from shoulder_opt.estimation import FILTER_PRESETS, OrientationEstimator, OrientationFilter
 from shoulder_opt.kinematics import HydraulicShoulder, legs
 from shoulder_opt.mpc import NonlinearMPC, TrackingMPC
 from shoulder_opt.simulation.plant import FAILURE_MODES, ShoulderPlant
@@ -221,6 +221,12 @@ class FaultySensor:
         return out
 
 
+def _auto_filter(robot: HydraulicShoulder, noise: float, dt: float) -> OrientationFilter:
+    """The SO(3) filter with the preset of the sample rate nearest ``1 / dt`` (on a log scale), at ``dt``."""
+    rate = min(FILTER_PRESETS, key=lambda r: abs(math.log(r * dt)))
+    return OrientationFilter(robot, sigma=max(noise, 1e-5), **{**FILTER_PRESETS[rate], "dt": dt})
+
+
 def _auto_allocation(robot: HydraulicShoulder) -> tuple[ForceAllocator, PlatformDynamics, str]:
     """``(ForceAllocator, PlatformDynamics, note)`` for the default run: preload objective (every
     actuator keeps pushing with the default preload), the exact null-space path, the default
@@ -328,7 +334,7 @@ class ClosedLoopSimulation:
             if estimator in ("auto", "lsq"):
                 estimator = _auto_estimator(robot, noise)
             elif estimator == "filter":
-                estimator = OrientationFilter(robot, sigma=max(noise, 1e-5), dt=controller.dt)
+                estimator = _auto_filter(robot, noise, controller.dt)
             elif estimator == "closed_form":
                 estimator = ClosedFormEstimator(robot, q0)
             elif estimator != "truth":
