@@ -305,7 +305,7 @@ class OrientationFilter:
             l, u, has_u, self._R, self._x, self._P, self._exclude, self._qb, self._par, self._m, self._a, out
         )
         if code == fm.JUMP:
-            return self._initialise(l, out, FilterStatus.REINITIALISED)
+            return self._initialise(l, out, FilterStatus.REINITIALISED)  # or the prediction, flagged
         status, fault, leg = self.faults.after_step(code, l, out)
         self._last_lengths = l.tolist()
         out.flags.writeable = False
@@ -313,8 +313,10 @@ class OrientationFilter:
 
     def _initialise(self, l: np.ndarray, out: np.ndarray, status: FilterStatus) -> FilterEstimate:
         """Start (or restart) from the per-sample least squares: the closed-form branch nearest the
-        current estimate (first sample: the workspace-preferred branch), refined on four legs (the
-        compensated biases subtracted)."""
+        current estimate among those inside the workspace (first sample: the workspace-preferred
+        branch), refined on four legs (the
+        compensated biases subtracted). A restart needs four lengths that agree among themselves
+        (parity test); otherwise the prediction is kept (``fault_detected``)."""
         robot = self.robot
         if not (np.all(np.isfinite(l)) and np.all(l > 0.0)):
             out[:] = math.nan
@@ -328,11 +330,20 @@ class OrientationFilter:
         if self._started:
             try:
                 cand = np.asarray(robot.forward_kinematics(lc, tol=1e-2).candidates)
+                inside = np.asarray(robot.in_workspace(cand), dtype=bool)
+                cand = cand[inside] if np.any(inside) else cand  # the workspace first, then the nearest
                 near = np.einsum("kij,ij->k", so3.rotation_from_angles(cand), self._R)
                 guess = cand[int(np.argmax(near))]
             except KinematicsError:
                 guess = np.array(so3.angles_of(self._R))
         fit = robot.forward_kinematics_lsq(lc, guess=guess, weights=self.weights, sigma=self.sigma)
+        if self._started and not (fit.converged and (fit.parity / self.sigma) ** 2 <= self.thresholds["parity"]):
+            # the four lengths disagree among themselves too: no pose to restart from; keep the
+            # prediction (the kernel filled ``out`` with it) and flag the sample
+            self._last_lengths = l.tolist()
+            self.faults.unexplained()
+            out.flags.writeable = False
+            return FilterEstimate(out, FilterStatus.FAULT_DETECTED, self.faults.fault, self.faults.leg)
         C = np.asarray(fit.covariance)
         self._R = np.array(fit.rotation, dtype=np.float64)
         self._x[:3] = 0.0

@@ -57,7 +57,8 @@ class FilterStatus(StatusEnum, ok=(
     - ``dropout``: a channel is missing (NaN, inf or <= 0) this sample, three-leg update;
     - ``readmitted``: the leg passed the readmission test and is used again;
     - ``fault_detected`` (not ok): the lengths disagree with the prediction and no single leg
-      explains it (four-leg update anyway: biased);
+      explains it (updated anyway, so possibly biased; grossly inconsistent lengths, and lengths
+      that disagree among themselves after a pose jump, are not used: the prediction is kept);
     - ``predicted`` (not ok): fewer than three usable lengths, prediction only.
     """
 
@@ -136,6 +137,12 @@ class FaultTracker:
         self._unexplained = -(10**9)  # last sample with an unexplained inconsistency
         self._t_leg = host.thresholds["leg"]
 
+    def unexplained(self) -> None:
+        """Note a sample whose lengths no single-leg fault and no pose explain (kept out of the
+        update by the filter)."""
+        self._sample += 1
+        self._unexplained = self._sample
+
     def _log(self, event: str, leg: int) -> None:
         self.history.append((self._sample, event, leg, None if self.fault is None else self.fault.value))
 
@@ -146,6 +153,9 @@ class FaultTracker:
         lv = l.tolist()
         if code == fm.PREDICTED:
             return _S.PREDICTED, self.fault, self.leg
+        if code == fm.GROSS_OUTLIER:
+            self._unexplained = self._sample
+            return _S.FAULT_DETECTED, self.fault, self.leg
         missing = -1
         for i in range(4):
             if not (lv[i] > 0.0 and lv[i] < math.inf):

@@ -19,10 +19,13 @@ linearisation error, is of order ``|d|^2``).
 Innovation test: ``NIS = y^T S^-1 y`` at the prediction. Above ``t_alarm`` with four legs in use,
 the four leave-one-out statistics ``NIS_-k`` (the three other legs against the prediction: the
 linearised comparison of the three-leg solution with the predicted pose) decide: one consistent
-subset (``NIS_-k <= t_iso``) while every other is inconsistent (``> t_sep``) isolates leg k for this
-sample (three-leg update); every subset inconsistent (``> t_sep``) with a parity (the component
-no rotation can explain) below ``t_parity`` means a pose jump (no update: the caller
-re-initialises); anything else is an unexplained inconsistency (four-leg update anyway).
+subset (``NIS_-k <= t_iso``) while every other is inconsistent (``> t_sep`` and ``> ISO_RATIO
+NIS_-k``) isolates leg k for this
+sample (three-leg update); every subset inconsistent (``> t_sep``) is a pose jump or garbage (no
+update: the caller re-initialises from the per-sample least squares when the four lengths agree
+among themselves, else keeps the prediction); anything else is an unexplained inconsistency
+(``UNEXPLAINED``: update anyway, unless the NIS exceeds ``GROSS`` times its threshold:
+``GROSS_OUTLIER``, no update). With three legs in use an alarm is unexplained (no redundancy left).
 
 All kernels are numba ``njit`` (``cache=True``), unchecked: the caller validates.
 """
@@ -46,8 +49,13 @@ NX = 10
 P_DT, P_Q, P_VAR_U, P_T_ALARM4, P_T_ALARM3, P_T_ISO, P_T_SEP, P_T_PARITY, P_XTOL, P_MAXIT, P_SIGMA = range(11)
 P_VAR, P_SW = 11, 15
 PAR_LEN = 19
+#: isolation needs the second-best subset ``ISO_RATIO`` times less consistent than the best (a pose
+#: error, unlike a single-leg fault, makes all four subsets comparably inconsistent)
+ISO_RATIO = 4.0
+#: an unexplained NIS above ``GROSS`` times its alarm threshold is not used at all (prediction kept)
+GROSS = 100.0
 #: step codes
-UPDATED, ISOLATED, JUMP, UNEXPLAINED, PREDICTED = 0, 1, 2, 3, 4
+UPDATED, ISOLATED, JUMP, UNEXPLAINED, PREDICTED, GROSS_OUTLIER = 0, 1, 2, 3, 4, 5
 #: output layout
 O_ANG, O_OMEGA, O_COV, O_INNOV, O_BIAS, O_NIS, O_PARITY, O_LEG = 0, 3, 6, 15, 19, 23, 24, 25
 O_A, O_LOO, O_IT, O_USED, O_NIS_LEG, O_POST = 26, 30, 34, 35, 39, 43
@@ -225,7 +233,8 @@ def step_into(
 
     ``lm`` (4,) [m]: a channel that is not finite and positive is unusable this sample;
     ``exclude`` (4,) int: 1 = leg excluded by the caller. Fills ``out`` (``OUT_LEN``) and returns the
-    step code (``UPDATED``, ``ISOLATED``, ``JUMP``, ``UNEXPLAINED``, ``PREDICTED``; module docstring).
+    step code (``UPDATED``, ``ISOLATED``, ``JUMP``, ``UNEXPLAINED``, ``GROSS_OUTLIER``,
+    ``PREDICTED``; module docstring).
     """
     predict_into(R, x, P, u, has_u, qb, par)
     b = x[3:7]
@@ -269,8 +278,7 @@ def step_into(
                 second, best, kbest = best, v, k
             elif v < second:
                 second = v
-        z = out[O_PARITY]
-        if best <= par[P_T_ISO] and second > par[P_T_SEP]:
+        if best <= par[P_T_ISO] and second > max(par[P_T_SEP], ISO_RATIO * best):
             code = ISOLATED
             out[O_LEG] = kbest
             n = 0
@@ -278,19 +286,21 @@ def step_into(
                 if i != kbest:
                     idx[n] = i
                     n += 1
-        elif best > par[P_T_SEP] and z * z <= par[P_T_PARITY]:
-            code = JUMP  # every three legs disagree with the prediction, the four agree among themselves
+        elif best > par[P_T_SEP]:
+            code = JUMP  # every three legs disagree with the prediction: a pose jump, or garbage
         else:
             code = UNEXPLAINED
     elif n == 3 and nis > par[P_T_ALARM3]:
         code = UNEXPLAINED
+    if code == UNEXPLAINED and nis > GROSS * (par[P_T_ALARM4] if n == 4 else par[P_T_ALARM3]):
+        code = GROSS_OUTLIER
     it = 0
-    if code != PREDICTED and code != JUMP:
+    if code != PREDICTED and code != JUMP and code != GROSS_OUTLIER:
         it = _iterated_update(lm, R, x, P, idx, n, par, m, a)
     out[O_IT] = it
     for i in range(4):
         out[O_USED + i] = 0.0
-    if code != PREDICTED and code != JUMP:
+    if code != PREDICTED and code != JUMP and code != GROSS_OUTLIER:
         for p in range(n):
             out[O_USED + idx[p]] = 1.0
     fill_state_into(R, x, P, lm, m, a, out)
