@@ -8,7 +8,8 @@ Single-fault model: at most one leg is tracked at a time.
    every subset containing k does not); the sample is updated from the three others
    (``spike_rejected``) and k is left out while it is *suspect*.
 2. **Spike or fault.** A suspect leg consistent again (``y_k^2 / S_kk <= chi2_1(1 - isolation_rate)``)
-   within ``confirm_samples`` was a spike (readmitted at once). Otherwise (``fault_isolated`` for
+   on ``CLEAR_SAMPLES`` (2) consecutive samples before ``confirm_samples`` inconsistent ones was a
+   spike (readmitted). Otherwise (``fault_isolated`` for
    ``confirm_samples - 1`` samples) it is classified: a reading frozen (bit-identical) over the
    whole suspicion is **stuck** (left out until it moves again and passes ``readmit_samples``
    consistency tests); else a **bias**: the mean offset ``l_k - l_k(R_post)`` over the suspicion
@@ -110,6 +111,9 @@ class FilterHost(Protocol):
 
 
 _SUSPECT, _STUCK, _COMPENSATED = 1, 2, 3
+#: consecutive consistent samples that clear a suspect leg (a spike); a slowly growing fault at the
+#: noise edge passes one test now and then
+CLEAR_SAMPLES = 2
 _S = FilterStatus
 _F = SensorFaultClass
 #: what the tracker returns per sample: (status, fault class, faulty leg)
@@ -131,6 +135,7 @@ class FaultTracker:
         self._offsets: list[float] = []
         self._frozen = True
         self._rebias = False
+        self._clean = 0
         self._ok_run = 0
         self._b0 = self._v0 = 0.0
         self._sample = 0
@@ -207,6 +212,7 @@ class FaultTracker:
         self.leg, self._phase, self._count, self._rebias = k, _SUSPECT, 1, rebias
         self._offsets = [out[fm.O_POST + k] + out[fm.O_BIAS + k]]
         self._frozen = True
+        self._clean = 0
         self._last = lv[k]
         self.host.set_excluded(k, True)
         self._log("suspect", k)
@@ -216,6 +222,9 @@ class FaultTracker:
         if not (x > 0.0 and x < math.inf):
             return _S.DROPOUT, _F.DROPOUT, k
         if out[fm.O_NIS_LEG + k] <= self._t_leg:
+            self._clean += 1
+            if self._clean < CLEAR_SAMPLES:
+                return _S.FAULT_ISOLATED, self.fault, k
             # consistent again: the outlier was a spike (or a short burst): use the leg again
             self.host.set_excluded(k, False)
             self._log("spike_cleared", k)
@@ -224,6 +233,7 @@ class FaultTracker:
                 return (_S.BIAS_COMPENSATED if self.fault is _F.BIAS else _S.DRIFT_COMPENSATED), self.fault, k
             self.leg, self._phase, self.fault = None, 0, None
             return _S.OK, None, None
+        self._clean = 0
         self._count += 1
         self._offsets.append(out[fm.O_POST + k] + out[fm.O_BIAS + k])
         self._frozen = self._frozen and x == self._last
