@@ -12,7 +12,8 @@ Single-fault model: at most one leg is tracked at a time.
    spike (readmitted). Otherwise (``fault_isolated`` for
    ``confirm_samples - 1`` samples) it is classified: a reading frozen (bit-identical) over the
    whole suspicion is **stuck** (left out until it moves again and passes ``readmit_samples``
-   consistency tests); else a **bias**: the mean offset ``l_k - l_k(R_post)`` over the suspicion
+   consistency tests); offsets that scatter by more than five noise levels about their mean are
+   **spikes** (the leg is used again); else a **bias**: the mean offset ``l_k - l_k(R_post)`` over the suspicion
    starts the leg's bias state (a random walk of density ``bias_sigma^2``) and the leg is used again,
    bias subtracted.
 3. **Drift.** A compensated bias that moves by more than five standard deviations from its start,
@@ -254,6 +255,15 @@ class FaultTracker:
             self._phase, self.fault, self._ok_run = _STUCK, _F.STUCK, 0
             self._log("classified", k)
             return _S.STUCK_EXCLUDED, _F.STUCK, k
+        if max(abs(o - mean) for o in self._offsets) > 5.0 * math.sqrt(2.0 * host.leg_variance(k)):
+            # offsets that no single bias explains (outliers of both signs): spikes, rejected
+            host.set_excluded(k, False)
+            self._log("spikes", k)
+            if self._rebias:
+                self._phase = _COMPENSATED
+            else:
+                self.leg, self._phase, self.fault = None, 0, None
+            return _S.SPIKE_REJECTED, _F.SPIKES, k
         if self._rebias and abs(mean) <= 4.0 * math.sqrt(var):
             return self._readmit(k)
         if self._rebias:  # a compensated bias that changed: a drift (or a new bias; the drift covers both)
