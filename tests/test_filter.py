@@ -7,6 +7,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy import optimize, stats
 
 from shoulder_opt import so3
@@ -249,6 +251,28 @@ def test_two_missing_channels_predict_and_flag(filt):
     assert e.status == "predicted" and not e.valid and not e.legs_used.any()
     assert np.all(np.isfinite(e.angles))
     assert filt.update(l).status.ok
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.lists(st.floats(-1e6, 1e6) | st.sampled_from([math.nan, math.inf, -math.inf]), min_size=4, max_size=4),
+    st.booleans(),
+)
+def test_any_sample_gives_a_status_and_the_filter_recovers(filt, bad, relative):
+    """A sample of arbitrary numbers (absolute, or added to the true lengths) never raises; with
+    truthful commands the next sane samples bring back an ok estimate near the truth."""
+    filt.reset()
+    l0 = ROBOT.inverse_kinematics(STANDSTILL)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        filt.update(l0 + SIGMA * rng.standard_normal(4), np.zeros(3))
+    x = (l0 + 1e-3 * np.array(bad)) if relative else np.array(bad)
+    e = filt.update(x, np.zeros(3))
+    assert isinstance(e.status, FilterStatus)
+    assert np.all(np.isfinite(e.angles)) or not e.valid
+    for _ in range(6):
+        e = filt.update(l0 + SIGMA * rng.standard_normal(4), np.zeros(3))
+    assert e.valid and _angle_error(e.angles[None], STANDSTILL[None])[0] < math.radians(0.3)
 
 
 # ------------------------------------------------------------------------------- validation
