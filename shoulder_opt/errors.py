@@ -46,3 +46,7 @@ class AllocationError(ShoulderOptError, ValueError):
 
 class ControlError(ShoulderOptError, ValueError):
     """An MPC or trajectory request is malformed."""
+
+
+class PhysicsUnavailableError(ShoulderOptError, ImportError):
+    """An optional package of the physical plant (``mujoco``) is missing: ``pip install "shoulder_opt[physics]"``."""
