@@ -21,6 +21,7 @@ LAYERS = {
     "status": 0,
     "geometry": 1,
     "actuators": 1,
+    "hydraulics": 1,
     "so3": 2,
     "kinematics": 3,
     "dynamics": 3,
