@@ -1,0 +1,464 @@
+"""Controllers of the physical plant: the allocation cascade and the independent-servo baseline.
+
+Allocation cascade (every control sample ``dt``, default 1 ms; the MPC every ``mpc_every`` samples):
+
+1. pose observer: Gauss-Newton on the four measured lengths from the predicted pose, then a
+   second-order SO(3) observer ``R <- exp(l1 dt e) R_pred``, ``omega <- omega_pred + l2 dt e``
+   with ``e = log(R_meas R_pred^T)``, ``l1 = 2 zeta w_o``, ``l2 = w_o^2``; the prediction's input
+   is the angular acceleration that the forces measured by the pressure sensors give (Euler's
+   equation; not the commanded one, which would let the observer believe its own feedback);
+2. MPC (:class:`~shoulder_opt.mpc.TrackingMPC`, e.g. 100 Hz) on the estimate: its plan
+   ``omega_0, omega_1`` is interpolated linearly over the MPC sample, ``R_d`` integrates it from
+   the estimate at the MPC sample;
+3. computed torque plus SO(3) PD: ``alpha_c = alpha_d + k_R log(R_d R^T) + k_w (omega_d - omega)``,
+   ``tau = PlatformDynamics.torque(angles, omega, alpha_c)``;
+4. :class:`~shoulder_opt.allocation.ForceAllocator` (preload objective) -> leg forces ``f_d``;
+5. per-leg force control: ``x_v = x_ff + (w_f / G) (f_d - f_m)``: ``f_m`` the force from the
+   measured chamber pressures (minus the friction model), ``G = d fdot / d x_v`` from the
+   current volumes and pressures (gain scheduling, so ``w_f`` is the force-loop bandwidth), and
+   the flow feed-forward ``x_ff`` that passes ``Q = A ldot_d`` at the measured pressure drop.
+
+Independent servos (the baseline): per leg, ``Q = A (ldot_r + k_p e + k_i int e)`` with
+``e = l_r - l_m``, ``l_r`` / ``ldot_r`` from the inverse kinematics of the reference, turned into
+a spool command like the feed-forward above.
+
+Fault monitor (cascade only): residuals of what the controller knows -
+
+* momentum residual ``r`` (a generalised-momentum observer, bandwidth ``k_o``) estimates the torque
+  the measured leg forces do not explain; a locked leg (``stuck``) or a biased pressure sensor
+  shows up as ``r`` along one leg's Jacobian row ``J_i``; the leg whose row fits is isolated, and
+  the two are told apart by the leg's rate (a locked leg does not move);
+* force residual ``f_d - f_m`` (low-passed): a limp leg cannot build its force;
+* continuity residual: the flow the valve model passes minus the piston displacement minus the
+  compressibility term: a leaking cylinder.
+
+On detection the allocator drops the leg (``failed=``), the leg's force set-point becomes 0 (a
+locked or leaking leg is force-controlled to zero), the MPC gets ``set_leg_failure`` (stuck:
+``J_i omega = 0``; limp/leaking: the leg is removed); a sensor bias is estimated and subtracted.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from shoulder_opt import so3
+from shoulder_opt.allocation import AllocationSpec, ForceAllocator
+from shoulder_opt.dynamics import PlatformDynamics
+from shoulder_opt.errors import ControlError
+from shoulder_opt.hydraulics import P_AA, P_AP, P_B, P_FC, P_KV, P_PS, P_PT, P_VC, HydraulicLeg, valve_flows
+from shoulder_opt.kinematics import HydraulicShoulder, legs
+from shoulder_opt.mpc import TrackingMPC
+from shoulder_opt.trajectories import Trajectory
+
+__all__ = ["AllocationCascade", "CascadeGains", "ControlOutput", "IndependentServos", "ServoGains"]
+
+_MIN_DP = 2.0e5  # smallest pressure drop used to invert the orifice law [Pa]
+
+
+def _positive(value: float, name: str, unit: str) -> float:
+    v = float(value)
+    if not (v > 0 and math.isfinite(v)):
+        raise ControlError(f"{name} must be positive and finite [{unit}], got {value!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class CascadeGains:
+    """Gains of the allocation cascade (defaults tuned for the default geometry, cylinders and a
+    5 kg payload; see ``docs/physical_plant.md``).
+
+    Attributes:
+        attitude_bandwidth: ``w_c`` of the SO(3) PD [rad/s]: ``k_R = w_c^2``, ``k_w = 2 zeta_c w_c``.
+        attitude_damping: ``zeta_c`` [1].
+        force_bandwidth: ``w_f`` of the per-leg force loops [rad/s].
+        force_integral: ``w_i`` of their integral action [rad/s] (PI: ``w_f / G (e + w_i int e)``).
+        observer_bandwidth: ``w_o`` of the pose observer [rad/s] (damping 0.8).
+        preload: allocator preload set-point [N] (every working leg pushes at least this).
+        momentum_bandwidth: ``k_o`` of the momentum residual [1/s].
+        torque_threshold: momentum residual that flags a locked leg / sensor bias [N m].
+        force_threshold: force residual that flags a limp leg [N].
+        leak_threshold: continuity residual that flags a leaking cylinder [m^3/s].
+        confirm_time: a residual must stay above its threshold this long [s].
+        stuck_rate: a leg slower than this [m/s] while its row fits the residual is locked.
+        feedforward: leg rate of the flow feed-forward ``Q_ff = A ldot``: ``"planned"``
+            (``J omega_d``, the default) or ``"measured"`` (``J omega`` of the observer).
+    """
+
+    attitude_bandwidth: float = 25.0
+    attitude_damping: float = 0.9
+    force_bandwidth: float = 100.0
+    force_integral: float = 30.0
+    observer_bandwidth: float = 150.0
+    preload: float = 200.0
+    momentum_bandwidth: float = 100.0
+    torque_threshold: float = 4.0
+    force_threshold: float = 120.0
+    leak_threshold: float = 1.5e-5
+    confirm_time: float = 0.005
+    stuck_rate: float = 0.004
+    feedforward: str = "planned"
+
+    def __post_init__(self) -> None:
+        if self.feedforward not in ("planned", "measured"):
+            raise ControlError(f"CascadeGains.feedforward must be 'planned' or 'measured', got {self.feedforward!r}")
+        units = {
+            "attitude_bandwidth": "rad/s",
+            "attitude_damping": "1",
+            "force_bandwidth": "rad/s",
+            "force_integral": "rad/s",
+            "observer_bandwidth": "rad/s",
+            "preload": "N",
+            "momentum_bandwidth": "1/s",
+            "torque_threshold": "N m",
+            "force_threshold": "N",
+            "leak_threshold": "m^3/s",
+            "confirm_time": "s",
+            "stuck_rate": "m/s",
+        }
+        for name, unit in units.items():
+            object.__setattr__(self, name, _positive(getattr(self, name), f"CascadeGains.{name}", unit))
+
+
+@dataclass(frozen=True)
+class ServoGains:
+    """Gains of the independent leg-length servos.
+
+    Attributes:
+        position_gain: ``k_p`` [1/s] (leg-length loop bandwidth).
+        integral_gain: ``k_i`` [1/s^2].
+    """
+
+    position_gain: float = 40.0
+    integral_gain: float = 200.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "position_gain", _positive(self.position_gain, "ServoGains.position_gain", "1/s"))
+        object.__setattr__(self, "integral_gain", _positive(self.integral_gain, "ServoGains.integral_gain", "1/s^2"))
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """One control sample: ``command`` (4,) valve commands [1]; ``forces`` (4,) the force set-points
+    [N] (NaN for the servos); ``angles`` (3,) the estimate [rad]; ``fault`` the detected
+    ``(leg, kind)`` or None; ``mpc_status`` the last MPC status (str)."""
+
+    command: np.ndarray
+    forces: np.ndarray
+    angles: np.ndarray
+    fault: tuple[int, str] | None
+    mpc_status: str
+
+
+class _Legs:
+    """Shared per-leg hydraulics knowledge of the controllers (nominal model)."""
+
+    def __init__(self, leg: HydraulicLeg) -> None:
+        self.leg = leg
+        self.row = leg.row()
+        self.Ap, self.Aa = self.row[P_AP], self.row[P_AA]
+        self.ps, self.pt, self.K = self.row[P_PS], self.row[P_PT], self.row[P_KV]
+
+    def spool_for_flow(self, q: float, pA: float, pB: float) -> float:
+        """Spool position passing the flow ``q`` [m^3/s] into chamber A (q > 0) or out of it
+        (q < 0: into B ``q A_a / A_p``), inverting the orifice law at the measured drops."""
+        if q >= 0:
+            return q / (self.K * math.sqrt(max(self.ps - pA, _MIN_DP)))
+        return q * (self.Aa / self.Ap) / (self.K * math.sqrt(max(self.ps - pB, _MIN_DP)))
+
+    def force_gain(self, length: float, pA: float, pB: float, sign: float) -> float:
+        """``G = d fdot / d x_v`` [N/s] at the current volumes and pressures, for opening towards ``sign``."""
+        VA, VB = self.leg.volumes(length)
+        beta = self.leg.bulk_modulus
+        if sign >= 0:
+            dA, dB = max(self.ps - pA, _MIN_DP), max(pB - self.pt, _MIN_DP)
+        else:
+            dA, dB = max(pA - self.pt, _MIN_DP), max(self.ps - pB, _MIN_DP)
+        return beta * self.K * (self.Ap * math.sqrt(dA) / VA + self.Aa * math.sqrt(dB) / VB)
+
+    def friction(self, rate: float) -> float:
+        r = self.row
+        return r[P_B] * rate + r[P_FC] * math.tanh(rate / r[P_VC])
+
+
+class _Observer:
+    """Pose (R, omega) from the measured lengths: Gauss-Newton + second-order SO(3) observer."""
+
+    def __init__(self, robot: HydraulicShoulder, angles: np.ndarray, dt: float, bandwidth: float) -> None:
+        self.m = np.ascontiguousarray(robot.moving_points, dtype=np.float64)
+        self.a = np.ascontiguousarray(robot.base_points, dtype=np.float64)
+        self.R = so3.rotation_from_angles(angles)
+        self.omega = np.zeros(3)
+        self.dt = dt
+        self.l1, self.l2 = 2 * 0.8 * bandwidth * dt, bandwidth**2 * dt
+        self.J = np.empty((4, 3))
+        self.lengths = np.empty(4)
+
+    def update(self, lengths: np.ndarray, alpha: np.ndarray) -> None:
+        dt = self.dt
+        Rp = so3.exp_batch(np.ascontiguousarray(self.omega[None] * dt))[0] @ self.R
+        wp = self.omega + alpha * dt
+        Rm = Rp
+        for _ in range(2):
+            lr, J = legs.jacobian_batch(Rm[None], self.m, self.a)
+            d = np.linalg.lstsq(J[0], lengths - lr[0], rcond=None)[0]
+            Rm = so3.exp_batch(np.ascontiguousarray(d[None]))[0] @ Rm
+        e = so3.log_batch((Rm @ Rp.T)[None])[0]
+        self.R = so3.exp_batch(np.ascontiguousarray(e[None] * self.l1))[0] @ Rp
+        self.omega = wp + self.l2 * e
+        lr, J = legs.jacobian_batch(self.R[None], self.m, self.a)
+        self.J, self.lengths = J[0], lr[0]
+
+    @property
+    def angles(self) -> np.ndarray:
+        return so3.angles_batch(self.R[None])[0]
+
+
+class AllocationCascade:
+    """MPC -> computed torque + SO(3) PD -> ForceAllocator -> per-leg force control (module docstring).
+
+    Args:
+        robot, dynamics: the model the controller believes (mass properties incl. payload, gravity).
+        mpc: :class:`~shoulder_opt.mpc.TrackingMPC` (its ``dt`` is the MPC period).
+        trajectory: the reference. dt: control period [s] (default 1e-3).
+        leg: the nominal :class:`~shoulder_opt.hydraulics.HydraulicLeg`. gains: :class:`CascadeGains`.
+        angles: initial estimate (3,) [rad]. detect_faults: run the fault monitor (default True).
+    """
+
+    def __init__(
+        self,
+        robot: HydraulicShoulder,
+        dynamics: PlatformDynamics,
+        mpc: TrackingMPC,
+        trajectory: Trajectory,
+        dt: float = 1e-3,
+        leg: HydraulicLeg | None = None,
+        gains: CascadeGains | None = None,
+        angles: np.ndarray | None = None,
+        detect_faults: bool = True,
+    ) -> None:
+        self.robot, self.dynamics, self.mpc, self.trajectory = robot, dynamics, mpc, trajectory
+        self.dt = _positive(dt, "dt", "s")
+        ratio = mpc.dt / self.dt
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ControlError(f"the MPC period {mpc.dt} s must be a multiple of the control period {self.dt} s")
+        self.mpc_every = int(round(ratio))
+        self.legs = _Legs(HydraulicLeg() if leg is None else leg)
+        self.gains = CascadeGains() if gains is None else gains
+        g = self.gains
+        q0 = trajectory.angles(0.0) if angles is None else np.asarray(angles, dtype=float)
+        self.observer = _Observer(robot, q0, self.dt, g.observer_bandwidth)
+        cyl = self.legs.leg.cylinder
+        self._specs = {
+            None: AllocationSpec(objective="preload", preload=g.preload, actuators=cyl),
+            **{i: AllocationSpec(objective="preload", preload=g.preload, actuators=cyl, failed=[i]) for i in range(4)},
+        }
+        self.allocators = {k: ForceAllocator(robot, s) for k, s in self._specs.items()}
+        self.k_R = g.attitude_bandwidth**2
+        self.k_w = 2 * g.attitude_damping * g.attitude_bandwidth
+        self.k = 0
+        self.alpha_cmd = np.zeros(3)
+        self.alpha_ff = np.zeros(3)  # the observer's prediction input [rad/s^2]
+        self.plan = np.zeros((2, 3))
+        self.plan_R0 = self.observer.R.copy()
+        self.R_d = self.observer.R.copy()
+        self.mpc_status = "none"
+        self.forces_prev: np.ndarray | None = None
+        self.detect = bool(detect_faults)
+        # fault monitor state
+        self.fault: tuple[int, str] | None = None
+        self.fault_time: float | None = None
+        self.momentum_estimate: np.ndarray | None = None
+        self.residual = np.zeros(3)
+        self.force_residual = np.zeros(4)
+        self.leak_residual = np.zeros(4)
+        self.bias = np.zeros(4)
+        self._count = np.zeros(3, dtype=int)
+        self._prev_p: np.ndarray | None = None
+        self._spool = np.zeros(4)
+        self._f_meas = np.zeros(4)
+        self._f_int = np.zeros(4)
+        self._int_max = 3000.0 / self.gains.force_integral  # the integral term adds at most 3 kN of error
+        self.last_tau = np.zeros(3)
+
+    # ------------------------------------------------------------------ helpers
+    def _measured_forces(self, p: np.ndarray, rates: np.ndarray) -> np.ndarray:
+        L = self.legs
+        f = p[:, 0] * L.Ap - p[:, 1] * L.Aa + self.bias
+        for i in range(4):
+            f[i] -= L.friction(rates[i])
+        return f
+
+    def _monitor(self, t: float, p: np.ndarray, rates: np.ndarray, lengths: np.ndarray) -> None:
+        """Update the residuals; on a confirmed fault set :attr:`fault` and reconfigure."""
+        g, dt, ob = self.gains, self.dt, self.observer
+        dyn = self.dynamics
+        Iw = ob.R @ dyn.inertia_body @ ob.R.T
+        h = Iw @ ob.omega
+        tau_g = np.cross(ob.R @ dyn.first_moment, dyn.gravity)
+        f_used = self._f_meas.copy()
+        if self.fault is not None and self.fault[1] != "sensor_bias":
+            pass  # the failed leg's measured force is still what it pushes with
+        tau_known = ob.J.T @ f_used + tau_g
+        if self.momentum_estimate is None:
+            self.momentum_estimate = h.copy()
+        # generalised-momentum observer: dh/dt = tau_known + r  (world frame, about the fixed point C)
+        self.momentum_estimate = self.momentum_estimate + dt * (tau_known + self.residual)
+        self.residual = g.momentum_bandwidth * (h - self.momentum_estimate)
+        a = min(1.0, dt * g.momentum_bandwidth)
+        if self.forces_prev is not None:
+            self.force_residual += a * ((self.forces_prev - self._f_meas) - self.force_residual)
+        # continuity residual (flow into A minus displacement minus compressibility, minus the same for B)
+        if self._prev_p is not None:
+            L = self.legs
+            for i in range(4):
+                qa, qb, _, _ = valve_flows(L.row, self._spool[i], p[i, 0], p[i, 1], 0)
+                VA, VB = L.leg.volumes(lengths[i])
+                beta = L.leg.bulk_modulus
+                ra = qa - L.Ap * rates[i] - VA / beta * (p[i, 0] - self._prev_p[i, 0]) / dt
+                rb = qb + L.Aa * rates[i] - VB / beta * (p[i, 1] - self._prev_p[i, 1]) / dt
+                self.leak_residual[i] += 0.02 * (0.5 * (ra - rb) - self.leak_residual[i])
+        self._prev_p = p.copy()
+        if self.fault is not None or t < 0.2:  # one fault at a time; let the start transient settle
+            return
+        n_conf = max(1, int(round(g.confirm_time / dt)))
+        r = self.residual
+        rn = float(np.linalg.norm(r))
+        J = ob.J
+        candidate: tuple[int, str] | None = None
+        # torque residual along one leg's row: locked leg or biased sensor
+        if rn > g.torque_threshold:
+            fits = [np.linalg.norm(r - J[i] * (J[i] @ r) / (J[i] @ J[i])) / rn for i in range(4)]
+            i = int(np.argmin(fits))
+            if fits[i] < 0.35:
+                kind = "stuck" if abs(rates[i]) < g.stuck_rate else "sensor_bias"
+                candidate = (i, kind)
+        self._count[0] = self._count[0] + 1 if candidate is not None else 0
+        worst = int(np.argmax(np.abs(self.force_residual)))
+        limp = abs(self.force_residual[worst]) > g.force_threshold
+        self._count[1] = self._count[1] + 1 if limp else 0
+        leak = int(np.argmax(np.abs(self.leak_residual)))
+        leaking = abs(self.leak_residual[leak]) > g.leak_threshold
+        self._count[2] = self._count[2] + 1 if leaking else 0
+        found: tuple[int, str] | None = None
+        if self._count[1] >= n_conf:
+            found = (worst, "limp")
+        elif self._count[2] >= n_conf:
+            found = (leak, "leaking")
+        elif self._count[0] >= n_conf and candidate is not None:
+            found = candidate
+        if found is None:
+            return
+        self.fault, self.fault_time = found, t
+        i, kind = found
+        if kind == "sensor_bias":
+            lam = J[i] @ r / (J[i] @ J[i])  # the unexplained force along leg i
+            self.bias[i] = lam
+            self.fault = (i, kind)
+        else:
+            self.mpc.set_leg_failure(i, "stuck" if kind == "stuck" else "limp")
+            self.mpc.reset()
+
+    # ------------------------------------------------------------------ step
+    def update(self, t: float, lengths: np.ndarray, pressures: np.ndarray) -> ControlOutput:
+        """One control sample at time ``t`` [s] from the measured lengths (4,) [m] and pressures (4, 2) [Pa]."""
+        ob, g, dt = self.observer, self.gains, self.dt
+        ob.update(lengths, self.alpha_ff)
+        angles = ob.angles
+        rates = ob.J @ ob.omega
+        self._f_meas = self._measured_forces(pressures, rates)
+        # the acceleration the measured forces give (the observer's next prediction)
+        dyn = self.dynamics
+        Iw = ob.R @ dyn.inertia_body @ ob.R.T
+        tau_g = np.cross(ob.R @ dyn.first_moment, dyn.gravity)
+        self.alpha_ff = np.linalg.solve(Iw, ob.J.T @ self._f_meas + tau_g - np.cross(ob.omega, Iw @ ob.omega))
+        if self.detect:
+            self._monitor(t, pressures, rates, lengths)
+        # MPC at its own rate
+        if self.k % self.mpc_every == 0:
+            ref = self.trajectory.horizon(t, self.mpc.dt, self.mpc.horizon)
+            s = self.mpc.step(angles, ref)
+            self.mpc_status = str(s.status)
+            plan = np.asarray(s.predicted_omega, dtype=float)
+            self.plan = plan[:2] if len(plan) >= 2 else np.vstack((plan[:1], plan[:1]))
+            self.plan_R0 = ob.R.copy()
+            self.R_d = ob.R.copy()
+            self._tk = t
+        s_frac = (self.k % self.mpc_every) / self.mpc_every
+        w_d = self.plan[0] + (self.plan[1] - self.plan[0]) * s_frac
+        a_d = (self.plan[1] - self.plan[0]) / self.mpc.dt
+        e_R = so3.log_batch((self.R_d @ ob.R.T)[None])[0]
+        self.alpha_cmd = a_d + self.k_R * e_R + self.k_w * (w_d - ob.omega)
+        tau = self.dynamics.torque(angles, ob.omega, self.alpha_cmd)
+        self.last_tau = tau
+        # the desired pose for the next sample
+        self.R_d = so3.exp_batch(np.ascontiguousarray((w_d * dt)[None]))[0] @ self.R_d
+        failed = None if self.fault is None or self.fault[1] == "sensor_bias" else self.fault[0]
+        res = self.allocators[failed].solve(angles, tau, previous=self.forces_prev)
+        f_d = np.array(res.forces, dtype=float)
+        if not np.all(np.isfinite(f_d)):
+            f_d = self.forces_prev if self.forces_prev is not None else np.full(4, g.preload)
+        if failed is not None:
+            f_d[failed] = 0.0
+        self.forces_prev = f_d
+        # per-leg force control with flow feed-forward
+        L = self.legs
+        ld_d = rates if g.feedforward == "measured" else ob.J @ w_d
+        u = np.empty(4)
+        for i in range(4):
+            pA, pB = pressures[i, 0], pressures[i, 1]
+            x_ff = L.spool_for_flow(L.Ap * ld_d[i], pA, pB)
+            err = f_d[i] - self._f_meas[i]
+            G = L.force_gain(lengths[i], pA, pB, 1.0 if err >= 0 else -1.0)
+            self._f_int[i] = min(max(self._f_int[i] + err * dt, -self._int_max), self._int_max)
+            u[i] = x_ff + g.force_bandwidth / G * (err + g.force_integral * self._f_int[i])
+        np.clip(u, -1.0, 1.0, out=u)
+        self._spool += min(1.0, dt * 2 * math.pi * L.leg.valve_bandwidth) * (u - self._spool)
+        self.k += 1
+        return ControlOutput(u, f_d, angles, self.fault, self.mpc_status)
+
+
+class IndependentServos:
+    """Four independent leg-length PI servos with velocity feed-forward (the baseline).
+
+    Args:
+        robot: kinematics (for the inverse kinematics of the reference).
+        trajectory: the reference. dt: control period [s].
+        leg: nominal :class:`~shoulder_opt.hydraulics.HydraulicLeg`. gains: :class:`ServoGains`.
+    """
+
+    def __init__(
+        self,
+        robot: HydraulicShoulder,
+        trajectory: Trajectory,
+        dt: float = 1e-3,
+        leg: HydraulicLeg | None = None,
+        gains: ServoGains | None = None,
+    ) -> None:
+        self.robot, self.trajectory = robot, trajectory
+        self.dt = _positive(dt, "dt", "s")
+        self.legs = _Legs(HydraulicLeg() if leg is None else leg)
+        self.gains = ServoGains() if gains is None else gains
+        self.integral = np.zeros(4)
+        self.m = np.ascontiguousarray(robot.moving_points, dtype=np.float64)
+        self.a = np.ascontiguousarray(robot.base_points, dtype=np.float64)
+        self.fault = None
+
+    def update(self, t: float, lengths: np.ndarray, pressures: np.ndarray) -> ControlOutput:
+        """One control sample (see :meth:`AllocationCascade.update`)."""
+        sample = self.trajectory.evaluate(np.array([t]))
+        q = np.ascontiguousarray(sample.angles.reshape(1, 3))
+        w = np.asarray(sample.omega).reshape(3)
+        R = so3.rotations_batch(q)
+        lr, J = legs.jacobian_batch(R, self.m, self.a)
+        e = lr[0] - lengths
+        self.integral += e * self.dt
+        g, L = self.gains, self.legs
+        v = J[0] @ w + g.position_gain * e + g.integral_gain * self.integral
+        u = np.empty(4)
+        for i in range(4):
+            u[i] = L.spool_for_flow(L.Ap * v[i], pressures[i, 0], pressures[i, 1])
+        np.clip(u, -1.0, 1.0, out=u)
+        return ControlOutput(u, np.full(4, np.nan), q[0], None, "none")

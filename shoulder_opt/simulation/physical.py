@@ -1,0 +1,265 @@
+"""Closed loop through the forces: a controller of :mod:`shoulder_opt.simulation.cascade` on the
+:class:`~shoulder_opt.simulation.physical_plant.PhysicalPlant`, with the issue-14 metrics.
+
+:func:`run_physical` builds the plant (MuJoCo + hydraulics, payload, mount), the controller
+(``leg_control="allocation"``: MPC -> computed torque -> allocator -> force loops;
+``"independent"``: four leg-length PI servos) and runs them at the control rate; it returns a
+:class:`PhysicalResult` (time series and the summary of :meth:`PhysicalResult.summary`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from shoulder_opt import so3
+from shoulder_opt._validation import as_finite_scalar, read_only
+from shoulder_opt.allocation import AllocationSpec, ForceAllocator
+from shoulder_opt.dynamics import PlatformDynamics, RigidBody
+from shoulder_opt.errors import ControlError, InputError
+from shoulder_opt.hydraulics import HydraulicLeg
+from shoulder_opt.kinematics import HydraulicShoulder, legs
+from shoulder_opt.mpc import TrackingMPC, TrackingProblem
+from shoulder_opt.simulation.cascade import AllocationCascade, CascadeGains, IndependentServos, ServoGains
+from shoulder_opt.simulation.mujoco_model import MujocoOptions, mount_gravity
+from shoulder_opt.simulation.physical_plant import ActuatorFault, PhysicalPlant
+from shoulder_opt.trajectories import Trajectory
+
+__all__ = ["LEG_CONTROLS", "PhysicalResult", "payload_body", "run_physical"]
+
+LEG_CONTROLS = ("allocation", "independent")
+#: largest payload mass [kg] and centre-of-mass distance from C [m] accepted
+MAX_PAYLOAD_MASS, MAX_PAYLOAD_DISTANCE = 50.0, 1.0
+SETTLE_TIME = 0.5  # metrics are taken after this [s]
+
+
+def payload_body(mass: float, height: float = 0.25, radius: float = 0.05) -> RigidBody | None:
+    """A payload: a solid sphere of ``mass`` [kg] and ``radius`` [m] centred ``height`` [m] above
+    C along z of {B}; None for mass 0. Raises InputError outside ``0 <= mass <= 50 kg``,
+    ``|height| <= 1 m``."""
+    m = as_finite_scalar(mass, "payload mass", "kg")
+    hgt = as_finite_scalar(height, "payload height", "m")
+    if not 0 <= m <= MAX_PAYLOAD_MASS:
+        raise InputError(f"payload mass must lie in [0, {MAX_PAYLOAD_MASS:g}] kg, got {m}")
+    if abs(hgt) > MAX_PAYLOAD_DISTANCE:
+        raise InputError(f"payload centre of mass must lie within {MAX_PAYLOAD_DISTANCE:g} m of C, got {hgt} m")
+    if m == 0:
+        return None
+    return RigidBody(m, np.array([0.0, 0.0, hgt]), np.eye(3) * 0.4 * m * radius**2)
+
+
+@dataclass(frozen=True)
+class PhysicalResult:
+    """A physical closed-loop run: time series at the control rate (leading axis K) and the setup.
+
+    Attributes:
+        times (K,) [s]; angles, reference (K, 3) [rad]; tracking_error (K,) [rad] (SO(3) angle);
+        allocated_forces (K, 4) [N] (NaN for the servos); realised_forces (K, 4) [N] (cylinder
+        forces applied to the platform); internal_force (K,) [N] (``n . f_realised``, n the unit
+        null vector of J at the true pose); pressures (K, 4, 2) [Pa]; commands (K, 4) [1];
+        supply_power (K,) [W]; step_time (K,) [s] wall time per sample (controller + plant);
+        flags (4, 2) cavitation / relief per leg; fault: the injected ActuatorFault or None;
+        detected: ``(leg, kind, time)`` or None; setup: names and numbers of the run.
+    """
+
+    times: np.ndarray
+    angles: np.ndarray
+    reference: np.ndarray
+    tracking_error: np.ndarray
+    allocated_forces: np.ndarray
+    realised_forces: np.ndarray
+    internal_force: np.ndarray
+    pressures: np.ndarray
+    commands: np.ndarray
+    supply_power: np.ndarray
+    step_time: np.ndarray
+    flags: np.ndarray
+    fault: ActuatorFault | None
+    detected: tuple[int, str, float] | None
+    setup: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name, value in vars(self).items():
+            if isinstance(value, np.ndarray):
+                object.__setattr__(self, name, read_only(value))
+
+    def summary(self) -> dict[str, Any]:
+        """The JSON summary (issue 14): metrics after the first 0.5 s, legs counted from 0."""
+        t = self.times
+        sel = t >= SETTLE_TIME
+        err = np.degrees(self.tracking_error[sel])
+        working = [i for i in range(4) if self.fault is None or i != self.fault.leg or self.fault.kind == "sensor_bias"]
+        fr = self.realised_forces[sel][:, working]
+        fa = self.allocated_forces[sel][:, working]
+        lam = self.internal_force[sel]
+        p = self.pressures[sel]
+        signs = np.sign(fr)
+        changes = int(np.sum(signs[1:] * signs[:-1] < 0))
+        if np.all(np.isfinite(fa)):
+            rel = float(np.sqrt(np.mean((fr - fa) ** 2)) / max(np.sqrt(np.mean(fa**2)), 1e-12))
+        else:
+            rel = None
+        st = self.step_time
+        det = self.detected
+        delay = None if det is None or self.fault is None else det[2] - self.fault.time
+        return {
+            "plant": "mujoco",
+            "leg_control": self.setup.get("leg_control"),
+            "tracking_rms_deg": float(np.sqrt(np.mean(err**2))),
+            "tracking_max_deg": float(err.max()),
+            "internal_force_mean_n": float(np.mean(lam)),
+            "internal_force_max_n": float(np.max(np.abs(lam))),
+            "preload_setpoint_n": self.setup.get("preload"),
+            "min_leg_force_n": float(fr.min()),
+            "force_tracking_rel_rms": rel,
+            "pressure_min_pa": float(p.min()),
+            "pressure_max_pa": float(p.max()),
+            "force_sign_changes": changes,
+            "cavitation_legs": [int(i) for i in np.flatnonzero(self.flags[:, 0])],
+            "relief_legs": [int(i) for i in np.flatnonzero(self.flags[:, 1])],
+            "supply_power_mean_w": float(np.mean(self.supply_power[sel])),
+            "actuator_fault_leg": None if det is None else int(det[0]),
+            "actuator_fault_kind": None if det is None else det[1],
+            "actuator_fault_delay_s": None if delay is None else float(delay),
+            "real_time_factor": float((t[-1] + (t[1] - t[0] if len(t) > 1 else 0.0)) / max(st.sum(), 1e-12)),
+            "step_median_ms": float(np.median(st) * 1e3),
+            "step_p99_ms": float(np.percentile(st, 99) * 1e3),
+        }
+
+
+def run_physical(
+    trajectory: Trajectory,
+    duration: float,
+    leg_control: str = "allocation",
+    payload: float = 5.0,
+    payload_height: float = 0.25,
+    mount: str = "floor",
+    length_noise: float = 1e-4,
+    pressure_noise: float = 1e4,
+    fault: ActuatorFault | None = None,
+    control_dt: float = 1e-3,
+    mpc_dt: float = 0.01,
+    horizon: int = 20,
+    mujoco_options: MujocoOptions | None = None,
+    hydraulic_substeps: int = 2,
+    leg: HydraulicLeg | None = None,
+    gains: CascadeGains | None = None,
+    servo_gains: ServoGains | None = None,
+    solver: str = "osqp",
+    seed: int = 0,
+    robot: HydraulicShoulder | None = None,
+) -> PhysicalResult:
+    """Run a physical closed loop (see the module docstring).
+
+    Args:
+        trajectory: the reference; the plant starts at rest at its ``t = 0`` pose, holding it
+            with the forces the allocator gives for the static torque there.
+        duration: simulated time [s]. leg_control: ``"allocation"`` or ``"independent"``.
+        payload [kg], payload_height [m] (:func:`payload_body`). mount: floor | wall | ceiling.
+        length_noise [m], pressure_noise [Pa]: sensor noise. fault: an ActuatorFault or None.
+        control_dt [s], mpc_dt [s], horizon: rates and MPC horizon. mujoco_options,
+        hydraulic_substeps, leg: plant numerics and hydraulics. gains / servo_gains: controller
+        gains. solver: the MPC's QP backend. seed: noise seed.
+    """
+    if leg_control not in LEG_CONTROLS:
+        raise ControlError(f"leg_control must be one of {LEG_CONTROLS}, got {leg_control!r}")
+    if fault is not None and not isinstance(fault, ActuatorFault):
+        raise ControlError(f"fault must be an ActuatorFault or None, got {type(fault).__name__}")
+    duration = as_finite_scalar(duration, "duration", "s", ControlError)
+    if not duration > 0:
+        raise ControlError(f"duration must be > 0 [s], got {duration}")
+    robot = HydraulicShoulder() if robot is None else robot
+    leg = HydraulicLeg() if leg is None else leg
+    gains = CascadeGains() if gains is None else gains
+    dyn = PlatformDynamics(payload=payload_body(payload, payload_height), gravity=mount_gravity(mount))
+    q0 = np.asarray(trajectory.angles(0.0), dtype=float)
+    hold = ForceAllocator(robot, AllocationSpec(objective="preload", preload=gains.preload, actuators=leg.cylinder))
+    f0 = np.array(hold.solve(q0, dyn.torque(q0, np.zeros(3), np.zeros(3))).forces)
+    plant = PhysicalPlant(
+        robot,
+        dyn,
+        leg,
+        mujoco_options,
+        hydraulic_substeps,
+        q0,
+        initial_forces=f0,
+        length_noise=length_noise,
+        pressure_noise=pressure_noise,
+        seed=seed,
+    )
+    ctl: AllocationCascade | IndependentServos
+    if leg_control == "allocation":
+        mpc = TrackingMPC(robot, TrackingProblem(horizon=horizon, dt=mpc_dt, actuators=leg.cylinder), solver=solver)
+        ctl = AllocationCascade(robot, dyn, mpc, trajectory, control_dt, leg, gains, q0)
+    else:
+        ctl = IndependentServos(robot, trajectory, control_dt, leg, servo_gains)
+    K = max(1, int(round(duration / control_dt)))
+    times = np.arange(K) * control_dt
+    rec_q, rec_ref = np.empty((K, 3)), trajectory.sample(times)
+    rec_fa, rec_fr, rec_lam = np.empty((K, 4)), np.empty((K, 4)), np.empty(K)
+    rec_p, rec_u, rec_pw, rec_t = np.empty((K, 4, 2)), np.empty((K, 4)), np.empty(K), np.empty(K)
+    m = np.ascontiguousarray(robot.moving_points, dtype=np.float64)
+    a = np.ascontiguousarray(robot.base_points, dtype=np.float64)
+    injected = False
+    e_prev = 0.0
+    detected: tuple[int, str, float] | None = None
+    for k in range(K):
+        t = times[k]
+        t0 = time.perf_counter()
+        if fault is not None and not injected and t >= fault.time - 1e-12:
+            plant.apply_fault(fault)
+            injected = True
+        lm, pm = plant.measure()
+        out = ctl.update(t, lm, pm)
+        plant.advance(out.command, control_dt)
+        rec_t[k] = time.perf_counter() - t0
+        if detected is None and out.fault is not None:
+            detected = (out.fault[0], out.fault[1], float(t))
+        R = plant.body.rotation
+        rec_q[k] = so3.angles_batch(R[None])[0]
+        rec_fa[k], rec_fr[k], rec_u[k] = out.forces, plant.forces, out.command
+        rec_p[k] = plant.state[:, :2]
+        J = legs.jacobian_batch(R[None], m, a)[1]
+        n = legs.minors_null_batch(J)[1][0]
+        rec_lam[k] = float(n @ plant.forces)
+        e_now = float(plant.supply_energy.sum())
+        rec_pw[k] = (e_now - e_prev) / control_dt
+        e_prev = e_now
+    Rt = so3.rotations_batch(rec_q)
+    lim = robot.geometry.workspace_limit
+    Rr = so3.rotations_batch(np.ascontiguousarray(np.clip(rec_ref, -lim, lim)))
+    err = np.linalg.norm(so3.log_batch(Rt @ np.swapaxes(Rr, 1, 2)), axis=1)
+    setup = {
+        "leg_control": leg_control,
+        "payload_kg": float(payload),
+        "mount": mount,
+        "preload": gains.preload if leg_control == "allocation" else None,
+        "control_dt": control_dt,
+        "mpc_dt": mpc_dt if leg_control == "allocation" else None,
+        "physics_dt": plant.h,
+        "hydraulic_substeps": hydraulic_substeps,
+        "length_noise": length_noise,
+        "pressure_noise": pressure_noise,
+        "supply_pressure": leg.cylinder.supply_pressure,
+        "tank_pressure": leg.cylinder.tank_pressure,
+    }
+    return PhysicalResult(
+        times,
+        rec_q,
+        rec_ref,
+        err,
+        rec_fa,
+        rec_fr,
+        rec_lam,
+        rec_p,
+        rec_u,
+        rec_pw,
+        rec_t,
+        plant.flags.copy(),
+        fault,
+        detected,
+        setup,
+    )

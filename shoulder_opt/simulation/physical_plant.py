@@ -1,0 +1,185 @@
+"""The physical plant: MuJoCo rigid body + four legs' hydraulics + sensors + actuator faults.
+
+Per physics step ``h`` (:attr:`MujocoOptions.timestep`): the cylinder forces from the chamber
+pressures and the leg rates (:func:`shoulder_opt.hydraulics.leg_forces`) are the tendon actuator
+forces of ``mj_step`` (velocities then positions, semi-implicit Euler); then the hydraulics are
+advanced over ``h`` with the new leg rates (:func:`shoulder_opt.hydraulics.advance_legs`,
+``hydraulic_substeps`` sub-steps). The valve commands are held over a control sample.
+
+Sensors: the four leg lengths and the 8 chamber pressures, with Gaussian noise (standard
+deviations ``length_noise`` [m], ``pressure_noise`` [Pa]) and an optional pressure-sensor bias.
+
+Faults (:class:`ActuatorFault`): ``stuck`` (the leg is mechanically locked at its length),
+``limp`` (burst hose / valve open to tank: no force), ``leaking`` (large internal leakage),
+``sensor_bias`` (the piston-side pressure sensor of the leg reads ``bias`` Pa high).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from shoulder_opt._validation import as_finite_scalar
+from shoulder_opt.dynamics import PlatformDynamics
+from shoulder_opt.errors import InputError
+from shoulder_opt.hydraulics import (
+    FAULT_LEAKING,
+    FAULT_LIMP,
+    FAULT_NONE,
+    HydraulicLeg,
+    advance_legs,
+    chamber_energy,
+    leg_forces,
+)
+from shoulder_opt.kinematics import HydraulicShoulder
+from shoulder_opt.simulation.mujoco_model import MujocoOptions, MujocoShoulder
+
+__all__ = ["FAULT_KINDS", "ActuatorFault", "PhysicalPlant"]
+
+FAULT_KINDS = ("stuck", "limp", "leaking", "sensor_bias")
+_CODES = {"stuck": FAULT_NONE, "limp": FAULT_LIMP, "leaking": FAULT_LEAKING, "sensor_bias": FAULT_NONE}
+
+
+@dataclass(frozen=True)
+class ActuatorFault:
+    """Leg ``leg`` (0..3) develops fault ``kind`` (:data:`FAULT_KINDS`) at ``time`` [s];
+    ``bias`` [Pa] is the pressure-sensor offset of ``sensor_bias`` (default 1 MPa)."""
+
+    leg: int
+    kind: str
+    time: float
+    bias: float = 1.0e6
+
+    def __post_init__(self) -> None:
+        if isinstance(self.leg, bool) or not isinstance(self.leg, (int, np.integer)) or not 0 <= self.leg < 4:
+            raise InputError(f"ActuatorFault.leg must be an integer in 0..3, got {self.leg!r}")
+        if self.kind not in FAULT_KINDS:
+            raise InputError(f"ActuatorFault.kind must be one of {FAULT_KINDS}, got {self.kind!r}")
+        t = as_finite_scalar(self.time, "ActuatorFault.time", "s")
+        if t < 0:
+            raise InputError(f"ActuatorFault.time must be >= 0 [s], got {t}")
+        object.__setattr__(self, "time", t)
+        object.__setattr__(self, "bias", as_finite_scalar(self.bias, "ActuatorFault.bias", "Pa"))
+
+
+class PhysicalPlant:
+    """MuJoCo shoulder driven by the legs' hydraulics.
+
+    Args:
+        robot, dynamics: kinematics and mass properties / gravity (with the payload).
+        leg: :class:`~shoulder_opt.hydraulics.HydraulicLeg` (the same for the four legs).
+        options: :class:`~shoulder_opt.simulation.mujoco_model.MujocoOptions`.
+        hydraulic_substeps: hydraulic sub-steps per physics step (default 2).
+        angles: initial ZYX angles (3,) [rad]; the chambers start at the pressures that hold the
+            platform still there with the given ``initial_forces`` (4,) [N] (None: null pressures).
+        length_noise [m], pressure_noise [Pa]: sensor noise standard deviations. seed: noise seed.
+    """
+
+    def __init__(
+        self,
+        robot: HydraulicShoulder,
+        dynamics: PlatformDynamics,
+        leg: HydraulicLeg | None = None,
+        options: MujocoOptions | None = None,
+        hydraulic_substeps: int = 2,
+        angles: ArrayLike | None = None,
+        initial_forces: ArrayLike | None = None,
+        length_noise: float = 0.0,
+        pressure_noise: float = 0.0,
+        seed: int = 0,
+    ) -> None:
+        self.leg = HydraulicLeg() if leg is None else leg
+        if not isinstance(self.leg, HydraulicLeg):
+            raise InputError(f"leg must be a HydraulicLeg, got {type(self.leg).__name__}")
+        if isinstance(hydraulic_substeps, bool) or not isinstance(hydraulic_substeps, int) or hydraulic_substeps < 1:
+            raise InputError(f"hydraulic_substeps must be a positive integer, got {hydraulic_substeps!r}")
+        self.length_noise = as_finite_scalar(length_noise, "length_noise", "m")
+        self.pressure_noise = as_finite_scalar(pressure_noise, "pressure_noise", "Pa")
+        if self.length_noise < 0 or self.pressure_noise < 0:
+            raise InputError("length_noise and pressure_noise must be >= 0 [m, Pa]")
+        self.robot, self.dynamics = robot, dynamics
+        self.body = MujocoShoulder(robot, dynamics, options, angles)
+        self.h = self.body.timestep
+        self.substeps = hydraulic_substeps
+        self.params = self.leg.parameter_table()
+        self.state = self.leg.initial_state()
+        if initial_forces is not None:
+            self.set_forces_at_rest(initial_forces)
+        self.faults = np.zeros(4, dtype=np.int64)
+        self.flags = np.zeros((4, 2), dtype=np.int64)
+        self.supply_energy = np.zeros(4)
+        self.forces = np.zeros(4)  # cylinder forces applied over the last physics step [N]
+        self.sensor_bias = np.zeros((4, 2))
+        self.stuck: int | None = None
+        self.time = 0.0
+        self._rng = np.random.default_rng(seed)
+        self._rates = np.zeros(4)
+        self._lengths = self.body.lengths
+        # compile / load the kernels now
+        leg_forces(self.params, self.state, self._rates, self.forces)
+        chamber_energy(self.params, self.state, self._lengths)
+
+    def set_forces_at_rest(self, forces: ArrayLike) -> None:
+        """Chamber pressures giving ``forces`` (4,) [N] at rest around the null pressure level:
+        ``p_A A_p - p_B A_a = f`` with ``p_A A_p + p_B A_a`` at its null value."""
+        f = np.asarray(forces, dtype=float).reshape(4)
+        c = self.leg.cylinder
+        p0 = self.leg.null_pressures()[0]
+        s = p0 * (c.piston_area + c.annulus_area)
+        self.state[:, 0] = (s + f) / (2 * c.piston_area)
+        self.state[:, 1] = (s - f) / (2 * c.annulus_area)
+        self.state[:, 2:] = 0.0
+
+    # -------------------------------------------------------------- faults
+    def apply_fault(self, fault: ActuatorFault) -> None:
+        """Start ``fault`` now."""
+        i = fault.leg
+        if fault.kind == "stuck":
+            self.body.lock_leg(i)
+            self.stuck = i
+        elif fault.kind == "sensor_bias":
+            self.sensor_bias[i, 0] = fault.bias
+        else:
+            self.faults[i] = _CODES[fault.kind]
+
+    # -------------------------------------------------------------- sensors
+    @property
+    def lengths(self) -> np.ndarray:
+        """True leg lengths (4,) [m]."""
+        return self.body.data.ten_length.copy()
+
+    @property
+    def pressures(self) -> np.ndarray:
+        """True chamber pressures (4, 2) [Pa]: ``[:, 0]`` piston side, ``[:, 1]`` rod side."""
+        return self.state[:, :2].copy()
+
+    def measure(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(lengths (4,) [m], pressures (4, 2) [Pa])`` as the sensors read them (noise, bias)."""
+        lm = self.body.data.ten_length + (self._rng.normal(0.0, self.length_noise, 4) if self.length_noise else 0.0)
+        pm = self.state[:, :2] + self.sensor_bias
+        if self.pressure_noise:
+            pm = pm + self._rng.normal(0.0, self.pressure_noise, (4, 2))
+        return np.array(lm), np.array(pm)
+
+    # -------------------------------------------------------------- stepping
+    def advance(self, command: np.ndarray, duration: float) -> None:
+        """Hold the valve commands (4,) [1] for ``duration`` [s] (``round(duration / h)`` physics steps)."""
+        n = max(1, round(duration / self.h))
+        d = self.body.data
+        body = self.body
+        P, S, F = self.params, self.state, self.forces
+        for _ in range(n):
+            leg_forces(P, S, d.ten_velocity, F)
+            d.ctrl[:] = F
+            lengths = d.ten_length.copy()
+            body.step()
+            advance_legs(P, S, command, lengths, d.ten_velocity, self.h, self.substeps, self.faults, self.flags,
+                         self.supply_energy)
+        self.time += n * self.h
+
+    def energy(self) -> float:
+        """Mechanical (kinetic + gravity) plus stored fluid energy [J] (see :func:`chamber_energy`)."""
+        pot, kin = self.body.energy()
+        return pot + kin + chamber_energy(self.params, self.state, self.body.data.ten_length)
