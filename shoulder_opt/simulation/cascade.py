@@ -336,8 +336,8 @@ class AllocationCascade:
                 kind = "stuck" if abs(rates[i]) < g.stuck_rate else "sensor_bias"
                 candidate = (i, kind)
         self._count[0] = self._count[0] + 1 if candidate is not None else 0
-        worst = int(np.argmax(np.abs(self.force_residual)))
-        limp = abs(self.force_residual[worst]) > g.force_threshold
+        worst = int(np.argmax(self.force_residual))  # the leg that falls short of its set-point most
+        limp = self.force_residual[worst] > g.force_threshold
         self._count[1] = self._count[1] + 1 if limp else 0
         leak = int(np.argmax(np.abs(self.leak_residual)))
         leaking = abs(self.leak_residual[leak]) > g.leak_threshold

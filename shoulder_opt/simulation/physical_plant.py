@@ -175,8 +175,18 @@ class PhysicalPlant:
             d.ctrl[:] = F
             lengths = d.ten_length.copy()
             body.step()
-            advance_legs(P, S, command, lengths, d.ten_velocity, self.h, self.substeps, self.faults, self.flags,
-                         self.supply_energy)
+            advance_legs(
+                P,
+                S,
+                command,
+                lengths,
+                d.ten_velocity,
+                self.h,
+                self.substeps,
+                self.faults,
+                self.flags,
+                self.supply_energy,
+            )
         self.time += n * self.h
 
     def energy(self) -> float:

@@ -1,0 +1,105 @@
+"""The physical plant (MuJoCo + hydraulics) and its controllers: energy, convergence, holding a
+payload, fault detection, argument checks. Short seeded runs."""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco")
+
+from shoulder_opt.allocation import AllocationSpec, ForceAllocator  # noqa: E402
+from shoulder_opt.dynamics import PlatformDynamics  # noqa: E402
+from shoulder_opt.errors import ControlError, InputError  # noqa: E402
+from shoulder_opt.hydraulics import HydraulicLeg  # noqa: E402
+from shoulder_opt.kinematics import HydraulicShoulder  # noqa: E402
+from shoulder_opt.simulation.mujoco_model import MujocoOptions, mount_gravity  # noqa: E402
+from shoulder_opt.simulation.physical import payload_body, run_physical  # noqa: E402
+from shoulder_opt.simulation.physical_plant import ActuatorFault, PhysicalPlant  # noqa: E402
+from shoulder_opt.trajectories import MinimumJerkTrajectory  # noqa: E402
+
+ROBOT = HydraulicShoulder()
+POSE = np.radians([10.0, -8.0, 5.0])
+
+
+def closed_valve_plant(timestep=2.5e-4, substeps=2, friction=True):
+    leg = HydraulicLeg(
+        underlap=0.0,
+        leakage=0.0,
+        viscous_friction=200.0 if friction else 0.0,
+        coulomb_friction=20.0 if friction else 0.0,
+    )
+    dyn = PlatformDynamics(payload=payload_body(5.0), gravity=mount_gravity("floor"))
+    f0 = ForceAllocator(ROBOT, AllocationSpec(objective="preload", preload=200.0)).solve(
+        POSE, dyn.torque(POSE, np.zeros(3), np.zeros(3))
+    )
+    p = PhysicalPlant(
+        ROBOT, dyn, leg, MujocoOptions(timestep=timestep), substeps, angles=POSE, initial_forces=f0.forces
+    )
+    p.body.set_state(POSE, np.array([0.1, -0.05, 0.1]))  # oscillates on the hydraulic springs
+    return p
+
+
+def test_no_energy_gain_with_closed_valves():
+    p = closed_valve_plant()
+    e = [p.energy()]
+    for _ in range(100):
+        p.advance(np.zeros(4), 1e-3)
+        e.append(p.energy())
+    e = np.array(e)
+    assert not p.flags.any()  # no chamber reached tank or supply pressure (the energy formula holds)
+    # friction only takes energy out; the semi-implicit coupling adds none beyond round-off of the stored energy
+    assert np.all(np.diff(e) <= 1e-9 * np.abs(e).max())
+    assert e[-1] < e[0] - 1e-3
+
+
+def test_step_halving_converges():
+    """Halving the physics step (and with it the hydraulic sub-step), open loop, 50 ms after a
+    valve step: first-order convergence; from the default 0.25 ms to 0.125 ms the pose changes by
+    < 1e-3 rad (docs/physical_plant.md), the next halving by half of that."""
+    out = []
+    for ts in (2.5e-4, 1.25e-4, 6.25e-5):
+        p = closed_valve_plant(timestep=ts)
+        for k in range(50):
+            p.advance(np.array([0.05, -0.05, 0.05, -0.05]) if k > 5 else np.zeros(4), 1e-3)
+        out.append((p.body.angles, p.pressures.ravel()))
+    d1 = [np.abs(out[1][j] - out[0][j]).max() for j in (0, 1)]
+    d2 = [np.abs(out[2][j] - out[1][j]).max() for j in (0, 1)]
+    assert d1[0] < 1e-3 and d2[0] < 0.6 * d1[0]  # angles [rad]
+    assert d2[1] < 0.6 * d1[1]  # pressures [Pa]
+
+
+def test_cascade_holds_a_payload():
+    traj = MinimumJerkTrajectory(POSE, POSE, 1.0)
+    res = run_physical(traj, 0.8, payload=5.0, length_noise=1e-4, pressure_noise=1e4, seed=1)
+    s = res.summary()
+    assert s["tracking_max_deg"] < 0.25
+    assert s["force_tracking_rel_rms"] < 0.1
+    assert s["force_sign_changes"] == 0
+    assert s["min_leg_force_n"] > 0.5 * s["preload_setpoint_n"]
+    assert 0.5e6 < s["pressure_min_pa"] and s["pressure_max_pa"] < 7e6
+    assert s["actuator_fault_leg"] is None
+
+
+def test_sensor_bias_is_detected_and_isolated():
+    traj = MinimumJerkTrajectory(POSE, POSE, 1.0)
+    res = run_physical(traj, 0.7, fault=ActuatorFault(1, "sensor_bias", 0.5), seed=2)
+    s = res.summary()
+    assert s["actuator_fault_leg"] == 1 and s["actuator_fault_kind"] == "sensor_bias"
+    assert 0 <= s["actuator_fault_delay_s"] <= 0.05
+
+
+def test_bad_arguments():
+    with pytest.raises(InputError):
+        payload_body(-1.0)
+    with pytest.raises(InputError):
+        payload_body(500.0)
+    with pytest.raises(InputError):
+        payload_body(5.0, height=3.0)
+    with pytest.raises(InputError):
+        ActuatorFault(4, "stuck", 1.0)
+    with pytest.raises(InputError):
+        ActuatorFault(1, "melted", 1.0)
+    traj = MinimumJerkTrajectory(POSE, POSE, 1.0)
+    with pytest.raises(ControlError):
+        run_physical(traj, 0.1, leg_control="fuzzy")
+    with pytest.raises(InputError):
+        run_physical(traj, 0.1, mount="roof")
