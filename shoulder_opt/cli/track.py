@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from shoulder_opt.cli import physical
 from shoulder_opt.cli.commands import HELP
 from shoulder_opt.cli.legs import LEG_HELP, leg_number, library_leg
 from shoulder_opt.errors import ControlError
@@ -77,6 +78,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--allow-outside", action="store_true", help="accept a reference leaving the workspace (clipped)")
     p.add_argument("--seed", type=int, default=0, help="random seed of the sensor noise (default 0)")
     p.add_argument("--out", default=None, metavar="DIR", help="write PNG plots there (default: no plots)")
+    physical.add_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -97,6 +99,8 @@ def make_trajectory(name: str, amplitude_deg: float, period: float, allow_outsid
 def run(args: argparse.Namespace) -> int:
     robot = HydraulicShoulder()
     traj = make_trajectory(args.trajectory, args.amplitude, args.period, args.allow_outside)
+    if getattr(args, "plant", "kinematic") == "mujoco":
+        return physical.run(args, traj)
     problem = TrackingProblem(horizon=args.horizon, dt=args.dt, leg_rate_limit=args.leg_rate_limit)
     ctl: TrackingMPC | NonlinearMPC
     if args.controller == "qp":
