@@ -33,7 +33,7 @@ Halving the sub-step changes the result by less than the stated tolerance (tests
 ``docs/physical_plant.md``).
 
 Default numbers are ILLUSTRATIVE (a small industrial servo cylinder: 1 GPa effective bulk modulus
-with hoses, 20 cm^3 dead volume per side, 100 Hz valve, 3.5 MPa rated drop per land).
+with hoses, 20 cm^3 dead volume per side, 250 Hz valve, 3.5 MPa rated drop per land).
 """
 
 from __future__ import annotations
@@ -111,7 +111,8 @@ class HydraulicLeg:
         rated_pressure_drop: ``dp_n`` per land at which the valve passes ``rated_flow`` [Pa] (default 3.5e6).
         transition_pressure: ``dp_tr`` of the orifice law's laminar transition [Pa] (> 0, default 1e4).
         underlap: valve underlap ``u0`` [1 of full spool stroke] (>= 0, default 0.01).
-        valve_bandwidth: spool bandwidth [Hz] (> 0, default 100).
+        valve_bandwidth: spool bandwidth [Hz] (> 0, default 250: a high-response servo valve; with
+            100 Hz the default cascade gains are unstable, docs/physical_plant.md).
         valve_damping: spool damping ratio ``zeta`` [1] (second order; > 0, default 0.7).
         valve_order: 1 or 2 (default 2).
         leakage: internal leakage coefficient ``C_L`` [m^3/(s Pa)] (>= 0, default 1e-13).
@@ -135,7 +136,7 @@ class HydraulicLeg:
     rated_pressure_drop: float = 3.5e6
     transition_pressure: float = 1.0e4
     underlap: float = 0.01
-    valve_bandwidth: float = 100.0
+    valve_bandwidth: float = 250.0
     valve_damping: float = 0.7
     valve_order: int = 2
     leakage: float = 1.0e-13

@@ -83,15 +83,18 @@ class CascadeGains:
         leak_threshold: continuity residual that flags a leaking cylinder [m^3/s].
         confirm_time: a residual must stay above its threshold this long [s].
         stuck_rate: a leg slower than this [m/s] while its row fits the residual is locked.
-        feedforward: leg rate of the flow feed-forward ``Q_ff = A ldot``: ``"planned"``
-            (``J omega_d``, the default) or ``"measured"`` (``J omega`` of the observer).
+        feedforward: leg rate of the flow feed-forward ``Q = A ldot``: ``"measured"`` (``J omega``
+            of the observer, the default) or ``"planned"`` (``J omega_d``).
+        continuity: the allocator's weight on ``|f - f_prev|^2`` [1] (>= 0; smooths active-set switches).
+        replan_distance: the MPC plans from the desired pose ``R_d``; when ``R_d`` and the
+            estimate are further apart than this [rad], ``R_d`` restarts from the estimate.
     """
 
-    attitude_bandwidth: float = 25.0
+    attitude_bandwidth: float = 80.0
     attitude_damping: float = 0.9
-    force_bandwidth: float = 100.0
+    force_bandwidth: float = 300.0
     force_integral: float = 30.0
-    observer_bandwidth: float = 150.0
+    observer_bandwidth: float = 100.0
     preload: float = 200.0
     momentum_bandwidth: float = 100.0
     torque_threshold: float = 4.0
@@ -99,7 +102,9 @@ class CascadeGains:
     leak_threshold: float = 1.5e-5
     confirm_time: float = 0.005
     stuck_rate: float = 0.004
-    feedforward: str = "planned"
+    feedforward: str = "measured"
+    continuity: float = 0.0
+    replan_distance: float = 0.035
 
     def __post_init__(self) -> None:
         if self.feedforward not in ("planned", "measured"):
@@ -117,9 +122,14 @@ class CascadeGains:
             "leak_threshold": "m^3/s",
             "confirm_time": "s",
             "stuck_rate": "m/s",
+            "replan_distance": "rad",
         }
         for name, unit in units.items():
             object.__setattr__(self, name, _positive(getattr(self, name), f"CascadeGains.{name}", unit))
+        rho = float(self.continuity)
+        if not (rho >= 0 and math.isfinite(rho)):
+            raise ControlError(f"CascadeGains.continuity must be finite and >= 0 [1], got {self.continuity!r}")
+        object.__setattr__(self, "continuity", rho)
 
 
 @dataclass(frozen=True)
@@ -160,6 +170,9 @@ class _Legs:
         self.row = leg.row()
         self.Ap, self.Aa = self.row[P_AP], self.row[P_AA]
         self.ps, self.pt, self.K = self.row[P_PS], self.row[P_PT], self.row[P_KV]
+        w = 2 * math.pi * leg.valve_bandwidth
+        #: effective delay of the spool [s]: 2 zeta / w (second order) or 1 / w (first order)
+        self.lag = 2 * leg.valve_damping / w if leg.valve_order == 2 else 1.0 / w
 
     def spool_for_flow(self, q: float, pA: float, pB: float) -> float:
         """Spool position passing the flow ``q`` [m^3/s] into chamber A (q > 0) or out of it
@@ -168,15 +181,40 @@ class _Legs:
             return q / (self.K * math.sqrt(max(self.ps - pA, _MIN_DP)))
         return q * (self.Aa / self.Ap) / (self.K * math.sqrt(max(self.ps - pB, _MIN_DP)))
 
-    def force_gain(self, length: float, pA: float, pB: float, sign: float) -> float:
-        """``G = d fdot / d x_v`` [N/s] at the current volumes and pressures, for opening towards ``sign``."""
-        VA, VB = self.leg.volumes(length)
-        beta = self.leg.bulk_modulus
-        if sign >= 0:
-            dA, dB = max(self.ps - pA, _MIN_DP), max(pB - self.pt, _MIN_DP)
+    def spool_for_force(self, force: float, rate: float) -> float:
+        """Spool position at which the leg moving at ``rate`` [m/s] develops ``force`` [N] in steady
+        flow: ``Q = A ldot`` through both lands (meter-in and meter-out), ``K x sqrt(dp)`` each,
+        and ``p_A A_p - p_B A_a = force`` (underlap neglected). Extending: ``p_A = p_s - A_p^2 c``,
+        ``p_B = p_t + A_a^2 c`` with ``c = (ldot / (K x))^2 = (p_s A_p - p_t A_a - f) / (A_p^3 + A_a^3)``;
+        retracting: ``p_A = p_t + A_p^2 c``, ``p_B = p_s - A_a^2 c``, ``c = (f - p_t A_p + p_s A_a) / (A_p^3 + A_a^3)``.
+        The force is clipped 5 % inside what the cylinder can do at that rate."""
+        Ap, Aa, ps, pt = self.Ap, self.Aa, self.ps, self.pt
+        den = Ap**3 + Aa**3
+        if rate >= 0:
+            c = (ps * Ap - pt * Aa - force) / den
+            c_min = 0.05 * (ps * Ap - pt * Aa + ps * Aa - pt * Ap) / den
         else:
-            dA, dB = max(pA - self.pt, _MIN_DP), max(self.ps - pB, _MIN_DP)
-        return beta * self.K * (self.Ap * math.sqrt(dA) / VA + self.Aa * math.sqrt(dB) / VB)
+            c = (force - pt * Ap + ps * Aa) / den
+            c_min = 0.05 * (ps * Ap - pt * Aa + ps * Aa - pt * Ap) / den
+        return rate / (self.K * math.sqrt(max(c, c_min)))
+
+    def force_gain(self, length: float, pA: float, pB: float, spool: float) -> float:
+        """``G = d fdot / d x_v`` [N/s] at the current volumes and pressures, at the spool operating
+        point ``spool`` [1] (which lands are open: PA/BT for ``spool > u0``, AT/PB below ``-u0``,
+        all four inside the underlap)."""
+        VA, VB = self.leg.volumes(length)
+        beta, u0 = self.leg.bulk_modulus, self.leg.underlap
+        pos = (
+            self.Ap * math.sqrt(max(self.ps - pA, _MIN_DP)) / VA + self.Aa * math.sqrt(max(pB - self.pt, _MIN_DP)) / VB
+        )
+        neg = (
+            self.Ap * math.sqrt(max(pA - self.pt, _MIN_DP)) / VA + self.Aa * math.sqrt(max(self.ps - pB, _MIN_DP)) / VB
+        )
+        if spool > u0:
+            return beta * self.K * pos
+        if spool < -u0:
+            return beta * self.K * neg
+        return beta * self.K * (pos + neg)
 
     def friction(self, rate: float) -> float:
         r = self.row
@@ -252,8 +290,13 @@ class AllocationCascade:
         self.observer = _Observer(robot, q0, self.dt, g.observer_bandwidth)
         cyl = self.legs.leg.cylinder
         self._specs = {
-            None: AllocationSpec(objective="preload", preload=g.preload, actuators=cyl),
-            **{i: AllocationSpec(objective="preload", preload=g.preload, actuators=cyl, failed=[i]) for i in range(4)},
+            None: AllocationSpec(objective="preload", preload=g.preload, actuators=cyl, continuity=g.continuity),
+            **{
+                i: AllocationSpec(
+                    objective="preload", preload=g.preload, actuators=cyl, failed=[i], continuity=g.continuity
+                )
+                for i in range(4)
+            },
         }
         self.allocators = {k: ForceAllocator(robot, s) for k, s in self._specs.items()}
         self.k_R = g.attitude_bandwidth**2
@@ -262,7 +305,6 @@ class AllocationCascade:
         self.alpha_cmd = np.zeros(3)
         self.alpha_ff = np.zeros(3)  # the observer's prediction input [rad/s^2]
         self.plan = np.zeros((2, 3))
-        self.plan_R0 = self.observer.R.copy()
         self.R_d = self.observer.R.copy()
         self.mpc_status = "none"
         self.forces_prev: np.ndarray | None = None
@@ -376,17 +418,21 @@ class AllocationCascade:
         self.alpha_ff = np.linalg.solve(Iw, ob.J.T @ self._f_meas + tau_g - np.cross(ob.omega, Iw @ ob.omega))
         if self.detect:
             self._monitor(t, pressures, rates, lengths)
-        # MPC at its own rate
+        # MPC at its own rate, planning from the desired pose (the inner loops close the loop on
+        # the measurement; R_d restarts from the estimate when the two drift apart, e.g. a fault)
         if self.k % self.mpc_every == 0:
+            drift = float(np.linalg.norm(so3.log_batch((self.R_d @ ob.R.T)[None])[0]))
+            if drift > g.replan_distance:
+                self.R_d = ob.R.copy()
+                self.mpc.reset()
             ref = self.trajectory.horizon(t, self.mpc.dt, self.mpc.horizon)
-            s = self.mpc.step(angles, ref)
+            s = self.mpc.step(so3.angles_batch(self.R_d[None])[0], ref)
             self.mpc_status = str(s.status)
             plan = np.asarray(s.predicted_omega, dtype=float)
             self.plan = plan[:2] if len(plan) >= 2 else np.vstack((plan[:1], plan[:1]))
-            self.plan_R0 = ob.R.copy()
-            self.R_d = ob.R.copy()
-            self._tk = t
-        s_frac = (self.k % self.mpc_every) / self.mpc_every
+        # omega_d: linear through the plan, centred so that its mean over the MPC sample is omega_0
+        # (the MPC's discrete model R_{k+1} = exp(omega_k dt_mpc) R_k)
+        s_frac = (self.k % self.mpc_every + 0.5) / self.mpc_every - 0.5
         w_d = self.plan[0] + (self.plan[1] - self.plan[0]) * s_frac
         a_d = (self.plan[1] - self.plan[0]) / self.mpc.dt
         e_R = so3.log_batch((self.R_d @ ob.R.T)[None])[0]
@@ -405,13 +451,16 @@ class AllocationCascade:
         self.forces_prev = f_d
         # per-leg force control with flow feed-forward
         L = self.legs
-        ld_d = rates if g.feedforward == "measured" else ob.J @ w_d
+        # the leg rate the flow must match, predicted over the valve's lag (spool + half a sample)
+        lead = L.lag + 0.5 * dt
+        w_ff = (ob.omega if g.feedforward == "measured" else w_d) + self.alpha_cmd * lead
+        ld_d = ob.J @ w_ff
         u = np.empty(4)
         for i in range(4):
             pA, pB = pressures[i, 0], pressures[i, 1]
-            x_ff = L.spool_for_flow(L.Ap * ld_d[i], pA, pB)
+            x_ff = L.spool_for_force(f_d[i], ld_d[i])
             err = f_d[i] - self._f_meas[i]
-            G = L.force_gain(lengths[i], pA, pB, 1.0 if err >= 0 else -1.0)
+            G = L.force_gain(lengths[i], pA, pB, x_ff)
             self._f_int[i] = min(max(self._f_int[i] + err * dt, -self._int_max), self._int_max)
             u[i] = x_ff + g.force_bandwidth / G * (err + g.force_integral * self._f_int[i])
         np.clip(u, -1.0, 1.0, out=u)

@@ -151,6 +151,7 @@ def run_physical(
     solver: str = "osqp",
     seed: int = 0,
     robot: HydraulicShoulder | None = None,
+    detect_faults: bool = True,
 ) -> PhysicalResult:
     """Run a physical closed loop (see the module docstring).
 
@@ -162,7 +163,8 @@ def run_physical(
         length_noise [m], pressure_noise [Pa]: sensor noise. fault: an ActuatorFault or None.
         control_dt [s], mpc_dt [s], horizon: rates and MPC horizon. mujoco_options,
         hydraulic_substeps, leg: plant numerics and hydraulics. gains / servo_gains: controller
-        gains. solver: the MPC's QP backend. seed: noise seed.
+        gains. solver: the MPC's QP backend. seed: noise seed. detect_faults: run the cascade's
+        fault monitor (default True).
     """
     if leg_control not in LEG_CONTROLS:
         raise ControlError(f"leg_control must be one of {LEG_CONTROLS}, got {leg_control!r}")
@@ -193,7 +195,7 @@ def run_physical(
     ctl: AllocationCascade | IndependentServos
     if leg_control == "allocation":
         mpc = TrackingMPC(robot, TrackingProblem(horizon=horizon, dt=mpc_dt, actuators=leg.cylinder), solver=solver)
-        ctl = AllocationCascade(robot, dyn, mpc, trajectory, control_dt, leg, gains, q0)
+        ctl = AllocationCascade(robot, dyn, mpc, trajectory, control_dt, leg, gains, q0, detect_faults)
     else:
         ctl = IndependentServos(robot, trajectory, control_dt, leg, servo_gains)
     K = max(1, int(round(duration / control_dt)))

@@ -1,0 +1,113 @@
+"""Issue-14 scenarios on the physical plant (MuJoCo + hydraulics): figure-eight 20 deg, 4 s period,
+5 kg payload 0.25 m above C, floor mount, 0.1 mm length noise, 10 kPa pressure noise.
+
+Runs the allocation cascade and the independent servos side by side, a stuck and a limp leg at
+1 s, and a hold with each fault kind; prints a table and writes the JSON summaries.
+
+    python examples/physical_scenarios.py [--duration 4] [--out results_dir]
+
+(needs ``pip install "shoulder_opt[physics]"``; about 4-15 s of wall time per simulated second.)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import minimize
+
+from shoulder_opt import so3
+from shoulder_opt.kinematics import HydraulicShoulder
+from shoulder_opt.simulation.physical import run_physical
+from shoulder_opt.simulation.physical_plant import ActuatorFault
+from shoulder_opt.trajectories import FigureEightTrajectory, MinimumJerkTrajectory
+
+KEYS = (
+    "tracking_rms_deg",
+    "tracking_max_deg",
+    "internal_force_mean_n",
+    "internal_force_max_n",
+    "min_leg_force_n",
+    "force_tracking_rel_rms",
+    "pressure_min_pa",
+    "pressure_max_pa",
+    "force_sign_changes",
+    "supply_power_mean_w",
+    "actuator_fault_leg",
+    "actuator_fault_kind",
+    "actuator_fault_delay_s",
+    "real_time_factor",
+    "step_median_ms",
+    "step_p99_ms",
+)
+
+
+def stuck_bound(robot: HydraulicShoulder, reference: np.ndarray, leg: int, length: float) -> np.ndarray:
+    """Smallest SO(3) distance [rad] from each reference pose to the poses with ``l_leg = length``
+    (the best a leg locked at ``length`` allows), by constrained minimisation (SLSQP)."""
+    out = np.empty(len(reference))
+    x = reference[0].copy()
+    for k, q in enumerate(reference):
+        Rr = so3.rotation_from_angles(q)
+
+        def dist(a, Rr=Rr):
+            return float(np.sum(so3.log(so3.rotation_from_angles(a) @ Rr.T) ** 2))
+
+        con = {"type": "eq", "fun": lambda a: robot.inverse_kinematics(a)[leg] - length}
+        r = minimize(dist, x, constraints=[con], method="SLSQP", options={"ftol": 1e-12, "maxiter": 100})
+        x = r.x
+        out[k] = math.sqrt(max(r.fun, 0.0))
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=4.0, help="simulated time per run [s]")
+    ap.add_argument("--out", default=None, help="directory for the JSON summaries")
+    args = ap.parse_args()
+    traj = FigureEightTrajectory(math.radians(20.0), 4.0, workspace_limit=math.pi / 6)
+    q_hold = np.radians([10.0, -8.0, 5.0])
+    hold = MinimumJerkTrajectory(q_hold, q_hold, 1.0)
+    runs = {
+        "allocation": dict(trajectory=traj),
+        "independent": dict(trajectory=traj, leg_control="independent"),
+        "allocation_stuck_leg2": dict(trajectory=traj, fault=ActuatorFault(1, "stuck", 1.0)),
+        "allocation_limp_leg2": dict(trajectory=traj, fault=ActuatorFault(1, "limp", 1.0)),
+        "hold": dict(trajectory=hold),
+        "hold_limp_leg2": dict(trajectory=hold, fault=ActuatorFault(1, "limp", 0.5)),
+        "hold_leaking_leg2": dict(trajectory=hold, fault=ActuatorFault(1, "leaking", 0.5)),
+        "hold_bias_leg2": dict(trajectory=hold, fault=ActuatorFault(1, "sensor_bias", 0.5)),
+    }
+    robot = HydraulicShoulder()
+    results = {}
+    for name, kw in runs.items():
+        dur = args.duration if "hold" not in name else min(args.duration, 1.5)
+        res = run_physical(duration=dur, payload=5.0, mount="floor", length_noise=1e-4, pressure_noise=1e4, **kw)
+        s = res.summary()
+        if name == "allocation_stuck_leg2":
+            k1 = int(round(1.0 / (res.times[1] - res.times[0])))
+            locked = robot.inverse_kinematics(res.angles[k1])[1]
+            sel = slice(k1, None, 50)
+            bound = stuck_bound(robot, np.clip(res.reference[sel], -math.pi / 6, math.pi / 6), 1, locked)
+            hold_err = np.linalg.norm(
+                so3.log_batch(
+                    so3.rotations_batch(np.repeat(res.angles[k1][None], len(bound), 0))
+                    @ np.swapaxes(so3.rotations_batch(np.ascontiguousarray(res.reference[sel])), 1, 2)
+                ),
+                axis=1,
+            )
+            err = res.tracking_error[sel]
+            s["stuck_excess_over_bound_max_deg"] = float(np.degrees((err - bound).max()))
+            s["stuck_worse_than_holding_max_deg"] = float(np.degrees((err - hold_err).max()))
+        results[name] = s
+        print(name, {k: (round(v, 4) if isinstance(v, float) else v) for k, v in s.items() if k in KEYS or "stuck_" in k})
+    if args.out:
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+        (Path(args.out) / "physical_scenarios.json").write_text(json.dumps(results, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
