@@ -79,10 +79,13 @@ class CascadeGains:
         preload: allocator preload set-point [N] (every working leg pushes at least this).
         momentum_bandwidth: ``k_o`` of the momentum residual [1/s].
         torque_threshold: momentum residual that flags a locked leg / sensor bias [N m].
-        force_threshold: force residual that flags a limp leg [N].
+        force_threshold: force residual that flags a limp leg [N] (with both of its chambers
+            below 15 % of supply pressure).
         leak_threshold: continuity residual that flags a leaking cylinder [m^3/s].
         confirm_time: a residual must stay above its threshold this long [s].
-        stuck_rate: a leg slower than this [m/s] while its row fits the residual is locked.
+        stuck_window: window [s] over which a leg whose row fits the torque residual is checked for
+            motion: it is locked if the plan moved it more than ``stuck_motion`` [m] and it moved
+            less than a third of that; a sensor bias if it moved with the plan (or the plan did not move it).
         feedforward: leg rate of the flow feed-forward ``Q = A ldot``: ``"measured"`` (``J omega``
             of the observer, the default) or ``"planned"`` (``J omega_d``).
         continuity: the allocator's weight on ``|f - f_prev|^2`` [1] (>= 0; smooths active-set switches).
@@ -101,7 +104,8 @@ class CascadeGains:
     force_threshold: float = 120.0
     leak_threshold: float = 1.5e-5
     confirm_time: float = 0.005
-    stuck_rate: float = 0.004
+    stuck_window: float = 0.008
+    stuck_motion: float = 0.5e-3
     feedforward: str = "measured"
     continuity: float = 0.0
     replan_distance: float = 0.035
@@ -121,7 +125,8 @@ class CascadeGains:
             "force_threshold": "N",
             "leak_threshold": "m^3/s",
             "confirm_time": "s",
-            "stuck_rate": "m/s",
+            "stuck_window": "s",
+            "stuck_motion": "m",
             "replan_distance": "rad",
         }
         for name, unit in units.items():
@@ -318,6 +323,8 @@ class AllocationCascade:
         self.leak_residual = np.zeros(4)
         self.bias = np.zeros(4)
         self._count = np.zeros(3, dtype=int)
+        self._pending: list | None = None  # [leg, onset time, length at onset, planned motion since]
+        self._plan_rate = np.zeros(4)  # planned leg rates of the last sample [m/s]
         self._prev_p: np.ndarray | None = None
         self._spool = np.zeros(4)
         self._f_meas = np.zeros(4)
@@ -370,16 +377,32 @@ class AllocationCascade:
         rn = float(np.linalg.norm(r))
         J = ob.J
         candidate: tuple[int, str] | None = None
-        # torque residual along one leg's row: locked leg or biased sensor
+        # torque residual along one leg's row: a locked leg or a biased sensor. Which one is
+        # decided over the next `stuck_window`: a locked leg does not move although the plan moves it
         if rn > g.torque_threshold:
             fits = [np.linalg.norm(r - J[i] * (J[i] @ r) / (J[i] @ J[i])) / rn for i in range(4)]
             i = int(np.argmin(fits))
-            if fits[i] < 0.35:
-                kind = "stuck" if abs(rates[i]) < g.stuck_rate else "sensor_bias"
-                candidate = (i, kind)
-        self._count[0] = self._count[0] + 1 if candidate is not None else 0
-        worst = int(np.argmax(self.force_residual))  # the leg that falls short of its set-point most
-        limp = self.force_residual[worst] > g.force_threshold
+            if self._pending is not None:
+                candidate = (self._pending[0], "pending")  # keep the leg isolated at the onset
+            elif fits[i] < 0.35:
+                self._pending = [i, t, float(lengths[i]), 0.0]
+                candidate = (i, "pending")
+        if candidate is None:
+            self._pending = None
+        elif self._pending is not None:
+            i = self._pending[0]
+            self._pending[3] += float(self._plan_rate[i]) * dt
+            if t - self._pending[1] >= g.stuck_window:
+                moved, planned = abs(float(lengths[i]) - self._pending[2]), abs(self._pending[3])
+                if planned > g.stuck_motion and moved < 0.35 * planned:
+                    candidate = (i, "stuck")
+                elif planned <= g.stuck_motion or moved > 0.6 * planned:
+                    candidate = (i, "sensor_bias")
+        # limp: a leg falls short of its set-point with both chambers near tank (burst / open to tank)
+        low = np.max(p, axis=1) < 0.15 * self.legs.ps
+        short = np.where(low, self.force_residual, -np.inf)
+        worst = int(np.argmax(short))
+        limp = bool(short[worst] > g.force_threshold)
         self._count[1] = self._count[1] + 1 if limp else 0
         leak = int(np.argmax(np.abs(self.leak_residual)))
         leaking = abs(self.leak_residual[leak]) > g.leak_threshold
@@ -387,10 +410,11 @@ class AllocationCascade:
         found: tuple[int, str] | None = None
         if self._count[1] >= n_conf:
             found = (worst, "limp")
-        elif self._count[2] >= n_conf:
+        elif candidate is not None:
+            if candidate[1] != "pending":
+                found = candidate
+        elif self._count[2] >= n_conf and rn < 0.5 * g.torque_threshold:  # a leak explains no torque residual
             found = (leak, "leaking")
-        elif self._count[0] >= n_conf and candidate is not None:
-            found = candidate
         if found is None:
             return
         self.fault, self.fault_time = found, t
@@ -402,6 +426,7 @@ class AllocationCascade:
         else:
             self.mpc.set_leg_failure(i, "stuck" if kind == "stuck" else "limp")
             self.mpc.reset()
+            self.R_d = ob.R.copy()  # re-plan from where the platform is
 
     # ------------------------------------------------------------------ step
     def update(self, t: float, lengths: np.ndarray, pressures: np.ndarray) -> ControlOutput:
@@ -415,7 +440,13 @@ class AllocationCascade:
         dyn = self.dynamics
         Iw = ob.R @ dyn.inertia_body @ ob.R.T
         tau_g = np.cross(ob.R @ dyn.first_moment, dyn.gravity)
-        self.alpha_ff = np.linalg.solve(Iw, ob.J.T @ self._f_meas + tau_g - np.cross(ob.omega, Iw @ ob.omega))
+        f_pred = self._f_meas.copy()
+        if self.fault is not None and self.fault[1] in ("stuck", "limp"):
+            f_pred[self.fault[0]] = 0.0  # goes into the lock / is not there
+        self.alpha_ff = np.linalg.solve(Iw, ob.J.T @ f_pred + tau_g - np.cross(ob.omega, Iw @ ob.omega))
+        if self.fault is not None and self.fault[1] == "stuck":  # the lock allows only J_i alpha = 0
+            Ji = ob.J[self.fault[0]]
+            self.alpha_ff = self.alpha_ff - Ji * (Ji @ self.alpha_ff) / (Ji @ Ji)
         if self.detect:
             self._monitor(t, pressures, rates, lengths)
         # MPC at its own rate, planning from the desired pose (the inner loops close the loop on
@@ -434,6 +465,7 @@ class AllocationCascade:
         # (the MPC's discrete model R_{k+1} = exp(omega_k dt_mpc) R_k)
         s_frac = (self.k % self.mpc_every + 0.5) / self.mpc_every - 0.5
         w_d = self.plan[0] + (self.plan[1] - self.plan[0]) * s_frac
+        self._plan_rate = ob.J @ w_d
         a_d = (self.plan[1] - self.plan[0]) / self.mpc.dt
         e_R = so3.log_batch((self.R_d @ ob.R.T)[None])[0]
         self.alpha_cmd = a_d + self.k_R * e_R + self.k_w * (w_d - ob.omega)
@@ -463,6 +495,8 @@ class AllocationCascade:
             G = L.force_gain(lengths[i], pA, pB, x_ff)
             self._f_int[i] = min(max(self._f_int[i] + err * dt, -self._int_max), self._int_max)
             u[i] = x_ff + g.force_bandwidth / G * (err + g.force_integral * self._f_int[i])
+        if self.fault is not None and self.fault[1] == "stuck":
+            u[self.fault[0]] = 0.0  # a locked leg's force goes into the lock: close its valve
         np.clip(u, -1.0, 1.0, out=u)
         self._spool += min(1.0, dt * 2 * math.pi * L.leg.valve_bandwidth) * (u - self._spool)
         self.k += 1
