@@ -103,7 +103,9 @@ def main() -> None:
             s["stuck_excess_over_bound_max_deg"] = float(np.degrees((err - bound).max()))
             s["stuck_worse_than_holding_max_deg"] = float(np.degrees((err - hold_err).max()))
         results[name] = s
-        print(name, {k: (round(v, 4) if isinstance(v, float) else v) for k, v in s.items() if k in KEYS or "stuck_" in k})
+        print(
+            name, {k: (round(v, 4) if isinstance(v, float) else v) for k, v in s.items() if k in KEYS or "stuck_" in k}
+        )
     if args.out:
         Path(args.out).mkdir(parents=True, exist_ok=True)
         (Path(args.out) / "physical_scenarios.json").write_text(json.dumps(results, indent=2) + "\n")

@@ -210,7 +210,8 @@ class HydraulicLeg:
                 f"HydraulicLeg.min_pressure must satisfy 0 <= min_pressure <= tank pressure {c.tank_pressure} [Pa], "
                 f"got {self.min_pressure}"
             )
-        if not self.relief_pressure > c.supply_pressure:
+        relief = self.relief_pressure  # a float after coerce_real_fields
+        if relief is None or not relief > c.supply_pressure:
             raise GeometryError(
                 f"HydraulicLeg.relief_pressure must exceed the supply pressure {c.supply_pressure} [Pa], "
                 f"got {self.relief_pressure}"

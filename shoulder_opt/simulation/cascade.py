@@ -294,7 +294,7 @@ class AllocationCascade:
         q0 = trajectory.angles(0.0) if angles is None else np.asarray(angles, dtype=float)
         self.observer = _Observer(robot, q0, self.dt, g.observer_bandwidth)
         cyl = self.legs.leg.cylinder
-        self._specs = {
+        self._specs: dict[int | None, AllocationSpec] = {
             None: AllocationSpec(objective="preload", preload=g.preload, actuators=cyl, continuity=g.continuity),
             **{
                 i: AllocationSpec(
@@ -469,6 +469,10 @@ class AllocationCascade:
         a_d = (self.plan[1] - self.plan[0]) / self.mpc.dt
         e_R = so3.log_batch((self.R_d @ ob.R.T)[None])[0]
         self.alpha_cmd = a_d + self.k_R * e_R + self.k_w * (w_d - ob.omega)
+        if self.fault is not None and self.fault[1] == "stuck":
+            # a locked leg allows only J_i alpha = 0: do not push the platform into the lock
+            Ji = ob.J[self.fault[0]]
+            self.alpha_cmd = self.alpha_cmd - Ji * (Ji @ self.alpha_cmd) / (Ji @ Ji)
         tau = self.dynamics.torque(angles, ob.omega, self.alpha_cmd)
         self.last_tau = tau
         # the desired pose for the next sample

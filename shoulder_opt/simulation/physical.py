@@ -61,6 +61,7 @@ class PhysicalResult:
         forces applied to the platform); internal_force (K,) [N] (``n . f_realised``, n the unit
         null vector of J at the true pose); pressures (K, 4, 2) [Pa]; commands (K, 4) [1];
         supply_power (K,) [W]; step_time (K,) [s] wall time per sample (controller + plant);
+        controller_time (K,) [s] the controller's part (sensors, observer, MPC, allocation, force loops);
         flags (4, 2) cavitation / relief per leg; fault: the injected ActuatorFault or None;
         detected: ``(leg, kind, time)`` or None; setup: names and numbers of the run.
     """
@@ -76,6 +77,7 @@ class PhysicalResult:
     commands: np.ndarray
     supply_power: np.ndarray
     step_time: np.ndarray
+    controller_time: np.ndarray
     flags: np.ndarray
     fault: ActuatorFault | None
     detected: tuple[int, str, float] | None
@@ -127,6 +129,7 @@ class PhysicalResult:
             "real_time_factor": float((t[-1] + (t[1] - t[0] if len(t) > 1 else 0.0)) / max(st.sum(), 1e-12)),
             "step_median_ms": float(np.median(st) * 1e3),
             "step_p99_ms": float(np.percentile(st, 99) * 1e3),
+            "controller_time_share": float(self.controller_time.sum() / max(st.sum(), 1e-12)),
         }
 
 
@@ -203,6 +206,7 @@ def run_physical(
     rec_q, rec_ref = np.empty((K, 3)), trajectory.sample(times)
     rec_fa, rec_fr, rec_lam = np.empty((K, 4)), np.empty((K, 4)), np.empty(K)
     rec_p, rec_u, rec_pw, rec_t = np.empty((K, 4, 2)), np.empty((K, 4)), np.empty(K), np.empty(K)
+    rec_tc = np.empty(K)
     m = np.ascontiguousarray(robot.moving_points, dtype=np.float64)
     a = np.ascontiguousarray(robot.base_points, dtype=np.float64)
     injected = False
@@ -216,8 +220,10 @@ def run_physical(
             injected = True
         lm, pm = plant.measure()
         out = ctl.update(t, lm, pm)
+        t1 = time.perf_counter()
         plant.advance(out.command, control_dt)
         rec_t[k] = time.perf_counter() - t0
+        rec_tc[k] = t1 - t0
         if detected is None and out.fault is not None:
             detected = (out.fault[0], out.fault[1], float(t))
         R = plant.body.rotation
@@ -260,6 +266,7 @@ def run_physical(
         rec_u,
         rec_pw,
         rec_t,
+        rec_tc,
         plant.flags.copy(),
         fault,
         detected,
