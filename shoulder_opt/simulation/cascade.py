@@ -167,6 +167,11 @@ class ControlOutput:
     mpc_status: str
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a x b`` of two 3-vectors (np.cross costs ~10x more per call)."""
+    return np.array((a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]))
+
+
 class _Legs:
     """Shared per-leg hydraulics knowledge of the controllers (nominal model)."""
 
@@ -246,7 +251,8 @@ class _Observer:
         Rm = Rp
         for _ in range(2):
             lr, J = legs.jacobian_batch(Rm[None], self.m, self.a)
-            d = np.linalg.lstsq(J[0], lengths - lr[0], rcond=None)[0]
+            Jk = J[0]
+            d = np.linalg.solve(Jk.T @ Jk, Jk.T @ (lengths - lr[0]))  # J has full column rank in the workspace
             Rm = so3.exp_batch(np.ascontiguousarray(d[None]))[0] @ Rm
         e = so3.log_batch((Rm @ Rp.T)[None])[0]
         self.R = so3.exp_batch(np.ascontiguousarray(e[None] * self.l1))[0] @ Rp
@@ -283,6 +289,10 @@ class AllocationCascade:
         detect_faults: bool = True,
     ) -> None:
         self.robot, self.dynamics, self.mpc, self.trajectory = robot, dynamics, mpc, trajectory
+        # the mass properties (derived properties of PlatformDynamics, computed once here)
+        self._inertia_body = np.array(dynamics.inertia_body)
+        self._first_moment = np.array(dynamics.first_moment)
+        self._gravity = np.array(dynamics.gravity)
         self.dt = _positive(dt, "dt", "s")
         ratio = mpc.dt / self.dt
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
@@ -343,10 +353,9 @@ class AllocationCascade:
     def _monitor(self, t: float, p: np.ndarray, rates: np.ndarray, lengths: np.ndarray) -> None:
         """Update the residuals; on a confirmed fault set :attr:`fault` and reconfigure."""
         g, dt, ob = self.gains, self.dt, self.observer
-        dyn = self.dynamics
-        Iw = ob.R @ dyn.inertia_body @ ob.R.T
+        Iw = ob.R @ self._inertia_body @ ob.R.T
         h = Iw @ ob.omega
-        tau_g = np.cross(ob.R @ dyn.first_moment, dyn.gravity)
+        tau_g = _cross(ob.R @ self._first_moment, self._gravity)
         f_used = self._f_meas.copy()
         if self.fault is not None and self.fault[1] != "sensor_bias":
             pass  # the failed leg's measured force is still what it pushes with
@@ -437,13 +446,12 @@ class AllocationCascade:
         rates = ob.J @ ob.omega
         self._f_meas = self._measured_forces(pressures, rates)
         # the acceleration the measured forces give (the observer's next prediction)
-        dyn = self.dynamics
-        Iw = ob.R @ dyn.inertia_body @ ob.R.T
-        tau_g = np.cross(ob.R @ dyn.first_moment, dyn.gravity)
+        Iw = ob.R @ self._inertia_body @ ob.R.T
+        tau_g = _cross(ob.R @ self._first_moment, self._gravity)
         f_pred = self._f_meas.copy()
         if self.fault is not None and self.fault[1] in ("stuck", "limp"):
             f_pred[self.fault[0]] = 0.0  # goes into the lock / is not there
-        self.alpha_ff = np.linalg.solve(Iw, ob.J.T @ f_pred + tau_g - np.cross(ob.omega, Iw @ ob.omega))
+        self.alpha_ff = np.linalg.solve(Iw, ob.J.T @ f_pred + tau_g - _cross(ob.omega, Iw @ ob.omega))
         if self.fault is not None and self.fault[1] == "stuck":  # the lock allows only J_i alpha = 0
             Ji = ob.J[self.fault[0]]
             self.alpha_ff = self.alpha_ff - Ji * (Ji @ self.alpha_ff) / (Ji @ Ji)
