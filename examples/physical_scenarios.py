@@ -39,6 +39,7 @@ KEYS = (
     "actuator_fault_leg",
     "actuator_fault_kind",
     "actuator_fault_delay_s",
+    "tracking_rms_after_fault_deg",
     "real_time_factor",
     "step_median_ms",
     "step_p99_ms",

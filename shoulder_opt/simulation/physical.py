@@ -126,6 +126,11 @@ class PhysicalResult:
             "actuator_fault_leg": None if det is None else int(det[0]),
             "actuator_fault_kind": None if det is None else det[1],
             "actuator_fault_delay_s": None if delay is None else float(delay),
+            "tracking_rms_after_fault_deg": (
+                None
+                if self.fault is None
+                else float(np.sqrt(np.mean(np.degrees(self.tracking_error[t >= self.fault.time]) ** 2)))
+            ),
             "real_time_factor": float((t[-1] + (t[1] - t[0] if len(t) > 1 else 0.0)) / max(st.sum(), 1e-12)),
             "step_median_ms": float(np.median(st) * 1e3),
             "step_p99_ms": float(np.percentile(st, 99) * 1e3),
