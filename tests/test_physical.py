@@ -1,6 +1,7 @@
 """The physical plant (MuJoCo + hydraulics) and its controllers: energy, convergence, holding a
 payload, fault detection, argument checks. Short seeded runs."""
 
+import json
 import math
 
 import numpy as np
@@ -9,6 +10,7 @@ import pytest
 pytest.importorskip("mujoco")
 
 from shoulder_opt.allocation import AllocationSpec, ForceAllocator  # noqa: E402
+from shoulder_opt.cli import main  # noqa: E402
 from shoulder_opt.dynamics import PlatformDynamics  # noqa: E402
 from shoulder_opt.errors import ControlError, InputError  # noqa: E402
 from shoulder_opt.hydraulics import HydraulicLeg  # noqa: E402
@@ -114,3 +116,19 @@ def test_bad_arguments():
         run_physical(traj, 0.1, leg_control="fuzzy")
     with pytest.raises(InputError):
         run_physical(traj, 0.1, mount="roof")
+
+
+def test_cli_track_mujoco_writes_the_json_summary(tmp_path, capsys):
+    path = tmp_path / "s.json"
+    code = main(["track", "--plant", "mujoco", "--duration", "0.6", "--noise", "1e-4", "--json", str(path)])
+    assert code == 0
+    s = json.loads(path.read_text())
+    for key in (
+        "tracking_rms_deg", "tracking_max_deg", "internal_force_mean_n", "internal_force_max_n",
+        "preload_setpoint_n", "min_leg_force_n", "force_tracking_rel_rms", "pressure_min_pa",
+        "pressure_max_pa", "force_sign_changes", "actuator_fault_leg", "actuator_fault_delay_s",
+        "real_time_factor", "step_median_ms", "step_p99_ms",
+    ):  # fmt: skip
+        assert key in s
+    assert "tracking_rms_deg" in capsys.readouterr().out
+    assert main(["track", "--plant", "mujoco", "--payload", "-1"]) == 2  # bad input: exit code 2

@@ -486,8 +486,12 @@ class AllocationCascade:
         # the desired pose for the next sample
         self.R_d = so3.exp_batch(np.ascontiguousarray((w_d * dt)[None]))[0] @ self.R_d
         failed = None if self.fault is None or self.fault[1] == "sensor_bias" else self.fault[0]
-        res = self.allocators[failed].solve(angles, tau, previous=self.forces_prev)
-        f_d = np.array(res.forces, dtype=float)
+        if np.all(np.isfinite(tau)) and np.all(np.isfinite(angles)):
+            f_d = np.array(self.allocators[failed].solve(angles, tau, previous=self.forces_prev).forces, dtype=float)
+        else:  # the loop has diverged (a fault it does not handle): hold the last set-points
+            f_d = np.full(4, np.nan)
+            self.mpc_status = "non_finite"
+
         if not np.all(np.isfinite(f_d)):
             f_d = self.forces_prev if self.forces_prev is not None else np.full(4, g.preload)
         if failed is not None:
