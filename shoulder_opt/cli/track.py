@@ -8,6 +8,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from shoulder_opt.cli import physical
 from shoulder_opt.cli.commands import HELP
 from shoulder_opt.cli.legs import LEG_HELP, leg_number, library_leg
 from shoulder_opt.errors import ControlError
@@ -82,6 +83,7 @@ def register(subparsers: Any) -> None:
         "--json", default=None, metavar="PATH", help="write the summary as JSON there (tracking_rms_deg, ...)"
     )
     add_estimator_options(p)
+    physical.add_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -155,6 +157,8 @@ def make_trajectory(name: str, amplitude_deg: float, period: float, allow_outsid
 def run(args: argparse.Namespace) -> int:
     robot = HydraulicShoulder()
     traj = make_trajectory(args.trajectory, args.amplitude, args.period, args.allow_outside)
+    if getattr(args, "plant", "kinematic") == "mujoco":
+        return physical.run(args, traj)
     problem = TrackingProblem(horizon=args.horizon, dt=args.dt, leg_rate_limit=args.leg_rate_limit)
     ctl: TrackingMPC | NonlinearMPC
     if args.controller == "qp":

@@ -42,7 +42,7 @@ from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy import stats
+from scipy import special
 
 from shoulder_opt._validation import as_finite_scalar
 from shoulder_opt.errors import InputError
@@ -50,6 +50,17 @@ from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.kinematics.least_squares import check_sigma, check_weights
 
 __all__ = ["FaultIsolator", "detectable_bias", "detection_threshold"]
+
+
+def chi2_quantile(p: float | np.ndarray, dof: float | np.ndarray) -> np.ndarray:
+    """Quantile ``p`` of the chi-square distribution with ``dof`` degrees of freedom (as
+    scipy.stats' ``chi2.ppf``, through ``scipy.special``: importing scipy.stats costs seconds)."""
+    return 2.0 * special.gammaincinv(np.asarray(dof, dtype=float) / 2.0, p)
+
+
+def normal_quantile(p: float) -> float:
+    """Quantile ``p`` of the standard normal distribution (scipy.stats' ``norm.ppf``)."""
+    return float(special.ndtri(p))
 
 
 def check_rate(rate: object, name: str) -> float:
@@ -62,7 +73,7 @@ def check_rate(rate: object, name: str) -> float:
 
 def detection_threshold(false_alarm_rate: float = 1e-3) -> float:
     """Threshold on ``z^2`` (normalised parity squared) for a per-sample test at this rate."""
-    return float(stats.chi2.ppf(1.0 - check_rate(false_alarm_rate, "false_alarm_rate"), 1))
+    return float(chi2_quantile(1.0 - check_rate(false_alarm_rate, "false_alarm_rate"), 1))
 
 
 def detectable_bias(
@@ -83,6 +94,8 @@ def detectable_bias(
         ``|b|_min`` per leg, shape (4,) or (N, 4) [m]; inf where ``n_i = 0`` (fault invisible).
     """
     s = check_sigma(sigma)
+    if s is None:
+        raise InputError("detectable_bias needs the length noise level sigma [m], got None")
     w = check_weights(weights)
     if np.any(w <= 0):
         raise InputError("detectable_bias needs four positive weights (no redundancy otherwise)")
@@ -93,7 +106,7 @@ def detectable_bias(
     n = robot.null_vector(angles)
     nw = n / np.sqrt(w)
     nw = nw / np.linalg.norm(nw, axis=-1, keepdims=True)
-    k = stats.norm.ppf(1.0 - alpha / 2.0) + stats.norm.ppf(pd)
+    k = normal_quantile(1.0 - alpha / 2.0) + normal_quantile(pd)
     with np.errstate(divide="ignore"):
         return k * s / (np.abs(nw) * np.sqrt(w))
 
@@ -130,9 +143,9 @@ class FaultIsolator:
         self.threshold = as_finite_scalar(threshold, "threshold", "1")
         if self.threshold <= 0:
             raise InputError(f"threshold must be positive, got {self.threshold}")
-        self._t_bias = float(stats.chi2.ppf(1.0 - self.false_alarm_rate, 1))
+        self._t_bias = float(chi2_quantile(1.0 - self.false_alarm_rate, 1))
         # consistency bound chi2_{K-1}^-1(1 - alpha) for every window fill K
-        self._t_fit = [math.inf] + list(stats.chi2.ppf(1.0 - self.false_alarm_rate, np.arange(1, self.window + 1)))
+        self._t_fit = [math.inf] + list(chi2_quantile(1.0 - self.false_alarm_rate, np.arange(1, self.window + 1)))
         self.reset()
 
     def reset(self) -> None:

@@ -36,9 +36,9 @@ import math
 
 import numba
 import numpy as np
-from scipy import stats
 
 from shoulder_opt import so3
+from shoulder_opt.estimation.faults import chi2_quantile
 from shoulder_opt.kinematics import legs
 from shoulder_opt.kinematics.least_squares import parity_of, solve_sym3
 
@@ -408,9 +408,9 @@ def thresholds(false_alarm_rate: float, isolation_rate: float) -> dict[str, floa
     at ``isolation_rate``) and ``leg`` (one leg consistent at ``isolation_rate``)."""
     a, b = 1.0 - false_alarm_rate, 1.0 - isolation_rate
     return {
-        "alarm4": float(stats.chi2.ppf(a, 4)),
-        "alarm3": float(stats.chi2.ppf(a, 3)),
-        "parity": float(stats.chi2.ppf(a, 1)),
-        "iso3": float(stats.chi2.ppf(b, 3)),
-        "leg": float(stats.chi2.ppf(b, 1)),
+        "alarm4": float(chi2_quantile(a, 4)),
+        "alarm3": float(chi2_quantile(a, 3)),
+        "parity": float(chi2_quantile(a, 1)),
+        "iso3": float(chi2_quantile(b, 3)),
+        "leg": float(chi2_quantile(b, 1)),
     }
