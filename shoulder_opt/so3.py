@@ -185,27 +185,12 @@ def dh_rotation_into(c1: float, s1: float, c2: float, s2: float, c3: float, s3: 
 
 # -------------------------------------------------------------------------------- batch kernels
 @_jit
-def _map_to_matrices(into, v: np.ndarray) -> np.ndarray:
-    """``into(v[k, 0], v[k, 1], v[k, 2], out[k])`` for each row of ``v`` (N, 3) -> out (N, 3, 3)."""
-    out = np.empty((v.shape[0], 3, 3))
-    for k in range(v.shape[0]):
-        into(v[k, 0], v[k, 1], v[k, 2], out[k])
-    return out
-
-
-@_jit
-def _map_to_vectors(of, R: np.ndarray) -> np.ndarray:
-    """``out[k] = of(R[k])`` (a 3-tuple) for each of the matrices ``R`` (N, 3, 3) -> out (N, 3)."""
-    out = np.empty((R.shape[0], 3))
-    for k in range(R.shape[0]):
-        out[k, 0], out[k, 1], out[k, 2] = of(R[k])
-    return out
-
-
-@_jit
 def exp_batch(w: np.ndarray) -> np.ndarray:
     """``exp`` of rotation vectors (N, 3) [rad] -> (N, 3, 3). Unchecked."""
-    return _map_to_matrices(exp_into, w)
+    out = np.empty((w.shape[0], 3, 3))
+    for k in range(w.shape[0]):
+        exp_into(w[k, 0], w[k, 1], w[k, 2], out[k])
+    return out
 
 
 @_jit
@@ -220,19 +205,28 @@ def exp_and_left_jacobian_batch(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 @_jit
 def log_batch(R: np.ndarray) -> np.ndarray:
     """Rotation vectors of rotations (N, 3, 3) -> (N, 3) [rad]. Unchecked."""
-    return _map_to_vectors(log_of, R)
+    out = np.empty((R.shape[0], 3))
+    for k in range(R.shape[0]):
+        out[k, 0], out[k, 1], out[k, 2] = log_of(R[k])
+    return out
 
 
 @_jit
 def rotations_batch(angles: np.ndarray) -> np.ndarray:
     """Eq. (2) for ZYX angles (N, 3) [rad] -> (N, 3, 3). Unchecked."""
-    return _map_to_matrices(rotation_into, angles)
+    out = np.empty((angles.shape[0], 3, 3))
+    for k in range(angles.shape[0]):
+        rotation_into(angles[k, 0], angles[k, 1], angles[k, 2], out[k])
+    return out
 
 
 @_jit
 def angles_batch(R: np.ndarray) -> np.ndarray:
     """ZYX angles of rotations (N, 3, 3) -> (N, 3) [rad]. Unchecked."""
-    return _map_to_vectors(angles_of, R)
+    out = np.empty((R.shape[0], 3))
+    for k in range(R.shape[0]):
+        out[k, 0], out[k, 1], out[k, 2] = angles_of(R[k])
+    return out
 
 
 @_jit

@@ -185,6 +185,7 @@ class TrackingMPC:
         N = s.horizon
         lin = self._linearise(np.eye(3), np.zeros((N, 3)), np.repeat(np.eye(3)[None], N + 1, axis=0))
         predicted_angles(np.zeros((N, 3)), lin.R)
+        so3.log_batch(so3.rotations_batch(np.zeros((N + 1, 3))))  # the kernels of `_nominal` and `step`
         self._handle, self._handle_soft = self._handles(solver, opts, lin, "QP solver")
         self._handle_fb = self._handle_soft_fb = None
         if fallback_solver is not None:

@@ -275,6 +275,8 @@ class ParametricSolver:
         self._out = self._work[:8]
         self._y0 = np.zeros(m_eq)
         self._zall = np.zeros(m_in + (n if self._has_box else 0))
+        # load (or compile) the check now, not inside the first solve of a control loop
+        kkt_residuals(self._dims, self._idx, self._vals, self._packed, np.zeros(n), self._y0, self._zall, self._work)
         self._setup()
 
     # -- public API -------------------------------------------------------------------------

@@ -1,0 +1,65 @@
+"""No control-rate call compiles or loads a numba kernel: constructors (or ``warm_up()``) do.
+
+Checked in a fresh interpreter (in this process other tests have loaded every kernel already): a
+spy on numba's dispatcher records every compile-or-load-from-cache after the objects are built, and
+the first per-sample calls must trigger none.
+"""
+
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SCRIPT = r"""
+import numpy as np
+from numba.core import dispatcher
+from shoulder_opt import HydraulicShoulder
+from shoulder_opt.allocation import ForceAllocator
+from shoulder_opt.estimation import OrientationEstimator, OrientationFilter
+from shoulder_opt.mpc import TrackingMPC
+
+robot = HydraulicShoulder()
+robot.warm_up()
+objects = {
+    "mpc_sparse": TrackingMPC(robot),
+    "mpc_condensed": TrackingMPC(robot, formulation="condensed"),
+    "mpc_proxqp": TrackingMPC(robot, solver="proxqp"),
+    "allocator": ForceAllocator(robot),
+    "allocator_qp": ForceAllocator(robot, solver="osqp"),
+    "estimator": OrientationEstimator(robot),
+    "filter": OrientationFilter(robot),
+}
+loaded = []
+original = dispatcher.Dispatcher._compile_for_args
+
+
+def spy(self, *args, **kwargs):
+    loaded.append(f"{self.py_func.__module__}.{self.py_func.__name__}")
+    return original(self, *args, **kwargs)
+
+
+dispatcher.Dispatcher._compile_for_args = spy
+angles = np.radians([5.0, -3.0, 8.0])
+ref = np.tile(angles, (21, 1))
+lengths = robot.inverse_kinematics(angles)
+for key in ("mpc_sparse", "mpc_condensed", "mpc_proxqp"):
+    objects[key].step(angles, ref)
+for key in ("allocator", "allocator_qp"):
+    objects[key].solve(angles, np.array([5.0, -3.0, 2.0]))
+    objects[key].solve_jacobian(robot.jacobian(angles), np.array([5.0, -3.0, 2.0]))
+objects["estimator"].update(lengths)
+objects["filter"].update(lengths)
+objects["filter"].update(lengths, omega=np.zeros(3))
+robot.forward_kinematics(lengths)
+robot.forward_kinematics_lsq(lengths)
+robot.jacobian(angles)
+print(",".join(loaded))
+"""
+
+
+def test_first_control_steps_compile_nothing():
+    out = subprocess.run(
+        [sys.executable, "-c", SCRIPT], capture_output=True, text=True, cwd=ROOT, check=True, timeout=600
+    ).stdout.strip()
+    assert out == "", f"kernels compiled or loaded inside a control-rate call: {out}"
