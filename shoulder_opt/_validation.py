@@ -10,6 +10,33 @@ import numpy as np
 from shoulder_opt.errors import InputError
 
 
+def real_array(value: object, name: str, expected: str, unit: str, error: type[Exception] = InputError) -> np.ndarray:
+    """``value`` as a writable, C-contiguous float64 array (a copy where it is not one already:
+    read-only, broadcast and strided inputs are copied, so numba kernels see one array type).
+
+    Raises ``error`` naming ``name``, the ``expected`` shape and the ``unit`` for what is not a real
+    number array: complex values (their imaginary part is never dropped silently), strings,
+    booleans, objects and ragged sequences. Values (finiteness) are not checked here.
+    """
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError) as exc:  # ragged nested sequences
+        raise error(f"{name} must be a real array of shape {expected} [{unit}], got {_short(value)}") from exc
+    kind = arr.dtype.kind
+    if kind not in "iuf":
+        what = {"c": "complex", "b": "boolean", "U": "text", "S": "bytes"}.get(kind, f"{arr.dtype} ({_short(value)})")
+        raise error(f"{name} must be a real array of shape {expected} [{unit}], got {what} values")
+    if arr.dtype != np.float64 or not arr.flags.c_contiguous or not arr.flags.writeable:
+        arr = np.array(arr, dtype=np.float64, order="C")
+    return arr
+
+
+def _short(value: object) -> str:
+    """``repr(value)`` cut to 80 characters (for messages)."""
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
 def as_vector_or_batch(
     value: object, width: int, name: str, unit: str, error: type[Exception] = InputError
 ) -> tuple[np.ndarray, bool]:
@@ -17,10 +44,7 @@ def as_vector_or_batch(
 
     Raises ``error`` (default :class:`InputError`) on a wrong shape or a non-finite entry.
     """
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise error(f"{name} must be numeric of shape ({width},) or (N, {width}) [{unit}], got {value!r}") from exc
+    arr = real_array(value, name, f"({width},) or (N, {width})", unit, error)
     if arr.ndim == 1 and arr.shape[0] == width:
         single = True
         arr = arr[None, :]
@@ -36,10 +60,7 @@ def as_vector_or_batch(
 
 def as_vector(value: object, width: int, name: str, unit: str, error: type[Exception] = InputError) -> np.ndarray:
     """Return a finite float vector of shape ``(width,)`` or raise ``error`` naming ``name``."""
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise error(f"{name} must be numeric of shape ({width},) [{unit}], got {value!r}") from exc
+    arr = real_array(value, name, f"({width},)", unit, error)
     if arr.shape != (width,):
         raise error(f"{name} must have shape ({width},) [{unit}], got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -48,11 +69,13 @@ def as_vector(value: object, width: int, name: str, unit: str, error: type[Excep
 
 
 def as_finite_scalar(value: Any, name: str, unit: str, error: type[Exception] = InputError) -> float:
-    """Return ``float(value)`` if it is a finite real scalar, else raise ``error``."""
+    """Return ``float(value)`` if it is a finite real scalar (not a bool, string or complex), else raise ``error``."""
+    if isinstance(value, (bool, np.bool_, str, bytes, complex, np.complexfloating)):
+        raise error(f"{name} must be a real number [{unit}], got {_short(value)}")
     try:
         out = float(value)
-    except (TypeError, ValueError) as exc:
-        raise error(f"{name} must be a real number [{unit}], got {value!r}") from exc
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise error(f"{name} must be a real number [{unit}], got {_short(value)}") from exc
     if not np.isfinite(out):
         raise error(f"{name} must be finite [{unit}], got {out}")
     return out

@@ -26,7 +26,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike
 
-from shoulder_opt._validation import coerce_real_fields, read_only
+from shoulder_opt._validation import coerce_real_fields, read_only, real_array
 from shoulder_opt.errors import AllocationError, GeometryError
 
 N_LEGS = 4
@@ -51,10 +51,7 @@ class ChamberPressures(NamedTuple):
 
 def _per_leg(value: ArrayLike, name: str) -> np.ndarray:
     """Scalar or shape (4,) -> read-only float array (4,); raises AllocationError otherwise."""
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise AllocationError(f"{name} must be a number or shape (4,) [N], got {value!r}") from exc
+    arr = real_array(value, name, "() or (4,)", "N", AllocationError)
     if arr.ndim == 0:
         arr = np.full(N_LEGS, float(arr))
     if arr.shape != (N_LEGS,):

@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from shoulder_opt import so3
-from shoulder_opt._validation import as_vector, as_vector_or_batch, read_only
+from shoulder_opt._validation import as_vector, as_vector_or_batch, read_only, real_array
 from shoulder_opt.errors import InputError
 
 STANDARD_GRAVITY = 9.80665
@@ -83,13 +83,10 @@ def torque_into(
 
 def _rows3(value: object, name: str, unit: str) -> tuple[np.ndarray, bool]:
     """``(value as (N, 3) float64 C-contiguous, was_single)``; finiteness is checked by the kernel."""
-    try:
-        arr = np.ascontiguousarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        arr = None
-    if arr is not None and arr.shape == (3,):
+    arr = real_array(value, name, "(3,) or (N, 3)", unit)
+    if arr.shape == (3,):
         return arr.reshape(1, 3), True
-    if arr is not None and arr.ndim == 2 and arr.shape[1] == 3:
+    if arr.ndim == 2 and arr.shape[1] == 3:
         return arr, False
     return as_vector_or_batch(value, 3, name, unit)  # raises
 

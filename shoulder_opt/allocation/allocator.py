@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from collections.abc import Mapping
@@ -10,7 +11,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from shoulder_opt._validation import as_vector_or_batch
+from shoulder_opt._validation import as_vector_or_batch, real_array
 from shoulder_opt.actuators import N_LEGS, ForceBounds, HydraulicCylinder
 from shoulder_opt.allocation import exact
 from shoulder_opt.allocation.qp_path import QPAllocation
@@ -34,10 +35,7 @@ _allocate_one, _allocate_one_at_angles = exact.allocate_one, exact.allocate_one_
 
 def _array(value: Any, shape: tuple[int, ...], name: str, unit: str) -> np.ndarray:
     """float64 array of ``shape`` (finiteness is checked by the kernels); AllocationError otherwise."""
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise AllocationError(f"{name} must be numeric of shape {shape} [{unit}], got {value!r}") from exc
+    arr = real_array(value, name, str(shape), unit, AllocationError)
     if arr.shape != shape:
         raise AllocationError(f"{name} must have shape {shape} [{unit}], got shape {arr.shape}")
     return arr
@@ -60,6 +58,15 @@ def _bad_input(**arrays: np.ndarray) -> AllocationError:
             what = "must not be infinite (NaN = no previous forces)" if name == "previous" else "must be finite"
             return AllocationError(f"{name} {what} [{units[name]}], got {arr.tolist()}")
     return AllocationError("non-finite input")  # not reached: the kernels flag only what is checked above
+
+
+def _checked(code: int, out: np.ndarray) -> int:
+    """The code of the second kernel call (after the bounded least squares): a negative code there
+    (nothing finite came out) is ``solver_failed`` with NaN forces, never an index into STATUSES."""
+    if code >= 0 and np.all(np.isfinite(out[0:4])):
+        return code
+    out[0:4] = math.nan
+    return AllocationStatus.SOLVER_FAILED.code
 
 
 class ForceAllocator:
@@ -114,6 +121,10 @@ class ForceAllocator:
         else:
             self._qp = QPAllocation(spec, solver, self._settings, robot.jacobian(np.zeros(3)))
         self.warm_up()
+
+    def __copy__(self) -> ForceAllocator:
+        """A copy is a deep copy (a QP-path allocator's solver handle refuses, with SolverError)."""
+        return copy.deepcopy(self)
 
     def warm_up(self) -> None:
         """Run the exact path once (a feasible and an infeasible torque, single and batched), so that
@@ -186,12 +197,7 @@ class ForceAllocator:
             :class:`AllocationResult`.
         """
         t0 = _clock()
-        try:
-            q, tau = np.asarray(angles, dtype=np.float64), np.asarray(torque, dtype=np.float64)
-        except (TypeError, ValueError):
-            q, tau = _array(angles, (3,), "angles", "rad"), _array(torque, (3,), "torque", "N m")  # raises
-        if q.shape != (3,) or tau.shape != (3,):
-            q, tau = _array(angles, (3,), "angles", "rad"), _array(torque, (3,), "torque", "N m")  # raises
+        q, tau = _array(angles, (3,), "angles", "rad"), _array(torque, (3,), "torque", "N m")
         prev = _NAN4 if previous is None else self._previous(previous)
         if self._qp is not None:
             if not np.all(np.isfinite(q)):
@@ -204,12 +210,7 @@ class ForceAllocator:
     ) -> AllocationResult:
         """As :meth:`solve` with the Jacobian already known. J: Shape (4, 3) [m/rad]."""
         t0 = _clock()
-        try:
-            Ja, tau = np.asarray(J, dtype=np.float64), np.asarray(torque, dtype=np.float64)
-        except (TypeError, ValueError):
-            Ja, tau = _array(J, (N_LEGS, 3), "J", "m/rad"), _array(torque, (3,), "torque", "N m")  # raises
-        if Ja.shape != (N_LEGS, 3) or tau.shape != (3,):
-            Ja, tau = _array(J, (N_LEGS, 3), "J", "m/rad"), _array(torque, (3,), "torque", "N m")  # raises
+        Ja, tau = _array(J, (N_LEGS, 3), "J", "m/rad"), _array(torque, (3,), "torque", "N m")
         prev = _NAN4 if previous is None else self._previous(previous)
         if self._qp is not None:
             return self._solve_qp(Ja, tau, prev, t0)
@@ -239,7 +240,7 @@ class ForceAllocator:
             inputs = {"J": J} if angles is None else {"angles": angles}
             raise _bad_input(**inputs, torque=tau, previous=prev)
         ls = exact.least_squares_forces(self._spec, J, tau)
-        return exact.allocate_one_from_least_squares(J, tau, prev, ls, self._params, out)
+        return _checked(exact.allocate_one_from_least_squares(J, tau, prev, ls, self._params, out), out)
 
     def _solve_qp(self, J: np.ndarray, tau: np.ndarray, prev: np.ndarray, t0: float) -> AllocationResult:
         qp = self._qp
@@ -271,10 +272,7 @@ class ForceAllocator:
     def solve_batch_jacobian(self, J: ArrayLike, torques: ArrayLike) -> BatchAllocationResult:
         """As :meth:`solve_batch` with the Jacobians known. J: Shape (N, 4, 3) [m/rad]."""
         t0 = _clock()
-        try:
-            Ja = np.ascontiguousarray(J, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise AllocationError("J must be numeric of shape (N, 4, 3) [m/rad]") from exc
+        Ja = real_array(J, "J", "(N, 4, 3)", "m/rad", AllocationError)
         if Ja.ndim != 3 or Ja.shape[1:] != (N_LEGS, 3) or not np.all(np.isfinite(Ja)):
             raise AllocationError(f"J must be finite of shape (N, 4, 3) [m/rad], got shape {Ja.shape}")
         tau = self._batch_torques(torques, Ja.shape[0])
@@ -300,7 +298,9 @@ class ForceAllocator:
     def _recover_batch(self, J, tau, out, codes) -> None:
         for i in np.flatnonzero(codes == exact.CODE_NEEDS_LSQ).tolist():
             ls = exact.least_squares_forces(self._spec, J[i], tau[i])
-            codes[i] = exact.allocate_one_from_least_squares(J[i], tau[i], _NAN4, ls, self._params, out[i])
+            codes[i] = _checked(
+                exact.allocate_one_from_least_squares(J[i], tau[i], _NAN4, ls, self._params, out[i]), out[i]
+            )
 
     @staticmethod
     def _batch_result(out, codes, t0) -> BatchAllocationResult:

@@ -111,10 +111,18 @@ def least_squares_forces(spec: AllocationSpec, J: np.ndarray, torque: np.ndarray
         if i not in free:
             f[i] = spec.lower[i]
     if free:
-        rhs = torque - J.T @ f
         lo, hi = spec.lower[free], spec.upper[free]
-        res = lsq_linear(J[free].T, rhs, bounds=(lo, hi), method="bvls", tol=1e-12)
-        f[free] = np.clip(res.x, lo, hi)
+        with np.errstate(all="ignore"):  # huge torques: scaled below; nothing may leak as a warning
+            rhs = torque - J.T @ f
+            # the bounded problem is invariant under scaling rhs and bounds together: keep it
+            # far from overflow (a torque of 1e308 N m squares to inf inside the solver)
+            scale = float(np.max(np.abs(rhs), initial=0.0))
+            scale = scale / 1e6 if math.isfinite(scale) and scale > 1e100 else 1.0
+            res = lsq_linear(J[free].T, rhs / scale, bounds=(lo / scale, hi / scale), method="bvls", tol=1e-12)
+            x = np.asarray(res.x, dtype=np.float64) * scale
+        if not np.all(np.isfinite(x)):  # the solver failed anyway: the bounded point nearest zero
+            x = np.zeros(len(free))
+        f[free] = np.clip(x, lo, hi)
     return f
 
 

@@ -18,7 +18,8 @@ class AllocationStatus(str, Enum):
       achievable largest step is used instead (bounds and torque still exact);
     * ``infeasible``: no admissible forces produce the torque; the forces minimise the torque
       error ``|J^T f - tau|`` within the bounds (see ``torque_error``);
-    * ``solver_failed``: (QP path only) the QP backend failed; forces are NaN.
+    * ``solver_failed``: the QP backend failed (QP path), or the bounded least squares gave nothing
+      finite (exact path); forces are NaN.
     """
 
     OPTIMAL = "optimal"

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from shoulder_opt._validation import as_finite_scalar
+from shoulder_opt._validation import as_finite_scalar, real_array
 from shoulder_opt.actuators import (
     N_LEGS,
     ForceBounds,
@@ -66,10 +66,7 @@ def _read_only(arr: np.ndarray) -> np.ndarray:
 
 
 def _positive_vector(value: Any, width: int, name: str, unit: str) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise AllocationError(f"{name} must be numeric, scalar or shape ({width},) [{unit}], got {value!r}") from exc
+    arr = real_array(value, name, f"() or ({width},)", unit, AllocationError)
     if arr.ndim == 0:
         arr = np.full(width, float(arr))
     if arr.shape != (width,) or not np.all(np.isfinite(arr)) or np.any(arr <= 0):

@@ -21,7 +21,9 @@ Statuses, never exceptions, on lengths of shape (4,): ``status`` is an :class:`E
 ``str`` enum: ``status == "ok"`` works), one of ``"ok"``, ``"fault_detected"`` (the lengths are
 inconsistent this sample; the angles are the four-leg best fit, biased by the fault),
 ``"three_leg_singular"`` (the healthy legs are near their singularity, ``|n_faulty| <
-singular_threshold``: the angles lean on the prior in one direction), ``"not_converged"`` and
+singular_threshold``: the angles lean on the prior in one direction), ``"not_converged"``,
+``"outside_workspace"`` (the fit lies outside the workspace cube widened by ``workspace_margin``:
+a corrupted sample or a pose the shoulder cannot reach; never reported as ``"ok"``) and
 ``"invalid_input"`` (non-finite lengths: nothing computed, the previous angles are returned, NaN
 before the first valid sample). ``valid`` is True for ``"ok"`` only. A wrong shape or type of
 ``lengths`` is a programming error and raises
@@ -30,6 +32,7 @@ before the first valid sample). ``valid`` is True for ``"ok"`` only. A wrong sha
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
@@ -37,7 +40,7 @@ import numba
 import numpy as np
 
 from shoulder_opt import so3
-from shoulder_opt._validation import as_finite_scalar
+from shoulder_opt._validation import as_finite_scalar, real_array
 from shoulder_opt.errors import InputError
 from shoulder_opt.estimation.faults import (
     FaultIsolator,
@@ -58,7 +61,7 @@ from shoulder_opt.status import StatusEnum
 __all__ = ["METHODS", "STATUSES", "Estimate", "EstimateStatus", "OrientationEstimator"]
 
 METHODS = ("closed_form", "least_squares", "three_leg", "none")
-STATUSES = ("ok", "fault_detected", "three_leg_singular", "not_converged", "invalid_input")
+STATUSES = ("ok", "fault_detected", "three_leg_singular", "not_converged", "outside_workspace", "invalid_input")
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 #: layout of the output buffer of :func:`update_into`
@@ -74,6 +77,7 @@ class EstimateStatus(StatusEnum, ok=("ok",)):
     FAULT_DETECTED = "fault_detected"
     THREE_LEG_SINGULAR = "three_leg_singular"
     NOT_CONVERGED = "not_converged"
+    OUTSIDE_WORKSPACE = "outside_workspace"
     INVALID_INPUT = "invalid_input"
 
 
@@ -233,10 +237,17 @@ def update_into(
                     pick = row
                     break
                 closed_form.branch_rotation_into(B, row, c1, c2, s2, R)
-                tr = 0.0  # trace(R^T Q) = 3 - |R - Q|_F^2 / 2: larger is nearer
+                tr = 0.0  # trace(R^T Q) = 3 - |R - Q|_F^2 / 2 in [-1, 3]: larger is nearer
                 for p in range(3):
                     for q in range(3):
                         tr += R[p, q] * Q[p, q]
+                # a fitting branch inside the workspace beats one outside, and one above the base
+                # plane the mirror below it, whatever the prediction says (a prediction from a
+                # corrupted sample or a wild omega must not carry the estimate onto the mirror)
+                if B[row, closed_form.B_S1] < 0.0:
+                    tr -= 16.0
+                if B[row, closed_form.B_OUTSIDE] == 1.0:
+                    tr -= 8.0
                 if tr > score:
                     pick, score = row, tr
             closed_form.branch_rotation_into(B, pick, c1, c2, s2, R)
@@ -276,10 +287,7 @@ _METHOD_NAMES = ("closed_form", "least_squares", "three_leg")
 
 def _fixed_shape(value: object, width: int, name: str, unit: str) -> np.ndarray:
     """``value`` as a float64 array of shape (width,) (values unchecked), else :class:`InputError`."""
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"{name} must have shape ({width},) [{unit}], got {value!r}") from exc
+    arr = real_array(value, name, f"({width},)", unit)
     if arr.shape != (width,):
         raise InputError(f"{name} must have shape ({width},) [{unit}], got shape {arr.shape}")
     return arr
@@ -300,6 +308,9 @@ class OrientationEstimator:
             thousandth of the estimate's standard deviation (``~ sigma / sigma_min(J)``, with
             ``sigma_min(J) ~ 0.01 - 0.03 m/rad`` here).  max_iter: iteration limit.
         isolate: run the isolation (False: detection only, four legs always).
+        workspace_margin: an estimate farther than this outside the workspace cube
+            ``|theta_i| <= workspace_limit`` is ``"outside_workspace"``, not ``"ok"`` [rad].
+            Default 0.05 rad (~3 deg, tens of standard deviations at 1e-4 m noise).
 
     The constructor compiles (or loads from the on-disk cache) the kernel :meth:`update` runs.
     """
@@ -317,7 +328,10 @@ class OrientationEstimator:
         xtol: float | None = None,
         max_iter: int = 20,
         isolate: bool = True,
+        workspace_margin: float = 0.05,
     ) -> None:
+        if not isinstance(robot, HydraulicShoulder):
+            raise InputError(f"robot must be a HydraulicShoulder, got {type(robot).__name__}")
         self.robot = robot
         self.sigma = check_sigma(sigma)
         if self.sigma is None:
@@ -342,6 +356,11 @@ class OrientationEstimator:
         self._mu = self.sigma**2 / ps**2  # prior information in the cost's units [m^2/rad^2]
         self.xtol, self.max_iter = check_solver(0.01 * self.sigma if xtol is None else xtol, max_iter)
         self.isolate = bool(isolate)
+        margin = as_finite_scalar(workspace_margin, "workspace_margin", "rad")
+        if margin < 0.0:
+            raise InputError(f"workspace_margin must be >= 0 [rad], got {margin}")
+        self.workspace_margin = margin
+        self._ok_limit = robot.geometry.workspace_limit + margin
         self._gate = 10.0 * self.sigma / math.sqrt(float(w.min()))
         # the closed form "fails" when even its best (clipped) branch misses the lengths by this
         self._fail_residual = 50.0 * self.sigma / math.sqrt(float(w.min()))
@@ -382,6 +401,10 @@ class OrientationEstimator:
             robot.base_points,
             out,
         )
+
+    def __copy__(self) -> OrientationEstimator:
+        """A copy is a deep copy: the copy's history and isolation state are its own."""
+        return copy.deepcopy(self)
 
     # ----------------------------------------------------------------- state
     def reset(self) -> None:
@@ -450,6 +473,8 @@ class OrientationEstimator:
                 else (EstimateStatus.FAULT_DETECTED if detected else EstimateStatus.OK)
             )
         angles = out[_ANG : _ANG + 3]
+        if status is EstimateStatus.OK and not max(abs(v[_ANG]), abs(v[_ANG + 1]), abs(v[_ANG + 2])) <= self._ok_limit:
+            status = EstimateStatus.OUTSIDE_WORKSPACE
         self._angles = angles
         return Estimate(
             angles=angles,
@@ -496,10 +521,10 @@ class OrientationEstimator:
 
     def run(self, lengths: object, omega: object = None, dt: float | None = None) -> list[Estimate]:
         """:meth:`update` over a sequence of samples (N, 4) [m]; ``omega`` (N, 3) [rad/s] optional."""
-        L = np.asarray(lengths, dtype=float)
+        L = real_array(lengths, "lengths", "(N, 4)", "m")
         if L.ndim != 2 or L.shape[1] != 4:
             raise InputError(f"lengths must have shape (N, 4) [m], got {L.shape}")
-        W = None if omega is None else np.asarray(omega, dtype=float)
+        W = None if omega is None else real_array(omega, "omega", "(N, 3)", "rad/s")
         if W is not None and W.shape != (len(L), 3):
             raise InputError(f"omega must have shape ({len(L)}, 3) [rad/s], got {W.shape}")
         return [self.update(l, None if W is None else W[k], dt) for k, l in enumerate(L)]

@@ -29,7 +29,7 @@ from typing import Protocol
 import numba
 import numpy as np
 
-from shoulder_opt._validation import as_vector_or_batch
+from shoulder_opt._validation import as_vector_or_batch, real_array
 from shoulder_opt.errors import InputError, KinematicsError
 from shoulder_opt.geometry import ShoulderGeometry
 from shoulder_opt.so3 import dh_rotation_into
@@ -347,10 +347,7 @@ def check_tol(tol: float) -> float:
 
 
 def _lengths(lengths: object) -> np.ndarray:
-    try:
-        return np.asarray(lengths, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise KinematicsError(f"lengths must be numeric of shape (4,) or (N, 4) [m], got {lengths!r}") from exc
+    return real_array(lengths, "lengths", "(4,) or (N, 4)", "m", KinematicsError)
 
 
 def forward_kinematics(

@@ -28,7 +28,7 @@ import numba
 import numpy as np
 
 from shoulder_opt import so3
-from shoulder_opt._validation import as_finite_scalar, as_vector, as_vector_or_batch
+from shoulder_opt._validation import as_finite_scalar, as_vector, as_vector_or_batch, real_array
 from shoulder_opt.errors import InputError, KinematicsError
 from shoulder_opt.kinematics import closed_form, legs
 
@@ -528,11 +528,8 @@ def forward_kinematics_lsq(
         KinematicsError: non-finite or non-positive lengths, wrong lengths shape.
         InputError: bad guess, weights, sigma, xtol or max_iter.
     """
-    try:
-        l = np.ascontiguousarray(lengths, dtype=np.float64)
-    except (TypeError, ValueError):
-        l = None
-    if l is None or l.shape != (4,):
+    l = real_array(lengths, "lengths", "(4,) or (N, 4)", "m", KinematicsError)
+    if l.shape != (4,):
         l, _ = _check_lengths(lengths)  # raises for a bad shape
         return forward_kinematics_lsq_batch(
             robot, l, guess=guess, weights=weights, sigma=sigma, xtol=xtol, max_iter=max_iter

@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from shoulder_opt import so3
-from shoulder_opt._validation import as_vector_or_batch, read_only
+from shoulder_opt._validation import as_vector_or_batch, read_only, real_array
 from shoulder_opt.errors import InputError
 from shoulder_opt.geometry import ShoulderGeometry
 from shoulder_opt.kinematics import closed_form, least_squares, legs
@@ -70,15 +70,11 @@ class Conditioning:
 def _angles(angles: object) -> tuple[np.ndarray, bool]:
     """``(angles (N, 3) float64 C-contiguous, was_single)``; finiteness is checked by the kernels
     (:func:`_raise_angles` gives the message)."""
-    try:
-        a = np.ascontiguousarray(angles, dtype=np.float64)
-    except (TypeError, ValueError):
-        a = None
-    if a is not None:
-        if a.shape == (3,):
-            return a.reshape(1, 3), True
-        if a.ndim == 2 and a.shape[1] == 3:
-            return a, False
+    a = real_array(angles, "angles", "(3,) or (N, 3)", "rad")
+    if a.shape == (3,):
+        return a.reshape(1, 3), True
+    if a.ndim == 2 and a.shape[1] == 3:
+        return a, False
     _raise_angles(angles)
     raise InputError(f"angles must have shape (3,) or (N, 3) [rad], got {angles!r}")  # not reached
 
@@ -297,10 +293,7 @@ def _first(state: LegState) -> LegState:
 
 
 def _jacobians(J: object) -> tuple[np.ndarray, bool]:
-    try:
-        arr = np.ascontiguousarray(J, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"J must be numeric of shape (4, 3) or (N, 4, 3) [m/rad], got {J!r}") from exc
+    arr = real_array(J, "J", "(4, 3) or (N, 4, 3)", "m/rad")
     if arr.shape == (4, 3):
         return arr[None], True
     if arr.ndim == 3 and arr.shape[1:] == (4, 3):

@@ -25,6 +25,8 @@ from shoulder_opt.mpc.problem import (
     TrackingProblem,
     apply_leg_failure,
     check_step_input,
+    fallback_command,
+    plausible_step_input,
     resolve,
 )
 from shoulder_opt.mpc.result import MPCStatus, MPCStep
@@ -150,6 +152,19 @@ class NonlinearMPC:
         t0 = time.perf_counter()
         N = self.horizon
         a, r = check_step_input(angles, reference, N)
+        if not plausible_step_input(a, r):
+            self._omega_prev = np.zeros(3)
+            return MPCStep(
+                np.zeros(3),
+                np.zeros(4),
+                MPCStatus.INVALID_INPUT,
+                np.full((N + 1, 3), np.nan),
+                np.zeros((N, 3)),
+                time.perf_counter() - t0,
+                0.0,
+                0,
+                message="angles or reference beyond +-MAX_ANGLE rad: not a pose",
+            )
         lim = self.settings.theta_max
         clipped = bool(self.problem.clip_reference and np.any(np.abs(r) > lim))
         if clipped:
@@ -188,12 +203,9 @@ class NonlinearMPC:
             omega = np.zeros(3)
             status = MPCStatus.FALLBACK_ZERO
             if self._plan is not None and len(self._plan) > 1:
-                omega = self._plan[1].copy()
-                ld = J0 @ omega
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    ratio = np.where(ld > 0, ld / self._rate_hi, np.where(ld < 0, ld / self._rate_lo, 0.0))
-                omega = omega / max(1.0, float(np.nanmax(ratio)))
-                status = MPCStatus.FALLBACK_PREVIOUS_PLAN
+                cand = fallback_command(J0, self._plan[1], self._rate_lo, self._rate_hi)
+                if cand is not None:
+                    omega, status = cand, MPCStatus.FALLBACK_PREVIOUS_PLAN
                 self._plan = self._plan[1:]
             else:
                 self._plan = None

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shoulder_opt._validation import read_only
+from shoulder_opt._validation import read_only, real_array
 from shoulder_opt.actuators import HydraulicCylinder
 from shoulder_opt.errors import ControlError
 from shoulder_opt.kinematics import HydraulicShoulder
@@ -254,14 +254,50 @@ def resolve(robot: HydraulicShoulder, problem: TrackingProblem) -> MPCSettings:
     )
 
 
+#: largest |angle| a controller step accepts as a measured pose or reference [rad]: larger finite
+#: angles cannot come from a sensor or a trajectory (and lose their meaning modulo 2 pi); the step
+#: returns ``invalid_input`` without solving
+MAX_ANGLE = 100.0
+
+
+def plausible_step_input(angles: np.ndarray, reference: np.ndarray) -> bool:
+    """True when every entry of ``angles`` and ``reference`` is at most :data:`MAX_ANGLE` in magnitude."""
+    return bool(np.abs(angles).max() <= MAX_ANGLE and np.abs(reference).max() <= MAX_ANGLE)
+
+
+def fallback_command(J: np.ndarray, omega: np.ndarray, rate_lo: np.ndarray, rate_hi: np.ndarray) -> np.ndarray | None:
+    """``omega`` (3,) [rad/s] made admissible at the Jacobian ``J`` (4, 3): projected so that no leg
+    with ``rate_lo == rate_hi`` (stuck, ``[0, 0]``) moves, then scaled down into
+    ``rate_lo <= J omega <= rate_hi`` (4,) [m/s]. None when the result is not finite or still
+    violates a bound (then the only safe command is zero)."""
+    w = np.array(omega, dtype=np.float64)
+    fixed = rate_lo == rate_hi
+    if fixed.any():
+        Jf = J[fixed]
+        w = w - np.linalg.pinv(Jf) @ (Jf @ w)  # the component that moves no fixed leg
+    with np.errstate(all="ignore"):
+        ld = J @ w
+        scale = 1.0
+        for i in range(len(ld)):
+            if fixed[i]:
+                continue
+            if ld[i] > rate_hi[i]:
+                scale = min(scale, rate_hi[i] / ld[i])
+            elif ld[i] < rate_lo[i]:
+                scale = min(scale, rate_lo[i] / ld[i])
+        w = w * max(scale, 0.0)
+        ld = J @ w
+    tol = 1e-12 * (1.0 + np.abs(np.where(np.isfinite(rate_hi), rate_hi, 0.0)))
+    if not (np.all(np.isfinite(w)) and np.all(ld <= rate_hi + tol) and np.all(ld >= rate_lo - tol)):
+        return None
+    return w
+
+
 def check_step_input(angles: object, reference: object, N: int) -> tuple[np.ndarray, np.ndarray]:
     """Validate ``angles`` (3,) and ``reference`` (N+1, 3), finite [rad], raising ControlError.
     Returns C-contiguous float64 copies-or-views ``(angles, reference)``."""
-    try:
-        a = np.asarray(angles, dtype=np.float64)
-        r = np.asarray(reference, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ControlError(f"angles (3,) [rad] and reference ({N + 1}, 3) [rad] must be numeric") from exc
+    a = real_array(angles, "angles", "(3,)", "rad", ControlError)
+    r = real_array(reference, "reference", f"({N + 1}, 3)", "rad", ControlError)
     if a.shape != (3,):
         raise ControlError(f"angles must have shape (3,) [rad], got shape {a.shape}")
     if r.shape != (N + 1, 3):

@@ -19,7 +19,9 @@ the dense active-set and dense interior solvers (numbers in
 
 from __future__ import annotations
 
+import functools
 import time
+from typing import NoReturn, SupportsIndex
 
 import numpy as np
 
@@ -34,6 +36,8 @@ from shoulder_opt.mpc.problem import (
     TrackingProblem,
     apply_leg_failure,
     check_step_input,
+    fallback_command,
+    plausible_step_input,
     resolve,
 )
 from shoulder_opt.mpc.result import MPCStatus, MPCStep, QPAttempt
@@ -233,6 +237,8 @@ class TrackingMPC:
         """
         t0 = time.perf_counter()
         a, r = check_step_input(angles, reference, self.horizon)
+        if not plausible_step_input(a, r):
+            return self._invalid(time.perf_counter() - t0)
         r, clipped = self._clip(r)
         Rall = so3.rotations_batch(np.concatenate((a[None], r)))  # pose and reference at once
         Rref = Rall[1:]
@@ -268,7 +274,7 @@ class TrackingMPC:
             omega,
             lin.J[0] @ omega,
             status,
-            lambda: predicted_angles(d, Rbar),
+            functools.partial(predicted_angles, d, Rbar),
             plan,
             time.perf_counter() - t0,
             sum(t.solve_time for t in attempts),
@@ -281,7 +287,35 @@ class TrackingMPC:
             attempts[-1].solver,
         )
 
+    def __copy__(self) -> NoReturn:
+        self.__reduce_ex__(2)
+
+    def __deepcopy__(self, memo: dict) -> NoReturn:
+        self.__reduce_ex__(2)
+
+    def __reduce_ex__(self, protocol: SupportsIndex) -> NoReturn:
+        raise ControlError(
+            "a TrackingMPC holds persistent QP solver handles (native solver state) and cannot be copied or "
+            "pickled; build another one from the same robot, problem and solver settings"
+        )
+
     # --------------------------------------------------------------- internal
+    def _invalid(self, elapsed: float) -> MPCStep:
+        """``invalid_input``: angles no pose can have (beyond ``MAX_ANGLE``); nothing solved, zero command."""
+        N = self.horizon
+        self._omega_prev = np.zeros(3)
+        return MPCStep(
+            np.zeros(3),
+            np.zeros(4),
+            MPCStatus.INVALID_INPUT,
+            np.full((N + 1, 3), np.nan),
+            np.zeros((N, 3)),
+            elapsed,
+            0.0,
+            0,
+            message="angles or reference beyond +-MAX_ANGLE rad: not a pose",
+        )
+
     @staticmethod
     def _statuses(attempts: list[QPAttempt]) -> tuple[QPStatus | None, QPStatus | None]:
         hard = [t.status for t in attempts if not t.soft]
@@ -358,20 +392,17 @@ class TrackingMPC:
     def _fallback(
         self, lin: Linearisation, attempts: list[QPAttempt], elapsed: float, clipped: bool, message: str = ""
     ) -> MPCStep:
-        """Shifted previous plan scaled into the leg-rate bounds, else zero (the plan is used up)."""
+        """Shifted previous plan made admissible (no stuck leg moves, within the leg-rate bounds at the
+        measured pose: :func:`~shoulder_opt.mpc.problem.fallback_command`), else zero (the plan is used up)."""
         N = self.horizon
         J0 = lin.J[0]
         status = MPCStatus.FALLBACK_ZERO
         omega = np.zeros(3)
         if self._plan is not None and len(self._plan) > 1:
             plan = self._plan[1:]
-            cand = plan[0]
-            ld = J0 @ cand
-            with np.errstate(divide="ignore", invalid="ignore"):
-                ratio = np.where(ld > 0, ld / self._rate_hi, np.where(ld < 0, ld / self._rate_lo, 0.0))
-            scale = max(1.0, float(np.nanmax(ratio)))
-            if np.isfinite(scale):
-                omega = cand / scale
+            cand = fallback_command(J0, plan[0], self._rate_lo, self._rate_hi)
+            if cand is not None:
+                omega = cand
                 status = MPCStatus.FALLBACK_PREVIOUS_PLAN
             self._plan = plan
         else:

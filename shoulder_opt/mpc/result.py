@@ -25,6 +25,8 @@ class MPCStatus(StatusEnum, ok=("solved", "solved_inaccurate", "solved_soft")):
     ``soft_qp_status``); the command is the previous plan shifted by one sample, scaled into the
     leg-rate bounds at the measured pose.
     ``FALLBACK_ZERO``: the solver failed and no usable previous plan was left: zero rates (stop).
+    ``INVALID_INPUT``: finite angles or reference no pose can have (beyond
+    :data:`~shoulder_opt.mpc.problem.MAX_ANGLE`); nothing was solved, zero rates.
     ``.ok``: the command comes from a solution (not a fallback).
     """
 
@@ -33,6 +35,7 @@ class MPCStatus(StatusEnum, ok=("solved", "solved_inaccurate", "solved_soft")):
     SOLVED_SOFT = "solved_soft"
     FALLBACK_PREVIOUS_PLAN = "fallback_previous_plan"
     FALLBACK_ZERO = "fallback_zero"
+    INVALID_INPUT = "invalid_input"
 
 
 @dataclass(frozen=True)

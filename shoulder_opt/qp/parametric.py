@@ -19,13 +19,14 @@ their problem data.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NoReturn, SupportsIndex
 
 import numba
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike
 
+from shoulder_opt._validation import real_array
 from shoulder_opt.errors import ProblemError, SolverError
 from shoulder_opt.qp.contract import (
     Accuracy,
@@ -215,6 +216,10 @@ def store_vectors(  # pragma: no cover - compiled
     return 0
 
 
+#: largest magnitude of a warm-start entry :meth:`ParametricSolver.warm_start` accepts
+WARM_START_LIMIT = 1e15
+
+
 class ParametricSolver:
     """Persistent QP solver handle (create it with :func:`shoulder_opt.qp.make_solver`).
 
@@ -345,11 +350,32 @@ class ParametricSolver:
         z: ArrayLike | None = None,
         z_box: ArrayLike | None = None,
     ) -> None:
-        """Set the starting point of the next :meth:`solve` (duals in this layer's convention)."""
+        """Set the starting point of the next :meth:`solve` (duals in this layer's convention).
+
+        Raises:
+            ProblemError: a wrong shape, a non-real value, a non-finite entry or one larger in
+                magnitude than :data:`WARM_START_LIMIT` (a start that would poison the handle).
+        """
         sizes = {"x": self._n, "y": self._n_eq, "z": self._n_in, "z_box": self._n}
         given = {"x": x, "y": y, "z": z, "z_box": z_box}
         start = {k: None if v is None else self._vector(k, v, sizes[k]).copy() for k, v in given.items()}
+        for k, v in start.items():
+            if v is not None and not np.all(np.abs(v) <= WARM_START_LIMIT):
+                bad = v[~(np.abs(v) <= WARM_START_LIMIT)][0]
+                raise ProblemError(f"warm start {k} must be finite with |{k}_i| <= {WARM_START_LIMIT:g}, got {bad}")
         self._warm_start(start["x"], start["y"], start["z"], start["z_box"])
+
+    def __reduce_ex__(self, protocol: SupportsIndex) -> NoReturn:
+        raise SolverError(
+            f"a {self.solver!r} solver handle holds the solver's native state and cannot be pickled or copied; "
+            "pickle its problem (handle.problem, a QuadraticProgram) and call make_solver again"
+        )
+
+    def __copy__(self) -> NoReturn:
+        self.__reduce_ex__(2)
+
+    def __deepcopy__(self, memo: dict) -> NoReturn:
+        self.__reduce_ex__(2)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(solver={self.solver!r}, n={self._n}, n_eq={self._n_eq}, n_in={self._n_in})"
@@ -358,10 +384,7 @@ class ParametricSolver:
     @staticmethod
     def _vector(name: str, value: ArrayLike, size: int) -> np.ndarray:
         """``value`` as a contiguous float64 vector of shape ``(size,)`` (not copied when it is one)."""
-        try:
-            arr = np.ascontiguousarray(value, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise ProblemError(f"{name} is not a numeric vector: {exc}") from None
+        arr = real_array(value, name, f"({size},)", "1", ProblemError)
         if arr.shape != (size,):
             if arr.ndim != 2 or arr.size != size:
                 raise ProblemError(f"{name} must have shape ({size},), got shape {arr.shape}")

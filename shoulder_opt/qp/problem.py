@@ -21,6 +21,7 @@ from typing import Any, TypeAlias
 import numpy as np
 import scipy.sparse as sp
 
+from shoulder_opt._validation import real_array
 from shoulder_opt.errors import ProblemError
 
 #: A dense 2-D array or a scipy.sparse matrix/array.
@@ -38,16 +39,15 @@ def _shape_str(value: Any) -> str:
 def _as_matrix(name: str, value: Any) -> Matrix:
     """Dense float64 2-D array (copied, read-only) or canonical float64 CSC matrix (copied)."""
     if sp.issparse(value):
+        if value.dtype.kind not in "iuf":
+            raise ProblemError(f"{name} must be a real matrix, got a sparse matrix of dtype {value.dtype}")
         mat = sp.csc_matrix(value, dtype=np.float64, copy=True)
         mat.sum_duplicates()
         mat.sort_indices()
         if not np.isfinite(mat.data).all():
             raise ProblemError(f"{name} (sparse, shape {mat.shape}) has non-finite entries")
         return mat
-    try:
-        arr = np.array(value, dtype=np.float64, copy=True)
-    except (TypeError, ValueError) as exc:
-        raise ProblemError(f"{name} is not a numeric matrix: {exc}") from exc
+    arr = np.array(real_array(value, name, "(m, n)", "1", ProblemError), copy=True)
     if arr.ndim != 2:
         raise ProblemError(f"{name} must be 2-D, got shape {arr.shape}")
     if not np.isfinite(arr).all():
@@ -58,10 +58,7 @@ def _as_matrix(name: str, value: Any) -> Matrix:
 
 def _as_vector(name: str, value: Any, size: int, allow_inf: bool) -> np.ndarray:
     """Float64 1-D array of length ``size`` (copied, read-only); NaN never allowed."""
-    try:
-        arr = np.array(value, dtype=np.float64, copy=True)
-    except (TypeError, ValueError) as exc:
-        raise ProblemError(f"{name} is not a numeric vector: {exc}") from exc
+    arr = np.array(real_array(value, name, f"({size},)", "1", ProblemError), copy=True)
     if arr.ndim == 2 and 1 in arr.shape:
         arr = arr.reshape(-1)
     if arr.shape != (size,):
