@@ -140,6 +140,15 @@ class HydraulicCylinder:
             )
         if self.rated_flow <= 0:
             raise GeometryError(f"HydraulicCylinder.rated_flow must be > 0 [m^3/s], got {self.rated_flow}")
+        try:  # finite inputs whose areas, forces or speeds overflow (a bore of 1e300 m) are no cylinder
+            derived = (self.max_push_force, self.max_pull_force, *self.velocity_bounds)
+        except OverflowError:
+            derived = (math.inf,)
+        if not all(math.isfinite(v) for v in derived):
+            raise GeometryError(
+                "HydraulicCylinder dimensions, pressures or flow are too large or small: "
+                f"its forces or speeds are not finite numbers, got {derived}"
+            )
         if self.supply_pressure * self.annulus_area <= self.tank_pressure * self.piston_area:
             raise GeometryError("HydraulicCylinder cannot pull: p_s A_annulus <= p_t A_piston (rod too thick?)")
 

@@ -378,9 +378,11 @@ class SampledTrajectory(_Spline):
         """Read ``t [s], theta_x, theta_y, theta_z [rad]`` rows (optional header, ``#`` comments)."""
         p = Path(path)
         try:
-            lines = p.read_text().splitlines()
+            lines = p.read_text(encoding="utf-8").splitlines()
         except OSError as exc:
             raise ControlError(f"cannot read trajectory CSV {str(p)!r}: {exc}") from exc
+        except UnicodeDecodeError as exc:
+            raise ControlError(f"trajectory CSV {str(p)!r} is not UTF-8 text (binary file?): {exc.reason}") from exc
         rows: list[list[float]] = []
         for number, line in enumerate(lines, start=1):
             text = line.strip()

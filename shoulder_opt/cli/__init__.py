@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser(command, full=False).parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except ShoulderOptError as exc:
+    except (ShoulderOptError, OSError) as exc:  # OSError: a path the user gave (unreadable, not writable)
         print(f"shoulder-opt {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

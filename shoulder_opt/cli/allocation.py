@@ -14,8 +14,11 @@ from shoulder_opt.cli.legs import LEG_HELP, leg_number, library_leg
 
 
 def _fmt(values: Any, digits: int = 2) -> str:
-    rounded = np.round(np.atleast_1d(np.asarray(values, dtype=float)), digits) + 0.0
-    return "(" + ", ".join(f"{v:.{digits}f}" for v in rounded) + ")"
+    v = np.atleast_1d(np.asarray(values, dtype=float))
+    with np.errstate(all="ignore"):  # huge values overflow the rounding: printed as they are
+        rounded = np.round(v, digits) + 0.0  # + 0.0: no "-0.000"
+    rounded = np.where(np.isfinite(rounded), rounded, v)
+    return "(" + ", ".join(f"{x:.{digits}f}" for x in rounded) + ")"
 
 
 def register(sub: Any) -> None:

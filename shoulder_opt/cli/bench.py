@@ -21,6 +21,7 @@ from shoulder_opt.bench.env import default_out_dir, default_problem_dir, header
 from shoulder_opt.bench.report import headline
 from shoulder_opt.bench.sets import get_problem_set
 from shoulder_opt.bench.speed import SPEED_SETS
+from shoulder_opt.cli import arguments
 from shoulder_opt.cli.commands import HELP
 from shoulder_opt.errors import InputError
 from shoulder_opt.qp import available_solvers
@@ -54,6 +55,7 @@ def register(sub: Any) -> None:
     )
     p.add_argument(
         "--out",
+        type=arguments.output_directory,
         default=None,
         metavar="DIR",
         help="results directory for every set (default benchmarks/results of the checkout, else out/bench)",

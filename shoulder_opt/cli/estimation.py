@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from shoulder_opt import so3
+from shoulder_opt.cli import arguments
 from shoulder_opt.cli.commands import HELP
 from shoulder_opt.errors import InputError, ShoulderOptError
 from shoulder_opt.kinematics import BatchLeastSquaresResult
@@ -37,8 +38,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--noise", type=float, default=None, metavar="SIGMA", help="simulate noisy lengths of std SIGMA [m] at --pose"
     )
     p.add_argument("--pose", nargs=3, type=float, metavar=("TX", "TY", "TZ"), help="true pose for --noise [deg]")
-    p.add_argument("--samples", type=int, default=1000, help="noisy samples for --noise (default 1000)")
-    p.add_argument("--seed", type=int, default=0, help="random seed for --noise (default 0)")
+    p.add_argument(
+        "--samples", type=arguments.sample_count, default=1000, help="noisy samples for --noise (default 1000)"
+    )
+    p.add_argument("--seed", type=arguments.seed, default=0, help="random seed for --noise (default 0)")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from shoulder_opt.cli import arguments
 from shoulder_opt.cli.commands import HELP
 from shoulder_opt.cli.estimation import run_fk_lsq
 from shoulder_opt.errors import InputError
@@ -16,8 +17,11 @@ from shoulder_opt.kinematics.workspace import plot_workspace_map, workspace_map
 
 
 def _fmt(values: Any, digits: int = 6) -> str:
-    rounded = np.round(np.atleast_1d(np.asarray(values, dtype=float)), digits) + 0.0  # no "-0.000"
-    return "(" + ", ".join(f"{v:.{digits}f}" for v in rounded) + ")"
+    v = np.atleast_1d(np.asarray(values, dtype=float))
+    with np.errstate(all="ignore"):  # huge values overflow the rounding: printed as they are
+        rounded = np.round(v, digits) + 0.0  # + 0.0: no "-0.000"
+    rounded = np.where(np.isfinite(rounded), rounded, v)
+    return "(" + ", ".join(f"{x:.{digits}f}" for x in rounded) + ")"
 
 
 def register(sub: Any) -> None:
@@ -43,8 +47,10 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--pose", nargs=3, type=float, metavar="DEG", help="true pose for --noise: theta_x theta_y theta_z [deg]"
     )
-    p.add_argument("--samples", type=int, default=1000, help="noisy samples for --noise (default 1000)")
-    p.add_argument("--seed", type=int, default=0, help="random seed for --noise (default 0)")
+    p.add_argument(
+        "--samples", type=arguments.sample_count, default=1000, help="noisy samples for --noise (default 1000)"
+    )
+    p.add_argument("--seed", type=arguments.seed, default=0, help="random seed for --noise (default 0)")
     p.set_defaults(func=run_fk)
 
     p = sub.add_parser("jacobian", help=HELP["jacobian"])
@@ -53,7 +59,9 @@ def register(sub: Any) -> None:
 
     p = sub.add_parser("workspace", help=HELP["workspace"])
     p.add_argument("--resolution", type=int, default=41, help="grid points per angle (default 41)")
-    p.add_argument("--out", default="out/workspace.png", help="PNG path (default out/workspace.png)")
+    p.add_argument(
+        "--out", type=arguments.output_file, default="out/workspace.png", help="PNG path (default out/workspace.png)"
+    )
     p.add_argument("--no-plot", action="store_true", help="skip the PNG")
     p.set_defaults(func=run_workspace)
 

@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from shoulder_opt.cli import arguments
 from shoulder_opt.cli.commands import HELP
 from shoulder_opt.cli.legs import LEG_HELP, leg_number, library_leg
 from shoulder_opt.errors import ControlError
@@ -75,8 +76,14 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--fail-time", type=float, default=1.0, help="failure time [s] (default 1)")
     p.add_argument("--allow-outside", action="store_true", help="accept a reference leaving the workspace (clipped)")
-    p.add_argument("--seed", type=int, default=0, help="random seed of the sensor noise (default 0)")
-    p.add_argument("--out", default=None, metavar="DIR", help="write PNG plots there (default: no plots)")
+    p.add_argument("--seed", type=arguments.seed, default=0, help="random seed of the sensor noise (default 0)")
+    p.add_argument(
+        "--out",
+        type=arguments.output_directory,
+        default=None,
+        metavar="DIR",
+        help="write PNG plots there (default: no plots)",
+    )
     p.set_defaults(func=run)
 
 

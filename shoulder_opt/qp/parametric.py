@@ -19,6 +19,7 @@ their problem data.
 
 from __future__ import annotations
 
+import math
 from typing import Any, NoReturn, SupportsIndex
 
 import numba
@@ -155,18 +156,19 @@ _NOT_GIVEN = np.zeros(0)
 _STORE_ERRORS = {
     1: "q (shape ({n},)) has non-finite entries",
     2: "b (shape ({m_eq},)) has non-finite entries",
-    3: "l <= u violated or NaN in l/u (shape ({m_in},))",
-    4: "lb <= ub violated or NaN in lb/ub (shape ({n},))",
+    3: "l <= u violated, NaN in l/u, l = +inf or u = -inf (shape ({m_in},))",
+    4: "lb <= ub violated, NaN in lb/ub, lb = +inf or ub = -inf (shape ({n},))",
 }
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _pair_ok(packed, lo, up, off, m):  # pragma: no cover - compiled
-    """``lo <= up`` (no NaN) for a bound pair at ``packed[off:off + 2m]``, the given sides new."""
+    """``lo <= up`` (no NaN, no ``lo = +inf`` or ``up = -inf``) for a bound pair at
+    ``packed[off:off + 2m]``, the given sides new."""
     for i in range(m):
         lo_i = lo[i] if lo.size else packed[off + i]
         up_i = up[i] if up.size else packed[off + m + i]
-        if not lo_i <= up_i:
+        if not (lo_i <= up_i and lo_i < math.inf and up_i > -math.inf):
             return False
     return True
 

@@ -72,6 +72,16 @@ def _as_vector(name: str, value: Any, size: int, allow_inf: bool) -> np.ndarray:
     return arr
 
 
+def _check_infinite_sides(lo_name: str, up_name: str, lo: np.ndarray, up: np.ndarray) -> None:
+    """A lower bound of +inf or an upper bound of -inf can never be met (-inf / +inf: no bound)."""
+    bad = np.flatnonzero((lo == np.inf) | (up == -np.inf))
+    if bad.size:
+        raise ProblemError(
+            f"{lo_name} = +inf or {up_name} = -inf (no x satisfies it; use -inf / +inf for 'no bound') "
+            f"at {bad[:5].tolist()}"
+        )
+
+
 def _check_symmetric(P: Matrix) -> None:
     scale = max(1.0, float(abs(P).max()) if P.shape[0] else 1.0)
     if sp.issparse(P):
@@ -146,6 +156,7 @@ class QuadraticProgram:
             bad = np.flatnonzero(fields["l"] > fields["u"])
             if bad.size:
                 raise ProblemError(f"l > u (shape ({m},)) at rows {bad[:5].tolist()}" + ("..." if bad.size > 5 else ""))
+            _check_infinite_sides("l", "u", fields["l"], fields["u"])
 
         if self.lb is not None or self.ub is not None:
             lb = self.lb if self.lb is not None else np.full(n, -np.inf)
@@ -156,6 +167,7 @@ class QuadraticProgram:
                 raise ProblemError(
                     f"lb > ub (shape ({n},)) at indices {bad[:5].tolist()}" + ("..." if bad.size > 5 else "")
                 )
+            _check_infinite_sides("lb", "ub", fields["lb"], fields["ub"])
         for key, value in fields.items():
             object.__setattr__(self, key, value)
 

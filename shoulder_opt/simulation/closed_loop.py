@@ -155,6 +155,10 @@ class LegFailure:
             raise ControlError(f"LegFailure.detection_delay must be >= 0 [s] or None, got {self.detection_delay}")
 
 
+#: most samples one :meth:`ClosedLoopSimulation.run` simulates (its records are allocated up front)
+MAX_SAMPLES = 10_000_000
+
+
 class ClosedLoopSimulation:
     """Run a controller against the kinematic plant along a reference trajectory.
 
@@ -213,7 +217,10 @@ class ClosedLoopSimulation:
         if failure is not None and not isinstance(failure, LegFailure):
             raise ControlError(f"failure must be a LegFailure or None, got {type(failure).__name__}")
         self.failure = failure
-        self.rng = np.random.default_rng(seed)
+        try:
+            self.rng = np.random.default_rng(seed)
+        except (TypeError, ValueError) as exc:
+            raise ControlError(f"seed must be a non-negative integer, got {seed!r}") from exc
 
     def run(self, duration: float) -> SimulationResult:
         """Simulate ``duration`` [s] (``round(duration / dt)`` samples)."""
@@ -221,6 +228,8 @@ class ClosedLoopSimulation:
         if not (duration > 0 and math.isfinite(duration)):
             raise ControlError(f"duration must be positive and finite [s], got {duration}")
         c, plant, dt, N = self.controller, self.plant, self.controller.dt, self.controller.horizon
+        if not duration / dt <= MAX_SAMPLES:
+            raise ControlError(f"duration / dt must be at most {MAX_SAMPLES:g} samples, got {duration} s / {dt} s")
         K = max(1, round(duration / dt))
         rec = {
             k: np.full((K, w), np.nan)
