@@ -141,7 +141,7 @@ class HydraulicCylinder:
         if self.rated_flow <= 0:
             raise GeometryError(f"HydraulicCylinder.rated_flow must be > 0 [m^3/s], got {self.rated_flow}")
         try:  # finite inputs whose areas, forces or speeds overflow (a bore of 1e300 m) are no cylinder
-            derived = (self.max_push_force, self.max_pull_force, *self.velocity_bounds)
+            derived: tuple[float, ...] = (self.max_push_force, self.max_pull_force, *self.velocity_bounds)
         except OverflowError:
             derived = (math.inf,)
         if not all(math.isfinite(v) for v in derived):

@@ -29,7 +29,7 @@ from typing import Protocol
 import numba
 import numpy as np
 
-from shoulder_opt._validation import as_vector_or_batch, real_array
+from shoulder_opt._validation import as_finite_scalar, as_vector_or_batch, real_array
 from shoulder_opt.errors import InputError, KinematicsError
 from shoulder_opt.geometry import ShoulderGeometry
 from shoulder_opt.so3 import dh_rotation_into
@@ -337,11 +337,8 @@ def forward_kinematics_batch_into(
 # ------------------------------------------------------------------------------- public API
 def check_tol(tol: float) -> float:
     """``tol`` as a positive finite float [m], else :class:`InputError`."""
-    try:
-        t = float(tol)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"tol must be a positive residual bound [m], got {tol!r}") from exc
-    if not (math.isfinite(t) and t > 0):
+    t = as_finite_scalar(tol, "tol", "m")
+    if not t > 0:
         raise InputError(f"tol must be a positive residual bound [m], got {t}")
     return t
 

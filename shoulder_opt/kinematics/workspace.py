@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from shoulder_opt._plotting import pyplot
+from shoulder_opt._validation import as_finite_scalar
 from shoulder_opt.errors import InputError
 from shoulder_opt.kinematics.robot import (
     HydraulicShoulder,
@@ -66,11 +67,11 @@ def workspace_map(robot: HydraulicShoulder, resolution: int = 41, limit: float |
         resolution: points per angle (>= 2).
         limit: half-width of the grid [rad]; default the workspace limit.
     """
-    if isinstance(resolution, bool) or not isinstance(resolution, (int, np.integer)) or resolution < 2:
-        raise InputError(f"resolution must be an integer >= 2, got {resolution!r}")
+    if isinstance(resolution, bool) or not isinstance(resolution, (int, np.integer)) or not 2 <= resolution <= 1000:
+        raise InputError(f"resolution must be an integer in 2..1000 (resolution^3 poses), got {resolution!r}")
     if limit is None:
         limit = robot.geometry.workspace_limit
-    limit = float(limit)
+    limit = as_finite_scalar(limit, "limit", "rad")
     if not (np.isfinite(limit) and 0 < limit < np.pi / 2):
         raise InputError(f"limit must lie in (0, pi/2) [rad], got {limit}")
     axis = np.linspace(-limit, limit, int(resolution))

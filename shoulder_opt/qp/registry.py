@@ -29,6 +29,7 @@ Setup failures are split into user errors and solver failures:
 from __future__ import annotations
 
 import importlib
+import math
 import time
 import warnings
 from typing import Any
@@ -116,10 +117,24 @@ def resolve(name: str) -> tuple[str, Backend]:
     return key, backend
 
 
+def _check_limits(limits: dict[str, Any]) -> None:
+    """``max_iter`` a positive integer, ``time_limit`` a positive finite number [s], ``verbose`` a bool."""
+    it, tl, verbose = limits.get("max_iter"), limits.get("time_limit"), limits.get("verbose")
+    if it is not None and (isinstance(it, bool) or not isinstance(it, (int, np.integer)) or it < 1):
+        raise ProblemError(f"max_iter must be a positive integer, got {it!r}")
+    if tl is not None:
+        ok = not isinstance(tl, bool) and isinstance(tl, (int, float, np.integer, np.floating))
+        if not (ok and math.isfinite(tl) and tl > 0):
+            raise ProblemError(f"time_limit must be a positive finite number [s], got {tl!r}")
+    if verbose is not None and not isinstance(verbose, (bool, np.bool_)):
+        raise ProblemError(f"verbose must be True or False, got {verbose!r}")
+
+
 def translate_settings(name: str, backend: Backend, settings: dict[str, Any]) -> tuple[dict[str, Any], Accuracy]:
     """Solver-specific settings and the :class:`Accuracy` contract of common + pass-through keywords."""
     accuracy = Accuracy.from_settings(settings)
     limits = {k: v for k, v in settings.items() if k in LIMIT_SETTINGS and v is not None}
+    _check_limits(limits)
     dropped = [k for k in limits if k not in backend.supported]
     if dropped:
         warnings.warn(

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from shoulder_opt import so3
-from shoulder_opt._validation import read_only
+from shoulder_opt._validation import as_finite_scalar, read_only
 from shoulder_opt.allocation import AllocationSpec, ForceAllocator
 from shoulder_opt.dynamics import PlatformDynamics
 from shoulder_opt.errors import ControlError, KinematicsError, ShoulderOptError
@@ -190,7 +190,7 @@ class ClosedLoopSimulation:
         seed: int = 0,
     ) -> None:
         self.robot, self.trajectory, self.controller = robot, trajectory, controller
-        noise = float(noise)
+        noise = as_finite_scalar(noise, "noise", "m", ControlError)
         if not (noise >= 0 and math.isfinite(noise)):
             raise ControlError(f"noise must be a finite standard deviation >= 0 [m], got {noise}")
         self.noise = noise
@@ -224,7 +224,7 @@ class ClosedLoopSimulation:
 
     def run(self, duration: float) -> SimulationResult:
         """Simulate ``duration`` [s] (``round(duration / dt)`` samples)."""
-        duration = float(duration)
+        duration = as_finite_scalar(duration, "duration", "s", ControlError)
         if not (duration > 0 and math.isfinite(duration)):
             raise ControlError(f"duration must be positive and finite [s], got {duration}")
         c, plant, dt, N = self.controller, self.plant, self.controller.dt, self.controller.horizon

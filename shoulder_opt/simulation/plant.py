@@ -29,7 +29,7 @@ import math
 import numpy as np
 
 from shoulder_opt import so3
-from shoulder_opt._validation import as_vector
+from shoulder_opt._validation import as_finite_scalar, as_vector
 from shoulder_opt.errors import ControlError
 from shoulder_opt.kinematics import HydraulicShoulder, legs
 
@@ -56,7 +56,7 @@ class ShoulderPlant:
         self._base = np.array(robot.base_points, dtype=np.float64)
         self.R = so3.rotation_from_angles(as_vector(angles, 3, "angles", "rad", error=ControlError))
         if actuator_lag is not None:
-            actuator_lag = float(actuator_lag)
+            actuator_lag = as_finite_scalar(actuator_lag, "actuator_lag", "s", ControlError)
             if not (actuator_lag > 0 and math.isfinite(actuator_lag)):
                 raise ControlError(f"actuator_lag must be a positive time constant [s] or None, got {actuator_lag}")
         self.actuator_lag = actuator_lag

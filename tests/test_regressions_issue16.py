@@ -1,0 +1,467 @@
+"""Regression tests: every reproducer of issue 16 (hardening of the public entry points).
+
+Each test asserts the contract against something independent: the inverse kinematics of a result,
+``J^T f`` against the torque and the force bounds, the layer's own QP residuals recomputed here,
+the leg-rate bounds, or simply that the package's own error (with a message) comes back.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import io
+import math
+import pickle
+import time
+import warnings
+
+import numpy as np
+import pytest
+
+from shoulder_opt import HydraulicShoulder
+from shoulder_opt.allocation import ForceAllocator
+from shoulder_opt.cli import main
+from shoulder_opt.errors import ControlError, ProblemError, ShoulderOptError, SolverError
+from shoulder_opt.estimation import OrientationEstimator
+from shoulder_opt.geometry import ShoulderGeometry
+from shoulder_opt.mpc import TrackingMPC, TrackingProblem
+from shoulder_opt.mpc.problem import fallback_command
+from shoulder_opt.qp import QuadraticProgram, available_solvers, make_solver, solve
+
+ROBOT = HydraulicShoulder()
+POSE = np.radians([10.0, -5.0, 20.0])
+SOLVERS = available_solvers()
+
+
+@pytest.fixture(scope="module")
+def allocator() -> ForceAllocator:
+    return ForceAllocator(ROBOT)
+
+
+# ------------------------------------------------------------------------- kinematics
+def test_fk_of_overflowing_lengths_is_an_error_not_nan():
+    with pytest.raises(ShoulderOptError, match="branch"):
+        ROBOT.forward_kinematics([1e300] * 4)
+
+
+def test_fk_of_tiny_geometry_is_ik_consistent_or_an_error():
+    robot = HydraulicShoulder(ShoulderGeometry(lb=1e-300, ld=1e-300))
+    l = robot.inverse_kinematics([0.1, 0.05, 0.2])
+    try:
+        fk = robot.forward_kinematics(l)
+    except ShoulderOptError as exc:
+        assert str(exc)
+        return
+    assert np.all(np.isfinite(fk.angles))
+    np.testing.assert_allclose(robot.inverse_kinematics(fk.angles), l, atol=1e-9)
+
+
+# ------------------------------------------------------------------------- estimator
+@pytest.mark.parametrize("corruption", ["leg3+0.2", "leg3+1e10", "omega1e16"])
+def test_estimator_recovers_from_a_corrupted_sample_and_never_reports_the_mirror(corruption):
+    est = OrientationEstimator(ROBOT)
+    l = ROBOT.inverse_kinematics(POSE)
+    assert est.update(l).status == "ok"
+    if corruption == "omega1e16":
+        est.update(l, omega=[1e16, 0.0, 0.0], dt=0.01)
+    else:
+        bad = l.copy()
+        bad[2] += 0.2 if corruption == "leg3+0.2" else 1e10
+        est.update(bad)
+    for _ in range(3):  # every clean sample after it: right, or not "ok"
+        e = est.update(l)
+        if e.valid:
+            np.testing.assert_allclose(ROBOT.inverse_kinematics(e.angles), l, atol=1e-9)
+            assert ROBOT.in_workspace(e.angles)
+    assert e.status == "ok"  # recovered at the clean samples
+    np.testing.assert_allclose(e.angles, POSE, atol=1e-8)
+
+
+def test_estimator_is_never_ok_outside_the_workspace():
+    est = OrientationEstimator(ROBOT)
+    outside = np.radians([45.0, 0.0, 0.0])
+    e = est.update(ROBOT.inverse_kinematics(outside))
+    assert not e.valid and e.status == "outside_workspace"
+    np.testing.assert_allclose(ROBOT.inverse_kinematics(e.angles), ROBOT.inverse_kinematics(outside), atol=1e-9)
+
+
+def test_estimator_first_sample_in_stroke_returns_a_status():
+    e = OrientationEstimator(ROBOT).update([0.3886, 0.1689, 0.1645, 0.3457])
+    if e.valid:
+        assert e.residual <= 1e-3
+        np.testing.assert_allclose(
+            ROBOT.inverse_kinematics(e.angles), [0.3886, 0.1689, 0.1645, 0.3457], atol=2 * e.residual + 1e-12
+        )
+
+
+@pytest.mark.parametrize("omega", [[1e300, 1e300, 1e300], [1e16, -1e16, 3.0]])
+def test_estimator_huge_omega_gives_a_status(omega):
+    est = OrientationEstimator(ROBOT)
+    l = ROBOT.inverse_kinematics(POSE)
+    est.update(l)
+    e = est.update(l, omega=omega, dt=1.0)
+    assert e.status in ("ok", "not_converged", "fault_detected", "outside_workspace")
+    if e.valid:
+        np.testing.assert_allclose(e.angles, POSE, atol=1e-8)
+
+
+def test_estimator_copy_does_not_share_state():
+    est = OrientationEstimator(ROBOT)
+    est.update(ROBOT.inverse_kinematics(POSE))
+    twin = copy.copy(est)
+    twin.update(ROBOT.inverse_kinematics(np.zeros(3)))
+    np.testing.assert_allclose(est.angles, POSE, atol=1e-9)
+    np.testing.assert_allclose(twin.angles, 0.0, atol=1e-9)
+    again = pickle.loads(pickle.dumps(est))
+    np.testing.assert_allclose(again.update(ROBOT.inverse_kinematics(POSE)).angles, POSE, atol=1e-9)
+
+
+def test_estimate_arrays_do_not_alias_the_estimator():
+    est = OrientationEstimator(ROBOT)
+    e = est.update(ROBOT.inverse_kinematics(POSE))
+    with pytest.raises(ValueError):
+        e.angles[0] = 1.0
+    a = est.angles
+    a[0] = 1.0
+    np.testing.assert_allclose(est.angles, POSE, atol=1e-9)
+
+
+# ------------------------------------------------------------------------- allocation
+def test_allocation_of_a_huge_torque_is_infeasible_with_admissible_forces(allocator):
+    tau = np.array([1e308, 1e308, 1e308])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # nothing may leak from inside the least squares
+        r = allocator.solve(POSE, tau)
+        b = allocator.solve_batch(np.array([POSE, POSE]), np.array([tau, [1.0, -0.5, 0.2]]))
+    lo, hi = allocator.bounds.lower, allocator.bounds.upper
+    for forces, status in ((r.forces, r.status), (b.forces[0], b.statuses[0])):
+        assert status == "infeasible"
+        assert np.all(np.isfinite(forces)) and np.all(forces >= lo - 1e-6) and np.all(forces <= hi + 1e-6)
+    J = ROBOT.jacobian(POSE)
+    assert b.statuses[1] == "optimal"
+    np.testing.assert_allclose(J.T @ b.forces[1], [1.0, -0.5, 0.2], atol=1e-9)
+
+
+def test_allocation_accepts_read_only_broadcast_and_strided_arrays(allocator):
+    q = np.broadcast_to(POSE, (5, 3))
+    tau = np.ones((5, 6))[:, ::2]
+    b = allocator.solve_batch(q, tau)
+    ref = allocator.solve_batch(np.array(q), np.array(tau))
+    np.testing.assert_array_equal(b.forces, ref.forces)
+    J = ROBOT.jacobian(POSE)
+    np.testing.assert_allclose(np.einsum("ij,ni->nj", J, b.forces), tau, atol=1e-9)
+    ro = POSE.copy()
+    ro.flags.writeable = False
+    assert allocator.solve(ro, np.ones(3)).status == "optimal"
+
+
+def test_kinematics_accepts_read_only_and_broadcast_arrays():
+    l = ROBOT.inverse_kinematics(POSE)
+    L = np.broadcast_to(l, (3, 4))
+    np.testing.assert_allclose(ROBOT.forward_kinematics_batch(L).angles, np.tile(POSE, (3, 1)), atol=1e-9)
+    np.testing.assert_allclose(ROBOT.forward_kinematics_lsq(L).angles, np.tile(POSE, (3, 1)), atol=1e-9)
+    np.testing.assert_allclose(ROBOT.inverse_kinematics(np.broadcast_to(POSE, (2, 3))), [l, l])
+
+
+# ------------------------------------------------------------------------- complex / non-numeric input
+def _spoil(base, kind: str):
+    base = np.asarray(base, dtype=float)
+    if kind == "complex":
+        return base + 1e-3j
+    if kind == "text":
+        return base.astype(str)
+    return base != 0.0  # booleans
+
+
+@pytest.mark.parametrize("kind", ["complex", "text", "bool"])
+def test_complex_text_and_bool_input_is_rejected_everywhere(allocator, kind):
+    l = ROBOT.inverse_kinematics(POSE)
+    mpc = TrackingMPC(ROBOT, TrackingProblem(horizon=5, dt=0.01))
+    calls = {
+        "ik": lambda: ROBOT.inverse_kinematics(_spoil(POSE, kind)),
+        "jacobian": lambda: ROBOT.jacobian(_spoil(POSE, kind)),
+        "fk": lambda: ROBOT.forward_kinematics(_spoil(l, kind)),
+        "fk_lsq": lambda: ROBOT.forward_kinematics_lsq(_spoil(l, kind)),
+        "estimator": lambda: OrientationEstimator(ROBOT).update(_spoil(l, kind)),
+        "allocator": lambda: allocator.solve(POSE, _spoil([1.0, 0.5, 0.2], kind)),
+        "allocator_batch": lambda: allocator.solve_batch(_spoil([POSE], kind), [[1.0, 0.0, 0.0]]),
+        "mpc": lambda: mpc.step(_spoil(POSE, kind), np.zeros((6, 3))),
+        "qp": lambda: QuadraticProgram(np.eye(3), _spoil([1.0, 2.0, 3.0], kind)),
+    }
+    for call in calls.values():
+        with pytest.raises(ShoulderOptError, match="real"):
+            call()
+
+
+# ------------------------------------------------------------------------- QP layer
+def _primal_violation(qp: QuadraticProgram, x: np.ndarray) -> float:
+    v = 0.0
+    if qp.C is not None:
+        cx = np.asarray(qp.C @ x).ravel()
+        v = max(v, float(np.max(np.maximum(qp.l - cx, 0.0), initial=0.0)))
+        v = max(v, float(np.max(np.maximum(cx - qp.u, 0.0), initial=0.0)))
+    if qp.lb is not None:
+        v = max(v, float(np.max(np.maximum(qp.lb - x, 0.0), initial=0.0)), float(np.max(np.maximum(x - qp.ub, 0.0))))
+    return v
+
+
+def test_qp_bound_on_the_wrong_infinite_side_is_a_problem_error():
+    with pytest.raises(ProblemError, match="inf"):
+        QuadraticProgram(np.eye(2), np.ones(2), C=np.eye(2), l=[np.inf, -1.0], u=[np.inf, 1.0])
+    with pytest.raises(ProblemError, match="inf"):
+        QuadraticProgram(np.eye(2), np.ones(2), lb=[-np.inf, -1.0], ub=[-np.inf, 1.0])
+    h = make_solver(QuadraticProgram(np.eye(2), np.ones(2), C=np.eye(2), l=-np.ones(2), u=np.ones(2)), "osqp")
+    with pytest.raises(ProblemError, match="inf"):
+        h.update(l=[np.inf, -1.0], u=[np.inf, 1.0])
+    assert h.solve().found  # the handle is untouched
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_qp_infinite_bounds_found_means_feasible(solver):
+    qp = QuadraticProgram(
+        np.eye(2),
+        np.array([1.0, -3.0]),
+        A=np.ones((1, 2)),
+        b=[0.5],
+        C=np.eye(2),
+        l=[-np.inf, -np.inf],
+        u=[np.inf, 0.2],
+        lb=[-np.inf, -5.0],
+        ub=[np.inf, np.inf],
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sol = solve(qp, solver)
+    if sol.found:
+        assert _primal_violation(qp, sol.x) <= 1e-5
+        assert abs(sol.x.sum() - 0.5) <= 1e-5
+
+
+@pytest.mark.parametrize("solver", ["casadi:qpoases", "osqp", "qpsolvers:piqp"])
+def test_qp_unbounded_handle_is_not_found(solver):
+    if solver not in SOLVERS:
+        pytest.skip(f"{solver} not installed")
+    h = make_solver(QuadraticProgram(np.diag([1.0, 0.0]), np.ones(2), C=np.eye(2), l=-np.ones(2), u=np.ones(2)), solver)
+    assert h.solve().found
+    h.update(l=[-1.0, -np.inf])
+    assert not h.solve().found
+
+
+@pytest.mark.parametrize("solver", ["proxqp", "qpsolvers:piqp", "casadi:qrqp", "casadi:qpoases"])
+def test_qp_non_convex_is_not_found(solver):
+    if solver not in SOLVERS:
+        pytest.skip(f"{solver} not installed")
+    sol = solve(QuadraticProgram(np.diag([1.0, -1.0]), np.ones(2), C=np.eye(2), l=-np.ones(2), u=np.ones(2)), solver)
+    assert sol.status == "non_convex" and not sol.found
+
+
+@pytest.mark.parametrize("solver", ["osqp", "casadi:qrqp", "proxqp_sparse", "qpsolvers:osqp"])
+@pytest.mark.parametrize("bad", [np.nan, 1e300, np.inf])
+def test_qp_warm_start_rejects_poison_and_the_handle_keeps_working(solver, bad):
+    if solver not in SOLVERS:
+        pytest.skip(f"{solver} not installed")
+    qp = QuadraticProgram(np.eye(2), np.ones(2), C=np.eye(2), l=-np.ones(2) * 0.5, u=np.ones(2))
+    h = make_solver(qp, solver)
+    with pytest.raises(ProblemError, match="warm start"):
+        h.warm_start(x=[bad, 0.0])
+    with pytest.raises(ProblemError):
+        h.warm_start(x=[0.0, 0.0], z=[0.0, 1j])
+    t0 = time.perf_counter()
+    sol = h.solve()
+    assert time.perf_counter() - t0 < 5.0
+    assert sol.found
+    np.testing.assert_allclose(sol.x, [-0.5, -0.5], atol=1e-5)  # the minimiser: both at the lower bound
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_qp_handles_refuse_pickle_and_copy_with_the_package_error(solver):
+    qp = QuadraticProgram(np.eye(2), np.ones(2), C=np.eye(2), l=-np.ones(2), u=np.ones(2))
+    h = make_solver(qp, solver)
+    for f in (pickle.dumps, copy.copy, copy.deepcopy):
+        with pytest.raises(SolverError, match="cannot be pickled"):
+            f(h)
+    again = pickle.loads(pickle.dumps(h.problem))
+    np.testing.assert_array_equal(again.q, qp.q)
+
+
+# ------------------------------------------------------------------------- MPC
+@pytest.fixture(scope="module")
+def mpc() -> TrackingMPC:
+    return TrackingMPC(ROBOT, TrackingProblem(horizon=8, dt=0.01))
+
+
+def _reference(N: int = 8) -> np.ndarray:
+    r = np.zeros((N + 1, 3))
+    r[:, 0] = np.linspace(0.0, 0.05, N + 1)
+    return r
+
+
+def test_mpc_absurd_angles_are_rejected_before_any_solve(mpc):
+    t0 = time.perf_counter()
+    s = mpc.step(np.array([1e200, 0.0, 0.0]), _reference())
+    assert time.perf_counter() - t0 < 0.5
+    assert s.status == "invalid_input" and not s.status.ok and s.iterations == 0
+    np.testing.assert_array_equal(s.omega, 0.0)
+    s = mpc.step(np.zeros(3), _reference() * 1e200)
+    assert s.status == "invalid_input"
+
+
+def test_mpc_step_arrays_are_read_only_copies_and_the_step_pickles(mpc):
+    mpc.reset()
+    s = mpc.step(np.zeros(3), _reference())
+    assert s.status.ok
+    for arr in (s.omega, s.predicted_omega, s.leg_rates, s.predicted):
+        with pytest.raises(ValueError):
+            arr[...] = 0.0
+    back = pickle.loads(pickle.dumps(s))
+    np.testing.assert_array_equal(back.predicted, s.predicted)
+    np.testing.assert_array_equal(back.omega, s.omega)
+
+
+def test_mpc_controller_refuses_copy_and_pickle(mpc):
+    for f in (copy.copy, copy.deepcopy, pickle.dumps):
+        with pytest.raises(ControlError, match="cannot be copied"):
+            f(mpc)
+
+
+def test_mpc_fallback_with_a_stuck_leg_from_a_failing_solver_does_not_move_it():
+    m = TrackingMPC(ROBOT, TrackingProblem(horizon=8, dt=0.01), solver_settings={"max_iter": 1, "eps_abs": 1e-12})
+    m.set_leg_failure(1, "stuck")
+    s = m.step(np.zeros(3), _reference())
+    assert not s.status.ok
+    lo, hi = m.leg_rate_bounds
+    assert abs(s.leg_rates[1]) <= 1e-12
+    assert np.all(s.leg_rates <= hi + 1e-12) and np.all(s.leg_rates >= lo - 1e-12)
+
+
+def test_fallback_command_respects_stuck_legs_and_rate_bounds():
+    rng = np.random.default_rng(0)
+    lo0, hi0 = -0.3 * np.ones(4), 0.2 * np.ones(4)
+    for k in range(300):
+        angles = rng.uniform(-0.5, 0.5, 3)
+        J = ROBOT.jacobian(angles)
+        lo, hi = lo0.copy(), hi0.copy()
+        stuck = k % 5
+        if stuck < 4:
+            lo[stuck] = hi[stuck] = 0.0
+        if k % 7 == 0:
+            lo[(stuck + 1) % 4], hi[(stuck + 1) % 4] = -np.inf, np.inf  # limp
+        w = rng.normal(size=3) * 10.0 ** rng.uniform(-3, 3)
+        cmd = fallback_command(J, w, lo, hi)
+        if cmd is None:
+            continue
+        ld = J @ cmd
+        assert np.all(ld <= hi + 1e-12) and np.all(ld >= lo - 1e-12)
+        if stuck < 4:
+            assert abs(ld[stuck]) <= 1e-12 * (1 + np.abs(w).max())
+
+
+# ------------------------------------------------------------------------- tolerances / durations
+@pytest.mark.parametrize("bad", ["abc", [1.0, 2.0], 1j, None, True])
+def test_bad_scalar_settings_are_package_errors(bad):
+    l = ROBOT.inverse_kinematics(POSE)
+    with pytest.raises(ShoulderOptError):
+        ROBOT.forward_kinematics(l, tol=bad)
+    with pytest.raises(ShoulderOptError):
+        OrientationEstimator(ROBOT, prior_sigma=bad)
+
+
+# ------------------------------------------------------------------------- pickling of value types
+def test_value_types_pickle(allocator):
+    l = ROBOT.inverse_kinematics(POSE)
+    values = [
+        ROBOT,
+        ROBOT.geometry,
+        ROBOT.forward_kinematics(l),
+        ROBOT.forward_kinematics_lsq(l),
+        OrientationEstimator(ROBOT).update(l),
+        allocator.solve(POSE, [1.0, 0.0, 0.0]),
+        allocator,
+        TrackingProblem(horizon=5),
+    ]
+    for v in values:
+        back = pickle.loads(pickle.dumps(v))
+        assert type(back) is type(v)
+    np.testing.assert_array_equal(pickle.loads(pickle.dumps(values[2])).angles, values[2].angles)
+    np.testing.assert_array_equal(pickle.loads(pickle.dumps(values[5])).forces, values[5].forces)
+
+
+# ------------------------------------------------------------------------- CLI
+def _run_cli(argv):
+    err, out = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
+        try:
+            rc = main(argv)
+        except SystemExit as exc:
+            rc = exc.code
+    return rc, err.getvalue()
+
+
+@pytest.fixture(scope="module")
+def cli_files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cli")
+    (d / "binary.csv").write_bytes(b"\xff\xfe\x00\x01binary")
+    (d / "latin1.csv").write_bytes("t,caf\xe9\n".encode("latin-1"))
+    (d / "existing").write_text("a file")
+    return d
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["track", "--trajectory", "csv:{d}/missing.csv", "--duration", "0.02"],
+        ["track", "--trajectory", "csv:{d}/binary.csv", "--duration", "0.02"],
+        ["track", "--trajectory", "csv:{d}/latin1.csv", "--duration", "0.02"],
+        ["track", "--duration", "0.02", "--out", "{d}/existing"],
+        ["track", "--duration", "1e308"],
+        ["track", "--dt", "1e-300", "--duration", "0.02"],
+        ["track", "--seed", "-1", "--duration", "0.02"],
+        ["bench", "--set", "fk", "--quick", "--out", "{d}/existing"],
+        ["workspace", "--out", "{d}"],
+        ["fk", "0.2", "0.2", "0.35", "0.35", "--noise", "1e-4", "--pose", "0", "0", "0", "--seed", "-1"],
+        ["estimate", "--noise", "1e-4", "--pose", "10", "-5", "20", "--samples", "-3"],
+        ["estimate", "--noise", "1e-4", "--pose", "10", "-5", "20", "--samples", "100000000000"],
+        ["allocate", "--angles", "10", "-5", "20", "--torque", "1", "1", "1", "--bore", "1e308"],
+        ["ik", "1e400", "0", "0"],
+    ],
+)
+def test_cli_user_input_errors_are_one_line_exit_2(cli_files, argv):
+    argv = [a.replace("{d}", str(cli_files)) for a in argv]
+    rc, err = _run_cli(argv)
+    assert rc == 2
+    assert "Traceback" not in err
+    assert err.strip().splitlines()[-1].startswith("shoulder-opt")
+    assert "error" in err.strip().splitlines()[-1]
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["ik", "1e308", "0", "0"],
+        ["jacobian", "1e308", "0", "0"],
+        ["allocate", "--angles", "10", "-5", "20", "--torque", "1e308", "1e308", "1e308"],
+    ],
+)
+def test_cli_huge_numbers_print_no_warnings(argv):
+    rc, err = _run_cli(argv)
+    assert rc in (0, 1)
+    assert err == ""
+
+
+def test_time_bound_of_a_sequence_of_estimator_calls():
+    """A bad stretch of samples costs no more than a clean one (no call over its bound)."""
+    est = OrientationEstimator(ROBOT)
+    rng = np.random.default_rng(1)
+    l = ROBOT.inverse_kinematics(POSE)
+    worst = 0.0
+    for k in range(300):
+        sample = l + rng.normal(0, 1e-4, 4)
+        if k % 10 == 3:
+            sample[k % 4] += 10.0 ** rng.uniform(-3, 10)
+        t0 = time.perf_counter()
+        e = est.update(sample)
+        worst = max(worst, time.perf_counter() - t0)
+        if e.valid:
+            assert ROBOT.in_workspace(e.angles, tol=0.05)
+            assert math.isfinite(e.residual)
+    assert worst < 0.5
