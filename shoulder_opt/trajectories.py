@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.interpolate import CubicHermiteSpline, CubicSpline
 
-from shoulder_opt._validation import as_finite_scalar, as_vector
+from shoulder_opt._validation import as_finite_scalar, as_vector, real_array
 from shoulder_opt.errors import ControlError
 
 __all__ = [
@@ -67,15 +67,16 @@ class TrajectorySample:
     omega_dot: np.ndarray
 
 
+#: bounds on the knots of the spline trajectories (their divided differences stay finite)
+MAX_TIME, MIN_KNOT_STEP, MAX_ANGLE = 1e9, 1e-9, 100.0
+
+
 def _as_times(t) -> tuple[np.ndarray, bool]:
-    try:
-        arr = np.asarray(t, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ControlError(f"time must be a real scalar or 1-D array [s], got {t!r}") from exc
+    arr = real_array(t, "time", "() or (N,)", "s", ControlError)
     if arr.ndim > 1:
         raise ControlError(f"time must be a scalar or shape (N,) [s], got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ControlError("time must be finite [s]")
+    if not np.all(np.abs(arr) <= MAX_TIME):
+        raise ControlError(f"time must be finite with |t| <= {MAX_TIME:g} [s]")
     return np.atleast_1d(arr), arr.ndim == 0
 
 
@@ -83,6 +84,8 @@ def _positive(value, name: str, unit: str) -> float:
     out = as_finite_scalar(value, name, unit, error=ControlError)
     if out <= 0.0:
         raise ControlError(f"{name} must be positive [{unit}], got {out}")
+    if unit == "s" and not MIN_KNOT_STEP <= out <= MAX_TIME:
+        raise ControlError(f"{name} must lie in [{MIN_KNOT_STEP:g}, {MAX_TIME:g}] [s], got {out}")
     return out
 
 
@@ -128,7 +131,7 @@ class Trajectory(ABC):
             return
         limit = _positive(limit, "workspace_limit", "rad")
         span = self._check_horizon()
-        n = max(4001, math.ceil(span / 1e-3) + 1)
+        n = min(max(4001, math.ceil(span / 1e-3) + 1), 1_000_001)  # 1 ms steps, at most 1e6 of them
         t = np.union1d(np.linspace(0.0, span, n), self._knots[(self._knots >= 0) & (self._knots <= span)])
         q = self._evaluate(t)[0]
         excess = np.abs(q) - limit
@@ -194,6 +197,8 @@ class MinimumJerkTrajectory(Trajectory):
     ) -> None:
         self.start = as_vector(start, 3, "start", "rad", error=ControlError)
         self.end = as_vector(end, 3, "end", "rad", error=ControlError)
+        if not (np.abs(self.start).max() <= MAX_ANGLE and np.abs(self.end).max() <= MAX_ANGLE):
+            raise ControlError(f"start and end must lie within +-{MAX_ANGLE:g} rad, got {self.start}, {self.end}")
         self.duration = _positive(duration, "duration", "s")
         self._knots = np.array([0.0, self.duration])
         self._check_workspace(workspace_limit)
@@ -213,8 +218,8 @@ class _Spline(Trajectory):
     """Shared parts of the spline trajectories: knot checks, held at the first / last knot."""
 
     def _set_knots(self, times: ArrayLike, values: ArrayLike, name: str) -> tuple[np.ndarray, np.ndarray]:
-        t = np.asarray(times, dtype=float)
-        q = np.asarray(values, dtype=float)
+        t = real_array(times, "times", "(K,)", "s", ControlError)
+        q = real_array(values, name, "(K, 3)", "rad", ControlError)
         if t.ndim != 1 or t.size < 2:
             raise ControlError(f"times must have shape (K,) with K >= 2 [s], got shape {t.shape}")
         if q.shape != (t.size, 3):
@@ -223,6 +228,12 @@ class _Spline(Trajectory):
             raise ControlError(f"times and {name} must be finite")
         if np.any(np.diff(t) <= 0):
             raise ControlError(f"times must increase strictly [s], got {t.tolist()}")
+        # beyond these the spline's divided differences overflow: no trajectory looks like that
+        if not (np.abs(t).max() <= MAX_TIME and np.diff(t).min() >= MIN_KNOT_STEP and np.abs(q).max() <= MAX_ANGLE):
+            raise ControlError(
+                f"knots must satisfy |t| <= {MAX_TIME:g} s, knot steps >= {MIN_KNOT_STEP:g} s and "
+                f"|{name}| <= {MAX_ANGLE:g} rad"
+            )
         self.times = self._knots = t
         self.duration = float(t[-1])
         return t, q
@@ -281,10 +292,10 @@ class _Periodic(Trajectory):
         ramp: float = 0.0,
         workspace_limit: float | None = DEFAULT_WORKSPACE_LIMIT,
     ) -> None:
-        a = np.atleast_1d(np.asarray(amplitude, dtype=float))
+        a = np.atleast_1d(real_array(amplitude, "amplitude", "() or (2,)", "rad", ControlError))
         if a.shape == (1,):
             a = np.repeat(a, 2)
-        if a.shape != (2,) or not np.all(np.isfinite(a)) or np.any(a < 0):
+        if a.shape != (2,) or not np.all(np.abs(a) <= MAX_ANGLE) or np.any(a < 0):
             raise ControlError(f"amplitude must be a non-negative scalar or shape (2,) [rad], got {amplitude!r}")
         self.amplitude = a
         self.period = _positive(period, "period", "s")

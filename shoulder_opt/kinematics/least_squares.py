@@ -453,8 +453,8 @@ def check_sigma(sigma: object, name: str = "sigma") -> float | None:
     if sigma is None:
         return None
     s = as_finite_scalar(sigma, name, "m")
-    if s <= 0.0:
-        raise InputError(f"{name} must be a positive length noise level [m], got {s}")
+    if not 0.0 < s <= 1.0:  # above 1 m (twice the stroke) no length measurement means anything
+        raise InputError(f"{name} must be a positive length noise level of at most 1 m [m], got {s}")
     return s
 
 
