@@ -21,14 +21,24 @@ def real_array(value: object, name: str, expected: str, unit: str, error: type[E
     try:
         arr = np.asarray(value)
     except (TypeError, ValueError) as exc:  # ragged nested sequences
-        raise error(f"{name} must be a real array of shape {expected} [{unit}], got {_short(value)}") from exc
+        raise error(f"{name} must be a real numeric array of shape {expected} [{unit}], got {_short(value)}") from exc
     kind = arr.dtype.kind
+    if kind == "O" and all(_is_real_number(v) for v in arr.flat):  # a container of mixed real scalars
+        arr, kind = arr.astype(np.float64), "f"
     if kind not in "iuf":
         what = {"c": "complex", "b": "boolean", "U": "text", "S": "bytes"}.get(kind, f"{arr.dtype} ({_short(value)})")
-        raise error(f"{name} must be a real array of shape {expected} [{unit}], got {what} values")
+        raise error(f"{name} must be a real numeric array of shape {expected} [{unit}], got {what} values")
     if arr.dtype != np.float64 or not arr.flags.c_contiguous or not arr.flags.writeable:
         arr = np.array(arr, dtype=np.float64, order="C")
     return arr
+
+
+def _is_real_number(value: object) -> bool:
+    """A real scalar (Python or numpy int/float, or anything with ``__float__`` that is not a
+    bool, a string or complex)."""
+    if isinstance(value, (bool, np.bool_, str, bytes, complex, np.complexfloating)):
+        return False
+    return isinstance(value, (int, float, np.integer, np.floating)) or hasattr(value, "__float__")
 
 
 def _short(value: object) -> str:

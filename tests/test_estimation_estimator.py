@@ -293,6 +293,7 @@ def test_statuses_are_string_enums_and_estimates_do_not_alias_state():
         "fault_detected",
         "three_leg_singular",
         "not_converged",
+        "outside_workspace",
         "invalid_input",
     }
     assert EstimateStatus.OK.ok and not any(s.ok for s in EstimateStatus if s is not EstimateStatus.OK)
