@@ -9,8 +9,12 @@ import numpy as np
 
 from shoulder_opt.errors import InputError
 
+_FLOAT64 = np.dtype(np.float64)
 
-def real_array(value: object, name: str, expected: str, unit: str, error: type[Exception] = InputError) -> np.ndarray:
+
+def real_array(
+    value: object, name: str, expected: object, unit: str, error: type[Exception] = InputError
+) -> np.ndarray:
     """``value`` as a writable, C-contiguous float64 array (a copy where it is not one already:
     read-only, broadcast and strided inputs are copied, so numba kernels see one array type).
 
@@ -28,7 +32,8 @@ def real_array(value: object, name: str, expected: str, unit: str, error: type[E
     if kind not in "iuf":
         what = {"c": "complex", "b": "boolean", "U": "text", "S": "bytes"}.get(kind, f"{arr.dtype} ({_short(value)})")
         raise error(f"{name} must be a real numeric array of shape {expected} [{unit}], got {what} values")
-    if arr.dtype != np.float64 or not arr.flags.c_contiguous or not arr.flags.writeable:
+    flags = arr.flags
+    if arr.dtype is not _FLOAT64 or not (flags.c_contiguous and flags.writeable):
         arr = np.array(arr, dtype=np.float64, order="C")
     return arr
 

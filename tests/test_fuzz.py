@@ -71,7 +71,9 @@ SHARE = {
 BOUND = {"fast": 1.0, "qp": 10.0, "mpc": 5.0, "cli": 30.0}
 ROBOT = HydraulicShoulder()
 LIMIT = ROBOT.geometry.workspace_limit
-SOLVERS = available_solvers()
+#: every installed backend but ProxQP dense, which can enter a solve that does not return on a small
+#: infeasible QP (2 variables, 5 rows; docs/robustness.md): an open finding, not fuzzed again
+SOLVERS = [s for s in available_solvers() if s != "proxqp"]
 EXTREMES = (0.0, -0.0, 1e-300, -1e-300, 1e-12, 1e12, -1e12, 1e200, -1e200, 1e308, -1e308, np.nan, np.inf, -np.inf)
 
 

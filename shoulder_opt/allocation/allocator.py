@@ -35,7 +35,7 @@ _allocate_one, _allocate_one_at_angles = exact.allocate_one, exact.allocate_one_
 
 def _array(value: Any, shape: tuple[int, ...], name: str, unit: str) -> np.ndarray:
     """float64 array of ``shape`` (finiteness is checked by the kernels); AllocationError otherwise."""
-    arr = real_array(value, name, str(shape), unit, AllocationError)
+    arr = real_array(value, name, shape, unit, AllocationError)
     if arr.shape != shape:
         raise AllocationError(f"{name} must have shape {shape} [{unit}], got shape {arr.shape}")
     return arr

@@ -287,7 +287,7 @@ _METHOD_NAMES = ("closed_form", "least_squares", "three_leg")
 
 def _fixed_shape(value: object, width: int, name: str, unit: str) -> np.ndarray:
     """``value`` as a float64 array of shape (width,) (values unchecked), else :class:`InputError`."""
-    arr = real_array(value, name, f"({width},)", unit)
+    arr = real_array(value, name, (width,), unit)
     if arr.shape != (width,):
         raise InputError(f"{name} must have shape ({width},) [{unit}], got shape {arr.shape}")
     return arr

@@ -297,7 +297,7 @@ def check_step_input(angles: object, reference: object, N: int) -> tuple[np.ndar
     """Validate ``angles`` (3,) and ``reference`` (N+1, 3), finite [rad], raising ControlError.
     Returns C-contiguous float64 copies-or-views ``(angles, reference)``."""
     a = real_array(angles, "angles", "(3,)", "rad", ControlError)
-    r = real_array(reference, "reference", f"({N + 1}, 3)", "rad", ControlError)
+    r = real_array(reference, "reference", (N + 1, 3), "rad", ControlError)
     if a.shape != (3,):
         raise ControlError(f"angles must have shape (3,) [rad], got shape {a.shape}")
     if r.shape != (N + 1, 3):

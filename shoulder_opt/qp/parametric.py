@@ -386,7 +386,7 @@ class ParametricSolver:
     @staticmethod
     def _vector(name: str, value: ArrayLike, size: int) -> np.ndarray:
         """``value`` as a contiguous float64 vector of shape ``(size,)`` (not copied when it is one)."""
-        arr = real_array(value, name, f"({size},)", "1", ProblemError)
+        arr = real_array(value, name, (size,), "1", ProblemError)
         if arr.shape != (size,):
             if arr.ndim != 2 or arr.size != size:
                 raise ProblemError(f"{name} must have shape ({size},), got shape {arr.shape}")
