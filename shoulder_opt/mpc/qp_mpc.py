@@ -67,8 +67,10 @@ FORMULATIONS = ("sparse", "condensed")
 #: default settings: 50, as OSQP checks termination every 25).
 _DEFAULT_SETTINGS = {
     "osqp": {"eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 4000, "scaling": 3, "alpha": 1.2, "check_termination": 4},
-    "proxqp": {"eps_abs": 1e-7},
-    "proxqp_sparse": {"eps_abs": 1e-7},
+    # max_iter: ProxQP's default (10,000 outer iterations) let single steps run for 15-25 s on
+    # infeasible sequences in the fuzz suite (docs/robustness.md); warm-started steps need a few
+    "proxqp": {"eps_abs": 1e-7, "max_iter": 1000},
+    "proxqp_sparse": {"eps_abs": 1e-7, "max_iter": 1000},
 }
 
 Structure = SparseMPCStructure | CondensedMPCStructure
