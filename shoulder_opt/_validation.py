@@ -9,6 +9,48 @@ import numpy as np
 
 from shoulder_opt.errors import InputError
 
+_FLOAT64 = np.dtype(np.float64)
+
+
+def real_array(
+    value: object, name: str, expected: object, unit: str, error: type[Exception] = InputError
+) -> np.ndarray:
+    """``value`` as a writable, C-contiguous float64 array (a copy where it is not one already:
+    read-only, broadcast and strided inputs are copied, so numba kernels see one array type).
+
+    Raises ``error`` naming ``name``, the ``expected`` shape and the ``unit`` for what is not a real
+    number array: complex values (their imaginary part is never dropped silently), strings,
+    booleans, objects and ragged sequences. Values (finiteness) are not checked here.
+    """
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError) as exc:  # ragged nested sequences
+        raise error(f"{name} must be a real numeric array of shape {expected} [{unit}], got {_short(value)}") from exc
+    kind = arr.dtype.kind
+    if kind == "O" and all(_is_real_number(v) for v in arr.flat):  # a container of mixed real scalars
+        arr, kind = arr.astype(np.float64), "f"
+    if kind not in "iuf":
+        what = {"c": "complex", "b": "boolean", "U": "text", "S": "bytes"}.get(kind, f"{arr.dtype} ({_short(value)})")
+        raise error(f"{name} must be a real numeric array of shape {expected} [{unit}], got {what} values")
+    flags = arr.flags
+    if arr.dtype is not _FLOAT64 or not (flags.c_contiguous and flags.writeable):
+        arr = np.array(arr, dtype=np.float64, order="C")
+    return arr
+
+
+def _is_real_number(value: object) -> bool:
+    """A real scalar (Python or numpy int/float, or anything with ``__float__`` that is not a
+    bool, a string or complex)."""
+    if isinstance(value, (bool, np.bool_, str, bytes, complex, np.complexfloating)):
+        return False
+    return isinstance(value, (int, float, np.integer, np.floating)) or hasattr(value, "__float__")
+
+
+def _short(value: object) -> str:
+    """``repr(value)`` cut to 80 characters (for messages)."""
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
 
 def as_vector_or_batch(
     value: object, width: int, name: str, unit: str, error: type[Exception] = InputError
@@ -17,10 +59,7 @@ def as_vector_or_batch(
 
     Raises ``error`` (default :class:`InputError`) on a wrong shape or a non-finite entry.
     """
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise error(f"{name} must be numeric of shape ({width},) or (N, {width}) [{unit}], got {value!r}") from exc
+    arr = real_array(value, name, f"({width},) or (N, {width})", unit, error)
     if arr.ndim == 1 and arr.shape[0] == width:
         single = True
         arr = arr[None, :]
@@ -36,10 +75,7 @@ def as_vector_or_batch(
 
 def as_vector(value: object, width: int, name: str, unit: str, error: type[Exception] = InputError) -> np.ndarray:
     """Return a finite float vector of shape ``(width,)`` or raise ``error`` naming ``name``."""
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise error(f"{name} must be numeric of shape ({width},) [{unit}], got {value!r}") from exc
+    arr = real_array(value, name, f"({width},)", unit, error)
     if arr.shape != (width,):
         raise error(f"{name} must have shape ({width},) [{unit}], got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -48,11 +84,13 @@ def as_vector(value: object, width: int, name: str, unit: str, error: type[Excep
 
 
 def as_finite_scalar(value: Any, name: str, unit: str, error: type[Exception] = InputError) -> float:
-    """Return ``float(value)`` if it is a finite real scalar, else raise ``error``."""
+    """Return ``float(value)`` if it is a finite real scalar (not a bool, string or complex), else raise ``error``."""
+    if isinstance(value, (bool, np.bool_, str, bytes, complex, np.complexfloating)):
+        raise error(f"{name} must be a real number [{unit}], got {_short(value)}")
     try:
         out = float(value)
-    except (TypeError, ValueError) as exc:
-        raise error(f"{name} must be a real number [{unit}], got {value!r}") from exc
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise error(f"{name} must be a real number [{unit}], got {_short(value)}") from exc
     if not np.isfinite(out):
         raise error(f"{name} must be finite [{unit}], got {out}")
     return out

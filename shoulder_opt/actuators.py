@@ -26,7 +26,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike
 
-from shoulder_opt._validation import coerce_real_fields, read_only
+from shoulder_opt._validation import coerce_real_fields, read_only, real_array
 from shoulder_opt.errors import AllocationError, GeometryError
 
 N_LEGS = 4
@@ -51,10 +51,7 @@ class ChamberPressures(NamedTuple):
 
 def _per_leg(value: ArrayLike, name: str) -> np.ndarray:
     """Scalar or shape (4,) -> read-only float array (4,); raises AllocationError otherwise."""
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise AllocationError(f"{name} must be a number or shape (4,) [N], got {value!r}") from exc
+    arr = real_array(value, name, "() or (4,)", "N", AllocationError)
     if arr.ndim == 0:
         arr = np.full(N_LEGS, float(arr))
     if arr.shape != (N_LEGS,):
@@ -143,6 +140,15 @@ class HydraulicCylinder:
             )
         if self.rated_flow <= 0:
             raise GeometryError(f"HydraulicCylinder.rated_flow must be > 0 [m^3/s], got {self.rated_flow}")
+        try:  # finite inputs whose areas, forces or speeds overflow (a bore of 1e300 m) are no cylinder
+            derived: tuple[float, ...] = (self.max_push_force, self.max_pull_force, *self.velocity_bounds)
+        except OverflowError:
+            derived = (math.inf,)
+        if not all(math.isfinite(v) for v in derived):
+            raise GeometryError(
+                "HydraulicCylinder dimensions, pressures or flow are too large or small: "
+                f"its forces or speeds are not finite numbers, got {derived}"
+            )
         if self.supply_pressure * self.annulus_area <= self.tank_pressure * self.piston_area:
             raise GeometryError("HydraulicCylinder cannot pull: p_s A_annulus <= p_t A_piston (rod too thick?)")
 

@@ -21,6 +21,7 @@ from typing import Any, TypeAlias
 import numpy as np
 import scipy.sparse as sp
 
+from shoulder_opt._validation import real_array
 from shoulder_opt.errors import ProblemError
 
 #: A dense 2-D array or a scipy.sparse matrix/array.
@@ -38,16 +39,15 @@ def _shape_str(value: Any) -> str:
 def _as_matrix(name: str, value: Any) -> Matrix:
     """Dense float64 2-D array (copied, read-only) or canonical float64 CSC matrix (copied)."""
     if sp.issparse(value):
+        if value.dtype.kind not in "iuf":
+            raise ProblemError(f"{name} must be a real matrix, got a sparse matrix of dtype {value.dtype}")
         mat = sp.csc_matrix(value, dtype=np.float64, copy=True)
         mat.sum_duplicates()
         mat.sort_indices()
         if not np.isfinite(mat.data).all():
             raise ProblemError(f"{name} (sparse, shape {mat.shape}) has non-finite entries")
         return mat
-    try:
-        arr = np.array(value, dtype=np.float64, copy=True)
-    except (TypeError, ValueError) as exc:
-        raise ProblemError(f"{name} is not a numeric matrix: {exc}") from exc
+    arr = np.array(real_array(value, name, "(m, n)", "1", ProblemError), copy=True)
     if arr.ndim != 2:
         raise ProblemError(f"{name} must be 2-D, got shape {arr.shape}")
     if not np.isfinite(arr).all():
@@ -58,10 +58,7 @@ def _as_matrix(name: str, value: Any) -> Matrix:
 
 def _as_vector(name: str, value: Any, size: int, allow_inf: bool) -> np.ndarray:
     """Float64 1-D array of length ``size`` (copied, read-only); NaN never allowed."""
-    try:
-        arr = np.array(value, dtype=np.float64, copy=True)
-    except (TypeError, ValueError) as exc:
-        raise ProblemError(f"{name} is not a numeric vector: {exc}") from exc
+    arr = np.array(real_array(value, name, f"({size},)", "1", ProblemError), copy=True)
     if arr.ndim == 2 and 1 in arr.shape:
         arr = arr.reshape(-1)
     if arr.shape != (size,):
@@ -73,6 +70,16 @@ def _as_vector(name: str, value: Any, size: int, allow_inf: bool) -> np.ndarray:
         raise ProblemError(f"{name} (shape {arr.shape}) has non-finite entries")
     arr.setflags(write=False)
     return arr
+
+
+def _check_infinite_sides(lo_name: str, up_name: str, lo: np.ndarray, up: np.ndarray) -> None:
+    """A lower bound of +inf or an upper bound of -inf can never be met (-inf / +inf: no bound)."""
+    bad = np.flatnonzero((lo == np.inf) | (up == -np.inf))
+    if bad.size:
+        raise ProblemError(
+            f"{lo_name} = +inf or {up_name} = -inf (no x satisfies it; use -inf / +inf for 'no bound') "
+            f"at {bad[:5].tolist()}"
+        )
 
 
 def _check_symmetric(P: Matrix) -> None:
@@ -149,6 +156,7 @@ class QuadraticProgram:
             bad = np.flatnonzero(fields["l"] > fields["u"])
             if bad.size:
                 raise ProblemError(f"l > u (shape ({m},)) at rows {bad[:5].tolist()}" + ("..." if bad.size > 5 else ""))
+            _check_infinite_sides("l", "u", fields["l"], fields["u"])
 
         if self.lb is not None or self.ub is not None:
             lb = self.lb if self.lb is not None else np.full(n, -np.inf)
@@ -159,6 +167,7 @@ class QuadraticProgram:
                 raise ProblemError(
                     f"lb > ub (shape ({n},)) at indices {bad[:5].tolist()}" + ("..." if bad.size > 5 else "")
                 )
+            _check_infinite_sides("lb", "ub", fields["lb"], fields["ub"])
         for key, value in fields.items():
             object.__setattr__(self, key, value)
 

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from shoulder_opt import so3
-from shoulder_opt._validation import read_only
+from shoulder_opt._validation import as_finite_scalar, read_only
 from shoulder_opt.allocation import AllocationSpec, ForceAllocator
 from shoulder_opt.dynamics import PlatformDynamics
 from shoulder_opt.errors import ControlError, KinematicsError, ShoulderOptError
@@ -292,6 +292,10 @@ class EstimatorRecord:
         }
 
 
+#: most samples one :meth:`ClosedLoopSimulation.run` simulates (its records are allocated up front)
+MAX_SAMPLES = 10_000_000
+
+
 class ClosedLoopSimulation:
     """Run a controller against the kinematic plant along a reference trajectory.
 
@@ -324,7 +328,7 @@ class ClosedLoopSimulation:
         sensor_fault: SensorFault | None = None,
     ) -> None:
         self.robot, self.trajectory, self.controller = robot, trajectory, controller
-        noise = float(noise)
+        noise = as_finite_scalar(noise, "noise", "m", ControlError)
         if not (noise >= 0 and math.isfinite(noise)):
             raise ControlError(f"noise must be a finite standard deviation >= 0 [m], got {noise}")
         self.noise = noise
@@ -359,14 +363,19 @@ class ClosedLoopSimulation:
         if failure is not None and not isinstance(failure, LegFailure):
             raise ControlError(f"failure must be a LegFailure or None, got {type(failure).__name__}")
         self.failure = failure
-        self.rng = np.random.default_rng(seed)
+        try:
+            self.rng = np.random.default_rng(seed)
+        except (TypeError, ValueError) as exc:
+            raise ControlError(f"seed must be a non-negative integer, got {seed!r}") from exc
 
     def run(self, duration: float) -> SimulationResult:
         """Simulate ``duration`` [s] (``round(duration / dt)`` samples)."""
-        duration = float(duration)
+        duration = as_finite_scalar(duration, "duration", "s", ControlError)
         if not (duration > 0 and math.isfinite(duration)):
             raise ControlError(f"duration must be positive and finite [s], got {duration}")
         c, plant, dt, N = self.controller, self.plant, self.controller.dt, self.controller.horizon
+        if not duration / dt <= MAX_SAMPLES:
+            raise ControlError(f"duration / dt must be at most {MAX_SAMPLES:g} samples, got {duration} s / {dt} s")
         K = max(1, round(duration / dt))
         rec = {
             k: np.full((K, w), np.nan)
