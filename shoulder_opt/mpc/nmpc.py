@@ -29,7 +29,7 @@ from shoulder_opt.mpc.problem import (
     plausible_step_input,
     resolve,
 )
-from shoulder_opt.mpc.result import MPCStatus, MPCStep
+from shoulder_opt.mpc.result import MPCStatus, MPCStep, invalid_input_step
 
 __all__ = ["NonlinearMPC"]
 
@@ -154,17 +154,7 @@ class NonlinearMPC:
         a, r = check_step_input(angles, reference, N)
         if not plausible_step_input(a, r):
             self._omega_prev = np.zeros(3)
-            return MPCStep(
-                np.zeros(3),
-                np.zeros(4),
-                MPCStatus.INVALID_INPUT,
-                np.full((N + 1, 3), np.nan),
-                np.zeros((N, 3)),
-                time.perf_counter() - t0,
-                0.0,
-                0,
-                message="angles or reference beyond +-MAX_ANGLE rad: not a pose",
-            )
+            return invalid_input_step(N, time.perf_counter() - t0)
         lim = self.settings.theta_max
         clipped = bool(self.problem.clip_reference and np.any(np.abs(r) > lim))
         if clipped:

@@ -40,7 +40,7 @@ from shoulder_opt.mpc.problem import (
     plausible_step_input,
     resolve,
 )
-from shoulder_opt.mpc.result import MPCStatus, MPCStep, QPAttempt
+from shoulder_opt.mpc.result import MPCStatus, MPCStep, QPAttempt, invalid_input_step
 from shoulder_opt.qp import QPStatus, QuadraticProgram, make_solver
 
 __all__ = ["FORMULATIONS", "TrackingMPC", "build_mpc_qp"]
@@ -313,20 +313,9 @@ class TrackingMPC:
 
     # --------------------------------------------------------------- internal
     def _invalid(self, elapsed: float) -> MPCStep:
-        """``invalid_input``: angles no pose can have (beyond ``MAX_ANGLE``); nothing solved, zero command."""
-        N = self.horizon
+        """``invalid_input`` (see :func:`invalid_input_step`); the previous command is forgotten."""
         self._omega_prev = np.zeros(3)
-        return MPCStep(
-            np.zeros(3),
-            np.zeros(4),
-            MPCStatus.INVALID_INPUT,
-            np.full((N + 1, 3), np.nan),
-            np.zeros((N, 3)),
-            elapsed,
-            0.0,
-            0,
-            message="angles or reference beyond +-MAX_ANGLE rad: not a pose",
-        )
+        return invalid_input_step(self.horizon, elapsed)
 
     def _clip(self, r: np.ndarray) -> tuple[np.ndarray, bool]:
         lim = self.settings.theta_max

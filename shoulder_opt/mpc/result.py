@@ -104,3 +104,19 @@ class MPCStep:
         """Predicted ZYX angles, k = 0..N. Shape (N+1, 3) [rad] (read-only, computed on first access)."""
         p = self.prediction
         return read_only(p()) if callable(p) else p
+
+
+def invalid_input_step(horizon: int, elapsed: float) -> MPCStep:
+    """The step of angles no pose can have (beyond ``MAX_ANGLE``): ``invalid_input``, nothing
+    solved, zero command, NaN prediction. ``elapsed`` [s]: the call's wall time so far."""
+    return MPCStep(
+        np.zeros(3),
+        np.zeros(4),
+        MPCStatus.INVALID_INPUT,
+        np.full((horizon + 1, 3), np.nan),
+        np.zeros((horizon, 3)),
+        elapsed,
+        0.0,
+        0,
+        message="angles or reference beyond +-MAX_ANGLE rad: not a pose",
+    )
