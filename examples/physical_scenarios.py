@@ -94,9 +94,10 @@ def main() -> None:
             sel = slice(k1, None, 50)
             bound = stuck_bound(robot, np.clip(res.reference[sel], -math.pi / 6, math.pi / 6), 1, locked)
             hold_err = np.linalg.norm(
-                so3.log_batch(
+                so3.vectors_batch(
                     so3.rotations_batch(np.repeat(res.angles[k1][None], len(bound), 0))
-                    @ np.swapaxes(so3.rotations_batch(np.ascontiguousarray(res.reference[sel])), 1, 2)
+                    @ np.swapaxes(so3.rotations_batch(np.ascontiguousarray(res.reference[sel])), 1, 2),
+                    so3.ROTATION_VECTOR,
                 ),
                 axis=1,
             )

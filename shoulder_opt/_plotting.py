@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 from shoulder_opt.errors import ShoulderOptError
@@ -21,3 +22,10 @@ def pyplot() -> Any:
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def save_figure(fig: Any, path: str | Path, dpi: int = 90) -> Path:
+    """Write the matplotlib figure ``fig`` to ``path`` (PNG at ``dpi``), close it, return the path."""
+    fig.savefig(path, dpi=dpi)
+    pyplot().close(fig)
+    return Path(path)

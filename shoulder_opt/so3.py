@@ -185,15 +185,6 @@ def dh_rotation_into(c1: float, s1: float, c2: float, s2: float, c3: float, s3: 
 
 # -------------------------------------------------------------------------------- batch kernels
 @_jit
-def exp_batch(w: np.ndarray) -> np.ndarray:
-    """``exp`` of rotation vectors (N, 3) [rad] -> (N, 3, 3). Unchecked."""
-    out = np.empty((w.shape[0], 3, 3))
-    for k in range(w.shape[0]):
-        exp_into(w[k, 0], w[k, 1], w[k, 2], out[k])
-    return out
-
-
-@_jit
 def exp_and_left_jacobian_batch(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(exp(w), J_l(w))`` for rotation vectors (N, 3) [rad] -> two (N, 3, 3). Unchecked."""
     R, Jl = np.empty((w.shape[0], 3, 3)), np.empty((w.shape[0], 3, 3))
@@ -202,30 +193,37 @@ def exp_and_left_jacobian_batch(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return R, Jl
 
 
+#: what a batch of three numbers describes (the ``kind`` of :func:`rotations_batch`, :func:`vectors_batch`)
+ROTATION_VECTOR, ZYX_ANGLES, DH_ANGLES = 0, 1, 2
+
+
 @_jit
-def log_batch(R: np.ndarray) -> np.ndarray:
-    """Rotation vectors of rotations (N, 3, 3) -> (N, 3) [rad]. Unchecked."""
-    out = np.empty((R.shape[0], 3))
-    for k in range(R.shape[0]):
-        out[k, 0], out[k, 1], out[k, 2] = log_of(R[k])
+def rotations_batch(v: np.ndarray, kind: int = ZYX_ANGLES) -> np.ndarray:
+    """Rotations (N, 3, 3) of (N, 3) [rad]: ZYX angles (eq. 2; ``kind=ZYX_ANGLES``, the default),
+    rotation vectors (``exp``; ``ROTATION_VECTOR``) or D-H angles (eq. 7 with erratum 2;
+    ``DH_ANGLES``). Unchecked."""
+    out = np.empty((v.shape[0], 3, 3))
+    for k in range(v.shape[0]):
+        if kind == ROTATION_VECTOR:
+            exp_into(v[k, 0], v[k, 1], v[k, 2], out[k])
+        elif kind == ZYX_ANGLES:
+            rotation_into(v[k, 0], v[k, 1], v[k, 2], out[k])
+        else:
+            c1, s1, c2, s2 = math.cos(v[k, 0]), math.sin(v[k, 0]), math.cos(v[k, 1]), math.sin(v[k, 1])
+            dh_rotation_into(c1, s1, c2, s2, math.cos(v[k, 2]), math.sin(v[k, 2]), out[k])
     return out
 
 
 @_jit
-def rotations_batch(angles: np.ndarray) -> np.ndarray:
-    """Eq. (2) for ZYX angles (N, 3) [rad] -> (N, 3, 3). Unchecked."""
-    out = np.empty((angles.shape[0], 3, 3))
-    for k in range(angles.shape[0]):
-        rotation_into(angles[k, 0], angles[k, 1], angles[k, 2], out[k])
-    return out
-
-
-@_jit
-def angles_batch(R: np.ndarray) -> np.ndarray:
-    """ZYX angles of rotations (N, 3, 3) -> (N, 3) [rad]. Unchecked."""
+def vectors_batch(R: np.ndarray, kind: int = ZYX_ANGLES) -> np.ndarray:
+    """(N, 3) [rad] of rotations (N, 3, 3): ZYX angles (``kind=ZYX_ANGLES``, the default) or
+    rotation vectors (``log``; ``ROTATION_VECTOR``). Unchecked."""
     out = np.empty((R.shape[0], 3))
     for k in range(R.shape[0]):
-        out[k, 0], out[k, 1], out[k, 2] = angles_of(R[k])
+        if kind == ROTATION_VECTOR:
+            out[k, 0], out[k, 1], out[k, 2] = log_of(R[k])
+        else:
+            out[k, 0], out[k, 1], out[k, 2] = angles_of(R[k])
     return out
 
 
@@ -251,23 +249,6 @@ def euler_rate_batch(angles: np.ndarray, inverse: bool) -> np.ndarray:
             euler_rate_inverse_into(angles[k, 1], angles[k, 2], out[k])
         else:
             euler_rate_into(angles[k, 1], angles[k, 2], out[k])
-    return out
-
-
-@_jit
-def dh_rotations_batch(dh: np.ndarray) -> np.ndarray:
-    """Eq. (7) with erratum 2 for D-H angles (N, 3) [rad] -> (N, 3, 3). Unchecked."""
-    out = np.empty((dh.shape[0], 3, 3))
-    for k in range(dh.shape[0]):
-        dh_rotation_into(
-            math.cos(dh[k, 0]),
-            math.sin(dh[k, 0]),
-            math.cos(dh[k, 1]),
-            math.sin(dh[k, 1]),
-            math.cos(dh[k, 2]),
-            math.sin(dh[k, 2]),
-            out[k],
-        )
     return out
 
 
@@ -308,14 +289,14 @@ def hat(v: object) -> np.ndarray:
 def exp(rotation_vector: object) -> np.ndarray:
     """``expm([w]x)`` for rotation vectors [rad]. Shape (3,) -> (3, 3), (N, 3) -> (N, 3, 3)."""
     w, single = _vectors(rotation_vector, "rotation_vector", "rad")
-    R = exp_batch(w)
+    R = rotations_batch(w, ROTATION_VECTOR)
     return R[0] if single else R
 
 
 def log(R: object) -> np.ndarray:
     """Rotation vector ``w`` with ``exp(w) = R``, angle in [0, pi]. Shape (3, 3) -> (3,), (N, 3, 3) -> (N, 3) [rad]."""
     Rs, single = as_rotations(R)
-    w = log_batch(Rs)
+    w = vectors_batch(Rs, ROTATION_VECTOR)
     return w[0] if single else w
 
 
@@ -342,7 +323,7 @@ def angles_from_rotation(R: object) -> np.ndarray:
     """Rotation matrix -> ZYX angles ``(theta_x, theta_y, theta_z)``, ``|theta_y| <= pi/2``.
     Shape (3, 3) -> (3,), (N, 3, 3) -> (N, 3) [rad]."""
     Rs, single = as_rotations(R)
-    a = angles_batch(Rs)
+    a = vectors_batch(Rs)
     return a[0] if single else a
 
 
@@ -350,7 +331,7 @@ def rotation_from_dh(dh: object) -> np.ndarray:
     """Passive-leg D-H angles ``(theta_1, theta_2, theta_3)`` [rad] -> rotation (eq. 7, erratum 2).
     Shape (3,) -> (3, 3), (N, 3) -> (N, 3, 3)."""
     t, single = _vectors(dh, "D-H angles", "rad")
-    R = dh_rotations_batch(t)
+    R = rotations_batch(t, DH_ANGLES)
     return R[0] if single else R
 
 

@@ -12,7 +12,6 @@ from scipy.optimize import least_squares
 
 from shoulder_opt import so3
 from shoulder_opt.errors import InputError, KinematicsError
-from shoulder_opt.estimation import forward_kinematics_lsq_batch
 from shoulder_opt.kinematics import least_squares as lsq_kernels
 from shoulder_opt.kinematics.robot import HydraulicShoulder
 
@@ -113,7 +112,7 @@ def test_weights_match_scipy_and_covariance_scales():
 
 def test_batch_rows_are_the_single_results():
     A, Ln = _noisy(200, 1e-3, 5)
-    b = forward_kinematics_lsq_batch(ROBOT, Ln, sigma=1e-4)
+    b = ROBOT.forward_kinematics_lsq(Ln, sigma=1e-4)
     for i in range(0, 200, 7):
         s = ROBOT.forward_kinematics_lsq(Ln[i], sigma=1e-4)
         for f in dataclasses.fields(s):
@@ -167,13 +166,13 @@ def test_bad_options_raise(kw):
     with pytest.raises(InputError):
         ROBOT.forward_kinematics_lsq(l, **kw)
     with pytest.raises(InputError):
-        forward_kinematics_lsq_batch(ROBOT, l[None], **kw)
+        ROBOT.forward_kinematics_lsq(l[None], **kw)
 
 
 def test_batch_guess_shape_mismatch():
     L = ROBOT.inverse_kinematics(np.zeros((3, 3)))
     with pytest.raises(InputError):
-        forward_kinematics_lsq_batch(ROBOT, L, guess=np.zeros((2, 3)))
+        ROBOT.forward_kinematics_lsq(L, guess=np.zeros((2, 3)))
 
 
 def test_three_leg_weights_solve_square_system():

@@ -17,7 +17,7 @@ from shoulder_opt.qp import (
     solve,
 )
 from shoulder_opt.qp.backends.base import LIMIT_SETTINGS
-from shoulder_opt.qp.registry import resolve
+from shoulder_opt.qp.registry import DEFAULT_TIME_LIMIT, resolve, translate_settings
 
 #: a valid value of each common setting (loose enough that every solver still converges)
 COMMON = {"eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 10_000, "time_limit": 10.0, "verbose": False}
@@ -139,3 +139,32 @@ def test_solve_never_raises_on_valid_nonconvex_data(solver):
     assert isinstance(sol.status, QPStatus)
     if sol.found:  # a KKT point is all a convex solver can promise here
         assert sol.primal_residual <= 1e-3
+
+
+@pytest.mark.parametrize("solver", solvers())
+def test_default_time_limit_reaches_every_solver_that_has_one(solver):
+    """Bounded worst case: without a caller's ``time_limit`` the layer sends DEFAULT_TIME_LIMIT to
+    every backend that supports one (translated to the solver's own name), and the caller's value
+    wins; a backend without one gets none."""
+    _, backend = resolve(solver)
+    default = translate_settings(solver, backend, {})[0]
+    given = translate_settings(solver, backend, {"time_limit": 0.5})[0] if "time_limit" in backend.supported else {}
+    if "time_limit" not in backend.supported:
+        assert default == translate_settings(solver, backend, {"eps_abs": 1e-6})[0]
+        return
+    d, g = _leaves(default), _leaves(given)
+    changed = {k: (d.get(k), g.get(k)) for k in set(d) | set(g) if d.get(k) != g.get(k)}
+    assert changed, f"{solver}: time_limit does not reach the translated settings"
+    assert set(changed.values()) == {(DEFAULT_TIME_LIMIT, 0.5)}, changed
+    assert solve(_small(), solver).found
+
+
+def _leaves(settings: dict, prefix: str = "") -> dict:
+    """Nested settings dicts flattened to ``{"outer.inner": value}``."""
+    out: dict = {}
+    for key, value in settings.items():
+        if isinstance(value, dict):
+            out.update(_leaves(value, f"{prefix}{key}."))
+        else:
+            out[prefix + key] = value
+    return out

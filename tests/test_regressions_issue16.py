@@ -24,7 +24,7 @@ from shoulder_opt.cli import main
 from shoulder_opt.errors import ControlError, ProblemError, ShoulderOptError, SolverError
 from shoulder_opt.estimation import OrientationEstimator
 from shoulder_opt.geometry import ShoulderGeometry
-from shoulder_opt.mpc import TrackingMPC, TrackingProblem
+from shoulder_opt.mpc import NonlinearMPC, TrackingMPC, TrackingProblem
 from shoulder_opt.mpc.problem import fallback_command
 from shoulder_opt.qp import QuadraticProgram, available_solvers, make_solver, solve
 
@@ -319,9 +319,11 @@ def test_mpc_step_arrays_are_read_only_copies_and_the_step_pickles(mpc):
 
 
 def test_mpc_controller_refuses_copy_and_pickle(mpc):
-    for f in (copy.copy, copy.deepcopy, pickle.dumps):
-        with pytest.raises(ControlError, match="cannot be copied"):
-            f(mpc)
+    nmpc = NonlinearMPC(ROBOT, TrackingProblem(horizon=3, dt=0.01))
+    for controller in (mpc, nmpc):
+        for f in (copy.copy, copy.deepcopy, pickle.dumps):
+            with pytest.raises(ControlError, match=f"a {type(controller).__name__} .* cannot be copied"):
+                f(controller)
 
 
 def test_mpc_fallback_with_a_stuck_leg_from_a_failing_solver_does_not_move_it():

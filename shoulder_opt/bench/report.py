@@ -13,7 +13,7 @@ from typing import IO, Any, Literal
 
 import numpy as np
 
-from shoulder_opt._plotting import pyplot
+from shoulder_opt._plotting import pyplot, save_figure
 from shoulder_opt.bench.metrics import SETTINGS, SHIFT, charged_runtime, shgeom
 from shoulder_opt.bench.runner import SolveRecord
 
@@ -249,9 +249,7 @@ def plot_report(records: list[SolveRecord], summary: Summary, stem: str | Path) 
         ax.set_ylabel("time per solve [us]")
         ax.set_title(f"{s}: wall time of successful solves (blue cold, orange warm)")
     p = stem.with_name(stem.name + "_runtime.png")
-    fig.savefig(p, dpi=90)
-    plt.close(fig)
-    paths.append(p)
+    paths.append(save_figure(fig, p))
 
     fig, ax = plt.subplots(figsize=(7, 4.5), layout="constrained")
     acc = [s for s in ("low_accuracy", "mid_accuracy", "high_accuracy") if s in settings_present]
@@ -270,9 +268,7 @@ def plot_report(records: list[SolveRecord], summary: Summary, stem: str | Path) 
         ax.legend(fontsize=6, ncol=2)
         ax.set_title("Success rate versus requested accuracy")
     p = stem.with_name(stem.name + "_success.png")
-    fig.savefig(p, dpi=90)
-    plt.close(fig)
-    paths.append(p)
+    paths.append(save_figure(fig, p))
     return paths
 
 

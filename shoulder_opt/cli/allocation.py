@@ -9,16 +9,9 @@ import numpy as np
 
 from shoulder_opt.actuators import HydraulicCylinder
 from shoulder_opt.allocation import AllocationSpec, ForceAllocator, Objective
+from shoulder_opt.cli.arguments import format_vector
 from shoulder_opt.cli.commands import HELP
 from shoulder_opt.cli.legs import LEG_HELP, leg_number, library_leg
-
-
-def _fmt(values: Any, digits: int = 2) -> str:
-    v = np.atleast_1d(np.asarray(values, dtype=float))
-    with np.errstate(all="ignore"):  # huge values overflow the rounding: printed as they are
-        rounded = np.round(v, digits) + 0.0  # + 0.0: no "-0.000"
-    rounded = np.where(np.isfinite(rounded), rounded, v)
-    return "(" + ", ".join(f"{x:.{digits}f}" for x in rounded) + ")"
 
 
 def register(sub: Any) -> None:
@@ -68,22 +61,22 @@ def run(args: argparse.Namespace) -> int:
     spec = AllocationSpec(actuators=cyl, objective=args.objective, preload=args.preload, failed=failed)
     alloc = ForceAllocator(spec=spec, solver=args.solver)
     res = alloc.solve(np.radians(args.angles), np.array(args.torque))
-    print(f"angles [deg]        {_fmt(args.angles, 3)}")
-    print(f"torque [N m]        {_fmt(args.torque, 3)}")
+    print(f"angles [deg]        {format_vector(args.angles, 3)}")
+    print(f"torque [N m]        {format_vector(args.torque, 3)}")
     if args.failed:
         print(f"failed legs         {', '.join(map(str, args.failed))} (numbered 1..4)")
     print(f"objective / solver  {alloc.objective.value} / {res.solver}   status: {res.status.value}")
     print(
-        f"forces [N]          {_fmt(res.forces)}   (push > 0; bounds [{-cyl.max_pull_force:.1f}, "
+        f"forces [N]          {format_vector(res.forces, 2)}   (push > 0; bounds [{-cyl.max_pull_force:.1f}, "
         f"{cyl.max_push_force:.1f}])"
     )
-    print(f"internal force [N]  {res.internal_force:.2f}   along n = {_fmt(res.null_vector, 4)}")
+    print(f"internal force [N]  {res.internal_force:.2f}   along n = {format_vector(res.null_vector, 4)}")
     print(f"margin [N]          {res.margin:.2f}   min force [N] {res.min_force:.2f}")
-    print(f"torque error [N m]  {_fmt(res.torque_error, 6)}")
+    print(f"torque error [N m]  {format_vector(res.torque_error, 6)}")
     if np.all(np.isfinite(res.forces)):
         pA, pB = alloc.chamber_pressures(res.forces)
-        print(f"piston side [MPa]   {_fmt(pA / 1e6, 3)}")
-        print(f"rod side [MPa]      {_fmt(pB / 1e6, 3)}")
+        print(f"piston side [MPa]   {format_vector(pA / 1e6, 3)}")
+        print(f"rod side [MPa]      {format_vector(pB / 1e6, 3)}")
     if res.near_singular:
         print("warning: the remaining three-leg structure is near singular")
     return 0 if res.torque_produced else 1

@@ -1,10 +1,14 @@
-"""argparse ``type=`` converters for options shared by several commands (seeds, counts, output
-paths): a bad value is an argparse error (one line, exit code 2), never a traceback later on."""
+"""Shared by several commands: argparse ``type=`` converters (seeds, counts, output
+paths; a bad value is an argparse error, one line, exit code 2, never a traceback later on) and
+:func:`format_vector` for printed results."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 #: the largest ``--samples`` any command accepts (its arrays are allocated at once)
 MAX_SAMPLES = 10_000_000
@@ -44,6 +48,11 @@ def output_directory(text: str) -> str:
     return text
 
 
+def add_output_directory(parser: Any, help_text: str, default: str | None = None) -> None:
+    """Add ``--out DIR`` (checked by :func:`output_directory`) to the argparse ``parser``."""
+    parser.add_argument("--out", type=output_directory, default=default, metavar="DIR", help=help_text)
+
+
 def output_file(text: str) -> str:
     """A file to write: not an existing directory, its parents absent or directories."""
     path = Path(text)
@@ -51,3 +60,12 @@ def output_file(text: str) -> str:
         raise argparse.ArgumentTypeError(f"{text!r} is a directory, expected a file path")
     output_directory(str(path.parent))
     return text
+
+
+def format_vector(values: object, digits: int = 6) -> str:
+    """``"(x, y, ...)"`` with ``digits`` decimals (no ``-0.000``; values too large to round printed as they are)."""
+    v = np.atleast_1d(np.asarray(values, dtype=float))
+    with np.errstate(all="ignore"):  # huge values overflow the rounding: printed as they are
+        rounded = np.round(v, digits) + 0.0  # + 0.0: no "-0.000"
+    rounded = np.where(np.isfinite(rounded), rounded, v)
+    return "(" + ", ".join(f"{x:.{digits}f}" for x in rounded) + ")"

@@ -53,12 +53,8 @@ def register(sub: Any) -> None:
         action="store_true",
         help="smoke run: a small subset, two settings, fewer samples (under a minute per set)",
     )
-    p.add_argument(
-        "--out",
-        type=arguments.output_directory,
-        default=None,
-        metavar="DIR",
-        help="results directory for every set (default benchmarks/results of the checkout, else out/bench)",
+    arguments.add_output_directory(
+        p, "results directory for every set (default benchmarks/results of the checkout, else out/bench)"
     )
     p.add_argument("--solvers", nargs="+", metavar="NAME", help="QP sets: backends (default: every installed one)")
     p.add_argument(

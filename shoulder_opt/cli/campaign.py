@@ -8,6 +8,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from shoulder_opt.cli import arguments
 from shoulder_opt.cli.commands import HELP
 from shoulder_opt.studies.campaign import run_campaign
 from shoulder_opt.studies.errors import CampaignError
@@ -22,9 +23,7 @@ def register(subparsers: Any) -> None:
     sub.required = True
     r = sub.add_parser("run", help="run (or resume) the campaign of a TOML spec", description=__doc__)
     r.add_argument("spec", metavar="SPEC.toml", help="campaign spec (TOML; see docs/studies.md)")
-    r.add_argument(
-        "--out", default=None, metavar="DIR", help="campaign directory (default out/campaign/<name>); rerun to resume"
-    )
+    arguments.add_output_directory(r, "campaign directory (default out/campaign/<name>); rerun to resume")
     r.add_argument(
         "--scheduler",
         default=None,

@@ -10,6 +10,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from shoulder_opt.cli import arguments
 from shoulder_opt.cli.commands import HELP
 from shoulder_opt.studies.design import DEFAULT_OBJECTIVES, OBJECTIVES, optimise_design, write_design_outputs
 from shoulder_opt.studies.errors import StudyError
@@ -42,7 +43,7 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--clearance", type=float, default=0.02, metavar="M", help="required leg-to-leg distance [m] (default 0.02)"
     )
-    p.add_argument("--out", default="out/design", metavar="DIR", help="output directory (default out/design)")
+    arguments.add_output_directory(p, "output directory (default out/design)", default="out/design")
     p.add_argument(
         "--scheduler", default=None, metavar="ADDR", help="running Dask scheduler, e.g. tcp://host:8786 (default local)"
     )

@@ -9,19 +9,12 @@ from typing import Any
 import numpy as np
 
 from shoulder_opt.cli import arguments
+from shoulder_opt.cli.arguments import format_vector
 from shoulder_opt.cli.commands import HELP
 from shoulder_opt.cli.estimation import run_fk_lsq
 from shoulder_opt.errors import InputError
 from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.kinematics.workspace import plot_workspace_map, workspace_map
-
-
-def _fmt(values: Any, digits: int = 6) -> str:
-    v = np.atleast_1d(np.asarray(values, dtype=float))
-    with np.errstate(all="ignore"):  # huge values overflow the rounding: printed as they are
-        rounded = np.round(v, digits) + 0.0  # + 0.0: no "-0.000"
-    rounded = np.where(np.isfinite(rounded), rounded, v)
-    return "(" + ", ".join(f"{x:.{digits}f}" for x in rounded) + ")"
 
 
 def register(sub: Any) -> None:
@@ -70,8 +63,8 @@ def run_ik(args: argparse.Namespace) -> int:
     robot = HydraulicShoulder()
     angles = np.radians(args.angles)
     l = robot.inverse_kinematics(angles)
-    print(f"angles [deg]  {_fmt(args.angles, 3)}")
-    print(f"lengths [m]   {_fmt(l)}")
+    print(f"angles [deg]  {format_vector(args.angles, 3)}")
+    print(f"lengths [m]   {format_vector(l)}")
     if not robot.in_workspace(angles):
         print(f"warning: outside the workspace |theta| <= {np.degrees(robot.geometry.workspace_limit):.1f} deg")
     if not robot.within_stroke(l):
@@ -88,15 +81,15 @@ def run_fk(args: argparse.Namespace) -> int:
         args.lengths = args.lengths or None
         return run_fk_lsq(args, robot)
     res = robot.forward_kinematics(args.lengths, tol=args.tol)
-    print(f"lengths [m]        {_fmt(args.lengths)}")
+    print(f"lengths [m]        {format_vector(args.lengths)}")
     print(
-        f"best angles [deg]  {_fmt(np.degrees(res.angles), 6)}  residual {res.residual:.3e} m"
+        f"best angles [deg]  {format_vector(np.degrees(res.angles), 6)}  residual {res.residual:.3e} m"
         f"  {'inside' if res.in_workspace else 'OUTSIDE'} the workspace"
     )
     print(f"{len(res.candidates)} branch(es) fit all four lengths within {args.tol:g} m:")
     for cand, r in zip(res.candidates, res.candidate_residuals, strict=False):
         inside = robot.in_workspace(cand)
-        print(f"  {_fmt(np.degrees(cand), 4)} deg  residual {r:.3e} m  {'workspace' if inside else 'outside'}")
+        print(f"  {format_vector(np.degrees(cand), 4)} deg  residual {r:.3e} m  {'workspace' if inside else 'outside'}")
     return 0
 
 
@@ -105,12 +98,12 @@ def run_jacobian(args: argparse.Namespace) -> int:
     angles = np.radians(args.angles)
     J = robot.jacobian(angles)
     c = robot.conditioning(angles)
-    print(f"angles [deg] {_fmt(args.angles, 3)}")
+    print(f"angles [deg] {format_vector(args.angles, 3)}")
     print("J [m/rad] (ldot = J omega, omega in the base frame):")
     for row in J:
         print("  " + "  ".join(f"{v:+.6f}" for v in row))
-    print(f"minor determinants DM1..DM4 [m^3/rad^3] {_fmt(robot.minor_determinants(angles), 8)}")
-    print(f"null vector of J^T (internal forces)    {_fmt(robot.null_vector(angles), 6)}")
+    print(f"minor determinants DM1..DM4 [m^3/rad^3] {format_vector(robot.minor_determinants(angles), 8)}")
+    print(f"null vector of J^T (internal forces)    {format_vector(robot.null_vector(angles), 6)}")
     print(
         f"sigma_min {float(c.sigma_min):.6f} m/rad  sigma_max {float(c.sigma_max):.6f} m/rad  "
         f"det(J^T J) {float(c.det_JtJ):.4e}  condition number {float(c.condition_number):.3f}"

@@ -78,13 +78,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--fail-time", type=float, default=1.0, help="failure time [s] (default 1)")
     p.add_argument("--allow-outside", action="store_true", help="accept a reference leaving the workspace (clipped)")
     p.add_argument("--seed", type=arguments.seed, default=0, help="random seed of the sensor noise (default 0)")
-    p.add_argument(
-        "--out",
-        type=arguments.output_directory,
-        default=None,
-        metavar="DIR",
-        help="write PNG plots there (default: no plots)",
-    )
+    arguments.add_output_directory(p, "write PNG plots there (default: no plots)")
     p.add_argument(
         "--json", default=None, metavar="PATH", help="write the summary as JSON there (tracking_rms_deg, ...)"
     )

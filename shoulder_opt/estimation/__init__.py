@@ -23,7 +23,6 @@ from shoulder_opt.kinematics.least_squares import (
     BatchLeastSquaresResult,
     LeastSquaresResult,
     forward_kinematics_lsq,
-    forward_kinematics_lsq_batch,
 )
 
 __all__ = [
@@ -41,5 +40,4 @@ __all__ = [
     "detectable_bias",
     "detection_threshold",
     "forward_kinematics_lsq",
-    "forward_kinematics_lsq_batch",
 ]

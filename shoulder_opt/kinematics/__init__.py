@@ -10,7 +10,6 @@ from shoulder_opt.kinematics.least_squares import (
     BatchLeastSquaresResult,
     LeastSquaresResult,
     forward_kinematics_lsq,
-    forward_kinematics_lsq_batch,
 )
 from shoulder_opt.kinematics.robot import (
     Conditioning,
@@ -33,7 +32,6 @@ __all__ = [
     "forward_kinematics",
     "forward_kinematics_batch",
     "forward_kinematics_lsq",
-    "forward_kinematics_lsq_batch",
     "minor_determinants_from_jacobian",
     "null_vector_from_jacobian",
 ]

@@ -39,7 +39,6 @@ __all__ = [
     "check_solver",
     "check_weights",
     "forward_kinematics_lsq",
-    "forward_kinematics_lsq_batch",
 ]
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -512,10 +511,10 @@ def forward_kinematics_lsq(
 
     Args:
         robot: :class:`~shoulder_opt.kinematics.robot.HydraulicShoulder`.
-        lengths: measured ``l``. Shape (4,) [m]; shape (N, 4) gives
-            :func:`forward_kinematics_lsq_batch`.
-        guess: ZYX start ``(theta_x, theta_y, theta_z)``, shape (3,) [rad] (or (N, 3) for a
-            batch). Default: the best closed-form branch when one exists, else the home pose.
+        lengths: measured ``l``. Shape (4,) [m]; shape (N, 4): N samples, each by the same
+            iteration, and a :class:`BatchLeastSquaresResult`.
+        guess: ZYX start ``(theta_x, theta_y, theta_z)``, shape (3,) [rad] (or (3,) / (N, 3) for
+            a batch). Default: the best closed-form branch when one exists, else the home pose.
         weights: per-leg weights ``w_i`` (relative inverse variances), shape (4,), >= 0 with at
             least three positive. Default all 1.
         sigma: length noise level [m] (leg i has std ``sigma / sqrt(w_i)``); when given the
@@ -529,14 +528,12 @@ def forward_kinematics_lsq(
         InputError: bad guess, weights, sigma, xtol or max_iter.
     """
     l = real_array(lengths, "lengths", "(4,) or (N, 4)", "m", KinematicsError)
-    if l.shape != (4,):
-        l, _ = _check_lengths(lengths)  # raises for a bad shape
-        return forward_kinematics_lsq_batch(
-            robot, l, guess=guess, weights=weights, sigma=sigma, xtol=xtol, max_iter=max_iter
-        )
     w = _UNIT if weights is None else check_weights(weights)
     s = check_sigma(sigma)
     xtol, max_iter = check_solver(xtol, max_iter)
+    if l.shape != (4,):
+        l, _ = _check_lengths(lengths)  # raises for a bad shape
+        return _batch(robot, l, guess, w, s, xtol, max_iter)
     g = _NO_GUESS[0] if guess is None else as_vector(guess, 3, "guess", "rad")
     out = np.empty(LSQ_LEN)
     if not solve_into(l, *_kernel_args(robot, w, g, guess is not None, xtol, max_iter, s), out):
@@ -557,29 +554,17 @@ def forward_kinematics_lsq(
     )
 
 
-def forward_kinematics_lsq_batch(
+def _batch(
     robot: closed_form.ShoulderModel,
-    lengths: object,
-    guess: object = None,
-    weights: object = None,
-    sigma: object = None,
-    xtol: float = 1e-12,
-    max_iter: int = 50,
+    l: np.ndarray,
+    guess: object,
+    w: np.ndarray,
+    s: float | None,
+    xtol: float,
+    max_iter: int,
 ) -> BatchLeastSquaresResult:
-    """:func:`forward_kinematics_lsq` over N samples (the same iteration per sample).
-
-    Args:
-        lengths: Shape (N, 4) or (4,) [m].
-        guess: Shape (3,) or (N, 3) [rad]; default best closed-form branch per sample, else home.
-        weights: Shape (4,), shared by all samples.  sigma: [m] or None.
-    Returns:
-        :class:`BatchLeastSquaresResult`.
-    """
-    l, _ = _check_lengths(lengths)
+    """The (N, 4) case of :func:`forward_kinematics_lsq`, weights, sigma and solver options checked."""
     l = np.ascontiguousarray(l)
-    w = check_weights(weights)
-    s = check_sigma(sigma)
-    xtol, max_iter = check_solver(xtol, max_iter)
     N = len(l)
     if guess is None:
         g = _NO_GUESS

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shoulder_opt._plotting import pyplot
+from shoulder_opt._plotting import pyplot, save_figure
 from shoulder_opt._validation import as_finite_scalar
 from shoulder_opt.errors import InputError
 from shoulder_opt.kinematics.robot import (
@@ -135,6 +135,4 @@ def plot_workspace_map(
     fig.suptitle("Hydraulic Shoulder: singularity measures over the workspace (black: DM_i = 0)")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

@@ -20,16 +20,9 @@ from numpy.typing import ArrayLike
 from shoulder_opt import so3
 from shoulder_opt.errors import ControlError
 from shoulder_opt.kinematics import HydraulicShoulder, legs
-from shoulder_opt.mpc.problem import (
-    MPCSettings,
-    TrackingProblem,
-    apply_leg_failure,
-    check_step_input,
-    fallback_command,
-    plausible_step_input,
-    resolve,
-)
-from shoulder_opt.mpc.result import MPCStatus, MPCStep, invalid_input_step
+from shoulder_opt.mpc.controller import MPCController
+from shoulder_opt.mpc.problem import TrackingProblem
+from shoulder_opt.mpc.result import MPCStatus, MPCStep
 
 __all__ = ["NonlinearMPC"]
 
@@ -47,7 +40,7 @@ def _expm(w):
 IPOPT_DEFAULTS = {"max_iter": 100, "tol": 1e-8, "acceptable_tol": 1e-6}
 
 
-class NonlinearMPC:
+class NonlinearMPC(MPCController):
     """CasADi/ipopt NMPC with the interface of :class:`TrackingMPC` (``step``, ``reset``,
     ``set_leg_failure``).
 
@@ -67,18 +60,14 @@ class NonlinearMPC:
         solver: str = "ipopt",
         solver_settings: dict | None = None,
     ) -> None:
-        self.problem = TrackingProblem() if problem is None else problem
-        self.settings: MPCSettings = resolve(robot, self.problem)
+        super().__init__(robot, problem)
         if solver not in ("ipopt", "fatrop"):
             raise ControlError(f"solver must be 'ipopt' or 'fatrop', got {solver!r}")
         if solver_settings is not None and not isinstance(solver_settings, dict):
             raise ControlError(f"solver_settings must be a dict, got {type(solver_settings).__name__}")
-        self.robot, self.solver_name = robot, solver
-        self.horizon, self.dt = self.settings.horizon, self.settings.dt
+        self.solver_name = solver
         s, N = self.settings, self.horizon
-        a_pts = np.array(robot.base_points, dtype=np.float64)
-        m_pts = np.array(robot.moving_points, dtype=np.float64)
-        self._moving, self._base = m_pts, a_pts
+        a_pts, m_pts = self._base, self._moving
         opti = ca.Opti()
         X = [opti.variable(3, 3) for _ in range(N + 1)]
         W = opti.variable(3, N)
@@ -131,19 +120,16 @@ class NonlinearMPC:
             raise ControlError(f"cannot set up NLP solver {solver!r} with {solver_settings!r}: {exc}") from exc
         self._opti, self._X, self._W = opti, X, W
         self._p = (p_R0, p_ref, p_wprev, p_lo, p_hi)
-        self._rate_lo, self._rate_hi = s.rate_lo.copy(), s.rate_hi.copy()
-        self.failed_legs: dict[int, str] = {}
         self.reset()
 
     def reset(self) -> None:
         """Forget the previous solution (warm start) and command."""
-        self._plan: np.ndarray | None = None
+        super().reset()
         self._Xs: np.ndarray | None = None
-        self._omega_prev = np.zeros(3)
 
     def set_leg_failure(self, leg: int, mode: str | None) -> None:
         """As :meth:`TrackingMPC.set_leg_failure` ('stuck': rate bound [0, 0], 'limp': none)."""
-        apply_leg_failure(self.settings, self._rate_lo, self._rate_hi, self.failed_legs, leg, mode)
+        super().set_leg_failure(leg, mode)
         self._rate_lo = np.where(np.isinf(self._rate_lo), -1e3, self._rate_lo)
         self._rate_hi = np.where(np.isinf(self._rate_hi), 1e3, self._rate_hi)
 
@@ -151,14 +137,10 @@ class NonlinearMPC:
         """One sample, see :meth:`TrackingMPC.step`."""
         t0 = time.perf_counter()
         N = self.horizon
-        a, r = check_step_input(angles, reference, N)
-        if not plausible_step_input(a, r):
-            self._omega_prev = np.zeros(3)
-            return invalid_input_step(N, time.perf_counter() - t0)
-        lim = self.settings.theta_max
-        clipped = bool(self.problem.clip_reference and np.any(np.abs(r) > lim))
-        if clipped:
-            r = np.clip(r, -lim, lim)
+        checked = self._step_input(angles, reference)
+        if checked is None:
+            return self._invalid(time.perf_counter() - t0)
+        a, r, clipped = checked
         R0 = so3.rotations_batch(a[None])[0]
         Rref = so3.rotations_batch(r)
         opti = self._opti
@@ -190,23 +172,13 @@ class NonlinearMPC:
         iters = int(stats.get("iter_count", 0))
         J0 = legs.jacobian_batch(R0[None], self._moving, self._base)[1][0]
         if not ok or sol is None:
-            omega = np.zeros(3)
-            status = MPCStatus.FALLBACK_ZERO
-            if self._plan is not None and len(self._plan) > 1:
-                cand = fallback_command(J0, self._plan[1], self._rate_lo, self._rate_hi)
-                if cand is not None:
-                    omega, status = cand, MPCStatus.FALLBACK_PREVIOUS_PLAN
-                self._plan = self._plan[1:]
-            else:
-                self._plan = None
-            self._omega_prev = omega
-            pred = np.tile(a, (N + 1, 1))
+            omega, status, remaining = self._fallback_command(J0)
             return MPCStep(
                 omega,
                 J0 @ omega,
                 status,
-                pred,
-                np.zeros((N, 3)),
+                np.tile(a, (N + 1, 1)),
+                remaining,
                 time.perf_counter() - t0,
                 qp_time,
                 iters,
@@ -222,7 +194,7 @@ class NonlinearMPC:
             omega,
             J0 @ omega,
             status,
-            so3.angles_batch(Xs),
+            so3.vectors_batch(Xs),
             Wv,
             time.perf_counter() - t0,
             qp_time,

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import functools
 import time
-from typing import NoReturn, SupportsIndex
 
 import numpy as np
 
@@ -29,18 +28,11 @@ from shoulder_opt import so3
 from shoulder_opt.errors import ControlError, QPError
 from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.mpc.condensed import CondensedMPCStructure
+from shoulder_opt.mpc.controller import MPCController
 from shoulder_opt.mpc.formulation import SparseMPCStructure
 from shoulder_opt.mpc.linearisation import Linearisation, linearise, predicted_angles
-from shoulder_opt.mpc.problem import (
-    MPCSettings,
-    TrackingProblem,
-    apply_leg_failure,
-    check_step_input,
-    fallback_command,
-    plausible_step_input,
-    resolve,
-)
-from shoulder_opt.mpc.result import MPCStatus, MPCStep, QPAttempt, invalid_input_step
+from shoulder_opt.mpc.problem import MPCSettings, TrackingProblem, check_step_input, resolve
+from shoulder_opt.mpc.result import MPCStatus, MPCStep, QPAttempt
 from shoulder_opt.qp import QPStatus, QuadraticProgram, make_solver
 
 __all__ = ["FORMULATIONS", "TrackingMPC", "build_mpc_qp"]
@@ -122,7 +114,7 @@ def _solver_options(solver: object, settings: object, what: str) -> dict:
     return opts
 
 
-class TrackingMPC:
+class TrackingMPC(MPCController):
     """Trajectory-tracking MPC: platform angular velocity as input, constraints in actuator space.
 
     Args:
@@ -160,8 +152,7 @@ class TrackingMPC:
         fallback_solver_settings: dict | None = None,
         record_qps: bool = False,
     ) -> None:
-        self.problem = TrackingProblem() if problem is None else problem
-        self.settings: MPCSettings = resolve(robot, self.problem)
+        super().__init__(robot, problem)
         s = self.settings
         self._S = _structure(s, formulation, soft=False)
         self._Ssoft = _structure(s, formulation, soft=True) if self.problem.soft_constraints else None
@@ -171,15 +162,9 @@ class TrackingMPC:
             if fallback_solver is None
             else _solver_options(fallback_solver, fallback_solver_settings, "fallback_solver")
         )
-        self.robot = robot
-        self._moving = np.ascontiguousarray(robot.moving_points, dtype=np.float64)
-        self._base = np.ascontiguousarray(robot.base_points, dtype=np.float64)
-        self.horizon, self.dt = s.horizon, s.dt
         self.solver_name = solver
         self.fallback_solver = fallback_solver
         self.formulation = formulation
-        self._rate_lo, self._rate_hi = s.rate_lo.copy(), s.rate_hi.copy()
-        self.failed_legs: dict[int, str] = {}
         self.record_qps = bool(record_qps)
         #: the QPs solved by :meth:`step` when ``record_qps`` is set (in order)
         self.recorded_qps: list[QuadraticProgram] = []
@@ -191,7 +176,9 @@ class TrackingMPC:
         N = s.horizon
         lin = self._linearise(np.eye(3), np.zeros((N, 3)), np.repeat(np.eye(3)[None], N + 1, axis=0))
         predicted_angles(np.zeros((N, 3)), lin.R)
-        so3.log_batch(so3.rotations_batch(np.zeros((N + 1, 3))))  # the kernels of `_nominal` and `step`
+        so3.vectors_batch(
+            so3.rotations_batch(np.zeros((N + 1, 3))), so3.ROTATION_VECTOR
+        )  # the kernels of `_nominal` and `step`
         self._handle, self._handle_soft = self._handles(solver, opts, lin, "QP solver")
         self._handle_fb = self._handle_soft_fb = None
         if fallback_solver is not None:
@@ -213,31 +200,18 @@ class TrackingMPC:
         return hard, soft
 
     # ------------------------------------------------------------------ public
-    @property
-    def leg_rate_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """Current per-leg bounds ``(lo, hi)`` [m/s] (after :meth:`set_leg_failure`). Copies, shape (4,) each."""
-        return self._rate_lo.copy(), self._rate_hi.copy()
-
     def reset(self) -> None:
         """Forget the previous plan and command (the next step linearises along the reference)."""
-        self._plan: np.ndarray | None = None
-        self._omega_prev = np.zeros(3)
+        super().reset()
         self._duals: list = [None, None]  # last (y, z) of the hard and the soft QP
-
-    def set_leg_failure(self, leg: int, mode: str | None) -> None:
-        """Tell the controller that leg ``leg`` (0..3) failed.
-
-        ``mode="stuck"``: the leg is locked, its rate bound becomes ``[0, 0]`` (the platform can
-        only move in the 2-D set of omega with ``J_i omega = 0``). ``mode="limp"``: the leg is
-        passive (valve open / removed), its rate bound is dropped. ``mode=None`` restores it.
-        """
-        apply_leg_failure(self.settings, self._rate_lo, self._rate_hi, self.failed_legs, leg, mode)
 
     def build_qp(self, angles: object, reference: object) -> QuadraticProgram:
         """The hard-limit QP this controller would solve now at ``angles`` (3,) [rad] for
         ``reference`` (N+1, 3) [rad] (along its current nominal plan; no state change)."""
         a, r = check_step_input(angles, reference, self.horizon)
-        r = self._clip(r)[0]
+        lim = self.settings.theta_max
+        if self.problem.clip_reference:
+            r = np.clip(r, -lim, lim)
         Rall = so3.rotations_batch(np.concatenate((a[None], r)))
         self._linearise(Rall[0], self._nominal(Rall[1:]), Rall[1:])
         return _problem(self._S)
@@ -253,10 +227,10 @@ class TrackingMPC:
             come back as a fallback status.
         """
         t0 = time.perf_counter()
-        a, r = check_step_input(angles, reference, self.horizon)
-        if not plausible_step_input(a, r):
+        checked = self._step_input(angles, reference)
+        if checked is None:
             return self._invalid(time.perf_counter() - t0)
-        r, clipped = self._clip(r)
+        a, r, clipped = checked
         Rall = so3.rotations_batch(np.concatenate((a[None], r)))  # pose and reference at once
         Rref = Rall[1:]
         lin = self._linearise(Rall[0], self._nominal(Rref), Rref)
@@ -299,30 +273,7 @@ class TrackingMPC:
             attempts[-1].solver,
         )
 
-    def __copy__(self) -> NoReturn:
-        self.__reduce_ex__(2)
-
-    def __deepcopy__(self, memo: dict) -> NoReturn:
-        self.__reduce_ex__(2)
-
-    def __reduce_ex__(self, protocol: SupportsIndex) -> NoReturn:
-        raise ControlError(
-            "a TrackingMPC holds persistent QP solver handles (native solver state) and cannot be copied or "
-            "pickled; build another one from the same robot, problem and solver settings"
-        )
-
     # --------------------------------------------------------------- internal
-    def _invalid(self, elapsed: float) -> MPCStep:
-        """``invalid_input`` (see :func:`invalid_input_step`); the previous command is forgotten."""
-        self._omega_prev = np.zeros(3)
-        return invalid_input_step(self.horizon, elapsed)
-
-    def _clip(self, r: np.ndarray) -> tuple[np.ndarray, bool]:
-        lim = self.settings.theta_max
-        if self.problem.clip_reference and (r.max() > lim or r.min() < -lim):
-            return np.clip(r, -lim, lim), True
-        return r, False
-
     def _nominal(self, Rref: np.ndarray) -> np.ndarray:
         """Nominal omega (N, 3): previous plan shifted, else the reference's angular velocity."""
         if self._plan is not None:
@@ -332,7 +283,7 @@ class TrackingMPC:
             w[:m] = p[1 : m + 1]
             w[m:] = p[-1]
             return w
-        return so3.log_batch(Rref[1:] @ np.swapaxes(Rref[:-1], 1, 2)) / self.dt
+        return so3.vectors_batch(Rref[1:] @ np.swapaxes(Rref[:-1], 1, 2), so3.ROTATION_VECTOR) / self.dt
 
     def _linearise(self, R0: np.ndarray, wbar: np.ndarray, Rref: np.ndarray) -> Linearisation:
         lin = linearise(R0, wbar, Rref, self.settings.dt, self._moving, self._base)
@@ -388,30 +339,13 @@ class TrackingMPC:
     ) -> MPCStep:
         """Shifted previous plan made admissible (no stuck leg moves, within the leg-rate bounds at the
         measured pose: :func:`~shoulder_opt.mpc.problem.fallback_command`), else zero (the plan is used up)."""
-        N = self.horizon
-        J0 = lin.J[0]
-        status = MPCStatus.FALLBACK_ZERO
-        omega = np.zeros(3)
-        if self._plan is not None and len(self._plan) > 1:
-            plan = self._plan[1:]
-            cand = fallback_command(J0, plan[0], self._rate_lo, self._rate_hi)
-            if cand is not None:
-                omega = cand
-                status = MPCStatus.FALLBACK_PREVIOUS_PLAN
-            self._plan = plan
-        else:
-            self._plan = None
-        self._omega_prev = omega
-        pw = np.zeros((N, 3))
-        if self._plan is not None:
-            pw[: min(N, len(self._plan))] = self._plan[:N]
-        pred = np.tile(lin.theta[0], (N + 1, 1))
+        omega, status, remaining = self._fallback_command(lin.J[0])
         return MPCStep(
             omega,
-            J0 @ omega,
+            lin.J[0] @ omega,
             status,
-            pred,
-            pw,
+            np.tile(lin.theta[0], (self.horizon + 1, 1)),
+            remaining,
             elapsed,
             *_attempt_fields(attempts),
             clipped,
@@ -444,7 +378,7 @@ def build_mpc_qp(
         r = np.clip(r, -s.theta_max, s.theta_max)
     Rall = so3.rotations_batch(np.concatenate((a[None], r)))
     Rref = Rall[1:]
-    wbar = so3.log_batch(Rref[1:] @ np.swapaxes(Rref[:-1], 1, 2)) / s.dt
+    wbar = so3.vectors_batch(Rref[1:] @ np.swapaxes(Rref[:-1], 1, 2), so3.ROTATION_VECTOR) / s.dt
     lin = linearise(
         Rall[0],
         wbar,

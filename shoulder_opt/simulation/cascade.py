@@ -246,23 +246,23 @@ class _Observer:
 
     def update(self, lengths: np.ndarray, alpha: np.ndarray) -> None:
         dt = self.dt
-        Rp = so3.exp_batch(np.ascontiguousarray(self.omega[None] * dt))[0] @ self.R
+        Rp = so3.rotations_batch(np.ascontiguousarray(self.omega[None] * dt), so3.ROTATION_VECTOR)[0] @ self.R
         wp = self.omega + alpha * dt
         Rm = Rp
         for _ in range(2):
             lr, J = legs.jacobian_batch(Rm[None], self.m, self.a)
             Jk = J[0]
             d = np.linalg.solve(Jk.T @ Jk, Jk.T @ (lengths - lr[0]))  # J has full column rank in the workspace
-            Rm = so3.exp_batch(np.ascontiguousarray(d[None]))[0] @ Rm
-        e = so3.log_batch((Rm @ Rp.T)[None])[0]
-        self.R = so3.exp_batch(np.ascontiguousarray(e[None] * self.l1))[0] @ Rp
+            Rm = so3.rotations_batch(np.ascontiguousarray(d[None]), so3.ROTATION_VECTOR)[0] @ Rm
+        e = so3.vectors_batch((Rm @ Rp.T)[None], so3.ROTATION_VECTOR)[0]
+        self.R = so3.rotations_batch(np.ascontiguousarray(e[None] * self.l1), so3.ROTATION_VECTOR)[0] @ Rp
         self.omega = wp + self.l2 * e
         lr, J = legs.jacobian_batch(self.R[None], self.m, self.a)
         self.J, self.lengths = J[0], lr[0]
 
     @property
     def angles(self) -> np.ndarray:
-        return so3.angles_batch(self.R[None])[0]
+        return so3.vectors_batch(self.R[None])[0]
 
 
 class AllocationCascade:
@@ -460,12 +460,12 @@ class AllocationCascade:
         # MPC at its own rate, planning from the desired pose (the inner loops close the loop on
         # the measurement; R_d restarts from the estimate when the two drift apart, e.g. a fault)
         if self.k % self.mpc_every == 0:
-            drift = float(np.linalg.norm(so3.log_batch((self.R_d @ ob.R.T)[None])[0]))
+            drift = float(np.linalg.norm(so3.vectors_batch((self.R_d @ ob.R.T)[None], so3.ROTATION_VECTOR)[0]))
             if drift > g.replan_distance:
                 self.R_d = ob.R.copy()
                 self.mpc.reset()
             ref = self.trajectory.horizon(t, self.mpc.dt, self.mpc.horizon)
-            s = self.mpc.step(so3.angles_batch(self.R_d[None])[0], ref)
+            s = self.mpc.step(so3.vectors_batch(self.R_d[None])[0], ref)
             self.mpc_status = str(s.status)
             plan = np.asarray(s.predicted_omega, dtype=float)
             self.plan = plan[:2] if len(plan) >= 2 else np.vstack((plan[:1], plan[:1]))
@@ -475,7 +475,7 @@ class AllocationCascade:
         w_d = self.plan[0] + (self.plan[1] - self.plan[0]) * s_frac
         self._plan_rate = ob.J @ w_d
         a_d = (self.plan[1] - self.plan[0]) / self.mpc.dt
-        e_R = so3.log_batch((self.R_d @ ob.R.T)[None])[0]
+        e_R = so3.vectors_batch((self.R_d @ ob.R.T)[None], so3.ROTATION_VECTOR)[0]
         self.alpha_cmd = a_d + self.k_R * e_R + self.k_w * (w_d - ob.omega)
         if self.fault is not None and self.fault[1] == "stuck":
             # a locked leg allows only J_i alpha = 0: do not push the platform into the lock
@@ -484,7 +484,7 @@ class AllocationCascade:
         tau = self.dynamics.torque(angles, ob.omega, self.alpha_cmd)
         self.last_tau = tau
         # the desired pose for the next sample
-        self.R_d = so3.exp_batch(np.ascontiguousarray((w_d * dt)[None]))[0] @ self.R_d
+        self.R_d = so3.rotations_batch(np.ascontiguousarray((w_d * dt)[None]), so3.ROTATION_VECTOR)[0] @ self.R_d
         failed = None if self.fault is None or self.fault[1] == "sensor_bias" else self.fault[0]
         if np.all(np.isfinite(tau)) and np.all(np.isfinite(angles)):
             f_d = np.array(self.allocators[failed].solve(angles, tau, previous=self.forces_prev).forces, dtype=float)

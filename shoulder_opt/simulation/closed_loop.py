@@ -89,7 +89,7 @@ class ClosedFormEstimator:
         eye = np.eye(3)[None]  # compile / load the kernels with the types of `update`
         legs.jacobian_batch(eye, self._moving, self._base)
         legs.lengths_batch(eye, self._moving, self._base)
-        so3.exp_batch(np.zeros((1, 3)))
+        so3.rotations_batch(np.zeros((1, 3)), so3.ROTATION_VECTOR)
 
     def _closed_form(self, lengths: np.ndarray) -> np.ndarray | None:
         try:
@@ -116,7 +116,7 @@ class ClosedFormEstimator:
         for _ in range(self.iterations):
             lengths_R, J = legs.jacobian_batch(R[None], m, b)
             d = np.linalg.lstsq(J[0], lm - lengths_R[0], rcond=None)[0]
-            R = so3.exp_batch(np.ascontiguousarray(d[None]))[0] @ R
+            R = so3.rotations_batch(np.ascontiguousarray(d[None]), so3.ROTATION_VECTOR)[0] @ R
             if np.linalg.norm(d) < 1e-10:
                 break
         res = float(np.max(np.abs(lm - legs.lengths_batch(R[None], m, b)[0])))
@@ -127,7 +127,7 @@ class ClosedFormEstimator:
             R = so3.rotations_batch(a[None])[0]
             method = "closed_form"
         self._R = R
-        self._last = so3.angles_batch(R[None])[0]
+        self._last = so3.vectors_batch(R[None])[0]
         return ClosedFormEstimate(self._last, method, res)
 
 
@@ -464,7 +464,9 @@ class ClosedLoopSimulation:
         g = self.robot.geometry
         ref_c = np.clip(rec["reference"], -g.workspace_limit, g.workspace_limit)
         Rt = so3.rotations_batch(rec["angles"])
-        err = np.linalg.norm(so3.log_batch(Rt @ np.swapaxes(so3.rotations_batch(ref_c), 1, 2)), axis=1)
+        err = np.linalg.norm(
+            so3.vectors_batch(Rt @ np.swapaxes(so3.rotations_batch(ref_c), 1, 2), so3.ROTATION_VECTOR), axis=1
+        )
         lo, hi = c.settings.rate_limit_lo, c.settings.rate_limit_hi
         return SimulationResult(
             times=times,

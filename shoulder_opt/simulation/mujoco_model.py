@@ -220,7 +220,7 @@ class MujocoShoulder:
     @property
     def angles(self) -> np.ndarray:
         """ZYX angles of the platform. Shape (3,) [rad]."""
-        return so3.angles_batch(self.rotation[None])[0]
+        return so3.vectors_batch(self.rotation[None])[0]
 
     @property
     def omega(self) -> np.ndarray:

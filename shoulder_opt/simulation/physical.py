@@ -232,7 +232,7 @@ def run_physical(
         if detected is None and out.fault is not None:
             detected = (out.fault[0], out.fault[1], float(t))
         R = plant.body.rotation
-        rec_q[k] = so3.angles_batch(R[None])[0]
+        rec_q[k] = so3.vectors_batch(R[None])[0]
         rec_fa[k], rec_fr[k], rec_u[k] = out.forces, plant.forces, out.command
         rec_p[k] = plant.state[:, :2]
         J = legs.jacobian_batch(R[None], m, a)[1]
@@ -244,7 +244,7 @@ def run_physical(
     Rt = so3.rotations_batch(rec_q)
     lim = robot.geometry.workspace_limit
     Rr = so3.rotations_batch(np.ascontiguousarray(np.clip(rec_ref, -lim, lim)))
-    err = np.linalg.norm(so3.log_batch(Rt @ np.swapaxes(Rr, 1, 2)), axis=1)
+    err = np.linalg.norm(so3.vectors_batch(Rt @ np.swapaxes(Rr, 1, 2), so3.ROTATION_VECTOR), axis=1)
     setup = {
         "leg_control": leg_control,
         "payload_kg": float(payload),

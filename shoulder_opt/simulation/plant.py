@@ -68,13 +68,13 @@ class ShoulderPlant:
         self.leg_rates_realised = np.zeros(4)  # realised leg rates at the end of the last advance [m/s]
         self._jacobian()  # compile / load the kernels now, not in the first sample
         legs.lengths_batch(self.R[None], self._moving, self._base)
-        so3.exp_batch(np.zeros((1, 3)))
+        so3.rotations_batch(np.zeros((1, 3)), so3.ROTATION_VECTOR)
         self.failure: tuple[int, str] | None = None
 
     @property
     def angles(self) -> np.ndarray:
         """True ZYX angles. Shape (3,) [rad]."""
-        return so3.angles_batch(self.R[None])[0]
+        return so3.vectors_batch(self.R[None])[0]
 
     @property
     def lengths(self) -> np.ndarray:
@@ -120,7 +120,7 @@ class ShoulderPlant:
             ldot = self.leg_rates.copy()
             w = self.realised_omega(J, ldot)
             self.omega = w
-            self.R = so3.exp_batch(np.ascontiguousarray(w[None] * h))[0] @ self.R
+            self.R = so3.rotations_batch(np.ascontiguousarray(w[None] * h), so3.ROTATION_VECTOR)[0] @ self.R
         # realised leg rates (what the legs actually do; a limp leg follows the platform)
         J = self._jacobian()
         self.leg_rates_realised = J @ self.omega

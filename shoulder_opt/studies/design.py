@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from shoulder_opt._plotting import pyplot
+from shoulder_opt._plotting import pyplot, save_figure
 from shoulder_opt.actuators import HydraulicCylinder
 from shoulder_opt.allocation import AllocationSpec, AllocationStatus, ForceAllocator
 from shoulder_opt.dynamics import PlatformDynamics, RigidBody
@@ -451,7 +451,5 @@ def write_design_outputs(result: DesignResult, out: str | Path) -> list[Path]:
             ax.set_title(f"design search: {len(result.evaluations)} evaluations, {len(result.pareto)} on the front")
             ax.legend(fontsize=8)
             p = out / f"pareto_{objs[a]}_{objs[b]}.png"
-            fig.savefig(p, dpi=90)
-            plt.close(fig)
-            paths.append(p)
+            paths.append(save_figure(fig, p))
     return paths

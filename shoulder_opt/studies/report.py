@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from shoulder_opt._plotting import pyplot
+from shoulder_opt._plotting import pyplot, save_figure
 from shoulder_opt.studies.campaign import read_results
 from shoulder_opt.studies.spec import PARAMETERS
 
@@ -66,9 +66,7 @@ def campaign_report(out: str | Path) -> list[Path]:
         ax.set_title(f"tracking error versus {xcol}")
         ax.legend(fontsize=7)
         p = plots / f"error_vs_{xcol}.png"
-        fig.savefig(p, dpi=90)
-        plt.close(fig)
-        paths.append(p)
+        paths.append(save_figure(fig, p))
 
     bias = ok[ok["fault"] == "sensor_bias"]
     detected = bias["detection_delay_s"].dropna()
@@ -80,9 +78,7 @@ def campaign_report(out: str | Path) -> list[Path]:
         ax.set_ylabel("tasks")
         ax.set_title(f"sensor-bias detection: {len(detected)} of {len(bias)} isolated within the run")
         p = plots / "detection_delay.png"
-        fig.savefig(p, dpi=90)
-        plt.close(fig)
-        paths.append(p)
+        paths.append(save_figure(fig, p))
 
     if len(ok):
         fig, ax = plt.subplots(figsize=(6.4, 4.4), layout="constrained")
@@ -93,9 +89,7 @@ def campaign_report(out: str | Path) -> list[Path]:
         ax.set_ylabel("tasks")
         ax.legend(fontsize=8)
         p = plots / "step_time.png"
-        fig.savefig(p, dpi=90)
-        plt.close(fig)
-        paths.append(p)
+        paths.append(save_figure(fig, p))
 
     lines = [
         f"# Campaign {meta.get('name', out.name)}",

@@ -19,7 +19,6 @@ import numpy as np
 import qpsolvers
 
 from shoulder_opt.allocation import AllocationSpec, ForceAllocator
-from shoulder_opt.bench.env import machine_info
 from shoulder_opt.bench.speed.timing import (
     SpeedReport,
     best_of,
@@ -134,7 +133,6 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
     err_batch = float(np.abs(Bt.forces - np.array([alloc.solve(a, t).forces for a, t in calls_ang])).max())
 
     data = {
-        "info": (info := machine_info()),
         "rounds": rounds,
         "per_call_median_s": med,
         "ratios": ratios,
@@ -206,4 +204,4 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
         "qpsolvers / solve_jacobian per call": ratios["solve_jacobian_vs_qpsolvers"]["pooled"],
         "(jacobian + qpsolvers) / solve per call": ratios["solve_vs_qpsolvers_with_jacobian"]["pooled"],
     }
-    return write_benchmark_report(out_dir, NAME, quick, "Force-allocation benchmark", info, body, data, headline)
+    return write_benchmark_report(out_dir, NAME, quick, "Force-allocation benchmark", body, data, headline)

@@ -18,7 +18,6 @@ import numpy as np
 import qpsolvers
 import scipy.sparse as sp
 
-from shoulder_opt.bench.env import machine_info
 from shoulder_opt.bench.speed.timing import (
     SpeedReport,
     native_output_silenced,
@@ -128,8 +127,7 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
         / qp20,
         "qpsolvers one-shot / qp_mpc handle (median, N=20)": rows[ONE_SHOT]["mpc"]["median_ms"] / qp20,
     }
-    info = machine_info()
-    data = {"info": info, "rows": rows, "ratios": ratios, "paired_rounds": paired}
+    data = {"rows": rows, "ratios": ratios, "paired_rounds": paired}
     nan = float("nan")
     body = [
         (
@@ -177,4 +175,4 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
         f"Regenerate: `shoulder-opt bench --set loop{' --quick' if quick else ''}`.",
     ]
     print("\n".join(body))
-    return write_benchmark_report(out_dir, NAME, quick, "Control loop timing", info, body, data, ratios)
+    return write_benchmark_report(out_dir, NAME, quick, "Control loop timing", body, data, ratios)

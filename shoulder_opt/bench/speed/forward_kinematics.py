@@ -29,7 +29,6 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares
 
-from shoulder_opt.bench.env import machine_info
 from shoulder_opt.bench.speed.timing import (
     SpeedReport,
     best_of,
@@ -186,8 +185,7 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
             f"user {row['user']['scipy_over_lsq']:.1f}x",
             flush=True,
         )
-    info = machine_info()
-    data = {"info": info, "poses": poses, "batch": batch, "rows": rows}
+    data = {"poses": poses, "batch": batch, "rows": rows}
     body = [
         (
             f"{poses} random workspace poses per noise level (estimator: {len(Lt0)}-sample 1 kHz trajectory); "
@@ -257,4 +255,4 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
         for name in PAIRINGS:
             ratios[f"sigma={r['sigma_m']:g} {name}: scipy / lsq (block)"] = r[name]["scipy_over_lsq"]
             ratios[f"sigma={r['sigma_m']:g} {name}: scipy / lsq (interleaved)"] = r[name]["interleaved_scipy_over_lsq"]
-    return write_benchmark_report(out_dir, NAME, quick, "Forward kinematics benchmark", info, body, data, ratios)
+    return write_benchmark_report(out_dir, NAME, quick, "Forward kinematics benchmark", body, data, ratios)

@@ -13,7 +13,6 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares
 
-from shoulder_opt.bench.env import machine_info
 from shoulder_opt.bench.speed.timing import (
     SpeedReport,
     best_of,
@@ -66,7 +65,6 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
     p90 = {k: float(np.percentile(v, 90)) for k, v in times.items()}
     ratio = med["lsq"] / med["fk"]
     data = {
-        "info": (info := machine_info()),
         "rounds": rounds,
         "per_call_median_s": med,
         "per_call_p90_s": p90,
@@ -105,4 +103,4 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
     ]
     print("\n".join(body))
     ratios = {"least_squares / fk per call": ratio}
-    return write_benchmark_report(out_dir, NAME, quick, "Kinematics benchmark", info, body, data, ratios)
+    return write_benchmark_report(out_dir, NAME, quick, "Kinematics benchmark", body, data, ratios)

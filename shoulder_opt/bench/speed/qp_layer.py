@@ -34,7 +34,6 @@ import qpsolvers
 import scipy.sparse as sp
 from proxsuite import proxqp
 
-from shoulder_opt.bench.env import machine_info
 from shoulder_opt.bench.speed.timing import (
     SpeedReport,
     native_output_silenced,
@@ -373,13 +372,9 @@ def _lines(res: dict, quick: bool) -> list[str]:
 def run(out_dir: Path, quick: bool = False) -> SpeedReport:
     """Measure, write ``<out_dir>/qp_layer[_quick].{md,json}`` and print the ratios."""
     res = measure(300 if quick else 2000)
-    info = machine_info()
-    res["info"] = info
     for key, val in res["ratios"].items():
         print(f"{key:62s} {val:7.3f}")
     for key, val in res["timings"].items():
         print(f"{key:20s} median {val['median_us']:8.1f} us   p90 {val['p90_us']:8.1f} us")
     print("max |dx| handle vs raw:", res["max_abs_x_difference_handle_vs_raw"])
-    return write_benchmark_report(
-        out_dir, NAME, quick, "QP layer benchmark", info, _lines(res, quick), res, res["ratios"]
-    )
+    return write_benchmark_report(out_dir, NAME, quick, "QP layer benchmark", _lines(res, quick), res, res["ratios"])

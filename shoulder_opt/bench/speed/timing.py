@@ -128,15 +128,16 @@ def write_benchmark_report(
     name: str,
     quick: bool,
     title: str,
-    info: dict[str, Any],
     body: Sequence[str],
     data: dict[str, Any],
     ratios: dict[str, float],
 ) -> SpeedReport:
     """:func:`write_report` of one speed benchmark: file stem ``name`` (``<name>_quick`` with
-    ``quick``), the Markdown ``title`` and machine header (``info``) followed by ``body``."""
+    ``quick``), the Markdown ``title`` and this machine's description followed by ``body``; the
+    JSON is ``data`` with the description under ``"info"``."""
     stem = f"{name}_quick" if quick else name
-    return write_report(out_dir, stem, [*header_lines(title, info), *body], data, ratios)
+    info = machine_info()
+    return write_report(out_dir, stem, [*header_lines(title, info), *body], {"info": info, **data}, ratios)
 
 
 def us(seconds: float) -> str:
