@@ -41,7 +41,7 @@ def _spec(**params):
         (_spec(noise={"uniform": [0.0, 1e-4]}), "needs mode"),
         (_spec(lk=[0.3]), "invalid geometry"),
         (_spec(solver=["no-such-solver"]), "solver"),
-        (_spec(fault=["sensor_bias"], estimator=["truth"]), "sensor_bias needs estimator"),
+        (_spec(fault=["sensor_bias"], estimator=["truth"]), "needs an estimator that detects sensor faults"),
         ({"campaign": {"mode": "random"}, "parameters": {}}, "samples"),
         (
             {"campaign": {"mode": "random", "samples": 3}, "parameters": {"noise": {"uniform": [1e-4, 0.0]}}},
@@ -125,6 +125,23 @@ def test_the_same_task_gives_the_same_row_and_the_seed_matters():
     _same(_deterministic(r1), _deterministic(r2))
     r3 = run_task({**task, "replicate": 1}, 0.12, 0.0, 7)
     assert r3["seed"] != r1["seed"] and r3["rms_error_deg"] != r1["rms_error_deg"]
+
+
+@pytest.mark.parametrize("estimator", ["lsq", "filter"])
+def test_sensor_faults_are_injected_by_the_simulation_and_measured(estimator):
+    """Each sensor-fault class reaches the estimator through the simulation's SensorFault: a 5 mm
+    bias on leg 3 is alarmed within a sample and leg 3 is the one named (isolation within 5
+    samples for the filter, the issue's target); a dropout is alarmed at its first sample; no
+    alarm before the onset (noise-free lengths)."""
+    base = parse_spec(_spec(fault=["sensor_bias"], fault_leg=[3], fault_time=[0.05], estimator=[estimator]))
+    task = {**base.tasks[0], "fault_size": 5e-3}
+    row = run_task(task, 0.15, 0.0, 7)
+    assert row["status"] == "ok", row["error"]
+    assert row["false_alarms"] == 0 and 0.0 <= row["alarm_delay_s"] <= 0.011, row
+    if estimator == "filter":
+        assert row["isolated_leg"] == 3 and row["detection_delay_s"] <= 0.05 + 1e-9, row
+    drop = run_task({**task, "fault": "sensor_dropout"}, 0.1, 0.0, 7)
+    assert drop["status"] == "ok" and drop["alarm_delay_s"] == 0.0 and drop["false_alarms"] == 0, drop
 
 
 class _Stop(Exception):

@@ -12,10 +12,12 @@ each task is written once. It is reproducible: a task's noise seed is derived fr
 (apart from the timing columns ``step_ms_*``, ``wall_s`` and ``worker``).
 
 Fault classes: ``limp`` / ``stuck`` (a leg fails in the plant at ``fault_time``; the controller is
-told ``detection_delay`` later), ``sensor_bias`` (the faulty leg's length sensor reads
-``fault_bias`` too long from ``fault_time`` on; the estimator's parity test must detect and isolate
-it: the row gives the measured ``detection_delay_s``, the ``isolated_leg`` and the false alarms
-before the fault).
+told ``detection_delay`` later), and the length-sensor faults ``sensor_bias``, ``sensor_drift``,
+``sensor_stuck``, ``sensor_spikes``, ``sensor_dropout`` (the faulty leg's sensor from ``fault_time``
+on, of size ``fault_size``: a :class:`~shoulder_opt.simulation.SensorFault` injected by the
+simulation, the same as ``shoulder-opt track --sensor-fault``). The estimator (``lsq`` or
+``filter``) must detect and isolate it: the row gives the measured ``alarm_delay_s``,
+``detection_delay_s``, the ``isolated_leg`` and the false alarms before the fault.
 """
 
 from __future__ import annotations
@@ -35,21 +37,26 @@ import numpy as np
 
 from shoulder_opt.dynamics import PlatformDynamics, RigidBody
 from shoulder_opt.errors import ShoulderOptError
-from shoulder_opt.estimation import Estimate, OrientationEstimator
 from shoulder_opt.geometry import ShoulderGeometry
 from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.mpc import TrackingMPC, TrackingProblem
-from shoulder_opt.simulation import ClosedLoopSimulation, LegFailure
+from shoulder_opt.simulation import ClosedLoopSimulation, LegFailure, SensorFault, SimulationResult
 from shoulder_opt.status import StatusEnum
 from shoulder_opt.studies.errors import CampaignError, StudyError, require
 from shoulder_opt.studies.execution import TaskRunner
-from shoulder_opt.studies.spec import PARAMETERS, CampaignSpec, load_spec, task_id, task_seed
+from shoulder_opt.studies.spec import (
+    PARAMETERS,
+    SENSOR_FAULT_CLASSES,
+    CampaignSpec,
+    load_spec,
+    task_id,
+    task_seed,
+)
 from shoulder_opt.trajectories import ConeTrajectory, FigureEightTrajectory, Trajectory, book_trajectory
 
 __all__ = [
     "METRIC_COLUMNS",
     "TIMING_COLUMNS",
-    "BiasedSensorEstimator",
     "TaskStatus",
     "CampaignResult",
     "read_results",
@@ -72,11 +79,11 @@ METRIC_COLUMNS = {
     "mpc_not_ok": "samples whose MPC status is not ok (fallbacks)",
     "mpc_soft": "samples solved with soft limits",
     "allocation_not_optimal": "samples whose allocation is not optimal",
-    "alarm_delay_s": "sensor_bias: fault onset to the first parity alarm [s] (NaN: none / no sensor fault)",
-    "detection_delay_s": "sensor_bias: fault onset to isolation of the faulty leg [s] (NaN: never / no sensor fault)",
-    "isolated_leg": "sensor_bias: first leg the estimator isolated, 1..4 (0: none)",
-    "false_alarms": "samples with a parity alarm before a sensor fault, or in the whole run without one "
-    "(estimator auto; 0 otherwise)",
+    "alarm_delay_s": "sensor faults: onset to the estimator's first alarm [s] (NaN: none / no sensor fault)",
+    "detection_delay_s": "sensor faults: onset to isolation of the faulty leg [s] (NaN: never / no sensor fault)",
+    "isolated_leg": "first leg the estimator attributed a fault to, 1..4 (0: none)",
+    "false_alarms": "samples with an estimator alarm before a sensor fault, or in the whole run without one "
+    "(estimators lsq / filter; 0 for closed_form / truth)",
     "step_ms_median": "control step time, median [ms]",
     "step_ms_p99": "control step time, 99th percentile [ms]",
     "step_ms_max": "control step time, max [ms]",
@@ -97,28 +104,9 @@ class TaskStatus(StatusEnum, ok=("ok",)):
     ERROR = "error"
 
 
-class BiasedSensorEstimator(OrientationEstimator):
-    """:class:`OrientationEstimator` whose input has a sensor fault: from sample ``onset`` on, the
-    length of ``leg`` (0..3) reads ``bias`` [m] too long. Records what the estimator reported
-    (``faulty_leg`` and ``fault_detected`` per sample) for the detection metrics."""
-
-    def __init__(self, robot: HydraulicShoulder, sigma: float, leg: int, bias: float, onset: int) -> None:
-        super().__init__(robot, sigma=sigma)
-        self.fault_leg, self.bias, self.onset = int(leg), float(bias), int(onset)
-        self.samples = 0
-        self.isolated: list[int] = []
-        self.alarms: list[bool] = []
-
-    def update(self, lengths: object, omega: object = None, dt: float | None = None) -> Estimate:
-        """:meth:`OrientationEstimator.update` on the faulty lengths (4,) [m]."""
-        meas = np.array(lengths, dtype=np.float64)
-        if meas.shape == (4,) and self.samples >= self.onset:
-            meas[self.fault_leg] += self.bias
-        self.samples += 1
-        est = super().update(meas, omega=omega, dt=dt)
-        self.isolated.append(-1 if est.faulty_leg is None else int(est.faulty_leg))
-        self.alarms.append(bool(est.fault_detected))
-        return est
+#: estimator statuses that are not an alarm (the rest: a fault detected, isolated, compensated,
+#: a spike rejected, a dropout, ... ; "" where the estimator gives no status)
+QUIET_STATUSES = ("", "ok", "initialised")
 
 
 def _trajectory(task: dict[str, Any]) -> Trajectory:
@@ -152,19 +140,15 @@ def run_task(task: dict[str, Any], duration: float, settle_time: float = 0.5, ca
         problem = TrackingProblem(horizon=task["horizon"], dt=task["dt"], tracking_weight=task["tracking_weight"])
         mpc = TrackingMPC(robot, problem, solver=task["solver"])
         leg, fault = task["fault_leg"] - 1, task["fault"]
-        failure = None
-        estimator: Any = task["estimator"]
+        failure = sensor = None
         if fault in ("limp", "stuck"):
             failure = LegFailure(leg, fault, task["fault_time"], task["detection_delay"])
-        elif fault == "sensor_bias":
-            onset = math.ceil(task["fault_time"] / task["dt"] - 1e-9)
-            estimator = BiasedSensorEstimator(robot, max(task["noise"], 1e-5), leg, task["fault_bias"], onset)
-        if estimator == "auto":  # the simulation's default estimator, recording its alarms (no fault)
-            estimator = BiasedSensorEstimator(robot, max(task["noise"], 1e-5), 0, 0.0, 2**62)
+        elif fault in SENSOR_FAULT_CLASSES:
+            sensor = SensorFault(fault.removeprefix("sensor_"), leg, task["fault_size"], task["fault_time"], seed=seed)
         dynamics: Any = _payload_dynamics(task["payload_mass"]) if task["payload_mass"] > 0 else "auto"
         sim = ClosedLoopSimulation(
-            robot, _trajectory(task), mpc, noise=task["noise"], estimator=estimator, dynamics=dynamics,
-            failure=failure, seed=seed,
+            robot, _trajectory(task), mpc, noise=task["noise"], estimator=task["estimator"], dynamics=dynamics,
+            failure=failure, sensor_fault=sensor, seed=seed,
         )  # fmt: skip
         result = sim.run(duration)
     except ShoulderOptError as exc:
@@ -189,18 +173,29 @@ def run_task(task: dict[str, Any], duration: float, settle_time: float = 0.5, ca
         step_ms_p99=s["step_ms"]["p99"],
         step_ms_max=s["step_ms"]["max"],
     )
-    if fault == "sensor_bias":
-        iso = np.array(estimator.isolated)
-        after = np.flatnonzero(iso[estimator.onset :] == estimator.fault_leg)
-        row["detection_delay_s"] = float(after[0] * task["dt"]) if after.size else math.nan
-        alarms = np.flatnonzero(np.array(estimator.alarms[estimator.onset :], dtype=bool))
-        row["alarm_delay_s"] = float(alarms[0] * task["dt"]) if alarms.size else math.nan
-        first = np.flatnonzero(iso >= 0)
-        row["isolated_leg"] = int(iso[first[0]]) + 1 if first.size else 0
-    if isinstance(estimator, BiasedSensorEstimator):
-        row["false_alarms"] = int(np.sum(estimator.alarms[: estimator.onset]))
+    row.update(_estimator_metrics(result, sensor))
     row["wall_s"] = time.perf_counter() - t_start
     return row
+
+
+def _estimator_metrics(result: SimulationResult, sensor: SensorFault | None) -> dict[str, Any]:
+    """``alarm_delay_s``, ``detection_delay_s``, ``isolated_leg`` (1..4, 0: none) and ``false_alarms``
+    from the estimator's per-sample statuses and faulty legs recorded by the simulation."""
+    t = result.times
+    alarm = np.array([s not in QUIET_STATUSES for s in result.estimator_status], dtype=bool)
+    legs = result.estimator_faulty_leg
+    if legs is None or len(alarm) != len(t):  # an estimator without statuses (closed_form, truth)
+        return {}
+    onset = len(t) if sensor is None else int(np.searchsorted(t, sensor.time - 1e-12))
+    out: dict[str, Any] = {"false_alarms": int(alarm[:onset].sum())}
+    named = np.flatnonzero(legs >= 0)
+    out["isolated_leg"] = int(legs[named[0]]) + 1 if named.size else 0
+    if sensor is not None:
+        first_alarm = np.flatnonzero(alarm[onset:])
+        out["alarm_delay_s"] = float(t[onset + first_alarm[0]] - sensor.time) if first_alarm.size else math.nan
+        right = np.flatnonzero(legs[onset:] == sensor.leg)
+        out["detection_delay_s"] = float(t[onset + right[0]] - sensor.time) if right.size else math.nan
+    return out
 
 
 def _payload_dynamics(mass: float) -> PlatformDynamics:
@@ -218,6 +213,7 @@ def warm_up() -> int:
     run costs seconds); returns the process id."""
     task = {k: p.default for k, p in PARAMETERS.items()} | {"replicate": 0, "fault": "sensor_bias"}
     run_task(task, duration=0.03, settle_time=0.0)
+    run_task(task | {"estimator": "filter"}, duration=0.03, settle_time=0.0)
     run_task(task | {"fault": "limp", "fault_time": 0.0, "payload_mass": 1.0}, duration=0.03, settle_time=0.0)
     return os.getpid()
 

@@ -68,15 +68,19 @@ def campaign_report(out: str | Path) -> list[Path]:
         p = plots / f"error_vs_{xcol}.png"
         paths.append(save_figure(fig, p))
 
-    bias = ok[ok["fault"] == "sensor_bias"]
-    detected = bias["detection_delay_s"].dropna()
-    if len(bias):
+    sensor = ok[ok["fault"].str.startswith("sensor_")]
+    detected = sensor["detection_delay_s"].dropna()
+    if len(sensor):
         fig, ax = plt.subplots(figsize=(6.4, 4.4), layout="constrained")
-        if len(detected):
-            ax.hist(detected, bins=min(30, max(5, len(detected) // 3)), color="C1")
+        for i, (kind, sub) in enumerate(sensor.groupby("fault")):
+            d = sub["detection_delay_s"].dropna()
+            if len(d):
+                ax.hist(d, bins=min(30, max(5, len(d) // 3)), color=f"C{i}", alpha=0.6, label=f"{kind} ({len(d)})")
         ax.set_xlabel("fault onset to isolation of the faulty sensor [s]")
         ax.set_ylabel("tasks")
-        ax.set_title(f"sensor-bias detection: {len(detected)} of {len(bias)} isolated within the run")
+        ax.set_title(f"sensor-fault isolation: {len(detected)} of {len(sensor)} isolated within the run")
+        if len(detected):
+            ax.legend(fontsize=8)
         p = plots / "detection_delay.png"
         paths.append(save_figure(fig, p))
 
@@ -108,11 +112,12 @@ def campaign_report(out: str | Path) -> list[Path]:
             f"worst workspace margin {math.degrees(ok['workspace_margin_rad'].min()):+.3f} deg.",
             "",
         ]
-    if len(bias):
+    for kind, sub in sensor.groupby("fault"):
+        d = sub["detection_delay_s"].dropna()
+        wrong = int(((sub["isolated_leg"] > 0) & (sub["isolated_leg"] != sub["fault_leg"])).sum())
         lines += [
-            f"Sensor bias: {len(detected)} of {len(bias)} isolated; delay median "
-            f"{detected.median() if len(detected) else math.nan:.3f} s; wrong leg isolated in "
-            f"{int(((bias['isolated_leg'] > 0) & (bias['isolated_leg'] != bias['fault_leg'])).sum())} tasks.",
+            f"Sensor fault {kind}: {len(d)} of {len(sub)} isolated; delay median "
+            f"{d.median() if len(d) else math.nan:.3f} s; wrong leg named first in {wrong} tasks.",
             "",
         ]
     for v in varied:

@@ -40,6 +40,7 @@ import numpy as np
 from shoulder_opt.errors import GeometryError, SolverNotFound
 from shoulder_opt.geometry import ShoulderGeometry
 from shoulder_opt.qp.registry import resolve
+from shoulder_opt.simulation import SENSOR_FAULTS
 from shoulder_opt.studies.errors import SpecError, require
 
 try:
@@ -96,6 +97,11 @@ class Parameter:
 
 
 _G = ShoulderGeometry()
+#: campaign fault names of the length-sensor faults (``sensor_<kind>``, kinds of
+#: :class:`~shoulder_opt.simulation.SensorFault`)
+SENSOR_FAULT_CLASSES = tuple(f"sensor_{kind}" for kind in SENSOR_FAULTS)
+#: estimators that test the lengths for sensor faults
+FAULT_DETECTING_ESTIMATORS = ("auto", "lsq", "filter")
 #: every scenario parameter a spec may set (name -> Parameter); legs are 1..4 as in the paper
 PARAMETERS: dict[str, Parameter] = {
     "trajectory": Parameter(str, "figure8", "reference: figure8, cone or book", choices=("figure8", "cone", "book")),
@@ -104,11 +110,16 @@ PARAMETERS: dict[str, Parameter] = {
     "payload_mass": Parameter(float, 0.0, "payload on the platform, 0.30 m above C [kg]", 0.0, 100.0),
     "noise": Parameter(float, 0.0, "length-sensor noise std [m]", 0.0, 0.01),
     "fault": Parameter(
-        str, "none", "none, limp, stuck (leg failure) or sensor_bias", choices=("none", "limp", "stuck", "sensor_bias")
+        str,
+        "none",
+        "none; limp, stuck (leg failure in the plant); or a length-sensor fault " + ", ".join(SENSOR_FAULT_CLASSES),
+        choices=("none", "limp", "stuck", *SENSOR_FAULT_CLASSES),
     ),
     "fault_leg": Parameter(int, 1, "faulty leg, 1..4", 1, 4),
     "fault_time": Parameter(float, 1.0, "fault onset [s]", 0.0, None),
-    "fault_bias": Parameter(float, 2e-3, "sensor_bias: bias added to the faulty leg's sensor [m]", -0.05, 0.05),
+    "fault_size": Parameter(
+        float, 2e-3, "sensor faults: bias and spike height [m], drift rate [m/s] (stuck, dropout: unused)", -0.05, 0.05
+    ),
     "detection_delay": Parameter(float, 0.0, "limp / stuck: delay before the controller is told [s]", 0.0, None),
     "lb": Parameter(float, _G.lb, "geometry: C to base points [m]", 0.0, 1.0, open_low=True),
     "lp": Parameter(float, _G.lp, "geometry: C to platform centre [m]", 0.0, 1.0, open_low=True),
@@ -121,7 +132,12 @@ PARAMETERS: dict[str, Parameter] = {
     "dt": Parameter(float, 0.01, "sample time [s]", 0.0, 1.0, open_low=True),
     "tracking_weight": Parameter(float, 1e3, "MPC tracking weight [1/rad^2]", 0.0, None, open_low=True),
     "solver": Parameter(str, "osqp", "QP backend of the MPC (any of shoulder_opt.qp)"),
-    "estimator": Parameter(str, "auto", "auto, closed_form or truth", choices=("auto", "closed_form", "truth")),
+    "estimator": Parameter(
+        str,
+        "auto",
+        "auto (= lsq: per-sample least squares with parity test), filter (OrientationFilter), closed_form or truth",
+        choices=("auto", "lsq", "filter", "closed_form", "truth"),
+    ),
 }
 #: keys of the ``[campaign]`` table -> (kind, default, meaning)
 CAMPAIGN_KEYS: dict[str, tuple[type, Any, str]] = {
@@ -272,8 +288,11 @@ def _check_task(task: dict[str, Any], index: int) -> None:
         )
     except GeometryError as exc:
         raise SpecError(f"task {index}: invalid geometry: {exc}") from None
-    if task["fault"] == "sensor_bias" and task["estimator"] != "auto":
-        raise SpecError(f"task {index}: fault sensor_bias needs estimator 'auto' (the one that detects it)")
+    if task["fault"] in SENSOR_FAULT_CLASSES and task["estimator"] not in FAULT_DETECTING_ESTIMATORS:
+        raise SpecError(
+            f"task {index}: fault {task['fault']} needs an estimator that detects sensor faults "
+            f"({', '.join(FAULT_DETECTING_ESTIMATORS)}), got {task['estimator']!r}"
+        )
     try:
         resolve(task["solver"])
     except SolverNotFound as exc:
