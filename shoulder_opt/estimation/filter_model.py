@@ -24,8 +24,10 @@ NIS_-k``) isolates leg k for this
 sample (three-leg update); every subset inconsistent (``> t_sep``) is a pose jump or garbage (no
 update: the caller re-initialises from the per-sample least squares when the four lengths agree
 among themselves, else keeps the prediction); anything else is an unexplained inconsistency
-(``UNEXPLAINED``: update anyway, unless the NIS exceeds ``GROSS`` times its threshold:
-``GROSS_OUTLIER``, no update). With three legs in use an alarm is unexplained (no redundancy left).
+(``UNEXPLAINED``: updated from the most consistent three-leg subset when it is consistent,
+``NIS_-k <= t_iso``, else from all four, so that a slow drift below the isolation test does not
+drag the pose; unless the NIS exceeds ``GROSS`` times its threshold: ``GROSS_OUTLIER``, no
+update). With three legs in use an alarm is unexplained (no redundancy left).
 
 All kernels are numba ``njit`` (``cache=True``), unchecked: the caller validates.
 """
@@ -289,11 +291,17 @@ def step_into(
         elif best > par[P_T_SEP]:
             code = JUMP  # every three legs disagree with the prediction: a pose jump, or garbage
         else:
-            code = UNEXPLAINED
+            code = GROSS_OUTLIER if nis > GROSS * par[P_T_ALARM4] else UNEXPLAINED
+            if code == UNEXPLAINED and best <= par[P_T_ISO]:
+                # no single leg explains it, but the most consistent three legs agree with the
+                # prediction: update from them (a slow drift must not drag the pose meanwhile)
+                n = 0
+                for i in range(4):
+                    if i != kbest:
+                        idx[n] = i
+                        n += 1
     elif n == 3 and nis > par[P_T_ALARM3]:
-        code = UNEXPLAINED
-    if code == UNEXPLAINED and nis > GROSS * (par[P_T_ALARM4] if n == 4 else par[P_T_ALARM3]):
-        code = GROSS_OUTLIER
+        code = GROSS_OUTLIER if nis > GROSS * par[P_T_ALARM3] else UNEXPLAINED
     it = 0
     if code != PREDICTED and code != JUMP and code != GROSS_OUTLIER:
         it = _iterated_update(lm, R, x, P, idx, n, par, m, a)
