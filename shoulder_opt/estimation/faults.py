@@ -37,9 +37,9 @@ grows like ``K (50 * 0.4)^2 sin^2``: over 100 samples a relative change of the r
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Sequence
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike
 from scipy import special
@@ -50,6 +50,8 @@ from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.kinematics.least_squares import check_sigma, check_weights
 
 __all__ = ["FaultIsolator", "detectable_bias", "detection_threshold"]
+
+_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
 
 def chi2_quantile(p: float | np.ndarray, dof: float | np.ndarray) -> np.ndarray:
@@ -111,6 +113,109 @@ def detectable_bias(
         return k * s / (np.abs(nw) * np.sqrt(w))
 
 
+#: layout of the isolator's state vector (:attr:`FaultIsolator.state`): samples held, index of the
+#: oldest, pushes so far, window, min_samples, significance and margin thresholds, the running sums
+#: per hypothesis (``sum a^2``, ``sum a^2 b``, ``sum a^2 b^2``; 4 each), the consistency bounds
+#: ``chi2_{K-1}^-1(1 - alpha)`` for K = 0..window, then the ring buffer (window, 8): ``b_0..3, a_0..3``
+I_N, I_HEAD, I_PUSHES, I_WIN, I_MIN, I_TBIAS, I_THR, I_S, I_TFIT = 0, 1, 2, 3, 4, 5, 6, 7, 19
+
+
+def isolator_size(window: int) -> int:
+    """Length of the state vector of a window of ``window`` samples."""
+    return I_TFIT + window + 1 + 8 * window
+
+
+@_jit
+def isolator_reset(iso: np.ndarray) -> None:
+    """Forget every sample (the settings stay)."""
+    iso[I_N] = iso[I_HEAD] = iso[I_PUSHES] = 0.0
+    for i in range(12):
+        iso[I_S + i] = 0.0
+
+
+@_jit
+def _isolator_add(iso: np.ndarray, row: int, sign: float) -> None:
+    """Add (sign 1) or remove (-1) buffer row ``row`` to the running sums."""
+    at = I_TFIT + int(iso[I_WIN]) + 1 + 8 * row
+    for j in range(4):
+        b, a = iso[at + j], iso[at + 4 + j]
+        w = sign * a * a
+        iso[I_S + j] += w
+        iso[I_S + 4 + j] += w * b
+        iso[I_S + 8 + j] += w * b * b
+
+
+@_jit
+def isolator_push(iso: np.ndarray, item: np.ndarray) -> None:
+    """Add one sample ``item`` = (bias implied on each leg (4) [m], sensitivities (4) [1/m])."""
+    win, n, head = int(iso[I_WIN]), int(iso[I_N]), int(iso[I_HEAD])
+    if n == win:  # full: the oldest leaves, its row takes the new sample
+        _isolator_add(iso, head, -1.0)
+        row = head
+        iso[I_HEAD] = (head + 1) % win
+    else:
+        row = (head + n) % win
+        iso[I_N] = n + 1
+    at = I_TFIT + win + 1 + 8 * row
+    for i in range(8):
+        iso[at + i] = item[i]
+    _isolator_add(iso, row, 1.0)
+    iso[I_PUSHES] += 1.0
+    if iso[I_PUSHES] % win == 0.0:  # refresh the running sums (no drift)
+        for i in range(12):
+            iso[I_S + i] = 0.0
+        for r in range(int(iso[I_N])):
+            _isolator_add(iso, r, 1.0)
+
+
+@_jit
+def isolator_statistics_into(iso: np.ndarray, ssr: np.ndarray, bias: np.ndarray) -> None:
+    """``SSR_j`` (4,) and the bias under each hypothesis ``b_j`` (4,) [m] of the current window."""
+    for j in range(4):
+        s0, s1, s2 = iso[I_S + j], iso[I_S + 4 + j], iso[I_S + 8 + j]
+        if s0 > 0.0:
+            ssr[j] = max(s2 - s1 * s1 / s0, 0.0)
+            bias[j] = s1 / s0
+        else:
+            ssr[j] = s2
+            bias[j] = math.nan
+
+
+@_jit
+def isolator_decide(iso: np.ndarray, quick: bool) -> tuple[int, float, float]:
+    """``(leg or -1, bias [m], margin)`` (:meth:`FaultIsolator.decide`); with ``quick`` it returns
+    ``(-1, nan, 0)`` at once while no hypothesis has a significant bias (condition (1))."""
+    K = int(iso[I_N])
+    if K < iso[I_MIN]:
+        return -1, math.nan, 0.0
+    t = iso[I_TBIAS]
+    if quick:
+        any_significant = False
+        for j in range(4):
+            s0, s1 = iso[I_S + j], iso[I_S + 4 + j]
+            if s0 > 0.0 and s1 * s1 / s0 > t:
+                any_significant = True
+        if not any_significant:
+            return -1, math.nan, 0.0
+    ssr, bias = np.empty(4), np.empty(4)
+    isolator_statistics_into(iso, ssr, bias)
+    j = 0
+    for i in range(1, 4):
+        if ssr[i] < ssr[j]:
+            j = i
+    second = math.inf
+    for i in range(4):
+        if i != j and ssr[i] < second:
+            second = ssr[i]
+    margin = second - ssr[j]
+    s0, s1 = iso[I_S + j], iso[I_S + 4 + j]
+    significant = s0 > 0.0 and s1 * s1 / s0 > t
+    consistent = ssr[j] <= iso[I_TFIT + K - 1]
+    if significant and consistent and margin >= iso[I_THR]:
+        return j, bias[j], margin
+    return -1, math.nan, margin
+
+
 class FaultIsolator:
     """Sliding-window GLR isolation of a constant bias on one of the four legs.
 
@@ -121,7 +226,9 @@ class FaultIsolator:
         min_samples: samples needed before a decision (default ``window // 2``).
 
     Feed it with :meth:`push` (the bias implied on each leg and the four sensitivities ``a_j``
-    [1/m]); :meth:`decide` returns ``(leg, bias [m], margin)`` or ``(None, nan, margin)``.
+    [1/m]); :meth:`decide` returns ``(leg, bias [m], margin)`` or ``(None, nan, margin)``. The
+    window lives in :attr:`state` (numba kernels :func:`isolator_push`, :func:`isolator_decide`:
+    the filter's kernel runs them on the same vector).
     """
 
     def __init__(
@@ -143,65 +250,38 @@ class FaultIsolator:
         self.threshold = as_finite_scalar(threshold, "threshold", "1")
         if self.threshold <= 0:
             raise InputError(f"threshold must be positive, got {self.threshold}")
-        self._t_bias = float(chi2_quantile(1.0 - self.false_alarm_rate, 1))
+        #: the window's state vector (layout ``I_*`` of this module), shape (``isolator_size(window)``,)
+        self.state = np.zeros(isolator_size(self.window))
+        st = self.state
+        st[I_WIN], st[I_MIN], st[I_THR] = self.window, self.min_samples, self.threshold
+        st[I_TBIAS] = chi2_quantile(1.0 - self.false_alarm_rate, 1)
         # consistency bound chi2_{K-1}^-1(1 - alpha) for every window fill K
-        self._t_fit = [math.inf] + list(chi2_quantile(1.0 - self.false_alarm_rate, np.arange(1, self.window + 1)))
+        st[I_TFIT] = math.inf
+        st[I_TFIT + 1 : I_TFIT + self.window + 1] = chi2_quantile(
+            1.0 - self.false_alarm_rate, np.arange(1, self.window + 1)
+        )
+        self._item = np.empty(8)
         self.reset()
 
     def reset(self) -> None:
         """Forget every sample."""
-        self._buf: deque = deque()
-        self._s = [[0.0] * 4 for _ in range(3)]  # per hypothesis: sum a^2, sum a^2 b, sum a^2 b^2
-        self._pushes = 0
+        isolator_reset(self.state)
 
     def __len__(self) -> int:
-        return len(self._buf)
+        return int(self.state[I_N])
 
     def push(self, biases: Sequence[float], a: Sequence[float]) -> None:
         """Add one sample: the bias ``b_j`` [m] implied on each leg j and sensitivities ``a_j``
         [1/m] (``b_j`` has std ``1 / |a_j|``; to first order ``b_j = z / a_j``)."""
-        b0, b1, b2, b3 = biases
-        a0, a1, a2, a3 = a
-        item = (b0, b1, b2, b3, a0, a1, a2, a3)
-        self._buf.append(item)
-        self._add(item, 1.0)
-        if len(self._buf) > self.window:
-            self._add(self._buf.popleft(), -1.0)
-        self._pushes += 1
-        if self._pushes % self.window == 0:  # refresh the running sums (no drift)
-            self._s = [[0.0] * 4 for _ in range(3)]
-            for it in self._buf:
-                self._add(it, 1.0)
-
-    def _add(self, item, sign: float) -> None:
-        s0, s1, s2 = self._s
-        b0, b1, b2, b3, a0, a1, a2, a3 = item
-        w0, w1, w2, w3 = sign * a0 * a0, sign * a1 * a1, sign * a2 * a2, sign * a3 * a3
-        s0[0] += w0
-        s0[1] += w1
-        s0[2] += w2
-        s0[3] += w3
-        w0, w1, w2, w3 = w0 * b0, w1 * b1, w2 * b2, w3 * b3
-        s1[0] += w0
-        s1[1] += w1
-        s1[2] += w2
-        s1[3] += w3
-        s2[0] += w0 * b0
-        s2[1] += w1 * b1
-        s2[2] += w2 * b2
-        s2[3] += w3 * b3
+        self._item[:4] = biases
+        self._item[4:] = a
+        isolator_push(self.state, self._item)
 
     def statistics(self) -> tuple[list[float], list[float]]:
         """``(SSR_j (4), bias_j (4) [m])`` of the current window under each hypothesis."""
-        ssr, bias = [], []
-        for s0, s1, s2 in zip(*self._s, strict=True):
-            if s0 > 0.0:
-                ssr.append(max(s2 - s1 * s1 / s0, 0.0))
-                bias.append(s1 / s0)
-            else:
-                ssr.append(s2)
-                bias.append(math.nan)
-        return ssr, bias
+        ssr, bias = np.empty(4), np.empty(4)
+        isolator_statistics_into(self.state, ssr, bias)
+        return ssr.tolist(), bias.tolist()
 
     def decide_leg(self) -> tuple[int | None, float]:
         """``(leg, bias [m])`` of :meth:`decide` without the margin (the per-sample path).
@@ -210,33 +290,10 @@ class FaultIsolator:
         (1)), which is the usual case on healthy sensors; otherwise the same decision as
         :meth:`decide`.
         """
-        if len(self._buf) < self.min_samples:
-            return None, math.nan
-        (s00, s01, s02, s03), (s10, s11, s12, s13), _ = self._s
-        t = self._t_bias
-        # the significance test of decide(), (sum a z)^2 / sum a^2 > t, for each hypothesis
-        if not (
-            (s00 > 0.0 and s10 * s10 / s00 > t)
-            or (s01 > 0.0 and s11 * s11 / s01 > t)
-            or (s02 > 0.0 and s12 * s12 / s02 > t)
-            or (s03 > 0.0 and s13 * s13 / s03 > t)
-        ):
-            return None, math.nan
-        leg, bias, _ = self.decide()
-        return leg, bias
+        leg, bias, _ = isolator_decide(self.state, True)
+        return (None, math.nan) if leg < 0 else (leg, bias)
 
     def decide(self) -> tuple[int | None, float, float]:
         """``(leg, bias [m], margin)``: the isolated leg (0-based) or None, its bias, the margin."""
-        K = len(self._buf)
-        if K < self.min_samples:
-            return None, math.nan, 0.0
-        ssr, bias = self.statistics()
-        order = sorted(range(4), key=ssr.__getitem__)
-        j = order[0]
-        margin = ssr[order[1]] - ssr[j]
-        s0, s1 = self._s[0][j], self._s[1][j]
-        significant = s0 > 0.0 and s1 * s1 / s0 > self._t_bias
-        consistent = ssr[j] <= self._t_fit[K - 1]
-        if significant and consistent and margin >= self.threshold:
-            return j, bias[j], margin
-        return None, math.nan, margin
+        leg, bias, margin = isolator_decide(self.state, False)
+        return (None, math.nan, margin) if leg < 0 else (leg, bias, margin)
