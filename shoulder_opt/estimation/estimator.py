@@ -58,7 +58,7 @@ from shoulder_opt.kinematics.least_squares import (
 )
 from shoulder_opt.status import StatusEnum
 
-__all__ = ["METHODS", "STATUSES", "Estimate", "EstimateStatus", "OrientationEstimator"]
+__all__ = ["METHODS", "STATUSES", "Estimate", "EstimateStatus", "OrientationEstimator", "check_sensor_model", "fixed_shape"]
 
 METHODS = ("closed_form", "least_squares", "three_leg", "none")
 STATUSES = ("ok", "fault_detected", "three_leg_singular", "not_converged", "outside_workspace", "invalid_input")
@@ -285,12 +285,28 @@ def update_into(
 _METHOD_NAMES = ("closed_form", "least_squares", "three_leg")
 
 
-def _fixed_shape(value: object, width: int, name: str, unit: str) -> np.ndarray:
+def fixed_shape(value: object, width: int, name: str, unit: str) -> np.ndarray:
     """``value`` as a float64 array of shape (width,) (values unchecked), else :class:`InputError`."""
     arr = real_array(value, name, (width,), unit)
     if arr.shape != (width,):
         raise InputError(f"{name} must have shape ({width},) [{unit}], got shape {arr.shape}")
     return arr
+
+
+def check_sensor_model(robot: object, sigma: object, weights: object, who: str) -> tuple[float, np.ndarray]:
+    """``(sigma [m], weights (4,) read-only)`` of an estimator of the four lengths: ``robot`` a
+    :class:`HydraulicShoulder`, ``sigma`` a positive noise level, four positive weights (the
+    redundant leg is the fault check); else :class:`InputError`."""
+    if not isinstance(robot, HydraulicShoulder):
+        raise InputError(f"robot must be a HydraulicShoulder, got {type(robot).__name__}")
+    s = check_sigma(sigma)
+    if s is None:
+        raise InputError("sigma must be a positive length noise level [m], got None")
+    w = check_weights(weights)
+    if np.any(w <= 0.0):
+        raise InputError(f"{who} needs four positive weights (the redundant leg is the fault check), got {w.tolist()}")
+    w.flags.writeable = False
+    return s, w
 
 
 class OrientationEstimator:
@@ -330,19 +346,8 @@ class OrientationEstimator:
         isolate: bool = True,
         workspace_margin: float = 0.05,
     ) -> None:
-        if not isinstance(robot, HydraulicShoulder):
-            raise InputError(f"robot must be a HydraulicShoulder, got {type(robot).__name__}")
         self.robot = robot
-        self.sigma = check_sigma(sigma)
-        if self.sigma is None:
-            raise InputError("sigma must be a positive length noise level [m], got None")
-        w = check_weights(weights)
-        if np.any(w <= 0.0):
-            raise InputError(
-                "OrientationEstimator needs four positive weights (the redundant leg is the fault check), "
-                f"got {w.tolist()}"
-            )
-        w.flags.writeable = False
+        self.sigma, w = check_sensor_model(robot, sigma, weights, "OrientationEstimator")
         self.weights = w
         self._sw = np.sqrt(w)
         self.false_alarm_rate = check_rate(false_alarm_rate, "false_alarm_rate")
@@ -442,7 +447,7 @@ class OrientationEstimator:
             InputError: ``lengths`` or ``omega`` of the wrong shape or type, ``omega`` without
                 ``dt``, a finite ``dt <= 0``.
         """
-        l = _fixed_shape(lengths, 4, "lengths", "m")
+        l = fixed_shape(lengths, 4, "lengths", "m")
         if omega is None:
             w, h = self._no_omega, 0.0
         else:
@@ -491,7 +496,7 @@ class OrientationEstimator:
         )
 
     def _motion(self, omega: object, dt: object) -> tuple[np.ndarray, float]:
-        w = _fixed_shape(omega, 3, "omega", "rad/s")
+        w = fixed_shape(omega, 3, "omega", "rad/s")
         if dt is None:
             raise InputError("omega needs dt [s] (the time since the previous sample)")
         try:

@@ -2,10 +2,12 @@
 
 An error-state EKF (iterated update) with the rotation, the angular velocity and four per-leg
 sensor biases as its state (the model and the innovation test are in
-:mod:`shoulder_opt.estimation.filter_model`). Per sample :meth:`OrientationFilter.update` runs one
-numba kernel (predict from the commanded angular velocity when given, else a constant-velocity
-random walk; update on the usable lengths) and the fault logic of
-:mod:`shoulder_opt.estimation.filter_faults` (isolation at onset, fault classes, readmission).
+:mod:`shoulder_opt.estimation.filter_model`). Per sample :meth:`OrientationFilter.update` checks
+the shapes of its arguments and runs one numba kernel,
+:func:`~shoulder_opt.estimation.filter_faults.filter_step`, on the filter's state vector: predict
+from the commanded angular velocity when given, else a constant-velocity random walk; update on the
+usable lengths; then the fault logic (isolation at onset, fault classes, readmission, the window
+test of slow drifts). The result wraps the kernel's output buffer.
 
 The per-sample least squares (``robot.forward_kinematics_lsq``, closed-form branch selection) is
 the initialiser (first sample), the re-initialiser after a pose jump (a large innovation that no
@@ -24,30 +26,90 @@ from typing import Any
 import numpy as np
 
 from shoulder_opt import so3
-from shoulder_opt._validation import as_finite_scalar
+from shoulder_opt._validation import as_finite_scalar, real_array
 from shoulder_opt.errors import InputError, KinematicsError
+from shoulder_opt.estimation import faults as fi
+from shoulder_opt.estimation import filter_faults as ff
 from shoulder_opt.estimation import filter_model as fm
+from shoulder_opt.estimation.estimator import check_sensor_model, fixed_shape
 from shoulder_opt.estimation.faults import FaultIsolator, check_rate
-from shoulder_opt.estimation.filter_faults import FaultTracker, FilterStatus, SensorFaultClass
+from shoulder_opt.estimation.filter_faults import FilterStatus, SensorFaultClass
 from shoulder_opt.kinematics import HydraulicShoulder
-from shoulder_opt.kinematics.least_squares import check_sigma, check_weights
 
 __all__ = ["FILTER_PRESETS", "FilterEstimate", "FilterStatus", "OrientationFilter", "SensorFaultClass"]
+
+_STATUSES = tuple(FilterStatus)
+_FAULTS = tuple(SensorFaultClass)
+
+
+class _Slice:
+    """Read-only view ``data[start:start + size]`` of a :class:`FilterEstimate` (reshaped to
+    ``shape`` when given)."""
+
+    def __init__(self, start: int, size: int, doc: str, shape: tuple[int, ...] | None = None) -> None:
+        self.start, self.stop, self.shape, self.__doc__ = start, start + size, shape, doc
+
+    def __get__(self, obj: Any, owner: type | None = None) -> Any:
+        if obj is None:
+            return self
+        v = obj.data[self.start : self.stop]
+        return v if self.shape is None else v.reshape(self.shape)
+
+
+class _Scalar:
+    """Float ``data[index]`` of a :class:`FilterEstimate`."""
+
+    def __init__(self, index: int, doc: str) -> None:
+        self.index, self.__doc__ = index, doc
+
+    def __get__(self, obj: Any, owner: type | None = None) -> Any:
+        return self if obj is None else float(obj.data[self.index])
 
 
 @dataclass(frozen=True)
 class FilterEstimate:
     """One sample of :class:`OrientationFilter` (read-only; never aliases the filter's state).
 
-    Stored: ``data`` (the kernel's output buffer, read-only), ``status``
-    (:class:`FilterStatus`), ``fault`` (:class:`SensorFaultClass` or None), ``faulty_leg``
-    (0-based or None: the leg the fault is attributed to). The arrays below are views of ``data``.
+    Stored: ``data`` (the kernel's output buffer, read-only); every attribute below is read from
+    it (arrays: views).
     """
 
     data: np.ndarray
-    status: FilterStatus
-    fault: SensorFaultClass | None
-    faulty_leg: int | None
+
+    angles = _Slice(fm.O_ANG, 3, "ZYX ``(theta_x, theta_y, theta_z)``. Shape (3,) [rad].")
+    omega = _Slice(fm.O_OMEGA, 3, "Angular velocity in the base frame. Shape (3,) [rad/s].")
+    covariance = _Slice(
+        fm.O_COV, 9, "Rotation covariance in rotation-vector coordinates (``R_true = exp(d) R_hat``). "
+        "Shape (3, 3) [rad^2].", (3, 3)
+    )  # fmt: skip
+    innovations = _Slice(
+        fm.O_INNOV, 4, "``l_meas - l(R_pred) - b`` at the prediction, per leg (NaN: channel missing). Shape (4,) [m]."
+    )
+    normalised_innovations = _Slice(fm.O_NIS_LEG, 4, "``y_i^2 / S_ii`` per leg (~ chi2(1) on a healthy leg). Shape (4,) [1].")
+    biases = _Slice(
+        fm.O_BIAS, 4, "Estimated sensor biases, subtracted from the readings (0 on legs without one). Shape (4,) [m]."
+    )
+    nis = _Scalar(fm.O_NIS, "Normalised innovation squared over the legs in use (~ chi2(m)) [1]; NaN when predicted.")
+    parity = _Scalar(
+        fm.O_PARITY, "Normalised parity of the innovation (~ N(0, 1) on healthy sensors) [1]; NaN without four legs."
+    )
+
+    @property
+    def status(self) -> FilterStatus:
+        """:class:`FilterStatus` of the sample."""
+        return _STATUSES[int(self.data[fm.O_STATUS])]
+
+    @property
+    def fault(self) -> SensorFaultClass | None:
+        """The fault class of ``faulty_leg``, or None."""
+        code = int(self.data[fm.O_FAULT])
+        return None if code < 0 else _FAULTS[code]
+
+    @property
+    def faulty_leg(self) -> int | None:
+        """The leg (0-based) the fault is attributed to, or None."""
+        leg = int(self.data[fm.O_FLEG])
+        return None if leg < 0 else leg
 
     @property
     def valid(self) -> bool:
@@ -55,51 +117,12 @@ class FilterEstimate:
         return self.status.ok
 
     @property
-    def angles(self) -> np.ndarray:
-        """ZYX ``(theta_x, theta_y, theta_z)``. Shape (3,) [rad]."""
-        return self.data[fm.O_ANG : fm.O_ANG + 3]
-
-    @property
-    def omega(self) -> np.ndarray:
-        """Angular velocity in the base frame. Shape (3,) [rad/s]."""
-        return self.data[fm.O_OMEGA : fm.O_OMEGA + 3]
-
-    @property
-    def covariance(self) -> np.ndarray:
-        """Rotation covariance in rotation-vector coordinates (``R_true = exp(d) R_hat``). Shape (3, 3) [rad^2]."""
-        return self.data[fm.O_COV : fm.O_COV + 9].reshape(3, 3)
-
-    @property
-    def innovations(self) -> np.ndarray:
-        """``l_meas - l(R_pred) - b`` at the prediction, per leg (NaN: channel missing). Shape (4,) [m]."""
-        return self.data[fm.O_INNOV : fm.O_INNOV + 4]
-
-    @property
-    def normalised_innovations(self) -> np.ndarray:
-        """``y_i^2 / S_ii`` per leg (~ chi2(1) on a healthy leg). Shape (4,) [1]."""
-        return self.data[fm.O_NIS_LEG : fm.O_NIS_LEG + 4]
-
-    @property
-    def biases(self) -> np.ndarray:
-        """Estimated sensor biases, subtracted from the readings (0 on legs without one). Shape (4,) [m]."""
-        return self.data[fm.O_BIAS : fm.O_BIAS + 4]
-
-    @property
     def bias(self) -> float | None:
         """Estimated bias of ``faulty_leg`` [m] when its bias is compensated, else None."""
-        if self.faulty_leg is None or self.fault not in (SensorFaultClass.BIAS, SensorFaultClass.DRIFT):
+        leg = self.faulty_leg
+        if leg is None or self.fault not in (SensorFaultClass.BIAS, SensorFaultClass.DRIFT):
             return None
-        return float(self.data[fm.O_BIAS + self.faulty_leg])
-
-    @property
-    def nis(self) -> float:
-        """Normalised innovation squared over the legs in use (~ chi2(m)) [1]; NaN when predicted."""
-        return float(self.data[fm.O_NIS])
-
-    @property
-    def parity(self) -> float:
-        """Normalised parity of the innovation (~ N(0, 1) on healthy sensors) [1]; NaN without four legs."""
-        return float(self.data[fm.O_PARITY])
+        return float(self.data[fm.O_BIAS + leg])
 
     @property
     def legs_used(self) -> np.ndarray:
@@ -132,17 +155,6 @@ def _count(value: object, name: str, lo: int, hi: int) -> int:
     return int(value)
 
 
-def _shape(value: object, width: int, name: str, unit: str) -> np.ndarray:
-    """A float64 copy of ``value`` (writable and C-contiguous: one kernel signature) of shape (width,)."""
-    try:
-        arr = np.array(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"{name} must have shape ({width},) [{unit}], got {value!r}") from exc
-    if arr.shape != (width,):
-        raise InputError(f"{name} must have shape ({width},) [{unit}], got shape {arr.shape}")
-    return arr
-
-
 class OrientationFilter:
     """Error-state EKF on SO(3): orientation, angular velocity and sensor biases from the lengths.
 
@@ -166,13 +178,16 @@ class OrientationFilter:
         window: samples of the sliding-window isolation of slow drifts (``FaultIsolator``), or None
             to switch it off. Default 100.
         window_stride: the window test sees every ``window_stride``-th sample (a slow drift does
-            not need every sample; the per-sample cost is that of the filter alone on the others).
-            Default ``max(1, round(0.05 s / dt))``: 5 at 100 Hz, 50 at 1 kHz.
+            not need every sample). Default ``max(1, round(0.05 s / dt))``: 5 at 100 Hz, 50 at 1 kHz.
         xtol: step tolerance of the iterated update [rad] (default ``1e-3 sigma / (1 m)``).
         max_iter: iterations of the update (>= 1). Default 3.
 
     :data:`FILTER_PRESETS` holds settings for 100 Hz and 1 kHz: ``OrientationFilter(robot,
     **FILTER_PRESETS[1000])``. Validation happens here; :meth:`update` only checks shapes.
+
+    Attributes (besides the settings): ``history``, the tracker's events as ``(sample, event,
+    leg, fault)`` tuples (``event`` one of ``suspect``, ``spike_cleared``, ``classified``,
+    ``spikes``, ``readmitted``, ``window_isolated``; ``fault`` the class name or None).
     """
 
     def __init__(
@@ -195,19 +210,9 @@ class OrientationFilter:
         xtol: float | None = None,
         max_iter: int = 3,
     ) -> None:
-        if not isinstance(robot, HydraulicShoulder):
-            raise InputError(f"robot must be a HydraulicShoulder, got {type(robot).__name__}")
-        self.robot = robot
-        s = check_sigma(sigma)
-        if s is None:
-            raise InputError("sigma must be a positive length noise level [m], got None")
-        self.sigma = s
+        self.sigma, w = check_sensor_model(robot, sigma, weights, "OrientationFilter")
+        self.robot, self.weights = robot, w
         self.dt = _positive(dt, "dt", "s")
-        w = check_weights(weights)
-        if np.any(w <= 0.0):
-            raise InputError(f"OrientationFilter needs four positive weights, got {w.tolist()}")
-        w.flags.writeable = False
-        self.weights = w
         self.accel_sigma = _positive(accel_sigma, "accel_sigma", "rad/s^2/sqrt(Hz)")
         self.command_sigma = _positive(command_sigma, "command_sigma", "rad/s")
         self.bias_sigma = _positive(bias_sigma, "bias_sigma", "m/sqrt(s)", zero_ok=True)
@@ -231,11 +236,19 @@ class OrientationFilter:
         par[fm.P_XTOL], par[fm.P_MAXIT], par[fm.P_SIGMA] = self.xtol, self.max_iter, self.sigma
         par[fm.P_VAR : fm.P_VAR + 4] = self.sigma**2 / w
         par[fm.P_SW : fm.P_SW + 4] = np.sqrt(w)
+        par[fm.P_T_LEG], par[fm.P_CONFIRM], par[fm.P_READMIT] = t["leg"], self.confirm_samples, self.readmit_samples
+        par[fm.P_STRIDE], par[fm.P_QBIAS], par[fm.P_QDRIFT] = self.window_stride, self.bias_sigma**2, self.drift_sigma**2
+        par[fm.P_WINDOW] = 0.0 if self.isolator is None else 1.0
+        par[fm.P_M : fm.P_M + 12] = robot.moving_points.ravel()
+        par[fm.P_A : fm.P_A + 12] = robot.base_points.ravel()
         par.flags.writeable = False
         self._par = par
-        self._var = par[fm.P_VAR : fm.P_VAR + 4].tolist()
-        self._m, self._a = robot.moving_points, robot.base_points
-        self._no_u = np.zeros(3)
+        self._iso = np.zeros(fi.isolator_size(10)) if self.isolator is None else self.isolator.state
+        s = self._s = np.zeros(fm.state_size(self.confirm_samples))
+        # views of the state vector (the kernel updates them in place)
+        self._R = s[fm.S_R : fm.S_R + 9].reshape(3, 3)
+        self._x = s[fm.S_X : fm.S_X + 7]
+        self._P = s[fm.S_P : fm.S_P + fm.NX * fm.NX].reshape(fm.NX, fm.NX)
         self.reset()
         self._warm_up()
 
@@ -252,19 +265,18 @@ class OrientationFilter:
     # ----------------------------------------------------------------- state
     def reset(self) -> None:
         """Forget the history, the biases and every fault."""
-        self._R = np.eye(3)
-        self._x = np.zeros(7)
-        self._P = np.zeros((fm.NX, fm.NX))
-        self._exclude = np.zeros(4, dtype=np.int64)
-        self._qb = np.zeros(4)
-        self._started = False
-        self._last_lengths = [math.nan] * 4
-        self.faults = FaultTracker(self)
+        s = self._s
+        s[:] = 0.0
+        self._R[:] = np.eye(3)
+        s[fm.T_LEG], s[fm.T_FAULT], s[fm.T_UNEXPL] = -1.0, ff.F_NONE, -1e9
+        if self.isolator is not None:
+            self.isolator.reset()
+        self.history: list[tuple[int, str, int, str | None]] = []
 
     @property
     def angles(self) -> np.ndarray:
         """Current estimate, ZYX. Shape (3,) [rad] (NaN before the first sample)."""
-        return np.array(so3.angles_of(self._R)) if self._started else np.full(3, np.nan)
+        return np.array(so3.angles_of(self._R)) if self._s[fm.S_STARTED] == 1.0 else np.full(3, np.nan)
 
     @property
     def rotation(self) -> np.ndarray:
@@ -276,6 +288,18 @@ class OrientationFilter:
         """Covariance of the error state (rotation (3) [rad], omega (3) [rad/s], biases (4) [m]), a
         copy. Shape (10, 10)."""
         return self._P.copy()
+
+    @property
+    def faulty_leg(self) -> int | None:
+        """The leg the tracker follows (suspect, compensated or stuck; 0-based), or None."""
+        leg = int(self._s[fm.T_LEG])
+        return None if leg < 0 else leg
+
+    @property
+    def fault(self) -> SensorFaultClass | None:
+        """Class of the tracked fault once classified, or None."""
+        code = int(self._s[fm.T_FAULT])
+        return None if code < 0 else _FAULTS[code]
 
     # ---------------------------------------------------------------- update
     def update(self, lengths: object, omega: object = None) -> FilterEstimate:
@@ -291,43 +315,52 @@ class OrientationFilter:
         Raises:
             InputError: ``lengths`` or ``omega`` of the wrong shape or type.
         """
-        l = _shape(lengths, 4, "lengths", "m")
+        s = self._s
+        s[fm.S_L : fm.S_L + 4] = fixed_shape(lengths, 4, "lengths", "m")
         if omega is None:
-            u, has_u = self._no_u, False
+            s[fm.S_HAS_U] = 0.0
         else:
-            u = _shape(omega, 3, "omega", "rad/s")
-            u0, u1, u2 = u.tolist()
-            has_u = math.isfinite(u0) and math.isfinite(u1) and math.isfinite(u2)
+            s[fm.S_U : fm.S_U + 3] = fixed_shape(omega, 3, "omega", "rad/s")
+            s[fm.S_HAS_U] = 1.0
         out = np.empty(fm.OUT_LEN)
-        if not self._started:
-            return self._initialise(l, out, FilterStatus.INITIALISED)
-        code = fm.step_into(
-            l, u, has_u, self._R, self._x, self._P, self._exclude, self._qb, self._par, self._m, self._a, out
-        )
+        if s[fm.S_STARTED] == 0.0:
+            return self._initialise(out, ff.ST_INIT)
+        code = ff.filter_step(s, self._iso, self._par, out)
         if code == fm.JUMP:
-            return self._initialise(l, out, FilterStatus.REINITIALISED)  # or the prediction, flagged
-        status, fault, leg = self.faults.after_step(code, l, out)
-        self._last_lengths = l.tolist()
+            return self._initialise(out, ff.ST_REINIT)  # or the prediction, flagged
+        if out[fm.O_EVENT] != 0.0:
+            self._log(out)
         out.flags.writeable = False
-        return FilterEstimate(out, status, fault, leg)
+        return FilterEstimate(out)
 
-    def _initialise(self, l: np.ndarray, out: np.ndarray, status: FilterStatus) -> FilterEstimate:
+    def _log(self, out: np.ndarray) -> None:
+        fault = int(out[fm.O_EV_FAULT])
+        self.history.append(
+            (int(out[fm.O_SAMPLE]), ff.EVENTS[int(out[fm.O_EVENT])], int(out[fm.O_EV_LEG]),
+             None if fault < 0 else _FAULTS[fault].value)
+        )  # fmt: skip
+
+    def _initialise(self, out: np.ndarray, status: int) -> FilterEstimate:
         """Start (or restart) from the per-sample least squares: the closed-form branch nearest the
         current estimate among those inside the workspace (first sample: the workspace-preferred
-        branch), refined on four legs (the
-        compensated biases subtracted). A restart needs four lengths that agree among themselves
-        (parity test); otherwise the prediction is kept (``fault_detected``)."""
-        robot = self.robot
+        branch), refined on four legs (the compensated biases subtracted). A restart needs four
+        lengths that agree among themselves (parity test); otherwise the prediction is kept
+        (``fault_detected``)."""
+        robot, s = self.robot, self._s
+        l = s[fm.S_L : fm.S_L + 4].copy()
+        started = s[fm.S_STARTED] == 1.0
+        out[fm.O_EVENT], out[fm.O_FAULT], out[fm.O_FLEG] = 0.0, ff.F_NONE, -1.0
         if not (np.all(np.isfinite(l)) and np.all(l > 0.0)):
-            out[:] = math.nan
+            out[: fm.O_STATUS] = math.nan
             out[fm.O_USED : fm.O_USED + 4] = 0.0
-            if self._started:
-                fm.fill_state_into(self._R, self._x, self._P, l, self._m, self._a, out)
+            if started:
+                self._fill(out, l)
+            out[fm.O_STATUS] = ff.ST_PREDICTED
             out.flags.writeable = False
-            return FilterEstimate(out, FilterStatus.PREDICTED, None, None)
+            return FilterEstimate(out)
         lc = l - self._x[3:7]  # the compensated biases subtracted (zero on the other legs)
         guess = None
-        if self._started:
+        if started:
             try:
                 cand = np.asarray(robot.forward_kinematics(lc, tol=1e-2).candidates)
                 inside = np.asarray(robot.in_workspace(cand), dtype=bool)
@@ -337,82 +370,43 @@ class OrientationFilter:
             except KinematicsError:
                 guess = np.array(so3.angles_of(self._R))
         fit = robot.forward_kinematics_lsq(lc, guess=guess, weights=self.weights, sigma=self.sigma)
-        if self._started and not (fit.converged and (fit.parity / self.sigma) ** 2 <= self.thresholds["parity"]):
+        s[fm.S_PREV : fm.S_PREV + 4] = l
+        if started and not (fit.converged and (fit.parity / self.sigma) ** 2 <= self.thresholds["parity"]):
             # the four lengths disagree among themselves too: no pose to restart from; keep the
             # prediction (the kernel filled ``out`` with it) and flag the sample
-            self._last_lengths = l.tolist()
-            self.faults.unexplained()
+            ff.note_unexplained(s)
+            out[fm.O_FAULT], out[fm.O_FLEG] = s[fm.T_FAULT], s[fm.T_LEG]
             out.flags.writeable = False
-            return FilterEstimate(out, FilterStatus.FAULT_DETECTED, self.faults.fault, self.faults.leg)
+            return FilterEstimate(out)
         C = np.asarray(fit.covariance)
-        self._R = np.array(fit.rotation, dtype=np.float64)
+        self._R[:] = fit.rotation
         self._x[:3] = 0.0
-        P = np.zeros((fm.NX, fm.NX))
+        P = self._P
+        P[:6, :] = 0.0
+        P[:, :6] = 0.0  # the biases are kept
         P[:3, :3] = C if np.all(np.isfinite(C)) else np.eye(3) * (self.sigma / 0.01) ** 2
         P[3:6, 3:6] = np.eye(3) * self.initial_omega_sigma**2
-        P[6:, 6:] = self._P[6:, 6:]  # the biases are kept
-        self._P = P
-        self._started = True
-        self._last_lengths = l.tolist()
-        fm.fill_state_into(self._R, self._x, self._P, l, self._m, self._a, out)
+        s[fm.S_STARTED] = 1.0
+        self._fill(out, l)
         out[fm.O_INNOV : fm.O_INNOV + 4] = math.nan
         out[fm.O_NIS_LEG : fm.O_NIS_LEG + 4] = math.nan
         out[fm.O_NIS] = out[fm.O_PARITY] = math.nan
         out[fm.O_USED : fm.O_USED + 4] = 1.0
         out[fm.O_IT] = fit.iterations
+        out[fm.O_STATUS] = status
         out.flags.writeable = False
-        return FilterEstimate(out, status, None, None)
+        return FilterEstimate(out)
+
+    def _fill(self, out: np.ndarray, l: np.ndarray) -> None:
+        m, a = self._par[fm.P_M : fm.P_M + 12].reshape(4, 3), self._par[fm.P_A : fm.P_A + 12].reshape(4, 3)
+        fm.fill_state_into(self._R, self._x, self._P, l, m, a, out)
 
     def run(self, lengths: object, omega: object = None) -> list[FilterEstimate]:
         """:meth:`update` over samples (N, 4) [m]; ``omega`` (N, 3) [rad/s] optional."""
-        L = np.asarray(lengths, dtype=float)
+        L = real_array(lengths, "lengths", "(N, 4)", "m")
         if L.ndim != 2 or L.shape[1] != 4:
             raise InputError(f"lengths must have shape (N, 4) [m], got {L.shape}")
-        W = None if omega is None else np.asarray(omega, dtype=float)
+        W = None if omega is None else real_array(omega, "omega", "(N, 3)", "rad/s")
         if W is not None and W.shape != (len(L), 3):
             raise InputError(f"omega must have shape ({len(L)}, 3) [rad/s], got {W.shape}")
         return [self.update(l, None if W is None else W[k]) for k, l in enumerate(L)]
-
-    # ------------------------------------------------- used by FaultTracker
-    def set_bias(self, leg: int, value: float, variance: float, density: float) -> None:
-        """Start (or restart) estimating the bias of ``leg`` at ``value`` [m] with ``variance``
-        [m^2] and random-walk ``density`` [m^2/s]; the leg is used again."""
-        i = 6 + leg
-        self._P[i, :] = 0.0
-        self._P[:, i] = 0.0
-        self._P[i, i] = variance
-        self._x[3 + leg] = value
-        self._qb[leg] = density
-        self._exclude[leg] = 0
-
-    def clear_bias(self, leg: int) -> None:
-        """Stop estimating the bias of ``leg`` (it is 0 again)."""
-        self.set_bias(leg, 0.0, 0.0, 0.0)
-
-    def set_excluded(self, leg: int, excluded: bool) -> None:
-        """Leave ``leg`` out of the updates (or use it again)."""
-        self._exclude[leg] = 1 if excluded else 0
-
-    def release_rotation(self, leg: int) -> None:
-        """Add the covariance of the three-leg solution without ``leg`` to the rotation covariance,
-        so that the next updates move the pose (dragged by an undetected fault) onto the healthy
-        legs at once."""
-        J = self.robot.jacobian_from_rotation(self._R)
-        Jh = np.delete(J, leg, axis=0) * np.sqrt(np.delete(self.weights, leg))[:, None]
-        try:
-            C = np.linalg.inv(Jh.T @ Jh) * self.sigma**2
-        except np.linalg.LinAlgError:  # the three-leg mechanism is singular here: a generous isotropic term
-            C = np.eye(3) * (self.sigma / 0.01) ** 2
-        self._P[:3, :3] += C
-
-    def bias_variance(self, leg: int) -> float:
-        """Current variance of the bias estimate of ``leg`` [m^2]."""
-        return float(self._P[6 + leg, 6 + leg])
-
-    def leg_variance(self, leg: int) -> float:
-        """Noise variance of the length of ``leg`` [m^2]."""
-        return self._var[leg]
-
-    def previous_lengths(self) -> list[float]:
-        """The lengths of the previous sample [m]."""
-        return self._last_lengths

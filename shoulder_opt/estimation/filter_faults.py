@@ -1,5 +1,7 @@
 """Fault logic of :class:`~shoulder_opt.estimation.filter.OrientationFilter`: statuses, fault
-classes and the per-leg state machine (:class:`FaultTracker`).
+classes and the per-leg state machine (:func:`track_into`, a numba kernel on the filter's state
+vector; :func:`filter_step` runs one whole sample: the EKF step of
+:mod:`shoulder_opt.estimation.filter_model`, then the tracker).
 
 Single-fault model: at most one leg is tracked at a time.
 
@@ -31,16 +33,20 @@ Single-fault model: at most one leg is tracked at a time.
 from __future__ import annotations
 
 import math
-from enum import Enum
-from typing import Protocol
+from enum import Enum, StrEnum
 
+import numba
 import numpy as np
 
+from shoulder_opt.estimation import faults as fi
 from shoulder_opt.estimation import filter_model as fm
-from shoulder_opt.estimation.faults import FaultIsolator
+from shoulder_opt.kinematics import legs
+from shoulder_opt.kinematics.least_squares import inverse_sym3_into
 from shoulder_opt.status import StatusEnum
 
-__all__ = ["FaultTracker", "FilterStatus", "SensorFaultClass"]
+__all__ = ["EVENTS", "FilterStatus", "SensorFaultClass", "filter_step", "note_unexplained", "track_into"]
+
+_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
 
 class FilterStatus(StatusEnum, ok=(
@@ -59,8 +65,9 @@ class FilterStatus(StatusEnum, ok=(
     - ``dropout``: a channel is missing (NaN, inf or <= 0) this sample, three-leg update;
     - ``readmitted``: the leg passed the readmission test and is used again;
     - ``fault_detected`` (not ok): the lengths disagree with the prediction and no single leg
-      explains it (updated anyway, so possibly biased; grossly inconsistent lengths, and lengths
-      that disagree among themselves after a pose jump, are not used: the prediction is kept);
+      explains it (updated from the most consistent three legs, or all four, so possibly biased;
+      grossly inconsistent lengths, and lengths that disagree among themselves after a pose jump,
+      are not used: the prediction is kept);
     - ``predicted`` (not ok): fewer than three usable lengths, prediction only.
     """
 
@@ -78,7 +85,7 @@ class FilterStatus(StatusEnum, ok=(
     PREDICTED = "predicted"
 
 
-class SensorFaultClass(str, Enum):
+class SensorFaultClass(StrEnum):
     """Class of a length-sensor fault (``str`` enum: ``fault == "bias"`` works)."""
 
     BIAS = "bias"
@@ -87,237 +94,303 @@ class SensorFaultClass(str, Enum):
     SPIKES = "spikes"
     DROPOUT = "dropout"
 
-    def __str__(self) -> str:
-        return str.__str__(self)
 
-
-class FilterHost(Protocol):
-    """What :class:`FaultTracker` needs of the filter."""
-
-    isolator: FaultIsolator | None
-    thresholds: dict[str, float]
-    confirm_samples: int
-    readmit_samples: int
-    window_stride: int
-    bias_sigma: float
-    drift_sigma: float
-
-    def set_bias(self, leg: int, value: float, variance: float, density: float) -> None: ...
-    def clear_bias(self, leg: int) -> None: ...
-    def set_excluded(self, leg: int, excluded: bool) -> None: ...
-    def release_rotation(self, leg: int) -> None: ...
-    def bias_variance(self, leg: int) -> float: ...
-    def leg_variance(self, leg: int) -> float: ...
-    def previous_lengths(self) -> list[float]: ...
-
-
-_SUSPECT, _STUCK, _COMPENSATED = 1, 2, 3
+#: status codes of the kernels: the index in :class:`FilterStatus` (declaration order)
+ST_OK, ST_INIT, ST_REINIT, ST_READMITTED, ST_SPIKE, ST_ISOLATED, ST_BIAS, ST_DRIFT = range(8)
+ST_STUCK, ST_DROPOUT, ST_DETECTED, ST_PREDICTED = 8, 9, 10, 11
+#: fault codes: the index in :class:`SensorFaultClass`, -1 for none
+F_NONE, F_BIAS, F_DRIFT, F_STUCK, F_SPIKES, F_DROPOUT = -1, 0, 1, 2, 3, 4
+#: events of the tracker's history (``OrientationFilter.history``), by code (0: none)
+EVENTS = ("", "suspect", "spike_cleared", "classified", "spikes", "readmitted", "window_isolated")
+EV_SUSPECT, EV_CLEARED, EV_CLASSIFIED, EV_SPIKES, EV_READMITTED, EV_WINDOW = 1, 2, 3, 4, 5, 6
+#: tracker phases
+_SUSPECT, _STUCK, _COMPENSATED = 1.0, 2.0, 3.0
 #: consecutive consistent samples that clear a suspect leg (a spike); a slowly growing fault at the
 #: noise edge passes one test now and then
 CLEAR_SAMPLES = 2
-_S = FilterStatus
-_F = SensorFaultClass
-#: what the tracker returns per sample: (status, fault class, faulty leg)
-Outcome = tuple[FilterStatus, SensorFaultClass | None, int | None]
 
 
-class FaultTracker:
-    """Per-sample fault state of one filter (module docstring). ``leg``: the tracked leg or None;
-    ``fault``: its class once classified; ``history``: ``(sample, event, leg, fault)`` tuples of
-    every isolation, classification and readmission."""
+# ----------------------------------------------------------------- filter adjustments
+@_jit
+def set_bias(s: np.ndarray, leg: int, value: float, variance: float, density: float) -> None:
+    """Start (or restart) estimating the bias of ``leg`` at ``value`` [m] with ``variance`` [m^2]
+    and random-walk ``density`` [m^2/s]; the leg is used again."""
+    i = 6 + leg
+    for j in range(fm.NX):
+        s[fm.S_P + fm.NX * i + j] = 0.0
+        s[fm.S_P + fm.NX * j + i] = 0.0
+    s[fm.S_P + fm.NX * i + i] = variance
+    s[fm.S_X + 3 + leg] = value
+    s[fm.S_QB + leg] = density
+    s[fm.S_EXCL + leg] = 0.0
 
-    def __init__(self, host: FilterHost) -> None:
-        self.host = host
-        self.leg: int | None = None
-        self.fault: SensorFaultClass | None = None
-        self.history: list[tuple[int, str, int, str | None]] = []
-        self._phase = 0
-        self._count = 0
-        self._offsets: list[float] = []
-        self._frozen = True
-        self._rebias = False
-        self._clean = 0
-        self._ok_run = 0
-        self._b0 = self._v0 = 0.0
-        self._sample = 0
-        self._unexplained = -(10**9)  # last sample with an unexplained inconsistency
-        self._t_leg = host.thresholds["leg"]
 
-    def unexplained(self) -> None:
-        """Note a sample whose lengths no single-leg fault and no pose explain (kept out of the
-        update by the filter)."""
-        self._sample += 1
-        self._unexplained = self._sample
+@_jit
+def release_rotation(s: np.ndarray, par: np.ndarray, leg: int) -> None:
+    """Add the covariance of the three-leg solution without ``leg`` to the rotation covariance, so
+    that the next updates move the pose (dragged by an undetected fault) onto the healthy legs."""
+    R = s[fm.S_R : fm.S_R + 9].reshape(3, 3)
+    ln, J = np.empty(4), np.empty((4, 3))
+    legs.jacobian_into(R, par[fm.P_M : fm.P_M + 12].reshape(4, 3), par[fm.P_A : fm.P_A + 12].reshape(4, 3), ln, J)
+    A = np.zeros(6)  # (W^1/2 J_3)^T (W^1/2 J_3), packed (00, 01, 02, 11, 12, 22)
+    for i in range(4):
+        if i != leg:
+            w = par[fm.P_SW + i] ** 2
+            A[0] += w * J[i, 0] * J[i, 0]
+            A[1] += w * J[i, 0] * J[i, 1]
+            A[2] += w * J[i, 0] * J[i, 2]
+            A[3] += w * J[i, 1] * J[i, 1]
+            A[4] += w * J[i, 1] * J[i, 2]
+            A[5] += w * J[i, 2] * J[i, 2]
+    sigma = par[fm.P_SIGMA]
+    C = np.empty((3, 3))
+    if not inverse_sym3_into(A, sigma * sigma, C):  # singular here: a generous isotropic term
+        for i in range(3):
+            for j in range(3):
+                C[i, j] = (sigma / 0.01) ** 2 if i == j else 0.0
+    for i in range(3):
+        for j in range(3):
+            s[fm.S_P + fm.NX * i + j] += C[i, j]
 
-    def _log(self, event: str, leg: int) -> None:
-        self.history.append((self._sample, event, leg, None if self.fault is None else self.fault.value))
 
-    def after_step(self, code: int, l: np.ndarray, out: np.ndarray) -> Outcome:
-        """``(status, fault, faulty_leg)`` of a sample after the kernel's step ``code``; adjusts the
-        filter (exclusions, bias states). ``l``: the lengths (4,) [m]; ``out``: the kernel output."""
-        self._sample += 1
-        lv = l.tolist()
-        if code == fm.PREDICTED:
-            return _S.PREDICTED, self.fault, self.leg
-        if code == fm.GROSS_OUTLIER:
-            self._unexplained = self._sample
-            return _S.FAULT_DETECTED, self.fault, self.leg
-        missing = -1
-        for i in range(4):
-            if not (lv[i] > 0.0 and lv[i] < math.inf):
-                missing = i
-        k = self.leg
-        if k is None:
-            if code == fm.ISOLATED:
-                j = int(out[fm.O_LEG])
-                self._suspect(j, out, lv, False)
-                return _S.SPIKE_REJECTED, _F.SPIKES, j
-            if missing >= 0:
-                return _S.DROPOUT, _F.DROPOUT, missing
-            if self.host.isolator is not None and self._sample % self.host.window_stride == 0:
-                found = self._window(out)
-                if found is not None:
-                    return _S.BIAS_COMPENSATED, _F.BIAS, found
-            if code == fm.UPDATED:
-                return _S.OK, None, None
-            self._unexplained = self._sample
-            return _S.FAULT_DETECTED, None, None
-        if self._phase == _SUSPECT:
-            return self._on_suspect(k, out, lv)
-        if self._phase == _STUCK:
-            consistent = out[fm.O_NIS_LEG + k] <= self._t_leg
-            moved = lv[k] != self.host.previous_lengths()[k]
-            self._ok_run = self._ok_run + 1 if (consistent and moved) else 0
-            if self._ok_run >= self.host.readmit_samples:
-                return self._readmit(k)
-            return _S.STUCK_EXCLUDED, _F.STUCK, k
-        # compensated bias / drift
+@_jit
+def note_unexplained(s: np.ndarray) -> None:
+    """Count a sample whose lengths no single-leg fault and no pose explain (kept out of the update
+    by the filter's re-initialisation)."""
+    s[fm.T_SAMPLE] += 1.0
+    s[fm.T_UNEXPL] = s[fm.T_SAMPLE]
+
+
+# --------------------------------------------------------------------------- tracker
+@_jit
+def _log(s: np.ndarray, out: np.ndarray, event: int, leg: int) -> None:
+    out[fm.O_EVENT], out[fm.O_EV_LEG], out[fm.O_EV_FAULT] = event, leg, s[fm.T_FAULT]
+
+
+@_jit
+def _suspect(s: np.ndarray, out: np.ndarray, k: int, x: float, rebias: bool) -> None:
+    s[fm.T_LEG], s[fm.T_PHASE], s[fm.T_COUNT], s[fm.T_REBIAS] = k, _SUSPECT, 1.0, 1.0 if rebias else 0.0
+    s[fm.S_OFF] = out[fm.O_POST + k] + out[fm.O_BIAS + k]
+    s[fm.T_NOFF] = 1.0
+    s[fm.T_FROZEN], s[fm.T_CLEAN], s[fm.T_LAST] = 1.0, 0.0, x
+    s[fm.S_EXCL + k] = 1.0
+    _log(s, out, EV_SUSPECT, k)
+
+
+@_jit
+def _compensated_status(s: np.ndarray) -> int:
+    return ST_BIAS if s[fm.T_FAULT] == F_BIAS else ST_DRIFT
+
+
+@_jit
+def _readmit(s: np.ndarray, iso: np.ndarray, par: np.ndarray, out: np.ndarray, k: int) -> tuple[int, int, int]:
+    set_bias(s, k, 0.0, 0.0, 0.0)
+    _log(s, out, EV_READMITTED, k)
+    s[fm.T_LEG], s[fm.T_FAULT], s[fm.T_PHASE] = -1.0, F_NONE, 0.0
+    if par[fm.P_WINDOW] == 1.0:
+        fi.isolator_reset(iso)
+    return ST_READMITTED, F_NONE, -1
+
+
+@_jit
+def _classify(s: np.ndarray, iso: np.ndarray, par: np.ndarray, out: np.ndarray, k: int) -> tuple[int, int, int]:
+    n = int(s[fm.T_NOFF])
+    mean = 0.0
+    for i in range(n):
+        mean += s[fm.S_OFF + i]
+    mean /= n
+    var_k = par[fm.P_VAR + k]
+    var = 2.0 * var_k / n
+    rebias = s[fm.T_REBIAS] == 1.0
+    if s[fm.T_FROZEN] == 1.0:
+        if rebias:
+            set_bias(s, k, 0.0, 0.0, 0.0)
+            s[fm.S_EXCL + k] = 1.0
+        s[fm.T_PHASE], s[fm.T_FAULT], s[fm.T_OKRUN] = _STUCK, F_STUCK, 0.0
+        _log(s, out, EV_CLASSIFIED, k)
+        return ST_STUCK, F_STUCK, k
+    spread = 0.0
+    for i in range(n):
+        spread = max(spread, abs(s[fm.S_OFF + i] - mean))
+    if spread > 5.0 * math.sqrt(2.0 * var_k):
+        # offsets that no single bias explains (outliers of both signs): spikes, rejected
+        s[fm.S_EXCL + k] = 0.0
+        _log(s, out, EV_SPIKES, k)
+        if rebias:
+            s[fm.T_PHASE] = _COMPENSATED
+        else:
+            s[fm.T_LEG], s[fm.T_PHASE], s[fm.T_FAULT] = -1.0, 0.0, F_NONE
+        return ST_SPIKE, F_SPIKES, k
+    if rebias and abs(mean) <= 4.0 * math.sqrt(var):
+        return _readmit(s, iso, par, out, k)
+    if rebias:  # a compensated bias that changed: a drift (or a new bias; the drift covers both)
+        set_bias(s, k, s[fm.S_OFF + n - 1], var_k, par[fm.P_QDRIFT])
+        release_rotation(s, par, k)
+        s[fm.T_PHASE], s[fm.T_FAULT] = _COMPENSATED, F_DRIFT
+        _log(s, out, EV_CLASSIFIED, k)
+        return ST_DRIFT, F_DRIFT, k
+    set_bias(s, k, mean, var, par[fm.P_QBIAS])
+    if s[fm.T_SAMPLE] - s[fm.T_UNEXPL] <= 2 * par[fm.P_CONFIRM] + 10:
+        release_rotation(s, par, k)  # the fault grew before it was isolated: the pose was dragged
+    s[fm.T_B0], s[fm.T_V0] = mean, var
+    s[fm.T_PHASE], s[fm.T_FAULT] = _COMPENSATED, F_BIAS
+    _log(s, out, EV_CLASSIFIED, k)
+    return ST_BIAS, F_BIAS, k
+
+
+@_jit
+def _on_suspect(
+    s: np.ndarray, iso: np.ndarray, par: np.ndarray, out: np.ndarray, k: int, x: float
+) -> tuple[int, int, int]:
+    fault = int(s[fm.T_FAULT])
+    if not (x > 0.0 and x < math.inf):
+        return ST_DROPOUT, F_DROPOUT, k
+    if out[fm.O_NIS_LEG + k] <= par[fm.P_T_LEG]:
+        s[fm.T_CLEAN] += 1.0
+        if s[fm.T_CLEAN] < CLEAR_SAMPLES:
+            return ST_ISOLATED, fault, k
+        # consistent again: the outlier was a spike (or a short burst): use the leg again
+        s[fm.S_EXCL + k] = 0.0
+        _log(s, out, EV_CLEARED, k)
+        if s[fm.T_REBIAS] == 1.0:
+            s[fm.T_PHASE] = _COMPENSATED
+            return _compensated_status(s), fault, k
+        s[fm.T_LEG], s[fm.T_PHASE], s[fm.T_FAULT] = -1.0, 0.0, F_NONE
+        return ST_OK, F_NONE, -1
+    s[fm.T_CLEAN] = 0.0
+    s[fm.T_COUNT] += 1.0
+    n = int(s[fm.T_NOFF])
+    s[fm.S_OFF + n] = out[fm.O_POST + k] + out[fm.O_BIAS + k]
+    s[fm.T_NOFF] = n + 1
+    if x != s[fm.T_LAST]:
+        s[fm.T_FROZEN] = 0.0
+    s[fm.T_LAST] = x
+    if s[fm.T_COUNT] < par[fm.P_CONFIRM]:
+        return ST_ISOLATED, fault, k
+    return _classify(s, iso, par, out, k)
+
+
+@_jit
+def _window(s: np.ndarray, iso: np.ndarray, par: np.ndarray, out: np.ndarray) -> int:
+    """Feed the sliding-window isolation with this sample's parity; the leg it isolates, or -1."""
+    z = out[fm.O_PARITY]
+    if not math.isfinite(z):
+        return -1
+    item = np.empty(8)
+    for i in range(4):
+        a = out[fm.O_A + i]
+        if not math.isfinite(a):
+            return -1
+        item[i] = z / a if a != 0.0 else 0.0
+        item[4 + i] = a
+    fi.isolator_push(iso, item)
+    leg, bias, _ = fi.isolator_decide(iso, True)
+    if leg < 0:
+        return -1
+    fi.isolator_reset(iso)
+    v = par[fm.P_VAR + leg]
+    set_bias(s, leg, bias, v, par[fm.P_QBIAS])
+    release_rotation(s, par, leg)
+    s[fm.T_LEG], s[fm.T_PHASE], s[fm.T_FAULT] = leg, _COMPENSATED, F_BIAS
+    s[fm.T_B0], s[fm.T_V0] = bias, v
+    _log(s, out, EV_WINDOW, leg)
+    return leg
+
+
+@_jit
+def track_into(s: np.ndarray, iso: np.ndarray, par: np.ndarray, out: np.ndarray, code: int) -> tuple[int, int, int]:
+    """``(status, fault, faulty leg)`` codes of a sample after the EKF step ``code`` (module
+    docstring); adjusts the filter state ``s`` (exclusions, bias states) and notes an event in
+    ``out``."""
+    s[fm.T_SAMPLE] += 1.0
+    k, fault = int(s[fm.T_LEG]), int(s[fm.T_FAULT])
+    if code == fm.PREDICTED:
+        return ST_PREDICTED, fault, k
+    if code == fm.GROSS_OUTLIER:
+        s[fm.T_UNEXPL] = s[fm.T_SAMPLE]
+        return ST_DETECTED, fault, k
+    missing = -1
+    for i in range(4):
+        if not (s[fm.S_L + i] > 0.0 and s[fm.S_L + i] < math.inf):
+            missing = i
+    if k < 0:
         if code == fm.ISOLATED:
             j = int(out[fm.O_LEG])
-            if j == k:
-                self._suspect(k, out, lv, True)
-            return _S.SPIKE_REJECTED, _F.SPIKES, j
+            _suspect(s, out, j, s[fm.S_L + j], False)
+            return ST_SPIKE, F_SPIKES, j
         if missing >= 0:
-            return _S.DROPOUT, _F.DROPOUT, missing
-        if self.fault is _F.BIAS:
-            b = out[fm.O_BIAS + k]
-            if abs(b - self._b0) > 5.0 * math.sqrt(self._v0 + self.host.bias_variance(k)):
-                self._to_drift(k, b)
-        if code == fm.UNEXPLAINED:
-            self._unexplained = self._sample
-            return _S.FAULT_DETECTED, self.fault, k
-        return (_S.BIAS_COMPENSATED if self.fault is _F.BIAS else _S.DRIFT_COMPENSATED), self.fault, k
+            return ST_DROPOUT, F_DROPOUT, missing
+        if par[fm.P_WINDOW] == 1.0 and s[fm.T_SAMPLE] % par[fm.P_STRIDE] == 0.0:
+            found = _window(s, iso, par, out)
+            if found >= 0:
+                return ST_BIAS, F_BIAS, found
+        if code == fm.UPDATED:
+            return ST_OK, F_NONE, -1
+        s[fm.T_UNEXPL] = s[fm.T_SAMPLE]
+        return ST_DETECTED, F_NONE, -1
+    phase = s[fm.T_PHASE]
+    if phase == _SUSPECT:
+        return _on_suspect(s, iso, par, out, k, s[fm.S_L + k])
+    if phase == _STUCK:
+        consistent = out[fm.O_NIS_LEG + k] <= par[fm.P_T_LEG]
+        moved = s[fm.S_L + k] != s[fm.S_PREV + k]
+        s[fm.T_OKRUN] = s[fm.T_OKRUN] + 1.0 if (consistent and moved) else 0.0
+        if s[fm.T_OKRUN] >= par[fm.P_READMIT]:
+            return _readmit(s, iso, par, out, k)
+        return ST_STUCK, F_STUCK, k
+    # compensated bias / drift
+    if code == fm.ISOLATED:
+        j = int(out[fm.O_LEG])
+        if j == k:
+            _suspect(s, out, k, s[fm.S_L + k], True)
+        return ST_SPIKE, F_SPIKES, j
+    if missing >= 0:
+        return ST_DROPOUT, F_DROPOUT, missing
+    if fault == F_BIAS:
+        b = out[fm.O_BIAS + k]
+        pk = s[fm.S_P + fm.NX * (6 + k) + 6 + k]
+        if abs(b - s[fm.T_B0]) > 5.0 * math.sqrt(s[fm.T_V0] + pk):  # the bias moved: a drift
+            set_bias(s, k, b, max(pk, par[fm.P_VAR + k]), par[fm.P_QDRIFT])
+            release_rotation(s, par, k)
+            s[fm.T_FAULT] = F_DRIFT
+            _log(s, out, EV_CLASSIFIED, k)
+    if code == fm.UNEXPLAINED:
+        s[fm.T_UNEXPL] = s[fm.T_SAMPLE]
+        return ST_DETECTED, int(s[fm.T_FAULT]), k
+    return _compensated_status(s), int(s[fm.T_FAULT]), k
 
-    # ------------------------------------------------------------------ steps
-    def _suspect(self, k: int, out: np.ndarray, lv: list[float], rebias: bool) -> None:
-        self.leg, self._phase, self._count, self._rebias = k, _SUSPECT, 1, rebias
-        self._offsets = [out[fm.O_POST + k] + out[fm.O_BIAS + k]]
-        self._frozen = True
-        self._clean = 0
-        self._last = lv[k]
-        self.host.set_excluded(k, True)
-        self._log("suspect", k)
 
-    def _on_suspect(self, k: int, out: np.ndarray, lv: list[float]) -> Outcome:
-        x = lv[k]
-        if not (x > 0.0 and x < math.inf):
-            return _S.DROPOUT, _F.DROPOUT, k
-        if out[fm.O_NIS_LEG + k] <= self._t_leg:
-            self._clean += 1
-            if self._clean < CLEAR_SAMPLES:
-                return _S.FAULT_ISOLATED, self.fault, k
-            # consistent again: the outlier was a spike (or a short burst): use the leg again
-            self.host.set_excluded(k, False)
-            self._log("spike_cleared", k)
-            if self._rebias:
-                self._phase = _COMPENSATED
-                return (_S.BIAS_COMPENSATED if self.fault is _F.BIAS else _S.DRIFT_COMPENSATED), self.fault, k
-            self.leg, self._phase, self.fault = None, 0, None
-            return _S.OK, None, None
-        self._clean = 0
-        self._count += 1
-        self._offsets.append(out[fm.O_POST + k] + out[fm.O_BIAS + k])
-        self._frozen = self._frozen and x == self._last
-        self._last = x
-        if self._count < self.host.confirm_samples:
-            return _S.FAULT_ISOLATED, self.fault, k
-        return self._classify(k)
-
-    def _classify(self, k: int) -> Outcome:
-        host = self.host
-        n = len(self._offsets)
-        mean = sum(self._offsets) / n
-        var = 2.0 * host.leg_variance(k) / n
-        if self._frozen:
-            if self._rebias:
-                host.clear_bias(k)
-                host.set_excluded(k, True)
-            self._phase, self.fault, self._ok_run = _STUCK, _F.STUCK, 0
-            self._log("classified", k)
-            return _S.STUCK_EXCLUDED, _F.STUCK, k
-        if max(abs(o - mean) for o in self._offsets) > 5.0 * math.sqrt(2.0 * host.leg_variance(k)):
-            # offsets that no single bias explains (outliers of both signs): spikes, rejected
-            host.set_excluded(k, False)
-            self._log("spikes", k)
-            if self._rebias:
-                self._phase = _COMPENSATED
-            else:
-                self.leg, self._phase, self.fault = None, 0, None
-            return _S.SPIKE_REJECTED, _F.SPIKES, k
-        if self._rebias and abs(mean) <= 4.0 * math.sqrt(var):
-            return self._readmit(k)
-        if self._rebias:  # a compensated bias that changed: a drift (or a new bias; the drift covers both)
-            host.set_bias(k, self._offsets[-1], host.leg_variance(k), host.drift_sigma**2)
-            host.release_rotation(k)
-            self._phase, self.fault = _COMPENSATED, _F.DRIFT
-            self._log("classified", k)
-            return _S.DRIFT_COMPENSATED, _F.DRIFT, k
-        host.set_bias(k, mean, var, host.bias_sigma**2)
-        if self._sample - self._unexplained <= 2 * host.confirm_samples + 10:
-            host.release_rotation(k)  # the fault grew before it was isolated: the pose was dragged
-        self._b0, self._v0 = mean, var
-        self._phase, self.fault = _COMPENSATED, _F.BIAS
-        self._log("classified", k)
-        return _S.BIAS_COMPENSATED, _F.BIAS, k
-
-    def _to_drift(self, k: int, b: float) -> None:
-        self.host.set_bias(k, b, max(self.host.bias_variance(k), self.host.leg_variance(k)), self.host.drift_sigma**2)
-        self.host.release_rotation(k)
-        self.fault = _F.DRIFT
-        self._log("classified", k)
-
-    def _readmit(self, k: int) -> Outcome:
-        self.host.clear_bias(k)
-        self._log("readmitted", k)
-        self.leg, self.fault, self._phase = None, None, 0
-        if self.host.isolator is not None:
-            self.host.isolator.reset()
-        return _S.READMITTED, None, None
-
-    def _window(self, out: np.ndarray) -> int | None:
-        """Feed the sliding-window isolation with this sample's parity; the leg it isolates, if any."""
-        iso = self.host.isolator
-        if iso is None:
-            return None
-        z = out[fm.O_PARITY]
-        a = out[fm.O_A : fm.O_A + 4].tolist()
-        if not (
-            math.isfinite(z)
-            and math.isfinite(a[0])
-            and math.isfinite(a[1])
-            and math.isfinite(a[2])
-            and math.isfinite(a[3])
-        ):
-            return None
-        iso.push([z / ai if ai != 0.0 else 0.0 for ai in a], a)
-        leg, bias = iso.decide_leg()
-        if leg is None:
-            return None
-        iso.reset()
-        v = self.host.leg_variance(leg)
-        self.host.set_bias(leg, bias, v, self.host.bias_sigma**2)
-        self.host.release_rotation(leg)
-        self.leg, self._phase, self.fault = leg, _COMPENSATED, _F.BIAS
-        self._b0, self._v0 = bias, v
-        self._log("window_isolated", leg)
-        return leg
+@_jit
+def filter_step(s: np.ndarray, iso: np.ndarray, par: np.ndarray, out: np.ndarray) -> int:
+    """One filter sample on the state vector ``s`` (input in ``s[S_L:S_HAS_U + 1]``; a command
+    with a non-finite entry is ignored), the window
+    ``iso`` and the parameters ``par``: the EKF step, then (unless a pose jump, ``JUMP``: the caller
+    re-initialises) the fault tracker. Fills ``out`` (``OUT_LEN``); returns the step code."""
+    m, a = par[fm.P_M : fm.P_M + 12].reshape(4, 3), par[fm.P_A : fm.P_A + 12].reshape(4, 3)
+    R, P = s[fm.S_R : fm.S_R + 9].reshape(3, 3), s[fm.S_P : fm.S_P + 100].reshape(fm.NX, fm.NX)
+    lm, u = s[fm.S_L : fm.S_L + 4], s[fm.S_U : fm.S_U + 3]
+    has_u = s[fm.S_HAS_U] == 1.0 and math.isfinite(u[0]) and math.isfinite(u[1]) and math.isfinite(u[2])
+    code = fm.step_into(
+        lm,
+        u,
+        has_u,
+        R,
+        s[fm.S_X : fm.S_X + 7],
+        P,
+        s[fm.S_EXCL : fm.S_EXCL + 4],
+        s[fm.S_QB : fm.S_QB + 4],
+        par,
+        m,
+        a,
+        out,
+    )
+    out[fm.O_EVENT] = 0.0
+    out[fm.O_SAMPLE] = s[fm.T_SAMPLE] + 1.0
+    if code == fm.JUMP:
+        out[fm.O_STATUS], out[fm.O_FAULT], out[fm.O_FLEG] = ST_DETECTED, s[fm.T_FAULT], s[fm.T_LEG]
+        return code
+    status, fault, leg = track_into(s, iso, par, out, code)
+    out[fm.O_STATUS], out[fm.O_FAULT], out[fm.O_FLEG] = status, fault, leg
+    for i in range(4):
+        s[fm.S_PREV + i] = lm[i]
+    return code

@@ -47,10 +47,19 @@ from shoulder_opt.kinematics.least_squares import parity_of, solve_sym3
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
 NX = 10
-#: parameter vector layout
+#: parameter vector layout (fixed at construction; ``P_M`` / ``P_A``: the moving and base points
+#: (4, 3) [m]; ``P_VAR``: the length variances (4,) [m^2]; ``P_SW``: sqrt of the weights (4,))
 P_DT, P_Q, P_VAR_U, P_T_ALARM4, P_T_ALARM3, P_T_ISO, P_T_SEP, P_T_PARITY, P_XTOL, P_MAXIT, P_SIGMA = range(11)
 P_VAR, P_SW = 11, 15
-PAR_LEN = 19
+P_T_LEG, P_CONFIRM, P_READMIT, P_STRIDE, P_QBIAS, P_QDRIFT, P_WINDOW, P_M, P_A = 19, 20, 21, 22, 23, 24, 25, 26, 38
+PAR_LEN = 50
+#: state vector layout: the sample's input (lengths (4,) [m], command (3,) [rad/s], has-command
+#: flag), R (3, 3), x = (omega (3), biases (4)), P (10, 10), exclusions (4), bias densities (4)
+#: [m^2/s], the previous lengths (4,) [m], started flag; then the fault tracker's fields
+#: (:mod:`shoulder_opt.estimation.filter_faults`) and its offsets (``confirm_samples`` entries)
+S_L, S_U, S_HAS_U, S_R, S_X, S_P, S_EXCL, S_QB, S_PREV, S_STARTED = 0, 4, 7, 8, 17, 24, 124, 128, 132, 136
+T_LEG, T_FAULT, T_PHASE, T_COUNT, T_FROZEN, T_REBIAS, T_CLEAN = 137, 138, 139, 140, 141, 142, 143
+T_OKRUN, T_B0, T_V0, T_SAMPLE, T_UNEXPL, T_LAST, T_NOFF, S_OFF = 144, 145, 146, 147, 148, 149, 150, 151
 #: isolation needs the second-best subset ``ISO_RATIO`` times less consistent than the best (a pose
 #: error, unlike a single-leg fault, makes all four subsets comparably inconsistent)
 ISO_RATIO = 4.0
@@ -58,10 +67,16 @@ ISO_RATIO = 4.0
 GROSS = 100.0
 #: step codes
 UPDATED, ISOLATED, JUMP, UNEXPLAINED, PREDICTED, GROSS_OUTLIER = 0, 1, 2, 3, 4, 5
-#: output layout
+#: output layout (``O_STATUS`` .. ``O_SAMPLE``: written by the fault tracker)
 O_ANG, O_OMEGA, O_COV, O_INNOV, O_BIAS, O_NIS, O_PARITY, O_LEG = 0, 3, 6, 15, 19, 23, 24, 25
 O_A, O_LOO, O_IT, O_USED, O_NIS_LEG, O_POST = 26, 30, 34, 35, 39, 43
-OUT_LEN = 47
+O_STATUS, O_FAULT, O_FLEG, O_EVENT, O_EV_LEG, O_EV_FAULT, O_SAMPLE = 47, 48, 49, 50, 51, 52, 53
+OUT_LEN = 54
+
+
+def state_size(confirm_samples: int) -> int:
+    """Length of the state vector (the tracker keeps up to ``confirm_samples`` offsets)."""
+    return S_OFF + confirm_samples
 
 
 @_jit
