@@ -58,7 +58,15 @@ from shoulder_opt.kinematics.least_squares import (
 )
 from shoulder_opt.status import StatusEnum
 
-__all__ = ["METHODS", "STATUSES", "Estimate", "EstimateStatus", "OrientationEstimator", "check_sensor_model", "fixed_shape"]
+__all__ = [
+    "METHODS",
+    "STATUSES",
+    "Estimate",
+    "EstimateStatus",
+    "OrientationEstimator",
+    "check_sensor_model",
+    "fixed_shape",
+]
 
 METHODS = ("closed_form", "least_squares", "three_leg", "none")
 STATUSES = ("ok", "fault_detected", "three_leg_singular", "not_converged", "outside_workspace", "invalid_input")

@@ -85,7 +85,9 @@ class FilterEstimate:
     innovations = _Slice(
         fm.O_INNOV, 4, "``l_meas - l(R_pred) - b`` at the prediction, per leg (NaN: channel missing). Shape (4,) [m]."
     )
-    normalised_innovations = _Slice(fm.O_NIS_LEG, 4, "``y_i^2 / S_ii`` per leg (~ chi2(1) on a healthy leg). Shape (4,) [1].")
+    normalised_innovations = _Slice(
+        fm.O_NIS_LEG, 4, "``y_i^2 / S_ii`` per leg (~ chi2(1) on a healthy leg). Shape (4,) [1]."
+    )
     biases = _Slice(
         fm.O_BIAS, 4, "Estimated sensor biases, subtracted from the readings (0 on legs without one). Shape (4,) [m]."
     )
@@ -237,8 +239,11 @@ class OrientationFilter:
         par[fm.P_VAR : fm.P_VAR + 4] = self.sigma**2 / w
         par[fm.P_SW : fm.P_SW + 4] = np.sqrt(w)
         par[fm.P_T_LEG], par[fm.P_CONFIRM], par[fm.P_READMIT] = t["leg"], self.confirm_samples, self.readmit_samples
-        par[fm.P_STRIDE], par[fm.P_QBIAS], par[fm.P_QDRIFT] = self.window_stride, self.bias_sigma**2, self.drift_sigma**2
-        par[fm.P_WINDOW] = 0.0 if self.isolator is None else 1.0
+        par[fm.P_STRIDE], par[fm.P_QBIAS], par[fm.P_QDRIFT] = (
+            self.window_stride,
+            self.bias_sigma**2,
+            self.drift_sigma**2,
+        )
         par[fm.P_M : fm.P_M + 12] = robot.moving_points.ravel()
         par[fm.P_A : fm.P_A + 12] = robot.base_points.ravel()
         par.flags.writeable = False
@@ -249,6 +254,7 @@ class OrientationFilter:
         self._R = s[fm.S_R : fm.S_R + 9].reshape(3, 3)
         self._x = s[fm.S_X : fm.S_X + 7]
         self._P = s[fm.S_P : fm.S_P + fm.NX * fm.NX].reshape(fm.NX, fm.NX)
+        self._no_u = np.zeros(3)
         self.reset()
         self._warm_up()
 
@@ -315,19 +321,14 @@ class OrientationFilter:
         Raises:
             InputError: ``lengths`` or ``omega`` of the wrong shape or type.
         """
-        s = self._s
-        s[fm.S_L : fm.S_L + 4] = fixed_shape(lengths, 4, "lengths", "m")
-        if omega is None:
-            s[fm.S_HAS_U] = 0.0
-        else:
-            s[fm.S_U : fm.S_U + 3] = fixed_shape(omega, 3, "omega", "rad/s")
-            s[fm.S_HAS_U] = 1.0
+        l = fixed_shape(lengths, 4, "lengths", "m")
+        u, has_u = (self._no_u, False) if omega is None else (fixed_shape(omega, 3, "omega", "rad/s"), True)
         out = np.empty(fm.OUT_LEN)
-        if s[fm.S_STARTED] == 0.0:
-            return self._initialise(out, ff.ST_INIT)
-        code = ff.filter_step(s, self._iso, self._par, out)
+        if self._s[fm.S_STARTED] == 0.0:
+            return self._initialise(l, out, ff.ST_INIT)
+        code = ff.filter_step(l, u, has_u, self._s, self._iso, self._par, out)
         if code == fm.JUMP:
-            return self._initialise(out, ff.ST_REINIT)  # or the prediction, flagged
+            return self._initialise(l, out, ff.ST_REINIT)  # or the prediction, flagged
         if out[fm.O_EVENT] != 0.0:
             self._log(out)
         out.flags.writeable = False
@@ -340,14 +341,13 @@ class OrientationFilter:
              None if fault < 0 else _FAULTS[fault].value)
         )  # fmt: skip
 
-    def _initialise(self, out: np.ndarray, status: int) -> FilterEstimate:
+    def _initialise(self, l: np.ndarray, out: np.ndarray, status: int) -> FilterEstimate:
         """Start (or restart) from the per-sample least squares: the closed-form branch nearest the
         current estimate among those inside the workspace (first sample: the workspace-preferred
         branch), refined on four legs (the compensated biases subtracted). A restart needs four
         lengths that agree among themselves (parity test); otherwise the prediction is kept
         (``fault_detected``)."""
         robot, s = self.robot, self._s
-        l = s[fm.S_L : fm.S_L + 4].copy()
         started = s[fm.S_STARTED] == 1.0
         out[fm.O_EVENT], out[fm.O_FAULT], out[fm.O_FLEG] = 0.0, ff.F_NONE, -1.0
         if not (np.all(np.isfinite(l)) and np.all(l > 0.0)):
@@ -399,7 +399,7 @@ class OrientationFilter:
 
     def _fill(self, out: np.ndarray, l: np.ndarray) -> None:
         m, a = self._par[fm.P_M : fm.P_M + 12].reshape(4, 3), self._par[fm.P_A : fm.P_A + 12].reshape(4, 3)
-        fm.fill_state_into(self._R, self._x, self._P, l, m, a, out)
+        fm.fill_state_into(self._R, self._x, self._P, l, m, a, out, np.empty(4))
 
     def run(self, lengths: object, omega: object = None) -> list[FilterEstimate]:
         """:meth:`update` over samples (N, 4) [m]; ``omega`` (N, 3) [rad/s] optional."""

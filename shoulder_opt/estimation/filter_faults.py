@@ -33,7 +33,7 @@ Single-fault model: at most one leg is tracked at a time.
 from __future__ import annotations
 
 import math
-from enum import Enum, StrEnum
+from enum import StrEnum
 
 import numba
 import numpy as np
@@ -361,28 +361,22 @@ def track_into(s: np.ndarray, iso: np.ndarray, par: np.ndarray, out: np.ndarray,
 
 
 @_jit
-def filter_step(s: np.ndarray, iso: np.ndarray, par: np.ndarray, out: np.ndarray) -> int:
-    """One filter sample on the state vector ``s`` (input in ``s[S_L:S_HAS_U + 1]``; a command
-    with a non-finite entry is ignored), the window
-    ``iso`` and the parameters ``par``: the EKF step, then (unless a pose jump, ``JUMP``: the caller
+def filter_step(
+    lm: np.ndarray, u: np.ndarray, has_u: bool, s: np.ndarray, iso: np.ndarray, par: np.ndarray, out: np.ndarray
+) -> int:
+    """One filter sample: the lengths ``lm`` (4,) [m], the command ``u`` (3,) [rad/s] when
+    ``has_u`` (a non-finite entry: ignored), on the state vector ``s``, the window ``iso`` and the
+    parameters ``par``: the EKF step, then (unless a pose jump, ``JUMP``: the caller
     re-initialises) the fault tracker. Fills ``out`` (``OUT_LEN``); returns the step code."""
+    for i in range(4):
+        s[fm.S_L + i] = lm[i]
     m, a = par[fm.P_M : fm.P_M + 12].reshape(4, 3), par[fm.P_A : fm.P_A + 12].reshape(4, 3)
     R, P = s[fm.S_R : fm.S_R + 9].reshape(3, 3), s[fm.S_P : fm.S_P + 100].reshape(fm.NX, fm.NX)
-    lm, u = s[fm.S_L : fm.S_L + 4], s[fm.S_U : fm.S_U + 3]
-    has_u = s[fm.S_HAS_U] == 1.0 and math.isfinite(u[0]) and math.isfinite(u[1]) and math.isfinite(u[2])
+    ws = s[fm.S_WS : fm.S_OFF].reshape(fm.W_ROWS, fm.NX)
+    has_u = has_u and math.isfinite(u[0]) and math.isfinite(u[1]) and math.isfinite(u[2])
+    x = s[fm.S_X : fm.S_X + 7]
     code = fm.step_into(
-        lm,
-        u,
-        has_u,
-        R,
-        s[fm.S_X : fm.S_X + 7],
-        P,
-        s[fm.S_EXCL : fm.S_EXCL + 4],
-        s[fm.S_QB : fm.S_QB + 4],
-        par,
-        m,
-        a,
-        out,
+        lm, u, has_u, R, x, P, s[fm.S_EXCL : fm.S_EXCL + 4], s[fm.S_QB : fm.S_QB + 4], par, m, a, out, ws
     )
     out[fm.O_EVENT] = 0.0
     out[fm.O_SAMPLE] = s[fm.T_SAMPLE] + 1.0

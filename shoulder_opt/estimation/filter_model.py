@@ -53,13 +53,21 @@ P_DT, P_Q, P_VAR_U, P_T_ALARM4, P_T_ALARM3, P_T_ISO, P_T_SEP, P_T_PARITY, P_XTOL
 P_VAR, P_SW = 11, 15
 P_T_LEG, P_CONFIRM, P_READMIT, P_STRIDE, P_QBIAS, P_QDRIFT, P_WINDOW, P_M, P_A = 19, 20, 21, 22, 23, 24, 25, 26, 38
 PAR_LEN = 50
-#: state vector layout: the sample's input (lengths (4,) [m], command (3,) [rad/s], has-command
-#: flag), R (3, 3), x = (omega (3), biases (4)), P (10, 10), exclusions (4), bias densities (4)
-#: [m^2/s], the previous lengths (4,) [m], started flag; then the fault tracker's fields
-#: (:mod:`shoulder_opt.estimation.filter_faults`) and its offsets (``confirm_samples`` entries)
-S_L, S_U, S_HAS_U, S_R, S_X, S_P, S_EXCL, S_QB, S_PREV, S_STARTED = 0, 4, 7, 8, 17, 24, 124, 128, 132, 136
-T_LEG, T_FAULT, T_PHASE, T_COUNT, T_FROZEN, T_REBIAS, T_CLEAN = 137, 138, 139, 140, 141, 142, 143
-T_OKRUN, T_B0, T_V0, T_SAMPLE, T_UNEXPL, T_LAST, T_NOFF, S_OFF = 144, 145, 146, 147, 148, 149, 150, 151
+#: state vector layout: the sample's lengths (4,) [m] (for the fault tracker), R (3, 3),
+#: x = (omega (3), biases (4)), P (10, 10), exclusions (4), bias densities (4) [m^2/s], the previous
+#: lengths (4,) [m], started flag; then the fault tracker's fields
+#: (:mod:`shoulder_opt.estimation.filter_faults`), scratch, and the tracker's offsets
+#: (``confirm_samples`` entries)
+S_L, S_R, S_X, S_P, S_EXCL, S_QB, S_PREV, S_STARTED = 0, 4, 13, 20, 120, 124, 128, 132
+T_LEG, T_FAULT, T_PHASE, T_COUNT, T_FROZEN, T_REBIAS, T_CLEAN = 133, 134, 135, 136, 137, 138, 139
+T_OKRUN, T_B0, T_V0, T_SAMPLE, T_UNEXPL, T_LAST, T_NOFF = 140, 141, 142, 143, 144, 145, 146
+#: scratch of :func:`step_into`: ``W_ROWS`` rows of ``NX`` (its matrices are slices: neither an
+#: allocation nor a reshape per sample), by rows: its own arrays, then those of the prediction, the
+#: NIS, the iterated update and the output
+W_STEP, W_PRED, W_NIS, W_UPD, W_FILL, W_ROWS = 0, 21, 37, 42, 81, 82
+#: the scratch in the state vector, then the tracker's offsets
+S_WS = 147
+S_OFF = S_WS + W_ROWS * NX
 #: isolation needs the second-best subset ``ISO_RATIO`` times less consistent than the best (a pose
 #: error, unlike a single-leg fault, makes all four subsets comparably inconsistent)
 ISO_RATIO = 4.0
@@ -113,11 +121,18 @@ def chol_solve(L: np.ndarray, n: int, b: np.ndarray) -> None:
 
 @_jit
 def predict_into(
-    R: np.ndarray, x: np.ndarray, P: np.ndarray, u: np.ndarray, has_u: bool, qb: np.ndarray, par: np.ndarray
+    R: np.ndarray,
+    x: np.ndarray,
+    P: np.ndarray,
+    u: np.ndarray,
+    has_u: bool,
+    qb: np.ndarray,
+    par: np.ndarray,
+    ws: np.ndarray,
 ) -> None:
     """Propagate R (3, 3), x = (omega, b) (7,) and P (10, 10) over one sample, in place: with
     ``has_u`` omega is the command ``u`` (variance ``var_u``, uncorrelated), else the random walk
-    (module docstring)."""
+    (module docstring). ``ws``: scratch, 16 rows."""
     if has_u:  # the command is the angular velocity over the sample, +- var_u: omega decoupled
         for i in range(3):
             x[i] = u[i]
@@ -128,29 +143,25 @@ def predict_into(
         for j in range(3):
             P[3 + j, 3 + j] = par[P_VAR_U]
     h = par[P_DT]
-    E, Jl = np.empty((3, 3)), np.empty((3, 3))
+    E, Jl, Rt, G, FP = ws[0:3, 0:3], ws[0:3, 3:6], ws[0:3, 6:9], ws[3:6, 0:6], ws[6:16]
     so3.exp_and_left_jacobian_into(x[0] * h, x[1] * h, x[2] * h, E, Jl)
-    Rt = np.empty((3, 3))
     for i in range(3):
         for j in range(3):
             Rt[i, j] = E[i, 0] * R[0, j] + E[i, 1] * R[1, j] + E[i, 2] * R[2, j]
     R[:, :] = Rt
     # P <- F P F^T + Q, F = I but rows 0..2 = [E, Jl h, 0]
-    G = np.empty((3, 6))
     for i in range(3):
         for j in range(3):
             G[i, j] = E[i, j]
             G[i, 3 + j] = Jl[i, j] * h
-    FP = P.copy()
+    FP[:, :] = P
     for i in range(3):
         for j in range(NX):
             s = 0.0
             for k in range(6):
                 s += G[i, k] * P[k, j]
             FP[i, j] = s
-    for i in range(NX):
-        for j in range(NX):
-            P[i, j] = FP[i, j]
+    P[:, :] = FP
     for i in range(NX):
         for j in range(3):
             s = 0.0
@@ -184,10 +195,11 @@ def _innovation_model(
     J: np.ndarray,
     PH: np.ndarray,
     S: np.ndarray,
+    ln: np.ndarray,
 ) -> None:
     """For all four legs at R: innovations ``y = lm - l(R) - b`` (4,), J (4, 3), ``P H^T`` (10, 4)
-    and ``S = H P H^T + diag(var)`` (4, 4) (rows of unusable legs are garbage, never read)."""
-    ln = np.empty(4)
+    and ``S = H P H^T + diag(var)`` (4, 4) (rows of unusable legs are garbage, never read); ``ln``
+    (4,): scratch for the lengths ``l(R)``."""
     legs.jacobian_into(R, m, a, ln, J)
     for i in range(4):
         y[i] = lm[i] - ln[i] - b[i]
@@ -201,16 +213,16 @@ def _innovation_model(
 
 
 @_jit
-def _nis(S: np.ndarray, y: np.ndarray, idx: np.ndarray, n: int) -> float:
-    """``y_I^T S_II^-1 y_I`` over the n legs ``idx[:n]`` (inf when S_II is not positive definite)."""
-    Ss, L, v = np.empty((4, 4)), np.empty((4, 4)), np.empty(4)
+def _nis(S: np.ndarray, y: np.ndarray, idx: np.ndarray, n: int, ws: np.ndarray) -> float:
+    """``y_I^T S_II^-1 y_I`` over the n legs ``idx[:n]`` (inf when S_II is not positive definite);
+    ``ws``: scratch, 5 rows."""
+    Ss, L, v, w = ws[0:4, 0:4], ws[0:4, 4:8], ws[4, 0:4], ws[4, 4:8]
     for p in range(n):
-        v[p] = y[idx[p]]
+        v[p] = w[p] = y[idx[p]]
         for q in range(n):
             Ss[p, q] = S[idx[p], idx[q]]
     if not chol_into(Ss, n, L):
         return math.inf
-    w = v.copy()
     chol_solve(L, n, w)
     s = 0.0
     for p in range(n):
@@ -219,16 +231,21 @@ def _nis(S: np.ndarray, y: np.ndarray, idx: np.ndarray, n: int) -> float:
 
 
 @_jit
-def _loo_nis(S: np.ndarray, y: np.ndarray, k: int) -> float:
-    """NIS of the three legs other than k (``solve_sym3`` on the 3 x 3 block)."""
+def _loo_nis(S: np.ndarray, y: np.ndarray, k: int, A: np.ndarray) -> float:
+    """NIS of the three legs other than k (``solve_sym3`` on the 3 x 3 block; ``A``: scratch (6,))."""
     r0, r1, r2 = (1, 2, 3) if k == 0 else ((0, 2, 3) if k == 1 else ((0, 1, 3) if k == 2 else (0, 1, 2)))
-    A = np.empty(6)
     A[0], A[1], A[2] = S[r0, r0], S[r0, r1], S[r0, r2]
     A[3], A[4], A[5] = S[r1, r1], S[r1, r2], S[r2, r2]
     ok, x0, x1, x2 = solve_sym3(A, y[r0], y[r1], y[r2], True)
     if not ok:
         return math.inf
     return y[r0] * x0 + y[r1] * x1 + y[r2] * x2
+
+
+@_jit
+def usable(v: float) -> bool:
+    """A length reading that can enter an update: finite and positive."""
+    return v > 0.0 and v < math.inf
 
 
 @_jit
@@ -245,51 +262,53 @@ def step_into(
     m: np.ndarray,
     a: np.ndarray,
     out: np.ndarray,
+    ws: np.ndarray,
 ) -> int:
     """One filter sample in place on R (3, 3), x = (omega (3), b (4)) (7,) and P (10, 10).
 
     ``lm`` (4,) [m]: a channel that is not finite and positive is unusable this sample;
-    ``exclude`` (4,) int: 1 = leg excluded by the caller. Fills ``out`` (``OUT_LEN``) and returns the
+    ``exclude`` (4,): 1 = leg excluded by the caller. Fills ``out`` (``OUT_LEN``) and returns the
     step code (``UPDATED``, ``ISOLATED``, ``JUMP``, ``UNEXPLAINED``, ``GROSS_OUTLIER``,
-    ``PREDICTED``; module docstring).
+    ``PREDICTED``; module docstring). ``ws``: scratch (``W_ROWS``, ``NX``).
     """
-    predict_into(R, x, P, u, has_u, qb, par)
+    predict_into(R, x, P, u, has_u, qb, par, ws[W_PRED:W_NIS])
     b = x[3:7]
     idx = np.empty(4, dtype=np.int64)
-    finite = np.empty(4, dtype=np.bool_)
     n = 0
     for i in range(4):
-        finite[i] = lm[i] > 0.0 and lm[i] < math.inf
-        if finite[i] and exclude[i] == 0:
+        if usable(lm[i]) and exclude[i] == 0.0:
             idx[n] = i
             n += 1
-    y, J, PH, S = np.empty(4), np.empty((4, 3)), np.empty((NX, 4)), np.empty((4, 4))
-    _innovation_model(R, b, lm, m, a, P, par, y, J, PH, S)
+    w = ws[W_STEP:W_PRED]
+    y, r, nw, ln, J, PH, S = w[0, 0:4], w[0, 4:8], w[1, 0:4], w[1, 4:8], w[3:7, 0:3], w[7:17, 0:4], w[17:21, 0:4]
+    _innovation_model(R, b, lm, m, a, P, par, y, J, PH, S, ln)
+    all_usable = True
     for i in range(4):
-        out[O_INNOV + i] = y[i] if finite[i] else math.nan
-        out[O_NIS_LEG + i] = y[i] * y[i] / S[i, i] if finite[i] else math.nan
+        ok = usable(lm[i])
+        all_usable = all_usable and ok
+        out[O_INNOV + i] = y[i] if ok else math.nan
+        out[O_NIS_LEG + i] = y[i] * y[i] / S[i, i] if ok else math.nan
         out[O_LOO + i] = math.nan
         out[O_A + i] = math.nan
     out[O_PARITY] = math.nan
     out[O_LEG] = -1.0
     code = UPDATED
     sigma = par[P_SIGMA]
-    if finite[0] and finite[1] and finite[2] and finite[3]:
-        r, nw = np.empty(4), np.empty(4)
+    if all_usable:
         for i in range(4):
             r[i] = -y[i]
         z = parity_of(J, r, par[P_SW : P_SW + 4], nw) / sigma
         out[O_PARITY] = z
         for i in range(4):
             out[O_A + i] = nw[i] * par[P_SW + i] / sigma
-    nis = _nis(S, y, idx, n) if n >= 3 else math.nan
+    nis = _nis(S, y, idx, n, ws[W_NIS:W_UPD]) if n >= 3 else math.nan
     out[O_NIS] = nis
     if n < 3:
         code = PREDICTED
     elif n == 4 and nis > par[P_T_ALARM4]:
         best, second, kbest = math.inf, math.inf, -1
         for k in range(4):
-            v = _loo_nis(S, y, k)
+            v = _loo_nis(S, y, k, w[2, 0:6])
             out[O_LOO + k] = v
             if v < best:
                 second, best, kbest = best, v, k
@@ -298,35 +317,30 @@ def step_into(
         if best <= par[P_T_ISO] and second > max(par[P_T_SEP], ISO_RATIO * best):
             code = ISOLATED
             out[O_LEG] = kbest
+        elif best > par[P_T_SEP]:
+            code = JUMP  # every three legs disagree with the prediction: a pose jump, or garbage
+        else:
+            code = GROSS_OUTLIER if nis > GROSS * par[P_T_ALARM4] else UNEXPLAINED
+            # no single leg explains it, but the most consistent three legs may agree with the
+            # prediction: then update from them (a slow drift must not drag the pose meanwhile)
+            if code == UNEXPLAINED and best > par[P_T_ISO]:
+                kbest = -1
+        if kbest >= 0 and (code == ISOLATED or code == UNEXPLAINED):
             n = 0
             for i in range(4):
                 if i != kbest:
                     idx[n] = i
                     n += 1
-        elif best > par[P_T_SEP]:
-            code = JUMP  # every three legs disagree with the prediction: a pose jump, or garbage
-        else:
-            code = GROSS_OUTLIER if nis > GROSS * par[P_T_ALARM4] else UNEXPLAINED
-            if code == UNEXPLAINED and best <= par[P_T_ISO]:
-                # no single leg explains it, but the most consistent three legs agree with the
-                # prediction: update from them (a slow drift must not drag the pose meanwhile)
-                n = 0
-                for i in range(4):
-                    if i != kbest:
-                        idx[n] = i
-                        n += 1
     elif n == 3 and nis > par[P_T_ALARM3]:
         code = GROSS_OUTLIER if nis > GROSS * par[P_T_ALARM3] else UNEXPLAINED
-    it = 0
-    if code != PREDICTED and code != JUMP and code != GROSS_OUTLIER:
-        it = _iterated_update(lm, R, x, P, idx, n, par, m, a)
-    out[O_IT] = it
+    used = code != PREDICTED and code != JUMP and code != GROSS_OUTLIER
+    out[O_IT] = _iterated_update(lm, R, x, P, idx, n, par, m, a, ws[W_UPD:W_FILL]) if used else 0
     for i in range(4):
         out[O_USED + i] = 0.0
-    if code != PREDICTED and code != JUMP and code != GROSS_OUTLIER:
+    if used:
         for p in range(n):
             out[O_USED + idx[p]] = 1.0
-    fill_state_into(R, x, P, lm, m, a, out)
+    fill_state_into(R, x, P, lm, m, a, out, ws[W_FILL, 0:4])
     return code
 
 
@@ -341,40 +355,34 @@ def _iterated_update(
     par: np.ndarray,
     m: np.ndarray,
     a: np.ndarray,
+    ws: np.ndarray,
 ) -> int:
-    """Iterated EKF update on the legs ``idx[:n]`` (3 or 4), in place; returns the iterations."""
-    R0 = R.copy()
-    e = np.zeros(NX)
-    e_new = np.empty(NX)
-    K = np.empty((NX, 4))
-    y, J, PH, S = np.empty(4), np.empty((4, 3)), np.empty((NX, 4)), np.empty((4, 4))
-    Ss, L, v = np.empty((4, 4)), np.empty((4, 4)), np.empty(4)
-    H = np.zeros((4, NX))
-    Ri = R0.copy()
-    bi = np.empty(4)
+    """Iterated EKF update on the legs ``idx[:n]`` (3 or 4), in place; returns the iterations.
+    ``ws``: scratch, 39 rows."""
+    R0, Ri, e, e_new = ws[0:3, 0:3], ws[0:3, 3:6], ws[3], ws[4]
+    K, PH, y, bi, ln, v = ws[5:15, 0:4], ws[15:25, 0:4], ws[25, 0:4], ws[25, 4:8], ws[26, 0:4], ws[26, 4:8]
+    J, S, Ss, L = ws[27:31, 0:3], ws[31:35, 0:4], ws[35:39, 0:4], ws[35:39, 4:8]
+    for i in range(3):
+        for j in range(3):
+            R0[i, j] = Ri[i, j] = R[i, j]
+    for i in range(NX):
+        e[i] = 0.0
     max_it = int(par[P_MAXIT])
     it = 0
     while it < max_it:
         it += 1
         for i in range(4):
             bi[i] = x[3 + i] + e[6 + i]
-        _innovation_model(Ri, bi, lm, m, a, P, par, y, J, PH, S)
+        _innovation_model(Ri, bi, lm, m, a, P, par, y, J, PH, S, ln)
         for p in range(n):
             i = idx[p]
             for q in range(n):
                 Ss[p, q] = S[i, idx[q]]
-            for c in range(NX):
-                H[p, c] = 0.0
-            H[p, 0], H[p, 1], H[p, 2] = J[i, 0], J[i, 1], J[i, 2]
-            H[p, 6 + i] = 1.0
+            # residual of the linearisation at the current iterate: y_i + H_i e, with the row
+            # H_i = (J_i, 0, 0, 0, unit vector of bias i)
+            v[p] = y[i] + J[i, 0] * e[0] + J[i, 1] * e[1] + J[i, 2] * e[2] + e[6 + i]
         if not chol_into(Ss, n, L):
             return -it
-        # residual of the linearisation at the current iterate: y_i + H (e)
-        for p in range(n):
-            s = y[idx[p]]
-            for c in range(NX):
-                s += H[p, c] * e[c]
-            v[p] = s
         chol_solve(L, n, v)
         for r in range(NX):
             s = 0.0
@@ -382,7 +390,8 @@ def _iterated_update(
                 s += PH[r, idx[p]] * v[p]
             e_new[r] = s
         step = math.sqrt((e_new[0] - e[0]) ** 2 + (e_new[1] - e[1]) ** 2 + (e_new[2] - e[2]) ** 2)
-        e[:] = e_new
+        for i in range(NX):
+            e[i] = e_new[i]
         so3.exp_left_into(e[0], e[1], e[2], R0, Ri)
         if step * step < par[P_XTOL]:  # the next correction, O(step^2) [rad], is below xtol
             break
@@ -401,7 +410,9 @@ def _iterated_update(
             P[r, c] -= s
             if c != r:
                 P[c, r] = P[r, c]
-    R[:, :] = Ri
+    for i in range(3):
+        for j in range(3):
+            R[i, j] = Ri[i, j]
     for i in range(7):
         x[i] += e[3 + i]
     return it
@@ -409,20 +420,27 @@ def _iterated_update(
 
 @_jit
 def fill_state_into(
-    R: np.ndarray, x: np.ndarray, P: np.ndarray, lm: np.ndarray, m: np.ndarray, a: np.ndarray, out: np.ndarray
+    R: np.ndarray,
+    x: np.ndarray,
+    P: np.ndarray,
+    lm: np.ndarray,
+    m: np.ndarray,
+    a: np.ndarray,
+    out: np.ndarray,
+    ln: np.ndarray,
 ) -> None:
-    """Angles, omega, rotation covariance, biases and posterior residuals into ``out``."""
+    """Angles, omega, rotation covariance, biases and posterior residuals into ``out`` (``ln``
+    (4,): scratch)."""
     tx, ty, tz = so3.angles_of(R)
     out[O_ANG], out[O_ANG + 1], out[O_ANG + 2] = tx, ty, tz
     for i in range(3):
         out[O_OMEGA + i] = x[i]
         for j in range(3):
             out[O_COV + 3 * i + j] = P[i, j]
-    ln = np.empty(4)
     legs.lengths_into(R, m, a, ln)
     for i in range(4):
         out[O_BIAS + i] = x[3 + i]
-        out[O_POST + i] = lm[i] - ln[i] - x[3 + i] if lm[i] > 0.0 and lm[i] < math.inf else math.nan
+        out[O_POST + i] = lm[i] - ln[i] - x[3 + i] if usable(lm[i]) else math.nan
 
 
 def thresholds(false_alarm_rate: float, isolation_rate: float) -> dict[str, float]:
