@@ -331,7 +331,7 @@ class OrientationFilter:
             return self._initialise(l, out, ff.ST_REINIT)  # or the prediction, flagged
         if out[fm.O_EVENT] != 0.0:
             self._log(out)
-        out.flags.writeable = False
+        out.setflags(write=False)
         return FilterEstimate(out)
 
     def _log(self, out: np.ndarray) -> None:
@@ -356,7 +356,7 @@ class OrientationFilter:
             if started:
                 self._fill(out, l)
             out[fm.O_STATUS] = ff.ST_PREDICTED
-            out.flags.writeable = False
+            out.setflags(write=False)
             return FilterEstimate(out)
         lc = l - self._x[3:7]  # the compensated biases subtracted (zero on the other legs)
         guess = None
@@ -376,7 +376,7 @@ class OrientationFilter:
             # prediction (the kernel filled ``out`` with it) and flag the sample
             ff.note_unexplained(s)
             out[fm.O_FAULT], out[fm.O_FLEG] = s[fm.T_FAULT], s[fm.T_LEG]
-            out.flags.writeable = False
+            out.setflags(write=False)
             return FilterEstimate(out)
         C = np.asarray(fit.covariance)
         self._R[:] = fit.rotation
@@ -394,7 +394,7 @@ class OrientationFilter:
         out[fm.O_USED : fm.O_USED + 4] = 1.0
         out[fm.O_IT] = fit.iterations
         out[fm.O_STATUS] = status
-        out.flags.writeable = False
+        out.setflags(write=False)
         return FilterEstimate(out)
 
     def _fill(self, out: np.ndarray, l: np.ndarray) -> None:

@@ -334,7 +334,7 @@ def step_into(
     elif n == 3 and nis > par[P_T_ALARM3]:
         code = GROSS_OUTLIER if nis > GROSS * par[P_T_ALARM3] else UNEXPLAINED
     used = code != PREDICTED and code != JUMP and code != GROSS_OUTLIER
-    out[O_IT] = _iterated_update(lm, R, x, P, idx, n, par, m, a, ws[W_UPD:W_FILL]) if used else 0
+    out[O_IT] = _iterated_update(lm, R, x, P, idx, n, par, m, a, y, J, PH, S, ws[W_UPD:W_FILL]) if used else 0
     for i in range(4):
         out[O_USED + i] = 0.0
     if used:
@@ -355,13 +355,18 @@ def _iterated_update(
     par: np.ndarray,
     m: np.ndarray,
     a: np.ndarray,
+    y: np.ndarray,
+    J: np.ndarray,
+    PH: np.ndarray,
+    S: np.ndarray,
     ws: np.ndarray,
 ) -> int:
     """Iterated EKF update on the legs ``idx[:n]`` (3 or 4), in place; returns the iterations.
-    ``ws``: scratch, 39 rows."""
+    ``y``, ``J``, ``PH``, ``S``: the innovation model at the prediction (:func:`_innovation_model`,
+    the first linearisation; overwritten by the next ones). ``ws``: scratch, 39 rows."""
     R0, Ri, e, e_new = ws[0:3, 0:3], ws[0:3, 3:6], ws[3], ws[4]
-    K, PH, y, bi, ln, v = ws[5:15, 0:4], ws[15:25, 0:4], ws[25, 0:4], ws[25, 4:8], ws[26, 0:4], ws[26, 4:8]
-    J, S, Ss, L = ws[27:31, 0:3], ws[31:35, 0:4], ws[35:39, 0:4], ws[35:39, 4:8]
+    K, bi, ln, v = ws[5:15, 0:4], ws[25, 0:4], ws[26, 0:4], ws[26, 4:8]
+    Ss, L = ws[35:39, 0:4], ws[35:39, 4:8]
     for i in range(3):
         for j in range(3):
             R0[i, j] = Ri[i, j] = R[i, j]
@@ -371,9 +376,10 @@ def _iterated_update(
     it = 0
     while it < max_it:
         it += 1
-        for i in range(4):
-            bi[i] = x[3 + i] + e[6 + i]
-        _innovation_model(Ri, bi, lm, m, a, P, par, y, J, PH, S, ln)
+        if it > 1:  # re-linearise at the current iterate
+            for i in range(4):
+                bi[i] = x[3 + i] + e[6 + i]
+            _innovation_model(Ri, bi, lm, m, a, P, par, y, J, PH, S, ln)
         for p in range(n):
             i = idx[p]
             for q in range(n):
