@@ -324,12 +324,12 @@ class OrientationFilter:
         l = fixed_shape(lengths, 4, "lengths", "m")
         u, has_u = (self._no_u, False) if omega is None else (fixed_shape(omega, 3, "omega", "rad/s"), True)
         out = np.empty(fm.OUT_LEN)
-        if self._s[fm.S_STARTED] == 0.0:
-            return self._initialise(l, out, ff.ST_INIT)
-        code = ff.filter_step(l, u, has_u, self._s, self._iso, self._par, out)
-        if code == fm.JUMP:
-            return self._initialise(l, out, ff.ST_REINIT)  # or the prediction, flagged
-        if out[fm.O_EVENT] != 0.0:
+        todo = ff.filter_step(l, u, has_u, self._s, self._iso, self._par, out)
+        if todo != ff.DONE:
+            if todo == ff.TODO_INIT:
+                return self._initialise(l, out, ff.ST_INIT)
+            if todo == ff.TODO_JUMP:
+                return self._initialise(l, out, ff.ST_REINIT)  # or the prediction, flagged
             self._log(out)
         out.setflags(write=False)
         return FilterEstimate(out)

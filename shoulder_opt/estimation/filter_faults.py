@@ -44,7 +44,18 @@ from shoulder_opt.kinematics import legs
 from shoulder_opt.kinematics.least_squares import inverse_sym3_into
 from shoulder_opt.status import StatusEnum
 
-__all__ = ["EVENTS", "FilterStatus", "SensorFaultClass", "filter_step", "note_unexplained", "track_into"]
+__all__ = [
+    "DONE",
+    "EVENTS",
+    "TODO_EVENT",
+    "TODO_INIT",
+    "TODO_JUMP",
+    "FilterStatus",
+    "SensorFaultClass",
+    "filter_step",
+    "note_unexplained",
+    "track_into",
+]
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
@@ -103,6 +114,9 @@ F_NONE, F_BIAS, F_DRIFT, F_STUCK, F_SPIKES, F_DROPOUT = -1, 0, 1, 2, 3, 4
 #: events of the tracker's history (``OrientationFilter.history``), by code (0: none)
 EVENTS = ("", "suspect", "spike_cleared", "classified", "spikes", "readmitted", "window_isolated")
 EV_SUSPECT, EV_CLEARED, EV_CLASSIFIED, EV_SPIKES, EV_READMITTED, EV_WINDOW = 1, 2, 3, 4, 5, 6
+#: what :func:`filter_step` leaves to the caller: nothing, the first sample (initialise from the
+#: per-sample least squares), a pose jump (re-initialise), an event to log
+DONE, TODO_INIT, TODO_JUMP, TODO_EVENT = 0, 1, 2, 3
 #: tracker phases
 _SUSPECT, _STUCK, _COMPENSATED = 1.0, 2.0, 3.0
 #: consecutive consistent samples that clear a suspect leg (a spike); a slowly growing fault at the
@@ -367,7 +381,10 @@ def filter_step(
     """One filter sample: the lengths ``lm`` (4,) [m], the command ``u`` (3,) [rad/s] when
     ``has_u`` (a non-finite entry: ignored), on the state vector ``s``, the window ``iso`` and the
     parameters ``par``: the EKF step, then (unless a pose jump, ``JUMP``: the caller
-    re-initialises) the fault tracker. Fills ``out`` (``OUT_LEN``); returns the step code."""
+    re-initialises) the fault tracker. Fills ``out`` (``OUT_LEN``); returns what is left to the
+    caller (``DONE``, ``TODO_INIT``: not started, nothing computed; ``TODO_JUMP``; ``TODO_EVENT``)."""
+    if s[fm.S_STARTED] == 0.0:
+        return TODO_INIT
     for i in range(4):
         s[fm.S_L + i] = lm[i]
     m, a = par[fm.P_M : fm.P_M + 12].reshape(4, 3), par[fm.P_A : fm.P_A + 12].reshape(4, 3)
@@ -382,9 +399,9 @@ def filter_step(
     out[fm.O_SAMPLE] = s[fm.T_SAMPLE] + 1.0
     if code == fm.JUMP:
         out[fm.O_STATUS], out[fm.O_FAULT], out[fm.O_FLEG] = ST_DETECTED, s[fm.T_FAULT], s[fm.T_LEG]
-        return code
+        return TODO_JUMP
     status, fault, leg = track_into(s, iso, par, out, code)
     out[fm.O_STATUS], out[fm.O_FAULT], out[fm.O_FLEG] = status, fault, leg
     for i in range(4):
         s[fm.S_PREV + i] = lm[i]
-    return code
+    return DONE if out[fm.O_EVENT] == 0.0 else TODO_EVENT
