@@ -186,6 +186,15 @@ def main() -> None:
         got = f"{r['max_after_deg']:.3f} deg, leg {r['isolated_leg']}"
         rows.append((f"{kind}: max error after onset", "<= 0.5 deg", got,
                      r["max_after_deg"] <= 0.5 and r["isolated_leg"] == 2))  # fmt: skip
+    # 3b. slow drifts, 1 mm/s on each leg (100 Hz, moving, 3 s)
+    for leg in range(4):
+        r = open_loop(100, 3.0, SensorFault("drift", leg, 1e-3, 1.0))
+        data[f"drift_1mm_s_leg_{leg + 1}"] = {"leg": r["isolated_leg"], "delay_samples": r["delay_samples"],
+                                              "max_after_deg": r["max_after_deg"]}  # fmt: skip
+        named = "none" if r["isolated_leg"] is None else r["isolated_leg"] + 1
+        got = f"{r['max_after_deg']:.3f} deg, leg {named} (of 1..4) after {r['delay_samples']} samples"
+        rows.append((f"drift 1 mm/s on leg {leg + 1}: max error after onset", "<= 0.5 deg", got,
+                     r["max_after_deg"] <= 0.5 and r["isolated_leg"] == leg))  # fmt: skip
     # 4. false isolations over 10 000 fault-free samples (100 Hz, 100 s of figure-eight)
     n = 2000 if args.quick else 10000
     r = open_loop(100, n / 100.0, seed=7)

@@ -16,6 +16,7 @@ from shoulder_opt.cli import main
 from shoulder_opt.errors import InputError, ShoulderOptError
 from shoulder_opt.estimation import (
     FILTER_PRESETS,
+    FaultIsolator,
     FilterStatus,
     OrientationFilter,
     SensorFaultClass,
@@ -177,6 +178,38 @@ def test_drift_is_tracked_as_a_drift(filt):
     drift_now = 2e-3 * (r["t"][-1] - 1.0)
     assert abs(r["out"][-1].bias - drift_now) < 0.3e-3
     assert np.max(r["err"][k0:]) < math.radians(0.5)
+
+
+@pytest.mark.parametrize("leg", range(4))
+def test_slow_drift_is_isolated_before_it_drags_the_pose(filt, leg):
+    """1 mm/s on any leg (below the per-sample test for the first ~0.5 s): attributed to that leg
+    and the error against the trajectory never above 0.5 deg."""
+    r = _run(filt, SensorFault("drift", leg, 1e-3, 1.0), duration=3.0)
+    k0 = int(np.searchsorted(r["t"], 1.0 - 1e-9))
+    named = [x for x in r["leg"][k0:] if x is not None]
+    assert named and set(named) == {leg}
+    assert r["status"][-1] in ("bias_compensated", "drift_compensated")
+    assert np.max(r["err"][k0:]) < math.radians(0.5)
+
+
+def test_window_statistics_against_a_direct_sum():
+    """The isolator's running sums (ring buffer, periodic refresh) against the GLR statistics
+    summed directly over the last ``window`` samples."""
+    iso = FaultIsolator(window=20)
+    rng = np.random.default_rng(8)
+    items = []
+    for k in range(75):
+        a = rng.uniform(0.2, 1.0, 4) * 1e4 * rng.choice([-1, 1], 4)
+        b = rng.normal(0.0, 1.0, 4) / a + (2e-4 if k > 40 else 0.0)
+        iso.push(b, a)
+        items.append((b, a))
+        win = items[-20:]
+        B, Aw = np.array([w[0] for w in win]), np.array([w[1] for w in win])
+        s0, s1, s2 = (Aw**2).sum(0), (Aw**2 * B).sum(0), (Aw**2 * B**2).sum(0)
+        ssr, bias = iso.statistics()
+        assert len(iso) == len(win)
+        np.testing.assert_allclose(ssr, np.maximum(s2 - s1**2 / s0, 0.0), rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(bias, s1 / s0, rtol=1e-9)
 
 
 def test_readmission_after_the_bias_disappears(filt):

@@ -66,6 +66,7 @@ __all__ = [
     "OrientationEstimator",
     "check_sensor_model",
     "fixed_shape",
+    "sample_sequences",
 ]
 
 METHODS = ("closed_form", "least_squares", "three_leg", "none")
@@ -301,6 +302,18 @@ def fixed_shape(value: object, width: int, name: str, unit: str) -> np.ndarray:
     return arr
 
 
+def sample_sequences(lengths: object, omega: object) -> tuple[np.ndarray, np.ndarray | None]:
+    """The samples of a ``run``: lengths (N, 4) [m] and the optional commands (N, 3) [rad/s] as
+    float64 arrays, else :class:`InputError`."""
+    L = real_array(lengths, "lengths", "(N, 4)", "m")
+    if L.ndim != 2 or L.shape[1] != 4:
+        raise InputError(f"lengths must have shape (N, 4) [m], got {L.shape}")
+    W = None if omega is None else real_array(omega, "omega", "(N, 3)", "rad/s")
+    if W is not None and W.shape != (len(L), 3):
+        raise InputError(f"omega must have shape ({len(L)}, 3) [rad/s], got {W.shape}")
+    return L, W
+
+
 def check_sensor_model(robot: object, sigma: object, weights: object, who: str) -> tuple[float, np.ndarray]:
     """``(sigma [m], weights (4,) read-only)`` of an estimator of the four lengths: ``robot`` a
     :class:`HydraulicShoulder`, ``sigma`` a positive noise level, four positive weights (the
@@ -534,10 +547,5 @@ class OrientationEstimator:
 
     def run(self, lengths: object, omega: object = None, dt: float | None = None) -> list[Estimate]:
         """:meth:`update` over a sequence of samples (N, 4) [m]; ``omega`` (N, 3) [rad/s] optional."""
-        L = real_array(lengths, "lengths", "(N, 4)", "m")
-        if L.ndim != 2 or L.shape[1] != 4:
-            raise InputError(f"lengths must have shape (N, 4) [m], got {L.shape}")
-        W = None if omega is None else real_array(omega, "omega", "(N, 3)", "rad/s")
-        if W is not None and W.shape != (len(L), 3):
-            raise InputError(f"omega must have shape ({len(L)}, 3) [rad/s], got {W.shape}")
+        L, W = sample_sequences(lengths, omega)
         return [self.update(l, None if W is None else W[k], dt) for k, l in enumerate(L)]

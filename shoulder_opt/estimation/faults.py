@@ -260,7 +260,11 @@ class FaultIsolator:
         st[I_TFIT + 1 : I_TFIT + self.window + 1] = chi2_quantile(
             1.0 - self.false_alarm_rate, np.arange(1, self.window + 1)
         )
-        self._item = np.empty(8)
+        self._item = np.zeros(8)
+        # compile (first time ever) or load the kernels now, not in the first control sample
+        isolator_push(self.state.copy(), self._item)
+        isolator_decide(self.state, True)
+        isolator_statistics_into(self.state, np.empty(4), np.empty(4))
         self.reset()
 
     def reset(self) -> None:

@@ -26,12 +26,12 @@ from typing import Any
 import numpy as np
 
 from shoulder_opt import so3
-from shoulder_opt._validation import as_finite_scalar, real_array
+from shoulder_opt._validation import as_finite_scalar
 from shoulder_opt.errors import InputError, KinematicsError
 from shoulder_opt.estimation import faults as fi
 from shoulder_opt.estimation import filter_faults as ff
 from shoulder_opt.estimation import filter_model as fm
-from shoulder_opt.estimation.estimator import check_sensor_model, fixed_shape
+from shoulder_opt.estimation.estimator import check_sensor_model, fixed_shape, sample_sequences
 from shoulder_opt.estimation.faults import FaultIsolator, check_rate
 from shoulder_opt.estimation.filter_faults import FilterStatus, SensorFaultClass
 from shoulder_opt.kinematics import HydraulicShoulder
@@ -266,6 +266,7 @@ class OrientationFilter:
         self.update(l, np.zeros(3))
         self.update(l + np.array([0.01, 0.0, 0.0, 0.0]))
         self.update(np.array([math.nan, l[1], l[2], l[3]]))
+        ff.note_unexplained(self._s)  # the re-initialisation's path when the lengths disagree
         self.reset()
 
     # ----------------------------------------------------------------- state
@@ -403,10 +404,5 @@ class OrientationFilter:
 
     def run(self, lengths: object, omega: object = None) -> list[FilterEstimate]:
         """:meth:`update` over samples (N, 4) [m]; ``omega`` (N, 3) [rad/s] optional."""
-        L = real_array(lengths, "lengths", "(N, 4)", "m")
-        if L.ndim != 2 or L.shape[1] != 4:
-            raise InputError(f"lengths must have shape (N, 4) [m], got {L.shape}")
-        W = None if omega is None else real_array(omega, "omega", "(N, 3)", "rad/s")
-        if W is not None and W.shape != (len(L), 3):
-            raise InputError(f"omega must have shape ({len(L)}, 3) [rad/s], got {W.shape}")
+        L, W = sample_sequences(lengths, omega)
         return [self.update(l, None if W is None else W[k]) for k, l in enumerate(L)]
