@@ -2,8 +2,10 @@
 model), fault classes on seeded runs (truth from the trajectory), onset isolation at standstill,
 dropout against an independent three-leg solve (scipy), readmission, bad parameters, CLI --json."""
 
+import copy
 import json
 import math
+import pickle
 
 import numpy as np
 import pytest
@@ -247,6 +249,22 @@ def test_sensor_fault_scenario_uses_the_filter(tmp_path):
     assert res.innovations is not None and np.nanmax(np.abs(res.innovations[:, 1])) > 4e-3  # the 5 mm onset
     paths = plot_result(res, tmp_path)
     assert tmp_path / "estimator.png" in paths and (tmp_path / "estimator.png").stat().st_size > 0
+
+
+def test_copies_and_pickles_are_independent_filters(filt):
+    """A deep copy and an unpickled filter continue exactly as the original on the same samples,
+    and running them leaves the original untouched."""
+    r = _run(filt, SensorFault("bias", 1, 5e-3, 0.3), duration=0.5)  # a compensated bias in the state
+    L = r["L"][-1] + np.random.default_rng(6).standard_normal((30, 4)) * SIGMA
+    twins = [copy.deepcopy(filt), pickle.loads(pickle.dumps(filt))]
+    before = filt.state_covariance
+    outs = [[t.update(l, np.zeros(3)) for l in L] for t in twins]
+    np.testing.assert_array_equal(filt.state_covariance, before)  # the copies share nothing with it
+    ref = [filt.update(l, np.zeros(3)) for l in L]
+    for out in outs:
+        for a, b in zip(ref, out, strict=True):
+            np.testing.assert_array_equal(a.data, b.data)
+    assert filt.faulty_leg == 1 and all(t.faulty_leg == 1 for t in twins)
 
 
 # ----------------------------------------------------------------------------------- dropout

@@ -248,15 +248,31 @@ class OrientationFilter:
         par[fm.P_A : fm.P_A + 12] = robot.base_points.ravel()
         par.flags.writeable = False
         self._par = par
-        self._iso = np.zeros(fi.isolator_size(10)) if self.isolator is None else self.isolator.state
-        s = self._s = np.zeros(fm.state_size(self.confirm_samples))
-        # views of the state vector (the kernel updates them in place)
-        self._R = s[fm.S_R : fm.S_R + 9].reshape(3, 3)
-        self._x = s[fm.S_X : fm.S_X + 7]
-        self._P = s[fm.S_P : fm.S_P + fm.NX * fm.NX].reshape(fm.NX, fm.NX)
+        self._s = np.zeros(fm.state_size(self.confirm_samples))
+        self._bind_views()
         self._no_u = np.zeros(3)
         self.reset()
         self._warm_up()
+
+    def _bind_views(self) -> None:
+        """The views of the state vector the Python side reads and writes (the kernel updates the
+        vector in place), and the window's state."""
+        s = self._s
+        self._R = s[fm.S_R : fm.S_R + 9].reshape(3, 3)
+        self._x = s[fm.S_X : fm.S_X + 7]
+        self._P = s[fm.S_P : fm.S_P + fm.NX * fm.NX].reshape(fm.NX, fm.NX)
+        self._iso = np.zeros(fi.isolator_size(10)) if self.isolator is None else self.isolator.state
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Copies and pickles carry the state vector, not its views (rebound on the other side)."""
+        state = self.__dict__.copy()
+        for view in ("_R", "_x", "_P", "_iso"):
+            del state[view]
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._bind_views()
 
     def _warm_up(self) -> None:
         """Compile (first time ever) or load the kernels now, not in the first control sample."""
@@ -350,9 +366,15 @@ class OrientationFilter:
         (``fault_detected``)."""
         robot, s = self.robot, self._s
         started = s[fm.S_STARTED] == 1.0
-        out[fm.O_EVENT], out[fm.O_FAULT], out[fm.O_FLEG] = 0.0, ff.F_NONE, -1.0
+        if status == ff.ST_INIT:  # nothing computed yet (a jump: the kernel filled the prediction)
+            out[:] = math.nan
+            out[fm.O_LEG], out[fm.O_IT] = -1.0, 0.0
+            out[fm.O_EVENT], out[fm.O_EV_LEG], out[fm.O_EV_FAULT] = 0.0, -1.0, ff.F_NONE
+            out[fm.O_SAMPLE] = s[fm.T_SAMPLE]
+        out[fm.O_FAULT], out[fm.O_FLEG] = ff.F_NONE, -1.0
         if not (np.all(np.isfinite(l)) and np.all(l > 0.0)):
             out[: fm.O_STATUS] = math.nan
+            out[fm.O_LEG], out[fm.O_IT] = -1.0, 0.0
             out[fm.O_USED : fm.O_USED + 4] = 0.0
             if started:
                 self._fill(out, l)

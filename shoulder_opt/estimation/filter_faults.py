@@ -395,7 +395,7 @@ def filter_step(
     code = fm.step_into(
         lm, u, has_u, R, x, P, s[fm.S_EXCL : fm.S_EXCL + 4], s[fm.S_QB : fm.S_QB + 4], par, m, a, out, ws
     )
-    out[fm.O_EVENT] = 0.0
+    out[fm.O_EVENT], out[fm.O_EV_LEG], out[fm.O_EV_FAULT] = 0.0, -1.0, F_NONE
     out[fm.O_SAMPLE] = s[fm.T_SAMPLE] + 1.0
     if code == fm.JUMP:
         out[fm.O_STATUS], out[fm.O_FAULT], out[fm.O_FLEG] = ST_DETECTED, s[fm.T_FAULT], s[fm.T_LEG]
