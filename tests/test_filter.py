@@ -182,15 +182,26 @@ def test_drift_is_tracked_as_a_drift(filt):
     assert np.max(r["err"][k0:]) < math.radians(0.5)
 
 
+@pytest.mark.parametrize("onset", [0.5, 1.0, 1.5])
 @pytest.mark.parametrize("leg", range(4))
-def test_slow_drift_is_isolated_before_it_drags_the_pose(filt, leg):
-    """1 mm/s on any leg (below the per-sample test for the first ~0.5 s): attributed to that leg
-    and the error against the trajectory never above 0.5 deg."""
-    r = _run(filt, SensorFault("drift", leg, 1e-3, 1.0), duration=3.0)
-    k0 = int(np.searchsorted(r["t"], 1.0 - 1e-9))
+def test_slow_drift_is_isolated_before_it_drags_the_pose(filt, leg, onset):
+    """1 mm/s on any leg, starting anywhere on the first half of the figure-eight (below the
+    per-sample test for the first ~0.5 s): attributed to that leg and the error against the
+    trajectory never above 0.5 deg."""
+    r = _run(filt, SensorFault("drift", leg, 1e-3, onset), duration=onset + 2.0)
+    k0 = int(np.searchsorted(r["t"], onset - 1e-9))
     named = [x for x in r["leg"][k0:] if x is not None]
     assert named and set(named) == {leg}
     assert r["status"][-1] in ("bias_compensated", "drift_compensated")
+    assert np.max(r["err"][k0:]) < math.radians(0.5)
+
+
+def test_slow_drift_at_1khz_with_its_preset():
+    f = OrientationFilter(ROBOT, sigma=SIGMA, **FILTER_PRESETS[1000])
+    r = _run(f, SensorFault("drift", 1, 1e-3, 0.5), duration=2.0)
+    k0 = int(np.searchsorted(r["t"], 0.5 - 1e-9))
+    named = [x for x in r["leg"][k0:] if x is not None]
+    assert named and set(named) == {1}
     assert np.max(r["err"][k0:]) < math.radians(0.5)
 
 

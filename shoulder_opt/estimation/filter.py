@@ -139,8 +139,8 @@ class FilterEstimate:
 
 #: parameter presets by sample rate [Hz] (keyword arguments of :class:`OrientationFilter`)
 FILTER_PRESETS: dict[int, dict[str, Any]] = {
-    100: {"dt": 0.01, "accel_sigma": 3.0, "command_sigma": 0.005, "confirm_samples": 3, "readmit_samples": 10},
-    1000: {"dt": 0.001, "accel_sigma": 3.0, "command_sigma": 0.005, "confirm_samples": 5, "readmit_samples": 50},
+    100: {"dt": 0.01, "accel_sigma": 3.0, "command_sigma": 0.003, "confirm_samples": 3, "readmit_samples": 10},
+    1000: {"dt": 0.001, "accel_sigma": 3.0, "command_sigma": 0.003, "confirm_samples": 5, "readmit_samples": 50},
 }
 
 
@@ -168,7 +168,7 @@ class OrientationFilter:
         accel_sigma: white angular-acceleration density of the motion model [rad/s^2/sqrt(Hz)]
             (the constant-velocity random walk). Default 3.
         command_sigma: std of the commanded angular velocity as a measure of the true one [rad/s]
-            (used when ``update`` gets ``omega``). Default 0.005.
+            (used when ``update`` gets ``omega``). Default 0.003.
         bias_sigma: random-walk density of a compensated bias [m/sqrt(s)]. Default 1e-5.
         drift_sigma: the same once the bias is classified as a drift [m/sqrt(s)]. Default 1e-3.
         initial_omega_sigma: std of the angular velocity at (re)initialisation [rad/s]. Default 1.
@@ -199,7 +199,7 @@ class OrientationFilter:
         dt: float = 0.01,
         weights: object = None,
         accel_sigma: float = 3.0,
-        command_sigma: float = 0.005,
+        command_sigma: float = 0.003,
         bias_sigma: float = 1e-5,
         drift_sigma: float = 1e-3,
         initial_omega_sigma: float = 1.0,
