@@ -2,8 +2,10 @@
 model), fault classes on seeded runs (truth from the trajectory), onset isolation at standstill,
 dropout against an independent three-leg solve (scipy), readmission, bad parameters, CLI --json."""
 
+import copy
 import json
 import math
+import pickle
 
 import numpy as np
 import pytest
@@ -16,6 +18,7 @@ from shoulder_opt.cli import main
 from shoulder_opt.errors import InputError, ShoulderOptError
 from shoulder_opt.estimation import (
     FILTER_PRESETS,
+    FaultIsolator,
     FilterStatus,
     OrientationFilter,
     SensorFaultClass,
@@ -179,6 +182,49 @@ def test_drift_is_tracked_as_a_drift(filt):
     assert np.max(r["err"][k0:]) < math.radians(0.5)
 
 
+@pytest.mark.parametrize("onset", [0.5, 1.0, 1.5])
+@pytest.mark.parametrize("leg", range(4))
+def test_slow_drift_is_isolated_before_it_drags_the_pose(filt, leg, onset):
+    """1 mm/s on any leg, starting anywhere on the first half of the figure-eight (below the
+    per-sample test for the first ~0.5 s): attributed to that leg and the error against the
+    trajectory never above 0.5 deg."""
+    r = _run(filt, SensorFault("drift", leg, 1e-3, onset), duration=onset + 2.0)
+    k0 = int(np.searchsorted(r["t"], onset - 1e-9))
+    named = [x for x in r["leg"][k0:] if x is not None]
+    assert named and set(named) == {leg}
+    assert r["status"][-1] in ("bias_compensated", "drift_compensated")
+    assert np.max(r["err"][k0:]) < math.radians(0.5)
+
+
+def test_slow_drift_at_1khz_with_its_preset():
+    f = OrientationFilter(ROBOT, sigma=SIGMA, **FILTER_PRESETS[1000])
+    r = _run(f, SensorFault("drift", 1, 1e-3, 0.5), duration=2.0)
+    k0 = int(np.searchsorted(r["t"], 0.5 - 1e-9))
+    named = [x for x in r["leg"][k0:] if x is not None]
+    assert named and set(named) == {1}
+    assert np.max(r["err"][k0:]) < math.radians(0.5)
+
+
+def test_window_statistics_against_a_direct_sum():
+    """The isolator's running sums (ring buffer, periodic refresh) against the GLR statistics
+    summed directly over the last ``window`` samples."""
+    iso = FaultIsolator(window=20)
+    rng = np.random.default_rng(8)
+    items = []
+    for k in range(75):
+        a = rng.uniform(0.2, 1.0, 4) * 1e4 * rng.choice([-1, 1], 4)
+        b = rng.normal(0.0, 1.0, 4) / a + (2e-4 if k > 40 else 0.0)
+        iso.push(b, a)
+        items.append((b, a))
+        win = items[-20:]
+        B, Aw = np.array([w[0] for w in win]), np.array([w[1] for w in win])
+        s0, s1, s2 = (Aw**2).sum(0), (Aw**2 * B).sum(0), (Aw**2 * B**2).sum(0)
+        ssr, bias = iso.statistics()
+        assert len(iso) == len(win)
+        np.testing.assert_allclose(ssr, np.maximum(s2 - s1**2 / s0, 0.0), rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(bias, s1 / s0, rtol=1e-9)
+
+
 def test_readmission_after_the_bias_disappears(filt):
     r = _run(filt, SensorFault("bias", 3, 5e-3, 1.0, duration=0.5))
     k1 = int(np.searchsorted(r["t"], 1.5 - 1e-9))
@@ -214,6 +260,22 @@ def test_sensor_fault_scenario_uses_the_filter(tmp_path):
     assert res.innovations is not None and np.nanmax(np.abs(res.innovations[:, 1])) > 4e-3  # the 5 mm onset
     paths = plot_result(res, tmp_path)
     assert tmp_path / "estimator.png" in paths and (tmp_path / "estimator.png").stat().st_size > 0
+
+
+def test_copies_and_pickles_are_independent_filters(filt):
+    """A deep copy and an unpickled filter continue exactly as the original on the same samples,
+    and running them leaves the original untouched."""
+    r = _run(filt, SensorFault("bias", 1, 5e-3, 0.3), duration=0.5)  # a compensated bias in the state
+    L = r["L"][-1] + np.random.default_rng(6).standard_normal((30, 4)) * SIGMA
+    twins = [copy.deepcopy(filt), pickle.loads(pickle.dumps(filt))]
+    before = filt.state_covariance
+    outs = [[t.update(l, np.zeros(3)) for l in L] for t in twins]
+    np.testing.assert_array_equal(filt.state_covariance, before)  # the copies share nothing with it
+    ref = [filt.update(l, np.zeros(3)) for l in L]
+    for out in outs:
+        for a, b in zip(ref, out, strict=True):
+            np.testing.assert_array_equal(a.data, b.data)
+    assert filt.faulty_leg == 1 and all(t.faulty_leg == 1 for t in twins)
 
 
 # ----------------------------------------------------------------------------------- dropout
