@@ -202,7 +202,7 @@ def test_misbehaving_backends_are_recorded_and_the_run_goes_on(tmp_path):
 
 # ----------------------------------------------------------------------------- speed benchmarks
 def test_speed_sets_are_the_cli_names_and_write_where_out_says(tmp_path, monkeypatch, capsys):
-    assert set(SPEED_SETS) == {"kinematics", "fk", "allocation-speed", "loop", "qp-layer"}
+    assert set(SPEED_SETS) == {"kinematics", "fk", "allocation-speed", "loop", "qp-layer", "estimation"}
     calls = []
 
     def fake(out_dir, quick):

@@ -49,6 +49,7 @@ from shoulder_opt.estimation import OrientationEstimator
 from shoulder_opt.geometry import ShoulderGeometry
 from shoulder_opt.mpc import TrackingMPC, TrackingProblem
 from shoulder_opt.qp import QuadraticProgram, available_solvers, make_solver, solve
+from shoulder_opt.qp.registry import DEFAULT_TIME_LIMIT
 from shoulder_opt.trajectories import FigureEightTrajectory, MinimumJerkTrajectory, SampledTrajectory
 
 pytestmark = pytest.mark.fuzz
@@ -67,8 +68,9 @@ SHARE = {
     "misc": 0.06,
     "cli": 0.02,
 }
-#: time bound of one call [s] (generous: the machine is shared; a hang is orders above these)
-BOUND = {"fast": 1.0, "qp": 10.0, "mpc": 5.0, "cli": 30.0}
+#: time bound of one call [s] (generous: the machine is shared; a hang is orders above these); a QP
+#: solve: the layer's default time limit, plus set-up and the layer's checks
+BOUND = {"fast": 1.0, "qp": DEFAULT_TIME_LIMIT + 2.0, "mpc": 5.0, "cli": 30.0}
 ROBOT = HydraulicShoulder()
 LIMIT = ROBOT.geometry.workspace_limit
 #: every installed backend but ProxQP dense, which can enter a solve that does not return on a small

@@ -4,7 +4,7 @@ QP solver sets (generated from the library, seeded, saved in the versioned probl
 run over every installed backend, cold and warm): ``allocation``, ``mpc``, ``diffik``, and the
 external yardstick ``maros`` (shared Maros-Meszaros subset, cold). Speed benchmarks (the library
 against external peers, ratios measured in the same run; modules of ``shoulder_opt.bench.speed``):
-``kinematics``, ``fk``, ``allocation-speed``, ``loop``, ``qp-layer``. ``all`` runs everything, one
+``kinematics``, ``fk``, ``allocation-speed``, ``loop``, ``qp-layer``, ``estimation``. ``all`` runs everything, one
 benchmark after the other (never in parallel). Every set writes into ``--out``; ``--quick`` runs
 write ``<name>_quick.*`` files.
 """

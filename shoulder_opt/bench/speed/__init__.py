@@ -10,6 +10,7 @@ from pathlib import Path
 from shoulder_opt.bench.speed import (
     allocation,
     control_loop,
+    estimation,
     forward_kinematics,
     kinematics,
     qp_layer,
@@ -23,6 +24,7 @@ SPEED_SETS: dict[str, Callable[[Path, bool], SpeedReport]] = {
     "allocation-speed": allocation.run,
     "loop": control_loop.run,
     "qp-layer": qp_layer.run,
+    "estimation": estimation.run,
 }
 
 __all__ = ["SPEED_SETS", "SpeedReport"]

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from shoulder_opt import so3
-from shoulder_opt.bench.env import default_out_dir, machine_info
+from shoulder_opt.bench.env import default_out_dir
 from shoulder_opt.bench.speed.timing import SpeedReport, us, write_benchmark_report
 from shoulder_opt.estimation import FILTER_PRESETS, OrientationEstimator, OrientationFilter
 from shoulder_opt.kinematics import HydraulicShoulder
@@ -86,7 +86,7 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
     robot.warm_up()
     rounds = 2 if quick else 5
     n = 500 if quick else 2000
-    data: dict[str, Any] = {"info": (info := machine_info()), "rounds": rounds, "samples": n, "noise_m": NOISE}
+    data: dict[str, Any] = {"rounds": rounds, "samples": n, "noise_m": NOISE}
     ratios: dict[str, float] = {}
     rows = []
     for rate in RATES:
@@ -121,7 +121,7 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
         f"Regenerate: `python -m shoulder_opt.bench.speed.estimation{' --quick' if quick else ''}`.",
     ]
     print("\n".join(body))
-    return write_benchmark_report(out_dir, NAME, quick, "Estimation speed benchmark", info, body, data, ratios)
+    return write_benchmark_report(out_dir, NAME, quick, "Estimation speed benchmark", body, data, ratios)
 
 
 def main(argv: list[str] | None = None) -> int:
