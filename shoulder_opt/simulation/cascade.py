@@ -76,6 +76,8 @@ class CascadeGains:
         force_bandwidth: ``w_f`` of the per-leg force loops [rad/s].
         force_integral: ``w_i`` of their integral action [rad/s] (PI: ``w_f / G (e + w_i int e)``).
         observer_bandwidth: ``w_o`` of the pose observer [rad/s] (damping 0.8).
+        disturbance_bandwidth: ``w_d`` of its disturbance state [rad/s]: the angular acceleration
+            the measured forces do not explain (a lock's reaction, a biased sensor, friction).
         preload: allocator preload set-point [N] (every working leg pushes at least this).
         momentum_bandwidth: ``k_o`` of the momentum residual [1/s].
         torque_threshold: momentum residual that flags a locked leg / sensor bias [N m].
@@ -83,9 +85,12 @@ class CascadeGains:
             below 15 % of supply pressure).
         leak_threshold: continuity residual that flags a leaking cylinder [m^3/s].
         confirm_time: a residual must stay above its threshold this long [s].
-        stuck_window: window [s] over which a leg whose row fits the torque residual is checked for
-            motion: it is locked if the plan moved it more than ``stuck_motion`` [m] and it moved
-            less than a third of that; a sensor bias if it moved with the plan (or the plan did not move it).
+        stuck_window: a leg whose row fits the torque residual is locked when, at least this long [s]
+            after the onset, the plan moved it more than ``stuck_motion`` [m] and it moved (the
+            motion its chamber pressures imply) less than a third of that.
+        stuck_motion: see ``stuck_window`` [m].
+        bias_window: the residual along the leg's row has lasted this long [s] and the leg moved
+            with the plan (or the plan did not move it): a biased pressure sensor.
         feedforward: leg rate of the flow feed-forward ``Q = A ldot``: ``"measured"`` (``J omega``
             of the observer, the default) or ``"planned"`` (``J omega_d``).
         continuity: the allocator's weight on ``|f - f_prev|^2`` [1] (>= 0; smooths active-set switches).
@@ -98,14 +103,16 @@ class CascadeGains:
     force_bandwidth: float = 300.0
     force_integral: float = 30.0
     observer_bandwidth: float = 100.0
+    disturbance_bandwidth: float = 10.0
     preload: float = 200.0
     momentum_bandwidth: float = 100.0
     torque_threshold: float = 4.0
     force_threshold: float = 120.0
     leak_threshold: float = 1.5e-5
     confirm_time: float = 0.005
-    stuck_window: float = 0.008
-    stuck_motion: float = 0.5e-3
+    stuck_window: float = 0.003
+    stuck_motion: float = 0.2e-3
+    bias_window: float = 0.008
     feedforward: str = "measured"
     continuity: float = 0.0
     replan_distance: float = 0.035
@@ -119,6 +126,7 @@ class CascadeGains:
             "force_bandwidth": "rad/s",
             "force_integral": "rad/s",
             "observer_bandwidth": "rad/s",
+            "disturbance_bandwidth": "rad/s",
             "preload": "N",
             "momentum_bandwidth": "1/s",
             "torque_threshold": "N m",
@@ -127,6 +135,7 @@ class CascadeGains:
             "confirm_time": "s",
             "stuck_window": "s",
             "stuck_motion": "m",
+            "bias_window": "s",
             "replan_distance": "rad",
         }
         for name, unit in units.items():
@@ -232,22 +241,29 @@ class _Legs:
 
 
 class _Observer:
-    """Pose (R, omega) from the measured lengths: Gauss-Newton + second-order SO(3) observer."""
+    """Pose (R, omega) and an unexplained angular acceleration ``d`` from the measured lengths:
+    Gauss-Newton + a third-order (extended-state) SO(3) observer."""
 
-    def __init__(self, robot: HydraulicShoulder, angles: np.ndarray, dt: float, bandwidth: float) -> None:
+    def __init__(
+        self, robot: HydraulicShoulder, angles: np.ndarray, dt: float, bandwidth: float, disturbance: float
+    ) -> None:
         self.m = np.ascontiguousarray(robot.moving_points, dtype=np.float64)
         self.a = np.ascontiguousarray(robot.base_points, dtype=np.float64)
         self.R = so3.rotation_from_angles(angles)
         self.omega = np.zeros(3)
+        self.disturbance = np.zeros(3)
         self.dt = dt
-        self.l1, self.l2 = 2 * 0.8 * bandwidth * dt, bandwidth**2 * dt
+        # characteristic polynomial (s^2 + 2 zeta w s + w^2)(s + w_d), zeta = 0.8
+        w, wd, z = bandwidth, disturbance, 0.8
+        self.l1, self.l2, self.l3 = (2 * z * w + wd) * dt, (w**2 + 2 * z * w * wd) * dt, w**2 * wd * dt
         self.J = np.empty((4, 3))
         self.lengths = np.empty(4)
+        self.null = np.empty(4)  # unit null vector of J (J^T n = 0)
 
     def update(self, lengths: np.ndarray, alpha: np.ndarray) -> None:
         dt = self.dt
         Rp = so3.exp_batch(np.ascontiguousarray(self.omega[None] * dt))[0] @ self.R
-        wp = self.omega + alpha * dt
+        wp = self.omega + (alpha + self.disturbance) * dt
         Rm = Rp
         for _ in range(2):
             lr, J = legs.jacobian_batch(Rm[None], self.m, self.a)
@@ -257,8 +273,10 @@ class _Observer:
         e = so3.log_batch((Rm @ Rp.T)[None])[0]
         self.R = so3.exp_batch(np.ascontiguousarray(e[None] * self.l1))[0] @ Rp
         self.omega = wp + self.l2 * e
+        self.disturbance = self.disturbance + self.l3 * e
         lr, J = legs.jacobian_batch(self.R[None], self.m, self.a)
         self.J, self.lengths = J[0], lr[0]
+        self.null = legs.minors_null_batch(J)[1][0]
 
     @property
     def angles(self) -> np.ndarray:
@@ -302,7 +320,7 @@ class AllocationCascade:
         self.gains = CascadeGains() if gains is None else gains
         g = self.gains
         q0 = trajectory.angles(0.0) if angles is None else np.asarray(angles, dtype=float)
-        self.observer = _Observer(robot, q0, self.dt, g.observer_bandwidth)
+        self.observer = _Observer(robot, q0, self.dt, g.observer_bandwidth, g.disturbance_bandwidth)
         cyl = self.legs.leg.cylinder
         self._specs: dict[int | None, AllocationSpec] = {
             None: AllocationSpec(objective="preload", preload=g.preload, actuators=cyl, continuity=g.continuity),
@@ -333,7 +351,8 @@ class AllocationCascade:
         self.leak_residual = np.zeros(4)
         self.bias = np.zeros(4)
         self._count = np.zeros(3, dtype=int)
-        self._pending: list | None = None  # [leg, onset time, length at onset, planned motion since]
+        self._pending: list | None = None  # [leg, onset time, planned motion since, implied motion (2,)]
+        self._implied_rate = np.zeros((4, 2))  # piston rates the two chambers' continuity implies [m/s]
         self._plan_rate = np.zeros(4)  # planned leg rates of the last sample [m/s]
         self._prev_p: np.ndarray | None = None
         self._spool = np.zeros(4)
@@ -341,6 +360,7 @@ class AllocationCascade:
         self._f_int = np.zeros(4)
         self._int_max = 3000.0 / self.gains.force_integral  # the integral term adds at most 3 kN of error
         self.last_tau = np.zeros(3)
+        self._f_max = float(cyl.max_push_force)
 
     # ------------------------------------------------------------------ helpers
     def _measured_forces(self, p: np.ndarray, rates: np.ndarray) -> np.ndarray:
@@ -350,16 +370,34 @@ class AllocationCascade:
             f[i] -= L.friction(rates[i])
         return f
 
+    def _lock_preload(self, f3: np.ndarray, leg: int) -> np.ndarray:
+        """Working-leg forces (4,) [N] with a locked leg ``leg``: the lock takes any force along its
+        leg, so ``f3 + s n`` (``f3`` the three-leg allocation, ``J^T f3 = tau``, ``n`` the null vector
+        of ``J``: ``J^T n = 0``) gives the same motion for every ``s``. ``s`` minimises
+        ``sum_j f_j^2`` over the working legs subject to ``preload <= f_j <= f_max`` (the largest
+        lower bound when the box is empty)."""
+        n = self.observer.null
+        lo, hi = -math.inf, math.inf
+        for j in range(4):
+            if j == leg or abs(n[j]) < 1e-12:
+                continue
+            a, b = (self.gains.preload - f3[j]) / n[j], (self._f_max - f3[j]) / n[j]
+            if n[j] < 0:
+                a, b = b, a
+            lo, hi = max(lo, a), min(hi, b)
+        nw = n.copy()
+        nw[leg] = 0.0
+        s = -float(f3 @ nw) / float(nw @ nw)
+        s = lo if lo > hi else min(max(s, lo), hi)
+        return f3 + s * nw
+
     def _monitor(self, t: float, p: np.ndarray, rates: np.ndarray, lengths: np.ndarray) -> None:
         """Update the residuals; on a confirmed fault set :attr:`fault` and reconfigure."""
         g, dt, ob = self.gains, self.dt, self.observer
         Iw = ob.R @ self._inertia_body @ ob.R.T
         h = Iw @ ob.omega
         tau_g = _cross(ob.R @ self._first_moment, self._gravity)
-        f_used = self._f_meas.copy()
-        if self.fault is not None and self.fault[1] != "sensor_bias":
-            pass  # the failed leg's measured force is still what it pushes with
-        tau_known = ob.J.T @ f_used + tau_g
+        tau_known = ob.J.T @ self._f_meas + tau_g
         if self.momentum_estimate is None:
             self.momentum_estimate = h.copy()
         # generalised-momentum observer: dh/dt = tau_known + r  (world frame, about the fixed point C)
@@ -368,16 +406,21 @@ class AllocationCascade:
         a = min(1.0, dt * g.momentum_bandwidth)
         if self.forces_prev is not None:
             self.force_residual += a * ((self.forces_prev - self._f_meas) - self.force_residual)
-        # continuity residual (flow into A minus displacement minus compressibility, minus the same for B)
+        # continuity residual (flow into A minus displacement minus compressibility, minus the same
+        # for B), and the piston rate each chamber's continuity implies (valve flow minus the
+        # compressibility term, over the area): a direct measurement of a leg's motion
         if self._prev_p is not None:
             L = self.legs
+            beta = L.leg.bulk_modulus
             for i in range(4):
                 qa, qb, _, _ = valve_flows(L.row, self._spool[i], p[i, 0], p[i, 1], 0)
                 VA, VB = L.leg.volumes(lengths[i])
-                beta = L.leg.bulk_modulus
-                ra = qa - L.Ap * rates[i] - VA / beta * (p[i, 0] - self._prev_p[i, 0]) / dt
-                rb = qb + L.Aa * rates[i] - VB / beta * (p[i, 1] - self._prev_p[i, 1]) / dt
-                self.leak_residual[i] += 0.02 * (0.5 * (ra - rb) - self.leak_residual[i])
+                ca = qa - VA / beta * (p[i, 0] - self._prev_p[i, 0]) / dt
+                cb = -qb + VB / beta * (p[i, 1] - self._prev_p[i, 1]) / dt
+                self._implied_rate[i, 0], self._implied_rate[i, 1] = ca / L.Ap, cb / L.Aa
+                self.leak_residual[i] += 0.02 * (
+                    0.5 * (ca - L.Ap * rates[i] + cb - L.Aa * rates[i]) - self.leak_residual[i]
+                )
         self._prev_p = p.copy()
         if self.fault is not None or t < 0.2:  # one fault at a time; let the start transient settle
             return
@@ -394,19 +437,26 @@ class AllocationCascade:
             if self._pending is not None:
                 candidate = (self._pending[0], "pending")  # keep the leg isolated at the onset
             elif fits[i] < 0.35:
-                self._pending = [i, t, float(lengths[i]), 0.0]
+                self._pending = [i, t, 0.0, np.zeros(2)]
                 candidate = (i, "pending")
         if candidate is None:
             self._pending = None
         elif self._pending is not None:
+            # a locked leg does not move although the plan moves it; a biased sensor leaves the
+            # motion alone. The motion is the one the chamber pressures imply (from the sample
+            # after the onset: a sensor bias is a step of one chamber's reading), the chamber
+            # implying the smaller motion counts (a biased chamber's reading is off, the other not)
             i = self._pending[0]
-            self._pending[3] += float(self._plan_rate[i]) * dt
-            if t - self._pending[1] >= g.stuck_window:
-                moved, planned = abs(float(lengths[i]) - self._pending[2]), abs(self._pending[3])
-                if planned > g.stuck_motion and moved < 0.35 * planned:
-                    candidate = (i, "stuck")
-                elif planned <= g.stuck_motion or moved > 0.6 * planned:
-                    candidate = (i, "sensor_bias")
+            self._pending[2] += float(self._plan_rate[i]) * dt
+            if t > self._pending[1]:
+                self._pending[3] += self._implied_rate[i] * dt
+            planned = abs(self._pending[2])
+            moved = float(np.min(np.abs(self._pending[3])))
+            waited = t - self._pending[1]
+            if waited >= g.stuck_window and planned > g.stuck_motion and moved < 0.35 * planned:
+                candidate = (i, "stuck")
+            elif waited >= g.bias_window and (planned <= g.stuck_motion or moved > 0.6 * planned):
+                candidate = (i, "sensor_bias")
         # limp: a leg falls short of its set-point with both chambers near tank (burst / open to tank)
         low = np.max(p, axis=1) < 0.15 * self.legs.ps
         short = np.where(low, self.force_residual, -np.inf)
@@ -434,7 +484,6 @@ class AllocationCascade:
             self.fault = (i, kind)
         else:
             self.mpc.set_leg_failure(i, "stuck" if kind == "stuck" else "limp")
-            self.mpc.reset()
             self.R_d = ob.R.copy()  # re-plan from where the platform is
 
     # ------------------------------------------------------------------ step
@@ -442,19 +491,24 @@ class AllocationCascade:
         """One control sample at time ``t`` [s] from the measured lengths (4,) [m] and pressures (4, 2) [Pa]."""
         ob, g, dt = self.observer, self.gains, self.dt
         ob.update(lengths, self.alpha_ff)
+        Iw = ob.R @ self._inertia_body @ ob.R.T
+        if self.fault is not None and self.fault[1] == "stuck":
+            # the lock keeps J_i omega = 0: its impulse removes the rate of the leg in the metric of
+            # the inertia (a plastic impact), which is also how the platform moved at the lock
+            Ji = ob.J[self.fault[0]]
+            v = np.linalg.solve(Iw, Ji)
+            ob.omega = ob.omega - v * (Ji @ ob.omega) / (Ji @ v)
         angles = ob.angles
         rates = ob.J @ ob.omega
         self._f_meas = self._measured_forces(pressures, rates)
         # the acceleration the measured forces give (the observer's next prediction)
-        Iw = ob.R @ self._inertia_body @ ob.R.T
         tau_g = _cross(ob.R @ self._first_moment, self._gravity)
-        f_pred = self._f_meas.copy()
-        if self.fault is not None and self.fault[1] in ("stuck", "limp"):
-            f_pred[self.fault[0]] = 0.0  # goes into the lock / is not there
-        self.alpha_ff = np.linalg.solve(Iw, ob.J.T @ f_pred + tau_g - _cross(ob.omega, Iw @ ob.omega))
-        if self.fault is not None and self.fault[1] == "stuck":  # the lock allows only J_i alpha = 0
+        self.alpha_ff = np.linalg.solve(Iw, ob.J.T @ self._f_meas + tau_g - _cross(ob.omega, Iw @ ob.omega))
+        if self.fault is not None and self.fault[1] == "stuck":
+            # the lock adds the reaction J_i^T lam that keeps J_i alpha = 0 (constrained Euler equation)
             Ji = ob.J[self.fault[0]]
-            self.alpha_ff = self.alpha_ff - Ji * (Ji @ self.alpha_ff) / (Ji @ Ji)
+            v = np.linalg.solve(Iw, Ji)
+            self.alpha_ff = self.alpha_ff - v * (Ji @ self.alpha_ff) / (Ji @ v)
         if self.detect:
             self._monitor(t, pressures, rates, lengths)
         # MPC at its own rate, planning from the desired pose (the inner loops close the loop on
@@ -494,6 +548,8 @@ class AllocationCascade:
 
         if not np.all(np.isfinite(f_d)):
             f_d = self.forces_prev if self.forces_prev is not None else np.full(4, g.preload)
+        elif self.fault is not None and self.fault[1] == "stuck":
+            f_d = self._lock_preload(f_d, failed)
         if failed is not None:
             f_d[failed] = 0.0
         self.forces_prev = f_d
