@@ -114,3 +114,9 @@ def coerce_real_fields(obj: object, names: tuple[str, ...], error: type[Exceptio
         if not math.isfinite(value):
             raise error(f"{owner}.{name} must be finite, got {value}")
         object.__setattr__(obj, name, float(value))
+
+
+def require_type(value: object, cls: type, name: str, error: type[Exception] = InputError) -> None:
+    """Raise ``error`` naming ``name`` unless ``value`` is an instance of ``cls``."""
+    if not isinstance(value, cls):
+        raise error(f"{name} must be a {cls.__name__}, got {type(value).__name__}")

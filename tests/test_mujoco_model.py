@@ -74,7 +74,7 @@ def test_moment_arms_are_the_derivative_of_the_lengths(sim):
 def test_free_dynamics_is_eulers_equation(mount):
     """qacc from MuJoCo equals I^-1 (J^T f + tau_g - omega x I omega) of PlatformDynamics."""
     dyn = PlatformDynamics(payload=PAYLOAD, gravity=mount_gravity(mount))
-    sim = MujocoShoulder(ROBOT, dyn, MujocoOptions(stroke_stops=False))
+    sim = MujocoShoulder(ROBOT, dyn, options=MujocoOptions(stroke_stops=False))
     rng = np.random.default_rng(11)
     for q, w in zip(*random_states(10, 5), strict=True):
         sim.set_state(q, w)

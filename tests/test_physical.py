@@ -15,7 +15,7 @@ from shoulder_opt.dynamics import PlatformDynamics  # noqa: E402
 from shoulder_opt.errors import ControlError, InputError  # noqa: E402
 from shoulder_opt.hydraulics import HydraulicLeg  # noqa: E402
 from shoulder_opt.kinematics import HydraulicShoulder  # noqa: E402
-from shoulder_opt.simulation.mujoco_model import MujocoOptions, mount_gravity  # noqa: E402
+from shoulder_opt.simulation.mujoco_model import MujocoOptions, MujocoShoulder, mount_gravity  # noqa: E402
 from shoulder_opt.simulation.physical import payload_body, run_physical  # noqa: E402
 from shoulder_opt.simulation.physical_plant import ActuatorFault, PhysicalPlant  # noqa: E402
 from shoulder_opt.trajectories import FigureEightTrajectory, MinimumJerkTrajectory  # noqa: E402
@@ -35,9 +35,8 @@ def closed_valve_plant(timestep=2.5e-4, substeps=2, friction=True):
     f0 = ForceAllocator(ROBOT, AllocationSpec(objective="preload", preload=200.0)).solve(
         POSE, dyn.torque(POSE, np.zeros(3), np.zeros(3))
     )
-    p = PhysicalPlant(
-        ROBOT, dyn, leg, MujocoOptions(timestep=timestep), substeps, angles=POSE, initial_forces=f0.forces
-    )
+    body = MujocoShoulder(ROBOT, dyn, options=MujocoOptions(timestep=timestep), angles=POSE)
+    p = PhysicalPlant(body, leg, substeps, initial_forces=f0.forces)
     p.body.set_state(POSE, np.array([0.1, -0.05, 0.1]))  # oscillates on the hydraulic springs
     return p
 

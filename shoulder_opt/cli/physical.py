@@ -17,42 +17,54 @@ from shoulder_opt.simulation.mujoco_model import MOUNTS
 from shoulder_opt.simulation.physical import LEG_CONTROLS, PhysicalResult, run_physical
 from shoulder_opt.simulation.physical_plant import FAULT_KINDS, ActuatorFault
 
+#: the physical-plant options of ``track``: flag -> argparse keywords
+OPTIONS: dict[str, dict[str, Any]] = {
+    "--plant": {
+        "choices": ("kinematic", "mujoco"),
+        "default": "kinematic",
+        "help": "kinematic: leg-rate plant (default, fast); mujoco: rigid body + hydraulics (shoulder_opt[physics])",
+    },
+    "--payload": {"type": float, "default": 5.0, "metavar": "KG", "help": "mujoco: payload mass [kg] (default 5)"},
+    "--payload-height": {
+        "type": float, "default": 0.25, "metavar": "M", "help": "mujoco: payload height above C [m] (0.25)"
+    },
+    "--mount": {"choices": MOUNTS, "default": "floor", "help": "mujoco: base mounting (default floor)"},
+    "--leg-control": {
+        "choices": LEG_CONTROLS,
+        "default": "allocation",
+        "help": "mujoco: allocation cascade (default) or four independent leg-length servos",
+    },
+    "--pressure-noise": {
+        "type": float, "default": 1e4, "metavar": "PA", "help": "mujoco: pressure-sensor noise std [Pa]"
+    },
+    "--actuator-fault": {
+        "choices": FAULT_KINDS,
+        "default": None,
+        "help": "mujoco: actuator fault of --fault-leg at --fail-time (stuck, limp, leaking, sensor_bias)",
+    },
+    "--fault-leg": {
+        "type": leg_number, "default": None, "metavar": "LEG", "help": f"mujoco: leg of --actuator-fault ({LEG_HELP})"
+    },
+}  # fmt: skip
+
+#: keyword of :func:`run_physical` -> attribute of the parsed ``track`` arguments
+RUN_ARGUMENTS = {
+    "leg_control": "leg_control",
+    "payload": "payload",
+    "payload_height": "payload_height",
+    "mount": "mount",
+    "length_noise": "noise",
+    "pressure_noise": "pressure_noise",
+    "mpc_dt": "dt",
+    "horizon": "horizon",
+    "seed": "seed",
+}
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    """The physical-plant options of ``track``."""
-    p.add_argument(
-        "--plant",
-        choices=("kinematic", "mujoco"),
-        default="kinematic",
-        help="kinematic: leg-rate plant (default, fast); mujoco: rigid body + hydraulics (needs shoulder_opt[physics])",
-    )
-    p.add_argument("--payload", type=float, default=5.0, metavar="KG", help="mujoco: payload mass [kg] (default 5)")
-    p.add_argument(
-        "--payload-height", type=float, default=0.25, metavar="M", help="mujoco: payload height above C [m] (0.25)"
-    )
-    p.add_argument("--mount", choices=MOUNTS, default="floor", help="mujoco: base mounting (default floor)")
-    p.add_argument(
-        "--leg-control",
-        choices=LEG_CONTROLS,
-        default="allocation",
-        help="mujoco: allocation cascade (default) or four independent leg-length servos",
-    )
-    p.add_argument(
-        "--pressure-noise", type=float, default=1e4, metavar="PA", help="mujoco: pressure-sensor noise std [Pa]"
-    )
-    p.add_argument(
-        "--actuator-fault",
-        choices=FAULT_KINDS,
-        default=None,
-        help="mujoco: actuator fault of --fault-leg at --fail-time (stuck, limp, leaking, sensor_bias)",
-    )
-    p.add_argument(
-        "--fault-leg",
-        type=leg_number,
-        default=None,
-        metavar="LEG",
-        help=f"mujoco: leg of --actuator-fault ({LEG_HELP})",
-    )
+    """The physical-plant options of ``track`` (:data:`OPTIONS`)."""
+    for flag, keywords in OPTIONS.items():
+        p.add_argument(flag, **keywords)
     try:  # the kinematic plant's ``track`` may define the same option (same meaning): keep one
         p.add_argument(
             "--json", default=None, metavar="PATH", help="write the run's summary as JSON (legs counted from 0 there)"
@@ -68,21 +80,8 @@ def run(args: argparse.Namespace, trajectory: Any) -> int:
         if args.fault_leg is None:
             raise ControlError("--actuator-fault needs --fault-leg LEG")
         fault = ActuatorFault(library_leg(args.fault_leg), args.actuator_fault, args.fail_time)
-    res = run_physical(
-        trajectory,
-        args.duration,
-        leg_control=args.leg_control,
-        payload=args.payload,
-        payload_height=args.payload_height,
-        mount=args.mount,
-        length_noise=args.noise,
-        pressure_noise=args.pressure_noise,
-        fault=fault,
-        mpc_dt=args.dt,
-        horizon=args.horizon,
-        solver=args.solver or "osqp",
-        seed=args.seed,
-    )
+    kwargs = {key: getattr(args, name) for key, name in RUN_ARGUMENTS.items()}
+    res = run_physical(trajectory, args.duration, fault=fault, solver=args.solver or "osqp", **kwargs)
     s = res.summary()
     print(
         f"shoulder-opt track --plant mujoco: {args.trajectory}, {args.leg_control} leg control, payload "

@@ -40,7 +40,8 @@ locked or leaking leg is force-controlled to zero), the MPC gets ``set_leg_failu
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
+from typing import Any
 
 import numpy as np
 
@@ -63,6 +64,19 @@ def _positive(value: float, name: str, unit: str) -> float:
     if not (v > 0 and math.isfinite(v)):
         raise ControlError(f"{name} must be positive and finite [{unit}], got {value!r}")
     return v
+
+
+def _gain(default: float, unit: str) -> Any:
+    """A positive gain field of ``default`` in ``unit`` (checked in ``__post_init__``)."""
+    return field(default=default, metadata={"unit": unit})
+
+
+def _check_gains(gains: Any) -> None:
+    """Every :func:`_gain` field of the frozen dataclass ``gains`` positive and finite, as float."""
+    for f in fields(gains):
+        if "unit" in f.metadata:
+            value = _positive(getattr(gains, f.name), f"{type(gains).__name__}.{f.name}", f.metadata["unit"])
+            object.__setattr__(gains, f.name, value)
 
 
 @dataclass(frozen=True)
@@ -98,48 +112,29 @@ class CascadeGains:
             estimate are further apart than this [rad], ``R_d`` restarts from the estimate.
     """
 
-    attitude_bandwidth: float = 80.0
-    attitude_damping: float = 0.9
-    force_bandwidth: float = 300.0
-    force_integral: float = 30.0
-    observer_bandwidth: float = 100.0
-    disturbance_bandwidth: float = 10.0
-    preload: float = 200.0
-    momentum_bandwidth: float = 100.0
-    torque_threshold: float = 4.0
-    force_threshold: float = 120.0
-    leak_threshold: float = 1.5e-5
-    confirm_time: float = 0.005
-    stuck_window: float = 0.003
-    stuck_motion: float = 0.2e-3
-    bias_window: float = 0.008
+    attitude_bandwidth: float = _gain(80.0, "rad/s")
+    attitude_damping: float = _gain(0.9, "1")
+    force_bandwidth: float = _gain(300.0, "rad/s")
+    force_integral: float = _gain(30.0, "rad/s")
+    observer_bandwidth: float = _gain(100.0, "rad/s")
+    disturbance_bandwidth: float = _gain(10.0, "rad/s")
+    preload: float = _gain(200.0, "N")
+    momentum_bandwidth: float = _gain(100.0, "1/s")
+    torque_threshold: float = _gain(4.0, "N m")
+    force_threshold: float = _gain(120.0, "N")
+    leak_threshold: float = _gain(1.5e-5, "m^3/s")
+    confirm_time: float = _gain(0.005, "s")
+    stuck_window: float = _gain(0.003, "s")
+    stuck_motion: float = _gain(0.2e-3, "m")
+    bias_window: float = _gain(0.008, "s")
     feedforward: str = "measured"
     continuity: float = 0.0
-    replan_distance: float = 0.035
+    replan_distance: float = _gain(0.035, "rad")
 
     def __post_init__(self) -> None:
         if self.feedforward not in ("planned", "measured"):
             raise ControlError(f"CascadeGains.feedforward must be 'planned' or 'measured', got {self.feedforward!r}")
-        units = {
-            "attitude_bandwidth": "rad/s",
-            "attitude_damping": "1",
-            "force_bandwidth": "rad/s",
-            "force_integral": "rad/s",
-            "observer_bandwidth": "rad/s",
-            "disturbance_bandwidth": "rad/s",
-            "preload": "N",
-            "momentum_bandwidth": "1/s",
-            "torque_threshold": "N m",
-            "force_threshold": "N",
-            "leak_threshold": "m^3/s",
-            "confirm_time": "s",
-            "stuck_window": "s",
-            "stuck_motion": "m",
-            "bias_window": "s",
-            "replan_distance": "rad",
-        }
-        for name, unit in units.items():
-            object.__setattr__(self, name, _positive(getattr(self, name), f"CascadeGains.{name}", unit))
+        _check_gains(self)
         rho = float(self.continuity)
         if not (rho >= 0 and math.isfinite(rho)):
             raise ControlError(f"CascadeGains.continuity must be finite and >= 0 [1], got {self.continuity!r}")
@@ -155,12 +150,11 @@ class ServoGains:
         integral_gain: ``k_i`` [1/s^2].
     """
 
-    position_gain: float = 40.0
-    integral_gain: float = 200.0
+    position_gain: float = _gain(40.0, "1/s")
+    integral_gain: float = _gain(200.0, "1/s^2")
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "position_gain", _positive(self.position_gain, "ServoGains.position_gain", "1/s"))
-        object.__setattr__(self, "integral_gain", _positive(self.integral_gain, "ServoGains.integral_gain", "1/s^2"))
+        _check_gains(self)
 
 
 @dataclass(frozen=True)

@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from shoulder_opt import so3
-from shoulder_opt._validation import as_finite_scalar, as_vector
+from shoulder_opt._validation import as_finite_scalar, as_vector, require_type
 from shoulder_opt.dynamics import STANDARD_GRAVITY, PlatformDynamics
 from shoulder_opt.errors import InputError, PhysicsUnavailableError
 from shoulder_opt.kinematics import HydraulicShoulder
@@ -120,13 +120,10 @@ def shoulder_mjcf(robot: HydraulicShoulder, dynamics: PlatformDynamics, options:
     Raises:
         InputError: wrong types or a moving part without mass.
     """
-    if not isinstance(robot, HydraulicShoulder):
-        raise InputError(f"robot must be a HydraulicShoulder, got {type(robot).__name__}")
-    if not isinstance(dynamics, PlatformDynamics):
-        raise InputError(f"dynamics must be a PlatformDynamics, got {type(dynamics).__name__}")
+    require_type(robot, HydraulicShoulder, "robot")
+    require_type(dynamics, PlatformDynamics, "dynamics")
     opt = MujocoOptions() if options is None else options
-    if not isinstance(opt, MujocoOptions):
-        raise InputError(f"options must be MujocoOptions, got {type(opt).__name__}")
+    require_type(opt, MujocoOptions, "options")
     m = dynamics.mass
     if not m > 0:
         raise InputError(f"the moving part needs a positive mass for MuJoCo [kg], got {m}")

@@ -24,7 +24,7 @@ from shoulder_opt.hydraulics import HydraulicLeg
 from shoulder_opt.kinematics import HydraulicShoulder, legs
 from shoulder_opt.mpc import TrackingMPC, TrackingProblem
 from shoulder_opt.simulation.cascade import AllocationCascade, CascadeGains, IndependentServos, ServoGains
-from shoulder_opt.simulation.mujoco_model import MujocoOptions, mount_gravity
+from shoulder_opt.simulation.mujoco_model import MujocoOptions, MujocoShoulder, mount_gravity
 from shoulder_opt.simulation.physical_plant import ActuatorFault, PhysicalPlant
 from shoulder_opt.trajectories import Trajectory
 
@@ -188,18 +188,8 @@ def run_physical(
     q0 = np.asarray(trajectory.angles(0.0), dtype=float)
     hold = ForceAllocator(robot, AllocationSpec(objective="preload", preload=gains.preload, actuators=leg.cylinder))
     f0 = np.array(hold.solve(q0, dyn.torque(q0, np.zeros(3), np.zeros(3))).forces)
-    plant = PhysicalPlant(
-        robot,
-        dyn,
-        leg,
-        mujoco_options,
-        hydraulic_substeps,
-        q0,
-        initial_forces=f0,
-        length_noise=length_noise,
-        pressure_noise=pressure_noise,
-        seed=seed,
-    )
+    body = MujocoShoulder(robot, dyn, options=mujoco_options, angles=q0)
+    plant = PhysicalPlant(body, leg, hydraulic_substeps, f0, length_noise, pressure_noise, seed)
     ctl: AllocationCascade | IndependentServos
     if leg_control == "allocation":
         mpc = TrackingMPC(robot, TrackingProblem(horizon=horizon, dt=mpc_dt, actuators=leg.cylinder), solver=solver)

@@ -21,8 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from shoulder_opt._validation import as_finite_scalar
-from shoulder_opt.dynamics import PlatformDynamics
+from shoulder_opt._validation import as_finite_scalar, require_type
 from shoulder_opt.errors import InputError
 from shoulder_opt.hydraulics import (
     FAULT_LEAKING,
@@ -33,8 +32,7 @@ from shoulder_opt.hydraulics import (
     chamber_energy,
     leg_forces,
 )
-from shoulder_opt.kinematics import HydraulicShoulder
-from shoulder_opt.simulation.mujoco_model import MujocoOptions, MujocoShoulder
+from shoulder_opt.simulation.mujoco_model import MujocoShoulder
 
 __all__ = ["FAULT_KINDS", "ActuatorFault", "PhysicalPlant"]
 
@@ -68,39 +66,36 @@ class PhysicalPlant:
     """MuJoCo shoulder driven by the legs' hydraulics.
 
     Args:
-        robot, dynamics: kinematics and mass properties / gravity (with the payload).
+        body: the :class:`~shoulder_opt.simulation.mujoco_model.MujocoShoulder` (kinematics, mass
+            properties with the payload, gravity, MuJoCo options, initial pose).
         leg: :class:`~shoulder_opt.hydraulics.HydraulicLeg` (the same for the four legs).
-        options: :class:`~shoulder_opt.simulation.mujoco_model.MujocoOptions`.
         hydraulic_substeps: hydraulic sub-steps per physics step (default 2).
-        angles: initial ZYX angles (3,) [rad]; the chambers start at the pressures that hold the
-            platform still there with the given ``initial_forces`` (4,) [N] (None: null pressures).
+        initial_forces: (4,) [N]: the chambers start at the pressures that hold the platform still
+            with these forces (None: null pressures).
         length_noise [m], pressure_noise [Pa]: sensor noise standard deviations. seed: noise seed.
     """
 
     def __init__(
         self,
-        robot: HydraulicShoulder,
-        dynamics: PlatformDynamics,
+        body: MujocoShoulder,
         leg: HydraulicLeg | None = None,
-        options: MujocoOptions | None = None,
         hydraulic_substeps: int = 2,
-        angles: ArrayLike | None = None,
         initial_forces: ArrayLike | None = None,
         length_noise: float = 0.0,
         pressure_noise: float = 0.0,
         seed: int = 0,
     ) -> None:
+        require_type(body, MujocoShoulder, "body")
         self.leg = HydraulicLeg() if leg is None else leg
-        if not isinstance(self.leg, HydraulicLeg):
-            raise InputError(f"leg must be a HydraulicLeg, got {type(self.leg).__name__}")
+        require_type(self.leg, HydraulicLeg, "leg")
         if isinstance(hydraulic_substeps, bool) or not isinstance(hydraulic_substeps, int) or hydraulic_substeps < 1:
             raise InputError(f"hydraulic_substeps must be a positive integer, got {hydraulic_substeps!r}")
         self.length_noise = as_finite_scalar(length_noise, "length_noise", "m")
         self.pressure_noise = as_finite_scalar(pressure_noise, "pressure_noise", "Pa")
         if self.length_noise < 0 or self.pressure_noise < 0:
             raise InputError("length_noise and pressure_noise must be >= 0 [m, Pa]")
-        self.robot, self.dynamics = robot, dynamics
-        self.body = MujocoShoulder(robot, dynamics, options, angles)
+        self.body = body
+        self.robot, self.dynamics = body.robot, body.dynamics
         self.h = self.body.timestep
         self.substeps = hydraulic_substeps
         self.params = self.leg.parameter_table()

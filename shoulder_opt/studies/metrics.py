@@ -39,7 +39,7 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 from numpy.typing import ArrayLike
 
-from shoulder_opt._validation import as_finite_scalar, as_vector, as_vector_or_batch, read_only
+from shoulder_opt._validation import as_finite_scalar, as_vector, as_vector_or_batch, read_only, require_type
 from shoulder_opt.actuators import HydraulicCylinder
 from shoulder_opt.allocation import AllocationSpec, ForceAllocator
 from shoulder_opt.dynamics import PlatformDynamics, RigidBody
@@ -238,13 +238,10 @@ def pose_metrics(
     settings: MetricSettings | None = None,
 ) -> PoseMetrics:
     """Per-pose design measures at ``angles`` (N, 3) [rad]; see :class:`PoseMetrics`."""
-    if not isinstance(robot, HydraulicShoulder):
-        raise StudyError(f"robot must be a HydraulicShoulder, got {type(robot).__name__}")
-    if not isinstance(cylinder, HydraulicCylinder):
-        raise StudyError(f"cylinder must be a HydraulicCylinder, got {type(cylinder).__name__}")
+    require_type(robot, HydraulicShoulder, "robot", StudyError)
+    require_type(cylinder, HydraulicCylinder, "cylinder", StudyError)
     settings = MetricSettings() if settings is None else settings
-    if not isinstance(settings, MetricSettings):
-        raise StudyError(f"settings must be MetricSettings, got {type(settings).__name__}")
+    require_type(settings, MetricSettings, "settings", StudyError)
     q = np.ascontiguousarray(as_vector_or_batch(angles, 3, "angles", "rad", error=StudyError)[0])
     return _pose_metrics(robot, cylinder, q, settings)
 
