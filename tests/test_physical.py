@@ -9,6 +9,9 @@ import pytest
 
 pytest.importorskip("mujoco")
 
+from scipy.optimize import minimize  # noqa: E402
+
+from shoulder_opt import so3  # noqa: E402
 from shoulder_opt.allocation import AllocationSpec, ForceAllocator  # noqa: E402
 from shoulder_opt.cli import main  # noqa: E402
 from shoulder_opt.dynamics import PlatformDynamics  # noqa: E402
@@ -131,3 +134,60 @@ def test_cli_track_mujoco_writes_the_json_summary(tmp_path, capsys):
         assert key in s
     assert "tracking_rms_deg" in capsys.readouterr().out
     assert main(["track", "--plant", "mujoco", "--payload", "-1"]) == 2  # bad input: exit code 2
+
+
+def _reachable_bound(reference, leg, length):
+    """Smallest SO(3) distance [rad] from each reference pose to the poses with leg ``leg`` at
+    ``length`` (the best a leg locked there allows), by SLSQP on the angles (independent of the
+    controller and of the MPC's linearised constraint)."""
+    out, x = [], np.array(reference[0], dtype=float)
+    for q in reference:
+        Rr = so3.rotation_from_angles(q)
+        r = minimize(
+            lambda a, Rr=Rr: float(np.sum(so3.log(so3.rotation_from_angles(a) @ Rr.T) ** 2)),
+            x,
+            constraints=[{"type": "eq", "fun": lambda a: ROBOT.inverse_kinematics(a)[leg] - length}],
+            method="SLSQP",
+            options={"ftol": 1e-12, "maxiter": 100},
+        )
+        x = r.x
+        out.append(math.sqrt(max(r.fun, 0.0)))
+    return np.array(out)
+
+
+def test_stuck_leg_settles_on_the_reachable_motion():
+    """The issue's stuck-leg scenario (figure-eight, leg 1 locked at 1 s): detected within 50 ms,
+    the right leg; from 50 ms after the lock on, the error is within 0.5 deg of the best the
+    two remaining directions allow and below holding still at the lock pose (docs: the first
+    first 20 ms exceed both, by up to 0.8 / 0.53 deg)."""
+    traj = FigureEightTrajectory(math.radians(20.0), 4.0, workspace_limit=math.pi / 6)
+    res = run_physical(
+        traj, 1.4, payload=5.0, length_noise=1e-4, pressure_noise=1e4, fault=ActuatorFault(1, "stuck", 1.0)
+    )
+    s = res.summary()
+    assert s["actuator_fault_leg"] == 1 and s["actuator_fault_kind"] == "stuck"
+    assert 0 <= s["actuator_fault_delay_s"] <= 0.05
+    k1 = int(round(1.0 / (res.times[1] - res.times[0])))
+    locked = ROBOT.inverse_kinematics(res.angles[k1])[1]
+    sel = slice(k1 + 50, None, 10)
+    bound = _reachable_bound(res.reference[sel], 1, locked)
+    R_lock = so3.rotation_from_angles(res.angles[k1])
+    hold = np.array([np.linalg.norm(so3.log(R_lock @ so3.rotation_from_angles(q).T)) for q in res.reference[sel]])
+    err = res.tracking_error[sel]
+    assert np.all(err <= bound + math.radians(0.5))
+    assert np.all(err <= hold)
+
+
+def test_limp_leg_is_detected_and_tracking_recovers():
+    """The issue's limp-leg scenario (leg 1 open to tank at 1 s): detected within 50 ms, the
+    right leg; RMS error over the second after the fault <= 0.5 deg (the three-leg mechanism
+    keeps 3 DOF; 0.40 deg over the 3 s after it in the 4 s scenario)."""
+    traj = FigureEightTrajectory(math.radians(20.0), 4.0, workspace_limit=math.pi / 6)
+    res = run_physical(
+        traj, 2.0, payload=5.0, length_noise=1e-4, pressure_noise=1e4, fault=ActuatorFault(1, "limp", 1.0)
+    )
+    s = res.summary()
+    assert s["actuator_fault_leg"] == 1 and s["actuator_fault_kind"] == "limp"
+    assert 0 <= s["actuator_fault_delay_s"] <= 0.05
+    after = res.tracking_error[res.times >= 1.0]
+    assert math.degrees(float(np.sqrt(np.mean(after**2)))) <= 0.5

@@ -543,7 +543,7 @@ class AllocationCascade:
         if not np.all(np.isfinite(f_d)):
             f_d = self.forces_prev if self.forces_prev is not None else np.full(4, g.preload)
         elif self.fault is not None and self.fault[1] == "stuck":
-            f_d = self._lock_preload(f_d, failed)
+            f_d = self._lock_preload(f_d, self.fault[0])
         if failed is not None:
             f_d[failed] = 0.0
         self.forces_prev = f_d
