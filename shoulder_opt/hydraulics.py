@@ -56,6 +56,7 @@ __all__ = [
     "HydraulicLeg",
     "advance_legs",
     "chamber_energy",
+    "chamber_volumes",
     "leg_forces",
     "orifice",
     "valve_flows",
@@ -225,9 +226,7 @@ class HydraulicLeg:
 
     def volumes(self, length: float) -> tuple[float, float]:
         """Chamber volumes ``(V_A, V_B)`` [m^3] at leg length ``length`` [m] (piston clipped to the stroke)."""
-        x = min(max(float(length) - self.closed_length, 0.0), self.stroke)
-        c = self.cylinder
-        return self.dead_volume_piston + c.piston_area * x, self.dead_volume_rod + c.annulus_area * (self.stroke - x)
+        return chamber_volumes(self.row(), float(length))
 
     def null_pressures(self) -> tuple[float, float]:
         """Chamber pressures ``(p_A, p_B)`` [Pa] at rest with the spool centred (flows into each
@@ -388,6 +387,14 @@ def advance_legs(
 
 
 @_jit
+def chamber_volumes(row: np.ndarray, length: float) -> tuple[float, float]:
+    """Chamber volumes ``(V_A, V_B)`` [m^3] of a leg (parameter row) at length ``length`` [m]
+    (piston clipped to the stroke)."""
+    x = min(max(length - row[P_L0], 0.0), row[P_STROKE])
+    return row[P_VA0] + row[P_AP] * x, row[P_VB0] + row[P_AA] * (row[P_STROKE] - x)
+
+
+@_jit
 def chamber_energy(params: np.ndarray, state: np.ndarray, lengths: np.ndarray) -> float:
     """Stored energy of the trapped fluid, ``sum -V (p + beta_e)`` over the eight chambers [J]
     (up to a constant per trapped fluid mass: ``dE = -p dV`` along ``dp = -beta_e dV / V``);
@@ -395,9 +402,6 @@ def chamber_energy(params: np.ndarray, state: np.ndarray, lengths: np.ndarray) -
     lost to friction (never positive)."""
     e = 0.0
     for i in range(params.shape[0]):
-        r = params[i]
-        x = min(max(lengths[i] - r[P_L0], 0.0), r[P_STROKE])
-        VA = r[P_VA0] + r[P_AP] * x
-        VB = r[P_VB0] + r[P_AA] * (r[P_STROKE] - x)
-        e -= VA * (state[i, 0] + r[P_BETA]) + VB * (state[i, 1] + r[P_BETA])
+        VA, VB = chamber_volumes(params[i], lengths[i])
+        e -= VA * (state[i, 0] + params[i, P_BETA]) + VB * (state[i, 1] + params[i, P_BETA])
     return e

@@ -43,13 +43,26 @@ import math
 from dataclasses import dataclass, field, fields
 from typing import Any
 
+import numba
 import numpy as np
 
 from shoulder_opt import so3
 from shoulder_opt.allocation import AllocationSpec, ForceAllocator
 from shoulder_opt.dynamics import PlatformDynamics
 from shoulder_opt.errors import ControlError
-from shoulder_opt.hydraulics import P_AA, P_AP, P_B, P_FC, P_KV, P_PS, P_PT, P_VC, HydraulicLeg, valve_flows
+from shoulder_opt.hydraulics import (
+    P_AA,
+    P_AP,
+    P_BETA,
+    P_KV,
+    P_PS,
+    P_PT,
+    P_U0,
+    HydraulicLeg,
+    chamber_volumes,
+    leg_forces,
+    valve_flows,
+)
 from shoulder_opt.kinematics import HydraulicShoulder, legs
 from shoulder_opt.mpc import TrackingMPC
 from shoulder_opt.trajectories import Trajectory
@@ -175,6 +188,136 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array((a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]))
 
 
+_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+
+
+@_jit
+def spool_for_force(row: np.ndarray, force: float, rate: float) -> float:
+    """Spool position [1] at which the leg (parameter row) moving at ``rate`` [m/s] develops
+    ``force`` [N] in steady flow: ``Q = A ldot`` through both lands (meter-in and meter-out),
+    ``K x sqrt(dp)`` each, and ``p_A A_p - p_B A_a = force`` (underlap neglected). Extending:
+    ``p_A = p_s - A_p^2 c``, ``p_B = p_t + A_a^2 c`` with ``c = (ldot / (K x))^2 = (p_s A_p - p_t A_a
+    - f) / (A_p^3 + A_a^3)``; retracting: ``p_A = p_t + A_p^2 c``, ``p_B = p_s - A_a^2 c``,
+    ``c = (f - p_t A_p + p_s A_a) / (A_p^3 + A_a^3)``. The force is clipped 5 % inside what the
+    cylinder can do at that rate."""
+    Ap, Aa, ps, pt = row[P_AP], row[P_AA], row[P_PS], row[P_PT]
+    den = Ap**3 + Aa**3
+    if rate >= 0:
+        c = (ps * Ap - pt * Aa - force) / den
+    else:
+        c = (force - pt * Ap + ps * Aa) / den
+    c_min = 0.05 * (ps * Ap - pt * Aa + ps * Aa - pt * Ap) / den
+    return rate / (row[P_KV] * math.sqrt(max(c, c_min)))
+
+
+@_jit
+def force_gain(row: np.ndarray, length: float, pA: float, pB: float, spool: float) -> float:
+    """``G = d fdot / d x_v`` [N/s] at the current volumes and pressures, at the spool operating
+    point ``spool`` [1] (which lands are open: PA/BT for ``spool > u0``, AT/PB below ``-u0``, all
+    four inside the underlap)."""
+    VA, VB = chamber_volumes(row, length)
+    Ap, Aa, ps, pt, u0 = row[P_AP], row[P_AA], row[P_PS], row[P_PT], row[P_U0]
+    pos = Ap * math.sqrt(max(ps - pA, _MIN_DP)) / VA + Aa * math.sqrt(max(pB - pt, _MIN_DP)) / VB
+    neg = Ap * math.sqrt(max(pA - pt, _MIN_DP)) / VA + Aa * math.sqrt(max(ps - pB, _MIN_DP)) / VB
+    k = row[P_BETA] * row[P_KV]
+    if spool > u0:
+        return k * pos
+    if spool < -u0:
+        return k * neg
+    return k * (pos + neg)
+
+
+@_jit
+def force_commands(
+    params: np.ndarray,
+    forces: np.ndarray,
+    measured: np.ndarray,
+    lengths: np.ndarray,
+    pressures: np.ndarray,
+    rates: np.ndarray,
+    integral: np.ndarray,
+    dt: float,
+    bandwidth: float,
+    integral_bandwidth: float,
+    integral_max: float,
+    out: np.ndarray,
+) -> None:
+    """Per-leg force loops: ``u = x_ff + (w_f / G) (e + w_i int e)``, ``e = f_d - f_m``, ``x_ff`` the
+    steady-flow spool of :func:`spool_for_force` at the leg rate ``rates`` (4,) [m/s], ``G`` of
+    :func:`force_gain`; ``integral`` (4,) [N s] updated in place (clipped to ``+-integral_max``);
+    ``out`` (4,) the commands [1] (not clipped)."""
+    for i in range(4):
+        r = params[i]
+        x_ff = spool_for_force(r, forces[i], rates[i])
+        err = forces[i] - measured[i]
+        G = force_gain(r, lengths[i], pressures[i, 0], pressures[i, 1], x_ff)
+        integral[i] = min(max(integral[i] + err * dt, -integral_max), integral_max)
+        out[i] = x_ff + bandwidth / G * (err + integral_bandwidth * integral[i])
+
+
+@_jit
+def implied_rates(
+    params: np.ndarray,
+    spool: np.ndarray,
+    pressures: np.ndarray,
+    previous: np.ndarray,
+    lengths: np.ndarray,
+    dt: float,
+    out: np.ndarray,
+) -> None:
+    """Piston rate [m/s] each chamber's continuity implies, ``out`` (4, 2): chamber A
+    ``(Q_A - V_A / beta dp_A/dt) / A_p``, chamber B ``-(Q_B - V_B / beta dp_B/dt) / A_a`` (valve-model
+    flows at the spool model ``spool`` (4,) [1]; pressures and previous pressures (4, 2) [Pa])."""
+    for i in range(4):
+        r = params[i]
+        qa, qb, _, _ = valve_flows(r, spool[i], pressures[i, 0], pressures[i, 1], 0)
+        VA, VB = chamber_volumes(r, lengths[i])
+        beta = r[P_BETA]
+        out[i, 0] = (qa - VA / beta * (pressures[i, 0] - previous[i, 0]) / dt) / r[P_AP]
+        out[i, 1] = (-qb + VB / beta * (pressures[i, 1] - previous[i, 1]) / dt) / r[P_AA]
+
+
+@_jit
+def observer_step(
+    R: np.ndarray,
+    omega: np.ndarray,
+    disturbance: np.ndarray,
+    lengths: np.ndarray,
+    alpha: np.ndarray,
+    m: np.ndarray,
+    a: np.ndarray,
+    dt: float,
+    l1: float,
+    l2: float,
+    l3: float,
+    J: np.ndarray,
+    estimated_lengths: np.ndarray,
+    null: np.ndarray,
+) -> None:
+    """One sample of the pose observer (class docstring of the cascade), in place: ``R`` (3, 3),
+    ``omega`` (3,) [rad/s], ``disturbance`` (3,) [rad/s^2]; ``lengths`` (4,) [m] measured, ``alpha``
+    (3,) [rad/s^2] the prediction input; fills ``J`` (4, 3), ``estimated_lengths`` (4,) and the unit
+    null vector ``null`` (4,) at the new estimate."""
+    Rp = np.empty((3, 3))
+    so3.exp_left_into(omega[0] * dt, omega[1] * dt, omega[2] * dt, R, Rp)
+    Rm = Rp.copy()
+    T = np.empty((3, 3))
+    for _ in range(2):  # Gauss-Newton on the lengths (J has full column rank in the workspace)
+        legs.jacobian_into(Rm, m, a, estimated_lengths, J)
+        A = J.T @ J
+        b = J.T @ (lengths - estimated_lengths)
+        d = np.linalg.solve(A, b)
+        so3.exp_left_into(d[0], d[1], d[2], Rm, T)
+        Rm[:, :] = T
+    e0, e1, e2 = so3.log_of(Rm @ Rp.T)
+    so3.exp_left_into(l1 * e0, l1 * e1, l1 * e2, Rp, R)
+    for k, e in enumerate((e0, e1, e2)):
+        omega[k] += (alpha[k] + disturbance[k]) * dt + l2 * e
+        disturbance[k] += l3 * e
+    legs.jacobian_into(R, m, a, estimated_lengths, J)
+    legs.minors_null_into(J, np.empty(4), null)
+
+
 class _Legs:
     """Shared per-leg hydraulics knowledge of the controllers (nominal model)."""
 
@@ -194,45 +337,6 @@ class _Legs:
             return q / (self.K * math.sqrt(max(self.ps - pA, _MIN_DP)))
         return q * (self.Aa / self.Ap) / (self.K * math.sqrt(max(self.ps - pB, _MIN_DP)))
 
-    def spool_for_force(self, force: float, rate: float) -> float:
-        """Spool position at which the leg moving at ``rate`` [m/s] develops ``force`` [N] in steady
-        flow: ``Q = A ldot`` through both lands (meter-in and meter-out), ``K x sqrt(dp)`` each,
-        and ``p_A A_p - p_B A_a = force`` (underlap neglected). Extending: ``p_A = p_s - A_p^2 c``,
-        ``p_B = p_t + A_a^2 c`` with ``c = (ldot / (K x))^2 = (p_s A_p - p_t A_a - f) / (A_p^3 + A_a^3)``;
-        retracting: ``p_A = p_t + A_p^2 c``, ``p_B = p_s - A_a^2 c``, ``c = (f - p_t A_p + p_s A_a) / (A_p^3 + A_a^3)``.
-        The force is clipped 5 % inside what the cylinder can do at that rate."""
-        Ap, Aa, ps, pt = self.Ap, self.Aa, self.ps, self.pt
-        den = Ap**3 + Aa**3
-        if rate >= 0:
-            c = (ps * Ap - pt * Aa - force) / den
-            c_min = 0.05 * (ps * Ap - pt * Aa + ps * Aa - pt * Ap) / den
-        else:
-            c = (force - pt * Ap + ps * Aa) / den
-            c_min = 0.05 * (ps * Ap - pt * Aa + ps * Aa - pt * Ap) / den
-        return rate / (self.K * math.sqrt(max(c, c_min)))
-
-    def force_gain(self, length: float, pA: float, pB: float, spool: float) -> float:
-        """``G = d fdot / d x_v`` [N/s] at the current volumes and pressures, at the spool operating
-        point ``spool`` [1] (which lands are open: PA/BT for ``spool > u0``, AT/PB below ``-u0``,
-        all four inside the underlap)."""
-        VA, VB = self.leg.volumes(length)
-        beta, u0 = self.leg.bulk_modulus, self.leg.underlap
-        pos = (
-            self.Ap * math.sqrt(max(self.ps - pA, _MIN_DP)) / VA + self.Aa * math.sqrt(max(pB - self.pt, _MIN_DP)) / VB
-        )
-        neg = (
-            self.Ap * math.sqrt(max(pA - self.pt, _MIN_DP)) / VA + self.Aa * math.sqrt(max(self.ps - pB, _MIN_DP)) / VB
-        )
-        if spool > u0:
-            return beta * self.K * pos
-        if spool < -u0:
-            return beta * self.K * neg
-        return beta * self.K * (pos + neg)
-
-    def friction(self, rate: float) -> float:
-        r = self.row
-        return r[P_B] * rate + r[P_FC] * math.tanh(rate / r[P_VC])
-
 
 class _Observer:
     """Pose (R, omega) and an unexplained angular acceleration ``d`` from the measured lengths:
@@ -243,7 +347,7 @@ class _Observer:
     ) -> None:
         self.m = np.ascontiguousarray(robot.moving_points, dtype=np.float64)
         self.a = np.ascontiguousarray(robot.base_points, dtype=np.float64)
-        self.R = so3.rotation_from_angles(angles)
+        self.R = np.ascontiguousarray(so3.rotation_from_angles(angles), dtype=np.float64)
         self.omega = np.zeros(3)
         self.disturbance = np.zeros(3)
         self.dt = dt
@@ -255,22 +359,10 @@ class _Observer:
         self.null = np.empty(4)  # unit null vector of J (J^T n = 0)
 
     def update(self, lengths: np.ndarray, alpha: np.ndarray) -> None:
-        dt = self.dt
-        Rp = so3.exp_batch(np.ascontiguousarray(self.omega[None] * dt))[0] @ self.R
-        wp = self.omega + (alpha + self.disturbance) * dt
-        Rm = Rp
-        for _ in range(2):
-            lr, J = legs.jacobian_batch(Rm[None], self.m, self.a)
-            Jk = J[0]
-            d = np.linalg.solve(Jk.T @ Jk, Jk.T @ (lengths - lr[0]))  # J has full column rank in the workspace
-            Rm = so3.exp_batch(np.ascontiguousarray(d[None]))[0] @ Rm
-        e = so3.log_batch((Rm @ Rp.T)[None])[0]
-        self.R = so3.exp_batch(np.ascontiguousarray(e[None] * self.l1))[0] @ Rp
-        self.omega = wp + self.l2 * e
-        self.disturbance = self.disturbance + self.l3 * e
-        lr, J = legs.jacobian_batch(self.R[None], self.m, self.a)
-        self.J, self.lengths = J[0], lr[0]
-        self.null = legs.minors_null_batch(J)[1][0]
+        observer_step(
+            self.R, self.omega, self.disturbance, lengths, alpha, self.m, self.a, self.dt,
+            self.l1, self.l2, self.l3, self.J, self.lengths, self.null,
+        )  # fmt: skip
 
     @property
     def angles(self) -> np.ndarray:
@@ -355,14 +447,13 @@ class AllocationCascade:
         self._int_max = 3000.0 / self.gains.force_integral  # the integral term adds at most 3 kN of error
         self.last_tau = np.zeros(3)
         self._f_max = float(cyl.max_push_force)
+        self._params = self.legs.leg.parameter_table()
 
     # ------------------------------------------------------------------ helpers
     def _measured_forces(self, p: np.ndarray, rates: np.ndarray) -> np.ndarray:
-        L = self.legs
-        f = p[:, 0] * L.Ap - p[:, 1] * L.Aa + self.bias
-        for i in range(4):
-            f[i] -= L.friction(rates[i])
-        return f
+        f = np.empty(4)
+        leg_forces(self._params, p, rates, f)
+        return f + self.bias
 
     def _lock_preload(self, f3: np.ndarray, leg: int) -> np.ndarray:
         """Working-leg forces (4,) [N] with a locked leg ``leg``: the lock takes any force along its
@@ -405,16 +496,9 @@ class AllocationCascade:
         # compressibility term, over the area): a direct measurement of a leg's motion
         if self._prev_p is not None:
             L = self.legs
-            beta = L.leg.bulk_modulus
-            for i in range(4):
-                qa, qb, _, _ = valve_flows(L.row, self._spool[i], p[i, 0], p[i, 1], 0)
-                VA, VB = L.leg.volumes(lengths[i])
-                ca = qa - VA / beta * (p[i, 0] - self._prev_p[i, 0]) / dt
-                cb = -qb + VB / beta * (p[i, 1] - self._prev_p[i, 1]) / dt
-                self._implied_rate[i, 0], self._implied_rate[i, 1] = ca / L.Ap, cb / L.Aa
-                self.leak_residual[i] += 0.02 * (
-                    0.5 * (ca - L.Ap * rates[i] + cb - L.Aa * rates[i]) - self.leak_residual[i]
-                )
+            implied_rates(self._params, self._spool, p, self._prev_p, lengths, dt, self._implied_rate)
+            leak = 0.5 * (L.Ap * (self._implied_rate[:, 0] - rates) + L.Aa * (self._implied_rate[:, 1] - rates))
+            self.leak_residual += 0.02 * (leak - self.leak_residual)
         self._prev_p = p.copy()
         if self.fault is not None or t < 0.2:  # one fault at a time; let the start transient settle
             return
@@ -554,13 +638,10 @@ class AllocationCascade:
         w_ff = (ob.omega if g.feedforward == "measured" else w_d) + self.alpha_cmd * lead
         ld_d = ob.J @ w_ff
         u = np.empty(4)
-        for i in range(4):
-            pA, pB = pressures[i, 0], pressures[i, 1]
-            x_ff = L.spool_for_force(f_d[i], ld_d[i])
-            err = f_d[i] - self._f_meas[i]
-            G = L.force_gain(lengths[i], pA, pB, x_ff)
-            self._f_int[i] = min(max(self._f_int[i] + err * dt, -self._int_max), self._int_max)
-            u[i] = x_ff + g.force_bandwidth / G * (err + g.force_integral * self._f_int[i])
+        force_commands(
+            self._params, f_d, self._f_meas, lengths, pressures, ld_d, self._f_int, dt,
+            g.force_bandwidth, g.force_integral, self._int_max, u,
+        )  # fmt: skip
         if self.fault is not None and self.fault[1] == "stuck":
             u[self.fault[0]] = 0.0  # a locked leg's force goes into the lock: close its valve
         np.clip(u, -1.0, 1.0, out=u)
