@@ -183,11 +183,6 @@ class ControlOutput:
     mpc_status: str
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a x b`` of two 3-vectors (np.cross costs ~10x more per call)."""
-    return np.array((a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]))
-
-
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
 
@@ -316,6 +311,76 @@ def observer_step(
         disturbance[k] += l3 * e
     legs.jacobian_into(R, m, a, estimated_lengths, J)
     legs.minors_null_into(J, np.empty(4), null)
+
+
+@_jit
+def lock_velocity(R: np.ndarray, inertia_body: np.ndarray, J: np.ndarray, leg: int, omega: np.ndarray) -> None:
+    """``omega`` (3,) [rad/s] projected in place onto ``J_leg omega = 0`` in the metric of the
+    world inertia ``R I_B R^T`` (the impulse of a lock on leg ``leg``: a plastic impact)."""
+    Iw = R @ inertia_body @ R.T
+    Ji = J[leg].copy()
+    v = np.linalg.solve(Iw, Ji)
+    omega -= v * (Ji @ omega) / (Ji @ v)
+
+
+@_jit
+def euler_prediction(
+    R: np.ndarray,
+    inertia_body: np.ndarray,
+    first_moment: np.ndarray,
+    gravity: np.ndarray,
+    omega: np.ndarray,
+    J: np.ndarray,
+    forces: np.ndarray,
+    locked: int,
+    momentum_bandwidth: float,
+    dt: float,
+    momentum: np.ndarray,
+    residual: np.ndarray,
+    alpha: np.ndarray,
+) -> None:
+    """Euler's equation with the leg forces ``forces`` (4,) [N] about C: ``alpha`` (3,) [rad/s^2]
+    ``= I_w^-1 (J^T f + (R c) x g - omega x I_w omega)``, with a lock on leg ``locked`` (>= 0; -1:
+    none) the constrained one (its reaction keeps ``J_i alpha = 0``); and one step of the
+    generalised-momentum observer ``dh/dt = J^T f + tau_g + r``, ``r = k_o (I_w omega - h)``
+    (``momentum`` h and ``residual`` r (3,) [N m s, N m] updated in place)."""
+    Iw = R @ inertia_body @ R.T
+    tau = J.T @ forces + np.cross(R @ first_moment, gravity)
+    h = Iw @ omega
+    alpha[:] = np.linalg.solve(Iw, tau - np.cross(omega, h))
+    if locked >= 0:
+        Ji = J[locked].copy()
+        v = np.linalg.solve(Iw, Ji)
+        alpha -= v * (Ji @ alpha) / (Ji @ v)
+    momentum += dt * (tau + residual)
+    residual[:] = momentum_bandwidth * (h - momentum)
+
+
+@_jit
+def attitude_command(
+    R_d: np.ndarray,
+    R: np.ndarray,
+    omega_d: np.ndarray,
+    omega: np.ndarray,
+    alpha_d: np.ndarray,
+    k_R: float,
+    k_w: float,
+    J: np.ndarray,
+    locked: int,
+    dt: float,
+    alpha: np.ndarray,
+) -> None:
+    """``alpha`` (3,) [rad/s^2] ``= alpha_d + k_R log(R_d R^T) + k_w (omega_d - omega)``, with a lock on
+    leg ``locked`` (>= 0) projected onto ``J_i alpha = 0``; then ``R_d <- exp(omega_d dt) R_d`` in place."""
+    e0, e1, e2 = so3.log_of(R_d @ R.T)
+    alpha[0] = alpha_d[0] + k_R * e0 + k_w * (omega_d[0] - omega[0])
+    alpha[1] = alpha_d[1] + k_R * e1 + k_w * (omega_d[1] - omega[1])
+    alpha[2] = alpha_d[2] + k_R * e2 + k_w * (omega_d[2] - omega[2])
+    if locked >= 0:
+        Ji = J[locked]
+        alpha -= Ji * (Ji @ alpha) / (Ji @ Ji)
+    T = R_d.copy()
+    so3.exp_left_into(omega_d[0] * dt, omega_d[1] * dt, omega_d[2] * dt, T, R_d)
 
 
 class _Legs:
@@ -448,6 +513,25 @@ class AllocationCascade:
         self.last_tau = np.zeros(3)
         self._f_max = float(cyl.max_push_force)
         self._params = self.legs.leg.parameter_table()
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Compile / load every kernel of :meth:`update` now (not inside a control step), on copies."""
+        ob = self.observer
+        R, w, z3, J = ob.R.copy(), np.zeros(3), np.zeros(3), ob.J.copy()
+        f, p = np.full(4, self.gains.preload), np.tile(self.legs.leg.null_pressures(), (4, 1))
+        lengths = self.robot.inverse_kinematics(ob.angles)
+        observer_step(R, w, np.zeros(3), lengths, z3, ob.m, ob.a, self.dt, 0.0, 0.0, 0.0, J, np.empty(4), np.empty(4))
+        lock_velocity(R, self._inertia_body, J, 0, w)
+        for locked in (-1, 0):
+            euler_prediction(
+                R, self._inertia_body, self._first_moment, self._gravity, w, J, f, locked, 1.0, self.dt,
+                np.zeros(3), np.zeros(3), np.zeros(3),
+            )  # fmt: skip
+            attitude_command(R.copy(), R, z3, z3, z3, 1.0, 1.0, J, locked, self.dt, np.zeros(3))
+        leg_forces(self._params, p, np.zeros(4), np.empty(4))
+        implied_rates(self._params, np.zeros(4), p, p, lengths, self.dt, np.empty((4, 2)))
+        force_commands(self._params, f, f, lengths, p, np.zeros(4), np.zeros(4), self.dt, 1.0, 1.0, 1.0, np.empty(4))
 
     # ------------------------------------------------------------------ helpers
     def _measured_forces(self, p: np.ndarray, rates: np.ndarray) -> np.ndarray:
@@ -479,15 +563,6 @@ class AllocationCascade:
     def _monitor(self, t: float, p: np.ndarray, rates: np.ndarray, lengths: np.ndarray) -> None:
         """Update the residuals; on a confirmed fault set :attr:`fault` and reconfigure."""
         g, dt, ob = self.gains, self.dt, self.observer
-        Iw = ob.R @ self._inertia_body @ ob.R.T
-        h = Iw @ ob.omega
-        tau_g = _cross(ob.R @ self._first_moment, self._gravity)
-        tau_known = ob.J.T @ self._f_meas + tau_g
-        if self.momentum_estimate is None:
-            self.momentum_estimate = h.copy()
-        # generalised-momentum observer: dh/dt = tau_known + r  (world frame, about the fixed point C)
-        self.momentum_estimate = self.momentum_estimate + dt * (tau_known + self.residual)
-        self.residual = g.momentum_bandwidth * (h - self.momentum_estimate)
         a = min(1.0, dt * g.momentum_bandwidth)
         if self.forces_prev is not None:
             self.force_residual += a * ((self.forces_prev - self._f_meas) - self.force_residual)
@@ -569,24 +644,20 @@ class AllocationCascade:
         """One control sample at time ``t`` [s] from the measured lengths (4,) [m] and pressures (4, 2) [Pa]."""
         ob, g, dt = self.observer, self.gains, self.dt
         ob.update(lengths, self.alpha_ff)
-        Iw = ob.R @ self._inertia_body @ ob.R.T
-        if self.fault is not None and self.fault[1] == "stuck":
-            # the lock keeps J_i omega = 0: its impulse removes the rate of the leg in the metric of
-            # the inertia (a plastic impact), which is also how the platform moved at the lock
-            Ji = ob.J[self.fault[0]]
-            v = np.linalg.solve(Iw, Ji)
-            ob.omega = ob.omega - v * (Ji @ ob.omega) / (Ji @ v)
+        locked = self.fault[0] if self.fault is not None and self.fault[1] == "stuck" else -1
+        if locked >= 0:  # the lock keeps J_i omega = 0 (also how the platform moved at the lock)
+            lock_velocity(ob.R, self._inertia_body, ob.J, locked, ob.omega)
         angles = ob.angles
         rates = ob.J @ ob.omega
         self._f_meas = self._measured_forces(pressures, rates)
-        # the acceleration the measured forces give (the observer's next prediction)
-        tau_g = _cross(ob.R @ self._first_moment, self._gravity)
-        self.alpha_ff = np.linalg.solve(Iw, ob.J.T @ self._f_meas + tau_g - _cross(ob.omega, Iw @ ob.omega))
-        if self.fault is not None and self.fault[1] == "stuck":
-            # the lock adds the reaction J_i^T lam that keeps J_i alpha = 0 (constrained Euler equation)
-            Ji = ob.J[self.fault[0]]
-            v = np.linalg.solve(Iw, Ji)
-            self.alpha_ff = self.alpha_ff - v * (Ji @ self.alpha_ff) / (Ji @ v)
+        # the acceleration the measured forces give (the observer's next prediction) and the
+        # torque they do not explain (the monitor's momentum residual)
+        if self.momentum_estimate is None:
+            self.momentum_estimate = ob.R @ self._inertia_body @ ob.R.T @ ob.omega
+        euler_prediction(
+            ob.R, self._inertia_body, self._first_moment, self._gravity, ob.omega, ob.J, self._f_meas, locked,
+            g.momentum_bandwidth, dt, self.momentum_estimate, self.residual, self.alpha_ff,
+        )  # fmt: skip
         if self.detect:
             self._monitor(t, pressures, rates, lengths)
         # MPC at its own rate, planning from the desired pose (the inner loops close the loop on
@@ -607,16 +678,11 @@ class AllocationCascade:
         w_d = self.plan[0] + (self.plan[1] - self.plan[0]) * s_frac
         self._plan_rate = ob.J @ w_d
         a_d = (self.plan[1] - self.plan[0]) / self.mpc.dt
-        e_R = so3.log_batch((self.R_d @ ob.R.T)[None])[0]
-        self.alpha_cmd = a_d + self.k_R * e_R + self.k_w * (w_d - ob.omega)
-        if self.fault is not None and self.fault[1] == "stuck":
-            # a locked leg allows only J_i alpha = 0: do not push the platform into the lock
-            Ji = ob.J[self.fault[0]]
-            self.alpha_cmd = self.alpha_cmd - Ji * (Ji @ self.alpha_cmd) / (Ji @ Ji)
+        attitude_command(
+            self.R_d, ob.R, w_d, ob.omega, a_d, self.k_R, self.k_w, ob.J, locked, dt, self.alpha_cmd
+        )  # also advances R_d to the next sample
         tau = self.dynamics.torque(angles, ob.omega, self.alpha_cmd)
         self.last_tau = tau
-        # the desired pose for the next sample
-        self.R_d = so3.exp_batch(np.ascontiguousarray((w_d * dt)[None]))[0] @ self.R_d
         failed = None if self.fault is None or self.fault[1] == "sensor_bias" else self.fault[0]
         if np.all(np.isfinite(tau)) and np.all(np.isfinite(angles)):
             f_d = np.array(self.allocators[failed].solve(angles, tau, previous=self.forces_prev).forces, dtype=float)
