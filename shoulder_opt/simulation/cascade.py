@@ -129,7 +129,7 @@ class CascadeGains:
     attitude_damping: float = _gain(0.9, "1")
     force_bandwidth: float = _gain(300.0, "rad/s")
     force_integral: float = _gain(30.0, "rad/s")
-    observer_bandwidth: float = _gain(100.0, "rad/s")
+    observer_bandwidth: float = _gain(60.0, "rad/s")
     disturbance_bandwidth: float = _gain(10.0, "rad/s")
     preload: float = _gain(200.0, "N")
     momentum_bandwidth: float = _gain(100.0, "1/s")
@@ -137,8 +137,8 @@ class CascadeGains:
     force_threshold: float = _gain(120.0, "N")
     leak_threshold: float = _gain(1.5e-5, "m^3/s")
     confirm_time: float = _gain(0.005, "s")
-    stuck_window: float = _gain(0.003, "s")
-    stuck_motion: float = _gain(0.2e-3, "m")
+    stuck_window: float = _gain(0.002, "s")
+    stuck_motion: float = _gain(0.15e-3, "m")
     bias_window: float = _gain(0.008, "s")
     feedforward: str = "measured"
     continuity: float = 0.0
