@@ -118,6 +118,9 @@ class CascadeGains:
         stuck_motion: see ``stuck_window`` [m].
         bias_window: the residual along the leg's row has lasted this long [s] and the leg moved
             with the plan (or the plan did not move it): a biased pressure sensor.
+        bias_step: or, after ``stuck_window``, the two chambers' continuity disagreed by a step of
+            more than this [Pa] in one sample (a sensor's reading jumped): a biased pressure sensor,
+            its bias that step.
         feedforward: leg rate of the flow feed-forward ``Q = A ldot``: ``"measured"`` (``J omega``
             of the observer, the default) or ``"planned"`` (``J omega_d``).
         continuity: the allocator's weight on ``|f - f_prev|^2`` [1] (>= 0; smooths active-set switches).
@@ -140,6 +143,7 @@ class CascadeGains:
     stuck_window: float = _gain(0.002, "s")
     stuck_motion: float = _gain(0.15e-3, "m")
     bias_window: float = _gain(0.008, "s")
+    bias_step: float = _gain(2.0e5, "Pa")
     feedforward: str = "measured"
     continuity: float = 0.0
     replan_distance: float = _gain(0.035, "rad")
@@ -259,10 +263,13 @@ def implied_rates(
     lengths: np.ndarray,
     dt: float,
     out: np.ndarray,
+    steps: np.ndarray,
 ) -> None:
     """Piston rate [m/s] each chamber's continuity implies, ``out`` (4, 2): chamber A
     ``(Q_A - V_A / beta dp_A/dt) / A_p``, chamber B ``-(Q_B - V_B / beta dp_B/dt) / A_a`` (valve-model
-    flows at the spool model ``spool`` (4,) [1]; pressures and previous pressures (4, 2) [Pa])."""
+    flows at the spool model ``spool`` (4,) [1]; pressures and previous pressures (4, 2) [Pa]).
+    ``steps`` (4, 2) [Pa]: the pressure step in each chamber that would explain the two rates'
+    difference, ``beta dt A / V (rate_B - rate_A)`` (a biased sensor's step in one sample)."""
     for i in range(4):
         r = params[i]
         qa, qb, _, _ = valve_flows(r, spool[i], pressures[i, 0], pressures[i, 1], 0)
@@ -270,6 +277,9 @@ def implied_rates(
         beta = r[P_BETA]
         out[i, 0] = (qa - VA / beta * (pressures[i, 0] - previous[i, 0]) / dt) / r[P_AP]
         out[i, 1] = (-qb + VB / beta * (pressures[i, 1] - previous[i, 1]) / dt) / r[P_AA]
+        diff = out[i, 1] - out[i, 0]
+        steps[i, 0] = beta * dt * r[P_AP] / VA * diff
+        steps[i, 1] = beta * dt * r[P_AA] / VB * diff
 
 
 @_jit
@@ -500,9 +510,13 @@ class AllocationCascade:
         self.residual = np.zeros(3)
         self.force_residual = np.zeros(4)
         self.leak_residual = np.zeros(4)
-        self.bias = np.zeros(4)
+        #: estimated pressure-sensor biases (4, 2) [Pa], subtracted from the readings
+        self.pressure_bias = np.zeros((4, 2))
+        self._steps, self._jumps = np.zeros((4, 2)), np.zeros((4, 2))
+        self._last_steps, self._last_jumps = np.zeros((4, 2)), np.zeros((4, 2))
         self._count = np.zeros(3, dtype=int)
-        self._pending: list | None = None  # [leg, onset time, planned motion since, implied motion (2,)]
+        #: [leg, onset time, planned motion since, implied motion (2,), chamber steps (2,), jumps (2,)]
+        self._pending: list = []
         self._implied_rate = np.zeros((4, 2))  # piston rates the two chambers' continuity implies [m/s]
         self._plan_rate = np.zeros(4)  # planned leg rates of the last sample [m/s]
         self._prev_p: np.ndarray | None = None
@@ -530,14 +544,14 @@ class AllocationCascade:
             )  # fmt: skip
             attitude_command(R.copy(), R, z3, z3, z3, 1.0, 1.0, J, locked, self.dt, np.zeros(3))
         leg_forces(self._params, p, np.zeros(4), np.empty(4))
-        implied_rates(self._params, np.zeros(4), p, p, lengths, self.dt, np.empty((4, 2)))
+        implied_rates(self._params, np.zeros(4), p, p, lengths, self.dt, np.empty((4, 2)), np.empty((4, 2)))
         force_commands(self._params, f, f, lengths, p, np.zeros(4), np.zeros(4), self.dt, 1.0, 1.0, 1.0, np.empty(4))
 
     # ------------------------------------------------------------------ helpers
     def _measured_forces(self, p: np.ndarray, rates: np.ndarray) -> np.ndarray:
         f = np.empty(4)
         leg_forces(self._params, p, rates, f)
-        return f + self.bias
+        return f
 
     def _lock_preload(self, f3: np.ndarray, leg: int) -> np.ndarray:
         """Working-leg forces (4,) [N] with a locked leg ``leg``: the lock takes any force along its
@@ -562,6 +576,10 @@ class AllocationCascade:
 
     def _monitor(self, t: float, p: np.ndarray, rates: np.ndarray, lengths: np.ndarray) -> None:
         """Update the residuals; on a confirmed fault set :attr:`fault` and reconfigure."""
+        self._diagnose(t, p, rates, lengths)
+        self._last_steps, self._last_jumps = self._steps.copy(), self._jumps.copy()
+
+    def _diagnose(self, t: float, p: np.ndarray, rates: np.ndarray, lengths: np.ndarray) -> None:
         g, dt, ob = self.gains, self.dt, self.observer
         a = min(1.0, dt * g.momentum_bandwidth)
         if self.forces_prev is not None:
@@ -571,7 +589,8 @@ class AllocationCascade:
         # compressibility term, over the area): a direct measurement of a leg's motion
         if self._prev_p is not None:
             L = self.legs
-            implied_rates(self._params, self._spool, p, self._prev_p, lengths, dt, self._implied_rate)
+            implied_rates(self._params, self._spool, p, self._prev_p, lengths, dt, self._implied_rate, self._steps)
+            self._jumps = p - self._prev_p
             leak = 0.5 * (L.Ap * (self._implied_rate[:, 0] - rates) + L.Aa * (self._implied_rate[:, 1] - rates))
             self.leak_residual += 0.02 * (leak - self.leak_residual)
         self._prev_p = p.copy()
@@ -587,14 +606,17 @@ class AllocationCascade:
         if rn > g.torque_threshold:
             fits = [np.linalg.norm(r - J[i] * (J[i] @ r) / (J[i] @ J[i])) / rn for i in range(4)]
             i = int(np.argmin(fits))
-            if self._pending is not None:
+            if self._pending:
                 candidate = (self._pending[0], "pending")  # keep the leg isolated at the onset
             elif fits[i] < 0.35:
-                self._pending = [i, t, 0.0, np.zeros(2)]
+                # the largest step of the two chambers' disagreement around the onset: (steps, jumps)
+                before = abs(self._last_steps[i, 0]) > abs(self._steps[i, 0])
+                src_s, src_j = (self._last_steps, self._last_jumps) if before else (self._steps, self._jumps)
+                self._pending = [i, t, 0.0, np.zeros(2), src_s[i].copy(), src_j[i].copy()]
                 candidate = (i, "pending")
         if candidate is None:
-            self._pending = None
-        elif self._pending is not None:
+            self._pending = []
+        elif self._pending:
             # a locked leg does not move although the plan moves it; a biased sensor leaves the
             # motion alone. The motion is the one the chamber pressures imply (from the sample
             # after the onset: a sensor bias is a step of one chamber's reading), the chamber
@@ -603,11 +625,15 @@ class AllocationCascade:
             self._pending[2] += float(self._plan_rate[i]) * dt
             if t > self._pending[1]:
                 self._pending[3] += self._implied_rate[i] * dt
+                if abs(self._steps[i, 0]) > abs(self._pending[4][0]):
+                    self._pending[4], self._pending[5] = self._steps[i].copy(), self._jumps[i].copy()
             planned = abs(self._pending[2])
             moved = float(np.min(np.abs(self._pending[3])))
             waited = t - self._pending[1]
             if waited >= g.stuck_window and planned > g.stuck_motion and moved < 0.35 * planned:
                 candidate = (i, "stuck")
+            elif waited >= g.stuck_window and float(np.max(np.abs(self._pending[4]))) > g.bias_step:
+                candidate = (i, "sensor_bias")  # one chamber's reading stepped: a lock steps neither
             elif waited >= g.bias_window and (planned <= g.stuck_motion or moved > 0.6 * planned):
                 candidate = (i, "sensor_bias")
         # limp: a leg falls short of its set-point with both chambers near tank (burst / open to tank)
@@ -632,9 +658,12 @@ class AllocationCascade:
         self.fault, self.fault_time = found, t
         i, kind = found
         if kind == "sensor_bias":
-            lam = J[i] @ r / (J[i] @ J[i])  # the unexplained force along leg i
-            self.bias[i] = lam
-            self.fault = (i, kind)
+            # the biased chamber is the one whose reading jumped; its bias the step that explains
+            # the two chambers' disagreement at that sample
+            c = int(np.argmax(np.abs(self._pending[5])))
+            self.pressure_bias[i, c] += self._pending[4][c]
+            self._prev_p[i, c] -= self._pending[4][c]
+            self._f_int[:] = 0.0  # the force loops integrated the wrong reading
         else:
             self.mpc.set_leg_failure(i, "stuck" if kind == "stuck" else "limp")
             self.R_d = ob.R.copy()  # re-plan from where the platform is
@@ -643,6 +672,7 @@ class AllocationCascade:
     def update(self, t: float, lengths: np.ndarray, pressures: np.ndarray) -> ControlOutput:
         """One control sample at time ``t`` [s] from the measured lengths (4,) [m] and pressures (4, 2) [Pa]."""
         ob, g, dt = self.observer, self.gains, self.dt
+        pressures = pressures - self.pressure_bias
         ob.update(lengths, self.alpha_ff)
         locked = self.fault[0] if self.fault is not None and self.fault[1] == "stuck" else -1
         if locked >= 0:  # the lock keeps J_i omega = 0 (also how the platform moved at the lock)
