@@ -94,12 +94,16 @@ def test_cascade_holds_a_payload():
     assert s["actuator_fault_leg"] is None  # no false alarm
 
 
-def test_sensor_bias_is_detected_and_isolated():
+def test_sensor_bias_is_detected_isolated_and_corrected():
+    """A 1 MPa bias of leg 1's piston-side sensor at 0.5 s: detected within 50 ms as a sensor
+    bias of that leg, corrected, and the hold recovers (docs: 2.3 deg at worst during the first
+    0.1 s, 0.3-0.5 deg from 0.3 s after the fault on; before the correction it diverged)."""
     traj = MinimumJerkTrajectory(POSE, POSE, 1.0)
-    res = run_physical(traj, 0.7, fault=ActuatorFault(1, "sensor_bias", 0.5), seed=2)
+    res = run_physical(traj, 1.1, fault=ActuatorFault(1, "sensor_bias", 0.5), seed=2)
     s = res.summary()
     assert s["actuator_fault_leg"] == 1 and s["actuator_fault_kind"] == "sensor_bias"
     assert 0 <= s["actuator_fault_delay_s"] <= 0.05
+    assert math.degrees(float(res.tracking_error[res.times >= 0.8].max())) < 0.6
 
 
 def test_bad_arguments():

@@ -92,6 +92,8 @@ class PhysicalResult:
         """The JSON summary (issue 14): metrics after the first 0.5 s, legs counted from 0."""
         t = self.times
         sel = t >= SETTLE_TIME
+        if not sel.any():
+            raise ControlError(f"the summary's metrics start after {SETTLE_TIME} s: the run lasted {t[-1] + 0.0:.3g} s")
         err = np.degrees(self.tracking_error[sel])
         working = [i for i in range(4) if self.fault is None or i != self.fault.leg or self.fault.kind == "sensor_bias"]
         fr = self.realised_forces[sel][:, working]
