@@ -3,10 +3,12 @@
 Allocation cascade (every control sample ``dt``, default 1 ms; the MPC every ``mpc_every`` samples):
 
 1. pose observer: Gauss-Newton on the four measured lengths from the predicted pose, then a
-   second-order SO(3) observer ``R <- exp(l1 dt e) R_pred``, ``omega <- omega_pred + l2 dt e``
-   with ``e = log(R_meas R_pred^T)``, ``l1 = 2 zeta w_o``, ``l2 = w_o^2``; the prediction's input
-   is the angular acceleration that the forces measured by the pressure sensors give (Euler's
-   equation; not the commanded one, which would let the observer believe its own feedback);
+   third-order (extended-state) SO(3) observer ``R <- exp(l1 e) R_pred``, ``omega <- omega_pred +
+   l2 e``, ``d <- d + l3 e`` with ``e = log(R_meas R_pred^T)`` (poles of ``(s^2 + 2 zeta w_o s +
+   w_o^2)(s + w_d)``); the prediction's input is the angular acceleration that the forces
+   measured by the pressure sensors give (Euler's equation; not the commanded one, which would
+   let the observer believe its own feedback) plus ``d``; with a locked leg the constrained Euler
+   equation, and ``omega`` is kept on ``J_i omega = 0`` (in the inertia's metric);
 2. MPC (:class:`~shoulder_opt.mpc.TrackingMPC`, e.g. 100 Hz) on the estimate: its plan
    ``omega_0, omega_1`` is interpolated linearly over the MPC sample, ``R_d`` integrates it from
    the estimate at the MPC sample;
@@ -26,15 +28,19 @@ Fault monitor (cascade only): residuals of what the controller knows -
 
 * momentum residual ``r`` (a generalised-momentum observer, bandwidth ``k_o``) estimates the torque
   the measured leg forces do not explain; a locked leg (``stuck``) or a biased pressure sensor
-  shows up as ``r`` along one leg's Jacobian row ``J_i``; the leg whose row fits is isolated, and
-  the two are told apart by the leg's rate (a locked leg does not move);
+  shows up as ``r`` along one leg's Jacobian row ``J_i``; the leg whose row fits is isolated;
+* the piston rate each chamber's continuity implies (:func:`implied_rates`): a locked leg does not
+  move although the plan moves it (both chambers say so); a biased sensor makes one chamber's
+  reading step in one sample (the two chambers disagree by that step), and the step is the bias;
 * force residual ``f_d - f_m`` (low-passed): a limp leg cannot build its force;
 * continuity residual: the flow the valve model passes minus the piston displacement minus the
   compressibility term: a leaking cylinder.
 
-On detection the allocator drops the leg (``failed=``), the leg's force set-point becomes 0 (a
-locked or leaking leg is force-controlled to zero), the MPC gets ``set_leg_failure`` (stuck:
-``J_i omega = 0``; limp/leaking: the leg is removed); a sensor bias is estimated and subtracted.
+On detection: stuck and limp legs leave the allocator (``failed=``, set-point 0; a locked leg's
+valve closed) and the MPC (``set_leg_failure``: stuck ``J_i omega = 0``, limp removed); with a lock
+the working legs keep the preload through the null vector (the lock takes any force along its
+leg); a sensor bias is subtracted from that chamber's reading; a leak is flagged only (the leg's
+force loop makes up the leaking flow).
 """
 
 from __future__ import annotations
@@ -138,7 +144,7 @@ class CascadeGains:
     momentum_bandwidth: float = _gain(100.0, "1/s")
     torque_threshold: float = _gain(4.0, "N m")
     force_threshold: float = _gain(120.0, "N")
-    leak_threshold: float = _gain(1.5e-5, "m^3/s")
+    leak_threshold: float = _gain(4.0e-6, "m^3/s")
     confirm_time: float = _gain(0.005, "s")
     stuck_window: float = _gain(0.002, "s")
     stuck_motion: float = _gain(0.15e-3, "m")
@@ -664,9 +670,11 @@ class AllocationCascade:
             self.pressure_bias[i, c] += self._pending[4][c]
             self._prev_p[i, c] -= self._pending[4][c]
             self._f_int[:] = 0.0  # the force loops integrated the wrong reading
-        else:
-            self.mpc.set_leg_failure(i, "stuck" if kind == "stuck" else "limp")
+        elif kind in ("stuck", "limp"):
+            self.mpc.set_leg_failure(i, kind)
             self.R_d = ob.R.copy()  # re-plan from where the platform is
+        # a leak is flagged only: the leg still builds its force (its force loop makes up the
+        # leaking flow), dropping it would leave three legs without preload freedom
 
     # ------------------------------------------------------------------ step
     def update(self, t: float, lengths: np.ndarray, pressures: np.ndarray) -> ControlOutput:
@@ -713,7 +721,7 @@ class AllocationCascade:
         )  # also advances R_d to the next sample
         tau = self.dynamics.torque(angles, ob.omega, self.alpha_cmd)
         self.last_tau = tau
-        failed = None if self.fault is None or self.fault[1] == "sensor_bias" else self.fault[0]
+        failed = self.fault[0] if self.fault is not None and self.fault[1] in ("stuck", "limp") else None
         if np.all(np.isfinite(tau)) and np.all(np.isfinite(angles)):
             f_d = np.array(self.allocators[failed].solve(angles, tau, previous=self.forces_prev).forces, dtype=float)
         else:  # the loop has diverged (a fault it does not handle): hold the last set-points
