@@ -91,7 +91,7 @@ def main() -> None:
         if name == "allocation_stuck_leg2":
             k1 = int(round(1.0 / (res.times[1] - res.times[0])))
             locked = robot.inverse_kinematics(res.angles[k1])[1]
-            sel = slice(k1, None, 50)
+            sel = np.r_[k1 : k1 + 100 : 2, k1 + 100 : len(res.times) : 20]  # 2 ms after the lock, then 20 ms
             bound = stuck_bound(robot, np.clip(res.reference[sel], -math.pi / 6, math.pi / 6), 1, locked)
             hold_err = np.linalg.norm(
                 so3.log_batch(
@@ -101,8 +101,11 @@ def main() -> None:
                 axis=1,
             )
             err = res.tracking_error[sel]
+            late = res.times[sel] >= 1.03
             s["stuck_excess_over_bound_max_deg"] = float(np.degrees((err - bound).max()))
             s["stuck_worse_than_holding_max_deg"] = float(np.degrees((err - hold_err).max()))
+            s["stuck_excess_over_bound_from_30ms_deg"] = float(np.degrees((err - bound)[late].max()))
+            s["stuck_worse_than_holding_from_30ms_deg"] = float(np.degrees((err - hold_err)[late].max()))
         results[name] = s
         print(
             name, {k: (round(v, 4) if isinstance(v, float) else v) for k, v in s.items() if k in KEYS or "stuck_" in k}

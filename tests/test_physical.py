@@ -159,18 +159,24 @@ def _reachable_bound(reference, leg, length):
     return np.array(out)
 
 
+def _figure_eight_with_fault(kind, duration):
+    """The issue's scenario with leg 1 failing (``kind``) at 1 s; checks that the fault is
+    detected within 50 ms as that kind on that leg and returns the run."""
+    traj = FigureEightTrajectory(math.radians(20.0), 4.0, workspace_limit=math.pi / 6)
+    fault = ActuatorFault(1, kind, 1.0)
+    res = run_physical(traj, duration, payload=5.0, length_noise=1e-4, pressure_noise=1e4, fault=fault)
+    s = res.summary()
+    assert s["actuator_fault_leg"] == 1 and s["actuator_fault_kind"] == kind
+    assert 0 <= s["actuator_fault_delay_s"] <= 0.05
+    return res
+
+
 def test_stuck_leg_settles_on_the_reachable_motion():
     """The issue's stuck-leg scenario (figure-eight, leg 1 locked at 1 s): detected within 50 ms,
     the right leg; from 50 ms after the lock on, the error is within 0.5 deg of the best the
-    two remaining directions allow and below holding still at the lock pose (docs: the first
-    first 20 ms exceed both, by up to 0.8 / 0.53 deg)."""
-    traj = FigureEightTrajectory(math.radians(20.0), 4.0, workspace_limit=math.pi / 6)
-    res = run_physical(
-        traj, 1.4, payload=5.0, length_noise=1e-4, pressure_noise=1e4, fault=ActuatorFault(1, "stuck", 1.0)
-    )
-    s = res.summary()
-    assert s["actuator_fault_leg"] == 1 and s["actuator_fault_kind"] == "stuck"
-    assert 0 <= s["actuator_fault_delay_s"] <= 0.05
+    two remaining directions allow and below holding still at the lock pose (docs: in the first
+    20 ms the error exceeds both)."""
+    res = _figure_eight_with_fault("stuck", 1.4)
     k1 = int(round(1.0 / (res.times[1] - res.times[0])))
     locked = ROBOT.inverse_kinematics(res.angles[k1])[1]
     sel = slice(k1 + 50, None, 10)
@@ -186,12 +192,6 @@ def test_limp_leg_is_detected_and_tracking_recovers():
     """The issue's limp-leg scenario (leg 1 open to tank at 1 s): detected within 50 ms, the
     right leg; RMS error over the second after the fault <= 0.5 deg (the three-leg mechanism
     keeps 3 DOF; 0.40 deg over the 3 s after it in the 4 s scenario)."""
-    traj = FigureEightTrajectory(math.radians(20.0), 4.0, workspace_limit=math.pi / 6)
-    res = run_physical(
-        traj, 2.0, payload=5.0, length_noise=1e-4, pressure_noise=1e4, fault=ActuatorFault(1, "limp", 1.0)
-    )
-    s = res.summary()
-    assert s["actuator_fault_leg"] == 1 and s["actuator_fault_kind"] == "limp"
-    assert 0 <= s["actuator_fault_delay_s"] <= 0.05
+    res = _figure_eight_with_fault("limp", 2.0)
     after = res.tracking_error[res.times >= 1.0]
     assert math.degrees(float(np.sqrt(np.mean(after**2)))) <= 0.5
