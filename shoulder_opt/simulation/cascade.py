@@ -502,6 +502,7 @@ class AllocationCascade:
         self.k_R = g.attitude_bandwidth**2
         self.k_w = 2 * g.attitude_damping * g.attitude_bandwidth
         self.k = 0
+        self._mpc_phase = 0  # the MPC runs at the samples k with (k - phase) % mpc_every == 0
         self.alpha_cmd = np.zeros(3)
         self.alpha_ff = np.zeros(3)  # the observer's prediction input [rad/s^2]
         self.plan = np.zeros((2, 3))
@@ -672,7 +673,8 @@ class AllocationCascade:
             self._f_int[:] = 0.0  # the force loops integrated the wrong reading
         elif kind in ("stuck", "limp"):
             self.mpc.set_leg_failure(i, kind)
-            self.R_d = ob.R.copy()  # re-plan from where the platform is
+            self.R_d = ob.R.copy()  # re-plan from where the platform is, in this sample
+            self._mpc_phase = self.k
         # a leak is flagged only: the leg still builds its force (its force loop makes up the
         # leaking flow), dropping it would leave three legs without preload freedom
 
@@ -700,7 +702,7 @@ class AllocationCascade:
             self._monitor(t, pressures, rates, lengths)
         # MPC at its own rate, planning from the desired pose (the inner loops close the loop on
         # the measurement; R_d restarts from the estimate when the two drift apart, e.g. a fault)
-        if self.k % self.mpc_every == 0:
+        if (self.k - self._mpc_phase) % self.mpc_every == 0:
             drift = float(np.linalg.norm(so3.log_batch((self.R_d @ ob.R.T)[None])[0]))
             if drift > g.replan_distance:
                 self.R_d = ob.R.copy()
@@ -712,7 +714,7 @@ class AllocationCascade:
             self.plan = plan[:2] if len(plan) >= 2 else np.vstack((plan[:1], plan[:1]))
         # omega_d: linear through the plan, centred so that its mean over the MPC sample is omega_0
         # (the MPC's discrete model R_{k+1} = exp(omega_k dt_mpc) R_k)
-        s_frac = (self.k % self.mpc_every + 0.5) / self.mpc_every - 0.5
+        s_frac = ((self.k - self._mpc_phase) % self.mpc_every + 0.5) / self.mpc_every - 0.5
         w_d = self.plan[0] + (self.plan[1] - self.plan[0]) * s_frac
         self._plan_rate = ob.J @ w_d
         a_d = (self.plan[1] - self.plan[0]) / self.mpc.dt
