@@ -122,6 +122,8 @@ def test_bad_arguments():
         run_physical(traj, 0.1, leg_control="fuzzy")
     with pytest.raises(InputError):
         run_physical(traj, 0.1, mount="roof")
+    with pytest.raises(ControlError, match="after 0.5 s"):  # no sample to take the metrics over
+        run_physical(traj, 0.2).summary()
 
 
 def test_cli_track_mujoco_writes_the_json_summary(tmp_path, capsys):
