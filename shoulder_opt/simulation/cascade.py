@@ -54,7 +54,7 @@ import numpy as np
 
 from shoulder_opt import so3
 from shoulder_opt.allocation import AllocationSpec, ForceAllocator
-from shoulder_opt.dynamics import PlatformDynamics
+from shoulder_opt.dynamics import PlatformDynamics, torque_into
 from shoulder_opt.errors import ControlError
 from shoulder_opt.hydraulics import (
     P_AA,
@@ -478,6 +478,7 @@ class AllocationCascade:
         self._inertia_body = np.array(dynamics.inertia_body)
         self._first_moment = np.array(dynamics.first_moment)
         self._gravity = np.array(dynamics.gravity)
+        self._mass = (self._inertia_body, self._first_moment, self._gravity)
         self.dt = _positive(dt, "dt", "s")
         ratio = mpc.dt / self.dt
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
@@ -553,6 +554,9 @@ class AllocationCascade:
         leg_forces(self._params, p, np.zeros(4), np.empty(4))
         implied_rates(self._params, np.zeros(4), p, p, lengths, self.dt, np.empty((4, 2)), np.empty((4, 2)))
         force_commands(self._params, f, f, lengths, p, np.zeros(4), np.zeros(4), self.dt, 1.0, 1.0, 1.0, np.empty(4))
+        torque_into(
+            ob.angles[None], w[None], z3[None], self._inertia_body, self._first_moment, self._gravity, np.empty((1, 3))
+        )
 
     # ------------------------------------------------------------------ helpers
     def _measured_forces(self, p: np.ndarray, rates: np.ndarray) -> np.ndarray:
@@ -721,10 +725,13 @@ class AllocationCascade:
         attitude_command(
             self.R_d, ob.R, w_d, ob.omega, a_d, self.k_R, self.k_w, ob.J, locked, dt, self.alpha_cmd
         )  # also advances R_d to the next sample
-        tau = self.dynamics.torque(angles, ob.omega, self.alpha_cmd)
+        # computed torque (PlatformDynamics' kernel on the arrays of this sample)
+        tau2 = np.empty((1, 3))
+        finite = torque_into(angles[None], ob.omega[None], self.alpha_cmd[None], *self._mass, tau2)
+        tau = tau2[0]
         self.last_tau = tau
         failed = self.fault[0] if self.fault is not None and self.fault[1] in ("stuck", "limp") else None
-        if np.all(np.isfinite(tau)) and np.all(np.isfinite(angles)):
+        if finite and np.all(np.isfinite(tau)):
             f_d = np.array(self.allocators[failed].solve(angles, tau, previous=self.forces_prev).forces, dtype=float)
         else:  # the loop has diverged (a fault it does not handle): hold the last set-points
             f_d = np.full(4, np.nan)
