@@ -38,7 +38,8 @@ def closed_valve_plant(timestep=2.5e-4, substeps=2, friction=True):
     f0 = ForceAllocator(ROBOT, AllocationSpec(objective="preload", preload=200.0)).solve(
         POSE, dyn.torque(POSE, np.zeros(3), np.zeros(3))
     )
-    body = MujocoShoulder(ROBOT, dyn, options=MujocoOptions(timestep=timestep), angles=POSE)
+    body = MujocoShoulder(ROBOT, dyn, MujocoOptions(timestep=timestep))
+    body.set_state(POSE, np.zeros(3))
     p = PhysicalPlant(body, leg, substeps, initial_forces=f0.forces)
     p.body.set_state(POSE, np.array([0.1, -0.05, 0.1]))  # oscillates on the hydraulic springs
     return p

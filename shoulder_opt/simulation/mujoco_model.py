@@ -168,7 +168,8 @@ class MujocoShoulder:
         robot: :class:`~shoulder_opt.kinematics.HydraulicShoulder`.
         dynamics: :class:`~shoulder_opt.dynamics.PlatformDynamics` (mass properties, gravity).
         options: :class:`MujocoOptions`.
-        angles: initial ZYX angles (3,) [rad] (default zeros).
+
+    The platform starts at rest at ``R = I``; :meth:`set_state` puts it elsewhere.
 
     Attributes:
         model, data: the ``mujoco.MjModel`` / ``mujoco.MjData`` (public: for viewers and studies).
@@ -180,7 +181,6 @@ class MujocoShoulder:
         robot: HydraulicShoulder,
         dynamics: PlatformDynamics,
         options: MujocoOptions | None = None,
-        angles: ArrayLike | None = None,
     ) -> None:
         mujoco = import_mujoco()
         self._mj = mujoco
@@ -192,7 +192,7 @@ class MujocoShoulder:
         self.timestep = float(self.model.opt.timestep)
         self._quat = np.empty(4)
         self._R = np.empty(9)
-        self.set_state(np.zeros(3) if angles is None else angles, np.zeros(3))
+        self.set_state(np.zeros(3), np.zeros(3))
 
     # ------------------------------------------------------------------ state
     def set_state(self, angles: ArrayLike, omega: ArrayLike) -> None:

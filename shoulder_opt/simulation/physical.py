@@ -190,7 +190,8 @@ def run_physical(
     q0 = np.asarray(trajectory.angles(0.0), dtype=float)
     hold = ForceAllocator(robot, AllocationSpec(objective="preload", preload=gains.preload, actuators=leg.cylinder))
     f0 = np.array(hold.solve(q0, dyn.torque(q0, np.zeros(3), np.zeros(3))).forces)
-    body = MujocoShoulder(robot, dyn, options=mujoco_options, angles=q0)
+    body = MujocoShoulder(robot, dyn, mujoco_options)
+    body.set_state(q0, np.zeros(3))
     plant = PhysicalPlant(body, leg, hydraulic_substeps, f0, length_noise, pressure_noise, seed)
     ctl: AllocationCascade | IndependentServos
     if leg_control == "allocation":
