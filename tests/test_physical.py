@@ -9,13 +9,16 @@ import pytest
 
 pytest.importorskip("mujoco")
 
+from scipy.optimize import minimize  # noqa: E402
+
+from shoulder_opt import so3  # noqa: E402
 from shoulder_opt.allocation import AllocationSpec, ForceAllocator  # noqa: E402
 from shoulder_opt.cli import main  # noqa: E402
 from shoulder_opt.dynamics import PlatformDynamics  # noqa: E402
 from shoulder_opt.errors import ControlError, InputError  # noqa: E402
 from shoulder_opt.hydraulics import HydraulicLeg  # noqa: E402
 from shoulder_opt.kinematics import HydraulicShoulder  # noqa: E402
-from shoulder_opt.simulation.mujoco_model import MujocoOptions, mount_gravity  # noqa: E402
+from shoulder_opt.simulation.mujoco_model import MujocoOptions, MujocoShoulder, mount_gravity  # noqa: E402
 from shoulder_opt.simulation.physical import payload_body, run_physical  # noqa: E402
 from shoulder_opt.simulation.physical_plant import ActuatorFault, PhysicalPlant  # noqa: E402
 from shoulder_opt.trajectories import FigureEightTrajectory, MinimumJerkTrajectory  # noqa: E402
@@ -35,9 +38,9 @@ def closed_valve_plant(timestep=2.5e-4, substeps=2, friction=True):
     f0 = ForceAllocator(ROBOT, AllocationSpec(objective="preload", preload=200.0)).solve(
         POSE, dyn.torque(POSE, np.zeros(3), np.zeros(3))
     )
-    p = PhysicalPlant(
-        ROBOT, dyn, leg, MujocoOptions(timestep=timestep), substeps, angles=POSE, initial_forces=f0.forces
-    )
+    body = MujocoShoulder(ROBOT, dyn, MujocoOptions(timestep=timestep))
+    body.set_state(POSE, np.zeros(3))
+    p = PhysicalPlant(body, leg, substeps, initial_forces=f0.forces)
     p.body.set_state(POSE, np.array([0.1, -0.05, 0.1]))  # oscillates on the hydraulic springs
     return p
 
@@ -92,12 +95,16 @@ def test_cascade_holds_a_payload():
     assert s["actuator_fault_leg"] is None  # no false alarm
 
 
-def test_sensor_bias_is_detected_and_isolated():
+def test_sensor_bias_is_detected_isolated_and_corrected():
+    """A 1 MPa bias of leg 1's piston-side sensor at 0.5 s: detected within 50 ms as a sensor
+    bias of that leg, corrected, and the hold recovers (docs: 2.3 deg at worst during the first
+    0.1 s, 0.3-0.5 deg from 0.3 s after the fault on; before the correction it diverged)."""
     traj = MinimumJerkTrajectory(POSE, POSE, 1.0)
-    res = run_physical(traj, 0.7, fault=ActuatorFault(1, "sensor_bias", 0.5), seed=2)
+    res = run_physical(traj, 1.1, fault=ActuatorFault(1, "sensor_bias", 0.5), seed=2)
     s = res.summary()
     assert s["actuator_fault_leg"] == 1 and s["actuator_fault_kind"] == "sensor_bias"
     assert 0 <= s["actuator_fault_delay_s"] <= 0.05
+    assert math.degrees(float(res.tracking_error[res.times >= 0.8].max())) < 0.6
 
 
 def test_bad_arguments():
@@ -116,6 +123,8 @@ def test_bad_arguments():
         run_physical(traj, 0.1, leg_control="fuzzy")
     with pytest.raises(InputError):
         run_physical(traj, 0.1, mount="roof")
+    with pytest.raises(ControlError, match="after 0.5 s"):  # no sample to take the metrics over
+        run_physical(traj, 0.2).summary()
 
 
 def test_cli_track_mujoco_writes_the_json_summary(tmp_path, capsys):
@@ -132,3 +141,60 @@ def test_cli_track_mujoco_writes_the_json_summary(tmp_path, capsys):
         assert key in s
     assert "tracking_rms_deg" in capsys.readouterr().out
     assert main(["track", "--plant", "mujoco", "--payload", "-1"]) == 2  # bad input: exit code 2
+
+
+def _reachable_bound(reference, leg, length):
+    """Smallest SO(3) distance [rad] from each reference pose to the poses with leg ``leg`` at
+    ``length`` (the best a leg locked there allows), by SLSQP on the angles (independent of the
+    controller and of the MPC's linearised constraint)."""
+    out, x = [], np.array(reference[0], dtype=float)
+    for q in reference:
+        Rr = so3.rotation_from_angles(q)
+        r = minimize(
+            lambda a, Rr=Rr: float(np.sum(so3.log(so3.rotation_from_angles(a) @ Rr.T) ** 2)),
+            x,
+            constraints=[{"type": "eq", "fun": lambda a: ROBOT.inverse_kinematics(a)[leg] - length}],
+            method="SLSQP",
+            options={"ftol": 1e-12, "maxiter": 100},
+        )
+        x = r.x
+        out.append(math.sqrt(max(r.fun, 0.0)))
+    return np.array(out)
+
+
+def _figure_eight_with_fault(kind, duration):
+    """The issue's scenario with leg 1 failing (``kind``) at 1 s; checks that the fault is
+    detected within 50 ms as that kind on that leg and returns the run."""
+    traj = FigureEightTrajectory(math.radians(20.0), 4.0, workspace_limit=math.pi / 6)
+    fault = ActuatorFault(1, kind, 1.0)
+    res = run_physical(traj, duration, payload=5.0, length_noise=1e-4, pressure_noise=1e4, fault=fault)
+    s = res.summary()
+    assert s["actuator_fault_leg"] == 1 and s["actuator_fault_kind"] == kind
+    assert 0 <= s["actuator_fault_delay_s"] <= 0.05
+    return res
+
+
+def test_stuck_leg_settles_on_the_reachable_motion():
+    """The issue's stuck-leg scenario (figure-eight, leg 1 locked at 1 s): detected within 50 ms,
+    the right leg; from 50 ms after the lock on, the error is within 0.5 deg of the best the
+    two remaining directions allow and below holding still at the lock pose (docs: in the first
+    20 ms the error exceeds both)."""
+    res = _figure_eight_with_fault("stuck", 1.4)
+    k1 = int(round(1.0 / (res.times[1] - res.times[0])))
+    locked = ROBOT.inverse_kinematics(res.angles[k1])[1]
+    sel = slice(k1 + 50, None, 10)
+    bound = _reachable_bound(res.reference[sel], 1, locked)
+    R_lock = so3.rotation_from_angles(res.angles[k1])
+    hold = np.array([np.linalg.norm(so3.log(R_lock @ so3.rotation_from_angles(q).T)) for q in res.reference[sel]])
+    err = res.tracking_error[sel]
+    assert np.all(err <= bound + math.radians(0.5))
+    assert np.all(err <= hold)
+
+
+def test_limp_leg_is_detected_and_tracking_recovers():
+    """The issue's limp-leg scenario (leg 1 open to tank at 1 s): detected within 50 ms, the
+    right leg; RMS error over the second after the fault <= 0.5 deg (the three-leg mechanism
+    keeps 3 DOF; 0.40 deg over the 3 s after it in the 4 s scenario)."""
+    res = _figure_eight_with_fault("limp", 2.0)
+    after = res.tracking_error[res.times >= 1.0]
+    assert math.degrees(float(np.sqrt(np.mean(after**2)))) <= 0.5

@@ -3,10 +3,12 @@
 Allocation cascade (every control sample ``dt``, default 1 ms; the MPC every ``mpc_every`` samples):
 
 1. pose observer: Gauss-Newton on the four measured lengths from the predicted pose, then a
-   second-order SO(3) observer ``R <- exp(l1 dt e) R_pred``, ``omega <- omega_pred + l2 dt e``
-   with ``e = log(R_meas R_pred^T)``, ``l1 = 2 zeta w_o``, ``l2 = w_o^2``; the prediction's input
-   is the angular acceleration that the forces measured by the pressure sensors give (Euler's
-   equation; not the commanded one, which would let the observer believe its own feedback);
+   third-order (extended-state) SO(3) observer ``R <- exp(l1 e) R_pred``, ``omega <- omega_pred +
+   l2 e``, ``d <- d + l3 e`` with ``e = log(R_meas R_pred^T)`` (poles of ``(s^2 + 2 zeta w_o s +
+   w_o^2)(s + w_d)``); the prediction's input is the angular acceleration that the forces
+   measured by the pressure sensors give (Euler's equation; not the commanded one, which would
+   let the observer believe its own feedback) plus ``d``; with a locked leg the constrained Euler
+   equation, and ``omega`` is kept on ``J_i omega = 0`` (in the inertia's metric);
 2. MPC (:class:`~shoulder_opt.mpc.TrackingMPC`, e.g. 100 Hz) on the estimate: its plan
    ``omega_0, omega_1`` is interpolated linearly over the MPC sample, ``R_d`` integrates it from
    the estimate at the MPC sample;
@@ -26,29 +28,47 @@ Fault monitor (cascade only): residuals of what the controller knows -
 
 * momentum residual ``r`` (a generalised-momentum observer, bandwidth ``k_o``) estimates the torque
   the measured leg forces do not explain; a locked leg (``stuck``) or a biased pressure sensor
-  shows up as ``r`` along one leg's Jacobian row ``J_i``; the leg whose row fits is isolated, and
-  the two are told apart by the leg's rate (a locked leg does not move);
+  shows up as ``r`` along one leg's Jacobian row ``J_i``; the leg whose row fits is isolated;
+* the piston rate each chamber's continuity implies (:func:`implied_rates`): a locked leg does not
+  move although the plan moves it (both chambers say so); a biased sensor makes one chamber's
+  reading step in one sample (the two chambers disagree by that step), and the step is the bias;
 * force residual ``f_d - f_m`` (low-passed): a limp leg cannot build its force;
 * continuity residual: the flow the valve model passes minus the piston displacement minus the
   compressibility term: a leaking cylinder.
 
-On detection the allocator drops the leg (``failed=``), the leg's force set-point becomes 0 (a
-locked or leaking leg is force-controlled to zero), the MPC gets ``set_leg_failure`` (stuck:
-``J_i omega = 0``; limp/leaking: the leg is removed); a sensor bias is estimated and subtracted.
+On detection: stuck and limp legs leave the allocator (``failed=``, set-point 0; a locked leg's
+valve closed) and the MPC (``set_leg_failure``: stuck ``J_i omega = 0``, limp removed); with a lock
+the working legs keep the preload through the null vector (the lock takes any force along its
+leg); a sensor bias is subtracted from that chamber's reading; a leak is flagged only (the leg's
+force loop makes up the leaking flow).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
+from typing import Any
 
+import numba
 import numpy as np
 
 from shoulder_opt import so3
 from shoulder_opt.allocation import AllocationSpec, ForceAllocator
-from shoulder_opt.dynamics import PlatformDynamics
+from shoulder_opt.dynamics import PlatformDynamics, torque_into
 from shoulder_opt.errors import ControlError
-from shoulder_opt.hydraulics import P_AA, P_AP, P_B, P_FC, P_KV, P_PS, P_PT, P_VC, HydraulicLeg, valve_flows
+from shoulder_opt.hydraulics import (
+    P_AA,
+    P_AP,
+    P_BETA,
+    P_KV,
+    P_PS,
+    P_PT,
+    P_U0,
+    HydraulicLeg,
+    chamber_volumes,
+    leg_forces,
+    valve_flows,
+)
 from shoulder_opt.kinematics import HydraulicShoulder, legs
 from shoulder_opt.mpc import TrackingMPC
 from shoulder_opt.trajectories import Trajectory
@@ -65,6 +85,19 @@ def _positive(value: float, name: str, unit: str) -> float:
     return v
 
 
+def _gain(default: float, unit: str) -> Any:
+    """A positive gain field of ``default`` in ``unit`` (checked in ``__post_init__``)."""
+    return field(default=default, metadata={"unit": unit})
+
+
+def _check_gains(gains: Any) -> None:
+    """Every :func:`_gain` field of the frozen dataclass ``gains`` positive and finite, as float."""
+    for f in fields(gains):
+        if "unit" in f.metadata:
+            value = _positive(getattr(gains, f.name), f"{type(gains).__name__}.{f.name}", f.metadata["unit"])
+            object.__setattr__(gains, f.name, value)
+
+
 @dataclass(frozen=True)
 class CascadeGains:
     """Gains of the allocation cascade (defaults tuned for the default geometry, cylinders and a
@@ -76,6 +109,8 @@ class CascadeGains:
         force_bandwidth: ``w_f`` of the per-leg force loops [rad/s].
         force_integral: ``w_i`` of their integral action [rad/s] (PI: ``w_f / G (e + w_i int e)``).
         observer_bandwidth: ``w_o`` of the pose observer [rad/s] (damping 0.8).
+        disturbance_bandwidth: ``w_d`` of its disturbance state [rad/s]: the angular acceleration
+            the measured forces do not explain (a lock's reaction, a biased sensor, friction).
         preload: allocator preload set-point [N] (every working leg pushes at least this).
         momentum_bandwidth: ``k_o`` of the momentum residual [1/s].
         torque_threshold: momentum residual that flags a locked leg / sensor bias [N m].
@@ -83,9 +118,15 @@ class CascadeGains:
             below 15 % of supply pressure).
         leak_threshold: continuity residual that flags a leaking cylinder [m^3/s].
         confirm_time: a residual must stay above its threshold this long [s].
-        stuck_window: window [s] over which a leg whose row fits the torque residual is checked for
-            motion: it is locked if the plan moved it more than ``stuck_motion`` [m] and it moved
-            less than a third of that; a sensor bias if it moved with the plan (or the plan did not move it).
+        stuck_window: a leg whose row fits the torque residual is locked when, at least this long [s]
+            after the onset, the plan moved it more than ``stuck_motion`` [m] and it moved (the
+            motion its chamber pressures imply) less than a third of that.
+        stuck_motion: see ``stuck_window`` [m].
+        bias_window: the residual along the leg's row has lasted this long [s] and the leg moved
+            with the plan (or the plan did not move it): a biased pressure sensor.
+        bias_step: or, after ``stuck_window``, the two chambers' continuity disagreed by a step of
+            more than this [Pa] in one sample (a sensor's reading jumped): a biased pressure sensor,
+            its bias that step.
         feedforward: leg rate of the flow feed-forward ``Q = A ldot``: ``"measured"`` (``J omega``
             of the observer, the default) or ``"planned"`` (``J omega_d``).
         continuity: the allocator's weight on ``|f - f_prev|^2`` [1] (>= 0; smooths active-set switches).
@@ -93,44 +134,30 @@ class CascadeGains:
             estimate are further apart than this [rad], ``R_d`` restarts from the estimate.
     """
 
-    attitude_bandwidth: float = 80.0
-    attitude_damping: float = 0.9
-    force_bandwidth: float = 300.0
-    force_integral: float = 30.0
-    observer_bandwidth: float = 100.0
-    preload: float = 200.0
-    momentum_bandwidth: float = 100.0
-    torque_threshold: float = 4.0
-    force_threshold: float = 120.0
-    leak_threshold: float = 1.5e-5
-    confirm_time: float = 0.005
-    stuck_window: float = 0.008
-    stuck_motion: float = 0.5e-3
+    attitude_bandwidth: float = _gain(80.0, "rad/s")
+    attitude_damping: float = _gain(0.9, "1")
+    force_bandwidth: float = _gain(300.0, "rad/s")
+    force_integral: float = _gain(30.0, "rad/s")
+    observer_bandwidth: float = _gain(60.0, "rad/s")
+    disturbance_bandwidth: float = _gain(10.0, "rad/s")
+    preload: float = _gain(200.0, "N")
+    momentum_bandwidth: float = _gain(100.0, "1/s")
+    torque_threshold: float = _gain(4.0, "N m")
+    force_threshold: float = _gain(120.0, "N")
+    leak_threshold: float = _gain(4.0e-6, "m^3/s")
+    confirm_time: float = _gain(0.005, "s")
+    stuck_window: float = _gain(0.002, "s")
+    stuck_motion: float = _gain(0.15e-3, "m")
+    bias_window: float = _gain(0.008, "s")
+    bias_step: float = _gain(2.0e5, "Pa")
     feedforward: str = "measured"
     continuity: float = 0.0
-    replan_distance: float = 0.035
+    replan_distance: float = _gain(0.035, "rad")
 
     def __post_init__(self) -> None:
         if self.feedforward not in ("planned", "measured"):
             raise ControlError(f"CascadeGains.feedforward must be 'planned' or 'measured', got {self.feedforward!r}")
-        units = {
-            "attitude_bandwidth": "rad/s",
-            "attitude_damping": "1",
-            "force_bandwidth": "rad/s",
-            "force_integral": "rad/s",
-            "observer_bandwidth": "rad/s",
-            "preload": "N",
-            "momentum_bandwidth": "1/s",
-            "torque_threshold": "N m",
-            "force_threshold": "N",
-            "leak_threshold": "m^3/s",
-            "confirm_time": "s",
-            "stuck_window": "s",
-            "stuck_motion": "m",
-            "replan_distance": "rad",
-        }
-        for name, unit in units.items():
-            object.__setattr__(self, name, _positive(getattr(self, name), f"CascadeGains.{name}", unit))
+        _check_gains(self)
         rho = float(self.continuity)
         if not (rho >= 0 and math.isfinite(rho)):
             raise ControlError(f"CascadeGains.continuity must be finite and >= 0 [1], got {self.continuity!r}")
@@ -146,12 +173,11 @@ class ServoGains:
         integral_gain: ``k_i`` [1/s^2].
     """
 
-    position_gain: float = 40.0
-    integral_gain: float = 200.0
+    position_gain: float = _gain(40.0, "1/s")
+    integral_gain: float = _gain(200.0, "1/s^2")
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "position_gain", _positive(self.position_gain, "ServoGains.position_gain", "1/s"))
-        object.__setattr__(self, "integral_gain", _positive(self.integral_gain, "ServoGains.integral_gain", "1/s^2"))
+        _check_gains(self)
 
 
 @dataclass(frozen=True)
@@ -167,9 +193,210 @@ class ControlOutput:
     mpc_status: str
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a x b`` of two 3-vectors (np.cross costs ~10x more per call)."""
-    return np.array((a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]))
+_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+
+
+@_jit
+def spool_for_force(row: np.ndarray, force: float, rate: float) -> float:
+    """Spool position [1] at which the leg (parameter row) moving at ``rate`` [m/s] develops
+    ``force`` [N] in steady flow: ``Q = A ldot`` through both lands (meter-in and meter-out),
+    ``K x sqrt(dp)`` each, and ``p_A A_p - p_B A_a = force`` (underlap neglected). Extending:
+    ``p_A = p_s - A_p^2 c``, ``p_B = p_t + A_a^2 c`` with ``c = (ldot / (K x))^2 = (p_s A_p - p_t A_a
+    - f) / (A_p^3 + A_a^3)``; retracting: ``p_A = p_t + A_p^2 c``, ``p_B = p_s - A_a^2 c``,
+    ``c = (f - p_t A_p + p_s A_a) / (A_p^3 + A_a^3)``. The force is clipped 5 % inside what the
+    cylinder can do at that rate."""
+    Ap, Aa, ps, pt = row[P_AP], row[P_AA], row[P_PS], row[P_PT]
+    den = Ap**3 + Aa**3
+    if rate >= 0:
+        c = (ps * Ap - pt * Aa - force) / den
+    else:
+        c = (force - pt * Ap + ps * Aa) / den
+    c_min = 0.05 * (ps * Ap - pt * Aa + ps * Aa - pt * Ap) / den
+    return rate / (row[P_KV] * math.sqrt(max(c, c_min)))
+
+
+@_jit
+def force_gain(row: np.ndarray, length: float, pA: float, pB: float, spool: float) -> float:
+    """``G = d fdot / d x_v`` [N/s] at the current volumes and pressures, at the spool operating
+    point ``spool`` [1] (which lands are open: PA/BT for ``spool > u0``, AT/PB below ``-u0``, all
+    four inside the underlap)."""
+    VA, VB = chamber_volumes(row, length)
+    Ap, Aa, ps, pt, u0 = row[P_AP], row[P_AA], row[P_PS], row[P_PT], row[P_U0]
+    pos = Ap * math.sqrt(max(ps - pA, _MIN_DP)) / VA + Aa * math.sqrt(max(pB - pt, _MIN_DP)) / VB
+    neg = Ap * math.sqrt(max(pA - pt, _MIN_DP)) / VA + Aa * math.sqrt(max(ps - pB, _MIN_DP)) / VB
+    k = row[P_BETA] * row[P_KV]
+    if spool > u0:
+        return k * pos
+    if spool < -u0:
+        return k * neg
+    return k * (pos + neg)
+
+
+@_jit
+def force_commands(
+    params: np.ndarray,
+    forces: np.ndarray,
+    measured: np.ndarray,
+    lengths: np.ndarray,
+    pressures: np.ndarray,
+    rates: np.ndarray,
+    integral: np.ndarray,
+    dt: float,
+    bandwidth: float,
+    integral_bandwidth: float,
+    integral_max: float,
+    out: np.ndarray,
+) -> None:
+    """Per-leg force loops: ``u = x_ff + (w_f / G) (e + w_i int e)``, ``e = f_d - f_m``, ``x_ff`` the
+    steady-flow spool of :func:`spool_for_force` at the leg rate ``rates`` (4,) [m/s], ``G`` of
+    :func:`force_gain`; ``integral`` (4,) [N s] updated in place (clipped to ``+-integral_max``);
+    ``out`` (4,) the commands [1] (not clipped)."""
+    for i in range(4):
+        r = params[i]
+        x_ff = spool_for_force(r, forces[i], rates[i])
+        err = forces[i] - measured[i]
+        G = force_gain(r, lengths[i], pressures[i, 0], pressures[i, 1], x_ff)
+        integral[i] = min(max(integral[i] + err * dt, -integral_max), integral_max)
+        out[i] = x_ff + bandwidth / G * (err + integral_bandwidth * integral[i])
+
+
+@_jit
+def implied_rates(
+    params: np.ndarray,
+    spool: np.ndarray,
+    pressures: np.ndarray,
+    previous: np.ndarray,
+    lengths: np.ndarray,
+    dt: float,
+    out: np.ndarray,
+    steps: np.ndarray,
+) -> None:
+    """Piston rate [m/s] each chamber's continuity implies, ``out`` (4, 2): chamber A
+    ``(Q_A - V_A / beta dp_A/dt) / A_p``, chamber B ``-(Q_B - V_B / beta dp_B/dt) / A_a`` (valve-model
+    flows at the spool model ``spool`` (4,) [1]; pressures and previous pressures (4, 2) [Pa]).
+    ``steps`` (4, 2) [Pa]: the pressure step in each chamber that would explain the two rates'
+    difference, ``beta dt A / V (rate_B - rate_A)`` (a biased sensor's step in one sample)."""
+    for i in range(4):
+        r = params[i]
+        qa, qb, _, _ = valve_flows(r, spool[i], pressures[i, 0], pressures[i, 1], 0)
+        VA, VB = chamber_volumes(r, lengths[i])
+        beta = r[P_BETA]
+        out[i, 0] = (qa - VA / beta * (pressures[i, 0] - previous[i, 0]) / dt) / r[P_AP]
+        out[i, 1] = (-qb + VB / beta * (pressures[i, 1] - previous[i, 1]) / dt) / r[P_AA]
+        diff = out[i, 1] - out[i, 0]
+        steps[i, 0] = beta * dt * r[P_AP] / VA * diff
+        steps[i, 1] = beta * dt * r[P_AA] / VB * diff
+
+
+@_jit
+def observer_step(
+    R: np.ndarray,
+    omega: np.ndarray,
+    disturbance: np.ndarray,
+    lengths: np.ndarray,
+    alpha: np.ndarray,
+    m: np.ndarray,
+    a: np.ndarray,
+    dt: float,
+    l1: float,
+    l2: float,
+    l3: float,
+    J: np.ndarray,
+    estimated_lengths: np.ndarray,
+    null: np.ndarray,
+) -> None:
+    """One sample of the pose observer (class docstring of the cascade), in place: ``R`` (3, 3),
+    ``omega`` (3,) [rad/s], ``disturbance`` (3,) [rad/s^2]; ``lengths`` (4,) [m] measured, ``alpha``
+    (3,) [rad/s^2] the prediction input; fills ``J`` (4, 3), ``estimated_lengths`` (4,) and the unit
+    null vector ``null`` (4,) at the new estimate."""
+    Rp = np.empty((3, 3))
+    so3.exp_left_into(omega[0] * dt, omega[1] * dt, omega[2] * dt, R, Rp)
+    Rm = Rp.copy()
+    T = np.empty((3, 3))
+    for _ in range(2):  # Gauss-Newton on the lengths (J has full column rank in the workspace)
+        legs.jacobian_into(Rm, m, a, estimated_lengths, J)
+        A = J.T @ J
+        b = J.T @ (lengths - estimated_lengths)
+        d = np.linalg.solve(A, b)
+        so3.exp_left_into(d[0], d[1], d[2], Rm, T)
+        Rm[:, :] = T
+    e0, e1, e2 = so3.log_of(Rm @ Rp.T)
+    so3.exp_left_into(l1 * e0, l1 * e1, l1 * e2, Rp, R)
+    for k, e in enumerate((e0, e1, e2)):
+        omega[k] += (alpha[k] + disturbance[k]) * dt + l2 * e
+        disturbance[k] += l3 * e
+    legs.jacobian_into(R, m, a, estimated_lengths, J)
+    legs.minors_null_into(J, np.empty(4), null)
+
+
+@_jit
+def lock_velocity(R: np.ndarray, inertia_body: np.ndarray, J: np.ndarray, leg: int, omega: np.ndarray) -> None:
+    """``omega`` (3,) [rad/s] projected in place onto ``J_leg omega = 0`` in the metric of the
+    world inertia ``R I_B R^T`` (the impulse of a lock on leg ``leg``: a plastic impact)."""
+    Iw = R @ inertia_body @ R.T
+    Ji = J[leg].copy()
+    v = np.linalg.solve(Iw, Ji)
+    omega -= v * (Ji @ omega) / (Ji @ v)
+
+
+@_jit
+def euler_prediction(
+    R: np.ndarray,
+    inertia_body: np.ndarray,
+    first_moment: np.ndarray,
+    gravity: np.ndarray,
+    omega: np.ndarray,
+    J: np.ndarray,
+    forces: np.ndarray,
+    locked: int,
+    momentum_bandwidth: float,
+    dt: float,
+    momentum: np.ndarray,
+    residual: np.ndarray,
+    alpha: np.ndarray,
+) -> None:
+    """Euler's equation with the leg forces ``forces`` (4,) [N] about C: ``alpha`` (3,) [rad/s^2]
+    ``= I_w^-1 (J^T f + (R c) x g - omega x I_w omega)``, with a lock on leg ``locked`` (>= 0; -1:
+    none) the constrained one (its reaction keeps ``J_i alpha = 0``); and one step of the
+    generalised-momentum observer ``dh/dt = J^T f + tau_g + r``, ``r = k_o (I_w omega - h)``
+    (``momentum`` h and ``residual`` r (3,) [N m s, N m] updated in place)."""
+    Iw = R @ inertia_body @ R.T
+    tau = J.T @ forces + np.cross(R @ first_moment, gravity)
+    h = Iw @ omega
+    alpha[:] = np.linalg.solve(Iw, tau - np.cross(omega, h))
+    if locked >= 0:
+        Ji = J[locked].copy()
+        v = np.linalg.solve(Iw, Ji)
+        alpha -= v * (Ji @ alpha) / (Ji @ v)
+    momentum += dt * (tau + residual)
+    residual[:] = momentum_bandwidth * (h - momentum)
+
+
+@_jit
+def attitude_command(
+    R_d: np.ndarray,
+    R: np.ndarray,
+    omega_d: np.ndarray,
+    omega: np.ndarray,
+    alpha_d: np.ndarray,
+    k_R: float,
+    k_w: float,
+    J: np.ndarray,
+    locked: int,
+    dt: float,
+    alpha: np.ndarray,
+) -> None:
+    """``alpha`` (3,) [rad/s^2] ``= alpha_d + k_R log(R_d R^T) + k_w (omega_d - omega)``, with a lock on
+    leg ``locked`` (>= 0) projected onto ``J_i alpha = 0``; then ``R_d <- exp(omega_d dt) R_d`` in place."""
+    e0, e1, e2 = so3.log_of(R_d @ R.T)
+    alpha[0] = alpha_d[0] + k_R * e0 + k_w * (omega_d[0] - omega[0])
+    alpha[1] = alpha_d[1] + k_R * e1 + k_w * (omega_d[1] - omega[1])
+    alpha[2] = alpha_d[2] + k_R * e2 + k_w * (omega_d[2] - omega[2])
+    if locked >= 0:
+        Ji = J[locked]
+        alpha -= Ji * (Ji @ alpha) / (Ji @ Ji)
+    T = R_d.copy()
+    so3.exp_left_into(omega_d[0] * dt, omega_d[1] * dt, omega_d[2] * dt, T, R_d)
 
 
 class _Legs:
@@ -191,74 +418,32 @@ class _Legs:
             return q / (self.K * math.sqrt(max(self.ps - pA, _MIN_DP)))
         return q * (self.Aa / self.Ap) / (self.K * math.sqrt(max(self.ps - pB, _MIN_DP)))
 
-    def spool_for_force(self, force: float, rate: float) -> float:
-        """Spool position at which the leg moving at ``rate`` [m/s] develops ``force`` [N] in steady
-        flow: ``Q = A ldot`` through both lands (meter-in and meter-out), ``K x sqrt(dp)`` each,
-        and ``p_A A_p - p_B A_a = force`` (underlap neglected). Extending: ``p_A = p_s - A_p^2 c``,
-        ``p_B = p_t + A_a^2 c`` with ``c = (ldot / (K x))^2 = (p_s A_p - p_t A_a - f) / (A_p^3 + A_a^3)``;
-        retracting: ``p_A = p_t + A_p^2 c``, ``p_B = p_s - A_a^2 c``, ``c = (f - p_t A_p + p_s A_a) / (A_p^3 + A_a^3)``.
-        The force is clipped 5 % inside what the cylinder can do at that rate."""
-        Ap, Aa, ps, pt = self.Ap, self.Aa, self.ps, self.pt
-        den = Ap**3 + Aa**3
-        if rate >= 0:
-            c = (ps * Ap - pt * Aa - force) / den
-            c_min = 0.05 * (ps * Ap - pt * Aa + ps * Aa - pt * Ap) / den
-        else:
-            c = (force - pt * Ap + ps * Aa) / den
-            c_min = 0.05 * (ps * Ap - pt * Aa + ps * Aa - pt * Ap) / den
-        return rate / (self.K * math.sqrt(max(c, c_min)))
-
-    def force_gain(self, length: float, pA: float, pB: float, spool: float) -> float:
-        """``G = d fdot / d x_v`` [N/s] at the current volumes and pressures, at the spool operating
-        point ``spool`` [1] (which lands are open: PA/BT for ``spool > u0``, AT/PB below ``-u0``,
-        all four inside the underlap)."""
-        VA, VB = self.leg.volumes(length)
-        beta, u0 = self.leg.bulk_modulus, self.leg.underlap
-        pos = (
-            self.Ap * math.sqrt(max(self.ps - pA, _MIN_DP)) / VA + self.Aa * math.sqrt(max(pB - self.pt, _MIN_DP)) / VB
-        )
-        neg = (
-            self.Ap * math.sqrt(max(pA - self.pt, _MIN_DP)) / VA + self.Aa * math.sqrt(max(self.ps - pB, _MIN_DP)) / VB
-        )
-        if spool > u0:
-            return beta * self.K * pos
-        if spool < -u0:
-            return beta * self.K * neg
-        return beta * self.K * (pos + neg)
-
-    def friction(self, rate: float) -> float:
-        r = self.row
-        return r[P_B] * rate + r[P_FC] * math.tanh(rate / r[P_VC])
-
 
 class _Observer:
-    """Pose (R, omega) from the measured lengths: Gauss-Newton + second-order SO(3) observer."""
+    """Pose (R, omega) and an unexplained angular acceleration ``d`` from the measured lengths:
+    Gauss-Newton + a third-order (extended-state) SO(3) observer."""
 
-    def __init__(self, robot: HydraulicShoulder, angles: np.ndarray, dt: float, bandwidth: float) -> None:
+    def __init__(
+        self, robot: HydraulicShoulder, angles: np.ndarray, dt: float, bandwidth: float, disturbance: float
+    ) -> None:
         self.m = np.ascontiguousarray(robot.moving_points, dtype=np.float64)
         self.a = np.ascontiguousarray(robot.base_points, dtype=np.float64)
-        self.R = so3.rotation_from_angles(angles)
+        self.R = np.ascontiguousarray(so3.rotation_from_angles(angles), dtype=np.float64)
         self.omega = np.zeros(3)
+        self.disturbance = np.zeros(3)
         self.dt = dt
-        self.l1, self.l2 = 2 * 0.8 * bandwidth * dt, bandwidth**2 * dt
+        # characteristic polynomial (s^2 + 2 zeta w s + w^2)(s + w_d), zeta = 0.8
+        w, wd, z = bandwidth, disturbance, 0.8
+        self.l1, self.l2, self.l3 = (2 * z * w + wd) * dt, (w**2 + 2 * z * w * wd) * dt, w**2 * wd * dt
         self.J = np.empty((4, 3))
         self.lengths = np.empty(4)
+        self.null = np.empty(4)  # unit null vector of J (J^T n = 0)
 
     def update(self, lengths: np.ndarray, alpha: np.ndarray) -> None:
-        dt = self.dt
-        Rp = so3.rotations_batch(np.ascontiguousarray(self.omega[None] * dt), so3.ROTATION_VECTOR)[0] @ self.R
-        wp = self.omega + alpha * dt
-        Rm = Rp
-        for _ in range(2):
-            lr, J = legs.jacobian_batch(Rm[None], self.m, self.a)
-            Jk = J[0]
-            d = np.linalg.solve(Jk.T @ Jk, Jk.T @ (lengths - lr[0]))  # J has full column rank in the workspace
-            Rm = so3.rotations_batch(np.ascontiguousarray(d[None]), so3.ROTATION_VECTOR)[0] @ Rm
-        e = so3.vectors_batch((Rm @ Rp.T)[None], so3.ROTATION_VECTOR)[0]
-        self.R = so3.rotations_batch(np.ascontiguousarray(e[None] * self.l1), so3.ROTATION_VECTOR)[0] @ Rp
-        self.omega = wp + self.l2 * e
-        lr, J = legs.jacobian_batch(self.R[None], self.m, self.a)
-        self.J, self.lengths = J[0], lr[0]
+        observer_step(
+            self.R, self.omega, self.disturbance, lengths, alpha, self.m, self.a, self.dt,
+            self.l1, self.l2, self.l3, self.J, self.lengths, self.null,
+        )  # fmt: skip
 
     @property
     def angles(self) -> np.ndarray:
@@ -293,6 +478,7 @@ class AllocationCascade:
         self._inertia_body = np.array(dynamics.inertia_body)
         self._first_moment = np.array(dynamics.first_moment)
         self._gravity = np.array(dynamics.gravity)
+        self._mass = (self._inertia_body, self._first_moment, self._gravity)
         self.dt = _positive(dt, "dt", "s")
         ratio = mpc.dt / self.dt
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
@@ -302,7 +488,7 @@ class AllocationCascade:
         self.gains = CascadeGains() if gains is None else gains
         g = self.gains
         q0 = trajectory.angles(0.0) if angles is None else np.asarray(angles, dtype=float)
-        self.observer = _Observer(robot, q0, self.dt, g.observer_bandwidth)
+        self.observer = _Observer(robot, q0, self.dt, g.observer_bandwidth, g.disturbance_bandwidth)
         cyl = self.legs.leg.cylinder
         self._specs: dict[int | None, AllocationSpec] = {
             None: AllocationSpec(objective="preload", preload=g.preload, actuators=cyl, continuity=g.continuity),
@@ -317,6 +503,7 @@ class AllocationCascade:
         self.k_R = g.attitude_bandwidth**2
         self.k_w = 2 * g.attitude_damping * g.attitude_bandwidth
         self.k = 0
+        self._mpc_phase = 0  # the MPC runs at the samples k with (k - phase) % mpc_every == 0
         self.alpha_cmd = np.zeros(3)
         self.alpha_ff = np.zeros(3)  # the observer's prediction input [rad/s^2]
         self.plan = np.zeros((2, 3))
@@ -331,9 +518,14 @@ class AllocationCascade:
         self.residual = np.zeros(3)
         self.force_residual = np.zeros(4)
         self.leak_residual = np.zeros(4)
-        self.bias = np.zeros(4)
+        #: estimated pressure-sensor biases (4, 2) [Pa], subtracted from the readings
+        self.pressure_bias = np.zeros((4, 2))
+        self._steps, self._jumps = np.zeros((4, 2)), np.zeros((4, 2))
+        self._last_steps, self._last_jumps = np.zeros((4, 2)), np.zeros((4, 2))
         self._count = np.zeros(3, dtype=int)
-        self._pending: list | None = None  # [leg, onset time, length at onset, planned motion since]
+        #: [leg, onset time, planned motion since, implied motion (2,), chamber steps (2,), jumps (2,)]
+        self._pending: list = []
+        self._implied_rate = np.zeros((4, 2))  # piston rates the two chambers' continuity implies [m/s]
         self._plan_rate = np.zeros(4)  # planned leg rates of the last sample [m/s]
         self._prev_p: np.ndarray | None = None
         self._spool = np.zeros(4)
@@ -341,43 +533,77 @@ class AllocationCascade:
         self._f_int = np.zeros(4)
         self._int_max = 3000.0 / self.gains.force_integral  # the integral term adds at most 3 kN of error
         self.last_tau = np.zeros(3)
+        self._f_max = float(cyl.max_push_force)
+        self._params = self.legs.leg.parameter_table()
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Compile / load every kernel of :meth:`update` now (not inside a control step), on copies."""
+        ob = self.observer
+        R, w, z3, J = ob.R.copy(), np.zeros(3), np.zeros(3), ob.J.copy()
+        f, p = np.full(4, self.gains.preload), np.tile(self.legs.leg.null_pressures(), (4, 1))
+        lengths = self.robot.inverse_kinematics(ob.angles)
+        observer_step(R, w, np.zeros(3), lengths, z3, ob.m, ob.a, self.dt, 0.0, 0.0, 0.0, J, np.empty(4), np.empty(4))
+        lock_velocity(R, self._inertia_body, J, 0, w)
+        for locked in (-1, 0):
+            euler_prediction(
+                R, self._inertia_body, self._first_moment, self._gravity, w, J, f, locked, 1.0, self.dt,
+                np.zeros(3), np.zeros(3), np.zeros(3),
+            )  # fmt: skip
+            attitude_command(R.copy(), R, z3, z3, z3, 1.0, 1.0, J, locked, self.dt, np.zeros(3))
+        leg_forces(self._params, p, np.zeros(4), np.empty(4))
+        implied_rates(self._params, np.zeros(4), p, p, lengths, self.dt, np.empty((4, 2)), np.empty((4, 2)))
+        force_commands(self._params, f, f, lengths, p, np.zeros(4), np.zeros(4), self.dt, 1.0, 1.0, 1.0, np.empty(4))
+        torque_into(
+            ob.angles[None], w[None], z3[None], self._inertia_body, self._first_moment, self._gravity, np.empty((1, 3))
+        )
 
     # ------------------------------------------------------------------ helpers
     def _measured_forces(self, p: np.ndarray, rates: np.ndarray) -> np.ndarray:
-        L = self.legs
-        f = p[:, 0] * L.Ap - p[:, 1] * L.Aa + self.bias
-        for i in range(4):
-            f[i] -= L.friction(rates[i])
+        f = np.empty(4)
+        leg_forces(self._params, p, rates, f)
         return f
+
+    def _lock_preload(self, f3: np.ndarray, leg: int) -> np.ndarray:
+        """Working-leg forces (4,) [N] with a locked leg ``leg``: the lock takes any force along its
+        leg, so ``f3 + s n`` (``f3`` the three-leg allocation, ``J^T f3 = tau``, ``n`` the null vector
+        of ``J``: ``J^T n = 0``) gives the same motion for every ``s``. ``s`` minimises
+        ``sum_j f_j^2`` over the working legs subject to ``preload <= f_j <= f_max`` (the largest
+        lower bound when the box is empty)."""
+        n = self.observer.null
+        lo, hi = -math.inf, math.inf
+        for j in range(4):
+            if j == leg or abs(n[j]) < 1e-12:
+                continue
+            a, b = (self.gains.preload - f3[j]) / n[j], (self._f_max - f3[j]) / n[j]
+            if n[j] < 0:
+                a, b = b, a
+            lo, hi = max(lo, a), min(hi, b)
+        nw = n.copy()
+        nw[leg] = 0.0
+        s = -float(f3 @ nw) / float(nw @ nw)
+        s = lo if lo > hi else min(max(s, lo), hi)
+        return f3 + s * nw
 
     def _monitor(self, t: float, p: np.ndarray, rates: np.ndarray, lengths: np.ndarray) -> None:
         """Update the residuals; on a confirmed fault set :attr:`fault` and reconfigure."""
+        self._diagnose(t, p, rates, lengths)
+        self._last_steps, self._last_jumps = self._steps.copy(), self._jumps.copy()
+
+    def _diagnose(self, t: float, p: np.ndarray, rates: np.ndarray, lengths: np.ndarray) -> None:
         g, dt, ob = self.gains, self.dt, self.observer
-        Iw = ob.R @ self._inertia_body @ ob.R.T
-        h = Iw @ ob.omega
-        tau_g = _cross(ob.R @ self._first_moment, self._gravity)
-        f_used = self._f_meas.copy()
-        if self.fault is not None and self.fault[1] != "sensor_bias":
-            pass  # the failed leg's measured force is still what it pushes with
-        tau_known = ob.J.T @ f_used + tau_g
-        if self.momentum_estimate is None:
-            self.momentum_estimate = h.copy()
-        # generalised-momentum observer: dh/dt = tau_known + r  (world frame, about the fixed point C)
-        self.momentum_estimate = self.momentum_estimate + dt * (tau_known + self.residual)
-        self.residual = g.momentum_bandwidth * (h - self.momentum_estimate)
         a = min(1.0, dt * g.momentum_bandwidth)
         if self.forces_prev is not None:
             self.force_residual += a * ((self.forces_prev - self._f_meas) - self.force_residual)
-        # continuity residual (flow into A minus displacement minus compressibility, minus the same for B)
+        # continuity residual (flow into A minus displacement minus compressibility, minus the same
+        # for B), and the piston rate each chamber's continuity implies (valve flow minus the
+        # compressibility term, over the area): a direct measurement of a leg's motion
         if self._prev_p is not None:
             L = self.legs
-            for i in range(4):
-                qa, qb, _, _ = valve_flows(L.row, self._spool[i], p[i, 0], p[i, 1], 0)
-                VA, VB = L.leg.volumes(lengths[i])
-                beta = L.leg.bulk_modulus
-                ra = qa - L.Ap * rates[i] - VA / beta * (p[i, 0] - self._prev_p[i, 0]) / dt
-                rb = qb + L.Aa * rates[i] - VB / beta * (p[i, 1] - self._prev_p[i, 1]) / dt
-                self.leak_residual[i] += 0.02 * (0.5 * (ra - rb) - self.leak_residual[i])
+            implied_rates(self._params, self._spool, p, self._prev_p, lengths, dt, self._implied_rate, self._steps)
+            self._jumps = p - self._prev_p
+            leak = 0.5 * (L.Ap * (self._implied_rate[:, 0] - rates) + L.Aa * (self._implied_rate[:, 1] - rates))
+            self.leak_residual += 0.02 * (leak - self.leak_residual)
         self._prev_p = p.copy()
         if self.fault is not None or t < 0.2:  # one fault at a time; let the start transient settle
             return
@@ -391,22 +617,36 @@ class AllocationCascade:
         if rn > g.torque_threshold:
             fits = [np.linalg.norm(r - J[i] * (J[i] @ r) / (J[i] @ J[i])) / rn for i in range(4)]
             i = int(np.argmin(fits))
-            if self._pending is not None:
+            if self._pending:
                 candidate = (self._pending[0], "pending")  # keep the leg isolated at the onset
             elif fits[i] < 0.35:
-                self._pending = [i, t, float(lengths[i]), 0.0]
+                # the largest step of the two chambers' disagreement around the onset: (steps, jumps)
+                before = abs(self._last_steps[i, 0]) > abs(self._steps[i, 0])
+                src_s, src_j = (self._last_steps, self._last_jumps) if before else (self._steps, self._jumps)
+                self._pending = [i, t, 0.0, np.zeros(2), src_s[i].copy(), src_j[i].copy()]
                 candidate = (i, "pending")
         if candidate is None:
-            self._pending = None
-        elif self._pending is not None:
+            self._pending = []
+        elif self._pending:
+            # a locked leg does not move although the plan moves it; a biased sensor leaves the
+            # motion alone. The motion is the one the chamber pressures imply (from the sample
+            # after the onset: a sensor bias is a step of one chamber's reading), the chamber
+            # implying the smaller motion counts (a biased chamber's reading is off, the other not)
             i = self._pending[0]
-            self._pending[3] += float(self._plan_rate[i]) * dt
-            if t - self._pending[1] >= g.stuck_window:
-                moved, planned = abs(float(lengths[i]) - self._pending[2]), abs(self._pending[3])
-                if planned > g.stuck_motion and moved < 0.35 * planned:
-                    candidate = (i, "stuck")
-                elif planned <= g.stuck_motion or moved > 0.6 * planned:
-                    candidate = (i, "sensor_bias")
+            self._pending[2] += float(self._plan_rate[i]) * dt
+            if t > self._pending[1]:
+                self._pending[3] += self._implied_rate[i] * dt
+                if abs(self._steps[i, 0]) > abs(self._pending[4][0]):
+                    self._pending[4], self._pending[5] = self._steps[i].copy(), self._jumps[i].copy()
+            planned = abs(self._pending[2])
+            moved = float(np.min(np.abs(self._pending[3])))
+            waited = t - self._pending[1]
+            if waited >= g.stuck_window and planned > g.stuck_motion and moved < 0.35 * planned:
+                candidate = (i, "stuck")
+            elif waited >= g.stuck_window and float(np.max(np.abs(self._pending[4]))) > g.bias_step:
+                candidate = (i, "sensor_bias")  # one chamber's reading stepped: a lock steps neither
+            elif waited >= g.bias_window and (planned <= g.stuck_motion or moved > 0.6 * planned):
+                candidate = (i, "sensor_bias")
         # limp: a leg falls short of its set-point with both chambers near tank (burst / open to tank)
         low = np.max(p, axis=1) < 0.15 * self.legs.ps
         short = np.where(low, self.force_residual, -np.inf)
@@ -429,37 +669,44 @@ class AllocationCascade:
         self.fault, self.fault_time = found, t
         i, kind = found
         if kind == "sensor_bias":
-            lam = J[i] @ r / (J[i] @ J[i])  # the unexplained force along leg i
-            self.bias[i] = lam
-            self.fault = (i, kind)
-        else:
-            self.mpc.set_leg_failure(i, "stuck" if kind == "stuck" else "limp")
-            self.mpc.reset()
-            self.R_d = ob.R.copy()  # re-plan from where the platform is
+            # the biased chamber is the one whose reading jumped; its bias the step that explains
+            # the two chambers' disagreement at that sample
+            c = int(np.argmax(np.abs(self._pending[5])))
+            self.pressure_bias[i, c] += self._pending[4][c]
+            self._prev_p[i, c] -= self._pending[4][c]
+            self._f_int[:] = 0.0  # the force loops integrated the wrong reading
+        elif kind in ("stuck", "limp"):
+            self.mpc.set_leg_failure(i, kind)
+            self.R_d = ob.R.copy()  # re-plan from where the platform is, in this sample
+            self._mpc_phase = self.k
+        # a leak is flagged only: the leg still builds its force (its force loop makes up the
+        # leaking flow), dropping it would leave three legs without preload freedom
 
     # ------------------------------------------------------------------ step
     def update(self, t: float, lengths: np.ndarray, pressures: np.ndarray) -> ControlOutput:
         """One control sample at time ``t`` [s] from the measured lengths (4,) [m] and pressures (4, 2) [Pa]."""
         ob, g, dt = self.observer, self.gains, self.dt
+        pressures = pressures - self.pressure_bias
         ob.update(lengths, self.alpha_ff)
+        locked = self.fault[0] if self.fault is not None and self.fault[1] == "stuck" else -1
+        if locked >= 0:  # the lock keeps J_i omega = 0 (also how the platform moved at the lock)
+            lock_velocity(ob.R, self._inertia_body, ob.J, locked, ob.omega)
         angles = ob.angles
         rates = ob.J @ ob.omega
         self._f_meas = self._measured_forces(pressures, rates)
-        # the acceleration the measured forces give (the observer's next prediction)
-        Iw = ob.R @ self._inertia_body @ ob.R.T
-        tau_g = _cross(ob.R @ self._first_moment, self._gravity)
-        f_pred = self._f_meas.copy()
-        if self.fault is not None and self.fault[1] in ("stuck", "limp"):
-            f_pred[self.fault[0]] = 0.0  # goes into the lock / is not there
-        self.alpha_ff = np.linalg.solve(Iw, ob.J.T @ f_pred + tau_g - _cross(ob.omega, Iw @ ob.omega))
-        if self.fault is not None and self.fault[1] == "stuck":  # the lock allows only J_i alpha = 0
-            Ji = ob.J[self.fault[0]]
-            self.alpha_ff = self.alpha_ff - Ji * (Ji @ self.alpha_ff) / (Ji @ Ji)
+        # the acceleration the measured forces give (the observer's next prediction) and the
+        # torque they do not explain (the monitor's momentum residual)
+        if self.momentum_estimate is None:
+            self.momentum_estimate = ob.R @ self._inertia_body @ ob.R.T @ ob.omega
+        euler_prediction(
+            ob.R, self._inertia_body, self._first_moment, self._gravity, ob.omega, ob.J, self._f_meas, locked,
+            g.momentum_bandwidth, dt, self.momentum_estimate, self.residual, self.alpha_ff,
+        )  # fmt: skip
         if self.detect:
             self._monitor(t, pressures, rates, lengths)
         # MPC at its own rate, planning from the desired pose (the inner loops close the loop on
         # the measurement; R_d restarts from the estimate when the two drift apart, e.g. a fault)
-        if self.k % self.mpc_every == 0:
+        if (self.k - self._mpc_phase) % self.mpc_every == 0:
             drift = float(np.linalg.norm(so3.vectors_batch((self.R_d @ ob.R.T)[None], so3.ROTATION_VECTOR)[0]))
             if drift > g.replan_distance:
                 self.R_d = ob.R.copy()
@@ -471,22 +718,20 @@ class AllocationCascade:
             self.plan = plan[:2] if len(plan) >= 2 else np.vstack((plan[:1], plan[:1]))
         # omega_d: linear through the plan, centred so that its mean over the MPC sample is omega_0
         # (the MPC's discrete model R_{k+1} = exp(omega_k dt_mpc) R_k)
-        s_frac = (self.k % self.mpc_every + 0.5) / self.mpc_every - 0.5
+        s_frac = ((self.k - self._mpc_phase) % self.mpc_every + 0.5) / self.mpc_every - 0.5
         w_d = self.plan[0] + (self.plan[1] - self.plan[0]) * s_frac
         self._plan_rate = ob.J @ w_d
         a_d = (self.plan[1] - self.plan[0]) / self.mpc.dt
-        e_R = so3.vectors_batch((self.R_d @ ob.R.T)[None], so3.ROTATION_VECTOR)[0]
-        self.alpha_cmd = a_d + self.k_R * e_R + self.k_w * (w_d - ob.omega)
-        if self.fault is not None and self.fault[1] == "stuck":
-            # a locked leg allows only J_i alpha = 0: do not push the platform into the lock
-            Ji = ob.J[self.fault[0]]
-            self.alpha_cmd = self.alpha_cmd - Ji * (Ji @ self.alpha_cmd) / (Ji @ Ji)
-        tau = self.dynamics.torque(angles, ob.omega, self.alpha_cmd)
+        attitude_command(
+            self.R_d, ob.R, w_d, ob.omega, a_d, self.k_R, self.k_w, ob.J, locked, dt, self.alpha_cmd
+        )  # also advances R_d to the next sample
+        # computed torque (PlatformDynamics' kernel on the arrays of this sample)
+        tau2 = np.empty((1, 3))
+        finite = torque_into(angles[None], ob.omega[None], self.alpha_cmd[None], *self._mass, tau2)
+        tau = tau2[0]
         self.last_tau = tau
-        # the desired pose for the next sample
-        self.R_d = so3.rotations_batch(np.ascontiguousarray((w_d * dt)[None]), so3.ROTATION_VECTOR)[0] @ self.R_d
-        failed = None if self.fault is None or self.fault[1] == "sensor_bias" else self.fault[0]
-        if np.all(np.isfinite(tau)) and np.all(np.isfinite(angles)):
+        failed = self.fault[0] if self.fault is not None and self.fault[1] in ("stuck", "limp") else None
+        if finite and np.all(np.isfinite(tau)):
             f_d = np.array(self.allocators[failed].solve(angles, tau, previous=self.forces_prev).forces, dtype=float)
         else:  # the loop has diverged (a fault it does not handle): hold the last set-points
             f_d = np.full(4, np.nan)
@@ -494,6 +739,8 @@ class AllocationCascade:
 
         if not np.all(np.isfinite(f_d)):
             f_d = self.forces_prev if self.forces_prev is not None else np.full(4, g.preload)
+        elif self.fault is not None and self.fault[1] == "stuck":
+            f_d = self._lock_preload(f_d, self.fault[0])
         if failed is not None:
             f_d[failed] = 0.0
         self.forces_prev = f_d
@@ -504,13 +751,10 @@ class AllocationCascade:
         w_ff = (ob.omega if g.feedforward == "measured" else w_d) + self.alpha_cmd * lead
         ld_d = ob.J @ w_ff
         u = np.empty(4)
-        for i in range(4):
-            pA, pB = pressures[i, 0], pressures[i, 1]
-            x_ff = L.spool_for_force(f_d[i], ld_d[i])
-            err = f_d[i] - self._f_meas[i]
-            G = L.force_gain(lengths[i], pA, pB, x_ff)
-            self._f_int[i] = min(max(self._f_int[i] + err * dt, -self._int_max), self._int_max)
-            u[i] = x_ff + g.force_bandwidth / G * (err + g.force_integral * self._f_int[i])
+        force_commands(
+            self._params, f_d, self._f_meas, lengths, pressures, ld_d, self._f_int, dt,
+            g.force_bandwidth, g.force_integral, self._int_max, u,
+        )  # fmt: skip
         if self.fault is not None and self.fault[1] == "stuck":
             u[self.fault[0]] = 0.0  # a locked leg's force goes into the lock: close its valve
         np.clip(u, -1.0, 1.0, out=u)

@@ -24,7 +24,7 @@ from shoulder_opt.hydraulics import HydraulicLeg
 from shoulder_opt.kinematics import HydraulicShoulder, legs
 from shoulder_opt.mpc import TrackingMPC, TrackingProblem
 from shoulder_opt.simulation.cascade import AllocationCascade, CascadeGains, IndependentServos, ServoGains
-from shoulder_opt.simulation.mujoco_model import MujocoOptions, mount_gravity
+from shoulder_opt.simulation.mujoco_model import MujocoOptions, MujocoShoulder, mount_gravity
 from shoulder_opt.simulation.physical_plant import ActuatorFault, PhysicalPlant
 from shoulder_opt.trajectories import Trajectory
 
@@ -92,6 +92,8 @@ class PhysicalResult:
         """The JSON summary (issue 14): metrics after the first 0.5 s, legs counted from 0."""
         t = self.times
         sel = t >= SETTLE_TIME
+        if not sel.any():
+            raise ControlError(f"the summary's metrics start after {SETTLE_TIME} s: the run lasted {t[-1] + 0.0:.3g} s")
         err = np.degrees(self.tracking_error[sel])
         working = [i for i in range(4) if self.fault is None or i != self.fault.leg or self.fault.kind == "sensor_bias"]
         fr = self.realised_forces[sel][:, working]
@@ -188,18 +190,9 @@ def run_physical(
     q0 = np.asarray(trajectory.angles(0.0), dtype=float)
     hold = ForceAllocator(robot, AllocationSpec(objective="preload", preload=gains.preload, actuators=leg.cylinder))
     f0 = np.array(hold.solve(q0, dyn.torque(q0, np.zeros(3), np.zeros(3))).forces)
-    plant = PhysicalPlant(
-        robot,
-        dyn,
-        leg,
-        mujoco_options,
-        hydraulic_substeps,
-        q0,
-        initial_forces=f0,
-        length_noise=length_noise,
-        pressure_noise=pressure_noise,
-        seed=seed,
-    )
+    body = MujocoShoulder(robot, dyn, mujoco_options)
+    body.set_state(q0, np.zeros(3))
+    plant = PhysicalPlant(body, leg, hydraulic_substeps, f0, length_noise, pressure_noise, seed)
     ctl: AllocationCascade | IndependentServos
     if leg_control == "allocation":
         mpc = TrackingMPC(robot, TrackingProblem(horizon=horizon, dt=mpc_dt, actuators=leg.cylinder), solver=solver)
