@@ -120,3 +120,26 @@ def require_type(value: object, cls: type, name: str, error: type[Exception] = I
     """Raise ``error`` naming ``name`` unless ``value`` is an instance of ``cls``."""
     if not isinstance(value, cls):
         raise error(f"{name} must be a {cls.__name__}, got {type(value).__name__}")
+
+
+#: key under which :func:`state_of` lists the read-only arrays of an object's state
+_READ_ONLY = "__read_only_arrays__"
+
+
+def state_of(obj: object) -> dict[str, Any]:
+    """``obj.__dict__`` for ``__getstate__``, with the names of its read-only arrays: a pickled or
+    deep-copied numpy array comes back writable, which numba compiles as another type (the first
+    call of a copy would load or compile kernels) and which would let a copy's read-only arrays be
+    edited. :func:`restore_state` makes them read-only again."""
+    state = obj.__dict__.copy()
+    state[_READ_ONLY] = tuple(k for k, v in state.items() if isinstance(v, np.ndarray) and not v.flags.writeable)
+    return state
+
+
+def restore_state(obj: object, state: dict[str, Any]) -> None:
+    """``__setstate__`` of a state from :func:`state_of`."""
+    state = dict(state)
+    names = state.pop(_READ_ONLY, ())
+    obj.__dict__.update(state)
+    for name in names:
+        getattr(obj, name).flags.writeable = False

@@ -1,4 +1,5 @@
-"""No control-rate call compiles or loads a numba kernel: constructors (or ``warm_up()``) do.
+"""No control-rate call compiles or loads a numba kernel: constructors (or ``warm_up()``) do, also
+for copies and pickles of the controllers and the robot.
 
 Checked in a fresh interpreter (in this process other tests have loaded every kernel already): a
 spy on numba's dispatcher records every compile-or-load-from-cache after the objects are built, and
@@ -12,6 +13,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 SCRIPT = r"""
+import copy
+import pickle
+
 import numpy as np
 from numba.core import dispatcher
 from shoulder_opt import HydraulicShoulder
@@ -39,6 +43,16 @@ def spy(self, *args, **kwargs):
     return original(self, *args, **kwargs)
 
 
+# copies and pickles made before the spy: their first calls must not compile or load either (a
+# pickled read-only array comes back writable, which numba would compile as another type)
+twins = {
+    "robot": pickle.loads(pickle.dumps(robot)),
+    "estimator": copy.deepcopy(objects["estimator"]),
+    "estimator_pickled": pickle.loads(pickle.dumps(objects["estimator"])),
+    "filter": copy.deepcopy(objects["filter"]),
+    "filter_pickled": pickle.loads(pickle.dumps(objects["filter"])),
+    "allocator": copy.copy(objects["allocator"]),
+}
 dispatcher.Dispatcher._compile_for_args = spy
 angles = np.radians([5.0, -3.0, 8.0])
 ref = np.tile(angles, (21, 1))
@@ -54,6 +68,15 @@ objects["filter"].update(lengths, omega=np.zeros(3))
 robot.forward_kinematics(lengths)
 robot.forward_kinematics_lsq(lengths)
 robot.jacobian(angles)
+for key in ("estimator", "estimator_pickled"):
+    twins[key].update(lengths)
+for key in ("filter", "filter_pickled"):
+    twins[key].update(lengths)
+    twins[key].update(lengths, omega=np.zeros(3))
+twins["allocator"].solve(angles, np.array([5.0, -3.0, 2.0]))
+twin = twins["robot"]
+twin.forward_kinematics(lengths), twin.forward_kinematics_lsq(lengths)
+twin.jacobian(angles), twin.inverse_kinematics(angles)
 print(",".join(loaded))
 """
 

@@ -35,12 +35,13 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numba
 import numpy as np
 
 from shoulder_opt import so3
-from shoulder_opt._validation import as_finite_scalar, real_array
+from shoulder_opt._validation import as_finite_scalar, real_array, restore_state, state_of
 from shoulder_opt.errors import InputError
 from shoulder_opt.estimation.faults import (
     FaultIsolator,
@@ -431,6 +432,13 @@ class OrientationEstimator:
     def __copy__(self) -> OrientationEstimator:
         """A copy is a deep copy: the copy's history and isolation state are its own."""
         return copy.deepcopy(self)
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Copies and pickles keep the read-only arrays read-only (the kernels' argument types)."""
+        return state_of(self)
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        restore_state(self, state)
 
     # ----------------------------------------------------------------- state
     def reset(self) -> None:

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from shoulder_opt import so3
-from shoulder_opt._validation import as_finite_scalar
+from shoulder_opt._validation import as_finite_scalar, restore_state, state_of
 from shoulder_opt.errors import InputError, KinematicsError
 from shoulder_opt.estimation import faults as fi
 from shoulder_opt.estimation import filter_faults as ff
@@ -264,14 +264,15 @@ class OrientationFilter:
         self._iso = np.zeros(fi.isolator_size(10)) if self.isolator is None else self.isolator.state
 
     def __getstate__(self) -> dict[str, Any]:
-        """Copies and pickles carry the state vector, not its views (rebound on the other side)."""
-        state = self.__dict__.copy()
+        """Copies and pickles carry the state vector, not its views (rebound on the other side), and
+        keep the read-only arrays read-only (the kernels' argument types)."""
+        state = state_of(self)
         for view in ("_R", "_x", "_P", "_iso"):
             del state[view]
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__dict__.update(state)
+        restore_state(self, state)
         self._bind_views()
 
     def _warm_up(self) -> None:

@@ -113,6 +113,12 @@ class HydraulicShoulder:
     def __repr__(self) -> str:
         return f"HydraulicShoulder({self.geometry!r})"
 
+    def __reduce__(self) -> tuple[type[HydraulicShoulder], tuple[ShoulderGeometry]]:
+        """Copies and pickles are rebuilt from the geometry, so their arrays are read-only again (a
+        pickled numpy array comes back writable, which numba compiles as another type: the first
+        call of a copy would load or compile kernels)."""
+        return HydraulicShoulder, (self.geometry,)
+
     # ----------------------------------------------------------------- legs
     def legs_from_rotation(self, R: object) -> LegState:
         """Leg lengths, unit vectors, moving points and Jacobian for rotation(s) ``R`` (3, 3) or (N, 3, 3)."""
