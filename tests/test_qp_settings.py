@@ -150,7 +150,7 @@ def test_default_time_limit_reaches_every_solver_that_has_one(solver):
     default = translate_settings(solver, backend, {})[0]
     given = translate_settings(solver, backend, {"time_limit": 0.5})[0] if "time_limit" in backend.supported else {}
     if "time_limit" not in backend.supported:
-        assert default == translate_settings(solver, backend, {"eps_abs": 1e-6})[0]
+        assert not [k for k in _leaves(default) if "time" in k.lower()], default
         return
     d, g = _leaves(default), _leaves(given)
     changed = {k: (d.get(k), g.get(k)) for k in set(d) | set(g) if d.get(k) != g.get(k)}
