@@ -27,6 +27,7 @@ from shoulder_opt.kinematics.robot import HydraulicShoulder
 
 SOLVER_EXACT = "nullspace"
 _clock = time.perf_counter
+_FLOAT64 = np.dtype(np.float64)
 _NAN4 = np.full(N_LEGS, math.nan)
 _NAN4.setflags(write=False)
 _OUT, _OUT_ANGLES = exact.OUT_LEN, exact.OUT_LEN_ANGLES
@@ -34,7 +35,14 @@ _allocate_one, _allocate_one_at_angles = exact.allocate_one, exact.allocate_one_
 
 
 def _array(value: Any, shape: tuple[int, ...], name: str, unit: str) -> np.ndarray:
-    """float64 array of ``shape`` (finiteness is checked by the kernels); AllocationError otherwise."""
+    """float64 array of ``shape`` (finiteness is checked by the kernels); AllocationError otherwise.
+
+    A float64 ndarray of the right shape is returned as it is, whatever its layout and writeability:
+    the kernels are compiled for read-only arrays of any layout and never write into their inputs,
+    so the one check that matters per control sample costs a type, a dtype and a shape comparison.
+    """
+    if type(value) is np.ndarray and value.dtype is _FLOAT64 and value.shape == shape:
+        return value
     arr = real_array(value, name, shape, unit, AllocationError)
     if arr.shape != shape:
         raise AllocationError(f"{name} must have shape {shape} [{unit}], got shape {arr.shape}")
