@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 import pytest
-from scipy import stats
+from scipy import optimize, stats
 
 from shoulder_opt import so3
 from shoulder_opt.errors import InputError
@@ -112,17 +112,78 @@ def test_fold_noise_is_handled_by_the_closed_form():
     assert clipped > 20  # the case really occurred
 
 
-@pytest.mark.parametrize("bad", [[np.nan, 0.3, 0.3, 0.3], [np.inf] * 4, [0.3, 0.3, -0.2, 0.3]])
+@pytest.mark.parametrize("bad", [[np.nan, 0.3, 0.3, 0.3], [np.inf] * 4, [0.3, 0.3, -0.2, 0.3], [0.3, np.nan, -1, 0.3]])
 def test_non_finite_input_returns_invalid_status(bad):
     est = OrientationEstimator(ROBOT)
-    e0 = est.update(bad)
+    e0 = est.update(bad)  # nothing to start a three-leg estimate from: invalid whatever is missing
     assert e0.status == "invalid_input" and not e0.valid and np.isnan(e0.angles).all()
     a = np.array([0.1, 0.2, -0.1])
     est.update(ROBOT.inverse_kinematics(a))
+    if np.sum(~(np.isfinite(bad) & (np.array(bad) > 0))) == 1:
+        return  # one missing channel after a valid sample: a dropout (tests below)
     e = est.update(bad)
     assert e.status == "invalid_input" and e.method == "none" and not e.valid
     assert np.allclose(e.angles, a, atol=1e-9)
     assert np.isnan(e.covariance).all()
+
+
+def _three_leg_pose(l, drop, start):
+    """Independent oracle: scipy's least squares on the three remaining lengths."""
+
+    def res(a):
+        return np.delete(ROBOT.inverse_kinematics(a) - l, drop)
+
+    return optimize.least_squares(res, start, xtol=1e-15, ftol=1e-15, gtol=1e-15).x
+
+
+@pytest.mark.parametrize("missing", [np.nan, np.inf, -0.1, 0.0])
+def test_one_missing_channel_gives_the_three_leg_pose(missing):
+    t, A = lissajous(400)
+    L = ROBOT.inverse_kinematics(A) + 1e-7 * np.random.default_rng(3).standard_normal((len(t), 4))
+    drop = 2
+    L[100:300, drop] = missing
+    est = OrientationEstimator(ROBOT, sigma=1e-7)
+    for k in range(len(t)):
+        e = est.update(L[k])
+        if 100 <= k < 300:
+            DM = ROBOT.minor_determinants(A[k])
+            if abs(DM[drop]) < 0.3 * np.abs(DM).max():
+                continue  # near that leg's three-leg singularity: tested below
+            assert e.status == "dropout" and e.valid and e.method == "three_leg" and e.faulty_leg is None
+            ref = _three_leg_pose(L[k], drop, A[k] + 0.02)
+            np.testing.assert_allclose(e.angles, ref, atol=1e-7)
+            assert np.all(np.isfinite(e.covariance)) and e.parity == 0.0
+        else:
+            assert e.status == "ok" and e.method != "three_leg"
+        np.testing.assert_allclose(e.angles, A[k], atol=1e-4)
+
+
+def test_dropout_near_the_three_leg_singularity_is_flagged():
+    a = np.array([0.1, -0.05, -LIM])  # theta_z = -30 deg: DM_1 = DM_3 = 0 (paper's numbering)
+    DM = ROBOT.minor_determinants(a)
+    drop = int(np.argmin(np.abs(DM)))
+    assert abs(DM[drop]) < 1e-9 * np.abs(DM).max()
+    est = OrientationEstimator(ROBOT)
+    est.update(ROBOT.inverse_kinematics(a))
+    l = ROBOT.inverse_kinematics(a)
+    l[drop] = np.nan
+    e = est.update(l)
+    assert e.status == "three_leg_singular" and not e.valid
+    l[(drop + 1) % 4] = np.nan  # two channels missing: nothing computed
+    assert est.update(l).status == "invalid_input"
+
+
+def test_missing_isolated_leg_is_the_three_leg_mode():
+    est = OrientationEstimator(ROBOT)
+    a = np.array([0.1, 0.2, -0.1])
+    est.update(ROBOT.inverse_kinematics(a))
+    est.faulty_leg = 1  # as after an isolation
+    l = ROBOT.inverse_kinematics(a)
+    l[1] = np.nan
+    e = est.update(l)
+    assert e.status == "ok" and e.method == "three_leg" and e.faulty_leg == 1
+    l[0] = np.nan  # a second channel beside the isolated leg: two missing
+    assert est.update(l).status == "invalid_input"
 
 
 def test_unreachable_lengths_never_raise():
@@ -294,9 +355,11 @@ def test_statuses_are_string_enums_and_estimates_do_not_alias_state():
         "three_leg_singular",
         "not_converged",
         "outside_workspace",
+        "dropout",
         "invalid_input",
     }
-    assert EstimateStatus.OK.ok and not any(s.ok for s in EstimateStatus if s is not EstimateStatus.OK)
+    ok = {EstimateStatus.OK, EstimateStatus.DROPOUT}
+    assert all(s.ok for s in ok) and not any(s.ok for s in EstimateStatus if s not in ok)
     assert EstimateStatus("fault_detected") == "fault_detected" and {EstimateStatus.OK} <= {"ok"}
     est = OrientationEstimator(ROBOT)
     a = np.array([0.1, -0.2, 0.05])

@@ -18,6 +18,7 @@ from shoulder_opt.mpc import MPCStatus, NonlinearMPC, TrackingMPC, TrackingProbl
 from shoulder_opt.simulation import (
     ClosedLoopSimulation,
     LegFailure,
+    SensorFault,
     ShoulderPlant,
     make_scenario,
 )
@@ -131,6 +132,22 @@ def test_fallback_solver_removes_the_osqp_limit(nmpc_run):
     assert 0 < used.count("qpsolvers:daqp") < len(used) // 2  # rare, but needed here
     assert np.degrees(np.max(np.abs(qp.tracking_error - nlp.tracking_error))) < 0.05
     assert "fallback solver qpsolvers:daqp on" in qp.format_summary()
+
+
+def test_a_dropped_length_channel_keeps_the_loop_on_track():
+    """One sensor reads NaN from 1 s on: the per-sample estimator goes on from the three other legs
+    (status ``dropout``); before, it returned its last pose as ``invalid_input`` and the loop ran
+    blind (79 deg RMS after the dropout on this run)."""
+    traj = FigureEightTrajectory(math.radians(20), 4.0)
+    runs = {}
+    for fault in (None, SensorFault("dropout", 1, time=1.0)):
+        sim = ClosedLoopSimulation(ROBOT, traj, TrackingMPC(ROBOT), noise=1e-4, estimator="lsq", sensor_fault=fault)
+        runs[fault is None] = res = sim.run(2.0)
+    after = res.times >= 1.0
+    assert set(np.asarray(res.estimator_status)[after]) == {"dropout"}
+    rms = {k: float(np.sqrt(np.mean(np.degrees(r.tracking_error[after]) ** 2))) for k, r in runs.items()}
+    assert rms[False] < 0.5 and rms[False] < 3.0 * rms[True]
+    assert np.degrees(res.estimate_error[after]).max() < 1.0
 
 
 def test_sensor_noise_scenario():

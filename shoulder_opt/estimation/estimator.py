@@ -15,7 +15,9 @@ isolation test:
    sliding-window isolation; once a leg is isolated (``faulty_leg``) every later sample is
    estimated from the three healthy legs (``method = "three_leg"``: Gauss-Newton from the
    prediction with a weak prior of std ``prior_sigma`` about the prediction, which only matters
-   where the three-leg mechanism is singular). Call :meth:`clear_fault` after a repair.
+   where the three-leg mechanism is singular). Call :meth:`clear_fault` after a repair;
+6. a single missing channel (NaN, inf or <= 0: a sensor dropout) after the first valid sample is
+   estimated the same way from the three other legs, for that sample only (``"dropout"``).
 
 Statuses, never exceptions, on lengths of shape (4,): ``status`` is an :class:`EstimateStatus` (a
 ``str`` enum: ``status == "ok"`` works), one of ``"ok"``, ``"fault_detected"`` (the lengths are
@@ -23,9 +25,11 @@ inconsistent this sample; the angles are the four-leg best fit, biased by the fa
 ``"three_leg_singular"`` (the healthy legs are near their singularity, ``|n_faulty| <
 singular_threshold``: the angles lean on the prior in one direction), ``"not_converged"``,
 ``"outside_workspace"`` (the fit lies outside the workspace cube widened by ``workspace_margin``:
-a corrupted sample or a pose the shoulder cannot reach; never reported as ``"ok"``) and
-``"invalid_input"`` (non-finite lengths: nothing computed, the previous angles are returned, NaN
-before the first valid sample). ``valid`` is True for ``"ok"`` only. A wrong shape or type of
+a corrupted sample or a pose the shoulder cannot reach; never reported as ``"ok"``), ``"dropout"``
+(one channel missing, the three-leg estimate of step 6; no parity test is possible this sample) and
+``"invalid_input"`` (two or more channels missing, or any before the first valid sample, or a
+second one beside an isolated leg: nothing computed, the previous angles are returned, NaN before
+the first valid sample). ``valid`` is True for ``"ok"`` and ``"dropout"``. A wrong shape or type of
 ``lengths`` is a programming error and raises
 :class:`~shoulder_opt.errors.InputError`.
 """
@@ -71,7 +75,15 @@ __all__ = [
 ]
 
 METHODS = ("closed_form", "least_squares", "three_leg", "none")
-STATUSES = ("ok", "fault_detected", "three_leg_singular", "not_converged", "outside_workspace", "invalid_input")
+STATUSES = (
+    "ok",
+    "fault_detected",
+    "three_leg_singular",
+    "not_converged",
+    "outside_workspace",
+    "dropout",
+    "invalid_input",
+)
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 #: layout of the output buffer of :func:`update_into`
@@ -79,15 +91,16 @@ _ANG, _METHOD, _CONV, _IT, _RMAX, _Z, _DET, _B, _A, _COV, _NF = 0, 3, 4, 5, 6, 7
 EST_LEN = 27
 
 
-class EstimateStatus(StatusEnum, ok=("ok",)):
+class EstimateStatus(StatusEnum, ok=("ok", "dropout")):
     """Status of one :meth:`OrientationEstimator.update` (see the module docstring); ``.ok`` is True
-    for ``OK`` only: the angles are a checked four- or three-leg estimate."""
+    for ``OK`` and ``DROPOUT``: the angles are a checked four- or three-leg estimate."""
 
     OK = "ok"
     FAULT_DETECTED = "fault_detected"
     THREE_LEG_SINGULAR = "three_leg_singular"
     NOT_CONVERGED = "not_converged"
     OUTSIDE_WORKSPACE = "outside_workspace"
+    DROPOUT = "dropout"
     INVALID_INPUT = "invalid_input"
 
 
@@ -98,7 +111,8 @@ class Estimate:
     Attributes:
         angles: ZYX ``(theta_x, theta_y, theta_z)``. Shape (3,) [rad].
         method: ``"closed_form"`` (closed form + Newton on four legs), ``"least_squares"`` (Newton
-            from the prediction: closed form failed), ``"three_leg"`` (fault isolated) or ``"none"``.
+            from the prediction: closed form failed), ``"three_leg"`` (fault isolated,
+            or a channel missing this sample) or ``"none"``.
         status: :class:`EstimateStatus`.  valid: ``status.ok``.
         residual: ``max_i |l_i(angles) - l_i|`` over the legs used [m] (NaN if none).
         parity: normalised parity ``z`` [1] (~N(0, 1) on healthy sensors; 0 on three legs).
@@ -465,8 +479,9 @@ class OrientationEstimator:
         """Estimate the pose from one sample of the four lengths.
 
         Args:
-            lengths: Shape (4,) [m]. Non-finite or non-positive values give the status
-                ``invalid_input`` (nothing computed).
+            lengths: Shape (4,) [m]. One non-finite or non-positive value (a missing channel)
+                after the first valid sample: a three-leg estimate, status ``dropout``; more,
+                or any before the first valid sample: ``invalid_input`` (nothing computed).
             omega: optional commanded angular velocity (base frame) over the last sample,
                 shape (3,) [rad/s]; with ``dt`` [s] it gives the prediction
                 ``expm([omega dt]x) R_prev``. Non-finite values are ignored.
@@ -483,17 +498,25 @@ class OrientationEstimator:
             w, h = self._motion(omega, dt)
         out = np.empty(EST_LEN)
         faulty = -1 if self.faulty_leg is None else self.faulty_leg
+        dropout = False
         if not self._step(l, w, h, faulty, out, self._has_R):
-            return self._invalid()
+            missing = self._missing_channel(l, faulty)
+            if missing < 0:
+                return self._invalid()
+            l = l.copy()
+            l[missing] = 1.0  # a placeholder the three-leg mode gives weight 0
+            faulty, dropout = missing, missing != faulty  # the isolated leg missing: as before
+            self._step(l, w, h, faulty, out, True)
         self._has_R = True
         out.flags.writeable = False
         v = out.tolist()
         conv, detected = v[_CONV] == 1.0, v[_DET] == 1.0
         if faulty >= 0:
+            healthy = EstimateStatus.DROPOUT if dropout else EstimateStatus.OK
             status = (
                 EstimateStatus.THREE_LEG_SINGULAR
                 if v[_NF] < self.singular_threshold
-                else (EstimateStatus.OK if conv else EstimateStatus.NOT_CONVERGED)
+                else (healthy if conv else EstimateStatus.NOT_CONVERGED)
             )
         else:
             if conv and self.isolate:
@@ -507,7 +530,7 @@ class OrientationEstimator:
                 else (EstimateStatus.FAULT_DETECTED if detected else EstimateStatus.OK)
             )
         angles = out[_ANG : _ANG + 3]
-        if status is EstimateStatus.OK and not max(abs(v[_ANG]), abs(v[_ANG + 1]), abs(v[_ANG + 2])) <= self._ok_limit:
+        if status.ok and not max(abs(v[_ANG]), abs(v[_ANG + 1]), abs(v[_ANG + 2])) <= self._ok_limit:
             status = EstimateStatus.OUTSIDE_WORKSPACE
         self._angles = angles
         return Estimate(
@@ -535,6 +558,18 @@ class OrientationEstimator:
         if math.isfinite(h) and not h > 0.0:
             raise InputError(f"dt must be a positive time step [s], got {dt!r}")
         return w, h
+
+    def _missing_channel(self, l: np.ndarray, faulty: int) -> int:
+        """The one unusable channel (NaN, inf or <= 0) of a sample the kernel refused, if the other
+        three are usable and there is a previous estimate to start from (a missing isolated leg
+        counts as that leg); else -1."""
+        usable = np.isfinite(l) & (l > 0.0)
+        if faulty >= 0:
+            usable[faulty] = False
+        missing = np.flatnonzero(~usable)
+        if not self._has_R or missing.size != 1:
+            return -1
+        return int(missing[0])
 
     def _invalid(self) -> Estimate:
         nan33 = np.full((3, 3), np.nan)
