@@ -15,10 +15,12 @@ Allocation cascade (every control sample ``dt``, default 1 ms; the MPC every ``m
 3. computed torque plus SO(3) PD: ``alpha_c = alpha_d + k_R log(R_d R^T) + k_w (omega_d - omega)``,
    ``tau = PlatformDynamics.torque(angles, omega, alpha_c)``;
 4. :class:`~shoulder_opt.allocation.ForceAllocator` (preload objective) -> leg forces ``f_d``;
-5. per-leg force control: ``x_v = x_ff + (w_f / G) (f_d - f_m)``: ``f_m`` the force from the
-   measured chamber pressures (minus the friction model), ``G = d fdot / d x_v`` from the
-   current volumes and pressures (gain scheduling, so ``w_f`` is the force-loop bandwidth), and
-   the flow feed-forward ``x_ff`` that passes ``Q = A ldot_d`` at the measured pressure drop.
+5. per-leg force control: the force rate ``fdot_ref = w_f (e + w_i int e)``, ``e = f_d - f_m``
+   (``f_m`` the force from the measured chamber pressures minus the friction model), and the spool
+   that gives ``fdot_ref`` at the measured pressures, the leg's length and its estimated rate
+   (the continuity equations with the orifice law inverted exactly, :func:`spool_for_force_rate`:
+   the load-flow feed-forward ``A ldot`` is part of the inversion), so that ``w_f`` is the
+   force-loop bandwidth whatever the spool's operating point; anti-windup on the integral.
 
 Independent servos (the baseline): per leg, ``Q = A (ldot_r + k_p e + k_i int e)`` with
 ``e = l_r - l_m``, ``l_r`` / ``ldot_r`` from the inverse kinematics of the reference, turned into
@@ -60,10 +62,10 @@ from shoulder_opt.hydraulics import (
     P_AA,
     P_AP,
     P_BETA,
+    P_CL,
     P_KV,
     P_PS,
     P_PT,
-    P_U0,
     HydraulicLeg,
     chamber_volumes,
     leg_forces,
@@ -106,8 +108,9 @@ class CascadeGains:
     Attributes:
         attitude_bandwidth: ``w_c`` of the SO(3) PD [rad/s]: ``k_R = w_c^2``, ``k_w = 2 zeta_c w_c``.
         attitude_damping: ``zeta_c`` [1].
-        force_bandwidth: ``w_f`` of the per-leg force loops [rad/s].
-        force_integral: ``w_i`` of their integral action [rad/s] (PI: ``w_f / G (e + w_i int e)``).
+        force_bandwidth: ``w_f`` of the per-leg force loops [rad/s] (``fdot = w_f (e + w_i int e)``;
+            on the issue's scenario 400 rad/s goes unstable, 300 works with less margin).
+        force_integral: ``w_i`` of their integral action [rad/s].
         observer_bandwidth: ``w_o`` of the pose observer [rad/s] (damping 0.8).
         disturbance_bandwidth: ``w_d`` of its disturbance state [rad/s]: the angular acceleration
             the measured forces do not explain (a lock's reaction, a biased sensor, friction).
@@ -136,7 +139,7 @@ class CascadeGains:
 
     attitude_bandwidth: float = _gain(80.0, "rad/s")
     attitude_damping: float = _gain(0.9, "1")
-    force_bandwidth: float = _gain(300.0, "rad/s")
+    force_bandwidth: float = _gain(250.0, "rad/s")
     force_integral: float = _gain(30.0, "rad/s")
     observer_bandwidth: float = _gain(60.0, "rad/s")
     disturbance_bandwidth: float = _gain(10.0, "rad/s")
@@ -197,39 +200,30 @@ _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
 
 @_jit
-def spool_for_force(row: np.ndarray, force: float, rate: float) -> float:
-    """Spool position [1] at which the leg (parameter row) moving at ``rate`` [m/s] develops
-    ``force`` [N] in steady flow: ``Q = A ldot`` through both lands (meter-in and meter-out),
-    ``K x sqrt(dp)`` each, and ``p_A A_p - p_B A_a = force`` (underlap neglected). Extending:
-    ``p_A = p_s - A_p^2 c``, ``p_B = p_t + A_a^2 c`` with ``c = (ldot / (K x))^2 = (p_s A_p - p_t A_a
-    - f) / (A_p^3 + A_a^3)``; retracting: ``p_A = p_t + A_p^2 c``, ``p_B = p_s - A_a^2 c``,
-    ``c = (f - p_t A_p + p_s A_a) / (A_p^3 + A_a^3)``. The force is clipped 5 % inside what the
-    cylinder can do at that rate."""
-    Ap, Aa, ps, pt = row[P_AP], row[P_AA], row[P_PS], row[P_PT]
-    den = Ap**3 + Aa**3
-    if rate >= 0:
-        c = (ps * Ap - pt * Aa - force) / den
-    else:
-        c = (force - pt * Ap + ps * Aa) / den
-    c_min = 0.05 * (ps * Ap - pt * Aa + ps * Aa - pt * Ap) / den
-    return rate / (row[P_KV] * math.sqrt(max(c, c_min)))
-
-
-@_jit
-def force_gain(row: np.ndarray, length: float, pA: float, pB: float, spool: float) -> float:
-    """``G = d fdot / d x_v`` [N/s] at the current volumes and pressures, at the spool operating
-    point ``spool`` [1] (which lands are open: PA/BT for ``spool > u0``, AT/PB below ``-u0``, all
-    four inside the underlap)."""
+def spool_for_force_rate(row: np.ndarray, length: float, pA: float, pB: float, rate: float, target: float) -> float:
+    """Spool position [1] in ``[-1, 1]`` at which the force rate of the leg is ``target`` [N/s] at the
+    current pressures [Pa], length [m] and leg rate ``rate`` [m/s] (continuity with the orifice
+    law inverted exactly, by bisection: ``fdot(x) = beta (A_p Q_A(x) / V_A - A_a Q_B(x) / V_B) -
+    beta (A_p^2 / V_A + A_a^2 / V_B) ldot - beta Q_L (A_p / V_A + A_a / V_B)`` increases with ``x``)."""
     VA, VB = chamber_volumes(row, length)
-    Ap, Aa, ps, pt, u0 = row[P_AP], row[P_AA], row[P_PS], row[P_PT], row[P_U0]
-    pos = Ap * math.sqrt(max(ps - pA, _MIN_DP)) / VA + Aa * math.sqrt(max(pB - pt, _MIN_DP)) / VB
-    neg = Ap * math.sqrt(max(pA - pt, _MIN_DP)) / VA + Aa * math.sqrt(max(ps - pB, _MIN_DP)) / VB
-    k = row[P_BETA] * row[P_KV]
-    if spool > u0:
-        return k * pos
-    if spool < -u0:
-        return k * neg
-    return k * (pos + neg)
+    Ap, Aa, beta = row[P_AP], row[P_AA], row[P_BETA]
+    cA, cB = beta * Ap / VA, beta * Aa / VB
+    need = target + (cA * Ap + cB * Aa) * rate + (cA + cB) * row[P_CL] * (pA - pB)
+    lo, hi = -1.0, 1.0
+    qa, qb, _, _ = valve_flows(row, hi, pA, pB, 0)
+    if cA * qa - cB * qb <= need:
+        return hi
+    qa, qb, _, _ = valve_flows(row, lo, pA, pB, 0)
+    if cA * qa - cB * qb >= need:
+        return lo
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        qa, qb, _, _ = valve_flows(row, mid, pA, pB, 0)
+        if cA * qa - cB * qb < need:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
 
 
 @_jit
@@ -247,17 +241,21 @@ def force_commands(
     integral_max: float,
     out: np.ndarray,
 ) -> None:
-    """Per-leg force loops: ``u = x_ff + (w_f / G) (e + w_i int e)``, ``e = f_d - f_m``, ``x_ff`` the
-    steady-flow spool of :func:`spool_for_force` at the leg rate ``rates`` (4,) [m/s], ``G`` of
-    :func:`force_gain`; ``integral`` (4,) [N s] updated in place (clipped to ``+-integral_max``);
-    ``out`` (4,) the commands [1] (not clipped)."""
+    """Per-leg force loops: the force rate ``fdot_ref = w_f (e + w_i int e)``, ``e = f_d - f_m`` (set-points
+    ``forces`` and measured forces ``measured`` (4,) [N]), turned into the spool that gives it at the
+    measured pressures (4, 2) [Pa], lengths (4,) [m] and leg rates ``rates`` (4,) [m/s] (the
+    load-flow feed-forward) by :func:`spool_for_force_rate`; ``integral`` (4,) [N s] updated in place
+    (clipped to ``+-integral_max``, held while the spool saturates in the error's direction:
+    anti-windup); ``out`` (4,) the commands [1] in ``[-1, 1]``."""
     for i in range(4):
         r = params[i]
-        x_ff = spool_for_force(r, forces[i], rates[i])
         err = forces[i] - measured[i]
-        G = force_gain(r, lengths[i], pressures[i, 0], pressures[i, 1], x_ff)
-        integral[i] = min(max(integral[i] + err * dt, -integral_max), integral_max)
-        out[i] = x_ff + bandwidth / G * (err + integral_bandwidth * integral[i])
+        trial = min(max(integral[i] + err * dt, -integral_max), integral_max)
+        target = bandwidth * (err + integral_bandwidth * trial)
+        x = spool_for_force_rate(r, lengths[i], pressures[i, 0], pressures[i, 1], rates[i], target)
+        if abs(x) < 1.0 or err * x < 0:
+            integral[i] = trial
+        out[i] = x
 
 
 @_jit
