@@ -106,7 +106,8 @@ class CascadeGains:
     5 kg payload; see ``docs/physical_plant.md``).
 
     Attributes:
-        attitude_bandwidth: ``w_c`` of the SO(3) PD [rad/s]: ``k_R = w_c^2``, ``k_w = 2 zeta_c w_c``.
+        attitude_bandwidth: ``w_c`` of the SO(3) PD [rad/s]: ``k_R = w_c^2``, ``k_w = 2 zeta_c w_c``
+            (below the force loops' ``w_f``; 80 before the force loops were inverted exactly).
         attitude_damping: ``zeta_c`` [1].
         force_bandwidth: ``w_f`` of the per-leg force loops [rad/s] (``fdot = w_f (e + w_i int e)``;
             on the issue's scenario 400 rad/s goes unstable, 300 works with less margin).
@@ -137,7 +138,7 @@ class CascadeGains:
             estimate are further apart than this [rad], ``R_d`` restarts from the estimate.
     """
 
-    attitude_bandwidth: float = _gain(80.0, "rad/s")
+    attitude_bandwidth: float = _gain(140.0, "rad/s")
     attitude_damping: float = _gain(0.9, "1")
     force_bandwidth: float = _gain(250.0, "rad/s")
     force_integral: float = _gain(30.0, "rad/s")
