@@ -288,6 +288,53 @@ def implied_rates(
 
 
 @_jit
+def monitor_residuals(
+    params: np.ndarray,
+    spool: np.ndarray,
+    pressures: np.ndarray,
+    previous: np.ndarray,
+    lengths: np.ndarray,
+    rates: np.ndarray,
+    forces: np.ndarray,
+    measured: np.ndarray,
+    dt: float,
+    gain: float,
+    low_pressure: float,
+    force_residual: np.ndarray,
+    leak_residual: np.ndarray,
+    implied: np.ndarray,
+    steps: np.ndarray,
+    jumps: np.ndarray,
+) -> tuple[int, float, int, float]:
+    """One sample of the monitor's residuals, in place: ``force_residual`` (4,) [N] low-passed
+    ``forces - measured`` (gain ``gain`` per sample); the implied rates and steps of
+    :func:`implied_rates` into ``implied``, ``steps`` (4, 2); ``jumps`` (4, 2) [Pa] the pressure
+    changes since ``previous`` (which then takes the pressures); ``leak_residual`` (4,) [m^3/s]
+    low-passed continuity residual ``(A_p (v_A - ldot) + A_a (v_B - ldot)) / 2`` (``v`` the implied
+    rates, ``ldot`` the estimated ``rates`` [m/s]). Returns ``(worst, short, leak, value)``: the leg
+    with both chambers below ``low_pressure`` [Pa] falling furthest short of its set-point and by
+    how much [N] (-inf when no leg is that low; leg 0), the leg with the largest ``|leak_residual|``
+    and its value."""
+    implied_rates(params, spool, pressures, previous, lengths, dt, implied, steps)
+    worst, short = 0, -math.inf
+    for i in range(4):
+        r = params[i]
+        force_residual[i] += gain * ((forces[i] - measured[i]) - force_residual[i])
+        leak = 0.5 * (r[P_AP] * (implied[i, 0] - rates[i]) + r[P_AA] * (implied[i, 1] - rates[i]))
+        leak_residual[i] += 0.02 * (leak - leak_residual[i])
+        if max(pressures[i, 0], pressures[i, 1]) < low_pressure and force_residual[i] > short:
+            worst, short = i, force_residual[i]
+        for c in range(2):
+            jumps[i, c] = pressures[i, c] - previous[i, c]
+            previous[i, c] = pressures[i, c]
+    leak_leg = 0
+    for i in range(1, 4):
+        if abs(leak_residual[i]) > abs(leak_residual[leak_leg]):
+            leak_leg = i
+    return worst, short, leak_leg, leak_residual[leak_leg]
+
+
+@_jit
 def observer_step(
     R: np.ndarray,
     omega: np.ndarray,
@@ -551,7 +598,11 @@ class AllocationCascade:
             )  # fmt: skip
             attitude_command(R.copy(), R, z3, z3, z3, 1.0, 1.0, J, locked, self.dt, np.zeros(3))
         leg_forces(self._params, p, np.zeros(4), np.empty(4))
-        implied_rates(self._params, np.zeros(4), p, p, lengths, self.dt, np.empty((4, 2)), np.empty((4, 2)))
+        e4, e42 = np.zeros(4), np.zeros((4, 2))
+        monitor_residuals(
+            self._params, e4, p, p.copy(), lengths, e4, f, f, self.dt, 0.1, 1e6, e4.copy(), e4.copy(), e42.copy(),
+            e42.copy(), e42.copy(),
+        )  # fmt: skip
         force_commands(self._params, f, f, lengths, p, np.zeros(4), np.zeros(4), self.dt, 1.0, 1.0, 1.0, np.empty(4))
         torque_into(
             ob.angles[None], w[None], z3[None], self._inertia_body, self._first_moment, self._gravity, np.empty((1, 3))
@@ -591,24 +642,22 @@ class AllocationCascade:
 
     def _diagnose(self, t: float, p: np.ndarray, rates: np.ndarray, lengths: np.ndarray) -> None:
         g, dt, ob = self.gains, self.dt, self.observer
-        a = min(1.0, dt * g.momentum_bandwidth)
-        if self.forces_prev is not None:
-            self.force_residual += a * ((self.forces_prev - self._f_meas) - self.force_residual)
-        # continuity residual (flow into A minus displacement minus compressibility, minus the same
-        # for B), and the piston rate each chamber's continuity implies (valve flow minus the
-        # compressibility term, over the area): a direct measurement of a leg's motion
-        if self._prev_p is not None:
-            L = self.legs
-            implied_rates(self._params, self._spool, p, self._prev_p, lengths, dt, self._implied_rate, self._steps)
-            self._jumps = p - self._prev_p
-            leak = 0.5 * (L.Ap * (self._implied_rate[:, 0] - rates) + L.Aa * (self._implied_rate[:, 1] - rates))
-            self.leak_residual += 0.02 * (leak - self.leak_residual)
-        self._prev_p = p.copy()
+        if self._prev_p is None or self.forces_prev is None:  # the first sample: nothing to compare yet
+            self._prev_p = p.copy()
+            return
+        # force residual (a limp leg), the piston rate each chamber's continuity implies (valve flow
+        # minus the compressibility term, over the area: a direct measurement of a leg's motion) and
+        # the continuity residual (a leak)
+        worst, short, leak, leak_value = monitor_residuals(
+            self._params, self._spool, p, self._prev_p, lengths, rates, self.forces_prev, self._f_meas, dt,
+            min(1.0, dt * g.momentum_bandwidth), 0.15 * self.legs.ps, self.force_residual, self.leak_residual,
+            self._implied_rate, self._steps, self._jumps,
+        )  # fmt: skip
         if self.fault is not None or t < 0.2:  # one fault at a time; let the start transient settle
             return
         n_conf = max(1, int(round(g.confirm_time / dt)))
         r = self.residual
-        rn = float(np.linalg.norm(r))
+        rn = math.sqrt(float(r @ r))
         J = ob.J
         candidate: tuple[int, str] | None = None
         # torque residual along one leg's row: a locked leg or a biased sensor. Which one is
@@ -647,13 +696,9 @@ class AllocationCascade:
             elif waited >= g.bias_window and (planned <= g.stuck_motion or moved > 0.6 * planned):
                 candidate = (i, "sensor_bias")
         # limp: a leg falls short of its set-point with both chambers near tank (burst / open to tank)
-        low = np.max(p, axis=1) < 0.15 * self.legs.ps
-        short = np.where(low, self.force_residual, -np.inf)
-        worst = int(np.argmax(short))
-        limp = bool(short[worst] > g.force_threshold)
+        limp = short > g.force_threshold
         self._count[1] = self._count[1] + 1 if limp else 0
-        leak = int(np.argmax(np.abs(self.leak_residual)))
-        leaking = abs(self.leak_residual[leak]) > g.leak_threshold
+        leaking = abs(leak_value) > g.leak_threshold
         self._count[2] = self._count[2] + 1 if leaking else 0
         found: tuple[int, str] | None = None
         if self._count[1] >= n_conf:
@@ -730,13 +775,13 @@ class AllocationCascade:
         tau = tau2[0]
         self.last_tau = tau
         failed = self.fault[0] if self.fault is not None and self.fault[1] in ("stuck", "limp") else None
-        if finite and np.all(np.isfinite(tau)):
+        if finite and math.isfinite(float(tau.sum())):  # a sum is finite only if every entry is
             f_d = np.array(self.allocators[failed].solve(angles, tau, previous=self.forces_prev).forces, dtype=float)
         else:  # the loop has diverged (a fault it does not handle): hold the last set-points
             f_d = np.full(4, np.nan)
             self.mpc_status = "non_finite"
 
-        if not np.all(np.isfinite(f_d)):
+        if not math.isfinite(float(f_d.sum())):
             f_d = self.forces_prev if self.forces_prev is not None else np.full(4, g.preload)
         elif self.fault is not None and self.fault[1] == "stuck":
             f_d = self._lock_preload(f_d, self.fault[0])
@@ -756,7 +801,6 @@ class AllocationCascade:
         )  # fmt: skip
         if self.fault is not None and self.fault[1] == "stuck":
             u[self.fault[0]] = 0.0  # a locked leg's force goes into the lock: close its valve
-        np.clip(u, -1.0, 1.0, out=u)
         self._spool += min(1.0, dt * 2 * math.pi * L.leg.valve_bandwidth) * (u - self._spool)
         self.k += 1
         return ControlOutput(u, f_d, angles, self.fault, self.mpc_status)

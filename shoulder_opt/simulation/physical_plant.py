@@ -111,7 +111,7 @@ class PhysicalPlant:
         self.time = 0.0
         self._rng = np.random.default_rng(seed)
         self._rates = np.zeros(4)
-        self._lengths = self.body.lengths
+        self._lengths = np.array(self.body.lengths)  # leg lengths at the start of a physics step [m]
         # compile / load the kernels now
         leg_forces(self.params, self.state, self._rates, self.forces)
         chamber_energy(self.params, self.state, self._lengths)
@@ -164,24 +164,16 @@ class PhysicalPlant:
         n = max(1, round(duration / self.h))
         d = self.body.data
         body = self.body
-        P, S, F = self.params, self.state, self.forces
+        P, S = self.params, self.state
+        ctrl, ten_length, ten_velocity, lengths = d.ctrl, d.ten_length, d.ten_velocity, self._lengths
+        step, h, m = body.step, self.h, self.substeps
+        faults, flags, energy = self.faults, self.flags, self.supply_energy
         for _ in range(n):
-            leg_forces(P, S, d.ten_velocity, F)
-            d.ctrl[:] = F
-            lengths = d.ten_length.copy()
-            body.step()
-            advance_legs(
-                P,
-                S,
-                command,
-                lengths,
-                d.ten_velocity,
-                self.h,
-                self.substeps,
-                self.faults,
-                self.flags,
-                self.supply_energy,
-            )
+            leg_forces(P, S, ten_velocity, ctrl)  # the cylinder forces are the tendon actuators' controls
+            lengths[:] = ten_length
+            step()
+            advance_legs(P, S, command, lengths, ten_velocity, h, m, faults, flags, energy)
+        self.forces[:] = ctrl
         self.time += n * self.h
 
     def energy(self) -> float:
