@@ -75,14 +75,17 @@ def test_step_halving_converges():
 
 
 def test_cascade_tracks_the_figure_eight_with_a_payload():
-    """The issue's scenario, first 1.5 s: the targets the cascade meets with a margin
-    (docs/physical_plant.md; the force-tracking target 0.1 is met only marginally, 0.09-0.10)."""
+    """The issue's scenario (4 s): the allocation cascade's targets (docs/physical_plant.md):
+    tracking, force tracking, every working leg at >= 80 % of the preload set-point (the realised
+    push, not the allocated one), no sign change, pressures inside 0.5 MPa .. supply."""
     traj = FigureEightTrajectory(math.radians(20.0), 4.0, workspace_limit=math.pi / 6)
-    res = run_physical(traj, 1.5, payload=5.0, length_noise=1e-4, pressure_noise=1e4, seed=1, detect_faults=False)
+    res = run_physical(traj, 4.0, payload=5.0, length_noise=1e-4, pressure_noise=1e4, seed=0, detect_faults=False)
     s = res.summary()
     assert s["tracking_rms_deg"] <= 0.2 and s["tracking_max_deg"] <= 0.5
-    assert s["force_tracking_rel_rms"] <= 0.15
-    assert s["force_sign_changes"] == 0 and s["min_leg_force_n"] > 0  # every leg keeps pushing
+    assert s["force_tracking_rel_rms"] <= 0.1
+    assert s["min_leg_force_n"] >= 0.8 * s["preload_setpoint_n"]
+    assert float(res.realised_forces[res.times >= 0.5].min()) == s["min_leg_force_n"]
+    assert s["force_sign_changes"] == 0
     assert 0.5e6 < s["pressure_min_pa"] and s["pressure_max_pa"] < 7e6
 
 
@@ -176,19 +179,21 @@ def _figure_eight_with_fault(kind, duration):
 
 def test_stuck_leg_settles_on_the_reachable_motion():
     """The issue's stuck-leg scenario (figure-eight, leg 1 locked at 1 s): detected within 50 ms,
-    the right leg; from 50 ms after the lock on, the error is within 0.5 deg of the best the
-    two remaining directions allow and below holding still at the lock pose (docs: in the first
-    20 ms the error exceeds both)."""
-    res = _figure_eight_with_fault("stuck", 1.4)
+    the right leg; from the lock on (every 2 ms over the first 40 ms, then every 10 ms) the error
+    is within 0.5 deg of the best the two remaining directions allow, and from 15 ms after the lock
+    on below holding still at the lock pose (docs: in the first 12 ms it is not - the lock's
+    impact spins the platform before the lock can be seen)."""
+    res = _figure_eight_with_fault("stuck", 1.3)
     k1 = int(round(1.0 / (res.times[1] - res.times[0])))
     locked = ROBOT.inverse_kinematics(res.angles[k1])[1]
-    sel = slice(k1 + 50, None, 10)
+    sel = np.r_[k1 : k1 + 40 : 2, k1 + 40 : len(res.times) : 10]
     bound = _reachable_bound(res.reference[sel], 1, locked)
     R_lock = so3.rotation_from_angles(res.angles[k1])
     hold = np.array([np.linalg.norm(so3.log(R_lock @ so3.rotation_from_angles(q).T)) for q in res.reference[sel]])
     err = res.tracking_error[sel]
     assert np.all(err <= bound + math.radians(0.5))
-    assert np.all(err <= hold)
+    late = sel >= k1 + 15
+    assert np.all(err[late] <= hold[late])
 
 
 def test_limp_leg_is_detected_and_tracking_recovers():
