@@ -180,8 +180,8 @@ def _figure_eight_with_fault(kind, duration):
 def test_stuck_leg_settles_on_the_reachable_motion():
     """The issue's stuck-leg scenario (figure-eight, leg 1 locked at 1 s): detected within 50 ms,
     the right leg; from the lock on (every 2 ms over the first 40 ms, then every 10 ms) the error
-    is within 0.5 deg of the best the two remaining directions allow, and from 15 ms after the lock
-    on below holding still at the lock pose (docs: in the first 12 ms it is not - the lock's
+    is within 0.5 deg of the best the two remaining directions allow, and from 12 ms after the lock
+    on below holding still at the lock pose (docs: in the first 9 ms it is not - the lock's
     impact spins the platform before the lock can be seen)."""
     res = _figure_eight_with_fault("stuck", 1.3)
     k1 = int(round(1.0 / (res.times[1] - res.times[0])))
@@ -192,7 +192,7 @@ def test_stuck_leg_settles_on_the_reachable_motion():
     hold = np.array([np.linalg.norm(so3.log(R_lock @ so3.rotation_from_angles(q).T)) for q in res.reference[sel]])
     err = res.tracking_error[sel]
     assert np.all(err <= bound + math.radians(0.5))
-    late = sel >= k1 + 15
+    late = sel >= k1 + 12
     assert np.all(err[late] <= hold[late])
 
 

@@ -134,6 +134,9 @@ class CascadeGains:
         feedforward: leg rate of the flow feed-forward ``Q = A ldot``: ``"measured"`` (``J omega``
             of the observer, the default) or ``"planned"`` (``J omega_d``).
         continuity: the allocator's weight on ``|f - f_prev|^2`` [1] (>= 0; smooths active-set switches).
+        lock_rate: a leg the plan moved faster than this [m/s] whose two chambers' continuity both
+            imply less than a third of that motion in one sample is locked (no wait for the
+            torque residual; if there is one, it must lie along the leg's Jacobian row).
         replan_distance: the MPC plans from the desired pose ``R_d``; when ``R_d`` and the
             estimate are further apart than this [rad], ``R_d`` restarts from the estimate.
     """
@@ -157,6 +160,7 @@ class CascadeGains:
     feedforward: str = "measured"
     continuity: float = 0.0
     replan_distance: float = _gain(0.035, "rad")
+    lock_rate: float = _gain(0.03, "m/s")
 
     def __post_init__(self) -> None:
         if self.feedforward not in ("planned", "measured"):
@@ -700,6 +704,15 @@ class AllocationCascade:
         self._count[1] = self._count[1] + 1 if limp else 0
         leaking = abs(leak_value) > g.leak_threshold
         self._count[2] = self._count[2] + 1 if leaking else 0
+        # a lock stops the piston at once: in the sample after it both chambers' continuity imply
+        # (almost) no motion while the plan moved the leg (a biased sensor steps one chamber's reading)
+        moving = np.abs(self._plan_rate)
+        still = np.flatnonzero((np.abs(self._implied_rate).max(axis=1) < 0.35 * moving) & (moving > g.lock_rate))
+        if len(still) == 1:
+            i = int(still[0])
+            # not against the torque residual: once there is one, it must lie along this leg's row
+            if rn <= g.torque_threshold or np.linalg.norm(r - J[i] * (J[i] @ r) / (J[i] @ J[i])) < 0.35 * rn:
+                candidate = (i, "stuck")
         found: tuple[int, str] | None = None
         if self._count[1] >= n_conf:
             found = (worst, "limp")
