@@ -15,10 +15,12 @@ Allocation cascade (every control sample ``dt``, default 1 ms; the MPC every ``m
 3. computed torque plus SO(3) PD: ``alpha_c = alpha_d + k_R log(R_d R^T) + k_w (omega_d - omega)``,
    ``tau = PlatformDynamics.torque(angles, omega, alpha_c)``;
 4. :class:`~shoulder_opt.allocation.ForceAllocator` (preload objective) -> leg forces ``f_d``;
-5. per-leg force control: ``x_v = x_ff + (w_f / G) (f_d - f_m)``: ``f_m`` the force from the
-   measured chamber pressures (minus the friction model), ``G = d fdot / d x_v`` from the
-   current volumes and pressures (gain scheduling, so ``w_f`` is the force-loop bandwidth), and
-   the flow feed-forward ``x_ff`` that passes ``Q = A ldot_d`` at the measured pressure drop.
+5. per-leg force control: the force rate ``fdot_ref = w_f (e + w_i int e)``, ``e = f_d - f_m``
+   (``f_m`` the force from the measured chamber pressures minus the friction model), and the spool
+   that gives ``fdot_ref`` at the measured pressures, the leg's length and its estimated rate
+   (the continuity equations with the orifice law inverted exactly, :func:`spool_for_force_rate`:
+   the load-flow feed-forward ``A ldot`` is part of the inversion), so that ``w_f`` is the
+   force-loop bandwidth whatever the spool's operating point; anti-windup on the integral.
 
 Independent servos (the baseline): per leg, ``Q = A (ldot_r + k_p e + k_i int e)`` with
 ``e = l_r - l_m``, ``l_r`` / ``ldot_r`` from the inverse kinematics of the reference, turned into
@@ -60,10 +62,10 @@ from shoulder_opt.hydraulics import (
     P_AA,
     P_AP,
     P_BETA,
+    P_CL,
     P_KV,
     P_PS,
     P_PT,
-    P_U0,
     HydraulicLeg,
     chamber_volumes,
     leg_forces,
@@ -104,10 +106,12 @@ class CascadeGains:
     5 kg payload; see ``docs/physical_plant.md``).
 
     Attributes:
-        attitude_bandwidth: ``w_c`` of the SO(3) PD [rad/s]: ``k_R = w_c^2``, ``k_w = 2 zeta_c w_c``.
+        attitude_bandwidth: ``w_c`` of the SO(3) PD [rad/s]: ``k_R = w_c^2``, ``k_w = 2 zeta_c w_c``
+            (below the force loops' ``w_f``; 80 before the force loops were inverted exactly).
         attitude_damping: ``zeta_c`` [1].
-        force_bandwidth: ``w_f`` of the per-leg force loops [rad/s].
-        force_integral: ``w_i`` of their integral action [rad/s] (PI: ``w_f / G (e + w_i int e)``).
+        force_bandwidth: ``w_f`` of the per-leg force loops [rad/s] (``fdot = w_f (e + w_i int e)``;
+            on the issue's scenario 400 rad/s goes unstable, 300 works with less margin).
+        force_integral: ``w_i`` of their integral action [rad/s].
         observer_bandwidth: ``w_o`` of the pose observer [rad/s] (damping 0.8).
         disturbance_bandwidth: ``w_d`` of its disturbance state [rad/s]: the angular acceleration
             the measured forces do not explain (a lock's reaction, a biased sensor, friction).
@@ -130,13 +134,16 @@ class CascadeGains:
         feedforward: leg rate of the flow feed-forward ``Q = A ldot``: ``"measured"`` (``J omega``
             of the observer, the default) or ``"planned"`` (``J omega_d``).
         continuity: the allocator's weight on ``|f - f_prev|^2`` [1] (>= 0; smooths active-set switches).
+        lock_rate: a leg the plan moved faster than this [m/s] whose two chambers' continuity both
+            imply less than a third of that motion in one sample is locked (no wait for the
+            torque residual; if there is one, it must lie along the leg's Jacobian row).
         replan_distance: the MPC plans from the desired pose ``R_d``; when ``R_d`` and the
             estimate are further apart than this [rad], ``R_d`` restarts from the estimate.
     """
 
-    attitude_bandwidth: float = _gain(80.0, "rad/s")
+    attitude_bandwidth: float = _gain(140.0, "rad/s")
     attitude_damping: float = _gain(0.9, "1")
-    force_bandwidth: float = _gain(300.0, "rad/s")
+    force_bandwidth: float = _gain(250.0, "rad/s")
     force_integral: float = _gain(30.0, "rad/s")
     observer_bandwidth: float = _gain(60.0, "rad/s")
     disturbance_bandwidth: float = _gain(10.0, "rad/s")
@@ -153,6 +160,7 @@ class CascadeGains:
     feedforward: str = "measured"
     continuity: float = 0.0
     replan_distance: float = _gain(0.035, "rad")
+    lock_rate: float = _gain(0.03, "m/s")
 
     def __post_init__(self) -> None:
         if self.feedforward not in ("planned", "measured"):
@@ -197,39 +205,30 @@ _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
 
 @_jit
-def spool_for_force(row: np.ndarray, force: float, rate: float) -> float:
-    """Spool position [1] at which the leg (parameter row) moving at ``rate`` [m/s] develops
-    ``force`` [N] in steady flow: ``Q = A ldot`` through both lands (meter-in and meter-out),
-    ``K x sqrt(dp)`` each, and ``p_A A_p - p_B A_a = force`` (underlap neglected). Extending:
-    ``p_A = p_s - A_p^2 c``, ``p_B = p_t + A_a^2 c`` with ``c = (ldot / (K x))^2 = (p_s A_p - p_t A_a
-    - f) / (A_p^3 + A_a^3)``; retracting: ``p_A = p_t + A_p^2 c``, ``p_B = p_s - A_a^2 c``,
-    ``c = (f - p_t A_p + p_s A_a) / (A_p^3 + A_a^3)``. The force is clipped 5 % inside what the
-    cylinder can do at that rate."""
-    Ap, Aa, ps, pt = row[P_AP], row[P_AA], row[P_PS], row[P_PT]
-    den = Ap**3 + Aa**3
-    if rate >= 0:
-        c = (ps * Ap - pt * Aa - force) / den
-    else:
-        c = (force - pt * Ap + ps * Aa) / den
-    c_min = 0.05 * (ps * Ap - pt * Aa + ps * Aa - pt * Ap) / den
-    return rate / (row[P_KV] * math.sqrt(max(c, c_min)))
-
-
-@_jit
-def force_gain(row: np.ndarray, length: float, pA: float, pB: float, spool: float) -> float:
-    """``G = d fdot / d x_v`` [N/s] at the current volumes and pressures, at the spool operating
-    point ``spool`` [1] (which lands are open: PA/BT for ``spool > u0``, AT/PB below ``-u0``, all
-    four inside the underlap)."""
+def spool_for_force_rate(row: np.ndarray, length: float, pA: float, pB: float, rate: float, target: float) -> float:
+    """Spool position [1] in ``[-1, 1]`` at which the force rate of the leg is ``target`` [N/s] at the
+    current pressures [Pa], length [m] and leg rate ``rate`` [m/s] (continuity with the orifice
+    law inverted exactly, by bisection: ``fdot(x) = beta (A_p Q_A(x) / V_A - A_a Q_B(x) / V_B) -
+    beta (A_p^2 / V_A + A_a^2 / V_B) ldot - beta Q_L (A_p / V_A + A_a / V_B)`` increases with ``x``)."""
     VA, VB = chamber_volumes(row, length)
-    Ap, Aa, ps, pt, u0 = row[P_AP], row[P_AA], row[P_PS], row[P_PT], row[P_U0]
-    pos = Ap * math.sqrt(max(ps - pA, _MIN_DP)) / VA + Aa * math.sqrt(max(pB - pt, _MIN_DP)) / VB
-    neg = Ap * math.sqrt(max(pA - pt, _MIN_DP)) / VA + Aa * math.sqrt(max(ps - pB, _MIN_DP)) / VB
-    k = row[P_BETA] * row[P_KV]
-    if spool > u0:
-        return k * pos
-    if spool < -u0:
-        return k * neg
-    return k * (pos + neg)
+    Ap, Aa, beta = row[P_AP], row[P_AA], row[P_BETA]
+    cA, cB = beta * Ap / VA, beta * Aa / VB
+    need = target + (cA * Ap + cB * Aa) * rate + (cA + cB) * row[P_CL] * (pA - pB)
+    lo, hi = -1.0, 1.0
+    qa, qb, _, _ = valve_flows(row, hi, pA, pB, 0)
+    if cA * qa - cB * qb <= need:
+        return hi
+    qa, qb, _, _ = valve_flows(row, lo, pA, pB, 0)
+    if cA * qa - cB * qb >= need:
+        return lo
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        qa, qb, _, _ = valve_flows(row, mid, pA, pB, 0)
+        if cA * qa - cB * qb < need:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
 
 
 @_jit
@@ -247,17 +246,21 @@ def force_commands(
     integral_max: float,
     out: np.ndarray,
 ) -> None:
-    """Per-leg force loops: ``u = x_ff + (w_f / G) (e + w_i int e)``, ``e = f_d - f_m``, ``x_ff`` the
-    steady-flow spool of :func:`spool_for_force` at the leg rate ``rates`` (4,) [m/s], ``G`` of
-    :func:`force_gain`; ``integral`` (4,) [N s] updated in place (clipped to ``+-integral_max``);
-    ``out`` (4,) the commands [1] (not clipped)."""
+    """Per-leg force loops: the force rate ``fdot_ref = w_f (e + w_i int e)``, ``e = f_d - f_m`` (set-points
+    ``forces`` and measured forces ``measured`` (4,) [N]), turned into the spool that gives it at the
+    measured pressures (4, 2) [Pa], lengths (4,) [m] and leg rates ``rates`` (4,) [m/s] (the
+    load-flow feed-forward) by :func:`spool_for_force_rate`; ``integral`` (4,) [N s] updated in place
+    (clipped to ``+-integral_max``, held while the spool saturates in the error's direction:
+    anti-windup); ``out`` (4,) the commands [1] in ``[-1, 1]``."""
     for i in range(4):
         r = params[i]
-        x_ff = spool_for_force(r, forces[i], rates[i])
         err = forces[i] - measured[i]
-        G = force_gain(r, lengths[i], pressures[i, 0], pressures[i, 1], x_ff)
-        integral[i] = min(max(integral[i] + err * dt, -integral_max), integral_max)
-        out[i] = x_ff + bandwidth / G * (err + integral_bandwidth * integral[i])
+        trial = min(max(integral[i] + err * dt, -integral_max), integral_max)
+        target = bandwidth * (err + integral_bandwidth * trial)
+        x = spool_for_force_rate(r, lengths[i], pressures[i, 0], pressures[i, 1], rates[i], target)
+        if abs(x) < 1.0 or err * x < 0:
+            integral[i] = trial
+        out[i] = x
 
 
 @_jit
@@ -286,6 +289,53 @@ def implied_rates(
         diff = out[i, 1] - out[i, 0]
         steps[i, 0] = beta * dt * r[P_AP] / VA * diff
         steps[i, 1] = beta * dt * r[P_AA] / VB * diff
+
+
+@_jit
+def monitor_residuals(
+    params: np.ndarray,
+    spool: np.ndarray,
+    pressures: np.ndarray,
+    previous: np.ndarray,
+    lengths: np.ndarray,
+    rates: np.ndarray,
+    forces: np.ndarray,
+    measured: np.ndarray,
+    dt: float,
+    gain: float,
+    low_pressure: float,
+    force_residual: np.ndarray,
+    leak_residual: np.ndarray,
+    implied: np.ndarray,
+    steps: np.ndarray,
+    jumps: np.ndarray,
+) -> tuple[int, float, int, float]:
+    """One sample of the monitor's residuals, in place: ``force_residual`` (4,) [N] low-passed
+    ``forces - measured`` (gain ``gain`` per sample); the implied rates and steps of
+    :func:`implied_rates` into ``implied``, ``steps`` (4, 2); ``jumps`` (4, 2) [Pa] the pressure
+    changes since ``previous`` (which then takes the pressures); ``leak_residual`` (4,) [m^3/s]
+    low-passed continuity residual ``(A_p (v_A - ldot) + A_a (v_B - ldot)) / 2`` (``v`` the implied
+    rates, ``ldot`` the estimated ``rates`` [m/s]). Returns ``(worst, short, leak, value)``: the leg
+    with both chambers below ``low_pressure`` [Pa] falling furthest short of its set-point and by
+    how much [N] (-inf when no leg is that low; leg 0), the leg with the largest ``|leak_residual|``
+    and its value."""
+    implied_rates(params, spool, pressures, previous, lengths, dt, implied, steps)
+    worst, short = 0, -math.inf
+    for i in range(4):
+        r = params[i]
+        force_residual[i] += gain * ((forces[i] - measured[i]) - force_residual[i])
+        leak = 0.5 * (r[P_AP] * (implied[i, 0] - rates[i]) + r[P_AA] * (implied[i, 1] - rates[i]))
+        leak_residual[i] += 0.02 * (leak - leak_residual[i])
+        if max(pressures[i, 0], pressures[i, 1]) < low_pressure and force_residual[i] > short:
+            worst, short = i, force_residual[i]
+        for c in range(2):
+            jumps[i, c] = pressures[i, c] - previous[i, c]
+            previous[i, c] = pressures[i, c]
+    leak_leg = 0
+    for i in range(1, 4):
+        if abs(leak_residual[i]) > abs(leak_residual[leak_leg]):
+            leak_leg = i
+    return worst, short, leak_leg, leak_residual[leak_leg]
 
 
 @_jit
@@ -552,7 +602,11 @@ class AllocationCascade:
             )  # fmt: skip
             attitude_command(R.copy(), R, z3, z3, z3, 1.0, 1.0, J, locked, self.dt, np.zeros(3))
         leg_forces(self._params, p, np.zeros(4), np.empty(4))
-        implied_rates(self._params, np.zeros(4), p, p, lengths, self.dt, np.empty((4, 2)), np.empty((4, 2)))
+        e4, e42 = np.zeros(4), np.zeros((4, 2))
+        monitor_residuals(
+            self._params, e4, p, p.copy(), lengths, e4, f, f, self.dt, 0.1, 1e6, e4.copy(), e4.copy(), e42.copy(),
+            e42.copy(), e42.copy(),
+        )  # fmt: skip
         force_commands(self._params, f, f, lengths, p, np.zeros(4), np.zeros(4), self.dt, 1.0, 1.0, 1.0, np.empty(4))
         torque_into(
             ob.angles[None], w[None], z3[None], self._inertia_body, self._first_moment, self._gravity, np.empty((1, 3))
@@ -592,24 +646,22 @@ class AllocationCascade:
 
     def _diagnose(self, t: float, p: np.ndarray, rates: np.ndarray, lengths: np.ndarray) -> None:
         g, dt, ob = self.gains, self.dt, self.observer
-        a = min(1.0, dt * g.momentum_bandwidth)
-        if self.forces_prev is not None:
-            self.force_residual += a * ((self.forces_prev - self._f_meas) - self.force_residual)
-        # continuity residual (flow into A minus displacement minus compressibility, minus the same
-        # for B), and the piston rate each chamber's continuity implies (valve flow minus the
-        # compressibility term, over the area): a direct measurement of a leg's motion
-        if self._prev_p is not None:
-            L = self.legs
-            implied_rates(self._params, self._spool, p, self._prev_p, lengths, dt, self._implied_rate, self._steps)
-            self._jumps = p - self._prev_p
-            leak = 0.5 * (L.Ap * (self._implied_rate[:, 0] - rates) + L.Aa * (self._implied_rate[:, 1] - rates))
-            self.leak_residual += 0.02 * (leak - self.leak_residual)
-        self._prev_p = p.copy()
+        if self._prev_p is None or self.forces_prev is None:  # the first sample: nothing to compare yet
+            self._prev_p = p.copy()
+            return
+        # force residual (a limp leg), the piston rate each chamber's continuity implies (valve flow
+        # minus the compressibility term, over the area: a direct measurement of a leg's motion) and
+        # the continuity residual (a leak)
+        worst, short, leak, leak_value = monitor_residuals(
+            self._params, self._spool, p, self._prev_p, lengths, rates, self.forces_prev, self._f_meas, dt,
+            min(1.0, dt * g.momentum_bandwidth), 0.15 * self.legs.ps, self.force_residual, self.leak_residual,
+            self._implied_rate, self._steps, self._jumps,
+        )  # fmt: skip
         if self.fault is not None or t < 0.2:  # one fault at a time; let the start transient settle
             return
         n_conf = max(1, int(round(g.confirm_time / dt)))
         r = self.residual
-        rn = float(np.linalg.norm(r))
+        rn = math.sqrt(float(r @ r))
         J = ob.J
         candidate: tuple[int, str] | None = None
         # torque residual along one leg's row: a locked leg or a biased sensor. Which one is
@@ -648,14 +700,19 @@ class AllocationCascade:
             elif waited >= g.bias_window and (planned <= g.stuck_motion or moved > 0.6 * planned):
                 candidate = (i, "sensor_bias")
         # limp: a leg falls short of its set-point with both chambers near tank (burst / open to tank)
-        low = np.max(p, axis=1) < 0.15 * self.legs.ps
-        short = np.where(low, self.force_residual, -np.inf)
-        worst = int(np.argmax(short))
-        limp = bool(short[worst] > g.force_threshold)
+        limp = short > g.force_threshold
         self._count[1] = self._count[1] + 1 if limp else 0
-        leak = int(np.argmax(np.abs(self.leak_residual)))
-        leaking = abs(self.leak_residual[leak]) > g.leak_threshold
+        leaking = abs(leak_value) > g.leak_threshold
         self._count[2] = self._count[2] + 1 if leaking else 0
+        # a lock stops the piston at once: in the sample after it both chambers' continuity imply
+        # (almost) no motion while the plan moved the leg (a biased sensor steps one chamber's reading)
+        moving = np.abs(self._plan_rate)
+        still = np.flatnonzero((np.abs(self._implied_rate).max(axis=1) < 0.35 * moving) & (moving > g.lock_rate))
+        if len(still) == 1:
+            i = int(still[0])
+            # not against the torque residual: once there is one, it must lie along this leg's row
+            if rn <= g.torque_threshold or np.linalg.norm(r - J[i] * (J[i] @ r) / (J[i] @ J[i])) < 0.35 * rn:
+                candidate = (i, "stuck")
         found: tuple[int, str] | None = None
         if self._count[1] >= n_conf:
             found = (worst, "limp")
@@ -731,13 +788,13 @@ class AllocationCascade:
         tau = tau2[0]
         self.last_tau = tau
         failed = self.fault[0] if self.fault is not None and self.fault[1] in ("stuck", "limp") else None
-        if finite and np.all(np.isfinite(tau)):
+        if finite and math.isfinite(float(tau.sum())):  # a sum is finite only if every entry is
             f_d = np.array(self.allocators[failed].solve(angles, tau, previous=self.forces_prev).forces, dtype=float)
         else:  # the loop has diverged (a fault it does not handle): hold the last set-points
             f_d = np.full(4, np.nan)
             self.mpc_status = "non_finite"
 
-        if not np.all(np.isfinite(f_d)):
+        if not math.isfinite(float(f_d.sum())):
             f_d = self.forces_prev if self.forces_prev is not None else np.full(4, g.preload)
         elif self.fault is not None and self.fault[1] == "stuck":
             f_d = self._lock_preload(f_d, self.fault[0])
@@ -757,7 +814,6 @@ class AllocationCascade:
         )  # fmt: skip
         if self.fault is not None and self.fault[1] == "stuck":
             u[self.fault[0]] = 0.0  # a locked leg's force goes into the lock: close its valve
-        np.clip(u, -1.0, 1.0, out=u)
         self._spool += min(1.0, dt * 2 * math.pi * L.leg.valve_bandwidth) * (u - self._spool)
         self.k += 1
         return ControlOutput(u, f_d, angles, self.fault, self.mpc_status)
