@@ -85,8 +85,8 @@ def test_available_solvers_has_native_backends():
 
 def test_unsupported_common_setting_warns_and_bad_setting_raises():
     qp = QuadraticProgram(P2, np.ones(2))
-    with pytest.warns(RuntimeWarning, match="time_limit"):
-        assert solve(qp, "proxqp", time_limit=1.0).found
+    with pytest.warns(RuntimeWarning, match="time_limit"):  # CasADi's OSQP interface has none
+        assert solve(qp, "casadi:osqp", time_limit=1.0).found
     with pytest.raises(SolverError):
         make_solver(qp, "osqp", not_an_osqp_setting=3)
     with pytest.raises(SolverError):

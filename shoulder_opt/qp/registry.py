@@ -7,8 +7,9 @@ working CasADi conic plugins. A plain qpsolvers name (``daqp``, ``piqp``, ``clar
 
 Common settings: the accuracy contract ``eps_abs``, ``eps_rel``, ``eps_gap_abs``, ``eps_gap_rel``
 (:mod:`shoulder_opt.qp.contract`; defaults ``1e-6, 1e-6, eps_abs, eps_rel``), and ``max_iter``,
-``time_limit`` [s] (default :data:`DEFAULT_TIME_LIMIT` for every solver that has one: a bounded
-worst case), ``verbose``. The contract is translated fully to every solver's own
+``time_limit`` [s] (default :data:`~shoulder_opt.qp.backends.base.DEFAULT_TIME_LIMIT` = 10 s for
+every solver that has one, ProxQP's enforced by the layer: a bounded worst case), ``verbose``.
+The contract is translated fully to every solver's own
 tolerances (docs/qp.md has the table) and checked by the layer after every solve, whatever the
 solver can be told; a limit setting the solver does not support is dropped with a
 :class:`RuntimeWarning`. Every other keyword passes through to the solver unchanged (and wins
@@ -38,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from shoulder_opt.errors import ProblemError, QPError, SolverError, SolverNotFound
-from shoulder_opt.qp.backends.base import COMMON_SETTINGS, LIMIT_SETTINGS, Backend
+from shoulder_opt.qp.backends.base import COMMON_SETTINGS, DEFAULT_TIME_LIMIT, LIMIT_SETTINGS, Backend
 from shoulder_opt.qp.contract import Accuracy, is_convex
 from shoulder_opt.qp.parametric import ParametricSolver
 from shoulder_opt.qp.problem import QuadraticProgram
@@ -55,12 +56,6 @@ class SolverSetupError(SolverError):
         super().__init__(message)
         self.solver = solver
 
-
-#: ``time_limit`` [s] given to every solver that supports one when the caller sets none: far above
-#: any solve a controller or a benchmark makes (they pass their own), it only bounds a solver that
-#: would otherwise not return (HiGHS's QP solver ran over 5 minutes on a 6-variable QP in the fuzz
-#: suite, docs/robustness.md)
-DEFAULT_TIME_LIMIT = 10.0
 
 _MODULES = ("osqp_backend", "proxqp_backend", "qpsolvers_backend", "casadi_backend")
 

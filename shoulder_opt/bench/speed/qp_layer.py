@@ -109,10 +109,12 @@ def pct(times: Sequence[float] | np.ndarray) -> dict[str, float]:
 
 
 def proxqp_settings(qp: proxqp.sparse.QP | proxqp.dense.QP, settings: dict[str, Any]) -> None:
-    """Quiet ProxQP with ``settings`` (the translated ones of the handle)."""
+    """Quiet ProxQP with ``settings`` (the translated ones of the handle; ``time_limit`` is the
+    handle's own, ProxSuite has none)."""
     qp.settings.verbose = False
     for key, value in settings.items():
-        setattr(qp.settings, key, value)
+        if key != "time_limit":
+            setattr(qp.settings, key, value)
 
 
 def measure(samples: int) -> dict:

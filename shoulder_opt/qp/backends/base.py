@@ -21,6 +21,11 @@ from shoulder_opt.qp.solution import QPSolution, QPStatus, failed
 LIMIT_SETTINGS = ("max_iter", "time_limit", "verbose")
 #: common setting names, translated per solver by :mod:`shoulder_opt.qp.registry`
 COMMON_SETTINGS = CONTRACT_SETTINGS + LIMIT_SETTINGS
+#: ``time_limit`` [s] given to every solver that supports one when the caller sets none: far above
+#: any solve a controller or a benchmark makes (they pass their own), it only bounds a solver that
+#: would otherwise not return (HiGHS's QP solver ran over 5 minutes on a 6-variable QP, ProxQP up to
+#: max_iter x max_iter_in = 15 million inner iterations, in the fuzz suite: docs/robustness.md)
+DEFAULT_TIME_LIMIT = 10.0
 #: OSQP (every route) polishes when the requested eps_abs is below this
 POLISH_BELOW = 1e-6
 

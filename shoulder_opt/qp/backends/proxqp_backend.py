@@ -9,6 +9,19 @@ maps. After the first solve the handle uses ``WARM_START_WITH_PREVIOUS_RESULT``.
 Layer default: ``eps_primal_inf = eps_dual_inf = 1e-9`` (ProxSuite's own default, 1e-4, reports
 small feasible QPs as primal infeasible: e.g. a one-variable QP with three two-sided rows, found
 by the property-based tests). Pass either setting to override it.
+
+Time limit: ProxSuite 0.8 has none and holds the GIL while it solves. Its loops are all bounded
+(``max_iter`` outer iterations, each up to ``max_iter_in`` inner Newton steps, each with at most
+``nb_iterative_refinement`` refinement passes), but the product is the problem: on data it cannot
+solve (an entry of ``q`` of 1e200, a QP at the edge of feasibility) every outer iteration runs
+all ``max_iter_in`` = 1500 inner steps, 15 million with the defaults, minutes to hours
+(docs/robustness.md). So the layer runs a solve in chunks: ProxSuite's ``max_iter`` and
+``max_iter_in`` are set per chunk so that the chunk's worst case (``max_iter x max_iter_in`` inner
+steps at the cost per step measured on this handle) fits in :data:`SAFETY` of the time left, and
+the next chunk continues from the previous one's iterate and proximal parameters
+(``WARM_START_WITH_PREVIOUS_RESULT``). A solve that needs one chunk, every warm-started MPC solve,
+is one ProxSuite call as before; the caller's ``max_iter`` (outer iterations) and ``max_iter_in``
+bound the whole solve and every chunk.
 """
 
 from __future__ import annotations
@@ -22,7 +35,7 @@ import scipy.sparse as sp
 from proxsuite import proxqp
 
 from shoulder_opt.errors import SolverError
-from shoulder_opt.qp.backends.base import Backend, stack_rows
+from shoulder_opt.qp.backends.base import DEFAULT_TIME_LIMIT, Backend, stack_rows
 from shoulder_opt.qp.contract import Accuracy
 from shoulder_opt.qp.parametric import ParametricSolver, Pattern
 from shoulder_opt.qp.problem import QuadraticProgram
@@ -39,8 +52,35 @@ _STATUS = {
 
 
 _clock = time.perf_counter
+_MAX_ITER = _O.PROXQP_MAX_ITER_REACHED
+_CONTINUE = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
 #: layer default for ProxQP's infeasibility-detection tolerances (see the module docstring)
 _INFEASIBILITY_TOL = 1e-9
+
+#: share of the time left that one chunk may take in the worst case at the measured cost per step
+SAFETY = 0.5
+#: at most this many inner steps in the first chunk of a solve (the cost per step measured on
+#: earlier data, or the set-up time on the first solve, may be lower than on this data); each
+#: further chunk at most GROWTH x the previous one
+MAX_FIRST_CHUNK = 20_000
+GROWTH = 8
+#: least inner steps per outer iteration a chunk allows (warm-started solves need a few)
+INNER_MIN = 10
+
+
+def chunk_limits(budget: int, outer_left: int, inner_max: int) -> tuple[int, int]:
+    """ProxSuite's ``(max_iter, max_iter_in)`` for a chunk of at most ``budget`` inner steps.
+
+    ``outer_left`` outer iterations remain of the solve's ``max_iter``; ``inner_max`` is the
+    caller's ``max_iter_in``. As many of the remaining outer iterations as the budget allows with
+    at least :data:`INNER_MIN` inner steps each (restarts are rare: a restart resets ProxSuite's
+    BCL tolerances, and its infeasibility detection needs long runs of outer iterations), then as
+    many inner steps each as fit. ``max_iter x max_iter_in <= budget`` whenever ``budget >= 2``
+    (ProxSuite's inner loop makes ``max_iter_in - 1`` Newton steps: 2 is the least that steps).
+    """
+    inner = min(inner_max, max(budget // max(outer_left, 1), INNER_MIN), max(budget, 2))
+    return max(1, min(budget // inner, outer_left)), inner
+
 
 #: layer vector name -> ProxSuite dense ``update`` keyword
 _DENSE_NAME = {"q": "g", "b": "b", "l": "l", "u": "u", "lb": "l_box", "ub": "u_box"}
@@ -60,9 +100,17 @@ class _ProxQPBase(ParametricSolver):
         st.verbose = False
         st.eps_primal_inf = st.eps_dual_inf = _INFEASIBILITY_TOL
         for key, value in self.settings.items():
+            if key == "time_limit":
+                continue
             if not hasattr(st, key):
                 raise SolverError(f"{self.solver}: unknown ProxQP setting {key!r}")
             setattr(st, key, value)
+        #: limits of a whole solve: time [s], outer iterations, inner steps per outer iteration
+        self._time_limit = float(self.settings.get("time_limit", DEFAULT_TIME_LIMIT))
+        self._max_iter, self._max_iter_in = int(st.max_iter), int(st.max_iter_in)
+        self._chunk = (self._max_iter, self._max_iter_in)  # what ProxSuite's settings hold
+        #: measured time of one inner step [s] (last chunk); None before the first solve
+        self._step_cost: float | None = None
         self._first = True
         self._ws: tuple | None = None
 
@@ -76,21 +124,43 @@ class _ProxQPBase(ParametricSolver):
     def _solve(self) -> QPSolution:
         setup_time, self._pending_setup = self._pending_setup, 0.0
         snap = self._snap or self._snapshot()
-        qp = self._qp
-        t0 = _clock()
+        qp, info = self._qp, self._rinfo
+        t0 = now = _clock()
+        deadline = t0 + self._time_limit
+        ws, self._ws = self._ws, None
+        # cost of an inner step: measured on the last chunk; before the first solve, the set-up time
+        cost = self._step_cost if self._step_cost is not None else max(setup_time, 1e-6)
+        budget = min(MAX_FIRST_CHUNK, int(SAFETY * self._time_limit / cost))
+        outer = inner = 0
+        status = QPStatus.ERROR
         try:
-            if self._ws is not None:
-                qp.solve(*self._ws)
-                self._ws = None
-            else:
-                qp.solve()
+            while True:
+                chunk = chunk_limits(budget, self._max_iter - outer, self._max_iter_in)
+                if chunk != self._chunk:
+                    qp.settings.max_iter, qp.settings.max_iter_in = self._chunk = chunk
+                if ws is not None:
+                    qp.solve(*ws)  # ProxSuite sets initial_guess = WARM_START
+                else:
+                    qp.solve()
+                end = _clock()
+                if ws is not None or self._first:  # from now on: continue from the last result
+                    qp.settings.initial_guess = _CONTINUE
+                    ws, self._first = None, False
+                steps = info.iter
+                outer += info.iter_ext
+                inner += steps
+                cost = self._step_cost = max((end - now) / max(steps, 1), 1e-9)
+                if info.status != _MAX_ITER or outer >= self._max_iter:
+                    status = _STATUS.get(info.status, QPStatus.ERROR)
+                    break
+                budget = min(GROWTH * budget, int(SAFETY * (deadline - end) / cost))
+                if budget < 2:  # not even one Newton step fits in the time left
+                    status = QPStatus.TIME_LIMIT
+                    break
+                now = end
         except Exception as exc:  # noqa: BLE001
             return failed(QPStatus.ERROR, self.solver, snap, setup_time=setup_time, solve_time=_clock() - t0, info=exc)
         solve_time = _clock() - t0
-        if self._first:
-            qp.settings.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-            self._first = False
-        info = self._rinfo
         # copies: the next solve overwrites ProxSuite's result buffers
         z_all = self._rz.copy()
         n_in = self._n_in
@@ -100,8 +170,8 @@ class _ProxQPBase(ParametricSolver):
             self._ry.copy(),
             z_all[:n_in],
             z_box,
-            _STATUS.get(info.status, QPStatus.ERROR),
-            info.iter,
+            status,
+            inner,
             setup_time,
             solve_time,
             info,
@@ -254,13 +324,13 @@ def translate(common: dict[str, Any]) -> dict[str, Any]:
         "eps_duality_gap_abs": common["eps_gap_abs"],
         "eps_duality_gap_rel": common["eps_gap_rel"],
     }
-    for key in ("max_iter", "verbose"):
+    for key in ("max_iter", "time_limit", "verbose"):  # time_limit: enforced by the handle
         if key in common:
             out[key] = common[key]
     return out
 
 
-_SUPPORTED = ("max_iter", "verbose")
+_SUPPORTED = ("max_iter", "time_limit", "verbose")
 
 BACKENDS = {
     "proxqp": Backend(
