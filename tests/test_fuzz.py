@@ -73,9 +73,8 @@ SHARE = {
 BOUND = {"fast": 1.0, "qp": DEFAULT_TIME_LIMIT + 2.0, "mpc": 5.0, "cli": 30.0}
 ROBOT = HydraulicShoulder()
 LIMIT = ROBOT.geometry.workspace_limit
-#: every installed backend but ProxQP dense, which can enter a solve that does not return on a small
-#: infeasible QP (2 variables, 5 rows; docs/robustness.md): an open finding, not fuzzed again
-SOLVERS = [s for s in available_solvers() if s != "proxqp"]
+#: every installed backend (ProxQP dense is back: its solves are bounded by the layer's time limit)
+SOLVERS = available_solvers()
 EXTREMES = (0.0, -0.0, 1e-300, -1e-300, 1e-12, 1e12, -1e12, 1e200, -1e200, 1e308, -1e308, np.nan, np.inf, -np.inf)
 
 
@@ -517,8 +516,14 @@ def test_fuzz_mpc():
     rng = fz.rng
     N = 6
     ctrls = [TrackingMPC(ROBOT, TrackingProblem(horizon=N, dt=0.01), solver="osqp")]
-    if "proxqp_sparse" in SOLVERS:  # dense ProxQP: see docs/robustness.md (a solve that does not return)
+    if "proxqp_sparse" in SOLVERS:
         ctrls.append(TrackingMPC(ROBOT, TrackingProblem(horizon=N, dt=0.01), solver="proxqp_sparse"))
+    if "proxqp" in SOLVERS:  # a control step's time limit: the layer's 10 s default is per QP attempt
+        ctrls.append(
+            TrackingMPC(
+                ROBOT, TrackingProblem(horizon=N, dt=0.01), solver="proxqp", solver_settings={"time_limit": 1.0}
+            )
+        )
     ctrls.append(TrackingMPC(ROBOT, TrackingProblem(horizon=N, dt=0.01), solver_settings={"max_iter": 3}))
     while fz.calls < fz.budget:
         mpc = ctrls[int(rng.integers(len(ctrls)))]

@@ -26,7 +26,8 @@ from shoulder_opt.estimation import OrientationEstimator
 from shoulder_opt.geometry import ShoulderGeometry
 from shoulder_opt.mpc import NonlinearMPC, TrackingMPC, TrackingProblem
 from shoulder_opt.mpc.problem import fallback_command
-from shoulder_opt.qp import QuadraticProgram, available_solvers, make_solver, solve
+from shoulder_opt.qp import QPStatus, QuadraticProgram, available_solvers, make_solver, solve
+from shoulder_opt.qp.backends.proxqp_backend import chunk_limits
 
 ROBOT = HydraulicShoulder()
 POSE = np.radians([10.0, -5.0, 20.0])
@@ -282,6 +283,91 @@ def test_qp_handles_refuse_pickle_and_copy_with_the_package_error(solver):
             f(h)
     again = pickle.loads(pickle.dumps(h.problem))
     np.testing.assert_array_equal(again.q, qp.q)
+
+
+def _huge_q() -> QuadraticProgram:
+    """Valid (finite) data ProxQP cannot solve: every outer iteration runs all max_iter_in = 1500
+    inner steps (the long fuzz run's hang: a handle's q rescaled to 1e200 by update)."""
+    return QuadraticProgram(np.eye(2), np.array([1.0, 1e200]), C=np.array([[1.0, 1.0]]), l=[-1.0], u=[np.inf])
+
+
+@pytest.mark.parametrize("solver", ["proxqp", "proxqp_sparse"])
+def test_proxqp_on_data_it_cannot_solve_returns_a_status_within_its_time_limit(solver):
+    """At a5638f0 ProxQP had no time limit (``time_limit`` dropped with a warning) and this solve
+    ran to 10,000 x 1500 inner steps: about 3 min (dense) and 7 min (sparse)."""
+    t0 = time.perf_counter()
+    sol = solve(_huge_q(), solver, time_limit=0.3)
+    elapsed = time.perf_counter() - t0
+    assert sol.status in (QPStatus.TIME_LIMIT, QPStatus.MAX_ITER) and not sol.found and sol.x is None
+    assert elapsed < 0.3 + 5.0  # a hang check (minutes before), not a timing
+
+
+@pytest.mark.parametrize("solver", ["proxqp", "proxqp_sparse"])
+def test_proxqp_handle_recovers_after_data_it_cannot_solve(solver):
+    """The long fuzz run's case: a handle warm started, then ``q`` rescaled to 1e200 by update (16
+    minutes in solve at a5638f0). The solve ends at its time limit; once q is sane again the handle
+    solves it (before: every later solve continued from the 1e200 iterate and failed)."""
+    qp = QuadraticProgram(np.eye(2), np.ones(2), C=np.array([[1.0, 1.0]]), l=[-1.0], u=[np.inf])
+    h = make_solver(qp, solver, time_limit=0.3)
+    assert h.solve().found
+    h.warm_start(x=np.zeros(2))
+    h.update(q=_huge_q().q)
+    t0 = time.perf_counter()
+    sol = h.solve()
+    assert sol.status in (QPStatus.TIME_LIMIT, QPStatus.MAX_ITER) and not sol.found
+    assert time.perf_counter() - t0 < 0.3 + 5.0  # a hang check
+    h.update(q=np.ones(2))
+    again = h.solve()
+    assert again.found
+    np.testing.assert_allclose(again.x, [-0.5, -0.5], atol=1e-6)  # x1 + x2 >= -1 active, x1 = x2
+
+
+def test_proxqp_dense_random_qp_of_the_fuzz_suite_is_bounded():
+    """Found by the fuzz suite (seed 0): feasible box-bounded QP with a free direction in P on
+    which ProxQP dense ran 30-45 s to max_iter at a5638f0 (10,000 outer iterations, 2-3.7 million
+    inner steps after its penalties were reset)."""
+    P = np.zeros((5, 5))
+    P[1:, 1:] = [
+        [37.20560398362856, 0.11924271614843858, -1.6848703522751773, -9.038064308152071],
+        [0.11924271614843858, 16.09138079792196, 6.793964501709694, -19.48677992613565],
+        [-1.6848703522751773, 6.793964501709694, 9.77832197053794, -8.011249809475384],
+        [-9.038064308152071, -19.48677992613565, -8.011249809475384, 29.136916411475806],
+    ]
+    q = np.array([-25.745701363844397, -23.83705950912663, 21.005328865325524, -30.221194969665575, -4.283086043519866])
+    C = np.array(
+        [
+            [-0.06858728165875905, 0.5384274514894217, -0.14476894025103568, 0.9413723542601138, 0.05698031583039284],
+            [0.36092822839291605, 0.2704975640684486, -1.681812093457548, -1.0449724507216644, -0.3494770106720497],
+            [-1.2275549440198759, -1.3892841046192579, 0.33458712523377776, 0.03745914903655454, 1.0493336033463772],
+            [2.566875201672387, -1.4273725749975428, -0.426598631339498, -0.7522558908299657, -0.6829937690856845],
+            [0.7555412131025679, -1.580586406486541, 1.8077403972853496, 1.5517595442557643, -2.7349045744516474],
+        ]
+    )
+    l = [2.1808798327804801e-03, 2.0242350133704683, -6.0694471535572738, -4.3595648294629985e-01, -0.45933411817411524]
+    u = [1.841084169009529, 3.090789957991267, np.inf, 2.5904502708157766, -0.1559377095487024]
+    lb = [-0.21694197771652257, -np.inf, -0.07169303434917496, -1.8522380105243421, -0.08690568878775129]
+    ub = [0.9452488950116097, np.inf, np.inf, 0.9238311773357892, 2.9833721856275357]
+    qp = QuadraticProgram(P, q, C=C, l=l, u=u, lb=lb, ub=ub)
+    t0 = time.perf_counter()
+    sol = solve(qp, "proxqp", time_limit=1.0)
+    assert time.perf_counter() - t0 < 1.0 + 5.0  # a hang check
+    ref = solve(qp, "qpsolvers:clarabel") if "qpsolvers:clarabel" in SOLVERS else None
+    if sol.found:  # whatever ProxQP returns must be what an independent solver finds
+        assert ref is not None and ref.found
+        np.testing.assert_allclose(sol.objective, ref.objective, rtol=1e-4, atol=1e-6)
+    else:
+        assert sol.status in (QPStatus.TIME_LIMIT, QPStatus.MAX_ITER, QPStatus.SOLVED_INACCURATE), sol.status
+
+
+@pytest.mark.parametrize("budget", [0, 1, 2, 3, 9, 10, 11, 200, 1999, 20_000, 10**7])
+@pytest.mark.parametrize("outer_left", [1, 5, 1000, 10_000])
+@pytest.mark.parametrize("inner_max", [1, 2, 50, 1500])
+def test_proxqp_chunk_never_exceeds_its_budget(budget, outer_left, inner_max):
+    """A chunk's worst case, max_iter x max_iter_in inner steps, stays within its budget (or is the
+    least chunk, one outer iteration of one Newton step, when the budget is below that)."""
+    k, i = chunk_limits(budget, outer_left, inner_max)
+    assert 1 <= k <= outer_left and 1 <= i <= inner_max
+    assert k * i <= max(budget, 2)
 
 
 # ------------------------------------------------------------------------- MPC

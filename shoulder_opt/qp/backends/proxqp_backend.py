@@ -159,15 +159,18 @@ class _ProxQPBase(ParametricSolver):
                     break
                 now = end
         except Exception as exc:  # noqa: BLE001
+            self._cold_start()
             return failed(QPStatus.ERROR, self.solver, snap, setup_time=setup_time, solve_time=_clock() - t0, info=exc)
         solve_time = _clock() - t0
         # copies: the next solve overwrites ProxSuite's result buffers
-        z_all = self._rz.copy()
+        x, y, z_all = self._rx.copy(), self._ry.copy(), self._rz.copy()
+        if status is not QPStatus.SOLVED:
+            self._cold_start()
         n_in = self._n_in
         z_box = z_all[n_in : n_in + self._n] if self._has_box else None
         return self._finish(
-            self._rx.copy(),
-            self._ry.copy(),
+            x,
+            y,
             z_all[:n_in],
             z_box,
             status,
@@ -177,6 +180,15 @@ class _ProxQPBase(ParametricSolver):
             info,
             zall=z_all,
         )
+
+    def _cold_start(self) -> None:
+        """After a solve ProxSuite did not solve: the next one starts from zero with the default
+        proximal parameters, not from this iterate (an iterate of 1e200 with the penalties at their
+        bounds left every later solve of the handle at its time limit, whatever the data)."""
+        for v in (self._rx, self._ry, self._rz):
+            v[:] = 0.0
+        st = self._qp.settings
+        self._qp.update(rho=st.default_rho, mu_eq=st.default_mu_eq, mu_in=st.default_mu_in)
 
     def _warm_start(self, x, y, z, z_box) -> None:
         res = self._qp.results
