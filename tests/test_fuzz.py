@@ -85,14 +85,20 @@ class Fuzz:
     def __init__(self, name: str) -> None:
         self.name = name
         self.calls = 0
+        self.seen: set[str] = set()
         self.findings: list[str] = []
         self.budget = max(10, int(TOTAL * SHARE[name]))
         self.rng = np.random.default_rng([SEED, list(SHARE).index(name)])
 
     def call(self, what: str, fn: Callable[[], Any], bound: float = BOUND["fast"]) -> Any:
         """``fn()`` under the contract: returns its result, or the ShoulderOptError it raised, or
-        None after a finding."""
+        None after a finding. The time bound applies from the second call of ``what`` in this
+        process on: a first call may compile or load kernels (numba, first use in a new cache or
+        process; the tests run in several processes in any order). That the per-sample calls
+        never compile in a control step is tests/test_warm_up.py's job."""
         self.calls += 1
+        first = what not in self.seen
+        self.seen.add(what)
         t0 = time.perf_counter()
         try:
             with warnings.catch_warnings():
@@ -106,7 +112,7 @@ class Fuzz:
             self.finding(what, f"foreign {type(exc).__name__}: {str(exc)[:200]}")
             out = None
         elapsed = time.perf_counter() - t0
-        if elapsed > bound:
+        if elapsed > bound and not first:
             self.finding(what, f"took {elapsed:.2f} s > {bound} s")
         return out
 
