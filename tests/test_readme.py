@@ -18,7 +18,7 @@ DOC_EXAMPLES = [(f"{path.stem}{i}", code, out) for path in sorted((ROOT / "docs"
 
 def test_ci_runs_the_readme_test_command():
     ci = (ROOT / ".ci" / "run").read_text()
-    m = re.search(r"pip install -q \"\.\[all\]\" && python -m pytest -q -n auto", README)
+    m = re.search(r"pip install -q \"\.\[all\]\" && python -m pytest -q -n auto --dist loadgroup", README)
     assert m, "README lost its test command"
     assert m.group(0) in ci
 

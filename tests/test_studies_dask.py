@@ -16,8 +16,11 @@ from pathlib import Path
 
 import pytest
 
-from shoulder_opt.studies.campaign import TIMING_COLUMNS, read_results, run_campaign, run_task
+from shoulder_opt.studies.campaign import TIMING_COLUMNS, read_results, run_campaign, run_task, warm_up
 from shoulder_opt.studies.spec import parse_spec
+
+#: one test process runs both tests (with ``--dist loadgroup``), so the cluster below starts once
+pytestmark = pytest.mark.xdist_group("dask")
 
 distributed = pytest.importorskip("distributed")
 pytest.importorskip("pyarrow")
@@ -85,6 +88,7 @@ def scheduler(tmp_path_factory):
             )
         with distributed.Client(address, timeout=60) as client:
             client.wait_for_workers(2, timeout=120)
+            client.run(warm_up)  # kernels compiled (a fresh cache) or loaded before any timed run
         yield address
     finally:
         for p in reversed(procs):
