@@ -60,9 +60,11 @@ FORMULATIONS = ("sparse", "condensed")
 _DEFAULT_SETTINGS = {
     "osqp": {"eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 4000, "scaling": 3, "alpha": 1.2, "check_termination": 4},
     # max_iter: ProxQP's default (10,000 outer iterations) let single steps run for 15-25 s on
-    # infeasible sequences in the fuzz suite (docs/robustness.md); warm-started steps need a few
-    "proxqp": {"eps_abs": 1e-7, "max_iter": 1000},
-    "proxqp_sparse": {"eps_abs": 1e-7, "max_iter": 1000},
+    # infeasible sequences in the fuzz suite (docs/robustness.md); warm-started steps need a few.
+    # time_limit: a step makes up to two attempts (hard limits, then soft); 1 s each, not the
+    # layer's 10 s, so that no step exceeds a few seconds even where every inner loop runs full
+    "proxqp": {"eps_abs": 1e-7, "max_iter": 1000, "time_limit": 1.0},
+    "proxqp_sparse": {"eps_abs": 1e-7, "max_iter": 1000, "time_limit": 1.0},
 }
 
 Structure = SparseMPCStructure | CondensedMPCStructure
