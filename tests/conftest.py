@@ -1,7 +1,13 @@
 import os
 
-import pytest
-from hypothesis import HealthCheck, settings
+# One thread per test process for the native thread pools (OpenBLAS, OpenMP in the solvers, numba):
+# with `-n auto` there is one test process per core already, and two pools per core made the suite
+# 1.3x slower here (145 s against 109 s on 2 cores). Set before numpy and the solvers are imported.
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import pytest  # noqa: E402
+from hypothesis import HealthCheck, settings  # noqa: E402
 
 settings.register_profile("default", deadline=None, suppress_health_check=[HealthCheck.too_slow])
 settings.register_profile("ci", deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True)
