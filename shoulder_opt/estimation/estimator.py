@@ -75,15 +75,6 @@ __all__ = [
 ]
 
 METHODS = ("closed_form", "least_squares", "three_leg", "none")
-STATUSES = (
-    "ok",
-    "fault_detected",
-    "three_leg_singular",
-    "not_converged",
-    "outside_workspace",
-    "dropout",
-    "invalid_input",
-)
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 #: layout of the output buffer of :func:`update_into`
@@ -102,6 +93,10 @@ class EstimateStatus(StatusEnum, ok=("ok", "dropout")):
     OUTSIDE_WORKSPACE = "outside_workspace"
     DROPOUT = "dropout"
     INVALID_INPUT = "invalid_input"
+
+
+#: the status values in code order (one source: :class:`EstimateStatus`)
+STATUSES: tuple[str, ...] = tuple(s.value for s in EstimateStatus)
 
 
 @dataclass(frozen=True)
