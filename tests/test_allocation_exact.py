@@ -239,7 +239,7 @@ def test_continuity_and_force_step_bound_along_a_trajectory():
             objective=obj, preload=100.0, continuity=1e-3 if obj in ("min_max", "max_margin") else 1.0, max_step=step
         )
         prev, F = None, []
-        for q, tau in zip(qs, taus):
+        for q, tau in zip(qs, taus, strict=True):
             res = alloc.solve(q, tau, previous=prev)
             assert res.status in (AllocationStatus.OPTIMAL, AllocationStatus.PRELOAD_INFEASIBLE)
             np.testing.assert_allclose(fd_jacobian(q).T @ res.forces, tau, atol=1e-5)

@@ -3,8 +3,7 @@
 import numpy as np
 import pytest
 
-qp = pytest.importorskip("shoulder_opt.qp")
-
+from shoulder_opt import qp
 from shoulder_opt.allocation import (
     AllocationSpec,
     AllocationStatus,

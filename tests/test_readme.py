@@ -42,4 +42,5 @@ def test_docs_example_output_is_real(code, expected):
 def test_docs_do_not_point_outside_the_repository():
     for path in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
         text = path.read_text()
-        assert "../shared/reference" not in text and "NOTES.md" not in text, f"{path.name} points outside the repository"
+        outside = "../shared/reference" in text or "NOTES.md" in text
+        assert not outside, f"{path.name} points outside the repository"
