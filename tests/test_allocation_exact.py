@@ -6,6 +6,10 @@ lambda, and scipy's trust-region bounded least squares for infeasible torques.
 
 """
 
+import copy
+import dataclasses
+import pickle
+
 import numpy as np
 import pytest
 import reference_allocation
@@ -445,3 +449,18 @@ def test_torque_beyond_any_force_is_infeasible_not_optimal(failed):
         assert np.all(res.forces >= alloc.bounds.lower - 1e-9) and np.all(res.forces <= alloc.bounds.upper + 1e-9)
     batch = ForceAllocator().solve_batch(np.zeros((2, 3)), np.array([[1e308, 0.0, 0.0], [1.0, 2.0, 3.0]]))
     assert batch.status_names.tolist() == ["infeasible", "optimal"] and np.all(np.isfinite(batch.forces))
+
+
+def test_result_is_frozen_and_read_only_also_after_pickle_and_copy():
+    res = ForceAllocator(ROBOT).solve(np.radians([10.0, -5.0, 20.0]), [5.0, -3.0, 2.0])
+    for r in (res, pickle.loads(pickle.dumps(res)), copy.deepcopy(res), copy.copy(res)):
+        assert r.status is res.status and r.solver == res.solver
+        np.testing.assert_array_equal(r.data, res.data)
+        for arr in (r.data, r.forces, r.torque_error, r.null_vector):
+            assert not arr.flags.writeable
+            with pytest.raises(ValueError):
+                arr[0] = 1.0
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            r.status = AllocationStatus.INFEASIBLE  # type: ignore[misc]
+    # the torque the stored forces produce is the one asked for (the buffer was not shuffled)
+    np.testing.assert_allclose(ROBOT.jacobian(np.radians([10.0, -5.0, 20.0])).T @ res.forces, [5, -3, 2], atol=1e-9)

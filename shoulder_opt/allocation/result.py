@@ -58,7 +58,7 @@ def _number(index: int, kind: type, doc: str) -> property:
     return property(lambda self: kind(self.data[index]), doc=doc)
 
 
-@dataclass(frozen=True, slots=True, eq=False)
+@dataclass(frozen=True, slots=True, eq=False, init=False)
 class AllocationResult:
     """One allocation (frozen; its arrays are read-only views of one buffer owned by the result).
 
@@ -83,12 +83,24 @@ class AllocationResult:
             number is below the spec's ``singular_tol``; always False with four working legs.
 
     Three stored fields rather than fourteen: the result is built once per control sample, and a
-    frozen dataclass pays per stored field (about 0.2 us each).
+    frozen dataclass pays per stored field. The constructor sets the three slots through their
+    descriptors (the generated frozen ``__init__`` goes through ``object.__setattr__`` per field:
+    about 0.95 us against 0.5 us here); assignment after construction still raises
+    ``FrozenInstanceError``.
     """
 
     data: np.ndarray = field(repr=False)
     status: AllocationStatus
     solver: str
+
+    def __init__(self, data: np.ndarray, status: AllocationStatus, solver: str) -> None:
+        _set_data(self, data)
+        _set_status(self, status)
+        _set_solver(self, solver)
+
+    def __reduce__(self) -> tuple:
+        # a pickled read-only array comes back writable: restore through a read-only copy
+        return (_unpickled_result, (self.data, self.status, self.solver))
 
     def __repr__(self) -> str:
         return (
@@ -116,6 +128,16 @@ class AllocationResult:
     def torque_produced(self) -> bool:
         """True unless the torque could not be produced (``infeasible`` / ``solver_failed``)."""
         return self.status.torque_produced
+
+
+# the slots' descriptors (the class above is the one ``dataclass(slots=True)`` created)
+_set_data, _set_status, _set_solver = (vars(AllocationResult)[name].__set__ for name in ("data", "status", "solver"))
+
+
+def _unpickled_result(data: np.ndarray, status: AllocationStatus, solver: str) -> AllocationResult:
+    data = np.array(data, dtype=np.float64)
+    data.setflags(write=False)
+    return AllocationResult(data, status, solver)
 
 
 @dataclass(frozen=True)
