@@ -156,7 +156,11 @@ def test_default_time_limit_reaches_every_solver_that_has_one(solver):
     changed = {k: (d.get(k), g.get(k)) for k in set(d) | set(g) if d.get(k) != g.get(k)}
     assert changed, f"{solver}: time_limit does not reach the translated settings"
     assert set(changed.values()) == {(DEFAULT_TIME_LIMIT, 0.5)}, changed
-    assert solve(_small(), solver).found
+    sol = solve(_small(), solver)  # the default limit leaves an ordinary solve alone
+    if solver in CANNOT_MEET:  # casadi:proxqp: solved by ProxQP, its duality gap misses the contract
+        assert sol.status is QPStatus.SOLVED_INACCURATE and sol.x is not None, sol.status
+    else:
+        assert sol.found, sol.status
 
 
 def _leaves(settings: dict, prefix: str = "") -> dict:

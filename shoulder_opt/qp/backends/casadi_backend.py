@@ -10,6 +10,13 @@ Plugins checked to work on a smoke test: ``qpoases``, ``osqp``, ``qrqp``, ``prox
 ``highs``. Left out: ``hpipm`` (needs an OCP structure, rejects general ``a``), ``superscs``
 (returned a wrong optimum on the smoke test), ``ipqp`` (hit max_iter on a 2-variable QP),
 ``cbc``/``clp`` (LP solvers), ``fatrop``/``nlpsol`` (need extra structure/options).
+
+``casadi:proxqp``: CasADi's ProxQP interface forwards ``max_iter`` (outer iterations) but neither
+``max_iter_in`` nor a time limit, and builds a new ProxQP solver at each call (no warm start). The
+handle enforces ``time_limit`` with :func:`~shoulder_opt.qp.backends.proxqp_backend.solve_in_runs`:
+one ``conic`` Function per ``max_iter`` it runs (building one takes ~0.2 ms), the worst-case time
+of an outer iteration measured once per handle by
+:func:`~shoulder_opt.qp.backends.proxqp_backend.probe_outer_iteration` (counted in the set-up time).
 """
 
 from __future__ import annotations
@@ -21,6 +28,7 @@ import casadi as ca
 import numpy as np
 
 from shoulder_opt.qp.backends.base import (
+    DEFAULT_TIME_LIMIT,
     POLISH_BELOW,
     Backend,
     check_highs,
@@ -28,6 +36,7 @@ from shoulder_opt.qp.backends.base import (
     silenced_stdout,
     stack_rows,
 )
+from shoulder_opt.qp.backends.proxqp_backend import DEFAULT_MAX_ITER, probe_outer_iteration, solve_in_runs
 from shoulder_opt.qp.contract import Accuracy
 from shoulder_opt.qp.parametric import ParametricSolver
 from shoulder_opt.qp.problem import QuadraticProgram
@@ -77,6 +86,8 @@ def _translate(plugin: str):
             for key, value in (("max_iter", it), ("verbose", verbose)):
                 if value is not None:
                     inner[key] = value
+            if tl is not None:  # enforced by the handle (solve_in_runs), not a CasADi option
+                top[TIME_LIMIT_KEY] = float(tl)
         elif plugin == "daqp":
             inner.update(primal_tol=eps, dual_tol=eps)
             if it is not None:
@@ -96,13 +107,16 @@ def _translate(plugin: str):
     return translate
 
 
+#: top-level key of ``casadi:proxqp``'s translated settings holding the layer's time limit [s]
+TIME_LIMIT_KEY = "time_limit"
+
 _SUPPORTED = {
     "qpoases": ("max_iter", "time_limit", "verbose"),
     "qrqp": ("max_iter", "verbose"),
     # CasADi 3.8's OSQP interface only forwards a fixed list of OSQP settings, without
     # time_limit (osqp_interface.cpp: "Not recognised")
     "osqp": ("max_iter", "verbose"),
-    "proxqp": ("max_iter", "verbose"),
+    "proxqp": ("max_iter", "time_limit", "verbose"),
     "daqp": ("max_iter",),
     "highs": ("max_iter", "time_limit", "verbose"),
 }
@@ -144,13 +158,24 @@ class CasadiSolver(ParametricSolver):
                 opts[key].update(value)
             else:
                 opts[key] = value
+        plugin_opts = opts.get(plugin)
+        inner: dict[str, Any] = plugin_opts if isinstance(plugin_opts, dict) else {}
+        #: casadi:proxqp: time limit [s], caller's max_iter, worst time of an outer iteration [s], one
+        #: conic Function per max_iter run (solve_in_runs); None for the other plugins
+        self._time_limit: float | None = None
+        if plugin == "proxqp":
+            self._time_limit = float(opts.pop(TIME_LIMIT_KEY, DEFAULT_TIME_LIMIT))
+            self._max_iter = int(inner.get("max_iter", DEFAULT_MAX_ITER))
+            self._opts = opts
+            self._runs: dict[int, ca.Function] = {}
         if plugin == "qpoases" and opts.get("printLevel", "none") == "none":
             with silenced_stdout():  # its banner ignores printLevel
                 self._f = ca.conic("qp", plugin, {"h": self._hsp, "a": self._asp}, opts)
         else:
             self._f = ca.conic("qp", plugin, {"h": self._hsp, "a": self._asp}, opts)
-        plugin_opts = opts.get(plugin)
-        inner: dict[str, Any] = plugin_opts if isinstance(plugin_opts, dict) else {}
+        if self._time_limit is not None:
+            self._runs[self._max_iter] = self._f
+            self._outer_time = probe_outer_iteration(self.problem, sparse=inner.get("backend", "sparse") != "dense")
         self._quiet = bool(inner.get("polishing")) and not inner.get("verbose")
         self._x0: np.ndarray | None = None
         self._lam_a0: np.ndarray | None = None
@@ -184,18 +209,26 @@ class CasadiSolver(ParametricSolver):
                 args["lam_a0"] = self._lam_a0
             if self._lam_x0 is not None:
                 args["lam_x0"] = self._lam_x0
-            if self._quiet:  # OSQP 1.1 prints a polishing note whatever verbose says
+            timed_out = False
+            if self._time_limit is not None:
+                (out, stats), timed_out, self._outer_time = solve_in_runs(
+                    lambda k: self._run(k, args), self._time_limit, self._max_iter, self._outer_time
+                )
+            elif self._quiet:  # OSQP 1.1 prints a polishing note whatever verbose says
                 with silenced_stdout():
                     out = self._f(**args)
+                stats = self._f.stats()
             else:
                 out = self._f(**args)
-            stats = self._f.stats()
+                stats = self._f.stats()
         except Exception as exc:  # noqa: BLE001 - solver failures must not escape
             return failed(
                 QPStatus.ERROR, self.solver, snap, setup_time=setup_time, solve_time=time.perf_counter() - t0, info=exc
             )
         solve_time = time.perf_counter() - t0
         iters = int(stats.get("iter_count", -1) or -1)
+        if timed_out:
+            return failed(QPStatus.TIME_LIMIT, self.solver, snap, iters, setup_time, solve_time, stats)
         if not stats.get("success", False):
             status = _failure_status(plugin, stats.get("return_status", ""))
             return failed(status, self.solver, snap, iters, setup_time, solve_time, stats)
@@ -215,6 +248,19 @@ class CasadiSolver(ParametricSolver):
             stats,
         )
         return check_highs(sol) if plugin == "highs" else sol
+
+    def _run(self, max_iter: int, args: dict[str, Any]) -> tuple[tuple[Any, dict], bool]:
+        """casadi:proxqp: one call with ProxSuite's ``max_iter`` (its Function built on first use);
+        ``((out, stats), stopped at max_iter)`` for :func:`solve_in_runs`."""
+        f = self._runs.get(max_iter)
+        if f is None:
+            if len(self._runs) > 32:
+                self._runs = {self._max_iter: self._f}
+            opts = {**self._opts, "proxqp": {**self._opts["proxqp"], "max_iter": max_iter}}
+            f = self._runs[max_iter] = ca.conic("qp", "proxqp", {"h": self._hsp, "a": self._asp}, opts)
+        out = f(**args)
+        stats = f.stats()
+        return (out, stats), stats.get("return_status") == "PROXQP_MAX_ITER_REACHED"
 
     def _warm_start(self, x, y, z, z_box) -> None:
         if x is not None:

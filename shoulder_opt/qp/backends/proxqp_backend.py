@@ -22,13 +22,22 @@ the next chunk continues from the previous one's iterate and proximal parameters
 (``WARM_START_WITH_PREVIOUS_RESULT``). A solve that needs one chunk, every warm-started MPC solve,
 is one ProxSuite call as before; the caller's ``max_iter`` (outer iterations) and ``max_iter_in``
 bound the whole solve and every chunk.
+
+The one-shot routes (``qpsolvers:proxqp``, ``casadi:proxqp``) cannot set ``max_iter_in`` nor
+continue from an iterate with its proximal parameters; they take ProxSuite's ``max_iter`` only.
+:func:`solve_in_runs` bounds them with what they have: ProxSuite is deterministic, so a run with
+a larger ``max_iter`` repeats the previous run's outer iterations exactly, then goes on. Each run's
+``max_iter`` is chosen so that its worst case (the previous run's time again, plus
+the worst-case time of an outer iteration, :func:`probe_outer_iteration`, for every further one)
+fits in :data:`SAFETY` of the time left.
 """
 
 from __future__ import annotations
 
 import time
 import warnings
-from typing import Any
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 import numpy as np
 import scipy.sparse as sp
@@ -66,6 +75,140 @@ MAX_FIRST_CHUNK = 20_000
 GROWTH = 8
 #: least inner steps per outer iteration a chunk allows (warm-started solves need a few)
 INNER_MIN = 10
+
+
+_DEFAULTS = proxqp.dense.QP(1, 0, 0).settings
+#: ProxSuite's default ``max_iter`` (outer iterations) and ``max_iter_in`` (inner steps per outer
+#: iteration; 1500): what the one-shot routes run with, since they cannot set ``max_iter_in``
+DEFAULT_MAX_ITER, INNER_STEPS = int(_DEFAULTS.max_iter), int(_DEFAULTS.max_iter_in)
+#: inner steps of :func:`probe_outer_iteration`'s solve
+PROBE_STEPS = 20
+#: the probe's linear term: makes every inner step of the probe run (see :func:`probe_outer_iteration`)
+PROBE_GRADIENT = 1e200
+#: :func:`probe_outer_iteration` estimates from a short probe up to this [s]; above, it measures
+PROBE_DIRECT = 0.1
+#: measured :func:`probe_outer_iteration` per problem structure (cleared when it holds this many)
+_PROBED: dict[tuple, float] = {}
+_PROBED_MAX = 256
+
+
+def step_cost(elapsed: float, steps: int) -> float:
+    """Cost [s] of one inner step: ``elapsed`` [s] of a ProxSuite solve over its ``steps`` inner
+    steps (``info.iter``), at least 1 ns. Set-up done inside the solve counts: an upper estimate."""
+    return max(elapsed / max(steps, 1), 1e-9)
+
+
+def probe_outer_iteration(problem: QuadraticProgram, sparse: bool = True) -> float:
+    """Worst-case time [s] of one ProxQP outer iteration on ``problem``'s structure, measured.
+
+    The probe solves, on a ProxSuite handle (dense or sparse backend) with ``problem``'s matrices
+    and bounds, data on which no inner loop converges: the linear term set to
+    :data:`PROBE_GRADIENT` in every entry. First one outer iteration of :data:`PROBE_STEPS` inner
+    steps: :data:`INNER_STEPS` steps at its :func:`step_cost` (factorisation included, so high) is
+    the answer when it is at most :data:`PROBE_DIRECT`. Otherwise a step's cost is not known well
+    enough from a few (on the larger Maros-Meszaros problems the first steps are cheap and later
+    ones dearer, the factorisation dominates a short probe), and the probe times one whole outer
+    iteration of :data:`INNER_STEPS` steps: the worst case itself, measured (0.3-0.8 s for a
+    few hundred rows). Once per structure (shape and sparsity pattern) per process.
+    """
+    key = (sparse, problem.n, problem.n_eq, problem.n_in, problem.lb is not None) + tuple(
+        _pattern_key(M) for M in (problem.P, problem.A, problem.C)
+    )
+    known = _PROBED.get(key)
+    if known is not None:
+        return known
+    n, n_eq = problem.n, problem.n_eq
+    rows: list[sp.csc_matrix] = []
+    lo: list[Any] = []
+    up: list[Any] = []
+    if problem.n_in:
+        rows.append(sp.csc_matrix(problem.C))
+        lo.append(problem.l)
+        up.append(problem.u)
+    if problem.lb is not None:
+        rows.append(sp.identity(n, format="csc"))
+        lo.append(problem.lb)
+        up.append(problem.ub)
+    m = sum(r.shape[0] for r in rows)
+    P = sp.csc_matrix(problem.P)
+    A = sp.csc_matrix(problem.A) if n_eq else None
+    C = sp.csc_matrix(sp.vstack(rows, format="csc")) if m else None
+    if sparse:
+        qp: proxqp.dense.QP | proxqp.sparse.QP = proxqp.sparse.QP(n, n_eq, m)
+    else:
+        qp = proxqp.dense.QP(n, n_eq, m)
+        P, A, C = P.toarray(), None if A is None else A.toarray(), None if C is None else C.toarray()
+    st = qp.settings
+    st.verbose = False
+    qp.init(
+        P,
+        np.full(n, PROBE_GRADIENT),
+        A,
+        problem.b if n_eq else None,
+        C,
+        np.concatenate(lo) if m else None,
+        np.concatenate(up) if m else None,
+    )
+    outer = 0.0
+    for inner in (PROBE_STEPS + 1, INNER_STEPS):  # ProxSuite makes max_iter_in - 1 Newton steps
+        st.max_iter, st.max_iter_in = 1, inner
+        t0 = _clock()
+        qp.solve()
+        elapsed = _clock() - t0
+        outer = max(elapsed, INNER_STEPS * step_cost(elapsed, qp.results.info.iter))
+        if outer <= PROBE_DIRECT:
+            break
+    if len(_PROBED) >= _PROBED_MAX:
+        _PROBED.clear()
+    _PROBED[key] = outer
+    return outer
+
+
+def _pattern_key(M: Any) -> tuple:
+    """Hashable shape and sparsity pattern of a matrix (dense: its shape only)."""
+    if M is None:
+        return ()
+    if not sp.issparse(M):
+        return M.shape
+    csc = sp.csc_matrix(M)
+    return (csc.shape, csc.indptr.tobytes(), csc.indices.tobytes())
+
+
+_R = TypeVar("_R")
+
+
+def solve_in_runs(
+    run: Callable[[int], tuple[_R, bool]], time_limit: float, max_iter: int, outer_time: float
+) -> tuple[_R, bool, float]:
+    """Time limit for ProxQP behind an interface that takes ``max_iter`` (outer iterations) only.
+
+    ``run(k)`` solves the whole problem from the same start with ProxSuite's ``max_iter = k`` and
+    returns ``(result, stopped_at_k)``. An outer iteration takes at most ``outer_time`` [s]
+    (:func:`probe_outer_iteration`), so the first run gets the ``k`` whose worst case fits in
+    :data:`SAFETY` of ``time_limit`` [s] (at least 1: one outer iteration is the least these routes
+    can run). A run stopped at ``k < max_iter`` is run again with more outer iterations: ProxSuite
+    is deterministic, so the next run repeats this one (its time again) and goes on; its ``k`` is
+    what that worst case allows in :data:`SAFETY` of the time left. When not one more outer
+    iteration fits, the solve has reached its time limit. ``outer_time`` is raised when a run shows
+    it was low (``k`` outer iterations took longer than ``k x outer_time``).
+
+    Returns ``(last result, time limit reached, outer_time)``. A solve that ends within the first
+    run, every ordinary one, is that one run: the same answer as one call with ``max_iter``.
+    """
+    t0 = _clock()
+    k = max(1, min(max_iter, int(SAFETY * time_limit / outer_time)))
+    while True:
+        start = _clock()
+        out, stopped = run(k)
+        end = _clock()
+        if not stopped or k >= max_iter:
+            return out, False, outer_time
+        took = end - start
+        outer_time = max(outer_time, took / k)
+        more = int((SAFETY * (time_limit - (end - t0)) - took) / outer_time)
+        if more < 1:
+            return out, True, outer_time
+        k = min(max_iter, k + more)
 
 
 def chunk_limits(budget: int, outer_left: int, inner_max: int) -> tuple[int, int]:
@@ -149,7 +292,7 @@ class _ProxQPBase(ParametricSolver):
                 steps = info.iter
                 outer += info.iter_ext
                 inner += steps
-                cost = self._step_cost = max((end - now) / max(steps, 1), 1e-9)
+                cost = self._step_cost = step_cost(end - now, steps)
                 if info.status != _MAX_ITER or outer >= self._max_iter:
                     status = _STATUS.get(info.status, QPStatus.ERROR)
                     break

@@ -7,6 +7,13 @@ qpsolvers solves ``min 1/2 x'Px + q'x  s.t.  Gx <= h,  Ax = b,  lb <= x <= ub``.
 convention. The handle rebuilds at each solve, warm starting ``x`` (``initvals``) for solvers
 that use it. qpsolvers only reports ``found``; failure statuses are read from its ``extras``
 when the solver gives them, else ``error``.
+
+``qpsolvers:proxqp`` (ProxQP's sparse backend, the layer's matrices being CSC; ``backend="dense"``
+passes through): qpsolvers forwards ``max_iter`` (outer iterations) but ProxSuite's one-shot
+``solve`` takes neither ``max_iter_in`` nor a time limit. The handle enforces ``time_limit`` with
+:func:`~shoulder_opt.qp.backends.proxqp_backend.solve_in_runs`, the worst-case time of an outer
+iteration measured once per handle by
+:func:`~shoulder_opt.qp.backends.proxqp_backend.probe_outer_iteration`.
 """
 
 from __future__ import annotations
@@ -23,12 +30,14 @@ import scipy.sparse as sp
 
 from shoulder_opt.errors import SolverError
 from shoulder_opt.qp.backends.base import (
+    DEFAULT_TIME_LIMIT,
     POLISH_BELOW,
     Backend,
     check_highs,
     guess_status,
     silenced_stdout,
 )
+from shoulder_opt.qp.backends.proxqp_backend import DEFAULT_MAX_ITER, probe_outer_iteration, solve_in_runs
 from shoulder_opt.qp.contract import EPS_ABS, EPS_REL, Accuracy
 from shoulder_opt.qp.parametric import ParametricSolver, RebuildSolver
 from shoulder_opt.qp.problem import QuadraticProgram
@@ -73,7 +82,7 @@ def _translate(inner: str) -> Callable[[dict[str, Any]], dict[str, Any]]:
 #: common limit settings each qpsolvers route translates (the contract goes to every one)
 _LIMITS = {
     "osqp": ("max_iter", "time_limit", "verbose"),
-    "proxqp": ("max_iter", "verbose"),
+    "proxqp": ("max_iter", "time_limit", "verbose"),
     "clarabel": ("max_iter", "time_limit", "verbose"),
     "piqp": ("max_iter", "verbose"),
     "daqp": ("max_iter", "verbose"),
@@ -215,6 +224,36 @@ def solve_once(prob: QuadraticProgram, settings: dict[str, Any], initvals: np.nd
     return (np.array(sol.x), y, z, z_box, QPStatus.SOLVED, -1, setup_time, solve_time, sol.extras)
 
 
+class ProxQPRuns:
+    """``qpsolvers:proxqp`` one-shot solves within the layer's ``time_limit`` (see the module
+    docstring): :func:`solve_once` in runs of growing ``max_iter``, all from the same start."""
+
+    def __init__(self) -> None:
+        #: worst-case time of one outer iteration [s], probed on the first solve; None before
+        self.outer_time: float | None = None
+
+    def __call__(self, prob: QuadraticProgram, settings: dict[str, Any], initvals: np.ndarray | None) -> tuple:
+        """:func:`solve_once`'s answer; status ``time_limit`` when the limit, not ProxQP, ended it."""
+        t0 = time.perf_counter()
+        sets = dict(settings)
+        time_limit = float(sets.pop("time_limit", DEFAULT_TIME_LIMIT))
+        max_iter = int(sets.pop("max_iter", DEFAULT_MAX_ITER))
+        probe = 0.0
+        if self.outer_time is None:
+            self.outer_time = probe_outer_iteration(prob, sparse=sets.get("backend", "sparse") != "dense")
+            probe = time.perf_counter() - t0
+
+        def run(k: int) -> tuple[tuple, bool]:
+            out = solve_once(prob, {**sets, "max_iter": k}, initvals, "proxqp")
+            return out, out[4] is QPStatus.MAX_ITER
+
+        out, timed_out, self.outer_time = solve_in_runs(run, max(time_limit - probe, 1e-9), max_iter, self.outer_time)
+        solve_time = time.perf_counter() - t0 - probe - out[6]
+        if timed_out:
+            return (None, None, None, None, QPStatus.TIME_LIMIT, -1, out[6] + probe, solve_time, out[8])
+        return (*out[:6], out[6] + probe, solve_time, out[8])
+
+
 #: 1-variable QP every solver sets up (to tell rejected settings from solver failures)
 _PROBE = QuadraticProgram(
     np.eye(1), np.zeros(1), C=np.eye(1), l=-np.ones(1), u=np.ones(1), lb=-np.ones(1), ub=np.ones(1)
@@ -247,6 +286,9 @@ def check_settings(inner: str, name: str, settings: dict[str, Any]) -> None:
 
 def _backend(inner: str) -> Backend:
     def make(problem: QuadraticProgram, settings: dict[str, Any], name: str, accuracy: Accuracy) -> ParametricSolver:
+        if inner == "proxqp":  # time_limit: the handle's (ProxQPRuns), not a ProxSuite keyword
+            check_settings(inner, name, {k: v for k, v in settings.items() if k != "time_limit"})
+            return RebuildSolver(problem, settings, name, ProxQPRuns(), accuracy)
         check_settings(inner, name, settings)
 
         def one_shot(prob, sets, x0):
