@@ -37,9 +37,14 @@ rng = np.random.default_rng(11)
 CASES = [(rng.uniform(-0.45, 0.45, 3), rng.normal(0, 15, 3)) for _ in range(6)]
 
 
+#: the one-shot ProxQP routes run a solve that fails (max_iter on these LPs) in runs of growing
+#: max_iter up to their time limit (docs/qp.md): 1 s per QP keeps this file fast, same statuses
+ONE_SHOT_LIMIT = {"qpsolvers:proxqp": {"time_limit": 1.0}, "casadi:proxqp": {"time_limit": 1.0}}
+
+
 def make(solver="nullspace", **spec):
     """An allocator for the problem ``AllocationSpec(**spec)``."""
-    return ForceAllocator(spec=AllocationSpec(**spec), solver=solver)
+    return ForceAllocator(spec=AllocationSpec(**spec), solver=solver, solver_settings=ONE_SHOT_LIMIT.get(solver))
 
 
 @pytest.mark.parametrize("solver", SOLVERS)

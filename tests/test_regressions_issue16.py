@@ -27,7 +27,7 @@ from shoulder_opt.geometry import ShoulderGeometry
 from shoulder_opt.mpc import NonlinearMPC, TrackingMPC, TrackingProblem
 from shoulder_opt.mpc.problem import fallback_command
 from shoulder_opt.qp import QPStatus, QuadraticProgram, available_solvers, make_solver, solve
-from shoulder_opt.qp.backends.proxqp_backend import chunk_limits
+from shoulder_opt.qp.backends.proxqp_backend import MIN_FIRST_RUN, SAFETY, chunk_limits, solve_in_runs
 
 ROBOT = HydraulicShoulder()
 POSE = np.radians([10.0, -5.0, 20.0])
@@ -368,6 +368,91 @@ def test_proxqp_chunk_never_exceeds_its_budget(budget, outer_left, inner_max):
     k, i = chunk_limits(budget, outer_left, inner_max)
     assert 1 <= k <= outer_left and 1 <= i <= inner_max
     assert k * i <= max(budget, 2)
+
+
+ONE_SHOT_PROXQP = [s for s in ("casadi:proxqp", "qpsolvers:proxqp") if s in SOLVERS]
+
+
+def _fuzz_qp_372() -> QuadraticProgram:
+    """The long fuzz run's case class (seed 0, QP layer, call 4839: a handle whose q was rescaled to
+    ~1e248 by update): valid data on which every ProxQP outer iteration runs all 1500 inner steps.
+    At 2043387 casadi:proxqp ran over 60 s on it (the fuzz run: 144-284 s), qpsolvers:proxqp likewise
+    (20 outer iterations 0.25 s, 10,000 by default): neither route had a time limit."""
+    P = [
+        [3.0689964525339626, -0.5651901231484102, 6.841062940062943],
+        [-0.5651901231484102, 14.835883389581742, 1.1285964198583087],
+        [6.841062940062943, 1.1285964198583087, 18.070405547049354],
+    ]
+    q = [-4.2943638709572386e247, 1.1981133865170983e246, -1.2715782813122175e248]
+    A = [[0.05514671225266811, 0.48924422418195346, -0.2166874942487918]]
+    C = [[-0.2290186861235338, 1.2353833203943827, -0.7251851307323306]]
+    return QuadraticProgram(
+        np.array(P),
+        np.array(q),
+        A=np.array(A),
+        b=[0.7200394522283824],
+        C=np.array(C),
+        l=[1.0599745722189573],
+        u=[2.059974572218957],
+    )
+
+
+@pytest.mark.parametrize("solver", ONE_SHOT_PROXQP)
+def test_one_shot_proxqp_routes_end_at_their_time_limit(solver):
+    """casadi:proxqp and qpsolvers:proxqp forward max_iter only: the layer runs them in runs of
+    growing max_iter whose worst case fits the time left. The fuzz case returns time_limit (the
+    limit, not the caller's max_iter of 10,000, stopped it), with no x."""
+    h = make_solver(_fuzz_qp_372(), solver, time_limit=0.5)
+    t0 = time.perf_counter()
+    sol = h.solve()
+    elapsed = time.perf_counter() - t0
+    assert sol.status is QPStatus.TIME_LIMIT and not sol.found and sol.x is None, sol.status
+    assert elapsed < 2 * 0.5 + 1.0  # a hang check (minutes before), not a timing
+    again = solve(_fuzz_qp_372(), solver, time_limit=0.5, max_iter=3)  # the caller's limit first
+    assert again.status is QPStatus.MAX_ITER and again.x is None
+
+
+@pytest.mark.parametrize("solver", ONE_SHOT_PROXQP)
+def test_one_shot_proxqp_time_limit_leaves_an_ordinary_solve_alone(solver):
+    """A solve that needs a few outer iterations ends within the first run (at least MIN_FIRST_RUN
+    outer iterations, whatever the limit): the answer of an independent solver (Clarabel), with the
+    default limit and with one far below that run's worst case."""
+    rng = np.random.default_rng(5)
+    n = 6
+    M = rng.normal(size=(n, n))
+    C = rng.normal(size=(4, n))
+    qp = QuadraticProgram(
+        M @ M.T + np.eye(n), rng.normal(size=n), C=C, l=-np.ones(4), u=np.ones(4), lb=-np.ones(n), ub=np.ones(n)
+    )
+    ref = solve(qp, "qpsolvers:clarabel", eps_abs=1e-9, eps_rel=1e-9)
+    assert ref.found
+    for sol in (solve(qp, solver), solve(qp, solver, time_limit=0.01)):
+        assert sol.x is not None and sol.status in (QPStatus.SOLVED, QPStatus.SOLVED_INACCURATE), sol.status
+        np.testing.assert_allclose(sol.x, ref.x, atol=1e-4)  # casadi:proxqp: x ~1e-5 accurate (no gap test)
+
+
+def test_solve_in_runs_grows_max_iter_within_its_worst_case():
+    """The run schedule itself, with runs that return at once: the first run's worst case fits
+    SAFETY of the limit (or is MIN_FIRST_RUN outer iterations, what every ordinary solve needs);
+    each next one (the repeated run plus the new outer iterations, each at the worst-case
+    outer_time) fits SAFETY of the time left; the caller's max_iter ends it."""
+    limit, outer, ks = 100.0, 0.5, []
+
+    def run(k):
+        ks.append(k)
+        return k, True
+
+    out, timed_out, est = solve_in_runs(run, limit, 300, outer)
+    assert ks[0] == int(SAFETY * limit / outer) > MIN_FIRST_RUN and ks[-1] == 300 and out == 300 and not timed_out
+    assert all(b > a for a, b in zip(ks, ks[1:], strict=False))
+    assert all((b - a) * outer <= SAFETY * limit for a, b in zip(ks, ks[1:], strict=False))
+    assert est == outer  # runs far below their worst case leave the estimate alone
+    ks.clear()
+    out, timed_out, _ = solve_in_runs(run, limit, 10_000, 2 * limit)  # an outer iteration may exceed the limit
+    assert ks == [MIN_FIRST_RUN] and timed_out  # the least first run, then the time limit
+    ks.clear()
+    out, timed_out, _ = solve_in_runs(lambda k: (ks.append(k) or k, False), limit, 10_000, 2 * limit)
+    assert ks == [MIN_FIRST_RUN] and not timed_out  # the solver stopped on its own: one run
 
 
 # ------------------------------------------------------------------------- MPC

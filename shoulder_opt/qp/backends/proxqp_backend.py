@@ -85,8 +85,10 @@ DEFAULT_MAX_ITER, INNER_STEPS = int(_DEFAULTS.max_iter), int(_DEFAULTS.max_iter_
 PROBE_STEPS = 20
 #: the probe's linear term: makes every inner step of the probe run (see :func:`probe_outer_iteration`)
 PROBE_GRADIENT = 1e200
-#: :func:`probe_outer_iteration` estimates from a short probe up to this [s]; above, it measures
-PROBE_DIRECT = 0.1
+#: outer iterations :func:`solve_in_runs` allows the first run at least, whatever the time limit:
+#: every ordinary solve ends within it (ProxQP needed at most 16 on the project's test QPs, the
+#: qpsolvers suite, the Maros-Meszaros subset and the benchmark sets), so it is one run as before
+MIN_FIRST_RUN = 30
 #: measured :func:`probe_outer_iteration` per problem structure (cleared when it holds this many)
 _PROBED: dict[tuple, float] = {}
 _PROBED_MAX = 256
@@ -99,17 +101,17 @@ def step_cost(elapsed: float, steps: int) -> float:
 
 
 def probe_outer_iteration(problem: QuadraticProgram, sparse: bool = True) -> float:
-    """Worst-case time [s] of one ProxQP outer iteration on ``problem``'s structure, measured.
+    """Worst-case time [s] of one ProxQP outer iteration on ``problem``'s structure, estimated high:
+    :data:`INNER_STEPS` inner steps at the :func:`step_cost` of a probe.
 
-    The probe solves, on a ProxSuite handle (dense or sparse backend) with ``problem``'s matrices
-    and bounds, data on which no inner loop converges: the linear term set to
-    :data:`PROBE_GRADIENT` in every entry. First one outer iteration of :data:`PROBE_STEPS` inner
-    steps: :data:`INNER_STEPS` steps at its :func:`step_cost` (factorisation included, so high) is
-    the answer when it is at most :data:`PROBE_DIRECT`. Otherwise a step's cost is not known well
-    enough from a few (on the larger Maros-Meszaros problems the first steps are cheap and later
-    ones dearer, the factorisation dominates a short probe), and the probe times one whole outer
-    iteration of :data:`INNER_STEPS` steps: the worst case itself, measured (0.3-0.8 s for a
-    few hundred rows). Once per structure (shape and sparsity pattern) per process.
+    The probe is one outer iteration of :data:`PROBE_STEPS` inner steps on a ProxSuite handle (dense
+    or sparse backend) with ``problem``'s matrices and bounds and the linear term set to
+    :data:`PROBE_GRADIENT` in every entry, data on which no inner loop converges. Its time includes
+    ProxSuite's set-up work inside the solve (the factorisation), so the estimate is high: measured
+    against one whole outer iteration timed on such data, 1.7x (HS21, n = 2) to 16x (QSC205,
+    n = 203) on Maros-Meszaros problems. Costs one set-up and :data:`PROBE_STEPS` steps (0.3 ms for
+    n = 2, 20-60 ms for a few hundred rows), once per structure (shape and sparsity pattern) per
+    process.
     """
     key = (sparse, problem.n, problem.n_eq, problem.n_in, problem.lb is not None) + tuple(
         _pattern_key(M) for M in (problem.P, problem.A, problem.C)
@@ -149,15 +151,10 @@ def probe_outer_iteration(problem: QuadraticProgram, sparse: bool = True) -> flo
         np.concatenate(lo) if m else None,
         np.concatenate(up) if m else None,
     )
-    outer = 0.0
-    for inner in (PROBE_STEPS + 1, INNER_STEPS):  # ProxSuite makes max_iter_in - 1 Newton steps
-        st.max_iter, st.max_iter_in = 1, inner
-        t0 = _clock()
-        qp.solve()
-        elapsed = _clock() - t0
-        outer = max(elapsed, INNER_STEPS * step_cost(elapsed, qp.results.info.iter))
-        if outer <= PROBE_DIRECT:
-            break
+    st.max_iter, st.max_iter_in = 1, PROBE_STEPS + 1  # ProxSuite makes max_iter_in - 1 Newton steps
+    t0 = _clock()
+    qp.solve()
+    outer = INNER_STEPS * step_cost(_clock() - t0, qp.results.info.iter)
     if len(_PROBED) >= _PROBED_MAX:
         _PROBED.clear()
     _PROBED[key] = outer
@@ -185,8 +182,9 @@ def solve_in_runs(
     ``run(k)`` solves the whole problem from the same start with ProxSuite's ``max_iter = k`` and
     returns ``(result, stopped_at_k)``. An outer iteration takes at most ``outer_time`` [s]
     (:func:`probe_outer_iteration`), so the first run gets the ``k`` whose worst case fits in
-    :data:`SAFETY` of ``time_limit`` [s] (at least 1: one outer iteration is the least these routes
-    can run). A run stopped at ``k < max_iter`` is run again with more outer iterations: ProxSuite
+    :data:`SAFETY` of ``time_limit`` [s], but at least :data:`MIN_FIRST_RUN` (so that ordinary
+    solves keep their answer at any limit: the bound is ``MIN_FIRST_RUN x outer_time`` when that is
+    more than the limit). A run stopped at ``k < max_iter`` is run again with more outer iterations: ProxSuite
     is deterministic, so the next run repeats this one (its time again) and goes on; its ``k`` is
     what that worst case allows in :data:`SAFETY` of the time left. When not one more outer
     iteration fits, the solve has reached its time limit. ``outer_time`` is raised when a run shows
@@ -196,7 +194,7 @@ def solve_in_runs(
     run, every ordinary one, is that one run: the same answer as one call with ``max_iter``.
     """
     t0 = _clock()
-    k = max(1, min(max_iter, int(SAFETY * time_limit / outer_time)))
+    k = min(max_iter, max(MIN_FIRST_RUN, int(SAFETY * time_limit / outer_time)))
     while True:
         start = _clock()
         out, stopped = run(k)
