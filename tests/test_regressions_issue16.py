@@ -27,7 +27,13 @@ from shoulder_opt.geometry import ShoulderGeometry
 from shoulder_opt.mpc import NonlinearMPC, TrackingMPC, TrackingProblem
 from shoulder_opt.mpc.problem import fallback_command
 from shoulder_opt.qp import QPStatus, QuadraticProgram, available_solvers, make_solver, solve
-from shoulder_opt.qp.backends.proxqp_backend import MIN_FIRST_RUN, SAFETY, chunk_limits, solve_in_runs
+from shoulder_opt.qp.backends.proxqp_backend import (
+    FIRST_SHARE,
+    MIN_FIRST_RUN,
+    SAFETY,
+    chunk_limits,
+    solve_in_runs,
+)
 
 ROBOT = HydraulicShoulder()
 POSE = np.radians([10.0, -5.0, 20.0])
@@ -433,7 +439,7 @@ def test_one_shot_proxqp_time_limit_leaves_an_ordinary_solve_alone(solver):
 
 def test_solve_in_runs_grows_max_iter_within_its_worst_case():
     """The run schedule itself, with runs that return at once: the first run's worst case fits
-    SAFETY of the limit (or is MIN_FIRST_RUN outer iterations, what every ordinary solve needs);
+    FIRST_SHARE of the limit (or is MIN_FIRST_RUN outer iterations, what every ordinary solve needs);
     each next one (the repeated run plus the new outer iterations, each at the worst-case
     outer_time) fits SAFETY of the time left; the caller's max_iter ends it."""
     limit, outer, ks = 100.0, 0.5, []
@@ -443,7 +449,7 @@ def test_solve_in_runs_grows_max_iter_within_its_worst_case():
         return k, True
 
     out, timed_out, est = solve_in_runs(run, limit, 300, outer)
-    assert ks[0] == int(SAFETY * limit / outer) > MIN_FIRST_RUN and ks[-1] == 300 and out == 300 and not timed_out
+    assert ks[0] == int(FIRST_SHARE * limit / outer) > MIN_FIRST_RUN and ks[-1] == 300 and out == 300 and not timed_out
     assert all(b > a for a, b in zip(ks, ks[1:], strict=False))
     assert all((b - a) * outer <= SAFETY * limit for a, b in zip(ks, ks[1:], strict=False))
     assert est == outer  # runs far below their worst case leave the estimate alone

@@ -175,7 +175,8 @@ class CasadiSolver(ParametricSolver):
             self._f = ca.conic("qp", plugin, {"h": self._hsp, "a": self._asp}, opts)
         if self._time_limit is not None:
             self._runs[self._max_iter] = self._f
-            self._outer_time = probe_outer_iteration(self.problem, sparse=inner.get("backend", "sparse") != "dense")
+            sparse = inner.get("backend", "sparse") != "dense"
+            self._outer_time = probe_outer_iteration(self.problem, sparse, box_rows=True)
         self._quiet = bool(inner.get("polishing")) and not inner.get("verbose")
         self._x0: np.ndarray | None = None
         self._lam_a0: np.ndarray | None = None

@@ -89,6 +89,10 @@ PROBE_GRADIENT = 1e200
 #: every ordinary solve ends within it (ProxQP needed at most 16 on the project's test QPs, the
 #: qpsolvers suite, the Maros-Meszaros subset and the benchmark sets), so it is one run as before
 MIN_FIRST_RUN = 30
+#: share of the time limit the first run of :func:`solve_in_runs` may take at the probe's estimate;
+#: below :data:`SAFETY`: on the fuzz suite's QPs the probe was low by up to 1.5x through CasADi
+#: (its formulation and the data differ from the probe's); later runs use measured times too
+FIRST_SHARE = 0.25
 #: measured :func:`probe_outer_iteration` per problem structure (cleared when it holds this many)
 _PROBED: dict[tuple, float] = {}
 _PROBED_MAX = 256
@@ -100,7 +104,9 @@ def step_cost(elapsed: float, steps: int) -> float:
     return max(elapsed / max(steps, 1), 1e-9)
 
 
-def probe_outer_iteration(problem: QuadraticProgram, sparse: bool = True) -> float:
+def probe_outer_iteration(
+    problem: QuadraticProgram, sparse: bool = True, box_rows: bool = False, split_rows: bool = False
+) -> float:
     """Worst-case time [s] of one ProxQP outer iteration on ``problem``'s structure, estimated high:
     :data:`INNER_STEPS` inner steps at the :func:`step_cost` of a probe.
 
@@ -111,9 +117,11 @@ def probe_outer_iteration(problem: QuadraticProgram, sparse: bool = True) -> flo
     against one whole outer iteration timed on such data, 1.7x (HS21, n = 2) to 16x (QSC205,
     n = 203) on Maros-Meszaros problems. Costs one set-up and :data:`PROBE_STEPS` steps (0.3 ms for
     n = 2, 20-60 ms for a few hundred rows), once per structure (shape and sparsity pattern) per
-    process.
+    process. The probe's rows are those the route hands ProxSuite: ``box_rows`` adds the ``n``
+    identity rows (infinite bounds) even without ``lb``/``ub`` (CasADi always stacks them),
+    ``split_rows`` stacks ``C`` twice (qpsolvers splits a two-sided row into two one-sided ones).
     """
-    key = (sparse, problem.n, problem.n_eq, problem.n_in, problem.lb is not None) + tuple(
+    key = (sparse, box_rows, split_rows, problem.n, problem.n_eq, problem.n_in, problem.lb is not None) + tuple(
         _pattern_key(M) for M in (problem.P, problem.A, problem.C)
     )
     known = _PROBED.get(key)
@@ -123,14 +131,15 @@ def probe_outer_iteration(problem: QuadraticProgram, sparse: bool = True) -> flo
     rows: list[sp.csc_matrix] = []
     lo: list[Any] = []
     up: list[Any] = []
-    if problem.n_in:
-        rows.append(sp.csc_matrix(problem.C))
-        lo.append(problem.l)
-        up.append(problem.u)
-    if problem.lb is not None:
+    for _ in range(2 if split_rows else 1):
+        if problem.n_in:
+            rows.append(sp.csc_matrix(problem.C))
+            lo.append(problem.l)
+            up.append(problem.u)
+    if problem.lb is not None or box_rows:
         rows.append(sp.identity(n, format="csc"))
-        lo.append(problem.lb)
-        up.append(problem.ub)
+        lo.append(np.full(n, -np.inf) if problem.lb is None else problem.lb)
+        up.append(np.full(n, np.inf) if problem.ub is None else problem.ub)
     m = sum(r.shape[0] for r in rows)
     P = sp.csc_matrix(problem.P)
     A = sp.csc_matrix(problem.A) if n_eq else None
@@ -182,7 +191,7 @@ def solve_in_runs(
     ``run(k)`` solves the whole problem from the same start with ProxSuite's ``max_iter = k`` and
     returns ``(result, stopped_at_k)``. An outer iteration takes at most ``outer_time`` [s]
     (:func:`probe_outer_iteration`), so the first run gets the ``k`` whose worst case fits in
-    :data:`SAFETY` of ``time_limit`` [s], but at least :data:`MIN_FIRST_RUN` (so that ordinary
+    :data:`FIRST_SHARE` of ``time_limit`` [s], but at least :data:`MIN_FIRST_RUN` (so that ordinary
     solves keep their answer at any limit: the bound is ``MIN_FIRST_RUN x outer_time`` when that is
     more than the limit). A run stopped at ``k < max_iter`` is run again with more outer iterations: ProxSuite
     is deterministic, so the next run repeats this one (its time again) and goes on; its ``k`` is
@@ -194,7 +203,7 @@ def solve_in_runs(
     run, every ordinary one, is that one run: the same answer as one call with ``max_iter``.
     """
     t0 = _clock()
-    k = min(max_iter, max(MIN_FIRST_RUN, int(SAFETY * time_limit / outer_time)))
+    k = min(max_iter, max(MIN_FIRST_RUN, int(FIRST_SHARE * time_limit / outer_time)))
     while True:
         start = _clock()
         out, stopped = run(k)

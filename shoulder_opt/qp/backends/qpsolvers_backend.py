@@ -240,7 +240,7 @@ class ProxQPRuns:
         max_iter = int(sets.pop("max_iter", DEFAULT_MAX_ITER))
         probe = 0.0
         if self.outer_time is None:
-            self.outer_time = probe_outer_iteration(prob, sparse=sets.get("backend", "sparse") != "dense")
+            self.outer_time = probe_outer_iteration(prob, sets.get("backend", "sparse") != "dense", split_rows=True)
             probe = time.perf_counter() - t0
 
         def run(k: int) -> tuple[tuple, bool]:
