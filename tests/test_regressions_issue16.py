@@ -457,6 +457,9 @@ def test_solve_in_runs_grows_max_iter_within_its_worst_case():
     out, timed_out, _ = solve_in_runs(run, limit, 10_000, 2 * limit)  # an outer iteration may exceed the limit
     assert ks == [MIN_FIRST_RUN] and timed_out  # the least first run, then the time limit
     ks.clear()
+    out, timed_out, _ = solve_in_runs(run, limit, 10_000, math.inf)  # the probe failed: no estimate
+    assert ks == [MIN_FIRST_RUN] and timed_out
+    ks.clear()
     out, timed_out, _ = solve_in_runs(lambda k: (ks.append(k) or k, False), limit, 10_000, 2 * limit)
     assert ks == [MIN_FIRST_RUN] and not timed_out  # the solver stopped on its own: one run
 

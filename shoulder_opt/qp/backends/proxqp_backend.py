@@ -34,6 +34,7 @@ fits in :data:`SAFETY` of the time left.
 
 from __future__ import annotations
 
+import math
 import time
 import warnings
 from collections.abc import Callable
@@ -120,6 +121,8 @@ def probe_outer_iteration(
     process. The probe's rows are those the route hands ProxSuite: ``box_rows`` adds the ``n``
     identity rows (infinite bounds) even without ``lb``/``ub`` (CasADi always stacks them),
     ``split_rows`` stacks ``C`` twice (qpsolvers splits a two-sided row into two one-sided ones).
+    ``inf`` when ProxSuite fails on the probe (:func:`solve_in_runs` then makes one run of
+    :data:`MIN_FIRST_RUN` outer iterations).
     """
     key = (sparse, box_rows, split_rows, problem.n, problem.n_eq, problem.n_in, problem.lb is not None) + tuple(
         _pattern_key(M) for M in (problem.P, problem.A, problem.C)
@@ -151,19 +154,22 @@ def probe_outer_iteration(
         P, A, C = P.toarray(), None if A is None else A.toarray(), None if C is None else C.toarray()
     st = qp.settings
     st.verbose = False
-    qp.init(
-        P,
-        np.full(n, PROBE_GRADIENT),
-        A,
-        problem.b if n_eq else None,
-        C,
-        np.concatenate(lo) if m else None,
-        np.concatenate(up) if m else None,
-    )
     st.max_iter, st.max_iter_in = 1, PROBE_STEPS + 1  # ProxSuite makes max_iter_in - 1 Newton steps
-    t0 = _clock()
-    qp.solve()
-    outer = INNER_STEPS * step_cost(_clock() - t0, qp.results.info.iter)
+    try:
+        qp.init(
+            P,
+            np.full(n, PROBE_GRADIENT),
+            A,
+            problem.b if n_eq else None,
+            C,
+            np.concatenate(lo) if m else None,
+            np.concatenate(up) if m else None,
+        )
+        t0 = _clock()
+        qp.solve()
+        outer = INNER_STEPS * step_cost(_clock() - t0, qp.results.info.iter)
+    except Exception:  # noqa: BLE001 - no estimate: one first run of MIN_FIRST_RUN, then the limit
+        outer = math.inf
     if len(_PROBED) >= _PROBED_MAX:
         _PROBED.clear()
     _PROBED[key] = outer
