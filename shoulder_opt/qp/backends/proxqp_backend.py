@@ -22,13 +22,23 @@ the next chunk continues from the previous one's iterate and proximal parameters
 (``WARM_START_WITH_PREVIOUS_RESULT``). A solve that needs one chunk, every warm-started MPC solve,
 is one ProxSuite call as before; the caller's ``max_iter`` (outer iterations) and ``max_iter_in``
 bound the whole solve and every chunk.
+
+The one-shot routes (``qpsolvers:proxqp``, ``casadi:proxqp``) cannot set ``max_iter_in`` nor
+continue from an iterate with its proximal parameters; they take ProxSuite's ``max_iter`` only.
+:func:`solve_in_runs` bounds them with what they have: ProxSuite is deterministic, so a run with
+a larger ``max_iter`` repeats the previous run's outer iterations exactly, then goes on. Each run's
+``max_iter`` is chosen so that its worst case (the previous run's time again, plus
+the worst-case time of an outer iteration, :func:`probe_outer_iteration`, for every further one)
+fits in :data:`SAFETY` of the time left.
 """
 
 from __future__ import annotations
 
+import math
 import time
 import warnings
-from typing import Any
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 import numpy as np
 import scipy.sparse as sp
@@ -66,6 +76,152 @@ MAX_FIRST_CHUNK = 20_000
 GROWTH = 8
 #: least inner steps per outer iteration a chunk allows (warm-started solves need a few)
 INNER_MIN = 10
+
+
+_DEFAULTS = proxqp.dense.QP(1, 0, 0).settings
+#: ProxSuite's default ``max_iter`` (outer iterations) and ``max_iter_in`` (inner steps per outer
+#: iteration; 1500): what the one-shot routes run with, since they cannot set ``max_iter_in``
+DEFAULT_MAX_ITER, INNER_STEPS = int(_DEFAULTS.max_iter), int(_DEFAULTS.max_iter_in)
+#: inner steps of :func:`probe_outer_iteration`'s solve
+PROBE_STEPS = 20
+#: the probe's linear term: makes every inner step of the probe run (see :func:`probe_outer_iteration`)
+PROBE_GRADIENT = 1e200
+#: outer iterations :func:`solve_in_runs` allows the first run at least, whatever the time limit:
+#: every ordinary solve ends within it (ProxQP needed at most 16 on the project's test QPs, the
+#: qpsolvers suite, the Maros-Meszaros subset and the benchmark sets), so it is one run as before
+MIN_FIRST_RUN = 30
+#: share of the time limit the first run of :func:`solve_in_runs` may take at the probe's estimate;
+#: below :data:`SAFETY`: on the fuzz suite's QPs the probe was low by up to 1.5x through CasADi
+#: (its formulation and the data differ from the probe's); later runs use measured times too
+FIRST_SHARE = 0.25
+#: measured :func:`probe_outer_iteration` per problem structure (cleared when it holds this many)
+_PROBED: dict[tuple, float] = {}
+_PROBED_MAX = 256
+
+
+def step_cost(elapsed: float, steps: int) -> float:
+    """Cost [s] of one inner step: ``elapsed`` [s] of a ProxSuite solve over its ``steps`` inner
+    steps (``info.iter``), at least 1 ns. Set-up done inside the solve counts: an upper estimate."""
+    return max(elapsed / max(steps, 1), 1e-9)
+
+
+def probe_outer_iteration(
+    problem: QuadraticProgram, sparse: bool = True, box_rows: bool = False, split_rows: bool = False
+) -> float:
+    """Worst-case time [s] of one ProxQP outer iteration on ``problem``'s structure, estimated high:
+    :data:`INNER_STEPS` inner steps at the :func:`step_cost` of a probe.
+
+    The probe is one outer iteration of :data:`PROBE_STEPS` inner steps on a ProxSuite handle (dense
+    or sparse backend) with ``problem``'s matrices and bounds and the linear term set to
+    :data:`PROBE_GRADIENT` in every entry, data on which no inner loop converges. Its time includes
+    ProxSuite's set-up work inside the solve (the factorisation), so the estimate is high: measured
+    against one whole outer iteration timed on such data, 1.7x (HS21, n = 2) to 16x (QSC205,
+    n = 203) on Maros-Meszaros problems. Costs one set-up and :data:`PROBE_STEPS` steps (0.3 ms for
+    n = 2, 20-60 ms for a few hundred rows), once per structure (shape and sparsity pattern) per
+    process. The probe's rows are those the route hands ProxSuite: ``box_rows`` adds the ``n``
+    identity rows (infinite bounds) even without ``lb``/``ub`` (CasADi always stacks them),
+    ``split_rows`` stacks ``C`` twice (qpsolvers splits a two-sided row into two one-sided ones).
+    ``inf`` when ProxSuite fails on the probe (:func:`solve_in_runs` then makes one run of
+    :data:`MIN_FIRST_RUN` outer iterations).
+    """
+    key = (sparse, box_rows, split_rows, problem.n, problem.n_eq, problem.n_in, problem.lb is not None) + tuple(
+        _pattern_key(M) for M in (problem.P, problem.A, problem.C)
+    )
+    known = _PROBED.get(key)
+    if known is not None:
+        return known
+    n, n_eq = problem.n, problem.n_eq
+    rows: list[sp.csc_matrix] = []
+    lo: list[Any] = []
+    up: list[Any] = []
+    for _ in range(2 if split_rows else 1):
+        if problem.n_in:
+            rows.append(sp.csc_matrix(problem.C))
+            lo.append(problem.l)
+            up.append(problem.u)
+    if problem.lb is not None or box_rows:
+        rows.append(sp.identity(n, format="csc"))
+        lo.append(np.full(n, -np.inf) if problem.lb is None else problem.lb)
+        up.append(np.full(n, np.inf) if problem.ub is None else problem.ub)
+    m = sum(r.shape[0] for r in rows)
+    P = sp.csc_matrix(problem.P)
+    A = sp.csc_matrix(problem.A) if n_eq else None
+    C = sp.csc_matrix(sp.vstack(rows, format="csc")) if m else None
+    if sparse:
+        qp: proxqp.dense.QP | proxqp.sparse.QP = proxqp.sparse.QP(n, n_eq, m)
+    else:
+        qp = proxqp.dense.QP(n, n_eq, m)
+        P, A, C = P.toarray(), None if A is None else A.toarray(), None if C is None else C.toarray()
+    st = qp.settings
+    st.verbose = False
+    st.max_iter, st.max_iter_in = 1, PROBE_STEPS + 1  # ProxSuite makes max_iter_in - 1 Newton steps
+    try:
+        qp.init(
+            P,
+            np.full(n, PROBE_GRADIENT),
+            A,
+            problem.b if n_eq else None,
+            C,
+            np.concatenate(lo) if m else None,
+            np.concatenate(up) if m else None,
+        )
+        t0 = _clock()
+        qp.solve()
+        outer = INNER_STEPS * step_cost(_clock() - t0, qp.results.info.iter)
+    except Exception:  # noqa: BLE001 - no estimate: one first run of MIN_FIRST_RUN, then the limit
+        outer = math.inf
+    if len(_PROBED) >= _PROBED_MAX:
+        _PROBED.clear()
+    _PROBED[key] = outer
+    return outer
+
+
+def _pattern_key(M: Any) -> tuple:
+    """Hashable shape and sparsity pattern of a matrix (dense: its shape only)."""
+    if M is None:
+        return ()
+    if not sp.issparse(M):
+        return M.shape
+    csc = sp.csc_matrix(M)
+    return (csc.shape, csc.indptr.tobytes(), csc.indices.tobytes())
+
+
+_R = TypeVar("_R")
+
+
+def solve_in_runs(
+    run: Callable[[int], tuple[_R, bool]], time_limit: float, max_iter: int, outer_time: float
+) -> tuple[_R, bool, float]:
+    """Time limit for ProxQP behind an interface that takes ``max_iter`` (outer iterations) only.
+
+    ``run(k)`` solves the whole problem from the same start with ProxSuite's ``max_iter = k`` and
+    returns ``(result, stopped_at_k)``. An outer iteration takes at most ``outer_time`` [s]
+    (:func:`probe_outer_iteration`), so the first run gets the ``k`` whose worst case fits in
+    :data:`FIRST_SHARE` of ``time_limit`` [s], but at least :data:`MIN_FIRST_RUN` (so that ordinary
+    solves keep their answer at any limit: the bound is ``MIN_FIRST_RUN x outer_time`` when that is
+    more than the limit). A run stopped at ``k < max_iter`` is run again with more outer iterations: ProxSuite
+    is deterministic, so the next run repeats this one (its time again) and goes on; its ``k`` is
+    what that worst case allows in :data:`SAFETY` of the time left. When not one more outer
+    iteration fits, the solve has reached its time limit. ``outer_time`` is raised when a run shows
+    it was low (``k`` outer iterations took longer than ``k x outer_time``).
+
+    Returns ``(last result, time limit reached, outer_time)``. A solve that ends within the first
+    run, every ordinary one, is that one run: the same answer as one call with ``max_iter``.
+    """
+    t0 = _clock()
+    k = min(max_iter, max(MIN_FIRST_RUN, int(FIRST_SHARE * time_limit / outer_time)))
+    while True:
+        start = _clock()
+        out, stopped = run(k)
+        end = _clock()
+        if not stopped or k >= max_iter:
+            return out, False, outer_time
+        took = end - start
+        outer_time = max(outer_time, took / k)
+        more = int((SAFETY * (time_limit - (end - t0)) - took) / outer_time)
+        if more < 1:
+            return out, True, outer_time
+        k = min(max_iter, k + more)
 
 
 def chunk_limits(budget: int, outer_left: int, inner_max: int) -> tuple[int, int]:
@@ -149,7 +305,7 @@ class _ProxQPBase(ParametricSolver):
                 steps = info.iter
                 outer += info.iter_ext
                 inner += steps
-                cost = self._step_cost = max((end - now) / max(steps, 1), 1e-9)
+                cost = self._step_cost = step_cost(end - now, steps)
                 if info.status != _MAX_ITER or outer >= self._max_iter:
                     status = _STATUS.get(info.status, QPStatus.ERROR)
                     break
