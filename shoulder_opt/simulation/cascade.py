@@ -33,7 +33,11 @@ Fault monitor (cascade only): residuals of what the controller knows -
   shows up as ``r`` along one leg's Jacobian row ``J_i``; the leg whose row fits is isolated;
 * the piston rate each chamber's continuity implies (:func:`implied_rates`): a locked leg does not
   move although the plan moves it (both chambers say so); a biased sensor makes one chamber's
-  reading step in one sample (the two chambers disagree by that step), and the step is the bias;
+  reading step in one sample (the two chambers disagree by that step), and the step is the bias.
+  A lock steps neither chamber, so no step is never read as a bias: a leg isolated by ``r``
+  without a step stays a suspect, held as locked (its rate the one its chambers measure, no
+  acceleration along its row in the estimate's prediction and the command), until the plan has
+  moved it enough to tell a lock (it did not move) from no fault (it moved);
 * force residual ``f_d - f_m`` (low-passed): a limp leg cannot build its force;
 * continuity residual: the flow the valve model passes minus the piston displacement minus the
   compressibility term: a leaking cylinder.
@@ -122,15 +126,16 @@ class CascadeGains:
             below 15 % of supply pressure).
         leak_threshold: continuity residual that flags a leaking cylinder [m^3/s].
         confirm_time: a residual must stay above its threshold this long [s].
-        stuck_window: a leg whose row fits the torque residual is locked when, at least this long [s]
-            after the onset, the plan moved it more than ``stuck_motion`` [m] and it moved (the
-            motion its chamber pressures imply) less than a third of that.
+        stuck_window: a leg whose row fits the torque residual (a suspect) is decided at least this
+            long [s] after the onset: locked when the plan moved it more than ``stuck_motion`` [m]
+            and it moved (the motion its chamber pressures imply) less than a third of that; a
+            biased pressure sensor when the two chambers' continuity disagreed around the onset by
+            a step of more than ``bias_step``; no fault of that leg when it moved more than
+            ``stuck_motion`` and 0.6 of the plan's motion. Otherwise it stays a suspect (no command
+            along its row) until the evidence tells.
         stuck_motion: see ``stuck_window`` [m].
-        bias_window: the residual along the leg's row has lasted this long [s] and the leg moved
-            with the plan (or the plan did not move it): a biased pressure sensor.
-        bias_step: or, after ``stuck_window``, the two chambers' continuity disagreed by a step of
-            more than this [Pa] in one sample (a sensor's reading jumped): a biased pressure sensor,
-            its bias that step.
+        bias_step: see ``stuck_window`` [Pa] (a sensor's reading jumped in one sample: the bias is
+            that step; a lock steps neither chamber).
         feedforward: leg rate of the flow feed-forward ``Q = A ldot``: ``"measured"`` (``J omega``
             of the observer, the default) or ``"planned"`` (``J omega_d``).
         continuity: the allocator's weight on ``|f - f_prev|^2`` [1] (>= 0; smooths active-set switches).
@@ -155,7 +160,6 @@ class CascadeGains:
     confirm_time: float = _gain(0.005, "s")
     stuck_window: float = _gain(0.002, "s")
     stuck_motion: float = _gain(0.15e-3, "m")
-    bias_window: float = _gain(0.008, "s")
     bias_step: float = _gain(2.0e5, "Pa")
     feedforward: str = "measured"
     continuity: float = 0.0
@@ -380,13 +384,16 @@ def observer_step(
 
 
 @_jit
-def lock_velocity(R: np.ndarray, inertia_body: np.ndarray, J: np.ndarray, leg: int, omega: np.ndarray) -> None:
-    """``omega`` (3,) [rad/s] projected in place onto ``J_leg omega = 0`` in the metric of the
-    world inertia ``R I_B R^T`` (the impulse of a lock on leg ``leg``: a plastic impact)."""
+def lock_velocity(
+    R: np.ndarray, inertia_body: np.ndarray, J: np.ndarray, leg: int, rate: float, omega: np.ndarray
+) -> None:
+    """``omega`` (3,) [rad/s] projected in place onto ``J_leg omega = rate`` [m/s] in the metric of
+    the world inertia ``R I_B R^T`` (with ``rate`` 0 the impulse of a lock on leg ``leg``: a plastic
+    impact)."""
     Iw = R @ inertia_body @ R.T
     Ji = J[leg].copy()
     v = np.linalg.solve(Iw, Ji)
-    omega -= v * (Ji @ omega) / (Ji @ v)
+    omega -= v * (Ji @ omega - rate) / (Ji @ v)
 
 
 @_jit
@@ -447,6 +454,34 @@ def attitude_command(
         alpha -= Ji * (Ji @ alpha) / (Ji @ Ji)
     T = R_d.copy()
     so3.exp_left_into(omega_d[0] * dt, omega_d[1] * dt, omega_d[2] * dt, T, R_d)
+
+
+@dataclass
+class _Suspect:
+    """A leg isolated by the torque residual (its Jacobian row fits it) whose fault is not decided yet.
+
+    Attributes:
+        leg: the leg (0..3). onset: time of the onset [s].
+        steps: (2,) the largest step of the two chambers' disagreement around the onset [Pa]
+            (:func:`implied_rates`: a biased sensor's reading steps once).
+        jumps: (2,) the pressure changes of that sample [Pa] (the chamber whose reading jumped).
+        rows: (4,) bool, the legs whose Jacobian rows fit the residual at the onset (near-parallel
+            rows: a lock of either stops both).
+        planned: (4,) leg motions the plan asked for since the onset [m].
+        moved: (4, 2) leg motions each chamber's continuity implies since the sample after the onset [m].
+        held: the controller treats ``leg`` as locked until the evidence tells (no step seen).
+        biased: one chamber's reading stepped (a sensor bias, decided ``stuck_window`` after the onset).
+    """
+
+    leg: int
+    onset: float
+    steps: np.ndarray
+    jumps: np.ndarray
+    rows: np.ndarray
+    planned: np.ndarray = field(default_factory=lambda: np.zeros(4))
+    moved: np.ndarray = field(default_factory=lambda: np.zeros((4, 2)))
+    held: bool = False
+    biased: bool = False
 
 
 class _Legs:
@@ -571,10 +606,14 @@ class AllocationCascade:
         #: estimated pressure-sensor biases (4, 2) [Pa], subtracted from the readings
         self.pressure_bias = np.zeros((4, 2))
         self._steps, self._jumps = np.zeros((4, 2)), np.zeros((4, 2))
-        self._last_steps, self._last_jumps = np.zeros((4, 2)), np.zeros((4, 2))
+        # the chambers' steps and jumps of the last samples (the residual's rise time, 1 / k_o): a
+        # small bias's torque residual crosses its threshold some samples after the step
+        n_hist = max(2, int(round(1.0 / (self.gains.momentum_bandwidth * self.dt))))
+        self._step_history = np.zeros((n_hist, 2, 4, 2))  # [sample, steps / jumps, leg, chamber]
         self._count = np.zeros(3, dtype=int)
-        #: [leg, onset time, planned motion since, implied motion (2,), chamber steps (2,), jumps (2,)]
-        self._pending: list = []
+        #: the leg the torque residual isolated while its fault is not decided yet (or None)
+        self.suspect: _Suspect | None = None
+        self._cleared = -1  # a suspect cleared by its motion, not suspected again while the residual lasts
         self._implied_rate = np.zeros((4, 2))  # piston rates the two chambers' continuity implies [m/s]
         self._plan_rate = np.zeros(4)  # planned leg rates of the last sample [m/s]
         self._prev_p: np.ndarray | None = None
@@ -594,7 +633,7 @@ class AllocationCascade:
         f, p = np.full(4, self.gains.preload), np.tile(self.legs.leg.null_pressures(), (4, 1))
         lengths = self.robot.inverse_kinematics(ob.angles)
         observer_step(R, w, np.zeros(3), lengths, z3, ob.m, ob.a, self.dt, 0.0, 0.0, 0.0, J, np.empty(4), np.empty(4))
-        lock_velocity(R, self._inertia_body, J, 0, w)
+        lock_velocity(R, self._inertia_body, J, 0, 0.0, w)
         for locked in (-1, 0):
             euler_prediction(
                 R, self._inertia_body, self._first_moment, self._gravity, w, J, f, locked, 1.0, self.dt,
@@ -642,7 +681,8 @@ class AllocationCascade:
     def _monitor(self, t: float, p: np.ndarray, rates: np.ndarray, lengths: np.ndarray) -> None:
         """Update the residuals; on a confirmed fault set :attr:`fault` and reconfigure."""
         self._diagnose(t, p, rates, lengths)
-        self._last_steps, self._last_jumps = self._steps.copy(), self._jumps.copy()
+        self._step_history[self.k % len(self._step_history), 0] = self._steps
+        self._step_history[self.k % len(self._step_history), 1] = self._jumps
 
     def _diagnose(self, t: float, p: np.ndarray, rates: np.ndarray, lengths: np.ndarray) -> None:
         g, dt, ob = self.gains, self.dt, self.observer
@@ -665,40 +705,61 @@ class AllocationCascade:
         J = ob.J
         candidate: tuple[int, str] | None = None
         # torque residual along one leg's row: a locked leg or a biased sensor. Which one is
-        # decided over the next `stuck_window`: a locked leg does not move although the plan moves it
+        # decided from the evidence (`_Suspect`): a biased sensor steps one chamber's reading, a
+        # lock steps neither and stops the leg although the plan moves it
         if rn > g.torque_threshold:
             fits = [np.linalg.norm(r - J[i] * (J[i] @ r) / (J[i] @ J[i])) / rn for i in range(4)]
             i = int(np.argmin(fits))
-            if self._pending:
-                candidate = (self._pending[0], "pending")  # keep the leg isolated at the onset
-            elif fits[i] < 0.35:
+            if self.suspect is None and fits[i] < 0.35 and i != self._cleared:
                 # the largest step of the two chambers' disagreement around the onset: (steps, jumps)
-                before = abs(self._last_steps[i, 0]) > abs(self._steps[i, 0])
-                src_s, src_j = (self._last_steps, self._last_jumps) if before else (self._steps, self._jumps)
-                self._pending = [i, t, 0.0, np.zeros(2), src_s[i].copy(), src_j[i].copy()]
-                candidate = (i, "pending")
-        if candidate is None:
-            self._pending = []
-        elif self._pending:
-            # a locked leg does not move although the plan moves it; a biased sensor leaves the
-            # motion alone. The motion is the one the chamber pressures imply (from the sample
-            # after the onset: a sensor bias is a step of one chamber's reading), the chamber
-            # implying the smaller motion counts (a biased chamber's reading is off, the other not)
-            i = self._pending[0]
-            self._pending[2] += float(self._plan_rate[i]) * dt
-            if t > self._pending[1]:
-                self._pending[3] += self._implied_rate[i] * dt
-                if abs(self._steps[i, 0]) > abs(self._pending[4][0]):
-                    self._pending[4], self._pending[5] = self._steps[i].copy(), self._jumps[i].copy()
-            planned = abs(self._pending[2])
-            moved = float(np.min(np.abs(self._pending[3])))
-            waited = t - self._pending[1]
-            if waited >= g.stuck_window and planned > g.stuck_motion and moved < 0.35 * planned:
-                candidate = (i, "stuck")
-            elif waited >= g.stuck_window and float(np.max(np.abs(self._pending[4]))) > g.bias_step:
-                candidate = (i, "sensor_bias")  # one chamber's reading stepped: a lock steps neither
-            elif waited >= g.bias_window and (planned <= g.stuck_motion or moved > 0.6 * planned):
-                candidate = (i, "sensor_bias")
+                h = self._step_history
+                h[self.k % len(h), 0], h[self.k % len(h), 1] = self._steps, self._jumps  # this sample's
+                m = int(np.argmax(np.abs(h[:, 0, i, 0])))
+                rows = np.array([f < 0.35 for f in fits])  # near-parallel rows fit as well
+                self.suspect = _Suspect(i, t, h[m, 0, i].copy(), h[m, 1, i].copy(), rows)
+        else:
+            self._cleared = -1  # the residual that cleared a leg has gone
+            if self.suspect is not None and not (self.suspect.held or self.suspect.biased):
+                self.suspect = None  # a step that is no bias (a burst hose drops both chambers) and no lock
+        sus = self.suspect
+        if sus is not None:
+            i = sus.leg
+            waited = t - sus.onset
+            sus.planned += self._plan_rate * dt
+            if t > sus.onset:  # from the sample after the onset (a bias is a step of one chamber's reading)
+                sus.moved += self._implied_rate * dt
+                if waited <= g.stuck_window + 0.5 * dt and abs(self._steps[i, 0]) > abs(sus.steps[0]):
+                    sus.steps, sus.jumps = self._steps[i].copy(), self._jumps[i].copy()
+            planned = np.abs(sus.planned)
+            # the motion both chambers imply at most / at least (a lock stops both; a chamber
+            # disagreeing with the other, e.g. a burst hose's, leaves it undecided)
+            most, least = np.abs(sus.moved).max(axis=1), np.abs(sus.moved).min(axis=1)
+            # legs whose row fits the residual and that the plan moved while they did not: a lock
+            # of one of them (with near-parallel rows a lock of either stops both: undecided)
+            stopped = np.flatnonzero(sus.rows & (planned > g.stuck_motion) & (most < 0.35 * planned))
+            # one chamber's reading stepped: the chamber whose reading jumped by about the step that
+            # explains the two chambers' disagreement, the other's reading did not jump (a burst
+            # hose drops both, a lock steps neither)
+            c = int(np.argmax(np.abs(sus.jumps)))
+            size = abs(float(sus.steps[c]))
+            stepped = (
+                size > g.bias_step
+                and abs(float(sus.jumps[c] - sus.steps[c])) < 0.35 * size
+                and abs(float(sus.jumps[1 - c])) < 0.35 * size
+            )
+            # held as a lock until the evidence tells (`update`) unless the chambers disagreed by a
+            # step: a lock steps neither
+            sus.held, sus.biased = size <= g.bias_step, stepped
+            if waited >= g.stuck_window - 0.5 * dt:
+                if stepped:
+                    candidate = (i, "sensor_bias")
+                elif sus.held and len(stopped) == 1:
+                    candidate = (int(stopped[0]), "stuck")  # the plan moved the leg, it did not move
+                elif least[i] > max(g.stuck_motion, 0.6 * planned[i]):
+                    # the leg moves (no lock) and no chamber stepped (no bias): not a fault of this leg
+                    self.suspect, self._cleared = None, i
+                # otherwise the evidence cannot tell yet: the suspect stays (the controller holds
+                # the leg's direction, see `update`) until the plan moves the leg or the leg moves
         # limp: a leg falls short of its set-point with both chambers near tank (burst / open to tank)
         limp = short > g.force_threshold
         self._count[1] = self._count[1] + 1 if limp else 0
@@ -708,7 +769,8 @@ class AllocationCascade:
         # (almost) no motion while the plan moved the leg (a biased sensor steps one chamber's reading)
         moving = np.abs(self._plan_rate)
         still = np.flatnonzero((np.abs(self._implied_rate).max(axis=1) < 0.35 * moving) & (moving > g.lock_rate))
-        if len(still) == 1:
+        stepped = self.suspect is not None and not self.suspect.held  # its chambers disagreed by a step
+        if len(still) == 1 and not (stepped and self.suspect is not None and self.suspect.leg == still[0]):
             i = int(still[0])
             # not against the torque residual: once there is one, it must lie along this leg's row
             if rn <= g.torque_threshold or np.linalg.norm(r - J[i] * (J[i] @ r) / (J[i] @ J[i])) < 0.35 * rn:
@@ -717,20 +779,20 @@ class AllocationCascade:
         if self._count[1] >= n_conf:
             found = (worst, "limp")
         elif candidate is not None:
-            if candidate[1] != "pending":
-                found = candidate
-        elif self._count[2] >= n_conf and rn < 0.5 * g.torque_threshold:  # a leak explains no torque residual
-            found = (leak, "leaking")
+            found = candidate
+        elif self.suspect is None and self._count[2] >= n_conf and rn < 0.5 * g.torque_threshold:
+            found = (leak, "leaking")  # a leak explains no torque residual
         if found is None:
             return
         self.fault, self.fault_time = found, t
         i, kind = found
-        if kind == "sensor_bias":
+        self.suspect = None
+        if kind == "sensor_bias" and sus is not None:
             # the biased chamber is the one whose reading jumped; its bias the step that explains
             # the two chambers' disagreement at that sample
-            c = int(np.argmax(np.abs(self._pending[5])))
-            self.pressure_bias[i, c] += self._pending[4][c]
-            self._prev_p[i, c] -= self._pending[4][c]
+            c = int(np.argmax(np.abs(sus.jumps)))
+            self.pressure_bias[i, c] += sus.steps[c]
+            self._prev_p[i, c] -= sus.steps[c]
             self._f_int[:] = 0.0  # the force loops integrated the wrong reading
         elif kind in ("stuck", "limp"):
             self.mpc.set_leg_failure(i, kind)
@@ -747,7 +809,15 @@ class AllocationCascade:
         ob.update(lengths, self.alpha_ff)
         locked = self.fault[0] if self.fault is not None and self.fault[1] == "stuck" else -1
         if locked >= 0:  # the lock keeps J_i omega = 0 (also how the platform moved at the lock)
-            lock_velocity(ob.R, self._inertia_body, ob.J, locked, ob.omega)
+            lock_velocity(ob.R, self._inertia_body, ob.J, locked, 0.0, ob.omega)
+        elif self.suspect is not None and self.suspect.held:
+            # a leg the torque residual isolated, a lock not told from a sensor bias yet: its rate
+            # is the one its chambers' continuity measures (a lock's 0, a free leg's own), and
+            # neither the estimate's prediction nor the command accelerate it
+            locked = self.suspect.leg
+            rate_a, rate_b = self._implied_rate[locked]
+            if abs(rate_a - rate_b) < g.lock_rate / 3:  # when the chambers agree (not a burst hose's)
+                lock_velocity(ob.R, self._inertia_body, ob.J, locked, 0.5 * (rate_a + rate_b), ob.omega)
         angles = ob.angles
         rates = ob.J @ ob.omega
         self._f_meas = self._measured_forces(pressures, rates)
@@ -761,6 +831,8 @@ class AllocationCascade:
         )  # fmt: skip
         if self.detect:
             self._monitor(t, pressures, rates, lengths)
+            if locked < 0 and self.suspect is not None and self.suspect.held:
+                locked = self.suspect.leg  # from this sample's command on (see above)
         # MPC at its own rate, planning from the desired pose (the inner loops close the loop on
         # the measurement; R_d restarts from the estimate when the two drift apart, e.g. a fault)
         if (self.k - self._mpc_phase) % self.mpc_every == 0:
