@@ -59,6 +59,8 @@ __all__ = [
     "chamber_volumes",
     "leg_forces",
     "orifice",
+    "spool_means",
+    "spool_step",
     "valve_flows",
 ]
 
@@ -314,6 +316,44 @@ def leg_forces(params: np.ndarray, state: np.ndarray, rates: np.ndarray, out: np
 
 
 @_jit
+def spool_step(row: np.ndarray, command: float, xv: float, vv: float, h: float) -> tuple[float, float]:
+    """One step ``h`` [s] of the spool model of parameter row ``row``: ``(x_v, x_v')`` [1, 1/s] after
+    it from ``(xv, vv)`` under the command ``command`` [1] in ``[-1, 1]`` (first order exactly,
+    second order semi-implicitly: the damping implicit, stable for any ``h``; clipped to the stops)."""
+    wv, zeta = row[P_WV], row[P_ZETA]
+    if row[P_ORDER] == 1:
+        xv = command + (xv - command) * math.exp(-wv * h)
+        vv = 0.0
+    else:
+        vv = (vv + h * wv * wv * (command - xv)) / (1.0 + 2.0 * zeta * wv * h + h * h * wv * wv)
+        xv += h * vv
+    if xv > 1.0:
+        xv, vv = 1.0, 0.0
+    elif xv < -1.0:
+        xv, vv = -1.0, 0.0
+    return xv, vv
+
+
+@_jit
+def spool_means(
+    params: np.ndarray, command: np.ndarray, spools: np.ndarray, duration: float, substeps: int, out: np.ndarray
+) -> None:
+    """The spool model of the legs over ``duration`` [s] (``substeps`` steps of :func:`spool_step`)
+    under the held commands (4,) [1]: ``spools`` (4, 2) ``(x_v, x_v')`` advanced in place, ``out``
+    (4,) [1] the spools' means over the interval (what the valve's flow sees)."""
+    h = duration / substeps
+    for i in range(params.shape[0]):
+        u = min(1.0, max(-1.0, command[i]))
+        xv, vv = spools[i, 0], spools[i, 1]
+        acc = 0.0
+        for _ in range(substeps):  # the flow of a sub-step sees the spool at its end (advance_legs)
+            xv, vv = spool_step(params[i], u, xv, vv, h)
+            acc += xv
+        spools[i, 0], spools[i, 1] = xv, vv
+        out[i] = acc / substeps
+
+
+@_jit
 def advance_legs(
     params: np.ndarray,
     state: np.ndarray,
@@ -343,7 +383,6 @@ def advance_legs(
         r = params[i]
         Ap, Aa, beta = r[P_AP], r[P_AA], r[P_BETA]
         ps, pt, pmin, prel = r[P_PS], r[P_PT], r[P_PMIN], r[P_PRELIEF]
-        wv, zeta, order = r[P_WV], r[P_ZETA], r[P_ORDER]
         fault = faults[i]
         CL = r[P_CLFAULT] if fault == 2 else r[P_CL]
         u = min(1.0, max(-1.0, command[i]))
@@ -351,19 +390,8 @@ def advance_legs(
         pA, pB, xv, vv = state[i, 0], state[i, 1], state[i, 2], state[i, 3]
         x0 = lengths[i] - r[P_L0]
         for k in range(substeps):
-            # spool
             if fault != 3:
-                if order == 1:
-                    xv = u + (xv - u) * math.exp(-wv * h)
-                    vv = 0.0
-                else:
-                    # semi-implicit (damping implicit): stable for any h
-                    vv = (vv + h * wv * wv * (u - xv)) / (1.0 + 2.0 * zeta * wv * h + h * h * wv * wv)
-                    xv += h * vv
-                if xv > 1.0:
-                    xv, vv = 1.0, 0.0
-                elif xv < -1.0:
-                    xv, vv = -1.0, 0.0
+                xv, vv = spool_step(r, u, xv, vv, h)
             # chambers at the sub-step midpoint
             x = min(max(x0 + v * (k + 0.5) * h, 0.0), r[P_STROKE])
             VA = r[P_VA0] + Ap * x

@@ -73,6 +73,7 @@ from shoulder_opt.hydraulics import (
     HydraulicLeg,
     chamber_volumes,
     leg_forces,
+    spool_means,
     valve_flows,
 )
 from shoulder_opt.kinematics import HydraulicShoulder, legs
@@ -82,6 +83,7 @@ from shoulder_opt.trajectories import Trajectory
 __all__ = ["AllocationCascade", "CascadeGains", "ControlOutput", "IndependentServos", "ServoGains"]
 
 _MIN_DP = 2.0e5  # smallest pressure drop used to invert the orifice law [Pa]
+_SPOOL_SUBSTEPS = 8  # steps of the controller's valve model per control sample
 
 
 def _positive(value: float, name: str, unit: str) -> float:
@@ -617,7 +619,8 @@ class AllocationCascade:
         self._implied_rate = np.zeros((4, 2))  # piston rates the two chambers' continuity implies [m/s]
         self._plan_rate = np.zeros(4)  # planned leg rates of the last sample [m/s]
         self._prev_p: np.ndarray | None = None
-        self._spool = np.zeros(4)
+        self._spool = np.zeros(4)  # mean spool position of the model over the last sample [1]
+        self._spool_state = np.zeros((4, 2))  # the model's spool position and rate [1, 1/s]
         self._f_meas = np.zeros(4)
         self._f_int = np.zeros(4)
         self._int_max = 3000.0 / self.gains.force_integral  # the integral term adds at most 3 kN of error
@@ -641,6 +644,7 @@ class AllocationCascade:
             )  # fmt: skip
             attitude_command(R.copy(), R, z3, z3, z3, 1.0, 1.0, J, locked, self.dt, np.zeros(3))
         leg_forces(self._params, p, np.zeros(4), np.empty(4))
+        spool_means(self._params, np.zeros(4), np.zeros((4, 2)), self.dt, _SPOOL_SUBSTEPS, np.empty(4))
         e4, e42 = np.zeros(4), np.zeros((4, 2))
         monitor_residuals(
             self._params, e4, p, p.copy(), lengths, e4, f, f, self.dt, 0.1, 1e6, e4.copy(), e4.copy(), e42.copy(),
@@ -886,7 +890,8 @@ class AllocationCascade:
         )  # fmt: skip
         if self.fault is not None and self.fault[1] == "stuck":
             u[self.fault[0]] = 0.0  # a locked leg's force goes into the lock: close its valve
-        self._spool += min(1.0, dt * 2 * math.pi * L.leg.valve_bandwidth) * (u - self._spool)
+        # the valve model over the sample (the spool's mean: what the monitor's continuity sees)
+        spool_means(self._params, u, self._spool_state, dt, _SPOOL_SUBSTEPS, self._spool)
         self.k += 1
         return ControlOutput(u, f_d, angles, self.fault, self.mpc_status)
 
