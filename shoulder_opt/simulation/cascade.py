@@ -142,7 +142,7 @@ class CascadeGains:
             of the observer, the default) or ``"planned"`` (``J omega_d``).
         continuity: the allocator's weight on ``|f - f_prev|^2`` [1] (>= 0; smooths active-set switches).
         lock_rate: a leg the plan moved faster than this [m/s] whose two chambers' continuity both
-            imply less than a third of that motion in one sample is locked (no wait for the
+            imply less than half of that motion in one sample is locked (no wait for the
             torque residual; if there is one, it must lie along the leg's Jacobian row).
         replan_distance: the MPC plans from the desired pose ``R_d``; when ``R_d`` and the
             estimate are further apart than this [rad], ``R_d`` restarts from the estimate.
@@ -772,7 +772,7 @@ class AllocationCascade:
         # a lock stops the piston at once: in the sample after it both chambers' continuity imply
         # (almost) no motion while the plan moved the leg (a biased sensor steps one chamber's reading)
         moving = np.abs(self._plan_rate)
-        still = np.flatnonzero((np.abs(self._implied_rate).max(axis=1) < 0.35 * moving) & (moving > g.lock_rate))
+        still = np.flatnonzero((np.abs(self._implied_rate).max(axis=1) < 0.5 * moving) & (moving > g.lock_rate))
         stepped = self.suspect is not None and not self.suspect.held  # its chambers disagreed by a step
         if len(still) == 1 and not (stepped and self.suspect is not None and self.suspect.leg == still[0]):
             i = int(still[0])
