@@ -835,7 +835,10 @@ class AllocationCascade:
         )  # fmt: skip
         if self.detect:
             self._monitor(t, pressures, rates, lengths)
-            if locked < 0 and self.suspect is not None and self.suspect.held:
+            if locked < 0 and self.fault is not None and self.fault[1] == "stuck":
+                locked = self.fault[0]  # found in this sample: its command already knows the lock
+                lock_velocity(ob.R, self._inertia_body, ob.J, locked, 0.0, ob.omega)
+            elif locked < 0 and self.suspect is not None and self.suspect.held:
                 locked = self.suspect.leg  # from this sample's command on (see above)
         # MPC at its own rate, planning from the desired pose (the inner loops close the loop on
         # the measurement; R_d restarts from the estimate when the two drift apart, e.g. a fault)
