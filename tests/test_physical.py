@@ -181,7 +181,7 @@ def test_stuck_leg_settles_on_the_reachable_motion():
     """The issue's stuck-leg scenario (figure-eight, leg 1 locked at 1 s): detected within 50 ms,
     the right leg; from the lock on (every 2 ms over the first 40 ms, then every 10 ms) the error
     is within 0.5 deg of the best the two remaining directions allow, and from 12 ms after the lock
-    on below holding still at the lock pose (docs: in the first 9 ms it is not - the lock's
+    on below holding still at the lock pose (docs: in the first 8 ms it is not - the lock's
     impact spins the platform before the lock can be seen)."""
     res = _figure_eight_with_fault("stuck", 1.3)
     k1 = int(round(1.0 / (res.times[1] - res.times[0])))
@@ -222,3 +222,17 @@ def test_lock_of_a_leg_the_plan_hardly_moves_is_a_lock():
     sel = np.arange(k1, len(res.times), 5)
     bound = _reachable_bound(res.reference[sel], 0, locked)
     assert np.all(res.tracking_error[sel] <= bound + math.radians(0.5))
+
+
+def test_small_sensor_bias_is_found_from_its_step_before_the_residual_onset():
+    """A 0.5 MPa bias of leg 1's piston-side sensor at 1.0 s of the issue's scenario: its torque
+    residual crosses the threshold some samples after the reading stepped, so the step is searched
+    over the residual's rise time (it was missed and the leg called locked after 7 ms). Detected
+    as a sensor bias of that leg within 50 ms and the tracking stays within 1 deg."""
+    traj = FigureEightTrajectory(math.radians(20.0), 4.0, workspace_limit=math.pi / 6)
+    fault = ActuatorFault(1, "sensor_bias", 1.0, bias=5e5)
+    res = run_physical(traj, 1.1, payload=5.0, length_noise=1e-4, pressure_noise=1e4, fault=fault, seed=0)
+    s = res.summary()
+    assert s["actuator_fault_leg"] == 1 and s["actuator_fault_kind"] == "sensor_bias"
+    assert 0 <= s["actuator_fault_delay_s"] <= 0.05
+    assert math.degrees(float(res.tracking_error[res.times >= 1.0].max())) < 1.0
