@@ -130,7 +130,8 @@ class CascadeGains:
         confirm_time: a residual must stay above its threshold this long [s].
         stuck_window: a leg whose row fits the torque residual (a suspect) is decided at least this
             long [s] after the onset: locked when the plan moved it more than ``stuck_motion`` [m]
-            and it moved (the motion its chamber pressures imply) less than a third of that; a
+            and it moved (the motion both its chambers' pressures imply) less than a third of that
+            (of the legs whose rows fit, only that one; near-parallel rows both stop); a
             biased pressure sensor when the two chambers' continuity disagreed around the onset by
             a step of more than ``bias_step``; no fault of that leg when it moved more than
             ``stuck_motion`` and 0.6 of the plan's motion. Otherwise it stays a suspect (no command
