@@ -404,3 +404,68 @@ def test_isolator_quick_decision_equals_full_decision():
         assert leg == leg2 and (bias == bias2 or (math.isnan(bias) and math.isnan(bias2)))
         found += leg is not None
     assert found > 50  # the test covers both exits
+
+
+def _stuck_sensor_sequence(seed: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """The fuzz suite's finding (seed 0, long mode): leg 2's sensor sticks at sample 6 of a smooth
+    motion sampled at 100 Hz with 0.6 mm noise. The isolation cannot attribute a stuck sensor's
+    growing error to one leg, and now and then the four lengths fit another pose."""
+    sigma = 5.977576223773097e-4
+    amp = np.array([0.43505970946475914, 0.04577083235491679, 0.4260765755935761])
+    freq = np.array([1.2532230309810177, 1.2409693603270266, 1.1265364503550073])
+    phase = np.array([5.678151671544431, 0.6305632904353214, 0.5898255028027921])
+    t = np.arange(289) * 0.01
+    truth = amp * np.sin(2 * np.pi * freq * t[:, None] + phase)
+    rng = np.random.default_rng(seed)
+    L = ROBOT.inverse_kinematics(truth) + rng.normal(0.0, sigma, (len(t), 4))
+    L[6:, 2] = ROBOT.inverse_kinematics(truth[6])[2]
+    return truth, L, sigma
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_an_unisolated_confirmed_fault_is_not_cleared_by_one_consistent_sample(seed):
+    truth, L, sigma = _stuck_sensor_sequence(seed)
+
+    def wrong_oks(est):
+        out = est.run(L)
+        err = np.array([np.abs(e.angles - q).max() for e, q in zip(out, truth, strict=True)])
+        ok = np.array([e.status == "ok" for e in out])
+        return out, int(np.sum(ok & (err > 0.05)))
+
+    # without the hold (a fault clears on the first consistent sample) the stuck sensor gives
+    # "ok" estimates far from the truth: the case is the one the hold is for
+    _, without = wrong_oks(OrientationEstimator(ROBOT, sigma=sigma, hold_samples=1))
+    assert without > 0
+    out, with_hold = wrong_oks(OrientationEstimator(ROBOT, sigma=sigma))
+    assert with_hold == 0
+    alarms = [e.fault_detected for e in out]
+    assert any(all(alarms[k : k + 3]) for k in range(len(alarms) - 2))  # a fault was confirmed
+
+
+def test_hold_clears_after_hold_samples_consistent_samples_and_ignores_single_spikes():
+    est = OrientationEstimator(ROBOT, sigma=1e-4, confirm_samples=3, hold_samples=5)
+    q = np.radians([5.0, -3.0, 8.0])
+    clean = ROBOT.inverse_kinematics(q)
+    spike = clean + np.array([0.0, 0.0, 0.01, 0.0])  # 100 sigma on one leg
+    assert est.update(clean).status == "ok"
+    # one spike: an alarm that sample only, no hold
+    assert est.update(spike).status == "fault_detected"
+    assert est.update(clean).status == "ok" and not est.fault_unresolved
+    # three alarms in a row confirm; then five consistent samples are needed
+    for _ in range(3):
+        assert est.update(spike).status == "fault_detected"
+    assert est.faulty_leg is None and est.fault_unresolved  # at rest the legs cannot be told apart
+    held = [est.update(clean) for _ in range(5)]
+    assert [e.status.value for e in held] == ["fault_detected"] * 4 + ["ok"]
+    assert not any(e.fault_detected for e in held)  # the per-sample parity test was clean
+    np.testing.assert_allclose(held[-1].angles, q, atol=1e-3)
+    assert not est.fault_unresolved
+    est.clear_fault()
+    assert not est.fault_unresolved
+
+
+@pytest.mark.parametrize("kwargs", [{"confirm_samples": 0}, {"hold_samples": -1}, {"hold_samples": 2.5},
+                                    {"confirm_samples": True}])
+def test_bad_hold_settings_raise(kwargs):
+    with pytest.raises(InputError, match="samples"):
+        OrientationEstimator(ROBOT, **kwargs)

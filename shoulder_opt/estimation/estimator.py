@@ -16,12 +16,17 @@ isolation test:
    estimated from the three healthy legs (``method = "three_leg"``: Gauss-Newton from the
    prediction with a weak prior of std ``prior_sigma`` about the prediction, which only matters
    where the three-leg mechanism is singular). Call :meth:`clear_fault` after a repair;
+   a fault that is confirmed (parity alarms in ``confirm_samples`` samples in a row) but not
+   isolated holds the status at ``"fault_detected"`` until the four lengths have been consistent
+   for ``hold_samples`` samples in a row: the four-leg fit can absorb a sensor fault (a stuck
+   sensor's lengths fit another pose now and then), so one consistent sample does not clear it;
 6. a single missing channel (NaN, inf or <= 0: a sensor dropout) after the first valid sample is
    estimated the same way from the three other legs, for that sample only (``"dropout"``).
 
 Statuses, never exceptions, on lengths of shape (4,): ``status`` is an :class:`EstimateStatus` (a
 ``str`` enum: ``status == "ok"`` works), one of ``"ok"``, ``"fault_detected"`` (the lengths are
-inconsistent this sample; the angles are the four-leg best fit, biased by the fault),
+inconsistent this sample, or a confirmed fault is held as in step 5; the angles are the four-leg
+best fit, biased by the fault),
 ``"three_leg_singular"`` (the healthy legs are near their singularity, ``|n_faulty| <
 singular_threshold``: the angles lean on the prior in one direction), ``"not_converged"``,
 ``"outside_workspace"`` (the fit lies outside the workspace cube widened by ``workspace_margin``:
@@ -304,6 +309,13 @@ def update_into(
 _METHOD_NAMES = ("closed_form", "least_squares", "three_leg")
 
 
+def _count(value: object, name: str) -> int:
+    """A positive integer number of samples; InputError otherwise."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise InputError(f"{name} must be a positive integer [samples], got {value!r}")
+    return int(value)
+
+
 def fixed_shape(value: object, width: int, name: str, unit: str) -> np.ndarray:
     """``value`` as a float64 array of shape (width,) (values unchecked), else :class:`InputError`."""
     arr = real_array(value, name, (width,), unit)
@@ -358,6 +370,11 @@ class OrientationEstimator:
         workspace_margin: an estimate farther than this outside the workspace cube
             ``|theta_i| <= workspace_limit`` is ``"outside_workspace"``, not ``"ok"`` [rad].
             Default 0.05 rad (~3 deg, tens of standard deviations at 1e-4 m noise).
+        confirm_samples: parity alarms in a row that confirm a fault [samples] (default 3: with
+            the default false-alarm rate three in a row by chance have probability 1e-9; a
+            one-sample spike is not confirmed).
+        hold_samples: consistent samples in a row that clear a confirmed, unisolated fault
+            [samples] (default ``window``).
 
     The constructor compiles (or loads from the on-disk cache) the kernel :meth:`update` runs.
     """
@@ -376,6 +393,8 @@ class OrientationEstimator:
         max_iter: int = 20,
         isolate: bool = True,
         workspace_margin: float = 0.05,
+        confirm_samples: int = 3,
+        hold_samples: int | None = None,
     ) -> None:
         self.robot = robot
         self.sigma, w = check_sensor_model(robot, sigma, weights, "OrientationEstimator")
@@ -396,6 +415,8 @@ class OrientationEstimator:
         if margin < 0.0:
             raise InputError(f"workspace_margin must be >= 0 [rad], got {margin}")
         self.workspace_margin = margin
+        self.confirm_samples = _count(confirm_samples, "confirm_samples")
+        self.hold_samples = _count(window if hold_samples is None else hold_samples, "hold_samples")
         self._ok_limit = robot.geometry.workspace_limit + margin
         self._gate = 10.0 * self.sigma / math.sqrt(float(w.min()))
         # the closed form "fails" when even its best (clipped) branch misses the lengths by this
@@ -458,11 +479,20 @@ class OrientationEstimator:
         self.faulty_leg: int | None = None
         self.bias: float | None = None
         self.isolator.reset()
+        self._alarms = self._consistent = 0
+        self._unresolved = False
 
     def clear_fault(self) -> None:
         """Return to four-leg estimation (after a sensor repair); keeps the pose history."""
         self.faulty_leg, self.bias = None, None
         self.isolator.reset()
+        self._alarms = self._consistent = 0
+        self._unresolved = False
+
+    @property
+    def fault_unresolved(self) -> bool:
+        """A confirmed fault is held (not isolated, not yet cleared by ``hold_samples`` consistent samples)."""
+        return self._unresolved
 
     @property
     def angles(self) -> np.ndarray:
@@ -527,6 +557,8 @@ class OrientationEstimator:
         angles = out[_ANG : _ANG + 3]
         if status.ok and not max(abs(v[_ANG]), abs(v[_ANG + 1]), abs(v[_ANG + 2])) <= self._ok_limit:
             status = EstimateStatus.OUTSIDE_WORKSPACE
+        if faulty < 0:
+            status = self._hold(status, detected and conv)
         self._angles = angles
         return Estimate(
             angles=angles,
@@ -541,6 +573,26 @@ class OrientationEstimator:
             iterations=int(v[_IT]),
             covariance=out[_COV : _COV + 9].reshape(3, 3),
         )
+
+    def _hold(self, status: EstimateStatus, alarm: bool) -> EstimateStatus:
+        """A four-leg sample's status under the confirmed-fault hold (module docstring, step 5)."""
+        if self.faulty_leg is not None:  # isolated this sample: three legs from the next one
+            self._alarms = self._consistent = 0
+            self._unresolved = False
+            return status
+        self._alarms = self._alarms + 1 if alarm else 0
+        if self._alarms >= self.confirm_samples:
+            self._unresolved = True
+        if not self._unresolved:
+            return status
+        if status is not EstimateStatus.OK:  # an alarm, outside the workspace, not converged
+            self._consistent = 0
+            return status
+        self._consistent += 1
+        if self._consistent >= self.hold_samples:
+            self._unresolved, self._consistent = False, 0
+            return status
+        return EstimateStatus.FAULT_DETECTED
 
     def _motion(self, omega: object, dt: object) -> tuple[np.ndarray, float]:
         w = fixed_shape(omega, 3, "omega", "rad/s")
