@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from shoulder_opt.studies.campaign import TIMING_COLUMNS, read_results, run_campaign, run_task, warm_up
+from shoulder_opt.studies.execution import WORKER_CONFIG, TaskRunner
 from shoulder_opt.studies.spec import parse_spec
 
 #: one test process runs both tests (with ``--dist loadgroup``), so the cluster below starts once
@@ -143,3 +144,25 @@ def test_killed_worker_costs_only_its_tasks(scheduler, tmp_path):
     assert len(df) == len(spec.tasks) and df["task_id"].is_unique
     assert sorted(df["task_id"]) == sorted(spec.task_ids())
     assert time.perf_counter() - t0 < 120
+
+
+def _worker_settings() -> dict:
+    import dask
+
+    return {key: dask.config.get(key) for key in WORKER_CONFIG}
+
+
+def _square(x: int) -> int:
+    return x * x
+
+
+def test_local_cluster_runs_tasks_with_the_quiet_worker_settings():
+    # the default execution path (no scheduler address): a LocalCluster on 127.0.0.1; its workers
+    # carry WORKER_CONFIG (profiler, GIL monitor off; tick and monitors slowed)
+    with TaskRunner(n_workers=1) as runner:
+        assert runner.workers == 1
+        settings = runner.client.run(_worker_settings)
+        assert list(settings.values()) == [WORKER_CONFIG]
+        got = sorted((i, r) for i, r, e in runner.map_unordered(_square, [1, 2, 3]) if e is None)
+    assert got == [(0, 1), (1, 4), (2, 9)]
+    assert runner.client is None and runner.cluster is None  # closed on exit

@@ -27,8 +27,20 @@ from shoulder_opt.studies.errors import CampaignError, StudyError, require
 
 __all__ = ["WORKER_CONFIG", "TaskRunner"]
 
-#: Dask settings of the local cluster's workers
-WORKER_CONFIG = {"distributed.worker.profile.enabled": False, "distributed.admin.system-monitor.gil.enabled": False}
+#: Dask settings of the local cluster: the workers' statistical profiler (a stack sample every 10 ms)
+#: and GIL monitor (every 1 ms) off; the event-loop tick (20 ms), the system monitor (500 ms, with disk
+#: counters) and the memory monitor (100 ms) slowed to 1 s / 5 s / 1 s. All of them wake the event-loop
+#: thread, which then takes the GIL from the task's thread: with them at their defaults the same
+#: 2,000-task campaign took 8 % longer on two workers (docs/studies.md). They only feed diagnostics
+#: (the dashboard, "event loop blocked" warnings); the memory limit is still enforced, checked every second.
+WORKER_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.system-monitor.gil.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.admin.system-monitor.disk": False,
+    "distributed.worker.memory.monitor-interval": "1s",
+}
 
 
 class TaskRunner:
@@ -77,8 +89,8 @@ class TaskRunner:
         dask = require("dask")
         try:
             if self.scheduler is None:
-                # the workers' statistical profiler (every 10 ms) and GIL monitor (every 1 ms) slow these
-                # Python-heavy tasks down measurably: off for the local cluster (a remote one keeps its config)
+                # the workers' profiler, GIL monitor and frequent monitors slow these Python-heavy tasks
+                # down measurably: off or slowed for the local cluster (a remote one keeps its config)
                 with dask.config.set(WORKER_CONFIG):
                     self.cluster = distributed.LocalCluster(
                         n_workers=self.n_workers,
