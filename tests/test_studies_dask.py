@@ -163,6 +163,9 @@ def test_local_cluster_runs_tasks_with_the_quiet_worker_settings():
         assert runner.workers == 1
         settings = runner.client.run(_worker_settings)
         assert list(settings.values()) == [WORKER_CONFIG]
+        # its HTTP endpoints on a free loopback port, never the default :8787 another cluster holds
+        link = runner.cluster.dashboard_link
+        assert link.startswith("http://127.0.0.1:") and ":8787" not in link
         got = sorted((i, r) for i, r, e in runner.map_unordered(_square, [1, 2, 3]) if e is None)
     assert got == [(0, 1), (1, 4), (2, 9)]
     assert runner.client is None and runner.cluster is None  # closed on exit

@@ -97,7 +97,10 @@ class TaskRunner:
                         threads_per_worker=1,
                         processes=True,
                         host="127.0.0.1",
-                        dashboard_address=None,
+                        # no dashboard; the scheduler's HTTP endpoints (health, metrics) it always
+                        # serves go to a free loopback port, not :8787 (taken by any other cluster)
+                        dashboard_address="127.0.0.1:0",
+                        scheduler_kwargs={"dashboard": False},
                         silence_logs=40,
                     )
                 self.client = distributed.Client(self.cluster)
