@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from shoulder_opt.studies.campaign import TIMING_COLUMNS, read_results, run_campaign, run_task, warm_up
+from shoulder_opt.studies.errors import StudyError
 from shoulder_opt.studies.execution import WORKER_CONFIG, TaskRunner
 from shoulder_opt.studies.spec import parse_spec
 
@@ -169,3 +170,31 @@ def test_local_cluster_runs_tasks_with_the_quiet_worker_settings():
         got = sorted((i, r) for i, r, e in runner.map_unordered(_square, [1, 2, 3]) if e is None)
     assert got == [(0, 1), (1, 4), (2, 9)]
     assert runner.client is None and runner.cluster is None  # closed on exit
+
+
+#: changed by the test below in this (the parent) process: a forked worker sees the change, a spawned
+#: one imports this module afresh
+_MARK = "module default"
+
+
+def _mark(_: object) -> tuple[str, int]:
+    return _MARK, os.getpid()
+
+
+@pytest.mark.parametrize("method", ["fork", "spawn"] if sys.platform.startswith("linux") else ["spawn"])
+def test_local_cluster_start_methods(method, monkeypatch):
+    # fork: warm-up runs here first and the worker inherits this process's state; spawn: a new
+    # interpreter (the default on Python >= 3.12 and outside Linux), warmed up on the worker only
+    monkeypatch.setattr(sys.modules[__name__], "_MARK", "set in the parent")
+    warmed: list[int] = []
+    with TaskRunner(n_workers=1, start_method=method, warm_up=lambda: warmed.append(os.getpid())) as runner:
+        assert runner.start_method == method
+        assert warmed == ([os.getpid()] if method == "fork" else [])
+        ((_, (mark, pid), error),) = list(runner.map_unordered(_mark, [0]))
+    assert error is None and pid != os.getpid()
+    assert mark == ("set in the parent" if method == "fork" else "module default")
+
+
+def test_bad_start_method_is_rejected():
+    with pytest.raises(StudyError, match="start_method must be one of"):
+        TaskRunner(start_method="thread")

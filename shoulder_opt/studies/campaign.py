@@ -88,10 +88,11 @@ METRIC_COLUMNS = {
     "step_ms_p99": "control step time, 99th percentile [ms]",
     "step_ms_max": "control step time, max [ms]",
     "wall_s": "wall time of the task [s]",
+    "cpu_s": "CPU time of the thread that ran the task [s] (below wall_s: the task waited for the CPU or the GIL)",
     "worker": "host:pid that ran the task",
 }
 #: columns that differ between runs of the same task (timings, the worker)
-TIMING_COLUMNS = ("step_ms_median", "step_ms_p99", "step_ms_max", "wall_s", "worker")
+TIMING_COLUMNS = ("step_ms_median", "step_ms_p99", "step_ms_max", "wall_s", "cpu_s", "worker")
 _INT_METRICS = ("mpc_not_ok", "mpc_soft", "allocation_not_optimal", "isolated_leg", "false_alarms")
 _STR_METRICS = ("status", "error", "worker")
 
@@ -128,7 +129,7 @@ def _empty_metrics() -> dict[str, Any]:
 def run_task(task: dict[str, Any], duration: float, settle_time: float = 0.5, campaign_seed: int = 0) -> dict[str, Any]:
     """One seeded closed-loop run reduced to a row (the task's values, ``task_id``, ``seed`` and
     :data:`METRIC_COLUMNS`). A run that raises a :class:`ShoulderOptError` gives ``status="error"``."""
-    t_start = time.perf_counter()
+    t_start, cpu_start = time.perf_counter(), time.thread_time()
     seed = task_seed(task, campaign_seed)
     row: dict[str, Any] = {**task, "task_id": task_id(task, campaign_seed), "seed": seed, **_empty_metrics()}
     row["worker"] = f"{socket.gethostname()}:{os.getpid()}"
@@ -153,7 +154,7 @@ def run_task(task: dict[str, Any], duration: float, settle_time: float = 0.5, ca
         result = sim.run(duration)
     except ShoulderOptError as exc:
         row["status"], row["error"] = TaskStatus.ERROR.value, f"{type(exc).__name__}: {exc}"
-        row["wall_s"] = time.perf_counter() - t_start
+        row["wall_s"], row["cpu_s"] = time.perf_counter() - t_start, time.thread_time() - cpu_start
         return row
     s = result.summary(settle_time)
     m = s["margins"]
@@ -174,7 +175,7 @@ def run_task(task: dict[str, Any], duration: float, settle_time: float = 0.5, ca
         step_ms_max=s["step_ms"]["max"],
     )
     row.update(_estimator_metrics(result, sensor))
-    row["wall_s"] = time.perf_counter() - t_start
+    row["wall_s"], row["cpu_s"] = time.perf_counter() - t_start, time.thread_time() - cpu_start
     return row
 
 
@@ -253,8 +254,10 @@ def read_results(out: str | Path) -> Any:
     rdir = _results_dir(Path(out))
     if not rdir.is_dir() or not any(rdir.glob("*.parquet")):
         raise CampaignError(f"no results in {str(rdir)!r} (run the campaign first)")
-    pd = require("pandas")
-    return pd.read_parquet(rdir)
+    require("pandas")
+    # read with the current schema: parts written before a column was added read as NaN / null there
+    pa, pq = require("pyarrow"), require("pyarrow.parquet")
+    return pq.read_table(rdir, schema=_schema(pa)).to_pandas()
 
 
 class _PartWriter:
@@ -340,13 +343,14 @@ def run_campaign(
     flush_seconds: float = 10.0,
     max_tasks: int | None = None,
     on_rows: Callable[[list[dict]], None] | None = None,
+    start_method: str | None = None,
 ) -> CampaignResult:
     """Run the campaign's unfinished tasks and stream their rows to ``out/results`` (Parquet).
 
     Args:
         spec: a :class:`CampaignSpec` or the path of its TOML file (validated first).
         out: campaign directory (created; ``campaign.json`` records the spec).
-        scheduler, n_workers, serial, retries, progress: see :class:`TaskRunner`.
+        scheduler, n_workers, serial, retries, progress, start_method: see :class:`TaskRunner`.
         chunk_size: tasks per Dask task (default: about 8 chunks per worker, at most 50 tasks).
         flush_rows, flush_seconds: write a part file after this many rows or seconds.
         max_tasks: run at most this many of the unfinished tasks (the rest on a later call).
@@ -375,7 +379,13 @@ def run_campaign(
     written: set[str] = set()
     # the workers load the kernels before the first task (a serial run loads them in its first task)
     with TaskRunner(
-        scheduler, n_workers, serial, retries, progress=False, warm_up=None if serial else warm_up
+        scheduler,
+        n_workers,
+        serial,
+        retries,
+        progress=False,
+        warm_up=None if serial else warm_up,
+        start_method=start_method,
     ) as runner:
         workers = runner.workers
         t_run = time.perf_counter()

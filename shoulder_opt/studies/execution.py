@@ -8,7 +8,11 @@
 
 - ``serial=True``: no Dask at all, tasks run one after the other in this process;
 - ``scheduler=None``: a ``dask.distributed.LocalCluster`` on 127.0.0.1, ``n_workers`` worker
-  processes (default one per core), one thread each, no dashboard; closed on exit;
+  processes (default one per core), one thread each, no dashboard; closed on exit. On Linux with
+  Python < 3.12 the worker processes are forked from this one after ``warm_up`` ran here, so they
+  start with the package imported and its kernels loaded (about 1.5 s against 6-8 s for new
+  interpreters on two cores, docs/studies.md); elsewhere (and on 3.12+, where forking a process
+  with threads is deprecated) they are spawned. ``start_method`` chooses explicitly;
 - ``scheduler="tcp://host:8786"``: a running scheduler (``dask scheduler`` / ``dask worker`` by
   hand, dask-jobqueue...); only the client is closed on exit.
 
@@ -20,12 +24,28 @@ they complete, so the caller streams them to disk.
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 from shoulder_opt.studies.errors import CampaignError, StudyError, require
 
-__all__ = ["WORKER_CONFIG", "TaskRunner"]
+__all__ = ["START_METHODS", "WORKER_CONFIG", "TaskRunner", "default_start_method"]
+
+#: how the local cluster's worker processes start (``multiprocessing`` start methods)
+START_METHODS = ("fork", "spawn", "forkserver")
+
+
+def default_start_method() -> str:
+    """``"fork"`` on Linux with Python < 3.12 (the workers inherit the loaded kernels), else ``"spawn"``.
+
+    Forking is safe here because the parent, when the nanny forks, runs no thread that holds a
+    lock the child needs (CPython re-initialises its own; the package starts no thread pools:
+    no parallel numba kernels). Python 3.12 deprecates forking a process with threads (the client's
+    event loop is one) and 3.14 no longer forks by default, so from 3.12 on the workers are spawned.
+    """
+    return "fork" if sys.platform.startswith("linux") and sys.version_info < (3, 12) else "spawn"
+
 
 #: Dask settings of the local cluster: the workers' statistical profiler (a stack sample every 10 ms)
 #: and GIL monitor (every 1 ms) off; the event-loop tick (20 ms), the system monitor (500 ms, with disk
@@ -54,7 +74,10 @@ class TaskRunner:
         progress: show a tqdm progress bar on stderr.
         warm_up: a function without arguments run once on every worker (or here, when serial)
             before the first task, e.g. to load the numba kernels (seconds in a new process) so that
-            no task pays for it; None: nothing.
+            no task pays for it; None: nothing. With ``start_method="fork"`` it runs here first, so
+            the forked workers inherit what it loaded (and again on each worker: then it is cheap).
+        start_method: ``"fork"``, ``"spawn"`` or ``"forkserver"`` for the local cluster's worker
+            processes; None: :func:`default_start_method`. Ignored with ``scheduler`` or ``serial``.
     """
 
     def __init__(
@@ -65,6 +88,7 @@ class TaskRunner:
         retries: int = 2,
         progress: bool = False,
         warm_up: Callable[[], object] | None = None,
+        start_method: str | None = None,
     ) -> None:
         if scheduler is not None and (not isinstance(scheduler, str) or "://" not in scheduler):
             raise StudyError(f"scheduler must be an address like tcp://host:8786, got {scheduler!r}")
@@ -75,6 +99,9 @@ class TaskRunner:
         if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
             raise StudyError(f"retries must be an integer >= 0, got {retries!r}")
         self.scheduler, self.serial, self.retries, self.progress = scheduler, bool(serial), retries, bool(progress)
+        if start_method is not None and start_method not in START_METHODS:
+            raise StudyError(f"start_method must be one of {START_METHODS} or None, got {start_method!r}")
+        self.start_method = start_method or default_start_method()
         self.n_workers = n_workers or os.cpu_count() or 1
         self.warm_up = warm_up
         self.client: Any = None
@@ -89,9 +116,12 @@ class TaskRunner:
         dask = require("dask")
         try:
             if self.scheduler is None:
+                if self.start_method == "fork" and self.warm_up is not None:
+                    self.warm_up()  # before the cluster's threads exist; the forked workers inherit it
                 # the workers' profiler, GIL monitor and frequent monitors slow these Python-heavy tasks
                 # down measurably: off or slowed for the local cluster (a remote one keeps its config)
-                with dask.config.set(WORKER_CONFIG):
+                config = {**WORKER_CONFIG, "distributed.worker.multiprocessing-method": self.start_method}
+                with dask.config.set(config):
                     self.cluster = distributed.LocalCluster(
                         n_workers=self.n_workers,
                         threads_per_worker=1,
