@@ -205,22 +205,25 @@ def test_limp_leg_is_detected_and_tracking_recovers():
     assert math.degrees(float(np.sqrt(np.mean(after**2)))) <= 0.5
 
 
-def test_lock_of_a_leg_the_plan_hardly_moves_is_a_lock():
-    """Regression (issue 14): leg 0 locked at 2.0 s of the issue's scenario, where the plan moves
-    it at about 12 mm/s (below the one-sample lock test's rate). No chamber reading steps, so it
-    must not be called a sensor bias (it was, after 12 ms: "no evidence of motion" was read as a
-    bias); the leg stays a suspect, held as locked, until the plan has moved it enough. Then the
-    platform follows the motion the lock allows: within 0.5 deg of the independent bound."""
+@pytest.mark.parametrize(("leg", "seed"), [(0, 0), (2, 1)])
+def test_lock_of_a_leg_the_plan_hardly_moves_is_a_lock(leg, seed):
+    """Regression (issue 14): leg 0 (or 2) locked at 2.0 s of the issue's scenario, where the plan
+    moves it at about 12 mm/s (below the one-sample lock test's rate). No chamber reading steps, so
+    it must not be called a sensor bias (it was, after 12 ms: "no evidence of motion" was read as a
+    bias); the leg stays a suspect, held as locked, until the plan has moved it enough. There the
+    rows of legs 0 and 2 are near-parallel: a lock of either stops both, and the lock is the leg
+    that stopped exactly (leg 2, seed 1: it stayed undecided for 217 ms). Then the platform
+    follows the motion the lock allows: within 0.5 deg of the independent bound."""
     traj = FigureEightTrajectory(math.radians(20.0), 4.0, workspace_limit=math.pi / 6)
-    fault = ActuatorFault(0, "stuck", 2.0)
-    res = run_physical(traj, 2.04, payload=5.0, length_noise=1e-4, pressure_noise=1e4, fault=fault, seed=0)
+    fault = ActuatorFault(leg, "stuck", 2.0)
+    res = run_physical(traj, 2.06, payload=5.0, length_noise=1e-4, pressure_noise=1e4, fault=fault, seed=seed)
     s = res.summary()
-    assert s["actuator_fault_leg"] == 0 and s["actuator_fault_kind"] == "stuck"
+    assert s["actuator_fault_leg"] == leg and s["actuator_fault_kind"] == "stuck"
     assert 0 <= s["actuator_fault_delay_s"] <= 0.05
     k1 = int(round(2.0 / (res.times[1] - res.times[0])))
-    locked = ROBOT.inverse_kinematics(res.angles[k1])[0]
+    locked = ROBOT.inverse_kinematics(res.angles[k1])[leg]
     sel = np.arange(k1, len(res.times), 5)
-    bound = _reachable_bound(res.reference[sel], 0, locked)
+    bound = _reachable_bound(res.reference[sel], leg, locked)
     assert np.all(res.tracking_error[sel] <= bound + math.radians(0.5))
 
 

@@ -131,7 +131,8 @@ class CascadeGains:
         stuck_window: a leg whose row fits the torque residual (a suspect) is decided at least this
             long [s] after the onset: locked when the plan moved it more than ``stuck_motion`` [m]
             and it moved (the motion both its chambers' pressures imply) less than a third of that
-            (of the legs whose rows fit, only that one; near-parallel rows both stop); a
+            (of the legs whose rows fit, only that one; near-parallel rows both stop, and then the
+            one that stopped exactly: every other moved 3x its share and 0.1 ``stuck_motion`` more); a
             biased pressure sensor when the two chambers' continuity disagreed around the onset by
             a step of more than ``bias_step``; no fault of that leg when it moved more than
             ``stuck_motion`` and 0.6 of the plan's motion. Otherwise it stays a suspect (no command
@@ -760,6 +761,18 @@ class AllocationCascade:
                     candidate = (i, "sensor_bias")
                 elif sus.held and len(stopped) == 1:
                     candidate = (int(stopped[0]), "stuck")  # the plan moved the leg, it did not move
+                elif sus.held and len(stopped) > 1:
+                    # near-parallel rows: a lock of either stops both, but only the locked one exactly;
+                    # the other keeps the part of its motion off the locked row. The stillest leg is
+                    # the lock once every other one moved clearly more (3x its share of the plan and
+                    # by more than the implied rates' drift, a tenth of ``stuck_motion``)
+                    share = most[stopped] / planned[stopped]
+                    order = np.argsort(share)
+                    a, others = int(stopped[order[0]]), stopped[order[1:]]
+                    if np.all(most[others] / planned[others] > 3.0 * share[order[0]]) and np.all(
+                        most[others] - most[a] > 0.1 * g.stuck_motion
+                    ):
+                        candidate = (a, "stuck")
                 elif least[i] > max(g.stuck_motion, 0.6 * planned[i]):
                     # the leg moves (no lock) and no chamber stepped (no bias): not a fault of this leg
                     self.suspect, self._cleared = None, i
