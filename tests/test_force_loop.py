@@ -7,7 +7,13 @@ import math
 import numpy as np
 
 from shoulder_opt.hydraulics import HydraulicLeg, advance_legs, chamber_volumes
-from shoulder_opt.simulation.cascade import force_commands, implied_rates, monitor_residuals, spool_for_force_rate
+from shoulder_opt.simulation.cascade import (
+    LEAK_FIT_GAIN,
+    force_commands,
+    implied_rates,
+    monitor_residuals,
+    spool_for_force_rate,
+)
 
 LEG = HydraulicLeg()
 PARAMS = LEG.parameter_table()
@@ -94,6 +100,8 @@ def test_monitor_residuals_match_their_formulas():
     rng = np.random.default_rng(17)
     dt, gain, low = 1e-3, 0.1, 0.15 * C.supply_pressure
     force_res, leak_res = rng.normal(0, 50, 4), rng.normal(0, 1e-6, 4)
+    fit = np.column_stack([rng.normal(0, 1e-7, 4), rng.uniform(1e9, 1e11, 4)])  # (leak * dp, dp^2)
+    c_min, q_min = 1e-12, 5e-7
     for _ in range(5):
         lengths, pressures, rates = _random_legs(rng)
         pressures[1] = [0.4e6, 0.5e6]  # leg 1 near tank
@@ -107,14 +115,19 @@ def test_monitor_residuals_match_their_formulas():
         ref_force = force_res + gain * ((forces - measured) - force_res)
         leak = 0.5 * (C.piston_area * (v[:, 0] - rates) + C.annulus_area * (v[:, 1] - rates))
         ref_leak = leak_res + 0.02 * (leak - leak_res)
+        dp = pressures[:, 0] - pressures[:, 1]
+        ref_fit = fit + LEAK_FIT_GAIN * (np.column_stack([leak * dp, dp**2]) - fit)
+        coefficient, flow = ref_fit[:, 0] / ref_fit[:, 1], ref_fit[:, 0] / np.sqrt(ref_fit[:, 1])
+        flagged = np.flatnonzero((coefficient > c_min) & (flow > q_min))
+        ref_fit_leg = int(flagged[np.argmax(flow[flagged])]) if flagged.size else -1
         short = np.where(pressures.max(axis=1) < low, ref_force, -np.inf)
         ref_jumps = pressures - previous
         # kernel
         implied, steps_k, jumps = np.empty((4, 2)), np.empty((4, 2)), np.empty((4, 2))
         prev = previous.copy()
-        worst, worst_short, leak_leg, leak_value = monitor_residuals(
+        worst, worst_short, leak_leg, leak_value, fit_leg = monitor_residuals(
             PARAMS, spool, pressures, prev, lengths, rates, forces, measured, dt, gain, low, force_res, leak_res,
-            implied, steps_k, jumps,
+            fit, c_min, q_min, implied, steps_k, jumps,
         )  # fmt: skip
         np.testing.assert_allclose(force_res, ref_force)
         np.testing.assert_allclose(leak_res, ref_leak)
@@ -124,6 +137,8 @@ def test_monitor_residuals_match_their_formulas():
         np.testing.assert_array_equal(prev, pressures)
         assert worst == int(np.argmax(short)) and worst_short == short.max()
         assert leak_leg == int(np.argmax(np.abs(ref_leak))) and leak_value == ref_leak[leak_leg]
+        np.testing.assert_allclose(fit, ref_fit)
+        assert fit_leg == ref_fit_leg
 
 
 def test_force_rate_model_matches_the_continuity_equations():

@@ -227,6 +227,20 @@ def test_lock_of_a_leg_the_plan_hardly_moves_is_a_lock(leg, seed):
     assert np.all(res.tracking_error[sel] <= bound + math.radians(0.5))
 
 
+def test_leak_where_the_pressure_difference_is_small_is_found():
+    """Regression (issue 14): leg 0 leaking from 1.0 s of the issue's scenario, where its chambers
+    differ by about 0.16 MPa, so the leak passes about 2e-6 m^3/s, half the flow threshold (it was
+    not found within 300 ms). The leakage coefficient fitted to the continuity residual against
+    the pressure difference finds it, the right leg, and the hold is unchanged."""
+    traj = FigureEightTrajectory(math.radians(20.0), 4.0, workspace_limit=math.pi / 6)
+    fault = ActuatorFault(0, "leaking", 1.0)
+    res = run_physical(traj, 1.3, payload=5.0, length_noise=1e-4, pressure_noise=1e4, fault=fault, seed=0)
+    s = res.summary()
+    assert s["actuator_fault_leg"] == 0 and s["actuator_fault_kind"] == "leaking"
+    assert 0 <= s["actuator_fault_delay_s"] <= 0.3
+    assert s["tracking_rms_deg"] <= 0.2
+
+
 def test_small_sensor_bias_is_found_from_its_step_before_the_residual_onset():
     """A 0.5 MPa bias of leg 1's piston-side sensor at 1.0 s of the issue's scenario: its torque
     residual crosses the threshold some samples after the reading stepped, so the step is searched

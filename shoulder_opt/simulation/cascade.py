@@ -127,6 +127,12 @@ class CascadeGains:
         force_threshold: force residual that flags a limp leg [N] (with both of its chambers
             below 15 % of supply pressure).
         leak_threshold: continuity residual that flags a leaking cylinder [m^3/s].
+        leak_coefficient: leakage coefficient beyond the model's, fitted to the continuity residual
+            against the chambers' pressure difference, that flags a leaking cylinder [m^3/(s Pa)]
+            (catches a leak where the pressure difference, and so the leaking flow, is small; a
+            faulty cylinder's default ``fault_leakage`` is 2e-11), when the flow the fit explains
+            (coefficient x RMS pressure difference) also exceeds ``leak_fit_flow`` [m^3/s] (a
+            healthy cylinder's stays below 1.0e-6 on the issue's scenario).
         confirm_time: a residual must stay above its threshold this long [s].
         stuck_window: a leg whose row fits the torque residual (a suspect) is decided at least this
             long [s] after the onset: locked when the plan moved it more than ``stuck_motion`` [m]
@@ -161,6 +167,8 @@ class CascadeGains:
     torque_threshold: float = _gain(4.0, "N m")
     force_threshold: float = _gain(120.0, "N")
     leak_threshold: float = _gain(4.0e-6, "m^3/s")
+    leak_coefficient: float = _gain(4.5e-12, "m^3/(s Pa)")
+    leak_fit_flow: float = _gain(1.5e-6, "m^3/s")
     confirm_time: float = _gain(0.005, "s")
     stuck_window: float = _gain(0.002, "s")
     stuck_motion: float = _gain(0.15e-3, "m")
@@ -299,6 +307,10 @@ def implied_rates(
         steps[i, 1] = beta * dt * r[P_AA] / VB * diff
 
 
+#: per-sample gain of the leakage-coefficient fit (a 100-sample memory at 1 kHz) [1]
+LEAK_FIT_GAIN = 0.01
+
+
 @_jit
 def monitor_residuals(
     params: np.ndarray,
@@ -314,19 +326,28 @@ def monitor_residuals(
     low_pressure: float,
     force_residual: np.ndarray,
     leak_residual: np.ndarray,
+    leak_fit: np.ndarray,
+    fit_coefficient: float,
+    fit_flow: float,
     implied: np.ndarray,
     steps: np.ndarray,
     jumps: np.ndarray,
-) -> tuple[int, float, int, float]:
+) -> tuple[int, float, int, float, int]:
     """One sample of the monitor's residuals, in place: ``force_residual`` (4,) [N] low-passed
     ``forces - measured`` (gain ``gain`` per sample); the implied rates and steps of
     :func:`implied_rates` into ``implied``, ``steps`` (4, 2); ``jumps`` (4, 2) [Pa] the pressure
     changes since ``previous`` (which then takes the pressures); ``leak_residual`` (4,) [m^3/s]
     low-passed continuity residual ``(A_p (v_A - ldot) + A_a (v_B - ldot)) / 2`` (``v`` the implied
-    rates, ``ldot`` the estimated ``rates`` [m/s]). Returns ``(worst, short, leak, value)``: the leg
-    with both chambers below ``low_pressure`` [Pa] falling furthest short of its set-point and by
-    how much [N] (-inf when no leg is that low; leg 0), the leg with the largest ``|leak_residual|``
-    and its value."""
+    rates, ``ldot`` the estimated ``rates`` [m/s]); ``leak_fit`` (4, 2) the low-passed (gain
+    :data:`LEAK_FIT_GAIN`) products ``leak * dp`` and ``dp^2`` of the unfiltered continuity residual
+    with the chambers' pressure difference ``dp = p_A - p_B``: their ratio is the least-squares
+    leakage coefficient beyond the model's [m^3/(s Pa)] (a leak passes ``C_L dp``, small where
+    ``dp`` is), their ratio times the RMS ``dp`` the leaking flow the fit explains [m^3/s].
+    Returns ``(worst, short, leak, value, fit_leg)``: the leg with both chambers below
+    ``low_pressure`` [Pa] falling furthest short of its set-point and by how much [N] (-inf when
+    no leg is that low; leg 0), the leg with the largest ``|leak_residual|`` and its value, and of
+    the legs whose fitted coefficient exceeds ``fit_coefficient`` [m^3/(s Pa)] and whose explained
+    flow exceeds ``fit_flow`` [m^3/s] the one with the largest flow (-1: none)."""
     implied_rates(params, spool, pressures, previous, lengths, dt, implied, steps)
     worst, short = 0, -math.inf
     for i in range(4):
@@ -334,6 +355,9 @@ def monitor_residuals(
         force_residual[i] += gain * ((forces[i] - measured[i]) - force_residual[i])
         leak = 0.5 * (r[P_AP] * (implied[i, 0] - rates[i]) + r[P_AA] * (implied[i, 1] - rates[i]))
         leak_residual[i] += 0.02 * (leak - leak_residual[i])
+        dp = pressures[i, 0] - pressures[i, 1]
+        leak_fit[i, 0] += LEAK_FIT_GAIN * (leak * dp - leak_fit[i, 0])
+        leak_fit[i, 1] += LEAK_FIT_GAIN * (dp * dp - leak_fit[i, 1])
         if max(pressures[i, 0], pressures[i, 1]) < low_pressure and force_residual[i] > short:
             worst, short = i, force_residual[i]
         for c in range(2):
@@ -343,7 +367,13 @@ def monitor_residuals(
     for i in range(1, 4):
         if abs(leak_residual[i]) > abs(leak_residual[leak_leg]):
             leak_leg = i
-    return worst, short, leak_leg, leak_residual[leak_leg]
+    fit_leg, most = -1, fit_flow
+    for i in range(4):
+        if leak_fit[i, 1] > 0.0:
+            flow = leak_fit[i, 0] / math.sqrt(leak_fit[i, 1])
+            if leak_fit[i, 0] > fit_coefficient * leak_fit[i, 1] and flow > most:
+                fit_leg, most = i, flow
+    return worst, short, leak_leg, leak_residual[leak_leg], fit_leg
 
 
 @_jit
@@ -607,6 +637,8 @@ class AllocationCascade:
         self.residual = np.zeros(3)
         self.force_residual = np.zeros(4)
         self.leak_residual = np.zeros(4)
+        #: low-passed (residual * dp, dp^2) per leg: the leakage-coefficient fit (monitor_residuals)
+        self.leak_fit = np.zeros((4, 2))
         #: estimated pressure-sensor biases (4, 2) [Pa], subtracted from the readings
         self.pressure_bias = np.zeros((4, 2))
         self._steps, self._jumps = np.zeros((4, 2)), np.zeros((4, 2))
@@ -650,7 +682,7 @@ class AllocationCascade:
         e4, e42 = np.zeros(4), np.zeros((4, 2))
         monitor_residuals(
             self._params, e4, p, p.copy(), lengths, e4, f, f, self.dt, 0.1, 1e6, e4.copy(), e4.copy(), e42.copy(),
-            e42.copy(), e42.copy(),
+            1.0, 1.0, e42.copy(), e42.copy(), e42.copy(),
         )  # fmt: skip
         force_commands(self._params, f, f, lengths, p, np.zeros(4), np.zeros(4), self.dt, 1.0, 1.0, 1.0, np.empty(4))
         torque_into(
@@ -698,10 +730,10 @@ class AllocationCascade:
         # force residual (a limp leg), the piston rate each chamber's continuity implies (valve flow
         # minus the compressibility term, over the area: a direct measurement of a leg's motion) and
         # the continuity residual (a leak)
-        worst, short, leak, leak_value = monitor_residuals(
+        worst, short, leak, leak_value, fit_leg = monitor_residuals(
             self._params, self._spool, p, self._prev_p, lengths, rates, self.forces_prev, self._f_meas, dt,
             min(1.0, dt * g.momentum_bandwidth), 0.15 * self.legs.ps, self.force_residual, self.leak_residual,
-            self._implied_rate, self._steps, self._jumps,
+            self.leak_fit, g.leak_coefficient, g.leak_fit_flow, self._implied_rate, self._steps, self._jumps,
         )  # fmt: skip
         if self.fault is not None or t < 0.2:  # one fault at a time; let the start transient settle
             return
@@ -781,7 +813,10 @@ class AllocationCascade:
         # limp: a leg falls short of its set-point with both chambers near tank (burst / open to tank)
         limp = short > g.force_threshold
         self._count[1] = self._count[1] + 1 if limp else 0
-        leaking = abs(leak_value) > g.leak_threshold
+        # a leak: the unexplained flow, or (where the chambers' pressure difference is small and so
+        # is the leaking flow) the leakage coefficient fitted to it
+        flowing = abs(leak_value) > g.leak_threshold
+        leaking = flowing or fit_leg >= 0
         self._count[2] = self._count[2] + 1 if leaking else 0
         # a lock stops the piston at once: in the sample after it both chambers' continuity imply
         # (almost) no motion while the plan moved the leg (a biased sensor steps one chamber's reading)
@@ -799,7 +834,7 @@ class AllocationCascade:
         elif candidate is not None:
             found = candidate
         elif self.suspect is None and self._count[2] >= n_conf and rn < 0.5 * g.torque_threshold:
-            found = (leak, "leaking")  # a leak explains no torque residual
+            found = (leak if flowing else fit_leg, "leaking")  # a leak explains no torque residual
         if found is None:
             return
         self.fault, self.fault_time = found, t
