@@ -102,11 +102,16 @@ def test_monitor_residuals_match_their_formulas():
     force_res, leak_res = rng.normal(0, 50, 4), rng.normal(0, 1e-6, 4)
     fit = np.column_stack([rng.normal(0, 1e-7, 4), rng.uniform(1e9, 1e11, 4)])  # (leak * dp, dp^2)
     c_min, q_min = 1e-12, 5e-7
-    for _ in range(5):
+    bias_step = 2e5
+    seen = np.full((4, 5), -1.0)
+    recorded = 0
+    for k in range(5):
+        t = 0.5 + k * dt
         lengths, pressures, rates = _random_legs(rng)
         pressures[1] = [0.4e6, 0.5e6]  # leg 1 near tank
         pressures[3] = [0.3e6, 0.9e6]  # leg 3 near tank too
         previous = pressures + rng.normal(0, 2e4, (4, 2))
+        previous[2, 0] -= 3e5  # leg 2's piston-side reading steps by 0.3 MPa (a bias-like jump)
         spool = rng.uniform(-0.2, 0.2, 4)
         forces, measured = rng.uniform(0, 800, 4), rng.uniform(0, 800, 4)
         # reference from the definitions
@@ -122,12 +127,20 @@ def test_monitor_residuals_match_their_formulas():
         ref_fit_leg = int(flagged[np.argmax(flow[flagged])]) if flagged.size else -1
         short = np.where(pressures.max(axis=1) < low, ref_force, -np.inf)
         ref_jumps = pressures - previous
+        ref_seen = seen.copy()
+        for i in range(4):
+            c = int(np.argmax(np.abs(ref_jumps[i])))
+            size = abs(steps[i, c])
+            jumped, other = abs(ref_jumps[i, c] - steps[i, c]), abs(ref_jumps[i, 1 - c])
+            if size > bias_step and jumped < 0.35 * size and other < 0.35 * size:
+                ref_seen[i] = [t, *steps[i], *ref_jumps[i]]
+                recorded += 1
         # kernel
         implied, steps_k, jumps = np.empty((4, 2)), np.empty((4, 2)), np.empty((4, 2))
         prev = previous.copy()
         worst, worst_short, leak_leg, leak_value, fit_leg = monitor_residuals(
             PARAMS, spool, pressures, prev, lengths, rates, forces, measured, dt, gain, low, force_res, leak_res,
-            fit, c_min, q_min, implied, steps_k, jumps,
+            fit, c_min, q_min, implied, steps_k, jumps, t, bias_step, seen,
         )  # fmt: skip
         np.testing.assert_allclose(force_res, ref_force)
         np.testing.assert_allclose(leak_res, ref_leak)
@@ -139,6 +152,8 @@ def test_monitor_residuals_match_their_formulas():
         assert leak_leg == int(np.argmax(np.abs(ref_leak))) and leak_value == ref_leak[leak_leg]
         np.testing.assert_allclose(fit, ref_fit)
         assert fit_leg == ref_fit_leg
+        np.testing.assert_allclose(seen, ref_seen)
+    assert recorded >= 1  # the recording branch ran (leg 2's step qualifies in some samples)
 
 
 def test_force_rate_model_matches_the_continuity_equations():

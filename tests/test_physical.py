@@ -241,6 +241,20 @@ def test_leak_where_the_pressure_difference_is_small_is_found():
     assert s["tracking_rms_deg"] <= 0.2
 
 
+def test_bias_too_small_for_the_torque_residual_is_not_a_leak():
+    """Regression (issue 14): a 0.3 MPa bias of leg 3's piston-side sensor at 1.0 s of the issue's
+    scenario leaves the torque residual below its threshold, and the biased reading corrupts the
+    continuity residual as a leak does: it was called a leak after 15 ms and never corrected (1.34
+    deg RMS). The reading's one-sample step at the onset makes it a sensor bias of leg 3, corrected."""
+    traj = FigureEightTrajectory(math.radians(20.0), 4.0, workspace_limit=math.pi / 6)
+    fault = ActuatorFault(3, "sensor_bias", 1.0, bias=3e5)
+    res = run_physical(traj, 1.1, payload=5.0, length_noise=1e-4, pressure_noise=1e4, fault=fault, seed=0)
+    s = res.summary()
+    assert s["actuator_fault_leg"] == 3 and s["actuator_fault_kind"] == "sensor_bias"
+    assert 0 <= s["actuator_fault_delay_s"] <= 0.05
+    assert math.degrees(float(res.tracking_error[res.times >= 1.0].max())) < 1.0
+
+
 def test_small_sensor_bias_is_found_from_its_step_before_the_residual_onset():
     """A 0.5 MPa bias of leg 1's piston-side sensor at 1.0 s of the issue's scenario: its torque
     residual crosses the threshold some samples after the reading stepped, so the step is searched

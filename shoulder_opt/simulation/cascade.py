@@ -309,6 +309,10 @@ def implied_rates(
 
 #: per-sample gain of the leakage-coefficient fit (a 100-sample memory at 1 kHz) [1]
 LEAK_FIT_GAIN = 0.01
+#: how long a bias-like step of a leg's reading counts as that leg's step: it turns a leak alarm
+#: into a sensor bias, and a suspect whose residual rose later than its step history reaches
+#: takes it [s]
+LEAK_MEMORY = 0.1
 
 
 @_jit
@@ -332,6 +336,9 @@ def monitor_residuals(
     implied: np.ndarray,
     steps: np.ndarray,
     jumps: np.ndarray,
+    t: float,
+    bias_step: float,
+    bias_seen: np.ndarray,
 ) -> tuple[int, float, int, float, int]:
     """One sample of the monitor's residuals, in place: ``force_residual`` (4,) [N] low-passed
     ``forces - measured`` (gain ``gain`` per sample); the implied rates and steps of
@@ -347,7 +354,11 @@ def monitor_residuals(
     ``low_pressure`` [Pa] falling furthest short of its set-point and by how much [N] (-inf when
     no leg is that low; leg 0), the leg with the largest ``|leak_residual|`` and its value, and of
     the legs whose fitted coefficient exceeds ``fit_coefficient`` [m^3/(s Pa)] and whose explained
-    flow exceeds ``fit_flow`` [m^3/s] the one with the largest flow (-1: none)."""
+    flow exceeds ``fit_flow`` [m^3/s] the one with the largest flow (-1: none). ``bias_seen`` (4, 5)
+    takes ``(t, steps, jumps)`` (this sample's two steps and two jumps) of a leg whose one
+    chamber's reading stepped in this sample as a biased sensor's does: the step that explains the
+    chambers' disagreement larger than ``bias_step`` [Pa], that chamber's jump within 35 % of it,
+    the other chamber's jump below 35 %."""
     implied_rates(params, spool, pressures, previous, lengths, dt, implied, steps)
     worst, short = 0, -math.inf
     for i in range(4):
@@ -363,6 +374,12 @@ def monitor_residuals(
         for c in range(2):
             jumps[i, c] = pressures[i, c] - previous[i, c]
             previous[i, c] = pressures[i, c]
+        c = 0 if abs(jumps[i, 0]) >= abs(jumps[i, 1]) else 1
+        size = abs(steps[i, c])
+        if size > bias_step and abs(jumps[i, c] - steps[i, c]) < 0.35 * size and abs(jumps[i, 1 - c]) < 0.35 * size:
+            bias_seen[i, 0] = t
+            bias_seen[i, 1], bias_seen[i, 2] = steps[i, 0], steps[i, 1]
+            bias_seen[i, 3], bias_seen[i, 4] = jumps[i, 0], jumps[i, 1]
     leak_leg = 0
     for i in range(1, 4):
         if abs(leak_residual[i]) > abs(leak_residual[leak_leg]):
@@ -639,6 +656,9 @@ class AllocationCascade:
         self.leak_residual = np.zeros(4)
         #: low-passed (residual * dp, dp^2) per leg: the leakage-coefficient fit (monitor_residuals)
         self.leak_fit = np.zeros((4, 2))
+        #: per leg (t, steps (2), jumps (2)) of the last sample whose one chamber's reading stepped
+        #: like a bias's (monitor_residuals)
+        self._bias_seen = np.array([[-math.inf, 0.0, 0.0, 0.0, 0.0]] * 4)
         #: estimated pressure-sensor biases (4, 2) [Pa], subtracted from the readings
         self.pressure_bias = np.zeros((4, 2))
         self._steps, self._jumps = np.zeros((4, 2)), np.zeros((4, 2))
@@ -682,7 +702,7 @@ class AllocationCascade:
         e4, e42 = np.zeros(4), np.zeros((4, 2))
         monitor_residuals(
             self._params, e4, p, p.copy(), lengths, e4, f, f, self.dt, 0.1, 1e6, e4.copy(), e4.copy(), e42.copy(),
-            1.0, 1.0, e42.copy(), e42.copy(), e42.copy(),
+            1.0, 1.0, e42.copy(), e42.copy(), e42.copy(), 0.0, 1.0, np.zeros((4, 5)),
         )  # fmt: skip
         force_commands(self._params, f, f, lengths, p, np.zeros(4), np.zeros(4), self.dt, 1.0, 1.0, 1.0, np.empty(4))
         torque_into(
@@ -733,7 +753,8 @@ class AllocationCascade:
         worst, short, leak, leak_value, fit_leg = monitor_residuals(
             self._params, self._spool, p, self._prev_p, lengths, rates, self.forces_prev, self._f_meas, dt,
             min(1.0, dt * g.momentum_bandwidth), 0.15 * self.legs.ps, self.force_residual, self.leak_residual,
-            self.leak_fit, g.leak_coefficient, g.leak_fit_flow, self._implied_rate, self._steps, self._jumps,
+            self.leak_fit, g.leak_coefficient, g.leak_fit_flow, self._implied_rate, self._steps, self._jumps, t,
+            g.bias_step, self._bias_seen,
         )  # fmt: skip
         if self.fault is not None or t < 0.2:  # one fault at a time; let the start transient settle
             return
@@ -754,7 +775,12 @@ class AllocationCascade:
                 h[self.k % len(h), 0], h[self.k % len(h), 1] = self._steps, self._jumps  # this sample's
                 m = int(np.argmax(np.abs(h[:, 0, i, 0])))
                 rows = np.array([f < 0.35 for f in fits])  # near-parallel rows fit as well
-                self.suspect = _Suspect(i, t, h[m, 0, i].copy(), h[m, 1, i].copy(), rows)
+                steps, jumps = h[m, 0, i].copy(), h[m, 1, i].copy()
+                seen = self._bias_seen[i]
+                if t - seen[0] <= LEAK_MEMORY and abs(seen[1]) > abs(steps[0]):
+                    # a small bias's residual can cross the threshold later than the history reaches
+                    steps, jumps = seen[1:3].copy(), seen[3:5].copy()
+                self.suspect = _Suspect(i, t, steps, jumps, rows)
         else:
             self._cleared = -1  # the residual that cleared a leg has gone
             if self.suspect is not None and not (self.suspect.held or self.suspect.biased):
@@ -834,18 +860,26 @@ class AllocationCascade:
         elif candidate is not None:
             found = candidate
         elif self.suspect is None and self._count[2] >= n_conf and rn < 0.5 * g.torque_threshold:
-            found = (leak if flowing else fit_leg, "leaking")  # a leak explains no torque residual
+            i = leak if flowing else fit_leg  # a leak explains no torque residual
+            # a biased reading corrupts the continuity residual as a leak does, and a small bias
+            # leaves the torque residual below its threshold: a bias-like step of that leg within
+            # the leak residuals' memory makes it a sensor bias
+            found = (i, "sensor_bias" if t - self._bias_seen[i, 0] <= LEAK_MEMORY else "leaking")
         if found is None:
             return
         self.fault, self.fault_time = found, t
         i, kind = found
         self.suspect = None
-        if kind == "sensor_bias" and sus is not None:
+        if kind == "sensor_bias":
             # the biased chamber is the one whose reading jumped; its bias the step that explains
-            # the two chambers' disagreement at that sample
-            c = int(np.argmax(np.abs(sus.jumps)))
-            self.pressure_bias[i, c] += sus.steps[c]
-            self._prev_p[i, c] -= sus.steps[c]
+            # the two chambers' disagreement at that sample (the suspect's, or the last bias-like one)
+            steps, jumps = (
+                (sus.steps, sus.jumps) if sus is not None else (self._bias_seen[i, 1:3], self._bias_seen[i, 3:5])
+            )
+            c = int(np.argmax(np.abs(jumps)))
+            step = float(steps[c])
+            self.pressure_bias[i, c] += step
+            self._prev_p[i, c] -= step
             self._f_int[:] = 0.0  # the force loops integrated the wrong reading
         elif kind in ("stuck", "limp"):
             self.mpc.set_leg_failure(i, kind)
