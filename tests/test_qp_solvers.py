@@ -103,7 +103,11 @@ def test_feasible_kkt_and_reference(solver, case):
 @pytest.mark.parametrize("kind", ["infeasible", "unbounded"])
 @pytest.mark.parametrize("solver", solvers())
 def test_infeasible_and_unbounded_status(solver, kind):
-    sol = solve(CASES[kind].problem, solver)
+    # CasADi's ProxQP runs to max_iter in 3-5 s on the idle 2-core machine (the time limit is
+    # enforced by re-runs, solve_in_runs): under CI's load that came close to the 10 s default and
+    # once reached it (time_limit); the status asserted here is the solver's, not the machine's
+    settings = {"time_limit": 120.0} if solver in ("casadi:proxqp", "qpsolvers:proxqp") else {}
+    sol = solve(CASES[kind].problem, solver, **settings)
     # never a usable x, never an exception
     assert not sol.found
     assert sol.x is None and np.isnan(sol.objective) and sol.primal_residual == np.inf
