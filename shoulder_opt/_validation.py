@@ -96,6 +96,25 @@ def as_finite_scalar(value: Any, name: str, unit: str, error: type[Exception] = 
     return out
 
 
+def as_integer(
+    value: object, name: str, low: int, high: int | None = None, what: str = "", error: type[Exception] = InputError
+) -> int:
+    """``int(value)`` if it is an integer (not a bool) in ``[low, high]`` (``high`` None: no upper
+    bound), else raise ``error``; ``what`` (e.g. ``"[samples]"``) follows the name in the message."""
+    if (
+        isinstance(value, (bool, np.bool_))
+        or not isinstance(value, (int, np.integer))
+        or value < low
+        or (high is not None and value > high)
+    ):
+        if high is not None:
+            kind = f"an integer in {low}..{high}"
+        else:
+            kind = {0: "a non-negative integer", 1: "a positive integer"}.get(low, f"an integer >= {low}")
+        raise error(f"{name} must be {kind}{' ' + what if what else ''}, got {_short(value)}")
+    return int(value)
+
+
 def read_only(value: object) -> np.ndarray:
     """A read-only float64 copy of ``value``."""
     out = np.array(value, dtype=np.float64)

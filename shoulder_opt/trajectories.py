@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.interpolate import CubicHermiteSpline, CubicSpline
 
-from shoulder_opt._validation import as_finite_scalar, as_vector, real_array
+from shoulder_opt._validation import as_finite_scalar, as_integer, as_vector, real_array
 from shoulder_opt.errors import ControlError
 
 __all__ = [
@@ -175,8 +175,7 @@ class Trajectory(ABC):
         """MPC reference: angles at ``t0 + k dt`` for ``k = 0..n``. Shape (n + 1, 3) [rad]."""
         t0 = as_finite_scalar(t0, "t0", "s", error=ControlError)
         dt = _positive(dt, "dt", "s")
-        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
-            raise ControlError(f"n must be a non-negative integer, got {n!r}")
+        as_integer(n, "n", 0, error=ControlError)
         return self._evaluate(t0 + dt * np.arange(int(n) + 1))[0]
 
 

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from shoulder_opt._validation import as_finite_scalar, real_array
+from shoulder_opt._validation import as_finite_scalar, as_integer, real_array
 from shoulder_opt.actuators import (
     N_LEGS,
     ForceBounds,
@@ -88,9 +88,8 @@ def _failed(value: Any) -> tuple[tuple[int, float], ...]:
             ) from None
     out: dict[int, float] = {}
     for leg, locked in items:
-        if isinstance(leg, bool) or not isinstance(leg, (int, np.integer)) or not 0 <= int(leg) < N_LEGS:
-            raise AllocationError(f"failed actuator index must be an integer 0..3 (0-based leg), got {leg!r}")
-        out[int(leg)] = 0.0 if locked is None else _real(locked, f"locked force of leg {int(leg)}", "N")
+        i = as_integer(leg, "failed actuator index", 0, N_LEGS - 1, what="(0-based leg)", error=AllocationError)
+        out[i] = 0.0 if locked is None else _real(locked, f"locked force of leg {i}", "N")
     if len(out) == N_LEGS:
         raise AllocationError("all four actuators marked failed: nothing left to allocate")
     return tuple(sorted(out.items()))

@@ -50,7 +50,7 @@ import numba
 import numpy as np
 
 from shoulder_opt import so3
-from shoulder_opt._validation import as_finite_scalar, real_array, restore_state, state_of
+from shoulder_opt._validation import as_finite_scalar, as_integer, real_array, restore_state, state_of
 from shoulder_opt.errors import InputError
 from shoulder_opt.estimation.faults import (
     FaultIsolator,
@@ -309,13 +309,6 @@ def update_into(
 _METHOD_NAMES = ("closed_form", "least_squares", "three_leg")
 
 
-def _count(value: object, name: str) -> int:
-    """A positive integer number of samples; InputError otherwise."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise InputError(f"{name} must be a positive integer [samples], got {value!r}")
-    return int(value)
-
-
 def fixed_shape(value: object, width: int, name: str, unit: str) -> np.ndarray:
     """``value`` as a float64 array of shape (width,) (values unchecked), else :class:`InputError`."""
     arr = real_array(value, name, (width,), unit)
@@ -415,8 +408,10 @@ class OrientationEstimator:
         if margin < 0.0:
             raise InputError(f"workspace_margin must be >= 0 [rad], got {margin}")
         self.workspace_margin = margin
-        self.confirm_samples = _count(confirm_samples, "confirm_samples")
-        self.hold_samples = _count(window if hold_samples is None else hold_samples, "hold_samples")
+        self.confirm_samples = as_integer(confirm_samples, "confirm_samples", 1, what="[samples]")
+        self.hold_samples = as_integer(
+            window if hold_samples is None else hold_samples, "hold_samples", 1, what="[samples]"
+        )
         self._ok_limit = robot.geometry.workspace_limit + margin
         self._gate = 10.0 * self.sigma / math.sqrt(float(w.min()))
         # the closed form "fails" when even its best (clipped) branch misses the lengths by this

@@ -44,7 +44,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy import special
 
-from shoulder_opt._validation import as_finite_scalar
+from shoulder_opt._validation import as_finite_scalar, as_integer
 from shoulder_opt.errors import InputError
 from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.kinematics.least_squares import check_sigma, check_weights
@@ -234,9 +234,7 @@ class FaultIsolator:
     def __init__(
         self, window: int = 100, false_alarm_rate: float = 1e-3, threshold: float = 25.0, min_samples: int | None = None
     ) -> None:
-        if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 10:
-            raise InputError(f"window must be an integer >= 10 samples, got {window!r}")
-        self.window = int(window)
+        self.window = as_integer(window, "window", 10, what="[samples]")
         if min_samples is None:
             min_samples = self.window // 2
         if (

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from shoulder_opt import so3
-from shoulder_opt._validation import as_finite_scalar, restore_state, state_of
+from shoulder_opt._validation import as_finite_scalar, as_integer, restore_state, state_of
 from shoulder_opt.errors import InputError, KinematicsError
 from shoulder_opt.estimation import faults as fi
 from shoulder_opt.estimation import filter_faults as ff
@@ -151,12 +151,6 @@ def _positive(value: object, name: str, unit: str, zero_ok: bool = False) -> flo
     return v
 
 
-def _count(value: object, name: str, lo: int, hi: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not lo <= value <= hi:
-        raise InputError(f"{name} must be an integer in [{lo}, {hi}], got {value!r}")
-    return int(value)
-
-
 class OrientationFilter:
     """Error-state EKF on SO(3): orientation, angular velocity and sensor biases from the lengths.
 
@@ -222,13 +216,13 @@ class OrientationFilter:
         self.initial_omega_sigma = _positive(initial_omega_sigma, "initial_omega_sigma", "rad/s")
         self.false_alarm_rate = check_rate(false_alarm_rate, "false_alarm_rate")
         self.isolation_rate = check_rate(isolation_rate, "isolation_rate")
-        self.confirm_samples = _count(confirm_samples, "confirm_samples", 2, 1000)
-        self.readmit_samples = _count(readmit_samples, "readmit_samples", 1, 100000)
+        self.confirm_samples = as_integer(confirm_samples, "confirm_samples", 2, 1000)
+        self.readmit_samples = as_integer(readmit_samples, "readmit_samples", 1, 100000)
         self.isolator = None if window is None else FaultIsolator(window, false_alarm_rate=self.isolation_rate)
         stride = max(1, round(0.05 / self.dt)) if window_stride is None else window_stride
-        self.window_stride = _count(stride, "window_stride", 1, 100000)
+        self.window_stride = as_integer(stride, "window_stride", 1, 100000)
         self.xtol = 1e-3 * self.sigma if xtol is None else _positive(xtol, "xtol", "rad")
-        self.max_iter = _count(max_iter, "max_iter", 1, 100)
+        self.max_iter = as_integer(max_iter, "max_iter", 1, 100)
         self.thresholds = fm.thresholds(self.false_alarm_rate, self.isolation_rate)
         par = np.empty(fm.PAR_LEN)
         t = self.thresholds

@@ -28,7 +28,7 @@ import numba
 import numpy as np
 
 from shoulder_opt import so3
-from shoulder_opt._validation import as_finite_scalar, as_vector, as_vector_or_batch, real_array
+from shoulder_opt._validation import as_finite_scalar, as_integer, as_vector, as_vector_or_batch, real_array
 from shoulder_opt.errors import InputError, KinematicsError
 from shoulder_opt.kinematics import closed_form, legs
 
@@ -462,9 +462,7 @@ def check_solver(xtol: object, max_iter: object) -> tuple[float, int]:
     xt = as_finite_scalar(xtol, "xtol", "rad")
     if xt <= 0.0:
         raise InputError(f"xtol must be a positive step tolerance [rad], got {xt}")
-    if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
-        raise InputError(f"max_iter must be a positive integer, got {max_iter!r}")
-    return xt, int(max_iter)
+    return xt, as_integer(max_iter, "max_iter", 1)
 
 
 def _check_lengths(lengths: object) -> tuple[np.ndarray, bool]:

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from shoulder_opt._plotting import pyplot, save_figure
-from shoulder_opt._validation import as_finite_scalar
+from shoulder_opt._validation import as_finite_scalar, as_integer
 from shoulder_opt.errors import InputError
 from shoulder_opt.kinematics.robot import (
     HydraulicShoulder,
@@ -67,8 +67,7 @@ def workspace_map(robot: HydraulicShoulder, resolution: int = 41, limit: float |
         resolution: points per angle (>= 2).
         limit: half-width of the grid [rad]; default the workspace limit.
     """
-    if isinstance(resolution, bool) or not isinstance(resolution, (int, np.integer)) or not 2 <= resolution <= 1000:
-        raise InputError(f"resolution must be an integer in 2..1000 (resolution^3 poses), got {resolution!r}")
+    as_integer(resolution, "resolution", 2, 1000, what="(resolution^3 poses)")
     if limit is None:
         limit = robot.geometry.workspace_limit
     limit = as_finite_scalar(limit, "limit", "rad")

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shoulder_opt._validation import read_only, real_array
+from shoulder_opt._validation import as_integer, read_only, real_array
 from shoulder_opt.actuators import HydraulicCylinder
 from shoulder_opt.errors import ControlError
 from shoulder_opt.kinematics import HydraulicShoulder
@@ -145,8 +145,7 @@ class TrackingProblem:
 
     def __post_init__(self) -> None:
         h = self.horizon
-        if isinstance(h, bool) or not isinstance(h, (int, np.integer)) or h < 1:
-            raise ControlError(f"horizon must be a positive integer (number of samples), got {h!r}")
+        as_integer(h, "horizon", 1, what="(number of samples)", error=ControlError)
         Q = _weight(self.tracking_weight, "tracking_weight")
         if not any(q > 0 for q in Q):
             raise ControlError("tracking_weight must have a positive entry (nothing to track otherwise)")
@@ -318,9 +317,7 @@ def apply_leg_failure(
     """Write the rate bounds of leg ``leg`` (0..3) for a failure ``mode`` into ``rate_lo``, ``rate_hi``
     (4,) [m/s] and ``failed`` (leg -> mode): ``"stuck"`` -> ``[0, 0]``, ``"limp"`` -> unbounded,
     None -> the bounds of ``settings`` again. Raises ControlError on a bad leg or mode."""
-    if isinstance(leg, bool) or not isinstance(leg, (int, np.integer)) or not 0 <= leg < 4:
-        raise ControlError(f"leg must be an integer in 0..3, got {leg!r}")
-    i = int(leg)
+    i = as_integer(leg, "leg", 0, 3, error=ControlError)
     if mode is None:
         failed.pop(i, None)
         rate_lo[i], rate_hi[i] = settings.rate_lo[i], settings.rate_hi[i]

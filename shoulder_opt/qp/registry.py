@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from shoulder_opt._validation import as_integer
 from shoulder_opt.errors import ProblemError, QPError, SolverError, SolverNotFound
 from shoulder_opt.qp.backends.base import COMMON_SETTINGS, DEFAULT_TIME_LIMIT, LIMIT_SETTINGS, Backend
 from shoulder_opt.qp.contract import Accuracy, is_convex
@@ -122,8 +123,8 @@ def resolve(name: str) -> tuple[str, Backend]:
 def _check_limits(limits: dict[str, Any]) -> None:
     """``max_iter`` a positive integer, ``time_limit`` a positive finite number [s], ``verbose`` a bool."""
     it, tl, verbose = limits.get("max_iter"), limits.get("time_limit"), limits.get("verbose")
-    if it is not None and (isinstance(it, bool) or not isinstance(it, (int, np.integer)) or it < 1):
-        raise ProblemError(f"max_iter must be a positive integer, got {it!r}")
+    if it is not None:
+        as_integer(it, "max_iter", 1, error=ProblemError)
     if tl is not None:
         ok = not isinstance(tl, bool) and isinstance(tl, (int, float, np.integer, np.floating))
         if not (ok and math.isfinite(tl) and tl > 0):

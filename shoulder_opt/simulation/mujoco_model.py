@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from shoulder_opt import so3
-from shoulder_opt._validation import as_finite_scalar, as_vector, require_type
+from shoulder_opt._validation import as_finite_scalar, as_integer, as_vector, require_type
 from shoulder_opt.dynamics import STANDARD_GRAVITY, PlatformDynamics
 from shoulder_opt.errors import InputError, PhysicsUnavailableError
 from shoulder_opt.kinematics import HydraulicShoulder
@@ -264,8 +264,7 @@ class MujocoShoulder:
     def lock_leg(self, leg: int, length: float | None = None) -> None:
         """Lock leg ``leg`` (0..3) at ``length`` [m] (default: its current length): a stuck leg
         (MuJoCo tendon equality ``l_i = length``)."""
-        if isinstance(leg, bool) or not isinstance(leg, (int, np.integer)) or not 0 <= leg < 4:
-            raise InputError(f"leg must be an integer in 0..3, got {leg!r}")
+        leg = as_integer(leg, "leg", 0, 3)
         L = float(self.data.ten_length[leg]) if length is None else as_finite_scalar(length, "length", "m")
         # the equality is  l - l(qpos0) = polycoef[0]  for a single tendon
         self.model.eq_data[leg, 0] = L - float(self.model.tendon_length0[leg])

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from shoulder_opt._validation import as_finite_scalar, require_type
+from shoulder_opt._validation import as_finite_scalar, as_integer, require_type
 from shoulder_opt.errors import InputError
 from shoulder_opt.hydraulics import (
     FAULT_LEAKING,
@@ -88,8 +88,7 @@ class PhysicalPlant:
         require_type(body, MujocoShoulder, "body")
         self.leg = HydraulicLeg() if leg is None else leg
         require_type(self.leg, HydraulicLeg, "leg")
-        if isinstance(hydraulic_substeps, bool) or not isinstance(hydraulic_substeps, int) or hydraulic_substeps < 1:
-            raise InputError(f"hydraulic_substeps must be a positive integer, got {hydraulic_substeps!r}")
+        as_integer(hydraulic_substeps, "hydraulic_substeps", 1)
         self.length_noise = as_finite_scalar(length_noise, "length_noise", "m")
         self.pressure_noise = as_finite_scalar(pressure_noise, "pressure_noise", "Pa")
         if self.length_noise < 0 or self.pressure_noise < 0:

@@ -29,7 +29,7 @@ import math
 import numpy as np
 
 from shoulder_opt import so3
-from shoulder_opt._validation import as_finite_scalar, as_vector
+from shoulder_opt._validation import as_finite_scalar, as_integer, as_vector
 from shoulder_opt.errors import ControlError
 from shoulder_opt.kinematics import HydraulicShoulder, legs
 
@@ -60,9 +60,7 @@ class ShoulderPlant:
             if not (actuator_lag > 0 and math.isfinite(actuator_lag)):
                 raise ControlError(f"actuator_lag must be a positive time constant [s] or None, got {actuator_lag}")
         self.actuator_lag = actuator_lag
-        if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
-            raise ControlError(f"substeps must be a positive integer, got {substeps!r}")
-        self.substeps = substeps
+        self.substeps = as_integer(substeps, "substeps", 1, error=ControlError)
         self.leg_rates = np.zeros(4)  # actual (lagged) leg rates [m/s]
         self.omega = np.zeros(3)
         self.leg_rates_realised = np.zeros(4)  # realised leg rates at the end of the last advance [m/s]
@@ -85,9 +83,7 @@ class ShoulderPlant:
         """Make leg ``leg`` (0..3) fail in ``mode`` ('limp' or 'stuck') from now on."""
         if mode not in FAILURE_MODES:
             raise ControlError(f"failure mode must be one of {FAILURE_MODES}, got {mode!r}")
-        if isinstance(leg, bool) or not isinstance(leg, (int, np.integer)) or not 0 <= leg < 4:
-            raise ControlError(f"leg must be an integer in 0..3, got {leg!r}")
-        self.failure = (int(leg), mode)
+        self.failure = (as_integer(leg, "leg", 0, 3, error=ControlError), mode)
 
     def realised_omega(self, J: np.ndarray, ldot: np.ndarray) -> np.ndarray:
         """The omega the mechanism realises for actual leg rates ``ldot`` (4,) at Jacobian J (4, 3)."""

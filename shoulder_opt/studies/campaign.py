@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from shoulder_opt._validation import as_integer
 from shoulder_opt.dynamics import PlatformDynamics, RigidBody
 from shoulder_opt.errors import ShoulderOptError
 from shoulder_opt.geometry import ShoulderGeometry
@@ -361,8 +362,8 @@ def run_campaign(
     t0 = time.perf_counter()
     spec = spec if isinstance(spec, CampaignSpec) else load_spec(spec)
     for name, value in (("max_tasks", max_tasks), ("chunk_size", chunk_size)):
-        if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
-            raise StudyError(f"{name} must be a positive integer or None, got {value!r}")
+        if value is not None:
+            as_integer(value, name, 1, what="or None", error=StudyError)
     if not (flush_rows >= 1 and flush_seconds > 0):
         raise StudyError(f"flush_rows must be >= 1 and flush_seconds > 0, got {flush_rows!r}, {flush_seconds!r}")
     out = Path(out)

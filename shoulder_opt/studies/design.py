@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from shoulder_opt._plotting import pyplot, save_figure
+from shoulder_opt._validation import as_integer
 from shoulder_opt.actuators import HydraulicCylinder
 from shoulder_opt.allocation import AllocationSpec, AllocationStatus, ForceAllocator
 from shoulder_opt.dynamics import PlatformDynamics, RigidBody
@@ -252,8 +253,7 @@ def optimise_design(
             f"objectives must be two or more distinct names of {sorted(OBJECTIVES)}, got {list(objectives)}"
         )
     for name, value, low in (("budget", budget, 2), ("population", population, 2)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < low:
-            raise StudyError(f"{name} must be an integer >= {low}, got {value!r}")
+        as_integer(value, name, low, error=StudyError)
     if budget < population:
         raise StudyError(f"budget ({budget}) must be at least the population ({population})")
     if not isinstance(bounds, DesignBounds):

@@ -28,6 +28,7 @@ import sys
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
+from shoulder_opt._validation import as_integer
 from shoulder_opt.studies.errors import CampaignError, StudyError, require
 
 __all__ = ["START_METHODS", "WORKER_CONFIG", "TaskRunner", "default_start_method"]
@@ -94,10 +95,9 @@ class TaskRunner:
             raise StudyError(f"scheduler must be an address like tcp://host:8786, got {scheduler!r}")
         if serial and scheduler is not None:
             raise StudyError("serial=True and a scheduler address exclude each other")
-        if n_workers is not None and (isinstance(n_workers, bool) or not isinstance(n_workers, int) or n_workers < 1):
-            raise StudyError(f"n_workers must be a positive integer, got {n_workers!r}")
-        if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
-            raise StudyError(f"retries must be an integer >= 0, got {retries!r}")
+        if n_workers is not None:
+            as_integer(n_workers, "n_workers", 1, error=StudyError)
+        as_integer(retries, "retries", 0, error=StudyError)
         self.scheduler, self.serial, self.retries, self.progress = scheduler, bool(serial), retries, bool(progress)
         if start_method is not None and start_method not in START_METHODS:
             raise StudyError(f"start_method must be one of {START_METHODS} or None, got {start_method!r}")

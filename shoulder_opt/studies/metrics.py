@@ -39,7 +39,14 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 from numpy.typing import ArrayLike
 
-from shoulder_opt._validation import as_finite_scalar, as_vector, as_vector_or_batch, read_only, require_type
+from shoulder_opt._validation import (
+    as_finite_scalar,
+    as_integer,
+    as_vector,
+    as_vector_or_batch,
+    read_only,
+    require_type,
+)
 from shoulder_opt.actuators import HydraulicCylinder
 from shoulder_opt.allocation import AllocationSpec, ForceAllocator
 from shoulder_opt.dynamics import PlatformDynamics, RigidBody
@@ -126,8 +133,7 @@ class MetricSettings:
 
     def __post_init__(self) -> None:
         r = self.resolution
-        if isinstance(r, bool) or not isinstance(r, (int, np.integer)) or r < 2:
-            raise StudyError(f"MetricSettings.resolution must be an integer >= 2 (points per angle), got {r!r}")
+        as_integer(r, "MetricSettings.resolution", 2, what="(points per angle)", error=StudyError)
         if self.limit is not None:
             lim = _positive(self.limit, "MetricSettings.limit", "rad")
             if lim >= math.pi / 2:

@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from shoulder_opt._validation import as_integer
 from shoulder_opt.errors import GeometryError, SolverNotFound
 from shoulder_opt.geometry import ShoulderGeometry
 from shoulder_opt.qp.registry import resolve
@@ -238,8 +239,7 @@ def _grid_values(name: str, value: Any) -> list[Any]:
             raise SpecError(f"parameter {name!r}: a range needs a numeric parameter")
         p.check(name, lo)
         p.check(name, hi)
-        if isinstance(num, bool) or not isinstance(num, int) or num < 1:
-            raise SpecError(f"parameter {name!r}: num must be an integer >= 1, got {num!r}")
+        as_integer(num, f"parameter {name!r}: num", 1, error=SpecError)
         if lo > hi:
             raise SpecError(f"parameter {name!r}: bad range, min {lo!r} > max {hi!r}")
         grid = np.linspace(lo, hi, num).tolist()
