@@ -241,29 +241,19 @@ def test_leak_where_the_pressure_difference_is_small_is_found():
     assert s["tracking_rms_deg"] <= 0.2
 
 
-def test_bias_too_small_for_the_torque_residual_is_not_a_leak():
-    """Regression (issue 14): a 0.3 MPa bias of leg 3's piston-side sensor at 1.0 s of the issue's
-    scenario leaves the torque residual below its threshold, and the biased reading corrupts the
-    continuity residual as a leak does: it was called a leak after 15 ms and never corrected (1.34
-    deg RMS). The reading's one-sample step at the onset makes it a sensor bias of leg 3, corrected."""
+@pytest.mark.parametrize(("leg", "bias"), [(1, 5e5), (3, 3e5)])
+def test_small_sensor_bias_is_found_from_its_step_before_the_residual_onset(leg, bias):
+    """Small biases of a piston-side sensor at 1.0 s of the issue's scenario. 0.5 MPa (leg 1): its
+    torque residual crosses the threshold some samples after the reading stepped, so the step is
+    searched over the residual's rise time (it was missed and the leg called locked after 7 ms).
+    0.3 MPa (leg 3): the torque residual stays below its threshold and the biased reading corrupts
+    the continuity residual as a leak does (it was called a leak after 15 ms and never corrected,
+    1.34 deg RMS); the reading's one-sample step at the onset makes it a bias. Both: detected as a
+    sensor bias of that leg within 50 ms, corrected, the tracking within 1 deg."""
     traj = FigureEightTrajectory(math.radians(20.0), 4.0, workspace_limit=math.pi / 6)
-    fault = ActuatorFault(3, "sensor_bias", 1.0, bias=3e5)
+    fault = ActuatorFault(leg, "sensor_bias", 1.0, bias=bias)
     res = run_physical(traj, 1.1, payload=5.0, length_noise=1e-4, pressure_noise=1e4, fault=fault, seed=0)
     s = res.summary()
-    assert s["actuator_fault_leg"] == 3 and s["actuator_fault_kind"] == "sensor_bias"
-    assert 0 <= s["actuator_fault_delay_s"] <= 0.05
-    assert math.degrees(float(res.tracking_error[res.times >= 1.0].max())) < 1.0
-
-
-def test_small_sensor_bias_is_found_from_its_step_before_the_residual_onset():
-    """A 0.5 MPa bias of leg 1's piston-side sensor at 1.0 s of the issue's scenario: its torque
-    residual crosses the threshold some samples after the reading stepped, so the step is searched
-    over the residual's rise time (it was missed and the leg called locked after 7 ms). Detected
-    as a sensor bias of that leg within 50 ms and the tracking stays within 1 deg."""
-    traj = FigureEightTrajectory(math.radians(20.0), 4.0, workspace_limit=math.pi / 6)
-    fault = ActuatorFault(1, "sensor_bias", 1.0, bias=5e5)
-    res = run_physical(traj, 1.1, payload=5.0, length_noise=1e-4, pressure_noise=1e4, fault=fault, seed=0)
-    s = res.summary()
-    assert s["actuator_fault_leg"] == 1 and s["actuator_fault_kind"] == "sensor_bias"
+    assert s["actuator_fault_leg"] == leg and s["actuator_fault_kind"] == "sensor_bias"
     assert 0 <= s["actuator_fault_delay_s"] <= 0.05
     assert math.degrees(float(res.tracking_error[res.times >= 1.0].max())) < 1.0
