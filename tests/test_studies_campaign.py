@@ -200,3 +200,12 @@ def test_a_task_that_raises_gives_an_error_row_and_another_campaign_is_refused(t
         run_campaign(parse_spec(other), out, serial=True)
     with pytest.raises(StudyError, match="chunk_size"):
         run_campaign(parse_spec(_spec()), out, serial=True, chunk_size=0)
+    for bad, match in (
+        ({"flush_rows": 0}, "flush_rows must be a positive integer"),
+        ({"flush_rows": "10"}, "flush_rows must be a positive integer"),
+        ({"flush_seconds": "10"}, "flush_seconds must be a real number"),
+        ({"flush_seconds": float("nan")}, "flush_seconds must be finite"),
+        ({"flush_seconds": 0.0}, "flush_seconds must be positive"),
+    ):
+        with pytest.raises(StudyError, match=match):
+            run_campaign(parse_spec(_spec()), out, serial=True, **bad)

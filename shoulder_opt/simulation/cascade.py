@@ -316,6 +316,20 @@ LEAK_MEMORY = 0.1
 
 
 @_jit
+def bias_chamber(steps: np.ndarray, jumps: np.ndarray, bias_step: float) -> int:
+    """The chamber (0 or 1) whose reading stepped as a biased sensor's does, or -1. ``steps`` (2,)
+    [Pa]: the step in each chamber that would explain the two chambers' disagreement
+    (:func:`implied_rates`); ``jumps`` (2,) [Pa]: the readings' changes over the sample. The chamber
+    that jumped more, when its step exceeds ``bias_step`` [Pa], its jump is within 35 % of that
+    step and the other chamber's jump below 35 % of it (a burst hose drops both, a lock steps neither)."""
+    c = 0 if abs(jumps[0]) >= abs(jumps[1]) else 1
+    size = abs(steps[c])
+    if size > bias_step and abs(jumps[c] - steps[c]) < 0.35 * size and abs(jumps[1 - c]) < 0.35 * size:
+        return c
+    return -1
+
+
+@_jit
 def monitor_residuals(
     params: np.ndarray,
     spool: np.ndarray,
@@ -356,9 +370,7 @@ def monitor_residuals(
     the legs whose fitted coefficient exceeds ``fit_coefficient`` [m^3/(s Pa)] and whose explained
     flow exceeds ``fit_flow`` [m^3/s] the one with the largest flow (-1: none). ``bias_seen`` (4, 5)
     takes ``(t, steps, jumps)`` (this sample's two steps and two jumps) of a leg whose one
-    chamber's reading stepped in this sample as a biased sensor's does: the step that explains the
-    chambers' disagreement larger than ``bias_step`` [Pa], that chamber's jump within 35 % of it,
-    the other chamber's jump below 35 %."""
+    chamber's reading stepped in this sample as a biased sensor's does (:func:`bias_chamber`)."""
     implied_rates(params, spool, pressures, previous, lengths, dt, implied, steps)
     worst, short = 0, -math.inf
     for i in range(4):
@@ -374,9 +386,7 @@ def monitor_residuals(
         for c in range(2):
             jumps[i, c] = pressures[i, c] - previous[i, c]
             previous[i, c] = pressures[i, c]
-        c = 0 if abs(jumps[i, 0]) >= abs(jumps[i, 1]) else 1
-        size = abs(steps[i, c])
-        if size > bias_step and abs(jumps[i, c] - steps[i, c]) < 0.35 * size and abs(jumps[i, 1 - c]) < 0.35 * size:
+        if bias_chamber(steps[i], jumps[i], bias_step) >= 0:
             bias_seen[i, 0] = t
             bias_seen[i, 1], bias_seen[i, 2] = steps[i, 0], steps[i, 1]
             bias_seen[i, 3], bias_seen[i, 4] = jumps[i, 0], jumps[i, 1]
@@ -698,6 +708,7 @@ class AllocationCascade:
             )  # fmt: skip
             attitude_command(R.copy(), R, z3, z3, z3, 1.0, 1.0, J, locked, self.dt, np.zeros(3))
         leg_forces(self._params, p, np.zeros(4), np.empty(4))
+        bias_chamber(np.zeros(2), np.zeros(2), 1.0)
         spool_means(self._params, np.zeros(4), np.zeros((4, 2)), self.dt, _SPOOL_SUBSTEPS, np.empty(4))
         e4, e42 = np.zeros(4), np.zeros((4, 2))
         monitor_residuals(
@@ -801,19 +812,12 @@ class AllocationCascade:
             # legs whose row fits the residual and that the plan moved while they did not: a lock
             # of one of them (with near-parallel rows a lock of either stops both: undecided)
             stopped = np.flatnonzero(sus.rows & (planned > g.stuck_motion) & (most < 0.35 * planned))
-            # one chamber's reading stepped: the chamber whose reading jumped by about the step that
-            # explains the two chambers' disagreement, the other's reading did not jump (a burst
-            # hose drops both, a lock steps neither)
-            c = int(np.argmax(np.abs(sus.jumps)))
-            size = abs(float(sus.steps[c]))
-            stepped = (
-                size > g.bias_step
-                and abs(float(sus.jumps[c] - sus.steps[c])) < 0.35 * size
-                and abs(float(sus.jumps[1 - c])) < 0.35 * size
-            )
+            # one chamber's reading stepped as a biased sensor's does (a lock steps neither)
+            stepped = bias_chamber(sus.steps, sus.jumps, g.bias_step) >= 0
             # held as a lock until the evidence tells (`update`) unless the chambers disagreed by a
             # step: a lock steps neither
-            sus.held, sus.biased = size <= g.bias_step, stepped
+            c = int(np.argmax(np.abs(sus.jumps)))
+            sus.held, sus.biased = abs(float(sus.steps[c])) <= g.bias_step, stepped
             if waited >= g.stuck_window - 0.5 * dt:
                 if stepped:
                     candidate = (i, "sensor_bias")

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from shoulder_opt._validation import as_integer
+from shoulder_opt._validation import as_finite_scalar, as_integer
 from shoulder_opt.dynamics import PlatformDynamics, RigidBody
 from shoulder_opt.errors import ShoulderOptError
 from shoulder_opt.geometry import ShoulderGeometry
@@ -364,8 +364,9 @@ def run_campaign(
     for name, value in (("max_tasks", max_tasks), ("chunk_size", chunk_size)):
         if value is not None:
             as_integer(value, name, 1, what="or None", error=StudyError)
-    if not (flush_rows >= 1 and flush_seconds > 0):
-        raise StudyError(f"flush_rows must be >= 1 and flush_seconds > 0, got {flush_rows!r}, {flush_seconds!r}")
+    as_integer(flush_rows, "flush_rows", 1, error=StudyError)
+    if not as_finite_scalar(flush_seconds, "flush_seconds", "s", StudyError) > 0:
+        raise StudyError(f"flush_seconds must be positive [s], got {flush_seconds!r}")
     out = Path(out)
     _save_spec(spec, out)
     done = finished_task_ids(out)

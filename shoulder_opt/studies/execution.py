@@ -40,9 +40,11 @@ START_METHODS = ("fork", "spawn", "forkserver")
 def default_start_method() -> str:
     """``"fork"`` on Linux with Python < 3.12 (the workers inherit the loaded kernels), else ``"spawn"``.
 
-    Forking is safe here because the parent, when the nanny forks, runs no thread that holds a
-    lock the child needs (CPython re-initialises its own; the package starts no thread pools:
-    no parallel numba kernels). Python 3.12 deprecates forking a process with threads (the client's
+    A forked child inherits only the forking thread; a lock another thread of the parent held at
+    that moment stays locked in the child. CPython re-initialises its own locks and the package
+    starts no thread pools (no parallel numba kernels), so campaigns run from a script or the CLI
+    are fine; a process that runs threads of its own (a GUI, a server) should pass
+    ``start_method="spawn"``. Python 3.12 deprecates forking a process with threads (the client's
     event loop is one) and 3.14 no longer forks by default, so from 3.12 on the workers are spawned.
     """
     return "fork" if sys.platform.startswith("linux") and sys.version_info < (3, 12) else "spawn"
