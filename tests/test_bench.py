@@ -173,6 +173,42 @@ def test_quick_run_over_two_backends_writes_a_complete_report(tmp_path):
         assert max(objs) - min(objs) < 1e-4 * (1 + abs(objs[0]))
 
 
+def test_update_replaces_the_rerun_jobs_and_keeps_the_other_rows(tmp_path):
+    pset = _small_set().subset(per_sequence=2, sequences=2)
+    first = run_benchmark(pset, ["osqp", "proxqp"], settings=("default", "mid_accuracy"), isolate=False, progress=False)
+    again = run_benchmark(
+        pset, ["proxqp"], settings=("mid_accuracy",), isolate=False, progress=False, previous=first.records,
+        out_dir=tmp_path,
+    )  # fmt: skip
+    assert len(again.records) == len(first.records)
+    rerun = {("proxqp", "mid_accuracy", m) for m in ("cold", "warm")}
+    kept = [r for r in first.records if (r.solver, r.settings, r.mode) not in rerun]
+    assert all(any(k is r for r in again.records) for k in kept)  # the earlier rows, untouched
+    new = [r for r in again.records if (r.solver, r.settings, r.mode) in rerun]
+    assert len(new) == 2 * len(pset.problems) and not any(n is r for n in new for r in first.records)
+    assert {k[2] for k in again.summary} == {"osqp", "proxqp"}  # the report covers both solvers
+    assert len(read_csv(tmp_path / "unit.csv.gz")) == len(first.records)
+    other = [SolveRecord(**{**vars(first.records[0]), "set": "another"})]
+    with pytest.raises(InputError, match="not of the problem set"):
+        run_benchmark(pset, ["osqp"], settings=("default",), isolate=False, progress=False, previous=other)
+
+
+def test_update_from_the_cli_checks_the_earlier_report(tmp_path, capsys):
+    common = ["bench", "--set", "diffik", "--quick", "--out", str(tmp_path), "--problem-dir", str(tmp_path / "p")]
+    cases = [
+        ([], None, "re-runs the solvers named by --solvers"),
+        (["--solvers", "osqp"], None, "needs the earlier run's diffik_quick.md and diffik_quick.csv.gz"),
+        (["--solvers", "osqp"], "time limit 0.5 s per solve.", "one time limit: diffik_quick.md's is 0.5 s"),
+        (["--solvers", "osqp"], "no limit here", "diffik_quick.md's is not stated"),
+    ]
+    for extra, report, message in cases:
+        if report is not None:
+            (tmp_path / "diffik_quick.md").write_text(f"# t\n\n- date: then\n\n{report}\n")
+            (tmp_path / "diffik_quick.csv.gz").write_bytes(b"")
+        assert main([*common, "--update", *extra]) == 2
+        assert message in capsys.readouterr().err
+
+
 def test_misbehaving_backends_are_recorded_and_the_run_goes_on(tmp_path):
     pset = _small_set()
     extra = {"raiser": "bench_fakes:raiser", "hanger": "bench_fakes:hanger", "crasher": "bench_fakes:crasher"}

@@ -31,6 +31,22 @@ class BenchmarkResult:
     files: list[Path]
 
 
+def _kept_records(
+    pset: ProblemSet, previous: Sequence[SolveRecord], jobs: set[tuple[str, str, str]]
+) -> list[SolveRecord]:
+    """The records of ``previous`` that no job of ``jobs`` (solver, settings, mode) replaces."""
+    names = {p.name for p in pset.problems}
+    for rec in previous:
+        if not isinstance(rec, SolveRecord):
+            raise InputError(f"previous records must be SolveRecord values, got {type(rec).__name__}")
+        if rec.set != pset.name or rec.problem not in names:
+            raise InputError(
+                f"a previous record of set {rec.set!r}, problem {rec.problem!r} is not of the problem set "
+                f"{pset.name!r} run now (regenerated or another set?): run the whole set instead"
+            )
+    return [r for r in previous if (r.solver, r.settings, r.mode) not in jobs]
+
+
 def run_benchmark(
     pset: ProblemSet,
     solvers: Sequence[str],
@@ -46,6 +62,7 @@ def run_benchmark(
     deadline_margin: float = 5.0,
     startup_allowance: float = 30.0,
     report_name: str | None = None,
+    previous: Sequence[SolveRecord] = (),
 ) -> BenchmarkResult:
     """Solve every problem of ``pset`` with every solver, settings and mode, one solve at a time.
 
@@ -59,6 +76,10 @@ def run_benchmark(
         report_name: file stem of the report (default the set's name).
         isolate: run each job in a worker process (default); False runs inline (no hang protection).
         deadline_margin, startup_allowance: see :func:`~shoulder_opt.bench.runner.run_job_isolated`.
+        previous: records of an earlier run of the same set (``shoulder-opt bench --update``, as
+            qpbenchmark updates its results file): the records of every (solver, settings, mode)
+            run now are replaced by the new ones, the others are kept, and the summary, report and
+            CSV cover both. Their set must be ``pset`` (same name, problems among its problems).
     """
     unknown = [s for s in settings if s not in SETTINGS]
     if unknown:
@@ -68,8 +89,8 @@ def run_benchmark(
         raise InputError(f"unknown modes {bad_modes}; expected some of {list(MODES)}")
     if not pset.problems:
         raise InputError(f"problem set {pset.name!r} is empty")
-    records: list[SolveRecord] = []
     jobs = [(s, st, m) for s in solvers for st in settings for m in modes]
+    records = _kept_records(pset, previous, set(jobs))
     bar = None
     if progress:
         bar = tqdm(

@@ -12,13 +12,15 @@ write ``<name>_quick.*`` files.
 from __future__ import annotations
 
 import argparse
+import re
 import time
 from pathlib import Path
 from typing import Any
 
 from shoulder_opt.bench import SETTINGS, run_benchmark
 from shoulder_opt.bench.env import default_out_dir, default_problem_dir, header
-from shoulder_opt.bench.report import headline
+from shoulder_opt.bench.report import headline, read_csv
+from shoulder_opt.bench.runner import SolveRecord
 from shoulder_opt.bench.sets import get_problem_set
 from shoulder_opt.bench.speed import SPEED_SETS
 from shoulder_opt.cli import arguments
@@ -83,6 +85,12 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--regenerate", action="store_true", help="QP sets: generate the problem sets again even when saved ones exist"
     )
+    p.add_argument(
+        "--update",
+        action="store_true",
+        help="QP sets: re-run only --solvers (and --settings) and merge them into the set's report and "
+        "every-solve CSV already in --out (the other solvers' rows are kept; same time limit)",
+    )
     p.add_argument("--no-progress", action="store_true", help="QP sets: no progress bar")
     p.set_defaults(func=run)
 
@@ -113,6 +121,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_qp_set(name: str, args: argparse.Namespace, out: Path, problem_dir: Path) -> None:
+    if args.update and not args.solvers:
+        raise InputError("--update re-runs the solvers named by --solvers: name them")
     installed = available_solvers()
     solvers = args.solvers or installed
     unknown = [s for s in solvers if s not in installed]
@@ -121,6 +131,14 @@ def _run_qp_set(name: str, args: argparse.Namespace, out: Path, problem_dir: Pat
     pset, set_dir = get_problem_set(name, quick=args.quick, directory=problem_dir, regenerate=args.regenerate)
     settings = args.settings or list(QUICK_SETTINGS if args.quick else QP_SETTINGS)
     modes = ("cold",) if name == "maros" else ("cold", "warm")
+    lines, previous = header(), []
+    if args.update:
+        earlier, previous = _earlier_run(out, pset.name, args.time_limit)
+        lines += [
+            f"- updated (`bench --update`): {', '.join(solvers)} at {', '.join(settings)} re-run at this date; "
+            "every other row is from the earlier report:",
+            *("  " + line for line in earlier),
+        ]
     res = run_benchmark(
         pset,
         solvers,
@@ -128,11 +146,34 @@ def _run_qp_set(name: str, args: argparse.Namespace, out: Path, problem_dir: Pat
         modes=modes,
         time_limit=args.time_limit,
         out_dir=out,
-        header_lines=header(),
+        header_lines=lines,
         progress=not args.no_progress,
         set_dir=set_dir,
         report_name=pset.name,
+        previous=previous,
     )  # "<set>_quick" for quick runs
     for line in headline(res.summary):
         print(line)
     print("wrote " + ", ".join(str(p) for p in res.files))
+
+
+def _earlier_run(out: Path, stem: str, time_limit: float) -> tuple[list[str], list[SolveRecord]]:
+    """The header lines and the records of the report ``<stem>.md`` / ``<stem>.csv.gz`` in ``out``
+    (``--update``); its time limit must be ``time_limit`` [s] (the runtimes charged to failures)."""
+    md, csv_path = out / f"{stem}.md", out / f"{stem}.csv.gz"
+    if not (md.is_file() and csv_path.is_file()):
+        raise InputError(f"--update needs the earlier run's {md.name} and {csv_path.name} in {out}: run the whole set")
+    text = md.read_text()
+    found = re.search(r"time limit ([0-9.eE+-]+) s per solve", text)
+    if found is None or float(found.group(1)) != time_limit:
+        earlier = "not stated" if found is None else f"{found.group(1)} s"
+        raise InputError(
+            f"--update merges runs with one time limit: {md.name}'s is {earlier}, this run's {time_limit:g} s"
+        )
+    head: list[str] = []  # the list under the title: date, machine, versions (and earlier updates)
+    for line in text.splitlines()[1:]:
+        if line.startswith(("- ", "  ")):
+            head.append(line)
+        elif line.strip():
+            break
+    return head, read_csv(csv_path)
