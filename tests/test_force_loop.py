@@ -7,13 +7,8 @@ import math
 import numpy as np
 
 from shoulder_opt.hydraulics import HydraulicLeg, advance_legs, chamber_volumes
-from shoulder_opt.simulation.cascade import (
-    LEAK_FIT_GAIN,
-    force_commands,
-    implied_rates,
-    monitor_residuals,
-    spool_for_force_rate,
-)
+from shoulder_opt.simulation.fault_monitor import LEAK_FIT_GAIN, implied_rates, monitor_residuals
+from shoulder_opt.simulation.force_control import force_commands, spool_for_force_rate
 
 LEG = HydraulicLeg()
 PARAMS = LEG.parameter_table()

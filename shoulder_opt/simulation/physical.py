@@ -23,9 +23,11 @@ from shoulder_opt.errors import ControlError, InputError
 from shoulder_opt.hydraulics import HydraulicLeg
 from shoulder_opt.kinematics import HydraulicShoulder, legs
 from shoulder_opt.mpc import TrackingMPC, TrackingProblem
-from shoulder_opt.simulation.cascade import AllocationCascade, CascadeGains, IndependentServos, ServoGains
+from shoulder_opt.simulation.cascade import AllocationCascade
+from shoulder_opt.simulation.gains import CascadeGains, ServoGains
 from shoulder_opt.simulation.mujoco_model import MujocoOptions, MujocoShoulder, mount_gravity
 from shoulder_opt.simulation.physical_plant import ActuatorFault, PhysicalPlant
+from shoulder_opt.simulation.servos import IndependentServos
 from shoulder_opt.trajectories import Trajectory
 
 __all__ = ["LEG_CONTROLS", "PhysicalResult", "payload_body", "run_physical"]
