@@ -68,6 +68,23 @@ def test_high_accuracy_success_rate_matches_qpbenchmark(solver):
     assert abs(100 * found / len(REFS) - QPBENCHMARK_RATE[solver]) <= tolerance + 1e-9, found
 
 
+@pytest.mark.parametrize("solver", ["proxqp", "proxqp_sparse"])
+@pytest.mark.parametrize("name", ["QSHARE2B", "QSCAGR7"])
+def test_proxqp_chunks_keep_proxsuites_answer(name, solver):
+    """The layer runs ProxQP in chunks (its time limit, docs/qp.md); with 10 inner steps allowed
+    per outer iteration ProxSuite ended these "solved" with duals of the wrong sign (1.8e2 off on
+    QSHARE2B) and the contract reported solved_inaccurate. One uncut ProxSuite call solves both
+    at the layer's default contract; the chunked handle must give the same (the reference
+    objective, the contract checked here again)."""
+    _need_set()
+    prob, r = load_maros_meszaros(MM_DIR / f"{name}.mat")
+    sol = solve(prob, solver, time_limit=10.0)
+    assert sol.status is QPStatus.SOLVED, (sol.status, sol.dual_residual)
+    assert contract_met(prob, sol, 1e-6, 1e-6)
+    ref = REFS[name]["objective"]
+    assert abs(sol.objective + r - ref) <= 1e-4 * max(1.0, abs(ref)), (sol.objective + r, ref)
+
+
 @pytest.mark.parametrize("name", ["HS21", "QAFIRO", "DUALC1"])
 def test_split_loader_matches_unsplit_and_reference(name):
     """qpbenchmark's split (last n rows = bounds, u - l < 1e-10 = equalities) describes the same

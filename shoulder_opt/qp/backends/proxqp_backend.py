@@ -17,9 +17,10 @@ solve (an entry of ``q`` of 1e200, a QP at the edge of feasibility) every outer 
 all ``max_iter_in`` = 1500 inner steps, 15 million with the defaults, minutes to hours
 (docs/robustness.md). So the layer runs a solve in chunks: ProxSuite's ``max_iter`` and
 ``max_iter_in`` are set per chunk so that the chunk's worst case (``max_iter x max_iter_in`` inner
-steps at the cost per step measured on this handle) fits in :data:`SAFETY` of the time left, and
-the next chunk continues from the previous one's iterate and proximal parameters
-(``WARM_START_WITH_PREVIOUS_RESULT``). A solve that needs one chunk, every warm-started MPC solve,
+steps at the cost per step measured on this handle, estimated at set-up before its first solve:
+:func:`first_step_cost`) fits in :data:`SAFETY` of the time left, with at least :data:`INNER_MIN`
+inner steps per outer iteration, and the next chunk continues from the previous one's iterate and
+proximal parameters (``WARM_START_WITH_PREVIOUS_RESULT``). A solve that needs one chunk, every warm-started MPC solve,
 is one ProxSuite call as before; the caller's ``max_iter`` (outer iterations) and ``max_iter_in``
 bound the whole solve and every chunk.
 
@@ -74,8 +75,10 @@ SAFETY = 0.5
 #: further chunk at most GROWTH x the previous one
 MAX_FIRST_CHUNK = 20_000
 GROWTH = 8
-#: least inner steps per outer iteration a chunk allows (warm-started solves need a few)
-INNER_MIN = 10
+#: least inner steps per outer iteration a chunk allows: ProxQP's outer loop needs its inner
+#: problems solved (with 10, some Maros-Meszaros problems, e.g. QSHARE2B, ended "solved" by
+#: ProxSuite with duals of the wrong sign, 1.8e2 off: the contract reported solved_inaccurate)
+INNER_MIN = 30
 
 
 _DEFAULTS = proxqp.dense.QP(1, 0, 0).settings
@@ -103,6 +106,15 @@ def step_cost(elapsed: float, steps: int) -> float:
     """Cost [s] of one inner step: ``elapsed`` [s] of a ProxSuite solve over its ``steps`` inner
     steps (``info.iter``), at least 1 ns. Set-up done inside the solve counts: an upper estimate."""
     return max(elapsed / max(steps, 1), 1e-9)
+
+
+def first_step_cost(problem: QuadraticProgram, sparse: bool, setup_time: float) -> float:
+    """Cost [s] of one inner step on a handle's first solve, before any is measured: the smaller of
+    the handle's set-up time (high for small problems, whose set-up is mostly Python) and the
+    per-step cost of :func:`probe_outer_iteration` (high too: its time includes a factorisation),
+    at least 1 ns. Both are upper estimates; the probe runs once per structure and process."""
+    probe = probe_outer_iteration(problem, sparse=sparse) / INNER_STEPS
+    return max(min(setup_time, probe), 1e-9)
 
 
 def probe_outer_iteration(
@@ -246,6 +258,7 @@ class _ProxQPBase(ParametricSolver):
     """Shared solve / warm start logic; subclasses build ``self._qp``."""
 
     _box_in_z = False  # dense: box duals appended to z; sparse: box rows stacked into C
+    _sparse = False  # ProxSuite's sparse backend (the probe of first_step_cost uses the same)
     #: ProxSuite handle, built by the subclass's ``_setup``
     _qp: proxqp.dense.QP | proxqp.sparse.QP
     #: setup time [s] not yet reported, handed to the next solution
@@ -265,8 +278,8 @@ class _ProxQPBase(ParametricSolver):
         self._time_limit = float(self.settings.get("time_limit", DEFAULT_TIME_LIMIT))
         self._max_iter, self._max_iter_in = int(st.max_iter), int(st.max_iter_in)
         self._chunk = (self._max_iter, self._max_iter_in)  # what ProxSuite's settings hold
-        #: measured time of one inner step [s] (last chunk); None before the first solve
-        self._step_cost: float | None = None
+        #: time of one inner step [s]: measured on the last chunk; estimated at set-up before that
+        self._step_cost = 1e-9
         self._first = True
         self._ws: tuple | None = None
 
@@ -277,6 +290,13 @@ class _ProxQPBase(ParametricSolver):
         res = self._qp.results
         self._rx, self._ry, self._rz, self._rinfo = res.x, res.y, res.z, res.info
 
+    def _estimate_step_cost(self, t0: float) -> None:
+        """End of the set-up begun at ``t0`` [s]: the first solve's inner-step cost estimate
+        (:func:`first_step_cost`, probed here rather than inside a control step) and the set-up
+        time it reports."""
+        self._step_cost = first_step_cost(self._snapshot()(), self._sparse, _clock() - t0)
+        self._pending_setup = _clock() - t0
+
     def _solve(self) -> QPSolution:
         setup_time, self._pending_setup = self._pending_setup, 0.0
         snap = self._snap or self._snapshot()
@@ -284,8 +304,8 @@ class _ProxQPBase(ParametricSolver):
         t0 = now = _clock()
         deadline = t0 + self._time_limit
         ws, self._ws = self._ws, None
-        # cost of an inner step: measured on the last chunk; before the first solve, the set-up time
-        cost = self._step_cost if self._step_cost is not None else max(setup_time, 1e-6)
+        # cost of an inner step: measured on the last chunk (estimated high at set-up before the first)
+        cost = self._step_cost
         budget = min(MAX_FIRST_CHUNK, int(SAFETY * self._time_limit / cost))
         outer = inner = 0
         status = QPStatus.ERROR
@@ -389,7 +409,7 @@ class ProxQPDenseSolver(_ProxQPBase):
             args.update(l_box=v["lb"], u_box=v["ub"])
         self._qp.init(**args)
         self._bind_results()
-        self._pending_setup = time.perf_counter() - t0
+        self._estimate_step_cost(t0)
 
     def _apply(self, vec: dict[str, np.ndarray], mat: dict[str, np.ndarray]) -> None:
         kw: dict[str, Any] = {}
@@ -423,6 +443,7 @@ class ProxQPSparseSolver(_ProxQPBase):
     """Persistent ProxQP sparse handle (box bounds stacked as identity rows of C)."""
 
     solver = "proxqp_sparse"
+    _sparse = True
 
     def _setup(self) -> None:
         t0 = time.perf_counter()
@@ -452,7 +473,7 @@ class ProxQPSparseSolver(_ProxQPBase):
             self._up if self._m else None,
         )
         self._bind_results()
-        self._pending_setup = time.perf_counter() - t0
+        self._estimate_step_cost(t0)
 
     def _apply(self, vec: dict[str, np.ndarray], mat: dict[str, np.ndarray]) -> None:
         kw: dict[str, Any] = {}
