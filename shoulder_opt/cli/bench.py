@@ -131,7 +131,8 @@ def _run_qp_set(name: str, args: argparse.Namespace, out: Path, problem_dir: Pat
     pset, set_dir = get_problem_set(name, quick=args.quick, directory=problem_dir, regenerate=args.regenerate)
     settings = args.settings or list(QUICK_SETTINGS if args.quick else QP_SETTINGS)
     modes = ("cold",) if name == "maros" else ("cold", "warm")
-    lines, previous = header(), []
+    lines = header()
+    previous: list[SolveRecord] = []
     if args.update:
         earlier, previous = _earlier_run(out, pset.name, args.time_limit)
         lines += [

@@ -29,14 +29,7 @@ import qpsolvers
 import scipy.sparse as sp
 
 from shoulder_opt.errors import SolverError
-from shoulder_opt.qp.backends.base import (
-    DEFAULT_TIME_LIMIT,
-    POLISH_BELOW,
-    Backend,
-    check_highs,
-    guess_status,
-    silenced_stdout,
-)
+from shoulder_opt.qp.backends import base
 from shoulder_opt.qp.backends.proxqp_backend import DEFAULT_MAX_ITER, probe_outer_iteration, solve_in_runs
 from shoulder_opt.qp.contract import EPS_ABS, EPS_REL, Accuracy
 from shoulder_opt.qp.parametric import ParametricSolver, RebuildSolver
@@ -57,7 +50,7 @@ def _translate(inner: str) -> Callable[[dict[str, Any]], dict[str, Any]]:
         out: dict[str, Any] = {}
         if inner == "osqp":
             out.update(eps_abs=min(a, ga), eps_rel=min(r, gr), check_dualgap=True)
-            if out["eps_abs"] < POLISH_BELOW:
+            if out["eps_abs"] < base.POLISH_BELOW:
                 out["polishing"] = True
         elif inner in ("proxqp", "piqp"):
             out.update(eps_abs=a, eps_rel=r, check_duality_gap=True, eps_duality_gap_abs=ga, eps_duality_gap_rel=gr)
@@ -122,7 +115,7 @@ def _failure_status(inner: str, extras: dict[str, Any], caught: list) -> QPStatu
     if text is None and extras:
         text = extras.get("status")
     if text is not None:
-        return guess_status(str(text))
+        return base.guess_status(str(text))
     if inner == "quadprog" and not caught:
         return QPStatus.PRIMAL_INFEASIBLE
     return QPStatus.ERROR
@@ -194,7 +187,7 @@ def solve_once(prob: QuadraticProgram, settings: dict[str, Any], initvals: np.nd
         # qpsolvers can pass output_flag: silence fd 1 around a quiet HiGHS call
         # (and OSQP 1.1 prints a polishing note whatever verbose says)
         noisy = inner == "highs" or (inner == "osqp" and settings.get("polishing"))
-        quiet = silenced_stdout() if noisy and not verbose else contextlib.nullcontext()
+        quiet = base.silenced_stdout() if noisy and not verbose else contextlib.nullcontext()
         with warnings.catch_warnings(record=True) as caught, quiet:
             warnings.simplefilter("always")
             sol = qpsolvers.solve_problem(
@@ -236,7 +229,7 @@ class ProxQPRuns:
         """:func:`solve_once`'s answer; status ``time_limit`` when the limit, not ProxQP, ended it."""
         t0 = time.perf_counter()
         sets = dict(settings)
-        time_limit = float(sets.pop("time_limit", DEFAULT_TIME_LIMIT))
+        time_limit = float(sets.pop("time_limit", base.DEFAULT_TIME_LIMIT))
         max_iter = int(sets.pop("max_iter", DEFAULT_MAX_ITER))
         probe = 0.0
         if self.outer_time is None:
@@ -284,7 +277,7 @@ def check_settings(inner: str, name: str, settings: dict[str, Any]) -> None:
         )
 
 
-def _backend(inner: str) -> Backend:
+def _backend(inner: str) -> base.Backend:
     def make(problem: QuadraticProgram, settings: dict[str, Any], name: str, accuracy: Accuracy) -> ParametricSolver:
         if inner == "proxqp":  # time_limit: the handle's (ProxQPRuns), not a ProxSuite keyword
             check_settings(inner, name, {k: v for k, v in settings.items() if k != "time_limit"})
@@ -295,10 +288,10 @@ def _backend(inner: str) -> Backend:
             return solve_once(prob, sets, x0, inner)
 
         return RebuildSolver(
-            problem, settings, name, one_shot, accuracy, post=check_highs if inner == "highs" else None
+            problem, settings, name, one_shot, accuracy, post=base.check_highs if inner == "highs" else None
         )
 
-    return Backend(
+    return base.Backend(
         make=make,
         translate=_translate(inner),
         supported=_LIMITS.get(inner, ()),
