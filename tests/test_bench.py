@@ -209,6 +209,27 @@ def test_update_from_the_cli_checks_the_earlier_report(tmp_path, capsys):
         assert message in capsys.readouterr().err
 
 
+def test_repeated_updates_of_the_same_rows_do_not_nest(tmp_path, capsys):
+    common = ["bench", "--set", "diffik", "--quick", "--settings", "default", "--no-progress"]
+    common += ["--out", str(tmp_path), "--problem-dir", str(tmp_path / "p")]
+    md = tmp_path / "diffik_quick.md"
+
+    def run(*solvers, update=True):
+        assert main([*common, *(["--update"] if update else []), "--solvers", *solvers]) == 0
+        capsys.readouterr()
+        text = md.read_text()
+        head = text[: text.index("\n\n", text.index("- date"))].splitlines()
+        return [line.strip() for line in head if "- date: " in line], [line for line in head if "- updated" in line]
+
+    (first,), _ = run("osqp", "proxqp", update=False)
+    dates, updates = run("osqp")
+    assert dates[1:] == [first] and len(updates) == 1 and "): osqp at default re-run" in updates[0]
+    dates, updates = run("proxqp")  # osqp's re-run rows stay: its header stays, one level down
+    assert dates[2:] == [first] and len(updates) == 2 and "): osqp at" in updates[1]
+    dates, updates = run("osqp", "proxqp")  # every earlier update superseded: back to the first run
+    assert dates[1:] == [first] and len(updates) == 1 and "): osqp, proxqp at default re-run" in updates[0]
+
+
 def test_misbehaving_backends_are_recorded_and_the_run_goes_on(tmp_path):
     pset = _small_set()
     extra = {"raiser": "bench_fakes:raiser", "hanger": "bench_fakes:hanger", "crasher": "bench_fakes:crasher"}

@@ -134,7 +134,7 @@ def _run_qp_set(name: str, args: argparse.Namespace, out: Path, problem_dir: Pat
     lines = header()
     previous: list[SolveRecord] = []
     if args.update:
-        earlier, previous = _earlier_run(out, pset.name, args.time_limit)
+        earlier, previous = _earlier_run(out, pset.name, args.time_limit, solvers, settings)
         lines += [
             f"- updated (`bench --update`): {', '.join(solvers)} at {', '.join(settings)} re-run at this date; "
             "every other row is from the earlier report:",
@@ -158,9 +158,18 @@ def _run_qp_set(name: str, args: argparse.Namespace, out: Path, problem_dir: Pat
     print("wrote " + ", ".join(str(p) for p in res.files))
 
 
-def _earlier_run(out: Path, stem: str, time_limit: float) -> tuple[list[str], list[SolveRecord]]:
+_UPDATED = re.compile(r"- updated \(`bench --update`\): (.+) at (.+) re-run at this date; ")
+
+
+def _earlier_run(
+    out: Path, stem: str, time_limit: float, solvers: list[str], settings: list[str]
+) -> tuple[list[str], list[SolveRecord]]:
     """The header lines and the records of the report ``<stem>.md`` / ``<stem>.csv.gz`` in ``out``
-    (``--update``); its time limit must be ``time_limit`` [s] (the runtimes charged to failures)."""
+    (``--update``); its time limit must be ``time_limit`` [s] (the runtimes charged to failures).
+
+    When the earlier report was itself an update whose solvers and settings are all among
+    ``solvers`` and ``settings``, none of its own rows survives this run: its header gives way to the
+    one it kept (so repeated updates of the same rows do not nest)."""
     md, csv_path = out / f"{stem}.md", out / f"{stem}.csv.gz"
     if not (md.is_file() and csv_path.is_file()):
         raise InputError(f"--update needs the earlier run's {md.name} and {csv_path.name} in {out}: run the whole set")
@@ -177,4 +186,9 @@ def _earlier_run(out: Path, stem: str, time_limit: float) -> tuple[list[str], li
             head.append(line)
         elif line.strip():
             break
+    while len(head) > 3 and (match := _UPDATED.match(head[3])) is not None:
+        rerun, at = match.group(1).split(", "), match.group(2).split(", ")
+        if not (set(rerun) <= set(solvers) and set(at) <= set(settings)):
+            break
+        head = [line[2:] for line in head[4:] if line.startswith("  ")]
     return head, read_csv(csv_path)
