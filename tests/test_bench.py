@@ -209,6 +209,28 @@ def test_update_from_the_cli_checks_the_earlier_report(tmp_path, capsys):
         assert message in capsys.readouterr().err
 
 
+def test_qp_set_options_on_speed_sets_are_refused_before_anything_runs(tmp_path, capsys, monkeypatch):
+    ran = []
+    monkeypatch.setitem(SPEED_SETS, "kinematics", lambda out_dir, quick: ran.append(out_dir))
+    cases = [
+        (["--set", "kinematics", "--update", "--solvers", "osqp"], "kinematics is a speed benchmark: run it whole"),
+        (
+            ["--set", "diffik", "--set", "fk", "--set", "kinematics", "--update", "--solvers", "osqp"],
+            "fk, kinematics are speed",
+        ),
+        (["--set", "all", "--update", "--solvers", "osqp"], "--update merges re-run solvers into a QP set's report"),
+        (
+            ["--set", "kinematics", "--solvers", "osqp"],
+            "--solvers applies to the QP sets (allocation, mpc, diffik, maros); kinematics takes",
+        ),
+        (["--set", "kinematics", "--set", "fk", "--solvers", "osqp", "--settings", "default"], "drop them"),
+    ]
+    for extra, message in cases:
+        assert main(["bench", *extra, "--quick", "--out", str(tmp_path)]) == 2
+        assert message in capsys.readouterr().err
+    assert ran == [] and not any(tmp_path.iterdir())
+
+
 def test_repeated_updates_of_the_same_rows_do_not_nest(tmp_path, capsys):
     common = ["bench", "--set", "diffik", "--quick", "--settings", "default", "--no-progress"]
     common += ["--out", str(tmp_path), "--problem-dir", str(tmp_path / "p")]

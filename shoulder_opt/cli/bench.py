@@ -101,6 +101,21 @@ def run(args: argparse.Namespace) -> int:
         sets = list(ALL_SETS)
     if not args.time_limit > 0:
         raise InputError(f"--time-limit must be > 0 [s], got {args.time_limit}")
+    speed = [name for name in sets if name not in QP_SETS]
+    if args.update and speed:
+        raise InputError(
+            f"--update merges re-run solvers into a QP set's report ({', '.join(QP_SETS)}); "
+            f"{', '.join(speed)} {'is a speed benchmark' if len(speed) == 1 else 'are speed benchmarks'}: run it whole"
+        )
+    if args.update and not args.solvers:
+        raise InputError("--update re-runs the solvers named by --solvers: name them")
+    qp_only = [flag for flag, given in (("--solvers", args.solvers), ("--settings", args.settings)) if given]
+    if qp_only and not any(name in QP_SETS for name in sets):
+        many = len(qp_only) > 1
+        raise InputError(
+            f"{' and '.join(qp_only)} {'apply' if many else 'applies'} to the QP sets ({', '.join(QP_SETS)}); "
+            f"{', '.join(sets)} {'take' if len(sets) > 1 else 'takes'} none: drop {'them' if many else 'it'}"
+        )
     out = Path(args.out) if args.out else default_out_dir()
     problem_dir = Path(args.problem_dir) if args.problem_dir else default_problem_dir()
     t_all = time.perf_counter()
@@ -121,8 +136,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_qp_set(name: str, args: argparse.Namespace, out: Path, problem_dir: Path) -> None:
-    if args.update and not args.solvers:
-        raise InputError("--update re-runs the solvers named by --solvers: name them")
     installed = available_solvers()
     solvers = args.solvers or installed
     unknown = [s for s in solvers if s not in installed]
