@@ -95,3 +95,29 @@ def test_track_fail_leg_four_locks_the_last_leg(monkeypatch, capsys):
     moved = np.abs(res.lengths[after] - res.lengths[after][0]).max(axis=0)
     assert int(np.argmin(moved)) == 3
     assert moved[3] < 0.05 * moved[:3].max()
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--payload", "7"], "--payload is an option of --plant mujoco, not of --plant kinematic"),
+        (["--actuator-fault", "stuck", "--fault-leg", "2"], "--actuator-fault, --fault-leg are options of"),
+        (["--plant", "mujoco", "--fail-leg", "2"], "--fail-leg is an option of the kinematic plant"),
+        (["--plant", "mujoco", "--controller", "nmpc", "--estimator", "filter"], "--controller, --estimator are"),
+        (["--plant", "mujoco", "--sensor-fault", "bias"], "--sensor-fault is an option of the kinematic plant"),
+        (["--plant", "mujoco", "--max-iter", "50"], "--max-iter is an option of the kinematic plant"),
+        (["--fail-mode", "stuck"], "--fail-mode is used only with --fail-leg"),
+        (["--fail-time", "2"], "--fail-time is used only with --fail-leg (--plant kinematic)"),
+        (["--plant", "mujoco", "--fail-time", "2"], "--fail-time is used only with --actuator-fault (--plant mujoco)"),
+        (["--sensor-fault-size", "0.01"], "--sensor-fault-size is used only with --sensor-fault"),
+        (["--plant", "mujoco", "--fault-leg", "2"], "--fault-leg is used only with --actuator-fault"),
+    ],
+)
+def test_track_refuses_options_it_would_ignore(argv, message, monkeypatch, capsys):
+    def never(*args, **kwargs):
+        raise AssertionError("no run may start")
+
+    monkeypatch.setattr(track, "ClosedLoopSimulation", never)
+    monkeypatch.setattr(track.physical, "run_physical", never)
+    assert main(["track", "--duration", "0.6", *argv]) == 2
+    assert message in capsys.readouterr().err

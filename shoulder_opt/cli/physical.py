@@ -93,7 +93,10 @@ def run(args: argparse.Namespace, trajectory: Any) -> int:
             value = f"{value + 1} (of 1..4)"
         print(f"  {key:24s} {value}")
     if args.json:
-        Path(args.json).write_text(json.dumps(s, indent=2) + "\n")
+        try:
+            Path(args.json).write_text(json.dumps(s, indent=2) + "\n")
+        except OSError as exc:
+            raise ControlError(f"--json: cannot write {args.json}: {exc.strerror}") from exc
         print(f"summary: {args.json}")
     if args.out:
         paths = plot_physical(res, Path(args.out))

@@ -84,7 +84,57 @@ def register(subparsers: Any) -> None:
     )
     add_estimator_options(p)
     physical.add_arguments(p)
-    p.set_defaults(func=run)
+    dests = {*KINEMATIC_ONLY, *MUJOCO_ONLY, *NEEDS}
+    p.set_defaults(func=run, option_defaults={dest: p.get_default(dest) for dest in dests})
+
+
+#: options of the kinematic plant alone (dest -> flag): refused with ``--plant mujoco``
+KINEMATIC_ONLY = {
+    "controller": "--controller", "fallback_solver": "--fallback-solver", "max_iter": "--max-iter",
+    "leg_rate_limit": "--leg-rate-limit", "fail_leg": "--fail-leg", "fail_mode": "--fail-mode",
+    "estimator": "--estimator", "sensor_fault": "--sensor-fault", "sensor_fault_leg": "--sensor-fault-leg",
+    "sensor_fault_size": "--sensor-fault-size", "sensor_fault_time": "--sensor-fault-time",
+}  # fmt: skip
+#: options of the MuJoCo plant alone (dest -> flag): refused with the kinematic plant
+MUJOCO_ONLY = {
+    "payload": "--payload", "payload_height": "--payload-height", "mount": "--mount",
+    "leg_control": "--leg-control", "pressure_noise": "--pressure-noise", "actuator_fault": "--actuator-fault",
+    "fault_leg": "--fault-leg",
+}  # fmt: skip
+#: options that mean something only beside another one: dest -> (flag, the dests of which one is needed)
+NEEDS = {
+    "fail_mode": ("--fail-mode", ("fail_leg",)),
+    "fail_time": ("--fail-time", ("fail_leg", "actuator_fault")),
+    "sensor_fault_leg": ("--sensor-fault-leg", ("sensor_fault",)),
+    "sensor_fault_size": ("--sensor-fault-size", ("sensor_fault",)),
+    "sensor_fault_time": ("--sensor-fault-time", ("sensor_fault",)),
+    "fault_leg": ("--fault-leg", ("actuator_fault",)),
+}
+_FLAGS = {**KINEMATIC_ONLY, **MUJOCO_ONLY, "fail_leg": "--fail-leg", "actuator_fault": "--actuator-fault"}
+
+
+def check_options(args: argparse.Namespace) -> None:
+    """ControlError for an option given (set to other than its default) where it would be ignored:
+    an option of the other plant, or one that needs another option that is not given."""
+    defaults: dict[str, Any] = getattr(args, "option_defaults", {})
+
+    def given(dest: str) -> bool:
+        return dest in defaults and getattr(args, dest) != defaults[dest]
+
+    mujoco = args.plant == "mujoco"
+    other = KINEMATIC_ONLY if mujoco else MUJOCO_ONLY
+    wrong = [flag for dest, flag in other.items() if given(dest)]
+    if wrong:
+        plant = "the kinematic plant (--plant kinematic)" if mujoco else "--plant mujoco"
+        raise ControlError(
+            f"{', '.join(wrong)} {'are options' if len(wrong) > 1 else 'is an option'} of {plant}, "
+            f"not of --plant {args.plant}: drop {'them' if len(wrong) > 1 else 'it'} or change --plant"
+        )
+    for dest, (flag, needed) in NEEDS.items():
+        usable = [d for d in needed if d not in other]  # the ones of this plant
+        if given(dest) and not any(getattr(args, d) is not None for d in usable):
+            names = " or ".join(_FLAGS[d] for d in usable)
+            raise ControlError(f"{flag} is used only with {names} (--plant {args.plant}): give it or drop {flag}")
 
 
 def add_estimator_options(p: argparse.ArgumentParser) -> None:
@@ -156,8 +206,9 @@ def make_trajectory(name: str, amplitude_deg: float, period: float, allow_outsid
 
 def run(args: argparse.Namespace) -> int:
     robot = HydraulicShoulder()
+    check_options(args)
     traj = make_trajectory(args.trajectory, args.amplitude, args.period, args.allow_outside)
-    if getattr(args, "plant", "kinematic") == "mujoco":
+    if args.plant == "mujoco":
         return physical.run(args, traj)
     problem = TrackingProblem(horizon=args.horizon, dt=args.dt, leg_rate_limit=args.leg_rate_limit)
     ctl: TrackingMPC | NonlinearMPC
