@@ -100,12 +100,12 @@ def test_track_fail_leg_four_locks_the_last_leg(monkeypatch, capsys):
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["--payload", "7"], "--payload is an option of --plant mujoco, not of --plant kinematic"),
-        (["--actuator-fault", "stuck", "--fault-leg", "2"], "--actuator-fault, --fault-leg are options of"),
-        (["--plant", "mujoco", "--fail-leg", "2"], "--fail-leg is an option of the kinematic plant"),
-        (["--plant", "mujoco", "--controller", "nmpc", "--estimator", "filter"], "--controller, --estimator are"),
-        (["--plant", "mujoco", "--sensor-fault", "bias"], "--sensor-fault is an option of the kinematic plant"),
-        (["--plant", "mujoco", "--max-iter", "50"], "--max-iter is an option of the kinematic plant"),
+        (["--payload", "7"], "--payload: used only by --plant mujoco, not by --plant kinematic"),
+        (["--actuator-fault", "stuck", "--fault-leg", "2"], "--actuator-fault, --fault-leg: used only by"),
+        (["--plant", "mujoco", "--fail-leg", "2"], "--fail-leg: used only by the kinematic plant"),
+        (["--plant", "mujoco", "--controller", "nmpc", "--estimator", "filter"], "--controller, --estimator: used"),
+        (["--plant", "mujoco", "--sensor-fault", "bias"], "--sensor-fault: used only by the kinematic plant"),
+        (["--plant", "mujoco", "--max-iter", "50"], "--max-iter: used only by the kinematic plant"),
         (["--fail-mode", "stuck"], "--fail-mode is used only with --fail-leg"),
         (["--fail-time", "2"], "--fail-time is used only with --fail-leg (--plant kinematic)"),
         (["--plant", "mujoco", "--fail-time", "2"], "--fail-time is used only with --actuator-fault (--plant mujoco)"),

@@ -53,3 +53,36 @@ def test_plots_without_matplotlib_fail_with_the_install_hint(monkeypatch, tmp_pa
         plot_workspace_map(wmap, tmp_path / "x.png")
     assert main(["workspace", "--resolution", "3", "--out", str(tmp_path / "x.png")]) == 2
     assert "pip install" in capsys.readouterr().err
+
+
+_L = [str(x) for x in reference_lengths(np.radians([10, -5, 20]))]
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["fk", *_L, "--pose", "1", "2", "3"], "--pose: used only by the noise study"),
+        (["fk", *_L, "--samples", "5", "--seed", "2"], "--samples, --seed: used only by the noise study"),
+        (["fk", *_L, "--sigma", "1e-4"], "--sigma: used only by the least squares (--lsq)"),
+        (["fk", *_L, "--lsq", "--tol", "1e-3"], "--tol: the closed form's branch bound"),
+        (["fk", *_L, "--noise", "1e-4", "--pose", "1", "2", "3"], "drop the measured lengths"),
+        (["fk", "--noise", "1e-4", "--pose", "1", "2", "3", "--sigma", "1e-4"], "--sigma: the noise study's"),
+        (["estimate", "--lengths", *_L, "--pose", "1", "2", "3"], "--pose: used only by the noise study"),
+        (["estimate", "--noise", "1e-4", "--pose", "1", "2", "3", "--lengths", *_L], "drop the measured lengths"),
+    ],
+)
+def test_options_a_mode_would_ignore_are_refused(argv, message, capsys):
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    assert message in captured.err and captured.out == ""
+
+
+def test_the_options_of_each_mode_still_run(capsys):
+    for argv in (
+        ["fk", *_L, "--tol", "1e-3"],
+        ["fk", *_L, "--lsq", "--sigma", "1e-4"],
+        ["fk", "--noise", "1e-4", "--pose", "1", "2", "3", "--samples", "20", "--seed", "3"],
+        ["estimate", "--lengths", *_L, "--sigma", "1e-4"],
+    ):
+        assert main(argv) == 0, argv
+    assert "std [deg]" in capsys.readouterr().out

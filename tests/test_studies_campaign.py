@@ -209,3 +209,18 @@ def test_a_task_that_raises_gives_an_error_row_and_another_campaign_is_refused(t
     ):
         with pytest.raises(StudyError, match=match):
             run_campaign(parse_spec(_spec()), out, serial=True, **bad)
+
+
+@pytest.mark.parametrize("command", [["campaign", "run", "examples/campaign.toml"], ["design", "--budget", "4"]])
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--serial", "--scheduler", "tcp://127.0.0.1:1"], "--serial and --scheduler exclude each other"),
+        (["--serial", "--workers", "3"], "--workers sizes the local cluster"),
+        (["--scheduler", "tcp://127.0.0.1:1", "--workers", "3"], "a running scheduler has its own workers"),
+    ],
+)
+def test_cluster_options_that_would_be_ignored_are_refused(command, extra, message, tmp_path, capsys):
+    assert main([*command, *extra, "--out", str(tmp_path / "out")]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()

@@ -1,10 +1,11 @@
 """Shared by several commands: argparse ``type=`` converters (seeds, counts, output
-paths; a bad value is an argparse error, one line, exit code 2, never a traceback later on) and
-:func:`format_vector` for printed results."""
+paths; a bad value is an argparse error, one line, exit code 2, never a traceback later on),
+:func:`refuse_given` for options a mode would ignore, and :func:`format_vector` for printed results."""
 
 from __future__ import annotations
 
 import argparse
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -60,6 +61,38 @@ def output_file(text: str) -> str:
         raise argparse.ArgumentTypeError(f"{text!r} is a directory, expected a file path")
     output_directory(str(path.parent))
     return text
+
+
+def remember_defaults(parser: argparse.ArgumentParser, dests: Iterable[str]) -> None:
+    """Record the defaults of the options ``dests`` of ``parser`` on its parsed arguments (for
+    :func:`given`); call after their ``add_argument``."""
+    parser.set_defaults(option_defaults={dest: parser.get_default(dest) for dest in dests})
+
+
+def given(args: argparse.Namespace, dest: str) -> bool:
+    """Whether the option ``dest`` was set to other than its default (:func:`remember_defaults`)."""
+    defaults: dict[str, Any] = getattr(args, "option_defaults", {})
+    return dest in defaults and getattr(args, dest) != defaults[dest]
+
+
+def refuse_given(args: argparse.Namespace, flags: dict[str, str], why: str, error: type[Exception]) -> None:
+    """``error`` naming the options of ``flags`` (dest -> flag) that are given, with ``why`` they
+    would be ignored (e.g. ``"belong to the noise study (--noise SIGMA)"``); nothing if none is."""
+    wrong = [flag for dest, flag in flags.items() if given(args, dest)]
+    if wrong:
+        raise error(f"{', '.join(wrong)}: {why}; drop {'them' if len(wrong) > 1 else 'it'}")
+
+
+def check_cluster_options(args: argparse.Namespace, error: type[Exception]) -> None:
+    """``--serial``, ``--scheduler ADDR`` and ``--workers N`` of the study commands: ``error`` for
+    a combination where one would be ignored."""
+    if args.serial and args.scheduler:
+        raise error("--serial and --scheduler exclude each other")
+    if args.workers is not None and (args.serial or args.scheduler):
+        raise error(
+            "--workers sizes the local cluster: not with --serial or --scheduler "
+            "(a running scheduler has its own workers)"
+        )
 
 
 def format_vector(values: object, digits: int = 6) -> str:

@@ -53,6 +53,7 @@ def register(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     spec = load_spec(args.spec)  # validated before anything runs
+    arguments.check_cluster_options(args, CampaignError)
     out = Path(args.out) if args.out else Path("out") / "campaign" / spec.name
     res = run_campaign(
         spec,

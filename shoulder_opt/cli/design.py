@@ -66,8 +66,7 @@ def run(args: argparse.Namespace) -> int:
     settings = MetricSettings(
         resolution=args.resolution, preload=args.preload, payload_mass=args.payload, clearance=args.clearance
     )
-    if args.serial and args.scheduler:
-        raise StudyError("--serial and --scheduler exclude each other")
+    arguments.check_cluster_options(args, StudyError)
     res = optimise_design(
         objectives,
         budget=args.budget,

@@ -42,6 +42,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--samples", type=arguments.sample_count, default=1000, help="noisy samples for --noise (default 1000)"
     )
     p.add_argument("--seed", type=arguments.seed, default=0, help="random seed for --noise (default 0)")
+    arguments.remember_defaults(p, (*NOISE_STUDY, "sigma"))
+
+
+#: the options of the noise study alone (dest -> flag)
+NOISE_STUDY = {"pose": "--pose", "samples": "--samples", "seed": "--seed"}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -54,9 +59,15 @@ def run_fk_lsq(args: argparse.Namespace, robot: HydraulicShoulder | None = None)
     robot = robot or HydraulicShoulder()
     noise = getattr(args, "noise", None)
     if noise is not None:
+        if getattr(args, "lengths", None) is not None:
+            raise InputError("the noise study (--noise) simulates its lengths at --pose: drop the measured lengths")
+        arguments.refuse_given(
+            args, {"sigma": "--sigma"}, "the noise study's covariance uses --noise as the length std", InputError
+        )
         return _noise_study(robot, args)
     if getattr(args, "lengths", None) is None:
         raise InputError("give --lengths l1 l2 l3 l4 [m], or --noise SIGMA --pose tx ty tz [deg]")
+    arguments.refuse_given(args, NOISE_STUDY, "used only by the noise study (--noise SIGMA)", InputError)
     res = robot.forward_kinematics_lsq(np.array(args.lengths), sigma=getattr(args, "sigma", None))
     deg = np.rad2deg(res.angles)
     print(f"angles [deg]: {deg[0]:.6f} {deg[1]:.6f} {deg[2]:.6f}")

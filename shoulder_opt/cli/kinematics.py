@@ -11,7 +11,7 @@ import numpy as np
 from shoulder_opt.cli import arguments
 from shoulder_opt.cli.arguments import format_vector
 from shoulder_opt.cli.commands import HELP
-from shoulder_opt.cli.estimation import run_fk_lsq
+from shoulder_opt.cli.estimation import NOISE_STUDY, run_fk_lsq
 from shoulder_opt.errors import InputError
 from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.kinematics.workspace import plot_workspace_map, workspace_map
@@ -45,6 +45,7 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--seed", type=arguments.seed, default=0, help="random seed for --noise (default 0)")
     p.set_defaults(func=run_fk)
+    arguments.remember_defaults(p, (*NOISE_STUDY, "sigma", "tol"))
 
     p = sub.add_parser("jacobian", help=HELP["jacobian"])
     p.add_argument("angles", nargs=3, type=float, metavar="ANGLE", help="theta_x theta_y theta_z [deg]")
@@ -78,8 +79,15 @@ def run_fk(args: argparse.Namespace) -> int:
     if args.noise is None and len(args.lengths) != 4:
         raise InputError(f"fk needs four leg lengths l1 l2 l3 l4 [m], got {len(args.lengths)} value(s)")
     if args.noise is not None or args.lsq:
+        arguments.refuse_given(
+            args, {"tol": "--tol"}, "the closed form's branch bound, unused by --lsq and --noise", InputError
+        )
         args.lengths = args.lengths or None
         return run_fk_lsq(args, robot)
+    arguments.refuse_given(
+        args, {"sigma": "--sigma"}, "used only by the least squares (--lsq), for its covariance", InputError
+    )
+    arguments.refuse_given(args, NOISE_STUDY, "used only by the noise study (--noise SIGMA)", InputError)
     res = robot.forward_kinematics(args.lengths, tol=args.tol)
     print(f"lengths [m]        {format_vector(args.lengths)}")
     print(

@@ -84,8 +84,8 @@ def register(subparsers: Any) -> None:
     )
     add_estimator_options(p)
     physical.add_arguments(p)
-    dests = {*KINEMATIC_ONLY, *MUJOCO_ONLY, *NEEDS}
-    p.set_defaults(func=run, option_defaults={dest: p.get_default(dest) for dest in dests})
+    p.set_defaults(func=run)
+    arguments.remember_defaults(p, {*KINEMATIC_ONLY, *MUJOCO_ONLY, *NEEDS})
 
 
 #: options of the kinematic plant alone (dest -> flag): refused with ``--plant mujoco``
@@ -116,23 +116,15 @@ _FLAGS = {**KINEMATIC_ONLY, **MUJOCO_ONLY, "fail_leg": "--fail-leg", "actuator_f
 def check_options(args: argparse.Namespace) -> None:
     """ControlError for an option given (set to other than its default) where it would be ignored:
     an option of the other plant, or one that needs another option that is not given."""
-    defaults: dict[str, Any] = getattr(args, "option_defaults", {})
-
-    def given(dest: str) -> bool:
-        return dest in defaults and getattr(args, dest) != defaults[dest]
-
     mujoco = args.plant == "mujoco"
     other = KINEMATIC_ONLY if mujoco else MUJOCO_ONLY
-    wrong = [flag for dest, flag in other.items() if given(dest)]
-    if wrong:
-        plant = "the kinematic plant (--plant kinematic)" if mujoco else "--plant mujoco"
-        raise ControlError(
-            f"{', '.join(wrong)} {'are options' if len(wrong) > 1 else 'is an option'} of {plant}, "
-            f"not of --plant {args.plant}: drop {'them' if len(wrong) > 1 else 'it'} or change --plant"
-        )
+    plant = "the kinematic plant (--plant kinematic)" if mujoco else "--plant mujoco"
+    arguments.refuse_given(
+        args, other, f"used only by {plant}, not by --plant {args.plant} (or change --plant)", ControlError
+    )
     for dest, (flag, needed) in NEEDS.items():
         usable = [d for d in needed if d not in other]  # the ones of this plant
-        if given(dest) and not any(getattr(args, d) is not None for d in usable):
+        if arguments.given(args, dest) and not any(getattr(args, d) is not None for d in usable):
             names = " or ".join(_FLAGS[d] for d in usable)
             raise ControlError(f"{flag} is used only with {names} (--plant {args.plant}): give it or drop {flag}")
 
