@@ -224,6 +224,8 @@ def test_qp_set_options_on_speed_sets_are_refused_before_anything_runs(tmp_path,
             "--solvers applies to the QP sets (allocation, mpc, diffik, maros); kinematics takes",
         ),
         (["--set", "kinematics", "--set", "fk", "--solvers", "osqp", "--settings", "default"], "drop them"),
+        (["--set", "fk", "--time-limit", "1", "--regenerate"], "--time-limit and --regenerate apply to the QP"),
+        (["--set", "loop", "--problem-dir", "somewhere"], "--problem-dir applies to the QP sets"),
     ]
     for extra, message in cases:
         assert main(["bench", *extra, "--quick", "--out", str(tmp_path)]) == 2

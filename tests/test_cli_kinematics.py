@@ -69,6 +69,7 @@ _L = [str(x) for x in reference_lengths(np.radians([10, -5, 20]))]
         (["fk", "--noise", "1e-4", "--pose", "1", "2", "3", "--sigma", "1e-4"], "--sigma: the noise study's"),
         (["estimate", "--lengths", *_L, "--pose", "1", "2", "3"], "--pose: used only by the noise study"),
         (["estimate", "--noise", "1e-4", "--pose", "1", "2", "3", "--lengths", *_L], "drop the measured lengths"),
+        (["workspace", "--no-plot", "--out", "elsewhere.png"], "--out: the PNG's path, and --no-plot writes none"),
     ],
 )
 def test_options_a_mode_would_ignore_are_refused(argv, message, capsys):

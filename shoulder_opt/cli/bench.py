@@ -93,6 +93,7 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--no-progress", action="store_true", help="QP sets: no progress bar")
     p.set_defaults(func=run)
+    arguments.remember_defaults(p, ("solvers", "settings", "time_limit", "regenerate", "problem_dir"))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -109,7 +110,9 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.update and not args.solvers:
         raise InputError("--update re-runs the solvers named by --solvers: name them")
-    qp_only = [flag for flag, given in (("--solvers", args.solvers), ("--settings", args.settings)) if given]
+    qp_options = {"solvers": "--solvers", "settings": "--settings", "time_limit": "--time-limit"}
+    qp_options |= {"regenerate": "--regenerate", "problem_dir": "--problem-dir"}
+    qp_only = [flag for dest, flag in qp_options.items() if arguments.given(args, dest)]
     if qp_only and not any(name in QP_SETS for name in sets):
         many = len(qp_only) > 1
         raise InputError(

@@ -58,6 +58,7 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--no-plot", action="store_true", help="skip the PNG")
     p.set_defaults(func=run_workspace)
+    arguments.remember_defaults(p, ("out",))
 
 
 def run_ik(args: argparse.Namespace) -> int:
@@ -120,6 +121,8 @@ def run_jacobian(args: argparse.Namespace) -> int:
 
 
 def run_workspace(args: argparse.Namespace) -> int:
+    if args.no_plot:
+        arguments.refuse_given(args, {"out": "--out"}, "the PNG's path, and --no-plot writes none", InputError)
     robot = HydraulicShoulder()
     g = robot.geometry
     t0 = time.perf_counter()
