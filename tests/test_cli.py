@@ -111,6 +111,8 @@ def test_track_fail_leg_four_locks_the_last_leg(monkeypatch, capsys):
         (["--plant", "mujoco", "--fail-time", "2"], "--fail-time is used only with --actuator-fault (--plant mujoco)"),
         (["--sensor-fault-size", "0.01"], "--sensor-fault-size is used only with --sensor-fault"),
         (["--plant", "mujoco", "--fault-leg", "2"], "--fault-leg is used only with --actuator-fault"),
+        (["--plant", "mujoco", "--leg-control", "independent", "--horizon", "10"], "--horizon: the allocation"),
+        (["--plant", "mujoco", "--leg-control", "independent", "--solver", "daqp", "--dt", "0.02"], "--solver, --dt"),
     ],
 )
 def test_track_refuses_options_it_would_ignore(argv, message, monkeypatch, capsys):

@@ -18,6 +18,7 @@ from shoulder_opt.dynamics import PlatformDynamics  # noqa: E402
 from shoulder_opt.errors import ControlError, InputError  # noqa: E402
 from shoulder_opt.hydraulics import HydraulicLeg  # noqa: E402
 from shoulder_opt.kinematics import HydraulicShoulder  # noqa: E402
+from shoulder_opt.simulation.gains import ServoGains  # noqa: E402
 from shoulder_opt.simulation.mujoco_model import MujocoOptions, MujocoShoulder, mount_gravity  # noqa: E402
 from shoulder_opt.simulation.physical import payload_body, run_physical  # noqa: E402
 from shoulder_opt.simulation.physical_plant import ActuatorFault, PhysicalPlant  # noqa: E402
@@ -126,6 +127,8 @@ def test_bad_arguments():
         run_physical(traj, 0.1, leg_control="fuzzy")
     with pytest.raises(InputError):
         run_physical(traj, 0.1, mount="roof")
+    with pytest.raises(ControlError, match="leg_control='independent'"):
+        run_physical(traj, 0.1, servo_gains=ServoGains())
     with pytest.raises(ControlError, match="after 0.5 s"):  # no sample to take the metrics over
         run_physical(traj, 0.2).summary()
 

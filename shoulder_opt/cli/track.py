@@ -85,7 +85,7 @@ def register(subparsers: Any) -> None:
     add_estimator_options(p)
     physical.add_arguments(p)
     p.set_defaults(func=run)
-    arguments.remember_defaults(p, {*KINEMATIC_ONLY, *MUJOCO_ONLY, *NEEDS})
+    arguments.remember_defaults(p, {*KINEMATIC_ONLY, *MUJOCO_ONLY, *NEEDS, *MPC_OPTIONS})
 
 
 #: options of the kinematic plant alone (dest -> flag): refused with ``--plant mujoco``
@@ -101,6 +101,8 @@ MUJOCO_ONLY = {
     "leg_control": "--leg-control", "pressure_noise": "--pressure-noise", "actuator_fault": "--actuator-fault",
     "fault_leg": "--fault-leg",
 }  # fmt: skip
+#: the MPC's options: refused with ``--plant mujoco --leg-control independent`` (no MPC there)
+MPC_OPTIONS = {"solver": "--solver", "horizon": "--horizon", "dt": "--dt"}
 #: options that mean something only beside another one: dest -> (flag, the dests of which one is needed)
 NEEDS = {
     "fail_mode": ("--fail-mode", ("fail_leg",)),
@@ -122,6 +124,10 @@ def check_options(args: argparse.Namespace) -> None:
     arguments.refuse_given(
         args, other, f"used only by {plant}, not by --plant {args.plant} (or change --plant)", ControlError
     )
+    if mujoco and args.leg_control == "independent":
+        arguments.refuse_given(
+            args, MPC_OPTIONS, "the allocation cascade's MPC, not the independent servos (--leg-control)", ControlError
+        )
     for dest, (flag, needed) in NEEDS.items():
         usable = [d for d in needed if d not in other]  # the ones of this plant
         if arguments.given(args, dest) and not any(getattr(args, d) is not None for d in usable):

@@ -180,6 +180,8 @@ def run_physical(
     """
     if leg_control not in LEG_CONTROLS:
         raise ControlError(f"leg_control must be one of {LEG_CONTROLS}, got {leg_control!r}")
+    if servo_gains is not None and leg_control != "independent":
+        raise ControlError("servo_gains are the independent servos' gains: give them with leg_control='independent'")
     if fault is not None and not isinstance(fault, ActuatorFault):
         raise ControlError(f"fault must be an ActuatorFault or None, got {type(fault).__name__}")
     duration = as_finite_scalar(duration, "duration", "s", ControlError)
