@@ -385,6 +385,9 @@ def test_nonlinear_mpc_takes_the_same_problem():
         NonlinearMPC(ROBOT, P(horizon=2), solver_settings=3)
     with pytest.raises(ControlError, match="TrackingProblem"):
         NonlinearMPC(ROBOT, {"horizon": 2})
+    for bad in ({"bogus_opt": 1}, {"max_iter": "many"}):  # Ipopt would reject them inside the first step
+        with pytest.raises(ControlError, match="cannot set up NLP solver 'ipopt'"):
+            NonlinearMPC(ROBOT, P(horizon=2), solver_settings=bad)
     problem = P(horizon=3, leg_rate_limit=0.2)
     nmpc = NonlinearMPC(ROBOT, problem, solver_settings={"max_iter": 50})
     assert nmpc.problem is problem and nmpc.horizon == 3

@@ -230,6 +230,20 @@ def test_bad_simulation_arguments():
         LegFailure(0, "gone", 1.0)
     with pytest.raises(ControlError, match="scenario"):
         make_scenario("nope")
+    with pytest.raises(ControlError, match="estimator must be an object with update"):
+        ClosedLoopSimulation(ROBOT, tr, mpc, estimator=None, allocator=None, dynamics=None)
+    with pytest.raises(ControlError, match="trajectory must have angles"):
+        ClosedLoopSimulation(ROBOT, "figure8", mpc)
+    with pytest.raises(ControlError, match="controller must have step"):
+        ClosedLoopSimulation(ROBOT, tr, "osqp")
+    # the scenario's own options: refused where they would do nothing, honoured everywhere else
+    with pytest.raises(ControlError, match="failure_mode is an option of the 'leg_failure' scenario"):
+        make_scenario("nominal", failure_mode="stuck")
+    with pytest.raises(ControlError, match="sensor_fault is an option of the 'sensor_fault' scenario"):
+        make_scenario("noise", sensor_fault="drift")
+    assert make_scenario("nominal").noise == 0.0 and make_scenario("noise").noise == 2e-5
+    assert make_scenario("sensor_fault").noise == 1e-4 and make_scenario("sensor_fault", noise=1e-3).noise == 1e-3
+    assert make_scenario("nominal", noise=3e-5).noise == 3e-5
 
 
 def test_auto_components_and_a_broken_allocator_hook():

@@ -105,10 +105,18 @@ class NonlinearMPC(MPCController):
         opti.minimize(cost)
         try:
             if solver == "ipopt":
+                ipopt_options = {**IPOPT_DEFAULTS, **(solver_settings or {})}
+                # Opti creates its solver at the first solve: an unknown or ill-typed option would
+                # surface there, inside a control step. A one-variable NLP with the same options now.
+                x = ca.MX.sym("x")
+                quiet = {"print_level": 0, "sb": "yes"}
+                ca.nlpsol(
+                    "check", "ipopt", {"x": x, "f": x**2}, {"print_time": False, "ipopt": {**ipopt_options, **quiet}}
+                )
                 opti.solver(
                     "ipopt",
                     {"print_time": False, "expand": True, "ipopt.print_level": 0, "ipopt.sb": "yes"},
-                    {**IPOPT_DEFAULTS, **(solver_settings or {})},
+                    ipopt_options,
                 )
             else:
                 opti.solver(
@@ -117,7 +125,8 @@ class NonlinearMPC(MPCController):
                     dict(solver_settings or {}),
                 )
         except RuntimeError as exc:
-            raise ControlError(f"cannot set up NLP solver {solver!r} with {solver_settings!r}: {exc}") from exc
+            reason = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
+            raise ControlError(f"cannot set up NLP solver {solver!r} with {solver_settings!r}: {reason}") from exc
         self._opti, self._X, self._W = opti, X, W
         self._p = (p_R0, p_ref, p_wprev, p_lo, p_hi)
         self.reset()
@@ -165,8 +174,12 @@ class NonlinearMPC(MPCController):
         try:
             sol = opti.solve()
             ok, stats = True, opti.stats()
-        except RuntimeError:
-            ok, stats, sol = False, opti.stats(), None
+        except RuntimeError as exc:
+            ok, sol = False, None
+            try:
+                stats = opti.stats()
+            except RuntimeError:  # the solver never ran (e.g. an option it rejected only now)
+                stats = {"return_status": f"solver error: {str(exc).splitlines()[-1]}"}
         qp_time = time.perf_counter() - tq
         status_text = str(stats.get("return_status", "unknown"))
         iters = int(stats.get("iter_count", 0))

@@ -327,6 +327,10 @@ class ClosedLoopSimulation:
         seed: int = 0,
         sensor_fault: SensorFault | None = None,
     ) -> None:
+        for what, obj, methods in (("trajectory", trajectory, ("angles",)), ("controller", controller, ("step",))):
+            missing = [m for m in methods if not callable(getattr(obj, m, None))]
+            if missing:
+                raise ControlError(f"{what} must have {', '.join(missing)}(), got {type(obj).__name__}")
         self.robot, self.trajectory, self.controller = robot, trajectory, controller
         noise = as_finite_scalar(noise, "noise", "m", ControlError)
         if not (noise >= 0 and math.isfinite(noise)):
@@ -345,6 +349,11 @@ class ClosedLoopSimulation:
                 raise ControlError(
                     f"estimator must be an object, 'auto', 'lsq', 'filter', 'closed_form' or 'truth', got {estimator!r}"
                 )
+        elif not callable(getattr(estimator, "update", None)):
+            raise ControlError(
+                "estimator must be an object with update(lengths), 'auto', 'lsq', 'filter', 'closed_form' or "
+                f"'truth', got {type(estimator).__name__}"
+            )
         self.estimator = estimator
         # the estimator's motion prior: the angular velocity commanded over the last sample
         self._motion_prior = isinstance(estimator, OrientationEstimator)

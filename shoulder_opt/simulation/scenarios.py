@@ -22,15 +22,16 @@ def make_scenario(
     controller_factory: Callable[[HydraulicShoulder], Any] | None = None,
     robot: HydraulicShoulder | None = None,
     trajectory: Trajectory | None = None,
-    noise: float = 2e-5,
-    failure_mode: str = "limp",
-    sensor_fault: str = "bias",
+    noise: float | None = None,
+    failure_mode: str | None = None,
+    sensor_fault: str | None = None,
     **kwargs: Any,
 ) -> ClosedLoopSimulation:
     """Build scenario ``name`` (one of :data:`SCENARIOS`).
 
     - ``nominal``: figure-eight 20 deg / 4 s, exact sensors.
-    - ``noise``: the same with length noise ``noise`` [m] (default 20 um).
+    - ``noise``: the same with length noise ``noise`` [m] (default 20 um; given, ``noise`` is
+      the length noise of every scenario).
     - ``outside_workspace``: a figure-eight of 40 deg amplitude (beyond the 30 deg box); the MPC
       clips the reference and its workspace constraints hold the platform on the boundary.
     - ``leg_failure``: leg 0 fails at t = 1 s (``failure_mode`` 'limp': removed / valve open, the
@@ -51,13 +52,22 @@ def make_scenario(
             trajectory = FigureEightTrajectory(math.radians(40), 4.0, workspace_limit=None)
         else:
             trajectory = FigureEightTrajectory(math.radians(20), 4.0)
+    for option, value, scenario in (
+        ("failure_mode", failure_mode, "leg_failure"),
+        ("sensor_fault", sensor_fault, "sensor_fault"),
+    ):
+        if value is not None and name != scenario:
+            raise ControlError(f"{option} is an option of the {scenario!r} scenario, not of {name!r}: drop it")
+    if noise is not None:
+        kwargs["noise"] = noise
     if name == "noise":
-        kwargs.setdefault("noise", noise)
+        kwargs.setdefault("noise", 2e-5)
     if name == "leg_failure":
-        kwargs.setdefault("failure", LegFailure(0, failure_mode, 1.0, 0.0))
+        kwargs.setdefault("failure", LegFailure(0, failure_mode or "limp", 1.0, 0.0))
     if name == "sensor_fault":
-        size = 2e-3 if sensor_fault == "drift" else 5e-3
-        kwargs.setdefault("sensor_fault", SensorFault(sensor_fault, 1, size, 1.0))
+        kind = sensor_fault or "bias"
+        size = 2e-3 if kind == "drift" else 5e-3
+        kwargs.setdefault("sensor_fault", SensorFault(kind, 1, size, 1.0))
         kwargs.setdefault("noise", 1e-4)
         kwargs.setdefault("estimator", "filter")
     return ClosedLoopSimulation(robot, trajectory, factory(robot), **kwargs)
