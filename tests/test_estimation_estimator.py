@@ -209,6 +209,10 @@ def test_bad_arguments_raise():
         est.update(ROBOT.inverse_kinematics(np.zeros(3)), omega=[0.0, 0.0, 0.0])
     with pytest.raises(InputError):
         est.update(ROBOT.inverse_kinematics(np.zeros(3)), omega=[0.0, 0.0, 0.0], dt=-1.0)
+    for dt in (-5.0, 0.0, "abc"):  # checked without omega too (there it is unused)
+        with pytest.raises(InputError, match="dt must be a positive time step"):
+            est.update(ROBOT.inverse_kinematics(np.zeros(3)), dt=dt)
+    assert est.update(ROBOT.inverse_kinematics(np.zeros(3)), dt=0.01).status.ok
     for kw in (
         {"sigma": 0.0},
         {"sigma": [1e-4] * 4},

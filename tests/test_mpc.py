@@ -48,6 +48,10 @@ def P(**kwargs) -> TrackingProblem:
         ({"constraint_penalty": (1.0, -1.0)}, "constraint_penalty"),
         ({"constraint_penalty_quadratic": 3.0}, "constraint_penalty_quadratic"),
         ({"actuators": [object()] * 4}, "velocity_bounds"),
+        ({"soft_constraints": "False"}, "soft_constraints must be True or False"),  # a string is not a flag
+        ({"clip_reference": 1}, "clip_reference must be True or False"),
+        ({"constraint_penalty": object()}, "constraint_penalty"),
+        ({"leg_rate_limit": "abc"}, "leg_rate_limit"),
     ],
 )
 def test_bad_problem(kwargs, match):
@@ -383,6 +387,8 @@ def test_nonlinear_mpc_takes_the_same_problem():
         NonlinearMPC(ROBOT, P(horizon=2), solver="osqp")
     with pytest.raises(ControlError, match="solver_settings must be a dict"):
         NonlinearMPC(ROBOT, P(horizon=2), solver_settings=3)
+    with pytest.raises(ControlError, match="give fallback_solver too"):
+        TrackingMPC(ROBOT, P(horizon=2), fallback_solver_settings={"max_iter": 10})
     with pytest.raises(ControlError, match="TrackingProblem"):
         NonlinearMPC(ROBOT, {"horizon": 2})
     for bad in ({"bogus_opt": 1}, {"max_iter": "many"}):  # Ipopt would reject them inside the first step

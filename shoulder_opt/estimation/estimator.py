@@ -509,10 +509,12 @@ class OrientationEstimator:
             :class:`Estimate`.
         Raises:
             InputError: ``lengths`` or ``omega`` of the wrong shape or type, ``omega`` without
-                ``dt``, a finite ``dt <= 0``.
+                ``dt``, a finite ``dt <= 0`` or a ``dt`` that is no number (with or without ``omega``).
         """
         l = fixed_shape(lengths, 4, "lengths", "m")
         if omega is None:
+            if dt is not None:
+                self._time_step(dt)  # unused without omega, but a bad one is still the caller's error
             w, h = self._no_omega, 0.0
         else:
             w, h = self._motion(omega, dt)
@@ -593,13 +595,18 @@ class OrientationEstimator:
         w = fixed_shape(omega, 3, "omega", "rad/s")
         if dt is None:
             raise InputError("omega needs dt [s] (the time since the previous sample)")
+        return w, self._time_step(dt)
+
+    @staticmethod
+    def _time_step(dt: object) -> float:
+        """``dt`` [s] as a float: InputError for a non-number or a finite value <= 0."""
         try:
             h = float(dt)  # type: ignore[arg-type]  # any real number; TypeError handled below
         except (TypeError, ValueError) as exc:
             raise InputError(f"dt must be a positive time step [s], got {dt!r}") from exc
         if math.isfinite(h) and not h > 0.0:
             raise InputError(f"dt must be a positive time step [s], got {dt!r}")
-        return w, h
+        return h
 
     def _missing_channel(self, l: np.ndarray, faulty: int) -> int:
         """The one unusable channel (NaN, inf or <= 0) of a sample the kernel refused, if the other

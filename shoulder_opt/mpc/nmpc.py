@@ -12,6 +12,7 @@ Warm started from the previous solution shifted by one sample.
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -108,11 +109,9 @@ class NonlinearMPC(MPCController):
                 ipopt_options = {**IPOPT_DEFAULTS, **(solver_settings or {})}
                 # Opti creates its solver at the first solve: an unknown or ill-typed option would
                 # surface there, inside a control step. A one-variable NLP with the same options now.
-                x = ca.MX.sym("x")
-                quiet = {"print_level": 0, "sb": "yes"}
-                ca.nlpsol(
-                    "check", "ipopt", {"x": x, "f": x**2}, {"print_time": False, "ipopt": {**ipopt_options, **quiet}}
-                )
+                x = ca.SX.sym("x")
+                check: dict[str, Any] = {"print_time": False, "ipopt": {**ipopt_options, "print_level": 0, "sb": "yes"}}
+                ca.nlpsol("check", "ipopt", {"x": x, "f": x**2}, check)
                 opti.solver(
                     "ipopt",
                     {"print_time": False, "expand": True, "ipopt.print_level": 0, "ipopt.sb": "yes"},

@@ -54,8 +54,18 @@ def _fraction(value: object, name: str, unit: str) -> float:
     return v
 
 
+def _flag(value: object, name: str) -> bool:
+    """A bool (numpy's too); ControlError for anything else (``"False"`` is not False)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ControlError(f"{name} must be True or False, got {value!r}")
+    return bool(value)
+
+
 def _penalty(value: object, name: str, unit: str) -> tuple[float, float]:
-    v = np.asarray(value, dtype=float) if not isinstance(value, (str, bool)) else np.array([np.nan])
+    try:
+        v = np.asarray(value, dtype=float) if not isinstance(value, (str, bool)) else np.array([np.nan])
+    except (TypeError, ValueError):
+        v = np.array([np.nan])
     if v.shape != (2,) or not np.all(np.isfinite(v)) or np.any(v <= 0):
         raise ControlError(f"{name} must be two positive finite weights (stroke, workspace) [{unit}], got {value!r}")
     return (float(v[0]), float(v[1]))
@@ -69,7 +79,10 @@ def leg_rate_bounds(leg_rate_limit: object, actuators: object) -> tuple[np.ndarr
     the default ``HydraulicCylinder()``).
     """
     if leg_rate_limit is not None:
-        v = np.asarray(leg_rate_limit, dtype=float) if not isinstance(leg_rate_limit, bool) else np.array(np.nan)
+        try:
+            v = np.asarray(leg_rate_limit, dtype=float) if not isinstance(leg_rate_limit, bool) else np.array(np.nan)
+        except (TypeError, ValueError):
+            v = np.array(np.nan)
         if v.ndim == 0:
             v = np.full(4, float(v))
         if v.shape != (4,) or not np.all(np.isfinite(v)) or np.any(v <= 0):
@@ -179,8 +192,8 @@ class TrackingProblem:
             ("workspace_margin", _fraction(self.workspace_margin, "workspace_margin", "rad")),
             ("stroke_margin", _fraction(self.stroke_margin, "stroke_margin", "m")),
             ("leg_rate_margin", rm),
-            ("clip_reference", bool(self.clip_reference)),
-            ("soft_constraints", bool(self.soft_constraints)),
+            ("clip_reference", _flag(self.clip_reference, "clip_reference")),
+            ("soft_constraints", _flag(self.soft_constraints, "soft_constraints")),
             ("constraint_penalty", _penalty(self.constraint_penalty, "constraint_penalty", "1/m, 1/rad")),
             (
                 "constraint_penalty_quadratic",

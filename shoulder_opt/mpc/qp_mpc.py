@@ -159,6 +159,8 @@ class TrackingMPC(MPCController):
         self._S = _structure(s, formulation, soft=False)
         self._Ssoft = _structure(s, formulation, soft=True) if self.problem.soft_constraints else None
         opts = _solver_options(solver, solver_settings, "solver")
+        if fallback_solver is None and fallback_solver_settings is not None:
+            raise ControlError("fallback_solver_settings are the fallback solver's: give fallback_solver too")
         fb_opts = (
             None
             if fallback_solver is None
