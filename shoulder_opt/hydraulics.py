@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
-from shoulder_opt._validation import coerce_real_fields
+from shoulder_opt._validation import as_finite_scalar, coerce_real_fields
 from shoulder_opt.actuators import N_LEGS, HydraulicCylinder
 from shoulder_opt.errors import GeometryError
 
@@ -228,7 +228,7 @@ class HydraulicLeg:
 
     def volumes(self, length: float) -> tuple[float, float]:
         """Chamber volumes ``(V_A, V_B)`` [m^3] at leg length ``length`` [m] (piston clipped to the stroke)."""
-        return chamber_volumes(self.row(), float(length))
+        return chamber_volumes(self.row(), as_finite_scalar(length, "length", "m", GeometryError))
 
     def null_pressures(self) -> tuple[float, float]:
         """Chamber pressures ``(p_A, p_B)`` [Pa] at rest with the spool centred (flows into each
@@ -237,7 +237,7 @@ class HydraulicLeg:
         p = 0.5 * (c.supply_pressure + c.tank_pressure)
         return p, p
 
-    def row(self, fault: int = FAULT_NONE) -> np.ndarray:
+    def row(self) -> np.ndarray:
         """The parameter row of :func:`advance_legs` (shape ``(N_PARAMS,)``; internal layout)."""
         c = self.cylinder
         r = np.zeros(N_PARAMS)

@@ -198,6 +198,14 @@ def test_bad_parameters_are_refused(kwargs):
         HydraulicLeg(**kwargs)
 
 
+def test_volumes_need_a_finite_length():
+    for bad in ("x", float("nan"), float("inf"), None):
+        with pytest.raises(GeometryError, match="length"):
+            HydraulicLeg().volumes(bad)
+    va, vb = HydraulicLeg().volumes(0.3)
+    assert va > 0 and vb > 0
+
+
 def test_zero_area_is_refused():
     with pytest.raises(ShoulderOptError):
         HydraulicLeg(cylinder=HydraulicCylinder(bore_diameter=0.0))

@@ -2,6 +2,7 @@
 (the oracles of ``reference_kinematics.py``)."""
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -361,3 +362,25 @@ def test_lengths_whose_squares_overflow_have_no_branch():
         np.array([[1e300] * 4, robot.inverse_kinematics(np.zeros(3))]), on_failure="mask"
     )
     assert res.valid.tolist() == [False, True] and not res.in_workspace[0]
+
+
+def test_jacobian_helpers_refuse_non_finite_and_handle_a_zero_jacobian():
+    from shoulder_opt.kinematics import (
+        conditioning_from_jacobian,
+        minor_determinants_from_jacobian,
+        null_vector_from_jacobian,
+    )
+
+    J = ROBOT.jacobian(np.radians([10.0, -5.0, 20.0]))
+    sv = np.linalg.svd(J, compute_uv=False)  # the independent reference
+    assert conditioning_from_jacobian(J).inverse_condition_number == pytest.approx(sv[-1] / sv[0], rel=1e-12)
+    bad = J.copy()
+    bad[2, 1] = np.nan
+    for f in (conditioning_from_jacobian, minor_determinants_from_jacobian, null_vector_from_jacobian):
+        with pytest.raises(InputError, match="J must be finite"):
+            f(bad)
+        with pytest.raises(InputError, match="J must be finite"):
+            f(np.stack([J, bad]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # 0 / 0 must not warn
+        assert conditioning_from_jacobian(np.zeros((4, 3))).inverse_condition_number == 0.0

@@ -215,6 +215,13 @@ def test_plant_least_squares_and_lag():
         ShoulderPlant(ROBOT, q0, actuator_lag=-1)
     with pytest.raises(ControlError, match="failure mode"):
         p.fail_leg(0, "gone")
+    state = (p.R.copy(), p.omega.copy())
+    cases = [([np.nan] * 4, 0.01, "finite"), ([0.1] * 3, 0.01, "shape"), ([0.1] * 4, "x", "dt")]
+    cases += [([0.1] * 4, -1.0, "dt must be a time step > 0"), ([0.1] * 4, float("nan"), "dt")]
+    for cmd, dt, match in cases:
+        with pytest.raises(ControlError, match=match):
+            p.advance(cmd, dt)
+    assert np.array_equal(p.R, state[0]) and np.array_equal(p.omega, state[1])  # refused before any change
 
 
 def test_bad_simulation_arguments():

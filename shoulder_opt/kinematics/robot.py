@@ -63,8 +63,10 @@ class Conditioning:
 
     @property
     def inverse_condition_number(self) -> np.ndarray:
-        """``sigma_min / sigma_max`` in [0, 1]; 0 at a singularity."""
-        return self.sigma_min / self.sigma_max
+        """``sigma_min / sigma_max`` in [0, 1]; 0 at a singularity (and for J = 0)."""
+        smin, smax = np.asarray(self.sigma_min), np.asarray(self.sigma_max)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(smax > 0, smin / np.where(smax > 0, smax, 1.0), 0.0)[()]  # a scalar for one J
 
 
 def _angles(angles: object) -> tuple[np.ndarray, bool]:
@@ -300,6 +302,8 @@ def _first(state: LegState) -> LegState:
 
 def _jacobians(J: object) -> tuple[np.ndarray, bool]:
     arr = real_array(J, "J", "(4, 3) or (N, 4, 3)", "m/rad")
+    if not np.all(np.isfinite(arr)):
+        raise InputError(f"J must be finite [m/rad], got a non-finite entry in shape {arr.shape}")
     if arr.shape == (4, 3):
         return arr[None], True
     if arr.ndim == 3 and arr.shape[1:] == (4, 3):

@@ -103,8 +103,16 @@ class ShoulderPlant:
         return legs.jacobian_batch(self.R[None], self._moving, self._base)[1][0]
 
     def advance(self, leg_rates_cmd: object, dt: float) -> None:
-        """Integrate over ``dt`` [s] with the commanded leg rates (4,) [m/s] held constant."""
-        cmd = np.asarray(leg_rates_cmd, dtype=float)
+        """Integrate over ``dt`` [s] with the commanded leg rates (4,) [m/s] held constant.
+
+        Raises:
+            ControlError: ``leg_rates_cmd`` not four finite rates, ``dt`` not a finite time > 0
+                (checked before the state changes).
+        """
+        cmd = as_vector(leg_rates_cmd, 4, "leg_rates_cmd", "m/s", ControlError)
+        dt = as_finite_scalar(dt, "dt", "s", ControlError)
+        if not dt > 0:
+            raise ControlError(f"dt must be a time step > 0 [s], got {dt}")
         h = dt / self.substeps
         decay = 0.0 if self.actuator_lag is None else math.exp(-h / self.actuator_lag)
         for _ in range(self.substeps):
