@@ -395,6 +395,16 @@ def test_any_float_container_gives_the_same_estimates():
     assert outs[0][100].fault_detected
 
 
+def test_isolator_push_refuses_misshapen_or_text_input():
+    iso = FaultIsolator(window=10)
+    for biases, a in (([1.0, 2.0], [1.0] * 4), ("abcd", [1.0] * 4), ([0.0] * 4, [[1.0] * 4])):
+        with pytest.raises(InputError, match="shape \\(4,\\)"):
+            iso.push(biases, a)
+    assert len(iso) == 0  # nothing entered the window
+    iso.push([0.0] * 4, [1.0] * 4)
+    assert len(iso) == 1
+
+
 def test_isolator_quick_decision_equals_full_decision():
     rng = np.random.default_rng(9)
     iso = FaultIsolator(window=40)

@@ -235,6 +235,12 @@ def test_bad_simulation_arguments():
         ClosedLoopSimulation(ROBOT, tr, mpc, allocator=None, dynamics=None).run(0.0)
     with pytest.raises(ControlError, match="LegFailure.mode"):
         LegFailure(0, "gone", 1.0)
+    for make in (lambda: LegFailure(0, "limp", "1"), lambda: LegFailure(0, "limp", 1.0, "now")):
+        with pytest.raises(ControlError, match="must be a number"):
+            make()
+    for kw in ({"duration": "x"}, {"size": "5 mm"}, {"spike_probability": "p"}, {"time": True}):
+        with pytest.raises(ControlError, match="must be a number"):
+            SensorFault("bias", 0, **kw)
     with pytest.raises(ControlError, match="scenario"):
         make_scenario("nope")
     with pytest.raises(ControlError, match="estimator must be an object with update"):

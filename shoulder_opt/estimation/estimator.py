@@ -56,6 +56,7 @@ from shoulder_opt.estimation.faults import (
     FaultIsolator,
     check_rate,
     detection_threshold,
+    isolator_push,
 )
 from shoulder_opt.kinematics import HydraulicShoulder, closed_form, legs
 from shoulder_opt.kinematics.least_squares import (
@@ -542,7 +543,8 @@ class OrientationEstimator:
             )
         else:
             if conv and self.isolate:
-                self.isolator.push(v[_B : _B + 4], v[_A : _A + 4])
+                # the kernel's row (biases, then a): FaultIsolator.push without its input checks
+                isolator_push(self.isolator.state, v[_B : _A + 4])
                 leg, bias = self.isolator.decide_leg()
                 if leg is not None:
                     self.faulty_leg, self.bias = leg, bias

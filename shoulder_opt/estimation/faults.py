@@ -44,7 +44,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy import special
 
-from shoulder_opt._validation import as_finite_scalar, as_integer
+from shoulder_opt._validation import as_finite_scalar, as_integer, real_array
 from shoulder_opt.errors import InputError
 from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.kinematics.least_squares import check_sigma, check_weights
@@ -275,8 +275,11 @@ class FaultIsolator:
     def push(self, biases: Sequence[float], a: Sequence[float]) -> None:
         """Add one sample: the bias ``b_j`` [m] implied on each leg j and sensitivities ``a_j``
         [1/m] (``b_j`` has std ``1 / |a_j|``; to first order ``b_j = z / a_j``)."""
-        self._item[:4] = biases
-        self._item[4:] = a
+        for name, value, unit, at in (("biases", biases, "m", slice(0, 4)), ("a", a, "1/m", slice(4, 8))):
+            arr = real_array(value, name, "(4,)", unit, InputError)  # any reals: the kernels' own values
+            if arr.shape != (4,):
+                raise InputError(f"{name} must have shape (4,) [{unit}], got shape {arr.shape}")
+            self._item[at] = arr
         isolator_push(self.state, self._item)
 
     def statistics(self) -> tuple[list[float], list[float]]:

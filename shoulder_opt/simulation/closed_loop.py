@@ -139,6 +139,11 @@ def _auto_estimator(robot: HydraulicShoulder, noise: float) -> OrientationEstima
 SENSOR_FAULTS = ("bias", "drift", "stuck", "spikes", "dropout")
 
 
+def _is_number(value: object) -> bool:
+    """A real number (a Python or numpy int or float), not a bool or a string."""
+    return not isinstance(value, (bool, np.bool_)) and isinstance(value, (int, float, np.integer, np.floating))
+
+
 @dataclass(frozen=True)
 class SensorFault:
     """A fault of the length sensor of leg ``leg`` (0..3) from ``time`` [s] for ``duration`` [s]
@@ -165,9 +170,13 @@ class SensorFault:
             raise ControlError(f"SensorFault.kind must be one of {SENSOR_FAULTS}, got {self.kind!r}")
         if isinstance(self.leg, bool) or not isinstance(self.leg, (int, np.integer)) or not 0 <= self.leg < 4:
             raise ControlError(f"SensorFault.leg must be an integer in 0..3, got {self.leg!r}")
+        for name in ("size", "time", "duration", "spike_probability"):
+            v = getattr(self, name)
+            if not (v is None and name == "duration") and not _is_number(v):
+                raise ControlError(f"SensorFault.{name} must be a number, got {v!r}")
         for name in ("size", "time"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(v):
+            if not math.isfinite(v):
                 raise ControlError(f"SensorFault.{name} must be a finite number, got {v!r}")
         if self.time < 0:
             raise ControlError(f"SensorFault.time must be >= 0 [s], got {self.time}")
@@ -250,6 +259,10 @@ class LegFailure:
             raise ControlError(f"LegFailure.leg must be an integer in 0..3, got {self.leg!r}")
         if self.mode not in FAILURE_MODES:
             raise ControlError(f"LegFailure.mode must be one of {FAILURE_MODES}, got {self.mode!r}")
+        for name in ("time", "detection_delay"):
+            v = getattr(self, name)
+            if not (v is None and name == "detection_delay") and not _is_number(v):
+                raise ControlError(f"LegFailure.{name} must be a number [s], got {v!r}")
         if not (math.isfinite(self.time) and self.time >= 0):
             raise ControlError(f"LegFailure.time must be finite and >= 0 [s], got {self.time}")
         if self.detection_delay is not None and not (self.detection_delay >= 0 and math.isfinite(self.detection_delay)):
