@@ -544,7 +544,7 @@ class OrientationEstimator:
         else:
             if conv and self.isolate:
                 # the kernel's row (biases, then a): FaultIsolator.push without its input checks
-                isolator_push(self.isolator.state, v[_B : _A + 4])
+                isolator_push(self.isolator.state, out[_B : _A + 4])
                 leg, bias = self.isolator.decide_leg()
                 if leg is not None:
                     self.faulty_leg, self.bias = leg, bias
