@@ -464,3 +464,12 @@ def test_result_is_frozen_and_read_only_also_after_pickle_and_copy():
             r.status = AllocationStatus.INFEASIBLE  # type: ignore[misc]
     # the torque the stored forces produce is the one asked for (the buffer was not shuffled)
     np.testing.assert_allclose(ROBOT.jacobian(np.radians([10.0, -5.0, 20.0])).T @ res.forces, [5, -3, 2], atol=1e-9)
+
+
+def test_chamber_pressures_refuse_text_and_misshapen_forces():
+    alloc = ForceAllocator(ROBOT, AllocationSpec())
+    for bad in (["a"] * 4, np.zeros(3), np.zeros((2, 2, 4))):
+        with pytest.raises(AllocationError, match="forces"):
+            alloc.chamber_pressures(bad)
+    piston, rod = alloc.chamber_pressures(np.array([100.0, -100.0, 0.0, 50.0]))
+    assert piston.shape == rod.shape == (4,)

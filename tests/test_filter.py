@@ -354,6 +354,7 @@ def test_any_sample_gives_a_status_and_the_filter_recovers(filt, bad, relative):
         {"window": 5},
         {"max_iter": 0},
         {"xtol": -1.0},
+        {"window": None, "window_stride": 7},  # a stride of no window: it would do nothing
     ],
 )
 def test_bad_parameters_are_rejected(kwargs):

@@ -384,3 +384,14 @@ def test_jacobian_helpers_refuse_non_finite_and_handle_a_zero_jacobian():
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # 0 / 0 must not warn
         assert conditioning_from_jacobian(np.zeros((4, 3))).inverse_condition_number == 0.0
+
+
+def test_workspace_and_stroke_tests_refuse_a_bad_tolerance():
+    q = np.radians([10.0, -5.0, 20.0])
+    l = ROBOT.inverse_kinematics(q)
+    for bad in (float("nan"), "x", -1e-3, float("inf")):
+        with pytest.raises(InputError, match="tol"):
+            ROBOT.in_workspace(q, tol=bad)
+        with pytest.raises(InputError, match="tol"):
+            ROBOT.within_stroke(l, tol=bad)
+    assert ROBOT.in_workspace(q, tol=0.0) and ROBOT.within_stroke(l, tol=0.0)

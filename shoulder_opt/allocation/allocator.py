@@ -342,8 +342,8 @@ class ForceAllocator:
         cylinders = self._spec.cylinders
         if cylinders is None:
             raise AllocationError("chamber pressures need HydraulicCylinder actuators, not plain force bounds")
-        f = np.asarray(forces, dtype=float)
-        if f.shape[-1:] != (N_LEGS,):
+        f = real_array(forces, "forces", "(4,) or (N, 4)", "N", AllocationError)
+        if f.shape[-1:] != (N_LEGS,) or f.ndim > 2:
             raise AllocationError(f"forces must have shape (4,) or (N, 4) [N], got {f.shape}")
         out = [cyl.chamber_pressures(f[..., i]) for i, cyl in enumerate(cylinders)]
         piston = np.stack([np.asarray(o.piston) for o in out], axis=-1)

@@ -531,9 +531,13 @@ class OrientationEstimator:
             faulty, dropout = missing, missing != faulty  # the isolated leg missing: as before
             self._step(l, w, h, faulty, out, True)
         self._has_R = True
-        out.flags.writeable = False
         v = out.tolist()
         conv, detected = v[_CONV] == 1.0, v[_DET] == 1.0
+        if faulty < 0 and conv and self.isolate:
+            # the kernel's row (biases, then a) into the window: FaultIsolator.push without its
+            # input checks, on the writable array (the type the isolator's kernel was loaded for)
+            isolator_push(self.isolator.state, out[_B : _A + 4])
+        out.flags.writeable = False
         if faulty >= 0:
             healthy = EstimateStatus.DROPOUT if dropout else EstimateStatus.OK
             status = (
@@ -542,9 +546,7 @@ class OrientationEstimator:
                 else (healthy if conv else EstimateStatus.NOT_CONVERGED)
             )
         else:
-            if conv and self.isolate:
-                # the kernel's row (biases, then a): FaultIsolator.push without its input checks
-                isolator_push(self.isolator.state, out[_B : _A + 4])
+            if conv and self.isolate:  # pushed above
                 leg, bias = self.isolator.decide_leg()
                 if leg is not None:
                     self.faulty_leg, self.bias = leg, bias

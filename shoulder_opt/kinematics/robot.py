@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from shoulder_opt import so3
-from shoulder_opt._validation import as_vector_or_batch, read_only, real_array
+from shoulder_opt._validation import as_finite_scalar, as_vector_or_batch, read_only, real_array
 from shoulder_opt.errors import InputError
 from shoulder_opt.geometry import ShoulderGeometry
 from shoulder_opt.kinematics import closed_form, least_squares, legs
@@ -67,6 +67,14 @@ class Conditioning:
         smin, smax = np.asarray(self.sigma_min), np.asarray(self.sigma_max)
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.where(smax > 0, smin / np.where(smax > 0, smax, 1.0), 0.0)[()]  # a scalar for one J
+
+
+def _tolerance(tol: object, unit: str) -> float:
+    """A finite ``tol >= 0`` [unit] as a float; InputError otherwise (NaN made every test False)."""
+    value = as_finite_scalar(tol, "tol", unit)
+    if value < 0:
+        raise InputError(f"tol must be >= 0 [{unit}], got {value}")
+    return value
 
 
 def _angles(angles: object) -> tuple[np.ndarray, bool]:
@@ -237,12 +245,14 @@ class HydraulicShoulder:
     def in_workspace(self, angles: ArrayLike, tol: float = 1e-12) -> np.ndarray | bool:
         """True where every ``|theta| <= workspace_limit + tol``. Shape () or (N,)."""
         a, single = as_vector_or_batch(angles, 3, "angles", "rad")
+        tol = _tolerance(tol, "rad")
         ok = np.all(np.abs(a) <= self.geometry.workspace_limit + tol, axis=-1)
         return bool(ok[0]) if single else ok
 
     def within_stroke(self, lengths: ArrayLike, tol: float = 1e-12) -> np.ndarray | bool:
         """True where every leg length lies in ``[stroke_min, stroke_max]`` (+- tol). Shape () or (N,)."""
         l, single = as_vector_or_batch(lengths, 4, "lengths", "m")
+        tol = _tolerance(tol, "m")
         g = self.geometry
         ok = np.all((l >= g.stroke_min - tol) & (l <= g.stroke_max + tol), axis=-1)
         return bool(ok[0]) if single else ok
