@@ -107,6 +107,8 @@ class RigidBody:
     inertia: np.ndarray = field(default_factory=lambda: np.diag([6.25e-3, 6.25e-3, 1.25e-2]))
 
     def __post_init__(self) -> None:
+        if isinstance(self.mass, (bool, np.bool_, str)):
+            raise InputError(f"RigidBody.mass must be a real number [kg], got {self.mass!r}")
         try:
             m = float(self.mass)
         except (TypeError, ValueError) as exc:

@@ -128,6 +128,9 @@ def test_batch_matches_single_and_home_gravity_is_zero():
 def test_bad_inputs():
     with pytest.raises(InputError):
         RigidBody(mass=-1.0)
+    for mass in (True, "2.5"):  # a flag or a text is no mass
+        with pytest.raises(InputError, match="RigidBody.mass must be a real number"):
+            RigidBody(mass=mass)
     with pytest.raises(InputError):
         RigidBody(inertia=np.diag([1.0, 1.0, 3.0]))  # violates triangle inequality
     with pytest.raises(InputError):

@@ -18,6 +18,9 @@ def test_properties_and_objective():
     assert np.all(qp.ub == np.inf)
     x = np.array([0.3, 0.7])
     assert qp.objective(x) == pytest.approx(0.5 * x @ P2 @ x + x @ [1.0, -1.0])
+    for bad in ([np.nan, 1.0], ["a", "b"], [1.0, 2.0, 3.0]):
+        with pytest.raises(ProblemError, match="x must be"):
+            qp.objective(bad)
     with pytest.raises(ValueError):
         qp.q[0] = 5.0  # vectors are read-only
     with pytest.raises(AttributeError):

@@ -16,6 +16,7 @@ from shoulder_opt.estimation import OrientationEstimator
 from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.mpc import MPCStatus, NonlinearMPC, TrackingMPC, TrackingProblem
 from shoulder_opt.simulation import (
+    ClosedFormEstimator,
     ClosedLoopSimulation,
     LegFailure,
     SensorFault,
@@ -235,6 +236,10 @@ def test_bad_simulation_arguments():
         ClosedLoopSimulation(ROBOT, tr, mpc, allocator=None, dynamics=None).run(0.0)
     with pytest.raises(ControlError, match="LegFailure.mode"):
         LegFailure(0, "gone", 1.0)
+    with pytest.raises(ControlError, match="initial must be finite"):
+        ClosedFormEstimator(ROBOT, initial=[np.nan] * 3)
+    with pytest.raises(ControlError, match="lengths"):
+        ClosedFormEstimator(ROBOT).update(["a"] * 4)
     for make in (lambda: LegFailure(0, "limp", "1"), lambda: LegFailure(0, "limp", 1.0, "now")):
         with pytest.raises(ControlError, match="must be a number"):
             make()

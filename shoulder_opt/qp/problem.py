@@ -193,9 +193,9 @@ class QuadraticProgram:
 
     def objective(self, x: Any) -> float:
         """Objective ``1/2 x'Px + q'x`` at ``x`` (n,)."""
-        x = np.asarray(x, dtype=np.float64).reshape(-1)
-        if x.shape != (self.n,):
-            raise ProblemError(f"x must have shape ({self.n},), got shape {x.shape}")
+        x = real_array(x, "x", f"({self.n},)", "1", ProblemError).reshape(-1)
+        if x.shape != (self.n,) or not np.all(np.isfinite(x)):
+            raise ProblemError(f"x must be {self.n} finite values, got shape {x.shape}")
         return float(0.5 * x @ (self.P @ x) + self.q @ x)
 
     def replace(self, **changes: Any) -> QuadraticProgram:

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from shoulder_opt import so3
-from shoulder_opt._validation import as_finite_scalar, read_only
+from shoulder_opt._validation import as_finite_scalar, as_vector, read_only, real_array
 from shoulder_opt.allocation import AllocationSpec, ForceAllocator
 from shoulder_opt.dynamics import PlatformDynamics
 from shoulder_opt.errors import ControlError, KinematicsError, ShoulderOptError
@@ -83,7 +83,7 @@ class ClosedFormEstimator:
         robot.warm_up()  # the closed-form kernels are loaded now, not in the first sample
         self._moving = np.array(robot.moving_points, dtype=np.float64)
         self._base = np.array(robot.base_points, dtype=np.float64)
-        self._last = None if initial is None else np.array(initial, dtype=np.float64).reshape(3)
+        self._last = None if initial is None else as_vector(initial, 3, "initial", "rad", ControlError).copy()
         self._R: np.ndarray | None = None
         self.iterations = iterations
         eye = np.eye(3)[None]  # compile / load the kernels with the types of `update`
@@ -102,7 +102,7 @@ class ClosedFormEstimator:
 
     def update(self, lengths: object) -> ClosedFormEstimate:
         """Estimate from the four measured lengths (4,) [m]."""
-        lm = np.asarray(lengths, dtype=np.float64)
+        lm = real_array(lengths, "lengths", "(4,)", "m", ControlError)
         if lm.shape != (4,):
             raise ControlError(f"lengths must have shape (4,) [m], got shape {lm.shape}")
         method = "gauss_newton"
