@@ -147,6 +147,9 @@ def test_cli_track_mujoco_writes_the_json_summary(tmp_path, capsys):
         assert key in s
     assert "tracking_rms_deg" in capsys.readouterr().out
     assert main(["track", "--plant", "mujoco", "--payload", "-1"]) == 2  # bad input: exit code 2
+    unwritable = tmp_path / "s.json" / "x.json"  # under a file: the summary cannot be written
+    assert main(["track", "--plant", "mujoco", "--duration", "0.6", "--json", str(unwritable)]) == 2
+    assert "--json: cannot write" in capsys.readouterr().err
 
 
 def _reachable_bound(reference, leg, length):

@@ -241,10 +241,10 @@ def test_bad_simulation_arguments():
     with pytest.raises(ControlError, match="lengths"):
         ClosedFormEstimator(ROBOT).update(["a"] * 4)
     for make in (lambda: LegFailure(0, "limp", "1"), lambda: LegFailure(0, "limp", 1.0, "now")):
-        with pytest.raises(ControlError, match="must be a number"):
+        with pytest.raises(ControlError, match="must be a real number"):
             make()
     for kw in ({"duration": "x"}, {"size": "5 mm"}, {"spike_probability": "p"}, {"time": True}):
-        with pytest.raises(ControlError, match="must be a number"):
+        with pytest.raises(ControlError, match="must be a real number"):
             SensorFault("bias", 0, **kw)
     with pytest.raises(ControlError, match="scenario"):
         make_scenario("nope")

@@ -5,6 +5,7 @@ paths; a bad value is an argparse error, one line, exit code 2, never a tracebac
 from __future__ import annotations
 
 import argparse
+import json
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -61,6 +62,14 @@ def output_file(text: str) -> str:
         raise argparse.ArgumentTypeError(f"{text!r} is a directory, expected a file path")
     output_directory(str(path.parent))
     return text
+
+
+def write_json(data: object, path: str, error: type[Exception]) -> None:
+    """Write ``data`` as indented JSON to ``path`` (``--json``); ``error`` when it cannot be written."""
+    try:
+        Path(path).write_text(json.dumps(data, indent=2) + "\n")
+    except OSError as exc:
+        raise error(f"--json: cannot write {path}: {exc.strerror}") from exc
 
 
 def remember_defaults(parser: argparse.ArgumentParser, dests: Iterable[str]) -> None:

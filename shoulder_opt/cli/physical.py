@@ -5,12 +5,12 @@ called by ``cli/track.py`` when ``--plant mujoco``."""
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from shoulder_opt.cli import arguments
 from shoulder_opt.cli.legs import LEG_HELP, leg_number, library_leg
 from shoulder_opt.errors import ControlError
 from shoulder_opt.simulation.mujoco_model import MOUNTS
@@ -93,10 +93,7 @@ def run(args: argparse.Namespace, trajectory: Any) -> int:
             value = f"{value + 1} (of 1..4)"
         print(f"  {key:24s} {value}")
     if args.json:
-        try:
-            Path(args.json).write_text(json.dumps(s, indent=2) + "\n")
-        except OSError as exc:
-            raise ControlError(f"--json: cannot write {args.json}: {exc.strerror}") from exc
+        arguments.write_json(s, args.json, ControlError)
         print(f"summary: {args.json}")
     if args.out:
         paths = plot_physical(res, Path(args.out))

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -180,14 +179,6 @@ def sensor_fault_from_args(args: argparse.Namespace) -> SensorFault | None:
     )
 
 
-def write_json(res: Any, path: str) -> None:
-    """Write :meth:`SimulationResult.json_summary` to ``path``."""
-    try:
-        Path(path).write_text(json.dumps(res.json_summary(), indent=2) + "\n")
-    except OSError as exc:
-        raise ControlError(f"--json: cannot write {path}: {exc.strerror}") from exc
-
-
 def make_trajectory(name: str, amplitude_deg: float, period: float, allow_outside: bool = False) -> Any:
     """The reference trajectory ``name`` (figure8, cone, book or csv:PATH); amplitude [deg], period [s]."""
     lim = None if allow_outside else math.pi / 6
@@ -248,7 +239,7 @@ def run(args: argparse.Namespace) -> int:
     )
     print(res.format_summary())
     if args.json:
-        write_json(res, args.json)
+        arguments.write_json(res.json_summary(), args.json, ControlError)
         print(f"summary: {args.json}")
     if args.out:
         paths = plot_result(res, Path(args.out))

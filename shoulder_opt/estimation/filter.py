@@ -218,9 +218,9 @@ class OrientationFilter:
         self.isolation_rate = check_rate(isolation_rate, "isolation_rate")
         self.confirm_samples = as_integer(confirm_samples, "confirm_samples", 2, 1000)
         self.readmit_samples = as_integer(readmit_samples, "readmit_samples", 1, 100000)
-        self.isolator = None if window is None else FaultIsolator(window, false_alarm_rate=self.isolation_rate)
         if window is None and window_stride is not None:
             raise InputError("window_stride sets the isolation window's sampling: it needs a window")
+        self.isolator = None if window is None else FaultIsolator(window, false_alarm_rate=self.isolation_rate)
         stride = max(1, round(0.05 / self.dt)) if window_stride is None else window_stride
         self.window_stride = as_integer(stride, "window_stride", 1, 100000)
         self.xtol = 1e-3 * self.sigma if xtol is None else _positive(xtol, "xtol", "rad")

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from shoulder_opt import so3
-from shoulder_opt._validation import as_finite_scalar, as_vector, read_only, real_array
+from shoulder_opt._validation import as_finite_scalar, as_integer, as_vector, read_only, real_array
 from shoulder_opt.allocation import AllocationSpec, ForceAllocator
 from shoulder_opt.dynamics import PlatformDynamics
 from shoulder_opt.errors import ControlError, KinematicsError, ShoulderOptError
@@ -139,11 +139,6 @@ def _auto_estimator(robot: HydraulicShoulder, noise: float) -> OrientationEstima
 SENSOR_FAULTS = ("bias", "drift", "stuck", "spikes", "dropout")
 
 
-def _is_number(value: object) -> bool:
-    """A real number (a Python or numpy int or float), not a bool or a string."""
-    return not isinstance(value, (bool, np.bool_)) and isinstance(value, (int, float, np.integer, np.floating))
-
-
 @dataclass(frozen=True)
 class SensorFault:
     """A fault of the length sensor of leg ``leg`` (0..3) from ``time`` [s] for ``duration`` [s]
@@ -168,19 +163,15 @@ class SensorFault:
     def __post_init__(self) -> None:
         if self.kind not in SENSOR_FAULTS:
             raise ControlError(f"SensorFault.kind must be one of {SENSOR_FAULTS}, got {self.kind!r}")
-        if isinstance(self.leg, bool) or not isinstance(self.leg, (int, np.integer)) or not 0 <= self.leg < 4:
-            raise ControlError(f"SensorFault.leg must be an integer in 0..3, got {self.leg!r}")
-        for name in ("size", "time", "duration", "spike_probability"):
-            v = getattr(self, name)
-            if not (v is None and name == "duration") and not _is_number(v):
-                raise ControlError(f"SensorFault.{name} must be a number, got {v!r}")
-        for name in ("size", "time"):
-            v = getattr(self, name)
-            if not math.isfinite(v):
-                raise ControlError(f"SensorFault.{name} must be a finite number, got {v!r}")
+        as_integer(self.leg, "SensorFault.leg", 0, 3, error=ControlError)
+        for name, unit in (("size", "m or m/s"), ("time", "s"), ("spike_probability", "1")):
+            as_finite_scalar(getattr(self, name), f"SensorFault.{name}", unit, ControlError)
         if self.time < 0:
             raise ControlError(f"SensorFault.time must be >= 0 [s], got {self.time}")
-        if self.duration is not None and not (math.isfinite(self.duration) and self.duration > 0):
+        if (
+            self.duration is not None
+            and not as_finite_scalar(self.duration, "SensorFault.duration", "s", ControlError) > 0
+        ):
             raise ControlError(f"SensorFault.duration must be positive [s] or None, got {self.duration}")
         if not 0.0 < self.spike_probability <= 1.0:
             raise ControlError(f"SensorFault.spike_probability must lie in (0, 1], got {self.spike_probability}")
@@ -255,17 +246,13 @@ class LegFailure:
     detection_delay: float | None = 0.0
 
     def __post_init__(self) -> None:
-        if isinstance(self.leg, bool) or not isinstance(self.leg, (int, np.integer)) or not 0 <= self.leg < 4:
-            raise ControlError(f"LegFailure.leg must be an integer in 0..3, got {self.leg!r}")
+        as_integer(self.leg, "LegFailure.leg", 0, 3, error=ControlError)
         if self.mode not in FAILURE_MODES:
             raise ControlError(f"LegFailure.mode must be one of {FAILURE_MODES}, got {self.mode!r}")
-        for name in ("time", "detection_delay"):
-            v = getattr(self, name)
-            if not (v is None and name == "detection_delay") and not _is_number(v):
-                raise ControlError(f"LegFailure.{name} must be a number [s], got {v!r}")
-        if not (math.isfinite(self.time) and self.time >= 0):
+        if not as_finite_scalar(self.time, "LegFailure.time", "s", ControlError) >= 0:
             raise ControlError(f"LegFailure.time must be finite and >= 0 [s], got {self.time}")
-        if self.detection_delay is not None and not (self.detection_delay >= 0 and math.isfinite(self.detection_delay)):
+        delay = self.detection_delay
+        if delay is not None and not as_finite_scalar(delay, "LegFailure.detection_delay", "s", ControlError) >= 0:
             raise ControlError(f"LegFailure.detection_delay must be >= 0 [s] or None, got {self.detection_delay}")
 
 
