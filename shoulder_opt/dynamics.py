@@ -81,6 +81,15 @@ def torque_into(
     return True
 
 
+def _same_shapes(named: dict[str, tuple[np.ndarray, bool]]) -> None:
+    """Raise unless the validated ``(rows, was_single)`` pairs came from arrays of one shape (a (3,)
+    vector beside a (1, 3) batch included: the result's shape would follow the first argument)."""
+    shapes = [(3,) if single else rows.shape for rows, single in named.values()]
+    if len(set(shapes)) > 1:
+        given = ", ".join(f"{name} {shape}" for name, shape in zip(named, shapes, strict=True))
+        raise InputError(f"{', '.join(named)} must have the same shape ((3,) or (N, 3)), got {given}")
+
+
 def _rows3(value: object, name: str, unit: str) -> tuple[np.ndarray, bool]:
     """``(value as (N, 3) float64 C-contiguous, was_single)``; finiteness is checked by the kernel."""
     arr = real_array(value, name, "(3,) or (N, 3)", unit)
@@ -219,11 +228,10 @@ class PlatformDynamics:
         Returns:
             ``tau`` in {A} (``= J^T f``). Shape (3,) or (N, 3) [N m].
         """
-        a, single = _rows3(angles, "angles", "rad")
-        w, _ = _rows3(omega, "omega", "rad/s")
-        al, _ = _rows3(alpha, "alpha", "rad/s^2")
-        if not (w.shape == a.shape and al.shape == a.shape):
-            raise InputError(f"angles, omega and alpha must have the same shape, got {a.shape}, {w.shape}, {al.shape}")
+        a, single = rows = _rows3(angles, "angles", "rad")
+        w, _ = rows_w = _rows3(omega, "omega", "rad/s")
+        al, _ = rows_al = _rows3(alpha, "alpha", "rad/s^2")
+        _same_shapes({"angles": rows, "omega": rows_w, "alpha": rows_al})
         out = np.empty(a.shape)
         inertia_body, first_moment = self._kernel_constants
         if not torque_into(a, w, al, inertia_body, first_moment, self.gravity, out):
@@ -251,10 +259,9 @@ def euler_rate_matrix_derivative(angles: ArrayLike, angle_rates: ArrayLike) -> n
 
     Shapes (3,) or (N, 3) -> (3, 3) or (N, 3, 3) [1/s].
     """
-    a, single = as_vector_or_batch(angles, 3, "angles", "rad")
-    r, _ = as_vector_or_batch(angle_rates, 3, "angle_rates", "rad/s")
-    if r.shape != a.shape:
-        raise InputError(f"angles and angle_rates must have the same shape, got {a.shape} and {r.shape}")
+    a, single = rows = as_vector_or_batch(angles, 3, "angles", "rad")
+    r, _ = rows_r = as_vector_or_batch(angle_rates, 3, "angle_rates", "rad/s")
+    _same_shapes({"angles": rows, "angle_rates": rows_r})
     _, ty, tz = a.T
     _, dty, dtz = r.T
     cy, sy, cz, sz = np.cos(ty), np.sin(ty), np.cos(tz), np.sin(tz)
@@ -274,14 +281,10 @@ def angular_motion_from_rates(
 
     ``omega = E qdot``, ``alpha = E qddot + Edot qdot``. Shapes (3,) or (N, 3) [rad/s, rad/s^2].
     """
-    a, single = as_vector_or_batch(angles, 3, "angles", "rad")
-    qd, _ = as_vector_or_batch(angle_rates, 3, "angle_rates", "rad/s")
-    qdd, _ = as_vector_or_batch(angle_accelerations, 3, "angle_accelerations", "rad/s^2")
-    if not (qd.shape == a.shape and qdd.shape == a.shape):
-        raise InputError(
-            "angles, angle_rates and angle_accelerations must have the same shape, "
-            f"got {a.shape}, {qd.shape}, {qdd.shape}"
-        )
+    a, single = rows = as_vector_or_batch(angles, 3, "angles", "rad")
+    qd, _ = rows_qd = as_vector_or_batch(angle_rates, 3, "angle_rates", "rad/s")
+    qdd, _ = rows_qdd = as_vector_or_batch(angle_accelerations, 3, "angle_accelerations", "rad/s^2")
+    _same_shapes({"angles": rows, "angle_rates": rows_qd, "angle_accelerations": rows_qdd})
     E = so3.euler_rate_matrix(a)
     Ed = euler_rate_matrix_derivative(a, qd)
     omega = np.einsum("nij,nj->ni", E, qd)

@@ -253,9 +253,15 @@ def euler_rate_batch(angles: np.ndarray, inverse: bool) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------- validated public API
+#: largest ``|R^T R - I|`` entry a rotation matrix may have (float64 products of a few rotations
+#: stay below 1e-14; a matrix integrated without re-orthonormalisation drifts far less than this)
+ROTATION_TOL = 1e-6
+
+
 def as_rotations(R: object) -> tuple[np.ndarray, bool]:
     """``(rotations (N, 3, 3) float64 C-contiguous, was_single)`` for a finite (3, 3) or
-    (N, 3, 3) input; raises :class:`InputError` otherwise. (Orthogonality is not checked.)"""
+    (N, 3, 3) input of rotation matrices (``|R^T R - I| <= ROTATION_TOL`` entrywise, ``det R > 0``);
+    raises :class:`InputError` otherwise, naming the first matrix that is not a rotation."""
     try:
         arr = np.ascontiguousarray(R, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -268,6 +274,15 @@ def as_rotations(R: object) -> tuple[np.ndarray, bool]:
         raise InputError(f"rotation matrix must have shape (3, 3) or (N, 3, 3), got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise InputError("rotation matrix must be finite")
+    gram_error = np.abs(np.einsum("nki,nkj->nij", arr, arr) - np.eye(3)).max(axis=(1, 2))
+    bad = (gram_error > ROTATION_TOL) | (np.linalg.det(arr) <= 0.0)
+    if np.any(bad):
+        k = int(np.argmax(bad))
+        which = "" if single else f" (matrix {k} of {arr.shape[0]})"
+        raise InputError(
+            f"rotation matrix must be orthonormal with det +1 (|R^T R - I| <= {ROTATION_TOL:g}){which}: "
+            f"|R^T R - I| = {gram_error[k]:.3g}, det R = {np.linalg.det(arr[k]):.6g}"
+        )
     return arr, single
 
 

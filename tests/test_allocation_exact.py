@@ -334,6 +334,8 @@ def test_malformed_per_sample_input_raises(call):
         {"continuity": -1.0},
         {"max_step": 0.0},
         {"preload": np.nan},
+        {"preload": -50.0},  # a pull limit is a force bound, not a preload
+        {"objective": "preload", "preload": -1e-3},
         {"failed": [4]},
         {"failed": [0, 1, 2, 3]},
         {"failed": {1: np.nan}},

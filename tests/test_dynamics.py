@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from shoulder_opt.dynamics import PlatformDynamics, RigidBody, angular_motion_from_rates
+from shoulder_opt.dynamics import PlatformDynamics, RigidBody, angular_motion_from_rates, euler_rate_matrix_derivative
 from shoulder_opt.errors import InputError
 
 LIM = np.pi / 6
@@ -148,3 +148,10 @@ def test_bad_inputs():
         dyn.torque([0, 0, 0], [0, 0, np.nan], [0, 0, 0])
     with pytest.raises(InputError, match="same shape"):
         dyn.torque(np.zeros((2, 3)), np.zeros(3), np.zeros((2, 3)))
+    # a vector beside a batch of one: the result's shape would follow the angles alone
+    with pytest.raises(InputError, match=r"same shape .*omega \(1, 3\)"):
+        dyn.torque(np.zeros(3), np.zeros((1, 3)), np.zeros(3))
+    with pytest.raises(InputError, match=r"same shape .*angle_rates \(3,\)"):
+        euler_rate_matrix_derivative(np.zeros((1, 3)), np.zeros(3))
+    with pytest.raises(InputError, match="same shape"):
+        dyn.torque_from_rates(np.zeros(3), np.zeros(3), np.zeros((1, 3)))

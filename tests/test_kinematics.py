@@ -28,7 +28,7 @@ from shoulder_opt import (
     ShoulderOptError,
     so3,
 )
-from shoulder_opt.kinematics import BatchForwardKinematicsResult
+from shoulder_opt.kinematics import BatchForwardKinematicsResult, closed_form, forward_kinematics_lsq
 
 ROBOT = HydraulicShoulder()
 DEG = np.pi / 180
@@ -395,3 +395,15 @@ def test_workspace_and_stroke_tests_refuse_a_bad_tolerance():
         with pytest.raises(InputError, match="tol"):
             ROBOT.within_stroke(l, tol=bad)
     assert ROBOT.in_workspace(q, tol=0.0) and ROBOT.within_stroke(l, tol=0.0)
+
+
+@pytest.mark.parametrize(
+    "fn", [closed_form.forward_kinematics, closed_form.forward_kinematics_batch, forward_kinematics_lsq]
+)
+@pytest.mark.parametrize("lengths", [[0.3] * 4, [[0.3] * 4] * 2])
+def test_module_functions_refuse_a_robot_that_is_not_one(fn, lengths):
+    """The module functions take the robot first; a swapped or wrong argument is the package's error
+    naming what was expected (it was an AttributeError from inside the function)."""
+    for robot in ("x", None, ROBOT.geometry):
+        with pytest.raises(InputError, match=r"robot must be a HydraulicShoulder .*got "):
+            fn(robot, lengths)

@@ -7,7 +7,7 @@ from hypothesis import strategies as st
 from scipy.linalg import expm
 from scipy.spatial.transform import Rotation
 
-from shoulder_opt import so3
+from shoulder_opt import HydraulicShoulder, so3
 from shoulder_opt.errors import InputError
 
 vec = st.tuples(*[st.floats(-3.0, 3.0)] * 3).map(np.array)
@@ -107,3 +107,29 @@ def test_dh_round_trip_and_singularity():
 def test_bad_input_raises(fn, bad):
     with pytest.raises(InputError):
         fn(bad)
+
+
+def test_matrices_that_are_not_rotations_are_refused_everywhere():
+    """A scaled, sheared or reflected matrix has no angles, no log and no leg lengths: every entry
+    that takes R refuses it (it returned numbers before); round-off of a product of rotations and a
+    drift of 1e-9 are accepted."""
+    robot = HydraulicShoulder()
+    R = so3.rotation_from_angles([0.3, -0.2, 0.4])
+    drifted = R + 1e-9 * np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    entries = (
+        so3.log,
+        so3.angles_from_rotation,
+        robot.inverse_kinematics_from_rotation,
+        robot.jacobian_from_rotation,
+        robot.legs_from_rotation,
+    )
+    for fn in entries:
+        fn(R @ R @ R.T)
+        fn(drifted)
+        for bad in (1.01 * R, R @ np.diag([1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, -1.0]), R + 1e-4):
+            with pytest.raises(InputError, match="orthonormal with det"):
+                fn(bad)
+        with pytest.raises(InputError, match=r"matrix 1 of 2"):
+            fn(np.stack([R, 2.0 * R]))
+    # the checked value is the one used: angles of a drifted matrix agree with the clean one's
+    np.testing.assert_allclose(so3.angles_from_rotation(drifted), [0.3, -0.2, 0.4], atol=1e-8)

@@ -128,7 +128,7 @@ class AllocationSpec:
         actuators: :class:`~shoulder_opt.actuators.HydraulicCylinder` (the same for all legs; the
             default), four of them, :class:`~shoulder_opt.actuators.ForceBounds` or a pair
             ``(lower, upper)`` [N]. Stored as four cylinders or as ForceBounds.
-        preload: required minimum force of every working leg [N], or None (``objective="preload"``
+        preload: required minimum force of every working leg, >= 0 [N], or None (``objective="preload"``
             without one uses ``DEFAULT_PRELOAD`` = 100 N); applies with any objective.
         weights: diagonal ``W`` of ``f^T W f``; scalar or (4,), > 0. Stored with shape (4,) [1].
         continuity: weight ``rho`` of ``rho/2 |f - f_prev|^2`` (>= 0; units 1 for the quadratic
@@ -166,6 +166,11 @@ class AllocationSpec:
         bounds, cylinders = as_force_bounds(self.actuators)
         objective = _objective(self.objective)
         preload = None if self.preload is None else _real(self.preload, "preload", "N")
+        if preload is not None and preload < 0:
+            raise AllocationError(
+                f"preload must be >= 0 [N] (the smallest push of every working leg), got {self.preload!r}; "
+                "a limit on pulling forces belongs in the force bounds (actuators=(lower, upper))"
+            )
         if objective is Objective.PRELOAD and preload is None:
             preload = DEFAULT_PRELOAD
         failed = _failed(self.failed)

@@ -48,6 +48,19 @@ class ShoulderModel(Protocol):
     def base_points(self) -> np.ndarray: ...
 
 
+def model_constants(robot: ShoulderModel) -> tuple[np.ndarray, float]:
+    """``(closed_form_constants, workspace_limit + 1e-12)`` of ``robot``; :class:`InputError` for
+    anything that is not a robot (the module functions take it first, so a swapped argument shows
+    up here rather than as an AttributeError)."""
+    try:
+        return robot.closed_form_constants, robot.geometry.workspace_limit + 1e-12
+    except AttributeError:
+        raise InputError(
+            f"robot must be a HydraulicShoulder (or have its geometry, closed_form_constants, moving_points "
+            f"and base_points), got {type(robot).__name__} {robot!r:.60}"
+        ) from None
+
+
 __all__ = [
     "BatchForwardKinematicsResult",
     "ForwardKinematicsResult",
@@ -368,7 +381,8 @@ def forward_kinematics(
             return forward_kinematics_batch(robot, l, tol=tol)
         raise KinematicsError(f"lengths must have shape (4,) or (N, 4) [m], got shape {l.shape}")
     out = np.empty(21)
-    code = forward_kinematics_into(l, robot.closed_form_constants, tol, robot.geometry.workspace_limit + 1e-12, out)
+    k, limit = model_constants(robot)
+    code = forward_kinematics_into(l, k, tol, limit, out)
     if code != FK_OK:
         raise _failure(robot, l, tol, code)
     out.flags.writeable = False
@@ -418,6 +432,7 @@ def forward_kinematics_batch(
             ``"mask"`` returns NaN angles with ``valid = False`` there.
     """
     tol = check_tol(tol)
+    k, limit = model_constants(robot)
     if on_failure not in ("raise", "mask"):
         raise InputError(f"on_failure must be 'raise' or 'mask', got {on_failure!r}")
     l, _ = as_vector_or_batch(lengths, 4, "lengths", "m", error=KinematicsError)
@@ -428,9 +443,9 @@ def forward_kinematics_batch(
     cand, res = np.empty((n, 4, 3)), np.empty((n, 4))
     forward_kinematics_batch_into(
         l,
-        robot.closed_form_constants,
+        k,
         tol,
-        robot.geometry.workspace_limit + 1e-12,
+        limit,
         angles,
         residual,
         valid,

@@ -491,9 +491,9 @@ def _kernel_args(
     s: float | None,
 ) -> tuple:
     """The arguments of :func:`solve_into` / :func:`solve_batch_into` between ``l`` and ``out``."""
-    lim = robot.geometry.workspace_limit + 1e-12
+    k, lim = closed_form.model_constants(robot)
     var = 1.0 if s is None else s * s
-    return w, robot.moving_points, robot.base_points, robot.closed_form_constants, lim, g, guessed, xtol, max_iter, var
+    return w, robot.moving_points, robot.base_points, k, lim, g, guessed, xtol, max_iter, var
 
 
 def forward_kinematics_lsq(

@@ -163,7 +163,8 @@ class HydraulicShoulder:
         return out[0] if single else out
 
     def inverse_kinematics_from_rotation(self, R: object) -> np.ndarray:
-        """Leg lengths for rotation(s) ``R`` (3, 3) or (N, 3, 3). Shape (4,) or (N, 4) [m]."""
+        """Leg lengths for rotation(s) ``R`` (3, 3) or (N, 3, 3) (checked to be rotations within
+        :data:`shoulder_opt.so3.ROTATION_TOL`). Shape (4,) or (N, 4) [m]."""
         Rs, single = so3.as_rotations(R)
         out = legs.lengths_batch(Rs, self.moving_points, self.base_points)
         return out[0] if single else out
