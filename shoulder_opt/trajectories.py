@@ -127,13 +127,29 @@ class Trajectory(ABC):
         return self.duration
 
     def _check_workspace(self, limit) -> None:
-        if limit is None:
-            return
-        limit = _positive(limit, "workspace_limit", "rad")
+        """Check the angles on a 1 ms grid (and at the knots) over :meth:`_check_horizon`: finite
+        always, within ``limit`` unless it is None. Freezes the stored arrays first."""
+        for name, value in list(vars(self).items()):
+            if isinstance(value, np.ndarray) and value.flags.writeable:
+                frozen = value.copy()  # never the caller's array
+                frozen.flags.writeable = False
+                setattr(self, name, frozen)
+        if limit is not None:
+            limit = _positive(limit, "workspace_limit", "rad")
         span = self._check_horizon()
         n = min(max(4001, math.ceil(span / 1e-3) + 1), 1_000_001)  # 1 ms steps, at most 1e6 of them
         t = np.union1d(np.linspace(0.0, span, n), self._knots[(self._knots >= 0) & (self._knots <= span)])
-        q = self._evaluate(t)[0]
+        with np.errstate(all="ignore"):
+            q, qd, qdd = self._evaluate(t)
+        finite = np.isfinite(q).all(axis=1) & np.isfinite(qd).all(axis=1) & np.isfinite(qdd).all(axis=1)
+        if not finite.all():
+            k = int(np.argmin(finite))
+            raise ControlError(
+                f"{type(self).__name__} is not finite at t = {t[k]:.4f} s (angles {q[k].tolist()} rad): "
+                "its data overflow (velocities, knots or amplitudes beyond reason)"
+            )
+        if limit is None:
+            return
         excess = np.abs(q) - limit
         worst = np.unravel_index(np.argmax(excess), excess.shape)
         if excess[worst] > 1e-9:
@@ -148,6 +164,8 @@ class Trajectory(ABC):
         times, single = _as_times(t)
         q, qd, qdd = self._evaluate(times)
         omega, omega_dot = _omega_terms(q, qd, qdd)
+        if times is t:
+            times = times.copy()  # the sample keeps its own times, not the caller's array
         if single:
             return TrajectorySample(times[0], q[0], qd[0], qdd[0], omega[0], omega_dot[0])
         return TrajectorySample(times, q, qd, qdd, omega, omega_dot)
@@ -264,11 +282,15 @@ class CubicWaypointTrajectory(_Spline):
         t, w = self._set_knots(times, waypoints, "waypoints")
         if t[0] != 0.0:
             raise ControlError(f"times must start at 0 and increase strictly [s], got {t.tolist()}")
-        v = np.zeros_like(w) if velocities is None else np.asarray(velocities, dtype=float)
+        if velocities is None:
+            v = np.zeros_like(w)
+        else:
+            v = real_array(velocities, "velocities", w.shape, "rad/s", ControlError)
         if v.shape != w.shape or not np.all(np.isfinite(v)):
             raise ControlError(f"velocities must be finite of shape {w.shape} [rad/s], got shape {v.shape}")
         self.waypoints = w
-        self._spline = CubicHermiteSpline(t, w, v, axis=0)
+        with np.errstate(all="ignore"):  # overflowing data: refused by the check below
+            self._spline = CubicHermiteSpline(t, w, v, axis=0)
         self._check_workspace(workspace_limit)
 
 
@@ -300,8 +322,8 @@ class _Periodic(Trajectory):
         self.period = _positive(period, "period", "s")
         self.center = as_vector(center, 3, "center", "rad", error=ControlError)
         self.ramp = as_finite_scalar(ramp, "ramp", "s", error=ControlError)
-        if self.ramp < 0:
-            raise ControlError(f"ramp must be >= 0 [s], got {self.ramp}")
+        if not 0 <= self.ramp <= MAX_TIME:
+            raise ControlError(f"ramp must lie in [0, {MAX_TIME:g}] [s], got {self.ramp}")
         self.duration = math.inf
         self._check_workspace(workspace_limit)
 
@@ -386,6 +408,8 @@ class SampledTrajectory(_Spline):
     @classmethod
     def from_csv(cls, path: str | Path, workspace_limit: float | None = DEFAULT_WORKSPACE_LIMIT) -> SampledTrajectory:
         """Read ``t [s], theta_x, theta_y, theta_z [rad]`` rows (optional header, ``#`` comments)."""
+        if not isinstance(path, (str, Path)):
+            raise ControlError(f"path must be a file path (str or Path), got {type(path).__name__}")
         p = Path(path)
         try:
             lines = p.read_text(encoding="utf-8").splitlines()

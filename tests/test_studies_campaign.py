@@ -53,6 +53,11 @@ def _spec(**params):
         ),
         ({"campaign": {"mode": "sweep"}}, "mode"),
         ({"campaign": {"duration": -1.0}}, "duration"),
+        ({"campaign": {"duration": 0.1, "settle_time": 0.5}}, "settle_time must be shorter than duration"),
+        ({"campaign": {"mode": "random", "samples": 3, "seed": -1}}, "seed must be >= 0"),
+        ({"campaign": {"mode": "grid", "samples": 3}}, "samples: the number of draws of random mode"),
+        ({"campaign": {"mode": "random", "samples": 3, "replicates": 2}}, "replicates: repetitions of grid points"),
+        (_spec(period=[2e9]), "outside"),
     ],
 )
 def test_bad_specs_are_rejected_before_anything_runs(data, match, tmp_path):
@@ -73,13 +78,37 @@ def test_bad_spec_file_creates_nothing_and_the_cli_says_so_in_one_line(tmp_path,
     assert err.count("\n") == 0 and "empty grid" in err
     (tmp_path / "broken.toml").write_text("[campaign\n")
     assert main(["campaign", "run", str(tmp_path / "broken.toml")]) == 2
+    (tmp_path / "binary.toml").write_bytes(b"\xff\xfe\x00campaign")
+    with pytest.raises(SpecError, match="not UTF-8 text"):
+        load_spec(tmp_path / "binary.toml")
     assert main(["campaign", "report", str(tmp_path / "nothing")]) == 2
     assert main(["design", "--objectives", "conditioning", "--serial", "--budget", "4"]) == 2
 
 
 def test_example_spec_is_valid():
     spec = load_spec("examples/campaign.toml")
-    assert len(spec.tasks) == 3 * 3 * 3 * 2 * 2
+    # 3 noises x 3 payloads x (fault none: its leg does not act, once; limp, sensor_bias: 2 legs) x 2 replicates
+    assert len(spec.tasks) == 3 * 3 * (1 + 2 + 2) * 2
+    assert len(set(spec.task_ids())) == len(spec.tasks)
+
+
+def test_parameters_that_do_not_act_in_a_task_do_not_multiply_it():
+    """A grid over fault_size with fault = none, or over the amplitude of the fixed book trajectory,
+    is one scenario (it ran as several identical tasks); where they act they still multiply."""
+    sizes = [1e-3, 2e-3, 3e-3]
+    spec = parse_spec(_spec(fault=["none", "sensor_bias", "sensor_stuck", "limp"], fault_size=sizes))
+    by_fault: dict[str, set] = {}
+    for t in spec.tasks:
+        by_fault.setdefault(t["fault"], set()).add(t["fault_size"])
+    assert by_fault == {"none": {2e-3}, "sensor_bias": set(sizes), "sensor_stuck": {2e-3}, "limp": {2e-3}}
+    spec = parse_spec(_spec(trajectory=["book", "cone"], amplitude_deg=[10.0, 20.0], period=[2.0, 4.0]))
+    assert sorted((t["trajectory"], t["amplitude_deg"], t["period"]) for t in spec.tasks) == [
+        ("book", 20.0, 4.0),
+        ("cone", 10.0, 2.0),
+        ("cone", 10.0, 4.0),
+        ("cone", 20.0, 2.0),
+        ("cone", 20.0, 4.0),
+    ]
     assert len(set(spec.task_ids())) == len(spec.tasks)
 
 
@@ -168,6 +197,13 @@ def test_interrupted_campaign_resumes_without_duplicates(tmp_path):
     assert sorted(df["task_id"]) == sorted(spec.task_ids())
     again = run_campaign(spec, out, serial=True)
     assert (again.skipped, again.ran) == (4, 0)
+    assert len(read_results(out)) == 4
+    # the same campaign with another duration or settle time: its rows would not be rerun, so it is refused
+    for change in ({"duration": 0.2}, {"settle_time": 0.05}):
+        data = _spec(noise=[0.0, 1e-4], fault=["none", "limp"], fault_time=[0.04])
+        data["campaign"].update(change)
+        with pytest.raises(CampaignError, match="run with other settings"):
+            run_campaign(parse_spec(data), out, serial=True)
     assert len(read_results(out)) == 4
     # the resumed dataset has the rows a fresh run gives
     fresh = {r["task_id"]: r for r in (run_task(t, spec.duration, spec.settle_time, spec.seed) for t in spec.tasks)}

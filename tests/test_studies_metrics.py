@@ -168,8 +168,9 @@ def test_default_geometry_is_not_single_fault_tolerant_and_alpha_60_is():
 def test_invalid_designs_and_bad_settings():
     m = design_metrics({"lk": 0.3, "lp": 0.25})
     assert not m.valid and "lk" in m.reason and not m.feasible
-    with pytest.raises(StudyError, match="unknown geometry or cylinder field"):
-        design_metrics({"lq": 0.3})
+    for bad in ({"lq": 0.3}, "abc", 5):
+        with pytest.raises(StudyError, match="geometry must be a ShoulderGeometry or a dict of its fields"):
+            design_metrics(bad)
     with pytest.raises(StudyError, match="resolution"):
         MetricSettings(resolution=1)
     with pytest.raises(ShoulderOptError, match="payload_mass"):

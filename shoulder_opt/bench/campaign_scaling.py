@@ -96,7 +96,8 @@ def main(argv: list[str] | None = None) -> int:
             shutil.rmtree(d, ignore_errors=True)
         t0, jiffies0 = time.perf_counter(), cpu_jiffies()
         res = run_campaign(
-            spec, d, serial=mode == "serial", n_workers=args.workers, chunk_size=args.chunk_size, progress=True,
+            spec, d, serial=mode == "serial", n_workers=None if mode == "serial" else args.workers,
+            chunk_size=args.chunk_size, progress=True,
             max_tasks=part,
         )  # fmt: skip
         total, jiffies1 = time.perf_counter() - t0, cpu_jiffies()

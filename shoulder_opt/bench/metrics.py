@@ -53,8 +53,8 @@ def shgeom(values: Sequence[float] | np.ndarray, shift: float = SHIFT) -> float:
         return math.nan
     if np.any(~np.isfinite(v)) or np.any(v < 0):
         raise InputError("shifted geometric mean needs finite non-negative values")
-    if shift <= 0:
-        raise InputError(f"shift must be positive, got {shift}")
+    if not (isinstance(shift, (int, float)) and not isinstance(shift, bool) and math.isfinite(shift) and shift > 0):
+        raise InputError(f"shift must be a positive finite number, got {shift!r}")
     return float(np.exp(np.mean(np.log(v + shift))) - shift)
 
 

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import scipy.sparse as sp
 
+from shoulder_opt._validation import as_integer
 from shoulder_opt.errors import InputError
 from shoulder_opt.qp import QuadraticProgram
 
@@ -66,6 +67,14 @@ class ProblemSet:
     generator: str = ""
     seed: int | None = None
 
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise InputError(f"ProblemSet.name must be a non-empty str, got {self.name!r}")
+        problems = tuple(self.problems) if isinstance(self.problems, (list, tuple)) else None
+        if problems is None or not all(isinstance(p, BenchProblem) for p in problems):
+            raise InputError("ProblemSet.problems must be a sequence of BenchProblem values")
+        object.__setattr__(self, "problems", problems)
+
     def sequences(self) -> dict:
         """Sequence name -> list of problems in index order."""
         out: dict = {}
@@ -76,7 +85,11 @@ class ProblemSet:
         return out
 
     def subset(self, per_sequence: int | None = None, sequences: int | None = None) -> ProblemSet:
-        """The first ``per_sequence`` problems of the first ``sequences`` sequences (quick runs)."""
+        """The first ``per_sequence`` problems of the first ``sequences`` sequences (quick runs;
+        None: all of them; else integers >= 1)."""
+        for name, value in (("per_sequence", per_sequence), ("sequences", sequences)):
+            if value is not None:
+                as_integer(value, name, 1)
         seqs = list(self.sequences().values())[: sequences or None]
         kept = tuple(p for seq in seqs for p in seq[: per_sequence or None])
         return ProblemSet(self.name, kept, self.description, self.generator, self.seed)
@@ -89,6 +102,11 @@ def _qp_fields(problem: QuadraticProgram) -> dict:
 def save_problem_set(pset: ProblemSet, directory: str | Path) -> Path:
     """Write ``pset`` to ``directory`` (created) in format version 1. Returns the directory."""
     directory = Path(directory)
+    for bp in pset.problems:  # before anything is written
+        try:
+            json.dumps(bp.meta)
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"problem {bp.name!r}: meta must be JSON-serialisable: {exc}") from None
     directory.mkdir(parents=True, exist_ok=True)
     arrays = {}
     entries = []
@@ -143,12 +161,18 @@ def load_problem_set(directory: str | Path) -> ProblemSet:
     mpath = directory / "manifest.json"
     if not mpath.is_file():
         raise InputError(f"{directory} is not a problem set: {mpath.name} is missing")
-    manifest = json.loads(mpath.read_text())
-    if manifest.get("format") != FORMAT_NAME:
+    try:
+        manifest = json.loads(mpath.read_text(encoding="utf-8"))
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise InputError(f"{mpath} is not a problem-set manifest (not JSON): {exc}") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT_NAME:
+        manifest = manifest if isinstance(manifest, dict) else {}
         raise InputError(f"{mpath} has format {manifest.get('format')!r}, expected {FORMAT_NAME!r}")
     if manifest.get("version") != FORMAT_VERSION:
         raise InputError(f"{mpath} has format version {manifest.get('version')}, this library reads {FORMAT_VERSION}")
     problems = []
+    if not (directory / "problems.npz").is_file():
+        raise InputError(f"{directory} is not a complete problem set: problems.npz is missing")
     with np.load(directory / "problems.npz") as data:
         for k, entry in enumerate(manifest["problems"]):
             key = f"{k:06d}"

@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import math
 import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 from tqdm import tqdm
 
 from shoulder_opt.bench.metrics import SETTINGS
-from shoulder_opt.bench.problemset import ProblemSet, save_problem_set
+from shoulder_opt.bench.problemset import ProblemSet, load_problem_set, save_problem_set
 from shoulder_opt.bench.report import Summary, markdown_report, plot_report, summarise, write_csv
 from shoulder_opt.bench.runner import (
     MODES,
@@ -20,6 +22,7 @@ from shoulder_opt.bench.runner import (
     run_job_isolated,
 )
 from shoulder_opt.errors import InputError
+from shoulder_opt.qp import QuadraticProgram
 
 
 @dataclass(frozen=True)
@@ -45,6 +48,27 @@ def _kept_records(
                 f"{pset.name!r} run now (regenerated or another set?): run the whole set instead"
             )
     return [r for r in previous if (r.solver, r.settings, r.mode) not in jobs]
+
+
+def _check_set_dir(pset: ProblemSet, set_dir: str | Path) -> None:
+    """InputError unless ``set_dir`` holds ``pset`` (the workers read the problems from there, the
+    records are named after ``pset``: another set there would give its answers under these names)."""
+    saved = {p.name: p.problem for p in load_problem_set(set_dir).problems}
+
+    def same(name: str, qp: QuadraticProgram) -> bool:
+        other = saved.get(name)
+        return (
+            other is not None
+            and (other.n, other.n_eq, other.n_in) == (qp.n, qp.n_eq, qp.n_in)
+            and np.array_equal(np.asarray(other.q), np.asarray(qp.q))
+        )
+
+    differ = [p.name for p in pset.problems if not same(p.name, p.problem)]
+    if differ:
+        raise InputError(
+            f"set_dir {str(set_dir)!r} does not hold the problem set {pset.name!r} being run ({len(differ)} of its "
+            f"problems missing there or with other data, e.g. {differ[0]!r}): pass the directory it was saved to"
+        )
 
 
 def run_benchmark(
@@ -81,6 +105,13 @@ def run_benchmark(
             run now are replaced by the new ones, the others are kept, and the summary, report and
             CSV cover both. Their set must be ``pset`` (same name, problems among its problems).
     """
+    if not isinstance(pset, ProblemSet):
+        raise InputError(f"pset must be a ProblemSet, got {type(pset).__name__}")
+    for name, names in (("solvers", solvers), ("settings", settings), ("modes", modes)):
+        if isinstance(names, str) or not all(isinstance(x, str) for x in names):
+            raise InputError(f"{name} must be a sequence of names (e.g. [{names!r}]), got {names!r}")
+    if isinstance(time_limit, bool) or not isinstance(time_limit, (int, float)) or not 0 < time_limit < math.inf:
+        raise InputError(f"time_limit must be a positive finite number [s], got {time_limit!r}")
     unknown = [s for s in settings if s not in SETTINGS]
     if unknown:
         raise InputError(f"unknown settings {unknown}; expected some of {list(SETTINGS)}")
@@ -102,6 +133,8 @@ def run_benchmark(
         if bar is not None:
             bar.update(1)
 
+    if set_dir:
+        _check_set_dir(pset, set_dir)
     with tempfile.TemporaryDirectory() as tmp:
         directory = str(set_dir) if set_dir else str(save_problem_set(pset, Path(tmp) / pset.name))
         for solver, st, mode in jobs:

@@ -43,6 +43,7 @@ import numba
 import numpy as np
 
 from shoulder_opt import so3
+from shoulder_opt._validation import as_vector, require_type
 from shoulder_opt.allocation import AllocationSpec, ForceAllocator
 from shoulder_opt.dynamics import PlatformDynamics, torque_into
 from shoulder_opt.errors import ControlError
@@ -112,6 +113,19 @@ class AllocationCascade:
         angles: np.ndarray | None = None,
         detect_faults: bool = True,
     ) -> None:
+        leg = HydraulicLeg() if leg is None else leg
+        gains = CascadeGains() if gains is None else gains
+        for value, cls, name in (
+            (robot, HydraulicShoulder, "robot"),
+            (dynamics, PlatformDynamics, "dynamics"),
+            (mpc, TrackingMPC, "mpc"),
+            (trajectory, Trajectory, "trajectory"),
+            (leg, HydraulicLeg, "leg"),
+            (gains, CascadeGains, "gains"),
+        ):
+            require_type(value, cls, name, ControlError)
+        if not isinstance(detect_faults, bool):
+            raise ControlError(f"detect_faults must be True or False, got {detect_faults!r}")
         self.robot, self.dynamics, self.mpc, self.trajectory = robot, dynamics, mpc, trajectory
         # the mass properties (derived properties of PlatformDynamics, computed once here)
         self._inertia_body = np.array(dynamics.inertia_body)
@@ -123,10 +137,9 @@ class AllocationCascade:
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ControlError(f"the MPC period {mpc.dt} s must be a multiple of the control period {self.dt} s")
         self.mpc_every = int(round(ratio))
-        self.legs = NominalLeg(HydraulicLeg() if leg is None else leg)
-        self.gains = CascadeGains() if gains is None else gains
-        g = self.gains
-        q0 = trajectory.angles(0.0) if angles is None else np.asarray(angles, dtype=float)
+        self.legs = NominalLeg(leg)
+        self.gains = g = gains
+        q0 = trajectory.angles(0.0) if angles is None else as_vector(angles, 3, "angles", "rad", ControlError)
         self.observer = PoseObserver(robot, q0, self.dt, g.observer_bandwidth, g.disturbance_bandwidth)
         cyl = self.legs.leg.cylinder
         self._specs: dict[int | None, AllocationSpec] = {

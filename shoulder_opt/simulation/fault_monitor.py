@@ -28,8 +28,10 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
+from shoulder_opt._validation import require_type
+from shoulder_opt.errors import ControlError
 from shoulder_opt.hydraulics import P_AA, P_AP, P_BETA, HydraulicLeg, chamber_volumes, valve_flows
-from shoulder_opt.simulation.gains import CascadeGains
+from shoulder_opt.simulation.gains import CascadeGains, positive
 
 __all__ = [
     "LEAK_FIT_GAIN",
@@ -216,7 +218,9 @@ class FaultMonitor:
     """
 
     def __init__(self, leg: HydraulicLeg, gains: CascadeGains, dt: float) -> None:
-        self.gains, self.dt = gains, dt
+        require_type(leg, HydraulicLeg, "leg", ControlError)
+        require_type(gains, CascadeGains, "gains", ControlError)
+        self.gains, self.dt = gains, positive(dt, "FaultMonitor.dt", "s")
         self._params = leg.parameter_table()
         self._low_pressure = 0.15 * leg.cylinder.supply_pressure  # a limp leg's chambers are below this [Pa]
         self.fault: tuple[int, str] | None = None

@@ -6,10 +6,10 @@ Every gain is a field with its unit; the frozen dataclasses check them once, at 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field, fields
 from typing import Any
 
+from shoulder_opt._validation import as_finite_scalar
 from shoulder_opt.errors import ControlError
 
 __all__ = ["CascadeGains", "ServoGains", "positive"]
@@ -17,9 +17,9 @@ __all__ = ["CascadeGains", "ServoGains", "positive"]
 
 def positive(value: float, name: str, unit: str) -> float:
     """``value`` as a float, or :class:`~shoulder_opt.errors.ControlError` naming ``name`` and
-    ``unit`` unless it is positive and finite."""
-    v = float(value)
-    if not (v > 0 and math.isfinite(v)):
+    ``unit`` unless it is a positive and finite real number (not a bool or a string)."""
+    v = as_finite_scalar(value, name, unit, ControlError)
+    if not v > 0:
         raise ControlError(f"{name} must be positive and finite [{unit}], got {value!r}")
     return v
 
@@ -113,8 +113,8 @@ class CascadeGains:
         if self.feedforward not in ("planned", "measured"):
             raise ControlError(f"CascadeGains.feedforward must be 'planned' or 'measured', got {self.feedforward!r}")
         _check_gains(self)
-        rho = float(self.continuity)
-        if not (rho >= 0 and math.isfinite(rho)):
+        rho = as_finite_scalar(self.continuity, "CascadeGains.continuity", "1", ControlError)
+        if not rho >= 0:
             raise ControlError(f"CascadeGains.continuity must be finite and >= 0 [1], got {self.continuity!r}")
         object.__setattr__(self, "continuity", rho)
 

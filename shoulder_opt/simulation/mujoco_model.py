@@ -103,6 +103,8 @@ class MujocoOptions:
         if self.integrator not in INTEGRATORS:
             raise InputError(f"MujocoOptions.integrator must be one of {INTEGRATORS}, got {self.integrator!r}")
         object.__setattr__(self, "timestep", ts)
+        if not isinstance(self.stroke_stops, (bool, np.bool_)):
+            raise InputError(f"MujocoOptions.stroke_stops must be True or False, got {self.stroke_stops!r}")
         object.__setattr__(self, "stroke_stops", bool(self.stroke_stops))
 
 
@@ -272,8 +274,8 @@ class MujocoShoulder:
         self.data.eq_active[leg] = 1
 
     def unlock_leg(self, leg: int) -> None:
-        """Release a leg locked by :meth:`lock_leg`."""
-        self.data.eq_active[int(leg)] = 0
+        """Release leg ``leg`` (0..3), locked by :meth:`lock_leg`."""
+        self.data.eq_active[as_integer(leg, "leg", 0, 3)] = 0
 
     def constraint_force(self) -> np.ndarray:
         """Torque of the constraints (stroke stops, locks, joint friction) about C in {A}. Shape (3,) [N m]."""

@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -16,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from shoulder_opt import so3
-from shoulder_opt._validation import as_finite_scalar, read_only
+from shoulder_opt._validation import as_finite_scalar, as_integer, read_only, require_type
 from shoulder_opt.allocation import AllocationSpec, ForceAllocator
 from shoulder_opt.dynamics import PlatformDynamics, RigidBody
 from shoulder_opt.errors import ControlError, InputError
@@ -24,7 +25,7 @@ from shoulder_opt.hydraulics import HydraulicLeg
 from shoulder_opt.kinematics import HydraulicShoulder, legs
 from shoulder_opt.mpc import TrackingMPC, TrackingProblem
 from shoulder_opt.simulation.cascade import AllocationCascade
-from shoulder_opt.simulation.gains import CascadeGains, ServoGains
+from shoulder_opt.simulation.gains import CascadeGains, ServoGains, positive
 from shoulder_opt.simulation.mujoco_model import MujocoOptions, MujocoShoulder, mount_gravity
 from shoulder_opt.simulation.physical_plant import ActuatorFault, PhysicalPlant
 from shoulder_opt.simulation.servos import IndependentServos
@@ -41,9 +42,12 @@ SETTLE_TIME = 0.5  # metrics are taken after this [s]
 def payload_body(mass: float, height: float = 0.25, radius: float = 0.05) -> RigidBody | None:
     """A payload: a solid sphere of ``mass`` [kg] and ``radius`` [m] centred ``height`` [m] above
     C along z of {B}; None for mass 0. Raises InputError outside ``0 <= mass <= 50 kg``,
-    ``|height| <= 1 m``."""
+    ``|height| <= 1 m``, ``0 < radius <= 1 m``."""
     m = as_finite_scalar(mass, "payload mass", "kg")
     hgt = as_finite_scalar(height, "payload height", "m")
+    radius = as_finite_scalar(radius, "payload radius", "m")
+    if not 0 < radius <= MAX_PAYLOAD_DISTANCE:
+        raise InputError(f"payload radius must lie in (0, {MAX_PAYLOAD_DISTANCE:g}] m, got {radius} m")
     if not 0 <= m <= MAX_PAYLOAD_MASS:
         raise InputError(f"payload mass must lie in [0, {MAX_PAYLOAD_MASS:g}] kg, got {m}")
     if abs(hgt) > MAX_PAYLOAD_DISTANCE:
@@ -173,23 +177,50 @@ def run_physical(
         duration: simulated time [s]. leg_control: ``"allocation"`` or ``"independent"``.
         payload [kg], payload_height [m] (:func:`payload_body`). mount: floor | wall | ceiling.
         length_noise [m], pressure_noise [Pa]: sensor noise. fault: an ActuatorFault or None.
-        control_dt [s], mpc_dt [s], horizon: rates and MPC horizon. mujoco_options,
-        hydraulic_substeps, leg: plant numerics and hydraulics. gains / servo_gains: controller
-        gains. solver: the MPC's QP backend. seed: noise seed. detect_faults: run the cascade's
-        fault monitor (default True).
+        control_dt [s]: the control period, a whole number of physics steps
+        (``mujoco_options.timestep``); the run has ``floor(duration / control_dt)`` samples.
+        mpc_dt [s] (a multiple of control_dt), horizon, solver: the MPC's period, horizon and QP
+        backend (allocation cascade only). mujoco_options, hydraulic_substeps, leg: plant
+        numerics and hydraulics. gains: :class:`CascadeGains` (with ``"independent"`` only its
+        ``preload`` applies: the initial holding forces, the same as the cascade's); servo_gains:
+        :class:`ServoGains` (independent servos only). seed: noise seed (integer >= 0).
+        detect_faults: run the cascade's fault monitor (default True; the servos detect nothing).
+    Raises:
+        ControlError / InputError: a bad argument, or one the chosen ``leg_control`` would ignore.
     """
+    require_type(trajectory, Trajectory, "trajectory", ControlError)
     if leg_control not in LEG_CONTROLS:
         raise ControlError(f"leg_control must be one of {LEG_CONTROLS}, got {leg_control!r}")
     if servo_gains is not None and leg_control != "independent":
         raise ControlError("servo_gains are the independent servos' gains: give them with leg_control='independent'")
+    if leg_control == "independent":
+        mpc_only = {"mpc_dt": (mpc_dt, 0.01), "horizon": (horizon, 20), "solver": (solver, "osqp")}
+        ignored = [name for name, (value, default) in mpc_only.items() if value != default]
+        if ignored:
+            raise ControlError(
+                f"{', '.join(ignored)}: the MPC's settings, used only with leg_control='allocation' "
+                "(the independent servos track the reference's IK directly)"
+            )
     if fault is not None and not isinstance(fault, ActuatorFault):
         raise ControlError(f"fault must be an ActuatorFault or None, got {type(fault).__name__}")
+    if not isinstance(detect_faults, bool):
+        raise ControlError(f"detect_faults must be True or False, got {detect_faults!r}")
     duration = as_finite_scalar(duration, "duration", "s", ControlError)
-    if not duration > 0:
-        raise ControlError(f"duration must be > 0 [s], got {duration}")
+    control_dt = positive(control_dt, "control_dt", "s")
+    n_samples = math.floor(duration / control_dt + 1e-9)
+    if n_samples < 1:
+        raise ControlError(f"duration must be at least one control period ({control_dt:g} s), got {duration:g} s")
+    seed = as_integer(seed, "seed", 0, error=ControlError)
     robot = HydraulicShoulder() if robot is None else robot
     leg = HydraulicLeg() if leg is None else leg
     gains = CascadeGains() if gains is None else gains
+    require_type(robot, HydraulicShoulder, "robot", ControlError)
+    require_type(leg, HydraulicLeg, "leg", ControlError)
+    require_type(gains, CascadeGains, "gains", ControlError)
+    if servo_gains is not None:
+        require_type(servo_gains, ServoGains, "servo_gains", ControlError)
+    if mujoco_options is not None:
+        require_type(mujoco_options, MujocoOptions, "mujoco_options", ControlError)
     dyn = PlatformDynamics(payload=payload_body(payload, payload_height), gravity=mount_gravity(mount))
     q0 = np.asarray(trajectory.angles(0.0), dtype=float)
     hold = ForceAllocator(robot, AllocationSpec(objective="preload", preload=gains.preload, actuators=leg.cylinder))
@@ -197,13 +228,14 @@ def run_physical(
     body = MujocoShoulder(robot, dyn, mujoco_options)
     body.set_state(q0, np.zeros(3))
     plant = PhysicalPlant(body, leg, hydraulic_substeps, f0, length_noise, pressure_noise, seed)
+    plant.steps_in(control_dt, "control_dt")  # the control period is a whole number of physics steps
     ctl: AllocationCascade | IndependentServos
     if leg_control == "allocation":
         mpc = TrackingMPC(robot, TrackingProblem(horizon=horizon, dt=mpc_dt, actuators=leg.cylinder), solver=solver)
         ctl = AllocationCascade(robot, dyn, mpc, trajectory, control_dt, leg, gains, q0, detect_faults)
     else:
         ctl = IndependentServos(robot, trajectory, control_dt, leg, servo_gains)
-    K = max(1, int(round(duration / control_dt)))
+    K = n_samples
     times = np.arange(K) * control_dt
     rec_q, rec_ref = np.empty((K, 3)), trajectory.sample(times)
     rec_fa, rec_fr, rec_lam = np.empty((K, 4)), np.empty((K, 4)), np.empty(K)

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from shoulder_opt._validation import as_finite_scalar, as_integer, require_type
+from shoulder_opt._validation import as_finite_scalar, as_integer, as_vector, require_type
 from shoulder_opt.errors import InputError
 from shoulder_opt.hydraulics import (
     FAULT_LEAKING,
@@ -40,15 +40,20 @@ FAULT_KINDS = ("stuck", "limp", "leaking", "sensor_bias")
 _CODES = {"stuck": FAULT_NONE, "limp": FAULT_LIMP, "leaking": FAULT_LEAKING, "sensor_bias": FAULT_NONE}
 
 
+#: pressure-sensor offset of a ``sensor_bias`` fault when none is given [Pa]
+DEFAULT_SENSOR_BIAS = 1.0e6
+
+
 @dataclass(frozen=True)
 class ActuatorFault:
     """Leg ``leg`` (0..3) develops fault ``kind`` (:data:`FAULT_KINDS`) at ``time`` [s];
-    ``bias`` [Pa] is the pressure-sensor offset of ``sensor_bias`` (default 1 MPa)."""
+    ``bias`` [Pa] is the pressure-sensor offset of ``sensor_bias`` (None: 1 MPa); the other kinds
+    take no bias (None)."""
 
     leg: int
     kind: str
     time: float
-    bias: float = 1.0e6
+    bias: float | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.leg, bool) or not isinstance(self.leg, (int, np.integer)) or not 0 <= self.leg < 4:
@@ -59,7 +64,12 @@ class ActuatorFault:
         if t < 0:
             raise InputError(f"ActuatorFault.time must be >= 0 [s], got {t}")
         object.__setattr__(self, "time", t)
-        object.__setattr__(self, "bias", as_finite_scalar(self.bias, "ActuatorFault.bias", "Pa"))
+        if self.kind != "sensor_bias":
+            if self.bias is not None:
+                raise InputError(f"ActuatorFault.bias is the offset of a sensor_bias fault, not of {self.kind!r}")
+            return
+        bias = DEFAULT_SENSOR_BIAS if self.bias is None else as_finite_scalar(self.bias, "ActuatorFault.bias", "Pa")
+        object.__setattr__(self, "bias", bias)
 
 
 class PhysicalPlant:
@@ -108,7 +118,7 @@ class PhysicalPlant:
         self.sensor_bias = np.zeros((4, 2))
         self.stuck: int | None = None
         self.time = 0.0
-        self._rng = np.random.default_rng(seed)
+        self._rng = np.random.default_rng(as_integer(seed, "seed", 0))
         self._rates = np.zeros(4)
         self._lengths = np.array(self.body.lengths)  # leg lengths at the start of a physics step [m]
         # compile / load the kernels now
@@ -118,12 +128,19 @@ class PhysicalPlant:
     def set_forces_at_rest(self, forces: ArrayLike) -> None:
         """Chamber pressures giving ``forces`` (4,) [N] at rest around the null pressure level:
         ``p_A A_p - p_B A_a = f`` with ``p_A A_p + p_B A_a`` at its null value."""
-        f = np.asarray(forces, dtype=float).reshape(4)
+        f = as_vector(forces, 4, "initial_forces", "N")
         c = self.leg.cylinder
         p0 = self.leg.null_pressures()[0]
         s = p0 * (c.piston_area + c.annulus_area)
-        self.state[:, 0] = (s + f) / (2 * c.piston_area)
-        self.state[:, 1] = (s - f) / (2 * c.annulus_area)
+        pA, pB = (s + f) / (2 * c.piston_area), (s - f) / (2 * c.annulus_area)
+        if np.any(np.minimum(pA, pB) < 0.0) or np.any(np.maximum(pA, pB) > c.supply_pressure):
+            ps = c.supply_pressure
+            lo, hi = max(-s, s - 2 * ps * c.annulus_area), min(s, 2 * ps * c.piston_area - s)
+            raise InputError(
+                f"initial_forces {f.tolist()} N need chamber pressures outside [0, supply = {c.supply_pressure:g}] Pa "
+                f"at rest; each must lie in [{lo:.6g}, {hi:.6g}] N"
+            )
+        self.state[:, 0], self.state[:, 1] = pA, pB
         self.state[:, 2:] = 0.0
 
     # -------------------------------------------------------------- faults
@@ -159,8 +176,14 @@ class PhysicalPlant:
 
     # -------------------------------------------------------------- stepping
     def advance(self, command: np.ndarray, duration: float) -> None:
-        """Hold the valve commands (4,) [1] for ``duration`` [s] (``round(duration / h)`` physics steps)."""
-        n = max(1, round(duration / self.h))
+        """Hold the valve commands (4,) [1] (finite; the valves clip them to [-1, 1]) for
+        ``duration`` [s], a whole number ``n >= 1`` of physics steps ``h`` (to 1e-9 relative: the
+        plant's clock and the caller's must stay the same)."""
+        if not (type(command) is np.ndarray and command.dtype == np.float64 and command.shape == (4,)):
+            command = as_vector(command, 4, "command", "1")
+        elif not np.isfinite(command).all():
+            raise InputError(f"command must be finite [1], got {command.tolist()}")
+        n = self.steps_in(duration)
         d = self.body.data
         body = self.body
         P, S = self.params, self.state
@@ -174,6 +197,18 @@ class PhysicalPlant:
             advance_legs(P, S, command, lengths, ten_velocity, h, m, faults, flags, energy)
         self.forces[:] = ctrl
         self.time += n * self.h
+
+    def steps_in(self, duration: float, name: str = "duration") -> int:
+        """The number of physics steps in ``duration`` [s]; InputError (naming ``name``) unless it
+        is a whole number >= 1."""
+        d = as_finite_scalar(duration, name, "s")
+        n = round(d / self.h)
+        if n < 1 or abs(n * self.h - d) > 1e-9 * d:
+            raise InputError(
+                f"{name} must be a whole number (>= 1) of physics steps h = {self.h:g} s, got {d:g} s "
+                f"({d / self.h:.6g} steps): choose the control period and MujocoOptions.timestep to match"
+            )
+        return n
 
     def energy(self) -> float:
         """Mechanical (kinetic + gravity) plus stored fluid energy [J] (see :func:`chamber_energy`)."""

@@ -8,7 +8,10 @@ import numba
 import numpy as np
 
 from shoulder_opt import so3
+from shoulder_opt._validation import require_type
+from shoulder_opt.errors import ControlError
 from shoulder_opt.kinematics import HydraulicShoulder, legs
+from shoulder_opt.simulation.gains import positive
 
 __all__ = ["PoseObserver", "euler_prediction", "lock_velocity", "observer_step"]
 
@@ -109,6 +112,9 @@ class PoseObserver:
     def __init__(
         self, robot: HydraulicShoulder, angles: np.ndarray, dt: float, bandwidth: float, disturbance: float
     ) -> None:
+        require_type(robot, HydraulicShoulder, "robot", ControlError)
+        dt, bandwidth = positive(dt, "PoseObserver.dt", "s"), positive(bandwidth, "PoseObserver.bandwidth", "rad/s")
+        disturbance = positive(disturbance, "PoseObserver.disturbance", "rad/s")
         self.m = np.ascontiguousarray(robot.moving_points, dtype=np.float64)
         self.a = np.ascontiguousarray(robot.base_points, dtype=np.float64)
         self.R = np.ascontiguousarray(so3.rotation_from_angles(angles), dtype=np.float64)

@@ -10,6 +10,8 @@ from __future__ import annotations
 import numpy as np
 
 from shoulder_opt import so3
+from shoulder_opt._validation import require_type
+from shoulder_opt.errors import ControlError
 from shoulder_opt.hydraulics import HydraulicLeg
 from shoulder_opt.kinematics import HydraulicShoulder, legs
 from shoulder_opt.simulation.force_control import ControlOutput, NominalLeg
@@ -36,10 +38,16 @@ class IndependentServos:
         leg: HydraulicLeg | None = None,
         gains: ServoGains | None = None,
     ) -> None:
+        require_type(robot, HydraulicShoulder, "robot", ControlError)
+        require_type(trajectory, Trajectory, "trajectory", ControlError)
+        leg = HydraulicLeg() if leg is None else leg
+        gains = ServoGains() if gains is None else gains
+        require_type(leg, HydraulicLeg, "leg", ControlError)
+        require_type(gains, ServoGains, "gains", ControlError)
         self.robot, self.trajectory = robot, trajectory
         self.dt = positive(dt, "dt", "s")
-        self.legs = NominalLeg(HydraulicLeg() if leg is None else leg)
-        self.gains = ServoGains() if gains is None else gains
+        self.legs = NominalLeg(leg)
+        self.gains = gains
         self.integral = np.zeros(4)
         self.m = np.ascontiguousarray(robot.moving_points, dtype=np.float64)
         self.a = np.ascontiguousarray(robot.base_points, dtype=np.float64)

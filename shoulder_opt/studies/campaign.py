@@ -325,6 +325,17 @@ def _save_spec(spec: CampaignSpec, out: Path) -> None:
                 f"{out} holds campaign {old.get('name')!r} (seed {old.get('seed')}); use another --out for "
                 f"{spec.name!r} (seed {spec.seed})"
             )
+        # every row of the dataset was run with these: resuming under others would mix two campaigns
+        changed = [
+            f"{key} {old[key]!r} -> {getattr(spec, key)!r} s"
+            for key in ("duration", "settle_time")
+            if key in old and old[key] != getattr(spec, key)
+        ]
+        if changed:
+            raise CampaignError(
+                f"{out} holds the rows of campaign {spec.name!r} run with other settings ({', '.join(changed)}): "
+                "they would not be rerun; use another --out (or remove the folder) to run with the new ones"
+            )
     out.mkdir(parents=True, exist_ok=True)
     tmp = out / ".campaign.json.tmp"
     tmp.write_text(json.dumps(info, indent=2, default=str))

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from shoulder_opt._plotting import pyplot, save_figure
-from shoulder_opt._validation import as_integer
+from shoulder_opt._validation import as_finite_scalar, as_integer, real_array, require_type
 from shoulder_opt.actuators import HydraulicCylinder
 from shoulder_opt.allocation import AllocationSpec, AllocationStatus, ForceAllocator
 from shoulder_opt.dynamics import PlatformDynamics, RigidBody
@@ -85,13 +85,18 @@ class DesignBounds:
 
     def __post_init__(self) -> None:
         for name in VARIABLES:
-            lo, hi = (float(v) for v in getattr(self, name))
-            if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+            pair = getattr(self, name)
+            if isinstance(pair, (str, bytes)) or not isinstance(pair, Sequence) or len(pair) != 2:
+                raise StudyError(f"DesignBounds.{name} must be a pair (low, high), got {pair!r}")
+            lo, hi = (as_finite_scalar(v, f"DesignBounds.{name}", "m or rad", StudyError) for v in pair)
+            if not lo <= hi:
                 raise StudyError(f"DesignBounds.{name} must be finite with low <= high, got {getattr(self, name)}")
             if name != "lk" and lo <= 0:
                 raise StudyError(f"DesignBounds.{name} must be > 0, got low {lo}")
             object.__setattr__(self, name, (lo, hi))
-        if not 0 < self.max_rod_ratio < 1:
+        ratio = as_finite_scalar(self.max_rod_ratio, "DesignBounds.max_rod_ratio", "1", StudyError)
+        object.__setattr__(self, "max_rod_ratio", ratio)
+        if not 0 < ratio < 1:
             raise StudyError(f"DesignBounds.max_rod_ratio must lie in (0, 1), got {self.max_rod_ratio}")
 
     @property
@@ -126,6 +131,11 @@ def evaluate_design(
     (:meth:`~shoulder_opt.studies.metrics.DesignMetrics.as_row`), ``g_torque_capacity`` and
     ``g_rod_ratio`` (constraints, ``<= 0`` when met) and ``feasible``."""
     base = ShoulderGeometry() if base is None else base
+    xa = real_array(x, "x", f"({len(VARIABLES)},)", "m, rad", StudyError)
+    if xa.shape != (len(VARIABLES),) or not np.all(np.isfinite(xa)):
+        raise StudyError(f"x must be {len(VARIABLES)} finite numbers ({', '.join(VARIABLES)}), got {xa.tolist()}")
+    require_type(settings, MetricSettings, "settings", StudyError)
+    x = xa.tolist()
     geo, cyl = _design(x, base)
     row: dict[str, Any] = dict(zip(VARIABLES, (float(v) for v in x), strict=True))
     m = design_metrics(geo, cyl, settings)
@@ -234,16 +244,18 @@ def optimise_design(
     serial: bool = False,
     progress: bool = False,
 ) -> DesignResult:
-    """NSGA-II over :data:`VARIABLES` within ``bounds``; ``budget`` evaluations in all.
+    """NSGA-II over :data:`VARIABLES` within ``bounds``, stopping after ``budget`` evaluations.
 
     Args:
         objectives: two or more names of :data:`OBJECTIVES`.
-        budget: number of designs evaluated (>= population).
+        budget: designs to evaluate (>= population); the search stops at the end of the generation
+            that reaches it, so up to ``budget + population - 1`` are evaluated (all are kept).
         bounds: the search box. settings: how each design is scored (default ``MetricSettings()``).
         min_torque_capacity: constraint: torque holdable in every direction at every pose [N m].
         population: NSGA-II population size. seed: its random seed (the same seed, the same front).
-        runner: an open :class:`TaskRunner`; else one is opened from ``scheduler``, ``n_workers``,
-            ``serial`` (default a local cluster) and closed at the end.
+        runner: an open :class:`TaskRunner` (then ``scheduler``, ``n_workers`` and ``serial`` are
+            refused: the runner has them); else one is opened from those (default a local cluster)
+            and closed at the end.
         progress: print one line per generation.
     """
     objectives = tuple(objectives)
@@ -259,8 +271,16 @@ def optimise_design(
     if not isinstance(bounds, DesignBounds):
         raise StudyError(f"bounds must be DesignBounds, got {type(bounds).__name__}")
     settings = MetricSettings() if settings is None else settings
-    if not (isinstance(min_torque_capacity, (int, float)) and min_torque_capacity >= 0):
+    require_type(settings, MetricSettings, "settings", StudyError)
+    min_torque_capacity = as_finite_scalar(min_torque_capacity, "min_torque_capacity", "N m", StudyError)
+    if min_torque_capacity < 0:
         raise StudyError(f"min_torque_capacity must be >= 0 [N m], got {min_torque_capacity!r}")
+    seed = as_integer(seed, "seed", 0, error=StudyError)
+    if runner is not None:
+        require_type(runner, TaskRunner, "runner", StudyError)
+        given = [name for name, value in (("scheduler", scheduler), ("n_workers", n_workers)) if value is not None]
+        if given or serial:
+            raise StudyError(f"{', '.join(given + ['serial'] * serial)}: the runner given has its own")
     pymoo_problem = require("pymoo.core.problem")
     nsga2 = require("pymoo.algorithms.moo.nsga2")
     pymoo_optimize = require("pymoo.optimize")
@@ -382,6 +402,7 @@ def verify_design(
     cylinder = HydraulicCylinder() if cylinder is None else cylinder
     if not isinstance(geometry, ShoulderGeometry):
         raise StudyError(f"geometry must be a ShoulderGeometry, got {type(geometry).__name__}")
+    resolution = as_integer(resolution, "resolution", 2, error=StudyError)
     robot = HydraulicShoulder(geometry)
     q = workspace_grid(geometry.workspace_limit, resolution)
     # the minors by LU determinants of the three-row sub-Jacobians (not the closed-form kernel of the search)
@@ -404,6 +425,9 @@ def verify_design(
 def geometry_of(row: dict[str, Any], base: ShoulderGeometry | None = None) -> ShoulderGeometry:
     """The :class:`ShoulderGeometry` of a design row (stroke and workspace from ``base``)."""
     base = ShoulderGeometry() if base is None else base
+    missing = [v for v in VARIABLES if v not in row] if isinstance(row, dict) else list(VARIABLES)
+    if missing:
+        raise StudyError(f"a design row needs {', '.join(VARIABLES)}; missing {', '.join(missing)}")
     return ShoulderGeometry(**_design([row[v] for v in VARIABLES], base)[0])
 
 
@@ -427,6 +451,8 @@ def write_design_outputs(result: DesignResult, out: str | Path) -> list[Path]:
     ``pareto_<a>_<b>.png`` (each pair of objectives: every evaluated feasible design, the front, the
     default design as a star); returns the paths."""
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise StudyError(f"out must be a directory, and {str(out)!r} is a file")
     out.mkdir(parents=True, exist_ok=True)
     paths = []
     for name, rows in (("pareto", result.pareto), ("evaluations", result.evaluations), ("default", [result.default])):

@@ -71,16 +71,17 @@ class TaskRunner:
 
     Args:
         scheduler: address of a running Dask scheduler (``tcp://host:port``), or None for a local cluster.
-        n_workers: local cluster size (default ``os.cpu_count()``); ignored with ``scheduler``.
+        n_workers: local cluster size (default ``os.cpu_count()``); refused with ``scheduler`` or
+            ``serial`` (a running scheduler has its own workers; a serial run has none).
         serial: run in this process, no Dask.
-        retries: extra attempts of a task that raised.
+        retries: extra attempts of a task that raised (serial runs too).
         progress: show a tqdm progress bar on stderr.
         warm_up: a function without arguments run once on every worker (or here, when serial)
             before the first task, e.g. to load the numba kernels (seconds in a new process) so that
             no task pays for it; None: nothing. With ``start_method="fork"`` it runs here first, so
             the forked workers inherit what it loaded (and again on each worker: then it is cheap).
         start_method: ``"fork"``, ``"spawn"`` or ``"forkserver"`` for the local cluster's worker
-            processes; None: :func:`default_start_method`. Ignored with ``scheduler`` or ``serial``.
+            processes; None: :func:`default_start_method`. Refused with ``scheduler`` or ``serial``.
     """
 
     def __init__(
@@ -95,14 +96,25 @@ class TaskRunner:
     ) -> None:
         if scheduler is not None and (not isinstance(scheduler, str) or "://" not in scheduler):
             raise StudyError(f"scheduler must be an address like tcp://host:8786, got {scheduler!r}")
+        for name, flag in (("serial", serial), ("progress", progress)):
+            if not isinstance(flag, bool):
+                raise StudyError(f"{name} must be True or False, got {flag!r}")
         if serial and scheduler is not None:
             raise StudyError("serial=True and a scheduler address exclude each other")
         if n_workers is not None:
             as_integer(n_workers, "n_workers", 1, error=StudyError)
         as_integer(retries, "retries", 0, error=StudyError)
-        self.scheduler, self.serial, self.retries, self.progress = scheduler, bool(serial), retries, bool(progress)
         if start_method is not None and start_method not in START_METHODS:
             raise StudyError(f"start_method must be one of {START_METHODS} or None, got {start_method!r}")
+        local_only = [
+            name for name, value in (("n_workers", n_workers), ("start_method", start_method)) if value is not None
+        ]
+        if local_only and (serial or scheduler is not None):
+            where = "a serial run has no workers" if serial else "a running scheduler has its own workers"
+            raise StudyError(f"{', '.join(local_only)} size and start the local cluster: {where}")
+        if warm_up is not None and not callable(warm_up):
+            raise StudyError(f"warm_up must be a function without arguments or None, got {type(warm_up).__name__}")
+        self.scheduler, self.serial, self.retries, self.progress = scheduler, serial, retries, progress
         self.start_method = start_method or default_start_method()
         self.n_workers = n_workers or os.cpu_count() or 1
         self.warm_up = warm_up
@@ -176,10 +188,12 @@ class TaskRunner:
         try:
             if self.client is None:
                 for i, item in enumerate(items):
-                    try:
-                        result, error = fn(item, **kwargs), None
-                    except Exception as exc:  # reported to the caller, as Dask does
-                        result, error = None, exc
+                    for _attempt in range(1 + self.retries):  # as Dask's retries: extra attempts
+                        try:
+                            result, error = fn(item, **kwargs), None
+                            break
+                        except Exception as exc:  # reported to the caller after the last attempt, as Dask does
+                            result, error = None, exc
                     if bar is not None:
                         bar.update(1)
                     yield i, result, error

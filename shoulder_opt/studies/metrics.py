@@ -381,8 +381,11 @@ def design_metrics(
         )
     except GeometryError as exc:
         return _invalid(str(exc), settings)
-    except TypeError as exc:
-        raise StudyError(f"unknown geometry or cylinder field: {exc}") from exc
+    except (TypeError, ValueError) as exc:
+        raise StudyError(
+            "geometry must be a ShoulderGeometry or a dict of its fields, cylinder a HydraulicCylinder or a dict of "
+            f"its fields: {exc}"
+        ) from exc
     robot = HydraulicShoulder(geo)
     limit = geo.workspace_limit if settings.limit is None else settings.limit
     pm = _pose_metrics(robot, cyl, workspace_grid(limit, settings.resolution), settings)

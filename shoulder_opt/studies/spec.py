@@ -43,6 +43,7 @@ from shoulder_opt.geometry import ShoulderGeometry
 from shoulder_opt.qp.registry import resolve
 from shoulder_opt.simulation import SENSOR_FAULTS
 from shoulder_opt.studies.errors import SpecError, require
+from shoulder_opt.trajectories import MAX_TIME
 
 try:
     import tomllib
@@ -107,7 +108,7 @@ FAULT_DETECTING_ESTIMATORS = ("auto", "lsq", "filter")
 PARAMETERS: dict[str, Parameter] = {
     "trajectory": Parameter(str, "figure8", "reference: figure8, cone or book", choices=("figure8", "cone", "book")),
     "amplitude_deg": Parameter(float, 20.0, "figure8 / cone amplitude [deg]", 0.0, 30.0),
-    "period": Parameter(float, 4.0, "figure8 / cone period [s]", 0.0, None, open_low=True),
+    "period": Parameter(float, 4.0, "figure8 / cone period [s]", 0.0, MAX_TIME, open_low=True),
     "payload_mass": Parameter(float, 0.0, "payload on the platform, 0.30 m above C [kg]", 0.0, 100.0),
     "noise": Parameter(float, 0.0, "length-sensor noise std [m]", 0.0, 0.01),
     "fault": Parameter(
@@ -217,9 +218,38 @@ def _campaign(table: Any) -> dict[str, Any]:
     if out["duration"] <= 0 or out["settle_time"] < 0:
         raise SpecError(f"[campaign] duration must be > 0 and settle_time >= 0 [s], got {out['duration']}, "
                         f"{out['settle_time']}")  # fmt: skip
+    if out["settle_time"] >= out["duration"]:
+        raise SpecError(
+            f"[campaign] settle_time must be shorter than duration (the tracking error is taken after it), "
+            f"got settle_time {out['settle_time']} s, duration {out['duration']} s"
+        )
+    if out["seed"] < 0:
+        raise SpecError(f"[campaign] seed must be >= 0, got {out['seed']}")
     if out["replicates"] < 1:
         raise SpecError(f"[campaign] replicates must be >= 1, got {out['replicates']}")
+    if out["mode"] == "grid" and "samples" in table:
+        raise SpecError("[campaign] samples: the number of draws of random mode; a grid runs every combination")
+    if out["mode"] == "random" and "replicates" in table:
+        raise SpecError("[campaign] replicates: repetitions of grid points; random mode draws `samples` tasks")
     return out
+
+
+#: parameters that do not act in a task, by the task's values: they are set to their defaults, so
+#: that a grid over them does not run the same scenario several times
+def _inapplicable(task: dict[str, Any]) -> tuple[str, ...]:
+    out: list[str] = []
+    if task["trajectory"] == "book":
+        out += ["amplitude_deg", "period"]  # the book's waypoints are fixed
+    fault = task["fault"]
+    if fault == "none":
+        out += ["fault_leg", "fault_time", "fault_size", "detection_delay"]
+    elif fault in ("limp", "stuck"):
+        out += ["fault_size"]
+    else:  # a length-sensor fault: the estimator finds it, no delay is told
+        out += ["detection_delay"]
+        if fault in ("sensor_stuck", "sensor_dropout"):
+            out += ["fault_size"]
+    return tuple(out)
 
 
 def _grid_values(name: str, value: Any) -> list[Any]:
@@ -331,6 +361,13 @@ def parse_spec(data: dict) -> CampaignSpec:
     ids = [task_id(t, camp["seed"]) for t in tasks]
     if len(set(ids)) != len(ids):
         raise SpecError("the spec gives duplicate tasks (a grid value listed twice?)")
+    # parameters that do not act in a task take their defaults; the grid points that become the
+    # same scenario then run once
+    unique: dict[str, dict[str, Any]] = {}
+    for t in tasks:
+        normal = {**t, **{name: defaults[name] for name in _inapplicable(t)}}
+        unique.setdefault(task_id(normal, camp["seed"]), normal)
+    tasks = list(unique.values())
     return CampaignSpec(
         name=camp["name"],
         mode=camp["mode"],
@@ -349,9 +386,11 @@ def load_spec(path: str | Path) -> CampaignSpec:
     """Read and validate the TOML spec at ``path`` (:class:`SpecError` if unreadable or invalid)."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise SpecError(f"cannot read spec {str(path)!r}: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise SpecError(f"spec {str(path)!r} is not UTF-8 text (a binary file?): {exc.reason}") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
