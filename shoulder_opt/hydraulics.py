@@ -48,21 +48,12 @@ from shoulder_opt._validation import as_finite_scalar, coerce_real_fields
 from shoulder_opt.actuators import N_LEGS, HydraulicCylinder
 from shoulder_opt.errors import GeometryError
 
-__all__ = [
-    "FAULT_LEAKING",
-    "FAULT_LIMP",
-    "FAULT_NONE",
-    "FAULT_SPOOL_STUCK",
-    "HydraulicLeg",
-    "advance_legs",
-    "chamber_energy",
-    "chamber_volumes",
-    "leg_forces",
-    "orifice",
-    "spool_means",
-    "spool_step",
-    "valve_flows",
-]
+#: the public, checked surface: the leg's parameters and the fault codes. The numba kernels below
+#: (leg_forces, advance_legs, orifice, valve_flows, spool_step, spool_means, chamber_volumes,
+#: chamber_energy) are the plant's inner loop, called tens of thousands of times per simulated
+#: second: they do not check their arguments (float64 arrays of the shapes in their docstrings, as
+#: :class:`~shoulder_opt.simulation.physical_plant.PhysicalPlant` builds them) and are not exported.
+__all__ = ["FAULT_LEAKING", "FAULT_LIMP", "FAULT_NONE", "FAULT_SPOOL_STUCK", "HydraulicLeg"]
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=False)
 

@@ -27,6 +27,35 @@ SLOW_FIRST = (
 )
 
 
+def _test_processes(config) -> int:
+    """The number of xdist test processes of this run (0 without ``-n``)."""
+    n = config.getoption("numprocesses", default=None)
+    if n in ("auto", "logical"):
+        return os.cpu_count() or 1
+    return int(n or 0)
+
+
+def pytest_configure(config):
+    """With several test processes (the README's ``-n auto``) and a cold numba cache (a fresh
+    install, CI), compile every kernel first, in parallel processes (``shoulder_opt.compilation``):
+    otherwise each test process compiles the kernels its first tests need, both the same ones at
+    once, and the suite ran 2-3x longer the first time. ``SHOULDER_OPT_COMPILE_FIRST=0`` skips it."""
+    if hasattr(config, "workerinput") or os.environ.get("SHOULDER_OPT_COMPILE_FIRST", "1") == "0":
+        return
+    jobs = _test_processes(config)
+    if jobs < 2:
+        return
+    from shoulder_opt.compilation import cache_is_warm, compile_kernels
+    from shoulder_opt.errors import ShoulderOptError
+
+    if cache_is_warm():
+        return
+    try:
+        compile_kernels(jobs=jobs)
+    except ShoulderOptError as exc:  # the tests compile what is missing and show the real error
+        config.issue_config_time_warning(pytest.PytestWarning(f"compiling the kernels first failed: {exc}"), 2)
+
+
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(items):
     def rank(item):

@@ -33,6 +33,7 @@ LAYERS = {
     "simulation": 9,
     "bench": 10,
     "studies": 10,
+    "compilation": 10,
     "cli": 11,
 }
 #: the package root re-exports the public API; ``python -m shoulder_opt`` runs the CLI

@@ -15,6 +15,7 @@ MODULE = {
     "bench": "bench",
     "campaign": "campaign",
     "design": "design",
+    "compile": "compilation",
 }
 #: sub-command -> one-line help
 HELP = {
@@ -29,4 +30,5 @@ HELP = {
     "bench": "run the benchmarks (QP solver sets and speed benchmarks)",
     "campaign": "Monte-Carlo campaign of closed-loop runs from a TOML spec (run / report), on Dask",
     "design": "multi-objective geometry and cylinder search (NSGA-II, on Dask): Pareto front CSV + plots",
+    "compile": "compile every numba kernel now, in parallel processes (first use after an install)",
 }
