@@ -260,3 +260,24 @@ def test_cluster_options_that_would_be_ignored_are_refused(command, extra, messa
     assert main([*command, *extra, "--out", str(tmp_path / "out")]) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_a_spec_built_directly_gets_the_same_checks():
+    """CampaignSpec is what parse_spec returns; built by hand (or edited with dataclasses.replace)
+    it is checked the same way, so a task with a text noise or a missing parameter never runs."""
+    import dataclasses
+
+    spec = parse_spec(_spec(noise=[0.0, 1e-4]))
+    bad_task = {**spec.tasks[0], "noise": "loud"}
+    for change, match in (
+        ({"tasks": (bad_task,)}, "parameter 'noise': expected a number"),
+        ({"tasks": ({k: v for k, v in spec.tasks[0].items() if k != "fault"},)}, "every parameter"),
+        ({"tasks": ()}, "non-empty tuple"),
+        ({"settle_time": 5.0}, "settle_time < duration"),
+        ({"seed": -1}, "CampaignSpec.seed"),
+        ({"mode": "sweep"}, "mode 'grid' or 'random'"),
+        ({"tasks": ({**spec.tasks[0], "lk": 0.3},)}, "invalid geometry"),
+    ):
+        with pytest.raises(SpecError, match=match):
+            dataclasses.replace(spec, **change)
+    assert dataclasses.replace(spec, name="other").tasks == spec.tasks

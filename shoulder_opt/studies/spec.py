@@ -191,6 +191,30 @@ class CampaignSpec:
     tasks: tuple[dict[str, Any], ...]
     source: dict
 
+    def __post_init__(self) -> None:
+        # parse_spec builds it; built directly, it gets the same checks of its settings and tasks
+        if not isinstance(self.name, str) or self.mode not in ("grid", "random"):
+            raise SpecError(
+                f"CampaignSpec: name must be a str and mode 'grid' or 'random', got {self.name!r}, {self.mode!r}"
+            )
+        for key, low in (("seed", 0), ("replicates", 1), ("samples", 0)):
+            as_integer(getattr(self, key), f"CampaignSpec.{key}", low, error=SpecError)
+        d, st = self.duration, self.settle_time
+        if not (isinstance(d, float) and isinstance(st, float) and 0 <= st < d < math.inf):
+            raise SpecError(f"CampaignSpec: need 0 <= settle_time < duration [s] (floats), got {st!r}, {d!r}")
+        if not isinstance(self.tasks, tuple) or not self.tasks:
+            raise SpecError("CampaignSpec.tasks must be a non-empty tuple of task dicts")
+        keys = {*PARAMETERS, "replicate"}
+        for i, task in enumerate(self.tasks):
+            if not isinstance(task, dict) or set(task) != keys:
+                raise SpecError(f"task {i}: a task is a dict of every parameter of PARAMETERS plus 'replicate'")
+            for name, value in task.items():
+                if name == "replicate":
+                    as_integer(value, f"task {i}: replicate", 0, error=SpecError)
+                elif PARAMETERS[name].check(name, value) != value:
+                    raise SpecError(f"task {i}: parameter {name!r} must be stored normalised, got {value!r}")
+            _check_task(task, i)
+
     def task_ids(self) -> list[str]:
         """:func:`task_id` of every task, in order."""
         return [task_id(t, self.seed) for t in self.tasks]
@@ -356,8 +380,6 @@ def parse_spec(data: dict) -> CampaignSpec:
         rng = np.random.default_rng(camp["seed"])
         for i in range(camp["samples"]):
             tasks.append({**defaults, **{n: s(rng) for n, s in samplers.items()}, "replicate": i})
-    for i, t in enumerate(tasks):
-        _check_task(t, i)
     ids = [task_id(t, camp["seed"]) for t in tasks]
     if len(set(ids)) != len(ids):
         raise SpecError("the spec gives duplicate tasks (a grid value listed twice?)")
