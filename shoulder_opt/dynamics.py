@@ -90,13 +90,18 @@ def _same_shapes(named: dict[str, tuple[np.ndarray, bool]]) -> None:
         raise InputError(f"{', '.join(named)} must have the same shape ((3,) or (N, 3)), got {given}")
 
 
+_ZEROS3 = np.zeros(3)
+
+
 def _rows3(value: object, name: str, unit: str) -> tuple[np.ndarray, bool]:
-    """``(value as (N, 3) float64 C-contiguous, was_single)``; finiteness is checked by the kernel."""
+    """``(value as (N, 3) float64 C-contiguous writable, was_single)``; finiteness is checked by the
+    kernel. (Always that one array type: a read-only or strided input would make numba compile the
+    kernel again, inside whichever control step first passed one.)"""
     arr = real_array(value, name, "(3,) or (N, 3)", unit)
     if arr.shape == (3,):
-        return arr.reshape(1, 3), True
+        return np.require(arr.reshape(1, 3), np.float64, ("C", "W")), True
     if arr.ndim == 2 and arr.shape[1] == 3:
-        return arr, False
+        return np.require(arr, np.float64, ("C", "W")), False
     return as_vector_or_batch(value, 3, name, unit)  # raises
 
 
@@ -175,6 +180,7 @@ class PlatformDynamics:
         if self.payload is not None and not isinstance(self.payload, RigidBody):
             raise InputError(f"payload must be a RigidBody or None, got {type(self.payload).__name__}")
         object.__setattr__(self, "gravity", read_only(as_vector(self.gravity, 3, "gravity", "m/s^2")))
+        self.torque(_ZEROS3, _ZEROS3, _ZEROS3)  # compile / load the torque kernel now, not in a control step
 
     @cached_property
     def _kernel_constants(self) -> tuple[np.ndarray, np.ndarray]:

@@ -86,3 +86,51 @@ def test_first_control_steps_compile_nothing():
         [sys.executable, "-c", SCRIPT], capture_output=True, text=True, cwd=ROOT, check=True, timeout=600
     ).stdout.strip()
     assert out == "", f"kernels compiled or loaded inside a control-rate call: {out}"
+
+
+LOOP_SCRIPT = r"""
+import math
+
+import numpy as np
+from numba.core import dispatcher
+
+from shoulder_opt import HydraulicShoulder
+from shoulder_opt.allocation import ForceAllocator
+from shoulder_opt.dynamics import PlatformDynamics
+from shoulder_opt.mpc import TrackingMPC
+from shoulder_opt.simulation import ClosedLoopSimulation
+from shoulder_opt.simulation.mujoco_model import MujocoShoulder
+from shoulder_opt.simulation.physical_plant import PhysicalPlant
+from shoulder_opt.simulation.servos import IndependentServos
+from shoulder_opt.trajectories import FigureEightTrajectory
+
+robot = HydraulicShoulder()
+traj = FigureEightTrajectory(math.radians(20), 4.0)
+dynamics = PlatformDynamics()
+sim = ClosedLoopSimulation(robot, traj, TrackingMPC(robot), allocator=ForceAllocator(robot), dynamics=dynamics)
+plant = PhysicalPlant(MujocoShoulder(robot, PlatformDynamics()), initial_forces=[300.0] * 4)
+servos = IndependentServos(robot, traj)
+loaded = []
+original = dispatcher.Dispatcher._compile_for_args
+
+
+def spy(self, *args, **kwargs):
+    loaded.append(f"{self.py_func.__module__}.{self.py_func.__name__}")
+    return original(self, *args, **kwargs)
+
+
+dispatcher.Dispatcher._compile_for_args = spy
+sim.run(0.05)
+for k in range(3):
+    lengths, pressures = plant.measure()
+    plant.advance(servos.update(k * 1e-3, lengths, pressures).command, 1e-3)
+print(",".join(loaded))
+"""
+
+
+def test_closed_loops_load_nothing_in_their_samples():
+    """The kinematic loop with allocation and the physical plant under the servos: every kernel a
+    sample calls is loaded by the constructors (three were not: the torque kernel, the plant's
+    angles, the hydraulics' advance; on a cold cache each compiled inside the first samples, 1.7 s)."""
+    out = subprocess.run([sys.executable, "-c", LOOP_SCRIPT], capture_output=True, text=True, cwd=ROOT, check=True)
+    assert out.stdout.strip() == "", f"loaded inside the loop: {out.stdout.strip()}"

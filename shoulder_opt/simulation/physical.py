@@ -243,6 +243,9 @@ def run_physical(
     rec_tc = np.empty(K)
     m = np.ascontiguousarray(robot.moving_points, dtype=np.float64)
     a = np.ascontiguousarray(robot.base_points, dtype=np.float64)
+    R0 = plant.body.rotation  # the recording's kernels, loaded before the first sample
+    legs.minors_null_batch(legs.jacobian_batch(R0[None], m, a)[1])
+    so3.vectors_batch(R0[None])
     injected = False
     e_prev = 0.0
     detected: tuple[int, str, float] | None = None

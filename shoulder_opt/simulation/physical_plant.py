@@ -121,9 +121,13 @@ class PhysicalPlant:
         self._rng = np.random.default_rng(as_integer(seed, "seed", 0))
         self._rates = np.zeros(4)
         self._lengths = np.array(self.body.lengths)  # leg lengths at the start of a physics step [m]
-        # compile / load the kernels now
+        # compile / load the kernels now (advance_legs on copies: the plant's state is not touched)
         leg_forces(self.params, self.state, self._rates, self.forces)
         chamber_energy(self.params, self.state, self._lengths)
+        advance_legs(
+            self.params, self.state.copy(), np.zeros(4), self._lengths.copy(), np.zeros(4), self.h, self.substeps,
+            self.faults.copy(), self.flags.copy(), self.supply_energy.copy(),
+        )  # fmt: skip
 
     def set_forces_at_rest(self, forces: ArrayLike) -> None:
         """Chamber pressures giving ``forces`` (4,) [N] at rest around the null pressure level:

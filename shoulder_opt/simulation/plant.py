@@ -67,6 +67,7 @@ class ShoulderPlant:
         self._jacobian()  # compile / load the kernels now, not in the first sample
         legs.lengths_batch(self.R[None], self._moving, self._base)
         so3.rotations_batch(np.zeros((1, 3)), so3.ROTATION_VECTOR)
+        so3.vectors_batch(self.R[None])  # the angles property
         self.failure: tuple[int, str] | None = None
 
     @property

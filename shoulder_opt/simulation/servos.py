@@ -52,6 +52,7 @@ class IndependentServos:
         self.m = np.ascontiguousarray(robot.moving_points, dtype=np.float64)
         self.a = np.ascontiguousarray(robot.base_points, dtype=np.float64)
         self.fault = None
+        legs.jacobian_batch(so3.rotations_batch(np.zeros((1, 3))), self.m, self.a)  # load the kernel now
 
     def update(self, t: float, lengths: np.ndarray, pressures: np.ndarray) -> ControlOutput:
         """One control sample (see :meth:`~shoulder_opt.simulation.cascade.AllocationCascade.update`)."""
