@@ -7,6 +7,7 @@ import pytest
 import scipy.sparse as sp
 from qp_cases import check_kkt, kkt_tol, rand_pd, reference, solver_settings, solvers
 
+from shoulder_opt.errors import ProblemError
 from shoulder_opt.qp import QuadraticProgram, make_solver, solve
 
 
@@ -220,3 +221,26 @@ def test_update_with_moving_zeros_equals_fresh_solve(solver, storage):
         np.testing.assert_allclose(sol.x, x_ref, atol=100 * tol)
         assert sol.objective == pytest.approx(f_ref, rel=10 * tol, abs=10 * tol)
         assert sol.primal_residual <= 10 * tol * (1 + np.abs(prob.q).max())
+
+
+@pytest.mark.parametrize("solver", solvers())
+def test_solutions_are_read_only_and_cannot_spoil_the_next_warm_start(solver):
+    """The handle warm-starts from the last solution: a caller writing NaN into ``x`` made the next
+    solve fail (qpsolvers:osqp: max_iter) while the first still said found."""
+    prob = _base_problem(sparse=False)
+    handle = make_solver(prob, solver, **solver_settings(solver))
+    first = handle.solve()
+    assert first.x is not None, first.status
+    for name in ("x", "y", "z", "z_box"):
+        value = getattr(first, name)
+        if value is not None:
+            with pytest.raises(ValueError, match="read-only"):
+                value[:] = np.nan
+    again = handle.solve()
+    assert again.status is first.status
+    np.testing.assert_allclose(again.x, first.x, atol=1e-5)
+
+
+def test_a_problem_without_variables_is_refused():
+    with pytest.raises(ProblemError, match="no variables"):
+        QuadraticProgram(np.zeros((0, 0)), np.zeros(0), A=np.zeros((1, 0)), b=[1.0])

@@ -536,9 +536,9 @@ class RebuildSolver(ParametricSolver):
         if self._post is not None:
             sol = self._post(sol)
         if sol.x is not None:
-            self._x0 = sol.x
+            self._x0 = np.array(sol.x)  # writable: some solvers take the start as a writable buffer
         return sol
 
     def _warm_start(self, x, y, z, z_box) -> None:
         if x is not None:
-            self._x0 = x
+            self._x0 = np.array(x)

@@ -127,6 +127,8 @@ class QuadraticProgram:
         if P.shape[0] != P.shape[1]:
             raise ProblemError(f"P must be square, got shape {P.shape}")
         n = P.shape[0]
+        if n == 0:  # one backend aborts the interpreter on it (casadi:qpoases), others raise or call it solved
+            raise ProblemError("the problem has no variables (P is 0 x 0): there is nothing to solve")
         _check_symmetric(P)
         q = _as_vector("q", self.q, n, allow_inf=False)
         fields = {"P": P, "q": q}

@@ -116,6 +116,14 @@ class QPSolution:
     objective: float = _NAN
     source: ProblemSource | None = field(default=None, repr=False)
 
+    def __post_init__(self) -> None:
+        # read-only: the handle keeps x and the duals as the next warm start (a caller writing
+        # into them changed the next solve, and a 'found' solution's x could be NaN)
+        for name in ("x", "y", "z", "z_box"):
+            value = getattr(self, name)
+            if isinstance(value, np.ndarray) and value.flags.writeable:
+                value.flags.writeable = False
+
     @property
     def found(self) -> bool:
         """True iff the solve met the accuracy contract (``status == solved``)."""
