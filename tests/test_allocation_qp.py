@@ -112,12 +112,14 @@ def test_extra_constraints_and_soft_torque():
     assert res.status is AllocationStatus.OPTIMAL
     assert res.forces[0] + res.forces[2] >= 1500.0 - 1e-6 and base.forces[0] + base.forces[2] < 1500.0
     np.testing.assert_allclose(J.T @ res.forces, tau, atol=1e-6)
-    # soft torque: an unreachable torque is approached, no infeasible status
+    # soft torque: an unreachable torque is approached; it is not produced, and the status says so
+    # (it said optimal, torque_produced, with the torque missed)
     big = np.array([900.0, 0.0, 0.0])
     soft = make(solver="qpsolvers:daqp", torque_weight=1e3).solve(q, big)
     stiff = make(solver="qpsolvers:daqp", torque_weight=1e7).solve(q, big)
     hard = make().solve(q, big)  # exact path: least torque error within the bounds
-    assert hard.status is AllocationStatus.INFEASIBLE and soft.status is AllocationStatus.OPTIMAL
+    assert hard.status is AllocationStatus.INFEASIBLE and soft.status is AllocationStatus.INFEASIBLE
+    assert not soft.status.torque_produced and not stiff.status.torque_produced
     e_soft, e_stiff, e_hard = (np.linalg.norm(r.torque_error) for r in (soft, stiff, hard))
     assert e_hard - 1e-6 <= e_stiff < e_soft
     assert e_stiff == pytest.approx(e_hard, rel=1e-2)

@@ -66,13 +66,23 @@ def _result(out: np.ndarray, status: AllocationStatus, solver: str, t0: float, i
     return AllocationResult(out, status, solver)
 
 
+def read_only_flags(flags: np.ndarray) -> np.ndarray:
+    """``flags`` (a new boolean array) made read-only, as the result's other arrays."""
+    flags.flags.writeable = False
+    return flags
+
+
 def _bad_input(**arrays: np.ndarray) -> AllocationError:
     """The error for a kernel's CODE_BAD_INPUT: names the first non-finite input."""
     units = {"angles": "rad", "J": "m/rad", "torque": "N m", "previous": "N"}
     for name, arr in arrays.items():
-        bad = np.isinf(arr) if name == "previous" else ~np.isfinite(arr)
+        if name == "previous":
+            nan = np.isnan(arr)
+            bad = np.isinf(arr) | (nan if 0 < nan.sum() < arr.size else False)
+        else:
+            bad = ~np.isfinite(arr)
         if np.any(bad):
-            what = "must not be infinite (NaN = no previous forces)" if name == "previous" else "must be finite"
+            what = "must be finite, or all NaN (no previous forces)" if name == "previous" else "must be finite"
             return AllocationError(f"{name} {what} [{units[name]}], got {arr.tolist()}")
     return AllocationError("non-finite input")  # not reached: the kernels flag only what is checked above
 
@@ -137,6 +147,7 @@ class ForceAllocator:
                 )
         else:
             self._qp = QPAllocation(spec, solver, self._settings, robot.jacobian(np.zeros(3)))
+            self._solver = self._qp.solver  # the registry's name ("daqp" -> "qpsolvers:daqp")
         self.warm_up()
 
     def __copy__(self) -> ForceAllocator:
@@ -208,7 +219,7 @@ class ForceAllocator:
         Args:
             angles: ZYX angles. Shape (3,) [rad].
             torque: required torque about C in the base frame (``J^T f``). Shape (3,) [N m].
-            previous: previous forces (4,) [N] (NaN entries: none) or an :class:`AllocationResult`
+            previous: previous forces (4,) [N] (all NaN: none) or an :class:`AllocationResult`
                 (continuity and ``max_step``); None on the first sample.
         Returns:
             :class:`AllocationResult`.
@@ -328,7 +339,7 @@ class ForceAllocator:
             min_force=out[:, 17],
             null_vectors=out[:, 7:11],
             minor_determinants=out[:, 11:15],
-            near_singular=out[:, 18] != 0.0,
+            near_singular=read_only_flags(out[:, 18] != 0.0),
             solve_time=_clock() - t0,
         )
 

@@ -67,7 +67,7 @@ CODE_RATE = AllocationStatus.RATE_LIMITED.code
 CODE_INFEASIBLE = AllocationStatus.INFEASIBLE.code
 #: the torque is infeasible (or J rank deficient): run :func:`least_squares_forces`, call again with it
 CODE_NEEDS_LSQ = -1
-#: a non-finite J, torque, angle or an infinite previous force
+#: a non-finite J, torque, angle, an infinite previous force, or previous forces partly NaN
 CODE_BAD_INPUT = -2
 NAN4 = np.full(4, math.nan)  # "no previous forces" / "no least-squares forces yet" (a kernel constant)
 OBJECTIVE_CODE = {Objective.MIN_NORM: 0, Objective.PRELOAD: 1, Objective.MAX_MARGIN: 2, Objective.MIN_MAX: 3}
@@ -366,7 +366,7 @@ def allocate_into(
 ) -> int:
     """One allocation into ``out`` (OUT_LEN); returns the status code (see the module docstring).
 
-    ``prev``: previous forces (4,), NaN entries = none; ``ls``: NaN, or the forces of
+    ``prev``: previous forces (4,), all NaN = none (some NaN: CODE_BAD_INPUT); ``ls``: NaN, or the forces of
     :func:`least_squares_forces` after a ``CODE_NEEDS_LSQ`` return.
     """
     for i in range(4):
@@ -376,12 +376,15 @@ def allocate_into(
     for j in range(3):
         if not math.isfinite(tau[j]):
             return CODE_BAD_INPUT
-    has_prev = True
+    missing = 0
     for i in range(4):
         if math.isinf(prev[i]):
             return CODE_BAD_INPUT
         if math.isnan(prev[i]):
-            has_prev = False
+            missing += 1
+    if 0 < missing < 4:  # some legs without a previous force: the step bound cannot mean anything
+        return CODE_BAD_INPUT
+    has_prev = missing == 0
     has_ls = not math.isnan(ls[0])
     rank_deficient = _minors_and_null(J, out)
     if rank_deficient or P[18] + P[19] + P[20] + P[21] > 0.0:

@@ -29,8 +29,9 @@ import numpy as np
 from shoulder_opt.actuators import N_LEGS
 from shoulder_opt.allocation.result import AllocationStatus
 from shoulder_opt.allocation.spec import AllocationSpec, Objective
-from shoulder_opt.errors import AllocationError, QPError
-from shoulder_opt.qp import QuadraticProgram, available_solvers, make_solver
+from shoulder_opt.errors import AllocationError, QPError, SolverNotFound
+from shoulder_opt.qp import QuadraticProgram, make_solver
+from shoulder_opt.qp.registry import resolve
 
 _LP = (Objective.MIN_MAX, Objective.MAX_MARGIN)
 _ONES4 = np.ones((N_LEGS, 1))
@@ -220,10 +221,10 @@ class QPAllocation:
         self.builder = _Builder(spec, regularization)
         self.settings = {**DEFAULT_SETTINGS, **settings}
         self._handles: dict = {}
-        base = solver.split(":")[0] if ":" in solver else solver
-        if solver not in available_solvers() and base not in ("qpsolvers", "casadi"):
-            installed = ", ".join(available_solvers())
-            raise AllocationError(f"unknown or uninstalled QP solver {solver!r}; available: {installed}")
+        try:
+            solver = self.solver = resolve(solver)[0]  # the registry's spelling ("daqp", "OSQP" included)
+        except SolverNotFound as exc:
+            raise AllocationError(f"unknown or uninstalled QP solver {solver!r}: {exc}") from None
         scale = max(1.0, float(np.abs(spec.lower).max()), float(np.abs(spec.upper).max()))
         self.tol = max(10 * self.settings.get("eps_abs", 1e-9), 1e-9) * scale
         try:
@@ -295,7 +296,10 @@ class QPAllocation:
                     return _failed(iters)
         except QPError:
             return _failed(iters)
-        return self._clip(sol.x[:N_LEGS]), status, iters
+        f = self._clip(sol.x[:N_LEGS])
+        if b.S is not None and np.linalg.norm(J.T @ f - tau) > 1e-5 * (1.0 + np.linalg.norm(tau)):
+            status = AllocationStatus.INFEASIBLE  # soft torque traded away: it is not produced
+        return f, status, iters
 
     def _clip(self, x):
         f = np.clip(np.asarray(x, dtype=float), self.builder.lo, self.builder.hi)

@@ -17,7 +17,9 @@ class AllocationStatus(str, Enum):
     * ``rate_limited``: the force-step bound against ``previous`` cannot be met; the smallest
       achievable largest step is used instead (bounds and torque still exact);
     * ``infeasible``: no admissible forces produce the torque; the forces minimise the torque
-      error ``|J^T f - tau|`` within the bounds (see ``torque_error``);
+      error ``|J^T f - tau|`` within the bounds (see ``torque_error``); with a soft torque
+      (``AllocationSpec.torque_weight``, QP path) also when the weighted optimum misses the torque
+      by more than ``1e-5 (1 + |tau|)`` N m: the torque is then not produced either;
     * ``solver_failed``: the QP backend failed (QP path), or the bounded least squares gave nothing
       finite (exact path); forces are NaN.
     """

@@ -100,17 +100,20 @@ def _constraints(value: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None
         return None
     try:
         C, l, u = value
-        C = np.array(C, dtype=np.float64)
-        l = np.array(l, dtype=np.float64)
-        u = np.array(u, dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise AllocationError("constraints must be (C (m, 4), l (m,), u (m,)) [N]") from exc
+    # real numbers only (a complex, text or boolean array was cast silently)
+    C = real_array(C, "constraints C", "(m, 4)", "1", AllocationError)
+    l = real_array(l, "constraints l", "(m,)", "N", AllocationError)
+    u = real_array(u, "constraints u", "(m,)", "N", AllocationError)
     if C.ndim != 2 or C.shape[1] != N_LEGS or l.shape != (C.shape[0],) or u.shape != (C.shape[0],):
         raise AllocationError(
             f"constraints must be (C (m, 4), l (m,), u (m,)), got shapes {C.shape}, {l.shape}, {u.shape}"
         )
     if not np.all(np.isfinite(C)) or np.any(np.isnan(l)) or np.any(np.isnan(u)) or np.any(l > u):
         raise AllocationError("constraints need a finite C and l <= u (no NaN; +-inf allowed in l, u)")
+    if C.shape[0] == 0:
+        return None  # no rows: no extra constraint (a QP with l/u and no C was refused at every solve)
     return _read_only(C), _read_only(l), _read_only(u)
 
 
@@ -140,7 +143,9 @@ class AllocationSpec:
             near singular (>= 0).
         constraints: QP path only: ``(C (m, 4), l (m,), u (m,))``, extra ``l <= C f <= u`` [N].
         torque_weight: QP path only: soft torque ``+ 1/2 (J^T f - tau)^T S (J^T f - tau)`` with
-            ``S = diag(torque_weight)`` (scalar or (3,), > 0) [1/(N m)^2] instead of ``J^T f = tau``.
+            ``S = diag(torque_weight)`` (scalar or (3,), > 0) [1/(N m)^2] instead of ``J^T f = tau``;
+            the status is ``infeasible`` (torque not produced) when the soft optimum misses the
+            torque by more than ``1e-5 (1 + |tau|)`` N m.
         bounds: (derived) force bounds of the four legs [N].
         cylinders: (derived) the four cylinders, or None for plain force bounds.
         working: (derived) 0-based indices of the working legs.

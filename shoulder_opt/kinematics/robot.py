@@ -119,6 +119,16 @@ class HydraulicShoulder:
         #: ``(k1, ..., k5)`` of eq. (17), the constants of the closed-form forward kinematics,
         #: read-only. Shape (5,) [m^2].
         self.closed_form_constants = read_only(geometry.k)
+        self._built = True
+
+    def __setattr__(self, name: str, value: object) -> None:
+        # immutable once built: a new geometry assigned afterwards left the kernels' points behind
+        # (IK on the old points, within_stroke and repr on the new geometry)
+        if getattr(self, "_built", False):
+            raise InputError(
+                f"HydraulicShoulder is immutable (cannot set {name!r}): build HydraulicShoulder(geometry) anew"
+            )
+        object.__setattr__(self, name, value)
 
     def __repr__(self) -> str:
         return f"HydraulicShoulder({self.geometry!r})"

@@ -1,0 +1,73 @@
+"""Allocation and robot API findings of the third review, each against an independent check: the
+statuses against the torque error computed here, the canonical solver names against the
+registry, immutability by trying to write."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from shoulder_opt import HydraulicShoulder, ShoulderGeometry
+from shoulder_opt.allocation import AllocationSpec, AllocationStatus, ForceAllocator
+from shoulder_opt.errors import AllocationError, InputError
+from shoulder_opt.qp.registry import resolve
+
+ROBOT = HydraulicShoulder()
+ANGLES = np.array([0.1, -0.05, 0.2])
+
+
+@pytest.mark.parametrize("solver", ["nullspace", "qpsolvers:daqp"])
+def test_previous_forces_partly_nan_are_refused(solver):
+    """One NaN entry dropped the step bound on every leg (steps of 483 N under max_step 10 N)."""
+    spec = AllocationSpec(max_step=10.0, continuity=1.0)
+    fa = ForceAllocator(ROBOT, spec, solver=solver)
+    with pytest.raises(AllocationError, match=r"previous must be finite, or all NaN"):
+        fa.solve(ANGLES, [5.0, -3.0, 2.0], previous=[np.nan, 0.0, 0.0, 0.0])
+    assert fa.solve(ANGLES, [5.0, -3.0, 2.0], previous=[np.nan] * 4).status.torque_produced
+    res = fa.solve(ANGLES, [5.0, -3.0, 2.0], previous=np.zeros(4))
+    steps = np.abs(np.asarray(res.forces))
+    assert res.status is AllocationStatus.RATE_LIMITED or steps.max() <= 10.0 + 1e-6
+
+
+def test_constraint_rows_zero_means_none_and_other_types_are_refused():
+    assert AllocationSpec(constraints=(np.zeros((0, 4)), [], [])).constraints is None
+    fa = ForceAllocator(ROBOT, AllocationSpec(constraints=(np.zeros((0, 4)), [], [])), solver="osqp")
+    assert fa.solve(ANGLES, [5.0, -3.0, 2.0]).status is AllocationStatus.OPTIMAL  # was solver_failed always
+    for bad, what in (
+        ((np.eye(4) * 1j, np.zeros(4), np.ones(4)), "complex"),
+        ((np.eye(4), ["a"] * 4, np.ones(4)), "text"),
+        ((np.eye(4, dtype=bool), np.zeros(4), np.ones(4)), "boolean"),
+    ):
+        with pytest.raises(AllocationError, match=what):
+            AllocationSpec(constraints=bad)
+
+
+def test_a_soft_torque_that_is_missed_is_not_called_produced():
+    """torque_weight makes the torque soft; a weighted optimum that misses it (here by 1e6 N m)
+    said optimal and torque_produced."""
+    tau = np.array([1e6, 0.0, 0.0])
+    res = ForceAllocator(ROBOT, AllocationSpec(torque_weight=1e-6), solver="qpsolvers:daqp").solve(ANGLES, tau)
+    J = ROBOT.jacobian(ANGLES)
+    error = np.linalg.norm(J.T @ np.asarray(res.forces) - tau)
+    assert error > 1e3 and res.status is AllocationStatus.INFEASIBLE and not res.status.torque_produced
+    tau = np.array([5.0, -3.0, 2.0])  # reachable, a weight that dominates the force norm: produced
+    res = ForceAllocator(ROBOT, AllocationSpec(torque_weight=1e9), solver="qpsolvers:daqp").solve(ANGLES, tau)
+    assert np.linalg.norm(J.T @ np.asarray(res.forces) - tau) <= 1e-5 * (1 + np.linalg.norm(tau))
+    assert res.status is AllocationStatus.OPTIMAL
+
+
+@pytest.mark.parametrize("name", ["daqp", "OSQP", "qpsolvers:daqp"])
+def test_solver_aliases_are_accepted_under_the_registry_name(name):
+    res = ForceAllocator(ROBOT, solver=name).solve(ANGLES, [5.0, -3.0, 2.0])
+    assert res.solver == resolve(name)[0] and res.status is AllocationStatus.OPTIMAL
+
+
+def test_robot_and_batch_results_cannot_be_changed_afterwards():
+    robot = HydraulicShoulder()
+    with pytest.raises(InputError, match="immutable"):
+        robot.geometry = ShoulderGeometry(lb=0.25)
+    np.testing.assert_allclose(robot.inverse_kinematics(ANGLES), ROBOT.inverse_kinematics(ANGLES), rtol=0, atol=0)
+    batch = ForceAllocator(ROBOT).solve_batch(np.tile(ANGLES, (3, 1)), np.tile([5.0, -3.0, 2.0], (3, 1)))
+    for name in ("near_singular", "forces", "status"):
+        with pytest.raises(ValueError, match="read-only"):
+            getattr(batch, name)[0] = 0
