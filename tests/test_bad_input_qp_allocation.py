@@ -71,3 +71,17 @@ def test_robot_and_batch_results_cannot_be_changed_afterwards():
     for name in ("near_singular", "forces", "status"):
         with pytest.raises(ValueError, match="read-only"):
             getattr(batch, name)[0] = 0
+
+
+def test_osqp_relaxed_case_gives_the_exact_paths_answer():
+    """With OSQP this preload-infeasible sample was solver_failed: its least-squares stage stopped
+    at a 1e-8 duality gap with an exact x, and at the largest preload the last stage's feasible set
+    is a point OSQP does not reach in 4000 iterations. Now as the exact path: status and forces.
+    (In a warm-started sequence OSQP's least-squares stage can still run out of iterations on
+    such samples: solver_failed, said so; the exact path and daqp do not.)"""
+    spec = AllocationSpec(objective="preload", preload=300.0)
+    q, tau = np.array([-0.378, 0.2028, 0.0305]), np.array([-168.1, -101.2, -69.6])
+    want = ForceAllocator(ROBOT, spec).solve(q, tau)
+    got = ForceAllocator(ROBOT, spec, solver="osqp").solve(q, tau)
+    assert want.status is AllocationStatus.PRELOAD_INFEASIBLE and got.status is want.status
+    np.testing.assert_allclose(got.forces, want.forces, atol=0.5)  # N, of forces up to 3.4 kN

@@ -30,7 +30,7 @@ from shoulder_opt.actuators import N_LEGS
 from shoulder_opt.allocation.result import AllocationStatus
 from shoulder_opt.allocation.spec import AllocationSpec, Objective
 from shoulder_opt.errors import AllocationError, QPError, SolverNotFound
-from shoulder_opt.qp import QuadraticProgram, make_solver
+from shoulder_opt.qp import QPSolution, QPStatus, QuadraticProgram, make_solver
 from shoulder_opt.qp.registry import resolve
 
 _LP = (Objective.MIN_MAX, Objective.MAX_MARGIN)
@@ -267,7 +267,7 @@ class QPAllocation:
                 if b.S is None:  # hard torque: can the bounds make it at all?
                     ls = self._stage("lsq", J, tau, None, None, None)
                     iters += _its(ls)
-                    if ls is None or not ls.found:
+                    if not self._usable(ls):
                         return _failed(iters)
                     f_ls = self._clip(ls.x[:N_LEGS])
                     err = np.linalg.norm(J.T @ f_ls - tau)
@@ -277,14 +277,15 @@ class QPAllocation:
                 if step is not None:
                     rs = self._stage("rate", J, tau, prev, None, None)
                     iters += _its(rs)
-                    if rs is not None and rs.found and rs.x[N_LEGS] > step:
+                    if self._usable(rs) and rs.x[N_LEGS] > step:
                         step = rs.x[N_LEGS] + self.tol
                         if status is AllocationStatus.OPTIMAL:
                             status = AllocationStatus.RATE_LIMITED
+                ps = None
                 if preload is not None:
                     ps = self._stage("preload", J, tau, prev, step, None)
                     iters += _its(ps)
-                    if ps is not None and ps.found and ps.x[N_LEGS] < preload:
+                    if self._usable(ps) and ps.x[N_LEGS] < preload:
                         preload = ps.x[N_LEGS] - self.tol
                         if status is AllocationStatus.OPTIMAL:
                             status = AllocationStatus.PRELOAD_INFEASIBLE
@@ -293,6 +294,16 @@ class QPAllocation:
                 if sol is None or not sol.found:
                     if f_ls is not None and status is AllocationStatus.INFEASIBLE:
                         return f_ls, status, iters
+                    if (
+                        status is AllocationStatus.PRELOAD_INFEASIBLE
+                        and ps is not None
+                        and ps.x is not None
+                        and self._usable(ps)
+                    ):
+                        # at the largest reachable preload the feasible set can shrink to a point,
+                        # where OSQP runs out of iterations; the preload stage's forces are that
+                        # point (torque, bounds and step met; the largest smallest force)
+                        return self._clip(ps.x[:N_LEGS]), status, iters
                     return _failed(iters)
         except QPError:
             return _failed(iters)
@@ -300,6 +311,14 @@ class QPAllocation:
         if b.S is not None and np.linalg.norm(J.T @ f - tau) > 1e-5 * (1.0 + np.linalg.norm(tau)):
             status = AllocationStatus.INFEASIBLE  # soft torque traded away: it is not produced
         return f, status, iters
+
+    def _usable(self, sol: QPSolution | None) -> bool:
+        """A relaxation stage's answer can set the relaxed level: solved, or solved_inaccurate with
+        a primal residual within the force tolerance (OSQP often stops short of the 1e-9 duality
+        gap on these small LPs with an exact x; the final stage must still be solved)."""
+        if sol is None or sol.x is None:
+            return False
+        return sol.found or (sol.status is QPStatus.SOLVED_INACCURATE and sol.primal_residual <= self.tol)
 
     def _clip(self, x):
         f = np.clip(np.asarray(x, dtype=float), self.builder.lo, self.builder.hi)
