@@ -7,9 +7,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from shoulder_opt import HydraulicShoulder, ShoulderGeometry
+from shoulder_opt import HydraulicShoulder, ShoulderGeometry, qp
 from shoulder_opt.allocation import AllocationSpec, AllocationStatus, ForceAllocator
-from shoulder_opt.errors import AllocationError, InputError
+from shoulder_opt.errors import AllocationError, InputError, ProblemError
 from shoulder_opt.qp.registry import resolve
 
 ROBOT = HydraulicShoulder()
@@ -85,3 +85,23 @@ def test_osqp_relaxed_case_gives_the_exact_paths_answer():
     got = ForceAllocator(ROBOT, spec, solver="osqp").solve(q, tau)
     assert want.status is AllocationStatus.PRELOAD_INFEASIBLE and got.status is want.status
     np.testing.assert_allclose(got.forces, want.forces, atol=0.5)  # N, of forces up to 3.4 kN
+
+
+@pytest.mark.parametrize("value", [True, "1e-3"])
+def test_tolerances_are_numbers_not_flags_or_text(value):
+    """eps_abs=True was a tolerance of 1; "1e-3" was accepted as one of 1e-3 (and raised a raw
+    TypeError inside the allocator)."""
+    problem = qp.QuadraticProgram(P=np.eye(2), q=np.ones(2))
+    with pytest.raises(ProblemError, match="eps_abs must be a number"):
+        qp.solve(problem, "osqp", eps_abs=value)
+    with pytest.raises(AllocationError, match="solver_settings: eps_abs must be a number"):
+        ForceAllocator(ROBOT, solver="osqp", solver_settings={"eps_abs": value})
+
+
+@pytest.mark.parametrize(("solver", "setting"), [("qpsolvers:daqp", "time_limit"), ("qpsolvers:quadprog", "max_iter")])
+def test_a_limit_the_backend_would_ignore_is_refused(solver, setting):
+    pytest.importorskip(solver.split(":")[1])
+    assert setting not in resolve(solver)[1].supported
+    with pytest.raises(AllocationError, match=f"solver_settings \\['{setting}'\\]"):
+        ForceAllocator(ROBOT, solver=solver, solver_settings={setting: 1})
+    ForceAllocator(ROBOT, solver=solver)  # the allocator's own defaults still go quietly

@@ -31,7 +31,8 @@ from shoulder_opt.allocation.result import AllocationStatus
 from shoulder_opt.allocation.spec import AllocationSpec, Objective
 from shoulder_opt.errors import AllocationError, QPError, SolverNotFound
 from shoulder_opt.qp import QPSolution, QPStatus, QuadraticProgram, make_solver
-from shoulder_opt.qp.registry import resolve
+from shoulder_opt.qp.contract import Accuracy
+from shoulder_opt.qp.registry import LIMIT_SETTINGS, resolve
 
 _LP = (Objective.MIN_MAX, Objective.MAX_MARGIN)
 _ONES4 = np.ones((N_LEGS, 1))
@@ -222,11 +223,21 @@ class QPAllocation:
         self.settings = {**DEFAULT_SETTINGS, **settings}
         self._handles: dict = {}
         try:
-            solver = self.solver = resolve(solver)[0]  # the registry's spelling ("daqp", "OSQP" included)
+            solver, backend = resolve(solver)  # the registry's spelling ("daqp", "OSQP" included)
         except SolverNotFound as exc:
             raise AllocationError(f"unknown or uninstalled QP solver {solver!r}: {exc}") from None
+        self.solver = solver
+        ignored = [
+            k for k, v in settings.items() if k in LIMIT_SETTINGS and v is not None and k not in backend.supported
+        ]
+        if ignored:  # the allocator's own defaults may be dropped quietly, what the caller set may not
+            raise AllocationError(f"solver_settings {ignored}: QP solver {solver!r} does not support them")
+        try:
+            eps_abs = Accuracy.from_settings(self.settings).eps_abs  # the settings' tolerances checked first
+        except QPError as exc:
+            raise AllocationError(f"solver_settings: {exc}") from None
         scale = max(1.0, float(np.abs(spec.lower).max()), float(np.abs(spec.upper).max()))
-        self.tol = max(10 * self.settings.get("eps_abs", 1e-9), 1e-9) * scale
+        self.tol = max(10 * eps_abs, 1e-9) * scale
         try:
             self._stage("main", home_J, np.zeros(3), None, None, None, solve=False)
         except QPError as exc:

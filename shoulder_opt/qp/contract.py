@@ -78,6 +78,8 @@ class Accuracy:
             value = settings.get(key)
             if value is None:
                 continue
+            if isinstance(value, (bool, np.bool_, str, bytes)):  # True was a tolerance of 1, "1e-3" one of 1e-3
+                raise ProblemError(f"{key} must be a number, got {value!r}")
             try:
                 value = float(value)
             except (TypeError, ValueError):
