@@ -407,3 +407,30 @@ def test_module_functions_refuse_a_robot_that_is_not_one(fn, lengths):
     for robot in ("x", None, ROBOT.geometry):
         with pytest.raises(InputError, match=r"robot must be a HydraulicShoulder .*got "):
             fn(robot, lengths)
+
+
+def test_workspace_map_is_a_read_only_value_and_its_functions_check_their_input(tmp_path):
+    from shoulder_opt.kinematics.workspace import plot_workspace_map, workspace_map
+
+    wmap = workspace_map(ROBOT, 3)
+    with pytest.raises(ValueError, match="read-only"):
+        wmap.axis[0] = 1.0
+    with pytest.raises(ValueError, match="read-only"):
+        wmap.values["DM1"][0, 0, 0] = 1.0
+    with pytest.raises(TypeError):
+        wmap.values["DM1"] = None  # the mapping itself is read-only
+    with pytest.raises(InputError, match="robot must be a HydraulicShoulder"):
+        workspace_map("robot", 3)
+    png = tmp_path / "w.png"
+    for kwargs, match in (
+        ({"wmap": "x"}, "wmap must be a WorkspaceMap"),
+        ({"path": 5}, "path must be a file path"),
+        ({"measures": ()}, "measures must be a non-empty sequence"),
+        ({"z_slices_deg": ()}, "z_slices_deg must be a non-empty list"),
+        ({"z_slices_deg": (math.nan,)}, "z_slices_deg must be a non-empty list"),
+        ({"z_slices_deg": "ab"}, "z_slices_deg"),
+    ):
+        args = {"wmap": wmap, "path": png, **kwargs}
+        with pytest.raises(InputError, match=match):
+            plot_workspace_map(**args)
+    assert not png.exists()

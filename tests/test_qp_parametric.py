@@ -244,3 +244,16 @@ def test_solutions_are_read_only_and_cannot_spoil_the_next_warm_start(solver):
 def test_a_problem_without_variables_is_refused():
     with pytest.raises(ProblemError, match="no variables"):
         QuadraticProgram(np.zeros((0, 0)), np.zeros(0), A=np.zeros((1, 0)), b=[1.0])
+
+
+@pytest.mark.parametrize("solver", solvers())
+def test_warm_start_refuses_duals_of_constraints_the_handle_does_not_have(solver):
+    """z_box on a handle without bounds was dropped (update(lb=...) was refused); a solution's own
+    (empty or None) duals still round-trip."""
+    prob = QuadraticProgram(P=np.eye(2), q=np.ones(2), C=np.ones((1, 2)), l=[-1.0], u=[1.0])
+    handle = make_solver(prob, solver, **solver_settings(solver))
+    sol = handle.solve()
+    handle.warm_start(x=sol.x, y=sol.y, z=sol.z, z_box=sol.z_box)
+    for kwargs in ({"z_box": [5.0, 5.0]}, {"y": [1.0]}):
+        with pytest.raises(ProblemError, match="no such constraints"):
+            handle.warm_start(**kwargs)

@@ -10,11 +10,12 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 
 from shoulder_opt._plotting import pyplot, save_figure
-from shoulder_opt._validation import as_finite_scalar, as_integer
+from shoulder_opt._validation import as_finite_scalar, as_integer, read_only, real_array, require_type
 from shoulder_opt.errors import InputError
 from shoulder_opt.kinematics.robot import (
     HydraulicShoulder,
@@ -49,6 +50,10 @@ class WorkspaceMap:
     axis: np.ndarray
     values: dict
 
+    def __post_init__(self) -> None:  # read-only copies: the map is a value
+        object.__setattr__(self, "axis", read_only(self.axis))
+        object.__setattr__(self, "values", MappingProxyType({k: read_only(v) for k, v in self.values.items()}))
+
     def summary(self) -> dict:
         """Measure name -> ``(min, max)`` over the grid; for DM_i also the smallest ``|DM_i|``."""
         out: dict[str, float | tuple[float, float]] = {}
@@ -67,6 +72,7 @@ def workspace_map(robot: HydraulicShoulder, resolution: int = 41, limit: float |
         resolution: points per angle (>= 2).
         limit: half-width of the grid [rad]; default the workspace limit.
     """
+    require_type(robot, HydraulicShoulder, "robot")
     as_integer(resolution, "resolution", 2, 1000, what="(resolution^3 poses)")
     if limit is None:
         limit = robot.geometry.workspace_limit
@@ -99,13 +105,20 @@ def plot_workspace_map(
     One row per measure, one column per slice, a colour bar per row; zero level of each minor
     determinant drawn as a black contour (where that three-leg mechanism is singular). Writes a PNG.
     """
-    plt = pyplot()
-
+    require_type(wmap, WorkspaceMap, "wmap")
+    if not isinstance(path, (str, Path)):
+        raise InputError(f"path must be a file path (str or Path), got {type(path).__name__}")
+    if isinstance(measures, str) or not measures or not all(isinstance(m, str) for m in measures):
+        raise InputError(f"measures must be a non-empty sequence of names of {sorted(wmap.values)}, got {measures!r}")
     unknown = [m for m in measures if m not in wmap.values]
     if unknown:
         raise InputError(f"unknown measures {unknown}; available: {sorted(wmap.values)}")
+    slices = real_array(z_slices_deg, "z_slices_deg", "(k,)", "deg")
+    if slices.ndim != 1 or slices.size == 0 or not np.all(np.isfinite(slices)):
+        raise InputError(f"z_slices_deg must be a non-empty list of finite angles [deg], got {z_slices_deg!r}")
+    plt = pyplot()
     deg = np.degrees(wmap.axis)
-    iz = [int(np.argmin(np.abs(deg - z))) for z in z_slices_deg]
+    iz = [int(np.argmin(np.abs(deg - z))) for z in slices]
     fig, axes = plt.subplots(
         len(measures), len(iz), figsize=(3.4 * len(iz) + 1.4, 2.9 * len(measures)), squeeze=False, layout="constrained"
     )

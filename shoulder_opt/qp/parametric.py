@@ -222,6 +222,11 @@ def store_vectors(  # pragma: no cover - compiled
 WARM_START_LIMIT = 1e15
 
 
+def _nonempty(value: ArrayLike | None) -> bool:
+    """True for a given vector with entries (None and empty arrays are not)."""
+    return value is not None and np.size(value) > 0
+
+
 class ParametricSolver:
     """Persistent QP solver handle (create it with :func:`shoulder_opt.qp.make_solver`).
 
@@ -362,6 +367,11 @@ class ParametricSolver:
         """
         sizes = {"x": self._n, "y": self._n_eq, "z": self._n_in, "z_box": self._n}
         given = {"x": x, "y": y, "z": z, "z_box": z_box}
+        # a dual of a constraint the handle does not have would be dropped: refused like update's
+        absent = [k for k, has in (("y", self._n_eq), ("z", self._n_in), ("z_box", self._has_box)) if not has]
+        dropped = [k for k in absent if _nonempty(given[k])]  # an empty one: a solution's own
+        if dropped:
+            raise ProblemError(f"warm start {', '.join(dropped)} given but the problem has no such constraints")
         start = {k: None if v is None else self._vector(k, v, sizes[k]).copy() for k, v in given.items()}
         for k, v in start.items():
             if v is not None and not np.all(np.abs(v) <= WARM_START_LIMIT):
