@@ -66,7 +66,7 @@ def _result(out: np.ndarray, status: AllocationStatus, solver: str, t0: float, i
     return AllocationResult(out, status, solver)
 
 
-def read_only_flags(flags: np.ndarray) -> np.ndarray:
+def _read_only_flags(flags: np.ndarray) -> np.ndarray:
     """``flags`` (a new boolean array) made read-only, as the result's other arrays."""
     flags.flags.writeable = False
     return flags
@@ -339,7 +339,7 @@ class ForceAllocator:
             min_force=out[:, 17],
             null_vectors=out[:, 7:11],
             minor_determinants=out[:, 11:15],
-            near_singular=read_only_flags(out[:, 18] != 0.0),
+            near_singular=_read_only_flags(out[:, 18] != 0.0),
             solve_time=_clock() - t0,
         )
 
