@@ -76,15 +76,34 @@ def test_robot_and_batch_results_cannot_be_changed_afterwards():
 def test_osqp_relaxed_case_gives_the_exact_paths_answer():
     """With OSQP this preload-infeasible sample was solver_failed: its least-squares stage stopped
     at a 1e-8 duality gap with an exact x, and at the largest preload the last stage's feasible set
-    is a point OSQP does not reach in 4000 iterations. Now as the exact path: status and forces.
-    (In a warm-started sequence OSQP's least-squares stage can still run out of iterations on
-    such samples: solver_failed, said so; the exact path and daqp do not.)"""
+    is a point OSQP does not reach in 4000 iterations. Now as the exact path: status and forces."""
     spec = AllocationSpec(objective="preload", preload=300.0)
     q, tau = np.array([-0.378, 0.2028, 0.0305]), np.array([-168.1, -101.2, -69.6])
     want = ForceAllocator(ROBOT, spec).solve(q, tau)
     got = ForceAllocator(ROBOT, spec, solver="osqp").solve(q, tau)
     assert want.status is AllocationStatus.PRELOAD_INFEASIBLE and got.status is want.status
     np.testing.assert_allclose(got.forces, want.forces, atol=0.5)  # N, of forces up to 3.4 kN
+
+
+@pytest.mark.parametrize("solver", ["osqp", "qpsolvers:daqp"])
+def test_warm_started_sequence_relaxes_as_the_exact_path(solver):
+    """A warm-started sequence of random poses and torques, preload 200 N: OSQP's least-squares
+    stage ran out of iterations on 86 of the 111 preload-infeasible samples (solver_failed; a new
+    handle, 6 of 72), its handle's warm start and adapted rho coming from another pose. Now the
+    torque is checked only when no relaxation stage proves it reachable, and a stage that runs out
+    of iterations is retried once from a new handle: every status is the exact path's."""
+    spec = AllocationSpec(objective="preload", preload=200.0)
+    exact, path = ForceAllocator(ROBOT, spec), ForceAllocator(ROBOT, spec, solver=solver)
+    rng = np.random.default_rng(0)
+    seen = set()
+    for _ in range(120):
+        q, tau = rng.uniform(-0.45, 0.45, 3), rng.normal(0.0, 80.0, 3)
+        want, got = exact.solve(q, tau), path.solve(q, tau)
+        assert got.status is want.status, (q, tau)
+        np.testing.assert_allclose(got.forces, want.forces, atol=0.5)  # N, of forces up to 3.4 kN
+        np.testing.assert_allclose(ROBOT.jacobian(q).T @ got.forces, ROBOT.jacobian(q).T @ want.forces, atol=1e-4)
+        seen.add(want.status)
+    assert {AllocationStatus.PRELOAD_INFEASIBLE, AllocationStatus.INFEASIBLE, AllocationStatus.OPTIMAL} <= seen
 
 
 @pytest.mark.parametrize("value", [True, "1e-3"])

@@ -36,6 +36,10 @@ from shoulder_opt.qp.registry import LIMIT_SETTINGS, resolve
 
 _LP = (Objective.MIN_MAX, Objective.MAX_MARGIN)
 _ONES4 = np.ones((N_LEGS, 1))
+#: a relaxed level's margin inside the achieved one, relative to the force scale (``QPAllocation``)
+RELAX_SLACK = 1e-6
+#: relaxation-stage answers worth one more try from a new handle (see ``QPAllocation._relax``)
+_RETRY = (QPStatus.MAX_ITER, QPStatus.SOLVED_INACCURATE)
 _EYE3 = np.eye(3)
 
 
@@ -238,6 +242,10 @@ class QPAllocation:
             raise AllocationError(f"solver_settings: {exc}") from None
         scale = max(1.0, float(np.abs(spec.lower).max()), float(np.abs(spec.upper).max()))
         self.tol = max(10 * eps_abs, 1e-9) * scale
+        # a relaxed level is set this far inside what its stage achieved: at the exact level the next
+        # stage's feasible set is a point (the smallest largest step, the largest smallest force),
+        # where ADMM solvers run out of iterations; 1e-6 of the force scale (3.4 mN here) is not
+        self.slack = max(self.tol, RELAX_SLACK * scale)
         try:
             self._stage("main", home_J, np.zeros(3), None, None, None, solve=False)
         except QPError as exc:
@@ -258,6 +266,21 @@ class QPAllocation:
             handle.update(**data)
         return handle.solve() if solve else None
 
+    def _relax(self, kind, J, tau, prev, step=None, preload=None):
+        """Solve stage ``kind`` of a sample that needs relaxing (``lsq``, ``rate``, ``preload``, then
+        ``main`` at the relaxed levels) -> ``(QPSolution or None, iterations)``. An answer that ran out
+        of iterations or stopped short is tried once more from a new handle: the handle's warm start
+        and step-size state come from another pose or from the infeasible first attempt (OSQP's adapted
+        rho made it run out of iterations where a new handle converges). A time limit is not retried
+        (that would double it)."""
+        sol = self._stage(kind, J, tau, prev, step, preload)
+        its = _its(sol)
+        if sol is None or sol.status not in _RETRY or (sol.found if kind == "main" else self._usable(sol)):
+            return sol, its
+        self._handles.pop(kind, None)
+        sol = self._stage(kind, J, tau, prev, step, preload)
+        return sol, its + _its(sol)
+
     def solve(
         self, J: np.ndarray, tau: np.ndarray, prev: np.ndarray | None
     ) -> tuple[np.ndarray, AllocationStatus, int]:
@@ -274,34 +297,55 @@ class QPAllocation:
             sol = self._stage("main", J, tau, prev, step, preload)
             iters += _its(sol)
             if sol is None or not sol.found:
+                # The torque is checked first (bounded least squares) only when no relaxation stage
+                # proves it reachable: a rate or preload stage with the hard torque that is solved
+                # has met it. The least-squares LP is the hard one for ADMM solvers (a 1e-9 tie-break
+                # along the null space): OSQP ran out of iterations on 54 of 72 preload-infeasible
+                # samples of a warm-started sequence, and most samples only need the preload stage.
                 f_ls = None
-                if b.S is None:  # hard torque: can the bounds make it at all?
-                    ls = self._stage("lsq", J, tau, None, None, None)
-                    iters += _its(ls)
+                reached = b.S is not None  # a soft torque has nothing to reach
+                ps = None
+                for kind in ("rate", "preload"):
+                    if (step if kind == "rate" else preload) is None:
+                        continue
+                    # the rate stage finds the smallest step; the preload stage runs at the (relaxed) step
+                    sol, its = self._relax(kind, J, tau, prev, step if kind == "preload" else None)
+                    iters += its
+                    if not reached and not self._usable(sol):
+                        ls, its = self._relax("lsq", J, tau, None, None)
+                        iters += its
+                        if not self._usable(ls):
+                            return _failed(iters)
+                        reached, f_ls = True, self._clip(ls.x[:N_LEGS])
+                        if np.linalg.norm(J.T @ f_ls - tau) > 1e-5 * (1.0 + np.linalg.norm(tau)):
+                            status = AllocationStatus.INFEASIBLE
+                            tau = J.T @ f_ls
+                            # the same stage again, for the torque the bounds can produce
+                            sol, its = self._relax(kind, J, tau, prev, step if kind == "preload" else None)
+                            iters += its
+                    reached = reached or self._usable(sol)
+                    if kind == "rate":
+                        if self._usable(sol) and sol.x[N_LEGS] > step:
+                            step = sol.x[N_LEGS] + self.slack
+                            if status is AllocationStatus.OPTIMAL:
+                                status = AllocationStatus.RATE_LIMITED
+                    else:
+                        ps = sol
+                        if self._usable(ps) and ps.x[N_LEGS] < preload:
+                            preload = ps.x[N_LEGS] - self.slack
+                            if status is AllocationStatus.OPTIMAL:
+                                status = AllocationStatus.PRELOAD_INFEASIBLE
+                if not reached:  # no relaxation stage ran: the torque itself
+                    ls, its = self._relax("lsq", J, tau, None, None)
+                    iters += its
                     if not self._usable(ls):
                         return _failed(iters)
                     f_ls = self._clip(ls.x[:N_LEGS])
-                    err = np.linalg.norm(J.T @ f_ls - tau)
-                    if err > 1e-5 * (1.0 + np.linalg.norm(tau)):
+                    if np.linalg.norm(J.T @ f_ls - tau) > 1e-5 * (1.0 + np.linalg.norm(tau)):
                         status = AllocationStatus.INFEASIBLE
                         tau = J.T @ f_ls
-                if step is not None:
-                    rs = self._stage("rate", J, tau, prev, None, None)
-                    iters += _its(rs)
-                    if self._usable(rs) and rs.x[N_LEGS] > step:
-                        step = rs.x[N_LEGS] + self.tol
-                        if status is AllocationStatus.OPTIMAL:
-                            status = AllocationStatus.RATE_LIMITED
-                ps = None
-                if preload is not None:
-                    ps = self._stage("preload", J, tau, prev, step, None)
-                    iters += _its(ps)
-                    if self._usable(ps) and ps.x[N_LEGS] < preload:
-                        preload = ps.x[N_LEGS] - self.tol
-                        if status is AllocationStatus.OPTIMAL:
-                            status = AllocationStatus.PRELOAD_INFEASIBLE
-                sol = self._stage("main", J, tau, prev, step, preload)
-                iters += _its(sol)
+                sol, its = self._relax("main", J, tau, prev, step, preload)
+                iters += its
                 if sol is None or not sol.found:
                     if f_ls is not None and status is AllocationStatus.INFEASIBLE:
                         return f_ls, status, iters
