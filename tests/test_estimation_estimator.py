@@ -483,3 +483,41 @@ def test_hold_clears_after_hold_samples_consistent_samples_and_ignores_single_sp
 def test_bad_hold_settings_raise(kwargs):
     with pytest.raises(InputError, match="samples"):
         OrientationEstimator(ROBOT, **kwargs)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 4, 8])
+def test_a_two_mm_bias_is_never_blamed_on_another_leg(seed):
+    """A 2 mm bias on one leg from sample 100, random sinusoidal motion, 0.1 mm noise. The
+    isolation window weighted the exact bias implied under each hypothesis with the four-leg fit's
+    sensitivity, not the three-leg pose's: wrong hypotheses' SSR came out about 0.36 of their true
+    value, and in 7 of these 20 runs another leg was named, then every later estimate ('ok',
+    three-leg) was 6-8 deg off. And the sample that isolated the leg returned its four-leg fit,
+    'ok' while 2 deg off. Now a named leg is the biased one, and every 'ok' estimate from the
+    isolating sample on is within four of its own standard deviations (the covariance's largest
+    eigenvalue: 0.5 deg in the three-leg mode's weak direction here) of the true pose, a rotation
+    integrated independently (scipy's)."""
+    from scipy.spatial.transform import Rotation
+
+    isolated = 0
+    for leg in range(4):
+        rng = np.random.default_rng(seed)
+        q0, amp, phase = rng.uniform(-0.3, 0.3, 3), rng.normal(size=3) * 0.3, rng.uniform(0, 6, 3)
+        est = OrientationEstimator(ROBOT, sigma=SIGMA)
+        R, w_prev, named = so3.rotation_from_angles(q0), None, None
+        for k in range(300):
+            w = amp * np.sin(2 * np.pi * 0.3 * k * 0.01 + phase)
+            lengths = ROBOT.inverse_kinematics_from_rotation(R) + rng.normal(size=4) * SIGMA
+            if k >= 100:
+                lengths[leg] += 2e-3
+            out = est.update(lengths, w_prev, 0.01 if w_prev is not None else None)
+            if out.faulty_leg is not None:
+                named = out.faulty_leg if named is None else named
+                assert out.faulty_leg == leg, (seed, leg, k)
+                if out.status.ok:
+                    err = Rotation.from_matrix(R @ so3.rotation_from_angles(out.angles).T).magnitude()
+                    std = math.sqrt(np.linalg.eigvalsh(out.covariance).max())
+                    assert err < 4.0 * std, (seed, leg, k, math.degrees(err), math.degrees(std))
+            R = Rotation.from_rotvec(w * 0.01).as_matrix() @ R
+            w_prev = w
+        isolated += named is not None
+    assert isolated >= 1  # the test isolates at all (per seed: 1-4 of the 4 legs here)

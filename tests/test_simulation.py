@@ -89,6 +89,7 @@ def nmpc_run():
     return traj, res
 
 
+@pytest.mark.xdist_group("nmpc_run")  # one process: the ipopt run of the fixture (12 s here) once
 @pytest.mark.parametrize("solver", ["daqp", "clarabel"])
 def test_qp_mpc_matches_nonlinear_mpc(nmpc_run, solver):
     """Same run, same model and constraints (real actuator rate bounds, saturated): the QP MPC

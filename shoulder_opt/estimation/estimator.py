@@ -162,17 +162,30 @@ def _solve3_rows(J: np.ndarray, j: int, b: np.ndarray) -> tuple[bool, float, flo
 
 @_jit
 def three_leg_bias(
-    R: np.ndarray, lm: np.ndarray, r: np.ndarray, J: np.ndarray, j: int, m: np.ndarray, a: np.ndarray
-) -> float:
-    """Bias on leg j that makes the four lengths consistent: ``lm_j - l_j(R_3)`` [m] with ``R_3``
+    R: np.ndarray,
+    lm: np.ndarray,
+    r: np.ndarray,
+    J: np.ndarray,
+    j: int,
+    m: np.ndarray,
+    a: np.ndarray,
+    sw: np.ndarray,
+    sigma: float,
+) -> tuple[float, float]:
+    """Bias on leg j that makes the four lengths consistent, ``lm_j - l_j(R_3)`` [m], with ``R_3``
     the pose fitting the other three legs exactly (two Newton steps from R, where the residuals r
-    and the Jacobian J were evaluated). NaN at the three-leg singularity."""
+    and the Jacobian J were evaluated), and the sensitivity ``a_j`` [1/m] at that pose (after the
+    first step): the weight of the bias in the isolation window is ``a_j^2``, the inverse of its
+    variance, and where hypothesis j implies a large bias its three-leg pose is far from the
+    four-leg fit (the sensitivity there made wrong hypotheses' SSR up to 0.36 of their true value,
+    and a 2 mm bias was blamed on another leg in 7 of 48 runs). ``(nan, nan)`` at the three-leg
+    singularity."""
     nb = np.empty(4)
     for i in range(4):
         nb[i] = -r[i]
     ok, d0, d1, d2 = _solve3_rows(J, j, nb)
     if not ok:
-        return math.nan
+        return math.nan, math.nan
     R1, l1, J1 = np.empty((3, 3)), np.empty(4), np.empty((4, 3))
     so3.exp_left_into(d0, d1, d2, R, R1)
     legs.jacobian_into(R1, m, a, l1, J1)
@@ -180,8 +193,10 @@ def three_leg_bias(
         nb[i] = lm[i] - l1[i]
     ok, d0, d1, d2 = _solve3_rows(J1, j, nb)
     if not ok:
-        return math.nan
-    return -(l1[j] - lm[j] + J1[j, 0] * d0 + J1[j, 1] * d1 + J1[j, 2] * d2)
+        return math.nan, math.nan
+    nw = np.empty(4)
+    parity_of(J1, nb, sw, nw)  # fills the whitened unit null vector at R1 (NaN if singular)
+    return -(l1[j] - lm[j] + J1[j, 0] * d0 + J1[j, 1] * d1 + J1[j, 2] * d2), nw[j] * sw[j] / sigma
 
 
 @_jit
@@ -289,9 +304,9 @@ def update_into(
                 out[_B + i] = z / ai if ai != 0.0 else 0.0  # first order: exact enough for small z
             if detected:  # large parity: the linearisation is off by O(b^2); solve exactly
                 for j in range(4):
-                    bj = three_leg_bias(R, lm, r, J, j, m, a)
-                    if math.isfinite(bj):
-                        out[_B + j] = bj
+                    bj, aj = three_leg_bias(R, lm, r, J, j, m, a, sw, sigma)
+                    if math.isfinite(bj) and math.isfinite(aj):
+                        out[_B + j], out[_A + j] = bj, aj
         rmax = max(abs(r[0]), abs(r[1]), abs(r[2]), abs(r[3]))
         out[_NF] = math.nan
     tx, ty, tz = so3.angles_of(R)
@@ -537,6 +552,18 @@ class OrientationEstimator:
             # the kernel's row (biases, then a) into the window: FaultIsolator.push without its
             # input checks, on the writable array (the type the isolator's kernel was loaded for)
             isolator_push(self.isolator.state, out[_B : _A + 4])
+        parity, four_legs = v[_Z], faulty < 0
+        if four_legs and conv and self.isolate:  # pushed above
+            leg, bias = self.isolator.decide_leg()
+            if leg is not None:
+                # isolated in this sample: this sample too from the three healthy legs (from its
+                # four-leg fit, which the bias pulled off; the motion is already in it). The four-leg
+                # fit was returned before, 'ok' whenever this sample's parity stayed below its
+                # threshold: 1.9-2.1 deg off for a 2 mm bias
+                self.faulty_leg, self.bias, faulty = leg, bias, leg
+                self._step(l, w, 0.0, leg, out, True)
+                v = out.tolist()
+                conv = v[_CONV] == 1.0
         out.flags.writeable = False
         if faulty >= 0:
             healthy = EstimateStatus.DROPOUT if dropout else EstimateStatus.OK
@@ -546,10 +573,6 @@ class OrientationEstimator:
                 else (healthy if conv else EstimateStatus.NOT_CONVERGED)
             )
         else:
-            if conv and self.isolate:  # pushed above
-                leg, bias = self.isolator.decide_leg()
-                if leg is not None:
-                    self.faulty_leg, self.bias = leg, bias
             status = (
                 EstimateStatus.NOT_CONVERGED
                 if not conv
@@ -558,7 +581,7 @@ class OrientationEstimator:
         angles = out[_ANG : _ANG + 3]
         if status.ok and not max(abs(v[_ANG]), abs(v[_ANG + 1]), abs(v[_ANG + 2])) <= self._ok_limit:
             status = EstimateStatus.OUTSIDE_WORKSPACE
-        if faulty < 0:
+        if four_legs:
             status = self._hold(status, detected and conv)
         self._angles = angles
         return Estimate(
@@ -567,7 +590,7 @@ class OrientationEstimator:
             status=status,
             valid=status.ok,
             residual=v[_RMAX],
-            parity=v[_Z],
+            parity=parity,
             fault_detected=detected,
             faulty_leg=self.faulty_leg,
             bias=self.bias,
