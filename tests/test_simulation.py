@@ -203,6 +203,35 @@ def test_stuck_leg_is_locked_and_the_platform_stays_in_workspace(solver):
     assert np.ptp(l[after, 2]) < 1e-5
 
 
+@pytest.mark.parametrize("mode", ["limp", "stuck"])
+def test_a_failed_leg_leaves_the_allocator_when_the_controller_is_told(mode):
+    """The closed loop told the MPC of a failed leg but not the allocator: a limp leg was still
+    allocated 100-141 N (the preload) to the end of the run. Now the allocator drops the leg when
+    the controller is told; until then it has four legs; the three others produce the torque
+    (the three-leg forces are unique: the exact allocator's with that leg removed, independently
+    at the recorded estimates); a second run starts from the simulation's own allocator again."""
+    f = LegFailure(2, mode, 0.3, detection_delay=0.05)
+    sim = ClosedLoopSimulation(
+        ROBOT, FigureEightTrajectory(math.radians(20), 4.0), TrackingMPC(ROBOT), noise=0.0, failure=f
+    )
+    own = sim.allocator
+    res = sim.run(0.6)
+    F, t = np.asarray(res.forces), res.times
+    told = t >= 0.35 - 1e-12
+    assert np.all(F[told, 2] == 0.0)
+    assert np.all(F[(t >= 0.3) & ~told, 2] >= 100.0)  # the preload, before the controller knows
+    # the torque the loop asked for, from the record: tau_k = torque(estimate_k, omega_k, domega / dt)
+    dt, W, Q = t[1] - t[0], res.omega, res.estimated_angles
+    dyn = PlatformDynamics()
+    for k in np.flatnonzero(told):
+        tau = dyn.torque(Q[k], W[k], (W[k] - W[k - 1]) / dt)
+        J3 = ROBOT.jacobian(Q[k])[[0, 1, 3]]
+        np.testing.assert_allclose(F[k, [0, 1, 3]], np.linalg.solve(J3.T, tau), rtol=1e-8, atol=1e-6)
+    assert sim.allocator is own and own.spec.failed == ()
+    res2 = sim.run(0.32)
+    assert np.all(np.asarray(res2.forces)[:, 2] >= 100.0)
+
+
 def test_plant_least_squares_and_lag():
     q0 = np.radians([10.0, 5.0, -8.0])
     p = ShoulderPlant(ROBOT, q0, substeps=1)

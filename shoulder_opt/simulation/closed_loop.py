@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -235,6 +235,15 @@ def _auto_allocation(robot: HydraulicShoulder) -> tuple[ForceAllocator, Platform
     return ForceAllocator(robot, spec=AllocationSpec(objective="preload"), solver="nullspace"), PlatformDynamics(), ""
 
 
+def without_leg(allocator: ForceAllocator, leg: int) -> ForceAllocator:
+    """A new allocator of the same problem and solver with leg ``leg`` (0..3) removed (zero force),
+    the legs it already had removed kept. Raises AllocationError when no leg would be left."""
+    spec = allocator.spec
+    failed = {**dict(spec.failed), leg: None}
+    spec, settings = replace(spec, failed=failed), allocator.solver_settings or None
+    return ForceAllocator(allocator.robot, spec, solver=allocator.solver, solver_settings=settings)
+
+
 @dataclass(frozen=True)
 class LegFailure:
     """Leg ``leg`` (0..3) fails in ``mode`` ('limp' or 'stuck') at ``time`` [s]; the controller
@@ -406,6 +415,7 @@ class ClosedLoopSimulation:
         clipped = np.zeros(K, dtype=bool)
         omega_prev, forces_prev = np.zeros(3), None
         told = failed = False
+        allocator = self.allocator  # this run's (a failure replaces it; the next run starts from this one)
         sensor = None if self.sensor_fault is None else FaultySensor(self.sensor_fault)
         diag = EstimatorRecord(K)
         f = self.failure
@@ -423,6 +433,14 @@ class ClosedLoopSimulation:
             ):
                 c.set_leg_failure(f.leg, f.mode)
                 told = True
+                if isinstance(allocator, ForceAllocator) and self.dynamics is not None:
+                    # the allocator too: a limp leg carries no force, a locked one no controlled force
+                    # (its forces were allocated over four legs until the end of the run)
+                    try:
+                        allocator = without_leg(allocator, f.leg)
+                    except ShoulderOptError as exc:
+                        self.allocation_note = f"allocation unavailable: {type(exc).__name__}: {exc}"
+                        self.allocator = self.dynamics = allocator = None
             true_l = plant.lengths
             meas = true_l + (self.rng.normal(0.0, self.noise, 4) if self.noise > 0 else 0.0)
             if sensor is not None:
@@ -445,10 +463,10 @@ class ClosedLoopSimulation:
             t2 = time.perf_counter()
             s = c.step(est, ref)
             t3 = time.perf_counter()
-            if self.allocator is not None:
+            if allocator is not None:
                 try:
                     tau = self.dynamics.torque(est, s.omega, (s.omega - omega_prev) / dt)
-                    res = self.allocator.solve(est, tau, previous=forces_prev)
+                    res = allocator.solve(est, tau, previous=forces_prev)
                     f_k = np.asarray(res.forces, float).reshape(4)
                     alloc_status.append(res.status)
                     if np.all(np.isfinite(f_k)):
@@ -456,7 +474,7 @@ class ClosedLoopSimulation:
                     rec["forces"][k] = f_k
                 except ShoulderOptError as exc:  # a user-supplied allocator or dynamics refused: record, go on
                     self.allocation_note = f"allocation unavailable: {type(exc).__name__}: {exc}"
-                    self.allocator = self.dynamics = None
+                    self.allocator = self.dynamics = allocator = None
                     alloc_status.append("unavailable")
             t4 = time.perf_counter()
             t_est[k], t_mpc[k], t_alloc[k] = t1 - t0, t3 - t2, t4 - t3
