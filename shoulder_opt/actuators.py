@@ -26,10 +26,17 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike
 
-from shoulder_opt._validation import coerce_real_fields, read_only, real_array
+from shoulder_opt._validation import as_finite_scalar, as_vector_or_batch, coerce_real_fields, read_only, real_array
 from shoulder_opt.errors import AllocationError, GeometryError
 
 N_LEGS = 4
+
+#: admissible bore and rod diameters of a :class:`HydraulicCylinder` [m] (a rod may also be 0)
+DIAMETER_RANGE = (1e-5, 10.0)
+#: admissible supply pressure [Pa] (1 kPa to 1 GPa; the tank pressure lies in ``[0, supply)``)
+PRESSURE_RANGE = (1e3, 1e9)
+#: admissible rated valve flow [m^3/s] (0.06 mL/min to 600 000 L/min)
+FLOW_RANGE = (1e-9, 10.0)
 
 
 class VelocityBounds(NamedTuple):
@@ -61,7 +68,12 @@ def _per_leg(value: ArrayLike, name: str) -> np.ndarray:
     return read_only(arr)
 
 
-@dataclass(frozen=True)
+def _forces(forces: ArrayLike) -> tuple[np.ndarray, bool]:
+    """``(forces (N, 4), was_single)`` for finite forces (4,) or (N, 4) [N]; AllocationError otherwise."""
+    return as_vector_or_batch(forces, N_LEGS, "forces", "N", AllocationError)
+
+
+@dataclass(frozen=True, eq=False)
 class ForceBounds:
     """Per-leg force bounds ``lower <= f <= upper`` [N] (pull negative, push positive).
 
@@ -69,7 +81,8 @@ class ForceBounds:
         lower: scalar or shape (4,) [N]; finite.
         upper: scalar or shape (4,) [N]; finite, ``lower <= upper``.
 
-    Stored as read-only arrays of shape (4,).
+    Stored as read-only arrays of shape (4,). A value: equal (and equally hashed) when both
+    arrays are equal entry by entry; copies and pickles are built anew (read-only again).
     """
 
     lower: np.ndarray
@@ -86,22 +99,54 @@ class ForceBounds:
         object.__setattr__(self, "lower", lo)
         object.__setattr__(self, "upper", hi)
 
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, ForceBounds):
+            return NotImplemented
+        return bool(np.array_equal(self.lower, other.lower) and np.array_equal(self.upper, other.upper))
+
+    def __hash__(self) -> int:
+        return hash((tuple(self.lower.tolist()), tuple(self.upper.tolist())))
+
+    def __reduce__(self) -> tuple[type[ForceBounds], tuple[np.ndarray, np.ndarray]]:
+        # a pickled numpy array comes back writable: rebuild (validated, read-only)
+        return ForceBounds, (self.lower, self.upper)
+
     @property
     def force_bounds(self) -> ForceBounds:
         """Itself (so ForceBounds and HydraulicCylinder share this attribute)."""
         return self
 
     def contains(self, forces: ArrayLike, tol: float = 0.0) -> np.ndarray | bool:
-        """True where every ``lower - tol <= f <= upper + tol``. forces: (4,) or (N, 4) [N]."""
-        f = np.asarray(forces, dtype=float)
-        ok = np.all((f >= self.lower - tol) & (f <= self.upper + tol), axis=-1)
-        return bool(ok) if ok.ndim == 0 else ok
+        """True where every ``lower - tol <= f <= upper + tol``.
+
+        Args:
+            forces: finite, shape (4,) or (N, 4) [N].
+            tol: finite slack ``>= 0`` [N].
+        Returns:
+            bool for (4,), shape (N,) for (N, 4).
+        Raises:
+            AllocationError: wrong shape, non-finite forces, or a negative / non-finite ``tol``.
+        """
+        f, single = _forces(forces)
+        slack = as_finite_scalar(tol, "tol", "N", AllocationError)
+        if slack < 0:
+            raise AllocationError(f"tol must be >= 0 [N], got {slack}")
+        ok = np.all((f >= self.lower - slack) & (f <= self.upper + slack), axis=-1)
+        return bool(ok[0]) if single else ok
 
     def margin(self, forces: ArrayLike) -> np.ndarray | float:
-        """Smallest distance to a bound, ``min_i min(f_i - lower_i, upper_i - f_i)`` [N] (< 0 if violated)."""
-        f = np.asarray(forces, dtype=float)
+        """Smallest distance to a bound, ``min_i min(f_i - lower_i, upper_i - f_i)`` [N] (< 0 if violated).
+
+        Args:
+            forces: finite, shape (4,) or (N, 4) [N].
+        Returns:
+            float for (4,), shape (N,) for (N, 4) [N].
+        Raises:
+            AllocationError: wrong shape or non-finite forces.
+        """
+        f, single = _forces(forces)
         m = np.minimum(f - self.lower, self.upper - f).min(axis=-1)
-        return float(m) if np.ndim(m) == 0 else m
+        return float(m[0]) if single else m
 
 
 @dataclass(frozen=True)
@@ -109,11 +154,16 @@ class HydraulicCylinder:
     """Valve-controlled differential hydraulic cylinder (the same model for each leg).
 
     Attributes:
-        bore_diameter: piston diameter D [m] (default 0.025).
-        rod_diameter: rod diameter d [m], ``0 <= d < D`` (default 0.012).
-        supply_pressure: p_s [Pa] (default 7e6 = 70 bar).
+        bore_diameter: piston diameter D [m] in ``[1e-5, 10]`` (:data:`DIAMETER_RANGE`; default 0.025).
+        rod_diameter: rod diameter d [m], ``0 <= d < D``, and ``d >= 1e-5`` unless 0 (default 0.012).
+        supply_pressure: p_s [Pa] in ``[1e3, 1e9]`` (:data:`PRESSURE_RANGE`; default 7e6 = 70 bar).
         tank_pressure: p_t [Pa], ``0 <= p_t < p_s`` (default 2e5 = 2 bar).
-        rated_flow: rated valve flow Q [m^3/s] (default 12 L/min = 2e-4 m^3/s).
+        rated_flow: rated valve flow Q [m^3/s] in ``[1e-9, 10]`` (:data:`FLOW_RANGE`; default
+            12 L/min = 2e-4 m^3/s).
+
+    Outside these ranges (far beyond any hydraulic cylinder) areas, forces or speeds would
+    underflow or overflow float64 downstream: the constructor raises
+    :class:`~shoulder_opt.errors.GeometryError` naming the range.
 
     Defaults are illustrative, not from the paper.
     """
@@ -127,27 +177,40 @@ class HydraulicCylinder:
     def __post_init__(self) -> None:
         names = ("bore_diameter", "rod_diameter", "supply_pressure", "tank_pressure", "rated_flow")
         coerce_real_fields(self, names, GeometryError)
-        if self.bore_diameter <= 0:
-            raise GeometryError(f"HydraulicCylinder.bore_diameter must be > 0 [m], got {self.bore_diameter}")
+        lo, hi = DIAMETER_RANGE
+        if not lo <= self.bore_diameter <= hi:
+            raise GeometryError(
+                f"HydraulicCylinder.bore_diameter must lie in [{lo:g}, {hi:g}] [m], got {self.bore_diameter}"
+            )
         if not 0 <= self.rod_diameter < self.bore_diameter:
             raise GeometryError(
                 f"HydraulicCylinder.rod_diameter must satisfy 0 <= d < bore [m], got {self.rod_diameter}"
+            )
+        if 0 < self.rod_diameter < lo:
+            raise GeometryError(
+                f"HydraulicCylinder.rod_diameter must be 0 or lie in [{lo:g}, {hi:g}] [m], got {self.rod_diameter}"
+            )
+        lo, hi = PRESSURE_RANGE
+        if not lo <= self.supply_pressure <= hi:
+            raise GeometryError(
+                f"HydraulicCylinder.supply_pressure must lie in [{lo:g}, {hi:g}] [Pa], got {self.supply_pressure}"
             )
         if not 0 <= self.tank_pressure < self.supply_pressure:
             raise GeometryError(
                 "HydraulicCylinder pressures must satisfy 0 <= tank < supply [Pa], got "
                 f"tank={self.tank_pressure}, supply={self.supply_pressure}"
             )
-        if self.rated_flow <= 0:
-            raise GeometryError(f"HydraulicCylinder.rated_flow must be > 0 [m^3/s], got {self.rated_flow}")
-        try:  # finite inputs whose areas, forces or speeds overflow (a bore of 1e300 m) are no cylinder
-            derived: tuple[float, ...] = (self.max_push_force, self.max_pull_force, *self.velocity_bounds)
-        except OverflowError:
-            derived = (math.inf,)
-        if not all(math.isfinite(v) for v in derived):
+        lo, hi = FLOW_RANGE
+        if not lo <= self.rated_flow <= hi:
             raise GeometryError(
-                "HydraulicCylinder dimensions, pressures or flow are too large or small: "
-                f"its forces or speeds are not finite numbers, got {derived}"
+                f"HydraulicCylinder.rated_flow must lie in [{lo:g}, {hi:g}] [m^3/s], got {self.rated_flow}"
+            )
+        # within the ranges the areas, forces and speeds are finite; the annulus is > 0 for d < D
+        # (d^2 < D^2 in float64 too), checked all the same: a zero one divides the speeds
+        if self.annulus_area <= 0.0:
+            raise GeometryError(
+                f"HydraulicCylinder.rod_diameter {self.rod_diameter} m leaves no annulus in the bore "
+                f"{self.bore_diameter} m (rod too thick)"
             )
         if self.supply_pressure * self.annulus_area <= self.tank_pressure * self.piston_area:
             raise GeometryError("HydraulicCylinder cannot pull: p_s A_annulus <= p_t A_piston (rod too thick?)")
@@ -219,8 +282,31 @@ class HydraulicCylinder:
         return ChamberPressures(pA, pB)
 
     def force_from_pressures(self, p_piston: ArrayLike, p_rod: ArrayLike) -> np.ndarray | float:
-        """``f = p_A A_p - p_B A_a`` [N] from chamber pressures [Pa]."""
-        f = np.asarray(p_piston, dtype=float) * self.piston_area - np.asarray(p_rod, dtype=float) * self.annulus_area
+        """``f = p_A A_p - p_B A_a`` [N] from chamber pressures [Pa] (the inverse of
+        :meth:`chamber_pressures`).
+
+        Args:
+            p_piston: piston-side pressure ``p_A``, finite, a scalar or an array of any shape [Pa].
+            p_rod: rod-side pressure ``p_B``, finite, a scalar or an array of the same shape [Pa]
+                (a scalar with an array applies to every entry).
+        Returns:
+            float for two scalars, else an array of the array's shape [N].
+        Raises:
+            AllocationError: non-numeric or non-finite pressures, shapes that differ, or a force
+                that overflows float64.
+        """
+        pA = real_array(p_piston, "p_piston", "() or the shape of p_rod", "Pa", AllocationError)
+        pB = real_array(p_rod, "p_rod", "() or the shape of p_piston", "Pa", AllocationError)
+        if pA.shape != pB.shape and pA.ndim and pB.ndim:
+            raise AllocationError(
+                f"p_piston and p_rod must have the same shape (or one be a scalar) [Pa], got {pA.shape} and {pB.shape}"
+            )
+        if not (np.isfinite(pA).all() and np.isfinite(pB).all()):
+            raise AllocationError("chamber pressures p_piston and p_rod must be finite [Pa]")
+        with np.errstate(over="ignore"):
+            f = pA * self.piston_area - pB * self.annulus_area
+        if not np.isfinite(f).all():
+            raise AllocationError("chamber pressures too large [Pa]: the force overflows float64")
         return float(f) if f.ndim == 0 else f
 
 

@@ -20,19 +20,32 @@ from shoulder_opt.errors import GeometryError
 #: Leg i (0-based) attaches to moving point ``LEG_TO_MOVING_POINT[i]`` (0 = P1, 1 = P2).
 LEG_TO_MOVING_POINT = (0, 0, 1, 1)
 
+#: admissible ``lb``, ``lp``, ``ld`` [m]: a micrometre to a kilometre. Beyond, eq. (17)'s constants
+#: (squares of lengths) overflow float64, and below the Jacobian and its 3x3 minors (lengths
+#: cubed) underflow to 0 or NaN.
+LENGTH_RANGE = (1e-6, 1e3)
+#: largest admissible ``stroke_max`` [m] (a leg of a geometry within :data:`LENGTH_RANGE` is at
+#: most about 2.5 km long)
+STROKE_MAX = 1e4
+
 
 @dataclass(frozen=True)
 class ShoulderGeometry:
     """Dimensions, stroke and workspace of the shoulder. Lengths [m], angles [rad].
 
     Attributes:
-        lb: distance from C to each base point A_i [m].
-        lp: distance from C to the platform centre P [m].
-        ld: half distance between the moving points P1, P2 along y of {B} [m].
-        lk: offset of the moving points below P along z of {B} [m]; ``lk < lp``.
+        lb: distance from C to each base point A_i [m], in ``[1e-6, 1e3]``.
+        lp: distance from C to the platform centre P [m], in ``[1e-6, 1e3]``.
+        ld: half distance between the moving points P1, P2 along y of {B} [m], in ``[1e-6, 1e3]``.
+        lk: offset of the moving points below P along z of {B} [m]; ``0 <= lk < lp``.
         alpha: angle between C A_4 and the y0 axis [rad], ``0 < alpha < pi/2``.
-        stroke_min, stroke_max: admissible actuator lengths [m].
+        stroke_min, stroke_max: admissible actuator lengths [m],
+            ``0 < stroke_min < stroke_max <= 1e4``.
         workspace_limit: bound on each ZYX angle, ``|theta| <= workspace_limit`` [rad].
+
+    The length range (:data:`LENGTH_RANGE`, :data:`STROKE_MAX`) keeps every derived quantity
+    (eq. 17's constants, Jacobians, minors) a finite nonzero float64; outside it the constructor
+    raises :class:`~shoulder_opt.errors.GeometryError` naming the range.
 
     Defaults are the companion MATLAB code's values (NOTES.md) with the paper's convention.
     """
@@ -49,9 +62,12 @@ class ShoulderGeometry:
     def __post_init__(self) -> None:
         names = ("lb", "lp", "ld", "lk", "alpha", "stroke_min", "stroke_max", "workspace_limit")
         coerce_real_fields(self, names, GeometryError)
+        lo, hi = LENGTH_RANGE
         for name in ("lb", "lp", "ld"):
-            if getattr(self, name) <= 0.0:
-                raise GeometryError(f"ShoulderGeometry.{name} must be a positive length [m], got {getattr(self, name)}")
+            if not lo <= getattr(self, name) <= hi:
+                raise GeometryError(
+                    f"ShoulderGeometry.{name} must be a length in [{lo:g}, {hi:g}] [m], got {getattr(self, name)}"
+                )
         if self.lk < 0.0:
             raise GeometryError(f"ShoulderGeometry.lk must be >= 0 [m], got {self.lk}")
         if not self.lk < self.lp:
@@ -60,9 +76,10 @@ class ShoulderGeometry:
             )
         if not 0.0 < self.alpha < math.pi / 2:
             raise GeometryError(f"ShoulderGeometry.alpha must lie in (0, pi/2) [rad], got {self.alpha}")
-        if not 0.0 < self.stroke_min < self.stroke_max:
+        if not 0.0 < self.stroke_min < self.stroke_max <= STROKE_MAX:
             raise GeometryError(
-                f"stroke limits must satisfy 0 < stroke_min < stroke_max [m], got {self.stroke_min}, {self.stroke_max}"
+                f"stroke limits must satisfy 0 < stroke_min < stroke_max <= {STROKE_MAX:g} [m], got "
+                f"{self.stroke_min}, {self.stroke_max}"
             )
         if not 0.0 < self.workspace_limit < math.pi / 2:
             raise GeometryError(

@@ -21,7 +21,7 @@ import pytest
 from shoulder_opt import HydraulicShoulder
 from shoulder_opt.allocation import ForceAllocator
 from shoulder_opt.cli import main
-from shoulder_opt.errors import ControlError, ProblemError, ShoulderOptError, SolverError
+from shoulder_opt.errors import ControlError, GeometryError, ProblemError, ShoulderOptError, SolverError
 from shoulder_opt.estimation import OrientationEstimator
 from shoulder_opt.geometry import ShoulderGeometry
 from shoulder_opt.mpc import NonlinearMPC, TrackingMPC, TrackingProblem
@@ -52,7 +52,10 @@ def test_fk_of_overflowing_lengths_is_an_error_not_nan():
 
 
 def test_fk_of_tiny_geometry_is_ik_consistent_or_an_error():
-    robot = HydraulicShoulder(ShoulderGeometry(lb=1e-300, ld=1e-300))
+    # a 1e-300 m geometry is refused now (its Jacobian underflowed to 0); the smallest one allowed
+    with pytest.raises(GeometryError, match=r"lb must be a length in \[1e-06, 1000\]"):
+        ShoulderGeometry(lb=1e-300, ld=1e-300)
+    robot = HydraulicShoulder(ShoulderGeometry(lb=1e-6, ld=1e-6))
     l = robot.inverse_kinematics([0.1, 0.05, 0.2])
     try:
         fk = robot.forward_kinematics(l)

@@ -1,0 +1,164 @@
+"""Leftover API-review findings, each checked against an independent reference: force bounds and
+pressures against hand formulae, rotations against their defining properties (orthonormal, the
+axis fixed) and ``sin`` / ``cos`` of the angle, null vectors against the unscaled Jacobian's,
+immutability by trying to write, physical ranges by constructing at and past their ends."""
+
+from __future__ import annotations
+
+import copy
+import math
+import pickle
+
+import numpy as np
+import pytest
+
+from shoulder_opt import HydraulicShoulder, ShoulderGeometry
+from shoulder_opt.actuators import DIAMETER_RANGE, FLOW_RANGE, PRESSURE_RANGE, ForceBounds, HydraulicCylinder
+from shoulder_opt.errors import AllocationError, GeometryError
+from shoulder_opt.geometry import LENGTH_RANGE, STROKE_MAX
+
+ROBOT = HydraulicShoulder()
+ANGLES = np.array([0.1, -0.05, 0.2])
+J = ROBOT.jacobian(ANGLES)
+
+
+# ------------------------------------------------------------------ 1. ForceBounds, pressures
+FB = ForceBounds(-10.0, [10.0, 20.0, 30.0, 40.0])
+
+
+@pytest.mark.parametrize(
+    "forces, match",
+    [
+        (np.zeros(3), r"forces must have shape \(4,\) or \(N, 4\) \[N\], got shape \(3,\)"),
+        (np.zeros((2, 3)), r"shape \(4,\) or \(N, 4\) \[N\], got shape \(2, 3\)"),
+        (np.zeros((2, 2, 4)), r"shape \(4,\) or \(N, 4\) \[N\], got shape \(2, 2, 4\)"),
+        ([0.0, np.nan, 0.0, 0.0], r"forces must be finite \[N\]"),
+        ([0.0, 0.0, np.inf, 0.0], r"forces must be finite \[N\]"),
+        ("abcd", r"forces must be a real numeric array"),
+    ],
+)
+def test_force_bounds_contains_and_margin_refuse_bad_forces(forces, match):
+    """Wrong shapes gave raw numpy broadcast errors, or (2, 2, 4) an answer of shape (2, 2); NaN
+    forces were 'not contained' with a NaN margin."""
+    with pytest.raises(AllocationError, match=match):
+        FB.contains(forces)
+    with pytest.raises(AllocationError, match=match):
+        FB.margin(forces)
+
+
+@pytest.mark.parametrize(
+    "tol, match", [(-1.0, r"tol must be >= 0 \[N\]"), (np.nan, "tol must be finite"), ("x", "real")]
+)
+def test_force_bounds_contains_refuses_a_bad_tolerance(tol, match):
+    """A negative tol shrank the box, a NaN one made everything 'not contained'."""
+    with pytest.raises(AllocationError, match=match):
+        FB.contains(np.zeros(4), tol=tol)
+
+
+def test_force_bounds_contains_and_margin_by_hand():
+    f = np.array([[0.0, 0.0, 0.0, 0.0], [-10.5, 0.0, 0.0, 0.0], [0.0, 20.0, 0.0, 41.0]])
+    assert FB.contains(f[0]) is True and FB.contains(f[1]) is False and FB.contains(f[1], tol=0.5) is True
+    assert FB.contains(f).tolist() == [True, False, False]
+    np.testing.assert_allclose(FB.margin(f), [10.0, -0.5, -1.0])  # min_i min(f - lo, hi - f)
+    assert isinstance(FB.margin(f[0]), float) and FB.margin(f[0]) == 10.0
+
+
+def test_force_bounds_equality_and_hash_are_by_value():
+    """``==`` raised numpy's 'truth value of an array is ambiguous', hash() a TypeError."""
+    same = ForceBounds([-10.0] * 4, np.array([10, 20, 30, 40]))
+    assert FB == same and not FB != same and hash(FB) == hash(same)
+    assert FB != ForceBounds(-10.0, 40.0) and FB != "bounds"
+    assert ForceBounds(0.0, 1.0) == ForceBounds(-0.0, 1.0) and hash(ForceBounds(0.0, 1.0)) == hash(
+        ForceBounds(-0.0, 1.0)
+    )
+    assert len({FB, same, HydraulicCylinder().force_bounds, HydraulicCylinder().force_bounds}) == 2
+
+
+def test_force_bounds_copies_stay_read_only():
+    for other in (pickle.loads(pickle.dumps(FB)), copy.deepcopy(FB), copy.copy(FB)):
+        assert other == FB and not other.lower.flags.writeable and not other.upper.flags.writeable
+
+
+def test_force_from_pressures_checks_shapes_and_values():
+    c = HydraulicCylinder()
+    pA, pB = np.array([7e6, 2e5, 3e6]), np.array([2e5, 7e6, 1e6])
+    np.testing.assert_allclose(c.force_from_pressures(pA, pB), pA * c.piston_area - pB * c.annulus_area)
+    np.testing.assert_allclose(c.force_from_pressures(pA, 2e5), pA * c.piston_area - 2e5 * c.annulus_area)
+    assert c.force_from_pressures(7e6, 2e5) == pytest.approx(c.max_push_force, rel=1e-12)
+    with pytest.raises(AllocationError, match=r"same shape.*\(3,\) and \(4,\)"):
+        c.force_from_pressures(pA, np.zeros(4))  # was a raw broadcast error
+    with pytest.raises(AllocationError, match=r"same shape.*\(3,\) and \(3, 1\)"):
+        c.force_from_pressures(pA, pB[:, None])  # was broadcast to (3, 3)
+    with pytest.raises(AllocationError, match="finite"):
+        c.force_from_pressures(np.nan, 1.0)  # was NaN
+    with pytest.raises(AllocationError, match="real numeric"):
+        c.force_from_pressures("a", 1.0)
+    with pytest.raises(AllocationError, match="overflows"):
+        HydraulicCylinder(bore_diameter=10.0, rod_diameter=0.0).force_from_pressures(1e307, 0.0)
+
+
+# --------------------------------------------------------------- 3. physical ranges
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(bore_diameter=1e-200, rod_diameter=0.0), r"bore_diameter must lie in \[1e-05, 10\] \[m\]"),
+        (dict(bore_diameter=11.0), r"bore_diameter must lie in \[1e-05, 10\]"),
+        (dict(rod_diameter=1e-300), r"rod_diameter must be 0 or lie in \[1e-05, 10\]"),
+        (dict(supply_pressure=1e12), r"supply_pressure must lie in \[1000, 1e\+09\] \[Pa\]"),
+        (dict(supply_pressure=10.0, tank_pressure=0.0), r"supply_pressure must lie in"),
+        (dict(rated_flow=1e-300), r"rated_flow must lie in \[1e-09, 10\] \[m\^3/s\]"),
+        (dict(rated_flow=1e3), r"rated_flow must lie in"),
+    ],
+)
+def test_cylinder_outside_its_physical_range_is_refused(kwargs, match):
+    """A 1e-200 m bore raised a raw ZeroDivisionError (an annulus area of 0)."""
+    with pytest.raises(GeometryError, match=match):
+        HydraulicCylinder(**kwargs)
+
+
+def test_cylinder_at_the_ends_of_its_ranges_is_finite():
+    for bore in DIAMETER_RANGE:
+        for supply in PRESSURE_RANGE:
+            for flow in FLOW_RANGE:
+                c = HydraulicCylinder(bore, 0.0, supply, 0.0, flow)
+                values = (c.max_push_force, c.max_pull_force, *c.velocity_bounds)
+                assert all(math.isfinite(v) and v != 0.0 for v in values)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(lb=1e200), r"lb must be a length in \[1e-06, 1000\] \[m\]"),  # was a raw OverflowError
+        (dict(lb=1e-300), r"lb must be a length in \[1e-06, 1000\]"),  # was a zero / NaN Jacobian
+        (dict(lp=2e3), r"lp must be a length in"),
+        (dict(ld=1e-7), r"ld must be a length in"),
+        (dict(stroke_max=1e5), r"stroke_max <= 10000 \[m\]"),
+    ],
+)
+def test_geometry_outside_its_physical_range_is_refused(kwargs, match):
+    with pytest.raises(GeometryError, match=match):
+        ShoulderGeometry(**kwargs)
+
+
+@pytest.mark.parametrize("lb", LENGTH_RANGE)
+@pytest.mark.parametrize("lp", LENGTH_RANGE)
+@pytest.mark.parametrize("ld", LENGTH_RANGE)
+def test_geometry_at_the_corners_of_its_range_gives_finite_kinematics(lb, lp, ld):
+    robot = HydraulicShoulder(ShoulderGeometry(lb=lb, lp=lp, ld=ld, lk=0.5 * lp, stroke_max=STROKE_MAX))
+    state = robot.legs(ANGLES)
+    DM, n, cond = robot.minor_determinants(ANGLES), robot.null_vector(ANGLES), robot.conditioning(ANGLES)
+    for arr in (state.lengths, state.J, DM, n, cond.sigma_min, cond.det_JtJ):
+        assert np.all(np.isfinite(arr)) and np.any(arr != 0.0)
+    # these corners are ill-conditioned mechanisms (condition numbers up to ~1e9): a loose residual
+    assert np.linalg.norm(n) == pytest.approx(1.0, abs=1e-12)
+    assert np.abs(state.J.T @ n).max() <= 1e-6 * np.abs(state.J).max()
+
+
+def test_design_search_box_lies_inside_the_ranges():
+    from shoulder_opt.studies.design import DEFAULT_BOUNDS
+
+    lo, hi = LENGTH_RANGE
+    for name in ("lb", "lp", "ld"):
+        assert lo <= getattr(DEFAULT_BOUNDS, name)[0] <= getattr(DEFAULT_BOUNDS, name)[1] <= hi
+    for name in ("bore", "rod"):
+        assert DIAMETER_RANGE[0] <= getattr(DEFAULT_BOUNDS, name)[0] <= getattr(DEFAULT_BOUNDS, name)[1]
