@@ -16,6 +16,11 @@ from shoulder_opt import HydraulicShoulder, ShoulderGeometry, so3
 from shoulder_opt.actuators import DIAMETER_RANGE, FLOW_RANGE, PRESSURE_RANGE, ForceBounds, HydraulicCylinder
 from shoulder_opt.errors import AllocationError, GeometryError, InputError
 from shoulder_opt.geometry import LENGTH_RANGE, STROKE_MAX
+from shoulder_opt.kinematics import (
+    conditioning_from_jacobian,
+    minor_determinants_from_jacobian,
+    null_vector_from_jacobian,
+)
 
 ROBOT = HydraulicShoulder()
 ANGLES = np.array([0.1, -0.05, 0.2])
@@ -202,3 +207,39 @@ def test_exp_refuses_non_finite_vectors(bad):
         so3.exp(bad)
     with pytest.raises(InputError, match="rotation_vector must be finite"):
         so3.exp_and_left_jacobian(bad)
+
+
+# ----------------------------------------------------- 5. Jacobian helpers at any scale
+@pytest.mark.parametrize("scale", [1e-300, 1e-200, 1e-100, 1e100, 1e200, 1e300])
+def test_null_vector_is_scale_free(scale):
+    """A full-rank J scaled by 1e200 (or 1e-200) gave NaN: its minors overflowed (underflowed)."""
+    n = null_vector_from_jacobian(J)
+    np.testing.assert_allclose(null_vector_from_jacobian(J * scale), n, atol=1e-15)
+    np.testing.assert_allclose(null_vector_from_jacobian(np.stack([J * scale, J])), [n, n], atol=1e-15)
+
+
+def test_null_vector_of_a_rank_deficient_jacobian_is_refused():
+    with pytest.raises(InputError, match=r"J has rank below 3.*no unique unit null vector"):
+        null_vector_from_jacobian(np.zeros((4, 3)))
+    with pytest.raises(InputError, match=r"rank below 3 \(sample 1 of 2\)"):
+        null_vector_from_jacobian(np.stack([J, np.ones((4, 3))]))
+
+
+def test_minor_determinants_scale_as_the_cube_or_are_refused():
+    DM = minor_determinants_from_jacobian(J)
+    np.testing.assert_array_equal(DM, ROBOT.minor_determinants(ANGLES))
+    for scale in (2.0**300, 2.0**-300):  # powers of two: exact
+        np.testing.assert_array_equal(minor_determinants_from_jacobian(J * scale), DM * scale**3)
+    for scale in (1e150, 1e200):  # the minors (~1e450) exceed float64: were NaN / inf
+        with pytest.raises(InputError, match=r"J too large: its minor determinants exceed float64"):
+            minor_determinants_from_jacobian(J * scale)
+
+
+def test_conditioning_of_a_huge_jacobian_is_refused_not_inf():
+    ref = conditioning_from_jacobian(J)
+    for scale in (1e-100, 1e40):
+        c = conditioning_from_jacobian(J * scale)
+        assert c.condition_number == pytest.approx(ref.condition_number, rel=1e-12)
+        assert c.det_JtJ == pytest.approx(ref.det_JtJ * scale**6, rel=1e-12)
+    with pytest.raises(InputError, match=r"J too large \(sample 1 of 2\): det\(J\^T J\)"):
+        conditioning_from_jacobian(np.stack([J, J * 1e100]))  # det(J^T J) was inf

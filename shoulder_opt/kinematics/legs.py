@@ -188,3 +188,38 @@ def minors_null_batch(J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     for k in range(N):
         minors_null_into(J[k], DM[k], n[k])
     return DM, n
+
+
+#: largest-entry range of J in which :func:`minors_null_scaled_batch` needs no scaling (minors
+#: within 2^+-90 up to a factor 6, their squares far from over- and underflow)
+_SAFE_LOW, _SAFE_HIGH = 2.0**-30, 2.0**30
+
+
+@_jit
+def minors_null_scaled_batch(J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`minors_null_batch` for any finite J (N, 4, 3): a sample whose largest entry lies
+    outside ``[2^-30, 2^30]`` is first scaled by the power of two ``2^-e`` next to that entry
+    (exact), so its minors neither overflow nor underflow on the way; ``DM`` is scaled back by
+    ``2^(3e)`` (``inf`` where it does not fit a float64, 0 where it underflows), ``n`` is
+    scale-free. The same results as :func:`minors_null_batch` where that one neither overflows
+    nor underflows; ``n`` is NaN only where J has rank below 3. For the public functions of
+    bare Jacobians; the per-sample kernels keep :func:`minors_null_into` (no extra work)."""
+    N = J.shape[0]
+    DM, n = np.empty((N, 4)), np.empty((N, 4))
+    Jk = np.empty((4, 3))
+    for k in range(N):
+        big = 0.0
+        for i in range(4):
+            for j in range(3):
+                big = max(big, abs(J[k, i, j]))
+        if _SAFE_LOW <= big <= _SAFE_HIGH:  # minors and their squares fit: no scaling (the same result)
+            minors_null_into(J[k], DM[k], n[k])
+            continue
+        e = math.frexp(big)[1] if big > 0.0 else 0
+        for i in range(4):
+            for j in range(3):
+                Jk[i, j] = math.ldexp(J[k, i, j], -e)  # (2^-e itself overflows for subnormal J)
+        minors_null_into(Jk, DM[k], n[k])
+        for i in range(4):
+            DM[k, i] = math.ldexp(DM[k, i], 3 * e)
+    return DM, n

@@ -245,6 +245,9 @@ class HydraulicShoulder:
 
         Returns:
             Shape (4,) or (N, 4) [1].
+        Raises:
+            InputError: bad angles, or a pose where J has rank below 3 (all four minors 0; no
+                unique null vector), see :func:`null_vector_from_jacobian`.
         """
         return null_vector_from_jacobian(self.jacobian(angles))
 
@@ -332,31 +335,76 @@ def _jacobians(J: object) -> tuple[np.ndarray, bool]:
     raise InputError(f"J must have shape (4, 3) or (N, 4, 3) [m/rad], got shape {arr.shape}")
 
 
+def _sample(single: bool, k: int, n: int) -> str:
+    return "" if single else f" (sample {k} of {n})"
+
+
 def minor_determinants_from_jacobian(J: object) -> np.ndarray:
-    """``DM_i = det(J without row i)``. J (4, 3) or (N, 4, 3) -> (4,) or (N, 4) [m^3/rad^3]."""
+    """``DM_i = det(J without row i)``. J (4, 3) or (N, 4, 3) [m/rad] -> (4,) or (N, 4) [m^3/rad^3].
+
+    Any finite J (its minors are computed on J scaled by a power of two, so they do not overflow
+    on the way); minors below ~1e-308 underflow to 0.
+
+    Raises:
+        InputError: non-finite J, or a J so large that a minor exceeds float64 (``|J| ~ 5e102``).
+    """
     Js, single = _jacobians(J)
-    DM = legs.minors_null_batch(Js)[0]
+    DM = legs.minors_null_scaled_batch(Js)[0]
+    if not np.isfinite(DM).all():
+        k = int(np.flatnonzero(~np.isfinite(DM).all(axis=1))[0])
+        raise InputError(
+            f"J too large{_sample(single, k, len(Js))}: its minor determinants exceed float64 [m^3/rad^3] "
+            f"(largest |J| entry {np.abs(Js[k]).max():.3g} m/rad)"
+        )
     return DM[0] if single else DM
 
 
 def null_vector_from_jacobian(J: object) -> np.ndarray:
     """Unit null vector of ``J^T`` from the signed minors, sign with ``sum(n) > 0``.
 
+    Scale-free: any finite J of rank 3 (each sample is scaled by a power of two first, so the
+    minors neither overflow nor underflow).
+
     Args:
-        J: Shape (4, 3) or (N, 4, 3).
+        J: Shape (4, 3) or (N, 4, 3) [m/rad].
     Returns:
-        Shape (4,) or (N, 4).
+        Shape (4,) or (N, 4) [1].
+    Raises:
+        InputError: non-finite J, or a J of rank below 3 (all four minors 0: the null space of
+            ``J^T`` is not a line, no null vector is unique).
     """
     Js, single = _jacobians(J)
-    n = legs.minors_null_batch(Js)[1]
+    n = legs.minors_null_scaled_batch(Js)[1]
+    bad = np.isnan(n[:, 0])
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise InputError(
+            f"J has rank below 3{_sample(single, k, len(Js))} (all four 3x3 minors are 0): the null space of "
+            "J^T is not a line, so it has no unique unit null vector"
+        )
     return n[0] if single else n
 
 
 def conditioning_from_jacobian(J: object) -> Conditioning:
-    """Conditioning measures of J (4, 3) or (N, 4, 3) [m/rad]; shapes () or (N,)."""
+    """Conditioning measures of J (4, 3) or (N, 4, 3) [m/rad]; shapes () or (N,).
+
+    Any finite J; ``det(J^T J)`` below ~1e-308 underflows to 0.
+
+    Raises:
+        InputError: non-finite J, or a J so large that ``sigma_max`` or ``det(J^T J)`` exceeds
+            float64 (``det`` from ``|J| ~ 1e51`` on).
+    """
     Js, single = _jacobians(J)
     sv = np.linalg.svd(Js[0] if single else Js, compute_uv=False)
     smax, smin = sv[..., 0], sv[..., -1]
-    with np.errstate(divide="ignore"):
+    with np.errstate(divide="ignore", over="ignore"):
         cond = np.where(smin > 0, smax / np.where(smin > 0, smin, 1.0), np.inf)
-    return Conditioning(smin, smax, np.prod(sv**2, axis=-1), cond)
+        det = (sv[..., 0] * sv[..., 1] * sv[..., 2]) ** 2  # not prod(sv**2): each square may overflow alone
+    fine = np.isfinite(smax) & np.isfinite(det)
+    if not fine.all():
+        k = int(np.flatnonzero(np.atleast_1d(~fine))[0])
+        raise InputError(
+            f"J too large{_sample(single, k, len(Js))}: det(J^T J) or its largest singular value exceeds float64 "
+            f"(largest |J| entry {np.abs(Js[k]).max():.3g} m/rad)"
+        )
+    return Conditioning(smin, smax, det, cond)
