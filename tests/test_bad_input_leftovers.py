@@ -11,6 +11,7 @@ import pickle
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 from shoulder_opt import HydraulicShoulder, ShoulderGeometry, so3
 from shoulder_opt.actuators import DIAMETER_RANGE, FLOW_RANGE, PRESSURE_RANGE, ForceBounds, HydraulicCylinder
@@ -21,6 +22,7 @@ from shoulder_opt.kinematics import (
     minor_determinants_from_jacobian,
     null_vector_from_jacobian,
 )
+from shoulder_opt.qp import QPStatus, QuadraticProgram, available_solvers, make_solver
 
 ROBOT = HydraulicShoulder()
 ANGLES = np.array([0.1, -0.05, 0.2])
@@ -243,3 +245,51 @@ def test_conditioning_of_a_huge_jacobian_is_refused_not_inf():
         assert c.det_JtJ == pytest.approx(ref.det_JtJ * scale**6, rel=1e-12)
     with pytest.raises(InputError, match=r"J too large \(sample 1 of 2\): det\(J\^T J\)"):
         conditioning_from_jacobian(np.stack([J, J * 1e100]))  # det(J^T J) was inf
+
+
+# -------------------------------------------------------- 2. sparse problems are values
+def _sparse_problem() -> QuadraticProgram:
+    return QuadraticProgram(
+        sp.csc_matrix(np.diag([2.0, 1.0, 3.0])),
+        np.ones(3),
+        A=sp.csc_matrix(np.ones((1, 3))),
+        b=[1.0],
+        C=sp.csc_matrix(np.eye(3)),
+        l=-np.ones(3),
+        u=np.ones(3),
+    )
+
+
+def test_sparse_matrices_of_a_problem_are_read_only():
+    """Their data was writable (the problem changed under a solver's handle), dense ones not."""
+    prob = _sparse_problem()
+    for other in (prob, pickle.loads(pickle.dumps(prob)), copy.deepcopy(prob), prob.replace(q=np.zeros(3))):
+        for M in (other.P, other.A, other.C):
+            for arr in (M.data, M.indices, M.indptr):
+                assert not arr.flags.writeable
+                with pytest.raises(ValueError, match="read-only"):
+                    arr[0] = 0
+        assert not other.q.flags.writeable
+    dense = pickle.loads(pickle.dumps(prob.to_dense()))  # a pickled dense array came back writable
+    assert not dense.P.flags.writeable and not dense.q.flags.writeable
+
+
+@pytest.mark.parametrize("solver", available_solvers())
+def test_every_backend_solves_a_read_only_sparse_problem(solver):
+    """qpsolvers:piqp refused the read-only arrays ("array is not writeable"): the qpsolvers route
+    hands its solvers writable copies now. Reference: min 1/2 x'Px + 1'x s.t. sum(x) = 1 with
+    P = diag(2, 1, 3) (bounds inactive) is x = (3, 6, 2) / 11."""
+    prob = _sparse_problem()
+    handle = make_solver(prob, solver)
+    for _ in range(2):  # set up, then an update with the problem's own read-only matrix
+        sol = handle.solve()
+        assert sol.status is QPStatus.SOLVED, sol.status
+        np.testing.assert_allclose(sol.x, np.array([3.0, 6.0, 2.0]) / 11.0, atol=1e-5)
+        handle.update(P=prob.P, C=prob.C)
+
+
+def test_a_caller_s_sparse_matrix_is_not_frozen_with_the_problem():
+    P = sp.csc_matrix(np.diag([2.0, 1.0, 3.0]))
+    QuadraticProgram(P, np.ones(3))
+    P.data[0] = 4.0  # still the caller's: the problem holds a copy
+    assert P[0, 0] == 4.0

@@ -37,7 +37,8 @@ def _shape_str(value: Any) -> str:
 
 
 def _as_matrix(name: str, value: Any) -> Matrix:
-    """Dense float64 2-D array (copied, read-only) or canonical float64 CSC matrix (copied)."""
+    """Dense float64 2-D array (copied, read-only) or canonical float64 CSC matrix (copied; its
+    ``data``, ``indices`` and ``indptr`` read-only)."""
     if sp.issparse(value):
         if value.dtype.kind not in "iuf":
             raise ProblemError(f"{name} must be a real matrix, got a sparse matrix of dtype {value.dtype}")
@@ -46,6 +47,8 @@ def _as_matrix(name: str, value: Any) -> Matrix:
         mat.sort_indices()
         if not np.isfinite(mat.data).all():
             raise ProblemError(f"{name} (sparse, shape {mat.shape}) has non-finite entries")
+        for arr in (mat.data, mat.indices, mat.indptr):  # the problem is a value, like its dense arrays
+            arr.setflags(write=False)
         return mat
     arr = np.array(real_array(value, name, "(m, n)", "1", ProblemError), copy=True)
     if arr.ndim != 2:
@@ -106,7 +109,9 @@ class QuadraticProgram:
     lb, ub : (n,) box bounds; a missing side defaults to ``-inf``/``+inf``.
 
     Validation happens on construction and raises :class:`~shoulder_opt.errors.ProblemError`
-    naming the offending field and its shape. Vectors are stored as read-only float64 copies.
+    naming the offending field and its shape. Vectors and dense matrices are stored as read-only
+    float64 copies, sparse matrices as canonical CSC copies whose ``data``, ``indices`` and
+    ``indptr`` are read-only (copies and pickles are built anew, read-only again).
     Convexity (P >= 0) is *not* checked: that is left to the solvers.
     """
 
@@ -199,6 +204,10 @@ class QuadraticProgram:
         if x.shape != (self.n,) or not np.all(np.isfinite(x)):
             raise ProblemError(f"x must be {self.n} finite values, got shape {x.shape}")
         return float(0.5 * x @ (self.P @ x) + self.q @ x)
+
+    def __reduce__(self) -> tuple[type[QuadraticProgram], tuple[Any, ...]]:
+        # a pickled numpy array comes back writable: rebuild (validated, read-only)
+        return QuadraticProgram, tuple(getattr(self, f.name) for f in dataclasses.fields(self))
 
     def replace(self, **changes: Any) -> QuadraticProgram:
         """Copy with some fields changed (validated again)."""

@@ -87,9 +87,10 @@ _LIMITS = {
 def _mat(M: Any, sparse: bool) -> Any:
     if M is None:
         return None
+    # writable copies: some wrappers (daqp dense, piqp sparse: "array is not writeable") reject
+    # the layer's read-only arrays
     if sparse:
-        return sp.csc_matrix(M)
-    # a writable copy: some wrappers (daqp) reject the layer's read-only arrays
+        return sp.csc_matrix(M, dtype=np.float64, copy=True)
     return M.toarray() if sp.issparse(M) else np.array(M, dtype=np.float64)
 
 
