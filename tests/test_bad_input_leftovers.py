@@ -15,6 +15,7 @@ import scipy.sparse as sp
 
 from shoulder_opt import HydraulicShoulder, ShoulderGeometry, so3
 from shoulder_opt.actuators import DIAMETER_RANGE, FLOW_RANGE, PRESSURE_RANGE, ForceBounds, HydraulicCylinder
+from shoulder_opt.allocation import AllocationSpec, build_allocation_qp
 from shoulder_opt.errors import AllocationError, GeometryError, InputError
 from shoulder_opt.geometry import LENGTH_RANGE, STROKE_MAX
 from shoulder_opt.kinematics import (
@@ -293,3 +294,30 @@ def test_a_caller_s_sparse_matrix_is_not_frozen_with_the_problem():
     QuadraticProgram(P, np.ones(3))
     P.data[0] = 4.0  # still the caller's: the problem holds a copy
     assert P[0, 0] == 4.0
+
+
+# ------------------------------------------------------ 6. build_allocation_qp regularization
+TAU = np.array([4.0, 2.0, -1.0])
+
+
+@pytest.mark.parametrize("objective", ["min_norm", "preload"])
+@pytest.mark.parametrize("regularization", [0.0, 1e-6, 1.0])
+def test_regularization_of_a_quadratic_objective_is_refused(objective, regularization):
+    """It was ignored: min_norm / preload minimise 1/2 f'Wf, with no tie-break to weight."""
+    spec = AllocationSpec(objective=objective)
+    with pytest.raises(AllocationError, match=r"regularization is the tie-break of the linear objectives"):
+        build_allocation_qp(J, TAU, spec, regularization=regularization)
+    assert build_allocation_qp(J, TAU, spec).P[0, 0] == pytest.approx(spec.weights[0])
+
+
+@pytest.mark.parametrize("objective", ["min_max", "max_margin"])
+def test_regularization_of_a_linear_objective_is_its_tie_break(objective):
+    spec = AllocationSpec(objective=objective)
+    default = build_allocation_qp(J, TAU, spec)
+    np.testing.assert_allclose(np.diag(default.P), 1e-6 * np.r_[spec.weights, 1.0])
+    np.testing.assert_allclose(
+        np.diag(build_allocation_qp(J, TAU, spec, regularization=1e-3).P), 1e-3 * np.r_[spec.weights, 1.0]
+    )
+    for bad, match in ((-1.0, ">= 0"), (np.nan, "finite"), ("x", "real number"), (True, "real number")):
+        with pytest.raises(AllocationError, match=f"regularization must be (a )?{match}"):
+            build_allocation_qp(J, TAU, spec, regularization=bad)

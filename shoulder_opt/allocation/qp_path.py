@@ -13,10 +13,12 @@ intersected with the preload ``f_i >= preload`` and the step bound ``|f_i - f_pr
 The two linear objectives are LPs: without a continuity term they get the tiny regularisation
 ``regularization/2 f'Wf`` (default 1e-6 [1/N]) that selects, among equally good forces, the
 minimum-norm one, which is the exact path's tie-break; with a continuity term ``P = rho I`` on
-``f`` and 0 on ``t``. When a requirement cannot be met, the same priority as the exact path
-applies, with one small LP or QP per level (each with its own persistent handle): bounded least
-squares of the torque error, then the smallest achievable largest step, then the largest
-achievable minimum force.
+``f``; ``t`` always gets ``regularization/2 t^2`` (positive definite ``P`` for active-set
+solvers). The quadratic objectives' main QP has no tie-break (``build_allocation_qp`` refuses
+one). When a requirement cannot be met, the same priority as the exact path applies, with one
+small LP or QP per level (each with its own persistent handle, and the same tie-break for every
+objective): bounded least squares of the torque error, then the smallest achievable largest
+step, then the largest achievable minimum force.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import warnings
 
 import numpy as np
 
+from shoulder_opt._validation import as_finite_scalar
 from shoulder_opt.actuators import N_LEGS
 from shoulder_opt.allocation.result import AllocationStatus
 from shoulder_opt.allocation.spec import AllocationSpec, Objective
@@ -43,6 +46,9 @@ def _hcat(left: np.ndarray, right: np.ndarray) -> np.ndarray:
     """Columns of ``left`` then ``right`` (both 2-D; ``np.c_`` costs ~15 us per call)."""
     return np.concatenate((left, right), axis=1)
 
+
+#: tie-break weight of the linear objectives' QPs [1/N] (see :func:`build_allocation_qp`)
+DEFAULT_REGULARIZATION = 1e-6
 
 #: default solver settings (common names of the QP layer); user settings override
 DEFAULT_SETTINGS = {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 4000}
@@ -159,7 +165,7 @@ def build_allocation_qp(
     torque: np.ndarray,
     spec: AllocationSpec | None = None,
     previous: np.ndarray | None = None,
-    regularization: float = 1e-6,
+    regularization: float | None = None,
 ) -> QuadraticProgram:
     """The allocation QP (main stage) for one sample, to inspect or solve with :mod:`shoulder_opt.qp`.
 
@@ -168,22 +174,37 @@ def build_allocation_qp(
         torque: required torque ``J^T f``. Shape (3,) [N m].
         spec: the problem (default ``AllocationSpec()``).
         previous: previous forces (continuity, ``max_step``). Shape (4,) [N], or None.
-        regularization: LP tie-break weight of ``regularization/2 f'Wf`` [1/N] (>= 0).
+        regularization: tie-break weight of the linear objectives (``min_max``, ``max_margin``):
+            ``regularization/2 f'Wf`` (without a continuity term or ``previous``) and
+            ``regularization/2 t^2`` [1/N], finite and >= 0; None (the default) is
+            :data:`DEFAULT_REGULARIZATION` = 1e-6, what the allocator uses. ``min_norm`` and
+            ``preload`` minimise ``1/2 f'Wf`` already, so a tie-break has no meaning there: they
+            refuse a number.
     Returns:
         :class:`shoulder_opt.qp.QuadraticProgram` over ``x = f`` (4,) [N], or ``x = (f, t)`` (5,) for
         ``min_max`` / ``max_margin``.
     Raises:
-        AllocationError: malformed input, or a preload / step bound that empties a leg's force box
-            (the allocator relaxes it instead, see :class:`~shoulder_opt.allocation.AllocationStatus`).
+        AllocationError: malformed input, a ``regularization`` with ``min_norm`` / ``preload``, or a
+            preload / step bound that empties a leg's force box (the allocator relaxes it instead,
+            see :class:`~shoulder_opt.allocation.AllocationStatus`).
     """
     if spec is None:
         spec = AllocationSpec()
     if not isinstance(spec, AllocationSpec):
         raise AllocationError(f"spec must be an AllocationSpec, got {type(spec).__name__}")
     J, tau, prev = _inputs(J, torque, previous)
-    reg = float(regularization)
-    if not np.isfinite(reg) or reg < 0:
-        raise AllocationError(f"regularization must be finite and >= 0 [1/N], got {regularization!r}")
+    if regularization is None:
+        reg = DEFAULT_REGULARIZATION
+    elif spec.objective not in _LP:
+        name = Objective(spec.objective).value
+        raise AllocationError(
+            "regularization is the tie-break of the linear objectives (min_max, max_margin); objective "
+            f"{name!r} minimises 1/2 f'Wf already, where it would have no effect: leave it None"
+        )
+    else:
+        reg = as_finite_scalar(regularization, "regularization", "1/N", AllocationError)
+        if reg < 0:
+            raise AllocationError(f"regularization must be >= 0 [1/N], got {regularization!r}")
     b = _Builder(spec, reg)
     step = spec.max_step if prev is not None else None
     lb, ub = b.box(prev, step, spec.preload)
@@ -215,7 +236,12 @@ class QPAllocation:
     """
 
     def __init__(
-        self, spec: AllocationSpec, solver: str, settings: dict, home_J: np.ndarray, regularization: float = 1e-6
+        self,
+        spec: AllocationSpec,
+        solver: str,
+        settings: dict,
+        home_J: np.ndarray,
+        regularization: float = DEFAULT_REGULARIZATION,
     ) -> None:
         self.spec = spec
         self.solver = solver
