@@ -121,7 +121,8 @@ def measure(samples: int) -> dict:
     """Time every variant over ``samples`` MPC samples; the JSON content."""
     prob, sample = build_mpc()
     n, n_eq, n_in = prob.n, prob.n_eq, prob.n_in
-    P, A, C = prob.P, prob.A, prob.C
+    # the raw solvers get writable copies (the problem's matrices are read-only; ProxQP refuses those)
+    P, A, C = prob.P.copy(), prob.A.copy(), prob.C.copy()
     if not (isinstance(P, sp.csc_matrix) and isinstance(A, sp.csc_matrix) and isinstance(C, sp.csc_matrix)):
         raise ShoulderOptError("the benchmark MPC QP must hold sparse (CSC) P, A and C")
     data = [sample(k) for k in range(samples)]
@@ -131,10 +132,10 @@ def measure(samples: int) -> dict:
     native = {name: translate_settings(name, resolve(name)[1], settings)[0] for name in ("osqp", "proxqp")}
 
     # --- raw OSQP --------------------------------------------------------------------------
-    Ast = sp.vstack([prob.A, prob.C, sp.eye(n)]).tocsc()
+    Ast = sp.vstack([A, C, sp.eye(n)]).tocsc()
     raw_osqp = osqp.OSQP()
     raw_osqp.setup(
-        sp.triu(prob.P, format="csc"),
+        sp.triu(P, format="csc"),
         np.array(prob.q),
         Ast,
         stacked[0][1],
@@ -144,12 +145,12 @@ def measure(samples: int) -> dict:
     )
     h_osqp = make_solver(prob, "osqp", **settings)
     # --- raw ProxQP sparse (box as rows) and dense (native box) ------------------------------
-    Cst = sp.vstack([prob.C, sp.eye(n)]).tocsc()
+    Cst = sp.vstack([C, sp.eye(n)]).tocsc()
     lo_sp = [np.concatenate([l, lb]) for _, _, l, _, lb, _ in data]
     up_sp = [np.concatenate([u, ub]) for _, _, _, u, _, ub in data]
     raw_pxs = proxqp.sparse.QP(n, n_eq, n_in + n)
     proxqp_settings(raw_pxs, native["proxqp"])
-    raw_pxs.init(prob.P, np.array(prob.q), prob.A, np.array(prob.b), Cst, lo_sp[0], up_sp[0])
+    raw_pxs.init(P, np.array(prob.q), A, np.array(prob.b), Cst, lo_sp[0], up_sp[0])
     raw_pxs.solve()
     raw_pxs.settings.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
     h_pxs = make_solver(prob, "proxqp_sparse", **settings)
@@ -255,9 +256,9 @@ def measure(samples: int) -> dict:
         for k in range(n_qps):
             q, b, _l, _u, lb, ub = data[k]
             t0 = pc()
-            qpsolvers.solve_qp(prob.P, q, G, hs[k], prob.A, b, lb, ub, solver="osqp", eps_abs=EPS, eps_rel=EPS)
+            qpsolvers.solve_qp(P, q, G, hs[k], A, b, lb, ub, solver="osqp", eps_abs=EPS, eps_rel=EPS)
             t1 = pc()
-            qpsolvers.solve_qp(prob.P, q, G, hs[k], prob.A, b, lb, ub, solver="proxqp", eps_abs=EPS, eps_rel=EPS)
+            qpsolvers.solve_qp(P, q, G, hs[k], A, b, lb, ub, solver="proxqp", eps_abs=EPS, eps_rel=EPS)
             t2 = pc()
             t["qpsolvers_osqp"].append(t1 - t0)
             t["qpsolvers_proxqp"].append(t2 - t1)
