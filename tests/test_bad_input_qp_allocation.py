@@ -106,6 +106,31 @@ def test_warm_started_sequence_relaxes_as_the_exact_path(solver):
     assert {AllocationStatus.PRELOAD_INFEASIBLE, AllocationStatus.INFEASIBLE, AllocationStatus.OPTIMAL} <= seen
 
 
+@pytest.mark.parametrize("solver", ["osqp", "qpsolvers:daqp"])
+def test_largest_smallest_force_near_a_face_is_the_lp_optimum(solver):
+    """Near the face theta_z = +30 deg (n = [0.764, 0.00085, 0.645, 0.00089]) the preload stage's
+    tie-break 1e-6/2 f'Wf bought a 2.5 kN smaller norm with 2.8 N of the largest smallest force:
+    -892.26 N where scipy's linprog (HiGHS) finds -889.46 N. A correctness review's case."""
+    from scipy.optimize import linprog
+
+    spec = AllocationSpec(objective="preload", preload=400.0)
+    q, tau = np.array([-0.2169, -0.0725, 0.5226]), np.array([-48.5183, -36.3642, -55.0635])
+    J, lo, hi = ROBOT.jacobian(q), spec.lower, spec.upper
+    lp = linprog(
+        np.r_[np.zeros(4), -1.0],
+        A_ub=np.c_[-np.eye(4), np.ones(4)],
+        b_ub=np.zeros(4),
+        A_eq=np.c_[J.T, np.zeros(3)],
+        b_eq=tau,
+        bounds=[*zip(lo, hi, strict=True), (None, None)],
+        method="highs",
+    )
+    got = ForceAllocator(ROBOT, spec, solver=solver).solve(q, tau)
+    assert lp.status == 0 and got.status is AllocationStatus.PRELOAD_INFEASIBLE
+    assert abs(got.forces.min() - lp.x[4]) < 0.05  # N (the level is set 3.4 mN inside the optimum)
+    np.testing.assert_allclose(J.T @ got.forces, tau, atol=1e-5)
+
+
 @pytest.mark.parametrize("value", [True, "1e-3"])
 def test_tolerances_are_numbers_not_flags_or_text(value):
     """eps_abs=True was a tolerance of 1; "1e-3" was accepted as one of 1e-3 (and raised a raw

@@ -66,6 +66,14 @@ class _Builder:
         self.cons = spec.constraints
         self.S = spec.torque_weight
         self.eps = regularization
+        # the relaxation LPs' tie-break, scaled so that it cannot buy a norm reduction with the level
+        # it finds: gaining ds of the level moves f by ds / n_i along the null space, which costs
+        # eps |f| ds / n_i; with eps = regularization / scale^2 that stays below ds unless
+        # n_i < regularization / scale (3e-10 here). With the plain 1e-6 1/N, near the faces where
+        # n_i -> 0, the preload stage gave up 2.8-4.5 N of the largest smallest force for forces
+        # 0.8-2.5 kN smaller (a correctness review, against scipy's linprog)
+        scale = max(1.0, float(np.abs(spec.lower).max()), float(np.abs(spec.upper).max()))
+        self.eps_relax = regularization / scale
         self.fixed = dict(spec.failed)
         self.work = list(spec.working)
         self.lo, self.hi = spec.lower.copy(), spec.upper.copy()
@@ -128,8 +136,9 @@ class _Builder:
             P[:nf, :nf] = 1e-9 * np.diag(w)
             P[nf:, nf:] = np.eye(3)
         else:
-            P[:nf, :nf] = self.eps * np.diag(w)
-            P[nf, nf] = self.eps
+            eps = self.eps_relax if kind == "preload" else self.eps  # (sparse ProxQP misreads the rate LP
+            P[:nf, :nf] = eps * np.diag(w)  # with the smaller one as primal infeasible: 46 of 279 samples)
+            P[nf, nf] = eps
             E = np.eye(nf)
             dead = np.array([i not in self.work for i in range(nf)])
             if kind == "rate":  # min d: f - d <= prev, -f - d <= -prev
@@ -292,13 +301,15 @@ class QPAllocation:
             handle.update(**data)
         return handle.solve() if solve else None
 
-    def _relax(self, kind, J, tau, prev, step=None, preload=None):
+    def _relax(self, kind, J, tau, prev, step=None, preload=None, fresh=False):
         """Solve stage ``kind`` of a sample that needs relaxing (``lsq``, ``rate``, ``preload``, then
         ``main`` at the relaxed levels) -> ``(QPSolution or None, iterations)``. An answer that ran out
         of iterations or stopped short is tried once more from a new handle: the handle's warm start
         and step-size state come from another pose or from the infeasible first attempt (OSQP's adapted
         rho made it run out of iterations where a new handle converges). A time limit is not retried
-        (that would double it)."""
+        (that would double it). ``fresh``: from a new handle at once."""
+        if fresh:
+            self._handles.pop(kind, None)
         sol = self._stage(kind, J, tau, prev, step, preload)
         its = _its(sol)
         if sol is None or sol.status not in _RETRY or (sol.found if kind == "main" else self._usable(sol)):
@@ -343,12 +354,15 @@ class QPAllocation:
                         if not self._usable(ls):
                             return _failed(iters)
                         reached, f_ls = True, self._clip(ls.x[:N_LEGS])
+                        fresh = True  # the torque is reachable: this stage is feasible, its answer was not
                         if np.linalg.norm(J.T @ f_ls - tau) > 1e-5 * (1.0 + np.linalg.norm(tau)):
                             status = AllocationStatus.INFEASIBLE
                             tau = J.T @ f_ls
-                            # the same stage again, for the torque the bounds can produce
-                            sol, its = self._relax(kind, J, tau, prev, step if kind == "preload" else None)
-                            iters += its
+                            fresh = False
+                        # the same stage again: for the torque the bounds can produce, or from a new
+                        # handle (sparse ProxQP called some of these LPs primal infeasible)
+                        sol, its = self._relax(kind, J, tau, prev, step if kind == "preload" else None, fresh=fresh)
+                        iters += its
                     reached = reached or self._usable(sol)
                     if kind == "rate":
                         if self._usable(sol) and sol.x[N_LEGS] > step:
