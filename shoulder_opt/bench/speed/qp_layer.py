@@ -121,10 +121,11 @@ def measure(samples: int) -> dict:
     """Time every variant over ``samples`` MPC samples; the JSON content."""
     prob, sample = build_mpc()
     n, n_eq, n_in = prob.n, prob.n_eq, prob.n_in
-    # the raw solvers get writable copies (the problem's matrices are read-only; ProxQP refuses those)
-    P, A, C = prob.P.copy(), prob.A.copy(), prob.C.copy()
+    P, A, C = prob.P, prob.A, prob.C
     if not (isinstance(P, sp.csc_matrix) and isinstance(A, sp.csc_matrix) and isinstance(C, sp.csc_matrix)):
         raise ShoulderOptError("the benchmark MPC QP must hold sparse (CSC) P, A and C")
+    # the raw solvers get writable copies (the problem's matrices are read-only; ProxQP refuses those)
+    P, A, C = P.copy(), A.copy(), C.copy()
     data = [sample(k) for k in range(samples)]
     stacked = [(q, np.concatenate([b, l, lb]), np.concatenate([b, u, ub])) for q, b, l, u, lb, ub in data]
     settings = {"eps_abs": EPS, "eps_rel": EPS}
