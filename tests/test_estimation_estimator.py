@@ -521,3 +521,33 @@ def test_a_two_mm_bias_is_never_blamed_on_another_leg(seed):
             w_prev = w
         isolated += named is not None
     assert isolated >= 1  # the test isolates at all (per seed: 1-4 of the 4 legs here)
+
+
+def test_dropout_near_the_three_leg_singularity_is_flagged_not_ok():
+    """Leg 1 missing at standstill, 0.1 mm noise. At (25, -28, 28) deg |n_1| is 0.023 at the true
+    pose, inside the singular band (0.05), but the estimate scatters along the weak direction and
+    the flag was evaluated at the estimate: 6 % of the samples were 'dropout' (ok) with NEES 8 and
+    errors up to 4.3 deg. The test is now on |n_1| less two of its standard deviations (delta
+    method). Away from the singularity, at (25, -28, 20) deg, every sample stays 'dropout' and its
+    covariance is honest (mean NEES in the chi-square band of the 3000 samples)."""
+    from scipy.spatial.transform import Rotation
+
+    for tz, band in ((28.0, None), (20.0, (2.8, 3.2))):
+        truth = np.radians([25.0, -28.0, tz])
+        l0, R0 = ROBOT.inverse_kinematics(truth), so3.rotation_from_angles(truth)
+        rng = np.random.default_rng(1)
+        est = OrientationEstimator(ROBOT, sigma=SIGMA)
+        est.update(l0 + SIGMA * rng.standard_normal(4))
+        ok, nees = 0, []
+        for _ in range(3000):
+            lengths = l0 + SIGMA * rng.standard_normal(4)
+            lengths[1] = np.nan
+            out = est.update(lengths)
+            if out.status is EstimateStatus.DROPOUT:
+                ok += 1
+                d = Rotation.from_matrix(R0 @ so3.rotation_from_angles(out.angles).T).as_rotvec()
+                nees.append(d @ np.linalg.solve(out.covariance, d))
+        if band is None:
+            assert ok <= 30, ok  # of 3000 (187 before)
+        else:
+            assert ok >= 2990 and band[0] <= np.mean(nees) <= band[1], (ok, np.mean(nees))

@@ -27,8 +27,9 @@ Statuses, never exceptions, on lengths of shape (4,): ``status`` is an :class:`E
 ``str`` enum: ``status == "ok"`` works), one of ``"ok"``, ``"fault_detected"`` (the lengths are
 inconsistent this sample, or a confirmed fault is held as in step 5; the angles are the four-leg
 best fit, biased by the fault),
-``"three_leg_singular"`` (the healthy legs are near their singularity, ``|n_faulty| <
-singular_threshold``: the angles lean on the prior in one direction), ``"not_converged"``,
+``"three_leg_singular"`` (the healthy legs may be near their singularity: ``|n_faulty|`` at the
+estimate less two of its standard deviations, from the estimate's covariance, is below
+``singular_threshold``; the angles lean on the prior in one direction), ``"not_converged"``,
 ``"outside_workspace"`` (the fit lies outside the workspace cube widened by ``workspace_margin``:
 a corrupted sample or a pose the shoulder cannot reach; never reported as ``"ok"``), ``"dropout"``
 (one channel missing, the three-leg estimate of step 6; no parity test is possible this sample) and
@@ -200,6 +201,26 @@ def three_leg_bias(
 
 
 @_jit
+def _abs_null_std(R: np.ndarray, leg: int, C: np.ndarray, m: np.ndarray, a: np.ndarray, n0: float) -> float:
+    """Standard deviation of ``|n_leg|`` at R [1] for a pose covariance C (3, 3) [rad^2] (left
+    rotation vector): ``sqrt(g^T C g)`` with the gradient g by forward differences (1e-6 rad)."""
+    h = 1e-6
+    Rk, lk, Jk, DM, nk, g = np.empty((3, 3)), np.empty(4), np.empty((4, 3)), np.empty(4), np.empty(4), np.empty(3)
+    for k in range(3):
+        e0, e1, e2 = (h if k == 0 else 0.0), (h if k == 1 else 0.0), (h if k == 2 else 0.0)
+        so3.exp_left_into(e0, e1, e2, R, Rk)
+        legs.jacobian_into(Rk, m, a, lk, Jk)
+        if legs.minors_null_into(Jk, DM, nk) <= 0.0:
+            return math.inf
+        g[k] = (abs(nk[leg]) - n0) / h
+    v = 0.0
+    for i in range(3):
+        for j in range(3):
+            v += g[i] * C[i, j] * g[j]
+    return math.sqrt(v) if v >= 0.0 else math.inf
+
+
+@_jit
 def update_into(
     lm: np.ndarray,
     R: np.ndarray,
@@ -316,6 +337,13 @@ def update_into(
     C = np.empty((3, 3))
     if not inverse_sym3_into(A, sigma * sigma, C):
         C[:, :] = math.nan
+    if faulty >= 0 and out[_NF] > 0.0:
+        # the singularity test on a lower confidence bound of |n_faulty|: |n| at the estimate less
+        # two of its standard deviations (delta method, the covariance above). Near the three-leg
+        # singularity the estimate scatters along the weak direction, away from it as often as
+        # towards it: at |n| = 0.02 at the truth, 6 % of the samples had |n| > 0.05 at the estimate
+        # and were ok (dropout) with NEES 8-13 and errors up to 5.7 deg
+        out[_NF] -= 2.0 * _abs_null_std(R, faulty, C, m, a, out[_NF])
     for i in range(3):
         for j in range(3):
             out[_COV + 3 * i + j] = C[i, j]
