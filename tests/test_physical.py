@@ -152,6 +152,18 @@ def test_cli_track_mujoco_writes_the_json_summary(tmp_path, capsys):
     assert "--json: cannot write" in capsys.readouterr().err
 
 
+def test_cli_prints_every_leg_from_one(tmp_path, capsys):
+    """The CLI counts legs 1..4: a limp leg 2 was printed as 'actuator_fault_leg 2 (of 1..4)' beside
+    'cavitation_legs [1]' (the library's 0-based list); the JSON keeps the library's numbering."""
+    path = tmp_path / "s.json"
+    args = ["track", "--plant", "mujoco", "--duration", "0.7", "--actuator-fault", "limp", "--fault-leg", "2"]
+    assert main([*args, "--fail-time", "0.6", "--json", str(path)]) == 0
+    s, out = json.loads(path.read_text()), capsys.readouterr().out
+    assert s["actuator_fault_leg"] == 1 and 1 in s["cavitation_legs"]
+    printed = next(line for line in out.splitlines() if line.strip().startswith("cavitation_legs"))
+    assert printed.split(None, 1)[1] == f"{[leg + 1 for leg in s['cavitation_legs']]} (of 1..4)"
+
+
 def _reachable_bound(reference, leg, length):
     """Smallest SO(3) distance [rad] from each reference pose to the poses with leg ``leg`` at
     ``length`` (the best a leg locked there allows), by SLSQP on the angles (independent of the
@@ -263,3 +275,24 @@ def test_small_sensor_bias_is_found_from_its_step_before_the_residual_onset(leg,
     assert s["actuator_fault_leg"] == leg and s["actuator_fault_kind"] == "sensor_bias"
     assert 0 <= s["actuator_fault_delay_s"] <= 0.05
     assert math.degrees(float(res.tracking_error[res.times >= 1.0].max())) < 1.0
+
+
+def test_recorded_pose_is_the_pose_at_the_sample_time(monkeypatch):
+    """The record's angles were the pose after each sample's advance (t + 1 ms) under the
+    reference of t: a sample of motion in every tracking error (0.071 deg RMS on the issue's
+    scenario against 0.037 with both at t). Checked against the plant's own clock: the pose and
+    time logged at the start of each advance (a correctness review's reproducer)."""
+    seen = []
+    advance = PhysicalPlant.advance
+
+    def logged(self, command, duration):
+        seen.append((self.time, so3.vectors_batch(self.body.rotation[None])[0].copy()))
+        advance(self, command, duration)
+
+    monkeypatch.setattr(PhysicalPlant, "advance", logged)
+    traj = FigureEightTrajectory(math.radians(15.0), 2.0)
+    res = run_physical(traj, 0.3, length_noise=0.0, pressure_noise=0.0)
+    clock, before = np.array([t for t, _ in seen]), np.array([q for _, q in seen])
+    np.testing.assert_allclose(clock, res.times, atol=1e-12)
+    np.testing.assert_array_equal(res.angles, before)
+    assert np.abs(before[1:] - before[:-1]).max() > 1e-5  # the platform moves a sample's worth [rad]

@@ -91,6 +91,8 @@ def run(args: argparse.Namespace, trajectory: Any) -> int:
     for key, value in s.items():
         if key == "actuator_fault_leg" and value is not None:
             value = f"{value + 1} (of 1..4)"
+        elif key in ("cavitation_legs", "relief_legs"):  # the library's legs 0..3, the CLI's 1..4
+            value = f"{[leg + 1 for leg in value]} (of 1..4)"
         print(f"  {key:24s} {value}")
     if args.json:
         arguments.write_json(s, args.json, ControlError)

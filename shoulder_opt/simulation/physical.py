@@ -62,10 +62,13 @@ class PhysicalResult:
     """A physical closed-loop run: time series at the control rate (leading axis K) and the setup.
 
     Attributes:
-        times (K,) [s]; angles, reference (K, 3) [rad]; tracking_error (K,) [rad] (SO(3) angle);
-        allocated_forces (K, 4) [N] (NaN for the servos); realised_forces (K, 4) [N] (cylinder
-        forces applied to the platform); internal_force (K,) [N] (``n . f_realised``, n the unit
-        null vector of J at the true pose); pressures (K, 4, 2) [Pa]; commands (K, 4) [1];
+        times (K,) [s]; angles (the true pose at ``times``), reference (K, 3) [rad];
+        tracking_error (K,) [rad] (SO(3) angle between the two at ``times``); allocated_forces
+        (K, 4) [N] (the set-points of the sample at ``times``; NaN for the servos); realised_forces
+        (K, 4) [N] (cylinder forces applied to the platform at the end of that sample, one
+        ``control_dt`` later, as pressures, internal_force and supply_power); internal_force (K,)
+        [N] (``n . f_realised``, n the unit null vector of J at the true pose then); pressures
+        (K, 4, 2) [Pa]; commands (K, 4) [1];
         supply_power (K,) [W]; step_time (K,) [s] wall time per sample (controller + plant);
         controller_time (K,) [s] the controller's part (sensors, observer, MPC, allocation, force loops);
         flags (4, 2) cavitation / relief per leg; fault: the injected ActuatorFault or None;
@@ -251,6 +254,10 @@ def run_physical(
     detected: tuple[int, str, float] | None = None
     for k in range(K):
         t = times[k]
+        # the pose at the sample's time, as the reference is (recorded after the advance, it was the
+        # pose at t + control_dt: the tracking error held a sample of motion, 0.071 against 0.037 deg
+        # RMS on the issue's scenario; the kinematic loop records before its advance too)
+        rec_q[k] = so3.vectors_batch(plant.body.rotation[None])[0]
         t0 = time.perf_counter()
         if fault is not None and not injected and t >= fault.time - 1e-12:
             plant.apply_fault(fault)
@@ -264,7 +271,6 @@ def run_physical(
         if detected is None and out.fault is not None:
             detected = (out.fault[0], out.fault[1], float(t))
         R = plant.body.rotation
-        rec_q[k] = so3.vectors_batch(R[None])[0]
         rec_fa[k], rec_fr[k], rec_u[k] = out.forces, plant.forces, out.command
         rec_p[k] = plant.state[:, :2]
         J = legs.jacobian_batch(R[None], m, a)[1]
