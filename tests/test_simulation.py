@@ -198,9 +198,11 @@ def test_stuck_leg_is_locked_and_the_platform_stays_in_workspace(solver):
     _check_physics(res, mpc)
     l = ROBOT.inverse_kinematics(res.angles)
     after = res.times >= 0.5
-    # the stuck leg does not move (the plant enforces J_i omega = 0 at each sub-step start: the
-    # explicit integration drifts by O(h^2) per sub-step, a few micrometres over a second)
-    assert np.ptp(l[after, 2]) < 1e-5
+    # the stuck leg does not move: its length from the recorded poses (IK) stays the locked one
+    # (the explicit sub-steps drifted by O(h^2) each, 24.5 um over 2.5 s, before the plant put the
+    # leg back at its length after every sub-step), and its realised rate is zero
+    assert np.ptp(l[after, 2]) < 1e-12
+    assert np.abs(res.leg_rates[after, 2]).max() < 1e-12
 
 
 @pytest.mark.parametrize("mode", ["limp", "stuck"])
