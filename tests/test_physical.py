@@ -199,8 +199,8 @@ def test_stuck_leg_settles_on_the_reachable_motion():
     """The issue's stuck-leg scenario (figure-eight, leg 1 locked at 1 s): detected within 50 ms,
     the right leg; from the lock on (every 2 ms over the first 40 ms, then every 10 ms) the error
     is within 0.5 deg of the best the two remaining directions allow, and from 12 ms after the lock
-    on below holding still at the lock pose (docs: in the first 8 ms it is not - the lock's
-    impact spins the platform before the lock can be seen)."""
+    on below holding still at the lock pose (docs: in the first 6 ms it is not, by up to 0.10 deg -
+    the lock's impact spins the platform before the lock can be seen, and the force loops' lag)."""
     res = _figure_eight_with_fault("stuck", 1.3)
     k1 = int(round(1.0 / (res.times[1] - res.times[0])))
     locked = ROBOT.inverse_kinematics(res.angles[k1])[1]
