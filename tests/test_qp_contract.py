@@ -114,3 +114,42 @@ def test_solver_banners_stay_off_the_console(solver, capfd):
     solve(prob, solver, eps_abs=1e-9)  # osqp polishes at this accuracy (prints a note)
     out, err = capfd.readouterr()
     assert out == "" and err == ""
+
+
+#: a feasible 2-variable LP (x = (0.67397, 0.53669) meets every constraint, objective 5.47331) that
+#: every ProxQP route called primal infeasible after 3 iterations (a correctness review's case)
+_FEASIBLE_LP = dict(
+    P=np.zeros((2, 2)),
+    q=[5.734639391516735, 2.9968177699584633],
+    A=[[-0.14565883770371663, -0.68482219277553]],
+    b=[-0.46570469518741103],
+    C=[[-0.8681417950825945, -0.3792773245430252]],
+    l=[-2.3860783627015376],
+    u=[-0.7453226354700717],
+    lb=[0.6371727543759328, -0.48770335539312043],
+    ub=[1.8977482673889354, 0.5366874146226088],
+)
+
+
+def test_farkas_certificate_by_hand():
+    from shoulder_opt.qp.contract import certifies_primal_infeasibility
+
+    # x1 + x2 = 3 with 0 <= x <= 1: y = 1, z_box = (-1, -1) gives A'y + z_box = 0, 3 - 2 = 1 > 0;
+    # the certificate with the layer's signs is y = -1, z_box = (1, 1): -3 + 2 = -1 < 0
+    p = QuadraticProgram(np.eye(2), [0.0, 0.0], A=[[1.0, 1.0]], b=[3.0], lb=[0.0, 0.0], ub=[1.0, 1.0])
+    assert certifies_primal_infeasibility(p, [-1.0], None, [1.0, 1.0])
+    assert not certifies_primal_infeasibility(p, [1.0], None, [-1.0, -1.0])  # the support is > 0
+    assert not certifies_primal_infeasibility(p, [-1.0], None, [1.0, 0.5])  # A'y + z_box != 0
+    assert not certifies_primal_infeasibility(p, [0.0], None, [0.0, 0.0])  # no certificate at all
+    lp = QuadraticProgram(**_FEASIBLE_LP)
+    x = np.array([(lp.b[0] - lp.A[0, 1] * lp.ub[1]) / lp.A[0, 0], lp.ub[1]])  # feasible, by hand
+    assert lp.l[0] <= (lp.C @ x)[0] <= lp.u[0] and np.all((lp.lb <= x) & (x <= lp.ub))
+
+
+@pytest.mark.parametrize("solver", [s for s in ("proxqp", "proxqp_sparse") if s in solvers()])
+def test_proxqp_infeasibility_without_a_certificate_is_not_believed(solver):
+    """ProxQP's native routes called the feasible LP primal infeasible: without a Farkas
+    certificate in its duals the claim is an error now; a truly infeasible problem still is."""
+    assert solve(QuadraticProgram(**_FEASIBLE_LP), solver).status is not QPStatus.PRIMAL_INFEASIBLE
+    empty = QuadraticProgram(np.eye(2), [1.0, 1.0], A=[[1.0, 1.0]], b=[3.0], lb=[0.0, 0.0], ub=[1.0, 1.0])
+    assert solve(empty, solver).status is QPStatus.PRIMAL_INFEASIBLE

@@ -320,3 +320,35 @@ def is_convex(P: Any) -> bool:
     coo = csc.tocoo()
     dd = np.maximum(d, 0.0) + tol
     return bool(np.all(coo.data**2 <= dd[coo.row] * dd[coo.col] * (1 + 1e-12)))
+
+
+#: relative tolerance of a primal-infeasibility certificate (:func:`certifies_primal_infeasibility`)
+CERTIFICATE_TOL = 1e-6
+
+
+def certifies_primal_infeasibility(prob: Any, y: Any, z: Any, z_box: Any, tol: float = CERTIFICATE_TOL) -> bool:
+    """True when the duals ``(y, z, z_box)`` (layer convention) prove the problem's constraints
+    empty (Farkas): ``A'y + C'z + z_box = 0`` and ``b'y + u'z+ + l'z- + ub'z_box+ + lb'z_box- < 0``,
+    both relative to ``|(y, z, z_box)|``, infinite bounds taking no dual of their sign. A solver's
+    claim of infeasibility without such a certificate is not taken as it stands (ProxQP called
+    feasible LPs primal infeasible)."""
+    parts, rows, support = [], np.zeros(prob.n), 0.0
+    for M, d, lo, up in ((prob.A, y, None, None), (prob.C, z, prob.l, prob.u), (None, z_box, prob.lb, prob.ub)):
+        if d is None or (M is None and lo is None) or np.size(d) == 0:
+            continue
+        d = np.asarray(d, dtype=float)
+        if not np.all(np.isfinite(d)):
+            return False
+        parts.append(d)
+        rows += d if M is None else np.asarray(M.T @ d).ravel()
+        if lo is None:  # equalities
+            support += float(prob.b @ d)
+            continue
+        pos, neg = np.maximum(d, 0.0), np.minimum(d, 0.0)
+        if np.any((pos > 0) & ~np.isfinite(up)) or np.any((neg < 0) & ~np.isfinite(lo)):
+            return False
+        support += float(np.where(pos > 0, up, 0.0) @ pos + np.where(neg < 0, lo, 0.0) @ neg)
+    size = max((float(np.abs(p).max()) for p in parts if p.size), default=0.0)
+    if size == 0.0:
+        return False
+    return float(np.abs(rows).max()) <= tol * size and support < -tol * size

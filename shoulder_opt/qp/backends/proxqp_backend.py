@@ -47,7 +47,7 @@ from proxsuite import proxqp
 
 from shoulder_opt.errors import SolverError
 from shoulder_opt.qp.backends.base import DEFAULT_TIME_LIMIT, Backend, stack_rows
-from shoulder_opt.qp.contract import Accuracy
+from shoulder_opt.qp.contract import Accuracy, certifies_primal_infeasibility
 from shoulder_opt.qp.parametric import ParametricSolver, Pattern
 from shoulder_opt.qp.problem import QuadraticProgram
 from shoulder_opt.qp.solution import QPSolution, QPStatus, failed
@@ -344,6 +344,10 @@ class _ProxQPBase(ParametricSolver):
             self._cold_start()
         n_in = self._n_in
         z_box = z_all[n_in : n_in + self._n] if self._has_box else None
+        if status is QPStatus.PRIMAL_INFEASIBLE and not certifies_primal_infeasibility(snap(), y, z_all[:n_in], z_box):
+            # ProxSuite's claim without a Farkas certificate: a feasible 2-variable LP was called
+            # primal infeasible after 3 iterations (3 of 145 random QPs); not proven, an error
+            status, info = QPStatus.ERROR, "primal infeasibility claimed without a certificate"
         return self._finish(
             x,
             y,
