@@ -332,22 +332,25 @@ def certifies_primal_infeasibility(prob: Any, y: Any, z: Any, z_box: Any, tol: f
     both relative to ``|(y, z, z_box)|``, infinite bounds taking no dual of their sign. A solver's
     claim of infeasibility without such a certificate is not taken as it stands (ProxQP called
     feasible LPs primal infeasible)."""
-    parts, rows, support = [], np.zeros(prob.n), 0.0
-    for M, d, lo, up in ((prob.A, y, None, None), (prob.C, z, prob.l, prob.u), (None, z_box, prob.lb, prob.ub)):
-        if d is None or (M is None and lo is None) or np.size(d) == 0:
+    parts: list[np.ndarray] = []
+    rows, support = np.zeros(prob.n), 0.0
+    blocks = (("eq", prob.A, y, None, None), ("in", prob.C, z, prob.l, prob.u), ("box", None, z_box, prob.lb, prob.ub))
+    for kind, M, dual, lo, up in blocks:
+        if dual is None or np.size(dual) == 0 or (kind == "box" and lo is None) or (kind != "box" and M is None):
             continue
-        d = np.asarray(d, dtype=float)
+        d = np.asarray(dual, dtype=float).ravel()
         if not np.all(np.isfinite(d)):
             return False
         parts.append(d)
         rows += d if M is None else np.asarray(M.T @ d).ravel()
-        if lo is None:  # equalities
-            support += float(prob.b @ d)
+        if lo is None or up is None:  # the equalities
+            support += float(np.asarray(prob.b, dtype=float) @ d)
             continue
+        lo_, up_ = np.asarray(lo, dtype=float), np.asarray(up, dtype=float)
         pos, neg = np.maximum(d, 0.0), np.minimum(d, 0.0)
-        if np.any((pos > 0) & ~np.isfinite(up)) or np.any((neg < 0) & ~np.isfinite(lo)):
+        if np.any((pos > 0) & ~np.isfinite(up_)) or np.any((neg < 0) & ~np.isfinite(lo_)):
             return False
-        support += float(np.where(pos > 0, up, 0.0) @ pos + np.where(neg < 0, lo, 0.0) @ neg)
+        support += float(np.where(pos > 0, up_, 0.0) @ pos + np.where(neg < 0, lo_, 0.0) @ neg)
     size = max((float(np.abs(p).max()) for p in parts if p.size), default=0.0)
     if size == 0.0:
         return False
