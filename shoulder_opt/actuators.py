@@ -149,6 +149,13 @@ class ForceBounds:
         return float(m[0]) if single else m
 
 
+def _in_range(value: float, name: str, bounds: tuple[float, float], unit: str, alternative: str = "") -> None:
+    """GeometryError unless ``bounds[0] <= value <= bounds[1]`` (a HydraulicCylinder field)."""
+    lo, hi = bounds
+    if not lo <= value <= hi:
+        raise GeometryError(f"HydraulicCylinder.{name} must {alternative}lie in [{lo:g}, {hi:g}] [{unit}], got {value}")
+
+
 @dataclass(frozen=True)
 class HydraulicCylinder:
     """Valve-controlled differential hydraulic cylinder (the same model for each leg).
@@ -177,34 +184,20 @@ class HydraulicCylinder:
     def __post_init__(self) -> None:
         names = ("bore_diameter", "rod_diameter", "supply_pressure", "tank_pressure", "rated_flow")
         coerce_real_fields(self, names, GeometryError)
-        lo, hi = DIAMETER_RANGE
-        if not lo <= self.bore_diameter <= hi:
-            raise GeometryError(
-                f"HydraulicCylinder.bore_diameter must lie in [{lo:g}, {hi:g}] [m], got {self.bore_diameter}"
-            )
+        _in_range(self.bore_diameter, "bore_diameter", DIAMETER_RANGE, "m")
         if not 0 <= self.rod_diameter < self.bore_diameter:
             raise GeometryError(
                 f"HydraulicCylinder.rod_diameter must satisfy 0 <= d < bore [m], got {self.rod_diameter}"
             )
-        if 0 < self.rod_diameter < lo:
-            raise GeometryError(
-                f"HydraulicCylinder.rod_diameter must be 0 or lie in [{lo:g}, {hi:g}] [m], got {self.rod_diameter}"
-            )
-        lo, hi = PRESSURE_RANGE
-        if not lo <= self.supply_pressure <= hi:
-            raise GeometryError(
-                f"HydraulicCylinder.supply_pressure must lie in [{lo:g}, {hi:g}] [Pa], got {self.supply_pressure}"
-            )
+        if self.rod_diameter > 0:
+            _in_range(self.rod_diameter, "rod_diameter", DIAMETER_RANGE, "m", "be 0 or ")
+        _in_range(self.supply_pressure, "supply_pressure", PRESSURE_RANGE, "Pa")
         if not 0 <= self.tank_pressure < self.supply_pressure:
             raise GeometryError(
                 "HydraulicCylinder pressures must satisfy 0 <= tank < supply [Pa], got "
                 f"tank={self.tank_pressure}, supply={self.supply_pressure}"
             )
-        lo, hi = FLOW_RANGE
-        if not lo <= self.rated_flow <= hi:
-            raise GeometryError(
-                f"HydraulicCylinder.rated_flow must lie in [{lo:g}, {hi:g}] [m^3/s], got {self.rated_flow}"
-            )
+        _in_range(self.rated_flow, "rated_flow", FLOW_RANGE, "m^3/s")
         # within the ranges the areas, forces and speeds are finite; the annulus is > 0 for d < D
         # (d^2 < D^2 in float64 too), checked all the same: a zero one divides the speeds
         if self.annulus_area <= 0.0:
