@@ -53,12 +53,6 @@ __all__ = [
 SMALL_ANGLE = 1e-6
 #: within this of pi [rad] the logarithm reads the axis from the symmetric part of R
 NEAR_PI = 1e-4
-#: above this squared rotation angle [rad^2] (angles above 1e100 rad) the exponential and the left
-#: Jacobian of the batch kernels work on the unit axis and the angle
-#: (:func:`large_exp_and_left_jacobian_into`): in Rodrigues' formula ``|w|^2`` overflows float64
-#: from ``|w| ~ 1.3e154`` on (a NaN rotation) and ``|w|^3`` (in ``(t - sin t) / t^3``) from
-#: ``~5.6e102`` on (a wrong ``J_l``)
-LARGE_TH2 = 1e200
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
@@ -75,29 +69,8 @@ def trig_coefficients(th2: float) -> tuple[float, float, float]:
 
 
 @_jit
-def axis_angle(w0: float, w1: float, w2: float) -> tuple[float, float, float, float, float, float]:
-    """``(n0, n1, n2, t, sin t, cos t)``: unit axis ``n`` and angle ``t = |w|`` of a nonzero finite
-    rotation vector, without squaring ``w`` (it is scaled by its largest entry first). ``t`` is
-    ``inf`` beyond ``|w| ~ 1.8e308``; ``sin t``, ``cos t`` are those of the exact norm even there
-    (from the half angle, which is finite)."""
-    m = max(abs(w0), abs(w1), abs(w2))
-    u0, u1, u2 = w0 / m, w1 / m, w2 / m
-    r = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)  # in [1, sqrt(3)]
-    t = m * r
-    if math.isfinite(t):
-        s, c = math.sin(t), math.cos(t)
-    else:
-        h = (0.5 * m) * r
-        sh, ch = math.sin(h), math.cos(h)
-        s, c = 2.0 * sh * ch, (ch - sh) * (ch + sh)
-    return u0 / r, u1 / r, u2 / r, t, s, c
-
-
-@_jit
 def exp_into(w0: float, w1: float, w2: float, out: np.ndarray) -> None:
-    """``out = exp(w)``, Rodrigues: ``(1 - b t^2) I + a [w]x + b w w^T``. ``out`` (3, 3).
-
-    For ``|w|^2 <= LARGE_TH2`` (``|w| <= 1e100`` rad); beyond, :func:`large_exp_and_left_jacobian_into`."""
+    """``out = exp(w)``, Rodrigues: ``(1 - b t^2) I + a [w]x + b w w^T``. ``out`` (3, 3)."""
     th2 = w0 * w0 + w1 * w1 + w2 * w2
     a, b, _ = trig_coefficients(th2)
     k = 1.0 - b * th2
@@ -108,9 +81,7 @@ def exp_into(w0: float, w1: float, w2: float, out: np.ndarray) -> None:
 
 @_jit
 def exp_and_left_jacobian_into(w0: float, w1: float, w2: float, R: np.ndarray, Jl: np.ndarray) -> None:
-    """``R = exp(w)`` and ``Jl = J_l(w) = (1 - c t^2) I + b [w]x + c w w^T``. Both (3, 3).
-
-    For ``|w|^2 <= LARGE_TH2`` (``|w| <= 1e100`` rad); beyond, :func:`large_exp_and_left_jacobian_into`."""
+    """``R = exp(w)`` and ``Jl = J_l(w) = (1 - c t^2) I + b [w]x + c w w^T``. Both (3, 3)."""
     th2 = w0 * w0 + w1 * w1 + w2 * w2
     a, b, c = trig_coefficients(th2)
     ka, kc = 1.0 - b * th2, 1.0 - c * th2
@@ -121,37 +92,6 @@ def exp_and_left_jacobian_into(w0: float, w1: float, w2: float, R: np.ndarray, J
     Jl[0, 0], Jl[0, 1], Jl[0, 2] = kc + c * ww00, c * ww01 - b * w2, c * ww02 + b * w1
     Jl[1, 0], Jl[1, 1], Jl[1, 2] = c * ww01 + b * w2, kc + c * ww11, c * ww12 - b * w0
     Jl[2, 0], Jl[2, 1], Jl[2, 2] = c * ww02 - b * w1, c * ww12 + b * w0, kc + c * ww22
-
-
-@_jit
-def large_exp_and_left_jacobian_into(
-    w0: float, w1: float, w2: float, R: np.ndarray, Jl: np.ndarray, with_jacobian: bool
-) -> None:
-    """``R = exp(w)`` (and ``Jl = J_l(w)`` if ``with_jacobian``) for ``|w|^2 > LARGE_TH2``, from
-    the axis and the angle of :func:`axis_angle`: ``R = cos t I + sin t [n]x + (1 - cos t) n n^T``,
-    ``Jl = (sin t / t) I + ((1 - cos t) / t) [n]x + (1 - sin t / t) n n^T``. Both (3, 3).
-
-    Not a branch of :func:`exp_into` / :func:`exp_and_left_jacobian_into`: its code there, even
-    never run, slowed their loops by a third; the batch kernels apply it in a second pass."""
-    n0, n1, n2, t, s, c = axis_angle(w0, w1, w2)
-    n = (n0, n1, n2)
-    d = 1.0 - c
-    R[0, 0], R[0, 1], R[0, 2] = c + d * n0 * n0, d * n0 * n1 - s * n2, d * n0 * n2 + s * n1
-    R[1, 0], R[1, 1], R[1, 2] = d * n1 * n0 + s * n2, c + d * n1 * n1, d * n1 * n2 - s * n0
-    R[2, 0], R[2, 1], R[2, 2] = d * n2 * n0 - s * n1, d * n2 * n1 + s * n0, c + d * n2 * n2
-    if not with_jacobian:
-        return
-    a = s / t  # ~0 (|a| < 1e-100), exactly 0 for t = inf
-    b, k = d / t, 1.0 - a
-    for i in range(3):
-        for j in range(3):
-            Jl[i, j] = k * n[i] * n[j] + (a if i == j else 0.0)
-    Jl[0, 1] -= b * n2
-    Jl[0, 2] += b * n1
-    Jl[1, 0] += b * n2
-    Jl[1, 2] -= b * n0
-    Jl[2, 0] -= b * n1
-    Jl[2, 1] += b * n0
 
 
 @_jit
@@ -246,22 +186,11 @@ def dh_rotation_into(c1: float, s1: float, c2: float, s2: float, c3: float, s3: 
 # -------------------------------------------------------------------------------- batch kernels
 @_jit
 def exp_and_left_jacobian_batch(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(exp(w), J_l(w))`` for rotation vectors (N, 3) [rad] -> two (N, 3, 3), any finite ones.
-    Unchecked."""
+    """``(exp(w), J_l(w))`` for rotation vectors (N, 3) [rad] -> two (N, 3, 3). Unchecked."""
     R, Jl = np.empty((w.shape[0], 3, 3)), np.empty((w.shape[0], 3, 3))
     for k in range(w.shape[0]):
         exp_and_left_jacobian_into(w[k, 0], w[k, 1], w[k, 2], R[k], Jl[k])
-    _large_pass(w, R, Jl, True)
     return R, Jl
-
-
-@_jit
-def _large_pass(w: np.ndarray, R: np.ndarray, Jl: np.ndarray, with_jacobian: bool) -> None:
-    """Redo the rows ``|w_k|^2 > LARGE_TH2`` with :func:`large_exp_and_left_jacobian_into` (a
-    separate loop: in the main one it slowed every row)."""
-    for k in range(w.shape[0]):
-        if w[k, 0] * w[k, 0] + w[k, 1] * w[k, 1] + w[k, 2] * w[k, 2] > LARGE_TH2:
-            large_exp_and_left_jacobian_into(w[k, 0], w[k, 1], w[k, 2], R[k], Jl[k], with_jacobian)
 
 
 #: what a batch of three numbers describes (the ``kind`` of :func:`rotations_batch`, :func:`vectors_batch`)
@@ -271,8 +200,8 @@ ROTATION_VECTOR, ZYX_ANGLES, DH_ANGLES = 0, 1, 2
 @_jit
 def rotations_batch(v: np.ndarray, kind: int = ZYX_ANGLES) -> np.ndarray:
     """Rotations (N, 3, 3) of (N, 3) [rad]: ZYX angles (eq. 2; ``kind=ZYX_ANGLES``, the default),
-    rotation vectors (``exp``, any finite ones; ``ROTATION_VECTOR``) or D-H angles (eq. 7 with
-    erratum 2; ``DH_ANGLES``). Unchecked."""
+    rotation vectors (``exp``; ``ROTATION_VECTOR``) or D-H angles (eq. 7 with erratum 2;
+    ``DH_ANGLES``). Unchecked."""
     out = np.empty((v.shape[0], 3, 3))
     for k in range(v.shape[0]):
         if kind == ROTATION_VECTOR:
@@ -282,8 +211,6 @@ def rotations_batch(v: np.ndarray, kind: int = ZYX_ANGLES) -> np.ndarray:
         else:
             c1, s1, c2, s2 = math.cos(v[k, 0]), math.sin(v[k, 0]), math.cos(v[k, 1]), math.sin(v[k, 1])
             dh_rotation_into(c1, s1, c2, s2, math.cos(v[k, 2]), math.sin(v[k, 2]), out[k])
-    if kind == ROTATION_VECTOR:
-        _large_pass(v, out, out, False)
     return out
 
 
@@ -374,12 +301,34 @@ def hat(v: object) -> np.ndarray:
     return S[0] if single else S
 
 
+#: largest rotation-vector norm the public exponentials take [rad]: Rodrigues' formula (one
+#: implementation, the kernels') is exact up to it; beyond, ``|w|^3`` in the left Jacobian overflows
+#: from ~5.6e102 rad and ``|w|^2`` in the exponential from ~1.3e154 rad (a NaN rotation). Far below
+#: it the angle modulo 2 pi has no significant digit left (the spacing of floats is 2 rad at 1e16)
+MAX_ROTATION_VECTOR_NORM = 1e100
+
+
+def _rotation_vectors(value: object) -> tuple[np.ndarray, bool]:
+    """Rotation vectors (N, 3) [rad] for the public exponentials: finite, of norm at most
+    :data:`MAX_ROTATION_VECTOR_NORM`, else :class:`InputError`."""
+    w, single = _vectors(value, "rotation_vector", "rad")
+    with np.errstate(over="ignore"):  # a norm that overflows is inf: above the bound as well
+        big = np.einsum("ij,ij->i", w, w) > MAX_ROTATION_VECTOR_NORM**2
+    if big.any():
+        k = int(np.flatnonzero(big)[0])
+        raise InputError(
+            f"rotation_vector must have a norm of at most {MAX_ROTATION_VECTOR_NORM:g} rad, got {w[k].tolist()}"
+            + ("" if single else f" (row {k})")
+        )
+    return w, single
+
+
 def exp(rotation_vector: object) -> np.ndarray:
     """``expm([w]x)`` for rotation vectors [rad]. Shape (3,) -> (3, 3), (N, 3) -> (N, 3, 3).
 
-    Any finite vector gives a rotation matrix (however large its norm); a non-finite entry
-    raises :class:`InputError`."""
-    w, single = _vectors(rotation_vector, "rotation_vector", "rad")
+    Raises:
+        InputError: a non-finite entry, or a norm above :data:`MAX_ROTATION_VECTOR_NORM`."""
+    w, single = _rotation_vectors(rotation_vector)
     R = rotations_batch(w, ROTATION_VECTOR)
     return R[0] if single else R
 
@@ -399,8 +348,9 @@ def left_jacobian(rotation_vector: object) -> np.ndarray:
 def exp_and_left_jacobian(rotation_vector: object) -> tuple[np.ndarray, np.ndarray]:
     """``(exp(w), J_l(w))``. Shapes (3,) -> two (3, 3); (N, 3) -> two (N, 3, 3).
 
-    Finite for any finite ``w`` (a non-finite entry raises :class:`InputError`)."""
-    w, single = _vectors(rotation_vector, "rotation_vector", "rad")
+    Raises:
+        InputError: a non-finite entry, or a norm above :data:`MAX_ROTATION_VECTOR_NORM`."""
+    w, single = _rotation_vectors(rotation_vector)
     R, Jl = exp_and_left_jacobian_batch(w)
     return (R[0], Jl[0]) if single else (R, Jl)
 

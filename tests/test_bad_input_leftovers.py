@@ -173,14 +173,14 @@ def test_design_search_box_lies_inside_the_ranges():
 
 
 # -------------------------------------------------------------------- 4. so3.exp
-@pytest.mark.parametrize("e", [330, 336, 342, 515, 664, 1019, 1021])
+@pytest.mark.parametrize("e", [100, 200, 300, 329])
 @pytest.mark.parametrize("axis", [(0.6, 0.8, 0.0), (0.0, -0.8, 0.6), (0.8, 0.0, -0.6)])
 def test_exp_of_a_huge_rotation_vector_is_the_rotation_about_its_axis(e, axis):
-    """exp of |w| ~ 1e155 was NaN (|w|^2 overflows); J_l was the identity from |w| ~ 5.6e102 on
-    (|w|^3 overflows in (t - sin t) / t^3), not ~ n n^T. ``|w| = 5 2^e`` exactly (2.2e99 to 1.1e308)."""
+    """Up to the bound (1e100 rad) Rodrigues' formula is exact: R is the rotation by ``t`` about
+    the unit axis, J_l ~ n n^T (sin t / t and (1 - cos t) / t ~ 0). ``|w| = 5 2^e`` exactly."""
     n = np.array(axis)
-    w = n * (5.0 * 2.0**e)  # (3, 4, 0) 2^e and permutations: exact
     t = 5.0 * 2.0**e
+    w = n * t  # (3, 4, 0) 2^e and permutations: exact
     R = so3.exp(w)
     K = so3.hat(n)
     expected = np.eye(3) + math.sin(t) * K + (1 - math.cos(t)) * K @ K  # Rodrigues on the unit axis
@@ -188,20 +188,22 @@ def test_exp_of_a_huge_rotation_vector_is_the_rotation_about_its_axis(e, axis):
     np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
     R2, Jl = so3.exp_and_left_jacobian(w)
     np.testing.assert_allclose(R2, R, atol=1e-12)
-    np.testing.assert_allclose(Jl, np.outer(n, n), atol=1e-12)  # sin t / t, (1 - cos t) / t ~ 0
+    np.testing.assert_allclose(Jl, np.outer(n, n), atol=1e-12)
     np.testing.assert_allclose(so3.left_jacobian(w), Jl, atol=0)
 
 
-def test_exp_of_the_largest_finite_vectors_and_batches_mixing_sizes():
-    w = np.array([[1.7e308, -1.7e308, 1.7e308], [0.3, -0.2, 0.1], [0.0, 0.0, 0.0], [1e-300, 0.0, 0.0]])
-    R = so3.exp(w)
-    assert np.all(np.isfinite(R))
-    np.testing.assert_allclose(np.einsum("nki,nkj->nij", R, R), np.broadcast_to(np.eye(3), (4, 3, 3)), atol=1e-12)
-    n = np.array([1.0, -1.0, 1.0]) / math.sqrt(3.0)
-    np.testing.assert_allclose(R[0] @ n, n, atol=1e-12)  # a rotation about the vector's axis
-    np.testing.assert_allclose(R[1], so3.exp(w[1]), atol=0)  # the small rows are untouched
-    np.testing.assert_array_equal(R[2], np.eye(3))
-    assert np.all(np.isfinite(so3.exp_and_left_jacobian(w)[1]))
+@pytest.mark.parametrize("norm", [1.1e100, 5.6e102, 1.3e154, 1.7e308])
+def test_exp_refuses_a_norm_beyond_its_bound(norm):
+    """exp of |w| ~ 1.3e154 was NaN (|w|^2 overflows), J_l the identity from ~5.6e102 on (|w|^3
+    overflows): beyond 1e100 rad, where the angle modulo 2 pi has long lost every digit, the
+    public exponentials refuse the vector, naming the bound (rows of a batch by their index)."""
+    w = np.array([0.6, -0.8, 0.0]) * norm
+    with pytest.raises(InputError, match="norm of at most 1e.100 rad"):
+        so3.exp(w)
+    with pytest.raises(InputError, match=r"\(row 1\)"):
+        so3.exp_and_left_jacobian(np.array([[0.3, -0.2, 0.1], w]))
+    with pytest.raises(InputError, match="norm of at most"):
+        so3.left_jacobian(w)
 
 
 @pytest.mark.parametrize("bad", [[np.nan, 0.0, 0.0], [np.inf, 0.0, 0.0], [[0.0, 0.0, 0.0], [0.0, -np.inf, 0.0]]])

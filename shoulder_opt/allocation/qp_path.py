@@ -16,9 +16,10 @@ minimum-norm one, which is the exact path's tie-break; with a continuity term ``
 ``f``; ``t`` always gets ``regularization/2 t^2`` (positive definite ``P`` for active-set
 solvers). The quadratic objectives' main QP has no tie-break (``build_allocation_qp`` refuses
 one). When a requirement cannot be met, the same priority as the exact path applies, with one
-small LP or QP per level (each with its own persistent handle, and the same tie-break for every
-objective): bounded least squares of the torque error, then the smallest achievable largest
-step, then the largest achievable minimum force.
+small LP or QP per level (each with its own persistent handle, and the same tie-breaks for every
+objective: ``regularization`` in the rate stage, ``regularization / scale`` in the preload stage):
+bounded least squares of the torque error (only when no rate or preload stage met the torque),
+then the smallest achievable largest step, then the largest achievable minimum force.
 """
 
 from __future__ import annotations
@@ -66,10 +67,10 @@ class _Builder:
         self.cons = spec.constraints
         self.S = spec.torque_weight
         self.eps = regularization
-        # the relaxation LPs' tie-break, scaled so that it cannot buy a norm reduction with the level
+        # the preload stage's tie-break, scaled so that it cannot buy a norm reduction with the level
         # it finds: gaining ds of the level moves f by ds / n_i along the null space, which costs
-        # eps |f| ds / n_i; with eps = regularization / scale^2 that stays below ds unless
-        # n_i < regularization / scale (3e-10 here). With the plain 1e-6 1/N, near the faces where
+        # eps |f| ds / n_i; with eps = regularization / scale (|f| <= scale) that stays below ds
+        # unless n_i < regularization (1e-6). With the plain 1e-6 1/N, near the faces where
         # n_i -> 0, the preload stage gave up 2.8-4.5 N of the largest smallest force for forces
         # 0.8-2.5 kN smaller (a correctness review, against scipy's linprog)
         scale = max(1.0, float(np.abs(spec.lower).max()), float(np.abs(spec.upper).max()))
@@ -337,7 +338,7 @@ class QPAllocation:
                 # The torque is checked first (bounded least squares) only when no relaxation stage
                 # proves it reachable: a rate or preload stage with the hard torque that is solved
                 # has met it. The least-squares LP is the hard one for ADMM solvers (a 1e-9 tie-break
-                # along the null space): OSQP ran out of iterations on 54 of 72 preload-infeasible
+                # along the null space): OSQP ran out of iterations on 86 of 111 preload-infeasible
                 # samples of a warm-started sequence, and most samples only need the preload stage.
                 f_ls = None
                 reached = b.S is not None  # a soft torque has nothing to reach

@@ -179,7 +179,7 @@ def three_leg_bias(
     first step): the weight of the bias in the isolation window is ``a_j^2``, the inverse of its
     variance, and where hypothesis j implies a large bias its three-leg pose is far from the
     four-leg fit (the sensitivity there made wrong hypotheses' SSR up to 0.36 of their true value,
-    and a 2 mm bias was blamed on another leg in 7 of 48 runs). ``(nan, nan)`` at the three-leg
+    and a 2 mm bias was blamed on another leg in 7 of 20 seeded runs). ``(nan, nan)`` at the three-leg
     singularity."""
     nb = np.empty(4)
     for i in range(4):

@@ -329,11 +329,11 @@ CERTIFICATE_TOL = 1e-6
 def certifies_primal_infeasibility(prob: Any, y: Any, z: Any, z_box: Any, tol: float = CERTIFICATE_TOL) -> bool:
     """True when the duals ``(y, z, z_box)`` (layer convention) prove the problem's constraints
     empty (Farkas): ``A'y + C'z + z_box = 0`` and ``b'y + u'z+ + l'z- + ub'z_box+ + lb'z_box- < 0``,
-    both relative to ``|(y, z, z_box)|``, infinite bounds taking no dual of their sign. A solver's
-    claim of infeasibility without such a certificate is not taken as it stands (ProxQP called
-    feasible LPs primal infeasible)."""
+    both relative to ``|(y, z, z_box)|`` (the first also to the largest coefficient of A and C),
+    infinite bounds taking no dual of their sign. A solver's claim of infeasibility without such a
+    certificate is not taken as it stands (ProxQP called feasible LPs primal infeasible)."""
     parts: list[np.ndarray] = []
-    rows, support = np.zeros(prob.n), 0.0
+    rows, support, scale = np.zeros(prob.n), 0.0, 1.0  # scale: the largest constraint coefficient
     blocks = (("eq", prob.A, y, None, None), ("in", prob.C, z, prob.l, prob.u), ("box", None, z_box, prob.lb, prob.ub))
     for kind, M, dual, lo, up in blocks:
         if dual is None or np.size(dual) == 0 or (kind == "box" and lo is None) or (kind != "box" and M is None):
@@ -342,10 +342,16 @@ def certifies_primal_infeasibility(prob: Any, y: Any, z: Any, z_box: Any, tol: f
         if not np.all(np.isfinite(d)):
             return False
         parts.append(d)
-        rows += d if M is None else np.asarray(M.T @ d).ravel()
-        if lo is None or up is None:  # the equalities
+        if M is None:
+            rows += d
+        else:
+            rows += np.asarray(M.T @ d).ravel()
+            scale = max(scale, float(abs(M).max()) if M.shape[0] else 0.0)
+        if kind == "eq":
             support += float(np.asarray(prob.b, dtype=float) @ d)
             continue
+        if lo is None or up is None:  # (the problem fills both sides when one is given)
+            return False
         lo_, up_ = np.asarray(lo, dtype=float), np.asarray(up, dtype=float)
         pos, neg = np.maximum(d, 0.0), np.minimum(d, 0.0)
         if np.any((pos > 0) & ~np.isfinite(up_)) or np.any((neg < 0) & ~np.isfinite(lo_)):
@@ -354,4 +360,4 @@ def certifies_primal_infeasibility(prob: Any, y: Any, z: Any, z_box: Any, tol: f
     size = max((float(np.abs(p).max()) for p in parts if p.size), default=0.0)
     if size == 0.0:
         return False
-    return float(np.abs(rows).max()) <= tol * size and support < -tol * size
+    return float(np.abs(rows).max()) <= tol * size * scale and support < -tol * size

@@ -255,8 +255,8 @@ def run_physical(
     for k in range(K):
         t = times[k]
         # the pose at the sample's time, as the reference is (recorded after the advance, it was the
-        # pose at t + control_dt: the tracking error held a sample of motion, 0.071 against 0.037 deg
-        # RMS on the scenario; the kinematic loop records before its advance too)
+        # pose at t + control_dt: the tracking error held a sample of motion, 0.071 against 0.040 deg
+        # RMS on the 4 s scenario; the kinematic loop records before its advance too)
         rec_q[k] = so3.vectors_batch(plant.body.rotation[None])[0]
         t0 = time.perf_counter()
         if fault is not None and not injected and t >= fault.time - 1e-12:

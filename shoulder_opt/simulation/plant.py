@@ -69,7 +69,7 @@ class ShoulderPlant:
         so3.rotations_batch(np.zeros((1, 3)), so3.ROTATION_VECTOR)
         so3.vectors_batch(self.R[None])  # the angles property
         self.failure: tuple[int, str] | None = None
-        self._locked_length: float | None = None  # a stuck leg's length [m]
+        self._lock: tuple[int, float] | None = None  # a stuck leg and its locked length [m]
 
     @property
     def angles(self) -> np.ndarray:
@@ -86,7 +86,8 @@ class ShoulderPlant:
         if mode not in FAILURE_MODES:
             raise ControlError(f"failure mode must be one of {FAILURE_MODES}, got {mode!r}")
         self.failure = (as_integer(leg, "leg", 0, 3, error=ControlError), mode)
-        self._locked_length = float(self.lengths[self.failure[0]]) if mode == "stuck" else None
+        i = self.failure[0]
+        self._lock = (i, float(self.lengths[i])) if mode == "stuck" else None
 
     def realised_omega(self, J: np.ndarray, ldot: np.ndarray) -> np.ndarray:
         """The omega the mechanism realises for actual leg rates ``ldot`` (4,) at Jacobian J (4, 3)."""
@@ -128,22 +129,21 @@ class ShoulderPlant:
             w = self.realised_omega(J, ldot)
             self.omega = w
             self.R = so3.rotations_batch(np.ascontiguousarray(w[None] * h), so3.ROTATION_VECTOR)[0] @ self.R
-            if self._locked_length is not None:
-                self._hold_lock()
+            if self._lock is not None:
+                self._hold_lock(*self._lock)
         # realised leg rates (what the legs actually do; a limp leg follows the platform)
         J = self._jacobian()
-        if self._locked_length is not None:  # the lock at the end of the step too: J_i omega = 0 there
-            i = self.failure[0] if self.failure is not None else 0
+        if self._lock is not None:  # the lock at the end of the step too: J_i omega = 0 there
+            i = self._lock[0]
             self.omega = self.omega - J[i] * (J[i] @ self.omega) / (J[i] @ J[i])
         self.leg_rates_realised = J @ self.omega
 
-    def _hold_lock(self) -> None:
+    def _hold_lock(self, i: int, length: float) -> None:
         """Put the stuck leg back at its locked length (two Gauss-Newton steps along its row): the
         explicit sub-steps enforce ``J_i omega = 0`` at their start only and drifted by O(h^2) each
         (24.5 um over 2.5 s, the recorded rate up to 0.34 mm/s)."""
-        i = self.failure[0] if self.failure is not None else 0
         for _ in range(2):
             J = self._jacobian()
-            r = self._locked_length - self.lengths[i]
+            r = length - self.lengths[i]
             d = J[i] * (r / (J[i] @ J[i]))
             self.R = so3.rotations_batch(np.ascontiguousarray(d[None]), so3.ROTATION_VECTOR)[0] @ self.R
