@@ -175,6 +175,12 @@ class OrientationFilter:
             to switch it off. Default 100.
         window_stride: the window test sees every ``window_stride``-th sample (a slow drift does
             not need every sample). Default ``max(1, round(0.05 s / dt))``: 5 at 100 Hz, 50 at 1 kHz.
+        cusum_threshold: threshold ``h`` of the two-sided CUSUM on the normalised parity (reference
+            0.5) [1], or None to switch it off. It flags an offset of the parity that persists below
+            the per-sample test (a slow drift absorbed into the pose: ``fault_detected`` until a leg
+            is isolated) and classifies a leg isolated after such an offset as a drift (the pose
+            was dragged, so the rotation covariance is released). Default 14: on healthy sensors
+            one alarm in about 3.6 million samples (simulated), an hour at 1 kHz.
         xtol: step tolerance of the iterated update [rad] (default ``1e-3 sigma / (1 m)``).
         max_iter: iterations of the update (>= 1). Default 3.
 
@@ -203,6 +209,7 @@ class OrientationFilter:
         readmit_samples: int = 10,
         window: int | None = 100,
         window_stride: int | None = None,
+        cusum_threshold: float | None = 14.0,
         xtol: float | None = None,
         max_iter: int = 3,
     ) -> None:
@@ -223,10 +230,11 @@ class OrientationFilter:
         self.isolator = None if window is None else FaultIsolator(window, false_alarm_rate=self.isolation_rate)
         stride = max(1, round(0.05 / self.dt)) if window_stride is None else window_stride
         self.window_stride = as_integer(stride, "window_stride", 1, 100000)
+        self.cusum_threshold = None if cusum_threshold is None else _positive(cusum_threshold, "cusum_threshold", "1")
         self.xtol = 1e-3 * self.sigma if xtol is None else _positive(xtol, "xtol", "rad")
         self.max_iter = as_integer(max_iter, "max_iter", 1, 100)
         self.thresholds = fm.thresholds(self.false_alarm_rate, self.isolation_rate)
-        par = np.empty(fm.PAR_LEN)
+        par = np.full(fm.PAR_LEN, math.nan)  # every entry is set below (tests check)
         t = self.thresholds
         par[fm.P_DT], par[fm.P_Q], par[fm.P_VAR_U] = self.dt, self.accel_sigma**2, self.command_sigma**2
         par[fm.P_T_ALARM4], par[fm.P_T_ALARM3] = t["alarm4"], t["alarm3"]
@@ -242,6 +250,8 @@ class OrientationFilter:
         )
         par[fm.P_M : fm.P_M + 12] = robot.moving_points.ravel()
         par[fm.P_A : fm.P_A + 12] = robot.base_points.ravel()
+        par[fm.P_WINDOW] = 0.0 if self.isolator is None else 1.0
+        par[fm.P_CUSUM] = math.inf if self.cusum_threshold is None else self.cusum_threshold
         par.flags.writeable = False
         self._par = par
         self._s = np.zeros(fm.state_size(self.confirm_samples))

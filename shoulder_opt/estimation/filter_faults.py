@@ -25,6 +25,13 @@ Single-fault model: at most one leg is tracked at a time.
    ``window_stride``-th sample, as in
    :class:`~shoulder_opt.estimation.estimator.OrientationEstimator`; the isolated leg's bias starts
    at the window's estimate.
+   A two-sided CUSUM on the normalised parity (reference ``CUSUM_REF``, threshold
+   ``cusum_threshold``) watches for an offset that persists below the per-sample test: while it is
+   above its threshold and no leg is isolated the sample is ``fault_detected`` (the pose absorbs
+   the offset, so its covariance is not to be trusted); a leg that becomes suspect in that state is
+   a drift that dragged the pose (the rotation covariance is released at once, and it is not
+   cleared as a spike); on a compensated bias it means the bias state does not explain the lengths:
+   a drift.
 4. **Readmission.** A compensated leg re-isolated with an offset consistent with zero (bias gone) is
    readmitted (``readmitted``) and its bias state switched off.
 5. **Dropout.** A missing channel (NaN, inf, <= 0) is left out of that sample (``dropout``).
@@ -75,8 +82,9 @@ class FilterStatus(StatusEnum, ok=(
     - ``stuck_excluded``: its reading is frozen while the pose moves, left out;
     - ``dropout``: a channel is missing (NaN, inf or <= 0) this sample, three-leg update;
     - ``readmitted``: the leg passed the readmission test and is used again;
-    - ``fault_detected`` (not ok): the lengths disagree with the prediction and no single leg
-      explains it (updated from the most consistent three legs, or all four, so possibly biased;
+    - ``fault_detected`` (not ok): the lengths disagree with the prediction, in this sample or
+      persistently (the parity CUSUM), and no single leg explains it (updated from the most
+      consistent three legs, or all four, so possibly biased;
       grossly inconsistent lengths, and lengths that disagree among themselves after a pose jump,
       are not used: the prediction is kept);
     - ``predicted`` (not ok): fewer than three usable lengths, prediction only.
@@ -122,6 +130,9 @@ _SUSPECT, _STUCK, _COMPENSATED = 1.0, 2.0, 3.0
 #: consecutive consistent samples that clear a suspect leg (a spike); a slowly growing fault at the
 #: noise edge passes one test now and then
 CLEAR_SAMPLES = 2
+#: reference value of the parity CUSUM [1]: it accumulates ``|z| - CUSUM_REF`` of one sign, so it
+#: grows under a persistent parity offset above half a noise level and decays on healthy sensors
+CUSUM_REF = 0.5
 
 
 # ----------------------------------------------------------------- filter adjustments
@@ -168,6 +179,22 @@ def release_rotation(s: np.ndarray, par: np.ndarray, leg: int) -> None:
 
 
 @_jit
+def cusum_push(s: np.ndarray, z: float) -> float:
+    """Add the normalised parity ``z`` of a sample to the two-sided CUSUM; its value
+    ``max(g+, g-)`` [1]."""
+    gp = max(0.0, s[fm.T_GPOS] + z - CUSUM_REF)
+    gn = max(0.0, s[fm.T_GNEG] - z - CUSUM_REF)
+    s[fm.T_GPOS], s[fm.T_GNEG] = gp, gn
+    return max(gp, gn)
+
+
+@_jit
+def cusum_reset(s: np.ndarray) -> None:
+    """Restart the CUSUM (a fault model was just set up or removed)."""
+    s[fm.T_GPOS] = s[fm.T_GNEG] = 0.0
+
+
+@_jit
 def note_unexplained(s: np.ndarray) -> None:
     """Count a sample whose lengths no single-leg fault and no pose explain (kept out of the update
     by the filter's re-initialisation)."""
@@ -182,11 +209,16 @@ def _log(s: np.ndarray, out: np.ndarray, event: int, leg: int) -> None:
 
 
 @_jit
-def _suspect(s: np.ndarray, out: np.ndarray, k: int, x: float, rebias: bool) -> None:
+def _suspect(s: np.ndarray, par: np.ndarray, out: np.ndarray, k: int, x: float, rebias: bool) -> None:
     s[fm.T_LEG], s[fm.T_PHASE], s[fm.T_COUNT], s[fm.T_REBIAS] = k, _SUSPECT, 1.0, 1.0 if rebias else 0.0
     s[fm.S_OFF] = out[fm.O_POST + k] + out[fm.O_BIAS + k]
     s[fm.T_NOFF] = 1.0
     s[fm.T_FROZEN], s[fm.T_CLEAN], s[fm.T_LAST] = 1.0, 0.0, x
+    s[fm.T_GSUS] = max(s[fm.T_GPOS], s[fm.T_GNEG])
+    if s[fm.T_GSUS] >= par[fm.P_CUSUM]:
+        release_rotation(s, par, k)  # the fault grew before the test saw it: the pose was dragged
+        for i in range(9):  # this sample's covariance: the released one
+            out[fm.O_COV + i] = s[fm.S_P + fm.NX * (i // 3) + i % 3]
     s[fm.S_EXCL + k] = 1.0
     _log(s, out, EV_SUSPECT, k)
 
@@ -199,6 +231,7 @@ def _compensated_status(s: np.ndarray) -> int:
 @_jit
 def _readmit(s: np.ndarray, iso: np.ndarray, par: np.ndarray, out: np.ndarray, k: int) -> tuple[int, int, int]:
     set_bias(s, k, 0.0, 0.0, 0.0)
+    cusum_reset(s)
     _log(s, out, EV_READMITTED, k)
     s[fm.T_LEG], s[fm.T_FAULT], s[fm.T_PHASE] = -1.0, F_NONE, 0.0
     if par[fm.P_WINDOW] == 1.0:
@@ -237,9 +270,14 @@ def _classify(s: np.ndarray, iso: np.ndarray, par: np.ndarray, out: np.ndarray, 
         return ST_SPIKE, F_SPIKES, k
     if rebias and abs(mean) <= 4.0 * math.sqrt(var):
         return _readmit(s, iso, par, out, k)
-    if rebias:  # a compensated bias that changed: a drift (or a new bias; the drift covers both)
+    cusum_reset(s)
+    if rebias or s[fm.T_GSUS] >= par[fm.P_CUSUM]:
+        # a compensated bias that changed (a drift, or a new bias: the drift covers both), or an
+        # offset that grew below the per-sample test before it was isolated: a drift that dragged
+        # the pose (its start value is the last offset, measured against the dragged pose)
         set_bias(s, k, s[fm.S_OFF + n - 1], var_k, par[fm.P_QDRIFT])
-        release_rotation(s, par, k)
+        if not s[fm.T_GSUS] >= par[fm.P_CUSUM]:  # (else released at the suspicion)
+            release_rotation(s, par, k)
         s[fm.T_PHASE], s[fm.T_FAULT] = _COMPENSATED, F_DRIFT
         _log(s, out, EV_CLASSIFIED, k)
         return ST_DRIFT, F_DRIFT, k
@@ -259,7 +297,10 @@ def _on_suspect(
     fault = int(s[fm.T_FAULT])
     if not (x > 0.0 and x < math.inf):
         return ST_DROPOUT, F_DROPOUT, k
-    if out[fm.O_NIS_LEG + k] <= par[fm.P_T_LEG]:
+    grown = s[fm.T_GSUS] >= par[fm.P_CUSUM]
+    # a fault that grew before it was isolated is no spike (and the rotation covariance released at
+    # the suspicion makes the leg look consistent): it waits for its classification
+    if out[fm.O_NIS_LEG + k] <= par[fm.P_T_LEG] and not grown:
         s[fm.T_CLEAN] += 1.0
         if s[fm.T_CLEAN] < CLEAR_SAMPLES:
             return ST_ISOLATED, fault, k
@@ -302,6 +343,7 @@ def _window(s: np.ndarray, iso: np.ndarray, par: np.ndarray, out: np.ndarray) ->
     if leg < 0:
         return -1
     fi.isolator_reset(iso)
+    cusum_reset(s)
     v = par[fm.P_VAR + leg]
     set_bias(s, leg, bias, v, par[fm.P_QBIAS])
     release_rotation(s, par, leg)
@@ -327,10 +369,18 @@ def track_into(s: np.ndarray, iso: np.ndarray, par: np.ndarray, out: np.ndarray,
     for i in range(4):
         if not (s[fm.S_L + i] > 0.0 and s[fm.S_L + i] < math.inf):
             missing = i
+    phase = s[fm.T_PHASE]
+    # the parity CUSUM, on the samples whose four legs entered the update as healthy or compensated
+    # (not while a leg is suspect or stuck, and not on a sample that isolated a leg)
+    g = max(s[fm.T_GPOS], s[fm.T_GNEG])
+    z = out[fm.O_PARITY]
+    if (code == fm.UPDATED or code == fm.UNEXPLAINED) and math.isfinite(z) and (k < 0 or phase == _COMPENSATED):
+        g = cusum_push(s, z)
+    persistent = g >= par[fm.P_CUSUM]
     if k < 0:
         if code == fm.ISOLATED:
             j = int(out[fm.O_LEG])
-            _suspect(s, out, j, s[fm.S_L + j], False)
+            _suspect(s, par, out, j, s[fm.S_L + j], False)
             return ST_SPIKE, F_SPIKES, j
         if missing >= 0:
             return ST_DROPOUT, F_DROPOUT, missing
@@ -338,11 +388,12 @@ def track_into(s: np.ndarray, iso: np.ndarray, par: np.ndarray, out: np.ndarray,
             found = _window(s, iso, par, out)
             if found >= 0:
                 return ST_BIAS, F_BIAS, found
-        if code == fm.UPDATED:
+        if code == fm.UPDATED and not persistent:
             return ST_OK, F_NONE, -1
+        # an inconsistency no single leg explains, this sample or persistently over many (a
+        # parity offset below the per-sample test: a slow drift absorbed into the pose)
         s[fm.T_UNEXPL] = s[fm.T_SAMPLE]
         return ST_DETECTED, F_NONE, -1
-    phase = s[fm.T_PHASE]
     if phase == _SUSPECT:
         return _on_suspect(s, iso, par, out, k, s[fm.S_L + k])
     if phase == _STUCK:
@@ -356,19 +407,23 @@ def track_into(s: np.ndarray, iso: np.ndarray, par: np.ndarray, out: np.ndarray,
     if code == fm.ISOLATED:
         j = int(out[fm.O_LEG])
         if j == k:
-            _suspect(s, out, k, s[fm.S_L + k], True)
+            _suspect(s, par, out, k, s[fm.S_L + k], True)
         return ST_SPIKE, F_SPIKES, j
     if missing >= 0:
         return ST_DROPOUT, F_DROPOUT, missing
     if fault == F_BIAS:
         b = out[fm.O_BIAS + k]
         pk = s[fm.S_P + fm.NX * (6 + k) + 6 + k]
-        if abs(b - s[fm.T_B0]) > 5.0 * math.sqrt(s[fm.T_V0] + pk):  # the bias moved: a drift
+        if persistent or abs(b - s[fm.T_B0]) > 5.0 * math.sqrt(s[fm.T_V0] + pk):
+            # the bias moved (five standard deviations from its start, or a persistent parity
+            # the compensated bias does not explain): a drift
             set_bias(s, k, b, max(pk, par[fm.P_VAR + k]), par[fm.P_QDRIFT])
             release_rotation(s, par, k)
+            cusum_reset(s)
+            persistent = False
             s[fm.T_FAULT] = F_DRIFT
             _log(s, out, EV_CLASSIFIED, k)
-    if code == fm.UNEXPLAINED:
+    if code == fm.UNEXPLAINED or persistent:
         s[fm.T_UNEXPL] = s[fm.T_SAMPLE]
         return ST_DETECTED, int(s[fm.T_FAULT]), k
     return _compensated_status(s), int(s[fm.T_FAULT]), k

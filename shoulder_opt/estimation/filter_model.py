@@ -52,7 +52,9 @@ NX = 10
 P_DT, P_Q, P_VAR_U, P_T_ALARM4, P_T_ALARM3, P_T_ISO, P_T_SEP, P_T_PARITY, P_XTOL, P_MAXIT, P_SIGMA = range(11)
 P_VAR, P_SW = 11, 15
 P_T_LEG, P_CONFIRM, P_READMIT, P_STRIDE, P_QBIAS, P_QDRIFT, P_WINDOW, P_M, P_A = 19, 20, 21, 22, 23, 24, 25, 26, 38
-PAR_LEN = 50
+#: ``P_CUSUM``: threshold of the parity CUSUM (inf: off)
+P_CUSUM = 50
+PAR_LEN = 51
 #: state vector layout: the sample's lengths (4,) [m] (for the fault tracker), R (3, 3),
 #: x = (omega (3), biases (4)), P (10, 10), exclusions (4), bias densities (4) [m^2/s], the previous
 #: lengths (4,) [m], started flag; then the fault tracker's fields
@@ -61,12 +63,14 @@ PAR_LEN = 50
 S_L, S_R, S_X, S_P, S_EXCL, S_QB, S_PREV, S_STARTED = 0, 4, 13, 20, 120, 124, 128, 132
 T_LEG, T_FAULT, T_PHASE, T_COUNT, T_FROZEN, T_REBIAS, T_CLEAN = 133, 134, 135, 136, 137, 138, 139
 T_OKRUN, T_B0, T_V0, T_SAMPLE, T_UNEXPL, T_LAST, T_NOFF = 140, 141, 142, 143, 144, 145, 146
+#: the two sides of the parity CUSUM, and its value when the tracked leg became suspect
+T_GPOS, T_GNEG, T_GSUS = 147, 148, 149
 #: scratch of :func:`step_into`: ``W_ROWS`` rows of ``NX`` (its matrices are slices: neither an
 #: allocation nor a reshape per sample), by rows: its own arrays, then those of the prediction, the
 #: NIS, the iterated update and the output
 W_STEP, W_PRED, W_NIS, W_UPD, W_FILL, W_ROWS = 0, 21, 37, 42, 81, 82
 #: the scratch in the state vector, then the tracker's offsets
-S_WS = 147
+S_WS = 150
 S_OFF = S_WS + W_ROWS * NX
 #: isolation needs the second-best subset ``ISO_RATIO`` times less consistent than the best (a pose
 #: error, unlike a single-leg fault, makes all four subsets comparably inconsistent)
