@@ -116,3 +116,64 @@ def test_no_flag_on_healthy_sensors_at_1khz():
 def test_bad_cusum_threshold_is_rejected(bad):
     with pytest.raises(InputError, match="cusum_threshold"):
         OrientationFilter(ROBOT, sigma=SIGMA, cusum_threshold=bad)
+
+
+def test_the_drifting_leg_is_named_against_the_shadow_pose(filt):
+    """The review's case (drawn as its fuzz script draws it: ``default_rng(1011)``): 0.705 mm/s on
+    leg index 1 from 0.90 s. Once the drift has dragged the prediction its leave-one-out test named
+    leg 3 (the largest |n_j|) and compensated it, 0.49 deg off at NEES 3600; against the pose
+    dead-reckoned from before the drag (the shadow) leg 1 is named and the error stays small."""
+    rng = np.random.default_rng(1011)
+    leg = int(rng.integers(0, 4))
+    rng.choice([-1, 1]), rng.uniform(1e-3, 8e-3)
+    rate = rng.choice([-1, 1]) * rng.uniform(5e-4, 3e-3)
+    rng.uniform(2e-3, 8e-3)
+    onset = float(rng.uniform(0.5, 1.5))
+    rng.random()
+    t = np.arange(300) * 0.01
+    A = FigureEightTrajectory(math.radians(rng.uniform(5, 25)), float(rng.uniform(2, 6))).angles(t)
+    assert leg == 1 and abs(rate + 7.05e-4) < 1e-6 and abs(onset - 0.90) < 0.01
+    R = so3.rotation_from_angles(A)
+    W = np.zeros((len(t), 3))
+    W[:-1] = so3.log(R[1:] @ np.swapaxes(R[:-1], 1, 2)) / 0.01
+    L = ROBOT.inverse_kinematics(A) + SIGMA * rng.standard_normal((len(t), 4))
+    L = SensorFault("drift", leg, rate, onset, seed=int(rng.integers(1e6))).corrupt(t, L)
+    filt.reset()
+    out = [filt.update(L[k], W[k - 1] if k else None) for k in range(len(t))]
+    named = {e.faulty_leg for e in out if e.faulty_leg is not None}
+    assert named == {1}
+    Rhat = so3.rotation_from_angles([e.angles for e in out])
+    err = np.degrees(np.linalg.norm(so3.log(R @ np.swapaxes(Rhat, 1, 2)), axis=1))
+    assert np.max(err[t >= onset]) < 0.25
+    assert str(out[-1].status) == "drift_compensated"
+
+
+def test_shadow_dead_reckoning_against_scipy_rotations():
+    """The shadow kernel against an independent composition of the commanded rotations
+    (scipy.spatial.transform) and the covariance recursion ``E P E^T + var_u h^2 I``."""
+    from scipy.spatial.transform import Rotation
+
+    from shoulder_opt.estimation import filter_faults as ff
+
+    f = OrientationFilter(ROBOT, sigma=SIGMA, **FILTER_PRESETS[100])
+    s, par = np.zeros_like(f._s), f._par
+    rng = np.random.default_rng(3)
+    R0 = Rotation.from_rotvec(rng.normal(0.0, 0.3, 3))
+    P0 = np.diag([1e-6, 2e-6, 3e-6])
+    s[fm.S_R : fm.S_R + 9] = R0.as_matrix().ravel()
+    s[fm.S_P : fm.S_P + 3] = P0[0]
+    s[fm.S_P + fm.NX : fm.S_P + fm.NX + 3] = P0[1]
+    s[fm.S_P + 2 * fm.NX : fm.S_P + 2 * fm.NX + 3] = P0[2]
+    ff.shadow_reset(s)
+    ws = np.zeros((3, fm.NX))
+    Rref, Pref, h, q = R0, P0.copy(), par[fm.P_DT], par[fm.P_VAR_U] * par[fm.P_DT] ** 2
+    for _ in range(50):
+        u = rng.normal(0.0, 1.0, 3)
+        ff.shadow_predict(s, u, True, par, ws)
+        E = Rotation.from_rotvec(u * h)
+        Rref = E * Rref
+        Pref = E.as_matrix() @ Pref @ E.as_matrix().T + q * np.eye(3)
+    np.testing.assert_allclose(s[fm.S_RS : fm.S_RS + 9].reshape(3, 3), Rref.as_matrix(), atol=1e-12)
+    np.testing.assert_allclose(s[fm.S_PS : fm.S_PS + 9].reshape(3, 3), Pref, rtol=1e-10, atol=1e-20)
+    ff.shadow_predict(s, np.zeros(3), False, par, ws)
+    assert s[fm.T_SHADOW] == 0.0  # no command, no dead reckoning

@@ -417,6 +417,7 @@ class OrientationFilter:
         P[:3, :3] = C if np.all(np.isfinite(C)) else np.eye(3) * (self.sigma / 0.01) ** 2
         P[3:6, 3:6] = np.eye(3) * self.initial_omega_sigma**2
         s[fm.S_STARTED] = 1.0
+        s[fm.T_SHADOW] = 0.0  # a restart: the shadow pose dead-reckoned from before is stale
         self._fill(out, l)
         out[fm.O_INNOV : fm.O_INNOV + 4] = math.nan
         out[fm.O_NIS_LEG : fm.O_NIS_LEG + 4] = math.nan

@@ -31,7 +31,10 @@ Single-fault model: at most one leg is tracked at a time.
    the offset, so its covariance is not to be trusted); a leg that becomes suspect in that state is
    a drift that dragged the pose (the rotation covariance is released at once, and it is not
    cleared as a spike); on a compensated bias it means the bias state does not explain the lengths:
-   a drift.
+   a drift. In that state the prediction is dragged, and its leave-one-out statistics favour the
+   leg with the largest ``|n_j|``: the onset test is run against the *shadow pose* instead, the
+   pose dead-reckoned with the command from the last sample at which the CUSUM was zero
+   (:func:`shadow_isolate`; none without a command).
 4. **Readmission.** A compensated leg re-isolated with an offset consistent with zero (bias gone) is
    readmitted (``readmitted``) and its bias state switched off.
 5. **Dropout.** A missing channel (NaN, inf, <= 0) is left out of that sample (``dropout``).
@@ -45,6 +48,7 @@ from enum import StrEnum
 import numba
 import numpy as np
 
+from shoulder_opt import so3
 from shoulder_opt.estimation import faults as fi
 from shoulder_opt.estimation import filter_model as fm
 from shoulder_opt.kinematics import legs
@@ -192,6 +196,75 @@ def cusum_push(s: np.ndarray, z: float) -> float:
 def cusum_reset(s: np.ndarray) -> None:
     """Restart the CUSUM (a fault model was just set up or removed)."""
     s[fm.T_GPOS] = s[fm.T_GNEG] = 0.0
+
+
+@_jit
+def shadow_reset(s: np.ndarray) -> None:
+    """Restart the shadow pose at the filter's pose and rotation covariance."""
+    for i in range(9):
+        s[fm.S_RS + i] = s[fm.S_R + i]
+        s[fm.S_PS + i] = s[fm.S_P + fm.NX * (i // 3) + i % 3]
+    s[fm.T_SHADOW] = 1.0
+
+
+@_jit
+def shadow_predict(s: np.ndarray, u: np.ndarray, has_u: bool, par: np.ndarray, ws: np.ndarray) -> None:
+    """Dead-reckon the shadow pose over one sample with the command ``u`` [rad/s]
+    (``R_s <- exp(u h) R_s``, ``P_s <- E P_s E^T + var_u h^2 I``); without a command it is no
+    longer valid. ``ws``: scratch, 3 rows."""
+    if s[fm.T_SHADOW] != 1.0:
+        return
+    if not has_u:
+        s[fm.T_SHADOW] = 0.0
+        return
+    h = par[fm.P_DT]
+    E, T = ws[0:3, 0:3], ws[0:3, 3:6]
+    so3.exp_into(u[0] * h, u[1] * h, u[2] * h, E)
+    Rs = s[fm.S_RS : fm.S_RS + 9].reshape(3, 3)
+    Ps = s[fm.S_PS : fm.S_PS + 9].reshape(3, 3)
+    for i in range(3):
+        for j in range(3):
+            T[i, j] = E[i, 0] * Rs[0, j] + E[i, 1] * Rs[1, j] + E[i, 2] * Rs[2, j]
+    Rs[:, :] = T
+    for i in range(3):
+        for j in range(3):
+            T[i, j] = E[i, 0] * Ps[0, j] + E[i, 1] * Ps[1, j] + E[i, 2] * Ps[2, j]
+    q = par[fm.P_VAR_U] * h * h
+    for i in range(3):
+        for j in range(3):
+            Ps[i, j] = T[i, 0] * E[j, 0] + T[i, 1] * E[j, 1] + T[i, 2] * E[j, 2] + (q if i == j else 0.0)
+
+
+@_jit
+def shadow_isolate(s: np.ndarray, par: np.ndarray, ws: np.ndarray) -> int:
+    """The leg that the onset test isolates against the shadow pose instead of the prediction (the
+    leave-one-out statistics of :func:`~shoulder_opt.estimation.filter_model.step_into`), or -1:
+    none decisively, or no valid shadow. ``ws``: scratch, 6 rows."""
+    if s[fm.T_SHADOW] != 1.0:
+        return -1
+    Rs = s[fm.S_RS : fm.S_RS + 9].reshape(3, 3)
+    Ps = s[fm.S_PS : fm.S_PS + 9].reshape(3, 3)
+    J, JP, S = ws[0:4, 0:3], ws[0:4, 3:6], ws[0:4, 6:10]
+    ln, y, A = ws[4, 0:4], ws[4, 4:8], ws[5, 0:6]
+    legs.jacobian_into(Rs, par[fm.P_M : fm.P_M + 12].reshape(4, 3), par[fm.P_A : fm.P_A + 12].reshape(4, 3), ln, J)
+    for i in range(4):
+        y[i] = s[fm.S_L + i] - ln[i]
+        for j in range(3):
+            JP[i, j] = J[i, 0] * Ps[0, j] + J[i, 1] * Ps[1, j] + J[i, 2] * Ps[2, j]
+    for i in range(4):
+        for j in range(4):
+            S[i, j] = JP[i, 0] * J[j, 0] + JP[i, 1] * J[j, 1] + JP[i, 2] * J[j, 2]
+        S[i, i] += par[fm.P_VAR + i]
+    best, second, kbest = math.inf, math.inf, -1
+    for k in range(4):
+        v = fm.loo_nis(S, y, k, A)
+        if v < best:
+            second, best, kbest = best, v, k
+        elif v < second:
+            second = v
+    if best <= par[fm.P_T_ISO] and second > max(par[fm.P_T_SEP], fm.ISO_RATIO * best):
+        return kbest
+    return -1
 
 
 @_jit
@@ -354,10 +427,12 @@ def _window(s: np.ndarray, iso: np.ndarray, par: np.ndarray, out: np.ndarray) ->
 
 
 @_jit
-def track_into(s: np.ndarray, iso: np.ndarray, par: np.ndarray, out: np.ndarray, code: int) -> tuple[int, int, int]:
+def track_into(
+    s: np.ndarray, iso: np.ndarray, par: np.ndarray, out: np.ndarray, code: int, ws: np.ndarray
+) -> tuple[int, int, int]:
     """``(status, fault, faulty leg)`` codes of a sample after the EKF step ``code`` (module
     docstring); adjusts the filter state ``s`` (exclusions, bias states) and notes an event in
-    ``out``."""
+    ``out``. ``ws``: scratch of the shadow pose, 6 rows."""
     s[fm.T_SAMPLE] += 1.0
     k, fault = int(s[fm.T_LEG]), int(s[fm.T_FAULT])
     if code == fm.PREDICTED:
@@ -376,14 +451,28 @@ def track_into(s: np.ndarray, iso: np.ndarray, par: np.ndarray, out: np.ndarray,
     z = out[fm.O_PARITY]
     if (code == fm.UPDATED or code == fm.UNEXPLAINED) and math.isfinite(z) and (k < 0 or phase == _COMPENSATED):
         g = cusum_push(s, z)
+        if g == 0.0 and k < 0:
+            shadow_reset(s)  # nothing accumulating: the pose is clean, the shadow restarts there
     persistent = g >= par[fm.P_CUSUM]
     if k < 0:
         if code == fm.ISOLATED:
             j = int(out[fm.O_LEG])
+            if persistent and s[fm.T_SHADOW] == 1.0:
+                # after a persistent offset the prediction is dragged, and its leave-one-out
+                # statistics favour the leg with the largest |n_j|: the shadow pose decides
+                j = shadow_isolate(s, par, ws)
+                if j < 0:
+                    s[fm.T_UNEXPL] = s[fm.T_SAMPLE]
+                    return ST_DETECTED, F_NONE, -1
             _suspect(s, par, out, j, s[fm.S_L + j], False)
             return ST_SPIKE, F_SPIKES, j
         if missing >= 0:
             return ST_DROPOUT, F_DROPOUT, missing
+        if persistent:
+            j = shadow_isolate(s, par, ws)
+            if j >= 0:  # the leg that the shadow pose isolates: suspect from the next sample
+                _suspect(s, par, out, j, s[fm.S_L + j], False)
+                return ST_ISOLATED, F_NONE, j
         if par[fm.P_WINDOW] == 1.0 and s[fm.T_SAMPLE] % par[fm.P_STRIDE] == 0.0:
             found = _window(s, iso, par, out)
             if found >= 0:
@@ -447,6 +536,7 @@ def filter_step(
     ws = s[fm.S_WS : fm.S_OFF].reshape(fm.W_ROWS, fm.NX)
     has_u = has_u and math.isfinite(u[0]) and math.isfinite(u[1]) and math.isfinite(u[2])
     x = s[fm.S_X : fm.S_X + 7]
+    shadow_predict(s, u, has_u, par, ws[fm.W_SHADOW : fm.W_SHADOW + 3])
     code = fm.step_into(
         lm, u, has_u, R, x, P, s[fm.S_EXCL : fm.S_EXCL + 4], s[fm.S_QB : fm.S_QB + 4], par, m, a, out, ws
     )
@@ -455,7 +545,7 @@ def filter_step(
     if code == fm.JUMP:
         out[fm.O_STATUS], out[fm.O_FAULT], out[fm.O_FLEG] = ST_DETECTED, s[fm.T_FAULT], s[fm.T_LEG]
         return TODO_JUMP
-    status, fault, leg = track_into(s, iso, par, out, code)
+    status, fault, leg = track_into(s, iso, par, out, code, ws[fm.W_SHADOW + 3 : fm.W_ROWS])
     out[fm.O_STATUS], out[fm.O_FAULT], out[fm.O_FLEG] = status, fault, leg
     for i in range(4):
         s[fm.S_PREV + i] = lm[i]

@@ -63,14 +63,16 @@ PAR_LEN = 51
 S_L, S_R, S_X, S_P, S_EXCL, S_QB, S_PREV, S_STARTED = 0, 4, 13, 20, 120, 124, 128, 132
 T_LEG, T_FAULT, T_PHASE, T_COUNT, T_FROZEN, T_REBIAS, T_CLEAN = 133, 134, 135, 136, 137, 138, 139
 T_OKRUN, T_B0, T_V0, T_SAMPLE, T_UNEXPL, T_LAST, T_NOFF = 140, 141, 142, 143, 144, 145, 146
-#: the two sides of the parity CUSUM, and its value when the tracked leg became suspect
-T_GPOS, T_GNEG, T_GSUS = 147, 148, 149
+#: the two sides of the parity CUSUM, and its value when the tracked leg became suspect; the shadow
+#: pose (dead-reckoned with the command from the last sample at which the CUSUM was zero): valid
+#: flag, rotation (3, 3) and its covariance (3, 3) [rad^2]
+T_GPOS, T_GNEG, T_GSUS, T_SHADOW, S_RS, S_PS = 147, 148, 149, 150, 151, 160
 #: scratch of :func:`step_into`: ``W_ROWS`` rows of ``NX`` (its matrices are slices: neither an
 #: allocation nor a reshape per sample), by rows: its own arrays, then those of the prediction, the
-#: NIS, the iterated update and the output
-W_STEP, W_PRED, W_NIS, W_UPD, W_FILL, W_ROWS = 0, 21, 37, 42, 81, 82
+#: NIS, the iterated update, the output and the shadow pose (the fault tracker's)
+W_STEP, W_PRED, W_NIS, W_UPD, W_FILL, W_SHADOW, W_ROWS = 0, 21, 37, 42, 81, 82, 91
 #: the scratch in the state vector, then the tracker's offsets
-S_WS = 150
+S_WS = 169
 S_OFF = S_WS + W_ROWS * NX
 #: isolation needs the second-best subset ``ISO_RATIO`` times less consistent than the best (a pose
 #: error, unlike a single-leg fault, makes all four subsets comparably inconsistent)
@@ -235,7 +237,7 @@ def _nis(S: np.ndarray, y: np.ndarray, idx: np.ndarray, n: int, ws: np.ndarray) 
 
 
 @_jit
-def _loo_nis(S: np.ndarray, y: np.ndarray, k: int, A: np.ndarray) -> float:
+def loo_nis(S: np.ndarray, y: np.ndarray, k: int, A: np.ndarray) -> float:
     """NIS of the three legs other than k (``solve_sym3`` on the 3 x 3 block; ``A``: scratch (6,))."""
     r0, r1, r2 = (1, 2, 3) if k == 0 else ((0, 2, 3) if k == 1 else ((0, 1, 3) if k == 2 else (0, 1, 2)))
     A[0], A[1], A[2] = S[r0, r0], S[r0, r1], S[r0, r2]
@@ -312,7 +314,7 @@ def step_into(
     elif n == 4 and nis > par[P_T_ALARM4]:
         best, second, kbest = math.inf, math.inf, -1
         for k in range(4):
-            v = _loo_nis(S, y, k, w[2, 0:6])
+            v = loo_nis(S, y, k, w[2, 0:6])
             out[O_LOO + k] = v
             if v < best:
                 second, best, kbest = best, v, k
