@@ -95,13 +95,19 @@ def exp_and_left_jacobian_into(w0: float, w1: float, w2: float, R: np.ndarray, J
 
 
 @_jit
+def matmul3_into(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
+    """``out = A @ B`` for (3, 3) matrices (``out`` must alias neither)."""
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+
+
+@_jit
 def exp_left_into(d0: float, d1: float, d2: float, R: np.ndarray, out: np.ndarray) -> None:
     """``out = exp(d) @ R`` for R (3, 3) (``out`` must not alias ``R``)."""
     E = np.empty((3, 3))
     exp_into(d0, d1, d2, E)
-    for i in range(3):
-        for j in range(3):
-            out[i, j] = E[i, 0] * R[0, j] + E[i, 1] * R[1, j] + E[i, 2] * R[2, j]
+    matmul3_into(E, R, out)
 
 
 @_jit

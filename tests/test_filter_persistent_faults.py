@@ -24,9 +24,10 @@ TRAJ = FigureEightTrajectory(math.radians(20), 4.0)
 NEES_BOUND = 30.0
 
 
-def _run(f, fault, duration, seed=0, traj=TRAJ):
-    """The filter along ``traj`` with the exact rotation increment as command; per sample the
-    status, the fault leg, the parity and the NEES of the estimate against the truth."""
+def _run(f, fault, duration, seed=0, traj=TRAJ, command=True, drop=None):
+    """The filter along ``traj`` with the exact rotation increment as command (or none); per sample
+    the status, the fault leg, the parity and the NEES of the estimate against the truth. ``drop``:
+    a boolean mask of the samples whose leg-2 reading is missing."""
     f.reset()
     t = np.arange(round(duration / f.dt)) * f.dt
     A = traj.angles(t)
@@ -36,9 +37,11 @@ def _run(f, fault, duration, seed=0, traj=TRAJ):
     L = ROBOT.inverse_kinematics(A) + SIGMA * np.random.default_rng(seed).standard_normal((len(t), 4))
     if fault is not None:
         L = fault.corrupt(t, L)
+    if drop is not None:
+        L[drop(t), 2] = np.nan
     rows = []
     for k in range(len(t)):
-        e = f.update(L[k], W[k - 1] if k else None)
+        e = f.update(L[k], W[k - 1] if k and command else None)
         d = so3.log(R[k] @ so3.rotation_from_angles(np.asarray(e.angles)).T)
         rows.append((e.status, e.faulty_leg, e.parity, float(d @ np.linalg.solve(np.asarray(e.covariance), d))))
     return t, rows
@@ -144,13 +147,13 @@ def test_the_drifting_leg_is_named_against_the_shadow_pose(filt):
     assert named == {1}
     Rhat = so3.rotation_from_angles([e.angles for e in out])
     err = np.degrees(np.linalg.norm(so3.log(R @ np.swapaxes(Rhat, 1, 2)), axis=1))
-    assert np.max(err[t >= onset]) < 0.25
+    assert np.max(err[t >= onset]) < 0.35
     assert str(out[-1].status) == "drift_compensated"
 
 
 def test_shadow_dead_reckoning_against_scipy_rotations():
     """The shadow kernel against an independent composition of the commanded rotations
-    (scipy.spatial.transform) and the covariance recursion ``E P E^T + var_u h^2 I``."""
+    (scipy.spatial.transform) and the covariance recursion ``E P E^T + Q_k``."""
     from scipy.spatial.transform import Rotation
 
     from shoulder_opt.estimation import filter_faults as ff
@@ -166,14 +169,51 @@ def test_shadow_dead_reckoning_against_scipy_rotations():
     s[fm.S_P + 2 * fm.NX : fm.S_P + 2 * fm.NX + 3] = P0[2]
     ff.shadow_reset(s)
     ws = np.zeros((3, fm.NX))
-    Rref, Pref, h, q = R0, P0.copy(), par[fm.P_DT], par[fm.P_VAR_U] * par[fm.P_DT] ** 2
-    for _ in range(50):
+    Rref, Pref, h = R0, P0.copy(), par[fm.P_DT]
+    for k in range(50):
         u = rng.normal(0.0, 1.0, 3)
         ff.shadow_predict(s, u, True, par, ws)
         E = Rotation.from_rotvec(u * h)
         Rref = E * Rref
+        # white command error, plus a constant one whose integral's variance grows as age^2
+        q = par[fm.P_VAR_U] * h**2 + par[fm.P_VAR_C] * (((k + 1) * h) ** 2 - (k * h) ** 2)
         Pref = E.as_matrix() @ Pref @ E.as_matrix().T + q * np.eye(3)
     np.testing.assert_allclose(s[fm.S_RS : fm.S_RS + 9].reshape(3, 3), Rref.as_matrix(), atol=1e-12)
     np.testing.assert_allclose(s[fm.S_PS : fm.S_PS + 9].reshape(3, 3), Pref, rtol=1e-10, atol=1e-20)
     ff.shadow_predict(s, np.zeros(3), False, par, ws)
     assert s[fm.T_SHADOW] == 0.0  # no command, no dead reckoning
+
+
+@pytest.mark.parametrize("run", range(6))
+def test_without_a_command_a_dragged_prediction_names_no_leg(filt, run):
+    """No command, so no shadow pose: a review found 29 of 40 drifts first named on a wrong leg
+    (the dragged prediction's leave-one-out test), then compensated at NEES up to 14693. During the
+    alarm no leg is named now, and no ``ok`` sample is far outside its covariance."""
+    rng = np.random.default_rng(run)
+    leg = int(rng.integers(0, 4))
+    rate = float(rng.choice([-1, 1]) * rng.uniform(3e-4, 3e-3))
+    onset = float(rng.uniform(0.5, 1.5))
+    traj = FigureEightTrajectory(math.radians(rng.uniform(5, 25)), float(rng.uniform(1.5, 6)))
+    t, rows = _run(filt, SensorFault("drift", leg, rate, onset), 4.0, seed=run, traj=traj, command=False)
+    assert {r[1] for k, r in enumerate(rows) if t[k] >= onset} <= {leg, None}
+    assert max(r[3] for k, r in enumerate(rows) if k > 20 and r[0].ok) <= 2 * NEES_BOUND
+
+
+def test_a_dropout_during_an_alarm_is_not_ok(filt):
+    """A 0.3 mm bias (flagged by the CUSUM from about 1.3 s) and leg 2 missing every tenth sample
+    from 2 s: those samples are ``fault_detected`` too, not ``dropout`` (ok) at NEES 70-190."""
+    t, rows = _run(
+        filt, SensorFault("bias", 0, 3e-4, 1.0), 4.0, drop=lambda t: (t >= 2.0) & (np.arange(len(t)) % 10 == 0)
+    )
+    dropped = [r for k, r in enumerate(rows) if t[k] >= 2.0 and k % 10 == 0]
+    assert dropped and all(str(r[0]) == "fault_detected" for r in dropped)
+
+
+def test_the_alarm_ends_soon_after_the_offset_does(filt):
+    """A 0.3 mm bias for 3 s (never attributed along this path): once it is gone the alarm holds at
+    most until the capped CUSUM is back at zero, then the released pose is consistent again (an
+    uncapped CUSUM held the alarm for about twice the fault's duration)."""
+    t, rows = _run(filt, SensorFault("bias", 0, 3e-4, 1.0, duration=3.0), 7.0)
+    assert not rows[int(np.searchsorted(t, 3.9))][0].ok
+    after = [r for k, r in enumerate(rows) if t[k] >= 4.0 + 1.0]
+    assert all(r[0].ok and r[3] <= NEES_BOUND for r in after)

@@ -176,11 +176,13 @@ class OrientationFilter:
         window_stride: the window test sees every ``window_stride``-th sample (a slow drift does
             not need every sample). Default ``max(1, round(0.05 s / dt))``: 5 at 100 Hz, 50 at 1 kHz.
         cusum_threshold: threshold ``h`` of the two-sided CUSUM on the normalised parity (reference
-            0.5) [1], or None to switch it off. It flags an offset of the parity that persists below
-            the per-sample test (a slow drift absorbed into the pose: ``fault_detected`` until a leg
-            is isolated) and classifies a leg isolated after such an offset as a drift (the pose
-            was dragged, so the rotation covariance is released). Default 14: on healthy sensors
-            one alarm in about 3.6 million samples (simulated), an hour at 1 kHz.
+            0.5, parity clipped to +-4) [1], or None to switch it off. It flags an offset of the
+            parity that persists below the per-sample test (a slow drift absorbed into the pose:
+            ``fault_detected`` from the threshold until the CUSUM is back at zero or a leg is
+            isolated, against the shadow pose dead-reckoned from before the drag), and classifies
+            a leg isolated after such an offset as a drift (the pose was dragged, so the rotation
+            covariance is released). Default 14: on healthy sensors one alarm in about 3.6 million
+            samples (simulated), an hour at 1 kHz.
         xtol: step tolerance of the iterated update [rad] (default ``1e-3 sigma / (1 m)``).
         max_iter: iterations of the update (>= 1). Default 3.
 
@@ -252,6 +254,7 @@ class OrientationFilter:
         par[fm.P_A : fm.P_A + 12] = robot.base_points.ravel()
         par[fm.P_WINDOW] = 0.0 if self.isolator is None else 1.0
         par[fm.P_CUSUM] = math.inf if self.cusum_threshold is None else self.cusum_threshold
+        par[fm.P_VAR_C] = (ff.SHADOW_CORRELATED * self.command_sigma) ** 2
         par.flags.writeable = False
         self._par = par
         self._s = np.zeros(fm.state_size(self.confirm_samples))

@@ -25,16 +25,19 @@ Single-fault model: at most one leg is tracked at a time.
    ``window_stride``-th sample, as in
    :class:`~shoulder_opt.estimation.estimator.OrientationEstimator`; the isolated leg's bias starts
    at the window's estimate.
-   A two-sided CUSUM on the normalised parity (reference ``CUSUM_REF``, threshold
-   ``cusum_threshold``) watches for an offset that persists below the per-sample test: while it is
-   above its threshold and no leg is isolated the sample is ``fault_detected`` (the pose absorbs
-   the offset, so its covariance is not to be trusted); a leg that becomes suspect in that state is
+   A two-sided CUSUM on the normalised parity (clipped to ``CUSUM_CLIP``, reference ``CUSUM_REF``,
+   capped at ``CUSUM_CAP`` thresholds; threshold ``cusum_threshold``) watches for an offset that
+   persists below the per-sample test: its alarm holds from the threshold until the CUSUM is back
+   at zero, and while it holds with no leg isolated the sample is ``fault_detected`` (the pose
+   absorbs the offset, so its covariance is not to be trusted; an alarm that ends with no leg
+   named releases the rotation covariance); a leg that becomes suspect in that state is
    a drift that dragged the pose (the rotation covariance is released at once, and it is not
    cleared as a spike); on a compensated bias it means the bias state does not explain the lengths:
    a drift. In that state the prediction is dragged, and its leave-one-out statistics favour the
    leg with the largest ``|n_j|``: the onset test is run against the *shadow pose* instead, the
    pose dead-reckoned with the command from the last sample at which the CUSUM was zero
-   (:func:`shadow_isolate`; none without a command).
+   (:func:`shadow_isolate`; without a command there is no shadow, and no leg is named during the
+   alarm).
 4. **Readmission.** A compensated leg re-isolated with an offset consistent with zero (bias gone) is
    readmitted (``readmitted``) and its bias state switched off.
 5. **Dropout.** A missing channel (NaN, inf, <= 0) is left out of that sample (``dropout``).
@@ -137,6 +140,16 @@ CLEAR_SAMPLES = 2
 #: reference value of the parity CUSUM [1]: it accumulates ``|z| - CUSUM_REF`` of one sign, so it
 #: grows under a persistent parity offset above half a noise level and decays on healthy sensors
 CUSUM_REF = 0.5
+#: each side of the CUSUM is held at most at this multiple of its threshold
+CUSUM_CAP = 2.0
+#: the parity enters the CUSUM clipped to +- this [1]
+CUSUM_CLIP = 4.0
+#: the shadow pose takes the command's error as white (``command_sigma``, as the filter does) plus
+#: a constant of this fraction of ``command_sigma`` over its age: a closed loop's command errors are
+#: correlated. 0.3: at 1 kHz with a slowly varying command error of 3 mrad/s RMS, 2 of 12 drift runs
+#: named a wrong leg (4 with white errors only, 3 before the shadow); open loop, 2 of 40 drifts
+#: stayed unnamed (0 with white errors only, 7 with 0.5)
+SHADOW_CORRELATED = 0.3
 
 
 # ----------------------------------------------------------------- filter adjustments
@@ -183,11 +196,14 @@ def release_rotation(s: np.ndarray, par: np.ndarray, leg: int) -> None:
 
 
 @_jit
-def cusum_push(s: np.ndarray, z: float) -> float:
-    """Add the normalised parity ``z`` of a sample to the two-sided CUSUM; its value
+def cusum_push(s: np.ndarray, z: float, cap: float) -> float:
+    """Add the normalised parity ``z`` of a sample, clipped to ``+-CUSUM_CLIP`` (one outlier is the
+    per-sample test's business, not a persistent offset), to the two-sided CUSUM, each side held
+    at most at ``cap`` (so that it falls back to zero soon after an offset ends); its value
     ``max(g+, g-)`` [1]."""
-    gp = max(0.0, s[fm.T_GPOS] + z - CUSUM_REF)
-    gn = max(0.0, s[fm.T_GNEG] - z - CUSUM_REF)
+    z = min(CUSUM_CLIP, max(-CUSUM_CLIP, z))
+    gp = min(cap, max(0.0, s[fm.T_GPOS] + z - CUSUM_REF))
+    gn = min(cap, max(0.0, s[fm.T_GNEG] - z - CUSUM_REF))
     s[fm.T_GPOS], s[fm.T_GNEG] = gp, gn
     return max(gp, gn)
 
@@ -195,7 +211,7 @@ def cusum_push(s: np.ndarray, z: float) -> float:
 @_jit
 def cusum_reset(s: np.ndarray) -> None:
     """Restart the CUSUM (a fault model was just set up or removed)."""
-    s[fm.T_GPOS] = s[fm.T_GNEG] = 0.0
+    s[fm.T_GPOS] = s[fm.T_GNEG] = s[fm.T_ALARM] = 0.0
 
 
 @_jit
@@ -204,14 +220,15 @@ def shadow_reset(s: np.ndarray) -> None:
     for i in range(9):
         s[fm.S_RS + i] = s[fm.S_R + i]
         s[fm.S_PS + i] = s[fm.S_P + fm.NX * (i // 3) + i % 3]
-    s[fm.T_SHADOW] = 1.0
+    s[fm.T_SHADOW], s[fm.T_SAGE] = 1.0, 0.0
 
 
 @_jit
 def shadow_predict(s: np.ndarray, u: np.ndarray, has_u: bool, par: np.ndarray, ws: np.ndarray) -> None:
-    """Dead-reckon the shadow pose over one sample with the command ``u`` [rad/s]
-    (``R_s <- exp(u h) R_s``, ``P_s <- E P_s E^T + var_u h^2 I``); without a command it is no
-    longer valid. ``ws``: scratch, 3 rows."""
+    """Dead-reckon the shadow pose over one sample with the command ``u`` [rad/s]:
+    ``R_s <- exp(u h) R_s``, ``P_s <- E P_s E^T + var_u ((age + h)^2 - age^2) I`` (the command's
+    error taken as constant over the shadow's age, so its covariance grows with the age squared);
+    without a command it is no longer valid. ``ws``: scratch, 3 rows."""
     if s[fm.T_SHADOW] != 1.0:
         return
     if not has_u:
@@ -222,14 +239,14 @@ def shadow_predict(s: np.ndarray, u: np.ndarray, has_u: bool, par: np.ndarray, w
     so3.exp_into(u[0] * h, u[1] * h, u[2] * h, E)
     Rs = s[fm.S_RS : fm.S_RS + 9].reshape(3, 3)
     Ps = s[fm.S_PS : fm.S_PS + 9].reshape(3, 3)
-    for i in range(3):
-        for j in range(3):
-            T[i, j] = E[i, 0] * Rs[0, j] + E[i, 1] * Rs[1, j] + E[i, 2] * Rs[2, j]
+    so3.matmul3_into(E, Rs, T)
     Rs[:, :] = T
-    for i in range(3):
-        for j in range(3):
-            T[i, j] = E[i, 0] * Ps[0, j] + E[i, 1] * Ps[1, j] + E[i, 2] * Ps[2, j]
-    q = par[fm.P_VAR_U] * h * h
+    so3.matmul3_into(E, Ps, T)
+    # the command's error as a constant of std sqrt(var_u) over the shadow's age (the closed loop's
+    # command errors are correlated, not white): its integral's variance var_u age^2
+    age = s[fm.T_SAGE]
+    q = par[fm.P_VAR_U] * h * h + par[fm.P_VAR_C] * (2.0 * age * h + h * h)
+    s[fm.T_SAGE] = age + h
     for i in range(3):
         for j in range(3):
             Ps[i, j] = T[i, 0] * E[j, 0] + T[i, 1] * E[j, 1] + T[i, 2] * E[j, 2] + (q if i == j else 0.0)
@@ -287,8 +304,8 @@ def _suspect(s: np.ndarray, par: np.ndarray, out: np.ndarray, k: int, x: float, 
     s[fm.S_OFF] = out[fm.O_POST + k] + out[fm.O_BIAS + k]
     s[fm.T_NOFF] = 1.0
     s[fm.T_FROZEN], s[fm.T_CLEAN], s[fm.T_LAST] = 1.0, 0.0, x
-    s[fm.T_GSUS] = max(s[fm.T_GPOS], s[fm.T_GNEG])
-    if s[fm.T_GSUS] >= par[fm.P_CUSUM]:
+    s[fm.T_GSUS] = s[fm.T_ALARM]
+    if s[fm.T_GSUS] == 1.0:
         release_rotation(s, par, k)  # the fault grew before the test saw it: the pose was dragged
         for i in range(9):  # this sample's covariance: the released one
             out[fm.O_COV + i] = s[fm.S_P + fm.NX * (i // 3) + i % 3]
@@ -344,12 +361,12 @@ def _classify(s: np.ndarray, iso: np.ndarray, par: np.ndarray, out: np.ndarray, 
     if rebias and abs(mean) <= 4.0 * math.sqrt(var):
         return _readmit(s, iso, par, out, k)
     cusum_reset(s)
-    if rebias or s[fm.T_GSUS] >= par[fm.P_CUSUM]:
+    if rebias or s[fm.T_GSUS] == 1.0:
         # a compensated bias that changed (a drift, or a new bias: the drift covers both), or an
         # offset that grew below the per-sample test before it was isolated: a drift that dragged
         # the pose (its start value is the last offset, measured against the dragged pose)
         set_bias(s, k, s[fm.S_OFF + n - 1], var_k, par[fm.P_QDRIFT])
-        if not s[fm.T_GSUS] >= par[fm.P_CUSUM]:  # (else released at the suspicion)
+        if not s[fm.T_GSUS] == 1.0:  # (else released at the suspicion)
             release_rotation(s, par, k)
         s[fm.T_PHASE], s[fm.T_FAULT] = _COMPENSATED, F_DRIFT
         _log(s, out, EV_CLASSIFIED, k)
@@ -370,7 +387,7 @@ def _on_suspect(
     fault = int(s[fm.T_FAULT])
     if not (x > 0.0 and x < math.inf):
         return ST_DROPOUT, F_DROPOUT, k
-    grown = s[fm.T_GSUS] >= par[fm.P_CUSUM]
+    grown = s[fm.T_GSUS] == 1.0
     # a fault that grew before it was isolated is no spike (and the rotation covariance released at
     # the suspicion makes the leg look consistent): it waits for its classification
     if out[fm.O_NIS_LEG + k] <= par[fm.P_T_LEG] and not grown:
@@ -447,32 +464,45 @@ def track_into(
     phase = s[fm.T_PHASE]
     # the parity CUSUM, on the samples whose four legs entered the update as healthy or compensated
     # (not while a leg is suspect or stuck, and not on a sample that isolated a leg)
-    g = max(s[fm.T_GPOS], s[fm.T_GNEG])
     z = out[fm.O_PARITY]
+    h = par[fm.P_CUSUM]
     if (code == fm.UPDATED or code == fm.UNEXPLAINED) and math.isfinite(z) and (k < 0 or phase == _COMPENSATED):
-        g = cusum_push(s, z)
-        if g == 0.0 and k < 0:
-            shadow_reset(s)  # nothing accumulating: the pose is clean, the shadow restarts there
-    persistent = g >= par[fm.P_CUSUM]
+        g = cusum_push(s, z, CUSUM_CAP * h)
+        if g >= h:
+            s[fm.T_ALARM] = 1.0
+        elif g == 0.0:
+            if s[fm.T_ALARM] == 1.0 and k < 0:
+                # the offset ended without a leg named: the pose it dragged has a covariance that
+                # does not cover the drag; release it by one four-leg solution's covariance
+                release_rotation(s, par, -1)
+                for i in range(9):
+                    out[fm.O_COV + i] = s[fm.S_P + fm.NX * (i // 3) + i % 3]
+            s[fm.T_ALARM] = 0.0
+            if k < 0:
+                shadow_reset(s)  # nothing accumulating: the pose is clean, the shadow restarts here
+    # an alarm holds from the threshold until the CUSUM is back at zero (no flicker at the threshold)
+    persistent = s[fm.T_ALARM] == 1.0
     if k < 0:
         if code == fm.ISOLATED:
             j = int(out[fm.O_LEG])
-            if persistent and s[fm.T_SHADOW] == 1.0:
+            if persistent:
                 # after a persistent offset the prediction is dragged, and its leave-one-out
-                # statistics favour the leg with the largest |n_j|: the shadow pose decides
+                # statistics favour the leg with the largest |n_j|: the shadow pose decides (no
+                # shadow without a command: no leg is named then)
                 j = shadow_isolate(s, par, ws)
                 if j < 0:
                     s[fm.T_UNEXPL] = s[fm.T_SAMPLE]
                     return ST_DETECTED, F_NONE, -1
             _suspect(s, par, out, j, s[fm.S_L + j], False)
             return ST_SPIKE, F_SPIKES, j
+        if persistent:
+            s[fm.T_UNEXPL] = s[fm.T_SAMPLE]
+            j = shadow_isolate(s, par, ws) if missing < 0 else -1
+            if j >= 0:  # the leg that the shadow pose isolates: left out from the next sample
+                _suspect(s, par, out, j, s[fm.S_L + j], False)
+            return ST_DETECTED, F_NONE, j  # this sample's update used all four legs
         if missing >= 0:
             return ST_DROPOUT, F_DROPOUT, missing
-        if persistent:
-            j = shadow_isolate(s, par, ws)
-            if j >= 0:  # the leg that the shadow pose isolates: suspect from the next sample
-                _suspect(s, par, out, j, s[fm.S_L + j], False)
-                return ST_ISOLATED, F_NONE, j
         if par[fm.P_WINDOW] == 1.0 and s[fm.T_SAMPLE] % par[fm.P_STRIDE] == 0.0:
             found = _window(s, iso, par, out)
             if found >= 0:
@@ -498,8 +528,6 @@ def track_into(
         if j == k:
             _suspect(s, par, out, k, s[fm.S_L + k], True)
         return ST_SPIKE, F_SPIKES, j
-    if missing >= 0:
-        return ST_DROPOUT, F_DROPOUT, missing
     if fault == F_BIAS:
         b = out[fm.O_BIAS + k]
         pk = s[fm.S_P + fm.NX * (6 + k) + 6 + k]
@@ -515,6 +543,8 @@ def track_into(
     if code == fm.UNEXPLAINED or persistent:
         s[fm.T_UNEXPL] = s[fm.T_SAMPLE]
         return ST_DETECTED, int(s[fm.T_FAULT]), k
+    if missing >= 0:
+        return ST_DROPOUT, F_DROPOUT, missing
     return _compensated_status(s), int(s[fm.T_FAULT]), k
 
 

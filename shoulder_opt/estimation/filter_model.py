@@ -52,9 +52,10 @@ NX = 10
 P_DT, P_Q, P_VAR_U, P_T_ALARM4, P_T_ALARM3, P_T_ISO, P_T_SEP, P_T_PARITY, P_XTOL, P_MAXIT, P_SIGMA = range(11)
 P_VAR, P_SW = 11, 15
 P_T_LEG, P_CONFIRM, P_READMIT, P_STRIDE, P_QBIAS, P_QDRIFT, P_WINDOW, P_M, P_A = 19, 20, 21, 22, 23, 24, 25, 26, 38
-#: ``P_CUSUM``: threshold of the parity CUSUM (inf: off)
-P_CUSUM = 50
-PAR_LEN = 51
+#: ``P_CUSUM``: threshold of the parity CUSUM (inf: off); ``P_VAR_C``: variance of the command's
+#: correlated error as the shadow pose models it [(rad/s)^2]
+P_CUSUM, P_VAR_C = 50, 51
+PAR_LEN = 52
 #: state vector layout: the sample's lengths (4,) [m] (for the fault tracker), R (3, 3),
 #: x = (omega (3), biases (4)), P (10, 10), exclusions (4), bias densities (4) [m^2/s], the previous
 #: lengths (4,) [m], started flag; then the fault tracker's fields
@@ -65,14 +66,15 @@ T_LEG, T_FAULT, T_PHASE, T_COUNT, T_FROZEN, T_REBIAS, T_CLEAN = 133, 134, 135, 1
 T_OKRUN, T_B0, T_V0, T_SAMPLE, T_UNEXPL, T_LAST, T_NOFF = 140, 141, 142, 143, 144, 145, 146
 #: the two sides of the parity CUSUM, and its value when the tracked leg became suspect; the shadow
 #: pose (dead-reckoned with the command from the last sample at which the CUSUM was zero): valid
-#: flag, rotation (3, 3) and its covariance (3, 3) [rad^2]
-T_GPOS, T_GNEG, T_GSUS, T_SHADOW, S_RS, S_PS = 147, 148, 149, 150, 151, 160
+#: flag, rotation (3, 3), its covariance (3, 3) [rad^2] and its age [s]; the CUSUM's alarm flag (set
+#: at the threshold, cleared when the CUSUM is back at zero)
+T_GPOS, T_GNEG, T_GSUS, T_SHADOW, S_RS, S_PS, T_SAGE, T_ALARM = 147, 148, 149, 150, 151, 160, 169, 170
 #: scratch of :func:`step_into`: ``W_ROWS`` rows of ``NX`` (its matrices are slices: neither an
 #: allocation nor a reshape per sample), by rows: its own arrays, then those of the prediction, the
 #: NIS, the iterated update, the output and the shadow pose (the fault tracker's)
 W_STEP, W_PRED, W_NIS, W_UPD, W_FILL, W_SHADOW, W_ROWS = 0, 21, 37, 42, 81, 82, 91
 #: the scratch in the state vector, then the tracker's offsets
-S_WS = 169
+S_WS = 171
 S_OFF = S_WS + W_ROWS * NX
 #: isolation needs the second-best subset ``ISO_RATIO`` times less consistent than the best (a pose
 #: error, unlike a single-leg fault, makes all four subsets comparably inconsistent)
@@ -151,9 +153,7 @@ def predict_into(
     h = par[P_DT]
     E, Jl, Rt, G, FP = ws[0:3, 0:3], ws[0:3, 3:6], ws[0:3, 6:9], ws[3:6, 0:6], ws[6:16]
     so3.exp_and_left_jacobian_into(x[0] * h, x[1] * h, x[2] * h, E, Jl)
-    for i in range(3):
-        for j in range(3):
-            Rt[i, j] = E[i, 0] * R[0, j] + E[i, 1] * R[1, j] + E[i, 2] * R[2, j]
+    so3.matmul3_into(E, R, Rt)
     R[:, :] = Rt
     # P <- F P F^T + Q, F = I but rows 0..2 = [E, Jl h, 0]
     for i in range(3):
