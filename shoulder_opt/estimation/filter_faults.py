@@ -495,15 +495,22 @@ def track_into(
                     return ST_DETECTED, F_NONE, -1
             _suspect(s, par, out, j, s[fm.S_L + j], False)
             return ST_SPIKE, F_SPIKES, j
+        window_sample = par[fm.P_WINDOW] == 1.0 and s[fm.T_SAMPLE] % par[fm.P_STRIDE] == 0.0
         if persistent:
             s[fm.T_UNEXPL] = s[fm.T_SAMPLE]
             j = shadow_isolate(s, par, ws) if missing < 0 else -1
             if j >= 0:  # the leg that the shadow pose isolates: left out from the next sample
                 _suspect(s, par, out, j, s[fm.S_L + j], False)
+            elif missing < 0 and window_sample:
+                # the window's test works on the parity alone, which the drag does not bias: it
+                # can name the leg without a shadow (no command); it releases the rotation
+                found = _window(s, iso, par, out)
+                if found >= 0:
+                    return ST_DETECTED, F_BIAS, found  # this sample's pose is the dragged one
             return ST_DETECTED, F_NONE, j  # this sample's update used all four legs
         if missing >= 0:
             return ST_DROPOUT, F_DROPOUT, missing
-        if par[fm.P_WINDOW] == 1.0 and s[fm.T_SAMPLE] % par[fm.P_STRIDE] == 0.0:
+        if window_sample:
             found = _window(s, iso, par, out)
             if found >= 0:
                 return ST_BIAS, F_BIAS, found
