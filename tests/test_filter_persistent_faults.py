@@ -70,6 +70,7 @@ def test_cusum_is_the_two_sided_recursion_on_the_parity(filt):
     for k, (_, _, z, _) in enumerate(rows):
         if k == 0:
             continue
+        z = min(4.0, max(-4.0, z))  # the documented clip of the parity
         gp, gn = max(0.0, gp + z - 0.5), max(0.0, gn - z - 0.5)
         if max(gp, gn) >= 14.0:
             first = k
@@ -125,7 +126,10 @@ def test_the_drifting_leg_is_named_against_the_shadow_pose(filt):
     """The review's case (drawn as its fuzz script draws it: ``default_rng(1011)``): 0.705 mm/s on
     leg index 1 from 0.90 s. Once the drift has dragged the prediction its leave-one-out test named
     leg 3 (the largest |n_j|) and compensated it, 0.49 deg off at NEES 3600; against the pose
-    dead-reckoned from before the drag (the shadow) leg 1 is named and the error stays small."""
+    dead-reckoned from before the drag (the shadow) leg 1 is named. Its peak error is 0.29 deg
+    (0.14 deg with a shadow that took command errors as white, which at 1 kHz with correlated
+    command errors named wrong legs more often: the bound 0.35 deg is that trade's, the right leg
+    is the point)."""
     rng = np.random.default_rng(1011)
     leg = int(rng.integers(0, 4))
     rng.choice([-1, 1]), rng.uniform(1e-3, 8e-3)
@@ -188,7 +192,8 @@ def test_shadow_dead_reckoning_against_scipy_rotations():
 def test_without_a_command_a_dragged_prediction_names_no_leg(filt, run):
     """No command, so no shadow pose: a review found 29 of 40 drifts first named on a wrong leg
     (the dragged prediction's leave-one-out test), then compensated at NEES up to 14693. During the
-    alarm no leg is named now, and no ``ok`` sample is far outside its covariance."""
+    alarm no leg is named now, and no ``ok`` sample is far outside its covariance (worst 34 over the
+    review's 20 runs; these six are within 60)."""
     rng = np.random.default_rng(run)
     leg = int(rng.integers(0, 4))
     rate = float(rng.choice([-1, 1]) * rng.uniform(3e-4, 3e-3))

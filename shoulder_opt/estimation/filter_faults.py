@@ -226,9 +226,10 @@ def shadow_reset(s: np.ndarray) -> None:
 @_jit
 def shadow_predict(s: np.ndarray, u: np.ndarray, has_u: bool, par: np.ndarray, ws: np.ndarray) -> None:
     """Dead-reckon the shadow pose over one sample with the command ``u`` [rad/s]:
-    ``R_s <- exp(u h) R_s``, ``P_s <- E P_s E^T + var_u ((age + h)^2 - age^2) I`` (the command's
-    error taken as constant over the shadow's age, so its covariance grows with the age squared);
-    without a command it is no longer valid. ``ws``: scratch, 3 rows."""
+    ``R_s <- exp(u h) R_s``, ``P_s <- E P_s E^T + (var_u h^2 + var_c ((age + h)^2 - age^2)) I``:
+    the command's error white (``var_u``, as in the filter) plus a constant over the shadow's age
+    (``var_c = (SHADOW_CORRELATED command_sigma)^2``, whose integral's variance grows with the age
+    squared); without a command it is no longer valid. ``ws``: scratch, 3 rows."""
     if s[fm.T_SHADOW] != 1.0:
         return
     if not has_u:
@@ -242,8 +243,6 @@ def shadow_predict(s: np.ndarray, u: np.ndarray, has_u: bool, par: np.ndarray, w
     so3.matmul3_into(E, Rs, T)
     Rs[:, :] = T
     so3.matmul3_into(E, Ps, T)
-    # the command's error as a constant of std sqrt(var_u) over the shadow's age (the closed loop's
-    # command errors are correlated, not white): its integral's variance var_u age^2
     age = s[fm.T_SAGE]
     q = par[fm.P_VAR_U] * h * h + par[fm.P_VAR_C] * (2.0 * age * h + h * h)
     s[fm.T_SAGE] = age + h
@@ -262,7 +261,7 @@ def shadow_isolate(s: np.ndarray, par: np.ndarray, ws: np.ndarray) -> int:
     Rs = s[fm.S_RS : fm.S_RS + 9].reshape(3, 3)
     Ps = s[fm.S_PS : fm.S_PS + 9].reshape(3, 3)
     J, JP, S = ws[0:4, 0:3], ws[0:4, 3:6], ws[0:4, 6:10]
-    ln, y, A = ws[4, 0:4], ws[4, 4:8], ws[5, 0:6]
+    ln, y, A, loo = ws[4, 0:4], ws[4, 4:8], ws[5, 0:6], ws[5, 6:10]
     legs.jacobian_into(Rs, par[fm.P_M : fm.P_M + 12].reshape(4, 3), par[fm.P_A : fm.P_A + 12].reshape(4, 3), ln, J)
     for i in range(4):
         y[i] = s[fm.S_L + i] - ln[i]
@@ -272,16 +271,8 @@ def shadow_isolate(s: np.ndarray, par: np.ndarray, ws: np.ndarray) -> int:
         for j in range(4):
             S[i, j] = JP[i, 0] * J[j, 0] + JP[i, 1] * J[j, 1] + JP[i, 2] * J[j, 2]
         S[i, i] += par[fm.P_VAR + i]
-    best, second, kbest = math.inf, math.inf, -1
-    for k in range(4):
-        v = fm.loo_nis(S, y, k, A)
-        if v < best:
-            second, best, kbest = best, v, k
-        elif v < second:
-            second = v
-    if best <= par[fm.P_T_ISO] and second > max(par[fm.P_T_SEP], fm.ISO_RATIO * best):
-        return kbest
-    return -1
+    kbest, best, second = fm.leave_one_out_into(S, y, A, loo)
+    return kbest if fm.isolates(best, second, par) else -1
 
 
 @_jit

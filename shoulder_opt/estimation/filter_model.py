@@ -249,6 +249,28 @@ def loo_nis(S: np.ndarray, y: np.ndarray, k: int, A: np.ndarray) -> float:
 
 
 @_jit
+def leave_one_out_into(S: np.ndarray, y: np.ndarray, A: np.ndarray, loo: np.ndarray) -> tuple[int, float, float]:
+    """The four leave-one-out NIS of innovation ``y`` (4,) with covariance ``S`` (4, 4) into ``loo``
+    (4,); returns ``(leg of the smallest, smallest, second smallest)``. ``A``: scratch (6,)."""
+    best, second, kbest = math.inf, math.inf, -1
+    for k in range(4):
+        v = loo_nis(S, y, k, A)
+        loo[k] = v
+        if v < best:
+            second, best, kbest = best, v, k
+        elif v < second:
+            second = v
+    return kbest, best, second
+
+
+@_jit
+def isolates(best: float, second: float, par: np.ndarray) -> bool:
+    """The onset test's decision: the most consistent three-leg subset is consistent and every
+    other is inconsistent, and ``ISO_RATIO`` times less consistent (module docstring)."""
+    return best <= par[P_T_ISO] and second > max(par[P_T_SEP], ISO_RATIO * best)
+
+
+@_jit
 def usable(v: float) -> bool:
     """A length reading that can enter an update: finite and positive."""
     return v > 0.0 and v < math.inf
@@ -312,15 +334,8 @@ def step_into(
     if n < 3:
         code = PREDICTED
     elif n == 4 and nis > par[P_T_ALARM4]:
-        best, second, kbest = math.inf, math.inf, -1
-        for k in range(4):
-            v = loo_nis(S, y, k, w[2, 0:6])
-            out[O_LOO + k] = v
-            if v < best:
-                second, best, kbest = best, v, k
-            elif v < second:
-                second = v
-        if best <= par[P_T_ISO] and second > max(par[P_T_SEP], ISO_RATIO * best):
+        kbest, best, second = leave_one_out_into(S, y, w[2, 0:6], out[O_LOO : O_LOO + 4])
+        if isolates(best, second, par):
             code = ISOLATED
             out[O_LEG] = kbest
         elif best > par[P_T_SEP]:
