@@ -155,9 +155,11 @@ def test_the_drifting_leg_is_named_against_the_shadow_pose(filt):
     assert str(out[-1].status) == "drift_compensated"
 
 
-def test_shadow_dead_reckoning_against_scipy_rotations():
+@pytest.mark.parametrize("scale", [1.0, 16.0])
+def test_shadow_dead_reckoning_against_scipy_rotations(scale):
     """The shadow kernel against an independent composition of the commanded rotations
-    (scipy.spatial.transform) and the covariance recursion ``E P E^T + Q_k``."""
+    (scipy.spatial.transform) and the covariance recursion ``E P E^T + Q_k``, ``Q_k`` times the
+    filter's process-noise scale."""
     from scipy.spatial.transform import Rotation
 
     from shoulder_opt.estimation import filter_faults as ff
@@ -172,6 +174,7 @@ def test_shadow_dead_reckoning_against_scipy_rotations():
     s[fm.S_P + fm.NX : fm.S_P + fm.NX + 3] = P0[1]
     s[fm.S_P + 2 * fm.NX : fm.S_P + 2 * fm.NX + 3] = P0[2]
     ff.shadow_reset(s)
+    s[fm.T_SCALE] = scale
     ws = np.zeros((3, fm.NX))
     Rref, Pref, h = R0, P0.copy(), par[fm.P_DT]
     for k in range(50):
@@ -180,7 +183,7 @@ def test_shadow_dead_reckoning_against_scipy_rotations():
         E = Rotation.from_rotvec(u * h)
         Rref = E * Rref
         # white command error, plus a constant one whose integral's variance grows as age^2
-        q = par[fm.P_VAR_U] * h**2 + par[fm.P_VAR_C] * (((k + 1) * h) ** 2 - (k * h) ** 2)
+        q = scale * (par[fm.P_VAR_U] * h**2 + par[fm.P_VAR_C] * (((k + 1) * h) ** 2 - (k * h) ** 2))
         Pref = E.as_matrix() @ Pref @ E.as_matrix().T + q * np.eye(3)
     np.testing.assert_allclose(s[fm.S_RS : fm.S_RS + 9].reshape(3, 3), Rref.as_matrix(), atol=1e-12)
     np.testing.assert_allclose(s[fm.S_PS : fm.S_PS + 9].reshape(3, 3), Pref, rtol=1e-10, atol=1e-20)

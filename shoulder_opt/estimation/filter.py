@@ -95,6 +95,10 @@ class FilterEstimate:
     parity = _Scalar(
         fm.O_PARITY, "Normalised parity of the innovation (~ N(0, 1) on healthy sensors) [1]; NaN without four legs."
     )
+    process_noise_scale = _Scalar(
+        fm.O_SCALE, "Factor on the process noise (``command_sigma^2``, ``accel_sigma^2``) of this sample's "
+        "prediction: 1 as set up, raised by the process-noise CUSUM [1]."
+    )  # fmt: skip
 
     @property
     def status(self) -> FilterStatus:
@@ -183,6 +187,18 @@ class OrientationFilter:
             a leg isolated after such an offset as a drift (the pose was dragged, so the rotation
             covariance is released). Default 14: on healthy sensors one alarm in about 3.6 million
             samples (simulated), an hour at 1 kHz.
+        process_threshold: threshold of the process-noise test [1], or None for a fixed process
+            noise. The test compares the exponentially weighted mean of the pose innovation (the
+            four-leg least-squares rotation the innovations ask for) with its covariance (~ chi2_3 on
+            a consistent filter), less what a fault on one leg could explain given the mean parity.
+            At the threshold the process noise (``command_sigma^2``, or ``accel_sigma^2`` without a
+            command) is multiplied by 4 (at most 1e4) and the rotation covariance released by one
+            four-leg solution's covariance: a command that is not the motion (a lag, a scale error,
+            leg rates held over the sample instead of the angular velocity) no longer drags the pose
+            outside its covariance and onto a healthy leg. Default 30.
+        process_window: time constant of the test's weighted means [s]. Default 0.2.
+        process_hold: the raised scale is halved after this long with the CUSUM below half its
+            threshold [s]. Default 1.
         xtol: step tolerance of the iterated update [rad] (default ``1e-3 sigma / (1 m)``).
         max_iter: iterations of the update (>= 1). Default 3.
 
@@ -212,6 +228,9 @@ class OrientationFilter:
         window: int | None = 100,
         window_stride: int | None = None,
         cusum_threshold: float | None = 14.0,
+        process_threshold: float | None = 30.0,
+        process_window: float = 0.2,
+        process_hold: float = 1.0,
         xtol: float | None = None,
         max_iter: int = 3,
     ) -> None:
@@ -233,6 +252,12 @@ class OrientationFilter:
         stride = max(1, round(0.05 / self.dt)) if window_stride is None else window_stride
         self.window_stride = as_integer(stride, "window_stride", 1, 100000)
         self.cusum_threshold = None if cusum_threshold is None else _positive(cusum_threshold, "cusum_threshold", "1")
+        self.process_threshold = (
+            None if process_threshold is None else _positive(process_threshold, "process_threshold", "1")
+        )
+        self.process_hold = _positive(process_hold, "process_hold", "s")
+        self.process_window = _positive(process_window, "process_window", "s")
+        self.process_hold_samples = max(1, round(self.process_hold / self.dt))
         self.xtol = 1e-3 * self.sigma if xtol is None else _positive(xtol, "xtol", "rad")
         self.max_iter = as_integer(max_iter, "max_iter", 1, 100)
         self.thresholds = fm.thresholds(self.false_alarm_rate, self.isolation_rate)
@@ -255,6 +280,9 @@ class OrientationFilter:
         par[fm.P_WINDOW] = 0.0 if self.isolator is None else 1.0
         par[fm.P_CUSUM] = math.inf if self.cusum_threshold is None else self.cusum_threshold
         par[fm.P_VAR_C] = (ff.SHADOW_CORRELATED * self.command_sigma) ** 2
+        par[fm.P_ADAPT] = math.inf if self.process_threshold is None else self.process_threshold
+        par[fm.P_ADAPT_HOLD] = self.process_hold_samples
+        par[fm.P_BETA] = min(0.5, self.dt / self.process_window)
         par.flags.writeable = False
         self._par = par
         self._s = np.zeros(fm.state_size(self.confirm_samples))
@@ -302,6 +330,7 @@ class OrientationFilter:
         s[:] = 0.0
         self._R[:] = np.eye(3)
         s[fm.T_LEG], s[fm.T_FAULT], s[fm.T_UNEXPL] = -1.0, ff.F_NONE, -1e9
+        s[fm.T_SCALE] = 1.0
         if self.isolator is not None:
             self.isolator.reset()
         self.history: list[tuple[int, str, int, str | None]] = []
@@ -321,6 +350,12 @@ class OrientationFilter:
         """Covariance of the error state (rotation (3) [rad], omega (3) [rad/s], biases (4) [m]), a
         copy. Shape (10, 10)."""
         return self._P.copy()
+
+    @property
+    def process_noise_scale(self) -> float:
+        """Current factor on the process noise (1: as set up; raised by the process-noise CUSUM
+        when the prediction lags the lengths, halved after ``process_hold`` quiet seconds) [1]."""
+        return float(self._s[fm.T_SCALE])
 
     @property
     def faulty_leg(self) -> int | None:
@@ -381,6 +416,7 @@ class OrientationFilter:
             out[fm.O_LEG], out[fm.O_IT] = -1.0, 0.0
             out[fm.O_EVENT], out[fm.O_EV_LEG], out[fm.O_EV_FAULT] = 0.0, -1.0, ff.F_NONE
             out[fm.O_SAMPLE] = s[fm.T_SAMPLE]
+        out[fm.O_SCALE] = s[fm.T_SCALE]
         out[fm.O_FAULT], out[fm.O_FLEG] = ff.F_NONE, -1.0
         if not (np.all(np.isfinite(l)) and np.all(l > 0.0)):
             out[: fm.O_STATUS] = math.nan

@@ -41,6 +41,14 @@ Single-fault model: at most one leg is tracked at a time.
 4. **Readmission.** A compensated leg re-isolated with an offset consistent with zero (bias gone) is
    readmitted (``readmitted``) and its bias state switched off.
 5. **Dropout.** A missing channel (NaN, inf, <= 0) is left out of that sample (``dropout``).
+6. **Process noise.** A command that is not the motion (a lag, a scale error, leg rates held over
+   the sample where the filter integrates the angular velocity) biases the prediction, which the
+   filter, trusting its small covariance, follows slowly: its ``ok`` samples leave their
+   covariance and, once the innovation test fires, the leave-one-out test blames a healthy leg.
+   :func:`process_test` watches the exponentially weighted mean of the pose innovation (the
+   four-leg least-squares rotation the innovations ask for; its parity is a separate, independent
+   statistic) less what a fault on one leg could explain given the mean parity, and raises the
+   process noise where the prediction is biased, lowering it again once it is not.
 """
 
 from __future__ import annotations
@@ -55,7 +63,7 @@ from shoulder_opt import so3
 from shoulder_opt.estimation import faults as fi
 from shoulder_opt.estimation import filter_model as fm
 from shoulder_opt.kinematics import legs
-from shoulder_opt.kinematics.least_squares import inverse_sym3_into
+from shoulder_opt.kinematics.least_squares import solve_sym3
 from shoulder_opt.status import StatusEnum
 
 __all__ = [
@@ -127,8 +135,12 @@ ST_STUCK, ST_DROPOUT, ST_DETECTED, ST_PREDICTED = 8, 9, 10, 11
 #: fault codes: the index in :class:`SensorFaultClass`, -1 for none
 F_NONE, F_BIAS, F_DRIFT, F_STUCK, F_SPIKES, F_DROPOUT = -1, 0, 1, 2, 3, 4
 #: events of the tracker's history (``OrientationFilter.history``), by code (0: none)
-EVENTS = ("", "suspect", "spike_cleared", "classified", "spikes", "readmitted", "window_isolated")
+EVENTS = (
+    "", "suspect", "spike_cleared", "classified", "spikes", "readmitted", "window_isolated",
+    "process_noise_raised", "process_noise_lowered",
+)  # fmt: skip
 EV_SUSPECT, EV_CLEARED, EV_CLASSIFIED, EV_SPIKES, EV_READMITTED, EV_WINDOW = 1, 2, 3, 4, 5, 6
+EV_RAISED, EV_LOWERED = 7, 8
 #: what :func:`filter_step` leaves to the caller: nothing, the first sample (initialise from the
 #: per-sample least squares), a pose jump (re-initialise), an event to log
 DONE, TODO_INIT, TODO_JUMP, TODO_EVENT = 0, 1, 2, 3
@@ -144,6 +156,9 @@ CUSUM_REF = 0.5
 CUSUM_CAP = 2.0
 #: the parity enters the CUSUM clipped to +- this [1]
 CUSUM_CLIP = 4.0
+#: the process-noise test (:func:`process_test`): the factor of one raise and the largest scale (the
+#: command's std 100 times ``command_sigma``)
+PROCESS_FACTOR, PROCESS_MAX = 4.0, 1e4
 #: the shadow pose takes the command's error as white (``command_sigma``, as the filter does) plus
 #: a constant of this fraction of ``command_sigma`` over its age: a closed loop's command errors are
 #: correlated. 0.3: at 1 kHz with a slowly varying command error of 3 mrad/s RMS, 2 of 12 drift runs
@@ -169,24 +184,15 @@ def set_bias(s: np.ndarray, leg: int, value: float, variance: float, density: fl
 
 @_jit
 def release_rotation(s: np.ndarray, par: np.ndarray, leg: int) -> None:
-    """Add the covariance of the three-leg solution without ``leg`` to the rotation covariance, so
-    that the next updates move the pose (dragged by an undetected fault) onto the healthy legs."""
+    """Add the covariance of the three-leg solution without ``leg`` (-1: the four-leg solution) to
+    the rotation covariance, so that the next updates move the pose (dragged by an undetected fault,
+    or lagging behind a command that is not the motion) onto the healthy legs."""
     R = s[fm.S_R : fm.S_R + 9].reshape(3, 3)
     ln, J = np.empty(4), np.empty((4, 3))
     legs.jacobian_into(R, par[fm.P_M : fm.P_M + 12].reshape(4, 3), par[fm.P_A : fm.P_A + 12].reshape(4, 3), ln, J)
-    A = np.zeros(6)  # (W^1/2 J_3)^T (W^1/2 J_3), packed (00, 01, 02, 11, 12, 22)
-    for i in range(4):
-        if i != leg:
-            w = par[fm.P_SW + i] ** 2
-            A[0] += w * J[i, 0] * J[i, 0]
-            A[1] += w * J[i, 0] * J[i, 1]
-            A[2] += w * J[i, 0] * J[i, 2]
-            A[3] += w * J[i, 1] * J[i, 1]
-            A[4] += w * J[i, 1] * J[i, 2]
-            A[5] += w * J[i, 2] * J[i, 2]
-    sigma = par[fm.P_SIGMA]
     C = np.empty((3, 3))
-    if not inverse_sym3_into(A, sigma * sigma, C):  # singular here: a generous isotropic term
+    if not fm.solution_covariance_into(J, par, leg, np.empty(6), C):  # singular here: a generous isotropic term
+        sigma = par[fm.P_SIGMA]
         for i in range(3):
             for j in range(3):
                 C[i, j] = (sigma / 0.01) ** 2 if i == j else 0.0
@@ -229,7 +235,8 @@ def shadow_predict(s: np.ndarray, u: np.ndarray, has_u: bool, par: np.ndarray, w
     ``R_s <- exp(u h) R_s``, ``P_s <- E P_s E^T + (var_u h^2 + var_c ((age + h)^2 - age^2)) I``:
     the command's error white (``var_u``, as in the filter) plus a constant over the shadow's age
     (``var_c = (SHADOW_CORRELATED command_sigma)^2``, whose integral's variance grows with the age
-    squared); without a command it is no longer valid. ``ws``: scratch, 3 rows."""
+    squared), both times the filter's process-noise scale; without a command it is no longer
+    valid. ``ws``: scratch, 3 rows."""
     if s[fm.T_SHADOW] != 1.0:
         return
     if not has_u:
@@ -244,7 +251,7 @@ def shadow_predict(s: np.ndarray, u: np.ndarray, has_u: bool, par: np.ndarray, w
     Rs[:, :] = T
     so3.matmul3_into(E, Ps, T)
     age = s[fm.T_SAGE]
-    q = par[fm.P_VAR_U] * h * h + par[fm.P_VAR_C] * (2.0 * age * h + h * h)
+    q = s[fm.T_SCALE] * (par[fm.P_VAR_U] * h * h + par[fm.P_VAR_C] * (2.0 * age * h + h * h))
     s[fm.T_SAGE] = age + h
     for i in range(3):
         for j in range(3):
@@ -281,6 +288,75 @@ def note_unexplained(s: np.ndarray) -> None:
     by the filter's re-initialisation)."""
     s[fm.T_SAMPLE] += 1.0
     s[fm.T_UNEXPL] = s[fm.T_SAMPLE]
+
+
+@_jit
+def _ewma_reset(s: np.ndarray) -> None:
+    for i in range(3):
+        s[fm.S_EW + i] = 0.0
+    for i in range(9):
+        s[fm.S_EWM + i] = 0.0
+    s[fm.T_EWZ] = s[fm.T_EWMZ] = 0.0
+
+
+@_jit
+def process_test(s: np.ndarray, par: np.ndarray, out: np.ndarray) -> None:
+    """Adapt the process noise to the prediction's bias (module docstring, 6.). Exponentially
+    weighted means (factor ``beta``) of the pose innovation ``d`` (3,) and of the parity ``z``,
+    with their exact covariances (the innovations of a consistent filter are white), give
+    ``T_d = d_bar^T M^-1 d_bar`` (~ chi2_3) and ``T_z = z_bar^2 / m_z`` (~ chi2_1). A fault of any
+    size on one leg k, with the pose dragged by any fraction of it, has ``T_d <= rho_k T_z``
+    (``O_RHO``: the largest ``rho_k``), so ``D = T_d - rho T_z`` at the threshold is a prediction
+    that no sensor fault explains: the command (or the motion model) is not the motion. Then the
+    process-noise scale is multiplied by ``PROCESS_FACTOR`` (at most ``PROCESS_MAX``), the rotation
+    covariance released by one four-leg solution's covariance and the means restarted; the scale
+    is halved after ``P_ADAPT_HOLD`` consecutive samples with ``D`` below half the threshold. Not
+    while the parity CUSUM is in alarm or a leg is suspect or stuck (a sensor fault is being
+    handled), nor on a sample without four legs or next to a leg without parity (``rho`` inf)."""
+    h = par[fm.P_ADAPT]
+    if not (h < math.inf and math.isfinite(out[fm.O_PARITY]) and math.isfinite(out[fm.O_DHAT])):
+        return
+    if s[fm.T_ALARM] == 1.0 or (s[fm.T_LEG] >= 0.0 and s[fm.T_PHASE] != _COMPENSATED):
+        _ewma_reset(s)
+        s[fm.T_QUIET] = 0.0
+        return
+    beta = par[fm.P_BETA]
+    c = 1.0 - beta
+    for i in range(3):
+        s[fm.S_EW + i] = c * s[fm.S_EW + i] + beta * out[fm.O_DHAT + i]
+    for i in range(9):
+        s[fm.S_EWM + i] = c * c * s[fm.S_EWM + i] + beta * beta * out[fm.O_DCOV + i]
+    s[fm.T_EWZ] = c * s[fm.T_EWZ] + beta * out[fm.O_PARITY]
+    s[fm.T_EWMZ] = c * c * s[fm.T_EWMZ] + beta * beta
+    rho = out[fm.O_RHO]
+    if not rho < math.inf:
+        return
+    M = s[fm.S_EWM : fm.S_EWM + 9]
+    A = np.empty(6)
+    A[0], A[1], A[2], A[3], A[4], A[5] = M[0], M[1], M[2], M[4], M[5], M[8]
+    e0, e1, e2 = s[fm.S_EW], s[fm.S_EW + 1], s[fm.S_EW + 2]
+    ok, x0, x1, x2 = solve_sym3(A, e0, e1, e2, True)
+    if not ok:
+        return
+    D = e0 * x0 + e1 * x1 + e2 * x2 - rho * s[fm.T_EWZ] ** 2 / s[fm.T_EWMZ]
+    scale = s[fm.T_SCALE]
+    if D >= h:
+        s[fm.T_SCALE] = min(PROCESS_MAX, scale * PROCESS_FACTOR)
+        release_rotation(s, par, -1)  # the pose lagged behind the lengths: let it catch up
+        for i in range(9):
+            out[fm.O_COV + i] = s[fm.S_P + fm.NX * (i // 3) + i % 3]
+        _ewma_reset(s)
+        s[fm.T_QUIET] = 0.0
+        out[fm.O_EVENT], out[fm.O_EV_LEG], out[fm.O_EV_FAULT] = EV_RAISED, -1.0, F_NONE
+        return
+    if D >= 0.5 * h or scale == 1.0:
+        s[fm.T_QUIET] = 0.0
+        return
+    s[fm.T_QUIET] += 1.0
+    if s[fm.T_QUIET] >= par[fm.P_ADAPT_HOLD]:
+        s[fm.T_SCALE] = max(1.0, 0.5 * scale)
+        s[fm.T_QUIET] = 0.0
+        out[fm.O_EVENT], out[fm.O_EV_LEG], out[fm.O_EV_FAULT] = EV_LOWERED, -1.0, F_NONE
 
 
 # --------------------------------------------------------------------------- tracker
@@ -566,7 +642,7 @@ def filter_step(
     x = s[fm.S_X : fm.S_X + 7]
     shadow_predict(s, u, has_u, par, ws[fm.W_SHADOW : fm.W_SHADOW + 3])
     code = fm.step_into(
-        lm, u, has_u, R, x, P, s[fm.S_EXCL : fm.S_EXCL + 4], s[fm.S_QB : fm.S_QB + 4], par, m, a, out, ws
+        lm, u, has_u, R, x, P, s[fm.S_EXCL : fm.S_EXCL + 4], s[fm.S_QB : fm.S_QB + 4], s[fm.T_SCALE], par, m, a, out, ws
     )
     out[fm.O_EVENT], out[fm.O_EV_LEG], out[fm.O_EV_FAULT] = 0.0, -1.0, F_NONE
     out[fm.O_SAMPLE] = s[fm.T_SAMPLE] + 1.0
@@ -575,6 +651,8 @@ def filter_step(
         return TODO_JUMP
     status, fault, leg = track_into(s, iso, par, out, code, ws[fm.W_SHADOW + 3 : fm.W_ROWS])
     out[fm.O_STATUS], out[fm.O_FAULT], out[fm.O_FLEG] = status, fault, leg
+    if (code == fm.UPDATED or code == fm.UNEXPLAINED) and out[fm.O_EVENT] == 0.0:
+        process_test(s, par, out)
     for i in range(4):
         s[fm.S_PREV + i] = lm[i]
     return DONE if out[fm.O_EVENT] == 0.0 else TODO_EVENT

@@ -42,7 +42,7 @@ import numpy as np
 from shoulder_opt import so3
 from shoulder_opt.estimation.faults import chi2_quantile
 from shoulder_opt.kinematics import legs
-from shoulder_opt.kinematics.least_squares import parity_of, solve_sym3
+from shoulder_opt.kinematics.least_squares import inverse_sym3_into, parity_of, solve_sym3
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
@@ -55,7 +55,10 @@ P_T_LEG, P_CONFIRM, P_READMIT, P_STRIDE, P_QBIAS, P_QDRIFT, P_WINDOW, P_M, P_A =
 #: ``P_CUSUM``: threshold of the parity CUSUM (inf: off); ``P_VAR_C``: variance of the command's
 #: correlated error as the shadow pose models it [(rad/s)^2]
 P_CUSUM, P_VAR_C = 50, 51
-PAR_LEN = 52
+#: ``P_ADAPT``: threshold of the process-noise test (inf: fixed process noise); ``P_ADAPT_HOLD``:
+#: quiet samples after which its scale is halved; ``P_BETA``: the test's forgetting factor
+P_ADAPT, P_ADAPT_HOLD, P_BETA = 52, 53, 54
+PAR_LEN = 55
 #: state vector layout: the sample's lengths (4,) [m] (for the fault tracker), R (3, 3),
 #: x = (omega (3), biases (4)), P (10, 10), exclusions (4), bias densities (4) [m^2/s], the previous
 #: lengths (4,) [m], started flag; then the fault tracker's fields
@@ -69,12 +72,16 @@ T_OKRUN, T_B0, T_V0, T_SAMPLE, T_UNEXPL, T_LAST, T_NOFF = 140, 141, 142, 143, 14
 #: flag, rotation (3, 3), its covariance (3, 3) [rad^2] and its age [s]; the CUSUM's alarm flag (set
 #: at the threshold, cleared when the CUSUM is back at zero)
 T_GPOS, T_GNEG, T_GSUS, T_SHADOW, S_RS, S_PS, T_SAGE, T_ALARM = 147, 148, 149, 150, 151, 160, 169, 170
+#: the process-noise test (:func:`~shoulder_opt.estimation.filter_faults.process_test`): the scale
+#: of the process noise (1: as set up), its quiet samples, and the exponentially weighted means of
+#: the pose innovation (3) [rad] and of the parity [1] with their covariances (3, 3) [rad^2] and [1]
+T_SCALE, T_QUIET, S_EW, T_EWZ, S_EWM, T_EWMZ = 171, 172, 173, 176, 177, 186
 #: scratch of :func:`step_into`: ``W_ROWS`` rows of ``NX`` (its matrices are slices: neither an
 #: allocation nor a reshape per sample), by rows: its own arrays, then those of the prediction, the
 #: NIS, the iterated update, the output and the shadow pose (the fault tracker's)
 W_STEP, W_PRED, W_NIS, W_UPD, W_FILL, W_SHADOW, W_ROWS = 0, 21, 37, 42, 81, 82, 91
 #: the scratch in the state vector, then the tracker's offsets
-S_WS = 171
+S_WS = 187
 S_OFF = S_WS + W_ROWS * NX
 #: isolation needs the second-best subset ``ISO_RATIO`` times less consistent than the best (a pose
 #: error, unlike a single-leg fault, makes all four subsets comparably inconsistent)
@@ -87,7 +94,12 @@ UPDATED, ISOLATED, JUMP, UNEXPLAINED, PREDICTED, GROSS_OUTLIER = 0, 1, 2, 3, 4, 
 O_ANG, O_OMEGA, O_COV, O_INNOV, O_BIAS, O_NIS, O_PARITY, O_LEG = 0, 3, 6, 15, 19, 23, 24, 25
 O_A, O_LOO, O_IT, O_USED, O_NIS_LEG, O_POST = 26, 30, 34, 35, 39, 43
 O_STATUS, O_FAULT, O_FLEG, O_EVENT, O_EV_LEG, O_EV_FAULT, O_SAMPLE = 47, 48, 49, 50, 51, 52, 53
-OUT_LEN = 54
+#: ``O_SCALE``: the process-noise scale the sample's prediction used; ``O_DHAT``: the pose
+#: innovation (the four-leg least-squares rotation from the innovations, (3,) [rad]), ``O_DCOV``:
+#: its covariance at the prediction (3, 3) [rad^2], ``O_RHO``: the largest ratio of a single-leg
+#: fault's pose innovation to its parity, both squared and normalised [1] (NaN without four legs)
+O_SCALE, O_DHAT, O_DCOV, O_RHO = 54, 55, 58, 67
+OUT_LEN = 68
 
 
 def state_size(confirm_samples: int) -> int:
@@ -135,12 +147,13 @@ def predict_into(
     u: np.ndarray,
     has_u: bool,
     qb: np.ndarray,
+    scale: float,
     par: np.ndarray,
     ws: np.ndarray,
 ) -> None:
     """Propagate R (3, 3), x = (omega, b) (7,) and P (10, 10) over one sample, in place: with
-    ``has_u`` omega is the command ``u`` (variance ``var_u``, uncorrelated), else the random walk
-    (module docstring). ``ws``: scratch, 16 rows."""
+    ``has_u`` omega is the command ``u`` (variance ``scale var_u``, uncorrelated), else the random
+    walk (density ``scale q``; module docstring). ``ws``: scratch, 16 rows."""
     if has_u:  # the command is the angular velocity over the sample, +- var_u: omega decoupled
         for i in range(3):
             x[i] = u[i]
@@ -149,7 +162,7 @@ def predict_into(
                 P[i, 3 + j] = 0.0
                 P[3 + j, i] = 0.0
         for j in range(3):
-            P[3 + j, 3 + j] = par[P_VAR_U]
+            P[3 + j, 3 + j] = scale * par[P_VAR_U]
     h = par[P_DT]
     E, Jl, Rt, G, FP = ws[0:3, 0:3], ws[0:3, 3:6], ws[0:3, 6:9], ws[3:6, 0:6], ws[6:16]
     so3.exp_and_left_jacobian_into(x[0] * h, x[1] * h, x[2] * h, E, Jl)
@@ -174,7 +187,7 @@ def predict_into(
             for k in range(6):
                 s += FP[i, k] * G[j, k]
             P[i, j] = s
-    q = 0.0 if has_u else par[P_Q]
+    q = 0.0 if has_u else scale * par[P_Q]
     for i in range(3):
         P[i, i] += q * h * h * h / 3.0
         P[i, 3 + i] += q * h * h / 2.0
@@ -271,6 +284,60 @@ def isolates(best: float, second: float, par: np.ndarray) -> bool:
 
 
 @_jit
+def solution_covariance_into(J: np.ndarray, par: np.ndarray, leg: int, A: np.ndarray, C: np.ndarray) -> bool:
+    """Covariance ``C = (sum_i J_i^T J_i / var_i)^-1`` (3, 3) [rad^2] of the least-squares rotation
+    from the legs other than ``leg`` (-1: all four) at Jacobian J (4, 3); False (C inf) when
+    singular. ``A``: scratch (6,), the packed normal matrix."""
+    for i in range(6):
+        A[i] = 0.0
+    for i in range(4):
+        if i != leg:
+            w = 1.0 / par[P_VAR + i]
+            A[0] += w * J[i, 0] * J[i, 0]
+            A[1] += w * J[i, 0] * J[i, 1]
+            A[2] += w * J[i, 0] * J[i, 2]
+            A[3] += w * J[i, 1] * J[i, 1]
+            A[4] += w * J[i, 1] * J[i, 2]
+            A[5] += w * J[i, 2] * J[i, 2]
+    return inverse_sym3_into(A, 1.0, C)
+
+
+@_jit
+def _pose_innovation(
+    J: np.ndarray, y: np.ndarray, P: np.ndarray, par: np.ndarray, out: np.ndarray, ws: np.ndarray
+) -> None:
+    """The pose innovation ``d = C J^T V^-1 y`` (the four-leg least-squares rotation that the
+    innovations ``y`` (4,) ask for; ``C = (J^T V^-1 J)^-1``), its covariance ``C + P_rot`` at the
+    prediction, and ``max_k g_k^T (C + P_rot)^-1 g_k / a_k^2`` with ``g_k = C J_k / V_k`` the pose
+    innovation and ``a_k`` the parity of a unit fault on leg k, into ``out`` (``O_DHAT``, ``O_DCOV``,
+    ``O_RHO``; inf when a leg has no parity). Independent of the parity on healthy sensors (a
+    least-squares estimate and its residual). ``ws``: scratch, 5 rows."""
+    A, C, G = ws[0, 0:6], ws[1:4, 0:3], ws[1:4, 3:7]
+    if not solution_covariance_into(J, par, -1, A, C):
+        return
+    for r in range(3):
+        for k in range(4):
+            G[r, k] = (C[r, 0] * J[k, 0] + C[r, 1] * J[k, 1] + C[r, 2] * J[k, 2]) / par[P_VAR + k]
+    for r in range(3):
+        out[O_DHAT + r] = G[r, 0] * y[0] + G[r, 1] * y[1] + G[r, 2] * y[2] + G[r, 3] * y[3]
+        for c in range(3):
+            out[O_DCOV + 3 * r + c] = C[r, c] + P[r, c]
+    B = ws[0, 6:10]
+    A[0], A[1], A[2] = out[O_DCOV], out[O_DCOV + 1], out[O_DCOV + 2]
+    A[3], A[4], A[5] = out[O_DCOV + 4], out[O_DCOV + 5], out[O_DCOV + 8]
+    rho = 0.0
+    for k in range(4):
+        ok, x0, x1, x2 = solve_sym3(A, G[0, k], G[1, k], G[2, k], True)
+        a = out[O_A + k]
+        if not ok or not a != 0.0:
+            rho = math.inf
+            break
+        B[k] = (G[0, k] * x0 + G[1, k] * x1 + G[2, k] * x2) / (a * a)
+        rho = max(rho, B[k])
+    out[O_RHO] = rho
+
+
+@_jit
 def usable(v: float) -> bool:
     """A length reading that can enter an update: finite and positive."""
     return v > 0.0 and v < math.inf
@@ -286,6 +353,7 @@ def step_into(
     P: np.ndarray,
     exclude: np.ndarray,
     qb: np.ndarray,
+    scale: float,
     par: np.ndarray,
     m: np.ndarray,
     a: np.ndarray,
@@ -295,11 +363,13 @@ def step_into(
     """One filter sample in place on R (3, 3), x = (omega (3), b (4)) (7,) and P (10, 10).
 
     ``lm`` (4,) [m]: a channel that is not finite and positive is unusable this sample;
-    ``exclude`` (4,): 1 = leg excluded by the caller. Fills ``out`` (``OUT_LEN``) and returns the
-    step code (``UPDATED``, ``ISOLATED``, ``JUMP``, ``UNEXPLAINED``, ``GROSS_OUTLIER``,
+    ``exclude`` (4,): 1 = leg excluded by the caller; ``scale``: of the process noise. Fills ``out``
+    (``OUT_LEN``; the leave-one-out NIS and the pose innovation whenever four legs are in use) and
+    returns the step code (``UPDATED``, ``ISOLATED``, ``JUMP``, ``UNEXPLAINED``, ``GROSS_OUTLIER``,
     ``PREDICTED``; module docstring). ``ws``: scratch (``W_ROWS``, ``NX``).
     """
-    predict_into(R, x, P, u, has_u, qb, par, ws[W_PRED:W_NIS])
+    predict_into(R, x, P, u, has_u, qb, scale, par, ws[W_PRED:W_NIS])
+    out[O_SCALE] = scale
     b = x[3:7]
     idx = np.empty(4, dtype=np.int64)
     n = 0
@@ -331,10 +401,16 @@ def step_into(
             out[O_A + i] = nw[i] * par[P_SW + i] / sigma
     nis = _nis(S, y, idx, n, ws[W_NIS:W_UPD]) if n >= 3 else math.nan
     out[O_NIS] = nis
+    for i in range(13):
+        out[O_DHAT + i] = math.nan
+    if all_usable and n == 4:
+        _pose_innovation(J, y, P, par, out, ws[W_NIS:W_UPD])
+    kbest, best, second = -1, math.inf, math.inf
+    if n == 4:  # (every sample: the process-noise CUSUM reads them)
+        kbest, best, second = leave_one_out_into(S, y, w[2, 0:6], out[O_LOO : O_LOO + 4])
     if n < 3:
         code = PREDICTED
     elif n == 4 and nis > par[P_T_ALARM4]:
-        kbest, best, second = leave_one_out_into(S, y, w[2, 0:6], out[O_LOO : O_LOO + 4])
         if isolates(best, second, par):
             code = ISOLATED
             out[O_LEG] = kbest
