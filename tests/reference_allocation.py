@@ -21,16 +21,27 @@ def min_norm(J, tau, lo, hi, w=None, preload=None):
     if start.status != 0:
         return None
     scale = 1e-6  # forces ~1e3 N: keep the objective O(1) for SLSQP's absolute tolerance
-    common = dict(fun=lambda f: scale * f @ (w * f), x0=start.x, jac=lambda f: 2 * scale * w * f,
-                  bounds=list(zip(lb, hi, strict=True)))
-    res = minimize(**common, method="SLSQP",
-                   constraints=[{"type": "eq", "fun": lambda f: J.T @ f - tau, "jac": lambda f: J.T}],
-                   options={"ftol": 1e-14, "maxiter": 500})
+    common = dict(
+        fun=lambda f: scale * f @ (w * f),
+        x0=start.x,
+        jac=lambda f: 2 * scale * w * f,
+        bounds=list(zip(lb, hi, strict=True)),
+    )
+    res = minimize(
+        **common,
+        method="SLSQP",
+        constraints=[{"type": "eq", "fun": lambda f: J.T @ f - tau, "jac": lambda f: J.T}],
+        options={"ftol": 1e-14, "maxiter": 500},
+    )
     if res.success and np.allclose(J.T @ res.x, tau, atol=1e-6):
         return res.x
-    res = minimize(**common, method="trust-constr", hess=lambda f: 2 * scale * np.diag(w),
-                   constraints=[LinearConstraint(J.T, tau, tau)],
-                   options={"gtol": 1e-12, "xtol": 1e-14, "maxiter": 5000})
+    res = minimize(
+        **common,
+        method="trust-constr",
+        hess=lambda f: 2 * scale * np.diag(w),
+        constraints=[LinearConstraint(J.T, tau, tau)],
+        options={"gtol": 1e-12, "xtol": 1e-14, "maxiter": 5000},
+    )
     if res.status in (1, 2) and np.allclose(J.T @ res.x, tau, atol=1e-6):
         return res.x
     raise RuntimeError(
@@ -43,8 +54,15 @@ def min_max_value(J, tau, lo, hi):
     c = np.r_[np.zeros(4), 1.0]
     E = np.eye(4)
     A_ub = np.block([[E, -np.ones((4, 1))], [-E, -np.ones((4, 1))]])
-    res = linprog(c, A_ub=A_ub, b_ub=np.zeros(8), A_eq=np.c_[J.T, np.zeros(3)], b_eq=tau,
-                  bounds=list(zip(lo, hi, strict=True)) + [(0, None)], method="highs")
+    res = linprog(
+        c,
+        A_ub=A_ub,
+        b_ub=np.zeros(8),
+        A_eq=np.c_[J.T, np.zeros(3)],
+        b_eq=tau,
+        bounds=list(zip(lo, hi, strict=True)) + [(0, None)],
+        method="highs",
+    )
     return res.fun if res.status == 0 else None
 
 
@@ -53,6 +71,13 @@ def max_margin_value(J, tau, lo, hi):
     c = np.r_[np.zeros(4), -1.0]
     E = np.eye(4)
     A_ub = np.block([[-E, np.ones((4, 1))], [E, np.ones((4, 1))]])
-    res = linprog(c, A_ub=A_ub, b_ub=np.r_[-lo, hi], A_eq=np.c_[J.T, np.zeros(3)], b_eq=tau,
-                  bounds=list(zip(lo, hi, strict=True)) + [(None, None)], method="highs")
+    res = linprog(
+        c,
+        A_ub=A_ub,
+        b_ub=np.r_[-lo, hi],
+        A_eq=np.c_[J.T, np.zeros(3)],
+        b_eq=tau,
+        bounds=list(zip(lo, hi, strict=True)) + [(None, None)],
+        method="highs",
+    )
     return -res.fun if res.status == 0 else None

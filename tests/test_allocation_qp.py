@@ -16,20 +16,40 @@ from shoulder_opt.kinematics.robot import HydraulicShoulder
 ROBOT = HydraulicShoulder()
 SOLVERS = [s for s in qp.available_solvers() if s not in ("proxqp",)]  # dense ProxQP: seconds per LP here
 #: backends whose LP / infeasibility answers are unreliable at eps 1e-9 within max_iter (ADMM) or wrong (HiGHS)
-WEAK = {"osqp", "qpsolvers:osqp", "casadi:osqp", "proxqp_sparse", "qpsolvers:proxqp", "casadi:proxqp",
-        "qpsolvers:highs", "casadi:highs", "highs"}
+WEAK = {
+    "osqp",
+    "qpsolvers:osqp",
+    "casadi:osqp",
+    "proxqp_sparse",
+    "qpsolvers:proxqp",
+    "casadi:proxqp",
+    "qpsolvers:highs",
+    "casadi:highs",
+    "highs",
+}
 #: (backend, objective) pairs whose QP answer on CASES differs from the exact path today (the LPs of
 #: min_max / max_margin, P ~ 0, not converged to 1e-9 within max_iter); every other pair agrees.
 #: A backend that starts or stops agreeing fails the test below: update this table then.
 DIFFERS = {
-    ("proxqp_sparse", "max_margin"), ("qpsolvers:proxqp", "max_margin"), ("casadi:proxqp", "max_margin"),
-    ("qpsolvers:highs", "max_margin"), ("casadi:highs", "max_margin"),
-    ("osqp", "min_max"), ("proxqp_sparse", "min_max"), ("qpsolvers:osqp", "min_max"), ("qpsolvers:proxqp", "min_max"),
-    ("casadi:osqp", "min_max"), ("casadi:proxqp", "min_max"),
+    ("proxqp_sparse", "max_margin"),
+    ("qpsolvers:proxqp", "max_margin"),
+    ("casadi:proxqp", "max_margin"),
+    ("qpsolvers:highs", "max_margin"),
+    ("casadi:highs", "max_margin"),
+    ("osqp", "min_max"),
+    ("proxqp_sparse", "min_max"),
+    ("qpsolvers:osqp", "min_max"),
+    ("qpsolvers:proxqp", "min_max"),
+    ("casadi:osqp", "min_max"),
+    ("casadi:proxqp", "min_max"),
     # HiGHS's QP dual residual stalls near 1e-7: it cannot meet the allocation's 1e-9 contract
     # (docs/qp.md), so the layer reports solved_inaccurate on every objective
-    ("qpsolvers:highs", "min_norm"), ("casadi:highs", "min_norm"), ("qpsolvers:highs", "preload"),
-    ("casadi:highs", "preload"), ("qpsolvers:highs", "min_max"), ("casadi:highs", "min_max"),
+    ("qpsolvers:highs", "min_norm"),
+    ("casadi:highs", "min_norm"),
+    ("qpsolvers:highs", "preload"),
+    ("casadi:highs", "preload"),
+    ("qpsolvers:highs", "min_max"),
+    ("casadi:highs", "min_max"),
 }
 OBJECTIVES = ["min_norm", "preload", "max_margin", "min_max"]
 rng = np.random.default_rng(11)
@@ -72,8 +92,10 @@ def J_T(q):
 def test_qp_relaxations_match_exact(solver):
     q = np.radians([0.0, 30.0, 30.0])
     J = ROBOT.jacobian(q)
-    for f_target, expect in (([500.0, -200.0, 500.0, 300.0], AllocationStatus.PRELOAD_INFEASIBLE),
-                             ([500.0, -3000.0, 500.0, 300.0], AllocationStatus.INFEASIBLE)):
+    for f_target, expect in (
+        ([500.0, -200.0, 500.0, 300.0], AllocationStatus.PRELOAD_INFEASIBLE),
+        ([500.0, -3000.0, 500.0, 300.0], AllocationStatus.INFEASIBLE),
+    ):
         tau = J.T @ np.array(f_target)
         a = make(objective="preload", preload=100.0).solve(q, tau)
         b = make(objective="preload", preload=100.0, solver=solver).solve(q, tau)

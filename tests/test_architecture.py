@@ -39,8 +39,25 @@ LAYERS = {
 #: the package root re-exports the public API; ``python -m shoulder_opt`` runs the CLI
 TOP = {"__init__", "__main__"}
 #: optional or heavy packages a function may import on first use (a guarded, lazy import)
-LAZY_OK = {"matplotlib", "mujoco", "dask", "distributed", "pymoo", "optuna", "pandas", "pyarrow", "daqp",
-           "piqp", "clarabel", "quadprog", "highspy", "qpsolvers", "cProfile", "pstats", "importlib"}
+LAZY_OK = {
+    "matplotlib",
+    "mujoco",
+    "dask",
+    "distributed",
+    "pymoo",
+    "optuna",
+    "pandas",
+    "pyarrow",
+    "daqp",
+    "piqp",
+    "clarabel",
+    "quadprog",
+    "highspy",
+    "qpsolvers",
+    "cProfile",
+    "pstats",
+    "importlib",
+}
 
 
 def _modules() -> dict[str, Path]:
@@ -232,7 +249,8 @@ def _public_functions():
             elif isinstance(node, ast.ClassDef) and not node.name.startswith("_"):
                 for sub in node.body:
                     if isinstance(sub, (ast.FunctionDef, ast.AsyncFunctionDef)) and (
-                            not sub.name.startswith("_") or sub.name == "__init__"):
+                        not sub.name.startswith("_") or sub.name == "__init__"
+                    ):
                         yield f"{module}.{node.name}", sub
 
 

@@ -478,8 +478,9 @@ def test_hold_clears_after_hold_samples_consistent_samples_and_ignores_single_sp
     assert not est.fault_unresolved
 
 
-@pytest.mark.parametrize("kwargs", [{"confirm_samples": 0}, {"hold_samples": -1}, {"hold_samples": 2.5},
-                                    {"confirm_samples": True}])
+@pytest.mark.parametrize(
+    "kwargs", [{"confirm_samples": 0}, {"hold_samples": -1}, {"hold_samples": 2.5}, {"confirm_samples": True}]
+)
 def test_bad_hold_settings_raise(kwargs):
     with pytest.raises(InputError, match="samples"):
         OrientationEstimator(ROBOT, **kwargs)

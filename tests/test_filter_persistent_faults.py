@@ -158,8 +158,8 @@ def test_the_drifting_leg_is_named_against_the_shadow_pose(filt):
 @pytest.mark.parametrize("scale", [1.0, 16.0])
 def test_shadow_dead_reckoning_against_scipy_rotations(scale):
     """The shadow kernel against an independent composition of the commanded rotations
-    (scipy.spatial.transform) and the covariance recursion ``E P E^T + Q_k``, ``Q_k`` times the
-    filter's process-noise scale."""
+    (scipy.spatial.transform) and the covariance recursion ``E P E^T + Q_k``, the white part of
+    ``Q_k`` times the filter's process-noise scale."""
     from scipy.spatial.transform import Rotation
 
     from shoulder_opt.estimation import filter_faults as ff
@@ -183,7 +183,7 @@ def test_shadow_dead_reckoning_against_scipy_rotations(scale):
         E = Rotation.from_rotvec(u * h)
         Rref = E * Rref
         # white command error, plus a constant one whose integral's variance grows as age^2
-        q = scale * (par[fm.P_VAR_U] * h**2 + par[fm.P_VAR_C] * (((k + 1) * h) ** 2 - (k * h) ** 2))
+        q = scale * par[fm.P_VAR_U] * h**2 + par[fm.P_VAR_C] * (((k + 1) * h) ** 2 - (k * h) ** 2)
         Pref = E.as_matrix() @ Pref @ E.as_matrix().T + q * np.eye(3)
     np.testing.assert_allclose(s[fm.S_RS : fm.S_RS + 9].reshape(3, 3), Rref.as_matrix(), atol=1e-12)
     np.testing.assert_allclose(s[fm.S_PS : fm.S_PS + 9].reshape(3, 3), Pref, rtol=1e-10, atol=1e-20)

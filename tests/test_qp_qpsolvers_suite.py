@@ -38,28 +38,32 @@ SETTINGS = {
     "defaults": ({}, EPS_ABS, EPS_REL),
 }
 SOLVERS = available_solvers()
-RUNS = [(s, st) for s in SOLVERS for st in SETTINGS
-        if st == "strict" or not s.startswith("casadi:")]
+RUNS = [(s, st) for s in SOLVERS for st in SETTINGS if st == "strict" or not s.startswith("casadi:")]
 
 #: Status each backend gives on the expected failures when it is not the true one
 #: (``primal_infeasible`` / ``dual_infeasible``), with the reason; the same at all settings.
 #: Any other status, or a change of one of these, fails the test.
 OTHER_STATUS = {
     # qpsolvers' wrappers drop DAQP's exit flag and HiGHS's model status (docs/qp.md table)
-    **{("qpsolvers:daqp", p): (QPStatus.ERROR, "qpsolvers drops DAQP's exit flag")
-       for p in ("unfeasible_eq42", "sparse150_unfeasible", "rank1_unbounded")},
-    **{("qpsolvers:highs", p): (QPStatus.ERROR, "qpsolvers drops HiGHS's model status")
-       for p in ("unfeasible_eq42", "sparse150_unfeasible", "rank1_unbounded")},
+    **{
+        ("qpsolvers:daqp", p): (QPStatus.ERROR, "qpsolvers drops DAQP's exit flag")
+        for p in ("unfeasible_eq42", "sparse150_unfeasible", "rank1_unbounded")
+    },
+    **{
+        ("qpsolvers:highs", p): (QPStatus.ERROR, "qpsolvers drops HiGHS's model status")
+        for p in ("unfeasible_eq42", "sparse150_unfeasible", "rank1_unbounded")
+    },
     # qrqp (CasADi): "Failed to calculate search direction" on both kinds of failure
-    **{("casadi:qrqp", p): (QPStatus.ERROR, "qrqp: failed to calculate search direction")
-       for p in ("unfeasible_eq42", "sparse150_unfeasible", "rank1_unbounded")},
+    **{
+        ("casadi:qrqp", p): (QPStatus.ERROR, "qrqp: failed to calculate search direction")
+        for p in ("unfeasible_eq42", "sparse150_unfeasible", "rank1_unbounded")
+    },
     # P = v v' is singular: solvers that need P > 0 refuse it before looking for a ray
     ("qpsolvers:quadprog", "rank1_unbounded"): (QPStatus.ERROR, "quadprog: P not positive definite"),
     ("casadi:daqp", "rank1_unbounded"): (QPStatus.ERROR, "DAQP via CasADi needs P > 0"),
     # active-set / proximal iterations that never detect the ray or the inconsistency
     ("casadi:qpoases", "rank1_unbounded"): (QPStatus.MAX_ITER, "qpOASES: nWSR exhausted"),
-    ("casadi:proxqp", "rank1_unbounded"): (QPStatus.MAX_ITER, "ProxQP via CasADi: no dual "
-                                                              "infeasibility detection"),
+    ("casadi:proxqp", "rank1_unbounded"): (QPStatus.MAX_ITER, "ProxQP via CasADi: no dual infeasibility detection"),
     ("proxqp_sparse", "unfeasible_eq42"): (QPStatus.MAX_ITER, "docs/qp.md: runs to max_iter"),
 }
 
@@ -116,15 +120,13 @@ def _error_bound(case, x, y, z, zb) -> float:
         return 0.0 if v is None else float(np.abs(v).sum())
 
     Cx = 0.0 if prob.C is None else one(_dense(prob.C) @ xs)
-    B = (r_d * (one(xs) * (2.0 if prob.lb is not None else 1.0) + Cx)
-         + r_p * (one(ys) + one(zs) + one(zbs)) + r_g)
+    B = r_d * (one(xs) * (2.0 if prob.lb is not None else 1.0) + Cx) + r_p * (one(ys) + one(zs) + one(zbs)) + r_g
     return float(np.sqrt(B / MU[case.name]))
 
 
 def _ref_duals(case) -> list:
     prob = case.problem
-    return [np.zeros(k) if v is None else v
-            for v, k in zip(case.duals, (prob.n_eq, prob.n_in, prob.n), strict=True)]
+    return [np.zeros(k) if v is None else v for v, k in zip(case.duals, (prob.n_eq, prob.n_in, prob.n), strict=True)]
 
 
 #: the same bound for each reference itself (its round-off; residuals ~1e-16)
@@ -140,6 +142,7 @@ def _zeros_if_none(case, sol):
 
 
 # --- the references themselves ---------------------------------------------------------------
+
 
 @pytest.mark.parametrize("name", sorted(n for n, p in PROBLEMS.items() if p.expect == "solved"))
 def test_reference_is_certified_and_matches_qpsolvers(name):
@@ -188,9 +191,12 @@ def test_expected_status_table_names_failure_problems():
 #: the looser settings skip the 34 ``shapes_*`` variants (n = 3) and run the three n = 150
 #: problems on the native backends only (time)
 NATIVE = ("osqp", "proxqp", "proxqp_sparse")
-CASES = [(s, st, n) for s, st in RUNS for n in PROBLEMS
-         if st == "strict" or not (n.startswith("shapes_")
-                                   or (n.startswith("sparse150") and s not in NATIVE))]
+CASES = [
+    (s, st, n)
+    for s, st in RUNS
+    for n in PROBLEMS
+    if st == "strict" or not (n.startswith("shapes_") or (n.startswith("sparse150") and s not in NATIVE))
+]
 
 
 @pytest.mark.parametrize(("solver", "setting", "name"), CASES)

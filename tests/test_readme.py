@@ -12,8 +12,11 @@ README = (ROOT / "README.md").read_text()
 PATTERN = r"```python\n(.*?)```\n\n(?:Output:\n\n)?```\n(.*?)```"
 EXAMPLES = re.findall(PATTERN, README, re.S)
 #: the examples of docs/*.md with their printed output, checked the same way
-DOC_EXAMPLES = [(f"{path.stem}{i}", code, out) for path in sorted((ROOT / "docs").glob("*.md"))
-                for i, (code, out) in enumerate(re.findall(PATTERN, path.read_text(), re.S))]
+DOC_EXAMPLES = [
+    (f"{path.stem}{i}", code, out)
+    for path in sorted((ROOT / "docs").glob("*.md"))
+    for i, (code, out) in enumerate(re.findall(PATTERN, path.read_text(), re.S))
+]
 
 
 def test_ci_runs_the_readme_test_command():

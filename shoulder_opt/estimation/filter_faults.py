@@ -232,11 +232,14 @@ def shadow_reset(s: np.ndarray) -> None:
 @_jit
 def shadow_predict(s: np.ndarray, u: np.ndarray, has_u: bool, par: np.ndarray, ws: np.ndarray) -> None:
     """Dead-reckon the shadow pose over one sample with the command ``u`` [rad/s]:
-    ``R_s <- exp(u h) R_s``, ``P_s <- E P_s E^T + (var_u h^2 + var_c ((age + h)^2 - age^2)) I``:
+    ``R_s <- exp(u h) R_s``, ``P_s <- E P_s E^T + (scale var_u h^2 + var_c ((age + h)^2 - age^2)) I``:
     the command's error white (``var_u``, as in the filter) plus a constant over the shadow's age
     (``var_c = (SHADOW_CORRELATED command_sigma)^2``, whose integral's variance grows with the age
-    squared), both times the filter's process-noise scale; without a command it is no longer
-    valid. ``ws``: scratch, 3 rows."""
+    squared); the white part times the filter's process-noise scale (the white equivalent of the
+    command's error that the process-noise test found; scaling the correlated part too double
+    counts it: the shadow then named none of 12 drifts under a slowly varying 3 mrad/s command error
+    at 1 kHz, against 11 of 12 right and none wrong). Without a command it is no longer valid.
+    ``ws``: scratch, 3 rows."""
     if s[fm.T_SHADOW] != 1.0:
         return
     if not has_u:
@@ -251,7 +254,7 @@ def shadow_predict(s: np.ndarray, u: np.ndarray, has_u: bool, par: np.ndarray, w
     Rs[:, :] = T
     so3.matmul3_into(E, Ps, T)
     age = s[fm.T_SAGE]
-    q = s[fm.T_SCALE] * (par[fm.P_VAR_U] * h * h + par[fm.P_VAR_C] * (2.0 * age * h + h * h))
+    q = s[fm.T_SCALE] * par[fm.P_VAR_U] * h * h + par[fm.P_VAR_C] * (2.0 * age * h + h * h)
     s[fm.T_SAGE] = age + h
     for i in range(3):
         for j in range(3):
