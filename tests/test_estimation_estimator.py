@@ -446,9 +446,12 @@ def test_an_unisolated_confirmed_fault_is_not_cleared_by_one_consistent_sample(s
         ok = np.array([e.status == "ok" for e in out])
         return out, int(np.sum(ok & (err > 0.05)))
 
-    # without the hold (a fault clears on the first consistent sample) the stuck sensor gives
-    # "ok" estimates far from the truth: the case is the one the hold is for
-    _, without = wrong_oks(OrientationEstimator(ROBOT, sigma=sigma, hold_samples=1))
+    # without the hold (a fault clears on the first consistent sample) and without the parity
+    # CUSUM (which also flags these samples) the stuck sensor gives "ok" estimates far from the
+    # truth: the case is the one the hold is for
+    _, without = wrong_oks(OrientationEstimator(ROBOT, sigma=sigma, hold_samples=1, cusum_threshold=None))
+    _, cusum_only = wrong_oks(OrientationEstimator(ROBOT, sigma=sigma, hold_samples=1))
+    assert cusum_only == 0
     assert without > 0
     out, with_hold = wrong_oks(OrientationEstimator(ROBOT, sigma=sigma))
     assert with_hold == 0

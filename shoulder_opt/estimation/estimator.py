@@ -54,8 +54,10 @@ from shoulder_opt import so3
 from shoulder_opt._validation import as_finite_scalar, as_integer, real_array, restore_state, state_of
 from shoulder_opt.errors import InputError
 from shoulder_opt.estimation.faults import (
+    CUSUM_CAP,
     FaultIsolator,
     check_rate,
+    cusum_step,
     detection_threshold,
     isolator_push,
 )
@@ -412,6 +414,14 @@ class OrientationEstimator:
             one-sample spike is not confirmed).
         hold_samples: consistent samples in a row that clear a confirmed, unisolated fault
             [samples] (default ``window``).
+        cusum_threshold: threshold ``h`` of the two-sided CUSUM on the normalised parity of the
+            four-leg samples (reference 0.5, parity clipped to +-4, each side capped at 2h; the
+            filter's, :func:`~shoulder_opt.estimation.faults.cusum_step`) [1], or None to switch it
+            off. A parity offset that persists below the per-sample test (a bias of a third of what
+            one sample detects) is absorbed into the four-leg fit, which then leaves its covariance:
+            from the threshold until the CUSUM is back at zero such samples are
+            ``"fault_detected"`` (``fault_unresolved``), dropout samples too. Default 14: on healthy
+            sensors one alarm in about 3.6 million samples (simulated).
 
     The constructor compiles (or loads from the on-disk cache) the kernel :meth:`update` runs.
     """
@@ -432,6 +442,7 @@ class OrientationEstimator:
         workspace_margin: float = 0.05,
         confirm_samples: int = 3,
         hold_samples: int | None = None,
+        cusum_threshold: float | None = 14.0,
     ) -> None:
         self.robot = robot
         self.sigma, w = check_sensor_model(robot, sigma, weights, "OrientationEstimator")
@@ -456,6 +467,14 @@ class OrientationEstimator:
         self.hold_samples = as_integer(
             window if hold_samples is None else hold_samples, "hold_samples", 1, what="[samples]"
         )
+        if cusum_threshold is None:
+            self.cusum_threshold = None
+        else:
+            h = as_finite_scalar(cusum_threshold, "cusum_threshold", "1")
+            if not h > 0.0:
+                raise InputError(f"cusum_threshold must be positive [1] or None, got {h}")
+            self.cusum_threshold = h
+        self._cusum_h = math.inf if self.cusum_threshold is None else self.cusum_threshold
         self._ok_limit = robot.geometry.workspace_limit + margin
         self._gate = 10.0 * self.sigma / math.sqrt(float(w.min()))
         # the closed form "fails" when even its best (clipped) branch misses the lengths by this
@@ -467,10 +486,12 @@ class OrientationEstimator:
         self.reset()
 
     def _warm_up(self) -> None:
-        """Run :func:`update_into` once in each mode (compiles or loads the kernel now)."""
+        """Run :func:`update_into` once in each mode and the parity CUSUM once (compiles or loads the
+        kernels now)."""
         l = self.robot.inverse_kinematics(np.zeros(3))
         for faulty in (-1, 0):
             self._step(l, self._no_omega, 0.0, faulty, np.empty(EST_LEN), False)
+        cusum_step(0.0, 0.0, 0.0, 1.0)  # the parity CUSUM's kernel
 
     def _step(self, l: np.ndarray, omega: np.ndarray, h: float, faulty: int, out: np.ndarray, has_prev: bool) -> bool:
         robot = self.robot
@@ -517,9 +538,7 @@ class OrientationEstimator:
         self._angles = np.full(3, np.nan)
         self.faulty_leg: int | None = None
         self.bias: float | None = None
-        self.isolator.reset()
-        self._alarms = self._consistent = 0
-        self._unresolved = False
+        self.clear_fault()
 
     def clear_fault(self) -> None:
         """Return to four-leg estimation (after a sensor repair); keeps the pose history."""
@@ -527,11 +546,14 @@ class OrientationEstimator:
         self.isolator.reset()
         self._alarms = self._consistent = 0
         self._unresolved = False
+        self._g_pos = self._g_neg = 0.0
+        self._persistent = False
 
     @property
     def fault_unresolved(self) -> bool:
-        """A confirmed fault is held (not isolated, not yet cleared by ``hold_samples`` consistent samples)."""
-        return self._unresolved
+        """A confirmed fault is held (not isolated, not yet cleared by ``hold_samples`` consistent
+        samples), or the parity CUSUM is in alarm."""
+        return self._unresolved or self._persistent
 
     @property
     def angles(self) -> np.ndarray:
@@ -581,6 +603,8 @@ class OrientationEstimator:
             # input checks, on the writable array (the type the isolator's kernel was loaded for)
             isolator_push(self.isolator.state, out[_B : _A + 4])
         parity, four_legs = v[_Z], faulty < 0
+        if four_legs and conv and self._cusum_h < math.inf:
+            self._cusum(parity)
         if four_legs and conv and self.isolate:  # pushed above
             leg, bias = self.isolator.decide_leg()
             if leg is not None:
@@ -589,6 +613,8 @@ class OrientationEstimator:
                 # fit was returned before, 'ok' whenever this sample's parity stayed below its
                 # threshold: 1.9-2.1 deg off for a 2 mm bias
                 self.faulty_leg, self.bias, faulty = leg, bias, leg
+                self._g_pos = self._g_neg = 0.0  # the offset is explained: three legs from now on
+                self._persistent = False
                 self._step(l, w, 0.0, leg, out, True)
                 v = out.tolist()
                 conv = v[_CONV] == 1.0
@@ -611,6 +637,8 @@ class OrientationEstimator:
             status = EstimateStatus.OUTSIDE_WORKSPACE
         if four_legs:
             status = self._hold(status, detected and conv)
+        if self._persistent and self.faulty_leg is None and status.ok:
+            status = EstimateStatus.FAULT_DETECTED  # a persistent parity offset: the fit absorbs it
         self._angles = angles
         return Estimate(
             angles=angles,
@@ -625,6 +653,17 @@ class OrientationEstimator:
             iterations=int(v[_IT]),
             covariance=out[_COV : _COV + 9].reshape(3, 3),
         )
+
+    def _cusum(self, z: float) -> None:
+        """Push a four-leg sample's parity onto the two-sided CUSUM; the alarm holds from the
+        threshold until the CUSUM is back at zero."""
+        h = self._cusum_h
+        self._g_pos, self._g_neg = cusum_step(self._g_pos, self._g_neg, z, CUSUM_CAP * h)
+        g = max(self._g_pos, self._g_neg)
+        if g >= h:
+            self._persistent = True
+        elif g == 0.0:
+            self._persistent = False
 
     def _hold(self, status: EstimateStatus, alarm: bool) -> EstimateStatus:
         """A four-leg sample's status under the confirmed-fault hold (module docstring, step 5)."""

@@ -113,6 +113,24 @@ def detectable_bias(
         return k * s / (np.abs(nw) * np.sqrt(w))
 
 
+#: the two-sided parity CUSUM of :class:`~shoulder_opt.estimation.filter.OrientationFilter` and
+#: :class:`~shoulder_opt.estimation.estimator.OrientationEstimator` (:func:`cusum_step`): its
+#: reference [1] (each side accumulates ``z - CUSUM_REF`` of one sign: it grows under a persistent
+#: parity offset above half a noise level and decays on healthy sensors), the cap of each side (a
+#: multiple of the threshold) and the clip of the parity [1]
+CUSUM_REF, CUSUM_CAP, CUSUM_CLIP = 0.5, 2.0, 4.0
+
+
+@_jit
+def cusum_step(g_pos: float, g_neg: float, z: float, cap: float) -> tuple[float, float]:
+    """One sample of the two-sided CUSUM on the normalised parity ``z`` [1], clipped to
+    ``+-CUSUM_CLIP`` (one outlier is the per-sample test's business, not a persistent offset), each
+    side held at most at ``cap`` (so that it falls back to zero soon after an offset ends): the new
+    ``(g+, g-)``."""
+    z = min(CUSUM_CLIP, max(-CUSUM_CLIP, z))
+    return min(cap, max(0.0, g_pos + z - CUSUM_REF)), min(cap, max(0.0, g_neg - z - CUSUM_REF))
+
+
 #: layout of the isolator's state vector (:attr:`FaultIsolator.state`): samples held, index of the
 #: oldest, pushes so far, window, min_samples, significance and margin thresholds, the running sums
 #: per hypothesis (``sum a^2``, ``sum a^2 b``, ``sum a^2 b^2``; 4 each), the consistency bounds

@@ -25,8 +25,9 @@ Single-fault model: at most one leg is tracked at a time.
    ``window_stride``-th sample, as in
    :class:`~shoulder_opt.estimation.estimator.OrientationEstimator`; the isolated leg's bias starts
    at the window's estimate.
-   A two-sided CUSUM on the normalised parity (clipped to ``CUSUM_CLIP``, reference ``CUSUM_REF``,
-   capped at ``CUSUM_CAP`` thresholds; threshold ``cusum_threshold``) watches for an offset that
+   A two-sided CUSUM on the normalised parity (:func:`~shoulder_opt.estimation.faults.cusum_step`:
+   clipped to ``CUSUM_CLIP``, reference ``CUSUM_REF``, capped at ``CUSUM_CAP`` thresholds; threshold
+   ``cusum_threshold``) watches for an offset that
    persists below the per-sample test: its alarm holds from the threshold until the CUSUM is back
    at zero, and while it holds with no leg isolated the sample is ``fault_detected`` (the pose
    absorbs the offset, so its covariance is not to be trusted; an alarm that ends with no leg
@@ -149,13 +150,6 @@ _SUSPECT, _STUCK, _COMPENSATED = 1.0, 2.0, 3.0
 #: consecutive consistent samples that clear a suspect leg (a spike); a slowly growing fault at the
 #: noise edge passes one test now and then
 CLEAR_SAMPLES = 2
-#: reference value of the parity CUSUM [1]: it accumulates ``|z| - CUSUM_REF`` of one sign, so it
-#: grows under a persistent parity offset above half a noise level and decays on healthy sensors
-CUSUM_REF = 0.5
-#: each side of the CUSUM is held at most at this multiple of its threshold
-CUSUM_CAP = 2.0
-#: the parity enters the CUSUM clipped to +- this [1]
-CUSUM_CLIP = 4.0
 #: the process-noise test (:func:`process_test`): the factor of one raise and the largest scale (the
 #: command's std 100 times ``command_sigma``)
 PROCESS_FACTOR, PROCESS_MAX = 4.0, 1e4
@@ -203,13 +197,10 @@ def release_rotation(s: np.ndarray, par: np.ndarray, leg: int) -> None:
 
 @_jit
 def cusum_push(s: np.ndarray, z: float, cap: float) -> float:
-    """Add the normalised parity ``z`` of a sample, clipped to ``+-CUSUM_CLIP`` (one outlier is the
-    per-sample test's business, not a persistent offset), to the two-sided CUSUM, each side held
-    at most at ``cap`` (so that it falls back to zero soon after an offset ends); its value
+    """Add the normalised parity ``z`` of a sample to the filter's two-sided CUSUM
+    (:func:`~shoulder_opt.estimation.faults.cusum_step`, each side capped at ``cap``); its value
     ``max(g+, g-)`` [1]."""
-    z = min(CUSUM_CLIP, max(-CUSUM_CLIP, z))
-    gp = min(cap, max(0.0, s[fm.T_GPOS] + z - CUSUM_REF))
-    gn = min(cap, max(0.0, s[fm.T_GNEG] - z - CUSUM_REF))
+    gp, gn = fi.cusum_step(s[fm.T_GPOS], s[fm.T_GNEG], z, cap)
     s[fm.T_GPOS], s[fm.T_GNEG] = gp, gn
     return max(gp, gn)
 
@@ -537,7 +528,7 @@ def track_into(
     z = out[fm.O_PARITY]
     h = par[fm.P_CUSUM]
     if (code == fm.UPDATED or code == fm.UNEXPLAINED) and math.isfinite(z) and (k < 0 or phase == _COMPENSATED):
-        g = cusum_push(s, z, CUSUM_CAP * h)
+        g = cusum_push(s, z, fi.CUSUM_CAP * h)
         if g >= h:
             s[fm.T_ALARM] = 1.0
         elif g == 0.0:

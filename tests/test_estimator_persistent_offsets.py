@@ -1,0 +1,125 @@
+"""OrientationEstimator (per sample) under a sensor offset below its per-sample test: the parity
+CUSUM against a direct recursion over the estimator's own parity output, the status of the samples
+whose four-leg fit absorbed the offset (their NEES against the truth), the end of the alarm, and
+healthy sensors."""
+
+import math
+
+import numpy as np
+import pytest
+
+from shoulder_opt import so3
+from shoulder_opt.errors import InputError
+from shoulder_opt.estimation import OrientationEstimator
+from shoulder_opt.kinematics import HydraulicShoulder
+from shoulder_opt.simulation import SensorFault
+from shoulder_opt.trajectories import FigureEightTrajectory
+
+ROBOT = HydraulicShoulder()
+SIGMA = 1e-4
+DT = 0.01
+TRAJ = FigureEightTrajectory(math.radians(20), 4.0)
+LIMIT = 16.27  # chi2_3 quantile 0.999
+
+
+def _run(est, duration, fault=None, seed=0, drop=None):
+    """The estimator along TRAJ (command: the exact rotation increment); per sample the estimate
+    and its NEES against the truth. ``drop``: sample indices whose leg-3 reading is missing."""
+    est.reset()
+    t = np.arange(round(duration / DT)) * DT
+    A = TRAJ.angles(t)
+    R = so3.rotation_from_angles(A)
+    W = np.zeros((len(t), 3))
+    W[:-1] = so3.log(R[1:] @ np.swapaxes(R[:-1], 1, 2)) / DT
+    L = ROBOT.inverse_kinematics(A) + SIGMA * np.random.default_rng(seed).standard_normal((len(t), 4))
+    if fault is not None:
+        L = fault.corrupt(t, L)
+    if drop is not None:
+        L[drop, 3] = np.nan
+    rows = []
+    for k in range(len(t)):
+        e = est.update(L[k], W[k - 1] if k else None, DT)
+        d = so3.log(R[k] @ so3.rotation_from_angles(np.asarray(e.angles)).T)
+        nees = float(d @ np.linalg.solve(np.asarray(e.covariance), d)) if e.status != "invalid_input" else math.nan
+        rows.append((e, nees))
+    return t, rows
+
+
+@pytest.fixture(scope="module")
+def est():
+    return OrientationEstimator(ROBOT, sigma=SIGMA)
+
+
+@pytest.mark.parametrize("leg", range(4))
+def test_a_persistent_offset_is_flagged_where_the_recursion_says(est, leg):
+    """A 0.3 mm bias (a third of what one sample detects): the first sample flagged after the onset
+    is the first at which the two-sided CUSUM (reference 0.5, parity clipped to +-4) of the
+    estimator's own parity output reaches 14, and every later sample is flagged."""
+    t, rows = _run(est, 4.0, SensorFault("bias", leg, 3e-4, 1.0), seed=leg)
+    gp = gn = 0.0
+    first = None
+    for k, (e, _) in enumerate(rows):
+        z = min(4.0, max(-4.0, e.parity))
+        gp, gn = min(28.0, max(0.0, gp + z - 0.5)), min(28.0, max(0.0, gn - z - 0.5))
+        if first is None and max(gp, gn) >= 14.0:
+            first = k
+    assert first is not None and 1.0 < t[first] < 1.5
+    assert all(rows[k][0].status.ok for k in range(first) if t[k] >= 0.2 and not rows[k][0].fault_detected)
+    assert [k for k in range(first, len(rows)) if rows[k][0].status.ok] == []
+    assert est.fault_unresolved
+
+
+@pytest.mark.parametrize("leg", range(4))
+def test_ok_samples_stay_inside_their_covariance(leg):
+    """The same bias: without the CUSUM 36-44 of the 300 samples after the onset said ``ok`` at NEES
+    above 16.3 (chi2_3 at 0.999); with it only those before the alarm (1-3 measured, all within 0.17 s
+    of the onset)."""
+    fault = SensorFault("bias", leg, 3e-4, 1.0)
+    with_cusum = OrientationEstimator(ROBOT, sigma=SIGMA)
+    without = OrientationEstimator(ROBOT, sigma=SIGMA, cusum_threshold=None)
+    t, rows = _run(with_cusum, 4.0, fault, seed=leg)
+    _, old = _run(without, 4.0, fault, seed=leg)
+    after = t >= 1.0
+
+    def outside(rs):
+        return [t[k] for k, (e, v) in enumerate(rs) if after[k] and e.status.ok and v > LIMIT]
+
+    assert len(outside(old)) >= 20
+    assert len(outside(rows)) <= 5 and all(tk < 1.25 for tk in outside(rows))
+
+
+def test_the_alarm_ends_soon_after_the_offset_does(est):
+    """A 0.3 mm bias from 1 s to 3 s: no longer held within 1.1 s of its end (each side of the CUSUM
+    is capped at 2h = 28 and falls by at least 0.5 per sample once the parity is back at zero mean:
+    56 samples and the noise), and it stays ``ok``."""
+    t, rows = _run(est, 6.0, SensorFault("bias", 1, 3e-4, 1.0, duration=2.0), seed=7)
+    held = [t[k] for k, (e, _) in enumerate(rows) if not e.status.ok and not e.fault_detected]
+    assert held and min(held) < 1.5
+    assert 3.0 < max(held) < 4.1  # 0.37-0.95 s after the end over six seeds
+    assert not est.fault_unresolved
+
+
+def test_a_dropout_during_the_alarm_is_not_ok(est):
+    """A dropout sample's three-leg fit can hold the biased leg: while the alarm holds it is
+    ``fault_detected`` too."""
+    drop = np.arange(250, 400, 10)  # 2.5-4 s, long after the alarm (1.1-1.4 s)
+    t, rows = _run(est, 4.0, SensorFault("bias", 0, 3e-4, 1.0), seed=2, drop=drop)
+    assert [rows[k][0].status.value for k in drop] == ["fault_detected"] * len(drop)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_no_alarm_on_healthy_sensors(est, seed):
+    """60 s (6000 samples) of healthy sensors along the figure-eight: the statuses are those without
+    the CUSUM (the per-sample test's own false alarms, about 6 at its rate 1e-3); longer runs in the
+    docs (no alarm in 4 x 600 s; the filter's identical recursion: one alarm in about 3.6 million
+    samples)."""
+    _, rows = _run(est, 60.0, seed=seed)
+    _, plain = _run(OrientationEstimator(ROBOT, sigma=SIGMA, cusum_threshold=None), 60.0, seed=seed)
+    assert [e.status for e, _ in rows] == [e.status for e, _ in plain]
+    assert sum(not e.status.ok for e, _ in rows) < 30
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, math.nan, math.inf, "14"])
+def test_bad_cusum_threshold_is_rejected(bad):
+    with pytest.raises(InputError, match="cusum_threshold"):
+        OrientationEstimator(ROBOT, cusum_threshold=bad)
