@@ -40,7 +40,7 @@ def one_run(f: OrientationFilter, robot: HydraulicShoulder, rng: np.random.Gener
         A = np.tile(np.radians(rng.uniform(-10, 10, 3)), (len(t), 1))
     R = so3.rotation_from_angles(A)
     W = np.zeros((len(t), 3))
-    W[:-1] = so3.log(R[1:] @ np.swapaxes(R[:-1], 1, 2)) / f.dt
+    W[:-1] = so3.increment_rates(R, f.dt)
     L = robot.inverse_kinematics(A) + NOISE * rng.standard_normal((len(t), 4))
     L = SensorFault("drift", leg, rate, onset, seed=int(rng.integers(1_000_000))).corrupt(t, L)
     f.reset()

@@ -36,7 +36,7 @@ STANDSTILL = np.radians([8.0, -6.0, -10.0])
 def angle_error(est: np.ndarray, truth: np.ndarray) -> np.ndarray:
     """SO(3) angle between the estimates and the truth (K,) [rad]."""
     Re, Rt = so3.rotation_from_angles(est), so3.rotation_from_angles(truth)
-    return np.linalg.norm(so3.log(Re @ np.swapaxes(Rt, 1, 2)), axis=1)
+    return so3.angle_between(Re, Rt)
 
 
 def open_loop(
@@ -54,7 +54,7 @@ def open_loop(
     # the command over the sample before k: the rotation increment R_k R_(k-1)^T / dt (an ideal actuator)
     R = so3.rotation_from_angles(A)
     W = np.zeros((len(t), 3))
-    W[:-1] = so3.log(R[1:] @ np.swapaxes(R[:-1], 1, 2)) / dt
+    W[:-1] = so3.increment_rates(R, dt)
     rng = np.random.default_rng(seed)
     L = ROBOT.inverse_kinematics(A) + NOISE * rng.standard_normal((len(t), 4))
     if fault is not None:

@@ -93,13 +93,8 @@ def main() -> None:
             locked = robot.inverse_kinematics(res.angles[k1])[1]
             sel = np.r_[k1 : k1 + 100 : 2, k1 + 100 : len(res.times) : 20]  # 2 ms after the lock, then 20 ms
             bound = stuck_bound(robot, np.clip(res.reference[sel], -math.pi / 6, math.pi / 6), 1, locked)
-            hold_err = np.linalg.norm(
-                so3.vectors_batch(
-                    so3.rotations_batch(np.repeat(res.angles[k1][None], len(bound), 0))
-                    @ np.swapaxes(so3.rotations_batch(np.ascontiguousarray(res.reference[sel])), 1, 2),
-                    so3.ROTATION_VECTOR,
-                ),
-                axis=1,
+            hold_err = so3.angle_between(
+                so3.rotation_from_angles(res.angles[k1]), so3.rotation_from_angles(res.reference[sel])
             )
             err = res.tracking_error[sel]
             late = res.times[sel] >= 1.03

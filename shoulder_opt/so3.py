@@ -30,13 +30,15 @@ import math
 import numba
 import numpy as np
 
-from shoulder_opt._validation import as_vector_or_batch
+from shoulder_opt._validation import as_finite_scalar, as_vector_or_batch
 from shoulder_opt.errors import InputError
 
 __all__ = [
     "hat",
     "exp",
     "log",
+    "angle_between",
+    "increment_rates",
     "left_jacobian",
     "exp_and_left_jacobian",
     "rotation_from_angles",
@@ -264,6 +266,16 @@ def euler_rate_batch(angles: np.ndarray, inverse: bool) -> np.ndarray:
 ROTATION_TOL = 1e-6
 
 
+def angles_between_batch(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Unchecked :func:`angle_between`: rotations (N or 1, 3, 3) each -> (N,) [rad]."""
+    return np.linalg.norm(vectors_batch(np.ascontiguousarray(A @ np.swapaxes(B, 1, 2)), ROTATION_VECTOR), axis=1)
+
+
+def increment_rates_batch(R: np.ndarray, dt: float) -> np.ndarray:
+    """Unchecked :func:`increment_rates`: rotations (N, 3, 3), ``dt`` > 0 [s] -> (N - 1, 3) [rad/s]."""
+    return vectors_batch(np.ascontiguousarray(R[1:] @ np.swapaxes(R[:-1], 1, 2)), ROTATION_VECTOR) / dt
+
+
 def as_rotations(R: object) -> tuple[np.ndarray, bool]:
     """``(rotations (N, 3, 3) float64 C-contiguous, was_single)`` for a finite (3, 3) or
     (N, 3, 3) input of rotation matrices (``|R^T R - I| <= ROTATION_TOL`` entrywise, ``det R > 0``);
@@ -344,6 +356,28 @@ def log(R: object) -> np.ndarray:
     Rs, single = as_rotations(R)
     w = vectors_batch(Rs, ROTATION_VECTOR)
     return w[0] if single else w
+
+
+def angle_between(R_a: object, R_b: object) -> np.ndarray:
+    """Rotation angle of ``R_a R_b^T`` (the geodesic distance on SO(3)) [rad], in [0, pi]. Shapes
+    (3, 3) and (3, 3) -> (), (N, 3, 3) and (N, 3, 3) -> (N,) (or one of them (3, 3))."""
+    A, single_a = as_rotations(R_a)
+    B, single_b = as_rotations(R_b)
+    if not (len(A) == len(B) or single_a or single_b):
+        raise InputError(f"R_a and R_b must hold as many rotations (or one), got {len(A)} and {len(B)}")
+    angle = angles_between_batch(A, B)
+    return angle[0] if single_a and single_b else angle
+
+
+def increment_rates(R: object, dt: float) -> np.ndarray:
+    """The constant base-frame angular velocity that takes each rotation of a sequence to the next
+    in ``dt`` [s]: ``log(R[k+1] R[k]^T) / dt``. Shape (N, 3, 3) -> (N - 1, 3) [rad/s] (the exact
+    command of a sampled motion, for replaying it to a filter)."""
+    Rs, single = as_rotations(R)
+    h = as_finite_scalar(dt, "dt", "s")
+    if single or not h > 0.0:
+        raise InputError(f"increment_rates needs rotations (N, 3, 3) and a time step dt > 0 [s], got dt={dt!r}")
+    return increment_rates_batch(Rs, h)
 
 
 def left_jacobian(rotation_vector: object) -> np.ndarray:

@@ -30,7 +30,7 @@ def _run(est, duration, fault=None, seed=0, drop=None):
     A = TRAJ.angles(t)
     R = so3.rotation_from_angles(A)
     W = np.zeros((len(t), 3))
-    W[:-1] = so3.log(R[1:] @ np.swapaxes(R[:-1], 1, 2)) / DT
+    W[:-1] = so3.increment_rates(R, DT)
     L = ROBOT.inverse_kinematics(A) + SIGMA * np.random.default_rng(seed).standard_normal((len(t), 4))
     if fault is not None:
         L = fault.corrupt(t, L)

@@ -42,7 +42,7 @@ def filt():
 
 def _angle_error(est, truth):
     Re, Rt = so3.rotation_from_angles(est), so3.rotation_from_angles(truth)
-    return np.linalg.norm(so3.log(Re @ np.swapaxes(Rt, 1, 2)), axis=-1)
+    return so3.angle_between(Re, Rt)
 
 
 def _run(f, fault=None, moving=True, duration=2.0, seed=0, noise=SIGMA):
@@ -54,7 +54,7 @@ def _run(f, fault=None, moving=True, duration=2.0, seed=0, noise=SIGMA):
     A = TRAJ.angles(t) if moving else np.tile(STANDSTILL, (len(t), 1))
     R = so3.rotation_from_angles(A)
     W = np.zeros((len(t), 3))
-    W[:-1] = so3.log(R[1:] @ np.swapaxes(R[:-1], 1, 2)) / dt
+    W[:-1] = so3.increment_rates(R, dt)
     L = ROBOT.inverse_kinematics(A) + noise * np.random.default_rng(seed).standard_normal((len(t), 4))
     if fault is not None:
         L = fault.corrupt(t, L)

@@ -33,7 +33,7 @@ def _run(f, fault, duration, seed=0, traj=TRAJ, command=True, drop=None):
     A = traj.angles(t)
     R = so3.rotation_from_angles(A)
     W = np.zeros((len(t), 3))
-    W[:-1] = so3.log(R[1:] @ np.swapaxes(R[:-1], 1, 2)) / f.dt
+    W[:-1] = so3.increment_rates(R, f.dt)
     L = ROBOT.inverse_kinematics(A) + SIGMA * np.random.default_rng(seed).standard_normal((len(t), 4))
     if fault is not None:
         L = fault.corrupt(t, L)
@@ -142,7 +142,7 @@ def test_the_drifting_leg_is_named_against_the_shadow_pose(filt):
     assert leg == 1 and abs(rate + 7.05e-4) < 1e-6 and abs(onset - 0.90) < 0.01
     R = so3.rotation_from_angles(A)
     W = np.zeros((len(t), 3))
-    W[:-1] = so3.log(R[1:] @ np.swapaxes(R[:-1], 1, 2)) / 0.01
+    W[:-1] = so3.increment_rates(R, 0.01)
     L = ROBOT.inverse_kinematics(A) + SIGMA * rng.standard_normal((len(t), 4))
     L = SensorFault("drift", leg, rate, onset, seed=int(rng.integers(1e6))).corrupt(t, L)
     filt.reset()
@@ -150,7 +150,7 @@ def test_the_drifting_leg_is_named_against_the_shadow_pose(filt):
     named = {e.faulty_leg for e in out if e.faulty_leg is not None}
     assert named == {1}
     Rhat = so3.rotation_from_angles([e.angles for e in out])
-    err = np.degrees(np.linalg.norm(so3.log(R @ np.swapaxes(Rhat, 1, 2)), axis=1))
+    err = np.degrees(so3.angle_between(R, Rhat))
     assert np.max(err[t >= onset]) < 0.35
     assert str(out[-1].status) == "drift_compensated"
 

@@ -34,7 +34,7 @@ def _run(f, duration, lag=0, seed=0, lag_until=math.inf, command=True):
     A = TRAJ.angles(t)
     R = so3.rotation_from_angles(A)
     W = np.zeros((len(t), 3))
-    W[:-1] = so3.log(R[1:] @ np.swapaxes(R[:-1], 1, 2)) / f.dt
+    W[:-1] = so3.increment_rates(R, f.dt)
     late = np.vstack([W[:1].repeat(lag, 0), W[: len(W) - lag]]) if lag else W
     W = np.where((t < lag_until)[:, None], late, W)
     L = ROBOT.inverse_kinematics(A) + SIGMA * np.random.default_rng(seed).standard_normal((len(t), 4))
@@ -173,12 +173,7 @@ def test_closed_loop_outside_the_workspace_names_no_healthy_leg():
     f = sim.estimator
     assert [h for h in f.history if h[2] >= 0] == []  # no leg named, ever
     err = np.degrees(
-        np.linalg.norm(
-            so3.log(
-                so3.rotation_from_angles(res.angles) @ np.swapaxes(so3.rotation_from_angles(res.estimated_angles), 1, 2)
-            ),
-            axis=1,
-        )
+        so3.angle_between(so3.rotation_from_angles(res.angles), so3.rotation_from_angles(res.estimated_angles))
     )
     assert err[20:].max() < 0.4  # measured 0.30 deg (0.76 before)
 

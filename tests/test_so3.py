@@ -1,5 +1,7 @@
 """shoulder_opt.so3 against scipy.spatial.transform and finite differences."""
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -133,3 +135,28 @@ def test_matrices_that_are_not_rotations_are_refused_everywhere():
             fn(np.stack([R, 2.0 * R]))
     # the checked value is the one used: angles of a drifted matrix agree with the clean one's
     np.testing.assert_allclose(so3.angles_from_rotation(drifted), [0.3, -0.2, 0.4], atol=1e-8)
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.tuples(*[st.floats(-3.0, 3.0)] * 3), min_size=2, max_size=6), st.floats(1e-4, 1.0))
+def test_increment_rates_and_angle_between_against_scipy(vectors, dt):
+    w = np.array(vectors)
+    R = so3.exp(w)
+    rates = so3.increment_rates(R, dt)
+    ref = Rotation.from_matrix(R)
+    expected = (ref[1:] * ref[:-1].inv()).as_rotvec() / dt
+    np.testing.assert_allclose(rates, expected, atol=1e-9 / dt)
+    angle = so3.angle_between(R[1:], R[:-1])
+    np.testing.assert_allclose(angle, np.linalg.norm(expected, axis=1) * dt, atol=1e-9)
+    assert so3.angle_between(R[0], R[0]) == pytest.approx(0.0, abs=1e-7)
+    np.testing.assert_allclose(so3.angle_between(R[0], R), (ref[0] * ref.inv()).magnitude(), atol=1e-9)
+
+
+@pytest.mark.parametrize("dt", [0.0, -1.0, math.nan, "0.01", True])
+def test_increment_rates_rejects_bad_input(dt):
+    with pytest.raises(InputError):
+        so3.increment_rates(np.tile(np.eye(3), (3, 1, 1)), dt)
+    with pytest.raises(InputError, match="increment_rates"):
+        so3.increment_rates(np.eye(3), 0.01)
+    with pytest.raises(InputError, match="as many"):
+        so3.angle_between(np.tile(np.eye(3), (3, 1, 1)), np.tile(np.eye(3), (2, 1, 1)))

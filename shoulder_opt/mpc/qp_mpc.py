@@ -287,7 +287,7 @@ class TrackingMPC(MPCController):
             w[:m] = p[1 : m + 1]
             w[m:] = p[-1]
             return w
-        return so3.vectors_batch(Rref[1:] @ np.swapaxes(Rref[:-1], 1, 2), so3.ROTATION_VECTOR) / self.dt
+        return so3.increment_rates_batch(Rref, self.dt)
 
     def _linearise(self, R0: np.ndarray, wbar: np.ndarray, Rref: np.ndarray) -> Linearisation:
         lin = linearise(R0, wbar, Rref, self.settings.dt, self._moving, self._base)
@@ -382,7 +382,7 @@ def build_mpc_qp(
         r = np.clip(r, -s.theta_max, s.theta_max)
     Rall = so3.rotations_batch(np.concatenate((a[None], r)))
     Rref = Rall[1:]
-    wbar = so3.vectors_batch(Rref[1:] @ np.swapaxes(Rref[:-1], 1, 2), so3.ROTATION_VECTOR) / s.dt
+    wbar = so3.increment_rates_batch(Rref, s.dt)
     lin = linearise(
         Rall[0],
         wbar,

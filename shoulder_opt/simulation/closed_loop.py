@@ -491,9 +491,7 @@ class ClosedLoopSimulation:
         g = self.robot.geometry
         ref_c = np.clip(rec["reference"], -g.workspace_limit, g.workspace_limit)
         Rt = so3.rotations_batch(rec["angles"])
-        err = np.linalg.norm(
-            so3.vectors_batch(Rt @ np.swapaxes(so3.rotations_batch(ref_c), 1, 2), so3.ROTATION_VECTOR), axis=1
-        )
+        err = so3.angles_between_batch(Rt, so3.rotations_batch(ref_c))
         lo, hi = c.settings.rate_limit_lo, c.settings.rate_limit_hi
         return SimulationResult(
             times=times,

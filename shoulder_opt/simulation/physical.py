@@ -282,7 +282,7 @@ def run_physical(
     Rt = so3.rotations_batch(rec_q)
     lim = robot.geometry.workspace_limit
     Rr = so3.rotations_batch(np.ascontiguousarray(np.clip(rec_ref, -lim, lim)))
-    err = np.linalg.norm(so3.vectors_batch(Rt @ np.swapaxes(Rr, 1, 2), so3.ROTATION_VECTOR), axis=1)
+    err = so3.angles_between_batch(Rt, Rr)
     setup = {
         "leg_control": leg_control,
         "payload_kg": float(payload),

@@ -83,7 +83,7 @@ class SimulationResult:
         the estimate is NaN)."""
         Re = so3.rotations_batch(np.ascontiguousarray(np.nan_to_num(self.estimated_angles)))
         Rt = so3.rotations_batch(np.ascontiguousarray(self.angles))
-        err = np.linalg.norm(so3.vectors_batch(Re @ np.swapaxes(Rt, 1, 2), so3.ROTATION_VECTOR), axis=1)
+        err = so3.angles_between_batch(Re, Rt)
         return np.where(np.all(np.isfinite(self.estimated_angles), axis=1), err, np.nan)
 
     def sensor_fault_isolation(self) -> tuple[int | None, float | None]:

@@ -42,14 +42,14 @@ def _samples(robot: HydraulicShoulder, rate: int, n: int, seed: int) -> tuple[np
     A = FigureEightTrajectory(math.radians(20), 4.0).angles(np.arange(n) * dt)
     R = so3.rotation_from_angles(A)
     W = np.zeros((n, 3))
-    W[1:] = so3.log(R[1:] @ np.swapaxes(R[:-1], 1, 2)) / dt
+    W[1:] = so3.increment_rates(R, dt)
     L = robot.inverse_kinematics(A) + NOISE * np.random.default_rng(seed).standard_normal((n, 4))
     return A, L, W
 
 
 def _angle_error(est: np.ndarray, truth: np.ndarray) -> np.ndarray:
     Re, Rt = so3.rotation_from_angles(est), so3.rotation_from_angles(truth)
-    return np.linalg.norm(so3.log(Re @ np.swapaxes(Rt, 1, 2)), axis=1)
+    return so3.angle_between(Re, Rt)
 
 
 def _round(
