@@ -46,22 +46,26 @@ def _run(f, duration, lag=0, seed=0, lag_until=math.inf, command=True):
     return t, out
 
 
-def _oracle(J, y, P, var):
-    """Pose innovation, its covariance and the largest fault ratio rho from numpy: the weighted
-    least squares of ``J d = y``, and the parity from the left null vector of ``V^-1/2 J``."""
+def _oracle(J, y, P, var, bias_var):
+    """Pose innovation, its covariance, the parity's variance and the largest fault ratio rho from
+    numpy: the weighted least squares of ``J d = y`` (``d = G y``), ``Cov(d) = C + P + G B G^T``
+    (``B`` the compensated biases' variances), the parity from the left null vector of ``V^-1/2 J``
+    (``z = a^T y``, variance ``1 + sum a_i^2 B_i``)."""
     Vh = np.diag(1.0 / np.sqrt(var))
     d, *_ = np.linalg.lstsq(Vh @ J, Vh @ y, rcond=None)
     C = np.linalg.inv(J.T @ np.diag(1.0 / var) @ J)
-    cov = C + P
+    G = np.linalg.pinv(Vh @ J) @ Vh
+    cov = C + P + G @ np.diag(bias_var) @ G.T
     n = np.linalg.svd((Vh @ J).T)[2][-1]  # unit left null vector of V^-1/2 J
-    rho = 0.0
-    for k in range(4):
-        e = np.zeros(4)
-        e[k] = 1.0
-        g = np.linalg.lstsq(Vh @ J, Vh @ e, rcond=None)[0]  # the pose innovation of a unit fault
-        a = n @ (Vh @ e)  # its normalised parity
-        rho = max(rho, g @ np.linalg.solve(cov, g) / a**2)
-    return d, cov, rho
+    a = n @ Vh  # the normalised parity of a unit offset on each leg
+    var_z = 1.0 + np.sum(a**2 * bias_var)
+    rho = max(G[:, k] @ np.linalg.solve(cov, G[:, k]) * var_z / a[k] ** 2 for k in range(4))
+    return d, cov, var_z, rho
+
+
+def _innovation_covariance(J, P, var, bias_var):
+    """``S = J P J^T + diag(bias variances) + V`` (no rotation-bias correlation)."""
+    return J @ P @ J.T + np.diag(bias_var) + np.diag(var)
 
 
 @settings(max_examples=40, deadline=None)
@@ -70,22 +74,24 @@ def _oracle(J, y, P, var):
     y=st.tuples(*[st.floats(-1e-3, 1e-3)] * 4),
     p=st.floats(1e-9, 1e-4),
     w=st.tuples(*[st.floats(0.25, 4.0)] * 4),
+    bias=st.tuples(*[st.sampled_from([0.0, 1e-8, 1e-7])] * 4),
 )
-def test_pose_innovation_against_least_squares(angles, y, p, w):
+def test_pose_innovation_against_least_squares(angles, y, p, w, bias):
     f = OrientationFilter(ROBOT, sigma=SIGMA, weights=np.array(w))
     par = f._par
     J = np.asarray(ROBOT.jacobian(np.array(angles)))
     y = np.array(y)
-    P = np.zeros((fm.NX, fm.NX))
-    P[:3, :3] = p * (np.eye(3) + 0.3 * np.ones((3, 3)))
+    P = p * (np.eye(3) + 0.3 * np.ones((3, 3)))
+    var, bias_var = par[fm.P_VAR : fm.P_VAR + 4], np.array(bias)
     out = np.full(fm.OUT_LEN, np.nan)
     nw = np.empty(4)
     parity_of(J, -y, par[fm.P_SW : fm.P_SW + 4], nw)
     out[fm.O_A : fm.O_A + 4] = nw * par[fm.P_SW : fm.P_SW + 4] / SIGMA
-    fm._pose_innovation(J, y, P, par, out, np.zeros((5, fm.NX)))
-    d, cov, rho = _oracle(J, y, P[:3, :3], par[fm.P_VAR : fm.P_VAR + 4])
+    fm._pose_innovation(J, y, _innovation_covariance(J, P, var, bias_var), par, out, np.zeros((5, fm.NX)))
+    d, cov, var_z, rho = _oracle(J, y, P, var, bias_var)
     np.testing.assert_allclose(out[fm.O_DHAT : fm.O_DHAT + 3], d, rtol=1e-7, atol=1e-12)
     np.testing.assert_allclose(out[fm.O_DCOV : fm.O_DCOV + 9].reshape(3, 3), cov, rtol=1e-7, atol=1e-16)
+    assert out[fm.O_ZVAR] == pytest.approx(var_z, rel=1e-7)
     assert out[fm.O_RHO] == pytest.approx(rho, rel=1e-6)
 
 
@@ -97,8 +103,10 @@ def test_pose_innovation_against_least_squares(angles, y, p, w):
     drag=st.floats(0.0, 1.0),
 )
 def test_no_single_leg_fault_passes_the_test(angles, leg, x, drag):
-    """The test's premise, on the kernel's own outputs: a fault ``x`` on one leg, the pose dragged
-    by any fraction of it, gives ``T_d <= rho T_z`` for every size (so ``D <= 0``: never a raise)."""
+    """The test's premise in one sample, on the kernel's own outputs: a fault ``x`` on one leg, the
+    pose dragged along its direction by a fraction in [0, 1] of it, gives ``T_d <= rho T_z`` for
+    every size (so ``D <= 0``). Over the weighted means, while the pose moves, it holds only
+    approximately (the docstring of ``process_test``)."""
     f = OrientationFilter(ROBOT, sigma=SIGMA)
     par = f._par
     J = np.asarray(ROBOT.jacobian(np.array(angles)))
@@ -108,13 +116,12 @@ def test_no_single_leg_fault_passes_the_test(angles, leg, x, drag):
     e[leg] = x
     g = np.linalg.lstsq(Vh @ J, Vh @ e, rcond=None)[0]
     y = e - drag * (J @ g)  # the prediction dragged by drag * (the pose the fault asks for)
-    P = np.zeros((fm.NX, fm.NX))
-    P[:3, :3] = 1e-8 * np.eye(3)
+    S = _innovation_covariance(J, 1e-8 * np.eye(3), var, np.zeros(4))
     out = np.full(fm.OUT_LEN, np.nan)
     nw = np.empty(4)
     z = parity_of(J, -y, par[fm.P_SW : fm.P_SW + 4], nw) / SIGMA
     out[fm.O_A : fm.O_A + 4] = nw * par[fm.P_SW : fm.P_SW + 4] / SIGMA
-    fm._pose_innovation(J, y, P, par, out, np.zeros((5, fm.NX)))
+    fm._pose_innovation(J, y, S, par, out, np.zeros((5, fm.NX)))
     d = out[fm.O_DHAT : fm.O_DHAT + 3]
     T_d = d @ np.linalg.solve(out[fm.O_DCOV : fm.O_DCOV + 9].reshape(3, 3), d)
     assert T_d <= out[fm.O_RHO] * z * z * (1 + 1e-9) + 1e-12
@@ -125,7 +132,7 @@ def test_a_lagging_command_names_no_leg(rate):
     """The command one sample late (a controller that sends the previous sample's rate). Before
     the test the filter named every leg in turn at 100 Hz (worst ``ok`` NEES 3316, 1.4 deg off; at
     1 kHz 17821 of 20000 ``ok`` samples were outside the covariance); now no leg is named and the
-    samples outside it are counted in the tens (measured: 11 at 100 Hz, 267 of 20000 at 1 kHz, all
+    samples outside it are counted in the tens (measured: 8 at 100 Hz, 261 of 20000 at 1 kHz, all
     in the first 2 s while the scale rises)."""
     f = OrientationFilter(ROBOT, sigma=SIGMA, **FILTER_PRESETS[rate])
     t, out = _run(f, 20.0, lag=1)
@@ -143,14 +150,15 @@ def test_a_lagging_command_names_no_leg(rate):
 
 def test_the_scale_returns_after_a_transient_lag():
     """A lag for the first 4 s, then the exact command: the scale is back at 1 within
-    ``log2(scale)`` hold periods of it (plus the window), and stays there."""
-    f = OrientationFilter(ROBOT, sigma=SIGMA, **FILTER_PRESETS[100])
-    t, out = _run(f, 14.0, lag=1, lag_until=4.0)
+    ``log2(scale)`` hold periods of it (plus the window), and stays there (a 1 s hold, so that the
+    run covers the return from any scale up to 256)."""
+    f = OrientationFilter(ROBOT, sigma=SIGMA, process_hold=1.0, **FILTER_PRESETS[100])
+    t, out = _run(f, 20.0, lag=1, lag_until=4.0)
     scale = np.array([e.process_noise_scale for e, _ in out])
     top = scale[t < 4.0].max()
-    assert top > 1.0
+    assert 1.0 < top <= 256.0
     back = 4.0 + (math.log2(top) + 1) * f.process_hold + 1.0
-    assert np.all(scale[t >= back] == 1.0)
+    assert back < t[-1] - 1.0 and np.all(scale[t >= back] == 1.0)
     assert [h for h in f.history if h[1] == "process_noise_raised" and h[0] * f.dt > 4.5] == []
 
 

@@ -97,7 +97,7 @@ class FilterEstimate:
     )
     process_noise_scale = _Scalar(
         fm.O_SCALE, "Factor on the process noise (``command_sigma^2``, ``accel_sigma^2``) of this sample's "
-        "prediction: 1 as set up, raised by the process-noise CUSUM [1]."
+        "prediction: 1 as set up, raised by the process-noise test [1]."
     )  # fmt: skip
 
     @property
@@ -197,8 +197,8 @@ class OrientationFilter:
             leg rates held over the sample instead of the angular velocity) no longer drags the pose
             outside its covariance and onto a healthy leg. Default 30.
         process_window: time constant of the test's weighted means [s]. Default 0.2.
-        process_hold: the raised scale is halved after this long with the CUSUM below half its
-            threshold [s]. Default 1.
+        process_hold: the raised scale is halved after this long with the test's statistic below
+            half its threshold [s]. Default 5.
         xtol: step tolerance of the iterated update [rad] (default ``1e-3 sigma / (1 m)``).
         max_iter: iterations of the update (>= 1). Default 3.
 
@@ -230,7 +230,7 @@ class OrientationFilter:
         cusum_threshold: float | None = 14.0,
         process_threshold: float | None = 30.0,
         process_window: float = 0.2,
-        process_hold: float = 1.0,
+        process_hold: float = 5.0,
         xtol: float | None = None,
         max_iter: int = 3,
     ) -> None:
@@ -353,8 +353,8 @@ class OrientationFilter:
 
     @property
     def process_noise_scale(self) -> float:
-        """Current factor on the process noise (1: as set up; raised by the process-noise CUSUM
-        when the prediction lags the lengths, halved after ``process_hold`` quiet seconds) [1]."""
+        """Current factor on the process noise (1: as set up; raised by the process-noise test
+        when the prediction is biased, halved after ``process_hold`` quiet seconds) [1]."""
         return float(self._s[fm.T_SCALE])
 
     @property
@@ -457,6 +457,7 @@ class OrientationFilter:
         P[3:6, 3:6] = np.eye(3) * self.initial_omega_sigma**2
         s[fm.S_STARTED] = 1.0
         s[fm.T_SHADOW] = 0.0  # a restart: the shadow pose dead-reckoned from before is stale
+        ff.ewma_reset(s)  # and the process-noise test's means (its scale is kept: the command is the same)
         self._fill(out, l)
         out[fm.O_INNOV : fm.O_INNOV + 4] = math.nan
         out[fm.O_NIS_LEG : fm.O_NIS_LEG + 4] = math.nan

@@ -285,7 +285,8 @@ def note_unexplained(s: np.ndarray) -> None:
 
 
 @_jit
-def _ewma_reset(s: np.ndarray) -> None:
+def ewma_reset(s: np.ndarray) -> None:
+    """Restart the process-noise test's weighted means (the prediction they describe is gone)."""
     for i in range(3):
         s[fm.S_EW + i] = 0.0
     for i in range(9):
@@ -297,21 +298,25 @@ def _ewma_reset(s: np.ndarray) -> None:
 def process_test(s: np.ndarray, par: np.ndarray, out: np.ndarray) -> None:
     """Adapt the process noise to the prediction's bias (module docstring, 6.). Exponentially
     weighted means (factor ``beta``) of the pose innovation ``d`` (3,) and of the parity ``z``,
-    with their exact covariances (the innovations of a consistent filter are white), give
-    ``T_d = d_bar^T M^-1 d_bar`` (~ chi2_3) and ``T_z = z_bar^2 / m_z`` (~ chi2_1). A fault of any
-    size on one leg k, with the pose dragged by any fraction of it, has ``T_d <= rho_k T_z``
-    (``O_RHO``: the largest ``rho_k``), so ``D = T_d - rho T_z`` at the threshold is a prediction
-    that no sensor fault explains: the command (or the motion model) is not the motion. Then the
+    with their exact covariances (the innovations of a consistent filter are white; the compensated
+    biases' covariance included), give ``T_d = d_bar^T M^-1 d_bar`` (~ chi2_3) and
+    ``T_z = z_bar^2 / m_z`` (~ chi2_1). In one sample, a fault of any size on one leg k with the
+    pose dragged along its own direction by a fraction in [0, 2] of it has ``T_d <= rho_k T_z``
+    (``O_RHO``: the largest ``rho_k``); over the weighted means the pose moves and it holds only
+    approximately (in a review's fault fuzz with an exact command ``D`` reached 23.9, below the
+    default threshold 30). So ``D = T_d - rho T_z`` at the threshold is a prediction bias that no
+    sensor fault explains: the command (or the motion model) is not the motion. Then the
     process-noise scale is multiplied by ``PROCESS_FACTOR`` (at most ``PROCESS_MAX``), the rotation
     covariance released by one four-leg solution's covariance and the means restarted; the scale
-    is halved after ``P_ADAPT_HOLD`` consecutive samples with ``D`` below half the threshold. Not
+    is halved after ``P_ADAPT_HOLD`` consecutive samples with ``D`` below half the threshold. At
+    the cap the covariance is released but no raise is logged. Not
     while the parity CUSUM is in alarm or a leg is suspect or stuck (a sensor fault is being
     handled), nor on a sample without four legs or next to a leg without parity (``rho`` inf)."""
     h = par[fm.P_ADAPT]
     if not (h < math.inf and math.isfinite(out[fm.O_PARITY]) and math.isfinite(out[fm.O_DHAT])):
         return
     if s[fm.T_ALARM] == 1.0 or (s[fm.T_LEG] >= 0.0 and s[fm.T_PHASE] != _COMPENSATED):
-        _ewma_reset(s)
+        ewma_reset(s)
         s[fm.T_QUIET] = 0.0
         return
     beta = par[fm.P_BETA]
@@ -321,7 +326,7 @@ def process_test(s: np.ndarray, par: np.ndarray, out: np.ndarray) -> None:
     for i in range(9):
         s[fm.S_EWM + i] = c * c * s[fm.S_EWM + i] + beta * beta * out[fm.O_DCOV + i]
     s[fm.T_EWZ] = c * s[fm.T_EWZ] + beta * out[fm.O_PARITY]
-    s[fm.T_EWMZ] = c * c * s[fm.T_EWMZ] + beta * beta
+    s[fm.T_EWMZ] = c * c * s[fm.T_EWMZ] + beta * beta * out[fm.O_ZVAR]
     rho = out[fm.O_RHO]
     if not rho < math.inf:
         return
@@ -339,9 +344,10 @@ def process_test(s: np.ndarray, par: np.ndarray, out: np.ndarray) -> None:
         release_rotation(s, par, -1)  # the pose lagged behind the lengths: let it catch up
         for i in range(9):
             out[fm.O_COV + i] = s[fm.S_P + fm.NX * (i // 3) + i % 3]
-        _ewma_reset(s)
+        ewma_reset(s)
         s[fm.T_QUIET] = 0.0
-        out[fm.O_EVENT], out[fm.O_EV_LEG], out[fm.O_EV_FAULT] = EV_RAISED, -1.0, F_NONE
+        if s[fm.T_SCALE] > scale:  # (at the cap: released, not raised)
+            out[fm.O_EVENT], out[fm.O_EV_LEG], out[fm.O_EV_FAULT] = EV_RAISED, -1.0, F_NONE
         return
     if D >= 0.5 * h or scale == 1.0:
         s[fm.T_QUIET] = 0.0

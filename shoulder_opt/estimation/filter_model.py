@@ -97,9 +97,10 @@ O_STATUS, O_FAULT, O_FLEG, O_EVENT, O_EV_LEG, O_EV_FAULT, O_SAMPLE = 47, 48, 49,
 #: ``O_SCALE``: the process-noise scale the sample's prediction used; ``O_DHAT``: the pose
 #: innovation (the four-leg least-squares rotation from the innovations, (3,) [rad]), ``O_DCOV``:
 #: its covariance at the prediction (3, 3) [rad^2], ``O_RHO``: the largest ratio of a single-leg
-#: fault's pose innovation to its parity, both squared and normalised [1] (NaN without four legs)
-O_SCALE, O_DHAT, O_DCOV, O_RHO = 54, 55, 58, 67
-OUT_LEN = 68
+#: fault's pose innovation to its parity, both squared and normalised [1], ``O_ZVAR``: the parity's
+#: variance [1] (NaN without four legs)
+O_SCALE, O_DHAT, O_DCOV, O_RHO, O_ZVAR = 54, 55, 58, 67, 68
+OUT_LEN = 69
 
 
 def state_size(confirm_samples: int) -> int:
@@ -304,14 +305,16 @@ def solution_covariance_into(J: np.ndarray, par: np.ndarray, leg: int, A: np.nda
 
 @_jit
 def _pose_innovation(
-    J: np.ndarray, y: np.ndarray, P: np.ndarray, par: np.ndarray, out: np.ndarray, ws: np.ndarray
+    J: np.ndarray, y: np.ndarray, S: np.ndarray, par: np.ndarray, out: np.ndarray, ws: np.ndarray
 ) -> None:
-    """The pose innovation ``d = C J^T V^-1 y`` (the four-leg least-squares rotation that the
-    innovations ``y`` (4,) ask for; ``C = (J^T V^-1 J)^-1``), its covariance ``C + P_rot`` at the
-    prediction, and ``max_k g_k^T (C + P_rot)^-1 g_k / a_k^2`` with ``g_k = C J_k / V_k`` the pose
-    innovation and ``a_k`` the parity of a unit fault on leg k, into ``out`` (``O_DHAT``, ``O_DCOV``,
-    ``O_RHO``; inf when a leg has no parity). Independent of the parity on healthy sensors (a
-    least-squares estimate and its residual). ``ws``: scratch, 5 rows."""
+    """The pose innovation ``d = G y``, ``G = C J^T V^-1`` (the four-leg least-squares rotation that
+    the innovations ``y`` (4,) ask for; ``C = (J^T V^-1 J)^-1``), its covariance ``G S G^T`` at the
+    prediction (``S`` (4, 4) the innovations' covariance: ``C + P_rot`` plus the compensated
+    biases' share), the parity's variance ``a^T S a`` (``a = O_A``: 1 without bias states) and
+    ``rho = max_k (g_k^T (G S G^T)^-1 g_k) (a^T S a) / a_k^2``, ``g_k`` the pose innovation and
+    ``a_k`` the parity of a unit fault on leg k, into ``out`` (``O_DHAT``, ``O_DCOV``, ``O_ZVAR``,
+    ``O_RHO``; rho inf when a leg has no parity). On healthy sensors ``d`` and the parity are
+    independent (a least-squares estimate and its residual). ``ws``: scratch, 5 rows."""
     A, C, G = ws[0, 0:6], ws[1:4, 0:3], ws[1:4, 3:7]
     if not solution_covariance_into(J, par, -1, A, C):
         return
@@ -321,7 +324,16 @@ def _pose_innovation(
     for r in range(3):
         out[O_DHAT + r] = G[r, 0] * y[0] + G[r, 1] * y[1] + G[r, 2] * y[2] + G[r, 3] * y[3]
         for c in range(3):
-            out[O_DCOV + 3 * r + c] = C[r, c] + P[r, c]
+            v = 0.0
+            for i in range(4):
+                for j in range(4):
+                    v += G[r, i] * S[i, j] * G[c, j]
+            out[O_DCOV + 3 * r + c] = v
+    var_z = 0.0
+    for i in range(4):
+        for j in range(4):
+            var_z += out[O_A + i] * S[i, j] * out[O_A + j]
+    out[O_ZVAR] = var_z
     B = ws[0, 6:10]
     A[0], A[1], A[2] = out[O_DCOV], out[O_DCOV + 1], out[O_DCOV + 2]
     A[3], A[4], A[5] = out[O_DCOV + 4], out[O_DCOV + 5], out[O_DCOV + 8]
@@ -332,7 +344,7 @@ def _pose_innovation(
         if not ok or not a != 0.0:
             rho = math.inf
             break
-        B[k] = (G[0, k] * x0 + G[1, k] * x1 + G[2, k] * x2) / (a * a)
+        B[k] = (G[0, k] * x0 + G[1, k] * x1 + G[2, k] * x2) * var_z / (a * a)
         rho = max(rho, B[k])
     out[O_RHO] = rho
 
@@ -364,7 +376,7 @@ def step_into(
 
     ``lm`` (4,) [m]: a channel that is not finite and positive is unusable this sample;
     ``exclude`` (4,): 1 = leg excluded by the caller; ``scale``: of the process noise. Fills ``out``
-    (``OUT_LEN``; the leave-one-out NIS and the pose innovation whenever four legs are in use) and
+    (``OUT_LEN``; the pose innovation whenever four legs are in use) and
     returns the step code (``UPDATED``, ``ISOLATED``, ``JUMP``, ``UNEXPLAINED``, ``GROSS_OUTLIER``,
     ``PREDICTED``; module docstring). ``ws``: scratch (``W_ROWS``, ``NX``).
     """
@@ -401,16 +413,14 @@ def step_into(
             out[O_A + i] = nw[i] * par[P_SW + i] / sigma
     nis = _nis(S, y, idx, n, ws[W_NIS:W_UPD]) if n >= 3 else math.nan
     out[O_NIS] = nis
-    for i in range(13):
+    for i in range(14):
         out[O_DHAT + i] = math.nan
     if all_usable and n == 4:
-        _pose_innovation(J, y, P, par, out, ws[W_NIS:W_UPD])
-    kbest, best, second = -1, math.inf, math.inf
-    if n == 4:  # (every sample: the process-noise CUSUM reads them)
-        kbest, best, second = leave_one_out_into(S, y, w[2, 0:6], out[O_LOO : O_LOO + 4])
+        _pose_innovation(J, y, S, par, out, ws[W_NIS:W_UPD])
     if n < 3:
         code = PREDICTED
     elif n == 4 and nis > par[P_T_ALARM4]:
+        kbest, best, second = leave_one_out_into(S, y, w[2, 0:6], out[O_LOO : O_LOO + 4])
         if isolates(best, second, par):
             code = ISOLATED
             out[O_LEG] = kbest
