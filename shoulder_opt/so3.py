@@ -364,7 +364,10 @@ def angle_between(R_a: object, R_b: object) -> np.ndarray:
     A, single_a = as_rotations(R_a)
     B, single_b = as_rotations(R_b)
     if not (len(A) == len(B) or single_a or single_b):
-        raise InputError(f"R_a and R_b must hold as many rotations (or one), got {len(A)} and {len(B)}")
+        raise InputError(
+            "R_a and R_b must hold as many rotations, or one of them be a single (3, 3) rotation; "
+            f"got {len(A)} and {len(B)}"
+        )
     angle = angles_between_batch(A, B)
     return angle[0] if single_a and single_b else angle
 
@@ -374,10 +377,16 @@ def increment_rates(R: object, dt: float) -> np.ndarray:
     in ``dt`` [s]: ``log(R[k+1] R[k]^T) / dt``. Shape (N, 3, 3) -> (N - 1, 3) [rad/s] (the exact
     command of a sampled motion, for replaying it to a filter)."""
     Rs, single = as_rotations(R)
+    if single:
+        raise InputError("increment_rates needs a sequence of rotations (N, 3, 3), got a single (3, 3) rotation")
     h = as_finite_scalar(dt, "dt", "s")
-    if single or not h > 0.0:
-        raise InputError(f"increment_rates needs rotations (N, 3, 3) and a time step dt > 0 [s], got dt={dt!r}")
-    return increment_rates_batch(Rs, h)
+    if not h > 0.0:
+        raise InputError(f"increment_rates needs a time step dt > 0 [s], got dt={dt!r}")
+    with np.errstate(over="ignore"):
+        rates = increment_rates_batch(Rs, h)
+    if not np.all(np.isfinite(rates)):
+        raise InputError(f"increment_rates: dt={dt!r} [s] is too small, the rates overflow")
+    return rates
 
 
 def left_jacobian(rotation_vector: object) -> np.ndarray:

@@ -90,8 +90,8 @@ def test_ok_samples_stay_inside_their_covariance(leg):
 
 def test_the_alarm_ends_soon_after_the_offset_does(est):
     """A 0.3 mm bias from 1 s to 3 s: no longer held within 1.1 s of its end (each side of the CUSUM
-    is capped at 2h = 28 and falls by at least 0.5 per sample once the parity is back at zero mean:
-    56 samples and the noise), and it stays ``ok``."""
+    is capped at 2h = 28 and falls by 0.5 per sample on average once the parity is back at zero
+    mean: 56 samples and the noise; 0.50-1.01 s over seven seeds), and it stays ``ok``."""
     t, rows = _run(est, 6.0, SensorFault("bias", 1, 3e-4, 1.0, duration=2.0), seed=7)
     held = [t[k] for k, (e, _) in enumerate(rows) if not e.status.ok and not e.fault_detected]
     assert held and min(held) < 1.5

@@ -160,3 +160,9 @@ def test_increment_rates_rejects_bad_input(dt):
         so3.increment_rates(np.eye(3), 0.01)
     with pytest.raises(InputError, match="as many"):
         so3.angle_between(np.tile(np.eye(3), (3, 1, 1)), np.tile(np.eye(3), (2, 1, 1)))
+
+
+def test_increment_rates_refuses_a_step_that_overflows():
+    R = so3.exp(np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]]))
+    with pytest.raises(InputError, match="too small"):
+        so3.increment_rates(R, 1e-310)

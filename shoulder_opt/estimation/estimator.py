@@ -20,19 +20,23 @@ isolation test:
    isolated holds the status at ``"fault_detected"`` until the four lengths have been consistent
    for ``hold_samples`` samples in a row: the four-leg fit can absorb a sensor fault (a stuck
    sensor's lengths fit another pose now and then), so one consistent sample does not clear it;
+   and a two-sided CUSUM on the four-leg samples' parity (``cusum_threshold``) flags an offset
+   that persists below the per-sample test: from its threshold until it is back at zero those
+   samples (dropouts included) are ``"fault_detected"``, until a leg is isolated;
 6. a single missing channel (NaN, inf or <= 0: a sensor dropout) after the first valid sample is
    estimated the same way from the three other legs, for that sample only (``"dropout"``).
 
 Statuses, never exceptions, on lengths of shape (4,): ``status`` is an :class:`EstimateStatus` (a
 ``str`` enum: ``status == "ok"`` works), one of ``"ok"``, ``"fault_detected"`` (the lengths are
-inconsistent this sample, or a confirmed fault is held as in step 5; the angles are the four-leg
-best fit, biased by the fault),
+inconsistent this sample, or a confirmed fault is held, or the parity CUSUM is in alarm, as in
+step 5; the angles are the four-leg best fit, biased by the fault),
 ``"three_leg_singular"`` (the healthy legs may be near their singularity: ``|n_faulty|`` at the
 estimate less two of its standard deviations, from the estimate's covariance, is below
 ``singular_threshold``; the angles lean on the prior in one direction), ``"not_converged"``,
 ``"outside_workspace"`` (the fit lies outside the workspace cube widened by ``workspace_margin``:
 a corrupted sample or a pose the shoulder cannot reach; never reported as ``"ok"``), ``"dropout"``
-(one channel missing, the three-leg estimate of step 6; no parity test is possible this sample) and
+(one channel missing, the three-leg estimate of step 6; no parity test is possible this sample;
+during a CUSUM alarm ``"fault_detected"`` instead) and
 ``"invalid_input"`` (two or more channels missing, or any before the first valid sample, or a
 second one beside an isolated leg: nothing computed, the previous angles are returned, NaN before
 the first valid sample). ``valid`` is True for ``"ok"`` and ``"dropout"``. A wrong shape or type of
@@ -420,8 +424,11 @@ class OrientationEstimator:
             off. A parity offset that persists below the per-sample test (a bias of a third of what
             one sample detects) is absorbed into the four-leg fit, which then leaves its covariance:
             from the threshold until the CUSUM is back at zero such samples are
-            ``"fault_detected"`` (``fault_unresolved``), dropout samples too. Default 14: on healthy
-            sensors one alarm in about 3.6 million samples (simulated).
+            ``"fault_detected"`` (``fault_unresolved``), dropout samples too; so are bursts of
+            frequent spikes (10 % of the samples). Default 14: on healthy sensors whose noise is
+            ``sigma`` one alarm in about 3.6 million samples (simulated); the rate assumes a right
+            ``sigma``: at 1.1 / 1.2 / 1.3 times it one in 5.3e5 / 6.6e4 / 1.8e4 (a review's
+            simulation of the recursion).
 
     The constructor compiles (or loads from the on-disk cache) the kernel :meth:`update` runs.
     """
@@ -603,7 +610,7 @@ class OrientationEstimator:
             # input checks, on the writable array (the type the isolator's kernel was loaded for)
             isolator_push(self.isolator.state, out[_B : _A + 4])
         parity, four_legs = v[_Z], faulty < 0
-        if four_legs and conv and self._cusum_h < math.inf:
+        if four_legs and conv and self._cusum_h < math.inf and math.isfinite(parity):
             self._cusum(parity)
         if four_legs and conv and self.isolate:  # pushed above
             leg, bias = self.isolator.decide_leg()

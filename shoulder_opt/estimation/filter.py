@@ -185,8 +185,9 @@ class OrientationFilter:
             ``fault_detected`` from the threshold until the CUSUM is back at zero or a leg is
             isolated, against the shadow pose dead-reckoned from before the drag), and classifies
             a leg isolated after such an offset as a drift (the pose was dragged, so the rotation
-            covariance is released). Default 14: on healthy sensors one alarm in about 3.6 million
-            samples (simulated), an hour at 1 kHz.
+            covariance is released). Default 14: on healthy sensors whose noise is ``sigma`` one
+            alarm in about 3.6 million samples (simulated), an hour at 1 kHz; at 1.2 times ``sigma``
+            one in 6.6e4.
         process_threshold: threshold of the process-noise test [1], or None for a fixed process
             noise. The test compares the exponentially weighted mean of the pose innovation (the
             four-leg least-squares rotation the innovations ask for) with its covariance (~ chi2_3 on
