@@ -123,3 +123,34 @@ def test_no_alarm_on_healthy_sensors(est, seed):
 def test_bad_cusum_threshold_is_rejected(bad):
     with pytest.raises(InputError, match="cusum_threshold"):
         OrientationEstimator(ROBOT, cusum_threshold=bad)
+
+
+@pytest.mark.parametrize("leg", range(4))
+def test_a_misnamed_drift_is_not_reported_ok(est, leg):
+    """A 1 mm/s drift: the sliding window's constant-bias hypotheses name a wrong leg (every leg
+    here, a known limit), and the three-leg estimate then carries the drifting sensor. The
+    isolated leg, its bias subtracted, is checked against the three-leg pose on the same CUSUM:
+    without it 220-410 ``ok`` samples were more than 0.57 deg off (up to 7.9 deg); with it at most
+    those before the check's alarm (4-28 measured), and the fault stays unresolved."""
+    t, rows = _run(est, 6.0, SensorFault("drift", leg, 1e-3, 1.0), seed=leg)
+    _, plain = _run(
+        OrientationEstimator(ROBOT, sigma=SIGMA, cusum_threshold=None),
+        6.0,
+        SensorFault("drift", leg, 1e-3, 1.0),
+        seed=leg,
+    )
+
+    named = {e.faulty_leg for e, _ in rows if e.faulty_leg is not None}
+    assert named and named == {e.faulty_leg for e, _ in plain if e.faulty_leg is not None}
+    A = TRAJ.angles(t)
+    err = np.degrees(
+        so3.angle_between(so3.rotation_from_angles(A), so3.rotation_from_angles(np.array([e.angles for e, _ in rows])))
+    )
+    err_plain = np.degrees(
+        so3.angle_between(so3.rotation_from_angles(A), so3.rotation_from_angles(np.array([e.angles for e, _ in plain])))
+    )
+    bad = sum(1 for k, (e, _) in enumerate(rows) if e.status.ok and t[k] >= 1.0 and err[k] > 0.57)
+    bad_plain = sum(1 for k, (e, _) in enumerate(plain) if e.status.ok and t[k] >= 1.0 and err_plain[k] > 0.57)
+    assert bad_plain >= 150
+    assert bad <= 40
+    assert est.fault_unresolved

@@ -22,7 +22,10 @@ isolation test:
    sensor's lengths fit another pose now and then), so one consistent sample does not clear it;
    and a two-sided CUSUM on the four-leg samples' parity (``cusum_threshold``) flags an offset
    that persists below the per-sample test: from its threshold until it is back at zero those
-   samples (dropouts included) are ``"fault_detected"``, until a leg is isolated;
+   samples (dropouts included) are ``"fault_detected"``, until a leg is isolated; after the
+   isolation the same CUSUM checks the isolated leg, its bias subtracted, against the three-leg
+   pose (a wrong leg isolated, or a bias that changes, makes it alarm: ``"fault_detected"`` until
+   :meth:`clear_fault`);
 6. a single missing channel (NaN, inf or <= 0: a sensor dropout) after the first valid sample is
    estimated the same way from the three other legs, for that sample only (``"dropout"``).
 
@@ -610,7 +613,7 @@ class OrientationEstimator:
             # input checks, on the writable array (the type the isolator's kernel was loaded for)
             isolator_push(self.isolator.state, out[_B : _A + 4])
         parity, four_legs = v[_Z], faulty < 0
-        if four_legs and conv and self._cusum_h < math.inf and math.isfinite(parity):
+        if four_legs and conv and self._cusum_h < math.inf and math.isfinite(parity) and self.faulty_leg is None:
             self._cusum(parity)
         if four_legs and conv and self.isolate:  # pushed above
             leg, bias = self.isolator.decide_leg()
@@ -646,6 +649,10 @@ class OrientationEstimator:
             status = self._hold(status, detected and conv)
         if self._persistent and self.faulty_leg is None and status.ok:
             status = EstimateStatus.FAULT_DETECTED  # a persistent parity offset: the fit absorbs it
+        if self.faulty_leg is not None and faulty == self.faulty_leg and conv and self._cusum_h < math.inf:
+            self._verify_isolation(l, out)
+            if self._persistent and status.ok:
+                status = EstimateStatus.FAULT_DETECTED  # the isolated leg disagrees with the others
         self._angles = angles
         return Estimate(
             angles=angles,
@@ -660,6 +667,25 @@ class OrientationEstimator:
             iterations=int(v[_IT]),
             covariance=out[_COV : _COV + 9].reshape(3, 3),
         )
+
+    def _verify_isolation(self, l: np.ndarray, out: np.ndarray) -> None:
+        """Three-leg mode: the isolated leg's reading, its estimated bias subtracted, against the
+        three-leg pose (``z = (l_k - b_k - l_k(R)) / sd``, ``sd^2 = sigma_k^2 + J_k C J_k^T`` with C
+        the estimate's covariance) onto the parity CUSUM. A wrong leg isolated (the faulty one
+        still among the three) or a bias that changes (a drift) makes it alarm: the three-leg
+        pose can no longer be checked, and the samples are ``fault_detected``."""
+        k = self.faulty_leg
+        lk = l[k]
+        if not (math.isfinite(lk) and lk > 0.0 and self.bias is not None):
+            return
+        robot = self.robot
+        lengths, J = legs.jacobian_batch(self._R[None], robot.moving_points, robot.base_points)
+        Jk = J[0, k]
+        C = out[_COV : _COV + 9].reshape(3, 3)
+        var = self.sigma**2 / float(self.weights[k]) + float(Jk @ C @ Jk)
+        if not (var > 0.0 and math.isfinite(var)):
+            return
+        self._cusum((lk - self.bias - lengths[0, k]) / math.sqrt(var))
 
     def _cusum(self, z: float) -> None:
         """Push a four-leg sample's parity onto the two-sided CUSUM; the alarm holds from the
