@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from sampled_motion import sampled_motion
 
 from shoulder_opt import so3
 from shoulder_opt.errors import InputError
@@ -28,10 +29,7 @@ def _run(est, duration, fault=None, seed=0, drop=None):
     est.reset()
     t = np.arange(round(duration / DT)) * DT
     A = TRAJ.angles(t)
-    R = so3.rotation_from_angles(A)
-    W = np.zeros((len(t), 3))
-    W[:-1] = so3.increment_rates(R, DT)
-    L = ROBOT.inverse_kinematics(A) + SIGMA * np.random.default_rng(seed).standard_normal((len(t), 4))
+    R, W, L = sampled_motion(ROBOT, A, DT, SIGMA, seed)
     if fault is not None:
         L = fault.corrupt(t, L)
     if drop is not None:

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from sampled_motion import sampled_motion
 from scipy import optimize, stats
 
 from shoulder_opt import so3
@@ -52,10 +53,7 @@ def _run(f, fault=None, moving=True, duration=2.0, seed=0, noise=SIGMA):
     dt = f.dt
     t = np.arange(round(duration / dt)) * dt
     A = TRAJ.angles(t) if moving else np.tile(STANDSTILL, (len(t), 1))
-    R = so3.rotation_from_angles(A)
-    W = np.zeros((len(t), 3))
-    W[:-1] = so3.increment_rates(R, dt)
-    L = ROBOT.inverse_kinematics(A) + noise * np.random.default_rng(seed).standard_normal((len(t), 4))
+    R, W, L = sampled_motion(ROBOT, A, dt, noise, seed)
     if fault is not None:
         L = fault.corrupt(t, L)
     out = [f.update(L[k], W[k - 1] if k else None) for k in range(len(t))]

@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+from sampled_motion import sampled_motion
 
 from shoulder_opt import so3
 from shoulder_opt.errors import InputError
@@ -31,10 +32,7 @@ def _run(f, fault, duration, seed=0, traj=TRAJ, command=True, drop=None):
     f.reset()
     t = np.arange(round(duration / f.dt)) * f.dt
     A = traj.angles(t)
-    R = so3.rotation_from_angles(A)
-    W = np.zeros((len(t), 3))
-    W[:-1] = so3.increment_rates(R, f.dt)
-    L = ROBOT.inverse_kinematics(A) + SIGMA * np.random.default_rng(seed).standard_normal((len(t), 4))
+    R, W, L = sampled_motion(ROBOT, A, f.dt, SIGMA, seed)
     if fault is not None:
         L = fault.corrupt(t, L)
     if drop is not None:
@@ -140,10 +138,7 @@ def test_the_drifting_leg_is_named_against_the_shadow_pose(filt):
     t = np.arange(300) * 0.01
     A = FigureEightTrajectory(math.radians(rng.uniform(5, 25)), float(rng.uniform(2, 6))).angles(t)
     assert leg == 1 and abs(rate + 7.05e-4) < 1e-6 and abs(onset - 0.90) < 0.01
-    R = so3.rotation_from_angles(A)
-    W = np.zeros((len(t), 3))
-    W[:-1] = so3.increment_rates(R, 0.01)
-    L = ROBOT.inverse_kinematics(A) + SIGMA * rng.standard_normal((len(t), 4))
+    R, W, L = sampled_motion(ROBOT, A, 0.01, SIGMA, rng)
     L = SensorFault("drift", leg, rate, onset, seed=int(rng.integers(1e6))).corrupt(t, L)
     filt.reset()
     out = [filt.update(L[k], W[k - 1] if k else None) for k in range(len(t))]

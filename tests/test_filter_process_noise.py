@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from sampled_motion import sampled_motion
 
 from shoulder_opt import so3
 from shoulder_opt.errors import InputError
@@ -32,12 +33,9 @@ def _run(f, duration, lag=0, seed=0, lag_until=math.inf, command=True):
     f.reset()
     t = np.arange(round(duration / f.dt)) * f.dt
     A = TRAJ.angles(t)
-    R = so3.rotation_from_angles(A)
-    W = np.zeros((len(t), 3))
-    W[:-1] = so3.increment_rates(R, f.dt)
+    R, W, L = sampled_motion(ROBOT, A, f.dt, SIGMA, seed)
     late = np.vstack([W[:1].repeat(lag, 0), W[: len(W) - lag]]) if lag else W
     W = np.where((t < lag_until)[:, None], late, W)
-    L = ROBOT.inverse_kinematics(A) + SIGMA * np.random.default_rng(seed).standard_normal((len(t), 4))
     out = []
     for k in range(len(t)):
         e = f.update(L[k], W[k - 1] if k and command else None)

@@ -230,6 +230,33 @@ def _abs_null_std(R: np.ndarray, leg: int, C: np.ndarray, m: np.ndarray, a: np.n
 
 
 @_jit
+def isolated_leg_parity(
+    R: np.ndarray,
+    m: np.ndarray,
+    a: np.ndarray,
+    k: int,
+    lk: float,
+    bias: float,
+    var_k: float,
+    C: np.ndarray,
+    ln: np.ndarray,
+    J: np.ndarray,
+) -> float:
+    """The isolated leg k's reading ``lk`` [m], its bias subtracted, against the three-leg pose R:
+    ``(lk - bias - l_k(R)) / sqrt(var_k + J_k C J_k^T)`` [1] (``C`` (3, 3) the pose's covariance
+    [rad^2], ``var_k`` the leg's noise variance [m^2]); NaN when that variance is not positive.
+    ``ln`` (4,), ``J`` (4, 3): scratch."""
+    legs.jacobian_into(R, m, a, ln, J)
+    var = var_k
+    for i in range(3):
+        for j in range(3):
+            var += J[k, i] * C[i, j] * J[k, j]
+    if not (var > 0.0 and var < math.inf):
+        return math.nan
+    return (lk - bias - ln[k]) / math.sqrt(var)
+
+
+@_jit
 def update_into(
     lm: np.ndarray,
     R: np.ndarray,
@@ -428,7 +455,9 @@ class OrientationEstimator:
             one sample detects) is absorbed into the four-leg fit, which then leaves its covariance:
             from the threshold until the CUSUM is back at zero such samples are
             ``"fault_detected"`` (``fault_unresolved``), dropout samples too; so are bursts of
-            frequent spikes (10 % of the samples). Default 14: on healthy sensors whose noise is
+            frequent spikes (10 % of the samples). After an isolation the same CUSUM checks the
+            isolated leg, its bias subtracted, against the three-leg pose (None: no check either).
+            Default 14: on healthy sensors whose noise is
             ``sigma`` one alarm in about 3.6 million samples (simulated); the rate assumes a right
             ``sigma``: at 1.1 / 1.2 / 1.3 times it one in 5.3e5 / 6.6e4 / 1.8e4 (a review's
             simulation of the recursion).
@@ -491,6 +520,8 @@ class OrientationEstimator:
         self._fail_residual = 50.0 * self.sigma / math.sqrt(float(w.min()))
         self._limit = robot.geometry.workspace_limit + 1e-12
         self._no_omega = np.zeros(3)
+        self._var = (self.sigma**2 / w).tolist()  # the legs' noise variances [m^2]
+        self._ln, self._J = np.empty(4), np.empty((4, 3))  # scratch of isolated_leg_parity
         self._R = np.eye(3)
         self._warm_up()
         self.reset()
@@ -501,7 +532,14 @@ class OrientationEstimator:
         l = self.robot.inverse_kinematics(np.zeros(3))
         for faulty in (-1, 0):
             self._step(l, self._no_omega, 0.0, faulty, np.empty(EST_LEN), False)
-        cusum_step(0.0, 0.0, 0.0, 1.0)  # the parity CUSUM's kernel
+        cusum_step(0.0, 0.0, 0.0, 1.0)  # the parity CUSUM's kernel, and the isolated leg's check
+        C = np.empty(EST_LEN)[_COV : _COV + 9].reshape(3, 3)
+        C[:] = np.eye(3)
+        C.flags.writeable = False  # as update passes it: a view of the frozen output buffer
+        isolated_leg_parity(
+            np.eye(3), self.robot.moving_points, self.robot.base_points, 0, l[0], 0.0, self._var[0], C,
+            self._ln, self._J,
+        )  # fmt: skip
 
     def _step(self, l: np.ndarray, omega: np.ndarray, h: float, faulty: int, out: np.ndarray, has_prev: bool) -> bool:
         robot = self.robot
@@ -679,13 +717,12 @@ class OrientationEstimator:
         if not (math.isfinite(lk) and lk > 0.0 and self.bias is not None):
             return
         robot = self.robot
-        lengths, J = legs.jacobian_batch(self._R[None], robot.moving_points, robot.base_points)
-        Jk = J[0, k]
-        C = out[_COV : _COV + 9].reshape(3, 3)
-        var = self.sigma**2 / float(self.weights[k]) + float(Jk @ C @ Jk)
-        if not (var > 0.0 and math.isfinite(var)):
-            return
-        self._cusum((lk - self.bias - lengths[0, k]) / math.sqrt(var))
+        z = isolated_leg_parity(
+            self._R, robot.moving_points, robot.base_points, k, lk, self.bias, self._var[k],
+            out[_COV : _COV + 9].reshape(3, 3), self._ln, self._J,
+        )  # fmt: skip
+        if math.isfinite(z):
+            self._cusum(z)
 
     def _cusum(self, z: float) -> None:
         """Push a four-leg sample's parity onto the two-sided CUSUM; the alarm holds from the

@@ -295,7 +295,7 @@ def ewma_reset(s: np.ndarray) -> None:
 
 
 @_jit
-def process_test(s: np.ndarray, par: np.ndarray, out: np.ndarray) -> None:
+def process_test(s: np.ndarray, par: np.ndarray, out: np.ndarray, A: np.ndarray) -> None:
     """Adapt the process noise to the prediction's bias (module docstring, 6.). Exponentially
     weighted means (factor ``beta``) of the pose innovation ``d`` (3,) and of the parity ``z``,
     with their exact covariances (the innovations of a consistent filter are white; the compensated
@@ -311,7 +311,8 @@ def process_test(s: np.ndarray, par: np.ndarray, out: np.ndarray) -> None:
     is halved after ``P_ADAPT_HOLD`` consecutive samples with ``D`` below half the threshold. At
     the cap the covariance is released but no raise is logged. Not
     while the parity CUSUM is in alarm or a leg is suspect or stuck (a sensor fault is being
-    handled), nor on a sample without four legs or next to a leg without parity (``rho`` inf)."""
+    handled), nor on a sample without four legs or next to a leg without parity (``rho`` inf).
+    ``A``: scratch (6,)."""
     h = par[fm.P_ADAPT]
     if not (h < math.inf and math.isfinite(out[fm.O_PARITY]) and math.isfinite(out[fm.O_DHAT])):
         return
@@ -331,7 +332,6 @@ def process_test(s: np.ndarray, par: np.ndarray, out: np.ndarray) -> None:
     if not rho < math.inf:
         return
     M = s[fm.S_EWM : fm.S_EWM + 9]
-    A = np.empty(6)
     A[0], A[1], A[2], A[3], A[4], A[5] = M[0], M[1], M[2], M[4], M[5], M[8]
     e0, e1, e2 = s[fm.S_EW], s[fm.S_EW + 1], s[fm.S_EW + 2]
     ok, x0, x1, x2 = solve_sym3(A, e0, e1, e2, True)
@@ -652,7 +652,7 @@ def filter_step(
     status, fault, leg = track_into(s, iso, par, out, code, ws[fm.W_SHADOW + 3 : fm.W_ROWS])
     out[fm.O_STATUS], out[fm.O_FAULT], out[fm.O_FLEG] = status, fault, leg
     if (code == fm.UPDATED or code == fm.UNEXPLAINED) and out[fm.O_EVENT] == 0.0:
-        process_test(s, par, out)
+        process_test(s, par, out, ws[fm.W_SHADOW + 3, 0:6])  # (the tracker's scratch, free again)
     for i in range(4):
         s[fm.S_PREV + i] = lm[i]
     return DONE if out[fm.O_EVENT] == 0.0 else TODO_EVENT
