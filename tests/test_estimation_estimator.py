@@ -405,17 +405,18 @@ def test_isolator_push_refuses_misshapen_or_text_input():
     assert len(iso) == 1
 
 
-def test_isolator_quick_decision_equals_full_decision():
+@pytest.mark.parametrize("drift", [False, True])
+def test_isolator_quick_decision_equals_full_decision(drift):
     rng = np.random.default_rng(9)
-    iso = FaultIsolator(window=40)
+    iso = FaultIsolator(window=40, drift=drift)
     found = 0
     for k in range(600):
         a = rng.uniform(0.1, 1.0, 4) * 1e4 * rng.choice([-1, 1], 4)
         z = rng.standard_normal() + (a[2] * 5e-4 if 200 <= k < 400 else 0.0)  # bias on leg 2
         iso.push([z / x for x in a], a)
-        leg, bias, _ = iso.decide()
-        leg2, bias2 = iso.decide_leg()
-        assert leg == leg2 and (bias == bias2 or (math.isnan(bias) and math.isnan(bias2)))
+        leg, bias, rate, _ = iso.decide()
+        leg2, bias2, rate2 = iso.decide_leg()
+        assert leg == leg2 and rate == rate2 and (bias == bias2 or (math.isnan(bias) and math.isnan(bias2)))
         found += leg is not None
     assert found > 50  # the test covers both exits
 
@@ -508,7 +509,7 @@ def test_a_two_mm_bias_is_never_blamed_on_another_leg(seed):
         q0, amp, phase = rng.uniform(-0.3, 0.3, 3), rng.normal(size=3) * 0.3, rng.uniform(0, 6, 3)
         est = OrientationEstimator(ROBOT, sigma=SIGMA)
         R, w_prev, named = so3.rotation_from_angles(q0), None, None
-        for k in range(300):
+        for k in range(500):
             w = amp * np.sin(2 * np.pi * 0.3 * k * 0.01 + phase)
             lengths = ROBOT.inverse_kinematics_from_rotation(R) + rng.normal(size=4) * SIGMA
             if k >= 100:

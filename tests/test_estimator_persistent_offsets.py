@@ -11,7 +11,7 @@ from sampled_motion import sampled_motion
 
 from shoulder_opt import so3
 from shoulder_opt.errors import InputError
-from shoulder_opt.estimation import OrientationEstimator
+from shoulder_opt.estimation import FaultIsolator, OrientationEstimator
 from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.simulation import SensorFault
 from shoulder_opt.trajectories import FigureEightTrajectory
@@ -123,32 +123,54 @@ def test_bad_cusum_threshold_is_rejected(bad):
         OrientationEstimator(ROBOT, cusum_threshold=bad)
 
 
-@pytest.mark.parametrize("leg", range(4))
-def test_a_misnamed_drift_is_not_reported_ok(est, leg):
-    """A 1 mm/s drift: the sliding window's constant-bias hypotheses name a wrong leg (every leg
-    here, a known limit), and the three-leg estimate then carries the drifting sensor. The
-    isolated leg, its bias subtracted, is checked against the three-leg pose on the same CUSUM:
-    without it 220-410 ``ok`` samples were more than 0.57 deg off (up to 7.9 deg); with it at most
-    those before the check's alarm (4-28 measured), and the fault stays unresolved."""
-    t, rows = _run(est, 6.0, SensorFault("drift", leg, 1e-3, 1.0), seed=leg)
-    _, plain = _run(
-        OrientationEstimator(ROBOT, sigma=SIGMA, cusum_threshold=None),
-        6.0,
-        SensorFault("drift", leg, 1e-3, 1.0),
-        seed=leg,
-    )
+def _nees_bad(t, rows, after=1.0):
+    return sum(1 for k, (e, nees) in enumerate(rows) if e.status.ok and t[k] >= after and nees > LIMIT)
 
-    named = {e.faulty_leg for e, _ in rows if e.faulty_leg is not None}
-    assert named and named == {e.faulty_leg for e, _ in plain if e.faulty_leg is not None}
-    A = TRAJ.angles(t)
-    err = np.degrees(
-        so3.angle_between(so3.rotation_from_angles(A), so3.rotation_from_angles(np.array([e.angles for e, _ in rows])))
-    )
-    err_plain = np.degrees(
-        so3.angle_between(so3.rotation_from_angles(A), so3.rotation_from_angles(np.array([e.angles for e, _ in plain])))
-    )
-    bad = sum(1 for k, (e, _) in enumerate(rows) if e.status.ok and t[k] >= 1.0 and err[k] > 0.57)
-    bad_plain = sum(1 for k, (e, _) in enumerate(plain) if e.status.ok and t[k] >= 1.0 and err_plain[k] > 0.57)
-    assert bad_plain >= 150
-    assert bad <= 40
-    assert est.fault_unresolved
+
+@pytest.mark.parametrize("leg", range(4))
+def test_a_drift_is_named_and_its_bias_followed(est, leg):
+    """A 1 mm/s drift from 1 s: the window's drift hypotheses name the leg; after the isolation the
+    reported bias follows the drift (the fit to the leg's residuals against the three-leg pose) and
+    the samples stay ``ok`` inside their covariance. The constant-bias hypotheses
+    (``FaultIsolator(drift=False)`` swapped in; with the 100-sample window they named a wrong leg
+    on every leg here) name it on no leg, and the samples stay ``fault_detected``."""
+    fault = SensorFault("drift", leg, 1e-3, 1.0)
+    t, rows = _run(est, 6.0, fault, seed=leg)
+    named = [(k, e.faulty_leg) for k, (e, _) in enumerate(rows) if e.faulty_leg is not None]
+    assert named and {x for _, x in named} == {leg}
+    e_end = rows[-1][0]
+    assert e_end.bias == pytest.approx(1e-3 * (t[-1] - 1.0), abs=2e-4)
+    assert not est.fault_unresolved
+    k0 = named[0][0]
+    after = [e for e, _ in rows[k0 + 1 :]]
+    assert sum(e.status.ok for e in after) >= 0.95 * len(after)
+    assert _nees_bad(t, rows) <= 40
+
+    plain = OrientationEstimator(ROBOT, sigma=SIGMA)
+    plain.isolator = FaultIsolator(plain.isolator.window, drift=False)
+    _, rows_plain = _run(plain, 6.0, fault, seed=leg)
+    named_plain = {e.faulty_leg for e, _ in rows_plain if e.faulty_leg is not None}
+    assert leg not in named_plain
+    late = t >= 4.0
+    ok_new = sum(e.status.ok for k, (e, _) in enumerate(rows) if late[k])
+    ok_plain = sum(e.status.ok for k, (e, _) in enumerate(rows_plain) if late[k])
+    assert ok_new >= 0.95 * late.sum() > 2 * ok_plain
+
+
+def test_a_wrong_isolation_is_flagged_then_corrected():
+    """Force the wrong leg: the constant-bias window (``drift=False``) names leg 3 for a 1 mm/s drift
+    on leg 0. The isolated leg's residual against the three-leg pose then does not follow its
+    constant fit (the CUSUM alarms: ``fault_detected``), and the hypothesis that leg 0 drifts
+    (residual ``n_0 / n_3`` times its fault) explains it better by four isolation thresholds:
+    leg 0 is isolated instead, its bias the drift's."""
+    est = OrientationEstimator(ROBOT, sigma=SIGMA)
+    est.isolator = FaultIsolator(est.isolator.window, drift=False)
+    t, rows = _run(est, 12.0, SensorFault("drift", 0, 1e-3, 1.0), seed=0)
+    legs = [e.faulty_leg for e, _ in rows]
+    first = next(k for k, x in enumerate(legs) if x is not None)
+    assert legs[first] == 3
+    switch = next(k for k in range(first, len(legs)) if legs[k] != 3)
+    assert legs[switch] == 0 and all(x == 0 for x in legs[switch:])
+    wrong = [e for e, _ in rows[first:switch]]
+    assert sum(e.status == "fault_detected" for e in wrong) >= 0.5 * len(wrong)
+    assert rows[-1][0].bias == pytest.approx(1e-3 * (t[-1] - 1.0), abs=3e-4)

@@ -206,7 +206,7 @@ def test_slow_drift_at_1khz_with_its_preset():
 def test_window_statistics_against_a_direct_sum():
     """The isolator's running sums (ring buffer, periodic refresh) against the GLR statistics
     summed directly over the last ``window`` samples."""
-    iso = FaultIsolator(window=20)
+    iso = FaultIsolator(window=20, drift=False)  # the filter's: a constant bias over the window
     rng = np.random.default_rng(8)
     items = []
     for k in range(75):

@@ -22,10 +22,15 @@ isolation test:
    sensor's lengths fit another pose now and then), so one consistent sample does not clear it;
    and a two-sided CUSUM on the four-leg samples' parity (``cusum_threshold``) flags an offset
    that persists below the per-sample test: from its threshold until it is back at zero those
-   samples (dropouts included) are ``"fault_detected"``, until a leg is isolated; after the
-   isolation the same CUSUM checks the isolated leg, its bias subtracted, against the three-leg
-   pose (a wrong leg isolated, or a bias that changes, makes it alarm: ``"fault_detected"`` until
-   :meth:`clear_fault`);
+   samples (dropouts included) are ``"fault_detected"``, until a leg is isolated. The window
+   hypothesises a bias or a drift on each leg from an onset inside it
+   (:class:`~shoulder_opt.estimation.faults.FaultIsolator`). After the isolation the isolated
+   leg's residual against the three-leg pose is the fault itself, or ``n_h / n_k`` times the fault
+   of a leg h among the three: its bias (and rate, when the window found a drift) is fitted to the
+   residuals so far (the reported ``bias``); a residual off that fit goes onto the same CUSUM (a
+   fault that changes otherwise, or a wrong leg isolated: ``"fault_detected"`` until
+   :meth:`clear_fault`), and another leg whose fault explains the residuals better by
+   ``REISOLATION_MARGIN`` isolation thresholds is isolated instead (:func:`isolated_leg_check`);
 6. a single missing channel (NaN, inf or <= 0: a sensor dropout) after the first valid sample is
    estimated the same way from the three other legs, for that sample only (``"dropout"``).
 
@@ -94,8 +99,8 @@ METHODS = ("closed_form", "least_squares", "three_leg", "none")
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 #: layout of the output buffer of :func:`update_into`
-_ANG, _METHOD, _CONV, _IT, _RMAX, _Z, _DET, _B, _A, _COV, _NF = 0, 3, 4, 5, 6, 7, 8, 9, 13, 17, 26
-EST_LEN = 27
+_ANG, _METHOD, _CONV, _IT, _RMAX, _Z, _DET, _B, _A, _T, _COV, _NF = 0, 3, 4, 5, 6, 7, 8, 9, 13, 17, 18, 27
+EST_LEN = 28
 
 
 class EstimateStatus(StatusEnum, ok=("ok", "dropout")):
@@ -229,31 +234,121 @@ def _abs_null_std(R: np.ndarray, leg: int, C: np.ndarray, m: np.ndarray, a: np.n
     return math.sqrt(v) if v >= 0.0 else math.inf
 
 
+#: the isolated leg's check (:func:`isolated_leg_check`): samples, then per hypothesis h (the fault
+#: on leg h: the isolated leg's residual r [m] against the three-leg pose is ``g_h (c + d t)``,
+#: ``g_h = n_h / n_k``, 1 for the isolated leg k) the weighted sums ``sum w g^2``, ``sum w g^2 t``,
+#: ``sum w g^2 t^2``, ``sum w g r``, ``sum w g r t`` (t [samples since the isolation], ``w = 1 / var``
+#: [1/m^2]), then ``sum w r^2``, the isolated leg's model (1: a constant bias, 2: a bias and a
+#: rate); the outputs: the isolated leg's bias at the newest sample [m], the best other
+#: hypothesis's bias on its leg [m] and its rate [m/sample] (0: a constant fitted best)
+TRACK_N, TRACK_S, TRACK_RR, TRACK_ORDER, TRACK_BIAS, TRACK_ALT_BIAS, TRACK_ALT_RATE, TRACK_LEN = (
+    0, 1, 21, 22, 23, 24, 25, 26,
+)  # fmt: skip
+#: the margin that re-isolates, in isolation thresholds: the check runs on every sample over a
+#: growing record (a sequential test), and along the figure-eight the hypotheses separate by about
+#: 10 a second while the noise moves the margin by tens (one threshold re-isolated correct ones)
+REISOLATION_MARGIN = 4.0
+
+
 @_jit
-def isolated_leg_parity(
+def _line_fit(A: float, B: float, Cc: float, p: float, q: float, rr: float, pen: float) -> tuple[float, float, float]:
+    """``(score, intercept, rate)`` of the better of a constant and a line (the line taken when it
+    reduces the SSR by more than ``pen``, which its score carries) to sums as in the check's layout."""
+    if not A > 0.0:
+        return rr, 0.0, 0.0
+    c_only = p / A
+    ssr_c = max(rr - p * c_only, 0.0)
+    det = A * Cc - B * B
+    if det > 1e-12 * A * Cc:
+        c0 = (Cc * p - B * q) / det
+        c1 = (A * q - B * p) / det
+        ssr_l = max(rr - c0 * p - c1 * q, 0.0)
+        if ssr_l + pen < ssr_c:
+            return ssr_l + pen, c0, c1
+    return ssr_c, c_only, 0.0
+
+
+@_jit
+def isolated_leg_check(
     R: np.ndarray,
     m: np.ndarray,
     a: np.ndarray,
     k: int,
     lk: float,
-    bias: float,
+    t: float,
     var_k: float,
     C: np.ndarray,
+    pen: float,
     ln: np.ndarray,
     J: np.ndarray,
-) -> float:
-    """The isolated leg k's reading ``lk`` [m], its bias subtracted, against the three-leg pose R:
-    ``(lk - bias - l_k(R)) / sqrt(var_k + J_k C J_k^T)`` [1] (``C`` (3, 3) the pose's covariance
-    [rad^2], ``var_k`` the leg's noise variance [m^2]); NaN when that variance is not positive.
-    ``ln`` (4,), ``J`` (4, 3): scratch."""
+    DM: np.ndarray,
+    n: np.ndarray,
+    track: np.ndarray,
+) -> tuple[float, int, float]:
+    """Three-leg mode: the isolated leg k's reading ``lk`` [m] against the three-leg pose R at time
+    ``t`` [samples since the isolation].
+
+    Its residual ``r = lk - l_k(R)`` (variance ``var_k + J_k C J_k^T``, ``C`` (3, 3) the pose's
+    covariance [rad^2], ``var_k`` the leg's noise variance [m^2]) is the leg's own fault if leg k
+    is the faulty one, and ``(n_h / n_k) b_h`` if leg h is (three legs fit exactly, and
+    ``n^T J = 0``). Returns ``(z, h, margin)``: ``z`` the residual against the bias and rate fitted
+    (weighted least squares) to the leg's earlier residuals, normalised by the prediction's
+    standard deviation [1] (NaN before three samples, or when the variance is not positive: then
+    nothing is added); ``h`` the other leg whose hypothesis fits all residuals so far best and
+    ``margin`` its score's advantage over leg k's (each a constant, or a line when that reduces the
+    SSR by more than ``pen``, which its score carries). Adds the sample to ``track``
+    (``TRACK_LEN``) and writes the biases at ``t``. ``ln`` (4,), ``J`` (4, 3), ``DM``, ``n`` (4,): scratch."""
     legs.jacobian_into(R, m, a, ln, J)
     var = var_k
     for i in range(3):
         for j in range(3):
             var += J[k, i] * C[i, j] * J[k, j]
-    if not (var > 0.0 and var < math.inf):
-        return math.nan
-    return (lk - bias - ln[k]) / math.sqrt(var)
+    if not (var > 0.0 and var < math.inf) or legs.minors_null_into(J, DM, n) == 0.0 or n[k] == 0.0:
+        return math.nan, -1, 0.0
+    r = lk - ln[k]
+    z = math.nan
+    at = TRACK_S + 5 * k
+    A, B, Cc, p, q = track[at], track[at + 1], track[at + 2], track[at + 3], track[at + 4]
+    line = track[TRACK_ORDER] == 2.0
+    if line and track[TRACK_N] >= 2.0:  # the prediction at t of a line and its variance
+        det = A * Cc - B * B
+        if det > 0.0:
+            c0 = (Cc * p - B * q) / det
+            c1 = (A * q - B * p) / det
+            pvar = (Cc - 2.0 * B * t + A * t * t) / det
+            z = (r - c0 - c1 * t) / math.sqrt(var + pvar)
+    elif not line and A > 0.0:  # of a constant
+        z = (r - p / A) / math.sqrt(var + 1.0 / A)
+    w = 1.0 / var
+    track[TRACK_N] += 1.0
+    track[TRACK_RR] += w * r * r
+    for h in range(4):
+        g = 1.0 if h == k else n[h] / n[k]
+        at = TRACK_S + 5 * h
+        wg = w * g
+        track[at] += wg * g
+        track[at + 1] += wg * g * t
+        track[at + 2] += wg * g * t * t
+        track[at + 3] += wg * r
+        track[at + 4] += wg * r * t
+    rr = track[TRACK_RR]
+    k_score, alt, alt_score = math.inf, -1, math.inf
+    for h in range(4):
+        at = TRACK_S + 5 * h
+        score, c0, c1 = _line_fit(track[at], track[at + 1], track[at + 2], track[at + 3], track[at + 4], rr, pen)
+        if h == k:
+            k_score = score
+            if line:
+                _, c0, c1 = _line_fit(track[at], track[at + 1], track[at + 2], track[at + 3], track[at + 4], rr, 0.0)
+                track[TRACK_BIAS] = c0 + c1 * t
+            else:
+                track[TRACK_BIAS] = track[at + 3] / track[at]
+        elif score < alt_score:
+            alt, alt_score = h, score
+            track[TRACK_ALT_BIAS], track[TRACK_ALT_RATE] = c0 + c1 * t, c1
+    if track[TRACK_N] < 3.0:
+        z = math.nan
+    return z, alt, k_score - alt_score
 
 
 @_jit
@@ -433,7 +528,10 @@ class OrientationEstimator:
         sigma: length noise level [m] (leg i: ``sigma / sqrt(w_i)``). Default 1e-4 m.
         weights: relative inverse variances, shape (4,), all positive. Default 1.
         false_alarm_rate: per-sample parity test rate, also used by the isolation tests.
-        window: isolation window [samples].  isolation_threshold: GLR margin (faults.py).
+        window: isolation window [samples] (default 200: along the 20 deg figure-eight at 100 Hz,
+            0.1 mm noise, a 100-sample window named a 0.5 mm/s drift in 7 of 12 runs and a 1 mm
+            bias in none; 200 samples named every run of 0.5-5 mm/s drifts and 1-5 mm biases, the
+            median 1.1-3.0 s after the onset).  isolation_threshold: GLR margin (faults.py).
         prior_sigma: std of the three-leg prior about the prediction [rad].
         singular_threshold: ``|n_faulty|`` below which the three-leg estimate is flagged.
         xtol: Newton step tolerance [rad]; default ``0.01 sigma / (1 m)``: about a
@@ -456,7 +554,8 @@ class OrientationEstimator:
             from the threshold until the CUSUM is back at zero such samples are
             ``"fault_detected"`` (``fault_unresolved``), dropout samples too; so are bursts of
             frequent spikes (10 % of the samples). After an isolation the same CUSUM checks the
-            isolated leg, its bias subtracted, against the three-leg pose (None: no check either).
+            isolated leg's residuals against their fit (module docstring, step 5; None: no such
+            check, the re-isolation stays).
             Default 14: on healthy sensors whose noise is
             ``sigma`` one alarm in about 3.6 million samples (simulated); the rate assumes a right
             ``sigma``: at 1.1 / 1.2 / 1.3 times it one in 5.3e5 / 6.6e4 / 1.8e4 (a review's
@@ -471,7 +570,7 @@ class OrientationEstimator:
         sigma: float = 1e-4,
         weights: object = None,
         false_alarm_rate: float = 1e-3,
-        window: int = 100,
+        window: int = 200,
         isolation_threshold: float = 25.0,
         prior_sigma: float = 0.1,
         singular_threshold: float = 0.05,
@@ -521,7 +620,10 @@ class OrientationEstimator:
         self._limit = robot.geometry.workspace_limit + 1e-12
         self._no_omega = np.zeros(3)
         self._var = (self.sigma**2 / w).tolist()  # the legs' noise variances [m^2]
-        self._ln, self._J = np.empty(4), np.empty((4, 3))  # scratch of isolated_leg_parity
+        # scratch of isolated_leg_check
+        self._ln, self._J, self._DM, self._nv = np.empty(4), np.empty((4, 3)), np.empty(4), np.empty(4)
+        self._pen = detection_threshold(self.false_alarm_rate)  # a rate's penalty, as the window's
+        self._reisolate_after = self.isolator.min_samples
         self._R = np.eye(3)
         self._warm_up()
         self.reset()
@@ -536,9 +638,9 @@ class OrientationEstimator:
         C = np.empty(EST_LEN)[_COV : _COV + 9].reshape(3, 3)
         C[:] = np.eye(3)
         C.flags.writeable = False  # as update passes it: a view of the frozen output buffer
-        isolated_leg_parity(
-            np.eye(3), self.robot.moving_points, self.robot.base_points, 0, l[0], 0.0, self._var[0], C,
-            self._ln, self._J,
+        isolated_leg_check(
+            np.eye(3), self.robot.moving_points, self.robot.base_points, 0, l[0], 0.0, self._var[0], C, 1.0,
+            self._ln, self._J, np.empty(4), np.empty(4), np.ones(TRACK_LEN),
         )  # fmt: skip
 
     def _step(self, l: np.ndarray, omega: np.ndarray, h: float, faulty: int, out: np.ndarray, has_prev: bool) -> bool:
@@ -586,11 +688,14 @@ class OrientationEstimator:
         self._angles = np.full(3, np.nan)
         self.faulty_leg: int | None = None
         self.bias: float | None = None
+        self._sample = 0  # samples so far: the time of the isolation window's rate hypotheses
         self.clear_fault()
 
     def clear_fault(self) -> None:
         """Return to four-leg estimation (after a sensor repair); keeps the pose history."""
         self.faulty_leg, self.bias = None, None
+        self._isolated_at = 0  # the sample of the isolation
+        self._track = np.zeros(TRACK_LEN)  # the isolated leg's check (isolated_leg_check)
         self.isolator.reset()
         self._alarms = self._consistent = 0
         self._unresolved = False
@@ -632,6 +737,7 @@ class OrientationEstimator:
             w, h = self._no_omega, 0.0
         else:
             w, h = self._motion(omega, dt)
+        self._sample += 1
         out = np.empty(EST_LEN)
         faulty = -1 if self.faulty_leg is None else self.faulty_leg
         dropout = False
@@ -649,23 +755,32 @@ class OrientationEstimator:
         if faulty < 0 and conv and self.isolate:
             # the kernel's row (biases, then a) into the window: FaultIsolator.push without its
             # input checks, on the writable array (the type the isolator's kernel was loaded for)
-            isolator_push(self.isolator.state, out[_B : _A + 4])
+            out[_T] = self._sample  # the sample's time for the window's rate hypotheses
+            isolator_push(self.isolator.state, out[_B : _T + 1])
         parity, four_legs = v[_Z], faulty < 0
         if four_legs and conv and self._cusum_h < math.inf and math.isfinite(parity) and self.faulty_leg is None:
             self._cusum(parity)
         if four_legs and conv and self.isolate:  # pushed above
-            leg, bias = self.isolator.decide_leg()
+            leg, bias, rate = self.isolator.decide_leg()
             if leg is not None:
                 # isolated in this sample: this sample too from the three healthy legs (from its
                 # four-leg fit, which the bias pulled off; the motion is already in it). The four-leg
                 # fit was returned before, 'ok' whenever this sample's parity stayed below its
                 # threshold: 1.9-2.1 deg off for a 2 mm bias
                 self.faulty_leg, self.bias, faulty = leg, bias, leg
+                self._isolated_at = self._sample
+                self._track[:] = 0.0
+                self._track[TRACK_ORDER] = 1.0 if rate == 0.0 else 2.0  # the window's model
                 self._g_pos = self._g_neg = 0.0  # the offset is explained: three legs from now on
                 self._persistent = False
                 self._step(l, w, 0.0, leg, out, True)
                 v = out.tolist()
                 conv = v[_CONV] == 1.0
+        checked = self.faulty_leg is not None and faulty == self.faulty_leg and conv
+        if checked and self._verify_isolation(l, out, w):  # re-isolated: this sample without the new leg
+            faulty = -1 if self.faulty_leg is None else self.faulty_leg
+            v = out.tolist()
+            conv = v[_CONV] == 1.0
         out.flags.writeable = False
         if faulty >= 0:
             healthy = EstimateStatus.DROPOUT if dropout else EstimateStatus.OK
@@ -687,10 +802,8 @@ class OrientationEstimator:
             status = self._hold(status, detected and conv)
         if self._persistent and self.faulty_leg is None and status.ok:
             status = EstimateStatus.FAULT_DETECTED  # a persistent parity offset: the fit absorbs it
-        if self.faulty_leg is not None and faulty == self.faulty_leg and conv and self._cusum_h < math.inf:
-            self._verify_isolation(l, out)
-            if self._persistent and status.ok:
-                status = EstimateStatus.FAULT_DETECTED  # the isolated leg disagrees with the others
+        if checked and self._persistent and status.ok:
+            status = EstimateStatus.FAULT_DETECTED  # the isolated leg no longer follows its fit
         self._angles = angles
         return Estimate(
             angles=angles,
@@ -706,23 +819,44 @@ class OrientationEstimator:
             covariance=out[_COV : _COV + 9].reshape(3, 3),
         )
 
-    def _verify_isolation(self, l: np.ndarray, out: np.ndarray) -> None:
-        """Three-leg mode: the isolated leg's reading, its estimated bias subtracted, against the
-        three-leg pose (``z = (l_k - b_k - l_k(R)) / sd``, ``sd^2 = sigma_k^2 + J_k C J_k^T`` with C
-        the estimate's covariance) onto the parity CUSUM. A wrong leg isolated (the faulty one
-        still among the three) or a bias that changes (a drift) makes it alarm: the three-leg
-        pose can no longer be checked, and the samples are ``fault_detected``."""
+    def _verify_isolation(self, l: np.ndarray, out: np.ndarray, w: np.ndarray) -> bool:
+        """Three-leg mode: check the isolation on the isolated leg's residual against the three-leg
+        pose (:func:`isolated_leg_check`). Its bias (and rate) fitted to the residuals so far is the
+        reported ``bias``; the residual against the fit's prediction goes onto the parity CUSUM (a
+        fault that stops following the fit, e.g. a bias that ends, makes it alarm:
+        ``"fault_detected"`` until :meth:`clear_fault`). When another leg's fault explains the
+        residuals better by the isolation threshold (a wrong leg was isolated, the faulty one is
+        still among the three) that leg is isolated instead, this sample re-estimated without it.
+        True when it was."""
         k = self.faulty_leg
         lk = l[k]
         if not (math.isfinite(lk) and lk > 0.0 and self.bias is not None):
-            return
-        robot = self.robot
-        z = isolated_leg_parity(
-            self._R, robot.moving_points, robot.base_points, k, lk, self.bias, self._var[k],
-            out[_COV : _COV + 9].reshape(3, 3), self._ln, self._J,
+            return False
+        robot, track = self.robot, self._track
+        z, alt, margin = isolated_leg_check(
+            self._R, robot.moving_points, robot.base_points, k, lk, float(self._sample - self._isolated_at),
+            self._var[k], out[_COV : _COV + 9].reshape(3, 3), self._pen, self._ln, self._J, self._DM, self._nv,
+            track,
         )  # fmt: skip
-        if math.isfinite(z):
+        if track[TRACK_N] >= 2.0:
+            self.bias = float(track[TRACK_BIAS])
+        if (
+            alt >= 0
+            and margin >= REISOLATION_MARGIN * self.isolator.threshold
+            and track[TRACK_N] >= self._reisolate_after
+        ):
+            self.faulty_leg, self.bias = alt, float(track[TRACK_ALT_BIAS])
+            self._isolated_at = self._sample
+            order = 1.0 if track[TRACK_ALT_RATE] == 0.0 else 2.0
+            track[:] = 0.0
+            track[TRACK_ORDER] = order
+            self._g_pos = self._g_neg = 0.0
+            self._persistent = False
+            self._step(l, w, 0.0, alt, out, True)
+            return True
+        if math.isfinite(z) and self._cusum_h < math.inf:
             self._cusum(z)
+        return False
 
     def _cusum(self, z: float) -> None:
         """Push a four-leg sample's parity onto the two-sided CUSUM; the alarm holds from the

@@ -32,6 +32,20 @@ log-likelihood ratio of ``threshold / 2``; default 25, a wrong isolation has lik
 below ``exp(-12.5)``). For a 5 mm bias at ``sigma = 1e-4 m`` and ``|n_i| ~ 0.4`` the margin
 grows like ``K (50 * 0.4)^2 sin^2``: over 100 samples a relative change of the ratios
 ``n_i / n_j`` of about 2.5 % suffices, a few degrees of motion in most of the workspace.
+
+Onsets and drifts (``FaultIsolator(drift=True)``, the per-sample estimator's). A fault that starts
+inside the window, or a bias that changes (a drift), is no constant over the window: the true
+leg's constant fit fails condition (2), and along smooth motion another leg's constant can fit
+the ramp better (the constant hypotheses named a wrong leg for a 1 mm/s drift along the 20 deg
+figure-eight on every leg). Each leg's hypothesis is then the best of: a fault from an onset at
+any sample that leaves at least ``min_samples`` after it (the samples before it fault-free), and
+after it a constant bias ``b``, or a bias and rate ``b + r t`` (t the samples' time, from the
+newest) when that lowers the SSR by more than ``chi2_1^-1(1 - alpha)``, which its score also
+carries (the rate's significance, an information-criterion penalty). Conditions (1)-(3) hold with
+these scores: (1) the fit's reduction of ``sum z^2`` over ``chi2_d^-1(1 - alpha)``, d its
+parameters (1 or 2), (2) against ``chi2_{K-d}``. The scan over onsets is one pass over the
+window per leg (numba). ``drift=False`` (the filter's isolator) keeps the constant bias over the
+whole window, with the quick exit while no bias is significant.
 """
 
 from __future__ import annotations
@@ -132,15 +146,21 @@ def cusum_step(g_pos: float, g_neg: float, z: float, cap: float) -> tuple[float,
 
 
 #: layout of the isolator's state vector (:attr:`FaultIsolator.state`): samples held, index of the
-#: oldest, pushes so far, window, min_samples, significance and margin thresholds, the running sums
-#: per hypothesis (``sum a^2``, ``sum a^2 b``, ``sum a^2 b^2``; 4 each), the consistency bounds
-#: ``chi2_{K-1}^-1(1 - alpha)`` for K = 0..window, then the ring buffer (window, 8): ``b_0..3, a_0..3``
-I_N, I_HEAD, I_PUSHES, I_WIN, I_MIN, I_TBIAS, I_THR, I_S, I_TFIT = 0, 1, 2, 3, 4, 5, 6, 7, 19
+#: oldest, pushes so far, window, min_samples, the significance threshold of a bias (one parameter)
+#: and of a bias and rate (two), the margin threshold, the hypotheses (0: a constant bias over the
+#: window; 1: a bias or a drift from an onset inside it), the running sums per hypothesis over the
+#: window (``sum a^2``, ``sum a^2 b``, ``sum a^2 b^2``; 4 each), the consistency bounds
+#: ``chi2_d^-1(1 - alpha)`` for d = 0..window, then the ring buffer (window, 9): ``b_0..3, a_0..3, t``
+I_N, I_HEAD, I_PUSHES, I_WIN, I_MIN, I_TBIAS, I_TRATE, I_THR, I_DRIFT, I_S, I_TFIT = (
+    0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 21,
+)  # fmt: skip
+#: columns of a buffer row (and of :func:`isolator_push`'s item)
+I_ROW = 9
 
 
 def isolator_size(window: int) -> int:
     """Length of the state vector of a window of ``window`` samples."""
-    return I_TFIT + window + 1 + 8 * window
+    return I_TFIT + window + 1 + I_ROW * window
 
 
 @_jit
@@ -154,7 +174,7 @@ def isolator_reset(iso: np.ndarray) -> None:
 @_jit
 def _isolator_add(iso: np.ndarray, row: int, sign: float) -> None:
     """Add (sign 1) or remove (-1) buffer row ``row`` to the running sums."""
-    at = I_TFIT + int(iso[I_WIN]) + 1 + 8 * row
+    at = I_TFIT + int(iso[I_WIN]) + 1 + I_ROW * row
     for j in range(4):
         b, a = iso[at + j], iso[at + 4 + j]
         w = sign * a * a
@@ -165,7 +185,8 @@ def _isolator_add(iso: np.ndarray, row: int, sign: float) -> None:
 
 @_jit
 def isolator_push(iso: np.ndarray, item: np.ndarray) -> None:
-    """Add one sample ``item`` = (bias implied on each leg (4) [m], sensitivities (4) [1/m])."""
+    """Add one sample ``item`` = (bias implied on each leg (4) [m], sensitivities (4) [1/m], the
+    sample's time t [any unit, increasing; a drift's rate is per unit of t])."""
     win, n, head = int(iso[I_WIN]), int(iso[I_N]), int(iso[I_HEAD])
     if n == win:  # full: the oldest leaves, its row takes the new sample
         _isolator_add(iso, head, -1.0)
@@ -174,8 +195,8 @@ def isolator_push(iso: np.ndarray, item: np.ndarray) -> None:
     else:
         row = (head + n) % win
         iso[I_N] = n + 1
-    at = I_TFIT + win + 1 + 8 * row
-    for i in range(8):
+    at = I_TFIT + win + 1 + I_ROW * row
+    for i in range(I_ROW):
         iso[at + i] = item[i]
     _isolator_add(iso, row, 1.0)
     iso[I_PUSHES] += 1.0
@@ -187,74 +208,179 @@ def isolator_push(iso: np.ndarray, item: np.ndarray) -> None:
 
 
 @_jit
-def isolator_statistics_into(iso: np.ndarray, ssr: np.ndarray, bias: np.ndarray) -> None:
-    """``SSR_j`` (4,) and the bias under each hypothesis ``b_j`` (4,) [m] of the current window."""
-    for j in range(4):
-        s0, s1, s2 = iso[I_S + j], iso[I_S + 4 + j], iso[I_S + 8 + j]
-        if s0 > 0.0:
-            ssr[j] = max(s2 - s1 * s1 / s0, 0.0)
-            bias[j] = s1 / s0
-        else:
-            ssr[j] = s2
-            bias[j] = math.nan
+def _fit(
+    s0: float, s1: float, s2: float, t1: float, t2: float, u: float, pen: float, drift: bool
+) -> tuple[float, float, float, float, float, int]:
+    """One leg's fit to samples with sums ``sum a^2``, ``sum a^2 b``, ``sum a^2 b^2``, ``sum a^2 t``,
+    ``sum a^2 t^2``, ``sum a^2 b t`` (t from the newest sample): ``(score, SSR, bias at the newest
+    sample [m], rate [m per unit of t], reduction of sum z^2, parameters)``. A constant bias leaves
+    ``SSR_c = s2 - s1^2 / s0``; with ``drift`` a bias and rate leaves ``SSR_c - C^2 / V`` (``V``,
+    ``C``: the weighted spread of t and its covariance with the implied bias), taken when that gain
+    exceeds ``pen``, which its score also carries."""
+    if not s0 > 0.0:
+        return s2, s2, math.nan, 0.0, 0.0, 1
+    red = s1 * s1 / s0
+    ssr = max(s2 - red, 0.0)
+    if drift:
+        v = t2 - t1 * t1 / s0
+        if v > 1e-9 * t2:  # the times spread (else no rate can be told from a bias)
+            c = u - t1 * s1 / s0
+            gain = c * c / v
+            if gain > pen:
+                rate = c / v
+                ssr_r = max(ssr - gain, 0.0)
+                return ssr_r + pen, ssr_r, (s1 - rate * t1) / s0, rate, s2 - ssr_r, 2
+    return ssr, ssr, s1 / s0, 0.0, red, 1
 
 
 @_jit
-def isolator_decide(iso: np.ndarray, quick: bool) -> tuple[int, float, float]:
-    """``(leg or -1, bias [m], margin)`` (:meth:`FaultIsolator.decide`); with ``quick`` it returns
-    ``(-1, nan, 0)`` at once while no hypothesis has a significant bias (condition (1))."""
+def _onset_fits(iso: np.ndarray, fits: np.ndarray) -> None:
+    """Each leg's best fault from an onset inside the window (at least ``min_samples`` samples
+    after it, a bias or a drift): ``fits[j]`` = (score, SSR, bias, rate, reduction, parameters).
+    Before the onset the samples count as fault-free, so an onset's SSR is the window's
+    ``sum a_j^2 b_j^2`` less the fit's reduction over the samples after it (:func:`_fit`): the scan
+    keeps the largest reduction (less the rate's penalty) per leg and fits that onset once."""
+    win, K, head = int(iso[I_WIN]), int(iso[I_N]), int(iso[I_HEAD])
+    base = I_TFIT + win + 1
+    newest = (head + K - 1) % win
+    tn = iso[base + I_ROW * newest + 8]
+    pen, m = iso[I_TBIAS], int(iso[I_MIN])
+    for j in range(4):
+        s0 = s1 = s2 = t1 = t2 = u = 0.0  # the sums over the samples after the onset
+        top, b0, b1, b2, b3, b4, b5 = -math.inf, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        row = newest
+        for n in range(1, K + 1):  # the onset at the n-th newest sample (buffer row ``row``)
+            at = base + I_ROW * row
+            row = row - 1 if row > 0 else win - 1
+            b, a, t = iso[at + j], iso[at + 4 + j], iso[at + 8] - tn
+            w = a * a
+            wb, wt = w * b, w * t
+            s0 += w
+            s1 += wb
+            s2 += wb * b
+            t1 += wt
+            t2 += wt * t
+            u += wb * t
+            if n < m or not s0 > 0.0:
+                continue
+            inv = 1.0 / s0
+            red = s1 * s1 * inv
+            v = t2 - t1 * t1 * inv
+            if v > 1e-9 * t2:  # as _fit
+                c = u - t1 * s1 * inv
+                if c * c > pen * v:  # the rate's gain c^2 / v over its penalty
+                    red += c * c / v - pen
+            if red > top:
+                top, b0, b1, b2, b3, b4, b5 = red, s0, s1, s2, t1, t2, u
+        if top == -math.inf:  # no sensitivity anywhere after any onset: nothing explained
+            fits[j, 0], fits[j, 1], fits[j, 2], fits[j, 3], fits[j, 4], fits[j, 5] = s2, s2, math.nan, 0.0, 0.0, 1.0
+            continue
+        score, ssr, bias, rate, red, dof = _fit(b0, b1, b2, b3, b4, b5, pen, True)
+        before = max(s2 - b2, 0.0)  # the samples before the onset, fault-free (s2: whole window)
+        fits[j, 0], fits[j, 1], fits[j, 2] = before + score, before + ssr, bias
+        fits[j, 3], fits[j, 4], fits[j, 5] = rate, red, dof
+
+
+@_jit
+def _window_fits(iso: np.ndarray, fits: np.ndarray) -> None:
+    """Each leg's constant bias over the whole window, as :func:`_onset_fits` lays it out."""
+    for j in range(4):
+        s0, s1, s2 = iso[I_S + j], iso[I_S + 4 + j], iso[I_S + 8 + j]
+        score, ssr, bias, rate, red, dof = _fit(s0, s1, s2, 0.0, 0.0, 0.0, 0.0, False)
+        fits[j, 0], fits[j, 1], fits[j, 2], fits[j, 3], fits[j, 4], fits[j, 5] = score, ssr, bias, rate, red, dof
+
+
+@_jit
+def _fits(iso: np.ndarray) -> np.ndarray:
+    fits = np.empty((4, 6))
+    if iso[I_DRIFT] == 1.0:
+        _onset_fits(iso, fits)
+    else:
+        _window_fits(iso, fits)
+    return fits
+
+
+@_jit
+def isolator_statistics_into(iso: np.ndarray, ssr: np.ndarray, bias: np.ndarray) -> None:
+    """``SSR_j`` (4) and the bias under each hypothesis ``b_j`` (4) [m] of the current window (with
+    onsets and drifts, of each leg's best fit: the bias at the newest sample)."""
+    if int(iso[I_N]) == 0:
+        for j in range(4):
+            ssr[j], bias[j] = 0.0, math.nan
+        return
+    fits = _fits(iso)
+    for j in range(4):
+        ssr[j], bias[j] = fits[j, 1], fits[j, 2]
+
+
+@_jit
+def isolator_decide(iso: np.ndarray, quick: bool) -> tuple[int, float, float, float]:
+    """``(leg or -1, bias [m], rate [m per unit of t], margin)`` (:meth:`FaultIsolator.decide`);
+    with ``quick`` (constant biases over the window only) it returns ``(-1, nan, 0, 0)`` at once
+    while no hypothesis has a significant bias (condition (1))."""
     K = int(iso[I_N])
     if K < iso[I_MIN]:
-        return -1, math.nan, 0.0
+        return -1, math.nan, 0.0, 0.0
     t = iso[I_TBIAS]
-    if quick:
+    if quick and iso[I_DRIFT] == 0.0:
         any_significant = False
         for j in range(4):
             s0, s1 = iso[I_S + j], iso[I_S + 4 + j]
             if s0 > 0.0 and s1 * s1 / s0 > t:
                 any_significant = True
         if not any_significant:
-            return -1, math.nan, 0.0
-    ssr, bias = np.empty(4), np.empty(4)
-    isolator_statistics_into(iso, ssr, bias)
+            return -1, math.nan, 0.0, 0.0
+    fits = _fits(iso)
     j = 0
     for i in range(1, 4):
-        if ssr[i] < ssr[j]:
+        if fits[i, 0] < fits[j, 0]:
             j = i
     second = math.inf
     for i in range(4):
-        if i != j and ssr[i] < second:
-            second = ssr[i]
-    margin = second - ssr[j]
-    s0, s1 = iso[I_S + j], iso[I_S + 4 + j]
-    significant = s0 > 0.0 and s1 * s1 / s0 > t
-    consistent = ssr[j] <= iso[I_TFIT + K - 1]
+        if i != j and fits[i, 0] < second:
+            second = fits[i, 0]
+    margin = second - fits[j, 0]
+    dof = int(fits[j, 5])
+    significant = fits[j, 4] > (t if dof == 1 else iso[I_TRATE])
+    consistent = fits[j, 1] <= iso[I_TFIT + K - dof]
     if significant and consistent and margin >= iso[I_THR]:
-        return j, bias[j], margin
-    return -1, math.nan, margin
+        return j, fits[j, 2], fits[j, 3], margin
+    return -1, math.nan, 0.0, margin
 
 
 class FaultIsolator:
-    """Sliding-window GLR isolation of a constant bias on one of the four legs.
+    """Sliding-window GLR isolation of a bias, or a bias and a rate (a drift), on one of the four legs.
 
     Args:
         window: samples kept (K) [1], >= 10.
-        false_alarm_rate: ``alpha`` of the bias-significance and consistency tests.
-        threshold: required margin ``SSR_j - SSR_j*`` over every other hypothesis [1].
-        min_samples: samples needed before a decision (default ``window // 2``).
+        false_alarm_rate: ``alpha`` of the significance and consistency tests.
+        threshold: required margin of the best leg's score over every other leg's [1].
+        min_samples: samples needed before a decision, and with ``drift`` after an onset (default
+            ``window // 2``; with ``drift`` ``window // 4``, at least 3).
+        drift: also hypothesise a bias changing linearly in time on each leg (module docstring);
+            False: constant biases only.
 
-    Feed it with :meth:`push` (the bias implied on each leg and the four sensitivities ``a_j``
-    [1/m]); :meth:`decide` returns ``(leg, bias [m], margin)`` or ``(None, nan, margin)``. The
-    window lives in :attr:`state` (numba kernels :func:`isolator_push`, :func:`isolator_decide`:
-    the filter's kernel runs them on the same vector).
+    Feed it with :meth:`push` (the bias implied on each leg, the four sensitivities ``a_j``
+    [1/m] and the sample's time); :meth:`decide` returns ``(leg, bias [m], rate, margin)`` or
+    ``(None, nan, 0, margin)``. The window lives in :attr:`state` (numba kernels
+    :func:`isolator_push`, :func:`isolator_decide`: the filter's kernel runs them on the same
+    vector).
     """
 
     def __init__(
-        self, window: int = 100, false_alarm_rate: float = 1e-3, threshold: float = 25.0, min_samples: int | None = None
+        self,
+        window: int = 100,
+        false_alarm_rate: float = 1e-3,
+        threshold: float = 25.0,
+        min_samples: int | None = None,
+        drift: bool = True,
     ) -> None:
         self.window = as_integer(window, "window", 10, what="[samples]")
+        if not isinstance(drift, (bool, np.bool_)):
+            raise InputError(f"drift must be True or False, got {drift!r}")
+        self.drift = bool(drift)
         if min_samples is None:
-            min_samples = self.window // 2
+            min_samples = max(3, self.window // 4) if self.drift else self.window // 2
         if (
             isinstance(min_samples, bool)
             or not isinstance(min_samples, (int, np.integer))
@@ -269,14 +395,15 @@ class FaultIsolator:
         #: the window's state vector (layout ``I_*`` of this module), shape (``isolator_size(window)``,)
         self.state = np.zeros(isolator_size(self.window))
         st = self.state
-        st[I_WIN], st[I_MIN], st[I_THR] = self.window, self.min_samples, self.threshold
+        st[I_WIN], st[I_MIN], st[I_THR], st[I_DRIFT] = self.window, self.min_samples, self.threshold, self.drift
         st[I_TBIAS] = chi2_quantile(1.0 - self.false_alarm_rate, 1)
-        # consistency bound chi2_{K-1}^-1(1 - alpha) for every window fill K
+        st[I_TRATE] = chi2_quantile(1.0 - self.false_alarm_rate, 2)
+        # consistency bound chi2_d^-1(1 - alpha) for every d = K - 1 or K - 2 of a window fill K
         st[I_TFIT] = math.inf
         st[I_TFIT + 1 : I_TFIT + self.window + 1] = chi2_quantile(
             1.0 - self.false_alarm_rate, np.arange(1, self.window + 1)
         )
-        self._item = np.zeros(8)
+        self._item = np.zeros(I_ROW)
         # compile (first time ever) or load the kernels now, not in the first control sample
         isolator_push(self.state.copy(), self._item)
         isolator_decide(self.state, True)
@@ -290,33 +417,44 @@ class FaultIsolator:
     def __len__(self) -> int:
         return int(self.state[I_N])
 
-    def push(self, biases: Sequence[float], a: Sequence[float]) -> None:
-        """Add one sample: the bias ``b_j`` [m] implied on each leg j and sensitivities ``a_j``
-        [1/m] (``b_j`` has std ``1 / |a_j|``; to first order ``b_j = z / a_j``)."""
+    def push(self, biases: Sequence[float], a: Sequence[float], time: float | None = None) -> None:
+        """Add one sample: the bias ``b_j`` [m] implied on each leg j, sensitivities ``a_j``
+        [1/m] (``b_j`` has std ``1 / |a_j|``; to first order ``b_j = z / a_j``) and its time (any
+        unit, increasing: the rate of :meth:`decide` is per unit of it; default: the number of
+        samples pushed since :meth:`reset`)."""
         for name, value, unit, at in (("biases", biases, "m", slice(0, 4)), ("a", a, "1/m", slice(4, 8))):
             arr = real_array(value, name, "(4,)", unit, InputError)  # any reals: the kernels' own values
             if arr.shape != (4,):
                 raise InputError(f"{name} must have shape (4,) [{unit}], got shape {arr.shape}")
             self._item[at] = arr
+        if time is None:
+            t = float(self.state[I_PUSHES])
+        else:
+            t = as_finite_scalar(time, "time", "s")
+            if len(self) and not t > self._item[8]:
+                raise InputError(f"time must increase from sample to sample, got {t} after {self._item[8]}")
+        self._item[8] = t
         isolator_push(self.state, self._item)
 
     def statistics(self) -> tuple[list[float], list[float]]:
-        """``(SSR_j (4), bias_j (4) [m])`` of the current window under each hypothesis."""
+        """``(SSR_j (4), bias_j (4) [m])`` of the current window under each leg's better model
+        (the bias at the newest sample)."""
         ssr, bias = np.empty(4), np.empty(4)
         isolator_statistics_into(self.state, ssr, bias)
         return ssr.tolist(), bias.tolist()
 
-    def decide_leg(self) -> tuple[int | None, float]:
-        """``(leg, bias [m])`` of :meth:`decide` without the margin (the per-sample path).
+    def decide_leg(self) -> tuple[int | None, float, float]:
+        """``(leg, bias [m], rate)`` of :meth:`decide` without the margin (the per-sample path).
 
-        Returns ``(None, nan)`` at once while no hypothesis has a significant bias (condition
+        Returns ``(None, nan, 0)`` at once while no hypothesis has a significant bias (condition
         (1)), which is the usual case on healthy sensors; otherwise the same decision as
         :meth:`decide`.
         """
-        leg, bias, _ = isolator_decide(self.state, True)
-        return (None, math.nan) if leg < 0 else (leg, bias)
+        leg, bias, rate, _ = isolator_decide(self.state, True)
+        return (None, math.nan, 0.0) if leg < 0 else (leg, bias, rate)
 
-    def decide(self) -> tuple[int | None, float, float]:
-        """``(leg, bias [m], margin)``: the isolated leg (0-based) or None, its bias, the margin."""
-        leg, bias, margin = isolator_decide(self.state, False)
-        return (None, math.nan, margin) if leg < 0 else (leg, bias, margin)
+    def decide(self) -> tuple[int | None, float, float, float]:
+        """``(leg, bias [m], rate [m per unit of time], margin)``: the isolated leg (0-based) or
+        None, its bias at the newest sample, its rate (0 for a constant bias) and the margin."""
+        leg, bias, rate, margin = isolator_decide(self.state, False)
+        return (None, math.nan, 0.0, margin) if leg < 0 else (leg, bias, rate, margin)

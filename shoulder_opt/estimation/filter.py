@@ -249,7 +249,9 @@ class OrientationFilter:
         self.readmit_samples = as_integer(readmit_samples, "readmit_samples", 1, 100000)
         if window is None and window_stride is not None:
             raise InputError("window_stride sets the isolation window's sampling: it needs a window")
-        self.isolator = None if window is None else FaultIsolator(window, false_alarm_rate=self.isolation_rate)
+        self.isolator = (
+            None if window is None else FaultIsolator(window, false_alarm_rate=self.isolation_rate, drift=False)
+        )
         stride = max(1, round(0.05 / self.dt)) if window_stride is None else window_stride
         self.window_stride = as_integer(stride, "window_stride", 1, 100000)
         self.cusum_threshold = None if cusum_threshold is None else _positive(cusum_threshold, "cusum_threshold", "1")

@@ -488,7 +488,8 @@ def _window(s: np.ndarray, iso: np.ndarray, par: np.ndarray, out: np.ndarray) ->
     z = out[fm.O_PARITY]
     if not math.isfinite(z):
         return -1
-    item = np.empty(8)
+    item = np.empty(fi.I_ROW)
+    item[8] = s[fm.T_SAMPLE]
     for i in range(4):
         a = out[fm.O_A + i]
         if not math.isfinite(a):
@@ -496,7 +497,7 @@ def _window(s: np.ndarray, iso: np.ndarray, par: np.ndarray, out: np.ndarray) ->
         item[i] = z / a if a != 0.0 else 0.0
         item[4 + i] = a
     fi.isolator_push(iso, item)
-    leg, bias, _ = fi.isolator_decide(iso, True)
+    leg, bias, _, _ = fi.isolator_decide(iso, True)
     if leg < 0:
         return -1
     fi.isolator_reset(iso)
