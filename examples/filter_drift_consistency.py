@@ -66,10 +66,10 @@ def main() -> None:
     ap.add_argument("--no-cusum", action="store_true", help="switch the parity CUSUM off")
     args = ap.parse_args()
     robot = HydraulicShoulder()
-    kw = dict(FILTER_PRESETS[args.rate])
+    settings = FILTER_PRESETS[args.rate].replace(sigma=NOISE)
     if args.no_cusum:
-        kw["cusum_threshold"] = None
-    f = OrientationFilter(robot, sigma=NOISE, **kw)
+        settings = settings.replace(cusum_threshold=None)
+    f = OrientationFilter(robot, settings)
     runs = [one_run(f, robot, np.random.default_rng(50_000 + 1000 * args.seed + i)) for i in range(args.runs)]
     for name in ("before", "after"):
         bad = [r[name][r[name] > LIMIT] for r in runs]

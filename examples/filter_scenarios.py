@@ -62,7 +62,7 @@ def open_loop(
     est = np.empty_like(A)
     legs, status, times = np.full(len(t), -1), [], np.empty(len(t))
     if estimator == "filter":
-        f = OrientationFilter(ROBOT, sigma=NOISE, **FILTER_PRESETS[rate])
+        f = OrientationFilter(ROBOT, FILTER_PRESETS[rate].replace(sigma=NOISE))
         for k in range(len(t)):
             t0 = time.perf_counter()
             e = f.update(L[k], W[k - 1] if k > 0 else None)
@@ -97,8 +97,8 @@ def timing_rows(data: dict, rounds: int = 5, n: int = 2000) -> list[tuple]:
     l0 = ROBOT.inverse_kinematics(np.radians([6.0, 3.0, -6.0]))
     L = l0 + NOISE * np.random.default_rng(1).standard_normal((n, 4))
     u = np.zeros(3)
-    f100 = OrientationFilter(ROBOT, sigma=NOISE, **FILTER_PRESETS[100])
-    f1k = OrientationFilter(ROBOT, sigma=NOISE, **FILTER_PRESETS[1000])
+    f100 = OrientationFilter(ROBOT, FILTER_PRESETS[100].replace(sigma=NOISE))
+    f1k = OrientationFilter(ROBOT, FILTER_PRESETS[1000].replace(sigma=NOISE))
     est = OrientationEstimator(ROBOT, sigma=NOISE)
     med: dict[str, list[float]] = {"filter_100": [], "filter_1000": [], "lsq": []}
     for _ in range(rounds):

@@ -16,10 +16,11 @@ from scipy import optimize, stats
 
 from shoulder_opt import so3
 from shoulder_opt.cli import main
-from shoulder_opt.errors import InputError, ShoulderOptError
+from shoulder_opt.errors import InputError
 from shoulder_opt.estimation import (
     FILTER_PRESETS,
     FaultIsolator,
+    FilterSettings,
     FilterStatus,
     OrientationFilter,
     SensorFaultClass,
@@ -38,7 +39,7 @@ CONFIRMED = {"fault_isolated", "bias_compensated", "drift_compensated", "stuck_e
 
 @pytest.fixture(scope="module")
 def filt():
-    return OrientationFilter(ROBOT, sigma=SIGMA, **FILTER_PRESETS[100])
+    return OrientationFilter(ROBOT, FILTER_PRESETS[100].replace(sigma=SIGMA))
 
 
 def _angle_error(est, truth):
@@ -77,7 +78,9 @@ def test_nees_is_in_its_chi_square_band(command):
     constant-velocity random walk); NEES at the last sample of 40 independent runs, mean within the
     99 % band of chi2(3 n) / n."""
     dt, q, su = 0.01, 0.5**2, 0.005
-    f = OrientationFilter(ROBOT, sigma=SIGMA, dt=dt, accel_sigma=math.sqrt(q), command_sigma=su, window=None)
+    f = OrientationFilter(
+        ROBOT, FilterSettings(sigma=SIGMA, dt=dt, accel_sigma=math.sqrt(q), command_sigma=su, window=None)
+    )
     rng = np.random.default_rng(3)
     Lq = np.linalg.cholesky(q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]]))
     values = []
@@ -133,7 +136,7 @@ def test_bias_is_isolated_at_onset_and_compensated(filt, moving, size):
 
 
 def test_bias_at_1khz_with_its_preset():
-    f = OrientationFilter(ROBOT, sigma=SIGMA, **FILTER_PRESETS[1000])
+    f = OrientationFilter(ROBOT, FILTER_PRESETS[1000].replace(sigma=SIGMA))
     r = _run(f, SensorFault("bias", 2, 1e-3, 1.0), duration=1.5)
     k0 = int(np.searchsorted(r["t"], 1.0 - 1e-9))
     assert all(s in ("ok", "initialised") for s in r["status"][:k0])
@@ -195,7 +198,7 @@ def test_slow_drift_is_isolated_before_it_drags_the_pose(filt, leg, onset):
 
 
 def test_slow_drift_at_1khz_with_its_preset():
-    f = OrientationFilter(ROBOT, sigma=SIGMA, **FILTER_PRESETS[1000])
+    f = OrientationFilter(ROBOT, FILTER_PRESETS[1000].replace(sigma=SIGMA))
     r = _run(f, SensorFault("drift", 1, 1e-3, 0.5), duration=2.0)
     k0 = int(np.searchsorted(r["t"], 0.5 - 1e-9))
     named = [x for x in r["leg"][k0:] if x is not None]
@@ -288,7 +291,7 @@ def three_leg_pose(l, drop, start):
 
 def test_dropout_gives_the_three_leg_pose():
     # nearly exact sensors (sigma 1e-7 m), no command: the pose comes from the three lengths
-    f = OrientationFilter(ROBOT, sigma=1e-7, dt=0.01)
+    f = OrientationFilter(ROBOT, FilterSettings(sigma=1e-7, dt=0.01))
     t = np.arange(120) * 0.01
     A = TRAJ.angles(t)
     L = ROBOT.inverse_kinematics(A) + 1e-7 * np.random.default_rng(2).standard_normal((120, 4))
@@ -356,8 +359,34 @@ def test_any_sample_gives_a_status_and_the_filter_recovers(filt, bad, relative):
     ],
 )
 def test_bad_parameters_are_rejected(kwargs):
-    with pytest.raises(ShoulderOptError):
-        OrientationFilter(ROBOT, **kwargs)
+    with pytest.raises(InputError, match=list(kwargs)[-1]):
+        FilterSettings(**kwargs)
+    with pytest.raises(InputError, match=list(kwargs)[-1]):
+        FilterSettings().replace(**kwargs)  # a changed copy is validated again
+
+
+def test_settings_are_one_frozen_value_apart_from_the_filter():
+    s = FilterSettings.preset(1000, sigma=2e-4, weights=np.array([1.0, 2.0, 1.0, 1.0]))
+    assert s.dt == 0.001 and s.confirm_samples == 5 and s.sigma == 2e-4
+    assert s.weights == (1.0, 2.0, 1.0, 1.0) and isinstance(s.confirm_samples, int)
+    with pytest.raises(AttributeError):
+        s.sigma = 1.0  # type: ignore[misc]
+    assert FILTER_PRESETS[1000].sigma == 1e-4  # presets are not changed by a copy
+    assert s.replace(window=None).window is None and s.window == 100
+    assert pickle.loads(pickle.dumps(s)) == s and hash(s) == hash(copy.copy(s))
+    f = OrientationFilter(ROBOT, s)
+    assert f.settings is s and f.dt == 0.001 and f.sigma == 2e-4 and f.window_stride == 50
+    np.testing.assert_array_equal(f.weights, [1.0, 2.0, 1.0, 1.0])
+    assert f.xtol == pytest.approx(2e-7) and f.isolator is not None and f.isolator.window == 100
+    assert OrientationFilter(ROBOT).settings == FilterSettings()
+    with pytest.raises(InputError, match="no setting sigmaa"):
+        s.replace(sigmaa=1.0)
+    with pytest.raises(InputError, match="preset"):
+        FilterSettings.preset(500)
+    with pytest.raises(InputError, match="settings must be a FilterSettings"):
+        OrientationFilter(ROBOT, {"sigma": 1e-4})  # type: ignore[arg-type]
+    with pytest.raises(TypeError):
+        OrientationFilter(ROBOT, sigma=1e-4)  # type: ignore[call-arg]  # keywords are settings now
 
 
 def test_bad_shapes_raise_and_odd_values_give_statuses(filt):

@@ -12,7 +12,7 @@ from sampled_motion import sampled_motion
 
 from shoulder_opt import so3
 from shoulder_opt.errors import InputError
-from shoulder_opt.estimation import FILTER_PRESETS, OrientationFilter
+from shoulder_opt.estimation import FILTER_PRESETS, FilterSettings, OrientationFilter
 from shoulder_opt.estimation import filter_model as fm
 from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.simulation import SensorFault
@@ -47,15 +47,15 @@ def _run(f, fault, duration, seed=0, traj=TRAJ, command=True, drop=None):
 
 @pytest.fixture(scope="module")
 def filt():
-    return OrientationFilter(ROBOT, sigma=SIGMA, **FILTER_PRESETS[100])
+    return OrientationFilter(ROBOT, FILTER_PRESETS[100].replace(sigma=SIGMA))
 
 
 @pytest.mark.parametrize("window", [100, None])
 def test_every_kernel_parameter_is_set(window):
-    f = OrientationFilter(ROBOT, sigma=SIGMA, window=window)
+    f = OrientationFilter(ROBOT, FilterSettings(sigma=SIGMA, window=window))
     assert not np.any(np.isnan(f._par)), np.flatnonzero(np.isnan(f._par))
     assert f._par[fm.P_WINDOW] == (0.0 if window is None else 1.0)
-    off = OrientationFilter(ROBOT, sigma=SIGMA, cusum_threshold=None)
+    off = OrientationFilter(ROBOT, FilterSettings(sigma=SIGMA, cusum_threshold=None))
     assert off._par[fm.P_CUSUM] == math.inf
 
 
@@ -88,7 +88,7 @@ def test_a_persistent_offset_is_not_reported_ok(filt):
     late = [r for k, r in enumerate(rows) if t[k] >= 1.5]
     assert all(r[3] <= NEES_BOUND for r in late if r[0].ok)
     assert sum(not r[0].ok for r in late) > 0.9 * len(late)
-    off = OrientationFilter(ROBOT, sigma=SIGMA, cusum_threshold=None, **FILTER_PRESETS[100])
+    off = OrientationFilter(ROBOT, FILTER_PRESETS[100].replace(sigma=SIGMA, cusum_threshold=None))
     t, rows = _run(off, SensorFault("bias", 0, 3e-4, 1.0), 4.0)
     late = [r for k, r in enumerate(rows) if t[k] >= 1.5]
     assert all(r[0].ok for r in late) and max(r[3] for r in late) > 100.0
@@ -108,7 +108,7 @@ def test_an_isolated_slow_drift_gives_consistent_ok_samples(filt, leg):
 
 
 def test_no_flag_on_healthy_sensors_at_1khz():
-    f = OrientationFilter(ROBOT, sigma=SIGMA, **FILTER_PRESETS[1000])
+    f = OrientationFilter(ROBOT, FILTER_PRESETS[1000].replace(sigma=SIGMA))
     _, rows = _run(f, None, 12.0, seed=5)
     assert all(r[0].ok for r in rows)
     assert all(r[1] is None for r in rows)
@@ -117,7 +117,7 @@ def test_no_flag_on_healthy_sensors_at_1khz():
 @pytest.mark.parametrize("bad", [0.0, -1.0, math.nan, "14"])
 def test_bad_cusum_threshold_is_rejected(bad):
     with pytest.raises(InputError, match="cusum_threshold"):
-        OrientationFilter(ROBOT, sigma=SIGMA, cusum_threshold=bad)
+        OrientationFilter(ROBOT, FilterSettings(sigma=SIGMA, cusum_threshold=bad))
 
 
 def test_the_drifting_leg_is_named_against_the_shadow_pose(filt):
@@ -159,7 +159,7 @@ def test_shadow_dead_reckoning_against_scipy_rotations(scale):
 
     from shoulder_opt.estimation import filter_faults as ff
 
-    f = OrientationFilter(ROBOT, sigma=SIGMA, **FILTER_PRESETS[100])
+    f = OrientationFilter(ROBOT, FILTER_PRESETS[100].replace(sigma=SIGMA))
     s, par = np.zeros_like(f._s), f._par
     rng = np.random.default_rng(3)
     R0 = Rotation.from_rotvec(rng.normal(0.0, 0.3, 3))

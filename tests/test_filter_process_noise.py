@@ -14,7 +14,7 @@ from sampled_motion import sampled_motion
 
 from shoulder_opt import so3
 from shoulder_opt.errors import InputError
-from shoulder_opt.estimation import FILTER_PRESETS, OrientationFilter
+from shoulder_opt.estimation import FILTER_PRESETS, FilterSettings, OrientationFilter
 from shoulder_opt.estimation import filter_model as fm
 from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.kinematics.least_squares import parity_of
@@ -75,7 +75,7 @@ def _innovation_covariance(J, P, var, bias_var):
     bias=st.tuples(*[st.sampled_from([0.0, 1e-8, 1e-7])] * 4),
 )
 def test_pose_innovation_against_least_squares(angles, y, p, w, bias):
-    f = OrientationFilter(ROBOT, sigma=SIGMA, weights=np.array(w))
+    f = OrientationFilter(ROBOT, FilterSettings(sigma=SIGMA, weights=np.array(w)))
     par = f._par
     J = np.asarray(ROBOT.jacobian(np.array(angles)))
     y = np.array(y)
@@ -105,7 +105,7 @@ def test_no_single_leg_fault_passes_the_test(angles, leg, x, drag):
     pose dragged along its direction by a fraction in [0, 1] of it, gives ``T_d <= rho T_z`` for
     every size (so ``D <= 0``). Over the weighted means, while the pose moves, it holds only
     approximately (the docstring of ``process_test``)."""
-    f = OrientationFilter(ROBOT, sigma=SIGMA)
+    f = OrientationFilter(ROBOT, FilterSettings(sigma=SIGMA))
     par = f._par
     J = np.asarray(ROBOT.jacobian(np.array(angles)))
     var = par[fm.P_VAR : fm.P_VAR + 4]
@@ -132,7 +132,7 @@ def test_a_lagging_command_names_no_leg(rate):
     1 kHz 17821 of 20000 ``ok`` samples were outside the covariance); now no leg is named and the
     samples outside it are counted in the tens (measured: 8 at 100 Hz, 261 of 20000 at 1 kHz, all
     in the first 2 s while the scale rises)."""
-    f = OrientationFilter(ROBOT, sigma=SIGMA, **FILTER_PRESETS[rate])
+    f = OrientationFilter(ROBOT, FILTER_PRESETS[rate].replace(sigma=SIGMA))
     t, out = _run(f, 20.0, lag=1)
     assert all(e.faulty_leg is None for e, _ in out)
     assert sum(not e.status.ok for e, _ in out) <= 2
@@ -140,7 +140,7 @@ def test_a_lagging_command_names_no_leg(rate):
     late = t >= 2.0
     assert np.sum(nees[late] > LIMIT) <= 0.01 * late.sum()
     assert max(e.process_noise_scale for e, _ in out) > 1.0
-    off = OrientationFilter(ROBOT, sigma=SIGMA, process_threshold=None, **FILTER_PRESETS[rate])
+    off = OrientationFilter(ROBOT, FILTER_PRESETS[rate].replace(sigma=SIGMA, process_threshold=None))
     _, old = _run(off, 20.0, lag=1)
     old_nees = np.array([v for e, v in old])
     assert np.sum(old_nees[late] > LIMIT) > 20 * max(1, np.sum(nees[late] > LIMIT))  # the test is what fixed it
@@ -150,7 +150,7 @@ def test_the_scale_returns_after_a_transient_lag():
     """A lag for the first 4 s, then the exact command: the scale is back at 1 within
     ``log2(scale)`` hold periods of it (plus the window), and stays there (a 1 s hold, so that the
     run covers the return from any scale up to 256)."""
-    f = OrientationFilter(ROBOT, sigma=SIGMA, process_hold=1.0, **FILTER_PRESETS[100])
+    f = OrientationFilter(ROBOT, FILTER_PRESETS[100].replace(sigma=SIGMA, process_hold=1.0))
     t, out = _run(f, 20.0, lag=1, lag_until=4.0)
     scale = np.array([e.process_noise_scale for e, _ in out])
     top = scale[t < 4.0].max()
@@ -164,7 +164,7 @@ def test_the_scale_returns_after_a_transient_lag():
 def test_no_raise_on_healthy_sensors(rate, command):
     """A consistent filter (exact command, or the motion model without one) never raises its
     process noise (the longer runs of the docs: none in 8 x 600 s at 100 Hz)."""
-    f = OrientationFilter(ROBOT, sigma=SIGMA, **FILTER_PRESETS[rate])
+    f = OrientationFilter(ROBOT, FILTER_PRESETS[rate].replace(sigma=SIGMA))
     _run(f, 60.0 if rate == 100 else 20.0, command=command, seed=5)
     assert [h for h in f.history if h[1].startswith("process")] == []
 
@@ -187,8 +187,8 @@ def test_closed_loop_outside_the_workspace_names_no_healthy_leg():
 @pytest.mark.parametrize("bad", [0.0, -1.0, math.nan, "30"])
 def test_bad_process_settings_are_rejected(bad):
     with pytest.raises(InputError, match="process_threshold"):
-        OrientationFilter(ROBOT, process_threshold=bad)
+        OrientationFilter(ROBOT, FilterSettings(process_threshold=bad))
     with pytest.raises(InputError, match="process_window"):
-        OrientationFilter(ROBOT, process_window=bad)
+        OrientationFilter(ROBOT, FilterSettings(process_window=bad))
     with pytest.raises(InputError, match="process_hold"):
-        OrientationFilter(ROBOT, process_hold=bad)
+        OrientationFilter(ROBOT, FilterSettings(process_hold=bad))

@@ -13,12 +13,12 @@ from shoulder_opt.estimation.faults import (
     detection_threshold,
 )
 from shoulder_opt.estimation.filter import (
-    FILTER_PRESETS,
     FilterEstimate,
     FilterStatus,
     OrientationFilter,
     SensorFaultClass,
 )
+from shoulder_opt.estimation.filter_settings import FILTER_PRESETS, FilterSettings
 from shoulder_opt.kinematics.least_squares import (
     BatchLeastSquaresResult,
     LeastSquaresResult,
@@ -32,6 +32,7 @@ __all__ = [
     "EstimateStatus",
     "FaultIsolator",
     "FilterEstimate",
+    "FilterSettings",
     "FilterStatus",
     "LeastSquaresResult",
     "OrientationEstimator",

@@ -26,17 +26,18 @@ from typing import Any
 import numpy as np
 
 from shoulder_opt import so3
-from shoulder_opt._validation import as_finite_scalar, as_integer, restore_state, state_of
+from shoulder_opt._validation import restore_state, state_of
 from shoulder_opt.errors import InputError, KinematicsError
 from shoulder_opt.estimation import faults as fi
 from shoulder_opt.estimation import filter_faults as ff
 from shoulder_opt.estimation import filter_model as fm
-from shoulder_opt.estimation.estimator import check_sensor_model, fixed_shape, sample_sequences
-from shoulder_opt.estimation.faults import FaultIsolator, check_rate
+from shoulder_opt.estimation.estimator import fixed_shape, sample_sequences
+from shoulder_opt.estimation.faults import FaultIsolator
 from shoulder_opt.estimation.filter_faults import FilterStatus, SensorFaultClass
+from shoulder_opt.estimation.filter_settings import FilterSettings
 from shoulder_opt.kinematics import HydraulicShoulder
 
-__all__ = ["FILTER_PRESETS", "FilterEstimate", "FilterStatus", "OrientationFilter", "SensorFaultClass"]
+__all__ = ["FilterEstimate", "FilterStatus", "OrientationFilter", "SensorFaultClass"]
 
 _STATUSES = tuple(FilterStatus)
 _FAULTS = tuple(SensorFaultClass)
@@ -141,128 +142,51 @@ class FilterEstimate:
         return int(self.data[fm.O_IT])
 
 
-#: parameter presets by sample rate [Hz] (keyword arguments of :class:`OrientationFilter`)
-FILTER_PRESETS: dict[int, dict[str, Any]] = {
-    100: {"dt": 0.01, "accel_sigma": 3.0, "command_sigma": 0.003, "confirm_samples": 3, "readmit_samples": 10},
-    1000: {"dt": 0.001, "accel_sigma": 3.0, "command_sigma": 0.003, "confirm_samples": 5, "readmit_samples": 50},
-}
-
-
-def _positive(value: object, name: str, unit: str, zero_ok: bool = False) -> float:
-    v = as_finite_scalar(value, name, unit)
-    if v < 0.0 or (v == 0.0 and not zero_ok):
-        raise InputError(f"{name} must be {'>= 0' if zero_ok else 'positive'} [{unit}], got {v}")
-    return v
-
-
 class OrientationFilter:
     """Error-state EKF on SO(3): orientation, angular velocity and sensor biases from the lengths.
 
     Args:
         robot: :class:`~shoulder_opt.kinematics.robot.HydraulicShoulder`.
-        sigma: length noise level [m] (leg i: ``sigma / sqrt(w_i)``). Default 1e-4 m.
-        dt: sample time [s]. Default 0.01 s (100 Hz).
-        weights: relative inverse variances, shape (4,), all positive. Default 1.
-        accel_sigma: white angular-acceleration density of the motion model [rad/s^2/sqrt(Hz)]
-            (the constant-velocity random walk). Default 3.
-        command_sigma: std of the commanded angular velocity as a measure of the true one [rad/s]
-            (used when ``update`` gets ``omega``). Default 0.003.
-        bias_sigma: random-walk density of a compensated bias [m/sqrt(s)]. Default 1e-5.
-        drift_sigma: the same once the bias is classified as a drift [m/sqrt(s)]. Default 1e-3.
-        initial_omega_sigma: std of the angular velocity at (re)initialisation [rad/s]. Default 1.
-        false_alarm_rate: per-sample rate of the innovation test (chi-square). Default 1e-5.
-        isolation_rate: rate of the consistency tests of the isolation (a three-leg subset, a
-            single leg) [1]. Default 1e-3.
-        confirm_samples: consecutive inconsistent samples that make an outlier a fault. Default 3.
-        readmit_samples: consecutive consistent samples that readmit a stuck leg. Default 10.
-        window: samples of the sliding-window isolation of slow drifts (``FaultIsolator``), or None
-            to switch it off. Default 100.
-        window_stride: the window test sees every ``window_stride``-th sample (a slow drift does
-            not need every sample). Default ``max(1, round(0.05 s / dt))``: 5 at 100 Hz, 50 at 1 kHz.
-        cusum_threshold: threshold ``h`` of the two-sided CUSUM on the normalised parity (reference
-            0.5, parity clipped to +-4) [1], or None to switch it off. It flags an offset of the
-            parity that persists below the per-sample test (a slow drift absorbed into the pose:
-            ``fault_detected`` from the threshold until the CUSUM is back at zero or a leg is
-            isolated, against the shadow pose dead-reckoned from before the drag), and classifies
-            a leg isolated after such an offset as a drift (the pose was dragged, so the rotation
-            covariance is released). Default 14: on healthy sensors whose noise is ``sigma`` one
-            alarm in about 3.6 million samples (simulated), an hour at 1 kHz; at 1.2 times ``sigma``
-            one in 6.6e4.
-        process_threshold: threshold of the process-noise test [1], or None for a fixed process
-            noise. The test compares the exponentially weighted mean of the pose innovation (the
-            four-leg least-squares rotation the innovations ask for) with its covariance (~ chi2_3 on
-            a consistent filter), less what a fault on one leg could explain given the mean parity.
-            At the threshold the process noise (``command_sigma^2``, or ``accel_sigma^2`` without a
-            command) is multiplied by 4 (at most 1e4) and the rotation covariance released by one
-            four-leg solution's covariance: a command that is not the motion (a lag, a scale error,
-            leg rates held over the sample instead of the angular velocity) no longer drags the pose
-            outside its covariance and onto a healthy leg. Default 30.
-        process_window: time constant of the test's weighted means [s]. Default 0.2.
-        process_hold: the raised scale is halved after this long with the test's statistic below
-            half its threshold [s]. Default 5.
-        xtol: step tolerance of the iterated update [rad] (default ``1e-3 sigma / (1 m)``).
-        max_iter: iterations of the update (>= 1). Default 3.
+        settings: :class:`~shoulder_opt.estimation.filter_settings.FilterSettings` (None: the
+            defaults, 100 Hz); ``FILTER_PRESETS`` holds them for 100 Hz and 1 kHz:
+            ``OrientationFilter(robot, FilterSettings.preset(1000, sigma=2e-4))``.
 
-    :data:`FILTER_PRESETS` holds settings for 100 Hz and 1 kHz: ``OrientationFilter(robot,
-    **FILTER_PRESETS[1000])``. Validation happens here; :meth:`update` only checks shapes.
+    Every setting is also an attribute of the filter (``filter.dt``, ``filter.sigma``, ...;
+    ``window_stride`` and ``xtol`` resolved), ``weights`` as an array. :meth:`update` only checks
+    shapes.
 
     Attributes (besides the settings): ``history``, the tracker's events as ``(sample, event,
     leg, fault)`` tuples (``event`` one of ``suspect``, ``spike_cleared``, ``classified``,
     ``spikes``, ``readmitted``, ``window_isolated``; ``fault`` the class name or None).
     """
 
-    def __init__(
-        self,
-        robot: HydraulicShoulder,
-        sigma: float = 1e-4,
-        dt: float = 0.01,
-        weights: object = None,
-        accel_sigma: float = 3.0,
-        command_sigma: float = 0.003,
-        bias_sigma: float = 1e-5,
-        drift_sigma: float = 1e-3,
-        initial_omega_sigma: float = 1.0,
-        false_alarm_rate: float = 1e-5,
-        isolation_rate: float = 1e-3,
-        confirm_samples: int = 3,
-        readmit_samples: int = 10,
-        window: int | None = 100,
-        window_stride: int | None = None,
-        cusum_threshold: float | None = 14.0,
-        process_threshold: float | None = 30.0,
-        process_window: float = 0.2,
-        process_hold: float = 5.0,
-        xtol: float | None = None,
-        max_iter: int = 3,
-    ) -> None:
-        self.sigma, w = check_sensor_model(robot, sigma, weights, "OrientationFilter")
-        self.robot, self.weights = robot, w
-        self.dt = _positive(dt, "dt", "s")
-        self.accel_sigma = _positive(accel_sigma, "accel_sigma", "rad/s^2/sqrt(Hz)")
-        self.command_sigma = _positive(command_sigma, "command_sigma", "rad/s")
-        self.bias_sigma = _positive(bias_sigma, "bias_sigma", "m/sqrt(s)", zero_ok=True)
-        self.drift_sigma = _positive(drift_sigma, "drift_sigma", "m/sqrt(s)")
-        self.initial_omega_sigma = _positive(initial_omega_sigma, "initial_omega_sigma", "rad/s")
-        self.false_alarm_rate = check_rate(false_alarm_rate, "false_alarm_rate")
-        self.isolation_rate = check_rate(isolation_rate, "isolation_rate")
-        self.confirm_samples = as_integer(confirm_samples, "confirm_samples", 2, 1000)
-        self.readmit_samples = as_integer(readmit_samples, "readmit_samples", 1, 100000)
-        if window is None and window_stride is not None:
-            raise InputError("window_stride sets the isolation window's sampling: it needs a window")
+    def __init__(self, robot: HydraulicShoulder, settings: FilterSettings | None = None) -> None:
+        if settings is None:
+            settings = FilterSettings()
+        if not isinstance(settings, FilterSettings):
+            raise InputError(f"settings must be a FilterSettings, got {type(settings).__name__}")
+        if not isinstance(robot, HydraulicShoulder):
+            raise InputError(f"robot must be a HydraulicShoulder, got {type(robot).__name__}")
+        #: the settings (frozen)
+        self.settings = settings
+        w = settings.weight_array
+        self.robot, self.sigma, self.weights = robot, settings.sigma, w
+        self.dt = settings.dt
+        self.accel_sigma, self.command_sigma = settings.accel_sigma, settings.command_sigma
+        self.bias_sigma, self.drift_sigma = settings.bias_sigma, settings.drift_sigma
+        self.initial_omega_sigma = settings.initial_omega_sigma
+        self.false_alarm_rate, self.isolation_rate = settings.false_alarm_rate, settings.isolation_rate
+        self.confirm_samples, self.readmit_samples = settings.confirm_samples, settings.readmit_samples
         self.isolator = (
-            None if window is None else FaultIsolator(window, false_alarm_rate=self.isolation_rate, drift=False)
+            None
+            if settings.window is None
+            else FaultIsolator(settings.window, false_alarm_rate=self.isolation_rate, drift=False)
         )
-        stride = max(1, round(0.05 / self.dt)) if window_stride is None else window_stride
-        self.window_stride = as_integer(stride, "window_stride", 1, 100000)
-        self.cusum_threshold = None if cusum_threshold is None else _positive(cusum_threshold, "cusum_threshold", "1")
-        self.process_threshold = (
-            None if process_threshold is None else _positive(process_threshold, "process_threshold", "1")
-        )
-        self.process_hold = _positive(process_hold, "process_hold", "s")
-        self.process_window = _positive(process_window, "process_window", "s")
+        self.window_stride = settings.resolved_window_stride()
+        self.cusum_threshold, self.process_threshold = settings.cusum_threshold, settings.process_threshold
+        self.process_hold, self.process_window = settings.process_hold, settings.process_window
         self.process_hold_samples = max(1, round(self.process_hold / self.dt))
-        self.xtol = 1e-3 * self.sigma if xtol is None else _positive(xtol, "xtol", "rad")
-        self.max_iter = as_integer(max_iter, "max_iter", 1, 100)
+        self.xtol, self.max_iter = settings.resolved_xtol(), settings.max_iter
         self.thresholds = fm.thresholds(self.false_alarm_rate, self.isolation_rate)
         par = np.full(fm.PAR_LEN, math.nan)  # every entry is set below (tests check)
         t = self.thresholds

@@ -224,7 +224,7 @@ class FaultySensor:
 def _auto_filter(robot: HydraulicShoulder, noise: float, dt: float) -> OrientationFilter:
     """The SO(3) filter with the preset of the sample rate nearest ``1 / dt`` (on a log scale), at ``dt``."""
     rate = min(FILTER_PRESETS, key=lambda r: abs(math.log(r * dt)))
-    return OrientationFilter(robot, sigma=max(noise, 1e-5), **{**FILTER_PRESETS[rate], "dt": dt})
+    return OrientationFilter(robot, FILTER_PRESETS[rate].replace(sigma=max(noise, 1e-5), dt=dt))
 
 
 def _auto_allocation(robot: HydraulicShoulder) -> tuple[ForceAllocator, PlatformDynamics, str]:

@@ -91,7 +91,7 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
     rows = []
     for rate in RATES:
         A, L, W = _samples(robot, rate, n, seed=rate)
-        filt = OrientationFilter(robot, sigma=NOISE, **FILTER_PRESETS[rate])
+        filt = OrientationFilter(robot, FILTER_PRESETS[rate].replace(sigma=NOISE))
         est = OrientationEstimator(robot, sigma=NOISE)
         per = [_round(filt, est, A, L, W, 1.0 / rate) for _ in range(rounds)]
         med_f = [p["median_s"][0] for p in per]
