@@ -157,20 +157,68 @@ def test_a_drift_is_named_and_its_bias_followed(est, leg):
     assert ok_new >= 0.95 * late.sum() > 2 * ok_plain
 
 
-def test_a_wrong_isolation_is_flagged_then_corrected():
+def test_a_wrong_isolation_of_a_large_drift_is_flagged_and_kept():
     """Force the wrong leg: the constant-bias window (``drift=False``) names leg 3 for a 1 mm/s drift
-    on leg 0. The isolated leg's residual against the three-leg pose then does not follow its
-    constant fit (the CUSUM alarms: ``fault_detected``), and the hypothesis that leg 0 drifts
-    (residual ``n_0 / n_3`` times its fault) explains it better by four isolation thresholds:
-    leg 0 is isolated instead, its bias the drift's."""
+    on leg 0. The isolated leg's residual against the three-leg pose then leaves its constant fit:
+    the CUSUM alarms and the samples are ``fault_detected`` (the fault unresolved). The drift on
+    leg 0 is 4-11 mm by then; its hypothesis (residual ``n_0 / n_3`` times the drift, first order)
+    does not fit the residuals within the consistency bound, so nothing is re-isolated."""
     est = OrientationEstimator(ROBOT, sigma=SIGMA)
     est.isolator = FaultIsolator(est.isolator.window, drift=False)
     t, rows = _run(est, 12.0, SensorFault("drift", 0, 1e-3, 1.0), seed=0)
     legs = [e.faulty_leg for e, _ in rows]
     first = next(k for k, x in enumerate(legs) if x is not None)
+    assert legs[first] == 3 and all(x == 3 for x in legs[first:])
+    alarm = next(k for k in range(first, len(rows)) if rows[k][0].status == "fault_detected")
+    assert t[alarm] - t[first] < 0.5
+    assert all(e.status == "fault_detected" for e, _ in rows[alarm + 1 :] if e.method == "three_leg")
+    assert _nees_bad(t, rows) <= 50 and est.fault_unresolved
+
+
+def _sine_run(est, fault, seed):
+    """The estimator along a random-phase sine close to the three-leg singular faces (0.3-0.45 rad),
+    100 Hz, 8 s, 0.1 mm noise, the commanded rotation given."""
+    est.reset()
+    t = np.arange(800) * DT
+    A = np.stack(
+        [0.4 * np.sin(2 * np.pi * 0.3 * t), 0.3 * np.sin(2 * np.pi * 0.5 * t + 1), 0.45 * np.sin(2 * np.pi * 0.2 * t)],
+        1,
+    )
+    R = so3.rotation_from_angles(A)
+    W = np.zeros((len(t), 3))
+    W[:-1] = so3.log(R[1:] @ np.swapaxes(R[:-1], 1, 2)) / DT
+    L = fault.corrupt(t, ROBOT.inverse_kinematics(A) + SIGMA * np.random.default_rng(seed).standard_normal((len(t), 4)))
+    return t, [est.update(L[k], W[k - 1] if k else None, DT if k else None) for k in range(len(t))]
+
+
+def test_a_wrong_isolation_is_corrected_by_the_leg_that_explains_the_residuals():
+    """Seeded: a 2 mm bias on leg 1 from 1 s along the sine is named on leg 3 (its sensitivity is
+    near zero on that path, the window cannot tell them apart there). Leg 1's hypothesis explains
+    leg 3's residuals against the three-leg pose better by four isolation thresholds, and fits them:
+    leg 1 is isolated instead, its bias 2 mm."""
+    est = OrientationEstimator(ROBOT, sigma=SIGMA)
+    t, out = _sine_run(est, SensorFault("bias", 1, 2e-3, 1.0, seed=2), seed=12)
+    legs = [e.faulty_leg for e in out]
+    first = next(k for k, x in enumerate(legs) if x is not None)
     assert legs[first] == 3
     switch = next(k for k in range(first, len(legs)) if legs[k] != 3)
-    assert legs[switch] == 0 and all(x == 0 for x in legs[switch:])
-    wrong = [e for e, _ in rows[first:switch]]
-    assert sum(e.status == "fault_detected" for e in wrong) >= 0.5 * len(wrong)
-    assert rows[-1][0].bias == pytest.approx(1e-3 * (t[-1] - 1.0), abs=3e-4)
+    assert legs[switch] == 1 and all(x == 1 for x in legs[switch:])
+    assert out[-1].bias == pytest.approx(2e-3, abs=2e-4)
+
+
+@pytest.mark.parametrize("leg", range(4))
+def test_a_bias_that_ends_readmits_its_leg(est, leg):
+    """A 2 mm bias from 1 s to 4 s: the leg is isolated, and after the end its residual leaves the
+    bias fit (``fault_detected``) and is consistent with no fault: after ``hold_samples`` such
+    samples the leg is readmitted, four legs again, ``ok`` inside the covariance. No other leg is
+    named on the way (the hypotheses of the other legs fit no step)."""
+    t, rows = _run(est, 10.0, SensorFault("bias", leg, 2e-3, 1.0, duration=3.0), seed=leg)
+    legs = [e.faulty_leg for e, _ in rows]
+    assert {x for x in legs if x is not None} == {leg}
+    end = int(np.searchsorted(t, 4.0))
+    back = next(k for k in range(end, len(rows)) if legs[k] is None)
+    assert back - end <= est.hold_samples + 20
+    after = rows[back + 1 :]
+    assert all(e.method != "three_leg" for e, _ in after)
+    assert sum(e.status.ok for e, _ in after) >= 0.98 * len(after)
+    assert _nees_bad(t[back + 1 :], after, after=0.0) <= 3

@@ -28,8 +28,9 @@ isolation test:
    leg's residual against the three-leg pose is the fault itself, or ``n_h / n_k`` times the fault
    of a leg h among the three: its bias (and rate, when the window found a drift) is fitted to the
    residuals so far (the reported ``bias``); a residual off that fit goes onto the same CUSUM (a
-   fault that changes otherwise, or a wrong leg isolated: ``"fault_detected"`` until
-   :meth:`clear_fault`), and another leg whose fault explains the residuals better by
+   fault that changes otherwise, or a wrong leg isolated: ``"fault_detected"``; when in that alarm
+   ``hold_samples`` residuals in a row are consistent with no fault, the fault ended and the leg
+   is readmitted, four legs again), and another leg whose fault explains the residuals better by
    ``REISOLATION_MARGIN`` isolation thresholds is isolated instead (:func:`isolated_leg_check`);
 6. a single missing channel (NaN, inf or <= 0: a sensor dropout) after the first valid sample is
    estimated the same way from the three other legs, for that sample only (``"dropout"``).
@@ -69,6 +70,7 @@ from shoulder_opt.estimation.faults import (
     CUSUM_CAP,
     FaultIsolator,
     check_rate,
+    chi2_quantile,
     cusum_step,
     detection_threshold,
     isolator_push,
@@ -240,10 +242,12 @@ def _abs_null_std(R: np.ndarray, leg: int, C: np.ndarray, m: np.ndarray, a: np.n
 #: ``sum w g^2 t^2``, ``sum w g r``, ``sum w g r t`` (t [samples since the isolation], ``w = 1 / var``
 #: [1/m^2]), then ``sum w r^2``, the isolated leg's model (1: a constant bias, 2: a bias and a
 #: rate); the outputs: the isolated leg's bias at the newest sample [m], the best other
-#: hypothesis's bias on its leg [m] and its rate [m/sample] (0: a constant fitted best)
-TRACK_N, TRACK_S, TRACK_RR, TRACK_ORDER, TRACK_BIAS, TRACK_ALT_BIAS, TRACK_ALT_RATE, TRACK_LEN = (
+#: hypothesis's bias on its leg [m], its rate [m/sample] (0: a constant fitted best) and its SSR
+#: [1], and the newest residual against no fault, normalised [1]
+TRACK_N, TRACK_S, TRACK_RR, TRACK_ORDER, TRACK_BIAS, TRACK_ALT_BIAS, TRACK_ALT_RATE, TRACK_ALT_SSR = (
     0, 1, 21, 22, 23, 24, 25, 26,
 )  # fmt: skip
+TRACK_ZERO, TRACK_LEN = 27, 28
 #: the margin that re-isolates, in isolation thresholds: the check runs on every sample over a
 #: growing record (a sequential test), and along the figure-eight the hypotheses separate by about
 #: 10 a second while the noise moves the margin by tens (one threshold re-isolated correct ones)
@@ -306,6 +310,7 @@ def isolated_leg_check(
     if not (var > 0.0 and var < math.inf) or legs.minors_null_into(J, DM, n) == 0.0 or n[k] == 0.0:
         return math.nan, -1, 0.0
     r = lk - ln[k]
+    track[TRACK_ZERO] = r / math.sqrt(var)
     z = math.nan
     at = TRACK_S + 5 * k
     A, B, Cc, p, q = track[at], track[at + 1], track[at + 2], track[at + 3], track[at + 4]
@@ -346,6 +351,7 @@ def isolated_leg_check(
         elif score < alt_score:
             alt, alt_score = h, score
             track[TRACK_ALT_BIAS], track[TRACK_ALT_RATE] = c0 + c1 * t, c1
+            track[TRACK_ALT_SSR] = score - pen if c1 != 0.0 else score
     if track[TRACK_N] < 3.0:
         z = math.nan
     return z, alt, k_score - alt_score
@@ -544,8 +550,9 @@ class OrientationEstimator:
         confirm_samples: parity alarms in a row that confirm a fault [samples] (default 3: with
             the default false-alarm rate three in a row by chance have probability 1e-9; a
             one-sample spike is not confirmed).
-        hold_samples: consistent samples in a row that clear a confirmed, unisolated fault
-            [samples] (default ``window``).
+        hold_samples: consistent samples in a row that clear a confirmed, unisolated fault, and
+            that readmit an isolated leg whose residual left its fit (the fault ended)
+            [samples] (default 100).
         cusum_threshold: threshold ``h`` of the two-sided CUSUM on the normalised parity of the
             four-leg samples (reference 0.5, parity clipped to +-4, each side capped at 2h; the
             filter's, :func:`~shoulder_opt.estimation.faults.cusum_step`) [1], or None to switch it
@@ -603,7 +610,7 @@ class OrientationEstimator:
         self.workspace_margin = margin
         self.confirm_samples = as_integer(confirm_samples, "confirm_samples", 1, what="[samples]")
         self.hold_samples = as_integer(
-            window if hold_samples is None else hold_samples, "hold_samples", 1, what="[samples]"
+            100 if hold_samples is None else hold_samples, "hold_samples", 1, what="[samples]"
         )
         if cusum_threshold is None:
             self.cusum_threshold = None
@@ -701,6 +708,7 @@ class OrientationEstimator:
         self._unresolved = False
         self._g_pos = self._g_neg = 0.0
         self._persistent = False
+        self._zero_run = 0  # isolated-leg samples in a row consistent with no fault, in an alarm
 
     @property
     def fault_unresolved(self) -> bool:
@@ -777,7 +785,7 @@ class OrientationEstimator:
                 v = out.tolist()
                 conv = v[_CONV] == 1.0
         checked = self.faulty_leg is not None and faulty == self.faulty_leg and conv
-        if checked and self._verify_isolation(l, out, w):  # re-isolated: this sample without the new leg
+        if checked and self._verify_isolation(l, out, w):  # re-isolated or readmitted: this sample again
             faulty = -1 if self.faulty_leg is None else self.faulty_leg
             v = out.tolist()
             conv = v[_CONV] == 1.0
@@ -823,11 +831,13 @@ class OrientationEstimator:
         """Three-leg mode: check the isolation on the isolated leg's residual against the three-leg
         pose (:func:`isolated_leg_check`). Its bias (and rate) fitted to the residuals so far is the
         reported ``bias``; the residual against the fit's prediction goes onto the parity CUSUM (a
-        fault that stops following the fit, e.g. a bias that ends, makes it alarm:
-        ``"fault_detected"`` until :meth:`clear_fault`). When another leg's fault explains the
-        residuals better by the isolation threshold (a wrong leg was isolated, the faulty one is
-        still among the three) that leg is isolated instead, this sample re-estimated without it.
-        True when it was."""
+        fault that stops following the fit makes it alarm: ``"fault_detected"``). In an alarm,
+        ``hold_samples`` residuals in a row consistent with no fault (the per-sample test's
+        threshold) readmit the leg: the fault ended, four legs again from this sample on. When
+        another leg's fault explains the residuals better by ``REISOLATION_MARGIN`` isolation
+        thresholds (a wrong leg was isolated, the faulty one is still among the three) that leg is
+        isolated instead, this sample re-estimated without it. True when this sample was
+        re-estimated (re-isolated or readmitted)."""
         k = self.faulty_leg
         lk = l[k]
         if not (math.isfinite(lk) and lk > 0.0 and self.bias is not None):
@@ -844,19 +854,34 @@ class OrientationEstimator:
             alt >= 0
             and margin >= REISOLATION_MARGIN * self.isolator.threshold
             and track[TRACK_N] >= self._reisolate_after
+            and self._explains(track)
         ):
             self.faulty_leg, self.bias = alt, float(track[TRACK_ALT_BIAS])
             self._isolated_at = self._sample
             order = 1.0 if track[TRACK_ALT_RATE] == 0.0 else 2.0
             track[:] = 0.0
             track[TRACK_ORDER] = order
+            self._zero_run = 0
             self._g_pos = self._g_neg = 0.0
             self._persistent = False
             self._step(l, w, 0.0, alt, out, True)
             return True
         if math.isfinite(z) and self._cusum_h < math.inf:
             self._cusum(z)
+        # the fault ended: the residual left its fit (the alarm) and is consistent with no fault
+        self._zero_run = self._zero_run + 1 if self._persistent and track[TRACK_ZERO] ** 2 <= self._t_detect else 0
+        if self._zero_run >= self.hold_samples:
+            self.clear_fault()  # four legs again, from this sample on
+            self._step(l, w, 0.0, -1, out, True)
+            return True
         return False
+
+    def _explains(self, track: np.ndarray) -> bool:
+        """The best other leg's hypothesis fits the isolated leg's residuals (its SSR within the
+        window's consistency bound, ``chi2_{n - d}^-1(1 - alpha)``): a fault that merely ended (a
+        step in the residuals) fits no hypothesis and re-isolates nothing."""
+        d = int(track[TRACK_N]) - (1 if track[TRACK_ALT_RATE] == 0.0 else 2)
+        return d > 0 and track[TRACK_ALT_SSR] <= float(chi2_quantile(1.0 - self.false_alarm_rate, d))
 
     def _cusum(self, z: float) -> None:
         """Push a four-leg sample's parity onto the two-sided CUSUM; the alarm holds from the
