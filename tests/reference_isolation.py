@@ -12,7 +12,7 @@ from scipy import stats
 
 def leg_fit(b, a, t, onset, penalty):
     """One leg's fault from sample ``onset`` on (earlier samples fault-free): ``(score, ssr, bias at
-    the newest sample, rate, reduction, parameters)``. Weighted least squares of the implied bias
+    the newest sample, rate, reduction, parameters, onset)``. Weighted least squares of the implied bias
     ``b`` (weights ``a^2``) on a constant, and on a constant and ``t - t_newest`` (taken when it
     lowers the SSR by more than ``penalty``, which its score carries)."""
     w = a[onset:] ** 2
@@ -20,7 +20,7 @@ def leg_fit(b, a, t, onset, penalty):
     total = float(np.sum(a**2 * b**2))
     before = total - float(np.sum(w * y**2))
     if not np.sum(w) > 0:
-        return total, total, math.nan, 0.0, 0.0, 1
+        return total, total, math.nan, 0.0, 0.0, 1, onset
     sw = np.sqrt(w)
     X1 = sw[:, None] * np.ones((len(y), 1))
     c1, *_ = np.linalg.lstsq(X1, sw * y, rcond=None)
@@ -32,8 +32,16 @@ def leg_fit(b, a, t, onset, penalty):
         c2, *_ = np.linalg.lstsq(X2, sw * y, rcond=None)
         ssr2 = float(np.sum((X2 @ c2 - sw * y) ** 2))
         if ssr1 - ssr2 > penalty:
-            return before + ssr2 + penalty, before + ssr2, float(c2[0]), float(c2[1]), float(np.sum(w * y**2)) - ssr2, 2
-    return before + ssr1, before + ssr1, float(c1[0]), 0.0, red1, 1
+            return (
+                before + ssr2 + penalty,
+                before + ssr2,
+                float(c2[0]),
+                float(c2[1]),
+                float(np.sum(w * y**2)) - ssr2,
+                2,
+                onset,
+            )
+    return before + ssr1, before + ssr1, float(c1[0]), 0.0, red1, 1, onset
 
 
 def decide(B, A, t, min_samples, alpha, threshold, drift=True):
@@ -55,7 +63,7 @@ def decide(B, A, t, min_samples, alpha, threshold, drift=True):
     order = sorted(range(4), key=lambda j: fits[j][0])
     best = order[0]
     margin = fits[order[1]][0] - fits[best][0]
-    _, ssr, bias, rate, red, dof = fits[best]
+    _, ssr, bias, rate, red, dof, _ = fits[best]
     significant = red > stats.chi2.ppf(1 - alpha, dof)
     consistent = ssr <= (stats.chi2.ppf(1 - alpha, K - dof) if K - dof > 0 else math.inf)
     if significant and consistent and margin >= threshold:

@@ -405,10 +405,10 @@ def test_isolator_push_refuses_misshapen_or_text_input():
     assert len(iso) == 1
 
 
-@pytest.mark.parametrize("drift", [False, True])
-def test_isolator_quick_decision_equals_full_decision(drift):
+def test_isolator_quick_decision_equals_full_decision():
+    """The constant window's quick exit (the filter's; with drift hypotheses there is none)."""
     rng = np.random.default_rng(9)
-    iso = FaultIsolator(window=40, drift=drift)
+    iso = FaultIsolator(window=40, drift=False)
     found = 0
     for k in range(600):
         a = rng.uniform(0.1, 1.0, 4) * 1e4 * rng.choice([-1, 1], 4)

@@ -157,53 +157,24 @@ def test_a_drift_is_named_and_its_bias_followed(est, leg):
     assert ok_new >= 0.95 * late.sum() > 2 * ok_plain
 
 
-def test_a_wrong_isolation_of_a_large_drift_is_flagged_and_kept():
+def test_a_wrong_isolation_is_flagged_then_corrected():
     """Force the wrong leg: the constant-bias window (``drift=False``) names leg 3 for a 1 mm/s drift
-    on leg 0. The isolated leg's residual against the three-leg pose then leaves its constant fit:
-    the CUSUM alarms and the samples are ``fault_detected`` (the fault unresolved). The drift on
-    leg 0 is 4-11 mm by then; its hypothesis (residual ``n_0 / n_3`` times the drift, first order)
-    does not fit the residuals within the consistency bound, so nothing is re-isolated."""
+    on leg 0. The isolated leg's residual against the three-leg pose then leaves its constant fit
+    (the CUSUM alarms: ``fault_detected``), and the hypothesis that leg 0 drifts (residual
+    ``n_0 / n_3`` times its fault) explains it better by four isolation thresholds and fits it
+    (within twice the consistency bound: the relation holds to first order): leg 0 is isolated
+    instead, its bias the drift's."""
     est = OrientationEstimator(ROBOT, sigma=SIGMA)
     est.isolator = FaultIsolator(est.isolator.window, drift=False)
     t, rows = _run(est, 12.0, SensorFault("drift", 0, 1e-3, 1.0), seed=0)
     legs = [e.faulty_leg for e, _ in rows]
     first = next(k for k, x in enumerate(legs) if x is not None)
-    assert legs[first] == 3 and all(x == 3 for x in legs[first:])
-    alarm = next(k for k in range(first, len(rows)) if rows[k][0].status == "fault_detected")
-    assert t[alarm] - t[first] < 0.5
-    assert all(e.status == "fault_detected" for e, _ in rows[alarm + 1 :] if e.method == "three_leg")
-    assert _nees_bad(t, rows) <= 50 and est.fault_unresolved
-
-
-def _sine_run(est, fault, seed):
-    """The estimator along a random-phase sine close to the three-leg singular faces (0.3-0.45 rad),
-    100 Hz, 8 s, 0.1 mm noise, the commanded rotation given."""
-    est.reset()
-    t = np.arange(800) * DT
-    A = np.stack(
-        [0.4 * np.sin(2 * np.pi * 0.3 * t), 0.3 * np.sin(2 * np.pi * 0.5 * t + 1), 0.45 * np.sin(2 * np.pi * 0.2 * t)],
-        1,
-    )
-    R = so3.rotation_from_angles(A)
-    W = np.zeros((len(t), 3))
-    W[:-1] = so3.log(R[1:] @ np.swapaxes(R[:-1], 1, 2)) / DT
-    L = fault.corrupt(t, ROBOT.inverse_kinematics(A) + SIGMA * np.random.default_rng(seed).standard_normal((len(t), 4)))
-    return t, [est.update(L[k], W[k - 1] if k else None, DT if k else None) for k in range(len(t))]
-
-
-def test_a_wrong_isolation_is_corrected_by_the_leg_that_explains_the_residuals():
-    """Seeded: a 2 mm bias on leg 1 from 1 s along the sine is named on leg 3 (its sensitivity is
-    near zero on that path, the window cannot tell them apart there). Leg 1's hypothesis explains
-    leg 3's residuals against the three-leg pose better by four isolation thresholds, and fits them:
-    leg 1 is isolated instead, its bias 2 mm."""
-    est = OrientationEstimator(ROBOT, sigma=SIGMA)
-    t, out = _sine_run(est, SensorFault("bias", 1, 2e-3, 1.0, seed=2), seed=12)
-    legs = [e.faulty_leg for e in out]
-    first = next(k for k, x in enumerate(legs) if x is not None)
     assert legs[first] == 3
     switch = next(k for k in range(first, len(legs)) if legs[k] != 3)
-    assert legs[switch] == 1 and all(x == 1 for x in legs[switch:])
-    assert out[-1].bias == pytest.approx(2e-3, abs=2e-4)
+    assert legs[switch] == 0 and all(x == 0 for x in legs[switch:])
+    wrong = [e for e, _ in rows[first:switch]]
+    assert sum(e.status == "fault_detected" for e in wrong) >= 0.5 * len(wrong)
+    assert rows[-1][0].bias == pytest.approx(1e-3 * (t[-1] - 1.0), abs=3e-4)
 
 
 @pytest.mark.parametrize("leg", range(4))
@@ -222,3 +193,34 @@ def test_a_bias_that_ends_readmits_its_leg(est, leg):
     assert all(e.method != "three_leg" for e, _ in after)
     assert sum(e.status.ok for e, _ in after) >= 0.98 * len(after)
     assert _nees_bad(t[back + 1 :], after, after=0.0) <= 3
+
+
+@pytest.mark.parametrize("leg", range(4))
+def test_a_dropout_of_the_isolated_leg_is_no_reading(est, leg):
+    """Three samples without the isolated leg's reading (NaN): nothing enters its residual check
+    (the placeholder length of the three-leg mode once did, and re-isolated a healthy leg in that
+    sample, in 4 of 4 legs: 228-299 samples after it `ok` up to 4.5 deg off or outside the
+    workspace). The leg stays isolated, every later sample ``ok``."""
+    est.reset()
+    t = np.arange(800) * DT
+    A = TRAJ.angles(t)
+    R, W, L = sampled_motion(ROBOT, A, DT, SIGMA, leg)
+    L[t >= 1.0, leg] += 2e-3
+    L[(t >= 5.0) & (t < 5.03), leg] = np.nan
+    out = [est.update(L[k], W[k - 1] if k else None, DT) for k in range(len(t))]
+    assert {e.faulty_leg for e in out[int(np.searchsorted(t, 4.5)) :]} == {leg}
+    assert all(e.status.ok for k, e in enumerate(out) if t[k] >= 5.03)
+    assert out[-1].bias == pytest.approx(2e-3, abs=2e-4)
+
+
+@pytest.mark.parametrize("leg", range(4))
+def test_a_gross_bias_is_never_pinned_on_a_healthy_leg(est, leg):
+    """A 20 mm bias: each hypothesis's exact bias is the three-leg pose's (Newton to convergence;
+    two steps left the true leg's window inconsistent, SSR 34336, and a healthy leg was named on 2
+    of 4 legs with ``ok`` estimates 31 deg off). A sample whose three-leg solution jumps to another
+    branch leaves the window. The leg is named right or not at all, and the ``ok`` samples stay
+    within the chance rate of their covariance (NEES above the 0.999 quantile: 0-2 of ~700 here)."""
+    t, rows = _run(est, 8.0, SensorFault("bias", leg, 20e-3, 1.0), seed=70 + leg)
+    assert {e.faulty_leg for e, _ in rows} <= {None, leg}
+    assert _nees_bad(t, rows) <= 4
+    assert max(nees for e, nees in rows if e.status.ok) < 100.0  # the misnamed runs: thousands

@@ -14,6 +14,55 @@ from shoulder_opt.errors import InputError
 from shoulder_opt.estimation import FaultIsolator
 
 
+def _sweep_case(rng, window):
+    """A random window for the oracle sweep: iid sensitivities of either sign (some zero), a fault of
+    a random kind, leg, onset and size, random increasing times."""
+    n = window + int(rng.integers(0, 40))
+    A = rng.uniform(0.2, 1.0, (n, 4)) * 5e3 * rng.choice([-1.0, 1.0], (n, 4))
+    A[rng.random((n, 4)) < 0.02] = 0.0
+    t = np.cumsum(rng.uniform(0.5, 1.5, n))
+    kind = rng.choice(["none", "bias", "drift"])
+    leg, onset = int(rng.integers(0, 4)), int(rng.integers(0, n))
+    z = rng.standard_normal(n)
+    if kind != "none":
+        size = rng.uniform(-1e-3, 1e-3) if kind == "bias" else rng.uniform(-3e-5, 3e-5)
+        f = np.where(np.arange(n) >= onset, size if kind == "bias" else size * (t - t[onset]), 0.0)
+        z = z + A[:, leg] * f
+    with np.errstate(divide="ignore", invalid="ignore"):
+        B = np.where(A != 0.0, z[:, None] / A, 0.0)
+    return B, A, t
+
+
+def test_oracle_sweep_covers_both_exits_the_rate_and_onsets():
+    """300 random windows (iid sensitivities, some zero; biases, drifts and none; onsets anywhere):
+    the kernel's decision equals the oracle's in every case, and the sweep names legs with a
+    constant and with a rate, from onsets inside the window, and names nothing in others."""
+    rng = np.random.default_rng(2026)
+    named_const = named_rate = inside = unnamed = 0
+    for _ in range(300):
+        window = int(rng.integers(12, 80))
+        B, A, t = _sweep_case(rng, window)
+        iso = FaultIsolator(window=window)
+        for k in range(len(t)):
+            iso.push(B[k], A[k], t[k])
+        lo = len(t) - len(iso)
+        leg, bias, rate, margin, fits = reference_decide(
+            B[lo:], A[lo:], t[lo:], iso.min_samples, iso.false_alarm_rate, iso.threshold
+        )
+        got = iso.decide()
+        assert got[0] == leg
+        assert got[3] == pytest.approx(margin, rel=1e-6, abs=1e-6)
+        if leg is None:
+            unnamed += 1
+            continue
+        assert got[1] == pytest.approx(bias, rel=1e-6, abs=1e-12)
+        assert got[2] == pytest.approx(rate, rel=1e-6, abs=1e-15)
+        named_rate += rate != 0.0
+        named_const += rate == 0.0
+        inside += fits[leg][6] > 0
+    assert named_const >= 10 and named_rate >= 10 and inside >= 10 and unnamed >= 10
+
+
 def _sequence(seed, n, kind, leg, onset, size):
     """n samples of implied biases [m] and sensitivities [1/m] with unit-variance parity noise and a
     fault of ``kind`` (None, 'bias', 'drift' [m/sample]) on ``leg`` from sample ``onset``; the

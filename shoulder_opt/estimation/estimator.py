@@ -177,6 +177,15 @@ def _solve3_rows(J: np.ndarray, j: int, b: np.ndarray) -> tuple[bool, float, flo
     )
 
 
+#: Newton steps at most of :func:`three_leg_bias` (two were the rule: a 10-20 mm bias needs more,
+#: and with two its hypothesis left the true leg's window inconsistent); a solve whose first step
+#: is longer than ``THREE_LEG_LARGE`` [rad] that then moves more than ``THREE_LEG_REACH`` times
+#: that step has wandered to another branch of the three-leg mechanism (a 20 mm bias's hypotheses
+#: jumped between +23 and -37 mm from sample to sample): no exact bias, the sample leaves the
+#: window. Smaller first steps are not checked (near the singular faces a right solve moves far)
+THREE_LEG_STEPS, THREE_LEG_REACH, THREE_LEG_LARGE = 8, 2.0, 0.3
+
+
 @_jit
 def three_leg_bias(
     R: np.ndarray,
@@ -203,14 +212,23 @@ def three_leg_bias(
     ok, d0, d1, d2 = _solve3_rows(J, j, nb)
     if not ok:
         return math.nan, math.nan
-    R1, l1, J1 = np.empty((3, 3)), np.empty(4), np.empty((4, 3))
-    so3.exp_left_into(d0, d1, d2, R, R1)
-    legs.jacobian_into(R1, m, a, l1, J1)
-    for i in range(4):
-        nb[i] = lm[i] - l1[i]
-    ok, d0, d1, d2 = _solve3_rows(J1, j, nb)
-    if not ok:
-        return math.nan, math.nan
+    R0, R1, l1, J1 = R.copy(), np.empty((3, 3)), np.empty(4), np.empty((4, 3))
+    first = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    reach, moved = (THREE_LEG_REACH * first if first > THREE_LEG_LARGE else math.inf), 0.0
+    for _ in range(THREE_LEG_STEPS):  # Newton on the three other legs, to convergence
+        moved += math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        if moved > reach:  # it wanders off to another branch of the three-leg mechanism
+            return math.nan, math.nan
+        so3.exp_left_into(d0, d1, d2, R0, R1)
+        legs.jacobian_into(R1, m, a, l1, J1)
+        for i in range(4):
+            nb[i] = lm[i] - l1[i]
+        ok, d0, d1, d2 = _solve3_rows(J1, j, nb)
+        if not ok:
+            return math.nan, math.nan
+        if d0 * d0 + d1 * d1 + d2 * d2 < 1e-24:
+            break
+        R0[:, :] = R1
     nw = np.empty(4)
     parity_of(J1, nb, sw, nw)  # fills the whitened unit null vector at R1 (NaN if singular)
     return -(l1[j] - lm[j] + J1[j, 0] * d0 + J1[j, 1] * d1 + J1[j, 2] * d2), nw[j] * sw[j] / sigma
@@ -252,6 +270,10 @@ TRACK_ZERO, TRACK_LEN = 27, 28
 #: growing record (a sequential test), and along the figure-eight the hypotheses separate by about
 #: 10 a second while the noise moves the margin by tens (one threshold re-isolated correct ones)
 REISOLATION_MARGIN = 4.0
+#: how far the other leg's hypothesis may miss the consistency bound and still re-isolate: the
+#: residual is ``n_h / n_k`` times that leg's fault to first order only (1-27 % off at 5 mm), so a
+#: right alternative came out 1.07-1.6 times the bound, one after a bias ended 2.5-25 times (review)
+REISOLATION_FIT = 2.0
 
 
 @_jit
@@ -463,8 +485,10 @@ def update_into(
             if detected:  # large parity: the linearisation is off by O(b^2); solve exactly
                 for j in range(4):
                     bj, aj = three_leg_bias(R, lm, r, J, j, m, a, sw, sigma)
-                    if math.isfinite(bj) and math.isfinite(aj):
-                        out[_B + j], out[_A + j] = bj, aj
+                    # no exact bias: the sample leaves the window (its first-order value is far off)
+                    out[_B + j], out[_A + j] = (
+                        (bj, aj) if math.isfinite(bj) and math.isfinite(aj) else (math.nan, math.nan)
+                    )
         rmax = max(abs(r[0]), abs(r[1]), abs(r[2]), abs(r[3]))
         out[_NF] = math.nan
     tx, ty, tz = so3.angles_of(R)
@@ -630,7 +654,6 @@ class OrientationEstimator:
         # scratch of isolated_leg_check
         self._ln, self._J, self._DM, self._nv = np.empty(4), np.empty((4, 3)), np.empty(4), np.empty(4)
         self._pen = detection_threshold(self.false_alarm_rate)  # a rate's penalty, as the window's
-        self._reisolate_after = self.isolator.min_samples
         self._R = np.eye(3)
         self._warm_up()
         self.reset()
@@ -748,21 +771,23 @@ class OrientationEstimator:
         self._sample += 1
         out = np.empty(EST_LEN)
         faulty = -1 if self.faulty_leg is None else self.faulty_leg
-        dropout = False
+        dropout, placeholder = False, -1
         if not self._step(l, w, h, faulty, out, self._has_R):
             missing = self._missing_channel(l, faulty)
             if missing < 0:
                 return self._invalid()
             l = l.copy()
             l[missing] = 1.0  # a placeholder the three-leg mode gives weight 0
+            placeholder = missing
             faulty, dropout = missing, missing != faulty  # the isolated leg missing: as before
             self._step(l, w, h, faulty, out, True)
         self._has_R = True
         v = out.tolist()
         conv, detected = v[_CONV] == 1.0, v[_DET] == 1.0
-        if faulty < 0 and conv and self.isolate:
+        if faulty < 0 and conv and self.isolate and all(map(math.isfinite, v[_B : _A + 4])):
             # the kernel's row (biases, then a) into the window: FaultIsolator.push without its
-            # input checks, on the writable array (the type the isolator's kernel was loaded for)
+            # input checks, on the writable array (the type the isolator's kernel was loaded for);
+            # a row with no exact bias under some hypothesis stays out (every hypothesis the same rows)
             out[_T] = self._sample  # the sample's time for the window's rate hypotheses
             isolator_push(self.isolator.state, out[_B : _T + 1])
         parity, four_legs = v[_Z], faulty < 0
@@ -784,7 +809,8 @@ class OrientationEstimator:
                 self._step(l, w, 0.0, leg, out, True)
                 v = out.tolist()
                 conv = v[_CONV] == 1.0
-        checked = self.faulty_leg is not None and faulty == self.faulty_leg and conv
+        # (the isolated leg's reading missing: the placeholder is no reading, nothing to check)
+        checked = self.faulty_leg is not None and faulty == self.faulty_leg and conv and placeholder != faulty
         if checked and self._verify_isolation(l, out, w):  # re-isolated or readmitted: this sample again
             faulty = -1 if self.faulty_leg is None else self.faulty_leg
             v = out.tolist()
@@ -853,7 +879,7 @@ class OrientationEstimator:
         if (
             alt >= 0
             and margin >= REISOLATION_MARGIN * self.isolator.threshold
-            and track[TRACK_N] >= self._reisolate_after
+            and track[TRACK_N] >= self.isolator.min_samples
             and self._explains(track)
         ):
             self.faulty_leg, self.bias = alt, float(track[TRACK_ALT_BIAS])
@@ -861,9 +887,7 @@ class OrientationEstimator:
             order = 1.0 if track[TRACK_ALT_RATE] == 0.0 else 2.0
             track[:] = 0.0
             track[TRACK_ORDER] = order
-            self._zero_run = 0
-            self._g_pos = self._g_neg = 0.0
-            self._persistent = False
+            self._zero_run = 0  # the alarm stays: it ends when the CUSUM is back at zero
             self._step(l, w, 0.0, alt, out, True)
             return True
         if math.isfinite(z) and self._cusum_h < math.inf:
@@ -881,7 +905,7 @@ class OrientationEstimator:
         window's consistency bound, ``chi2_{n - d}^-1(1 - alpha)``): a fault that merely ended (a
         step in the residuals) fits no hypothesis and re-isolates nothing."""
         d = int(track[TRACK_N]) - (1 if track[TRACK_ALT_RATE] == 0.0 else 2)
-        return d > 0 and track[TRACK_ALT_SSR] <= float(chi2_quantile(1.0 - self.false_alarm_rate, d))
+        return d > 0 and track[TRACK_ALT_SSR] <= REISOLATION_FIT * float(chi2_quantile(1.0 - self.false_alarm_rate, d))
 
     def _cusum(self, z: float) -> None:
         """Push a four-leg sample's parity onto the two-sided CUSUM; the alarm holds from the

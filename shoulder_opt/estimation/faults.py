@@ -420,15 +420,15 @@ class FaultIsolator:
     def push(self, biases: Sequence[float], a: Sequence[float], time: float | None = None) -> None:
         """Add one sample: the bias ``b_j`` [m] implied on each leg j, sensitivities ``a_j``
         [1/m] (``b_j`` has std ``1 / |a_j|``; to first order ``b_j = z / a_j``) and its time (any
-        unit, increasing: the rate of :meth:`decide` is per unit of it; default: the number of
-        samples pushed since :meth:`reset`)."""
+        unit, increasing: the rate of :meth:`decide` is per unit of it; default: one more than the
+        last sample's, 0 in an empty window)."""
         for name, value, unit, at in (("biases", biases, "m", slice(0, 4)), ("a", a, "1/m", slice(4, 8))):
             arr = real_array(value, name, "(4,)", unit, InputError)  # any reals: the kernels' own values
             if arr.shape != (4,):
                 raise InputError(f"{name} must have shape (4,) [{unit}], got shape {arr.shape}")
             self._item[at] = arr
         if time is None:
-            t = float(self.state[I_PUSHES])
+            t = self._item[8] + 1.0 if len(self) else 0.0  # one per sample, after the last time
         else:
             t = as_finite_scalar(time, "time", "s")
             if len(self) and not t > self._item[8]:
