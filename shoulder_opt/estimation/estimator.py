@@ -330,6 +330,7 @@ def isolated_leg_check(
         for j in range(3):
             var += J[k, i] * C[i, j] * J[k, j]
     if not (var > 0.0 and var < math.inf) or legs.minors_null_into(J, DM, n) == 0.0 or n[k] == 0.0:
+        track[TRACK_ZERO] = math.nan  # no residual this sample (a readmission's run restarts)
         return math.nan, -1, 0.0
     r = lk - ln[k]
     track[TRACK_ZERO] = r / math.sqrt(var)
@@ -586,7 +587,7 @@ class OrientationEstimator:
             ``"fault_detected"`` (``fault_unresolved``), dropout samples too; so are bursts of
             frequent spikes (10 % of the samples). After an isolation the same CUSUM checks the
             isolated leg's residuals against their fit (module docstring, step 5; None: no such
-            check, the re-isolation stays).
+            check and no readmission, which waits for its alarm; the re-isolation stays).
             Default 14: on healthy sensors whose noise is
             ``sigma`` one alarm in about 3.6 million samples (simulated); the rate assumes a right
             ``sigma``: at 1.1 / 1.2 / 1.3 times it one in 5.3e5 / 6.6e4 / 1.8e4 (a review's
@@ -653,7 +654,6 @@ class OrientationEstimator:
         self._var = (self.sigma**2 / w).tolist()  # the legs' noise variances [m^2]
         # scratch of isolated_leg_check
         self._ln, self._J, self._DM, self._nv = np.empty(4), np.empty((4, 3)), np.empty(4), np.empty(4)
-        self._pen = detection_threshold(self.false_alarm_rate)  # a rate's penalty, as the window's
         self._R = np.eye(3)
         self._warm_up()
         self.reset()
@@ -871,7 +871,7 @@ class OrientationEstimator:
         robot, track = self.robot, self._track
         z, alt, margin = isolated_leg_check(
             self._R, robot.moving_points, robot.base_points, k, lk, float(self._sample - self._isolated_at),
-            self._var[k], out[_COV : _COV + 9].reshape(3, 3), self._pen, self._ln, self._J, self._DM, self._nv,
+            self._var[k], out[_COV : _COV + 9].reshape(3, 3), self._t_detect, self._ln, self._J, self._DM, self._nv,
             track,
         )  # fmt: skip
         if track[TRACK_N] >= 2.0:
@@ -901,9 +901,9 @@ class OrientationEstimator:
         return False
 
     def _explains(self, track: np.ndarray) -> bool:
-        """The best other leg's hypothesis fits the isolated leg's residuals (its SSR within the
-        window's consistency bound, ``chi2_{n - d}^-1(1 - alpha)``): a fault that merely ended (a
-        step in the residuals) fits no hypothesis and re-isolates nothing."""
+        """The best other leg's hypothesis fits the isolated leg's residuals (its SSR within
+        ``REISOLATION_FIT`` times the consistency bound ``chi2_{n - d}^-1(1 - alpha)``): a fault that
+        merely ended (a step in the residuals) fits no hypothesis and re-isolates nothing."""
         d = int(track[TRACK_N]) - (1 if track[TRACK_ALT_RATE] == 0.0 else 2)
         return d > 0 and track[TRACK_ALT_SSR] <= REISOLATION_FIT * float(chi2_quantile(1.0 - self.false_alarm_rate, d))
 

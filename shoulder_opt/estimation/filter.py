@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 
 from shoulder_opt import so3
-from shoulder_opt._validation import restore_state, state_of
-from shoulder_opt.errors import InputError, KinematicsError
+from shoulder_opt._validation import require_type, restore_state, state_of
+from shoulder_opt.errors import KinematicsError
 from shoulder_opt.estimation import faults as fi
 from shoulder_opt.estimation import filter_faults as ff
 from shoulder_opt.estimation import filter_model as fm
@@ -163,10 +163,8 @@ class OrientationFilter:
     def __init__(self, robot: HydraulicShoulder, settings: FilterSettings | None = None) -> None:
         if settings is None:
             settings = FilterSettings()
-        if not isinstance(settings, FilterSettings):
-            raise InputError(f"settings must be a FilterSettings, got {type(settings).__name__}")
-        if not isinstance(robot, HydraulicShoulder):
-            raise InputError(f"robot must be a HydraulicShoulder, got {type(robot).__name__}")
+        require_type(settings, FilterSettings, "settings")
+        require_type(robot, HydraulicShoulder, "robot")
         #: the settings (frozen)
         self.settings = settings
         w = settings.weight_array
