@@ -21,7 +21,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from shoulder_opt import so3  # noqa: E402
-from shoulder_opt.estimation import FILTER_PRESETS, OrientationEstimator, OrientationFilter  # noqa: E402
+from shoulder_opt.estimation import FILTER_PRESETS, EstimatorSettings, OrientationEstimator, OrientationFilter  # noqa: E402
 from shoulder_opt.kinematics import HydraulicShoulder  # noqa: E402
 from shoulder_opt.mpc import TrackingMPC, TrackingProblem  # noqa: E402
 from shoulder_opt.simulation import ClosedLoopSimulation, SensorFault  # noqa: E402
@@ -71,7 +71,7 @@ def open_loop(
             legs[k] = -1 if e.faulty_leg is None else e.faulty_leg
             status.append(str(e.status))
     else:
-        o = OrientationEstimator(ROBOT, sigma=NOISE)
+        o = OrientationEstimator(ROBOT, EstimatorSettings(sigma=NOISE))
         for k in range(len(t)):
             t0 = time.perf_counter()
             e = o.update(L[k], W[k - 1], dt) if k > 0 else o.update(L[k])
@@ -99,7 +99,7 @@ def timing_rows(data: dict, rounds: int = 5, n: int = 2000) -> list[tuple]:
     u = np.zeros(3)
     f100 = OrientationFilter(ROBOT, FILTER_PRESETS[100].replace(sigma=NOISE))
     f1k = OrientationFilter(ROBOT, FILTER_PRESETS[1000].replace(sigma=NOISE))
-    est = OrientationEstimator(ROBOT, sigma=NOISE)
+    est = OrientationEstimator(ROBOT, EstimatorSettings(sigma=NOISE))
     med: dict[str, list[float]] = {"filter_100": [], "filter_1000": [], "lsq": []}
     for _ in range(rounds):
         t = np.empty((3, n))

@@ -96,6 +96,16 @@ def as_finite_scalar(value: Any, name: str, unit: str, error: type[Exception] = 
     return out
 
 
+def as_positive_scalar(
+    value: Any, name: str, unit: str, zero_ok: bool = False, error: type[Exception] = InputError
+) -> float:
+    """:func:`as_finite_scalar`, and ``> 0`` (``>= 0`` with ``zero_ok``), else raise ``error``."""
+    out = as_finite_scalar(value, name, unit, error)
+    if out < 0.0 or (out == 0.0 and not zero_ok):
+        raise error(f"{name} must be {'>= 0' if zero_ok else 'positive'} [{unit}], got {out}")
+    return out
+
+
 def as_integer(
     value: object, name: str, low: int, high: int | None = None, what: str = "", error: type[Exception] = InputError
 ) -> int:
@@ -138,7 +148,8 @@ def coerce_real_fields(obj: object, names: tuple[str, ...], error: type[Exceptio
 def require_type(value: object, cls: type, name: str, error: type[Exception] = InputError) -> None:
     """Raise ``error`` naming ``name`` unless ``value`` is an instance of ``cls``."""
     if not isinstance(value, cls):
-        raise error(f"{name} must be a {cls.__name__}, got {type(value).__name__}")
+        article = "an" if cls.__name__[:1] in "AEIOU" else "a"
+        raise error(f"{name} must be {article} {cls.__name__}, got {type(value).__name__}")
 
 
 #: key under which :func:`state_of` lists the read-only arrays of an object's state

@@ -1,7 +1,9 @@
 """OrientationEstimator: tracking, branch continuity, statuses, fault detection and isolation."""
 
+import copy
 import dataclasses
 import math
+import pickle
 
 import numpy as np
 import pytest
@@ -11,6 +13,7 @@ from shoulder_opt import so3
 from shoulder_opt.errors import InputError
 from shoulder_opt.estimation import (
     EstimateStatus,
+    EstimatorSettings,
     FaultIsolator,
     OrientationEstimator,
     detectable_bias,
@@ -40,7 +43,7 @@ def noisy(L, seed):
 def test_tracks_noisy_trajectory_without_branch_jumps():
     t, A = lissajous(2000)
     L = noisy(ROBOT.inverse_kinematics(A), 1)
-    est = OrientationEstimator(ROBOT, sigma=SIGMA)
+    est = OrientationEstimator(ROBOT, EstimatorSettings(sigma=SIGMA))
     out = est.run(L)
     ang = np.array([e.angles for e in out])
     # independent reference: the least-squares fit per sample from the TRUE pose (no branch logic)
@@ -142,7 +145,7 @@ def test_one_missing_channel_gives_the_three_leg_pose(missing):
     L = ROBOT.inverse_kinematics(A) + 1e-7 * np.random.default_rng(3).standard_normal((len(t), 4))
     drop = 2
     L[100:300, drop] = missing
-    est = OrientationEstimator(ROBOT, sigma=1e-7)
+    est = OrientationEstimator(ROBOT, EstimatorSettings(sigma=1e-7))
     for k in range(len(t)):
         e = est.update(L[k])
         if 100 <= k < 300:
@@ -213,28 +216,71 @@ def test_bad_arguments_raise():
         with pytest.raises(InputError, match="dt must be a positive time step"):
             est.update(ROBOT.inverse_kinematics(np.zeros(3)), dt=dt)
     assert est.update(ROBOT.inverse_kinematics(np.zeros(3)), dt=0.01).status.ok
-    for kw in (
+    with pytest.raises(InputError):
+        est.run(np.zeros((3, 3)))
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
         {"sigma": 0.0},
         {"sigma": [1e-4] * 4},
+        {"sigma": None},
         {"weights": [1, 1, 1, 0]},
         {"weights": [1, 1, 1]},
         {"false_alarm_rate": 0.0},
         {"window": 5},
+        {"window": 200.0},
+        {"isolation_threshold": -1.0},
         {"prior_sigma": -1.0},
+        {"prior_sigma": math.inf},
         {"singular_threshold": 1.5},
         {"xtol": 0.0},
         {"max_iter": 0},
-    ):
-        with pytest.raises(InputError):
-            OrientationEstimator(ROBOT, **kw)
-    with pytest.raises(InputError):
-        est.run(np.zeros((3, 3)))
+        {"isolate": "yes"},
+        {"workspace_margin": -0.01},
+        {"confirm_samples": 0},
+        {"hold_samples": -1},
+        {"hold_samples": 2.5},
+        {"confirm_samples": True},
+        {"cusum_threshold": 0.0},
+    ],
+)
+def test_bad_settings_are_rejected_naming_the_field(kwargs):
+    name = list(kwargs)[-1]
+    with pytest.raises(InputError, match=name):
+        EstimatorSettings(**kwargs)
+    with pytest.raises(InputError, match=name):
+        EstimatorSettings().replace(**kwargs)  # a changed copy is validated again
+
+
+def test_settings_are_one_frozen_value_apart_from_the_estimator():
+    s = EstimatorSettings(sigma=2e-4, weights=np.array([1.0, 2.0, 1.0, 1.0]), window=np.int64(150))
+    assert s.weights == (1.0, 2.0, 1.0, 1.0) and type(s.window) is int and s.xtol is None
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        s.sigma = 1.0  # type: ignore[misc]
+    assert s.replace(cusum_threshold=None).cusum_threshold is None and s.cusum_threshold == 14.0
+    assert pickle.loads(pickle.dumps(s)) == s and hash(s) == hash(copy.copy(s))
+    est = OrientationEstimator(ROBOT, s)
+    assert est.settings is s and est.sigma == 2e-4 and est.hold_samples == 100 and est.isolate
+    assert est.xtol == pytest.approx(2e-6) and est.isolator.window == 150 and est.isolator.threshold == 25.0
+    np.testing.assert_array_equal(est.weights, [1.0, 2.0, 1.0, 1.0])
+    assert not est.weights.flags.writeable
+    assert OrientationEstimator(ROBOT).settings == EstimatorSettings()
+    with pytest.raises(InputError, match="no setting sigmaa"):
+        s.replace(sigmaa=1.0)
+    with pytest.raises(InputError, match="settings must be an EstimatorSettings"):
+        OrientationEstimator(ROBOT, {"sigma": 1e-4})  # type: ignore[arg-type]
+    with pytest.raises(InputError, match="robot"):
+        OrientationEstimator("robot")  # type: ignore[arg-type]
+    with pytest.raises(TypeError):
+        OrientationEstimator(ROBOT, sigma=1e-4)  # type: ignore[call-arg]  # keywords are settings now
 
 
 def test_covariance_matches_lsq():
     a = np.array([0.2, -0.1, 0.3])
     l = noisy(ROBOT.inverse_kinematics(a), 3)
-    e = OrientationEstimator(ROBOT, sigma=SIGMA).update(l)
+    e = OrientationEstimator(ROBOT, EstimatorSettings(sigma=SIGMA)).update(l)
     ref = ROBOT.forward_kinematics_lsq(l, sigma=SIGMA)
     assert np.allclose(e.covariance, ref.covariance, rtol=1e-4)
 
@@ -245,7 +291,7 @@ def test_per_sample_detection_rate_and_false_alarms_over_workspace():
     A = rng.uniform(-LIM, LIM, (n, 3))
     L = noisy(ROBOT.inverse_kinematics(A), 8)
     alpha = 1e-3
-    est = OrientationEstimator(ROBOT, sigma=SIGMA, false_alarm_rate=alpha, isolate=False)
+    est = OrientationEstimator(ROBOT, EstimatorSettings(sigma=SIGMA, false_alarm_rate=alpha, isolate=False))
     fa = sum(est.update(l).fault_detected for l in L)
     # binomial bound on the false alarms (two-sided 1e-4)
     lo, hi = stats.binom.ppf([5e-5, 1 - 5e-5], n, alpha)
@@ -275,7 +321,7 @@ def test_bias_is_isolated_on_a_moving_trajectory_and_three_leg_estimate_stays_ac
     L = noisy(ROBOT.inverse_kinematics(A), 10 + leg)
     onset = 300
     L[onset:, leg] += 5e-3
-    est = OrientationEstimator(ROBOT, sigma=SIGMA)
+    est = OrientationEstimator(ROBOT, EstimatorSettings(sigma=SIGMA))
     out = est.run(L)
     iso = next(k for k, e in enumerate(out) if e.faulty_leg is not None)
     assert onset < iso < onset + 400
@@ -314,7 +360,7 @@ def test_three_leg_singular_pose_is_flagged_and_finite():
     # a pose where DM_1 = 0 (n_0 = 0): the mechanism without leg 0 is singular
     a = np.deg2rad([0.0, 30.0, -30.0])
     assert abs(ROBOT.null_vector(a)[0]) < 1e-6
-    est = OrientationEstimator(ROBOT, sigma=SIGMA)
+    est = OrientationEstimator(ROBOT, EstimatorSettings(sigma=SIGMA))
     est.update(ROBOT.inverse_kinematics(a + 0.01))
     est.faulty_leg = 0  # as if isolated earlier
     l = noisy(ROBOT.inverse_kinematics(a), 2)
@@ -333,7 +379,7 @@ def test_no_isolation_without_motion():
     a = np.array([0.1, 0.2, -0.15])
     L = noisy(np.tile(ROBOT.inverse_kinematics(a), (600, 1)), 4)
     L[:, 2] += 5e-3
-    est = OrientationEstimator(ROBOT, sigma=SIGMA)
+    est = OrientationEstimator(ROBOT, EstimatorSettings(sigma=SIGMA))
     out = est.run(L)
     assert sum(e.fault_detected for e in out) > 590
     assert all(e.faulty_leg is None for e in out)
@@ -386,7 +432,7 @@ def test_any_float_container_gives_the_same_estimates():
     L[100, 1] += 3e-3  # a glitch: the fault-detected path
     outs = []
     for conv in (np.asarray, lambda x: tuple(x.tolist()), lambda x: x.tolist(), lambda x: x.astype(object)):
-        est = OrientationEstimator(ROBOT, sigma=1e-4)
+        est = OrientationEstimator(ROBOT, EstimatorSettings(sigma=1e-4))
         outs.append([est.update(conv(l)) for l in L])
     for other in outs[1:]:
         for e, f in zip(outs[0], other, strict=True):
@@ -450,18 +496,20 @@ def test_an_unisolated_confirmed_fault_is_not_cleared_by_one_consistent_sample(s
     # without the hold (a fault clears on the first consistent sample) and without the parity
     # CUSUM (which also flags these samples) the stuck sensor gives "ok" estimates far from the
     # truth: the case is the one the hold is for
-    _, without = wrong_oks(OrientationEstimator(ROBOT, sigma=sigma, hold_samples=1, cusum_threshold=None))
-    _, cusum_only = wrong_oks(OrientationEstimator(ROBOT, sigma=sigma, hold_samples=1))
+    _, without = wrong_oks(
+        OrientationEstimator(ROBOT, EstimatorSettings(sigma=sigma, hold_samples=1, cusum_threshold=None))
+    )
+    _, cusum_only = wrong_oks(OrientationEstimator(ROBOT, EstimatorSettings(sigma=sigma, hold_samples=1)))
     assert cusum_only == 0
     assert without > 0
-    out, with_hold = wrong_oks(OrientationEstimator(ROBOT, sigma=sigma))
+    out, with_hold = wrong_oks(OrientationEstimator(ROBOT, EstimatorSettings(sigma=sigma)))
     assert with_hold == 0
     alarms = [e.fault_detected for e in out]
     assert any(all(alarms[k : k + 3]) for k in range(len(alarms) - 2))  # a fault was confirmed
 
 
 def test_hold_clears_after_hold_samples_consistent_samples_and_ignores_single_spikes():
-    est = OrientationEstimator(ROBOT, sigma=1e-4, confirm_samples=3, hold_samples=5)
+    est = OrientationEstimator(ROBOT, EstimatorSettings(sigma=1e-4, confirm_samples=3, hold_samples=5))
     q = np.radians([5.0, -3.0, 8.0])
     clean = ROBOT.inverse_kinematics(q)
     spike = clean + np.array([0.0, 0.0, 0.01, 0.0])  # 100 sigma on one leg
@@ -482,14 +530,6 @@ def test_hold_clears_after_hold_samples_consistent_samples_and_ignores_single_sp
     assert not est.fault_unresolved
 
 
-@pytest.mark.parametrize(
-    "kwargs", [{"confirm_samples": 0}, {"hold_samples": -1}, {"hold_samples": 2.5}, {"confirm_samples": True}]
-)
-def test_bad_hold_settings_raise(kwargs):
-    with pytest.raises(InputError, match="samples"):
-        OrientationEstimator(ROBOT, **kwargs)
-
-
 @pytest.mark.parametrize("seed", [0, 1, 2, 4, 8])
 def test_a_two_mm_bias_is_never_blamed_on_another_leg(seed):
     """A 2 mm bias on one leg from sample 100, random sinusoidal motion, 0.1 mm noise. The
@@ -507,7 +547,7 @@ def test_a_two_mm_bias_is_never_blamed_on_another_leg(seed):
     for leg in range(4):
         rng = np.random.default_rng(seed)
         q0, amp, phase = rng.uniform(-0.3, 0.3, 3), rng.normal(size=3) * 0.3, rng.uniform(0, 6, 3)
-        est = OrientationEstimator(ROBOT, sigma=SIGMA)
+        est = OrientationEstimator(ROBOT, EstimatorSettings(sigma=SIGMA))
         R, w_prev, named = so3.rotation_from_angles(q0), None, None
         for k in range(500):
             w = amp * np.sin(2 * np.pi * 0.3 * k * 0.01 + phase)
@@ -541,7 +581,7 @@ def test_dropout_near_the_three_leg_singularity_is_flagged_not_ok():
         truth = np.radians([25.0, -28.0, tz])
         l0, R0 = ROBOT.inverse_kinematics(truth), so3.rotation_from_angles(truth)
         rng = np.random.default_rng(1)
-        est = OrientationEstimator(ROBOT, sigma=SIGMA)
+        est = OrientationEstimator(ROBOT, EstimatorSettings(sigma=SIGMA))
         est.update(l0 + SIGMA * rng.standard_normal(4))
         ok, nees = 0, []
         for _ in range(3000):

@@ -11,7 +11,7 @@ from sampled_motion import sampled_motion
 
 from shoulder_opt import so3
 from shoulder_opt.errors import InputError
-from shoulder_opt.estimation import FaultIsolator, OrientationEstimator
+from shoulder_opt.estimation import EstimatorSettings, FaultIsolator, OrientationEstimator
 from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.simulation import SensorFault
 from shoulder_opt.trajectories import FigureEightTrajectory
@@ -45,7 +45,7 @@ def _run(est, duration, fault=None, seed=0, drop=None):
 
 @pytest.fixture(scope="module")
 def est():
-    return OrientationEstimator(ROBOT, sigma=SIGMA)
+    return OrientationEstimator(ROBOT, EstimatorSettings(sigma=SIGMA))
 
 
 @pytest.mark.parametrize("leg", range(4))
@@ -73,8 +73,8 @@ def test_ok_samples_stay_inside_their_covariance(leg):
     above 16.3 (chi2_3 at 0.999); with it only those before the alarm (1-3 measured, all within 0.17 s
     of the onset)."""
     fault = SensorFault("bias", leg, 3e-4, 1.0)
-    with_cusum = OrientationEstimator(ROBOT, sigma=SIGMA)
-    without = OrientationEstimator(ROBOT, sigma=SIGMA, cusum_threshold=None)
+    with_cusum = OrientationEstimator(ROBOT, EstimatorSettings(sigma=SIGMA))
+    without = OrientationEstimator(ROBOT, EstimatorSettings(sigma=SIGMA, cusum_threshold=None))
     t, rows = _run(with_cusum, 4.0, fault, seed=leg)
     _, old = _run(without, 4.0, fault, seed=leg)
     after = t >= 1.0
@@ -112,7 +112,7 @@ def test_no_alarm_on_healthy_sensors(est, seed):
     docs (no alarm in 4 x 600 s; the filter's identical recursion: one alarm in about 3.6 million
     samples)."""
     _, rows = _run(est, 60.0, seed=seed)
-    _, plain = _run(OrientationEstimator(ROBOT, sigma=SIGMA, cusum_threshold=None), 60.0, seed=seed)
+    _, plain = _run(OrientationEstimator(ROBOT, EstimatorSettings(sigma=SIGMA, cusum_threshold=None)), 60.0, seed=seed)
     assert [e.status for e, _ in rows] == [e.status for e, _ in plain]
     assert sum(not e.status.ok for e, _ in rows) < 30
 
@@ -120,7 +120,7 @@ def test_no_alarm_on_healthy_sensors(est, seed):
 @pytest.mark.parametrize("bad", [0.0, -1.0, math.nan, math.inf, "14"])
 def test_bad_cusum_threshold_is_rejected(bad):
     with pytest.raises(InputError, match="cusum_threshold"):
-        OrientationEstimator(ROBOT, cusum_threshold=bad)
+        OrientationEstimator(ROBOT, EstimatorSettings(cusum_threshold=bad))
 
 
 def _nees_bad(t, rows, after=1.0):
@@ -146,7 +146,7 @@ def test_a_drift_is_named_and_its_bias_followed(est, leg):
     assert sum(e.status.ok for e in after) >= 0.95 * len(after)
     assert _nees_bad(t, rows) <= 40
 
-    plain = OrientationEstimator(ROBOT, sigma=SIGMA)
+    plain = OrientationEstimator(ROBOT, EstimatorSettings(sigma=SIGMA))
     plain.isolator = FaultIsolator(plain.isolator.window, drift=False)
     _, rows_plain = _run(plain, 6.0, fault, seed=leg)
     named_plain = {e.faulty_leg for e, _ in rows_plain if e.faulty_leg is not None}
@@ -164,7 +164,7 @@ def test_a_wrong_isolation_is_flagged_then_corrected():
     ``n_0 / n_3`` times its fault) explains it better by four isolation thresholds and fits it
     (within twice the consistency bound: the relation holds to first order): leg 0 is isolated
     instead, its bias the drift's."""
-    est = OrientationEstimator(ROBOT, sigma=SIGMA)
+    est = OrientationEstimator(ROBOT, EstimatorSettings(sigma=SIGMA))
     est.isolator = FaultIsolator(est.isolator.window, drift=False)
     t, rows = _run(est, 12.0, SensorFault("drift", 0, 1e-3, 1.0), seed=0)
     legs = [e.faulty_leg for e, _ in rows]

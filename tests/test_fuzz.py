@@ -45,7 +45,7 @@ from shoulder_opt.allocation import AllocationSpec, ForceAllocator
 from shoulder_opt.cli import main
 from shoulder_opt.dynamics import PlatformDynamics
 from shoulder_opt.errors import ShoulderOptError
-from shoulder_opt.estimation import OrientationEstimator
+from shoulder_opt.estimation import EstimatorSettings, OrientationEstimator
 from shoulder_opt.geometry import ShoulderGeometry
 from shoulder_opt.mpc import TrackingMPC, TrackingProblem
 from shoulder_opt.qp import QuadraticProgram, available_solvers, make_solver, solve
@@ -298,7 +298,9 @@ def test_fuzz_estimator_sequences():
     rng = fz.rng
     while fz.calls < fz.budget:
         sigma = 10.0 ** rng.uniform(-5, -3)
-        est = fz.call("OrientationEstimator", lambda sigma=sigma: OrientationEstimator(ROBOT, sigma=sigma))
+        est = fz.call(
+            "OrientationEstimator", lambda sigma=sigma: OrientationEstimator(ROBOT, EstimatorSettings(sigma=sigma))
+        )
         if not isinstance(est, OrientationEstimator):
             continue
         n = int(rng.integers(50, 400))

@@ -22,7 +22,7 @@ from shoulder_opt import HydraulicShoulder
 from shoulder_opt.allocation import ForceAllocator
 from shoulder_opt.cli import main
 from shoulder_opt.errors import ControlError, GeometryError, ProblemError, ShoulderOptError, SolverError
-from shoulder_opt.estimation import OrientationEstimator
+from shoulder_opt.estimation import EstimatorSettings, OrientationEstimator
 from shoulder_opt.geometry import ShoulderGeometry
 from shoulder_opt.mpc import NonlinearMPC, TrackingMPC, TrackingProblem
 from shoulder_opt.mpc.problem import fallback_command
@@ -604,7 +604,7 @@ def test_bad_scalar_settings_are_package_errors(bad):
     with pytest.raises(ShoulderOptError):
         ROBOT.forward_kinematics(l, tol=bad)
     with pytest.raises(ShoulderOptError):
-        OrientationEstimator(ROBOT, prior_sigma=bad)
+        OrientationEstimator(ROBOT, EstimatorSettings(prior_sigma=bad))
 
 
 # ------------------------------------------------------------------------- pickling of value types

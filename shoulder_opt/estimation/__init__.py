@@ -18,7 +18,7 @@ from shoulder_opt.estimation.filter import (
     OrientationFilter,
     SensorFaultClass,
 )
-from shoulder_opt.estimation.filter_settings import FILTER_PRESETS, FilterSettings
+from shoulder_opt.estimation.settings import FILTER_PRESETS, EstimatorSettings, FilterSettings
 from shoulder_opt.kinematics.least_squares import (
     BatchLeastSquaresResult,
     LeastSquaresResult,
@@ -29,6 +29,7 @@ __all__ = [
     "FILTER_PRESETS",
     "BatchLeastSquaresResult",
     "Estimate",
+    "EstimatorSettings",
     "EstimateStatus",
     "FaultIsolator",
     "FilterEstimate",

@@ -31,7 +31,8 @@ isolation test:
    fault that changes otherwise, or a wrong leg isolated: ``"fault_detected"``; when in that alarm
    ``hold_samples`` residuals in a row are consistent with no fault, the fault ended and the leg
    is readmitted, four legs again), and another leg whose fault explains the residuals better by
-   ``REISOLATION_MARGIN`` isolation thresholds is isolated instead (:func:`isolated_leg_check`);
+   ``REISOLATION_MARGIN`` isolation thresholds is isolated instead
+   (:func:`~shoulder_opt.estimation.three_leg.isolated_leg_check`);
 6. a single missing channel (NaN, inf or <= 0: a sensor dropout) after the first valid sample is
    estimated the same way from the three other legs, for that sample only (``"dropout"``).
 
@@ -64,22 +65,34 @@ import numba
 import numpy as np
 
 from shoulder_opt import so3
-from shoulder_opt._validation import as_finite_scalar, as_integer, real_array, restore_state, state_of
+from shoulder_opt._validation import real_array, require_type, restore_state, state_of
 from shoulder_opt.errors import InputError
 from shoulder_opt.estimation.faults import (
     CUSUM_CAP,
     FaultIsolator,
-    check_rate,
     chi2_quantile,
     cusum_step,
     detection_threshold,
     isolator_push,
 )
+from shoulder_opt.estimation.settings import EstimatorSettings
+from shoulder_opt.estimation.three_leg import (
+    REISOLATION_FIT,
+    REISOLATION_MARGIN,
+    TRACK_ALT_BIAS,
+    TRACK_ALT_RATE,
+    TRACK_ALT_SSR,
+    TRACK_BIAS,
+    TRACK_LEN,
+    TRACK_N,
+    TRACK_ORDER,
+    TRACK_ZERO,
+    abs_null_std,
+    isolated_leg_check,
+    three_leg_bias,
+)
 from shoulder_opt.kinematics import HydraulicShoulder, closed_form, legs
 from shoulder_opt.kinematics.least_squares import (
-    check_sigma,
-    check_solver,
-    check_weights,
     inverse_sym3_into,
     newton_into,
     parity_of,
@@ -92,7 +105,6 @@ __all__ = [
     "Estimate",
     "EstimateStatus",
     "OrientationEstimator",
-    "check_sensor_model",
     "fixed_shape",
     "sample_sequences",
 ]
@@ -154,232 +166,7 @@ class Estimate:
     covariance: np.ndarray
 
 
-# ------------------------------------------------------------------------------------ kernels
-@_jit
-def _solve3_rows(J: np.ndarray, j: int, b: np.ndarray) -> tuple[bool, float, float, float]:
-    """Cramer's rule for the 3x3 system of the rows of J (4, 3) other than ``j``: ``J_k d = b_k``."""
-    r0, r1, r2 = (1, 2, 3) if j == 0 else ((0, 2, 3) if j == 1 else ((0, 1, 3) if j == 2 else (0, 1, 2)))
-    a, b_, c = J[r0, 0], J[r0, 1], J[r0, 2]
-    d, e, f = J[r1, 0], J[r1, 1], J[r1, 2]
-    g, h, i = J[r2, 0], J[r2, 1], J[r2, 2]
-    A0, A1, A2 = e * i - f * h, f * g - d * i, d * h - e * g
-    det = a * A0 + b_ * A1 + c * A2
-    scale = (abs(a) + abs(b_) + abs(c)) * (abs(d) + abs(e) + abs(f)) * (abs(g) + abs(h) + abs(i))
-    if not abs(det) > 1e-10 * scale:
-        return False, 0.0, 0.0, 0.0
-    y0, y1, y2 = b[r0], b[r1], b[r2]
-    inv = 1.0 / det
-    return (
-        True,
-        (A0 * y0 + (c * h - b_ * i) * y1 + (b_ * f - c * e) * y2) * inv,
-        (A1 * y0 + (a * i - c * g) * y1 + (c * d - a * f) * y2) * inv,
-        (A2 * y0 + (b_ * g - a * h) * y1 + (a * e - b_ * d) * y2) * inv,
-    )
-
-
-#: Newton steps at most of :func:`three_leg_bias` (two were the rule: a 10-20 mm bias needs more,
-#: and with two its hypothesis left the true leg's window inconsistent); a solve whose first step
-#: is longer than ``THREE_LEG_LARGE`` [rad] that then moves more than ``THREE_LEG_REACH`` times
-#: that step has wandered to another branch of the three-leg mechanism (a 20 mm bias's hypotheses
-#: jumped between +23 and -37 mm from sample to sample): no exact bias, the sample leaves the
-#: window. Smaller first steps are not checked (near the singular faces a right solve moves far)
-THREE_LEG_STEPS, THREE_LEG_REACH, THREE_LEG_LARGE = 8, 2.0, 0.3
-
-
-@_jit
-def three_leg_bias(
-    R: np.ndarray,
-    lm: np.ndarray,
-    r: np.ndarray,
-    J: np.ndarray,
-    j: int,
-    m: np.ndarray,
-    a: np.ndarray,
-    sw: np.ndarray,
-    sigma: float,
-) -> tuple[float, float]:
-    """Bias on leg j that makes the four lengths consistent, ``lm_j - l_j(R_3)`` [m], with ``R_3``
-    the pose fitting the other three legs exactly (two Newton steps from R, where the residuals r
-    and the Jacobian J were evaluated), and the sensitivity ``a_j`` [1/m] at that pose (after the
-    first step): the weight of the bias in the isolation window is ``a_j^2``, the inverse of its
-    variance, and where hypothesis j implies a large bias its three-leg pose is far from the
-    four-leg fit (the sensitivity there made wrong hypotheses' SSR up to 0.36 of their true value,
-    and a 2 mm bias was blamed on another leg in 7 of 20 seeded runs). ``(nan, nan)`` at the three-leg
-    singularity."""
-    nb = np.empty(4)
-    for i in range(4):
-        nb[i] = -r[i]
-    ok, d0, d1, d2 = _solve3_rows(J, j, nb)
-    if not ok:
-        return math.nan, math.nan
-    R0, R1, l1, J1 = R.copy(), np.empty((3, 3)), np.empty(4), np.empty((4, 3))
-    first = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-    reach, moved = (THREE_LEG_REACH * first if first > THREE_LEG_LARGE else math.inf), 0.0
-    for _ in range(THREE_LEG_STEPS):  # Newton on the three other legs, to convergence
-        moved += math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        if moved > reach:  # it wanders off to another branch of the three-leg mechanism
-            return math.nan, math.nan
-        so3.exp_left_into(d0, d1, d2, R0, R1)
-        legs.jacobian_into(R1, m, a, l1, J1)
-        for i in range(4):
-            nb[i] = lm[i] - l1[i]
-        ok, d0, d1, d2 = _solve3_rows(J1, j, nb)
-        if not ok:
-            return math.nan, math.nan
-        if d0 * d0 + d1 * d1 + d2 * d2 < 1e-24:
-            break
-        R0[:, :] = R1
-    nw = np.empty(4)
-    parity_of(J1, nb, sw, nw)  # fills the whitened unit null vector at R1 (NaN if singular)
-    return -(l1[j] - lm[j] + J1[j, 0] * d0 + J1[j, 1] * d1 + J1[j, 2] * d2), nw[j] * sw[j] / sigma
-
-
-@_jit
-def _abs_null_std(R: np.ndarray, leg: int, C: np.ndarray, m: np.ndarray, a: np.ndarray, n0: float) -> float:
-    """Standard deviation of ``|n_leg|`` at R [1] for a pose covariance C (3, 3) [rad^2] (left
-    rotation vector): ``sqrt(g^T C g)`` with the gradient g by forward differences (1e-6 rad)."""
-    h = 1e-6
-    Rk, lk, Jk, DM, nk, g = np.empty((3, 3)), np.empty(4), np.empty((4, 3)), np.empty(4), np.empty(4), np.empty(3)
-    for k in range(3):
-        e0, e1, e2 = (h if k == 0 else 0.0), (h if k == 1 else 0.0), (h if k == 2 else 0.0)
-        so3.exp_left_into(e0, e1, e2, R, Rk)
-        legs.jacobian_into(Rk, m, a, lk, Jk)
-        if legs.minors_null_into(Jk, DM, nk) <= 0.0:
-            return math.inf
-        g[k] = (abs(nk[leg]) - n0) / h
-    v = 0.0
-    for i in range(3):
-        for j in range(3):
-            v += g[i] * C[i, j] * g[j]
-    return math.sqrt(v) if v >= 0.0 else math.inf
-
-
-#: the isolated leg's check (:func:`isolated_leg_check`): samples, then per hypothesis h (the fault
-#: on leg h: the isolated leg's residual r [m] against the three-leg pose is ``g_h (c + d t)``,
-#: ``g_h = n_h / n_k``, 1 for the isolated leg k) the weighted sums ``sum w g^2``, ``sum w g^2 t``,
-#: ``sum w g^2 t^2``, ``sum w g r``, ``sum w g r t`` (t [samples since the isolation], ``w = 1 / var``
-#: [1/m^2]), then ``sum w r^2``, the isolated leg's model (1: a constant bias, 2: a bias and a
-#: rate); the outputs: the isolated leg's bias at the newest sample [m], the best other
-#: hypothesis's bias on its leg [m], its rate [m/sample] (0: a constant fitted best) and its SSR
-#: [1], and the newest residual against no fault, normalised [1]
-TRACK_N, TRACK_S, TRACK_RR, TRACK_ORDER, TRACK_BIAS, TRACK_ALT_BIAS, TRACK_ALT_RATE, TRACK_ALT_SSR = (
-    0, 1, 21, 22, 23, 24, 25, 26,
-)  # fmt: skip
-TRACK_ZERO, TRACK_LEN = 27, 28
-#: the margin that re-isolates, in isolation thresholds: the check runs on every sample over a
-#: growing record (a sequential test), and along the figure-eight the hypotheses separate by about
-#: 10 a second while the noise moves the margin by tens (one threshold re-isolated correct ones)
-REISOLATION_MARGIN = 4.0
-#: how far the other leg's hypothesis may miss the consistency bound and still re-isolate: the
-#: residual is ``n_h / n_k`` times that leg's fault to first order only (1-27 % off at 5 mm), so a
-#: right alternative came out 1.07-1.6 times the bound, one after a bias ended 2.5-25 times (review)
-REISOLATION_FIT = 2.0
-
-
-@_jit
-def _line_fit(A: float, B: float, Cc: float, p: float, q: float, rr: float, pen: float) -> tuple[float, float, float]:
-    """``(score, intercept, rate)`` of the better of a constant and a line (the line taken when it
-    reduces the SSR by more than ``pen``, which its score carries) to sums as in the check's layout."""
-    if not A > 0.0:
-        return rr, 0.0, 0.0
-    c_only = p / A
-    ssr_c = max(rr - p * c_only, 0.0)
-    det = A * Cc - B * B
-    if det > 1e-12 * A * Cc:
-        c0 = (Cc * p - B * q) / det
-        c1 = (A * q - B * p) / det
-        ssr_l = max(rr - c0 * p - c1 * q, 0.0)
-        if ssr_l + pen < ssr_c:
-            return ssr_l + pen, c0, c1
-    return ssr_c, c_only, 0.0
-
-
-@_jit
-def isolated_leg_check(
-    R: np.ndarray,
-    m: np.ndarray,
-    a: np.ndarray,
-    k: int,
-    lk: float,
-    t: float,
-    var_k: float,
-    C: np.ndarray,
-    pen: float,
-    ln: np.ndarray,
-    J: np.ndarray,
-    DM: np.ndarray,
-    n: np.ndarray,
-    track: np.ndarray,
-) -> tuple[float, int, float]:
-    """Three-leg mode: the isolated leg k's reading ``lk`` [m] against the three-leg pose R at time
-    ``t`` [samples since the isolation].
-
-    Its residual ``r = lk - l_k(R)`` (variance ``var_k + J_k C J_k^T``, ``C`` (3, 3) the pose's
-    covariance [rad^2], ``var_k`` the leg's noise variance [m^2]) is the leg's own fault if leg k
-    is the faulty one, and ``(n_h / n_k) b_h`` if leg h is (three legs fit exactly, and
-    ``n^T J = 0``). Returns ``(z, h, margin)``: ``z`` the residual against the bias and rate fitted
-    (weighted least squares) to the leg's earlier residuals, normalised by the prediction's
-    standard deviation [1] (NaN before three samples, or when the variance is not positive: then
-    nothing is added); ``h`` the other leg whose hypothesis fits all residuals so far best and
-    ``margin`` its score's advantage over leg k's (each a constant, or a line when that reduces the
-    SSR by more than ``pen``, which its score carries). Adds the sample to ``track``
-    (``TRACK_LEN``) and writes the biases at ``t``. ``ln`` (4,), ``J`` (4, 3), ``DM``, ``n`` (4,): scratch."""
-    legs.jacobian_into(R, m, a, ln, J)
-    var = var_k
-    for i in range(3):
-        for j in range(3):
-            var += J[k, i] * C[i, j] * J[k, j]
-    if not (var > 0.0 and var < math.inf) or legs.minors_null_into(J, DM, n) == 0.0 or n[k] == 0.0:
-        track[TRACK_ZERO] = math.nan  # no residual this sample (a readmission's run restarts)
-        return math.nan, -1, 0.0
-    r = lk - ln[k]
-    track[TRACK_ZERO] = r / math.sqrt(var)
-    z = math.nan
-    at = TRACK_S + 5 * k
-    A, B, Cc, p, q = track[at], track[at + 1], track[at + 2], track[at + 3], track[at + 4]
-    line = track[TRACK_ORDER] == 2.0
-    if line and track[TRACK_N] >= 2.0:  # the prediction at t of a line and its variance
-        det = A * Cc - B * B
-        if det > 0.0:
-            c0 = (Cc * p - B * q) / det
-            c1 = (A * q - B * p) / det
-            pvar = (Cc - 2.0 * B * t + A * t * t) / det
-            z = (r - c0 - c1 * t) / math.sqrt(var + pvar)
-    elif not line and A > 0.0:  # of a constant
-        z = (r - p / A) / math.sqrt(var + 1.0 / A)
-    w = 1.0 / var
-    track[TRACK_N] += 1.0
-    track[TRACK_RR] += w * r * r
-    for h in range(4):
-        g = 1.0 if h == k else n[h] / n[k]
-        at = TRACK_S + 5 * h
-        wg = w * g
-        track[at] += wg * g
-        track[at + 1] += wg * g * t
-        track[at + 2] += wg * g * t * t
-        track[at + 3] += wg * r
-        track[at + 4] += wg * r * t
-    rr = track[TRACK_RR]
-    k_score, alt, alt_score = math.inf, -1, math.inf
-    for h in range(4):
-        at = TRACK_S + 5 * h
-        score, c0, c1 = _line_fit(track[at], track[at + 1], track[at + 2], track[at + 3], track[at + 4], rr, pen)
-        if h == k:
-            k_score = score
-            if line:
-                _, c0, c1 = _line_fit(track[at], track[at + 1], track[at + 2], track[at + 3], track[at + 4], rr, 0.0)
-                track[TRACK_BIAS] = c0 + c1 * t
-            else:
-                track[TRACK_BIAS] = track[at + 3] / track[at]
-        elif score < alt_score:
-            alt, alt_score = h, score
-            track[TRACK_ALT_BIAS], track[TRACK_ALT_RATE] = c0 + c1 * t, c1
-            track[TRACK_ALT_SSR] = score - pen if c1 != 0.0 else score
-    if track[TRACK_N] < 3.0:
-        z = math.nan
-    return z, alt, k_score - alt_score
-
-
+# ------------------------------------------------------------------------------------ kernel
 @_jit
 def update_into(
     lm: np.ndarray,
@@ -505,7 +292,7 @@ def update_into(
         # singularity the estimate scatters along the weak direction, away from it as often as
         # towards it: at |n| = 0.02 at the truth, 6 % of the samples had |n| > 0.05 at the estimate
         # and were ok (dropout) with NEES 8-13 and errors up to 5.7 deg
-        out[_NF] -= 2.0 * _abs_null_std(R, faulty, C, m, a, out[_NF])
+        out[_NF] -= 2.0 * abs_null_std(R, faulty, C, m, a, out[_NF])
     for i in range(3):
         for j in range(3):
             out[_COV + 3 * i + j] = C[i, j]
@@ -535,117 +322,44 @@ def sample_sequences(lengths: object, omega: object) -> tuple[np.ndarray, np.nda
     return L, W
 
 
-def check_sensor_model(robot: object, sigma: object, weights: object, who: str) -> tuple[float, np.ndarray]:
-    """``(sigma [m], weights (4,) read-only)`` of an estimator of the four lengths: ``robot`` a
-    :class:`HydraulicShoulder`, ``sigma`` a positive noise level, four positive weights (the
-    redundant leg is the fault check); else :class:`InputError`."""
-    if not isinstance(robot, HydraulicShoulder):
-        raise InputError(f"robot must be a HydraulicShoulder, got {type(robot).__name__}")
-    s = check_sigma(sigma)
-    if s is None:
-        raise InputError("sigma must be a positive length noise level [m], got None")
-    w = check_weights(weights)
-    if np.any(w <= 0.0):
-        raise InputError(f"{who} needs four positive weights (the redundant leg is the fault check), got {w.tolist()}")
-    w.flags.writeable = False
-    return s, w
-
-
 class OrientationEstimator:
     """Orientation from the four LVDT lengths, every sample (see the module docstring).
 
     Args:
         robot: :class:`~shoulder_opt.kinematics.robot.HydraulicShoulder`.
-        sigma: length noise level [m] (leg i: ``sigma / sqrt(w_i)``). Default 1e-4 m.
-        weights: relative inverse variances, shape (4,), all positive. Default 1.
-        false_alarm_rate: per-sample parity test rate, also used by the isolation tests.
-        window: isolation window [samples] (default 200: along the 20 deg figure-eight at 100 Hz,
-            0.1 mm noise, a 100-sample window named a 0.5 mm/s drift in 7 of 12 runs and a 1 mm
-            bias in none; 200 samples named every run of 0.5-5 mm/s drifts and 1-5 mm biases, the
-            median 1.1-3.0 s after the onset).  isolation_threshold: GLR margin (faults.py).
-        prior_sigma: std of the three-leg prior about the prediction [rad].
-        singular_threshold: ``|n_faulty|`` below which the three-leg estimate is flagged.
-        xtol: Newton step tolerance [rad]; default ``0.01 sigma / (1 m)``: about a
-            thousandth of the estimate's standard deviation (``~ sigma / sigma_min(J)``, with
-            ``sigma_min(J) ~ 0.01 - 0.03 m/rad`` here).  max_iter: iteration limit.
-        isolate: run the isolation (False: detection only, four legs always).
-        workspace_margin: an estimate farther than this outside the workspace cube
-            ``|theta_i| <= workspace_limit`` is ``"outside_workspace"``, not ``"ok"`` [rad].
-            Default 0.05 rad (~3 deg, tens of standard deviations at 1e-4 m noise).
-        confirm_samples: parity alarms in a row that confirm a fault [samples] (default 3: with
-            the default false-alarm rate three in a row by chance have probability 1e-9; a
-            one-sample spike is not confirmed).
-        hold_samples: consistent samples in a row that clear a confirmed, unisolated fault, and
-            that readmit an isolated leg whose residual left its fit (the fault ended)
-            [samples] (default 100).
-        cusum_threshold: threshold ``h`` of the two-sided CUSUM on the normalised parity of the
-            four-leg samples (reference 0.5, parity clipped to +-4, each side capped at 2h; the
-            filter's, :func:`~shoulder_opt.estimation.faults.cusum_step`) [1], or None to switch it
-            off. A parity offset that persists below the per-sample test (a bias of a third of what
-            one sample detects) is absorbed into the four-leg fit, which then leaves its covariance:
-            from the threshold until the CUSUM is back at zero such samples are
-            ``"fault_detected"`` (``fault_unresolved``), dropout samples too; so are bursts of
-            frequent spikes (10 % of the samples). After an isolation the same CUSUM checks the
-            isolated leg's residuals against their fit (module docstring, step 5; None: no such
-            check and no readmission, which waits for its alarm; the re-isolation stays).
-            Default 14: on healthy sensors whose noise is
-            ``sigma`` one alarm in about 3.6 million samples (simulated); the rate assumes a right
-            ``sigma``: at 1.1 / 1.2 / 1.3 times it one in 5.3e5 / 6.6e4 / 1.8e4 (a review's
-            simulation of the recursion).
+        settings: :class:`~shoulder_opt.estimation.settings.EstimatorSettings` (None: the
+            defaults): ``OrientationEstimator(robot, EstimatorSettings(sigma=2e-4))``;
+            ``settings.replace(cusum_threshold=None)`` gives a changed copy.
+
+    Every setting is also an attribute of the estimator (``estimator.sigma``,
+    ``estimator.hold_samples``, ...; ``xtol`` resolved), ``weights`` as an array. :meth:`update`
+    only checks shapes. Raises :class:`~shoulder_opt.errors.InputError` on a robot or settings of
+    the wrong type.
 
     The constructor compiles (or loads from the on-disk cache) the kernel :meth:`update` runs.
     """
 
-    def __init__(
-        self,
-        robot: HydraulicShoulder,
-        sigma: float = 1e-4,
-        weights: object = None,
-        false_alarm_rate: float = 1e-3,
-        window: int = 200,
-        isolation_threshold: float = 25.0,
-        prior_sigma: float = 0.1,
-        singular_threshold: float = 0.05,
-        xtol: float | None = None,
-        max_iter: int = 20,
-        isolate: bool = True,
-        workspace_margin: float = 0.05,
-        confirm_samples: int = 3,
-        hold_samples: int | None = None,
-        cusum_threshold: float | None = 14.0,
-    ) -> None:
-        self.robot = robot
-        self.sigma, w = check_sensor_model(robot, sigma, weights, "OrientationEstimator")
-        self.weights = w
+    def __init__(self, robot: HydraulicShoulder, settings: EstimatorSettings | None = None) -> None:
+        if settings is None:
+            settings = EstimatorSettings()
+        require_type(settings, EstimatorSettings, "settings")
+        require_type(robot, HydraulicShoulder, "robot")
+        #: the settings (frozen)
+        self.settings = settings
+        w = settings.weight_array
+        self.robot, self.sigma, self.weights = robot, settings.sigma, w
         self._sw = np.sqrt(w)
-        self.false_alarm_rate = check_rate(false_alarm_rate, "false_alarm_rate")
+        self.false_alarm_rate = settings.false_alarm_rate
         self._t_detect = detection_threshold(self.false_alarm_rate)
-        self.isolator = FaultIsolator(window, self.false_alarm_rate, isolation_threshold)
-        ps = as_finite_scalar(prior_sigma, "prior_sigma", "rad")
-        st = as_finite_scalar(singular_threshold, "singular_threshold", "1")
-        if ps <= 0.0 or not 0.0 <= st < 1.0:
-            raise InputError(f"prior_sigma must be > 0 [rad] and singular_threshold in [0, 1), got {ps}, {st}")
-        self.prior_sigma, self.singular_threshold = ps, st
-        self._mu = self.sigma**2 / ps**2  # prior information in the cost's units [m^2/rad^2]
-        self.xtol, self.max_iter = check_solver(0.01 * self.sigma if xtol is None else xtol, max_iter)
-        self.isolate = bool(isolate)
-        margin = as_finite_scalar(workspace_margin, "workspace_margin", "rad")
-        if margin < 0.0:
-            raise InputError(f"workspace_margin must be >= 0 [rad], got {margin}")
-        self.workspace_margin = margin
-        self.confirm_samples = as_integer(confirm_samples, "confirm_samples", 1, what="[samples]")
-        self.hold_samples = as_integer(
-            100 if hold_samples is None else hold_samples, "hold_samples", 1, what="[samples]"
-        )
-        if cusum_threshold is None:
-            self.cusum_threshold = None
-        else:
-            h = as_finite_scalar(cusum_threshold, "cusum_threshold", "1")
-            if not h > 0.0:
-                raise InputError(f"cusum_threshold must be positive [1] or None, got {h}")
-            self.cusum_threshold = h
+        self.isolator = FaultIsolator(settings.window, self.false_alarm_rate, settings.isolation_threshold)
+        self.prior_sigma, self.singular_threshold = settings.prior_sigma, settings.singular_threshold
+        self._mu = self.sigma**2 / self.prior_sigma**2  # prior information in the cost's units [m^2/rad^2]
+        self.xtol, self.max_iter = settings.resolved_xtol(), settings.max_iter
+        self.isolate, self.workspace_margin = settings.isolate, settings.workspace_margin
+        self.confirm_samples, self.hold_samples = settings.confirm_samples, settings.hold_samples
+        self.cusum_threshold = settings.cusum_threshold
         self._cusum_h = math.inf if self.cusum_threshold is None else self.cusum_threshold
-        self._ok_limit = robot.geometry.workspace_limit + margin
+        self._ok_limit = robot.geometry.workspace_limit + self.workspace_margin
         self._gate = 10.0 * self.sigma / math.sqrt(float(w.min()))
         # the closed form "fails" when even its best (clipped) branch misses the lengths by this
         self._fail_residual = 50.0 * self.sigma / math.sqrt(float(w.min()))

@@ -34,7 +34,7 @@ from shoulder_opt.estimation import filter_model as fm
 from shoulder_opt.estimation.estimator import fixed_shape, sample_sequences
 from shoulder_opt.estimation.faults import FaultIsolator
 from shoulder_opt.estimation.filter_faults import FilterStatus, SensorFaultClass
-from shoulder_opt.estimation.filter_settings import FilterSettings
+from shoulder_opt.estimation.settings import FilterSettings
 from shoulder_opt.kinematics import HydraulicShoulder
 
 __all__ = ["FilterEstimate", "FilterStatus", "OrientationFilter", "SensorFaultClass"]
@@ -147,7 +147,7 @@ class OrientationFilter:
 
     Args:
         robot: :class:`~shoulder_opt.kinematics.robot.HydraulicShoulder`.
-        settings: :class:`~shoulder_opt.estimation.filter_settings.FilterSettings` (None: the
+        settings: :class:`~shoulder_opt.estimation.settings.FilterSettings` (None: the
             defaults, 100 Hz); ``FILTER_PRESETS`` holds them for 100 Hz and 1 kHz:
             ``OrientationFilter(robot, FilterSettings.preset(1000, sigma=2e-4))``.
 

@@ -30,7 +30,7 @@ from shoulder_opt._validation import as_finite_scalar, as_integer, as_vector, re
 from shoulder_opt.allocation import AllocationSpec, ForceAllocator
 from shoulder_opt.dynamics import PlatformDynamics
 from shoulder_opt.errors import ControlError, KinematicsError, ShoulderOptError
-from shoulder_opt.estimation import FILTER_PRESETS, OrientationEstimator, OrientationFilter
+from shoulder_opt.estimation import FILTER_PRESETS, EstimatorSettings, OrientationEstimator, OrientationFilter
 from shoulder_opt.kinematics import HydraulicShoulder, legs
 from shoulder_opt.mpc import NonlinearMPC, TrackingMPC
 from shoulder_opt.simulation.plant import FAILURE_MODES, ShoulderPlant
@@ -132,7 +132,7 @@ class ClosedFormEstimator:
 
 
 def _auto_estimator(robot: HydraulicShoulder, noise: float) -> OrientationEstimator:
-    return OrientationEstimator(robot, sigma=max(noise, 1e-5))
+    return OrientationEstimator(robot, EstimatorSettings(sigma=max(noise, 1e-5)))
 
 
 #: the sensor fault classes :class:`SensorFault` injects

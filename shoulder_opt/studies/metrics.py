@@ -40,8 +40,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from shoulder_opt._validation import (
-    as_finite_scalar,
     as_integer,
+    as_positive_scalar,
     as_vector,
     as_vector_or_batch,
     read_only,
@@ -86,17 +86,11 @@ _ROW_PAIRS = tuple((i, j) for i in range(4) for j in range(i + 1, 4))
 
 
 def _positive(value: object, name: str, unit: str) -> float:
-    out = as_finite_scalar(value, name, unit, error=StudyError)
-    if out <= 0:
-        raise StudyError(f"{name} must be > 0 [{unit}], got {out}")
-    return out
+    return as_positive_scalar(value, name, unit, error=StudyError)
 
 
 def _nonneg(value: object, name: str, unit: str) -> float:
-    out = as_finite_scalar(value, name, unit, error=StudyError)
-    if out < 0:
-        raise StudyError(f"{name} must be >= 0 [{unit}], got {out}")
-    return out
+    return as_positive_scalar(value, name, unit, zero_ok=True, error=StudyError)
 
 
 @dataclass(frozen=True)

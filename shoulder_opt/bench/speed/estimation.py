@@ -25,7 +25,7 @@ import numpy as np
 from shoulder_opt import so3
 from shoulder_opt.bench.env import default_out_dir
 from shoulder_opt.bench.speed.timing import SpeedReport, us, write_benchmark_report
-from shoulder_opt.estimation import FILTER_PRESETS, OrientationEstimator, OrientationFilter
+from shoulder_opt.estimation import FILTER_PRESETS, EstimatorSettings, OrientationEstimator, OrientationFilter
 from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.trajectories import FigureEightTrajectory
 
@@ -92,7 +92,7 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
     for rate in RATES:
         A, L, W = _samples(robot, rate, n, seed=rate)
         filt = OrientationFilter(robot, FILTER_PRESETS[rate].replace(sigma=NOISE))
-        est = OrientationEstimator(robot, sigma=NOISE)
+        est = OrientationEstimator(robot, EstimatorSettings(sigma=NOISE))
         per = [_round(filt, est, A, L, W, 1.0 / rate) for _ in range(rounds)]
         med_f = [p["median_s"][0] for p in per]
         med_e = [p["median_s"][1] for p in per]

@@ -36,7 +36,7 @@ from shoulder_opt.bench.speed.timing import (
     write_benchmark_report,
 )
 from shoulder_opt.errors import KinematicsError
-from shoulder_opt.estimation import OrientationEstimator
+from shoulder_opt.estimation import EstimatorSettings, OrientationEstimator
 from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.so3 import euler_rate_matrix
 
@@ -153,7 +153,7 @@ def run(out_dir: Path, quick: bool = False) -> SpeedReport:
                 "scipy_kwargs": sp_kw,
             }
         Lt = Lt0 + sigma * rng.standard_normal(Lt0.shape)
-        est = OrientationEstimator(robot, sigma=max(sigma, 1e-6))
+        est = OrientationEstimator(robot, EstimatorSettings(sigma=max(sigma, 1e-6)))
         ts_up, est_out = _per_call(est.update, [tuple(x) for x in Lt.tolist()])
         a_up = np.array([e.angles for e in est_out])
         Lb = robot.inverse_kinematics(rng.uniform(-lim, lim, (batch, 3)))
