@@ -340,12 +340,9 @@ class OrientationEstimator:
     """
 
     def __init__(self, robot: HydraulicShoulder, settings: EstimatorSettings | None = None) -> None:
-        if settings is None:
-            settings = EstimatorSettings()
-        require_type(settings, EstimatorSettings, "settings")
         require_type(robot, HydraulicShoulder, "robot")
         #: the settings (frozen)
-        self.settings = settings
+        self.settings = settings = EstimatorSettings.checked(settings)
         w = settings.weight_array
         self.robot, self.sigma, self.weights = robot, settings.sigma, w
         self._sw = np.sqrt(w)

@@ -161,12 +161,9 @@ class OrientationFilter:
     """
 
     def __init__(self, robot: HydraulicShoulder, settings: FilterSettings | None = None) -> None:
-        if settings is None:
-            settings = FilterSettings()
-        require_type(settings, FilterSettings, "settings")
         require_type(robot, HydraulicShoulder, "robot")
         #: the settings (frozen)
-        self.settings = settings
+        self.settings = settings = FilterSettings.checked(settings)
         w = settings.weight_array
         self.robot, self.sigma, self.weights = robot, settings.sigma, w
         self.dt = settings.dt

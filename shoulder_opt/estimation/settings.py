@@ -8,6 +8,9 @@ and 1 kHz; ``FilterSettings.preset(1000, sigma=2e-4)`` or ``settings.replace(win
 changed copy, validated again. Settings that derive from others when None (``window_stride`` from
 ``dt``, ``xtol`` from ``sigma``) stay None here and are resolved by the estimator
 (``resolved_window_stride()``, ``resolved_xtol()``).
+
+A bad value raises :class:`~shoulder_opt.errors.InputError` naming the field; numbers are stored as
+``float`` / ``int``, ``weights`` as a tuple of four floats (None: equal weights).
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from shoulder_opt._validation import as_finite_scalar, as_integer, as_positive_scalar
+from shoulder_opt._validation import as_finite_scalar, as_integer, as_positive_scalar, require_type
 from shoulder_opt.errors import InputError
 from shoulder_opt.estimation.faults import check_rate
 from shoulder_opt.kinematics.least_squares import check_sigma, check_weights
@@ -30,6 +33,14 @@ class _Settings:
     """What both settings values share: validated copies and the weights as an array."""
 
     weights: tuple[float, float, float, float] | None
+
+    @classmethod
+    def checked(cls, settings: object) -> Any:
+        """``settings``, or the defaults for None; :class:`InputError` for another type."""
+        if settings is None:
+            return cls()
+        require_type(settings, cls, "settings")
+        return settings
 
     def replace(self, **changes: Any) -> Any:
         """A copy with ``changes`` (validated); an unknown name is an :class:`InputError`."""
@@ -68,8 +79,7 @@ def _optional(value: object, name: str, unit: str) -> float | None:
 class EstimatorSettings(_Settings):
     """What :class:`~shoulder_opt.estimation.estimator.OrientationEstimator` assumes and how it decides.
 
-    Raises :class:`~shoulder_opt.errors.InputError` naming the field on a bad value. Numbers are
-    stored as ``float`` / ``int``, ``weights`` as a tuple of four floats.
+    Validated as the module says.
 
     Attributes:
         sigma: length noise level [m] (leg i: ``sigma / sqrt(w_i)``). Default 1e-4 m.
@@ -163,8 +173,7 @@ class EstimatorSettings(_Settings):
 class FilterSettings(_Settings):
     """What :class:`~shoulder_opt.estimation.filter.OrientationFilter` assumes and how it decides.
 
-    Raises :class:`~shoulder_opt.errors.InputError` naming the field on a bad value. Numbers are
-    stored as ``float`` / ``int``, ``weights`` as a tuple of four floats.
+    Validated as the module says.
 
     Attributes:
         sigma: length noise level [m] (leg i: ``sigma / sqrt(w_i)``). Default 1e-4 m.
