@@ -44,28 +44,41 @@ def leg_fit(b, a, t, onset, penalty):
     return before + ssr1, before + ssr1, float(c1[0]), 0.0, red1, 1, onset
 
 
+#: the fewest samples after an onset of the recent faults (the veto below)
+RECENT = 3
+
+
 def decide(B, A, t, min_samples, alpha, threshold, drift=True):
-    """``(leg or None, bias, rate, margin, fits)`` over the window ``B``, ``A`` (K, 4) at times ``t``
+    """``(leg or None, bias, rate, margin, fits, vetoed)`` over the window ``B``, ``A`` (K, 4) at times ``t``
     (K,): with ``drift`` every onset leaving at least ``min_samples`` samples, else the whole window
-    with a constant bias."""
+    with a constant bias. With ``drift`` nothing is named while a fault from a recent onset (``RECENT``
+    to ``min_samples - 1`` samples after it, on any leg) scores better than the best by
+    ``threshold``: a fault that began too recently for its onset to be a hypothesis (``vetoed``: the
+    other conditions held)."""
     K = len(t)
     penalty = stats.chi2.ppf(1 - alpha, 1)
-    fits = []
+    fits, recent = [], math.inf
     for j in range(4):
         if drift:
             cands = [leg_fit(B[:, j], A[:, j], t, K - n, penalty) for n in range(min_samples, K + 1)]
             fits.append(min(cands, key=lambda f: f[0]))
+            for n in range(RECENT, min(min_samples, K + 1)):
+                if np.sum(A[K - n :, j] ** 2) > 0:
+                    recent = min(recent, leg_fit(B[:, j], A[:, j], t, K - n, penalty)[0])
         else:
             f = leg_fit(B[:, j], A[:, j], t, 0, math.inf)
             fits.append(f)
     if K < min_samples:
-        return None, math.nan, 0.0, 0.0, fits
+        return None, math.nan, 0.0, 0.0, fits, False
     order = sorted(range(4), key=lambda j: fits[j][0])
     best = order[0]
     margin = fits[order[1]][0] - fits[best][0]
     _, ssr, bias, rate, red, dof, _ = fits[best]
     significant = red > stats.chi2.ppf(1 - alpha, dof)
     consistent = ssr <= (stats.chi2.ppf(1 - alpha, K - dof) if K - dof > 0 else math.inf)
+    settled = recent > fits[best][0] - threshold
     if significant and consistent and margin >= threshold:
-        return best, bias, rate, margin, fits
-    return None, math.nan, 0.0, margin, fits
+        if settled:
+            return best, bias, rate, margin, fits, False
+        return None, math.nan, 0.0, margin, fits, True
+    return None, math.nan, 0.0, margin, fits, False

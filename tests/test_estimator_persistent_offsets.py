@@ -224,3 +224,17 @@ def test_a_gross_bias_is_never_pinned_on_a_healthy_leg(est, leg):
     assert {e.faulty_leg for e, _ in rows} <= {None, leg}
     assert _nees_bad(t, rows) <= 4
     assert max(nees for e, nees in rows if e.status.ok) < 100.0  # the misnamed runs: thousands
+
+
+@pytest.mark.parametrize("leg", range(4))
+def test_a_fast_drift_is_named_on_its_own_leg(est, leg):
+    """A 15 mm/s drift from 1 s. Before the window may hypothesise its onset (``min_samples`` after
+    it) every admissible hypothesis misfits the hinge, and one of them passed the tests: a healthy
+    leg was named 0.3-0.4 s after the onset (legs 0 and 1 of these runs; 2-3 of 8 runs along the
+    figure-eights, whose ``ok`` estimates then carried the drifting sensor, up to 26 deg off). Now
+    a fault from a recent onset that fits better by the margin threshold holds the decision: the
+    leg is named right and the ``ok`` samples stay inside their covariance."""
+    t, rows = _run(est, 3.0, SensorFault("drift", leg, 15e-3, 1.0), seed=40 + leg)
+    named = {e.faulty_leg for e, _ in rows} - {None}
+    assert named == {leg}
+    assert _nees_bad(t, rows) <= 4

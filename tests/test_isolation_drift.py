@@ -46,7 +46,7 @@ def test_oracle_sweep_covers_both_exits_the_rate_and_onsets():
         for k in range(len(t)):
             iso.push(B[k], A[k], t[k])
         lo = len(t) - len(iso)
-        leg, bias, rate, margin, fits = reference_decide(
+        leg, bias, rate, margin, fits, _ = reference_decide(
             B[lo:], A[lo:], t[lo:], iso.min_samples, iso.false_alarm_rate, iso.threshold
         )
         got = iso.decide()
@@ -78,6 +78,34 @@ def _sequence(seed, n, kind, leg, onset, size):
     return z[:, None] / A, A
 
 
+#: seeds of ``_sequence`` whose window below passes every test but the veto (18 of the first 200: a
+#: search with the oracle), and the first 12 others
+RECENT_SEEDS = (17, 24, 35, 43, 52, 70, 88, 92, 112, 125, 130, 132, 148, 150, 171, 183, 186, 191, *range(12))
+
+
+def test_a_fault_from_a_recent_onset_holds_the_decision():
+    """A large drift (0.04 noise levels per sample) from 10-39 samples before the newest, fewer than
+    the 50 after an onset that a hypothesis needs: the kernel decides as the oracle does, and in 18
+    windows the admissible hypotheses pass every other test but a fault from the recent onset fits
+    better by the margin threshold, so nothing is named (without that veto a healthy leg was named
+    in 14 of these 18)."""
+    held = wrong = 0
+    for seed in RECENT_SEEDS:
+        n, leg = 240, seed % 4
+        B, A = _sequence(seed, n, "drift", leg, n - (10 + seed % 30), 2e-4)
+        iso = FaultIsolator(window=200)
+        for k in range(n):
+            iso.push(B[k], A[k], float(k))
+        ref = reference_decide(B[-200:], A[-200:], np.arange(40.0, 240.0), 50, 1e-3, 25.0)
+        got = iso.decide()
+        assert got[0] == ref[0] and got[3] == pytest.approx(ref[3], rel=1e-6, abs=1e-6)
+        if ref[5]:
+            held += 1
+            assert got[0] is None
+            wrong += min(range(4), key=lambda j: ref[4][j][0]) != leg
+    assert (held, wrong) == (18, 14)
+
+
 @settings(max_examples=60, deadline=None)
 @given(
     seed=st.integers(0, 10_000),
@@ -97,7 +125,7 @@ def test_decision_and_statistics_against_the_oracle(seed, window, extra, kind, l
     for k in range(n):
         iso.push(B[k], A[k], t[k])
     lo = n - len(iso)
-    leg_ref, bias_ref, rate_ref, margin_ref, fits = reference_decide(
+    leg_ref, bias_ref, rate_ref, margin_ref, fits, _ = reference_decide(
         B[lo:], A[lo:], t[lo:], iso.min_samples, iso.false_alarm_rate, iso.threshold
     )
     got_leg, got_bias, got_rate, got_margin = iso.decide()

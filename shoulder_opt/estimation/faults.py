@@ -43,8 +43,12 @@ after it a constant bias ``b``, or a bias and rate ``b + r t`` (t the samples' t
 newest) when that lowers the SSR by more than ``chi2_1^-1(1 - alpha)``, which its score also
 carries (the rate's significance, an information-criterion penalty). Conditions (1)-(3) hold with
 these scores: (1) the fit's reduction of ``sum z^2`` over ``chi2_d^-1(1 - alpha)``, d its
-parameters (1 or 2), (2) against ``chi2_{K-d}``. The scan over onsets is one pass over the
-window per leg (numba). ``drift=False`` (the filter's isolator) keeps the constant bias over the
+parameters (1 or 2), (2) against ``chi2_{K-d}``; and (4) no leg's fault from a recent onset
+(``RECENT_ONSET`` to ``min_samples - 1`` samples after it) scores better than the best by the
+margin threshold: such a fault began too recently for its onset to be a hypothesis, every
+admissible one misfits it, and a fast one (a 10-15 mm/s drift) misfitted them by so much that a
+healthy leg's passed (1)-(3) by chance; the decision waits until the onset is admissible. The
+scan over onsets is one pass over the window per leg (numba). ``drift=False`` (the filter's isolator) keeps the constant bias over the
 whole window, with the quick exit while no bias is significant.
 """
 
@@ -156,6 +160,9 @@ I_N, I_HEAD, I_PUSHES, I_WIN, I_MIN, I_TBIAS, I_TRATE, I_THR, I_DRIFT, I_S, I_TF
 )  # fmt: skip
 #: columns of a buffer row (and of :func:`isolator_push`'s item)
 I_ROW = 9
+#: the fewest samples after an onset that :func:`_onset_fits` fits for the veto of
+#: :func:`isolator_decide` (a bias and a rate and one degree of freedom left)
+RECENT_ONSET = 3
 
 
 def isolator_size(window: int) -> int:
@@ -236,10 +243,12 @@ def _fit(
 @_jit
 def _onset_fits(iso: np.ndarray, fits: np.ndarray) -> None:
     """Each leg's best fault from an onset inside the window (at least ``min_samples`` samples
-    after it, a bias or a drift): ``fits[j]`` = (score, SSR, bias, rate, reduction, parameters).
-    Before the onset the samples count as fault-free, so an onset's SSR is the window's
-    ``sum a_j^2 b_j^2`` less the fit's reduction over the samples after it (:func:`_fit`): the scan
-    keeps the largest reduction (less the rate's penalty) per leg and fits that onset once."""
+    after it, a bias or a drift): ``fits[j]`` = (score, SSR, bias, rate, reduction, parameters,
+    recent score), the last the best score of an onset that leaves ``RECENT_ONSET`` to
+    ``min_samples - 1`` samples after it (inf if none). Before the onset the samples count as
+    fault-free, so an onset's SSR is the window's ``sum a_j^2 b_j^2`` less the fit's reduction over
+    the samples after it (:func:`_fit`), and its score that less the rate's penalty: the scan keeps
+    the largest reduction per leg and fits that onset once."""
     win, K, head = int(iso[I_WIN]), int(iso[I_N]), int(iso[I_HEAD])
     base = I_TFIT + win + 1
     newest = (head + K - 1) % win
@@ -248,6 +257,7 @@ def _onset_fits(iso: np.ndarray, fits: np.ndarray) -> None:
     for j in range(4):
         s0 = s1 = s2 = t1 = t2 = u = 0.0  # the sums over the samples after the onset
         top, b0, b1, b2, b3, b4, b5 = -math.inf, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        recent = -math.inf
         row = newest
         for n in range(1, K + 1):  # the onset at the n-th newest sample (buffer row ``row``)
             at = base + I_ROW * row
@@ -261,7 +271,7 @@ def _onset_fits(iso: np.ndarray, fits: np.ndarray) -> None:
             t1 += wt
             t2 += wt * t
             u += wb * t
-            if n < m or not s0 > 0.0:
+            if n < RECENT_ONSET or not s0 > 0.0:
                 continue
             inv = 1.0 / s0
             red = s1 * s1 * inv
@@ -270,8 +280,11 @@ def _onset_fits(iso: np.ndarray, fits: np.ndarray) -> None:
                 c = u - t1 * s1 * inv
                 if c * c > pen * v:  # the rate's gain c^2 / v over its penalty
                     red += c * c / v - pen
-            if red > top:
+            if n < m:
+                recent = max(recent, red)
+            elif red > top:
                 top, b0, b1, b2, b3, b4, b5 = red, s0, s1, s2, t1, t2, u
+        fits[j, 6] = s2 - recent  # s2: the whole window's sum (inf when no recent onset)
         if top == -math.inf:  # no sensitivity anywhere after any onset: nothing explained
             fits[j, 0], fits[j, 1], fits[j, 2], fits[j, 3], fits[j, 4], fits[j, 5] = s2, s2, math.nan, 0.0, 0.0, 1.0
             continue
@@ -288,11 +301,12 @@ def _window_fits(iso: np.ndarray, fits: np.ndarray) -> None:
         s0, s1, s2 = iso[I_S + j], iso[I_S + 4 + j], iso[I_S + 8 + j]
         score, ssr, bias, rate, red, dof = _fit(s0, s1, s2, 0.0, 0.0, 0.0, 0.0, False)
         fits[j, 0], fits[j, 1], fits[j, 2], fits[j, 3], fits[j, 4], fits[j, 5] = score, ssr, bias, rate, red, dof
+        fits[j, 6] = math.inf
 
 
 @_jit
 def _fits(iso: np.ndarray) -> np.ndarray:
-    fits = np.empty((4, 6))
+    fits = np.empty((4, 7))
     if iso[I_DRIFT] == 1.0:
         _onset_fits(iso, fits)
     else:
@@ -343,7 +357,11 @@ def isolator_decide(iso: np.ndarray, quick: bool) -> tuple[int, float, float, fl
     dof = int(fits[j, 5])
     significant = fits[j, 4] > (t if dof == 1 else iso[I_TRATE])
     consistent = fits[j, 1] <= iso[I_TFIT + K - dof]
-    if significant and consistent and margin >= iso[I_THR]:
+    recent = math.inf  # the best score of a fault that began too recently to be named
+    for i in range(4):
+        recent = min(recent, fits[i, 6])
+    settled = recent > fits[j, 0] - iso[I_THR]
+    if significant and consistent and settled and margin >= iso[I_THR]:
         return j, fits[j, 2], fits[j, 3], margin
     return -1, math.nan, 0.0, margin
 
