@@ -48,8 +48,9 @@ parameters (1 or 2), (2) against ``chi2_{K-d}``; and (4) no leg's fault from a r
 margin threshold: such a fault began too recently for its onset to be a hypothesis, every
 admissible one misfits it, and a fast one (a 10-15 mm/s drift) misfitted them by so much that a
 healthy leg's passed (1)-(3) by chance; the decision waits until the onset is admissible. The
-scan over onsets is one pass over the window per leg (numba). ``drift=False`` (the filter's isolator) keeps the constant bias over the
-whole window, with the quick exit while no bias is significant.
+scan over onsets is one pass over the window per leg (numba). ``drift=False`` (the filter's
+isolator) keeps the constant bias over the whole window, with the quick exit while no bias is
+significant.
 """
 
 from __future__ import annotations
