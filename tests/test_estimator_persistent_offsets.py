@@ -238,3 +238,28 @@ def test_a_fast_drift_is_named_on_its_own_leg(est, leg):
     named = {e.faulty_leg for e, _ in rows} - {None}
     assert named == {leg}
     assert _nees_bad(t, rows) <= 4
+
+
+def test_a_bias_near_a_fold_of_the_three_leg_mechanism_is_named_on_its_leg(est):
+    """A 10 mm bias on leg 1 along a random sine that passes near leg 1's singular face (``|n_1|``
+    0.06-0.3: the three legs without it near a fold). Each hypothesis's exact bias was solved from
+    the four-leg fit, which the bias drags to the other side of the fold: the true hypothesis's bias
+    came out near -7.5 mm for 0.3 s, leg 0 was named and the ``ok`` three-leg estimates (from the
+    biased leg) were up to 19 deg off. Each hypothesis now follows its own three-leg pose from
+    sample to sample, and the isolation starts the three-leg estimate from the named one's."""
+    t = np.arange(400) * DT
+    A = np.stack(
+        [0.4 * np.sin(2 * np.pi * 0.3 * t), 0.3 * np.sin(2 * np.pi * 0.5 * t + 1), 0.45 * np.sin(2 * np.pi * 0.2 * t)],
+        1,
+    )
+    R, W, L = sampled_motion(ROBOT, A, DT, SIGMA, 71)
+    L = SensorFault("bias", 1, 10e-3, 1.0).corrupt(t, L)
+    est.reset()
+    named, worst = set(), 0.0
+    for k in range(len(t)):
+        e = est.update(L[k], W[k - 1] if k else None, DT)
+        named.add(e.faulty_leg)
+        if e.status.ok:
+            worst = max(worst, so3.angle_between(R[k], so3.rotation_from_angles(np.asarray(e.angles))))
+    assert named - {None} == {1}
+    assert math.degrees(worst) < 5.0  # the three-leg estimate near the fold: up to 3.2 deg here

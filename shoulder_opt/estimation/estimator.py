@@ -189,6 +189,7 @@ def update_into(
     limit: float,
     m: np.ndarray,
     a: np.ndarray,
+    R3: np.ndarray,
     out: np.ndarray,
 ) -> bool:
     """One estimator sample (steps 1-5 of the module docstring but the isolation decision).
@@ -196,8 +197,11 @@ def update_into(
     ``R`` (3, 3) is the previous estimate (``has_prev``), replaced in place by the new one; the
     prediction is ``expm([omega h]x) R`` when ``omega h`` is finite (``h = 0``: no motion).
     ``faulty`` >= 0: three-leg mode without that leg, prior ``mu`` [m^2/rad^2] about the
-    prediction. Fills ``out`` (``EST_LEN``); False (R untouched) when the lengths are not finite
-    and positive.
+    prediction. ``R3`` (4, 3, 3): each leg hypothesis's three-leg pose, updated in place: on a
+    sample whose parity is detected, hypothesis j's exact bias is solved from its pose of the
+    previous sample moved by the same motion, and its solution kept; on other samples (and in
+    three-leg mode) every entry is the new estimate. Fills ``out`` (``EST_LEN``); False (R and R3
+    untouched) when the lengths are not finite and positive.
     """
     if not (lm[0] > 0.0 and lm[1] > 0.0 and lm[2] > 0.0 and lm[3] > 0.0 and lm[0] + lm[1] + lm[2] + lm[3] < math.inf):
         return False
@@ -222,6 +226,8 @@ def update_into(
         R[:, :] = Q
         it, conv, _ = newton_into(R, lm, wt, m, a, xtol, max_iter, Q, mu, False, r, J, A)
         out[_NF] = abs(nw[faulty]) if legs.minors_null_into(J, DM, nw) > 0.0 else 0.0
+        for j in range(4):
+            R3[j] = R
         rmax = 0.0
         for i in range(4):
             if i != faulty:
@@ -271,12 +277,31 @@ def update_into(
                 out[_A + i] = ai
                 out[_B + i] = z / ai if ai != 0.0 else 0.0  # first order: exact enough for small z
             if detected:  # large parity: the linearisation is off by O(b^2); solve exactly
+                S, lS, JS, rS = np.empty((3, 3)), np.empty(4), np.empty((4, 3)), np.empty(4)
                 for j in range(4):
-                    bj, aj = three_leg_bias(R, lm, r, J, j, m, a, sw, sigma)
+                    # from this hypothesis's three-leg pose of the previous sample, moved as the
+                    # prediction is: near a fold of the three-leg mechanism the four-leg fit, dragged
+                    # by the fault, can lie nearer the other branch
+                    if math.isfinite(w0) and math.isfinite(w1) and math.isfinite(w2):
+                        so3.exp_left_into(w0, w1, w2, R3[j], S)
+                    else:
+                        S[:, :] = R3[j]
+                    legs.jacobian_into(S, m, a, lS, JS)
+                    for i in range(4):
+                        rS[i] = lS[i] - lm[i]
+                    bj, aj = three_leg_bias(S, lm, rS, JS, j, m, a, sw, sigma, R3[j])
                     # no exact bias: the sample leaves the window (its first-order value is far off)
-                    out[_B + j], out[_A + j] = (
-                        (bj, aj) if math.isfinite(bj) and math.isfinite(aj) else (math.nan, math.nan)
-                    )
+                    if math.isfinite(bj) and math.isfinite(aj):
+                        out[_B + j], out[_A + j] = bj, aj
+                    else:
+                        out[_B + j], out[_A + j] = math.nan, math.nan
+                        R3[j] = R
+            else:
+                for j in range(4):
+                    R3[j] = R
+        else:
+            for j in range(4):
+                R3[j] = R
         rmax = max(abs(r[0]), abs(r[1]), abs(r[2]), abs(r[3]))
         out[_NF] = math.nan
     tx, ty, tz = so3.angles_of(R)
@@ -366,6 +391,7 @@ class OrientationEstimator:
         # scratch of isolated_leg_check
         self._ln, self._J, self._DM, self._nv = np.empty(4), np.empty((4, 3)), np.empty(4), np.empty(4)
         self._R = np.eye(3)
+        self._R3 = np.tile(np.eye(3), (4, 1, 1))  # each hypothesis's three-leg pose (update_into)
         self._warm_up()
         self.reset()
 
@@ -407,6 +433,7 @@ class OrientationEstimator:
             self._limit,
             robot.moving_points,
             robot.base_points,
+            self._R3,
             out,
         )
 
@@ -425,6 +452,7 @@ class OrientationEstimator:
     def reset(self) -> None:
         """Forget the history and any isolated fault."""
         self._R = np.eye(3)
+        self._R3 = np.tile(np.eye(3), (4, 1, 1))
         self._has_R = False
         self._angles = np.full(3, np.nan)
         self.faulty_leg: int | None = None
@@ -517,6 +545,9 @@ class OrientationEstimator:
                 self._track[TRACK_ORDER] = 1.0 if rate == 0.0 else 2.0  # the window's model
                 self._g_pos = self._g_neg = 0.0  # the offset is explained: three legs from now on
                 self._persistent = False
+                # from the named hypothesis's three-leg pose of this sample (the four-leg fit, 28 deg
+                # off under a 20 mm bias, led the three-leg solve to another branch)
+                self._R[:, :] = self._R3[leg]
                 self._step(l, w, 0.0, leg, out, True)
                 v = out.tolist()
                 conv = v[_CONV] == 1.0

@@ -85,11 +85,13 @@ def three_leg_bias(
     a: np.ndarray,
     sw: np.ndarray,
     sigma: float,
+    R_out: np.ndarray,
 ) -> tuple[float, float]:
     """Bias on leg j that makes the four lengths ``lm`` (4,) [m] consistent, ``lm_j - l_j(R_3)``
     [m], with ``R_3`` the pose fitting the other three legs exactly (Newton from R (3, 3), where
-    the residuals r (4,) [m] and the Jacobian J (4, 3) [m/rad] were evaluated, at most
-    ``THREE_LEG_STEPS`` steps), and the sensitivity ``a_j`` [1/m] at that pose: the weight of the
+    the residuals ``r = l(R) - lm`` (4,) [m] and the Jacobian J (4, 3) [m/rad] were evaluated, at
+    most ``THREE_LEG_STEPS`` steps; ``R_3`` is written to ``R_out`` (3, 3) when it is found), and
+    the sensitivity ``a_j`` [1/m] at that pose: the weight of the
     bias in the isolation window is ``a_j^2``, the inverse of its variance, and where hypothesis j
     implies a large bias its three-leg pose is far from the four-leg fit (the sensitivity there
     made wrong hypotheses' SSR up to 0.36 of their true value, and a 2 mm bias was blamed on
@@ -118,6 +120,7 @@ def three_leg_bias(
         if d0 * d0 + d1 * d1 + d2 * d2 < 1e-24:
             break
         R0[:, :] = R1
+    R_out[:, :] = R1
     nw = np.empty(4)
     parity_of(J1, nb, sw, nw)  # fills the whitened unit null vector at R1 (NaN if singular)
     return -(l1[j] - lm[j] + J1[j, 0] * d0 + J1[j, 1] * d1 + J1[j, 2] * d2), nw[j] * sw[j] / sigma
