@@ -19,6 +19,7 @@ from shoulder_opt.estimation import (
     detectable_bias,
     detection_threshold,
 )
+from shoulder_opt.kinematics import forward_kinematics_lsq
 from shoulder_opt.kinematics.robot import HydraulicShoulder
 
 ROBOT = HydraulicShoulder()
@@ -596,3 +597,32 @@ def test_dropout_near_the_three_leg_singularity_is_flagged_not_ok():
             assert ok <= 30, ok  # of 3000 (187 before)
         else:
             assert ok >= 2990 and band[0] <= np.mean(nees) <= band[1], (ok, np.mean(nees))
+
+
+def test_protection_level_is_the_worst_pose_error_of_a_just_detectable_bias():
+    """The protection level against a second method: at 40 random poses (weights unequal), bias
+    each leg in turn by its ``detectable_bias`` (numpy, from the null vector) and solve the four
+    lengths by ``forward_kinematics_lsq``; the largest of the four pose errors is the estimator's
+    protection level of the unbiased sample (first order: sigma 1e-7 m keeps the biases small).
+    On three legs it is inf, for invalid input NaN."""
+    sigma, w = 1e-7, np.array([1.0, 2.0, 0.5, 1.5])
+    est = OrientationEstimator(ROBOT, EstimatorSettings(sigma=sigma, weights=w, detection_probability=0.999))
+    rng = np.random.default_rng(7)
+    for q in rng.uniform(-0.45, 0.45, (40, 3)):
+        l0 = ROBOT.inverse_kinematics(q)
+        est.reset()
+        e = est.update(l0)
+        b = detectable_bias(ROBOT, q, sigma, est.false_alarm_rate, 0.999, w)
+        errors = []
+        for i in range(4):
+            fit = forward_kinematics_lsq(ROBOT, l0 + b[i] * np.eye(4)[i], guess=q, weights=w)
+            errors.append(so3.angle_between(so3.rotation_from_angles(fit.angles), so3.rotation_from_angles(q)))
+        assert e.protection_level == pytest.approx(max(errors), rel=2e-3)
+        assert e.protection_level > math.sqrt(np.linalg.eigvalsh(e.covariance).max())  # beyond the noise
+    est.reset()
+    est.update(ROBOT.inverse_kinematics(np.zeros(3)))
+    drop = ROBOT.inverse_kinematics(np.zeros(3))
+    drop[2] = math.nan
+    assert est.update(drop).protection_level == math.inf  # a dropout: three legs, no test left
+    drop[1] = math.nan
+    assert math.isnan(est.update(drop).protection_level)

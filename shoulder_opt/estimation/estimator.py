@@ -74,6 +74,7 @@ from shoulder_opt.estimation.faults import (
     cusum_step,
     detection_threshold,
     isolator_push,
+    normal_quantile,
 )
 from shoulder_opt.estimation.settings import EstimatorSettings
 from shoulder_opt.estimation.three_leg import (
@@ -113,8 +114,8 @@ METHODS = ("closed_form", "least_squares", "three_leg", "none")
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 #: layout of the output buffer of :func:`update_into`
-_ANG, _METHOD, _CONV, _IT, _RMAX, _Z, _DET, _B, _A, _T, _COV, _NF = 0, 3, 4, 5, 6, 7, 8, 9, 13, 17, 18, 27
-EST_LEN = 28
+_ANG, _METHOD, _CONV, _IT, _RMAX, _Z, _DET, _B, _A, _T, _COV, _NF, _PL = 0, 3, 4, 5, 6, 7, 8, 9, 13, 17, 18, 27, 28
+EST_LEN = 29
 
 
 class EstimateStatus(StatusEnum, ok=("ok", "dropout")):
@@ -151,6 +152,13 @@ class Estimate:
         iterations: Newton iterations.
         covariance: ``(J^T W J)^-1 sigma^2`` (three-leg: with the prior) in rotation-vector
             coordinates, shape (3, 3) [rad^2] (NaN for invalid input or a singular ``J^T W J``).
+        protection_level: the largest rotation error a bias on one leg can cause while this
+            sample's parity test misses it with probability at most ``1 - detection_probability``
+            (a single-sample protection level, as RAIM's in satellite navigation) [rad]: ``max_i
+            |K e_i| b_i`` with ``K = (J^T W J)^-1 J^T W`` and ``b_i`` leg i's
+            :func:`~shoulder_opt.estimation.faults.detectable_bias`. Large near leg i's singular
+            face, where its fault is invisible (``n_i -> 0``); inf on three legs (no test left) and
+            where some ``n_i = 0``; NaN when nothing converged.
     """
 
     angles: np.ndarray
@@ -164,6 +172,7 @@ class Estimate:
     bias: float | None
     iterations: int
     covariance: np.ndarray
+    protection_level: float
 
 
 # ------------------------------------------------------------------------------------ kernel
@@ -190,6 +199,7 @@ def update_into(
     m: np.ndarray,
     a: np.ndarray,
     R3: np.ndarray,
+    k_pl: float,
     out: np.ndarray,
 ) -> bool:
     """One estimator sample (steps 1-5 of the module docstring but the isolation decision).
@@ -311,6 +321,20 @@ def update_into(
     C = np.empty((3, 3))
     if not inverse_sym3_into(A, sigma * sigma, C):
         C[:, :] = math.nan
+    out[_PL] = math.inf if faulty >= 0 else math.nan
+    if faulty < 0 and conv and math.isfinite(nw[0]) and math.isfinite(C[0, 0]):
+        # a bias b_i on leg i moves the fit by K e_i b_i = C J_i^T w_i b_i / sigma^2; the one just
+        # detected with the probability of k_pl is b_i = k_pl sigma / (|nw_i| sqrt(w_i))
+        pl = 0.0
+        for i in range(4):
+            if nw[i] == 0.0:
+                pl = math.inf
+                break
+            g0 = C[0, 0] * J[i, 0] + C[0, 1] * J[i, 1] + C[0, 2] * J[i, 2]
+            g1 = C[1, 0] * J[i, 0] + C[1, 1] * J[i, 1] + C[1, 2] * J[i, 2]
+            g2 = C[2, 0] * J[i, 0] + C[2, 1] * J[i, 1] + C[2, 2] * J[i, 2]
+            pl = max(pl, k_pl * sw[i] * math.sqrt(g0 * g0 + g1 * g1 + g2 * g2) / (sigma * abs(nw[i])))
+        out[_PL] = pl
     if faulty >= 0 and out[_NF] > 0.0:
         # the singularity test on a lower confidence bound of |n_faulty|: |n| at the estimate less
         # two of its standard deviations (delta method, the covariance above). Near the three-leg
@@ -373,6 +397,9 @@ class OrientationEstimator:
         self._sw = np.sqrt(w)
         self.false_alarm_rate = settings.false_alarm_rate
         self._t_detect = detection_threshold(self.false_alarm_rate)
+        self.detection_probability = settings.detection_probability
+        # the protection level's parity: z_{1 - alpha / 2} + z_{P_d} (as detectable_bias)
+        self._k_pl = normal_quantile(1.0 - self.false_alarm_rate / 2.0) + normal_quantile(self.detection_probability)
         self.isolator = FaultIsolator(settings.window, self.false_alarm_rate, settings.isolation_threshold)
         self.prior_sigma, self.singular_threshold = settings.prior_sigma, settings.singular_threshold
         self._mu = self.sigma**2 / self.prior_sigma**2  # prior information in the cost's units [m^2/rad^2]
@@ -434,6 +461,7 @@ class OrientationEstimator:
             robot.moving_points,
             robot.base_points,
             self._R3,
+            self._k_pl,
             out,
         )
 
@@ -593,6 +621,7 @@ class OrientationEstimator:
             bias=self.bias,
             iterations=int(v[_IT]),
             covariance=out[_COV : _COV + 9].reshape(3, 3),
+            protection_level=v[_PL],
         )
 
     def _verify_isolation(self, l: np.ndarray, out: np.ndarray, w: np.ndarray) -> bool:
@@ -724,6 +753,7 @@ class OrientationEstimator:
             bias=self.bias,
             iterations=0,
             covariance=nan33,
+            protection_level=math.nan,
         )
 
     def run(self, lengths: object, omega: object = None, dt: float | None = None) -> list[Estimate]:

@@ -121,6 +121,9 @@ class EstimatorSettings(_Settings):
             which waits for its alarm; the re-isolation stays). Default 14: on healthy sensors
             whose noise is ``sigma`` one alarm in about 3.6 million samples (simulated); the rate
             assumes a right ``sigma``: at 1.1 / 1.2 / 1.3 times it one in 5.3e5 / 6.6e4 / 1.8e4.
+        detection_probability: the probability, in [0.5, 1), with which the bias behind each
+            sample's ``protection_level`` is detected by its parity test [1]. Default 0.99 (as
+            :func:`~shoulder_opt.estimation.faults.detectable_bias`).
     """
 
     sigma: float = 1e-4
@@ -137,6 +140,7 @@ class EstimatorSettings(_Settings):
     confirm_samples: int = 3
     hold_samples: int = 100
     cusum_threshold: float | None = 14.0
+    detection_probability: float = 0.99
 
     def __post_init__(self) -> None:
         sigma, weights = _sensor_model(self.sigma, self.weights)
@@ -145,6 +149,9 @@ class EstimatorSettings(_Settings):
         singular = as_finite_scalar(self.singular_threshold, "singular_threshold", "1")
         if not 0.0 <= singular < 1.0:
             raise InputError(f"singular_threshold must lie in [0, 1) [1], got {singular}")
+        detection = as_finite_scalar(self.detection_probability, "detection_probability", "1")
+        if not 0.5 <= detection < 1.0:
+            raise InputError(f"detection_probability must lie in [0.5, 1) [1], got {detection}")
         checked: dict[str, Any] = {
             "sigma": sigma,
             "weights": weights,
@@ -160,6 +167,7 @@ class EstimatorSettings(_Settings):
             "confirm_samples": as_integer(self.confirm_samples, "confirm_samples", 1, what="[samples]"),
             "hold_samples": as_integer(self.hold_samples, "hold_samples", 1, what="[samples]"),
             "cusum_threshold": _optional(self.cusum_threshold, "cusum_threshold", "1"),
+            "detection_probability": detection,
         }
         for name, value in checked.items():
             object.__setattr__(self, name, value)  # the frozen dataclass's own normalisation
