@@ -235,6 +235,10 @@ def test_bad_arguments_raise():
         {"isolation_threshold": -1.0},
         {"prior_sigma": -1.0},
         {"prior_sigma": math.inf},
+        {"prior_sigma": 1e-300},  # its weight sigma^2 / prior_sigma^2 would overflow
+        {"window": 2**40},
+        {"detection_probability": 0.3},
+        {"detection_probability": 1.0},
         {"singular_threshold": 1.5},
         {"xtol": 0.0},
         {"max_iter": 0},
@@ -264,7 +268,8 @@ def test_settings_are_one_frozen_value_apart_from_the_estimator():
     assert pickle.loads(pickle.dumps(s)) == s and hash(s) == hash(copy.copy(s))
     est = OrientationEstimator(ROBOT, s)
     assert est.settings is s and est.sigma == 2e-4 and est.hold_samples == 100 and est.isolate
-    assert est.xtol == pytest.approx(2e-6) and est.isolator.window == 150 and est.isolator.threshold == 25.0
+    assert est.xtol == pytest.approx(2e-6) and est.isolator.window == est.window == 150
+    assert est.isolator.threshold == est.isolation_threshold == 25.0 and est.detection_probability == 0.99
     np.testing.assert_array_equal(est.weights, [1.0, 2.0, 1.0, 1.0])
     assert not est.weights.flags.writeable
     assert OrientationEstimator(ROBOT).settings == EstimatorSettings()

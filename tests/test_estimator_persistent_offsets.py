@@ -263,3 +263,47 @@ def test_a_bias_near_a_fold_of_the_three_leg_mechanism_is_named_on_its_leg(est):
             worst = max(worst, so3.angle_between(R[k], so3.rotation_from_angles(np.asarray(e.angles))))
     assert named - {None} == {1}
     assert math.degrees(worst) < 5.0  # the three-leg estimate near the fold: up to 3.2 deg here
+
+
+@pytest.mark.parametrize("sample", [110, 125, 140])
+def test_a_dropout_before_the_isolation_leaves_the_hypotheses_poses_alone(est, sample):
+    """A 20 mm bias on leg 3 from 1 s and one missing reading of leg 0 before the isolation: the
+    dropout's three-leg estimate (with the biased leg in it, 29 deg off) had become every
+    hypothesis's three-leg pose, the later solves started from it, and legs 2 and 0 were named
+    with ``ok`` estimates up to 31 deg off. Now only hypothesis 0's pose is the dropout's estimate;
+    the others move on by the motion."""
+    t = np.arange(600) * DT
+    R, W, L = sampled_motion(ROBOT, TRAJ.angles(t), DT, SIGMA, 3)
+    L = SensorFault("bias", 3, 20e-3, 1.0).corrupt(t, L)
+    L[sample, 0] = math.nan
+    est.reset()
+    named, worst = set(), 0.0
+    for k in range(len(t)):
+        e = est.update(L[k], W[k - 1] if k else None, DT)
+        named.add(e.faulty_leg)
+        if e.status.ok and t[k] >= 1.0:
+            worst = max(worst, so3.angle_between(R[k], so3.rotation_from_angles(np.asarray(e.angles))))
+    assert named - {None} == {3}
+    assert math.degrees(worst) < 1.0
+
+
+def test_a_re_isolation_starts_from_its_own_hypothesis_pose():
+    """A 20 mm bias on leg 3 along the random sine: leg 1 is named first, then leg 3 (the residual
+    check). The re-isolated three-leg solve started from the estimate without leg 1, which carries
+    the biased leg, and reached another branch: 62 deg off for the remaining 10 s (all
+    ``outside_workspace`` or ``three_leg_singular``). It now starts from hypothesis 3's pose."""
+    t = np.arange(1200) * DT
+    A = np.stack(
+        [0.4 * np.sin(2 * np.pi * 0.3 * t), 0.3 * np.sin(2 * np.pi * 0.5 * t + 1), 0.45 * np.sin(2 * np.pi * 0.2 * t)],
+        1,
+    )
+    R, W, L = sampled_motion(ROBOT, A, DT, SIGMA, 3)
+    L = SensorFault("bias", 3, 20e-3, 1.0).corrupt(t, L)
+    est = OrientationEstimator(ROBOT, EstimatorSettings(sigma=SIGMA))
+    out = [est.update(L[k], W[k - 1] if k else None, DT) for k in range(len(t))]
+    legs_named = [e.faulty_leg for e in out]
+    k0 = next(k for k, x in enumerate(legs_named) if x == 3)
+    assert 1 in legs_named[:k0]  # the first naming was wrong (the check corrects it)
+    err = so3.angle_between(R[k0:], so3.rotation_from_angles(np.array([e.angles for e in out[k0:]])))
+    assert np.median(np.degrees(err)) < 0.5
+    assert sum(e.status.ok for e in out[k0:]) >= 0.75 * (len(t) - k0)

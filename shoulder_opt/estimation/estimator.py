@@ -209,9 +209,12 @@ def update_into(
     ``faulty`` >= 0: three-leg mode without that leg, prior ``mu`` [m^2/rad^2] about the
     prediction. ``R3`` (4, 3, 3): each leg hypothesis's three-leg pose, updated in place: on a
     sample whose parity is detected, hypothesis j's exact bias is solved from its pose of the
-    previous sample moved by the same motion, and its solution kept; on other samples (and in
-    three-leg mode) every entry is the new estimate. Fills ``out`` (``EST_LEN``); False (R and R3
-    untouched) when the lengths are not finite and positive.
+    previous sample moved by the same motion, and its solution kept; on other four-leg samples
+    every entry is the new estimate; in three-leg mode entry ``faulty`` is the estimate and the
+    others move by the prediction's motion (a dropout of a healthy leg does not put a pose that
+    the faulty one dragged into every hypothesis; a re-isolation starts from its own entry).
+    Fills ``out`` (``EST_LEN``); False (R and R3 untouched) when the lengths are not finite and
+    positive.
     """
     if not (lm[0] > 0.0 and lm[1] > 0.0 and lm[2] > 0.0 and lm[3] > 0.0 and lm[0] + lm[1] + lm[2] + lm[3] < math.inf):
         return False
@@ -236,8 +239,17 @@ def update_into(
         R[:, :] = Q
         it, conv, _ = newton_into(R, lm, wt, m, a, xtol, max_iter, Q, mu, False, r, J, A)
         out[_NF] = abs(nw[faulty]) if legs.minors_null_into(J, DM, nw) > 0.0 else 0.0
+        # this estimate is hypothesis ``faulty``'s three-leg pose; the others are not solved on three
+        # legs (one of them may be the faulty one): their poses move by the prediction's motion
+        S = np.empty((3, 3))
         for j in range(4):
-            R3[j] = R
+            if j == faulty:
+                R3[j] = R
+            elif has_prev and math.isfinite(w0) and math.isfinite(w1) and math.isfinite(w2):
+                so3.exp_left_into(w0, w1, w2, R3[j], S)
+                R3[j] = S
+            elif not has_prev:
+                R3[j] = R
         rmax = 0.0
         for i in range(4):
             if i != faulty:
@@ -292,7 +304,9 @@ def update_into(
                     # from this hypothesis's three-leg pose of the previous sample, moved as the
                     # prediction is: near a fold of the three-leg mechanism the four-leg fit, dragged
                     # by the fault, can lie nearer the other branch
-                    if math.isfinite(w0) and math.isfinite(w1) and math.isfinite(w2):
+                    if not has_prev:  # the first sample: no pose of the previous one
+                        S[:, :] = R
+                    elif math.isfinite(w0) and math.isfinite(w1) and math.isfinite(w2):
                         so3.exp_left_into(w0, w1, w2, R3[j], S)
                     else:
                         S[:, :] = R3[j]
@@ -400,7 +414,8 @@ class OrientationEstimator:
         self.detection_probability = settings.detection_probability
         # the protection level's parity: z_{1 - alpha / 2} + z_{P_d} (as detectable_bias)
         self._k_pl = normal_quantile(1.0 - self.false_alarm_rate / 2.0) + normal_quantile(self.detection_probability)
-        self.isolator = FaultIsolator(settings.window, self.false_alarm_rate, settings.isolation_threshold)
+        self.window, self.isolation_threshold = settings.window, settings.isolation_threshold
+        self.isolator = FaultIsolator(self.window, self.false_alarm_rate, self.isolation_threshold)
         self.prior_sigma, self.singular_threshold = settings.prior_sigma, settings.singular_threshold
         self._mu = self.sigma**2 / self.prior_sigma**2  # prior information in the cost's units [m^2/rad^2]
         self.xtol, self.max_iter = settings.resolved_xtol(), settings.max_iter
@@ -499,6 +514,7 @@ class OrientationEstimator:
         self._g_pos = self._g_neg = 0.0
         self._persistent = False
         self._zero_run = 0  # isolated-leg samples in a row consistent with no fault, in an alarm
+        self._R3[:] = self._R  # every hypothesis from the current estimate
 
     @property
     def fault_unresolved(self) -> bool:
@@ -659,6 +675,9 @@ class OrientationEstimator:
             track[:] = 0.0
             track[TRACK_ORDER] = order
             self._zero_run = 0  # the alarm stays: it ends when the CUSUM is back at zero
+            # from the new hypothesis's pose, moved since by the motion (the three-leg estimate
+            # without the wrong leg carries the faulty one: from it the solve reached another branch)
+            self._R[:, :] = self._R3[alt]
             self._step(l, w, 0.0, alt, out, True)
             return True
         if math.isfinite(z) and self._cusum_h < math.inf:

@@ -86,13 +86,13 @@ class EstimatorSettings(_Settings):
         weights: relative inverse variances, four positive numbers (None: 1 each).
         false_alarm_rate: per-sample rate of the parity test, also the isolation tests' [1].
             Default 1e-3.
-        window: isolation window [samples] (>= 10). Default 200: along the 20 deg figure-eight at
+        window: isolation window, 10..100000 [samples]. Default 200: along the 20 deg figure-eight at
             100 Hz, 0.1 mm noise, a 100-sample window named a 0.5 mm/s drift in 7 of 12 runs and a
             1 mm bias in none; 200 samples named every run of 0.5-5 mm/s drifts and 1-5 mm biases,
             the median 1.1-3.0 s after the onset.
         isolation_threshold: GLR margin of the isolation
             (:class:`~shoulder_opt.estimation.faults.FaultIsolator`'s ``threshold``) [1]. Default 25.
-        prior_sigma: std of the three-leg prior about the prediction [rad]. Default 0.1.
+        prior_sigma: std of the three-leg prior about the prediction, in [1e-6, 10] [rad]. Default 0.1.
         singular_threshold: ``|n_faulty|`` below which the three-leg estimate is flagged, in
             [0, 1) [1]. Default 0.05.
         xtol: Newton step tolerance [rad]; None (default): ``0.01 sigma / (1 m)``, about a
@@ -149,6 +149,9 @@ class EstimatorSettings(_Settings):
         singular = as_finite_scalar(self.singular_threshold, "singular_threshold", "1")
         if not 0.0 <= singular < 1.0:
             raise InputError(f"singular_threshold must lie in [0, 1) [1], got {singular}")
+        prior = as_finite_scalar(self.prior_sigma, "prior_sigma", "rad")
+        if not 1e-6 <= prior <= 10.0:  # the prior's weight sigma^2 / prior_sigma^2 must be a number
+            raise InputError(f"prior_sigma must lie in [1e-6, 10] [rad], got {prior}")
         detection = as_finite_scalar(self.detection_probability, "detection_probability", "1")
         if not 0.5 <= detection < 1.0:
             raise InputError(f"detection_probability must lie in [0.5, 1) [1], got {detection}")
@@ -156,9 +159,9 @@ class EstimatorSettings(_Settings):
             "sigma": sigma,
             "weights": weights,
             "false_alarm_rate": check_rate(self.false_alarm_rate, "false_alarm_rate"),
-            "window": as_integer(self.window, "window", 10, what="[samples]"),
+            "window": as_integer(self.window, "window", 10, 100_000, what="[samples]"),
             "isolation_threshold": as_positive_scalar(self.isolation_threshold, "isolation_threshold", "1"),
-            "prior_sigma": as_positive_scalar(self.prior_sigma, "prior_sigma", "rad"),
+            "prior_sigma": prior,
             "singular_threshold": singular,
             "xtol": _optional(self.xtol, "xtol", "rad"),
             "max_iter": as_integer(self.max_iter, "max_iter", 1, what="[iterations]"),
