@@ -609,7 +609,7 @@ def test_protection_level_is_the_worst_pose_error_of_a_just_detectable_bias():
     each leg in turn by its ``detectable_bias`` (numpy, from the null vector) and solve the four
     lengths by ``forward_kinematics_lsq``; the largest of the four pose errors is the estimator's
     protection level of the unbiased sample (first order: sigma 1e-7 m keeps the biases small).
-    On three legs it is inf, for invalid input NaN."""
+    On three legs and for a detected fault it is inf, for invalid input NaN."""
     sigma, w = 1e-7, np.array([1.0, 2.0, 0.5, 1.5])
     est = OrientationEstimator(ROBOT, EstimatorSettings(sigma=sigma, weights=w, detection_probability=0.999))
     rng = np.random.default_rng(7)
@@ -626,6 +626,8 @@ def test_protection_level_is_the_worst_pose_error_of_a_just_detectable_bias():
         assert e.protection_level > math.sqrt(np.linalg.eigvalsh(e.covariance).max())  # beyond the noise
     est.reset()
     est.update(ROBOT.inverse_kinematics(np.zeros(3)))
+    biased = est.update(ROBOT.inverse_kinematics(np.zeros(3)) + np.array([0.0, 1e-3, 0.0, 0.0]))
+    assert biased.status == "fault_detected" and biased.protection_level == math.inf  # no bound
     drop = ROBOT.inverse_kinematics(np.zeros(3))
     drop[2] = math.nan
     assert est.update(drop).protection_level == math.inf  # a dropout: three legs, no test left

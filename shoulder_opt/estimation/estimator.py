@@ -152,13 +152,16 @@ class Estimate:
         iterations: Newton iterations.
         covariance: ``(J^T W J)^-1 sigma^2`` (three-leg: with the prior) in rotation-vector
             coordinates, shape (3, 3) [rad^2] (NaN for invalid input or a singular ``J^T W J``).
-        protection_level: the largest rotation error a bias on one leg can cause while this
-            sample's parity test misses it with probability at most ``1 - detection_probability``
-            (a single-sample protection level, as RAIM's in satellite navigation) [rad]: ``max_i
-            |K e_i| b_i`` with ``K = (J^T W J)^-1 J^T W`` and ``b_i`` leg i's
-            :func:`~shoulder_opt.estimation.faults.detectable_bias`. Large near leg i's singular
-            face, where its fault is invisible (``n_i -> 0``); inf on three legs (no test left) and
-            where some ``n_i = 0``; NaN when nothing converged.
+        protection_level: a single-sample protection level, as RAIM's in satellite navigation
+            [rad]: the rotation error that a bias on one leg causes when it is just large enough
+            to be detected by this sample's parity test with probability ``detection_probability``
+            (a smaller bias is missed more often but moves the pose less), the largest over the
+            legs: ``max_i |K e_i| b_i`` with ``K = (J^T W J)^-1 J^T W`` and ``b_i`` leg i's
+            :func:`~shoulder_opt.estimation.faults.detectable_bias` (first order). Large near leg
+            i's singular face, where its fault is invisible (``n_i -> 0``; it may exceed pi: no
+            bound). Only an ``ok`` four-leg sample has one: inf on three legs (no test is left),
+            for any other status (a detected fault, outside the workspace, not converged) and where
+            some ``n_i = 0``; NaN for invalid input and where ``J^T W J`` is singular.
     """
 
     angles: np.ndarray
@@ -199,6 +202,7 @@ def update_into(
     m: np.ndarray,
     a: np.ndarray,
     R3: np.ndarray,
+    isolated: bool,
     k_pl: float,
     out: np.ndarray,
 ) -> bool:
@@ -239,11 +243,12 @@ def update_into(
         R[:, :] = Q
         it, conv, _ = newton_into(R, lm, wt, m, a, xtol, max_iter, Q, mu, False, r, J, A)
         out[_NF] = abs(nw[faulty]) if legs.minors_null_into(J, DM, nw) > 0.0 else 0.0
-        # this estimate is hypothesis ``faulty``'s three-leg pose; the others are not solved on three
-        # legs (one of them may be the faulty one): their poses move by the prediction's motion
+        # with an isolated leg this estimate is its hypothesis's three-leg pose; the others are not
+        # solved on three legs (one of them may be the faulty one), nor is any on a dropout (the
+        # estimate then has the possibly faulty legs in it): those poses move by the motion
         S = np.empty((3, 3))
         for j in range(4):
-            if j == faulty:
+            if j == faulty and isolated:
                 R3[j] = R
             elif has_prev and math.isfinite(w0) and math.isfinite(w1) and math.isfinite(w2):
                 so3.exp_left_into(w0, w1, w2, R3[j], S)
@@ -434,6 +439,7 @@ class OrientationEstimator:
         self._ln, self._J, self._DM, self._nv = np.empty(4), np.empty((4, 3)), np.empty(4), np.empty(4)
         self._R = np.eye(3)
         self._R3 = np.tile(np.eye(3), (4, 1, 1))  # each hypothesis's three-leg pose (update_into)
+        self.faulty_leg: int | None = None  # (reset() sets the state; the warm-up reads this)
         self._warm_up()
         self.reset()
 
@@ -476,6 +482,7 @@ class OrientationEstimator:
             robot.moving_points,
             robot.base_points,
             self._R3,
+            faulty >= 0 and faulty == self.faulty_leg,
             self._k_pl,
             out,
         )
@@ -498,7 +505,7 @@ class OrientationEstimator:
         self._R3 = np.tile(np.eye(3), (4, 1, 1))
         self._has_R = False
         self._angles = np.full(3, np.nan)
-        self.faulty_leg: int | None = None
+        self.faulty_leg = None
         self.bias: float | None = None
         self._sample = 0  # samples so far: the time of the isolation window's rate hypotheses
         self.clear_fault()
@@ -637,7 +644,7 @@ class OrientationEstimator:
             bias=self.bias,
             iterations=int(v[_IT]),
             covariance=out[_COV : _COV + 9].reshape(3, 3),
-            protection_level=v[_PL],
+            protection_level=v[_PL] if status.ok else math.inf,
         )
 
     def _verify_isolation(self, l: np.ndarray, out: np.ndarray, w: np.ndarray) -> bool:
