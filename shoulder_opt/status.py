@@ -30,4 +30,4 @@ class StatusEnum(str, Enum):
     @property
     def ok(self) -> bool:
         """True when the outcome is usable (the values the subclass names in ``ok=``)."""
-        return self.value in self._ok_values
+        return self in self._ok_values  # a str: its hash and equality are its value's (no .value lookup)

@@ -632,11 +632,12 @@ class OrientationEstimator:
         if checked and self._persistent and status.ok:
             status = EstimateStatus.FAULT_DETECTED  # the isolated leg no longer follows its fit
         self._angles = angles
+        ok = status.ok
         return Estimate(
             angles=angles,
             method=_METHOD_NAMES[int(v[_METHOD])],
             status=status,
-            valid=status.ok,
+            valid=ok,
             residual=v[_RMAX],
             parity=parity,
             fault_detected=detected,
@@ -644,7 +645,7 @@ class OrientationEstimator:
             bias=self.bias,
             iterations=int(v[_IT]),
             covariance=out[_COV : _COV + 9].reshape(3, 3),
-            protection_level=v[_PL] if status.ok else math.inf,
+            protection_level=v[_PL] if ok else math.inf,
         )
 
     def _verify_isolation(self, l: np.ndarray, out: np.ndarray, w: np.ndarray) -> bool:

@@ -242,11 +242,11 @@ def _fit(
 
 
 @_jit
-def _onset_fits(iso: np.ndarray, fits: np.ndarray) -> None:
+def _onset_fits(iso: np.ndarray, fits: np.ndarray, recent_too: bool) -> None:
     """Each leg's best fault from an onset inside the window (at least ``min_samples`` samples
     after it, a bias or a drift): ``fits[j]`` = (score, SSR, bias, rate, reduction, parameters,
     recent score), the last the best score of an onset that leaves ``RECENT_ONSET`` to
-    ``min_samples - 1`` samples after it (inf if none). Before the onset the samples count as
+    ``min_samples - 1`` samples after it (inf if none, or without ``recent_too``). Before the onset the samples count as
     fault-free, so an onset's SSR is the window's ``sum a_j^2 b_j^2`` less the fit's reduction over
     the samples after it (:func:`_fit`), and its score that less the rate's penalty: the scan keeps
     the largest reduction per leg and fits that onset once."""
@@ -272,7 +272,7 @@ def _onset_fits(iso: np.ndarray, fits: np.ndarray) -> None:
             t1 += wt
             t2 += wt * t
             u += wb * t
-            if n < RECENT_ONSET or not s0 > 0.0:
+            if n < (RECENT_ONSET if recent_too else m) or not s0 > 0.0:
                 continue
             inv = 1.0 / s0
             red = s1 * s1 * inv
@@ -306,10 +306,10 @@ def _window_fits(iso: np.ndarray, fits: np.ndarray) -> None:
 
 
 @_jit
-def _fits(iso: np.ndarray) -> np.ndarray:
+def _fits(iso: np.ndarray, recent_too: bool) -> np.ndarray:
     fits = np.empty((4, 7))
     if iso[I_DRIFT] == 1.0:
-        _onset_fits(iso, fits)
+        _onset_fits(iso, fits, recent_too)
     else:
         _window_fits(iso, fits)
     return fits
@@ -323,7 +323,7 @@ def isolator_statistics_into(iso: np.ndarray, ssr: np.ndarray, bias: np.ndarray)
         for j in range(4):
             ssr[j], bias[j] = 0.0, math.nan
         return
-    fits = _fits(iso)
+    fits = _fits(iso, False)
     for j in range(4):
         ssr[j], bias[j] = fits[j, 1], fits[j, 2]
 
@@ -345,7 +345,7 @@ def isolator_decide(iso: np.ndarray, quick: bool) -> tuple[int, float, float, fl
                 any_significant = True
         if not any_significant:
             return -1, math.nan, 0.0, 0.0
-    fits = _fits(iso)
+    fits = _fits(iso, False)  # the recent onsets' scores only when the rest would name a leg
     j = 0
     for i in range(1, 4):
         if fits[i, 0] < fits[j, 0]:
@@ -358,12 +358,14 @@ def isolator_decide(iso: np.ndarray, quick: bool) -> tuple[int, float, float, fl
     dof = int(fits[j, 5])
     significant = fits[j, 4] > (t if dof == 1 else iso[I_TRATE])
     consistent = fits[j, 1] <= iso[I_TFIT + K - dof]
-    recent = math.inf  # the best score of a fault that began too recently to be named
-    for i in range(4):
-        recent = min(recent, fits[i, 6])
-    settled = recent > fits[j, 0] - iso[I_THR]
-    if significant and consistent and settled and margin >= iso[I_THR]:
-        return j, fits[j, 2], fits[j, 3], margin
+    if significant and consistent and margin >= iso[I_THR]:
+        recent = math.inf  # the best score of a fault that began too recently to be named
+        if iso[I_DRIFT] == 1.0:
+            with_recent = _fits(iso, True)
+            for i in range(4):
+                recent = min(recent, with_recent[i, 6])
+        if recent > fits[j, 0] - iso[I_THR]:
+            return j, fits[j, 2], fits[j, 3], margin
     return -1, math.nan, 0.0, margin
 
 
