@@ -72,9 +72,9 @@ from shoulder_opt.estimation.faults import (
     FaultIsolator,
     chi2_quantile,
     cusum_step,
+    detection_margin,
     detection_threshold,
     isolator_push,
-    normal_quantile,
 )
 from shoulder_opt.estimation.settings import EstimatorSettings
 from shoulder_opt.estimation.three_leg import (
@@ -417,8 +417,8 @@ class OrientationEstimator:
         self.false_alarm_rate = settings.false_alarm_rate
         self._t_detect = detection_threshold(self.false_alarm_rate)
         self.detection_probability = settings.detection_probability
-        # the protection level's parity: z_{1 - alpha / 2} + z_{P_d} (as detectable_bias)
-        self._k_pl = normal_quantile(1.0 - self.false_alarm_rate / 2.0) + normal_quantile(self.detection_probability)
+        # the protection level's parity mean (as detectable_bias's)
+        self._k_pl = detection_margin(self.false_alarm_rate, self.detection_probability)
         self.window, self.isolation_threshold = settings.window, settings.isolation_threshold
         self.isolator = FaultIsolator(self.window, self.false_alarm_rate, self.isolation_threshold)
         self.prior_sigma, self.singular_threshold = settings.prior_sigma, settings.singular_threshold

@@ -84,6 +84,13 @@ def normal_quantile(p: float) -> float:
     return float(special.ndtri(p))
 
 
+def detection_margin(false_alarm_rate: float, detection_probability: float) -> float:
+    """The normalised parity mean ``z_{1 - alpha/2} + z_{P_d}`` [1] that the one-sample test at
+    false-alarm rate ``alpha`` detects with probability ``P_d`` (of :func:`detectable_bias` and the
+    estimator's protection level; inputs unchecked)."""
+    return normal_quantile(1.0 - false_alarm_rate / 2.0) + normal_quantile(detection_probability)
+
+
 def check_rate(rate: object, name: str) -> float:
     """A probability in (0, 0.5), else :class:`InputError`."""
     r = as_finite_scalar(rate, name, "1")
@@ -127,7 +134,7 @@ def detectable_bias(
     n = robot.null_vector(angles)
     nw = n / np.sqrt(w)
     nw = nw / np.linalg.norm(nw, axis=-1, keepdims=True)
-    k = normal_quantile(1.0 - alpha / 2.0) + normal_quantile(pd)
+    k = detection_margin(alpha, pd)
     with np.errstate(divide="ignore"):
         return k * s / (np.abs(nw) * np.sqrt(w))
 
