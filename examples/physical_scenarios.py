@@ -2,7 +2,8 @@
 5 kg payload 0.25 m above C, floor mount, 0.1 mm length noise, 10 kPa pressure noise.
 
 Runs the allocation cascade and the independent servos side by side, a stuck and a limp leg at
-1 s, and a hold with each fault kind; prints a table and writes the JSON summaries.
+1 s (the stuck leg also with the cascade told to hold still once it detects the lock, and the two
+compared), and a hold with each fault kind; prints a table and writes the JSON summaries.
 
     python examples/physical_scenarios.py [--duration 4] [--out results_dir]
 
@@ -76,6 +77,9 @@ def main() -> None:
         "allocation": dict(trajectory=traj),
         "independent": dict(trajectory=traj, leg_control="independent"),
         "allocation_stuck_leg2": dict(trajectory=traj, fault=ActuatorFault(1, "stuck", 1.0)),
+        "allocation_stuck_leg2_hold": dict(
+            trajectory=traj, fault=ActuatorFault(1, "stuck", 1.0), fault_reaction="hold"
+        ),
         "allocation_limp_leg2": dict(trajectory=traj, fault=ActuatorFault(1, "limp", 1.0)),
         "hold": dict(trajectory=hold),
         "hold_limp_leg2": dict(trajectory=hold, fault=ActuatorFault(1, "limp", 0.5)),
@@ -83,11 +87,16 @@ def main() -> None:
         "hold_bias_leg2": dict(trajectory=hold, fault=ActuatorFault(1, "sensor_bias", 0.5)),
     }
     robot = HydraulicShoulder()
-    results = {}
+    results, tracking_errors = {}, {}
     for name, kw in runs.items():
         dur = args.duration if "hold" not in name else min(args.duration, 1.5)
         res = run_physical(duration=dur, payload=5.0, mount="floor", length_noise=1e-4, pressure_noise=1e4, **kw)
         s = res.summary()
+        tracking_errors[name] = res.tracking_error
+        if name == "allocation_stuck_leg2_hold":  # the same run up to the detection, then holding still
+            after = res.times >= 1.0
+            worse = tracking_errors["allocation_stuck_leg2"][after] - res.tracking_error[after]
+            s["stuck_tracking_worse_than_this_hold_max_deg"] = float(np.degrees(worse.max()))
         if name == "allocation_stuck_leg2":
             k1 = int(round(1.0 / (res.times[1] - res.times[0])))
             locked = robot.inverse_kinematics(res.angles[k1])[1]

@@ -111,7 +111,14 @@ def test_track_fail_leg_four_locks_the_last_leg(monkeypatch, capsys):
         (["--plant", "mujoco", "--fail-time", "2"], "--fail-time is used only with --actuator-fault (--plant mujoco)"),
         (["--sensor-fault-size", "0.01"], "--sensor-fault-size is used only with --sensor-fault"),
         (["--plant", "mujoco", "--fault-leg", "2"], "--fault-leg is used only with --actuator-fault"),
-        (["--plant", "mujoco", "--leg-control", "independent", "--horizon", "10"], "--horizon: the allocation"),
+        (["--plant", "mujoco", "--leg-control", "independent", "--horizon", "10"], "--horizon: options of the"),
+        (["--plant", "mujoco", "--fault-reaction", "hold"], "--fault-reaction is used only with --actuator-fault"),
+        (
+            "--plant mujoco --leg-control independent --actuator-fault limp --fault-leg 1 "
+            "--fault-reaction hold".split(),
+            "--fault-reaction: options of the allocation cascade",
+        ),
+        (["--fault-reaction", "hold"], "--fault-reaction: used only by --plant mujoco"),
         (["--plant", "mujoco", "--leg-control", "independent", "--solver", "daqp", "--dt", "0.02"], "--solver, --dt"),
     ],
 )

@@ -214,6 +214,31 @@ def test_stuck_leg_settles_on_the_reachable_motion():
     assert np.all(err[late] <= hold[late])
 
 
+def test_stuck_leg_tracking_is_never_worse_than_the_cascade_holding_still():
+    """The issue's stuck-leg scenario against the same cascade told to hold still at the detection
+    (``fault_reaction="hold"``: same plant, noise and seed). The two runs are the same up to the
+    detection; from then on tracking the reachable reference is at no sample worse than holding
+    still, and the hold does hold: over its last 0.2 s the platform moves less than 0.1 deg, while
+    the reference moves more than 5 deg. (Docs: over 40 locks, legs 0-3 at 1.0-3.0 s and two seeds,
+    tracking is at most 0.037 deg above the hold, 4-18 ms after the lock.)"""
+    traj = FigureEightTrajectory(math.radians(20.0), 4.0, workspace_limit=math.pi / 6)
+    kwargs = {"payload": 5.0, "length_noise": 1e-4, "pressure_noise": 1e4, "fault": ActuatorFault(1, "stuck", 1.0)}
+    track = run_physical(traj, 1.5, **kwargs)
+    hold = run_physical(traj, 1.5, fault_reaction="hold", **kwargs)
+    assert track.detected == hold.detected and track.detected[:2] == (1, "stuck")
+    k_det = int(np.searchsorted(track.times, track.detected[2] - 1e-9))
+    np.testing.assert_array_equal(track.angles[: k_det + 1], hold.angles[: k_det + 1])
+    assert np.all(track.tracking_error[k_det:] <= hold.tracking_error[k_det:])
+    last = so3.rotations_batch(np.ascontiguousarray(hold.angles[-200:]))
+    moved = so3.angles_between_batch(last, np.broadcast_to(last[0], last.shape).copy())
+    reference_moved = so3.angles_between_batch(
+        so3.rotations_batch(np.ascontiguousarray(hold.reference[-200:])),
+        np.broadcast_to(so3.rotation_from_angles(hold.reference[-200]), last.shape).copy(),
+    )
+    assert moved.max() < math.radians(0.1) and reference_moved.max() > math.radians(5.0)
+    assert hold.setup["fault_reaction"] == "hold" and track.setup["fault_reaction"] == "track"
+
+
 def test_limp_leg_is_detected_and_tracking_recovers():
     """The issue's limp-leg scenario (leg 1 open to tank at 1 s): detected within 50 ms, the
     right leg; RMS error over the second after the fault <= 0.5 deg (the three-leg mechanism

@@ -13,6 +13,7 @@ import numpy as np
 from shoulder_opt.cli import arguments
 from shoulder_opt.cli.legs import LEG_HELP, leg_number, library_leg
 from shoulder_opt.errors import ControlError
+from shoulder_opt.simulation.cascade import FAULT_REACTIONS
 from shoulder_opt.simulation.mujoco_model import MOUNTS
 from shoulder_opt.simulation.physical import LEG_CONTROLS, PhysicalResult, run_physical
 from shoulder_opt.simulation.physical_plant import FAULT_KINDS, ActuatorFault
@@ -45,6 +46,12 @@ OPTIONS: dict[str, dict[str, Any]] = {
     "--fault-leg": {
         "type": leg_number, "default": None, "metavar": "LEG", "help": f"mujoco: leg of --actuator-fault ({LEG_HELP})"
     },
+    "--fault-reaction": {
+        "choices": FAULT_REACTIONS,
+        "default": "track",
+        "help": "mujoco, allocation cascade: after detecting the fault, track the reference (the part the "
+        "working legs reach; default) or hold the pose estimated at the detection",
+    },
 }  # fmt: skip
 
 #: keyword of :func:`run_physical` -> attribute of the parsed ``track`` arguments
@@ -58,6 +65,7 @@ RUN_ARGUMENTS = {
     "mpc_dt": "dt",
     "horizon": "horizon",
     "seed": "seed",
+    "fault_reaction": "fault_reaction",
 }
 
 
@@ -87,6 +95,7 @@ def run(args: argparse.Namespace, trajectory: Any) -> int:
         f"shoulder-opt track --plant mujoco: {args.trajectory}, {args.leg_control} leg control, payload "
         f"{args.payload:g} kg at {args.payload_height:g} m, {args.mount} mount"
         + (f", leg {args.fault_leg} (of 1..4) {args.actuator_fault} at {args.fail_time:g} s" if fault else "")
+        + (f", {args.fault_reaction} after its detection" if fault and args.leg_control == "allocation" else "")
     )
     for key, value in s.items():
         if key == "actuator_fault_leg" and value is not None:

@@ -98,10 +98,10 @@ KINEMATIC_ONLY = {
 MUJOCO_ONLY = {
     "payload": "--payload", "payload_height": "--payload-height", "mount": "--mount",
     "leg_control": "--leg-control", "pressure_noise": "--pressure-noise", "actuator_fault": "--actuator-fault",
-    "fault_leg": "--fault-leg",
+    "fault_leg": "--fault-leg", "fault_reaction": "--fault-reaction",
 }  # fmt: skip
-#: the MPC's options: refused with ``--plant mujoco --leg-control independent`` (no MPC there)
-MPC_OPTIONS = {"solver": "--solver", "horizon": "--horizon", "dt": "--dt"}
+#: the cascade's options: refused with ``--plant mujoco --leg-control independent`` (no MPC there)
+MPC_OPTIONS = {"solver": "--solver", "horizon": "--horizon", "dt": "--dt", "fault_reaction": "--fault-reaction"}
 #: options that mean something only beside another one: dest -> (flag, the dests of which one is needed)
 NEEDS = {
     "fail_mode": ("--fail-mode", ("fail_leg",)),
@@ -110,6 +110,7 @@ NEEDS = {
     "sensor_fault_size": ("--sensor-fault-size", ("sensor_fault",)),
     "sensor_fault_time": ("--sensor-fault-time", ("sensor_fault",)),
     "fault_leg": ("--fault-leg", ("actuator_fault",)),
+    "fault_reaction": ("--fault-reaction", ("actuator_fault",)),
 }
 _FLAGS = {**KINEMATIC_ONLY, **MUJOCO_ONLY, "fail_leg": "--fail-leg", "actuator_fault": "--actuator-fault"}
 
@@ -125,7 +126,11 @@ def check_options(args: argparse.Namespace) -> None:
     )
     if mujoco and args.leg_control == "independent":
         arguments.refuse_given(
-            args, MPC_OPTIONS, "the allocation cascade's MPC, not the independent servos (--leg-control)", ControlError
+            args,
+            MPC_OPTIONS,
+            "options of the allocation cascade (its MPC, its fault reaction), not of the independent servos "
+            "(--leg-control)",
+            ControlError,
         )
     for dest, (flag, needed) in NEEDS.items():
         usable = [d for d in needed if d not in other]  # the ones of this plant

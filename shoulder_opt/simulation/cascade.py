@@ -32,7 +32,10 @@ On detection: stuck and limp legs leave the allocator (``failed=``, set-point 0;
 valve closed) and the MPC (``set_leg_failure``: stuck ``J_i omega = 0``, limp removed); with a lock
 the working legs keep the preload through the null vector (the lock takes any force along its
 leg); a sensor bias is subtracted from that chamber's reading; a leak is flagged only (the leg's
-force loop makes up the leaking flow).
+force loop makes up the leaking flow). With ``fault_reaction="hold"`` the cascade then holds the
+pose it estimated at the detection (a safe stop; the reference is not followed any more), with
+``"track"`` (default) it goes on tracking the reference, or the part of it the remaining legs
+reach.
 """
 
 from __future__ import annotations
@@ -56,7 +59,10 @@ from shoulder_opt.simulation.gains import CascadeGains, positive
 from shoulder_opt.simulation.pose_observer import PoseObserver, euler_prediction, lock_velocity, observer_step
 from shoulder_opt.trajectories import Trajectory
 
-__all__ = ["AllocationCascade"]
+__all__ = ["FAULT_REACTIONS", "AllocationCascade"]
+
+#: what the cascade does after it detects a fault: go on tracking the reference, or hold still
+FAULT_REACTIONS = ("track", "hold")
 
 _SPOOL_SUBSTEPS = 8  # steps of the controller's valve model per control sample
 
@@ -99,6 +105,8 @@ class AllocationCascade:
         trajectory: the reference. dt: control period [s] (default 1e-3).
         leg: the nominal :class:`~shoulder_opt.hydraulics.HydraulicLeg`. gains: :class:`CascadeGains`.
         angles: initial estimate (3,) [rad]. detect_faults: run the fault monitor (default True).
+        fault_reaction: after a detected fault, ``"track"`` (default) the reference (the part of it
+            the working legs reach), or ``"hold"`` the pose estimated at the detection.
     """
 
     def __init__(
@@ -112,6 +120,7 @@ class AllocationCascade:
         gains: CascadeGains | None = None,
         angles: np.ndarray | None = None,
         detect_faults: bool = True,
+        fault_reaction: str = "track",
     ) -> None:
         leg = HydraulicLeg() if leg is None else leg
         gains = CascadeGains() if gains is None else gains
@@ -126,6 +135,10 @@ class AllocationCascade:
             require_type(value, cls, name, ControlError)
         if not isinstance(detect_faults, bool):
             raise ControlError(f"detect_faults must be True or False, got {detect_faults!r}")
+        if fault_reaction not in FAULT_REACTIONS:
+            raise ControlError(f"fault_reaction must be one of {FAULT_REACTIONS}, got {fault_reaction!r}")
+        self.fault_reaction = fault_reaction
+        self.hold_angles: np.ndarray | None = None  # the pose held after a fault [rad] (fault_reaction "hold")
         self.robot, self.dynamics, self.mpc, self.trajectory = robot, dynamics, mpc, trajectory
         # the mass properties (derived properties of PlatformDynamics, computed once here)
         self._inertia_body = np.array(dynamics.inertia_body)
@@ -232,6 +245,9 @@ class AllocationCascade:
         if found is None:
             return
         i, kind = found
+        if self.fault_reaction == "hold":  # from this sample's MPC on, plan to stand still here
+            self.hold_angles = self.observer.angles.copy()
+            self._mpc_phase = self.k
         if kind == "sensor_bias":  # the monitor corrects the reading from this sample on
             self._f_int[:] = 0.0  # the force loops integrated the wrong reading
         elif kind in ("stuck", "limp"):
@@ -289,7 +305,10 @@ class AllocationCascade:
             if drift > g.replan_distance:
                 self.R_d = ob.R.copy()
                 self.mpc.reset()
-            ref = self.trajectory.horizon(t, self.mpc.dt, self.mpc.horizon)
+            if self.hold_angles is None:
+                ref = self.trajectory.horizon(t, self.mpc.dt, self.mpc.horizon)
+            else:
+                ref = np.repeat(self.hold_angles[None], self.mpc.horizon + 1, axis=0)
             s = self.mpc.step(so3.vectors_batch(self.R_d[None])[0], ref)
             self.mpc_status = str(s.status)
             plan = np.asarray(s.predicted_omega, dtype=float)

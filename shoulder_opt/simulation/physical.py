@@ -24,7 +24,7 @@ from shoulder_opt.errors import ControlError, InputError
 from shoulder_opt.hydraulics import HydraulicLeg
 from shoulder_opt.kinematics import HydraulicShoulder, legs
 from shoulder_opt.mpc import TrackingMPC, TrackingProblem
-from shoulder_opt.simulation.cascade import AllocationCascade
+from shoulder_opt.simulation.cascade import FAULT_REACTIONS, AllocationCascade
 from shoulder_opt.simulation.gains import CascadeGains, ServoGains, positive
 from shoulder_opt.simulation.mujoco_model import MujocoOptions, MujocoShoulder, mount_gravity
 from shoulder_opt.simulation.physical_plant import ActuatorFault, PhysicalPlant
@@ -171,6 +171,7 @@ def run_physical(
     seed: int = 0,
     robot: HydraulicShoulder | None = None,
     detect_faults: bool = True,
+    fault_reaction: str = "track",
 ) -> PhysicalResult:
     """Run a physical closed loop (see the module docstring).
 
@@ -188,6 +189,9 @@ def run_physical(
         ``preload`` applies: the initial holding forces, the same as the cascade's); servo_gains:
         :class:`ServoGains` (independent servos only). seed: noise seed (integer >= 0).
         detect_faults: run the cascade's fault monitor (default True; the servos detect nothing).
+        fault_reaction: what the cascade does after a detected fault: ``"track"`` (default) goes on
+            tracking the reference (the part the working legs reach), ``"hold"`` holds the pose
+            estimated at the detection. The tracking error is against the reference either way.
     Raises:
         ControlError / InputError: a bad argument, or one the chosen ``leg_control`` would ignore.
     """
@@ -204,6 +208,13 @@ def run_physical(
                 f"{', '.join(ignored)}: the MPC's settings, used only with leg_control='allocation' "
                 "(the independent servos track the reference's IK directly)"
             )
+    if fault_reaction not in FAULT_REACTIONS:
+        raise ControlError(f"fault_reaction must be one of {FAULT_REACTIONS}, got {fault_reaction!r}")
+    if fault_reaction != "track" and (leg_control != "allocation" or not detect_faults):
+        raise ControlError(
+            f"fault_reaction={fault_reaction!r} acts on a detected fault: it needs leg_control='allocation' "
+            "and detect_faults=True (the independent servos detect nothing)"
+        )
     if fault is not None and not isinstance(fault, ActuatorFault):
         raise ControlError(f"fault must be an ActuatorFault or None, got {type(fault).__name__}")
     if not isinstance(detect_faults, bool):
@@ -235,7 +246,7 @@ def run_physical(
     ctl: AllocationCascade | IndependentServos
     if leg_control == "allocation":
         mpc = TrackingMPC(robot, TrackingProblem(horizon=horizon, dt=mpc_dt, actuators=leg.cylinder), solver=solver)
-        ctl = AllocationCascade(robot, dyn, mpc, trajectory, control_dt, leg, gains, q0, detect_faults)
+        ctl = AllocationCascade(robot, dyn, mpc, trajectory, control_dt, leg, gains, q0, detect_faults, fault_reaction)
     else:
         ctl = IndependentServos(robot, trajectory, control_dt, leg, servo_gains)
     K = n_samples
@@ -288,6 +299,7 @@ def run_physical(
         "payload_kg": float(payload),
         "mount": mount,
         "preload": gains.preload if leg_control == "allocation" else None,
+        "fault_reaction": fault_reaction if leg_control == "allocation" else None,
         "control_dt": control_dt,
         "mpc_dt": mpc_dt if leg_control == "allocation" else None,
         "physics_dt": plant.h,
