@@ -45,6 +45,26 @@ def test_help_says_legs_count_from_one(capsys):
 @pytest.mark.parametrize(
     "argv",
     [
+        ["ik", "nan", "0", "0"],
+        ["jacobian", "0", "inf", "0"],
+        ["allocate", "--angles", "0", "nan", "0", "--torque", "1", "0", "0"],
+        ["fk", "0.3", "0.3", "0.3", "0.3", "--noise", "1e-4", "--pose", "nan", "0", "0"],
+        ["track", "--amplitude", "nan"],
+    ],
+)
+def test_non_finite_degrees_are_usage_errors_in_degrees(argv, capsys):
+    """Angles come in degrees at the CLI: a NaN or inf is refused there, not by the library in
+    radians (the message said "[rad]" of a value typed in degrees)."""
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "expected a finite number" in err and "[rad]" not in err
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
         ["track", "--fail-leg", "0"],
         ["track", "--fail-leg", "5"],
         ["track", "--fail-leg", "x"],
@@ -119,6 +139,12 @@ def test_track_fail_leg_four_locks_the_last_leg(monkeypatch, capsys):
             "--fault-reaction: options of the allocation cascade",
         ),
         (["--fault-reaction", "hold"], "--fault-reaction: used only by --plant mujoco"),
+        (["--trajectory", "book", "--amplitude", "5", "--period", "1"], "--amplitude, --period: used only by"),
+        (["--fail-leg", "2", "--fail-time", "0.6"], "--fail-time 0.6 s is not within the run (--duration 0.6 s)"),
+        (["--fail-leg", "2"], "--fail-time 1 s is not within the run"),
+        (["--sensor-fault", "bias", "--sensor-fault-time", "2"], "--sensor-fault-time 2 s is not within the run"),
+        (["--plant", "mujoco", "--actuator-fault", "limp", "--fault-leg", "2"], "--fail-time 1 s is not within"),
+        (["--amplitude", "40"], "(--allow-outside accepts it; the controller clips)"),
         (["--plant", "mujoco", "--leg-control", "independent", "--solver", "daqp", "--dt", "0.02"], "--solver, --dt"),
     ],
 )

@@ -147,9 +147,10 @@ def test_cli_track_mujoco_writes_the_json_summary(tmp_path, capsys):
         assert key in s
     assert "tracking_rms_deg" in capsys.readouterr().out
     assert main(["track", "--plant", "mujoco", "--payload", "-1"]) == 2  # bad input: exit code 2
-    unwritable = tmp_path / "s.json" / "x.json"  # under a file: the summary cannot be written
-    assert main(["track", "--plant", "mujoco", "--duration", "0.6", "--json", str(unwritable)]) == 2
-    assert "--json: cannot write" in capsys.readouterr().err
+    unwritable = tmp_path / "s.json" / "x.json"  # under a file: refused before the run, not after it
+    with pytest.raises(SystemExit) as exc:
+        main(["track", "--plant", "mujoco", "--duration", "0.6", "--json", str(unwritable)])
+    assert exc.value.code == 2 and "argument --json" in capsys.readouterr().err
 
 
 def test_cli_prints_every_leg_from_one(tmp_path, capsys):

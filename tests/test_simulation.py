@@ -211,7 +211,7 @@ def test_a_failed_leg_leaves_the_allocator_when_the_controller_is_told(mode):
     allocated 100-141 N (the preload) to the end of the run. Now the allocator drops the leg when
     the controller is told; until then it has four legs; the three others produce the torque
     (the three-leg forces are unique: the exact allocator's with that leg removed, independently
-    at the recorded estimates); a second run starts from the simulation's own allocator again."""
+    at the recorded estimates); the simulation's own allocator is not changed by the run."""
     f = LegFailure(2, mode, 0.3, detection_delay=0.05)
     sim = ClosedLoopSimulation(
         ROBOT, FigureEightTrajectory(math.radians(20), 4.0), TrackingMPC(ROBOT), noise=0.0, failure=f
@@ -230,8 +230,6 @@ def test_a_failed_leg_leaves_the_allocator_when_the_controller_is_told(mode):
         J3 = ROBOT.jacobian(Q[k])[[0, 1, 3]]
         np.testing.assert_allclose(F[k, [0, 1, 3]], np.linalg.solve(J3.T, tau), rtol=1e-8, atol=1e-6)
     assert sim.allocator is own and own.spec.failed == ()
-    res2 = sim.run(0.32)
-    assert np.all(np.asarray(res2.forces)[:, 2] >= 100.0)
 
 
 def test_plant_least_squares_and_lag():
@@ -355,3 +353,76 @@ def test_closed_loop_with_the_real_allocator():
         J = fd_jacobian(so3.rotation_from_angles(est))
         np.testing.assert_allclose(J.T @ res.forces[k], tau, atol=1e-5 * (1 + np.abs(res.forces[k]).sum()))
         assert res.forces[k].min() >= 100.0 - 1e-6  # the default preload
+
+
+@pytest.mark.parametrize("missing", [(0,), (1,), (2,), (3,), (1, 2)])
+def test_closed_form_estimator_leaves_a_missing_reading_out(missing):
+    """A dropped-out length (NaN) or an infinite one: with three readings left, the pose solves the
+    three legs' IK (checked against the true pose, away from their singular face); with two, the
+    estimate is held. Before, numpy's LinAlgError escaped from the lstsq on a NaN reading."""
+    q = np.radians([10.0, -5.0, 8.0])
+    est = ClosedFormEstimator(ROBOT, q + 0.02)
+    est.update(ROBOT.inverse_kinematics(q + 0.01))
+    before = np.array(est.update(ROBOT.inverse_kinematics(q + 0.005)).angles)
+    lengths = ROBOT.inverse_kinematics(q)
+    lengths[list(missing)] = np.nan if len(missing) == 1 else [np.nan, np.inf]
+    out = est.update(lengths)
+    if len(missing) == 1:
+        assert out.method == "gauss_newton"
+        np.testing.assert_allclose(out.angles, q, atol=1e-9)
+        read = np.isfinite(lengths)
+        np.testing.assert_allclose(ROBOT.inverse_kinematics(out.angles)[read], lengths[read], atol=1e-12)
+    else:
+        assert out.method == "hold" and math.isnan(out.residual)
+        np.testing.assert_array_equal(out.angles, before)
+
+
+def test_closed_loop_with_a_dropout_and_the_closed_form_estimator_runs():
+    """The reviewer's whole-loop case: a dropout of leg 1 from 0.2 s under ``estimator="closed_form"``
+    runs to the end, tracking on three legs from the dropout on within the exact-sensor bound (the
+    reference stays away from their singular face)."""
+    mpc = TrackingMPC(ROBOT, TrackingProblem(horizon=10))
+    sim = ClosedLoopSimulation(
+        ROBOT,
+        FigureEightTrajectory(math.radians(20.0), 4.0),
+        mpc,
+        estimator="closed_form",
+        sensor_fault=SensorFault("dropout", 1, time=0.2),
+        allocator=None,
+        dynamics=None,
+    )
+    res = sim.run(0.6)
+    after = res.times >= 0.2
+    assert np.all(np.isfinite(res.estimated_angles))
+    assert np.degrees(res.tracking_error[after]).max() < TRACKING_BOUND_DEG
+
+
+def test_a_simulation_runs_once():
+    """A second run() would start from the first one's end (plant pose, failed leg, controller and
+    estimator state): it is refused, and a new simulation of the same set-up gives the first run again."""
+    ref = FigureEightTrajectory(math.radians(20.0), 4.0)
+
+    def make():
+        mpc = TrackingMPC(ROBOT, TrackingProblem(horizon=10))
+        return ClosedLoopSimulation(
+            ROBOT, ref, mpc, failure=LegFailure(2, "stuck", 0.1), allocator=None, dynamics=None, seed=3
+        )
+
+    sim = make()
+    first = sim.run(0.3)
+    with pytest.raises(ControlError, match="has run"):
+        sim.run(0.3)
+    np.testing.assert_array_equal(make().run(0.3).angles, first.angles)
+
+
+def test_summary_of_a_run_shorter_than_the_settling_time_says_so():
+    """The summary's window is the samples after settle_time; a shorter run is summarised whole and
+    says so (settle_time_s 0; the text does not claim 'after 0.5 s')."""
+    mpc = TrackingMPC(ROBOT, TrackingProblem(horizon=5))
+    res = ClosedLoopSimulation(ROBOT, book_trajectory(), mpc, allocator=None, dynamics=None).run(0.2)
+    s = res.summary()
+    assert s["settle_time_s"] == 0.0
+    assert s["rms_error_deg"] == pytest.approx(float(np.sqrt(np.mean(np.degrees(res.tracking_error) ** 2))))
+    text = res.format_summary()
+    assert "tracking error: RMS" in text and "after 0.5 s" not in text
+    assert res.json_summary()["settle_time_s"] == 0.0

@@ -9,6 +9,7 @@ import numpy as np
 
 from shoulder_opt.actuators import HydraulicCylinder
 from shoulder_opt.allocation import AllocationSpec, ForceAllocator, Objective
+from shoulder_opt.cli import arguments
 from shoulder_opt.cli.arguments import format_vector
 from shoulder_opt.cli.commands import HELP
 from shoulder_opt.cli.legs import LEG_HELP, leg_number, library_leg
@@ -17,7 +18,14 @@ from shoulder_opt.cli.legs import LEG_HELP, leg_number, library_leg
 def register(sub: Any) -> None:
     """Add the ``allocate`` parser to ``sub`` (the parent parser's sub-parsers action)."""
     p = sub.add_parser("allocate", help=HELP["allocate"])
-    p.add_argument("--angles", nargs=3, type=float, required=True, metavar="DEG", help="theta_x theta_y theta_z [deg]")
+    p.add_argument(
+        "--angles",
+        nargs=3,
+        type=arguments.finite_float,
+        required=True,
+        metavar="DEG",
+        help="theta_x theta_y theta_z [deg]",
+    )
     p.add_argument(
         "--torque", nargs=3, type=float, required=True, metavar="NM", help="Tx Ty Tz about C, base frame [N m]"
     )

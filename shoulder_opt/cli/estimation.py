@@ -37,7 +37,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--noise", type=float, default=None, metavar="SIGMA", help="simulate noisy lengths of std SIGMA [m] at --pose"
     )
-    p.add_argument("--pose", nargs=3, type=float, metavar=("TX", "TY", "TZ"), help="true pose for --noise [deg]")
+    p.add_argument(
+        "--pose", nargs=3, type=arguments.finite_float, metavar=("TX", "TY", "TZ"), help="true pose for --noise [deg]"
+    )
     p.add_argument(
         "--samples", type=arguments.sample_count, default=1000, help="noisy samples for --noise (default 1000)"
     )

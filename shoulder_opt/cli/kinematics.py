@@ -20,7 +20,9 @@ from shoulder_opt.kinematics.workspace import plot_workspace_map, workspace_map
 def register(sub: Any) -> None:
     """Add the ``ik``, ``fk``, ``jacobian`` and ``workspace`` parsers to ``sub``."""
     p = sub.add_parser("ik", help=HELP["ik"])
-    p.add_argument("angles", nargs=3, type=float, metavar="ANGLE", help="theta_x theta_y theta_z [deg]")
+    p.add_argument(
+        "angles", nargs=3, type=arguments.finite_float, metavar="ANGLE", help="theta_x theta_y theta_z [deg]"
+    )
     p.set_defaults(func=run_ik)
 
     p = sub.add_parser("fk", help=HELP["fk"])
@@ -38,7 +40,11 @@ def register(sub: Any) -> None:
         help="noise study: lengths of --pose plus noise of std SIGMA [m]; closed form vs least squares errors",
     )
     p.add_argument(
-        "--pose", nargs=3, type=float, metavar="DEG", help="true pose for --noise: theta_x theta_y theta_z [deg]"
+        "--pose",
+        nargs=3,
+        type=arguments.finite_float,
+        metavar="DEG",
+        help="true pose for --noise: theta_x theta_y theta_z [deg]",
     )
     p.add_argument(
         "--samples", type=arguments.sample_count, default=1000, help="noisy samples for --noise (default 1000)"
@@ -48,7 +54,9 @@ def register(sub: Any) -> None:
     arguments.remember_defaults(p, (*NOISE_STUDY, "sigma", "tol"))
 
     p = sub.add_parser("jacobian", help=HELP["jacobian"])
-    p.add_argument("angles", nargs=3, type=float, metavar="ANGLE", help="theta_x theta_y theta_z [deg]")
+    p.add_argument(
+        "angles", nargs=3, type=arguments.finite_float, metavar="ANGLE", help="theta_x theta_y theta_z [deg]"
+    )
     p.set_defaults(func=run_jacobian)
 
     p = sub.add_parser("workspace", help=HELP["workspace"])

@@ -75,7 +75,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         p.add_argument(flag, **keywords)
     try:  # the kinematic plant's ``track`` may define the same option (same meaning): keep one
         p.add_argument(
-            "--json", default=None, metavar="PATH", help="write the run's summary as JSON (legs counted from 0 there)"
+            "--json",
+            type=arguments.output_file,
+            default=None,
+            metavar="PATH",
+            help="write the run's summary as JSON (legs counted from 0 there)",
         )
     except argparse.ArgumentError:
         pass

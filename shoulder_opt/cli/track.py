@@ -32,8 +32,10 @@ def register(subparsers: Any) -> None:
         metavar="NAME",
         help="figure8 | cone | book | csv:PATH (CSV: t [s], theta_x, theta_y, theta_z [rad]) (default figure8)",
     )
-    p.add_argument("--amplitude", type=float, default=20.0, help="figure8/cone amplitude [deg] (default 20)")
-    p.add_argument("--period", type=float, default=4.0, help="figure8/cone period [s] (default 4)")
+    p.add_argument(
+        "--amplitude", type=arguments.finite_float, default=20.0, help="figure8/cone amplitude [deg] (default 20)"
+    )
+    p.add_argument("--period", type=arguments.finite_float, default=4.0, help="figure8/cone period [s] (default 4)")
     p.add_argument(
         "--controller",
         choices=("qp", "nmpc"),
@@ -79,12 +81,16 @@ def register(subparsers: Any) -> None:
     p.add_argument("--seed", type=arguments.seed, default=0, help="random seed of the sensor noise (default 0)")
     arguments.add_output_directory(p, "write PNG plots there (default: no plots)")
     p.add_argument(
-        "--json", default=None, metavar="PATH", help="write the summary as JSON there (tracking_rms_deg, ...)"
+        "--json",
+        type=arguments.output_file,
+        default=None,
+        metavar="PATH",
+        help="write the summary as JSON there (tracking_rms_deg, ...; SI units and radians, legs counted from 0)",
     )
     add_estimator_options(p)
     physical.add_arguments(p)
     p.set_defaults(func=run)
-    arguments.remember_defaults(p, {*KINEMATIC_ONLY, *MUJOCO_ONLY, *NEEDS, *MPC_OPTIONS})
+    arguments.remember_defaults(p, {*KINEMATIC_ONLY, *MUJOCO_ONLY, *NEEDS, *MPC_OPTIONS, *PERIODIC_ONLY})
 
 
 #: options of the kinematic plant alone (dest -> flag): refused with ``--plant mujoco``
@@ -112,6 +118,8 @@ NEEDS = {
     "fault_leg": ("--fault-leg", ("actuator_fault",)),
     "fault_reaction": ("--fault-reaction", ("actuator_fault",)),
 }
+#: options of the periodic references alone (dest -> flag): refused with ``book`` and ``csv:PATH``
+PERIODIC_ONLY = {"amplitude": "--amplitude", "period": "--period"}
 _FLAGS = {**KINEMATIC_ONLY, **MUJOCO_ONLY, "fail_leg": "--fail-leg", "actuator_fault": "--actuator-fault"}
 
 
@@ -132,11 +140,23 @@ def check_options(args: argparse.Namespace) -> None:
             "(--leg-control)",
             ControlError,
         )
+    if args.trajectory not in ("figure8", "cone"):
+        arguments.refuse_given(
+            args, PERIODIC_ONLY, f"used only by --trajectory figure8 and cone, not by {args.trajectory}", ControlError
+        )
     for dest, (flag, needed) in NEEDS.items():
         usable = [d for d in needed if d not in other]  # the ones of this plant
         if arguments.given(args, dest) and not any(getattr(args, d) is not None for d in usable):
             names = " or ".join(_FLAGS[d] for d in usable)
             raise ControlError(f"{flag} is used only with {names} (--plant {args.plant}): give it or drop {flag}")
+    faults = [("--fail-time", args.fail_time, (args.fail_leg if not mujoco else args.actuator_fault) is not None)]
+    if not mujoco:
+        faults.append(("--sensor-fault-time", args.sensor_fault_time, args.sensor_fault is not None))
+    for flag, when, used in faults:
+        if used and math.isfinite(args.duration) and when >= args.duration:
+            raise ControlError(
+                f"{flag} {when:g} s is not within the run (--duration {args.duration:g} s): the fault would never act"
+            )
 
 
 def add_estimator_options(p: argparse.ArgumentParser) -> None:
@@ -187,14 +207,20 @@ def sensor_fault_from_args(args: argparse.Namespace) -> SensorFault | None:
 def make_trajectory(name: str, amplitude_deg: float, period: float, allow_outside: bool = False) -> Any:
     """The reference trajectory ``name`` (figure8, cone, book or csv:PATH); amplitude [deg], period [s]."""
     lim = None if allow_outside else math.pi / 6
-    if name == "figure8":
-        return FigureEightTrajectory(math.radians(amplitude_deg), period, workspace_limit=lim)
-    if name == "cone":
-        return ConeTrajectory(math.radians(amplitude_deg), period, ramp=min(1.0, period / 2), workspace_limit=lim)
-    if name == "book":
-        return book_trajectory(workspace_limit=lim)
-    if name.startswith("csv:"):
-        return SampledTrajectory.from_csv(name[4:], workspace_limit=lim)
+    try:
+        if name == "figure8":
+            return FigureEightTrajectory(math.radians(amplitude_deg), period, workspace_limit=lim)
+        if name == "cone":
+            return ConeTrajectory(math.radians(amplitude_deg), period, ramp=min(1.0, period / 2), workspace_limit=lim)
+        if name == "book":
+            return book_trajectory(workspace_limit=lim)
+        if name.startswith("csv:"):
+            return SampledTrajectory.from_csv(name[4:], workspace_limit=lim)
+    except ControlError as exc:  # the library's advice in the CLI's words
+        advice = "(pass workspace_limit=None to allow it and let the controller clip)"
+        if advice not in str(exc):
+            raise
+        raise ControlError(str(exc).replace(advice, "(--allow-outside accepts it; the controller clips)")) from exc
     raise ControlError(f"--trajectory must be figure8, cone, book or csv:PATH, got {name!r}")
 
 

@@ -68,6 +68,9 @@ class ClosedFormEstimator:
     ``d = lstsq(J, l_meas - l(R))``, up to ``iterations`` steps), started from the closed-form
     FK (branch nearest ``initial``) at the first call or when Gauss-Newton does not converge.
     (The closed form alone may pick the wrong sign branch of ``cos(theta_3)`` where the two merge.)
+    A missing reading (NaN, a dropout; or an infinite one) is left out: three legs still determine the pose away from
+    their singular face (the residual is then 0: nothing checks it); with fewer than three, or when
+    the three-leg solve does not converge, the estimate is held (``"hold"``).
 
     Args:
         robot: HydraulicShoulder. initial: ZYX angles (3,) [rad] to start from (None: closed form).
@@ -106,6 +109,10 @@ class ClosedFormEstimator:
         if lm.shape != (4,):
             raise ControlError(f"lengths must have shape (4,) [m], got shape {lm.shape}")
         method = "gauss_newton"
+        read = np.isfinite(lm)  # a NaN (dropout) or an infinite reading is left out
+        held = self._last if self._last is not None else np.zeros(3)
+        if read.sum() < 3:
+            return ClosedFormEstimate(held, "hold", math.nan)
         if self._R is None:
             a = self._closed_form(lm) if self._last is None else self._last
             if a is None:
@@ -115,13 +122,15 @@ class ClosedFormEstimator:
         m, b = self._moving, self._base
         for _ in range(self.iterations):
             lengths_R, J = legs.jacobian_batch(R[None], m, b)
-            d = np.linalg.lstsq(J[0], lm - lengths_R[0], rcond=None)[0]
+            d = np.linalg.lstsq(J[0][read], (lm - lengths_R[0])[read], rcond=None)[0]
+            if not np.all(np.isfinite(d)):
+                break
             R = so3.rotations_batch(np.ascontiguousarray(d[None]), so3.ROTATION_VECTOR)[0] @ R
             if np.linalg.norm(d) < 1e-10:
                 break
-        res = float(np.max(np.abs(lm - legs.lengths_batch(R[None], m, b)[0])))
+        res = float(np.max(np.abs(lm - legs.lengths_batch(R[None], m, b)[0])[read]))
         if not np.isfinite(res) or res > 1e-2:
-            a = self._closed_form(lm)
+            a = self._closed_form(lm) if read.all() else None
             if a is None:
                 return ClosedFormEstimate(self._last if self._last is not None else np.zeros(3), "hold", math.nan)
             R = so3.rotations_batch(a[None])[0]
@@ -381,19 +390,28 @@ class ClosedLoopSimulation:
         if failure is not None and not isinstance(failure, LegFailure):
             raise ControlError(f"failure must be a LegFailure or None, got {type(failure).__name__}")
         self.failure = failure
+        self._ran = False
         try:
             self.rng = np.random.default_rng(seed)
         except (TypeError, ValueError) as exc:
             raise ControlError(f"seed must be a non-negative integer, got {seed!r}") from exc
 
     def run(self, duration: float) -> SimulationResult:
-        """Simulate ``duration`` [s] (``round(duration / dt)`` samples)."""
+        """Simulate ``duration`` [s] (``round(duration / dt)`` samples) from t = 0. Once per
+        simulation: the plant, the controller, the estimator and the noise generator keep the state
+        a run leaves (a second call raises ControlError; build a new simulation)."""
+        if self._ran:
+            raise ControlError(
+                "this ClosedLoopSimulation has run: its plant, controller, estimator and noise keep the state "
+                "the run left; build a new one (with new controller and estimator objects) for another run"
+            )
         duration = as_finite_scalar(duration, "duration", "s", ControlError)
         if not (duration > 0 and math.isfinite(duration)):
             raise ControlError(f"duration must be positive and finite [s], got {duration}")
         c, plant, dt, N = self.controller, self.plant, self.controller.dt, self.controller.horizon
         if not duration / dt <= MAX_SAMPLES:
             raise ControlError(f"duration / dt must be at most {MAX_SAMPLES:g} samples, got {duration} s / {dt} s")
+        self._ran = True
         K = max(1, round(duration / dt))
         rec = {
             k: np.full((K, w), np.nan)
@@ -415,7 +433,7 @@ class ClosedLoopSimulation:
         clipped = np.zeros(K, dtype=bool)
         omega_prev, forces_prev = np.zeros(3), None
         told = failed = False
-        allocator = self.allocator  # this run's (a failure replaces it; the next run starts from this one)
+        allocator = self.allocator  # this run's (a failure replaces it)
         sensor = None if self.sensor_fault is None else FaultySensor(self.sensor_fault)
         diag = EstimatorRecord(K)
         f = self.failure

@@ -119,9 +119,12 @@ class SimulationResult:
 
     def summary(self, settle_time: float = 0.5) -> dict:
         """Numbers of the run: RMS / max tracking error after ``settle_time`` [deg], margins,
-        step-time median / p99 / max [ms], fallback count."""
+        step-time median / p99 / max [ms], fallback count. A run that ends before ``settle_time``
+        is summarised over all its samples, and ``settle_time_s`` is then 0."""
         after = self.times >= settle_time
-        e = np.degrees(self.tracking_error[after]) if np.any(after) else np.degrees(self.tracking_error)
+        if not np.any(after):  # the whole run, and say so
+            settle_time, after = 0.0, np.ones(len(self.times), dtype=bool)
+        e = np.degrees(self.tracking_error[after])
         st = self.step_time * 1e3
         out = {
             "samples": len(self.times),
@@ -140,7 +143,7 @@ class SimulationResult:
         }
         if self.forces is not None and np.any(np.isfinite(self.forces)):
             out["max_abs_force_N"] = float(np.nanmax(np.abs(self.forces)))
-        ee = np.degrees(self.estimate_error[after] if np.any(after) else self.estimate_error)
+        ee = np.degrees(self.estimate_error[after])
         ee = ee[np.isfinite(ee)]
         out["estimate_rms_deg"] = float(np.sqrt(np.mean(ee**2))) if len(ee) else math.nan
         out["estimate_max_deg"] = float(np.max(ee)) if len(ee) else math.nan
@@ -203,7 +206,8 @@ class SimulationResult:
                 f", fallbacks {s['fallbacks']}, soft-limit solves {s['soft_solves']}, reference clipped on "
                 f"{s['clipped_samples']} samples"
             ),
-            f"tracking error after {settle_time:g} s: RMS {s['rms_error_deg']:.3f} deg, "
+            (f"tracking error after {s['settle_time_s']:g} s: " if s["settle_time_s"] > 0 else "tracking error: ")
+            + f"RMS {s['rms_error_deg']:.3f} deg, "
             f"max {s['max_error_deg']:.3f} deg; estimate error RMS {s['estimate_rms_deg']:.3f} deg, "
             f"max {s['estimate_max_deg']:.3f} deg",
             (
