@@ -6,9 +6,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 from shoulder_opt import HydraulicShoulder, ShoulderGeometry, qp
-from shoulder_opt.allocation import AllocationSpec, AllocationStatus, ForceAllocator
+from shoulder_opt.allocation import AllocationSpec, AllocationStatus, ForceAllocator, build_allocation_qp
 from shoulder_opt.errors import AllocationError, InputError, ProblemError
 from shoulder_opt.qp.registry import resolve
 
@@ -149,3 +150,80 @@ def test_a_limit_the_backend_would_ignore_is_refused(solver, setting):
     with pytest.raises(AllocationError, match=f"solver_settings \\['{setting}'\\]"):
         ForceAllocator(ROBOT, solver=solver, solver_settings={setting: 1})
     ForceAllocator(ROBOT, solver=solver)  # the allocator's own defaults still go quietly
+
+
+# ------------------------------------------------------------------ found by a review (session 15)
+_QP = qp.QuadraticProgram(np.eye(2), np.ones(2), C=np.ones((1, 2)), l=[-1.0], u=[1.0])
+
+
+@pytest.mark.parametrize(
+    "solver", [s for s in ("osqp", "proxqp_sparse", "qpsolvers:daqp") if s in qp.available_solvers()]
+)
+@pytest.mark.parametrize(
+    ("update", "match"),
+    [
+        (
+            {"C": sp.csc_matrix(np.array([[1 + 5j, 1.0]]))},
+            "C: must be a real matrix, got a sparse matrix of dtype complex",
+        ),
+        ({"C": np.array([[1 + 5j, 1.0]])}, "C: matrix must be a real numeric array .* complex values"),
+        ({"P": np.eye(2, dtype=bool)}, "P: matrix must be a real numeric array .* boolean values"),
+        ({"P": sp.csc_matrix(np.eye(2, dtype=bool))}, "P: must be a real matrix, got a sparse matrix of dtype bool"),
+        ({"C": [["1", "2"]]}, "C: matrix must be a real numeric array .* text values"),
+    ],
+)
+def test_handle_update_refuses_what_the_problem_refuses(solver, update, match):
+    """update(P=/A=/C=) cast complex (imaginary part dropped, a numpy warning only) and boolean
+    matrices to float; QuadraticProgram refuses them. Refused now, and the handle's data unchanged."""
+    h = qp.make_solver(_QP, solver)
+    with pytest.raises(ProblemError, match=match):
+        h.update(**update)
+    np.testing.assert_array_equal(
+        np.asarray(h.problem.P.todense() if sp.issparse(h.problem.P) else h.problem.P), np.eye(2)
+    )
+    assert h.solve().found
+
+
+@pytest.mark.parametrize(
+    ("J", "torque", "previous", "match"),
+    [
+        (np.ones((4, 3)), [100 + 50j, 0, 0], None, "torque must be a real numeric array .* complex"),
+        (np.ones((4, 3), dtype=bool), [1.0, 2.0, 3.0], None, "J must be a real numeric array .* boolean"),
+        (np.ones((4, 3)), ["1", "2", "3"], None, "torque must be a real numeric array .* text"),
+        (np.ones((4, 3)), [1.0, 2.0, 3.0], [1.0, 2.0, 3.0], r"previous \(4,\) or None; got \(4, 3\), \(3,\), \(3,\)"),
+    ],
+)
+def test_build_allocation_qp_refuses_what_the_allocator_refuses(J, torque, previous, match):
+    """build_allocation_qp cast its inputs with np.array(..., float): a complex torque lost its
+    imaginary part, boolean J and text torques were accepted."""
+    with pytest.raises(AllocationError, match=match):
+        build_allocation_qp(J, torque, AllocationSpec(), previous)
+
+
+@pytest.mark.parametrize("residual", ["primal", "dual", "gap"])
+def test_residual_helpers_check_their_arrays(residual):
+    """primal_residual / dual_residual / duality_gap passed any array to the compiled kernel, which
+    read a short one past its end (5e300 for an x of length 3 against n = 2000)."""
+    from shoulder_opt.qp.solution import dual_residual, duality_gap, primal_residual
+
+    n = 50
+    prob = qp.QuadraticProgram(np.eye(n), np.ones(n), C=np.ones((1, n)), l=[-1.0], u=[1.0])
+    call = {
+        "primal": lambda x, z: primal_residual(prob, x),
+        "dual": lambda x, z: dual_residual(prob, x, None, z, None),
+        "gap": lambda x, z: duality_gap(prob, x, None, z, None),
+    }[residual]
+    for x, z, match in (
+        (np.zeros(3), None, r"x must have shape \(50,\), got shape \(3,\)"),
+        (np.zeros(n + 5), None, r"x must have shape \(50,\)"),
+        (np.zeros(n, dtype=bool), None, "x must be a real numeric array .* boolean"),
+        (np.zeros(n, dtype=complex), None, "x must be a real numeric array .* complex"),
+        (np.zeros(n), np.zeros(7), r"z must have shape \(1,\), got shape \(7,\)"),
+    ):
+        if residual == "primal" and z is not None:
+            continue
+        with pytest.raises(ProblemError, match=match):
+            call(x, z)
+    x = np.full(n, 0.1)  # independent values: Cx = 5 > u = 1; Px + q + C'z = 1.1 + z
+    expected = {"primal": 4.0, "dual": 1.6, "gap": abs(x @ x + np.ones(n) @ x + 1.0 * 0.5)}[residual]
+    assert call(x, np.array([0.5])) == pytest.approx(expected)

@@ -8,7 +8,7 @@ import scipy.sparse as sp
 from qp_cases import check_kkt, kkt_tol, rand_pd, reference, solver_settings, solvers
 
 from shoulder_opt.errors import ProblemError
-from shoulder_opt.qp import QuadraticProgram, make_solver, solve
+from shoulder_opt.qp import QPStatus, QuadraticProgram, available_solvers, make_solver, solve
 
 
 def _base_problem(seed: int = 7, sparse: bool = True) -> QuadraticProgram:
@@ -257,3 +257,29 @@ def test_warm_start_refuses_duals_of_constraints_the_handle_does_not_have(solver
     for kwargs in ({"z_box": [5.0, 5.0]}, {"y": [1.0]}):
         with pytest.raises(ProblemError, match="no such constraints"):
             handle.warm_start(**kwargs)
+
+
+@pytest.mark.skipif("casadi:qpoases" not in available_solvers(), reason="casadi:qpoases not installed")
+def test_qpoases_handle_recovers_after_a_failed_solve():
+    """CasADi's qpOASES plugin hot-starts from its last solve: after an infeasible update (and a
+    scaled q it wrongly calls infeasible) every later solve of the handle was primal_infeasible,
+    the original data too. The handle now starts afresh after a failure: it solves what a fresh
+    solve of the same data solves, to the same x."""
+    rng = np.random.default_rng(0)
+    n, m = 4, 3
+    M = rng.normal(size=(n, n))
+    P, q = M @ M.T + 0.1 * np.eye(n), rng.normal(size=n)
+    C, x0 = rng.normal(size=(m, n)), rng.normal(size=n)
+    Cx, A = C @ x0, rng.normal(size=(1, n))
+    prob = QuadraticProgram(P, q, A=A, b=A @ x0, C=C, l=Cx - 1, u=Cx + 1, lb=x0 - 2, ub=x0 + 2)
+    h = make_solver(prob, "casadi:qpoases")
+    assert h.solve().found
+    h.update(l=np.r_[Cx[0] + 5, Cx[1:] - 1], u=np.r_[Cx[0] + 6, Cx[1:] + 1], lb=x0 - 0.01, ub=x0 + 0.01)
+    assert h.solve().status is QPStatus.PRIMAL_INFEASIBLE  # |C_0 (x - x0)| <= 0.01 |C_0|_1 < 5
+    h.update(l=Cx - 1, u=Cx + 1, lb=x0 - 2, ub=x0 + 2, q=q * 1e12)
+    h.solve()
+    for scale in (1.0, 2.0):
+        h.update(q=q * scale)
+        sol, fresh = h.solve(), solve(h.problem, "casadi:qpoases")
+        assert sol.found and fresh.found
+        np.testing.assert_allclose(sol.x, fresh.x, atol=1e-7)

@@ -184,3 +184,42 @@ def test_proxqp_does_not_report_a_small_feasible_qp_infeasible(solver):
     assert lo < hi and prob.q[0] > 0 and -prob.q[0] / P[0, 0] < lo  # feasible, optimum at the lower end
     sol = solve(prob, solver, eps_abs=1e-9)
     assert sol.found and abs(sol.x[0] - lo) < 1e-6
+
+
+HIGHS_ROUTES = [s for s in ("qpsolvers:highs", "casadi:highs") if s in available_solvers()]
+
+
+@pytest.mark.parametrize("solver", HIGHS_ROUTES)
+def test_highs_far_optimum_of_a_bounded_qp_is_not_called_unbounded(solver):
+    """HiGHS's answer beyond its 1e7 ray bound was turned into dual_infeasible whatever the problem:
+    a strictly convex QP (never unbounded) with its optimum at x = (2e7, -1), and a box-bounded one,
+    were called unbounded. Now only a ray of unbounded descent is; a far point that misses the
+    contract stays solved_inaccurate, and the optimum is checked against the closed form -P^-1 q."""
+    qp = QuadraticProgram(np.diag([1e-3, 1.0]), np.array([-2e4, 1.0]), C=np.array([[1.0, -1.0]]), l=[-np.inf], u=[3e7])
+    sol = solve(qp, solver)
+    assert sol.status in (QPStatus.SOLVED, QPStatus.SOLVED_INACCURATE)
+    np.testing.assert_allclose(sol.x, [2e7, -1.0], rtol=1e-3, atol=1e-3)
+    box = QuadraticProgram(np.eye(2), np.array([-2e7, 1.0]), lb=[-1e8, -1e8], ub=[1e8, 1e8])
+    assert solve(box, solver, eps_abs=1e-9, eps_rel=0).status is not QPStatus.DUAL_INFEASIBLE
+
+
+def test_descent_ray_test_against_the_definition():
+    """is_descent_ray: P d = 0 and q'd < 0 and d in the constraints' recession cone, each part
+    failing on its own (sampled unit directions, compared with the definition evaluated here)."""
+    from shoulder_opt.qp.backends.base import is_descent_ray
+
+    P = np.diag([0.0, 1.0, 0.0])  # free directions e0 and e2
+    q = np.array([-1.0, 0.0, 1.0])
+    C, l, u = np.array([[1.0, 0.0, 1.0]]), np.array([-np.inf]), np.array([5.0])
+    rng = np.random.default_rng(0)
+    for lb, ub in ((None, None), ([-np.inf, -1, -np.inf], [np.inf, 1, 0.0])):
+        qp = QuadraticProgram(P, q, C=C, l=l, u=u, lb=lb, ub=ub)
+        directions = [*rng.normal(size=(200, 3)), *(rng.normal(size=(200, 3)) * [1.0, 0.0, 1.0])]
+        outcomes = []
+        for d in directions:
+            d = d / np.linalg.norm(d)
+            cone = (C @ d)[0] <= 1e-12 and (ub is None or d[2] <= 1e-12)
+            expected = abs(d[1]) <= 1e-12 and q @ d < 0 and cone
+            assert is_descent_ray(qp, d) == expected
+            outcomes.append(expected)
+        assert 20 < sum(outcomes) < 200  # both answers sampled

@@ -29,7 +29,7 @@ import warnings
 
 import numpy as np
 
-from shoulder_opt._validation import as_finite_scalar
+from shoulder_opt._validation import as_finite_scalar, real_array
 from shoulder_opt.actuators import N_LEGS
 from shoulder_opt.allocation.result import AllocationStatus
 from shoulder_opt.allocation.spec import AllocationSpec, Objective
@@ -229,14 +229,14 @@ def build_allocation_qp(
 
 
 def _inputs(J, torque, previous):
-    try:
-        J = np.array(J, dtype=float)
-        tau = np.array(torque, dtype=float)
-        prev = None if previous is None else np.array(previous, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise AllocationError("J (4, 3), torque (3,) and previous (4,) must be numeric") from exc
+    """Checked copies: real arrays (complex, boolean and text refused, as ForceAllocator does),
+    the shapes, finite values."""
+    J = np.array(real_array(J, "J", "(4, 3)", "m/rad", AllocationError))
+    tau = np.array(real_array(torque, "torque", "(3,)", "N m", AllocationError))
+    prev = None if previous is None else np.array(real_array(previous, "previous", "(4,)", "N", AllocationError))
     if J.shape != (N_LEGS, 3) or tau.shape != (3,) or (prev is not None and prev.shape != (N_LEGS,)):
-        raise AllocationError(f"need J (4, 3), torque (3,), previous (4,) or None; got {J.shape}, {tau.shape}")
+        got = f"{J.shape}, {tau.shape}" + ("" if prev is None else f", {prev.shape}")
+        raise AllocationError(f"need J (4, 3), torque (3,), previous (4,) or None; got {got}")
     if not (np.all(np.isfinite(J)) and np.all(np.isfinite(tau)) and (prev is None or np.all(np.isfinite(prev)))):
         raise AllocationError("J, torque and previous must be finite")
     return J, tau, prev

@@ -67,8 +67,10 @@ class Pattern:
     def gather(self, mat: Any) -> np.ndarray:
         """Values of ``mat`` at the pattern positions (new float64 array of length ``nnz``)."""
         if sp.issparse(mat):
+            if mat.dtype.kind not in "iuf":  # a complex part is never dropped, booleans are not numbers here
+                raise ProblemError(f"must be a real matrix, got a sparse matrix of dtype {mat.dtype}")
             return self._from_sparse(mat)
-        arr = np.asarray(mat, dtype=np.float64)
+        arr = real_array(mat, "matrix", self.shape, "1", ProblemError)
         if arr.shape != self.shape:
             raise ProblemError(f"matrix must have shape {self.shape}, got shape {arr.shape}")
         if self.dense:  # every entry, column-major (the CSC order of a full pattern)

@@ -26,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from shoulder_opt._validation import real_array
+from shoulder_opt.errors import ProblemError
 from shoulder_opt.qp.contract import problem_residuals
 from shoulder_opt.qp.problem import QuadraticProgram
 
@@ -57,16 +59,38 @@ _NAN = float("nan")
 ProblemSource = QuadraticProgram | Callable[[], QuadraticProgram]
 
 
+def _checked_point(
+    prob: QuadraticProgram, x: Any, y: Any, z: Any, z_box: Any
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray | None]:
+    """``x`` (n,), ``y`` (n_eq,), ``z`` (n_in,), ``z_box`` (n,) (each but ``x`` may be None) as
+    real float64 arrays of their lengths, or ProblemError naming the one that is not (the residual
+    kernel reads by the problem's sizes: a shorter array was read past its end)."""
+    if not isinstance(prob, QuadraticProgram):
+        raise ProblemError(f"prob must be a QuadraticProgram, got {type(prob).__name__}")
+
+    def vector(name: str, value: Any, size: int) -> np.ndarray:
+        arr = real_array(value, name, f"({size},)", "1", ProblemError)
+        if arr.shape != (size,):
+            raise ProblemError(f"{name} must have shape ({size},), got shape {arr.shape}")
+        return arr
+
+    duals = [
+        None if v is None else vector(k, v, m)
+        for k, v, m in (("y", y, prob.n_eq), ("z", z, prob.n_in), ("z_box", z_box, prob.n))
+    ]
+    return vector("x", x, prob.n), duals[0], duals[1], duals[2]
+
+
 def primal_residual(prob: QuadraticProgram, x: np.ndarray) -> float:
     """Inf-norm of the constraint violation of ``x`` (equalities, inequalities, bounds)."""
-    return float(problem_residuals(prob, x, None, None, None)[0])
+    return float(problem_residuals(prob, *_checked_point(prob, x, None, None, None))[0])
 
 
 def dual_residual(
     prob: QuadraticProgram, x: np.ndarray, y: np.ndarray | None, z: np.ndarray | None, z_box: np.ndarray | None
 ) -> float:
     """Inf-norm of ``P x + q + A'y + C'z + z_box`` and of the duals' sign violations."""
-    return float(problem_residuals(prob, x, y, z, z_box)[2])
+    return float(problem_residuals(prob, *_checked_point(prob, x, y, z, z_box))[2])
 
 
 def duality_gap(
@@ -77,7 +101,7 @@ def duality_gap(
     This is qpsolvers' ``Solution.duality_gap`` with ``G = [C; -C]``, ``h = [u; -l]``
     rewritten for two-sided rows; only finite bounds contribute.
     """
-    return float(problem_residuals(prob, x, y, z, z_box)[4])
+    return float(problem_residuals(prob, *_checked_point(prob, x, y, z, z_box))[4])
 
 
 @dataclass(frozen=True, eq=False)

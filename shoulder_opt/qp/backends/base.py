@@ -116,14 +116,53 @@ def guess_status(text: str) -> QPStatus:
 
 #: HiGHS's QP solver stops an unbounded ray at |x| = 1e7 and reports "Optimal"
 HIGHS_RAY_BOUND = 1e7
+#: relative tolerance of the ray test of :func:`is_descent_ray` (HiGHS's point is ``x0 + t d`` with
+#: ``t >= 1e7``: ``x / |x|`` is ``d`` to ``|x0| / 1e7``)
+RAY_TOL = 1e-6
+
+
+def is_descent_ray(prob: Any, d: np.ndarray, tol: float = RAY_TOL) -> bool:
+    """Whether the unit vector ``d`` is (to ``tol``) a direction of unbounded descent of ``prob``:
+    ``P d = 0`` and ``q'd < 0`` (the objective falls without bound along it), ``A d = 0``, and
+    ``d`` in the recession cone of the inequalities (``C_i d <= 0`` where ``u_i`` is finite,
+    ``>= 0`` where ``l_i`` is, the same for the box). ``P`` and the rows are measured relative to
+    their largest entries; ``q'd`` relative to ``|q|``."""
+
+    def big(M: Any) -> float:
+        if M is None or M.shape[0] == 0:
+            return 1.0
+        top = float(abs(M).max()) if not sp.issparse(M) else (float(abs(M).max()) if M.nnz else 0.0)
+        return top if top > 0 else 1.0
+
+    if np.linalg.norm(prob.P @ d, np.inf) > tol * big(prob.P):
+        return False
+    if not float(prob.q @ d) < -tol * max(float(np.linalg.norm(prob.q)), 1e-300):
+        return False
+    if prob.A is not None and np.linalg.norm(prob.A @ d, np.inf) > tol * big(prob.A):
+        return False
+    sides = []
+    if prob.C is not None:
+        sides.append((np.asarray(prob.C @ d).ravel(), prob.l, prob.u, tol * big(prob.C)))
+    if prob.lb is not None:
+        sides.append((d, prob.lb, prob.ub, tol))
+    for v, lo, hi, t in sides:
+        if np.any(v[np.isfinite(hi)] > t) or np.any(v[np.isfinite(lo)] < -t):
+            return False
+    return True
 
 
 def check_highs(sol: QPSolution) -> QPSolution:
     """HiGHS "optimal" on an unbounded QP: an ``x`` that missed the contract with some
-    ``|x_i| >= 1e7`` (HiGHS's ray bound) becomes ``dual_infeasible``."""
+    ``|x_i| >= 1e7`` (HiGHS's ray bound) becomes ``dual_infeasible`` when ``x / |x|`` is a ray of
+    unbounded descent (:func:`is_descent_ray`); otherwise it stays ``solved_inaccurate`` (a bounded
+    problem's optimum may lie that far out)."""
     if sol.status is not QPStatus.SOLVED_INACCURATE or sol.x is None:
         return sol
-    if np.max(np.abs(sol.x), initial=0.0) < HIGHS_RAY_BOUND * (1 - 1e-9):
+    x = np.asarray(sol.x, dtype=float)
+    if np.max(np.abs(x), initial=0.0) < HIGHS_RAY_BOUND * (1 - 1e-9):
+        return sol
+    prob = sol.problem
+    if prob is None or not is_descent_ray(prob, x / np.linalg.norm(x)):
         return sol
     return failed(
         QPStatus.DUAL_INFEASIBLE, sol.solver, sol.source, sol.iterations, sol.setup_time, sol.solve_time, sol.info

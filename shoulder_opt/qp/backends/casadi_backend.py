@@ -168,11 +168,8 @@ class CasadiSolver(ParametricSolver):
             self._max_iter = int(inner.get("max_iter", DEFAULT_MAX_ITER))
             self._opts = opts
             self._runs: dict[int, ca.Function] = {}
-        if plugin == "qpoases" and opts.get("printLevel", "none") == "none":
-            with silenced_stdout():  # its banner ignores printLevel
-                self._f = ca.conic("qp", plugin, {"h": self._hsp, "a": self._asp}, opts)
-        else:
-            self._f = ca.conic("qp", plugin, {"h": self._hsp, "a": self._asp}, opts)
+        self._conic_opts = opts
+        self._f = self._conic()
         if self._time_limit is not None:
             self._runs[self._max_iter] = self._f
             sparse = inner.get("backend", "sparse") != "dense"
@@ -182,6 +179,14 @@ class CasadiSolver(ParametricSolver):
         self._lam_a0: np.ndarray | None = None
         self._lam_x0: np.ndarray | None = None
         self._pending_setup = time.perf_counter() - t0
+
+    def _conic(self) -> Any:
+        """The CasADi conic Function of this handle's plugin, sparsity and options."""
+        plugin, opts = self.solver.split(":", 1)[1], self._conic_opts
+        if plugin == "qpoases" and opts.get("printLevel", "none") == "none":
+            with silenced_stdout():  # its banner ignores printLevel
+                return ca.conic("qp", plugin, {"h": self._hsp, "a": self._asp}, opts)
+        return ca.conic("qp", plugin, {"h": self._hsp, "a": self._asp}, opts)
 
     def _apply(self, vec, mat) -> None:
         for key in ("A", "C"):
@@ -232,6 +237,13 @@ class CasadiSolver(ParametricSolver):
             return failed(QPStatus.TIME_LIMIT, self.solver, snap, iters, setup_time, solve_time, stats)
         if not stats.get("success", False):
             status = _failure_status(plugin, stats.get("return_status", ""))
+            if plugin == "qpoases":
+                # its plugin hot-starts from the failed solve's internal state: every later solve
+                # of the handle was primal_infeasible, the original data too. Start afresh.
+                t1 = time.perf_counter()
+                self._f = self._conic()
+                self._x0 = self._lam_a0 = self._lam_x0 = None
+                self._pending_setup = time.perf_counter() - t1
             return failed(status, self.solver, snap, iters, setup_time, solve_time, stats)
         x = np.array(out["x"]).reshape(-1)
         lam_a = np.array(out["lam_a"]).reshape(-1)
