@@ -87,3 +87,21 @@ def test_the_options_of_each_mode_still_run(capsys):
     ):
         assert main(argv) == 0, argv
     assert "std [deg]" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["ik", "40", "0", "0"],
+        ["jacobian", "40", "0", "0"],
+        ["allocate", "--angles", "40", "0", "0", "--torque", "1", "0", "0"],
+    ],
+)
+def test_every_pose_command_warns_outside_the_workspace(argv, capsys):
+    """ik warned of a pose outside the 30 deg workspace box; jacobian and allocate printed their
+    numbers without a word. Inside the box none of them warns."""
+    assert main(argv) == 0
+    assert "warning: outside the workspace |theta| <= 30.0 deg" in capsys.readouterr().out
+    inside = [a if a != "40" else "20" for a in argv]
+    assert main(inside) == 0
+    assert "warning" not in capsys.readouterr().out

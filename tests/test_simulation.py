@@ -426,3 +426,17 @@ def test_summary_of_a_run_shorter_than_the_settling_time_says_so():
     text = res.format_summary()
     assert "tracking error: RMS" in text and "after 0.5 s" not in text
     assert res.json_summary()["settle_time_s"] == 0.0
+
+
+def test_sample_count_never_runs_past_the_duration():
+    """floor(duration / dt) samples, as the physical loop: round() gave 4 samples (0.04 s) for
+    0.035 s (half to even) and one whole sample for a duration shorter than dt."""
+    mpc = TrackingMPC(ROBOT, TrackingProblem(horizon=5, dt=0.01))
+
+    def run(duration):
+        return ClosedLoopSimulation(ROBOT, book_trajectory(), mpc, allocator=None, dynamics=None).run(duration)
+
+    for duration, samples in ((0.035, 3), (0.03, 3), (0.0299999, 2), (1.0, 100)):
+        assert len(run(duration).times) == samples
+    with pytest.raises(ControlError, match="at least one sample"):
+        run(0.005)

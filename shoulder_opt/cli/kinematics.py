@@ -116,6 +116,8 @@ def run_jacobian(args: argparse.Namespace) -> int:
     J = robot.jacobian(angles)
     c = robot.conditioning(angles)
     print(f"angles [deg] {format_vector(args.angles, 3)}")
+    if not robot.in_workspace(angles):
+        print(f"warning: outside the workspace |theta| <= {np.degrees(robot.geometry.workspace_limit):.1f} deg")
     print("J [m/rad] (ldot = J omega, omega in the base frame):")
     for row in J:
         print("  " + "  ".join(f"{v:+.6f}" for v in row))

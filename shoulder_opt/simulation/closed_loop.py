@@ -397,7 +397,7 @@ class ClosedLoopSimulation:
             raise ControlError(f"seed must be a non-negative integer, got {seed!r}") from exc
 
     def run(self, duration: float) -> SimulationResult:
-        """Simulate ``duration`` [s] (``round(duration / dt)`` samples) from t = 0. Once per
+        """Simulate ``duration`` [s] (``floor(duration / dt)`` samples, at least one) from t = 0. Once per
         simulation: the plant, the controller, the estimator and the noise generator keep the state
         a run leaves (a second call raises ControlError; build a new simulation)."""
         if self._ran:
@@ -412,7 +412,9 @@ class ClosedLoopSimulation:
         if not duration / dt <= MAX_SAMPLES:
             raise ControlError(f"duration / dt must be at most {MAX_SAMPLES:g} samples, got {duration} s / {dt} s")
         self._ran = True
-        K = max(1, round(duration / dt))
+        K = math.floor(duration / dt + 1e-9)  # as the physical loop: every sample starts before the end
+        if K < 1:
+            raise ControlError(f"duration must be at least one sample ({dt:g} s), got {duration:g} s")
         rec = {
             k: np.full((K, w), np.nan)
             for k, w in (
