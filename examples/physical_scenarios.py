@@ -22,7 +22,7 @@ from scipy.optimize import minimize
 
 from shoulder_opt import so3
 from shoulder_opt.kinematics import HydraulicShoulder
-from shoulder_opt.simulation.physical import run_physical
+from shoulder_opt.simulation.physical import PhysicalScenario, run_physical
 from shoulder_opt.simulation.physical_plant import ActuatorFault
 from shoulder_opt.trajectories import FigureEightTrajectory, MinimumJerkTrajectory
 
@@ -73,24 +73,24 @@ def main() -> None:
     traj = FigureEightTrajectory(math.radians(20.0), 4.0, workspace_limit=math.pi / 6)
     q_hold = np.radians([10.0, -8.0, 5.0])
     hold = MinimumJerkTrajectory(q_hold, q_hold, 1.0)
+    # name -> (the scenario's trajectory and fault, run_physical's options)
     runs = {
-        "allocation": dict(trajectory=traj),
-        "independent": dict(trajectory=traj, leg_control="independent"),
-        "allocation_stuck_leg2": dict(trajectory=traj, fault=ActuatorFault(1, "stuck", 1.0)),
-        "allocation_stuck_leg2_hold": dict(
-            trajectory=traj, fault=ActuatorFault(1, "stuck", 1.0), fault_reaction="hold"
-        ),
-        "allocation_limp_leg2": dict(trajectory=traj, fault=ActuatorFault(1, "limp", 1.0)),
-        "hold": dict(trajectory=hold),
-        "hold_limp_leg2": dict(trajectory=hold, fault=ActuatorFault(1, "limp", 0.5)),
-        "hold_leaking_leg2": dict(trajectory=hold, fault=ActuatorFault(1, "leaking", 0.5)),
-        "hold_bias_leg2": dict(trajectory=hold, fault=ActuatorFault(1, "sensor_bias", 0.5)),
+        "allocation": (traj, None, {}),
+        "independent": (traj, None, {"leg_control": "independent"}),
+        "allocation_stuck_leg2": (traj, ActuatorFault(1, "stuck", 1.0), {}),
+        "allocation_stuck_leg2_hold": (traj, ActuatorFault(1, "stuck", 1.0), {"fault_reaction": "hold"}),
+        "allocation_limp_leg2": (traj, ActuatorFault(1, "limp", 1.0), {}),
+        "hold": (hold, None, {}),
+        "hold_limp_leg2": (hold, ActuatorFault(1, "limp", 0.5), {}),
+        "hold_leaking_leg2": (hold, ActuatorFault(1, "leaking", 0.5), {}),
+        "hold_bias_leg2": (hold, ActuatorFault(1, "sensor_bias", 0.5), {}),
     }
     robot = HydraulicShoulder()
     results, tracking_errors = {}, {}
-    for name, kw in runs.items():
-        dur = args.duration if "hold" not in name else min(args.duration, 1.5)
-        res = run_physical(duration=dur, payload=5.0, mount="floor", length_noise=1e-4, pressure_noise=1e4, **kw)
+    for name, (reference, fault, options) in runs.items():
+        dur = args.duration if not name.startswith("hold") else min(args.duration, 1.5)
+        scenario = PhysicalScenario(reference, dur, 5.0, 0.25, "floor", 1e-4, 1e4, fault)
+        res = run_physical(scenario, **options)
         s = res.summary()
         tracking_errors[name] = res.tracking_error
         if name == "allocation_stuck_leg2_hold":  # the same run up to the detection, then holding still

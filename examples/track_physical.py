@@ -9,14 +9,13 @@ The same from the command line:
 
 import math
 
-from shoulder_opt.simulation.physical import run_physical
+from shoulder_opt.simulation.physical import PhysicalScenario, run_physical
 from shoulder_opt.trajectories import FigureEightTrajectory
 
 reference = FigureEightTrajectory(math.radians(20.0), 4.0)
+scenario = PhysicalScenario(reference, 2.0, payload=5.0, length_noise=1e-4, pressure_noise=1e4)
 for leg_control in ("allocation", "independent"):
-    s = run_physical(
-        reference, 2.0, leg_control=leg_control, payload=5.0, length_noise=1e-4, pressure_noise=1e4
-    ).summary()
+    s = run_physical(scenario, leg_control).summary()
     print(
         f"{leg_control:12s} RMS {s['tracking_rms_deg']:.3f} deg, max {s['tracking_max_deg']:.3f} deg, "
         f"internal force mean {s['internal_force_mean_n']:.0f} N (max {s['internal_force_max_n']:.0f} N), "

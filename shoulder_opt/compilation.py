@@ -67,7 +67,8 @@ def _physical() -> None:
     if importlib.util.find_spec("mujoco") is None:  # the physics extra is not installed: nothing to warm
         return
     figure_eight = _module("trajectories").FigureEightTrajectory(math.radians(20), 4.0)
-    _module("simulation.physical").run_physical(figure_eight, 0.01)  # plant, hydraulics, cascade, monitor
+    physical = _module("simulation.physical")
+    physical.run_physical(physical.PhysicalScenario(figure_eight, 0.01))  # plant, hydraulics, cascade, monitor
 
 
 #: group name -> what it warms, in the order a process runs them (kinematics first: the others call

@@ -5,6 +5,7 @@ AttributeError, or an option silently dropped, or a wrong number), and the behav
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -21,7 +22,7 @@ from shoulder_opt.kinematics import HydraulicShoulder  # noqa: E402
 from shoulder_opt.qp import QuadraticProgram  # noqa: E402
 from shoulder_opt.simulation.gains import CascadeGains, ServoGains  # noqa: E402
 from shoulder_opt.simulation.mujoco_model import MujocoOptions, MujocoShoulder  # noqa: E402
-from shoulder_opt.simulation.physical import payload_body, run_physical  # noqa: E402
+from shoulder_opt.simulation.physical import PhysicalScenario, payload_body, run_physical  # noqa: E402
 from shoulder_opt.simulation.physical_plant import ActuatorFault, PhysicalPlant  # noqa: E402
 from shoulder_opt.simulation.pose_observer import PoseObserver  # noqa: E402
 from shoulder_opt.studies.design import DesignBounds, evaluate_design, geometry_of, optimise_design  # noqa: E402
@@ -57,12 +58,15 @@ def test_a_control_period_that_is_not_whole_physics_steps_is_refused(timestep):
     another clock than the plant."""
     options = MujocoOptions(timestep=timestep)
     _raises(
-        lambda: run_physical(FIG8, 0.05, mujoco_options=options), r"control_dt must be a whole number .* physics steps"
+        lambda: run_physical(PhysicalScenario(FIG8, 0.05), mujoco_options=options),
+        r"control_dt must be a whole number .* physics steps",
     )
 
 
 def test_the_plant_clock_matches_the_record_when_the_steps_divide_the_period(plant):
-    res = run_physical(FIG8, 0.01, leg_control="independent", mujoco_options=MujocoOptions(timestep=5e-4))
+    res = run_physical(
+        PhysicalScenario(FIG8, 0.01), leg_control="independent", mujoco_options=MujocoOptions(timestep=5e-4)
+    )
     assert len(res.times) == 10 and res.setup["physics_dt"] == 5e-4
     t0 = plant.time
     plant.advance(np.zeros(4), 1e-3)
@@ -143,7 +147,33 @@ def test_at_rest_forces_at_the_edge_of_the_range_give_pressures_within_supply():
 )
 def test_run_physical_refuses_what_it_would_ignore_or_trip_over(kwargs, match):
     args = {"trajectory": FIG8, "duration": 0.01, **kwargs}
-    _raises(lambda: run_physical(**args), match)
+    fields = {f.name for f in dataclasses.fields(PhysicalScenario)}
+    scenario = {k: v for k, v in args.items() if k in fields}
+    options = {k: v for k, v in args.items() if k not in fields}
+    _raises(lambda: run_physical(PhysicalScenario(**scenario), **options), match)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"duration": -1.0}, "duration must be positive"),
+        ({"duration": float("nan")}, "duration must be finite"),
+        ({"payload": 60.0}, r"payload mass must lie in \[0, 50\] kg"),
+        ({"payload_height": 2.0}, "payload centre of mass must lie within 1 m"),
+        ({"mount": "roof"}, "mount must be one of"),
+        ({"length_noise": -1e-4}, r"length_noise must be >= 0 \[m\]"),
+        ({"pressure_noise": float("inf")}, "pressure_noise must be finite"),
+        ({"fault": "stuck"}, "fault must be an ActuatorFault or None, got str"),
+        ({"seed": -2}, "seed must be a non-negative integer"),
+    ],
+)
+def test_physical_scenario_is_validated_once_when_built(kwargs, match):
+    """The scenario is a value: every field is checked when it is built (and by replace), before
+    any MuJoCo model exists."""
+    _raises(lambda: PhysicalScenario(FIG8, **{"duration": 0.01, **kwargs}), match)
+    base = PhysicalScenario(FIG8, 0.01)
+    _raises(lambda: base.replace(**kwargs), match)
+    assert base.replace(seed=3).seed == 3 and base.seed == 0
 
 
 @pytest.mark.parametrize(

@@ -20,7 +20,7 @@ from shoulder_opt.hydraulics import HydraulicLeg  # noqa: E402
 from shoulder_opt.kinematics import HydraulicShoulder  # noqa: E402
 from shoulder_opt.simulation.gains import ServoGains  # noqa: E402
 from shoulder_opt.simulation.mujoco_model import MujocoOptions, MujocoShoulder, mount_gravity  # noqa: E402
-from shoulder_opt.simulation.physical import payload_body, run_physical  # noqa: E402
+from shoulder_opt.simulation.physical import PhysicalScenario, payload_body, run_physical  # noqa: E402
 from shoulder_opt.simulation.physical_plant import ActuatorFault, PhysicalPlant  # noqa: E402
 from shoulder_opt.trajectories import FigureEightTrajectory, MinimumJerkTrajectory  # noqa: E402
 
@@ -80,7 +80,9 @@ def test_cascade_tracks_the_figure_eight_with_a_payload():
     tracking, force tracking, every working leg at >= 80 % of the preload set-point (the realised
     push, not the allocated one), no sign change, pressures inside 0.5 MPa .. supply."""
     traj = FigureEightTrajectory(math.radians(20.0), 4.0, workspace_limit=math.pi / 6)
-    res = run_physical(traj, 4.0, payload=5.0, length_noise=1e-4, pressure_noise=1e4, seed=0, detect_faults=False)
+    res = run_physical(
+        PhysicalScenario(traj, 4.0, payload=5.0, length_noise=1e-4, pressure_noise=1e4, seed=0), detect_faults=False
+    )
     s = res.summary()
     assert s["tracking_rms_deg"] <= 0.2 and s["tracking_max_deg"] <= 0.5
     assert s["force_tracking_rel_rms"] <= 0.1
@@ -92,7 +94,7 @@ def test_cascade_tracks_the_figure_eight_with_a_payload():
 
 def test_cascade_holds_a_payload():
     traj = MinimumJerkTrajectory(POSE, POSE, 1.0)
-    res = run_physical(traj, 0.8, payload=5.0, length_noise=1e-4, pressure_noise=1e4, seed=1)
+    res = run_physical(PhysicalScenario(traj, 0.8, payload=5.0, length_noise=1e-4, pressure_noise=1e4, seed=1))
     s = res.summary()
     assert s["tracking_max_deg"] < 0.5
     assert s["force_sign_changes"] == 0
@@ -104,7 +106,7 @@ def test_sensor_bias_is_detected_isolated_and_corrected():
     bias of that leg, corrected, and the hold recovers (docs: 2.3 deg at worst during the first
     0.1 s, 0.3-0.5 deg from 0.3 s after the fault on; before the correction it diverged)."""
     traj = MinimumJerkTrajectory(POSE, POSE, 1.0)
-    res = run_physical(traj, 1.1, fault=ActuatorFault(1, "sensor_bias", 0.5), seed=2)
+    res = run_physical(PhysicalScenario(traj, 1.1, fault=ActuatorFault(1, "sensor_bias", 0.5), seed=2))
     s = res.summary()
     assert s["actuator_fault_leg"] == 1 and s["actuator_fault_kind"] == "sensor_bias"
     assert 0 <= s["actuator_fault_delay_s"] <= 0.05
@@ -124,13 +126,13 @@ def test_bad_arguments():
         ActuatorFault(1, "melted", 1.0)
     traj = MinimumJerkTrajectory(POSE, POSE, 1.0)
     with pytest.raises(ControlError):
-        run_physical(traj, 0.1, leg_control="fuzzy")
+        run_physical(PhysicalScenario(traj, 0.1), leg_control="fuzzy")
     with pytest.raises(InputError):
-        run_physical(traj, 0.1, mount="roof")
+        run_physical(PhysicalScenario(traj, 0.1, mount="roof"))
     with pytest.raises(ControlError, match="leg_control='independent'"):
-        run_physical(traj, 0.1, servo_gains=ServoGains())
+        run_physical(PhysicalScenario(traj, 0.1), servo_gains=ServoGains())
     with pytest.raises(ControlError, match="after 0.5 s"):  # no sample to take the metrics over
-        run_physical(traj, 0.2).summary()
+        run_physical(PhysicalScenario(traj, 0.2)).summary()
 
 
 def test_cli_track_mujoco_writes_the_json_summary(tmp_path, capsys):
@@ -189,7 +191,9 @@ def _figure_eight_with_fault(kind, duration):
     detected within 50 ms as that kind on that leg and returns the run."""
     traj = FigureEightTrajectory(math.radians(20.0), 4.0, workspace_limit=math.pi / 6)
     fault = ActuatorFault(1, kind, 1.0)
-    res = run_physical(traj, duration, payload=5.0, length_noise=1e-4, pressure_noise=1e4, fault=fault)
+    res = run_physical(
+        PhysicalScenario(traj, duration, payload=5.0, length_noise=1e-4, pressure_noise=1e4, fault=fault)
+    )
     s = res.summary()
     assert s["actuator_fault_leg"] == 1 and s["actuator_fault_kind"] == kind
     assert 0 <= s["actuator_fault_delay_s"] <= 0.05
@@ -223,9 +227,11 @@ def test_stuck_leg_tracking_is_never_worse_than_the_cascade_holding_still():
     the reference moves more than 5 deg. (Docs: over 40 locks, legs 0-3 at 1.0-3.0 s and two seeds,
     tracking is at most 0.037 deg above the hold, 4-18 ms after the lock.)"""
     traj = FigureEightTrajectory(math.radians(20.0), 4.0, workspace_limit=math.pi / 6)
-    kwargs = {"payload": 5.0, "length_noise": 1e-4, "pressure_noise": 1e4, "fault": ActuatorFault(1, "stuck", 1.0)}
-    track = run_physical(traj, 1.5, **kwargs)
-    hold = run_physical(traj, 1.5, fault_reaction="hold", **kwargs)
+    scenario = PhysicalScenario(
+        traj, 1.5, 5.0, length_noise=1e-4, pressure_noise=1e4, fault=ActuatorFault(1, "stuck", 1.0)
+    )
+    track = run_physical(scenario)
+    hold = run_physical(scenario, fault_reaction="hold")
     assert track.detected == hold.detected and track.detected[:2] == (1, "stuck")
     k_det = int(np.searchsorted(track.times, track.detected[2] - 1e-9))
     np.testing.assert_array_equal(track.angles[: k_det + 1], hold.angles[: k_det + 1])
@@ -260,7 +266,9 @@ def test_lock_of_a_leg_the_plan_hardly_moves_is_a_lock(leg, seed):
     follows the motion the lock allows: within 0.5 deg of the independent bound."""
     traj = FigureEightTrajectory(math.radians(20.0), 4.0, workspace_limit=math.pi / 6)
     fault = ActuatorFault(leg, "stuck", 2.0)
-    res = run_physical(traj, 2.06, payload=5.0, length_noise=1e-4, pressure_noise=1e4, fault=fault, seed=seed)
+    res = run_physical(
+        PhysicalScenario(traj, 2.06, payload=5.0, length_noise=1e-4, pressure_noise=1e4, fault=fault, seed=seed)
+    )
     s = res.summary()
     assert s["actuator_fault_leg"] == leg and s["actuator_fault_kind"] == "stuck"
     assert 0 <= s["actuator_fault_delay_s"] <= 0.05
@@ -278,7 +286,9 @@ def test_leak_where_the_pressure_difference_is_small_is_found():
     the pressure difference finds it, the right leg, and the hold is unchanged."""
     traj = FigureEightTrajectory(math.radians(20.0), 4.0, workspace_limit=math.pi / 6)
     fault = ActuatorFault(0, "leaking", 1.0)
-    res = run_physical(traj, 1.3, payload=5.0, length_noise=1e-4, pressure_noise=1e4, fault=fault, seed=0)
+    res = run_physical(
+        PhysicalScenario(traj, 1.3, payload=5.0, length_noise=1e-4, pressure_noise=1e4, fault=fault, seed=0)
+    )
     s = res.summary()
     assert s["actuator_fault_leg"] == 0 and s["actuator_fault_kind"] == "leaking"
     assert 0 <= s["actuator_fault_delay_s"] <= 0.3
@@ -296,7 +306,9 @@ def test_small_sensor_bias_is_found_from_its_step_before_the_residual_onset(leg,
     sensor bias of that leg within 50 ms, corrected, the tracking within 1 deg."""
     traj = FigureEightTrajectory(math.radians(20.0), 4.0, workspace_limit=math.pi / 6)
     fault = ActuatorFault(leg, "sensor_bias", 1.0, bias=bias)
-    res = run_physical(traj, 1.1, payload=5.0, length_noise=1e-4, pressure_noise=1e4, fault=fault, seed=0)
+    res = run_physical(
+        PhysicalScenario(traj, 1.1, payload=5.0, length_noise=1e-4, pressure_noise=1e4, fault=fault, seed=0)
+    )
     s = res.summary()
     assert s["actuator_fault_leg"] == leg and s["actuator_fault_kind"] == "sensor_bias"
     assert 0 <= s["actuator_fault_delay_s"] <= 0.05
@@ -317,7 +329,7 @@ def test_recorded_pose_is_the_pose_at_the_sample_time(monkeypatch):
 
     monkeypatch.setattr(PhysicalPlant, "advance", logged)
     traj = FigureEightTrajectory(math.radians(15.0), 2.0)
-    res = run_physical(traj, 0.3, length_noise=0.0, pressure_noise=0.0)
+    res = run_physical(PhysicalScenario(traj, 0.3, length_noise=0.0, pressure_noise=0.0))
     clock, before = np.array([t for t, _ in seen]), np.array([q for _, q in seen])
     np.testing.assert_allclose(clock, res.times, atol=1e-12)
     np.testing.assert_array_equal(res.angles, before)

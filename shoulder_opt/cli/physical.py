@@ -15,7 +15,7 @@ from shoulder_opt.cli.legs import LEG_HELP, leg_number, library_leg
 from shoulder_opt.errors import ControlError
 from shoulder_opt.simulation.cascade import FAULT_REACTIONS
 from shoulder_opt.simulation.mujoco_model import MOUNTS
-from shoulder_opt.simulation.physical import LEG_CONTROLS, PhysicalResult, run_physical
+from shoulder_opt.simulation.physical import LEG_CONTROLS, PhysicalResult, PhysicalScenario, run_physical
 from shoulder_opt.simulation.physical_plant import FAULT_KINDS, ActuatorFault
 
 #: the physical-plant options of ``track``: flag -> argparse keywords
@@ -54,17 +54,21 @@ OPTIONS: dict[str, dict[str, Any]] = {
     },
 }  # fmt: skip
 
-#: keyword of :func:`run_physical` -> attribute of the parsed ``track`` arguments
-RUN_ARGUMENTS = {
-    "leg_control": "leg_control",
+#: field of :class:`PhysicalScenario` -> attribute of the parsed ``track`` arguments
+SCENARIO_ARGUMENTS = {
+    "duration": "duration",
     "payload": "payload",
     "payload_height": "payload_height",
     "mount": "mount",
     "length_noise": "noise",
     "pressure_noise": "pressure_noise",
+    "seed": "seed",
+}
+#: keyword of :func:`run_physical` -> attribute of the parsed ``track`` arguments
+RUN_ARGUMENTS = {
+    "leg_control": "leg_control",
     "mpc_dt": "dt",
     "horizon": "horizon",
-    "seed": "seed",
     "fault_reaction": "fault_reaction",
 }
 
@@ -92,8 +96,11 @@ def run(args: argparse.Namespace, trajectory: Any) -> int:
         if args.fault_leg is None:
             raise ControlError("--actuator-fault needs --fault-leg LEG")
         fault = ActuatorFault(library_leg(args.fault_leg), args.actuator_fault, args.fail_time)
+    scenario = PhysicalScenario(
+        trajectory, fault=fault, **{key: getattr(args, name) for key, name in SCENARIO_ARGUMENTS.items()}
+    )
     kwargs = {key: getattr(args, name) for key, name in RUN_ARGUMENTS.items()}
-    res = run_physical(trajectory, args.duration, fault=fault, solver=args.solver or "osqp", **kwargs)
+    res = run_physical(scenario, solver=args.solver or "osqp", **kwargs)
     s = res.summary()
     print(
         f"shoulder-opt track --plant mujoco: {args.trajectory}, {args.leg_control} leg control, payload "

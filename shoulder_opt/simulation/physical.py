@@ -1,14 +1,17 @@
 """Closed loop through the forces: a controller of :mod:`shoulder_opt.simulation.cascade` on the
 :class:`~shoulder_opt.simulation.physical_plant.PhysicalPlant`, with the issue-14 metrics.
 
-:func:`run_physical` builds the plant (MuJoCo + hydraulics, payload, mount), the controller
-(``leg_control="allocation"``: MPC -> computed torque -> allocator -> force loops;
-``"independent"``: four leg-length PI servos) and runs them at the control rate; it returns a
-:class:`PhysicalResult` (time series and the summary of :meth:`PhysicalResult.summary`).
+A :class:`PhysicalScenario` (a frozen value) says what is simulated: the reference, the duration,
+the payload, the mounting, the sensor noise, a fault, the noise seed. :func:`run_physical` builds
+the plant for it (MuJoCo + hydraulics), the controller (``leg_control="allocation"``: MPC ->
+computed torque -> allocator -> force loops; ``"independent"``: four leg-length PI servos) with its
+options, and runs them at the control rate; it returns a :class:`PhysicalResult` (time series and
+the summary of :meth:`PhysicalResult.summary`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -26,12 +29,12 @@ from shoulder_opt.kinematics import HydraulicShoulder, legs
 from shoulder_opt.mpc import TrackingMPC, TrackingProblem
 from shoulder_opt.simulation.cascade import FAULT_REACTIONS, AllocationCascade
 from shoulder_opt.simulation.gains import CascadeGains, ServoGains, positive
-from shoulder_opt.simulation.mujoco_model import MujocoOptions, MujocoShoulder, mount_gravity
+from shoulder_opt.simulation.mujoco_model import MOUNTS, MujocoOptions, MujocoShoulder, mount_gravity
 from shoulder_opt.simulation.physical_plant import ActuatorFault, PhysicalPlant
 from shoulder_opt.simulation.servos import IndependentServos
 from shoulder_opt.trajectories import Trajectory
 
-__all__ = ["LEG_CONTROLS", "PhysicalResult", "payload_body", "run_physical"]
+__all__ = ["LEG_CONTROLS", "PhysicalResult", "PhysicalScenario", "payload_body", "run_physical"]
 
 LEG_CONTROLS = ("allocation", "independent")
 #: largest payload mass [kg] and centre-of-mass distance from C [m] accepted
@@ -55,6 +58,59 @@ def payload_body(mass: float, height: float = 0.25, radius: float = 0.05) -> Rig
     if m == 0:
         return None
     return RigidBody(m, np.array([0.0, 0.0, hgt]), np.eye(3) * 0.4 * m * radius**2)
+
+
+@dataclass(frozen=True)
+class PhysicalScenario:
+    """What a physical closed loop simulates (validated here, once; the controller's options are
+    :func:`run_physical`'s).
+
+    Attributes:
+        trajectory: the reference (:class:`~shoulder_opt.trajectories.Trajectory`); the plant
+            starts at rest at its ``t = 0`` pose.
+        duration: simulated time [s], > 0.
+        payload: payload mass [kg] in [0, 50]; payload_height: its centre of mass above C along z
+            of {B} [m], within 1 m (:func:`payload_body`).
+        mount: ``"floor"``, ``"wall"`` or ``"ceiling"`` (the gravity direction).
+        length_noise [m], pressure_noise [Pa]: sensor noise standard deviations, >= 0.
+        fault: an :class:`~shoulder_opt.simulation.physical_plant.ActuatorFault` or None.
+        seed: noise seed, an integer >= 0.
+    """
+
+    trajectory: Trajectory
+    duration: float
+    payload: float = 5.0
+    payload_height: float = 0.25
+    mount: str = "floor"
+    length_noise: float = 1e-4
+    pressure_noise: float = 1e4
+    fault: ActuatorFault | None = None
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        require_type(self.trajectory, Trajectory, "trajectory", ControlError)
+        duration = as_finite_scalar(self.duration, "duration", "s", ControlError)
+        if not duration > 0:
+            raise ControlError(f"duration must be positive [s], got {duration:g} s")
+        payload_body(self.payload, self.payload_height)  # its checks (InputError)
+        if self.mount not in MOUNTS:
+            raise InputError(f"mount must be one of {MOUNTS}, got {self.mount!r}")
+        noise = {}
+        for name, unit in (("length_noise", "m"), ("pressure_noise", "Pa")):
+            noise[name] = as_finite_scalar(getattr(self, name), name, unit, ControlError)
+            if noise[name] < 0:
+                raise ControlError(f"{name} must be >= 0 [{unit}], got {noise[name]:g}")
+        if self.fault is not None and not isinstance(self.fault, ActuatorFault):
+            raise ControlError(f"fault must be an ActuatorFault or None, got {type(self.fault).__name__}")
+        seed = as_integer(self.seed, "seed", 0, error=ControlError)
+        for name, value in (("duration", duration), *noise.items(), ("seed", seed)):
+            object.__setattr__(self, name, value)
+        for name in ("payload", "payload_height"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+
+    def replace(self, **changes: Any) -> PhysicalScenario:
+        """A copy with ``changes`` (validated again)."""
+        return dataclasses.replace(self, **changes)
 
 
 @dataclass(frozen=True)
@@ -150,52 +206,47 @@ class PhysicalResult:
 
 
 def run_physical(
-    trajectory: Trajectory,
-    duration: float,
+    scenario: PhysicalScenario,
     leg_control: str = "allocation",
-    payload: float = 5.0,
-    payload_height: float = 0.25,
-    mount: str = "floor",
-    length_noise: float = 1e-4,
-    pressure_noise: float = 1e4,
-    fault: ActuatorFault | None = None,
+    *,
     control_dt: float = 1e-3,
     mpc_dt: float = 0.01,
     horizon: int = 20,
+    solver: str = "osqp",
+    gains: CascadeGains | None = None,
+    servo_gains: ServoGains | None = None,
+    detect_faults: bool = True,
+    fault_reaction: str = "track",
     mujoco_options: MujocoOptions | None = None,
     hydraulic_substeps: int = 2,
     leg: HydraulicLeg | None = None,
-    gains: CascadeGains | None = None,
-    servo_gains: ServoGains | None = None,
-    solver: str = "osqp",
-    seed: int = 0,
     robot: HydraulicShoulder | None = None,
-    detect_faults: bool = True,
-    fault_reaction: str = "track",
 ) -> PhysicalResult:
-    """Run a physical closed loop (see the module docstring).
+    """Run the physical closed loop of ``scenario`` (see the module docstring).
 
     Args:
-        trajectory: the reference; the plant starts at rest at its ``t = 0`` pose, holding it
-            with the forces the allocator gives for the static torque there.
-        duration: simulated time [s]. leg_control: ``"allocation"`` or ``"independent"``.
-        payload [kg], payload_height [m] (:func:`payload_body`). mount: floor | wall | ceiling.
-        length_noise [m], pressure_noise [Pa]: sensor noise. fault: an ActuatorFault or None.
+        scenario: :class:`PhysicalScenario`, what is simulated; the plant starts at rest at the
+            reference's ``t = 0`` pose, holding it with the forces the allocator gives for the
+            static torque there.
+        leg_control: ``"allocation"`` (the cascade) or ``"independent"`` (four leg servos).
         control_dt [s]: the control period, a whole number of physics steps
-        (``mujoco_options.timestep``); the run has ``floor(duration / control_dt)`` samples.
+            (``mujoco_options.timestep``); the run has ``floor(duration / control_dt)`` samples.
         mpc_dt [s] (a multiple of control_dt), horizon, solver: the MPC's period, horizon and QP
-        backend (allocation cascade only). mujoco_options, hydraulic_substeps, leg: plant
-        numerics and hydraulics. gains: :class:`CascadeGains` (with ``"independent"`` only its
-        ``preload`` applies: the initial holding forces, the same as the cascade's); servo_gains:
-        :class:`ServoGains` (independent servos only). seed: noise seed (integer >= 0).
+            backend (allocation cascade only).
+        gains: :class:`CascadeGains` (with ``"independent"`` only its ``preload`` applies: the
+            initial holding forces, the same as the cascade's); servo_gains: :class:`ServoGains`
+            (independent servos only).
         detect_faults: run the cascade's fault monitor (default True; the servos detect nothing).
         fault_reaction: what the cascade does after a detected fault: ``"track"`` (default) goes on
             tracking the reference (the part the working legs reach), ``"hold"`` holds the pose
             estimated at the detection. The tracking error is against the reference either way.
+        mujoco_options, hydraulic_substeps, leg: plant numerics and hydraulics. robot: the
+            kinematic model (default geometry).
     Raises:
         ControlError / InputError: a bad argument, or one the chosen ``leg_control`` would ignore.
     """
-    require_type(trajectory, Trajectory, "trajectory", ControlError)
+    require_type(scenario, PhysicalScenario, "scenario", ControlError)
+    trajectory, duration, fault = scenario.trajectory, scenario.duration, scenario.fault
     if leg_control not in LEG_CONTROLS:
         raise ControlError(f"leg_control must be one of {LEG_CONTROLS}, got {leg_control!r}")
     if servo_gains is not None and leg_control != "independent":
@@ -215,16 +266,12 @@ def run_physical(
             f"fault_reaction={fault_reaction!r} acts on a detected fault: it needs leg_control='allocation' "
             "and detect_faults=True (the independent servos detect nothing)"
         )
-    if fault is not None and not isinstance(fault, ActuatorFault):
-        raise ControlError(f"fault must be an ActuatorFault or None, got {type(fault).__name__}")
     if not isinstance(detect_faults, bool):
         raise ControlError(f"detect_faults must be True or False, got {detect_faults!r}")
-    duration = as_finite_scalar(duration, "duration", "s", ControlError)
     control_dt = positive(control_dt, "control_dt", "s")
     n_samples = math.floor(duration / control_dt + 1e-9)
     if n_samples < 1:
         raise ControlError(f"duration must be at least one control period ({control_dt:g} s), got {duration:g} s")
-    seed = as_integer(seed, "seed", 0, error=ControlError)
     robot = HydraulicShoulder() if robot is None else robot
     leg = HydraulicLeg() if leg is None else leg
     gains = CascadeGains() if gains is None else gains
@@ -235,13 +282,17 @@ def run_physical(
         require_type(servo_gains, ServoGains, "servo_gains", ControlError)
     if mujoco_options is not None:
         require_type(mujoco_options, MujocoOptions, "mujoco_options", ControlError)
-    dyn = PlatformDynamics(payload=payload_body(payload, payload_height), gravity=mount_gravity(mount))
+    dyn = PlatformDynamics(
+        payload=payload_body(scenario.payload, scenario.payload_height), gravity=mount_gravity(scenario.mount)
+    )
     q0 = np.asarray(trajectory.angles(0.0), dtype=float)
     hold = ForceAllocator(robot, AllocationSpec(objective="preload", preload=gains.preload, actuators=leg.cylinder))
     f0 = np.array(hold.solve(q0, dyn.torque(q0, np.zeros(3), np.zeros(3))).forces)
     body = MujocoShoulder(robot, dyn, mujoco_options)
     body.set_state(q0, np.zeros(3))
-    plant = PhysicalPlant(body, leg, hydraulic_substeps, f0, length_noise, pressure_noise, seed)
+    plant = PhysicalPlant(
+        body, leg, hydraulic_substeps, f0, scenario.length_noise, scenario.pressure_noise, scenario.seed
+    )
     plant.steps_in(control_dt, "control_dt")  # the control period is a whole number of physics steps
     ctl: AllocationCascade | IndependentServos
     if leg_control == "allocation":
@@ -296,16 +347,18 @@ def run_physical(
     err = so3.angles_between_batch(Rt, Rr)
     setup = {
         "leg_control": leg_control,
-        "payload_kg": float(payload),
-        "mount": mount,
+        "payload_kg": scenario.payload,
+        "payload_height_m": scenario.payload_height,
+        "mount": scenario.mount,
+        "seed": scenario.seed,
         "preload": gains.preload if leg_control == "allocation" else None,
         "fault_reaction": fault_reaction if leg_control == "allocation" else None,
         "control_dt": control_dt,
         "mpc_dt": mpc_dt if leg_control == "allocation" else None,
         "physics_dt": plant.h,
         "hydraulic_substeps": hydraulic_substeps,
-        "length_noise": length_noise,
-        "pressure_noise": pressure_noise,
+        "length_noise": scenario.length_noise,
+        "pressure_noise": scenario.pressure_noise,
         "supply_pressure": leg.cylinder.supply_pressure,
         "tank_pressure": leg.cylinder.tank_pressure,
     }
