@@ -44,6 +44,7 @@ from typing import Any
 import numba
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse.linalg import splu
 
 from shoulder_opt.errors import ProblemError
 
@@ -284,42 +285,98 @@ def problem_residuals(
     return work[:8]
 
 
-#: relative tolerance of the convexity test (eigenvalue / Cholesky shift)
+#: relative tolerance of the convexity test: ``P`` counts as positive semidefinite when
+#: ``P + CONVEXITY_RTOL * max|P_ij| * I`` is positive definite (see :func:`is_convex`)
 CONVEXITY_RTOL = 1e-9
-#: largest n for which the convexity test factorises P densely
+#: largest n for which a sparse ``P`` is tested densely (a dense ``P`` always is)
 CONVEXITY_DENSE_MAX = 600
 
 
-def is_convex(P: Any) -> bool:
-    """Whether the symmetric ``P`` is positive semidefinite (to ``1e-9 * max|P|``).
+def convexity_shift(P: Any) -> float:
+    """The shift ``delta = CONVEXITY_RTOL * max|P_ij|`` of the convexity test (0 for ``P = 0``)."""
+    if sp.issparse(P):
+        data = sp.csc_matrix(P).data
+        return CONVEXITY_RTOL * float(np.abs(data).max()) if data.size else 0.0
+    dense = np.asarray(P)
+    return CONVEXITY_RTOL * float(np.abs(dense).max()) if dense.size else 0.0
 
-    For ``n <= 600`` a Cholesky factorisation of ``P + 1e-9 max|P| I`` (``O(n^3)``, 10-50 us at the
-    MPC's sizes; done at set-up and when ``P`` changes, never per solve). Larger (sparse) ``P``:
-    the necessary conditions ``P_ii >= 0`` and ``P_ij^2 <= P_ii P_jj`` only, the solver's own
-    report covers the rest.
+
+def shifted_positive_definite_dense(P: Any, delta: float) -> bool:
+    """Whether ``P + delta I`` is positive definite, by a dense Cholesky factorisation (LAPACK)."""
+    dense = P.toarray() if sp.issparse(P) else np.asarray(P, dtype=np.float64)
+    try:
+        np.linalg.cholesky(dense + delta * np.eye(dense.shape[0]))
+    except np.linalg.LinAlgError:
+        return False
+    return True
+
+
+def _plus_diagonal(csc: sp.csc_matrix, delta: float) -> sp.csc_matrix:
+    """``csc + delta I`` in CSC (the diagonal added to the pattern where it is missing)."""
+    n = csc.shape[0]
+    diag = np.arange(n)
+    rows = np.concatenate([csc.indices, diag])
+    cols = np.concatenate([np.repeat(diag, np.diff(csc.indptr)), diag])
+    vals = np.concatenate([csc.data, np.full(n, delta)])
+    order = np.lexsort((rows, cols))
+    rows, cols, vals = rows[order], cols[order], vals[order]
+    first = np.ones(rows.size, dtype=bool)
+    first[1:] = (rows[1:] != rows[:-1]) | (cols[1:] != cols[:-1])
+    start = np.flatnonzero(first)
+    indptr = np.searchsorted(cols[start], np.arange(n + 1))
+    return sp.csc_matrix((np.add.reduceat(vals, start), rows[start], indptr), shape=(n, n))
+
+
+def shifted_positive_definite_sparse(P: Any, delta: float) -> bool:
+    """Whether ``P + delta I`` is positive definite, by a sparse symmetric factorisation.
+
+    SuperLU (``scipy.sparse.linalg.splu``) with a symmetric fill-reducing ordering
+    (``MMD_AT_PLUS_A``, ``SymmetricMode``) and diagonal pivoting (``diag_pivot_thresh=0``): when
+    every pivot is taken on the diagonal (``perm_r == perm_c``) the factorisation is
+    ``Q'(P + delta I)Q = L D L'`` with ``D = diag(U)``, whose signs are the inertia (Sylvester's
+    law); a matrix is positive definite iff all of them are positive. SuperLU leaves the diagonal
+    only at an exactly zero pivot (and stops at a zero column): either means a leading principal
+    minor of ``Q'(P + delta I)Q`` is zero, so not positive definite.
+    """
+    csc = sp.csc_matrix(P, dtype=np.float64)
+    csc.sum_duplicates()
+    try:
+        lu = splu(
+            _plus_diagonal(csc, delta),
+            permc_spec="MMD_AT_PLUS_A",
+            diag_pivot_thresh=0.0,
+            options={"SymmetricMode": True},
+        )
+    except RuntimeError:  # "Factor is exactly singular"
+        return False
+    if not np.array_equal(lu.perm_r, lu.perm_c):  # an off-diagonal pivot: a zero pivot was met
+        return False
+    return bool(np.all(lu.U.diagonal() > 0.0))
+
+
+def is_convex(P: Any) -> bool:
+    """Whether the symmetric ``P`` is positive semidefinite, to ``delta = 1e-9 max|P_ij|``.
+
+    The test is that ``P + delta I`` is positive definite: exact in exact arithmetic (every
+    eigenvalue of ``P`` at least ``-delta``), whatever the size. A dense ``P``, and a sparse one
+    with ``n <= 600``, by a dense Cholesky factorisation (10-50 us at the MPC's sizes); a larger
+    sparse one by the inertia of a sparse LDL' factorisation
+    (:func:`shifted_positive_definite_sparse`). Both are the same test (a Cholesky factorisation
+    succeeds iff every pivot of LDL' is positive) with the same ``delta``. Why ``delta``: a positive
+    semidefinite ``P`` (singular ones included) has ``P + delta I >= delta I``, far above the
+    rounding of the factorisation (about ``n u |P|``, ``u = 1.1e-16``); an eigenvalue below
+    ``-delta`` is a direction of negative curvature no solver's tolerance can absorb. Done at
+    set-up and when ``P`` changes, never per solve.
     """
     n = P.shape[0]
     if n == 0:
         return True
-    if n <= CONVEXITY_DENSE_MAX:
-        dense = P.toarray() if sp.issparse(P) else np.asarray(P)
-        scale = float(np.abs(dense).max())
-        if scale == 0.0:
-            return True
-        try:
-            np.linalg.cholesky(dense + (CONVEXITY_RTOL * scale) * np.eye(n))
-        except np.linalg.LinAlgError:
-            return False
+    delta = convexity_shift(P)
+    if delta == 0.0:  # P = 0
         return True
-    csc = sp.csc_matrix(P)
-    d = csc.diagonal()
-    scale = float(np.abs(csc.data).max()) if csc.nnz else 0.0
-    tol = CONVEXITY_RTOL * max(scale, 1e-300)
-    if (d < -tol).any():
-        return False
-    coo = csc.tocoo()
-    dd = np.maximum(d, 0.0) + tol
-    return bool(np.all(coo.data**2 <= dd[coo.row] * dd[coo.col] * (1 + 1e-12)))
+    if not sp.issparse(P) or n <= CONVEXITY_DENSE_MAX:
+        return shifted_positive_definite_dense(P, delta)
+    return shifted_positive_definite_sparse(P, delta)
 
 
 #: relative tolerance of a primal-infeasibility certificate (:func:`certifies_primal_infeasibility`)
