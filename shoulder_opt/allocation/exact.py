@@ -19,10 +19,15 @@ value when it cannot be met:
    intersections, ties broken towards minimum norm; with a continuity term on a piecewise-linear
    objective the minimum over the finite set of breakpoints and per-piece stationary points.
 
-With failed actuators (or a rank-deficient J) the force is determined: the locked legs keep their
-force, the working ones solve ``J_w^T f_w = tau - J_failed^T f_locked`` (3x3, unique), checked
-against the bounds; a near-singular three-leg structure is flagged; where that fails, the
-bounded least squares gives the forces.
+With failed actuators the force is determined: the locked legs keep their force, the working ones
+solve ``J_w^T f_w = tau - J_failed^T f_locked`` (3x3, unique), checked against the bounds; a
+near-singular three-leg structure is flagged; where that fails, the bounded least squares gives
+the forces. When the working legs' rows of J are rank deficient (a J of rank 2 or less with four
+working legs, or the remaining legs' rows with an inverse condition number at most ``RANK_TOL``)
+the forces producing the torque form a set of more than one dimension, which this module's
+closed form does not cover (the QP path solves it): the bounded least squares gives the forces,
+no requirement or objective is applied, and the status says so, ``singular`` (or ``infeasible``
+when even the least squares misses the torque).
 
 The kernels are numba functions with explicit signatures (inputs: float64 arrays of any layout;
 compiled on import, cached on disk), unchecked except for finiteness, which they report as a code.
@@ -61,9 +66,13 @@ OUT_LEN = 19
 OUT_LEN_ANGLES = OUT_LEN + 12
 #: |n_i| below this is treated as zero (leg i's force independent of lambda)
 N_EPS = 1e-12
+#: inverse condition number of the working legs' rows of J at or below which they are rank deficient
+#: (the forces that produce a torque are then not unique: ``singular``)
+RANK_TOL = 1e-12
 CODE_OPTIMAL = AllocationStatus.OPTIMAL.code
 CODE_PRELOAD = AllocationStatus.PRELOAD_INFEASIBLE.code
 CODE_RATE = AllocationStatus.RATE_LIMITED.code
+CODE_SINGULAR = AllocationStatus.SINGULAR.code
 CODE_INFEASIBLE = AllocationStatus.INFEASIBLE.code
 #: the torque is infeasible (or J rank deficient): run :func:`least_squares_forces`, call again with it
 CODE_NEEDS_LSQ = -1
@@ -280,10 +289,11 @@ def _minors_and_null(J, out):
 
 @_jit
 def _working_legs(J, P, out, work, Jw):
-    """Working legs into ``work`` (4,); with three of them their rows into ``Jw`` (3, 3), their
-    inverse condition number checked against ``singular_tol`` (``out[18]``).
+    """Working legs into ``work`` (4,); with one to three of them their rows into ``Jw[:nw]`` and
+    their inverse condition number ``sv_min / sv_max`` (0 for zero rows); with three checked
+    against ``singular_tol`` (``out[18]``).
 
-    Returns ``(number of working legs, inverse condition number (1 unless three legs))``.
+    Returns ``(number of working legs, inverse condition number (1 with four legs))``.
     """
     nw = 0
     for i in range(4):
@@ -291,21 +301,28 @@ def _working_legs(J, P, out, work, Jw):
             work[nw] = i
             nw += 1
     inv_cond = 1.0
-    if nw == 3:
-        for r in range(3):
+    if nw < 4:
+        for r in range(nw):
             for j in range(3):
                 Jw[r, j] = J[work[r], j]
-        sv = np.linalg.svd(Jw)[1]
-        inv_cond = sv[2] / sv[0] if sv[0] > 0.0 else 0.0
+        sv = np.linalg.svd(Jw[:nw].copy())[1]
+        inv_cond = sv[nw - 1] / sv[0] if sv[0] > 0.0 else 0.0
     out[18] = 1.0 if nw == 3 and inv_cond < P[17] else 0.0
     return nw, inv_cond
 
 
 @_jit
-def _determined(J, tau, prev, has_prev, ls, has_ls, P, out):
-    """Failed actuators or rank-deficient J: the working legs take the rest of the torque directly."""
+def _determined(J, tau, prev, has_prev, ls, has_ls, rank_deficient, P, out):
+    """Failed actuators or rank-deficient J: the working legs take the rest of the torque directly.
+
+    When the working legs' rows of J are rank deficient (``rank_deficient`` J with four working
+    legs, or fewer legs with an inverse condition number at most ``RANK_TOL``) the forces that
+    produce the torque are not unique and no requirement or objective is applied to them: a
+    torque the bounded least squares meets is ``CODE_SINGULAR``, one it misses ``CODE_INFEASIBLE``.
+    """
     work, Jw = np.empty(4, np.int64), np.empty((3, 3))
     nw, inv_cond = _working_legs(J, P, out, work, Jw)
+    not_unique = rank_deficient if nw == 4 else inv_cond <= RANK_TOL
     lo, hi, tol = P[0:4], P[4:8], P[12]
     f = np.empty(4)
     rhs = np.empty(3)
@@ -317,7 +334,7 @@ def _determined(J, tau, prev, has_prev, ls, has_ls, P, out):
             for j in range(3):
                 rhs[j] -= J[i, j] * f[i]
     found = False
-    if nw == 3 and inv_cond > 1e-12:
+    if nw == 3 and not not_unique:
         cand = np.linalg.solve(Jw.T.copy(), rhs)
         found = True
         for r in range(3):
@@ -344,7 +361,9 @@ def _determined(J, tau, prev, has_prev, ls, has_ls, P, out):
             tn += (tau[j] / sc) ** 2
         if not math.sqrt(err) <= 1e-8 * (1.0 / sc + math.sqrt(tn)):
             code = CODE_INFEASIBLE
-    if code == CODE_OPTIMAL:
+    if code == CODE_OPTIMAL and not_unique:
+        code = CODE_SINGULAR
+    elif code == CODE_OPTIMAL:
         step, preload = P[15], P[13]
         worst, fmin = 0.0, math.inf
         for r in range(nw):
@@ -388,7 +407,7 @@ def allocate_into(
     has_ls = not math.isnan(ls[0])
     rank_deficient = _minors_and_null(J, out)
     if rank_deficient or P[18] + P[19] + P[20] + P[21] > 0.0:
-        return _determined(J, tau, prev, has_prev, ls, has_ls, P, out)
+        return _determined(J, tau, prev, has_prev, ls, has_ls, rank_deficient, P, out)
     out[18] = 0.0
     n, DM = out[7:11], out[11:15]
     lo, hi, tol = P[0:4], P[4:8], P[12]

@@ -16,8 +16,14 @@ class AllocationStatus(str, Enum):
       achieve the largest possible minimum force instead (bounds and torque still exact);
     * ``rate_limited``: the force-step bound against ``previous`` cannot be met; the smallest
       achievable largest step is used instead (bounds and torque still exact);
+    * ``singular`` (exact path): the working legs' rows of J are rank deficient (J of rank 2 or
+      less with four working legs, or a singular structure of the remaining legs), so the forces
+      that produce the torque are not unique and the exact path's one-dimensional closed form does
+      not apply: the forces are the bounded least squares ones (torque produced, bounds met) but
+      the objective, preload and step bound were **not** applied. The QP path solves such samples;
     * ``infeasible``: no admissible forces produce the torque; the forces minimise the torque
-      error ``|J^T f - tau|`` within the bounds (see ``torque_error``); with a soft torque
+      error ``|J^T f - tau|`` within the bounds (see ``torque_error``; at a rank-deficient J, as
+      for ``singular``, nothing else is applied to them); with a soft torque
       (``AllocationSpec.torque_weight``, QP path) also when the weighted optimum misses the torque
       by more than ``1e-5 (1 + |tau|)`` N m: the torque is then not produced either;
     * ``solver_failed``: the QP backend failed (QP path), or the bounded least squares gave nothing
@@ -27,6 +33,7 @@ class AllocationStatus(str, Enum):
     OPTIMAL = "optimal"
     PRELOAD_INFEASIBLE = "preload_infeasible"
     RATE_LIMITED = "rate_limited"
+    SINGULAR = "singular"
     INFEASIBLE = "infeasible"
     SOLVER_FAILED = "solver_failed"
 
