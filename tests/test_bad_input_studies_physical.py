@@ -18,6 +18,8 @@ from shoulder_opt.bench.problemset import BenchProblem, ProblemSet, load_problem
 from shoulder_opt.bench.suite import run_benchmark  # noqa: E402
 from shoulder_opt.dynamics import PlatformDynamics  # noqa: E402
 from shoulder_opt.errors import ShoulderOptError  # noqa: E402
+from shoulder_opt.geometry import ShoulderGeometry  # noqa: E402
+from shoulder_opt.hydraulics import HydraulicLeg  # noqa: E402
 from shoulder_opt.kinematics import HydraulicShoulder  # noqa: E402
 from shoulder_opt.qp import QuadraticProgram  # noqa: E402
 from shoulder_opt.simulation.gains import CascadeGains, ServoGains  # noqa: E402
@@ -104,6 +106,16 @@ def test_plant_construction_checks(kwargs, match):
     _raises(lambda: PhysicalPlant(body, **kwargs), match)
 
 
+def test_a_robot_whose_legs_leave_the_cylinders_stroke_is_refused():
+    """A geometry with stroke 0.30-0.60 m on the default cylinders (0.15-0.40 m): the piston was
+    clipped to its stroke while the leg moved on (the same chamber volume at 0.45 and 0.55 m).
+    Refused; cylinders that cover it are accepted."""
+    robot = HydraulicShoulder(ShoulderGeometry(stroke_min=0.30, stroke_max=0.60, lb=0.30, lp=0.35))
+    body = MujocoShoulder(robot, PlatformDynamics())
+    _raises(lambda: PhysicalPlant(body), r"legs' stroke \[0.3, 0.6\] m .* not within the cylinders' \[0.15, 0.4\] m")
+    PhysicalPlant(body, HydraulicLeg(closed_length=0.30, stroke=0.30))
+
+
 def test_at_rest_forces_at_the_edge_of_the_range_give_pressures_within_supply():
     """The range the error message states is the exact one: its ends give a chamber at 0 or at supply."""
     body = MujocoShoulder(ROBOT, PlatformDynamics())
@@ -142,7 +154,7 @@ def test_at_rest_forces_at_the_edge_of_the_range_give_pressures_within_supply():
         ({"control_dt": True}, "control_dt must be a real number"),
         ({"duration": 1e-5}, "at least one control period"),
         ({"mujoco_options": {"timestep": 1e-3}}, "mujoco_options must be a MujocoOptions"),
-        ({"fault": ActuatorFault(1, "stuck", 0.1), "robot": "x"}, "robot must be a HydraulicShoulder"),
+        ({"fault": ActuatorFault(1, "stuck", 0.005), "robot": "x"}, "robot must be a HydraulicShoulder"),
     ],
 )
 def test_run_physical_refuses_what_it_would_ignore_or_trip_over(kwargs, match):
@@ -165,6 +177,7 @@ def test_run_physical_refuses_what_it_would_ignore_or_trip_over(kwargs, match):
         ({"pressure_noise": float("inf")}, "pressure_noise must be finite"),
         ({"fault": "stuck"}, "fault must be an ActuatorFault or None, got str"),
         ({"seed": -2}, "seed must be a non-negative integer"),
+        ({"fault": ActuatorFault(1, "stuck", 0.01)}, r"fault's time 0.01 s is not within the run \(0.01 s\)"),
     ],
 )
 def test_physical_scenario_is_validated_once_when_built(kwargs, match):
@@ -327,3 +340,15 @@ def test_problem_set_api_checks(tmp_path):
     save_problem_set(pset, tmp_path / "k")
     (tmp_path / "k" / "problems.npz").unlink()
     _raises(lambda: load_problem_set(tmp_path / "k"), "problems.npz is missing")
+
+
+def test_a_maros_meszaros_variable_naming_no_set_is_an_error(tmp_path, monkeypatch):
+    """$SHOULDER_OPT_MAROS_MESZAROS naming a folder without the set fell through to another set (the
+    shared one beside the checkout): the user ran what they did not name. Now it is an InputError."""
+    from shoulder_opt.bench.maros import ENV_VAR, default_directory
+
+    monkeypatch.setenv(ENV_VAR, str(tmp_path / "absent"))
+    _raises(default_directory, "holds no Maros-Meszaros set")
+    monkeypatch.delenv(ENV_VAR)
+    found = default_directory()
+    assert found is None or (found / "reference_objectives.json").is_file()

@@ -416,7 +416,7 @@ def _check_allocation(fz: Fuzz, J, tau, f, status, lo, hi, al) -> None:
     fz.check("forces finite", bool(np.all(np.isfinite(f))), f"status {status}, forces {f}")
     scale = 1.0 + float(np.abs(hi).max())
     fz.check("bounds", bool(np.all(f >= lo - 1e-6 * scale) and np.all(f <= hi + 1e-6 * scale)), f"{status}: {f}")
-    if status in ("optimal", "preload_infeasible", "rate_limited"):
+    if status in ("optimal", "preload_infeasible", "rate_limited", "singular"):
         err = float(np.abs(J.T @ f - tau).max())
         fz.check("J^T f = tau", err <= 1e-6 * (1 + float(np.abs(tau).max())), f"{status}: error {err}, tau {tau}")
 

@@ -59,6 +59,38 @@ def test_no_energy_gain_with_closed_valves():
     assert e[-1] < e[0] - 1e-3
 
 
+def test_frictionless_closed_valves_conserve_energy():
+    """The plant's coupling without friction, valves closed: MuJoCo's step left the tendon rates at
+    the state before it, so the chambers were integrated with the old rates (explicit coupling):
+    the energy rose from -0.08 to +2.3 J within 30 ms, the spin from 0.15 to 3.4 rad/s, until the
+    chambers hit tank and relief (a review found it; friction had hidden it from the test above).
+    Now over 0.2 s the total energy stays within half the oscillation's largest kinetic energy of
+    its start and the spin within 1.5x its start: no secular gain."""
+    p = closed_valve_plant(friction=False)
+    w0 = float(np.linalg.norm(p.body.omega))
+    e, kinetic, spin = [p.energy()], [], []
+    for _ in range(200):
+        p.advance(np.zeros(4), 1e-3)
+        e.append(p.energy())
+        kinetic.append(p.body.energy()[1])
+        spin.append(float(np.linalg.norm(p.body.omega)))
+    assert not p.flags.any()
+    assert np.abs(np.array(e) - e[0]).max() <= 0.5 * max(kinetic)
+    assert max(spin) <= 1.5 * w0
+
+
+def test_body_quantities_are_those_of_the_state_after_a_step():
+    """After MujocoShoulder.step the tendon lengths, rates and J are the new state's (mj_step left
+    them at the old one): equal to the library's kinematics at the body's pose and rate."""
+    p = closed_valve_plant()
+    for _ in range(3):
+        p.advance(np.zeros(4), 1e-3)
+        q, w = p.body.angles, p.body.omega
+        np.testing.assert_allclose(p.body.lengths, ROBOT.inverse_kinematics(q), atol=1e-12)
+        np.testing.assert_allclose(p.body.jacobian(), ROBOT.jacobian(q), atol=1e-10)
+        np.testing.assert_allclose(p.body.leg_rates, ROBOT.jacobian(q) @ w, atol=1e-10)
+
+
 def test_step_halving_converges():
     """Halving the physics step (and with it the hydraulic sub-step), open loop, 50 ms after a
     valve step: first-order convergence; from the default 0.25 ms to 0.125 ms the pose changes by

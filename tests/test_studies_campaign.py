@@ -41,7 +41,10 @@ def _spec(**params):
         (_spec(noise={"uniform": [0.0, 1e-4]}), "needs mode"),
         (_spec(lk=[0.3]), "invalid geometry"),
         (_spec(solver=["no-such-solver"]), "solver"),
-        (_spec(fault=["sensor_bias"], estimator=["truth"]), "needs an estimator that detects sensor faults"),
+        (
+            _spec(fault=["sensor_bias"], fault_time=[0.05], estimator=["truth"]),
+            "needs an estimator that detects sensor faults",
+        ),
         ({"campaign": {"mode": "random"}, "parameters": {}}, "samples"),
         (
             {"campaign": {"mode": "random", "samples": 3}, "parameters": {"noise": {"uniform": [1e-4, 0.0]}}},
@@ -58,6 +61,10 @@ def _spec(**params):
         ({"campaign": {"mode": "grid", "samples": 3}}, "samples: the number of draws of random mode"),
         ({"campaign": {"mode": "random", "samples": 3, "replicates": 2}}, "replicates: repetitions of grid points"),
         (_spec(period=[2e9]), "outside"),
+        # a fault the run never reaches, a settling time with no sample after it (review, session 15)
+        (_spec(fault=["limp"], fault_time=[5.0]), "fault limp at fault_time 5 s is not within the run"),
+        (_spec(fault=["sensor_bias"], fault_time=[0.115]), "is not within the run"),
+        ({"campaign": {"duration": 0.3, "settle_time": 0.295}}, "no sample after settle_time 0.295 s"),
     ],
 )
 def test_bad_specs_are_rejected_before_anything_runs(data, match, tmp_path):
@@ -96,7 +103,7 @@ def test_parameters_that_do_not_act_in_a_task_do_not_multiply_it():
     """A grid over fault_size with fault = none, or over the amplitude of the fixed book trajectory,
     is one scenario (it ran as several identical tasks); where they act they still multiply."""
     sizes = [1e-3, 2e-3, 3e-3]
-    spec = parse_spec(_spec(fault=["none", "sensor_bias", "sensor_stuck", "limp"], fault_size=sizes))
+    spec = parse_spec(_spec(fault=["none", "sensor_bias", "sensor_stuck", "limp"], fault_size=sizes, fault_time=[0.05]))
     by_fault: dict[str, set] = {}
     for t in spec.tasks:
         by_fault.setdefault(t["fault"], set()).add(t["fault_size"])
@@ -204,6 +211,10 @@ def test_interrupted_campaign_resumes_without_duplicates(tmp_path):
         data["campaign"].update(change)
         with pytest.raises(CampaignError, match="run with other settings"):
             run_campaign(parse_spec(data), out, serial=True)
+    assert len(read_results(out)) == 4
+    # ... and with other parameters: the report would mix both campaigns' tasks (it read 3 rows of 2 tasks)
+    with pytest.raises(CampaignError, match=r"run from another spec \(changed: parameters.noise\)"):
+        run_campaign(parse_spec(_spec(noise=[0.0, 2e-4], fault=["none", "limp"], fault_time=[0.04])), out, serial=True)
     assert len(read_results(out)) == 4
     # the resumed dataset has the rows a fresh run gives
     fresh = {r["task_id"]: r for r in (run_task(t, spec.duration, spec.settle_time, spec.seed) for t in spec.tasks)}

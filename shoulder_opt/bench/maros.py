@@ -20,10 +20,17 @@ ENV_VAR = "SHOULDER_OPT_MAROS_MESZAROS"
 def default_directory() -> Path | None:
     """``$SHOULDER_OPT_MAROS_MESZAROS``, else ``shared/qp_testsets/maros_meszaros`` beside the
     checkout (or beside one of its parents, for a git worktree) or beside the working directory;
-    None when none exists."""
+    None when none exists. InputError when the variable is set to a folder without the set (it
+    fell through to another set silently)."""
     candidates = []
     if os.environ.get(ENV_VAR):
-        candidates.append(Path(os.environ[ENV_VAR]))
+        named = Path(os.environ[ENV_VAR])
+        if not (named / "reference_objectives.json").is_file():
+            raise InputError(
+                f"${ENV_VAR} is {str(named)!r}, which holds no Maros-Meszaros set (no reference_objectives.json); "
+                "point it at the set's folder or unset it"
+            )
+        return named
     sub = Path("shared") / "qp_testsets" / "maros_meszaros"
     here = Path(__file__).resolve()
     candidates += [parent / sub for parent in here.parents[2:]]

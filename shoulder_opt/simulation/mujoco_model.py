@@ -192,6 +192,7 @@ class MujocoShoulder:
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         self.data = mujoco.MjData(self.model)
         self.timestep = float(self.model.opt.timestep)
+        self._two_stage = self.options.integrator != "RK4"  # mj_step1 / mj_step2 (see step)
         self._quat = np.empty(4)
         self._R = np.empty(9)
         self.set_state(np.zeros(3), np.zeros(3))
@@ -260,8 +261,21 @@ class MujocoShoulder:
         self._mj.mj_forward(self.model, self.data)
 
     def step(self) -> None:
-        """One physics step (``mj_step``) of :attr:`timestep` [s]."""
-        self._mj.mj_step(self.model, self.data)
+        """One physics step of :attr:`timestep` [s], after which every derived quantity (tendon
+        lengths, rates and moments, ``J``) is that of the new state, as after :meth:`set_state`.
+
+        ``mj_step`` leaves them at the state it started from: read after it, the leg rates were
+        one step old, and the chambers of a closed valve, integrated with them, gained energy (the
+        rates that moved the platform are the new ones, semi-implicit Euler). So: ``mj_step2`` (the
+        integration; ``mj_step1`` ran at the end of the previous step or in :meth:`set_state`), then
+        ``mj_step1`` at the new state; with RK4 (which ``mj_step2`` does not do) ``mj_step`` then
+        ``mj_forward``."""
+        if self._two_stage:
+            self._mj.mj_step2(self.model, self.data)
+            self._mj.mj_step1(self.model, self.data)
+        else:
+            self._mj.mj_step(self.model, self.data)
+            self._mj.mj_forward(self.model, self.data)
 
     def lock_leg(self, leg: int, length: float | None = None) -> None:
         """Lock leg ``leg`` (0..3) at ``length`` [m] (default: its current length): a stuck leg
@@ -272,10 +286,12 @@ class MujocoShoulder:
         self.model.eq_data[leg, 0] = L - float(self.model.tendon_length0[leg])
         self.model.eq_data[leg, 1:5] = 0.0
         self.data.eq_active[leg] = 1
+        self._mj.mj_forward(self.model, self.data)  # the constraint rows of the next step include it
 
     def unlock_leg(self, leg: int) -> None:
         """Release leg ``leg`` (0..3), locked by :meth:`lock_leg`."""
         self.data.eq_active[as_integer(leg, "leg", 0, 3)] = 0
+        self._mj.mj_forward(self.model, self.data)
 
     def constraint_force(self) -> np.ndarray:
         """Torque of the constraints (stroke stops, locks, joint friction) about C in {A}. Shape (3,) [N m]."""

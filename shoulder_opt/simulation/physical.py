@@ -102,6 +102,10 @@ class PhysicalScenario:
                 raise ControlError(f"{name} must be >= 0 [{unit}], got {noise[name]:g}")
         if self.fault is not None and not isinstance(self.fault, ActuatorFault):
             raise ControlError(f"fault must be an ActuatorFault or None, got {type(self.fault).__name__}")
+        if self.fault is not None and not self.fault.time < duration:
+            raise ControlError(
+                f"the fault's time {self.fault.time:g} s is not within the run ({duration:g} s): it would never act"
+            )
         seed = as_integer(self.seed, "seed", 0, error=ControlError)
         for name, value in (("duration", duration), *noise.items(), ("seed", seed)):
             object.__setattr__(self, name, value)

@@ -105,6 +105,13 @@ class PhysicalPlant:
             raise InputError("length_noise and pressure_noise must be >= 0 [m, Pa]")
         self.body = body
         self.robot, self.dynamics = body.robot, body.dynamics
+        g, lo, hi = body.robot.geometry, self.leg.closed_length, self.leg.closed_length + self.leg.stroke
+        if g.stroke_min < lo - 1e-9 or g.stroke_max > hi + 1e-9:
+            # the chambers would see a piston clipped to its stroke while the leg moved on
+            raise InputError(
+                f"the legs' stroke [{g.stroke_min:g}, {g.stroke_max:g}] m (the robot's geometry) is not within the "
+                f"cylinders' [{lo:g}, {hi:g}] m (HydraulicLeg closed_length, closed_length + stroke)"
+            )
         self.h = self.body.timestep
         self.substeps = hydraulic_substeps
         self.params = self.leg.parameter_table()
@@ -195,6 +202,7 @@ class PhysicalPlant:
         step, h, m = body.step, self.h, self.substeps
         faults, flags, energy = self.faults, self.flags, self.supply_energy
         for _ in range(n):
+            # at the current state (the body keeps its derived quantities current, see MujocoShoulder.step)
             leg_forces(P, S, ten_velocity, ctrl)  # the cylinder forces are the tendon actuators' controls
             lengths[:] = ten_length
             step()

@@ -336,6 +336,21 @@ def _save_spec(spec: CampaignSpec, out: Path) -> None:
                 f"{out} holds the rows of campaign {spec.name!r} run with other settings ({', '.join(changed)}): "
                 "they would not be rerun; use another --out (or remove the folder) to run with the new ones"
             )
+        # the same for the parameters: the report reads every row of the folder, so a changed grid
+        # would report the old spec's tasks beside the new one's
+        source = json.loads(json.dumps(spec.source, default=str))
+        if "spec" in old and old["spec"] != source:
+            keys = sorted(
+                f"{table}.{k}"
+                for table in {*old["spec"], *source}
+                for k in {*(old["spec"].get(table) or {}), *(source.get(table) or {})}
+                if (old["spec"].get(table) or {}).get(k) != (source.get(table) or {}).get(k)
+            )
+            raise CampaignError(
+                f"{out} holds the rows of campaign {spec.name!r} run from another spec (changed: {', '.join(keys)}): "
+                "resuming would mix the two campaigns' tasks in one dataset and report; use another --out "
+                "(or remove the folder) for the changed spec"
+            )
     out.mkdir(parents=True, exist_ok=True)
     tmp = out / ".campaign.json.tmp"
     tmp.write_text(json.dumps(info, indent=2, default=str))
@@ -403,7 +418,8 @@ def run_campaign(
         workers = runner.workers
         t_run = time.perf_counter()
         if chunk_size is None:
-            chunk_size = max(1, min(50, len(todo) // (8 * workers) if todo else 1))
+            # a scheduler may have no worker yet (an adaptive cluster before its jobs start)
+            chunk_size = max(1, min(50, len(todo) // (8 * max(workers, 1)) if todo else 1))
         chunks = [todo[i : i + chunk_size] for i in range(0, len(todo), chunk_size)]
         bar = require("tqdm").tqdm(total=len(todo), desc=spec.name, unit="task") if progress else None
         # one client writes; a row is written once even if a retried chunk delivered it twice

@@ -213,7 +213,7 @@ class CampaignSpec:
                     as_integer(value, f"task {i}: replicate", 0, error=SpecError)
                 elif PARAMETERS[name].check(name, value) != value:
                     raise SpecError(f"task {i}: parameter {name!r} must be stored normalised, got {value!r}")
-            _check_task(task, i)
+            _check_task(task, i, d, st)
 
     def task_ids(self) -> list[str]:
         """:func:`task_id` of every task, in order."""
@@ -335,7 +335,19 @@ def _sampler(name: str, value: Any) -> Callable[[np.random.Generator], Any]:
     return lambda rng: fixed
 
 
-def _check_task(task: dict[str, Any], index: int) -> None:
+def _check_task(task: dict[str, Any], index: int, duration: float, settle_time: float) -> None:
+    # the run has floor(duration / dt) samples at k dt (the closed loop's count)
+    last = (math.floor(duration / task["dt"] + 1e-9) - 1) * task["dt"]
+    if last < settle_time - 1e-12:
+        raise SpecError(
+            f"task {index}: no sample after settle_time {settle_time:g} s (the last of the run of {duration:g} s at "
+            f"dt {task['dt']:g} s is at {max(last, 0.0):g} s): the tracking error would be taken over the whole run"
+        )
+    if task["fault"] != "none" and not task["fault_time"] < last + 1e-12:
+        raise SpecError(
+            f"task {index}: fault {task['fault']} at fault_time {task['fault_time']:g} s is not within the run "
+            f"(its last sample is at {max(last, 0.0):g} s of duration {duration:g} s): it would never act"
+        )
     try:
         ShoulderGeometry(
             lb=task["lb"], lp=task["lp"], ld=task["ld"], lk=task["lk"], alpha=math.radians(task["alpha_deg"])
