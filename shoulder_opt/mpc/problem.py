@@ -61,6 +61,16 @@ def _flag(value: object, name: str) -> bool:
     return bool(value)
 
 
+#: largest horizon N a :class:`TrackingProblem` accepts [samples]. Measured (2 shared cores): the
+#: sparse QP MPC's step time grows linearly, ~0.1 ms per sample of horizon with OSQP (0.1 s a step
+#: at N = 1000, ten times the default 10 ms sample time; N = 100 000: 15 s to set up and 15 s a
+#: step, so ``track --horizon 100000`` ran for hours without a word); the NMPC takes ~16 ms per
+#: sample to build (16 s at N = 1000). 1000 samples also span 10 s at the default dt, 25 times
+#: the 0.4 s the platform needs to cross its workspace (60 deg about x at 2.8 rad/s, the default
+#: valve speeds): beyond that a longer horizon does not change the command.
+MAX_HORIZON = 1000
+
+
 def _penalty(value: object, name: str, unit: str) -> tuple[float, float]:
     try:
         v = np.asarray(value, dtype=float) if not isinstance(value, (str, bool)) else np.array([np.nan])
@@ -116,7 +126,7 @@ class TrackingProblem:
     penalties to pairs. Raises :class:`~shoulder_opt.errors.ControlError` on a bad value.
 
     Attributes:
-        horizon: number of samples N.
+        horizon: number of samples N, 1..:data:`MAX_HORIZON` (1000).
         dt: sample time [s].
         tracking_weight: ``Q`` on the SO(3) tracking error [1/rad^2], scalar or (3,).
         terminal_weight: ``Q_N`` (None: ``Q``).
@@ -158,7 +168,14 @@ class TrackingProblem:
 
     def __post_init__(self) -> None:
         h = self.horizon
-        as_integer(h, "horizon", 1, what="(number of samples)", error=ControlError)
+        as_integer(
+            h,
+            "horizon",
+            1,
+            MAX_HORIZON,
+            what="(number of samples; the step time grows linearly with it: see shoulder_opt.mpc.problem.MAX_HORIZON)",
+            error=ControlError,
+        )
         Q = _weight(self.tracking_weight, "tracking_weight")
         if not any(q > 0 for q in Q):
             raise ControlError("tracking_weight must have a positive entry (nothing to track otherwise)")

@@ -70,9 +70,22 @@ _DEFAULT_SETTINGS = {
 Structure = SparseMPCStructure | CondensedMPCStructure
 
 
+#: largest horizon of ``formulation="condensed"`` [samples]: its dense ``P`` (3N x 3N) and ``C``
+#: (23N x 5N with the soft limits) change every sample, memory grows as N^2 and a dense solve as
+#: N^3. Measured (2 shared cores, OSQP): N = 50: 0.25 GB, 0.3 s a step; N = 100: 0.5 GB, 1.2-1.7 s;
+#: N = 200: 1.6 GB, 160 s to set up and 160 s a step, failed. The sparse form (linear in N, up to
+#: :data:`~shoulder_opt.mpc.problem.MAX_HORIZON`) is the one for long horizons.
+CONDENSED_MAX_HORIZON = 100
+
+
 def _structure(s: MPCSettings, formulation: str, soft: bool) -> Structure:
     if formulation not in FORMULATIONS:
         raise ControlError(f"formulation must be one of {FORMULATIONS}, got {formulation!r}")
+    if formulation == "condensed" and s.horizon > CONDENSED_MAX_HORIZON:
+        raise ControlError(
+            f"formulation='condensed' takes a horizon of at most {CONDENSED_MAX_HORIZON} samples (dense matrices: "
+            f"memory ~N^2, time ~N^3), got {s.horizon}; use formulation='sparse' for longer horizons"
+        )
     cls = SparseMPCStructure if formulation == "sparse" else CondensedMPCStructure
     return cls(s, soft)
 
@@ -125,7 +138,8 @@ class TrackingMPC(MPCController):
             margins, soft constraints); None: ``TrackingProblem()``.
         solver: QP backend name of :func:`shoulder_opt.qp.make_solver` (``"osqp"``, ``"proxqp"``, ...).
         solver_settings: passed to ``make_solver`` (defaults: tight tolerances for OSQP/ProxQP).
-        formulation: ``"sparse"`` or ``"condensed"`` (same QP, see the module docstring).
+        formulation: ``"sparse"`` or ``"condensed"`` (same QP, see the module docstring; the
+            condensed form takes a horizon of at most :data:`CONDENSED_MAX_HORIZON`).
         fallback_solver: a second QP backend (its own persistent handle) that re-solves the same
             QP whenever ``solver`` does not find a solution (iteration limit, inaccurate, or an
             infeasibility it reports), before the soft re-solve and the fallbacks. E.g.
