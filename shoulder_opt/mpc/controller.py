@@ -11,6 +11,7 @@ import numpy as np
 
 from shoulder_opt.errors import ControlError
 from shoulder_opt.kinematics import HydraulicShoulder
+from shoulder_opt.mpc.linearisation import Linearisation, linearise, plan_excess
 from shoulder_opt.mpc.problem import (
     MPCSettings,
     TrackingProblem,
@@ -20,9 +21,54 @@ from shoulder_opt.mpc.problem import (
     plausible_step_input,
     resolve,
 )
-from shoulder_opt.mpc.result import MPCStatus, MPCStep, invalid_input_step
+from shoulder_opt.mpc.result import MPCStatus, MPCStep, PlanCheck, invalid_input_step
 
-__all__ = ["MPCController"]
+__all__ = ["MPCController", "PlanExcess"]
+
+
+class PlanExcess:
+    """The excess of a plan over the controller's limits, per sample, at the plan's own poses.
+
+    ``lin``: the :class:`~shoulder_opt.mpc.linearisation.Linearisation` along the plan (its ``R``
+    is the exact rollout from the measured pose; ``J``, ``lengths``, ``theta`` at those poses);
+    ``values`` (3, N): the leg rates [m/s] at k = 0..N-1, the strokes [m] and the workspace [rad]
+    at k = 1..N, largest violation over the legs / axes (:func:`~shoulder_opt.mpc.linearisation.plan_excess`),
+    negative when within. :meth:`summary` is the :class:`PlanCheck`.
+    """
+
+    def __init__(
+        self, lin: Linearisation, plan: np.ndarray, rate_lo: np.ndarray, rate_hi: np.ndarray, settings: MPCSettings
+    ) -> None:
+        self.lin = lin
+        lmin, lmax = settings.stroke
+        self.values = plan_excess(lin.J, lin.lengths, lin.theta, plan, rate_lo, rate_hi, lmin, lmax, settings.theta_max)
+
+    @property
+    def command_rate(self) -> float:
+        """The excess of the command (k = 0) over the leg-rate bounds [m/s] (negative: within)."""
+        return float(self.values[0, 0])
+
+    def summary(self) -> PlanCheck:
+        """The largest excess of each kind and where (see :class:`PlanCheck`)."""
+        v = self.values
+        i = v.argmax(axis=1)
+        e = [float(v[kind, i[kind]]) for kind in range(3)]
+        k = [int(i[kind]) + (kind > 0) if e[kind] > 0 else None for kind in range(3)]
+        return PlanCheck(
+            rate=max(e[0], 0.0),
+            rate_k=k[0],
+            stroke=max(e[1], 0.0),
+            stroke_k=k[1],
+            workspace=max(e[2], 0.0),
+            workspace_k=k[2],
+            command_rate=max(self.command_rate, 0.0),
+        )
+
+    def beyond(self, tolerance: float, slack: np.ndarray | None = None) -> bool:
+        """True when the plan exceeds a limit by more than ``tolerance`` [m/s, m, rad]; ``slack``
+        (N, 2) [m, rad]: the soft QP's planned stroke / workspace violation, which is allowed."""
+        v = self.values if slack is None else self.values - np.vstack((np.zeros(len(slack)), slack.T))
+        return bool(v.max() > tolerance)
 
 
 class MPCController:
@@ -78,6 +124,12 @@ class MPCController:
         if self.problem.clip_reference and (r.max() > lim or r.min() < -lim):
             return a, np.clip(r, -lim, lim), True
         return a, r, False
+
+    def _plan_excess(self, R0: np.ndarray, plan: np.ndarray, Rref: np.ndarray) -> PlanExcess:
+        """The :class:`PlanExcess` of ``plan`` (N, 3) [rad/s] from the measured pose ``R0`` (3, 3)
+        (``Rref`` (N+1, 3, 3): the reference, for the linearisation along the plan)."""
+        lin = linearise(R0, plan, Rref, self.dt, self._moving, self._base)
+        return PlanExcess(lin, plan, self._rate_lo, self._rate_hi, self.settings)
 
     def _invalid(self, elapsed: float) -> MPCStep:
         """``invalid_input`` (see :func:`invalid_input_step`); the previous command is forgotten."""

@@ -23,7 +23,7 @@ import numpy as np
 from shoulder_opt import so3
 from shoulder_opt.kinematics import legs
 
-__all__ = ["Linearisation", "linearise", "predicted_angles"]
+__all__ = ["Linearisation", "linearise", "plan_excess", "predicted_angles"]
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
@@ -103,4 +103,42 @@ def predicted_angles(d: np.ndarray, Rbar: np.ndarray) -> np.ndarray:
     for k in range(N):
         so3.exp_left_into(d[k, 0], d[k, 1], d[k, 2], Rbar[k + 1], Rk)
         out[k + 1, 0], out[k + 1, 1], out[k + 1, 2] = so3.angles_of(Rk)
+    return out
+
+
+@_jit
+def plan_excess(
+    J: np.ndarray,
+    lengths: np.ndarray,
+    theta: np.ndarray,
+    plan: np.ndarray,
+    rate_lo: np.ndarray,
+    rate_hi: np.ndarray,
+    stroke_lo: float,
+    stroke_hi: float,
+    theta_max: float,
+) -> np.ndarray:
+    """Excess of a plan over the limits at the poses of its linearisation (``J`` (N+1, 4, 3) [m/rad],
+    ``lengths`` (N+1, 4) [m], ``theta`` (N+1, 3) [rad] of :func:`linearise` along ``plan`` (N, 3)
+    [rad/s]), largest over the legs / axes, per sample. Shape (3, N): row 0 the leg rates
+    ``J_k plan_k`` against ``[rate_lo, rate_hi]`` (4,) [m/s] at k = 0..N-1, row 1 the lengths
+    against ``[stroke_lo, stroke_hi]`` [m] and row 2 ``|theta|`` against ``theta_max`` [rad], both
+    at k = 1..N; negative when within (``-inf`` for a leg without rate bounds)."""
+    N = plan.shape[0]
+    out = np.empty((3, N))
+    for k in range(N):
+        e = -np.inf
+        for i in range(4):
+            ld = J[k, i, 0] * plan[k, 0] + J[k, i, 1] * plan[k, 1] + J[k, i, 2] * plan[k, 2]
+            e = max(e, ld - rate_hi[i], rate_lo[i] - ld)
+        out[0, k] = e
+        e = -np.inf
+        for i in range(4):
+            L = lengths[k + 1, i]
+            e = max(e, L - stroke_hi, stroke_lo - L)
+        out[1, k] = e
+        e = -np.inf
+        for j in range(3):
+            e = max(e, abs(theta[k + 1, j]) - theta_max)
+        out[2, k] = e
     return out

@@ -35,6 +35,8 @@ def _weight(value: object, name: str) -> tuple[float, float, float]:
 
 
 def _positive(value: object, name: str, unit: str, allow_inf: bool = False) -> float:
+    if isinstance(value, (str, bytes)):  # "0.01" is not a number (float() would take it)
+        raise ControlError(f"{name} must be a positive number [{unit}], got {value!r}")
     try:
         v = float(value)  # type: ignore[arg-type]
     except (TypeError, ValueError) as exc:
@@ -69,6 +71,9 @@ def _flag(value: object, name: str) -> bool:
 #: the 0.4 s the platform needs to cross its workspace (60 deg about x at 2.8 rad/s, the default
 #: valve speeds): beyond that a longer horizon does not change the command.
 MAX_HORIZON = 1000
+
+#: largest ``TrackingProblem.relinearisations`` (each costs about one more QP solve)
+MAX_RELINEARISATIONS = 100
 
 
 def _penalty(value: object, name: str, unit: str) -> tuple[float, float]:
@@ -147,6 +152,15 @@ class TrackingProblem:
             infeasible or fails (status ``SOLVED_SOFT``); False: fall back at once.
         constraint_penalty: L1 weights of the soft limits ``(stroke [1/m], workspace [1/rad])``.
         constraint_penalty_quadratic: their quadratic weights ``([1/m^2], [1/rad^2])``.
+        relinearisations: largest number of re-linearisations per sample of the QP MPC
+            (:class:`TrackingMPC`; the NMPC solves the NLP itself): after each QP solve the plan
+            is checked at its own poses (:class:`~shoulder_opt.mpc.PlanCheck`); while it exceeds
+            a limit by more than ``plan_tolerance`` (the soft limits: beyond the QP's planned
+            slack), the QP is linearised again along that plan and re-solved, warm started at
+            it (an SQP iteration). 0 (default): real-time iteration, one QP per sample.
+        plan_tolerance: the excess of the plan that triggers a re-linearisation [m/s for leg
+            rates, m for strokes, rad for angles] (default 1e-4: no default margin is smaller, so a
+            plan within it keeps the robot's and the valves' own limits).
     """
 
     horizon: int = 20
@@ -165,6 +179,8 @@ class TrackingProblem:
     soft_constraints: bool = True
     constraint_penalty: tuple[float, float] = (1e4, 1e3)
     constraint_penalty_quadratic: tuple[float, float] = (1e4, 1e2)
+    relinearisations: int = 0
+    plan_tolerance: float = 1e-4
 
     def __post_init__(self) -> None:
         h = self.horizon
@@ -216,6 +232,18 @@ class TrackingProblem:
                 "constraint_penalty_quadratic",
                 _penalty(self.constraint_penalty_quadratic, "constraint_penalty_quadratic", "1/m^2, 1/rad^2"),
             ),
+            (
+                "relinearisations",
+                as_integer(
+                    self.relinearisations,
+                    "relinearisations",
+                    0,
+                    MAX_RELINEARISATIONS,
+                    what="(QP solves per sample beyond the first)",
+                    error=ControlError,
+                ),
+            ),
+            ("plan_tolerance", _positive(self.plan_tolerance, "plan_tolerance", "m/s, m, rad")),
         ):
             object.__setattr__(self, name, value)  # normalise the frozen fields (validated above)
 

@@ -1,7 +1,8 @@
 """QP-based trajectory-tracking MPC over the kinematic model (real-time iteration).
 
-One QP per sample, linearised along the previous plan shifted by one sample (the reference's
-angular velocity at the first call or after a reset), solved through a persistent
+One QP per sample (real-time iteration; optionally re-linearised along its own plan, see
+``TrackingProblem.relinearisations``), linearised along the previous plan shifted by one sample
+(the reference's angular velocity at the first call or after a reset), solved through a persistent
 :func:`shoulder_opt.qp.make_solver` handle: set up once, then only ``update`` with new values
 on the same sparsity pattern, warm started at the nominal plan.
 
@@ -68,6 +69,10 @@ _DEFAULT_SETTINGS = {
 }
 
 Structure = SparseMPCStructure | CondensedMPCStructure
+
+#: rounding allowed on top of the QP's primal residual when the command's leg rates are checked
+#: at the measured pose [m/s] (the same J and omega, summed in another order: ~1e-16)
+K0_ROUNDING = 1e-12
 
 
 #: largest horizon of ``formulation="condensed"`` [samples]: its dense ``P`` (3N x 3N) and ``C``
@@ -151,6 +156,18 @@ class TrackingMPC(MPCController):
         record_qps: keep every QP solved by :meth:`step`, in order, in :attr:`recorded_qps`
             (:class:`~shoulder_opt.qp.QuadraticProgram`, one sparsity pattern per controller).
 
+    What a step guarantees. Real-time iteration linearises every row along a nominal plan (the
+    last plan shifted, the reference's motion after a reset); only the rows of k = 0 are exact
+    (the measured pose). ``MPCStep.status.ok`` means: the command solves the QP to the QP layer's
+    accuracy contract and its leg rates at the measured pose are within the leg-rate bounds to
+    the QP's primal residual (checked). It does not mean the rest of the plan keeps the limits:
+    after a start or a reference jump the plan can exceed them at later k (a 10-sample plan
+    asked 0.68 m/s of a leg against 0.41 m/s at k = 9). ``MPCStep.plan_check`` reports the
+    largest excess of the plan at its own poses (leg rates [m/s], strokes [m], workspace [rad]
+    and where); ``TrackingProblem(relinearisations=...)`` re-linearises along the plan while it
+    exceeds ``plan_tolerance`` (SQP iterations: that plan 0.28 -> 9e-3 -> 1.3e-4 -> 1.1e-5 m/s
+    in three, 1.9x the step time; on smooth tracking nothing is re-linearised).
+
     The linearisation kernel is compiled (or loaded from numba's disk cache) here, not in a step.
 
     Raises:
@@ -194,6 +211,7 @@ class TrackingMPC(MPCController):
         N = s.horizon
         lin = self._linearise(np.eye(3), np.zeros((N, 3)), np.repeat(np.eye(3)[None], N + 1, axis=0))
         predicted_angles(np.zeros((N, 3)), lin.R)
+        self._plan_excess(lin.R[0], np.zeros((N, 3)), lin.R)  # the plan check's kernel
         so3.vectors_batch(
             so3.rotations_batch(np.zeros((N + 1, 3))), so3.ROTATION_VECTOR
         )  # the kernels of `_nominal` and `step`
@@ -237,6 +255,13 @@ class TrackingMPC(MPCController):
     def step(self, angles: object, reference: object) -> MPCStep:
         """One control sample.
 
+        Linearises along the nominal plan, solves the QP (hard limits, then soft ones, see
+        :class:`TrackingMPC`), checks the plan at its own poses (``MPCStep.plan_check``) and,
+        while it exceeds a limit by more than ``problem.plan_tolerance``, re-linearises along it
+        and re-solves, at most ``problem.relinearisations`` times. A solution whose command
+        exceeds the leg-rate bounds at the measured pose by more than the QP's primal residual
+        is rejected (a fallback status).
+
         Args:
             angles: measured (estimated) ZYX angles. Shape (3,) [rad].
             reference: reference angles at ``t, t + dt, ..., t + N dt``. Shape (N + 1, 3) [rad].
@@ -250,45 +275,70 @@ class TrackingMPC(MPCController):
             return self._invalid(time.perf_counter() - t0)
         a, r, clipped = checked
         Rall = so3.rotations_batch(np.concatenate((a[None], r)))  # pose and reference at once
-        Rref = Rall[1:]
-        lin = self._linearise(Rall[0], self._nominal(Rref), Rref)
-        St = self._S
-        soft = False
+        R0, Rref = Rall[0], Rall[1:]
+        lin = self._linearise(R0, self._nominal(Rref), Rref)
+        St, which = self._S, 0
         attempts: list[QPAttempt] = []
+        p = self.problem
+        done = 0
         try:
-            sol = self._solve_with_fallback(St, self._handle, self._handle_fb, lin, self.recorded_qps, 0, attempts)
+            sol = self._solve_with_fallback(St, which, lin, attempts, 0)
             if not sol.found and self._Ssoft is not None:
-                St, soft = self._Ssoft, True
+                St, which = self._Ssoft, 1
                 self._fill(St, lin)
-                sol = self._solve_with_fallback(
-                    St, self._handle_soft, self._handle_soft_fb, lin, self.recorded_soft_qps, 1, attempts
-                )
+                sol = self._solve_with_fallback(St, which, lin, attempts, 0)
+            if not sol.found or sol.x is None:  # found: x is finite (checked by the QP layer)
+                return self._fallback(lin, attempts, time.perf_counter() - t0, clipped)
+            plan, d, slack = self._read(St, sol.x, lin)
+            excess = self._plan_excess(R0, plan, Rref)
+            while done < p.relinearisations and excess.beyond(p.plan_tolerance, slack):
+                # SQP iteration: the QP linearised along the plan (its rollout is excess.lin),
+                # warm started at it with this sample's duals
+                done += 1
+                lin_i = excess.lin
+                self._fill(St, lin_i)
+                duals = self._duals[which]
+                sol_i = self._solve_with_fallback(St, which, lin_i, attempts, done, shift=False)
+                if not sol_i.found or sol_i.x is None:
+                    self._duals[which] = duals  # keep the last solution (and its duals)
+                    break
+                sol, lin = sol_i, lin_i
+                plan, d, slack = self._read(St, sol.x, lin)
+                excess = self._plan_excess(R0, plan, Rref)
         except Exception as exc:  # noqa: BLE001 - a per-sample call must not raise
             return self._fallback(lin, attempts, time.perf_counter() - t0, clipped, f"{type(exc).__name__}: {exc}")
-        x = sol.x
-        if not sol.found or x is None:  # found: x is finite (checked by the QP layer)
-            return self._fallback(lin, attempts, time.perf_counter() - t0, clipped)
-        plan = St.omega(x).copy()
-        d = np.array(St.deviations(x, lin), dtype=np.float64)
+        # the command is exact in the QP (the rate rows of k = 0 use the measured pose): its excess
+        # can only be the QP's primal residual (plus rounding); anything more is not a solution
+        if not excess.command_rate <= sol.primal_residual + K0_ROUNDING:
+            self._duals = [None, None]
+            return self._fallback(
+                lin,
+                attempts,
+                time.perf_counter() - t0,
+                clipped,
+                f"solution rejected: the command's leg rates exceed their bounds by {excess.command_rate:.3g} m/s "
+                f"at the measured pose (QP primal residual {sol.primal_residual:.3g})",
+            )
         omega = plan[0].copy()
         self._plan, self._omega_prev = plan, omega
-        if soft:
+        if which:
             status = MPCStatus.SOLVED_SOFT
         else:
             status = MPCStatus.SOLVED if sol.status == QPStatus.SOLVED else MPCStatus.SOLVED_INACCURATE
-        slack = np.maximum(St.slacks(x).max(axis=0), 0.0) if soft else (0.0, 0.0)
-        Rbar = lin.R
+        max_slack = np.maximum(slack.max(axis=0), 0.0) if slack is not None else (0.0, 0.0)
         return MPCStep(
             omega,
             lin.J[0] @ omega,
             status,
-            functools.partial(predicted_angles, d, Rbar),
+            functools.partial(predicted_angles, d, lin.R),
             plan,
             time.perf_counter() - t0,
             *_attempt_fields(attempts),
             clipped,
-            (float(slack[0]), float(slack[1])),
+            (float(max_slack[0]), float(max_slack[1])),
             attempts[-1].solver,
+            plan_check=excess.summary(),
+            relinearisations=done,
         )
 
     # --------------------------------------------------------------- internal
@@ -311,25 +361,52 @@ class TrackingMPC(MPCController):
     def _fill(self, St: Structure, lin: Linearisation) -> None:
         St.fill(lin, (self._rate_lo, self._rate_hi, self._omega_prev))
 
+    @staticmethod
+    def _read(St: Structure, x: np.ndarray, lin: Linearisation) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Of the solution ``x`` of ``St`` (filled along ``lin``): the plan (N, 3) [rad/s], the
+        deviations d_1..d_N (N, 3) [rad] and the slacks (N, 2) [m, rad] (None for the hard QP); copies."""
+        slack = St.slacks(x).copy() if St.soft else None
+        return St.omega(x).copy(), np.array(St.deviations(x, lin), dtype=np.float64), slack
+
     def _solve_with_fallback(
-        self, St, h, h_fb, lin: Linearisation, record: list, which: int, attempts: list[QPAttempt]
+        self,
+        St: Structure,
+        which: int,
+        lin: Linearisation,
+        attempts: list[QPAttempt],
+        linearisation: int,
+        shift: bool = True,
     ):
-        """Solve with ``h``; if that finds nothing and there is a fallback handle, the same QP with it."""
-        sol = self._solve(St, h, lin, record, which)
-        attempts.append(self._attempt(which, self.solver_name, sol))
+        """Solve the QP in ``St`` (``which``: 0 hard, 1 soft) with the solver's handle; if that finds
+        nothing and there is a fallback solver, the same QP with its handle. ``linearisation``: 0
+        along the nominal plan, i >= 1 the i-th re-linearisation (duals not shifted: ``shift`` False)."""
+        h, h_fb, record = (
+            (self._handle, self._handle_fb, self.recorded_qps)
+            if which == 0
+            else (self._handle_soft, self._handle_soft_fb, self.recorded_soft_qps)
+        )
+        sol = self._solve(St, h, lin, record, which, shift)
+        attempts.append(self._attempt(which, self.solver_name, sol, linearisation))
         if not sol.found and h_fb is not None:
-            sol = self._solve(St, h_fb, lin, [], which)
-            attempts.append(self._attempt(which, self.fallback_solver or "", sol))
+            sol = self._solve(St, h_fb, lin, [], which, shift)
+            attempts.append(self._attempt(which, self.fallback_solver or "", sol, linearisation))
         return sol
 
     @staticmethod
-    def _attempt(which: int, solver: str, sol) -> QPAttempt:
+    def _attempt(which: int, solver: str, sol, linearisation: int) -> QPAttempt:
         return QPAttempt(
-            bool(which), solver, QPStatus(sol.status), max(0, int(sol.iterations or 0)), float(sol.solve_time or 0.0)
+            bool(which),
+            solver,
+            QPStatus(sol.status),
+            max(0, int(sol.iterations or 0)),
+            float(sol.solve_time or 0.0),
+            linearisation,
         )
 
-    def _solve(self, St, h, lin: Linearisation, record: list, which: int):
-        """Update handle ``h`` with the values in ``St``, warm start, solve. ``which``: 0 hard, 1 soft."""
+    def _solve(self, St, h, lin: Linearisation, record: list, which: int, shift: bool = True):
+        """Update handle ``h`` with the values in ``St``, warm start, solve. ``which``: 0 hard, 1 soft;
+        ``shift``: the last duals advanced by one sample (a new sample), else as they are (the
+        same sample re-linearised)."""
         upd = {"q": St.q, "l": St.l, "u": St.u}
         for key in St.matrices:
             upd[key] = getattr(St, key)
@@ -345,7 +422,7 @@ class TrackingMPC(MPCController):
         if prev is None:
             y, z = (np.zeros(St.n_eq) if St.n_eq else None), np.zeros(St.rows.n_in)
         else:
-            y, z = St.shift_duals(*prev)
+            y, z = St.shift_duals(*prev) if shift else prev
         h.warm_start(x=St.start(lin), y=y, z=z)
         sol = h.solve()
         ok = sol.found and sol.z is not None and (sol.y is not None or not St.n_eq)

@@ -1,4 +1,5 @@
-"""Result of one MPC sample: :class:`MPCStep`, its :class:`MPCStatus` and the :class:`QPAttempt` s."""
+"""Result of one MPC sample: :class:`MPCStep`, its :class:`MPCStatus`, the :class:`QPAttempt` s and
+the :class:`PlanCheck` of the plan."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from shoulder_opt._validation import read_only
 from shoulder_opt.qp import QPStatus
 from shoulder_opt.status import StatusEnum
 
-__all__ = ["MPCStatus", "MPCStep", "QPAttempt"]
+__all__ = ["MPCStatus", "MPCStep", "PlanCheck", "QPAttempt"]
 
 
 class MPCStatus(StatusEnum, ok=("solved", "solved_inaccurate", "solved_soft")):
@@ -27,7 +28,12 @@ class MPCStatus(StatusEnum, ok=("solved", "solved_inaccurate", "solved_soft")):
     ``FALLBACK_ZERO``: the solver failed and no usable previous plan was left: zero rates (stop).
     ``INVALID_INPUT``: finite angles or reference no pose can have (beyond
     :data:`~shoulder_opt.mpc.problem.MAX_ANGLE`); nothing was solved, zero rates.
-    ``.ok``: the command comes from a solution (not a fallback).
+    ``.ok``: the command comes from a solution (not a fallback) and has been checked: its leg rates
+    ``J(R_0) omega_0`` at the measured pose are within the current leg-rate bounds to the QP's
+    primal residual (the QP layer's accuracy contract; the QP MPC); a solution failing that
+    check is a fallback. ``.ok`` says nothing about the plan beyond
+    ``k = 0``: the QP MPC linearises the later rows along a nominal plan, and the excess of the
+    plan over the limits at its own poses is in :attr:`MPCStep.plan_check`.
     """
 
     SOLVED = "solved"
@@ -41,13 +47,53 @@ class MPCStatus(StatusEnum, ok=("solved", "solved_inaccurate", "solved_soft")):
 @dataclass(frozen=True)
 class QPAttempt:
     """One QP solve of a sample: ``soft`` (False: the hard-limit QP), the ``solver`` name, its
-    :class:`~shoulder_opt.qp.QPStatus`, ``iterations`` and ``solve_time`` [s]."""
+    :class:`~shoulder_opt.qp.QPStatus`, ``iterations``, ``solve_time`` [s] and ``linearisation``
+    (0: linearised along the nominal plan; ``i >= 1``: the ``i``-th re-linearisation along the
+    plan of the solve before, see ``TrackingProblem.relinearisations``)."""
 
     soft: bool
     solver: str
     status: QPStatus
     iterations: int
     solve_time: float
+    linearisation: int = 0
+
+
+@dataclass(frozen=True)
+class PlanCheck:
+    """The plan of a solved sample checked at its own poses.
+
+    The poses are the exact rollout of the planned angular velocities from the measured pose,
+    ``R_0`` = measured, ``R_{k+1} = exp([omega_k dt]x) R_k`` (what the plant would do if it followed
+    the plan); the limits are the ones the controller imposes (after the margins and the leg
+    failures: ``MPCSettings.rate_lo/rate_hi`` or ``leg_rate_bounds``, ``stroke``, ``theta_max``).
+    Every excess is ``max(violation, 0)``: 0.0 when the plan keeps that limit everywhere; the
+    ``*_k`` fields say where the largest one is (None when there is none).
+
+    Attributes:
+        rate: largest excess of the leg rates ``J(R_k) omega_k`` over the leg-rate bounds,
+            k = 0..N-1 [m/s].
+        rate_k: its sample k.
+        stroke: largest excess of the leg lengths at ``R_k`` over the stroke, k = 1..N [m].
+        stroke_k: its sample k.
+        workspace: largest excess of ``|theta(R_k)|`` (ZYX angles) over ``theta_max``, k = 1..N [rad].
+        workspace_k: its sample k.
+        command_rate: the excess at k = 0, the command itself [m/s] (exact in the QP: the rate rows
+            of k = 0 use the measured pose; a step is ``ok`` only when this is within the solver's
+            primal residual).
+    """
+
+    rate: float
+    rate_k: int | None
+    stroke: float
+    stroke_k: int | None
+    workspace: float
+    workspace_k: int | None
+    command_rate: float
+
+    def within(self, tolerance: float) -> bool:
+        """True when every excess is at most ``tolerance`` [m/s for rates, m for strokes, rad for angles]."""
+        return self.rate <= tolerance and self.stroke <= tolerance and self.workspace <= tolerance
 
 
 @dataclass(frozen=True)
@@ -73,7 +119,12 @@ class MPCStep:
             ``(stroke [m], workspace [rad])`` (zeros unless ``status`` is ``SOLVED_SOFT``).
         solver: the solver whose solution is the command (the controller's ``solver`` or its
             ``fallback_solver``; ``""`` for a fallback without solution).
-        message: the NLP solver's return status (NMPC), or the exception a solve raised; else ``""``.
+        message: the NLP solver's return status (NMPC), or the exception a solve raised, or why
+            a solution was rejected; else ``""``.
+        plan_check: the :class:`PlanCheck` of ``predicted_omega`` at its own poses (every solved
+            step of the QP MPC; None for a fallback or invalid input).
+        relinearisations: re-linearisations done this sample (QP MPC, see
+            ``TrackingProblem.relinearisations``; 0 for the NMPC).
     """
 
     omega: np.ndarray
@@ -91,6 +142,8 @@ class MPCStep:
     max_slack: tuple[float, float] = (0.0, 0.0)
     solver: str = ""
     message: str = ""
+    plan_check: PlanCheck | None = None
+    relinearisations: int = 0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "omega", read_only(self.omega))
