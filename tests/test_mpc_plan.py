@@ -1,5 +1,5 @@
 """The plan of a step checked at its own poses (MPCStep.plan_check), re-linearisation (SQP
-iterations, TrackingProblem.relinearisations), what ``ok`` guarantees.
+iterations, TrackingProblem.relinearisations), what ``ok`` guarantees; the NMPC's check, fatrop.
 
 Every check is recomputed here independently of the package: the plan rolled out with scipy's
 rotations (``reference_mpc.rollout``), the leg lengths of eq. (12) (``helpers.reference_lengths_R``),
@@ -18,7 +18,7 @@ from reference_mpc import rollout, zyx_angles
 
 from shoulder_opt.errors import ControlError
 from shoulder_opt.kinematics import HydraulicShoulder
-from shoulder_opt.mpc import MPCStatus, TrackingMPC, TrackingProblem
+from shoulder_opt.mpc import MPCStatus, NonlinearMPC, TrackingMPC, TrackingProblem
 from shoulder_opt.trajectories import FigureEightTrajectory
 
 ROBOT = HydraulicShoulder()
@@ -208,3 +208,53 @@ def test_command_beyond_the_qp_residual_is_not_ok(monkeypatch):
     lo, hi = mpc.leg_rate_bounds
     ld = fd_jacobian(zyx_matrix(POSE)) @ st.omega
     assert np.all(ld <= hi + 1e-9) and np.all(ld >= lo - 1e-9)
+
+
+# ------------------------------------------------------------------------------ the NMPC
+def test_nmpc_plan_is_checked():
+    """The NMPC's plan at its rollout: within the limits to the NLP's tolerance (a second method,
+    exact where the QP linearises)."""
+    N = 10
+    mpc = NonlinearMPC(ROBOT, TrackingProblem(horizon=N))
+    st = mpc.step(POSE, np.tile(TARGET, (N + 1, 1)))
+    assert st.status.ok
+    rate, stroke, ws = assert_check_is_recomputed(st, mpc, POSE)
+    assert max(rate.max(), stroke.max(), ws.max()) <= 1e-6
+
+
+def test_nmpc_warm_start_after_a_fallback_does_not_raise():
+    """After a fallback the previous plan is shorter than the horizon: the next warm start pads
+    it (it raised inside step before)."""
+    N = 5
+    mpc = NonlinearMPC(ROBOT, TrackingProblem(horizon=N, leg_rate_limit=0.3))
+    ref = np.tile(np.radians([20.0, 0.0, 0.0]), (N + 1, 1))
+    for _ in range(3):
+        st = mpc.step(np.zeros(3), ref)
+    assert st.status.ok and np.max(np.abs(st.omega)) > mpc.settings.dw
+    for leg in range(4):  # every leg stuck: only omega = 0, out of reach of the change bound
+        mpc.set_leg_failure(leg, "stuck")
+    statuses = [mpc.step(np.zeros(3), ref).status for _ in range(3)]
+    assert statuses[0] == MPCStatus.FALLBACK_PREVIOUS_PLAN and not any(s.ok for s in statuses)
+
+
+def test_fatrop_solves_and_agrees_with_ipopt():
+    """fatrop on the stage-wise NLP: every step converges and its plan is ipopt's to 1e-5 rad/s
+    (both solve the same NLP to tol = 1e-8; measured: 5e-15 rad/s)."""
+    traj = FigureEightTrajectory(np.radians(20), 3.0)
+    N, dt = 8, 0.01
+    problem = TrackingProblem(horizon=N, dt=dt)
+    ip, fa = NonlinearMPC(ROBOT, problem), NonlinearMPC(ROBOT, problem, solver="fatrop")
+    a = traj.angles(0.2) + np.radians([3.0, -2.0, 1.0])
+    for k in range(6):
+        ref = traj.horizon(0.2 + k * dt, dt, N)
+        si, sf = ip.step(a, ref), fa.step(a, ref)
+        assert si.status == MPCStatus.SOLVED and sf.status == MPCStatus.SOLVED, sf.message
+        assert sf.solver == "fatrop"
+        np.testing.assert_allclose(sf.predicted_omega, si.predicted_omega, atol=1e-5)
+        assert_check_is_recomputed(sf, fa, a)
+        a = zyx_angles(rollout(zyx_matrix(a), [si.omega], dt)[1])
+
+
+def test_fatrop_options_are_checked_at_construction():
+    with pytest.raises(ControlError, match="cannot set up NLP solver 'fatrop'"):
+        NonlinearMPC(ROBOT, TrackingProblem(horizon=2), solver="fatrop", solver_settings={"bogus_opt": 1})

@@ -160,7 +160,9 @@ class TrackingProblem:
             it (an SQP iteration). 0 (default): real-time iteration, one QP per sample.
         plan_tolerance: the excess of the plan that triggers a re-linearisation [m/s for leg
             rates, m for strokes, rad for angles] (default 1e-4: no default margin is smaller, so a
-            plan within it keeps the robot's and the valves' own limits).
+            plan within it keeps the robot's and the valves' own limits); for
+            :class:`NonlinearMPC`, the largest excess of its command over the leg-rate bounds at
+            the measured pose for the step to be ``ok`` (ipopt's own ``constr_viol_tol`` is 1e-4).
     """
 
     horizon: int = 20

@@ -30,10 +30,11 @@ class MPCStatus(StatusEnum, ok=("solved", "solved_inaccurate", "solved_soft")):
     :data:`~shoulder_opt.mpc.problem.MAX_ANGLE`); nothing was solved, zero rates.
     ``.ok``: the command comes from a solution (not a fallback) and has been checked: its leg rates
     ``J(R_0) omega_0`` at the measured pose are within the current leg-rate bounds to the QP's
-    primal residual (the QP layer's accuracy contract; the QP MPC); a solution failing that
-    check is a fallback. ``.ok`` says nothing about the plan beyond
-    ``k = 0``: the QP MPC linearises the later rows along a nominal plan, and the excess of the
-    plan over the limits at its own poses is in :attr:`MPCStep.plan_check`.
+    primal residual (the QP layer's accuracy contract; for the NMPC: to
+    ``TrackingProblem.plan_tolerance``); a solution failing that check is a fallback. ``.ok``
+    says nothing about the plan beyond ``k = 0``: the QP MPC linearises the later rows along a
+    nominal plan, and the excess of the plan over the limits at its own poses is in
+    :attr:`MPCStep.plan_check`.
     """
 
     SOLVED = "solved"
@@ -122,7 +123,7 @@ class MPCStep:
         message: the NLP solver's return status (NMPC), or the exception a solve raised, or why
             a solution was rejected; else ``""``.
         plan_check: the :class:`PlanCheck` of ``predicted_omega`` at its own poses (every solved
-            step of the QP MPC; None for a fallback or invalid input).
+            step; None for a fallback or invalid input).
         relinearisations: re-linearisations done this sample (QP MPC, see
             ``TrackingProblem.relinearisations``; 0 for the NMPC).
     """
