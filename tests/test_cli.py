@@ -126,6 +126,8 @@ def test_track_fail_leg_four_locks_the_last_leg(monkeypatch, capsys):
         (["--plant", "mujoco", "--controller", "nmpc", "--estimator", "filter"], "--controller, --estimator: used"),
         (["--plant", "mujoco", "--sensor-fault", "bias"], "--sensor-fault: used only by the kinematic plant"),
         (["--plant", "mujoco", "--max-iter", "50"], "--max-iter: used only by the kinematic plant"),
+        (["--plant", "mujoco", "--relinearisations", "2"], "--relinearisations: used only by the kinematic plant"),
+        (["--controller", "nmpc", "--relinearisations", "2"], "--relinearisations are for the QP MPC"),
         (["--fail-mode", "stuck"], "--fail-mode is used only with --fail-leg"),
         (["--fail-time", "2"], "--fail-time is used only with --fail-leg (--plant kinematic)"),
         (["--plant", "mujoco", "--fail-time", "2"], "--fail-time is used only with --actuator-fault (--plant mujoco)"),

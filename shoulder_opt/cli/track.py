@@ -56,6 +56,14 @@ def register(subparsers: Any) -> None:
         metavar="K",
         help="iteration limit of --solver (e.g. 400 with a fallback solver, for a bounded step time)",
     )
+    p.add_argument(
+        "--relinearisations",
+        type=int,
+        default=0,
+        metavar="R",
+        help="QP MPC: re-linearise and re-solve up to R times a sample whose plan, rolled out exactly, "
+        "exceeds a limit (default 0: real-time iteration; docs/mpc.md)",
+    )
     p.add_argument("--horizon", type=int, default=20, help="MPC horizon N (default 20)")
     p.add_argument("--dt", type=float, default=0.01, help="sample time [s] (default 0.01)")
     p.add_argument("--duration", type=float, default=4.0, help="simulated time [s] (default 4)")
@@ -96,6 +104,7 @@ def register(subparsers: Any) -> None:
 #: options of the kinematic plant alone (dest -> flag): refused with ``--plant mujoco``
 KINEMATIC_ONLY = {
     "controller": "--controller", "fallback_solver": "--fallback-solver", "max_iter": "--max-iter",
+    "relinearisations": "--relinearisations",
     "leg_rate_limit": "--leg-rate-limit", "fail_leg": "--fail-leg", "fail_mode": "--fail-mode",
     "estimator": "--estimator", "sensor_fault": "--sensor-fault", "sensor_fault_leg": "--sensor-fault-leg",
     "sensor_fault_size": "--sensor-fault-size", "sensor_fault_time": "--sensor-fault-time",
@@ -230,7 +239,9 @@ def run(args: argparse.Namespace) -> int:
     traj = make_trajectory(args.trajectory, args.amplitude, args.period, args.allow_outside)
     if args.plant == "mujoco":
         return physical.run(args, traj)
-    problem = TrackingProblem(horizon=args.horizon, dt=args.dt, leg_rate_limit=args.leg_rate_limit)
+    problem = TrackingProblem(
+        horizon=args.horizon, dt=args.dt, leg_rate_limit=args.leg_rate_limit, relinearisations=args.relinearisations
+    )
     ctl: TrackingMPC | NonlinearMPC
     if args.controller == "qp":
         settings = None if args.max_iter is None else {"max_iter": args.max_iter}
@@ -238,8 +249,10 @@ def run(args: argparse.Namespace) -> int:
             robot, problem, solver=args.solver or "osqp", fallback_solver=args.fallback_solver, solver_settings=settings
         )
     else:
-        if args.fallback_solver is not None or args.max_iter is not None:
-            raise ControlError("--fallback-solver and --max-iter are for the QP MPC (--controller qp)")
+        if args.fallback_solver is not None or args.max_iter is not None or args.relinearisations:
+            raise ControlError(
+                "--fallback-solver, --max-iter and --relinearisations are for the QP MPC (--controller qp)"
+            )
         ctl = NonlinearMPC(robot, problem, solver=args.solver or "ipopt")
     failure = None if args.fail_leg is None else LegFailure(library_leg(args.fail_leg), args.fail_mode, args.fail_time)
     sensor_fault = sensor_fault_from_args(args)
