@@ -257,7 +257,7 @@ def test_stuck_leg_tracking_is_never_worse_than_the_cascade_holding_still():
     detection; from then on tracking the reachable reference is at no sample worse than holding
     still, and the hold does hold: over its last 0.2 s the platform moves less than 0.1 deg, while
     the reference moves more than 5 deg. (Docs: over 40 locks, legs 0-3 at 1.0-3.0 s and two seeds,
-    tracking is at most 0.037 deg above the hold, 4-18 ms after the lock.)"""
+    tracking is at most 0.035 deg above the hold, 6-16 ms after the lock.)"""
     traj = FigureEightTrajectory(math.radians(20.0), 4.0, workspace_limit=math.pi / 6)
     scenario = PhysicalScenario(
         traj, 1.5, 5.0, length_noise=1e-4, pressure_noise=1e4, fault=ActuatorFault(1, "stuck", 1.0)
