@@ -323,3 +323,18 @@ def test_qp_layer_measurement_on_a_few_samples():
     assert all(np.isfinite(v) and v > 0 for v in res["ratios"].values())
     # handle and raw solver run the same algorithm from the same warm start: the same iterates
     assert max(res["max_abs_x_difference_handle_vs_raw"].values()) < 1e-6
+
+
+def test_qp_sets_save_their_problem_sets_under_out(tmp_path, monkeypatch):
+    """With --out and no --problem-dir, the generated problem sets go to OUT/problemsets (they went
+    to the checkout's benchmarks/problemsets whatever --out said); --problem-dir still decides."""
+    import shoulder_opt.cli.bench as cli_bench
+
+    seen = []
+    monkeypatch.setattr(cli_bench, "_run_qp_set", lambda name, args, out, problem_dir: seen.append((out, problem_dir)))
+    assert main(["bench", "--set", "diffik", "--quick", "--out", str(tmp_path)]) == 0
+    assert seen[-1] == (tmp_path, tmp_path / "problemsets")
+    assert (
+        main(["bench", "--set", "diffik", "--quick", "--out", str(tmp_path), "--problem-dir", str(tmp_path / "p")]) == 0
+    )
+    assert seen[-1] == (tmp_path, tmp_path / "p")

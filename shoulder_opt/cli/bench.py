@@ -79,8 +79,8 @@ def register(sub: Any) -> None:
         "--problem-dir",
         default=None,
         metavar="DIR",
-        help="QP sets: where generated problem sets are saved (default benchmarks/problemsets of the "
-        "checkout, else out/problemsets)",
+        help="QP sets: where generated problem sets are saved (default: OUT/problemsets with --out, else "
+        "benchmarks/problemsets of the checkout, else out/problemsets)",
     )
     p.add_argument(
         "--regenerate", action="store_true", help="QP sets: generate the problem sets again even when saved ones exist"
@@ -120,7 +120,10 @@ def run(args: argparse.Namespace) -> int:
             f"{', '.join(sets)} {'take' if len(sets) > 1 else 'takes'} none: drop {'them' if many else 'it'}"
         )
     out = Path(args.out) if args.out else default_out_dir()
-    problem_dir = Path(args.problem_dir) if args.problem_dir else default_problem_dir()
+    if args.problem_dir:
+        problem_dir = Path(args.problem_dir)
+    else:  # with --out nothing is written outside it (the generated sets are a cache: saved beside)
+        problem_dir = out / "problemsets" if args.out else default_problem_dir()
     t_all = time.perf_counter()
     for name in sets:
         t0 = time.perf_counter()
