@@ -426,6 +426,12 @@ def test_summary_of_a_run_shorter_than_the_settling_time_says_so():
     text = res.format_summary()
     assert "tracking error: RMS" in text and "after 0.5 s" not in text
     assert res.json_summary()["settle_time_s"] == 0.0
+    # the JSON's margins carry their units; the stroke margin recomputed from the recorded lengths
+    margins = res.json_summary()["margins"]
+    assert set(margins) == {"stroke_m", "leg_rate_m_per_s", "workspace_rad"}
+    lengths = ROBOT.inverse_kinematics(res.angles)
+    expected = np.min(np.minimum(lengths - G.stroke_min, G.stroke_max - lengths))
+    assert margins["stroke_m"] == pytest.approx(expected, abs=1e-9)
 
 
 def test_sample_count_never_runs_past_the_duration():

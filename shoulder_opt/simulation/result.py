@@ -156,8 +156,8 @@ class SimulationResult:
         ``tracking_max_deg`` (after ``settle_time`` [s]), ``step_median_ms``, ``step_p99_ms``,
         ``fallbacks``, ``estimate_rms_deg``, ``estimate_max_deg`` (estimate vs truth, after
         ``settle_time``), ``sensor_fault_leg`` (0-based as isolated, or None),
-        ``sensor_fault_delay_s`` (None when not isolated or no fault), and the rest of
-        :meth:`summary` (NaN written as None)."""
+        ``sensor_fault_delay_s`` (None when not isolated or no fault), ``margins`` (``stroke_m``,
+        ``leg_rate_m_per_s``, ``workspace_rad``) and the rest of :meth:`summary` (NaN written as None)."""
         s = self.summary(settle_time)
         flat = {
             "tracking_rms_deg": s["rms_error_deg"],
@@ -180,7 +180,11 @@ class SimulationResult:
             },
             "samples": s["samples"],
             "settle_time_s": s["settle_time_s"],
-            "margins": s["margins"],
+            "margins": {  # the units in the names (the printed table shows mm, mm/s and deg)
+                "stroke_m": s["margins"]["stroke"],
+                "leg_rate_m_per_s": s["margins"]["leg_rate"],
+                "workspace_rad": s["margins"]["workspace"],
+            },
             "soft_solves": s["soft_solves"],
             "clipped_samples": s["clipped_samples"],
         }
