@@ -311,22 +311,6 @@ def shifted_positive_definite_dense(P: Any, delta: float) -> bool:
     return True
 
 
-def _plus_diagonal(csc: sp.csc_matrix, delta: float) -> sp.csc_matrix:
-    """``csc + delta I`` in CSC (the diagonal added to the pattern where it is missing)."""
-    n = csc.shape[0]
-    diag = np.arange(n)
-    rows = np.concatenate([csc.indices, diag])
-    cols = np.concatenate([np.repeat(diag, np.diff(csc.indptr)), diag])
-    vals = np.concatenate([csc.data, np.full(n, delta)])
-    order = np.lexsort((rows, cols))
-    rows, cols, vals = rows[order], cols[order], vals[order]
-    first = np.ones(rows.size, dtype=bool)
-    first[1:] = (rows[1:] != rows[:-1]) | (cols[1:] != cols[:-1])
-    start = np.flatnonzero(first)
-    indptr = np.searchsorted(cols[start], np.arange(n + 1))
-    return sp.csc_matrix((np.add.reduceat(vals, start), rows[start], indptr), shape=(n, n))
-
-
 def shifted_positive_definite_sparse(P: Any, delta: float) -> bool:
     """Whether ``P + delta I`` is positive definite, by a sparse symmetric factorisation.
 
@@ -342,7 +326,7 @@ def shifted_positive_definite_sparse(P: Any, delta: float) -> bool:
     csc.sum_duplicates()
     try:
         lu = splu(
-            _plus_diagonal(csc, delta),
+            sp.csc_matrix(csc + delta * sp.identity(csc.shape[0], format="csc")),
             permc_spec="MMD_AT_PLUS_A",
             diag_pivot_thresh=0.0,
             options={"SymmetricMode": True},

@@ -29,7 +29,7 @@ from shoulder_opt.kinematics import HydraulicShoulder, legs
 from shoulder_opt.mpc import TrackingMPC, TrackingProblem
 from shoulder_opt.simulation.cascade import FAULT_REACTIONS, AllocationCascade
 from shoulder_opt.simulation.gains import CascadeGains, ServoGains, positive
-from shoulder_opt.simulation.mujoco_model import MOUNTS, MujocoOptions, MujocoShoulder, mount_gravity
+from shoulder_opt.simulation.mujoco_model import MujocoOptions, MujocoShoulder, mount_gravity
 from shoulder_opt.simulation.physical_plant import ActuatorFault, PhysicalPlant
 from shoulder_opt.simulation.servos import IndependentServos
 from shoulder_opt.trajectories import Trajectory
@@ -93,8 +93,7 @@ class PhysicalScenario:
         if not duration > 0:
             raise ControlError(f"duration must be positive [s], got {duration:g} s")
         payload_body(self.payload, self.payload_height)  # its checks (InputError)
-        if self.mount not in MOUNTS:
-            raise InputError(f"mount must be one of {MOUNTS}, got {self.mount!r}")
+        mount_gravity(self.mount)  # its check (InputError)
         noise = {}
         for name, unit in (("length_noise", "m"), ("pressure_noise", "Pa")):
             noise[name] = as_finite_scalar(getattr(self, name), name, unit, ControlError)
