@@ -77,16 +77,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """The physical-plant options of ``track`` (:data:`OPTIONS`)."""
     for flag, keywords in OPTIONS.items():
         p.add_argument(flag, **keywords)
-    try:  # the kinematic plant's ``track`` may define the same option (same meaning): keep one
-        p.add_argument(
-            "--json",
-            type=arguments.output_file,
-            default=None,
-            metavar="PATH",
-            help="write the run's summary as JSON (legs counted from 0 there)",
-        )
-    except argparse.ArgumentError:
-        pass
 
 
 def run(args: argparse.Namespace, trajectory: Any) -> int:
