@@ -10,6 +10,7 @@ import pytest
 
 from shoulder_opt.cli import main
 from shoulder_opt.errors import ShoulderOptError
+from shoulder_opt.studies import campaign as campaign_module
 from shoulder_opt.studies.campaign import TIMING_COLUMNS, TaskStatus, read_results, run_campaign, run_task
 from shoulder_opt.studies.errors import CampaignError, SpecError, StudyError
 from shoulder_opt.studies.spec import PARAMETERS, load_spec, parse_spec, task_id, task_seed
@@ -256,6 +257,30 @@ def test_a_task_that_raises_gives_an_error_row_and_another_campaign_is_refused(t
     ):
         with pytest.raises(StudyError, match=match):
             run_campaign(parse_spec(_spec()), out, serial=True, **bad)
+
+
+def test_a_bug_in_one_task_fails_that_task_only(tmp_path, monkeypatch):
+    """A task raising an exception that is not the package's (a bug) is reported failed under its
+    own id; the other tasks of its chunk still give their rows (the whole chunk used to be failed
+    with that task's error), and a rerun runs only the failed one."""
+    spec = parse_spec(_spec(noise=[0.0, 1e-4], fault=["none", "limp"], fault_time=[0.04]))
+    bad = spec.tasks[1]
+    real = campaign_module.run_task
+
+    def buggy(task, *args, **kwargs):
+        if task == bad:
+            raise ZeroDivisionError("a bug in one task")
+        return real(task, *args, **kwargs)
+
+    monkeypatch.setattr(campaign_module, "run_task", buggy)
+    out = tmp_path / "c"
+    res = run_campaign(spec, out, serial=True, chunk_size=len(spec.tasks))
+    assert res.failed == {task_id(bad, spec.seed): "ZeroDivisionError: a bug in one task"}
+    assert res.ran == len(spec.tasks) - 1
+    assert sorted(read_results(out)["task_id"]) == sorted(set(spec.task_ids()) - {task_id(bad, spec.seed)})
+    monkeypatch.setattr(campaign_module, "run_task", real)
+    again = run_campaign(spec, out, serial=True)
+    assert (again.skipped, again.ran, again.failed) == (len(spec.tasks) - 1, 1, {})
 
 
 @pytest.mark.parametrize("command", [["campaign", "run", "examples/campaign.toml"], ["design", "--budget", "4"]])

@@ -3,7 +3,14 @@ a multi-objective geometry and cylinder search, and campaigns of seeded closed-l
 to a Parquet dataset, all run serially, on a local Dask cluster or on a Dask scheduler. Needs the
 ``studies`` extra (dask distributed, pandas, pyarrow, pymoo, tqdm) for the parts that use it."""
 
-from shoulder_opt.studies.campaign import CampaignResult, TaskStatus, read_results, run_campaign, run_task
+from shoulder_opt.studies.campaign import (
+    CampaignResult,
+    TaskFailure,
+    TaskStatus,
+    read_results,
+    run_campaign,
+    run_task,
+)
 from shoulder_opt.studies.design import (
     DesignBounds,
     DesignResult,
@@ -30,6 +37,7 @@ __all__ = [
     "SpecError",
     "StudiesUnavailable",
     "StudyError",
+    "TaskFailure",
     "TaskRunner",
     "TaskStatus",
     "Verification",

@@ -59,6 +59,7 @@ __all__ = [
     "METRIC_COLUMNS",
     "TIMING_COLUMNS",
     "TaskStatus",
+    "TaskFailure",
     "CampaignResult",
     "read_results",
     "run_campaign",
@@ -205,9 +206,28 @@ def _payload_dynamics(mass: float) -> PlatformDynamics:
     return PlatformDynamics(payload=RigidBody(mass=mass, com=np.array([0.0, 0.0, 0.30]), inertia=np.zeros((3, 3))))
 
 
-def run_tasks(tasks: list[dict[str, Any]], duration: float, settle_time: float, campaign_seed: int) -> list[dict]:
-    """:func:`run_task` over a chunk of tasks (one Dask task per chunk keeps the overhead small)."""
-    return [run_task(t, duration, settle_time, campaign_seed) for t in tasks]
+@dataclass(frozen=True)
+class TaskFailure:
+    """A task of a chunk that raised an exception that is not a :class:`ShoulderOptError` (a
+    bug: not a row), with ``error`` as ``"Type: message"``."""
+
+    task_id: str
+    error: str
+
+
+def run_tasks(
+    tasks: list[dict[str, Any]], duration: float, settle_time: float, campaign_seed: int
+) -> list[dict[str, Any] | TaskFailure]:
+    """:func:`run_task` over a chunk of tasks (one Dask task per chunk keeps the overhead small):
+    a row per task, or a :class:`TaskFailure` for a task that raised (the chunk's other tasks
+    still give their rows)."""
+    out: list[dict[str, Any] | TaskFailure] = []
+    for t in tasks:
+        try:
+            out.append(run_task(t, duration, settle_time, campaign_seed))
+        except Exception as exc:  # noqa: BLE001 - one task's bug must not take its chunk's rows with it
+            out.append(TaskFailure(task_id(t, campaign_seed), f"{type(exc).__name__}: {exc}"))
+    return out
 
 
 def warm_up() -> int:
@@ -300,8 +320,9 @@ class CampaignResult:
 
     Attributes:
         out: the campaign directory. tasks: tasks in the spec. skipped: already in the dataset.
-        ran: rows written by this call. failed: ``task_id`` -> error of tasks that failed on every
-            retry (not written; a rerun tries them again). wall_s: wall time [s]. workers: workers used.
+        ran: rows written by this call. failed: ``task_id`` -> error of tasks that raised an
+            exception that is not a ShoulderOptError (a bug), or whose chunk failed on every retry
+            (its worker died); not written, a rerun tries them again. wall_s: wall time [s]. workers: workers used.
     """
 
     out: Path
@@ -427,10 +448,12 @@ def run_campaign(
             for i, rows, error in runner.map_unordered(
                 run_tasks, chunks, duration=spec.duration, settle_time=spec.settle_time, campaign_seed=spec.seed
             ):
-                if error is not None:
+                if error is not None:  # the chunk itself failed (its worker died on every retry)
                     for t in chunks[i]:
                         failed[task_id(t, spec.seed)] = f"{type(error).__name__}: {error}"
                     continue
+                failed.update((r.task_id, r.error) for r in rows if isinstance(r, TaskFailure))
+                rows = [r for r in rows if not isinstance(r, TaskFailure)]
                 fresh = [r for r in rows if r["task_id"] not in written and r["task_id"] not in done]
                 written.update(r["task_id"] for r in fresh)
                 writer.add(fresh)
