@@ -267,15 +267,19 @@ def test_a_bug_in_one_task_fails_that_task_only(tmp_path, monkeypatch):
     bad = spec.tasks[1]
     real = campaign_module.run_task
 
+    attempts = []
+
     def buggy(task, *args, **kwargs):
         if task == bad:
+            attempts.append(1)
             raise ZeroDivisionError("a bug in one task")
         return real(task, *args, **kwargs)
 
     monkeypatch.setattr(campaign_module, "run_task", buggy)
     out = tmp_path / "c"
-    res = run_campaign(spec, out, serial=True, chunk_size=len(spec.tasks))
+    res = run_campaign(spec, out, serial=True, chunk_size=len(spec.tasks), retries=2)
     assert res.failed == {task_id(bad, spec.seed): "ZeroDivisionError: a bug in one task"}
+    assert len(attempts) == 3  # the task's own retries; the chunk is not rerun
     assert res.ran == len(spec.tasks) - 1
     assert sorted(read_results(out)["task_id"]) == sorted(set(spec.task_ids()) - {task_id(bad, spec.seed)})
     monkeypatch.setattr(campaign_module, "run_task", real)

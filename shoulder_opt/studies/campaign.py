@@ -216,17 +216,20 @@ class TaskFailure:
 
 
 def run_tasks(
-    tasks: list[dict[str, Any]], duration: float, settle_time: float, campaign_seed: int
+    tasks: list[dict[str, Any]], duration: float, settle_time: float, campaign_seed: int, retries: int = 0
 ) -> list[dict[str, Any] | TaskFailure]:
     """:func:`run_task` over a chunk of tasks (one Dask task per chunk keeps the overhead small):
-    a row per task, or a :class:`TaskFailure` for a task that raised (the chunk's other tasks
-    still give their rows)."""
+    a row per task, or a :class:`TaskFailure` for a task that raised on each of its ``1 + retries``
+    attempts (the chunk's other tasks still give their rows)."""
     out: list[dict[str, Any] | TaskFailure] = []
     for t in tasks:
-        try:
-            out.append(run_task(t, duration, settle_time, campaign_seed))
-        except Exception as exc:  # noqa: BLE001 - one task's bug must not take its chunk's rows with it
-            out.append(TaskFailure(task_id(t, campaign_seed), f"{type(exc).__name__}: {exc}"))
+        for attempt in range(1 + retries):
+            try:
+                out.append(run_task(t, duration, settle_time, campaign_seed))
+                break
+            except Exception as exc:  # noqa: BLE001 - one task's bug must not take its chunk's rows with it
+                if attempt == retries:
+                    out.append(TaskFailure(task_id(t, campaign_seed), f"{type(exc).__name__}: {exc}"))
     return out
 
 
@@ -446,7 +449,12 @@ def run_campaign(
         # one client writes; a row is written once even if a retried chunk delivered it twice
         try:
             for i, rows, error in runner.map_unordered(
-                run_tasks, chunks, duration=spec.duration, settle_time=spec.settle_time, campaign_seed=spec.seed
+                run_tasks,
+                chunks,
+                duration=spec.duration,
+                settle_time=spec.settle_time,
+                campaign_seed=spec.seed,
+                retries=retries,
             ):
                 if error is not None:  # the chunk itself failed (its worker died on every retry)
                     for t in chunks[i]:
