@@ -216,19 +216,19 @@ class TaskFailure:
 
 
 def run_tasks(
-    tasks: list[dict[str, Any]], duration: float, settle_time: float, campaign_seed: int, retries: int = 0
+    tasks: list[dict[str, Any]], duration: float, settle_time: float, campaign_seed: int, task_retries: int = 0
 ) -> list[dict[str, Any] | TaskFailure]:
     """:func:`run_task` over a chunk of tasks (one Dask task per chunk keeps the overhead small):
-    a row per task, or a :class:`TaskFailure` for a task that raised on each of its ``1 + retries``
-    attempts (the chunk's other tasks still give their rows)."""
+    a row per task, or a :class:`TaskFailure` for a task that raised on each of its
+    ``1 + task_retries`` attempts (the chunk's other tasks still give their rows)."""
     out: list[dict[str, Any] | TaskFailure] = []
     for t in tasks:
-        for attempt in range(1 + retries):
+        for attempt in range(1 + task_retries):
             try:
                 out.append(run_task(t, duration, settle_time, campaign_seed))
                 break
             except Exception as exc:  # noqa: BLE001 - one task's bug must not take its chunk's rows with it
-                if attempt == retries:
+                if attempt == task_retries:
                     out.append(TaskFailure(task_id(t, campaign_seed), f"{type(exc).__name__}: {exc}"))
     return out
 
@@ -454,7 +454,7 @@ def run_campaign(
                 duration=spec.duration,
                 settle_time=spec.settle_time,
                 campaign_seed=spec.seed,
-                retries=retries,
+                task_retries=retries,
             ):
                 if error is not None:  # the chunk itself failed (its worker died on every retry)
                     for t in chunks[i]:
