@@ -138,7 +138,10 @@ class AllocationCascade:
         if fault_reaction not in FAULT_REACTIONS:
             raise ControlError(f"fault_reaction must be one of {FAULT_REACTIONS}, got {fault_reaction!r}")
         self.fault_reaction = fault_reaction
-        self.hold_angles: np.ndarray | None = None  # the pose held after a fault [rad] (fault_reaction "hold")
+        # the pose held after a fault [rad]: for good with fault_reaction "hold"; with "track", after
+        # a lock, until the sample _resume (CascadeGains.lock_settle_time after the detection)
+        self.hold_angles: np.ndarray | None = None
+        self._resume: int | None = None
         self.robot, self.dynamics, self.mpc, self.trajectory = robot, dynamics, mpc, trajectory
         # the mass properties (derived properties of PlatformDynamics, computed once here)
         self._inertia_body = np.array(dynamics.inertia_body)
@@ -251,6 +254,13 @@ class AllocationCascade:
         if kind == "sensor_bias":  # the monitor corrects the reading from this sample on
             self._f_int[:] = 0.0  # the force loops integrated the wrong reading
         elif kind in ("stuck", "limp"):
+            onset = self.monitor.fault_onset
+            left = 0.0 if onset is None else self.gains.lock_settle_time - (t - onset)
+            if kind == "stuck" and self.fault_reaction == "track" and left > 0.5 * self.dt:
+                # first stop the spin the lock's impact gave the platform (over lock_settle_time
+                # from the lock's first evidence; a lock found late has settled), then track
+                self.hold_angles = self.observer.angles.copy()
+                self._resume = self.k + round(left / self.dt)
             self.mpc.set_leg_failure(i, kind)
             self.R_d = self.observer.R.copy()  # re-plan from where the platform is, in this sample
             self._mpc_phase = self.k
@@ -298,6 +308,9 @@ class AllocationCascade:
                 lock_velocity(ob.R, self._inertia_body, ob.J, locked, 0.0, ob.omega)
             elif locked < 0 and mon.suspect is not None and mon.suspect.held:
                 locked = mon.suspect.leg  # from this sample's command on (see above)
+        if self._resume is not None and self.k >= self._resume:  # a lock's settling is over: track
+            self.hold_angles, self._resume = None, None
+            self._mpc_phase = self.k
         # MPC at its own rate, planning from the desired pose (the inner loops close the loop on
         # the measurement; R_d restarts from the estimate when the two drift apart, e.g. a fault)
         if (self.k - self._mpc_phase) % self.mpc_every == 0:

@@ -207,7 +207,9 @@ class FaultMonitor:
             (thresholds, windows, the momentum residual's bandwidth). dt: control period [s].
 
     Attributes:
-        fault: the detected ``(leg, kind)`` or None (one fault at a time); fault_time: when [s].
+        fault: the detected ``(leg, kind)`` or None (one fault at a time); fault_time: when [s];
+            fault_onset: when its first evidence came [s] (a suspect's onset, else the sample
+            before ``fault_time``: a lock found by the one-sample test happened in that sample).
         suspect: the leg the torque residual isolated while its fault is not decided yet (or None).
         momentum, residual: (3,) the generalised-momentum observer's state [N m s] and residual
             ``r`` [N m] (advanced by :func:`~shoulder_opt.simulation.pose_observer.euler_prediction`).
@@ -225,6 +227,7 @@ class FaultMonitor:
         self._low_pressure = 0.15 * leg.cylinder.supply_pressure  # a limp leg's chambers are below this [Pa]
         self.fault: tuple[int, str] | None = None
         self.fault_time: float | None = None
+        self.fault_onset: float | None = None
         self.momentum: np.ndarray | None = None
         self.residual = np.zeros(3)
         self.force_residual = np.zeros(4)
@@ -412,6 +415,7 @@ class FaultMonitor:
             return None
         self.fault, self.fault_time = found, t
         i, kind = found
+        self.fault_onset = sus.onset if sus is not None and sus.leg == i else t - dt
         self.suspect = None
         if kind == "sensor_bias":
             # the biased chamber is the one whose reading jumped; its bias the step that explains

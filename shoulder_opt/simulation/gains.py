@@ -85,6 +85,13 @@ class CascadeGains:
             torque residual; if there is one, it must lie along the leg's Jacobian row).
         replan_distance: the MPC plans from the desired pose ``R_d``; when ``R_d`` and the
             estimate are further apart than this [rad], ``R_d`` restarts from the estimate.
+        lock_settle_time: after a detected lock, with ``fault_reaction="track"``, the cascade holds
+            the pose it estimated at the detection until this long [s] (>= 0) after the lock's
+            first evidence (the monitor's ``fault_onset``; a lock found later is not held), then
+            tracks the part of the reference the working legs reach. The lock's impact leaves the platform spinning;
+            holding first stops that spin, and tracking at once (0) stays on it for a few ms: over
+            40 locks 0.035 deg worse than holding still 6-16 ms after the lock with 0, 0.006 deg
+            with 0.01 s, never with 0.02 s (docs/physical_plant.md).
     """
 
     attitude_bandwidth: float = _gain(140.0, "rad/s")
@@ -108,6 +115,7 @@ class CascadeGains:
     continuity: float = 0.0
     replan_distance: float = _gain(0.035, "rad")
     lock_rate: float = _gain(0.03, "m/s")
+    lock_settle_time: float = 0.02
 
     def __post_init__(self) -> None:
         if self.feedforward not in ("planned", "measured"):
@@ -117,6 +125,12 @@ class CascadeGains:
         if not rho >= 0:
             raise ControlError(f"CascadeGains.continuity must be finite and >= 0 [1], got {self.continuity!r}")
         object.__setattr__(self, "continuity", rho)
+        settle = as_finite_scalar(self.lock_settle_time, "CascadeGains.lock_settle_time", "s", ControlError)
+        if not settle >= 0:
+            raise ControlError(
+                f"CascadeGains.lock_settle_time must be finite and >= 0 [s], got {self.lock_settle_time!r}"
+            )
+        object.__setattr__(self, "lock_settle_time", settle)
 
 
 @dataclass(frozen=True)
