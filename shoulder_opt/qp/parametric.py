@@ -301,6 +301,7 @@ class ParametricSolver:
 
     def update(
         self,
+        *,
         q: ArrayLike | None = None,
         b: ArrayLike | None = None,
         l: ArrayLike | None = None,
@@ -311,7 +312,8 @@ class ParametricSolver:
         A: Any = None,
         C: Any = None,
     ) -> None:
-        """Change problem data in place; ``None`` leaves a field unchanged.
+        """Change problem data in place (keyword arguments only, as OSQP's ``update``); ``None``
+        leaves a field unchanged.
 
         Vectors must keep their length; matrices (dense or sparse) must keep their shape and have
         no nonzero outside the pattern set up (:class:`SolverError` otherwise). ``P`` must stay

@@ -90,8 +90,8 @@ class CascadeGains:
             first evidence (the monitor's ``fault_onset``; a lock found later is not held), then
             tracks the part of the reference the working legs reach. The lock's impact leaves the platform spinning;
             holding first stops that spin, and tracking at once (0) stays on it for a few ms: over
-            40 locks 0.035 deg worse than holding still 6-16 ms after the lock with 0, 0.006 deg
-            with 0.01 s, never with 0.02 s (docs/physical_plant.md).
+            40 locks, tracking is up to 0.035 deg worse than holding still 6-16 ms after the lock
+            with 0, and at no sample with 0.02 s (docs/physical_plant.md).
     """
 
     attitude_bandwidth: float = _gain(140.0, "rad/s")
