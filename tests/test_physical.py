@@ -258,8 +258,9 @@ def test_stuck_leg_tracking_is_never_worse_than_the_cascade_holding_still(leg, l
     lock, with ``lock_settle_time=0``), against the same cascade told to hold still at the
     detection (``fault_reaction="hold"``: same plant, noise and seed). The two runs are the same up
     to the detection; from then on tracking the reachable reference is at no sample worse than
-    holding still, and the hold does hold: over its last 0.2 s the platform moves less than 0.1
-    deg, while the reference moves more than 5 deg."""
+    holding still, the tracking stays within 0.5 deg of the reachable bound, and the hold does
+    hold: over its last 0.2 s the platform moves less than 0.1 deg, while the reference moves more
+    than 5 deg."""
     traj = FigureEightTrajectory(math.radians(20.0), 4.0, workspace_limit=math.pi / 6)
     scenario = PhysicalScenario(
         traj, lock_time + 0.5, 5.0, length_noise=1e-4, pressure_noise=1e4,
@@ -278,6 +279,12 @@ def test_stuck_leg_tracking_is_never_worse_than_the_cascade_holding_still(leg, l
         np.broadcast_to(so3.rotation_from_angles(hold.reference[-200]), last.shape).copy(),
     )
     assert reference_moved.max() > math.radians(5.0)
+    # holding first (CascadeGains.lock_settle_time) costs lag behind the reachable reference: still
+    # within 0.5 deg of the independent bound over the 100 ms after the lock
+    k1 = int(round(lock_time / (track.times[1] - track.times[0])))
+    sel = np.arange(k1, k1 + 100, 2)
+    bound = _reachable_bound(track.reference[sel], leg, ROBOT.inverse_kinematics(track.angles[k1])[leg])
+    assert np.all(track.tracking_error[sel] <= bound + math.radians(0.5))
     if (leg, lock_time) == (1, 1.0):  # the issue's scenario (in the other two it moves up to 0.103 deg)
         assert moved.max() < math.radians(0.1)
     assert hold.setup["fault_reaction"] == "hold" and track.setup["fault_reaction"] == "track"
