@@ -18,7 +18,8 @@ from shoulder_opt.dynamics import PlatformDynamics  # noqa: E402
 from shoulder_opt.errors import ControlError, InputError  # noqa: E402
 from shoulder_opt.hydraulics import HydraulicLeg  # noqa: E402
 from shoulder_opt.kinematics import HydraulicShoulder  # noqa: E402
-from shoulder_opt.simulation.gains import ServoGains  # noqa: E402
+from shoulder_opt.simulation.cascade import AllocationCascade  # noqa: E402
+from shoulder_opt.simulation.gains import CascadeGains, ServoGains  # noqa: E402
 from shoulder_opt.simulation.mujoco_model import MujocoOptions, MujocoShoulder, mount_gravity  # noqa: E402
 from shoulder_opt.simulation.physical import PhysicalScenario, payload_body, run_physical  # noqa: E402
 from shoulder_opt.simulation.physical_plant import ActuatorFault, PhysicalPlant  # noqa: E402
@@ -288,6 +289,44 @@ def test_stuck_leg_tracking_is_never_worse_than_the_cascade_holding_still(leg, l
     if (leg, lock_time) == (1, 1.0):  # the issue's scenario (in the other two it moves up to 0.103 deg)
         assert moved.max() < math.radians(0.1)
     assert hold.setup["fault_reaction"] == "hold" and track.setup["fault_reaction"] == "track"
+
+
+def test_a_lock_found_in_the_sample_after_it_is_settled_from_that_sample(monkeypatch):
+    """Regression: a lock the one-sample test finds 1 ms after it dates from the sample before
+    (``FaultMonitor.fault_onset = fault_time - dt``), also when the torque residual raises a suspect
+    in the detecting sample (leg 1 locked at 1.5 s: the onset was that sample, one late), so that
+    the settling hold is ``lock_settle_time`` after the lock whichever evidence came first."""
+    seen = []
+    monitor = AllocationCascade._monitor
+
+    def recording(self, t, *args):
+        before = self._resume
+        monitor(self, t, *args)
+        if before is None and self._resume is not None:
+            seen.append((self.monitor.fault_time, self.monitor.fault_onset, self._resume - self.k))
+
+    monkeypatch.setattr(AllocationCascade, "_monitor", recording)
+    traj = FigureEightTrajectory(math.radians(20.0), 4.0, workspace_limit=math.pi / 6)
+    for leg, lock_time in ((0, 1.0), (1, 1.5)):
+        fault = ActuatorFault(leg, "stuck", lock_time)
+        run_physical(PhysicalScenario(traj, lock_time + 0.005, 5.0, length_noise=1e-4, pressure_noise=1e4, fault=fault))
+    assert len(seen) == 2
+    for (found, onset, hold), lock_time in zip(seen, (1.0, 1.5), strict=True):
+        assert found == pytest.approx(lock_time + 1e-3) and onset == pytest.approx(lock_time)
+        assert hold == round(CascadeGains().lock_settle_time / 1e-3) - 1  # from the lock's sample
+
+
+def test_a_huge_lock_settle_time_holds_for_good():
+    """Regression: ``lock_settle_time`` near the float range (1e308 s) overflowed the resume
+    sample's integer (OverflowError in the sample that found the lock); it holds for good."""
+    traj = FigureEightTrajectory(math.radians(20.0), 4.0, workspace_limit=math.pi / 6)
+    scenario = PhysicalScenario(
+        traj, 1.1, 5.0, length_noise=1e-4, pressure_noise=1e4, fault=ActuatorFault(1, "stuck", 1.0)
+    )
+    res = run_physical(scenario, gains=CascadeGains(lock_settle_time=1e308))
+    hold = run_physical(scenario, fault_reaction="hold")
+    assert res.detected == hold.detected and res.detected[:2] == (1, "stuck")
+    np.testing.assert_allclose(res.angles, hold.angles, atol=1e-12)  # the same as holding still
 
 
 def test_limp_leg_is_detected_and_tracking_recovers():

@@ -259,7 +259,7 @@ def test_a_task_that_raises_gives_an_error_row_and_another_campaign_is_refused(t
             run_campaign(parse_spec(_spec()), out, serial=True, **bad)
 
 
-def test_a_bug_in_one_task_fails_that_task_only(tmp_path, monkeypatch):
+def test_a_bug_in_one_task_fails_that_task_only(tmp_path, monkeypatch, capsys):
     """A task raising an exception that is not the package's (a bug) is reported failed under its
     own id; the other tasks of its chunk still give their rows (the whole chunk used to be failed
     with that task's error), and a rerun runs only the failed one."""
@@ -277,7 +277,9 @@ def test_a_bug_in_one_task_fails_that_task_only(tmp_path, monkeypatch):
 
     monkeypatch.setattr(campaign_module, "run_task", buggy)
     out = tmp_path / "c"
-    res = run_campaign(spec, out, serial=True, chunk_size=len(spec.tasks), retries=2)
+    res = run_campaign(spec, out, serial=True, chunk_size=len(spec.tasks), retries=2, progress=True)
+    n = len(spec.tasks)
+    assert f"{n}/{n}" in capsys.readouterr().err.split("\r")[-1]  # the bar counts the failed task too
     assert res.failed == {task_id(bad, spec.seed): "ZeroDivisionError: a bug in one task"}
     assert len(attempts) == 3  # the task's own retries; the chunk is not rerun
     assert res.ran == len(spec.tasks) - 1

@@ -37,7 +37,8 @@ from typing import cast
 
 import numpy as np
 
-from shoulder_opt.studies.campaign import read_results, run_campaign, run_tasks, warm_up
+from shoulder_opt.studies.campaign import TaskFailure, read_results, run_campaign, run_tasks, warm_up
+from shoulder_opt.studies.errors import StudyError
 from shoulder_opt.studies.spec import CampaignSpec, parse_spec
 
 
@@ -173,8 +174,12 @@ def _run_share(tasks: int, duration: float, k: int, workers: int) -> int:
     print("ready", flush=True)
     sys.stdin.readline()
     t0 = time.perf_counter()
-    run_tasks(list(spec.tasks[k::workers]), spec.duration, spec.settle_time, spec.seed)
-    print(time.perf_counter() - t0, flush=True)
+    rows = run_tasks(list(spec.tasks[k::workers]), spec.duration, spec.settle_time, spec.seed)
+    elapsed = time.perf_counter() - t0
+    failures = [r for r in rows if isinstance(r, TaskFailure)]
+    if failures:  # a ceiling of tasks that did not run is no ceiling
+        raise StudyError(f"{len(failures)} task(s) of the ceiling's share raised; first: {failures[0].error}")
+    print(elapsed, flush=True)
     return 0
 
 

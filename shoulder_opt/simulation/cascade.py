@@ -260,7 +260,8 @@ class AllocationCascade:
                 # first stop the spin the lock's impact gave the platform (over lock_settle_time
                 # from the lock's first evidence; a lock found late has settled), then track
                 self.hold_angles = self.observer.angles.copy()
-                self._resume = self.k + round(left / self.dt)
+                forever = left >= 2**62 * self.dt  # a huge one holds for good (no overflow)
+                self._resume = self.k + (2**62 if forever else round(left / self.dt))
             self.mpc.set_leg_failure(i, kind)
             self.R_d = self.observer.R.copy()  # re-plan from where the platform is, in this sample
             self._mpc_phase = self.k

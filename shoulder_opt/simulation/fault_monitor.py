@@ -208,8 +208,9 @@ class FaultMonitor:
 
     Attributes:
         fault: the detected ``(leg, kind)`` or None (one fault at a time); fault_time: when [s];
-            fault_onset: when its first evidence came [s] (a suspect's onset, else the sample
-            before ``fault_time``: a lock found by the one-sample test happened in that sample).
+            fault_onset: when its first evidence came [s]: the onset of the suspect held then, if
+            any, but not later than the sample before ``fault_time`` (a lock found by the
+            one-sample test happened in that sample).
         suspect: the leg the torque residual isolated while its fault is not decided yet (or None).
         momentum, residual: (3,) the generalised-momentum observer's state [N m s] and residual
             ``r`` [N m] (advanced by :func:`~shoulder_opt.simulation.pose_observer.euler_prediction`).
@@ -415,7 +416,10 @@ class FaultMonitor:
             return None
         self.fault, self.fault_time = found, t
         i, kind = found
-        self.fault_onset = sus.onset if sus is not None and sus.leg == i else t - dt
+        # the first evidence: a suspect's onset (any leg's: near-parallel rows find another), not
+        # later than the sample before (a lock the one-sample test finds happened in that sample)
+        live = self.suspect  # None if it was cleared in this sample
+        self.fault_onset = t - dt if live is None else min(live.onset, t - dt)
         self.suspect = None
         if kind == "sensor_bias":
             # the biased chamber is the one whose reading jumped; its bias the step that explains

@@ -456,6 +456,8 @@ def run_campaign(
                 campaign_seed=spec.seed,
                 task_retries=retries,
             ):
+                if bar is not None:
+                    bar.update(len(chunks[i]))  # its rows, failed tasks and all
                 if error is not None:  # the chunk itself failed (its worker died on every retry)
                     for t in chunks[i]:
                         failed[task_id(t, spec.seed)] = f"{type(error).__name__}: {error}"
@@ -467,8 +469,6 @@ def run_campaign(
                 writer.add(fresh)
                 if on_rows is not None:
                     on_rows(fresh)
-                if bar is not None:
-                    bar.update(len(rows))
         finally:
             writer.flush()
             run_s = time.perf_counter() - t_run
