@@ -30,7 +30,7 @@ import math
 import numba
 import numpy as np
 
-from shoulder_opt._validation import as_finite_scalar, as_vector_or_batch
+from shoulder_opt._validation import as_finite_scalar, as_vector_or_batch, real_array
 from shoulder_opt.errors import InputError
 
 __all__ = [
@@ -280,10 +280,7 @@ def as_rotations(R: object) -> tuple[np.ndarray, bool]:
     """``(rotations (N, 3, 3) float64 C-contiguous, was_single)`` for a finite (3, 3) or
     (N, 3, 3) input of rotation matrices (``|R^T R - I| <= ROTATION_TOL`` entrywise, ``det R > 0``);
     raises :class:`InputError` otherwise, naming the first matrix that is not a rotation."""
-    try:
-        arr = np.ascontiguousarray(R, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"rotation matrix must be numeric of shape (3, 3) or (N, 3, 3), got {R!r}") from exc
+    arr = real_array(R, "rotation matrix", "(3, 3) or (N, 3, 3)", "1")  # no complex / bool / text
     if arr.shape == (3, 3):
         arr, single = arr[None], True
     elif arr.ndim == 3 and arr.shape[1:] == (3, 3):
@@ -474,7 +471,7 @@ def _paired(angles: object, vectors: object, name: str, unit: str) -> tuple[np.n
     v, single_v = _vectors(vectors, name, unit)
     if len(a) != len(v) and not (single_a or single_v):
         raise InputError(f"{name} must have shape (3,) or ({len(a)}, 3) [{unit}] to match angles, got {v.shape}")
-    n = max(len(a), len(v))
+    n = len(v) if single_a and not single_v else len(a)  # a single one pairs with each of N (N = 0 too)
     return np.broadcast_to(a, (n, 3)), np.broadcast_to(v, (n, 3)), single_a and single_v
 
 

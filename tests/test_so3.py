@@ -135,6 +135,22 @@ def test_matrices_that_are_not_rotations_are_refused_everywhere():
             fn(np.stack([R, 2.0 * R]))
     # the checked value is the one used: angles of a drifted matrix agree with the clean one's
     np.testing.assert_allclose(so3.angles_from_rotation(drifted), [0.3, -0.2, 0.4], atol=1e-8)
+    # not real numbers: a complex matrix lost its imaginary part (log(I + 1e-3j) was 0), a boolean
+    # or text identity was read as I
+    for fn in entries:
+        for bad, what in ((R + 1e-3j, "complex"), (np.eye(3, dtype=bool), "boolean"), (np.eye(3).astype(str), "text")):
+            with pytest.raises(InputError, match=f"rotation matrix must be a real numeric array.*{what}"):
+                fn(bad)
+
+
+def test_a_single_pose_pairs_with_an_empty_batch_of_rates():
+    """(3,) with (0, 3) is an empty batch (numpy's broadcasting), either way round; it raised
+    numpy's ValueError. Checked against the one-by-one results of a batch of two."""
+    assert so3.angular_velocity_from_rates([0.1, 0.2, 0.3], np.zeros((0, 3))).shape == (0, 3)
+    assert so3.rates_from_angular_velocity(np.zeros((0, 3)), [1.0, 0.0, 0.0]).shape == (0, 3)
+    a, rates = np.array([0.1, 0.2, 0.3]), np.array([[1.0, 0.0, 0.0], [0.0, 2.0, -1.0]])
+    batch = so3.angular_velocity_from_rates(a, rates)
+    np.testing.assert_allclose(batch, [so3.angular_velocity_from_rates(a, r) for r in rates], rtol=0, atol=1e-15)
 
 
 @settings(max_examples=50, deadline=None)
