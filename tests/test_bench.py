@@ -7,6 +7,7 @@ import os
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from scipy.optimize import linprog
 
 from shoulder_opt.bench import (
     BenchProblem,
@@ -18,6 +19,7 @@ from shoulder_opt.bench import (
     save_problem_set,
     shgeom,
 )
+from shoulder_opt.bench.allocation_set import PRELOAD, build_allocation_set
 from shoulder_opt.bench.env import checkout_root, default_out_dir
 from shoulder_opt.bench.report import read_csv, summarise
 from shoulder_opt.bench.runner import SolveRecord
@@ -25,6 +27,7 @@ from shoulder_opt.bench.speed import SPEED_SETS, qp_layer
 from shoulder_opt.bench.speed.timing import native_output_silenced, write_report
 from shoulder_opt.cli import main
 from shoulder_opt.errors import InputError
+from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.qp import QuadraticProgram, available_solvers
 
 
@@ -338,3 +341,28 @@ def test_qp_sets_save_their_problem_sets_under_out(tmp_path, monkeypatch):
         main(["bench", "--set", "diffik", "--quick", "--out", str(tmp_path), "--problem-dir", str(tmp_path / "p")]) == 0
     )
     assert seen[-1] == (tmp_path, tmp_path / "p")
+
+
+def test_allocation_set_builds_torques_that_need_a_pull():
+    """Regression: the allocation QP set could not be built (``bench --set allocation`` and
+    ``--set all`` failed) since a negative preload is refused: a random torque that needs a leg to
+    pull has a negative largest achievable minimum force. Such a problem keeps that force as its
+    lower bound, and it is feasible: the largest minimum force over ``f = f0 + t n`` within the
+    cylinders' push limit (the torque's forces, an LP in (t, m) by scipy) meets the bound."""
+    problems = build_allocation_set(quick=True).problems
+    preload = [p for p in problems if p.meta["objective"] == "preload"]
+    pulls = [p for p in preload if p.meta["preload"] < 0]
+    assert pulls and len(preload) == len(problems) // 4
+    robot = HydraulicShoulder()
+    for p in preload:
+        np.testing.assert_array_equal(p.problem.lb, np.full(4, p.meta["preload"]))
+        assert p.meta["preload"] <= PRELOAD
+    for p in pulls:
+        f0 = np.linalg.lstsq(robot.jacobian(p.meta["angles"]).T, p.meta["torque"], rcond=None)[0]
+        n = robot.null_vector(p.meta["angles"])
+        # maximise m subject to m <= f0_i + t n_i and f0_i + t n_i <= f_max_i (variables t, m)
+        A_ub = np.vstack((np.column_stack((-n, np.ones(4))), np.column_stack((n, np.zeros(4)))))
+        b_ub = np.concatenate((f0, p.problem.ub - f0))
+        lp = linprog([0.0, -1.0], A_ub=A_ub, b_ub=b_ub, bounds=[(None, None)] * 2)
+        assert lp.status == 0 and -lp.fun < 0.0  # it needs a pull
+        assert -lp.fun >= p.meta["preload"] and -lp.fun - p.meta["preload"] <= 1e-6 * max(1.0, abs(lp.fun)) + 1e-6

@@ -15,12 +15,15 @@ Objectives: ``min_norm``, ``preload`` (200 N), ``max_margin`` and ``min_max``.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from shoulder_opt.allocation import AllocationSpec, ForceAllocator, build_allocation_qp
 from shoulder_opt.bench.problemset import BenchProblem, ProblemSet
 from shoulder_opt.dynamics import PlatformDynamics
 from shoulder_opt.kinematics import HydraulicShoulder
+from shoulder_opt.qp import QuadraticProgram
 from shoulder_opt.trajectories import book_trajectory
 
 OBJECTIVES = ("min_norm", "preload", "max_margin", "min_max")
@@ -30,12 +33,26 @@ CONTINUITY = 1e-3  # weight of 1/2 |f - previous|^2 in the sweeps
 
 
 def _preload_for(allocator, angles, torque) -> float:
-    """The preload the QP can ask for: the required one, or the largest achievable minimum force."""
+    """The preload the QP can ask for: the required one, or the largest achievable minimum force
+    (negative where the torque needs a leg to pull)."""
     res = allocator.solve(angles, torque)
     status = str(getattr(res.status, "value", res.status))
     if status == "preload_infeasible":
         return float(res.min_force) - 1e-6 * max(1.0, abs(float(res.min_force)))
     return PRELOAD
+
+
+def _allocation_qp(J, tau, objective, preload, previous=None, continuity=0.0) -> QuadraticProgram:
+    """``build_allocation_qp`` with ``preload`` as the legs' lower force bound [N], also where it is
+    negative (a torque that needs a pull: AllocationSpec refuses a negative preload, so the QP is
+    built at 0 and its bound moved)."""
+    spec = AllocationSpec(
+        objective=objective, preload=None if preload is None else max(preload, 0.0), continuity=continuity
+    )
+    qp = build_allocation_qp(J, tau, spec, previous=previous)
+    if preload is not None and preload < 0.0:
+        qp = dataclasses.replace(qp, lb=np.full(np.shape(J)[0], preload))
+    return qp
 
 
 def build_allocation_set(quick: bool = False, seed: int = 2026, generator: str = "") -> ProblemSet:
@@ -60,7 +77,7 @@ def build_allocation_set(quick: bool = False, seed: int = 2026, generator: str =
         # scatter: independent poses and torques
         for k, (a, tau) in enumerate(zip(angles, torques, strict=False)):
             pre = _preload_for(exact_preload, a, tau) if needs_preload else None
-            qp = build_allocation_qp(robot.jacobian(a), tau, AllocationSpec(objective=objective, preload=pre))
+            qp = _allocation_qp(robot.jacobian(a), tau, objective, pre)
             problems.append(
                 BenchProblem(
                     f"scatter_{objective}_{k:04d}",
@@ -79,12 +96,7 @@ def build_allocation_set(quick: bool = False, seed: int = 2026, generator: str =
         for k, (a, tau) in enumerate(zip(sample.angles, sweep_tau, strict=False)):
             pre = _preload_for(exact_preload, a, tau) if needs_preload else None
             prev = previous if previous is not None else np.zeros(4)
-            qp = build_allocation_qp(
-                robot.jacobian(a),
-                tau,
-                AllocationSpec(objective=objective, preload=pre, continuity=CONTINUITY),
-                previous=prev,
-            )
+            qp = _allocation_qp(robot.jacobian(a), tau, objective, pre, prev, CONTINUITY)
             problems.append(
                 BenchProblem(
                     f"sweep_{objective}_{k:04d}",
