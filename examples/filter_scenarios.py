@@ -169,7 +169,8 @@ def main() -> None:
             name = f"bias {size * 1e3:g} mm, {'moving' if moving else 'standstill'}"
             data[name] = {"delay_samples": delay, "leg": r["isolated_leg"], "max_after_deg": r["max_after_deg"],
                           "rms_after_deg": back, "no_fault_rms_deg": level}  # fmt: skip
-            rows.append((f"{name}: isolated within", f"{limit} samples", f"{delay} samples, leg {r['isolated_leg']}",
+            leg_text = "none" if r["isolated_leg"] is None else f"{r['isolated_leg'] + 1} (of 1..4)"
+            rows.append((f"{name}: isolated within", f"{limit} samples", f"{delay} samples, leg {leg_text}",
                          ok_leg and delay is not None and delay <= limit))  # fmt: skip
             rows.append((f"{name}: max error after onset", "<= 0.5 deg", f"{r['max_after_deg']:.3f} deg",
                          r["max_after_deg"] <= 0.5))  # fmt: skip
@@ -183,7 +184,8 @@ def main() -> None:
         st = sorted(set(r["status"][r["k0"] :]))
         data[f"class_{kind}"] = {"statuses": st, "leg": r["isolated_leg"], "max_after_deg": r["max_after_deg"]}
         rows.append((f"{kind} on leg 3: statuses after onset", "its status", ", ".join(st), True))
-        got = f"{r['max_after_deg']:.3f} deg, leg {r['isolated_leg']}"
+        named = "none" if r["isolated_leg"] is None else r["isolated_leg"] + 1
+        got = f"{r['max_after_deg']:.3f} deg, leg {named}"
         rows.append((f"{kind}: max error after onset", "<= 0.5 deg", got,
                      r["max_after_deg"] <= 0.5 and r["isolated_leg"] == 2))  # fmt: skip
     # 3b. slow drifts, 1 mm/s on each leg (100 Hz, moving, 3 s)

@@ -259,6 +259,25 @@ def test_a_task_that_raises_gives_an_error_row_and_another_campaign_is_refused(t
             run_campaign(parse_spec(_spec()), out, serial=True, **bad)
 
 
+@pytest.mark.parametrize(
+    ("options", "match"),
+    [
+        ({"retries": -1}, "retries"),
+        ({"serial": "yes"}, "serial must be True or False"),
+        ({"n_workers": 0}, "n_workers"),
+        ({"progress": 1}, "progress must be True or False"),
+        ({"start_method": "thread"}, "start_method"),
+    ],
+)
+def test_bad_runner_options_write_nothing(tmp_path, options, match):
+    """Regression: the runner's options were checked after ``campaign.json`` and ``results/`` were
+    written (``campaign run ... --retries -1`` left both behind)."""
+    out = tmp_path / "c"
+    with pytest.raises(StudyError, match=match):
+        run_campaign(parse_spec(_spec()), out, **{"serial": True, **options})
+    assert not out.exists()
+
+
 def test_a_bug_in_one_task_fails_that_task_only(tmp_path, monkeypatch, capsys):
     """A task raising an exception that is not the package's (a bug) is reported failed under its
     own id; the other tasks of its chunk still give their rows (the whole chunk used to be failed

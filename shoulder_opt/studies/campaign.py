@@ -417,6 +417,13 @@ def run_campaign(
     as_integer(flush_rows, "flush_rows", 1, error=StudyError)
     if not as_finite_scalar(flush_seconds, "flush_seconds", "s", StudyError) > 0:
         raise StudyError(f"flush_seconds must be positive [s], got {flush_seconds!r}")
+    if not isinstance(progress, bool):
+        raise StudyError(f"progress must be True or False, got {progress!r}")
+    # the runner's options are checked here, before anything is written (the cluster starts later)
+    runner = TaskRunner(
+        scheduler, n_workers, serial, retries, progress=False, warm_up=None if serial else warm_up,
+        start_method=start_method,
+    )  # fmt: skip
     out = Path(out)
     _save_spec(spec, out)
     done = finished_task_ids(out)
@@ -430,15 +437,7 @@ def run_campaign(
     failed: dict[str, str] = {}
     written: set[str] = set()
     # the workers load the kernels before the first task (a serial run loads them in its first task)
-    with TaskRunner(
-        scheduler,
-        n_workers,
-        serial,
-        retries,
-        progress=False,
-        warm_up=None if serial else warm_up,
-        start_method=start_method,
-    ) as runner:
+    with runner:
         workers = runner.workers
         t_run = time.perf_counter()
         if chunk_size is None:
