@@ -3,6 +3,7 @@ payload, fault detection, argument checks. Short seeded runs."""
 
 import json
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -314,6 +315,22 @@ def test_a_lock_found_in_the_sample_after_it_is_settled_from_that_sample(monkeyp
     for (found, onset, hold), lock_time in zip(seen, (1.0, 1.5), strict=True):
         assert found == pytest.approx(lock_time + 1e-3) and onset == pytest.approx(lock_time)
         assert hold == round(CascadeGains().lock_settle_time / 1e-3) - 1  # from the lock's sample
+
+
+def test_a_payload_below_the_tuned_range_is_warned_about():
+    """The default cascade gains work from 1 to 50 kg (docs: 0.03-0.05 deg RMS, no sign change);
+    below 1 kg its force loops oscillate and the monitor raises false locks (0.3 kg: 9.8 deg RMS),
+    so a run there says so. Tuned gains of one's own, the independent servos and 5 kg do not warn."""
+    traj = FigureEightTrajectory(math.radians(20.0), 4.0, workspace_limit=math.pi / 6)
+    with pytest.warns(
+        RuntimeWarning, match=r"payload 0.3 kg: the default CascadeGains are tuned for payloads of 1-50 kg"
+    ):
+        run_physical(PhysicalScenario(traj, 0.01, payload=0.3))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        run_physical(PhysicalScenario(traj, 0.01, payload=5.0))
+        run_physical(PhysicalScenario(traj, 0.01, payload=0.3), gains=CascadeGains(preload=250.0))
+        run_physical(PhysicalScenario(traj, 0.01, payload=0.0), leg_control="independent")
 
 
 def test_a_huge_lock_settle_time_holds_for_good():

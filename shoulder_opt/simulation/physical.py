@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -37,6 +38,10 @@ from shoulder_opt.trajectories import Trajectory
 __all__ = ["LEG_CONTROLS", "PhysicalResult", "PhysicalScenario", "payload_body", "run_physical"]
 
 LEG_CONTROLS = ("allocation", "independent")
+#: payload masses [kg] the default CascadeGains were shown to work for (figure-eight, 0.25 m above C,
+#: floor mount): below the first the force loops oscillate and the fault monitor raises false locks
+TUNED_PAYLOAD = (1.0, 50.0)
+
 #: largest payload mass [kg] and centre-of-mass distance from C [m] accepted
 MAX_PAYLOAD_MASS, MAX_PAYLOAD_DISTANCE = 50.0, 1.0
 SETTLE_TIME = 0.5  # metrics are taken after this [s]
@@ -281,6 +286,15 @@ def run_physical(
     require_type(robot, HydraulicShoulder, "robot", ControlError)
     require_type(leg, HydraulicLeg, "leg", ControlError)
     require_type(gains, CascadeGains, "gains", ControlError)
+    if leg_control == "allocation" and gains == CascadeGains() and scenario.payload < TUNED_PAYLOAD[0]:
+        warnings.warn(
+            f"payload {scenario.payload:g} kg: the default CascadeGains are tuned for payloads of "
+            f"{TUNED_PAYLOAD[0]:g}-{TUNED_PAYLOAD[1]:g} kg; below that the force loops oscillate and the fault "
+            "monitor reports locks that are not there (0.3 kg on the figure-eight: 9.8 deg RMS after a false "
+            "lock; docs/physical_plant.md). Tune CascadeGains for it, or expect that.",
+            RuntimeWarning,
+            stacklevel=2,
+        )
     if servo_gains is not None:
         require_type(servo_gains, ServoGains, "servo_gains", ControlError)
     if mujoco_options is not None:
