@@ -252,6 +252,28 @@ def test_pose_jump_reinitialises_from_the_per_sample_least_squares(filt):
     assert e.status == "ok"
 
 
+@pytest.mark.parametrize("bias", [0.005, 0.05])
+def test_a_first_sample_that_fails_the_parity_test_does_not_start_the_filter(filt, bias):
+    """A biased leg in the first sample: the least squares through the four lengths is off by
+    2-67 deg (it was ``initialised``, ok); no status is ok until four consistent lengths start it."""
+    filt.reset()
+    l = ROBOT.inverse_kinematics(STANDSTILL)
+    lb = l.copy()
+    lb[0] += bias
+    assert _angle_error(ROBOT.forward_kinematics_lsq(lb).angles[None], STANDSTILL[None])[0] > math.radians(1.0)
+    e = filt.update(lb)
+    assert e.status == "fault_detected" and not e.valid and not np.any(e.legs_used)
+    assert np.all(np.isnan(e.angles)) and np.all(np.isnan(filt.angles))
+    e = filt.update(lb, np.zeros(3))  # the next sample tries again
+    assert e.status == "fault_detected" and np.all(np.isnan(filt.angles))
+    e = filt.update(l)
+    assert e.status == "initialised" and _angle_error(e.angles[None], STANDSTILL[None])[0] < 1e-9
+    for bad in ([10.0] * 4, [1e300] * 4, [1e-3] * 4):  # no pose has these lengths
+        filt.reset()
+        e = filt.update(np.array(bad))
+        assert e.status == "fault_detected" and np.all(np.isnan(e.angles))
+
+
 def test_sensor_fault_scenario_uses_the_filter(tmp_path):
     pytest.importorskip("matplotlib")
     res = make_scenario("sensor_fault", allocator=None, dynamics=None, trajectory=TRAJ).run(1.3)

@@ -10,8 +10,9 @@ usable lengths; then the fault logic (isolation at onset, fault classes, readmis
 test of slow drifts). The result wraps the kernel's output buffer.
 
 The per-sample least squares (``robot.forward_kinematics_lsq``, closed-form branch selection) is
-the initialiser (first sample), the re-initialiser after a pose jump (a large innovation that no
-single leg explains and that lies in the range of ``J``), and the branch selector of both.
+the initialiser (the first sample whose four lengths pass the parity test), the re-initialiser
+after a pose jump (a large innovation that no single leg explains and that lies in the range of
+``J``), and the branch selector of both.
 
 Statuses, never exceptions, on lengths of shape (4,) (:class:`FilterStatus`); a wrong shape or
 type raises :class:`~shoulder_opt.errors.InputError`.
@@ -328,9 +329,11 @@ class OrientationFilter:
     def _initialise(self, l: np.ndarray, out: np.ndarray, status: int) -> FilterEstimate:
         """Start (or restart) from the per-sample least squares: the closed-form branch nearest the
         current estimate among those inside the workspace (first sample: the workspace-preferred
-        branch), refined on four legs (the compensated biases subtracted). A restart needs four
-        lengths that agree among themselves (parity test); otherwise the prediction is kept
-        (``fault_detected``)."""
+        branch), refined on four legs (the compensated biases subtracted). The start and a
+        restart need four lengths that agree among themselves (the parity test,
+        ``thresholds["parity"]``); otherwise the sample is ``fault_detected``: a restart keeps the
+        prediction, the first sample leaves the filter unstarted (angles NaN; the next sample
+        tries again)."""
         robot, s = self.robot, self._s
         started = s[fm.S_STARTED] == 1.0
         if status == ff.ST_INIT:  # nothing computed yet (a jump: the kernel filled the prediction)
@@ -362,7 +365,16 @@ class OrientationFilter:
                 guess = np.array(so3.angles_of(self._R))
         fit = robot.forward_kinematics_lsq(lc, guess=guess, weights=self.weights, sigma=self.sigma)
         s[fm.S_PREV : fm.S_PREV + 4] = l
-        if started and not (fit.converged and (fit.parity / self.sigma) ** 2 <= self.thresholds["parity"]):
+        # (|p| / sigma <= sqrt(t), not (p / sigma)^2 <= t: a float square overflows on lengths of 1e300)
+        consistent = bool(fit.converged) and abs(float(fit.parity)) <= self.sigma * math.sqrt(self.thresholds["parity"])
+        if not (consistent or started):
+            # the first four lengths disagree among themselves: no pose to start from (a fit
+            # through them would be the prediction every later test compares with); stay unstarted
+            out[fm.O_USED : fm.O_USED + 4] = 0.0
+            out[fm.O_STATUS] = ff.ST_DETECTED
+            out.setflags(write=False)
+            return FilterEstimate(out)
+        if not consistent:
             # the four lengths disagree among themselves too: no pose to restart from; keep the
             # prediction (the kernel filled ``out`` with it) and flag the sample
             ff.note_unexplained(s)

@@ -91,7 +91,8 @@ class FilterStatus(StatusEnum, ok=(
     estimate (every status but ``fault_detected`` and ``predicted``).
 
     - ``ok``: four legs, consistent with the prediction; ``initialised`` / ``reinitialised``: the
-      per-sample least squares started (restarted after a pose jump) the filter;
+      per-sample least squares of four lengths that agree among themselves (the parity test)
+      started (restarted after a pose jump) the filter;
     - ``spike_rejected``: one leg inconsistent this sample, left out (three-leg update);
     - ``fault_isolated``: that leg stays inconsistent, left out while the fault is classified;
     - ``bias_compensated`` / ``drift_compensated``: its bias is estimated and subtracted (four legs);
@@ -102,7 +103,8 @@ class FilterStatus(StatusEnum, ok=(
       persistently (the parity CUSUM), and no single leg explains it (updated from the most
       consistent three legs, or all four, so possibly biased;
       grossly inconsistent lengths, and lengths that disagree among themselves after a pose jump,
-      are not used: the prediction is kept);
+      are not used: the prediction is kept; first lengths that disagree among themselves do not
+      start the filter: angles NaN, the next sample tries again);
     - ``predicted`` (not ok): fewer than three usable lengths, prediction only.
     """
 
