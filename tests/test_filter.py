@@ -274,6 +274,45 @@ def test_a_first_sample_that_fails_the_parity_test_does_not_start_the_filter(fil
         assert e.status == "fault_detected" and np.all(np.isnan(e.angles))
 
 
+def _three_leg_scenario(case):
+    """Lengths and commands of a seeded scenario in which a three-leg update meets a second bad leg:
+    ``dropout`` (leg 0 missing, leg 1 +2 mm, at a standstill), ``stuck`` (leg 2 frozen from 1 s on
+    the figure-eight, leg 0 +2 mm at samples 200-201), ``suspect`` (leg 2 +5 mm from a standstill,
+    leg 0 +3 mm in the sample after its onset)."""
+    rng = np.random.default_rng(23)
+    if case == "stuck":
+        t = np.arange(300) * 0.01
+        _, W, L = sampled_motion(ROBOT, TRAJ.angles(t), 0.01, SIGMA, rng)
+        L[100:, 2] = L[100, 2]
+        L[200:202, 0] += 2e-3
+        return L, W
+    L = ROBOT.inverse_kinematics(STANDSTILL) + SIGMA * rng.standard_normal((60, 4))
+    if case == "dropout":
+        L[50:, 0], L[50:, 1] = math.nan, L[50:, 1] + 2e-3
+    else:
+        L[50:53, 2] += 5e-3
+        L[51, 0] += 3e-3
+    return L, np.zeros((len(L), 3))
+
+
+@pytest.mark.parametrize("case", ["dropout", "stuck", "suspect"])
+def test_a_three_leg_update_that_fails_the_innovation_test_is_not_ok(filt, case):
+    """NIS over three legs above the chi-square(3) quantile (scipy) at ``false_alarm_rate``: no
+    redundancy left to name a leg, so no ok status (was dropout / stuck_excluded / fault_isolated)."""
+    L, W = _three_leg_scenario(case)
+    filt.reset()
+    out = [filt.update(L[k], W[k - 1] if k else None) for k in range(len(L))]
+    limit = stats.chi2.isf(filt.false_alarm_rate, 3)
+    # (an onset, spike_rejected, reports the four-leg NIS; its leave-one-out test checked the three)
+    failed = [
+        k for k, e in enumerate(out) if np.sum(e.legs_used) == 3 and e.nis > limit and e.status != "spike_rejected"
+    ]
+    before = {"dropout": {"ok"}, "stuck": {"stuck_excluded"}, "suspect": {"spike_rejected"}}[case]
+    assert any(out[k - 1].status in before for k in failed)  # the scenario reaches the case
+    for k in failed:
+        assert out[k].status == "fault_detected" and not out[k].valid, (k, out[k].status)
+
+
 def test_sensor_fault_scenario_uses_the_filter(tmp_path):
     pytest.importorskip("matplotlib")
     res = make_scenario("sensor_fault", allocator=None, dynamics=None, trajectory=TRAJ).run(1.3)

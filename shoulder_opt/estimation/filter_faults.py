@@ -42,6 +42,8 @@ Single-fault model: at most one leg is tracked at a time.
 4. **Readmission.** A compensated leg re-isolated with an offset consistent with zero (bias gone) is
    readmitted (``readmitted``) and its bias state switched off.
 5. **Dropout.** A missing channel (NaN, inf, <= 0) is left out of that sample (``dropout``).
+   A three-leg update (a dropout, a suspect or stuck leg left out) whose NIS fails the three-leg
+   test (``UNEXPLAINED``: no redundancy left to name a leg) is ``fault_detected``.
 6. **Process noise.** A command that is not the motion (a lag, a scale error, leg rates held over
    the sample where the filter integrates the angular velocity) biases the prediction, which the
    filter, trusting its small covariance, follows slowly: its ``ok`` samples leave their
@@ -94,7 +96,8 @@ class FilterStatus(StatusEnum, ok=(
       per-sample least squares of four lengths that agree among themselves (the parity test)
       started (restarted after a pose jump) the filter;
     - ``spike_rejected``: one leg inconsistent this sample, left out (three-leg update);
-    - ``fault_isolated``: that leg stays inconsistent, left out while the fault is classified;
+    - ``fault_isolated``: that leg stays inconsistent, left out while the fault is classified (the
+      three others consistent with the prediction, as for ``stuck_excluded`` and ``dropout``);
     - ``bias_compensated`` / ``drift_compensated``: its bias is estimated and subtracted (four legs);
     - ``stuck_excluded``: its reading is frozen while the pose moves, left out;
     - ``dropout``: a channel is missing (NaN, inf or <= 0) this sample, three-leg update;
@@ -103,8 +106,9 @@ class FilterStatus(StatusEnum, ok=(
       persistently (the parity CUSUM), and no single leg explains it (updated from the most
       consistent three legs, or all four, so possibly biased;
       grossly inconsistent lengths, and lengths that disagree among themselves after a pose jump,
-      are not used: the prediction is kept; first lengths that disagree among themselves do not
-      start the filter: angles NaN, the next sample tries again);
+      are not used: the prediction is kept; a three-leg update that fails the innovation test is
+      ``fault_detected`` too, whatever leg is missing, suspect or stuck; first lengths that
+      disagree among themselves do not start the filter: angles NaN, the next sample tries again);
     - ``predicted`` (not ok): fewer than three usable lengths, prediction only.
     """
 
@@ -578,8 +582,10 @@ def track_into(
                 if found >= 0:
                     return ST_DETECTED, F_BIAS, found  # this sample's pose is the dragged one
             return ST_DETECTED, F_NONE, j  # this sample's update used all four legs
-        if missing >= 0:
+        if missing >= 0 and code == fm.UPDATED:
             return ST_DROPOUT, F_DROPOUT, missing
+        # (a dropout whose three legs fail the innovation test, UNEXPLAINED, falls through to
+        # fault_detected: the window needs the parity, which a missing leg leaves NaN)
         if window_sample:
             found = _window(s, iso, par, out)
             if found >= 0:
@@ -590,9 +596,20 @@ def track_into(
         # parity offset below the per-sample test: a slow drift absorbed into the pose)
         s[fm.T_UNEXPL] = s[fm.T_SAMPLE]
         return ST_DETECTED, F_NONE, -1
+    # while a leg is suspect or stuck the update uses the three others (``code`` UNEXPLAINED: they
+    # fail the innovation test, nothing is left to explain it): fault_detected, as below
     if phase == _SUSPECT:
-        return _on_suspect(s, iso, par, out, k, s[fm.S_L + k])
+        status, fault, leg = _on_suspect(s, iso, par, out, k, s[fm.S_L + k])
+        if code == fm.UNEXPLAINED:
+            s[fm.T_UNEXPL] = s[fm.T_SAMPLE]
+            return ST_DETECTED, fault, leg
+        return status, fault, leg
     if phase == _STUCK:
+        if code == fm.UNEXPLAINED:
+            # no evidence for readmission either: the prediction the leg is tested against is in doubt
+            s[fm.T_OKRUN] = 0.0
+            s[fm.T_UNEXPL] = s[fm.T_SAMPLE]
+            return ST_DETECTED, F_STUCK, k
         consistent = out[fm.O_NIS_LEG + k] <= par[fm.P_T_LEG]
         moved = s[fm.S_L + k] != s[fm.S_PREV + k]
         s[fm.T_OKRUN] = s[fm.T_OKRUN] + 1.0 if (consistent and moved) else 0.0
