@@ -536,6 +536,37 @@ def test_hold_clears_after_hold_samples_consistent_samples_and_ignores_single_sp
     assert not est.fault_unresolved
 
 
+def _error(angles, truth):
+    return so3.angle_between(so3.rotation_from_angles(angles), so3.rotation_from_angles(truth))
+
+
+def test_a_dropout_sample_during_the_hold_is_not_ok():
+    """A confirmed, unisolated 5 mm bias on leg 2 at rest, then leg 0 drops out: the three-leg
+    estimate carries the bias (about 2 deg off the truth), so the hold covers it (it was
+    ``dropout``, valid); after the hold ends, a dropout of a healthy leg is ``dropout`` again."""
+    est = OrientationEstimator(ROBOT, EstimatorSettings(sigma=SIGMA, hold_samples=5, cusum_threshold=None))
+    q = np.radians([10.0, -5.0, 15.0])
+    rng = np.random.default_rng(0)
+    clean = ROBOT.inverse_kinematics(q)
+    for _ in range(20):
+        est.update(clean + SIGMA * rng.standard_normal(4))
+    biased = clean + np.array([0.0, 0.0, 5e-3, 0.0])
+    for _ in range(10):
+        est.update(biased + SIGMA * rng.standard_normal(4))
+    assert est.fault_unresolved and est.faulty_leg is None
+    l = biased + SIGMA * rng.standard_normal(4)
+    l[0] = math.nan
+    e = est.update(l)
+    assert _error(e.angles, q) > math.radians(1.0)  # why it must not be ok
+    assert e.status == "fault_detected" and not e.valid
+    held = [est.update(clean + SIGMA * rng.standard_normal(4)) for _ in range(5)]
+    assert [h.status.value for h in held] == ["fault_detected"] * 4 + ["ok"]  # the dropout cleared nothing
+    l = clean + SIGMA * rng.standard_normal(4)
+    l[0] = math.nan
+    e = est.update(l)
+    assert e.status == "dropout" and e.valid and _error(e.angles, q) < math.radians(0.1)
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2, 4, 8])
 def test_a_two_mm_bias_is_never_blamed_on_another_leg(seed):
     """A 2 mm bias on one leg from sample 100, random sinusoidal motion, 0.1 mm noise. The

@@ -17,9 +17,10 @@ isolation test:
    prediction with a weak prior of std ``prior_sigma`` about the prediction, which only matters
    where the three-leg mechanism is singular). Call :meth:`clear_fault` after a repair;
    a fault that is confirmed (parity alarms in ``confirm_samples`` samples in a row) but not
-   isolated holds the status at ``"fault_detected"`` until the four lengths have been consistent
-   for ``hold_samples`` samples in a row: the four-leg fit can absorb a sensor fault (a stuck
-   sensor's lengths fit another pose now and then), so one consistent sample does not clear it;
+   isolated holds the status at ``"fault_detected"`` (dropout samples included) until the four
+   lengths have been consistent for ``hold_samples`` samples in a row: the four-leg fit can
+   absorb a sensor fault (a stuck sensor's lengths fit another pose now and then), so one
+   consistent sample does not clear it;
    and a two-sided CUSUM on the four-leg samples' parity (``cusum_threshold``) flags an offset
    that persists below the per-sample test: from its threshold until it is back at zero those
    samples (dropouts included) are ``"fault_detected"``, until a leg is isolated. The window
@@ -627,8 +628,11 @@ class OrientationEstimator:
             status = EstimateStatus.OUTSIDE_WORKSPACE
         if four_legs:
             status = self._hold(status, detected and conv)
-        if self._persistent and self.faulty_leg is None and status.ok:
-            status = EstimateStatus.FAULT_DETECTED  # a persistent parity offset: the fit absorbs it
+        if (self._persistent or self._unresolved) and self.faulty_leg is None and status.ok:
+            # a persistent parity offset: the fit absorbs it; a confirmed fault not isolated: held
+            # (on four-leg samples by ``_hold``, here on a dropout sample, whose three legs may
+            # carry the fault and give no parity to clear it)
+            status = EstimateStatus.FAULT_DETECTED
         if checked and self._persistent and status.ok:
             status = EstimateStatus.FAULT_DETECTED  # the isolated leg no longer follows its fit
         self._angles = angles
