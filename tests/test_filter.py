@@ -325,11 +325,12 @@ def test_sensor_fault_scenario_uses_the_filter(tmp_path):
 
 
 def test_copies_and_pickles_are_independent_filters(filt):
-    """A deep copy and an unpickled filter continue exactly as the original on the same samples,
-    and running them leaves the original untouched."""
+    """A copy (``copy.copy`` too: it shared the state vector), a deep copy and an unpickled filter
+    continue exactly as the original on the same samples, and running them leaves the original
+    untouched."""
     r = _run(filt, SensorFault("bias", 1, 5e-3, 0.3), duration=0.5)  # a compensated bias in the state
     L = r["L"][-1] + np.random.default_rng(6).standard_normal((30, 4)) * SIGMA
-    twins = [copy.deepcopy(filt), pickle.loads(pickle.dumps(filt))]
+    twins = [copy.copy(filt), copy.deepcopy(filt), pickle.loads(pickle.dumps(filt))]
     before = filt.state_covariance
     outs = [[t.update(l, np.zeros(3)) for l in L] for t in twins]
     np.testing.assert_array_equal(filt.state_covariance, before)  # the copies share nothing with it

@@ -20,6 +20,7 @@ type raises :class:`~shoulder_opt.errors.InputError`.
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -222,6 +223,11 @@ class OrientationFilter:
         self._x = s[fm.S_X : fm.S_X + 7]
         self._P = s[fm.S_P : fm.S_P + fm.NX * fm.NX].reshape(fm.NX, fm.NX)
         self._iso = np.zeros(fi.isolator_size(10)) if self.isolator is None else self.isolator.state
+
+    def __copy__(self) -> OrientationFilter:
+        """A copy is a deep copy: the copy's state vector, window and history are its own (a shallow
+        copy shared the state vector, so either one's updates moved the other)."""
+        return copy.deepcopy(self)
 
     def __getstate__(self) -> dict[str, Any]:
         """Copies and pickles carry the state vector, not its views (rebound on the other side), and
