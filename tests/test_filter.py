@@ -415,6 +415,7 @@ def test_any_sample_gives_a_status_and_the_filter_recovers(filt, bad, relative):
         {"confirm_samples": 1},
         {"readmit_samples": 2.5},
         {"window": 5},
+        {"window": 10**12},  # (was accepted; the construction then ran out of memory)
         {"max_iter": 0},
         {"xtol": -1.0},
         {"window": None, "window_stride": 7},  # a stride of no window: it would do nothing

@@ -203,7 +203,7 @@ class FilterSettings(_Settings):
         confirm_samples: consecutive inconsistent samples that make an outlier a fault. Default 3.
         readmit_samples: consecutive consistent samples that readmit a stuck leg. Default 10.
         window: samples of the sliding-window isolation of slow drifts (``FaultIsolator``, a
-            constant bias over the window), or None to switch it off. Default 100.
+            constant bias over the window), 10..100000, or None to switch it off. Default 100.
         window_stride: the window test sees every ``window_stride``-th sample (a slow drift does
             not need every sample). None (default): ``max(1, round(0.05 s / dt))``, 5 at 100 Hz,
             50 at 1 kHz.
@@ -268,7 +268,7 @@ class FilterSettings(_Settings):
             "isolation_rate": check_rate(self.isolation_rate, "isolation_rate"),
             "confirm_samples": as_integer(self.confirm_samples, "confirm_samples", 2, 1000),
             "readmit_samples": as_integer(self.readmit_samples, "readmit_samples", 1, 100000),
-            "window": None if self.window is None else as_integer(self.window, "window", 10, what="[samples]"),
+            "window": None if self.window is None else as_integer(self.window, "window", 10, 100_000, what="[samples]"),
             "window_stride": None
             if self.window_stride is None
             else as_integer(self.window_stride, "window_stride", 1, 100000),
