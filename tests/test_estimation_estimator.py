@@ -221,6 +221,21 @@ def test_bad_arguments_raise():
         est.run(np.zeros((3, 3)))
 
 
+@pytest.mark.parametrize("dt", ["0.01", True, np.bool_(True), math.nan, math.inf, -math.inf, 1j])
+@pytest.mark.parametrize("omega", [None, [0.0, 0.0, 0.1]])
+def test_a_dt_that_is_no_finite_real_number_is_refused(dt, omega):
+    """``float(dt)`` took a string and a bool, and a NaN (or inf) dt silently dropped the
+    prediction; each is now the caller's error, before the sample changes anything."""
+    est = OrientationEstimator(ROBOT)
+    l = ROBOT.inverse_kinematics(np.radians([10.0, -5.0, 15.0]))
+    est.update(l)
+    before = est.angles.copy()
+    with pytest.raises(InputError, match="dt must be a positive time step"):
+        est.update(l, omega=omega, dt=dt)
+    np.testing.assert_array_equal(est.angles, before)
+    assert est.update(l, omega=omega, dt=np.float64(0.01)).status == "ok"  # a numpy float is a number
+
+
 @pytest.mark.parametrize(
     "kwargs",
     [

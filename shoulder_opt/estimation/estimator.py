@@ -66,7 +66,7 @@ import numba
 import numpy as np
 
 from shoulder_opt import so3
-from shoulder_opt._validation import real_array, require_type, restore_state, state_of
+from shoulder_opt._validation import as_finite_scalar, real_array, require_type, restore_state, state_of
 from shoulder_opt.errors import InputError
 from shoulder_opt.estimation.faults import (
     CUSUM_CAP,
@@ -550,7 +550,8 @@ class OrientationEstimator:
             :class:`Estimate`.
         Raises:
             InputError: ``lengths`` or ``omega`` of the wrong shape or type, ``omega`` without
-                ``dt``, a finite ``dt <= 0`` or a ``dt`` that is no number (with or without ``omega``).
+                ``dt``, or a ``dt`` that is not a finite real number > 0 (``dt <= 0``, NaN, inf, a
+                bool, a string; with or without ``omega``; ``dt=None`` without ``omega`` is fine).
         """
         l = fixed_shape(lengths, 4, "lengths", "m")
         if omega is None:
@@ -748,12 +749,14 @@ class OrientationEstimator:
 
     @staticmethod
     def _time_step(dt: object) -> float:
-        """``dt`` [s] as a float: InputError for a non-number or a finite value <= 0."""
+        """``dt`` [s] as a float: InputError for anything but a finite real number > 0 (a bool, a
+        string, NaN and inf included: ``float()`` took ``"0.01"`` and ``True``, and a NaN silently
+        dropped the prediction)."""
         try:
-            h = float(dt)  # type: ignore[arg-type]  # any real number; TypeError handled below
-        except (TypeError, ValueError) as exc:
-            raise InputError(f"dt must be a positive time step [s], got {dt!r}") from exc
-        if math.isfinite(h) and not h > 0.0:
+            h = as_finite_scalar(dt, "dt", "s")
+        except InputError as exc:
+            raise InputError(f"dt must be a positive time step [s] (a finite real number), got {dt!r}") from exc
+        if not h > 0.0:
             raise InputError(f"dt must be a positive time step [s], got {dt!r}")
         return h
 
