@@ -252,6 +252,67 @@ def test_pose_jump_reinitialises_from_the_per_sample_least_squares(filt):
     assert e.status == "ok"
 
 
+@pytest.mark.parametrize("bias", [0.005, 0.05])
+def test_a_first_sample_that_fails_the_parity_test_does_not_start_the_filter(filt, bias):
+    """A biased leg in the first sample: the least squares through the four lengths is off by
+    2-67 deg (it was ``initialised``, ok); no status is ok until four consistent lengths start it."""
+    filt.reset()
+    l = ROBOT.inverse_kinematics(STANDSTILL)
+    lb = l.copy()
+    lb[0] += bias
+    assert _angle_error(ROBOT.forward_kinematics_lsq(lb).angles[None], STANDSTILL[None])[0] > math.radians(1.0)
+    e = filt.update(lb)
+    assert e.status == "fault_detected" and not e.valid and not np.any(e.legs_used)
+    assert np.all(np.isnan(e.angles)) and np.all(np.isnan(filt.angles))
+    e = filt.update(lb, np.zeros(3))  # the next sample tries again
+    assert e.status == "fault_detected" and np.all(np.isnan(filt.angles))
+    e = filt.update(l)
+    assert e.status == "initialised" and _angle_error(e.angles[None], STANDSTILL[None])[0] < 1e-9
+    for bad in ([10.0] * 4, [1e300] * 4, [1e-3] * 4):  # no pose has these lengths
+        filt.reset()
+        e = filt.update(np.array(bad))
+        assert e.status == "fault_detected" and np.all(np.isnan(e.angles))
+
+
+def _three_leg_scenario(case):
+    """Lengths and commands of a seeded scenario in which a three-leg update meets a second bad leg:
+    ``dropout`` (leg 0 missing, leg 1 +2 mm, at a standstill), ``stuck`` (leg 2 frozen from 1 s on
+    the figure-eight, leg 0 +2 mm at samples 200-201), ``suspect`` (leg 2 +5 mm from a standstill,
+    leg 0 +3 mm in the sample after its onset)."""
+    rng = np.random.default_rng(23)
+    if case == "stuck":
+        t = np.arange(300) * 0.01
+        _, W, L = sampled_motion(ROBOT, TRAJ.angles(t), 0.01, SIGMA, rng)
+        L[100:, 2] = L[100, 2]
+        L[200:202, 0] += 2e-3
+        return L, W
+    L = ROBOT.inverse_kinematics(STANDSTILL) + SIGMA * rng.standard_normal((60, 4))
+    if case == "dropout":
+        L[50:, 0], L[50:, 1] = math.nan, L[50:, 1] + 2e-3
+    else:
+        L[50:53, 2] += 5e-3
+        L[51, 0] += 3e-3
+    return L, np.zeros((len(L), 3))
+
+
+@pytest.mark.parametrize("case", ["dropout", "stuck", "suspect"])
+def test_a_three_leg_update_that_fails_the_innovation_test_is_not_ok(filt, case):
+    """NIS over three legs above the chi-square(3) quantile (scipy) at ``false_alarm_rate``: no
+    redundancy left to name a leg, so no ok status (was dropout / stuck_excluded / fault_isolated)."""
+    L, W = _three_leg_scenario(case)
+    filt.reset()
+    out = [filt.update(L[k], W[k - 1] if k else None) for k in range(len(L))]
+    limit = stats.chi2.isf(filt.false_alarm_rate, 3)
+    # (an onset, spike_rejected, reports the four-leg NIS; its leave-one-out test checked the three)
+    failed = [
+        k for k, e in enumerate(out) if np.sum(e.legs_used) == 3 and e.nis > limit and e.status != "spike_rejected"
+    ]
+    before = {"dropout": {"ok"}, "stuck": {"stuck_excluded"}, "suspect": {"spike_rejected"}}[case]
+    assert any(out[k - 1].status in before for k in failed)  # the scenario reaches the case
+    for k in failed:
+        assert out[k].status == "fault_detected" and not out[k].valid, (k, out[k].status)
+
+
 def test_sensor_fault_scenario_uses_the_filter(tmp_path):
     pytest.importorskip("matplotlib")
     res = make_scenario("sensor_fault", allocator=None, dynamics=None, trajectory=TRAJ).run(1.3)
@@ -264,11 +325,12 @@ def test_sensor_fault_scenario_uses_the_filter(tmp_path):
 
 
 def test_copies_and_pickles_are_independent_filters(filt):
-    """A deep copy and an unpickled filter continue exactly as the original on the same samples,
-    and running them leaves the original untouched."""
+    """A copy (``copy.copy`` too: it shared the state vector), a deep copy and an unpickled filter
+    continue exactly as the original on the same samples, and running them leaves the original
+    untouched."""
     r = _run(filt, SensorFault("bias", 1, 5e-3, 0.3), duration=0.5)  # a compensated bias in the state
     L = r["L"][-1] + np.random.default_rng(6).standard_normal((30, 4)) * SIGMA
-    twins = [copy.deepcopy(filt), pickle.loads(pickle.dumps(filt))]
+    twins = [copy.copy(filt), copy.deepcopy(filt), pickle.loads(pickle.dumps(filt))]
     before = filt.state_covariance
     outs = [[t.update(l, np.zeros(3)) for l in L] for t in twins]
     np.testing.assert_array_equal(filt.state_covariance, before)  # the copies share nothing with it
@@ -353,6 +415,7 @@ def test_any_sample_gives_a_status_and_the_filter_recovers(filt, bad, relative):
         {"confirm_samples": 1},
         {"readmit_samples": 2.5},
         {"window": 5},
+        {"window": 10**12},  # (was accepted; the construction then ran out of memory)
         {"max_iter": 0},
         {"xtol": -1.0},
         {"window": None, "window_stride": 7},  # a stride of no window: it would do nothing

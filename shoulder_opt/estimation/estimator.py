@@ -17,9 +17,10 @@ isolation test:
    prediction with a weak prior of std ``prior_sigma`` about the prediction, which only matters
    where the three-leg mechanism is singular). Call :meth:`clear_fault` after a repair;
    a fault that is confirmed (parity alarms in ``confirm_samples`` samples in a row) but not
-   isolated holds the status at ``"fault_detected"`` until the four lengths have been consistent
-   for ``hold_samples`` samples in a row: the four-leg fit can absorb a sensor fault (a stuck
-   sensor's lengths fit another pose now and then), so one consistent sample does not clear it;
+   isolated holds the status at ``"fault_detected"`` (dropout samples included) until the four
+   lengths have been consistent for ``hold_samples`` samples in a row: the four-leg fit can
+   absorb a sensor fault (a stuck sensor's lengths fit another pose now and then), so one
+   consistent sample does not clear it;
    and a two-sided CUSUM on the four-leg samples' parity (``cusum_threshold``) flags an offset
    that persists below the per-sample test: from its threshold until it is back at zero those
    samples (dropouts included) are ``"fault_detected"``, until a leg is isolated. The window
@@ -65,7 +66,7 @@ import numba
 import numpy as np
 
 from shoulder_opt import so3
-from shoulder_opt._validation import real_array, require_type, restore_state, state_of
+from shoulder_opt._validation import as_finite_scalar, real_array, require_type, restore_state, state_of
 from shoulder_opt.errors import InputError
 from shoulder_opt.estimation.faults import (
     CUSUM_CAP,
@@ -549,7 +550,8 @@ class OrientationEstimator:
             :class:`Estimate`.
         Raises:
             InputError: ``lengths`` or ``omega`` of the wrong shape or type, ``omega`` without
-                ``dt``, a finite ``dt <= 0`` or a ``dt`` that is no number (with or without ``omega``).
+                ``dt``, or a ``dt`` that is not a finite real number > 0 (``dt <= 0``, NaN, inf, a
+                bool, a string; with or without ``omega``; ``dt=None`` without ``omega`` is fine).
         """
         l = fixed_shape(lengths, 4, "lengths", "m")
         if omega is None:
@@ -627,8 +629,11 @@ class OrientationEstimator:
             status = EstimateStatus.OUTSIDE_WORKSPACE
         if four_legs:
             status = self._hold(status, detected and conv)
-        if self._persistent and self.faulty_leg is None and status.ok:
-            status = EstimateStatus.FAULT_DETECTED  # a persistent parity offset: the fit absorbs it
+        if (self._persistent or self._unresolved) and self.faulty_leg is None and status.ok:
+            # a persistent parity offset: the fit absorbs it; a confirmed fault not isolated: held
+            # (on four-leg samples by ``_hold``, here on a dropout sample, whose three legs may
+            # carry the fault and give no parity to clear it)
+            status = EstimateStatus.FAULT_DETECTED
         if checked and self._persistent and status.ok:
             status = EstimateStatus.FAULT_DETECTED  # the isolated leg no longer follows its fit
         self._angles = angles
@@ -744,12 +749,14 @@ class OrientationEstimator:
 
     @staticmethod
     def _time_step(dt: object) -> float:
-        """``dt`` [s] as a float: InputError for a non-number or a finite value <= 0."""
+        """``dt`` [s] as a float: InputError for anything but a finite real number > 0 (a bool, a
+        string, NaN and inf included: ``float()`` took ``"0.01"`` and ``True``, and a NaN silently
+        dropped the prediction)."""
         try:
-            h = float(dt)  # type: ignore[arg-type]  # any real number; TypeError handled below
-        except (TypeError, ValueError) as exc:
-            raise InputError(f"dt must be a positive time step [s], got {dt!r}") from exc
-        if math.isfinite(h) and not h > 0.0:
+            h = as_finite_scalar(dt, "dt", "s")
+        except InputError as exc:
+            raise InputError(f"dt must be a positive time step [s] (a finite real number), got {dt!r}") from exc
+        if not h > 0.0:
             raise InputError(f"dt must be a positive time step [s], got {dt!r}")
         return h
 
