@@ -446,3 +446,23 @@ def test_sample_count_never_runs_past_the_duration():
         assert len(run(duration).times) == samples
     with pytest.raises(ControlError, match="at least one sample"):
         run(0.005)
+
+
+def test_a_loop_without_a_pose_estimate_stands_still():
+    """A length bias from the first sample leaves the filter unstarted (its four lengths disagree:
+    no pose to start from, angles NaN). The loop then commands zero rates (``invalid_input``, the
+    allocator skipped) instead of raising in the MPC, and the platform does not move: its lengths
+    stay the true start lengths."""
+    robot = HydraulicShoulder()
+    traj = FigureEightTrajectory(math.radians(20.0), 4.0, workspace_limit=math.pi / 6)
+    sim = ClosedLoopSimulation(
+        robot, traj, TrackingMPC(robot), noise=1e-4, estimator="filter", dynamics="auto",
+        sensor_fault=SensorFault("bias", 1, 5e-3, 0.0), seed=0,
+    )  # fmt: skip
+    res = sim.run(0.1)
+    assert not np.isfinite(res.estimated_angles).any()
+    assert set(res.status) == {MPCStatus.INVALID_INPUT}
+    np.testing.assert_array_equal(res.commanded_leg_rates, 0.0)
+    np.testing.assert_allclose(
+        res.lengths, np.broadcast_to(robot.inverse_kinematics(traj.angles(0.0)), res.lengths.shape), atol=1e-12
+    )

@@ -33,6 +33,7 @@ from shoulder_opt.errors import ControlError, KinematicsError, ShoulderOptError
 from shoulder_opt.estimation import FILTER_PRESETS, EstimatorSettings, OrientationEstimator, OrientationFilter
 from shoulder_opt.kinematics import HydraulicShoulder, legs
 from shoulder_opt.mpc import NonlinearMPC, TrackingMPC
+from shoulder_opt.mpc.result import invalid_input_step
 from shoulder_opt.simulation.plant import FAILURE_MODES, ShoulderPlant
 from shoulder_opt.simulation.result import SimulationResult
 from shoulder_opt.trajectories import Trajectory
@@ -481,9 +482,15 @@ class ClosedLoopSimulation:
             diag.record(k, out)
             ref = self.trajectory.horizon(t, dt, N)
             t2 = time.perf_counter()
-            s = c.step(est, ref)
+            if np.all(np.isfinite(est)):
+                s = c.step(est, ref)
+            else:  # no pose (a filter whose first lengths disagree, a reading missing at the start): stand still
+                c.reset()  # the command the MPC remembers is not the one the plant gets
+                s = replace(invalid_input_step(N, 0.0), message="no pose estimate this sample: zero command")
             t3 = time.perf_counter()
-            if allocator is not None:
+            if allocator is not None and not np.all(np.isfinite(est)):
+                alloc_status.append("no_estimate")  # no pose to allocate at (the forces stay NaN)
+            elif allocator is not None:
                 try:
                     tau = self.dynamics.torque(est, s.omega, (s.omega - omega_prev) / dt)
                     res = allocator.solve(est, tau, previous=forces_prev)
