@@ -158,3 +158,42 @@ def test_track_refuses_options_it_would_ignore(argv, message, monkeypatch, capsy
     monkeypatch.setattr(track.physical, "run_physical", never)
     assert main(["track", "--duration", "0.6", *argv]) == 2
     assert message in capsys.readouterr().err
+
+
+def _refused_before_running(argv, monkeypatch, capsys) -> str:
+    """Run ``shoulder-opt track argv`` with the simulations replaced by a failure: exit code 2, its stderr."""
+
+    def never(*args, **kwargs):
+        raise AssertionError("no run may start")
+
+    monkeypatch.setattr(track, "ClosedLoopSimulation", never)
+    monkeypatch.setattr(track.physical, "run_physical", never)
+    assert main(["track", *argv]) == 2
+    return capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--period", "0.01"], "--period 0.01 s must be longer than 2 * --dt (0.01 s) = 0.02 s"),
+        (["--period", "1e-9"], "--period 1e-09 s must be longer than 2 * --dt"),
+        (["--trajectory", "cone", "--period", "0.05", "--dt", "0.025"], "2 * --dt (0.025 s) = 0.05 s"),
+        (["--plant", "mujoco", "--period", "0.02"], "--period 0.02 s must be longer than 2 * --dt"),
+        (
+            ["--plant", "mujoco", "--leg-control", "independent", "--period", "0.001"],
+            "2 * the servos' control period (0.001 s)",
+        ),
+    ],
+)
+def test_track_refuses_a_period_the_samples_alias(argv, message, monkeypatch, capsys):
+    """A period of dt (or 1e-9 s) put every sample on the reference's zero: RMS 0.000 deg, exit 0."""
+    assert message in _refused_before_running(["--duration", "1", *argv], monkeypatch, capsys)
+
+
+def test_track_accepts_a_period_just_above_two_samples(monkeypatch):
+    def ran(*args, **kwargs):
+        raise SystemExit("ran")
+
+    monkeypatch.setattr(track, "ClosedLoopSimulation", ran)
+    with pytest.raises(SystemExit, match="ran"):
+        main(["track", "--duration", "1", "--period", "0.021"])

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import inspect
 import math
 from pathlib import Path
 from typing import Any
@@ -14,6 +15,7 @@ from shoulder_opt.errors import ControlError
 from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.mpc import NonlinearMPC, TrackingMPC, TrackingProblem
 from shoulder_opt.simulation import SENSOR_FAULTS, ClosedLoopSimulation, LegFailure, SensorFault
+from shoulder_opt.simulation.physical import run_physical
 from shoulder_opt.simulation.plots import plot_result
 from shoulder_opt.trajectories import (
     ConeTrajectory,
@@ -153,6 +155,8 @@ def check_options(args: argparse.Namespace) -> None:
         arguments.refuse_given(
             args, PERIODIC_ONLY, f"used only by --trajectory figure8 and cone, not by {args.trajectory}", ControlError
         )
+    if args.trajectory in ("figure8", "cone"):
+        check_period(args)
     for dest, (flag, needed) in NEEDS.items():
         usable = [d for d in needed if d not in other]  # the ones of this plant
         if arguments.given(args, dest) and not any(getattr(args, d) is not None for d in usable):
@@ -166,6 +170,24 @@ def check_options(args: argparse.Namespace) -> None:
             raise ControlError(
                 f"{flag} {when:g} s is not within the run (--duration {args.duration:g} s): the fault would never act"
             )
+
+
+def check_period(args: argparse.Namespace) -> None:
+    """ControlError for a ``--period`` not longer than two sample times: sampled at ``--dt`` (the
+    MPC's; the servos' control period with ``--leg-control independent``), such a reference aliases
+    (a period of dt or a divisor of it puts every sample on the reference's zero: RMS 0.000 deg)."""
+    if args.plant == "mujoco" and args.leg_control == "independent":
+        dt, name = inspect.signature(run_physical).parameters["control_dt"].default, "the servos' control period"
+    else:
+        dt, name = args.dt, "--dt"
+    if not (math.isfinite(dt) and dt > 0):
+        return  # the MPC refuses it, naming dt
+    if not args.period > 2 * dt:
+        raise ControlError(
+            f"--period {args.period:g} s must be longer than 2 * {name} ({dt:g} s) = {2 * dt:g} s: "
+            f"sampled every {dt:g} s, a faster reference aliases (give a longer --period"
+            + (" or a shorter --dt)" if name == "--dt" else ")")
+        )
 
 
 def add_estimator_options(p: argparse.ArgumentParser) -> None:
