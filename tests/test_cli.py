@@ -197,3 +197,11 @@ def test_track_accepts_a_period_just_above_two_samples(monkeypatch):
     monkeypatch.setattr(track, "ClosedLoopSimulation", ran)
     with pytest.raises(SystemExit, match="ran"):
         main(["track", "--duration", "1", "--period", "0.021"])
+
+
+@pytest.mark.parametrize("duration", ["0.3", "0.5", "0.5005"])
+def test_track_mujoco_refuses_a_duration_within_the_settle_time_before_running(duration, monkeypatch, capsys):
+    """The physical summary's metrics start after SETTLE_TIME: it failed only after the whole run."""
+    err = _refused_before_running(["--plant", "mujoco", "--duration", duration], monkeypatch, capsys)
+    assert f"--duration {duration} s: with --plant mujoco it must exceed 0.5 s" in err
+    assert "at least 0.501 s" in err

@@ -15,7 +15,7 @@ from shoulder_opt.errors import ControlError
 from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.mpc import NonlinearMPC, TrackingMPC, TrackingProblem
 from shoulder_opt.simulation import SENSOR_FAULTS, ClosedLoopSimulation, LegFailure, SensorFault
-from shoulder_opt.simulation.physical import run_physical
+from shoulder_opt.simulation.physical import SETTLE_TIME, run_physical
 from shoulder_opt.simulation.plots import plot_result
 from shoulder_opt.trajectories import (
     ConeTrajectory,
@@ -157,6 +157,8 @@ def check_options(args: argparse.Namespace) -> None:
         )
     if args.trajectory in ("figure8", "cone"):
         check_period(args)
+    if mujoco:
+        check_mujoco_duration(args.duration)
     for dest, (flag, needed) in NEEDS.items():
         usable = [d for d in needed if d not in other]  # the ones of this plant
         if arguments.given(args, dest) and not any(getattr(args, d) is not None for d in usable):
@@ -172,12 +174,29 @@ def check_options(args: argparse.Namespace) -> None:
             )
 
 
+def _control_dt() -> float:
+    """The physical loop's control period [s] (``run_physical``'s, which ``track`` does not change)."""
+    return float(inspect.signature(run_physical).parameters["control_dt"].default)
+
+
+def check_mujoco_duration(duration: float) -> None:
+    """ControlError for a ``--duration`` too short for the physical loop's summary, whose metrics
+    are taken after the first SETTLE_TIME (it failed only after the whole run)."""
+    dt = _control_dt()
+    shortest = SETTLE_TIME + dt  # the run's last sample, at floor(duration / dt - 1) * dt, must reach it
+    if math.isfinite(duration) and duration + 1e-9 < shortest:  # inf and NaN: the library refuses them
+        raise ControlError(
+            f"--duration {duration:g} s: with --plant mujoco it must exceed {SETTLE_TIME:g} s (the summary's "
+            f"metrics are taken after the first {SETTLE_TIME:g} s; at least {shortest:g} s)"
+        )
+
+
 def check_period(args: argparse.Namespace) -> None:
     """ControlError for a ``--period`` not longer than two sample times: sampled at ``--dt`` (the
     MPC's; the servos' control period with ``--leg-control independent``), such a reference aliases
     (a period of dt or a divisor of it puts every sample on the reference's zero: RMS 0.000 deg)."""
     if args.plant == "mujoco" and args.leg_control == "independent":
-        dt, name = inspect.signature(run_physical).parameters["control_dt"].default, "the servos' control period"
+        dt, name = _control_dt(), "the servos' control period"
     else:
         dt, name = args.dt, "--dt"
     if not (math.isfinite(dt) and dt > 0):
