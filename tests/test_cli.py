@@ -205,3 +205,10 @@ def test_track_mujoco_refuses_a_duration_within_the_settle_time_before_running(d
     err = _refused_before_running(["--plant", "mujoco", "--duration", duration], monkeypatch, capsys)
     assert f"--duration {duration} s: with --plant mujoco it must exceed 0.5 s" in err
     assert "at least 0.501 s" in err
+
+
+@pytest.mark.parametrize("kind", ["stuck", "dropout"])
+def test_track_refuses_a_sensor_fault_size_the_fault_ignores(kind, monkeypatch, capsys):
+    argv = ["--duration", "2", "--sensor-fault", kind, "--sensor-fault-size", "0.01"]
+    err = _refused_before_running(argv, monkeypatch, capsys)
+    assert f"--sensor-fault-size: unused by --sensor-fault {kind}" in err

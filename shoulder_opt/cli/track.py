@@ -129,6 +129,8 @@ NEEDS = {
     "fault_leg": ("--fault-leg", ("actuator_fault",)),
     "fault_reaction": ("--fault-reaction", ("actuator_fault",)),
 }
+#: the sensor faults that have no ``--sensor-fault-size`` (:class:`SensorFault`: ``size`` unused)
+SIZELESS_SENSOR_FAULTS = ("stuck", "dropout")
 #: options of the periodic references alone (dest -> flag): refused with ``book`` and ``csv:PATH``
 PERIODIC_ONLY = {"amplitude": "--amplitude", "period": "--period"}
 _FLAGS = {**KINEMATIC_ONLY, **MUJOCO_ONLY, "fail_leg": "--fail-leg", "actuator_fault": "--actuator-fault"}
@@ -157,6 +159,13 @@ def check_options(args: argparse.Namespace) -> None:
         )
     if args.trajectory in ("figure8", "cone"):
         check_period(args)
+    if args.sensor_fault in SIZELESS_SENSOR_FAULTS:
+        arguments.refuse_given(
+            args,
+            {"sensor_fault_size": "--sensor-fault-size"},
+            f"unused by --sensor-fault {args.sensor_fault} (only bias, drift and spikes have a size)",
+            ControlError,
+        )
     if mujoco:
         check_mujoco_duration(args.duration)
     for dest, (flag, needed) in NEEDS.items():
