@@ -105,3 +105,35 @@ def test_every_pose_command_warns_outside_the_workspace(argv, capsys):
     inside = [a if a != "40" else "20" for a in argv]
     assert main(inside) == 0
     assert "warning" not in capsys.readouterr().out
+
+
+def test_workspace_prints_the_path_it_wrote(tmp_path, capsys):
+    """``--out DIR/ws3``: matplotlib wrote ws3.png while the CLI printed ``wrote DIR/ws3``."""
+    assert main(["workspace", "--resolution", "3", "--out", str(tmp_path / "ws3")]) == 0
+    png = tmp_path / "ws3.png"
+    assert f"wrote {png}" in capsys.readouterr().out
+    assert png.stat().st_size > 1000 and not (tmp_path / "ws3").exists()
+
+
+def test_workspace_refuses_a_suffix_other_than_png(tmp_path, capsys):
+    """``--out w.txt`` was a matplotlib ValueError traceback after the whole map was computed."""
+    with pytest.raises(SystemExit) as exc:
+        main(["workspace", "--resolution", "3", "--out", str(tmp_path / "w.txt")])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "argument --out: expected a .png path" in err and "w.txt" in err
+    assert not list(tmp_path.iterdir())
+
+
+def test_save_figure_returns_the_path_written_and_refuses_an_unknown_format(tmp_path):
+    from shoulder_opt._plotting import pyplot, save_figure
+    from shoulder_opt.errors import InputError
+
+    plt = pyplot()
+    assert save_figure(plt.figure(), tmp_path / "a") == tmp_path / "a.png"
+    assert (tmp_path / "a.png").is_file()
+    assert save_figure(plt.figure(), str(tmp_path / "b.svg")) == tmp_path / "b.svg"
+    with pytest.raises(InputError, match=r"suffix '\.txt' is not an image format \(supported: .*\.png"):
+        save_figure(plt.figure(), tmp_path / "c.txt")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.png", "b.svg"]
+    assert not plt.get_fignums()  # every figure closed, the refused one too

@@ -76,6 +76,19 @@ def output_file(text: str) -> str:
     return text
 
 
+def png_file(text: str) -> str:
+    """A PNG file to write (:func:`output_file`): ``.png`` appended to a name without a suffix (as
+    matplotlib does), any other suffix refused."""
+    path = Path(text)
+    if not path.suffix:
+        text = str(path.with_name(path.name + ".png"))
+    elif path.suffix.lower() != ".png":
+        raise argparse.ArgumentTypeError(
+            f"expected a .png path (or one without a suffix: .png is appended), got {text!r}"
+        )
+    return output_file(text)
+
+
 def write_json(data: object, path: str, error: type[Exception]) -> None:
     """Write ``data`` as indented JSON to ``path`` (``--json``); ``error`` when it cannot be written."""
     try:

@@ -62,7 +62,10 @@ def register(sub: Any) -> None:
     p = sub.add_parser("workspace", help=HELP["workspace"])
     p.add_argument("--resolution", type=int, default=41, help="grid points per angle (default 41)")
     p.add_argument(
-        "--out", type=arguments.output_file, default="out/workspace.png", help="PNG path (default out/workspace.png)"
+        "--out",
+        type=arguments.png_file,
+        default="out/workspace.png",
+        help="PNG path; .png is appended to a name without a suffix (default out/workspace.png)",
     )
     p.add_argument("--no-plot", action="store_true", help="skip the PNG")
     p.set_defaults(func=run_workspace)
