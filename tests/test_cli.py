@@ -1,6 +1,10 @@
 """The ``shoulder-opt`` command line as a whole: version, help on every option, leg numbers 1..4."""
 
 import argparse
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -212,3 +216,22 @@ def test_track_refuses_a_sensor_fault_size_the_fault_ignores(kind, monkeypatch, 
     argv = ["--duration", "2", "--sensor-fault", kind, "--sensor-fault-size", "0.01"]
     err = _refused_before_running(argv, monkeypatch, capsys)
     assert f"--sensor-fault-size: unused by --sensor-fault {kind}" in err
+
+
+def test_a_closed_standard_output_ends_the_command_quietly():
+    """``shoulder-opt jacobian 10 -5 20 | head -1`` printed ``error: [Errno 32] Broken pipe``, exit
+    code 2 (the BrokenPipeError taken for a bad path): now silent, exit code 1 (the Python docs'
+    "Note on SIGPIPE"). Here the reader closes the pipe before the command writes anything."""
+    package_root = str(Path(shoulder_opt.__file__).resolve().parents[1])
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [package_root, os.environ.get("PYTHONPATH")]))}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "shoulder_opt", "jacobian", "10", "-5", "20"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=env,
+    )
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=300) == 1
+    assert err == ""

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from shoulder_opt import __version__
@@ -47,15 +48,38 @@ def build_parser(command: str | None = None, full: bool = True) -> argparse.Argu
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the command line ``argv`` (default ``sys.argv[1:]``); the exit code (2: bad input)."""
+    """Run the command line ``argv`` (default ``sys.argv[1:]``); the exit code (2: bad input).
+
+    A closed standard output (``shoulder-opt ... | head -1``) ends the command quietly with exit
+    code 1, as the Python docs' "Note on SIGPIPE" advises (it was ``error: [Errno 32] Broken pipe``,
+    exit code 2, like a bad path)."""
     argv = sys.argv[1:] if argv is None else list(argv)
     command = next((a for a in argv if not a.startswith("-")), None)
-    args = build_parser(command, full=False).parse_args(argv)
     try:
-        return int(args.func(args) or 0)
-    except (ShoulderOptError, OSError) as exc:  # OSError: a path the user gave (unreadable, not writable)
-        print(f"shoulder-opt {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        try:
+            args = build_parser(command, full=False).parse_args(argv)  # --help prints here
+            try:
+                return int(args.func(args) or 0)
+            except BrokenPipeError:
+                raise
+            except (ShoulderOptError, OSError) as exc:  # OSError: a path the user gave (unreadable, not writable)
+                print(f"shoulder-opt {args.command}: error: {exc}", file=sys.stderr)
+                return 2
+        finally:
+            sys.stdout.flush()  # a closed pipe raises here, not in the interpreter's flush at exit
+    except BrokenPipeError:
+        _stdout_to_devnull()
+        return 1
+
+
+def _stdout_to_devnull() -> None:
+    """Point the standard output's file descriptor at devnull, so that Python's flush at exit does
+    not raise BrokenPipeError again (the Python docs' "Note on SIGPIPE")."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):  # no file descriptor (a replaced sys.stdout): nothing flushes to the pipe
+        pass
 
 
 if __name__ == "__main__":  # pragma: no cover
