@@ -1,5 +1,8 @@
 """The kinematics sub-commands print what the library computes and fail cleanly on bad input."""
 
+import re
+from pathlib import Path
+
 import numpy as np
 import pytest
 from helpers import reference_lengths
@@ -137,3 +140,29 @@ def test_save_figure_returns_the_path_written_and_refuses_an_unknown_format(tmp_
         save_figure(plt.figure(), tmp_path / "c.txt")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.png", "b.svg"]
     assert not plt.get_fignums()  # every figure closed, the refused one too
+
+
+def _readme_commands(*names: str) -> list[list[str]]:
+    """The argv of each ``shoulder-opt NAME ...`` of the README's command table (``NAME`` in
+    ``names``), once with its ``[optional]`` parts and once without."""
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    table = readme[readme.index("## Command line") :].split("\n\n", 2)[1]
+    found = []
+    for row in table.splitlines():
+        first_cell = row.split(" | ")[0]
+        for text in re.findall(r"`([^`]*)`", first_cell):
+            text = text.removeprefix("shoulder-opt ")
+            if text.split()[:1] and text.split()[0] in names:
+                found += [text.replace("[", "").replace("]", ""), re.sub(r"\s*\[[^]]*\]", "", text)]
+    return [text.split() for text in dict.fromkeys(found)]
+
+
+def test_the_readme_kinematics_commands_run_as_written(capsys):
+    """The README's ``fk ... [--noise S --pose ...]`` was refused as written (the noise study
+    simulates its lengths: drop the measured ones)."""
+    commands = _readme_commands("ik", "fk", "jacobian", "estimate")
+    fk = [argv for argv in commands if argv[0] == "fk"]
+    assert any("--lsq" in argv for argv in fk) and any("--noise" in argv for argv in fk), commands
+    for argv in commands:
+        assert "..." not in argv and main(argv) == 0, argv
+    assert "error" not in capsys.readouterr().err
