@@ -166,3 +166,20 @@ def test_the_readme_kinematics_commands_run_as_written(capsys):
     for argv in commands:
         assert "..." not in argv and main(argv) == 0, argv
     assert "error" not in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("lengths", "message"),
+    [
+        (
+            ["0.15", "0.4", "0.15", "0.4"],
+            "within --tol 1e-06 m (inconsistent or noisy lengths: raise --tol or use --lsq)",
+        ),
+        (["1", "1", "1", "1"], "miss the lengths by more than --tol 1e-06 m"),
+    ],
+)
+def test_fk_advice_names_the_cli_options(lengths, message, capsys):
+    """It advised "raise tol or use forward_kinematics_lsq", the library's names."""
+    assert main(["fk", *lengths]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "forward_kinematics_lsq" not in err and "tol =" not in err

@@ -12,7 +12,7 @@ from shoulder_opt.cli import arguments
 from shoulder_opt.cli.arguments import format_vector
 from shoulder_opt.cli.commands import HELP
 from shoulder_opt.cli.estimation import NOISE_STUDY, run_fk_lsq
-from shoulder_opt.errors import InputError
+from shoulder_opt.errors import InputError, KinematicsError
 from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.kinematics.workspace import plot_workspace_map, workspace_map
 
@@ -100,7 +100,10 @@ def run_fk(args: argparse.Namespace) -> int:
         args, {"sigma": "--sigma"}, "used only by the least squares (--lsq), for its covariance", InputError
     )
     arguments.refuse_given(args, NOISE_STUDY, "used only by the noise study (--noise SIGMA)", InputError)
-    res = robot.forward_kinematics(args.lengths, tol=args.tol)
+    try:
+        res = robot.forward_kinematics(args.lengths, tol=args.tol)
+    except KinematicsError as exc:  # the library's names in the CLI's words
+        raise KinematicsError(_cli_words(str(exc))) from exc
     print(f"lengths [m]        {format_vector(args.lengths)}")
     print(
         f"best angles [deg]  {format_vector(np.degrees(res.angles), 6)}  residual {res.residual:.3e} m"
@@ -111,6 +114,20 @@ def run_fk(args: argparse.Namespace) -> int:
         inside = robot.in_workspace(cand)
         print(f"  {format_vector(np.degrees(cand), 4)} deg  residual {r:.3e} m  {'workspace' if inside else 'outside'}")
     return 0
+
+
+#: the library's names in the closed form's errors -> the ``fk`` options
+_FK_WORDS = {
+    "raise tol or use forward_kinematics_lsq": "raise --tol or use --lsq",
+    "more than tol = ": "more than --tol ",
+    "within tol = ": "within --tol ",
+}
+
+
+def _cli_words(message: str) -> str:
+    for library, cli in _FK_WORDS.items():
+        message = message.replace(library, cli)
+    return message
 
 
 def run_jacobian(args: argparse.Namespace) -> int:
