@@ -183,3 +183,25 @@ def test_fk_advice_names_the_cli_options(lengths, message, capsys):
     assert main(["fk", *lengths]) == 2
     err = capsys.readouterr().err
     assert message in err and "forward_kinematics_lsq" not in err and "tol =" not in err
+
+
+@pytest.mark.parametrize("command", [["estimate", "--lengths"], ["fk", "--lsq"]])
+def test_the_least_squares_warns_of_lengths_that_fit_no_pose(command, capsys):
+    """``estimate --lengths 1 1 1 1`` printed 0 0 180 deg, a 0.657 m residual and "converged: True"
+    without a word (fk's closed form refuses such lengths or prints OUTSIDE)."""
+    assert main([*command, "1", "1", "1", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "warning: outside the workspace |theta| <= 30.0 deg (by 150 deg)" in out
+    assert "warning: a leg is outside the stroke [0.15, 0.4] m" in out
+    assert "warning: residual 6.573e-01 m above 0.001 m (1 mm): these lengths fit no pose" in out
+    # consistent lengths inside the stroke and the workspace: no warning, with or without --sigma
+    assert main([*command, *_L]) == 0 and main([*command, *_L, "--sigma", "1e-4"]) == 0
+    assert "warning" not in capsys.readouterr().out
+
+
+def test_the_residual_warning_scales_with_sigma(capsys):
+    lengths = [str(float(x) + d) for x, d in zip(_L, [2e-4, -2e-4, 2e-4, -2e-4], strict=True)]
+    assert main(["estimate", "--lengths", *lengths]) == 0
+    assert "warning" not in capsys.readouterr().out  # under 1 mm
+    assert main(["estimate", "--lengths", *lengths, "--sigma", "1e-5"]) == 0
+    assert "above 5e-05 m (5 * --sigma): these lengths fit no pose" in capsys.readouterr().out

@@ -70,9 +70,7 @@ def run(args: argparse.Namespace) -> int:
     alloc = ForceAllocator(spec=spec, solver=args.solver)
     res = alloc.solve(np.radians(args.angles), np.array(args.torque))
     print(f"angles [deg]        {format_vector(args.angles, 3)}")
-    if not alloc.robot.in_workspace(np.radians(args.angles)):
-        limit = np.degrees(alloc.robot.geometry.workspace_limit)
-        print(f"warning: outside the workspace |theta| <= {limit:.1f} deg")
+    arguments.print_pose_warnings(alloc.robot, np.radians(args.angles))
     print(f"torque [N m]        {format_vector(args.torque, 3)}")
     if args.failed:
         print(f"failed legs         {', '.join(map(str, args.failed))} (numbered 1..4)")

@@ -129,6 +129,37 @@ def check_cluster_options(args: argparse.Namespace, error: type[Exception]) -> N
         )
 
 
+#: the least-squares residual [m] above which ``estimate`` (and ``fk --lsq``) warn that the lengths
+#: fit no pose, unless ``--sigma`` is given: then RESIDUAL_SIGMAS times it
+RESIDUAL_WARNING = 1e-3
+RESIDUAL_SIGMAS = 5.0
+
+
+def print_pose_warnings(
+    robot: Any, angles: object, lengths: object = None, residual: float | None = None, sigma: float | None = None
+) -> None:
+    """Print the warnings of a pose ``angles`` [rad] of ``robot`` (a HydraulicShoulder): outside the
+    workspace box; with ``lengths`` [m], a leg outside the stroke; with a least-squares ``residual``
+    [m], one above RESIDUAL_WARNING (or RESIDUAL_SIGMAS * ``sigma``, the length noise std)."""
+    g = robot.geometry
+    if not robot.in_workspace(angles):
+        excess = np.degrees(np.max(np.abs(np.asarray(angles, dtype=float))) - g.workspace_limit)
+        print(
+            f"warning: outside the workspace |theta| <= {np.degrees(g.workspace_limit):.1f} deg (by {excess:.3g} deg)"
+        )
+    if lengths is not None and not robot.within_stroke(lengths):
+        print(f"warning: a leg is outside the stroke [{g.stroke_min}, {g.stroke_max}] m")
+    if residual is not None:
+        bound, why = RESIDUAL_WARNING, "1 mm"
+        if sigma is not None and sigma > 0:
+            bound, why = RESIDUAL_SIGMAS * sigma, f"{RESIDUAL_SIGMAS:g} * --sigma"
+        if not residual <= bound:
+            print(
+                f"warning: residual {residual:.3e} m above {bound:.3g} m ({why}): these lengths fit no pose "
+                "(inconsistent lengths or a faulty sensor); the angles are only the best fit"
+            )
+
+
 def format_vector(values: object, digits: int = 6) -> str:
     """``"(x, y, ...)"`` with ``digits`` decimals (no ``-0.000``; values too large to round printed as they are)."""
     v = np.atleast_1d(np.asarray(values, dtype=float))

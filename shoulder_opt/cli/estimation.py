@@ -70,7 +70,8 @@ def run_fk_lsq(args: argparse.Namespace, robot: HydraulicShoulder | None = None)
     if getattr(args, "lengths", None) is None:
         raise InputError("give --lengths l1 l2 l3 l4 [m], or --noise SIGMA --pose tx ty tz [deg]")
     arguments.refuse_given(args, NOISE_STUDY, "used only by the noise study (--noise SIGMA)", InputError)
-    res = robot.forward_kinematics_lsq(np.array(args.lengths), sigma=getattr(args, "sigma", None))
+    sigma = getattr(args, "sigma", None)
+    res = robot.forward_kinematics_lsq(np.array(args.lengths), sigma=sigma)
     deg = np.rad2deg(res.angles)
     print(f"angles [deg]: {deg[0]:.6f} {deg[1]:.6f} {deg[2]:.6f}")
     print(f"residual [m]: {res.residual:.3e}   parity [m]: {res.parity:.3e}")
@@ -78,6 +79,7 @@ def run_fk_lsq(args: argparse.Namespace, robot: HydraulicShoulder | None = None)
     if res.angle_covariance is not None:
         sd = np.rad2deg(np.sqrt(np.diag(res.angle_covariance)))
         print(f"std [deg]: {sd[0]:.4f} {sd[1]:.4f} {sd[2]:.4f}")
+    arguments.print_pose_warnings(robot, res.angles, args.lengths, residual=float(res.residual), sigma=sigma)
     return 0 if res.converged else 1
 
 

@@ -78,11 +78,7 @@ def run_ik(args: argparse.Namespace) -> int:
     l = robot.inverse_kinematics(angles)
     print(f"angles [deg]  {format_vector(args.angles, 3)}")
     print(f"lengths [m]   {format_vector(l)}")
-    if not robot.in_workspace(angles):
-        print(f"warning: outside the workspace |theta| <= {np.degrees(robot.geometry.workspace_limit):.1f} deg")
-    if not robot.within_stroke(l):
-        g = robot.geometry
-        print(f"warning: a leg is outside the stroke [{g.stroke_min}, {g.stroke_max}] m")
+    arguments.print_pose_warnings(robot, angles, l)
     return 0
 
 
@@ -136,8 +132,7 @@ def run_jacobian(args: argparse.Namespace) -> int:
     J = robot.jacobian(angles)
     c = robot.conditioning(angles)
     print(f"angles [deg] {format_vector(args.angles, 3)}")
-    if not robot.in_workspace(angles):
-        print(f"warning: outside the workspace |theta| <= {np.degrees(robot.geometry.workspace_limit):.1f} deg")
+    arguments.print_pose_warnings(robot, angles)
     print("J [m/rad] (ldot = J omega, omega in the base frame):")
     for row in J:
         print("  " + "  ".join(f"{v:+.6f}" for v in row))
