@@ -116,6 +116,10 @@ def test_workspace_prints_the_path_it_wrote(tmp_path, capsys):
     png = tmp_path / "ws3.png"
     assert f"wrote {png}" in capsys.readouterr().out
     assert png.stat().st_size > 1000 and not (tmp_path / "ws3").exists()
+    (tmp_path / "dir").mkdir()
+    with pytest.raises(SystemExit) as exc:  # a directory is refused, not taken for dir.png
+        main(["workspace", "--resolution", "3", "--out", str(tmp_path / "dir")])
+    assert exc.value.code == 2 and "is a directory, expected a file path" in capsys.readouterr().err
 
 
 def test_workspace_refuses_a_suffix_other_than_png(tmp_path, capsys):

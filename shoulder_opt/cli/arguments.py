@@ -79,7 +79,7 @@ def output_file(text: str) -> str:
 def png_file(text: str) -> str:
     """A PNG file to write (:func:`output_file`): ``.png`` appended to a name without a suffix (as
     matplotlib does), any other suffix refused."""
-    path = Path(text)
+    path = Path(output_file(text))  # a directory given is refused, not taken for a name to append to
     if not path.suffix:
         text = str(path.with_name(path.name + ".png"))
     elif path.suffix.lower() != ".png":
