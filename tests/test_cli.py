@@ -1,6 +1,10 @@
 """The ``shoulder-opt`` command line as a whole: version, help on every option, leg numbers 1..4."""
 
 import argparse
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -158,3 +162,76 @@ def test_track_refuses_options_it_would_ignore(argv, message, monkeypatch, capsy
     monkeypatch.setattr(track.physical, "run_physical", never)
     assert main(["track", "--duration", "0.6", *argv]) == 2
     assert message in capsys.readouterr().err
+
+
+def _refused_before_running(argv, monkeypatch, capsys) -> str:
+    """Run ``shoulder-opt track argv`` with the simulations replaced by a failure: exit code 2, its stderr."""
+
+    def never(*args, **kwargs):
+        raise AssertionError("no run may start")
+
+    monkeypatch.setattr(track, "ClosedLoopSimulation", never)
+    monkeypatch.setattr(track.physical, "run_physical", never)
+    assert main(["track", *argv]) == 2
+    return capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--period", "0.01"], "--period 0.01 s must be longer than 2 * --dt (0.01 s) = 0.02 s"),
+        (["--period", "1e-9"], "--period 1e-09 s must be longer than 2 * --dt"),
+        (["--trajectory", "cone", "--period", "0.05", "--dt", "0.025"], "2 * --dt (0.025 s) = 0.05 s"),
+        (["--plant", "mujoco", "--period", "0.02"], "--period 0.02 s must be longer than 2 * --dt"),
+        (
+            ["--plant", "mujoco", "--leg-control", "independent", "--period", "0.001"],
+            "2 * the servos' control period (0.001 s)",
+        ),
+    ],
+)
+def test_track_refuses_a_period_the_samples_alias(argv, message, monkeypatch, capsys):
+    """A period of dt (or 1e-9 s) put every sample on the reference's zero: RMS 0.000 deg, exit 0."""
+    assert message in _refused_before_running(["--duration", "1", *argv], monkeypatch, capsys)
+
+
+def test_track_accepts_a_period_just_above_two_samples(monkeypatch):
+    def ran(*args, **kwargs):
+        raise SystemExit("ran")
+
+    monkeypatch.setattr(track, "ClosedLoopSimulation", ran)
+    with pytest.raises(SystemExit, match="ran"):
+        main(["track", "--duration", "1", "--period", "0.021"])
+
+
+@pytest.mark.parametrize("duration", ["0.3", "0.5", "0.5005"])
+def test_track_mujoco_refuses_a_duration_within_the_settle_time_before_running(duration, monkeypatch, capsys):
+    """The physical summary's metrics start after SETTLE_TIME: it failed only after the whole run."""
+    err = _refused_before_running(["--plant", "mujoco", "--duration", duration], monkeypatch, capsys)
+    assert f"--duration {duration} s: with --plant mujoco it must exceed 0.5 s" in err
+    assert "at least 0.501 s" in err
+
+
+@pytest.mark.parametrize("kind", ["stuck", "dropout"])
+def test_track_refuses_a_sensor_fault_size_the_fault_ignores(kind, monkeypatch, capsys):
+    argv = ["--duration", "2", "--sensor-fault", kind, "--sensor-fault-size", "0.01"]
+    err = _refused_before_running(argv, monkeypatch, capsys)
+    assert f"--sensor-fault-size: unused by --sensor-fault {kind}" in err
+
+
+def test_a_closed_standard_output_ends_the_command_quietly():
+    """``shoulder-opt jacobian 10 -5 20 | head -1`` printed ``error: [Errno 32] Broken pipe``, exit
+    code 2 (the BrokenPipeError taken for a bad path): now silent, exit code 1 (the Python docs'
+    "Note on SIGPIPE"). Here the reader closes the pipe before the command writes anything."""
+    package_root = str(Path(shoulder_opt.__file__).resolve().parents[1])
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [package_root, os.environ.get("PYTHONPATH")]))}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "shoulder_opt", "jacobian", "10", "-5", "20"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=env,
+    )
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=300) == 1
+    assert err == ""

@@ -12,7 +12,7 @@ from shoulder_opt.cli import arguments
 from shoulder_opt.cli.arguments import format_vector
 from shoulder_opt.cli.commands import HELP
 from shoulder_opt.cli.estimation import NOISE_STUDY, run_fk_lsq
-from shoulder_opt.errors import InputError
+from shoulder_opt.errors import InputError, KinematicsError
 from shoulder_opt.kinematics import HydraulicShoulder
 from shoulder_opt.kinematics.workspace import plot_workspace_map, workspace_map
 
@@ -62,7 +62,10 @@ def register(sub: Any) -> None:
     p = sub.add_parser("workspace", help=HELP["workspace"])
     p.add_argument("--resolution", type=int, default=41, help="grid points per angle (default 41)")
     p.add_argument(
-        "--out", type=arguments.output_file, default="out/workspace.png", help="PNG path (default out/workspace.png)"
+        "--out",
+        type=arguments.png_file,
+        default="out/workspace.png",
+        help="PNG path; .png is appended to a name without a suffix (default out/workspace.png)",
     )
     p.add_argument("--no-plot", action="store_true", help="skip the PNG")
     p.set_defaults(func=run_workspace)
@@ -75,11 +78,7 @@ def run_ik(args: argparse.Namespace) -> int:
     l = robot.inverse_kinematics(angles)
     print(f"angles [deg]  {format_vector(args.angles, 3)}")
     print(f"lengths [m]   {format_vector(l)}")
-    if not robot.in_workspace(angles):
-        print(f"warning: outside the workspace |theta| <= {np.degrees(robot.geometry.workspace_limit):.1f} deg")
-    if not robot.within_stroke(l):
-        g = robot.geometry
-        print(f"warning: a leg is outside the stroke [{g.stroke_min}, {g.stroke_max}] m")
+    arguments.print_pose_warnings(robot, angles, l)
     return 0
 
 
@@ -97,7 +96,10 @@ def run_fk(args: argparse.Namespace) -> int:
         args, {"sigma": "--sigma"}, "used only by the least squares (--lsq), for its covariance", InputError
     )
     arguments.refuse_given(args, NOISE_STUDY, "used only by the noise study (--noise SIGMA)", InputError)
-    res = robot.forward_kinematics(args.lengths, tol=args.tol)
+    try:
+        res = robot.forward_kinematics(args.lengths, tol=args.tol)
+    except KinematicsError as exc:  # the library's names in the CLI's words
+        raise KinematicsError(_cli_words(str(exc))) from exc
     print(f"lengths [m]        {format_vector(args.lengths)}")
     print(
         f"best angles [deg]  {format_vector(np.degrees(res.angles), 6)}  residual {res.residual:.3e} m"
@@ -110,14 +112,27 @@ def run_fk(args: argparse.Namespace) -> int:
     return 0
 
 
+#: the library's names in the closed form's errors -> the ``fk`` options
+_FK_WORDS = {
+    "raise tol or use forward_kinematics_lsq": "raise --tol or use --lsq",
+    "more than tol = ": "more than --tol ",
+    "within tol = ": "within --tol ",
+}
+
+
+def _cli_words(message: str) -> str:
+    for library, cli in _FK_WORDS.items():
+        message = message.replace(library, cli)
+    return message
+
+
 def run_jacobian(args: argparse.Namespace) -> int:
     robot = HydraulicShoulder()
     angles = np.radians(args.angles)
     J = robot.jacobian(angles)
     c = robot.conditioning(angles)
     print(f"angles [deg] {format_vector(args.angles, 3)}")
-    if not robot.in_workspace(angles):
-        print(f"warning: outside the workspace |theta| <= {np.degrees(robot.geometry.workspace_limit):.1f} deg")
+    arguments.print_pose_warnings(robot, angles)
     print("J [m/rad] (ldot = J omega, omega in the base frame):")
     for row in J:
         print("  " + "  ".join(f"{v:+.6f}" for v in row))
