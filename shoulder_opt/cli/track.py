@@ -95,7 +95,7 @@ def register(subparsers: Any) -> None:
         type=arguments.output_file,
         default=None,
         metavar="PATH",
-        help="write the summary as JSON there (tracking_rms_deg, ...; SI units and radians, legs counted from 0)",
+        help="write the summary as JSON there (keys name their units: tracking_rms_deg, ...; legs counted from 0)",
     )
     add_estimator_options(p)
     physical.add_arguments(p)
