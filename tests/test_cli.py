@@ -67,6 +67,24 @@ def test_non_finite_degrees_are_usage_errors_in_degrees(argv, capsys):
 
 
 @pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["track", "--amplitude", "-20"], "argument --amplitude: expected a number >= 0, got '-20'"),
+        (["track", "--noise", "10"], "argument --noise: expected a noise std in [0, 1] m, got '10'"),
+        (["track", "--noise=-1e-4"], "argument --noise: expected a noise std in [0, 1] m"),
+    ],
+)
+def test_track_checks_amplitude_and_noise_in_its_own_units(argv, message, capsys):
+    """Regression: ``--amplitude -20`` was refused by the library as "-0.349 [rad]" and ``--noise
+    10`` as "sigma must be ...": the CLI's option names and units now, before anything runs."""
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err and "[rad]" not in err and "sigma" not in err
+
+
+@pytest.mark.parametrize(
     "argv",
     [
         ["track", "--fail-leg", "0"],

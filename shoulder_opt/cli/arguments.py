@@ -35,6 +35,22 @@ def finite_float(text: str) -> float:
     return value
 
 
+def non_negative_float(text: str) -> float:
+    """A finite real number >= 0, checked in the option's own (CLI) unit."""
+    value = finite_float(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return value
+
+
+def noise_std(text: str) -> float:
+    """A length-sensor noise standard deviation [m] in [0, 1] (the estimators' range)."""
+    value = finite_float(text)
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a noise std in [0, 1] m, got {text!r}")
+    return value
+
+
 def seed(text: str) -> int:
     """A random seed: an integer >= 0."""
     value = _integer(text)
