@@ -69,9 +69,9 @@ def test_non_finite_degrees_are_usage_errors_in_degrees(argv, capsys):
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["track", "--amplitude", "-20"], "argument --amplitude: expected a number >= 0, got '-20'"),
-        (["track", "--noise", "10"], "argument --noise: expected a noise std in [0, 1] m, got '10'"),
-        (["track", "--noise=-1e-4"], "argument --noise: expected a noise std in [0, 1] m"),
+        (["track", "--amplitude", "-20"], "argument --amplitude: expected a number >= 0 deg, got '-20'"),
+        (["track", "--noise", "10"], "argument --noise: expected a number in [0, 1] m, got '10'"),
+        (["track", "--noise=-1e-4"], "argument --noise: expected a number in [0, 1] m"),
     ],
 )
 def test_track_checks_amplitude_and_noise_in_its_own_units(argv, message, capsys):

@@ -145,12 +145,16 @@ def test_matrices_that_are_not_rotations_are_refused_everywhere():
 
 def test_a_single_pose_pairs_with_an_empty_batch_of_rates():
     """(3,) with (0, 3) is an empty batch (numpy's broadcasting), either way round; it raised
-    numpy's ValueError. Checked against the one-by-one results of a batch of two."""
+    numpy's ValueError. A single pose with a batch of two rates: each row against central finite
+    differences of the rotation, ``log(R(a + h r) R(a - h r)^T) / 2h``."""
     assert so3.angular_velocity_from_rates([0.1, 0.2, 0.3], np.zeros((0, 3))).shape == (0, 3)
     assert so3.rates_from_angular_velocity(np.zeros((0, 3)), [1.0, 0.0, 0.0]).shape == (0, 3)
-    a, rates = np.array([0.1, 0.2, 0.3]), np.array([[1.0, 0.0, 0.0], [0.0, 2.0, -1.0]])
+    a, rates, h = np.array([0.1, 0.2, 0.3]), np.array([[1.0, 0.0, 0.0], [0.0, 2.0, -1.0]]), 1e-6
     batch = so3.angular_velocity_from_rates(a, rates)
-    np.testing.assert_allclose(batch, [so3.angular_velocity_from_rates(a, r) for r in rates], rtol=0, atol=1e-15)
+    assert batch.shape == (2, 3)
+    for omega, r in zip(batch, rates, strict=True):
+        fd = so3.log(so3.rotation_from_angles(a + h * r) @ so3.rotation_from_angles(a - h * r).T) / (2 * h)
+        np.testing.assert_allclose(omega, fd, rtol=0, atol=1e-8)
 
 
 @settings(max_examples=50, deadline=None)

@@ -7,7 +7,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -35,20 +35,18 @@ def finite_float(text: str) -> float:
     return value
 
 
-def non_negative_float(text: str) -> float:
-    """A finite real number >= 0, checked in the option's own (CLI) unit."""
-    value = finite_float(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
-    return value
+def float_in(low: float, high: float = math.inf, unit: str = "") -> Callable[[str], float]:
+    """An argparse type: a finite real number in ``[low, high]``, in the option's own (CLI) unit."""
+    where = f">= {low:g}" if high == math.inf else f"in [{low:g}, {high:g}]"
+    where += f" {unit}" if unit else ""
 
+    def parse(text: str) -> float:
+        value = finite_float(text)
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"expected a number {where}, got {text!r}")
+        return value
 
-def noise_std(text: str) -> float:
-    """A length-sensor noise standard deviation [m] in [0, 1] (the estimators' range)."""
-    value = finite_float(text)
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"expected a noise std in [0, 1] m, got {text!r}")
-    return value
+    return parse
 
 
 def seed(text: str) -> int:

@@ -35,7 +35,10 @@ def register(subparsers: Any) -> None:
         help="figure8 | cone | book | csv:PATH (CSV: t [s], theta_x, theta_y, theta_z [rad]) (default figure8)",
     )
     p.add_argument(
-        "--amplitude", type=arguments.non_negative_float, default=20.0, help="figure8/cone amplitude [deg] (default 20)"
+        "--amplitude",
+        type=arguments.float_in(0.0, unit="deg"),
+        default=20.0,
+        help="figure8/cone amplitude [deg] (default 20)",
     )
     p.add_argument("--period", type=arguments.finite_float, default=4.0, help="figure8/cone period [s] (default 4)")
     p.add_argument(
@@ -71,7 +74,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--duration", type=float, default=4.0, help="simulated time [s] (default 4)")
     p.add_argument(
         "--noise",
-        type=arguments.noise_std,
+        type=arguments.float_in(0.0, 1.0, "m"),
         default=0.0,
         metavar="SIGMA",
         help="length-sensor noise std [m] in [0, 1] (default 0)",
